@@ -1,0 +1,102 @@
+"""Intrinsics and lens distortion: pixel ⇄ ray in the detector frame (MODEL.md §3).
+
+Nothing here knows about the aircraft.  Pixel convention: u = column,
+v = row, 0-based, pixel centres at integers, (0, 0) the centre of the
+top-left pixel.  The nominal principal point is the image centre
+((W − 1)/2, (H − 1)/2); the sensor model adds its offset (Δc_u, Δc_v).
+
+Distortion is Brown–Conrady on normalised coordinates, as OpenCV writes it::
+
+    r² = x² + y²
+    x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)
+    y_d = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y
+
+applied forward in projection and inverted by Newton's method in
+back-projection to 1e-6 px (the model asks for 1e-4 px).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["distort", "undistort", "UNDISTORT_TOL_PX"]
+
+#: Back-projection stops when the re-distorted point is this close to the input, px.
+UNDISTORT_TOL_PX = 1e-6
+_UNDISTORT_MAX_ITER = 30
+
+
+def distort(x, y, dist):
+    """Apply Brown–Conrady distortion to normalised coordinates.
+
+    Parameters
+    ----------
+    x, y : ndarray
+        Undistorted normalised coordinates (X/Z, Y/Z in the detector frame).
+    dist : sequence of 5 floats
+        (k1, k2, k3, p1, p2).
+
+    Returns
+    -------
+    x_d, y_d : ndarray
+    """
+    k1, k2, k3, p1, p2 = dist
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return xd, yd
+
+
+def _distort_jacobian(x, y, dist):
+    k1, k2, k3, p1, p2 = dist
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dradial_dr2 = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    jxx = radial + 2.0 * x * x * dradial_dr2 + 2.0 * p1 * y + 6.0 * p2 * x
+    jxy = 2.0 * x * y * dradial_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
+    jyx = 2.0 * x * y * dradial_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
+    jyy = radial + 2.0 * y * y * dradial_dr2 + 6.0 * p1 * y + 2.0 * p2 * x
+    return jxx, jxy, jyx, jyy
+
+
+def undistort(xd, yd, dist, f_px):
+    """Invert :func:`distort` by Newton's method.
+
+    Parameters
+    ----------
+    xd, yd : ndarray
+        Distorted normalised coordinates.
+    dist : sequence of 5 floats
+        (k1, k2, k3, p1, p2).
+    f_px : float or ndarray
+        Focal length in pixels, to express the stopping tolerance in pixels.
+
+    Returns
+    -------
+    x, y : ndarray
+        Undistorted normalised coordinates.
+    converged : ndarray of bool
+        False where the re-distorted point misses the input by more than
+        ``UNDISTORT_TOL_PX`` (outside the region where the polynomial is
+        invertible); callers turn that into a status.
+    """
+    xd = np.asarray(xd, dtype=float)
+    yd = np.asarray(yd, dtype=float)
+    if not np.any(dist):
+        return xd, yd, np.ones(np.broadcast(xd, yd).shape, dtype=bool)
+    x, y = xd.copy(), yd.copy()
+    tol = UNDISTORT_TOL_PX / np.asarray(f_px, dtype=float)
+    for _ in range(_UNDISTORT_MAX_ITER):
+        fx, fy = distort(x, y, dist)
+        rx_, ry_ = fx - xd, fy - yd
+        if np.all(np.hypot(rx_, ry_) < tol * 1e-3):
+            break
+        jxx, jxy, jyx, jyy = _distort_jacobian(x, y, dist)
+        det = jxx * jyy - jxy * jyx
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = x - (jyy * rx_ - jxy * ry_) / det
+            y = y - (-jyx * rx_ + jxx * ry_) / det
+    fx, fy = distort(x, y, dist)
+    converged = np.hypot(fx - xd, fy - yd) < tol
+    return x, y, converged

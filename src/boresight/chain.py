@@ -1,0 +1,216 @@
+"""The rotation chain of MODEL.md §5 — its one implementation.
+
+For one row (POS antenna at geodetic (φ_A, λ_A, h_A), attitude (ψ, θ, φ),
+gimbal angles) and one pixel (u, v)::
+
+    ned_from_body′   = R(δy, δp, δr) · R(ψ, θ, φ)              attitude bias acts in NED
+    body_from_housing = R(Φy, Φp, Φr)                          boresight
+    housing_from_gimbal′ = Rx(δα) · Ry(δβ) · housing_from_gimbal(α + α₀, β + β₀)
+    ecef_from_cam = ecef_from_ned · ned_from_body′ · body_from_housing
+                    · housing_from_gimbal′ · gimbal_from_cam · cam_from_det
+    centre_ecef = geodetic2ecef(φ_A, λ_A, h_A) + ecef_from_ned · ned_from_body′ · lever_arm_body
+    los_ecef    = unit(ecef_from_cam · d_det)
+
+(paper eqs. 6–10 in one line).  locate, project, calibrate, uncertainty and
+simulation all go through the functions here.  Everything is vectorised:
+rows broadcast (a single pose against a million pixels is one row).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from boresight import status as st
+from boresight.camera import distort, undistort
+from boresight.geodesy import ecef_from_ned, geodetic2ecef
+from boresight.rotation import mount_matrix, rx, ry, rz, ypr
+from boresight.sensor import Frames, SensorModel
+
+__all__ = [
+    "GIMBAL_FROM_CAM_AZEL",
+    "housing_from_gimbal",
+    "ned_from_body",
+    "ecef_from_cam",
+    "projection_centre_ecef",
+    "intrinsics",
+    "pixel2cam",
+    "cam2pixel",
+    "row_status",
+    "pixel2ray",
+]
+
+#: gimbal_from_cam for az-el and absolute (MODEL.md §2): image right → Y_G,
+#: image down → Z_G, LOS → X_G.
+GIMBAL_FROM_CAM_AZEL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def _gimbal_angles(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
+    """Raw encoder angles → LOS rotation angles: angle = scale·raw + offset (MODEL.md §2)."""
+    offset = sensor.value("gimbal_offset")
+    g = np.array(gimbal, dtype=float, copy=True)
+    g[:, 0] = sensor.encoder_scale[0] * g[:, 0] + offset[0]
+    g[:, 1] = sensor.encoder_scale[1] * g[:, 1] + offset[1]
+    return g
+
+
+def housing_from_gimbal(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
+    """``housing_from_gimbal′`` including gimbal misalignment and encoder map, shape (N, 3, 3)."""
+    g = _gimbal_angles(sensor, gimbal)
+    if sensor.gimbal_type == "roll-pitch":
+        nominal = rx(g[:, 0]) @ ry(g[:, 1])
+    else:  # az-el, and absolute (whose gimbal angles are zero)
+        nominal = rz(g[:, 0]) @ ry(g[:, 1]) @ rx(g[:, 2])
+    d_alpha, d_beta = sensor.value("gimbal_misalignment")
+    return (rx(d_alpha) @ ry(d_beta)) @ nominal
+
+
+def gimbal_from_cam(sensor: SensorModel) -> np.ndarray:
+    """``gimbal_from_cam · cam_from_det``: constant per sensor, shape (3, 3)."""
+    cam_from_det = mount_matrix(sensor.camera.mount_rotation_deg, sensor.camera.mount_mirror)
+    if sensor.gimbal_type == "roll-pitch":
+        return cam_from_det
+    return GIMBAL_FROM_CAM_AZEL @ cam_from_det
+
+
+def ned_from_body(sensor: SensorModel, yaw, pitch, roll) -> np.ndarray:
+    """``ned_from_body′ = R(δ) · R(ψ, θ, φ)``, shape (N, 3, 3)."""
+    bias = sensor.value("attitude_bias")
+    return ypr(*bias) @ ypr(yaw, pitch, roll)
+
+
+def ecef_from_cam(sensor: SensorModel, frames: Frames) -> np.ndarray:
+    """``ecef_from_det`` (the detector mount included), shape (N, 3, 3)."""
+    body_from_housing = ypr(*sensor.value("boresight"))
+    housing_from_det = housing_from_gimbal(sensor, frames.gimbal) @ gimbal_from_cam(sensor)
+    ned_from_det = ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll) @ (body_from_housing @ housing_from_det)
+    return ecef_from_ned(frames.lat, frames.lon) @ ned_from_det
+
+
+def projection_centre_ecef(sensor: SensorModel, frames: Frames) -> np.ndarray:
+    """Projection centre S in ECEF (antenna position + rotated lever arm), shape (N, 3)."""
+    antenna = geodetic2ecef(frames.lat, frames.lon, frames.h)
+    lever = sensor.value("lever_arm")
+    if not np.any(lever):
+        return antenna
+    ecef_from_body = ecef_from_ned(frames.lat, frames.lon) @ ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll)
+    return antenna + ecef_from_body @ lever
+
+
+def intrinsics(sensor: SensorModel, frames: Frames):
+    """Per-row (f_u, f_v, c_u, c_v) in pixels, zoom and focal scale applied (MODEL.md §3–4)."""
+    cam = sensor.camera
+    scale = 1.0 + sensor.value("focal_scale")[0]
+    f_u = np.full(1, cam.f_u_px) if frames.f_u is None else np.where(np.isnan(frames.f_u), cam.f_u_px, frames.f_u)
+    if frames.f_v is not None:
+        f_v = np.where(np.isnan(frames.f_v), f_u * (cam.f_v_px / cam.f_u_px), frames.f_v)
+    else:
+        f_v = f_u * (cam.f_v_px / cam.f_u_px)
+    dc = sensor.value("principal_point")
+    c_u = cam.centre_px[0] + dc[0]
+    c_v = cam.centre_px[1] + dc[1]
+    return f_u * scale, f_v * scale, c_u, c_v
+
+
+def pixel2cam(sensor: SensorModel, frames: Frames, u=None, v=None):
+    """Pixel → ray in the detector frame ``[x, y, 1]`` (undistorted), shape (N, 3).
+
+    Returns
+    -------
+    d_det : ndarray, shape (N, 3)
+    converged : ndarray of bool
+        False where the distortion could not be inverted to 1e-6 px.
+    """
+    u = frames.u if u is None else u
+    v = frames.v if v is None else v
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
+    xd = (u - c_u) / f_u
+    yd = (v - c_v) / f_v
+    x, y, converged = undistort(xd, yd, sensor.camera.distortion, np.minimum(f_u, f_v))
+    x, y = np.broadcast_arrays(x, y)
+    return np.stack([x, y, np.ones_like(x)], axis=-1), converged
+
+
+def cam2pixel(sensor: SensorModel, frames: Frames, d_det):
+    """Ray in the detector frame → pixel (u, v); distortion applied (MODEL.md §7).
+
+    Returns
+    -------
+    u, v : ndarray
+        NaN where the ray points away from the scene (z ≤ 0).
+    in_front : ndarray of bool
+        z > 0.
+    """
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
+    z = d_det[..., 2]
+    in_front = z > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(in_front, d_det[..., 0] / z, np.nan)
+        y = np.where(in_front, d_det[..., 1] / z, np.nan)
+    xd, yd = distort(x, y, sensor.camera.distortion)
+    return c_u + f_u * xd, c_v + f_v * yd, in_front
+
+
+# Ranges beyond which a row is invalid input (radians, metres).
+_H_RANGE_M = (-1.2e4, 1.0e7)
+
+
+def row_status(frames: Frames) -> np.ndarray:
+    """``ok`` or ``invalid_input`` per row: NaN, ±inf, |lat| > 90°, height outside −12 km…10 000 km,
+    |pitch| > 90°, or a non-positive per-row focal length.
+    """
+    n = len(frames)
+    bad = np.zeros(n, dtype=bool)
+    for name in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v"):
+        bad |= ~np.isfinite(getattr(frames, name))
+    bad |= ~np.all(np.isfinite(frames.gimbal), axis=-1)
+    with np.errstate(invalid="ignore"):
+        bad |= np.abs(frames.lat) > np.pi / 2
+        bad |= np.abs(frames.pitch) > np.pi / 2
+        bad |= (frames.h < _H_RANGE_M[0]) | (frames.h > _H_RANGE_M[1])
+        for name in ("f_u", "f_v"):
+            f = getattr(frames, name)
+            if f is not None:
+                bad |= ~(np.isnan(f) | (f > 0))
+    return np.where(bad, st.INVALID_INPUT, st.OK).astype(np.int8)
+
+
+def pixel2ray(sensor: SensorModel, frames: Frames):
+    """Pixel → line of sight: projection centre and unit LOS in ECEF.
+
+    Parameters
+    ----------
+    sensor : SensorModel
+    frames : Frames
+        N rows (each with its own pixel).
+
+    Returns
+    -------
+    centre_ecef : ndarray, shape (N, 3)
+        Projection centre S, m.
+    los_ecef : ndarray, shape (N, 3)
+        Unit line of sight towards the scene.
+    status : ndarray of int8, shape (N,)
+        ``ok``, ``invalid_input`` (bad row) or ``not_converged`` (distortion
+        not invertible at that pixel).  Rows that are not ``ok`` carry
+        finite placeholder numbers, never NaN surprises downstream.
+
+    Notes
+    -----
+    Rotations are exact to rounding (orthonormal to 1e-15); the LOS is
+    accurate to ≈ 1e-15 rad plus the distortion inverse's 1e-6 px.
+    """
+    status = row_status(frames)
+    d_det, converged = pixel2cam(sensor, frames)
+    status = np.where((status == st.OK) & ~converged, st.NOT_CONVERGED, status).astype(np.int8)
+    r = ecef_from_cam(sensor, frames)
+    los = (r @ d_det[..., None])[..., 0]
+    los /= np.linalg.norm(los, axis=-1, keepdims=True)
+    centre = projection_centre_ecef(sensor, frames)
+    n = max(len(frames), los.shape[0])
+    centre = np.broadcast_to(centre, (n, 3))
+    los = np.broadcast_to(los, (n, 3))
+    bad = status != st.OK
+    if np.any(bad):
+        centre = np.where(bad[:, None], 0.0, centre)
+        los = np.where(bad[:, None], np.array([0.0, 0.0, 1.0]), los)
+    return np.ascontiguousarray(centre), np.ascontiguousarray(los), status

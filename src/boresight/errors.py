@@ -1,0 +1,29 @@
+"""Exception classes raised at the boundary for bad input.
+
+Per-ray failures are never exceptions: they are statuses (see
+:mod:`boresight.status`).  Exceptions are for input that cannot be used at
+all: a malformed file, a wrong shape, a NaN attitude passed to a scalar API.
+Every class also derives from the builtin a caller would expect.
+"""
+
+from __future__ import annotations
+
+
+class BoresightError(Exception):
+    """Base class of every exception boresight raises on purpose."""
+
+
+class InputError(BoresightError, ValueError):
+    """A value, shape, column or key that cannot be used.
+
+    The message names the field, the value received and what was expected.
+    """
+
+
+class FileFormatError(InputError):
+    """A file that is not in the format it claims to be (or is empty)."""
+
+
+def shape_error(name: str, expected: str, got: tuple[int, ...]) -> InputError:
+    """Build the standard shape complaint: ``expected `los` of shape (..., 3), got (4, 2)``."""
+    return InputError(f"expected `{name}` of shape {expected}, got {tuple(got)}")

@@ -1,0 +1,202 @@
+"""Pixel → ground (:func:`locate`) and ground → pixel (:func:`project`), with per-row status.
+
+Both go through :mod:`boresight.chain` (MODEL.md §5) and
+:mod:`boresight.terrain` (§6); the inverse follows §7.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boresight import status as st
+from boresight.chain import cam2pixel, ecef_from_cam, pixel2ray, projection_centre_ecef, row_status
+from boresight.errors import InputError
+from boresight.geodesy import geodetic2ecef
+from boresight.geodesy.ellipsoid import A, B
+from boresight.sensor import Frames, SensorModel
+from boresight.terrain import intersect_height, ray_ellipsoid_roots
+
+__all__ = ["Located", "Projected", "locate", "project"]
+
+
+@dataclass(frozen=True)
+class Located:
+    """Ground points of located pixels (all arrays shape (N,)).
+
+    Attributes
+    ----------
+    lat, lon : ndarray
+        Geodetic latitude and longitude, rad (0 where status is not ok).
+    h : ndarray
+        Ellipsoidal height, m.
+    slant_range : ndarray
+        Distance from the projection centre, m.
+    status : ndarray of int8
+        :mod:`boresight.status` codes; ``status.names(status)`` for strings.
+    """
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    slant_range: np.ndarray
+    status: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == st.OK
+
+    @property
+    def lat_deg(self) -> np.ndarray:
+        return np.degrees(self.lat)
+
+    @property
+    def lon_deg(self) -> np.ndarray:
+        return np.degrees(self.lon)
+
+
+@dataclass(frozen=True)
+class Projected:
+    """Image positions of ground points (all arrays shape (N,)).
+
+    Attributes
+    ----------
+    u, v : ndarray
+        Pixel column and row (0-based, centres at integers); NaN where the
+        point is behind the camera or the row is invalid.  Points outside
+        the image keep their (extrapolated) pixel numbers.
+    slant_range : ndarray
+        Distance projection centre → point, m.
+    status : ndarray of int8
+        ``ok``, ``behind_camera``, ``beyond_horizon`` (the line of sight meets
+        the surface of the point's height before the point), ``outside_image``
+        or ``invalid_input``.
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    slant_range: np.ndarray
+    status: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == st.OK
+
+
+def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact") -> Located:
+    """Locate each row's pixel on the surface of constant ellipsoidal height.
+
+    Parameters
+    ----------
+    sensor : SensorModel
+    frames : Frames
+        N rows, each a pose + gimbal + pixel.
+    height : float or array_like, shape (N,)
+        Intersection height above WGS-84 per row, m.
+    method : {"exact", "paper"}
+        See :func:`boresight.terrain.intersect_height`.
+
+    Returns
+    -------
+    Located
+
+    Notes
+    -----
+    Accuracy: the point lies on the modelled line of sight within 1e-6 m and
+    on the height surface within 0.1 mm (``exact``); one bad row never
+    affects another.
+
+    Examples
+    --------
+    >>> from boresight.sensor import Camera, SensorModel, Frames
+    >>> sensor = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
+    >>> frames = Frames.from_degrees(34.0, 108.0, 5000.0, 0, 0, 0, [0, 0], 499.5, 499.5)
+    >>> out = locate(sensor, frames, height=0.0)      # nadir pixel
+    >>> round(float(out.lat_deg[0]), 9), round(float(out.slant_range[0]), 6)
+    (34.0, 5000.0)
+    """
+    centre, los, status = pixel2ray(sensor, frames)
+    h_t = np.asarray(height, dtype=float)
+    if h_t.ndim > 1 or (h_t.ndim == 1 and h_t.shape[0] not in (1, centre.shape[0])):
+        raise InputError(f"expected `height` of shape () or ({centre.shape[0]},), got {h_t.shape}")
+    h_t = np.broadcast_to(h_t, status.shape)
+    bad_h = ~np.isfinite(h_t)
+    status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
+    lat, lon, h, t, hit_status = intersect_height(centre, los, np.where(bad_h, 0.0, h_t), method=method)
+    status = np.where(status == st.OK, hit_status, status).astype(np.int8)
+    bad = status != st.OK
+    for arr in (lat, lon, h, t):
+        arr[bad] = 0.0
+    return Located(lat, lon, h, t, status)
+
+
+def _beyond_horizon(centre, target, h_t):
+    """True where the segment centre → target meets the surface of height h_t more than 1 m before the target."""
+    seg = target - centre
+    length = np.linalg.norm(seg, axis=-1)
+    t_near, t_far = ray_ellipsoid_roots(centre, seg, A + h_t, B + h_t)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        margin = 1.0 / np.maximum(length, 1.0)
+        # the target is the far crossing: the near one lies in front of the camera
+        # and well before the target
+        return (t_near > 0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
+
+
+def project(sensor: SensorModel, frames: Frames, lat, lon, h) -> Projected:
+    """Where ground points fall in the frames' images (MODEL.md §7).
+
+    Parameters
+    ----------
+    sensor : SensorModel
+    frames : Frames
+        N rows (or 1, broadcast); their ``u, v`` are ignored.
+    lat, lon : array_like, shape (N,)
+        Geodetic latitude and longitude of the points, rad.
+    h : array_like, shape (N,)
+        Ellipsoidal height of the points, m.
+
+    Returns
+    -------
+    Projected
+
+    Notes
+    -----
+    Exact inverse of :func:`locate`: a pixel → ground → pixel round trip
+    closes to 1e-6 px (tests/test_geolocate.py measures ≤ 1e-7 px).
+    """
+    lat = np.atleast_1d(np.asarray(lat, dtype=float))
+    lon = np.atleast_1d(np.asarray(lon, dtype=float))
+    h = np.atleast_1d(np.asarray(h, dtype=float))
+    n = max(len(frames), lat.size, lon.size, h.size)
+    lat, lon, h = (np.broadcast_to(a, (n,)) for a in (lat, lon, h))
+    status = np.broadcast_to(row_status(frames), (n,)).copy()
+    with np.errstate(invalid="ignore"):
+        bad_pt = ~(np.isfinite(lat) & np.isfinite(lon) & np.isfinite(h) & (np.abs(lat) <= np.pi / 2))
+    status[bad_pt] = st.INVALID_INPUT
+    target = geodetic2ecef(lat, lon, h)
+    centre = np.broadcast_to(projection_centre_ecef(sensor, frames), (n, 3))
+    rel = target - centre
+    r = ecef_from_cam(sensor, frames)
+    d_det = np.swapaxes(r, -1, -2) @ rel[..., None]
+    d_det = np.broadcast_to(d_det[..., 0], (n, 3))
+    with np.errstate(invalid="ignore"):
+        u, v, in_front = cam2pixel(sensor, frames, d_det)
+    u = np.broadcast_to(u, (n,)).copy()
+    v = np.broadcast_to(v, (n,)).copy()
+    ok = status == st.OK
+    status[ok & ~in_front] = st.BEHIND_CAMERA
+    ok = status == st.OK
+    hidden = np.zeros(n, dtype=bool)
+    hidden[ok] = _beyond_horizon(centre[ok], target[ok], h[ok])
+    status[hidden] = st.BEYOND_HORIZON
+    cam = sensor.camera
+    with np.errstate(invalid="ignore"):
+        outside = (u < -0.5) | (u > cam.width_px - 0.5) | (v < -0.5) | (v > cam.height_px - 0.5)
+    status[(status == st.OK) & outside] = st.OUTSIDE_IMAGE
+    gone = (status == st.INVALID_INPUT) | (status == st.BEHIND_CAMERA)
+    u[gone] = np.nan
+    v[gone] = np.nan
+    slant = np.linalg.norm(rel, axis=-1)
+    slant = np.where(status == st.INVALID_INPUT, np.nan, slant)
+    return Projected(u, v, slant, status.astype(np.int8))

@@ -1,0 +1,254 @@
+"""Value objects: the sensor model (fixed per installation) and frames (per-image measurements).
+
+Both are immutable.  Internal units: radians, metres, pixels.  Conversion
+from files (degrees, mm, µm, ppm) happens in :mod:`boresight.io`, and the
+convenience constructors that take degrees say so in their names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+import math
+from typing import Mapping
+
+import numpy as np
+
+from boresight.errors import InputError, shape_error
+from boresight.parameters import BY_NAME, PARAMETERS, parameter
+
+__all__ = ["GIMBAL_TYPES", "Camera", "Noise", "SensorModel", "Frames"]
+
+#: Gimbal conventions (MODEL.md §2).  ``absolute``: the frames carry the
+#: camera's own yaw/pitch/roll in NED (drone metadata); it is the az-el chain
+#: with the gimbal at zero, so the camera's X axis is its line of sight.
+GIMBAL_TYPES = ("roll-pitch", "az-el", "absolute")
+MIRRORS = ("none", "x", "y")
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics of the detector (MODEL.md §3).
+
+    Attributes
+    ----------
+    width_px, height_px : int
+        Image size W × H.
+    f_u_px, f_v_px : float
+        Nominal focal length in pixels along u and v (before ``focal_scale``).
+    distortion : tuple of 5 floats
+        Brown–Conrady (k1, k2, k3, p1, p2) on normalised coordinates.
+    mount_rotation_deg : int
+        Detector mount: 0, 90, 180 or 270° about the LOS.
+    mount_mirror : str
+        ``none``, ``x`` or ``y``.
+    focal_length_mm, pixel_pitch_um : float or None
+        Kept when the focal length was given that way, so a written file reads as the original.
+    """
+
+    width_px: int
+    height_px: int
+    f_u_px: float
+    f_v_px: float
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    mount_rotation_deg: int = 0
+    mount_mirror: str = "none"
+    focal_length_mm: float | None = None
+    pixel_pitch_um: float | None = None
+
+    def __post_init__(self):
+        for name in ("width_px", "height_px"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, np.integer)) and value > 0):
+                raise InputError(f"camera.{name}={value!r}: expected a positive integer")
+        for name in ("f_u_px", "f_v_px"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"camera.{name}={value!r}: expected a positive focal length in pixels")
+        if len(self.distortion) != 5 or not all(math.isfinite(k) for k in self.distortion):
+            raise InputError(f"camera.distortion={self.distortion!r}: expected 5 finite numbers (k1, k2, k3, p1, p2)")
+        if self.mount_rotation_deg not in (0, 90, 180, 270):
+            raise InputError(f"camera.detector_mount.rotation_deg={self.mount_rotation_deg!r}: expected 0, 90, 180 or 270")
+        if self.mount_mirror not in MIRRORS:
+            raise InputError(f"camera.detector_mount.mirror={self.mount_mirror!r}: expected one of {', '.join(MIRRORS)}")
+
+    @classmethod
+    def from_focal_mm(cls, width_px: int, height_px: int, focal_length_mm: float, pixel_pitch_um: float, **kw) -> "Camera":
+        """Square pixels: f_u = f_v = f / p."""
+        if not (math.isfinite(pixel_pitch_um) and pixel_pitch_um > 0):
+            raise InputError(f"camera.pixel_pitch_um={pixel_pitch_um!r}: expected a positive pitch in µm")
+        if not (math.isfinite(focal_length_mm) and focal_length_mm > 0):
+            raise InputError(f"camera.focal_length_mm={focal_length_mm!r}: expected a positive focal length in mm")
+        f_px = focal_length_mm * 1e3 / pixel_pitch_um
+        return cls(width_px, height_px, f_px, f_px, focal_length_mm=focal_length_mm, pixel_pitch_um=pixel_pitch_um, **kw)
+
+    @property
+    def centre_px(self) -> tuple[float, float]:
+        """Nominal principal point, the image centre ((W − 1)/2, (H − 1)/2)."""
+        return ((self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0)
+
+
+@dataclass(frozen=True)
+class Noise:
+    """1σ measurement noise (MODEL.md §8), internal units (m, rad, px)."""
+
+    position_m: tuple[float, float, float] = (0.1, 0.1, 0.2)
+    attitude_rad: tuple[float, float, float] = tuple(math.radians(x) for x in (0.008, 0.005, 0.005))
+    gimbal_rad: tuple[float, float] = (math.radians(0.002), math.radians(0.002))
+    pixel_px: float = 0.5
+
+
+def _zeros_for_all() -> dict[str, np.ndarray]:
+    return {p.name: np.zeros(p.size) for p in PARAMETERS}
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Everything fixed for one installation: camera, gimbal type, error parameters, noise.
+
+    Attributes
+    ----------
+    camera : Camera
+    gimbal_type : str
+        ``roll-pitch``, ``az-el`` or ``absolute`` (MODEL.md §2).
+    encoder_scale : tuple of 2 floats
+        Per-axis encoder scale in ``angle = scale·raw + offset`` (2 for a scan mirror).
+    values : mapping of str to ndarray
+        Error-parameter values, internal units, one entry per registry name
+        (:mod:`boresight.parameters`); missing names are zero.
+    noise : Noise
+    calibration : mapping or None
+        The ``[calibration]`` record of an estimate, if this model came from one.
+    """
+
+    camera: Camera
+    gimbal_type: str = "roll-pitch"
+    encoder_scale: tuple[float, float] = (1.0, 1.0)
+    values: Mapping[str, np.ndarray] = field(default_factory=_zeros_for_all)
+    noise: Noise = field(default_factory=Noise)
+    calibration: Mapping | None = None
+
+    def __post_init__(self):
+        if self.gimbal_type not in GIMBAL_TYPES:
+            raise InputError(f"gimbal.type={self.gimbal_type!r}: expected one of {', '.join(GIMBAL_TYPES)}")
+        full = _zeros_for_all()
+        for name, value in dict(self.values).items():
+            p = parameter(name)
+            arr = np.array(value, dtype=float).reshape(-1)
+            if arr.shape != (p.size,):
+                raise InputError(f"{p.table}.{p.key}={list(arr)!r}: expected {p.size} numbers")
+            if not np.all(np.isfinite(arr)):
+                raise InputError(f"{p.table}.{p.key}={list(arr)!r}: expected finite numbers")
+            arr.setflags(write=False)
+            full[name] = arr
+        for arr in full.values():
+            arr.setflags(write=False)
+        object.__setattr__(self, "values", full)
+
+    def value(self, name: str) -> np.ndarray:
+        """Internal-unit value of one registry parameter."""
+        return self.values[parameter(name).name]
+
+    def with_values(self, **updates) -> "SensorModel":
+        """A copy with some parameter values replaced (internal units)."""
+        merged = dict(self.values)
+        for name, value in updates.items():
+            merged[parameter(name).name] = value
+        return replace(self, values=merged)
+
+    def with_values_deg(self, **updates) -> "SensorModel":
+        """A copy with some parameter values replaced, given in file units (deg, px, m, ppm)."""
+        return self.with_values(**{k: np.asarray(v, float) * BY_NAME[k].to_internal for k, v in updates.items()})
+
+
+def _as_1d(name: str, value, n: int | None) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1:
+        raise shape_error(name, "(N,)", arr.shape)
+    if n is not None and arr.shape[0] not in (1, n):
+        raise shape_error(name, f"({n},) or (1,)", arr.shape)
+    return arr
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Per-row measurements: POS position and attitude, gimbal angles, pixel, optional zoom.
+
+    One row is one pixel to locate (MODEL.md §13); rows of the same image
+    repeat the pose.  Arrays of shape (N,) (or (1,), broadcast against the
+    others); internal units.  Values are not range-checked here: a bad row
+    gets status ``invalid_input`` from the chain, it does not raise.
+
+    Attributes
+    ----------
+    lat, lon, h : ndarray
+        POS antenna position: geodetic latitude/longitude (rad), ellipsoidal height (m).
+    yaw, pitch, roll : ndarray
+        Attitude of the IMU body in NED (rad), or of the camera itself for gimbal type ``absolute``.
+    gimbal : ndarray, shape (N, 3)
+        (α, β, 0) for roll-pitch, (az, el, ρ) for az-el, zeros for absolute; raw
+        encoder angles before the encoder map (rad).
+    u, v : ndarray
+        Pixel (column, row), 0-based.
+    f_u, f_v : ndarray
+        Per-row focal length in pixels (zoom), NaN where the sensor file's applies.
+    """
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    yaw: np.ndarray
+    pitch: np.ndarray
+    roll: np.ndarray
+    gimbal: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    f_u: np.ndarray | None = None
+    f_v: np.ndarray | None = None
+
+    def __post_init__(self):
+        n = len(self)
+        for name in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v"):
+            object.__setattr__(self, name, _as_1d(name, getattr(self, name), n))
+        g = np.asarray(self.gimbal, dtype=float)
+        if g.ndim == 1 and g.shape[0] in (2, 3):
+            g = g.reshape(1, -1)
+        if g.ndim != 2 or g.shape[1] not in (2, 3) or g.shape[0] not in (1, n):
+            raise shape_error("gimbal", f"({n}, 3) or ({n}, 2)", g.shape)
+        if g.shape[1] == 2:
+            g = np.concatenate([g, np.zeros((g.shape[0], 1))], axis=1)
+        object.__setattr__(self, "gimbal", g)
+        for name in ("f_u", "f_v"):
+            value = getattr(self, name)
+            object.__setattr__(self, name, None if value is None else _as_1d(name, value, n))
+
+    def __len__(self) -> int:
+        sizes = [np.size(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v")]
+        g = np.asarray(self.gimbal)
+        sizes.append(g.shape[0] if g.ndim == 2 else 1)
+        return max(sizes)
+
+    @classmethod
+    def from_degrees(cls, lat_deg, lon_deg, h_m, yaw_deg, pitch_deg, roll_deg, gimbal_deg, u_px, v_px,
+                     f_u_px=None, f_v_px=None) -> "Frames":
+        """Build frames from degrees (files' units): the usual entry point for API users.
+
+        ``gimbal_deg`` is (..., 2) = (α, β) for roll-pitch, (..., 3) = (az, el, ρ) for az-el,
+        and zeros for absolute camera attitude.
+        """
+        r = np.radians
+        return cls(r(lat_deg), r(lon_deg), h_m, r(yaw_deg), r(pitch_deg), r(roll_deg),
+                   r(np.asarray(gimbal_deg, dtype=float)), u_px, v_px, f_u_px, f_v_px)
+
+    def take(self, index) -> "Frames":
+        """Rows by index (boolean mask or integer array), broadcast rows kept as they are."""
+        n = len(self)
+
+        def pick(a):
+            if a is None:
+                return None
+            a = np.asarray(a)
+            return a[index] if a.shape[0] == n and n != 1 else a
+
+        return Frames(*(pick(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")))

@@ -1,0 +1,43 @@
+"""Per-element status codes.
+
+Every batch routine returns, next to its numbers, one status per element; a
+bad element never raises and never hides as a silent NaN (MODEL.md §6).  The
+codes are small integers in arrays and strings in files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OK = 0
+NO_INTERSECTION = 1
+BEHIND_CAMERA = 2
+INVALID_INPUT = 3
+BEYOND_HORIZON = 4
+OUTSIDE_IMAGE = 5
+NOT_CONVERGED = 6
+OUTSIDE_DEM = 7
+NODATA = 8
+
+NAMES: dict[int, str] = {
+    OK: "ok",
+    NO_INTERSECTION: "no_intersection",
+    BEHIND_CAMERA: "behind_camera",
+    INVALID_INPUT: "invalid_input",
+    BEYOND_HORIZON: "beyond_horizon",
+    OUTSIDE_IMAGE: "outside_image",
+    NOT_CONVERGED: "not_converged",
+    OUTSIDE_DEM: "outside_dem",
+    NODATA: "nodata",
+}
+
+_NAME_ARRAY = np.array([NAMES[k] for k in sorted(NAMES)], dtype=object)
+
+
+def names(codes: np.ndarray) -> np.ndarray:
+    """Map an integer status array to an object array of status names.
+
+    >>> names(np.array([0, 1, 2])).tolist()
+    ['ok', 'no_intersection', 'behind_camera']
+    """
+    return _NAME_ARRAY[np.asarray(codes, dtype=np.int64)]
