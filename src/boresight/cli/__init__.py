@@ -1,0 +1,30 @@
+"""The ``boresight`` command line: one module per subcommand (the only layer that imports click).
+
+Exit codes: 0 all rows processed; 1 some rows were malformed (each printed as
+``ERROR: row N: field=value: expected`` on stderr; the other rows are still
+written); 2 the command could not run (bad option, unreadable or malformed
+file, missing column).
+"""
+
+from __future__ import annotations
+
+import click
+
+from boresight import __version__
+from boresight.cli import demo, locate, project
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="boresight")
+def main() -> None:
+    """Geolocation for long-range, high-obliquity airborne cameras.
+
+    Pixel → ground and ground → pixel with the full installation-error model
+    (principal point, lever arm, boresight, attitude bias, gimbal axes).
+    Angles in degrees, lengths in metres, heights above the WGS-84 ellipsoid.
+    """
+
+
+main.add_command(locate.command)
+main.add_command(project.command)
+main.add_command(demo.command)

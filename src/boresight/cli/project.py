@@ -1,0 +1,113 @@
+"""``boresight project``: ground points → pixels of frames."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+import numpy as np
+import pandas as pd
+
+from boresight.cli._common import (EXIT_ROW_ERRORS, fail_on_input_errors, input_source, output_stream,
+                                   report_row_errors)
+from boresight.errors import InputError
+from boresight.geolocate import project
+from boresight.io import read_sensor
+from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, numeric_column,
+                                     read_csv_chunks, read_frames_csv)
+from boresight.io.targets_csv import append_columns, write_table
+from boresight.sensor import Frames
+
+POINT_FIELDS = [Field("target_lat_deg", -90, 90), Field("target_lon_deg", -180, 360)]
+POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12_000, 10_000_000))
+
+
+def _read_frames(path, sensor, label):
+    """All frames (one per frame_id, or one per row) → (ids, id column name, Frames, row errors)."""
+    tables, frames_list, errors = [], [], []
+    for table, frames, errs, first in read_frames_csv(input_source(path), sensor, need_pixel=False, name=label):
+        tables.append(table)
+        frames_list.append(frames)
+        errors.extend(errs)
+    if not tables:
+        raise InputError(f"{label}: no frames")
+    table = pd.concat(tables, ignore_index=True)
+    frames = frames_list[0] if len(frames_list) == 1 else Frames(*(
+        None if getattr(frames_list[0], k) is None else np.concatenate([getattr(f, k) for f in frames_list])
+        for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")))
+    if "frame_id" in table.columns:
+        ids = table["frame_id"].to_numpy(dtype=object)
+        _, first_index = np.unique(ids, return_index=True)
+        keep = np.sort(first_index)
+        return ids[keep], "frame_id", frames.take(keep), errors
+    return np.arange(1, len(table) + 1).astype(str).astype(object), "frame_row", frames, errors
+
+
+@click.command("project")
+@click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False), help="Sensor TOML file.")
+@click.option("--frames", "frames_path", required=True,
+              help="Frames CSV (poses; u_px/v_px not needed). Rows sharing a frame_id are one frame.")
+@click.option("--points", "points_path", default="-", show_default=True,
+              help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.")
+@click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
+@click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True)
+def command(sensor_path, frames_path, points_path, output_path, chunk_rows):
+    """Project ground points into the frames' images.
+
+    A point row that carries a frame_id is projected into that frame only; a
+    point without one, into every frame (one output row per point and
+    frame, with the frame's frame_id, or frame_row when the frames file has
+    no frame_id).  Writes the point columns, then u_px, v_px, slant_range_m
+    and status (ok, outside_image, behind_camera, beyond_horizon,
+    invalid_input).  Pixels of points outside the image are still given.
+    """
+    n_errors = 0
+    with fail_on_input_errors():
+        sensor = read_sensor(sensor_path)
+        frames_label = frames_path
+        ids, id_column, frames, frame_errors = _read_frames(frames_path, sensor, frames_label)
+        for e in frame_errors:
+            click.echo(f"ERROR: {frames_label}: {e}", err=True)
+        n_errors += len(frame_errors)
+        index_of = {fid: i for i, fid in enumerate(ids)}
+        label = "stdin" if points_path in (None, "-") else points_path
+        with output_stream(output_path) as out:
+            header = True
+            for table, first in read_csv_chunks(input_source(points_path), chunk_rows, label):
+                if header:
+                    check_header(table.columns, POINT_FIELDS, label, POINT_H)
+                errors: list[RowError] = []
+                lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
+                h = numeric_column(table, POINT_H[0], first, errors)
+                n = len(table)
+                if "frame_id" in table.columns:
+                    if id_column != "frame_id":
+                        raise InputError(f"{label}: points carry frame_id but {frames_label} has no frame_id column")
+                    which = np.array([index_of.get(fid, -1) for fid in table["frame_id"]], dtype=np.int64)
+                    for i in np.flatnonzero(which < 0):
+                        errors.append(RowError(first + int(i), "frame_id", table["frame_id"].iat[i], f"a frame_id of {frames_label}"))
+                    rows = np.arange(n)
+                    out_table = table
+                else:
+                    m = len(ids)
+                    rows = np.repeat(np.arange(n), m)
+                    which = np.tile(np.arange(m), n)
+                    out_table = table.iloc[rows].reset_index(drop=True)
+                    out_table.insert(len(out_table.columns), id_column, np.tile(ids, n))
+                bad_point = np.zeros(n, dtype=bool)
+                for e in errors:
+                    bad_point[e.row - first] = True
+                errors.sort(key=lambda e: e.row)
+                n_errors += report_row_errors(errors)
+                valid = ~bad_point[rows] & (which >= 0)
+                r = np.radians
+                lat_r = np.where(valid, r(lat[rows]), np.nan)
+                sub = frames.take(np.where(which >= 0, which, 0)) if len(frames) > 1 else frames
+                projected = project(sensor, sub, lat_r, r(lon[rows]), h[rows])
+                result, _ = append_columns(out_table, {"u_px": projected.u, "v_px": projected.v,
+                                                       "slant_range_m": projected.slant_range},
+                                           projected.status, keep_when_not_ok=("u_px", "v_px", "slant_range_m"))
+                write_table(result, out, header)
+                header = False
+    if n_errors:
+        sys.exit(EXIT_ROW_ERRORS)

@@ -1,0 +1,255 @@
+"""Frames / observations CSV (MODEL.md §13): streamed in chunks, validated per row.
+
+Every column is read as text, so the columns a user added pass through to
+the output byte for byte.  The required columns are checked once, at the
+header: a missing or misspelt column, or a unit this reader does not know
+(``yaw_rad``, ``h_ft``), is an :class:`~boresight.errors.InputError` naming the
+file and the column.  A bad *value* only invalidates its row: it becomes a
+:class:`RowError` ("row N: field=value: what was expected") and the row's
+measurements are NaN, which the chain turns into status ``invalid_input``.
+
+Rows are numbered from 1 for the first data row (the header is row 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import difflib
+import math
+from typing import IO, Iterator
+
+import numpy as np
+import pandas as pd
+
+from boresight.errors import FileFormatError, InputError
+from boresight.sensor import Frames, SensorModel
+
+__all__ = ["RowError", "Field", "frame_fields", "check_header", "read_csv_chunks", "read_frames_csv",
+           "frames_from_table", "numeric_column", "DEFAULT_CHUNK_ROWS"]
+
+DEFAULT_CHUNK_ROWS = 250_000
+
+#: units this reader understands, by suffix; anything else after a known
+#: base name (``yaw_rad``) is reported as an unknown unit
+_KNOWN_UNITS = {"deg", "m", "px", "msl_m"}
+
+
+@dataclass(frozen=True)
+class RowError:
+    """One malformed value: printed as ``row N: field=value: expected``."""
+
+    row: int
+    field: str
+    value: str
+    expected: str
+
+    def __str__(self) -> str:
+        return f"row {self.row}: {self.field}={self.value!r}: {self.expected}"
+
+
+@dataclass(frozen=True)
+class Field:
+    """A numeric column with its legal closed range (file units)."""
+
+    name: str
+    lo: float = -math.inf
+    hi: float = math.inf
+    positive: bool = False
+
+    @property
+    def base(self) -> str:
+        for unit in sorted(_KNOWN_UNITS, key=len, reverse=True):
+            if self.name.endswith("_" + unit):
+                return self.name[: -len(unit) - 1]
+        return self.name
+
+    def expected(self) -> str:
+        if self.positive:
+            return "expected a positive number"
+        if math.isinf(self.lo) and math.isinf(self.hi):
+            return "expected a finite number"
+        return f"expected a number in [{self.lo:g}, {self.hi:g}]"
+
+
+LAT = Field("lat_deg", -90, 90)
+LON = Field("lon_deg", -180, 360)
+H = Field("h_m", -12_000, 10_000_000)
+H_MSL = Field("h_msl_m", -12_000, 10_000_000)
+YAW = Field("yaw_deg", -360, 360)
+PITCH = Field("pitch_deg", -90, 90)
+ROLL = Field("roll_deg", -180, 180)
+CAM_YAW = Field("cam_yaw_deg", -360, 360)
+CAM_PITCH = Field("cam_pitch_deg", -90, 90)
+CAM_ROLL = Field("cam_roll_deg", -180, 180)
+ALPHA = Field("alpha_deg", -180, 180)
+BETA = Field("beta_deg", -180, 180)
+AZ = Field("az_deg", -360, 360)
+EL = Field("el_deg", -180, 180)
+SROLL = Field("sroll_deg", -180, 180)
+U = Field("u_px")
+V = Field("v_px")
+HFOV = Field("hfov_deg", 1e-9, 179.999)
+VFOV = Field("vfov_deg", 1e-9, 179.999)
+F_U = Field("f_u_px", positive=True)
+F_V = Field("f_v_px", positive=True)
+
+
+def frame_fields(sensor: SensorModel, need_pixel: bool = True) -> tuple[list[Field], list[Field]]:
+    """(required, optional) numeric fields of a frames file for this sensor's gimbal type."""
+    if sensor.gimbal_type == "absolute":
+        attitude = [CAM_YAW, CAM_PITCH, CAM_ROLL]
+        gimbal: list[Field] = []
+        optional: list[Field] = []
+    elif sensor.gimbal_type == "az-el":
+        attitude = [YAW, PITCH, ROLL]
+        gimbal = [AZ, EL]
+        optional = [SROLL]
+    else:
+        attitude = [YAW, PITCH, ROLL]
+        gimbal = [ALPHA, BETA]
+        optional = []
+    required = [LAT, LON] + attitude + gimbal + ([U, V] if need_pixel else [])
+    return required, optional + [HFOV, VFOV, F_U, F_V]
+
+
+def check_header(columns, required: list[Field], source: str, height_alternatives=(H, H_MSL)) -> None:
+    """Raise :class:`InputError` for a missing, misspelt or unknown-unit column."""
+    cols = list(columns)
+    present = set(cols)
+    need = list(required)
+    if height_alternatives:
+        if height_alternatives[1].name in present and height_alternatives[0].name not in present:
+            raise InputError(
+                f"{source}: column {height_alternatives[1].name!r}: orthometric (MSL) heights need a geoid model, "
+                f"which this version does not have yet; give ellipsoidal heights in {height_alternatives[0].name!r} "
+                "(boresight never guesses a vertical datum)"
+            )
+        need.append(height_alternatives[0])
+    for f in need:
+        if f.name in present:
+            continue
+        for col in cols:
+            unit = col[len(f.base) + 1:] if col.startswith(f.base + "_") else None
+            if unit and unit not in _KNOWN_UNITS:
+                raise InputError(f"{source}: column {col!r}: unit {unit!r} is not known here; expected column {f.name!r}")
+        close = difflib.get_close_matches(f.name, cols, n=1, cutoff=0.75)
+        hint = f" (found {close[0]!r}: misspelt?)" if close else ""
+        raise InputError(f"{source}: missing required column {f.name!r}{hint}; columns found: {', '.join(cols) or '(none)'}")
+
+
+def numeric_column(table: pd.DataFrame, f: Field, first_row: int, errors: list[RowError], required: bool = True) -> np.ndarray:
+    """Parse one text column to float, recording a :class:`RowError` for each bad cell.
+
+    Empty cells of an optional column are NaN (not given); of a required column, an error.
+    """
+    n = len(table)
+    if f.name not in table.columns:
+        return np.full(n, np.nan)
+    text = table[f.name]
+    values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
+    stripped = text.str.strip()
+    empty = (stripped == "").to_numpy()
+    with np.errstate(invalid="ignore"):
+        if f.positive:
+            bad = ~(values > 0)
+        else:
+            bad = ~((values >= f.lo) & (values <= f.hi))
+    if not required:
+        bad &= ~empty
+    if np.any(bad):
+        for i in np.flatnonzero(bad):
+            raw = text.iat[i]
+            errors.append(RowError(first_row + int(i), f.name, raw,
+                                   "missing value" if empty[i] else f.expected()))
+        values = values.copy()
+        values[bad] = np.nan
+    return values
+
+
+def read_csv_chunks(source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | None = None) -> Iterator[tuple[pd.DataFrame, int]]:
+    """Yield (text table, number of its first row) chunks of a CSV file or stream.
+
+    Raises
+    ------
+    FileFormatError
+        Empty file (no header).
+    """
+    label = name or str(getattr(source, "name", source))
+    try:
+        reader = pd.read_csv(source, dtype=str, keep_default_na=False, chunksize=chunk_rows,
+                             skipinitialspace=True, on_bad_lines="error")
+    except pd.errors.EmptyDataError:
+        raise FileFormatError(f"{label}: file is empty: expected a CSV header row") from None
+    first = 1
+    try:
+        for chunk in reader:
+            chunk.columns = [c.strip() for c in chunk.columns]
+            yield chunk, first
+            first += len(chunk)
+    except pd.errors.ParserError as exc:
+        raise FileFormatError(f"{label}: malformed CSV: {exc}") from None
+
+
+def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True) -> tuple[Frames, list[RowError]]:
+    """Text table → :class:`Frames` (internal units) and the row errors found.
+
+    The header must already have passed :func:`check_header`.
+    """
+    errors: list[RowError] = []
+    required, optional = frame_fields(sensor, need_pixel)
+    val = {f.name: numeric_column(table, f, first_row, errors) for f in required}
+    val["h_m"] = numeric_column(table, H, first_row, errors)
+    opt = {f.name: numeric_column(table, f, first_row, errors, required=False) for f in optional}
+    n = len(table)
+    r = np.radians
+    if sensor.gimbal_type == "absolute":
+        yaw, pitch, roll = (val[k] for k in ("cam_yaw_deg", "cam_pitch_deg", "cam_roll_deg"))
+        gimbal = np.zeros((n, 3))
+    else:
+        yaw, pitch, roll = (val[k] for k in ("yaw_deg", "pitch_deg", "roll_deg"))
+        if sensor.gimbal_type == "az-el":
+            gimbal = np.stack([val["az_deg"], val["el_deg"], np.nan_to_num(opt["sroll_deg"], nan=0.0)], axis=1)
+        else:
+            gimbal = np.stack([val["alpha_deg"], val["beta_deg"], np.zeros(n)], axis=1)
+    cam = sensor.camera
+    f_u = opt["f_u_px"].copy()
+    f_v = opt["f_v_px"].copy()
+    hf = ~np.isnan(opt["hfov_deg"])
+    f_u[hf] = (cam.width_px / 2.0) / np.tan(r(opt["hfov_deg"][hf]) / 2.0)
+    vf = ~np.isnan(opt["vfov_deg"])
+    f_v[vf] = (cam.height_px / 2.0) / np.tan(r(opt["vfov_deg"][vf]) / 2.0)
+    u = val["u_px"] if need_pixel else np.zeros(n)
+    v = val["v_px"] if need_pixel else np.zeros(n)
+    # a row with any bad value is invalid as a whole: NaN its position so the chain flags it
+    bad_rows = np.zeros(n, dtype=bool)
+    for e in errors:
+        bad_rows[e.row - first_row] = True
+    lat = np.where(bad_rows, np.nan, r(val["lat_deg"]))
+    frames = Frames(lat, r(val["lon_deg"]), val["h_m"], r(yaw), r(pitch), r(roll), r(gimbal), u, v,
+                    f_u if np.any(~np.isnan(f_u)) else None, f_v if np.any(~np.isnan(f_v)) else None)
+    errors.sort(key=lambda e: e.row)
+    return frames, errors
+
+
+def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK_ROWS, need_pixel: bool = True,
+                    name: str | None = None) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
+    """Stream a frames CSV: yields (text table, Frames, row errors, first row number) per chunk.
+
+    Memory is bounded by *chunk_rows* (≈ 1 KB a row), whatever the file size.
+
+    Raises
+    ------
+    InputError
+        Header problems (missing/misspelt column, unknown unit, MSL heights without a geoid).
+    FileFormatError
+        Empty or malformed CSV.
+    """
+    label = name or str(getattr(source, "name", source))
+    required, _ = frame_fields(sensor, need_pixel)
+    checked = False
+    for table, first in read_csv_chunks(source, chunk_rows, label):
+        if not checked:
+            check_header(table.columns, required, label)
+            checked = True
+        frames, errors = frames_from_table(table, sensor, first, need_pixel)
+        yield table, frames, errors, first
