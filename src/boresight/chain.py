@@ -204,7 +204,8 @@ def pixel2ray(sensor: SensorModel, frames: Frames):
     status = np.where((status == st.OK) & ~converged, st.NOT_CONVERGED, status).astype(np.int8)
     r = ecef_from_cam(sensor, frames)
     los = (r @ d_det[..., None])[..., 0]
-    los /= np.linalg.norm(los, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        los /= np.linalg.norm(los, axis=-1, keepdims=True)
     centre = projection_centre_ecef(sensor, frames)
     n = max(len(frames), los.shape[0])
     centre = np.broadcast_to(centre, (n, 3))

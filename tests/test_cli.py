@@ -1,0 +1,150 @@
+"""CLI golden tests: locate, project, demo (click's CliRunner on the committed tiny files)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from boresight.cli import main
+
+DATA = Path(__file__).parent / "data"
+SENSOR = str(DATA / "sensor_rp.toml")
+FRAMES = str(DATA / "frames_rp.csv")
+
+
+def run(*args, input=None):
+    return CliRunner().invoke(main, list(args), input=input, catch_exceptions=False)
+
+
+def test_locate_golden():
+    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200")
+    assert r.exit_code == 1                                    # one malformed row
+    assert r.stdout == (DATA / "located_rp.golden.csv").read_text()
+    assert r.stderr.strip() == "ERROR: row 4: yaw_deg='abc': expected a number in [-360, 360]"
+
+
+def test_locate_stdin_stdout_and_chunking_agree():
+    text = Path(FRAMES).read_text()
+    whole = run("locate", "--sensor", SENSOR, "--height", "1200", input=text)
+    chunked = run("locate", "--sensor", SENSOR, "--height", "1200", "--chunk-rows", "2", input=text)
+    assert whole.stdout == chunked.stdout == (DATA / "located_rp.golden.csv").read_text()
+
+
+def test_locate_passthrough_columns_untouched():
+    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200")
+    out = pd.read_csv(io.StringIO(r.stdout), dtype=str, keep_default_na=False)
+    src = pd.read_csv(FRAMES, dtype=str, keep_default_na=False)
+    for col in src.columns:
+        assert out[col].tolist() == src[col].tolist()
+    assert out.status.tolist() == ["ok", "ok", "ok", "invalid_input", "no_intersection", "ok"]
+
+
+def test_locate_height_from_column(tmp_path):
+    frames = pd.read_csv(FRAMES, dtype=str, keep_default_na=False)
+    frames["target_h_m"] = ["1200", "1200", "1200", "1200", "1200", "oops"]
+    path = tmp_path / "f.csv"
+    frames.to_csv(path, index=False)
+    r = run("locate", "--sensor", SENSOR, "--frames", str(path), "--height-from", "target_h_m")
+    assert r.exit_code == 1
+    assert "ERROR: row 6: target_h_m='oops'" in r.stderr
+    assert "replaced by the located values" in r.stderr
+    out = pd.read_csv(io.StringIO(r.stdout))
+    gold = pd.read_csv(DATA / "located_rp.golden.csv")
+    assert np.array_equal(out.target_lat_deg[:3], gold.target_lat_deg[:3])
+    assert out.status.tolist()[-1] == "invalid_input"
+
+
+def test_locate_height_options_are_exclusive():
+    r = CliRunner().invoke(main, ["locate", "--sensor", SENSOR, "--frames", FRAMES])
+    assert r.exit_code == 2 and "exactly one of --height" in r.stderr
+    r = CliRunner().invoke(main, ["locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "0", "--height-from", "x"])
+    assert r.exit_code == 2
+
+
+@pytest.mark.parametrize("frames_text, match", [
+    ("", "file is empty"),
+    ("lat_deg,lon_deg\n1,2\n", "missing required column"),
+])
+def test_locate_file_errors_exit_2(frames_text, match):
+    r = run("locate", "--sensor", SENSOR, "--height", "0", input=frames_text)
+    assert r.exit_code == 2 and match in r.stderr and r.stderr.startswith("ERROR: ")
+
+
+def test_locate_bad_sensor_exit_2(tmp_path):
+    (tmp_path / "s.toml").write_text("[camera]\nwidth_px = 10\nheight_px = 10\nfocal_length_px = -5.0\n")
+    r = run("locate", "--sensor", str(tmp_path / "s.toml"), "--frames", FRAMES, "--height", "0")
+    assert r.exit_code == 2 and "focal_length_px" in r.stderr
+
+
+def test_locate_header_only_writes_header(tmp_path):
+    header = Path(FRAMES).read_text().splitlines()[0] + "\n"
+    r = run("locate", "--sensor", SENSOR, "--height", "0", input=header)
+    assert r.exit_code == 0
+    assert r.stdout.strip().endswith("target_lat_deg,target_lon_deg,target_h_m,slant_range_m,status")
+
+
+def test_project_inverts_locate(tmp_path):
+    """Locate → project the located points back into their own frames: the pixels come back."""
+    located = pd.read_csv(DATA / "located_rp.golden.csv")
+    ok = located[located.status == "ok"]
+    pts = ok[["frame_id", "target_lat_deg", "target_lon_deg", "target_h_m"]]
+    pts.to_csv(tmp_path / "p.csv", index=False)
+    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(tmp_path / "p.csv"))
+    assert r.exit_code == 1          # the frames file's bad row is still reported
+    assert "frames_rp.csv: row 4" in r.stderr
+    out = pd.read_csv(io.StringIO(r.stdout))
+    assert out.status.tolist() == ["ok"] * len(ok)
+    # lat/lon are written to 1e-10° (≈ 1e-5 m): that bounds the pixel error at f = 133 333 px, R ≥ 7.8 km
+    assert np.abs(out.u_px.to_numpy() - ok.u_px.to_numpy()).max() < 2e-3
+    assert np.abs(out.v_px.to_numpy() - ok.v_px.to_numpy()).max() < 2e-3
+
+
+def test_project_every_frame_when_no_frame_id(tmp_path):
+    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(DATA / "points.csv"))
+    out = pd.read_csv(io.StringIO(r.stdout), keep_default_na=False)
+    assert len(out) == 2 * 6
+    assert out.frame_id.tolist() == ["F1", "F2", "F3", "F4", "F5", "F6"] * 2
+    assert out.point.tolist() == ["nadir"] * 6 + ["far"] * 6
+    assert set(out.status) <= {"ok", "outside_image", "behind_camera", "invalid_input", "beyond_horizon"}
+    assert out.status[0] == "ok"
+
+
+def test_project_unknown_frame_id(tmp_path):
+    (tmp_path / "p.csv").write_text("frame_id,target_lat_deg,target_lon_deg,target_h_m\nF1,34,107.5,0\nF99,34,107.5,0\n")
+    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(tmp_path / "p.csv"))
+    assert "ERROR: row 2: frame_id='F99'" in r.stderr
+    out = pd.read_csv(io.StringIO(r.stdout))
+    assert out.status.tolist()[1] == "invalid_input"
+
+
+def test_demo_runs_and_prints_table(tmp_path):
+    r = run("demo", "-n", "100", "-o", str(tmp_path))
+    assert r.exit_code == 0
+    assert "no correction" in r.stdout and "noise floor" in r.stdout
+    assert (tmp_path / "frames.csv").exists() and (tmp_path / "sensor_calibrated.toml").exists()
+    # the written sample data locates at the noise floor with the calibrated sensor
+    r = run("locate", "--sensor", str(tmp_path / "sensor_calibrated.toml"), "--frames", str(tmp_path / "frames.csv"),
+            "--height-from", "true_h_m")
+    out = pd.read_csv(io.StringIO(r.stdout))
+    assert (out.status == "ok").all()
+    from boresight.accuracy import position_errors
+
+    rad = np.radians
+    horiz, _ = position_errors(rad(out.true_lat_deg), rad(out.true_lon_deg), out.true_h_m,
+                               rad(out.target_lat_deg), rad(out.target_lon_deg), out.target_h_m)
+    assert np.median(horiz) < 30.0        # noise floor CEP ≈ 11 m at 25–60 km
+
+
+def test_demo_rows_decrease():
+    import json
+
+    r = run("demo", "--json")
+    rows = json.loads(r.stdout)["rows"]
+    means = [row["mean"] for row in rows[:4]]
+    assert means == sorted(means, reverse=True)
+    assert 300 < means[0] < 500

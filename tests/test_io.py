@@ -1,0 +1,130 @@
+"""Sensor TOML and frames CSV readers: round trips and every kind of bad input (MODEL.md §13)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from boresight.errors import FileFormatError, InputError
+from boresight.io import read_frames_csv, read_sensor, sensor_from_dict, write_sensor
+from boresight.parameters import PARAMETERS
+
+from conftest import full_error_sensor
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_sensor_file_roundtrip(tmp_path):
+    for sensor in (full_error_sensor("roll-pitch"), full_error_sensor("az-el"), read_sensor(DATA / "sensor_rp.toml")):
+        write_sensor(sensor, tmp_path / "s.toml")
+        back = read_sensor(tmp_path / "s.toml")
+        assert back.camera == sensor.camera
+        assert back.gimbal_type == sensor.gimbal_type
+        for p in PARAMETERS:
+            # file values carry 12 significant digits
+            assert np.abs(back.value(p.name) - sensor.value(p.name)).max() <= 1e-11 * max(1.0, np.abs(sensor.value(p.name)).max())
+        assert np.allclose(back.noise.attitude_rad, sensor.noise.attitude_rad, rtol=1e-11, atol=0)
+
+
+def test_sensor_file_units():
+    s = read_sensor(DATA / "sensor_rp.toml")
+    assert s.camera.f_u_px == pytest.approx(1000.0e3 / 7.5, abs=1e-9)
+    assert s.value("boresight")[0] == pytest.approx(np.radians(0.07), abs=1e-18)
+    assert s.value("focal_scale")[0] == pytest.approx(150e-6, abs=1e-18)
+    assert s.value("principal_point").tolist() == [12.0, -8.0]
+
+
+BASE = {"camera": {"width_px": 100, "height_px": 80, "focal_length_px": [500.0, 500.0]}}
+
+
+@pytest.mark.parametrize("doc, match", [
+    ({"camera": {"width_px": 100, "height_px": 80, "focal_length_mm": -50.0, "pixel_pitch_um": 5.0}}, r"camera.focal_length_mm=-50.0"),
+    ({"camera": {"width_px": 100, "height_px": 80, "focal_lenght_mm": 50.0}}, r"focal_lenght_mm.*did you mean 'focal_length_mm'"),
+    ({"camera": {"width_px": 0, "height_px": 80, "focal_length_px": 5.0}}, r"camera.width_px=0"),
+    ({"camera": {"width_px": 100, "height_px": 80}}, r"focal_length_mm"),
+    ({**BASE, "gimbal": {"type": "pan-tilt"}}, r"gimbal.type='pan-tilt'"),
+    ({**BASE, "pos": {"boresight_deg": [0.1, 0.2]}}, r"pos.boresight_deg=\[0.1, 0.2\]: expected a list of 3"),
+    ({**BASE, "pos": {"boresight_rad": [0.1, 0.2, 0.3]}}, r"pos.boresight_rad.*did you mean 'boresight_deg'"),
+    ({**BASE, "posn": {}}, r"unknown table"),
+    ({"gimbal": {"type": "az-el"}}, r"\[camera\].*missing"),
+    ({**BASE, "noise": {"pixel_px": -1.0}}, r"noise.pixel_px"),
+    ({"camera": {**BASE["camera"], "detector_mount": {"rotation_deg": 45}}}, r"rotation_deg=45"),
+])
+def test_sensor_bad_input_names_key_and_value(doc, match):
+    with pytest.raises(InputError, match=match):
+        sensor_from_dict(doc, "s.toml")
+
+
+def test_sensor_empty_and_not_toml(tmp_path):
+    (tmp_path / "empty.toml").write_text("")
+    with pytest.raises(FileFormatError, match="empty"):
+        read_sensor(tmp_path / "empty.toml")
+    (tmp_path / "bad.toml").write_text("[camera\nwidth_px = 1")
+    with pytest.raises(FileFormatError, match="not a valid TOML"):
+        read_sensor(tmp_path / "bad.toml")
+    with pytest.raises(OSError):
+        read_sensor(tmp_path / "missing.toml")
+
+
+def _read(text, sensor=None, **kw):
+    sensor = sensor or read_sensor(DATA / "sensor_rp.toml")
+    return list(read_frames_csv(io.StringIO(text), sensor, name="f.csv", **kw))
+
+
+HEADER = "lat_deg,lon_deg,h_m,yaw_deg,pitch_deg,roll_deg,alpha_deg,beta_deg,u_px,v_px\n"
+ROW = "34,108,9000,0,0,0,10,0,100,200\n"
+
+
+def test_frames_values_and_units():
+    [(table, frames, errors, first)] = _read(HEADER + ROW)
+    assert errors == [] and first == 1
+    assert frames.lat[0] == np.radians(34.0) and frames.gimbal[0, 0] == np.radians(10.0)
+    assert frames.u[0] == 100.0 and frames.h[0] == 9000.0
+
+
+@pytest.mark.parametrize("header, match", [
+    (HEADER.replace("yaw_deg", "yaw_rad"), r"column 'yaw_rad': unit 'rad' is not known"),
+    (HEADER.replace("h_m", "h_ft"), r"column 'h_ft': unit 'ft'"),
+    (HEADER.replace("pitch_deg", "ptich_deg"), r"missing required column 'pitch_deg' \(found 'ptich_deg'"),
+    (HEADER.replace("alpha_deg,", ""), r"missing required column 'alpha_deg'"),
+    (HEADER.replace("h_m", "h_msl_m"), r"h_msl_m.*geoid"),
+])
+def test_frames_header_errors(header, match):
+    with pytest.raises(InputError, match=match):
+        _read(header + ROW)
+
+
+def test_frames_empty_file():
+    with pytest.raises(FileFormatError, match="empty"):
+        _read("")
+
+
+@pytest.mark.parametrize("row, field, value", [
+    ("95,108,9000,0,0,0,10,0,100,200\n", "lat_deg", "95"),
+    ("34,108,9000,0,nan,0,10,0,100,200\n", "pitch_deg", "nan"),
+    ("34,108,9000,0,0,0,10,0,,200\n", "u_px", ""),
+    ("34,108,9000,0,0,0,10,0,100,2e\n", "v_px", "2e"),
+])
+def test_frames_bad_values_are_row_errors(row, field, value):
+    [(table, frames, errors, first)] = _read(HEADER + ROW + row + ROW)
+    assert [(e.row, e.field, e.value) for e in errors] == [(2, field, value)]
+    assert np.isnan(frames.lat[1]) and np.isfinite(frames.lat[0]) and np.isfinite(frames.lat[2])
+    assert str(errors[0]).startswith(f"row 2: {field}=")
+
+
+def test_frames_chunks_number_rows():
+    chunks = _read(HEADER + ROW * 3 + "34,108,9000,0,0,0,10,0,x,200\n" + ROW, chunk_rows=2)
+    assert [c[3] for c in chunks] == [1, 3, 5]
+    assert [e.row for c in chunks for e in c[2]] == [4]
+
+
+def test_zoom_columns():
+    text = HEADER.strip() + ",hfov_deg,f_u_px,f_v_px\n" + ROW.strip() + ",2.0,,\n" + ROW.strip() + ",,5000,5100\n" + ROW
+    [(table, frames, errors, first)] = _read(text)
+    assert errors == []
+    assert frames.f_u[0] == pytest.approx(2048.0 / np.tan(np.radians(1.0)), rel=1e-15)
+    assert frames.f_u[1] == 5000.0 and frames.f_v[1] == 5100.0
+    assert np.isnan(frames.f_u[2])
