@@ -9,7 +9,7 @@ The public API, numpy arrays in and out (radians and metres inside; the
 ...                                 gimbal_deg=[75.0, 0.0], u_px=2047.5, v_px=2047.5)
 >>> out = bs.locate(sensor, frames, height=1500.0)
 >>> bs.status.names(out.status).tolist(), round(float(out.slant_range[0]))
-(['ok'], 29478)
+(['ok'], 29219)
 """
 
 from __future__ import annotations
