@@ -154,13 +154,22 @@ def cam2pixel(sensor: SensorModel, frames: Frames, d_det):
 _H_RANGE_M = (-1.2e4, 1.0e7)
 
 
-def row_status(frames: Frames) -> np.ndarray:
+def row_status(frames: Frames, check_pixels: bool = True) -> np.ndarray:
     """``ok`` or ``invalid_input`` per row: NaN, ±inf, |lat| > 90°, height outside −12 km…10 000 km,
     |pitch| > 90°, or a non-positive per-row focal length.
+
+    With ``check_pixels=False`` u and v are not looked at and the result has the
+    length of the pose arrays (1 when one pose serves every pixel); the
+    compiled kernels check the pixels themselves.
     """
-    n = len(frames)
+    names = ("lat", "lon", "h", "yaw", "pitch", "roll") + (("u", "v") if check_pixels else ())
+    sizes = [np.size(getattr(frames, k)) for k in names] + [frames.gimbal.shape[0]]
+    for k in ("f_u", "f_v"):
+        if getattr(frames, k) is not None:
+            sizes.append(np.size(getattr(frames, k)))
+    n = max(sizes)
     bad = np.zeros(n, dtype=bool)
-    for name in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v"):
+    for name in names:
         bad |= ~np.isfinite(getattr(frames, name))
     bad |= ~np.all(np.isfinite(frames.gimbal), axis=-1)
     with np.errstate(invalid="ignore"):

@@ -11,12 +11,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
-from boresight.chain import cam2pixel, ecef_from_cam, pixel2ray, projection_centre_ecef, row_status
+from boresight.chain import cam2pixel, ecef_from_cam, intrinsics, pixel2ray, projection_centre_ecef, row_status
 from boresight.errors import InputError
 from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
 from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height, ray_ellipsoid_roots
+from boresight.terrain.ellipsoid import ENGINES
 
 __all__ = ["Located", "Projected", "locate", "project"]
 
@@ -84,7 +85,7 @@ class Projected:
         return self.status == st.OK
 
 
-def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact") -> Located:
+def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", engine: str = "numba") -> Located:
     """Locate each row's pixel on the surface of constant ellipsoidal height.
 
     Parameters
@@ -96,6 +97,9 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact") -
         Intersection height above WGS-84 per row, m.
     method : {"exact", "paper"}
         See :func:`boresight.terrain.intersect_height`.
+    engine : {"numba", "numpy"}
+        The fused compiled kernel (default, ≈ 20× faster) or the pure-numpy
+        reference it is tested against; ``paper`` always runs in numpy.
 
     Returns
     -------
@@ -116,10 +120,15 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact") -
     >>> round(float(out.lat_deg[0]), 9), round(float(out.slant_range[0]), 6)
     (34.0, 5000.0)
     """
-    centre, los, status = pixel2ray(sensor, frames)
+    if engine not in ENGINES:
+        raise InputError(f"engine={engine!r}: expected one of {', '.join(ENGINES)}")
+    n = len(frames)
     h_t = np.asarray(height, dtype=float)
-    if h_t.ndim > 1 or (h_t.ndim == 1 and h_t.shape[0] not in (1, centre.shape[0])):
-        raise InputError(f"expected `height` of shape () or ({centre.shape[0]},), got {h_t.shape}")
+    if h_t.ndim > 1 or (h_t.ndim == 1 and h_t.shape[0] not in (1, n)):
+        raise InputError(f"expected `height` of shape () or ({n},), got {h_t.shape}")
+    if method == "exact" and engine == "numba":
+        return _locate_kernel(sensor, frames, h_t)
+    centre, los, status = pixel2ray(sensor, frames)
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
@@ -129,6 +138,32 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact") -
     for arr in (lat, lon, h, t):
         arr[bad] = 0.0
     return Located(lat, lon, h, t, status)
+
+
+def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Located:
+    """The fused numba path of :func:`locate` (same contract as the numpy path)."""
+    from boresight.terrain._kernels import locate_ellipsoid_kernel
+
+    n = len(frames)
+    status = row_status(frames, check_pixels=False)      # pose-sized; the kernel checks u, v, h
+    h_flat = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
+    rot = ecef_from_cam(sensor, frames)
+    centre = projection_centre_ecef(sensor, frames)
+    k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])   # per-row zoom with one pose: K = N
+    rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
+    centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
+    status = np.broadcast_to(status, (k,))
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
+    f_u, f_v = np.broadcast_arrays(np.atleast_1d(f_u), np.atleast_1d(f_v))
+    u = np.ascontiguousarray(np.broadcast_to(frames.u, (n,)))
+    v = np.ascontiguousarray(np.broadcast_to(frames.v, (n,)))
+    lat, lon, h, t = (np.empty(n) for _ in range(4))
+    out_status = np.empty(n, dtype=np.int8)
+    locate_ellipsoid_kernel(rot, centre, u, v, np.ascontiguousarray(f_u, dtype=float), np.ascontiguousarray(f_v, dtype=float),
+                            float(c_u), float(c_v), np.asarray(sensor.camera.distortion, dtype=float),
+                            h_flat, np.ascontiguousarray(status, dtype=np.int8),
+                            lat, lon, h, t, out_status)
+    return Located(lat, lon, h, t, out_status)
 
 
 def _beyond_horizon(centre, target, h_t):

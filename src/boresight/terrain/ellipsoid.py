@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from boresight import status as st
-from boresight.errors import InputError
+from boresight.errors import InputError, shape_error
 from boresight.geodesy import ecef2geodetic, ecef2geodetic_paper, up_ecef
 from boresight.geodesy.ellipsoid import A, B, SQRT_ONE_MINUS_E2
 
@@ -80,7 +80,10 @@ def _first_positive(t_near, t_far):
     return np.where(status == st.OK, t, 0.0), status
 
 
-def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact"):
+ENGINES = ("numba", "numpy")
+
+
+def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", engine: str = "numba"):
     """First point along each ray at ellipsoidal height ``h_target``.
 
     Parameters
@@ -94,6 +97,8 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact"):
     method : {"exact", "paper"}
         ``exact``: the surface of constant geodetic height, to 0.1 mm.
         ``paper``: eq. 2's inflated ellipsoid and eqs. 3–4's conversion.
+    engine : {"numba", "numpy"}
+        The compiled kernel (default) or the pure-numpy reference it is tested against.
 
     Returns
     -------
@@ -114,8 +119,25 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact"):
     """
     if method not in METHODS:
         raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
-    origin = np.asarray(origin_ecef, dtype=float)
-    los = np.asarray(los_ecef, dtype=float)
+    if engine not in ENGINES:
+        raise InputError(f"engine={engine!r}: expected one of {', '.join(ENGINES)}")
+    origin = np.ascontiguousarray(origin_ecef, dtype=float)
+    los = np.ascontiguousarray(los_ecef, dtype=float)
+    if origin.ndim != 2 or origin.shape[1] != 3:
+        raise shape_error("origin_ecef", "(N, 3)", origin.shape)
+    if los.shape != origin.shape:
+        raise shape_error("los_ecef", f"({origin.shape[0]}, 3)", los.shape)
+    if method == "exact" and engine == "numba":
+        from boresight.terrain._kernels import intersect_height_kernel
+
+        h_arr = np.ascontiguousarray(np.atleast_1d(np.asarray(h_target, dtype=float)))
+        if h_arr.ndim != 1 or h_arr.shape[0] not in (1, origin.shape[0]):
+            raise shape_error("h_target", f"() or ({origin.shape[0]},)", h_arr.shape)
+        n = origin.shape[0]
+        lat, lon, h, t = (np.empty(n) for _ in range(4))
+        status = np.empty(n, dtype=np.int8)
+        intersect_height_kernel(origin, los, h_arr, lat, lon, h, t, status)
+        return lat, lon, h, t, status
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), origin.shape[:-1])
     polar = B + h_t if method == "exact" else (A + h_t) * SQRT_ONE_MINUS_E2
     t_near, t_far = ray_ellipsoid_roots(origin, los, A + h_t, polar)
