@@ -70,3 +70,18 @@ def test_intersect_kernel_matches_numpy_reference(rng):
     xa = geodetic2ecef(a[0], a[1], a[2])
     xb = geodetic2ecef(b[0], b[1], b[2])
     assert np.linalg.norm(xa - xb, axis=-1)[ok].max() < 1e-5     # ranges to thousands of km here
+
+
+def test_chain_kernel_matches_numpy_chain(rng):
+    from boresight.chain import COMPILED_MIN_ROWS, ecef_from_cam, ecef_from_cam_and_centre, projection_centre_ecef
+    from boresight.rotation import compose
+
+    for gimbal_type in ("roll-pitch", "az-el", "absolute"):
+        sensor = full_error_sensor(gimbal_type)
+        frames = random_frames(rng, COMPILED_MIN_ROWS + 10, sensor)
+        rot, centre = ecef_from_cam_and_centre(sensor, frames)
+        assert np.abs(rot - ecef_from_cam(sensor, frames)).max() < 2e-15
+        assert np.abs(centre - projection_centre_ecef(sensor, frames)).max() < 1e-8   # 7e6 m coordinates
+    a, b = rng.normal(size=(2, 5000, 3, 3))
+    assert np.abs(compose(a, b) - a @ b).max() < 1e-14
+    assert np.abs(compose(a[:1], b) - a[:1] @ b).max() < 1e-14

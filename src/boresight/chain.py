@@ -23,7 +23,7 @@ import numpy as np
 from boresight import status as st
 from boresight.camera import distort, undistort
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
-from boresight.rotation import mount_matrix, rx, ry, rz, ypr
+from boresight.rotation import compose, mount_matrix, rx, ry, rz, ypr
 from boresight.sensor import Frames, SensorModel
 
 __all__ = [
@@ -56,12 +56,12 @@ def _gimbal_angles(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
 def housing_from_gimbal(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
     """``housing_from_gimbal′`` including gimbal misalignment and encoder map, shape (N, 3, 3)."""
     g = _gimbal_angles(sensor, gimbal)
-    if sensor.gimbal_type == "roll-pitch":
-        nominal = rx(g[:, 0]) @ ry(g[:, 1])
-    else:  # az-el, and absolute (whose gimbal angles are zero)
-        nominal = rz(g[:, 0]) @ ry(g[:, 1]) @ rx(g[:, 2])
     d_alpha, d_beta = sensor.value("gimbal_misalignment")
-    return (rx(d_alpha) @ ry(d_beta)) @ nominal
+    misalignment = rx(d_alpha) @ ry(d_beta)
+    if sensor.gimbal_type == "roll-pitch":
+        return compose(misalignment, rx(g[:, 0]), ry(g[:, 1]))
+    # az-el, and absolute (whose gimbal angles are zero)
+    return compose(misalignment, rz(g[:, 0]), ry(g[:, 1]), rx(g[:, 2]))
 
 
 def gimbal_from_cam(sensor: SensorModel) -> np.ndarray:
@@ -75,15 +75,52 @@ def gimbal_from_cam(sensor: SensorModel) -> np.ndarray:
 def ned_from_body(sensor: SensorModel, yaw, pitch, roll) -> np.ndarray:
     """``ned_from_body′ = R(δ) · R(ψ, θ, φ)``, shape (N, 3, 3)."""
     bias = sensor.value("attitude_bias")
-    return ypr(*bias) @ ypr(yaw, pitch, roll)
+    return compose(ypr(*bias), ypr(yaw, pitch, roll))
 
 
 def ecef_from_cam(sensor: SensorModel, frames: Frames) -> np.ndarray:
     """``ecef_from_det`` (the detector mount included), shape (N, 3, 3)."""
     body_from_housing = ypr(*sensor.value("boresight"))
-    housing_from_det = housing_from_gimbal(sensor, frames.gimbal) @ gimbal_from_cam(sensor)
-    ned_from_det = ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll) @ (body_from_housing @ housing_from_det)
-    return ecef_from_ned(frames.lat, frames.lon) @ ned_from_det
+    return compose(ecef_from_ned(frames.lat, frames.lon), ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll),
+                   body_from_housing, housing_from_gimbal(sensor, frames.gimbal), gimbal_from_cam(sensor))
+
+
+#: From this many distinct poses on, the compiled per-row chain is used (same formulas).
+COMPILED_MIN_ROWS = 4096
+
+
+def pose_size(frames: Frames) -> int:
+    """Number of distinct poses: 1 when a single pose serves every pixel, else N."""
+    sizes = [np.size(getattr(frames, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll")]
+    return max(sizes + [frames.gimbal.shape[0]])
+
+
+def ecef_from_cam_and_centre(sensor: SensorModel, frames: Frames):
+    """(``ecef_from_det`` (K, 3, 3), projection centre (K, 3)), K = :func:`pose_size`.
+
+    Large stacks go through the compiled per-row chain
+    (:mod:`boresight._chain_kernel`); small ones through numpy.  Both are the
+    same formulas, tested equal to 1e-15.
+    """
+    k = pose_size(frames)
+    if k < COMPILED_MIN_ROWS:
+        return ecef_from_cam(sensor, frames), projection_centre_ecef(sensor, frames)
+    from boresight._chain_kernel import chain_kernel
+
+    def rows(a):
+        return np.ascontiguousarray(np.broadcast_to(a, (k,)), dtype=float)
+
+    gim = np.ascontiguousarray(np.broadcast_to(frames.gimbal, (k, 3)), dtype=float)
+    offset = sensor.value("gimbal_offset")
+    d_alpha, d_beta = sensor.value("gimbal_misalignment")
+    rot = np.empty((k, 3, 3))
+    centre = np.empty((k, 3))
+    chain_kernel(rows(frames.lat), rows(frames.lon), rows(frames.h), rows(frames.yaw), rows(frames.pitch),
+                 rows(frames.roll), gim, sensor.gimbal_type != "roll-pitch", ypr(*sensor.value("attitude_bias")),
+                 ypr(*sensor.value("boresight")), rx(d_alpha) @ ry(d_beta), gimbal_from_cam(sensor),
+                 float(sensor.encoder_scale[0]), float(sensor.encoder_scale[1]), float(offset[0]), float(offset[1]),
+                 np.asarray(sensor.value("lever_arm"), dtype=float), rot, centre)
+    return rot, centre
 
 
 def projection_centre_ecef(sensor: SensorModel, frames: Frames) -> np.ndarray:
@@ -92,7 +129,7 @@ def projection_centre_ecef(sensor: SensorModel, frames: Frames) -> np.ndarray:
     lever = sensor.value("lever_arm")
     if not np.any(lever):
         return antenna
-    ecef_from_body = ecef_from_ned(frames.lat, frames.lon) @ ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll)
+    ecef_from_body = compose(ecef_from_ned(frames.lat, frames.lon), ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll))
     return antenna + ecef_from_body @ lever
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
-from boresight.chain import cam2pixel, ecef_from_cam, intrinsics, pixel2ray, projection_centre_ecef, row_status
+from boresight.chain import cam2pixel, ecef_from_cam, ecef_from_cam_and_centre, intrinsics, pixel2ray, projection_centre_ecef, row_status
 from boresight.errors import InputError
 from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
@@ -147,8 +147,7 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
     n = len(frames)
     status = row_status(frames, check_pixels=False)      # pose-sized; the kernel checks u, v, h
     h_flat = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
-    rot = ecef_from_cam(sensor, frames)
-    centre = projection_centre_ecef(sensor, frames)
+    rot, centre = ecef_from_cam_and_centre(sensor, frames)
     k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])   # per-row zoom with one pose: K = N
     rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
     centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))

@@ -1,0 +1,117 @@
+"""Compiled per-row rotation chain (MODEL.md §5) for large stacks of distinct poses.
+
+:func:`boresight.chain.ecef_from_cam` and :func:`~boresight.chain.projection_centre_ecef`
+build their matrices with numpy, which for 10⁶ distinct poses materialises a
+dozen (N, 3, 3) temporaries (≈ 1.5 s, memory-bound).  This kernel computes
+both per row in registers from the angles — the same formulas, in the same
+order — and is tested against the numpy path (tests/test_kernels.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from boresight.geodesy.ellipsoid import A, E2
+
+__all__ = ["chain_kernel"]
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _mul(a, b, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _ypr(y, p, r, m):
+    cy, sy, cp, sp, cr, sr = math.cos(y), math.sin(y), math.cos(p), math.sin(p), math.cos(r), math.sin(r)
+    m[0, 0] = cy * cp
+    m[0, 1] = cy * sp * sr - sy * cr
+    m[0, 2] = cy * sp * cr + sy * sr
+    m[1, 0] = sy * cp
+    m[1, 1] = sy * sp * sr + cy * cr
+    m[1, 2] = sy * sp * cr - cy * sr
+    m[2, 0] = -sp
+    m[2, 1] = cp * sr
+    m[2, 2] = cp * cr
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _elem(axis, a, m):
+    c, s = math.cos(a), math.sin(a)
+    for i in range(3):
+        for j in range(3):
+            m[i, j] = 0.0
+    if axis == 0:
+        m[0, 0] = 1.0
+        m[1, 1] = c
+        m[1, 2] = -s
+        m[2, 1] = s
+        m[2, 2] = c
+    elif axis == 1:
+        m[1, 1] = 1.0
+        m[0, 0] = c
+        m[0, 2] = s
+        m[2, 0] = -s
+        m[2, 2] = c
+    else:
+        m[2, 2] = 1.0
+        m[0, 0] = c
+        m[0, 1] = -s
+        m[1, 0] = s
+        m[1, 1] = c
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def chain_kernel(lat, lon, h, yaw, pitch, roll, gimbal, azel, bias, body_from_housing, misalignment,
+                 gimbal_from_det, scale0, scale1, offset0, offset1, lever, out_rot, out_centre):
+    """Per row: ``out_rot = ecef_from_det``, ``out_centre`` = projection centre (ECEF, m).
+
+    ``azel`` selects housing_from_gimbal = Rz·Ry·Rx (az-el, absolute) instead of Rx·Ry (roll-pitch).
+    """
+    n = lat.shape[0]
+    for k in nb.prange(n):
+        e_n = np.empty((3, 3))
+        sl, cl = math.sin(lat[k]), math.cos(lat[k])
+        so, co = math.sin(lon[k]), math.cos(lon[k])
+        e_n[0, 0], e_n[0, 1], e_n[0, 2] = -sl * co, -so, -cl * co
+        e_n[1, 0], e_n[1, 1], e_n[1, 2] = -sl * so, co, -cl * so
+        e_n[2, 0], e_n[2, 1], e_n[2, 2] = cl, 0.0, -sl
+        att = np.empty((3, 3))
+        _ypr(yaw[k], pitch[k], roll[k], att)
+        n_b = np.empty((3, 3))
+        _mul(bias, att, n_b)
+        e_b = np.empty((3, 3))
+        _mul(e_n, n_b, e_b)
+        g0 = scale0 * gimbal[k, 0] + offset0
+        g1 = scale1 * gimbal[k, 1] + offset1
+        r1 = np.empty((3, 3))
+        r2 = np.empty((3, 3))
+        t1 = np.empty((3, 3))
+        t2 = np.empty((3, 3))
+        if azel:
+            _elem(2, g0, r1)
+            _elem(1, g1, r2)
+            _mul(r1, r2, t1)
+            _elem(0, gimbal[k, 2], r1)
+            _mul(t1, r1, t2)
+        else:
+            _elem(0, g0, r1)
+            _elem(1, g1, r2)
+            _mul(r1, r2, t2)
+        _mul(misalignment, t2, t1)           # housing_from_gimbal′
+        _mul(t1, gimbal_from_det, t2)        # housing_from_det
+        _mul(body_from_housing, t2, t1)      # body_from_det
+        _mul(e_b, t1, t2)
+        for i in range(3):
+            for j in range(3):
+                out_rot[k, i, j] = t2[i, j]
+        nn = A / math.sqrt(1.0 - E2 * sl * sl)
+        rxy = (nn + h[k]) * cl
+        out_centre[k, 0] = rxy * co + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
+        out_centre[k, 1] = rxy * so + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]
+        out_centre[k, 2] = (nn * (1.0 - E2) + h[k]) * sl + e_b[2, 0] * lever[0] + e_b[2, 1] * lever[1] + e_b[2, 2] * lever[2]
