@@ -70,6 +70,10 @@ def command(n_targets, seed, output_dir, as_json):
             "true_h_m": np.round(scenario.h, 4),
         })
         table.to_csv(out / "frames.csv", index=False, lineterminator="\n")
-        click.echo(f"\nwrote {out / 'sensor_calibrated.toml'}, {out / 'sensor_nominal.toml'}, {out / 'frames.csv'}")
+        points = pd.DataFrame({"frame_id": table.frame_id, "target_lat_deg": table.true_lat_deg,
+                               "target_lon_deg": table.true_lon_deg, "target_h_m": table.true_h_m})
+        points.to_csv(out / "points.csv", index=False, lineterminator="\n")
+        click.echo(f"\nwrote {out / 'sensor_calibrated.toml'}, {out / 'sensor_nominal.toml'}, {out / 'frames.csv'}, "
+                   f"{out / 'points.csv'}")
         click.echo(f"try: boresight locate --sensor {out / 'sensor_calibrated.toml'} --frames {out / 'frames.csv'} "
                    f"--height-from true_h_m -o {out / 'located.csv'}")

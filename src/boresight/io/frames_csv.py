@@ -147,20 +147,19 @@ def numeric_column(table: pd.DataFrame, f: Field, first_row: int, errors: list[R
         return np.full(n, np.nan)
     text = table[f.name]
     values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
-    stripped = text.str.strip()
-    empty = (stripped == "").to_numpy()
     with np.errstate(invalid="ignore"):
         if f.positive:
             bad = ~(values > 0)
         else:
             bad = ~((values >= f.lo) & (values <= f.hi))
-    if not required:
-        bad &= ~empty
     if np.any(bad):
-        for i in np.flatnonzero(bad):
-            raw = text.iat[i]
-            errors.append(RowError(first_row + int(i), f.name, raw,
-                                   "missing value" if empty[i] else f.expected()))
+        idx = np.flatnonzero(bad)
+        raw = text.iloc[idx]
+        empty = (raw.str.strip() == "").to_numpy()     # only the few bad cells are looked at again
+        if not required:
+            idx, raw, empty = idx[~empty], raw[~empty], empty[~empty]
+        for i, cell, is_empty in zip(idx, raw, empty):
+            errors.append(RowError(first_row + int(i), f.name, cell, "missing value" if is_empty else f.expected()))
         values = values.copy()
         values[bad] = np.nan
     return values
