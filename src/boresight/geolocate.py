@@ -132,7 +132,7 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
-    lat, lon, h, t, hit_status = intersect_height(centre, los, np.where(bad_h, 0.0, h_t), method=method)
+    lat, lon, h, t, hit_status = intersect_height(centre, los, np.where(bad_h, 0.0, h_t), method=method, engine=engine)
     status = np.where(status == st.OK, hit_status, status).astype(np.int8)
     bad = status != st.OK
     for arr in (lat, lon, h, t):

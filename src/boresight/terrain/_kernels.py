@@ -108,7 +108,7 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
             t -= (h - h_t) / slope
         px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
         sphi, cphi, h, p = _geodetic_sc(px, py, pz, updates)
-        if abs(h - h_t) < 1e-3 * _HEIGHT_TOL_M:
+        if abs(h - h_t) < 2e-9:   # metres; ~ the rounding of a 6e6 m coordinate
             break
     if not t > 0.0:
         return 0.0, 0.0, 0.0, 0.0, _BEHIND_CAMERA
