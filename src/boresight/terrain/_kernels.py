@@ -12,7 +12,7 @@ Why compiled: the numpy reference makes ~40 passes over memory per ray
 The geodetic conversion inside is Bowring's iteration written with square
 roots only (no sin/cos/atan2 until the final latitude and longitude).  One
 update from Bowring's start gives the height to 5e-9 m anywhere from −12 km
-to 10 000 km and the latitude to 2e-13 rad (1 µm) below 12 km; above 12 km
+to 10 000 km and the latitude to ≤ 3e-13 rad (2 µm) below 12 km; above 12 km
 two updates are made (4e-16 rad).  Measured in tests/test_kernels.py.
 """
 
@@ -94,7 +94,7 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     # Newton along the ray on the true geodetic height (its gradient is the normal).  The scaled
     # ellipsoid is within 13 mm of the surface, so one step lands within ~1e-9 m; a second is
     # taken only where the first did not reach the tolerance (grazing rays).
-    # one Bowring update gives h to 5e-9 m and φ to 2e-13 rad (1 µm) below 12 km; above, two
+    # one Bowring update gives h to 5e-9 m and φ to ≤ 3e-13 rad (2 µm) below 12 km; above, two
     updates = 1 if abs(h_t) < 12_000.0 else 2
     px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
     sphi, cphi, h, p = _geodetic_sc(px, py, pz, updates)
