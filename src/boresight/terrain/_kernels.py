@@ -185,32 +185,20 @@ def locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, po
         s = pose_status[j]
         if s == _OK and not (math.isfinite(u[i]) and math.isfinite(v[i]) and math.isfinite(ht)):
             s = _INVALID_INPUT
-        if s != _OK:
-            out_lat[i] = 0.0
-            out_lon[i] = 0.0
-            out_h[i] = 0.0
-            out_t[i] = 0.0
-            out_status[i] = s
-            continue
         x = (u[i] - c_u) / fu
         y = (v[i] - c_v) / fv
-        if has_dist:
+        if s == _OK and has_dist:
             x, y, conv = _undistort_one(x, y, k1, k2, k3, p1, p2, _UNDISTORT_TOL_PX / min(fu, fv))
             if not conv:
-                out_lat[i] = 0.0
-                out_lon[i] = 0.0
-                out_h[i] = 0.0
-                out_t[i] = 0.0
-                out_status[i] = _NOT_CONVERGED
-                continue
-        dx = rot[j, 0, 0] * x + rot[j, 0, 1] * y + rot[j, 0, 2]
-        dy = rot[j, 1, 0] * x + rot[j, 1, 1] * y + rot[j, 1, 2]
-        dz = rot[j, 2, 0] * x + rot[j, 2, 1] * y + rot[j, 2, 2]
-        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
-        dx /= norm
-        dy /= norm
-        dz /= norm
-        lat, lon, h, t, s = _intersect_one(centre[j, 0], centre[j, 1], centre[j, 2], dx, dy, dz, ht)
+                s = _NOT_CONVERGED
+        lat = lon = h = t = 0.0
+        if s == _OK:
+            dx = rot[j, 0, 0] * x + rot[j, 0, 1] * y + rot[j, 0, 2]
+            dy = rot[j, 1, 0] * x + rot[j, 1, 1] * y + rot[j, 1, 2]
+            dz = rot[j, 2, 0] * x + rot[j, 2, 1] * y + rot[j, 2, 2]
+            norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+            lat, lon, h, t, s = _intersect_one(centre[j, 0], centre[j, 1], centre[j, 2],
+                                               dx / norm, dy / norm, dz / norm, ht)
         out_lat[i] = lat
         out_lon[i] = lon
         out_h[i] = h
