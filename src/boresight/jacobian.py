@@ -1,0 +1,236 @@
+"""Analytic Jacobian of the projection ground → pixel (MODEL.md §7) through the whole chain.
+
+The chain ``ecef_from_det`` of :mod:`boresight.chain` is a product of
+constant matrices and elementary rotations::
+
+    ecef_from_ned · Rz(δy) Ry(δp) Rx(δr) · Rz(ψ) Ry(θ) Rx(φ) · Rz(Φy) Ry(Φp) Rx(Φr)
+                  · Rx(δα) Ry(δβ) · [Rx(α′) Ry(β′) | Rz(az′) Ry(el′) Rx(ρ)] · gimbal_from_det
+
+and each rotation angle is a sum of parameters and measurements with known
+coefficients (α′ = s₁·α_raw + α₀, …).  Since ``d/da Rx(a) = Rx(a)·[e_x]×``,
+the derivative of the product with respect to one angle is the product with
+that factor replaced by ``R·[e]×``.  The projection centre
+``S = ecef(φ, λ, h) + ecef_from_ned · R(δ) · R(ψ, θ, φ) · lever_arm`` is
+differentiated the same way.  Then
+
+    d_det = ecef_from_detᵀ (T − S),   x = X/Z,  y = Y/Z,   (x_d, y_d) = distort(x, y),
+    u = c_u + f_u·x_d,                v = c_v + f_v·y_d
+
+closes the chain rule.  The result is checked against central finite
+differences of :func:`boresight.geolocate.project` in tests/test_jacobian.py.
+
+Used by the estimator (residual Jacobians) and by noise propagation
+(attitude, gimbal and position noise mapped into pixels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boresight.camera import _distort_jacobian, distort
+from boresight.chain import gimbal_from_cam, intrinsics
+from boresight.geodesy import ecef_from_ned, geodetic2ecef
+from boresight.geodesy.ellipsoid import A, E2
+from boresight.parameters import PARAMETERS
+from boresight.rotation import compose, rx, ry, rz, ypr
+from boresight.sensor import Frames, SensorModel
+
+__all__ = ["MEASUREMENTS", "ProjectionJacobian", "projection_jacobian"]
+
+#: Measurement components whose noise is propagated: attitude (yaw, pitch, roll; rad), gimbal
+#: (first two axes; rad), antenna position (north, east, down; m).
+MEASUREMENTS = ("yaw", "pitch", "roll", "gimbal0", "gimbal1", "pos_n", "pos_e", "pos_d")
+
+_AXES = {0: np.array([1.0, 0.0, 0.0]), 1: np.array([0.0, 1.0, 0.0]), 2: np.array([0.0, 0.0, 1.0])}
+_SKEW = {k: np.array([[0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]], dtype=float) for k, e in _AXES.items()}
+_ELEM = {0: rx, 1: ry, 2: rz}
+
+
+@dataclass(frozen=True)
+class ProjectionJacobian:
+    """Projected pixels and their derivatives.
+
+    Attributes
+    ----------
+    u, v : ndarray, shape (N,)
+        Predicted pixel (same as :func:`boresight.geolocate.project`).
+    d_params : ndarray, shape (N, 2, P)
+        ∂(u, v)/∂θ for the parameter components listed in ``names`` (internal units: px per rad,
+        per m, per px, per unit of focal scale).
+    names : list of (parameter name, component index)
+    d_meas : ndarray, shape (N, 2, 8)
+        ∂(u, v)/∂ measurement, in the order of :data:`MEASUREMENTS`.
+    depth : ndarray, shape (N,)
+        Z of the point in the detector frame (m); ≤ 0 means behind the camera.
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    d_params: np.ndarray
+    names: list
+    d_meas: np.ndarray
+    depth: np.ndarray
+
+
+def _factors(sensor: SensorModel, frames: Frames):
+    """The chain as a list of (matrix, [(tag, coefficient), …], axis) — axis None for constants."""
+    bias = sensor.value("attitude_bias")
+    bore = sensor.value("boresight")
+    mis = sensor.value("gimbal_misalignment")
+    off = sensor.value("gimbal_offset")
+    s0, s1 = sensor.encoder_scale
+    g = frames.gimbal
+    f = [(ecef_from_ned(frames.lat, frames.lon), [], None)]
+    for i, axis in ((0, 2), (1, 1), (2, 0)):
+        f.append((_ELEM[axis](bias[i]), [(("attitude_bias", i), 1.0)], axis))
+    for i, (axis, angle) in enumerate(((2, frames.yaw), (1, frames.pitch), (0, frames.roll))):
+        f.append((_ELEM[axis](angle), [(("meas", i), 1.0)], axis))
+    for i, axis in ((0, 2), (1, 1), (2, 0)):
+        f.append((_ELEM[axis](bore[i]), [(("boresight", i), 1.0)], axis))
+    f.append((rx(mis[0]), [(("gimbal_misalignment", 0), 1.0)], 0))
+    f.append((ry(mis[1]), [(("gimbal_misalignment", 1), 1.0)], 1))
+    a0 = s0 * g[:, 0] + off[0]
+    a1 = s1 * g[:, 1] + off[1]
+    tags0 = [(("gimbal_offset", 0), 1.0), (("meas", 3), s0)]
+    tags1 = [(("gimbal_offset", 1), 1.0), (("meas", 4), s1)]
+    if sensor.gimbal_type == "roll-pitch":
+        f += [(rx(a0), tags0, 0), (ry(a1), tags1, 1)]
+    else:
+        f += [(rz(a0), tags0, 2), (ry(a1), tags1, 1), (rx(g[:, 2]), [], 0)]
+    f.append((gimbal_from_cam(sensor), [], None))
+    return f
+
+
+def _prefix_suffix(mats):
+    n = len(mats)
+    prefix = [None] * n
+    suffix = [None] * n
+    acc = np.eye(3)
+    for k in range(n):
+        prefix[k] = acc
+        acc = compose(acc, mats[k])
+    total = acc
+    acc = np.eye(3)
+    for k in range(n - 1, -1, -1):
+        suffix[k] = acc
+        acc = compose(mats[k], acc)
+    return prefix, suffix, total
+
+
+def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: list[str]) -> ProjectionJacobian:
+    """Pixels of ground points (lat, lon in rad, h in m) and their analytic derivatives.
+
+    Parameters
+    ----------
+    free : list of str
+        Registry names whose components get columns in ``d_params`` (in registry order of components).
+    """
+    n = max(len(frames), np.size(lat))
+    names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]
+    col = {key: j for j, key in enumerate(names)}
+
+    factors = _factors(sensor, frames)
+    mats = [m for m, _, _ in factors]
+    prefix, suffix, m_total = _prefix_suffix(mats)
+    m_total = np.broadcast_to(m_total, (n, 3, 3))
+
+    # projection centre and its derivatives: S = X_ant + E·Rbias·Att·l
+    lever = sensor.value("lever_arm")
+    pos_mats = mats[:7]
+    p_pre, p_suf, e_b = _prefix_suffix(pos_mats)
+    antenna = geodetic2ecef(frames.lat, frames.lon, frames.h)
+    centre = np.broadcast_to(antenna + e_b @ lever, (n, 3))
+    target = np.broadcast_to(geodetic2ecef(lat, lon, h), (n, 3))
+    rel = target - centre
+    m_t = np.swapaxes(m_total, -1, -2)
+    g = (m_t @ rel[..., None])[..., 0]
+
+    # d(g) for each free parameter component and measurement: columns of dg (N, 3, P) and (N, 3, 8)
+    n_p = len(names)
+    dg_p = np.zeros((n, 3, n_p))
+    dg_m = np.zeros((n, 3, len(MEASUREMENTS)))
+
+    def add(tag, coef, dg_vec):
+        kind, i = tag
+        if kind == "meas":
+            dg_m[:, :, i] += coef * dg_vec
+        elif tag in col:
+            dg_p[:, :, col[tag]] += coef * dg_vec
+
+    for k, (mat, tags, axis) in enumerate(factors):
+        if axis is None or not tags:
+            continue
+        wanted = [t for t in tags if t[0][0] == "meas" or t[0] in col]
+        if not wanted:
+            continue
+        dm = compose(prefix[k], mat, _SKEW[axis], suffix[k])
+        dm = np.broadcast_to(dm, (n, 3, 3))
+        vec = (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0]
+        # the centre moves too when the factor is on the lever-arm path (the first 7 factors)
+        if k < 7 and np.any(lever):
+            ds = compose(p_pre[k], mat, _SKEW[axis], p_suf[k]) @ lever
+            vec = vec - (m_t @ np.broadcast_to(ds, (n, 3))[..., None])[..., 0]
+        for tag, coef in wanted:
+            add(tag, coef, vec)
+    if "lever_arm" in free:
+        ds_dl = np.broadcast_to(e_b, (n, 3, 3))
+        dg_l = -(m_t @ ds_dl)
+        for i in range(3):
+            dg_p[:, :, col[("lever_arm", i)]] = dg_l[:, :, i]
+    # antenna position noise (north, east, down in m): the centre moves, and so does the local
+    # level frame the attitude is referred to (1.6e-7 rad per metre: tiny, but exact costs nothing)
+    e_n = np.broadcast_to(mats[0], (n, 3, 3))
+    dg_m[:, :, 5:8] = -(m_t @ e_n)
+    slat, clat = np.sin(frames.lat), np.cos(frames.lat)
+    slon, clon = np.sin(frames.lon), np.cos(frames.lon)
+    w = np.sqrt(1.0 - E2 * slat * slat)
+    m_radius = A * (1.0 - E2) / w**3 + frames.h
+    n_radius = A / w + frames.h
+    zero = np.zeros_like(slat * slon)
+    de_dlat = np.stack(np.broadcast_arrays(
+        np.stack(np.broadcast_arrays(-clat * clon, zero, slat * clon), -1),
+        np.stack(np.broadcast_arrays(-clat * slon, zero, slat * slon), -1),
+        np.stack(np.broadcast_arrays(-slat, zero, -clat), -1)), -2)
+    de_dlon = np.stack(np.broadcast_arrays(
+        np.stack(np.broadcast_arrays(slat * slon, -clon, clat * slon), -1),
+        np.stack(np.broadcast_arrays(-slat * clon, -slon, -clat * clon), -1),
+        np.stack(np.broadcast_arrays(zero, zero, zero), -1)), -2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per_metre = ((de_dlat, 1.0 / m_radius), (de_dlon, 1.0 / (n_radius * clat)))
+    rest_att = compose(*mats[1:7])
+    for j, (de, rate) in enumerate(per_metre):
+        de = de * np.asarray(rate)[..., None, None]
+        dm = np.broadcast_to(compose(de, suffix[0]), (n, 3, 3))
+        ds = np.broadcast_to(compose(de, rest_att) @ lever, (n, 3))
+        dg_m[:, :, 5 + j] += (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0] - (m_t @ ds[..., None])[..., 0]
+
+    # projection and distortion
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
+    z = g[:, 2]
+    x = g[:, 0] / z
+    y = g[:, 1] / z
+    dist = sensor.camera.distortion
+    xd, yd = distort(x, y, dist)
+    jxx, jxy, jyx, jyy = _distort_jacobian(x, y, dist)
+    u = c_u + f_u * xd
+    v = c_v + f_v * yd
+
+    def to_pixels(dg):
+        dx = (dg[:, 0] - x[:, None] * dg[:, 2]) / z[:, None]
+        dy = (dg[:, 1] - y[:, None] * dg[:, 2]) / z[:, None]
+        du = np.asarray(f_u).reshape(-1, 1) * (jxx[:, None] * dx + jxy[:, None] * dy)
+        dv = np.asarray(f_v).reshape(-1, 1) * (jyx[:, None] * dx + jyy[:, None] * dy)
+        return np.stack([du, dv], axis=1)
+
+    d_params = to_pixels(dg_p)
+    d_meas = to_pixels(dg_m)
+    if ("principal_point", 0) in col:
+        d_params[:, 0, col[("principal_point", 0)]] += 1.0
+        d_params[:, 1, col[("principal_point", 1)]] += 1.0
+    if ("focal_scale", 0) in col:
+        scale = 1.0 + sensor.value("focal_scale")[0]
+        d_params[:, 0, col[("focal_scale", 0)]] += f_u / scale * xd
+        d_params[:, 1, col[("focal_scale", 0)]] += f_v / scale * yd
+    return ProjectionJacobian(u, v, d_params, names, d_meas, z)
