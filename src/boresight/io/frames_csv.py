@@ -24,7 +24,7 @@ import pandas as pd
 from boresight.errors import FileFormatError, InputError
 from boresight.sensor import Frames, SensorModel
 
-__all__ = ["RowError", "Field", "frame_fields", "check_header", "read_csv_chunks", "read_frames_csv",
+__all__ = ["RowError", "Field", "frame_fields", "check_header", "read_csv_chunks", "read_frames_csv", "read_observations_csv",
            "frames_from_table", "numeric_column", "DEFAULT_CHUNK_ROWS"]
 
 DEFAULT_CHUNK_ROWS = 250_000
@@ -252,3 +252,49 @@ def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK
             checked = True
         frames, errors = frames_from_table(table, sensor, first, need_pixel)
         yield table, frames, errors, first
+
+
+GCP_LAT = Field("gcp_lat_deg", -90, 90)
+GCP_LON = Field("gcp_lon_deg", -180, 360)
+GCP_H = Field("gcp_h_m", -12_000, 10_000_000)
+GCP_H_MSL = Field("gcp_h_msl_m", -12_000, 10_000_000)
+
+
+def read_observations_csv(source, sensor: SensorModel, name: str | None = None):
+    """Read a GCP observations CSV whole (frames columns + ``gcp_lat_deg, gcp_lon_deg, gcp_h_m``).
+
+    Returns
+    -------
+    observations : boresight.calibrate.Observations
+        The rows without errors.
+    errors : list of RowError
+        One per bad value; those rows are left out of *observations*.
+    table : pandas.DataFrame
+        The text table (all rows).
+    """
+    from boresight.calibrate.observations import Observations
+
+    label = name or str(getattr(source, "name", source))
+    required, _ = frame_fields(sensor, True)
+    tables = []
+    for table, first in read_csv_chunks(source, DEFAULT_CHUNK_ROWS, label):
+        if not tables:
+            check_header(table.columns, required, label)
+            check_header(table.columns, [GCP_LAT, GCP_LON], label, (GCP_H, GCP_H_MSL))
+        tables.append(table)
+    if not tables:
+        raise FileFormatError(f"{label}: no observations")
+    table = pd.concat(tables, ignore_index=True)
+    frames, errors = frames_from_table(table, sensor, 1)
+    gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON, GCP_H)]
+    errors.sort(key=lambda e: e.row)
+    bad = np.zeros(len(table), dtype=bool)
+    for e in errors:
+        bad[e.row - 1] = True
+    keep = np.flatnonzero(~bad)
+    ids = table["gcp_id"].to_numpy(dtype=object)[keep] if "gcp_id" in table.columns else None
+    if keep.size == 0:
+        raise InputError(f"{label}: no usable observation (every row has an error)")
+    obs = Observations(frames.take(keep), np.radians(gcp[0][keep]), np.radians(gcp[1][keep]), gcp[2][keep],
+                       keep + 1, ids)
+    return obs, errors, table

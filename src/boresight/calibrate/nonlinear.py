@@ -1,0 +1,148 @@
+"""Nonlinear estimation of any subset of the error parameters from GCP observations (MODEL.md §9).
+
+Minimises ``Σ ρ(|L_k⁻¹ r_k|²)`` where r_k is the reprojection residual of
+observation k (pixels) and ``L_k L_kᵀ = Σ_k`` its total noise covariance:
+pixel noise plus the attitude, gimbal and position noise of the sensor file
+mapped into pixels through the analytic Jacobian (first order).  ρ is
+``linear``, ``huber`` or ``soft_l1`` (scipy.optimize.least_squares); the
+Jacobian is analytic (:mod:`boresight.jacobian`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from boresight.calibrate.observations import Observations
+from boresight.calibrate.result import Calibration, check_free, diagnose, summarize_fit
+from boresight.errors import InputError
+from boresight.jacobian import projection_jacobian
+from boresight.parameters import BY_NAME, PARAMETERS
+from boresight.sensor import SensorModel
+
+__all__ = ["LOSSES", "DEFAULT_F_SCALE", "noise_whitening", "estimate_nonlinear"]
+
+LOSSES = ("linear", "huber", "soft_l1")
+#: Robust losses start down-weighting at this many σ of the whitened residual.
+DEFAULT_F_SCALE = 2.0
+
+
+def _with_vector(sensor: SensorModel, names, x):
+    values = {}
+    for p in PARAMETERS:
+        idx = [j for j, (name, _) in enumerate(names) if name == p.name]
+        if idx:
+            v = np.array(sensor.value(p.name), dtype=float)
+            for j in idx:
+                v[names[j][1]] = x[j]
+            values[p.name] = v
+    return sensor.with_values(**values)
+
+
+def noise_whitening(sensor: SensorModel, d_meas: np.ndarray):
+    """Cholesky factors (l11, l21, l22) of each observation's 2 × 2 pixel covariance.
+
+    Σ_k = σ_px²·I + J_m diag(σ_meas²) J_mᵀ with σ_meas = (attitude yaw/pitch/roll, gimbal ×2,
+    position N/E/D) from the sensor's ``[noise]`` table (MODEL.md §8).
+    """
+    nz = sensor.noise
+    sig = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
+    jm = d_meas * sig[None, None, :]
+    cov = jm @ np.swapaxes(jm, -1, -2)
+    cov[:, 0, 0] += nz.pixel_px**2
+    cov[:, 1, 1] += nz.pixel_px**2
+    floor = 1e-12
+    l11 = np.sqrt(np.maximum(cov[:, 0, 0], floor))
+    l21 = cov[:, 1, 0] / l11
+    l22 = np.sqrt(np.maximum(cov[:, 1, 1] - l21 * l21, floor))
+    return l11, l21, l22
+
+
+def _whiten(r, l11, l21, l22):
+    """L⁻¹ r for stacks of 2-vectors r (N, 2) or of 2 × P matrices (N, 2, P)."""
+    if r.ndim == 2:
+        a = r[:, 0] / l11
+        b = (r[:, 1] - l21 * a) / l22
+        return np.stack([a, b], axis=1)
+    a = r[:, 0, :] / l11[:, None]
+    b = (r[:, 1, :] - l21[:, None] * a) / l22[:, None]
+    return np.stack([a, b], axis=1)
+
+
+def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_bias", "gimbal_misalignment"),
+                       loss: str = "linear", f_scale: float = DEFAULT_F_SCALE, max_nfev: int = 100) -> Calibration:
+    """Estimate the *free* parameter groups; everything else stays at the sensor file's values.
+
+    Parameters
+    ----------
+    sensor : SensorModel
+        Start values (and the fixed parameters) and the noise model used for weighting.
+    obs : Observations
+        K observations: one frame's measurements, the GCP's pixel and its coordinates each.
+    free : sequence of str
+        Registry names (:mod:`boresight.parameters`).
+    loss : {"linear", "huber", "soft_l1"}
+    f_scale : float
+        Where the robust loss starts (whitened residual, σ).
+
+    Returns
+    -------
+    Calibration
+        Estimate, covariance (from the final Jacobian, with robust weights), diagnostics and the
+        calibrated sensor model.
+
+    Raises
+    ------
+    InputError
+        Unknown parameter names, a combination that is not estimable (δα with α₀ on a roll-pitch
+        gimbal), fewer equations than unknowns, observations whose GCP is behind the camera.
+    """
+    free = check_free(sensor, free, obs.n)
+    if loss not in LOSSES:
+        raise InputError(f"loss={loss!r}: expected one of {', '.join(LOSSES)}")
+    names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]
+    x0 = np.array([sensor.value(name)[i] for name, i in names], dtype=float)
+    u_obs = np.stack([obs.frames.u, obs.frames.v], axis=1)
+
+    jac0 = projection_jacobian(sensor, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free)
+    behind = ~(jac0.depth > 0)
+    if np.any(behind):
+        rows = ", ".join(str(r) for r in obs.rows[behind][:5])
+        raise InputError(f"observation rows {rows}: the GCP is behind the camera with the start values; "
+                         "check the GCP coordinates and the frame's angles")
+    whitening = noise_whitening(sensor, jac0.d_meas)
+    cache = {}
+
+    def evaluate(x):
+        key = x.tobytes()
+        if key not in cache:
+            cache.clear()
+            s = _with_vector(sensor, names, x)
+            cache[key] = projection_jacobian(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free)
+        return cache[key]
+
+    def fun(x):
+        j = evaluate(x)
+        return _whiten(u_obs - np.stack([j.u, j.v], axis=1), *whitening).ravel()
+
+    def jac(x):
+        j = evaluate(x)
+        return -_whiten(j.d_params, *whitening).reshape(-1, len(names))
+
+    res = least_squares(fun, x0, jac=jac, loss=loss, f_scale=f_scale, x_scale="jac", method="trf",
+                        max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    calibrated = _with_vector(sensor, names, res.x)
+    resid_w = fun(res.x).reshape(-1, 2)
+    final = evaluate(res.x)
+    resid_px = u_obs - np.stack([final.u, final.v], axis=1)
+    fit = summarize_fit(res.jac, resid_w, resid_px, len(names))
+    warnings = diagnose(sensor, obs, names, fit)
+    if not res.success:
+        warnings.append(f"the solver stopped without converging: {res.message}")
+    return Calibration(method="nonlinear", loss=loss, free=list(free), names=names, start=x0, estimate=res.x,
+                       fit=fit, warnings=warnings, sensor=calibrated, n_obs=obs.n, iterations=int(res.nfev), rows=obs.rows)
+
+
+def parameter_units(names) -> list[str]:
+    """File unit of each component (for reports)."""
+    return [BY_NAME[name].file_unit for name, _ in names]
