@@ -101,6 +101,10 @@ def check_free(sensor: SensorModel, free, n_obs: int) -> list[str]:
         raise InputError("free: gimbal_misalignment and gimbal_offset cannot both be estimated on a roll-pitch "
                          "gimbal: δα and α₀ are the same rotation (Rx(δα)·Rx(α + α₀) = Rx(α + α₀ + δα)); "
                          "fix one (free only one of them)")
+    if "boresight" in free and "gimbal_misalignment" in free:
+        raise InputError("free: boresight and gimbal_misalignment cannot both be estimated: boresight roll and δα "
+                         "are the same rotation (R(Φ) ends in Rx(Φr), and Rx(Φr)·Rx(δα) = Rx(Φr + δα)); "
+                         "fix one (free only one of them)")
     n_par = sum(BY_NAME[name].size for name in free)
     if 2 * n_obs < n_par:
         raise InputError(f"{n_obs} observations give {2 * n_obs} equations for {n_par} unknowns "
