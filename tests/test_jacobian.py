@@ -77,3 +77,17 @@ def test_measurement_jacobian_matches_finite_differences(rng, gimbal_type):
         scale = np.abs(fd).max() + 1e-3
         # position: the NED axes at the moved antenna turn by 1e-3 m / R — negligible (1e-10 rel)
         assert np.abs(jac.d_meas[:, :, j] - fd).max() < 1e-5 * scale + 1e-6, name
+
+
+@pytest.mark.parametrize("gimbal_type", ["roll-pitch", "az-el"])
+def test_compiled_jacobian_matches_numpy_reference(rng, gimbal_type):
+    sensor, frames, lat, lon, h = _setup(rng, gimbal_type)
+    ref = projection_jacobian(sensor, frames, lat, lon, h, ALL)
+    fast = projection_jacobian(sensor, frames, lat, lon, h, ALL, engine="numba")
+    assert fast.names == ref.names
+    assert np.abs(fast.u - ref.u).max() < 1e-8 and np.abs(fast.v - ref.v).max() < 1e-8
+    scale = np.abs(ref.d_params).max(axis=(0, 1))
+    assert np.all(np.abs(fast.d_params - ref.d_params).max(axis=(0, 1)) <= 1e-9 * scale + 1e-12)
+    assert np.abs(fast.depth - ref.depth).max() < 1e-6
+    scale = np.abs(ref.d_meas).max(axis=(0, 1))
+    assert np.all(np.abs(fast.d_meas - ref.d_meas).max(axis=(0, 1)) <= 1e-9 * scale + 1e-12)

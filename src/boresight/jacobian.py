@@ -103,86 +103,11 @@ def _factors(sensor: SensorModel, frames: Frames):
     return f
 
 
-def _prefix_suffix(mats):
-    n = len(mats)
-    prefix = [None] * n
-    suffix = [None] * n
-    acc = np.eye(3)
-    for k in range(n):
-        prefix[k] = acc
-        acc = compose(acc, mats[k])
-    total = acc
-    acc = np.eye(3)
-    for k in range(n - 1, -1, -1):
-        suffix[k] = acc
-        acc = compose(mats[k], acc)
-    return prefix, suffix, total
-
-
-def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: list[str]) -> ProjectionJacobian:
-    """Pixels of ground points (lat, lon in rad, h in m) and their analytic derivatives.
-
-    Parameters
-    ----------
-    free : list of str
-        Registry names whose components get columns in ``d_params`` (in registry order of components).
-    """
-    n = max(len(frames), np.size(lat))
-    names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]
-    col = {key: j for j, key in enumerate(names)}
-
-    factors = _factors(sensor, frames)
-    mats = [m for m, _, _ in factors]
-    prefix, suffix, m_total = _prefix_suffix(mats)
-    m_total = np.broadcast_to(m_total, (n, 3, 3))
-
-    # projection centre and its derivatives: S = X_ant + E·Rbias·Att·l
-    lever = sensor.value("lever_arm")
-    pos_mats = mats[:7]
-    p_pre, p_suf, e_b = _prefix_suffix(pos_mats)
-    antenna = geodetic2ecef(frames.lat, frames.lon, frames.h)
-    centre = np.broadcast_to(antenna + e_b @ lever, (n, 3))
-    target = np.broadcast_to(geodetic2ecef(lat, lon, h), (n, 3))
-    rel = target - centre
-    m_t = np.swapaxes(m_total, -1, -2)
-    g = (m_t @ rel[..., None])[..., 0]
-
-    # d(g) for each free parameter component and measurement: columns of dg (N, 3, P) and (N, 3, 8)
-    n_p = len(names)
-    dg_p = np.zeros((n, 3, n_p))
-    dg_m = np.zeros((n, 3, len(MEASUREMENTS)))
-
-    def add(tag, coef, dg_vec):
-        kind, i = tag
-        if kind == "meas":
-            dg_m[:, :, i] += coef * dg_vec
-        elif tag in col:
-            dg_p[:, :, col[tag]] += coef * dg_vec
-
-    for k, (mat, tags, axis) in enumerate(factors):
-        if axis is None or not tags:
-            continue
-        wanted = [t for t in tags if t[0][0] == "meas" or t[0] in col]
-        if not wanted:
-            continue
-        dm = compose(prefix[k], mat, _SKEW[axis], suffix[k])
-        dm = np.broadcast_to(dm, (n, 3, 3))
-        vec = (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0]
-        # the centre moves too when the factor is on the lever-arm path (the first 7 factors)
-        if k < 7 and np.any(lever):
-            ds = compose(p_pre[k], mat, _SKEW[axis], p_suf[k]) @ lever
-            vec = vec - (m_t @ np.broadcast_to(ds, (n, 3))[..., None])[..., 0]
-        for tag, coef in wanted:
-            add(tag, coef, vec)
-    if "lever_arm" in free:
-        ds_dl = np.broadcast_to(e_b, (n, 3, 3))
-        dg_l = -(m_t @ ds_dl)
-        for i in range(3):
-            dg_p[:, :, col[("lever_arm", i)]] = dg_l[:, :, i]
-    # antenna position noise (north, east, down in m): the centre moves, and so does the local
-    # level frame the attitude is referred to (1.6e-7 rad per metre: tiny, but exact costs nothing)
-    e_n = np.broadcast_to(mats[0], (n, 3, 3))
-    dg_m[:, :, 5:8] = -(m_t @ e_n)
+def _position_derivatives(sensor, frames, factors, prefix, m_t, rel, lever, n):
+    """∂d_det/∂(north, east, down) of the antenna: the centre moves, and so does the local level frame
+    the attitude is referred to (1.6e-7 rad per metre: tiny, but exact costs nothing)."""
+    e_n = np.broadcast_to(factors[0][0], (n, 3, 3))
+    out = -(m_t @ e_n)
     slat, clat = np.sin(frames.lat), np.cos(frames.lat)
     slon, clon = np.sin(frames.lon), np.cos(frames.lon)
     w = np.sqrt(1.0 - E2 * slat * slat)
@@ -199,12 +124,127 @@ def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: 
         np.stack(np.broadcast_arrays(zero, zero, zero), -1)), -2)
     with np.errstate(divide="ignore", invalid="ignore"):
         per_metre = ((de_dlat, 1.0 / m_radius), (de_dlon, 1.0 / (n_radius * clat)))
-    rest_att = compose(*mats[1:7])
+    e_inv = np.swapaxes(np.broadcast_to(factors[0][0], (n, 3, 3)), -1, -2)
+    rest = compose(e_inv, np.broadcast_to(prefix[-1], (n, 3, 3)))        # ned_from_det
+    rest_att = compose(e_inv, np.broadcast_to(prefix[7], (n, 3, 3)))     # ned_from_body′
     for j, (de, rate) in enumerate(per_metre):
         de = de * np.asarray(rate)[..., None, None]
-        dm = np.broadcast_to(compose(de, suffix[0]), (n, 3, 3))
+        dm = np.broadcast_to(compose(de, rest), (n, 3, 3))
         ds = np.broadcast_to(compose(de, rest_att) @ lever, (n, 3))
-        dg_m[:, :, 5 + j] += (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0] - (m_t @ ds[..., None])[..., 0]
+        out[:, :, j] += (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0] - (m_t @ ds[..., None])[..., 0]
+    return out
+
+
+def _projection_jacobian_kernel(sensor: SensorModel, frames: Frames, lat, lon, h, names,
+                                measurements: bool) -> ProjectionJacobian:
+    """The compiled path of :func:`projection_jacobian`."""
+    from boresight._jacobian_kernel import N_FACTORS, jacobian_kernel
+
+    n = max(len(frames), np.size(lat))
+    col = {key: j for j, key in enumerate(names)}
+    bias, bore, mis = (sensor.value(k) for k in ("attitude_bias", "boresight", "gimbal_misalignment"))
+    const = np.stack([rz(bias[0]), ry(bias[1]), rx(bias[2]), rz(bore[0]), ry(bore[1]), rx(bore[2]),
+                      rx(mis[0]), ry(mis[1])])
+    azel = sensor.gimbal_type != "roll-pitch"
+    axes = np.array([-1, 2, 1, 0, 2, 1, 0, 2, 1, 0, 0, 1] + ([2, 1, 0] if azel else [0, 1, -1]) + [-1], dtype=np.int64)
+    slots = [None, ("attitude_bias", 0), ("attitude_bias", 1), ("attitude_bias", 2), None, None, None,
+             ("boresight", 0), ("boresight", 1), ("boresight", 2), ("gimbal_misalignment", 0),
+             ("gimbal_misalignment", 1), ("gimbal_offset", 0), ("gimbal_offset", 1), None, None]
+    factor_col = np.array([col.get(t, -1) if t else -1 for t in slots], dtype=np.int64)
+    factor_coef = np.ones(N_FACTORS)
+    col_lever = np.array([col.get(("lever_arm", i), -1) for i in range(3)], dtype=np.int64)
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
+    f_u, f_v = (np.ascontiguousarray(np.broadcast_to(np.atleast_1d(f), (np.size(f),)), dtype=float) for f in (f_u, f_v))
+
+    def rows(a, shape=(n,)):
+        return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float)
+
+    out_u, out_v, depth = np.empty(n), np.empty(n), np.empty(n)
+    out_jac = np.empty((n, 2, len(names)))
+    out_meas = np.empty((n, 2, len(MEASUREMENTS) if measurements else 0))
+    offset = sensor.value("gimbal_offset")
+    jacobian_kernel(rows(frames.lat), rows(frames.lon), rows(frames.h), rows(frames.yaw), rows(frames.pitch),
+                    rows(frames.roll), rows(frames.gimbal, (n, 3)), rows(geodetic2ecef(lat, lon, h), (n, 3)), const,
+                    axes, azel, float(sensor.encoder_scale[0]), float(sensor.encoder_scale[1]), float(offset[0]),
+                    float(offset[1]), np.ascontiguousarray(gimbal_from_cam(sensor)),
+                    np.asarray(sensor.value("lever_arm"), dtype=float), f_u, f_v, float(c_u), float(c_v),
+                    np.asarray(sensor.camera.distortion, dtype=float), factor_col, factor_coef,
+                    col.get(("principal_point", 0), -1), col.get(("principal_point", 1), -1),
+                    col.get(("focal_scale", 0), -1), float(sensor.value("focal_scale")[0]), col_lever,
+                    measurements, np.asarray(sensor.encoder_scale, dtype=float), out_u, out_v, out_jac, out_meas, depth)
+    return ProjectionJacobian(out_u, out_v, out_jac, list(names), out_meas, depth)
+
+
+def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: list[str],
+                        measurements: bool = True, engine: str = "numpy") -> ProjectionJacobian:
+    """Pixels of ground points (lat, lon in rad, h in m) and their analytic derivatives.
+
+    Parameters
+    ----------
+    free : list of str
+        Registry names whose components get columns in ``d_params`` (in registry order of components).
+    measurements : bool
+        Also compute ``d_meas`` (noise propagation); the estimator needs it once, not every iteration.
+    engine : {"numpy", "numba"}
+        ``numba``: the fused compiled kernel of :mod:`boresight._jacobian_kernel`, tested against
+        this numpy reference.
+
+    Notes
+    -----
+    For an elementary rotation factor F_k about axis e in the product M = P_k·F_k·S_k, the
+    derivative of the detector-frame vector ``d = Mᵀ (T − S)`` is ``Mᵀ ((T − S) × a_k)`` with
+    ``a_k = P_k·e`` the factor's axis in ECEF (F_k leaves its own axis fixed); when the factor also
+    turns the lever arm (the first seven factors) the moving centre adds ``Mᵀ (L × a_k)`` with
+    ``L = ecef_from_body · lever_arm``.  So one prefix product and a cross product per angle suffice.
+    """
+    n = max(len(frames), np.size(lat))
+    names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]
+    col = {key: j for j, key in enumerate(names)}
+    if engine == "numba":
+        return _projection_jacobian_kernel(sensor, frames, lat, lon, h, names, measurements)
+
+    factors = _factors(sensor, frames)
+    prefix = [np.eye(3)]
+    for mat, _, _ in factors:
+        prefix.append(compose(prefix[-1], mat))
+    m_total = np.broadcast_to(prefix[-1], (n, 3, 3))
+    m_t = np.swapaxes(m_total, -1, -2)
+
+    lever = sensor.value("lever_arm")
+    antenna = geodetic2ecef(frames.lat, frames.lon, frames.h)
+    e_b = prefix[7]                                        # ecef_from_body′ (E · R(δ) · R(ψ, θ, φ))
+    lever_ecef = np.broadcast_to(e_b @ lever, (n, 3))
+    centre = np.broadcast_to(antenna, (n, 3)) + lever_ecef
+    target = np.broadcast_to(geodetic2ecef(lat, lon, h), (n, 3))
+    rel = target - centre
+    g = (m_t @ rel[..., None])[..., 0]
+
+    n_p = len(names)
+    n_m = len(MEASUREMENTS) if measurements else 0
+    dv_p = np.zeros((n, 3, n_p))          # d(T − S)-side vectors in ECEF, turned into the detector frame below
+    dv_m = np.zeros((n, 3, len(MEASUREMENTS)))
+    arm = rel + lever_ecef
+    for k, (mat, tags, axis) in enumerate(factors):
+        if axis is None:
+            continue
+        wanted = [(t, c) for t, c in tags if (t[0] == "meas" and measurements) or t in col]
+        if not wanted:
+            continue
+        a_k = np.broadcast_to(prefix[k][..., :, axis], (n, 3))
+        vec = np.cross(arm if k < 7 else rel, a_k)
+        for (kind, i), coef in wanted:
+            if kind == "meas":
+                dv_m[:, :, i] += coef * vec
+            else:
+                dv_p[:, :, col[(kind, i)]] += coef * vec
+    dg_p = m_t @ dv_p
+    if "lever_arm" in free:
+        dg_l = -(m_t @ np.broadcast_to(e_b, (n, 3, 3)))
+        for i in range(3):
+            dg_p[:, :, col[("lever_arm", i)]] = dg_l[:, :, i]
+    dg_m = m_t @ dv_m
+    if measurements:
+        dg_m[:, :, 5:8] = _position_derivatives(sensor, frames, factors, prefix, m_t, rel, lever, n)
 
     # projection and distortion
     f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
@@ -225,7 +265,7 @@ def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: 
         return np.stack([du, dv], axis=1)
 
     d_params = to_pixels(dg_p)
-    d_meas = to_pixels(dg_m)
+    d_meas = to_pixels(dg_m) if measurements else np.zeros((n, 2, 0))
     if ("principal_point", 0) in col:
         d_params[:, 0, col[("principal_point", 0)]] += 1.0
         d_params[:, 1, col[("principal_point", 1)]] += 1.0

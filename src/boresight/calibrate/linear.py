@@ -82,7 +82,8 @@ def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3)
     estimate = np.concatenate([current.value("attitude_bias"), current.value("gimbal_misalignment")])
     # covariance of the unweighted solve, scaled by its own residual variance; report pixel residuals
     # and outliers the same way the nonlinear estimator does, so the two can be compared
-    jac = projection_jacobian(current, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, list(LINEAR_FREE))
+    jac = projection_jacobian(current, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, list(LINEAR_FREE),
+                              engine="numba")
     resid_px = np.stack([obs.frames.u - jac.u, obs.frames.v - jac.v], axis=1)
     whitening = noise_whitening(current, jac.d_meas)
     resid_w = _whiten(resid_px, *whitening)

@@ -60,13 +60,16 @@ def noise_whitening(sensor: SensorModel, d_meas: np.ndarray):
 
 def _whiten(r, l11, l21, l22):
     """L⁻¹ r for stacks of 2-vectors r (N, 2) or of 2 × P matrices (N, 2, P)."""
-    if r.ndim == 2:
-        a = r[:, 0] / l11
-        b = (r[:, 1] - l21 * a) / l22
-        return np.stack([a, b], axis=1)
-    a = r[:, 0, :] / l11[:, None]
-    b = (r[:, 1, :] - l21[:, None] * a) / l22[:, None]
-    return np.stack([a, b], axis=1)
+    a = 1.0 / l11
+    c = 1.0 / l22
+    b = l21 * a * c
+    if r.ndim == 3:
+        a, b, c = a[:, None], b[:, None], c[:, None]
+    out = np.empty_like(r)
+    np.multiply(r[:, 0], a, out=out[:, 0])
+    np.multiply(r[:, 1], c, out=out[:, 1])
+    out[:, 1] -= b * r[:, 0]
+    return out
 
 
 def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_bias", "gimbal_misalignment"),
@@ -104,7 +107,7 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
     x0 = np.array([sensor.value(name)[i] for name, i in names], dtype=float)
     u_obs = np.stack([obs.frames.u, obs.frames.v], axis=1)
 
-    jac0 = projection_jacobian(sensor, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free)
+    jac0 = projection_jacobian(sensor, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, engine="numba")
     behind = ~(jac0.depth > 0)
     if np.any(behind):
         rows = ", ".join(str(r) for r in obs.rows[behind][:5])
@@ -118,7 +121,8 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
         if key not in cache:
             cache.clear()
             s = _with_vector(sensor, names, x)
-            cache[key] = projection_jacobian(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free)
+            cache[key] = projection_jacobian(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, measurements=False,
+                                             engine="numba")
         return cache[key]
 
     def fun(x):
@@ -130,7 +134,7 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
         return -_whiten(j.d_params, *whitening).reshape(-1, len(names))
 
     res = least_squares(fun, x0, jac=jac, loss=loss, f_scale=f_scale, x_scale="jac", method="trf",
-                        max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+                        max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
     calibrated = _with_vector(sensor, names, res.x)
     resid_w = fun(res.x).reshape(-1, 2)
     final = evaluate(res.x)

@@ -1,0 +1,249 @@
+"""Compiled projection + parameter Jacobian per observation (the estimator's inner loop).
+
+Same formulas as :func:`boresight.jacobian.projection_jacobian` (which is the
+pure-numpy reference it is tested against in tests/test_jacobian.py): the
+chain is a product of 3 × 3 factors, the derivative of the detector-frame
+vector with respect to the angle of factor k is ``Mᵀ ((T − S [+ L]) × a_k)``
+with ``a_k`` the factor's axis in ECEF, then the pinhole and distortion chain
+rule.  Everything per observation stays in registers: one pass over memory.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from boresight.geodesy.ellipsoid import A, E2
+
+__all__ = ["jacobian_kernel", "N_FACTORS"]
+
+#: factors: E, bias z/y/x, attitude z/y/x, boresight z/y/x, misalignment x/y, gimbal 1/2/3, gimbal_from_det
+N_FACTORS = 16
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _mul(a, b, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _elem(axis, a, m):
+    c, s = math.cos(a), math.sin(a)
+    for i in range(3):
+        for j in range(3):
+            m[i, j] = 0.0
+    if axis == 0:
+        m[0, 0] = 1.0
+        m[1, 1] = c
+        m[1, 2] = -s
+        m[2, 1] = s
+        m[2, 2] = c
+    elif axis == 1:
+        m[1, 1] = 1.0
+        m[0, 0] = c
+        m[0, 2] = s
+        m[2, 0] = -s
+        m[2, 2] = c
+    else:
+        m[2, 2] = 1.0
+        m[0, 0] = c
+        m[0, 1] = -s
+        m[1, 0] = s
+        m[1, 1] = c
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, axes, azel, scale0, scale1,
+                    offset0, offset1, gimbal_from_det, lever, f_u, f_v, c_u, c_v, dist, factor_col, factor_coef,
+                    col_pp_u, col_pp_v, col_focal, focal_scale, col_lever, meas, meas_coef, out_u, out_v, out_jac,
+                    out_meas, out_depth):
+    """Per observation: predicted (u, v), ∂(u, v)/∂θ into ``out_jac`` (N, 2, P), depth.
+
+    ``const_mats`` (8, 3, 3): bias z/y/x, boresight z/y/x, misalignment x/y.  ``axes`` (16,): the
+    rotation axis of each factor (−1: constant).  ``factor_col`` / ``factor_coef`` (16,): output column
+    of each factor's angle (−1: not free) and d(angle)/d(parameter).  ``col_lever`` (3,) columns of the
+    lever-arm components (−1: not free).  ``f_u, f_v`` length 1 or N.  With ``meas`` the derivatives
+    with respect to the measurements (yaw, pitch, roll, gimbal 1–2, antenna north/east/down) go to
+    ``out_meas`` (N, 2, 8); ``meas_coef`` (2,) are the encoder scales of the gimbal angles.
+    """
+    n = lat.shape[0]
+    n_p = out_jac.shape[2]
+    one_f = f_u.shape[0] == 1
+    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    for i in nb.prange(n):
+        fac = np.empty((N_FACTORS, 3, 3))
+        sl, cl = math.sin(lat[i]), math.cos(lat[i])
+        so, co = math.sin(lon[i]), math.cos(lon[i])
+        e = fac[0]
+        e[0, 0], e[0, 1], e[0, 2] = -sl * co, -so, -cl * co
+        e[1, 0], e[1, 1], e[1, 2] = -sl * so, co, -cl * so
+        e[2, 0], e[2, 1], e[2, 2] = cl, 0.0, -sl
+        for q in range(3):
+            fac[1 + q] = const_mats[q]
+        _elem(2, yaw[i], fac[4])
+        _elem(1, pitch[i], fac[5])
+        _elem(0, roll[i], fac[6])
+        for q in range(3):
+            fac[7 + q] = const_mats[3 + q]
+        fac[10] = const_mats[6]
+        fac[11] = const_mats[7]
+        g0 = scale0 * gimbal[i, 0] + offset0
+        g1 = scale1 * gimbal[i, 1] + offset1
+        if azel:
+            _elem(2, g0, fac[12])
+            _elem(1, g1, fac[13])
+            _elem(0, gimbal[i, 2], fac[14])
+        else:
+            _elem(0, g0, fac[12])
+            _elem(1, g1, fac[13])
+            for r in range(3):
+                for c in range(3):
+                    fac[14, r, c] = 1.0 if r == c else 0.0
+        fac[15] = gimbal_from_det
+        # prefix products: pre[k] = fac[0] ... fac[k-1]
+        pre = np.empty((N_FACTORS + 1, 3, 3))
+        for r in range(3):
+            for c in range(3):
+                pre[0, r, c] = 1.0 if r == c else 0.0
+        for k in range(N_FACTORS):
+            _mul(pre[k], fac[k], pre[k + 1])
+        m = pre[N_FACTORS]
+        eb = pre[7]
+        lx = eb[0, 0] * lever[0] + eb[0, 1] * lever[1] + eb[0, 2] * lever[2]
+        ly = eb[1, 0] * lever[0] + eb[1, 1] * lever[1] + eb[1, 2] * lever[2]
+        lz = eb[2, 0] * lever[0] + eb[2, 1] * lever[1] + eb[2, 2] * lever[2]
+        nn = A / math.sqrt(1.0 - E2 * sl * sl)
+        rxy = (nn + h[i]) * cl
+        rx_ = target[i, 0] - (rxy * co + lx)
+        ry_ = target[i, 1] - (rxy * so + ly)
+        rz_ = target[i, 2] - ((nn * (1.0 - E2) + h[i]) * sl + lz)
+        gx = m[0, 0] * rx_ + m[1, 0] * ry_ + m[2, 0] * rz_
+        gy = m[0, 1] * rx_ + m[1, 1] * ry_ + m[2, 1] * rz_
+        gz = m[0, 2] * rx_ + m[1, 2] * ry_ + m[2, 2] * rz_
+        out_depth[i] = gz
+        x = gx / gz
+        y = gy / gz
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        jxx = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+        jxy = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+        jyy = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        fu = f_u[0] if one_f else f_u[i]
+        fv = f_v[0] if one_f else f_v[i]
+        out_u[i] = c_u + fu * xd
+        out_v[i] = c_v + fv * yd
+        for j in range(n_p):
+            out_jac[i, 0, j] = 0.0
+            out_jac[i, 1, j] = 0.0
+        for k in range(N_FACTORS):
+            j = factor_col[k]
+            if j < 0:
+                continue
+            ax = axes[k]
+            # a_k = pre[k] · e_axis (column), vec = (rel [+ L]) × a_k
+            px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
+            wx, wy, wz = rx_, ry_, rz_
+            if k < 7:
+                wx += lx
+                wy += ly
+                wz += lz
+            vx = wy * pz - wz * py
+            vy = wz * px - wx * pz
+            vz = wx * py - wy * px
+            dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
+            dgy = m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz
+            dgz = m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz
+            dx = (dgx - x * dgz) / gz
+            dy = (dgy - y * dgz) / gz
+            cf = factor_coef[k]
+            out_jac[i, 0, j] += cf * fu * (jxx * dx + jxy * dy)
+            out_jac[i, 1, j] += cf * fv * (jxy * dx + jyy * dy)
+        for q in range(3):
+            j = col_lever[q]
+            if j < 0:
+                continue
+            # d(T − S)/d lever_q = −eb[:, q]
+            vx, vy, vz = -eb[0, q], -eb[1, q], -eb[2, q]
+            dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
+            dgy = m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz
+            dgz = m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz
+            dx = (dgx - x * dgz) / gz
+            dy = (dgy - y * dgz) / gz
+            out_jac[i, 0, j] += fu * (jxx * dx + jxy * dy)
+            out_jac[i, 1, j] += fv * (jxy * dx + jyy * dy)
+        if meas:
+            for q in range(8):
+                if q < 5:
+                    k = (4, 5, 6, 12, 13)[q]
+                    ax = axes[k]
+                    px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
+                    wx, wy, wz = rx_, ry_, rz_
+                    if k < 7:
+                        wx += lx
+                        wy += ly
+                        wz += lz
+                    vx = wy * pz - wz * py
+                    vy = wz * px - wx * pz
+                    vz = wx * py - wy * px
+                    cf = 1.0 if q < 3 else meas_coef[q - 3]
+                    dgx = cf * (m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz)
+                    dgy = cf * (m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz)
+                    dgz = cf * (m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz)
+                else:
+                    # antenna moved along NED axis j: the centre moves by E[:, j], and the level frame
+                    # turns with latitude (north) or longitude (east)
+                    j = q - 5
+                    dsx, dsy, dsz = e[0, j], e[1, j], e[2, j]
+                    dgx = -(m[0, 0] * dsx + m[1, 0] * dsy + m[2, 0] * dsz)
+                    dgy = -(m[0, 1] * dsx + m[1, 1] * dsy + m[2, 1] * dsz)
+                    dgz = -(m[0, 2] * dsx + m[1, 2] * dsy + m[2, 2] * dsz)
+                    if j < 2:
+                        w = math.sqrt(1.0 - E2 * sl * sl)
+                        de = np.empty((3, 3))
+                        if j == 0:
+                            rate = 1.0 / (A * (1.0 - E2) / (w * w * w) + h[i])
+                            de[0, 0], de[0, 1], de[0, 2] = -cl * co, 0.0, sl * co
+                            de[1, 0], de[1, 1], de[1, 2] = -cl * so, 0.0, sl * so
+                            de[2, 0], de[2, 1], de[2, 2] = -sl, 0.0, -cl
+                        else:
+                            rate = 1.0 / ((A / w + h[i]) * cl)
+                            de[0, 0], de[0, 1], de[0, 2] = sl * so, -co, cl * so
+                            de[1, 0], de[1, 1], de[1, 2] = -sl * co, -so, -cl * co
+                            de[2, 0], de[2, 1], de[2, 2] = 0.0, 0.0, 0.0
+                        # dM = dE·(Eᵀ M), dS = dE·(Eᵀ eb)·lever
+                        et_m = np.empty((3, 3))
+                        et_b = np.empty((3, 3))
+                        for r in range(3):
+                            for c in range(3):
+                                et_m[r, c] = e[0, r] * m[0, c] + e[1, r] * m[1, c] + e[2, r] * m[2, c]
+                                et_b[r, c] = e[0, r] * eb[0, c] + e[1, r] * eb[1, c] + e[2, r] * eb[2, c]
+                        dm = np.empty((3, 3))
+                        db = np.empty((3, 3))
+                        _mul(de, et_m, dm)
+                        _mul(de, et_b, db)
+                        dsx = rate * (db[0, 0] * lever[0] + db[0, 1] * lever[1] + db[0, 2] * lever[2])
+                        dsy = rate * (db[1, 0] * lever[0] + db[1, 1] * lever[1] + db[1, 2] * lever[2])
+                        dsz = rate * (db[2, 0] * lever[0] + db[2, 1] * lever[1] + db[2, 2] * lever[2])
+                        dgx += rate * (dm[0, 0] * rx_ + dm[1, 0] * ry_ + dm[2, 0] * rz_) - (
+                            m[0, 0] * dsx + m[1, 0] * dsy + m[2, 0] * dsz)
+                        dgy += rate * (dm[0, 1] * rx_ + dm[1, 1] * ry_ + dm[2, 1] * rz_) - (
+                            m[0, 1] * dsx + m[1, 1] * dsy + m[2, 1] * dsz)
+                        dgz += rate * (dm[0, 2] * rx_ + dm[1, 2] * ry_ + dm[2, 2] * rz_) - (
+                            m[0, 2] * dsx + m[1, 2] * dsy + m[2, 2] * dsz)
+                dx = (dgx - x * dgz) / gz
+                dy = (dgy - y * dgz) / gz
+                out_meas[i, 0, q] = fu * (jxx * dx + jxy * dy)
+                out_meas[i, 1, q] = fv * (jxy * dx + jyy * dy)
+        if col_pp_u >= 0:
+            out_jac[i, 0, col_pp_u] += 1.0
+            out_jac[i, 1, col_pp_v] += 1.0
+        if col_focal >= 0:
+            out_jac[i, 0, col_focal] += fu / (1.0 + focal_scale) * xd
+            out_jac[i, 1, col_focal] += fv / (1.0 + focal_scale) * yd
