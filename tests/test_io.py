@@ -90,7 +90,6 @@ def test_frames_values_and_units():
     (HEADER.replace("h_m", "h_ft"), r"column 'h_ft': unit 'ft'"),
     (HEADER.replace("pitch_deg", "ptich_deg"), r"missing required column 'pitch_deg' \(found 'ptich_deg'"),
     (HEADER.replace("alpha_deg,", ""), r"missing required column 'alpha_deg'"),
-    (HEADER.replace("h_m", "h_msl_m"), r"h_msl_m.*geoid"),
 ])
 def test_frames_header_errors(header, match):
     with pytest.raises(InputError, match=match):
@@ -128,3 +127,11 @@ def test_zoom_columns():
     assert frames.f_u[0] == pytest.approx(2048.0 / np.tan(np.radians(1.0)), rel=1e-15)
     assert frames.f_u[1] == 5000.0 and frames.f_v[1] == 5100.0
     assert np.isnan(frames.f_u[2])
+
+
+def test_msl_heights_convert_through_egm96():
+    from boresight.geodesy.geoid import egm96
+
+    [(table, frames, errors, first)] = _read(HEADER.replace("h_m", "h_msl_m") + ROW)
+    n = egm96().undulation(np.radians(34.0), np.radians(108.0))
+    assert errors == [] and abs(frames.h[0] - (9000.0 + n)) < 1e-9      # h = H + N

@@ -13,7 +13,7 @@ from boresight.cli._common import (EXIT_ROW_ERRORS, fail_on_input_errors, input_
 from boresight.errors import InputError
 from boresight.geolocate import project
 from boresight.io import read_sensor
-from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, numeric_column,
+from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, height_column, numeric_column,
                                      read_csv_chunks, read_frames_csv)
 from boresight.io.targets_csv import append_columns, write_table
 from boresight.sensor import Frames
@@ -78,7 +78,7 @@ def command(sensor_path, frames_path, points_path, output_path, chunk_rows):
                     check_header(table.columns, POINT_FIELDS, label, POINT_H)
                 errors: list[RowError] = []
                 lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
-                h = numeric_column(table, POINT_H[0], first, errors)
+                h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
                 n = len(table)
                 if "frame_id" in table.columns:
                     if id_column != "frame_id":

@@ -118,13 +118,11 @@ def check_header(columns, required: list[Field], source: str, height_alternative
     present = set(cols)
     need = list(required)
     if height_alternatives:
-        if height_alternatives[1].name in present and height_alternatives[0].name not in present:
-            raise InputError(
-                f"{source}: column {height_alternatives[1].name!r}: orthometric (MSL) heights need a geoid model, "
-                f"which this version does not have yet; give ellipsoidal heights in {height_alternatives[0].name!r} "
-                "(boresight never guesses a vertical datum)"
-            )
-        need.append(height_alternatives[0])
+        # ellipsoidal heights, or orthometric (MSL) ones that a geoid converts (h = H + N)
+        if height_alternatives[0].name not in present and height_alternatives[1].name in present:
+            pass
+        else:
+            need.append(height_alternatives[0])
     for f in need:
         if f.name in present:
             continue
@@ -189,15 +187,37 @@ def read_csv_chunks(source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | No
         raise FileFormatError(f"{label}: malformed CSV: {exc}") from None
 
 
-def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True) -> tuple[Frames, list[RowError]]:
+def height_column(table: pd.DataFrame, ellipsoidal: Field, orthometric: Field, lat_deg, lon_deg, first_row: int,
+                  errors: list[RowError], geoid=None) -> np.ndarray:
+    """Ellipsoidal heights from the ``*_h_m`` column, or from ``*_h_msl_m`` through the geoid (h = H + N).
+
+    *geoid* defaults to the shipped EGM96; a point outside a regional geoid grid is a row error.
+    """
+    if ellipsoidal.name in table.columns or orthometric.name not in table.columns:
+        return numeric_column(table, ellipsoidal, first_row, errors)
+    from boresight.geodesy.geoid import egm96
+
+    geoid = geoid or egm96()
+    h_msl = numeric_column(table, orthometric, first_row, errors)
+    h = geoid.ellipsoidal(np.radians(lat_deg), np.radians(lon_deg), h_msl)
+    off_grid = np.isfinite(h_msl) & np.isfinite(lat_deg) & np.isfinite(lon_deg) & ~np.isfinite(h)
+    for i in np.flatnonzero(off_grid):
+        errors.append(RowError(first_row + int(i), orthometric.name, table[orthometric.name].iat[i],
+                               f"a position inside the geoid grid {geoid.name}"))
+    return h
+
+
+def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True,
+                      geoid=None) -> tuple[Frames, list[RowError]]:
     """Text table → :class:`Frames` (internal units) and the row errors found.
 
-    The header must already have passed :func:`check_header`.
+    The header must already have passed :func:`check_header`.  ``h_msl_m`` heights are converted to
+    ellipsoidal ones with *geoid* (default EGM96).
     """
     errors: list[RowError] = []
     required, optional = frame_fields(sensor, need_pixel)
     val = {f.name: numeric_column(table, f, first_row, errors) for f in required}
-    val["h_m"] = numeric_column(table, H, first_row, errors)
+    val["h_m"] = height_column(table, H, H_MSL, val["lat_deg"], val["lon_deg"], first_row, errors, geoid)
     opt = {f.name: numeric_column(table, f, first_row, errors, required=False) for f in optional}
     n = len(table)
     r = np.radians
@@ -231,7 +251,7 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
 
 
 def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK_ROWS, need_pixel: bool = True,
-                    name: str | None = None) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
+                    name: str | None = None, geoid=None) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
     """Stream a frames CSV: yields (text table, Frames, row errors, first row number) per chunk.
 
     Memory is bounded by *chunk_rows* (≈ 1 KB a row), whatever the file size.
@@ -250,7 +270,7 @@ def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK
         if not checked:
             check_header(table.columns, required, label)
             checked = True
-        frames, errors = frames_from_table(table, sensor, first, need_pixel)
+        frames, errors = frames_from_table(table, sensor, first, need_pixel, geoid)
         yield table, frames, errors, first
 
 
@@ -260,7 +280,7 @@ GCP_H = Field("gcp_h_m", -12_000, 10_000_000)
 GCP_H_MSL = Field("gcp_h_msl_m", -12_000, 10_000_000)
 
 
-def read_observations_csv(source, sensor: SensorModel, name: str | None = None):
+def read_observations_csv(source, sensor: SensorModel, name: str | None = None, geoid=None):
     """Read a GCP observations CSV whole (frames columns + ``gcp_lat_deg, gcp_lon_deg, gcp_h_m``).
 
     Returns
@@ -285,8 +305,9 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None):
     if not tables:
         raise FileFormatError(f"{label}: no observations")
     table = pd.concat(tables, ignore_index=True)
-    frames, errors = frames_from_table(table, sensor, 1)
-    gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON, GCP_H)]
+    frames, errors = frames_from_table(table, sensor, 1, geoid=geoid)
+    gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON)]
+    gcp.append(height_column(table, GCP_H, GCP_H_MSL, gcp[0], gcp[1], 1, errors, geoid))
     errors.sort(key=lambda e: e.row)
     bad = np.zeros(len(table), dtype=bool)
     for e in errors:

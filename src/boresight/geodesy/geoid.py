@@ -1,0 +1,162 @@
+"""Geoid undulation N: orthometric (MSL) ⇄ ellipsoidal heights, h = H + N.
+
+The default model is EGM96 on its 15′ grid (public domain, shipped in the
+package: ``boresight/data/egm96_15.gtx``, from Debian's proj-data).  Any other
+grid — EGM2008 1′, a national geoid — loads from a GTX or a GeoTIFF file.
+
+Interpolation is bilinear on the grid, vectorised: ≤ 0.06 m from the NGA
+EGM96 reference undulations (tests/test_geoid.py; the 15′ grid itself
+limits that — the 5′ grid or bicubic interpolation is needed for 0.02 m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from boresight.errors import FileFormatError, InputError
+
+__all__ = ["Geoid", "egm96", "load_geoid", "VERTICAL_DATUMS", "geoid_for_datum"]
+
+#: Vertical datums a height can be given in.  ``ellipsoid`` = WGS-84 ellipsoidal (h).
+VERTICAL_DATUMS = ("ellipsoid", "egm96", "egm2008")
+
+
+@dataclass(frozen=True)
+class Geoid:
+    """A geoid grid: N (m, geoid above the WGS-84 ellipsoid) on a regular lat/lon grid.
+
+    Attributes
+    ----------
+    name : str
+        ``egm96``, or the file name it was loaded from.
+    lat0, lon0 : float
+        Latitude and longitude of grid node (0, 0), degrees (south-west corner, node-registered).
+    dlat, dlon : float
+        Grid spacing, degrees.
+    grid : ndarray, shape (nrows, ncols), float32
+        Row 0 = southernmost; columns increase eastwards.
+    wraps : bool
+        True when the columns cover 360° of longitude (the east edge interpolates to column 0).
+    """
+
+    name: str
+    lat0: float
+    lon0: float
+    dlat: float
+    dlon: float
+    grid: np.ndarray
+    wraps: bool
+
+    def undulation(self, lat, lon):
+        """N at (lat, lon) in radians → metres; NaN outside a regional grid.
+
+        >>> round(float(egm96().undulation(np.radians(38.628155), np.radians(269.779155))), 1)
+        -31.6
+        """
+        lat_d = np.degrees(np.asarray(lat, dtype=float))
+        lon_d = np.degrees(np.asarray(lon, dtype=float))
+        fi = (lat_d - self.lat0) / self.dlat
+        nrows, ncols = self.grid.shape
+        if self.wraps:
+            fj = np.mod(lon_d - self.lon0, 360.0) / self.dlon
+        else:
+            fj = (lon_d - self.lon0) / self.dlon
+        inside = (fi >= 0) & (fi <= nrows - 1) & (self.wraps | ((fj >= 0) & (fj <= ncols - 1)))
+        fi = np.clip(np.nan_to_num(fi), 0, nrows - 1)
+        fj = np.nan_to_num(fj)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), nrows - 2)
+        ti = fi - i0
+        if self.wraps:
+            j0 = np.floor(fj).astype(np.int64) % ncols
+            tj = fj - np.floor(fj)
+            j1 = (j0 + 1) % ncols
+        else:
+            fj = np.clip(fj, 0, ncols - 1)
+            j0 = np.minimum(np.floor(fj).astype(np.int64), ncols - 2)
+            tj = fj - j0
+            j1 = j0 + 1
+        g = self.grid
+        n = ((1 - ti) * (1 - tj) * g[i0, j0] + (1 - ti) * tj * g[i0, j1]
+             + ti * (1 - tj) * g[i0 + 1, j0] + ti * tj * g[i0 + 1, j1])
+        return np.where(inside & np.isfinite(lat_d) & np.isfinite(lon_d), n, np.nan)
+
+    def ellipsoidal(self, lat, lon, h_msl):
+        """h = H + N (MSL → ellipsoid), m."""
+        return np.asarray(h_msl, dtype=float) + self.undulation(lat, lon)
+
+    def orthometric(self, lat, lon, h):
+        """H = h − N (ellipsoid → MSL), m."""
+        return np.asarray(h, dtype=float) - self.undulation(lat, lon)
+
+
+def _read_gtx(path: Path, name: str) -> Geoid:
+    raw = path.read_bytes()
+    if len(raw) < 40:
+        raise FileFormatError(f"{path}: too short for a GTX geoid grid (40-byte header)")
+    lat0, lon0, dlat, dlon = np.frombuffer(raw[:32], dtype=">f8")
+    nrows, ncols = np.frombuffer(raw[32:40], dtype=">i4")
+    if not (nrows > 1 and ncols > 1 and dlat > 0 and dlon > 0) or len(raw) != 40 + 4 * nrows * ncols:
+        raise FileFormatError(f"{path}: not a GTX grid (header {lat0}, {lon0}, {dlat}, {dlon}, {nrows}×{ncols}, "
+                              f"{len(raw)} bytes)")
+    grid = np.frombuffer(raw[40:], dtype=">f4").reshape(nrows, ncols).astype(np.float32)
+    grid = np.where(grid < -1e3, np.nan, grid).astype(np.float32)    # GTX uses −88.8888 as no-data
+    lon0 = float(lon0)
+    if lon0 > 180:
+        lon0 -= 360.0
+    wraps = abs(ncols * dlon - 360.0) < 1e-9
+    return Geoid(name, float(lat0), lon0, float(dlat), float(dlon), grid, wraps)
+
+
+def _read_geotiff(path: Path, name: str) -> Geoid:
+    import rasterio
+
+    with rasterio.open(path) as src:
+        if src.crs is None or not src.crs.is_geographic:
+            raise FileFormatError(f"{path}: a geoid GeoTIFF must be on a geographic (lat/lon) grid, got CRS {src.crs}")
+        data = src.read(1, masked=True).astype(np.float32).filled(np.nan)
+        t = src.transform
+    # pixel centres: rows go south → north in a Geoid (flip a north-up raster)
+    dlon, dlat = t.a, -t.e
+    lon0 = t.c + dlon / 2
+    lat_top = t.f - dlat / 2
+    grid = data[::-1].copy()
+    lat0 = lat_top - dlat * (grid.shape[0] - 1)
+    wraps = abs(grid.shape[1] * dlon - 360.0) < 1e-6
+    return Geoid(name, float(lat0), float(lon0), float(dlat), float(dlon), grid, wraps)
+
+
+def load_geoid(path) -> Geoid:
+    """A geoid grid from a GTX file or a GeoTIFF (e.g. EGM2008 1′)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"geoid file {str(path)!r} not found")
+    if path.suffix.lower() == ".gtx":
+        return _read_gtx(path, path.name)
+    if path.suffix.lower() in (".tif", ".tiff"):
+        return _read_geotiff(path, path.name)
+    raise InputError(f"geoid file {str(path)!r}: expected a .gtx or .tif grid")
+
+
+@lru_cache(maxsize=1)
+def egm96() -> Geoid:
+    """The shipped EGM96 15′ grid."""
+    with resources.as_file(resources.files("boresight") / "data" / "egm96_15.gtx") as path:
+        return _read_gtx(Path(path), "egm96")
+
+
+def geoid_for_datum(datum: str) -> Geoid | None:
+    """The geoid a vertical datum name stands for: None for ``ellipsoid``, EGM96 built in; ``egm2008`` or a
+    file path loads that grid."""
+    if datum == "ellipsoid":
+        return None
+    if datum == "egm96":
+        return egm96()
+    if datum == "egm2008":
+        raise InputError("vertical datum 'egm2008': no EGM2008 grid is shipped (86 MB); pass the grid file "
+                         "itself (GTX or GeoTIFF) as the datum")
+    return load_geoid(datum)

@@ -1,0 +1,62 @@
+"""Geoid (EGM96 15′ shipped): reference undulations, sign convention h = H + N, grid edges, files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from boresight.errors import FileFormatError, InputError
+from boresight.geodesy.geoid import egm96, geoid_for_datum, load_geoid
+
+TOL_M = 0.1    # the 15′ grid with bilinear interpolation (issue #3; measured ≤ 0.056 m)
+
+
+def test_reference_undulations(shared_data):
+    ref = pd.read_csv(shared_data / "geoid" / "egm96_test_points.csv")
+    n = egm96().undulation(np.radians(ref.lat_deg), np.radians(ref.lon_deg))
+    assert np.abs(n - ref.egm96_undulation_m).max() < TOL_M
+
+
+def test_sign_convention_h_equals_H_plus_N():
+    g = egm96()
+    lat, lon = np.radians(38.628155), np.radians(-90.220845)     # N ≈ −31.6 m (geoid below the ellipsoid)
+    n = g.undulation(lat, lon)
+    assert -32.0 < n < -31.2
+    assert abs(g.ellipsoidal(lat, lon, 100.0) - (100.0 + n)) < 1e-12
+    assert abs(g.orthometric(lat, lon, g.ellipsoidal(lat, lon, 100.0)) - 100.0) < 1e-12
+
+
+def test_matches_proj_vgridshift(shared_data):
+    pyproj = pytest.importorskip("pyproj")
+    pyproj.datadir.append_data_dir(str(shared_data / "geoid"))
+    pipe = ("+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=vgridshift "
+            "+grids=egm96_15.gtx +multiplier=1 +step +proj=unitconvert +xy_in=rad +xy_out=deg")
+    tr = pyproj.Transformer.from_pipeline(pipe)
+    rng = np.random.default_rng(3)
+    lat = rng.uniform(-89.9, 89.9, 2000)
+    lon = rng.uniform(-180, 180, 2000)
+    _, _, n_proj = tr.transform(lon, lat, np.zeros_like(lat))
+    ours = egm96().undulation(np.radians(lat), np.radians(lon))
+    # with +multiplier=1, h_out = h_in + N: from h = 0 PROJ returns N itself (same bilinear grid)
+    assert np.abs(ours - n_proj).max() < 1e-3
+
+
+def test_wrap_and_poles():
+    g = egm96()
+    a = g.undulation(np.radians(10.0), np.radians(179.99))
+    b = g.undulation(np.radians(10.0), np.radians(-179.99))
+    assert abs(a - b) < 0.05
+    assert np.isfinite(g.undulation(np.radians([90.0, -90.0]), 0.0)).all()
+    assert np.isnan(g.undulation(np.nan, 0.0))
+
+
+def test_bad_files(tmp_path):
+    (tmp_path / "x.gtx").write_bytes(b"\x00" * 10)
+    with pytest.raises(FileFormatError, match="GTX"):
+        load_geoid(tmp_path / "x.gtx")
+    with pytest.raises(InputError, match="not found"):
+        load_geoid(tmp_path / "missing.gtx")
+    with pytest.raises(InputError, match="egm2008"):
+        geoid_for_datum("egm2008")
+    assert geoid_for_datum("ellipsoid") is None
