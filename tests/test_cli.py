@@ -148,3 +148,10 @@ def test_demo_rows_decrease():
     means = [row["mean"] for row in rows[:4]]
     assert means == sorted(means, reverse=True)
     assert 300 < means[0] < 500
+
+
+def test_geoid_command():
+    r = run("geoid", "38.628155", "-90.220845")
+    assert r.exit_code == 0 and abs(float(r.stdout) - (-31.628)) < 0.1
+    r = CliRunner().invoke(main, ["geoid", "95", "0"])
+    assert r.exit_code == 2

@@ -10,7 +10,7 @@ from boresight.cli._common import fail_on_input_errors
 from boresight.geodesy.geoid import geoid_for_datum
 
 
-@click.command("geoid")
+@click.command("geoid", context_settings={"ignore_unknown_options": True})
 @click.argument("lat_deg", type=float)
 @click.argument("lon_deg", type=float)
 @click.option("--model", default="egm96", show_default=True, help="egm96 (shipped) or a GTX / GeoTIFF grid file.")
