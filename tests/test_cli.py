@@ -155,3 +155,28 @@ def test_geoid_command():
     assert r.exit_code == 0 and abs(float(r.stdout) - (-31.628)) < 0.1
     r = CliRunner().invoke(main, ["geoid", "95", "0"])
     assert r.exit_code == 2
+
+
+def test_locate_on_dted(tmp_path, shared_data):
+    """az-el camera at 3000 m over São Tomé looking east-north-east at the peak, 85° off nadir."""
+    dted = str(shared_data / "dem" / "n00_e006_3arc_v2.dt1")
+    (tmp_path / "s.toml").write_text('[camera]\nwidth_px = 1000\nheight_px = 1000\nfocal_length_px = 2000.0\n'
+                                     '[gimbal]\ntype = "az-el"\n')
+    rows = ["lat_deg,lon_deg,h_msl_m,yaw_deg,pitch_deg,roll_deg,az_deg,el_deg,u_px,v_px"]
+    for u in (100.0, 499.5, 900.0):
+        rows.append(f"0.2,6.3,3000,65,0,0,0,-7,{u},499.5")
+    rows.append("0.2,6.3,3000,245,0,0,0,-3,499.5,499.5")        # looking out to sea, away from the tile's land
+    (tmp_path / "f.csv").write_text("\n".join(rows) + "\n")
+    r = run("locate", "--sensor", str(tmp_path / "s.toml"), "--frames", str(tmp_path / "f.csv"), "--dem", dted)
+    assert r.exit_code == 0, r.stderr
+    out = pd.read_csv(io.StringIO(r.stdout))
+    assert "target_h_msl_m" in out.columns
+    assert (out.status[:3] == "ok").all()
+    assert (out.target_h_msl_m[:3] > -8.0).all() and out.target_h_msl_m[1] > 100.0   # the island's west slope
+    assert out.status[3] in ("ok", "outside_dem")
+    r = run("locate", "--sensor", str(tmp_path / "s.toml"), "--frames", str(tmp_path / "f.csv"), "--dem", dted,
+            "--dem-method", "iterate")
+    assert r.exit_code == 0
+    r = CliRunner().invoke(main, ["locate", "--sensor", str(tmp_path / "s.toml"), "--frames", str(tmp_path / "f.csv"),
+                                  "--dem", dted, "--height", "0"])
+    assert r.exit_code == 2

@@ -19,7 +19,7 @@ from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height, ray_ellipsoid_roots
 from boresight.terrain.ellipsoid import ENGINES
 
-__all__ = ["Located", "Projected", "locate", "project"]
+__all__ = ["Located", "Projected", "locate", "locate_dem", "project"]
 
 
 @dataclass(frozen=True)
@@ -83,6 +83,28 @@ class Projected:
     @property
     def ok(self) -> np.ndarray:
         return self.status == st.OK
+
+
+def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit") -> Located:
+    """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
+
+    Parameters
+    ----------
+    dem : boresight.terrain.DEM
+        Terrain in ellipsoidal heights (its vertical datum already applied).
+    method : {"first-hit", "iterate"}
+        ``iterate`` is the common fixed-point scheme, kept for comparison only.
+
+    Returns
+    -------
+    Located
+        Statuses add ``outside_dem`` and ``nodata`` to those of :func:`locate`.
+    """
+    from boresight.terrain import intersect_dem
+
+    centre, los, status = pixel2ray(sensor, frames)
+    lat, lon, h, t, status = intersect_dem(centre, los, dem, method=method, in_status=status)
+    return Located(lat, lon, h, t, status)
 
 
 def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", engine: str = "numba") -> Located:

@@ -10,7 +10,9 @@ import numpy as np
 from boresight.cli._common import (EXIT_ROW_ERRORS, fail_on_input_errors, input_source, output_stream,
                                    report_row_errors)
 from boresight.errors import InputError
-from boresight.geolocate import locate
+from boresight.geodesy.geoid import egm96, geoid_for_datum
+from boresight.geolocate import locate, locate_dem
+from boresight.terrain import read_dem
 from boresight.io import read_sensor
 from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS, Field, numeric_column, read_frames_csv
 from boresight.io.targets_csv import append_columns, write_table
@@ -24,46 +26,59 @@ from boresight.io.targets_csv import append_columns, write_table
               help="Intersect every ray with this ellipsoidal height, m.")
 @click.option("--height-from", "height_column", default=None,
               help="Take each row's intersection height (ellipsoidal, m) from this column, e.g. target_h_m.")
+@click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
+              help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic.")
+@click.option("--dem-datum", default=None,
+              help="Vertical datum of the DEM heights: ellipsoid, egm96, egm2008 or a geoid grid file. "
+                   "Required unless the format defines it (DTED/SRTM: egm96).")
+@click.option("--dem-method", type=click.Choice(["first-hit", "iterate"]), default="first-hit", show_default=True,
+              help="first-hit: the first crossing along the ray; iterate: the common fixed-point scheme (comparison only).")
 @click.option("--method", type=click.Choice(["exact", "paper"]), default="exact", show_default=True,
               help="exact: the surface of constant geodetic height (0.1 mm); paper: eq. 2 as printed (comparison only).")
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True,
               help="Rows processed at a time (bounds memory).")
-def command(sensor_path, frames_path, height_m, height_column, method, output_path, chunk_rows):
+def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, output_path,
+            chunk_rows):
     """Locate each row's pixel on the ground.
 
     Reads frames (POS position and attitude, gimbal angles, pixel u_px/v_px;
     docs/formats.md), writes the input columns followed by target_lat_deg,
-    target_lon_deg, target_h_m, slant_range_m and status (ok,
-    no_intersection, behind_camera, invalid_input, not_converged).  Exactly
-    one of --height or --height-from is required.
+    target_lon_deg, target_h_m (ellipsoidal), slant_range_m and status (ok,
+    no_intersection, behind_camera, invalid_input, not_converged; with a DEM
+    also outside_dem, nodata, and a target_h_msl_m column).  Exactly one of
+    --height, --height-from or --dem is required.
     """
-    if (height_m is None) == (height_column is None):
-        raise click.UsageError("give exactly one of --height H_M or --height-from COLUMN")
+    if sum(x is not None and x != () for x in (height_m, height_column, dem_paths)) != 1:
+        raise click.UsageError("give exactly one of --height H_M, --height-from COLUMN or --dem DEM")
     if height_m is not None and not (np.isfinite(height_m) and -12_000 <= height_m <= 10_000_000):
         raise click.BadParameter(f"{height_m!r}: expected an ellipsoidal height in [-12000, 1e7] m", param_hint="--height")
     n_errors = 0
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
+        dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
+        msl_geoid = (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96()) if dem is not None else None
         label = "stdin" if frames_path in (None, "-") else frames_path
         with output_stream(output_path) as out:
             header = True
             for table, frames, errors, first in read_frames_csv(input_source(frames_path), sensor, chunk_rows, name=label):
-                if height_column is not None:
+                if dem is not None:
+                    located = locate_dem(sensor, frames, dem, method=dem_method)
+                elif height_column is not None:
                     if height_column not in table.columns:
                         raise InputError(f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}")
                     height = numeric_column(table, Field(height_column, -12_000, 10_000_000), first, errors)
                     errors.sort(key=lambda e: e.row)
+                    located = locate(sensor, frames, height, method=method)
                 else:
-                    height = height_m
-                located = locate(sensor, frames, height, method=method)
+                    located = locate(sensor, frames, height_m, method=method)
                 n_errors += report_row_errors(errors)
-                result, replaced = append_columns(table, {
-                    "target_lat_deg": located.lat_deg,
-                    "target_lon_deg": located.lon_deg,
-                    "target_h_m": located.h,
-                    "slant_range_m": located.slant_range,
-                }, located.status)
+                columns = {"target_lat_deg": located.lat_deg, "target_lon_deg": located.lon_deg,
+                           "target_h_m": located.h}
+                if msl_geoid is not None:
+                    columns["target_h_msl_m"] = msl_geoid.orthometric(located.lat, located.lon, located.h)
+                columns["slant_range_m"] = located.slant_range
+                result, replaced = append_columns(table, columns, located.status)
                 if header and replaced:
                     click.echo(f"warning: input column(s) {', '.join(replaced)} replaced by the located values", err=True)
                 write_table(result, out, header)

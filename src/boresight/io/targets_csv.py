@@ -28,7 +28,7 @@ _DECIMALS = {"_deg": 10, "_m": 4, "_px": 6}
 def _rounded(name: str, values: np.ndarray) -> np.ndarray:
     for suffix, decimals in _DECIMALS.items():
         if name.endswith(suffix):
-            return np.round(values, decimals)
+            return np.round(values, decimals) + 0.0     # + 0.0: no "-0.0" in files
     return values
 
 

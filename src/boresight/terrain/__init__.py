@@ -1,5 +1,8 @@
-"""Surfaces a ray can meet: constant ellipsoidal height (and, later, DEMs with refraction)."""
+"""Surfaces a ray can meet: constant ellipsoidal height, DEMs (first hit)."""
 
+from boresight.terrain.dem import DEM, dem_from_array, read_dem
 from boresight.terrain.ellipsoid import METHODS, intersect_height, ray_ellipsoid_roots
+from boresight.terrain.first_hit import DEM_METHODS, first_hit_bruteforce, intersect_dem
 
-__all__ = ["METHODS", "intersect_height", "ray_ellipsoid_roots"]
+__all__ = ["DEM", "DEM_METHODS", "METHODS", "dem_from_array", "first_hit_bruteforce", "intersect_dem",
+           "intersect_height", "ray_ellipsoid_roots", "read_dem"]

@@ -1,0 +1,170 @@
+"""Ray ∩ DEM: the first crossing along the line of sight (MODEL.md §6.2), and the common scheme for comparison.
+
+- :func:`intersect_dem` (``method="first-hit"``, default): the compiled march of
+  :mod:`boresight.terrain._dem_kernel` — the first crossing, never a hidden valley behind a ridge.
+- ``method="iterate"``: the fixed-point "h_T ← DEM(lat(h_T), lon(h_T))" most tools use; it does not
+  guarantee the first hit and may oscillate (status ``not_converged``).  Kept only for comparison.
+- :func:`first_hit_bruteforce`: a pure-numpy 1 m march + bisection, the reference the kernel is tested against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from boresight import status as st
+from boresight.errors import InputError, shape_error
+from boresight.geodesy import ecef2geodetic
+from boresight.terrain.dem import DEM
+from boresight.terrain.ellipsoid import intersect_height
+
+__all__ = ["DEM_METHODS", "intersect_dem", "first_hit_bruteforce"]
+
+DEM_METHODS = ("first-hit", "iterate")
+_ITERATE_MAX = 30
+_ITERATE_TOL_M = 0.01
+
+
+def _pyramids(dem: DEM):
+    from boresight.terrain._dem_kernel import BLOCKS, pyramid
+
+    cache = dem.__dict__.get("_pyramids")
+    if cache is None:
+        cache = tuple(pyramid(dem.h, b) for b in BLOCKS)
+        object.__setattr__(dem, "_pyramids", cache)
+    return cache
+
+
+def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in_status=None):
+    """Where each ray first meets the DEM surface.
+
+    Parameters
+    ----------
+    origin_ecef, los_ecef : ndarray, shape (N, 3)
+        Ray origins (m) and unit directions, ECEF.
+    dem : DEM
+    method : {"first-hit", "iterate"}
+    in_status : ndarray of int8, optional
+        Rays already not ``ok`` are passed through.
+
+    Returns
+    -------
+    lat, lon, h, t, status : ndarray, shape (N,)
+        The hit (rad, rad, m ellipsoidal), its distance along the ray (m), and ``ok``,
+        ``no_intersection``, ``outside_dem`` (the ray leaves the DEM before meeting it), ``nodata``
+        (a void where the ray reaches the terrain), ``behind_camera`` or ``not_converged`` (iterate).
+
+    Notes
+    -----
+    Accuracy (first-hit): the crossing of the ray with the bilinear surface through the posts to
+    < 1 mm (exact quadratic per cell), including rays that clip a ridge.
+    """
+    origin = np.ascontiguousarray(origin_ecef, dtype=float)
+    los = np.ascontiguousarray(los_ecef, dtype=float)
+    if origin.ndim != 2 or origin.shape[1] != 3:
+        raise shape_error("origin_ecef", "(N, 3)", origin.shape)
+    if los.shape != origin.shape:
+        raise shape_error("los_ecef", f"({origin.shape[0]}, 3)", los.shape)
+    n = origin.shape[0]
+    status_in = np.zeros(n, dtype=np.int8) if in_status is None else np.ascontiguousarray(in_status, dtype=np.int8)
+    if method == "iterate":
+        return _iterate(origin, los, dem, status_in)
+    if method != "first-hit":
+        raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
+    from boresight.terrain._dem_kernel import BLOCKS, first_hit_kernel
+
+    pyr_a, pyr_b = _pyramids(dem)
+    h_min, h_max = dem.envelope
+    lat, lon, h, t = (np.empty(n) for _ in range(4))
+    status = np.empty(n, dtype=np.int8)
+    first_hit_kernel(origin, los, np.ascontiguousarray(dem.h), dem.lat0, dem.lon0, dem.dlat, dem.dlon, h_min, h_max,
+                     pyr_a, pyr_b, BLOCKS[0], BLOCKS[1], dem.cell_m, status_in, lat, lon, h, t, status)
+    return lat, lon, h, t, status
+
+
+def _iterate(origin, los, dem: DEM, status_in):
+    """h_T ← DEM(lat(h_T), lon(h_T)), from the mean terrain height, up to 30 times to 1 cm."""
+    n = origin.shape[0]
+    h_t = np.full(n, float(np.nanmean(dem.h)))
+    status = status_in.copy()
+    converged = np.zeros(n, dtype=bool)
+    lat = lon = h = t = np.zeros(n)
+    for _ in range(_ITERATE_MAX):
+        lat, lon, h, t, s = intersect_height(origin, los, h_t)
+        terrain, ts = dem.height(lat, lon)
+        active = (status == st.OK) & ~converged
+        stop = active & ((s != st.OK) | (ts != st.OK))
+        status[stop] = np.where(s[stop] != st.OK, s[stop], ts[stop])
+        active &= ~stop
+        done = active & (np.abs(terrain - h_t) < _ITERATE_TOL_M)
+        converged |= done
+        h_t = np.where(active & ~done, terrain, h_t)
+        if not np.any(active & ~done):
+            break
+    status[(status == st.OK) & ~converged] = st.NOT_CONVERGED
+    bad = status != st.OK
+    for a in (lat, lon, h, t):
+        a[bad] = 0.0
+    return lat, lon, h, t, status
+
+
+def first_hit_bruteforce(origin, los, dem: DEM, step_m: float = 1.0, t_max_m: float = 3e5):
+    """Reference: march every ray in *step_m* steps from where it enters the envelope, bisect the first sign
+    change to 1 mm.  Pure numpy, slow (for tests on a few hundred rays).
+
+    Returns (lat, lon, h, t, status) like :func:`intersect_dem` (status ok / no_intersection / nodata /
+    outside_dem).
+    """
+    origin = np.asarray(origin, dtype=float)
+    los = np.asarray(los, dtype=float)
+    n = origin.shape[0]
+    h_min, h_max = dem.envelope
+    out = [np.zeros(n) for _ in range(4)]
+    status = np.full(n, st.NO_INTERSECTION, dtype=np.int8)
+    _, _, _, t_top, s_top = intersect_height(origin, los, h_max, engine="numpy")
+    _, _, h_o = ecef2geodetic(origin)
+    t_top = np.where(h_o <= h_max, 0.0, t_top)
+
+    def f(i, t):
+        lat, lon, h = ecef2geodetic(origin[i] + np.multiply.outer(t, los[i]))
+        terrain, ts = dem.height(lat, lon)
+        return h - terrain, ts, h
+
+    for i in range(n):
+        if h_o[i] > h_max and s_top[i] != st.OK:
+            continue
+        t0 = t_top[i]
+        found = False
+        outside = False
+        while t0 < t_top[i] + t_max_m and not found:
+            ts_ = t0 + step_m * np.arange(0, 20001)
+            val, s, hh = f(i, ts_)
+            outside |= bool(np.any(s == st.OUTSIDE_DEM))
+            below = (s == st.OK) & (val <= 0)
+            void = s == st.NODATA
+            first = np.flatnonzero(below | void)
+            if first.size:
+                k = first[0]
+                if void[k]:
+                    status[i] = st.NODATA
+                    break
+                lo, hi = (ts_[k - 1], ts_[k]) if k > 0 else (ts_[0], ts_[0])
+                for _ in range(60):
+                    if hi - lo < 1e-3:
+                        break
+                    mid = 0.5 * (lo + hi)
+                    v, s_m, _ = f(i, np.array([mid]))
+                    if s_m[0] == st.OK and v[0] <= 0:
+                        hi = mid
+                    else:
+                        lo = mid
+                lat, lon, h = ecef2geodetic(origin[i] + hi * los[i])
+                out[0][i], out[1][i], out[2][i], out[3][i] = lat, lon, h, hi
+                status[i] = st.OK
+                found = True
+                break
+            if np.all(hh[-100:] > h_max + 1.0) or np.all(s[-100:] == st.OUTSIDE_DEM) and ts_[-1] > t_top[i] + 5e4:
+                break
+            t0 = ts_[-1]
+        if status[i] == st.NO_INTERSECTION and outside:
+            status[i] = st.OUTSIDE_DEM
+    return (*out, status)

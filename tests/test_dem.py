@@ -1,0 +1,198 @@
+"""DEM reading and first-hit intersection (MODEL.md §6.2, issue #3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from boresight import status as st
+from boresight.errors import FileFormatError, InputError
+from boresight.geodesy import ecef_from_ned, geodetic2ecef
+from boresight.geodesy.geoid import egm96
+from boresight.simulate.terrain import fractal_dem
+from boresight.terrain import dem_from_array, first_hit_bruteforce, intersect_dem, read_dem
+
+AGREE_M = 0.05      # issue #3: against a brute-force 1 m march + bisection
+
+
+def rays_towards(rng, dem, n, tilt_deg=(70.0, 85.0), alt=(8000.0, 10000.0), inset=0.25):
+    """Cameras over the DEM's south-west quarter looking north-east-ish, so most rays hit inside it."""
+    lat_min, lat_max, lon_min, lon_max = dem.bounds
+    lat = lat_min + (lat_max - lat_min) * rng.uniform(0.05, inset, n)
+    lon = lon_min + (lon_max - lon_min) * rng.uniform(0.05, inset, n)
+    h = rng.uniform(*alt, n)
+    tilt = np.radians(rng.uniform(*tilt_deg, n))
+    az = np.radians(rng.uniform(20.0, 70.0, n))
+    o = geodetic2ecef(lat, lon, h)
+    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    return o, (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+
+
+@pytest.fixture(scope="module")
+def rugged():
+    # fractal, 2 km relief, 30 m posts, 60 km square
+    return fractal_dem(size_km=60.0, post_m=30.0, relief_m=2000.0, seed=7)
+
+
+def _agree_or_brute_missed_a_clip(a, b, o, d, dem):
+    """Hits agree to AGREE_M, or the kernel found an earlier, genuine crossing that is shorter than the brute
+    force's 1 m step (a ridge clipped by a grazing ray) — checked by a 1 cm scan around it."""
+    from boresight.geodesy import ecef2geodetic
+
+    ok = a[4] == st.OK
+    dist = np.linalg.norm(geodetic2ecef(a[0], a[1], a[2]) - geodetic2ecef(b[0], b[1], b[2]), axis=-1)
+    clipped = 0
+    for i in np.flatnonzero(ok & (dist >= AGREE_M)):
+        assert a[3][i] < b[3][i]                      # the kernel's hit is the earlier one
+        t = a[3][i] + np.arange(-1.0, 1.0, 0.01)
+        lat, lon, h = ecef2geodetic(o[i] + np.multiply.outer(t, d[i]))
+        f = h - dem.height(lat, lon)[0]
+        assert np.all(f[:95] > 0) and np.any(f[100:] <= 0)    # above before, below after: a real crossing
+        negative = np.flatnonzero(f[100:] <= 0)
+        assert negative.size * 0.01 < 1.0 + 1e-9              # shorter than the brute-force step
+        clipped += 1
+    return clipped
+
+
+def test_first_hit_agrees_with_bruteforce_on_rugged_terrain(rugged):
+    rng = np.random.default_rng(11)
+    o, d = rays_towards(rng, rugged, 150)
+    a = intersect_dem(o, d, rugged)
+    b = first_hit_bruteforce(o, d, rugged, step_m=1.0)
+    assert np.array_equal(a[4], b[4])
+    ok = a[4] == st.OK
+    assert ok.sum() >= 100
+    clipped = _agree_or_brute_missed_a_clip(a, b, o, d, rugged)
+    assert clipped <= 3                               # measured: 1 of 120 (a 0.9 m clip)
+    terrain, ts = rugged.height(a[0][ok], a[1][ok])
+    assert np.abs(terrain - a[2][ok]).max() < 1e-3    # the hit is on the terrain surface
+
+
+def test_iterate_fails_or_lands_wrong_where_first_hit_does_not(rugged):
+    """Documents the common fixed-point scheme on the same kind of rays (measured figures in docs/terrain.md)."""
+    rng = np.random.default_rng(12)
+    o, d = rays_towards(rng, rugged, 3000)
+    first = intersect_dem(o, d, rugged)
+    it = intersect_dem(o, d, rugged, method="iterate")
+    hit = first[4] == st.OK
+    failed = hit & (it[4] != st.OK)
+    both = hit & (it[4] == st.OK)
+    dist = np.linalg.norm(geodetic2ecef(first[0], first[1], first[2]) - geodetic2ecef(it[0], it[1], it[2]), axis=-1)
+    wrong = both & (dist > 1.0)
+    frac_failed, frac_wrong = failed.sum() / hit.sum(), wrong.sum() / hit.sum()
+    print(f"iterate on {hit.sum()} hitting rays at 70–85°: {frac_failed:.1%} not converged/failed, "
+          f"{frac_wrong:.1%} converged to a wrong (hidden) point")
+    assert frac_failed + frac_wrong > 0.05           # it fails visibly often on this terrain
+    # where iterate lands wrong it lands *behind* the first hit (a hidden surface)
+    assert np.all(it[3][wrong] > first[3][wrong])
+
+
+def test_ridge_hides_the_valley():
+    # flat 0 m plain at 34° N with a 1000 m ridge running north–south 20 km east of the camera
+    n = 2001
+    post = 30.0
+    dlat = post / 111_320.0
+    dlon = post / (111_320.0 * np.cos(np.radians(34.0)))
+    h = np.zeros((n, n))
+    x = np.arange(n) * post
+    ridge = 1000.0 * np.exp(-(((x - 21_000.0) / 300.0) ** 2))
+    h += ridge[None, :]
+    dem = dem_from_array(h, 34.0, 108.0, dlat, dlon)
+    lat, lon = np.radians(34.0 + 1000 * dlat), np.radians(108.0 + 100 * dlon)     # 3 km from the west edge
+    o = geodetic2ecef(lat, lon, 3000.0)[None]
+    # aim at the plain 26 km east: the straight line meets the ridge (18 km east, 1000 m) first;
+    # aim 10 km east: the plain in front of the ridge
+    for target_km, expect_ridge in ((26.0, True), (10.0, False)):
+        tgt = geodetic2ecef(lat, lon + np.radians(target_km * 1000 / post * dlon), 0.0)[None]
+        d = (tgt - o) / np.linalg.norm(tgt - o)
+        a = intersect_dem(o, d, dem)
+        assert a[4][0] == st.OK
+        east_km = (np.degrees(a[1][0]) - 108.0) / dlon * post / 1000
+        if expect_ridge:
+            assert 19.5 < east_km < 21.0 and a[2][0] > 500.0          # the ridge's face, not the valley
+            it = intersect_dem(o, d, dem, method="iterate")
+            # the fixed-point scheme starts from the mean height and lands on the hidden plain behind
+            assert it[4][0] == st.OK and abs(it[2][0]) < 1.0 and it[3][0] > a[3][0] + 5000.0
+        else:
+            assert abs(east_km - 3.0 - target_km) < 0.05
+
+
+def test_dted_tile_decodes(shared_data):
+    dem = read_dem(shared_data / "dem" / "n00_e006_3arc_v2.dt1")
+    assert dem.datum == "egm96" and dem.h.shape == (1201, 1201)
+    assert abs(np.degrees(dem.lat0)) < 1e-12 and abs(np.degrees(dem.lon0) - 6.0) < 1e-12
+    assert abs(np.degrees(dem.dlat) - 3 / 3600) < 1e-15
+    lat = dem.lat0 + np.arange(1201)[:, None] * dem.dlat
+    lon = dem.lon0 + np.arange(1201)[None, :] * dem.dlon
+    h_msl = dem.h - egm96().undulation(lat, lon)
+    assert np.isnan(dem.h).sum() == 4072                          # voids (−32767) → NaN
+    i, j = np.unravel_index(np.nanargmax(h_msl), h_msl.shape)
+    assert abs(h_msl[i, j] - 1979.0) < 1e-3                       # Pico de São Tomé
+    assert abs(np.degrees(lat[i, 0]) - 0.269) < 0.001 and abs(np.degrees(lon[0, j]) - 6.542) < 0.001
+    assert np.nanmin(h_msl) > -7.0 - 1e-3 and abs(np.nanmin(h_msl) + 7.0) < 1e-3
+    assert abs(h_msl[0, 0]) < 1e-3 and abs(h_msl[-1, -1]) < 1e-3  # ocean corners
+    # a void post: its neighbourhood has no height
+    vi, vj = np.argwhere(np.isnan(dem.h))[0]
+    _, s = dem.height(lat[vi, 0], lon[0, vj])
+    assert s == st.NODATA
+
+
+def test_grazing_rays_on_dted_agree_with_bruteforce(shared_data):
+    dem = read_dem(shared_data / "dem" / "n00_e006_3arc_v2.dt1")
+    rng = np.random.default_rng(5)
+    n = 60
+    lat, lon = np.radians(0.2), np.radians(6.3)
+    o = np.broadcast_to(geodetic2ecef(lat, lon, 3000.0), (n, 3)).copy()
+    # looking east-north-east at the peak, 80–88° off nadir
+    tilt = np.radians(rng.uniform(80.0, 88.0, n))
+    az = np.radians(rng.uniform(55.0, 80.0, n))
+    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    d = (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+    a = intersect_dem(o, d, dem)
+    b = first_hit_bruteforce(o, d, dem, step_m=1.0)
+    assert np.array_equal(a[4], b[4])
+    ok = a[4] == st.OK
+    assert ok.sum() > 20
+    assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) <= 2
+
+
+def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
+    lat_min, lat_max, lon_min, lon_max = rugged.bounds
+    # a camera 100 km west of the DEM looking west: never over it
+    lat, lon = 0.5 * (lat_min + lat_max), lon_min - np.radians(1.0)
+    o = geodetic2ecef(lat, lon, 9000.0)[None]
+    d = (ecef_from_ned(lat, lon) @ np.array([0.0, -np.sin(1.3), np.cos(1.3)]))[None]
+    assert intersect_dem(o, d, rugged)[4][0] == st.OUTSIDE_DEM
+    # a void under the hit
+    h = np.full((200, 200), 100.0)
+    h[90:110, 90:110] = np.nan
+    dem = dem_from_array(h, 10.0, 20.0, 0.001, 0.001)
+    lat, lon = np.radians(10.1), np.radians(20.1)
+    o = geodetic2ecef(lat, lon, 5000.0)[None]
+    d = (ecef_from_ned(lat, lon) @ np.array([0.0, 0.0, 1.0]))[None]
+    assert intersect_dem(o, d, dem)[4][0] == st.NODATA
+    # not a DEM; a GeoTIFF without a vertical datum
+    (tmp_path / "x.tif").write_text("not a raster")
+    with pytest.raises(FileFormatError):
+        read_dem(tmp_path / "x.tif")
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    path = tmp_path / "utm.tif"
+    rows, cols = np.mgrid[0:100, 0:120]
+    data = (2.0 * cols + 1.0 * rows).astype(np.float32)          # a tilted plane: bilinear resampling is exact
+    with rasterio.open(path, "w", driver="GTiff", width=120, height=100, count=1, dtype="float32",
+                       crs="EPSG:32649", transform=from_origin(500_000.0, 3_800_000.0, 30.0, 30.0)) as dst:
+        dst.write(data, 1)
+    with pytest.raises(InputError, match="vertical datum"):
+        read_dem(path)
+    with pytest.raises(InputError, match="egm2008"):
+        read_dem(path, datum="egm2008")
+    dem = read_dem(path, datum="ellipsoid")
+    # the post at row 50, col 60 (pixel centre) of the UTM raster, sampled through the reprojection
+    import pyproj
+
+    x, y = 500_000.0 + 30.0 * 60.5, 3_800_000.0 - 30.0 * 50.5
+    lon_, lat_ = pyproj.Transformer.from_crs("EPSG:32649", "EPSG:4326", always_xy=True).transform(x, y)
+    val, s = dem.height(np.radians(lat_), np.radians(lon_))
+    assert s == st.OK and abs(val - data[50, 60]) < 0.1       # measured 0.03 m (the reprojected grid is not UTM-aligned)
