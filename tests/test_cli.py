@@ -163,8 +163,8 @@ def test_locate_on_dted(tmp_path, shared_data):
     (tmp_path / "s.toml").write_text('[camera]\nwidth_px = 1000\nheight_px = 1000\nfocal_length_px = 2000.0\n'
                                      '[gimbal]\ntype = "az-el"\n')
     rows = ["lat_deg,lon_deg,h_msl_m,yaw_deg,pitch_deg,roll_deg,az_deg,el_deg,u_px,v_px"]
-    for u in (100.0, 499.5, 900.0):
-        rows.append(f"0.2,6.3,3000,65,0,0,0,-7,{u},499.5")
+    for v in (499.5, 700.0, 900.0):           # 7°, ~8° and ~9° below the horizon
+        rows.append(f"0.2,6.3,3000,65,0,0,0,-7,499.5,{v}")
     rows.append("0.2,6.3,3000,245,0,0,0,-3,499.5,499.5")        # looking out to sea, away from the tile's land
     (tmp_path / "f.csv").write_text("\n".join(rows) + "\n")
     r = run("locate", "--sensor", str(tmp_path / "s.toml"), "--frames", str(tmp_path / "f.csv"), "--dem", dted)
