@@ -1,11 +1,10 @@
 """Compiled first-hit ray ∩ DEM (MODEL.md §6.2), with a two-level max-height pyramid for empty space.
 
 Per ray: enter the DEM's height envelope [h_min, h_max] with the exact
-constant-height solver, then march.  A step is skipped whole while the ray,
-at both ends of the step, is above the highest post of the 3 × 3
-neighbourhood of pyramid blocks around it (blocks of 64 and 8 cells; the
-step is at most half a block, so the ray cannot leave that neighbourhood).
-Near the terrain the step is at most half a cell and is split where it
+constant-height solver, then march through a max-height pyramid (blocks of
+256, 64, 16 and 4 cells): a block is skipped whole while the ray is above
+its highest post where it enters and where it leaves it (the ray's sag
+inside a block is ≪ the 0.5 m margin).  Near the terrain the step is at most half a cell and is split where it
 crosses a post row or column, so that each piece lies in one cell, where the
 bilinear surface along the (locally straight) ray is exactly quadratic: three
 samples give the quadratic and its first root.  No crossing is missed by
@@ -36,11 +35,11 @@ _NODATA = st.NODATA
 _INVALID_INPUT = st.INVALID_INPUT
 _MARGIN_M = 0.5           # ray-above-max safety margin (the ray's sag over a skipped step is ≪ 0.1 m)
 
-BLOCKS = (64, 8)
+BLOCKS = (256, 64, 16, 4)
 
 
 def pyramid(h: np.ndarray, block: int) -> np.ndarray:
-    """Max over each block × block tile of posts (a tile shares its edge posts), dilated over 3 × 3 tiles.
+    """Max over each block × block tile of cells (its (block + 1)² posts, edges shared with neighbours).
 
     NaN posts count as +inf (a void is never empty space).
     """
@@ -52,12 +51,7 @@ def pyramid(h: np.ndarray, block: int) -> np.ndarray:
     for bi in range(nb_i):
         for bj in range(nb_j):
             tiles[bi, bj] = hh[bi * block: min((bi + 1) * block + 1, n), bj * block: min((bj + 1) * block + 1, m)].max()
-    padded = np.pad(tiles, 1, constant_values=-np.inf)
-    dil = np.full_like(tiles, -np.inf)
-    for di in range(3):
-        for dj in range(3):
-            dil = np.maximum(dil, padded[di: di + nb_i, dj: dj + nb_j])
-    return dil
+    return tiles
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
@@ -76,24 +70,21 @@ def _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon):
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _cell_has_void(g, fi, fj):
-    n, m = g.shape
-    i0 = min(int(math.floor(fi)), n - 2)
-    j0 = min(int(math.floor(fj)), m - 2)
-    return (math.isnan(g[i0, j0]) or math.isnan(g[i0, j0 + 1]) or math.isnan(g[i0 + 1, j0])
-            or math.isnan(g[i0 + 1, j0 + 1]))
+def _block_max(pyr, bi, bj):
+    nb_i, nb_j = pyr.shape
+    if bi < 0 or bj < 0 or bi >= nb_i or bj >= nb_j:
+        return -math.inf          # outside the grid: no terrain
+    return pyr[bi, bj]
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _block_max(pyr, block, fi, fj):
-    nb_i, nb_j = pyr.shape
-    bi = int(math.floor(fi / block))
-    bj = int(math.floor(fj / block))
-    if bi < -1 or bj < -1 or bi > nb_i or bj > nb_j:
-        return -math.inf          # more than a block outside the grid: no terrain can be near
-    bi = min(max(bi, 0), nb_i - 1)
-    bj = min(max(bj, 0), nb_j - 1)
-    return pyr[bi, bj]
+def _exit_distance(f, rate, lo, hi):
+    """t to leave [lo, hi] moving at *rate* from f (inf when not moving)."""
+    if rate > 0.0:
+        return (hi - f) / rate
+    if rate < 0.0:
+        return (lo - f) / rate
+    return math.inf
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
@@ -124,14 +115,17 @@ def _first_root01(f0, fm, f1):
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr_a, pyr_b, block_a, block_b,
-                     cell_m, in_status, out_lat, out_lon, out_h, out_t, out_status):
-    """First crossing of each ray with the bilinear DEM surface ``g`` (ellipsoidal heights, row 0 south)."""
+def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0, pyr1, pyr2, pyr3, cell_m,
+                     in_status, out_lat, out_lon, out_h, out_t, out_status):
+    """First crossing of each ray with the bilinear DEM surface ``g`` (ellipsoidal heights, row 0 south).
+
+    ``pyr0…pyr3`` are the block maxima for the blocks of :data:`BLOCKS` cells.  A block is skipped
+    when the ray is above its maximum where it enters and where it leaves; the finest blocks that
+    cannot be skipped are walked in steps of ≤ half a cell.
+    """
     n_rays = origin.shape[0]
     n, m = g.shape
     fine = 0.5 * cell_m
-    step_a = 0.5 * block_a * cell_m
-    step_b = 0.5 * block_b * cell_m
     for r in nb.prange(n_rays):
         out_lat[r] = 0.0
         out_lon[r] = 0.0
@@ -151,92 +145,91 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr_a
                 continue
         else:
             t_top = 0.0
-        _, _, _, t_end, s_end = _intersect_one(ox, oy, oz, dx, dy, dz, h_min - 1.0)
-        if s_end != _OK:
-            # the ray does not reach the floor: it leaves through the ceiling (far root of h_max), bound by a
-            # generous straight-line limit
-            t_end = t_top + 2.0e6
+        # no need to find the floor crossing: the march stops below the floor, above the ceiling, or at the
+        # straight-line limit
+        t_end = t_top + 2.0e6
         status = _NO_INTERSECTION
         outside_seen = False
         t = t_top
         fi, fj, h = _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon)
+        fi1, fj1, h1 = _point(ox, oy, oz, dx, dy, dz, t + 1.0, lat0, lon0, dlat, dlon)
+        rate_i, rate_j, rate_h = fi1 - fi, fj1 - fj, h1 - h      # per metre along the ray
+        level = 0
         while t < t_end:
-            if h > h_max + 1.0 and t > t_top + fine:
-                # climbed back out of the envelope: nothing further along can be hit
-                break
-            # empty-space skipping, coarse level then fine level
+            if (h > h_max + 1.0 and t > t_top + fine) or h < h_min - 1.0:
+                break                                 # climbed out of the envelope, or below its floor
+            if not (0.0 <= fi <= n - 1 and 0.0 <= fj <= m - 1):
+                outside_seen = True
             advanced = False
-            for level in range(2):
-                blk = block_a if level == 0 else block_b
-                stp = step_a if level == 0 else step_b
-                bmax = _block_max(pyr_a, blk, fi, fj) if level == 0 else _block_max(pyr_b, blk, fi, fj)
+            # mipmap traversal: start one level coarser than the last success, refine on failure
+            level = max(level - 1, 0)
+            while level < 4:
+                blk = 256 if level == 0 else (64 if level == 1 else (16 if level == 2 else 4))
+                bi = int(math.floor(fi / blk))
+                bj = int(math.floor(fj / blk))
+                if level == 0:
+                    bmax = _block_max(pyr0, bi, bj)
+                elif level == 1:
+                    bmax = _block_max(pyr1, bi, bj)
+                elif level == 2:
+                    bmax = _block_max(pyr2, bi, bj)
+                else:
+                    bmax = _block_max(pyr3, bi, bj)
                 if h - _MARGIN_M <= bmax:
+                    level += 1
                     continue
-                t2 = min(t + stp, t_end)
+                te = min(_exit_distance(fi, rate_i, bi * blk, (bi + 1) * blk),
+                         _exit_distance(fj, rate_j, bj * blk, (bj + 1) * blk))
+                # 2 % short of the predicted exit (the linear prediction is good to ≪ 1 %), never less than a
+                # hundredth of a cell, never more than twice the block's size
+                stp = min(max(0.98 * te, 0.01 * cell_m), 2.0 * blk * cell_m, t_end - t)
+                # a cheap look ahead (not a safety decision): clearly below the block's top at the exit → finer
+                if h + rate_h * stp + 2.0 + stp * stp * 2e-7 - _MARGIN_M <= bmax:
+                    level += 1
+                    continue
+                t2 = t + stp
                 fi2, fj2, h2 = _point(ox, oy, oz, dx, dy, dz, t2, lat0, lon0, dlat, dlon)
                 if h2 - _MARGIN_M > bmax:
-                    if not (0.0 <= fi2 <= n - 1 and 0.0 <= fj2 <= m - 1):
-                        outside_seen = True
+                    rate_i, rate_j, rate_h = (fi2 - fi) / stp, (fj2 - fj) / stp, (h2 - h) / stp
                     t, fi, fj, h = t2, fi2, fj2, h2
                     advanced = True
                     break
+                level += 1
+            if level >= 4:
+                level = 3
             if advanced:
                 continue
-            # fine step, split at post rows/columns so that each piece lies in one cell
-            t2 = min(t + fine, t_end)
+            # near the terrain: walk to the exit of the finest block in steps of at most half a cell on the
+            # linear interpolation of (row, column, height) between exact end points — the ray's sag over a
+            # block of 4 cells (≤ 0.3 mm at 30 m posts) is far below the 1 cm refinement target
+            bi = int(math.floor(fi / 4))
+            bj = int(math.floor(fj / 4))
+            te = min(_exit_distance(fi, rate_i, bi * 4, (bi + 1) * 4), _exit_distance(fj, rate_j, bj * 4, (bj + 1) * 4))
+            span = min(max(te + 0.01 * cell_m, fine), 8.0 * cell_m, t_end - t)
+            t2 = t + span
             fi2, fj2, h2 = _point(ox, oy, oz, dx, dy, dz, t2, lat0, lon0, dlat, dlon)
-            cuts = np.empty(4)
-            cuts[0] = 0.0
-            nc = 1
-            if math.floor(fi) != math.floor(fi2) and fi2 != fi:
-                cuts[nc] = (math.floor(max(fi, fi2)) - fi) / (fi2 - fi)
-                nc += 1
-            if math.floor(fj) != math.floor(fj2) and fj2 != fj:
-                cuts[nc] = (math.floor(max(fj, fj2)) - fj) / (fj2 - fj)
-                nc += 1
-            if nc == 3 and cuts[2] < cuts[1]:
-                cuts[1], cuts[2] = cuts[2], cuts[1]
-            cuts[nc] = 1.0
-            hit_s = -1.0
-            for k in range(nc):
-                s0, s1 = cuts[k], cuts[k + 1]
-                if s1 <= s0:
-                    continue
-                sm = 0.5 * (s0 + s1)
-                a_i, a_j = fi + s0 * (fi2 - fi), fj + s0 * (fj2 - fj)
-                m_i, m_j = fi + sm * (fi2 - fi), fj + sm * (fj2 - fj)
-                b_i, b_j = fi + s1 * (fi2 - fi), fj + s1 * (fj2 - fj)
-                if not (0.0 <= m_i <= n - 1 and 0.0 <= m_j <= m - 1):
+            n_sub = max(1, int(math.ceil(span / fine)))
+            hit_u = -1.0
+            for q in range(n_sub):
+                ua = q / n_sub
+                ub = (q + 1) / n_sub
+                sfi, sfj, sh = fi + ua * (fi2 - fi), fj + ua * (fj2 - fj), h + ua * (h2 - h)
+                efi, efj, eh = fi + ub * (fi2 - fi), fj + ub * (fj2 - fj), h + ub * (h2 - h)
+                s_hit = _sub_step(g, n, m, sfi, sfj, sh, efi, efj, eh)
+                if s_hit == -3.0:
                     outside_seen = True
                     continue
-                if _cell_has_void(g, m_i, m_j):
-                    status = _NODATA
-                    hit_s = -2.0
+                if s_hit == -2.0:
+                    hit_u = -2.0
                     break
-                a_i = min(max(a_i, 0.0), n - 1.0)
-                a_j = min(max(a_j, 0.0), m - 1.0)
-                b_i = min(max(b_i, 0.0), n - 1.0)
-                b_j = min(max(b_j, 0.0), m - 1.0)
-                ha = h + s0 * (h2 - h)
-                hm = h + sm * (h2 - h)
-                hb = h + s1 * (h2 - h)
-                # evaluate the cell's bilinear patch with the cell fixed by the midpoint
-                i0 = min(int(math.floor(m_i)), n - 2)
-                j0 = min(int(math.floor(m_j)), m - 2)
-                f0 = ha - _patch(g, i0, j0, a_i, a_j)
-                fm = hm - _patch(g, i0, j0, m_i, m_j)
-                f1 = hb - _patch(g, i0, j0, b_i, b_j)
-                if f0 <= 0.0:
-                    hit_s = s0
+                if s_hit >= 0.0:
+                    hit_u = ua + s_hit * (ub - ua)
                     break
-                root = _first_root01(f0, fm, f1)
-                if root >= 0.0:
-                    hit_s = s0 + root * (s1 - s0)
-                    break
-            if hit_s == -2.0:
+            if hit_u == -2.0:
+                status = _NODATA
                 break
-            if hit_s >= 0.0:
-                th = t + hit_s * (t2 - t)
+            if hit_u >= 0.0:
+                th = t + hit_u * (t2 - t)
                 px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
                 sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
                 out_lat[r] = math.atan2(sphi, cphi)
@@ -245,10 +238,67 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr_a
                 out_t[r] = th
                 status = _OK
                 break
+            if span > 0.0:
+                rate_i, rate_j, rate_h = (fi2 - fi) / span, (fj2 - fj) / span, (h2 - h) / span
             t, fi, fj, h = t2, fi2, fj2, h2
         if status == _NO_INTERSECTION and outside_seen:
             status = _OUTSIDE_DEM
         out_status[r] = status
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _sub_step(g, n, m, fi, fj, h, fi2, fj2, h2):
+    """First crossing on one fine step (linear in row, column, height), as a fraction in [0, 1].
+
+    The step is split where it crosses a post row or column, so each piece lies in one cell and the
+    bilinear surface along it is exactly quadratic (three samples).  Returns the fraction, −1 for no
+    crossing, −2 for a void cell reached, −3 when the step is outside the grid.
+    """
+    # up to two cuts (a post row and a post column), kept in scalars: no allocation in the inner loop
+    c1 = 2.0
+    c2 = 2.0
+    if math.floor(fi) != math.floor(fi2) and fi2 != fi:
+        c1 = (math.floor(max(fi, fi2)) - fi) / (fi2 - fi)
+    if math.floor(fj) != math.floor(fj2) and fj2 != fj:
+        c2 = (math.floor(max(fj, fj2)) - fj) / (fj2 - fj)
+    if c2 < c1:
+        c1, c2 = c2, c1
+    any_inside = False
+    s0 = 0.0
+    for k in range(3):
+        if k == 0:
+            s1 = min(c1, 1.0)
+        elif k == 1:
+            s1 = min(c2, 1.0)
+        else:
+            s1 = 1.0
+        if s1 <= s0:
+            continue
+        sm = 0.5 * (s0 + s1)
+        m_i, m_j = fi + sm * (fi2 - fi), fj + sm * (fj2 - fj)
+        if not (0.0 <= m_i <= n - 1 and 0.0 <= m_j <= m - 1):
+            s0 = s1
+            continue
+        any_inside = True
+        i0 = min(int(math.floor(m_i)), n - 2)
+        j0 = min(int(math.floor(m_j)), m - 2)
+        if (math.isnan(g[i0, j0]) or math.isnan(g[i0, j0 + 1]) or math.isnan(g[i0 + 1, j0])
+                or math.isnan(g[i0 + 1, j0 + 1])):
+            return -2.0
+        a_i = min(max(fi + s0 * (fi2 - fi), 0.0), n - 1.0)
+        a_j = min(max(fj + s0 * (fj2 - fj), 0.0), m - 1.0)
+        b_i = min(max(fi + s1 * (fi2 - fi), 0.0), n - 1.0)
+        b_j = min(max(fj + s1 * (fj2 - fj), 0.0), m - 1.0)
+        f0 = h + s0 * (h2 - h) - _patch(g, i0, j0, a_i, a_j)
+        fm = h + sm * (h2 - h) - _patch(g, i0, j0, m_i, m_j)
+        f1 = h + s1 * (h2 - h) - _patch(g, i0, j0, b_i, b_j)
+        if f0 <= 0.0:
+            return s0
+        root = _first_root01(f0, fm, f1)
+        if root >= 0.0:
+            return s0 + root * (s1 - s0)
+        s0 = s1
+    return -1.0 if any_inside else -3.0
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
