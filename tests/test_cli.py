@@ -22,7 +22,7 @@ def run(*args, input=None):
 
 
 def test_locate_golden():
-    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200")
+    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200", "--refraction", "none")
     assert r.exit_code == 1                                    # one malformed row
     assert r.stdout == (DATA / "located_rp.golden.csv").read_text()
     assert r.stderr.strip() == "ERROR: row 4: yaw_deg='abc': expected a number in [-360, 360]"
@@ -30,13 +30,14 @@ def test_locate_golden():
 
 def test_locate_stdin_stdout_and_chunking_agree():
     text = Path(FRAMES).read_text()
-    whole = run("locate", "--sensor", SENSOR, "--height", "1200", input=text)
-    chunked = run("locate", "--sensor", SENSOR, "--height", "1200", "--chunk-rows", "2", input=text)
+    whole = run("locate", "--sensor", SENSOR, "--height", "1200", "--refraction", "none", input=text)
+    chunked = run("locate", "--sensor", SENSOR, "--height", "1200", "--refraction", "none", "--chunk-rows", "2",
+                  input=text)
     assert whole.stdout == chunked.stdout == (DATA / "located_rp.golden.csv").read_text()
 
 
 def test_locate_passthrough_columns_untouched():
-    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200")
+    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200", "--refraction", "none")
     out = pd.read_csv(io.StringIO(r.stdout), dtype=str, keep_default_na=False)
     src = pd.read_csv(FRAMES, dtype=str, keep_default_na=False)
     for col in src.columns:
@@ -49,7 +50,7 @@ def test_locate_height_from_column(tmp_path):
     frames["target_h_m"] = ["1200", "1200", "1200", "1200", "1200", "oops"]
     path = tmp_path / "f.csv"
     frames.to_csv(path, index=False)
-    r = run("locate", "--sensor", SENSOR, "--frames", str(path), "--height-from", "target_h_m")
+    r = run("locate", "--sensor", SENSOR, "--frames", str(path), "--height-from", "target_h_m", "--refraction", "none")
     assert r.exit_code == 1
     assert "ERROR: row 6: target_h_m='oops'" in r.stderr
     assert "replaced by the located values" in r.stderr
@@ -85,7 +86,7 @@ def test_locate_header_only_writes_header(tmp_path):
     header = Path(FRAMES).read_text().splitlines()[0] + "\n"
     r = run("locate", "--sensor", SENSOR, "--height", "0", input=header)
     assert r.exit_code == 0
-    assert r.stdout.strip().endswith("target_lat_deg,target_lon_deg,target_h_m,slant_range_m,status")
+    assert r.stdout.strip().endswith("target_lat_deg,target_lon_deg,target_h_m,slant_range_m,status,refraction")
 
 
 def test_project_inverts_locate(tmp_path):
@@ -94,7 +95,7 @@ def test_project_inverts_locate(tmp_path):
     ok = located[located.status == "ok"]
     pts = ok[["frame_id", "target_lat_deg", "target_lon_deg", "target_h_m"]]
     pts.to_csv(tmp_path / "p.csv", index=False)
-    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(tmp_path / "p.csv"))
+    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(tmp_path / "p.csv"), "--refraction", "none")
     assert r.exit_code == 1          # the frames file's bad row is still reported
     assert "frames_rp.csv: row 4" in r.stderr
     out = pd.read_csv(io.StringIO(r.stdout))
@@ -116,7 +117,7 @@ def test_project_every_frame_when_no_frame_id(tmp_path):
 
 def test_project_unknown_frame_id(tmp_path):
     (tmp_path / "p.csv").write_text("frame_id,target_lat_deg,target_lon_deg,target_h_m\nF1,34,107.5,0\nF99,34,107.5,0\n")
-    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(tmp_path / "p.csv"))
+    r = run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points", str(tmp_path / "p.csv"), "--refraction", "none")
     assert "ERROR: row 2: frame_id='F99'" in r.stderr
     out = pd.read_csv(io.StringIO(r.stdout))
     assert out.status.tolist()[1] == "invalid_input"
@@ -129,7 +130,7 @@ def test_demo_runs_and_prints_table(tmp_path):
     assert (tmp_path / "frames.csv").exists() and (tmp_path / "sensor_calibrated.toml").exists()
     # the written sample data locates at the noise floor with the calibrated sensor
     r = run("locate", "--sensor", str(tmp_path / "sensor_calibrated.toml"), "--frames", str(tmp_path / "frames.csv"),
-            "--height-from", "true_h_m")
+            "--height-from", "true_h_m", "--refraction", "none")     # the demo's truth has no refraction (yet)
     out = pd.read_csv(io.StringIO(r.stdout))
     assert (out.status == "ok").all()
     from boresight.accuracy import position_errors
@@ -180,3 +181,20 @@ def test_locate_on_dted(tmp_path, shared_data):
     r = CliRunner().invoke(main, ["locate", "--sensor", str(tmp_path / "s.toml"), "--frames", str(tmp_path / "f.csv"),
                                   "--dem", dted, "--height", "0"])
     assert r.exit_code == 2
+
+
+def test_refraction_default_and_recorded(tmp_path):
+    plain = pd.read_csv(io.StringIO(run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200",
+                                        "--refraction", "none").stdout))
+    refr = pd.read_csv(io.StringIO(run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200").stdout))
+    assert (plain.refraction == "none").all()
+    assert refr.refraction[0] == "us76(P0=1013.25 hPa, T0=288.15 K)"
+    ok = refr.status == "ok"
+    d_lat = np.abs(refr.target_lat_deg[ok] - plain.target_lat_deg[ok]) * 111e3
+    assert d_lat.max() > 0.5 and d_lat.max() < 100.0      # tens of metres at most at these 8–30 km ranges
+    # the inverse with refraction brings the pixels back
+    pts = refr[ok][["frame_id", "target_lat_deg", "target_lon_deg", "target_h_m"]]
+    pts.to_csv(tmp_path / "p.csv", index=False)
+    back = pd.read_csv(io.StringIO(run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points",
+                                       str(tmp_path / "p.csv")).stdout))
+    assert np.abs(back.u_px.to_numpy() - refr.u_px[ok].to_numpy()).max() < 2e-3

@@ -85,7 +85,7 @@ class Projected:
         return self.status == st.OK
 
 
-def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit") -> Located:
+def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit", refraction=None) -> Located:
     """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
 
     Parameters
@@ -94,6 +94,12 @@ def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hi
         Terrain in ellipsoidal heights (its vertical datum already applied).
     method : {"first-hit", "iterate"}
         ``iterate`` is the common fixed-point scheme, kept for comparison only.
+    refraction : boresight.terrain.refraction.Atmosphere or None
+        Correct the apparent line of sight for atmospheric refraction (MODEL.md §6.3).  The deviation
+        depends on the height reached, so the first hit is found along the chord for the DEM's mean
+        height, then again for the height hit, until the hit height settles (≤ 0.05 m; at most 6 passes).
+        Occlusion is tested along the chord: it lies within a few metres of the curved path
+        (≈ 3 m of sag at 50 km slant range from 10 km).
 
     Returns
     -------
@@ -101,13 +107,36 @@ def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hi
         Statuses add ``outside_dem`` and ``nodata`` to those of :func:`locate`.
     """
     from boresight.terrain import intersect_dem
+    from boresight.terrain.refraction import refract_los
 
     centre, los, status = pixel2ray(sensor, frames)
-    lat, lon, h, t, status = intersect_dem(centre, los, dem, method=method, in_status=status)
-    return Located(lat, lon, h, t, status)
+    if refraction is None:
+        lat, lon, h, t, status = intersect_dem(centre, los, dem, method=method, in_status=status)
+        return Located(lat, lon, h, t, status)
+    h_guess = np.full(status.shape, float(np.nanmean(dem.h)))
+    result = None
+    todo = status == st.OK
+    for _ in range(6):
+        chord, reaches = refract_los(refraction, centre[todo], los[todo], h_guess[todo])
+        sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
+        sub = intersect_dem(centre[todo], chord, dem, method=method, in_status=sub_status)
+        if result is None:
+            result = [np.zeros(status.shape) for _ in range(4)] + [status.copy()]
+        idx = np.flatnonzero(todo)
+        for k in range(5):
+            result[k][idx] = sub[k]
+        moved = (sub[4] == st.OK) & (np.abs(sub[2] - h_guess[idx]) > 0.05)
+        h_guess[idx] = np.where(sub[4] == st.OK, sub[2], h_guess[idx])
+        todo = np.zeros_like(todo)
+        todo[idx[moved]] = True
+        if not todo.any():
+            break
+    lat, lon, h, t, status = result
+    return Located(lat, lon, h, t, status.astype(np.int8))
 
 
-def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", engine: str = "numba") -> Located:
+def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", engine: str = "numba",
+           refraction=None) -> Located:
     """Locate each row's pixel on the surface of constant ellipsoidal height.
 
     Parameters
@@ -122,6 +151,9 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     engine : {"numba", "numpy"}
         The fused compiled kernel (default, ≈ 20× faster) or the pure-numpy
         reference it is tested against; ``paper`` always runs in numpy.
+    refraction : boresight.terrain.refraction.Atmosphere or None
+        Treat the line of sight as the *apparent* direction and follow the refracted path
+        (MODEL.md §6.3; ``boresight.terrain.refraction.STANDARD`` is US-76).  None: straight rays.
 
     Returns
     -------
@@ -148,6 +180,8 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     h_t = np.asarray(height, dtype=float)
     if h_t.ndim > 1 or (h_t.ndim == 1 and h_t.shape[0] not in (1, n)):
         raise InputError(f"expected `height` of shape () or ({n},), got {h_t.shape}")
+    if refraction is not None:
+        return _locate_refracted(sensor, frames, h_t, refraction, method, engine)
     if method == "exact" and engine == "numba":
         return _locate_kernel(sensor, frames, h_t)
     centre, los, status = pixel2ray(sensor, frames)
@@ -156,6 +190,24 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
     lat, lon, h, t, hit_status = intersect_height(centre, los, np.where(bad_h, 0.0, h_t), method=method, engine=engine)
     status = np.where(status == st.OK, hit_status, status).astype(np.int8)
+    bad = status != st.OK
+    for arr in (lat, lon, h, t):
+        arr[bad] = 0.0
+    return Located(lat, lon, h, t, status)
+
+
+def _locate_refracted(sensor, frames, h_t, atm, method, engine) -> Located:
+    from boresight.terrain.refraction import refract_los
+
+    centre, los, status = pixel2ray(sensor, frames)
+    h_t = np.broadcast_to(h_t, status.shape)
+    bad_h = ~np.isfinite(h_t)
+    status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
+    h_safe = np.where(bad_h, 0.0, h_t)
+    chord, reaches = refract_los(atm, centre, los, h_safe)
+    status = np.where((status == st.OK) & ~reaches, st.NO_INTERSECTION, status)
+    lat, lon, h, t, hit = intersect_height(centre, chord, h_safe, method=method, engine=engine)
+    status = np.where(status == st.OK, hit, status).astype(np.int8)
     bad = status != st.OK
     for arr in (lat, lon, h, t):
         arr[bad] = 0.0
@@ -199,7 +251,7 @@ def _beyond_horizon(centre, target, h_t):
         return (t_near > 0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
 
 
-def project(sensor: SensorModel, frames: Frames, lat, lon, h) -> Projected:
+def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None) -> Projected:
     """Where ground points fall in the frames' images (MODEL.md §7).
 
     Parameters
@@ -211,6 +263,8 @@ def project(sensor: SensorModel, frames: Frames, lat, lon, h) -> Projected:
         Geodetic latitude and longitude of the points, rad.
     h : array_like, shape (N,)
         Ellipsoidal height of the points, m.
+    refraction : boresight.terrain.refraction.Atmosphere or None
+        Project along the apparent direction of the refracted path (the inverse of ``locate``'s).
 
     Returns
     -------
@@ -233,6 +287,14 @@ def project(sensor: SensorModel, frames: Frames, lat, lon, h) -> Projected:
     target = geodetic2ecef(lat, lon, h)
     centre = np.broadcast_to(projection_centre_ecef(sensor, frames), (n, 3))
     rel = target - centre
+    if refraction is not None:
+        from boresight.terrain.refraction import apparent_los
+
+        ok_rows = status == st.OK
+        if np.any(ok_rows):
+            rng_ = np.linalg.norm(rel[ok_rows], axis=-1, keepdims=True)
+            rel = rel.copy()
+            rel[ok_rows] = apparent_los(refraction, centre[ok_rows], rel[ok_rows], h[ok_rows]) * rng_
     r = ecef_from_cam(sensor, frames)
     d_det = np.swapaxes(r, -1, -2) @ rel[..., None]
     d_det = np.broadcast_to(d_det[..., 0], (n, 3))

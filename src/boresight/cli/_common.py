@@ -11,7 +11,8 @@ import click
 
 from boresight.errors import BoresightError
 
-__all__ = ["EXIT_ROW_ERRORS", "EXIT_FAILURE", "fail_on_input_errors", "report_row_errors", "output_stream", "input_source"]
+__all__ = ["EXIT_ROW_ERRORS", "EXIT_FAILURE", "fail_on_input_errors", "report_row_errors", "output_stream", "input_source",
+           "refraction_options", "atmosphere_from"]
 
 EXIT_ROW_ERRORS = 1
 EXIT_FAILURE = 2
@@ -55,3 +56,24 @@ def output_stream(path: str | None):
     else:
         with open(path, "w", encoding="utf-8", newline="") as f:
             yield f
+
+
+def refraction_options(f):
+    """--refraction / --surface-pressure-hpa / --surface-temperature-k, shared by locate and project."""
+    f = click.option("--surface-temperature-k", type=float, default=288.15, show_default=True,
+                     help="Surface (h = 0) temperature of the atmosphere, K.")(f)
+    f = click.option("--surface-pressure-hpa", type=float, default=1013.25, show_default=True,
+                     help="Surface (h = 0) pressure of the atmosphere, hPa.")(f)
+    f = click.option("--refraction", type=click.Choice(["standard", "none"]), default="standard", show_default=True,
+                     help="standard: the line of sight is the apparent direction through a US-76 atmosphere "
+                          "(MODEL §6.3); none: straight rays.")(f)
+    return f
+
+
+def atmosphere_from(refraction: str, pressure_hpa: float, temperature_k: float):
+    """The Atmosphere the options describe, or None for --refraction none."""
+    if refraction == "none":
+        return None
+    from boresight.terrain.refraction import Atmosphere
+
+    return Atmosphere(pressure_hpa, temperature_k)

@@ -7,8 +7,8 @@ import sys
 import click
 import numpy as np
 
-from boresight.cli._common import (EXIT_ROW_ERRORS, fail_on_input_errors, input_source, output_stream,
-                                   report_row_errors)
+from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
+                                   output_stream, refraction_options, report_row_errors)
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
 from boresight.geolocate import locate, locate_dem
@@ -35,19 +35,21 @@ from boresight.io.targets_csv import append_columns, write_table
               help="first-hit: the first crossing along the ray; iterate: the common fixed-point scheme (comparison only).")
 @click.option("--method", type=click.Choice(["exact", "paper"]), default="exact", show_default=True,
               help="exact: the surface of constant geodetic height (0.1 mm); paper: eq. 2 as printed (comparison only).")
+@refraction_options
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True,
               help="Rows processed at a time (bounds memory).")
-def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, output_path,
-            chunk_rows):
+def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, refraction,
+            surface_pressure_hpa, surface_temperature_k, output_path, chunk_rows):
     """Locate each row's pixel on the ground.
 
     Reads frames (POS position and attitude, gimbal angles, pixel u_px/v_px;
     docs/formats.md), writes the input columns followed by target_lat_deg,
     target_lon_deg, target_h_m (ellipsoidal), slant_range_m and status (ok,
     no_intersection, behind_camera, invalid_input, not_converged; with a DEM
-    also outside_dem, nodata, and a target_h_msl_m column).  Exactly one of
-    --height, --height-from or --dem is required.
+    also outside_dem, nodata, and a target_h_msl_m column), and a refraction
+    column naming the atmosphere used.  Exactly one of --height, --height-from
+    or --dem is required.
     """
     if sum(x is not None and x != () for x in (height_m, height_column, dem_paths)) != 1:
         raise click.UsageError("give exactly one of --height H_M, --height-from COLUMN or --dem DEM")
@@ -56,6 +58,7 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
     n_errors = 0
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
+        atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
         msl_geoid = (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96()) if dem is not None else None
         label = "stdin" if frames_path in (None, "-") else frames_path
@@ -63,15 +66,15 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
             header = True
             for table, frames, errors, first in read_frames_csv(input_source(frames_path), sensor, chunk_rows, name=label):
                 if dem is not None:
-                    located = locate_dem(sensor, frames, dem, method=dem_method)
+                    located = locate_dem(sensor, frames, dem, method=dem_method, refraction=atm)
                 elif height_column is not None:
                     if height_column not in table.columns:
                         raise InputError(f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}")
                     height = numeric_column(table, Field(height_column, -12_000, 10_000_000), first, errors)
                     errors.sort(key=lambda e: e.row)
-                    located = locate(sensor, frames, height, method=method)
+                    located = locate(sensor, frames, height, method=method, refraction=atm)
                 else:
-                    located = locate(sensor, frames, height_m, method=method)
+                    located = locate(sensor, frames, height_m, method=method, refraction=atm)
                 n_errors += report_row_errors(errors)
                 columns = {"target_lat_deg": located.lat_deg, "target_lon_deg": located.lon_deg,
                            "target_h_m": located.h}
@@ -79,6 +82,7 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                     columns["target_h_msl_m"] = msl_geoid.orthometric(located.lat, located.lon, located.h)
                 columns["slant_range_m"] = located.slant_range
                 result, replaced = append_columns(table, columns, located.status)
+                result["refraction"] = atm.label if atm is not None else "none"
                 if header and replaced:
                     click.echo(f"warning: input column(s) {', '.join(replaced)} replaced by the located values", err=True)
                 write_table(result, out, header)

@@ -8,8 +8,8 @@ import click
 import numpy as np
 import pandas as pd
 
-from boresight.cli._common import (EXIT_ROW_ERRORS, fail_on_input_errors, input_source, output_stream,
-                                   report_row_errors)
+from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
+                                   output_stream, refraction_options, report_row_errors)
 from boresight.errors import InputError
 from boresight.geolocate import project
 from boresight.io import read_sensor
@@ -49,9 +49,11 @@ def _read_frames(path, sensor, label):
               help="Frames CSV (poses; u_px/v_px not needed). Rows sharing a frame_id are one frame.")
 @click.option("--points", "points_path", default="-", show_default=True,
               help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.")
+@refraction_options
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True)
-def command(sensor_path, frames_path, points_path, output_path, chunk_rows):
+def command(sensor_path, frames_path, points_path, refraction, surface_pressure_hpa, surface_temperature_k, output_path,
+            chunk_rows):
     """Project ground points into the frames' images.
 
     A point row that carries a frame_id is projected into that frame only; a
@@ -64,6 +66,7 @@ def command(sensor_path, frames_path, points_path, output_path, chunk_rows):
     n_errors = 0
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
+        atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         frames_label = frames_path
         ids, id_column, frames, frame_errors = _read_frames(frames_path, sensor, frames_label)
         for e in frame_errors:
@@ -103,10 +106,11 @@ def command(sensor_path, frames_path, points_path, output_path, chunk_rows):
                 r = np.radians
                 lat_r = np.where(valid, r(lat[rows]), np.nan)
                 sub = frames.take(np.where(which >= 0, which, 0)) if len(frames) > 1 else frames
-                projected = project(sensor, sub, lat_r, r(lon[rows]), h[rows])
+                projected = project(sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=atm)
                 result, _ = append_columns(out_table, {"u_px": projected.u, "v_px": projected.v,
                                                        "slant_range_m": projected.slant_range},
                                            projected.status, keep_when_not_ok=("u_px", "v_px", "slant_range_m"))
+                result["refraction"] = atm.label if atm is not None else "none"
                 write_table(result, out, header)
                 header = False
     if n_errors:

@@ -1,0 +1,260 @@
+"""Atmospheric refraction in a spherically stratified atmosphere (MODEL.md §6.3).
+
+The camera measures the *apparent* line of sight: the tangent, at the
+camera, of a light path that bends towards denser air.  The path lies in the
+vertical plane of the line of sight; about the local osculating sphere
+(radius of curvature of the ellipsoid in the ray's azimuth) Snell's law for a
+stratified medium keeps ``n(r)·r·sin z`` constant, so the central angle the
+path sweeps between the camera (radius r₀) and a point at radius r is
+
+    θ(r) = ∫_r^{r₀} c dr′ / (r′ sqrt(n(r′)² r′² − c²)),    c = n(r₀)·r₀·sin z₀,
+
+evaluated by 48-point Gauss–Legendre quadrature after the substitution
+r = r_t + (r₀ − r_t)·x², which removes the square-root singularity of
+grazing rays.  The chord from the camera to that point is the *true*
+direction; the deviation (apparent − true nadir angle) is what
+:func:`apparent_to_true` removes and :func:`true_to_apparent` adds back.
+The intersection itself is then made on the exact surface with the chord.
+
+Atmosphere: the US Standard Atmosphere 1976 (temperature lapse rates and
+hydrostatic pressure), optionally with another surface pressure and
+temperature; refractivity ``n − 1 = 77.6e-6 · P[hPa] / T[K]`` (dry air).
+Tested against an independent fine numerical ray trace of the same
+atmosphere (tests/test_refraction.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from boresight.errors import InputError
+from boresight.geodesy.ellipsoid import A, E2
+
+__all__ = ["Atmosphere", "STANDARD", "apparent_to_true", "true_to_apparent", "path_central_angle",
+           "radius_in_azimuth", "REFRACTION_MODES", "refract_los", "apparent_los"]
+
+REFRACTION_MODES = ("standard", "none")
+
+# US-76 layers: base geopotential height (m), lapse rate (K/m)
+_LAYERS = ((0.0, -0.0065), (11000.0, 0.0), (20000.0, 0.001), (32000.0, 0.0028), (47000.0, 0.0),
+           (51000.0, -0.0028), (71000.0, -0.002), (84852.0, 0.0))
+_G0_M_OVER_R = 9.80665 * 0.0289644 / 8.3144598      # K/m
+_R_EARTH_GEOPOTENTIAL = 6356766.0
+_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(48)
+_X = 0.5 * (_GAUSS_NODES + 1.0)
+_W = 0.5 * _GAUSS_WEIGHTS
+
+
+@dataclass(frozen=True)
+class Atmosphere:
+    """A spherically stratified atmosphere: US-76 lapse rates from a given surface pressure and temperature.
+
+    Attributes
+    ----------
+    surface_pressure_hpa : float
+        Pressure at the ellipsoid (h = 0), hPa (US-76: 1013.25).
+    surface_temperature_k : float
+        Temperature at h = 0, K (US-76: 288.15); the lapse rates are US-76's.
+    """
+
+    surface_pressure_hpa: float = 1013.25
+    surface_temperature_k: float = 288.15
+
+    def __post_init__(self):
+        if not (math.isfinite(self.surface_pressure_hpa) and 300.0 < self.surface_pressure_hpa < 1200.0):
+            raise InputError(f"surface_pressure_hpa={self.surface_pressure_hpa!r}: expected 300…1200 hPa")
+        if not (math.isfinite(self.surface_temperature_k) and 180.0 < self.surface_temperature_k < 340.0):
+            raise InputError(f"surface_temperature_k={self.surface_temperature_k!r}: expected 180…340 K")
+
+    @property
+    def label(self) -> str:
+        return f"us76(P0={self.surface_pressure_hpa:g} hPa, T0={self.surface_temperature_k:g} K)"
+
+    def _bases(self):
+        t, p = self.surface_temperature_k, self.surface_pressure_hpa
+        out = []
+        for k, (hb, lapse) in enumerate(_LAYERS):
+            out.append((hb, lapse, t, p))
+            if k + 1 < len(_LAYERS):
+                h_next = _LAYERS[k + 1][0]
+                if lapse == 0.0:
+                    p = p * math.exp(-_G0_M_OVER_R * (h_next - hb) / t)
+                else:
+                    t_next = t + lapse * (h_next - hb)
+                    p = p * (t / t_next) ** (_G0_M_OVER_R / lapse)
+                    t = t_next
+        return out
+
+    def temperature_pressure(self, h):
+        """(T in K, P in hPa) at geometric height h (m); above 86 km the air is taken as vacuum (P = 0)."""
+        h = np.asarray(h, dtype=float)
+        hg = _R_EARTH_GEOPOTENTIAL * h / (_R_EARTH_GEOPOTENTIAL + h)
+        hg = np.clip(hg, -5000.0, 84852.0)
+        t_out = np.empty_like(hg)
+        p_out = np.empty_like(hg)
+        bases = self._bases()
+        for k, (hb, lapse, tb, pb) in enumerate(bases):
+            top = bases[k + 1][0] if k + 1 < len(bases) else np.inf
+            sel = (hg >= hb) & (hg < top) if k > 0 else (hg < top)
+            dh = hg[sel] - hb
+            if lapse == 0.0:
+                t_out[sel] = tb
+                p_out[sel] = pb * np.exp(-_G0_M_OVER_R * dh / tb)
+            else:
+                tt = tb + lapse * dh
+                t_out[sel] = tt
+                p_out[sel] = pb * (tb / tt) ** (_G0_M_OVER_R / lapse)
+        p_out = np.where(h > 86000.0, 0.0, p_out)
+        return t_out, p_out
+
+    def refractivity(self, h):
+        """n − 1 at height h (m): 77.6e-6 · P / T."""
+        t, p = self.temperature_pressure(h)
+        return 77.6e-6 * p / t
+
+
+STANDARD = Atmosphere()
+
+
+def radius_in_azimuth(lat, azimuth):
+    """Radius of curvature of the WGS-84 ellipsoid in the normal section of *azimuth* at *lat* (rad) → m."""
+    s2 = np.sin(lat) ** 2
+    w = np.sqrt(1.0 - E2 * s2)
+    m_r = A * (1.0 - E2) / w**3
+    n_r = A / w
+    return 1.0 / (np.cos(azimuth) ** 2 / m_r + np.sin(azimuth) ** 2 / n_r)
+
+
+def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t):
+    """Central angle swept by the refracted path from height h0 to height h_t (both above the sphere).
+
+    Parameters
+    ----------
+    radius : array_like
+        Local sphere radius, m.
+    h0, h_t : array_like
+        Camera and target heights above the sphere, m (h_t < h0).
+    nadir_app : array_like
+        Apparent nadir angle of the line of sight at the camera, rad (0 = straight down).
+
+    Returns
+    -------
+    theta : ndarray
+        Central angle (rad); NaN where the path turns back up before reaching h_t.
+    """
+    radius = np.asarray(radius, dtype=float)
+    r0 = radius + np.asarray(h0, dtype=float)
+    rt = radius + np.asarray(h_t, dtype=float)
+    n0 = 1.0 + atm.refractivity(np.asarray(h0, dtype=float))
+    c = n0 * r0 * np.sin(nadir_app)
+    # r = rt + (r0 − rt) x², dr = 2 (r0 − rt) x dx
+    span = (r0 - rt)[..., None]
+    x = _X
+    r = rt[..., None] + span * x * x
+    n = 1.0 + atm.refractivity(r - radius[..., None])
+    w2 = (n * r) ** 2 - c[..., None] ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        integrand = c[..., None] * 2.0 * span * x / (r * np.sqrt(w2))
+    theta = np.sum(integrand * _W, axis=-1)
+    # the path reaches h_t only if n·r > c all the way down (no turning point above h_t)
+    n_t = 1.0 + atm.refractivity(np.asarray(h_t, dtype=float))
+    ok = (n_t * rt > c) & np.all(w2 > 0, axis=-1)
+    return np.where(ok, theta, np.nan)
+
+
+def _true_nadir(radius, h0, h_t, theta):
+    r0 = radius + h0
+    rt = radius + h_t
+    return np.arctan2(rt * np.sin(theta), r0 - rt * np.cos(theta))
+
+
+def apparent_to_true(atm: Atmosphere, radius, h0, nadir_app, h_t):
+    """True (chord) nadir angle to where the apparent LOS reaches height h_t, and the chord length.
+
+    Returns
+    -------
+    nadir_true, chord_m : ndarray
+        NaN where the refracted path does not reach h_t.
+    """
+    radius = np.asarray(radius, dtype=float)
+    h0 = np.asarray(h0, dtype=float)
+    h_t = np.asarray(h_t, dtype=float)
+    theta = path_central_angle(atm, radius, h0, nadir_app, h_t)
+    r0, rt = radius + h0, radius + h_t
+    chord = np.sqrt(r0 * r0 + rt * rt - 2 * r0 * rt * np.cos(theta))
+    return _true_nadir(radius, h0, h_t, theta), chord
+
+
+def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: int = 6):
+    """Inverse of :func:`apparent_to_true`: the apparent nadir angle whose refracted path meets the point at
+    height h_t seen along the chord of nadir angle *nadir_true*.  Secant iteration, to < 1e-13 rad."""
+    radius, h0, h_t, nadir_true = np.broadcast_arrays(np.asarray(radius, float), np.asarray(h0, float),
+                                                      np.asarray(h_t, float), np.asarray(nadir_true, float))
+    x0 = nadir_true.copy()
+    f0 = apparent_to_true(atm, radius, h0, x0, h_t)[0] - nadir_true
+    x1 = nadir_true - f0          # the deviation is nearly constant near the solution
+    for _ in range(iterations):
+        f1 = apparent_to_true(atm, radius, h0, x1, h_t)[0] - nadir_true
+        with np.errstate(invalid="ignore", divide="ignore"):
+            denom = f1 - f0
+            x2 = np.where(np.abs(denom) > 0, x1 - f1 * (x1 - x0) / denom, x1)
+        x0, f0, x1 = x1, f1, x2
+        if np.all(~np.isfinite(f1) | (np.abs(f1) < 1e-14)):
+            break
+    return x1
+
+
+def _vertical_frame(centre_ecef, direction):
+    """Camera geodetic height, up vector, nadir angle, azimuth and the in-plane 'downward' unit vector."""
+    from boresight.geodesy import ecef2geodetic, ecef_from_ned
+
+    lat, lon, h0 = ecef2geodetic(centre_ecef)
+    ned = (np.swapaxes(ecef_from_ned(lat, lon), -1, -2) @ direction[..., None])[..., 0]
+    down = ecef_from_ned(lat, lon)[..., :, 2]
+    nadir = np.arccos(np.clip(ned[..., 2], -1.0, 1.0))
+    azimuth = np.arctan2(ned[..., 1], ned[..., 0])
+    perp = down - np.sum(down * direction, axis=-1, keepdims=True) * direction
+    norm = np.linalg.norm(perp, axis=-1, keepdims=True)
+    perp = np.where(norm > 1e-12, perp / np.where(norm > 0, norm, 1.0), 0.0)
+    return lat, h0, nadir, azimuth, perp
+
+
+def _rotate_towards_nadir(direction, perp, angle):
+    out = np.cos(angle)[..., None] * direction + np.sin(angle)[..., None] * perp
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def refract_los(atm: Atmosphere, centre_ecef, los_ecef, h_target):
+    """Apparent lines of sight → the true (chord) directions to where the refracted paths reach h_target.
+
+    Rays that point up, or start below h_target, are returned unchanged (refraction of upward rays is
+    not modelled).  Returns (chord directions (N, 3), reaches (N,) bool: False where the refracted path
+    turns back up before reaching h_target).
+    """
+    centre = np.asarray(centre_ecef, dtype=float)
+    los = np.asarray(los_ecef, dtype=float)
+    lat, h0, nadir, azimuth, perp = _vertical_frame(centre, los)
+    h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir.shape)
+    down = (nadir < np.pi / 2) & (h0 > h_t)
+    radius = radius_in_azimuth(lat, azimuth)
+    nadir_true, _ = apparent_to_true(atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0))
+    reaches = ~down | np.isfinite(nadir_true)
+    dev = np.where(down & reaches, nadir - np.nan_to_num(nadir_true), 0.0)
+    return _rotate_towards_nadir(los, perp, dev), reaches
+
+
+def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target):
+    """Inverse of :func:`refract_los`: the apparent direction in which a point at h_target along the chord is seen."""
+    centre = np.asarray(centre_ecef, dtype=float)
+    chord = np.asarray(chord_ecef, dtype=float)
+    chord = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
+    lat, h0, nadir_true, azimuth, perp = _vertical_frame(centre, chord)
+    h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
+    down = (nadir_true < np.pi / 2) & (h0 > h_t)
+    radius = radius_in_azimuth(lat, azimuth)
+    nadir_app = true_to_apparent(atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0))
+    dev = np.where(down & np.isfinite(nadir_app), np.nan_to_num(nadir_app) - nadir_true, 0.0)
+    return _rotate_towards_nadir(chord, perp, -dev)

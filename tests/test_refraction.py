@@ -1,0 +1,116 @@
+"""Atmospheric refraction (MODEL.md §6.3): against an independent fine ray trace, magnitudes, round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from boresight.geodesy import geodetic2ecef
+from boresight.geolocate import locate, project
+from boresight.terrain.refraction import STANDARD, Atmosphere, apparent_to_true, true_to_apparent
+
+from conftest import full_error_sensor
+from test_geolocate import random_frames
+
+R = 6_371_000.0
+
+
+def ray_trace(atm, h0, nadir, h_t, ds=10.0):
+    """Independent reference: RK4 on the ray equation d(n·t̂)/ds = ∇n in the vertical plane (2-D, a sphere of
+    radius R), from the camera until the path reaches h_t.  Returns the central angle of the hit."""
+    nadir = np.atleast_1d(np.asarray(nadir, dtype=float))
+    pos = np.stack([np.zeros_like(nadir), np.full_like(nadir, R + h0)], axis=1)
+    n0 = 1.0 + atm.refractivity(np.array(h0))
+    u = n0 * np.stack([np.sin(nadir), -np.cos(nadir)], axis=1)
+
+    def n_and_grad(p):
+        r = np.linalg.norm(p, axis=1)
+        n = 1.0 + atm.refractivity(r - R)
+        dn = (atm.refractivity(r - R + 0.5) - atm.refractivity(r - R - 0.5))
+        return n, (dn / r)[:, None] * p
+
+    def deriv(p, v):
+        n, g = n_and_grad(p)
+        return v / n[:, None], g
+
+    done = np.zeros(len(nadir), dtype=bool)
+    theta = np.full(len(nadir), np.nan)
+    for _ in range(200_000):
+        k1p, k1u = deriv(pos, u)
+        k2p, k2u = deriv(pos + 0.5 * ds * k1p, u + 0.5 * ds * k1u)
+        k3p, k3u = deriv(pos + 0.5 * ds * k2p, u + 0.5 * ds * k2u)
+        k4p, k4u = deriv(pos + ds * k3p, u + ds * k3u)
+        new = pos + ds / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
+        u = u + ds / 6 * (k1u + 2 * k2u + 2 * k3u + k4u)
+        h_old = np.linalg.norm(pos, axis=1) - R
+        h_new = np.linalg.norm(new, axis=1) - R
+        cross = ~done & (h_new <= h_t)
+        if np.any(cross):
+            f = (h_old[cross] - h_t) / (h_old[cross] - h_new[cross])
+            p = pos[cross] + f[:, None] * (new[cross] - pos[cross])
+            theta[cross] = np.arctan2(p[:, 0], p[:, 1])
+            done |= cross
+        pos = new
+        if done.all():
+            break
+    return theta
+
+
+@pytest.mark.parametrize("h_t", [0.0, 1500.0])
+def test_quadrature_agrees_with_fine_ray_trace(h_t):
+    h0 = 10_000.0
+    nadirs = np.radians([40.0, 60.0, 70.0, 78.0, 82.0, 84.0])
+    reference = ray_trace(STANDARD, h0, nadirs, h_t)
+    ours_true, chord = apparent_to_true(STANDARD, R, h0, nadirs, h_t)
+    theta_ours = np.arctan2(chord * np.sin(ours_true), R + h0 - chord * np.cos(ours_true))
+    ground = np.abs(theta_ours - reference) * (R + h_t)
+    assert np.all(chord < 105e3)
+    assert ground.max() < 0.1, ground                   # issue #3: ≤ 0.1 m on the ground up to 100 km
+
+
+def test_magnitudes_from_10_km():
+    """≈ 11 m at 25 km and ≈ 100 m at 50 km slant range (MODEL.md §6.3), within 20 %."""
+    from scipy.optimize import brentq
+
+    h0 = 10_000.0
+    for slant_km, expected in ((25.0, 11.0), (50.0, 100.0), (75.0, 350.0)):
+        nu = brentq(lambda x: apparent_to_true(STANDARD, R, h0, x, 0.0)[1] - slant_km * 1e3, 0.1, np.radians(86.5))
+        nt, chord = apparent_to_true(STANDARD, R, h0, nu, 0.0)
+        r0 = R + h0
+        b = r0 * np.cos(nu)
+        t = b - np.sqrt(b * b - (r0 * r0 - R * R))
+        shift = (np.arctan2(t * np.sin(nu), r0 - t * np.cos(nu)) - np.arctan2(chord * np.sin(nt), r0 - chord * np.cos(nt))) * R
+        assert abs(shift - expected) < 0.2 * expected, (slant_km, shift)
+
+
+def test_us76_profile_and_surface_conditions():
+    t, p = STANDARD.temperature_pressure(np.array([0.0, 11_019.1, 20_063.1]))     # geometric heights of 11/20 km geopotential
+    assert abs(t[0] - 288.15) < 1e-9 and abs(p[0] - 1013.25) < 1e-9
+    assert abs(t[1] - 216.65) < 0.01 and abs(p[1] - 226.32) < 0.05
+    assert abs(p[2] - 54.75) < 0.05
+    assert abs(STANDARD.refractivity(0.0) - 77.6e-6 * 1013.25 / 288.15) < 1e-15
+    dense = Atmosphere(1040.0, 263.15)
+    nu = np.radians(80.0)
+    assert (nu - apparent_to_true(dense, R, 10e3, nu, 0.0)[0]) > (nu - apparent_to_true(STANDARD, R, 10e3, nu, 0.0)[0])
+    with pytest.raises(ValueError, match="surface_pressure_hpa"):
+        Atmosphere(50.0)
+
+
+def test_inverse_and_roundtrip_with_refraction(rng):
+    nu = np.radians(rng.uniform(30, 84, 1000))
+    h_t = rng.uniform(0, 3000, 1000)
+    nt, _ = apparent_to_true(STANDARD, R, 9000.0, nu, h_t)
+    ok = np.isfinite(nt)
+    assert np.abs(true_to_apparent(STANDARD, R, 9000.0, nt[ok], h_t[ok]) - nu[ok]).max() < 1e-12
+    sensor = full_error_sensor("roll-pitch")
+    frames = random_frames(rng, 20_000, sensor)
+    h = rng.uniform(-100, 2500, len(frames))
+    loc = locate(sensor, frames, h, refraction=STANDARD)
+    ok = loc.ok & (loc.slant_range < 150e3)
+    assert ok.sum() > 10_000
+    assert np.abs(loc.h[ok] - h[ok]).max() < 1e-4
+    back = project(sensor, frames, loc.lat, loc.lon, loc.h, refraction=STANDARD)
+    assert np.hypot(back.u - frames.u, back.v - frames.v)[ok].max() < 1e-3     # issue #3
+    plain = locate(sensor, frames, h)
+    shift = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h), axis=-1)
+    assert np.median(shift[ok]) > 0.1                  # it does something
