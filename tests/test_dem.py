@@ -196,3 +196,36 @@ def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
     lon_, lat_ = pyproj.Transformer.from_crs("EPSG:32649", "EPSG:4326", always_xy=True).transform(x, y)
     val, s = dem.height(np.radians(lat_), np.radians(lon_))
     assert s == st.OK and abs(val - data[50, 60]) < 0.1       # measured 0.03 m (the reprojected grid is not UTM-aligned)
+
+
+def test_dem_with_refraction_and_occlusion_in_project(rugged):
+    """locate on the DEM with refraction, then project back: same pixel, and not occluded; a point behind a
+    ridge is reported occluded."""
+    import boresight as bs
+    from boresight.geolocate import locate_dem, project
+    from boresight.terrain.refraction import STANDARD
+
+    lat_min, lat_max, lon_min, lon_max = rugged.bounds
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(2048, 2048, 300.0, 7.5), "roll-pitch")
+    rng = np.random.default_rng(2)
+    n = 400
+    lat_c = np.degrees(0.5 * (lat_min + lat_max))
+    lon_c = np.degrees(lon_min) + 0.02
+    frames = bs.Frames.from_degrees(lat_c, lon_c, 10_000.0, 0.0, 0.0, 0.0, [-74.0, 0.0],
+                                    rng.uniform(0, 2047, n), rng.uniform(0, 2047, n))
+    loc = locate_dem(sensor, frames, rugged, refraction=STANDARD)
+    assert loc.ok.sum() > 0.9 * n
+    back = project(sensor, frames, loc.lat, loc.lon, loc.h, refraction=STANDARD, dem=rugged)
+    ok = loc.ok & (back.status == st.OK)
+    assert ok.sum() >= loc.ok.sum() - 2        # the located points are visible (grazing ties aside)
+    err = np.hypot(back.u - frames.u, back.v - frames.v)[ok]
+    # ≤ 1e-3 px but for rays grazing a ridge, where the hit height (and so the refraction) flips between passes
+    assert np.mean(err < 1e-3) > 0.99 and err.max() < 0.1
+    plain = locate_dem(sensor, frames, rugged)
+    both = loc.ok & plain.ok
+    shift = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h), axis=-1)
+    assert 1.0 < np.median(shift[both]) < 100.0    # refraction at ~35 km slant range from 10 km
+    # a point under the terrain surface (200 m below a located hit) is hidden by the terrain in front of it
+    i = np.flatnonzero(loc.ok)[0]
+    hidden = project(sensor, frames.take(np.array([i])), loc.lat[i], loc.lon[i], loc.h[i] - 200.0, dem=rugged)
+    assert hidden.status[0] == st.OCCLUDED

@@ -251,7 +251,7 @@ def _beyond_horizon(centre, target, h_t):
         return (t_near > 0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
 
 
-def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None) -> Projected:
+def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None, dem=None) -> Projected:
     """Where ground points fall in the frames' images (MODEL.md §7).
 
     Parameters
@@ -265,6 +265,9 @@ def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None) -
         Ellipsoidal height of the points, m.
     refraction : boresight.terrain.refraction.Atmosphere or None
         Project along the apparent direction of the refracted path (the inverse of ``locate``'s).
+    dem : boresight.terrain.DEM or None
+        Also test the line of sight against the terrain: a point that the ray meets the DEM more than
+        1 m (or 1e-5 of the range) before is ``occluded``.
 
     Returns
     -------
@@ -308,6 +311,17 @@ def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None) -
     hidden = np.zeros(n, dtype=bool)
     hidden[ok] = _beyond_horizon(centre[ok], target[ok], h[ok])
     status[hidden] = st.BEYOND_HORIZON
+    if dem is not None:
+        from boresight.terrain import intersect_dem
+
+        look = status == st.OK
+        if np.any(look):
+            dist = np.linalg.norm(target[look] - centre[look], axis=-1)
+            chord = (target[look] - centre[look]) / dist[:, None]
+            _, _, _, t_hit, s_hit = intersect_dem(centre[look], chord, dem)
+            hidden_t = (s_hit == st.OK) & (t_hit < dist - np.maximum(1.0, 1e-5 * dist))
+            idx = np.flatnonzero(look)
+            status[idx[hidden_t]] = st.OCCLUDED
     cam = sensor.camera
     with np.errstate(invalid="ignore"):
         outside = (u < -0.5) | (u > cam.width_px - 0.5) | (v < -0.5) | (v > cam.height_px - 0.5)

@@ -18,6 +18,7 @@ OUTSIDE_IMAGE = 5
 NOT_CONVERGED = 6
 OUTSIDE_DEM = 7
 NODATA = 8
+OCCLUDED = 9
 
 NAMES: dict[int, str] = {
     OK: "ok",
@@ -29,6 +30,7 @@ NAMES: dict[int, str] = {
     NOT_CONVERGED: "not_converged",
     OUTSIDE_DEM: "outside_dem",
     NODATA: "nodata",
+    OCCLUDED: "occluded",
 }
 
 _NAME_ARRAY = np.array([NAMES[k] for k in sorted(NAMES)], dtype=object)

@@ -12,6 +12,7 @@ from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_inp
                                    output_stream, refraction_options, report_row_errors)
 from boresight.errors import InputError
 from boresight.geolocate import project
+from boresight.terrain import read_dem
 from boresight.io import read_sensor
 from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, height_column, numeric_column,
                                      read_csv_chunks, read_frames_csv)
@@ -49,24 +50,28 @@ def _read_frames(path, sensor, label):
               help="Frames CSV (poses; u_px/v_px not needed). Rows sharing a frame_id are one frame.")
 @click.option("--points", "points_path", default="-", show_default=True,
               help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.")
+@click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
+              help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic.")
+@click.option("--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`).")
 @refraction_options
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True)
-def command(sensor_path, frames_path, points_path, refraction, surface_pressure_hpa, surface_temperature_k, output_path,
-            chunk_rows):
+def command(sensor_path, frames_path, points_path, dem_paths, dem_datum, refraction, surface_pressure_hpa,
+            surface_temperature_k, output_path, chunk_rows):
     """Project ground points into the frames' images.
 
     A point row that carries a frame_id is projected into that frame only; a
     point without one, into every frame (one output row per point and
     frame, with the frame's frame_id, or frame_row when the frames file has
     no frame_id).  Writes the point columns, then u_px, v_px, slant_range_m
-    and status (ok, outside_image, behind_camera, beyond_horizon,
-    invalid_input).  Pixels of points outside the image are still given.
+    and status (ok, outside_image, behind_camera, beyond_horizon, occluded
+    (with --dem), invalid_input).  Pixels of points outside the image are still given.
     """
     n_errors = 0
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
+        dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
         frames_label = frames_path
         ids, id_column, frames, frame_errors = _read_frames(frames_path, sensor, frames_label)
         for e in frame_errors:
@@ -106,7 +111,7 @@ def command(sensor_path, frames_path, points_path, refraction, surface_pressure_
                 r = np.radians
                 lat_r = np.where(valid, r(lat[rows]), np.nan)
                 sub = frames.take(np.where(which >= 0, which, 0)) if len(frames) > 1 else frames
-                projected = project(sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=atm)
+                projected = project(sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=atm, dem=dem)
                 result, _ = append_columns(out_table, {"u_px": projected.u, "v_px": projected.v,
                                                        "slant_range_m": projected.slant_range},
                                            projected.status, keep_when_not_ok=("u_px", "v_px", "slant_range_m"))
