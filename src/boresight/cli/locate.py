@@ -25,7 +25,8 @@ from boresight.io.targets_csv import append_columns, write_table
 @click.option("--height", "height_m", type=float, default=None,
               help="Intersect every ray with this ellipsoidal height, m.")
 @click.option("--height-from", "height_column", default=None,
-              help="Take each row's intersection height (ellipsoidal, m) from this column, e.g. target_h_m.")
+              help="Take each row's intersection height from this column: ellipsoidal (…_h_m, e.g. target_h_m) "
+                   "or orthometric (…_h_msl_m, converted with EGM96).")
 @click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
               help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic.")
 @click.option("--dem-datum", default=None,
@@ -71,6 +72,8 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                     if height_column not in table.columns:
                         raise InputError(f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}")
                     height = numeric_column(table, Field(height_column, -12_000, 10_000_000), first, errors)
+                    if height_column.endswith("_msl_m"):
+                        height = egm96().ellipsoidal(frames.lat, frames.lon, height)
                     errors.sort(key=lambda e: e.row)
                     located = locate(sensor, frames, height, method=method, refraction=atm)
                 else:

@@ -1,0 +1,249 @@
+"""MISB ST 0601 (UAS Datalink Local Set) KLV decoder.
+
+A stream is a sequence of packets: the 16-byte universal key
+``06 0E 2B 34 02 0B 01 01 0E 01 03 01 01 00 00 00``, a BER length, and a
+local set of (BER-OID tag, BER length, value) items ending with tag 1, the
+BCC-16 checksum over everything from the key to the checksum's own length
+byte.  Values are mapped to engineering units with the standard's linear
+mappings; the "reserved/error" value of the signed mappings (0x8000…) is a
+missing value, never a number.
+
+Defects tolerated (seen in real files, ../shared/data/misb0601_*/README.md):
+keys that lost their first bytes (the packet is re-keyed before the checksum
+is checked), and non-canonical value lengths (the integer is read with the
+length it has and mapped over that length's range).  A truncated or corrupt
+packet is reported with its byte offset and skipped; the stream continues.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+
+__all__ = ["UNIVERSAL_KEY", "TAGS", "Packet", "Problem", "decode_stream", "bcc16"]
+
+UNIVERSAL_KEY = bytes.fromhex("060E2B34020B01010E01030101000000")
+_KEY_TAIL = UNIVERSAL_KEY[5:]          # what survives when the first bytes were cut off
+
+# tag → (name, kind, parameter): kinds "str"; "raw" (unsigned integer as is); "u" (unsigned, mapped to
+# [lo, hi]); "s" (signed, mapped to ±range, error value = most negative)
+TAGS: dict[int, tuple[str, str, object]] = {
+    2: ("precision_time_us", "raw", None),
+    3: ("mission_id", "str", None),
+    4: ("platform_tail_number", "str", None),
+    5: ("platform_heading_deg", "u", (0.0, 360.0)),
+    6: ("platform_pitch_deg", "s", 20.0),
+    7: ("platform_roll_deg", "s", 50.0),
+    8: ("platform_true_airspeed_mps", "raw", None),
+    9: ("platform_indicated_airspeed_mps", "raw", None),
+    10: ("platform_designation", "str", None),
+    11: ("image_source_sensor", "str", None),
+    12: ("image_coordinate_system", "str", None),
+    13: ("sensor_lat_deg", "s", 90.0),
+    14: ("sensor_lon_deg", "s", 180.0),
+    15: ("sensor_true_alt_m_msl", "u", (-900.0, 19000.0)),
+    16: ("sensor_hfov_deg", "u", (0.0, 180.0)),
+    17: ("sensor_vfov_deg", "u", (0.0, 180.0)),
+    18: ("sensor_rel_az_deg", "u", (0.0, 360.0)),
+    19: ("sensor_rel_el_deg", "s", 180.0),
+    20: ("sensor_rel_roll_deg", "u", (0.0, 360.0)),
+    21: ("slant_range_m", "u", (0.0, 5_000_000.0)),
+    22: ("target_width_m", "u", (0.0, 10_000.0)),
+    23: ("frame_center_lat_deg", "s", 90.0),
+    24: ("frame_center_lon_deg", "s", 180.0),
+    25: ("frame_center_elev_m_msl", "u", (-900.0, 19000.0)),
+    26: ("corner1_dlat_deg", "s", 0.075),
+    27: ("corner1_dlon_deg", "s", 0.075),
+    28: ("corner2_dlat_deg", "s", 0.075),
+    29: ("corner2_dlon_deg", "s", 0.075),
+    30: ("corner3_dlat_deg", "s", 0.075),
+    31: ("corner3_dlon_deg", "s", 0.075),
+    32: ("corner4_dlat_deg", "s", 0.075),
+    33: ("corner4_dlon_deg", "s", 0.075),
+    40: ("target_lat_deg", "s", 90.0),
+    41: ("target_lon_deg", "s", 180.0),
+    42: ("target_elev_m_msl", "u", (-900.0, 19000.0)),
+    45: ("target_ce90_m", "u", (0.0, 4095.0)),
+    46: ("target_le90_m", "u", (0.0, 4095.0)),
+    47: ("generic_flag", "raw", None),
+    56: ("platform_ground_speed_mps", "raw", None),
+    57: ("ground_range_m", "u", (0.0, 5_000_000.0)),
+    65: ("uas_ls_version", "raw", None),
+    75: ("sensor_ellipsoid_height_m", "u", (-900.0, 19000.0)),
+    78: ("frame_center_hae_m", "u", (-900.0, 19000.0)),
+    82: ("corner1_lat_deg", "s", 90.0),
+    83: ("corner1_lon_deg", "s", 180.0),
+    84: ("corner2_lat_deg", "s", 90.0),
+    85: ("corner2_lon_deg", "s", 180.0),
+    86: ("corner3_lat_deg", "s", 90.0),
+    87: ("corner3_lon_deg", "s", 180.0),
+    88: ("corner4_lat_deg", "s", 90.0),
+    89: ("corner4_lon_deg", "s", 180.0),
+    90: ("platform_pitch_full_deg", "s", 90.0),
+    91: ("platform_roll_full_deg", "s", 90.0),
+}
+
+
+@dataclass
+class Packet:
+    """One decoded packet: byte offset in the stream, values by tag name (engineering units), checksum."""
+
+    offset: int
+    values: dict = field(default_factory=dict)
+    checksum_ok: bool = False
+    rekeyed: bool = False
+    unknown_tags: list = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A packet that could not be used: where it starts and why."""
+
+    offset: int
+    reason: str
+
+    def __str__(self) -> str:
+        return f"byte {self.offset}: {self.reason}"
+
+
+def bcc16(data: bytes) -> int:
+    """MISB ST 0601 checksum: the 16-bit sum of the bytes, even-indexed bytes in the high octet."""
+    hi = sum(data[0::2])
+    lo = sum(data[1::2])
+    return ((hi << 8) + lo) & 0xFFFF
+
+
+def _ber_length(buf: bytes, pos: int):
+    """(length, next position); raises ValueError on a malformed or truncated length."""
+    if pos >= len(buf):
+        raise ValueError("truncated length")
+    first = buf[pos]
+    if first < 0x80:
+        return first, pos + 1
+    n = first & 0x7F
+    if n == 0 or n > 8 or pos + 1 + n > len(buf):
+        raise ValueError(f"malformed BER length byte 0x{first:02X}")
+    return int.from_bytes(buf[pos + 1: pos + 1 + n], "big"), pos + 1 + n
+
+
+def _ber_oid(buf: bytes, pos: int, end: int):
+    tag = 0
+    for _ in range(5):
+        if pos >= end:
+            raise ValueError("truncated tag")
+        b = buf[pos]
+        pos += 1
+        tag = (tag << 7) | (b & 0x7F)
+        if b < 0x80:
+            return tag, pos
+    raise ValueError("tag longer than 5 bytes")
+
+
+def _value(kind: str, param, raw: bytes):
+    if kind == "str":
+        return raw.decode("utf-8", errors="replace").rstrip("\x00")
+    if not raw:
+        return None
+    n = len(raw)
+    if kind == "raw":
+        return int.from_bytes(raw, "big")
+    if kind == "u":
+        lo, hi = param
+        return lo + int.from_bytes(raw, "big") * (hi - lo) / (2 ** (8 * n) - 1)
+    v = int.from_bytes(raw, "big", signed=True)
+    if v == -(2 ** (8 * n - 1)):
+        return None                      # the standard's "reserved / out of range" value
+    return v * (2.0 * param) / (2 ** (8 * n) - 2)
+
+
+def _find_key(data: bytes, start: int):
+    """(key start, value-length position, re-keyed) of the next packet at or after *start*, or None."""
+    i = data.find(_KEY_TAIL, start)
+    while i >= 0:
+        full = i - 5
+        if full >= 0 and data[full:i] == UNIVERSAL_KEY[:5]:
+            return full, i + len(_KEY_TAIL), False
+        # a key that lost (some of) its first five bytes: accept if what precedes is a suffix of them
+        matched = 0
+        for cut in range(1, 6):
+            if i - (5 - cut) >= start and data[i - (5 - cut):i] == UNIVERSAL_KEY[cut:5]:
+                matched = cut
+                break
+        if matched:
+            return i - (5 - matched), i + len(_KEY_TAIL), True
+        i = data.find(_KEY_TAIL, i + 1)
+    return None
+
+
+def decode_stream(data: bytes):
+    """Decode every ST 0601 packet in *data*.
+
+    Returns
+    -------
+    packets : list of Packet
+        Packets whose structure parsed (``checksum_ok`` says whether the BCC-16 verified).
+    problems : list of Problem
+        Truncated, malformed or checksum-less packets, each with its byte offset; none of them stops
+        the stream.
+    """
+    packets: list[Packet] = []
+    problems: list[Problem] = []
+    pos = 0
+    while True:
+        found = _find_key(data, pos)
+        if found is None:
+            break
+        key_start, len_pos, rekeyed = found
+        try:
+            length, vpos = _ber_length(data, len_pos)
+        except ValueError as exc:
+            problems.append(Problem(key_start, str(exc)))
+            pos = len_pos
+            continue
+        end = vpos + length
+        if end > len(data):
+            problems.append(Problem(key_start, f"truncated packet: {length} bytes announced, {len(data) - vpos} left"))
+            pos = len_pos
+            continue
+        pkt = Packet(key_start, rekeyed=rekeyed)
+        p = vpos
+        ok = True
+        checksum_seen = False
+        try:
+            while p < end:
+                tag, p = _ber_oid(data, p, end)
+                n, p = _ber_length(data, p)
+                if p + n > end:
+                    raise ValueError(f"item tag {tag} runs past the packet end")
+                raw = data[p:p + n]
+                if tag == 1:
+                    if n != 2:
+                        raise ValueError(f"checksum item of length {n}")
+                    # checksum over the whole packet up to and including the checksum's length byte,
+                    # with the full 16-byte key (put back when it lost bytes)
+                    covered = UNIVERSAL_KEY + data[len_pos:p]
+                    pkt.checksum_ok = bcc16(covered) == int.from_bytes(raw, "big")
+                    checksum_seen = True
+                elif tag in TAGS:
+                    name, kind, param = TAGS[tag]
+                    pkt.values[name] = _value(kind, param, raw)
+                else:
+                    pkt.unknown_tags.append(tag)
+                p += n
+        except ValueError as exc:
+            problems.append(Problem(key_start, f"malformed packet: {exc}"))
+            ok = False
+        if ok:
+            if not checksum_seen:
+                problems.append(Problem(key_start, "packet without a checksum (tag 1)"))
+            elif not pkt.checksum_ok:
+                problems.append(Problem(key_start, "checksum (BCC-16) does not verify"))
+            packets.append(pkt)
+            pos = end
+        else:
+            pos = len_pos
+    return packets, problems
+
+
+def is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

@@ -1,0 +1,143 @@
+"""MISB ST 0601 KLV: decoding against reference decodings, defects, fuzzing, and geolocation on the Truck flight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from boresight.io.klv import UNIVERSAL_KEY, bcc16, decode_stream
+
+FILES = [("misb0601_sitrec/Truck.klv", "misb0601_sitrec/truck_0601_decoded.csv", 711),
+         ("misb0601_sitrec/day.klv", "misb0601_sitrec/dayflight_0601_decoded.csv", 6),
+         ("misb0601_sitrec/night.klv", "misb0601_sitrec/nightflight_0601_decoded.csv", 18),
+         ("misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin", "misb0601_klvdata_example/DynamicConstant_decoded.csv", 1),
+         ("misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin", "misb0601_klvdata_example/DynamicOnly_decoded.csv", 1)]
+
+
+@pytest.mark.parametrize("klv, ref, count", FILES)
+def test_decoding_matches_reference(shared_data, klv, ref, count):
+    packets, problems = decode_stream((shared_data / klv).read_bytes())
+    table = pd.read_csv(shared_data / ref, keep_default_na=False)
+    assert len(packets) == len(table) == count
+    assert [p.checksum_ok for p in packets] == [str(x) == "True" for x in table.checksum_ok]
+    for col in table.columns:
+        if col in ("packet_index", "byte_offset", "checksum_ok"):
+            continue
+        ours = [p.values.get(col) for p in packets]
+        ref_values = table[col].tolist()
+        if isinstance(ref_values[0], str) and not _is_float(ref_values[0]):
+            assert [str(x) for x in ours] == [str(x) for x in ref_values], col
+        else:
+            a = np.array([np.nan if x is None else x for x in ours], float)
+            b = np.array([np.nan if x == "" else float(x) for x in ref_values])
+            # the reference prints 9 decimals; the tags' quantisation is coarser than that
+            assert np.array_equal(np.isnan(a), np.isnan(b)), col
+            assert np.nanmax(np.abs(a - b), initial=0.0) < 2e-9 * max(1.0, np.nanmax(np.abs(b), initial=1.0)), col
+
+
+def _is_float(s) -> bool:
+    try:
+        float(s)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def test_truck_checksums_and_known_values(shared_data):
+    packets, problems = decode_stream((shared_data / "misb0601_sitrec/Truck.klv").read_bytes())
+    assert problems == [] and all(p.checksum_ok for p in packets)
+    v = packets[0].values
+    assert v["mission_id"] == "ESRI_Metadata_Collect" and v["platform_tail_number"] == "N97826"
+    assert abs(v["sensor_lat_deg"] - 41.095740032) < 1e-9
+
+
+def test_klvdata_example_values(shared_data):
+    """The MISB example values (klvdata's own tests): frame centre −10.5423886331461 N; the DynamicConstant
+    packet's checksum does not verify (0x3E1E computed, 0xAA43 stored) and is reported, not dropped."""
+    packets, problems = decode_stream((shared_data / "misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin").read_bytes())
+    assert abs(packets[0].values["frame_center_lat_deg"] - (-10.5423886331461)) < 1e-12
+    assert packets[0].values["mission_id"] == "Mission 12" and packets[0].values["platform_designation"] == "Predator"
+    assert not packets[0].checksum_ok and "checksum" in problems[0].reason and problems[0].offset == 0
+
+
+def test_defects_are_tolerated_and_reported(shared_data):
+    data = (shared_data / "misb0601_sitrec/Truck.klv").read_bytes()
+    # day/night files lost the first 5 key bytes; the decoder re-keys them (checksums verify)
+    packets, problems = decode_stream((shared_data / "misb0601_sitrec/day.klv").read_bytes())
+    assert all(p.rekeyed and p.checksum_ok for p in packets) and problems == []
+    # a truncated packet in the middle: reported with its offset, the rest decoded
+    cut = data[:259 + 100] + data[259 * 3:]
+    packets, problems = decode_stream(cut)
+    assert any(p.offset == 259 for p in problems)
+    assert len(packets) >= 708
+    # a flipped byte: the checksum catches it
+    bad = bytearray(data)
+    bad[300] ^= 0x40
+    packets, problems = decode_stream(bytes(bad))
+    assert any(p.offset == 259 and "checksum" in p.reason for p in problems)
+    # the error value of a signed mapping (0x8000…) is missing, not a number
+    from boresight.io.klv import _value
+
+    assert _value("s", 20.0, bytes.fromhex("8000")) is None
+    assert _value("s", 90.0, bytes.fromhex("80000000")) is None
+
+
+def test_bcc16_pin():
+    assert bcc16(bytes([0x01, 0x02, 0x03])) == 0x0402
+    assert bcc16(b"") == 0
+
+
+def test_fuzz_mutated_packets(shared_data):
+    """3000 mutated streams here (a documented run of 10⁵ is in docs/klv.md): no exception, no hang, every
+    rejected packet reported with a byte offset inside the stream."""
+    hypothesis = pytest.importorskip("hypothesis")
+    from hypothesis import given, settings, strategies as st_
+
+    base = (shared_data / "misb0601_sitrec/Truck.klv").read_bytes()[: 259 * 4]
+
+    @settings(max_examples=3000, deadline=None, derandomize=True)
+    @given(st_.lists(st_.tuples(st_.integers(0, len(base) - 1), st_.integers(0, 255)), max_size=8),
+           st_.integers(0, len(base)), st_.integers(0, len(base)))
+    def run(flips, cut_a, cut_b):
+        data = bytearray(base)
+        for pos, val in flips:
+            data[pos] = val
+        lo, hi = sorted((cut_a, cut_b))
+        data = bytes(data[:lo] + data[hi:])
+        packets, problems = decode_stream(data)
+        for p in problems:
+            assert 0 <= p.offset < max(len(data), 1)
+        for p in packets:
+            assert 0 <= p.offset < len(data)
+
+    run()
+
+
+def test_truck_frame_centre_and_corners(shared_data):
+    """Locating the image centre from pose + gimbal on the ellipsoid raised to the frame-centre elevation + N
+    lands near the sensor's own frame centre; the four corners near the reported corners, in order."""
+    from boresight.accuracy import position_errors
+    from boresight.geolocate import locate
+    from boresight.geodesy.geoid import egm96
+    from boresight.io import frames_from_table
+    from boresight.io.klv_frames import frames_from_packets, sensor_for_klv
+
+    packets, _ = decode_stream((shared_data / "misb0601_sitrec/Truck.klv").read_bytes())
+    table = frames_from_packets(packets, 1920, 1080, points="all")
+    sensor = sensor_for_klv(1920, 1080, packets[0].values["sensor_hfov_deg"])
+    frames, errors = frames_from_table(table.astype(str), sensor, 1)
+    assert errors == []
+    r = np.radians
+    h = egm96().ellipsoidal(frames.lat, frames.lon, table.klv_frame_center_h_msl_m.to_numpy(float))
+    loc = locate(sensor, frames, h)
+    assert loc.ok.all()
+    centre = (table.point == "centre").to_numpy()
+    e, _ = position_errors(r(table.klv_frame_center_lat_deg[centre]), r(table.klv_frame_center_lon_deg[centre]),
+                           loc.h[centre], loc.lat[centre], loc.lon[centre], loc.h[centre])
+    assert np.median(e) <= 5.0 and np.percentile(e, 90) <= 15.0          # measured 4.58 m, 13.96 m
+    for k, name in enumerate(("upper_left", "upper_right", "lower_right", "lower_left"), start=1):
+        sel = (table.point == name).to_numpy()
+        e, _ = position_errors(r(table[f"klv_corner{k}_lat_deg"][sel]), r(table[f"klv_corner{k}_lon_deg"][sel]),
+                               loc.h[sel], loc.lat[sel], loc.lon[sel], loc.h[sel])
+        assert np.median(e) <= 20.0, name                                 # measured 10.3–12.3 m
