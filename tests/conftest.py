@@ -26,7 +26,7 @@ def _shared_data() -> Path | None:
 SHARED_DATA = _shared_data()
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The external test data folder (``../shared/data``); skips where it is absent."""
     if SHARED_DATA is None:

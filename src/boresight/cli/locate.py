@@ -6,6 +6,7 @@ import sys
 
 import click
 import numpy as np
+import pandas as pd
 
 from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
                                    output_stream, refraction_options, report_row_errors)
@@ -15,6 +16,7 @@ from boresight.geolocate import locate, locate_dem
 from boresight.terrain import read_dem
 from boresight.io import read_sensor
 from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS, Field, numeric_column, read_frames_csv
+from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
 from boresight.io.targets_csv import append_columns, write_table
 
 
@@ -37,11 +39,15 @@ from boresight.io.targets_csv import append_columns, write_table
 @click.option("--method", type=click.Choice(["exact", "paper"]), default="exact", show_default=True,
               help="exact: the surface of constant geodetic height (0.1 mm); paper: eq. 2 as printed (comparison only).")
 @refraction_options
-@click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
+@click.option("--format", "fmt", type=click.Choice(["csv", "geojson", "kml", "cot"]), default="csv", show_default=True,
+              help="csv streams; geojson (RFC 7946), kml and cot (Cursor-on-Target) collect every row first. Rows "
+                   "with a `point` column of image corners (boresight klv --points all) also give footprints.")
+@click.option("--mgrs", "with_mgrs", is_flag=True, help="Add an MGRS grid reference column (1 m).")
+@click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output file; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True,
               help="Rows processed at a time (bounds memory).")
 def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, refraction,
-            surface_pressure_hpa, surface_temperature_k, output_path, chunk_rows):
+            surface_pressure_hpa, surface_temperature_k, fmt, with_mgrs, output_path, chunk_rows):
     """Locate each row's pixel on the ground.
 
     Reads frames (POS position and attitude, gimbal angles, pixel u_px/v_px;
@@ -63,6 +69,7 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
         dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
         msl_geoid = (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96()) if dem is not None else None
         label = "stdin" if frames_path in (None, "-") else frames_path
+        collected = []
         with output_stream(output_path) as out:
             header = True
             for table, frames, errors, first in read_frames_csv(input_source(frames_path), sensor, chunk_rows, name=label):
@@ -88,7 +95,15 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                 result["refraction"] = atm.label if atm is not None else "none"
                 if header and replaced:
                     click.echo(f"warning: input column(s) {', '.join(replaced)} replaced by the located values", err=True)
-                write_table(result, out, header)
+                if with_mgrs:
+                    result = add_mgrs(result)
+                if fmt == "csv":
+                    write_table(result, out, header)
+                else:
+                    collected.append(result)
                 header = False
+            if fmt != "csv":
+                table = pd.concat(collected, ignore_index=True) if collected else pd.DataFrame()
+                out.write({"geojson": to_geojson, "kml": to_kml, "cot": to_cot}[fmt](table))
     if n_errors:
         sys.exit(EXIT_ROW_ERRORS)
