@@ -135,3 +135,16 @@ def test_msl_heights_convert_through_egm96():
     [(table, frames, errors, first)] = _read(HEADER.replace("h_m", "h_msl_m") + ROW)
     n = egm96().undulation(np.radians(34.0), np.radians(108.0))
     assert errors == [] and abs(frames.h[0] - (9000.0 + n)) < 1e-9      # h = H + N
+
+
+def test_drone_lens_model_keys():
+    """OpenCV-style calibration: f_x, f_y, c_x, c_y, k1–k3, p1–p2 (docs/formats.md, drone convention)."""
+    doc = {"camera": {"width_px": 4000, "height_px": 3000, "focal_length_px": [2950.5, 2948.25],
+                      "principal_point_px": [2010.0, 1495.5],
+                      "distortion": {"k1": -0.11, "k2": 0.02, "k3": -0.001, "p1": 1e-4, "p2": -2e-4}},
+           "gimbal": {"type": "absolute"}}
+    s = sensor_from_dict(doc, "drone.toml")
+    assert s.value("principal_point").tolist() == [2010.0 - 1999.5, 1495.5 - 1499.5]
+    assert s.camera.f_v_px == 2948.25 and s.camera.distortion[0] == -0.11
+    with pytest.raises(InputError, match="not both"):
+        sensor_from_dict({"camera": {**doc["camera"], "principal_point_offset_px": [0.0, 0.0]}}, "d.toml")

@@ -27,7 +27,7 @@ _DEG = math.pi / 180.0
 _PARAM_KEYS = {(p.table, p.key): p for p in PARAMETERS}
 _KEYS: dict[str, set[str]] = {
     "camera": {"width_px", "height_px", "pixel_pitch_um", "focal_length_mm", "focal_length_px",
-               "distortion", "detector_mount"},
+               "principal_point_px", "distortion", "detector_mount"},
     "gimbal": {"type", "encoder_scale"},
     "pos": set(),
     "noise": {"position_m", "attitude_deg", "gimbal_deg", "pixel_px"},
@@ -149,6 +149,13 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
         body = doc.get(p.table, {})
         if p.key in body:
             values[p.name] = _numbers(where, f"{p.table}.{p.key}", body[p.key], p.size) * p.to_internal
+    if "principal_point_px" in cam:
+        # a drone/OpenCV calibration gives the principal point itself (c_x, c_y), same pixel convention
+        if "principal_point_offset_px" in cam:
+            raise where.error("camera.principal_point_px", cam["principal_point_px"],
+                              "give principal_point_px or principal_point_offset_px, not both")
+        c = _numbers(where, "camera.principal_point_px", cam["principal_point_px"], 2)
+        values["principal_point"] = c - np.array(camera.centre_px)
 
     nz = doc.get("noise", {})
     noise_defaults = Noise()
