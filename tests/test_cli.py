@@ -198,3 +198,15 @@ def test_refraction_default_and_recorded(tmp_path):
     back = pd.read_csv(io.StringIO(run("project", "--sensor", SENSOR, "--frames", FRAMES, "--points",
                                        str(tmp_path / "p.csv")).stdout))
     assert np.abs(back.u_px.to_numpy() - refr.u_px[ok].to_numpy()).max() < 2e-3
+
+
+def test_locate_uncertainty_columns():
+    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200", "--refraction", "none", "--uncertainty")
+    out = pd.read_csv(io.StringIO(r.stdout))
+    ok = out.status == "ok"
+    for col in ("cep_m", "ce90_m", "le90_m", "ellipse_major_m", "ellipse_minor_m", "ellipse_azimuth_deg"):
+        assert col in out.columns
+    assert (out.ce90_m[ok] > out.cep_m[ok]).all() and (out.ellipse_major_m[ok] >= out.ellipse_minor_m[ok]).all()
+    assert out.cep_m[~ok].isna().all()
+    # the oblique rows are far less certain than the nadir one
+    assert out.cep_m[1] > 3 * out.cep_m[0]

@@ -20,6 +20,34 @@ from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
 from boresight.io.targets_csv import append_columns, write_table
 
 
+def _uncertainty_columns(sensor, frames, located, dem):
+    """cep_m … ellipse_azimuth_deg for the located rows (NaN elsewhere: written as empty cells)."""
+    from boresight.parameters import BY_NAME
+    from boresight.terrain.dem import dem_slope
+    from boresight.uncertainty import predict_uncertainty
+
+    n = located.status.shape[0]
+    names = ("cep_m", "ce90_m", "le90_m", "ellipse_major_m", "ellipse_minor_m", "ellipse_azimuth_deg")
+    cols = {k: np.full(n, np.nan) for k in names}
+    ok = np.flatnonzero(located.ok)
+    if ok.size == 0:
+        return cols
+    cov, free = None, None
+    cal = sensor.calibration or {}
+    if cal.get("covariance") and cal.get("parameters"):
+        labels = cal["parameters"]
+        free = list(dict.fromkeys(lbl.split(".")[0] for lbl in labels))
+        scale = np.array([BY_NAME[lbl.split(".")[0]].to_internal for lbl in labels])
+        cov = np.asarray(cal["covariance"], dtype=float) * np.outer(scale, scale)
+    slope = dem_slope(dem, located.lat[ok], located.lon[ok]) if dem is not None else None
+    sub = frames.take(ok) if len(frames) > 1 else frames
+    u = predict_uncertainty(sensor, sub, located.lat[ok], located.lon[ok], located.h[ok], slope=slope,
+                            sigma_h=dem.sigma_h if dem is not None else 0.0, param_cov=cov, param_free=free)
+    for k, values in zip(names, (u.cep, u.ce90, u.le90, u.major, u.minor, u.azimuth_deg)):
+        cols[k][ok] = values
+    return cols
+
+
 @click.command("locate")
 @click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False), help="Sensor TOML file.")
 @click.option("--frames", "frames_path", default="-", show_default=True,
@@ -43,11 +71,14 @@ from boresight.io.targets_csv import append_columns, write_table
               help="csv streams; geojson (RFC 7946), kml and cot (Cursor-on-Target) collect every row first. Rows "
                    "with a `point` column of image corners (boresight klv --points all) also give footprints.")
 @click.option("--mgrs", "with_mgrs", is_flag=True, help="Add an MGRS grid reference column (1 m).")
+@click.option("--uncertainty", "with_uncertainty", is_flag=True,
+              help="Add predicted cep_m, ce90_m, le90_m and the error ellipse (from [noise], the DEM's height "
+                   "error and slope, and the [calibration] covariance when the sensor file has one).")
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output file; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True,
               help="Rows processed at a time (bounds memory).")
 def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, refraction,
-            surface_pressure_hpa, surface_temperature_k, fmt, with_mgrs, output_path, chunk_rows):
+            surface_pressure_hpa, surface_temperature_k, fmt, with_mgrs, with_uncertainty, output_path, chunk_rows):
     """Locate each row's pixel on the ground.
 
     Reads frames (POS position and attitude, gimbal angles, pixel u_px/v_px;
@@ -91,6 +122,8 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                 if msl_geoid is not None:
                     columns["target_h_msl_m"] = msl_geoid.orthometric(located.lat, located.lon, located.h)
                 columns["slant_range_m"] = located.slant_range
+                if with_uncertainty:
+                    columns.update(_uncertainty_columns(sensor, frames, located, dem))
                 result, replaced = append_columns(table, columns, located.status)
                 result["refraction"] = atm.label if atm is not None else "none"
                 if header and replaced:

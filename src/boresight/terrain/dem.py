@@ -27,7 +27,7 @@ import numpy as np
 from boresight.errors import FileFormatError, InputError
 from boresight.geodesy.geoid import VERTICAL_DATUMS, Geoid, geoid_for_datum
 
-__all__ = ["DEM", "read_dem", "dem_from_array"]
+__all__ = ["DEM", "read_dem", "dem_from_array", "dem_slope"]
 
 _FORMAT_DATUM = {"DTED": "egm96", "SRTMHGT": "egm96"}
 
@@ -104,6 +104,22 @@ class DEM:
                + ti * (1 - tj) * g[i0 + 1, j0] + ti * tj * g[i0 + 1, j0 + 1])
         status = np.where(inside, np.where(np.isfinite(val), st.OK, st.NODATA), st.OUTSIDE_DEM).astype(np.int8)
         return np.where(status == st.OK, val, 0.0), status
+
+
+def dem_slope(dem: "DEM", lat, lon):
+    """Terrain slope (∂h/∂east, ∂h/∂north), dimensionless, by central differences over one post spacing."""
+    lat = np.asarray(lat, dtype=float)
+    lon = np.asarray(lon, dtype=float)
+    r = 6.371e6
+    d_lat = dem.dlat
+    d_lon = dem.dlon
+    hn, _ = dem.height(lat + d_lat, lon)
+    hs, _ = dem.height(lat - d_lat, lon)
+    he, _ = dem.height(lat, lon + d_lon)
+    hw, _ = dem.height(lat, lon - d_lon)
+    north = (hn - hs) / (2 * d_lat * r)
+    east = (he - hw) / (2 * d_lon * r * np.cos(lat))
+    return np.stack([east, north], axis=-1)
 
 
 def dem_from_array(h_msl, lat0_deg, lon0_deg, dlat_deg, dlon_deg, datum="ellipsoid", name="array",

@@ -1,0 +1,148 @@
+"""Per-target predicted uncertainty (MODEL.md §10): first-order propagation to a horizontal error ellipse.
+
+For a located point G on its surface, the projection ground → pixel is
+linearised (:mod:`boresight.jacobian`): a horizontal displacement (dE, dN) of
+G moves its pixel by ``J_EN (dE, dN)`` (with the terrain slope when on a DEM),
+a measurement error dm by ``J_m dm``, a parameter error dθ by ``J_θ dθ``, a DEM
+height error dh by ``J_T·up·dh``.  The pixel stays the measured one, so
+
+    Σ_EN = J_EN⁻¹ (σ_px² I + J_m Σ_m J_mᵀ + J_θ Σ_θ J_θᵀ + σ_h² (J_T up)(J_T up)ᵀ) J_EN⁻ᵀ
+
+with Σ_m the sensor's ``[noise]`` (attitude, gimbal, position), Σ_θ the
+calibration covariance (if given) and σ_h the DEM's height error.  The
+horizontal ellipse (semi-axes, azimuth) comes from Σ_EN; **CEP and CE90 are
+computed from the ellipse itself** (the radius holding 50 % / 90 % of the
+2-D Gaussian, by quadrature over the angle), not from a circular formula,
+which overstates CE90 by up to 30 % for the 6:1 ellipses of 80° tilt.  LE90 =
+1.6449 σ_v with σ_v² = slope·Σ_EN·slopeᵀ + σ_h².
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boresight.geodesy import ecef_from_enu
+from boresight.jacobian import projection_jacobian
+from boresight.sensor import Frames, SensorModel
+
+__all__ = ["Uncertainty", "predict_uncertainty", "ellipse_radius", "LE90_K"]
+
+LE90_K = 1.6448536269514722          # two-sided 90 % of a normal: P(|x| < kσ) = 0.9
+_THETA, _WEIGHTS = np.polynomial.legendre.leggauss(96)
+_THETA = 0.5 * np.pi * (_THETA + 1.0)          # [0, π]: the integrand has period π
+_WEIGHTS = 0.5 * np.pi * _WEIGHTS
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Predicted horizontal and vertical uncertainty per located point (metres, degrees from north)."""
+
+    cov_en: np.ndarray          # (N, 2, 2) east/north covariance, m²
+    major: np.ndarray           # 1σ semi-major axis, m
+    minor: np.ndarray           # 1σ semi-minor axis, m
+    azimuth_deg: np.ndarray     # of the major axis, clockwise from north, [0, 180)
+    cep: np.ndarray             # radius containing 50 %
+    ce90: np.ndarray            # radius containing 90 %
+    le90: np.ndarray            # vertical, 90 %
+
+
+_HERMITE_Z, _HERMITE_W = np.polynomial.hermite_e.hermegauss(64)
+_HERMITE_W = _HERMITE_W / np.sqrt(2.0 * np.pi)
+
+
+def _probability_inside(radius, s1, s2):
+    """P(|x| ≤ R) for a 2-D zero-mean Gaussian with standard deviations s1 ≥ s2 along its axes.
+
+    Up to an axis ratio of 8, quadrature over the angle of the polar form; beyond, the equivalent
+    ``E_z[erf(sqrt(R² − s2² z²) / (√2 s1))]`` over the minor axis by Gauss–Hermite, which stays exact
+    as the ellipse degenerates to a segment.
+    """
+    from scipy.special import erf
+
+    c, s = np.cos(_THETA), np.sin(_THETA)
+    q = (c * c)[None, :] / (s1 * s1)[:, None] + (s * s)[None, :] / (s2 * s2)[:, None]
+    inner = (1.0 - np.exp(-0.5 * (radius * radius)[:, None] * q)) / q
+    polar = (inner @ _WEIGHTS) / (np.pi * s1 * s2)
+    x2 = s2[:, None] * _HERMITE_Z[None, :]
+    rest = np.sqrt(np.maximum((radius * radius)[:, None] - x2 * x2, 0.0))
+    hermite = erf(rest / (np.sqrt(2.0) * s1[:, None])) @ _HERMITE_W
+    return np.where(s1 / s2 < 8.0, polar, hermite)
+
+
+def ellipse_radius(s1, s2, probability: float):
+    """The radius of the circle (centred on the mean) holding *probability* of a 2-D Gaussian (s1, s2 > 0).
+
+    Exact to quadrature (96-point Gauss–Legendre over the angle) and bisection to 1e-9 relative.
+
+    >>> round(float(ellipse_radius(np.array([1.0]), np.array([1.0]), 0.5)[0]), 6)   # circular: σ·sqrt(2 ln 2)
+    1.17741
+    """
+    a = np.maximum(np.atleast_1d(np.asarray(s1, dtype=float)), 1e-12)
+    b = np.maximum(np.atleast_1d(np.asarray(s2, dtype=float)), 1e-12)
+    s1, s2 = np.maximum(a, b), np.minimum(a, b)
+    lo = np.zeros_like(s1)
+    hi = 4.0 * np.maximum(s1, s2) + 1e-12
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        inside = _probability_inside(mid, s1, s2) < probability
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=None, sigma_h: float = 0.0,
+                        param_cov=None, param_free=None) -> Uncertainty:
+    """Predicted uncertainty of located points (lat, lon in rad, h in m) seen in *frames*.
+
+    Parameters
+    ----------
+    slope : array_like, shape (N, 2), optional
+        Terrain slope (∂h/∂E, ∂h/∂N) at each point (DEM); zero on a constant-height surface.
+    sigma_h : float
+        1σ height error of the surface (DEM), m.
+    param_cov, param_free : optional
+        Covariance (internal units) of a calibration's free parameters, in the order of
+        ``Calibration.names``, and the free list — propagated as a common error.
+    """
+    n = max(len(frames), np.size(lat))
+    free = list(param_free or [])
+    jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine="numba")
+    # ∂(u, v)/∂T in ECEF: through the detector frame, d = Mᵀ(T − S) — by finite difference of the projection
+    # of small east/north/up moves (exact enough: 1 mm steps on a linear map)
+    e_enu = ecef_from_enu(lat, lon)
+    j_t = []
+    from boresight.geodesy import ecef2geodetic, geodetic2ecef
+
+    base = geodetic2ecef(lat, lon, h)
+    step = 0.01
+    for k in range(3):
+        moved = base + step * np.broadcast_to(e_enu[..., :, k], (n, 3))
+        la, lo, hh = ecef2geodetic(moved)
+        pj = projection_jacobian(sensor, frames, la, lo, hh, [], measurements=False, engine="numba")
+        j_t.append(np.stack([(pj.u - jac.u) / step, (pj.v - jac.v) / step], axis=1))
+    j_e, j_n, j_u = j_t                                      # (N, 2) each: pixels per metre east/north/up
+    slope = np.zeros((n, 2)) if slope is None else np.broadcast_to(np.asarray(slope, dtype=float), (n, 2))
+    j_en = np.stack([j_e + j_u * slope[:, 0:1], j_n + j_u * slope[:, 1:2]], axis=2)     # (N, 2, 2)
+    nz = sensor.noise
+    sig_m = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
+    jm = jac.d_meas * sig_m[None, None, :]
+    cov_px = jm @ np.swapaxes(jm, -1, -2)
+    cov_px[:, 0, 0] += nz.pixel_px**2
+    cov_px[:, 1, 1] += nz.pixel_px**2
+    if param_cov is not None and free:
+        jp = jac.d_params
+        cov_px = cov_px + jp @ np.asarray(param_cov)[None] @ np.swapaxes(jp, -1, -2)
+    if sigma_h > 0:
+        ju = j_u[..., None]
+        cov_px = cov_px + sigma_h**2 * (ju @ np.swapaxes(ju, -1, -2))
+    inv = np.linalg.inv(j_en)
+    cov = inv @ cov_px @ np.swapaxes(inv, -1, -2)
+    w, v = np.linalg.eigh(cov)
+    major = np.sqrt(np.maximum(w[:, 1], 0.0))
+    minor = np.sqrt(np.maximum(w[:, 0], 0.0))
+    az = np.degrees(np.arctan2(v[:, 0, 1], v[:, 1, 1])) % 180.0
+    var_v = np.einsum("ni,nij,nj->n", slope, cov, slope) + sigma_h**2
+    return Uncertainty(cov, major, minor, az, ellipse_radius(major, minor, 0.5), ellipse_radius(major, minor, 0.9),
+                       LE90_K * np.sqrt(var_v))
