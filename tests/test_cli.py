@@ -123,32 +123,22 @@ def test_project_unknown_frame_id(tmp_path):
     assert out.status.tolist()[1] == "invalid_input"
 
 
-def test_demo_runs_and_prints_table(tmp_path):
-    r = run("demo", "-n", "100", "-o", str(tmp_path))
-    assert r.exit_code == 0
-    assert "no correction" in r.stdout and "noise floor" in r.stdout
-    assert (tmp_path / "frames.csv").exists() and (tmp_path / "sensor_calibrated.toml").exists()
-    # the written sample data locates at the noise floor with the calibrated sensor
-    r = run("locate", "--sensor", str(tmp_path / "sensor_calibrated.toml"), "--frames", str(tmp_path / "frames.csv"),
-            "--height-from", "true_h_m", "--refraction", "none")     # the demo's truth has no refraction (yet)
-    out = pd.read_csv(io.StringIO(r.stdout))
-    assert (out.status == "ok").all()
-    from boresight.accuracy import position_errors
-
-    rad = np.radians
-    horiz, _ = position_errors(rad(out.true_lat_deg), rad(out.true_lon_deg), out.true_h_m,
-                               rad(out.target_lat_deg), rad(out.target_lon_deg), out.target_h_m)
-    assert np.median(horiz) < 30.0        # noise floor CEP ≈ 11 m at 25–60 km
-
-
-def test_demo_rows_decrease():
+def test_demo_is_the_flight_test_replica(tmp_path):
     import json
 
-    r = run("demo", "--json")
-    rows = json.loads(r.stdout)["rows"]
-    means = [row["mean"] for row in rows[:4]]
-    assert means == sorted(means, reverse=True)
-    assert 300 < means[0] < 500
+    r = run("demo", "-o", str(tmp_path), "--json")
+    assert r.exit_code == 0
+    out = json.loads(r.stdout)
+    means = [row["mean"] for row in out["rows"]]
+    assert means[:5] == sorted(means[:5], reverse=True)           # the rows decrease as in Fig. 6
+    assert 350.0 <= means[0] <= 450.0                              # issue #5: uncorrected ≈ 400 m
+    assert out["ours_over_noise_floor"] <= 1.2                     # issue #5: within 1.2× the floor
+    assert out["paper_pipeline_over_ours"] > 3.0                   # "several times worse"
+    assert out["slant_range_km"][0] >= 25.0 and out["tilt_deg"][0] >= 70.0
+    for name in ("fig6_table.csv", "fig6_table.json", "fig6_scatter.png", "report.md"):
+        assert (tmp_path / name).stat().st_size > 100
+    r = run("simulate", "flight-test", "--checks", "40", "--gcps", "20", "--seed", "3")
+    assert r.exit_code == 0 and "this project's pipeline" in r.stdout
 
 
 def test_geoid_command():

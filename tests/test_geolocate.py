@@ -7,7 +7,6 @@ import pandas as pd
 import pytest
 
 from boresight import status as st
-from boresight.chain import pixel2ray
 from boresight.geodesy import ecef2geodetic, geodetic2ecef
 from boresight.geolocate import locate, project
 from boresight.sensor import Camera, Frames, SensorModel

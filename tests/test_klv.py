@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from boresight.io.klv import UNIVERSAL_KEY, bcc16, decode_stream
+from boresight.io.klv import bcc16, decode_stream
 
 FILES = [("misb0601_sitrec/Truck.klv", "misb0601_sitrec/truck_0601_decoded.csv", 711),
          ("misb0601_sitrec/day.klv", "misb0601_sitrec/dayflight_0601_decoded.csv", 6),
@@ -91,7 +91,7 @@ def test_bcc16_pin():
 def test_fuzz_mutated_packets(shared_data):
     """3000 mutated streams here (a documented run of 10⁵ is in docs/klv.md): no exception, no hang, every
     rejected packet reported with a byte offset inside the stream."""
-    hypothesis = pytest.importorskip("hypothesis")
+    pytest.importorskip("hypothesis")
     from hypothesis import given, settings, strategies as st_
 
     base = (shared_data / "misb0601_sitrec/Truck.klv").read_bytes()[: 259 * 4]

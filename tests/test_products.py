@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import xml.etree.ElementTree as ET
 
-import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner

@@ -85,7 +85,8 @@ class Projected:
         return self.status == st.OK
 
 
-def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit", refraction=None) -> Located:
+def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit", refraction=None,
+               surface: str = "exact") -> Located:
     """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
 
     Parameters
@@ -111,7 +112,7 @@ def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hi
 
     centre, los, status = pixel2ray(sensor, frames)
     if refraction is None:
-        lat, lon, h, t, status = intersect_dem(centre, los, dem, method=method, in_status=status)
+        lat, lon, h, t, status = intersect_dem(centre, los, dem, method=method, in_status=status, surface=surface)
         return Located(lat, lon, h, t, status)
     h_guess = np.full(status.shape, float(np.nanmean(dem.h)))
     result = None

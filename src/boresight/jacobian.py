@@ -34,7 +34,7 @@ from boresight.chain import gimbal_from_cam, intrinsics
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.geodesy.ellipsoid import A, E2
 from boresight.parameters import PARAMETERS
-from boresight.rotation import compose, rx, ry, rz, ypr
+from boresight.rotation import compose, rx, ry, rz
 from boresight.sensor import Frames, SensorModel
 
 __all__ = ["MEASUREMENTS", "ProjectionJacobian", "projection_jacobian"]
@@ -220,7 +220,6 @@ def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: 
     g = (m_t @ rel[..., None])[..., 0]
 
     n_p = len(names)
-    n_m = len(MEASUREMENTS) if measurements else 0
     dv_p = np.zeros((n, 3, n_p))          # d(T − S)-side vectors in ECEF, turned into the detector frame below
     dv_m = np.zeros((n, 3, len(MEASUREMENTS)))
     arm = rel + lever_ecef

@@ -16,7 +16,6 @@ observation's three rows carry two independent directions).
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -57,7 +56,7 @@ def linear_system(sensor: SensorModel, obs: Observations):
     return x.reshape(-1, 5), (n_ned - am).reshape(-1)
 
 
-def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3) -> Calibration:
+def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3, refraction=None) -> Calibration:
     """The paper's estimator: corrections to attitude bias and gimbal misalignment by linear least squares.
 
     Parameters
@@ -67,6 +66,8 @@ def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3)
         terms the paper drops).
     """
     check_free(sensor, list(LINEAR_FREE), obs.n)
+    if refraction is not None:
+        obs = obs.apparent(sensor, refraction)
     current = sensor
     start = np.concatenate([sensor.value("attitude_bias"), sensor.value("gimbal_misalignment")])
     for _ in range(max(1, iterations)):

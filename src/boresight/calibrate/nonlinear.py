@@ -73,7 +73,8 @@ def _whiten(r, l11, l21, l22):
 
 
 def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_bias", "gimbal_misalignment"),
-                       loss: str = "linear", f_scale: float = DEFAULT_F_SCALE, max_nfev: int = 100) -> Calibration:
+                       loss: str = "linear", f_scale: float = DEFAULT_F_SCALE, max_nfev: int = 100,
+                       refraction=None) -> Calibration:
     """Estimate the *free* parameter groups; everything else stays at the sensor file's values.
 
     Parameters
@@ -87,6 +88,9 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
     loss : {"linear", "huber", "soft_l1"}
     f_scale : float
         Where the robust loss starts (whitened residual, σ).
+    refraction : boresight.terrain.refraction.Atmosphere or None
+        Treat the measured pixels as apparent directions through this atmosphere (GCPs are moved to where a
+        straight ray sees them, :meth:`Observations.apparent`).
 
     Returns
     -------
@@ -101,6 +105,8 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
         gimbal), fewer equations than unknowns, observations whose GCP is behind the camera.
     """
     free = check_free(sensor, free, obs.n)
+    if refraction is not None:
+        obs = obs.apparent(sensor, refraction)
     if loss not in LOSSES:
         raise InputError(f"loss={loss!r}: expected one of {', '.join(LOSSES)}")
     names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]

@@ -60,6 +60,26 @@ class Observations:
     def n(self) -> int:
         return len(self.frames)
 
+    def apparent(self, sensor, atmosphere) -> "Observations":
+        """The same observations with each GCP moved to where a straight line of sight would see it.
+
+        Refraction bends the path from the GCP to the camera; the camera measures the apparent direction.
+        Moving each GCP to ``S + |T − S|·apparent_direction`` (S the measured projection centre) makes the
+        straight-ray estimators consistent with refracted data (MODEL.md §6.3: no constant bias can absorb
+        refraction).
+        """
+        from boresight.chain import projection_centre_ecef
+        from boresight.geodesy import ecef2geodetic, geodetic2ecef
+        from boresight.terrain.refraction import apparent_los
+
+        centre = np.broadcast_to(projection_centre_ecef(sensor, self.frames), (self.n, 3))
+        target = geodetic2ecef(self.gcp_lat, self.gcp_lon, self.gcp_h)
+        rel = target - centre
+        dist = np.linalg.norm(rel, axis=-1, keepdims=True)
+        moved = centre + apparent_los(atmosphere, centre, rel, self.gcp_h) * dist
+        lat, lon, h = ecef2geodetic(moved)
+        return Observations(self.frames, lat, lon, h, self.rows, self.gcp_id)
+
     def take(self, index) -> "Observations":
         return Observations(self.frames.take(index), self.gcp_lat[index], self.gcp_lon[index], self.gcp_h[index],
                             np.asarray(self.rows)[index], None if self.gcp_id is None else self.gcp_id[index])

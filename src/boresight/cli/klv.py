@@ -6,7 +6,6 @@ from pathlib import Path
 import sys
 
 import click
-import numpy as np
 
 from boresight.cli._common import EXIT_ROW_ERRORS, fail_on_input_errors, output_stream
 from boresight.io import write_sensor

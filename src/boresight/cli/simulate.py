@@ -101,3 +101,79 @@ def paper_sec4_command(n_obs, seed, blunders, loss, as_json, output_dir):
         if not as_json:
             click.echo(f"wrote {out_dir / 'sensor_nominal.toml'}, {out_dir / 'sensor_true.toml'}, "
                        f"{out_dir / 'observations.csv'}")
+
+
+def run_flight_test(seed: int, output_dir, as_json: bool, n_checks: int = 200, n_gcps: int = 60) -> dict:
+    """Build the replica, print the Fig.-6 table (or JSON), write CSV/JSON/PNG/Markdown to *output_dir*."""
+    from boresight.simulate.flight_test import FLIGHT_TEST_ERRORS, fig6_table, flight_test
+
+    t0 = time.perf_counter()
+    ft = flight_test(seed=seed, n_checks=n_checks, n_gcps=n_gcps)
+    rows, cals = fig6_table(ft)
+    elapsed = time.perf_counter() - t0
+    ours, paper = rows[4][1], rows[3][1]
+    result = {"scenario": "flight-test", "seed": seed, "check_points": n_checks, "gcp_images": n_gcps,
+              "slant_range_km": [float(ft.slant_range.min() / 1e3), float(ft.slant_range.max() / 1e3)],
+              "tilt_deg": [float(np.degrees(ft.tilt).min()), float(np.degrees(ft.tilt).max())],
+              "errors_file_units": FLIGHT_TEST_ERRORS,
+              "rows": [{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows],
+              "paper_pipeline_over_ours": float(paper.mean / ours.mean),
+              "ours_over_noise_floor": float(ours.mean / rows[5][1].mean),
+              "paper_fig6_mean_m": [401.25, 230.8, 160.0, 97.5], "seconds": elapsed}
+    if as_json:
+        click.echo(json.dumps(result, indent=1))
+    else:
+        click.echo(f"flight-test replica — {n_checks} check points, {n_gcps} GCP images, slant range "
+                   f"{result['slant_range_km'][0]:.0f}–{result['slant_range_km'][1]:.0f} km, tilt "
+                   f"{result['tilt_deg'][0]:.0f}–{result['tilt_deg'][1]:.0f}°, mountainous terrain (2.5 km relief), "
+                   f"aircraft 8–10 km (seed {seed})")
+        click.echo("truth: true sensor, US-76 refraction, terrain with EGM96; installation errors: "
+                   + "; ".join(f"{k} {v}" for k, v in FLIGHT_TEST_ERRORS.items()))
+        click.echo("")
+        click.echo(f"{'horizontal error (m)':40s} {'max':>8s} {'min':>7s} {'CEP':>7s} {'mean':>7s} {'CE90':>7s} {'located':>8s}")
+        for label, s, _, _, n in rows:
+            click.echo(f"{label:40s} {s.max:8.1f} {s.min:7.1f} {s.cep:7.1f} {s.mean:7.1f} {s.ce90:7.1f} {n:5d}/{n_checks}")
+        click.echo(f"\npaper's pipeline / this project's: {result['paper_pipeline_over_ours']:.1f}× the mean error; "
+                   f"this project's / noise floor: {result['ours_over_noise_floor']:.2f}×")
+        click.echo("(paper, real flight, Fig. 6: 401 → 231 → 160 → 97.5 m mean)")
+        click.echo(f"computed in {elapsed:.1f} s")
+    if output_dir:
+        from boresight.report import scatter_panels
+
+        out = Path(output_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame([{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows]).to_csv(
+            out / "fig6_table.csv", index=False, lineterminator="\n")
+        (out / "fig6_table.json").write_text(json.dumps(result, indent=1))
+        scatter_panels([(label, en, s) for label, s, _, en, _ in rows], out / "fig6_scatter.png",
+                       title="Flight-test replica: horizontal errors of the check points")
+        lines = ["# Flight-test replica (boresight simulate flight-test)", "",
+                 f"Seed {seed}; {n_checks} check points, {n_gcps} GCP images; slant range "
+                 f"{result['slant_range_km'][0]:.0f}–{result['slant_range_km'][1]:.0f} km; tilt "
+                 f"{result['tilt_deg'][0]:.0f}–{result['tilt_deg'][1]:.0f}°. Truth from the full model (true sensor, "
+                 "refraction, EGM96 terrain, first hit).", "",
+                 "| correction | max | min | CEP | mean | CE90 | located |", "|---|---|---|---|---|---|---|"]
+        for label, s, _, _, n in rows:
+            lines.append(f"| {label} | {s.max:.1f} | {s.min:.1f} | {s.cep:.1f} | {s.mean:.1f} | {s.ce90:.1f} | {n}/{n_checks} |")
+        lines += ["", f"The paper's pipeline (linear estimator, eq. 2 surface, fixed-point DEM iteration, geoid ignored, "
+                  f"no refraction) ends at {paper.mean:.1f} m mean, {result['paper_pipeline_over_ours']:.1f}× this "
+                  f"project's {ours.mean:.1f} m; the noise floor is {rows[5][1].mean:.1f} m. The fixed-point iteration "
+                  f"locates only {rows[3][4]}/{n_checks} check points (the rest do not converge).", "",
+                  "![scatter](fig6_scatter.png)", ""]
+        (out / "report.md").write_text("\n".join(lines))
+        if not as_json:
+            click.echo(f"wrote {out / 'fig6_table.csv'}, fig6_table.json, fig6_scatter.png, report.md")
+    return result
+
+
+@command.command("flight-test")
+@click.option("--seed", type=int, default=7, show_default=True)
+@click.option("--checks", "n_checks", type=click.IntRange(min=30), default=200, show_default=True,
+              help="Check points (never used for calibration).")
+@click.option("--gcps", "n_gcps", type=click.IntRange(min=10), default=60, show_default=True, help="GCP images.")
+@click.option("--json", "as_json", is_flag=True)
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default=None,
+              help="Write fig6_table.csv/.json, fig6_scatter.png and report.md here.")
+def flight_test_command(seed, n_checks, n_gcps, as_json, output_dir):
+    """A replica of the paper's flight test (Fig. 6), extended with this project's corrections."""
+    run_flight_test(seed, output_dir, as_json, n_checks, n_gcps)

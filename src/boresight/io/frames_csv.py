@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import difflib
 import math
-from typing import IO, Iterator
+from typing import Iterator
 
 import numpy as np
 import pandas as pd

@@ -1,5 +1,5 @@
-"""Simulated scenarios built on the inverse model (ground → pixel), so the truth is honest."""
+"""Simulated scenarios built on the full model, so the truth is honest: paper-sec4, the flight-test replica."""
 
-from boresight.simulate.oblique import ObliqueScenario, correction_table, oblique_scenario, point_gimbal
+from boresight.simulate.oblique import demo_camera, point_gimbal
 
-__all__ = ["ObliqueScenario", "correction_table", "oblique_scenario", "point_gimbal"]
+__all__ = ["demo_camera", "point_gimbal"]

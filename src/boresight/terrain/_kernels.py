@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 from boresight import status as st
 from boresight.geodesy.ellipsoid import A, B, E2, EP2

@@ -34,7 +34,8 @@ def _pyramids(dem: DEM):
     return cache
 
 
-def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in_status=None):
+def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in_status=None,
+                  surface: str = "exact"):
     """Where each ray first meets the DEM surface.
 
     Parameters
@@ -45,6 +46,9 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     method : {"first-hit", "iterate"}
     in_status : ndarray of int8, optional
         Rays already not ``ok`` are passed through.
+    surface : {"exact", "paper"}
+        For ``iterate`` only: the constant-height solver of each step (``paper`` = eq. 2, for the paper's
+        pipeline in the flight-test replica).
 
     Returns
     -------
@@ -67,7 +71,7 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     n = origin.shape[0]
     status_in = np.zeros(n, dtype=np.int8) if in_status is None else np.ascontiguousarray(in_status, dtype=np.int8)
     if method == "iterate":
-        return _iterate(origin, los, dem, status_in)
+        return _iterate(origin, los, dem, status_in, surface)
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
     from boresight.terrain._dem_kernel import first_hit_kernel
@@ -81,7 +85,7 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     return lat, lon, h, t, status
 
 
-def _iterate(origin, los, dem: DEM, status_in):
+def _iterate(origin, los, dem: DEM, status_in, surface: str = "exact"):
     """h_T ← DEM(lat(h_T), lon(h_T)), from the mean terrain height, up to 30 times to 1 cm."""
     n = origin.shape[0]
     h_t = np.full(n, float(np.nanmean(dem.h)))
@@ -89,7 +93,7 @@ def _iterate(origin, los, dem: DEM, status_in):
     converged = np.zeros(n, dtype=bool)
     lat = lon = h = t = np.zeros(n)
     for _ in range(_ITERATE_MAX):
-        lat, lon, h, t, s = intersect_height(origin, los, h_t)
+        lat, lon, h, t, s = intersect_height(origin, los, h_t, method=surface)
         terrain, ts = dem.height(lat, lon)
         active = (status == st.OK) & ~converged
         stop = active & ((s != st.OK) | (ts != st.OK))
