@@ -200,3 +200,25 @@ def test_locate_uncertainty_columns():
     assert out.cep_m[~ok].isna().all()
     # the oblique rows are far less certain than the nadir one
     assert out.cep_m[1] > 3 * out.cep_m[0]
+
+
+def test_evaluate_report_and_plot(tmp_path):
+    import json
+
+    r = run("simulate", "paper-sec4", "--n", "200", "-o", str(tmp_path), "--json")
+    assert r.exit_code == 0
+    obs = str(tmp_path / "observations.csv")
+    # with the true sensor the errors are the noise floor; with the nominal one they are larger
+    true = json.loads(run("evaluate", "--sensor", str(tmp_path / "sensor_true.toml"), "--checkpoints", obs,
+                          "--refraction", "none", "--json", "--plot", str(tmp_path / "e.png")).stdout)
+    nominal = json.loads(run("evaluate", "--sensor", str(tmp_path / "sensor_nominal.toml"), "--checkpoints", obs,
+                             "--refraction", "none", "--json").stdout)
+    assert true["n"] == 200 and true["warnings"] == []
+    assert true["mean"] < nominal["mean"] and true["ce90"] > true["cep"]
+    assert abs(true["along_range_rms_m"]) > abs(true["across_range_rms_m"])     # grazing: errors along range
+    assert (tmp_path / "e.png").stat().st_size > 1000
+    head = "\n".join((tmp_path / "observations.csv").read_text().splitlines()[:11]) + "\n"
+    (tmp_path / "few.csv").write_text(head)
+    few = json.loads(run("evaluate", "--sensor", str(tmp_path / "sensor_true.toml"), "--checkpoints",
+                         str(tmp_path / "few.csv"), "--json").stdout)
+    assert few["n"] == 10 and "ASPRS" in few["warnings"][0]

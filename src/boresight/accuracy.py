@@ -8,7 +8,7 @@ import numpy as np
 
 from boresight.geodesy import ecef_from_enu, geodetic2ecef
 
-__all__ = ["position_errors", "ErrorSummary", "summarize"]
+__all__ = ["position_errors", "ErrorSummary", "summarize", "order_statistic", "along_across"]
 
 
 def position_errors(lat_true, lon_true, h_true, lat, lon, h):
@@ -39,12 +39,32 @@ class ErrorSummary:
         return {k: getattr(self, k) for k in ("n", "mean", "rms", "min", "max", "cep", "ce90")}
 
 
+def order_statistic(values, fraction: float) -> float:
+    """The smallest value with at least *fraction* of the set at or below it (⌈fraction·n⌉-th smallest)."""
+    v = np.sort(np.asarray(values, dtype=float))
+    if v.size == 0:
+        return float("nan")
+    return float(v[max(int(np.ceil(fraction * v.size)) - 1, 0)])
+
+
 def summarize(horizontal_m) -> ErrorSummary:
-    """Statistics of a set of horizontal errors; CEP is the median, CE90 the 90th percentile."""
+    """Statistics of a set of horizontal errors: CEP the median, CE90 the 90 % order statistic (NaNs dropped)."""
     e = np.asarray(horizontal_m, dtype=float)
     e = e[np.isfinite(e)]
     if e.size == 0:
         nan = float("nan")
         return ErrorSummary(0, nan, nan, nan, nan, nan, nan)
     return ErrorSummary(int(e.size), float(e.mean()), float(np.sqrt(np.mean(e * e))), float(e.min()),
-                        float(e.max()), float(np.median(e)), float(np.percentile(e, 90)))
+                        float(e.max()), float(np.median(e)), order_statistic(e, 0.9))
+
+
+def along_across(lat_true, lon_true, h_true, lat, lon, h, centre_ecef):
+    """Horizontal error split into along-range (away from the camera, +) and across-range (to its right, +), m."""
+    d = geodetic2ecef(lat, lon, h) - geodetic2ecef(lat_true, lon_true, h_true)
+    enu_from_ecef = np.swapaxes(ecef_from_enu(lat_true, lon_true), -1, -2)
+    err = (enu_from_ecef @ d[..., None])[..., 0]
+    look = (enu_from_ecef @ (geodetic2ecef(lat_true, lon_true, h_true) - centre_ecef)[..., None])[..., 0]
+    az = np.arctan2(look[..., 0], look[..., 1])
+    along = err[..., 0] * np.sin(az) + err[..., 1] * np.cos(az)
+    across = err[..., 0] * np.cos(az) - err[..., 1] * np.sin(az)
+    return along, across

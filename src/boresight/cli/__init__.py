@@ -11,7 +11,7 @@ from __future__ import annotations
 import click
 
 from boresight import __version__
-from boresight.cli import calibrate, demo, geoid, klv, locate, project, simulate
+from boresight.cli import calibrate, demo, evaluate, geoid, klv, locate, project, simulate
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -32,3 +32,4 @@ main.add_command(calibrate.command)
 main.add_command(simulate.command)
 main.add_command(geoid.command)
 main.add_command(klv.command)
+main.add_command(evaluate.command)
