@@ -69,6 +69,45 @@ def _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon):
     return (lat - lat0) / dlat, dl / dlon, h
 
 
+# Along a straight ray, (row, column, height) are smooth functions of t: a degree-4 interpolant on 5
+# Chebyshev nodes over a 20 km segment is good to ≈ 1e-4 m (the next term scales as (L/R)⁵·R), so the
+# march evaluates polynomials instead of a geodetic conversion and two arctangents per step.
+_SEG_M = 20_000.0
+_CHEB = np.cos(np.pi * (np.arange(5) + 0.5) / 5)[::-1].copy()
+_VINV = np.linalg.inv(np.vander(_CHEB, 5, increasing=True))
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef):
+    """Fill coef (3, 5) with power-basis coefficients of (fi, fj, h) in x = (2t − ta − tb)/(tb − ta)."""
+    vals = np.empty((3, 5))
+    for k in range(5):
+        t = 0.5 * (ta + tb) + 0.5 * (tb - ta) * cheb[k]
+        fi, fj, h = _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon)
+        vals[0, k] = fi
+        vals[1, k] = fj
+        vals[2, k] = h
+    for q in range(3):
+        for a in range(5):
+            acc = 0.0
+            for b in range(5):
+                acc += vinv[a, b] * vals[q, b]
+            coef[q, a] = acc
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _eval(coef, ta, tb, t):
+    x = (2.0 * t - ta - tb) / (tb - ta)
+    fi = coef[0, 4]
+    fj = coef[1, 4]
+    h = coef[2, 4]
+    for a in range(3, -1, -1):
+        fi = fi * x + coef[0, a]
+        fj = fj * x + coef[1, a]
+        h = h * x + coef[2, a]
+    return fi, fj, h
+
+
 @nb.njit(inline="always", cache=True, error_model="numpy")
 def _block_max(pyr, bi, bj):
     nb_i, nb_j = pyr.shape
@@ -116,7 +155,7 @@ def _first_root01(f0, fm, f1):
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0, pyr1, pyr2, pyr3, cell_m,
-                     in_status, out_lat, out_lon, out_h, out_t, out_status):
+                     in_status, out_lat, out_lon, out_h, out_t, out_status, cheb, vinv):
     """First crossing of each ray with the bilinear DEM surface ``g`` (ellipsoidal heights, row 0 south).
 
     ``pyr0…pyr3`` are the block maxima for the blocks of :data:`BLOCKS` cells.  A block is skipped
@@ -151,8 +190,12 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0,
         status = _NO_INTERSECTION
         outside_seen = False
         t = t_top
-        fi, fj, h = _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon)
-        fi1, fj1, h1 = _point(ox, oy, oz, dx, dy, dz, t + 1.0, lat0, lon0, dlat, dlon)
+        coef = np.empty((3, 5))
+        ta = t_top
+        tb = t_top + _SEG_M
+        _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef)
+        fi, fj, h = _eval(coef, ta, tb, t)
+        fi1, fj1, h1 = _eval(coef, ta, tb, t + 1.0)
         rate_i, rate_j, rate_h = fi1 - fi, fj1 - fj, h1 - h      # per metre along the ray
         level = 0
         while t < t_end:
@@ -188,7 +231,10 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0,
                     level += 1
                     continue
                 t2 = t + stp
-                fi2, fj2, h2 = _point(ox, oy, oz, dx, dy, dz, t2, lat0, lon0, dlat, dlon)
+                if t2 > tb:
+                    ta, tb = t, t + max(_SEG_M, 2.0 * stp)
+                    _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef)
+                fi2, fj2, h2 = _eval(coef, ta, tb, t2)
                 if h2 - _MARGIN_M > bmax:
                     rate_i, rate_j, rate_h = (fi2 - fi) / stp, (fj2 - fj) / stp, (h2 - h) / stp
                     t, fi, fj, h = t2, fi2, fj2, h2
@@ -207,7 +253,10 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0,
             te = min(_exit_distance(fi, rate_i, bi * 4, (bi + 1) * 4), _exit_distance(fj, rate_j, bj * 4, (bj + 1) * 4))
             span = min(max(te + 0.01 * cell_m, fine), 8.0 * cell_m, t_end - t)
             t2 = t + span
-            fi2, fj2, h2 = _point(ox, oy, oz, dx, dy, dz, t2, lat0, lon0, dlat, dlon)
+            if t2 > tb:
+                ta, tb = t, t + max(_SEG_M, 2.0 * span)
+                _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef)
+            fi2, fj2, h2 = _eval(coef, ta, tb, t2)
             n_sub = max(1, int(math.ceil(span / fine)))
             hit_u = -1.0
             for q in range(n_sub):

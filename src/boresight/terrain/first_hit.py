@@ -74,14 +74,14 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
         return _iterate(origin, los, dem, status_in, surface)
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
-    from boresight.terrain._dem_kernel import first_hit_kernel
+    from boresight.terrain._dem_kernel import _CHEB, _VINV, first_hit_kernel
 
     pyr = _pyramids(dem)
     h_min, h_max = dem.envelope
     lat, lon, h, t = (np.empty(n) for _ in range(4))
     status = np.empty(n, dtype=np.int8)
     first_hit_kernel(origin, los, np.ascontiguousarray(dem.h), dem.lat0, dem.lon0, dem.dlat, dem.dlon, h_min, h_max,
-                     *pyr, dem.cell_m, status_in, lat, lon, h, t, status)
+                     *pyr, dem.cell_m, status_in, lat, lon, h, t, status, _CHEB, _VINV)
     return lat, lon, h, t, status
 
 
