@@ -15,6 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
+from boresight._chain_kernel import _elem, _mul
 from boresight.geodesy.ellipsoid import A, E2
 
 __all__ = ["jacobian_kernel", "N_FACTORS"]
@@ -24,36 +25,26 @@ N_FACTORS = 16
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _mul(a, b, out):
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
+    """(T − S [+ L for the factors that turn the lever arm]) × a_k, with a_k = pre[k]·e_axis (ECEF)."""
+    px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
+    wx, wy, wz = rx_, ry_, rz_
+    if k < 7:
+        wx += lx
+        wy += ly
+        wz += lz
+    return wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _elem(axis, a, m):
-    c, s = math.cos(a), math.sin(a)
-    for i in range(3):
-        for j in range(3):
-            m[i, j] = 0.0
-    if axis == 0:
-        m[0, 0] = 1.0
-        m[1, 1] = c
-        m[1, 2] = -s
-        m[2, 1] = s
-        m[2, 2] = c
-    elif axis == 1:
-        m[1, 1] = 1.0
-        m[0, 0] = c
-        m[0, 2] = s
-        m[2, 0] = -s
-        m[2, 2] = c
-    else:
-        m[2, 2] = 1.0
-        m[0, 0] = c
-        m[0, 1] = -s
-        m[1, 0] = s
-        m[1, 1] = c
+def _pixel_rate(m, vx, vy, vz, x, y, gz, fu, fv, jxx, jxy, jyy):
+    """(∂u, ∂v) for a change v (ECEF) of T − S: through d = Mᵀ(T − S), the pinhole and the distortion."""
+    dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
+    dgy = m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz
+    dgz = m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz
+    dx = (dgx - x * dgz) / gz
+    dy = (dgy - y * dgz) / gz
+    return fu * (jxx * dx + jxy * dy), fv * (jxy * dx + jyy * dy)
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
@@ -146,56 +137,25 @@ def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, a
             j = factor_col[k]
             if j < 0:
                 continue
-            ax = axes[k]
-            # a_k = pre[k] · e_axis (column), vec = (rel [+ L]) × a_k
-            px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
-            wx, wy, wz = rx_, ry_, rz_
-            if k < 7:
-                wx += lx
-                wy += ly
-                wz += lz
-            vx = wy * pz - wz * py
-            vy = wz * px - wx * pz
-            vz = wx * py - wy * px
-            dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
-            dgy = m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz
-            dgz = m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz
-            dx = (dgx - x * dgz) / gz
-            dy = (dgy - y * dgz) / gz
-            cf = factor_coef[k]
-            out_jac[i, 0, j] += cf * fu * (jxx * dx + jxy * dy)
-            out_jac[i, 1, j] += cf * fv * (jxy * dx + jyy * dy)
+            vx, vy, vz = _axis_cross(pre, k, axes[k], rx_, ry_, rz_, lx, ly, lz)
+            du, dv = _pixel_rate(m, vx, vy, vz, x, y, gz, fu, fv, jxx, jxy, jyy)
+            out_jac[i, 0, j] += factor_coef[k] * du
+            out_jac[i, 1, j] += factor_coef[k] * dv
         for q in range(3):
             j = col_lever[q]
             if j < 0:
                 continue
             # d(T − S)/d lever_q = −eb[:, q]
-            vx, vy, vz = -eb[0, q], -eb[1, q], -eb[2, q]
-            dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
-            dgy = m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz
-            dgz = m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz
-            dx = (dgx - x * dgz) / gz
-            dy = (dgy - y * dgz) / gz
-            out_jac[i, 0, j] += fu * (jxx * dx + jxy * dy)
-            out_jac[i, 1, j] += fv * (jxy * dx + jyy * dy)
+            du, dv = _pixel_rate(m, -eb[0, q], -eb[1, q], -eb[2, q], x, y, gz, fu, fv, jxx, jxy, jyy)
+            out_jac[i, 0, j] += du
+            out_jac[i, 1, j] += dv
         if meas:
             for q in range(8):
                 if q < 5:
                     k = (4, 5, 6, 12, 13)[q]
-                    ax = axes[k]
-                    px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
-                    wx, wy, wz = rx_, ry_, rz_
-                    if k < 7:
-                        wx += lx
-                        wy += ly
-                        wz += lz
-                    vx = wy * pz - wz * py
-                    vy = wz * px - wx * pz
-                    vz = wx * py - wy * px
+                    vx, vy, vz = _axis_cross(pre, k, axes[k], rx_, ry_, rz_, lx, ly, lz)
                     cf = 1.0 if q < 3 else meas_coef[q - 3]
-                    dgx = cf * (m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz)
-                    dgy = cf * (m[0, 1] * vx + m[1, 1] * vy + m[2, 1] * vz)
-                    dgz = cf * (m[0, 2] * vx + m[1, 2] * vy + m[2, 2] * vz)
+                    du, dv = _pixel_rate(m, cf * vx, cf * vy, cf * vz, x, y, gz, fu, fv, jxx, jxy, jyy)
                 else:
                     # antenna moved along NED axis j: the centre moves by E[:, j], and the level frame
                     # turns with latitude (north) or longitude (east)
@@ -237,10 +197,11 @@ def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, a
                             m[0, 1] * dsx + m[1, 1] * dsy + m[2, 1] * dsz)
                         dgz += rate * (dm[0, 2] * rx_ + dm[1, 2] * ry_ + dm[2, 2] * rz_) - (
                             m[0, 2] * dsx + m[1, 2] * dsy + m[2, 2] * dsz)
-                dx = (dgx - x * dgz) / gz
-                dy = (dgy - y * dgz) / gz
-                out_meas[i, 0, q] = fu * (jxx * dx + jxy * dy)
-                out_meas[i, 1, q] = fv * (jxy * dx + jyy * dy)
+                    dx = (dgx - x * dgz) / gz
+                    dy = (dgy - y * dgz) / gz
+                    du, dv = fu * (jxx * dx + jxy * dy), fv * (jxy * dx + jyy * dy)
+                out_meas[i, 0, q] = du
+                out_meas[i, 1, q] = dv
         if col_pp_u >= 0:
             out_jac[i, 0, col_pp_u] += 1.0
             out_jac[i, 1, col_pp_v] += 1.0

@@ -30,6 +30,17 @@ HEIGHT_TOL_M = 1e-4
 _NEWTON_STEPS = 3
 
 
+def check_rays(origin_ecef, los_ecef):
+    """Contiguous float arrays of ray origins and directions, shape (N, 3) each, or a shape error."""
+    origin = np.ascontiguousarray(origin_ecef, dtype=float)
+    los = np.ascontiguousarray(los_ecef, dtype=float)
+    if origin.ndim != 2 or origin.shape[1] != 3:
+        raise shape_error("origin_ecef", "(N, 3)", origin.shape)
+    if los.shape != origin.shape:
+        raise shape_error("los_ecef", f"({origin.shape[0]}, 3)", los.shape)
+    return origin, los
+
+
 def ray_ellipsoid_roots(origin, direction, semi_a, semi_b):
     """Both ray parameters t where ``origin + t·direction`` meets an ellipsoid of revolution.
 
@@ -121,12 +132,7 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", eng
         raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
     if engine not in ENGINES:
         raise InputError(f"engine={engine!r}: expected one of {', '.join(ENGINES)}")
-    origin = np.ascontiguousarray(origin_ecef, dtype=float)
-    los = np.ascontiguousarray(los_ecef, dtype=float)
-    if origin.ndim != 2 or origin.shape[1] != 3:
-        raise shape_error("origin_ecef", "(N, 3)", origin.shape)
-    if los.shape != origin.shape:
-        raise shape_error("los_ecef", f"({origin.shape[0]}, 3)", los.shape)
+    origin, los = check_rays(origin_ecef, los_ecef)
     if method == "exact" and engine == "numba":
         from boresight.terrain._kernels import intersect_height_kernel
 

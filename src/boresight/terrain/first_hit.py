@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 from boresight import status as st
-from boresight.errors import InputError, shape_error
+from boresight.errors import InputError
 from boresight.geodesy import ecef2geodetic
 from boresight.terrain.dem import DEM
-from boresight.terrain.ellipsoid import intersect_height
+from boresight.terrain.ellipsoid import check_rays, intersect_height
 
 __all__ = ["DEM_METHODS", "intersect_dem", "first_hit_bruteforce"]
 
@@ -62,12 +62,7 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     Accuracy (first-hit): the crossing of the ray with the bilinear surface through the posts to
     < 1 mm (exact quadratic per cell), including rays that clip a ridge.
     """
-    origin = np.ascontiguousarray(origin_ecef, dtype=float)
-    los = np.ascontiguousarray(los_ecef, dtype=float)
-    if origin.ndim != 2 or origin.shape[1] != 3:
-        raise shape_error("origin_ecef", "(N, 3)", origin.shape)
-    if los.shape != origin.shape:
-        raise shape_error("los_ecef", f"({origin.shape[0]}, 3)", los.shape)
+    origin, los = check_rays(origin_ecef, los_ecef)
     n = origin.shape[0]
     status_in = np.zeros(n, dtype=np.int8) if in_status is None else np.ascontiguousarray(in_status, dtype=np.int8)
     if method == "iterate":
