@@ -331,16 +331,22 @@ def _sub_step(g, n, m, fi, fj, h, fi2, fj2, h2):
         any_inside = True
         i0 = min(int(math.floor(m_i)), n - 2)
         j0 = min(int(math.floor(m_j)), m - 2)
-        if (math.isnan(g[i0, j0]) or math.isnan(g[i0, j0 + 1]) or math.isnan(g[i0 + 1, j0])
-                or math.isnan(g[i0 + 1, j0 + 1])):
+        g00, g01, g10, g11 = g[i0, j0], g[i0, j0 + 1], g[i0 + 1, j0], g[i0 + 1, j0 + 1]
+        if math.isnan(g00) or math.isnan(g01) or math.isnan(g10) or math.isnan(g11):
             return -2.0
-        a_i = min(max(fi + s0 * (fi2 - fi), 0.0), n - 1.0)
-        a_j = min(max(fj + s0 * (fj2 - fj), 0.0), m - 1.0)
-        b_i = min(max(fi + s1 * (fi2 - fi), 0.0), n - 1.0)
-        b_j = min(max(fj + s1 * (fj2 - fj), 0.0), m - 1.0)
-        f0 = h + s0 * (h2 - h) - _patch(g, i0, j0, a_i, a_j)
-        fm = h + sm * (h2 - h) - _patch(g, i0, j0, m_i, m_j)
-        f1 = h + s1 * (h2 - h) - _patch(g, i0, j0, b_i, b_j)
+        ha = h + s0 * (h2 - h)
+        hb = h + s1 * (h2 - h)
+        # the bilinear patch never exceeds its highest post, and the ray is straight over the piece
+        if min(ha, hb) > max(max(g00, g01), max(g10, g11)):
+            s0 = s1
+            continue
+        a_i = min(max(fi + s0 * (fi2 - fi), 0.0), n - 1.0) - i0
+        a_j = min(max(fj + s0 * (fj2 - fj), 0.0), m - 1.0) - j0
+        b_i = min(max(fi + s1 * (fi2 - fi), 0.0), n - 1.0) - i0
+        b_j = min(max(fj + s1 * (fj2 - fj), 0.0), m - 1.0) - j0
+        f0 = ha - _patch4(g00, g01, g10, g11, a_i, a_j)
+        fm = h + sm * (h2 - h) - _patch4(g00, g01, g10, g11, m_i - i0, m_j - j0)
+        f1 = hb - _patch4(g00, g01, g10, g11, b_i, b_j)
         if f0 <= 0.0:
             return s0
         root = _first_root01(f0, fm, f1)
@@ -348,6 +354,12 @@ def _sub_step(g, n, m, fi, fj, h, fi2, fj2, h2):
             return s0 + root * (s1 - s0)
         s0 = s1
     return -1.0 if any_inside else -3.0
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _patch4(g00, g01, g10, g11, ti, tj):
+    """Bilinear value at fractional offsets (ti, tj) inside the cell with corner posts g00 … g11."""
+    return (1 - ti) * (1 - tj) * g00 + (1 - ti) * tj * g01 + ti * (1 - tj) * g10 + ti * tj * g11
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
