@@ -119,9 +119,7 @@ def check_header(columns, required: list[Field], source: str, height_alternative
     need = list(required)
     if height_alternatives:
         # ellipsoidal heights, or orthometric (MSL) ones that a geoid converts (h = H + N)
-        if height_alternatives[0].name not in present and height_alternatives[1].name in present:
-            pass
-        else:
+        if not (height_alternatives[0].name not in present and height_alternatives[1].name in present):
             need.append(height_alternatives[0])
     for f in need:
         if f.name in present:
