@@ -210,9 +210,12 @@ def test_evaluate_report_and_plot(tmp_path):
     obs = str(tmp_path / "observations.csv")
     # with the true sensor the errors are the noise floor; with the nominal one they are larger
     true = json.loads(run("evaluate", "--sensor", str(tmp_path / "sensor_true.toml"), "--checkpoints", obs,
-                          "--refraction", "none", "--json", "--plot", str(tmp_path / "e.png")).stdout)
+                          "--json", "--plot", str(tmp_path / "e.png")).stdout)
     nominal = json.loads(run("evaluate", "--sensor", str(tmp_path / "sensor_nominal.toml"), "--checkpoints", obs,
-                             "--refraction", "none", "--json").stdout)
+                             "--json").stdout)
+    straight = json.loads(run("evaluate", "--sensor", str(tmp_path / "sensor_true.toml"), "--checkpoints", obs,
+                              "--refraction", "none", "--json").stdout)
+    assert straight["mean"] > true["mean"]          # the simulated pixels went through a US-76 atmosphere
     assert true["n"] == 200 and true["warnings"] == []
     assert true["mean"] < nominal["mean"] and true["ce90"] > true["cep"]
     assert abs(true["along_range_rms_m"]) > abs(true["across_range_rms_m"])     # grazing: errors along range

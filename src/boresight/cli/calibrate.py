@@ -12,7 +12,8 @@ import numpy as np
 
 from boresight.calibrate import LOSSES, estimate_linear, estimate_nonlinear
 from boresight.calibrate.nonlinear import DEFAULT_F_SCALE
-from boresight.cli._common import EXIT_ROW_ERRORS, fail_on_input_errors, input_source, report_row_errors
+from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
+                                   refraction_options, report_row_errors)
 from boresight.io import read_sensor, write_sensor
 from boresight.io.frames_csv import read_observations_csv
 from boresight.parameters import BY_NAME, PARAMETERS
@@ -67,10 +68,12 @@ def calibration_json(cal, excluded: int) -> dict:
               help="Residual (in σ) where a robust loss starts to down-weight.")
 @click.option("--iterations", type=click.IntRange(min=1), default=3, show_default=True,
               help="Re-linearisations of the linear method (the paper: 1).")
+@refraction_options
 @click.option("--json", "as_json", is_flag=True, help="Print the full result as JSON instead of the table.")
 @click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
               help="Calibrated sensor TOML to write (with a [calibration] table).")
-def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, as_json, output_path):
+def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, refraction, surface_pressure_hpa,
+            surface_temperature_k, as_json, output_path):
     """Estimate installation errors from images of ground control points.
 
     Each row is one observation: a frame's measurements and the pixel where a
@@ -81,6 +84,7 @@ def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, as_
     """
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
+        atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         label = "stdin" if gcps_path in (None, "-") else gcps_path
         obs, errors, _ = read_observations_csv(input_source(gcps_path), sensor, name=label)
         n_errors = report_row_errors(errors)
@@ -89,11 +93,12 @@ def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, as_
             if free != _PAPER_SET:
                 raise click.UsageError("--method linear estimates the paper's set only "
                                        f"(--free {_PAPER_SET}); use --method nonlinear for others")
-            cal = estimate_linear(sensor, obs, iterations=iterations)
+            cal = estimate_linear(sensor, obs, iterations=iterations, refraction=atm)
         else:
-            cal = estimate_nonlinear(sensor, obs, free=free, loss=loss, f_scale=f_scale)
+            cal = estimate_nonlinear(sensor, obs, free=free, loss=loss, f_scale=f_scale, refraction=atm)
         record = cal.record(dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
         record["rows_excluded"] = excluded
+        record["refraction"] = atm.label if atm is not None else "none"
         write_sensor(replace(cal.sensor, calibration=record), output_path)
         if as_json:
             click.echo(json.dumps(calibration_json(cal, excluded), indent=1))

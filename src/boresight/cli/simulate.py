@@ -33,16 +33,22 @@ def command() -> None:
 @click.option("--loss", type=click.Choice(["linear", "huber", "soft_l1"]), default="linear", show_default=True,
               help="Loss of the nonlinear estimator.")
 @click.option("--json", "as_json", is_flag=True)
+@click.option("--refraction", type=click.Choice(["standard", "none"]), default="standard", show_default=True,
+              help="Pixels through a US-76 atmosphere (and estimators that know it), or straight rays as in the paper.")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False), default=None,
               help="Also write the nominal sensor file and the observations CSV (for `boresight calibrate`).")
-def paper_sec4_command(n_obs, seed, blunders, loss, as_json, output_dir):
+def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_dir):
     """The paper's §4: one GCP imaged N times; recover the five residuals with both estimators."""
+    from boresight.terrain.refraction import STANDARD
+
+    atm = STANDARD if refraction == "standard" else None
     t0 = time.perf_counter()
-    sim = paper_sec4(n_obs, seed=seed, blunder_fraction=blunders)
+    sim = paper_sec4(n_obs, seed=seed, blunder_fraction=blunders, refraction=atm)
     truth = np.array(TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimbal_misalignment"])
     results = {}
-    for name, fn in (("nonlinear", lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, loss=loss)),
-                     ("linear", lambda: estimate_linear(sim.sensor_nominal, sim.observations))):
+    for name, fn in (("nonlinear", lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, loss=loss,
+                                                              refraction=atm)),
+                     ("linear", lambda: estimate_linear(sim.sensor_nominal, sim.observations, refraction=atm))):
         t = time.perf_counter()
         cal = fn()
         est, sig, _ = cal.file_units()
@@ -67,7 +73,8 @@ def paper_sec4_command(n_obs, seed, blunders, loss, as_json, output_dir):
     else:
         click.echo(f"paper-sec4 — GCP {GCP_DEG[0]}° N, {GCP_DEG[1]}° E, {GCP_DEG[2]} m; {n_obs} observations from "
                    f"25–40 km, 8–10 km altitude, all headings (seed {seed})")
-        click.echo(f"noise: {noise_text}" + (f"; {blunders:.0%} blunders of 50 px" if blunders else ""))
+        click.echo(f"noise: {noise_text}" + (f"; {blunders:.0%} blunders of 50 px" if blunders else "")
+                   + f"; refraction: {atm.label if atm is not None else 'none'}")
         for name, r in results.items():
             cal = r["cal"]
             err = r["est"] - truth

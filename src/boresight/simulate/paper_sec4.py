@@ -52,7 +52,8 @@ class PaperSec4:
 
 
 def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blunder_fraction: float = 0.0,
-               blunder_px: float = 50.0, headings: str = "all", camera: Camera | None = None) -> PaperSec4:
+               blunder_px: float = 50.0, headings: str = "all", camera: Camera | None = None,
+               refraction=None) -> PaperSec4:
     """Simulate *n* observations of the paper's GCP.
 
     Parameters
@@ -63,6 +64,9 @@ def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blund
     headings : {"all", "single"}
         ``single`` puts every camera on one side of the GCP flying one heading (±5°): the degenerate
         geometry the diagnostics must warn about.
+    refraction : boresight.terrain.refraction.Atmosphere or None
+        Make the pixels through this atmosphere (the paper's simulation has none; the CLI uses US-76,
+        as do its locate and calibrate defaults).
     """
     rng = np.random.default_rng(seed)
     nominal = SensorModel(camera or paper_sec4_camera(), "roll-pitch", noise=noise)
@@ -89,7 +93,7 @@ def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blund
         roll = np.radians(rng.uniform(-3.0, 3.0, m))
         gimbal = point_gimbal(nominal, lat_c, lon_c, alt, yaw, pitch, roll, np.broadcast_to(gcp, (m, 3)))
         exact = Frames(lat_c, lon_c, alt, yaw, pitch, roll, gimbal, np.zeros(m), np.zeros(m))
-        pix = project(true, exact, lat_g, lon_g, h_g)
+        pix = project(true, exact, lat_g, lon_g, h_g, refraction=refraction)
         ok = pix.status == st.OK
         pos_err = rng.normal(0.0, 1.0, (m, 3)) * np.asarray(noise.position_m)
         antenna = geodetic2ecef(lat_c, lon_c, alt) + (ecef_from_ned(lat_c, lon_c) @ pos_err[..., None])[..., 0]
