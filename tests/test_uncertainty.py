@@ -32,8 +32,9 @@ def test_ellipse_radius_against_sampling(rng):
     assert 0.92 < 2.146 * math.sqrt((s1 * s1 + s2 * s2) / 2) / exact < 0.94
 
 
-@pytest.mark.parametrize("tilt_deg, range_km", [(70.0, 25.0), (78.0, 50.0), (85.0, 100.0)])
-def test_predicted_cep_ce90_are_calibrated(tilt_deg, range_km):
+@pytest.mark.parametrize("tilt_deg, range_km, sigma_h", [(70.0, 25.0, 0.0), (78.0, 50.0, 0.0), (85.0, 100.0, 0.0),
+                                                         (78.0, 50.0, 8.0)])
+def test_predicted_cep_ce90_are_calibrated(tilt_deg, range_km, sigma_h):
     rng = np.random.default_rng(int(tilt_deg * 10 + range_km))
     noise = Noise(position_m=(0.1, 0.1, 0.2), attitude_rad=tuple(math.radians(x) for x in (0.008, 0.005, 0.005)),
                   gimbal_rad=(math.radians(0.002),) * 2, pixel_px=0.5)
@@ -54,7 +55,7 @@ def test_predicted_cep_ce90_are_calibrated(tilt_deg, range_km):
                    gimbal, np.zeros(1), np.zeros(1))
     pix = project(sensor, exact, lat_t, lon_t, h_hit)
     frames_exact = Frames(exact.lat, exact.lon, exact.h, exact.yaw, exact.pitch, exact.roll, exact.gimbal, pix.u, pix.v)
-    pred = predict_uncertainty(sensor, frames_exact, lat_t, lon_t, h_hit)
+    pred = predict_uncertainty(sensor, frames_exact, lat_t, lon_t, h_hit, sigma_h=sigma_h)
     assert pred.major[0] / pred.minor[0] > 1.5                        # elongated along the range
     # Monte-Carlo: noisy measurements of the same truth, located on the true height
     n = TRIALS
@@ -68,9 +69,11 @@ def test_predicted_cep_ce90_are_calibrated(tilt_deg, range_km):
     px = rng.normal(0, noise.pixel_px, (n, 2))
     noisy = Frames(la, lo, hh, att[:, 0], att[:, 1], att[:, 2], gimbal + np.c_[gim, np.zeros(n)],
                    pix.u + px[:, 0], pix.v + px[:, 1])
-    loc = locate(sensor, noisy, h_hit)
+    # a height error of the (flat) surface: every trial meets the terrain dh higher or lower (DTED1: σ ≈ 8 m)
+    dh = rng.normal(0.0, 1.0, n) * sigma_h
+    loc = locate(sensor, noisy, h_hit + dh)
     assert loc.ok.all()
-    err, _ = position_errors(lat_t, lon_t, h_hit, loc.lat, loc.lon, loc.h)
+    err, _ = position_errors(lat_t, lon_t, h_hit, loc.lat, loc.lon, loc.h - dh)
     inside_cep = np.mean(err <= pred.cep[0])
     inside_ce90 = np.mean(err <= pred.ce90[0])
     assert abs(inside_cep - 0.5) <= 0.02, inside_cep                # issue #5: 50 ± 2 %
