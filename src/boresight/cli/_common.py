@@ -77,3 +77,16 @@ def atmosphere_from(refraction: str, pressure_hpa: float, temperature_k: float):
     from boresight.terrain.refraction import Atmosphere
 
     return Atmosphere(pressure_hpa, temperature_k)
+
+
+def read_inputs_with_observations(sensor_path, obs_path, refraction, pressure_hpa, temperature_k):
+    """Sensor, atmosphere, observations and the number of rows reported bad (calibrate, evaluate)."""
+    from boresight.io import read_sensor
+    from boresight.io.frames_csv import read_observations_csv
+
+    sensor = read_sensor(sensor_path)
+    atm = atmosphere_from(refraction, pressure_hpa, temperature_k)
+    label = "stdin" if obs_path in (None, "-") else obs_path
+    obs, errors, _ = read_observations_csv(input_source(obs_path), sensor, name=label)
+    report_row_errors(errors)
+    return sensor, atm, obs, errors

@@ -12,10 +12,8 @@ import numpy as np
 
 from boresight.calibrate import LOSSES, estimate_linear, estimate_nonlinear
 from boresight.calibrate.nonlinear import DEFAULT_F_SCALE
-from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
-                                   refraction_options, report_row_errors)
-from boresight.io import read_sensor, write_sensor
-from boresight.io.frames_csv import read_observations_csv
+from boresight.cli._common import (read_inputs_with_observations, EXIT_ROW_ERRORS, fail_on_input_errors, refraction_options)
+from boresight.io import write_sensor
 from boresight.parameters import BY_NAME, PARAMETERS
 
 _PAPER_SET = "attitude_bias,gimbal_misalignment"
@@ -83,11 +81,9 @@ def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, ref
     geometry cannot separate; writes the calibrated sensor file.
     """
     with fail_on_input_errors():
-        sensor = read_sensor(sensor_path)
-        atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
-        label = "stdin" if gcps_path in (None, "-") else gcps_path
-        obs, errors, _ = read_observations_csv(input_source(gcps_path), sensor, name=label)
-        n_errors = report_row_errors(errors)
+        sensor, atm, obs, errors = read_inputs_with_observations(sensor_path, gcps_path, refraction,
+                                                                 surface_pressure_hpa, surface_temperature_k)
+        n_errors = len(errors)
         excluded = len({e.row for e in errors})
         if method == "linear":
             if free != _PAPER_SET:

@@ -10,11 +10,8 @@ import numpy as np
 
 from boresight.accuracy import along_across, order_statistic, position_errors, summarize
 from boresight.chain import projection_centre_ecef
-from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
-                                   refraction_options, report_row_errors)
+from boresight.cli._common import (read_inputs_with_observations, EXIT_ROW_ERRORS, fail_on_input_errors, refraction_options)
 from boresight.geolocate import locate, locate_dem
-from boresight.io import read_sensor
-from boresight.io.frames_csv import read_observations_csv
 from boresight.terrain import read_dem
 
 #: ASPRS Positional Accuracy Standards (2023): at least 30 check points for a statistically meaningful figure.
@@ -40,11 +37,9 @@ def command(sensor_path, checks_path, dem_paths, dem_datum, refraction, surface_
     along-/across-range split; warns below 30 check points (ASPRS 2023).
     """
     with fail_on_input_errors():
-        sensor = read_sensor(sensor_path)
-        atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
-        label = "stdin" if checks_path in (None, "-") else checks_path
-        obs, errors, _ = read_observations_csv(input_source(checks_path), sensor, name=label)
-        n_errors = report_row_errors(errors)
+        sensor, atm, obs, errors = read_inputs_with_observations(sensor_path, checks_path, refraction,
+                                                                 surface_pressure_hpa, surface_temperature_k)
+        n_errors = len(errors)
         if dem_paths:
             dem = read_dem(list(dem_paths), datum=dem_datum)
             loc = locate_dem(sensor, obs.frames, dem, refraction=atm)
