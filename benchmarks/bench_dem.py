@@ -44,6 +44,7 @@ def main():
     warm = np.arange(1000)
     c, l, s = pixel2ray(sensor, frame(warm))
     intersect_dem(c, l, dem, in_status=s)          # compile outside the timing
+    intersect_dem(c, l, dem, method="iterate", in_status=s)
 
     t_ray = t_hit = 0.0
     counts = {}

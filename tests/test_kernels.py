@@ -85,3 +85,30 @@ def test_chain_kernel_matches_numpy_chain(rng):
     a, b = rng.normal(size=(2, 5000, 3, 3))
     assert np.abs(compose(a, b) - a @ b).max() < 1e-14
     assert np.abs(compose(a[:1], b) - a[:1] @ b).max() < 1e-14
+
+
+def test_pixel2ray_kernel_matches_numpy_reference(rng):
+    from boresight.chain import pixel2ray
+
+    for gimbal_type in ("roll-pitch", "az-el", "absolute"):
+        sensor = full_error_sensor(gimbal_type)
+        frames = random_frames(rng, 20_000, sensor)
+        a = pixel2ray(sensor, frames)
+        b = pixel2ray(sensor, frames, engine="numpy")
+        assert np.array_equal(a[2], b[2])
+        assert (a[2] == st.OK).sum() > 5000
+        assert np.abs(a[0] - b[0]).max() < 1e-6                  # m: the same centre (numpy chain vs kernel chain)
+        assert np.abs(a[1] - b[1]).max() < 1e-12                 # rad; the two distortion inverses stop ≈ 1e-13 apart
+    # one pose, many pixels, per-row zoom, bad pixels and a bad focal length
+    sensor = full_error_sensor("az-el")
+    u = rng.uniform(0, 4095, 5000)
+    u[7] = np.nan
+    f_u = np.where(rng.random(5000) < 0.5, np.nan, rng.uniform(8000, 16000, 5000))
+    f_u[9] = -1.0
+    frames = Frames.from_degrees(34.0, 108.0, 9000.0, 30.0, 1.0, -2.0, [[40.0, -20.0, 3.0]], u,
+                                 rng.uniform(0, 3071, 5000), f_u_px=f_u)
+    a = pixel2ray(sensor, frames)
+    b = pixel2ray(sensor, frames, engine="numpy")
+    assert np.array_equal(a[2], b[2]) and a[2][7] == a[2][9] == st.INVALID_INPUT
+    assert np.abs(a[0] - b[0]).max() < 1e-6 and np.abs(a[1] - b[1]).max() < 1e-12
+    assert np.array_equal(a[1][7], [0.0, 0.0, 1.0])               # placeholders for bad rows, like numpy

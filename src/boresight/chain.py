@@ -22,6 +22,7 @@ import numpy as np
 
 from boresight import status as st
 from boresight.camera import distort, undistort
+from boresight.errors import InputError
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.rotation import compose, mount_matrix, rx, ry, rz, ypr
 from boresight.sensor import Frames, SensorModel
@@ -37,6 +38,7 @@ __all__ = [
     "cam2pixel",
     "row_status",
     "pixel2ray",
+    "kernel_inputs",
 ]
 
 #: gimbal_from_cam for az-el and absolute (MODEL.md §2): image right → Y_G,
@@ -220,7 +222,26 @@ def row_status(frames: Frames, check_pixels: bool = True) -> np.ndarray:
     return np.where(bad, st.INVALID_INPUT, st.OK).astype(np.int8)
 
 
-def pixel2ray(sensor: SensorModel, frames: Frames):
+def kernel_inputs(sensor: SensorModel, frames: Frames):
+    """The arguments of the compiled pixel kernels (:mod:`boresight.terrain._kernels`):
+    (ecef_from_det (K, 3, 3), centre (K, 3), u (N,), v (N,), f_u, f_v (1 or N), c_u, c_v, distortion (5,),
+    pose status (K,)), K = 1 when one pose serves every pixel, else N."""
+    n = len(frames)
+    status = row_status(frames, check_pixels=False)      # pose-sized; the kernels check u, v
+    rot, centre = ecef_from_cam_and_centre(sensor, frames)
+    k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])   # per-row zoom with one pose: K = N
+    rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
+    centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
+    status = np.ascontiguousarray(np.broadcast_to(status, (k,)), dtype=np.int8)
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
+    f_u, f_v = (np.ascontiguousarray(f, dtype=float) for f in np.broadcast_arrays(np.atleast_1d(f_u), np.atleast_1d(f_v)))
+    u = np.ascontiguousarray(np.broadcast_to(frames.u, (n,)), dtype=float)
+    v = np.ascontiguousarray(np.broadcast_to(frames.v, (n,)), dtype=float)
+    dist = np.asarray(sensor.camera.distortion, dtype=float)
+    return rot, centre, u, v, f_u, f_v, float(c_u), float(c_v), dist, status
+
+
+def pixel2ray(sensor: SensorModel, frames: Frames, engine: str = "numba"):
     """Pixel → line of sight: projection centre and unit LOS in ECEF.
 
     Parameters
@@ -228,6 +249,9 @@ def pixel2ray(sensor: SensorModel, frames: Frames):
     sensor : SensorModel
     frames : Frames
         N rows (each with its own pixel).
+    engine : {"numba", "numpy"}
+        The compiled kernel (default; 10–20× faster for large N) or the pure-numpy reference it is tested
+        against (tests/test_kernels.py: equal to 1e-15).
 
     Returns
     -------
@@ -245,6 +269,16 @@ def pixel2ray(sensor: SensorModel, frames: Frames):
     Rotations are exact to rounding (orthonormal to 1e-15); the LOS is
     accurate to ≈ 1e-15 rad plus the distortion inverse's 1e-6 px.
     """
+    if engine == "numba":
+        from boresight.terrain._kernels import pixel2ray_kernel
+
+        args = kernel_inputs(sensor, frames)
+        n = args[2].shape[0]
+        centre, los, status = np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=np.int8)
+        pixel2ray_kernel(*args, centre, los, status)
+        return centre, los, status
+    if engine != "numpy":
+        raise InputError(f"engine={engine!r}: expected numba or numpy")
     status = row_status(frames)
     d_det, converged = pixel2cam(sensor, frames)
     status = np.where((status == st.OK) & ~converged, st.NOT_CONVERGED, status).astype(np.int8)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
-from boresight.chain import cam2pixel, ecef_from_cam, ecef_from_cam_and_centre, intrinsics, pixel2ray, projection_centre_ecef, row_status
+from boresight.chain import cam2pixel, ecef_from_cam, kernel_inputs, pixel2ray, projection_centre_ecef, row_status
 from boresight.errors import InputError
 from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
@@ -185,7 +185,7 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
         return _locate_refracted(sensor, frames, h_t, refraction, method, engine)
     if method == "exact" and engine == "numba":
         return _locate_kernel(sensor, frames, h_t)
-    centre, los, status = pixel2ray(sensor, frames)
+    centre, los, status = pixel2ray(sensor, frames, engine=engine)
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
@@ -200,7 +200,7 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
 def _locate_refracted(sensor, frames, h_t, atm, method, engine) -> Located:
     from boresight.terrain.refraction import refract_los
 
-    centre, los, status = pixel2ray(sensor, frames)
+    centre, los, status = pixel2ray(sensor, frames, engine=engine)
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
@@ -219,24 +219,12 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
     """The fused numba path of :func:`locate` (same contract as the numpy path)."""
     from boresight.terrain._kernels import locate_ellipsoid_kernel
 
-    n = len(frames)
-    status = row_status(frames, check_pixels=False)      # pose-sized; the kernel checks u, v, h
-    h_flat = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
-    rot, centre = ecef_from_cam_and_centre(sensor, frames)
-    k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])   # per-row zoom with one pose: K = N
-    rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
-    centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
-    status = np.broadcast_to(status, (k,))
-    f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
-    f_u, f_v = np.broadcast_arrays(np.atleast_1d(f_u), np.atleast_1d(f_v))
-    u = np.ascontiguousarray(np.broadcast_to(frames.u, (n,)))
-    v = np.ascontiguousarray(np.broadcast_to(frames.v, (n,)))
+    rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
+    n = u.shape[0]
     lat, lon, h, t = (np.empty(n) for _ in range(4))
     out_status = np.empty(n, dtype=np.int8)
-    locate_ellipsoid_kernel(rot, centre, u, v, np.ascontiguousarray(f_u, dtype=float), np.ascontiguousarray(f_v, dtype=float),
-                            float(c_u), float(c_v), np.asarray(sensor.camera.distortion, dtype=float),
-                            h_flat, np.ascontiguousarray(status, dtype=np.int8),
-                            lat, lon, h, t, out_status)
+    locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist,
+                            np.ascontiguousarray(np.atleast_1d(h_t), dtype=float), status, lat, lon, h, t, out_status)
     return Located(lat, lon, h, t, out_status)
 
 

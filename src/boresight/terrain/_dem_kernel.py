@@ -1,17 +1,27 @@
-"""Compiled first-hit ray ∩ DEM (MODEL.md §6.2), with a two-level max-height pyramid for empty space.
+"""Compiled first-hit ray ∩ DEM (MODEL.md §6.2): max-height pyramid, exact block exits, a cell DDA.
 
-Per ray: enter the DEM's height envelope [h_min, h_max] with the exact
-constant-height solver, then march through a max-height pyramid (blocks of
-256, 64, 16 and 4 cells): a block is skipped whole while the ray is above
-its highest post where it enters and where it leaves it (the ray's sag
-inside a block is ≪ the 0.5 m margin).  Near the terrain the step is at most half a cell and is split where it
-crosses a post row or column, so that each piece lies in one cell, where the
-bilinear surface along the (locally straight) ray is exactly quadratic: three
-samples give the quadratic and its first root.  No crossing is missed by
-stepping, however thin (a ridge clipped by a grazing ray), and the root is
-exact to the linearisation of the ray over ≤ half a cell (< 1e-4 m).
+Per ray:
 
-Tested against the brute-force 1 m march + bisection of
+1. Enter the DEM's height envelope 5 cm above its highest post with the exact constant-height solver.
+2. Along the straight ray, (row, column, height) are smooth functions of the distance t: each is
+   replaced by a cubic over segments of 6 km, Hermite through the exact values and rates at the
+   segment's ends (one geodetic conversion per end: the rates are the exact Jacobian of geodetic
+   coordinates).  Good to < 1e-3 mm (tests/test_dem.py); the angles are taken relative to the
+   DEM's centre by a short arctangent series, so the march makes no trigonometric call.
+3. Empty-space skipping through a max-height pyramid (blocks of 256, 64, 16 and 4 cells).  A
+   straight ray's geodetic height is convex in t (it is the distance to a convex body), so the ray
+   stays above its tangent: where it is above a block's top by *clear*, it is above it for
+   clear / |dh/dt| more.  If that reaches the block's edge (solved on the cubic), the block is
+   skipped whole and the next, coarser one is tried; otherwise the ray advances that far and the
+   next finer level is tried.
+4. Where a block of 4 cells cannot be skipped, a DDA walks the cells the ray crosses in it: a cell
+   is passed when the ray is above its highest post, else the bilinear surface along the ray is
+   sampled at the cell's entry, middle and exit and the first root of the quadratic through
+   h − surface is the crossing (exact to the ray's curvature over one cell, < 1e-4 mm).  No crossing
+   is missed, however thin (a ridge clipped by a grazing ray, a sub-millimetre crease).
+
+Measured on the 16.8 M-ray benchmark frame (benchmarks/bench_dem.py): per ray ≈ 6 pyramid tests,
+1.6 cell walks, 4 cells and 1.8 exact cell tests.  Tested against the brute-force march + bisection of
 :func:`boresight.terrain.first_hit.first_hit_bruteforce` (tests/test_dem.py).
 """
 
@@ -23,109 +33,192 @@ import numba as nb
 import numpy as np
 
 from boresight import status as st
-from boresight.terrain._kernels import _geodetic_sc, _intersect_one
+from boresight.geodesy.ellipsoid import A, E2
+from boresight.terrain._kernels import _geodetic_sc, _scaled_root
 
-__all__ = ["first_hit_kernel", "pyramid"]
+__all__ = ["BLOCKS", "build_pyramid", "grid_constants", "first_hit_kernel"]
 
 _OK = st.OK
 _NO_INTERSECTION = st.NO_INTERSECTION
-_BEHIND_CAMERA = st.BEHIND_CAMERA
 _OUTSIDE_DEM = st.OUTSIDE_DEM
 _NODATA = st.NODATA
-_INVALID_INPUT = st.INVALID_INPUT
-_MARGIN_M = 0.5           # ray-above-max safety margin (the ray's sag over a skipped step is ≪ 0.1 m)
+_NOT_CONVERGED = st.NOT_CONVERGED
 
-BLOCKS = (256, 64, 16, 4)
+BLOCKS = (256, 64, 16, 4)  # powers of two (block indices are taken by multiplying by 1/size)
+_ENTRY_M = 0.05            # enter the envelope this far above its highest post (± 1.41e-6·h_max)
+_MARGIN_M = 0.05           # block skip margin: ≫ the cubics' error, and the height change over a 1e-4-cell sliver
+_CELL_MARGIN_M = 0.01      # cell skip margin: the chord of a ≤ 8-cell piece is within 1 mm of the ray
+_SEG_M = 6000.0            # cubic segment length
+_EPS_CELL = 1e-4           # a block step ends this far past the edge (cells), so that the next block is the one entered
+_T_MAX_M = 2.0e6           # give up this far past the envelope entry
+_MAX_STEPS = 1_000_000     # a safety net, never reached in practice: the ray is then not_converged
 
 
-def pyramid(h: np.ndarray, block: int) -> np.ndarray:
-    """Max over each block × block tile of cells (its (block + 1)² posts, edges shared with neighbours).
+def build_pyramid(h: np.ndarray, blocks=BLOCKS):
+    """Cell maxima and block maxima of a DEM, in float32 rounded up (never below the float64 value).
 
-    NaN posts count as +inf (a void is never empty space).
+    Returns ``cell_max`` (rows − 1, cols − 1) — the highest of each cell's four posts, +inf for a
+    cell touching a void — and the flat pyramid with per-level ``offsets``, ``rows``, ``cols`` and
+    ``sizes``: level k holds the maxima of the blocks of ``blocks[k]`` cells (cells beyond the grid
+    count as −inf: no terrain there).
     """
-    n, m = h.shape
     hh = np.where(np.isnan(h), np.inf, h)
-    nb_i = (n - 2) // block + 1
-    nb_j = (m - 2) // block + 1
-    tiles = np.full((nb_i, nb_j), -np.inf)
-    for bi in range(nb_i):
-        for bj in range(nb_j):
-            tiles[bi, bj] = hh[bi * block: min((bi + 1) * block + 1, n), bj * block: min((bj + 1) * block + 1, m)].max()
-    return tiles
+    cell = np.maximum(np.maximum(hh[:-1, :-1], hh[:-1, 1:]), np.maximum(hh[1:, :-1], hh[1:, 1:]))
+    levels = []
+    for b in blocks:
+        if b & (b - 1):
+            raise ValueError(f"pyramid block size {b} is not a power of two")
+        nbi, nbj = -(-cell.shape[0] // b), -(-cell.shape[1] // b)
+        pad = np.full((nbi * b, nbj * b), -np.inf)
+        pad[: cell.shape[0], : cell.shape[1]] = cell
+        levels.append(pad.reshape(nbi, b, nbj, b).max(axis=(1, 3)))
+    offsets = np.cumsum([0] + [lv.size for lv in levels])[:-1]
+    flat = np.concatenate([lv.ravel() for lv in levels])
+    return (_up32(cell), _up32(flat), offsets.astype(np.int64), np.array([lv.shape[0] for lv in levels], np.int64),
+            np.array([lv.shape[1] for lv in levels], np.int64), np.array(blocks, np.int64))
+
+
+def _up32(x: np.ndarray) -> np.ndarray:
+    y = x.astype(np.float32)
+    low = y.astype(np.float64) < x
+    y[low] = np.nextafter(y[low], np.float32(np.inf))
+    return y
+
+
+def grid_constants(dem) -> np.ndarray:
+    """The constants of :func:`_node` for a DEM: sin and cos of its centre's latitude and longitude, the
+    centre's (row, column), and 1/Δφ, 1/Δλ."""
+    n, m = dem.h.shape
+    lat_c = dem.lat0 + 0.5 * (n - 1) * dem.dlat
+    lon_c = dem.lon0 + 0.5 * (m - 1) * dem.dlon
+    return np.array([math.sin(lat_c), math.cos(lat_c), math.sin(lon_c), math.cos(lon_c),
+                     0.5 * (n - 1), 0.5 * (m - 1), 1.0 / dem.dlat, 1.0 / dem.dlon])
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon):
-    """Grid coordinates (fi, fj) and height h of the ray point at t."""
-    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
-    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
-    lat = math.atan2(sphi, cphi)
-    lon = math.atan2(py, px)
-    dl = lon - lon0
-    if dl < -math.pi:
-        dl += 2.0 * math.pi
-    elif dl > math.pi:
-        dl -= 2.0 * math.pi
-    return (lat - lat0) / dlat, dl / dlon, h
+def _atan2_near(y, x):
+    """atan2(y, x): a 15th-degree series where |y| ≤ 0.1·x (truncation < 1e-17 rad), else math.atan2."""
+    if x > 0.0 and abs(y) <= 0.1 * x:
+        u = y / x
+        u2 = u * u
+        return u * (1.0 + u2 * (-1.0 / 3.0 + u2 * (1.0 / 5.0 + u2 * (-1.0 / 7.0 + u2 * (
+            1.0 / 9.0 + u2 * (-1.0 / 11.0 + u2 * (1.0 / 13.0 - u2 / 15.0)))))))
+    return math.atan2(y, x)
 
 
-# Along a straight ray, (row, column, height) are smooth functions of t: a degree-4 interpolant on 5
-# Chebyshev nodes over a 20 km segment is good to ≈ 1e-4 m (the next term scales as (L/R)⁵·R), so the
-# march evaluates polynomials instead of a geodetic conversion and two arctangents per step.
-_SEG_M = 20_000.0
-_CHEB = np.cos(np.pi * (np.arange(5) + 0.5) / 5)[::-1].copy()
-_VINV = np.linalg.inv(np.vander(_CHEB, 5, increasing=True))
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
+    """(row, column, height) of a ray point from its geodetic (sin φ, cos φ, h, p), and their rates per metre
+    along the ray: the exact Jacobian of geodetic coordinates, dφ = north·dX/(M + h), dλ = east·dX/p,
+    dh = up·dX."""
+    d_lat = _atan2_near(sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0])
+    d_lon = _atan2_near(y * geo[3] - x * geo[2], x * geo[3] + y * geo[2])
+    w2 = 1.0 - E2 * sphi * sphi
+    m_rad = A * (1.0 - E2) / (w2 * math.sqrt(w2))
+    ip = 1.0 / p
+    horiz = (x * dx + y * dy) * ip                 # d · (cos λ, sin λ, 0)
+    north = cphi * dz - sphi * horiz
+    up = cphi * horiz + sphi * dz
+    east = (x * dy - y * dx) * ip
+    return (geo[4] + d_lat * geo[6], geo[5] + d_lon * geo[7], h,
+            north / (m_rad + h) * geo[6], east * ip * geo[7], up)
 
 
-# not inlined (nor _first_root01, _sub_step): inlining them everywhere tripled the first-run compile time
-# (37.6 s → 13.9 s measured) for a 2 % gain in speed
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _hermite(f0, g0, f1, g1):
+    """Power-basis coefficients of the cubic with values f0, f1 and slopes g0, g1 at x = 0, 1."""
+    return (f0, g0, 3.0 * (f1 - f0) - 2.0 * g0 - g1, 2.0 * (f0 - f1) + g0 + g1)
+
+
 @nb.njit(cache=True, error_model="numpy")
-def _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef):
-    """Fill coef (3, 5) with power-basis coefficients of (fi, fj, h) in x = (2t − ta − tb)/(tb − ta)."""
-    vals = np.empty((3, 5))
-    for k in range(5):
-        t = 0.5 * (ta + tb) + 0.5 * (tb - ta) * cheb[k]
-        fi, fj, h = _point(ox, oy, oz, dx, dy, dz, t, lat0, lon0, dlat, dlon)
-        vals[0, k] = fi
-        vals[1, k] = fj
-        vals[2, k] = h
-    for q in range(3):
-        for a in range(5):
-            acc = 0.0
-            for b in range(5):
-                acc += vinv[a, b] * vals[q, b]
-            coef[q, a] = acc
+def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
+    """Cubics in x = (t − ta)/seg of (row, column, height) over [ta, ta + seg]; *n0*: the :func:`_node` at ta."""
+    tb = ta + seg
+    px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
+    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+    n1 = _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo)
+    return (_hermite(n0[0], n0[3] * seg, n1[0], n1[3] * seg), _hermite(n0[1], n0[4] * seg, n1[1], n1[4] * seg),
+            _hermite(n0[2], n0[5] * seg, n1[2], n1[5] * seg))
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo):
+    """:func:`_fit_from`, the node at ta computed here."""
+    px, py, pz = ox + ta * dx, oy + ta * dy, oz + ta * dz
+    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+    return _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo))
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _eval(coef, ta, tb, t):
-    x = (2.0 * t - ta - tb) / (tb - ta)
-    fi = coef[0, 4]
-    fj = coef[1, 4]
-    h = coef[2, 4]
-    for a in range(3, -1, -1):
-        fi = fi * x + coef[0, a]
-        fj = fj * x + coef[1, a]
-        h = h * x + coef[2, a]
-    return fi, fj, h
+def _ev(c, x):
+    return c[0] + x * (c[1] + x * (c[2] + x * c[3]))
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _block_max(pyr, bi, bj):
-    nb_i, nb_j = pyr.shape
-    if bi < 0 or bj < 0 or bi >= nb_i or bj >= nb_j:
-        return -math.inf          # outside the grid: no terrain
-    return pyr[bi, bj]
+def _slope(c, x):
+    return c[1] + x * (2.0 * c[2] + 3.0 * x * c[3])
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _exit_distance(f, rate, lo, hi):
-    """t to leave [lo, hi] moving at *rate* from f (inf when not moving)."""
-    if rate > 0.0:
-        return (hi - f) / rate
-    if rate < 0.0:
-        return (lo - f) / rate
+def _edge_x(c0, c1, c2, x, edge):
+    """Smallest root > x of c0 + c1·s + c2·s² = edge (inf when none)."""
+    c = c0 - edge
+    disc = c1 * c1 - 4.0 * c2 * c
+    if disc < 0.0:
+        return math.inf
+    q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
+    r1 = c / q if q != 0.0 else math.inf
+    r2 = q / c2 if c2 != 0.0 else math.inf
+    lo = min(r1, r2)
+    hi = max(r1, r2)
+    if lo > x:
+        return lo
+    if hi > x:
+        return hi
     return math.inf
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _dim_exit(c, x, lo, hi):
+    """Smallest x' > x where the coordinate c(x') leaves [lo, hi] (inf when it never does), on the quadratic
+    part of the cubic: the cubic term is < 1e-5 cells, ≪ the 1e-4 cells a step goes past an edge."""
+    c0, c1, c2 = c[0], c[1], c[2]
+    rate = c1 + 2.0 * c2 * x
+    if rate > 0.0:
+        xe = _edge_x(c0, c1, c2, x, hi)
+    elif rate < 0.0:
+        xe = _edge_x(c0, c1, c2, x, lo)
+    else:
+        xe = math.inf
+    if c2 != 0.0:               # the coordinate turns back before that edge: it may leave through the other one
+        xs = -c1 / (2.0 * c2)
+        if x < xs < xe:
+            xe = min(xe, _edge_x(c0, c1, c2, x, lo if rate > 0.0 else hi))
+    return xe
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _dim_step(c, x, f, lo, hi):
+    """Distance in x from x (where the coordinate is f) to where it leaves [lo, hi]: a second-order series where
+    the coordinate's curvature over the step is small (relative error < 1e-8), else :func:`_dim_exit`."""
+    c2 = c[2] + 3.0 * c[3] * x
+    r = _slope(c, x)
+    if r == 0.0:
+        return _dim_exit(c, x, lo, hi) - x
+    ir = 1.0 / r
+    d1 = ((hi if r > 0.0 else lo) - f) * ir
+    k = c2 * d1 * ir
+    if abs(k) < 1e-3:
+        return d1 * (1.0 - k + 2.0 * k * k)
+    return _dim_exit(c, x, lo, hi) - x
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _block_step(ci, cj, x, fi, fj, bi, bj, blk):
+    """Distance in x to just past the edge of block (bi, bj) of *blk* cells."""
+    dxi = _dim_step(ci, x, fi, bi * blk - _EPS_CELL, (bi + 1) * blk + _EPS_CELL)
+    dxj = _dim_step(cj, x, fj, bj * blk - _EPS_CELL, (bj + 1) * blk + _EPS_CELL)
+    return min(dxi, dxj)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -155,18 +248,88 @@ def _first_root01(f0, fm, f1):
     return -1.0
 
 
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _patch(g00, g01, g10, g11, ti, tj):
+    """Bilinear value at fractional offsets (ti, tj) inside the cell with corner posts g00 … g11."""
+    return (1 - ti) * (1 - tj) * g00 + (1 - ti) * tj * g01 + ti * (1 - tj) * g10 + ti * tj * g11
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _cells(g, cmax, ci, cj, ch, x0, x1):
+    """Walk the cells crossed by the ray between x0 and x1 (a 2-D DDA on the chord of the piece).
+
+    A cell is passed when the chord is above its highest post by a margin that covers the ray's
+    departure from the chord (≤ 1 mm over a piece); otherwise the ray itself (the cubics) is
+    sampled at the cell's entry, middle and exit, and the first root of the quadratic through
+    h − bilinear surface is the crossing.  Returns (x, flag): x the crossing (−1 none, −2 a void
+    reached); flag 1 when part of the piece lies outside the grid.
+    """
+    n, m = g.shape
+    fi0, fj0, h0 = _ev(ci, x0), _ev(cj, x0), _ev(ch, x0)
+    dfi = _ev(ci, x1) - fi0
+    dfj = _ev(cj, x1) - fj0
+    dh = _ev(ch, x1) - h0
+    dx = x1 - x0
+    ii = int(math.floor(fi0))
+    jj = int(math.floor(fj0))
+    if dfi > 0.0:
+        si, ui, dui = 1, (ii + 1 - fi0) / dfi, 1.0 / dfi
+    elif dfi < 0.0:
+        si, ui, dui = -1, (ii - fi0) / dfi, -1.0 / dfi
+    else:
+        si, ui, dui = 0, math.inf, math.inf
+    if dfj > 0.0:
+        sj, uj, duj = 1, (jj + 1 - fj0) / dfj, 1.0 / dfj
+    elif dfj < 0.0:
+        sj, uj, duj = -1, (jj - fj0) / dfj, -1.0 / dfj
+    else:
+        sj, uj, duj = 0, math.inf, math.inf
+    ua = 0.0
+    outside = 0
+    while True:
+        ub = min(ui, uj, 1.0)
+        if ub > ua:
+            if ii < 0 or jj < 0 or ii >= n - 1 or jj >= m - 1:
+                outside = 1
+            elif min(h0 + ua * dh, h0 + ub * dh) - _CELL_MARGIN_M <= cmax[ii, jj]:
+                g00, g01, g10, g11 = g[ii, jj], g[ii, jj + 1], g[ii + 1, jj], g[ii + 1, jj + 1]
+                if math.isnan(g00) or math.isnan(g01) or math.isnan(g10) or math.isnan(g11):
+                    return -2.0, outside
+                xa = x0 + ua * dx
+                xb = x0 + ub * dx
+                xm = 0.5 * (xa + xb)
+                f0 = _ev(ch, xa) - _patch(g00, g01, g10, g11, _ev(ci, xa) - ii, _ev(cj, xa) - jj)
+                if f0 <= 0.0:
+                    return xa, outside
+                fm = _ev(ch, xm) - _patch(g00, g01, g10, g11, _ev(ci, xm) - ii, _ev(cj, xm) - jj)
+                f1 = _ev(ch, xb) - _patch(g00, g01, g10, g11, _ev(ci, xb) - ii, _ev(cj, xb) - jj)
+                root = _first_root01(f0, fm, f1)
+                if root >= 0.0:
+                    return xa + root * (xb - xa), outside
+        if ub >= 1.0:
+            return -1.0, outside
+        ua = ub
+        if ui <= uj:
+            ii += si
+            ui += dui
+        else:
+            jj += sj
+            uj += duj
+
+
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0, pyr1, pyr2, pyr3, cell_m,
-                     in_status, out_lat, out_lon, out_h, out_t, out_status, cheb, vinv):
+def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_min, h_max, cell_m,
+                     in_status, out_lat, out_lon, out_h, out_t, out_status):
     """First crossing of each ray with the bilinear DEM surface ``g`` (ellipsoidal heights, row 0 south).
 
-    ``pyr0…pyr3`` are the block maxima for the blocks of :data:`BLOCKS` cells.  A block is skipped
-    when the ray is above its maximum where it enters and where it leaves; the finest blocks that
-    cannot be skipped are walked in steps of ≤ half a cell.
+    ``cmax``, ``pyr``, ``offs``, ``rows``, ``cols``, ``blks``: :func:`build_pyramid`; ``geo``:
+    :func:`grid_constants`.
     """
     n_rays = origin.shape[0]
     n, m = g.shape
-    fine = 0.5 * cell_m
+    n_lev = blks.shape[0]
+    inv_blk = 1.0 / blks
+    h_top = h_max + max(_ENTRY_M, 2e-6 * abs(h_max))
     for r in nb.prange(n_rays):
         out_lat[r] = 0.0
         out_lon[r] = 0.0
@@ -177,110 +340,105 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0,
             continue
         ox, oy, oz = origin[r, 0], origin[r, 1], origin[r, 2]
         dx, dy, dz = los[r, 0], los[r, 1], los[r, 2]
-        # enter the envelope from above; leave it through its floor or back up through its ceiling
-        _, _, h_o, _ = _geodetic_sc(ox, oy, oz, 1)
-        if h_o > h_max:
-            _, _, _, t_top, s_top = _intersect_one(ox, oy, oz, dx, dy, dz, h_max)
+        sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
+        if h_o > h_top:
+            # the scaled ellipsoid is within 1.41e-6·h of the height: < 5 cm for any terrain below 35 km
+            t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
             if s_top != _OK:
-                out_status[r] = _NO_INTERSECTION if s_top != _BEHIND_CAMERA else _BEHIND_CAMERA
+                out_status[r] = s_top
                 continue
+            px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
+            sphi, cphi, h_e, p = _geodetic_sc(px, py, pz, 1)
+            n0 = _node(px, py, pz, sphi, cphi, h_e, p, dx, dy, dz, geo)
         else:
             t_top = 0.0
-        # no need to find the floor crossing: the march stops below the floor, above the ceiling, or at the
-        # straight-line limit
-        t_end = t_top + 2.0e6
+            n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
+        # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
+        # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
+        ta = t_top
+        seg = _SEG_M
+        ci, cj, ch = _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0)
+        t = t_top
+        x = 0.0
+        fi, fj, h = ci[0], cj[0], ch[0]
+        back = 0.0
         status = _NO_INTERSECTION
         outside_seen = False
-        t = t_top
-        coef = np.empty((3, 5))
-        ta = t_top
-        tb = t_top + _SEG_M
-        _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef)
-        fi, fj, h = _eval(coef, ta, tb, t)
-        fi1, fj1, h1 = _eval(coef, ta, tb, t + 1.0)
-        rate_i, rate_j, rate_h = fi1 - fi, fj1 - fj, h1 - h      # per metre along the ray
         level = 0
-        while t < t_end:
-            if (h > h_max + 1.0 and t > t_top + fine) or h < h_min - 1.0:
-                break                                 # climbed out of the envelope, or below its floor
+        steps = 0
+        while True:
+            # NaN-safe: a non-finite state ends the march
+            if not (h >= h_min - 1.0 and t - t_top <= _T_MAX_M) or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
+                break
+            steps += 1
+            if steps > _MAX_STEPS:
+                status = _NOT_CONVERGED
+                break
             if not (0.0 <= fi <= n - 1 and 0.0 <= fj <= m - 1):
                 outside_seen = True
             advanced = False
-            # mipmap traversal: start one level coarser than the last success, refine on failure
-            level = max(level - 1, 0)
-            while level < 4:
-                blk = 256 if level == 0 else (64 if level == 1 else (16 if level == 2 else 4))
-                bi = int(math.floor(fi / blk))
-                bj = int(math.floor(fj / blk))
-                if level == 0:
-                    bmax = _block_max(pyr0, bi, bj)
-                elif level == 1:
-                    bmax = _block_max(pyr1, bi, bj)
-                elif level == 2:
-                    bmax = _block_max(pyr2, bi, bj)
+            # empty-space skipping: try one level coarser than the last success, refine on failure
+            while level < n_lev:
+                blk = blks[level]
+                bi = int(math.floor(fi * inv_blk[level]))
+                bj = int(math.floor(fj * inv_blk[level]))
+                if 0 <= bi < rows[level] and 0 <= bj < cols[level]:
+                    bmax = pyr[offs[level] + bi * cols[level] + bj]
                 else:
-                    bmax = _block_max(pyr3, bi, bj)
-                if h - _MARGIN_M <= bmax:
+                    bmax = -math.inf
+                clear = h - _MARGIN_M - bmax
+                if clear <= 0.0:
                     level += 1
                     continue
-                te = min(_exit_distance(fi, rate_i, bi * blk, (bi + 1) * blk),
-                         _exit_distance(fj, rate_j, bj * blk, (bj + 1) * blk))
-                # 2 % short of the predicted exit (the linear prediction is good to ≪ 1 %), never less than a
-                # hundredth of a cell, never more than twice the block's size
-                stp = min(max(0.98 * te, 0.01 * cell_m), 2.0 * blk * cell_m, t_end - t)
-                # a cheap look ahead (not a safety decision): clearly below the block's top at the exit → finer
-                if h + rate_h * stp + 2.0 + stp * stp * 2e-7 - _MARGIN_M <= bmax:
-                    level += 1
-                    continue
-                t2 = t + stp
-                if t2 > tb:
-                    ta, tb = t, t + max(_SEG_M, 2.0 * stp)
-                    _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef)
-                fi2, fj2, h2 = _eval(coef, ta, tb, t2)
-                if h2 - _MARGIN_M > bmax:
-                    rate_i, rate_j, rate_h = (fi2 - fi) / stp, (fj2 - fj) / stp, (h2 - h) / stp
-                    t, fi, fj, h = t2, fi2, fj2, h2
+                # above this block's top here, hence over the sliver just behind too; convexity keeps the ray
+                # above its tangent, so above the top for dxa more
+                back = 0.0
+                rh = _slope(ch, x)
+                dxa = clear / -rh if rh < 0.0 else math.inf
+                cap = 2.0 * blk * cell_m                       # for steep rays, which cross blocks slowly
+                if t + cap > ta + seg and t + 0.25 * seg > ta + seg:
+                    ta = t
+                    ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
+                    x = 0.0
+                    fi, fj, h = ci[0], cj[0], ch[0]
+                dxe = max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), min(cap, ta + seg - t) / seg), 1e-12)
+                if dxe <= dxa:
+                    # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
+                    back = min(dxe * seg, 3.0 * _EPS_CELL * seg / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300))
+                    x += dxe
+                    level = max(level - 1, 0)
                     advanced = True
+                else:
+                    x += dxa
+                    level += 1
+                t = ta + x * seg
+                fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+                if advanced:
                     break
-                level += 1
-            if level >= 4:
-                level = 3
             if advanced:
                 continue
-            # near the terrain: walk to the exit of the finest block in steps of at most half a cell on the
-            # linear interpolation of (row, column, height) between exact end points — the ray's sag over a
-            # block of 4 cells (≤ 0.3 mm at 30 m posts) is far below the 1 cm refinement target
-            bi = int(math.floor(fi / 4))
-            bj = int(math.floor(fj / 4))
-            te = min(_exit_distance(fi, rate_i, bi * 4, (bi + 1) * 4), _exit_distance(fj, rate_j, bj * 4, (bj + 1) * 4))
-            span = min(max(te + 0.01 * cell_m, fine), 8.0 * cell_m, t_end - t)
-            t2 = t + span
-            if t2 > tb:
-                ta, tb = t, t + max(_SEG_M, 2.0 * span)
-                _fit(ox, oy, oz, dx, dy, dz, ta, tb, lat0, lon0, dlat, dlon, cheb, vinv, coef)
-            fi2, fj2, h2 = _eval(coef, ta, tb, t2)
-            n_sub = max(1, int(math.ceil(span / fine)))
-            hit_u = -1.0
-            for q in range(n_sub):
-                ua = q / n_sub
-                ub = (q + 1) / n_sub
-                sfi, sfj, sh = fi + ua * (fi2 - fi), fj + ua * (fj2 - fj), h + ua * (h2 - h)
-                efi, efj, eh = fi + ub * (fi2 - fi), fj + ub * (fj2 - fj), h + ub * (h2 - h)
-                s_hit = _sub_step(g, n, m, sfi, sfj, sh, efi, efj, eh)
-                if s_hit == -3.0:
-                    outside_seen = True
-                    continue
-                if s_hit == -2.0:
-                    hit_u = -2.0
-                    break
-                if s_hit >= 0.0:
-                    hit_u = ua + s_hit * (ub - ua)
-                    break
-            if hit_u == -2.0:
+            # near the terrain: walk the cells of the finest block, from just behind the last edge crossed to
+            # just past the block's exit
+            level = n_lev - 1
+            blk = blks[level]
+            bi = int(math.floor(fi * inv_blk[level]))
+            bj = int(math.floor(fj * inv_blk[level]))
+            cap = 2.0 * blk * cell_m
+            t0 = max(t_top, t - back)
+            if t0 < ta or t + cap > ta + seg:
+                ta = t0
+                ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
+                x = (t - ta) / seg
+                fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+            x2 = x + max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg), 1e-12)
+            xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2)
+            if flag:
+                outside_seen = True
+            if xh == -2.0:
                 status = _NODATA
                 break
-            if hit_u >= 0.0:
-                th = t + hit_u * (t2 - t)
+            if xh >= 0.0:
+                th = ta + xh * seg
                 px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
                 sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
                 out_lat[r] = math.atan2(sphi, cphi)
@@ -289,84 +447,10 @@ def first_hit_kernel(origin, los, g, lat0, lon0, dlat, dlon, h_min, h_max, pyr0,
                 out_t[r] = th
                 status = _OK
                 break
-            if span > 0.0:
-                rate_i, rate_j, rate_h = (fi2 - fi) / span, (fj2 - fj) / span, (h2 - h) / span
-            t, fi, fj, h = t2, fi2, fj2, h2
+            x = x2
+            t = ta + x * seg
+            fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+            back = 0.0
         if status == _NO_INTERSECTION and outside_seen:
             status = _OUTSIDE_DEM
         out_status[r] = status
-
-
-@nb.njit(cache=True, error_model="numpy")
-def _sub_step(g, n, m, fi, fj, h, fi2, fj2, h2):
-    """First crossing on one fine step (linear in row, column, height), as a fraction in [0, 1].
-
-    The step is split where it crosses a post row or column, so each piece lies in one cell and the
-    bilinear surface along it is exactly quadratic (three samples).  Returns the fraction, −1 for no
-    crossing, −2 for a void cell reached, −3 when the step is outside the grid.
-    """
-    # up to two cuts (a post row and a post column), kept in scalars: no allocation in the inner loop
-    c1 = 2.0
-    c2 = 2.0
-    if math.floor(fi) != math.floor(fi2) and fi2 != fi:
-        c1 = (math.floor(max(fi, fi2)) - fi) / (fi2 - fi)
-    if math.floor(fj) != math.floor(fj2) and fj2 != fj:
-        c2 = (math.floor(max(fj, fj2)) - fj) / (fj2 - fj)
-    if c2 < c1:
-        c1, c2 = c2, c1
-    any_inside = False
-    s0 = 0.0
-    for k in range(3):
-        if k == 0:
-            s1 = min(c1, 1.0)
-        elif k == 1:
-            s1 = min(c2, 1.0)
-        else:
-            s1 = 1.0
-        if s1 <= s0:
-            continue
-        sm = 0.5 * (s0 + s1)
-        m_i, m_j = fi + sm * (fi2 - fi), fj + sm * (fj2 - fj)
-        if not (0.0 <= m_i <= n - 1 and 0.0 <= m_j <= m - 1):
-            s0 = s1
-            continue
-        any_inside = True
-        i0 = min(int(math.floor(m_i)), n - 2)
-        j0 = min(int(math.floor(m_j)), m - 2)
-        g00, g01, g10, g11 = g[i0, j0], g[i0, j0 + 1], g[i0 + 1, j0], g[i0 + 1, j0 + 1]
-        if math.isnan(g00) or math.isnan(g01) or math.isnan(g10) or math.isnan(g11):
-            return -2.0
-        ha = h + s0 * (h2 - h)
-        hb = h + s1 * (h2 - h)
-        # the bilinear patch never exceeds its highest post, and the ray is straight over the piece
-        if min(ha, hb) > max(max(g00, g01), max(g10, g11)):
-            s0 = s1
-            continue
-        a_i = min(max(fi + s0 * (fi2 - fi), 0.0), n - 1.0) - i0
-        a_j = min(max(fj + s0 * (fj2 - fj), 0.0), m - 1.0) - j0
-        b_i = min(max(fi + s1 * (fi2 - fi), 0.0), n - 1.0) - i0
-        b_j = min(max(fj + s1 * (fj2 - fj), 0.0), m - 1.0) - j0
-        f0 = ha - _patch4(g00, g01, g10, g11, a_i, a_j)
-        fm = h + sm * (h2 - h) - _patch4(g00, g01, g10, g11, m_i - i0, m_j - j0)
-        f1 = hb - _patch4(g00, g01, g10, g11, b_i, b_j)
-        if f0 <= 0.0:
-            return s0
-        root = _first_root01(f0, fm, f1)
-        if root >= 0.0:
-            return s0 + root * (s1 - s0)
-        s0 = s1
-    return -1.0 if any_inside else -3.0
-
-
-@nb.njit(inline="always", cache=True, error_model="numpy")
-def _patch4(g00, g01, g10, g11, ti, tj):
-    """Bilinear value at fractional offsets (ti, tj) inside the cell with corner posts g00 … g11."""
-    return (1 - ti) * (1 - tj) * g00 + (1 - ti) * tj * g01 + ti * (1 - tj) * g10 + ti * tj * g11
-
-
-@nb.njit(inline="always", cache=True, error_model="numpy")
-def _patch(g, i0, j0, fi, fj):
-    ti = fi - i0
-    tj = fj - j0
-    return ((1 - ti) * (1 - tj) * g[i0, j0] + (1 - ti) * tj * g[i0, j0 + 1]
-            + ti * (1 - tj) * g[i0 + 1, j0] + ti * tj * g[i0 + 1, j0 + 1])

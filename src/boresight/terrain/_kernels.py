@@ -72,6 +72,16 @@ def _geodetic_sc(x, y, z, updates):
 @nb.njit(inline="always", cache=True, error_model="numpy")
 def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     """First t > 0 with geodetic height h_t along o + t·d: (lat, lon, h, t, status)."""
+    sphi, cphi, h, t, px, py, s = _intersect_t(ox, oy, oz, dx, dy, dz, h_t)
+    if s != _OK:
+        return 0.0, 0.0, 0.0, 0.0, s
+    return math.atan2(sphi, cphi), math.atan2(py, px), h, t, _OK
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _scaled_root(ox, oy, oz, dx, dy, dz, h_t):
+    """(t, status): the first t > 0 where o + t·d meets the scaled ellipsoid of semi-axes (a + h_t, b + h_t),
+    whose geodetic height is h_t to within 1.41e-6·|h_t| (2.8 mm at 2 km, 12.7 mm at 9 km; measured)."""
     ia = 1.0 / (A + h_t)
     ib = 1.0 / (B + h_t)
     sox, soy, soz = ox * ia, oy * ia, oz * ib
@@ -81,7 +91,7 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     qc = sox * sox + soy * soy + soz * soz - 1.0
     disc = qb * qb - qa * qc
     if not disc >= 0.0:
-        return 0.0, 0.0, 0.0, 0.0, _NO_INTERSECTION
+        return 0.0, _NO_INTERSECTION
     q = -(qb + math.copysign(math.sqrt(disc), qb))
     t1 = q / qa
     t2 = qc / q if q != 0.0 else t1
@@ -89,7 +99,16 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     t_far = max(t1, t2)
     t = t_near if t_near > 0.0 else t_far
     if not t > 0.0:
-        return 0.0, 0.0, 0.0, 0.0, _BEHIND_CAMERA
+        return 0.0, _BEHIND_CAMERA
+    return t, _OK
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _intersect_t(ox, oy, oz, dx, dy, dz, h_t):
+    """:func:`_intersect_one` without the angles: (sin φ, cos φ, h, t, x, y, status)."""
+    t, s = _scaled_root(ox, oy, oz, dx, dy, dz, h_t)
+    if s != _OK:
+        return 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, s
     # Newton along the ray on the true geodetic height (its gradient is the normal).  The scaled
     # ellipsoid is within 13 mm of the surface, so one step lands within ~1e-9 m; a second is
     # taken only where the first did not reach the tolerance (grazing rays).
@@ -110,10 +129,10 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
         if abs(h - h_t) < 2e-9:   # metres; ~ the rounding of a 6e6 m coordinate
             break
     if not t > 0.0:
-        return 0.0, 0.0, 0.0, 0.0, _BEHIND_CAMERA
+        return 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, _BEHIND_CAMERA
     if not abs(h - h_t) < _HEIGHT_TOL_M:
-        return 0.0, 0.0, 0.0, 0.0, _NOT_CONVERGED
-    return math.atan2(sphi, cphi), math.atan2(py, px), h, t, _OK
+        return 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, _NOT_CONVERGED
+    return sphi, cphi, h, t, px, py, _OK
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
@@ -158,6 +177,52 @@ def _undistort_one(xd, yd, k1, k2, k3, p1, p2, tol):
     return x, y, math.sqrt(fx * fx + fy * fy) < tol
 
 
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _pixel_ray(rot, j, u, v, fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s):
+    """Unit LOS (ECEF) of pixel (u, v) through pose j, and its status (*s*: the pose's)."""
+    if s == _OK and not (math.isfinite(u) and math.isfinite(v)):
+        s = _INVALID_INPUT
+    x = (u - c_u) / fu
+    y = (v - c_v) / fv
+    if s == _OK and has_dist:
+        x, y, conv = _undistort_one(x, y, k1, k2, k3, p1, p2, _UNDISTORT_TOL_PX / min(fu, fv))
+        if not conv:
+            s = _NOT_CONVERGED
+    if s != _OK:
+        return 0.0, 0.0, 1.0, s
+    dx = rot[j, 0, 0] * x + rot[j, 0, 1] * y + rot[j, 0, 2]
+    dy = rot[j, 1, 0] * x + rot[j, 1, 1] * y + rot[j, 1, 2]
+    dz = rot[j, 2, 0] * x + rot[j, 2, 1] * y + rot[j, 2, 2]
+    norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+    return dx / norm, dy / norm, dz / norm, s
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def pixel2ray_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, out_centre, out_los, out_status):
+    """Compiled :func:`boresight.chain.pixel2ray` (arguments as :func:`locate_ellipsoid_kernel`'s).
+
+    Rows that are not ``ok`` get centre 0 and LOS (0, 0, 1), like the numpy path.
+    """
+    n = u.shape[0]
+    pose_stride = 0 if rot.shape[0] == 1 else 1
+    one_f = f_u.shape[0] == 1
+    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    has_dist = k1 != 0.0 or k2 != 0.0 or k3 != 0.0 or p1 != 0.0 or p2 != 0.0
+    for i in nb.prange(n):
+        j = i * pose_stride
+        fu = f_u[0] if one_f else f_u[i]
+        fv = f_v[0] if one_f else f_v[i]
+        dx, dy, dz, s = _pixel_ray(rot, j, u[i], v[i], fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, pose_status[j])
+        ok = s == _OK
+        out_centre[i, 0] = centre[j, 0] if ok else 0.0
+        out_centre[i, 1] = centre[j, 1] if ok else 0.0
+        out_centre[i, 2] = centre[j, 2] if ok else 0.0
+        out_los[i, 0] = dx
+        out_los[i, 1] = dy
+        out_los[i, 2] = dz
+        out_status[i] = s
+
+
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, pose_status,
                             out_lat, out_lon, out_h, out_t, out_status):
@@ -182,22 +247,12 @@ def locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, po
         fu = f_u[0] if one_f else f_u[i]
         fv = f_v[0] if one_f else f_v[i]
         s = pose_status[j]
-        if s == _OK and not (math.isfinite(u[i]) and math.isfinite(v[i]) and math.isfinite(ht)):
+        if s == _OK and not math.isfinite(ht):
             s = _INVALID_INPUT
-        x = (u[i] - c_u) / fu
-        y = (v[i] - c_v) / fv
-        if s == _OK and has_dist:
-            x, y, conv = _undistort_one(x, y, k1, k2, k3, p1, p2, _UNDISTORT_TOL_PX / min(fu, fv))
-            if not conv:
-                s = _NOT_CONVERGED
+        dx, dy, dz, s = _pixel_ray(rot, j, u[i], v[i], fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s)
         lat = lon = h = t = 0.0
         if s == _OK:
-            dx = rot[j, 0, 0] * x + rot[j, 0, 1] * y + rot[j, 0, 2]
-            dy = rot[j, 1, 0] * x + rot[j, 1, 1] * y + rot[j, 1, 2]
-            dz = rot[j, 2, 0] * x + rot[j, 2, 1] * y + rot[j, 2, 2]
-            norm = math.sqrt(dx * dx + dy * dy + dz * dz)
-            lat, lon, h, t, s = _intersect_one(centre[j, 0], centre[j, 1], centre[j, 2],
-                                               dx / norm, dy / norm, dz / norm, ht)
+            lat, lon, h, t, s = _intersect_one(centre[j, 0], centre[j, 1], centre[j, 2], dx, dy, dz, ht)
         out_lat[i] = lat
         out_lon[i] = lon
         out_h[i] = h

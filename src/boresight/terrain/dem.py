@@ -20,6 +20,7 @@ point whose four surrounding posts include a void has no height (status
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +62,7 @@ class DEM:
     name: str
     sigma_h: float = 0.0
 
-    @property
+    @cached_property
     def envelope(self) -> tuple[float, float]:
         """(h_min, h_max) of the posts, m (ellipsoidal)."""
         return float(np.nanmin(self.h)), float(np.nanmax(self.h))

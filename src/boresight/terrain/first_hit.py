@@ -24,13 +24,14 @@ _ITERATE_MAX = 30
 _ITERATE_TOL_M = 0.01
 
 
-def _pyramids(dem: DEM):
-    from boresight.terrain._dem_kernel import BLOCKS, pyramid
+def _pyramid(dem: DEM):
+    """The DEM's cell and block maxima (:func:`boresight.terrain._dem_kernel.build_pyramid`), built once per DEM."""
+    from boresight.terrain._dem_kernel import build_pyramid
 
-    cache = dem.__dict__.get("_pyramids")
+    cache = dem.__dict__.get("_pyramid")
     if cache is None:
-        cache = tuple(pyramid(dem.h, b) for b in BLOCKS)
-        object.__setattr__(dem, "_pyramids", cache)
+        cache = build_pyramid(dem.h)
+        object.__setattr__(dem, "_pyramid", cache)
     return cache
 
 
@@ -69,18 +70,17 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
         return _iterate(origin, los, dem, status_in, surface)
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
-    from boresight.terrain._dem_kernel import _CHEB, _VINV, first_hit_kernel
+    from boresight.terrain._dem_kernel import first_hit_kernel, grid_constants
 
-    pyr = _pyramids(dem)
     h_min, h_max = dem.envelope
     lat, lon, h, t = (np.empty(n) for _ in range(4))
     status = np.empty(n, dtype=np.int8)
     import numba
 
-    # rays differ in cost (near/far range, grazing): chunks of 1024 balance the threads (≈ 9 % measured)
+    # rays differ in cost (near/far range, grazing): chunks of 1024 balance the threads
     with numba.parallel_chunksize(1024):
-        first_hit_kernel(origin, los, np.ascontiguousarray(dem.h), dem.lat0, dem.lon0, dem.dlat, dem.dlon, h_min,
-                         h_max, *pyr, dem.cell_m, status_in, lat, lon, h, t, status, _CHEB, _VINV)
+        first_hit_kernel(origin, los, np.ascontiguousarray(dem.h), *_pyramid(dem), grid_constants(dem), h_min, h_max,
+                         dem.cell_m, status_in, lat, lon, h, t, status)
     return lat, lon, h, t, status
 
 
