@@ -19,6 +19,7 @@ import boresight as bs
 from boresight import status as st
 from boresight.chain import pixel2ray
 from boresight.geodesy import geodetic2ecef
+from boresight.geolocate import locate_dem
 from boresight.simulate.terrain import fractal_dem
 from boresight.terrain import first_hit_bruteforce, intersect_dem
 
@@ -46,6 +47,15 @@ def main():
     intersect_dem(c, l, dem, in_status=s)          # compile outside the timing
     intersect_dem(c, l, dem, method="iterate", in_status=s)
 
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t1 = time.perf_counter()
+    loc = locate_dem(sensor, frame(slice(None)), dem)
+    t_api = time.perf_counter() - t1
+    rss_api = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\nboresight.geolocate.locate_dem, the whole frame in one call: {t_api:.1f} s ({n / t_api / 1e6:.2f} M rays/s), "
+          f"{loc.ok.mean():.1%} ok; peak RSS {rss_api:.0f} MiB (DEM, pixel arrays and results: {rss0:.0f} MiB before)")
+    del loc
+
     t_ray = t_hit = 0.0
     counts = {}
     for start in range(0, n, args.chunk):
@@ -60,7 +70,7 @@ def main():
         for code, k in zip(*np.unique(out[4], return_counts=True)):
             counts[st.NAMES[int(code)]] = counts.get(st.NAMES[int(code)], 0) + int(k)
     total = t_ray + t_hit
-    print(f"\nboresight first-hit, {n:,} rays: {total:.1f} s ({n / total / 1e6:.2f} M rays/s; "
+    print(f"\nthe same in {args.chunk:,}-ray chunks, timed apart: {total:.1f} s ({n / total / 1e6:.2f} M rays/s; "
           f"pixel→ray {t_ray:.1f} s, DEM march {t_hit:.1f} s = {n / t_hit / 1e6:.2f} M rays/s) statuses {counts}")
 
     rng = np.random.default_rng(0)

@@ -229,3 +229,127 @@ def test_dem_with_refraction_and_occlusion_in_project(rugged):
     i = np.flatnonzero(loc.ok)[0]
     hidden = project(sensor, frames.take(np.array([i])), loc.lat[i], loc.lon[i], loc.h[i] - 200.0, dem=rugged)
     assert hidden.status[0] == st.OCCLUDED
+
+
+def test_kernel_cubics_follow_the_exact_geodetic_coordinates(rugged):
+    """The march's Hermite cubics of (row, column, height) along a ray, against numpy's converged geodetic
+    conversion: ≤ 1e-6 m in height and ≤ 3e-8 cells (1 µm; the kernel's one-update Bowring latitude is good
+    to 2 µm) over the 6 km segments, anywhere between the camera and the ground, 0–89° off nadir."""
+    from boresight.geodesy import ecef2geodetic
+    from boresight.terrain import intersect_height
+    from boresight.terrain._dem_kernel import _SEG_M, _ev, _fit, grid_constants
+
+    rng = np.random.default_rng(3)
+    o, d = rays_towards(rng, rugged, 200, tilt_deg=(0.0, 89.0))
+    t_ground = intersect_height(o, d, np.full(o.shape[0], -100.0))[3]
+    geo = grid_constants(rugged)
+    x = np.linspace(0.0, 1.0, 61)
+    worst = np.zeros(3)
+    for k in range(o.shape[0]):
+        ta = rng.uniform(0.0, max(0.0, t_ground[k] - _SEG_M))
+        ci, cj, ch = _fit(*o[k], *d[k], ta, _SEG_M, geo)
+        lat, lon, h = ecef2geodetic(o[k] + np.multiply.outer(ta + x * _SEG_M, d[k]))
+        exact = ((lat - rugged.lat0) / rugged.dlat, (lon - rugged.lon0) / rugged.dlon, h)
+        for q, c in enumerate((ci, cj, ch)):
+            worst[q] = max(worst[q], np.abs(np.array([_ev(c, xx) for xx in x]) - exact[q]).max())
+    assert worst[0] < 3e-8 and worst[1] < 3e-8 and worst[2] < 1e-6, worst
+
+
+def test_kernel_arctangent_series():
+    import math
+
+    from boresight.terrain._dem_kernel import _atan2_near
+
+    rng = np.random.default_rng(4)
+    for y, x in zip(rng.uniform(-0.2, 0.2, 20_000), rng.uniform(0.5, 2.0, 20_000)):
+        assert abs(_atan2_near(y, x) - math.atan2(y, x)) <= 2.3e-16 * max(1.0, abs(math.atan2(y, x)))
+    for y, x in ((1.0, -1.0), (-3.0, 0.0), (0.0, -2.0), (5.0, 1.0)):     # off the series: math.atan2 itself
+        assert _atan2_near(y, x) == math.atan2(y, x)
+
+
+def test_pyramid_is_conservative():
+    """Cell and block maxima in float32 are never below the float64 posts; voids are +inf, beyond the grid −inf."""
+    from boresight.terrain._dem_kernel import build_pyramid
+
+    rng = np.random.default_rng(5)
+    h = rng.uniform(-400.0, 8000.0, (301, 203)) + 1e-3 * rng.random((301, 203))
+    h[17, 40] = np.nan
+    cell, flat, offs, rows, cols, sizes = build_pyramid(h, (16, 4))
+    hh = np.where(np.isnan(h), np.inf, h)
+    exact = np.maximum(np.maximum(hh[:-1, :-1], hh[:-1, 1:]), np.maximum(hh[1:, :-1], hh[1:, 1:]))
+    fin = np.isfinite(exact)
+    assert np.all(cell.astype(float) >= exact) and np.all(cell.astype(float)[fin] - exact[fin] < 1e-3)
+    assert np.isinf(cell[16:18, 39:41]).all()
+    for lev, b in enumerate(sizes):
+        blocks = flat[offs[lev]: offs[lev] + rows[lev] * cols[lev]].reshape(rows[lev], cols[lev]).astype(float)
+        for bi, bj in ((0, 0), (rows[lev] - 1, cols[lev] - 1), (3, 5)):
+            ref = exact[bi * b:(bi + 1) * b, bj * b:(bj + 1) * b].max()
+            assert ref <= blocks[bi, bj] <= ref + 1e-3 or (np.isinf(ref) and np.isinf(blocks[bi, bj]))
+    with pytest.raises(ValueError, match="power of two"):
+        build_pyramid(h, (12,))
+
+
+def test_first_hit_steep_inside_and_upward_rays(rugged):
+    """Near-nadir rays, rays starting inside the height envelope (a camera on a mountain side) and rays
+    pointing up agree with the brute force; upward rays from above the envelope never hit."""
+    rng = np.random.default_rng(12)
+    o, d = rays_towards(rng, rugged, 60, tilt_deg=(0.0, 30.0))
+    a = intersect_dem(o, d, rugged)
+    b = first_hit_bruteforce(o, d, rugged, step_m=1.0)
+    assert np.array_equal(a[4], b[4]) and (a[4] == st.OK).all()
+    assert _agree_or_brute_missed_a_clip(a, b, o, d, rugged) == 0
+    # inside the envelope: 1 m above the terrain somewhere in the middle, looking 60–89° off nadir
+    lat_min, lat_max, lon_min, lon_max = rugged.bounds
+    lat = lat_min + (lat_max - lat_min) * rng.uniform(0.3, 0.7, 60)
+    lon = lon_min + (lon_max - lon_min) * rng.uniform(0.3, 0.7, 60)
+    ground, _ = rugged.height(lat, lon)
+    o = geodetic2ecef(lat, lon, ground + 1.0)
+    tilt = np.radians(rng.uniform(60.0, 89.0, 60))
+    az = rng.uniform(0, 2 * np.pi, 60)
+    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    d = (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+    a = intersect_dem(o, d, rugged)
+    b = first_hit_bruteforce(o, d, rugged, step_m=1.0)
+    assert np.array_equal(a[4], b[4]) and (a[4] == st.OK).sum() > 40
+    assert _agree_or_brute_missed_a_clip(a, b, o, d, rugged) <= 1
+    # pointing up from above the envelope
+    a = intersect_dem(geodetic2ecef(lat, lon, 9000.0), -d, rugged)
+    assert np.all(a[4] != st.OK)
+
+
+def test_first_hit_across_the_antimeridian():
+    """A DEM straddling ±180° longitude: rays over it hit, in the right place (the kernel's longitudes are taken
+    relative to the DEM's centre)."""
+    h = fractal_dem(lat0_deg=-16.0, lon0_deg=179.8, size_km=40.0, post_m=90.0, relief_m=800.0, seed=2).h
+    dem = dem_from_array(h, -16.0, 179.8, 90.0 / 111_320.0, 90.0 / (111_320.0 * np.cos(np.radians(16.0))))
+    assert np.degrees(dem.bounds[3]) > 180.0
+    rng = np.random.default_rng(6)
+    o, d = rays_towards(rng, dem, 80, tilt_deg=(40.0, 80.0), alt=(4000.0, 6000.0))
+    a = intersect_dem(o, d, dem)
+    b = first_hit_bruteforce(o, d, dem, step_m=1.0)
+    assert np.array_equal(a[4], b[4]) and (a[4] == st.OK).sum() > 50
+    assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) <= 1
+    east = np.degrees(a[1][a[4] == st.OK])
+    assert np.any(east < -179.0) and np.all((east > 179.0) | (east < -179.0)) and np.all(np.abs(east) <= 180.0)
+
+
+def test_locate_dem_in_chunks_equals_one_pass(rugged, monkeypatch):
+    import boresight as bs
+    from boresight import geolocate
+    from boresight.terrain.refraction import STANDARD
+
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(1024, 1024, 300.0, 7.5), "roll-pitch")
+    lat_min, lat_max, lon_min, _ = rugged.bounds
+    rng = np.random.default_rng(8)
+    u, v = rng.uniform(0, 1023, 300), rng.uniform(0, 1023, 300)
+    u[5] = np.nan
+    frames = bs.Frames.from_degrees(np.degrees(0.5 * (lat_min + lat_max)), np.degrees(lon_min) + 0.02, 10_000.0,
+                                    0.0, 0.0, 0.0, [-74.0, 0.0], u, v)
+    for kw in ({}, {"refraction": STANDARD}, {"method": "iterate"}):
+        whole = geolocate.locate_dem(sensor, frames, rugged, **kw)
+        monkeypatch.setattr(geolocate, "DEM_CHUNK_ROWS", 7)
+        parts = geolocate.locate_dem(sensor, frames, rugged, **kw)
+        monkeypatch.undo()
+        assert whole.status[5] == st.INVALID_INPUT and whole.ok.sum() > (50 if kw.get("method") else 250)
+        for f in ("lat", "lon", "h", "slant_range", "status"):
+            assert np.array_equal(getattr(whole, f), getattr(parts, f)), (kw, f)

@@ -85,6 +85,9 @@ class Projected:
         return self.status == st.OK
 
 
+DEM_CHUNK_ROWS = 1 << 20
+
+
 def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit", refraction=None,
                surface: str = "exact") -> Located:
     """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
@@ -107,33 +110,42 @@ def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hi
     Located
         Statuses add ``outside_dem`` and ``nodata`` to those of :func:`locate`.
     """
+    n = len(frames)
+    out = Located(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))
+    # in chunks: ≈ 100 bytes a row of temporaries per chunk, results written in place
+    for k in range(0, max(n, 1), DEM_CHUNK_ROWS):
+        rows = slice(k, min(k + DEM_CHUNK_ROWS, n))
+        _locate_dem_rows(sensor, frames if n <= DEM_CHUNK_ROWS else frames.take(rows), dem, method, refraction,
+                         surface, tuple(getattr(out, f)[rows] for f in ("lat", "lon", "h", "slant_range", "status")))
+    return out
+
+
+def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     from boresight.terrain import intersect_dem
     from boresight.terrain.refraction import refract_los
 
     centre, los, status = pixel2ray(sensor, frames)
     if refraction is None:
-        lat, lon, h, t, status = intersect_dem(centre, los, dem, method=method, in_status=status, surface=surface)
-        return Located(lat, lon, h, t, status)
-    h_guess = np.full(status.shape, float(np.nanmean(dem.h)))
-    result = None
+        intersect_dem(centre, los, dem, method=method, in_status=status, surface=surface, out=out)
+        return
+    for a in out[:4]:
+        a[:] = 0.0
+    out[4][:] = status
+    h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
     for _ in range(6):
         chord, reaches = refract_los(refraction, centre[todo], los[todo], h_guess[todo])
         sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
         sub = intersect_dem(centre[todo], chord, dem, method=method, in_status=sub_status)
-        if result is None:
-            result = [np.zeros(status.shape) for _ in range(4)] + [status.copy()]
         idx = np.flatnonzero(todo)
         for k in range(5):
-            result[k][idx] = sub[k]
+            out[k][idx] = sub[k]
         moved = (sub[4] == st.OK) & (np.abs(sub[2] - h_guess[idx]) > 0.05)
         h_guess[idx] = np.where(sub[4] == st.OK, sub[2], h_guess[idx])
         todo = np.zeros_like(todo)
         todo[idx[moved]] = True
         if not todo.any():
             break
-    lat, lon, h, t, status = result
-    return Located(lat, lon, h, t, status.astype(np.int8))
 
 
 def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", engine: str = "numba",

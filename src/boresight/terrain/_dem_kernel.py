@@ -33,7 +33,7 @@ import numba as nb
 import numpy as np
 
 from boresight import status as st
-from boresight.geodesy.ellipsoid import A, E2
+from boresight.geodesy.ellipsoid import A, B, E2
 from boresight.terrain._kernels import _geodetic_sc, _scaled_root
 
 __all__ = ["BLOCKS", "build_pyramid", "grid_constants", "first_hit_kernel"]
@@ -44,7 +44,7 @@ _OUTSIDE_DEM = st.OUTSIDE_DEM
 _NODATA = st.NODATA
 _NOT_CONVERGED = st.NOT_CONVERGED
 
-BLOCKS = (256, 64, 16, 4)  # powers of two (block indices are taken by multiplying by 1/size)
+BLOCKS = (128, 32, 8)      # powers of two (block indices are taken by multiplying by 1/size)
 _ENTRY_M = 0.05            # enter the envelope this far above its highest post (± 1.41e-6·h_max)
 _MARGIN_M = 0.05           # block skip margin: ≫ the cubics' error, and the height change over a 1e-4-cell sliver
 _CELL_MARGIN_M = 0.01      # cell skip margin: the chord of a ≤ 8-cell piece is within 1 mm of the ray
@@ -87,12 +87,12 @@ def _up32(x: np.ndarray) -> np.ndarray:
 
 def grid_constants(dem) -> np.ndarray:
     """The constants of :func:`_node` for a DEM: sin and cos of its centre's latitude and longitude, the
-    centre's (row, column), and 1/Δφ, 1/Δλ."""
+    centre's (row, column), 1/Δφ, 1/Δλ, and the centre's latitude and longitude."""
     n, m = dem.h.shape
     lat_c = dem.lat0 + 0.5 * (n - 1) * dem.dlat
     lon_c = dem.lon0 + 0.5 * (m - 1) * dem.dlon
     return np.array([math.sin(lat_c), math.cos(lat_c), math.sin(lon_c), math.cos(lon_c),
-                     0.5 * (n - 1), 0.5 * (m - 1), 1.0 / dem.dlat, 1.0 / dem.dlon])
+                     0.5 * (n - 1), 0.5 * (m - 1), 1.0 / dem.dlat, 1.0 / dem.dlon, lat_c, lon_c])
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
@@ -330,6 +330,8 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
     n_lev = blks.shape[0]
     inv_blk = 1.0 / blks
     h_top = h_max + max(_ENTRY_M, 2e-6 * abs(h_max))
+    ia2 = 1.0 / (A + h_top) ** 2
+    ib2 = 1.0 / (B + h_top) ** 2
     for r in nb.prange(n_rays):
         out_lat[r] = 0.0
         out_lon[r] = 0.0
@@ -340,9 +342,9 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
             continue
         ox, oy, oz = origin[r, 0], origin[r, 1], origin[r, 2]
         dx, dy, dz = los[r, 0], los[r, 1], los[r, 2]
-        sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
-        if h_o > h_top:
-            # the scaled ellipsoid is within 1.41e-6·h of the height: < 5 cm for any terrain below 35 km
+        # above the envelope: outside the scaled ellipsoid (a + h_top, b + h_top), which is within 1.41e-6·h of
+        # height h_top — < 5 cm for any terrain below 35 km
+        if (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0:
             t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
             if s_top != _OK:
                 out_status[r] = s_top
@@ -352,6 +354,7 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
             n0 = _node(px, py, pz, sphi, cphi, h_e, p, dx, dy, dz, geo)
         else:
             t_top = 0.0
+            sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
             n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
         # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
         # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
@@ -441,8 +444,10 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
                 th = ta + xh * seg
                 px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
                 sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
-                out_lat[r] = math.atan2(sphi, cphi)
-                out_lon[r] = math.atan2(py, px)
+                lat = geo[8] + _atan2_near(sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0])
+                lon = geo[9] + _atan2_near(py * geo[3] - px * geo[2], px * geo[3] + py * geo[2])
+                out_lat[r] = lat
+                out_lon[r] = lon - 2.0 * math.pi if lon > math.pi else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
                 out_h[r] = hh
                 out_t[r] = th
                 status = _OK

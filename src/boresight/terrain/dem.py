@@ -67,6 +67,11 @@ class DEM:
         """(h_min, h_max) of the posts, m (ellipsoidal)."""
         return float(np.nanmin(self.h)), float(np.nanmax(self.h))
 
+    @cached_property
+    def h_mean(self) -> float:
+        """Mean height of the posts, m (ellipsoidal)."""
+        return float(np.nanmean(self.h))
+
     @property
     def bounds(self) -> tuple[float, float, float, float]:
         """(lat_min, lat_max, lon_min, lon_max) of the post grid, rad."""

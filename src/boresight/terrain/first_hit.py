@@ -36,7 +36,7 @@ def _pyramid(dem: DEM):
 
 
 def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in_status=None,
-                  surface: str = "exact"):
+                  surface: str = "exact", out=None):
     """Where each ray first meets the DEM surface.
 
     Parameters
@@ -50,6 +50,8 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     surface : {"exact", "paper"}
         For ``iterate`` only: the constant-height solver of each step (``paper`` = eq. 2, for the paper's
         pipeline in the flight-test replica).
+    out : tuple of 5 ndarrays, optional
+        Arrays (float64 × 4, int8) of length N to write the results into (and return).
 
     Returns
     -------
@@ -67,27 +69,33 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     n = origin.shape[0]
     status_in = np.zeros(n, dtype=np.int8) if in_status is None else np.ascontiguousarray(in_status, dtype=np.int8)
     if method == "iterate":
-        return _iterate(origin, los, dem, status_in, surface)
+        result = _iterate(origin, los, dem, status_in, surface)
+        if out is None:
+            return result
+        for a, b in zip(out, result):
+            a[:] = b
+        return out
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
     from boresight.terrain._dem_kernel import first_hit_kernel, grid_constants
 
     h_min, h_max = dem.envelope
-    lat, lon, h, t = (np.empty(n) for _ in range(4))
-    status = np.empty(n, dtype=np.int8)
+    if out is None:
+        out = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))
+    lat, lon, h, t, status = out
     import numba
 
     # rays differ in cost (near/far range, grazing): chunks of 1024 balance the threads
     with numba.parallel_chunksize(1024):
         first_hit_kernel(origin, los, np.ascontiguousarray(dem.h), *_pyramid(dem), grid_constants(dem), h_min, h_max,
                          dem.cell_m, status_in, lat, lon, h, t, status)
-    return lat, lon, h, t, status
+    return out
 
 
 def _iterate(origin, los, dem: DEM, status_in, surface: str = "exact"):
     """h_T ← DEM(lat(h_T), lon(h_T)), from the mean terrain height, up to 30 times to 1 cm."""
     n = origin.shape[0]
-    h_t = np.full(n, float(np.nanmean(dem.h)))
+    h_t = np.full(n, dem.h_mean)
     status = status_in.copy()
     converged = np.zeros(n, dtype=bool)
     lat = lon = h = t = np.zeros(n)
