@@ -38,6 +38,9 @@ from boresight.terrain._kernels import _geodetic_sc, _scaled_root
 
 __all__ = ["BLOCKS", "build_pyramid", "grid_constants", "first_hit_kernel"]
 
+# Only the one-line helpers are inlined by numba (inline="always"); the others are left to LLVM: inlining
+# them all as well took the first-run compile from 9.8 s to 21.7 s for a gain within the machine's noise (≤ 5 %).
+
 _OK = st.OK
 _NO_INTERSECTION = st.NO_INTERSECTION
 _OUTSIDE_DEM = st.OUTSIDE_DEM
@@ -95,7 +98,7 @@ def grid_constants(dem) -> np.ndarray:
                      0.5 * (n - 1), 0.5 * (m - 1), 1.0 / dem.dlat, 1.0 / dem.dlon, lat_c, lon_c])
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _atan2_near(y, x):
     """atan2(y, x): a 15th-degree series where |y| ≤ 0.1·x (truncation < 1e-17 rad), else math.atan2."""
     if x > 0.0 and abs(y) <= 0.1 * x:
@@ -106,7 +109,7 @@ def _atan2_near(y, x):
     return math.atan2(y, x)
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
     """(row, column, height) of a ray point from its geodetic (sin φ, cos φ, h, p), and their rates per metre
     along the ray: the exact Jacobian of geodetic coordinates, dφ = north·dX/(M + h), dλ = east·dX/p,
@@ -159,7 +162,7 @@ def _slope(c, x):
     return c[1] + x * (2.0 * c[2] + 3.0 * x * c[3])
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _edge_x(c0, c1, c2, x, edge):
     """Smallest root > x of c0 + c1·s + c2·s² = edge (inf when none)."""
     c = c0 - edge
@@ -213,7 +216,7 @@ def _dim_step(c, x, f, lo, hi):
     return _dim_exit(c, x, lo, hi) - x
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _block_step(ci, cj, x, fi, fj, bi, bj, blk):
     """Distance in x to just past the edge of block (bi, bj) of *blk* cells."""
     dxi = _dim_step(ci, x, fi, bi * blk - _EPS_CELL, (bi + 1) * blk + _EPS_CELL)
