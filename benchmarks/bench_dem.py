@@ -4,7 +4,7 @@ Side by side in one run: boresight's first-hit kernel (every ray), the common fi
 scheme and the pure-numpy brute-force march (both on a sample of the rays), with rays/s, agreement
 and peak memory.
 
-Run:  python benchmarks/bench_dem.py [--size 4096] [--sample 2000]
+Run:  python benchmarks/bench_dem.py [--size 4096] [--sample 20000]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from boresight.terrain import first_hit_bruteforce, intersect_dem
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=4096)
-    ap.add_argument("--sample", type=int, default=2000)
+    ap.add_argument("--sample", type=int, default=20000)
     ap.add_argument("--chunk", type=int, default=1 << 20)
     args = ap.parse_args()
     t0 = time.perf_counter()

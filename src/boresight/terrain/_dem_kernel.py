@@ -8,20 +8,20 @@ Per ray:
    segment's ends (one geodetic conversion per end: the rates are the exact Jacobian of geodetic
    coordinates).  Good to < 1e-3 mm (tests/test_dem.py); the angles are taken relative to the
    DEM's centre by a short arctangent series, so the march makes no trigonometric call.
-3. Empty-space skipping through a max-height pyramid (blocks of 256, 64, 16 and 4 cells).  A
+3. Empty-space skipping through a max-height pyramid (blocks of 128, 32 and 8 cells).  A
    straight ray's geodetic height is convex in t (it is the distance to a convex body), so the ray
    stays above its tangent: where it is above a block's top by *clear*, it is above it for
    clear / |dh/dt| more.  If that reaches the block's edge (solved on the cubic), the block is
    skipped whole and the next, coarser one is tried; otherwise the ray advances that far and the
    next finer level is tried.
-4. Where a block of 4 cells cannot be skipped, a DDA walks the cells the ray crosses in it: a cell
+4. Where a block of 8 cells cannot be skipped, a DDA walks the cells the ray crosses in it: a cell
    is passed when the ray is above its highest post, else the bilinear surface along the ray is
    sampled at the cell's entry, middle and exit and the first root of the quadratic through
    h − surface is the crossing (exact to the ray's curvature over one cell, < 1e-4 mm).  No crossing
    is missed, however thin (a ridge clipped by a grazing ray, a sub-millimetre crease).
 
-Measured on the 16.8 M-ray benchmark frame (benchmarks/bench_dem.py): per ray ≈ 6 pyramid tests,
-1.6 cell walks, 4 cells and 1.8 exact cell tests.  Tested against the brute-force march + bisection of
+Measured on the benchmark frame (benchmarks/bench_dem.py; docs/terrain.md): per ray ≈ 2.7 partial
+advances, 2.1 whole-block skips, 2.2 failed block tests and 1.5 cell walks; 3 M rays/s on 2 cores.  Tested against the brute-force march + bisection of
 :func:`boresight.terrain.first_hit.first_hit_bruteforce` (tests/test_dem.py).
 """
 
