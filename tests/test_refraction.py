@@ -114,3 +114,24 @@ def test_inverse_and_roundtrip_with_refraction(rng):
     plain = locate(sensor, frames, h)
     shift = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h), axis=-1)
     assert np.median(shift[ok]) > 0.1                  # it does something
+
+
+def test_compiled_path_integral_matches_numpy_reference():
+    """The compiled central angle (n − 1 from a 1 m geopotential table) against the numpy evaluation of US-76
+    at every node: same turning rays; < 1.5e-10 rad (≤ 1 mm on the ground) at worst — near-tangent rays
+    amplify the table's 2e-9 relative error — and < 1e-11 rad for 99.9 % of rays."""
+    from boresight.terrain.refraction import path_central_angle
+
+    rng = np.random.default_rng(0)
+    n = 50_000
+    radius = rng.uniform(6.33e6, 6.40e6, n)
+    h0 = rng.uniform(1000.0, 15000.0, n)
+    h_t = rng.uniform(-400.0, 900.0, n)
+    nadir = np.radians(rng.uniform(0.0, 89.5, n))
+    for atm in (STANDARD, Atmosphere(950.0, 300.0)):
+        a = path_central_angle(atm, radius, h0, nadir, h_t)
+        b = path_central_angle(atm, radius, h0, nadir, h_t, engine="numpy")
+        assert np.array_equal(np.isnan(a), np.isnan(b)) and np.isnan(a).sum() > 100
+        d = np.abs(a - b)[~np.isnan(a)]
+        assert d.max() < 1.5e-10 and np.quantile(d, 0.999) < 1e-11
+    assert path_central_angle(STANDARD, 6.37e6, 10_000.0, 1.2, 0.0).shape == ()

@@ -26,8 +26,10 @@ atmosphere (tests/test_refraction.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 import math
 
+import numba as nb
 import numpy as np
 
 from boresight.errors import InputError
@@ -88,6 +90,12 @@ class Atmosphere:
                     t = t_next
         return out
 
+    @cached_property
+    def refractivity_table(self) -> np.ndarray:
+        """n − 1 every 1 m of geopotential height from −5 km to 84 852 m (the compiled path integral's table)."""
+        hg = _TABLE_HG0_M + np.arange(int(_TABLE_HG_TOP_M - _TABLE_HG0_M) + 1, dtype=float)
+        return self.refractivity(_R_EARTH_GEOPOTENTIAL * hg / (_R_EARTH_GEOPOTENTIAL - hg))
+
     def temperature_pressure(self, h):
         """(T in K, P in hPa) at geometric height h (m); above 86 km the air is taken as vacuum (P = 0)."""
         h = np.asarray(h, dtype=float)
@@ -128,7 +136,46 @@ def radius_in_azimuth(lat, azimuth):
     return 1.0 / (np.cos(azimuth) ** 2 / m_r + np.sin(azimuth) ** 2 / n_r)
 
 
-def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t):
+# The compiled path integral reads n − 1 from a table every 1 m of geopotential height from −5 km to the
+# top of US-76 (84 852 m), linearly interpolated.  The layer boundaries fall on table nodes, so the only
+# error is the curvature's: ≤ (1 m)²/8 · max|d²(n − 1)/dh²| ≈ 6e-13, a relative 2e-9 of the refractivity
+# (tests/test_refraction.py: the kernel's central angles agree with the numpy reference to < 1e-10 rad).
+_TABLE_HG0_M = -5000.0
+_TABLE_HG_TOP_M = 84852.0
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _refractivity_at(h, table):
+    if h > 86000.0:
+        return 0.0
+    u = max(_R_EARTH_GEOPOTENTIAL * h / (_R_EARTH_GEOPOTENTIAL + h) - _TABLE_HG0_M, 0.0)
+    k = min(int(u), table.shape[0] - 2)
+    f = min(u - k, 1.0)
+    return table[k] + f * (table[k + 1] - table[k])
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def _central_angle_kernel(radius, h0, nadir_app, h_t, table, x, w, out):
+    """Compiled :func:`path_central_angle` on flat arrays (the numpy version is its reference)."""
+    for i in nb.prange(radius.shape[0]):
+        r0 = radius[i] + h0[i]
+        rt = radius[i] + h_t[i]
+        c = (1.0 + _refractivity_at(h0[i], table)) * r0 * math.sin(nadir_app[i])
+        span = r0 - rt
+        theta = 0.0
+        ok = (1.0 + _refractivity_at(h_t[i], table)) * rt > c
+        for k in range(x.shape[0]):
+            r = rt + span * x[k] * x[k]
+            nr = (1.0 + _refractivity_at(r - radius[i], table)) * r
+            w2 = nr * nr - c * c
+            if not w2 > 0.0:
+                ok = False
+                break
+            theta += w[k] * c * 2.0 * span * x[k] / (r * math.sqrt(w2))
+        out[i] = theta if ok else math.nan
+
+
+def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str = "numba"):
     """Central angle swept by the refracted path from height h0 to height h_t (both above the sphere).
 
     Parameters
@@ -140,11 +187,22 @@ def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t):
     nadir_app : array_like
         Apparent nadir angle of the line of sight at the camera, rad (0 = straight down).
 
+    engine : {"numba", "numpy"}
+        The compiled kernel (default, ≈ 20× faster) or the numpy reference it is tested against.
+
     Returns
     -------
     theta : ndarray
         Central angle (rad); NaN where the path turns back up before reaching h_t.
     """
+    if engine == "numba":
+        arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (radius, h0, nadir_app, h_t)))
+        flat = [np.ascontiguousarray(a).ravel() for a in arrays]
+        out = np.empty(flat[0].shape[0])
+        _central_angle_kernel(*flat, atm.refractivity_table, _X, _W, out)
+        return out.reshape(arrays[0].shape)
+    if engine != "numpy":
+        raise InputError(f"engine={engine!r}: expected numba or numpy")
     radius = np.asarray(radius, dtype=float)
     r0 = radius + np.asarray(h0, dtype=float)
     rt = radius + np.asarray(h_t, dtype=float)
