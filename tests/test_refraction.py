@@ -135,3 +135,24 @@ def test_compiled_path_integral_matches_numpy_reference():
         d = np.abs(a - b)[~np.isnan(a)]
         assert d.max() < 1.5e-10 and np.quantile(d, 0.999) < 1e-11
     assert path_central_angle(STANDARD, 6.37e6, 10_000.0, 1.2, 0.0).shape == ()
+
+
+def test_vertical_frame_conventions():
+    """Nadir angle 0 straight down, azimuth 0 north / 90° east, the in-plane unit vector ⟂ the ray towards
+    the nadir — pinned against the NED rotation of boresight.geodesy."""
+    from boresight.geodesy import ecef_from_ned
+    from boresight.terrain.refraction import vertical_frame
+
+    lat, lon = np.radians(34.0), np.radians(108.0)
+    centre = np.broadcast_to(geodetic2ecef(lat, lon, 9000.0), (4, 3))
+    c = np.cos(np.radians(30.0))
+    ned = np.array([[0.0, 0.0, 1.0], [c, 0.0, 0.5], [0.0, c, 0.5], [-0.6, -0.8, 0.0]])
+    d = (ecef_from_ned(lat, lon) @ ned[..., None])[..., 0]
+    la, h0, nadir, az, perp = vertical_frame(centre, d)
+    assert np.allclose(la, lat, atol=1e-15) and np.allclose(h0, 9000.0, atol=1e-8)
+    assert np.allclose(np.degrees(nadir), [0.0, 60.0, 60.0, 90.0], atol=1e-12)
+    assert np.allclose(np.degrees(az[1:]), [0.0, 90.0, np.degrees(np.arctan2(-0.8, -0.6))], atol=1e-12)
+    assert np.all(perp[0] == 0.0)                                   # straight down: no vertical plane
+    assert np.allclose(np.sum(perp[1:] * d[1:], axis=-1), 0.0, atol=1e-15)
+    down = ecef_from_ned(lat, lon)[:, 2]
+    assert np.all(perp[1:] @ down > 0) and np.allclose(np.linalg.norm(perp[1:], axis=-1), 1.0)

@@ -122,7 +122,7 @@ def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hi
 
 def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     from boresight.terrain import intersect_dem
-    from boresight.terrain.refraction import refract_los
+    from boresight.terrain.refraction import refract_los, vertical_frame
 
     centre, los, status = pixel2ray(sensor, frames)
     if refraction is None:
@@ -133,8 +133,10 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     out[4][:] = status
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
+    frame = vertical_frame(centre, los)              # the same for every pass
     for _ in range(6):
-        chord, reaches = refract_los(refraction, centre[todo], los[todo], h_guess[todo])
+        chord, reaches = refract_los(refraction, centre[todo], los[todo], h_guess[todo],
+                                     frame=tuple(a[todo] for a in frame))
         sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
         sub = intersect_dem(centre[todo], chord, dem, method=method, in_status=sub_status)
         idx = np.flatnonzero(todo)

@@ -36,7 +36,7 @@ from boresight.errors import InputError
 from boresight.geodesy.ellipsoid import A, E2
 
 __all__ = ["Atmosphere", "STANDARD", "apparent_to_true", "true_to_apparent", "path_central_angle",
-           "radius_in_azimuth", "REFRACTION_MODES", "refract_los", "apparent_los"]
+           "radius_in_azimuth", "REFRACTION_MODES", "refract_los", "apparent_los", "vertical_frame"]
 
 REFRACTION_MODES = ("standard", "none")
 
@@ -265,16 +265,22 @@ def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: i
     return x1
 
 
-def _vertical_frame(centre_ecef, direction):
-    """Camera geodetic height, up vector, nadir angle, azimuth and the in-plane 'downward' unit vector."""
-    from boresight.geodesy import ecef2geodetic, ecef_from_ned
+def vertical_frame(centre_ecef, direction):
+    """The vertical plane of each ray: (camera latitude, camera height, nadir angle, azimuth, the in-plane
+    unit vector perpendicular to the ray towards the nadir).  Computed once per ray and reusable while the
+    target height changes (:func:`refract_los`'s *frame*)."""
+    from boresight.geodesy import ecef2geodetic
 
     lat, lon, h0 = ecef2geodetic(centre_ecef)
-    ned = (np.swapaxes(ecef_from_ned(lat, lon), -1, -2) @ direction[..., None])[..., 0]
-    down = ecef_from_ned(lat, lon)[..., :, 2]
-    nadir = np.arccos(np.clip(ned[..., 2], -1.0, 1.0))
-    azimuth = np.arctan2(ned[..., 1], ned[..., 0])
-    perp = down - np.sum(down * direction, axis=-1, keepdims=True) * direction
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    dx, dy, dz = direction[..., 0], direction[..., 1], direction[..., 2]
+    north = -sl * co * dx - sl * so * dy + cl * dz
+    east = -so * dx + co * dy
+    d_comp = -cl * co * dx - cl * so * dy - sl * dz          # the ray's component along the local down
+    down = np.stack([-cl * co, -cl * so, -sl], axis=-1)
+    nadir = np.arccos(np.clip(d_comp, -1.0, 1.0))
+    azimuth = np.arctan2(east, north)
+    perp = down - d_comp[..., None] * direction
     norm = np.linalg.norm(perp, axis=-1, keepdims=True)
     perp = np.where(norm > 1e-12, perp / np.where(norm > 0, norm, 1.0), 0.0)
     return lat, h0, nadir, azimuth, perp
@@ -285,16 +291,17 @@ def _rotate_towards_nadir(direction, perp, angle):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def refract_los(atm: Atmosphere, centre_ecef, los_ecef, h_target):
+def refract_los(atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None):
     """Apparent lines of sight → the true (chord) directions to where the refracted paths reach h_target.
 
     Rays that point up, or start below h_target, are returned unchanged (refraction of upward rays is
-    not modelled).  Returns (chord directions (N, 3), reaches (N,) bool: False where the refracted path
-    turns back up before reaching h_target).
+    not modelled).  *frame*: :func:`vertical_frame` of the rays, if already computed.  Returns (chord
+    directions (N, 3), reaches (N,) bool: False where the refracted path turns back up before reaching
+    h_target).
     """
     centre = np.asarray(centre_ecef, dtype=float)
     los = np.asarray(los_ecef, dtype=float)
-    lat, h0, nadir, azimuth, perp = _vertical_frame(centre, los)
+    lat, h0, nadir, azimuth, perp = vertical_frame(centre, los) if frame is None else frame
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir.shape)
     down = (nadir < np.pi / 2) & (h0 > h_t)
     radius = radius_in_azimuth(lat, azimuth)
@@ -309,7 +316,7 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target):
     centre = np.asarray(centre_ecef, dtype=float)
     chord = np.asarray(chord_ecef, dtype=float)
     chord = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
-    lat, h0, nadir_true, azimuth, perp = _vertical_frame(centre, chord)
+    lat, h0, nadir_true, azimuth, perp = vertical_frame(centre, chord)
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
     down = (nadir_true < np.pi / 2) & (h0 > h_t)
     radius = radius_in_azimuth(lat, azimuth)
