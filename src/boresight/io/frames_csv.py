@@ -20,6 +20,8 @@ from typing import Iterator
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from boresight.errors import FileFormatError, InputError
 from boresight.sensor import Frames, SensorModel
@@ -142,7 +144,7 @@ def numeric_column(table: pd.DataFrame, f: Field, first_row: int, errors: list[R
     if f.name not in table.columns:
         return np.full(n, np.nan)
     text = table[f.name]
-    values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
+    values = _parse_floats(text)
     with np.errstate(invalid="ignore"):
         if f.positive:
             bad = ~(values > 0)
@@ -159,6 +161,15 @@ def numeric_column(table: pd.DataFrame, f: Field, first_row: int, errors: list[R
         values = values.copy()
         values[bad] = np.nan
     return values
+
+
+def _parse_floats(text: pd.Series) -> np.ndarray:
+    """Text cells → float64, NaN where a cell is not a number.  Arrow's correctly rounded parser when every
+    cell parses (≈ 50× faster than ``pd.to_numeric``), else ``pd.to_numeric(errors="coerce")``."""
+    try:
+        return pc.cast(pa.array(text, type=pa.string(), from_pandas=True), pa.float64()).to_numpy(zero_copy_only=False)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
 
 
 def read_csv_chunks(source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | None = None) -> Iterator[tuple[pd.DataFrame, int]]:

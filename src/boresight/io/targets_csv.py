@@ -14,6 +14,8 @@ from typing import IO
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from boresight import status as st
 
@@ -52,5 +54,51 @@ def append_columns(table: pd.DataFrame, columns: dict[str, np.ndarray], status_c
 
 
 def write_table(table: pd.DataFrame, out: IO[str] | None, header: bool) -> None:
-    """Append *table* to an open text stream (stdout when None) as CSV."""
-    table.to_csv(out if out is not None else sys.stdout, index=False, header=header, na_rep="", lineterminator="\n")
+    """Append *table* to an open text stream (stdout when None) as CSV.
+
+    Minimal quoting (a field with a comma, a double quote or a line break is quoted, its quotes doubled),
+    empty cells for NaN and None, floats in their shortest round-trip form without a trailing ".0".  Built
+    column-wise with Apache Arrow compute kernels: 1 M rows × 18 columns in ≈ 0.6 s, where
+    ``DataFrame.to_csv`` took 8 s (docs/performance.md).
+    """
+    stream = out if out is not None else sys.stdout
+    if header:
+        stream.write(",".join(_quoted_name(str(c)) for c in table.columns) + "\n")
+    if len(table) == 0:
+        return
+    line = pc.binary_join_element_wise(*(_csv_text(table[c]) for c in table.columns), ",")
+    lines = pc.binary_join_element_wise(line, "\n", "")          # separator "": line + "\n"
+    if isinstance(lines, pa.ChunkedArray):
+        lines = lines.combine_chunks()
+    width = np.int64 if pa.types.is_large_string(lines.type) else np.int32
+    offsets = np.frombuffer(lines.buffers()[1], dtype=width)[lines.offset: lines.offset + len(lines) + 1]
+    data = memoryview(lines.buffers()[2])[int(offsets[0]): int(offsets[-1])]
+    binary = getattr(stream, "buffer", None)
+    if binary is not None and (getattr(stream, "encoding", "") or "").lower().replace("-", "") == "utf8":
+        stream.flush()                 # text already written (the header) goes first
+        binary.write(data)
+    else:
+        stream.write(bytes(data).decode("utf-8"))
+
+
+_NEEDS_QUOTES = r'[,"\r\n]'
+
+
+def _quoted_name(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"' if any(ch in name for ch in ',"\r\n') else name
+
+
+def _csv_text(column: pd.Series) -> pa.Array:
+    """One column as CSV field text (an Arrow string array, no nulls)."""
+    values = column.to_numpy() if column.dtype.kind in "fiub" else None
+    if values is not None and values.dtype.kind == "f":
+        text = pc.cast(pa.array(values, from_pandas=True), pa.string())      # NaN → null → empty cell
+    elif values is not None:
+        text = pc.cast(pa.array(values), pa.string())
+    else:
+        text = pa.array(column, type=pa.string(), from_pandas=True)
+        needs = pc.match_substring_regex(text, _NEEDS_QUOTES)
+        if pc.any(needs).as_py():
+            quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
+            text = pc.if_else(needs, quoted, text)
+    return pc.fill_null(text, "")
