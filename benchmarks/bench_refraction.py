@@ -6,20 +6,11 @@ Run:  python benchmarks/bench_refraction.py [--n 200000]
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
+from bench_locate_ellipsoid import best_of      # run as a script: benchmarks/ is on sys.path
 from boresight.terrain.refraction import STANDARD, path_central_angle
-
-
-def best_of(k, f):
-    times = []
-    for _ in range(k):
-        t0 = time.perf_counter()
-        out = f()
-        times.append(time.perf_counter() - t0)
-    return min(times), float(np.median(times)), out
 
 
 def main():
@@ -32,8 +23,8 @@ def main():
     h_t = rng.uniform(-400.0, 900.0, n)
     nadir = np.radians(rng.uniform(0.0, 89.5, n))
     path_central_angle(STANDARD, radius[:10], h0[:10], nadir[:10], h_t[:10])       # compile outside the timing
-    tk, mk, a = best_of(5, lambda: path_central_angle(STANDARD, radius, h0, nadir, h_t))
-    tn, mn, b = best_of(3, lambda: path_central_angle(STANDARD, radius, h0, nadir, h_t, engine="numpy"))
+    tk, mk, a = best_of(lambda: path_central_angle(STANDARD, radius, h0, nadir, h_t), 5)
+    tn, mn, b = best_of(lambda: path_central_angle(STANDARD, radius, h0, nadir, h_t, engine="numpy"), 3)
     d = np.abs(a - b)[~np.isnan(a)]
     print(f"{n:,} rays, 0–89.5° nadir, camera 1–15 km, target −0.4–0.9 km")
     print(f"  compiled kernel   {tk:.3f} s best ({mk:.3f} median)  {n / tk / 1e6:6.2f} M rays/s")

@@ -257,6 +257,16 @@ def _patch(g00, g01, g10, g11, ti, tj):
     return (1 - ti) * (1 - tj) * g00 + (1 - ti) * tj * g01 + ti * (1 - tj) * g10 + ti * tj * g11
 
 
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _dda_axis(cell, f0, df):
+    """One axis of the DDA: (step ±1 or 0, fraction of the piece at the first post line crossed, fraction per cell)."""
+    if df > 0.0:
+        return 1, (cell + 1 - f0) / df, 1.0 / df
+    if df < 0.0:
+        return -1, (cell - f0) / df, -1.0 / df
+    return 0, math.inf, math.inf
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _cells(g, cmax, ci, cj, ch, x0, x1):
     """Walk the cells crossed by the ray between x0 and x1 (a 2-D DDA on the chord of the piece).
@@ -275,18 +285,8 @@ def _cells(g, cmax, ci, cj, ch, x0, x1):
     dx = x1 - x0
     ii = int(math.floor(fi0))
     jj = int(math.floor(fj0))
-    if dfi > 0.0:
-        si, ui, dui = 1, (ii + 1 - fi0) / dfi, 1.0 / dfi
-    elif dfi < 0.0:
-        si, ui, dui = -1, (ii - fi0) / dfi, -1.0 / dfi
-    else:
-        si, ui, dui = 0, math.inf, math.inf
-    if dfj > 0.0:
-        sj, uj, duj = 1, (jj + 1 - fj0) / dfj, 1.0 / dfj
-    elif dfj < 0.0:
-        sj, uj, duj = -1, (jj - fj0) / dfj, -1.0 / dfj
-    else:
-        sj, uj, duj = 0, math.inf, math.inf
+    si, ui, dui = _dda_axis(ii, fi0, dfi)
+    sj, uj, duj = _dda_axis(jj, fj0, dfj)
     ua = 0.0
     outside = 0
     while True:

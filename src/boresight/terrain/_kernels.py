@@ -178,6 +178,13 @@ def _undistort_one(xd, yd, k1, k2, k3, p1, p2, tol):
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
+def _distortion(dist):
+    """(k1, k2, k3, p1, p2, any non-zero) of a Brown–Conrady coefficient array."""
+    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    return k1, k2, k3, p1, p2, (k1 != 0.0 or k2 != 0.0 or k3 != 0.0 or p1 != 0.0 or p2 != 0.0)
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
 def _pixel_ray(rot, j, u, v, fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s):
     """Unit LOS (ECEF) of pixel (u, v) through pose j, and its status (*s*: the pose's)."""
     if s == _OK and not (math.isfinite(u) and math.isfinite(v)):
@@ -204,10 +211,9 @@ def pixel2ray_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, o
     Rows that are not ``ok`` get centre 0 and LOS (0, 0, 1), like the numpy path.
     """
     n = u.shape[0]
-    pose_stride = 0 if rot.shape[0] == 1 else 1
+    pose_stride = 0 if rot.shape[0] == 1 else 1      # see locate_ellipsoid_kernel
     one_f = f_u.shape[0] == 1
-    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
-    has_dist = k1 != 0.0 or k2 != 0.0 or k3 != 0.0 or p1 != 0.0 or p2 != 0.0
+    k1, k2, k3, p1, p2, has_dist = _distortion(dist)
     for i in nb.prange(n):
         j = i * pose_stride
         fu = f_u[0] if one_f else f_u[i]
@@ -239,8 +245,7 @@ def locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, po
     pose_stride = 0 if rot.shape[0] == 1 else 1
     one_f = f_u.shape[0] == 1
     one_h = h_t.shape[0] == 1
-    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
-    has_dist = k1 != 0.0 or k2 != 0.0 or k3 != 0.0 or p1 != 0.0 or p2 != 0.0
+    k1, k2, k3, p1, p2, has_dist = _distortion(dist)
     for i in nb.prange(n):
         j = i * pose_stride
         ht = h_t[0] if one_h else h_t[i]
