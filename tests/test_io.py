@@ -148,3 +148,49 @@ def test_drone_lens_model_keys():
     assert s.camera.f_v_px == 2948.25 and s.camera.distortion[0] == -0.11
     with pytest.raises(InputError, match="not both"):
         sensor_from_dict({"camera": {**doc["camera"], "principal_point_offset_px": [0.0, 0.0]}}, "d.toml")
+
+
+@pytest.mark.parametrize("text", [
+    HEADER + ROW * 7,                                               # plain: Arrow's parser
+    HEADER + ROW + "\n\n" + ROW + ROW,                              # blank lines
+    HEADER.replace("\n", "\r\n") + ROW.replace("\n", "\r\n") * 5,   # CRLF
+    HEADER + ROW * 3 + ROW.strip(),                                 # no final line end
+    HEADER + ROW + '34,108,9000,0,0,0,10,0,100,"2\n00"\n' + ROW,    # a quoted line break: pandas
+    HEADER + ROW + "34, 108,9000,0,0,0,10,0,100,200\n" + ROW,      # a space after a comma: pandas
+    HEADER + ROW + "34,108,9000,0,0,0,10,0,100\n" + ROW,           # a short row: pandas (an empty cell)
+    "lat_deg,lat_deg,h_m\n1,2,3\n4,5,6\n",                          # duplicate names: pandas' mangling
+    " lat_deg , lon_deg\n1,2\n",                                    # spaces around header names
+])
+@pytest.mark.parametrize("chunk", [1, 2, 1000])
+def test_csv_chunks_read_like_pandas(text, chunk):
+    """Whatever parses a block (Arrow or pandas), the chunks hold what pandas reads from the whole file."""
+    import pandas as pd
+
+    from boresight.io.frames_csv import read_csv_chunks
+
+    ref = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False, skipinitialspace=True)
+    ref.columns = [c.strip() for c in ref.columns]
+    parts = list(read_csv_chunks(io.StringIO(text), chunk, "t.csv"))
+    assert [p[1] for p in parts] == list(np.cumsum([0] + [len(p[0]) for p in parts[:-1]]) + 1)
+    assert all(len(p[0]) <= chunk for p in parts)
+    got = pd.concat([p[0] for p in parts], ignore_index=True)
+    assert list(got.columns) == list(ref.columns)
+    assert got.astype(object).values.tolist() == ref.astype(object).values.tolist()
+
+
+def test_csv_malformed_row_names_its_line():
+    from boresight.io.frames_csv import read_csv_chunks
+
+    text = HEADER + ROW * 3 + "34,108,9000,0,0,0,10,0,100,200,7,8\n" + ROW
+    for chunk in (1, 2, 100):
+        with pytest.raises(FileFormatError, match="line 5"):
+            list(read_csv_chunks(io.StringIO(text), chunk, "t.csv"))
+
+
+def test_csv_longer_first_row_is_an_error_not_an_index():
+    """pandas alone reads a first row with an extra field as an index and shifts every value one column
+    (silently); boresight reports the row."""
+    from boresight.io.frames_csv import read_csv_chunks
+
+    with pytest.raises(FileFormatError, match="line 2"):
+        list(read_csv_chunks(io.StringIO(HEADER + "1," + ROW + ROW), 100, "t.csv"))

@@ -81,9 +81,8 @@ def command(sensor_path, frames_path, points_path, dem_paths, dem_datum, refract
         label = "stdin" if points_path in (None, "-") else points_path
         with output_stream(output_path) as out:
             header = True
-            for table, first in read_csv_chunks(input_source(points_path), chunk_rows, label):
-                if header:
-                    check_header(table.columns, POINT_FIELDS, label, POINT_H)
+            for table, first in read_csv_chunks(input_source(points_path), chunk_rows, label,
+                                                on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H)):
                 errors: list[RowError] = []
                 lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
                 h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
