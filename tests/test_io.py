@@ -194,3 +194,10 @@ def test_csv_longer_first_row_is_an_error_not_an_index():
 
     with pytest.raises(FileFormatError, match="line 2"):
         list(read_csv_chunks(io.StringIO(HEADER + "1," + ROW + ROW), 100, "t.csv"))
+
+
+def test_csv_utf8_bom_is_not_part_of_the_first_name():
+    from boresight.io.frames_csv import read_csv_chunks
+
+    [(table, first)] = list(read_csv_chunks(io.BytesIO(("\ufeff" + HEADER + ROW).encode("utf-8")), 100, "t.csv"))
+    assert list(table.columns) == HEADER.strip().split(",") and table.iloc[0, 0] == "34"

@@ -29,7 +29,7 @@ from boresight.sensor import Frames, SensorModel
 __all__ = ["RowError", "Field", "frame_fields", "check_header", "read_csv_chunks", "read_frames_csv", "read_observations_csv",
            "frames_from_table", "numeric_column", "DEFAULT_CHUNK_ROWS"]
 
-DEFAULT_CHUNK_ROWS = 250_000
+DEFAULT_CHUNK_ROWS = 100_000     # ≈ 3 KB a row while a chunk is processed: ≈ 0.3 GB, on the ≈ 0.3 GB of the libraries
 
 #: units this reader understands, by suffix; anything else after a known
 #: base name (``yaw_rad``) is reported as an unknown unit
@@ -385,7 +385,7 @@ def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK
                     name: str | None = None, geoid=None) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
     """Stream a frames CSV: yields (text table, Frames, row errors, first row number) per chunk.
 
-    Memory is bounded by *chunk_rows* (≈ 1 KB a row), whatever the file size.
+    Memory is bounded by *chunk_rows* (≈ 3 KB a row, measured), whatever the file size.
 
     Raises
     ------
