@@ -373,8 +373,10 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
         level = 0
         steps = 0
         while True:
-            # NaN-safe: a non-finite state ends the march
-            if not (h >= h_min - 1.0 and t - t_top <= _T_MAX_M) or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
+            if not (math.isfinite(h) and math.isfinite(t) and math.isfinite(fi) and math.isfinite(fj)):
+                status = _NOT_CONVERGED               # a numerical failure (never seen): said, not guessed
+                break
+            if h < h_min - 1.0 or t - t_top > _T_MAX_M or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
                 break
             steps += 1
             if steps > _MAX_STEPS:
