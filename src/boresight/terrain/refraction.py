@@ -248,21 +248,27 @@ def apparent_to_true(atm: Atmosphere, radius, h0, nadir_app, h_t):
 
 def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: int = 6):
     """Inverse of :func:`apparent_to_true`: the apparent nadir angle whose refracted path meets the point at
-    height h_t seen along the chord of nadir angle *nadir_true*.  Secant iteration, to < 1e-13 rad."""
-    radius, h0, h_t, nadir_true = np.broadcast_arrays(np.asarray(radius, float), np.asarray(h0, float),
-                                                      np.asarray(h_t, float), np.asarray(nadir_true, float))
+    height h_t seen along the chord of nadir angle *nadir_true*.  Secant iteration to < 1e-14 rad, each ray
+    only until it has converged (most need three evaluations)."""
+    arrays = np.broadcast_arrays(np.asarray(radius, float), np.asarray(h0, float), np.asarray(h_t, float),
+                                 np.asarray(nadir_true, float))
+    shape = arrays[0].shape
+    radius, h0, h_t, nadir_true = (a.ravel() for a in arrays)
     x0 = nadir_true.copy()
     f0 = apparent_to_true(atm, radius, h0, x0, h_t)[0] - nadir_true
     x1 = nadir_true - f0          # the deviation is nearly constant near the solution
+    active = np.arange(x1.size)
     for _ in range(iterations):
-        f1 = apparent_to_true(atm, radius, h0, x1, h_t)[0] - nadir_true
+        f1 = apparent_to_true(atm, radius[active], h0[active], x1[active], h_t[active])[0] - nadir_true[active]
         with np.errstate(invalid="ignore", divide="ignore"):
-            denom = f1 - f0
-            x2 = np.where(np.abs(denom) > 0, x1 - f1 * (x1 - x0) / denom, x1)
-        x0, f0, x1 = x1, f1, x2
-        if np.all(~np.isfinite(f1) | (np.abs(f1) < 1e-14)):
+            denom = f1 - f0[active]
+            x2 = np.where(np.abs(denom) > 0, x1[active] - f1 * (x1[active] - x0[active]) / denom, x1[active])
+        x0[active], f0[active] = x1[active], f1
+        x1[active] = x2
+        active = active[np.isfinite(f1) & (np.abs(f1) >= 1e-14)]
+        if active.size == 0:
             break
-    return x1
+    return x1.reshape(shape)
 
 
 def vertical_frame(centre_ecef, direction):
