@@ -15,13 +15,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import difflib
+import io
 import math
+import re
 from typing import Iterator
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.csv as pacsv
 
 from boresight.errors import FileFormatError, InputError
 from boresight.sensor import Frames, SensorModel
@@ -233,8 +236,6 @@ _READ_BYTES = 1 << 24
 
 def _binary_stream(source):
     """(binary stream, whether we opened it) for a path, a text stream (its buffer) or a binary stream."""
-    import io
-
     if isinstance(source, (str, bytes)) or hasattr(source, "__fspath__"):
         return open(source, "rb"), True
     if hasattr(source, "buffer"):
@@ -259,8 +260,6 @@ def _row_cut(buf: bytes, rows: int, eof: bool) -> int:
 
 
 def _parse_block(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
-    import pyarrow.csv as pacsv
-
     plain = (b'"' not in block and b", " not in block and not block.startswith(b" ") and b"\n " not in block
              and len(set(names)) == len(names))
     if plain:
@@ -280,8 +279,6 @@ def _parse_block(header: bytes, block: bytes, names: list, label: str, lines_bef
 
 def _header_names(header: bytes, label: str) -> list:
     """Column names as pandas reads them (quotes, ``skipinitialspace``, duplicates → ``name.1``), stripped."""
-    import io
-
     try:
         cols = pd.read_csv(io.BytesIO(header), dtype=str, keep_default_na=False, skipinitialspace=True).columns
     except pd.errors.ParserError as exc:
@@ -293,9 +290,6 @@ def _parse_block_pandas(header: bytes, block: bytes, names: list, label: str, li
     """pandas' reading of a block of rows, the header line fixing the field count: a row with more fields
     is an error (read as a whole file, pandas would silently turn a longer *first* row's extra fields into
     an index), a row with fewer has empty cells."""
-    import io
-    import re
-
     try:
         table = pd.read_csv(io.BytesIO(header + block), header=None, dtype=str, keep_default_na=False,
                             skipinitialspace=True, on_bad_lines="error")
