@@ -60,3 +60,37 @@ def test_bad_files(tmp_path):
     with pytest.raises(InputError, match="egm2008"):
         geoid_for_datum("egm2008")
     assert geoid_for_datum("ellipsoid") is None
+
+
+def _write_gtx(path, lat0, lon0, dlat, dlon, grid):
+    grid = np.asarray(grid, dtype=">f4")
+    header = np.array([lat0, lon0, dlat, dlon], dtype=">f8").tobytes() + np.array(grid.shape, dtype=">i4").tobytes()
+    path.write_bytes(header + grid.tobytes())
+    return path
+
+
+def test_gtx_nodata_is_not_an_undulation(tmp_path):
+    """GTX marks missing posts with −88.8888 m: those are no data, and a point next to one has no N — never
+    −88.89 m nor a value interpolated halfway to it (issue 10 item 4)."""
+    grid = np.full((3, 3), 20.0)
+    grid[2, 2] = -88.8888
+    g = load_geoid(_write_gtx(tmp_path / "regional.gtx", 40.0, 10.0, 1.0, 1.0, grid))
+    assert np.isnan(g.grid[2, 2])
+    r = np.radians
+    assert np.isnan(g.undulation(r(42.0), r(12.0)))           # the no-data post itself
+    assert np.isnan(g.undulation(r(41.5), r(11.5)))           # between it and valid posts
+    assert g.undulation(r(40.5), r(10.5)) == pytest.approx(20.0, abs=1e-6)
+
+
+def test_regional_grid_accepts_0_360_longitudes(tmp_path):
+    """A regional grid west of Greenwich is found with longitudes given as 0…360 as well as −180…180,
+    and a grid stored with 0…360 longitudes (lon0 = 190) with −180…180 ones (issue 10 item 9)."""
+    r = np.radians
+    grid = np.arange(9, dtype=float).reshape(3, 3)
+    g = load_geoid(_write_gtx(tmp_path / "west.gtx", 50.0, -170.0, 1.0, 1.0, grid))
+    assert g.undulation(r(51.0), r(-169.0)) == pytest.approx(4.0, abs=1e-6)
+    assert g.undulation(r(51.0), r(191.0)) == pytest.approx(4.0, abs=1e-6)
+    g2 = load_geoid(_write_gtx(tmp_path / "east360.gtx", 50.0, 190.0, 1.0, 1.0, grid))
+    assert g2.undulation(r(51.0), r(-169.0)) == pytest.approx(4.0, abs=1e-6)
+    assert g2.undulation(r(51.0), r(191.0)) == pytest.approx(4.0, abs=1e-6)
+    assert np.isnan(g.undulation(r(51.0), r(-160.0)))         # east of the grid

@@ -62,10 +62,8 @@ class Geoid:
         lon_d = np.degrees(np.asarray(lon, dtype=float))
         fi = (lat_d - self.lat0) / self.dlat
         nrows, ncols = self.grid.shape
-        if self.wraps:
-            fj = np.mod(lon_d - self.lon0, 360.0) / self.dlon
-        else:
-            fj = (lon_d - self.lon0) / self.dlon
+        # longitudes in any convention (−180…180, 0…360): measured eastwards from the grid's west edge
+        fj = np.mod(lon_d - self.lon0, 360.0) / self.dlon
         inside = (fi >= 0) & (fi <= nrows - 1) & (self.wraps | ((fj >= 0) & (fj <= ncols - 1)))
         fi = np.clip(np.nan_to_num(fi), 0, nrows - 1)
         fj = np.nan_to_num(fj)
@@ -94,6 +92,15 @@ class Geoid:
         return np.asarray(h, dtype=float) - self.undulation(lat, lon)
 
 
+#: The GTX format's no-data value (NOAA VDatum, PROJ): −88.8888 m.
+GTX_NODATA = -88.8888
+
+
+def _is_gtx_nodata(grid: np.ndarray) -> np.ndarray:
+    """Posts that hold GTX's no-data value −88.8888 (stored as float32) or an older < −1000 sentinel."""
+    return (np.abs(grid - np.float32(GTX_NODATA)) < 1e-3) | (grid < -1e3) | ~np.isfinite(grid)
+
+
 def _read_gtx(path: Path, name: str) -> Geoid:
     raw = path.read_bytes()
     if len(raw) < 40:
@@ -104,7 +111,7 @@ def _read_gtx(path: Path, name: str) -> Geoid:
         raise FileFormatError(f"{path}: not a GTX grid (header {lat0}, {lon0}, {dlat}, {dlon}, {nrows}×{ncols}, "
                               f"{len(raw)} bytes)")
     grid = np.frombuffer(raw[40:], dtype=">f4").reshape(nrows, ncols).astype(np.float32)
-    grid = np.where(grid < -1e3, np.nan, grid).astype(np.float32)    # GTX uses −88.8888 as no-data
+    grid = np.where(_is_gtx_nodata(grid), np.nan, grid).astype(np.float32)
     lon0 = float(lon0)
     if lon0 > 180:
         lon0 -= 360.0
