@@ -27,3 +27,8 @@ class FileFormatError(InputError):
 def shape_error(name: str, expected: str, got: tuple[int, ...]) -> InputError:
     """Build the standard shape complaint: ``expected `los` of shape (..., 3), got (4, 2)``."""
     return InputError(f"expected `{name}` of shape {expected}, got {tuple(got)}")
+
+
+class BoresightWarning(UserWarning):
+    """Something the user should know about a result that is still right: a unit converted, a height taken as
+    exact, posts dropped as implausible.  The command line prints each as one ``warning: …`` line."""

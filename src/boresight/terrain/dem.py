@@ -7,8 +7,9 @@ A :class:`DEM` holds terrain **ellipsoidal** heights on a regular geographic
 be given (``ellipsoid``, ``egm96``, ``egm2008`` or a geoid grid file), and a
 missing one is an error, never a guess.
 
-Grids in a projected CRS (UTM, …) are reprojected once, bilinearly, to a
-geographic grid of the same post spacing (rasterio/PROJ), so that the
+Grids in any CRS other than WGS-84 geographic — projected (UTM, …) or on another
+horizontal datum (ED50, Tokyo, …) — are transformed once by PROJ, bilinearly, to a
+WGS-84 geographic grid of the same post spacing (rasterio), so that the
 compiled intersection kernels sample every DEM the same way.  Pixel-is-area
 and pixel-is-point files are both honoured: GDAL places every value at its
 pixel centre (it shifts point-registered files by half a post), and posts are
@@ -28,7 +29,7 @@ import numpy as np
 from boresight.errors import FileFormatError, InputError
 from boresight.geodesy.geoid import VERTICAL_DATUMS, Geoid, geoid_for_datum
 
-__all__ = ["DEM", "read_dem", "dem_from_array", "dem_slope"]
+__all__ = ["DEM", "read_dem", "dem_from_array", "dem_slope", "HEIGHT_UNITS", "PLAUSIBLE_HEIGHT_M"]
 
 _FORMAT_DATUM = {"DTED": "egm96", "SRTMHGT": "egm96"}
 
@@ -113,19 +114,53 @@ class DEM:
 
 
 def dem_slope(dem: "DEM", lat, lon):
-    """Terrain slope (∂h/∂east, ∂h/∂north), dimensionless, by central differences over one post spacing."""
+    """Terrain slope (∂h/∂east, ∂h/∂north), dimensionless, at points where the DEM has a height.
+
+    Central differences over one post spacing, converted to metres with the ellipsoid's meridian and
+    prime-vertical radii of curvature at the point; a neighbour that is void or outside the DEM is never
+    read as a height: the difference is then taken one-sided against the point itself, and where both
+    neighbours in a direction are missing, from the gradient of the bilinear cell that holds the point.
+    Points that have no height themselves (status not ``ok``) get NaN.
+    """
+    from boresight import status as st
+    from boresight.geodesy.ellipsoid import A, E2
+
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
-    r = 6.371e6
-    d_lat = dem.dlat
-    d_lon = dem.dlon
-    hn, _ = dem.height(lat + d_lat, lon)
-    hs, _ = dem.height(lat - d_lat, lon)
-    he, _ = dem.height(lat, lon + d_lon)
-    hw, _ = dem.height(lat, lon - d_lon)
-    north = (hn - hs) / (2 * d_lat * r)
-    east = (he - hw) / (2 * d_lon * r * np.cos(lat))
-    return np.stack([east, north], axis=-1)
+    sl2 = np.sin(lat) ** 2
+    w = np.sqrt(1.0 - E2 * sl2)
+    m_radius = A * (1.0 - E2) / w ** 3              # meridian
+    n_radius = A / w                                # prime vertical
+    h0, s0 = dem.height(lat, lon)
+    cell = _cell_gradient(dem, lat, lon)            # (∂h/∂lat, ∂h/∂lon) per radian, always defined where s0 ok
+    grads = []
+    for k, (d, axis_shift) in enumerate(((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))):
+        hp, sp = dem.height(lat + axis_shift[0] * d, lon + axis_shift[1] * d)
+        hm, sm = dem.height(lat - axis_shift[0] * d, lon - axis_shift[1] * d)
+        okp, okm = sp == st.OK, sm == st.OK
+        g = np.where(okp & okm, (hp - hm) / (2 * d),
+                     np.where(okp, (hp - h0) / d, np.where(okm, (h0 - hm) / d, cell[k])))
+        grads.append(g)
+    north = grads[0] / m_radius
+    with np.errstate(divide="ignore", invalid="ignore"):
+        east = grads[1] / (n_radius * np.cos(lat))
+    out = np.stack([east, north], axis=-1)
+    out[s0 != st.OK] = np.nan
+    return out
+
+
+def _cell_gradient(dem: "DEM", lat, lon):
+    """(∂h/∂lat, ∂h/∂lon) per radian of the bilinear interpolant in the cell holding each point."""
+    n, m = dem.h.shape
+    fi = np.clip(np.nan_to_num((lat - dem.lat0) / dem.dlat), 0, n - 1)
+    fj = np.clip(np.nan_to_num((np.mod(lon - dem.lon0 + np.pi, 2 * np.pi) - np.pi) / dem.dlon), 0, m - 1)
+    i0 = np.minimum(np.floor(fi).astype(np.int64), n - 2)
+    j0 = np.minimum(np.floor(fj).astype(np.int64), m - 2)
+    ti, tj = fi - i0, fj - j0
+    g = dem.h
+    d_i = (1 - tj) * (g[i0 + 1, j0] - g[i0, j0]) + tj * (g[i0 + 1, j0 + 1] - g[i0, j0 + 1])
+    d_j = (1 - ti) * (g[i0, j0 + 1] - g[i0, j0]) + ti * (g[i0 + 1, j0 + 1] - g[i0 + 1, j0])
+    return d_i / dem.dlat, d_j / dem.dlon
 
 
 def dem_from_array(h_msl, lat0_deg, lon0_deg, dlat_deg, dlon_deg, datum="ellipsoid", name="array",
@@ -146,15 +181,57 @@ def dem_from_array(h_msl, lat0_deg, lon0_deg, dlat_deg, dlon_deg, datum="ellipso
 
 def _datum_of(src, given: str | None, path: str) -> str:
     from_format = _FORMAT_DATUM.get(src.driver)
-    if src.driver == "DTED":
-        vd = src.tags().get("DTED_VerticalDatum", "E96").strip()
-        from_format = {"E96": "egm96", "MSL": "egm96"}.get(vd, from_format)
+    if src.driver == "DTED" and given is None:
+        vd = (src.tags().get("DTED_VerticalDatum") or "E96").strip()
+        if vd not in ("E96", "MSL"):
+            raise InputError(f"{path}: DTED vertical datum tag {vd!r} is not one this reader knows (E96, MSL); "
+                             f"give the datum of the heights (--dem-datum)")
     if given is None:
         if from_format is None:
             raise InputError(f"{path}: the vertical datum of this DEM ({src.driver}) is not defined by its format; "
                              f"give it: one of {', '.join(VERTICAL_DATUMS)} or a geoid grid file (--dem-datum)")
         return from_format
     return given
+
+
+#: Height units a DEM band may declare (GDAL's band unit type), as metres per unit.  "" = not declared:
+#: metres, as GDAL and every DEM format assume.
+HEIGHT_UNITS = {"": 1.0, "m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0,
+                "ft": 0.3048, "foot": 0.3048, "feet": 0.3048, "international foot": 0.3048,
+                "us-ft": 1200.0 / 3937.0, "ftus": 1200.0 / 3937.0, "us survey foot": 1200.0 / 3937.0,
+                "us_survey_foot": 1200.0 / 3937.0, "foot_us": 1200.0 / 3937.0}
+
+#: Posts outside this range (m, after scale, offset and unit) are not terrain — an undeclared no-data value such
+#: as 1e30 or −3.4e38 — and become voids, with a warning.
+PLAUSIBLE_HEIGHT_M = (-12_000.0, 10_000.0)
+
+
+def _is_wgs84_geographic(crs) -> bool:
+    """True for a geographic CRS on the WGS-84 datum (any realisation), Greenwich, in degrees."""
+    from pyproj import CRS
+
+    c = CRS.from_user_input(crs.to_wkt())
+    if not c.is_geographic or c.datum is None:
+        return False
+    datum = c.datum.name
+    units = {a.unit_name for a in c.axis_info[:2]}
+    return (datum.startswith("World Geodetic System 1984") and c.prime_meridian.longitude == 0.0
+            and units == {"degree"})
+
+
+def _height_scale(src, path) -> tuple[float, float, str]:
+    """(scale, offset, unit) that turn the band's stored values into metres."""
+    scale = float(src.scales[0]) if src.scales and src.scales[0] is not None else 1.0
+    offset = float(src.offsets[0]) if src.offsets and src.offsets[0] is not None else 0.0
+    unit = (src.units[0] or "").strip() if src.units else ""
+    if not (np.isfinite(scale) and scale != 0 and np.isfinite(offset)):
+        raise FileFormatError(f"{path}: band scale={scale!r}, offset={offset!r}: expected a finite, non-zero "
+                              f"scale and a finite offset")
+    factor = HEIGHT_UNITS.get(unit.lower())
+    if factor is None:
+        raise InputError(f"{path}: height unit {unit!r} is not known here; expected metres or feet "
+                         f"({', '.join(repr(u) for u in HEIGHT_UNITS if u)})")
+    return scale * factor, offset * factor, unit
 
 
 def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> DEM:
@@ -169,20 +246,35 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
     sigma_h : float, optional
         1σ height error (m); default from the format (DTED/SRTM: 8 m, else 0).
 
+    Notes
+    -----
+    Every horizontal CRS other than WGS-84 geographic — projected (UTM, …) or geographic on another datum
+    (ED50, Tokyo, NAD27, …) — is transformed by PROJ (through rasterio) onto a WGS-84 geographic grid of
+    the same post spacing, bilinearly.  The band's scale and offset are applied, and a band unit of feet is
+    converted to metres (with a :class:`~boresight.errors.BoresightWarning`); any other unit is refused.
+    Posts outside :data:`PLAUSIBLE_HEIGHT_M` become voids (with a warning).
+
     Raises
     ------
     FileFormatError
         The file is not a raster GDAL can read, or has no georeferencing.
     InputError
-        Unknown or missing vertical datum; tiles with different CRSs.
+        Unknown or missing vertical datum; tiles with different CRSs, scales or units; an unknown height
+        unit; no valid height at all.
     """
+    import warnings
+
     import rasterio
     from rasterio.merge import merge
     from rasterio.warp import Resampling, calculate_default_transform, reproject
 
+    from boresight.errors import BoresightWarning
+
     paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
     if not paths:
         raise InputError("DEM: no file given")
+    if sigma_h is not None and not (np.isfinite(sigma_h) and sigma_h >= 0):
+        raise InputError(f"DEM sigma_h={sigma_h!r}: expected a non-negative number of metres")
     sources = []
     try:
         for p in paths:
@@ -199,6 +291,10 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
         for s, p in zip(sources, paths):
             if s.crs != first.crs:
                 raise InputError(f"{p}: CRS {s.crs} differs from {paths[0]}'s {first.crs}: mosaic tiles must share one")
+        scales = [_height_scale(s, p) for s, p in zip(sources, paths)]
+        if len(set(scales)) > 1:
+            raise InputError(f"DEM tiles have different height scales, offsets or units: {sorted(set(scales))}")
+        scale, offset, unit = scales[0]
         used = {_datum_of(s, datum, str(p)) for s, p in zip(sources, paths)}
         if len(used) > 1:
             raise InputError(f"DEM tiles have different vertical datums {sorted(used)}")
@@ -209,11 +305,26 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
             data = first.read(1, masked=True).astype(float).filled(np.nan)
             transform = first.transform
         else:
-            mosaic, transform = merge(sources, nodata=nodata if nodata is not None else -32767.0)
+            fill = nodata if nodata is not None else -32767.0
+            mosaic, transform = merge(sources, nodata=fill)
             data = mosaic[0].astype(float)
-            data[data == (nodata if nodata is not None else -32767.0)] = np.nan
+            data[data == fill] = np.nan
+        data = data * scale + offset
+        if HEIGHT_UNITS.get(unit.lower(), 1.0) != 1.0:
+            warnings.warn(f"{name}: heights in {unit!r} converted to metres (× {HEIGHT_UNITS[unit.lower()]:.7g})",
+                          BoresightWarning, stacklevel=2)
+        with np.errstate(invalid="ignore"):
+            implausible = np.isfinite(data) & ~((data >= PLAUSIBLE_HEIGHT_M[0]) & (data <= PLAUSIBLE_HEIGHT_M[1]))
+        if implausible.any():
+            example = float(data[implausible].flat[0])
+            data[implausible] = np.nan
+            warnings.warn(f"{name}: {int(implausible.sum())} posts outside {PLAUSIBLE_HEIGHT_M[0]:g}…"
+                          f"{PLAUSIBLE_HEIGHT_M[1]:g} m (e.g. {example:g}) taken as voids (undeclared no-data?)",
+                          BoresightWarning, stacklevel=2)
+        if not np.isfinite(data).any():
+            raise InputError(f"{name}: no valid height in the DEM (every post is void or no-data)")
         crs = first.crs
-        if not crs.is_geographic:
+        if not _is_wgs84_geographic(crs):
             dst_transform, width, height = calculate_default_transform(crs, "EPSG:4326", data.shape[1], data.shape[0],
                                                                        *rasterio.transform.array_bounds(
                                                                            data.shape[0], data.shape[1], transform))
@@ -228,6 +339,8 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
             s.close()
     if transform.b != 0 or transform.d != 0:
         raise FileFormatError(f"{name}: rotated rasters are not supported")
+    if min(data.shape) < 2:
+        raise InputError(f"{name}: a DEM needs at least 2 × 2 posts, got {data.shape[0]} × {data.shape[1]}")
     # pixel centres; flip north-up rasters so that row 0 is the south edge
     dlon = transform.a
     dlat = -transform.e
