@@ -218,3 +218,29 @@ def test_single_pose_many_pixels_broadcasts(plain_sensor, rng):
     a = locate(plain_sensor, one, 500.0)
     b = locate(plain_sensor, many, 500.0)
     assert a.lat.shape == (n,) and np.abs(a.lat - b.lat).max() == 0.0
+
+
+def test_msl_heights_take_the_geoid_at_the_target_not_at_the_aircraft():
+    """Issue 10 item 1: on the surface H = 3000 m MSL, 60 km from the aircraft in the Himalaya, the ground
+    point
+    satisfies h − N(target) = H to 0.1 mm; the old shortcut (N under the aircraft) is up to 187 m off on the ground."""
+    from boresight.accuracy import position_errors
+    from boresight.geodesy.geoid import egm96
+    from boresight.geolocate import locate_msl
+    from boresight.sensor import Camera, Frames, SensorModel
+
+    sensor = SensorModel(Camera(1000, 1000, 5000.0, 5000.0), "az-el")
+    rng = np.random.default_rng(1)
+    n = 200
+    az = rng.uniform(0.0, 360.0, n)
+    frames = Frames.from_degrees(28.0, 85.0, 12000.0, 0.0, 0.0, 0.0, np.stack([az, np.full(n, -8.0), np.zeros(n)], 1),
+                                 rng.uniform(0, 999, n), rng.uniform(300, 699, n))     # 5.7–10.3° below horizontal
+    g = egm96()
+    out = locate_msl(sensor, frames, 3000.0)
+    assert out.ok.all()
+    assert np.abs(out.h - (3000.0 + g.undulation(out.lat, out.lon))).max() < 1e-4
+    old = locate(sensor, frames, 3000.0 + g.undulation(frames.lat, frames.lon))
+    e, _ = position_errors(out.lat, out.lon, out.h, old.lat, old.lon, old.h)
+    # the shortcut's error on the ground, 52–98 km out, where N differs from the aircraft's by up to 17.8 m:
+    # measured 1.0–187 m (median 79 m)
+    assert np.median(e) > 50.0 and e.max() > 150.0

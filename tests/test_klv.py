@@ -115,11 +115,10 @@ def test_fuzz_mutated_packets(shared_data):
 
 
 def test_truck_frame_centre_and_corners(shared_data):
-    """Locating the image centre from pose + gimbal on the ellipsoid raised to the frame-centre elevation + N
+    """Locating the image centre from pose + gimbal on the surface of the frame-centre elevation (MSL, N at the target)
     lands near the sensor's own frame centre; the four corners near the reported corners, in order."""
     from boresight.accuracy import position_errors
-    from boresight.geolocate import locate
-    from boresight.geodesy.geoid import egm96
+    from boresight.geolocate import locate_msl
     from boresight.io import frames_from_table
     from boresight.io.klv_frames import frames_from_packets, sensor_for_klv
 
@@ -129,15 +128,15 @@ def test_truck_frame_centre_and_corners(shared_data):
     frames, errors = frames_from_table(table.astype(str), sensor, 1)
     assert errors == []
     r = np.radians
-    h = egm96().ellipsoidal(frames.lat, frames.lon, table.klv_frame_center_h_msl_m.to_numpy(float))
-    loc = locate(sensor, frames, h)
+    # the frame-centre elevation is MSL at the target: N is taken where each ray lands (issue 10 item 1)
+    loc = locate_msl(sensor, frames, table.klv_frame_center_h_msl_m.to_numpy(float))
     assert loc.ok.all()
     centre = (table.point == "centre").to_numpy()
     e, _ = position_errors(r(table.klv_frame_center_lat_deg[centre]), r(table.klv_frame_center_lon_deg[centre]),
                            loc.h[centre], loc.lat[centre], loc.lon[centre], loc.h[centre])
-    assert np.median(e) <= 5.0 and np.percentile(e, 90) <= 15.0          # measured 4.58 m, 13.96 m
+    assert np.median(e) <= 4.6 and np.percentile(e, 90) <= 13.9          # measured 4.57 m, 13.87 m
     for k, name in enumerate(("upper_left", "upper_right", "lower_right", "lower_left"), start=1):
         sel = (table.point == name).to_numpy()
         e, _ = position_errors(r(table[f"klv_corner{k}_lat_deg"][sel]), r(table[f"klv_corner{k}_lon_deg"][sel]),
                                loc.h[sel], loc.lat[sel], loc.lon[sel], loc.h[sel])
-        assert np.median(e) <= 20.0, name                                 # measured 10.3–12.3 m
+        assert 10.0 <= np.median(e) <= 12.4, name                         # measured 10.2–12.3 m

@@ -19,7 +19,7 @@ from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height, ray_ellipsoid_roots
 from boresight.terrain.ellipsoid import ENGINES
 
-__all__ = ["Located", "Projected", "locate", "locate_dem", "project"]
+__all__ = ["Located", "Projected", "locate", "locate_msl", "locate_dem", "project"]
 
 
 @dataclass(frozen=True)
@@ -209,6 +209,63 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     for arr in (lat, lon, h, t):
         arr[bad] = 0.0
     return Located(lat, lon, h, t, status)
+
+
+def locate_msl(sensor: SensorModel, frames: Frames, h_msl, geoid=None, method: str = "exact", engine: str = "numba",
+               refraction=None, tol_m: float = 1e-4, max_iter: int = 8) -> Located:
+    """Locate each row's pixel on the surface of constant **orthometric** height H (above mean sea level).
+
+    The surface is h = H + N(φ, λ) with the geoid undulation N *at the target*, not at the aircraft (50–100 km
+    away N differs by metres, × 3–6 on the ground at 70–80° off nadir).  Solved as a fixed point: locate on
+    h = H + N₀ with N₀ under the aircraft, take N where the ray lands, locate again, until N changes by less
+    than *tol_m* (a ground shift Δx changes N by ≤ 1e-4·Δx, so the step contracts ≈ 1000-fold: 2–3 passes).
+
+    Parameters
+    ----------
+    h_msl : float or array_like, shape (N,)
+        Orthometric target height per row, m.
+    geoid : boresight.geodesy.geoid.Geoid, optional
+        Default: the shipped EGM96.
+
+    Returns
+    -------
+    Located
+        ``h`` is the ellipsoidal height H + N(target).  A row whose target falls outside a regional geoid grid
+        gets status ``nodata``; one that has not settled after *max_iter* passes ``not_converged``.
+
+    Examples
+    --------
+    >>> from boresight.geodesy.geoid import egm96
+    >>> from boresight.sensor import Camera, SensorModel, Frames
+    >>> sensor = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
+    >>> frames = Frames.from_degrees(34.0, 108.0, 9000.0, 0, 0, 0, [75.0, 0], 499.5, 499.5)
+    >>> out = locate_msl(sensor, frames, 500.0)
+    >>> n_target = egm96().undulation(out.lat, out.lon)
+    >>> bool(abs(out.h[0] - (500.0 + n_target[0])) < 1e-4)
+    True
+    """
+    from boresight.geodesy.geoid import egm96
+
+    geoid = geoid if geoid is not None else egm96()
+    n = len(frames)
+    h_msl = np.broadcast_to(np.asarray(h_msl, dtype=float), (n,))
+    n_guess = np.broadcast_to(geoid.undulation(frames.lat, frames.lon), (n,)).copy()
+    n_guess = np.where(np.isfinite(n_guess), n_guess, 0.0)       # a start only: off-grid aircraft, on-grid target
+    settled = np.zeros(n, dtype=bool)
+    for _ in range(max_iter):
+        out = locate(sensor, frames, h_msl + n_guess, method=method, engine=engine, refraction=refraction)
+        n_hit = geoid.undulation(out.lat, out.lon)
+        ok = out.ok & np.isfinite(n_hit)
+        settled = ok & (np.abs(n_hit - n_guess) <= tol_m)
+        if np.all(settled | ~ok):
+            break
+        n_guess = np.where(ok, n_hit, n_guess)
+    status = out.status.copy()
+    status[out.ok & ~np.isfinite(n_hit)] = st.NODATA
+    status[(status == st.OK) & ~settled] = st.NOT_CONVERGED
+    bad = status != st.OK
+    lat, lon, h, t = (np.where(bad, 0.0, a) for a in (out.lat, out.lon, out.h, out.slant_range))
+    return Located(lat, lon, h, t, status.astype(np.int8))
 
 
 def _locate_refracted(sensor, frames, h_t, atm, method, engine) -> Located:

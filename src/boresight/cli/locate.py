@@ -12,7 +12,7 @@ from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_inp
                                    output_stream, refraction_options, report_row_errors)
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
-from boresight.geolocate import locate, locate_dem
+from boresight.geolocate import locate, locate_dem, locate_msl
 from boresight.terrain import read_dem
 from boresight.io import read_sensor
 from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS, Field, numeric_column, read_frames_csv
@@ -110,10 +110,12 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                     if height_column not in table.columns:
                         raise InputError(f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}")
                     height = numeric_column(table, Field(height_column, -12_000, 10_000_000), first, errors)
-                    if height_column.endswith("_msl_m"):
-                        height = egm96().ellipsoidal(frames.lat, frames.lon, height)
                     errors.sort(key=lambda e: e.row)
-                    located = locate(sensor, frames, height, method=method, refraction=atm)
+                    if height_column.endswith("_msl_m"):
+                        # H + N at the target, not under the aircraft (MODEL §6.2; docs/model-notes.md)
+                        located = locate_msl(sensor, frames, height, method=method, refraction=atm)
+                    else:
+                        located = locate(sensor, frames, height, method=method, refraction=atm)
                 else:
                     located = locate(sensor, frames, height_m, method=method, refraction=atm)
                 n_errors += report_row_errors(errors)
