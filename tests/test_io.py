@@ -158,7 +158,6 @@ def test_drone_lens_model_keys():
     HEADER + ROW + '34,108,9000,0,0,0,10,0,100,"2\n00"\n' + ROW,    # a quoted line break: pandas
     HEADER + ROW + "34, 108,9000,0,0,0,10,0,100,200\n" + ROW,      # a space after a comma: pandas
     HEADER + ROW + "34,108,9000,0,0,0,10,0,100\n" + ROW,           # a short row: pandas (an empty cell)
-    "lat_deg,lat_deg,h_m\n1,2,3\n4,5,6\n",                          # duplicate names: pandas' mangling
     " lat_deg , lon_deg\n1,2\n",                                    # spaces around header names
 ])
 @pytest.mark.parametrize("chunk", [1, 2, 1000])
@@ -201,3 +200,27 @@ def test_csv_utf8_bom_is_not_part_of_the_first_name():
 
     [(table, first)] = list(read_csv_chunks(io.BytesIO(("\ufeff" + HEADER + ROW).encode("utf-8")), 100, "t.csv"))
     assert list(table.columns) == HEADER.strip().split(",") and table.iloc[0, 0] == "34"
+
+
+def test_duplicate_column_is_refused_not_renamed():
+    """Issue 10 item 12: pandas renames a second lat_deg to lat_deg.1 and the first silently wins; a header that
+    names a column twice is an error naming it."""
+    from boresight.io.frames_csv import read_csv_chunks
+
+    with pytest.raises(FileFormatError, match=r"column 'lat_deg' appears twice in the header \(columns 1 and 3\)"):
+        list(read_csv_chunks(io.BytesIO(b"lat_deg,lon_deg, lat_deg\n1,2,3\n"), name="f.csv"))
+
+
+def test_ellipsoidal_and_msl_heights_must_agree(plain_sensor):
+    """Issue 10 item 12: h_m and h_msl_m both given and disagreeing was silently resolved to h_m."""
+    from boresight.geodesy.geoid import egm96
+
+    n = float(egm96().undulation(np.radians(34.0), np.radians(108.0)))
+    head = "lat_deg,lon_deg,h_m,h_msl_m,yaw_deg,pitch_deg,roll_deg,alpha_deg,beta_deg,u_px,v_px\n"
+    rows = [f"34,108,{9000 + n + 0.3:.3f},9000,0,0,0,0,0,10,10", f"34,108,{9000 + n + 50:.3f},9000,0,0,0,0,0,10,10"]
+    (table, frames, errors, _), = read_frames_csv(io.StringIO(head + "\n".join(rows) + "\n"), plain_sensor)
+    assert [e.row for e in errors] == [2]
+    assert errors[0].field == "h_m" and "disagrees with h_msl_m=9000" in errors[0].expected
+    assert "by 50.00 m" in errors[0].expected
+    assert np.isfinite(frames.lat[0]) and np.isnan(frames.lat[1])        # row 2 is invalid as a whole
+    assert frames.h[0] == pytest.approx(9000 + n + 0.3)

@@ -278,12 +278,27 @@ def _parse_block(header: bytes, block: bytes, names: list, label: str, lines_bef
 
 
 def _header_names(header: bytes, label: str) -> list:
-    """Column names as pandas reads them (quotes, ``skipinitialspace``, duplicates → ``name.1``), stripped."""
+    """Column names as pandas reads them (quotes, ``skipinitialspace``), stripped; a name given twice is an
+    error (pandas would silently rename the second ``lat_deg.1``)."""
+    import csv
+
     try:
-        cols = pd.read_csv(io.BytesIO(header), dtype=str, keep_default_na=False, skipinitialspace=True).columns
-    except pd.errors.ParserError as exc:
+        text = header.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"{label}: the header is not UTF-8 text (byte {exc.start}: "
+                              f"{header[exc.start:exc.start + 1]!r})") from None
+    try:
+        raw = next(csv.reader([text.rstrip("\r\n")], skipinitialspace=True))
+    except (csv.Error, StopIteration) as exc:
         raise FileFormatError(f"{label}: malformed CSV header: {exc}") from None
-    return [c.strip() for c in cols]
+    cols = [c.strip() for c in raw]
+    seen: dict[str, int] = {}
+    for k, c in enumerate(cols, start=1):
+        if c in seen:
+            raise FileFormatError(f"{label}: column {c!r} appears twice in the header (columns {seen[c]} and {k}): "
+                                  f"which one holds the values is ambiguous")
+        seen[c] = k
+    return cols
 
 
 def _parse_block_pandas(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
@@ -312,24 +327,43 @@ def _string_dtype():
 _STRING_TYPES = {pa.string(): _string_dtype(), pa.large_string(): _string_dtype()}
 
 
+#: When a row gives both an ellipsoidal and an orthometric height, they must agree within this (m) through the
+#: geoid: EGM96 and EGM2008 differ by up to a few metres in high mountains, blunders by tens or hundreds.
+HEIGHT_AGREEMENT_M = 2.0
+
+
 def height_column(table: pd.DataFrame, ellipsoidal: Field, orthometric: Field, lat_deg, lon_deg, first_row: int,
                   errors: list[RowError], geoid=None) -> np.ndarray:
     """Ellipsoidal heights from the ``*_h_m`` column, or from ``*_h_msl_m`` through the geoid (h = H + N).
 
-    *geoid* defaults to the shipped EGM96; a point outside a regional geoid grid is a row error.
+    N is taken at the row's own (lat, lon) — the point the height belongs to.  *geoid* defaults to the
+    shipped EGM96; a point outside a regional geoid grid is a row error.  When both columns are given, the
+    ellipsoidal one is used and a row where they disagree by more than :data:`HEIGHT_AGREEMENT_M` is an error.
     """
-    if ellipsoidal.name in table.columns or orthometric.name not in table.columns:
+    has_h, has_msl = ellipsoidal.name in table.columns, orthometric.name in table.columns
+    if not has_msl:
         return numeric_column(table, ellipsoidal, first_row, errors)
     from boresight.geodesy.geoid import egm96
 
     geoid = geoid or egm96()
-    h_msl = numeric_column(table, orthometric, first_row, errors)
-    h = geoid.ellipsoidal(np.radians(lat_deg), np.radians(lon_deg), h_msl)
-    off_grid = np.isfinite(h_msl) & np.isfinite(lat_deg) & np.isfinite(lon_deg) & ~np.isfinite(h)
+    h_msl = numeric_column(table, orthometric, first_row, errors, required=not has_h)
+    with np.errstate(invalid="ignore"):
+        from_msl = geoid.ellipsoidal(np.radians(lat_deg), np.radians(lon_deg), h_msl)
+    if has_h:
+        h = numeric_column(table, ellipsoidal, first_row, errors)
+        with np.errstate(invalid="ignore"):
+            disagree = np.isfinite(h) & np.isfinite(from_msl) & (np.abs(h - from_msl) > HEIGHT_AGREEMENT_M)
+        for i in np.flatnonzero(disagree):
+            errors.append(RowError(first_row + int(i), ellipsoidal.name, table[ellipsoidal.name].iat[i],
+                                   f"disagrees with {orthometric.name}={table[orthometric.name].iat[i]} + N "
+                                   f"({geoid.name}: {from_msl[i] - h_msl[i]:.2f} m) = {from_msl[i]:.2f} m by "
+                                   f"{abs(h[i] - from_msl[i]):.2f} m (> {HEIGHT_AGREEMENT_M:g} m)"))
+        return np.where(disagree, np.nan, h)
+    off_grid = np.isfinite(h_msl) & np.isfinite(lat_deg) & np.isfinite(lon_deg) & ~np.isfinite(from_msl)
     for i in np.flatnonzero(off_grid):
         errors.append(RowError(first_row + int(i), orthometric.name, table[orthometric.name].iat[i],
                                f"a position inside the geoid grid {geoid.name}"))
-    return h
+    return from_msl
 
 
 def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True,
