@@ -92,7 +92,7 @@ def ellipse_radius(s1, s2, probability: float):
     return 0.5 * (lo + hi)
 
 
-def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=None, sigma_h: float = 0.0,
+def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=None, sigma_h=0.0,
                         param_cov=None, param_free=None) -> Uncertainty:
     """Predicted uncertainty of located points (lat, lon in rad, h in m) seen in *frames*.
 
@@ -100,13 +100,20 @@ def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=
     ----------
     slope : array_like, shape (N, 2), optional
         Terrain slope (∂h/∂E, ∂h/∂N) at each point (DEM); zero on a constant-height surface.
-    sigma_h : float
-        1σ height error of the surface (DEM), m.
+    sigma_h : float or array_like, shape (N,)
+        1σ height error of the surface (a DEM's, or of a given target height), m.  0 takes the surface as
+        exact: LE90 then holds only the slope term and CE90 lacks the height term, which dominates at
+        70–80° off nadir.
     param_cov, param_free : optional
         Covariance (internal units) of a calibration's free parameters, in the order of
         ``Calibration.names``, and the free list — propagated as a common error.
     """
     n = max(len(frames), np.size(lat))
+    sigma_h = np.broadcast_to(np.asarray(sigma_h, dtype=float), (n,))
+    if not np.all(np.isfinite(sigma_h) & (sigma_h >= 0)):
+        from boresight.errors import InputError
+
+        raise InputError(f"sigma_h: expected non-negative finite height errors (m), got {sigma_h[~(sigma_h >= 0)][:3]}")
     free = list(param_free or [])
     jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine="numba")
     # ∂(u, v)/∂T in ECEF: through the detector frame, d = Mᵀ(T − S) — by finite difference of the projection
@@ -134,9 +141,9 @@ def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=
     if param_cov is not None and free:
         jp = jac.d_params
         cov_px = cov_px + jp @ np.asarray(param_cov)[None] @ np.swapaxes(jp, -1, -2)
-    if sigma_h > 0:
+    if np.any(sigma_h > 0):
         ju = j_u[..., None]
-        cov_px = cov_px + sigma_h**2 * (ju @ np.swapaxes(ju, -1, -2))
+        cov_px = cov_px + (sigma_h**2)[:, None, None] * (ju @ np.swapaxes(ju, -1, -2))
     inv = np.linalg.inv(j_en)
     cov = inv @ cov_px @ np.swapaxes(inv, -1, -2)
     w, v = np.linalg.eigh(cov)

@@ -20,16 +20,18 @@ from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
 from boresight.io.targets_csv import append_columns, write_table
 
 
-def _uncertainty_columns(sensor, frames, located, dem):
-    """cep_m … ellipse_azimuth_deg for the located rows (NaN elsewhere: written as empty cells)."""
+def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
+    """cep_m … ellipse_azimuth_deg for the located rows (NaN elsewhere: written as empty cells); *sigma_h* the
+    1σ height error of the surface per row (m)."""
     from boresight.parameters import BY_NAME
     from boresight.terrain.dem import dem_slope
     from boresight.uncertainty import predict_uncertainty
 
     n = located.status.shape[0]
+    sigma_h = np.broadcast_to(sigma_h, (n,))
     names = ("cep_m", "ce90_m", "le90_m", "ellipse_major_m", "ellipse_minor_m", "ellipse_azimuth_deg")
     cols = {k: np.full(n, np.nan) for k in names}
-    ok = np.flatnonzero(located.ok)
+    ok = np.flatnonzero(located.ok & np.isfinite(sigma_h))
     if ok.size == 0:
         return cols
     cov, free = None, None
@@ -42,10 +44,25 @@ def _uncertainty_columns(sensor, frames, located, dem):
     slope = dem_slope(dem, located.lat[ok], located.lon[ok]) if dem is not None else None
     sub = frames.take(ok) if len(frames) > 1 else frames
     u = predict_uncertainty(sensor, sub, located.lat[ok], located.lon[ok], located.h[ok], slope=slope,
-                            sigma_h=dem.sigma_h if dem is not None else 0.0, param_cov=cov, param_free=free)
+                            sigma_h=sigma_h[ok], param_cov=cov, param_free=free)
     for k, values in zip(names, (u.cep, u.ce90, u.le90, u.major, u.minor, u.azimuth_deg)):
         cols[k][ok] = values
     return cols
+
+
+SIGMA_H = Field("target_h_sigma_m", 0.0, 100_000.0)
+
+
+def _height_sigma(table, first, errors, dem, height_sigma_m):
+    """Per-row 1σ of the surface height: the target_h_sigma_m column where given, else --height-sigma-m, else the
+    DEM's own (DTED/SRTM 8 m), else 0."""
+    default = height_sigma_m if height_sigma_m is not None else (dem.sigma_h if dem is not None else 0.0)
+    before = len(errors)
+    per_row = numeric_column(table, SIGMA_H, first, errors, required=False)
+    sigma = np.where(np.isfinite(per_row), per_row, default)
+    sigma[[e.row - first for e in errors[before:]]] = np.nan       # a bad cell: no uncertainty for that row
+    errors.sort(key=lambda e: e.row)
+    return sigma
 
 
 @click.command("locate")
@@ -74,11 +91,15 @@ def _uncertainty_columns(sensor, frames, located, dem):
 @click.option("--uncertainty", "with_uncertainty", is_flag=True,
               help="Add predicted cep_m, ce90_m, le90_m and the error ellipse (from [noise], the DEM's height "
                    "error and slope, and the [calibration] covariance when the sensor file has one).")
+@click.option("--height-sigma-m", type=float, default=None,
+              help="1σ error of the intersection height (--height, --height-from) or of the DEM (default: 8 m for "
+                   "DTED/SRTM), m, for --uncertainty; a target_h_sigma_m column gives it per row.")
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output file; '-' writes stdout.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True,
               help="Rows processed at a time (bounds memory).")
 def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, refraction,
-            surface_pressure_hpa, surface_temperature_k, fmt, with_mgrs, with_uncertainty, output_path, chunk_rows):
+            surface_pressure_hpa, surface_temperature_k, fmt, with_mgrs, with_uncertainty, height_sigma_m, output_path,
+            chunk_rows):
     """Locate each row's pixel on the ground.
 
     Reads frames (POS position and attitude, gimbal angles, pixel u_px/v_px;
@@ -93,11 +114,18 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
         raise click.UsageError("give exactly one of --height H_M, --height-from COLUMN or --dem DEM")
     if height_m is not None and not (np.isfinite(height_m) and -12_000 <= height_m <= 10_000_000):
         raise click.BadParameter(f"{height_m!r}: expected an ellipsoidal height in [-12000, 1e7] m", param_hint="--height")
+    if height_sigma_m is not None and not (np.isfinite(height_sigma_m) and height_sigma_m >= 0):
+        raise click.BadParameter(f"{height_sigma_m!r}: expected a non-negative number of metres",
+                                 param_hint="--height-sigma-m")
+    if dem_paths and method != "exact":
+        raise click.UsageError("--method paper is the eq.-2 surface of constant height; it does not apply with --dem")
     n_errors = 0
+    warned_exact = False
+    cot_errors: list[str] = []
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
-        dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
+        dem = read_dem(list(dem_paths), datum=dem_datum, sigma_h=height_sigma_m) if dem_paths else None
         msl_geoid = (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96()) if dem is not None else None
         label = "stdin" if frames_path in (None, "-") else frames_path
         collected = []
@@ -118,6 +146,8 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                         located = locate(sensor, frames, height, method=method, refraction=atm)
                 else:
                     located = locate(sensor, frames, height_m, method=method, refraction=atm)
+                if with_uncertainty:
+                    sigma_h = _height_sigma(table, first, errors, dem, height_sigma_m)
                 n_errors += report_row_errors(errors)
                 columns = {"target_lat_deg": located.lat_deg, "target_lon_deg": located.lon_deg,
                            "target_h_m": located.h}
@@ -125,7 +155,12 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                     columns["target_h_msl_m"] = msl_geoid.orthometric(located.lat, located.lon, located.h)
                 columns["slant_range_m"] = located.slant_range
                 if with_uncertainty:
-                    columns.update(_uncertainty_columns(sensor, frames, located, dem))
+                    if not warned_exact and np.any(sigma_h[located.ok] == 0):     # once per run
+                        click.echo("warning: --uncertainty: the intersection height is taken as exact (σ_h = 0) for "
+                                   "some rows: LE90 holds no height error and CE90 lacks the height term; give "
+                                   "--height-sigma-m or a target_h_sigma_m column", err=True)
+                        warned_exact = True
+                    columns.update(_uncertainty_columns(sensor, frames, located, dem, sigma_h))
                 result, replaced = append_columns(table, columns, located.status)
                 result["refraction"] = atm.label if atm is not None else "none"
                 if header and replaced:
@@ -139,6 +174,10 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                 header = False
             if fmt != "csv":
                 table = pd.concat(collected, ignore_index=True) if collected else pd.DataFrame()
-                out.write({"geojson": to_geojson, "kml": to_kml, "cot": to_cot}[fmt](table))
+                if fmt == "cot":
+                    out.write(to_cot(table, errors=cot_errors))
+                else:
+                    out.write({"geojson": to_geojson, "kml": to_kml}[fmt](table))
+        n_errors += report_row_errors(cot_errors)
     if n_errors:
         sys.exit(EXIT_ROW_ERRORS)

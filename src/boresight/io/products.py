@@ -112,30 +112,61 @@ def to_kml(table: pd.DataFrame, name: str = "boresight") -> str:
     return "\n".join(parts)
 
 
-def to_cot(table: pd.DataFrame, cot_type: str = "a-u-G", stale_s: float = 300.0, now: dt.datetime | None = None) -> str:
+def _cot_time(value, now: dt.datetime):
+    """(UTC time, problem) for a row's ``time`` cell: ISO 8601 with an offset is converted to UTC; without
+    one it is taken as UTC (problem "naive"); empty or absent: *now*; unparseable: (None, "bad")."""
+    if not isinstance(value, str) or not value.strip():
+        return now, None
+    try:
+        when = dt.datetime.fromisoformat(value.strip().replace("Z", "+00:00").replace("z", "+00:00"))
+    except ValueError:
+        return None, "bad"
+    if when.tzinfo is None:
+        return when.replace(tzinfo=dt.timezone.utc), "naive"
+    return when.astimezone(dt.timezone.utc), None
+
+
+def to_cot(table: pd.DataFrame, cot_type: str = "a-u-G", stale_s: float = 300.0, now: dt.datetime | None = None,
+           errors: list | None = None) -> str:
     """Cursor-on-Target 2.0 events, one per located row and per line; ``ce``/``le`` from the uncertainty
-    columns (CE90/LE90) where present, else 9999999 (CoT's "unknown")."""
+    columns (CE90/LE90) where present, else 9999999 (CoT's "unknown").
+
+    Event times are UTC (CoT's ``Z``): a ``time`` with a UTC offset is converted (22:50:26+02:00 →
+    20:50:26Z); one without an offset is taken as UTC, with one :class:`~boresight.errors.BoresightWarning`;
+    a row without a time gets *now* (the production time).  A ``time`` that is not ISO 8601 gives no event
+    and a message ``row N: time='…': expected …`` appended to *errors* (rows numbered from 1).
+    """
+    import warnings
+
+    from boresight.errors import BoresightWarning
+
     now = now or dt.datetime.now(dt.timezone.utc)
     fmt = lambda t: t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
     lines = []
+    naive = 0
     for i, rec in enumerate(table.to_dict("records")):
         lat, lon, h = _num(rec.get("target_lat_deg")), _num(rec.get("target_lon_deg")), _num(rec.get("target_h_m"))
         if rec.get("status") != "ok" or lat is None or lon is None:
             continue
-        when = now
-        if isinstance(rec.get("time"), str) and rec["time"]:
-            try:
-                when = dt.datetime.fromisoformat(rec["time"].replace("Z", "+00:00"))
-            except ValueError:
-                pass
-        ce = _num(rec.get("ce90_m")) or 9999999.0
-        le = _num(rec.get("le90_m")) or 9999999.0
+        when, problem = _cot_time(rec.get("time"), now)
+        if problem == "bad":
+            if errors is not None:
+                errors.append(f"row {i + 1}: time={rec.get('time')!r}: expected an ISO 8601 time "
+                              f"(e.g. 2026-12-15T08:30:00.250Z); no CoT event written for this row")
+            continue
+        naive += problem == "naive"
+        ce, le = _num(rec.get("ce90_m")), _num(rec.get("le90_m"))
+        ce = 9999999.0 if ce is None else ce           # absent or empty: CoT's "unknown"; 0 stays 0
+        le = 9999999.0 if le is None else le
         uid = f"boresight-{rec.get('frame_id', i)}-{rec.get('point', i)}"
         lines.append(
             f'<event version="2.0" uid={quoteattr(str(uid))} type={quoteattr(cot_type)} how="m-g" '
             f'time="{fmt(when)}" start="{fmt(when)}" stale="{fmt(when + dt.timedelta(seconds=stale_s))}">'
             f'<point lat="{lat:.10f}" lon="{lon:.10f}" hae="{(h or 0.0):.3f}" ce="{ce:.1f}" le="{le:.1f}"/>'
             f'<detail><remarks>{escape("slant range " + str(rec.get("slant_range_m", "")) + " m")}</remarks></detail></event>')
+    if naive:
+        warnings.warn(f"CoT: {naive} row(s) have a time without a UTC offset: taken as UTC", BoresightWarning,
+                      stacklevel=2)
     return "\n".join(lines) + ("\n" if lines else "")
 
 
