@@ -148,7 +148,7 @@ def test_vertical_frame_conventions():
     c = np.cos(np.radians(30.0))
     ned = np.array([[0.0, 0.0, 1.0], [c, 0.0, 0.5], [0.0, c, 0.5], [-0.6, -0.8, 0.0]])
     d = (ecef_from_ned(lat, lon) @ ned[..., None])[..., 0]
-    la, h0, nadir, az, perp = vertical_frame(centre, d)
+    la, h0, nadir, az, perp, _ = vertical_frame(centre, d)
     assert np.allclose(la, lat, atol=1e-15) and np.allclose(h0, 9000.0, atol=1e-8)
     assert np.allclose(np.degrees(nadir), [0.0, 60.0, 60.0, 90.0], atol=1e-12)
     assert np.allclose(np.degrees(az[1:]), [0.0, 90.0, np.degrees(np.arctan2(-0.8, -0.6))], atol=1e-12)
@@ -156,3 +156,27 @@ def test_vertical_frame_conventions():
     assert np.allclose(np.sum(perp[1:] * d[1:], axis=-1), 0.0, atol=1e-15)
     down = ecef_from_ned(lat, lon)[:, 2]
     assert np.all(perp[1:] @ down > 0) and np.allclose(np.linalg.norm(perp[1:], axis=-1), 1.0)
+
+
+def test_atmosphere_is_referenced_to_mean_sea_level():
+    """Issue 10 item 9: the same look from 10 km above mean sea level down to the sea deviates by the same
+    angle where the geoid is 105 m below the ellipsoid (south of India) and 63 m above it (New Guinea); with the
+    atmosphere referenced to h = 0 the two differed by 1.4 % (measured before the fix)."""
+    from boresight.geodesy import ecef_from_ned, geodetic2ecef
+    from boresight.geodesy.geoid import egm96
+    from boresight.terrain.refraction import refract_los
+
+    r = np.radians
+    deviations = []
+    for lon in (78.0, 145.0):
+        n = float(egm96().undulation(r(5.0), r(lon)))
+        centre = geodetic2ecef(r(5.0), r(lon), 10_000.0 + n)[None]
+        nadir = r(np.array([70.0, 80.0, 84.0]))
+        d_ned = np.stack([np.sin(nadir), np.zeros(3), np.cos(nadir)], axis=1)
+        los = (ecef_from_ned(r(5.0), r(lon)) @ d_ned[..., None])[..., 0]
+        chord, reaches = refract_los(STANDARD, np.repeat(centre, 3, 0), los, n)
+        assert reaches.all()
+        deviations.append(np.arccos(np.clip(np.sum(chord * los, axis=1), -1, 1)))
+        assert -110.0 < n < -100.0 if lon == 78.0 else 60.0 < n < 65.0
+    rel = np.abs(deviations[0] / deviations[1] - 1.0)
+    assert rel.max() < 5e-6                              # measured 2e-7 … 2.7e-6 (the spheres' radii differ by 168 m)

@@ -61,9 +61,9 @@ def output_stream(path: str | None):
 def refraction_options(f):
     """--refraction / --surface-pressure-hpa / --surface-temperature-k, shared by locate and project."""
     f = click.option("--surface-temperature-k", type=float, default=288.15, show_default=True,
-                     help="Surface (h = 0) temperature of the atmosphere, K.")(f)
+                     help="Mean-sea-level (H = 0) temperature of the atmosphere, K.")(f)
     f = click.option("--surface-pressure-hpa", type=float, default=1013.25, show_default=True,
-                     help="Surface (h = 0) pressure of the atmosphere, hPa.")(f)
+                     help="Mean-sea-level (H = 0) pressure of the atmosphere, hPa.")(f)
     f = click.option("--refraction", type=click.Choice(["standard", "none"]), default="standard", show_default=True,
                      help="standard: the line of sight is the apparent direction through a US-76 atmosphere "
                           "(MODEL §6.3); none: straight rays.")(f)

@@ -57,9 +57,11 @@ class Atmosphere:
     Attributes
     ----------
     surface_pressure_hpa : float
-        Pressure at the ellipsoid (h = 0), hPa (US-76: 1013.25).
+        Pressure at mean sea level (H = 0), hPa (US-76: 1013.25).
     surface_temperature_k : float
-        Temperature at h = 0, K (US-76: 288.15); the lapse rates are US-76's.
+        Temperature at mean sea level, K (US-76: 288.15); the lapse rates are US-76's.  Heights in the
+        atmosphere are orthometric (above mean sea level): :func:`refract_los` and :func:`apparent_los` take
+        ellipsoidal ones and subtract N; the functions on the osculating sphere take orthometric ones.
     """
 
     surface_pressure_hpa: float = 1013.25
@@ -273,11 +275,13 @@ def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: i
 
 def vertical_frame(centre_ecef, direction):
     """The vertical plane of each ray: (camera latitude, camera height, nadir angle, azimuth, the in-plane
-    unit vector perpendicular to the ray towards the nadir).  Computed once per ray and reusable while the
-    target height changes (:func:`refract_los`'s *frame*)."""
+    unit vector perpendicular to the ray towards the nadir, the geoid undulation N under the camera).
+    Computed once per ray and reusable while the target height changes (:func:`refract_los`'s *frame*)."""
     from boresight.geodesy import ecef2geodetic
+    from boresight.geodesy.geoid import egm96
 
     lat, lon, h0 = ecef2geodetic(centre_ecef)
+    n_geoid = np.nan_to_num(egm96().undulation(lat, lon))
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
     dx, dy, dz = direction[..., 0], direction[..., 1], direction[..., 2]
     north = -sl * co * dx - sl * so * dy + cl * dz
@@ -289,7 +293,18 @@ def vertical_frame(centre_ecef, direction):
     perp = down - d_comp[..., None] * direction
     norm = np.linalg.norm(perp, axis=-1, keepdims=True)
     perp = np.where(norm > 1e-12, perp / np.where(norm > 0, norm, 1.0), 0.0)
-    return lat, h0, nadir, azimuth, perp
+    return lat, h0, nadir, azimuth, perp, n_geoid
+
+
+def _msl_sphere(lat, azimuth, h0, h_t, n_geoid):
+    """(radius, camera height, target height) of the osculating sphere raised to mean sea level.
+
+    The atmosphere is stratified above mean sea level (US-76 is in geopotential height), not above the
+    ellipsoid: with N the undulation under the camera, radii r = R + h = (R + N) + (h − N), so the sphere of
+    radius R + N carries the same radii with orthometric heights H = h − N.  N varies by ≤ 0.2 m/km, ≪ the
+    8 km scale height, so N under the camera stands for N along the path (docs/model-notes.md).
+    """
+    return radius_in_azimuth(lat, azimuth) + n_geoid, h0 - n_geoid, h_t - n_geoid
 
 
 def _rotate_towards_nadir(direction, perp, angle):
@@ -307,10 +322,10 @@ def refract_los(atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None):
     """
     centre = np.asarray(centre_ecef, dtype=float)
     los = np.asarray(los_ecef, dtype=float)
-    lat, h0, nadir, azimuth, perp = vertical_frame(centre, los) if frame is None else frame
+    lat, h0, nadir, azimuth, perp, n_geoid = vertical_frame(centre, los) if frame is None else frame
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir.shape)
     down = (nadir < np.pi / 2) & (h0 > h_t)
-    radius = radius_in_azimuth(lat, azimuth)
+    radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_true, _ = apparent_to_true(atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0))
     reaches = ~down | np.isfinite(nadir_true)
     dev = np.where(down & reaches, nadir - np.nan_to_num(nadir_true), 0.0)
@@ -322,10 +337,10 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target):
     centre = np.asarray(centre_ecef, dtype=float)
     chord = np.asarray(chord_ecef, dtype=float)
     chord = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
-    lat, h0, nadir_true, azimuth, perp = vertical_frame(centre, chord)
+    lat, h0, nadir_true, azimuth, perp, n_geoid = vertical_frame(centre, chord)
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
     down = (nadir_true < np.pi / 2) & (h0 > h_t)
-    radius = radius_in_azimuth(lat, azimuth)
+    radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_app = true_to_apparent(atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0))
     dev = np.where(down & np.isfinite(nadir_app), np.nan_to_num(nadir_app) - nadir_true, 0.0)
     return _rotate_towards_nadir(chord, perp, -dev)
