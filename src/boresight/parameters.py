@@ -35,6 +35,9 @@ class Parameter:
         Multiply a file value by this to get the internal value (rad, m, px, 1).
     where : str
         Where it acts in the chain (MODEL.md section), for docs and reports.
+    limit : float
+        Largest magnitude a file may give a component (file unit): beyond it the value is a unit mix-up or
+        garbage (a lever arm of 1e30 m, a boresight of 1e300°), refused by the sensor reader.
     """
 
     name: str
@@ -44,6 +47,7 @@ class Parameter:
     file_unit: str
     to_internal: float
     where: str
+    limit: float = math.inf
 
     @property
     def size(self) -> int:
@@ -52,19 +56,19 @@ class Parameter:
 
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("principal_point", ("dc_u", "dc_v"), "camera", "principal_point_offset_px",
-              "px", 1.0, "§3 c = image centre + (Δc_u, Δc_v)"),
+              "px", 1.0, "§3 c = image centre + (Δc_u, Δc_v)", 1e5),
     Parameter("focal_scale", ("s_f",), "camera", "focal_scale_ppm",
-              "ppm", 1e-6, "§4 f → f·(1 + s_f)"),
+              "ppm", 1e-6, "§4 f → f·(1 + s_f)", 5e5),
     Parameter("lever_arm", ("x", "y", "z"), "pos", "lever_arm_m",
-              "m", 1.0, "§5 antenna → projection centre, body frame"),
+              "m", 1.0, "§5 antenna → projection centre, body frame", 1000.0),
     Parameter("boresight", ("yaw", "pitch", "roll"), "pos", "boresight_deg",
-              "deg", _DEG, "§4 body_from_housing = R(Φy, Φp, Φr)"),
+              "deg", _DEG, "§4 body_from_housing = R(Φy, Φp, Φr)", 360.0),
     Parameter("attitude_bias", ("yaw", "pitch", "roll"), "pos", "attitude_bias_deg",
-              "deg", _DEG, "§4 ned_from_body′ = R(δy, δp, δr)·ned_from_body"),
+              "deg", _DEG, "§4 ned_from_body′ = R(δy, δp, δr)·ned_from_body", 360.0),
     Parameter("gimbal_misalignment", ("alpha", "beta"), "gimbal", "misalignment_deg",
-              "deg", _DEG, "§4 housing_from_gimbal′ = Rx(δα)·Ry(δβ)·housing_from_gimbal"),
+              "deg", _DEG, "§4 housing_from_gimbal′ = Rx(δα)·Ry(δβ)·housing_from_gimbal", 360.0),
     Parameter("gimbal_offset", ("alpha0", "beta0"), "gimbal", "offset_deg",
-              "deg", _DEG, "§2 angle = scale·raw + offset (first two gimbal axes)"),
+              "deg", _DEG, "§2 angle = scale·raw + offset (first two gimbal axes)", 360.0),
 )
 
 BY_NAME: dict[str, Parameter] = {p.name: p for p in PARAMETERS}

@@ -54,7 +54,9 @@ def output_stream(path: str | None):
         yield sys.stdout
         sys.stdout.flush()
     else:
-        with open(path, "w", encoding="utf-8", newline="") as f:
+        from boresight.io.atomic import atomic_open
+
+        with atomic_open(path, "w", encoding="utf-8", newline="") as f:     # never a half file under its name
             yield f
 
 

@@ -51,6 +51,12 @@ def calibration_json(cal, excluded: int) -> dict:
     return rec
 
 
+def _positive_finite(ctx, param, value):
+    if value is not None and not (np.isfinite(value) and value > 0):
+        raise click.BadParameter(f"{value!r}: expected a positive number (σ)")
+    return value
+
+
 @click.command("calibrate")
 @click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False),
               help="Sensor TOML file: start values, fixed parameters and the [noise] used for weighting.")
@@ -62,7 +68,7 @@ def calibration_json(cal, excluded: int) -> dict:
               help="nonlinear: any --free set, weighted, robust; linear: the paper's estimator of the paper's set.")
 @click.option("--loss", type=click.Choice(list(LOSSES)), default="linear", show_default=True,
               help="Robust loss for the nonlinear method (huber or soft_l1 resist mis-identified GCPs).")
-@click.option("--f-scale", type=float, default=DEFAULT_F_SCALE, show_default=True,
+@click.option("--f-scale", type=float, default=DEFAULT_F_SCALE, show_default=True, callback=_positive_finite,
               help="Residual (in σ) where a robust loss starts to down-weight.")
 @click.option("--iterations", type=click.IntRange(min=1), default=3, show_default=True,
               help="Re-linearisations of the linear method (the paper: 1).")
@@ -70,7 +76,8 @@ def calibration_json(cal, excluded: int) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the full result as JSON instead of the table.")
 @click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
               help="Calibrated sensor TOML to write (with a [calibration] table).")
-def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, refraction, surface_pressure_hpa,
+@click.pass_context
+def command(ctx, sensor_path, gcps_path, free, method, loss, f_scale, iterations, refraction, surface_pressure_hpa,
             surface_temperature_k, as_json, output_path):
     """Estimate installation errors from images of ground control points.
 
@@ -80,6 +87,14 @@ def command(sensor_path, gcps_path, free, method, loss, f_scale, iterations, ref
     correlations, reduced χ², outliers and warnings about parameters the
     geometry cannot separate; writes the calibrated sensor file.
     """
+    given = {name for name in ("loss", "f_scale", "iterations")
+             if ctx.get_parameter_source(name) != click.core.ParameterSource.DEFAULT}
+    if method == "linear" and given & {"loss", "f_scale"}:
+        raise click.UsageError("--loss and --f-scale belong to --method nonlinear; the linear estimator is "
+                               "unweighted least squares")
+    if method == "nonlinear" and "iterations" in given:
+        raise click.UsageError("--iterations belongs to --method linear (the nonlinear estimator iterates to "
+                               "convergence)")
     with fail_on_input_errors():
         sensor, atm, obs, errors = read_inputs_with_observations(sensor_path, gcps_path, refraction,
                                                                  surface_pressure_hpa, surface_temperature_k)

@@ -7,7 +7,7 @@ import sys
 
 import click
 
-from boresight.cli._common import EXIT_ROW_ERRORS, fail_on_input_errors, output_stream
+from boresight.cli._common import EXIT_FAILURE, EXIT_ROW_ERRORS, fail_on_input_errors, output_stream
 from boresight.io import write_sensor
 from boresight.io.klv import decode_stream
 from boresight.io.klv_frames import frames_from_packets, sensor_for_klv
@@ -37,8 +37,10 @@ def command(klv_path, output_path, sensor_out, width_px, height_px, points, acce
             click.echo(f"ERROR: {klv_path}: {p}", err=True)
         keep = [p for p in packets if p.checksum_ok or accept_bad_checksum]
         if not keep:
-            click.echo(f"ERROR: {klv_path}: no usable ST 0601 packet", err=True)
-            sys.exit(EXIT_ROW_ERRORS)
+            why = ("the file is empty" if not data else "no ST 0601 packet found" if not packets else
+                   f"all {len(packets)} packets fail their checksum (--accept-bad-checksum keeps them)")
+            click.echo(f"ERROR: {klv_path}: no usable ST 0601 packet: {why}", err=True)
+            sys.exit(EXIT_FAILURE)
         table = frames_from_packets(keep, width_px, height_px, points)
         with output_stream(output_path) as out:
             table.to_csv(out, index=False, lineterminator="\n", float_format="%.12g")

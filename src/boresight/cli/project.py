@@ -15,7 +15,7 @@ from boresight.geolocate import project
 from boresight.terrain import read_dem
 from boresight.io import read_sensor
 from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, height_column, numeric_column,
-                                     read_csv_chunks, read_frames_csv)
+                                     read_csv_chunks, read_frames_csv, text_errors)
 from boresight.io.targets_csv import append_columns, write_table
 from boresight.sensor import Frames
 
@@ -83,7 +83,7 @@ def command(sensor_path, frames_path, points_path, dem_paths, dem_datum, refract
             header = True
             for table, first in read_csv_chunks(input_source(points_path), chunk_rows, label,
                                                 on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H)):
-                errors: list[RowError] = []
+                errors: list[RowError] = text_errors(table, first)
                 lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
                 h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
                 n = len(table)

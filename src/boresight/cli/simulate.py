@@ -13,6 +13,7 @@ import pandas as pd
 
 from boresight.calibrate import estimate_linear, estimate_nonlinear
 from boresight.io import write_sensor
+from boresight.io.atomic import write_text_atomic
 from boresight.simulate.paper_sec4 import (DEFAULT_NOISE, GCP_DEG, PAPER_ESTIMATES_DEG, PAPER_QUOTED_ERRORS_DEG,
                                            TRUE_RESIDUALS_DEG, paper_sec4)
 
@@ -103,8 +104,8 @@ def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_
                       "roll_deg": np.round(d(f.roll), 9), "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
                       "beta_deg": np.round(d(f.gimbal[:, 1]), 9), "u_px": np.round(f.u, 5), "v_px": np.round(f.v, 5),
                       "gcp_lat_deg": GCP_DEG[0], "gcp_lon_deg": GCP_DEG[1], "gcp_h_m": GCP_DEG[2],
-                      "blunder": sim.blunder.astype(int)}).to_csv(out_dir / "observations.csv", index=False,
-                                                                  lineterminator="\n")
+                      "blunder": sim.blunder.astype(int)}).pipe(
+            lambda t: write_text_atomic(out_dir / "observations.csv", t.to_csv(index=False, lineterminator="\n")))
         if not as_json:
             click.echo(f"wrote {out_dir / 'sensor_nominal.toml'}, {out_dir / 'sensor_true.toml'}, "
                        f"{out_dir / 'observations.csv'}")
@@ -149,9 +150,10 @@ def run_flight_test(seed: int, output_dir, as_json: bool, n_checks: int = 200, n
 
         out = Path(output_dir)
         out.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame([{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows]).to_csv(
-            out / "fig6_table.csv", index=False, lineterminator="\n")
-        (out / "fig6_table.json").write_text(json.dumps(result, indent=1))
+        write_text_atomic(out / "fig6_table.csv", pd.DataFrame(
+            [{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows]).to_csv(
+            index=False, lineterminator="\n"))
+        write_text_atomic(out / "fig6_table.json", json.dumps(result, indent=1))
         scatter_panels([(label, en, s) for label, s, _, en, _ in rows], out / "fig6_scatter.png",
                        title="Flight-test replica: horizontal errors of the check points")
         lines = ["# Flight-test replica (boresight simulate flight-test)", "",
@@ -167,7 +169,7 @@ def run_flight_test(seed: int, output_dir, as_json: bool, n_checks: int = 200, n
                   f"project's {ours.mean:.1f} m; the noise floor is {rows[5][1].mean:.1f} m. The fixed-point iteration "
                   f"locates only {rows[3][4]}/{n_checks} check points (the rest do not converge).", "",
                   "![scatter](fig6_scatter.png)", ""]
-        (out / "report.md").write_text("\n".join(lines))
+        write_text_atomic(out / "report.md", "\n".join(lines))
         if not as_json:
             click.echo(f"wrote {out / 'fig6_table.csv'}, fig6_table.json, fig6_scatter.png, report.md")
     return result

@@ -30,7 +30,7 @@ from boresight.errors import FileFormatError, InputError
 from boresight.sensor import Frames, SensorModel
 
 __all__ = ["RowError", "Field", "frame_fields", "check_header", "read_csv_chunks", "read_frames_csv", "read_observations_csv",
-           "frames_from_table", "numeric_column", "DEFAULT_CHUNK_ROWS"]
+           "frames_from_table", "numeric_column", "text_errors", "DEFAULT_CHUNK_ROWS"]
 
 DEFAULT_CHUNK_ROWS = 100_000     # ≈ 3 KB a row while a chunk is processed: ≈ 0.3 GB, on the ≈ 0.3 GB of the libraries
 
@@ -91,8 +91,6 @@ BETA = Field("beta_deg", -180, 180)
 AZ = Field("az_deg", -360, 360)
 EL = Field("el_deg", -180, 180)
 SROLL = Field("sroll_deg", -180, 180)
-U = Field("u_px")
-V = Field("v_px")
 HFOV = Field("hfov_deg", 1e-9, 179.999)
 VFOV = Field("vfov_deg", 1e-9, 179.999)
 F_U = Field("f_u_px", positive=True)
@@ -113,7 +111,10 @@ def frame_fields(sensor: SensorModel, need_pixel: bool = True) -> tuple[list[Fie
         attitude = [YAW, PITCH, ROLL]
         gimbal = [ALPHA, BETA]
         optional = []
-    required = [LAT, LON] + attitude + gimbal + ([U, V] if need_pixel else [])
+    # pixels: anywhere within ten image sizes of the image (extrapolated rays are legitimate; 1e300 is not)
+    w, h = sensor.camera.width_px, sensor.camera.height_px
+    pixel = [Field("u_px", -10.0 * w, 11.0 * w), Field("v_px", -10.0 * h, 11.0 * h)]
+    required = [LAT, LON] + attitude + gimbal + (pixel if need_pixel else [])
     return required, optional + [HFOV, VFOV, F_U, F_V]
 
 
@@ -259,7 +260,40 @@ def _row_cut(buf: bytes, rows: int, eof: bool) -> int:
     return -1
 
 
+#: What a cell that held bytes that are not UTF-8 shows (each bad byte becomes U+FFFD); its row is an error.
+INVALID_TEXT = "\ufffd"
+
+
 def _parse_block(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
+    try:
+        block.decode("utf-8")
+        invalid = False
+    except UnicodeDecodeError:
+        # one bad row must not stop the others: bad bytes become U+FFFD, and text_errors() names those rows
+        block = block.decode("utf-8", errors="replace").encode("utf-8")
+        invalid = True
+    table = _parse_block_text(header, block, names, label, lines_before)
+    if invalid:
+        table.attrs["invalid_utf8"] = True
+    return table
+
+
+def text_errors(table: pd.DataFrame, first_row: int) -> list[RowError]:
+    """A :class:`RowError` for each row of *table* with a cell that held bytes that are not UTF-8."""
+    if not table.attrs.get("invalid_utf8"):
+        return []
+    errors = []
+    bad_rows = np.zeros(len(table), dtype=bool)
+    for col in table.columns:
+        hit = table[col].astype(str).str.contains(INVALID_TEXT, regex=False).to_numpy(dtype=bool)
+        for i in np.flatnonzero(hit & ~bad_rows):
+            errors.append(RowError(first_row + int(i), col, table[col].iat[i],
+                                   "UTF-8 text (the bytes shown as \ufffd are not UTF-8)"))
+        bad_rows |= hit
+    return errors
+
+
+def _parse_block_text(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
     plain = (b'"' not in block and b", " not in block and not block.startswith(b" ") and b"\n " not in block
              and len(set(names)) == len(names))
     if plain:
@@ -373,7 +407,7 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
     The header must already have passed :func:`check_header`.  ``h_msl_m`` heights are converted to
     ellipsoidal ones with *geoid* (default EGM96).
     """
-    errors: list[RowError] = []
+    errors: list[RowError] = text_errors(table, first_row)
     required, optional = frame_fields(sensor, need_pixel)
     val = {f.name: numeric_column(table, f, first_row, errors) for f in required}
     val["h_m"] = height_column(table, H, H_MSL, val["lat_deg"], val["lon_deg"], first_row, errors, geoid)
@@ -461,7 +495,9 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None, 
         tables.append(table)
     if not sum(len(t) for t in tables):
         raise FileFormatError(f"{label}: no observations")
+    invalid_utf8 = any(t.attrs.get("invalid_utf8") for t in tables)
     table = pd.concat(tables, ignore_index=True)
+    table.attrs["invalid_utf8"] = invalid_utf8
     frames, errors = frames_from_table(table, sensor, 1, geoid=geoid)
     gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON)]
     gcp.append(height_column(table, GCP_H, GCP_H_MSL, gcp[0], gcp[1], 1, errors, geoid))

@@ -53,7 +53,7 @@ def _suggest(name: str, options) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _numbers(where: _Where, key: str, value: Any, n: int) -> np.ndarray:
+def _numbers(where: _Where, key: str, value: Any, n: int, limit: float = 1e12) -> np.ndarray:
     if isinstance(value, (int, float)) and n == 1:
         value = [value]
     if not (isinstance(value, list) and len(value) == n and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
@@ -61,12 +61,16 @@ def _numbers(where: _Where, key: str, value: Any, n: int) -> np.ndarray:
     arr = np.array(value, dtype=float)
     if not np.all(np.isfinite(arr)):
         raise where.error(key, value, "expected finite numbers")
+    if np.any(np.abs(arr) > limit):
+        raise where.error(key, value, f"expected magnitudes ≤ {limit:g} (a unit mix-up?)")
     return arr
 
 
-def _positive(where: _Where, key: str, value: Any) -> float:
+def _positive(where: _Where, key: str, value: Any, limit: float = 1e9) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
         raise where.error(key, value, "expected a positive number")
+    if value > limit:
+        raise where.error(key, value, f"expected a positive number ≤ {limit:g} (a unit mix-up?)")
     return float(value)
 
 
@@ -98,15 +102,16 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
     for key in ("width_px", "height_px"):
         if key not in cam:
             raise where.error(f"camera.{key}", None, "missing required key")
-        if isinstance(cam[key], bool) or not isinstance(cam[key], int) or cam[key] <= 0:
-            raise where.error(f"camera.{key}", cam[key], "expected a positive integer")
+        if isinstance(cam[key], bool) or not isinstance(cam[key], int) or not 0 < cam[key] <= 1_000_000:
+            raise where.error(f"camera.{key}", cam[key], "expected a positive integer ≤ 1000000")
     dist = cam.get("distortion", {})
     if not isinstance(dist, dict):
         raise where.error("camera.distortion", dist, "expected a table { k1, k2, k3, p1, p2 }")
     for key in dist:
         if key not in ("k1", "k2", "k3", "p1", "p2"):
             raise where.error(f"camera.distortion.{key}", dist[key], "unknown coefficient; expected k1, k2, k3, p1, p2")
-    coeffs = tuple(float(_numbers(where, f"camera.distortion.{k}", dist.get(k, 0.0), 1)[0]) for k in ("k1", "k2", "k3", "p1", "p2"))
+    coeffs = tuple(float(_numbers(where, f"camera.distortion.{k}", dist.get(k, 0.0), 1, limit=1e4)[0])
+                   for k in ("k1", "k2", "k3", "p1", "p2"))
     mount = cam.get("detector_mount", {})
     if not isinstance(mount, dict) or any(k not in ("rotation_deg", "mirror") for k in mount):
         raise where.error("camera.detector_mount", mount, "expected { rotation_deg = 0|90|180|270, mirror = \"none\"|\"x\"|\"y\" }")
@@ -140,15 +145,15 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
     gimbal_type = gim.get("type", "roll-pitch")
     if gimbal_type not in ("roll-pitch", "az-el", "absolute"):
         raise where.error("gimbal.type", gimbal_type, "expected \"roll-pitch\", \"az-el\" or \"absolute\"")
-    scale = _numbers(where, "gimbal.encoder_scale", gim.get("encoder_scale", [1.0, 1.0]), 2)
-    if np.any(scale == 0):
-        raise where.error("gimbal.encoder_scale", list(scale), "expected non-zero scales")
+    scale = _numbers(where, "gimbal.encoder_scale", gim.get("encoder_scale", [1.0, 1.0]), 2, limit=1e3)
+    if np.any(np.abs(scale) < 1e-3):
+        raise where.error("gimbal.encoder_scale", list(scale), "expected non-zero scales (|scale| ≥ 0.001)")
 
     values = {}
     for p in PARAMETERS:
         body = doc.get(p.table, {})
         if p.key in body:
-            values[p.name] = _numbers(where, f"{p.table}.{p.key}", body[p.key], p.size) * p.to_internal
+            values[p.name] = _numbers(where, f"{p.table}.{p.key}", body[p.key], p.size, p.limit) * p.to_internal
     if "principal_point_px" in cam:
         # a drone/OpenCV calibration gives the principal point itself (c_x, c_y), same pixel convention
         if "principal_point_offset_px" in cam:
@@ -159,10 +164,12 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
 
     nz = doc.get("noise", {})
     noise_defaults = Noise()
-    pos_noise = _numbers(where, "noise.position_m", nz.get("position_m", list(noise_defaults.position_m)), 3)
-    att_noise = _numbers(where, "noise.attitude_deg", nz.get("attitude_deg", [math.degrees(x) for x in noise_defaults.attitude_rad]), 3)
-    gim_noise = _numbers(where, "noise.gimbal_deg", nz.get("gimbal_deg", [math.degrees(x) for x in noise_defaults.gimbal_rad]), 2)
-    pix_noise = _numbers(where, "noise.pixel_px", nz.get("pixel_px", noise_defaults.pixel_px), 1)
+    pos_noise = _numbers(where, "noise.position_m", nz.get("position_m", list(noise_defaults.position_m)), 3, 1e5)
+    att_noise = _numbers(where, "noise.attitude_deg",
+                         nz.get("attitude_deg", [math.degrees(x) for x in noise_defaults.attitude_rad]), 3, 90.0)
+    gim_noise = _numbers(where, "noise.gimbal_deg",
+                         nz.get("gimbal_deg", [math.degrees(x) for x in noise_defaults.gimbal_rad]), 2, 90.0)
+    pix_noise = _numbers(where, "noise.pixel_px", nz.get("pixel_px", noise_defaults.pixel_px), 1, 1e5)
     for key, arr in (("noise.position_m", pos_noise), ("noise.attitude_deg", att_noise), ("noise.gimbal_deg", gim_noise), ("noise.pixel_px", pix_noise)):
         if np.any(arr < 0):
             raise where.error(key, arr.tolist(), "expected non-negative 1σ values")
@@ -184,7 +191,13 @@ def read_sensor(path) -> SensorModel:
         The file cannot be read.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise FileFormatError(f"{path}: not UTF-8 text (line {line}, byte {exc.start}: {raw[exc.start:exc.start + 1]!r}); "
+                              f"a sensor TOML file must be UTF-8") from None
     if not text.strip():
         raise FileFormatError(f"{path}: file is empty: expected a sensor TOML file with a [camera] table")
     try:
@@ -234,4 +247,6 @@ def sensor_to_dict(sensor: SensorModel) -> dict:
 def write_sensor(sensor: SensorModel, path) -> None:
     """Write a sensor TOML file that :func:`read_sensor` reads back to the same model."""
     header = "# boresight sensor file (MODEL.md §13). Angles in degrees, lengths in metres, pixels in px.\n"
-    Path(path).write_text(header + tomli_w.dumps(sensor_to_dict(sensor)), encoding="utf-8")
+    from boresight.io.atomic import write_text_atomic
+
+    write_text_atomic(path, header + tomli_w.dumps(sensor_to_dict(sensor)))
