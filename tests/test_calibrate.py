@@ -20,7 +20,7 @@ TRUTH = np.array(TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimba
 
 @pytest.fixture(scope="module")
 def sec4():
-    return paper_sec4(5000, seed=11)
+    return paper_sec4(5000, seed=1)         # the run docs/calibration.md reports
 
 
 @pytest.mark.parametrize("estimator", [estimate_nonlinear, estimate_linear])
@@ -28,8 +28,9 @@ def test_paper_sec4_default_noise(sec4, estimator):
     cal = estimator(sec4.sensor_nominal, sec4.observations)
     est, sig, _ = cal.file_units()
     err = est - TRUTH
-    assert np.all(np.abs(err) < 3 * sig), (err, sig)
-    assert np.mean(np.abs(err) / np.abs(TRUTH)) <= 1 / 100        # the paper reports ≈ 1/10
+    assert np.all(np.abs(err) < 1.2 * sig), (err, sig)              # docs: every error within 1.1σ
+    # docs/calibration.md: 0.0031 (nonlinear), 0.0030 (linear) for seed 1; the paper reports ≈ 1/10
+    assert np.mean(np.abs(err) / np.abs(TRUTH)) <= 0.0032
     assert 0.9 < cal.fit.chi2_reduced < 1.1
 
 

@@ -156,3 +156,23 @@ def test_bad_rows_get_status_not_exception(rp):
     centre, los, status = pixel2ray(rp, frames)
     assert status.tolist() == [st.OK, st.INVALID_INPUT, st.INVALID_INPUT, st.INVALID_INPUT]
     assert np.all(np.isfinite(centre)) and np.all(np.isfinite(los))
+
+
+def test_absolute_lever_arm_is_in_the_camera_attitude_frame():
+    """Issue 10 item 7, the convention chosen and documented (docs/conventions.md, docs/model-notes.md): with
+    gimbal type ``absolute`` the rows carry only the camera's attitude, so the lever arm (antenna → projection
+    centre) is expressed in the camera attitude frame (X = optical axis, Y = image right, Z = image down) and
+    turns with it.  The error against a lever arm fixed in the airframe is ≤ 2·|lever arm| (≤ 0.4 m for a
+    drone's 0.2 m); a sensor whose lever arm matters should give airframe attitude + gimbal angles instead."""
+    cam = SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "absolute").with_values_deg(lever_arm=[1.0, 0.0, 0.0])
+    lat, lon = np.radians(34.0), np.radians(108.0)
+    antenna = geodetic2ecef(lat, lon, 500.0)
+    to_ned = ecef_from_ned(lat, lon).T
+
+    def offset_ned(yaw, pitch, roll):
+        f = Frames.from_degrees(34.0, 108.0, 500.0, yaw, pitch, roll, [0.0, 0.0, 0.0], 0.0, 0.0)
+        return to_ned @ (projection_centre_ecef(cam, f)[0] - antenna)
+
+    assert np.abs(offset_ned(0, 0, 0) - [1, 0, 0]).max() < 1e-9          # looking north: 1 m north
+    assert np.abs(offset_ned(90, 0, 0) - [0, 1, 0]).max() < 1e-9         # looking east: 1 m east
+    assert np.abs(offset_ned(0, -90, 0) - [0, 0, 1]).max() < 1e-9        # nadir shot: 1 m down, along the LOS

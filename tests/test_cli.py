@@ -164,7 +164,7 @@ def test_locate_on_dted(tmp_path, shared_data):
     assert "target_h_msl_m" in out.columns
     assert (out.status[:3] == "ok").all()
     assert (out.target_h_msl_m[:3] > -8.0).all() and out.target_h_msl_m[0] > 100.0   # the island's west slope; sea nearer
-    assert out.status[3] in ("ok", "outside_dem")
+    assert out.status[3] == "outside_dem"      # 3° down to the WSW: leaves the tile (33 km) before the sea (57 km)
     r = run("locate", "--sensor", str(tmp_path / "s.toml"), "--frames", str(tmp_path / "f.csv"), "--dem", dted,
             "--dem-method", "iterate")
     assert r.exit_code == 0

@@ -12,7 +12,7 @@ from boresight.geodesy.geoid import egm96
 from boresight.simulate.terrain import fractal_dem
 from boresight.terrain import dem_from_array, first_hit_bruteforce, intersect_dem, read_dem
 
-AGREE_M = 0.05      # issue #3: against a brute-force 1 m march + bisection
+AGREE_M = 1.0e-3    # docs/terrain.md: ≤ 1 mm against a brute-force 1 m march + 1 mm bisection (measured ≤ 0.98 mm)
 
 
 def rays_towards(rng, dem, n, tilt_deg=(70.0, 85.0), alt=(8000.0, 10000.0), inset=0.25):
@@ -63,9 +63,9 @@ def test_first_hit_agrees_with_bruteforce_on_rugged_terrain(rugged):
     ok = a[4] == st.OK
     assert ok.sum() >= 100
     clipped = _agree_or_brute_missed_a_clip(a, b, o, d, rugged)
-    assert clipped <= 3                               # measured: 1 of 120 (a 0.9 m clip)
+    assert clipped == 1                               # measured: 1 of 120 (a 0.9 m clip the brute force steps over)
     terrain, ts = rugged.height(a[0][ok], a[1][ok])
-    assert np.abs(terrain - a[2][ok]).max() < 1e-3    # the hit is on the terrain surface
+    assert np.abs(terrain - a[2][ok]).max() < 1e-5    # the hit is on the terrain surface (measured 1.7e-6 m)
 
 
 def test_iterate_fails_or_lands_wrong_where_first_hit_does_not(rugged):
@@ -152,8 +152,8 @@ def test_grazing_rays_on_dted_agree_with_bruteforce(shared_data):
     b = first_hit_bruteforce(o, d, dem, step_m=1.0)
     assert np.array_equal(a[4], b[4])
     ok = a[4] == st.OK
-    assert ok.sum() > 20
-    assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) <= 2
+    assert ok.sum() == 27                                           # measured (seeded): 27 of 60 hit
+    assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) == 0      # measured: every hit within 1 mm
 
 
 def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
@@ -195,7 +195,7 @@ def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
     x, y = 500_000.0 + 30.0 * 60.5, 3_800_000.0 - 30.0 * 50.5
     lon_, lat_ = pyproj.Transformer.from_crs("EPSG:32649", "EPSG:4326", always_xy=True).transform(x, y)
     val, s = dem.height(np.radians(lat_), np.radians(lon_))
-    assert s == st.OK and abs(val - data[50, 60]) < 0.1       # measured 0.03 m (the reprojected grid is not UTM-aligned)
+    assert s == st.OK and abs(val - data[50, 60]) < 0.035     # measured 0.031 m (the reprojected grid is not UTM-aligned)
 
 
 def test_dem_with_refraction_and_occlusion_in_project(rugged):
@@ -219,8 +219,9 @@ def test_dem_with_refraction_and_occlusion_in_project(rugged):
     ok = loc.ok & (back.status == st.OK)
     assert ok.sum() >= loc.ok.sum() - 2        # the located points are visible (grazing ties aside)
     err = np.hypot(back.u - frames.u, back.v - frames.v)[ok]
-    # ≤ 1e-3 px but for rays grazing a ridge, where the hit height (and so the refraction) flips between passes
-    assert np.mean(err < 1e-3) > 0.99 and err.max() < 0.1
+    # ≤ 1e-4 px but for rays grazing a ridge, where the hit height (and so the refraction) flips between passes
+    # measured: 399 of 400 within 6.6e-5 px; one ray grazing a ridge at 0.040 px
+    assert np.sum(err >= 1e-4) <= 1 and err.max() < 0.05
     plain = locate_dem(sensor, frames, rugged)
     both = loc.ok & plain.ok
     shift = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h), axis=-1)

@@ -128,9 +128,18 @@ def test_pymap3d_vectors(shared_data):
     for case in vec["geodetic2ecef"]:
         lat, lon, h = case["lla"]
         assert np.abs(geodetic2ecef(np.radians(lat), np.radians(lon), h) - case["xyz"]).max() < 1e-5
+    # aer2ned through the project's own chain: an az-el turret on a level platform, gimbal (az, el), looks along
+    # pymap3d's (az, el) — the centre pixel's line of sight, in NED, times the range
+    from boresight.chain import pixel2ray
+    from boresight.sensor import Camera, Frames, SensorModel
+
+    turret = SensorModel(Camera(101, 101, 500.0, 500.0), "az-el")
     for case in vec["aer2ned"]:
-        az, el, rng_m = np.radians(case["aer"][0]), np.radians(case["aer"][1]), case["aer"][2]
-        ned = rng_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+        az, el, rng_m = case["aer"]
+        lat0, lon0 = np.radians(34.0), np.radians(108.0)
+        frames = Frames.from_degrees(34.0, 108.0, 1000.0, 0.0, 0.0, 0.0, [az, el, 0.0], 50.0, 50.0)
+        _, los, _ = pixel2ray(turret, frames)
+        ned = rng_m * (ecef_from_ned(lat0, lon0).T @ los[0])
         assert np.abs(ned - case["ned"]).max() < 1e-3   # upstream prints 4 decimals
     for case in vec["aer2geodetic"]:
         az, el, rng_m = np.radians(case["aer"][0]), np.radians(case["aer"][1]), case["aer"][2]
@@ -141,3 +150,25 @@ def test_pymap3d_vectors(shared_data):
         assert abs(np.degrees(lat) - case["lla"][0]) < 1e-8
         assert abs(np.degrees(lon) - case["lla"][1]) < 1e-5   # upstream prints 5 decimals
         assert abs(h - case["lla"][2]) < 1e-3
+
+
+def test_ray_ellipsoid_against_pymap3d_look_at_spheroid():
+    """terrain/ellipsoid.py's claim: the ray ∩ ellipsoid (h_T = 0) agrees with pymap3d's lookAtSpheroid, an
+    independent implementation (pymap3d 3.x, test extras), over 2000 random rays 0–85° off nadir from 0.5–20 km."""
+    los_mod = pytest.importorskip("pymap3d.los")
+    from boresight.terrain import intersect_height
+
+    rng = np.random.default_rng(8)
+    n = 2000
+    lat0, lon0, h0 = rng.uniform(-80, 80, n), rng.uniform(-180, 180, n), rng.uniform(500, 20_000, n)
+    az, tilt = rng.uniform(0, 360, n), rng.uniform(0, 85, n)
+    r = np.radians
+    d_ned = np.stack([np.sin(r(tilt)) * np.cos(r(az)), np.sin(r(tilt)) * np.sin(r(az)), np.cos(r(tilt))], axis=1)
+    centre = geodetic2ecef(r(lat0), r(lon0), h0)
+    los = (ecef_from_ned(r(lat0), r(lon0)) @ d_ned[..., None])[..., 0]
+    lat, lon, h, t, status = intersect_height(centre, los, 0.0)
+    plat, plon, prange = los_mod.lookAtSpheroid(lat0, lon0, h0, az, tilt)
+    assert (status == 0).all() and np.isfinite(plat).all()
+    d = np.linalg.norm(geodetic2ecef(r(plat), r(plon), 0.0) - geodetic2ecef(lat, lon, h), axis=-1)
+    assert d.max() < 1e-7                                  # measured 2.8e-8 m
+    assert np.abs(prange - t).max() < 1e-7

@@ -9,7 +9,7 @@ import pytest
 from boresight.errors import FileFormatError, InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum, load_geoid
 
-TOL_M = 0.1    # the 15′ grid with bilinear interpolation (issue #3; measured ≤ 0.056 m)
+TOL_M = 0.06   # the 15′ grid with bilinear interpolation (docs/terrain.md: measured ≤ 0.056 m)
 
 
 def test_reference_undulations(shared_data):

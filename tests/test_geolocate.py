@@ -197,7 +197,7 @@ def test_project_statuses(plain_sensor):
     # below: in view; above the aircraft: behind; 667 km north: beyond the horizon; 5.5 km north
     # of nadir: off a 0.1 rad-wide image; NaN height: invalid
     assert names[0] == "ok" and names[1] == "behind_camera" and names[4] == "invalid_input"
-    assert names[2] in ("beyond_horizon", "behind_camera")
+    assert names[2] == "beyond_horizon"        # below the camera's horizontal plane (in front), hidden by the Earth
     assert names[3] == "outside_image" and np.isfinite(pr.u[3])
     assert abs(pr.u[0] - 2047.5) < 1e-6 and abs(pr.v[0] - 1535.5) < 1e-6
     # a point far beyond the horizon but in front of a camera looking at the horizon

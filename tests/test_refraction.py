@@ -65,7 +65,8 @@ def test_quadrature_agrees_with_fine_ray_trace(h_t):
     theta_ours = np.arctan2(chord * np.sin(ours_true), R + h0 - chord * np.cos(ours_true))
     ground = np.abs(theta_ours - reference) * (R + h_t)
     assert np.all(chord < 105e3)
-    assert ground.max() < 0.1, ground                   # issue #3: ≤ 0.1 m on the ground up to 100 km
+    # docs/terrain.md: ≤ 0.02 mm on the ground up to 100 km (measured 0.016 mm at 84°, h_t = 0)
+    assert ground.max() < 2e-5, ground
 
 
 def test_magnitudes_from_10_km():

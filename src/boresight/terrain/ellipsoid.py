@@ -126,7 +126,8 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", eng
     -----
     Accuracy (``exact``): |h − h_T| < 0.1 mm at the returned point, which
     lies on the ray to rounding (≈ 1e-9 m).  Tested against NASA SPICE
-    ``surfpt`` and pymap3d ``lookAtSpheroid`` for h_T = 0.
+    ``surfpt`` vectors (``tests/test_geolocate.py::test_ray_ellipsoid_matches_spice``, ≤ 5.4 µm) and pymap3d's ``lookAtSpheroid``
+    (``tests/test_geodesy.py::test_ray_ellipsoid_against_pymap3d_look_at_spheroid``, ≤ 3e-8 m) for h_T = 0.
     """
     if method not in METHODS:
         raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
