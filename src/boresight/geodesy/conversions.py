@@ -8,7 +8,10 @@ Accuracy
 :func:`ecef2geodetic` is converged, not approximate: for every point from
 10 km below to 10 000 km above the ellipsoid, poles and equator included, the
 error is below 1e-7 m in height and 1e-13 rad in latitude (tested against
-GeographicLib and pyproj; MODEL.md §6 asks for 0.1 mm and 1e-11 rad).
+GeographicLib's vectors and pyproj: tests/test_geodesy.py::test_ecef2geodetic_matches_geographiclib,
+::test_ecef2geodetic_matches_pyproj_million_points; the full domain by round trip,
+::test_roundtrip_million_points_full_domain — a regression test of our own inverse; MODEL.md §6 asks for
+0.1 mm and 1e-11 rad).
 """
 
 from __future__ import annotations
