@@ -19,6 +19,7 @@ NOT_CONVERGED = 6
 OUTSIDE_DEM = 7
 NODATA = 8
 OCCLUDED = 9
+KLV_GAP = 10          # a video frame with no KLV packet close enough on both sides: no pose is invented
 
 NAMES: dict[int, str] = {
     OK: "ok",
@@ -31,6 +32,7 @@ NAMES: dict[int, str] = {
     OUTSIDE_DEM: "outside_dem",
     NODATA: "nodata",
     OCCLUDED: "occluded",
+    KLV_GAP: "klv_gap",
 }
 
 _NAME_ARRAY = np.array([NAMES[k] for k in sorted(NAMES)], dtype=object)

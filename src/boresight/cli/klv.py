@@ -1,4 +1,4 @@
-"""``boresight klv``: MISB ST 0601 KLV → frames CSV (and a sensor file) for ``boresight locate``."""
+"""``boresight klv``: MISB ST 0601 KLV — a raw stream or straight from a video — → frames CSV for ``locate``."""
 
 from __future__ import annotations
 
@@ -6,47 +6,225 @@ from pathlib import Path
 import sys
 
 import click
+import numpy as np
+import pandas as pd
 
 from boresight.cli._common import EXIT_FAILURE, EXIT_ROW_ERRORS, fail_on_input_errors, output_stream
+from boresight.errors import InputError
 from boresight.io import write_sensor
 from boresight.io.klv import decode_stream
-from boresight.io.klv_frames import frames_from_packets, sensor_for_klv
+from boresight.io.klv_frames import (align_pts, expand_points, interpolate_poses, packet_poses, sensor_for_klv,
+                                     vmti_rows)
+
+
+def _parse_mapping(text: str | None) -> dict[str, str]:
+    """``frame_index=Frame,u_px=X pixels`` → {our column: their column}."""
+    if not text:
+        return {}
+    out = {}
+    for part in text.split(","):
+        if "=" not in part:
+            raise click.BadParameter(f"{part!r}: expected OURS=THEIRS, e.g. u_px=X pixels", param_hint="--target-columns")
+        ours, theirs = (x.strip() for x in part.split("=", 1))
+        if ours not in ("frame_index", "pts_s", "time", "u_px", "v_px", "track_id"):
+            raise click.BadParameter(f"{ours!r}: expected one of frame_index, pts_s, time, u_px, v_px, track_id",
+                                     param_hint="--target-columns")
+        out[ours] = theirs
+    return out
+
+
+def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.DataFrame:
+    """A target track CSV → columns frame_index / pts_s / time, u_px, v_px, track_id (renamed by *mapping*)."""
+    from boresight.io.frames_csv import read_csv_chunks
+
+    tables = [t for t, _ in read_csv_chunks(path, name=str(path))]
+    table = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+    rename = {theirs: ours for ours, theirs in mapping.items()}
+    missing = [theirs for theirs in rename if theirs not in table.columns]
+    if missing:
+        raise InputError(f"{path}: --target-columns names {missing} not in the file; columns: {', '.join(table.columns)}")
+    table = table.rename(columns=rename)
+    for col in ("u_px", "v_px"):
+        if col not in table.columns:
+            raise InputError(f"{path}: no {col} column (map one with --target-columns {col}=NAME)")
+    keys = [k for k in ("frame_index", "pts_s", "time") if k in table.columns]
+    if not keys:
+        raise InputError(f"{path}: a target track needs frame_index, pts_s or time (map one with --target-columns)")
+    if "frame_index" in table.columns:
+        fi = pd.to_numeric(table["frame_index"], errors="coerce") - frame_index_base
+        table["frame_index"] = fi
+    return table
 
 
 @click.command("klv")
 @click.argument("klv_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", "output_path", default="-", show_default=True, help="Frames CSV; '-' writes stdout.")
+@click.option("--list", "list_streams_", is_flag=True, help="Print the file's streams (KLV ones marked) and exit.")
+@click.option("--stream", "stream_index", type=int, default=None,
+              help="The KLV stream to read (default: the first that holds ST 0601).")
+@click.option("--at", "at", type=click.Choice(["packets", "frames"]), default="packets", show_default=True,
+              help="packets: a row per KLV packet; frames: a row per video frame, the pose interpolated to it.")
+@click.option("--max-gap-s", type=click.FloatRange(min=0.0, min_open=True), default=1.0, show_default=True,
+              help="With --at frames (and --targets): a frame farther than this from a packet on either side "
+                   "gets klv_status klv_gap and no pose.")
+@click.option("--klv-latency-ms", type=float, default=0.0, show_default=True,
+              help="The metadata lags the video by this much: a packet with PTS p describes the frame at p − L.")
 @click.option("--sensor-out", type=click.Path(dir_okay=False), default=None,
               help="Also write a sensor TOML for these frames (az-el gimbal, this image size, no installation errors).")
-@click.option("--width-px", type=click.IntRange(min=1), default=1920, show_default=True, help="Image width (not in ST 0601).")
-@click.option("--height-px", type=click.IntRange(min=1), default=1080, show_default=True, help="Image height.")
-@click.option("--points", type=click.Choice(["centre", "all"]), default="centre", show_default=True,
-              help="centre: one row per packet at the image centre; all: also the four image corners.")
+@click.option("--width-px", type=click.IntRange(min=1), default=None,
+              help="Image width (not in ST 0601); default: the video's, else 1920.")
+@click.option("--height-px", type=click.IntRange(min=1), default=None, help="Image height; default: the video's, else 1080.")
+@click.option("--points", type=click.Choice(["centre", "all", "vmti"]), default="centre", show_default=True,
+              help="centre: the image centre; all: also the four image corners; vmti: one row per ST 0903 "
+                   "detection (tag 74) at its centroid.")
+@click.option("--hfov-deg", type=click.FloatRange(0.0, 180.0, min_open=True, max_open=True), default=None,
+              help="Horizontal field of view for packets without tag 16 (otherwise such rows are flagged).")
+@click.option("--targets", "targets_path", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="A target track CSV (frame_index or pts_s or time, u_px, v_px, optional track_id): one row per "
+                   "target, with the pose at its time, ready for locate.")
+@click.option("--target-columns", default=None,
+              help="Map the track's columns, e.g. 'frame_index=Frame,u_px=X pixels,v_px=Y pixels'.")
+@click.option("--frame-index-base", type=click.IntRange(0, 1), default=0, show_default=True,
+              help="The track's frame numbers count from 0 or from 1.")
 @click.option("--accept-bad-checksum", is_flag=True, help="Keep packets whose BCC-16 checksum does not verify.")
-def command(klv_path, output_path, sensor_out, width_px, height_px, points, accept_bad_checksum):
-    """Decode a MISB ST 0601 KLV stream into frames.
+def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, klv_latency_ms, sensor_out, width_px,
+            height_px, points, hfov_deg, targets_path, target_columns, frame_index_base, accept_bad_checksum):
+    """Decode MISB ST 0601 KLV into frames: a raw KLV stream, or the KLV data stream of a video.
 
-    Each problem packet (truncated, malformed, checksum) is reported on
-    stderr with its byte offset (exit code 1) and skipped; the rest of the
-    stream is still converted.
+    KLV_PATH is a raw KLV byte stream or any container FFmpeg demuxes (MPEG-TS .ts/.mpg/.m2ts, .mp4,
+    .mkv), told apart by content.  Only demuxing is done to read metadata.  Each problem packet
+    (truncated, malformed, checksum) is reported on stderr (exit code 1) and skipped; the rest of the
+    stream is still converted.  Rows carry time (the ST 0601 precision time stamp, UTC), pts_s (the
+    packet's presentation time in the video) and pts_source (pts, or time where the container's PTS was
+    missing, repeated or out of order), and klv_status (ok, klv_gap, invalid_input with klv_problem naming
+    the tag).  See docs/video.md.
     """
+    mapping = _parse_mapping(target_columns)
+    problems: list[str] = []
     with fail_on_input_errors():
-        data = Path(klv_path).read_bytes()
-        packets, problems = decode_stream(data)
+        from boresight.io.video import detect
+
+        kind = detect(klv_path)
+        if list_streams_:
+            if kind == "klv":
+                click.echo(f"{klv_path}: a raw KLV byte stream (no container)")
+            else:
+                from boresight.io.video import list_streams
+
+                for s in list_streams(klv_path):
+                    click.echo(str(s))
+            return
+        frame_times = None
+        if kind == "klv":
+            if at == "frames":
+                raise click.UsageError("--at frames needs a video: this is a raw KLV stream")
+            data = Path(klv_path).read_bytes()
+            packets, raw_problems = decode_stream(data)
+            problems += [f"{p}" for p in raw_problems]
+            pts = [None] * len(packets)
+            width_px, height_px = width_px or 1920, height_px or 1080
+        else:
+            from boresight.io.video import klv_units, list_streams, select_klv_stream, video_frame_times
+
+            info = select_klv_stream(klv_path, stream_index)
+            videos = [s for s in list_streams(klv_path) if s.kind == "video"]
+            packets, pts = [], []
+            for unit in klv_units(klv_path, info.index, problems):
+                got, bad = decode_stream(unit.data)
+                where = f"KLV packet {unit.number} (file byte {unit.pos})"
+                problems += [f"{where}: {p.reason}" for p in bad]
+                if not got and not bad:
+                    problems.append(f"{where}: no ST 0601 local set in it ({len(unit.data)} bytes)")
+                for p in got:
+                    p.offset = unit.pos
+                    packets.append(p)
+                    pts.append(unit.pts_s)
+            if videos and (width_px is None or height_px is None):
+                from boresight.io.video import open_media
+
+                c = open_media(klv_path)
+                try:
+                    cc = c.streams.video[0].codec_context
+                    width_px, height_px = width_px or cc.width or 1920, height_px or cc.height or 1080
+                finally:
+                    c.close()
+            width_px, height_px = width_px or 1920, height_px or 1080
+            if at == "frames" or (targets_path and "frame_index" in mapping):
+                frame_times = video_frame_times(klv_path, problems)
         for p in problems:
             click.echo(f"ERROR: {klv_path}: {p}", err=True)
-        keep = [p for p in packets if p.checksum_ok or accept_bad_checksum]
+        keep_idx = [k for k, p in enumerate(packets) if p.checksum_ok or accept_bad_checksum]
+        keep = [packets[k] for k in keep_idx]
         if not keep:
-            why = ("the file is empty" if not data else "no ST 0601 packet found" if not packets else
+            why = ("no ST 0601 packet found" if not packets else
                    f"all {len(packets)} packets fail their checksum (--accept-bad-checksum keeps them)")
             click.echo(f"ERROR: {klv_path}: no usable ST 0601 packet: {why}", err=True)
             sys.exit(EXIT_FAILURE)
-        table = frames_from_packets(keep, width_px, height_px, points)
+        times_us = [p.values.get("precision_time_us") for p in keep]
+        if kind == "klv":
+            # no video clock: the precision time stamps are the clock (s from the first packet)
+            t0 = next((t for t in times_us if t is not None), None)
+            pts_s = np.array([np.nan if (t is None or t0 is None) else (t - t0) / 1e6 for t in times_us])
+            source = np.where(np.isfinite(pts_s), "time", "none").astype(object)
+        else:
+            pts_s, source = align_pts([pts[k] for k in keep_idx], times_us)
+        pts_s = pts_s - klv_latency_ms / 1000.0
+        poses = packet_poses(keep, hfov_deg=hfov_deg, pts_s=pts_s, pts_source=source)
+        if targets_path:
+            table = _targets_table(targets_path, mapping, frame_index_base, poses, frame_times, max_gap_s, klv_path)
+        elif points == "vmti":
+            table = vmti_rows(keep, poses, width_px)
+        elif at == "frames":
+            interp = interpolate_poses(poses, frame_times, max_gap_s)
+            interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
+            interp.insert(1, "frame_index", np.arange(len(interp)))
+            table = expand_points(interp, width_px, height_px, points)
+        else:
+            table = expand_points(poses, width_px, height_px, points)
         with output_stream(output_path) as out:
             table.to_csv(out, index=False, lineterminator="\n", float_format="%.12g")
         if sensor_out:
-            hfov = next((p.values["sensor_hfov_deg"] for p in keep if p.values.get("sensor_hfov_deg")), None)
+            hfov = next((p.values["sensor_hfov_deg"] for p in keep if p.values.get("sensor_hfov_deg")), hfov_deg)
             write_sensor(sensor_for_klv(width_px, height_px, hfov), sensor_out)
-        click.echo(f"{len(keep)} packets → {len(table)} rows ({len(problems)} problems)", err=True)
+        flagged = int((table["klv_status"] != "ok").sum()) if "klv_status" in table.columns else 0
+        click.echo(f"{len(keep)} packets → {len(table)} rows ({len(problems)} problems, {flagged} rows flagged)",
+                   err=True)
     if problems:
         sys.exit(EXIT_ROW_ERRORS)
+
+
+def _targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path) -> pd.DataFrame:
+    """Target rows joined to the poses at their times (interpolated), u_px/v_px from the track."""
+    track = read_targets(path, mapping, base)
+    n = len(track)
+    t = np.full(n, np.nan)
+    if "frame_index" in track.columns:
+        if frame_times is None:
+            raise InputError(f"{path}: frame numbers need a video to be put on its clock; {klv_path} is raw KLV "
+                             f"(map a pts_s or time column instead)")
+        fi = track["frame_index"].to_numpy(dtype=float)
+        ok = np.isfinite(fi) & (fi >= 0) & (fi < frame_times.size)
+        t[ok] = frame_times[fi[ok].astype(int)]
+    elif "pts_s" in track.columns:
+        t = pd.to_numeric(track["pts_s"], errors="coerce").to_numpy(dtype=float)
+    else:
+        when = pd.to_datetime(track["time"], utc=True, errors="coerce", format="ISO8601")
+        ref = pd.to_datetime(poses["time"], utc=True, errors="coerce", format="ISO8601")
+        good = ref.notna().to_numpy() & np.isfinite(poses["pts_s"].to_numpy(float))
+        if not good.any():
+            raise InputError(f"{klv_path}: no packet carries both a time stamp and a PTS to map track times")
+        off = np.median(poses["pts_s"].to_numpy(float)[good]
+                        - (ref[good] - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy())
+        t = (when - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy(dtype=float) + off
+    interp = interpolate_poses(poses, np.nan_to_num(t, nan=-1e300), max_gap_s)
+    interp.loc[~np.isfinite(t), "klv_problem"] = "the track row's frame/time could not be placed on the video"
+    interp["frame_id"] = [f"T{k:06d}" for k in range(n)]
+    interp["point"] = "target"
+    for c in ("u_px", "v_px"):
+        interp[c] = pd.to_numeric(track[c], errors="coerce").to_numpy(dtype=float)
+    for c in ("frame_index", "track_id"):
+        if c in track.columns:
+            interp[c] = track[c].to_numpy()
+    from boresight.io.klv_frames import _ordered
+
+    return _ordered(interp)

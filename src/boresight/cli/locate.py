@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 import sys
 
 import click
@@ -10,12 +11,13 @@ import pandas as pd
 
 from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
                                    output_stream, refraction_options, report_row_errors)
+from boresight import status as st
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
 from boresight.geolocate import locate, locate_dem, locate_msl
 from boresight.terrain import read_dem
 from boresight.io import read_sensor
-from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS, Field, numeric_column, read_frames_csv
+from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS, Field, klv_rows, numeric_column, read_frames_csv
 from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
 from boresight.io.targets_csv import append_columns, write_table
 
@@ -146,6 +148,10 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                         located = locate(sensor, frames, height, method=method, refraction=atm)
                 else:
                     located = locate(sensor, frames, height_m, method=method, refraction=atm)
+                gap = klv_rows(table, first)[0]
+                if gap.any():                    # video frames without a KLV pose: said, not invented
+                    located = replace(located, status=np.where(gap, st.KLV_GAP, located.status).astype(np.int8))
+                    errors[:] = [e for e in errors if not gap[e.row - first]]
                 if with_uncertainty:
                     sigma_h = _height_sigma(table, first, errors, dem, height_sigma_m)
                 n_errors += report_row_errors(errors)

@@ -90,7 +90,7 @@ ALPHA = Field("alpha_deg", -180, 180)
 BETA = Field("beta_deg", -180, 180)
 AZ = Field("az_deg", -360, 360)
 EL = Field("el_deg", -180, 180)
-SROLL = Field("sroll_deg", -180, 180)
+SROLL = Field("sroll_deg", -360, 360)          # ST 0601 tag 20 is 0…360°
 HFOV = Field("hfov_deg", 1e-9, 179.999)
 VFOV = Field("vfov_deg", 1e-9, 179.999)
 F_U = Field("f_u_px", positive=True)
@@ -400,6 +400,22 @@ def height_column(table: pd.DataFrame, ellipsoidal: Field, orthometric: Field, l
     return from_msl
 
 
+def klv_rows(table: pd.DataFrame, first_row: int):
+    """(klv_gap mask, row errors) from a ``klv_status`` column (``boresight klv`` output): ``klv_gap`` rows have
+    no pose by design; any other non-``ok`` status is a row error naming the ``klv_problem``."""
+    n = len(table)
+    if "klv_status" not in table.columns:
+        return np.zeros(n, dtype=bool), []
+    status = table["klv_status"].astype(str).str.strip().to_numpy(dtype=object)
+    gap = status == "klv_gap"
+    problem = table["klv_problem"].astype(str).to_numpy(dtype=object) if "klv_problem" in table.columns else None
+    errors = []
+    for i in np.flatnonzero(~gap & (status != "ok") & (status != "")):
+        why = problem[i] if problem is not None and problem[i] else "a usable KLV pose"
+        errors.append(RowError(first_row + int(i), "klv_status", status[i], why))
+    return gap, errors
+
+
 def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True,
                       geoid=None) -> tuple[Frames, list[RowError]]:
     """Text table → :class:`Frames` (internal units) and the row errors found.
@@ -408,6 +424,7 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
     ellipsoidal ones with *geoid* (default EGM96).
     """
     errors: list[RowError] = text_errors(table, first_row)
+    gap, klv_errors = klv_rows(table, first_row)
     required, optional = frame_fields(sensor, need_pixel)
     val = {f.name: numeric_column(table, f, first_row, errors) for f in required}
     val["h_m"] = height_column(table, H, H_MSL, val["lat_deg"], val["lon_deg"], first_row, errors, geoid)
@@ -432,8 +449,13 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
     f_v[vf] = (cam.height_px / 2.0) / np.tan(r(opt["vfov_deg"][vf]) / 2.0)
     u = val["u_px"] if need_pixel else np.zeros(n)
     v = val["v_px"] if need_pixel else np.zeros(n)
+    # a KLV gap row has no pose by design (status klv_gap, not an error); a flagged KLV row is one error
+    if gap.any() or klv_errors:
+        flagged = gap.copy()
+        flagged[[e.row - first_row for e in klv_errors]] = True
+        errors = [e for e in errors if not flagged[e.row - first_row]] + klv_errors
     # a row with any bad value is invalid as a whole: NaN its position so the chain flags it
-    bad_rows = np.zeros(n, dtype=bool)
+    bad_rows = gap.copy()
     for e in errors:
         bad_rows[e.row - first_row] = True
     lat = np.where(bad_rows, np.nan, r(val["lat_deg"]))

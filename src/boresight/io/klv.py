@@ -93,6 +93,7 @@ class Packet:
     checksum_ok: bool = False
     rekeyed: bool = False
     unknown_tags: list = field(default_factory=list)
+    vmti: bytes | None = None          # the value of tag 74 (a nested ST 0903 VMTI local set), undecoded
 
 
 @dataclass(frozen=True)
@@ -224,6 +225,8 @@ def decode_stream(data: bytes):
                     covered = UNIVERSAL_KEY + data[len_pos:p]
                     pkt.checksum_ok = bcc16(covered) == int.from_bytes(raw, "big")
                     checksum_seen = True
+                elif tag == 74:
+                    pkt.vmti = raw
                 elif tag in TAGS:
                     name, kind, param = TAGS[tag]
                     pkt.values[name] = _value(kind, param, raw)

@@ -2,14 +2,22 @@
 
 Mapping (ST 0601 → boresight):
 
-- sensor position: tags 13/14; height: tag 75 (ellipsoid) when present, else tag 15 (MSL) + N (EGM96);
+- sensor position: tags 13/14; height: tag 75 (ellipsoid) when present, else tag 15 (MSL) + N (EGM96 under
+  the sensor — the point the height belongs to);
 - platform attitude: heading 5, pitch 90 (full range) or 6, roll 91 or 7 → ``yaw_deg, pitch_deg, roll_deg``;
 - sensor relative azimuth 18, elevation 19, roll 20 → ``az_deg, el_deg, sroll_deg``
   (housing_from_gimbal = Rz(az)·Ry(el)·Rx(ρ), LOS = +X: MODEL.md §2);
 - HFOV 16, VFOV 17 → per-row ``hfov_deg, vfov_deg`` (zoom);
 - ``u_px, v_px`` = the image centre, so that ``locate`` gives the frame centre; with ``points="all"`` four
   more rows per packet at the image corners (upper-left, upper-right, lower-right, lower-left, the order of
-  ST 0601's corner tags), the pixel edges (−0.5 … W − 0.5).
+  ST 0601's corner tags), the pixel edges (−0.5 … W − 0.5); with ``points="vmti"`` one row per ST 0903
+  detection (tag 74) at its centroid.
+
+Every value is checked against the **same range table the frames reader uses**
+(:mod:`boresight.io.frames_csv`), so every row written is one ``locate`` accepts; a packet that lacks a
+tag the pose needs, or holds a value no camera can use (HFOV 0°), gets ``klv_status = invalid_input`` and a
+``klv_problem`` naming the tag — never an invented value (a missing HFOV is *not* 10°; ``hfov_deg=`` gives
+one explicitly).
 
 The packet's own frame centre (23/24/25), corners (82–89, else 23/24 + offsets 26–33), slant range (21),
 target error estimates (45/46) and time (2) pass through with a ``klv_`` prefix.
@@ -23,11 +31,29 @@ import numpy as np
 import pandas as pd
 
 from boresight.geodesy.geoid import egm96
+from boresight.io import frames_csv as fc
 from boresight.sensor import Camera, SensorModel
 
-__all__ = ["frames_from_packets", "sensor_for_klv", "CORNER_NAMES"]
+__all__ = ["frames_from_packets", "packet_poses", "expand_points", "interpolate_poses", "align_pts",
+           "sensor_for_klv", "CORNER_NAMES", "POSE_FIELDS", "KLV_STATUS_OK", "KLV_GAP"]
 
 CORNER_NAMES = ("upper_left", "upper_right", "lower_right", "lower_left")
+KLV_STATUS_OK = "ok"
+KLV_GAP = "klv_gap"
+KLV_INVALID = "invalid_input"
+
+#: output column → (frames-reader Field giving its legal range, ST 0601 tag(s) it comes from)
+POSE_FIELDS = {
+    "lat_deg": (fc.LAT, "13"), "lon_deg": (fc.LON, "14"), "h_m": (fc.H, "75 or 15"),
+    "yaw_deg": (fc.YAW, "5"), "pitch_deg": (fc.PITCH, "90 or 6"), "roll_deg": (fc.ROLL, "91 or 7"),
+    "az_deg": (fc.AZ, "18"), "el_deg": (fc.EL, "19"), "sroll_deg": (fc.SROLL, "20"),
+    "hfov_deg": (fc.HFOV, "16"), "vfov_deg": (fc.VFOV, "17"),
+}
+#: tags a pose cannot do without (sroll and vfov have defaults: 0°, the sensor's aspect)
+_REQUIRED = ("lat_deg", "lon_deg", "h_m", "yaw_deg", "pitch_deg", "roll_deg", "az_deg", "el_deg", "hfov_deg")
+
+_COLUMNS = ["frame_id", "point", "time", "lat_deg", "lon_deg", "h_m", "yaw_deg", "pitch_deg", "roll_deg", "az_deg",
+            "el_deg", "sroll_deg", "hfov_deg", "vfov_deg", "u_px", "v_px"]
 
 
 def _get(values: dict, *names):
@@ -38,8 +64,15 @@ def _get(values: dict, *names):
     return np.nan
 
 
-def frames_from_packets(packets, width_px: int, height_px: int, points: str = "centre", geoid=None) -> pd.DataFrame:
-    """A frames table (text-ready DataFrame) from decoded packets (see the module docstring)."""
+def _iso(time_us) -> str:
+    if time_us is None:
+        return ""
+    return dt.datetime.fromtimestamp(time_us / 1e6, dt.timezone.utc).isoformat(timespec="microseconds")
+
+
+def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None, pts_source=None) -> pd.DataFrame:
+    """One row per packet: ``frame_id``, ``time``, the pose columns, ``klv_status``/``klv_problem`` and the
+    ``klv_*`` pass-through columns; ``pts_s``/``pts_source`` when given (video)."""
     geoid = geoid or egm96()
     rows = []
     for k, p in enumerate(packets):
@@ -49,21 +82,25 @@ def frames_from_packets(packets, width_px: int, height_px: int, points: str = "c
             h, h_source = v["sensor_ellipsoid_height_m"], "tag75_hae"
         else:
             h_msl = _get(v, "sensor_true_alt_m_msl")
-            h = float(geoid.ellipsoidal(np.radians(lat), np.radians(lon), h_msl)) if np.isfinite(h_msl) else np.nan
+            ok_pos = np.isfinite(h_msl) and np.isfinite(lat) and np.isfinite(lon)
+            h = float(geoid.ellipsoidal(np.radians(lat), np.radians(lon), h_msl)) if ok_pos else np.nan
             h_source = "tag15_msl+egm96"
         fc_lat, fc_lon = _get(v, "frame_center_lat_deg"), _get(v, "frame_center_lon_deg")
+        hfov = _get(v, "sensor_hfov_deg")
+        hfov_source = "tag16"
+        if not np.isfinite(hfov) and hfov_deg is not None:
+            hfov, hfov_source = float(hfov_deg), "--hfov-deg"
         row = {
-            "frame_id": f"P{k:05d}",
-            "time": (dt.datetime.fromtimestamp(v["precision_time_us"] / 1e6, dt.timezone.utc).isoformat(timespec="microseconds")
-                     if v.get("precision_time_us") is not None else ""),
+            "frame_id": f"P{k:05d}", "time": _iso(v.get("precision_time_us")),
             "lat_deg": lat, "lon_deg": lon, "h_m": h,
             "yaw_deg": _get(v, "platform_heading_deg"),
             "pitch_deg": _get(v, "platform_pitch_full_deg", "platform_pitch_deg"),
             "roll_deg": _get(v, "platform_roll_full_deg", "platform_roll_deg"),
             "az_deg": _get(v, "sensor_rel_az_deg"), "el_deg": _get(v, "sensor_rel_el_deg"),
             "sroll_deg": _get(v, "sensor_rel_roll_deg"),
-            "hfov_deg": _get(v, "sensor_hfov_deg"), "vfov_deg": _get(v, "sensor_vfov_deg"),
+            "hfov_deg": hfov, "vfov_deg": _get(v, "sensor_vfov_deg"),
             "klv_offset": p.offset, "klv_checksum_ok": p.checksum_ok, "klv_h_source": h_source,
+            "klv_hfov_source": hfov_source if np.isfinite(hfov) else "",
             "klv_slant_range_m": _get(v, "slant_range_m"),
             "klv_frame_center_lat_deg": fc_lat, "klv_frame_center_lon_deg": fc_lon,
             "klv_frame_center_h_msl_m": _get(v, "frame_center_elev_m_msl"),
@@ -77,22 +114,221 @@ def frames_from_packets(packets, width_px: int, height_px: int, points: str = "c
             else:
                 row[f"klv_corner{c}_lat_deg"] = fc_lat + _get(v, f"corner{c}_dlat_deg")
                 row[f"klv_corner{c}_lon_deg"] = fc_lon + _get(v, f"corner{c}_dlon_deg")
-        pixels = [("centre", (width_px - 1) / 2.0, (height_px - 1) / 2.0)]
-        if points == "all":
-            e_u, e_v = width_px - 0.5, height_px - 0.5
-            pixels += list(zip(CORNER_NAMES, (-0.5, e_u, e_u, -0.5), (-0.5, -0.5, e_v, e_v)))
-        for name, u, vv in pixels:
-            rows.append({**row, "point": name, "u_px": u, "v_px": vv})
-    cols = ["frame_id", "point", "time", "lat_deg", "lon_deg", "h_m", "yaw_deg", "pitch_deg", "roll_deg", "az_deg",
-            "el_deg", "sroll_deg", "hfov_deg", "vfov_deg", "u_px", "v_px"]
+        rows.append(row)
     table = pd.DataFrame(rows)
     if table.empty:
-        return pd.DataFrame(columns=cols)
-    return table[cols + [c for c in table.columns if c not in cols]]
+        return table
+    if pts_s is not None:
+        table.insert(2, "pts_s", np.asarray(pts_s, dtype=float))
+        table.insert(3, "pts_source", list(pts_source))
+    status, problem = check_poses(table)
+    table["klv_status"] = status
+    table["klv_problem"] = problem
+    return table
+
+
+def check_poses(table: pd.DataFrame):
+    """(klv_status, klv_problem) per row: the pose values against the frames reader's ranges."""
+    n = len(table)
+    status = np.full(n, KLV_STATUS_OK, dtype=object)
+    problem = np.full(n, "", dtype=object)
+    for col, (f, tag) in POSE_FIELDS.items():
+        x = table[col].to_numpy(dtype=float)
+        with np.errstate(invalid="ignore"):
+            bad_value = np.isfinite(x) & ~((x >= f.lo) & (x <= f.hi))
+        missing = ~np.isfinite(x) & (col in _REQUIRED)
+        for i in np.flatnonzero((bad_value | missing) & (problem == "")):
+            status[i] = KLV_INVALID
+            problem[i] = (f"tag {tag} ({col}) missing" if missing[i] else
+                          f"tag {tag} ({col}) = {x[i]:g}: {f.expected()}")
+    return status, problem
+
+
+def expand_points(poses: pd.DataFrame, width_px: int, height_px: int, points: str = "centre") -> pd.DataFrame:
+    """Rows for ``locate``: per pose the image centre (and, ``all``, the four corners, ST 0601's order)."""
+    if poses.empty:
+        return pd.DataFrame(columns=_COLUMNS)
+    pixels = [("centre", (width_px - 1) / 2.0, (height_px - 1) / 2.0)]
+    if points == "all":
+        e_u, e_v = width_px - 0.5, height_px - 0.5
+        pixels += list(zip(CORNER_NAMES, (-0.5, e_u, e_u, -0.5), (-0.5, -0.5, e_v, e_v)))
+    parts = []
+    for name, u, v in pixels:
+        part = poses.copy()
+        part["point"], part["u_px"], part["v_px"] = name, u, v
+        part["_order"] = np.arange(len(poses))
+        parts.append(part)
+    table = pd.concat(parts, ignore_index=True).sort_values("_order", kind="stable").drop(columns="_order")
+    return _ordered(table.reset_index(drop=True))
+
+
+def _ordered(table: pd.DataFrame) -> pd.DataFrame:
+    lead = [c for c in ("frame_index", "pts_s", "pts_source") if c in table.columns]
+    cols = _COLUMNS[:3] + lead + _COLUMNS[3:]
+    return table[[c for c in cols if c in table.columns] + [c for c in table.columns if c not in cols]]
+
+
+def frames_from_packets(packets, width_px: int, height_px: int, points: str = "centre", geoid=None,
+                        hfov_deg: float | None = None) -> pd.DataFrame:
+    """A frames table (text-ready DataFrame) from decoded packets (see the module docstring)."""
+    poses = packet_poses(packets, geoid, hfov_deg)
+    if points == "vmti":
+        return vmti_rows(packets, poses, width_px)
+    return expand_points(poses, width_px, height_px, points)
+
+
+def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
+    """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid."""
+    from boresight.io.vmti import decode_vmti
+
+    rows = []
+    for k, p in enumerate(packets):
+        if p.vmti is None:
+            continue
+        vs = decode_vmti(p.vmti, width_px)
+        base = poses.iloc[k].to_dict()
+        for d in vs.detections:
+            if d.u_px is None:
+                continue
+            rows.append({**base, "point": f"vmti_{d.target_id}", "u_px": d.u_px, "v_px": d.v_px,
+                         "vmti_target_id": d.target_id, "vmti_box_u0_px": d.box_u0_px,
+                         "vmti_box_v0_px": d.box_v0_px, "vmti_box_u1_px": d.box_u1_px,
+                         "vmti_box_v1_px": d.box_v1_px, "vmti_confidence_pct": d.confidence_pct,
+                         "vmti_frame_number": vs.frame_number, "vmti_time": _iso(vs.precision_time_us),
+                         "vmti_system": vs.system_name or ""})
+    if not rows:
+        return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
+    return _ordered(pd.DataFrame(rows))
+
+
+# --- time: PTS ⇄ precision time stamp --------------------------------------------------------------------------
+
+#: a packet's PTS is taken as wrong when its offset from the precision time stamp differs from the stream's
+#: median offset by more than max(this, 5 × the offsets' median absolute deviation), s
+PTS_TOLERANCE_S = 0.25
+
+
+def align_pts(pts_s, time_us):
+    """(pts_s, pts_source) per packet: the container PTS where it is consistent with the stream, else the
+    precision time stamp (tag 2) through the stream's median PTS − time offset.
+
+    ``pts_source``: ``pts`` (container PTS), ``time`` (missing, repeated or out-of-order PTS replaced from the
+    time stamp), ``pts_unchecked`` (PTS kept, no time stamp to check it against), ``none`` (neither: the
+    packet cannot be placed on the video's clock).
+    """
+    pts = np.array([np.nan if p is None else p for p in pts_s], dtype=float)
+    t = np.array([np.nan if x is None else x / 1e6 for x in time_us], dtype=float)
+    n = pts.size
+    source = np.full(n, "pts", dtype=object)
+    both = np.isfinite(pts) & np.isfinite(t)
+    # repeated PTS: a PTS shared with the previous packet while the time stamps move is not that packet's
+    repeated = np.zeros(n, dtype=bool)
+    if n > 1:
+        same = (pts[1:] == pts[:-1]) & np.isfinite(t[1:]) & np.isfinite(t[:-1]) & (np.abs(t[1:] - t[:-1]) > 1e-3)
+        repeated[1:] = same
+    good = both & ~repeated
+    if good.sum() >= 1:
+        off = pts[good] - t[good]
+        med = float(np.median(off))
+        mad = float(np.median(np.abs(off - med))) if off.size > 2 else 0.0
+        tol = max(PTS_TOLERANCE_S, 5.0 * mad)
+        wrong = both & (np.abs((pts - t) - med) > tol)
+        replace = (~np.isfinite(pts) | repeated | wrong) & np.isfinite(t)
+        pts = np.where(replace, t + med, pts)
+        source[replace] = "time"
+    source[np.isfinite(pts) & ~np.isfinite(t) & (source == "pts")] = "pts_unchecked"
+    source[~np.isfinite(pts)] = "none"
+    return pts, source
+
+
+# --- interpolation to video frames -----------------------------------------------------------------------------
+
+def _angles_to_rot(yaw, pitch, roll):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll]), degrees=True)
+
+
+def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> pd.DataFrame:
+    """Poses at the times *t_query* (s, the ``pts_s`` clock), from the bracketing packets.
+
+    Position is interpolated linearly in ECEF; platform attitude (yaw, pitch, roll) and gimbal (az, el,
+    roll) as rotations by spherical linear interpolation — never angle by angle, so nothing jumps across a
+    ±180° or 0/360° wrap; fields of view and the time stamp linearly.  A query farther than *max_gap_s* from
+    the packet on either side (or outside the packets' span) gets ``klv_status = klv_gap`` and no pose.
+    Packets that are not ``ok`` are not used.  Other ``klv_*`` columns come from the nearer packet.
+    """
+    from boresight.geodesy import ecef2geodetic, geodetic2ecef
+
+    tq = np.asarray(t_query, dtype=float)
+    use = poses[(poses["klv_status"] == KLV_STATUS_OK) & np.isfinite(poses["pts_s"].to_numpy(float))]
+    use = use.sort_values("pts_s", kind="stable").drop_duplicates("pts_s", keep="first")
+    tp = use["pts_s"].to_numpy(float)
+    m = tq.size
+    out = pd.DataFrame({"pts_s": tq})
+    if tp.size == 0:
+        j0 = j1 = np.zeros(m, dtype=int)
+        gap = np.ones(m, dtype=bool)
+        w = np.zeros(m)
+    else:
+        j1 = np.clip(np.searchsorted(tp, tq, side="left"), 0, tp.size - 1)
+        exact = tp[j1] == tq
+        j0 = np.where(exact, j1, np.clip(j1 - 1, 0, tp.size - 1))
+        inside = (tq >= tp[0]) & (tq <= tp[-1])
+        gap = ~inside | (tq - tp[j0] > max_gap_s) | (tp[j1] - tq > max_gap_s)
+        span = tp[j1] - tp[j0]
+        w = np.where(span > 0, (tq - tp[j0]) / np.where(span > 0, span, 1.0), 0.0)
+    if tp.size:
+        a, b = use.iloc[j0], use.iloc[j1]
+        r = np.radians
+        e0 = geodetic2ecef(r(a["lat_deg"].to_numpy(float)), r(a["lon_deg"].to_numpy(float)), a["h_m"].to_numpy(float))
+        e1 = geodetic2ecef(r(b["lat_deg"].to_numpy(float)), r(b["lon_deg"].to_numpy(float)), b["h_m"].to_numpy(float))
+        lat, lon, h = ecef2geodetic(e0 + w[:, None] * (e1 - e0))
+        out["lat_deg"], out["lon_deg"], out["h_m"] = np.degrees(lat), np.degrees(lon), h
+        for names, wrap_first in ((("yaw_deg", "pitch_deg", "roll_deg"), True),
+                                  (("az_deg", "el_deg", "sroll_deg"), True)):
+            ra = _angles_to_rot(*(np.nan_to_num(a[c].to_numpy(float)) for c in names))
+            rb = _angles_to_rot(*(np.nan_to_num(b[c].to_numpy(float)) for c in names))
+            rel = (ra.inv() * rb).as_rotvec()
+            from scipy.spatial.transform import Rotation
+
+            mid = ra * Rotation.from_rotvec(rel * w[:, None])
+            ang = mid.as_euler("ZYX", degrees=True)
+            out[names[0]] = np.mod(ang[:, 0], 360.0) if wrap_first else ang[:, 0]
+            out[names[1]] = ang[:, 1]
+            out[names[2]] = ang[:, 2] if names[2] != "sroll_deg" else np.mod(ang[:, 2], 360.0)
+        for c in ("hfov_deg", "vfov_deg"):
+            x0, x1 = a[c].to_numpy(float), b[c].to_numpy(float)
+            out[c] = x0 + w * (x1 - x0)
+        t0 = pd.to_datetime(a["time"], utc=True, errors="coerce", format="ISO8601")
+        t1 = pd.to_datetime(b["time"], utc=True, errors="coerce", format="ISO8601")
+        t_mid = t0.to_numpy() + (t1.to_numpy() - t0.to_numpy()) * w
+        out["time"] = [pd.Timestamp(x).isoformat(timespec="microseconds") if not pd.isna(x) else "" for x in t_mid]
+        near = np.where(w <= 0.5, j0, j1)
+        rest = [c for c in use.columns if c.startswith("klv_") and c not in ("klv_status", "klv_problem")]
+        for c in rest:
+            out[c] = use[c].to_numpy()[near]
+        out["klv_packet_before"] = use["frame_id"].to_numpy()[j0]
+        out["klv_packet_after"] = use["frame_id"].to_numpy()[j1]
+        out["pts_source"] = use["pts_source"].to_numpy()[near] if "pts_source" in use else ""
+    out["klv_status"] = np.where(gap, KLV_GAP, KLV_STATUS_OK)
+    out["klv_problem"] = np.where(gap, f"no KLV packet within {max_gap_s:g} s on both sides", "")
+    pose_cols = [c for c in POSE_FIELDS if c in out.columns] + [c for c in out.columns if c.startswith("klv_")
+                                                                and c not in ("klv_status", "klv_problem")]
+    for c in pose_cols + ["time"]:
+        if c in out.columns:
+            out[c] = out[c].astype(object)
+            out.loc[gap, c] = np.nan if c != "time" else ""
+    return out
 
 
 def sensor_for_klv(width_px: int, height_px: int, hfov_deg: float | None) -> SensorModel:
-    """An az-el sensor with no installation errors; the focal length from the first HFOV (per-row zoom overrides it)."""
-    hfov = hfov_deg if hfov_deg and np.isfinite(hfov_deg) and hfov_deg > 0 else 10.0
-    f = (width_px / 2.0) / np.tan(np.radians(hfov) / 2.0)
+    """An az-el sensor with no installation errors; the focal length from the first HFOV (per-row zoom
+    overrides it on every row, which carries its own HFOV or is flagged)."""
+    from boresight.errors import InputError
+
+    if hfov_deg is None or not np.isfinite(hfov_deg) or not (0 < hfov_deg < 180):
+        raise InputError(f"no usable horizontal field of view (ST 0601 tag 16) in the stream (got {hfov_deg!r}): "
+                         f"give --hfov-deg")
+    f = (width_px / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
     return SensorModel(Camera(int(width_px), int(height_px), float(f), float(f)), "az-el")

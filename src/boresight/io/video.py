@@ -1,0 +1,288 @@
+"""KLV metadata straight from video files (STANAG 4609 MPEG-TS, and anything FFmpeg demuxes), by PyAV.
+
+Only demuxing happens here — no video frame is ever decoded to read metadata: KLV data packets and the
+video stream's packet timestamps are read from the container, in one streamed pass.
+
+- :func:`detect` tells a raw KLV byte stream from a container **by content** (the ST 0601 / ST 0903 key at
+  the start, else FFmpeg's probe), never by extension.
+- :func:`list_streams` describes every stream; a data stream is KLV when FFmpeg maps it to SMPTE 336 KLV
+  (MPEG-TS stream type 0x06 with a ``KLVA`` registration descriptor — asynchronous metadata — or 0x15 with a
+  metadata descriptor — synchronous), or when its first packets start with a KLV universal key.
+- :func:`klv_units` yields each KLV data packet with its presentation time ``pts_s`` (seconds from the
+  container's start time, the same clock as :func:`video_frame_times`) and its byte position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from boresight.errors import FileFormatError, InputError
+
+__all__ = ["StreamInfo", "KlvUnit", "detect", "open_media", "list_streams", "select_klv_stream", "klv_units",
+           "video_frame_times", "decode_frame"]
+
+_KLV_PREFIX = bytes.fromhex("060E2B34")
+_UL_0601 = bytes.fromhex("060E2B34020B01010E01030101000000")
+_SAMPLE_PACKETS = 64
+
+
+@dataclass(frozen=True)
+class StreamInfo:
+    """One stream of a container, as ``boresight klv --list`` prints it."""
+
+    index: int
+    kind: str                   # video, audio, data, subtitle, attachment
+    codec: str                  # FFmpeg's codec name ("klv", "h264", …; "" if unknown)
+    klv: bool                   # a KLV data stream
+    sync: bool | None           # synchronous (0x15) or asynchronous (0x06) metadata, None if not known
+    holds_0601: bool            # its first packets hold an ST 0601 (UAS Datalink) local set
+    detail: str = ""
+
+    def __str__(self) -> str:
+        kind = f"{self.kind} {self.codec}".strip()
+        if self.klv:
+            mode = {True: "synchronous", False: "asynchronous", None: "KLV"}[self.sync]
+            kind += f" ({mode} metadata{', ST 0601' if self.holds_0601 else ''})"
+        return f"stream {self.index}: {kind}{'  ' + self.detail if self.detail else ''}"
+
+
+@dataclass(frozen=True)
+class KlvUnit:
+    """One KLV data packet of a container: its bytes, presentation time and where it lies in the file."""
+
+    data: bytes
+    pts_s: float | None         # seconds from the container's start time; None when the packet has no PTS
+    pos: int                    # byte position in the file (−1 if FFmpeg does not know it)
+    number: int                 # 0-based count of the stream's packets
+
+
+def _av():
+    try:
+        import av
+    except ImportError as exc:                      # pragma: no cover - av is a dependency
+        raise InputError(f"reading video needs PyAV (`pip install av`): {exc}") from None
+    return av
+
+
+def detect(path) -> str:
+    """``"klv"`` for a raw KLV byte stream, ``"container"`` for a file FFmpeg demuxes.
+
+    Raises
+    ------
+    FileFormatError
+        Empty file, or neither KLV nor a container FFmpeg can demux.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if not head:
+        raise FileFormatError(f"{path}: the file is empty")
+    # raw KLV: a universal key at the start (or its tail, where a dump lost the first bytes of the key)
+    if head.startswith(_KLV_PREFIX) or head[:32].find(_UL_0601[5:]) >= 0:
+        return "klv"
+    try:
+        open_media(path).close()
+    except FileFormatError:
+        raise FileFormatError(f"{path}: neither a KLV stream (no KLV key at its start) nor a video/container "
+                              f"FFmpeg can demux") from None
+    return "container"
+
+
+def open_media(path):
+    """An open PyAV input container; a file FFmpeg cannot demux is a :class:`FileFormatError`."""
+    av = _av()
+    try:
+        container = av.open(str(path), mode="r", metadata_errors="ignore")
+    except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
+        raise FileFormatError(f"{path}: not a video/container FFmpeg can demux ({exc})") from None
+    if not container.streams:
+        container.close()
+        raise FileFormatError(f"{path}: the container holds no stream")
+    return container
+
+
+def _codec_name(stream) -> str:
+    name = getattr(stream, "name", None)
+    if not name:
+        try:
+            name = stream.codec_context.name
+        except Exception:                            # data streams carry no codec context
+            name = ""
+    return name or ""
+
+
+def _sync(stream) -> bool | None:
+    profile = getattr(stream, "profile", None)
+    if isinstance(profile, str):
+        low = profile.lower()
+        if "sync" in low and "async" not in low:
+            return True
+        if "async" in low:
+            return False
+    return None
+
+
+def list_streams(path) -> list[StreamInfo]:
+    """Every stream of a container, with KLV data streams recognised (first packets sampled, not decoded)."""
+    container = open_media(path)
+    try:
+        streams = list(container.streams)
+        firsts: dict[int, list[bytes]] = {s.index: [] for s in streams if s.type == "data"}
+        if firsts:
+            av = _av()
+            try:
+                for pkt in container.demux([s for s in streams if s.type == "data"]):
+                    if pkt.size:
+                        firsts[pkt.stream.index].append(bytes(pkt))
+                    if all(len(v) >= 4 for v in firsts.values()) or sum(map(len, firsts.values())) > _SAMPLE_PACKETS:
+                        break
+            except av.error.FFmpegError:
+                pass
+        out = []
+        for s in streams:
+            codec = _codec_name(s)
+            sample = b"".join(firsts.get(s.index, []))
+            klv = s.type == "data" and (codec in ("klv", "smpte_klv") or sample.startswith(_KLV_PREFIX))
+            holds = klv and (_UL_0601 in sample or _UL_0601[5:] in sample)
+            detail = ""
+            if s.type == "video":
+                try:
+                    cc = s.codec_context
+                    detail = f"{cc.width}×{cc.height}, {float(s.average_rate or 0):.5g} fps"
+                except Exception:
+                    detail = ""
+            out.append(StreamInfo(s.index, s.type, codec, klv, _sync(s) if klv else None, holds, detail))
+        return out
+    finally:
+        container.close()
+
+
+def select_klv_stream(path, wanted: int | None = None) -> StreamInfo:
+    """The KLV stream to read: *wanted* (a stream index), else the first KLV stream holding ST 0601.
+
+    Raises
+    ------
+    InputError
+        *wanted* is not a KLV data stream, or the file has none (the message lists its streams).
+    """
+    streams = list_streams(path)
+    listing = "; ".join(str(s) for s in streams)
+    if wanted is not None:
+        for s in streams:
+            if s.index == wanted:
+                if not s.klv:
+                    raise InputError(f"{path}: --stream {wanted} is not a KLV data stream ({listing})")
+                return s
+        raise InputError(f"{path}: no stream {wanted} ({listing})")
+    klv = [s for s in streams if s.klv]
+    if not klv:
+        raise InputError(f"{path}: no KLV data stream (MISB ST 0601 metadata) in this file; streams: {listing}")
+    with_0601 = [s for s in klv if s.holds_0601]
+    return (with_0601 or klv)[0]
+
+
+def _seconds(pts, time_base, start_s: float):
+    if pts is None:
+        return None
+    return float(pts * time_base) - start_s
+
+
+def _start_s(container) -> float:
+    start = container.start_time
+    return float(start) / 1e6 if start is not None else 0.0
+
+
+def klv_units(path, stream_index: int, problems: list | None = None) -> Iterator[KlvUnit]:
+    """Stream the KLV data packets of one stream (demux only).  A demuxer error ends the stream with a
+    message appended to *problems* (what was read stays read)."""
+    av = _av()
+    container = open_media(path)
+    try:
+        stream = container.streams[stream_index]
+        start = _start_s(container)
+        number = 0
+        try:
+            for pkt in container.demux(stream):
+                if not pkt.size:                     # the demuxer's flush packet
+                    continue
+                pts = pkt.pts if pkt.pts is not None else None
+                yield KlvUnit(bytes(pkt), _seconds(pts, pkt.time_base or stream.time_base, start),
+                              int(pkt.pos) if pkt.pos is not None else -1, number)
+                number += 1
+        except av.error.FFmpegError as exc:
+            if problems is not None:
+                problems.append(f"demuxing stopped after {number} KLV packets: {exc}")
+    finally:
+        container.close()
+
+
+def video_frame_times(path, problems: list | None = None) -> np.ndarray:
+    """Presentation times (s, the clock of :func:`klv_units`) of the first video stream's frames, in display
+    order — read from packet timestamps, no frame decoded.  Frame *k* of the video is element *k*."""
+    av = _av()
+    container = open_media(path)
+    try:
+        if not container.streams.video:
+            raise InputError(f"{path}: no video stream to align frames to")
+        stream = container.streams.video[0]
+        start = _start_s(container)
+        pts = []
+        try:
+            for pkt in container.demux(stream):
+                if not pkt.size:
+                    continue
+                t = pkt.pts if pkt.pts is not None else pkt.dts
+                if t is not None:
+                    pts.append(float(t * (pkt.time_base or stream.time_base)) - start)
+        except av.error.FFmpegError as exc:
+            if problems is not None:
+                problems.append(f"demuxing the video stopped after {len(pts)} frames: {exc}")
+        return np.unique(np.asarray(pts, dtype=float))
+    finally:
+        container.close()
+
+
+def decode_frame(path, pts_s: float | None = None, frame_index: int | None = None):
+    """Decode one video frame: the one at *frame_index* (display order) or the first whose presentation time
+    is ≥ *pts_s* − half a frame.  Returns (RGB array (H, W, 3) uint8, frame_index, pts_s).
+
+    Raises
+    ------
+    InputError
+        No such frame (the message gives the video's frame count and time span).
+    """
+    times = video_frame_times(path)
+    if times.size == 0:
+        raise InputError(f"{path}: the video stream has no frames")
+    if frame_index is not None:
+        if not 0 <= frame_index < times.size:
+            raise InputError(f"--frame-index {frame_index}: the video has frames 0…{times.size - 1}")
+        target = times[frame_index]
+    else:
+        half = 0.5 * float(np.median(np.diff(times))) if times.size > 1 else 0.0
+        k = int(np.searchsorted(times, pts_s - half - 1e-9))
+        if k >= times.size or pts_s < times[0] - half:
+            raise InputError(f"--pts-s {pts_s}: the video spans {times[0]:.3f}…{times[-1]:.3f} s")
+        frame_index, target = k, times[k]
+    av = _av()
+    container = open_media(path)
+    try:
+        stream = container.streams.video[0]
+        start = _start_s(container)
+        tb = stream.time_base
+        container.seek(int((target + start) / tb) if tb else 0, stream=stream, backward=True, any_frame=False)
+        for frame in container.decode(stream):
+            if frame.pts is None:
+                continue
+            t = float(frame.pts * tb) - start
+            if t >= target - 1e-6:
+                return frame.to_ndarray(format="rgb24"), frame_index, t
+    except av.error.FFmpegError as exc:
+        raise FileFormatError(f"{path}: the frame at {target:.3f} s could not be decoded ({exc})") from None
+    finally:
+        container.close()
+    raise InputError(f"{path}: no decodable frame at {target:.3f} s")

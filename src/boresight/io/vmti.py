@@ -1,0 +1,222 @@
+"""MISB ST 0903 VMTI (Video Moving Target Indicator) local sets: detections in pixels, ready for ``locate``.
+
+A VMTI local set arrives nested in ST 0601 tag 74 or standalone (16-byte key
+``06 0E 2B 34 02 0B 01 01 0E 01 03 03 06 00 00 00``, with a BCC-16 checksum in tag 1).  Items are
+(BER-OID tag, BER length, value).  Decoded here: precision time (2), system name (3), version (4),
+targets detected / reported (5, 6), frame number (7), frame width and height (8, 9), source sensor (10),
+HFOV/VFOV (11, 12) and the VTarget series (101): one VTarget pack per target — a BER-OID target id,
+then its own local set, of which the pixel items are read: centroid (1), bounding box top-left (2) and
+bottom-right (3) as ST 0903 pixel numbers ``column + (row − 1)·frame width`` (1-based, the top-left pixel
+is 1), or centroid row/column (19/20); priority (4), confidence (5, %), history (6), percentage of
+target pixels (7).  Pixel outputs follow this project's convention: 0-based, pixel centres at integers
+(``u_px = column − 1``, ``v_px = row − 1``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from boresight.io.klv import _ber_length, _ber_oid, bcc16
+
+__all__ = ["VMTI_KEY", "Detection", "VmtiSet", "decode_vmti", "decode_vmti_stream", "encode_vmti"]
+
+VMTI_KEY = bytes.fromhex("060E2B34020B01010E01030306000000")
+
+
+@dataclass
+class Detection:
+    """One VTarget pack: the target id and its pixel items (0-based pixel centres; None where absent)."""
+
+    target_id: int
+    u_px: float | None = None
+    v_px: float | None = None
+    box_u0_px: float | None = None
+    box_v0_px: float | None = None
+    box_u1_px: float | None = None
+    box_v1_px: float | None = None
+    priority: int | None = None
+    confidence_pct: int | None = None
+    history: int | None = None
+    target_pixels_pct: int | None = None
+
+
+@dataclass
+class VmtiSet:
+    """A decoded VMTI local set."""
+
+    precision_time_us: int | None = None
+    system_name: str | None = None
+    version: int | None = None
+    targets_detected: int | None = None
+    targets_reported: int | None = None
+    frame_number: int | None = None
+    frame_width_px: int | None = None
+    frame_height_px: int | None = None
+    source_sensor: str | None = None
+    detections: list = field(default_factory=list)
+    problems: list = field(default_factory=list)
+
+
+def _uint(raw: bytes) -> int | None:
+    return int.from_bytes(raw, "big") if raw else None
+
+
+def _pixel(number: int | None, width: int | None):
+    """ST 0903 pixel number → (u, v) 0-based, or (None, None)."""
+    if number is None or not width or number < 1:
+        return None, None
+    k = number - 1
+    return float(k % width), float(k // width)
+
+
+def _items(buf: bytes, pos: int, end: int):
+    while pos < end:
+        tag, pos = _ber_oid(buf, pos, end)
+        n, pos = _ber_length(buf, pos)
+        if pos + n > end:
+            raise ValueError(f"item tag {tag} runs past the set's end")
+        yield tag, buf[pos:pos + n]
+        pos += n
+
+
+def _vtarget(raw: bytes, width: int | None) -> Detection:
+    tid, pos = _ber_oid(raw, 0, len(raw))
+    d = Detection(tid)
+    centroid = tl = br = row = col = None
+    for tag, val in _items(raw, pos, len(raw)):
+        if tag == 1:
+            centroid = _uint(val)
+        elif tag == 2:
+            tl = _uint(val)
+        elif tag == 3:
+            br = _uint(val)
+        elif tag == 4:
+            d.priority = _uint(val)
+        elif tag == 5:
+            d.confidence_pct = _uint(val)
+        elif tag == 6:
+            d.history = _uint(val)
+        elif tag == 7:
+            d.target_pixels_pct = _uint(val)
+        elif tag == 19:
+            row = _uint(val)
+        elif tag == 20:
+            col = _uint(val)
+    d.u_px, d.v_px = _pixel(centroid, width)
+    if d.u_px is None and row is not None and col is not None and row >= 1 and col >= 1:
+        d.u_px, d.v_px = float(col - 1), float(row - 1)
+    d.box_u0_px, d.box_v0_px = _pixel(tl, width)
+    d.box_u1_px, d.box_v1_px = _pixel(br, width)
+    return d
+
+
+def decode_vmti(value: bytes, frame_width_px: int | None = None) -> VmtiSet:
+    """Decode the *value* of a VMTI local set (what follows the key and length, or ST 0601 tag 74's value).
+
+    *frame_width_px* is used when the set carries no frame width (tag 8): ST 0903 then takes the width of
+    the underlying Motion Imagery.  Structural problems are collected in ``problems``, never raised.
+    """
+    out = VmtiSet()
+    series = None
+    try:
+        for tag, val in _items(value, 0, len(value)):
+            if tag == 2:
+                out.precision_time_us = _uint(val)
+            elif tag == 3:
+                out.system_name = val.decode("utf-8", errors="replace")
+            elif tag == 4:
+                out.version = _uint(val)
+            elif tag == 5:
+                out.targets_detected = _uint(val)
+            elif tag == 6:
+                out.targets_reported = _uint(val)
+            elif tag == 7:
+                out.frame_number = _uint(val)
+            elif tag == 8:
+                out.frame_width_px = _uint(val)
+            elif tag == 9:
+                out.frame_height_px = _uint(val)
+            elif tag == 10:
+                out.source_sensor = val.decode("utf-8", errors="replace")
+            elif tag == 101:
+                series = val
+    except ValueError as exc:
+        out.problems.append(f"malformed VMTI set: {exc}")
+    if series is not None:
+        width = out.frame_width_px or frame_width_px
+        if not width:
+            out.problems.append("VTarget pixel numbers without a frame width (tag 8) or a video width")
+        pos = 0
+        while pos < len(series):
+            try:
+                n, pos = _ber_length(series, pos)
+                if pos + n > len(series):
+                    raise ValueError("VTarget pack runs past the series' end")
+                out.detections.append(_vtarget(series[pos:pos + n], width))
+            except ValueError as exc:
+                out.problems.append(f"malformed VTarget pack: {exc}")
+                break
+            pos += n
+    return out
+
+
+def decode_vmti_stream(data: bytes):
+    """Standalone VMTI local sets in a byte stream → (list of (offset, VmtiSet, checksum_ok), problems)."""
+    sets, problems = [], []
+    pos = 0
+    while True:
+        i = data.find(VMTI_KEY, pos)
+        if i < 0:
+            break
+        try:
+            n, vpos = _ber_length(data, i + 16)
+        except ValueError as exc:
+            problems.append(f"byte {i}: {exc}")
+            pos = i + 16
+            continue
+        if vpos + n > len(data):
+            problems.append(f"byte {i}: truncated VMTI set")
+            break
+        value = data[vpos:vpos + n]
+        ok = None
+        if len(value) >= 4 and value[-4:-2] == b"\x01\x02":
+            ok = bcc16(data[i:vpos + n - 2]) == int.from_bytes(value[-2:], "big")
+        vs = decode_vmti(value)
+        sets.append((i, vs, ok))
+        pos = vpos + n
+    return sets, problems
+
+
+def _ber(n: int) -> bytes:
+    if n < 128:
+        return bytes([n])
+    b = n.to_bytes((n.bit_length() + 7) // 8, "big")
+    return bytes([0x80 | len(b)]) + b
+
+
+def _item(tag: int, value: bytes) -> bytes:
+    return bytes([tag]) + _ber(len(value)) + value if tag < 128 else \
+        bytes([0x80 | (tag >> 7), tag & 0x7F]) + _ber(len(value)) + value
+
+
+def encode_vmti(detections, frame_width_px: int, frame_height_px: int, precision_time_us: int | None = None,
+                frame_number: int | None = None) -> bytes:
+    """The value of a VMTI local set for (target_id, column, row, (c0, r0, c1, r1) box, confidence) tuples
+    with 1-based columns/rows — for tests and synthetic streams (what a VMTI system would send)."""
+    body = b""
+    if precision_time_us is not None:
+        body += _item(2, precision_time_us.to_bytes(8, "big"))
+    body += _item(5, bytes([len(detections)])) + _item(6, bytes([len(detections)]))
+    if frame_number is not None:
+        body += _item(7, frame_number.to_bytes(4, "big"))
+    body += _item(8, frame_width_px.to_bytes(2, "big")) + _item(9, frame_height_px.to_bytes(2, "big"))
+    series = b""
+    for tid, col, row, box, conf in detections:
+        num = lambda c, r: (c + (r - 1) * frame_width_px).to_bytes(4, "big")
+        pack = bytes([tid]) + _item(1, num(col, row))
+        if box is not None:
+            pack += _item(2, num(box[0], box[1])) + _item(3, num(box[2], box[3]))
+        if conf is not None:
+            pack += _item(5, bytes([conf]))
+        series += _ber(len(pack)) + pack
+    return body + _item(101, series)
