@@ -23,12 +23,21 @@ def split_klv(data: bytes):
 
 
 def frame_image(k: int, width: int, height: int) -> np.ndarray:
-    """Frame k: a horizontal ramp whose level encodes k (so a decoded still can be identified)."""
+    """Frame k: a grey ramp with k written in binary across the top band (16 blocks, white = 1), so that a
+    decoded still can be identified through lossy compression (:func:`frame_number`)."""
     img = np.zeros((height, width, 3), np.uint8)
-    img[..., 0] = (np.arange(width)[None, :] * 255 // max(width - 1, 1)).astype(np.uint8)
-    img[..., 1] = (k * 7) % 256
-    img[..., 2] = 128
+    img[...] = (np.arange(width)[None, :, None] * 200 // max(width - 1, 1)).astype(np.uint8)
+    block = width // 16
+    for bit in range(16):
+        img[:16, bit * block:(bit + 1) * block] = 255 if (k >> bit) & 1 else 0
     return img
+
+
+def frame_number(img: np.ndarray) -> int:
+    """The k that :func:`frame_image` wrote into a (decoded) frame."""
+    block = img.shape[1] // 16
+    bits = [int(img[8, bit * block + block // 2].mean() > 128) for bit in range(16)]
+    return sum(b << i for i, b in enumerate(bits))
 
 
 def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, height: int = 90, duration_s=None,

@@ -252,3 +252,39 @@ class Frames:
             return a[index] if a.shape[0] == n and n != 1 else a
 
         return Frames(*(pick(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")))
+
+
+_FRAME_FIELDS = ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")
+
+
+def concat_frames(parts) -> Frames:
+    """One :class:`Frames` from row-wise parts (e.g. the chunks of a streamed file), in order.
+
+    A per-row zoom (``f_u``/``f_v``) given in some parts only is NaN — "the sensor file's" — in the others.
+
+    >>> a = Frames.from_degrees([1.0], [2.0], [3.0], 0, 0, 0, [[0, 0, 0]], [0.0], [0.0])
+    >>> b = Frames.from_degrees([4.0, 5.0], 2.0, 3.0, 0, 0, 0, [[0, 0, 0]] * 2, [1.0, 2.0], [1.0, 2.0], f_u_px=[9.0, 9.0])
+    >>> c = concat_frames([a, b])
+    >>> len(c), c.f_u.tolist()[1:], bool(np.isnan(c.f_u[0]))
+    (3, [9.0, 9.0], True)
+    """
+    parts = list(parts)
+    if len(parts) == 1:
+        return parts[0]
+    sizes = [len(p) for p in parts]
+
+    def column(k):
+        values = [getattr(p, k) for p in parts]
+        if all(v is None for v in values):
+            return None
+        out = []
+        for v, n in zip(values, sizes):
+            if v is None:
+                out.append(np.full(n, np.nan))
+            else:
+                a = np.asarray(v, dtype=float)
+                out.append(np.broadcast_to(a, (n,) + a.shape[1:]) if a.ndim and a.shape[0] != n else
+                           np.broadcast_to(a, (n,) + (() if k != "gimbal" else (3,))) if a.ndim == 0 else a)
+        return np.concatenate(out)
+
+    return Frames(*(column(k) for k in _FRAME_FIELDS))

@@ -15,7 +15,7 @@ import numpy as np
 
 from boresight import __version__
 from boresight.errors import BoresightWarning
-from boresight.cli import calibrate, demo, evaluate, geoid, klv, locate, project, simulate
+from boresight.cli import calibrate, demo, evaluate, footprints, frame, geoid, klv, locate, project, simulate
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -55,3 +55,5 @@ main.add_command(simulate.command)
 main.add_command(geoid.command)
 main.add_command(klv.command)
 main.add_command(evaluate.command)
+main.add_command(frame.command)
+main.add_command(footprints.command)

@@ -17,7 +17,7 @@ from boresight.io import read_sensor
 from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, height_column, numeric_column,
                                      read_csv_chunks, read_frames_csv, text_errors)
 from boresight.io.targets_csv import append_columns, write_table
-from boresight.sensor import Frames
+from boresight.sensor import concat_frames
 
 POINT_FIELDS = [Field("target_lat_deg", -90, 90), Field("target_lon_deg", -180, 360)]
 POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12_000, 10_000_000))
@@ -33,9 +33,7 @@ def _read_frames(path, sensor, label):
     if not tables:
         raise InputError(f"{label}: no frames")
     table = pd.concat(tables, ignore_index=True)
-    frames = frames_list[0] if len(frames_list) == 1 else Frames(*(
-        None if getattr(frames_list[0], k) is None else np.concatenate([getattr(f, k) for f in frames_list])
-        for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")))
+    frames = concat_frames(frames_list)
     if "frame_id" in table.columns:
         ids = table["frame_id"].to_numpy(dtype=object)
         _, first_index = np.unique(ids, return_index=True)

@@ -269,20 +269,27 @@ def decode_frame(path, pts_s: float | None = None, frame_index: int | None = Non
             raise InputError(f"--pts-s {pts_s}: the video spans {times[0]:.3f}…{times[-1]:.3f} s")
         frame_index, target = k, times[k]
     av = _av()
-    container = open_media(path)
-    try:
-        stream = container.streams.video[0]
-        start = _start_s(container)
-        tb = stream.time_base
-        container.seek(int((target + start) / tb) if tb else 0, stream=stream, backward=True, any_frame=False)
-        for frame in container.decode(stream):
-            if frame.pts is None:
-                continue
-            t = float(frame.pts * tb) - start
-            if t >= target - 1e-6:
-                return frame.to_ndarray(format="rgb24"), frame_index, t
-    except av.error.FFmpegError as exc:
-        raise FileFormatError(f"{path}: the frame at {target:.3f} s could not be decoded ({exc})") from None
-    finally:
-        container.close()
+    tol = 1e-4
+    # MPEG-TS seeking is by timestamp and lands near, not on, a keyframe: seek a few seconds early and decode
+    # forward; if even that lands late, decode from the start
+    for lead_s in (5.0, None):
+        container = open_media(path)
+        try:
+            stream = container.streams.video[0]
+            start = _start_s(container)
+            tb = stream.time_base
+            if lead_s is not None and target > lead_s and tb:
+                container.seek(int((target - lead_s + start) / tb), stream=stream, backward=True, any_frame=False)
+            for frame in container.decode(stream):
+                if frame.time is None:
+                    continue
+                t = float(frame.time) - start
+                if t > target + tol:
+                    break                               # landed after the frame: try from further back
+                if t >= target - tol:
+                    return frame.to_ndarray(format="rgb24"), frame_index, t
+        except av.error.FFmpegError as exc:
+            raise FileFormatError(f"{path}: the frame at {target:.3f} s could not be decoded ({exc})") from None
+        finally:
+            container.close()
     raise InputError(f"{path}: no decodable frame at {target:.3f} s")

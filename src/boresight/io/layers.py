@@ -1,0 +1,178 @@
+"""Video layers — platform track, frame-centre track, frame footprints, located targets — as GeoPackage or GeoJSON.
+
+The layer set of ArcGIS's "Video Metadata To Feature Class", built with shapely geometries and written by
+pyogrio (GDAL): no hand-written SQL or WKB.  Coordinates are WGS-84 longitude, latitude and ellipsoidal
+height (GeoPackage: EPSG:4979, 3-D geographic; GeoJSON: RFC 7946's WGS-84 with the height as the third
+coordinate).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from boresight import status as st
+from boresight.errors import InputError
+
+__all__ = ["frame_layers", "write_layers", "LAYERS"]
+
+LAYERS = ("platform_track", "frame_center_track", "footprints", "targets")
+
+
+def _read_frames(path, sensor):
+    from boresight.io.frames_csv import klv_rows, read_frames_csv
+
+    tables, frames_list, gaps = [], [], []
+    for table, frames, _, first in read_frames_csv(str(path), sensor, need_pixel=False, name=str(path)):
+        tables.append(table)
+        frames_list.append(frames)
+        gaps.append(klv_rows(table, first)[0])
+    table = pd.concat(tables, ignore_index=True)
+    from boresight.sensor import concat_frames
+
+    return table, concat_frames(frames_list), np.concatenate(gaps)
+
+
+def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, targets_path=None) -> dict:
+    """{layer name: {"geometry": shapely array, "fields": {name: array}}} for the frames file's frames.
+
+    One frame per ``frame_id`` (its first row; rows without a frame_id are frames each).  Corner rays go
+    through the image's outer pixel edges (−0.5 … W − 0.5), in ST 0601's order (upper-left, upper-right,
+    lower-right, lower-left); a footprint is written only where all four corners are located.
+    """
+    import shapely
+
+    from boresight.geolocate import locate, locate_dem, locate_msl
+
+    table, frames, gap = _read_frames(frames_path, sensor)
+    if "frame_id" in table.columns:
+        _, first = np.unique(table["frame_id"].to_numpy(dtype=object), return_index=True)
+        keep = np.sort(first)
+    else:
+        keep = np.arange(len(table))
+    keep = keep[~gap[keep] & np.isfinite(frames.lat[keep] if np.ndim(frames.lat) else np.full(keep.size, frames.lat))]
+    if keep.size == 0:
+        raise InputError(f"{frames_path}: no frame with a pose")
+    sub = frames.take(keep)
+    rows = table.iloc[keep].reset_index(drop=True)
+    w, h = sensor.camera.width_px, sensor.camera.height_px
+    pixels = [((w - 1) / 2.0, (h - 1) / 2.0), (-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
+    n = keep.size
+    from dataclasses import replace
+
+    located = []
+    for u, v in pixels:
+        f = replace(sub, u=np.full(n, u), v=np.full(n, v))
+        if dem is not None:
+            located.append(locate_dem(sensor, f, dem, refraction=refraction))
+        elif height_m is not None:
+            located.append(locate(sensor, f, height_m, refraction=refraction))
+        elif "klv_frame_center_h_msl_m" in rows.columns:
+            h_msl = pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(dtype=float)
+            located.append(locate_msl(sensor, f, np.nan_to_num(h_msl), refraction=refraction))
+        else:
+            located.append(locate(sensor, f, 0.0, refraction=refraction))
+    centre, corners = located[0], located[1:]
+
+    def text(col):
+        return rows[col].astype(str).to_numpy(dtype=object) if col in rows.columns else np.full(n, "", dtype=object)
+
+    fid = text("frame_id") if "frame_id" in rows.columns else np.arange(1, n + 1).astype(str).astype(object)
+    lat_s, lon_s = np.degrees(np.broadcast_to(sub.lat, (n,))), np.degrees(np.broadcast_to(sub.lon, (n,)))
+    h_s = np.broadcast_to(sub.h, (n,))
+    layers: dict = {}
+    track = np.column_stack([lon_s, lat_s, h_s])
+    layers["platform_track"] = {"geometry": np.array([shapely.linestrings(track)] if n >= 2 else [], dtype=object),
+                                "fields": {"frames": np.array([n] if n >= 2 else [], dtype=np.int64)}}
+    ok_c = centre.ok
+    ctrack = np.column_stack([centre.lon_deg[ok_c], centre.lat_deg[ok_c], centre.h[ok_c]])
+    layers["frame_center_track"] = {
+        "geometry": np.array([shapely.linestrings(ctrack)] if ok_c.sum() >= 2 else [], dtype=object),
+        "fields": {"frames": np.array([int(ok_c.sum())] if ok_c.sum() >= 2 else [], dtype=np.int64)}}
+    all_ok = np.all([c.ok for c in corners], axis=0)
+    ring = np.stack([np.column_stack([c.lon_deg, c.lat_deg, c.h]) for c in corners], axis=1)[all_ok]   # (k, 4, 3)
+    if ring.size:
+        # RFC 7946 / OGC: exterior rings counter-clockwise (positive shoelace area in lon/lat)
+        x, y = ring[..., 0], ring[..., 1]
+        area = np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
+        ring = np.where((area < 0)[:, None, None], ring[:, ::-1], ring)
+        polys = shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1))
+    else:
+        polys = np.array([], dtype=object)
+    layers["footprints"] = {"geometry": np.asarray(polys, dtype=object), "fields": {
+        "frame_id": fid[all_ok], "time": text("time")[all_ok],
+        "pts_s": pd.to_numeric(rows["pts_s"], errors="coerce").to_numpy(float)[all_ok] if "pts_s" in rows else
+        np.full(int(all_ok.sum()), np.nan),
+        "centre_lat_deg": np.where(ok_c, centre.lat_deg, np.nan)[all_ok],
+        "centre_lon_deg": np.where(ok_c, centre.lon_deg, np.nan)[all_ok],
+        "slant_range_m": np.where(ok_c, centre.slant_range, np.nan)[all_ok]}}
+    layers["targets"] = _targets_layer(targets_path) if targets_path else {"geometry": np.array([], dtype=object),
+                                                                          "fields": {"status": np.array([], dtype=object)}}
+    return layers
+
+
+def _targets_layer(path) -> dict:
+    import shapely
+
+    t = pd.read_csv(path, dtype=str, keep_default_na=False)
+    for col in ("target_lat_deg", "target_lon_deg", "target_h_m", "status"):
+        if col not in t.columns:
+            raise InputError(f"{path}: not a located targets file (boresight locate output): no {col} column")
+    ok = (t["status"] == st.NAMES[st.OK]).to_numpy()
+    num = {c: pd.to_numeric(t[c], errors="coerce").to_numpy(float) for c in ("target_lat_deg", "target_lon_deg",
+                                                                             "target_h_m")}
+    pts = shapely.points(num["target_lon_deg"][ok], num["target_lat_deg"][ok], num["target_h_m"][ok])
+    fields = {}
+    for c in ("frame_id", "point", "time", "track_id", "frame_index", "pts_s", "mgrs", "vmti_target_id"):
+        if c in t.columns:
+            fields[c] = t[c].to_numpy(dtype=object)[ok]
+    for c in ("ce90_m", "le90_m", "cep_m", "slant_range_m"):
+        fields[c] = (pd.to_numeric(t[c], errors="coerce").to_numpy(float)[ok] if c in t.columns
+                     else np.full(int(ok.sum()), np.nan))
+    return {"geometry": np.asarray(pts, dtype=object), "fields": fields}
+
+
+def write_layers(layers: dict, path) -> None:
+    """Write the layers: a GeoPackage (one layer each, EPSG:4979) or one GeoJSON FeatureCollection (a
+    ``layer`` property per feature), atomically."""
+    import shapely
+    from pyogrio.raw import write
+
+    from boresight.io.atomic import atomic_path
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gpkg", ".geojson", ".json"):
+        raise InputError(f"{path}: expected a .gpkg or .geojson output")
+    with atomic_path(path) as tmp:
+        tmp.unlink()
+        target = tmp.with_suffix(suffix)
+        try:
+            if suffix == ".gpkg":
+                for name in LAYERS:
+                    layer = layers[name]
+                    geom = shapely.to_wkb(layer["geometry"], output_dimension=3) if len(layer["geometry"]) else \
+                        np.array([], dtype=object)
+                    fields = list(layer["fields"])
+                    gtype = {"platform_track": "LineString Z", "frame_center_track": "LineString Z",
+                             "footprints": "Polygon Z", "targets": "Point Z"}[name]
+                    write(str(target), geom, [np.asarray(layer["fields"][f]) for f in fields], fields, layer=name,
+                          driver="GPKG", geometry_type=gtype, crs="EPSG:4979", append=name != LAYERS[0])
+            else:
+                geoms, names, fids = [], [], []
+                for name in LAYERS:
+                    layer = layers[name]
+                    geoms.extend(layer["geometry"])
+                    names.extend([name] * len(layer["geometry"]))
+                    fid = layer["fields"].get("frame_id", np.full(len(layer["geometry"]), "", dtype=object))
+                    fids.extend(list(fid))
+                wkb = shapely.to_wkb(np.array(geoms, dtype=object), output_dimension=3)
+                write(str(target), wkb, [np.array(names, dtype=object), np.array(fids, dtype=object)],
+                      ["layer", "frame_id"], driver="GeoJSON", geometry_type="Unknown", crs="EPSG:4326",
+                      layer_options={"RFC7946": "YES"})
+            target.replace(tmp)
+        finally:
+            if target.exists():
+                target.unlink()
