@@ -44,12 +44,13 @@ def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, heigh
             codec: str = "mpeg2video", container_format: str = "mpegts", video: bool = True) -> Path:
     """A video file with one or more KLV data streams.
 
-    *klv_streams*: a list (one per stream) of (bytes, pts_s or None) packets; pts_s is the presentation time
-    (s from the start of the video).  The video runs from 0 to *duration_s* (default: last KLV time + 1 s).
+    *klv_streams*: a list (one per stream) of (bytes, pts_s or None[, at_s]) packets; pts_s is the presentation
+    time (s from the start of the video), at_s where the packet sits in the stream (default: pts_s) — give it to
+    write a wrong PTS in the right place.  The video runs from 0 to *duration_s* (default: last time + 1 s).
     """
     import av
 
-    last = max((t for s in klv_streams for _, t in s if t is not None), default=1.0)
+    last = max((p[-1] if p[-1] is not None else 0.0 for s in klv_streams for p in s), default=1.0)
     duration_s = duration_s if duration_s is not None else last + 1.0
     container = av.open(str(path), "w", format=container_format)
     events = []
@@ -63,8 +64,9 @@ def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, heigh
             events.append((k / fps, 0, k))
     ds = [container.add_data_stream(codec_name="klv") for _ in klv_streams]
     for j, s in enumerate(klv_streams):
-        for i, (_, t) in enumerate(s):
-            events.append((t if t is not None else (events[-1][0] if events else 0.0), 1 + j, i))
+        for i, p in enumerate(s):
+            at = p[2] if len(p) > 2 else p[1]
+            events.append((at if at is not None else 0.0, 1 + j, i))
     events.sort(key=lambda e: (e[0], e[1]))
     for t, kind, i in events:
         if kind == 0:
@@ -74,7 +76,7 @@ def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, heigh
             for pkt in vs.encode(frame):
                 container.mux(pkt)
         else:
-            data, pts = klv_streams[kind - 1][i]
+            data, pts = klv_streams[kind - 1][i][:2]
             pkt = av.Packet(data)
             pkt.stream = ds[kind - 1]
             pkt.time_base = TB
@@ -85,4 +87,129 @@ def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, heigh
         for pkt in vs.encode():
             container.mux(pkt)
     container.close()
+    return path
+
+
+# --- a minimal ST 0601 encoder (the inverse of boresight.io.klv's mappings), for synthetic streams ------------
+
+_LENGTHS = {2: 8, 5: 2, 6: 2, 7: 2, 13: 4, 14: 4, 15: 2, 16: 2, 17: 2, 18: 4, 19: 4, 20: 4, 21: 4, 23: 4, 24: 4,
+            25: 2, 75: 2, 90: 4, 91: 4}
+
+
+def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = False) -> bytes:
+    """An ST 0601 packet from {tag name: value} (boresight.io.klv.TAGS names), tag 74 = *vmti*, BCC-16."""
+    from boresight.io.klv import TAGS, UNIVERSAL_KEY, bcc16
+    from boresight.io.vmti import _ber, _item
+
+    by_name = {name: (tag, kind, par) for tag, (name, kind, par) in TAGS.items()}
+    body = b""
+    for name, value in values.items():
+        tag, kind, par = by_name[name]
+        n = _LENGTHS[tag]
+        if kind == "raw":
+            raw = int(value).to_bytes(n, "big")
+        elif kind == "u":
+            lo, hi = par
+            raw = int(round((value - lo) / (hi - lo) * (2 ** (8 * n) - 1))).to_bytes(n, "big")
+        else:
+            raw = int(round(value / (2.0 * par) * (2 ** (8 * n) - 2))).to_bytes(n, "big", signed=True)
+        body += _item(tag, raw)
+    if vmti is not None:
+        body += _item(74, vmti)
+    length = len(body) + 4
+    head = UNIVERSAL_KEY + _ber(length)
+    partial = head + body + b"\x01\x02"
+    crc = bcc16(partial) ^ (1 if break_checksum else 0)
+    return partial + crc.to_bytes(2, "big")
+
+
+def synthetic_flight(n: int, rate_hz: float = 5.0, t0_us: int = 1_600_000_000_000_000, heading0: float = 350.0,
+                     turn_deg_s: float = 4.0, **extra):
+    """(packets as (bytes, pts_s)), values list): a level orbit whose heading wraps through 360°."""
+    out, vals = [], []
+    for k in range(n):
+        t = k / rate_hz
+        v = {"precision_time_us": t0_us + int(round(t * 1e6)), "platform_heading_deg": (heading0 + turn_deg_s * t) % 360.0,
+             "platform_pitch_deg": 1.5, "platform_roll_deg": -3.0, "sensor_lat_deg": 34.0 + 1e-4 * k,
+             "sensor_lon_deg": 108.0 + 2e-4 * k, "sensor_true_alt_m_msl": 3000.0, "sensor_hfov_deg": 5.0,
+             "sensor_vfov_deg": 2.8125, "sensor_rel_az_deg": (270.0 + 0.5 * k) % 360.0, "sensor_rel_el_deg": -30.0,
+             "sensor_rel_roll_deg": 0.0}
+        v.update(extra)
+        vals.append(v)
+        out.append((encode_0601(v), t))
+    return out, vals
+
+
+# --- synchronous metadata: a minimal MPEG-TS writer (PyAV's muxer writes KLV as asynchronous 0x06 only) --------
+
+def _crc32_mpeg(data: bytes) -> int:
+    crc = 0xFFFFFFFF
+    for b in data:
+        crc ^= b << 24
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x04C11DB7) & 0xFFFFFFFF if crc & 0x80000000 else (crc << 1) & 0xFFFFFFFF
+    return crc
+
+
+def _section(table_id: int, ext: int, body: bytes) -> bytes:
+    length = 5 + len(body) + 4
+    head = bytes([table_id, 0xB0 | (length >> 8), length & 0xFF, ext >> 8, ext & 0xFF, 0xC1, 0x00, 0x00])
+    sec = head + body
+    return sec + _crc32_mpeg(sec).to_bytes(4, "big")
+
+
+def _ts_packets(pid: int, payload: bytes, counter: list) -> bytes:
+    out = b""
+    first = True
+    while payload or first:
+        chunk = payload[:184]
+        payload = payload[184:]
+        head = bytes([0x47, (0x40 if first else 0) | (pid >> 8), pid & 0xFF])
+        cc = counter[0]
+        counter[0] = (cc + 1) & 0x0F
+        if len(chunk) < 184:                               # adaptation field of stuffing
+            stuff = 184 - len(chunk) - 1
+            af = bytes([stuff]) + (bytes([0x00]) + b"\xff" * (stuff - 1) if stuff > 0 else b"")
+            out += head + bytes([0x30 | cc]) + af + chunk
+        else:
+            out += head + bytes([0x10 | cc]) + chunk
+        first = False
+    return out
+
+
+def _pts_bytes(pts: int) -> bytes:
+    return bytes([0x21 | ((pts >> 29) & 0x0E), (pts >> 22) & 0xFF, 0x01 | ((pts >> 14) & 0xFE), (pts >> 7) & 0xFF,
+                  0x01 | ((pts << 1) & 0xFE)])
+
+
+def write_sync_klv_ts(path: Path, packets, pid: int = 0x101, sync: bool = True) -> Path:
+    """A TS with one KLV metadata stream and no video, every PTS as given (None: a PES without PTS).
+
+    ``sync``: synchronous metadata (stream type 0x15, metadata_descriptor ``KLVA``; PES stream id 0xFC whose
+    payload is metadata AU cells — ISO/IEC 13818-1 §2.12, MISB ST 1402); else asynchronous (stream type 0x06,
+    registration descriptor ``KLVA``, PES stream id 0xBD) — written by hand so that PTS the FFmpeg muxer
+    refuses (out of order, missing) can be put in a file."""
+    pat = _section(0x00, 1, bytes([0x00, 0x01, 0xF0, 0x00]))            # program 1 → PMT PID 0x1000
+    if sync:
+        md = bytes([0xFF, 0xFF]) + b"KLVA" + bytes([0xFF]) + b"KLVA" + bytes([0x00, 0x0F])
+        es = bytes([0x15, 0xE0 | (pid >> 8), pid & 0xFF, 0xF0, len(md) + 2, 0x26, len(md)]) + md
+        mpd = bytes([0xFF, 0xFF]) + b"KLVA" + bytes([0xFF]) + b"KLVA" + bytes([0x00, 0x1F, 0xFF])
+        prog_info = bytes([0x25, len(mpd)]) + mpd
+    else:
+        es = bytes([0x06, 0xE0 | (pid >> 8), pid & 0xFF, 0xF0, 6, 0x05, 4]) + b"KLVA"
+        prog_info = b""
+    pmt = _section(0x02, 1, bytes([0xE0 | (pid >> 8), pid & 0xFF, 0xF0, len(prog_info)]) + prog_info + es)
+    cc = {0: [0], 0x1000: [0], pid: [0]}
+    out = b""
+    for k, (data, t) in enumerate(packets):
+        if k % 5 == 0:
+            out += _ts_packets(0, b"\x00" + pat, cc[0]) + _ts_packets(0x1000, b"\x00" + pmt, cc[0x1000])
+        payload = (bytes([0x00, k & 0xFF, 0xDF]) + len(data).to_bytes(2, "big") + data) if sync else data
+        if t is None:
+            pes_body = bytes([0x84, 0x00, 0x00]) + payload
+        else:
+            pes_body = bytes([0x84, 0x80, 0x05]) + _pts_bytes(int(round(t * 90000)) + 90000) + payload
+        pes = b"\x00\x00\x01" + bytes([0xFC if sync else 0xBD]) + len(pes_body).to_bytes(2, "big") + pes_body
+        out += _ts_packets(pid, pes, cc[pid])
+    path.write_bytes(out)
     return path

@@ -254,8 +254,9 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
 
     Position is interpolated linearly in ECEF; platform attitude (yaw, pitch, roll) and gimbal (az, el,
     roll) as rotations by spherical linear interpolation — never angle by angle, so nothing jumps across a
-    ±180° or 0/360° wrap; fields of view and the time stamp linearly.  A query farther than *max_gap_s* from
-    the packet on either side (or outside the packets' span) gets ``klv_status = klv_gap`` and no pose.
+    ±180° or 0/360° wrap; fields of view and the time stamp linearly.  A query whose bracketing packets are
+    more than *max_gap_s* apart, or that lies outside the packets' span (no extrapolation), gets
+    ``klv_status = klv_gap`` and no pose: no pose is ever interpolated across more than *max_gap_s*.
     Packets that are not ``ok`` are not used.  Other ``klv_*`` columns come from the nearer packet.
     """
     from boresight.geodesy import ecef2geodetic, geodetic2ecef
@@ -275,7 +276,7 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
         exact = tp[j1] == tq
         j0 = np.where(exact, j1, np.clip(j1 - 1, 0, tp.size - 1))
         inside = (tq >= tp[0]) & (tq <= tp[-1])
-        gap = ~inside | (tq - tp[j0] > max_gap_s) | (tp[j1] - tq > max_gap_s)
+        gap = ~inside | (tp[j1] - tp[j0] > max_gap_s)
         span = tp[j1] - tp[j0]
         w = np.where(span > 0, (tq - tp[j0]) / np.where(span > 0, span, 1.0), 0.0)
     if tp.size:
@@ -312,7 +313,7 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
         out["klv_packet_after"] = use["frame_id"].to_numpy()[j1]
         out["pts_source"] = use["pts_source"].to_numpy()[near] if "pts_source" in use else ""
     out["klv_status"] = np.where(gap, KLV_GAP, KLV_STATUS_OK)
-    out["klv_problem"] = np.where(gap, f"no KLV packet within {max_gap_s:g} s on both sides", "")
+    out["klv_problem"] = np.where(gap, f"no KLV packets ≤ {max_gap_s:g} s apart around this time", "")
     pose_cols = [c for c in POSE_FIELDS if c in out.columns] + [c for c in out.columns if c.startswith("klv_")
                                                                 and c not in ("klv_status", "klv_problem")]
     for c in pose_cols + ["time"]:

@@ -126,6 +126,60 @@ def _sync(stream) -> bool | None:
     return None
 
 
+def _ts_stream_types(path, head_bytes: int = 1 << 20) -> dict[int, int]:
+    """{PID: MPEG-TS stream_type} from the program map tables in the first MB of a transport stream.
+
+    FFmpeg does not say whether a KLV stream is synchronous (stream type 0x15, metadata descriptor) or
+    asynchronous (0x06, KLVA registration): the PMT does.  Only the PSI tables are read (PAT → PMT), 188-byte
+    packets; anything unexpected gives an empty answer, never an error.
+    """
+    try:
+        with open(path, "rb") as f:
+            data = f.read(head_bytes)
+        start = data.find(b"\x47")
+        if start < 0 or len(data) < start + 3 * 188 or data[start + 188] != 0x47:
+            return {}
+        sections: dict[int, bytes] = {}
+        pmt_pids: set[int] = set()
+        types: dict[int, int] = {}
+        for off in range(start, len(data) - 187, 188):
+            pkt = data[off:off + 188]
+            if pkt[0] != 0x47:
+                continue
+            pid = ((pkt[1] & 0x1F) << 8) | pkt[2]
+            if pid != 0 and pid not in pmt_pids:
+                continue
+            if not pkt[1] & 0x40:                       # only sections that start in this packet
+                continue
+            afc = (pkt[3] >> 4) & 3
+            pos = 4 + (1 + pkt[4] if afc == 3 else 0)
+            if afc not in (1, 3) or pos >= 188:
+                continue
+            pos += 1 + pkt[pos]                         # pointer field
+            sec = pkt[pos:]
+            if len(sec) < 12:
+                continue
+            length = ((sec[1] & 0x0F) << 8) | sec[2]
+            sec = sec[:3 + length]
+            if sec[0] == 0x00 and pid == 0:
+                for k in range(8, 3 + length - 4, 4):
+                    if (sec[k] << 8 | sec[k + 1]) != 0:
+                        pmt_pids.add(((sec[k + 2] & 0x1F) << 8) | sec[k + 3])
+            elif sec[0] == 0x02 and pid not in sections:
+                sections[pid] = sec
+                info = ((sec[10] & 0x0F) << 8) | sec[11]
+                k = 12 + info
+                while k + 5 <= 3 + length - 4:
+                    es_pid = ((sec[k + 1] & 0x1F) << 8) | sec[k + 2]
+                    types[es_pid] = sec[k]
+                    k += 5 + (((sec[k + 3] & 0x0F) << 8) | sec[k + 4])
+            if pmt_pids and pmt_pids <= set(sections):
+                break
+        return types
+    except (OSError, IndexError):
+        return {}
+
+
 def list_streams(path) -> list[StreamInfo]:
     """Every stream of a container, with KLV data streams recognised (first packets sampled, not decoded)."""
     container = open_media(path)
@@ -142,6 +196,7 @@ def list_streams(path) -> list[StreamInfo]:
                         break
             except av.error.FFmpegError:
                 pass
+        ts_types = _ts_stream_types(path) if "mpegts" in (container.format.name or "") else {}
         out = []
         for s in streams:
             codec = _codec_name(s)
@@ -155,7 +210,10 @@ def list_streams(path) -> list[StreamInfo]:
                     detail = f"{cc.width}×{cc.height}, {float(s.average_rate or 0):.5g} fps"
                 except Exception:
                     detail = ""
-            out.append(StreamInfo(s.index, s.type, codec, klv, _sync(s) if klv else None, holds, detail))
+            sync = _sync(s) if klv else None
+            if klv and ts_types.get(s.id) in (0x15, 0x06):
+                sync = ts_types[s.id] == 0x15
+            out.append(StreamInfo(s.index, s.type, codec, klv, sync, holds, detail))
         return out
     finally:
         container.close()
