@@ -167,7 +167,7 @@ def test_absurd_pixel_is_invalid_input_not_behind_camera(tmp_path):
 
 @pytest.mark.parametrize("content, message", [(b"", "the file is empty"),
                                               (bytes(np.random.default_rng(3).integers(0, 256, 5000, dtype=np.uint8)),
-                                               "no ST 0601 packet found")])
+                                               "neither a KLV stream (no ST 0601 key in its first 64 KB)")])
 def test_klv_on_empty_or_random_file_exits_2(tmp_path, content, message):
     path = tmp_path / "x.klv"
     path.write_bytes(content)

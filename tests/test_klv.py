@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from boresight.io.klv import bcc16, decode_stream
+from boresight.io.klv import TAGS, bcc16, decode_stream
 
 FILES = [("misb0601_sitrec/Truck.klv", "misb0601_sitrec/truck_0601_decoded.csv", 711),
          ("misb0601_sitrec/day.klv", "misb0601_sitrec/dayflight_0601_decoded.csv", 6),
@@ -140,3 +140,61 @@ def test_truck_frame_centre_and_corners(shared_data):
         e, _ = position_errors(r(table[f"klv_corner{k}_lat_deg"][sel]), r(table[f"klv_corner{k}_lon_deg"][sel]),
                                loc.h[sel], loc.lat[sel], loc.lon[sel], loc.h[sel])
         assert 10.0 <= np.median(e) <= 12.4, name                         # measured 10.2–12.3 m
+
+
+def _rekeyed(data: bytes) -> bytes:
+    """The stream with every packet's lost key bytes put back (klvdata cannot resync on a cut key)."""
+    from boresight.io.klv import UNIVERSAL_KEY
+
+    packets, _ = decode_stream(data)
+    out = b""
+    for k, p in enumerate(packets):
+        end = packets[k + 1].offset if k + 1 < len(packets) else len(data)
+        chunk = data[p.offset:end]
+        if p.rekeyed:
+            cut = len(UNIVERSAL_KEY) - len(chunk[:chunk.find(UNIVERSAL_KEY[5:]) + 11])
+            chunk = UNIVERSAL_KEY[:cut] + chunk
+        out += chunk
+    return out
+
+
+@pytest.mark.parametrize("name, packets, values, tag22", [
+    ("misb0601_sitrec/Truck.klv", 711, 23463, 0),
+    ("misb0601_sitrec/day.klv", 6, 132, 6),
+    ("misb0601_sitrec/night.klv", 18, 396, 18),
+    ("misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin", 1, 18, 0),
+    ("misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin", 1, 22, 0),
+])
+def test_independent_decoder_klvdata_agrees_tag_for_tag(shared_data, name, packets, values, tag22):
+    """klvdata (PyPI, an independent ST 0601 decoder) decodes the same packets: every tag both decode agrees
+    (numbers to 1e-9, strings exactly, the time stamp as its UTC datetime) — but tag 22 of the Day/Night Flight
+    files, stored in 4 bytes instead of ST 0601's 2: klvdata scales the 4-byte integer as if it had 2 (69.7 m),
+    we map it over the length it has (0.00106 m), as the shared reference decodings do."""
+    import datetime as dt
+    import io as _io
+    import math
+
+    klvdata = pytest.importorskip("klvdata")
+    data = (shared_data / name).read_bytes()
+    ours, _ = decode_stream(data)
+    theirs = [p.MetadataList() for p in klvdata.StreamParser(_io.BytesIO(_rekeyed(data)))]
+    assert len(ours) == len(theirs) == packets
+    compared, bad = 0, []
+    for o, t in zip(ours, theirs):
+        for tag, (field, kind, _) in TAGS.items():
+            if tag not in t or field not in o.values:
+                continue
+            tv, ov = t[tag][3], o.values[field]
+            compared += 1
+            if kind == "str":
+                ok = str(tv) == ov
+            elif tag == 2:
+                ok = str(tv) == str(dt.datetime.fromtimestamp(ov / 1e6, dt.timezone.utc))
+            elif ov is None:
+                ok = tv in ("None", "nan", None)
+            else:
+                ok = math.isclose(float(tv), ov, rel_tol=1e-9, abs_tol=1e-9)
+            if not ok:
+                bad.append((tag, tv, ov))
+    assert compared == values
+    assert [b for b in bad if b[0] != 22] == [] and len(bad) == tag22

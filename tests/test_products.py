@@ -24,7 +24,7 @@ def located(shared_data, tmp_path_factory):
     rows = text[:101]
     broken = rows[5].split(",")
     broken[0] = "BROKEN"
-    broken[3] = "abc"
+    broken[rows[0].split(",").index("lat_deg")] = "abc"
     rows.append(",".join(broken))
     (d / "small.csv").write_text("\n".join(rows) + "\n")
     return d

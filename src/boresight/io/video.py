@@ -78,7 +78,7 @@ def detect(path) -> str:
     """
     path = Path(path)
     with open(path, "rb") as f:
-        head = f.read(4096)
+        head = f.read(1 << 16)
     if not head:
         raise FileFormatError(f"{path}: the file is empty")
     # raw KLV: a universal key at the start (or its tail, where a dump lost the first bytes of the key)
@@ -87,8 +87,10 @@ def detect(path) -> str:
     try:
         open_media(path).close()
     except FileFormatError:
-        raise FileFormatError(f"{path}: neither a KLV stream (no KLV key at its start) nor a video/container "
-                              f"FFmpeg can demux") from None
+        if head.find(_UL_0601[5:]) >= 0:              # a KLV capture that starts mid-packet: resync on the key
+            return "klv"
+        raise FileFormatError(f"{path}: neither a KLV stream (no ST 0601 key in its first 64 KB) nor a "
+                              f"video/container FFmpeg can demux") from None
     return "container"
 
 
