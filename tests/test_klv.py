@@ -160,8 +160,8 @@ def _rekeyed(data: bytes) -> bytes:
 
 @pytest.mark.parametrize("name, packets, values, tag22", [
     ("misb0601_sitrec/Truck.klv", 711, 23463, 0),
-    ("misb0601_sitrec/day.klv", 6, 132, 6),
-    ("misb0601_sitrec/night.klv", 18, 396, 18),
+    ("misb0601_sitrec/day.klv", 6, 150, 6),
+    ("misb0601_sitrec/night.klv", 18, 450, 18),
     ("misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin", 1, 18, 0),
     ("misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin", 1, 22, 0),
 ])
