@@ -15,10 +15,28 @@ import numpy as np
 
 from boresight import __version__
 from boresight.errors import BoresightWarning
-from boresight.cli import calibrate, demo, evaluate, footprints, frame, geoid, klv, locate, project, simulate
+
+#: subcommand → module (imported when the command is used: `boresight klv` does not load the estimator)
+COMMANDS = {"locate": "locate", "project": "project", "demo": "demo", "calibrate": "calibrate",
+            "simulate": "simulate", "geoid": "geoid", "klv": "klv", "evaluate": "evaluate", "frame": "frame",
+            "footprints": "footprints"}
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+class _LazyGroup(click.Group):
+    """A click group whose subcommands live in ``boresight.cli.<module>`` and load on first use."""
+
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        import importlib
+
+        return importlib.import_module(f"boresight.cli.{COMMANDS[name]}").command
+
+
+@click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="boresight")
 @click.pass_context
 def main(ctx: click.Context) -> None:
@@ -47,13 +65,3 @@ def _quiet_numerics(ctx: click.Context) -> None:
     warnings.showwarning = _show_warning
 
 
-main.add_command(locate.command)
-main.add_command(project.command)
-main.add_command(demo.command)
-main.add_command(calibrate.command)
-main.add_command(simulate.command)
-main.add_command(geoid.command)
-main.add_command(klv.command)
-main.add_command(evaluate.command)
-main.add_command(frame.command)
-main.add_command(footprints.command)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from array import array
 from pathlib import Path
+import struct
 import sys
+import tempfile
 
 import click
 import numpy as np
@@ -126,71 +129,148 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
         else:
             from boresight.io.video import klv_units, list_streams, select_klv_stream, video_frame_times
 
-            info = select_klv_stream(klv_path, stream_index)
-            videos = [s for s in list_streams(klv_path) if s.kind == "video"]
-            packets, pts = [], []
-            for unit in klv_units(klv_path, info.index, problems):
-                got, bad = decode_stream(unit.data)
-                where = f"KLV packet {unit.number} (file byte {unit.pos})"
-                problems += [f"{where}: {p.reason}" for p in bad]
-                if not got and not bad:
-                    problems.append(f"{where}: no ST 0601 local set in it ({len(unit.data)} bytes)")
-                for p in got:
-                    p.offset = unit.pos
-                    packets.append(p)
-                    pts.append(unit.pts_s)
-            if videos and (width_px is None or height_px is None):
-                from boresight.io.video import open_media
-
-                c = open_media(klv_path)
-                try:
-                    cc = c.streams.video[0].codec_context
-                    width_px, height_px = width_px or cc.width or 1920, height_px or cc.height or 1080
-                finally:
-                    c.close()
+            streams = list_streams(klv_path)
+            info = select_klv_stream(klv_path, stream_index, streams)
+            videos = [s for s in streams if s.kind == "video"]
+            # pass 1, streamed: what time alignment needs (checksum, time stamp, PTS) — a few bytes a packet
+            ok_flags, times, pts = array("b"), array("d"), array("d")
+            spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)     # the KLV bytes, for pass 2
+            for p, unit_pts in _container_packets(klv_path, info.index, problems, spool):
+                ok_flags.append(p.checksum_ok)
+                t_us = p.values.get("precision_time_us")
+                times.append(np.nan if t_us is None else float(t_us))
+                pts.append(np.nan if unit_pts is None else unit_pts)
+            packets = None
+            if videos:
+                width_px, height_px = width_px or videos[0].width_px, height_px or videos[0].height_px
             width_px, height_px = width_px or 1920, height_px or 1080
             if at == "frames" or (targets_path and "frame_index" in mapping):
                 frame_times = video_frame_times(klv_path, problems)
         for p in problems:
             click.echo(f"ERROR: {klv_path}: {p}", err=True)
-        keep_idx = [k for k, p in enumerate(packets) if p.checksum_ok or accept_bad_checksum]
-        keep = [packets[k] for k in keep_idx]
-        if not keep:
-            why = ("no ST 0601 packet found" if not packets else
-                   f"all {len(packets)} packets fail their checksum (--accept-bad-checksum keeps them)")
+        if kind == "klv":
+            ok_flags = np.array([p.checksum_ok for p in packets], dtype=bool)
+            times = np.array([np.nan if p.values.get("precision_time_us") is None else
+                              float(p.values["precision_time_us"]) for p in packets])
+        ok_flags = np.asarray(ok_flags, dtype=bool)
+        keep = ok_flags | accept_bad_checksum
+        if not keep.any():
+            why = ("no ST 0601 packet found" if not keep.size else
+                   f"all {keep.size} packets fail their checksum (--accept-bad-checksum keeps them)")
             click.echo(f"ERROR: {klv_path}: no usable ST 0601 packet: {why}", err=True)
             sys.exit(EXIT_FAILURE)
-        times_us = [p.values.get("precision_time_us") for p in keep]
+        times_us = np.asarray(times, dtype=float)[keep]
         if kind == "klv":
             # no video clock: the precision time stamps are the clock (s from the first packet)
-            t0 = next((t for t in times_us if t is not None), None)
-            pts_s = np.array([np.nan if (t is None or t0 is None) else (t - t0) / 1e6 for t in times_us])
+            t0 = times_us[np.isfinite(times_us)][0] if np.isfinite(times_us).any() else np.nan
+            pts_s = (times_us - t0) / 1e6
             source = np.where(np.isfinite(pts_s), "time", "none").astype(object)
         else:
-            pts_s, source = align_pts([pts[k] for k in keep_idx], times_us)
+            pts_s, source = align_pts([None if not np.isfinite(x) else x for x in np.asarray(pts)[keep]],
+                                      [None if not np.isfinite(x) else int(x) for x in times_us])
         pts_s = pts_s - klv_latency_ms / 1000.0
-        poses = packet_poses(keep, hfov_deg=hfov_deg, pts_s=pts_s, pts_source=source)
-        if targets_path:
-            table = _targets_table(targets_path, mapping, frame_index_base, poses, frame_times, max_gap_s, klv_path)
-        elif points == "vmti":
-            table = vmti_rows(keep, poses, width_px)
-        elif at == "frames":
-            interp = interpolate_poses(poses, frame_times, max_gap_s)
-            interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
-            interp.insert(1, "frame_index", np.arange(len(interp)))
-            table = expand_points(interp, width_px, height_px, points)
+        if kind == "klv":
+            chunks = iter([[p for p, k in zip(packets, keep) if k]])
         else:
-            table = expand_points(poses, width_px, height_px, points)
+            chunks = _chunks((p for p, _ in _spooled_packets(spool)), keep, CHUNK_PACKETS)
+        n_rows = n_flagged = 0
+        hfov = hfov_deg
         with output_stream(output_path) as out:
-            table.to_csv(out, index=False, lineterminator="\n", float_format="%.12g")
+            whole = at == "frames" or targets_path
+            pose_parts, header, first = [], True, 0
+            for chunk in chunks:
+                poses = packet_poses(chunk, hfov_deg=hfov_deg, pts_s=pts_s[first:first + len(chunk)],
+                                     pts_source=source[first:first + len(chunk)], first_index=first)
+                hfov = hfov if hfov is not None else next(
+                    (p.values["sensor_hfov_deg"] for p in chunk if p.values.get("sensor_hfov_deg")), None)
+                if whole:
+                    pose_parts.append(poses)
+                else:
+                    table = vmti_rows(chunk, poses, width_px) if points == "vmti" else \
+                        expand_points(poses, width_px, height_px, points)
+                    if len(table):
+                        header = _write(table, out, header, final=False)
+                    empty = table
+                    n_rows += len(table)
+                    n_flagged += int((table.get("klv_status", pd.Series([], dtype=object)) != "ok").sum())
+                first += len(chunk)
+            if not whole and header:                 # nothing to write: the header alone
+                _write(empty if first else pd.DataFrame(), out, True, final=True)
+            if whole:
+                poses = pd.concat(pose_parts, ignore_index=True)
+                if targets_path:
+                    table = _targets_table(targets_path, mapping, frame_index_base, poses, frame_times, max_gap_s,
+                                           klv_path)
+                else:
+                    interp = interpolate_poses(poses, frame_times, max_gap_s)
+                    interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
+                    interp.insert(1, "frame_index", np.arange(len(interp)))
+                    table = expand_points(interp, width_px, height_px, points)
+                _write(table, out, True, final=True)
+                n_rows, n_flagged = len(table), int((table["klv_status"] != "ok").sum())
         if sensor_out:
-            hfov = next((p.values["sensor_hfov_deg"] for p in keep if p.values.get("sensor_hfov_deg")), hfov_deg)
             write_sensor(sensor_for_klv(width_px, height_px, hfov), sensor_out)
-        flagged = int((table["klv_status"] != "ok").sum()) if "klv_status" in table.columns else 0
-        click.echo(f"{len(keep)} packets → {len(table)} rows ({len(problems)} problems, {flagged} rows flagged)",
+        click.echo(f"{int(keep.sum())} packets → {n_rows} rows ({len(problems)} problems, {n_flagged} rows flagged)",
                    err=True)
     if problems:
         sys.exit(EXIT_ROW_ERRORS)
+
+
+#: packets decoded into rows at a time when streaming a video's KLV to CSV (bounds memory)
+CHUNK_PACKETS = 5000
+
+
+def _container_packets(path, index, problems, spool=None):
+    """(ST 0601 packet, unit PTS) for every local set in the KLV stream, streamed; problems appended; each
+    unit also written to *spool* (a file) for :func:`_spooled_packets`, so that a second pass needs no demux."""
+    from boresight.io.video import klv_units
+
+    for unit in klv_units(path, index, problems):
+        if spool is not None:
+            pts = np.nan if unit.pts_s is None else unit.pts_s
+            spool.write(struct.pack("<qdI", unit.pos, pts, len(unit.data)) + unit.data)
+        got, bad = decode_stream(unit.data)
+        if problems is not None:
+            where = f"KLV packet {unit.number} (file byte {unit.pos})"
+            problems += [f"{where}: {p.reason}" for p in bad]
+            if not got and not bad:
+                problems.append(f"{where}: no ST 0601 local set in it ({len(unit.data)} bytes)")
+        for p in got:
+            p.offset = unit.pos
+            yield p, unit.pts_s
+
+
+def _spooled_packets(spool):
+    """The (packet, PTS) of :func:`_container_packets` again, from its spool."""
+    spool.seek(0)
+    head = struct.calcsize("<qdI")
+    while True:
+        rec = spool.read(head)
+        if len(rec) < head:
+            return
+        pos, pts, n = struct.unpack("<qdI", rec)
+        got, _ = decode_stream(spool.read(n))
+        for p in got:
+            p.offset = pos
+            yield p, (None if np.isnan(pts) else pts)
+
+
+def _chunks(packets, keep, size):
+    """Lists of up to *size* kept packets (in stream order), from an iterator over all of them."""
+    chunk = []
+    for p, k in zip(packets, keep):
+        if k:
+            chunk.append(p)
+            if len(chunk) == size:
+                yield chunk
+                chunk = []
+    if chunk:
+        yield chunk
+
+
+def _write(table: pd.DataFrame, out, header: bool, final: bool) -> bool:
+    table.to_csv(out, index=False, header=header, lineterminator="\n", float_format="%.12g")
+    return False
 
 
 def _targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path) -> pd.DataFrame:

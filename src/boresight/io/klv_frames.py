@@ -70,29 +70,28 @@ def _iso(time_us) -> str:
     return dt.datetime.fromtimestamp(time_us / 1e6, dt.timezone.utc).isoformat(timespec="microseconds")
 
 
-def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None, pts_source=None) -> pd.DataFrame:
-    """One row per packet: ``frame_id``, ``time``, the pose columns, ``klv_status``/``klv_problem`` and the
-    ``klv_*`` pass-through columns; ``pts_s``/``pts_source`` when given (video)."""
+def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None, pts_source=None,
+                 first_index: int = 0) -> pd.DataFrame:
+    """One row per packet: ``frame_id`` (``P`` + the packet's number, from *first_index*), ``time``, the pose
+    columns, ``klv_status``/``klv_problem`` and the ``klv_*`` pass-through columns; ``pts_s``/``pts_source``
+    when given (video)."""
     geoid = geoid or egm96()
     rows = []
     for k, p in enumerate(packets):
         v = p.values
         lat, lon = _get(v, "sensor_lat_deg"), _get(v, "sensor_lon_deg")
         if v.get("sensor_ellipsoid_height_m") is not None:
-            h, h_source = v["sensor_ellipsoid_height_m"], "tag75_hae"
+            h, h_msl, h_source = v["sensor_ellipsoid_height_m"], np.nan, "tag75_hae"
         else:
-            h_msl = _get(v, "sensor_true_alt_m_msl")
-            ok_pos = np.isfinite(h_msl) and np.isfinite(lat) and np.isfinite(lon)
-            h = float(geoid.ellipsoidal(np.radians(lat), np.radians(lon), h_msl)) if ok_pos else np.nan
-            h_source = "tag15_msl+egm96"
+            h, h_msl, h_source = np.nan, _get(v, "sensor_true_alt_m_msl"), "tag15_msl+egm96"
         fc_lat, fc_lon = _get(v, "frame_center_lat_deg"), _get(v, "frame_center_lon_deg")
         hfov = _get(v, "sensor_hfov_deg")
         hfov_source = "tag16"
         if not np.isfinite(hfov) and hfov_deg is not None:
             hfov, hfov_source = float(hfov_deg), "--hfov-deg"
         row = {
-            "frame_id": f"P{k:05d}", "time": _iso(v.get("precision_time_us")),
-            "lat_deg": lat, "lon_deg": lon, "h_m": h,
+            "frame_id": f"P{first_index + k:05d}", "time": _iso(v.get("precision_time_us")),
+            "lat_deg": lat, "lon_deg": lon, "h_m": h, "_h_msl": h_msl,
             "yaw_deg": _get(v, "platform_heading_deg"),
             "pitch_deg": _get(v, "platform_pitch_full_deg", "platform_pitch_deg"),
             "roll_deg": _get(v, "platform_roll_full_deg", "platform_roll_deg"),
@@ -118,6 +117,15 @@ def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None,
     table = pd.DataFrame(rows)
     if table.empty:
         return table
+    # MSL heights (tag 15) → ellipsoidal with N under the sensor, all packets at once
+    msl = table["_h_msl"].to_numpy(dtype=float)
+    use = np.isfinite(msl)
+    if use.any():
+        with np.errstate(invalid="ignore"):
+            h = geoid.ellipsoidal(np.radians(table["lat_deg"].to_numpy(float)),
+                                  np.radians(table["lon_deg"].to_numpy(float)), msl)
+        table.loc[use, "h_m"] = h[use]
+    table = table.drop(columns="_h_msl")
     if pts_s is not None:
         table.insert(2, "pts_s", np.asarray(pts_s, dtype=float))
         table.insert(3, "pts_source", list(pts_source))
@@ -177,7 +185,7 @@ def frames_from_packets(packets, width_px: int, height_px: int, points: str = "c
     return expand_points(poses, width_px, height_px, points)
 
 
-def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
+def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:  # noqa: D401
     """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid."""
     from boresight.io.vmti import decode_vmti
 

@@ -41,6 +41,8 @@ class StreamInfo:
     sync: bool | None           # synchronous (0x15) or asynchronous (0x06) metadata, None if not known
     holds_0601: bool            # its first packets hold an ST 0601 (UAS Datalink) local set
     detail: str = ""
+    width_px: int | None = None  # video streams: the picture size
+    height_px: int | None = None
 
     def __str__(self) -> str:
         kind = f"{self.kind} {self.codec}".strip()
@@ -205,31 +207,33 @@ def list_streams(path) -> list[StreamInfo]:
             sample = b"".join(firsts.get(s.index, []))
             klv = s.type == "data" and (codec in ("klv", "smpte_klv") or sample.startswith(_KLV_PREFIX))
             holds = klv and (_UL_0601 in sample or _UL_0601[5:] in sample)
-            detail = ""
+            detail, width, height = "", None, None
             if s.type == "video":
                 try:
                     cc = s.codec_context
+                    width, height = cc.width or None, cc.height or None
                     detail = f"{cc.width}×{cc.height}, {float(s.average_rate or 0):.5g} fps"
                 except Exception:
                     detail = ""
             sync = _sync(s) if klv else None
             if klv and ts_types.get(s.id) in (0x15, 0x06):
                 sync = ts_types[s.id] == 0x15
-            out.append(StreamInfo(s.index, s.type, codec, klv, sync, holds, detail))
+            out.append(StreamInfo(s.index, s.type, codec, klv, sync, holds, detail, width, height))
         return out
     finally:
         container.close()
 
 
-def select_klv_stream(path, wanted: int | None = None) -> StreamInfo:
+def select_klv_stream(path, wanted: int | None = None, streams: list[StreamInfo] | None = None) -> StreamInfo:
     """The KLV stream to read: *wanted* (a stream index), else the first KLV stream holding ST 0601.
+    *streams*: :func:`list_streams` of *path*, if already read.
 
     Raises
     ------
     InputError
         *wanted* is not a KLV data stream, or the file has none (the message lists its streams).
     """
-    streams = list_streams(path)
+    streams = streams if streams is not None else list_streams(path)
     listing = "; ".join(str(s) for s in streams)
     if wanted is not None:
         for s in streams:
@@ -262,7 +266,12 @@ def klv_units(path, stream_index: int, problems: list | None = None) -> Iterator
     av = _av()
     container = open_media(path)
     try:
-        stream = container.streams[stream_index]
+        found = [s for s in container.streams if s.index == stream_index]
+        if not found:                     # a damaged file can probe differently from one open to the next
+            if problems is not None:
+                problems.append(f"stream {stream_index} not found when the file was opened again")
+            return
+        stream = found[0]
         start = _start_s(container)
         number = 0
         try:
