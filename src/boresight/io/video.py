@@ -198,7 +198,7 @@ def list_streams(path) -> list[StreamInfo]:
                         firsts[pkt.stream.index].append(bytes(pkt))
                     if all(len(v) >= 4 for v in firsts.values()) or sum(map(len, firsts.values())) > _SAMPLE_PACKETS:
                         break
-            except av.error.FFmpegError:
+            except (av.error.FFmpegError, IndexError):       # IndexError: PyAV, when streams appear mid-file
                 pass
         ts_types = _ts_stream_types(path) if "mpegts" in (container.format.name or "") else {}
         out = []
@@ -282,9 +282,9 @@ def klv_units(path, stream_index: int, problems: list | None = None) -> Iterator
                 yield KlvUnit(bytes(pkt), _seconds(pts, pkt.time_base or stream.time_base, start),
                               int(pkt.pos) if pkt.pos is not None else -1, number)
                 number += 1
-        except av.error.FFmpegError as exc:
+        except (av.error.FFmpegError, IndexError) as exc:   # IndexError: PyAV, when streams appear mid-file
             if problems is not None:
-                problems.append(f"demuxing stopped after {number} KLV packets: {exc}")
+                problems.append(f"demuxing stopped after {number} KLV packets: {exc or type(exc).__name__}")
     finally:
         container.close()
 
@@ -307,9 +307,9 @@ def video_frame_times(path, problems: list | None = None) -> np.ndarray:
                 t = pkt.pts if pkt.pts is not None else pkt.dts
                 if t is not None:
                     pts.append(float(t * (pkt.time_base or stream.time_base)) - start)
-        except av.error.FFmpegError as exc:
+        except (av.error.FFmpegError, IndexError) as exc:
             if problems is not None:
-                problems.append(f"demuxing the video stopped after {len(pts)} frames: {exc}")
+                problems.append(f"demuxing the video stopped after {len(pts)} frames: {exc or type(exc).__name__}")
         return np.unique(np.asarray(pts, dtype=float))
     finally:
         container.close()
@@ -357,7 +357,7 @@ def decode_frame(path, pts_s: float | None = None, frame_index: int | None = Non
                     break                               # landed after the frame: try from further back
                 if t >= target - tol:
                     return frame.to_ndarray(format="rgb24"), frame_index, t
-        except av.error.FFmpegError as exc:
+        except (av.error.FFmpegError, IndexError) as exc:
             raise FileFormatError(f"{path}: the frame at {target:.3f} s could not be decoded ({exc})") from None
         finally:
             container.close()
