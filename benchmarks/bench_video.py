@@ -98,7 +98,7 @@ def fuzz(n: int, workdir: Path) -> None:
     from boresight.io.klv_frames import align_pts
     from boresight.io.video import detect, klv_units, select_klv_stream
 
-    from _media import make_ts, synthetic_flight
+    from _media import make_ts, mutate, synthetic_flight
 
     pk, _ = synthetic_flight(15)
     base = make_ts(workdir / "fuzz_base.ts", [pk], fps=5.0, width=64, height=48).read_bytes()
@@ -107,17 +107,7 @@ def fuzz(n: int, workdir: Path) -> None:
     t_all = time.perf_counter()
     path = workdir / "fuzz.ts"
     for i in range(n):
-        data = bytearray(base)
-        kind = i % 3
-        if kind == 0:
-            for _ in range(rng.integers(1, 20)):
-                data[rng.integers(0, len(data))] = rng.integers(0, 256)
-        elif kind == 1:
-            data = data[: rng.integers(1, len(data))]
-        else:
-            k = rng.integers(0, len(data) - 200)
-            data[k:k + 188] = rng.integers(0, 256, 188, dtype=np.uint8).tobytes()
-        path.write_bytes(bytes(data))
+        path.write_bytes(mutate(base, rng, i))
         t = time.perf_counter()
         try:
             if detect(path) == "container":

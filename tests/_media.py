@@ -213,3 +213,18 @@ def write_sync_klv_ts(path: Path, packets, pid: int = 0x101, sync: bool = True) 
         out += _ts_packets(pid, pes, cc[pid])
     path.write_bytes(out)
     return path
+
+
+def mutate(base: bytes, rng: np.random.Generator, i: int) -> bytes:
+    """Damage a file the *i*-th way of three: flip 1–19 bytes, truncate, or replace 188 bytes by noise."""
+    data = bytearray(base)
+    kind = i % 3
+    if kind == 0:
+        for _ in range(rng.integers(1, 20)):
+            data[rng.integers(0, len(data))] = rng.integers(0, 256)
+    elif kind == 1:
+        data = data[: rng.integers(1, len(data))]
+    else:
+        k = rng.integers(0, len(data) - 200)
+        data[k:k + 188] = rng.integers(0, 256, 188, dtype=np.uint8).tobytes()
+    return bytes(data)

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from boresight.cli import main
 
-from _media import encode_0601, frame_number, make_ts, split_klv, synthetic_flight
+from _media import encode_0601, frame_number, make_ts, mutate, split_klv, synthetic_flight
 
 av = pytest.importorskip("av")
 
@@ -378,18 +378,8 @@ def test_fuzz_mutated_ts_files(tmp_path):
     base = make_ts(tmp_path / "base.ts", [pk], fps=5.0, width=64, height=48).read_bytes()
     codes = []
     for i in range(300):
-        data = bytearray(base)
-        kind = i % 3
-        if kind == 0:
-            for _ in range(rng.integers(1, 20)):
-                data[rng.integers(0, len(data))] = rng.integers(0, 256)
-        elif kind == 1:
-            data = data[: rng.integers(1, len(data))]
-        else:
-            k = rng.integers(0, len(data) - 200)
-            data[k:k + 188] = rng.integers(0, 256, 188, dtype=np.uint8).tobytes()
         path = tmp_path / "m.ts"
-        path.write_bytes(bytes(data))
+        path.write_bytes(mutate(base, rng, i))
         r = run("klv", path, "--at", "frames" if i % 2 else "packets")
         codes.append(r.exit_code)
         assert r.exit_code in (0, 1, 2)

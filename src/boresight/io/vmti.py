@@ -79,29 +79,27 @@ def _items(buf: bytes, pos: int, end: int):
         pos += n
 
 
+def _text(raw: bytes) -> str:
+    return raw.decode("utf-8", errors="replace")
+
+
+#: VTarget pack items read (tag → name); pixel numbers and row/column are turned into pixels afterwards
+_VTARGET = {1: "centroid", 2: "top_left", 3: "bottom_right", 4: "priority", 5: "confidence_pct", 6: "history",
+            7: "target_pixels_pct", 19: "row", 20: "column"}
+#: VMTI local set items read (tag → (VmtiSet attribute, decoder)); 101 is the VTarget series
+_VMTI = {2: ("precision_time_us", _uint), 3: ("system_name", _text), 4: ("version", _uint),
+         5: ("targets_detected", _uint), 6: ("targets_reported", _uint), 7: ("frame_number", _uint),
+         8: ("frame_width_px", _uint), 9: ("frame_height_px", _uint), 10: ("source_sensor", _text)}
+
+
 def _vtarget(raw: bytes, width: int | None) -> Detection:
     tid, pos = _ber_oid(raw, 0, len(raw))
     d = Detection(tid)
-    centroid = tl = br = row = col = None
-    for tag, val in _items(raw, pos, len(raw)):
-        if tag == 1:
-            centroid = _uint(val)
-        elif tag == 2:
-            tl = _uint(val)
-        elif tag == 3:
-            br = _uint(val)
-        elif tag == 4:
-            d.priority = _uint(val)
-        elif tag == 5:
-            d.confidence_pct = _uint(val)
-        elif tag == 6:
-            d.history = _uint(val)
-        elif tag == 7:
-            d.target_pixels_pct = _uint(val)
-        elif tag == 19:
-            row = _uint(val)
-        elif tag == 20:
-            col = _uint(val)
+    items = {_VTARGET[tag]: _uint(val) for tag, val in _items(raw, pos, len(raw)) if tag in _VTARGET}
+    for name in ("priority", "confidence_pct", "history", "target_pixels_pct"):
+        setattr(d, name, items.get(name))
+    centroid, tl, br = items.get("centroid"), items.get("top_left"), items.get("bottom_right")
+    row, col = items.get("row"), items.get("column")
     d.u_px, d.v_px = _pixel(centroid, width)
     if d.u_px is None and row is not None and col is not None and row >= 1 and col >= 1:
         d.u_px, d.v_px = float(col - 1), float(row - 1)
@@ -120,24 +118,9 @@ def decode_vmti(value: bytes, frame_width_px: int | None = None) -> VmtiSet:
     series = None
     try:
         for tag, val in _items(value, 0, len(value)):
-            if tag == 2:
-                out.precision_time_us = _uint(val)
-            elif tag == 3:
-                out.system_name = val.decode("utf-8", errors="replace")
-            elif tag == 4:
-                out.version = _uint(val)
-            elif tag == 5:
-                out.targets_detected = _uint(val)
-            elif tag == 6:
-                out.targets_reported = _uint(val)
-            elif tag == 7:
-                out.frame_number = _uint(val)
-            elif tag == 8:
-                out.frame_width_px = _uint(val)
-            elif tag == 9:
-                out.frame_height_px = _uint(val)
-            elif tag == 10:
-                out.source_sensor = val.decode("utf-8", errors="replace")
+            if tag in _VMTI:
+                name, decode = _VMTI[tag]
+                setattr(out, name, decode(val))
             elif tag == 101:
                 series = val
     except ValueError as exc:
