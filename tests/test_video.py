@@ -388,3 +388,25 @@ def test_fuzz_mutated_ts_files(tmp_path):
             ok = t.klv_status == "ok"
             assert (t.lat_deg[ok] != "").all()
     assert codes.count(2) < 200                              # most mutations still read
+
+
+def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):
+    """A separate KLV stream of standalone ST 0903 sets (key 06 0E 2B 34 02 0B 01 01 0E 01 03 03 06): each
+    detection gets the pose interpolated to its own time stamp."""
+    from boresight.io.klv import bcc16
+    from boresight.io.vmti import VMTI_KEY, _ber, encode_vmti
+
+    pk, vals = synthetic_flight(10)
+    sets = []
+    for k in range(0, 9):
+        t_us = vals[k]["precision_time_us"] + 100_000                  # halfway between two ST 0601 packets
+        value = encode_vmti([(5, 320, 240, None, 80)], 640, 480, precision_time_us=t_us)
+        body = VMTI_KEY + _ber(len(value) + 4) + value + b"\x01\x02"
+        sets.append((body + bcc16(body).to_bytes(2, "big"), k / 5.0 + 0.1))
+    ts = make_ts(tmp_path / "sv.ts", [pk, sets], fps=10.0, width=640, height=480)
+    t = _csv(run("klv", ts, "--points", "vmti"))
+    assert len(t) == 9 and (t.point == "vmti_5").all() and (t.klv_status == "ok").all()
+    assert np.allclose(t.pts_s.astype(float), np.arange(9) / 5.0 + 0.1, atol=1e-5)
+    lat = t.lat_deg.astype(float).to_numpy()
+    assert np.allclose(lat, 34.0 + 1e-4 * (np.arange(9) + 0.5), atol=2e-8)   # on the chord, halfway
+    assert t.u_px.astype(float).tolist() == [319.0] * 9

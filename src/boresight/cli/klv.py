@@ -17,7 +17,7 @@ from boresight.errors import InputError
 from boresight.io import write_sensor
 from boresight.io.klv import decode_stream
 from boresight.io.klv_frames import (align_pts, expand_points, interpolate_poses, packet_poses, sensor_for_klv,
-                                     vmti_rows)
+                                     standalone_vmti_rows, vmti_rows)
 
 
 def _parse_mapping(text: str | None) -> dict[str, str]:
@@ -118,12 +118,19 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
                     click.echo(str(s))
             return
         frame_times = None
+        vmti_sets: list = []
         if kind == "klv":
             if at == "frames":
                 raise click.UsageError("--at frames needs a video: this is a raw KLV stream")
             data = Path(klv_path).read_bytes()
             packets, raw_problems = decode_stream(data)
             problems += [f"{p}" for p in raw_problems]
+            if points == "vmti":
+                from boresight.io.vmti import decode_vmti_stream
+
+                found, vmti_problems = decode_vmti_stream(data)
+                vmti_sets = [(None, vs) for _, vs, _ in found]
+                problems += vmti_problems
             pts = [None] * len(packets)
             width_px, height_px = width_px or 1920, height_px or 1080
         else:
@@ -141,6 +148,8 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
                 times.append(np.nan if t_us is None else float(t_us))
                 pts.append(np.nan if unit_pts is None else unit_pts)
             packets = None
+            if points == "vmti":                     # standalone ST 0903 sets, in any KLV stream
+                vmti_sets = _standalone_vmti(klv_path, streams, problems)
             if videos:
                 width_px, height_px = width_px or videos[0].width_px, height_px or videos[0].height_px
             width_px, height_px = width_px or 1920, height_px or 1080
@@ -175,8 +184,9 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
             chunks = _chunks((p for p, _ in _spooled_packets(spool)), keep, CHUNK_PACKETS)
         n_rows = n_flagged = 0
         hfov = hfov_deg
+        vmti_parts: list = []
         with output_stream(output_path) as out:
-            whole = at == "frames" or targets_path
+            whole = at == "frames" or targets_path or (points == "vmti" and bool(vmti_sets))
             pose_parts, header, first = [], True, 0
             for chunk in chunks:
                 poses = packet_poses(chunk, hfov_deg=hfov_deg, pts_s=pts_s[first:first + len(chunk)],
@@ -185,6 +195,8 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
                     (p.values["sensor_hfov_deg"] for p in chunk if p.values.get("sensor_hfov_deg")), None)
                 if whole:
                     pose_parts.append(poses)
+                    if points == "vmti":
+                        vmti_parts.append(vmti_rows(chunk, poses, width_px))
                 else:
                     table = vmti_rows(chunk, poses, width_px) if points == "vmti" else \
                         expand_points(poses, width_px, height_px, points)
@@ -201,6 +213,10 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
                 if targets_path:
                     table = _targets_table(targets_path, mapping, frame_index_base, poses, frame_times, max_gap_s,
                                            klv_path)
+                elif points == "vmti":
+                    parts = [t for t in vmti_parts if len(t)]
+                    parts.append(standalone_vmti_rows(vmti_sets, poses, width_px, max_gap_s))
+                    table = pd.concat([t for t in parts if len(t)] or parts[-1:], ignore_index=True)
                 else:
                     interp = interpolate_poses(poses, frame_times, max_gap_s)
                     interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
@@ -238,6 +254,24 @@ def _container_packets(path, index, problems, spool=None):
         for p in got:
             p.offset = unit.pos
             yield p, unit.pts_s
+
+
+def _standalone_vmti(path, streams, problems) -> list:
+    """[(unit pts_s, VmtiSet)] of every standalone ST 0903 set in the file's KLV streams (a separate VMTI
+    stream, or sets interleaved with ST 0601 in one stream)."""
+    from boresight.io.video import klv_units
+    from boresight.io.vmti import VMTI_KEY, decode_vmti_stream
+
+    out = []
+    for s in streams:
+        if not s.klv:
+            continue
+        for unit in klv_units(path, s.index, None):
+            if VMTI_KEY in unit.data:
+                found, bad = decode_vmti_stream(unit.data)
+                out += [(unit.pts_s, vs) for _, vs, _ in found]
+                problems += [f"stream {s.index}, KLV packet {unit.number}: {b}" for b in bad]
+    return out
 
 
 def _spooled_packets(spool):

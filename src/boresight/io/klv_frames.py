@@ -35,6 +35,7 @@ from boresight.io import frames_csv as fc
 from boresight.sensor import Camera, SensorModel
 
 __all__ = ["frames_from_packets", "packet_poses", "expand_points", "interpolate_poses", "align_pts",
+           "vmti_rows", "standalone_vmti_rows",
            "sensor_for_klv", "CORNER_NAMES", "POSE_FIELDS", "KLV_STATUS_OK", "KLV_GAP"]
 
 CORNER_NAMES = ("upper_left", "upper_right", "lower_right", "lower_left")
@@ -207,6 +208,44 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:  # n
     if not rows:
         return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
     return _ordered(pd.DataFrame(rows))
+
+
+def standalone_vmti_rows(sets, poses: pd.DataFrame, width_px: int, max_gap_s: float = 1.0) -> pd.DataFrame:
+    """One row per detection of standalone ST 0903 sets, [(unit pts_s or None, VmtiSet)], at the pose
+    interpolated to the set's time: its precision time stamp through the packets' median PTS − time offset,
+    else the PTS of the KLV unit that carried it (the same rules and gaps as :func:`interpolate_poses`)."""
+    ref = pd.to_datetime(poses["time"], utc=True, errors="coerce", format="ISO8601")
+    good = ref.notna().to_numpy() & np.isfinite(poses["pts_s"].to_numpy(float))
+    epoch = pd.Timestamp("1970-01-01", tz="UTC")
+    offset = (float(np.median(poses["pts_s"].to_numpy(float)[good] - (ref[good] - epoch).dt.total_seconds().to_numpy()))
+              if good.any() else np.nan)
+    dets, times = [], []
+    for unit_pts, vs in sets:
+        if vs.precision_time_us is not None and np.isfinite(offset):
+            t = vs.precision_time_us / 1e6 + offset
+        else:
+            t = np.nan if unit_pts is None else unit_pts
+        for d in vs.detections:
+            if d.u_px is None:
+                continue
+            dets.append((vs, d))
+            times.append(t)
+    if not dets:
+        return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
+    t = np.asarray(times, dtype=float)
+    interp = interpolate_poses(poses, np.nan_to_num(t, nan=-1e300), max_gap_s)
+    interp["frame_id"] = [f"V{k:06d}" for k in range(len(dets))]
+    for k, (vs, d) in enumerate(dets):
+        for col, val in (("point", f"vmti_{d.target_id}"), ("u_px", d.u_px), ("v_px", d.v_px),
+                         ("vmti_target_id", d.target_id), ("vmti_box_u0_px", d.box_u0_px),
+                         ("vmti_box_v0_px", d.box_v0_px), ("vmti_box_u1_px", d.box_u1_px),
+                         ("vmti_box_v1_px", d.box_v1_px), ("vmti_confidence_pct", d.confidence_pct),
+                         ("vmti_frame_number", vs.frame_number), ("vmti_time", _iso(vs.precision_time_us)),
+                         ("vmti_system", vs.system_name or "")):
+            if col not in interp.columns:
+                interp[col] = pd.Series([None] * len(interp), dtype=object)
+            interp.at[k, col] = val
+    return _ordered(interp)
 
 
 # --- time: PTS ⇄ precision time stamp --------------------------------------------------------------------------
