@@ -19,7 +19,7 @@ from boresight.errors import BoresightWarning
 #: subcommand → module (imported when the command is used: `boresight klv` does not load the estimator)
 COMMANDS = {"locate": "locate", "project": "project", "demo": "demo", "calibrate": "calibrate",
             "simulate": "simulate", "geoid": "geoid", "klv": "klv", "evaluate": "evaluate", "frame": "frame",
-            "footprints": "footprints"}
+            "footprints": "footprints", "report": "report"}
 
 
 class _LazyGroup(click.Group):

@@ -74,11 +74,14 @@ def _positive_finite(ctx, param, value):
               help="Re-linearisations of the linear method (the paper: 1).")
 @refraction_options
 @click.option("--json", "as_json", is_flag=True, help="Print the full result as JSON instead of the table.")
+@click.option("--html", "html_path", type=click.Path(dir_okay=False), default=None,
+              help="Also write a self-contained HTML map: the GCPs and where their images put them before and "
+                   "after calibration (on each GCP's height), with the calibration summary.")
 @click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
               help="Calibrated sensor TOML to write (with a [calibration] table).")
 @click.pass_context
 def command(ctx, sensor_path, gcps_path, free, method, loss, f_scale, iterations, refraction, surface_pressure_hpa,
-            surface_temperature_k, as_json, output_path):
+            surface_temperature_k, as_json, html_path, output_path):
     """Estimate installation errors from images of ground control points.
 
     Each row is one observation: a frame's measurements and the pixel where a
@@ -111,6 +114,14 @@ def command(ctx, sensor_path, gcps_path, free, method, loss, f_scale, iterations
         record["rows_excluded"] = excluded
         record["refraction"] = atm.label if atm is not None else "none"
         write_sensor(replace(cal.sensor, calibration=record), output_path)
+        if html_path:
+            from boresight.geolocate import locate
+            from boresight.report.maps import checkpoints_report
+
+            located = {"before calibration": locate(sensor, obs.frames, obs.gcp_h, refraction=atm),
+                       "after calibration": locate(cal.sensor, obs.frames, obs.gcp_h, refraction=atm)}
+            checkpoints_report(html_path, f"boresight calibrate: {gcps_path}", obs, located,
+                               notes=[format_report(cal, excluded)])
         if as_json:
             click.echo(json.dumps(calibration_json(cal, excluded), indent=1))
         else:

@@ -28,9 +28,11 @@ MIN_CHECKPOINTS = 30
 @refraction_options
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Write a PNG scatter of the horizontal errors with the CEP and CE90 circles.")
+@click.option("--html", "html_path", type=click.Path(dir_okay=False), default=None,
+              help="Write a self-contained HTML map: check points coloured by error, error vectors, the table.")
 @click.option("--json", "as_json", is_flag=True)
 def command(sensor_path, checks_path, dem_paths, dem_datum, refraction, surface_pressure_hpa, surface_temperature_k,
-            plot_path, as_json):
+            plot_path, html_path, as_json):
     """Locate every check point's pixel and compare with its known coordinates.
 
     Prints n, mean, RMS, min, max, CEP (median), CE90 (order statistic), vertical mean and LE90, and the
@@ -75,6 +77,15 @@ def command(sensor_path, checks_path, dem_paths, dem_datum, refraction, surface_
                        f"across range: mean {report['across_range_mean_m']:.2f}  RMS {report['across_range_rms_m']:.2f}")
             for w in warnings:
                 click.echo(f"warning: {w}")
+        if html_path:
+            import pandas as pd
+
+            from boresight.report.maps import checkpoints_report
+
+            rows = [{"quantity": k, "value": v} for k, v in report.items() if k != "warnings"]
+            checkpoints_report(html_path, f"boresight evaluate: {checks_path}", obs, {"located": loc},
+                               tables=[("Accuracy", pd.DataFrame(rows))], notes=warnings,
+                               dem=dem if dem_paths else None)
         if plot_path:
             from boresight.geodesy import ecef_from_enu, geodetic2ecef
             from boresight.report import scatter_panels

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import replace
+import io
 import sys
 
 import click
@@ -86,9 +88,11 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 @click.option("--method", type=click.Choice(["exact", "paper"]), default="exact", show_default=True,
               help="exact: the surface of constant geodetic height (0.1 mm); paper: eq. 2 as printed (comparison only).")
 @refraction_options
-@click.option("--format", "fmt", type=click.Choice(["csv", "geojson", "kml", "cot"]), default="csv", show_default=True,
-              help="csv streams; geojson (RFC 7946), kml and cot (Cursor-on-Target) collect every row first. Rows "
-                   "with a `point` column of image corners (boresight klv --points all) also give footprints.")
+@click.option("--format", "fmt", type=click.Choice(["csv", "geojson", "kml", "cot", "html"]), default="csv",
+              show_default=True,
+              help="csv streams; geojson (RFC 7946), kml, cot (Cursor-on-Target) and html (a self-contained map "
+                   "report, needs -o FILE) collect every row first. Rows with a `point` column of image corners "
+                   "(boresight klv --points all) also give footprints.")
 @click.option("--mgrs", "with_mgrs", is_flag=True, help="Add an MGRS grid reference column (1 m).")
 @click.option("--uncertainty", "with_uncertainty", is_flag=True,
               help="Add predicted cep_m, ce90_m, le90_m and the error ellipse (from [noise], the DEM's height "
@@ -131,7 +135,10 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
         msl_geoid = (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96()) if dem is not None else None
         label = "stdin" if frames_path in (None, "-") else frames_path
         collected = []
-        with output_stream(output_path) as out:
+        if fmt == "html" and output_path in (None, "-"):
+            raise InputError("--format html writes a file: give -o REPORT.html")
+        sink = contextlib.nullcontext(io.StringIO()) if fmt == "html" else output_stream(output_path)
+        with sink as out:
             header = True
             for table, frames, errors, first in read_frames_csv(input_source(frames_path), sensor, chunk_rows, name=label):
                 if dem is not None:
@@ -182,6 +189,12 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                 table = pd.concat(collected, ignore_index=True) if collected else pd.DataFrame()
                 if fmt == "cot":
                     out.write(to_cot(table, errors=cot_errors))
+                elif fmt == "html":
+                    from boresight.report.maps import located_report
+
+                    info = located_report(table, output_path, title=f"boresight locate: {label}", dem=dem)
+                    click.echo(f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB, "
+                               f"{info['features'].get('located targets', 0)} located targets)", err=True)
                 else:
                     out.write({"geojson": to_geojson, "kml": to_kml}[fmt](table))
         n_errors += report_row_errors(cot_errors)

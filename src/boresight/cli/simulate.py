@@ -175,8 +175,18 @@ def run_flight_test(seed: int, output_dir, as_json: bool, n_checks: int = 200, n
                   "each omission costs, not a validation against a real camera (docs/accuracy.md).", "",
                   "![scatter](fig6_scatter.png)", ""]
         write_text_atomic(out / "report.md", "\n".join(lines))
+        from boresight.cli.calibrate import format_report
+        from boresight.report.maps import flight_test_report
+
+        table = pd.DataFrame([{"correction": label, "max": round(s.max, 1), "min": round(s.min, 1),
+                               "CEP": round(s.cep, 1), "mean": round(s.mean, 1), "CE90": round(s.ce90, 1),
+                               "located": f"{n}/{n_checks}"} for label, s, _, _, n in rows])
+        html_info = flight_test_report(ft, rows, cals, out / "report.html", table,
+                                       calibration_text=format_report(cals["ours"], 0))
+        result["report_html_bytes"] = html_info["bytes"]
         if not as_json:
-            click.echo(f"wrote {out / 'fig6_table.csv'}, fig6_table.json, fig6_scatter.png, report.md")
+            click.echo(f"wrote {out / 'fig6_table.csv'}, fig6_table.json, fig6_scatter.png, report.md, "
+                       f"report.html ({html_info['bytes'] / 1e6:.2f} MB, offline)")
     return result
 
 

@@ -16,7 +16,7 @@ import pandas as pd
 from boresight import status as st
 from boresight.errors import InputError
 
-__all__ = ["frame_layers", "write_layers", "LAYERS"]
+__all__ = ["frame_layers", "write_layers", "footprint_rays", "corner_rings", "LAYERS"]
 
 LAYERS = ("platform_track", "frame_center_track", "footprints", "targets")
 
@@ -35,6 +35,38 @@ def _read_frames(path, sensor):
     return table, concat_frames(frames_list), np.concatenate(gaps)
 
 
+def footprint_rays(sensor, frames, dem=None, height=None, refraction=None):
+    """(centre, [4 corners]) :class:`~boresight.geolocate.Located` of each frame's image centre and corner
+    pixels (outer pixel edges, ST 0601's order: upper-left, upper-right, lower-right, lower-left), on the DEM
+    (first hit), else on the ellipsoidal *height* (scalar or per frame), else on h = 0."""
+    from dataclasses import replace
+
+    from boresight.geolocate import locate, locate_dem
+
+    n = len(frames)
+    w, h = sensor.camera.width_px, sensor.camera.height_px
+    pixels = [((w - 1) / 2.0, (h - 1) / 2.0), (-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
+    out = []
+    for u, v in pixels:
+        f = replace(frames, u=np.full(n, u), v=np.full(n, v))
+        out.append(locate_dem(sensor, f, dem, refraction=refraction) if dem is not None else
+                   locate(sensor, f, 0.0 if height is None else height, refraction=refraction))
+    return out[0], out[1:]
+
+
+def corner_rings(corners):
+    """(rings (k, 5, 3) lon/lat/h, closed and counter-clockwise, mask (n,) of frames with all four corners)."""
+    all_ok = np.all([c.ok for c in corners], axis=0)
+    ring = np.stack([np.column_stack([c.lon_deg, c.lat_deg, c.h]) for c in corners], axis=1)[all_ok]
+    if ring.size:
+        # RFC 7946 / OGC: exterior rings counter-clockwise (positive shoelace area in lon/lat)
+        x, y = ring[..., 0], ring[..., 1]
+        area = np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
+        ring = np.where((area < 0)[:, None, None], ring[:, ::-1], ring)
+        ring = np.concatenate([ring, ring[:, :1]], axis=1)
+    return ring, all_ok
+
+
 def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, targets_path=None) -> dict:
     """{layer name: {"geometry": shapely array, "fields": {name: array}}} for the frames file's frames.
 
@@ -44,7 +76,7 @@ def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, 
     """
     import shapely
 
-    from boresight.geolocate import locate, locate_dem, locate_msl
+    from boresight.geolocate import locate_msl
 
     table, frames, gap = _read_frames(frames_path, sensor)
     if "frame_id" in table.columns:
@@ -57,24 +89,19 @@ def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, 
         raise InputError(f"{frames_path}: no frame with a pose")
     sub = frames.take(keep)
     rows = table.iloc[keep].reset_index(drop=True)
-    w, h = sensor.camera.width_px, sensor.camera.height_px
-    pixels = [((w - 1) / 2.0, (h - 1) / 2.0), (-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
     n = keep.size
-    from dataclasses import replace
+    if dem is None and height_m is None and "klv_frame_center_h_msl_m" in rows.columns:
+        # MSL frame-centre elevation: H + N at each corner's own ground point
+        from dataclasses import replace
 
-    located = []
-    for u, v in pixels:
-        f = replace(sub, u=np.full(n, u), v=np.full(n, v))
-        if dem is not None:
-            located.append(locate_dem(sensor, f, dem, refraction=refraction))
-        elif height_m is not None:
-            located.append(locate(sensor, f, height_m, refraction=refraction))
-        elif "klv_frame_center_h_msl_m" in rows.columns:
-            h_msl = pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(dtype=float)
-            located.append(locate_msl(sensor, f, np.nan_to_num(h_msl), refraction=refraction))
-        else:
-            located.append(locate(sensor, f, 0.0, refraction=refraction))
-    centre, corners = located[0], located[1:]
+        h_msl = np.nan_to_num(pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(dtype=float))
+        w, h = sensor.camera.width_px, sensor.camera.height_px
+        pixels = [((w - 1) / 2.0, (h - 1) / 2.0), (-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
+        located = [locate_msl(sensor, replace(sub, u=np.full(n, u), v=np.full(n, v)), h_msl, refraction=refraction)
+                   for u, v in pixels]
+        centre, corners = located[0], located[1:]
+    else:
+        centre, corners = footprint_rays(sensor, sub, dem, height_m, refraction)
 
     def text(col):
         return rows[col].astype(str).to_numpy(dtype=object) if col in rows.columns else np.full(n, "", dtype=object)
@@ -91,16 +118,8 @@ def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, 
     layers["frame_center_track"] = {
         "geometry": np.array([shapely.linestrings(ctrack)] if ok_c.sum() >= 2 else [], dtype=object),
         "fields": {"frames": np.array([int(ok_c.sum())] if ok_c.sum() >= 2 else [], dtype=np.int64)}}
-    all_ok = np.all([c.ok for c in corners], axis=0)
-    ring = np.stack([np.column_stack([c.lon_deg, c.lat_deg, c.h]) for c in corners], axis=1)[all_ok]   # (k, 4, 3)
-    if ring.size:
-        # RFC 7946 / OGC: exterior rings counter-clockwise (positive shoelace area in lon/lat)
-        x, y = ring[..., 0], ring[..., 1]
-        area = np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
-        ring = np.where((area < 0)[:, None, None], ring[:, ::-1], ring)
-        polys = shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1))
-    else:
-        polys = np.array([], dtype=object)
+    ring, all_ok = corner_rings(corners)
+    polys = shapely.polygons(ring) if ring.size else np.array([], dtype=object)
     layers["footprints"] = {"geometry": np.asarray(polys, dtype=object), "fields": {
         "frame_id": fid[all_ok], "time": text("time")[all_ok],
         "pts_s": pd.to_numeric(rows["pts_s"], errors="coerce").to_numpy(float)[all_ok] if "pts_s" in rows else
