@@ -29,14 +29,30 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--big", type=int, default=1_000_000)
     args = ap.parse_args()
-    truth = np.array(TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimbal_misalignment"])
+    truth = np.array(
+        TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimbal_misalignment"]
+    )
     sim = paper_sec4(5000, seed=1)
-    estimate_nonlinear(sim.sensor_nominal, sim.observations.take(np.arange(100)))   # compile
+    estimate_nonlinear(sim.sensor_nominal, sim.observations.take(np.arange(100)))  # compile
     rows = []
-    for name, fn in (("nonlinear (analytic Jacobian)", lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations)),
-                     ("nonlinear, huber", lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, loss="huber")),
-                     ("linear (paper, 3 iterations)", lambda: estimate_linear(sim.sensor_nominal, sim.observations)),
-                     ("linear (paper, 1 solve)", lambda: estimate_linear(sim.sensor_nominal, sim.observations, iterations=1))):
+    for name, fn in (
+        (
+            "nonlinear (analytic Jacobian)",
+            lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations),
+        ),
+        (
+            "nonlinear, huber",
+            lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, loss="huber"),
+        ),
+        (
+            "linear (paper, 3 iterations)",
+            lambda: estimate_linear(sim.sensor_nominal, sim.observations),
+        ),
+        (
+            "linear (paper, 1 solve)",
+            lambda: estimate_linear(sim.sensor_nominal, sim.observations, iterations=1),
+        ),
+    ):
         t, cal = timed(fn)
         err = np.abs(cal.file_units()[0] - truth) / np.abs(truth)
         rows.append((name, 5000, t, err.mean()))
@@ -48,7 +64,9 @@ def main():
     from boresight.jacobian import projection_jacobian
 
     obs = sim.observations
-    j0 = projection_jacobian(sim.sensor_nominal, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, [])
+    j0 = projection_jacobian(
+        sim.sensor_nominal, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, []
+    )
     w = noise_whitening(sim.sensor_nominal, j0.d_meas)
     uv = np.stack([obs.frames.u, obs.frames.v], axis=1)
 
@@ -57,21 +75,40 @@ def main():
         p = project(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h)
         return _whiten(uv - np.stack([p.u, p.v], axis=1), *w).ravel()
 
-    t, res = timed(lambda: least_squares(fun, np.zeros(5), jac="2-point", x_scale="jac", xtol=1e-12, ftol=1e-12,
-                                         gtol=1e-12))
+    t, res = timed(
+        lambda: least_squares(
+            fun, np.zeros(5), jac="2-point", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12
+        )
+    )
     err = np.abs(np.degrees(res.x) - truth) / np.abs(truth)
     rows.append(("scipy least_squares, finite-difference Jacobian", 5000, t, err.mean()))
 
     big = paper_sec4(args.big, seed=2)
     t, cal = timed(lambda: estimate_nonlinear(big.sensor_nominal, big.observations), repeat=1)
-    rows.append(("nonlinear (analytic Jacobian)", args.big, t, (np.abs(cal.file_units()[0] - truth) / np.abs(truth)).mean()))
+    rows.append(
+        (
+            "nonlinear (analytic Jacobian)",
+            args.big,
+            t,
+            (np.abs(cal.file_units()[0] - truth) / np.abs(truth)).mean(),
+        )
+    )
     t, cal = timed(lambda: estimate_linear(big.sensor_nominal, big.observations), repeat=1)
-    rows.append(("linear (paper, 3 iterations)", args.big, t, (np.abs(cal.file_units()[0] - truth) / np.abs(truth)).mean()))
+    rows.append(
+        (
+            "linear (paper, 3 iterations)",
+            args.big,
+            t,
+            (np.abs(cal.file_units()[0] - truth) / np.abs(truth)).mean(),
+        )
+    )
 
     print(f"{'method':50s} {'obs':>9s} {'time s':>8s} {'mean |err|/res':>15s}")
     for name, n, t, e in rows:
         print(f"{name:50s} {n:9d} {t:8.3f} {e:15.5f}")
-    print(f"\nratio scipy finite-difference / boresight analytic (5000 obs): {rows[4][2] / rows[0][2]:.1f}×")
+    print(
+        f"\nratio scipy finite-difference / boresight analytic (5000 obs): {rows[4][2] / rows[0][2]:.1f}×"
+    )
 
 
 if __name__ == "__main__":

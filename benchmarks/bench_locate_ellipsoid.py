@@ -44,21 +44,35 @@ def main():
     args = ap.parse_args()
     n = args.n
     rng = np.random.default_rng(1)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, numpy {np.__version__}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, numpy {np.__version__}"
+    )
     import numba
 
     print(f"numba {numba.__version__}, threads {numba.get_num_threads()}")
 
     sensor = bs.SensorModel(bs.Camera.from_focal_mm(4096, 4096, 1000.0, 7.5)).with_values_deg(
-        principal_point=[12, -8], lever_arm=[0.4, 0.2, -1.5], boresight=[0.07, -0.045, 0.035],
-        attitude_bias=[0.03, -0.015, 0.012], gimbal_misalignment=[0.01, -0.02])
+        principal_point=[12, -8],
+        lever_arm=[0.4, 0.2, -1.5],
+        boresight=[0.07, -0.045, 0.035],
+        attitude_bias=[0.03, -0.015, 0.012],
+        gimbal_misalignment=[0.01, -0.02],
+    )
     u = rng.uniform(-0.5, 4095.5, n)
     v = rng.uniform(-0.5, 4095.5, n)
     one_frame = bs.Frames.from_degrees(34.0, 108.0, 9000.0, 20.0, 1.0, -0.5, [72.0, 3.0], u, v)
-    many = bs.Frames.from_degrees(rng.uniform(30, 38, n), rng.uniform(100, 115, n), rng.uniform(8000, 10000, n),
-                                  rng.uniform(-180, 180, n), rng.uniform(-2, 2, n), rng.uniform(-2, 2, n),
-                                  np.c_[rng.uniform(-80, 80, n), rng.uniform(-5, 5, n)], u, v)
-    bs.locate(sensor, one_frame.take(np.arange(10)), 0.0)   # compile outside the timing
+    many = bs.Frames.from_degrees(
+        rng.uniform(30, 38, n),
+        rng.uniform(100, 115, n),
+        rng.uniform(8000, 10000, n),
+        rng.uniform(-180, 180, n),
+        rng.uniform(-2, 2, n),
+        rng.uniform(-2, 2, n),
+        np.c_[rng.uniform(-80, 80, n), rng.uniform(-5, 5, n)],
+        u,
+        v,
+    )
+    bs.locate(sensor, one_frame.take(np.arange(10)), 0.0)  # compile outside the timing
 
     rows = []
     t, med, loc = best_of(lambda: bs.locate(sensor, one_frame, 0.0), args.repeat)
@@ -80,10 +94,14 @@ def main():
         from pymap3d.los import lookAtSpheroid
 
         lat_c, lon_c, h_c = (float(np.degrees(lat0[0])), float(np.degrees(lon0[0])), float(h0[0]))
-        t_pm, med_pm, (plat, plon, prange) = best_of(lambda: lookAtSpheroid(lat_c, lon_c, h_c, az, tilt), 2)
+        t_pm, med_pm, (plat, plon, prange) = best_of(
+            lambda: lookAtSpheroid(lat_c, lon_c, h_c, az, tilt), 2
+        )
         rows.append(("pymap3d lookAtSpheroid (ray → lat/lon/range)", t_pm, med_pm))
         ok = loc.ok & np.isfinite(plat)
-        d = geodetic2ecef(np.radians(plat[ok]), np.radians(plon[ok]), 0.0) - geodetic2ecef(loc.lat[ok], loc.lon[ok], loc.h[ok])
+        d = geodetic2ecef(np.radians(plat[ok]), np.radians(plon[ok]), 0.0) - geodetic2ecef(
+            loc.lat[ok], loc.lon[ok], loc.h[ok]
+        )
         agree_pm = float(np.linalg.norm(d, axis=-1).max())
     except ImportError:
         t_pm, agree_pm = None, None
@@ -108,13 +126,19 @@ def main():
     print()
     print(f"ratio boresight full pipeline / numpy reference: {t_ref / t:6.1f}× faster")
     if t_pm:
-        print(f"ratio boresight full pipeline / pymap3d lookAtSpheroid: {t_pm / t:6.1f}× faster "
-              f"(intersection only: {t_pm / t_int:.1f}×); max disagreement {agree_pm * 1e3:.3f} mm")
+        print(
+            f"ratio boresight full pipeline / pymap3d lookAtSpheroid: {t_pm / t:6.1f}× faster "
+            f"(intersection only: {t_pm / t_int:.1f}×); max disagreement {agree_pm * 1e3:.3f} mm"
+        )
     if t_pp:
         print(f"ratio pyproj ECEF→geodetic / boresight ecef2geodetic (numpy): {t_pp / t_geo:6.2f}")
     ok = loc.ok & loc_ref.ok
-    d = geodetic2ecef(loc.lat[ok], loc.lon[ok], loc.h[ok]) - geodetic2ecef(loc_ref.lat[ok], loc_ref.lon[ok], loc_ref.h[ok])
-    print(f"numba vs numpy reference: max {np.linalg.norm(d, axis=-1).max() * 1e6:.3f} µm over {ok.sum():,} rays")
+    d = geodetic2ecef(loc.lat[ok], loc.lon[ok], loc.h[ok]) - geodetic2ecef(
+        loc_ref.lat[ok], loc_ref.lon[ok], loc_ref.h[ok]
+    )
+    print(
+        f"numba vs numpy reference: max {np.linalg.norm(d, axis=-1).max() * 1e6:.3f} µm over {ok.sum():,} rays"
+    )
     print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

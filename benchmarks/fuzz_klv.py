@@ -40,19 +40,21 @@ def main():
             at = int(rng.integers(0, len(data) + 1))
             data[at:at] = bytes(rng.integers(0, 256, int(rng.integers(1, 64))).astype(np.uint8))
         if rng.random() < 0.3 and len(data) > 17:
-            data[16] = int(rng.integers(0, 256))          # the first packet's BER length
+            data[16] = int(rng.integers(0, 256))  # the first packet's BER length
         data = bytes(data)
         t = time.perf_counter()
-        packets, problems = decode_stream(data)          # any exception here fails the run
+        packets, problems = decode_stream(data)  # any exception here fails the run
         worst = max(worst, time.perf_counter() - t)
         for p in problems:
             assert 0 <= p.offset < max(len(data), 1), p
         n_packets += len(packets)
         n_problems += len(problems)
         n_streams_with_problems += bool(problems)
-    print(f"{args.n} mutated streams in {time.perf_counter() - t0:.0f} s: no exception; slowest stream "
-          f"{worst * 1e3:.1f} ms; {n_packets} packets decoded, {n_problems} problems reported "
-          f"(in {n_streams_with_problems} streams), every one with an offset inside its stream")
+    print(
+        f"{args.n} mutated streams in {time.perf_counter() - t0:.0f} s: no exception; slowest stream "
+        f"{worst * 1e3:.1f} ms; {n_packets} packets decoded, {n_problems} problems reported "
+        f"(in {n_streams_with_problems} streams), every one with an offset inside its stream"
+    )
 
 
 if __name__ == "__main__":

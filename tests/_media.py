@@ -18,7 +18,7 @@ def split_klv(data: bytes):
     out = []
     for k, p in enumerate(packets):
         end = packets[k + 1].offset if k + 1 < len(packets) else len(data)
-        out.append((data[p.offset:end], p.values.get("precision_time_us") / 1e6))
+        out.append((data[p.offset : end], p.values.get("precision_time_us") / 1e6))
     return out
 
 
@@ -29,7 +29,7 @@ def frame_image(k: int, width: int, height: int) -> np.ndarray:
     img[...] = (np.arange(width)[None, :, None] * 200 // max(width - 1, 1)).astype(np.uint8)
     block = width // 16
     for bit in range(16):
-        img[:16, bit * block:(bit + 1) * block] = 255 if (k >> bit) & 1 else 0
+        img[:16, bit * block : (bit + 1) * block] = 255 if (k >> bit) & 1 else 0
     return img
 
 
@@ -40,8 +40,17 @@ def frame_number(img: np.ndarray) -> int:
     return sum(b << i for i, b in enumerate(bits))
 
 
-def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, height: int = 90, duration_s=None,
-            codec: str = "mpeg2video", container_format: str = "mpegts", video: bool = True) -> Path:
+def make_ts(
+    path: Path,
+    klv_streams,
+    fps: float = 29.97,
+    width: int = 160,
+    height: int = 90,
+    duration_s=None,
+    codec: str = "mpeg2video",
+    container_format: str = "mpegts",
+    video: bool = True,
+) -> Path:
     """A video file with one or more KLV data streams.
 
     *klv_streams*: a list (one per stream) of (bytes, pts_s or None[, at_s]) packets; pts_s is the presentation
@@ -55,7 +64,11 @@ def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, heigh
     container = av.open(str(path), "w", format=container_format)
     events = []
     if video:
-        rate = Fraction(30000, 1001) if abs(fps - 29.97) < 1e-6 else Fraction(fps).limit_denominator(1001)
+        rate = (
+            Fraction(30000, 1001)
+            if abs(fps - 29.97) < 1e-6
+            else Fraction(fps).limit_denominator(1001)
+        )
         fps = float(rate)
         vs = container.add_stream(codec, rate=rate)
         vs.width, vs.height, vs.pix_fmt = width, height, "yuv420p"
@@ -92,8 +105,27 @@ def make_ts(path: Path, klv_streams, fps: float = 29.97, width: int = 160, heigh
 
 # --- a minimal ST 0601 encoder (the inverse of boresight.io.klv's mappings), for synthetic streams ------------
 
-_LENGTHS = {2: 8, 5: 2, 6: 2, 7: 2, 13: 4, 14: 4, 15: 2, 16: 2, 17: 2, 18: 4, 19: 4, 20: 4, 21: 4, 23: 4, 24: 4,
-            25: 2, 75: 2, 90: 4, 91: 4}
+_LENGTHS = {
+    2: 8,
+    5: 2,
+    6: 2,
+    7: 2,
+    13: 4,
+    14: 4,
+    15: 2,
+    16: 2,
+    17: 2,
+    18: 4,
+    19: 4,
+    20: 4,
+    21: 4,
+    23: 4,
+    24: 4,
+    25: 2,
+    75: 2,
+    90: 4,
+    91: 4,
+}
 
 
 def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = False) -> bytes:
@@ -112,7 +144,9 @@ def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = 
             lo, hi = par
             raw = int(round((value - lo) / (hi - lo) * (2 ** (8 * n) - 1))).to_bytes(n, "big")
         else:
-            raw = int(round(value / (2.0 * par) * (2 ** (8 * n) - 2))).to_bytes(n, "big", signed=True)
+            raw = int(round(value / (2.0 * par) * (2 ** (8 * n) - 2))).to_bytes(
+                n, "big", signed=True
+            )
         body += _item(tag, raw)
     if vmti is not None:
         body += _item(74, vmti)
@@ -123,17 +157,32 @@ def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = 
     return partial + crc.to_bytes(2, "big")
 
 
-def synthetic_flight(n: int, rate_hz: float = 5.0, t0_us: int = 1_600_000_000_000_000, heading0: float = 350.0,
-                     turn_deg_s: float = 4.0, **extra):
+def synthetic_flight(
+    n: int,
+    rate_hz: float = 5.0,
+    t0_us: int = 1_600_000_000_000_000,
+    heading0: float = 350.0,
+    turn_deg_s: float = 4.0,
+    **extra,
+):
     """(packets as (bytes, pts_s)), values list): a level orbit whose heading wraps through 360°."""
     out, vals = [], []
     for k in range(n):
         t = k / rate_hz
-        v = {"precision_time_us": t0_us + int(round(t * 1e6)), "platform_heading_deg": (heading0 + turn_deg_s * t) % 360.0,
-             "platform_pitch_deg": 1.5, "platform_roll_deg": -3.0, "sensor_lat_deg": 34.0 + 1e-4 * k,
-             "sensor_lon_deg": 108.0 + 2e-4 * k, "sensor_true_alt_m_msl": 3000.0, "sensor_hfov_deg": 5.0,
-             "sensor_vfov_deg": 2.8125, "sensor_rel_az_deg": (270.0 + 0.5 * k) % 360.0, "sensor_rel_el_deg": -30.0,
-             "sensor_rel_roll_deg": 0.0}
+        v = {
+            "precision_time_us": t0_us + int(round(t * 1e6)),
+            "platform_heading_deg": (heading0 + turn_deg_s * t) % 360.0,
+            "platform_pitch_deg": 1.5,
+            "platform_roll_deg": -3.0,
+            "sensor_lat_deg": 34.0 + 1e-4 * k,
+            "sensor_lon_deg": 108.0 + 2e-4 * k,
+            "sensor_true_alt_m_msl": 3000.0,
+            "sensor_hfov_deg": 5.0,
+            "sensor_vfov_deg": 2.8125,
+            "sensor_rel_az_deg": (270.0 + 0.5 * k) % 360.0,
+            "sensor_rel_el_deg": -30.0,
+            "sensor_rel_roll_deg": 0.0,
+        }
         v.update(extra)
         vals.append(v)
         out.append((encode_0601(v), t))
@@ -142,18 +191,25 @@ def synthetic_flight(n: int, rate_hz: float = 5.0, t0_us: int = 1_600_000_000_00
 
 # --- synchronous metadata: a minimal MPEG-TS writer (PyAV's muxer writes KLV as asynchronous 0x06 only) --------
 
+
 def _crc32_mpeg(data: bytes) -> int:
     crc = 0xFFFFFFFF
     for b in data:
         crc ^= b << 24
         for _ in range(8):
-            crc = ((crc << 1) ^ 0x04C11DB7) & 0xFFFFFFFF if crc & 0x80000000 else (crc << 1) & 0xFFFFFFFF
+            crc = (
+                ((crc << 1) ^ 0x04C11DB7) & 0xFFFFFFFF
+                if crc & 0x80000000
+                else (crc << 1) & 0xFFFFFFFF
+            )
     return crc
 
 
 def _section(table_id: int, ext: int, body: bytes) -> bytes:
     length = 5 + len(body) + 4
-    head = bytes([table_id, 0xB0 | (length >> 8), length & 0xFF, ext >> 8, ext & 0xFF, 0xC1, 0x00, 0x00])
+    head = bytes(
+        [table_id, 0xB0 | (length >> 8), length & 0xFF, ext >> 8, ext & 0xFF, 0xC1, 0x00, 0x00]
+    )
     sec = head + body
     return sec + _crc32_mpeg(sec).to_bytes(4, "big")
 
@@ -167,7 +223,7 @@ def _ts_packets(pid: int, payload: bytes, counter: list) -> bytes:
         head = bytes([0x47, (0x40 if first else 0) | (pid >> 8), pid & 0xFF])
         cc = counter[0]
         counter[0] = (cc + 1) & 0x0F
-        if len(chunk) < 184:                               # adaptation field of stuffing
+        if len(chunk) < 184:  # adaptation field of stuffing
             stuff = 184 - len(chunk) - 1
             af = bytes([stuff]) + (bytes([0x00]) + b"\xff" * (stuff - 1) if stuff > 0 else b"")
             out += head + bytes([0x30 | cc]) + af + chunk
@@ -178,8 +234,15 @@ def _ts_packets(pid: int, payload: bytes, counter: list) -> bytes:
 
 
 def _pts_bytes(pts: int) -> bytes:
-    return bytes([0x21 | ((pts >> 29) & 0x0E), (pts >> 22) & 0xFF, 0x01 | ((pts >> 14) & 0xFE), (pts >> 7) & 0xFF,
-                  0x01 | ((pts << 1) & 0xFE)])
+    return bytes(
+        [
+            0x21 | ((pts >> 29) & 0x0E),
+            (pts >> 22) & 0xFF,
+            0x01 | ((pts >> 14) & 0xFE),
+            (pts >> 7) & 0xFF,
+            0x01 | ((pts << 1) & 0xFE),
+        ]
+    )
 
 
 def write_sync_klv_ts(path: Path, packets, pid: int = 0x101, sync: bool = True) -> Path:
@@ -189,7 +252,7 @@ def write_sync_klv_ts(path: Path, packets, pid: int = 0x101, sync: bool = True) 
     payload is metadata AU cells — ISO/IEC 13818-1 §2.12, MISB ST 1402); else asynchronous (stream type 0x06,
     registration descriptor ``KLVA``, PES stream id 0xBD) — written by hand so that PTS the FFmpeg muxer
     refuses (out of order, missing) can be put in a file."""
-    pat = _section(0x00, 1, bytes([0x00, 0x01, 0xF0, 0x00]))            # program 1 → PMT PID 0x1000
+    pat = _section(0x00, 1, bytes([0x00, 0x01, 0xF0, 0x00]))  # program 1 → PMT PID 0x1000
     if sync:
         md = bytes([0xFF, 0xFF]) + b"KLVA" + bytes([0xFF]) + b"KLVA" + bytes([0x00, 0x0F])
         es = bytes([0x15, 0xE0 | (pid >> 8), pid & 0xFF, 0xF0, len(md) + 2, 0x26, len(md)]) + md
@@ -198,18 +261,31 @@ def write_sync_klv_ts(path: Path, packets, pid: int = 0x101, sync: bool = True) 
     else:
         es = bytes([0x06, 0xE0 | (pid >> 8), pid & 0xFF, 0xF0, 6, 0x05, 4]) + b"KLVA"
         prog_info = b""
-    pmt = _section(0x02, 1, bytes([0xE0 | (pid >> 8), pid & 0xFF, 0xF0, len(prog_info)]) + prog_info + es)
+    pmt = _section(
+        0x02, 1, bytes([0xE0 | (pid >> 8), pid & 0xFF, 0xF0, len(prog_info)]) + prog_info + es
+    )
     cc = {0: [0], 0x1000: [0], pid: [0]}
     out = b""
     for k, (data, t) in enumerate(packets):
         if k % 5 == 0:
-            out += _ts_packets(0, b"\x00" + pat, cc[0]) + _ts_packets(0x1000, b"\x00" + pmt, cc[0x1000])
-        payload = (bytes([0x00, k & 0xFF, 0xDF]) + len(data).to_bytes(2, "big") + data) if sync else data
+            out += _ts_packets(0, b"\x00" + pat, cc[0]) + _ts_packets(
+                0x1000, b"\x00" + pmt, cc[0x1000]
+            )
+        payload = (
+            (bytes([0x00, k & 0xFF, 0xDF]) + len(data).to_bytes(2, "big") + data) if sync else data
+        )
         if t is None:
             pes_body = bytes([0x84, 0x00, 0x00]) + payload
         else:
-            pes_body = bytes([0x84, 0x80, 0x05]) + _pts_bytes(int(round(t * 90000)) + 90000) + payload
-        pes = b"\x00\x00\x01" + bytes([0xFC if sync else 0xBD]) + len(pes_body).to_bytes(2, "big") + pes_body
+            pes_body = (
+                bytes([0x84, 0x80, 0x05]) + _pts_bytes(int(round(t * 90000)) + 90000) + payload
+            )
+        pes = (
+            b"\x00\x00\x01"
+            + bytes([0xFC if sync else 0xBD])
+            + len(pes_body).to_bytes(2, "big")
+            + pes_body
+        )
         out += _ts_packets(pid, pes, cc[pid])
     path.write_bytes(out)
     return path
@@ -226,5 +302,5 @@ def mutate(base: bytes, rng: np.random.Generator, i: int) -> bytes:
         data = data[: rng.integers(1, len(data))]
     else:
         k = rng.integers(0, len(data) - 200)
-        data[k:k + 188] = rng.integers(0, 256, 188, dtype=np.uint8).tobytes()
+        data[k : k + 188] = rng.integers(0, 256, 188, dtype=np.uint8).tobytes()
     return bytes(data)

@@ -45,11 +45,25 @@ def plain_sensor() -> SensorModel:
     return SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "roll-pitch")
 
 
-def full_error_sensor(gimbal_type: str = "roll-pitch", distortion=(-0.08, 0.02, -0.003, 2e-4, -3e-4),
-                      mount=(90, "x")) -> SensorModel:
+def full_error_sensor(
+    gimbal_type: str = "roll-pitch", distortion=(-0.08, 0.02, -0.003, 2e-4, -3e-4), mount=(90, "x")
+) -> SensorModel:
     """Every §4 parameter non-zero, distortion and a detector mount: the hardest case for round trips."""
-    cam = Camera(4096, 3072, 12000.0, 12010.0, distortion=distortion, mount_rotation_deg=mount[0], mount_mirror=mount[1])
+    cam = Camera(
+        4096,
+        3072,
+        12000.0,
+        12010.0,
+        distortion=distortion,
+        mount_rotation_deg=mount[0],
+        mount_mirror=mount[1],
+    )
     return SensorModel(cam, gimbal_type, encoder_scale=(1.0, 1.0)).with_values_deg(
-        principal_point=[12.5, -7.25], focal_scale=[350.0], lever_arm=[0.8, -0.35, 1.6],
-        boresight=[0.4, -0.25, 0.15], attitude_bias=[0.03, -0.015, 0.012],
-        gimbal_misalignment=[0.01, -0.02], gimbal_offset=[0.05, -0.03])
+        principal_point=[12.5, -7.25],
+        focal_scale=[350.0],
+        lever_arm=[0.8, -0.35, 1.6],
+        boresight=[0.4, -0.25, 0.15],
+        attitude_bias=[0.03, -0.015, 0.012],
+        gimbal_misalignment=[0.01, -0.02],
+        gimbal_offset=[0.05, -0.03],
+    )

@@ -10,15 +10,17 @@ from boresight.chain import pixel2cam, pixel2ray, projection_centre_ecef
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.sensor import Camera, Frames, SensorModel
 
-TOL = 1e-12   # rad: every pin below is exact up to rounding
+TOL = 1e-12  # rad: every pin below is exact up to rounding
 C_U, C_V = 2047.5, 1535.5
 
 
-def los_ned(sensor, yaw=0.0, pitch=0.0, roll=0.0, gimbal=(0.0, 0.0, 0.0), u=C_U, v=C_V, lat=34.0, lon=108.0):
+def los_ned(
+    sensor, yaw=0.0, pitch=0.0, roll=0.0, gimbal=(0.0, 0.0, 0.0), u=C_U, v=C_V, lat=34.0, lon=108.0
+):
     frames = Frames.from_degrees(lat, lon, 9000.0, yaw, pitch, roll, list(gimbal), u, v)
     centre, los, status = pixel2ray(sensor, frames)
     assert status[0] == st.OK
-    return (ecef_from_ned(np.radians(lat), np.radians(lon)).T @ los[0])
+    return ecef_from_ned(np.radians(lat), np.radians(lon)).T @ los[0]
 
 
 def s30():
@@ -41,8 +43,10 @@ def test_roll_pitch_zero_gimbal_looks_straight_down(rp):
 
 def test_alpha_positive_looks_left_wing(rp):
     s, c = s30()
-    assert np.abs(los_ned(rp, gimbal=(30, 0, 0)) - [0, -s, c]).max() < TOL        # heading north: west
-    assert np.abs(los_ned(rp, yaw=90, gimbal=(30, 0, 0)) - [s, 0, c]).max() < TOL  # heading east: north
+    assert np.abs(los_ned(rp, gimbal=(30, 0, 0)) - [0, -s, c]).max() < TOL  # heading north: west
+    assert (
+        np.abs(los_ned(rp, yaw=90, gimbal=(30, 0, 0)) - [s, 0, c]).max() < TOL
+    )  # heading east: north
 
 
 def test_beta_positive_looks_forward(rp):
@@ -53,21 +57,23 @@ def test_beta_positive_looks_forward(rp):
 def test_roll_right_wing_down_turns_nadir_camera_left(rp):
     s, c = s30()
     assert np.abs(los_ned(rp, roll=30) - [0, -s, c]).max() < TOL
-    assert np.abs(los_ned(rp, pitch=30) - [s, 0, c]).max() < TOL   # nose up: the belly looks forward
+    assert np.abs(los_ned(rp, pitch=30) - [s, 0, c]).max() < TOL  # nose up: the belly looks forward
 
 
 def test_roll_pitch_image_right_is_body_forward(rp):
     # MODEL §2: at zero gimbal, X_S (image right) = X_B: a pixel right of centre lands ahead (north)
     d = los_ned(rp, u=C_U + 1000)
     assert d[0] > 0 and abs(d[1]) < TOL
-    d = los_ned(rp, v=C_V + 1000)          # image down = Y_S = right wing (east)
+    d = los_ned(rp, v=C_V + 1000)  # image down = Y_S = right wing (east)
     assert d[1] > 0 and abs(d[0]) < TOL
 
 
 def test_az_el_pins(azel):
     s45 = np.sqrt(0.5)
-    assert np.abs(los_ned(azel, gimbal=(90, -45, 0)) - [0, s45, s45]).max() < TOL   # right of the nose, 45° down
-    assert np.abs(los_ned(azel) - [1, 0, 0]).max() < TOL                            # zero: along the nose
+    assert (
+        np.abs(los_ned(azel, gimbal=(90, -45, 0)) - [0, s45, s45]).max() < TOL
+    )  # right of the nose, 45° down
+    assert np.abs(los_ned(azel) - [1, 0, 0]).max() < TOL  # zero: along the nose
     # pixel right of centre lands right of the LOS; pixel below lands below it
     d = los_ned(azel, gimbal=(0, -45, 0), u=C_U + 1000)
     assert d[1] > 0
@@ -83,10 +89,10 @@ def test_az_el_sensor_roll_turns_image(azel):
 
 def test_absolute_camera_attitude():
     cam = SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "absolute")
-    assert np.abs(los_ned(cam, pitch=-90) - [0, 0, 1]).max() < TOL                    # drone nadir shot
+    assert np.abs(los_ned(cam, pitch=-90) - [0, 0, 1]).max() < TOL  # drone nadir shot
     s, c = s30()
-    assert np.abs(los_ned(cam, yaw=90, pitch=-30) - [0, c, s]).max() < TOL            # east, 30° down
-    assert los_ned(cam, u=C_U + 1000)[1] > 0                                          # image right = east when facing north
+    assert np.abs(los_ned(cam, yaw=90, pitch=-30) - [0, c, s]).max() < TOL  # east, 30° down
+    assert los_ned(cam, u=C_U + 1000)[1] > 0  # image right = east when facing north
     # same chain: absolute == az-el with the platform level and the gimbal carrying the angles
     azel = SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "az-el")
     for u, v in ((100.0, 200.0), (4000.0, 3000.0)):
@@ -112,17 +118,21 @@ def test_parameter_pins(rp):
 
 
 def test_encoder_scale_doubles_mirror_angle():
-    mirror = SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "roll-pitch", encoder_scale=(1.0, 2.0))
+    mirror = SensorModel(
+        Camera(4096, 3072, 20000.0, 20000.0), "roll-pitch", encoder_scale=(1.0, 2.0)
+    )
     s, c = s30()
     assert np.abs(los_ned(mirror, gimbal=(0, 15, 0)) - [s, 0, c]).max() < TOL
 
 
 def test_principal_point_and_focal_scale(rp):
     sensor = rp.with_values_deg(principal_point=[10.0, -4.0], focal_scale=[1000.0])
-    frames = Frames.from_degrees(0, 0, 1000, 0, 0, 0, [0, 0], [C_U + 10.0, C_U + 10.0 + 20.02], [C_V - 4.0, C_V - 4.0])
+    frames = Frames.from_degrees(
+        0, 0, 1000, 0, 0, 0, [0, 0], [C_U + 10.0, C_U + 10.0 + 20.02], [C_V - 4.0, C_V - 4.0]
+    )
     d, ok = pixel2cam(sensor, frames)
-    assert np.abs(d[0] - [0, 0, 1]).max() < 1e-15                # the shifted principal point is the axis
-    assert abs(d[1, 0] - 20.02 / (20000.0 * 1.001)) < 1e-15       # f → f (1 + 1000 ppm)
+    assert np.abs(d[0] - [0, 0, 1]).max() < 1e-15  # the shifted principal point is the axis
+    assert abs(d[1, 0] - 20.02 / (20000.0 * 1.001)) < 1e-15  # f → f (1 + 1000 ppm)
 
 
 def test_detector_mount_mirror_flips_image():
@@ -145,14 +155,25 @@ def test_lever_arm(rp):
     # heading east: the forward arm points east
     sensor = rp.with_values_deg(lever_arm=[2.0, 0, 0])
     frames = Frames.from_degrees(34.0, 108.0, 9000.0, 90, 0, 0, [0, 0], C_U, C_V)
-    ned = ecef_from_ned(np.radians(34.0), np.radians(108.0)).T @ (projection_centre_ecef(sensor, frames)[0]
-                                                                  - geodetic2ecef(np.radians(34.0), np.radians(108.0), 9000.0))
+    ned = ecef_from_ned(np.radians(34.0), np.radians(108.0)).T @ (
+        projection_centre_ecef(sensor, frames)[0]
+        - geodetic2ecef(np.radians(34.0), np.radians(108.0), 9000.0)
+    )
     assert np.abs(ned - [0, 2.0, 0]).max() < 1e-9
 
 
 def test_bad_rows_get_status_not_exception(rp):
-    frames = Frames.from_degrees([34, 95, 34, 34], 108, 9000, [0, 0, np.nan, 0], 0, 0, [[0, 0]] * 4,
-                                 [C_U, C_U, C_U, np.inf], C_V)
+    frames = Frames.from_degrees(
+        [34, 95, 34, 34],
+        108,
+        9000,
+        [0, 0, np.nan, 0],
+        0,
+        0,
+        [[0, 0]] * 4,
+        [C_U, C_U, C_U, np.inf],
+        C_V,
+    )
     centre, los, status = pixel2ray(rp, frames)
     assert status.tolist() == [st.OK, st.INVALID_INPUT, st.INVALID_INPUT, st.INVALID_INPUT]
     assert np.all(np.isfinite(centre)) and np.all(np.isfinite(los))
@@ -164,7 +185,9 @@ def test_absolute_lever_arm_is_in_the_camera_attitude_frame():
     centre) is expressed in the camera attitude frame (X = optical axis, Y = image right, Z = image down) and
     turns with it.  The error against a lever arm fixed in the airframe is ≤ 2·|lever arm| (≤ 0.4 m for a
     drone's 0.2 m); a sensor whose lever arm matters should give airframe attitude + gimbal angles instead."""
-    cam = SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "absolute").with_values_deg(lever_arm=[1.0, 0.0, 0.0])
+    cam = SensorModel(Camera(4096, 3072, 20000.0, 20000.0), "absolute").with_values_deg(
+        lever_arm=[1.0, 0.0, 0.0]
+    )
     lat, lon = np.radians(34.0), np.radians(108.0)
     antenna = geodetic2ecef(lat, lon, 500.0)
     to_ned = ecef_from_ned(lat, lon).T
@@ -173,6 +196,8 @@ def test_absolute_lever_arm_is_in_the_camera_attitude_frame():
         f = Frames.from_degrees(34.0, 108.0, 500.0, yaw, pitch, roll, [0.0, 0.0, 0.0], 0.0, 0.0)
         return to_ned @ (projection_centre_ecef(cam, f)[0] - antenna)
 
-    assert np.abs(offset_ned(0, 0, 0) - [1, 0, 0]).max() < 1e-9          # looking north: 1 m north
-    assert np.abs(offset_ned(90, 0, 0) - [0, 1, 0]).max() < 1e-9         # looking east: 1 m east
-    assert np.abs(offset_ned(0, -90, 0) - [0, 0, 1]).max() < 1e-9        # nadir shot: 1 m down, along the LOS
+    assert np.abs(offset_ned(0, 0, 0) - [1, 0, 0]).max() < 1e-9  # looking north: 1 m north
+    assert np.abs(offset_ned(90, 0, 0) - [0, 1, 0]).max() < 1e-9  # looking east: 1 m east
+    assert (
+        np.abs(offset_ned(0, -90, 0) - [0, 0, 1]).max() < 1e-9
+    )  # nadir shot: 1 m down, along the LOS

@@ -12,7 +12,7 @@ from boresight.geodesy.geoid import egm96
 from boresight.simulate.terrain import fractal_dem
 from boresight.terrain import dem_from_array, first_hit_bruteforce, intersect_dem, read_dem
 
-AGREE_M = 1.0e-3    # docs/terrain.md: ≤ 1 mm against a brute-force 1 m march + 1 mm bisection (measured ≤ 0.98 mm)
+AGREE_M = 1.0e-3  # docs/terrain.md: ≤ 1 mm against a brute-force 1 m march + 1 mm bisection (measured ≤ 0.98 mm)
 
 
 def rays_towards(rng, dem, n, tilt_deg=(70.0, 85.0), alt=(8000.0, 10000.0), inset=0.25):
@@ -40,16 +40,20 @@ def _agree_or_brute_missed_a_clip(a, b, o, d, dem):
     from boresight.geodesy import ecef2geodetic
 
     ok = a[4] == st.OK
-    dist = np.linalg.norm(geodetic2ecef(a[0], a[1], a[2]) - geodetic2ecef(b[0], b[1], b[2]), axis=-1)
+    dist = np.linalg.norm(
+        geodetic2ecef(a[0], a[1], a[2]) - geodetic2ecef(b[0], b[1], b[2]), axis=-1
+    )
     clipped = 0
     for i in np.flatnonzero(ok & (dist >= AGREE_M)):
-        assert a[3][i] < b[3][i]                      # the kernel's hit is the earlier one
+        assert a[3][i] < b[3][i]  # the kernel's hit is the earlier one
         t = a[3][i] + np.arange(-1.0, 1.0, 0.01)
         lat, lon, h = ecef2geodetic(o[i] + np.multiply.outer(t, d[i]))
         f = h - dem.height(lat, lon)[0]
-        assert np.all(f[:95] > 0) and np.any(f[100:] <= 0)    # above before, below after: a real crossing
+        assert np.all(f[:95] > 0) and np.any(
+            f[100:] <= 0
+        )  # above before, below after: a real crossing
         negative = np.flatnonzero(f[100:] <= 0)
-        assert negative.size * 0.01 < 1.0 + 1e-9              # shorter than the brute-force step
+        assert negative.size * 0.01 < 1.0 + 1e-9  # shorter than the brute-force step
         clipped += 1
     return clipped
 
@@ -63,9 +67,11 @@ def test_first_hit_agrees_with_bruteforce_on_rugged_terrain(rugged):
     ok = a[4] == st.OK
     assert ok.sum() >= 100
     clipped = _agree_or_brute_missed_a_clip(a, b, o, d, rugged)
-    assert clipped == 1                               # measured: 1 of 120 (a 0.9 m clip the brute force steps over)
+    assert clipped == 1  # measured: 1 of 120 (a 0.9 m clip the brute force steps over)
     terrain, ts = rugged.height(a[0][ok], a[1][ok])
-    assert np.abs(terrain - a[2][ok]).max() < 1e-5    # the hit is on the terrain surface (measured 1.7e-6 m)
+    assert (
+        np.abs(terrain - a[2][ok]).max() < 1e-5
+    )  # the hit is on the terrain surface (measured 1.7e-6 m)
 
 
 def test_iterate_fails_or_lands_wrong_where_first_hit_does_not(rugged):
@@ -77,12 +83,16 @@ def test_iterate_fails_or_lands_wrong_where_first_hit_does_not(rugged):
     hit = first[4] == st.OK
     failed = hit & (it[4] != st.OK)
     both = hit & (it[4] == st.OK)
-    dist = np.linalg.norm(geodetic2ecef(first[0], first[1], first[2]) - geodetic2ecef(it[0], it[1], it[2]), axis=-1)
+    dist = np.linalg.norm(
+        geodetic2ecef(first[0], first[1], first[2]) - geodetic2ecef(it[0], it[1], it[2]), axis=-1
+    )
     wrong = both & (dist > 1.0)
     frac_failed, frac_wrong = failed.sum() / hit.sum(), wrong.sum() / hit.sum()
-    print(f"iterate on {hit.sum()} hitting rays at 70–85°: {frac_failed:.1%} not converged/failed, "
-          f"{frac_wrong:.1%} converged to a wrong (hidden) point")
-    assert frac_failed + frac_wrong > 0.05           # it fails visibly often on this terrain
+    print(
+        f"iterate on {hit.sum()} hitting rays at 70–85°: {frac_failed:.1%} not converged/failed, "
+        f"{frac_wrong:.1%} converged to a wrong (hidden) point"
+    )
+    assert frac_failed + frac_wrong > 0.05  # it fails visibly often on this terrain
     # where iterate lands wrong it lands *behind* the first hit (a hidden surface)
     assert np.all(it[3][wrong] > first[3][wrong])
 
@@ -98,7 +108,10 @@ def test_ridge_hides_the_valley():
     ridge = 1000.0 * np.exp(-(((x - 21_000.0) / 300.0) ** 2))
     h += ridge[None, :]
     dem = dem_from_array(h, 34.0, 108.0, dlat, dlon)
-    lat, lon = np.radians(34.0 + 1000 * dlat), np.radians(108.0 + 100 * dlon)     # 3 km from the west edge
+    lat, lon = (
+        np.radians(34.0 + 1000 * dlat),
+        np.radians(108.0 + 100 * dlon),
+    )  # 3 km from the west edge
     o = geodetic2ecef(lat, lon, 3000.0)[None]
     # aim at the plain 26 km east: the straight line meets the ridge (18 km east, 1000 m) first;
     # aim 10 km east: the plain in front of the ridge
@@ -109,7 +122,7 @@ def test_ridge_hides_the_valley():
         assert a[4][0] == st.OK
         east_km = (np.degrees(a[1][0]) - 108.0) / dlon * post / 1000
         if expect_ridge:
-            assert 19.5 < east_km < 21.0 and a[2][0] > 500.0          # the ridge's face, not the valley
+            assert 19.5 < east_km < 21.0 and a[2][0] > 500.0  # the ridge's face, not the valley
             it = intersect_dem(o, d, dem, method="iterate")
             # the fixed-point scheme starts from the mean height and lands on the hidden plain behind
             assert it[4][0] == st.OK and abs(it[2][0]) < 1.0 and it[3][0] > a[3][0] + 5000.0
@@ -125,9 +138,9 @@ def test_dted_tile_decodes(shared_data):
     lat = dem.lat0 + np.arange(1201)[:, None] * dem.dlat
     lon = dem.lon0 + np.arange(1201)[None, :] * dem.dlon
     h_msl = dem.h - egm96().undulation(lat, lon)
-    assert np.isnan(dem.h).sum() == 4072                          # voids (−32767) → NaN
+    assert np.isnan(dem.h).sum() == 4072  # voids (−32767) → NaN
     i, j = np.unravel_index(np.nanargmax(h_msl), h_msl.shape)
-    assert abs(h_msl[i, j] - 1979.0) < 1e-3                       # Pico de São Tomé
+    assert abs(h_msl[i, j] - 1979.0) < 1e-3  # Pico de São Tomé
     assert abs(np.degrees(lat[i, 0]) - 0.269) < 0.001 and abs(np.degrees(lon[0, j]) - 6.542) < 0.001
     assert np.nanmin(h_msl) > -7.0 - 1e-3 and abs(np.nanmin(h_msl) + 7.0) < 1e-3
     assert abs(h_msl[0, 0]) < 1e-3 and abs(h_msl[-1, -1]) < 1e-3  # ocean corners
@@ -152,8 +165,8 @@ def test_grazing_rays_on_dted_agree_with_bruteforce(shared_data):
     b = first_hit_bruteforce(o, d, dem, step_m=1.0)
     assert np.array_equal(a[4], b[4])
     ok = a[4] == st.OK
-    assert ok.sum() == 27                                           # measured (seeded): 27 of 60 hit
-    assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) == 0      # measured: every hit within 1 mm
+    assert ok.sum() == 27  # measured (seeded): 27 of 60 hit
+    assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) == 0  # measured: every hit within 1 mm
 
 
 def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
@@ -180,9 +193,20 @@ def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
 
     path = tmp_path / "utm.tif"
     rows, cols = np.mgrid[0:100, 0:120]
-    data = (2.0 * cols + 1.0 * rows).astype(np.float32)          # a tilted plane: bilinear resampling is exact
-    with rasterio.open(path, "w", driver="GTiff", width=120, height=100, count=1, dtype="float32",
-                       crs="EPSG:32649", transform=from_origin(500_000.0, 3_800_000.0, 30.0, 30.0)) as dst:
+    data = (2.0 * cols + 1.0 * rows).astype(
+        np.float32
+    )  # a tilted plane: bilinear resampling is exact
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=120,
+        height=100,
+        count=1,
+        dtype="float32",
+        crs="EPSG:32649",
+        transform=from_origin(500_000.0, 3_800_000.0, 30.0, 30.0),
+    ) as dst:
         dst.write(data, 1)
     with pytest.raises(InputError, match="vertical datum"):
         read_dem(path)
@@ -193,9 +217,13 @@ def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
     import pyproj
 
     x, y = 500_000.0 + 30.0 * 60.5, 3_800_000.0 - 30.0 * 50.5
-    lon_, lat_ = pyproj.Transformer.from_crs("EPSG:32649", "EPSG:4326", always_xy=True).transform(x, y)
+    lon_, lat_ = pyproj.Transformer.from_crs("EPSG:32649", "EPSG:4326", always_xy=True).transform(
+        x, y
+    )
     val, s = dem.height(np.radians(lat_), np.radians(lon_))
-    assert s == st.OK and abs(val - data[50, 60]) < 0.035     # measured 0.031 m (the reprojected grid is not UTM-aligned)
+    assert (
+        s == st.OK and abs(val - data[50, 60]) < 0.035
+    )  # measured 0.031 m (the reprojected grid is not UTM-aligned)
 
 
 def test_dem_with_refraction_and_occlusion_in_project(rugged):
@@ -211,24 +239,38 @@ def test_dem_with_refraction_and_occlusion_in_project(rugged):
     n = 400
     lat_c = np.degrees(0.5 * (lat_min + lat_max))
     lon_c = np.degrees(lon_min) + 0.02
-    frames = bs.Frames.from_degrees(lat_c, lon_c, 10_000.0, 0.0, 0.0, 0.0, [-74.0, 0.0],
-                                    rng.uniform(0, 2047, n), rng.uniform(0, 2047, n))
+    frames = bs.Frames.from_degrees(
+        lat_c,
+        lon_c,
+        10_000.0,
+        0.0,
+        0.0,
+        0.0,
+        [-74.0, 0.0],
+        rng.uniform(0, 2047, n),
+        rng.uniform(0, 2047, n),
+    )
     loc = locate_dem(sensor, frames, rugged, refraction=STANDARD)
     assert loc.ok.sum() > 0.9 * n
     back = project(sensor, frames, loc.lat, loc.lon, loc.h, refraction=STANDARD, dem=rugged)
     ok = loc.ok & (back.status == st.OK)
-    assert ok.sum() >= loc.ok.sum() - 2        # the located points are visible (grazing ties aside)
+    assert ok.sum() >= loc.ok.sum() - 2  # the located points are visible (grazing ties aside)
     err = np.hypot(back.u - frames.u, back.v - frames.v)[ok]
     # ≤ 1e-4 px but for rays grazing a ridge, where the hit height (and so the refraction) flips between passes
     # measured: 399 of 400 within 6.6e-5 px; one ray grazing a ridge at 0.040 px
     assert np.sum(err >= 1e-4) <= 1 and err.max() < 0.05
     plain = locate_dem(sensor, frames, rugged)
     both = loc.ok & plain.ok
-    shift = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h), axis=-1)
-    assert 1.0 < np.median(shift[both]) < 100.0    # refraction at ~35 km slant range from 10 km
+    shift = np.linalg.norm(
+        geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h),
+        axis=-1,
+    )
+    assert 1.0 < np.median(shift[both]) < 100.0  # refraction at ~35 km slant range from 10 km
     # a point under the terrain surface (200 m below a located hit) is hidden by the terrain in front of it
     i = np.flatnonzero(loc.ok)[0]
-    hidden = project(sensor, frames.take(np.array([i])), loc.lat[i], loc.lon[i], loc.h[i] - 200.0, dem=rugged)
+    hidden = project(
+        sensor, frames.take(np.array([i])), loc.lat[i], loc.lon[i], loc.h[i] - 200.0, dem=rugged
+    )
     assert hidden.status[0] == st.OCCLUDED
 
 
@@ -263,8 +305,15 @@ def test_kernel_arctangent_series():
 
     rng = np.random.default_rng(4)
     for y, x in zip(rng.uniform(-0.2, 0.2, 20_000), rng.uniform(0.5, 2.0, 20_000)):
-        assert abs(_atan2_near(y, x) - math.atan2(y, x)) <= 2.3e-16 * max(1.0, abs(math.atan2(y, x)))
-    for y, x in ((1.0, -1.0), (-3.0, 0.0), (0.0, -2.0), (5.0, 1.0)):     # off the series: math.atan2 itself
+        assert abs(_atan2_near(y, x) - math.atan2(y, x)) <= 2.3e-16 * max(
+            1.0, abs(math.atan2(y, x))
+        )
+    for y, x in (
+        (1.0, -1.0),
+        (-3.0, 0.0),
+        (0.0, -2.0),
+        (5.0, 1.0),
+    ):  # off the series: math.atan2 itself
         assert _atan2_near(y, x) == math.atan2(y, x)
 
 
@@ -279,13 +328,21 @@ def test_pyramid_is_conservative():
     hh = np.where(np.isnan(h), np.inf, h)
     exact = np.maximum(np.maximum(hh[:-1, :-1], hh[:-1, 1:]), np.maximum(hh[1:, :-1], hh[1:, 1:]))
     fin = np.isfinite(exact)
-    assert np.all(cell.astype(float) >= exact) and np.all(cell.astype(float)[fin] - exact[fin] < 1e-3)
+    assert np.all(cell.astype(float) >= exact) and np.all(
+        cell.astype(float)[fin] - exact[fin] < 1e-3
+    )
     assert np.isinf(cell[16:18, 39:41]).all()
     for lev, b in enumerate(sizes):
-        blocks = flat[offs[lev]: offs[lev] + rows[lev] * cols[lev]].reshape(rows[lev], cols[lev]).astype(float)
+        blocks = (
+            flat[offs[lev] : offs[lev] + rows[lev] * cols[lev]]
+            .reshape(rows[lev], cols[lev])
+            .astype(float)
+        )
         for bi, bj in ((0, 0), (rows[lev] - 1, cols[lev] - 1), (3, 5)):
-            ref = exact[bi * b:(bi + 1) * b, bj * b:(bj + 1) * b].max()
-            assert ref <= blocks[bi, bj] <= ref + 1e-3 or (np.isinf(ref) and np.isinf(blocks[bi, bj]))
+            ref = exact[bi * b : (bi + 1) * b, bj * b : (bj + 1) * b].max()
+            assert ref <= blocks[bi, bj] <= ref + 1e-3 or (
+                np.isinf(ref) and np.isinf(blocks[bi, bj])
+            )
     with pytest.raises(ValueError, match="power of two"):
         build_pyramid(h, (12,))
 
@@ -321,8 +378,12 @@ def test_first_hit_steep_inside_and_upward_rays(rugged):
 def test_first_hit_across_the_antimeridian():
     """A DEM straddling ±180° longitude: rays over it hit, in the right place (the kernel's longitudes are taken
     relative to the DEM's centre)."""
-    h = fractal_dem(lat0_deg=-16.0, lon0_deg=179.8, size_km=40.0, post_m=90.0, relief_m=800.0, seed=2).h
-    dem = dem_from_array(h, -16.0, 179.8, 90.0 / 111_320.0, 90.0 / (111_320.0 * np.cos(np.radians(16.0))))
+    h = fractal_dem(
+        lat0_deg=-16.0, lon0_deg=179.8, size_km=40.0, post_m=90.0, relief_m=800.0, seed=2
+    ).h
+    dem = dem_from_array(
+        h, -16.0, 179.8, 90.0 / 111_320.0, 90.0 / (111_320.0 * np.cos(np.radians(16.0)))
+    )
     assert np.degrees(dem.bounds[3]) > 180.0
     rng = np.random.default_rng(6)
     o, d = rays_towards(rng, dem, 80, tilt_deg=(40.0, 80.0), alt=(4000.0, 6000.0))
@@ -331,7 +392,11 @@ def test_first_hit_across_the_antimeridian():
     assert np.array_equal(a[4], b[4]) and (a[4] == st.OK).sum() > 50
     assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) <= 1
     east = np.degrees(a[1][a[4] == st.OK])
-    assert np.any(east < -179.0) and np.all((east > 179.0) | (east < -179.0)) and np.all(np.abs(east) <= 180.0)
+    assert (
+        np.any(east < -179.0)
+        and np.all((east > 179.0) | (east < -179.0))
+        and np.all(np.abs(east) <= 180.0)
+    )
 
 
 def test_locate_dem_in_chunks_equals_one_pass(rugged, monkeypatch):
@@ -344,13 +409,24 @@ def test_locate_dem_in_chunks_equals_one_pass(rugged, monkeypatch):
     rng = np.random.default_rng(8)
     u, v = rng.uniform(0, 1023, 300), rng.uniform(0, 1023, 300)
     u[5] = np.nan
-    frames = bs.Frames.from_degrees(np.degrees(0.5 * (lat_min + lat_max)), np.degrees(lon_min) + 0.02, 10_000.0,
-                                    0.0, 0.0, 0.0, [-74.0, 0.0], u, v)
+    frames = bs.Frames.from_degrees(
+        np.degrees(0.5 * (lat_min + lat_max)),
+        np.degrees(lon_min) + 0.02,
+        10_000.0,
+        0.0,
+        0.0,
+        0.0,
+        [-74.0, 0.0],
+        u,
+        v,
+    )
     for kw in ({}, {"refraction": STANDARD}, {"method": "iterate"}):
         whole = geolocate.locate_dem(sensor, frames, rugged, **kw)
         monkeypatch.setattr(geolocate, "DEM_CHUNK_ROWS", 7)
         parts = geolocate.locate_dem(sensor, frames, rugged, **kw)
         monkeypatch.undo()
-        assert whole.status[5] == st.INVALID_INPUT and whole.ok.sum() > (50 if kw.get("method") else 250)
+        assert whole.status[5] == st.INVALID_INPUT and whole.ok.sum() > (
+            50 if kw.get("method") else 250
+        )
         for f in ("lat", "lon", "h", "slant_range", "status"):
             assert np.array_equal(getattr(whole, f), getattr(parts, f)), (kw, f)

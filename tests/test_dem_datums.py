@@ -6,9 +6,9 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from pyproj import Transformer
 import pytest
 import rasterio
-from pyproj import Transformer
 from rasterio.transform import from_origin
 
 from boresight import status as st
@@ -17,11 +17,33 @@ from boresight.terrain import dem_from_array, read_dem
 from boresight.terrain.dem import _datum_of, dem_slope
 
 
-def write_tif(path, data, crs, west, north, dx, dy=None, dtype="float32", nodata=None, scale=None, offset=None,
-              unit=None):
+def write_tif(
+    path,
+    data,
+    crs,
+    west,
+    north,
+    dx,
+    dy=None,
+    dtype="float32",
+    nodata=None,
+    scale=None,
+    offset=None,
+    unit=None,
+):
     data = np.asarray(data)
-    with rasterio.open(path, "w", driver="GTiff", width=data.shape[1], height=data.shape[0], count=1, dtype=dtype,
-                       crs=crs, transform=from_origin(west, north, dx, dy or dx), nodata=nodata) as dst:
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=data.shape[1],
+        height=data.shape[0],
+        count=1,
+        dtype=dtype,
+        crs=crs,
+        transform=from_origin(west, north, dx, dy or dx),
+        nodata=nodata,
+    ) as dst:
         dst.write(data.astype(dtype), 1)
         if scale is not None or offset is not None:
             dst.scales = (scale if scale is not None else 1.0,)
@@ -44,8 +66,10 @@ def test_geographic_dem_on_another_datum_is_transformed(tmp_path, epsg, lon0, la
     lon = lon0 + d * (np.arange(n) + 0.5)
     lat = lat0 - d * (np.arange(n) + 0.5)
     grid = 500.0 + (lon[None, :] - lon0) * 1e4 + (lat[:, None] - lat0) * 1e4
-    dem = read_dem(write_tif(tmp_path / f"e{epsg}.tif", grid, f"EPSG:{epsg}", lon0, lat0, d, dtype="float64"),
-                   datum="ellipsoid")
+    dem = read_dem(
+        write_tif(tmp_path / f"e{epsg}.tif", grid, f"EPSG:{epsg}", lon0, lat0, d, dtype="float64"),
+        datum="ellipsoid",
+    )
     from pyproj.aoi import AreaOfInterest
 
     aoi = AreaOfInterest(lon0, lat0 - 0.1, lon0 + 0.1, lat0)
@@ -55,7 +79,7 @@ def test_geographic_dem_on_another_datum_is_transformed(tmp_path, epsg, lon0, la
     lat84 = rng.uniform(lat0 - 0.08, lat0 - 0.02, 200)
     x, y = to_src.transform(lon84, lat84)
     shift_m = np.hypot((x - lon84) * 111e3 * np.cos(np.radians(lat84)), (y - lat84) * 111e3)
-    assert shift_m.min() > 100.0                                # the datum shift the old reader ignored
+    assert shift_m.min() > 100.0  # the datum shift the old reader ignored
     expected = 500.0 + (np.asarray(x) - lon0) * 1e4 + (np.asarray(y) - lat0) * 1e4
     h, s = dem.height(np.radians(lat84), np.radians(lon84))
     assert (s == st.OK).all()
@@ -66,34 +90,58 @@ def test_geographic_dem_on_another_datum_is_transformed(tmp_path, epsg, lon0, la
 
 def test_wgs84_geographic_is_not_resampled(tmp_path):
     grid = np.arange(20.0).reshape(4, 5)
-    dem = read_dem(write_tif(tmp_path / "w.tif", grid, "EPSG:4326", 10.0, 50.0, 0.01), datum="ellipsoid")
+    dem = read_dem(
+        write_tif(tmp_path / "w.tif", grid, "EPSG:4326", 10.0, 50.0, 0.01), datum="ellipsoid"
+    )
     assert dem.h.shape == (4, 5)
     assert np.array_equal(dem.h, grid[::-1])
 
 
 def test_scale_and_offset_are_applied(tmp_path):
     raw = np.full((4, 4), 1000, dtype=np.int16)
-    dem = read_dem(write_tif(tmp_path / "s.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, dtype="int16", nodata=-32768,
-                             scale=0.1, offset=5.0), datum="ellipsoid")
-    assert np.allclose(dem.h, 105.0)                             # 1000 × 0.1 + 5 m, not 1000 m
+    dem = read_dem(
+        write_tif(
+            tmp_path / "s.tif",
+            raw,
+            "EPSG:4326",
+            10.0,
+            50.0,
+            0.01,
+            dtype="int16",
+            nodata=-32768,
+            scale=0.1,
+            offset=5.0,
+        ),
+        datum="ellipsoid",
+    )
+    assert np.allclose(dem.h, 105.0)  # 1000 × 0.1 + 5 m, not 1000 m
 
 
 def test_feet_are_converted_with_a_warning_and_unknown_units_refused(tmp_path):
     raw = np.full((4, 4), 1000.0)
     with pytest.warns(BoresightWarning, match="'ft' converted to metres"):
-        dem = read_dem(write_tif(tmp_path / "ft.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="ft"),
-                       datum="ellipsoid")
+        dem = read_dem(
+            write_tif(tmp_path / "ft.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="ft"),
+            datum="ellipsoid",
+        )
     assert np.allclose(dem.h, 304.8)
     with pytest.warns(BoresightWarning, match="US-ft"):
-        dem = read_dem(write_tif(tmp_path / "usft.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="US-ft"),
-                       datum="ellipsoid")
+        dem = read_dem(
+            write_tif(tmp_path / "usft.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="US-ft"),
+            datum="ellipsoid",
+        )
     assert np.allclose(dem.h, 1000.0 * 1200.0 / 3937.0)
     with pytest.raises(InputError, match="height unit 'fathom' is not known"):
-        read_dem(write_tif(tmp_path / "fa.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="fathom"), datum="ellipsoid")
+        read_dem(
+            write_tif(tmp_path / "fa.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="fathom"),
+            datum="ellipsoid",
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("error", BoresightWarning)
-        dem = read_dem(write_tif(tmp_path / "m.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="metre"),
-                       datum="ellipsoid")
+        dem = read_dem(
+            write_tif(tmp_path / "m.tif", raw, "EPSG:4326", 10.0, 50.0, 0.01, unit="metre"),
+            datum="ellipsoid",
+        )
     assert np.allclose(dem.h, 1000.0)
 
 
@@ -101,11 +149,15 @@ def test_implausible_posts_are_voids_and_an_all_void_dem_is_refused(tmp_path):
     grid = np.full((5, 5), 300.0)
     grid[2, 2] = 1e30
     with pytest.warns(BoresightWarning, match="1 posts outside .* taken as voids"):
-        dem = read_dem(write_tif(tmp_path / "one.tif", grid, "EPSG:4326", 10.0, 50.0, 0.01), datum="ellipsoid")
+        dem = read_dem(
+            write_tif(tmp_path / "one.tif", grid, "EPSG:4326", 10.0, 50.0, 0.01), datum="ellipsoid"
+        )
     assert np.isnan(dem.h[2, 2]) and np.isfinite(dem.h).sum() == 24
     with pytest.raises(InputError, match="no valid height"), pytest.warns(BoresightWarning):
-        read_dem(write_tif(tmp_path / "all.tif", np.full((5, 5), 1e30), "EPSG:4326", 10.0, 50.0, 0.01),
-                 datum="ellipsoid")
+        read_dem(
+            write_tif(tmp_path / "all.tif", np.full((5, 5), 1e30), "EPSG:4326", 10.0, 50.0, 0.01),
+            datum="ellipsoid",
+        )
 
 
 class _FakeDted:
@@ -121,10 +173,12 @@ class _FakeDted:
 def test_dted_vertical_datum_tags():
     assert _datum_of(_FakeDted("E96"), None, "t.dt1") == "egm96"
     assert _datum_of(_FakeDted("MSL"), None, "t.dt1") == "egm96"
-    assert _datum_of(_FakeDted(None), None, "t.dt1") == "egm96"          # the format's default
+    assert _datum_of(_FakeDted(None), None, "t.dt1") == "egm96"  # the format's default
     with pytest.raises(InputError, match="DTED vertical datum tag 'WGE'"):
         _datum_of(_FakeDted("WGE"), None, "t.dt1")
-    assert _datum_of(_FakeDted("WGE"), "ellipsoid", "t.dt1") == "ellipsoid"   # the user says what it is
+    assert (
+        _datum_of(_FakeDted("WGE"), "ellipsoid", "t.dt1") == "ellipsoid"
+    )  # the user says what it is
 
 
 def test_slope_uses_only_valid_posts_on_the_ellipsoid():
@@ -134,19 +188,21 @@ def test_slope_uses_only_valid_posts_on_the_ellipsoid():
     flat[3, 4] = np.nan
     dem = dem_from_array(flat, 45.0, 7.0, 0.001, 0.001)
     lat = np.radians([45.0015, 45.0, 45.0025, 45.00499])
-    lon = np.radians([7.0035, 7.0025, 7.0, 7.0025])                # beside the void, south edge, west edge, north
+    lon = np.radians([7.0035, 7.0025, 7.0, 7.0025])  # beside the void, south edge, west edge, north
     slope = dem_slope(dem, lat, lon)
     assert np.abs(slope).max() < 1e-12
     # a plane rising 50 m per post northwards and 20 m per post eastwards at 60°N
     i, j = np.meshgrid(np.arange(8), np.arange(8), indexing="ij")
     dem = dem_from_array(50.0 * i + 20.0 * j, 60.0, 7.0, 0.001, 0.002)
     lat0 = np.radians(60.0035)
-    from boresight.geodesy.ellipsoid import A, E2
+    from boresight.geodesy.ellipsoid import E2, A
 
     w = np.sqrt(1 - E2 * np.sin(lat0) ** 2)
-    north = 50.0 / (np.radians(0.001) * A * (1 - E2) / w ** 3)
+    north = 50.0 / (np.radians(0.001) * A * (1 - E2) / w**3)
     east = 20.0 / (np.radians(0.002) * A / w * np.cos(lat0))
-    s = dem_slope(dem, [lat0, lat0], np.radians([7.007, 7.0]))    # inside, and on the west edge (one-sided)
+    s = dem_slope(
+        dem, [lat0, lat0], np.radians([7.007, 7.0])
+    )  # inside, and on the west edge (one-sided)
     assert np.allclose(s[:, 0], east, rtol=1e-9) and np.allclose(s[:, 1], north, rtol=1e-9)
     outside = dem_slope(dem, [np.radians(70.0)], [np.radians(7.0)])
     assert np.isnan(outside).all()

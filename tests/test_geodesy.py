@@ -8,13 +8,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from boresight.geodesy import (ecef2geodetic, ecef2geodetic_paper, ecef_from_enu, ecef_from_ned, geodetic2ecef,
-                               up_ecef)
+from boresight.geodesy import (
+    ecef2geodetic,
+    ecef2geodetic_paper,
+    ecef_from_enu,
+    ecef_from_ned,
+    geodetic2ecef,
+    up_ecef,
+)
 from boresight.geodesy.ellipsoid import WGS84
 
-ATOL_M = 1e-6          # 1 µm: the reference files print 9 decimals
-ATOL_DEG = 1e-10       # ≈ 0.01 mm on the ground
-CONTRACT_H_M = 1e-4    # MODEL.md §6: 0.1 mm in height
+ATOL_M = 1e-6  # 1 µm: the reference files print 9 decimals
+ATOL_DEG = 1e-10  # ≈ 0.01 mm on the ground
+CONTRACT_H_M = 1e-4  # MODEL.md §6: 0.1 mm in height
 CONTRACT_LAT_RAD = 1e-11
 
 
@@ -28,7 +34,9 @@ def test_geodetic2ecef_matches_geographiclib(shared_data):
     ref = pd.read_csv(shared_data / "geodesy_vectors" / "geodetic_ecef_wgs84_geographiclib.csv")
     xyz = geodetic2ecef(np.radians(ref.lat_deg), np.radians(ref.lon_deg), ref.h_m)
     err = np.abs(xyz - ref[["x_m", "y_m", "z_m"]].to_numpy()).max()
-    assert err < ATOL_M * 10  # values up to 4e7 m printed with 9 decimals; ≤ 1e-5 m relative 2.5e-13
+    assert (
+        err < ATOL_M * 10
+    )  # values up to 4e7 m printed with 9 decimals; ≤ 1e-5 m relative 2.5e-13
 
 
 def test_ecef2geodetic_matches_geographiclib(shared_data):
@@ -88,7 +96,7 @@ def test_paper_four_iterations_are_not_converged():
     h = np.array([3132.10, 10_000.0, 1e6])
     xyz = geodetic2ecef(lat, 0.5, h)
     lat_p, _, h_p = ecef2geodetic_paper(xyz)
-    assert np.all(np.abs(h_p - h) > 1e-2)          # far outside the 0.1 mm contract
+    assert np.all(np.abs(h_p - h) > 1e-2)  # far outside the 0.1 mm contract
     lat_c, _, h_c = ecef2geodetic(xyz)
     assert np.abs(h_c - h).max() < 1e-8
     # more iterations of the same scheme do converge (slowly): 40 steps reach the contract
@@ -140,15 +148,18 @@ def test_pymap3d_vectors(shared_data):
         frames = Frames.from_degrees(34.0, 108.0, 1000.0, 0.0, 0.0, 0.0, [az, el, 0.0], 50.0, 50.0)
         _, los, _ = pixel2ray(turret, frames)
         ned = rng_m * (ecef_from_ned(lat0, lon0).T @ los[0])
-        assert np.abs(ned - case["ned"]).max() < 1e-3   # upstream prints 4 decimals
+        assert np.abs(ned - case["ned"]).max() < 1e-3  # upstream prints 4 decimals
     for case in vec["aer2geodetic"]:
         az, el, rng_m = np.radians(case["aer"][0]), np.radians(case["aer"][1]), case["aer"][2]
         lat0, lon0, h0 = case["lla0"]
         ned = rng_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
-        p = geodetic2ecef(np.radians(lat0), np.radians(lon0), h0) + ecef_from_ned(np.radians(lat0), np.radians(lon0)) @ ned
+        p = (
+            geodetic2ecef(np.radians(lat0), np.radians(lon0), h0)
+            + ecef_from_ned(np.radians(lat0), np.radians(lon0)) @ ned
+        )
         lat, lon, h = ecef2geodetic(p)
         assert abs(np.degrees(lat) - case["lla"][0]) < 1e-8
-        assert abs(np.degrees(lon) - case["lla"][1]) < 1e-5   # upstream prints 5 decimals
+        assert abs(np.degrees(lon) - case["lla"][1]) < 1e-5  # upstream prints 5 decimals
         assert abs(h - case["lla"][2]) < 1e-3
 
 
@@ -163,12 +174,14 @@ def test_ray_ellipsoid_against_pymap3d_look_at_spheroid():
     lat0, lon0, h0 = rng.uniform(-80, 80, n), rng.uniform(-180, 180, n), rng.uniform(500, 20_000, n)
     az, tilt = rng.uniform(0, 360, n), rng.uniform(0, 85, n)
     r = np.radians
-    d_ned = np.stack([np.sin(r(tilt)) * np.cos(r(az)), np.sin(r(tilt)) * np.sin(r(az)), np.cos(r(tilt))], axis=1)
+    d_ned = np.stack(
+        [np.sin(r(tilt)) * np.cos(r(az)), np.sin(r(tilt)) * np.sin(r(az)), np.cos(r(tilt))], axis=1
+    )
     centre = geodetic2ecef(r(lat0), r(lon0), h0)
     los = (ecef_from_ned(r(lat0), r(lon0)) @ d_ned[..., None])[..., 0]
     lat, lon, h, t, status = intersect_height(centre, los, 0.0)
     plat, plon, prange = los_mod.lookAtSpheroid(lat0, lon0, h0, az, tilt)
     assert (status == 0).all() and np.isfinite(plat).all()
     d = np.linalg.norm(geodetic2ecef(r(plat), r(plon), 0.0) - geodetic2ecef(lat, lon, h), axis=-1)
-    assert d.max() < 1e-7                                  # measured 2.8e-8 m
+    assert d.max() < 1e-7  # measured 2.8e-8 m
     assert np.abs(prange - t).max() < 1e-7

@@ -9,7 +9,7 @@ import pytest
 from boresight.errors import FileFormatError, InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum, load_geoid
 
-TOL_M = 0.06   # the 15′ grid with bilinear interpolation (docs/terrain.md: measured ≤ 0.056 m)
+TOL_M = 0.06  # the 15′ grid with bilinear interpolation (docs/terrain.md: measured ≤ 0.056 m)
 
 
 def test_reference_undulations(shared_data):
@@ -20,7 +20,10 @@ def test_reference_undulations(shared_data):
 
 def test_sign_convention_h_equals_H_plus_N():
     g = egm96()
-    lat, lon = np.radians(38.628155), np.radians(-90.220845)     # N ≈ −31.6 m (geoid below the ellipsoid)
+    lat, lon = (
+        np.radians(38.628155),
+        np.radians(-90.220845),
+    )  # N ≈ −31.6 m (geoid below the ellipsoid)
     n = g.undulation(lat, lon)
     assert -32.0 < n < -31.2
     assert abs(g.ellipsoidal(lat, lon, 100.0) - (100.0 + n)) < 1e-12
@@ -30,8 +33,10 @@ def test_sign_convention_h_equals_H_plus_N():
 def test_matches_proj_vgridshift(shared_data):
     pyproj = pytest.importorskip("pyproj")
     pyproj.datadir.append_data_dir(str(shared_data / "geoid"))
-    pipe = ("+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=vgridshift "
-            "+grids=egm96_15.gtx +multiplier=1 +step +proj=unitconvert +xy_in=rad +xy_out=deg")
+    pipe = (
+        "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=vgridshift "
+        "+grids=egm96_15.gtx +multiplier=1 +step +proj=unitconvert +xy_in=rad +xy_out=deg"
+    )
     tr = pyproj.Transformer.from_pipeline(pipe)
     rng = np.random.default_rng(3)
     lat = rng.uniform(-89.9, 89.9, 2000)
@@ -64,7 +69,10 @@ def test_bad_files(tmp_path):
 
 def _write_gtx(path, lat0, lon0, dlat, dlon, grid):
     grid = np.asarray(grid, dtype=">f4")
-    header = np.array([lat0, lon0, dlat, dlon], dtype=">f8").tobytes() + np.array(grid.shape, dtype=">i4").tobytes()
+    header = (
+        np.array([lat0, lon0, dlat, dlon], dtype=">f8").tobytes()
+        + np.array(grid.shape, dtype=">i4").tobytes()
+    )
     path.write_bytes(header + grid.tobytes())
     return path
 
@@ -77,8 +85,8 @@ def test_gtx_nodata_is_not_an_undulation(tmp_path):
     g = load_geoid(_write_gtx(tmp_path / "regional.gtx", 40.0, 10.0, 1.0, 1.0, grid))
     assert np.isnan(g.grid[2, 2])
     r = np.radians
-    assert np.isnan(g.undulation(r(42.0), r(12.0)))           # the no-data post itself
-    assert np.isnan(g.undulation(r(41.5), r(11.5)))           # between it and valid posts
+    assert np.isnan(g.undulation(r(42.0), r(12.0)))  # the no-data post itself
+    assert np.isnan(g.undulation(r(41.5), r(11.5)))  # between it and valid posts
     assert g.undulation(r(40.5), r(10.5)) == pytest.approx(20.0, abs=1e-6)
 
 
@@ -93,4 +101,4 @@ def test_regional_grid_accepts_0_360_longitudes(tmp_path):
     g2 = load_geoid(_write_gtx(tmp_path / "east360.gtx", 50.0, 190.0, 1.0, 1.0, grid))
     assert g2.undulation(r(51.0), r(-169.0)) == pytest.approx(4.0, abs=1e-6)
     assert g2.undulation(r(51.0), r(191.0)) == pytest.approx(4.0, abs=1e-6)
-    assert np.isnan(g.undulation(r(51.0), r(-160.0)))         # east of the grid
+    assert np.isnan(g.undulation(r(51.0), r(-160.0)))  # east of the grid

@@ -11,11 +11,10 @@ from boresight.geodesy import ecef2geodetic, geodetic2ecef
 from boresight.geolocate import locate, project
 from boresight.sensor import Camera, Frames, SensorModel
 from boresight.terrain import intersect_height
-
 from conftest import full_error_sensor
 
-ROUNDTRIP_PX = 1e-6     # MODEL.md §7
-ROUNDTRIP_M = 1e-3      # issue 2: ground → pixel → ground
+ROUNDTRIP_PX = 1e-6  # MODEL.md §7
+ROUNDTRIP_M = 1e-3  # issue 2: ground → pixel → ground
 HEIGHT_TOL_M = 1e-4
 
 
@@ -28,9 +27,14 @@ def random_frames(rng, n, sensor, max_att_deg=30.0, max_gimbal_deg=85.0):
     pitch = rng.uniform(-max_att_deg, max_att_deg, n)
     roll = rng.uniform(-max_att_deg, max_att_deg, n)
     if sensor.gimbal_type == "roll-pitch":
-        g = np.c_[rng.uniform(-max_gimbal_deg, max_gimbal_deg, n), rng.uniform(-max_gimbal_deg, max_gimbal_deg, n) / 3]
+        g = np.c_[
+            rng.uniform(-max_gimbal_deg, max_gimbal_deg, n),
+            rng.uniform(-max_gimbal_deg, max_gimbal_deg, n) / 3,
+        ]
     else:
-        g = np.c_[rng.uniform(-180, 180, n), rng.uniform(-max_gimbal_deg, -5, n), rng.uniform(-10, 10, n)]
+        g = np.c_[
+            rng.uniform(-180, 180, n), rng.uniform(-max_gimbal_deg, -5, n), rng.uniform(-10, 10, n)
+        ]
     u = rng.uniform(-0.5, cam.width_px - 0.5, n)
     v = rng.uniform(-0.5, cam.height_px - 0.5, n)
     return Frames.from_degrees(lat, lon, h, yaw, pitch, roll, g, u, v)
@@ -40,7 +44,7 @@ def random_frames(rng, n, sensor, max_att_deg=30.0, max_gimbal_deg=85.0):
 def test_roundtrips_every_parameter_nonzero(rng, gimbal_type):
     sensor = full_error_sensor(gimbal_type)
     frames = random_frames(rng, 40_000, sensor)
-    h_t = rng.uniform(-100, 2500, len(frames))   # aircraft at 3–15 km: ranges 0.5–150 km
+    h_t = rng.uniform(-100, 2500, len(frames))  # aircraft at 3–15 km: ranges 0.5–150 km
     loc = locate(sensor, frames, h_t)
     ok = loc.ok & (loc.slant_range < 150e3)
     assert ok.sum() > 10_000
@@ -51,8 +55,17 @@ def test_roundtrips_every_parameter_nonzero(rng, gimbal_type):
     err_px = np.hypot(pr.u - frames.u, pr.v - frames.v)[ok]
     assert err_px.max() < ROUNDTRIP_PX
     # ground → pixel → ground: locate the projected pixel again
-    again = Frames(frames.lat, frames.lon, frames.h, frames.yaw, frames.pitch, frames.roll, frames.gimbal,
-                   np.where(ok, pr.u, 0.0), np.where(ok, pr.v, 0.0))
+    again = Frames(
+        frames.lat,
+        frames.lon,
+        frames.h,
+        frames.yaw,
+        frames.pitch,
+        frames.roll,
+        frames.gimbal,
+        np.where(ok, pr.u, 0.0),
+        np.where(ok, pr.v, 0.0),
+    )
     loc2 = locate(sensor, again, h_t)
     d = geodetic2ecef(loc2.lat, loc2.lon, loc2.h) - geodetic2ecef(loc.lat, loc.lon, loc.h)
     assert np.linalg.norm(d, axis=-1)[ok].max() < ROUNDTRIP_M
@@ -68,8 +81,18 @@ def _independent_locate(sensor, frame_deg, h_target):
     to_ecef = pyproj.Transformer.from_crs("EPSG:4979", "EPSG:4978")
     to_geo = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979")
     R = lambda seq, angles: Rotation.from_euler(seq, angles, degrees=True).as_matrix()
-    vals = {k: np.asarray(sensor.value(k)) for k in ("principal_point", "focal_scale", "lever_arm", "boresight",
-                                                      "attitude_bias", "gimbal_misalignment", "gimbal_offset")}
+    vals = {
+        k: np.asarray(sensor.value(k))
+        for k in (
+            "principal_point",
+            "focal_scale",
+            "lever_arm",
+            "boresight",
+            "attitude_bias",
+            "gimbal_misalignment",
+            "gimbal_offset",
+        )
+    }
     deg = np.degrees
     cam = sensor.camera
     f_u, f_v = cam.f_u_px * (1 + vals["focal_scale"][0]), cam.f_v_px * (1 + vals["focal_scale"][0])
@@ -77,13 +100,21 @@ def _independent_locate(sensor, frame_deg, h_target):
     c_v = (cam.height_px - 1) / 2 + vals["principal_point"][1]
     d_s = np.array([(u - c_u) / f_u, (v - c_v) / f_v, 1.0])
     phi, lam = np.radians(lat), np.radians(lon)
-    n_e = np.array([[-np.sin(phi) * np.cos(lam), -np.sin(lam), -np.cos(phi) * np.cos(lam)],
-                    [-np.sin(phi) * np.sin(lam), np.cos(lam), -np.cos(phi) * np.sin(lam)],
-                    [np.cos(phi), 0.0, -np.sin(phi)]])
+    n_e = np.array(
+        [
+            [-np.sin(phi) * np.cos(lam), -np.sin(lam), -np.cos(phi) * np.cos(lam)],
+            [-np.sin(phi) * np.sin(lam), np.cos(lam), -np.cos(phi) * np.sin(lam)],
+            [np.cos(phi), 0.0, -np.sin(phi)],
+        ]
+    )
     ned_b = R("ZYX", deg(vals["attitude_bias"])) @ R("ZYX", [yaw, pitch, roll])
     b_a = R("ZYX", deg(vals["boresight"]))
-    a_g = (R("X", deg(vals["gimbal_misalignment"][0])) @ R("Y", deg(vals["gimbal_misalignment"][1]))
-           @ R("X", alpha + deg(vals["gimbal_offset"][0])) @ R("Y", beta + deg(vals["gimbal_offset"][1])))
+    a_g = (
+        R("X", deg(vals["gimbal_misalignment"][0]))
+        @ R("Y", deg(vals["gimbal_misalignment"][1]))
+        @ R("X", alpha + deg(vals["gimbal_offset"][0]))
+        @ R("Y", beta + deg(vals["gimbal_offset"][1]))
+    )
     los = n_e @ ned_b @ b_a @ a_g @ d_s
     los /= np.linalg.norm(los)
     s = np.array(to_ecef.transform(lat, lon, h)) + n_e @ ned_b @ vals["lever_arm"]
@@ -107,9 +138,22 @@ def test_locate_agrees_with_independent_implementation(rng):
     checked = 0
     d = np.degrees
     for i in np.flatnonzero(loc.ok)[:150]:
-        ref = _independent_locate(sensor, (d(frames.lat[i]), d(frames.lon[i]), frames.h[i], d(frames.yaw[i]),
-                                           d(frames.pitch[i]), d(frames.roll[i]), d(frames.gimbal[i, 0]),
-                                           d(frames.gimbal[i, 1]), frames.u[i], frames.v[i]), h_t[i])
+        ref = _independent_locate(
+            sensor,
+            (
+                d(frames.lat[i]),
+                d(frames.lon[i]),
+                frames.h[i],
+                d(frames.yaw[i]),
+                d(frames.pitch[i]),
+                d(frames.roll[i]),
+                d(frames.gimbal[i, 0]),
+                d(frames.gimbal[i, 1]),
+                frames.u[i],
+                frames.v[i],
+            ),
+            h_t[i],
+        )
         if ref is None:
             continue
         xyz, t = ref
@@ -156,27 +200,51 @@ def test_paper_eq2_surface_is_metres_low():
     lat, lon = np.radians(33.980849), np.radians(107.523239)
     above = geodetic2ecef(lat, lon, 20000.0)[None]
     down = -geodetic2ecef(lat, lon, 1.0)[None] + geodetic2ecef(lat, lon, 0.0)[None]
+    from boresight.geodesy.ellipsoid import SQRT_ONE_MINUS_E2, A
     from boresight.terrain import ray_ellipsoid_roots
-    from boresight.geodesy.ellipsoid import A, SQRT_ONE_MINUS_E2
 
     t_near, _ = ray_ellipsoid_roots(above, down, A + 3132.10, (A + 3132.10) * SQRT_ONE_MINUS_E2)
     _, _, h = ecef2geodetic(above + t_near[:, None] * down)
     assert 3.0 < 3132.10 - h[0] < 3.6
     # and at 70° tilt that height error moves the point ≈ 9 m on the ground
-    exact = locate(SensorModel(Camera(1000, 1000, 1000.0, 1000.0)),
-                   Frames.from_degrees(33.5, 107.5, 9000.0, 0, 0, 0, [70.0, 0.0], 499.5, 499.5), 3132.10)
-    paper = locate(SensorModel(Camera(1000, 1000, 1000.0, 1000.0)),
-                   Frames.from_degrees(33.5, 107.5, 9000.0, 0, 0, 0, [70.0, 0.0], 499.5, 499.5), 3132.10, method="paper")
-    d = np.linalg.norm(geodetic2ecef(exact.lat, exact.lon, exact.h) - geodetic2ecef(paper.lat, paper.lon, 3132.10))
+    exact = locate(
+        SensorModel(Camera(1000, 1000, 1000.0, 1000.0)),
+        Frames.from_degrees(33.5, 107.5, 9000.0, 0, 0, 0, [70.0, 0.0], 499.5, 499.5),
+        3132.10,
+    )
+    paper = locate(
+        SensorModel(Camera(1000, 1000, 1000.0, 1000.0)),
+        Frames.from_degrees(33.5, 107.5, 9000.0, 0, 0, 0, [70.0, 0.0], 499.5, 499.5),
+        3132.10,
+        method="paper",
+    )
+    d = np.linalg.norm(
+        geodetic2ecef(exact.lat, exact.lon, exact.h) - geodetic2ecef(paper.lat, paper.lon, 3132.10)
+    )
     assert 6.0 < d < 12.0
 
 
 def test_locate_statuses(plain_sensor):
     # row 0 nadir; row 1 looks up (surface behind); row 2 above the horizon; row 3 NaN yaw; row 4 lat 95
-    frames = Frames.from_degrees([34, 34, 34, 34, 95], 108, 9000, [0, 0, 0, np.nan, 0], [0, 0, 0, 0, 0], 0,
-                                 [[0, 0], [180, 0], [89.5, 0], [0, 0], [0, 0]], 2047.5, 1535.5)
+    frames = Frames.from_degrees(
+        [34, 34, 34, 34, 95],
+        108,
+        9000,
+        [0, 0, 0, np.nan, 0],
+        [0, 0, 0, 0, 0],
+        0,
+        [[0, 0], [180, 0], [89.5, 0], [0, 0], [0, 0]],
+        2047.5,
+        1535.5,
+    )
     loc = locate(plain_sensor, frames, 0.0)
-    assert st.names(loc.status).tolist() == ["ok", "behind_camera", "no_intersection", "invalid_input", "invalid_input"]
+    assert st.names(loc.status).tolist() == [
+        "ok",
+        "behind_camera",
+        "no_intersection",
+        "invalid_input",
+        "invalid_input",
+    ]
     assert np.all(np.isfinite(loc.lat)) and np.all(np.isfinite(loc.slant_range))
     # the good row is the same as when located alone
     alone = locate(plain_sensor, frames.take(np.array([0])), 0.0)
@@ -197,15 +265,17 @@ def test_project_statuses(plain_sensor):
     # below: in view; above the aircraft: behind; 667 km north: beyond the horizon; 5.5 km north
     # of nadir: off a 0.1 rad-wide image; NaN height: invalid
     assert names[0] == "ok" and names[1] == "behind_camera" and names[4] == "invalid_input"
-    assert names[2] == "beyond_horizon"        # below the camera's horizontal plane (in front), hidden by the Earth
+    assert (
+        names[2] == "beyond_horizon"
+    )  # below the camera's horizontal plane (in front), hidden by the Earth
     assert names[3] == "outside_image" and np.isfinite(pr.u[3])
     assert abs(pr.u[0] - 2047.5) < 1e-6 and abs(pr.v[0] - 1535.5) < 1e-6
     # a point far beyond the horizon but in front of a camera looking at the horizon
     side = SensorModel(Camera(4096, 3072, 2000.0, 2000.0), "az-el")
     fr = Frames.from_degrees(0.0, 0.0, 10000.0, 0, 0, 0, [[0, -1.0, 0]], 0, 0)
-    pr = project(side, fr, np.radians(5.0), 0.0, 0.0)      # 553 km north, horizon at 357 km
+    pr = project(side, fr, np.radians(5.0), 0.0, 0.0)  # 553 km north, horizon at 357 km
     assert st.names(pr.status).tolist() == ["beyond_horizon"]
-    pr = project(side, fr, np.radians(2.0), 0.0, 0.0)      # 221 km: visible
+    pr = project(side, fr, np.radians(2.0), 0.0, 0.0)  # 221 km: visible
     assert st.names(pr.status).tolist() == ["ok"]
 
 
@@ -214,7 +284,9 @@ def test_single_pose_many_pixels_broadcasts(plain_sensor, rng):
     u = rng.uniform(0, 4095, n)
     v = rng.uniform(0, 3071, n)
     one = Frames.from_degrees(34.0, 108.0, 9000.0, 10, 2, -1, [60.0, 5.0], u, v)
-    many = Frames.from_degrees(np.full(n, 34.0), 108.0, 9000.0, 10, 2, -1, np.tile([60.0, 5.0], (n, 1)), u, v)
+    many = Frames.from_degrees(
+        np.full(n, 34.0), 108.0, 9000.0, 10, 2, -1, np.tile([60.0, 5.0], (n, 1)), u, v
+    )
     a = locate(plain_sensor, one, 500.0)
     b = locate(plain_sensor, many, 500.0)
     assert a.lat.shape == (n,) and np.abs(a.lat - b.lat).max() == 0.0
@@ -233,8 +305,17 @@ def test_msl_heights_take_the_geoid_at_the_target_not_at_the_aircraft():
     rng = np.random.default_rng(1)
     n = 200
     az = rng.uniform(0.0, 360.0, n)
-    frames = Frames.from_degrees(28.0, 85.0, 12000.0, 0.0, 0.0, 0.0, np.stack([az, np.full(n, -8.0), np.zeros(n)], 1),
-                                 rng.uniform(0, 999, n), rng.uniform(300, 699, n))     # 5.7–10.3° below horizontal
+    frames = Frames.from_degrees(
+        28.0,
+        85.0,
+        12000.0,
+        0.0,
+        0.0,
+        0.0,
+        np.stack([az, np.full(n, -8.0), np.zeros(n)], 1),
+        rng.uniform(0, 999, n),
+        rng.uniform(300, 699, n),
+    )  # 5.7–10.3° below horizontal
     g = egm96()
     out = locate_msl(sensor, frames, 3000.0)
     assert out.ok.all()

@@ -11,21 +11,26 @@ import pytest
 from boresight.errors import FileFormatError, InputError
 from boresight.io import read_frames_csv, read_sensor, sensor_from_dict, write_sensor
 from boresight.parameters import PARAMETERS
-
 from conftest import full_error_sensor
 
 DATA = Path(__file__).parent / "data"
 
 
 def test_sensor_file_roundtrip(tmp_path):
-    for sensor in (full_error_sensor("roll-pitch"), full_error_sensor("az-el"), read_sensor(DATA / "sensor_rp.toml")):
+    for sensor in (
+        full_error_sensor("roll-pitch"),
+        full_error_sensor("az-el"),
+        read_sensor(DATA / "sensor_rp.toml"),
+    ):
         write_sensor(sensor, tmp_path / "s.toml")
         back = read_sensor(tmp_path / "s.toml")
         assert back.camera == sensor.camera
         assert back.gimbal_type == sensor.gimbal_type
         for p in PARAMETERS:
             # file values carry 12 significant digits
-            assert np.abs(back.value(p.name) - sensor.value(p.name)).max() <= 1e-11 * max(1.0, np.abs(sensor.value(p.name)).max())
+            assert np.abs(back.value(p.name) - sensor.value(p.name)).max() <= 1e-11 * max(
+                1.0, np.abs(sensor.value(p.name)).max()
+            )
         assert np.allclose(back.noise.attitude_rad, sensor.noise.attitude_rad, rtol=1e-11, atol=0)
 
 
@@ -40,19 +45,47 @@ def test_sensor_file_units():
 BASE = {"camera": {"width_px": 100, "height_px": 80, "focal_length_px": [500.0, 500.0]}}
 
 
-@pytest.mark.parametrize("doc, match", [
-    ({"camera": {"width_px": 100, "height_px": 80, "focal_length_mm": -50.0, "pixel_pitch_um": 5.0}}, r"camera.focal_length_mm=-50.0"),
-    ({"camera": {"width_px": 100, "height_px": 80, "focal_lenght_mm": 50.0}}, r"focal_lenght_mm.*did you mean 'focal_length_mm'"),
-    ({"camera": {"width_px": 0, "height_px": 80, "focal_length_px": 5.0}}, r"camera.width_px=0"),
-    ({"camera": {"width_px": 100, "height_px": 80}}, r"focal_length_mm"),
-    ({**BASE, "gimbal": {"type": "pan-tilt"}}, r"gimbal.type='pan-tilt'"),
-    ({**BASE, "pos": {"boresight_deg": [0.1, 0.2]}}, r"pos.boresight_deg=\[0.1, 0.2\]: expected a list of 3"),
-    ({**BASE, "pos": {"boresight_rad": [0.1, 0.2, 0.3]}}, r"pos.boresight_rad.*did you mean 'boresight_deg'"),
-    ({**BASE, "posn": {}}, r"unknown table"),
-    ({"gimbal": {"type": "az-el"}}, r"\[camera\].*missing"),
-    ({**BASE, "noise": {"pixel_px": -1.0}}, r"noise.pixel_px"),
-    ({"camera": {**BASE["camera"], "detector_mount": {"rotation_deg": 45}}}, r"rotation_deg=45"),
-])
+@pytest.mark.parametrize(
+    "doc, match",
+    [
+        (
+            {
+                "camera": {
+                    "width_px": 100,
+                    "height_px": 80,
+                    "focal_length_mm": -50.0,
+                    "pixel_pitch_um": 5.0,
+                }
+            },
+            r"camera.focal_length_mm=-50.0",
+        ),
+        (
+            {"camera": {"width_px": 100, "height_px": 80, "focal_lenght_mm": 50.0}},
+            r"focal_lenght_mm.*did you mean 'focal_length_mm'",
+        ),
+        (
+            {"camera": {"width_px": 0, "height_px": 80, "focal_length_px": 5.0}},
+            r"camera.width_px=0",
+        ),
+        ({"camera": {"width_px": 100, "height_px": 80}}, r"focal_length_mm"),
+        ({**BASE, "gimbal": {"type": "pan-tilt"}}, r"gimbal.type='pan-tilt'"),
+        (
+            {**BASE, "pos": {"boresight_deg": [0.1, 0.2]}},
+            r"pos.boresight_deg=\[0.1, 0.2\]: expected a list of 3",
+        ),
+        (
+            {**BASE, "pos": {"boresight_rad": [0.1, 0.2, 0.3]}},
+            r"pos.boresight_rad.*did you mean 'boresight_deg'",
+        ),
+        ({**BASE, "posn": {}}, r"unknown table"),
+        ({"gimbal": {"type": "az-el"}}, r"\[camera\].*missing"),
+        ({**BASE, "noise": {"pixel_px": -1.0}}, r"noise.pixel_px"),
+        (
+            {"camera": {**BASE["camera"], "detector_mount": {"rotation_deg": 45}}},
+            r"rotation_deg=45",
+        ),
+    ],
+)
 def test_sensor_bad_input_names_key_and_value(doc, match):
     with pytest.raises(InputError, match=match):
         sensor_from_dict(doc, "s.toml")
@@ -85,12 +118,18 @@ def test_frames_values_and_units():
     assert frames.u[0] == 100.0 and frames.h[0] == 9000.0
 
 
-@pytest.mark.parametrize("header, match", [
-    (HEADER.replace("yaw_deg", "yaw_rad"), r"column 'yaw_rad': unit 'rad' is not known"),
-    (HEADER.replace("h_m", "h_ft"), r"column 'h_ft': unit 'ft'"),
-    (HEADER.replace("pitch_deg", "ptich_deg"), r"missing required column 'pitch_deg' \(found 'ptich_deg'"),
-    (HEADER.replace("alpha_deg,", ""), r"missing required column 'alpha_deg'"),
-])
+@pytest.mark.parametrize(
+    "header, match",
+    [
+        (HEADER.replace("yaw_deg", "yaw_rad"), r"column 'yaw_rad': unit 'rad' is not known"),
+        (HEADER.replace("h_m", "h_ft"), r"column 'h_ft': unit 'ft'"),
+        (
+            HEADER.replace("pitch_deg", "ptich_deg"),
+            r"missing required column 'pitch_deg' \(found 'ptich_deg'",
+        ),
+        (HEADER.replace("alpha_deg,", ""), r"missing required column 'alpha_deg'"),
+    ],
+)
 def test_frames_header_errors(header, match):
     with pytest.raises(InputError, match=match):
         _read(header + ROW)
@@ -101,12 +140,15 @@ def test_frames_empty_file():
         _read("")
 
 
-@pytest.mark.parametrize("row, field, value", [
-    ("95,108,9000,0,0,0,10,0,100,200\n", "lat_deg", "95"),
-    ("34,108,9000,0,nan,0,10,0,100,200\n", "pitch_deg", "nan"),
-    ("34,108,9000,0,0,0,10,0,,200\n", "u_px", ""),
-    ("34,108,9000,0,0,0,10,0,100,2e\n", "v_px", "2e"),
-])
+@pytest.mark.parametrize(
+    "row, field, value",
+    [
+        ("95,108,9000,0,0,0,10,0,100,200\n", "lat_deg", "95"),
+        ("34,108,9000,0,nan,0,10,0,100,200\n", "pitch_deg", "nan"),
+        ("34,108,9000,0,0,0,10,0,,200\n", "u_px", ""),
+        ("34,108,9000,0,0,0,10,0,100,2e\n", "v_px", "2e"),
+    ],
+)
 def test_frames_bad_values_are_row_errors(row, field, value):
     [(table, frames, errors, first)] = _read(HEADER + ROW + row + ROW)
     assert [(e.row, e.field, e.value) for e in errors] == [(2, field, value)]
@@ -121,7 +163,15 @@ def test_frames_chunks_number_rows():
 
 
 def test_zoom_columns():
-    text = HEADER.strip() + ",hfov_deg,f_u_px,f_v_px\n" + ROW.strip() + ",2.0,,\n" + ROW.strip() + ",,5000,5100\n" + ROW
+    text = (
+        HEADER.strip()
+        + ",hfov_deg,f_u_px,f_v_px\n"
+        + ROW.strip()
+        + ",2.0,,\n"
+        + ROW.strip()
+        + ",,5000,5100\n"
+        + ROW
+    )
     [(table, frames, errors, first)] = _read(text)
     assert errors == []
     assert frames.f_u[0] == pytest.approx(2048.0 / np.tan(np.radians(1.0)), rel=1e-15)
@@ -134,32 +184,43 @@ def test_msl_heights_convert_through_egm96():
 
     [(table, frames, errors, first)] = _read(HEADER.replace("h_m", "h_msl_m") + ROW)
     n = egm96().undulation(np.radians(34.0), np.radians(108.0))
-    assert errors == [] and abs(frames.h[0] - (9000.0 + n)) < 1e-9      # h = H + N
+    assert errors == [] and abs(frames.h[0] - (9000.0 + n)) < 1e-9  # h = H + N
 
 
 def test_drone_lens_model_keys():
     """OpenCV-style calibration: f_x, f_y, c_x, c_y, k1–k3, p1–p2 (docs/formats.md, drone convention)."""
-    doc = {"camera": {"width_px": 4000, "height_px": 3000, "focal_length_px": [2950.5, 2948.25],
-                      "principal_point_px": [2010.0, 1495.5],
-                      "distortion": {"k1": -0.11, "k2": 0.02, "k3": -0.001, "p1": 1e-4, "p2": -2e-4}},
-           "gimbal": {"type": "absolute"}}
+    doc = {
+        "camera": {
+            "width_px": 4000,
+            "height_px": 3000,
+            "focal_length_px": [2950.5, 2948.25],
+            "principal_point_px": [2010.0, 1495.5],
+            "distortion": {"k1": -0.11, "k2": 0.02, "k3": -0.001, "p1": 1e-4, "p2": -2e-4},
+        },
+        "gimbal": {"type": "absolute"},
+    }
     s = sensor_from_dict(doc, "drone.toml")
     assert s.value("principal_point").tolist() == [2010.0 - 1999.5, 1495.5 - 1499.5]
     assert s.camera.f_v_px == 2948.25 and s.camera.distortion[0] == -0.11
     with pytest.raises(InputError, match="not both"):
-        sensor_from_dict({"camera": {**doc["camera"], "principal_point_offset_px": [0.0, 0.0]}}, "d.toml")
+        sensor_from_dict(
+            {"camera": {**doc["camera"], "principal_point_offset_px": [0.0, 0.0]}}, "d.toml"
+        )
 
 
-@pytest.mark.parametrize("text", [
-    HEADER + ROW * 7,                                               # plain: Arrow's parser
-    HEADER + ROW + "\n\n" + ROW + ROW,                              # blank lines
-    HEADER.replace("\n", "\r\n") + ROW.replace("\n", "\r\n") * 5,   # CRLF
-    HEADER + ROW * 3 + ROW.strip(),                                 # no final line end
-    HEADER + ROW + '34,108,9000,0,0,0,10,0,100,"2\n00"\n' + ROW,    # a quoted line break: pandas
-    HEADER + ROW + "34, 108,9000,0,0,0,10,0,100,200\n" + ROW,      # a space after a comma: pandas
-    HEADER + ROW + "34,108,9000,0,0,0,10,0,100\n" + ROW,           # a short row: pandas (an empty cell)
-    " lat_deg , lon_deg\n1,2\n",                                    # spaces around header names
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        HEADER + ROW * 7,  # plain: Arrow's parser
+        HEADER + ROW + "\n\n" + ROW + ROW,  # blank lines
+        HEADER.replace("\n", "\r\n") + ROW.replace("\n", "\r\n") * 5,  # CRLF
+        HEADER + ROW * 3 + ROW.strip(),  # no final line end
+        HEADER + ROW + '34,108,9000,0,0,0,10,0,100,"2\n00"\n' + ROW,  # a quoted line break: pandas
+        HEADER + ROW + "34, 108,9000,0,0,0,10,0,100,200\n" + ROW,  # a space after a comma: pandas
+        HEADER + ROW + "34,108,9000,0,0,0,10,0,100\n" + ROW,  # a short row: pandas (an empty cell)
+        " lat_deg , lon_deg\n1,2\n",  # spaces around header names
+    ],
+)
 @pytest.mark.parametrize("chunk", [1, 2, 1000])
 def test_csv_chunks_read_like_pandas(text, chunk):
     """Whatever parses a block (Arrow or pandas), the chunks hold what pandas reads from the whole file."""
@@ -198,7 +259,9 @@ def test_csv_longer_first_row_is_an_error_not_an_index():
 def test_csv_utf8_bom_is_not_part_of_the_first_name():
     from boresight.io.frames_csv import read_csv_chunks
 
-    [(table, first)] = list(read_csv_chunks(io.BytesIO(("\ufeff" + HEADER + ROW).encode("utf-8")), 100, "t.csv"))
+    [(table, first)] = list(
+        read_csv_chunks(io.BytesIO(("\ufeff" + HEADER + ROW).encode("utf-8")), 100, "t.csv")
+    )
     assert list(table.columns) == HEADER.strip().split(",") and table.iloc[0, 0] == "34"
 
 
@@ -207,7 +270,9 @@ def test_duplicate_column_is_refused_not_renamed():
     names a column twice is an error naming it."""
     from boresight.io.frames_csv import read_csv_chunks
 
-    with pytest.raises(FileFormatError, match=r"column 'lat_deg' appears twice in the header \(columns 1 and 3\)"):
+    with pytest.raises(
+        FileFormatError, match=r"column 'lat_deg' appears twice in the header \(columns 1 and 3\)"
+    ):
         list(read_csv_chunks(io.BytesIO(b"lat_deg,lon_deg, lat_deg\n1,2,3\n"), name="f.csv"))
 
 
@@ -217,10 +282,15 @@ def test_ellipsoidal_and_msl_heights_must_agree(plain_sensor):
 
     n = float(egm96().undulation(np.radians(34.0), np.radians(108.0)))
     head = "lat_deg,lon_deg,h_m,h_msl_m,yaw_deg,pitch_deg,roll_deg,alpha_deg,beta_deg,u_px,v_px\n"
-    rows = [f"34,108,{9000 + n + 0.3:.3f},9000,0,0,0,0,0,10,10", f"34,108,{9000 + n + 50:.3f},9000,0,0,0,0,0,10,10"]
-    (table, frames, errors, _), = read_frames_csv(io.StringIO(head + "\n".join(rows) + "\n"), plain_sensor)
+    rows = [
+        f"34,108,{9000 + n + 0.3:.3f},9000,0,0,0,0,0,10,10",
+        f"34,108,{9000 + n + 50:.3f},9000,0,0,0,0,0,10,10",
+    ]
+    ((table, frames, errors, _),) = read_frames_csv(
+        io.StringIO(head + "\n".join(rows) + "\n"), plain_sensor
+    )
     assert [e.row for e in errors] == [2]
     assert errors[0].field == "h_m" and "disagrees with h_msl_m=9000" in errors[0].expected
     assert "by 50.00 m" in errors[0].expected
-    assert np.isfinite(frames.lat[0]) and np.isnan(frames.lat[1])        # row 2 is invalid as a whole
+    assert np.isfinite(frames.lat[0]) and np.isnan(frames.lat[1])  # row 2 is invalid as a whole
     assert frames.h[0] == pytest.approx(9000 + n + 0.3)

@@ -9,7 +9,6 @@ from boresight.geolocate import locate, project
 from boresight.jacobian import MEASUREMENTS, projection_jacobian
 from boresight.parameters import PARAMETERS
 from boresight.sensor import Frames
-
 from conftest import full_error_sensor
 from test_geolocate import random_frames
 

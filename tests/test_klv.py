@@ -8,11 +8,21 @@ import pytest
 
 from boresight.io.klv import TAGS, bcc16, decode_stream
 
-FILES = [("misb0601_sitrec/Truck.klv", "misb0601_sitrec/truck_0601_decoded.csv", 711),
-         ("misb0601_sitrec/day.klv", "misb0601_sitrec/dayflight_0601_decoded.csv", 6),
-         ("misb0601_sitrec/night.klv", "misb0601_sitrec/nightflight_0601_decoded.csv", 18),
-         ("misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin", "misb0601_klvdata_example/DynamicConstant_decoded.csv", 1),
-         ("misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin", "misb0601_klvdata_example/DynamicOnly_decoded.csv", 1)]
+FILES = [
+    ("misb0601_sitrec/Truck.klv", "misb0601_sitrec/truck_0601_decoded.csv", 711),
+    ("misb0601_sitrec/day.klv", "misb0601_sitrec/dayflight_0601_decoded.csv", 6),
+    ("misb0601_sitrec/night.klv", "misb0601_sitrec/nightflight_0601_decoded.csv", 18),
+    (
+        "misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin",
+        "misb0601_klvdata_example/DynamicConstant_decoded.csv",
+        1,
+    ),
+    (
+        "misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin",
+        "misb0601_klvdata_example/DynamicOnly_decoded.csv",
+        1,
+    ),
+]
 
 
 @pytest.mark.parametrize("klv, ref, count", FILES)
@@ -33,7 +43,9 @@ def test_decoding_matches_reference(shared_data, klv, ref, count):
             b = np.array([np.nan if x == "" else float(x) for x in ref_values])
             # the reference prints 9 decimals; the tags' quantisation is coarser than that
             assert np.array_equal(np.isnan(a), np.isnan(b)), col
-            assert np.nanmax(np.abs(a - b), initial=0.0) < 2e-9 * max(1.0, np.nanmax(np.abs(b), initial=1.0)), col
+            assert np.nanmax(np.abs(a - b), initial=0.0) < 2e-9 * max(
+                1.0, np.nanmax(np.abs(b), initial=1.0)
+            ), col
 
 
 def _is_float(s) -> bool:
@@ -55,10 +67,17 @@ def test_truck_checksums_and_known_values(shared_data):
 def test_klvdata_example_values(shared_data):
     """The MISB example values (klvdata's own tests): frame centre −10.5423886331461 N; the DynamicConstant
     packet's checksum does not verify (0x3E1E computed, 0xAA43 stored) and is reported, not dropped."""
-    packets, problems = decode_stream((shared_data / "misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin").read_bytes())
+    packets, problems = decode_stream(
+        (shared_data / "misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin").read_bytes()
+    )
     assert abs(packets[0].values["frame_center_lat_deg"] - (-10.5423886331461)) < 1e-12
-    assert packets[0].values["mission_id"] == "Mission 12" and packets[0].values["platform_designation"] == "Predator"
-    assert not packets[0].checksum_ok and "checksum" in problems[0].reason and problems[0].offset == 0
+    assert (
+        packets[0].values["mission_id"] == "Mission 12"
+        and packets[0].values["platform_designation"] == "Predator"
+    )
+    assert (
+        not packets[0].checksum_ok and "checksum" in problems[0].reason and problems[0].offset == 0
+    )
 
 
 def test_defects_are_tolerated_and_reported(shared_data):
@@ -67,7 +86,7 @@ def test_defects_are_tolerated_and_reported(shared_data):
     packets, problems = decode_stream((shared_data / "misb0601_sitrec/day.klv").read_bytes())
     assert all(p.rekeyed and p.checksum_ok for p in packets) and problems == []
     # a truncated packet in the middle: reported with its offset, the rest decoded
-    cut = data[:259 + 100] + data[259 * 3:]
+    cut = data[: 259 + 100] + data[259 * 3 :]
     packets, problems = decode_stream(cut)
     assert any(p.offset == 259 for p in problems)
     assert len(packets) >= 708
@@ -92,13 +111,17 @@ def test_fuzz_mutated_packets(shared_data):
     """3000 mutated streams here (a documented run of 10⁵ is in docs/klv.md): no exception, no hang, every
     rejected packet reported with a byte offset inside the stream."""
     pytest.importorskip("hypothesis")
-    from hypothesis import given, settings, strategies as st_
+    from hypothesis import given, settings
+    from hypothesis import strategies as st_
 
     base = (shared_data / "misb0601_sitrec/Truck.klv").read_bytes()[: 259 * 4]
 
     @settings(max_examples=3000, deadline=None, derandomize=True)
-    @given(st_.lists(st_.tuples(st_.integers(0, len(base) - 1), st_.integers(0, 255)), max_size=8),
-           st_.integers(0, len(base)), st_.integers(0, len(base)))
+    @given(
+        st_.lists(st_.tuples(st_.integers(0, len(base) - 1), st_.integers(0, 255)), max_size=8),
+        st_.integers(0, len(base)),
+        st_.integers(0, len(base)),
+    )
     def run(flips, cut_a, cut_b):
         data = bytearray(base)
         for pos, val in flips:
@@ -132,14 +155,26 @@ def test_truck_frame_centre_and_corners(shared_data):
     loc = locate_msl(sensor, frames, table.klv_frame_center_h_msl_m.to_numpy(float))
     assert loc.ok.all()
     centre = (table.point == "centre").to_numpy()
-    e, _ = position_errors(r(table.klv_frame_center_lat_deg[centre]), r(table.klv_frame_center_lon_deg[centre]),
-                           loc.h[centre], loc.lat[centre], loc.lon[centre], loc.h[centre])
-    assert np.median(e) <= 4.6 and np.percentile(e, 90) <= 13.9          # measured 4.57 m, 13.87 m
+    e, _ = position_errors(
+        r(table.klv_frame_center_lat_deg[centre]),
+        r(table.klv_frame_center_lon_deg[centre]),
+        loc.h[centre],
+        loc.lat[centre],
+        loc.lon[centre],
+        loc.h[centre],
+    )
+    assert np.median(e) <= 4.6 and np.percentile(e, 90) <= 13.9  # measured 4.57 m, 13.87 m
     for k, name in enumerate(("upper_left", "upper_right", "lower_right", "lower_left"), start=1):
         sel = (table.point == name).to_numpy()
-        e, _ = position_errors(r(table[f"klv_corner{k}_lat_deg"][sel]), r(table[f"klv_corner{k}_lon_deg"][sel]),
-                               loc.h[sel], loc.lat[sel], loc.lon[sel], loc.h[sel])
-        assert 10.0 <= np.median(e) <= 12.4, name                         # measured 10.2–12.3 m
+        e, _ = position_errors(
+            r(table[f"klv_corner{k}_lat_deg"][sel]),
+            r(table[f"klv_corner{k}_lon_deg"][sel]),
+            loc.h[sel],
+            loc.lat[sel],
+            loc.lon[sel],
+            loc.h[sel],
+        )
+        assert 10.0 <= np.median(e) <= 12.4, name  # measured 10.2–12.3 m
 
 
 def _rekeyed(data: bytes) -> bytes:
@@ -150,21 +185,24 @@ def _rekeyed(data: bytes) -> bytes:
     out = b""
     for k, p in enumerate(packets):
         end = packets[k + 1].offset if k + 1 < len(packets) else len(data)
-        chunk = data[p.offset:end]
+        chunk = data[p.offset : end]
         if p.rekeyed:
-            cut = len(UNIVERSAL_KEY) - len(chunk[:chunk.find(UNIVERSAL_KEY[5:]) + 11])
+            cut = len(UNIVERSAL_KEY) - len(chunk[: chunk.find(UNIVERSAL_KEY[5:]) + 11])
             chunk = UNIVERSAL_KEY[:cut] + chunk
         out += chunk
     return out
 
 
-@pytest.mark.parametrize("name, packets, values, tag22", [
-    ("misb0601_sitrec/Truck.klv", 711, 23463, 0),
-    ("misb0601_sitrec/day.klv", 6, 150, 6),
-    ("misb0601_sitrec/night.klv", 18, 450, 18),
-    ("misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin", 1, 18, 0),
-    ("misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin", 1, 22, 0),
-])
+@pytest.mark.parametrize(
+    "name, packets, values, tag22",
+    [
+        ("misb0601_sitrec/Truck.klv", 711, 23463, 0),
+        ("misb0601_sitrec/day.klv", 6, 150, 6),
+        ("misb0601_sitrec/night.klv", 18, 450, 18),
+        ("misb0601_klvdata_example/DynamicOnlyMISMMSPacketData.bin", 1, 18, 0),
+        ("misb0601_klvdata_example/DynamicConstantMISMMSPacketData.bin", 1, 22, 0),
+    ],
+)
 def test_independent_decoder_klvdata_agrees_tag_for_tag(shared_data, name, packets, values, tag22):
     """klvdata (PyPI, an independent ST 0601 decoder) decodes the same packets: every tag both decode agrees
     (numbers to 1e-9, strings exactly, the time stamp as its UTC datetime) — but tag 22 of the Day/Night Flight
@@ -189,7 +227,7 @@ def test_independent_decoder_klvdata_agrees_tag_for_tag(shared_data, name, packe
             if kind == "str":
                 ok = str(tv) == ov
             elif tag == 2:
-                ok = str(tv) == str(dt.datetime.fromtimestamp(ov / 1e6, dt.timezone.utc))
+                ok = str(tv) == str(dt.datetime.fromtimestamp(ov / 1e6, dt.UTC))
             elif ov is None:
                 ok = tv in ("None", "nan", None)
             else:

@@ -8,7 +8,6 @@ import pytest
 from boresight.geodesy import geodetic2ecef
 from boresight.geolocate import locate, project
 from boresight.terrain.refraction import STANDARD, Atmosphere, apparent_to_true, true_to_apparent
-
 from conftest import full_error_sensor
 from test_geolocate import random_frames
 
@@ -26,7 +25,7 @@ def ray_trace(atm, h0, nadir, h_t, ds=10.0):
     def n_and_grad(p):
         r = np.linalg.norm(p, axis=1)
         n = 1.0 + atm.refractivity(r - R)
-        dn = (atm.refractivity(r - R + 0.5) - atm.refractivity(r - R - 0.5))
+        dn = atm.refractivity(r - R + 0.5) - atm.refractivity(r - R - 0.5)
         return n, (dn / r)[:, None] * p
 
     def deriv(p, v):
@@ -75,24 +74,35 @@ def test_magnitudes_from_10_km():
 
     h0 = 10_000.0
     for slant_km, expected in ((25.0, 11.0), (50.0, 100.0), (75.0, 350.0)):
-        nu = brentq(lambda x: apparent_to_true(STANDARD, R, h0, x, 0.0)[1] - slant_km * 1e3, 0.1, np.radians(86.5))
+        nu = brentq(
+            lambda x: apparent_to_true(STANDARD, R, h0, x, 0.0)[1] - slant_km * 1e3,
+            0.1,
+            np.radians(86.5),
+        )
         nt, chord = apparent_to_true(STANDARD, R, h0, nu, 0.0)
         r0 = R + h0
         b = r0 * np.cos(nu)
         t = b - np.sqrt(b * b - (r0 * r0 - R * R))
-        shift = (np.arctan2(t * np.sin(nu), r0 - t * np.cos(nu)) - np.arctan2(chord * np.sin(nt), r0 - chord * np.cos(nt))) * R
+        shift = (
+            np.arctan2(t * np.sin(nu), r0 - t * np.cos(nu))
+            - np.arctan2(chord * np.sin(nt), r0 - chord * np.cos(nt))
+        ) * R
         assert abs(shift - expected) < 0.2 * expected, (slant_km, shift)
 
 
 def test_us76_profile_and_surface_conditions():
-    t, p = STANDARD.temperature_pressure(np.array([0.0, 11_019.1, 20_063.1]))     # geometric heights of 11/20 km geopotential
+    t, p = STANDARD.temperature_pressure(
+        np.array([0.0, 11_019.1, 20_063.1])
+    )  # geometric heights of 11/20 km geopotential
     assert abs(t[0] - 288.15) < 1e-9 and abs(p[0] - 1013.25) < 1e-9
     assert abs(t[1] - 216.65) < 0.01 and abs(p[1] - 226.32) < 0.05
     assert abs(p[2] - 54.75) < 0.05
     assert abs(STANDARD.refractivity(0.0) - 77.6e-6 * 1013.25 / 288.15) < 1e-15
     dense = Atmosphere(1040.0, 263.15)
     nu = np.radians(80.0)
-    assert (nu - apparent_to_true(dense, R, 10e3, nu, 0.0)[0]) > (nu - apparent_to_true(STANDARD, R, 10e3, nu, 0.0)[0])
+    assert (nu - apparent_to_true(dense, R, 10e3, nu, 0.0)[0]) > (
+        nu - apparent_to_true(STANDARD, R, 10e3, nu, 0.0)[0]
+    )
     with pytest.raises(ValueError, match="surface_pressure_hpa"):
         Atmosphere(50.0)
 
@@ -111,10 +121,13 @@ def test_inverse_and_roundtrip_with_refraction(rng):
     assert ok.sum() > 10_000
     assert np.abs(loc.h[ok] - h[ok]).max() < 1e-4
     back = project(sensor, frames, loc.lat, loc.lon, loc.h, refraction=STANDARD)
-    assert np.hypot(back.u - frames.u, back.v - frames.v)[ok].max() < 1e-3     # issue #3
+    assert np.hypot(back.u - frames.u, back.v - frames.v)[ok].max() < 1e-3  # issue #3
     plain = locate(sensor, frames, h)
-    shift = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h), axis=-1)
-    assert np.median(shift[ok]) > 0.1                  # it does something
+    shift = np.linalg.norm(
+        geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h),
+        axis=-1,
+    )
+    assert np.median(shift[ok]) > 0.1  # it does something
 
 
 def test_compiled_path_integral_matches_numpy_reference():
@@ -152,8 +165,10 @@ def test_vertical_frame_conventions():
     la, h0, nadir, az, perp, _ = vertical_frame(centre, d)
     assert np.allclose(la, lat, atol=1e-15) and np.allclose(h0, 9000.0, atol=1e-8)
     assert np.allclose(np.degrees(nadir), [0.0, 60.0, 60.0, 90.0], atol=1e-12)
-    assert np.allclose(np.degrees(az[1:]), [0.0, 90.0, np.degrees(np.arctan2(-0.8, -0.6))], atol=1e-12)
-    assert np.all(perp[0] == 0.0)                                   # straight down: no vertical plane
+    assert np.allclose(
+        np.degrees(az[1:]), [0.0, 90.0, np.degrees(np.arctan2(-0.8, -0.6))], atol=1e-12
+    )
+    assert np.all(perp[0] == 0.0)  # straight down: no vertical plane
     assert np.allclose(np.sum(perp[1:] * d[1:], axis=-1), 0.0, atol=1e-15)
     down = ecef_from_ned(lat, lon)[:, 2]
     assert np.all(perp[1:] @ down > 0) and np.allclose(np.linalg.norm(perp[1:], axis=-1), 1.0)
@@ -180,4 +195,4 @@ def test_atmosphere_is_referenced_to_mean_sea_level():
         deviations.append(np.arccos(np.clip(np.sum(chord * los, axis=1), -1, 1)))
         assert -110.0 < n < -100.0 if lon == 78.0 else 60.0 < n < 65.0
     rel = np.abs(deviations[0] / deviations[1] - 1.0)
-    assert rel.max() < 5e-6                              # measured 2e-7 … 2.7e-6 (the spheres' radii differ by 168 m)
+    assert rel.max() < 5e-6  # measured 2e-7 … 2.7e-6 (the spheres' radii differ by 168 m)

@@ -10,11 +10,14 @@ from boresight.rotation import mount_matrix, rx, ry, rz, skew, ypr, ypr_from_mat
 TOL = 1e-15
 
 
-@pytest.mark.parametrize("rot, v, expected", [
-    (rx, [0, 1, 0], [0, 0, 1]),   # +90° about X takes Y to Z
-    (ry, [0, 0, 1], [1, 0, 0]),   # +90° about Y takes Z to X
-    (rz, [1, 0, 0], [0, 1, 0]),   # +90° about Z takes X to Y
-])
+@pytest.mark.parametrize(
+    "rot, v, expected",
+    [
+        (rx, [0, 1, 0], [0, 0, 1]),  # +90° about X takes Y to Z
+        (ry, [0, 0, 1], [1, 0, 0]),  # +90° about Y takes Z to X
+        (rz, [1, 0, 0], [0, 1, 0]),  # +90° about Z takes X to Y
+    ],
+)
 def test_elementary_quarter_turns(rot, v, expected):
     assert np.abs(rot(np.pi / 2) @ v - expected).max() < TOL * 10
 
@@ -37,8 +40,20 @@ def test_ypr_matches_scipy_intrinsic_zyx(rng):
 def test_heading_pins():
     # yaw 90°: body X (nose) points east in NED; pitch +: nose up (−down); roll +: right wing down
     assert np.abs(ypr(np.pi / 2, 0, 0) @ [1, 0, 0] - [0, 1, 0]).max() < TOL * 2
-    assert np.abs(ypr(0, np.radians(10), 0) @ [1, 0, 0] - [np.cos(np.radians(10)), 0, -np.sin(np.radians(10))]).max() < TOL * 2
-    assert np.abs(ypr(0, 0, np.radians(10)) @ [0, 1, 0] - [0, np.cos(np.radians(10)), np.sin(np.radians(10))]).max() < TOL * 2
+    assert (
+        np.abs(
+            ypr(0, np.radians(10), 0) @ [1, 0, 0]
+            - [np.cos(np.radians(10)), 0, -np.sin(np.radians(10))]
+        ).max()
+        < TOL * 2
+    )
+    assert (
+        np.abs(
+            ypr(0, 0, np.radians(10)) @ [0, 1, 0]
+            - [0, np.cos(np.radians(10)), np.sin(np.radians(10))]
+        ).max()
+        < TOL * 2
+    )
 
 
 def test_ypr_from_matrix_roundtrip(rng):

@@ -32,8 +32,12 @@ def test_ellipse_radius_against_sampling(rng):
     assert 0.92 < 2.146 * math.sqrt((s1 * s1 + s2 * s2) / 2) / exact < 0.94
 
 
-NOISE = Noise(position_m=(0.1, 0.1, 0.2), attitude_rad=tuple(math.radians(x) for x in (0.008, 0.005, 0.005)),
-              gimbal_rad=(math.radians(0.002),) * 2, pixel_px=0.5)
+NOISE = Noise(
+    position_m=(0.1, 0.1, 0.2),
+    attitude_rad=tuple(math.radians(x) for x in (0.008, 0.005, 0.005)),
+    gimbal_rad=(math.radians(0.002),) * 2,
+    pixel_px=0.5,
+)
 
 
 def _oblique_scene(tilt_deg, range_km, h_t=800.0):
@@ -43,18 +47,49 @@ def _oblique_scene(tilt_deg, range_km, h_t=800.0):
     lat_a, lon_a = math.radians(34.0), math.radians(108.0)
     # aircraft altitude so that the LOS at this tilt reaches h_t at about this slant range
     tilt = math.radians(tilt_deg)
-    h_a = h_t + range_km * 1e3 * math.cos(tilt) + (range_km * 1e3 * math.sin(tilt)) ** 2 / (2 * 6.37e6)
-    los_ned = np.array([0.0, math.sin(tilt), math.cos(tilt)])          # looking east
+    h_a = (
+        h_t
+        + range_km * 1e3 * math.cos(tilt)
+        + (range_km * 1e3 * math.sin(tilt)) ** 2 / (2 * 6.37e6)
+    )
+    los_ned = np.array([0.0, math.sin(tilt), math.cos(tilt)])  # looking east
     centre = geodetic2ecef(lat_a, lon_a, h_a)[None]
     los = (ecef_from_ned(lat_a, lon_a) @ los_ned)[None]
     lat_t, lon_t, h_hit, rng_m, status = intersect_height(centre, los, h_t)
     target = geodetic2ecef(lat_t, lon_t, h_hit)
-    gimbal = point_gimbal(sensor, np.array([lat_a]), np.array([lon_a]), np.array([h_a]), np.zeros(1), np.zeros(1),
-                          np.zeros(1), target)
-    exact = Frames(np.array([lat_a]), np.array([lon_a]), np.array([h_a]), np.zeros(1), np.zeros(1), np.zeros(1),
-                   gimbal, np.zeros(1), np.zeros(1))
+    gimbal = point_gimbal(
+        sensor,
+        np.array([lat_a]),
+        np.array([lon_a]),
+        np.array([h_a]),
+        np.zeros(1),
+        np.zeros(1),
+        np.zeros(1),
+        target,
+    )
+    exact = Frames(
+        np.array([lat_a]),
+        np.array([lon_a]),
+        np.array([h_a]),
+        np.zeros(1),
+        np.zeros(1),
+        np.zeros(1),
+        gimbal,
+        np.zeros(1),
+        np.zeros(1),
+    )
     pix = project(sensor, exact, lat_t, lon_t, h_hit)
-    frames = Frames(exact.lat, exact.lon, exact.h, exact.yaw, exact.pitch, exact.roll, exact.gimbal, pix.u, pix.v)
+    frames = Frames(
+        exact.lat,
+        exact.lon,
+        exact.h,
+        exact.yaw,
+        exact.pitch,
+        exact.roll,
+        exact.gimbal,
+        pix.u,
+        pix.v,
+    )
     return sensor, frames, (lat_t, lon_t, h_hit)
 
 
@@ -63,22 +98,36 @@ def _noisy(frames, rng, n):
     from boresight.geodesy import ecef2geodetic
 
     d_ned = rng.normal(0, 1, (n, 3)) * np.asarray(NOISE.position_m)
-    ant = geodetic2ecef(frames.lat, frames.lon, frames.h) + (ecef_from_ned(frames.lat[0], frames.lon[0]) @ d_ned[..., None])[..., 0]
+    ant = (
+        geodetic2ecef(frames.lat, frames.lon, frames.h)
+        + (ecef_from_ned(frames.lat[0], frames.lon[0]) @ d_ned[..., None])[..., 0]
+    )
     la, lo, hh = ecef2geodetic(ant)
     att = rng.normal(0, 1, (n, 3)) * np.asarray(NOISE.attitude_rad)
     gim = rng.normal(0, 1, (n, 2)) * np.asarray(NOISE.gimbal_rad)
     px = rng.normal(0, NOISE.pixel_px, (n, 2))
-    return Frames(la, lo, hh, att[:, 0], att[:, 1], att[:, 2], frames.gimbal + np.c_[gim, np.zeros(n)],
-                  frames.u + px[:, 0], frames.v + px[:, 1])
+    return Frames(
+        la,
+        lo,
+        hh,
+        att[:, 0],
+        att[:, 1],
+        att[:, 2],
+        frames.gimbal + np.c_[gim, np.zeros(n)],
+        frames.u + px[:, 0],
+        frames.v + px[:, 1],
+    )
 
 
-@pytest.mark.parametrize("tilt_deg, range_km, sigma_h", [(70.0, 25.0, 0.0), (78.0, 50.0, 0.0), (85.0, 100.0, 0.0),
-                                                         (78.0, 50.0, 8.0)])
+@pytest.mark.parametrize(
+    "tilt_deg, range_km, sigma_h",
+    [(70.0, 25.0, 0.0), (78.0, 50.0, 0.0), (85.0, 100.0, 0.0), (78.0, 50.0, 8.0)],
+)
 def test_predicted_cep_ce90_are_calibrated(tilt_deg, range_km, sigma_h):
     rng = np.random.default_rng(int(tilt_deg * 10 + range_km))
     sensor, frames_exact, (lat_t, lon_t, h_hit) = _oblique_scene(tilt_deg, range_km)
     pred = predict_uncertainty(sensor, frames_exact, lat_t, lon_t, h_hit, sigma_h=sigma_h)
-    assert pred.major[0] / pred.minor[0] > 1.5                        # elongated along the range
+    assert pred.major[0] / pred.minor[0] > 1.5  # elongated along the range
     # Monte-Carlo: noisy measurements of the same truth, located on the true height
     n = TRIALS
     noisy = _noisy(frames_exact, rng, n)
@@ -89,8 +138,8 @@ def test_predicted_cep_ce90_are_calibrated(tilt_deg, range_km, sigma_h):
     err, _ = position_errors(lat_t, lon_t, h_hit, loc.lat, loc.lon, loc.h - dh)
     inside_cep = np.mean(err <= pred.cep[0])
     inside_ce90 = np.mean(err <= pred.ce90[0])
-    assert abs(inside_cep - 0.5) <= 0.02, inside_cep                # issue #5: 50 ± 2 %
-    assert abs(inside_ce90 - 0.9) <= 0.02, inside_ce90              # 90 ± 2 %
+    assert abs(inside_cep - 0.5) <= 0.02, inside_cep  # issue #5: 50 ± 2 %
+    assert abs(inside_ce90 - 0.9) <= 0.02, inside_ce90  # 90 ± 2 %
 
 
 @pytest.mark.parametrize("slope_en", [(0.3, 0.1), (-0.1, 0.25)])
@@ -104,15 +153,20 @@ def test_predicted_uncertainty_on_a_slope_is_calibrated(slope_en):
     sensor, frames_exact, (lat_t, lon_t, h_hit) = _oblique_scene(78.0, 50.0)
     # a plane in (east, north) about the target, on 10 m posts over ± 4 km
     step, half = 10.0, 400
-    r_n, r_e = 6_356_000.0 + h_hit[0], 6_386_000.0 + h_hit[0]          # metres per radian, near 34° N
+    r_n, r_e = 6_356_000.0 + h_hit[0], 6_386_000.0 + h_hit[0]  # metres per radian, near 34° N
     north = step * np.arange(-half, half + 1)
     east = step * np.arange(-half, half + 1)
     h = h_hit[0] + slope_en[0] * east[None, :] + slope_en[1] * north[:, None]
     dlat, dlon = step / r_n, step / (r_e * math.cos(lat_t[0]))
-    dem = dem_from_array(h, math.degrees(lat_t[0] - half * dlat), math.degrees(lon_t[0] - half * dlon),
-                         math.degrees(dlat), math.degrees(dlon))
+    dem = dem_from_array(
+        h,
+        math.degrees(lat_t[0] - half * dlat),
+        math.degrees(lon_t[0] - half * dlon),
+        math.degrees(dlat),
+        math.degrees(dlon),
+    )
     slope = dem_slope(dem, lat_t, lon_t)
-    assert np.allclose(slope, [slope_en], atol=0.003)                  # the plane's slope, as the DEM reports it
+    assert np.allclose(slope, [slope_en], atol=0.003)  # the plane's slope, as the DEM reports it
     pred = predict_uncertainty(sensor, frames_exact, lat_t, lon_t, h_hit, slope=slope)
     loc = locate_dem(sensor, _noisy(frames_exact, rng, TRIALS), dem)
     assert loc.ok.all()
@@ -131,9 +185,11 @@ def test_predicted_uncertainty_with_calibration_covariance_is_calibrated():
     sig = np.radians([0.02, 0.015, 0.01])
     corr = np.array([[1.0, 0.5, 0.0], [0.5, 1.0, -0.3], [0.0, -0.3, 1.0]])
     cov = corr * np.outer(sig, sig)
-    pred = predict_uncertainty(sensor, frames_exact, lat_t, lon_t, h_hit, param_cov=cov, param_free=["boresight"])
+    pred = predict_uncertainty(
+        sensor, frames_exact, lat_t, lon_t, h_hit, param_cov=cov, param_free=["boresight"]
+    )
     plain = predict_uncertainty(sensor, frames_exact, lat_t, lon_t, h_hit)
-    assert pred.ce90[0] > 1.5 * plain.ce90[0]                          # the term matters here
+    assert pred.ce90[0] > 1.5 * plain.ce90[0]  # the term matters here
     n = 2000
     draws = rng.multivariate_normal(np.zeros(3), cov, n)
     noisy = _noisy(frames_exact, rng, n)

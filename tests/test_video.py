@@ -5,16 +5,14 @@ layers; damaged and hostile inputs."""
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
+from click.testing import CliRunner
 import numpy as np
 import pandas as pd
 import pytest
-from click.testing import CliRunner
-
-from boresight.cli import main
 
 from _media import encode_0601, frame_number, make_ts, mutate, split_klv, synthetic_flight
+from boresight.cli import main
 
 av = pytest.importorskip("av")
 
@@ -60,14 +58,18 @@ def test_list_and_detection_by_content(truck, tmp_path):
     d, ts, raw, _ = truck
     r = run("klv", ts, "--list")
     assert r.exit_code == 0
-    assert r.stdout.splitlines() == ["stream 0: video mpeg2video  160×90, 29.97 fps",
-                                     "stream 1: data klv (asynchronous metadata, ST 0601)"]
+    assert r.stdout.splitlines() == [
+        "stream 0: video mpeg2video  160×90, 29.97 fps",
+        "stream 1: data klv (asynchronous metadata, ST 0601)",
+    ]
     # content, not extension: the TS named .klv and the raw KLV named .ts
     (tmp_path / "video.klv").write_bytes(ts.read_bytes())
     (tmp_path / "raw.ts").write_bytes(raw.read_bytes())
     assert len(_csv(run("klv", tmp_path / "video.klv"))) == 711
     assert len(_csv(run("klv", tmp_path / "raw.ts"))) == 711
-    assert run("klv", tmp_path / "raw.ts", "--list").stdout.startswith(f"{tmp_path / 'raw.ts'}: a raw KLV byte stream")
+    assert run("klv", tmp_path / "raw.ts", "--list").stdout.startswith(
+        f"{tmp_path / 'raw.ts'}: a raw KLV byte stream"
+    )
 
 
 def test_at_frames_lies_on_the_interpolated_trajectory(truck):
@@ -85,7 +87,7 @@ def test_at_frames_lies_on_the_interpolated_trajectory(truck):
     assert len(fr) == 4460 and fr.frame_index.tolist() == [str(k) for k in range(4460)]
     ok = fr.klv_status == "ok"
     assert ok.sum() == 4430 and (fr.klv_status[~ok] == "klv_gap").all()
-    assert (fr.lat_deg[~ok] == "").all()                                 # no invented pose
+    assert (fr.lat_deg[~ok] == "").all()  # no invented pose
     tp = pk.pts_s.astype(float).to_numpy()
     f = fr[ok]
     t = f.pts_s.astype(float).to_numpy()
@@ -94,20 +96,43 @@ def test_at_frames_lies_on_the_interpolated_trajectory(truck):
     r_ = np.radians
 
     def ecef(tab, idx):
-        return geodetic2ecef(r_(tab.lat_deg.astype(float).to_numpy()[idx]), r_(tab.lon_deg.astype(float).to_numpy()[idx]),
-                             tab.h_m.astype(float).to_numpy()[idx])
+        return geodetic2ecef(
+            r_(tab.lat_deg.astype(float).to_numpy()[idx]),
+            r_(tab.lon_deg.astype(float).to_numpy()[idx]),
+            tab.h_m.astype(float).to_numpy()[idx],
+        )
 
     chord = ecef(pk, j) + w[:, None] * (ecef(pk, j + 1) - ecef(pk, j))
     got = ecef(f, np.arange(len(f)))
-    assert np.linalg.norm(got - chord, axis=1).max() < 1e-3              # on the chord (CSV rounding)
-    rot = Rotation.from_euler("ZYX", pk[["yaw_deg", "pitch_deg", "roll_deg"]].astype(float).to_numpy(), degrees=True)
+    assert np.linalg.norm(got - chord, axis=1).max() < 1e-3  # on the chord (CSV rounding)
+    rot = Rotation.from_euler(
+        "ZYX", pk[["yaw_deg", "pitch_deg", "roll_deg"]].astype(float).to_numpy(), degrees=True
+    )
     expected = Slerp(tp, rot)(t)
-    have = Rotation.from_euler("ZYX", f[["yaw_deg", "pitch_deg", "roll_deg"]].astype(float).to_numpy(), degrees=True)
+    have = Rotation.from_euler(
+        "ZYX", f[["yaw_deg", "pitch_deg", "roll_deg"]].astype(float).to_numpy(), degrees=True
+    )
     assert np.degrees((expected.inv() * have).magnitude()).max() < 1e-6
-    loc = run("locate", "--sensor", d / "s.toml", "--frames", "-", "--height-from", "klv_frame_center_h_msl_m")
-    assert loc.exit_code == 2                                           # stdin is empty here: a usage check only
+    loc = run(
+        "locate",
+        "--sensor",
+        d / "s.toml",
+        "--frames",
+        "-",
+        "--height-from",
+        "klv_frame_center_h_msl_m",
+    )
+    assert loc.exit_code == 2  # stdin is empty here: a usage check only
     (d / "fr.csv").write_text(r.stdout)
-    loc = run("locate", "--sensor", d / "s.toml", "--frames", d / "fr.csv", "--height-from", "klv_frame_center_h_msl_m")
+    loc = run(
+        "locate",
+        "--sensor",
+        d / "s.toml",
+        "--frames",
+        d / "fr.csv",
+        "--height-from",
+        "klv_frame_center_h_msl_m",
+    )
     assert loc.exit_code == 0, loc.stderr
     out = _csv(loc)
     assert out.status.value_counts().to_dict() == {"ok": 4430, "klv_gap": 30}
@@ -121,14 +146,14 @@ def test_heading_across_north_is_interpolated_on_the_rotation_group(tmp_path):
     ok = fr.klv_status == "ok"
     yaw = fr.yaw_deg[ok].astype(float).to_numpy()
     step = np.abs((np.diff(yaw) + 180.0) % 360.0 - 180.0)
-    assert step.max() < 0.41                                            # 0.4° per 0.1 s, never a 180° excursion
+    assert step.max() < 0.41  # 0.4° per 0.1 s, never a 180° excursion
     cross = (yaw > 359.0) | (yaw < 1.0)
     assert cross.sum() >= 4
 
 
 def test_gap_latency_and_max_gap(tmp_path):
     pk, _ = synthetic_flight(20, rate_hz=5.0)
-    pk = pk[:8] + pk[14:]                                               # 1.4 s without metadata
+    pk = pk[:8] + pk[14:]  # 1.4 s without metadata
     ts = make_ts(tmp_path / "gap.ts", [pk], fps=10.0)
     fr = _csv(run("klv", ts, "--at", "frames"))
     t = fr.pts_s.astype(float)
@@ -147,10 +172,12 @@ def test_missing_repeated_and_out_of_order_pts_fall_back_to_the_time_stamp(tmp_p
     from _media import write_sync_klv_ts
 
     bad = list(pk)
-    bad[5] = (bad[5][0], None)                 # no PTS
-    bad[10] = (bad[10][0], bad[9][1])          # repeated
-    bad[20] = (bad[20][0], 1.0)                # out of order (4.0 s expected)
-    ts = write_sync_klv_ts(tmp_path / "pts.ts", bad, sync=False)      # PTS the FFmpeg muxer would refuse
+    bad[5] = (bad[5][0], None)  # no PTS
+    bad[10] = (bad[10][0], bad[9][1])  # repeated
+    bad[20] = (bad[20][0], 1.0)  # out of order (4.0 s expected)
+    ts = write_sync_klv_ts(
+        tmp_path / "pts.ts", bad, sync=False
+    )  # PTS the FFmpeg muxer would refuse
     r = run("klv", ts)
     t = _csv(r)
     src = t.pts_source.tolist()
@@ -170,10 +197,21 @@ def test_sroll_357_flows_and_missing_hfov_is_flagged_not_invented(tmp_path):
     assert fr.klv_status.tolist() == ["ok", "ok", "invalid_input", "ok", "ok", "ok"]
     assert fr.klv_problem[2] == "tag 16 (hfov_deg) missing" and fr.hfov_deg[2] == ""
     (tmp_path / "f.csv").write_text(fr.to_csv(index=False))
-    loc = run("locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "f.csv", "--height", "500")
+    loc = run(
+        "locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "f.csv", "--height", "500"
+    )
     assert loc.exit_code == 1
-    assert loc.stderr.strip().splitlines() == ["ERROR: row 3: klv_status='invalid_input': tag 16 (hfov_deg) missing"]
-    assert _csv(loc).status.tolist() == ["ok", "ok", "invalid_input", "ok", "ok", "ok"]   # 357° located
+    assert loc.stderr.strip().splitlines() == [
+        "ERROR: row 3: klv_status='invalid_input': tag 16 (hfov_deg) missing"
+    ]
+    assert _csv(loc).status.tolist() == [
+        "ok",
+        "ok",
+        "invalid_input",
+        "ok",
+        "ok",
+        "ok",
+    ]  # 357° located
     given = _csv(run("klv", ts, "--hfov-deg", "4.5"))
     assert given.klv_status.tolist() == ["ok"] * 6 and float(given.hfov_deg[2]) == 4.5
     assert given.klv_hfov_source[2] == "--hfov-deg" and given.klv_hfov_source[1] == "tag16"
@@ -186,17 +224,26 @@ def test_klv_writer_and_frames_reader_share_one_range_table():
     from boresight.io.klv_frames import POSE_FIELDS
 
     by_name = {name: (kind, par) for _, (name, kind, par) in TAGS.items()}
-    source = {"lat_deg": "sensor_lat_deg", "lon_deg": "sensor_lon_deg", "h_m": "sensor_ellipsoid_height_m",
-              "yaw_deg": "platform_heading_deg", "pitch_deg": "platform_pitch_full_deg",
-              "roll_deg": "platform_roll_full_deg", "az_deg": "sensor_rel_az_deg", "el_deg": "sensor_rel_el_deg",
-              "sroll_deg": "sensor_rel_roll_deg", "hfov_deg": "sensor_hfov_deg", "vfov_deg": "sensor_vfov_deg"}
+    source = {
+        "lat_deg": "sensor_lat_deg",
+        "lon_deg": "sensor_lon_deg",
+        "h_m": "sensor_ellipsoid_height_m",
+        "yaw_deg": "platform_heading_deg",
+        "pitch_deg": "platform_pitch_full_deg",
+        "roll_deg": "platform_roll_full_deg",
+        "az_deg": "sensor_rel_az_deg",
+        "el_deg": "sensor_rel_el_deg",
+        "sroll_deg": "sensor_rel_roll_deg",
+        "hfov_deg": "sensor_hfov_deg",
+        "vfov_deg": "sensor_vfov_deg",
+    }
     for col, (f, _) in POSE_FIELDS.items():
         kind, par = by_name[source[col]]
         lo, hi = par if kind == "u" else (-par, par)
         if col in ("hfov_deg", "vfov_deg"):
             lo, hi = lo + 1e-6, hi - 1e-3
         if col == "h_m":
-            lo, hi = lo - 110.0, hi + 110.0          # tag 15 (MSL) + N
+            lo, hi = lo - 110.0, hi + 110.0  # tag 15 (MSL) + N
         assert f.lo <= lo and hi <= f.hi, (col, (lo, hi), (f.lo, f.hi))
 
 
@@ -206,9 +253,11 @@ def test_several_klv_streams_and_stream_choice(tmp_path):
     junk = [(b"\x00\x01\x02 not klv", k / 5.0) for k in range(10)]
     ts = make_ts(tmp_path / "multi.ts", [junk, a, b], fps=10.0)
     listing = run("klv", ts, "--list").stdout.splitlines()
-    assert listing[1:] == ["stream 1: data klv (asynchronous metadata)",
-                           "stream 2: data klv (asynchronous metadata, ST 0601)",
-                           "stream 3: data klv (asynchronous metadata, ST 0601)"]
+    assert listing[1:] == [
+        "stream 1: data klv (asynchronous metadata)",
+        "stream 2: data klv (asynchronous metadata, ST 0601)",
+        "stream 3: data klv (asynchronous metadata, ST 0601)",
+    ]
     first = _csv(run("klv", ts))
     third = _csv(run("klv", ts, "--stream", "3"))
     assert float(first.yaw_deg[0]) == pytest.approx(350.0, abs=0.01)
@@ -233,7 +282,7 @@ def test_sync_and_async_metadata(tmp_path):
     assert "stream 1: data klv (asynchronous metadata, ST 0601)" in run("klv", asy, "--list").stdout
     ta = _csv(run("klv", asy, "--width-px", 1920, "--height-px", 1080))
     cols = [c for c in t.columns if c not in ("klv_offset",)]
-    assert ta[cols].equals(t[cols])                        # the same rows from either kind of stream
+    assert ta[cols].equals(t[cols])  # the same rows from either kind of stream
 
 
 def test_stills_are_the_frames_asked_for(truck, tmp_path):
@@ -244,9 +293,18 @@ def test_stills_are_the_frames_asked_for(truck, tmp_path):
         r = run("frame", ts, "--frame-index", k, "-o", tmp_path / "f.png")
         assert r.exit_code == 0, r.stderr
         assert frame_number(np.asarray(Image.open(tmp_path / "f.png"))) == k
-    r = run("frame", ts, "--pts-s", "100.0", "-o", tmp_path / "p.png", "--frames-out", tmp_path / "p.csv")
+    r = run(
+        "frame",
+        ts,
+        "--pts-s",
+        "100.0",
+        "-o",
+        tmp_path / "p.png",
+        "--frames-out",
+        tmp_path / "p.csv",
+    )
     assert r.exit_code == 0
-    assert frame_number(np.asarray(Image.open(tmp_path / "p.png"))) == 2997          # 100 s × 29.97 fps
+    assert frame_number(np.asarray(Image.open(tmp_path / "p.png"))) == 2997  # 100 s × 29.97 fps
     row = pd.read_csv(tmp_path / "p.csv", dtype=str, keep_default_na=False)
     fr = _csv(run("klv", ts, "--at", "frames"))
     assert row.to_dict("records") == fr[fr.frame_index == "2997"].to_dict("records")
@@ -258,8 +316,22 @@ def test_truck_track_to_the_ground(truck):
     """The real truck track (Frame 1-based at 29.97 fps, 'X pixels', 'Y pixels') joined to the poses, located."""
     d, ts, raw, _ = truck
     track = raw.parent / "truck-track.csv"
-    r = run("klv", ts, "--targets", track, "--target-columns", "frame_index=Frame,u_px=X pixels,v_px=Y pixels",
-            "--frame-index-base", "1", "--width-px", "1280", "--height-px", "720", "--sensor-out", d / "s720.toml")
+    r = run(
+        "klv",
+        ts,
+        "--targets",
+        track,
+        "--target-columns",
+        "frame_index=Frame,u_px=X pixels,v_px=Y pixels",
+        "--frame-index-base",
+        "1",
+        "--width-px",
+        "1280",
+        "--height-px",
+        "720",
+        "--sensor-out",
+        d / "s720.toml",
+    )
     assert r.exit_code == 0, r.stderr
     t = _csv(r)
     src = pd.read_csv(track, encoding="utf-8-sig")
@@ -267,10 +339,22 @@ def test_truck_track_to_the_ground(truck):
     # the last tracked frame (4438, 148.05 s) lies after the last packet (147.8 s): no pose invented
     assert (t.klv_status[:-1] == "ok").all() and t.klv_status.iloc[-1] == "klv_gap"
     assert t.frame_index.astype(int).tolist() == (src.Frame - 1).tolist()
-    assert np.allclose(t.u_px.astype(float), src["X pixels"]) and np.allclose(t.v_px.astype(float), src["Y pixels"])
+    assert np.allclose(t.u_px.astype(float), src["X pixels"]) and np.allclose(
+        t.v_px.astype(float), src["Y pixels"]
+    )
     (d / "targets.csv").write_text(r.stdout)
-    loc = run("locate", "--sensor", d / "s720.toml", "--frames", d / "targets.csv", "--height-from",
-              "klv_frame_center_h_msl_m", "--uncertainty", "--height-sigma-m", "5")
+    loc = run(
+        "locate",
+        "--sensor",
+        d / "s720.toml",
+        "--frames",
+        d / "targets.csv",
+        "--height-from",
+        "klv_frame_center_h_msl_m",
+        "--uncertainty",
+        "--height-sigma-m",
+        "5",
+    )
     assert loc.exit_code == 0, loc.stderr
     out = _csv(loc)
     assert out.status.value_counts().to_dict() == {"ok": 145, "klv_gap": 1}
@@ -286,12 +370,19 @@ def test_vmti_detections_to_rows(tmp_path):
     pk, vals = synthetic_flight(5)
     packets = []
     for k, v in enumerate(vals):
-        vm = encode_vmti([(1, 100 + k, 50, (95 + k, 45, 105 + k, 55), 90), (7, 300, 200 + k, None, None)], 640, 480,
-                         precision_time_us=v["precision_time_us"], frame_number=k)
+        vm = encode_vmti(
+            [(1, 100 + k, 50, (95 + k, 45, 105 + k, 55), 90), (7, 300, 200 + k, None, None)],
+            640,
+            480,
+            precision_time_us=v["precision_time_us"],
+            frame_number=k,
+        )
         packets.append((encode_0601(v, vmti=vm), k / 5.0))
     vs = decode_vmti(encode_vmti([(3, 1, 1, None, None), (4, 640, 480, None, 55)], 640, 480))
-    assert [(d.target_id, d.u_px, d.v_px, d.confidence_pct) for d in vs.detections] == [(3, 0.0, 0.0, None),
-                                                                                         (4, 639.0, 479.0, 55)]
+    assert [(d.target_id, d.u_px, d.v_px, d.confidence_pct) for d in vs.detections] == [
+        (3, 0.0, 0.0, None),
+        (4, 639.0, 479.0, 55),
+    ]
     ts = make_ts(tmp_path / "vmti.ts", [packets], fps=10.0, width=640, height=480)
     r = run("klv", ts, "--points", "vmti", "--sensor-out", tmp_path / "s.toml")
     assert r.exit_code == 0, r.stderr
@@ -301,7 +392,9 @@ def test_vmti_detections_to_rows(tmp_path):
     assert t.v_px.astype(float).tolist()[:4] == [49.0, 199.0, 49.0, 200.0]
     assert t.vmti_box_u0_px[0] == "94" and t.vmti_confidence_pct[0] == "90"
     (tmp_path / "v.csv").write_text(r.stdout)
-    loc = run("locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "v.csv", "--height", "0")
+    loc = run(
+        "locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "v.csv", "--height", "0"
+    )
     assert loc.exit_code == 0 and (_csv(loc).status == "ok").all()
 
 
@@ -312,11 +405,22 @@ def test_footprint_layers(truck, tmp_path):
     d, ts, _, _ = truck
     fr = run("klv", ts, "--at", "frames", "--sensor-out", tmp_path / "s.toml")
     (tmp_path / "f.csv").write_text(fr.stdout)
-    r = run("footprints", tmp_path / "f.csv", "--sensor", tmp_path / "s.toml", "-o", tmp_path / "layers.gpkg")
+    r = run(
+        "footprints",
+        tmp_path / "f.csv",
+        "--sensor",
+        tmp_path / "s.toml",
+        "-o",
+        tmp_path / "layers.gpkg",
+    )
     assert r.exit_code == 0, r.stderr
     layers = dict(pyogrio.list_layers(tmp_path / "layers.gpkg"))
-    assert layers == {"platform_track": "LineString Z", "frame_center_track": "LineString Z",
-                      "footprints": "Polygon Z", "targets": "Point Z"}
+    assert layers == {
+        "platform_track": "LineString Z",
+        "frame_center_track": "LineString Z",
+        "footprints": "Polygon Z",
+        "targets": "Point Z",
+    }
     info = pyogrio.read_info(tmp_path / "layers.gpkg", layer="footprints")
     assert info["features"] == 4430 and info["crs"] == "EPSG:4979"
     from pyogrio.raw import read
@@ -327,13 +431,36 @@ def test_footprint_layers(truck, tmp_path):
     # the first footprint's corners are where locate puts the corner pixels of that frame
     fa = _csv(run("klv", ts, "--at", "frames", "--points", "all"))
     (tmp_path / "fa.csv").write_text(fa.to_csv(index=False))
-    loc = _csv(run("locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "fa.csv",
-                   "--height-from", "klv_frame_center_h_msl_m"))
+    loc = _csv(
+        run(
+            "locate",
+            "--sensor",
+            tmp_path / "s.toml",
+            "--frames",
+            tmp_path / "fa.csv",
+            "--height-from",
+            "klv_frame_center_h_msl_m",
+        )
+    )
     corners = loc[(loc.frame_id == "F000000") & (loc.point != "centre")]
     ring = np.asarray(shapely.get_coordinates(polys[0], include_z=True))[:4]
     want = corners[["target_lon_deg", "target_lat_deg"]].astype(float).to_numpy()
-    assert min(np.abs(np.roll(ring[:, :2], s, axis=0) - w).max() for s in range(4) for w in (want, want[::-1])) < 1e-8
-    g = run("footprints", tmp_path / "f.csv", "--sensor", tmp_path / "s.toml", "-o", tmp_path / "layers.geojson")
+    assert (
+        min(
+            np.abs(np.roll(ring[:, :2], s, axis=0) - w).max()
+            for s in range(4)
+            for w in (want, want[::-1])
+        )
+        < 1e-8
+    )
+    g = run(
+        "footprints",
+        tmp_path / "f.csv",
+        "--sensor",
+        tmp_path / "s.toml",
+        "-o",
+        tmp_path / "layers.geojson",
+    )
     assert g.exit_code == 0
     import json
 
@@ -345,7 +472,9 @@ def test_footprint_layers(truck, tmp_path):
 def test_no_klv_stream_and_not_a_video_exit_2(tmp_path):
     ts = make_ts(tmp_path / "plain.ts", [], fps=10.0, duration_s=1.0)
     r = run("klv", ts)
-    assert r.exit_code == 2 and "no KLV data stream (MISB ST 0601 metadata) in this file" in r.stderr
+    assert (
+        r.exit_code == 2 and "no KLV data stream (MISB ST 0601 metadata) in this file" in r.stderr
+    )
     assert "stream 0: video mpeg2video" in r.stderr
     (tmp_path / "notes.ts").write_text("this is not a video at all\n" * 20)
     r = run("klv", tmp_path / "notes.ts")
@@ -361,8 +490,8 @@ def test_damaged_streams_report_and_read_on(tmp_path):
     assert len(_csv(r)) == 39
     data = bytearray(ts.read_bytes())
     n = len(data) // 188
-    for k in range(n // 3, n // 3 + 4):                       # four corrupted TS packets mid-file
-        data[k * 188 + 4:k * 188 + 188] = bytes(184)
+    for k in range(n // 3, n // 3 + 4):  # four corrupted TS packets mid-file
+        data[k * 188 + 4 : k * 188 + 188] = bytes(184)
     (tmp_path / "c.ts").write_bytes(bytes(data))
     c = run("klv", tmp_path / "c.ts")
     assert c.exit_code in (0, 1) and len(_csv(c)) >= 36
@@ -387,7 +516,7 @@ def test_fuzz_mutated_ts_files(tmp_path):
             t = _csv(r)
             ok = t.klv_status == "ok"
             assert (t.lat_deg[ok] != "").all()
-    assert codes.count(2) < 200                              # most mutations still read
+    assert codes.count(2) < 200  # most mutations still read
 
 
 def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):
@@ -399,7 +528,7 @@ def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):
     pk, vals = synthetic_flight(10)
     sets = []
     for k in range(0, 9):
-        t_us = vals[k]["precision_time_us"] + 100_000                  # halfway between two ST 0601 packets
+        t_us = vals[k]["precision_time_us"] + 100_000  # halfway between two ST 0601 packets
         value = encode_vmti([(5, 320, 240, None, 80)], 640, 480, precision_time_us=t_us)
         body = VMTI_KEY + _ber(len(value) + 4) + value + b"\x01\x02"
         sets.append((body + bcc16(body).to_bytes(2, "big"), k / 5.0 + 0.1))
@@ -408,5 +537,5 @@ def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):
     assert len(t) == 9 and (t.point == "vmti_5").all() and (t.klv_status == "ok").all()
     assert np.allclose(t.pts_s.astype(float), np.arange(9) / 5.0 + 0.1, atol=1e-5)
     lat = t.lat_deg.astype(float).to_numpy()
-    assert np.allclose(lat, 34.0 + 1e-4 * (np.arange(9) + 0.5), atol=2e-8)   # on the chord, halfway
+    assert np.allclose(lat, 34.0 + 1e-4 * (np.arange(9) + 0.5), atol=2e-8)  # on the chord, halfway
     assert t.u_px.astype(float).tolist() == [319.0] * 9

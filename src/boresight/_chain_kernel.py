@@ -14,7 +14,7 @@ import math
 import numba as nb
 import numpy as np
 
-from boresight.geodesy.ellipsoid import A, E2
+from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = ["chain_kernel"]
 
@@ -28,7 +28,14 @@ def _mul(a, b, out):
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
 def _ypr(y, p, r, m):
-    cy, sy, cp, sp, cr, sr = math.cos(y), math.sin(y), math.cos(p), math.sin(p), math.cos(r), math.sin(r)
+    cy, sy, cp, sp, cr, sr = (
+        math.cos(y),
+        math.sin(y),
+        math.cos(p),
+        math.sin(p),
+        math.cos(r),
+        math.sin(r),
+    )
     m[0, 0] = cy * cp
     m[0, 1] = cy * sp * sr - sy * cr
     m[0, 2] = cy * sp * cr + sy * sr
@@ -67,8 +74,27 @@ def _elem(axis, a, m):
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def chain_kernel(lat, lon, h, yaw, pitch, roll, gimbal, azel, bias, body_from_housing, misalignment,
-                 gimbal_from_det, scale0, scale1, offset0, offset1, lever, out_rot, out_centre):
+def chain_kernel(
+    lat,
+    lon,
+    h,
+    yaw,
+    pitch,
+    roll,
+    gimbal,
+    azel,
+    bias,
+    body_from_housing,
+    misalignment,
+    gimbal_from_det,
+    scale0,
+    scale1,
+    offset0,
+    offset1,
+    lever,
+    out_rot,
+    out_centre,
+):
     """Per row: ``out_rot = ecef_from_det``, ``out_centre`` = projection centre (ECEF, m).
 
     ``azel`` selects housing_from_gimbal = Rz·Ry·Rx (az-el, absolute) instead of Rx·Ry (roll-pitch).
@@ -103,15 +129,24 @@ def chain_kernel(lat, lon, h, yaw, pitch, roll, gimbal, azel, bias, body_from_ho
             _elem(0, g0, r1)
             _elem(1, g1, r2)
             _mul(r1, r2, t2)
-        _mul(misalignment, t2, t1)           # housing_from_gimbal′
-        _mul(t1, gimbal_from_det, t2)        # housing_from_det
-        _mul(body_from_housing, t2, t1)      # body_from_det
+        _mul(misalignment, t2, t1)  # housing_from_gimbal′
+        _mul(t1, gimbal_from_det, t2)  # housing_from_det
+        _mul(body_from_housing, t2, t1)  # body_from_det
         _mul(e_b, t1, t2)
         for i in range(3):
             for j in range(3):
                 out_rot[k, i, j] = t2[i, j]
         nn = A / math.sqrt(1.0 - E2 * sl * sl)
         rxy = (nn + h[k]) * cl
-        out_centre[k, 0] = rxy * co + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
-        out_centre[k, 1] = rxy * so + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]
-        out_centre[k, 2] = (nn * (1.0 - E2) + h[k]) * sl + e_b[2, 0] * lever[0] + e_b[2, 1] * lever[1] + e_b[2, 2] * lever[2]
+        out_centre[k, 0] = (
+            rxy * co + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
+        )
+        out_centre[k, 1] = (
+            rxy * so + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]
+        )
+        out_centre[k, 2] = (
+            (nn * (1.0 - E2) + h[k]) * sl
+            + e_b[2, 0] * lever[0]
+            + e_b[2, 1] * lever[1]
+            + e_b[2, 2] * lever[2]
+        )

@@ -16,7 +16,7 @@ import numba as nb
 import numpy as np
 
 from boresight._chain_kernel import _elem, _mul
-from boresight.geodesy.ellipsoid import A, E2
+from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = ["jacobian_kernel", "N_FACTORS"]
 
@@ -48,10 +48,44 @@ def _pixel_rate(m, vx, vy, vz, x, y, gz, fu, fv, jxx, jxy, jyy):
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, axes, azel, scale0, scale1,
-                    offset0, offset1, gimbal_from_det, lever, f_u, f_v, c_u, c_v, dist, factor_col, factor_coef,
-                    col_pp_u, col_pp_v, col_focal, focal_scale, col_lever, meas, meas_coef, out_u, out_v, out_jac,
-                    out_meas, out_depth):
+def jacobian_kernel(
+    lat,
+    lon,
+    h,
+    yaw,
+    pitch,
+    roll,
+    gimbal,
+    target,
+    const_mats,
+    axes,
+    azel,
+    scale0,
+    scale1,
+    offset0,
+    offset1,
+    gimbal_from_det,
+    lever,
+    f_u,
+    f_v,
+    c_u,
+    c_v,
+    dist,
+    factor_col,
+    factor_coef,
+    col_pp_u,
+    col_pp_v,
+    col_focal,
+    focal_scale,
+    col_lever,
+    meas,
+    meas_coef,
+    out_u,
+    out_v,
+    out_jac,
+    out_meas,
+    out_depth,
+):
     """Per observation: predicted (u, v), ∂(u, v)/∂θ into ``out_jac`` (N, 2, P), depth.
 
     ``const_mats`` (8, 3, 3): bias z/y/x, boresight z/y/x, misalignment x/y.  ``axes`` (16,): the
@@ -146,7 +180,9 @@ def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, a
             if j < 0:
                 continue
             # d(T − S)/d lever_q = −eb[:, q]
-            du, dv = _pixel_rate(m, -eb[0, q], -eb[1, q], -eb[2, q], x, y, gz, fu, fv, jxx, jxy, jyy)
+            du, dv = _pixel_rate(
+                m, -eb[0, q], -eb[1, q], -eb[2, q], x, y, gz, fu, fv, jxx, jxy, jyy
+            )
             out_jac[i, 0, j] += du
             out_jac[i, 1, j] += dv
         if meas:
@@ -155,7 +191,9 @@ def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, a
                     k = (4, 5, 6, 12, 13)[q]
                     vx, vy, vz = _axis_cross(pre, k, axes[k], rx_, ry_, rz_, lx, ly, lz)
                     cf = 1.0 if q < 3 else meas_coef[q - 3]
-                    du, dv = _pixel_rate(m, cf * vx, cf * vy, cf * vz, x, y, gz, fu, fv, jxx, jxy, jyy)
+                    du, dv = _pixel_rate(
+                        m, cf * vx, cf * vy, cf * vz, x, y, gz, fu, fv, jxx, jxy, jyy
+                    )
                 else:
                     # antenna moved along NED axis j: the centre moves by E[:, j], and the level frame
                     # turns with latitude (north) or longitude (east)
@@ -182,21 +220,34 @@ def jacobian_kernel(lat, lon, h, yaw, pitch, roll, gimbal, target, const_mats, a
                         et_b = np.empty((3, 3))
                         for r in range(3):
                             for c in range(3):
-                                et_m[r, c] = e[0, r] * m[0, c] + e[1, r] * m[1, c] + e[2, r] * m[2, c]
-                                et_b[r, c] = e[0, r] * eb[0, c] + e[1, r] * eb[1, c] + e[2, r] * eb[2, c]
+                                et_m[r, c] = (
+                                    e[0, r] * m[0, c] + e[1, r] * m[1, c] + e[2, r] * m[2, c]
+                                )
+                                et_b[r, c] = (
+                                    e[0, r] * eb[0, c] + e[1, r] * eb[1, c] + e[2, r] * eb[2, c]
+                                )
                         dm = np.empty((3, 3))
                         db = np.empty((3, 3))
                         _mul(de, et_m, dm)
                         _mul(de, et_b, db)
-                        dsx = rate * (db[0, 0] * lever[0] + db[0, 1] * lever[1] + db[0, 2] * lever[2])
-                        dsy = rate * (db[1, 0] * lever[0] + db[1, 1] * lever[1] + db[1, 2] * lever[2])
-                        dsz = rate * (db[2, 0] * lever[0] + db[2, 1] * lever[1] + db[2, 2] * lever[2])
+                        dsx = rate * (
+                            db[0, 0] * lever[0] + db[0, 1] * lever[1] + db[0, 2] * lever[2]
+                        )
+                        dsy = rate * (
+                            db[1, 0] * lever[0] + db[1, 1] * lever[1] + db[1, 2] * lever[2]
+                        )
+                        dsz = rate * (
+                            db[2, 0] * lever[0] + db[2, 1] * lever[1] + db[2, 2] * lever[2]
+                        )
                         dgx += rate * (dm[0, 0] * rx_ + dm[1, 0] * ry_ + dm[2, 0] * rz_) - (
-                            m[0, 0] * dsx + m[1, 0] * dsy + m[2, 0] * dsz)
+                            m[0, 0] * dsx + m[1, 0] * dsy + m[2, 0] * dsz
+                        )
                         dgy += rate * (dm[0, 1] * rx_ + dm[1, 1] * ry_ + dm[2, 1] * rz_) - (
-                            m[0, 1] * dsx + m[1, 1] * dsy + m[2, 1] * dsz)
+                            m[0, 1] * dsx + m[1, 1] * dsy + m[2, 1] * dsz
+                        )
                         dgz += rate * (dm[0, 2] * rx_ + dm[1, 2] * ry_ + dm[2, 2] * rz_) - (
-                            m[0, 2] * dsx + m[1, 2] * dsy + m[2, 2] * dsz)
+                            m[0, 2] * dsx + m[1, 2] * dsy + m[2, 2] * dsz
+                        )
                     dx = (dgx - x * dgz) / gz
                     dy = (dgy - y * dgz) / gz
                     du, dv = fu * (jxx * dx + jxy * dy), fv * (jxy * dx + jyy * dy)

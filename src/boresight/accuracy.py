@@ -54,8 +54,15 @@ def summarize(horizontal_m) -> ErrorSummary:
     if e.size == 0:
         nan = float("nan")
         return ErrorSummary(0, nan, nan, nan, nan, nan, nan)
-    return ErrorSummary(int(e.size), float(e.mean()), float(np.sqrt(np.mean(e * e))), float(e.min()),
-                        float(e.max()), float(np.median(e)), order_statistic(e, 0.9))
+    return ErrorSummary(
+        int(e.size),
+        float(e.mean()),
+        float(np.sqrt(np.mean(e * e))),
+        float(e.min()),
+        float(e.max()),
+        float(np.median(e)),
+        order_statistic(e, 0.9),
+    )
 
 
 def along_across(lat_true, lon_true, h_true, lat, lon, h, centre_ecef):
@@ -63,7 +70,9 @@ def along_across(lat_true, lon_true, h_true, lat, lon, h, centre_ecef):
     d = geodetic2ecef(lat, lon, h) - geodetic2ecef(lat_true, lon_true, h_true)
     enu_from_ecef = np.swapaxes(ecef_from_enu(lat_true, lon_true), -1, -2)
     err = (enu_from_ecef @ d[..., None])[..., 0]
-    look = (enu_from_ecef @ (geodetic2ecef(lat_true, lon_true, h_true) - centre_ecef)[..., None])[..., 0]
+    look = (enu_from_ecef @ (geodetic2ecef(lat_true, lon_true, h_true) - centre_ecef)[..., None])[
+        ..., 0
+    ]
     az = np.arctan2(look[..., 0], look[..., 1])
     along = err[..., 0] * np.sin(az) + err[..., 1] * np.cos(az)
     across = err[..., 0] * np.cos(az) - err[..., 1] * np.sin(az)

@@ -83,8 +83,13 @@ def ned_from_body(sensor: SensorModel, yaw, pitch, roll) -> np.ndarray:
 def ecef_from_cam(sensor: SensorModel, frames: Frames) -> np.ndarray:
     """``ecef_from_det`` (the detector mount included), shape (N, 3, 3)."""
     body_from_housing = ypr(*sensor.value("boresight"))
-    return compose(ecef_from_ned(frames.lat, frames.lon), ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll),
-                   body_from_housing, housing_from_gimbal(sensor, frames.gimbal), gimbal_from_cam(sensor))
+    return compose(
+        ecef_from_ned(frames.lat, frames.lon),
+        ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll),
+        body_from_housing,
+        housing_from_gimbal(sensor, frames.gimbal),
+        gimbal_from_cam(sensor),
+    )
 
 
 #: From this many distinct poses on, the compiled per-row chain is used (same formulas).
@@ -117,11 +122,27 @@ def ecef_from_cam_and_centre(sensor: SensorModel, frames: Frames):
     d_alpha, d_beta = sensor.value("gimbal_misalignment")
     rot = np.empty((k, 3, 3))
     centre = np.empty((k, 3))
-    chain_kernel(rows(frames.lat), rows(frames.lon), rows(frames.h), rows(frames.yaw), rows(frames.pitch),
-                 rows(frames.roll), gim, sensor.gimbal_type != "roll-pitch", ypr(*sensor.value("attitude_bias")),
-                 ypr(*sensor.value("boresight")), rx(d_alpha) @ ry(d_beta), gimbal_from_cam(sensor),
-                 float(sensor.encoder_scale[0]), float(sensor.encoder_scale[1]), float(offset[0]), float(offset[1]),
-                 np.asarray(sensor.value("lever_arm"), dtype=float), rot, centre)
+    chain_kernel(
+        rows(frames.lat),
+        rows(frames.lon),
+        rows(frames.h),
+        rows(frames.yaw),
+        rows(frames.pitch),
+        rows(frames.roll),
+        gim,
+        sensor.gimbal_type != "roll-pitch",
+        ypr(*sensor.value("attitude_bias")),
+        ypr(*sensor.value("boresight")),
+        rx(d_alpha) @ ry(d_beta),
+        gimbal_from_cam(sensor),
+        float(sensor.encoder_scale[0]),
+        float(sensor.encoder_scale[1]),
+        float(offset[0]),
+        float(offset[1]),
+        np.asarray(sensor.value("lever_arm"), dtype=float),
+        rot,
+        centre,
+    )
     return rot, centre
 
 
@@ -131,7 +152,10 @@ def projection_centre_ecef(sensor: SensorModel, frames: Frames) -> np.ndarray:
     lever = sensor.value("lever_arm")
     if not np.any(lever):
         return antenna
-    ecef_from_body = compose(ecef_from_ned(frames.lat, frames.lon), ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll))
+    ecef_from_body = compose(
+        ecef_from_ned(frames.lat, frames.lon),
+        ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll),
+    )
     return antenna + ecef_from_body @ lever
 
 
@@ -139,7 +163,11 @@ def intrinsics(sensor: SensorModel, frames: Frames):
     """Per-row (f_u, f_v, c_u, c_v) in pixels, zoom and focal scale applied (MODEL.md §3–4)."""
     cam = sensor.camera
     scale = 1.0 + sensor.value("focal_scale")[0]
-    f_u = np.full(1, cam.f_u_px) if frames.f_u is None else np.where(np.isnan(frames.f_u), cam.f_u_px, frames.f_u)
+    f_u = (
+        np.full(1, cam.f_u_px)
+        if frames.f_u is None
+        else np.where(np.isnan(frames.f_u), cam.f_u_px, frames.f_u)
+    )
     if frames.f_v is not None:
         f_v = np.where(np.isnan(frames.f_v), f_u * (cam.f_v_px / cam.f_u_px), frames.f_v)
     else:
@@ -227,14 +255,17 @@ def kernel_inputs(sensor: SensorModel, frames: Frames):
     (ecef_from_det (K, 3, 3), centre (K, 3), u (N,), v (N,), f_u, f_v (1 or N), c_u, c_v, distortion (5,),
     pose status (K,)), K = 1 when one pose serves every pixel, else N."""
     n = len(frames)
-    status = row_status(frames, check_pixels=False)      # pose-sized; the kernels check u, v
+    status = row_status(frames, check_pixels=False)  # pose-sized; the kernels check u, v
     rot, centre = ecef_from_cam_and_centre(sensor, frames)
-    k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])   # per-row zoom with one pose: K = N
+    k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])  # per-row zoom with one pose: K = N
     rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
     centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
     status = np.ascontiguousarray(np.broadcast_to(status, (k,)), dtype=np.int8)
     f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
-    f_u, f_v = (np.ascontiguousarray(f, dtype=float) for f in np.broadcast_arrays(np.atleast_1d(f_u), np.atleast_1d(f_v)))
+    f_u, f_v = (
+        np.ascontiguousarray(f, dtype=float)
+        for f in np.broadcast_arrays(np.atleast_1d(f_u), np.atleast_1d(f_v))
+    )
     u = np.ascontiguousarray(np.broadcast_to(frames.u, (n,)), dtype=float)
     v = np.ascontiguousarray(np.broadcast_to(frames.v, (n,)), dtype=float)
     dist = np.asarray(sensor.camera.distortion, dtype=float)

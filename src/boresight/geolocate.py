@@ -11,7 +11,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
-from boresight.chain import cam2pixel, ecef_from_cam, kernel_inputs, pixel2ray, projection_centre_ecef, row_status
+from boresight.chain import (
+    cam2pixel,
+    ecef_from_cam,
+    kernel_inputs,
+    pixel2ray,
+    projection_centre_ecef,
+    row_status,
+)
 from boresight.errors import InputError
 from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
@@ -88,8 +95,14 @@ class Projected:
 DEM_CHUNK_ROWS = 1 << 20
 
 
-def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hit", refraction=None,
-               surface: str = "exact") -> Located:
+def locate_dem(
+    sensor: SensorModel,
+    frames: Frames,
+    dem,
+    method: str = "first-hit",
+    refraction=None,
+    surface: str = "exact",
+) -> Located:
     """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
 
     Parameters
@@ -115,8 +128,15 @@ def locate_dem(sensor: SensorModel, frames: Frames, dem, method: str = "first-hi
     # in chunks: ≈ 100 bytes a row of temporaries per chunk, results written in place
     for k in range(0, max(n, 1), DEM_CHUNK_ROWS):
         rows = slice(k, min(k + DEM_CHUNK_ROWS, n))
-        _locate_dem_rows(sensor, frames if n <= DEM_CHUNK_ROWS else frames.take(rows), dem, method, refraction,
-                         surface, tuple(getattr(out, f)[rows] for f in ("lat", "lon", "h", "slant_range", "status")))
+        _locate_dem_rows(
+            sensor,
+            frames if n <= DEM_CHUNK_ROWS else frames.take(rows),
+            dem,
+            method,
+            refraction,
+            surface,
+            tuple(getattr(out, f)[rows] for f in ("lat", "lon", "h", "slant_range", "status")),
+        )
     return out
 
 
@@ -133,10 +153,11 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     out[4][:] = status
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
-    frame = vertical_frame(centre, los)              # the same for every pass
+    frame = vertical_frame(centre, los)  # the same for every pass
     for _ in range(6):
-        chord, reaches = refract_los(refraction, centre[todo], los[todo], h_guess[todo],
-                                     frame=tuple(a[todo] for a in frame))
+        chord, reaches = refract_los(
+            refraction, centre[todo], los[todo], h_guess[todo], frame=tuple(a[todo] for a in frame)
+        )
         sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
         sub = intersect_dem(centre[todo], chord, dem, method=method, in_status=sub_status)
         idx = np.flatnonzero(todo)
@@ -150,8 +171,14 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
             break
 
 
-def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", engine: str = "numba",
-           refraction=None) -> Located:
+def locate(
+    sensor: SensorModel,
+    frames: Frames,
+    height,
+    method: str = "exact",
+    engine: str = "numba",
+    refraction=None,
+) -> Located:
     """Locate each row's pixel on the surface of constant ellipsoidal height.
 
     Parameters
@@ -203,7 +230,9 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
-    lat, lon, h, t, hit_status = intersect_height(centre, los, np.where(bad_h, 0.0, h_t), method=method, engine=engine)
+    lat, lon, h, t, hit_status = intersect_height(
+        centre, los, np.where(bad_h, 0.0, h_t), method=method, engine=engine
+    )
     status = np.where(status == st.OK, hit_status, status).astype(np.int8)
     bad = status != st.OK
     for arr in (lat, lon, h, t):
@@ -211,8 +240,17 @@ def locate(sensor: SensorModel, frames: Frames, height, method: str = "exact", e
     return Located(lat, lon, h, t, status)
 
 
-def locate_msl(sensor: SensorModel, frames: Frames, h_msl, geoid=None, method: str = "exact", engine: str = "numba",
-               refraction=None, tol_m: float = 1e-4, max_iter: int = 8) -> Located:
+def locate_msl(
+    sensor: SensorModel,
+    frames: Frames,
+    h_msl,
+    geoid=None,
+    method: str = "exact",
+    engine: str = "numba",
+    refraction=None,
+    tol_m: float = 1e-4,
+    max_iter: int = 8,
+) -> Located:
     """Locate each row's pixel on the surface of constant **orthometric** height H (above mean sea level).
 
     The surface is h = H + N(φ, λ) with the geoid undulation N *at the target*, not at the aircraft (50–100 km
@@ -250,10 +288,14 @@ def locate_msl(sensor: SensorModel, frames: Frames, h_msl, geoid=None, method: s
     n = len(frames)
     h_msl = np.broadcast_to(np.asarray(h_msl, dtype=float), (n,))
     n_guess = np.broadcast_to(geoid.undulation(frames.lat, frames.lon), (n,)).copy()
-    n_guess = np.where(np.isfinite(n_guess), n_guess, 0.0)       # a start only: off-grid aircraft, on-grid target
+    n_guess = np.where(
+        np.isfinite(n_guess), n_guess, 0.0
+    )  # a start only: off-grid aircraft, on-grid target
     settled = np.zeros(n, dtype=bool)
     for _ in range(max_iter):
-        out = locate(sensor, frames, h_msl + n_guess, method=method, engine=engine, refraction=refraction)
+        out = locate(
+            sensor, frames, h_msl + n_guess, method=method, engine=engine, refraction=refraction
+        )
         n_hit = geoid.undulation(out.lat, out.lon)
         ok = out.ok & np.isfinite(n_hit)
         settled = ok & (np.abs(n_hit - n_guess) <= tol_m)
@@ -294,8 +336,24 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
     n = u.shape[0]
     lat, lon, h, t = (np.empty(n) for _ in range(4))
     out_status = np.empty(n, dtype=np.int8)
-    locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist,
-                            np.ascontiguousarray(np.atleast_1d(h_t), dtype=float), status, lat, lon, h, t, out_status)
+    locate_ellipsoid_kernel(
+        rot,
+        centre,
+        u,
+        v,
+        f_u,
+        f_v,
+        c_u,
+        c_v,
+        dist,
+        np.ascontiguousarray(np.atleast_1d(h_t), dtype=float),
+        status,
+        lat,
+        lon,
+        h,
+        t,
+        out_status,
+    )
     return Located(lat, lon, h, t, out_status)
 
 
@@ -311,7 +369,9 @@ def _beyond_horizon(centre, target, h_t):
         return (t_near > 0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
 
 
-def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None, dem=None) -> Projected:
+def project(
+    sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None, dem=None
+) -> Projected:
     """Where ground points fall in the frames' images (MODEL.md §7).
 
     Parameters
@@ -345,7 +405,9 @@ def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None, d
     lat, lon, h = (np.broadcast_to(a, (n,)) for a in (lat, lon, h))
     status = np.broadcast_to(row_status(frames), (n,)).copy()
     with np.errstate(invalid="ignore"):
-        bad_pt = ~(np.isfinite(lat) & np.isfinite(lon) & np.isfinite(h) & (np.abs(lat) <= np.pi / 2))
+        bad_pt = ~(
+            np.isfinite(lat) & np.isfinite(lon) & np.isfinite(h) & (np.abs(lat) <= np.pi / 2)
+        )
     status[bad_pt] = st.INVALID_INPUT
     target = geodetic2ecef(lat, lon, h)
     centre = np.broadcast_to(projection_centre_ecef(sensor, frames), (n, 3))
@@ -357,7 +419,9 @@ def project(sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None, d
         if np.any(ok_rows):
             rng_ = np.linalg.norm(rel[ok_rows], axis=-1, keepdims=True)
             rel = rel.copy()
-            rel[ok_rows] = apparent_los(refraction, centre[ok_rows], rel[ok_rows], h[ok_rows]) * rng_
+            rel[ok_rows] = (
+                apparent_los(refraction, centre[ok_rows], rel[ok_rows], h[ok_rows]) * rng_
+            )
     r = ecef_from_cam(sensor, frames)
     d_det = np.swapaxes(r, -1, -2) @ rel[..., None]
     d_det = np.broadcast_to(d_det[..., 0], (n, 3))

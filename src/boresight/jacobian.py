@@ -32,7 +32,7 @@ import numpy as np
 from boresight.camera import _distort_jacobian, distort
 from boresight.chain import gimbal_from_cam, intrinsics
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
-from boresight.geodesy.ellipsoid import A, E2
+from boresight.geodesy.ellipsoid import E2, A
 from boresight.parameters import PARAMETERS
 from boresight.rotation import compose, rx, ry, rz
 from boresight.sensor import Frames, SensorModel
@@ -44,7 +44,10 @@ __all__ = ["MEASUREMENTS", "ProjectionJacobian", "projection_jacobian"]
 MEASUREMENTS = ("yaw", "pitch", "roll", "gimbal0", "gimbal1", "pos_n", "pos_e", "pos_d")
 
 _AXES = {0: np.array([1.0, 0.0, 0.0]), 1: np.array([0.0, 1.0, 0.0]), 2: np.array([0.0, 0.0, 1.0])}
-_SKEW = {k: np.array([[0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]], dtype=float) for k, e in _AXES.items()}
+_SKEW = {
+    k: np.array([[0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]], dtype=float)
+    for k, e in _AXES.items()
+}
 _ELEM = {0: rx, 1: ry, 2: rz}
 
 
@@ -114,47 +117,91 @@ def _position_derivatives(sensor, frames, factors, prefix, m_t, rel, lever, n):
     m_radius = A * (1.0 - E2) / w**3 + frames.h
     n_radius = A / w + frames.h
     zero = np.zeros_like(slat * slon)
-    de_dlat = np.stack(np.broadcast_arrays(
-        np.stack(np.broadcast_arrays(-clat * clon, zero, slat * clon), -1),
-        np.stack(np.broadcast_arrays(-clat * slon, zero, slat * slon), -1),
-        np.stack(np.broadcast_arrays(-slat, zero, -clat), -1)), -2)
-    de_dlon = np.stack(np.broadcast_arrays(
-        np.stack(np.broadcast_arrays(slat * slon, -clon, clat * slon), -1),
-        np.stack(np.broadcast_arrays(-slat * clon, -slon, -clat * clon), -1),
-        np.stack(np.broadcast_arrays(zero, zero, zero), -1)), -2)
+    de_dlat = np.stack(
+        np.broadcast_arrays(
+            np.stack(np.broadcast_arrays(-clat * clon, zero, slat * clon), -1),
+            np.stack(np.broadcast_arrays(-clat * slon, zero, slat * slon), -1),
+            np.stack(np.broadcast_arrays(-slat, zero, -clat), -1),
+        ),
+        -2,
+    )
+    de_dlon = np.stack(
+        np.broadcast_arrays(
+            np.stack(np.broadcast_arrays(slat * slon, -clon, clat * slon), -1),
+            np.stack(np.broadcast_arrays(-slat * clon, -slon, -clat * clon), -1),
+            np.stack(np.broadcast_arrays(zero, zero, zero), -1),
+        ),
+        -2,
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
         per_metre = ((de_dlat, 1.0 / m_radius), (de_dlon, 1.0 / (n_radius * clat)))
     e_inv = np.swapaxes(np.broadcast_to(factors[0][0], (n, 3, 3)), -1, -2)
-    rest = compose(e_inv, np.broadcast_to(prefix[-1], (n, 3, 3)))        # ned_from_det
-    rest_att = compose(e_inv, np.broadcast_to(prefix[7], (n, 3, 3)))     # ned_from_body′
+    rest = compose(e_inv, np.broadcast_to(prefix[-1], (n, 3, 3)))  # ned_from_det
+    rest_att = compose(e_inv, np.broadcast_to(prefix[7], (n, 3, 3)))  # ned_from_body′
     for j, (de, rate) in enumerate(per_metre):
         de = de * np.asarray(rate)[..., None, None]
         dm = np.broadcast_to(compose(de, rest), (n, 3, 3))
         ds = np.broadcast_to(compose(de, rest_att) @ lever, (n, 3))
-        out[:, :, j] += (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0] - (m_t @ ds[..., None])[..., 0]
+        out[:, :, j] += (np.swapaxes(dm, -1, -2) @ rel[..., None])[..., 0] - (m_t @ ds[..., None])[
+            ..., 0
+        ]
     return out
 
 
-def _projection_jacobian_kernel(sensor: SensorModel, frames: Frames, lat, lon, h, names,
-                                measurements: bool) -> ProjectionJacobian:
+def _projection_jacobian_kernel(
+    sensor: SensorModel, frames: Frames, lat, lon, h, names, measurements: bool
+) -> ProjectionJacobian:
     """The compiled path of :func:`projection_jacobian`."""
     from boresight._jacobian_kernel import N_FACTORS, jacobian_kernel
 
     n = max(len(frames), np.size(lat))
     col = {key: j for j, key in enumerate(names)}
-    bias, bore, mis = (sensor.value(k) for k in ("attitude_bias", "boresight", "gimbal_misalignment"))
-    const = np.stack([rz(bias[0]), ry(bias[1]), rx(bias[2]), rz(bore[0]), ry(bore[1]), rx(bore[2]),
-                      rx(mis[0]), ry(mis[1])])
+    bias, bore, mis = (
+        sensor.value(k) for k in ("attitude_bias", "boresight", "gimbal_misalignment")
+    )
+    const = np.stack(
+        [
+            rz(bias[0]),
+            ry(bias[1]),
+            rx(bias[2]),
+            rz(bore[0]),
+            ry(bore[1]),
+            rx(bore[2]),
+            rx(mis[0]),
+            ry(mis[1]),
+        ]
+    )
     azel = sensor.gimbal_type != "roll-pitch"
-    axes = np.array([-1, 2, 1, 0, 2, 1, 0, 2, 1, 0, 0, 1] + ([2, 1, 0] if azel else [0, 1, -1]) + [-1], dtype=np.int64)
-    slots = [None, ("attitude_bias", 0), ("attitude_bias", 1), ("attitude_bias", 2), None, None, None,
-             ("boresight", 0), ("boresight", 1), ("boresight", 2), ("gimbal_misalignment", 0),
-             ("gimbal_misalignment", 1), ("gimbal_offset", 0), ("gimbal_offset", 1), None, None]
+    axes = np.array(
+        [-1, 2, 1, 0, 2, 1, 0, 2, 1, 0, 0, 1] + ([2, 1, 0] if azel else [0, 1, -1]) + [-1],
+        dtype=np.int64,
+    )
+    slots = [
+        None,
+        ("attitude_bias", 0),
+        ("attitude_bias", 1),
+        ("attitude_bias", 2),
+        None,
+        None,
+        None,
+        ("boresight", 0),
+        ("boresight", 1),
+        ("boresight", 2),
+        ("gimbal_misalignment", 0),
+        ("gimbal_misalignment", 1),
+        ("gimbal_offset", 0),
+        ("gimbal_offset", 1),
+        None,
+        None,
+    ]
     factor_col = np.array([col.get(t, -1) if t else -1 for t in slots], dtype=np.int64)
     factor_coef = np.ones(N_FACTORS)
     col_lever = np.array([col.get(("lever_arm", i), -1) for i in range(3)], dtype=np.int64)
     f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
-    f_u, f_v = (np.ascontiguousarray(np.broadcast_to(np.atleast_1d(f), (np.size(f),)), dtype=float) for f in (f_u, f_v))
+    f_u, f_v = (
+        np.ascontiguousarray(np.broadcast_to(np.atleast_1d(f), (np.size(f),)), dtype=float)
+        for f in (f_u, f_v)
+    )
 
     def rows(a, shape=(n,)):
         return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float)
@@ -163,20 +210,57 @@ def _projection_jacobian_kernel(sensor: SensorModel, frames: Frames, lat, lon, h
     out_jac = np.empty((n, 2, len(names)))
     out_meas = np.empty((n, 2, len(MEASUREMENTS) if measurements else 0))
     offset = sensor.value("gimbal_offset")
-    jacobian_kernel(rows(frames.lat), rows(frames.lon), rows(frames.h), rows(frames.yaw), rows(frames.pitch),
-                    rows(frames.roll), rows(frames.gimbal, (n, 3)), rows(geodetic2ecef(lat, lon, h), (n, 3)), const,
-                    axes, azel, float(sensor.encoder_scale[0]), float(sensor.encoder_scale[1]), float(offset[0]),
-                    float(offset[1]), np.ascontiguousarray(gimbal_from_cam(sensor)),
-                    np.asarray(sensor.value("lever_arm"), dtype=float), f_u, f_v, float(c_u), float(c_v),
-                    np.asarray(sensor.camera.distortion, dtype=float), factor_col, factor_coef,
-                    col.get(("principal_point", 0), -1), col.get(("principal_point", 1), -1),
-                    col.get(("focal_scale", 0), -1), float(sensor.value("focal_scale")[0]), col_lever,
-                    measurements, np.asarray(sensor.encoder_scale, dtype=float), out_u, out_v, out_jac, out_meas, depth)
+    jacobian_kernel(
+        rows(frames.lat),
+        rows(frames.lon),
+        rows(frames.h),
+        rows(frames.yaw),
+        rows(frames.pitch),
+        rows(frames.roll),
+        rows(frames.gimbal, (n, 3)),
+        rows(geodetic2ecef(lat, lon, h), (n, 3)),
+        const,
+        axes,
+        azel,
+        float(sensor.encoder_scale[0]),
+        float(sensor.encoder_scale[1]),
+        float(offset[0]),
+        float(offset[1]),
+        np.ascontiguousarray(gimbal_from_cam(sensor)),
+        np.asarray(sensor.value("lever_arm"), dtype=float),
+        f_u,
+        f_v,
+        float(c_u),
+        float(c_v),
+        np.asarray(sensor.camera.distortion, dtype=float),
+        factor_col,
+        factor_coef,
+        col.get(("principal_point", 0), -1),
+        col.get(("principal_point", 1), -1),
+        col.get(("focal_scale", 0), -1),
+        float(sensor.value("focal_scale")[0]),
+        col_lever,
+        measurements,
+        np.asarray(sensor.encoder_scale, dtype=float),
+        out_u,
+        out_v,
+        out_jac,
+        out_meas,
+        depth,
+    )
     return ProjectionJacobian(out_u, out_v, out_jac, list(names), out_meas, depth)
 
 
-def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: list[str],
-                        measurements: bool = True, engine: str = "numpy") -> ProjectionJacobian:
+def projection_jacobian(
+    sensor: SensorModel,
+    frames: Frames,
+    lat,
+    lon,
+    h,
+    free: list[str],
+    measurements: bool = True,
+    engine: str = "numpy",
+) -> ProjectionJacobian:
     """Pixels of ground points (lat, lon in rad, h in m) and their analytic derivatives.
 
     Parameters
@@ -212,7 +296,7 @@ def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: 
 
     lever = sensor.value("lever_arm")
     antenna = geodetic2ecef(frames.lat, frames.lon, frames.h)
-    e_b = prefix[7]                                        # ecef_from_body′ (E · R(δ) · R(ψ, θ, φ))
+    e_b = prefix[7]  # ecef_from_body′ (E · R(δ) · R(ψ, θ, φ))
     lever_ecef = np.broadcast_to(e_b @ lever, (n, 3))
     centre = np.broadcast_to(antenna, (n, 3)) + lever_ecef
     target = np.broadcast_to(geodetic2ecef(lat, lon, h), (n, 3))
@@ -220,7 +304,9 @@ def projection_jacobian(sensor: SensorModel, frames: Frames, lat, lon, h, free: 
     g = (m_t @ rel[..., None])[..., 0]
 
     n_p = len(names)
-    dv_p = np.zeros((n, 3, n_p))          # d(T − S)-side vectors in ECEF, turned into the detector frame below
+    dv_p = np.zeros(
+        (n, 3, n_p)
+    )  # d(T − S)-side vectors in ECEF, turned into the detector frame below
     dv_m = np.zeros((n, 3, len(MEASUREMENTS)))
     arm = rel + lever_ecef
     for k, (mat, tags, axis) in enumerate(factors):

@@ -32,7 +32,11 @@ def _matmul33(a, b, out):
         kb = k * sb
         for i in range(3):
             for j in range(3):
-                out[k, i, j] = a[ka, i, 0] * b[kb, 0, j] + a[ka, i, 1] * b[kb, 1, j] + a[ka, i, 2] * b[kb, 2, j]
+                out[k, i, j] = (
+                    a[ka, i, 0] * b[kb, 0, j]
+                    + a[ka, i, 1] * b[kb, 1, j]
+                    + a[ka, i, 2] * b[kb, 2, j]
+                )
 
 
 def compose(*mats):
@@ -49,7 +53,11 @@ def compose(*mats):
             out = out @ m
             continue
         res = np.empty((n, 3, 3))
-        _matmul33(np.ascontiguousarray(out.reshape(-1, 3, 3)), np.ascontiguousarray(m.reshape(-1, 3, 3)), res)
+        _matmul33(
+            np.ascontiguousarray(out.reshape(-1, 3, 3)),
+            np.ascontiguousarray(m.reshape(-1, 3, 3)),
+            res,
+        )
         out = res
     return out
 
@@ -171,5 +179,7 @@ def mount_matrix(rotation_deg: int, mirror: str):
     quarter = {0: 0, 90: 1, 180: 2, 270: 3}[int(rotation_deg)]
     c, s = [(1, 0), (0, 1), (-1, 0), (0, -1)][quarter]
     rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=float)
-    flip = {"none": np.eye(3), "x": np.diag([-1.0, 1.0, 1.0]), "y": np.diag([1.0, -1.0, 1.0])}[mirror]
+    flip = {"none": np.eye(3), "x": np.diag([-1.0, 1.0, 1.0]), "y": np.diag([1.0, -1.0, 1.0])}[
+        mirror
+    ]
     return rot @ flip

@@ -7,9 +7,9 @@ convenience constructors that take degrees say so in their names.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 import math
-from typing import Mapping
 
 import numpy as np
 
@@ -63,23 +63,45 @@ class Camera:
         for name in ("f_u_px", "f_v_px"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise InputError(f"camera.{name}={value!r}: expected a positive focal length in pixels")
+                raise InputError(
+                    f"camera.{name}={value!r}: expected a positive focal length in pixels"
+                )
         if len(self.distortion) != 5 or not all(math.isfinite(k) for k in self.distortion):
-            raise InputError(f"camera.distortion={self.distortion!r}: expected 5 finite numbers (k1, k2, k3, p1, p2)")
+            raise InputError(
+                f"camera.distortion={self.distortion!r}: expected 5 finite numbers (k1, k2, k3, p1, p2)"
+            )
         if self.mount_rotation_deg not in (0, 90, 180, 270):
-            raise InputError(f"camera.detector_mount.rotation_deg={self.mount_rotation_deg!r}: expected 0, 90, 180 or 270")
+            raise InputError(
+                f"camera.detector_mount.rotation_deg={self.mount_rotation_deg!r}: expected 0, 90, 180 or 270"
+            )
         if self.mount_mirror not in MIRRORS:
-            raise InputError(f"camera.detector_mount.mirror={self.mount_mirror!r}: expected one of {', '.join(MIRRORS)}")
+            raise InputError(
+                f"camera.detector_mount.mirror={self.mount_mirror!r}: expected one of {', '.join(MIRRORS)}"
+            )
 
     @classmethod
-    def from_focal_mm(cls, width_px: int, height_px: int, focal_length_mm: float, pixel_pitch_um: float, **kw) -> "Camera":
+    def from_focal_mm(
+        cls, width_px: int, height_px: int, focal_length_mm: float, pixel_pitch_um: float, **kw
+    ) -> Camera:
         """Square pixels: f_u = f_v = f / p."""
         if not (math.isfinite(pixel_pitch_um) and pixel_pitch_um > 0):
-            raise InputError(f"camera.pixel_pitch_um={pixel_pitch_um!r}: expected a positive pitch in µm")
+            raise InputError(
+                f"camera.pixel_pitch_um={pixel_pitch_um!r}: expected a positive pitch in µm"
+            )
         if not (math.isfinite(focal_length_mm) and focal_length_mm > 0):
-            raise InputError(f"camera.focal_length_mm={focal_length_mm!r}: expected a positive focal length in mm")
+            raise InputError(
+                f"camera.focal_length_mm={focal_length_mm!r}: expected a positive focal length in mm"
+            )
         f_px = focal_length_mm * 1e3 / pixel_pitch_um
-        return cls(width_px, height_px, f_px, f_px, focal_length_mm=focal_length_mm, pixel_pitch_um=pixel_pitch_um, **kw)
+        return cls(
+            width_px,
+            height_px,
+            f_px,
+            f_px,
+            focal_length_mm=focal_length_mm,
+            pixel_pitch_um=pixel_pitch_um,
+            **kw,
+        )
 
     @property
     def centre_px(self) -> tuple[float, float]:
@@ -129,7 +151,9 @@ class SensorModel:
 
     def __post_init__(self):
         if self.gimbal_type not in GIMBAL_TYPES:
-            raise InputError(f"gimbal.type={self.gimbal_type!r}: expected one of {', '.join(GIMBAL_TYPES)}")
+            raise InputError(
+                f"gimbal.type={self.gimbal_type!r}: expected one of {', '.join(GIMBAL_TYPES)}"
+            )
         full = _zeros_for_all()
         for name, value in dict(self.values).items():
             p = parameter(name)
@@ -148,16 +172,18 @@ class SensorModel:
         """Internal-unit value of one registry parameter."""
         return self.values[parameter(name).name]
 
-    def with_values(self, **updates) -> "SensorModel":
+    def with_values(self, **updates) -> SensorModel:
         """A copy with some parameter values replaced (internal units)."""
         merged = dict(self.values)
         for name, value in updates.items():
             merged[parameter(name).name] = value
         return replace(self, values=merged)
 
-    def with_values_deg(self, **updates) -> "SensorModel":
+    def with_values_deg(self, **updates) -> SensorModel:
         """A copy with some parameter values replaced, given in file units (deg, px, m, ppm)."""
-        return self.with_values(**{k: np.asarray(v, float) * BY_NAME[k].to_internal for k, v in updates.items()})
+        return self.with_values(
+            **{k: np.asarray(v, float) * BY_NAME[k].to_internal for k, v in updates.items()}
+        )
 
 
 def _as_1d(name: str, value, n: int | None) -> np.ndarray:
@@ -224,24 +250,49 @@ class Frames:
             object.__setattr__(self, name, None if value is None else _as_1d(name, value, n))
 
     def __len__(self) -> int:
-        sizes = [np.size(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v")]
+        sizes = [
+            np.size(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v")
+        ]
         g = np.asarray(self.gimbal)
         sizes.append(g.shape[0] if g.ndim == 2 else 1)
         return max(sizes)
 
     @classmethod
-    def from_degrees(cls, lat_deg, lon_deg, h_m, yaw_deg, pitch_deg, roll_deg, gimbal_deg, u_px, v_px,
-                     f_u_px=None, f_v_px=None) -> "Frames":
+    def from_degrees(
+        cls,
+        lat_deg,
+        lon_deg,
+        h_m,
+        yaw_deg,
+        pitch_deg,
+        roll_deg,
+        gimbal_deg,
+        u_px,
+        v_px,
+        f_u_px=None,
+        f_v_px=None,
+    ) -> Frames:
         """Build frames from degrees (files' units): the usual entry point for API users.
 
         ``gimbal_deg`` is (..., 2) = (α, β) for roll-pitch, (..., 3) = (az, el, ρ) for az-el,
         and zeros for absolute camera attitude.
         """
         r = np.radians
-        return cls(r(lat_deg), r(lon_deg), h_m, r(yaw_deg), r(pitch_deg), r(roll_deg),
-                   r(np.asarray(gimbal_deg, dtype=float)), u_px, v_px, f_u_px, f_v_px)
+        return cls(
+            r(lat_deg),
+            r(lon_deg),
+            h_m,
+            r(yaw_deg),
+            r(pitch_deg),
+            r(roll_deg),
+            r(np.asarray(gimbal_deg, dtype=float)),
+            u_px,
+            v_px,
+            f_u_px,
+            f_v_px,
+        )
 
-    def take(self, index) -> "Frames":
+    def take(self, index) -> Frames:
         """Rows by index (boolean mask or integer array), broadcast rows kept as they are."""
         n = len(self)
 
@@ -251,7 +302,24 @@ class Frames:
             a = np.asarray(a)
             return a[index] if a.shape[0] == n and n != 1 else a
 
-        return Frames(*(pick(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")))
+        return Frames(
+            *(
+                pick(getattr(self, k))
+                for k in (
+                    "lat",
+                    "lon",
+                    "h",
+                    "yaw",
+                    "pitch",
+                    "roll",
+                    "gimbal",
+                    "u",
+                    "v",
+                    "f_u",
+                    "f_v",
+                )
+            )
+        )
 
 
 _FRAME_FIELDS = ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")
@@ -283,8 +351,13 @@ def concat_frames(parts) -> Frames:
                 out.append(np.full(n, np.nan))
             else:
                 a = np.asarray(v, dtype=float)
-                out.append(np.broadcast_to(a, (n,) + a.shape[1:]) if a.ndim and a.shape[0] != n else
-                           np.broadcast_to(a, (n,) + (() if k != "gimbal" else (3,))) if a.ndim == 0 else a)
+                out.append(
+                    np.broadcast_to(a, (n,) + a.shape[1:])
+                    if a.ndim and a.shape[0] != n
+                    else np.broadcast_to(a, (n,) + (() if k != "gimbal" else (3,)))
+                    if a.ndim == 0
+                    else a
+                )
         return np.concatenate(out)
 
     return Frames(*(column(k) for k in _FRAME_FIELDS))

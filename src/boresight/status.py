@@ -19,7 +19,7 @@ NOT_CONVERGED = 6
 OUTSIDE_DEM = 7
 NODATA = 8
 OCCLUDED = 9
-KLV_GAP = 10          # a video frame with no KLV packet close enough on both sides: no pose is invented
+KLV_GAP = 10  # a video frame with no KLV packet close enough on both sides: no pose is invented
 
 NAMES: dict[int, str] = {
     OK: "ok",

@@ -29,9 +29,9 @@ from boresight.sensor import Frames, SensorModel
 
 __all__ = ["Uncertainty", "predict_uncertainty", "ellipse_radius", "LE90_K"]
 
-LE90_K = 1.6448536269514722          # two-sided 90 % of a normal: P(|x| < kσ) = 0.9
+LE90_K = 1.6448536269514722  # two-sided 90 % of a normal: P(|x| < kσ) = 0.9
 _THETA, _WEIGHTS = np.polynomial.legendre.leggauss(96)
-_THETA = 0.5 * np.pi * (_THETA + 1.0)          # [0, π]: the integrand has period π
+_THETA = 0.5 * np.pi * (_THETA + 1.0)  # [0, π]: the integrand has period π
 _WEIGHTS = 0.5 * np.pi * _WEIGHTS
 
 
@@ -39,13 +39,13 @@ _WEIGHTS = 0.5 * np.pi * _WEIGHTS
 class Uncertainty:
     """Predicted horizontal and vertical uncertainty per located point (metres, degrees from north)."""
 
-    cov_en: np.ndarray          # (N, 2, 2) east/north covariance, m²
-    major: np.ndarray           # 1σ semi-major axis, m
-    minor: np.ndarray           # 1σ semi-minor axis, m
-    azimuth_deg: np.ndarray     # of the major axis, clockwise from north, [0, 180)
-    cep: np.ndarray             # radius containing 50 %
-    ce90: np.ndarray            # radius containing 90 %
-    le90: np.ndarray            # vertical, 90 %
+    cov_en: np.ndarray  # (N, 2, 2) east/north covariance, m²
+    major: np.ndarray  # 1σ semi-major axis, m
+    minor: np.ndarray  # 1σ semi-minor axis, m
+    azimuth_deg: np.ndarray  # of the major axis, clockwise from north, [0, 180)
+    cep: np.ndarray  # radius containing 50 %
+    ce90: np.ndarray  # radius containing 90 %
+    le90: np.ndarray  # vertical, 90 %
 
 
 _HERMITE_Z, _HERMITE_W = np.polynomial.hermite_e.hermegauss(64)
@@ -92,8 +92,17 @@ def ellipse_radius(s1, s2, probability: float):
     return 0.5 * (lo + hi)
 
 
-def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=None, sigma_h=0.0,
-                        param_cov=None, param_free=None) -> Uncertainty:
+def predict_uncertainty(
+    sensor: SensorModel,
+    frames: Frames,
+    lat,
+    lon,
+    h,
+    slope=None,
+    sigma_h=0.0,
+    param_cov=None,
+    param_free=None,
+) -> Uncertainty:
     """Predicted uncertainty of located points (lat, lon in rad, h in m) seen in *frames*.
 
     Parameters
@@ -113,7 +122,9 @@ def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=
     if not np.all(np.isfinite(sigma_h) & (sigma_h >= 0)):
         from boresight.errors import InputError
 
-        raise InputError(f"sigma_h: expected non-negative finite height errors (m), got {sigma_h[~(sigma_h >= 0)][:3]}")
+        raise InputError(
+            f"sigma_h: expected non-negative finite height errors (m), got {sigma_h[~(sigma_h >= 0)][:3]}"
+        )
     free = list(param_free or [])
     jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine="numba")
     # ∂(u, v)/∂T in ECEF: through the detector frame, d = Mᵀ(T − S) — by finite difference of the projection
@@ -129,9 +140,13 @@ def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=
         la, lo, hh = ecef2geodetic(moved)
         pj = projection_jacobian(sensor, frames, la, lo, hh, [], measurements=False, engine="numba")
         j_t.append(np.stack([(pj.u - jac.u) / step, (pj.v - jac.v) / step], axis=1))
-    j_e, j_n, j_u = j_t                                      # (N, 2) each: pixels per metre east/north/up
-    slope = np.zeros((n, 2)) if slope is None else np.broadcast_to(np.asarray(slope, dtype=float), (n, 2))
-    j_en = np.stack([j_e + j_u * slope[:, 0:1], j_n + j_u * slope[:, 1:2]], axis=2)     # (N, 2, 2)
+    j_e, j_n, j_u = j_t  # (N, 2) each: pixels per metre east/north/up
+    slope = (
+        np.zeros((n, 2))
+        if slope is None
+        else np.broadcast_to(np.asarray(slope, dtype=float), (n, 2))
+    )
+    j_en = np.stack([j_e + j_u * slope[:, 0:1], j_n + j_u * slope[:, 1:2]], axis=2)  # (N, 2, 2)
     nz = sensor.noise
     sig_m = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
     jm = jac.d_meas * sig_m[None, None, :]
@@ -151,5 +166,12 @@ def predict_uncertainty(sensor: SensorModel, frames: Frames, lat, lon, h, slope=
     minor = np.sqrt(np.maximum(w[:, 0], 0.0))
     az = np.degrees(np.arctan2(v[:, 0, 1], v[:, 1, 1])) % 180.0
     var_v = np.einsum("ni,nij,nj->n", slope, cov, slope) + sigma_h**2
-    return Uncertainty(cov, major, minor, az, ellipse_radius(major, minor, 0.5), ellipse_radius(major, minor, 0.9),
-                       LE90_K * np.sqrt(var_v))
+    return Uncertainty(
+        cov,
+        major,
+        minor,
+        az,
+        ellipse_radius(major, minor, 0.5),
+        ellipse_radius(major, minor, 0.9),
+        LE90_K * np.sqrt(var_v),
+    )

@@ -10,5 +10,15 @@ from boresight.calibrate.nonlinear import LOSSES, estimate_nonlinear, noise_whit
 from boresight.calibrate.observations import Observations
 from boresight.calibrate.result import Calibration, FitStatistics, check_free
 
-__all__ = ["LINEAR_FREE", "LOSSES", "Calibration", "FitStatistics", "Observations", "check_free",
-           "estimate_linear", "estimate_nonlinear", "linear_system", "noise_whitening"]
+__all__ = [
+    "LINEAR_FREE",
+    "LOSSES",
+    "Calibration",
+    "FitStatistics",
+    "Observations",
+    "check_free",
+    "estimate_linear",
+    "estimate_nonlinear",
+    "linear_system",
+    "noise_whitening",
+]

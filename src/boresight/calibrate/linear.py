@@ -16,13 +16,24 @@ observation's three rows carry two independent directions).
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from boresight.calibrate.nonlinear import _whiten, noise_whitening
 from boresight.calibrate.observations import Observations
-from boresight.calibrate.result import Calibration, FitStatistics, check_free, diagnose, summarize_fit
-from boresight.chain import gimbal_from_cam, housing_from_gimbal, ned_from_body, pixel2cam, projection_centre_ecef
+from boresight.calibrate.result import (
+    Calibration,
+    FitStatistics,
+    check_free,
+    diagnose,
+    summarize_fit,
+)
+from boresight.chain import (
+    gimbal_from_cam,
+    housing_from_gimbal,
+    ned_from_body,
+    pixel2cam,
+    projection_centre_ecef,
+)
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.jacobian import projection_jacobian
 from boresight.rotation import compose, skew, ypr
@@ -32,8 +43,13 @@ __all__ = ["LINEAR_FREE", "linear_system", "estimate_linear"]
 
 LINEAR_FREE = ("attitude_bias", "gimbal_misalignment")
 # unknown order (δy, δp, δr, δα, δβ) → positions in ω_N = (δr, δp, δy) and ω_A = (δα, δβ, 0)
-_NAMES = [("attitude_bias", 0), ("attitude_bias", 1), ("attitude_bias", 2),
-          ("gimbal_misalignment", 0), ("gimbal_misalignment", 1)]
+_NAMES = [
+    ("attitude_bias", 0),
+    ("attitude_bias", 1),
+    ("attitude_bias", 2),
+    ("gimbal_misalignment", 0),
+    ("gimbal_misalignment", 1),
+]
 
 
 def linear_system(sensor: SensorModel, obs: Observations):
@@ -50,13 +66,17 @@ def linear_system(sensor: SensorModel, obs: Observations):
     rel = target - projection_centre_ecef(sensor, f)
     n_ned = (np.swapaxes(ecef_from_ned(f.lat, f.lon), -1, -2) @ rel[..., None])[..., 0]
     n_ned /= np.linalg.norm(n_ned, axis=-1, keepdims=True)
-    xn = -skew(am)                       # columns: δr, δp, δy
-    xa = -(a @ skew(m))                  # columns: δα, δβ, (unused)
-    x = np.concatenate([xn[..., 2:3], xn[..., 1:2], xn[..., 0:1], xa[..., 0:1], xa[..., 1:2]], axis=-1)
+    xn = -skew(am)  # columns: δr, δp, δy
+    xa = -(a @ skew(m))  # columns: δα, δβ, (unused)
+    x = np.concatenate(
+        [xn[..., 2:3], xn[..., 1:2], xn[..., 0:1], xa[..., 0:1], xa[..., 1:2]], axis=-1
+    )
     return x.reshape(-1, 5), (n_ned - am).reshape(-1)
 
 
-def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3, refraction=None) -> Calibration:
+def estimate_linear(
+    sensor: SensorModel, obs: Observations, iterations: int = 3, refraction=None
+) -> Calibration:
     """The paper's estimator: corrections to attitude bias and gimbal misalignment by linear least squares.
 
     Parameters
@@ -80,11 +100,14 @@ def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3,
     resid = y - x @ np.linalg.lstsq(x, y, rcond=None)[0]
     dof = max(2 * obs.n - 5, 1)
     s2 = float(resid @ resid) / dof
-    estimate = np.concatenate([current.value("attitude_bias"), current.value("gimbal_misalignment")])
+    estimate = np.concatenate(
+        [current.value("attitude_bias"), current.value("gimbal_misalignment")]
+    )
     # covariance of the unweighted solve, scaled by its own residual variance; report pixel residuals
     # and outliers the same way the nonlinear estimator does, so the two can be compared
-    jac = projection_jacobian(current, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, list(LINEAR_FREE),
-                              engine="numba")
+    jac = projection_jacobian(
+        current, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, list(LINEAR_FREE), engine="numba"
+    )
     resid_px = np.stack([obs.frames.u - jac.u, obs.frames.v - jac.v], axis=1)
     whitening = noise_whitening(current, jac.d_meas)
     resid_w = _whiten(resid_px, *whitening)
@@ -92,9 +115,29 @@ def estimate_linear(sensor: SensorModel, obs: Observations, iterations: int = 3,
     u, s, vt = np.linalg.svd(x, full_matrices=False)
     cov = (vt.T / s**2) @ vt * s2
     sigma = np.sqrt(np.diag(cov))
-    fit = FitStatistics(cov, sigma, cov / np.outer(sigma, sigma), float(s.max() / s.min()), fit_w.chi2_reduced,
-                        int(np.sum(s > s.max() * 1e-12)), resid_px, fit_w.residual_norm, fit_w.outlier)
+    fit = FitStatistics(
+        cov,
+        sigma,
+        cov / np.outer(sigma, sigma),
+        float(s.max() / s.min()),
+        fit_w.chi2_reduced,
+        int(np.sum(s > s.max() * 1e-12)),
+        resid_px,
+        fit_w.residual_norm,
+        fit_w.outlier,
+    )
     warnings = diagnose(current, obs, _NAMES, fit)
-    return Calibration(method="linear", loss="linear", free=list(LINEAR_FREE), names=list(_NAMES), start=start,
-                       estimate=estimate, fit=fit, warnings=warnings, sensor=current, n_obs=obs.n,
-                       iterations=max(1, iterations), rows=obs.rows)
+    return Calibration(
+        method="linear",
+        loss="linear",
+        free=list(LINEAR_FREE),
+        names=list(_NAMES),
+        start=start,
+        estimate=estimate,
+        fit=fit,
+        warnings=warnings,
+        sensor=current,
+        n_obs=obs.n,
+        iterations=max(1, iterations),
+        rows=obs.rows,
+    )

@@ -72,9 +72,15 @@ def _whiten(r, l11, l21, l22):
     return out
 
 
-def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_bias", "gimbal_misalignment"),
-                       loss: str = "linear", f_scale: float = DEFAULT_F_SCALE, max_nfev: int = 100,
-                       refraction=None) -> Calibration:
+def estimate_nonlinear(
+    sensor: SensorModel,
+    obs: Observations,
+    free=("attitude_bias", "gimbal_misalignment"),
+    loss: str = "linear",
+    f_scale: float = DEFAULT_F_SCALE,
+    max_nfev: int = 100,
+    refraction=None,
+) -> Calibration:
     """Estimate the *free* parameter groups; everything else stays at the sensor file's values.
 
     Parameters
@@ -113,12 +119,16 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
     x0 = np.array([sensor.value(name)[i] for name, i in names], dtype=float)
     u_obs = np.stack([obs.frames.u, obs.frames.v], axis=1)
 
-    jac0 = projection_jacobian(sensor, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, engine="numba")
+    jac0 = projection_jacobian(
+        sensor, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, engine="numba"
+    )
     behind = ~(jac0.depth > 0)
     if np.any(behind):
         rows = ", ".join(str(r) for r in obs.rows[behind][:5])
-        raise InputError(f"observation rows {rows}: the GCP is behind the camera with the start values; "
-                         "check the GCP coordinates and the frame's angles")
+        raise InputError(
+            f"observation rows {rows}: the GCP is behind the camera with the start values; "
+            "check the GCP coordinates and the frame's angles"
+        )
     whitening = noise_whitening(sensor, jac0.d_meas)
     cache = {}
 
@@ -127,8 +137,16 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
         if key not in cache:
             cache.clear()
             s = _with_vector(sensor, names, x)
-            cache[key] = projection_jacobian(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, measurements=False,
-                                             engine="numba")
+            cache[key] = projection_jacobian(
+                s,
+                obs.frames,
+                obs.gcp_lat,
+                obs.gcp_lon,
+                obs.gcp_h,
+                free,
+                measurements=False,
+                engine="numba",
+            )
         return cache[key]
 
     def fun(x):
@@ -139,8 +157,19 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
         j = evaluate(x)
         return -_whiten(j.d_params, *whitening).reshape(-1, len(names))
 
-    res = least_squares(fun, x0, jac=jac, loss=loss, f_scale=f_scale, x_scale="jac", method="trf",
-                        max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    res = least_squares(
+        fun,
+        x0,
+        jac=jac,
+        loss=loss,
+        f_scale=f_scale,
+        x_scale="jac",
+        method="trf",
+        max_nfev=max_nfev,
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
+    )
     calibrated = _with_vector(sensor, names, res.x)
     resid_w = fun(res.x).reshape(-1, 2)
     final = evaluate(res.x)
@@ -149,8 +178,20 @@ def estimate_nonlinear(sensor: SensorModel, obs: Observations, free=("attitude_b
     warnings = diagnose(sensor, obs, names, fit)
     if not res.success:
         warnings.append(f"the solver stopped without converging: {res.message}")
-    return Calibration(method="nonlinear", loss=loss, free=list(free), names=names, start=x0, estimate=res.x,
-                       fit=fit, warnings=warnings, sensor=calibrated, n_obs=obs.n, iterations=int(res.nfev), rows=obs.rows)
+    return Calibration(
+        method="nonlinear",
+        loss=loss,
+        free=list(free),
+        names=names,
+        start=x0,
+        estimate=res.x,
+        fit=fit,
+        warnings=warnings,
+        sensor=calibrated,
+        n_obs=obs.n,
+        iterations=int(res.nfev),
+        rows=obs.rows,
+    )
 
 
 def parameter_units(names) -> list[str]:

@@ -53,14 +53,16 @@ class Observations:
         bad |= ~np.all(np.isfinite(np.broadcast_to(self.frames.gimbal, (k, 3))), axis=1)
         if np.any(bad):
             rows = ", ".join(str(r) for r in np.asarray(self.rows)[bad][:10])
-            raise InputError(f"observation rows {rows}: missing or non-finite values (pixel, pose or GCP); "
-                             "every observation needs all of them")
+            raise InputError(
+                f"observation rows {rows}: missing or non-finite values (pixel, pose or GCP); "
+                "every observation needs all of them"
+            )
 
     @property
     def n(self) -> int:
         return len(self.frames)
 
-    def apparent(self, sensor, atmosphere) -> "Observations":
+    def apparent(self, sensor, atmosphere) -> Observations:
         """The same observations with each GCP moved to where a straight line of sight would see it.
 
         Refraction bends the path from the GCP to the camera; the camera measures the apparent direction.
@@ -80,6 +82,12 @@ class Observations:
         lat, lon, h = ecef2geodetic(moved)
         return Observations(self.frames, lat, lon, h, self.rows, self.gcp_id)
 
-    def take(self, index) -> "Observations":
-        return Observations(self.frames.take(index), self.gcp_lat[index], self.gcp_lon[index], self.gcp_h[index],
-                            np.asarray(self.rows)[index], None if self.gcp_id is None else self.gcp_id[index])
+    def take(self, index) -> Observations:
+        return Observations(
+            self.frames.take(index),
+            self.gcp_lat[index],
+            self.gcp_lon[index],
+            self.gcp_h[index],
+            np.asarray(self.rows)[index],
+            None if self.gcp_id is None else self.gcp_id[index],
+        )

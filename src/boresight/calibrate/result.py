@@ -12,8 +12,15 @@ from boresight.errors import InputError
 from boresight.parameters import BY_NAME, PARAMETERS, parameter
 from boresight.sensor import SensorModel
 
-__all__ = ["FitStatistics", "Calibration", "check_free", "summarize_fit", "diagnose", "OUTLIER_PROBABILITY",
-           "CORRELATION_WARN"]
+__all__ = [
+    "FitStatistics",
+    "Calibration",
+    "check_free",
+    "summarize_fit",
+    "diagnose",
+    "OUTLIER_PROBABILITY",
+    "CORRELATION_WARN",
+]
 
 #: An observation is flagged when its whitened residual norm exceeds the χ²(2) quantile of this probability.
 OUTLIER_PROBABILITY = 0.999
@@ -31,9 +38,9 @@ class FitStatistics:
     condition_number: float
     chi2_reduced: float
     rank: int
-    residual_px: np.ndarray          # (K, 2) observed − predicted
-    residual_norm: np.ndarray        # (K,) whitened |r_k| (σ)
-    outlier: np.ndarray              # (K,) bool
+    residual_px: np.ndarray  # (K, 2) observed − predicted
+    residual_norm: np.ndarray  # (K,) whitened |r_k| (σ)
+    outlier: np.ndarray  # (K,) bool
 
     @property
     def rms_px(self) -> float:
@@ -47,20 +54,24 @@ class Calibration:
     method: str
     loss: str
     free: list
-    names: list                      # [(parameter, component)]
+    names: list  # [(parameter, component)]
     start: np.ndarray
-    estimate: np.ndarray             # internal units
+    estimate: np.ndarray  # internal units
     fit: FitStatistics
     warnings: list = field(default_factory=list)
     sensor: SensorModel | None = None
     n_obs: int = 0
     iterations: int = 0
-    rows: np.ndarray | None = None   # source row of each observation
+    rows: np.ndarray | None = None  # source row of each observation
 
     def file_units(self):
         """(estimate, 1σ, covariance) in file units (deg, px, m, ppm)."""
         scale = np.array([1.0 / BY_NAME[name].to_internal for name, _ in self.names])
-        return self.estimate * scale, self.fit.sigma * scale, self.fit.covariance * np.outer(scale, scale)
+        return (
+            self.estimate * scale,
+            self.fit.sigma * scale,
+            self.fit.covariance * np.outer(scale, scale),
+        )
 
     def labels(self) -> list[str]:
         return [f"{name}.{BY_NAME[name].components[i]}" for name, i in self.names]
@@ -96,23 +107,35 @@ def check_free(sensor: SensorModel, free, n_obs: int) -> list[str]:
     if not free:
         raise InputError("free: expected at least one parameter to estimate")
     for name in free:
-        parameter(name)           # raises with the list of known names
-    if sensor.gimbal_type == "roll-pitch" and "gimbal_misalignment" in free and "gimbal_offset" in free:
-        raise InputError("free: gimbal_misalignment and gimbal_offset cannot both be estimated on a roll-pitch "
-                         "gimbal: δα and α₀ are the same rotation (Rx(δα)·Rx(α + α₀) = Rx(α + α₀ + δα)); "
-                         "fix one (free only one of them)")
+        parameter(name)  # raises with the list of known names
+    if (
+        sensor.gimbal_type == "roll-pitch"
+        and "gimbal_misalignment" in free
+        and "gimbal_offset" in free
+    ):
+        raise InputError(
+            "free: gimbal_misalignment and gimbal_offset cannot both be estimated on a roll-pitch "
+            "gimbal: δα and α₀ are the same rotation (Rx(δα)·Rx(α + α₀) = Rx(α + α₀ + δα)); "
+            "fix one (free only one of them)"
+        )
     if "boresight" in free and "gimbal_misalignment" in free:
-        raise InputError("free: boresight and gimbal_misalignment cannot both be estimated: boresight roll and δα "
-                         "are the same rotation (R(Φ) ends in Rx(Φr), and Rx(Φr)·Rx(δα) = Rx(Φr + δα)); "
-                         "fix one (free only one of them)")
+        raise InputError(
+            "free: boresight and gimbal_misalignment cannot both be estimated: boresight roll and δα "
+            "are the same rotation (R(Φ) ends in Rx(Φr), and Rx(Φr)·Rx(δα) = Rx(Φr + δα)); "
+            "fix one (free only one of them)"
+        )
     n_par = sum(BY_NAME[name].size for name in free)
     if 2 * n_obs < n_par:
-        raise InputError(f"{n_obs} observations give {2 * n_obs} equations for {n_par} unknowns "
-                         f"({', '.join(free)}): need at least {math.ceil(n_par / 2)} observations")
+        raise InputError(
+            f"{n_obs} observations give {2 * n_obs} equations for {n_par} unknowns "
+            f"({', '.join(free)}): need at least {math.ceil(n_par / 2)} observations"
+        )
     return [p.name for p in PARAMETERS if p.name in free]
 
 
-def summarize_fit(jac_w: np.ndarray, resid_w: np.ndarray, resid_px: np.ndarray, n_par: int) -> FitStatistics:
+def summarize_fit(
+    jac_w: np.ndarray, resid_w: np.ndarray, resid_px: np.ndarray, n_par: int
+) -> FitStatistics:
     """Covariance (JᵀJ)⁻¹ by SVD, correlation, condition number (of the column-normalised J), χ²."""
     u, s, vt = np.linalg.svd(jac_w, full_matrices=False)
     tol = s.max() * max(jac_w.shape) * np.finfo(float).eps if s.size else 0.0
@@ -129,8 +152,17 @@ def summarize_fit(jac_w: np.ndarray, resid_w: np.ndarray, resid_px: np.ndarray, 
     norm = np.sqrt(np.sum(resid_w**2, axis=1))
     dof = max(resid_w.size - n_par, 1)
     threshold = math.sqrt(chi2.ppf(OUTLIER_PROBABILITY, 2))
-    return FitStatistics(cov, sigma, corr, cond, float(np.sum(resid_w**2) / dof), rank, resid_px, norm,
-                         norm > threshold)
+    return FitStatistics(
+        cov,
+        sigma,
+        corr,
+        cond,
+        float(np.sum(resid_w**2) / dof),
+        rank,
+        resid_px,
+        norm,
+        norm > threshold,
+    )
 
 
 _YAW_PAIR = {("attitude_bias", 0), ("boresight", 0)}
@@ -141,8 +173,10 @@ def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
     warnings = []
     labels = [f"{n}.{BY_NAME[n].components[i]}" for n, i in names]
     if fit.rank < len(names):
-        warnings.append(f"rank deficient ({fit.rank} of {len(names)} parameters determined): the observations "
-                        "cannot separate all free parameters; fix some or add views at other headings and tilts")
+        warnings.append(
+            f"rank deficient ({fit.rank} of {len(names)} parameters determined): the observations "
+            "cannot separate all free parameters; fix some or add views at other headings and tilts"
+        )
     k = len(names)
     for a in range(k):
         for b in range(a + 1, k):
@@ -151,24 +185,38 @@ def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
                 continue
             pair = {names[a], names[b]}
             if pair == _YAW_PAIR:
-                warnings.append(f"boresight yaw and attitude-bias yaw are not separable in level flight "
-                                f"(correlation {c:+.3f}) — fix one or add banked passes")
+                warnings.append(
+                    f"boresight yaw and attitude-bias yaw are not separable in level flight "
+                    f"(correlation {c:+.3f}) — fix one or add banked passes"
+                )
             else:
-                warnings.append(f"{labels[a]} and {labels[b]} correlate at {c:+.3f}: this geometry does not "
-                                "separate them — fix one, or add views at other headings, tilts and ranges")
+                warnings.append(
+                    f"{labels[a]} and {labels[b]} correlate at {c:+.3f}: this geometry does not "
+                    "separate them — fix one, or add views at other headings, tilts and ranges"
+                )
     heading = np.broadcast_to(obs.frames.yaw, (obs.n,))
-    spread = np.abs(np.angle(np.exp(1j * (heading - np.angle(np.mean(np.exp(1j * heading))))))).max()
+    spread = np.abs(
+        np.angle(np.exp(1j * (heading - np.angle(np.mean(np.exp(1j * heading))))))
+    ).max()
     if spread < math.radians(20.0):
-        warnings.append(f"all observations share one heading (within ±{math.degrees(spread):.0f}°): "
-                        "NED-frame attitude bias and body-frame errors are poorly separated — add views at other headings")
+        warnings.append(
+            f"all observations share one heading (within ±{math.degrees(spread):.0f}°): "
+            "NED-frame attitude bias and body-frame errors are poorly separated — add views at other headings"
+        )
     n_par = len(names)
     if obs.n * 2 < 3 * n_par:
-        warnings.append(f"only {obs.n} observations for {n_par} parameters: the estimate is barely determined; "
-                        "use more GCP images")
+        warnings.append(
+            f"only {obs.n} observations for {n_par} parameters: the estimate is barely determined; "
+            "use more GCP images"
+        )
     if fit.chi2_reduced > 4.0:
-        warnings.append(f"reduced χ² = {fit.chi2_reduced:.1f}: residuals are larger than the [noise] table "
-                        "predicts — check the noise model, or blunders (try --loss huber)")
+        warnings.append(
+            f"reduced χ² = {fit.chi2_reduced:.1f}: residuals are larger than the [noise] table "
+            "predicts — check the noise model, or blunders (try --loss huber)"
+        )
     if fit.outlier.any():
-        warnings.append(f"{int(fit.outlier.sum())} observation(s) flagged as outliers (whitened residual > "
-                        f"{math.sqrt(chi2.ppf(OUTLIER_PROBABILITY, 2)):.2f} σ): check those GCP identifications")
+        warnings.append(
+            f"{int(fit.outlier.sum())} observation(s) flagged as outliers (whitened residual > "
+            f"{math.sqrt(chi2.ppf(OUTLIER_PROBABILITY, 2)):.2f} σ): check those GCP identifications"
+        )
     return warnings

@@ -17,9 +17,19 @@ from boresight import __version__
 from boresight.errors import BoresightWarning
 
 #: subcommand → module (imported when the command is used: `boresight klv` does not load the estimator)
-COMMANDS = {"locate": "locate", "project": "project", "demo": "demo", "calibrate": "calibrate",
-            "simulate": "simulate", "geoid": "geoid", "klv": "klv", "evaluate": "evaluate", "frame": "frame",
-            "footprints": "footprints", "report": "report"}
+COMMANDS = {
+    "locate": "locate",
+    "project": "project",
+    "demo": "demo",
+    "calibrate": "calibrate",
+    "simulate": "simulate",
+    "geoid": "geoid",
+    "klv": "klv",
+    "evaluate": "evaluate",
+    "frame": "frame",
+    "footprints": "footprints",
+    "report": "report",
+}
 
 
 class _LazyGroup(click.Group):
@@ -36,7 +46,10 @@ class _LazyGroup(click.Group):
         return importlib.import_module(f"boresight.cli.{COMMANDS[name]}").command
 
 
-@click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(
+    cls=_LazyGroup,
+    context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
+)
 @click.version_option(__version__, prog_name="boresight")
 @click.pass_context
 def main(ctx: click.Context) -> None:
@@ -63,5 +76,3 @@ def _quiet_numerics(ctx: click.Context) -> None:
     warnings.filterwarnings("ignore", category=RuntimeWarning)
     warnings.filterwarnings("always", category=BoresightWarning)
     warnings.showwarning = _show_warning
-
-

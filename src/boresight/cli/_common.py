@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 import contextlib
 import os
 import sys
-from typing import Iterable
 
 import click
 
 from boresight.errors import BoresightError
 
-__all__ = ["EXIT_ROW_ERRORS", "EXIT_FAILURE", "fail_on_input_errors", "report_row_errors", "output_stream", "input_source",
-           "refraction_options", "atmosphere_from"]
+__all__ = [
+    "EXIT_ROW_ERRORS",
+    "EXIT_FAILURE",
+    "fail_on_input_errors",
+    "report_row_errors",
+    "output_stream",
+    "input_source",
+    "refraction_options",
+    "atmosphere_from",
+]
 
 EXIT_ROW_ERRORS = 1
 EXIT_FAILURE = 2
@@ -56,19 +64,36 @@ def output_stream(path: str | None):
     else:
         from boresight.io.atomic import atomic_open
 
-        with atomic_open(path, "w", encoding="utf-8", newline="") as f:     # never a half file under its name
+        with atomic_open(
+            path, "w", encoding="utf-8", newline=""
+        ) as f:  # never a half file under its name
             yield f
 
 
 def refraction_options(f):
     """--refraction / --surface-pressure-hpa / --surface-temperature-k, shared by locate and project."""
-    f = click.option("--surface-temperature-k", type=float, default=288.15, show_default=True,
-                     help="Mean-sea-level (H = 0) temperature of the atmosphere, K.")(f)
-    f = click.option("--surface-pressure-hpa", type=float, default=1013.25, show_default=True,
-                     help="Mean-sea-level (H = 0) pressure of the atmosphere, hPa.")(f)
-    f = click.option("--refraction", type=click.Choice(["standard", "none"]), default="standard", show_default=True,
-                     help="standard: the line of sight is the apparent direction through a US-76 atmosphere "
-                          "(MODEL §6.3); none: straight rays.")(f)
+    f = click.option(
+        "--surface-temperature-k",
+        type=float,
+        default=288.15,
+        show_default=True,
+        help="Mean-sea-level (H = 0) temperature of the atmosphere, K.",
+    )(f)
+    f = click.option(
+        "--surface-pressure-hpa",
+        type=float,
+        default=1013.25,
+        show_default=True,
+        help="Mean-sea-level (H = 0) pressure of the atmosphere, hPa.",
+    )(f)
+    f = click.option(
+        "--refraction",
+        type=click.Choice(["standard", "none"]),
+        default="standard",
+        show_default=True,
+        help="standard: the line of sight is the apparent direction through a US-76 atmosphere "
+        "(MODEL §6.3); none: straight rays.",
+    )(f)
     return f
 
 

@@ -12,7 +12,12 @@ import numpy as np
 
 from boresight.calibrate import LOSSES, estimate_linear, estimate_nonlinear
 from boresight.calibrate.nonlinear import DEFAULT_F_SCALE
-from boresight.cli._common import (read_inputs_with_observations, EXIT_ROW_ERRORS, fail_on_input_errors, refraction_options)
+from boresight.cli._common import (
+    EXIT_ROW_ERRORS,
+    fail_on_input_errors,
+    read_inputs_with_observations,
+    refraction_options,
+)
 from boresight.io import write_sensor
 from boresight.parameters import BY_NAME, PARAMETERS
 
@@ -23,31 +28,48 @@ def format_report(cal, excluded: int) -> str:
     """The human-readable table of a calibration."""
     est, sig, _ = cal.file_units()
     start = cal.start * np.array([1.0 / BY_NAME[n].to_internal for n, _ in cal.names])
-    lines = [f"boresight calibrate — {cal.method}, loss {cal.loss}, {cal.n_obs} observations"
-             + (f" ({excluded} rows excluded, see ERROR lines)" if excluded else ""),
-             "",
-             f"{'parameter':30s} {'start':>12s} {'estimate':>12s} {'1σ':>11s}  unit"]
+    lines = [
+        f"boresight calibrate — {cal.method}, loss {cal.loss}, {cal.n_obs} observations"
+        + (f" ({excluded} rows excluded, see ERROR lines)" if excluded else ""),
+        "",
+        f"{'parameter':30s} {'start':>12s} {'estimate':>12s} {'1σ':>11s}  unit",
+    ]
     for label, name_i, s0, e, s in zip(cal.labels(), cal.names, start, est, sig):
         lines.append(f"{label:30s} {s0:12.6f} {e:12.6f} {s:11.6f}  {BY_NAME[name_i[0]].file_unit}")
     f = cal.fit
-    lines += ["",
-              f"reduced χ² {f.chi2_reduced:.3f}   condition number {f.condition_number:.3g}   "
-              f"residual RMS {f.rms_px:.3f} px   outliers {int(f.outlier.sum())}"]
-    strong = [(cal.labels()[a], cal.labels()[b], f.correlation[a, b]) for a in range(len(cal.names))
-              for b in range(a + 1, len(cal.names)) if abs(f.correlation[a, b]) > 0.5]
+    lines += [
+        "",
+        f"reduced χ² {f.chi2_reduced:.3f}   condition number {f.condition_number:.3g}   "
+        f"residual RMS {f.rms_px:.3f} px   outliers {int(f.outlier.sum())}",
+    ]
+    strong = [
+        (cal.labels()[a], cal.labels()[b], f.correlation[a, b])
+        for a in range(len(cal.names))
+        for b in range(a + 1, len(cal.names))
+        if abs(f.correlation[a, b]) > 0.5
+    ]
     if strong:
-        lines.append("correlations above 0.5: " + "; ".join(f"{a} ~ {b} {c:+.2f}" for a, b, c in strong))
+        lines.append(
+            "correlations above 0.5: " + "; ".join(f"{a} ~ {b} {c:+.2f}" for a, b, c in strong)
+        )
     for w in cal.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
 
 
 def calibration_json(cal, excluded: int) -> dict:
-    rec = cal.record(dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+    rec = cal.record(dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
     rec["rows_excluded"] = excluded
-    rec["residuals"] = [{"row": int(r), "du_px": round(float(d[0]), 6), "dv_px": round(float(d[1]), 6),
-                         "norm_sigma": round(float(n), 4), "outlier": bool(o)}
-                        for r, d, n, o in zip(cal.rows, cal.fit.residual_px, cal.fit.residual_norm, cal.fit.outlier)]
+    rec["residuals"] = [
+        {
+            "row": int(r),
+            "du_px": round(float(d[0]), 6),
+            "dv_px": round(float(d[1]), 6),
+            "norm_sigma": round(float(n), 4),
+            "outlier": bool(o),
+        }
+        for r, d, n, o in zip(cal.rows, cal.fit.residual_px, cal.fit.residual_norm, cal.fit.outlier)
+    ]
     return rec
 
 
@@ -58,30 +80,91 @@ def _positive_finite(ctx, param, value):
 
 
 @click.command("calibrate")
-@click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False),
-              help="Sensor TOML file: start values, fixed parameters and the [noise] used for weighting.")
-@click.option("--gcps", "gcps_path", required=True,
-              help="Observations CSV: frame columns, u_px/v_px of the GCP, gcp_lat_deg, gcp_lon_deg, gcp_h_m; '-' is stdin.")
-@click.option("--free", default=_PAPER_SET, show_default=True,
-              help="Comma-separated parameters to estimate: " + ", ".join(p.name for p in PARAMETERS) + ".")
-@click.option("--method", type=click.Choice(["nonlinear", "linear"]), default="nonlinear", show_default=True,
-              help="nonlinear: any --free set, weighted, robust; linear: the paper's estimator of the paper's set.")
-@click.option("--loss", type=click.Choice(list(LOSSES)), default="linear", show_default=True,
-              help="Robust loss for the nonlinear method (huber or soft_l1 resist mis-identified GCPs).")
-@click.option("--f-scale", type=float, default=DEFAULT_F_SCALE, show_default=True, callback=_positive_finite,
-              help="Residual (in σ) where a robust loss starts to down-weight.")
-@click.option("--iterations", type=click.IntRange(min=1), default=3, show_default=True,
-              help="Re-linearisations of the linear method (the paper: 1).")
+@click.option(
+    "--sensor",
+    "sensor_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Sensor TOML file: start values, fixed parameters and the [noise] used for weighting.",
+)
+@click.option(
+    "--gcps",
+    "gcps_path",
+    required=True,
+    help="Observations CSV: frame columns, u_px/v_px of the GCP, gcp_lat_deg, gcp_lon_deg, gcp_h_m; '-' is stdin.",
+)
+@click.option(
+    "--free",
+    default=_PAPER_SET,
+    show_default=True,
+    help="Comma-separated parameters to estimate: " + ", ".join(p.name for p in PARAMETERS) + ".",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["nonlinear", "linear"]),
+    default="nonlinear",
+    show_default=True,
+    help="nonlinear: any --free set, weighted, robust; linear: the paper's estimator of the paper's set.",
+)
+@click.option(
+    "--loss",
+    type=click.Choice(list(LOSSES)),
+    default="linear",
+    show_default=True,
+    help="Robust loss for the nonlinear method (huber or soft_l1 resist mis-identified GCPs).",
+)
+@click.option(
+    "--f-scale",
+    type=float,
+    default=DEFAULT_F_SCALE,
+    show_default=True,
+    callback=_positive_finite,
+    help="Residual (in σ) where a robust loss starts to down-weight.",
+)
+@click.option(
+    "--iterations",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="Re-linearisations of the linear method (the paper: 1).",
+)
 @refraction_options
-@click.option("--json", "as_json", is_flag=True, help="Print the full result as JSON instead of the table.")
-@click.option("--html", "html_path", type=click.Path(dir_okay=False), default=None,
-              help="Also write a self-contained HTML map: the GCPs and where their images put them before and "
-                   "after calibration (on each GCP's height), with the calibration summary.")
-@click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
-              help="Calibrated sensor TOML to write (with a [calibration] table).")
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print the full result as JSON instead of the table."
+)
+@click.option(
+    "--html",
+    "html_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also write a self-contained HTML map: the GCPs and where their images put them before and "
+    "after calibration (on each GCP's height), with the calibration summary.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Calibrated sensor TOML to write (with a [calibration] table).",
+)
 @click.pass_context
-def command(ctx, sensor_path, gcps_path, free, method, loss, f_scale, iterations, refraction, surface_pressure_hpa,
-            surface_temperature_k, as_json, html_path, output_path):
+def command(
+    ctx,
+    sensor_path,
+    gcps_path,
+    free,
+    method,
+    loss,
+    f_scale,
+    iterations,
+    refraction,
+    surface_pressure_hpa,
+    surface_temperature_k,
+    as_json,
+    html_path,
+    output_path,
+):
     """Estimate installation errors from images of ground control points.
 
     Each row is one observation: a frame's measurements and the pixel where a
@@ -90,27 +173,39 @@ def command(ctx, sensor_path, gcps_path, free, method, loss, f_scale, iterations
     correlations, reduced χ², outliers and warnings about parameters the
     geometry cannot separate; writes the calibrated sensor file.
     """
-    given = {name for name in ("loss", "f_scale", "iterations")
-             if ctx.get_parameter_source(name) != click.core.ParameterSource.DEFAULT}
+    given = {
+        name
+        for name in ("loss", "f_scale", "iterations")
+        if ctx.get_parameter_source(name) != click.core.ParameterSource.DEFAULT
+    }
     if method == "linear" and given & {"loss", "f_scale"}:
-        raise click.UsageError("--loss and --f-scale belong to --method nonlinear; the linear estimator is "
-                               "unweighted least squares")
+        raise click.UsageError(
+            "--loss and --f-scale belong to --method nonlinear; the linear estimator is "
+            "unweighted least squares"
+        )
     if method == "nonlinear" and "iterations" in given:
-        raise click.UsageError("--iterations belongs to --method linear (the nonlinear estimator iterates to "
-                               "convergence)")
+        raise click.UsageError(
+            "--iterations belongs to --method linear (the nonlinear estimator iterates to "
+            "convergence)"
+        )
     with fail_on_input_errors():
-        sensor, atm, obs, errors = read_inputs_with_observations(sensor_path, gcps_path, refraction,
-                                                                 surface_pressure_hpa, surface_temperature_k)
+        sensor, atm, obs, errors = read_inputs_with_observations(
+            sensor_path, gcps_path, refraction, surface_pressure_hpa, surface_temperature_k
+        )
         n_errors = len(errors)
         excluded = len({e.row for e in errors})
         if method == "linear":
             if free != _PAPER_SET:
-                raise click.UsageError("--method linear estimates the paper's set only "
-                                       f"(--free {_PAPER_SET}); use --method nonlinear for others")
+                raise click.UsageError(
+                    "--method linear estimates the paper's set only "
+                    f"(--free {_PAPER_SET}); use --method nonlinear for others"
+                )
             cal = estimate_linear(sensor, obs, iterations=iterations, refraction=atm)
         else:
-            cal = estimate_nonlinear(sensor, obs, free=free, loss=loss, f_scale=f_scale, refraction=atm)
-        record = cal.record(dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+            cal = estimate_nonlinear(
+                sensor, obs, free=free, loss=loss, f_scale=f_scale, refraction=atm
+            )
+        record = cal.record(dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
         record["rows_excluded"] = excluded
         record["refraction"] = atm.label if atm is not None else "none"
         write_sensor(replace(cal.sensor, calibration=record), output_path)
@@ -118,10 +213,17 @@ def command(ctx, sensor_path, gcps_path, free, method, loss, f_scale, iterations
             from boresight.geolocate import locate
             from boresight.report.maps import checkpoints_report
 
-            located = {"before calibration": locate(sensor, obs.frames, obs.gcp_h, refraction=atm),
-                       "after calibration": locate(cal.sensor, obs.frames, obs.gcp_h, refraction=atm)}
-            checkpoints_report(html_path, f"boresight calibrate: {gcps_path}", obs, located,
-                               notes=[format_report(cal, excluded)])
+            located = {
+                "before calibration": locate(sensor, obs.frames, obs.gcp_h, refraction=atm),
+                "after calibration": locate(cal.sensor, obs.frames, obs.gcp_h, refraction=atm),
+            }
+            checkpoints_report(
+                html_path,
+                f"boresight calibrate: {gcps_path}",
+                obs,
+                located,
+                notes=[format_report(cal, excluded)],
+            )
         if as_json:
             click.echo(json.dumps(calibration_json(cal, excluded), indent=1))
         else:

@@ -9,8 +9,14 @@ from boresight.cli.simulate import run_flight_test
 
 @click.command("demo")
 @click.option("--seed", type=int, default=7, show_default=True)
-@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default="boresight-demo", show_default=True,
-              help="Where the table (CSV, JSON), the scatter plot (PNG) and the report (Markdown) go.")
+@click.option(
+    "-o",
+    "--output-dir",
+    type=click.Path(file_okay=False),
+    default="boresight-demo",
+    show_default=True,
+    help="Where the table (CSV, JSON), the scatter plot (PNG) and the report (Markdown) go.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the table as JSON.")
 def command(seed, output_dir, as_json):
     """Simulate a long-range oblique flight over mountains, calibrate from GCPs, locate, print the accuracy table.

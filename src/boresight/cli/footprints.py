@@ -9,20 +9,59 @@ from boresight.cli._common import fail_on_input_errors, refraction_options
 
 @click.command("footprints")
 @click.argument("frames_path", type=click.Path(exists=True, dir_okay=False))
-@click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False), help="Sensor TOML file.")
-@click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
-              help="Corner and centre rays meet this terrain (first hit); repeat for a mosaic.")
-@click.option("--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`).")
-@click.option("--height", "height_m", type=float, default=None,
-              help="Without a DEM: the ellipsoidal height of the ground, m (default: each row's "
-                   "klv_frame_center_h_msl_m on MSL where present, else 0).")
-@click.option("--targets", "targets_path", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Located targets CSV (boresight locate output, with --uncertainty for CE90/LE90).")
+@click.option(
+    "--sensor",
+    "sensor_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Sensor TOML file.",
+)
+@click.option(
+    "--dem",
+    "dem_paths",
+    multiple=True,
+    type=click.Path(dir_okay=False),
+    help="Corner and centre rays meet this terrain (first hit); repeat for a mosaic.",
+)
+@click.option(
+    "--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`)."
+)
+@click.option(
+    "--height",
+    "height_m",
+    type=float,
+    default=None,
+    help="Without a DEM: the ellipsoidal height of the ground, m (default: each row's "
+    "klv_frame_center_h_msl_m on MSL where present, else 0).",
+)
+@click.option(
+    "--targets",
+    "targets_path",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Located targets CSV (boresight locate output, with --uncertainty for CE90/LE90).",
+)
 @refraction_options
-@click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
-              help="layers.gpkg (four layers) or .geojson (one FeatureCollection, a `layer` property).")
-def command(frames_path, sensor_path, dem_paths, dem_datum, height_m, targets_path, refraction, surface_pressure_hpa,
-            surface_temperature_k, output_path):
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="layers.gpkg (four layers) or .geojson (one FeatureCollection, a `layer` property).",
+)
+def command(
+    frames_path,
+    sensor_path,
+    dem_paths,
+    dem_datum,
+    height_m,
+    targets_path,
+    refraction,
+    surface_pressure_hpa,
+    surface_temperature_k,
+    output_path,
+):
     """Platform track, frame-centre track, frame footprints and located targets of FRAMES_PATH.
 
     The layers of ArcGIS's "Video Metadata To Feature Class": platform_track (LineString of the sensor
@@ -39,8 +78,14 @@ def command(frames_path, sensor_path, dem_paths, dem_datum, height_m, targets_pa
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
-        layers = frame_layers(frames_path, sensor, dem=dem, height_m=height_m, refraction=atm,
-                              targets_path=targets_path)
+        layers = frame_layers(
+            frames_path,
+            sensor,
+            dem=dem,
+            height_m=height_m,
+            refraction=atm,
+            targets_path=targets_path,
+        )
         write_layers(layers, output_path)
         counts = ", ".join(f"{name} {len(layer['geometry'])}" for name, layer in layers.items())
         click.echo(f"wrote {output_path}: {counts}", err=True)

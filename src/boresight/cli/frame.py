@@ -9,17 +9,47 @@ from boresight.cli._common import fail_on_input_errors
 
 @click.command("frame")
 @click.argument("video_path", type=click.Path(exists=True, dir_okay=False))
-@click.option("--pts-s", type=float, default=None, help="The frame shown at this presentation time (s, as pts_s).")
-@click.option("--frame-index", type=click.IntRange(min=0), default=None, help="The frame with this index (0-based).")
-@click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
-              help="PNG file to write.")
-@click.option("--frames-out", type=click.Path(dir_okay=False), default=None,
-              help="Also write the frame's pose row (as `boresight klv --at frames` gives it), ready for locate "
-                   "once u_px/v_px are set to the picked pixel.")
-@click.option("--stream", "stream_index", type=int, default=None, help="The KLV stream (default: the first with ST 0601).")
-@click.option("--max-gap-s", type=click.FloatRange(min=0.0, min_open=True), default=1.0, show_default=True)
+@click.option(
+    "--pts-s",
+    type=float,
+    default=None,
+    help="The frame shown at this presentation time (s, as pts_s).",
+)
+@click.option(
+    "--frame-index",
+    type=click.IntRange(min=0),
+    default=None,
+    help="The frame with this index (0-based).",
+)
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="PNG file to write.",
+)
+@click.option(
+    "--frames-out",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also write the frame's pose row (as `boresight klv --at frames` gives it), ready for locate "
+    "once u_px/v_px are set to the picked pixel.",
+)
+@click.option(
+    "--stream",
+    "stream_index",
+    type=int,
+    default=None,
+    help="The KLV stream (default: the first with ST 0601).",
+)
+@click.option(
+    "--max-gap-s", type=click.FloatRange(min=0.0, min_open=True), default=1.0, show_default=True
+)
 @click.option("--klv-latency-ms", type=float, default=0.0, show_default=True)
-def command(video_path, pts_s, frame_index, output_path, frames_out, stream_index, max_gap_s, klv_latency_ms):
+def command(
+    video_path, pts_s, frame_index, output_path, frames_out, stream_index, max_gap_s, klv_latency_ms
+):
     """Write one decoded frame of VIDEO_PATH as PNG.
 
     Give --pts-s or --frame-index.  Pixel (u, v) of the PNG is the u_px, v_px that locate takes (0-based,
@@ -36,13 +66,16 @@ def command(video_path, pts_s, frame_index, output_path, frames_out, stream_inde
 
         with atomic_path(output_path) as tmp:
             Image.fromarray(image).save(tmp, format="PNG")
-        click.echo(f"frame {index} at pts_s {t:.6f} ({image.shape[1]}×{image.shape[0]}) → {output_path}", err=True)
+        click.echo(
+            f"frame {index} at pts_s {t:.6f} ({image.shape[1]}×{image.shape[0]}) → {output_path}",
+            err=True,
+        )
         if frames_out:
             from boresight.cli.klv import command as klv_command
 
             ctx = click.get_current_context()
-            import tempfile
             from pathlib import Path
+            import tempfile
 
             import pandas as pd
 
@@ -50,13 +83,22 @@ def command(video_path, pts_s, frame_index, output_path, frames_out, stream_inde
 
             with tempfile.TemporaryDirectory() as d:
                 rows = Path(d) / "frames.csv"
-                args = [video_path, "--at", "frames", "-o", str(rows), "--max-gap-s", str(max_gap_s),
-                        "--klv-latency-ms", str(klv_latency_ms)]
+                args = [
+                    video_path,
+                    "--at",
+                    "frames",
+                    "-o",
+                    str(rows),
+                    "--max-gap-s",
+                    str(max_gap_s),
+                    "--klv-latency-ms",
+                    str(klv_latency_ms),
+                ]
                 if stream_index is not None:
                     args += ["--stream", str(stream_index)]
                 try:
                     klv_command.main(args, standalone_mode=False, parent=ctx)
-                except SystemExit as exc:                 # problems in the stream: reported, rows still written
+                except SystemExit as exc:  # problems in the stream: reported, rows still written
                     if exc.code not in (0, 1, None) or not rows.exists():
                         raise
                 table = pd.read_csv(rows, dtype=str, keep_default_na=False)

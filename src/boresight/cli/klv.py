@@ -16,8 +16,15 @@ from boresight.cli._common import EXIT_FAILURE, EXIT_ROW_ERRORS, fail_on_input_e
 from boresight.errors import InputError
 from boresight.io import write_sensor
 from boresight.io.klv import decode_stream
-from boresight.io.klv_frames import (align_pts, expand_points, interpolate_poses, packet_poses, sensor_for_klv,
-                                     standalone_vmti_rows, vmti_rows)
+from boresight.io.klv_frames import (
+    align_pts,
+    expand_points,
+    interpolate_poses,
+    packet_poses,
+    sensor_for_klv,
+    standalone_vmti_rows,
+    vmti_rows,
+)
 
 
 def _parse_mapping(text: str | None) -> dict[str, str]:
@@ -27,11 +34,15 @@ def _parse_mapping(text: str | None) -> dict[str, str]:
     out = {}
     for part in text.split(","):
         if "=" not in part:
-            raise click.BadParameter(f"{part!r}: expected OURS=THEIRS, e.g. u_px=X pixels", param_hint="--target-columns")
+            raise click.BadParameter(
+                f"{part!r}: expected OURS=THEIRS, e.g. u_px=X pixels", param_hint="--target-columns"
+            )
         ours, theirs = (x.strip() for x in part.split("=", 1))
         if ours not in ("frame_index", "pts_s", "time", "u_px", "v_px", "track_id"):
-            raise click.BadParameter(f"{ours!r}: expected one of frame_index, pts_s, time, u_px, v_px, track_id",
-                                     param_hint="--target-columns")
+            raise click.BadParameter(
+                f"{ours!r}: expected one of frame_index, pts_s, time, u_px, v_px, track_id",
+                param_hint="--target-columns",
+            )
         out[ours] = theirs
     return out
 
@@ -45,14 +56,18 @@ def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.Dat
     rename = {theirs: ours for ours, theirs in mapping.items()}
     missing = [theirs for theirs in rename if theirs not in table.columns]
     if missing:
-        raise InputError(f"{path}: --target-columns names {missing} not in the file; columns: {', '.join(table.columns)}")
+        raise InputError(
+            f"{path}: --target-columns names {missing} not in the file; columns: {', '.join(table.columns)}"
+        )
     table = table.rename(columns=rename)
     for col in ("u_px", "v_px"):
         if col not in table.columns:
             raise InputError(f"{path}: no {col} column (map one with --target-columns {col}=NAME)")
     keys = [k for k in ("frame_index", "pts_s", "time") if k in table.columns]
     if not keys:
-        raise InputError(f"{path}: a target track needs frame_index, pts_s or time (map one with --target-columns)")
+        raise InputError(
+            f"{path}: a target track needs frame_index, pts_s or time (map one with --target-columns)"
+        )
     if "frame_index" in table.columns:
         fi = pd.to_numeric(table["frame_index"], errors="coerce") - frame_index_base
         table["frame_index"] = fi
@@ -61,37 +76,125 @@ def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.Dat
 
 @click.command("klv")
 @click.argument("klv_path", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", "output_path", default="-", show_default=True, help="Frames CSV; '-' writes stdout.")
-@click.option("--list", "list_streams_", is_flag=True, help="Print the file's streams (KLV ones marked) and exit.")
-@click.option("--stream", "stream_index", type=int, default=None,
-              help="The KLV stream to read (default: the first that holds ST 0601).")
-@click.option("--at", "at", type=click.Choice(["packets", "frames"]), default="packets", show_default=True,
-              help="packets: a row per KLV packet; frames: a row per video frame, the pose interpolated to it.")
-@click.option("--max-gap-s", type=click.FloatRange(min=0.0, min_open=True), default=1.0, show_default=True,
-              help="With --at frames (and --targets): a frame farther than this from a packet on either side "
-                   "gets klv_status klv_gap and no pose.")
-@click.option("--klv-latency-ms", type=float, default=0.0, show_default=True,
-              help="The metadata lags the video by this much: a packet with PTS p describes the frame at p − L.")
-@click.option("--sensor-out", type=click.Path(dir_okay=False), default=None,
-              help="Also write a sensor TOML for these frames (az-el gimbal, this image size, no installation errors).")
-@click.option("--width-px", type=click.IntRange(min=1), default=None,
-              help="Image width (not in ST 0601); default: the video's, else 1920.")
-@click.option("--height-px", type=click.IntRange(min=1), default=None, help="Image height; default: the video's, else 1080.")
-@click.option("--points", type=click.Choice(["centre", "all", "vmti"]), default="centre", show_default=True,
-              help="centre: the image centre; all: also the four image corners; vmti: one row per ST 0903 "
-                   "detection (tag 74) at its centroid.")
-@click.option("--hfov-deg", type=click.FloatRange(0.0, 180.0, min_open=True, max_open=True), default=None,
-              help="Horizontal field of view for packets without tag 16 (otherwise such rows are flagged).")
-@click.option("--targets", "targets_path", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="A target track CSV (frame_index or pts_s or time, u_px, v_px, optional track_id): one row per "
-                   "target, with the pose at its time, ready for locate.")
-@click.option("--target-columns", default=None,
-              help="Map the track's columns, e.g. 'frame_index=Frame,u_px=X pixels,v_px=Y pixels'.")
-@click.option("--frame-index-base", type=click.IntRange(0, 1), default=0, show_default=True,
-              help="The track's frame numbers count from 0 or from 1.")
-@click.option("--accept-bad-checksum", is_flag=True, help="Keep packets whose BCC-16 checksum does not verify.")
-def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, klv_latency_ms, sensor_out, width_px,
-            height_px, points, hfov_deg, targets_path, target_columns, frame_index_base, accept_bad_checksum):
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    default="-",
+    show_default=True,
+    help="Frames CSV; '-' writes stdout.",
+)
+@click.option(
+    "--list",
+    "list_streams_",
+    is_flag=True,
+    help="Print the file's streams (KLV ones marked) and exit.",
+)
+@click.option(
+    "--stream",
+    "stream_index",
+    type=int,
+    default=None,
+    help="The KLV stream to read (default: the first that holds ST 0601).",
+)
+@click.option(
+    "--at",
+    "at",
+    type=click.Choice(["packets", "frames"]),
+    default="packets",
+    show_default=True,
+    help="packets: a row per KLV packet; frames: a row per video frame, the pose interpolated to it.",
+)
+@click.option(
+    "--max-gap-s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="With --at frames (and --targets): a frame farther than this from a packet on either side "
+    "gets klv_status klv_gap and no pose.",
+)
+@click.option(
+    "--klv-latency-ms",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="The metadata lags the video by this much: a packet with PTS p describes the frame at p − L.",
+)
+@click.option(
+    "--sensor-out",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also write a sensor TOML for these frames (az-el gimbal, this image size, no installation errors).",
+)
+@click.option(
+    "--width-px",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Image width (not in ST 0601); default: the video's, else 1920.",
+)
+@click.option(
+    "--height-px",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Image height; default: the video's, else 1080.",
+)
+@click.option(
+    "--points",
+    type=click.Choice(["centre", "all", "vmti"]),
+    default="centre",
+    show_default=True,
+    help="centre: the image centre; all: also the four image corners; vmti: one row per ST 0903 "
+    "detection (tag 74) at its centroid.",
+)
+@click.option(
+    "--hfov-deg",
+    type=click.FloatRange(0.0, 180.0, min_open=True, max_open=True),
+    default=None,
+    help="Horizontal field of view for packets without tag 16 (otherwise such rows are flagged).",
+)
+@click.option(
+    "--targets",
+    "targets_path",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="A target track CSV (frame_index or pts_s or time, u_px, v_px, optional track_id): one row per "
+    "target, with the pose at its time, ready for locate.",
+)
+@click.option(
+    "--target-columns",
+    default=None,
+    help="Map the track's columns, e.g. 'frame_index=Frame,u_px=X pixels,v_px=Y pixels'.",
+)
+@click.option(
+    "--frame-index-base",
+    type=click.IntRange(0, 1),
+    default=0,
+    show_default=True,
+    help="The track's frame numbers count from 0 or from 1.",
+)
+@click.option(
+    "--accept-bad-checksum",
+    is_flag=True,
+    help="Keep packets whose BCC-16 checksum does not verify.",
+)
+def command(
+    klv_path,
+    output_path,
+    list_streams_,
+    stream_index,
+    at,
+    max_gap_s,
+    klv_latency_ms,
+    sensor_out,
+    width_px,
+    height_px,
+    points,
+    hfov_deg,
+    targets_path,
+    target_columns,
+    frame_index_base,
+    accept_bad_checksum,
+):
     """Decode MISB ST 0601 KLV into frames: a raw KLV stream, or the KLV data stream of a video.
 
     KLV_PATH is a raw KLV byte stream or any container FFmpeg demuxes (MPEG-TS .ts/.mpg/.m2ts, .mp4,
@@ -134,24 +237,31 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
             pts = [None] * len(packets)
             width_px, height_px = width_px or 1920, height_px or 1080
         else:
-            from boresight.io.video import klv_units, list_streams, select_klv_stream, video_frame_times
+            from boresight.io.video import (
+                list_streams,
+                select_klv_stream,
+                video_frame_times,
+            )
 
             streams = list_streams(klv_path)
             info = select_klv_stream(klv_path, stream_index, streams)
             videos = [s for s in streams if s.kind == "video"]
             # pass 1, streamed: what time alignment needs (checksum, time stamp, PTS) — a few bytes a packet
             ok_flags, times, pts = array("b"), array("d"), array("d")
-            spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)     # the KLV bytes, for pass 2
+            spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)  # the KLV bytes, for pass 2
             for p, unit_pts in _container_packets(klv_path, info.index, problems, spool):
                 ok_flags.append(p.checksum_ok)
                 t_us = p.values.get("precision_time_us")
                 times.append(np.nan if t_us is None else float(t_us))
                 pts.append(np.nan if unit_pts is None else unit_pts)
             packets = None
-            if points == "vmti":                     # standalone ST 0903 sets, in any KLV stream
+            if points == "vmti":  # standalone ST 0903 sets, in any KLV stream
                 vmti_sets = _standalone_vmti(klv_path, streams, problems)
             if videos:
-                width_px, height_px = width_px or videos[0].width_px, height_px or videos[0].height_px
+                width_px, height_px = (
+                    width_px or videos[0].width_px,
+                    height_px or videos[0].height_px,
+                )
             width_px, height_px = width_px or 1920, height_px or 1080
             if at == "frames" or (targets_path and "frame_index" in mapping):
                 frame_times = video_frame_times(klv_path, problems)
@@ -159,13 +269,22 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
             click.echo(f"ERROR: {klv_path}: {p}", err=True)
         if kind == "klv":
             ok_flags = np.array([p.checksum_ok for p in packets], dtype=bool)
-            times = np.array([np.nan if p.values.get("precision_time_us") is None else
-                              float(p.values["precision_time_us"]) for p in packets])
+            times = np.array(
+                [
+                    np.nan
+                    if p.values.get("precision_time_us") is None
+                    else float(p.values["precision_time_us"])
+                    for p in packets
+                ]
+            )
         ok_flags = np.asarray(ok_flags, dtype=bool)
         keep = ok_flags | accept_bad_checksum
         if not keep.any():
-            why = ("no ST 0601 packet found" if not keep.size else
-                   f"all {keep.size} packets fail their checksum (--accept-bad-checksum keeps them)")
+            why = (
+                "no ST 0601 packet found"
+                if not keep.size
+                else f"all {keep.size} packets fail their checksum (--accept-bad-checksum keeps them)"
+            )
             click.echo(f"ERROR: {klv_path}: no usable ST 0601 packet: {why}", err=True)
             sys.exit(EXIT_FAILURE)
         times_us = np.asarray(times, dtype=float)[keep]
@@ -175,8 +294,10 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
             pts_s = (times_us - t0) / 1e6
             source = np.where(np.isfinite(pts_s), "time", "none").astype(object)
         else:
-            pts_s, source = align_pts([None if not np.isfinite(x) else x for x in np.asarray(pts)[keep]],
-                                      [None if not np.isfinite(x) else int(x) for x in times_us])
+            pts_s, source = align_pts(
+                [None if not np.isfinite(x) else x for x in np.asarray(pts)[keep]],
+                [None if not np.isfinite(x) else int(x) for x in times_us],
+            )
         pts_s = pts_s - klv_latency_ms / 1000.0
         if kind == "klv":
             chunks = iter([[p for p, k in zip(packets, keep) if k]])
@@ -189,30 +310,57 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
             whole = at == "frames" or targets_path or (points == "vmti" and bool(vmti_sets))
             pose_parts, header, first = [], True, 0
             for chunk in chunks:
-                poses = packet_poses(chunk, hfov_deg=hfov_deg, pts_s=pts_s[first:first + len(chunk)],
-                                     pts_source=source[first:first + len(chunk)], first_index=first)
-                hfov = hfov if hfov is not None else next(
-                    (p.values["sensor_hfov_deg"] for p in chunk if p.values.get("sensor_hfov_deg")), None)
+                poses = packet_poses(
+                    chunk,
+                    hfov_deg=hfov_deg,
+                    pts_s=pts_s[first : first + len(chunk)],
+                    pts_source=source[first : first + len(chunk)],
+                    first_index=first,
+                )
+                hfov = (
+                    hfov
+                    if hfov is not None
+                    else next(
+                        (
+                            p.values["sensor_hfov_deg"]
+                            for p in chunk
+                            if p.values.get("sensor_hfov_deg")
+                        ),
+                        None,
+                    )
+                )
                 if whole:
                     pose_parts.append(poses)
                     if points == "vmti":
                         vmti_parts.append(vmti_rows(chunk, poses, width_px))
                 else:
-                    table = vmti_rows(chunk, poses, width_px) if points == "vmti" else \
-                        expand_points(poses, width_px, height_px, points)
+                    table = (
+                        vmti_rows(chunk, poses, width_px)
+                        if points == "vmti"
+                        else expand_points(poses, width_px, height_px, points)
+                    )
                     if len(table):
                         header = _write(table, out, header, final=False)
                     empty = table
                     n_rows += len(table)
-                    n_flagged += int((table.get("klv_status", pd.Series([], dtype=object)) != "ok").sum())
+                    n_flagged += int(
+                        (table.get("klv_status", pd.Series([], dtype=object)) != "ok").sum()
+                    )
                 first += len(chunk)
-            if not whole and header:                 # nothing to write: the header alone
+            if not whole and header:  # nothing to write: the header alone
                 _write(empty if first else pd.DataFrame(), out, True, final=True)
             if whole:
                 poses = pd.concat(pose_parts, ignore_index=True)
                 if targets_path:
-                    table = _targets_table(targets_path, mapping, frame_index_base, poses, frame_times, max_gap_s,
-                                           klv_path)
+                    table = _targets_table(
+                        targets_path,
+                        mapping,
+                        frame_index_base,
+                        poses,
+                        frame_times,
+                        max_gap_s,
+                        klv_path,
+                    )
                 elif points == "vmti":
                     parts = [t for t in vmti_parts if len(t)]
                     parts.append(standalone_vmti_rows(vmti_sets, poses, width_px, max_gap_s))
@@ -226,8 +374,10 @@ def command(klv_path, output_path, list_streams_, stream_index, at, max_gap_s, k
                 n_rows, n_flagged = len(table), int((table["klv_status"] != "ok").sum())
         if sensor_out:
             write_sensor(sensor_for_klv(width_px, height_px, hfov), sensor_out)
-        click.echo(f"{int(keep.sum())} packets → {n_rows} rows ({len(problems)} problems, {n_flagged} rows flagged)",
-                   err=True)
+        click.echo(
+            f"{int(keep.sum())} packets → {n_rows} rows ({len(problems)} problems, {n_flagged} rows flagged)",
+            err=True,
+        )
     if problems:
         sys.exit(EXIT_ROW_ERRORS)
 
@@ -314,8 +464,10 @@ def _targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path)
     t = np.full(n, np.nan)
     if "frame_index" in track.columns:
         if frame_times is None:
-            raise InputError(f"{path}: frame numbers need a video to be put on its clock; {klv_path} is raw KLV "
-                             f"(map a pts_s or time column instead)")
+            raise InputError(
+                f"{path}: frame numbers need a video to be put on its clock; {klv_path} is raw KLV "
+                f"(map a pts_s or time column instead)"
+            )
         fi = track["frame_index"].to_numpy(dtype=float)
         ok = np.isfinite(fi) & (fi >= 0) & (fi < frame_times.size)
         t[ok] = frame_times[fi[ok].astype(int)]
@@ -326,12 +478,20 @@ def _targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path)
         ref = pd.to_datetime(poses["time"], utc=True, errors="coerce", format="ISO8601")
         good = ref.notna().to_numpy() & np.isfinite(poses["pts_s"].to_numpy(float))
         if not good.any():
-            raise InputError(f"{klv_path}: no packet carries both a time stamp and a PTS to map track times")
-        off = np.median(poses["pts_s"].to_numpy(float)[good]
-                        - (ref[good] - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy())
-        t = (when - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy(dtype=float) + off
+            raise InputError(
+                f"{klv_path}: no packet carries both a time stamp and a PTS to map track times"
+            )
+        off = np.median(
+            poses["pts_s"].to_numpy(float)[good]
+            - (ref[good] - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy()
+        )
+        t = (when - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy(
+            dtype=float
+        ) + off
     interp = interpolate_poses(poses, np.nan_to_num(t, nan=-1e300), max_gap_s)
-    interp.loc[~np.isfinite(t), "klv_problem"] = "the track row's frame/time could not be placed on the video"
+    interp.loc[~np.isfinite(t), "klv_problem"] = (
+        "the track row's frame/time could not be placed on the video"
+    )
     interp["frame_id"] = [f"T{k:06d}" for k in range(n)]
     interp["point"] = "target"
     for c in ("u_px", "v_px"):

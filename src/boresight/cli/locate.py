@@ -11,17 +11,30 @@ import click
 import numpy as np
 import pandas as pd
 
-from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
-                                   output_stream, refraction_options, report_row_errors)
 from boresight import status as st
+from boresight.cli._common import (
+    EXIT_ROW_ERRORS,
+    atmosphere_from,
+    fail_on_input_errors,
+    input_source,
+    output_stream,
+    refraction_options,
+    report_row_errors,
+)
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
 from boresight.geolocate import locate, locate_dem, locate_msl
-from boresight.terrain import read_dem
 from boresight.io import read_sensor
-from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS, Field, klv_rows, numeric_column, read_frames_csv
+from boresight.io.frames_csv import (
+    DEFAULT_CHUNK_ROWS,
+    Field,
+    klv_rows,
+    numeric_column,
+    read_frames_csv,
+)
 from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
 from boresight.io.targets_csv import append_columns, write_table
+from boresight.terrain import read_dem
 
 
 def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
@@ -33,7 +46,14 @@ def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
 
     n = located.status.shape[0]
     sigma_h = np.broadcast_to(sigma_h, (n,))
-    names = ("cep_m", "ce90_m", "le90_m", "ellipse_major_m", "ellipse_minor_m", "ellipse_azimuth_deg")
+    names = (
+        "cep_m",
+        "ce90_m",
+        "le90_m",
+        "ellipse_major_m",
+        "ellipse_minor_m",
+        "ellipse_azimuth_deg",
+    )
     cols = {k: np.full(n, np.nan) for k in names}
     ok = np.flatnonzero(located.ok & np.isfinite(sigma_h))
     if ok.size == 0:
@@ -47,8 +67,17 @@ def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
         cov = np.asarray(cal["covariance"], dtype=float) * np.outer(scale, scale)
     slope = dem_slope(dem, located.lat[ok], located.lon[ok]) if dem is not None else None
     sub = frames.take(ok) if len(frames) > 1 else frames
-    u = predict_uncertainty(sensor, sub, located.lat[ok], located.lon[ok], located.h[ok], slope=slope,
-                            sigma_h=sigma_h[ok], param_cov=cov, param_free=free)
+    u = predict_uncertainty(
+        sensor,
+        sub,
+        located.lat[ok],
+        located.lon[ok],
+        located.h[ok],
+        slope=slope,
+        sigma_h=sigma_h[ok],
+        param_cov=cov,
+        param_free=free,
+    )
     for k, values in zip(names, (u.cep, u.ce90, u.le90, u.major, u.minor, u.azimuth_deg)):
         cols[k][ok] = values
     return cols
@@ -60,52 +89,135 @@ SIGMA_H = Field("target_h_sigma_m", 0.0, 100_000.0)
 def _height_sigma(table, first, errors, dem, height_sigma_m):
     """Per-row 1σ of the surface height: the target_h_sigma_m column where given, else --height-sigma-m, else the
     DEM's own (DTED/SRTM 8 m), else 0."""
-    default = height_sigma_m if height_sigma_m is not None else (dem.sigma_h if dem is not None else 0.0)
+    default = (
+        height_sigma_m if height_sigma_m is not None else (dem.sigma_h if dem is not None else 0.0)
+    )
     before = len(errors)
     per_row = numeric_column(table, SIGMA_H, first, errors, required=False)
     sigma = np.where(np.isfinite(per_row), per_row, default)
-    sigma[[e.row - first for e in errors[before:]]] = np.nan       # a bad cell: no uncertainty for that row
+    sigma[[e.row - first for e in errors[before:]]] = (
+        np.nan
+    )  # a bad cell: no uncertainty for that row
     errors.sort(key=lambda e: e.row)
     return sigma
 
 
 @click.command("locate")
-@click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False), help="Sensor TOML file.")
-@click.option("--frames", "frames_path", default="-", show_default=True,
-              help="Frames CSV (one row per pixel to locate); '-' reads stdin.")
-@click.option("--height", "height_m", type=float, default=None,
-              help="Intersect every ray with this ellipsoidal height, m.")
-@click.option("--height-from", "height_column", default=None,
-              help="Take each row's intersection height from this column: ellipsoidal (…_h_m, e.g. target_h_m) "
-                   "or orthometric (…_h_msl_m, converted with EGM96).")
-@click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
-              help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic.")
-@click.option("--dem-datum", default=None,
-              help="Vertical datum of the DEM heights: ellipsoid, egm96, egm2008 or a geoid grid file. "
-                   "Required unless the format defines it (DTED/SRTM: egm96).")
-@click.option("--dem-method", type=click.Choice(["first-hit", "iterate"]), default="first-hit", show_default=True,
-              help="first-hit: the first crossing along the ray; iterate: the common fixed-point scheme (comparison only).")
-@click.option("--method", type=click.Choice(["exact", "paper"]), default="exact", show_default=True,
-              help="exact: the surface of constant geodetic height (0.1 mm); paper: eq. 2 as printed (comparison only).")
+@click.option(
+    "--sensor",
+    "sensor_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Sensor TOML file.",
+)
+@click.option(
+    "--frames",
+    "frames_path",
+    default="-",
+    show_default=True,
+    help="Frames CSV (one row per pixel to locate); '-' reads stdin.",
+)
+@click.option(
+    "--height",
+    "height_m",
+    type=float,
+    default=None,
+    help="Intersect every ray with this ellipsoidal height, m.",
+)
+@click.option(
+    "--height-from",
+    "height_column",
+    default=None,
+    help="Take each row's intersection height from this column: ellipsoidal (…_h_m, e.g. target_h_m) "
+    "or orthometric (…_h_msl_m, converted with EGM96).",
+)
+@click.option(
+    "--dem",
+    "dem_paths",
+    multiple=True,
+    type=click.Path(dir_okay=False),
+    help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic.",
+)
+@click.option(
+    "--dem-datum",
+    default=None,
+    help="Vertical datum of the DEM heights: ellipsoid, egm96, egm2008 or a geoid grid file. "
+    "Required unless the format defines it (DTED/SRTM: egm96).",
+)
+@click.option(
+    "--dem-method",
+    type=click.Choice(["first-hit", "iterate"]),
+    default="first-hit",
+    show_default=True,
+    help="first-hit: the first crossing along the ray; iterate: the common fixed-point scheme (comparison only).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["exact", "paper"]),
+    default="exact",
+    show_default=True,
+    help="exact: the surface of constant geodetic height (0.1 mm); paper: eq. 2 as printed (comparison only).",
+)
 @refraction_options
-@click.option("--format", "fmt", type=click.Choice(["csv", "geojson", "kml", "cot", "html"]), default="csv",
-              show_default=True,
-              help="csv streams; geojson (RFC 7946), kml, cot (Cursor-on-Target) and html (a self-contained map "
-                   "report, needs -o FILE) collect every row first. Rows with a `point` column of image corners "
-                   "(boresight klv --points all) also give footprints.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["csv", "geojson", "kml", "cot", "html"]),
+    default="csv",
+    show_default=True,
+    help="csv streams; geojson (RFC 7946), kml, cot (Cursor-on-Target) and html (a self-contained map "
+    "report, needs -o FILE) collect every row first. Rows with a `point` column of image corners "
+    "(boresight klv --points all) also give footprints.",
+)
 @click.option("--mgrs", "with_mgrs", is_flag=True, help="Add an MGRS grid reference column (1 m).")
-@click.option("--uncertainty", "with_uncertainty", is_flag=True,
-              help="Add predicted cep_m, ce90_m, le90_m and the error ellipse (from [noise], the DEM's height "
-                   "error and slope, and the [calibration] covariance when the sensor file has one).")
-@click.option("--height-sigma-m", type=float, default=None,
-              help="1σ error of the intersection height (--height, --height-from) or of the DEM (default: 8 m for "
-                   "DTED/SRTM), m, for --uncertainty; a target_h_sigma_m column gives it per row.")
-@click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output file; '-' writes stdout.")
-@click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True,
-              help="Rows processed at a time (bounds memory).")
-def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_datum, dem_method, method, refraction,
-            surface_pressure_hpa, surface_temperature_k, fmt, with_mgrs, with_uncertainty, height_sigma_m, output_path,
-            chunk_rows):
+@click.option(
+    "--uncertainty",
+    "with_uncertainty",
+    is_flag=True,
+    help="Add predicted cep_m, ce90_m, le90_m and the error ellipse (from [noise], the DEM's height "
+    "error and slope, and the [calibration] covariance when the sensor file has one).",
+)
+@click.option(
+    "--height-sigma-m",
+    type=float,
+    default=None,
+    help="1σ error of the intersection height (--height, --height-from) or of the DEM (default: 8 m for "
+    "DTED/SRTM), m, for --uncertainty; a target_h_sigma_m column gives it per row.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    default="-",
+    show_default=True,
+    help="Output file; '-' writes stdout.",
+)
+@click.option(
+    "--chunk-rows",
+    type=click.IntRange(min=1),
+    default=DEFAULT_CHUNK_ROWS,
+    show_default=True,
+    help="Rows processed at a time (bounds memory).",
+)
+def command(
+    sensor_path,
+    frames_path,
+    height_m,
+    height_column,
+    dem_paths,
+    dem_datum,
+    dem_method,
+    method,
+    refraction,
+    surface_pressure_hpa,
+    surface_temperature_k,
+    fmt,
+    with_mgrs,
+    with_uncertainty,
+    height_sigma_m,
+    output_path,
+    chunk_rows,
+):
     """Locate each row's pixel on the ground.
 
     Reads frames (POS position and attitude, gimbal angles, pixel u_px/v_px;
@@ -117,36 +229,61 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
     or --dem is required.
     """
     if sum(x is not None and x != () for x in (height_m, height_column, dem_paths)) != 1:
-        raise click.UsageError("give exactly one of --height H_M, --height-from COLUMN or --dem DEM")
+        raise click.UsageError(
+            "give exactly one of --height H_M, --height-from COLUMN or --dem DEM"
+        )
     if height_m is not None and not (np.isfinite(height_m) and -12_000 <= height_m <= 10_000_000):
-        raise click.BadParameter(f"{height_m!r}: expected an ellipsoidal height in [-12000, 1e7] m", param_hint="--height")
+        raise click.BadParameter(
+            f"{height_m!r}: expected an ellipsoidal height in [-12000, 1e7] m",
+            param_hint="--height",
+        )
     if height_sigma_m is not None and not (np.isfinite(height_sigma_m) and height_sigma_m >= 0):
-        raise click.BadParameter(f"{height_sigma_m!r}: expected a non-negative number of metres",
-                                 param_hint="--height-sigma-m")
+        raise click.BadParameter(
+            f"{height_sigma_m!r}: expected a non-negative number of metres",
+            param_hint="--height-sigma-m",
+        )
     if dem_paths and method != "exact":
-        raise click.UsageError("--method paper is the eq.-2 surface of constant height; it does not apply with --dem")
+        raise click.UsageError(
+            "--method paper is the eq.-2 surface of constant height; it does not apply with --dem"
+        )
     n_errors = 0
     warned_exact = False
     cot_errors: list[str] = []
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
-        dem = read_dem(list(dem_paths), datum=dem_datum, sigma_h=height_sigma_m) if dem_paths else None
-        msl_geoid = (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96()) if dem is not None else None
+        dem = (
+            read_dem(list(dem_paths), datum=dem_datum, sigma_h=height_sigma_m)
+            if dem_paths
+            else None
+        )
+        msl_geoid = (
+            (geoid_for_datum(dem.datum) if dem.datum != "ellipsoid" else egm96())
+            if dem is not None
+            else None
+        )
         label = "stdin" if frames_path in (None, "-") else frames_path
         collected = []
         if fmt == "html" and output_path in (None, "-"):
             raise InputError("--format html writes a file: give -o REPORT.html")
-        sink = contextlib.nullcontext(io.StringIO()) if fmt == "html" else output_stream(output_path)
+        sink = (
+            contextlib.nullcontext(io.StringIO()) if fmt == "html" else output_stream(output_path)
+        )
         with sink as out:
             header = True
-            for table, frames, errors, first in read_frames_csv(input_source(frames_path), sensor, chunk_rows, name=label):
+            for table, frames, errors, first in read_frames_csv(
+                input_source(frames_path), sensor, chunk_rows, name=label
+            ):
                 if dem is not None:
                     located = locate_dem(sensor, frames, dem, method=dem_method, refraction=atm)
                 elif height_column is not None:
                     if height_column not in table.columns:
-                        raise InputError(f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}")
-                    height = numeric_column(table, Field(height_column, -12_000, 10_000_000), first, errors)
+                        raise InputError(
+                            f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}"
+                        )
+                    height = numeric_column(
+                        table, Field(height_column, -12_000, 10_000_000), first, errors
+                    )
                     errors.sort(key=lambda e: e.row)
                     if height_column.endswith("_msl_m"):
                         # H + N at the target, not under the aircraft (MODEL §6.2; docs/model-notes.md)
@@ -156,28 +293,41 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                 else:
                     located = locate(sensor, frames, height_m, method=method, refraction=atm)
                 gap = klv_rows(table, first)[0]
-                if gap.any():                    # video frames without a KLV pose: said, not invented
-                    located = replace(located, status=np.where(gap, st.KLV_GAP, located.status).astype(np.int8))
+                if gap.any():  # video frames without a KLV pose: said, not invented
+                    located = replace(
+                        located, status=np.where(gap, st.KLV_GAP, located.status).astype(np.int8)
+                    )
                     errors[:] = [e for e in errors if not gap[e.row - first]]
                 if with_uncertainty:
                     sigma_h = _height_sigma(table, first, errors, dem, height_sigma_m)
                 n_errors += report_row_errors(errors)
-                columns = {"target_lat_deg": located.lat_deg, "target_lon_deg": located.lon_deg,
-                           "target_h_m": located.h}
+                columns = {
+                    "target_lat_deg": located.lat_deg,
+                    "target_lon_deg": located.lon_deg,
+                    "target_h_m": located.h,
+                }
                 if msl_geoid is not None:
-                    columns["target_h_msl_m"] = msl_geoid.orthometric(located.lat, located.lon, located.h)
+                    columns["target_h_msl_m"] = msl_geoid.orthometric(
+                        located.lat, located.lon, located.h
+                    )
                 columns["slant_range_m"] = located.slant_range
                 if with_uncertainty:
-                    if not warned_exact and np.any(sigma_h[located.ok] == 0):     # once per run
-                        click.echo("warning: --uncertainty: the intersection height is taken as exact (σ_h = 0) for "
-                                   "some rows: LE90 holds no height error and CE90 lacks the height term; give "
-                                   "--height-sigma-m or a target_h_sigma_m column", err=True)
+                    if not warned_exact and np.any(sigma_h[located.ok] == 0):  # once per run
+                        click.echo(
+                            "warning: --uncertainty: the intersection height is taken as exact (σ_h = 0) for "
+                            "some rows: LE90 holds no height error and CE90 lacks the height term; give "
+                            "--height-sigma-m or a target_h_sigma_m column",
+                            err=True,
+                        )
                         warned_exact = True
                     columns.update(_uncertainty_columns(sensor, frames, located, dem, sigma_h))
                 result, replaced = append_columns(table, columns, located.status)
                 result["refraction"] = atm.label if atm is not None else "none"
                 if header and replaced:
-                    click.echo(f"warning: input column(s) {', '.join(replaced)} replaced by the located values", err=True)
+                    click.echo(
+                        f"warning: input column(s) {', '.join(replaced)} replaced by the located values",
+                        err=True,
+                    )
                 if with_mgrs:
                     result = add_mgrs(result)
                 if fmt == "csv":
@@ -192,9 +342,14 @@ def command(sensor_path, frames_path, height_m, height_column, dem_paths, dem_da
                 elif fmt == "html":
                     from boresight.report.maps import located_report
 
-                    info = located_report(table, output_path, title=f"boresight locate: {label}", dem=dem)
-                    click.echo(f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB, "
-                               f"{info['features'].get('located targets', 0)} located targets)", err=True)
+                    info = located_report(
+                        table, output_path, title=f"boresight locate: {label}", dem=dem
+                    )
+                    click.echo(
+                        f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB, "
+                        f"{info['features'].get('located targets', 0)} located targets)",
+                        err=True,
+                    )
                 else:
                     out.write({"geojson": to_geojson, "kml": to_kml}[fmt](table))
         n_errors += report_row_errors(cot_errors)

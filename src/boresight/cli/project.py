@@ -8,16 +8,32 @@ import click
 import numpy as np
 import pandas as pd
 
-from boresight.cli._common import (EXIT_ROW_ERRORS, atmosphere_from, fail_on_input_errors, input_source,
-                                   output_stream, refraction_options, report_row_errors)
+from boresight.cli._common import (
+    EXIT_ROW_ERRORS,
+    atmosphere_from,
+    fail_on_input_errors,
+    input_source,
+    output_stream,
+    refraction_options,
+    report_row_errors,
+)
 from boresight.errors import InputError
 from boresight.geolocate import project
-from boresight.terrain import read_dem
 from boresight.io import read_sensor
-from boresight.io.frames_csv import (DEFAULT_CHUNK_ROWS, Field, RowError, check_header, height_column, numeric_column,
-                                     read_csv_chunks, read_frames_csv, text_errors)
+from boresight.io.frames_csv import (
+    DEFAULT_CHUNK_ROWS,
+    Field,
+    RowError,
+    check_header,
+    height_column,
+    numeric_column,
+    read_csv_chunks,
+    read_frames_csv,
+    text_errors,
+)
 from boresight.io.targets_csv import append_columns, write_table
 from boresight.sensor import concat_frames
+from boresight.terrain import read_dem
 
 POINT_FIELDS = [Field("target_lat_deg", -90, 90), Field("target_lon_deg", -180, 360)]
 POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12_000, 10_000_000))
@@ -26,7 +42,9 @@ POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12
 def _read_frames(path, sensor, label):
     """All frames (one per frame_id, or one per row) → (ids, id column name, Frames, row errors)."""
     tables, frames_list, errors = [], [], []
-    for table, frames, errs, first in read_frames_csv(input_source(path), sensor, need_pixel=False, name=label):
+    for table, frames, errs, first in read_frames_csv(
+        input_source(path), sensor, need_pixel=False, name=label
+    ):
         tables.append(table)
         frames_list.append(frames)
         errors.extend(errs)
@@ -43,19 +61,60 @@ def _read_frames(path, sensor, label):
 
 
 @click.command("project")
-@click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False), help="Sensor TOML file.")
-@click.option("--frames", "frames_path", required=True,
-              help="Frames CSV (poses; u_px/v_px not needed). Rows sharing a frame_id are one frame.")
-@click.option("--points", "points_path", default="-", show_default=True,
-              help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.")
-@click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
-              help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic.")
-@click.option("--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`).")
+@click.option(
+    "--sensor",
+    "sensor_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Sensor TOML file.",
+)
+@click.option(
+    "--frames",
+    "frames_path",
+    required=True,
+    help="Frames CSV (poses; u_px/v_px not needed). Rows sharing a frame_id are one frame.",
+)
+@click.option(
+    "--points",
+    "points_path",
+    default="-",
+    show_default=True,
+    help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.",
+)
+@click.option(
+    "--dem",
+    "dem_paths",
+    multiple=True,
+    type=click.Path(dir_okay=False),
+    help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic.",
+)
+@click.option(
+    "--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`)."
+)
 @refraction_options
-@click.option("-o", "--output", "output_path", default="-", show_default=True, help="Output CSV; '-' writes stdout.")
-@click.option("--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True)
-def command(sensor_path, frames_path, points_path, dem_paths, dem_datum, refraction, surface_pressure_hpa,
-            surface_temperature_k, output_path, chunk_rows):
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    default="-",
+    show_default=True,
+    help="Output CSV; '-' writes stdout.",
+)
+@click.option(
+    "--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True
+)
+def command(
+    sensor_path,
+    frames_path,
+    points_path,
+    dem_paths,
+    dem_datum,
+    refraction,
+    surface_pressure_hpa,
+    surface_temperature_k,
+    output_path,
+    chunk_rows,
+):
     """Project ground points into the frames' images.
 
     A point row that carries a frame_id is projected into that frame only; a
@@ -79,18 +138,33 @@ def command(sensor_path, frames_path, points_path, dem_paths, dem_datum, refract
         label = "stdin" if points_path in (None, "-") else points_path
         with output_stream(output_path) as out:
             header = True
-            for table, first in read_csv_chunks(input_source(points_path), chunk_rows, label,
-                                                on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H)):
+            for table, first in read_csv_chunks(
+                input_source(points_path),
+                chunk_rows,
+                label,
+                on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H),
+            ):
                 errors: list[RowError] = text_errors(table, first)
                 lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
                 h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
                 n = len(table)
                 if "frame_id" in table.columns:
                     if id_column != "frame_id":
-                        raise InputError(f"{label}: points carry frame_id but {frames_label} has no frame_id column")
-                    which = np.array([index_of.get(fid, -1) for fid in table["frame_id"]], dtype=np.int64)
+                        raise InputError(
+                            f"{label}: points carry frame_id but {frames_label} has no frame_id column"
+                        )
+                    which = np.array(
+                        [index_of.get(fid, -1) for fid in table["frame_id"]], dtype=np.int64
+                    )
                     for i in np.flatnonzero(which < 0):
-                        errors.append(RowError(first + int(i), "frame_id", table["frame_id"].iat[i], f"a frame_id of {frames_label}"))
+                        errors.append(
+                            RowError(
+                                first + int(i),
+                                "frame_id",
+                                table["frame_id"].iat[i],
+                                f"a frame_id of {frames_label}",
+                            )
+                        )
                     rows = np.arange(n)
                     out_table = table
                 else:
@@ -108,10 +182,19 @@ def command(sensor_path, frames_path, points_path, dem_paths, dem_datum, refract
                 r = np.radians
                 lat_r = np.where(valid, r(lat[rows]), np.nan)
                 sub = frames.take(np.where(which >= 0, which, 0)) if len(frames) > 1 else frames
-                projected = project(sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=atm, dem=dem)
-                result, _ = append_columns(out_table, {"u_px": projected.u, "v_px": projected.v,
-                                                       "slant_range_m": projected.slant_range},
-                                           projected.status, keep_when_not_ok=("u_px", "v_px", "slant_range_m"))
+                projected = project(
+                    sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=atm, dem=dem
+                )
+                result, _ = append_columns(
+                    out_table,
+                    {
+                        "u_px": projected.u,
+                        "v_px": projected.v,
+                        "slant_range_m": projected.slant_range,
+                    },
+                    projected.status,
+                    keep_when_not_ok=("u_px", "v_px", "slant_range_m"),
+                )
                 result["refraction"] = atm.label if atm is not None else "none"
                 write_table(result, out, header)
                 header = False

@@ -8,24 +8,66 @@ from boresight.cli._common import fail_on_input_errors, refraction_options
 
 
 @click.command("report")
-@click.option("--located", "located_path", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Located targets CSV (boresight locate output; with --uncertainty: 90 % error ellipses).")
-@click.option("--frames", "frames_path", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Frames CSV (e.g. boresight klv --at frames): platform track, frame-centre track, footprints.")
-@click.option("--sensor", "sensor_path", type=click.Path(dir_okay=False), default=None,
-              help="Sensor TOML (needed with --frames).")
-@click.option("--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False),
-              help="Footprints meet this terrain; its hillshade is drawn under the layers.")
-@click.option("--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`).")
-@click.option("--tiles", default=None,
-              help="An XYZ basemap URL template ({z}/{x}/{y}); without one a graticule is drawn (and the report "
-                   "makes no network request at all).")
+@click.option(
+    "--located",
+    "located_path",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Located targets CSV (boresight locate output; with --uncertainty: 90 % error ellipses).",
+)
+@click.option(
+    "--frames",
+    "frames_path",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Frames CSV (e.g. boresight klv --at frames): platform track, frame-centre track, footprints.",
+)
+@click.option(
+    "--sensor",
+    "sensor_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Sensor TOML (needed with --frames).",
+)
+@click.option(
+    "--dem",
+    "dem_paths",
+    multiple=True,
+    type=click.Path(dir_okay=False),
+    help="Footprints meet this terrain; its hillshade is drawn under the layers.",
+)
+@click.option(
+    "--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`)."
+)
+@click.option(
+    "--tiles",
+    default=None,
+    help="An XYZ basemap URL template ({z}/{x}/{y}); without one a graticule is drawn (and the report "
+    "makes no network request at all).",
+)
 @click.option("--title", default="boresight report", show_default=True)
 @refraction_options
-@click.option("-o", "--output", "output_path", required=True, type=click.Path(dir_okay=False),
-              help="The HTML file to write (one file, Leaflet inside, opens offline).")
-def command(located_path, frames_path, sensor_path, dem_paths, dem_datum, tiles, title, refraction,
-            surface_pressure_hpa, surface_temperature_k, output_path):
+@click.option(
+    "-o",
+    "--output",
+    "output_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="The HTML file to write (one file, Leaflet inside, opens offline).",
+)
+def command(
+    located_path,
+    frames_path,
+    sensor_path,
+    dem_paths,
+    dem_datum,
+    tiles,
+    title,
+    refraction,
+    surface_pressure_hpa,
+    surface_temperature_k,
+    output_path,
+):
     """Write one self-contained HTML map: switchable layers with a legend, every feature's row on click."""
     if not located_path and not frames_path:
         raise click.UsageError("give --located and/or --frames")
@@ -46,8 +88,17 @@ def command(located_path, frames_path, sensor_path, dem_paths, dem_datum, tiles,
 
             atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
             layers = frame_layers(frames_path, read_sensor(sensor_path), dem=dem, refraction=atm)
-        table = (pd.read_csv(located_path, dtype=str, keep_default_na=False) if located_path else
-                 pd.DataFrame({"status": [], "target_lat_deg": [], "target_lon_deg": []}))
-        info = located_report(table, output_path, title=title, tiles=tiles, dem=dem, frame_layers=layers)
-        click.echo(f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB; "
-                   + ", ".join(f"{k} {v}" for k, v in info["features"].items()) + ")", err=True)
+        table = (
+            pd.read_csv(located_path, dtype=str, keep_default_na=False)
+            if located_path
+            else pd.DataFrame({"status": [], "target_lat_deg": [], "target_lon_deg": []})
+        )
+        info = located_report(
+            table, output_path, title=title, tiles=tiles, dem=dem, frame_layers=layers
+        )
+        click.echo(
+            f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB; "
+            + ", ".join(f"{k} {v}" for k, v in info["features"].items())
+            + ")",
+            err=True,
+        )

@@ -14,11 +14,22 @@ import pandas as pd
 from boresight.calibrate import estimate_linear, estimate_nonlinear
 from boresight.io import write_sensor
 from boresight.io.atomic import write_text_atomic
-from boresight.simulate.paper_sec4 import (DEFAULT_NOISE, GCP_DEG, PAPER_ESTIMATES_DEG, PAPER_QUOTED_ERRORS_DEG,
-                                           TRUE_RESIDUALS_DEG, paper_sec4)
+from boresight.simulate.paper_sec4 import (
+    DEFAULT_NOISE,
+    GCP_DEG,
+    PAPER_ESTIMATES_DEG,
+    PAPER_QUOTED_ERRORS_DEG,
+    TRUE_RESIDUALS_DEG,
+    paper_sec4,
+)
 
-_LABELS = ["δy (attitude-bias yaw)", "δp (attitude-bias pitch)", "δr (attitude-bias roll)",
-           "δα (barrel axis)", "δβ (mirror axis)"]
+_LABELS = [
+    "δy (attitude-bias yaw)",
+    "δp (attitude-bias pitch)",
+    "δr (attitude-bias roll)",
+    "δα (barrel axis)",
+    "δβ (mirror axis)",
+]
 
 
 @click.group("simulate")
@@ -27,17 +38,44 @@ def command() -> None:
 
 
 @command.command("paper-sec4")
-@click.option("--n", "n_obs", type=click.IntRange(min=5), default=5000, show_default=True, help="Observations of the GCP.")
+@click.option(
+    "--n",
+    "n_obs",
+    type=click.IntRange(min=5),
+    default=5000,
+    show_default=True,
+    help="Observations of the GCP.",
+)
 @click.option("--seed", type=int, default=1, show_default=True)
-@click.option("--blunders", type=click.FloatRange(0.0, 0.5), default=0.0, show_default=True,
-              help="Fraction of observations replaced by 50 px blunders (wrong GCP).")
-@click.option("--loss", type=click.Choice(["linear", "huber", "soft_l1"]), default="linear", show_default=True,
-              help="Loss of the nonlinear estimator.")
+@click.option(
+    "--blunders",
+    type=click.FloatRange(0.0, 0.5),
+    default=0.0,
+    show_default=True,
+    help="Fraction of observations replaced by 50 px blunders (wrong GCP).",
+)
+@click.option(
+    "--loss",
+    type=click.Choice(["linear", "huber", "soft_l1"]),
+    default="linear",
+    show_default=True,
+    help="Loss of the nonlinear estimator.",
+)
 @click.option("--json", "as_json", is_flag=True)
-@click.option("--refraction", type=click.Choice(["standard", "none"]), default="standard", show_default=True,
-              help="Pixels through a US-76 atmosphere (and estimators that know it), or straight rays as in the paper.")
-@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default=None,
-              help="Also write the nominal sensor file and the observations CSV (for `boresight calibrate`).")
+@click.option(
+    "--refraction",
+    type=click.Choice(["standard", "none"]),
+    default="standard",
+    show_default=True,
+    help="Pixels through a US-76 atmosphere (and estimators that know it), or straight rays as in the paper.",
+)
+@click.option(
+    "-o",
+    "--output-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Also write the nominal sensor file and the observations CSV (for `boresight calibrate`).",
+)
 def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_dir):
     """The paper's §4: one GCP imaged N times; recover the five residuals with both estimators."""
     from boresight.terrain.refraction import STANDARD
@@ -45,50 +83,91 @@ def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_
     atm = STANDARD if refraction == "standard" else None
     t0 = time.perf_counter()
     sim = paper_sec4(n_obs, seed=seed, blunder_fraction=blunders, refraction=atm)
-    truth = np.array(TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimbal_misalignment"])
+    truth = np.array(
+        TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimbal_misalignment"]
+    )
     results = {}
-    for name, fn in (("nonlinear", lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, loss=loss,
-                                                              refraction=atm)),
-                     ("linear", lambda: estimate_linear(sim.sensor_nominal, sim.observations, refraction=atm))):
+    for name, fn in (
+        (
+            "nonlinear",
+            lambda: estimate_nonlinear(
+                sim.sensor_nominal, sim.observations, loss=loss, refraction=atm
+            ),
+        ),
+        ("linear", lambda: estimate_linear(sim.sensor_nominal, sim.observations, refraction=atm)),
+    ):
         t = time.perf_counter()
         cal = fn()
         est, sig, _ = cal.file_units()
         results[name] = dict(cal=cal, est=est, sig=sig, seconds=time.perf_counter() - t)
     elapsed = time.perf_counter() - t0
     nz = DEFAULT_NOISE
-    noise_text = (f"attitude {math.degrees(nz.attitude_rad[0]):.4f}°, gimbal {math.degrees(nz.gimbal_rad[0]):.4f}°, "
-                  f"pixel {nz.pixel_px} px, position {nz.position_m[0]} m (1σ)")
+    noise_text = (
+        f"attitude {math.degrees(nz.attitude_rad[0]):.4f}°, gimbal {math.degrees(nz.gimbal_rad[0]):.4f}°, "
+        f"pixel {nz.pixel_px} px, position {nz.position_m[0]} m (1σ)"
+    )
     if as_json:
-        out = {"scenario": "paper-sec4", "n": n_obs, "seed": seed, "gcp_deg_m": list(GCP_DEG), "noise": noise_text,
-               "blunder_fraction": blunders, "truth_deg": truth.tolist(), "paper_estimates_deg": PAPER_ESTIMATES_DEG,
-               "paper_quoted_errors_deg": PAPER_QUOTED_ERRORS_DEG}
+        out = {
+            "scenario": "paper-sec4",
+            "n": n_obs,
+            "seed": seed,
+            "gcp_deg_m": list(GCP_DEG),
+            "noise": noise_text,
+            "blunder_fraction": blunders,
+            "truth_deg": truth.tolist(),
+            "paper_estimates_deg": PAPER_ESTIMATES_DEG,
+            "paper_quoted_errors_deg": PAPER_QUOTED_ERRORS_DEG,
+        }
         for name, r in results.items():
             err = r["est"] - truth
-            out[name] = {"estimate_deg": r["est"].tolist(), "sigma_deg": r["sig"].tolist(), "error_deg": err.tolist(),
-                         "error_over_residual": (np.abs(err) / np.abs(truth)).tolist(),
-                         "mean_error_over_residual": float(np.mean(np.abs(err) / np.abs(truth))),
-                         "chi2_reduced": r["cal"].fit.chi2_reduced, "outliers": int(r["cal"].fit.outlier.sum()),
-                         "blunders_flagged": int((r["cal"].fit.outlier & sim.blunder).sum()),
-                         "seconds": r["seconds"], "warnings": r["cal"].warnings}
+            out[name] = {
+                "estimate_deg": r["est"].tolist(),
+                "sigma_deg": r["sig"].tolist(),
+                "error_deg": err.tolist(),
+                "error_over_residual": (np.abs(err) / np.abs(truth)).tolist(),
+                "mean_error_over_residual": float(np.mean(np.abs(err) / np.abs(truth))),
+                "chi2_reduced": r["cal"].fit.chi2_reduced,
+                "outliers": int(r["cal"].fit.outlier.sum()),
+                "blunders_flagged": int((r["cal"].fit.outlier & sim.blunder).sum()),
+                "seconds": r["seconds"],
+                "warnings": r["cal"].warnings,
+            }
         click.echo(json.dumps(out, indent=1))
     else:
-        click.echo(f"paper-sec4 — GCP {GCP_DEG[0]}° N, {GCP_DEG[1]}° E, {GCP_DEG[2]} m; {n_obs} observations from "
-                   f"25–40 km, 8–10 km altitude, all headings (seed {seed})")
-        click.echo(f"noise: {noise_text}" + (f"; {blunders:.0%} blunders of 50 px" if blunders else "")
-                   + f"; refraction: {atm.label if atm is not None else 'none'}")
+        click.echo(
+            f"paper-sec4 — GCP {GCP_DEG[0]}° N, {GCP_DEG[1]}° E, {GCP_DEG[2]} m; {n_obs} observations from "
+            f"25–40 km, 8–10 km altitude, all headings (seed {seed})"
+        )
+        click.echo(
+            f"noise: {noise_text}"
+            + (f"; {blunders:.0%} blunders of 50 px" if blunders else "")
+            + f"; refraction: {atm.label if atm is not None else 'none'}"
+        )
         for name, r in results.items():
             cal = r["cal"]
             err = r["est"] - truth
-            click.echo(f"\n{name} estimator ({'loss ' + cal.loss + ', ' if name == 'nonlinear' else ''}"
-                       f"{r['seconds']:.2f} s, reduced χ² {cal.fit.chi2_reduced:.3f}, outliers {int(cal.fit.outlier.sum())}"
-                       + (f", of them blunders {int((cal.fit.outlier & sim.blunder).sum())}/{int(sim.blunder.sum())}"
-                          if blunders else "") + ")")
-            click.echo(f"{'residual (deg)':26s} {'truth':>9s} {'estimate':>10s} {'error':>10s} {'1σ':>9s} "
-                       f"{'|err|/res':>9s} {'paper est.':>10s} {'paper err.':>10s}")
+            click.echo(
+                f"\n{name} estimator ({'loss ' + cal.loss + ', ' if name == 'nonlinear' else ''}"
+                f"{r['seconds']:.2f} s, reduced χ² {cal.fit.chi2_reduced:.3f}, outliers {int(cal.fit.outlier.sum())}"
+                + (
+                    f", of them blunders {int((cal.fit.outlier & sim.blunder).sum())}/{int(sim.blunder.sum())}"
+                    if blunders
+                    else ""
+                )
+                + ")"
+            )
+            click.echo(
+                f"{'residual (deg)':26s} {'truth':>9s} {'estimate':>10s} {'error':>10s} {'1σ':>9s} "
+                f"{'|err|/res':>9s} {'paper est.':>10s} {'paper err.':>10s}"
+            )
             for k in range(5):
-                click.echo(f"{_LABELS[k]:26s} {truth[k]:9.4f} {r['est'][k]:10.5f} {err[k]:10.5f} {r['sig'][k]:9.5f} "
-                           f"{abs(err[k]) / abs(truth[k]):9.4f} {PAPER_ESTIMATES_DEG[k]:10.4f} {PAPER_QUOTED_ERRORS_DEG[k]:10.4f}")
-            click.echo(f"mean |error| / |residual| = {np.mean(np.abs(err) / np.abs(truth)):.4f}   (paper: ≈ 1/10)")
+                click.echo(
+                    f"{_LABELS[k]:26s} {truth[k]:9.4f} {r['est'][k]:10.5f} {err[k]:10.5f} {r['sig'][k]:9.5f} "
+                    f"{abs(err[k]) / abs(truth[k]):9.4f} {PAPER_ESTIMATES_DEG[k]:10.4f} {PAPER_QUOTED_ERRORS_DEG[k]:10.4f}"
+                )
+            click.echo(
+                f"mean |error| / |residual| = {np.mean(np.abs(err) / np.abs(truth)):.4f}   (paper: ≈ 1/10)"
+            )
             for w in cal.warnings:
                 click.echo(f"warning: {w}")
         click.echo(f"\n(total {elapsed:.1f} s)")
@@ -99,19 +178,38 @@ def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_
         write_sensor(sim.sensor_true, out_dir / "sensor_true.toml")
         f = sim.observations.frames
         d = np.degrees
-        pd.DataFrame({"lat_deg": np.round(d(f.lat), 10), "lon_deg": np.round(d(f.lon), 10), "h_m": np.round(f.h, 4),
-                      "yaw_deg": np.round(d(f.yaw), 9), "pitch_deg": np.round(d(f.pitch), 9),
-                      "roll_deg": np.round(d(f.roll), 9), "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
-                      "beta_deg": np.round(d(f.gimbal[:, 1]), 9), "u_px": np.round(f.u, 5), "v_px": np.round(f.v, 5),
-                      "gcp_lat_deg": GCP_DEG[0], "gcp_lon_deg": GCP_DEG[1], "gcp_h_m": GCP_DEG[2],
-                      "blunder": sim.blunder.astype(int)}).pipe(
-            lambda t: write_text_atomic(out_dir / "observations.csv", t.to_csv(index=False, lineterminator="\n")))
+        pd.DataFrame(
+            {
+                "lat_deg": np.round(d(f.lat), 10),
+                "lon_deg": np.round(d(f.lon), 10),
+                "h_m": np.round(f.h, 4),
+                "yaw_deg": np.round(d(f.yaw), 9),
+                "pitch_deg": np.round(d(f.pitch), 9),
+                "roll_deg": np.round(d(f.roll), 9),
+                "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
+                "beta_deg": np.round(d(f.gimbal[:, 1]), 9),
+                "u_px": np.round(f.u, 5),
+                "v_px": np.round(f.v, 5),
+                "gcp_lat_deg": GCP_DEG[0],
+                "gcp_lon_deg": GCP_DEG[1],
+                "gcp_h_m": GCP_DEG[2],
+                "blunder": sim.blunder.astype(int),
+            }
+        ).pipe(
+            lambda t: write_text_atomic(
+                out_dir / "observations.csv", t.to_csv(index=False, lineterminator="\n")
+            )
+        )
         if not as_json:
-            click.echo(f"wrote {out_dir / 'sensor_nominal.toml'}, {out_dir / 'sensor_true.toml'}, "
-                       f"{out_dir / 'observations.csv'}")
+            click.echo(
+                f"wrote {out_dir / 'sensor_nominal.toml'}, {out_dir / 'sensor_true.toml'}, "
+                f"{out_dir / 'observations.csv'}"
+            )
 
 
-def run_flight_test(seed: int, output_dir, as_json: bool, n_checks: int = 200, n_gcps: int = 60) -> dict:
+def run_flight_test(
+    seed: int, output_dir, as_json: bool, n_checks: int = 200, n_gcps: int = 60
+) -> dict:
     """Build the replica, print the Fig.-6 table (or JSON), write CSV/JSON/PNG/Markdown to *output_dir*."""
     from boresight.simulate.flight_test import FLIGHT_TEST_ERRORS, fig6_table, flight_test
 
@@ -120,84 +218,158 @@ def run_flight_test(seed: int, output_dir, as_json: bool, n_checks: int = 200, n
     rows, cals = fig6_table(ft)
     elapsed = time.perf_counter() - t0
     ours, paper = rows[4][1], rows[3][1]
-    result = {"scenario": "flight-test", "seed": seed, "check_points": n_checks, "gcp_images": n_gcps,
-              "slant_range_km": [float(ft.slant_range.min() / 1e3), float(ft.slant_range.max() / 1e3)],
-              "tilt_deg": [float(np.degrees(ft.tilt).min()), float(np.degrees(ft.tilt).max())],
-              "errors_file_units": FLIGHT_TEST_ERRORS,
-              "rows": [{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows],
-              "paper_pipeline_over_ours": float(paper.mean / ours.mean),
-              "ours_over_noise_floor": float(ours.mean / rows[5][1].mean),
-              "paper_fig6_mean_m": [401.25, 230.8, 160.0, 97.5], "seconds": elapsed}
+    result = {
+        "scenario": "flight-test",
+        "seed": seed,
+        "check_points": n_checks,
+        "gcp_images": n_gcps,
+        "slant_range_km": [float(ft.slant_range.min() / 1e3), float(ft.slant_range.max() / 1e3)],
+        "tilt_deg": [float(np.degrees(ft.tilt).min()), float(np.degrees(ft.tilt).max())],
+        "errors_file_units": FLIGHT_TEST_ERRORS,
+        "rows": [{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows],
+        "paper_pipeline_over_ours": float(paper.mean / ours.mean),
+        "ours_over_noise_floor": float(ours.mean / rows[5][1].mean),
+        "paper_fig6_mean_m": [401.25, 230.8, 160.0, 97.5],
+        "seconds": elapsed,
+    }
     if as_json:
         click.echo(json.dumps(result, indent=1))
     else:
-        click.echo(f"flight-test replica — {n_checks} check points, {n_gcps} GCP images, slant range "
-                   f"{result['slant_range_km'][0]:.0f}–{result['slant_range_km'][1]:.0f} km, tilt "
-                   f"{result['tilt_deg'][0]:.0f}–{result['tilt_deg'][1]:.0f}°, mountainous terrain (2.5 km relief), "
-                   f"aircraft 8–10 km (seed {seed})")
-        click.echo("truth: true sensor, US-76 refraction, terrain with EGM96; installation errors: "
-                   + "; ".join(f"{k} {v}" for k, v in FLIGHT_TEST_ERRORS.items()))
+        click.echo(
+            f"flight-test replica — {n_checks} check points, {n_gcps} GCP images, slant range "
+            f"{result['slant_range_km'][0]:.0f}–{result['slant_range_km'][1]:.0f} km, tilt "
+            f"{result['tilt_deg'][0]:.0f}–{result['tilt_deg'][1]:.0f}°, mountainous terrain (2.5 km relief), "
+            f"aircraft 8–10 km (seed {seed})"
+        )
+        click.echo(
+            "truth: true sensor, US-76 refraction, terrain with EGM96; installation errors: "
+            + "; ".join(f"{k} {v}" for k, v in FLIGHT_TEST_ERRORS.items())
+        )
         click.echo("")
-        click.echo(f"{'horizontal error (m)':40s} {'max':>8s} {'min':>7s} {'CEP':>7s} {'mean':>7s} {'CE90':>7s} {'located':>8s}")
+        click.echo(
+            f"{'horizontal error (m)':40s} {'max':>8s} {'min':>7s} {'CEP':>7s} {'mean':>7s} {'CE90':>7s} {'located':>8s}"
+        )
         for label, s, _, _, n in rows:
-            click.echo(f"{label:40s} {s.max:8.1f} {s.min:7.1f} {s.cep:7.1f} {s.mean:7.1f} {s.ce90:7.1f} {n:5d}/{n_checks}")
-        click.echo(f"\npaper's pipeline / this project's: {result['paper_pipeline_over_ours']:.1f}× the mean error; "
-                   f"this project's / noise floor: {result['ours_over_noise_floor']:.2f}×")
+            click.echo(
+                f"{label:40s} {s.max:8.1f} {s.min:7.1f} {s.cep:7.1f} {s.mean:7.1f} {s.ce90:7.1f} {n:5d}/{n_checks}"
+            )
+        click.echo(
+            f"\npaper's pipeline / this project's: {result['paper_pipeline_over_ours']:.1f}× the mean error; "
+            f"this project's / noise floor: {result['ours_over_noise_floor']:.2f}×"
+        )
         click.echo("(paper, real flight, Fig. 6: 401 → 231 → 160 → 97.5 m mean)")
-        click.echo("note: the truth comes from this project's own model, so 'ours = noise floor' holds by "
-                   "construction; the table measures what each omission costs (docs/accuracy.md)")
+        click.echo(
+            "note: the truth comes from this project's own model, so 'ours = noise floor' holds by "
+            "construction; the table measures what each omission costs (docs/accuracy.md)"
+        )
         click.echo(f"computed in {elapsed:.1f} s")
     if output_dir:
         from boresight.report import scatter_panels
 
         out = Path(output_dir)
         out.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(out / "fig6_table.csv", pd.DataFrame(
-            [{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows]).to_csv(
-            index=False, lineterminator="\n"))
+        write_text_atomic(
+            out / "fig6_table.csv",
+            pd.DataFrame(
+                [{"correction": label, "located": n, **s.as_dict()} for label, s, _, _, n in rows]
+            ).to_csv(index=False, lineterminator="\n"),
+        )
         write_text_atomic(out / "fig6_table.json", json.dumps(result, indent=1))
-        scatter_panels([(label, en, s) for label, s, _, en, _ in rows], out / "fig6_scatter.png",
-                       title="Flight-test replica: horizontal errors of the check points")
-        lines = ["# Flight-test replica (boresight simulate flight-test)", "",
-                 f"Seed {seed}; {n_checks} check points, {n_gcps} GCP images; slant range "
-                 f"{result['slant_range_km'][0]:.0f}–{result['slant_range_km'][1]:.0f} km; tilt "
-                 f"{result['tilt_deg'][0]:.0f}–{result['tilt_deg'][1]:.0f}°. Truth from the full model (true sensor, "
-                 "refraction, EGM96 terrain, first hit).", "",
-                 "| correction | max | min | CEP | mean | CE90 | located |", "|---|---|---|---|---|---|---|"]
+        scatter_panels(
+            [(label, en, s) for label, s, _, en, _ in rows],
+            out / "fig6_scatter.png",
+            title="Flight-test replica: horizontal errors of the check points",
+        )
+        lines = [
+            "# Flight-test replica (boresight simulate flight-test)",
+            "",
+            f"Seed {seed}; {n_checks} check points, {n_gcps} GCP images; slant range "
+            f"{result['slant_range_km'][0]:.0f}–{result['slant_range_km'][1]:.0f} km; tilt "
+            f"{result['tilt_deg'][0]:.0f}–{result['tilt_deg'][1]:.0f}°. Truth from the full model (true sensor, "
+            "refraction, EGM96 terrain, first hit).",
+            "",
+            "| correction | max | min | CEP | mean | CE90 | located |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for label, s, _, _, n in rows:
-            lines.append(f"| {label} | {s.max:.1f} | {s.min:.1f} | {s.cep:.1f} | {s.mean:.1f} | {s.ce90:.1f} | {n}/{n_checks} |")
-        lines += ["", f"The paper's pipeline (linear estimator, eq. 2 surface, fixed-point DEM iteration, geoid ignored, "
-                  f"no refraction) ends at {paper.mean:.1f} m mean, {result['paper_pipeline_over_ours']:.1f}× this "
-                  f"project's {ours.mean:.1f} m; the noise floor is {rows[5][1].mean:.1f} m. The fixed-point iteration "
-                  f"locates only {rows[3][4]}/{n_checks} check points (the rest do not converge).", "",
-                  "The truth is generated by this project's own forward model, so \"this project's pipeline = "
-                  "the noise floor\" holds by construction: the replica is a consistency test that measures what "
-                  "each omission costs, not a validation against a real camera (docs/accuracy.md).", "",
-                  "![scatter](fig6_scatter.png)", ""]
+            lines.append(
+                f"| {label} | {s.max:.1f} | {s.min:.1f} | {s.cep:.1f} | {s.mean:.1f} | {s.ce90:.1f} | {n}/{n_checks} |"
+            )
+        lines += [
+            "",
+            f"The paper's pipeline (linear estimator, eq. 2 surface, fixed-point DEM iteration, geoid ignored, "
+            f"no refraction) ends at {paper.mean:.1f} m mean, {result['paper_pipeline_over_ours']:.1f}× this "
+            f"project's {ours.mean:.1f} m; the noise floor is {rows[5][1].mean:.1f} m. The fixed-point iteration "
+            f"locates only {rows[3][4]}/{n_checks} check points (the rest do not converge).",
+            "",
+            "The truth is generated by this project's own forward model, so \"this project's pipeline = "
+            'the noise floor" holds by construction: the replica is a consistency test that measures what '
+            "each omission costs, not a validation against a real camera (docs/accuracy.md).",
+            "",
+            "![scatter](fig6_scatter.png)",
+            "",
+        ]
         write_text_atomic(out / "report.md", "\n".join(lines))
         from boresight.cli.calibrate import format_report
         from boresight.report.maps import flight_test_report
 
-        table = pd.DataFrame([{"correction": label, "max": round(s.max, 1), "min": round(s.min, 1),
-                               "CEP": round(s.cep, 1), "mean": round(s.mean, 1), "CE90": round(s.ce90, 1),
-                               "located": f"{n}/{n_checks}"} for label, s, _, _, n in rows])
-        html_info = flight_test_report(ft, rows, cals, out / "report.html", table,
-                                       calibration_text=format_report(cals["ours"], 0))
+        table = pd.DataFrame(
+            [
+                {
+                    "correction": label,
+                    "max": round(s.max, 1),
+                    "min": round(s.min, 1),
+                    "CEP": round(s.cep, 1),
+                    "mean": round(s.mean, 1),
+                    "CE90": round(s.ce90, 1),
+                    "located": f"{n}/{n_checks}",
+                }
+                for label, s, _, _, n in rows
+            ]
+        )
+        html_info = flight_test_report(
+            ft,
+            rows,
+            cals,
+            out / "report.html",
+            table,
+            calibration_text=format_report(cals["ours"], 0),
+        )
         result["report_html_bytes"] = html_info["bytes"]
         if not as_json:
-            click.echo(f"wrote {out / 'fig6_table.csv'}, fig6_table.json, fig6_scatter.png, report.md, "
-                       f"report.html ({html_info['bytes'] / 1e6:.2f} MB, offline)")
+            click.echo(
+                f"wrote {out / 'fig6_table.csv'}, fig6_table.json, fig6_scatter.png, report.md, "
+                f"report.html ({html_info['bytes'] / 1e6:.2f} MB, offline)"
+            )
     return result
 
 
 @command.command("flight-test")
 @click.option("--seed", type=int, default=7, show_default=True)
-@click.option("--checks", "n_checks", type=click.IntRange(min=30), default=200, show_default=True,
-              help="Check points (never used for calibration).")
-@click.option("--gcps", "n_gcps", type=click.IntRange(min=10), default=60, show_default=True, help="GCP images.")
+@click.option(
+    "--checks",
+    "n_checks",
+    type=click.IntRange(min=30),
+    default=200,
+    show_default=True,
+    help="Check points (never used for calibration).",
+)
+@click.option(
+    "--gcps",
+    "n_gcps",
+    type=click.IntRange(min=10),
+    default=60,
+    show_default=True,
+    help="GCP images.",
+)
 @click.option("--json", "as_json", is_flag=True)
-@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default=None,
-              help="Write fig6_table.csv/.json, fig6_scatter.png and report.md here.")
+@click.option(
+    "-o",
+    "--output-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Write fig6_table.csv/.json, fig6_scatter.png and report.md here.",
+)
 def flight_test_command(seed, n_checks, n_gcps, as_json, output_dir):
     """A replica of the paper's flight test (Fig. 6), extended with this project's corrections."""
     run_flight_test(seed, output_dir, as_json, n_checks, n_gcps)

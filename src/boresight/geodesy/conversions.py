@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from boresight.geodesy.ellipsoid import A, B, E2, EP2, ONE_MINUS_E2
+from boresight.geodesy.ellipsoid import E2, EP2, ONE_MINUS_E2, A, B
 
 __all__ = [
     "geodetic2ecef",

@@ -79,8 +79,12 @@ class Geoid:
             tj = fj - j0
             j1 = j0 + 1
         g = self.grid
-        n = ((1 - ti) * (1 - tj) * g[i0, j0] + (1 - ti) * tj * g[i0, j1]
-             + ti * (1 - tj) * g[i0 + 1, j0] + ti * tj * g[i0 + 1, j1])
+        n = (
+            (1 - ti) * (1 - tj) * g[i0, j0]
+            + (1 - ti) * tj * g[i0, j1]
+            + ti * (1 - tj) * g[i0 + 1, j0]
+            + ti * tj * g[i0 + 1, j1]
+        )
         return np.where(inside & np.isfinite(lat_d) & np.isfinite(lon_d), n, np.nan)
 
     def ellipsoidal(self, lat, lon, h_msl):
@@ -107,9 +111,14 @@ def _read_gtx(path: Path, name: str) -> Geoid:
         raise FileFormatError(f"{path}: too short for a GTX geoid grid (40-byte header)")
     lat0, lon0, dlat, dlon = np.frombuffer(raw[:32], dtype=">f8")
     nrows, ncols = np.frombuffer(raw[32:40], dtype=">i4")
-    if not (nrows > 1 and ncols > 1 and dlat > 0 and dlon > 0) or len(raw) != 40 + 4 * nrows * ncols:
-        raise FileFormatError(f"{path}: not a GTX grid (header {lat0}, {lon0}, {dlat}, {dlon}, {nrows}×{ncols}, "
-                              f"{len(raw)} bytes)")
+    if (
+        not (nrows > 1 and ncols > 1 and dlat > 0 and dlon > 0)
+        or len(raw) != 40 + 4 * nrows * ncols
+    ):
+        raise FileFormatError(
+            f"{path}: not a GTX grid (header {lat0}, {lon0}, {dlat}, {dlon}, {nrows}×{ncols}, "
+            f"{len(raw)} bytes)"
+        )
     grid = np.frombuffer(raw[40:], dtype=">f4").reshape(nrows, ncols).astype(np.float32)
     grid = np.where(_is_gtx_nodata(grid), np.nan, grid).astype(np.float32)
     lon0 = float(lon0)
@@ -124,7 +133,9 @@ def _read_geotiff(path: Path, name: str) -> Geoid:
 
     with rasterio.open(path) as src:
         if src.crs is None or not src.crs.is_geographic:
-            raise FileFormatError(f"{path}: a geoid GeoTIFF must be on a geographic (lat/lon) grid, got CRS {src.crs}")
+            raise FileFormatError(
+                f"{path}: a geoid GeoTIFF must be on a geographic (lat/lon) grid, got CRS {src.crs}"
+            )
         data = src.read(1, masked=True).astype(np.float32).filled(np.nan)
         t = src.transform
     # pixel centres: rows go south → north in a Geoid (flip a north-up raster)
@@ -164,6 +175,8 @@ def geoid_for_datum(datum: str) -> Geoid | None:
     if datum == "egm96":
         return egm96()
     if datum == "egm2008":
-        raise InputError("vertical datum 'egm2008': no EGM2008 grid is shipped (86 MB); pass the grid file "
-                         "itself (GTX or GeoTIFF) as the datum")
+        raise InputError(
+            "vertical datum 'egm2008': no EGM2008 grid is shipped (86 MB); pass the grid file "
+            "itself (GTX or GeoTIFF) as the datum"
+        )
     return load_geoid(datum)

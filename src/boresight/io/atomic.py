@@ -20,7 +20,9 @@ def atomic_path(path):
     """Yield a temporary path in *path*'s directory; on success it replaces *path* (``os.replace``), on any
     exception (KeyboardInterrupt included) it is removed and *path* is left as it was."""
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.partial-", dir=target.parent if str(target.parent) else ".")
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.name}.partial-", dir=target.parent if str(target.parent) else "."
+    )
     os.close(fd)
     try:
         yield Path(tmp)

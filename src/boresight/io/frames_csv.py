@@ -13,12 +13,12 @@ Rows are numbered from 1 for the first data row (the header is row 0).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 import difflib
 import io
 import math
 import re
-from typing import Iterator
 
 import numpy as np
 import pandas as pd
@@ -29,10 +29,23 @@ import pyarrow.csv as pacsv
 from boresight.errors import FileFormatError, InputError
 from boresight.sensor import Frames, SensorModel
 
-__all__ = ["RowError", "Field", "frame_fields", "check_header", "read_csv_chunks", "read_frames_csv", "read_observations_csv",
-           "frames_from_table", "numeric_column", "text_errors", "DEFAULT_CHUNK_ROWS"]
+__all__ = [
+    "RowError",
+    "Field",
+    "frame_fields",
+    "check_header",
+    "read_csv_chunks",
+    "read_frames_csv",
+    "read_observations_csv",
+    "frames_from_table",
+    "numeric_column",
+    "text_errors",
+    "DEFAULT_CHUNK_ROWS",
+]
 
-DEFAULT_CHUNK_ROWS = 100_000     # ≈ 3 KB a row while a chunk is processed: ≈ 0.3 GB, on the ≈ 0.3 GB of the libraries
+DEFAULT_CHUNK_ROWS = (
+    100_000  # ≈ 3 KB a row while a chunk is processed: ≈ 0.3 GB, on the ≈ 0.3 GB of the libraries
+)
 
 #: units this reader understands, by suffix; anything else after a known
 #: base name (``yaw_rad``) is reported as an unknown unit
@@ -90,7 +103,7 @@ ALPHA = Field("alpha_deg", -180, 180)
 BETA = Field("beta_deg", -180, 180)
 AZ = Field("az_deg", -360, 360)
 EL = Field("el_deg", -180, 180)
-SROLL = Field("sroll_deg", -360, 360)          # ST 0601 tag 20 is 0…360°
+SROLL = Field("sroll_deg", -360, 360)  # ST 0601 tag 20 is 0…360°
 HFOV = Field("hfov_deg", 1e-9, 179.999)
 VFOV = Field("vfov_deg", 1e-9, 179.999)
 F_U = Field("f_u_px", positive=True)
@@ -118,28 +131,38 @@ def frame_fields(sensor: SensorModel, need_pixel: bool = True) -> tuple[list[Fie
     return required, optional + [HFOV, VFOV, F_U, F_V]
 
 
-def check_header(columns, required: list[Field], source: str, height_alternatives=(H, H_MSL)) -> None:
+def check_header(
+    columns, required: list[Field], source: str, height_alternatives=(H, H_MSL)
+) -> None:
     """Raise :class:`InputError` for a missing, misspelt or unknown-unit column."""
     cols = list(columns)
     present = set(cols)
     need = list(required)
     if height_alternatives:
         # ellipsoidal heights, or orthometric (MSL) ones that a geoid converts (h = H + N)
-        if not (height_alternatives[0].name not in present and height_alternatives[1].name in present):
+        if not (
+            height_alternatives[0].name not in present and height_alternatives[1].name in present
+        ):
             need.append(height_alternatives[0])
     for f in need:
         if f.name in present:
             continue
         for col in cols:
-            unit = col[len(f.base) + 1:] if col.startswith(f.base + "_") else None
+            unit = col[len(f.base) + 1 :] if col.startswith(f.base + "_") else None
             if unit and unit not in _KNOWN_UNITS:
-                raise InputError(f"{source}: column {col!r}: unit {unit!r} is not known here; expected column {f.name!r}")
+                raise InputError(
+                    f"{source}: column {col!r}: unit {unit!r} is not known here; expected column {f.name!r}"
+                )
         close = difflib.get_close_matches(f.name, cols, n=1, cutoff=0.75)
         hint = f" (found {close[0]!r}: misspelt?)" if close else ""
-        raise InputError(f"{source}: missing required column {f.name!r}{hint}; columns found: {', '.join(cols) or '(none)'}")
+        raise InputError(
+            f"{source}: missing required column {f.name!r}{hint}; columns found: {', '.join(cols) or '(none)'}"
+        )
 
 
-def numeric_column(table: pd.DataFrame, f: Field, first_row: int, errors: list[RowError], required: bool = True) -> np.ndarray:
+def numeric_column(
+    table: pd.DataFrame, f: Field, first_row: int, errors: list[RowError], required: bool = True
+) -> np.ndarray:
     """Parse one text column to float, recording a :class:`RowError` for each bad cell.
 
     Empty cells of an optional column are NaN (not given); of a required column, an error.
@@ -157,11 +180,15 @@ def numeric_column(table: pd.DataFrame, f: Field, first_row: int, errors: list[R
     if np.any(bad):
         idx = np.flatnonzero(bad)
         raw = text.iloc[idx]
-        empty = (raw.str.strip() == "").to_numpy()     # only the few bad cells are looked at again
+        empty = (raw.str.strip() == "").to_numpy()  # only the few bad cells are looked at again
         if not required:
             idx, raw, empty = idx[~empty], raw[~empty], empty[~empty]
         for i, cell, is_empty in zip(idx, raw, empty):
-            errors.append(RowError(first_row + int(i), f.name, cell, "missing value" if is_empty else f.expected()))
+            errors.append(
+                RowError(
+                    first_row + int(i), f.name, cell, "missing value" if is_empty else f.expected()
+                )
+            )
         values = values.copy()
         values[bad] = np.nan
     return values
@@ -171,13 +198,16 @@ def _parse_floats(text: pd.Series) -> np.ndarray:
     """Text cells → float64, NaN where a cell is not a number.  Arrow's correctly rounded parser when every
     cell parses (≈ 50× faster than ``pd.to_numeric``), else ``pd.to_numeric(errors="coerce")``."""
     try:
-        return pc.cast(pa.array(text, type=pa.string(), from_pandas=True), pa.float64()).to_numpy(zero_copy_only=False)
+        return pc.cast(pa.array(text, type=pa.string(), from_pandas=True), pa.float64()).to_numpy(
+            zero_copy_only=False
+        )
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         return pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
 
 
-def read_csv_chunks(source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | None = None,
-                    on_header=None) -> Iterator[tuple[pd.DataFrame, int]]:
+def read_csv_chunks(
+    source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | None = None, on_header=None
+) -> Iterator[tuple[pd.DataFrame, int]]:
     """Yield (text table, number of its first row) chunks of ≤ *chunk_rows* rows of a CSV file or stream.
 
     *on_header* is called with the column names before any row is read, so that a header problem is
@@ -198,7 +228,7 @@ def read_csv_chunks(source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | No
     stream, owned = _binary_stream(source)
     try:
         header, lines_before = b"", 0
-        while not header.strip():                     # leading blank lines, like pandas
+        while not header.strip():  # leading blank lines, like pandas
             header = stream.readline()
             lines_before += 1
             if not header:
@@ -225,7 +255,7 @@ def read_csv_chunks(source, chunk_rows: int = DEFAULT_CHUNK_ROWS, name: str | No
                 if len(table):
                     yield table, first
                     first += len(table)
-        if first == 1:                                # a header and no rows: one empty table
+        if first == 1:  # a header and no rows: one empty table
             yield _parse_block_pandas(header, b"", names, label, 0), first
     finally:
         if owned:
@@ -264,7 +294,9 @@ def _row_cut(buf: bytes, rows: int, eof: bool) -> int:
 INVALID_TEXT = "\ufffd"
 
 
-def _parse_block(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
+def _parse_block(
+    header: bytes, block: bytes, names: list, label: str, lines_before: int
+) -> pd.DataFrame:
     try:
         block.decode("utf-8")
         invalid = False
@@ -287,23 +319,42 @@ def text_errors(table: pd.DataFrame, first_row: int) -> list[RowError]:
     for col in table.columns:
         hit = table[col].astype(str).str.contains(INVALID_TEXT, regex=False).to_numpy(dtype=bool)
         for i in np.flatnonzero(hit & ~bad_rows):
-            errors.append(RowError(first_row + int(i), col, table[col].iat[i],
-                                   "UTF-8 text (the bytes shown as \ufffd are not UTF-8)"))
+            errors.append(
+                RowError(
+                    first_row + int(i),
+                    col,
+                    table[col].iat[i],
+                    "UTF-8 text (the bytes shown as \ufffd are not UTF-8)",
+                )
+            )
         bad_rows |= hit
     return errors
 
 
-def _parse_block_text(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
-    plain = (b'"' not in block and b", " not in block and not block.startswith(b" ") and b"\n " not in block
-             and len(set(names)) == len(names))
+def _parse_block_text(
+    header: bytes, block: bytes, names: list, label: str, lines_before: int
+) -> pd.DataFrame:
+    plain = (
+        b'"' not in block
+        and b", " not in block
+        and not block.startswith(b" ")
+        and b"\n " not in block
+        and len(set(names)) == len(names)
+    )
     if plain:
         try:
             table = pacsv.read_csv(
-                pa.py_buffer(block), read_options=pacsv.ReadOptions(column_names=names),
-                convert_options=pacsv.ConvertOptions(column_types={c: pa.string() for c in names}, null_values=[],
-                                                     strings_can_be_null=False, quoted_strings_can_be_null=False))
+                pa.py_buffer(block),
+                read_options=pacsv.ReadOptions(column_names=names),
+                convert_options=pacsv.ConvertOptions(
+                    column_types={c: pa.string() for c in names},
+                    null_values=[],
+                    strings_can_be_null=False,
+                    quoted_strings_can_be_null=False,
+                ),
+            )
         except pa.ArrowInvalid:
-            plain = False                             # a short or long row: pandas' rules and messages
+            plain = False  # a short or long row: pandas' rules and messages
     if not plain:
         return _parse_block_pandas(header, block, names, label, lines_before)
     out = table.to_pandas(types_mapper=_STRING_TYPES.get)
@@ -319,8 +370,10 @@ def _header_names(header: bytes, label: str) -> list:
     try:
         text = header.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise FileFormatError(f"{label}: the header is not UTF-8 text (byte {exc.start}: "
-                              f"{header[exc.start:exc.start + 1]!r})") from None
+        raise FileFormatError(
+            f"{label}: the header is not UTF-8 text (byte {exc.start}: "
+            f"{header[exc.start : exc.start + 1]!r})"
+        ) from None
     try:
         raw = next(csv.reader([text.rstrip("\r\n")], skipinitialspace=True))
     except (csv.Error, StopIteration) as exc:
@@ -329,22 +382,34 @@ def _header_names(header: bytes, label: str) -> list:
     seen: dict[str, int] = {}
     for k, c in enumerate(cols, start=1):
         if c in seen:
-            raise FileFormatError(f"{label}: column {c!r} appears twice in the header (columns {seen[c]} and {k}): "
-                                  f"which one holds the values is ambiguous")
+            raise FileFormatError(
+                f"{label}: column {c!r} appears twice in the header (columns {seen[c]} and {k}): "
+                f"which one holds the values is ambiguous"
+            )
         seen[c] = k
     return cols
 
 
-def _parse_block_pandas(header: bytes, block: bytes, names: list, label: str, lines_before: int) -> pd.DataFrame:
+def _parse_block_pandas(
+    header: bytes, block: bytes, names: list, label: str, lines_before: int
+) -> pd.DataFrame:
     """pandas' reading of a block of rows, the header line fixing the field count: a row with more fields
     is an error (read as a whole file, pandas would silently turn a longer *first* row's extra fields into
     an index), a row with fewer has empty cells."""
     try:
-        table = pd.read_csv(io.BytesIO(header + block), header=None, dtype=str, keep_default_na=False,
-                            skipinitialspace=True, on_bad_lines="error")
+        table = pd.read_csv(
+            io.BytesIO(header + block),
+            header=None,
+            dtype=str,
+            keep_default_na=False,
+            skipinitialspace=True,
+            on_bad_lines="error",
+        )
     except pd.errors.ParserError as exc:
         # pandas counts the header as line 1: the file's line is lines_before + (that − 1)
-        msg = re.sub(r"line (\d+)", lambda m: f"line {lines_before + int(m.group(1)) - 1}", str(exc))
+        msg = re.sub(
+            r"line (\d+)", lambda m: f"line {lines_before + int(m.group(1)) - 1}", str(exc)
+        )
         raise FileFormatError(f"{label}: malformed CSV: {msg}") from None
     table = table.iloc[1:].reset_index(drop=True)
     table.columns = names
@@ -353,7 +418,9 @@ def _parse_block_pandas(header: bytes, block: bytes, names: list, label: str, li
 
 def _string_dtype():
     try:
-        return pd.StringDtype("pyarrow", na_value=np.nan)      # pandas ≥ 3: what read_csv(dtype=str) gives
+        return pd.StringDtype(
+            "pyarrow", na_value=np.nan
+        )  # pandas ≥ 3: what read_csv(dtype=str) gives
     except TypeError:
         return pd.StringDtype("pyarrow")
 
@@ -366,8 +433,16 @@ _STRING_TYPES = {pa.string(): _string_dtype(), pa.large_string(): _string_dtype(
 HEIGHT_AGREEMENT_M = 2.0
 
 
-def height_column(table: pd.DataFrame, ellipsoidal: Field, orthometric: Field, lat_deg, lon_deg, first_row: int,
-                  errors: list[RowError], geoid=None) -> np.ndarray:
+def height_column(
+    table: pd.DataFrame,
+    ellipsoidal: Field,
+    orthometric: Field,
+    lat_deg,
+    lon_deg,
+    first_row: int,
+    errors: list[RowError],
+    geoid=None,
+) -> np.ndarray:
     """Ellipsoidal heights from the ``*_h_m`` column, or from ``*_h_msl_m`` through the geoid (h = H + N).
 
     N is taken at the row's own (lat, lon) — the point the height belongs to.  *geoid* defaults to the
@@ -386,17 +461,33 @@ def height_column(table: pd.DataFrame, ellipsoidal: Field, orthometric: Field, l
     if has_h:
         h = numeric_column(table, ellipsoidal, first_row, errors)
         with np.errstate(invalid="ignore"):
-            disagree = np.isfinite(h) & np.isfinite(from_msl) & (np.abs(h - from_msl) > HEIGHT_AGREEMENT_M)
+            disagree = (
+                np.isfinite(h) & np.isfinite(from_msl) & (np.abs(h - from_msl) > HEIGHT_AGREEMENT_M)
+            )
         for i in np.flatnonzero(disagree):
-            errors.append(RowError(first_row + int(i), ellipsoidal.name, table[ellipsoidal.name].iat[i],
-                                   f"disagrees with {orthometric.name}={table[orthometric.name].iat[i]} + N "
-                                   f"({geoid.name}: {from_msl[i] - h_msl[i]:.2f} m) = {from_msl[i]:.2f} m by "
-                                   f"{abs(h[i] - from_msl[i]):.2f} m (> {HEIGHT_AGREEMENT_M:g} m)"))
+            errors.append(
+                RowError(
+                    first_row + int(i),
+                    ellipsoidal.name,
+                    table[ellipsoidal.name].iat[i],
+                    f"disagrees with {orthometric.name}={table[orthometric.name].iat[i]} + N "
+                    f"({geoid.name}: {from_msl[i] - h_msl[i]:.2f} m) = {from_msl[i]:.2f} m by "
+                    f"{abs(h[i] - from_msl[i]):.2f} m (> {HEIGHT_AGREEMENT_M:g} m)",
+                )
+            )
         return np.where(disagree, np.nan, h)
-    off_grid = np.isfinite(h_msl) & np.isfinite(lat_deg) & np.isfinite(lon_deg) & ~np.isfinite(from_msl)
+    off_grid = (
+        np.isfinite(h_msl) & np.isfinite(lat_deg) & np.isfinite(lon_deg) & ~np.isfinite(from_msl)
+    )
     for i in np.flatnonzero(off_grid):
-        errors.append(RowError(first_row + int(i), orthometric.name, table[orthometric.name].iat[i],
-                               f"a position inside the geoid grid {geoid.name}"))
+        errors.append(
+            RowError(
+                first_row + int(i),
+                orthometric.name,
+                table[orthometric.name].iat[i],
+                f"a position inside the geoid grid {geoid.name}",
+            )
+        )
     return from_msl
 
 
@@ -408,7 +499,11 @@ def klv_rows(table: pd.DataFrame, first_row: int):
         return np.zeros(n, dtype=bool), []
     status = table["klv_status"].astype(str).str.strip().to_numpy(dtype=object)
     gap = status == "klv_gap"
-    problem = table["klv_problem"].astype(str).to_numpy(dtype=object) if "klv_problem" in table.columns else None
+    problem = (
+        table["klv_problem"].astype(str).to_numpy(dtype=object)
+        if "klv_problem" in table.columns
+        else None
+    )
     errors = []
     for i in np.flatnonzero(~gap & (status != "ok") & (status != "")):
         why = problem[i] if problem is not None and problem[i] else "a usable KLV pose"
@@ -416,8 +511,9 @@ def klv_rows(table: pd.DataFrame, first_row: int):
     return gap, errors
 
 
-def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True,
-                      geoid=None) -> tuple[Frames, list[RowError]]:
+def frames_from_table(
+    table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True, geoid=None
+) -> tuple[Frames, list[RowError]]:
     """Text table → :class:`Frames` (internal units) and the row errors found.
 
     The header must already have passed :func:`check_header`.  ``h_msl_m`` heights are converted to
@@ -427,7 +523,9 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
     gap, klv_errors = klv_rows(table, first_row)
     required, optional = frame_fields(sensor, need_pixel)
     val = {f.name: numeric_column(table, f, first_row, errors) for f in required}
-    val["h_m"] = height_column(table, H, H_MSL, val["lat_deg"], val["lon_deg"], first_row, errors, geoid)
+    val["h_m"] = height_column(
+        table, H, H_MSL, val["lat_deg"], val["lon_deg"], first_row, errors, geoid
+    )
     opt = {f.name: numeric_column(table, f, first_row, errors, required=False) for f in optional}
     n = len(table)
     r = np.radians
@@ -437,7 +535,9 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
     else:
         yaw, pitch, roll = (val[k] for k in ("yaw_deg", "pitch_deg", "roll_deg"))
         if sensor.gimbal_type == "az-el":
-            gimbal = np.stack([val["az_deg"], val["el_deg"], np.nan_to_num(opt["sroll_deg"], nan=0.0)], axis=1)
+            gimbal = np.stack(
+                [val["az_deg"], val["el_deg"], np.nan_to_num(opt["sroll_deg"], nan=0.0)], axis=1
+            )
         else:
             gimbal = np.stack([val["alpha_deg"], val["beta_deg"], np.zeros(n)], axis=1)
     cam = sensor.camera
@@ -459,14 +559,31 @@ def frames_from_table(table: pd.DataFrame, sensor: SensorModel, first_row: int, 
     for e in errors:
         bad_rows[e.row - first_row] = True
     lat = np.where(bad_rows, np.nan, r(val["lat_deg"]))
-    frames = Frames(lat, r(val["lon_deg"]), val["h_m"], r(yaw), r(pitch), r(roll), r(gimbal), u, v,
-                    f_u if np.any(~np.isnan(f_u)) else None, f_v if np.any(~np.isnan(f_v)) else None)
+    frames = Frames(
+        lat,
+        r(val["lon_deg"]),
+        val["h_m"],
+        r(yaw),
+        r(pitch),
+        r(roll),
+        r(gimbal),
+        u,
+        v,
+        f_u if np.any(~np.isnan(f_u)) else None,
+        f_v if np.any(~np.isnan(f_v)) else None,
+    )
     errors.sort(key=lambda e: e.row)
     return frames, errors
 
 
-def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK_ROWS, need_pixel: bool = True,
-                    name: str | None = None, geoid=None) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
+def read_frames_csv(
+    source,
+    sensor: SensorModel,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    need_pixel: bool = True,
+    name: str | None = None,
+    geoid=None,
+) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
     """Stream a frames CSV: yields (text table, Frames, row errors, first row number) per chunk.
 
     Memory is bounded by *chunk_rows* (≈ 3 KB a row, measured), whatever the file size.
@@ -480,8 +597,9 @@ def read_frames_csv(source, sensor: SensorModel, chunk_rows: int = DEFAULT_CHUNK
     """
     label = name or str(getattr(source, "name", source))
     required, _ = frame_fields(sensor, need_pixel)
-    for table, first in read_csv_chunks(source, chunk_rows, label,
-                                        on_header=lambda names: check_header(names, required, label)):
+    for table, first in read_csv_chunks(
+        source, chunk_rows, label, on_header=lambda names: check_header(names, required, label)
+    ):
         frames, errors = frames_from_table(table, sensor, first, need_pixel, geoid)
         yield table, frames, errors, first
 
@@ -509,6 +627,7 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None, 
     label = name or str(getattr(source, "name", source))
     required, _ = frame_fields(sensor, True)
     tables = []
+
     def header_ok(names):
         check_header(names, required, label)
         check_header(names, [GCP_LAT, GCP_LON], label, (GCP_H, GCP_H_MSL))
@@ -531,6 +650,12 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None, 
     ids = table["gcp_id"].to_numpy(dtype=object)[keep] if "gcp_id" in table.columns else None
     if keep.size == 0:
         raise InputError(f"{label}: no usable observation (every row has an error)")
-    obs = Observations(frames.take(keep), np.radians(gcp[0][keep]), np.radians(gcp[1][keep]), gcp[2][keep],
-                       keep + 1, ids)
+    obs = Observations(
+        frames.take(keep),
+        np.radians(gcp[0][keep]),
+        np.radians(gcp[1][keep]),
+        gcp[2][keep],
+        keep + 1,
+        ids,
+    )
     return obs, errors, table

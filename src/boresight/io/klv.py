@@ -23,7 +23,7 @@ import math
 __all__ = ["UNIVERSAL_KEY", "TAGS", "Packet", "Problem", "decode_stream", "bcc16"]
 
 UNIVERSAL_KEY = bytes.fromhex("060E2B34020B01010E01030101000000")
-_KEY_TAIL = UNIVERSAL_KEY[5:]          # what survives when the first bytes were cut off
+_KEY_TAIL = UNIVERSAL_KEY[5:]  # what survives when the first bytes were cut off
 
 # tag → (name, kind, parameter): kinds "str"; "raw" (unsigned integer as is); "u" (unsigned, mapped to
 # [lo, hi]); "s" (signed, mapped to ±range, error value = most negative)
@@ -93,7 +93,7 @@ class Packet:
     checksum_ok: bool = False
     rekeyed: bool = False
     unknown_tags: list = field(default_factory=list)
-    vmti: bytes | None = None          # the value of tag 74 (a nested ST 0903 VMTI local set), undecoded
+    vmti: bytes | None = None  # the value of tag 74 (a nested ST 0903 VMTI local set), undecoded
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def _ber_length(buf: bytes, pos: int):
     n = first & 0x7F
     if n == 0 or n > 8 or pos + 1 + n > len(buf):
         raise ValueError(f"malformed BER length byte 0x{first:02X}")
-    return int.from_bytes(buf[pos + 1: pos + 1 + n], "big"), pos + 1 + n
+    return int.from_bytes(buf[pos + 1 : pos + 1 + n], "big"), pos + 1 + n
 
 
 def _ber_oid(buf: bytes, pos: int, end: int):
@@ -153,7 +153,7 @@ def _value(kind: str, param, raw: bytes):
         return lo + int.from_bytes(raw, "big") * (hi - lo) / (2 ** (8 * n) - 1)
     v = int.from_bytes(raw, "big", signed=True)
     if v == -(2 ** (8 * n - 1)):
-        return None                      # the standard's "reserved / out of range" value
+        return None  # the standard's "reserved / out of range" value
     return v * (2.0 * param) / (2 ** (8 * n) - 2)
 
 
@@ -167,7 +167,7 @@ def _find_key(data: bytes, start: int):
         # a key that lost (some of) its first five bytes: accept if what precedes is a suffix of them
         matched = 0
         for cut in range(1, 6):
-            if i - (5 - cut) >= start and data[i - (5 - cut):i] == UNIVERSAL_KEY[cut:5]:
+            if i - (5 - cut) >= start and data[i - (5 - cut) : i] == UNIVERSAL_KEY[cut:5]:
                 matched = cut
                 break
         if matched:
@@ -203,7 +203,12 @@ def decode_stream(data: bytes):
             continue
         end = vpos + length
         if end > len(data):
-            problems.append(Problem(key_start, f"truncated packet: {length} bytes announced, {len(data) - vpos} left"))
+            problems.append(
+                Problem(
+                    key_start,
+                    f"truncated packet: {length} bytes announced, {len(data) - vpos} left",
+                )
+            )
             pos = len_pos
             continue
         pkt = Packet(key_start, rekeyed=rekeyed)
@@ -216,7 +221,7 @@ def decode_stream(data: bytes):
                 n, p = _ber_length(data, p)
                 if p + n > end:
                     raise ValueError(f"item tag {tag} runs past the packet end")
-                raw = data[p:p + n]
+                raw = data[p : p + n]
                 if tag == 1:
                     if n != 2:
                         raise ValueError(f"checksum item of length {n}")

@@ -34,9 +34,20 @@ from boresight.geodesy.geoid import egm96
 from boresight.io import frames_csv as fc
 from boresight.sensor import Camera, SensorModel
 
-__all__ = ["frames_from_packets", "packet_poses", "expand_points", "interpolate_poses", "align_pts",
-           "vmti_rows", "standalone_vmti_rows",
-           "sensor_for_klv", "CORNER_NAMES", "POSE_FIELDS", "KLV_STATUS_OK", "KLV_GAP"]
+__all__ = [
+    "frames_from_packets",
+    "packet_poses",
+    "expand_points",
+    "interpolate_poses",
+    "align_pts",
+    "vmti_rows",
+    "standalone_vmti_rows",
+    "sensor_for_klv",
+    "CORNER_NAMES",
+    "POSE_FIELDS",
+    "KLV_STATUS_OK",
+    "KLV_GAP",
+]
 
 CORNER_NAMES = ("upper_left", "upper_right", "lower_right", "lower_left")
 KLV_STATUS_OK = "ok"
@@ -45,16 +56,49 @@ KLV_INVALID = "invalid_input"
 
 #: output column → (frames-reader Field giving its legal range, ST 0601 tag(s) it comes from)
 POSE_FIELDS = {
-    "lat_deg": (fc.LAT, "13"), "lon_deg": (fc.LON, "14"), "h_m": (fc.H, "75 or 15"),
-    "yaw_deg": (fc.YAW, "5"), "pitch_deg": (fc.PITCH, "90 or 6"), "roll_deg": (fc.ROLL, "91 or 7"),
-    "az_deg": (fc.AZ, "18"), "el_deg": (fc.EL, "19"), "sroll_deg": (fc.SROLL, "20"),
-    "hfov_deg": (fc.HFOV, "16"), "vfov_deg": (fc.VFOV, "17"),
+    "lat_deg": (fc.LAT, "13"),
+    "lon_deg": (fc.LON, "14"),
+    "h_m": (fc.H, "75 or 15"),
+    "yaw_deg": (fc.YAW, "5"),
+    "pitch_deg": (fc.PITCH, "90 or 6"),
+    "roll_deg": (fc.ROLL, "91 or 7"),
+    "az_deg": (fc.AZ, "18"),
+    "el_deg": (fc.EL, "19"),
+    "sroll_deg": (fc.SROLL, "20"),
+    "hfov_deg": (fc.HFOV, "16"),
+    "vfov_deg": (fc.VFOV, "17"),
 }
 #: tags a pose cannot do without (sroll and vfov have defaults: 0°, the sensor's aspect)
-_REQUIRED = ("lat_deg", "lon_deg", "h_m", "yaw_deg", "pitch_deg", "roll_deg", "az_deg", "el_deg", "hfov_deg")
+_REQUIRED = (
+    "lat_deg",
+    "lon_deg",
+    "h_m",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+    "az_deg",
+    "el_deg",
+    "hfov_deg",
+)
 
-_COLUMNS = ["frame_id", "point", "time", "lat_deg", "lon_deg", "h_m", "yaw_deg", "pitch_deg", "roll_deg", "az_deg",
-            "el_deg", "sroll_deg", "hfov_deg", "vfov_deg", "u_px", "v_px"]
+_COLUMNS = [
+    "frame_id",
+    "point",
+    "time",
+    "lat_deg",
+    "lon_deg",
+    "h_m",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+    "az_deg",
+    "el_deg",
+    "sroll_deg",
+    "hfov_deg",
+    "vfov_deg",
+    "u_px",
+    "v_px",
+]
 
 
 def _get(values: dict, *names):
@@ -68,11 +112,17 @@ def _get(values: dict, *names):
 def _iso(time_us) -> str:
     if time_us is None:
         return ""
-    return dt.datetime.fromtimestamp(time_us / 1e6, dt.timezone.utc).isoformat(timespec="microseconds")
+    return dt.datetime.fromtimestamp(time_us / 1e6, dt.UTC).isoformat(timespec="microseconds")
 
 
-def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None, pts_source=None,
-                 first_index: int = 0) -> pd.DataFrame:
+def packet_poses(
+    packets,
+    geoid=None,
+    hfov_deg: float | None = None,
+    pts_s=None,
+    pts_source=None,
+    first_index: int = 0,
+) -> pd.DataFrame:
     """One row per packet: ``frame_id`` (``P`` + the packet's number, from *first_index*), ``time``, the pose
     columns, ``klv_status``/``klv_problem`` and the ``klv_*`` pass-through columns; ``pts_s``/``pts_source``
     when given (video)."""
@@ -91,21 +141,31 @@ def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None,
         if not np.isfinite(hfov) and hfov_deg is not None:
             hfov, hfov_source = float(hfov_deg), "--hfov-deg"
         row = {
-            "frame_id": f"P{first_index + k:05d}", "time": _iso(v.get("precision_time_us")),
-            "lat_deg": lat, "lon_deg": lon, "h_m": h, "_h_msl": h_msl,
+            "frame_id": f"P{first_index + k:05d}",
+            "time": _iso(v.get("precision_time_us")),
+            "lat_deg": lat,
+            "lon_deg": lon,
+            "h_m": h,
+            "_h_msl": h_msl,
             "yaw_deg": _get(v, "platform_heading_deg"),
             "pitch_deg": _get(v, "platform_pitch_full_deg", "platform_pitch_deg"),
             "roll_deg": _get(v, "platform_roll_full_deg", "platform_roll_deg"),
-            "az_deg": _get(v, "sensor_rel_az_deg"), "el_deg": _get(v, "sensor_rel_el_deg"),
+            "az_deg": _get(v, "sensor_rel_az_deg"),
+            "el_deg": _get(v, "sensor_rel_el_deg"),
             "sroll_deg": _get(v, "sensor_rel_roll_deg"),
-            "hfov_deg": hfov, "vfov_deg": _get(v, "sensor_vfov_deg"),
-            "klv_offset": p.offset, "klv_checksum_ok": p.checksum_ok, "klv_h_source": h_source,
+            "hfov_deg": hfov,
+            "vfov_deg": _get(v, "sensor_vfov_deg"),
+            "klv_offset": p.offset,
+            "klv_checksum_ok": p.checksum_ok,
+            "klv_h_source": h_source,
             "klv_hfov_source": hfov_source if np.isfinite(hfov) else "",
             "klv_slant_range_m": _get(v, "slant_range_m"),
-            "klv_frame_center_lat_deg": fc_lat, "klv_frame_center_lon_deg": fc_lon,
+            "klv_frame_center_lat_deg": fc_lat,
+            "klv_frame_center_lon_deg": fc_lon,
             "klv_frame_center_h_msl_m": _get(v, "frame_center_elev_m_msl"),
             "klv_frame_center_h_m": _get(v, "frame_center_hae_m"),
-            "klv_target_ce90_m": _get(v, "target_ce90_m"), "klv_target_le90_m": _get(v, "target_le90_m"),
+            "klv_target_ce90_m": _get(v, "target_ce90_m"),
+            "klv_target_le90_m": _get(v, "target_le90_m"),
         }
         for c in range(1, 5):
             full_lat, full_lon = v.get(f"corner{c}_lat_deg"), v.get(f"corner{c}_lon_deg")
@@ -123,8 +183,11 @@ def packet_poses(packets, geoid=None, hfov_deg: float | None = None, pts_s=None,
     use = np.isfinite(msl)
     if use.any():
         with np.errstate(invalid="ignore"):
-            h = geoid.ellipsoidal(np.radians(table["lat_deg"].to_numpy(float)),
-                                  np.radians(table["lon_deg"].to_numpy(float)), msl)
+            h = geoid.ellipsoidal(
+                np.radians(table["lat_deg"].to_numpy(float)),
+                np.radians(table["lon_deg"].to_numpy(float)),
+                msl,
+            )
         table.loc[use, "h_m"] = h[use]
     table = table.drop(columns="_h_msl")
     if pts_s is not None:
@@ -148,12 +211,17 @@ def check_poses(table: pd.DataFrame):
         missing = ~np.isfinite(x) & (col in _REQUIRED)
         for i in np.flatnonzero((bad_value | missing) & (problem == "")):
             status[i] = KLV_INVALID
-            problem[i] = (f"tag {tag} ({col}) missing" if missing[i] else
-                          f"tag {tag} ({col}) = {x[i]:g}: {f.expected()}")
+            problem[i] = (
+                f"tag {tag} ({col}) missing"
+                if missing[i]
+                else f"tag {tag} ({col}) = {x[i]:g}: {f.expected()}"
+            )
     return status, problem
 
 
-def expand_points(poses: pd.DataFrame, width_px: int, height_px: int, points: str = "centre") -> pd.DataFrame:
+def expand_points(
+    poses: pd.DataFrame, width_px: int, height_px: int, points: str = "centre"
+) -> pd.DataFrame:
     """Rows for ``locate``: per pose the image centre (and, ``all``, the four corners, ST 0601's order)."""
     if poses.empty:
         return pd.DataFrame(columns=_COLUMNS)
@@ -167,18 +235,30 @@ def expand_points(poses: pd.DataFrame, width_px: int, height_px: int, points: st
         part["point"], part["u_px"], part["v_px"] = name, u, v
         part["_order"] = np.arange(len(poses))
         parts.append(part)
-    table = pd.concat(parts, ignore_index=True).sort_values("_order", kind="stable").drop(columns="_order")
+    table = (
+        pd.concat(parts, ignore_index=True)
+        .sort_values("_order", kind="stable")
+        .drop(columns="_order")
+    )
     return _ordered(table.reset_index(drop=True))
 
 
 def _ordered(table: pd.DataFrame) -> pd.DataFrame:
     lead = [c for c in ("frame_index", "pts_s", "pts_source") if c in table.columns]
     cols = _COLUMNS[:3] + lead + _COLUMNS[3:]
-    return table[[c for c in cols if c in table.columns] + [c for c in table.columns if c not in cols]]
+    return table[
+        [c for c in cols if c in table.columns] + [c for c in table.columns if c not in cols]
+    ]
 
 
-def frames_from_packets(packets, width_px: int, height_px: int, points: str = "centre", geoid=None,
-                        hfov_deg: float | None = None) -> pd.DataFrame:
+def frames_from_packets(
+    packets,
+    width_px: int,
+    height_px: int,
+    points: str = "centre",
+    geoid=None,
+    hfov_deg: float | None = None,
+) -> pd.DataFrame:
     """A frames table (text-ready DataFrame) from decoded packets (see the module docstring)."""
     poses = packet_poses(packets, geoid, hfov_deg)
     if points == "vmti":
@@ -199,26 +279,47 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:  # n
         for d in vs.detections:
             if d.u_px is None:
                 continue
-            rows.append({**base, "point": f"vmti_{d.target_id}", "u_px": d.u_px, "v_px": d.v_px,
-                         "vmti_target_id": d.target_id, "vmti_box_u0_px": d.box_u0_px,
-                         "vmti_box_v0_px": d.box_v0_px, "vmti_box_u1_px": d.box_u1_px,
-                         "vmti_box_v1_px": d.box_v1_px, "vmti_confidence_pct": d.confidence_pct,
-                         "vmti_frame_number": vs.frame_number, "vmti_time": _iso(vs.precision_time_us),
-                         "vmti_system": vs.system_name or ""})
+            rows.append(
+                {
+                    **base,
+                    "point": f"vmti_{d.target_id}",
+                    "u_px": d.u_px,
+                    "v_px": d.v_px,
+                    "vmti_target_id": d.target_id,
+                    "vmti_box_u0_px": d.box_u0_px,
+                    "vmti_box_v0_px": d.box_v0_px,
+                    "vmti_box_u1_px": d.box_u1_px,
+                    "vmti_box_v1_px": d.box_v1_px,
+                    "vmti_confidence_pct": d.confidence_pct,
+                    "vmti_frame_number": vs.frame_number,
+                    "vmti_time": _iso(vs.precision_time_us),
+                    "vmti_system": vs.system_name or "",
+                }
+            )
     if not rows:
         return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
     return _ordered(pd.DataFrame(rows))
 
 
-def standalone_vmti_rows(sets, poses: pd.DataFrame, width_px: int, max_gap_s: float = 1.0) -> pd.DataFrame:
+def standalone_vmti_rows(
+    sets, poses: pd.DataFrame, width_px: int, max_gap_s: float = 1.0
+) -> pd.DataFrame:
     """One row per detection of standalone ST 0903 sets, [(unit pts_s or None, VmtiSet)], at the pose
     interpolated to the set's time: its precision time stamp through the packets' median PTS − time offset,
     else the PTS of the KLV unit that carried it (the same rules and gaps as :func:`interpolate_poses`)."""
     ref = pd.to_datetime(poses["time"], utc=True, errors="coerce", format="ISO8601")
     good = ref.notna().to_numpy() & np.isfinite(poses["pts_s"].to_numpy(float))
     epoch = pd.Timestamp("1970-01-01", tz="UTC")
-    offset = (float(np.median(poses["pts_s"].to_numpy(float)[good] - (ref[good] - epoch).dt.total_seconds().to_numpy()))
-              if good.any() else np.nan)
+    offset = (
+        float(
+            np.median(
+                poses["pts_s"].to_numpy(float)[good]
+                - (ref[good] - epoch).dt.total_seconds().to_numpy()
+            )
+        )
+        if good.any()
+        else np.nan
+    )
     dets, times = [], []
     for unit_pts, vs in sets:
         if vs.precision_time_us is not None and np.isfinite(offset):
@@ -236,12 +337,20 @@ def standalone_vmti_rows(sets, poses: pd.DataFrame, width_px: int, max_gap_s: fl
     interp = interpolate_poses(poses, np.nan_to_num(t, nan=-1e300), max_gap_s)
     interp["frame_id"] = [f"V{k:06d}" for k in range(len(dets))]
     for k, (vs, d) in enumerate(dets):
-        for col, val in (("point", f"vmti_{d.target_id}"), ("u_px", d.u_px), ("v_px", d.v_px),
-                         ("vmti_target_id", d.target_id), ("vmti_box_u0_px", d.box_u0_px),
-                         ("vmti_box_v0_px", d.box_v0_px), ("vmti_box_u1_px", d.box_u1_px),
-                         ("vmti_box_v1_px", d.box_v1_px), ("vmti_confidence_pct", d.confidence_pct),
-                         ("vmti_frame_number", vs.frame_number), ("vmti_time", _iso(vs.precision_time_us)),
-                         ("vmti_system", vs.system_name or "")):
+        for col, val in (
+            ("point", f"vmti_{d.target_id}"),
+            ("u_px", d.u_px),
+            ("v_px", d.v_px),
+            ("vmti_target_id", d.target_id),
+            ("vmti_box_u0_px", d.box_u0_px),
+            ("vmti_box_v0_px", d.box_v0_px),
+            ("vmti_box_u1_px", d.box_u1_px),
+            ("vmti_box_v1_px", d.box_v1_px),
+            ("vmti_confidence_pct", d.confidence_pct),
+            ("vmti_frame_number", vs.frame_number),
+            ("vmti_time", _iso(vs.precision_time_us)),
+            ("vmti_system", vs.system_name or ""),
+        ):
             if col not in interp.columns:
                 interp[col] = pd.Series([None] * len(interp), dtype=object)
             interp.at[k, col] = val
@@ -271,7 +380,12 @@ def align_pts(pts_s, time_us):
     # repeated PTS: a PTS shared with the previous packet while the time stamps move is not that packet's
     repeated = np.zeros(n, dtype=bool)
     if n > 1:
-        same = (pts[1:] == pts[:-1]) & np.isfinite(t[1:]) & np.isfinite(t[:-1]) & (np.abs(t[1:] - t[:-1]) > 1e-3)
+        same = (
+            (pts[1:] == pts[:-1])
+            & np.isfinite(t[1:])
+            & np.isfinite(t[:-1])
+            & (np.abs(t[1:] - t[:-1]) > 1e-3)
+        )
         repeated[1:] = same
     good = both & ~repeated
     if good.sum() >= 1:
@@ -289,6 +403,7 @@ def align_pts(pts_s, time_us):
 
 
 # --- interpolation to video frames -----------------------------------------------------------------------------
+
 
 def _angles_to_rot(yaw, pitch, roll):
     from scipy.spatial.transform import Rotation
@@ -309,7 +424,9 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
     from boresight.geodesy import ecef2geodetic, geodetic2ecef
 
     tq = np.asarray(t_query, dtype=float)
-    use = poses[(poses["klv_status"] == KLV_STATUS_OK) & np.isfinite(poses["pts_s"].to_numpy(float))]
+    use = poses[
+        (poses["klv_status"] == KLV_STATUS_OK) & np.isfinite(poses["pts_s"].to_numpy(float))
+    ]
     use = use.sort_values("pts_s", kind="stable").drop_duplicates("pts_s", keep="first")
     tp = use["pts_s"].to_numpy(float)
     m = tq.size
@@ -329,12 +446,22 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
     if tp.size:
         a, b = use.iloc[j0], use.iloc[j1]
         r = np.radians
-        e0 = geodetic2ecef(r(a["lat_deg"].to_numpy(float)), r(a["lon_deg"].to_numpy(float)), a["h_m"].to_numpy(float))
-        e1 = geodetic2ecef(r(b["lat_deg"].to_numpy(float)), r(b["lon_deg"].to_numpy(float)), b["h_m"].to_numpy(float))
+        e0 = geodetic2ecef(
+            r(a["lat_deg"].to_numpy(float)),
+            r(a["lon_deg"].to_numpy(float)),
+            a["h_m"].to_numpy(float),
+        )
+        e1 = geodetic2ecef(
+            r(b["lat_deg"].to_numpy(float)),
+            r(b["lon_deg"].to_numpy(float)),
+            b["h_m"].to_numpy(float),
+        )
         lat, lon, h = ecef2geodetic(e0 + w[:, None] * (e1 - e0))
         out["lat_deg"], out["lon_deg"], out["h_m"] = np.degrees(lat), np.degrees(lon), h
-        for names, wrap_first in ((("yaw_deg", "pitch_deg", "roll_deg"), True),
-                                  (("az_deg", "el_deg", "sroll_deg"), True)):
+        for names, wrap_first in (
+            (("yaw_deg", "pitch_deg", "roll_deg"), True),
+            (("az_deg", "el_deg", "sroll_deg"), True),
+        ):
             ra = _angles_to_rot(*(np.nan_to_num(a[c].to_numpy(float)) for c in names))
             rb = _angles_to_rot(*(np.nan_to_num(b[c].to_numpy(float)) for c in names))
             rel = (ra.inv() * rb).as_rotvec()
@@ -351,18 +478,28 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
         t0 = pd.to_datetime(a["time"], utc=True, errors="coerce", format="ISO8601")
         t1 = pd.to_datetime(b["time"], utc=True, errors="coerce", format="ISO8601")
         t_mid = t0.to_numpy() + (t1.to_numpy() - t0.to_numpy()) * w
-        out["time"] = [pd.Timestamp(x).isoformat(timespec="microseconds") if not pd.isna(x) else "" for x in t_mid]
+        out["time"] = [
+            pd.Timestamp(x).isoformat(timespec="microseconds") if not pd.isna(x) else ""
+            for x in t_mid
+        ]
         near = np.where(w <= 0.5, j0, j1)
-        rest = [c for c in use.columns if c.startswith("klv_") and c not in ("klv_status", "klv_problem")]
+        rest = [
+            c
+            for c in use.columns
+            if c.startswith("klv_") and c not in ("klv_status", "klv_problem")
+        ]
         for c in rest:
             out[c] = use[c].to_numpy()[near]
         out["klv_packet_before"] = use["frame_id"].to_numpy()[j0]
         out["klv_packet_after"] = use["frame_id"].to_numpy()[j1]
         out["pts_source"] = use["pts_source"].to_numpy()[near] if "pts_source" in use else ""
     out["klv_status"] = np.where(gap, KLV_GAP, KLV_STATUS_OK)
-    out["klv_problem"] = np.where(gap, f"no KLV packets ≤ {max_gap_s:g} s apart around this time", "")
-    pose_cols = [c for c in POSE_FIELDS if c in out.columns] + [c for c in out.columns if c.startswith("klv_")
-                                                                and c not in ("klv_status", "klv_problem")]
+    out["klv_problem"] = np.where(
+        gap, f"no KLV packets ≤ {max_gap_s:g} s apart around this time", ""
+    )
+    pose_cols = [c for c in POSE_FIELDS if c in out.columns] + [
+        c for c in out.columns if c.startswith("klv_") and c not in ("klv_status", "klv_problem")
+    ]
     for c in pose_cols + ["time"]:
         if c in out.columns:
             out[c] = out[c].astype(object)
@@ -376,7 +513,9 @@ def sensor_for_klv(width_px: int, height_px: int, hfov_deg: float | None) -> Sen
     from boresight.errors import InputError
 
     if hfov_deg is None or not np.isfinite(hfov_deg) or not (0 < hfov_deg < 180):
-        raise InputError(f"no usable horizontal field of view (ST 0601 tag 16) in the stream (got {hfov_deg!r}): "
-                         f"give --hfov-deg")
+        raise InputError(
+            f"no usable horizontal field of view (ST 0601 tag 16) in the stream (got {hfov_deg!r}): "
+            f"give --hfov-deg"
+        )
     f = (width_px / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
     return SensorModel(Camera(int(width_px), int(height_px), float(f), float(f)), "az-el")

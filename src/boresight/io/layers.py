@@ -25,7 +25,9 @@ def _read_frames(path, sensor):
     from boresight.io.frames_csv import klv_rows, read_frames_csv
 
     tables, frames_list, gaps = [], [], []
-    for table, frames, _, first in read_frames_csv(str(path), sensor, need_pixel=False, name=str(path)):
+    for table, frames, _, first in read_frames_csv(
+        str(path), sensor, need_pixel=False, name=str(path)
+    ):
         tables.append(table)
         frames_list.append(frames)
         gaps.append(klv_rows(table, first)[0])
@@ -45,12 +47,21 @@ def footprint_rays(sensor, frames, dem=None, height=None, refraction=None):
 
     n = len(frames)
     w, h = sensor.camera.width_px, sensor.camera.height_px
-    pixels = [((w - 1) / 2.0, (h - 1) / 2.0), (-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
+    pixels = [
+        ((w - 1) / 2.0, (h - 1) / 2.0),
+        (-0.5, -0.5),
+        (w - 0.5, -0.5),
+        (w - 0.5, h - 0.5),
+        (-0.5, h - 0.5),
+    ]
     out = []
     for u, v in pixels:
         f = replace(frames, u=np.full(n, u), v=np.full(n, v))
-        out.append(locate_dem(sensor, f, dem, refraction=refraction) if dem is not None else
-                   locate(sensor, f, 0.0 if height is None else height, refraction=refraction))
+        out.append(
+            locate_dem(sensor, f, dem, refraction=refraction)
+            if dem is not None
+            else locate(sensor, f, 0.0 if height is None else height, refraction=refraction)
+        )
     return out[0], out[1:]
 
 
@@ -67,7 +78,9 @@ def corner_rings(corners):
     return ring, all_ok
 
 
-def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, targets_path=None) -> dict:
+def frame_layers(
+    frames_path, sensor, dem=None, height_m=None, refraction=None, targets_path=None
+) -> dict:
     """{layer name: {"geometry": shapely array, "fields": {name: array}}} for the frames file's frames.
 
     One frame per ``frame_id`` (its first row; rows without a frame_id are frames each).  Corner rays go
@@ -84,7 +97,10 @@ def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, 
         keep = np.sort(first)
     else:
         keep = np.arange(len(table))
-    keep = keep[~gap[keep] & np.isfinite(frames.lat[keep] if np.ndim(frames.lat) else np.full(keep.size, frames.lat))]
+    keep = keep[
+        ~gap[keep]
+        & np.isfinite(frames.lat[keep] if np.ndim(frames.lat) else np.full(keep.size, frames.lat))
+    ]
     if keep.size == 0:
         raise InputError(f"{frames_path}: no frame with a pose")
     sub = frames.take(keep)
@@ -94,41 +110,83 @@ def frame_layers(frames_path, sensor, dem=None, height_m=None, refraction=None, 
         # MSL frame-centre elevation: H + N at each corner's own ground point
         from dataclasses import replace
 
-        h_msl = np.nan_to_num(pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(dtype=float))
+        h_msl = np.nan_to_num(
+            pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(dtype=float)
+        )
         w, h = sensor.camera.width_px, sensor.camera.height_px
-        pixels = [((w - 1) / 2.0, (h - 1) / 2.0), (-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
-        located = [locate_msl(sensor, replace(sub, u=np.full(n, u), v=np.full(n, v)), h_msl, refraction=refraction)
-                   for u, v in pixels]
+        pixels = [
+            ((w - 1) / 2.0, (h - 1) / 2.0),
+            (-0.5, -0.5),
+            (w - 0.5, -0.5),
+            (w - 0.5, h - 0.5),
+            (-0.5, h - 0.5),
+        ]
+        located = [
+            locate_msl(
+                sensor, replace(sub, u=np.full(n, u), v=np.full(n, v)), h_msl, refraction=refraction
+            )
+            for u, v in pixels
+        ]
         centre, corners = located[0], located[1:]
     else:
         centre, corners = footprint_rays(sensor, sub, dem, height_m, refraction)
 
     def text(col):
-        return rows[col].astype(str).to_numpy(dtype=object) if col in rows.columns else np.full(n, "", dtype=object)
+        return (
+            rows[col].astype(str).to_numpy(dtype=object)
+            if col in rows.columns
+            else np.full(n, "", dtype=object)
+        )
 
-    fid = text("frame_id") if "frame_id" in rows.columns else np.arange(1, n + 1).astype(str).astype(object)
-    lat_s, lon_s = np.degrees(np.broadcast_to(sub.lat, (n,))), np.degrees(np.broadcast_to(sub.lon, (n,)))
+    fid = (
+        text("frame_id")
+        if "frame_id" in rows.columns
+        else np.arange(1, n + 1).astype(str).astype(object)
+    )
+    lat_s, lon_s = (
+        np.degrees(np.broadcast_to(sub.lat, (n,))),
+        np.degrees(np.broadcast_to(sub.lon, (n,))),
+    )
     h_s = np.broadcast_to(sub.h, (n,))
     layers: dict = {}
     track = np.column_stack([lon_s, lat_s, h_s])
-    layers["platform_track"] = {"geometry": np.array([shapely.linestrings(track)] if n >= 2 else [], dtype=object),
-                                "fields": {"frames": np.array([n] if n >= 2 else [], dtype=np.int64)}}
+    layers["platform_track"] = {
+        "geometry": np.array([shapely.linestrings(track)] if n >= 2 else [], dtype=object),
+        "fields": {"frames": np.array([n] if n >= 2 else [], dtype=np.int64)},
+    }
     ok_c = centre.ok
     ctrack = np.column_stack([centre.lon_deg[ok_c], centre.lat_deg[ok_c], centre.h[ok_c]])
     layers["frame_center_track"] = {
-        "geometry": np.array([shapely.linestrings(ctrack)] if ok_c.sum() >= 2 else [], dtype=object),
-        "fields": {"frames": np.array([int(ok_c.sum())] if ok_c.sum() >= 2 else [], dtype=np.int64)}}
+        "geometry": np.array(
+            [shapely.linestrings(ctrack)] if ok_c.sum() >= 2 else [], dtype=object
+        ),
+        "fields": {
+            "frames": np.array([int(ok_c.sum())] if ok_c.sum() >= 2 else [], dtype=np.int64)
+        },
+    }
     ring, all_ok = corner_rings(corners)
     polys = shapely.polygons(ring) if ring.size else np.array([], dtype=object)
-    layers["footprints"] = {"geometry": np.asarray(polys, dtype=object), "fields": {
-        "frame_id": fid[all_ok], "time": text("time")[all_ok],
-        "pts_s": pd.to_numeric(rows["pts_s"], errors="coerce").to_numpy(float)[all_ok] if "pts_s" in rows else
-        np.full(int(all_ok.sum()), np.nan),
-        "centre_lat_deg": np.where(ok_c, centre.lat_deg, np.nan)[all_ok],
-        "centre_lon_deg": np.where(ok_c, centre.lon_deg, np.nan)[all_ok],
-        "slant_range_m": np.where(ok_c, centre.slant_range, np.nan)[all_ok]}}
-    layers["targets"] = _targets_layer(targets_path) if targets_path else {"geometry": np.array([], dtype=object),
-                                                                          "fields": {"status": np.array([], dtype=object)}}
+    layers["footprints"] = {
+        "geometry": np.asarray(polys, dtype=object),
+        "fields": {
+            "frame_id": fid[all_ok],
+            "time": text("time")[all_ok],
+            "pts_s": pd.to_numeric(rows["pts_s"], errors="coerce").to_numpy(float)[all_ok]
+            if "pts_s" in rows
+            else np.full(int(all_ok.sum()), np.nan),
+            "centre_lat_deg": np.where(ok_c, centre.lat_deg, np.nan)[all_ok],
+            "centre_lon_deg": np.where(ok_c, centre.lon_deg, np.nan)[all_ok],
+            "slant_range_m": np.where(ok_c, centre.slant_range, np.nan)[all_ok],
+        },
+    }
+    layers["targets"] = (
+        _targets_layer(targets_path)
+        if targets_path
+        else {
+            "geometry": np.array([], dtype=object),
+            "fields": {"status": np.array([], dtype=object)},
+        }
+    )
     return layers
 
 
@@ -138,26 +196,44 @@ def _targets_layer(path) -> dict:
     t = pd.read_csv(path, dtype=str, keep_default_na=False)
     for col in ("target_lat_deg", "target_lon_deg", "target_h_m", "status"):
         if col not in t.columns:
-            raise InputError(f"{path}: not a located targets file (boresight locate output): no {col} column")
+            raise InputError(
+                f"{path}: not a located targets file (boresight locate output): no {col} column"
+            )
     ok = (t["status"] == st.NAMES[st.OK]).to_numpy()
-    num = {c: pd.to_numeric(t[c], errors="coerce").to_numpy(float) for c in ("target_lat_deg", "target_lon_deg",
-                                                                             "target_h_m")}
-    pts = shapely.points(num["target_lon_deg"][ok], num["target_lat_deg"][ok], num["target_h_m"][ok])
+    num = {
+        c: pd.to_numeric(t[c], errors="coerce").to_numpy(float)
+        for c in ("target_lat_deg", "target_lon_deg", "target_h_m")
+    }
+    pts = shapely.points(
+        num["target_lon_deg"][ok], num["target_lat_deg"][ok], num["target_h_m"][ok]
+    )
     fields = {}
-    for c in ("frame_id", "point", "time", "track_id", "frame_index", "pts_s", "mgrs", "vmti_target_id"):
+    for c in (
+        "frame_id",
+        "point",
+        "time",
+        "track_id",
+        "frame_index",
+        "pts_s",
+        "mgrs",
+        "vmti_target_id",
+    ):
         if c in t.columns:
             fields[c] = t[c].to_numpy(dtype=object)[ok]
     for c in ("ce90_m", "le90_m", "cep_m", "slant_range_m"):
-        fields[c] = (pd.to_numeric(t[c], errors="coerce").to_numpy(float)[ok] if c in t.columns
-                     else np.full(int(ok.sum()), np.nan))
+        fields[c] = (
+            pd.to_numeric(t[c], errors="coerce").to_numpy(float)[ok]
+            if c in t.columns
+            else np.full(int(ok.sum()), np.nan)
+        )
     return {"geometry": np.asarray(pts, dtype=object), "fields": fields}
 
 
 def write_layers(layers: dict, path) -> None:
     """Write the layers: a GeoPackage (one layer each, EPSG:4979) or one GeoJSON FeatureCollection (a
     ``layer`` property per feature), atomically."""
-    import shapely
     from pyogrio.raw import write
+    import shapely
 
     from boresight.io.atomic import atomic_path
 
@@ -172,25 +248,50 @@ def write_layers(layers: dict, path) -> None:
             if suffix == ".gpkg":
                 for name in LAYERS:
                     layer = layers[name]
-                    geom = shapely.to_wkb(layer["geometry"], output_dimension=3) if len(layer["geometry"]) else \
-                        np.array([], dtype=object)
+                    geom = (
+                        shapely.to_wkb(layer["geometry"], output_dimension=3)
+                        if len(layer["geometry"])
+                        else np.array([], dtype=object)
+                    )
                     fields = list(layer["fields"])
-                    gtype = {"platform_track": "LineString Z", "frame_center_track": "LineString Z",
-                             "footprints": "Polygon Z", "targets": "Point Z"}[name]
-                    write(str(target), geom, [np.asarray(layer["fields"][f]) for f in fields], fields, layer=name,
-                          driver="GPKG", geometry_type=gtype, crs="EPSG:4979", append=name != LAYERS[0])
+                    gtype = {
+                        "platform_track": "LineString Z",
+                        "frame_center_track": "LineString Z",
+                        "footprints": "Polygon Z",
+                        "targets": "Point Z",
+                    }[name]
+                    write(
+                        str(target),
+                        geom,
+                        [np.asarray(layer["fields"][f]) for f in fields],
+                        fields,
+                        layer=name,
+                        driver="GPKG",
+                        geometry_type=gtype,
+                        crs="EPSG:4979",
+                        append=name != LAYERS[0],
+                    )
             else:
                 geoms, names, fids = [], [], []
                 for name in LAYERS:
                     layer = layers[name]
                     geoms.extend(layer["geometry"])
                     names.extend([name] * len(layer["geometry"]))
-                    fid = layer["fields"].get("frame_id", np.full(len(layer["geometry"]), "", dtype=object))
+                    fid = layer["fields"].get(
+                        "frame_id", np.full(len(layer["geometry"]), "", dtype=object)
+                    )
                     fids.extend(list(fid))
                 wkb = shapely.to_wkb(np.array(geoms, dtype=object), output_dimension=3)
-                write(str(target), wkb, [np.array(names, dtype=object), np.array(fids, dtype=object)],
-                      ["layer", "frame_id"], driver="GeoJSON", geometry_type="Unknown", crs="EPSG:4326",
-                      layer_options={"RFC7946": "YES"})
+                write(
+                    str(target),
+                    wkb,
+                    [np.array(names, dtype=object), np.array(fids, dtype=object)],
+                    ["layer", "frame_id"],
+                    driver="GeoJSON",
+                    geometry_type="Unknown",
+                    crs="EPSG:4326",
+                    layer_options={"RFC7946": "YES"},
+                )
             target.replace(tmp)
         finally:
             if target.exists():

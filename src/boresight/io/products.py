@@ -58,9 +58,15 @@ def footprints(table: pd.DataFrame) -> list[dict]:
             ring = ring[::-1]
         ring.append(ring[0])
         centre = by.get("centre")
-        out.append({"frame_id": fid, "ring": ring,
-                    "centre": None if centre is None or centre.get("status") != "ok"
-                    else (float(centre["target_lon_deg"]), float(centre["target_lat_deg"]))})
+        out.append(
+            {
+                "frame_id": fid,
+                "ring": ring,
+                "centre": None
+                if centre is None or centre.get("status") != "ok"
+                else (float(centre["target_lon_deg"]), float(centre["target_lat_deg"])),
+            }
+        )
     return out
 
 
@@ -68,7 +74,11 @@ def to_geojson(table: pd.DataFrame) -> str:
     """An RFC 7946 FeatureCollection: a Point per row (null geometry where not located) and footprint Polygons."""
     features = []
     for rec in table.to_dict("records"):
-        lat, lon, h = _num(rec.get("target_lat_deg")), _num(rec.get("target_lon_deg")), _num(rec.get("target_h_m"))
+        lat, lon, h = (
+            _num(rec.get("target_lat_deg")),
+            _num(rec.get("target_lon_deg")),
+            _num(rec.get("target_h_m")),
+        )
         geometry = None
         if rec.get("status") == "ok" and lat is not None and lon is not None:
             geometry = {"type": "Point", "coordinates": [lon, lat] + ([h] if h is not None else [])}
@@ -76,8 +86,13 @@ def to_geojson(table: pd.DataFrame) -> str:
         props["height_datum"] = "WGS84 ellipsoid (m)"
         features.append({"type": "Feature", "geometry": geometry, "properties": props})
     for fp in footprints(table):
-        features.append({"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[list(p) for p in fp["ring"]]]},
-                         "properties": {"frame_id": _clean(fp["frame_id"]), "kind": "footprint"}})
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "Polygon", "coordinates": [[list(p) for p in fp["ring"]]]},
+                "properties": {"frame_id": _clean(fp["frame_id"]), "kind": "footprint"},
+            }
+        )
     return json.dumps({"type": "FeatureCollection", "features": features}, allow_nan=False)
 
 
@@ -89,25 +104,38 @@ def _msl(lat, lon, h):
 
 def to_kml(table: pd.DataFrame, name: str = "boresight") -> str:
     """KML 2.2: a Placemark per row (with a Point where located) and a Polygon per footprint."""
-    parts = ['<?xml version="1.0" encoding="UTF-8"?>',
-             '<kml xmlns="http://www.opengis.net/kml/2.2"><Document>', f"<name>{escape(name)}</name>"]
+    parts = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        '<kml xmlns="http://www.opengis.net/kml/2.2"><Document>',
+        f"<name>{escape(name)}</name>",
+    ]
     for i, rec in enumerate(table.to_dict("records")):
         label = rec.get("frame_id", i)
         if "point" in rec and isinstance(rec.get("point"), str):
             label = f"{label} {rec['point']}"
         desc = "".join(f"{escape(str(k))}: {escape(str(v))}\n" for k, v in rec.items())
-        parts.append(f"<Placemark><name>{escape(str(label))}</name><description>{escape(desc)}</description>")
-        lat, lon, h = _num(rec.get("target_lat_deg")), _num(rec.get("target_lon_deg")), _num(rec.get("target_h_m"))
+        parts.append(
+            f"<Placemark><name>{escape(str(label))}</name><description>{escape(desc)}</description>"
+        )
+        lat, lon, h = (
+            _num(rec.get("target_lat_deg")),
+            _num(rec.get("target_lon_deg")),
+            _num(rec.get("target_h_m")),
+        )
         if rec.get("status") == "ok" and lat is not None and lon is not None:
             alt = _msl(lat, lon, h) if h is not None else 0.0
-            parts.append(f"<Point><altitudeMode>absolute</altitudeMode><coordinates>{lon:.10f},{lat:.10f},{alt:.3f}"
-                         "</coordinates></Point>")
+            parts.append(
+                f"<Point><altitudeMode>absolute</altitudeMode><coordinates>{lon:.10f},{lat:.10f},{alt:.3f}"
+                "</coordinates></Point>"
+            )
         parts.append("</Placemark>")
     for fp in footprints(table):
         coords = " ".join(f"{lon:.10f},{lat:.10f},0" for lon, lat in fp["ring"])
-        parts.append(f"<Placemark><name>footprint {escape(str(fp['frame_id']))}</name><Polygon>"
-                     "<altitudeMode>clampToGround</altitudeMode><outerBoundaryIs><LinearRing><coordinates>"
-                     f"{coords}</coordinates></LinearRing></outerBoundaryIs></Polygon></Placemark>")
+        parts.append(
+            f"<Placemark><name>footprint {escape(str(fp['frame_id']))}</name><Polygon>"
+            "<altitudeMode>clampToGround</altitudeMode><outerBoundaryIs><LinearRing><coordinates>"
+            f"{coords}</coordinates></LinearRing></outerBoundaryIs></Polygon></Placemark>"
+        )
     parts.append("</Document></kml>")
     return "\n".join(parts)
 
@@ -118,16 +146,23 @@ def _cot_time(value, now: dt.datetime):
     if not isinstance(value, str) or not value.strip():
         return now, None
     try:
-        when = dt.datetime.fromisoformat(value.strip().replace("Z", "+00:00").replace("z", "+00:00"))
+        when = dt.datetime.fromisoformat(
+            value.strip().replace("Z", "+00:00").replace("z", "+00:00")
+        )
     except ValueError:
         return None, "bad"
     if when.tzinfo is None:
-        return when.replace(tzinfo=dt.timezone.utc), "naive"
-    return when.astimezone(dt.timezone.utc), None
+        return when.replace(tzinfo=dt.UTC), "naive"
+    return when.astimezone(dt.UTC), None
 
 
-def to_cot(table: pd.DataFrame, cot_type: str = "a-u-G", stale_s: float = 300.0, now: dt.datetime | None = None,
-           errors: list | None = None) -> str:
+def to_cot(
+    table: pd.DataFrame,
+    cot_type: str = "a-u-G",
+    stale_s: float = 300.0,
+    now: dt.datetime | None = None,
+    errors: list | None = None,
+) -> str:
     """Cursor-on-Target 2.0 events, one per located row and per line; ``ce``/``le`` from the uncertainty
     columns (CE90/LE90) where present, else 9999999 (CoT's "unknown").
 
@@ -140,33 +175,43 @@ def to_cot(table: pd.DataFrame, cot_type: str = "a-u-G", stale_s: float = 300.0,
 
     from boresight.errors import BoresightWarning
 
-    now = now or dt.datetime.now(dt.timezone.utc)
+    now = now or dt.datetime.now(dt.UTC)
     fmt = lambda t: t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
     lines = []
     naive = 0
     for i, rec in enumerate(table.to_dict("records")):
-        lat, lon, h = _num(rec.get("target_lat_deg")), _num(rec.get("target_lon_deg")), _num(rec.get("target_h_m"))
+        lat, lon, h = (
+            _num(rec.get("target_lat_deg")),
+            _num(rec.get("target_lon_deg")),
+            _num(rec.get("target_h_m")),
+        )
         if rec.get("status") != "ok" or lat is None or lon is None:
             continue
         when, problem = _cot_time(rec.get("time"), now)
         if problem == "bad":
             if errors is not None:
-                errors.append(f"row {i + 1}: time={rec.get('time')!r}: expected an ISO 8601 time "
-                              f"(e.g. 2026-12-15T08:30:00.250Z); no CoT event written for this row")
+                errors.append(
+                    f"row {i + 1}: time={rec.get('time')!r}: expected an ISO 8601 time "
+                    f"(e.g. 2026-12-15T08:30:00.250Z); no CoT event written for this row"
+                )
             continue
         naive += problem == "naive"
         ce, le = _num(rec.get("ce90_m")), _num(rec.get("le90_m"))
-        ce = 9999999.0 if ce is None else ce           # absent or empty: CoT's "unknown"; 0 stays 0
+        ce = 9999999.0 if ce is None else ce  # absent or empty: CoT's "unknown"; 0 stays 0
         le = 9999999.0 if le is None else le
         uid = f"boresight-{rec.get('frame_id', i)}-{rec.get('point', i)}"
         lines.append(
             f'<event version="2.0" uid={quoteattr(str(uid))} type={quoteattr(cot_type)} how="m-g" '
             f'time="{fmt(when)}" start="{fmt(when)}" stale="{fmt(when + dt.timedelta(seconds=stale_s))}">'
             f'<point lat="{lat:.10f}" lon="{lon:.10f}" hae="{(h or 0.0):.3f}" ce="{ce:.1f}" le="{le:.1f}"/>'
-            f'<detail><remarks>{escape("slant range " + str(rec.get("slant_range_m", "")) + " m")}</remarks></detail></event>')
+            f"<detail><remarks>{escape('slant range ' + str(rec.get('slant_range_m', '')) + ' m')}</remarks></detail></event>"
+        )
     if naive:
-        warnings.warn(f"CoT: {naive} row(s) have a time without a UTC offset: taken as UTC", BoresightWarning,
-                      stacklevel=2)
+        warnings.warn(
+            f"CoT: {naive} row(s) have a time without a UTC offset: taken as UTC",
+            BoresightWarning,
+            stacklevel=2,
+        )
     return "\n".join(lines) + ("\n" if lines else "")
 
 
@@ -179,7 +224,7 @@ def add_mgrs(table: pd.DataFrame, precision: int = 5) -> pd.DataFrame:
     for lat, lon, status in zip(table["target_lat_deg"], table["target_lon_deg"], table["status"]):
         la, lo = _num(lat), _num(lon)
         if status != "ok" or la is None or lo is None or not (-80.0 <= la <= 84.0):
-            values.append("")          # MGRS is undefined in the polar (UPS) zones here: left empty
+            values.append("")  # MGRS is undefined in the polar (UPS) zones here: left empty
             continue
         values.append(conv.toMGRS(la, lo, MGRSPrecision=precision))
     out = table.copy()

@@ -26,14 +26,22 @@ _DEG = math.pi / 180.0
 
 _PARAM_KEYS = {(p.table, p.key): p for p in PARAMETERS}
 _KEYS: dict[str, set[str]] = {
-    "camera": {"width_px", "height_px", "pixel_pitch_um", "focal_length_mm", "focal_length_px",
-               "principal_point_px", "distortion", "detector_mount"},
+    "camera": {
+        "width_px",
+        "height_px",
+        "pixel_pitch_um",
+        "focal_length_mm",
+        "focal_length_px",
+        "principal_point_px",
+        "distortion",
+        "detector_mount",
+    },
     "gimbal": {"type", "encoder_scale"},
     "pos": set(),
     "noise": {"position_m", "attitude_deg", "gimbal_deg", "pixel_px"},
     "calibration": None,  # free-form record written by the estimator
 }
-for (_table, _key) in _PARAM_KEYS:
+for _table, _key in _PARAM_KEYS:
     _KEYS[_table].add(_key)
 _REQUIRED_TABLES = ("camera",)
 
@@ -56,7 +64,11 @@ def _suggest(name: str, options) -> str:
 def _numbers(where: _Where, key: str, value: Any, n: int, limit: float = 1e12) -> np.ndarray:
     if isinstance(value, (int, float)) and n == 1:
         value = [value]
-    if not (isinstance(value, list) and len(value) == n and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+    if not (
+        isinstance(value, list)
+        and len(value) == n
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+    ):
         raise where.error(key, value, f"expected a list of {n} numbers")
     arr = np.array(value, dtype=float)
     if not np.all(np.isfinite(arr)):
@@ -67,7 +79,11 @@ def _numbers(where: _Where, key: str, value: Any, n: int, limit: float = 1e12) -
 
 
 def _positive(where: _Where, key: str, value: Any, limit: float = 1e9) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not (math.isfinite(value) and value > 0)
+    ):
         raise where.error(key, value, "expected a positive number")
     if value > limit:
         raise where.error(key, value, f"expected a positive number ≤ {limit:g} (a unit mix-up?)")
@@ -86,14 +102,22 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
     where = _Where(source)
     for table, body in doc.items():
         if table not in _KEYS:
-            raise where.error(f"[{table}]", "…", f"unknown table; expected one of {', '.join('[' + t + ']' for t in _KEYS)}{_suggest(table, _KEYS)}")
+            raise where.error(
+                f"[{table}]",
+                "…",
+                f"unknown table; expected one of {', '.join('[' + t + ']' for t in _KEYS)}{_suggest(table, _KEYS)}",
+            )
         if not isinstance(body, dict):
             raise where.error(table, body, "expected a table")
         allowed = _KEYS[table]
         if allowed is not None:
             for key in body:
                 if key not in allowed:
-                    raise where.error(f"{table}.{key}", body[key], f"unknown key; expected one of {', '.join(sorted(allowed))}{_suggest(key, allowed)}")
+                    raise where.error(
+                        f"{table}.{key}",
+                        body[key],
+                        f"unknown key; expected one of {', '.join(sorted(allowed))}{_suggest(key, allowed)}",
+                    )
     for table in _REQUIRED_TABLES:
         if table not in doc:
             raise where.error(f"[{table}]", None, "missing required table")
@@ -102,80 +126,157 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
     for key in ("width_px", "height_px"):
         if key not in cam:
             raise where.error(f"camera.{key}", None, "missing required key")
-        if isinstance(cam[key], bool) or not isinstance(cam[key], int) or not 0 < cam[key] <= 1_000_000:
+        if (
+            isinstance(cam[key], bool)
+            or not isinstance(cam[key], int)
+            or not 0 < cam[key] <= 1_000_000
+        ):
             raise where.error(f"camera.{key}", cam[key], "expected a positive integer ≤ 1000000")
     dist = cam.get("distortion", {})
     if not isinstance(dist, dict):
         raise where.error("camera.distortion", dist, "expected a table { k1, k2, k3, p1, p2 }")
     for key in dist:
         if key not in ("k1", "k2", "k3", "p1", "p2"):
-            raise where.error(f"camera.distortion.{key}", dist[key], "unknown coefficient; expected k1, k2, k3, p1, p2")
-    coeffs = tuple(float(_numbers(where, f"camera.distortion.{k}", dist.get(k, 0.0), 1, limit=1e4)[0])
-                   for k in ("k1", "k2", "k3", "p1", "p2"))
+            raise where.error(
+                f"camera.distortion.{key}",
+                dist[key],
+                "unknown coefficient; expected k1, k2, k3, p1, p2",
+            )
+    coeffs = tuple(
+        float(_numbers(where, f"camera.distortion.{k}", dist.get(k, 0.0), 1, limit=1e4)[0])
+        for k in ("k1", "k2", "k3", "p1", "p2")
+    )
     mount = cam.get("detector_mount", {})
     if not isinstance(mount, dict) or any(k not in ("rotation_deg", "mirror") for k in mount):
-        raise where.error("camera.detector_mount", mount, "expected { rotation_deg = 0|90|180|270, mirror = \"none\"|\"x\"|\"y\" }")
+        raise where.error(
+            "camera.detector_mount",
+            mount,
+            'expected { rotation_deg = 0|90|180|270, mirror = "none"|"x"|"y" }',
+        )
     rotation = mount.get("rotation_deg", 0)
     if rotation not in (0, 90, 180, 270) or isinstance(rotation, bool):
-        raise where.error("camera.detector_mount.rotation_deg", rotation, "expected 0, 90, 180 or 270")
+        raise where.error(
+            "camera.detector_mount.rotation_deg", rotation, "expected 0, 90, 180 or 270"
+        )
     mirror = mount.get("mirror", "none")
     if mirror not in ("none", "x", "y"):
-        raise where.error("camera.detector_mount.mirror", mirror, "expected \"none\", \"x\" or \"y\"")
+        raise where.error("camera.detector_mount.mirror", mirror, 'expected "none", "x" or "y"')
     common = dict(distortion=coeffs, mount_rotation_deg=int(rotation), mount_mirror=mirror)
     if "focal_length_px" in cam:
         if "focal_length_mm" in cam:
-            raise where.error("camera.focal_length_px", cam["focal_length_px"], "give focal_length_px or focal_length_mm, not both")
+            raise where.error(
+                "camera.focal_length_px",
+                cam["focal_length_px"],
+                "give focal_length_px or focal_length_mm, not both",
+            )
         f = cam["focal_length_px"]
-        f_uv = _numbers(where, "camera.focal_length_px", [f, f] if isinstance(f, (int, float)) else f, 2)
+        f_uv = _numbers(
+            where, "camera.focal_length_px", [f, f] if isinstance(f, (int, float)) else f, 2
+        )
         for x in f_uv:
             _positive(where, "camera.focal_length_px", x)
-        camera = Camera(cam["width_px"], cam["height_px"], float(f_uv[0]), float(f_uv[1]),
-                        pixel_pitch_um=_positive(where, "camera.pixel_pitch_um", cam["pixel_pitch_um"]) if "pixel_pitch_um" in cam else None,
-                        **common)
+        camera = Camera(
+            cam["width_px"],
+            cam["height_px"],
+            float(f_uv[0]),
+            float(f_uv[1]),
+            pixel_pitch_um=_positive(where, "camera.pixel_pitch_um", cam["pixel_pitch_um"])
+            if "pixel_pitch_um" in cam
+            else None,
+            **common,
+        )
     elif "focal_length_mm" in cam:
         if "pixel_pitch_um" not in cam:
-            raise where.error("camera.pixel_pitch_um", None, "missing: focal_length_mm needs pixel_pitch_um")
-        camera = Camera.from_focal_mm(cam["width_px"], cam["height_px"],
-                                      _positive(where, "camera.focal_length_mm", cam["focal_length_mm"]),
-                                      _positive(where, "camera.pixel_pitch_um", cam["pixel_pitch_um"]), **common)
+            raise where.error(
+                "camera.pixel_pitch_um", None, "missing: focal_length_mm needs pixel_pitch_um"
+            )
+        camera = Camera.from_focal_mm(
+            cam["width_px"],
+            cam["height_px"],
+            _positive(where, "camera.focal_length_mm", cam["focal_length_mm"]),
+            _positive(where, "camera.pixel_pitch_um", cam["pixel_pitch_um"]),
+            **common,
+        )
     else:
-        raise where.error("camera.focal_length_mm", None, "missing: give focal_length_mm (with pixel_pitch_um) or focal_length_px")
+        raise where.error(
+            "camera.focal_length_mm",
+            None,
+            "missing: give focal_length_mm (with pixel_pitch_um) or focal_length_px",
+        )
 
     gim = doc.get("gimbal", {})
     gimbal_type = gim.get("type", "roll-pitch")
     if gimbal_type not in ("roll-pitch", "az-el", "absolute"):
-        raise where.error("gimbal.type", gimbal_type, "expected \"roll-pitch\", \"az-el\" or \"absolute\"")
-    scale = _numbers(where, "gimbal.encoder_scale", gim.get("encoder_scale", [1.0, 1.0]), 2, limit=1e3)
+        raise where.error(
+            "gimbal.type", gimbal_type, 'expected "roll-pitch", "az-el" or "absolute"'
+        )
+    scale = _numbers(
+        where, "gimbal.encoder_scale", gim.get("encoder_scale", [1.0, 1.0]), 2, limit=1e3
+    )
     if np.any(np.abs(scale) < 1e-3):
-        raise where.error("gimbal.encoder_scale", list(scale), "expected non-zero scales (|scale| ≥ 0.001)")
+        raise where.error(
+            "gimbal.encoder_scale", list(scale), "expected non-zero scales (|scale| ≥ 0.001)"
+        )
 
     values = {}
     for p in PARAMETERS:
         body = doc.get(p.table, {})
         if p.key in body:
-            values[p.name] = _numbers(where, f"{p.table}.{p.key}", body[p.key], p.size, p.limit) * p.to_internal
+            values[p.name] = (
+                _numbers(where, f"{p.table}.{p.key}", body[p.key], p.size, p.limit) * p.to_internal
+            )
     if "principal_point_px" in cam:
         # a drone/OpenCV calibration gives the principal point itself (c_x, c_y), same pixel convention
         if "principal_point_offset_px" in cam:
-            raise where.error("camera.principal_point_px", cam["principal_point_px"],
-                              "give principal_point_px or principal_point_offset_px, not both")
+            raise where.error(
+                "camera.principal_point_px",
+                cam["principal_point_px"],
+                "give principal_point_px or principal_point_offset_px, not both",
+            )
         c = _numbers(where, "camera.principal_point_px", cam["principal_point_px"], 2)
         values["principal_point"] = c - np.array(camera.centre_px)
 
     nz = doc.get("noise", {})
     noise_defaults = Noise()
-    pos_noise = _numbers(where, "noise.position_m", nz.get("position_m", list(noise_defaults.position_m)), 3, 1e5)
-    att_noise = _numbers(where, "noise.attitude_deg",
-                         nz.get("attitude_deg", [math.degrees(x) for x in noise_defaults.attitude_rad]), 3, 90.0)
-    gim_noise = _numbers(where, "noise.gimbal_deg",
-                         nz.get("gimbal_deg", [math.degrees(x) for x in noise_defaults.gimbal_rad]), 2, 90.0)
-    pix_noise = _numbers(where, "noise.pixel_px", nz.get("pixel_px", noise_defaults.pixel_px), 1, 1e5)
-    for key, arr in (("noise.position_m", pos_noise), ("noise.attitude_deg", att_noise), ("noise.gimbal_deg", gim_noise), ("noise.pixel_px", pix_noise)):
+    pos_noise = _numbers(
+        where, "noise.position_m", nz.get("position_m", list(noise_defaults.position_m)), 3, 1e5
+    )
+    att_noise = _numbers(
+        where,
+        "noise.attitude_deg",
+        nz.get("attitude_deg", [math.degrees(x) for x in noise_defaults.attitude_rad]),
+        3,
+        90.0,
+    )
+    gim_noise = _numbers(
+        where,
+        "noise.gimbal_deg",
+        nz.get("gimbal_deg", [math.degrees(x) for x in noise_defaults.gimbal_rad]),
+        2,
+        90.0,
+    )
+    pix_noise = _numbers(
+        where, "noise.pixel_px", nz.get("pixel_px", noise_defaults.pixel_px), 1, 1e5
+    )
+    for key, arr in (
+        ("noise.position_m", pos_noise),
+        ("noise.attitude_deg", att_noise),
+        ("noise.gimbal_deg", gim_noise),
+        ("noise.pixel_px", pix_noise),
+    ):
         if np.any(arr < 0):
             raise where.error(key, arr.tolist(), "expected non-negative 1σ values")
-    noise = Noise(tuple(pos_noise), tuple(att_noise * _DEG), tuple(gim_noise * _DEG), float(pix_noise[0]))
-    return SensorModel(camera, gimbal_type, (float(scale[0]), float(scale[1])), values, noise,
-                       doc.get("calibration"))
+    noise = Noise(
+        tuple(pos_noise), tuple(att_noise * _DEG), tuple(gim_noise * _DEG), float(pix_noise[0])
+    )
+    return SensorModel(
+        camera,
+        gimbal_type,
+        (float(scale[0]), float(scale[1])),
+        values,
+        noise,
+        doc.get("calibration"),
+    )
 
 
 def read_sensor(path) -> SensorModel:
@@ -195,11 +296,15 @@ def read_sensor(path) -> SensorModel:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        line = raw[:exc.start].count(b"\n") + 1
-        raise FileFormatError(f"{path}: not UTF-8 text (line {line}, byte {exc.start}: {raw[exc.start:exc.start + 1]!r}); "
-                              f"a sensor TOML file must be UTF-8") from None
+        line = raw[: exc.start].count(b"\n") + 1
+        raise FileFormatError(
+            f"{path}: not UTF-8 text (line {line}, byte {exc.start}: {raw[exc.start : exc.start + 1]!r}); "
+            f"a sensor TOML file must be UTF-8"
+        ) from None
     if not text.strip():
-        raise FileFormatError(f"{path}: file is empty: expected a sensor TOML file with a [camera] table")
+        raise FileFormatError(
+            f"{path}: file is empty: expected a sensor TOML file with a [camera] table"
+        )
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -216,7 +321,11 @@ def sensor_to_dict(sensor: SensorModel) -> dict:
     """The sensor model as a TOML-ready document in file units (inverse of :func:`sensor_from_dict`)."""
     cam = sensor.camera
     camera: dict[str, Any] = {"width_px": int(cam.width_px), "height_px": int(cam.height_px)}
-    if cam.focal_length_mm is not None and cam.pixel_pitch_um is not None and cam.f_u_px == cam.f_v_px:
+    if (
+        cam.focal_length_mm is not None
+        and cam.pixel_pitch_um is not None
+        and cam.f_u_px == cam.f_v_px
+    ):
         camera["pixel_pitch_um"] = cam.pixel_pitch_um
         camera["focal_length_mm"] = cam.focal_length_mm
     else:
@@ -226,7 +335,10 @@ def sensor_to_dict(sensor: SensorModel) -> dict:
     if any(cam.distortion):
         camera["distortion"] = dict(zip(("k1", "k2", "k3", "p1", "p2"), cam.distortion))
     if cam.mount_rotation_deg or cam.mount_mirror != "none":
-        camera["detector_mount"] = {"rotation_deg": cam.mount_rotation_deg, "mirror": cam.mount_mirror}
+        camera["detector_mount"] = {
+            "rotation_deg": cam.mount_rotation_deg,
+            "mirror": cam.mount_mirror,
+        }
     doc: dict[str, Any] = {"camera": camera, "gimbal": {"type": sensor.gimbal_type}, "pos": {}}
     if sensor.encoder_scale != (1.0, 1.0):
         doc["gimbal"]["encoder_scale"] = list(sensor.encoder_scale)

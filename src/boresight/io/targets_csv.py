@@ -30,12 +30,16 @@ _DECIMALS = {"_deg": 10, "_m": 4, "_px": 6}
 def _rounded(name: str, values: np.ndarray) -> np.ndarray:
     for suffix, decimals in _DECIMALS.items():
         if name.endswith(suffix):
-            return np.round(values, decimals) + 0.0     # + 0.0: no "-0.0" in files
+            return np.round(values, decimals) + 0.0  # + 0.0: no "-0.0" in files
     return values
 
 
-def append_columns(table: pd.DataFrame, columns: dict[str, np.ndarray], status_codes: np.ndarray,
-                   keep_when_not_ok: tuple[str, ...] = ()) -> tuple[pd.DataFrame, list[str]]:
+def append_columns(
+    table: pd.DataFrame,
+    columns: dict[str, np.ndarray],
+    status_codes: np.ndarray,
+    keep_when_not_ok: tuple[str, ...] = (),
+) -> tuple[pd.DataFrame, list[str]]:
     """Return *table* with computed columns added (or replacing same-named ones), and the names replaced.
 
     Values of rows whose status is not ``ok`` become empty cells, except for
@@ -67,15 +71,20 @@ def write_table(table: pd.DataFrame, out: IO[str] | None, header: bool) -> None:
     if len(table) == 0:
         return
     line = pc.binary_join_element_wise(*(_csv_text(table[c]) for c in table.columns), ",")
-    lines = pc.binary_join_element_wise(line, "\n", "")          # separator "": line + "\n"
+    lines = pc.binary_join_element_wise(line, "\n", "")  # separator "": line + "\n"
     if isinstance(lines, pa.ChunkedArray):
         lines = lines.combine_chunks()
     width = np.int64 if pa.types.is_large_string(lines.type) else np.int32
-    offsets = np.frombuffer(lines.buffers()[1], dtype=width)[lines.offset: lines.offset + len(lines) + 1]
-    data = memoryview(lines.buffers()[2])[int(offsets[0]): int(offsets[-1])]
+    offsets = np.frombuffer(lines.buffers()[1], dtype=width)[
+        lines.offset : lines.offset + len(lines) + 1
+    ]
+    data = memoryview(lines.buffers()[2])[int(offsets[0]) : int(offsets[-1])]
     binary = getattr(stream, "buffer", None)
-    if binary is not None and (getattr(stream, "encoding", "") or "").lower().replace("-", "") == "utf8":
-        stream.flush()                 # text already written (the header) goes first
+    if (
+        binary is not None
+        and (getattr(stream, "encoding", "") or "").lower().replace("-", "") == "utf8"
+    ):
+        stream.flush()  # text already written (the header) goes first
         binary.write(data)
     else:
         stream.write(bytes(data).decode("utf-8"))
@@ -92,13 +101,15 @@ def _csv_text(column: pd.Series) -> pa.Array:
     """One column as CSV field text (an Arrow string array, no nulls)."""
     values = column.to_numpy() if column.dtype.kind in "fiub" else None
     if values is not None and values.dtype.kind == "f":
-        text = pc.cast(pa.array(values, from_pandas=True), pa.string())      # NaN → null → empty cell
+        text = pc.cast(pa.array(values, from_pandas=True), pa.string())  # NaN → null → empty cell
     elif values is not None:
         text = pc.cast(pa.array(values), pa.string())
     else:
         text = pa.array(column, type=pa.string(), from_pandas=True)
         needs = pc.match_substring_regex(text, _NEEDS_QUOTES)
         if pc.any(needs).as_py():
-            quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
+            quoted = pc.binary_join_element_wise(
+                '"', pc.replace_substring(text, '"', '""'), '"', ""
+            )
             text = pc.if_else(needs, quoted, text)
     return pc.fill_null(text, "")

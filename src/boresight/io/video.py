@@ -14,16 +14,25 @@ video stream's packet timestamps are read from the container, in one streamed pa
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from boresight.errors import FileFormatError, InputError
 
-__all__ = ["StreamInfo", "KlvUnit", "detect", "open_media", "list_streams", "select_klv_stream", "klv_units",
-           "video_frame_times", "decode_frame"]
+__all__ = [
+    "StreamInfo",
+    "KlvUnit",
+    "detect",
+    "open_media",
+    "list_streams",
+    "select_klv_stream",
+    "klv_units",
+    "video_frame_times",
+    "decode_frame",
+]
 
 _KLV_PREFIX = bytes.fromhex("060E2B34")
 _UL_0601 = bytes.fromhex("060E2B34020B01010E01030101000000")
@@ -35,11 +44,11 @@ class StreamInfo:
     """One stream of a container, as ``boresight klv --list`` prints it."""
 
     index: int
-    kind: str                   # video, audio, data, subtitle, attachment
-    codec: str                  # FFmpeg's codec name ("klv", "h264", …; "" if unknown)
-    klv: bool                   # a KLV data stream
-    sync: bool | None           # synchronous (0x15) or asynchronous (0x06) metadata, None if not known
-    holds_0601: bool            # its first packets hold an ST 0601 (UAS Datalink) local set
+    kind: str  # video, audio, data, subtitle, attachment
+    codec: str  # FFmpeg's codec name ("klv", "h264", …; "" if unknown)
+    klv: bool  # a KLV data stream
+    sync: bool | None  # synchronous (0x15) or asynchronous (0x06) metadata, None if not known
+    holds_0601: bool  # its first packets hold an ST 0601 (UAS Datalink) local set
     detail: str = ""
     width_px: int | None = None  # video streams: the picture size
     height_px: int | None = None
@@ -57,15 +66,15 @@ class KlvUnit:
     """One KLV data packet of a container: its bytes, presentation time and where it lies in the file."""
 
     data: bytes
-    pts_s: float | None         # seconds from the container's start time; None when the packet has no PTS
-    pos: int                    # byte position in the file (−1 if FFmpeg does not know it)
-    number: int                 # 0-based count of the stream's packets
+    pts_s: float | None  # seconds from the container's start time; None when the packet has no PTS
+    pos: int  # byte position in the file (−1 if FFmpeg does not know it)
+    number: int  # 0-based count of the stream's packets
 
 
 def _av():
     try:
         import av
-    except ImportError as exc:                      # pragma: no cover - av is a dependency
+    except ImportError as exc:  # pragma: no cover - av is a dependency
         raise InputError(f"reading video needs PyAV (`pip install av`): {exc}") from None
     return av
 
@@ -89,10 +98,12 @@ def detect(path) -> str:
     try:
         open_media(path).close()
     except FileFormatError:
-        if head.find(_UL_0601[5:]) >= 0:              # a KLV capture that starts mid-packet: resync on the key
+        if head.find(_UL_0601[5:]) >= 0:  # a KLV capture that starts mid-packet: resync on the key
             return "klv"
-        raise FileFormatError(f"{path}: neither a KLV stream (no ST 0601 key in its first 64 KB) nor a "
-                              f"video/container FFmpeg can demux") from None
+        raise FileFormatError(
+            f"{path}: neither a KLV stream (no ST 0601 key in its first 64 KB) nor a "
+            f"video/container FFmpeg can demux"
+        ) from None
     return "container"
 
 
@@ -114,7 +125,7 @@ def _codec_name(stream) -> str:
     if not name:
         try:
             name = stream.codec_context.name
-        except Exception:                            # data streams carry no codec context
+        except Exception:  # data streams carry no codec context
             name = ""
     return name or ""
 
@@ -147,24 +158,24 @@ def _ts_stream_types(path, head_bytes: int = 1 << 20) -> dict[int, int]:
         pmt_pids: set[int] = set()
         types: dict[int, int] = {}
         for off in range(start, len(data) - 187, 188):
-            pkt = data[off:off + 188]
+            pkt = data[off : off + 188]
             if pkt[0] != 0x47:
                 continue
             pid = ((pkt[1] & 0x1F) << 8) | pkt[2]
             if pid != 0 and pid not in pmt_pids:
                 continue
-            if not pkt[1] & 0x40:                       # only sections that start in this packet
+            if not pkt[1] & 0x40:  # only sections that start in this packet
                 continue
             afc = (pkt[3] >> 4) & 3
             pos = 4 + (1 + pkt[4] if afc == 3 else 0)
             if afc not in (1, 3) or pos >= 188:
                 continue
-            pos += 1 + pkt[pos]                         # pointer field
+            pos += 1 + pkt[pos]  # pointer field
             sec = pkt[pos:]
             if len(sec) < 12:
                 continue
             length = ((sec[1] & 0x0F) << 8) | sec[2]
-            sec = sec[:3 + length]
+            sec = sec[: 3 + length]
             if sec[0] == 0x00 and pid == 0:
                 for k in range(8, 3 + length - 4, 4):
                     if (sec[k] << 8 | sec[k + 1]) != 0:
@@ -196,16 +207,24 @@ def list_streams(path) -> list[StreamInfo]:
                 for pkt in container.demux([s for s in streams if s.type == "data"]):
                     if pkt.size:
                         firsts[pkt.stream.index].append(bytes(pkt))
-                    if all(len(v) >= 4 for v in firsts.values()) or sum(map(len, firsts.values())) > _SAMPLE_PACKETS:
+                    if (
+                        all(len(v) >= 4 for v in firsts.values())
+                        or sum(map(len, firsts.values())) > _SAMPLE_PACKETS
+                    ):
                         break
-            except (av.error.FFmpegError, IndexError):       # IndexError: PyAV, when streams appear mid-file
+            except (
+                av.error.FFmpegError,
+                IndexError,
+            ):  # IndexError: PyAV, when streams appear mid-file
                 pass
         ts_types = _ts_stream_types(path) if "mpegts" in (container.format.name or "") else {}
         out = []
         for s in streams:
             codec = _codec_name(s)
             sample = b"".join(firsts.get(s.index, []))
-            klv = s.type == "data" and (codec in ("klv", "smpte_klv") or sample.startswith(_KLV_PREFIX))
+            klv = s.type == "data" and (
+                codec in ("klv", "smpte_klv") or sample.startswith(_KLV_PREFIX)
+            )
             holds = klv and (_UL_0601 in sample or _UL_0601[5:] in sample)
             detail, width, height = "", None, None
             if s.type == "video":
@@ -224,7 +243,9 @@ def list_streams(path) -> list[StreamInfo]:
         container.close()
 
 
-def select_klv_stream(path, wanted: int | None = None, streams: list[StreamInfo] | None = None) -> StreamInfo:
+def select_klv_stream(
+    path, wanted: int | None = None, streams: list[StreamInfo] | None = None
+) -> StreamInfo:
     """The KLV stream to read: *wanted* (a stream index), else the first KLV stream holding ST 0601.
     *streams*: :func:`list_streams` of *path*, if already read.
 
@@ -239,12 +260,16 @@ def select_klv_stream(path, wanted: int | None = None, streams: list[StreamInfo]
         for s in streams:
             if s.index == wanted:
                 if not s.klv:
-                    raise InputError(f"{path}: --stream {wanted} is not a KLV data stream ({listing})")
+                    raise InputError(
+                        f"{path}: --stream {wanted} is not a KLV data stream ({listing})"
+                    )
                 return s
         raise InputError(f"{path}: no stream {wanted} ({listing})")
     klv = [s for s in streams if s.klv]
     if not klv:
-        raise InputError(f"{path}: no KLV data stream (MISB ST 0601 metadata) in this file; streams: {listing}")
+        raise InputError(
+            f"{path}: no KLV data stream (MISB ST 0601 metadata) in this file; streams: {listing}"
+        )
     with_0601 = [s for s in klv if s.holds_0601]
     return (with_0601 or klv)[0]
 
@@ -267,7 +292,7 @@ def klv_units(path, stream_index: int, problems: list | None = None) -> Iterator
     container = open_media(path)
     try:
         found = [s for s in container.streams if s.index == stream_index]
-        if not found:                     # a damaged file can probe differently from one open to the next
+        if not found:  # a damaged file can probe differently from one open to the next
             if problems is not None:
                 problems.append(f"stream {stream_index} not found when the file was opened again")
             return
@@ -276,15 +301,24 @@ def klv_units(path, stream_index: int, problems: list | None = None) -> Iterator
         number = 0
         try:
             for pkt in container.demux(stream):
-                if not pkt.size:                     # the demuxer's flush packet
+                if not pkt.size:  # the demuxer's flush packet
                     continue
                 pts = pkt.pts if pkt.pts is not None else None
-                yield KlvUnit(bytes(pkt), _seconds(pts, pkt.time_base or stream.time_base, start),
-                              int(pkt.pos) if pkt.pos is not None else -1, number)
+                yield KlvUnit(
+                    bytes(pkt),
+                    _seconds(pts, pkt.time_base or stream.time_base, start),
+                    int(pkt.pos) if pkt.pos is not None else -1,
+                    number,
+                )
                 number += 1
-        except (av.error.FFmpegError, IndexError) as exc:   # IndexError: PyAV, when streams appear mid-file
+        except (
+            av.error.FFmpegError,
+            IndexError,
+        ) as exc:  # IndexError: PyAV, when streams appear mid-file
             if problems is not None:
-                problems.append(f"demuxing stopped after {number} KLV packets: {exc or type(exc).__name__}")
+                problems.append(
+                    f"demuxing stopped after {number} KLV packets: {exc or type(exc).__name__}"
+                )
     finally:
         container.close()
 
@@ -309,7 +343,9 @@ def video_frame_times(path, problems: list | None = None) -> np.ndarray:
                     pts.append(float(t * (pkt.time_base or stream.time_base)) - start)
         except (av.error.FFmpegError, IndexError) as exc:
             if problems is not None:
-                problems.append(f"demuxing the video stopped after {len(pts)} frames: {exc or type(exc).__name__}")
+                problems.append(
+                    f"demuxing the video stopped after {len(pts)} frames: {exc or type(exc).__name__}"
+                )
         return np.unique(np.asarray(pts, dtype=float))
     finally:
         container.close()
@@ -329,7 +365,9 @@ def decode_frame(path, pts_s: float | None = None, frame_index: int | None = Non
         raise InputError(f"{path}: the video stream has no frames")
     if frame_index is not None:
         if not 0 <= frame_index < times.size:
-            raise InputError(f"--frame-index {frame_index}: the video has frames 0…{times.size - 1}")
+            raise InputError(
+                f"--frame-index {frame_index}: the video has frames 0…{times.size - 1}"
+            )
         target = times[frame_index]
     else:
         half = 0.5 * float(np.median(np.diff(times))) if times.size > 1 else 0.0
@@ -348,17 +386,24 @@ def decode_frame(path, pts_s: float | None = None, frame_index: int | None = Non
             start = _start_s(container)
             tb = stream.time_base
             if lead_s is not None and target > lead_s and tb:
-                container.seek(int((target - lead_s + start) / tb), stream=stream, backward=True, any_frame=False)
+                container.seek(
+                    int((target - lead_s + start) / tb),
+                    stream=stream,
+                    backward=True,
+                    any_frame=False,
+                )
             for frame in container.decode(stream):
                 if frame.time is None:
                     continue
                 t = float(frame.time) - start
                 if t > target + tol:
-                    break                               # landed after the frame: try from further back
+                    break  # landed after the frame: try from further back
                 if t >= target - tol:
                     return frame.to_ndarray(format="rgb24"), frame_index, t
         except (av.error.FFmpegError, IndexError) as exc:
-            raise FileFormatError(f"{path}: the frame at {target:.3f} s could not be decoded ({exc})") from None
+            raise FileFormatError(
+                f"{path}: the frame at {target:.3f} s could not be decoded ({exc})"
+            ) from None
         finally:
             container.close()
     raise InputError(f"{path}: no decodable frame at {target:.3f} s")

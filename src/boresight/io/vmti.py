@@ -75,7 +75,7 @@ def _items(buf: bytes, pos: int, end: int):
         n, pos = _ber_length(buf, pos)
         if pos + n > end:
             raise ValueError(f"item tag {tag} runs past the set's end")
-        yield tag, buf[pos:pos + n]
+        yield tag, buf[pos : pos + n]
         pos += n
 
 
@@ -84,18 +84,37 @@ def _text(raw: bytes) -> str:
 
 
 #: VTarget pack items read (tag → name); pixel numbers and row/column are turned into pixels afterwards
-_VTARGET = {1: "centroid", 2: "top_left", 3: "bottom_right", 4: "priority", 5: "confidence_pct", 6: "history",
-            7: "target_pixels_pct", 19: "row", 20: "column"}
+_VTARGET = {
+    1: "centroid",
+    2: "top_left",
+    3: "bottom_right",
+    4: "priority",
+    5: "confidence_pct",
+    6: "history",
+    7: "target_pixels_pct",
+    19: "row",
+    20: "column",
+}
 #: VMTI local set items read (tag → (VmtiSet attribute, decoder)); 101 is the VTarget series
-_VMTI = {2: ("precision_time_us", _uint), 3: ("system_name", _text), 4: ("version", _uint),
-         5: ("targets_detected", _uint), 6: ("targets_reported", _uint), 7: ("frame_number", _uint),
-         8: ("frame_width_px", _uint), 9: ("frame_height_px", _uint), 10: ("source_sensor", _text)}
+_VMTI = {
+    2: ("precision_time_us", _uint),
+    3: ("system_name", _text),
+    4: ("version", _uint),
+    5: ("targets_detected", _uint),
+    6: ("targets_reported", _uint),
+    7: ("frame_number", _uint),
+    8: ("frame_width_px", _uint),
+    9: ("frame_height_px", _uint),
+    10: ("source_sensor", _text),
+}
 
 
 def _vtarget(raw: bytes, width: int | None) -> Detection:
     tid, pos = _ber_oid(raw, 0, len(raw))
     d = Detection(tid)
-    items = {_VTARGET[tag]: _uint(val) for tag, val in _items(raw, pos, len(raw)) if tag in _VTARGET}
+    items = {
+        _VTARGET[tag]: _uint(val) for tag, val in _items(raw, pos, len(raw)) if tag in _VTARGET
+    }
     for name in ("priority", "confidence_pct", "history", "target_pixels_pct"):
         setattr(d, name, items.get(name))
     centroid, tl, br = items.get("centroid"), items.get("top_left"), items.get("bottom_right")
@@ -128,14 +147,16 @@ def decode_vmti(value: bytes, frame_width_px: int | None = None) -> VmtiSet:
     if series is not None:
         width = out.frame_width_px or frame_width_px
         if not width:
-            out.problems.append("VTarget pixel numbers without a frame width (tag 8) or a video width")
+            out.problems.append(
+                "VTarget pixel numbers without a frame width (tag 8) or a video width"
+            )
         pos = 0
         while pos < len(series):
             try:
                 n, pos = _ber_length(series, pos)
                 if pos + n > len(series):
                     raise ValueError("VTarget pack runs past the series' end")
-                out.detections.append(_vtarget(series[pos:pos + n], width))
+                out.detections.append(_vtarget(series[pos : pos + n], width))
             except ValueError as exc:
                 out.problems.append(f"malformed VTarget pack: {exc}")
                 break
@@ -160,10 +181,10 @@ def decode_vmti_stream(data: bytes):
         if vpos + n > len(data):
             problems.append(f"byte {i}: truncated VMTI set")
             break
-        value = data[vpos:vpos + n]
+        value = data[vpos : vpos + n]
         ok = None
         if len(value) >= 4 and value[-4:-2] == b"\x01\x02":
-            ok = bcc16(data[i:vpos + n - 2]) == int.from_bytes(value[-2:], "big")
+            ok = bcc16(data[i : vpos + n - 2]) == int.from_bytes(value[-2:], "big")
         vs = decode_vmti(value)
         sets.append((i, vs, ok))
         pos = vpos + n
@@ -178,12 +199,20 @@ def _ber(n: int) -> bytes:
 
 
 def _item(tag: int, value: bytes) -> bytes:
-    return bytes([tag]) + _ber(len(value)) + value if tag < 128 else \
-        bytes([0x80 | (tag >> 7), tag & 0x7F]) + _ber(len(value)) + value
+    return (
+        bytes([tag]) + _ber(len(value)) + value
+        if tag < 128
+        else bytes([0x80 | (tag >> 7), tag & 0x7F]) + _ber(len(value)) + value
+    )
 
 
-def encode_vmti(detections, frame_width_px: int, frame_height_px: int, precision_time_us: int | None = None,
-                frame_number: int | None = None) -> bytes:
+def encode_vmti(
+    detections,
+    frame_width_px: int,
+    frame_height_px: int,
+    precision_time_us: int | None = None,
+    frame_number: int | None = None,
+) -> bytes:
     """The value of a VMTI local set for (target_id, column, row, (c0, r0, c1, r1) box, confidence) tuples
     with 1-based columns/rows — for tests and synthetic streams (what a VMTI system would send)."""
     body = b""
@@ -192,7 +221,9 @@ def encode_vmti(detections, frame_width_px: int, frame_height_px: int, precision
     body += _item(5, bytes([len(detections)])) + _item(6, bytes([len(detections)]))
     if frame_number is not None:
         body += _item(7, frame_number.to_bytes(4, "big"))
-    body += _item(8, frame_width_px.to_bytes(2, "big")) + _item(9, frame_height_px.to_bytes(2, "big"))
+    body += _item(8, frame_width_px.to_bytes(2, "big")) + _item(
+        9, frame_height_px.to_bytes(2, "big")
+    )
     series = b""
     for tid, col, row, box, conf in detections:
         num = lambda c, r: (c + (r - 1) * frame_width_px).to_bytes(4, "big")

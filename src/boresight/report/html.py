@@ -14,16 +14,23 @@ and ``data-requests`` (resources the page fetched: 0).
 from __future__ import annotations
 
 import base64
+from dataclasses import dataclass, field
 import html
+from importlib import resources
 import io
 import json
-from dataclasses import dataclass, field
-from importlib import resources
 
 import numpy as np
 
-__all__ = ["Layer", "write_html_report", "ellipse_ring", "points_layer", "lines_layer", "polygons_layer",
-           "ce90_colour"]
+__all__ = [
+    "Layer",
+    "write_html_report",
+    "ellipse_ring",
+    "points_layer",
+    "lines_layer",
+    "polygons_layer",
+    "ce90_colour",
+]
 
 #: the 90 % ellipse of a 2-D Gaussian is the 1σ ellipse scaled by sqrt(−2 ln 0.1)
 K90 = float(np.sqrt(-2.0 * np.log(0.1)))
@@ -36,7 +43,7 @@ class Layer:
     name: str
     features: list
     colour: str = "#1f77b4"
-    kind: str = "line"                 # line, polygon, point
+    kind: str = "line"  # line, polygon, point
     visible: bool = True
     legend: str = ""
     radius: float = 4.0
@@ -55,7 +62,11 @@ def _feature(geom_type, coords, props, colour=None):
     p = {k: _clean(v) for k, v in (props or {}).items()}
     if colour:
         p["_colour"] = colour
-    return {"type": "Feature", "geometry": {"type": geom_type, "coordinates": coords}, "properties": p}
+    return {
+        "type": "Feature",
+        "geometry": {"type": geom_type, "coordinates": coords},
+        "properties": p,
+    }
 
 
 def points_layer(name, lon, lat, props=None, colours=None, **kw) -> Layer:
@@ -63,41 +74,63 @@ def points_layer(name, lon, lat, props=None, colours=None, **kw) -> Layer:
     feats = []
     for k, (x, y) in enumerate(zip(lon, lat)):
         if np.isfinite(x) and np.isfinite(y):
-            feats.append(_feature("Point", [round(float(x), 8), round(float(y), 8)], props[k] if props else {},
-                                  colours[k] if colours is not None else None))
+            feats.append(
+                _feature(
+                    "Point",
+                    [round(float(x), 8), round(float(y), 8)],
+                    props[k] if props else {},
+                    colours[k] if colours is not None else None,
+                )
+            )
     return Layer(name, feats, kind="point", **kw)
 
 
 def lines_layer(name, lines, props=None, colours=None, **kw) -> Layer:
     """LineStrings from lists of (lon, lat)."""
-    feats = [_feature("LineString", [[round(float(x), 8), round(float(y), 8)] for x, y in line],
-                      props[k] if props else {}, colours[k] if colours is not None else None)
-             for k, line in enumerate(lines) if len(line) >= 2]
+    feats = [
+        _feature(
+            "LineString",
+            [[round(float(x), 8), round(float(y), 8)] for x, y in line],
+            props[k] if props else {},
+            colours[k] if colours is not None else None,
+        )
+        for k, line in enumerate(lines)
+        if len(line) >= 2
+    ]
     return Layer(name, feats, kind="line", **kw)
 
 
 def polygons_layer(name, rings, props=None, colours=None, **kw) -> Layer:
     """Polygons from closed lists of (lon, lat)."""
-    feats = [_feature("Polygon", [[[round(float(x), 8), round(float(y), 8)] for x, y in ring]],
-                      props[k] if props else {}, colours[k] if colours is not None else None)
-             for k, ring in enumerate(rings) if len(ring) >= 4]
+    feats = [
+        _feature(
+            "Polygon",
+            [[[round(float(x), 8), round(float(y), 8)] for x, y in ring]],
+            props[k] if props else {},
+            colours[k] if colours is not None else None,
+        )
+        for k, ring in enumerate(rings)
+        if len(ring) >= 4
+    ]
     return Layer(name, feats, kind="polygon", **kw)
 
 
 def ellipse_ring(lat_deg, lon_deg, major_m, minor_m, azimuth_deg, scale=K90, n=48):
     """The ring (lon, lat) of an error ellipse: 1σ semi-axes × *scale* (default: the 90 % ellipse), the major
     axis *azimuth_deg* clockwise from north, on the local tangent plane (ellipsoid radii)."""
-    from boresight.geodesy.ellipsoid import A, E2
+    from boresight.geodesy.ellipsoid import E2, A
 
     t = np.linspace(0.0, 2 * np.pi, n + 1)
     a, b, az = major_m * scale, minor_m * scale, np.radians(azimuth_deg)
-    x, y = a * np.cos(t), b * np.sin(t)                         # along / across the major axis
+    x, y = a * np.cos(t), b * np.sin(t)  # along / across the major axis
     north = x * np.cos(az) - y * np.sin(az)
     east = x * np.sin(az) + y * np.cos(az)
     phi = np.radians(lat_deg)
     w = np.sqrt(1 - E2 * np.sin(phi) ** 2)
-    m_r, n_r = A * (1 - E2) / w ** 3, A / w
-    return list(zip(lon_deg + np.degrees(east / (n_r * np.cos(phi))), lat_deg + np.degrees(north / m_r)))
+    m_r, n_r = A * (1 - E2) / w**3, A / w
+    return list(
+        zip(lon_deg + np.degrees(east / (n_r * np.cos(phi))), lat_deg + np.degrees(north / m_r))
+    )
 
 
 def ce90_colour(values):
@@ -127,15 +160,17 @@ def _hillshade(dem):
     lat_mid = dem.lat0 + 0.5 * (dem.h.shape[0] - 1) * dem.dlat
     dy = dem.dlat * 6.36e6 * step
     dx = dem.dlon * 6.39e6 * np.cos(lat_mid) * step
-    gy, gx = np.gradient(fill, dy, dx)                          # rows go north
+    gy, gx = np.gradient(fill, dy, dx)  # rows go north
     slope = np.arctan(np.hypot(gx, gy))
     aspect = np.arctan2(-gx, -gy)
     az, alt = np.radians(315.0), np.radians(45.0)
     shade = np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect)
-    img = np.clip(255 * shade, 0, 255).astype(np.uint8)[::-1]   # north up
+    img = np.clip(255 * shade, 0, 255).astype(np.uint8)[::-1]  # north up
     alpha = np.where(np.isfinite(h[::-1]), 170, 0).astype(np.uint8)
     buf = io.BytesIO()
-    Image.fromarray(np.dstack([img, img, img, alpha]), "RGBA").save(buf, format="PNG", optimize=True)
+    Image.fromarray(np.dstack([img, img, img, alpha]), "RGBA").save(
+        buf, format="PNG", optimize=True
+    )
     lat_min, lat_max, lon_min, lon_max = np.degrees(dem.bounds)
     url = "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
     return url, [[lat_min, lon_min], [lat_max, lon_max]]
@@ -144,16 +179,28 @@ def _hillshade(dem):
 def _graticule(bounds) -> Layer:
     (s, w), (n, e) = bounds
     span = max(n - s, e - w, 1e-6)
-    step = min((x for x in (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10) if span / x <= 12),
-               default=10)
+    step = min(
+        (
+            x
+            for x in (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10)
+            if span / x <= 12
+        ),
+        default=10,
+    )
     lines = []
     for lat in np.arange(np.floor(s / step) * step, n + step, step):
         lines.append([(w - step, lat), (e + step, lat)])
     for lon in np.arange(np.floor(w / step) * step, e + step, step):
         lines.append([(lon, s - step), (lon, n + step)])
     props = [{"graticule": f"{step:g}°"}] * len(lines)
-    return lines_layer("graticule", lines, props, colour="#999999", legend=f"graticule, {step:g}°",
-                       options={"weight": 0.6, "dashArray": "2 4", "interactive": False})
+    return lines_layer(
+        "graticule",
+        lines,
+        props,
+        colour="#999999",
+        legend=f"graticule, {step:g}°",
+        options={"weight": 0.6, "dashArray": "2 4", "interactive": False},
+    )
 
 
 def _bounds(layers):
@@ -179,8 +226,16 @@ def _asset(name: str) -> str:
     return (resources.files("boresight") / "data" / "leaflet" / name).read_text(encoding="utf-8")
 
 
-def write_html_report(path, title: str, layers: list, tables: list | None = None, notes: list | None = None,
-                      dem=None, tiles: str | None = None, target_layer: str | None = None) -> dict:
+def write_html_report(
+    path,
+    title: str,
+    layers: list,
+    tables: list | None = None,
+    notes: list | None = None,
+    dem=None,
+    tiles: str | None = None,
+    target_layer: str | None = None,
+) -> dict:
     """Write the report; returns {"bytes": size, "features": {layer: count}}.
 
     *tables*: [(caption, pandas.DataFrame or list of dicts)] shown beside the map; *notes*: paragraphs of
@@ -197,12 +252,28 @@ def write_html_report(path, title: str, layers: list, tables: list | None = None
     if tiles is None:
         layers = [_graticule(bounds)] + list(layers)
     counts = {x.name: len(x.features) for x in layers}
-    spec = {"title": title, "bounds": bounds, "tiles": tiles, "overlay": overlay, "target": target_layer,
-            "layers": [{"name": x.name, "kind": x.kind, "colour": x.colour, "visible": x.visible,
-                        "legend": x.legend or x.name, "radius": x.radius, "options": x.options,
-                        "data": {"type": "FeatureCollection", "features": x.features}} for x in layers]}
+    spec = {
+        "title": title,
+        "bounds": bounds,
+        "tiles": tiles,
+        "overlay": overlay,
+        "target": target_layer,
+        "layers": [
+            {
+                "name": x.name,
+                "kind": x.kind,
+                "colour": x.colour,
+                "visible": x.visible,
+                "legend": x.legend or x.name,
+                "radius": x.radius,
+                "options": x.options,
+                "data": {"type": "FeatureCollection", "features": x.features},
+            }
+            for x in layers
+        ],
+    }
     css = _asset("leaflet.css")
-    css = css.replace("url(images/", "url(data:,")                      # no image fetch, ever
+    css = css.replace("url(images/", "url(data:,")  # no image fetch, ever
     side = []
     for caption, table in tables or []:
         rows = table.to_dict("records") if hasattr(table, "to_dict") else list(table)
@@ -210,15 +281,26 @@ def write_html_report(path, title: str, layers: list, tables: list | None = None
             continue
         cols = list(rows[0])
         head = "".join(f"<th>{html.escape(str(c))}</th>" for c in cols)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c)))}</td>" for c in cols) + "</tr>"
-                       for r in rows)
-        side.append(f"<h2>{html.escape(caption)}</h2><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        body = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c)))}</td>" for c in cols) + "</tr>"
+            for r in rows
+        )
+        side.append(
+            f"<h2>{html.escape(caption)}</h2><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        )
     for note in notes or []:
         side.append(f"<pre>{html.escape(note)}</pre>")
     licence = html.escape(_asset("LICENSE-leaflet.txt"))
     data = json.dumps(spec, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
-    page = _PAGE.format(title=html.escape(title), css=css, leaflet=_asset("leaflet.js").replace("</script", "<\\/script"),
-                        side="\n".join(side), data=data, licence=licence, app=_APP)
+    page = _PAGE.format(
+        title=html.escape(title),
+        css=css,
+        leaflet=_asset("leaflet.js").replace("</script", "<\\/script"),
+        side="\n".join(side),
+        data=data,
+        licence=licence,
+        app=_APP,
+    )
     write_text_atomic(path, page)
     return {"bytes": len(page.encode("utf-8")), "features": counts}
 

@@ -23,12 +23,28 @@ def scatter_panels(panels, path, title: str = "Horizontal error of the check poi
     for ax, (label, en, summary) in zip(axes.ravel(), panels):
         en = np.asarray(en, dtype=float)
         good = np.all(np.isfinite(en), axis=1)
-        ax.scatter(en[good, 0], en[good, 1], s=9, alpha=0.7, color="tab:blue", label=f"check points (n={good.sum()})")
+        ax.scatter(
+            en[good, 0],
+            en[good, 1],
+            s=9,
+            alpha=0.7,
+            color="tab:blue",
+            label=f"check points (n={good.sum()})",
+        )
         t = np.linspace(0, 2 * np.pi, 200)
         for radius, style, name in ((summary.cep, "-", "CEP"), (summary.ce90, "--", "CE90")):
             if np.isfinite(radius):
-                ax.plot(radius * np.cos(t), radius * np.sin(t), style, color="tab:red", label=f"{name} {radius:.1f} m")
-        lim = 1.1 * max(np.nanmax(np.abs(en[good])) if good.any() else 1.0, summary.ce90 if np.isfinite(summary.ce90) else 1.0)
+                ax.plot(
+                    radius * np.cos(t),
+                    radius * np.sin(t),
+                    style,
+                    color="tab:red",
+                    label=f"{name} {radius:.1f} m",
+                )
+        lim = 1.1 * max(
+            np.nanmax(np.abs(en[good])) if good.any() else 1.0,
+            summary.ce90 if np.isfinite(summary.ce90) else 1.0,
+        )
         ax.set_xlim(-lim, lim)
         ax.set_ylim(-lim, lim)
         ax.set_aspect("equal")

@@ -52,8 +52,14 @@ FLIGHT_TEST_ERRORS = {
     "gimbal_misalignment": [0.056, -0.093],
 }
 
-ROW_LABELS = ("no correction", "+ detector (principal point)", "+ POS (lever arm, boresight)",
-              "all corrected, paper's pipeline", "this project's pipeline", "noise floor (all errors known)")
+ROW_LABELS = (
+    "no correction",
+    "+ detector (principal point)",
+    "+ POS (lever arm, boresight)",
+    "all corrected, paper's pipeline",
+    "this project's pipeline",
+    "noise floor (all errors known)",
+)
 _PAPER_KNOWN = {1: ("principal_point",), 2: ("principal_point", "lever_arm", "boresight")}
 
 
@@ -61,8 +67,8 @@ _PAPER_KNOWN = {1: ("principal_point",), 2: ("principal_point", "lever_arm", "bo
 class FlightTest:
     """The simulated flight: terrain, sensors, calibration images and check points (truth included)."""
 
-    dem: DEM                 # the true terrain, EGM96 applied (ellipsoidal heights)
-    dem_no_geoid: DEM        # the same MSL heights taken as ellipsoidal (what ignoring the geoid does)
+    dem: DEM  # the true terrain, EGM96 applied (ellipsoidal heights)
+    dem_no_geoid: DEM  # the same MSL heights taken as ellipsoidal (what ignoring the geoid does)
     sensor_true: SensorModel
     sensor_nominal: SensorModel
     gcps: Observations
@@ -80,9 +86,19 @@ def _terrain(seed: int):
     dlat = post_m / 111_320.0
     dlon = post_m / (111_320.0 * math.cos(math.radians(lat0 + 0.45)))
     h_msl = 400.0 + fractal_heights(n, n, 2500.0, seed, beta=3.4)
-    true = dem_from_array(h_msl, lat0, lon0, dlat, dlon, datum="egm96", name=f"flight-test terrain (seed {seed})",
-                          sigma_h=5.0)
-    no_geoid = dem_from_array(h_msl, lat0, lon0, dlat, dlon, datum="ellipsoid", name="same, geoid ignored")
+    true = dem_from_array(
+        h_msl,
+        lat0,
+        lon0,
+        dlat,
+        dlon,
+        datum="egm96",
+        name=f"flight-test terrain (seed {seed})",
+        sigma_h=5.0,
+    )
+    no_geoid = dem_from_array(
+        h_msl, lat0, lon0, dlat, dlon, datum="ellipsoid", name="same, geoid ignored"
+    )
     return true, no_geoid
 
 
@@ -97,8 +113,12 @@ def _observe(rng, dem, true, nominal, noise, n, range_km, tilt_deg):
         leg = rng.integers(0, 4, m)
         heading = np.radians(np.choose(leg, [0.0, 180.0, 90.0, 270.0]) + rng.uniform(-10, 10, m))
         f = rng.uniform(0.05, 0.95, m)
-        lat = np.where(leg < 2, lat_min + f * (lat_max - lat_min), lat_min + 0.02 * (lat_max - lat_min))
-        lon = np.where(leg < 2, lon_min + 0.02 * (lon_max - lon_min), lon_min + f * (lon_max - lon_min))
+        lat = np.where(
+            leg < 2, lat_min + f * (lat_max - lat_min), lat_min + 0.02 * (lat_max - lat_min)
+        )
+        lon = np.where(
+            leg < 2, lon_min + 0.02 * (lon_max - lon_min), lon_min + f * (lon_max - lon_min)
+        )
         alt = rng.uniform(8000.0, 10000.0, m)
         pitch = np.radians(rng.uniform(-2, 2, m))
         roll = np.radians(rng.uniform(-3, 3, m))
@@ -106,49 +126,86 @@ def _observe(rng, dem, true, nominal, noise, n, range_km, tilt_deg):
         look_az = np.where(leg < 2, np.pi / 2, 0.0) + np.radians(rng.uniform(-25, 25, m))
         tilt = np.radians(rng.uniform(*tilt_deg, m))
         centre = geodetic2ecef(lat, lon, alt)
-        los_ned = np.stack([np.sin(tilt) * np.cos(look_az), np.sin(tilt) * np.sin(look_az), np.cos(tilt)], axis=1)
+        los_ned = np.stack(
+            [np.sin(tilt) * np.cos(look_az), np.sin(tilt) * np.sin(look_az), np.cos(tilt)], axis=1
+        )
         aim = centre + 40e3 * (ecef_from_ned(lat, lon) @ los_ned[..., None])[..., 0]
         gimbal = point_gimbal(nominal, lat, lon, alt, heading, pitch, roll, aim)
         u = 2047.5 + rng.uniform(-1500, 1500, m)
         v = 2047.5 + rng.uniform(-1500, 1500, m)
         exact = Frames(lat, lon, alt, heading, pitch, roll, gimbal, u, v)
         truth = locate_dem(true, exact, dem, refraction=STANDARD)
-        ok = truth.ok & (truth.slant_range > range_km[0] * 1e3) & (truth.slant_range < range_km[1] * 1e3)
+        ok = (
+            truth.ok
+            & (truth.slant_range > range_km[0] * 1e3)
+            & (truth.slant_range < range_km[1] * 1e3)
+        )
         # measured = exact + noise
         d_ned = rng.normal(0, 1, (m, 3)) * np.asarray(noise.position_m)
         la, lo, hh = ecef2geodetic(centre + (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0])
         att = rng.normal(0, 1, (m, 3)) * np.asarray(noise.attitude_rad)
         gim = rng.normal(0, 1, (m, 2)) * np.asarray(noise.gimbal_rad)
         px = rng.normal(0, noise.pixel_px, (m, 2))
-        measured = Frames(la, lo, hh, heading + att[:, 0], pitch + att[:, 1], roll + att[:, 2],
-                          gimbal + np.c_[gim, np.zeros(m)], u + px[:, 0], v + px[:, 1])
+        measured = Frames(
+            la,
+            lo,
+            hh,
+            heading + att[:, 0],
+            pitch + att[:, 1],
+            roll + att[:, 2],
+            gimbal + np.c_[gim, np.zeros(m)],
+            u + px[:, 0],
+            v + px[:, 1],
+        )
         idx = np.flatnonzero(ok)[: n - got]
         # the tilt of the true line of sight at the camera
-        out.append((measured.take(idx), truth.lat[idx], truth.lon[idx], truth.h[idx], truth.slant_range[idx], tilt[idx]))
+        out.append(
+            (
+                measured.take(idx),
+                truth.lat[idx],
+                truth.lon[idx],
+                truth.h[idx],
+                truth.slant_range[idx],
+                tilt[idx],
+            )
+        )
         got += idx.size
-    frames = Frames(*(np.concatenate([getattr(o[0], k) for o in out]) for k in
-                      ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v")))
+    frames = Frames(
+        *(
+            np.concatenate([getattr(o[0], k) for o in out])
+            for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v")
+        )
+    )
     cat = [np.concatenate([o[k] for o in out]) for k in range(1, 6)]
     return frames, *cat
 
 
-def flight_test(seed: int = 7, n_checks: int = 200, n_gcps: int = 60, noise: Noise | None = None) -> FlightTest:
+def flight_test(
+    seed: int = 7, n_checks: int = 200, n_gcps: int = 60, noise: Noise | None = None
+) -> FlightTest:
     """Build the replica (deterministic for a seed; ≈ 5 s)."""
     rng = np.random.default_rng(seed)
     noise = noise or Noise()
     dem, dem_no_geoid = _terrain(seed)
     nominal = SensorModel(demo_camera(), "roll-pitch", noise=noise)
     true = nominal.with_values_deg(**FLIGHT_TEST_ERRORS)
-    g_frames, g_lat, g_lon, g_h, _, _ = _observe(rng, dem, true, nominal, noise, n_gcps, (25.0, 60.0), (70.0, 80.0))
-    c_frames, c_lat, c_lon, c_h, c_rng, c_tilt = _observe(rng, dem, true, nominal, noise, n_checks, (25.0, 60.0),
-                                                          (70.0, 80.0))
+    g_frames, g_lat, g_lon, g_h, _, _ = _observe(
+        rng, dem, true, nominal, noise, n_gcps, (25.0, 60.0), (70.0, 80.0)
+    )
+    c_frames, c_lat, c_lon, c_h, c_rng, c_tilt = _observe(
+        rng, dem, true, nominal, noise, n_checks, (25.0, 60.0), (70.0, 80.0)
+    )
     gcps = Observations(g_frames, g_lat, g_lon, g_h)
-    return FlightTest(dem, dem_no_geoid, true, nominal, gcps, c_frames, c_lat, c_lon, c_h, c_rng, c_tilt)
+    return FlightTest(
+        dem, dem_no_geoid, true, nominal, gcps, c_frames, c_lat, c_lon, c_h, c_rng, c_tilt
+    )
 
 
 def _errors(ft: FlightTest, loc) -> tuple[ErrorSummary, np.ndarray, np.ndarray]:
     horiz, _ = position_errors(ft.check_lat, ft.check_lon, ft.check_h, loc.lat, loc.lon, loc.h)
-    d = geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(ft.check_lat, ft.check_lon, ft.check_h)
+    d = geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(
+        ft.check_lat, ft.check_lon, ft.check_h
+    )
     en = (np.swapaxes(_enu(ft.check_lat, ft.check_lon), -1, -2) @ d[..., None])[..., 0][:, :2]
     horiz = np.where(loc.ok, horiz, np.nan)
     en[~loc.ok] = np.nan
@@ -175,8 +232,14 @@ def fig6_table(ft: FlightTest):
     ours = dict(dem=ft.dem, method="first-hit", refraction=STANDARD, surface="exact")
 
     def run(sensor, how):
-        loc = locate_dem(sensor, ft.checks, how["dem"], method=how["method"], refraction=how["refraction"],
-                         surface=how["surface"])
+        loc = locate_dem(
+            sensor,
+            ft.checks,
+            how["dem"],
+            method=how["method"],
+            refraction=how["refraction"],
+            surface=how["surface"],
+        )
         summary, horiz, en = _errors(ft, loc)
         return summary, horiz, en, int(loc.ok.sum())
 
@@ -187,7 +250,9 @@ def fig6_table(ft: FlightTest):
     rows.append((ROW_LABELS[2], *run(s_pos, paper)))
     cal_paper = estimate_linear(s_pos, ft.gcps, iterations=1)
     rows.append((ROW_LABELS[3], *run(cal_paper.sensor, paper)))
-    cal_ours = estimate_nonlinear(s_pos, ft.gcps, free=["attitude_bias", "gimbal_misalignment"], refraction=STANDARD)
+    cal_ours = estimate_nonlinear(
+        s_pos, ft.gcps, free=["attitude_bias", "gimbal_misalignment"], refraction=STANDARD
+    )
     rows.append((ROW_LABELS[4], *run(cal_ours.sensor, ours)))
     rows.append((ROW_LABELS[5], *run(ft.sensor_true, ours)))
     return rows, {"paper": cal_paper, "ours": cal_ours}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from boresight.chain import ned_from_body
@@ -18,7 +17,9 @@ def demo_camera() -> Camera:
     return Camera.from_focal_mm(4096, 4096, 1000.0, 7.5)
 
 
-def point_gimbal(sensor_known: SensorModel, lat, lon, h, yaw, pitch, roll, target_ecef) -> np.ndarray:
+def point_gimbal(
+    sensor_known: SensorModel, lat, lon, h, yaw, pitch, roll, target_ecef
+) -> np.ndarray:
     """Roll-pitch gimbal angles (α, β) that point the LOS at a target, using the *known* model.
 
     With ``housing_from_gimbal = Rx(α)·Ry(β)`` the LOS +Z_G is
@@ -26,8 +27,12 @@ def point_gimbal(sensor_known: SensorModel, lat, lon, h, yaw, pitch, roll, targe
     β = asin(d_x), α = atan2(−d_y, d_z).  Returns shape (N, 3) with ρ = 0.
     """
     centre = geodetic2ecef(lat, lon, h)
-    d_ned = (np.swapaxes(ecef_from_ned(lat, lon), -1, -2) @ (target_ecef - centre)[..., None])[..., 0]
-    ned_from_housing = ned_from_body(sensor_known, yaw, pitch, roll) @ ypr(*sensor_known.value("boresight"))
+    d_ned = (np.swapaxes(ecef_from_ned(lat, lon), -1, -2) @ (target_ecef - centre)[..., None])[
+        ..., 0
+    ]
+    ned_from_housing = ned_from_body(sensor_known, yaw, pitch, roll) @ ypr(
+        *sensor_known.value("boresight")
+    )
     d_h = (np.swapaxes(ned_from_housing, -1, -2) @ d_ned[..., None])[..., 0]
     d_h /= np.linalg.norm(d_h, axis=-1, keepdims=True)
     beta = np.arcsin(np.clip(d_h[:, 0], -1, 1))

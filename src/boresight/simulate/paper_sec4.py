@@ -25,15 +25,30 @@ from boresight.geolocate import project
 from boresight.sensor import Camera, Frames, Noise, SensorModel
 from boresight.simulate.oblique import point_gimbal
 
-__all__ = ["GCP_DEG", "TRUE_RESIDUALS_DEG", "PAPER_ESTIMATES_DEG", "PAPER_QUOTED_ERRORS_DEG", "DEFAULT_NOISE",
-           "PaperSec4", "paper_sec4_camera", "paper_sec4"]
+__all__ = [
+    "GCP_DEG",
+    "TRUE_RESIDUALS_DEG",
+    "PAPER_ESTIMATES_DEG",
+    "PAPER_QUOTED_ERRORS_DEG",
+    "DEFAULT_NOISE",
+    "PaperSec4",
+    "paper_sec4_camera",
+    "paper_sec4",
+]
 
 GCP_DEG = (33.980849, 107.523239, 3132.10)
-TRUE_RESIDUALS_DEG = {"attitude_bias": [0.030, -0.015, 0.012], "gimbal_misalignment": [0.010, -0.020]}
+TRUE_RESIDUALS_DEG = {
+    "attitude_bias": [0.030, -0.015, 0.012],
+    "gimbal_misalignment": [0.010, -0.020],
+}
 PAPER_ESTIMATES_DEG = [0.0312, -0.0156, 0.0111, 0.0100, -0.0196]
 PAPER_QUOTED_ERRORS_DEG = [0.0013, -0.0003, 0.0010, 0.0000, -0.0003]
-DEFAULT_NOISE = Noise(position_m=(0.1, 0.1, 0.1), attitude_rad=(math.radians(0.005),) * 3,
-                      gimbal_rad=(math.radians(0.002),) * 2, pixel_px=0.5)
+DEFAULT_NOISE = Noise(
+    position_m=(0.1, 0.1, 0.1),
+    attitude_rad=(math.radians(0.005),) * 3,
+    gimbal_rad=(math.radians(0.002),) * 2,
+    pixel_px=0.5,
+)
 
 
 def paper_sec4_camera() -> Camera:
@@ -48,12 +63,19 @@ class PaperSec4:
     sensor_true: SensorModel
     sensor_nominal: SensorModel
     observations: Observations
-    blunder: np.ndarray          # (K,) bool: observations replaced by blunders
+    blunder: np.ndarray  # (K,) bool: observations replaced by blunders
 
 
-def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blunder_fraction: float = 0.0,
-               blunder_px: float = 50.0, headings: str = "all", camera: Camera | None = None,
-               refraction=None) -> PaperSec4:
+def paper_sec4(
+    n: int = 5000,
+    seed: int = 1,
+    noise: Noise = DEFAULT_NOISE,
+    blunder_fraction: float = 0.0,
+    blunder_px: float = 50.0,
+    headings: str = "all",
+    camera: Camera | None = None,
+    refraction=None,
+) -> PaperSec4:
     """Simulate *n* observations of the paper's GCP.
 
     Parameters
@@ -77,11 +99,15 @@ def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blund
     while sum(len(k["u"]) for k in kept) < n:
         m = 2 * n
         if headings == "single":
-            bearing = np.radians(rng.uniform(-5.0, 5.0, m))          # cameras south of the GCP...
+            bearing = np.radians(rng.uniform(-5.0, 5.0, m))  # cameras south of the GCP...
             heading = bearing + np.pi / 2 + np.radians(rng.uniform(-5.0, 5.0, m))
         else:
             bearing = rng.uniform(-np.pi, np.pi, m)
-            heading = bearing + rng.choice([-1.0, 1.0], m) * np.pi / 2 + np.radians(rng.uniform(-40, 40, m))
+            heading = (
+                bearing
+                + rng.choice([-1.0, 1.0], m) * np.pi / 2
+                + np.radians(rng.uniform(-40, 40, m))
+            )
         dist = rng.uniform(25e3, 40e3, m)
         alt = rng.uniform(8000.0, 10000.0, m)
         # camera position: from the GCP, go `dist` towards bearing + π (the camera looks at bearing)
@@ -91,20 +117,34 @@ def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blund
         yaw = np.angle(np.exp(1j * heading))
         pitch = np.radians(rng.uniform(-3.0, 3.0, m))
         roll = np.radians(rng.uniform(-3.0, 3.0, m))
-        gimbal = point_gimbal(nominal, lat_c, lon_c, alt, yaw, pitch, roll, np.broadcast_to(gcp, (m, 3)))
+        gimbal = point_gimbal(
+            nominal, lat_c, lon_c, alt, yaw, pitch, roll, np.broadcast_to(gcp, (m, 3))
+        )
         exact = Frames(lat_c, lon_c, alt, yaw, pitch, roll, gimbal, np.zeros(m), np.zeros(m))
         pix = project(true, exact, lat_g, lon_g, h_g, refraction=refraction)
         ok = pix.status == st.OK
         pos_err = rng.normal(0.0, 1.0, (m, 3)) * np.asarray(noise.position_m)
-        antenna = geodetic2ecef(lat_c, lon_c, alt) + (ecef_from_ned(lat_c, lon_c) @ pos_err[..., None])[..., 0]
+        antenna = (
+            geodetic2ecef(lat_c, lon_c, alt)
+            + (ecef_from_ned(lat_c, lon_c) @ pos_err[..., None])[..., 0]
+        )
         lat_m, lon_m, h_m = ecef2geodetic(antenna)
         att = rng.normal(0.0, 1.0, (m, 3)) * np.asarray(noise.attitude_rad)
         gim = rng.normal(0.0, 1.0, (m, 2)) * np.asarray(noise.gimbal_rad)
         px = rng.normal(0.0, noise.pixel_px, (m, 2))
-        kept.append(dict(lat=lat_m[ok], lon=lon_m[ok], h=h_m[ok], yaw=(yaw + att[:, 0])[ok],
-                         pitch=(pitch + att[:, 1])[ok], roll=(roll + att[:, 2])[ok],
-                         gimbal=(gimbal + np.c_[gim, np.zeros(m)])[ok],
-                         u=(pix.u + px[:, 0])[ok], v=(pix.v + px[:, 1])[ok]))
+        kept.append(
+            dict(
+                lat=lat_m[ok],
+                lon=lon_m[ok],
+                h=h_m[ok],
+                yaw=(yaw + att[:, 0])[ok],
+                pitch=(pitch + att[:, 1])[ok],
+                roll=(roll + att[:, 2])[ok],
+                gimbal=(gimbal + np.c_[gim, np.zeros(m)])[ok],
+                u=(pix.u + px[:, 0])[ok],
+                v=(pix.v + px[:, 1])[ok],
+            )
+        )
     cat = {k: np.concatenate([d[k] for d in kept])[:n] for k in kept[0]}
     blunder = np.zeros(n, dtype=bool)
     if blunder_fraction > 0:
@@ -113,7 +153,16 @@ def paper_sec4(n: int = 5000, seed: int = 1, noise: Noise = DEFAULT_NOISE, blund
         ang = rng.uniform(0, 2 * np.pi, idx.size)
         cat["u"][idx] += blunder_px * np.cos(ang)
         cat["v"][idx] += blunder_px * np.sin(ang)
-    frames = Frames(cat["lat"], cat["lon"], cat["h"], cat["yaw"], cat["pitch"], cat["roll"], cat["gimbal"],
-                    cat["u"], cat["v"])
+    frames = Frames(
+        cat["lat"],
+        cat["lon"],
+        cat["h"],
+        cat["yaw"],
+        cat["pitch"],
+        cat["roll"],
+        cat["gimbal"],
+        cat["u"],
+        cat["v"],
+    )
     obs = Observations(frames, np.full(n, lat_g), np.full(n, lon_g), np.full(n, h_g))
     return PaperSec4(true, nominal, obs, blunder)

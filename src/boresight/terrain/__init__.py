@@ -4,5 +4,14 @@ from boresight.terrain.dem import DEM, dem_from_array, read_dem
 from boresight.terrain.ellipsoid import METHODS, intersect_height, ray_ellipsoid_roots
 from boresight.terrain.first_hit import DEM_METHODS, first_hit_bruteforce, intersect_dem
 
-__all__ = ["DEM", "DEM_METHODS", "METHODS", "dem_from_array", "first_hit_bruteforce", "intersect_dem",
-           "intersect_height", "ray_ellipsoid_roots", "read_dem"]
+__all__ = [
+    "DEM",
+    "DEM_METHODS",
+    "METHODS",
+    "dem_from_array",
+    "first_hit_bruteforce",
+    "intersect_dem",
+    "intersect_height",
+    "ray_ellipsoid_roots",
+    "read_dem",
+]

@@ -34,7 +34,7 @@ import numba as nb
 import numpy as np
 
 from boresight import status as st
-from boresight.geodesy.ellipsoid import A, B, E2
+from boresight.geodesy.ellipsoid import E2, A, B
 from boresight.terrain._kernels import _geodetic_sc, _scaled_root
 
 __all__ = ["BLOCKS", "build_pyramid", "grid_constants", "first_hit_kernel"]
@@ -48,14 +48,16 @@ _OUTSIDE_DEM = st.OUTSIDE_DEM
 _NODATA = st.NODATA
 _NOT_CONVERGED = st.NOT_CONVERGED
 
-BLOCKS = (128, 32, 8)      # powers of two (block indices are taken by multiplying by 1/size)
-_ENTRY_M = 0.05            # enter the envelope this far above its highest post (± 1.41e-6·h_max)
-_MARGIN_M = 0.05           # block skip margin: ≫ the cubics' error, and the height change over a 1e-4-cell sliver
-_CELL_MARGIN_M = 0.01      # cell skip margin: the chord of a ≤ 8-cell piece is within 1 mm of the ray
-_SEG_M = 6000.0            # cubic segment length
-_EPS_CELL = 1e-4           # a block step ends this far past the edge (cells), so that the next block is the one entered
-_T_MAX_M = 2.0e6           # give up this far past the envelope entry
-_MAX_STEPS = 1_000_000     # a safety net, never reached in practice: the ray is then not_converged
+BLOCKS = (128, 32, 8)  # powers of two (block indices are taken by multiplying by 1/size)
+_ENTRY_M = 0.05  # enter the envelope this far above its highest post (± 1.41e-6·h_max)
+_MARGIN_M = (
+    0.05  # block skip margin: ≫ the cubics' error, and the height change over a 1e-4-cell sliver
+)
+_CELL_MARGIN_M = 0.01  # cell skip margin: the chord of a ≤ 8-cell piece is within 1 mm of the ray
+_SEG_M = 6000.0  # cubic segment length
+_EPS_CELL = 1e-4  # a block step ends this far past the edge (cells), so that the next block is the one entered
+_T_MAX_M = 2.0e6  # give up this far past the envelope entry
+_MAX_STEPS = 1_000_000  # a safety net, never reached in practice: the ray is then not_converged
 
 
 def build_pyramid(h: np.ndarray, blocks=BLOCKS):
@@ -78,8 +80,14 @@ def build_pyramid(h: np.ndarray, blocks=BLOCKS):
         levels.append(pad.reshape(nbi, b, nbj, b).max(axis=(1, 3)))
     offsets = np.cumsum([0] + [lv.size for lv in levels])[:-1]
     flat = np.concatenate([lv.ravel() for lv in levels])
-    return (_up32(cell), _up32(flat), offsets.astype(np.int64), np.array([lv.shape[0] for lv in levels], np.int64),
-            np.array([lv.shape[1] for lv in levels], np.int64), np.array(blocks, np.int64))
+    return (
+        _up32(cell),
+        _up32(flat),
+        offsets.astype(np.int64),
+        np.array([lv.shape[0] for lv in levels], np.int64),
+        np.array([lv.shape[1] for lv in levels], np.int64),
+        np.array(blocks, np.int64),
+    )
 
 
 def _up32(x: np.ndarray) -> np.ndarray:
@@ -95,8 +103,20 @@ def grid_constants(dem) -> np.ndarray:
     n, m = dem.h.shape
     lat_c = dem.lat0 + 0.5 * (n - 1) * dem.dlat
     lon_c = dem.lon0 + 0.5 * (m - 1) * dem.dlon
-    return np.array([math.sin(lat_c), math.cos(lat_c), math.sin(lon_c), math.cos(lon_c),
-                     0.5 * (n - 1), 0.5 * (m - 1), 1.0 / dem.dlat, 1.0 / dem.dlon, lat_c, lon_c])
+    return np.array(
+        [
+            math.sin(lat_c),
+            math.cos(lat_c),
+            math.sin(lon_c),
+            math.cos(lon_c),
+            0.5 * (n - 1),
+            0.5 * (m - 1),
+            1.0 / dem.dlat,
+            1.0 / dem.dlon,
+            lat_c,
+            lon_c,
+        ]
+    )
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -105,8 +125,22 @@ def _atan2_near(y, x):
     if x > 0.0 and abs(y) <= 0.1 * x:
         u = y / x
         u2 = u * u
-        return u * (1.0 + u2 * (-1.0 / 3.0 + u2 * (1.0 / 5.0 + u2 * (-1.0 / 7.0 + u2 * (
-            1.0 / 9.0 + u2 * (-1.0 / 11.0 + u2 * (1.0 / 13.0 - u2 / 15.0)))))))
+        return u * (
+            1.0
+            + u2
+            * (
+                -1.0 / 3.0
+                + u2
+                * (
+                    1.0 / 5.0
+                    + u2
+                    * (
+                        -1.0 / 7.0
+                        + u2 * (1.0 / 9.0 + u2 * (-1.0 / 11.0 + u2 * (1.0 / 13.0 - u2 / 15.0)))
+                    )
+                )
+            )
+        )
     return math.atan2(y, x)
 
 
@@ -120,12 +154,18 @@ def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
     w2 = 1.0 - E2 * sphi * sphi
     m_rad = A * (1.0 - E2) / (w2 * math.sqrt(w2))
     ip = 1.0 / p
-    horiz = (x * dx + y * dy) * ip                 # d · (cos λ, sin λ, 0)
+    horiz = (x * dx + y * dy) * ip  # d · (cos λ, sin λ, 0)
     north = cphi * dz - sphi * horiz
     up = cphi * horiz + sphi * dz
     east = (x * dy - y * dx) * ip
-    return (geo[4] + d_lat * geo[6], geo[5] + d_lon * geo[7], h,
-            north / (m_rad + h) * geo[6], east * ip * geo[7], up)
+    return (
+        geo[4] + d_lat * geo[6],
+        geo[5] + d_lon * geo[7],
+        h,
+        north / (m_rad + h) * geo[6],
+        east * ip * geo[7],
+        up,
+    )
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
@@ -141,8 +181,11 @@ def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
     px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
     sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
     n1 = _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo)
-    return (_hermite(n0[0], n0[3] * seg, n1[0], n1[3] * seg), _hermite(n0[1], n0[4] * seg, n1[1], n1[4] * seg),
-            _hermite(n0[2], n0[5] * seg, n1[2], n1[5] * seg))
+    return (
+        _hermite(n0[0], n0[3] * seg, n1[0], n1[3] * seg),
+        _hermite(n0[1], n0[4] * seg, n1[1], n1[4] * seg),
+        _hermite(n0[2], n0[5] * seg, n1[2], n1[5] * seg),
+    )
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -150,7 +193,9 @@ def _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo):
     """:func:`_fit_from`, the node at ta computed here."""
     px, py, pz = ox + ta * dx, oy + ta * dy, oz + ta * dz
     sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
-    return _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo))
+    return _fit_from(
+        ox, oy, oz, dx, dy, dz, ta, seg, geo, _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo)
+    )
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
@@ -194,7 +239,7 @@ def _dim_exit(c, x, lo, hi):
         xe = _edge_x(c0, c1, c2, x, lo)
     else:
         xe = math.inf
-    if c2 != 0.0:               # the coordinate turns back before that edge: it may leave through the other one
+    if c2 != 0.0:  # the coordinate turns back before that edge: it may leave through the other one
         xs = -c1 / (2.0 * c2)
         if x < xs < xe:
             xe = min(xe, _edge_x(c0, c1, c2, x, lo if rate > 0.0 else hi))
@@ -322,8 +367,27 @@ def _cells(g, cmax, ci, cj, ch, x0, x1):
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_min, h_max, cell_m,
-                     in_status, out_lat, out_lon, out_h, out_t, out_status):
+def first_hit_kernel(
+    origin,
+    los,
+    g,
+    cmax,
+    pyr,
+    offs,
+    rows,
+    cols,
+    blks,
+    geo,
+    h_min,
+    h_max,
+    cell_m,
+    in_status,
+    out_lat,
+    out_lon,
+    out_h,
+    out_t,
+    out_status,
+):
     """First crossing of each ray with the bilinear DEM surface ``g`` (ellipsoidal heights, row 0 south).
 
     ``cmax``, ``pyr``, ``offs``, ``rows``, ``cols``, ``blks``: :func:`build_pyramid`; ``geo``:
@@ -374,8 +438,10 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
         level = 0
         steps = 0
         while True:
-            if not (math.isfinite(h) and math.isfinite(t) and math.isfinite(fi) and math.isfinite(fj)):
-                status = _NOT_CONVERGED               # a numerical failure (never seen): said, not guessed
+            if not (
+                math.isfinite(h) and math.isfinite(t) and math.isfinite(fi) and math.isfinite(fj)
+            ):
+                status = _NOT_CONVERGED  # a numerical failure (never seen): said, not guessed
                 break
             if h < h_min - 1.0 or t - t_top > _T_MAX_M or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
                 break
@@ -404,16 +470,22 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
                 back = 0.0
                 rh = _slope(ch, x)
                 dxa = clear / -rh if rh < 0.0 else math.inf
-                cap = 2.0 * blk * cell_m                       # for steep rays, which cross blocks slowly
+                cap = 2.0 * blk * cell_m  # for steep rays, which cross blocks slowly
                 if t + cap > ta + seg and t + 0.25 * seg > ta + seg:
                     ta = t
                     ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
                     x = 0.0
                     fi, fj, h = ci[0], cj[0], ch[0]
-                dxe = max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), min(cap, ta + seg - t) / seg), 1e-12)
+                dxe = max(
+                    min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), min(cap, ta + seg - t) / seg),
+                    1e-12,
+                )
                 if dxe <= dxa:
                     # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
-                    back = min(dxe * seg, 3.0 * _EPS_CELL * seg / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300))
+                    back = min(
+                        dxe * seg,
+                        3.0 * _EPS_CELL * seg / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300),
+                    )
                     x += dxe
                     level = max(level - 1, 0)
                     advanced = True
@@ -450,10 +522,16 @@ def first_hit_kernel(origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_m
                 th = ta + xh * seg
                 px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
                 sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
-                lat = geo[8] + _atan2_near(sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0])
+                lat = geo[8] + _atan2_near(
+                    sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0]
+                )
                 lon = geo[9] + _atan2_near(py * geo[3] - px * geo[2], px * geo[3] + py * geo[2])
                 out_lat[r] = lat
-                out_lon[r] = lon - 2.0 * math.pi if lon > math.pi else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
+                out_lon[r] = (
+                    lon - 2.0 * math.pi
+                    if lon > math.pi
+                    else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
+                )
                 out_h[r] = hh
                 out_t[r] = th
                 status = _OK

@@ -23,7 +23,7 @@ import math
 import numba as nb
 
 from boresight import status as st
-from boresight.geodesy.ellipsoid import A, B, E2, EP2
+from boresight.geodesy.ellipsoid import E2, EP2, A, B
 
 __all__ = ["locate_ellipsoid_kernel", "intersect_height_kernel"]
 
@@ -126,7 +126,7 @@ def _intersect_t(ox, oy, oz, dx, dy, dz, h_t):
             t -= (h - h_t) / slope
         px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
         sphi, cphi, h, p = _geodetic_sc(px, py, pz, updates)
-        if abs(h - h_t) < 2e-9:   # metres; ~ the rounding of a 6e6 m coordinate
+        if abs(h - h_t) < 2e-9:  # metres; ~ the rounding of a 6e6 m coordinate
             break
     if not t > 0.0:
         return 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, _BEHIND_CAMERA
@@ -142,8 +142,9 @@ def intersect_height_kernel(origin, los, h_t, out_lat, out_lon, out_h, out_t, ou
     one_h = h_t.shape[0] == 1
     for i in nb.prange(n):
         ht = h_t[0] if one_h else h_t[i]
-        lat, lon, h, t, s = _intersect_one(origin[i, 0], origin[i, 1], origin[i, 2],
-                                           los[i, 0], los[i, 1], los[i, 2], ht)
+        lat, lon, h, t, s = _intersect_one(
+            origin[i, 0], origin[i, 1], origin[i, 2], los[i, 0], los[i, 1], los[i, 2], ht
+        )
         out_lat[i] = lat
         out_lon[i] = lon
         out_h[i] = h
@@ -205,20 +206,24 @@ def _pixel_ray(rot, j, u, v, fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s):
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def pixel2ray_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, out_centre, out_los, out_status):
+def pixel2ray_kernel(
+    rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, out_centre, out_los, out_status
+):
     """Compiled :func:`boresight.chain.pixel2ray` (arguments as :func:`locate_ellipsoid_kernel`'s).
 
     Rows that are not ``ok`` get centre 0 and LOS (0, 0, 1), like the numpy path.
     """
     n = u.shape[0]
-    pose_stride = 0 if rot.shape[0] == 1 else 1      # see locate_ellipsoid_kernel
+    pose_stride = 0 if rot.shape[0] == 1 else 1  # see locate_ellipsoid_kernel
     one_f = f_u.shape[0] == 1
     k1, k2, k3, p1, p2, has_dist = _distortion(dist)
     for i in nb.prange(n):
         j = i * pose_stride
         fu = f_u[0] if one_f else f_u[i]
         fv = f_v[0] if one_f else f_v[i]
-        dx, dy, dz, s = _pixel_ray(rot, j, u[i], v[i], fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, pose_status[j])
+        dx, dy, dz, s = _pixel_ray(
+            rot, j, u[i], v[i], fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, pose_status[j]
+        )
         ok = s == _OK
         out_centre[i, 0] = centre[j, 0] if ok else 0.0
         out_centre[i, 1] = centre[j, 1] if ok else 0.0
@@ -230,8 +235,24 @@ def pixel2ray_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, o
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, pose_status,
-                            out_lat, out_lon, out_h, out_t, out_status):
+def locate_ellipsoid_kernel(
+    rot,
+    centre,
+    u,
+    v,
+    f_u,
+    f_v,
+    c_u,
+    c_v,
+    dist,
+    h_t,
+    pose_status,
+    out_lat,
+    out_lon,
+    out_h,
+    out_t,
+    out_status,
+):
     """Fused pixel → ground on the constant-height surface.
 
     ``rot`` (K, 3, 3) is ecef_from_det and ``centre`` (K, 3) the projection
@@ -254,10 +275,14 @@ def locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, po
         s = pose_status[j]
         if s == _OK and not math.isfinite(ht):
             s = _INVALID_INPUT
-        dx, dy, dz, s = _pixel_ray(rot, j, u[i], v[i], fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s)
+        dx, dy, dz, s = _pixel_ray(
+            rot, j, u[i], v[i], fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s
+        )
         lat = lon = h = t = 0.0
         if s == _OK:
-            lat, lon, h, t, s = _intersect_one(centre[j, 0], centre[j, 1], centre[j, 2], dx, dy, dz, ht)
+            lat, lon, h, t, s = _intersect_one(
+                centre[j, 0], centre[j, 1], centre[j, 2], dx, dy, dz, ht
+            )
         out_lat[i] = lat
         out_lon[i] = lon
         out_h[i] = h

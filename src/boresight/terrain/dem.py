@@ -77,7 +77,12 @@ class DEM:
     def bounds(self) -> tuple[float, float, float, float]:
         """(lat_min, lat_max, lon_min, lon_max) of the post grid, rad."""
         n, m = self.h.shape
-        return self.lat0, self.lat0 + (n - 1) * self.dlat, self.lon0, self.lon0 + (m - 1) * self.dlon
+        return (
+            self.lat0,
+            self.lat0 + (n - 1) * self.dlat,
+            self.lon0,
+            self.lon0 + (m - 1) * self.dlon,
+        )
 
     @property
     def cell_m(self) -> float:
@@ -107,13 +112,19 @@ class DEM:
         j0 = np.minimum(np.floor(fj).astype(np.int64), m - 2)
         ti, tj = fi - i0, fj - j0
         g = self.h
-        val = ((1 - ti) * (1 - tj) * g[i0, j0] + (1 - ti) * tj * g[i0, j0 + 1]
-               + ti * (1 - tj) * g[i0 + 1, j0] + ti * tj * g[i0 + 1, j0 + 1])
-        status = np.where(inside, np.where(np.isfinite(val), st.OK, st.NODATA), st.OUTSIDE_DEM).astype(np.int8)
+        val = (
+            (1 - ti) * (1 - tj) * g[i0, j0]
+            + (1 - ti) * tj * g[i0, j0 + 1]
+            + ti * (1 - tj) * g[i0 + 1, j0]
+            + ti * tj * g[i0 + 1, j0 + 1]
+        )
+        status = np.where(
+            inside, np.where(np.isfinite(val), st.OK, st.NODATA), st.OUTSIDE_DEM
+        ).astype(np.int8)
         return np.where(status == st.OK, val, 0.0), status
 
 
-def dem_slope(dem: "DEM", lat, lon):
+def dem_slope(dem: DEM, lat, lon):
     """Terrain slope (∂h/∂east, ∂h/∂north), dimensionless, at points where the DEM has a height.
 
     Central differences over one post spacing, converted to metres with the ellipsoid's meridian and
@@ -123,23 +134,28 @@ def dem_slope(dem: "DEM", lat, lon):
     Points that have no height themselves (status not ``ok``) get NaN.
     """
     from boresight import status as st
-    from boresight.geodesy.ellipsoid import A, E2
+    from boresight.geodesy.ellipsoid import E2, A
 
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
     sl2 = np.sin(lat) ** 2
     w = np.sqrt(1.0 - E2 * sl2)
-    m_radius = A * (1.0 - E2) / w ** 3              # meridian
-    n_radius = A / w                                # prime vertical
+    m_radius = A * (1.0 - E2) / w**3  # meridian
+    n_radius = A / w  # prime vertical
     h0, s0 = dem.height(lat, lon)
-    cell = _cell_gradient(dem, lat, lon)            # (∂h/∂lat, ∂h/∂lon) per radian, always defined where s0 ok
+    cell = _cell_gradient(
+        dem, lat, lon
+    )  # (∂h/∂lat, ∂h/∂lon) per radian, always defined where s0 ok
     grads = []
     for k, (d, axis_shift) in enumerate(((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))):
         hp, sp = dem.height(lat + axis_shift[0] * d, lon + axis_shift[1] * d)
         hm, sm = dem.height(lat - axis_shift[0] * d, lon - axis_shift[1] * d)
         okp, okm = sp == st.OK, sm == st.OK
-        g = np.where(okp & okm, (hp - hm) / (2 * d),
-                     np.where(okp, (hp - h0) / d, np.where(okm, (h0 - hm) / d, cell[k])))
+        g = np.where(
+            okp & okm,
+            (hp - hm) / (2 * d),
+            np.where(okp, (hp - h0) / d, np.where(okm, (h0 - hm) / d, cell[k])),
+        )
         grads.append(g)
     north = grads[0] / m_radius
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -149,11 +165,13 @@ def dem_slope(dem: "DEM", lat, lon):
     return out
 
 
-def _cell_gradient(dem: "DEM", lat, lon):
+def _cell_gradient(dem: DEM, lat, lon):
     """(∂h/∂lat, ∂h/∂lon) per radian of the bilinear interpolant in the cell holding each point."""
     n, m = dem.h.shape
     fi = np.clip(np.nan_to_num((lat - dem.lat0) / dem.dlat), 0, n - 1)
-    fj = np.clip(np.nan_to_num((np.mod(lon - dem.lon0 + np.pi, 2 * np.pi) - np.pi) / dem.dlon), 0, m - 1)
+    fj = np.clip(
+        np.nan_to_num((np.mod(lon - dem.lon0 + np.pi, 2 * np.pi) - np.pi) / dem.dlon), 0, m - 1
+    )
     i0 = np.minimum(np.floor(fi).astype(np.int64), n - 2)
     j0 = np.minimum(np.floor(fj).astype(np.int64), m - 2)
     ti, tj = fi - i0, fj - j0
@@ -163,8 +181,17 @@ def _cell_gradient(dem: "DEM", lat, lon):
     return d_i / dem.dlat, d_j / dem.dlon
 
 
-def dem_from_array(h_msl, lat0_deg, lon0_deg, dlat_deg, dlon_deg, datum="ellipsoid", name="array",
-                   sigma_h=0.0, geoid: Geoid | None = None) -> DEM:
+def dem_from_array(
+    h_msl,
+    lat0_deg,
+    lon0_deg,
+    dlat_deg,
+    dlon_deg,
+    datum="ellipsoid",
+    name="array",
+    sigma_h=0.0,
+    geoid: Geoid | None = None,
+) -> DEM:
     """A DEM from an array of posts (row 0 = south), e.g. synthetic terrain; heights in *datum*."""
     h = np.array(h_msl, dtype=float)
     if h.ndim != 2 or min(h.shape) < 2:
@@ -175,8 +202,16 @@ def dem_from_array(h_msl, lat0_deg, lon0_deg, dlat_deg, dlon_deg, datum="ellipso
     if g is not None:
         n = g.undulation(lat[:, None], lon[None, :])
         h = h + n
-    return DEM(h, float(np.radians(lat0_deg)), float(np.radians(lon0_deg)), float(np.radians(dlat_deg)),
-               float(np.radians(dlon_deg)), datum, name, float(sigma_h))
+    return DEM(
+        h,
+        float(np.radians(lat0_deg)),
+        float(np.radians(lon0_deg)),
+        float(np.radians(dlat_deg)),
+        float(np.radians(dlon_deg)),
+        datum,
+        name,
+        float(sigma_h),
+    )
 
 
 def _datum_of(src, given: str | None, path: str) -> str:
@@ -184,22 +219,39 @@ def _datum_of(src, given: str | None, path: str) -> str:
     if src.driver == "DTED" and given is None:
         vd = (src.tags().get("DTED_VerticalDatum") or "E96").strip()
         if vd not in ("E96", "MSL"):
-            raise InputError(f"{path}: DTED vertical datum tag {vd!r} is not one this reader knows (E96, MSL); "
-                             f"give the datum of the heights (--dem-datum)")
+            raise InputError(
+                f"{path}: DTED vertical datum tag {vd!r} is not one this reader knows (E96, MSL); "
+                f"give the datum of the heights (--dem-datum)"
+            )
     if given is None:
         if from_format is None:
-            raise InputError(f"{path}: the vertical datum of this DEM ({src.driver}) is not defined by its format; "
-                             f"give it: one of {', '.join(VERTICAL_DATUMS)} or a geoid grid file (--dem-datum)")
+            raise InputError(
+                f"{path}: the vertical datum of this DEM ({src.driver}) is not defined by its format; "
+                f"give it: one of {', '.join(VERTICAL_DATUMS)} or a geoid grid file (--dem-datum)"
+            )
         return from_format
     return given
 
 
 #: Height units a DEM band may declare (GDAL's band unit type), as metres per unit.  "" = not declared:
 #: metres, as GDAL and every DEM format assume.
-HEIGHT_UNITS = {"": 1.0, "m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0,
-                "ft": 0.3048, "foot": 0.3048, "feet": 0.3048, "international foot": 0.3048,
-                "us-ft": 1200.0 / 3937.0, "ftus": 1200.0 / 3937.0, "us survey foot": 1200.0 / 3937.0,
-                "us_survey_foot": 1200.0 / 3937.0, "foot_us": 1200.0 / 3937.0}
+HEIGHT_UNITS = {
+    "": 1.0,
+    "m": 1.0,
+    "metre": 1.0,
+    "meter": 1.0,
+    "metres": 1.0,
+    "meters": 1.0,
+    "ft": 0.3048,
+    "foot": 0.3048,
+    "feet": 0.3048,
+    "international foot": 0.3048,
+    "us-ft": 1200.0 / 3937.0,
+    "ftus": 1200.0 / 3937.0,
+    "us survey foot": 1200.0 / 3937.0,
+    "us_survey_foot": 1200.0 / 3937.0,
+    "foot_us": 1200.0 / 3937.0,
+}
 
 #: Posts outside this range (m, after scale, offset and unit) are not terrain — an undeclared no-data value such
 #: as 1e30 or −3.4e38 — and become voids, with a warning.
@@ -215,8 +267,11 @@ def _is_wgs84_geographic(crs) -> bool:
         return False
     datum = c.datum.name
     units = {a.unit_name for a in c.axis_info[:2]}
-    return (datum.startswith("World Geodetic System 1984") and c.prime_meridian.longitude == 0.0
-            and units == {"degree"})
+    return (
+        datum.startswith("World Geodetic System 1984")
+        and c.prime_meridian.longitude == 0.0
+        and units == {"degree"}
+    )
 
 
 def _height_scale(src, path) -> tuple[float, float, str]:
@@ -225,12 +280,16 @@ def _height_scale(src, path) -> tuple[float, float, str]:
     offset = float(src.offsets[0]) if src.offsets and src.offsets[0] is not None else 0.0
     unit = (src.units[0] or "").strip() if src.units else ""
     if not (np.isfinite(scale) and scale != 0 and np.isfinite(offset)):
-        raise FileFormatError(f"{path}: band scale={scale!r}, offset={offset!r}: expected a finite, non-zero "
-                              f"scale and a finite offset")
+        raise FileFormatError(
+            f"{path}: band scale={scale!r}, offset={offset!r}: expected a finite, non-zero "
+            f"scale and a finite offset"
+        )
     factor = HEIGHT_UNITS.get(unit.lower())
     if factor is None:
-        raise InputError(f"{path}: height unit {unit!r} is not known here; expected metres or feet "
-                         f"({', '.join(repr(u) for u in HEIGHT_UNITS if u)})")
+        raise InputError(
+            f"{path}: height unit {unit!r} is not known here; expected metres or feet "
+            f"({', '.join(repr(u) for u in HEIGHT_UNITS if u)})"
+        )
     return scale * factor, offset * factor, unit
 
 
@@ -290,16 +349,20 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
             raise FileFormatError(f"{paths[0]}: the raster has no coordinate reference system")
         for s, p in zip(sources, paths):
             if s.crs != first.crs:
-                raise InputError(f"{p}: CRS {s.crs} differs from {paths[0]}'s {first.crs}: mosaic tiles must share one")
+                raise InputError(
+                    f"{p}: CRS {s.crs} differs from {paths[0]}'s {first.crs}: mosaic tiles must share one"
+                )
         scales = [_height_scale(s, p) for s, p in zip(sources, paths)]
         if len(set(scales)) > 1:
-            raise InputError(f"DEM tiles have different height scales, offsets or units: {sorted(set(scales))}")
+            raise InputError(
+                f"DEM tiles have different height scales, offsets or units: {sorted(set(scales))}"
+            )
         scale, offset, unit = scales[0]
         used = {_datum_of(s, datum, str(p)) for s, p in zip(sources, paths)}
         if len(used) > 1:
             raise InputError(f"DEM tiles have different vertical datums {sorted(used)}")
         the_datum = used.pop()
-        geoid = geoid_for_datum(the_datum)     # validates the name before any heavy work
+        geoid = geoid_for_datum(the_datum)  # validates the name before any heavy work
         nodata = first.nodata
         if len(sources) == 1:
             data = first.read(1, masked=True).astype(float).filled(np.nan)
@@ -311,26 +374,47 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
             data[data == fill] = np.nan
         data = data * scale + offset
         if HEIGHT_UNITS.get(unit.lower(), 1.0) != 1.0:
-            warnings.warn(f"{name}: heights in {unit!r} converted to metres (× {HEIGHT_UNITS[unit.lower()]:.7g})",
-                          BoresightWarning, stacklevel=2)
+            warnings.warn(
+                f"{name}: heights in {unit!r} converted to metres (× {HEIGHT_UNITS[unit.lower()]:.7g})",
+                BoresightWarning,
+                stacklevel=2,
+            )
         with np.errstate(invalid="ignore"):
-            implausible = np.isfinite(data) & ~((data >= PLAUSIBLE_HEIGHT_M[0]) & (data <= PLAUSIBLE_HEIGHT_M[1]))
+            implausible = np.isfinite(data) & ~(
+                (data >= PLAUSIBLE_HEIGHT_M[0]) & (data <= PLAUSIBLE_HEIGHT_M[1])
+            )
         if implausible.any():
             example = float(data[implausible].flat[0])
             data[implausible] = np.nan
-            warnings.warn(f"{name}: {int(implausible.sum())} posts outside {PLAUSIBLE_HEIGHT_M[0]:g}…"
-                          f"{PLAUSIBLE_HEIGHT_M[1]:g} m (e.g. {example:g}) taken as voids (undeclared no-data?)",
-                          BoresightWarning, stacklevel=2)
+            warnings.warn(
+                f"{name}: {int(implausible.sum())} posts outside {PLAUSIBLE_HEIGHT_M[0]:g}…"
+                f"{PLAUSIBLE_HEIGHT_M[1]:g} m (e.g. {example:g}) taken as voids (undeclared no-data?)",
+                BoresightWarning,
+                stacklevel=2,
+            )
         if not np.isfinite(data).any():
             raise InputError(f"{name}: no valid height in the DEM (every post is void or no-data)")
         crs = first.crs
         if not _is_wgs84_geographic(crs):
-            dst_transform, width, height = calculate_default_transform(crs, "EPSG:4326", data.shape[1], data.shape[0],
-                                                                       *rasterio.transform.array_bounds(
-                                                                           data.shape[0], data.shape[1], transform))
+            dst_transform, width, height = calculate_default_transform(
+                crs,
+                "EPSG:4326",
+                data.shape[1],
+                data.shape[0],
+                *rasterio.transform.array_bounds(data.shape[0], data.shape[1], transform),
+            )
             out = np.full((height, width), np.nan)
-            reproject(data, out, src_transform=transform, src_crs=crs, dst_transform=dst_transform,
-                      dst_crs="EPSG:4326", resampling=Resampling.bilinear, src_nodata=np.nan, dst_nodata=np.nan)
+            reproject(
+                data,
+                out,
+                src_transform=transform,
+                src_crs=crs,
+                dst_transform=dst_transform,
+                dst_crs="EPSG:4326",
+                resampling=Resampling.bilinear,
+                src_nodata=np.nan,
+                dst_nodata=np.nan,
+            )
             data, transform = out, dst_transform
         if sigma_h is None:
             sigma_h = 8.0 if first.driver in _FORMAT_DATUM else 0.0
@@ -340,7 +424,9 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
     if transform.b != 0 or transform.d != 0:
         raise FileFormatError(f"{name}: rotated rasters are not supported")
     if min(data.shape) < 2:
-        raise InputError(f"{name}: a DEM needs at least 2 × 2 posts, got {data.shape[0]} × {data.shape[1]}")
+        raise InputError(
+            f"{name}: a DEM needs at least 2 × 2 posts, got {data.shape[0]} × {data.shape[1]}"
+        )
     # pixel centres; flip north-up rasters so that row 0 is the south edge
     dlon = transform.a
     dlat = -transform.e

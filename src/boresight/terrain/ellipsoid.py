@@ -18,7 +18,7 @@ import numpy as np
 from boresight import status as st
 from boresight.errors import InputError, shape_error
 from boresight.geodesy import ecef2geodetic, ecef2geodetic_paper, up_ecef
-from boresight.geodesy.ellipsoid import A, B, SQRT_ONE_MINUS_E2
+from boresight.geodesy.ellipsoid import SQRT_ONE_MINUS_E2, A, B
 
 __all__ = ["METHODS", "intersect_height", "ray_ellipsoid_roots"]
 

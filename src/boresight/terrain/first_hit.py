@@ -35,8 +35,15 @@ def _pyramid(dem: DEM):
     return cache
 
 
-def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in_status=None,
-                  surface: str = "exact", out=None):
+def intersect_dem(
+    origin_ecef,
+    los_ecef,
+    dem: DEM,
+    method: str = "first-hit",
+    in_status=None,
+    surface: str = "exact",
+    out=None,
+):
     """Where each ray first meets the DEM surface.
 
     Parameters
@@ -67,7 +74,11 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
     """
     origin, los = check_rays(origin_ecef, los_ecef)
     n = origin.shape[0]
-    status_in = np.zeros(n, dtype=np.int8) if in_status is None else np.ascontiguousarray(in_status, dtype=np.int8)
+    status_in = (
+        np.zeros(n, dtype=np.int8)
+        if in_status is None
+        else np.ascontiguousarray(in_status, dtype=np.int8)
+    )
     if method == "iterate":
         result = _iterate(origin, los, dem, status_in, surface)
         if out is None:
@@ -87,8 +98,22 @@ def intersect_dem(origin_ecef, los_ecef, dem: DEM, method: str = "first-hit", in
 
     # rays differ in cost (near/far range, grazing): chunks of 1024 balance the threads
     with numba.parallel_chunksize(1024):
-        first_hit_kernel(origin, los, np.ascontiguousarray(dem.h), *_pyramid(dem), grid_constants(dem), h_min, h_max,
-                         dem.cell_m, status_in, lat, lon, h, t, status)
+        first_hit_kernel(
+            origin,
+            los,
+            np.ascontiguousarray(dem.h),
+            *_pyramid(dem),
+            grid_constants(dem),
+            h_min,
+            h_max,
+            dem.cell_m,
+            status_in,
+            lat,
+            lon,
+            h,
+            t,
+            status,
+        )
     return out
 
 
@@ -173,7 +198,11 @@ def first_hit_bruteforce(origin, los, dem: DEM, step_m: float = 1.0, t_max_m: fl
                 status[i] = st.OK
                 found = True
                 break
-            if np.all(hh[-100:] > h_max + 1.0) or np.all(s[-100:] == st.OUTSIDE_DEM) and ts_[-1] > t_top[i] + 5e4:
+            if (
+                np.all(hh[-100:] > h_max + 1.0)
+                or np.all(s[-100:] == st.OUTSIDE_DEM)
+                and ts_[-1] > t_top[i] + 5e4
+            ):
                 break
             t0 = ts_[-1]
         if status[i] == st.NO_INTERSECTION and outside:

@@ -34,17 +34,35 @@ import numba as nb
 import numpy as np
 
 from boresight.errors import InputError
-from boresight.geodesy.ellipsoid import A, E2
+from boresight.geodesy.ellipsoid import E2, A
 
-__all__ = ["Atmosphere", "STANDARD", "apparent_to_true", "true_to_apparent", "path_central_angle",
-           "radius_in_azimuth", "REFRACTION_MODES", "refract_los", "apparent_los", "vertical_frame"]
+__all__ = [
+    "Atmosphere",
+    "STANDARD",
+    "apparent_to_true",
+    "true_to_apparent",
+    "path_central_angle",
+    "radius_in_azimuth",
+    "REFRACTION_MODES",
+    "refract_los",
+    "apparent_los",
+    "vertical_frame",
+]
 
 REFRACTION_MODES = ("standard", "none")
 
 # US-76 layers: base geopotential height (m), lapse rate (K/m)
-_LAYERS = ((0.0, -0.0065), (11000.0, 0.0), (20000.0, 0.001), (32000.0, 0.0028), (47000.0, 0.0),
-           (51000.0, -0.0028), (71000.0, -0.002), (84852.0, 0.0))
-_G0_M_OVER_R = 9.80665 * 0.0289644 / 8.3144598      # K/m
+_LAYERS = (
+    (0.0, -0.0065),
+    (11000.0, 0.0),
+    (20000.0, 0.001),
+    (32000.0, 0.0028),
+    (47000.0, 0.0),
+    (51000.0, -0.0028),
+    (71000.0, -0.002),
+    (84852.0, 0.0),
+)
+_G0_M_OVER_R = 9.80665 * 0.0289644 / 8.3144598  # K/m
 _R_EARTH_GEOPOTENTIAL = 6356766.0
 _GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(48)
 _X = 0.5 * (_GAUSS_NODES + 1.0)
@@ -69,10 +87,18 @@ class Atmosphere:
     surface_temperature_k: float = 288.15
 
     def __post_init__(self):
-        if not (math.isfinite(self.surface_pressure_hpa) and 300.0 < self.surface_pressure_hpa < 1200.0):
-            raise InputError(f"surface_pressure_hpa={self.surface_pressure_hpa!r}: expected 300…1200 hPa")
-        if not (math.isfinite(self.surface_temperature_k) and 180.0 < self.surface_temperature_k < 340.0):
-            raise InputError(f"surface_temperature_k={self.surface_temperature_k!r}: expected 180…340 K")
+        if not (
+            math.isfinite(self.surface_pressure_hpa) and 300.0 < self.surface_pressure_hpa < 1200.0
+        ):
+            raise InputError(
+                f"surface_pressure_hpa={self.surface_pressure_hpa!r}: expected 300…1200 hPa"
+            )
+        if not (
+            math.isfinite(self.surface_temperature_k) and 180.0 < self.surface_temperature_k < 340.0
+        ):
+            raise InputError(
+                f"surface_temperature_k={self.surface_temperature_k!r}: expected 180…340 K"
+            )
 
     @property
     def label(self) -> str:
@@ -199,7 +225,9 @@ def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str 
         Central angle (rad); NaN where the path turns back up before reaching h_t.
     """
     if engine == "numba":
-        arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (radius, h0, nadir_app, h_t)))
+        arrays = np.broadcast_arrays(
+            *(np.asarray(a, dtype=float) for a in (radius, h0, nadir_app, h_t))
+        )
         flat = [np.ascontiguousarray(a).ravel() for a in arrays]
         out = np.empty(flat[0].shape[0])
         _central_angle_kernel(*flat, atm.refractivity_table, _X, _W, out)
@@ -253,19 +281,28 @@ def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: i
     """Inverse of :func:`apparent_to_true`: the apparent nadir angle whose refracted path meets the point at
     height h_t seen along the chord of nadir angle *nadir_true*.  Secant iteration to < 1e-14 rad, each ray
     only until it has converged (most need three evaluations)."""
-    arrays = np.broadcast_arrays(np.asarray(radius, float), np.asarray(h0, float), np.asarray(h_t, float),
-                                 np.asarray(nadir_true, float))
+    arrays = np.broadcast_arrays(
+        np.asarray(radius, float),
+        np.asarray(h0, float),
+        np.asarray(h_t, float),
+        np.asarray(nadir_true, float),
+    )
     shape = arrays[0].shape
     radius, h0, h_t, nadir_true = (a.ravel() for a in arrays)
     x0 = nadir_true.copy()
     f0 = apparent_to_true(atm, radius, h0, x0, h_t)[0] - nadir_true
-    x1 = nadir_true - f0          # the deviation is nearly constant near the solution
+    x1 = nadir_true - f0  # the deviation is nearly constant near the solution
     active = np.arange(x1.size)
     for _ in range(iterations):
-        f1 = apparent_to_true(atm, radius[active], h0[active], x1[active], h_t[active])[0] - nadir_true[active]
+        f1 = (
+            apparent_to_true(atm, radius[active], h0[active], x1[active], h_t[active])[0]
+            - nadir_true[active]
+        )
         with np.errstate(invalid="ignore", divide="ignore"):
             denom = f1 - f0[active]
-            x2 = np.where(np.abs(denom) > 0, x1[active] - f1 * (x1[active] - x0[active]) / denom, x1[active])
+            x2 = np.where(
+                np.abs(denom) > 0, x1[active] - f1 * (x1[active] - x0[active]) / denom, x1[active]
+            )
         x0[active], f0[active] = x1[active], f1
         x1[active] = x2
         active = active[np.isfinite(f1) & (np.abs(f1) >= 1e-14)]
@@ -287,7 +324,7 @@ def vertical_frame(centre_ecef, direction):
     dx, dy, dz = direction[..., 0], direction[..., 1], direction[..., 2]
     north = -sl * co * dx - sl * so * dy + cl * dz
     east = -so * dx + co * dy
-    d_comp = -cl * co * dx - cl * so * dy - sl * dz          # the ray's component along the local down
+    d_comp = -cl * co * dx - cl * so * dy - sl * dz  # the ray's component along the local down
     down = np.stack([-cl * co, -cl * so, -sl], axis=-1)
     nadir = np.arccos(np.clip(d_comp, -1.0, 1.0))
     azimuth = np.arctan2(east, north)
@@ -327,7 +364,9 @@ def refract_los(atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None):
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir.shape)
     down = (nadir < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
-    nadir_true, _ = apparent_to_true(atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0))
+    nadir_true, _ = apparent_to_true(
+        atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0)
+    )
     reaches = ~down | np.isfinite(nadir_true)
     dev = np.where(down & reaches, nadir - np.nan_to_num(nadir_true), 0.0)
     return _rotate_towards_nadir(los, perp, dev), reaches
@@ -342,6 +381,8 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target):
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
     down = (nadir_true < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
-    nadir_app = true_to_apparent(atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0))
+    nadir_app = true_to_apparent(
+        atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0)
+    )
     dev = np.where(down & np.isfinite(nadir_app), np.nan_to_num(nadir_app) - nadir_true, 0.0)
     return _rotate_towards_nadir(chord, perp, -dev)
