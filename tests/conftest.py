@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from boresight.sensor import Camera, SensorModel
+from boresight.camera import Camera
+from boresight.sensor import SensorModel
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from boresight import status as st
-from boresight.chain import pixel2cam, pixel2ray, projection_centre_ecef
+from boresight.camera import Camera
+from boresight.chain import pixel2det, pixel2ray, projection_centre_ecef
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
-from boresight.sensor import Camera, Frames, SensorModel
+from boresight.sensor import Frames, SensorModel
 
 TOL = 1e-12  # rad: every pin below is exact up to rounding
 C_U, C_V = 2047.5, 1535.5
@@ -130,7 +131,7 @@ def test_principal_point_and_focal_scale(rp):
     frames = Frames.from_degrees(
         0, 0, 1000, 0, 0, 0, [0, 0], [C_U + 10.0, C_U + 10.0 + 20.02], [C_V - 4.0, C_V - 4.0]
     )
-    d, ok = pixel2cam(sensor, frames)
+    d, ok = pixel2det(sensor, frames)
     assert np.abs(d[0] - [0, 0, 1]).max() < 1e-15  # the shifted principal point is the axis
     assert abs(d[1, 0] - 20.02 / (20000.0 * 1.001)) < 1e-15  # f → f (1 + 1000 ppm)
 

@@ -138,8 +138,9 @@ def test_pymap3d_vectors(shared_data):
         assert np.abs(geodetic2ecef(np.radians(lat), np.radians(lon), h) - case["xyz"]).max() < 1e-5
     # aer2ned through the project's own chain: an az-el turret on a level platform, gimbal (az, el), looks along
     # pymap3d's (az, el) — the centre pixel's line of sight, in NED, times the range
+    from boresight.camera import Camera
     from boresight.chain import pixel2ray
-    from boresight.sensor import Camera, Frames, SensorModel
+    from boresight.sensor import Frames, SensorModel
 
     turret = SensorModel(Camera(101, 101, 500.0, 500.0), "az-el")
     for case in vec["aer2ned"]:

@@ -7,9 +7,10 @@ import pandas as pd
 import pytest
 
 from boresight import status as st
+from boresight.camera import Camera
 from boresight.geodesy import ecef2geodetic, geodetic2ecef
 from boresight.geolocate import locate, project
-from boresight.sensor import Camera, Frames, SensorModel
+from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height
 from conftest import full_error_sensor
 
@@ -297,9 +298,10 @@ def test_msl_heights_take_the_geoid_at_the_target_not_at_the_aircraft():
     point
     satisfies h − N(target) = H to 0.1 mm; the old shortcut (N under the aircraft) is up to 187 m off on the ground."""
     from boresight.accuracy import position_errors
+    from boresight.camera import Camera
     from boresight.geodesy.geoid import egm96
     from boresight.geolocate import locate_msl
-    from boresight.sensor import Camera, Frames, SensorModel
+    from boresight.sensor import Frames, SensorModel
 
     sensor = SensorModel(Camera(1000, 1000, 5000.0, 5000.0), "az-el")
     rng = np.random.default_rng(1)

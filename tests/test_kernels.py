@@ -78,8 +78,8 @@ def test_intersect_kernel_matches_numpy_reference(rng):
 def test_chain_kernel_matches_numpy_chain(rng):
     from boresight.chain import (
         COMPILED_MIN_ROWS,
-        ecef_from_cam,
-        ecef_from_cam_and_centre,
+        ecef_from_det,
+        ecef_from_det_and_centre,
         projection_centre_ecef,
     )
     from boresight.rotation import compose
@@ -87,8 +87,8 @@ def test_chain_kernel_matches_numpy_chain(rng):
     for gimbal_type in ("roll-pitch", "az-el", "absolute"):
         sensor = full_error_sensor(gimbal_type)
         frames = random_frames(rng, COMPILED_MIN_ROWS + 10, sensor)
-        rot, centre = ecef_from_cam_and_centre(sensor, frames)
-        assert np.abs(rot - ecef_from_cam(sensor, frames)).max() < 2e-15
+        rot, centre = ecef_from_det_and_centre(sensor, frames)
+        assert np.abs(rot - ecef_from_det(sensor, frames)).max() < 2e-15
         assert (
             np.abs(centre - projection_centre_ecef(sensor, frames)).max() < 1e-8
         )  # 7e6 m coordinates

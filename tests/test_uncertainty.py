@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from boresight.accuracy import position_errors
+from boresight.camera import Camera
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.geolocate import locate, project
-from boresight.sensor import Camera, Frames, Noise, SensorModel
+from boresight.sensor import Frames, Noise, SensorModel
 from boresight.simulate.oblique import point_gimbal
 from boresight.terrain import intersect_height
 from boresight.uncertainty import ellipse_radius, predict_uncertainty

@@ -17,11 +17,12 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from boresight import status
+from boresight.camera import Camera
 from boresight.errors import BoresightError, FileFormatError, InputError
 from boresight.geolocate import Located, Projected, locate, project
 from boresight.io import read_frames_csv, read_sensor, write_sensor
 from boresight.parameters import PARAMETERS
-from boresight.sensor import Camera, Frames, Noise, SensorModel
+from boresight.sensor import Frames, Noise, SensorModel
 
 __all__ = [
     "__version__",

@@ -1,6 +1,6 @@
 """Compiled per-row rotation chain (MODEL.md §5) for large stacks of distinct poses.
 
-:func:`boresight.chain.ecef_from_cam` and :func:`~boresight.chain.projection_centre_ecef`
+:func:`boresight.chain.ecef_from_det` and :func:`~boresight.chain.projection_centre_ecef`
 build their matrices with numpy, which for 10⁶ distinct poses materialises a
 dozen (N, 3, 3) temporaries (≈ 1.5 s, memory-bound).  This kernel computes
 both per row in registers from the angles — the same formulas, in the same

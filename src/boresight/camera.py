@@ -17,9 +17,18 @@ back-projection to 1e-6 px (the model asks for 1e-4 px).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+import math
+
 import numpy as np
 
-__all__ = ["distort", "undistort", "UNDISTORT_TOL_PX"]
+from boresight.errors import InputError
+
+__all__ = ["Camera", "MIRRORS", "distort", "undistort", "UNDISTORT_TOL_PX"]
+
+#: Detector mount mirrors (MODEL.md §3).
+MIRRORS = ("none", "x", "y")
+
 
 #: Back-projection stops when the re-distorted point is this close to the input, px.
 UNDISTORT_TOL_PX = 1e-6
@@ -100,3 +109,87 @@ def undistort(xd, yd, dist, f_px):
     fx, fy = distort(x, y, dist)
     converged = np.hypot(fx - xd, fy - yd) < tol
     return x, y, converged
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics of the detector (MODEL.md §3).
+
+    Attributes
+    ----------
+    width_px, height_px : int
+        Image size W × H.
+    f_u_px, f_v_px : float
+        Nominal focal length in pixels along u and v (before ``focal_scale``).
+    distortion : tuple of 5 floats
+        Brown–Conrady (k1, k2, k3, p1, p2) on normalised coordinates.
+    mount_rotation_deg : int
+        Detector mount: 0, 90, 180 or 270° about the LOS.
+    mount_mirror : str
+        ``none``, ``x`` or ``y``.
+    focal_length_mm, pixel_pitch_um : float or None
+        Kept when the focal length was given that way, so a written file reads as the original.
+    """
+
+    width_px: int
+    height_px: int
+    f_u_px: float
+    f_v_px: float
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    mount_rotation_deg: int = 0
+    mount_mirror: str = "none"
+    focal_length_mm: float | None = None
+    pixel_pitch_um: float | None = None
+
+    def __post_init__(self):
+        for name in ("width_px", "height_px"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, np.integer)) and value > 0):
+                raise InputError(f"camera.{name}={value!r}: expected a positive integer")
+        for name in ("f_u_px", "f_v_px"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(
+                    f"camera.{name}={value!r}: expected a positive focal length in pixels"
+                )
+        if len(self.distortion) != 5 or not all(math.isfinite(k) for k in self.distortion):
+            raise InputError(
+                f"camera.distortion={self.distortion!r}: expected 5 finite numbers (k1, k2, k3, p1, p2)"
+            )
+        if self.mount_rotation_deg not in (0, 90, 180, 270):
+            raise InputError(
+                f"camera.detector_mount.rotation_deg={self.mount_rotation_deg!r}: expected 0, 90, 180 or 270"
+            )
+        if self.mount_mirror not in MIRRORS:
+            raise InputError(
+                f"camera.detector_mount.mirror={self.mount_mirror!r}: expected one of {', '.join(MIRRORS)}"
+            )
+
+    @classmethod
+    def from_focal_mm(
+        cls, width_px: int, height_px: int, focal_length_mm: float, pixel_pitch_um: float, **kw
+    ) -> Camera:
+        """Square pixels: f_u = f_v = f / p."""
+        if not (math.isfinite(pixel_pitch_um) and pixel_pitch_um > 0):
+            raise InputError(
+                f"camera.pixel_pitch_um={pixel_pitch_um!r}: expected a positive pitch in µm"
+            )
+        if not (math.isfinite(focal_length_mm) and focal_length_mm > 0):
+            raise InputError(
+                f"camera.focal_length_mm={focal_length_mm!r}: expected a positive focal length in mm"
+            )
+        f_px = focal_length_mm * 1e3 / pixel_pitch_um
+        return cls(
+            width_px,
+            height_px,
+            f_px,
+            f_px,
+            focal_length_mm=focal_length_mm,
+            pixel_pitch_um=pixel_pitch_um,
+            **kw,
+        )
+
+    @property
+    def centre_px(self) -> tuple[float, float]:
+        """Nominal principal point, the image centre ((W − 1)/2, (H − 1)/2)."""
+        return ((self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0)

@@ -6,10 +6,10 @@ gimbal angles) and one pixel (u, v)::
     ned_from_body′   = R(δy, δp, δr) · R(ψ, θ, φ)              attitude bias acts in NED
     body_from_housing = R(Φy, Φp, Φr)                          boresight
     housing_from_gimbal′ = Rx(δα) · Ry(δβ) · housing_from_gimbal(α + α₀, β + β₀)
-    ecef_from_cam = ecef_from_ned · ned_from_body′ · body_from_housing
+    ecef_from_det = ecef_from_ned · ned_from_body′ · body_from_housing
                     · housing_from_gimbal′ · gimbal_from_cam · cam_from_det
     centre_ecef = geodetic2ecef(φ_A, λ_A, h_A) + ecef_from_ned · ned_from_body′ · lever_arm_body
-    los_ecef    = unit(ecef_from_cam · d_det)
+    los_ecef    = unit(ecef_from_det · d_det)
 
 (paper eqs. 6–10 in one line).  locate, project, calibrate, uncertainty and
 simulation all go through the functions here.  Everything is vectorised:
@@ -31,11 +31,12 @@ __all__ = [
     "GIMBAL_FROM_CAM_AZEL",
     "housing_from_gimbal",
     "ned_from_body",
-    "ecef_from_cam",
+    "gimbal_from_det",
+    "ecef_from_det",
     "projection_centre_ecef",
     "intrinsics",
-    "pixel2cam",
-    "cam2pixel",
+    "pixel2det",
+    "det2pixel",
     "row_status",
     "pixel2ray",
     "kernel_inputs",
@@ -66,7 +67,7 @@ def housing_from_gimbal(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
     return compose(misalignment, rz(g[:, 0]), ry(g[:, 1]), rx(g[:, 2]))
 
 
-def gimbal_from_cam(sensor: SensorModel) -> np.ndarray:
+def gimbal_from_det(sensor: SensorModel) -> np.ndarray:
     """``gimbal_from_cam · cam_from_det``: constant per sensor, shape (3, 3)."""
     cam_from_det = mount_matrix(sensor.camera.mount_rotation_deg, sensor.camera.mount_mirror)
     if sensor.gimbal_type == "roll-pitch":
@@ -80,7 +81,7 @@ def ned_from_body(sensor: SensorModel, yaw, pitch, roll) -> np.ndarray:
     return compose(ypr(*bias), ypr(yaw, pitch, roll))
 
 
-def ecef_from_cam(sensor: SensorModel, frames: Frames) -> np.ndarray:
+def ecef_from_det(sensor: SensorModel, frames: Frames) -> np.ndarray:
     """``ecef_from_det`` (the detector mount included), shape (N, 3, 3)."""
     body_from_housing = ypr(*sensor.value("boresight"))
     return compose(
@@ -88,7 +89,7 @@ def ecef_from_cam(sensor: SensorModel, frames: Frames) -> np.ndarray:
         ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll),
         body_from_housing,
         housing_from_gimbal(sensor, frames.gimbal),
-        gimbal_from_cam(sensor),
+        gimbal_from_det(sensor),
     )
 
 
@@ -102,7 +103,7 @@ def pose_size(frames: Frames) -> int:
     return max(sizes + [frames.gimbal.shape[0]])
 
 
-def ecef_from_cam_and_centre(sensor: SensorModel, frames: Frames):
+def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames):
     """(``ecef_from_det`` (K, 3, 3), projection centre (K, 3)), K = :func:`pose_size`.
 
     Large stacks go through the compiled per-row chain
@@ -111,7 +112,7 @@ def ecef_from_cam_and_centre(sensor: SensorModel, frames: Frames):
     """
     k = pose_size(frames)
     if k < COMPILED_MIN_ROWS:
-        return ecef_from_cam(sensor, frames), projection_centre_ecef(sensor, frames)
+        return ecef_from_det(sensor, frames), projection_centre_ecef(sensor, frames)
     from boresight._chain_kernel import chain_kernel
 
     def rows(a):
@@ -134,7 +135,7 @@ def ecef_from_cam_and_centre(sensor: SensorModel, frames: Frames):
         ypr(*sensor.value("attitude_bias")),
         ypr(*sensor.value("boresight")),
         rx(d_alpha) @ ry(d_beta),
-        gimbal_from_cam(sensor),
+        gimbal_from_det(sensor),
         float(sensor.encoder_scale[0]),
         float(sensor.encoder_scale[1]),
         float(offset[0]),
@@ -178,7 +179,7 @@ def intrinsics(sensor: SensorModel, frames: Frames):
     return f_u * scale, f_v * scale, c_u, c_v
 
 
-def pixel2cam(sensor: SensorModel, frames: Frames, u=None, v=None):
+def pixel2det(sensor: SensorModel, frames: Frames, u=None, v=None):
     """Pixel → ray in the detector frame ``[x, y, 1]`` (undistorted), shape (N, 3).
 
     Returns
@@ -197,7 +198,7 @@ def pixel2cam(sensor: SensorModel, frames: Frames, u=None, v=None):
     return np.stack([x, y, np.ones_like(x)], axis=-1), converged
 
 
-def cam2pixel(sensor: SensorModel, frames: Frames, d_det):
+def det2pixel(sensor: SensorModel, frames: Frames, d_det):
     """Ray in the detector frame → pixel (u, v); distortion applied (MODEL.md §7).
 
     Returns
@@ -256,7 +257,7 @@ def kernel_inputs(sensor: SensorModel, frames: Frames):
     pose status (K,)), K = 1 when one pose serves every pixel, else N."""
     n = len(frames)
     status = row_status(frames, check_pixels=False)  # pose-sized; the kernels check u, v
-    rot, centre = ecef_from_cam_and_centre(sensor, frames)
+    rot, centre = ecef_from_det_and_centre(sensor, frames)
     k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])  # per-row zoom with one pose: K = N
     rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
     centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
@@ -312,9 +313,9 @@ def pixel2ray(sensor: SensorModel, frames: Frames, engine: str = "numba"):
     if engine != "numpy":
         raise InputError(f"engine={engine!r}: expected numba or numpy")
     status = row_status(frames)
-    d_det, converged = pixel2cam(sensor, frames)
+    d_det, converged = pixel2det(sensor, frames)
     status = np.where((status == st.OK) & ~converged, st.NOT_CONVERGED, status).astype(np.int8)
-    r = ecef_from_cam(sensor, frames)
+    r = ecef_from_det(sensor, frames)
     los = (r @ d_det[..., None])[..., 0]
     with np.errstate(invalid="ignore"):
         los /= np.linalg.norm(los, axis=-1, keepdims=True)

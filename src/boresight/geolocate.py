@@ -12,8 +12,8 @@ import numpy as np
 
 from boresight import status as st
 from boresight.chain import (
-    cam2pixel,
-    ecef_from_cam,
+    det2pixel,
+    ecef_from_det,
     kernel_inputs,
     pixel2ray,
     projection_centre_ecef,
@@ -209,7 +209,8 @@ def locate(
 
     Examples
     --------
-    >>> from boresight.sensor import Camera, SensorModel, Frames
+    >>> from boresight.camera import Camera
+    >>> from boresight.sensor import SensorModel, Frames
     >>> sensor = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
     >>> frames = Frames.from_degrees(34.0, 108.0, 5000.0, 0, 0, 0, [0, 0], 499.5, 499.5)
     >>> out = locate(sensor, frames, height=0.0)      # nadir pixel
@@ -274,7 +275,8 @@ def locate_msl(
     Examples
     --------
     >>> from boresight.geodesy.geoid import egm96
-    >>> from boresight.sensor import Camera, SensorModel, Frames
+    >>> from boresight.camera import Camera
+    >>> from boresight.sensor import SensorModel, Frames
     >>> sensor = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
     >>> frames = Frames.from_degrees(34.0, 108.0, 9000.0, 0, 0, 0, [75.0, 0], 499.5, 499.5)
     >>> out = locate_msl(sensor, frames, 500.0)
@@ -422,11 +424,11 @@ def project(
             rel[ok_rows] = (
                 apparent_los(refraction, centre[ok_rows], rel[ok_rows], h[ok_rows]) * rng_
             )
-    r = ecef_from_cam(sensor, frames)
+    r = ecef_from_det(sensor, frames)
     d_det = np.swapaxes(r, -1, -2) @ rel[..., None]
     d_det = np.broadcast_to(d_det[..., 0], (n, 3))
     with np.errstate(invalid="ignore"):
-        u, v, in_front = cam2pixel(sensor, frames, d_det)
+        u, v, in_front = det2pixel(sensor, frames, d_det)
     u = np.broadcast_to(u, (n,)).copy()
     v = np.broadcast_to(v, (n,)).copy()
     ok = status == st.OK

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight.camera import _distort_jacobian, distort
-from boresight.chain import gimbal_from_cam, intrinsics
+from boresight.chain import gimbal_from_det, intrinsics
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.geodesy.ellipsoid import E2, A
 from boresight.parameters import PARAMETERS
@@ -102,7 +102,7 @@ def _factors(sensor: SensorModel, frames: Frames):
         f += [(rx(a0), tags0, 0), (ry(a1), tags1, 1)]
     else:
         f += [(rz(a0), tags0, 2), (ry(a1), tags1, 1), (rx(g[:, 2]), [], 0)]
-    f.append((gimbal_from_cam(sensor), [], None))
+    f.append((gimbal_from_det(sensor), [], None))
     return f
 
 
@@ -226,7 +226,7 @@ def _projection_jacobian_kernel(
         float(sensor.encoder_scale[1]),
         float(offset[0]),
         float(offset[1]),
-        np.ascontiguousarray(gimbal_from_cam(sensor)),
+        np.ascontiguousarray(gimbal_from_det(sensor)),
         np.asarray(sensor.value("lever_arm"), dtype=float),
         f_u,
         f_v,

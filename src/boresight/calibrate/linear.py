@@ -28,10 +28,10 @@ from boresight.calibrate.result import (
     summarize_fit,
 )
 from boresight.chain import (
-    gimbal_from_cam,
+    gimbal_from_det,
     housing_from_gimbal,
     ned_from_body,
-    pixel2cam,
+    pixel2det,
     projection_centre_ecef,
 )
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
@@ -55,8 +55,8 @@ _NAMES = [
 def linear_system(sensor: SensorModel, obs: Observations):
     """X (3K × 5) and y (3K) of MODEL.md §9 at the sensor's current values."""
     f = obs.frames
-    d_det, _ = pixel2cam(sensor, f)
-    housing_m = compose(housing_from_gimbal(sensor, f.gimbal), gimbal_from_cam(sensor))
+    d_det, _ = pixel2det(sensor, f)
+    housing_m = compose(housing_from_gimbal(sensor, f.gimbal), gimbal_from_det(sensor))
     m = (np.broadcast_to(housing_m, (obs.n, 3, 3)) @ d_det[..., None])[..., 0]
     m /= np.linalg.norm(m, axis=-1, keepdims=True)
     a = compose(ned_from_body(sensor, f.yaw, f.pitch, f.roll), ypr(*sensor.value("boresight")))

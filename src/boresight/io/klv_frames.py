@@ -30,9 +30,10 @@ import datetime as dt
 import numpy as np
 import pandas as pd
 
+from boresight.camera import Camera
 from boresight.geodesy.geoid import egm96
 from boresight.io import frames_csv as fc
-from boresight.sensor import Camera, SensorModel
+from boresight.sensor import SensorModel
 
 __all__ = [
     "frames_from_packets",

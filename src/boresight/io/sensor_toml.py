@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from boresight.camera import Camera
 from boresight.errors import FileFormatError, InputError
 from boresight.parameters import PARAMETERS
-from boresight.sensor import Camera, Noise, SensorModel
+from boresight.sensor import Noise, SensorModel
 
 __all__ = ["read_sensor", "write_sensor", "sensor_from_dict", "sensor_to_dict"]
 

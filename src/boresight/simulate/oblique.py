@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from boresight.camera import Camera
 from boresight.chain import ned_from_body
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.rotation import ypr
-from boresight.sensor import Camera, SensorModel
+from boresight.sensor import SensorModel
 
 __all__ = ["demo_camera", "point_gimbal"]
 

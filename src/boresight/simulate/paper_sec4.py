@@ -20,9 +20,10 @@ import numpy as np
 
 from boresight import status as st
 from boresight.calibrate.observations import Observations
+from boresight.camera import Camera
 from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
 from boresight.geolocate import project
-from boresight.sensor import Camera, Frames, Noise, SensorModel
+from boresight.sensor import Frames, Noise, SensorModel
 from boresight.simulate.oblique import point_gimbal
 
 __all__ = [
