@@ -10,7 +10,7 @@ import argparse
 import numpy as np
 
 from bench_locate_ellipsoid import best_of  # run as a script: benchmarks/ is on sys.path
-from boresight.terrain.refraction import STANDARD, path_central_angle
+from boresight.refraction import STANDARD, path_central_angle
 
 
 def main():

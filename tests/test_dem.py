@@ -231,7 +231,7 @@ def test_dem_with_refraction_and_occlusion_in_project(rugged):
     ridge is reported occluded."""
     import boresight as bs
     from boresight.geolocate import locate_dem, project
-    from boresight.terrain.refraction import STANDARD
+    from boresight.refraction import STANDARD
 
     lat_min, lat_max, lon_min, lon_max = rugged.bounds
     sensor = bs.SensorModel(bs.Camera.from_focal_mm(2048, 2048, 300.0, 7.5), "roll-pitch")
@@ -280,7 +280,7 @@ def test_kernel_cubics_follow_the_exact_geodetic_coordinates(rugged):
     to 2 µm) over the 6 km segments, anywhere between the camera and the ground, 0–89° off nadir."""
     from boresight.geodesy import ecef2geodetic
     from boresight.terrain import intersect_height
-    from boresight.terrain._dem_kernel import _SEG_M, _ev, _fit, grid_constants
+    from boresight.terrain._first_hit_kernel import _SEG_M, _ev, _fit, grid_constants
 
     rng = np.random.default_rng(3)
     o, d = rays_towards(rng, rugged, 200, tilt_deg=(0.0, 89.0))
@@ -301,7 +301,7 @@ def test_kernel_cubics_follow_the_exact_geodetic_coordinates(rugged):
 def test_kernel_arctangent_series():
     import math
 
-    from boresight.terrain._dem_kernel import _atan2_near
+    from boresight.terrain._first_hit_kernel import _atan2_near
 
     rng = np.random.default_rng(4)
     for y, x in zip(rng.uniform(-0.2, 0.2, 20_000), rng.uniform(0.5, 2.0, 20_000)):
@@ -319,7 +319,7 @@ def test_kernel_arctangent_series():
 
 def test_pyramid_is_conservative():
     """Cell and block maxima in float32 are never below the float64 posts; voids are +inf, beyond the grid −inf."""
-    from boresight.terrain._dem_kernel import build_pyramid
+    from boresight.terrain._first_hit_kernel import build_pyramid
 
     rng = np.random.default_rng(5)
     h = rng.uniform(-400.0, 8000.0, (301, 203)) + 1e-3 * rng.random((301, 203))
@@ -402,7 +402,7 @@ def test_first_hit_across_the_antimeridian():
 def test_locate_dem_in_chunks_equals_one_pass(rugged, monkeypatch):
     import boresight as bs
     from boresight import geolocate
-    from boresight.terrain.refraction import STANDARD
+    from boresight.refraction import STANDARD
 
     sensor = bs.SensorModel(bs.Camera.from_focal_mm(1024, 1024, 300.0, 7.5), "roll-pitch")
     lat_min, lat_max, lon_min, _ = rugged.bounds

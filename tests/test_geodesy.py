@@ -165,7 +165,7 @@ def test_pymap3d_vectors(shared_data):
 
 
 def test_ray_ellipsoid_against_pymap3d_look_at_spheroid():
-    """terrain/ellipsoid.py's claim: the ray ∩ ellipsoid (h_T = 0) agrees with pymap3d's lookAtSpheroid, an
+    """terrain/height_surface.py's claim: the ray ∩ ellipsoid (h_T = 0) agrees with pymap3d's lookAtSpheroid, an
     independent implementation (pymap3d 3.x, test extras), over 2000 random rays 0–85° off nadir from 0.5–20 km."""
     los_mod = pytest.importorskip("pymap3d.los")
     from boresight.terrain import intersect_height

@@ -7,7 +7,7 @@ import pytest
 
 from boresight.geodesy import geodetic2ecef
 from boresight.geolocate import locate, project
-from boresight.terrain.refraction import STANDARD, Atmosphere, apparent_to_true, true_to_apparent
+from boresight.refraction import STANDARD, Atmosphere, apparent_to_true, true_to_apparent
 from conftest import full_error_sensor
 from test_geolocate import random_frames
 
@@ -134,7 +134,7 @@ def test_compiled_path_integral_matches_numpy_reference():
     """The compiled central angle (n − 1 from a 1 m geopotential table) against the numpy evaluation of US-76
     at every node: same turning rays; < 1.5e-10 rad (≤ 1 mm on the ground) at worst — near-tangent rays
     amplify the table's 2e-9 relative error — and < 1e-11 rad for 99.9 % of rays."""
-    from boresight.terrain.refraction import path_central_angle
+    from boresight.refraction import path_central_angle
 
     rng = np.random.default_rng(0)
     n = 50_000
@@ -155,7 +155,7 @@ def test_vertical_frame_conventions():
     """Nadir angle 0 straight down, azimuth 0 north / 90° east, the in-plane unit vector ⟂ the ray towards
     the nadir — pinned against the NED rotation of boresight.geodesy."""
     from boresight.geodesy import ecef_from_ned
-    from boresight.terrain.refraction import vertical_frame
+    from boresight.refraction import vertical_frame
 
     lat, lon = np.radians(34.0), np.radians(108.0)
     centre = np.broadcast_to(geodetic2ecef(lat, lon, 9000.0), (4, 3))
@@ -180,7 +180,7 @@ def test_atmosphere_is_referenced_to_mean_sea_level():
     atmosphere referenced to h = 0 the two differed by 1.4 % (measured before the fix)."""
     from boresight.geodesy import ecef_from_ned, geodetic2ecef
     from boresight.geodesy.geoid import egm96
-    from boresight.terrain.refraction import refract_los
+    from boresight.refraction import refract_los
 
     r = np.radians
     deviations = []

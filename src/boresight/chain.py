@@ -252,7 +252,7 @@ def row_status(frames: Frames, check_pixels: bool = True) -> np.ndarray:
 
 
 def kernel_inputs(sensor: SensorModel, frames: Frames):
-    """The arguments of the compiled pixel kernels (:mod:`boresight.terrain._kernels`):
+    """The arguments of the compiled pixel kernels (:mod:`boresight._pixel_kernel`, :mod:`boresight._geolocate_kernel`):
     (ecef_from_det (K, 3, 3), centre (K, 3), u (N,), v (N,), f_u, f_v (1 or N), c_u, c_v, distortion (5,),
     pose status (K,)), K = 1 when one pose serves every pixel, else N."""
     n = len(frames)
@@ -303,7 +303,7 @@ def pixel2ray(sensor: SensorModel, frames: Frames, engine: str = "numba"):
     accurate to ≈ 1e-15 rad plus the distortion inverse's 1e-6 px.
     """
     if engine == "numba":
-        from boresight.terrain._kernels import pixel2ray_kernel
+        from boresight._pixel_kernel import pixel2ray_kernel
 
         args = kernel_inputs(sensor, frames)
         n = args[2].shape[0]

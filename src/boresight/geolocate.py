@@ -24,7 +24,7 @@ from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
 from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height, ray_ellipsoid_roots
-from boresight.terrain.ellipsoid import ENGINES
+from boresight.terrain.height_surface import ENGINES
 
 __all__ = ["Located", "Projected", "locate", "locate_msl", "locate_dem", "project"]
 
@@ -111,7 +111,7 @@ def locate_dem(
         Terrain in ellipsoidal heights (its vertical datum already applied).
     method : {"first-hit", "iterate"}
         ``iterate`` is the common fixed-point scheme, kept for comparison only.
-    refraction : boresight.terrain.refraction.Atmosphere or None
+    refraction : boresight.refraction.Atmosphere or None
         Correct the apparent line of sight for atmospheric refraction (MODEL.md §6.3).  The deviation
         depends on the height reached, so the first hit is found along the chord for the DEM's mean
         height, then again for the height hit, until the hit height settles (≤ 0.05 m; at most 6 passes).
@@ -141,8 +141,8 @@ def locate_dem(
 
 
 def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
+    from boresight.refraction import refract_los, vertical_frame
     from boresight.terrain import intersect_dem
-    from boresight.terrain.refraction import refract_los, vertical_frame
 
     centre, los, status = pixel2ray(sensor, frames)
     if refraction is None:
@@ -193,9 +193,9 @@ def locate(
     engine : {"numba", "numpy"}
         The fused compiled kernel (default, ≈ 20× faster) or the pure-numpy
         reference it is tested against; ``paper`` always runs in numpy.
-    refraction : boresight.terrain.refraction.Atmosphere or None
+    refraction : boresight.refraction.Atmosphere or None
         Treat the line of sight as the *apparent* direction and follow the refracted path
-        (MODEL.md §6.3; ``boresight.terrain.refraction.STANDARD`` is US-76).  None: straight rays.
+        (MODEL.md §6.3; ``boresight.refraction.STANDARD`` is US-76).  None: straight rays.
 
     Returns
     -------
@@ -313,7 +313,7 @@ def locate_msl(
 
 
 def _locate_refracted(sensor, frames, h_t, atm, method, engine) -> Located:
-    from boresight.terrain.refraction import refract_los
+    from boresight.refraction import refract_los
 
     centre, los, status = pixel2ray(sensor, frames, engine=engine)
     h_t = np.broadcast_to(h_t, status.shape)
@@ -332,7 +332,7 @@ def _locate_refracted(sensor, frames, h_t, atm, method, engine) -> Located:
 
 def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Located:
     """The fused numba path of :func:`locate` (same contract as the numpy path)."""
-    from boresight.terrain._kernels import locate_ellipsoid_kernel
+    from boresight._geolocate_kernel import locate_ellipsoid_kernel
 
     rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
     n = u.shape[0]
@@ -385,7 +385,7 @@ def project(
         Geodetic latitude and longitude of the points, rad.
     h : array_like, shape (N,)
         Ellipsoidal height of the points, m.
-    refraction : boresight.terrain.refraction.Atmosphere or None
+    refraction : boresight.refraction.Atmosphere or None
         Project along the apparent direction of the refracted path (the inverse of ``locate``'s).
     dem : boresight.terrain.DEM or None
         Also test the line of sight against the terrain: a point that the ray meets the DEM more than
@@ -415,7 +415,7 @@ def project(
     centre = np.broadcast_to(projection_centre_ecef(sensor, frames), (n, 3))
     rel = target - centre
     if refraction is not None:
-        from boresight.terrain.refraction import apparent_los
+        from boresight.refraction import apparent_los
 
         ok_rows = status == st.OK
         if np.any(ok_rows):

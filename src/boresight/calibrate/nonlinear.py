@@ -94,7 +94,7 @@ def estimate_nonlinear(
     loss : {"linear", "huber", "soft_l1"}
     f_scale : float
         Where the robust loss starts (whitened residual, σ).
-    refraction : boresight.terrain.refraction.Atmosphere or None
+    refraction : boresight.refraction.Atmosphere or None
         Treat the measured pixels as apparent directions through this atmosphere (GCPs are moved to where a
         straight ray sees them, :meth:`Observations.apparent`).
 

@@ -72,7 +72,7 @@ class Observations:
         """
         from boresight.chain import projection_centre_ecef
         from boresight.geodesy import ecef2geodetic, geodetic2ecef
-        from boresight.terrain.refraction import apparent_los
+        from boresight.refraction import apparent_los
 
         centre = np.broadcast_to(projection_centre_ecef(sensor, self.frames), (self.n, 3))
         target = geodetic2ecef(self.gcp_lat, self.gcp_lon, self.gcp_h)

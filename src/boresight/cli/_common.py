@@ -101,7 +101,7 @@ def atmosphere_from(refraction: str, pressure_hpa: float, temperature_k: float):
     """The Atmosphere the options describe, or None for --refraction none."""
     if refraction == "none":
         return None
-    from boresight.terrain.refraction import Atmosphere
+    from boresight.refraction import Atmosphere
 
     return Atmosphere(pressure_hpa, temperature_k)
 

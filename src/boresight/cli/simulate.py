@@ -78,7 +78,7 @@ def command() -> None:
 )
 def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_dir):
     """The paper's §4: one GCP imaged N times; recover the five residuals with both estimators."""
-    from boresight.terrain.refraction import STANDARD
+    from boresight.refraction import STANDARD
 
     atm = STANDARD if refraction == "standard" else None
     t0 = time.perf_counter()

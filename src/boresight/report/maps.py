@@ -151,8 +151,8 @@ def flight_test_report(
     from boresight.geodesy.ellipsoid import E2, A
     from boresight.geolocate import locate_dem
     from boresight.io.layers import corner_rings, footprint_rays
+    from boresight.refraction import STANDARD
     from boresight.terrain.dem import dem_slope
-    from boresight.terrain.refraction import STANDARD
     from boresight.uncertainty import predict_uncertainty
 
     d = np.degrees

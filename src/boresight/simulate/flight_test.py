@@ -33,11 +33,11 @@ from boresight.accuracy import ErrorSummary, position_errors, summarize
 from boresight.calibrate import Observations, estimate_linear, estimate_nonlinear
 from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
 from boresight.geolocate import locate_dem
+from boresight.refraction import STANDARD
 from boresight.sensor import Frames, Noise, SensorModel
 from boresight.simulate.oblique import demo_camera, point_gimbal
 from boresight.simulate.terrain import fractal_heights
 from boresight.terrain.dem import DEM, dem_from_array
-from boresight.terrain.refraction import STANDARD
 
 __all__ = ["FLIGHT_TEST_ERRORS", "FlightTest", "flight_test", "fig6_table", "ROW_LABELS"]
 

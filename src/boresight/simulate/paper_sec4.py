@@ -87,7 +87,7 @@ def paper_sec4(
     headings : {"all", "single"}
         ``single`` puts every camera on one side of the GCP flying one heading (±5°): the degenerate
         geometry the diagnostics must warn about.
-    refraction : boresight.terrain.refraction.Atmosphere or None
+    refraction : boresight.refraction.Atmosphere or None
         Make the pixels through this atmosphere (the paper's simulation has none; the CLI uses US-76,
         as do its locate and calibrate defaults).
     """

@@ -1,8 +1,8 @@
 """Surfaces a ray can meet: constant ellipsoidal height, DEMs (first hit)."""
 
 from boresight.terrain.dem import DEM, dem_from_array, read_dem
-from boresight.terrain.ellipsoid import METHODS, intersect_height, ray_ellipsoid_roots
 from boresight.terrain.first_hit import DEM_METHODS, first_hit_bruteforce, intersect_dem
+from boresight.terrain.height_surface import METHODS, intersect_height, ray_ellipsoid_roots
 
 __all__ = [
     "DEM",

@@ -1,7 +1,7 @@
 """Ray ∩ DEM: the first crossing along the line of sight (MODEL.md §6.2), and the common scheme for comparison.
 
 - :func:`intersect_dem` (``method="first-hit"``, default): the compiled march of
-  :mod:`boresight.terrain._dem_kernel` — the first crossing, never a hidden valley behind a ridge.
+  :mod:`boresight.terrain._first_hit_kernel` — the first crossing, never a hidden valley behind a ridge.
 - ``method="iterate"``: the fixed-point "h_T ← DEM(lat(h_T), lon(h_T))" most tools use; it does not
   guarantee the first hit and may oscillate (status ``not_converged``).  Kept only for comparison.
 - :func:`first_hit_bruteforce`: a pure-numpy 1 m march + bisection, the reference the kernel is tested against.
@@ -15,7 +15,7 @@ from boresight import status as st
 from boresight.errors import InputError
 from boresight.geodesy import ecef2geodetic
 from boresight.terrain.dem import DEM
-from boresight.terrain.ellipsoid import check_rays, intersect_height
+from boresight.terrain.height_surface import check_rays, intersect_height
 
 __all__ = ["DEM_METHODS", "intersect_dem", "first_hit_bruteforce"]
 
@@ -25,8 +25,8 @@ _ITERATE_TOL_M = 0.01
 
 
 def _pyramid(dem: DEM):
-    """The DEM's cell and block maxima (:func:`boresight.terrain._dem_kernel.build_pyramid`), built once per DEM."""
-    from boresight.terrain._dem_kernel import build_pyramid
+    """The DEM's cell and block maxima (:func:`boresight.terrain._first_hit_kernel.build_pyramid`), built once per DEM."""
+    from boresight.terrain._first_hit_kernel import build_pyramid
 
     cache = dem.__dict__.get("_pyramid")
     if cache is None:
@@ -88,7 +88,7 @@ def intersect_dem(
         return out
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
-    from boresight.terrain._dem_kernel import first_hit_kernel, grid_constants
+    from boresight.terrain._first_hit_kernel import first_hit_kernel, grid_constants
 
     h_min, h_max = dem.envelope
     if out is None:

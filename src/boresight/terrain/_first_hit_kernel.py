@@ -35,7 +35,7 @@ import numpy as np
 
 from boresight import status as st
 from boresight.geodesy.ellipsoid import E2, A, B
-from boresight.terrain._kernels import _geodetic_sc, _scaled_root
+from boresight.terrain._height_surface_kernel import _geodetic_sc, _scaled_root
 
 __all__ = ["BLOCKS", "build_pyramid", "grid_constants", "first_hit_kernel"]
 

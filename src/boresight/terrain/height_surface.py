@@ -135,7 +135,7 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", eng
         raise InputError(f"engine={engine!r}: expected one of {', '.join(ENGINES)}")
     origin, los = check_rays(origin_ecef, los_ecef)
     if method == "exact" and engine == "numba":
-        from boresight.terrain._kernels import intersect_height_kernel
+        from boresight.terrain._height_surface_kernel import intersect_height_kernel
 
         h_arr = np.ascontiguousarray(np.atleast_1d(np.asarray(h_target, dtype=float)))
         if h_arr.ndim != 1 or h_arr.shape[0] not in (1, origin.shape[0]):
