@@ -35,7 +35,9 @@ def test_paper_sec4_default_noise(sec4, estimator):
 
 
 def _crb(sensor_true, obs, free):
-    jac = projection_jacobian(sensor_true, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free)
+    jac = projection_jacobian(
+        sensor_true, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, engine="numpy"
+    )
     w = noise_whitening(sensor_true, jac.d_meas)
     j = -_whiten(jac.d_params, *w).reshape(-1, jac.d_params.shape[2])
     return summarize_fit(j, np.zeros((obs.n, 2)), np.zeros((obs.n, 2)), j.shape[1]).covariance

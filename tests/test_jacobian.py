@@ -29,7 +29,7 @@ def _setup(rng, gimbal_type, n=300):
 @pytest.mark.parametrize("gimbal_type", ["roll-pitch", "az-el"])
 def test_parameter_jacobian_matches_finite_differences(rng, gimbal_type):
     sensor, frames, lat, lon, h = _setup(rng, gimbal_type)
-    jac = projection_jacobian(sensor, frames, lat, lon, h, ALL)
+    jac = projection_jacobian(sensor, frames, lat, lon, h, ALL, engine="numpy")
     base = project(sensor, frames, lat, lon, h)
     assert np.abs(jac.u - base.u).max() < 1e-9 and np.abs(jac.v - base.v).max() < 1e-9
     for j, (name, i) in enumerate(jac.names):
@@ -50,7 +50,7 @@ def test_measurement_jacobian_matches_finite_differences(rng, gimbal_type):
     from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
 
     sensor, frames, lat, lon, h = _setup(rng, gimbal_type)
-    jac = projection_jacobian(sensor, frames, lat, lon, h, [])
+    jac = projection_jacobian(sensor, frames, lat, lon, h, [], engine="numpy")
     for j, name in enumerate(MEASUREMENTS):
         vals = {}
         for sign in (+1, -1):
@@ -81,7 +81,7 @@ def test_measurement_jacobian_matches_finite_differences(rng, gimbal_type):
 @pytest.mark.parametrize("gimbal_type", ["roll-pitch", "az-el"])
 def test_compiled_jacobian_matches_numpy_reference(rng, gimbal_type):
     sensor, frames, lat, lon, h = _setup(rng, gimbal_type)
-    ref = projection_jacobian(sensor, frames, lat, lon, h, ALL)
+    ref = projection_jacobian(sensor, frames, lat, lon, h, ALL, engine="numpy")
     fast = projection_jacobian(sensor, frames, lat, lon, h, ALL, engine="numba")
     assert fast.names == ref.names
     assert np.abs(fast.u - ref.u).max() < 1e-8 and np.abs(fast.v - ref.v).max() < 1e-8

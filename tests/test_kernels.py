@@ -76,8 +76,8 @@ def test_intersect_kernel_matches_numpy_reference(rng):
 
 
 def test_chain_kernel_matches_numpy_chain(rng):
+    from boresight._numba import CHAIN_MIN_ROWS
     from boresight.chain import (
-        COMPILED_MIN_ROWS,
         ecef_from_det,
         ecef_from_det_and_centre,
         projection_centre_ecef,
@@ -86,7 +86,7 @@ def test_chain_kernel_matches_numpy_chain(rng):
 
     for gimbal_type in ("roll-pitch", "az-el", "absolute"):
         sensor = full_error_sensor(gimbal_type)
-        frames = random_frames(rng, COMPILED_MIN_ROWS + 10, sensor)
+        frames = random_frames(rng, CHAIN_MIN_ROWS + 10, sensor)
         rot, centre = ecef_from_det_and_centre(sensor, frames)
         assert np.abs(rot - ecef_from_det(sensor, frames)).max() < 2e-15
         assert (

@@ -14,19 +14,20 @@ import math
 import numba as nb
 import numpy as np
 
+from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = ["chain_kernel"]
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _mul(a, b, out):
     for i in range(3):
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _ypr(y, p, r, m):
     cy, sy, cp, sp, cr, sr = (
         math.cos(y),
@@ -47,7 +48,7 @@ def _ypr(y, p, r, m):
     m[2, 2] = cp * cr
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _elem(axis, a, m):
     c, s = math.cos(a), math.sin(a)
     for i in range(3):
@@ -73,7 +74,7 @@ def _elem(axis, a, m):
         m[1, 1] = c
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def chain_kernel(
     lat,
     lon,

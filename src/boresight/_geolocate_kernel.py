@@ -10,6 +10,7 @@ import math
 import numba as nb
 
 from boresight import status as st
+from boresight._numba import parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
 from boresight.terrain._height_surface_kernel import _intersect_one
 
@@ -17,7 +18,7 @@ _OK = st.OK
 _INVALID_INPUT = st.INVALID_INPUT
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def locate_ellipsoid_kernel(
     rot,
     centre,

@@ -16,6 +16,7 @@ import numba as nb
 import numpy as np
 
 from boresight._chain_kernel import _elem, _mul
+from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = ["jacobian_kernel", "N_FACTORS"]
@@ -24,7 +25,7 @@ __all__ = ["jacobian_kernel", "N_FACTORS"]
 N_FACTORS = 16
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
     """(T − S [+ L for the factors that turn the lever arm]) × a_k, with a_k = pre[k]·e_axis (ECEF)."""
     px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
@@ -36,7 +37,7 @@ def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
     return wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _pixel_rate(m, vx, vy, vz, x, y, gz, fu, fv, jxx, jxy, jyy):
     """(∂u, ∂v) for a change v (ECEF) of T − S: through d = Mᵀ(T − S), the pinhole and the distortion."""
     dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
@@ -47,7 +48,7 @@ def _pixel_rate(m, vx, vy, vz, x, y, gz, fu, fv, jxx, jxy, jyy):
     return fu * (jxx * dx + jxy * dy), fv * (jxy * dx + jyy * dy)
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def jacobian_kernel(
     lat,
     lon,

@@ -10,6 +10,7 @@ import math
 import numba as nb
 
 from boresight import status as st
+from boresight._numba import inline, parallel_kernel
 
 _OK = st.OK
 _NOT_CONVERGED = st.NOT_CONVERGED
@@ -18,7 +19,7 @@ _UNDISTORT_TOL_PX = 1e-6
 _UNDISTORT_MAX_ITER = 30
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _undistort_one(xd, yd, k1, k2, k3, p1, p2, tol):
     x, y = xd, yd
     for _ in range(_UNDISTORT_MAX_ITER):
@@ -44,14 +45,14 @@ def _undistort_one(xd, yd, k1, k2, k3, p1, p2, tol):
     return x, y, math.sqrt(fx * fx + fy * fy) < tol
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _distortion(dist):
     """(k1, k2, k3, p1, p2, any non-zero) of a Brown–Conrady coefficient array."""
     k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
     return k1, k2, k3, p1, p2, (k1 != 0.0 or k2 != 0.0 or k3 != 0.0 or p1 != 0.0 or p2 != 0.0)
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _pixel_ray(rot, j, u, v, fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s):
     """Unit LOS (ECEF) of pixel (u, v) through pose j, and its status (*s*: the pose's)."""
     if s == _OK and not (math.isfinite(u) and math.isfinite(v)):
@@ -71,7 +72,7 @@ def _pixel_ray(rot, j, u, v, fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s):
     return dx / norm, dy / norm, dz / norm, s
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def pixel2ray_kernel(
     rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, out_centre, out_los, out_status
 ):

@@ -21,8 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from boresight import status as st
+from boresight._numba import CHAIN_MIN_ROWS, select
 from boresight.camera import distort, undistort
-from boresight.errors import InputError
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.rotation import compose, mount_matrix, rx, ry, rz, ypr
 from boresight.sensor import Frames, SensorModel
@@ -93,10 +93,6 @@ def ecef_from_det(sensor: SensorModel, frames: Frames) -> np.ndarray:
     )
 
 
-#: From this many distinct poses on, the compiled per-row chain is used (same formulas).
-COMPILED_MIN_ROWS = 4096
-
-
 def pose_size(frames: Frames) -> int:
     """Number of distinct poses: 1 when a single pose serves every pixel, else N."""
     sizes = [np.size(getattr(frames, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll")]
@@ -111,7 +107,7 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames):
     same formulas, tested equal to 1e-15.
     """
     k = pose_size(frames)
-    if k < COMPILED_MIN_ROWS:
+    if select("numba", k, min_rows=CHAIN_MIN_ROWS) == "numpy":
         return ecef_from_det(sensor, frames), projection_centre_ecef(sensor, frames)
     from boresight._chain_kernel import chain_kernel
 
@@ -302,7 +298,7 @@ def pixel2ray(sensor: SensorModel, frames: Frames, engine: str = "numba"):
     Rotations are exact to rounding (orthonormal to 1e-15); the LOS is
     accurate to ≈ 1e-15 rad plus the distortion inverse's 1e-6 px.
     """
-    if engine == "numba":
+    if select(engine) == "numba":
         from boresight._pixel_kernel import pixel2ray_kernel
 
         args = kernel_inputs(sensor, frames)
@@ -310,8 +306,6 @@ def pixel2ray(sensor: SensorModel, frames: Frames, engine: str = "numba"):
         centre, los, status = np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=np.int8)
         pixel2ray_kernel(*args, centre, los, status)
         return centre, los, status
-    if engine != "numpy":
-        raise InputError(f"engine={engine!r}: expected numba or numpy")
     status = row_status(frames)
     d_det, converged = pixel2det(sensor, frames)
     status = np.where((status == st.OK) & ~converged, st.NOT_CONVERGED, status).astype(np.int8)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
+from boresight._numba import select
 from boresight.chain import (
     det2pixel,
     ecef_from_det,
@@ -24,7 +25,6 @@ from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
 from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height, ray_ellipsoid_roots
-from boresight.terrain.height_surface import ENGINES
 
 __all__ = ["Located", "Projected", "locate", "locate_msl", "locate_dem", "project"]
 
@@ -217,8 +217,7 @@ def locate(
     >>> round(float(out.lat_deg[0]), 9), round(float(out.slant_range[0]), 6)
     (34.0, 5000.0)
     """
-    if engine not in ENGINES:
-        raise InputError(f"engine={engine!r}: expected one of {', '.join(ENGINES)}")
+    select(engine)  # checks the name
     n = len(frames)
     h_t = np.asarray(height, dtype=float)
     if h_t.ndim > 1 or (h_t.ndim == 1 and h_t.shape[0] not in (1, n)):

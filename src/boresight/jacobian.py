@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from boresight._numba import select
 from boresight.camera import _distort_jacobian, distort
 from boresight.chain import gimbal_from_det, intrinsics
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
@@ -259,7 +260,7 @@ def projection_jacobian(
     h,
     free: list[str],
     measurements: bool = True,
-    engine: str = "numpy",
+    engine: str = "numba",
 ) -> ProjectionJacobian:
     """Pixels of ground points (lat, lon in rad, h in m) and their analytic derivatives.
 
@@ -284,7 +285,7 @@ def projection_jacobian(
     n = max(len(frames), np.size(lat))
     names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]
     col = {key: j for j, key in enumerate(names)}
-    if engine == "numba":
+    if select(engine) == "numba":
         return _projection_jacobian_kernel(sensor, frames, lat, lon, h, names, measurements)
 
     factors = _factors(sensor, frames)

@@ -33,6 +33,7 @@ import math
 import numba as nb
 import numpy as np
 
+from boresight._numba import inline, parallel_kernel, select
 from boresight.errors import InputError
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -173,7 +174,7 @@ _TABLE_HG0_M = -5000.0
 _TABLE_HG_TOP_M = 84852.0
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _refractivity_at(h, table):
     if h > 86000.0:
         return 0.0
@@ -183,7 +184,7 @@ def _refractivity_at(h, table):
     return table[k] + f * (table[k + 1] - table[k])
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def _central_angle_kernel(radius, h0, nadir_app, h_t, table, x, w, out):
     """Compiled :func:`path_central_angle` on flat arrays (the numpy version is its reference)."""
     for i in nb.prange(radius.shape[0]):
@@ -224,7 +225,7 @@ def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str 
     theta : ndarray
         Central angle (rad); NaN where the path turns back up before reaching h_t.
     """
-    if engine == "numba":
+    if select(engine) == "numba":
         arrays = np.broadcast_arrays(
             *(np.asarray(a, dtype=float) for a in (radius, h0, nadir_app, h_t))
         )
@@ -232,8 +233,6 @@ def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str 
         out = np.empty(flat[0].shape[0])
         _central_angle_kernel(*flat, atm.refractivity_table, _X, _W, out)
         return out.reshape(arrays[0].shape)
-    if engine != "numpy":
-        raise InputError(f"engine={engine!r}: expected numba or numpy")
     radius = np.asarray(radius, dtype=float)
     r0 = radius + np.asarray(h0, dtype=float)
     rt = radius + np.asarray(h_t, dtype=float)

@@ -15,13 +15,12 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from boresight._numba import MATMUL_MIN_ROWS, parallel_kernel, select
+
 __all__ = ["rx", "ry", "rz", "ypr", "ypr_from_matrix", "skew", "mount_matrix", "compose"]
 
-# Below this many stacked matrices numpy's matmul is as fast as the compiled loop (no call overhead).
-_COMPILED_MIN = 2048
 
-
-@nb.njit(parallel=True, cache=True)
+@parallel_kernel
 def _matmul33(a, b, out):
     # a: (Na, 3, 3), b: (Nb, 3, 3), Na and Nb each 1 or N
     n = out.shape[0]
@@ -49,7 +48,7 @@ def compose(*mats):
     for m in mats[1:]:
         m = np.asarray(m, dtype=float)
         n = max(out.reshape(-1, 3, 3).shape[0], m.reshape(-1, 3, 3).shape[0])
-        if n < _COMPILED_MIN or out.ndim > 3 or m.ndim > 3:
+        if select("numba", n, min_rows=MATMUL_MIN_ROWS) == "numpy" or out.ndim > 3 or m.ndim > 3:
             out = out @ m
             continue
         res = np.empty((n, 3, 3))

@@ -34,6 +34,7 @@ import numba as nb
 import numpy as np
 
 from boresight import status as st
+from boresight._numba import inline, kernel, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A, B
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _scaled_root
 
@@ -119,7 +120,7 @@ def grid_constants(dem) -> np.ndarray:
     )
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _atan2_near(y, x):
     """atan2(y, x): a 15th-degree series where |y| ≤ 0.1·x (truncation < 1e-17 rad), else math.atan2."""
     if x > 0.0 and abs(y) <= 0.1 * x:
@@ -144,7 +145,7 @@ def _atan2_near(y, x):
     return math.atan2(y, x)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
     """(row, column, height) of a ray point from its geodetic (sin φ, cos φ, h, p), and their rates per metre
     along the ray: the exact Jacobian of geodetic coordinates, dφ = north·dX/(M + h), dλ = east·dX/p,
@@ -168,13 +169,13 @@ def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
     )
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _hermite(f0, g0, f1, g1):
     """Power-basis coefficients of the cubic with values f0, f1 and slopes g0, g1 at x = 0, 1."""
     return (f0, g0, 3.0 * (f1 - f0) - 2.0 * g0 - g1, 2.0 * (f0 - f1) + g0 + g1)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
     """Cubics in x = (t − ta)/seg of (row, column, height) over [ta, ta + seg]; *n0*: the :func:`_node` at ta."""
     tb = ta + seg
@@ -188,7 +189,7 @@ def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
     )
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo):
     """:func:`_fit_from`, the node at ta computed here."""
     px, py, pz = ox + ta * dx, oy + ta * dy, oz + ta * dz
@@ -198,17 +199,17 @@ def _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo):
     )
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _ev(c, x):
     return c[0] + x * (c[1] + x * (c[2] + x * c[3]))
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _slope(c, x):
     return c[1] + x * (2.0 * c[2] + 3.0 * x * c[3])
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _edge_x(c0, c1, c2, x, edge):
     """Smallest root > x of c0 + c1·s + c2·s² = edge (inf when none)."""
     c = c0 - edge
@@ -227,7 +228,7 @@ def _edge_x(c0, c1, c2, x, edge):
     return math.inf
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _dim_exit(c, x, lo, hi):
     """Smallest x' > x where the coordinate c(x') leaves [lo, hi] (inf when it never does), on the quadratic
     part of the cubic: the cubic term is < 1e-5 cells, ≪ the 1e-4 cells a step goes past an edge."""
@@ -246,7 +247,7 @@ def _dim_exit(c, x, lo, hi):
     return xe
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _dim_step(c, x, f, lo, hi):
     """Distance in x from x (where the coordinate is f) to where it leaves [lo, hi]: a second-order series where
     the coordinate's curvature over the step is small (relative error < 1e-8), else :func:`_dim_exit`."""
@@ -262,7 +263,7 @@ def _dim_step(c, x, f, lo, hi):
     return _dim_exit(c, x, lo, hi) - x
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _block_step(ci, cj, x, fi, fj, bi, bj, blk):
     """Distance in x to just past the edge of block (bi, bj) of *blk* cells."""
     dxi = _dim_step(ci, x, fi, bi * blk - _EPS_CELL, (bi + 1) * blk + _EPS_CELL)
@@ -270,7 +271,7 @@ def _block_step(ci, cj, x, fi, fj, bi, bj, blk):
     return min(dxi, dxj)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _first_root01(f0, fm, f1):
     """First root in [0, 1] of the quadratic through (0, f0), (½, fm), (1, f1), where f0 > 0; −1 if none."""
     a = 2.0 * f1 - 4.0 * fm + 2.0 * f0
@@ -297,13 +298,13 @@ def _first_root01(f0, fm, f1):
     return -1.0
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _patch(g00, g01, g10, g11, ti, tj):
     """Bilinear value at fractional offsets (ti, tj) inside the cell with corner posts g00 … g11."""
     return (1 - ti) * (1 - tj) * g00 + (1 - ti) * tj * g01 + ti * (1 - tj) * g10 + ti * tj * g11
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _dda_axis(cell, f0, df):
     """One axis of the DDA: (step ±1 or 0, fraction of the piece at the first post line crossed, fraction per cell)."""
     if df > 0.0:
@@ -313,7 +314,7 @@ def _dda_axis(cell, f0, df):
     return 0, math.inf, math.inf
 
 
-@nb.njit(cache=True, error_model="numpy")
+@kernel
 def _cells(g, cmax, ci, cj, ch, x0, x1):
     """Walk the cells crossed by the ray between x0 and x1 (a 2-D DDA on the chord of the piece).
 
@@ -366,7 +367,7 @@ def _cells(g, cmax, ci, cj, ch, x0, x1):
             uj += duj
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def first_hit_kernel(
     origin,
     los,

@@ -16,6 +16,7 @@ import math
 import numba as nb
 
 from boresight import status as st
+from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, EP2, A, B
 
 _OK = st.OK
@@ -25,7 +26,7 @@ _NOT_CONVERGED = st.NOT_CONVERGED
 _HEIGHT_TOL_M = 1e-4
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _geodetic_sc(x, y, z, updates):
     """(sin φ, cos φ, h, p) of an ECEF point: Bowring, *updates* algebraic updates.
 
@@ -57,7 +58,7 @@ def _geodetic_sc(x, y, z, updates):
     return sphi, cphi, h, p
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     """First t > 0 with geodetic height h_t along o + t·d: (lat, lon, h, t, status)."""
     sphi, cphi, h, t, px, py, s = _intersect_t(ox, oy, oz, dx, dy, dz, h_t)
@@ -66,7 +67,7 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     return math.atan2(sphi, cphi), math.atan2(py, px), h, t, _OK
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _scaled_root(ox, oy, oz, dx, dy, dz, h_t):
     """(t, status): the first t > 0 where o + t·d meets the scaled ellipsoid of semi-axes (a + h_t, b + h_t),
     whose geodetic height is h_t to within 1.41e-6·|h_t| (2.8 mm at 2 km, 12.7 mm at 9 km; measured)."""
@@ -91,7 +92,7 @@ def _scaled_root(ox, oy, oz, dx, dy, dz, h_t):
     return t, _OK
 
 
-@nb.njit(inline="always", cache=True, error_model="numpy")
+@inline
 def _intersect_t(ox, oy, oz, dx, dy, dz, h_t):
     """:func:`_intersect_one` without the angles: (sin φ, cos φ, h, t, x, y, status)."""
     t, s = _scaled_root(ox, oy, oz, dx, dy, dz, h_t)
@@ -123,7 +124,7 @@ def _intersect_t(ox, oy, oz, dx, dy, dz, h_t):
     return sphi, cphi, h, t, px, py, _OK
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@parallel_kernel
 def intersect_height_kernel(origin, los, h_t, out_lat, out_lon, out_h, out_t, out_status):
     """Kernel of :func:`boresight.terrain.intersect_height` (method exact); h_t has length 1 or N."""
     n = origin.shape[0]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from boresight import status as st
+from boresight._numba import select
 from boresight.errors import InputError, shape_error
 from boresight.geodesy import ecef2geodetic, ecef2geodetic_paper, up_ecef
 from boresight.geodesy.ellipsoid import SQRT_ONE_MINUS_E2, A, B
@@ -91,9 +92,6 @@ def _first_positive(t_near, t_far):
     return np.where(status == st.OK, t, 0.0), status
 
 
-ENGINES = ("numba", "numpy")
-
-
 def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", engine: str = "numba"):
     """First point along each ray at ellipsoidal height ``h_target``.
 
@@ -131,10 +129,8 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", eng
     """
     if method not in METHODS:
         raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
-    if engine not in ENGINES:
-        raise InputError(f"engine={engine!r}: expected one of {', '.join(ENGINES)}")
     origin, los = check_rays(origin_ecef, los_ecef)
-    if method == "exact" and engine == "numba":
+    if method == "exact" and select(engine) == "numba":
         from boresight.terrain._height_surface_kernel import intersect_height_kernel
 
         h_arr = np.ascontiguousarray(np.atleast_1d(np.asarray(h_target, dtype=float)))
