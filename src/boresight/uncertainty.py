@@ -27,7 +27,13 @@ from boresight.geodesy import ecef_from_enu
 from boresight.jacobian import projection_jacobian
 from boresight.sensor import Frames, SensorModel
 
-__all__ = ["Uncertainty", "predict_uncertainty", "ellipse_radius", "LE90_K"]
+__all__ = [
+    "Uncertainty",
+    "predict_uncertainty",
+    "calibration_covariance",
+    "ellipse_radius",
+    "LE90_K",
+]
 
 LE90_K = 1.6448536269514722  # two-sided 90 % of a normal: P(|x| < kσ) = 0.9
 _THETA, _WEIGHTS = np.polynomial.legendre.leggauss(96)
@@ -90,6 +96,20 @@ def ellipse_radius(s1, s2, probability: float):
         lo = np.where(inside, mid, lo)
         hi = np.where(inside, hi, mid)
     return 0.5 * (lo + hi)
+
+
+def calibration_covariance(sensor: SensorModel):
+    """(covariance in internal units, free parameter names) of the sensor file's ``[calibration]`` record, or
+    (None, None) when it has none — the file stores it in file units (deg, m, px, ppm), per component label."""
+    from boresight.parameters import BY_NAME
+
+    cal = sensor.calibration or {}
+    if not (cal.get("covariance") and cal.get("parameters")):
+        return None, None
+    labels = cal["parameters"]
+    free = list(dict.fromkeys(lbl.split(".")[0] for lbl in labels))
+    scale = np.array([BY_NAME[lbl.split(".")[0]].to_internal for lbl in labels])
+    return np.asarray(cal["covariance"], dtype=float) * np.outer(scale, scale), free
 
 
 def predict_uncertainty(

@@ -12,6 +12,10 @@ import click
 from boresight.errors import BoresightError
 
 __all__ = [
+    "sensor_option",
+    "output_option",
+    "dem_options",
+    "chunk_rows_option",
     "EXIT_ROW_ERRORS",
     "EXIT_FAILURE",
     "fail_on_input_errors",
@@ -68,6 +72,65 @@ def output_stream(path: str | None):
             path, "w", encoding="utf-8", newline=""
         ) as f:  # never a half file under its name
             yield f
+
+
+# --- the options several commands share (rasterio's `rio/options.py` pattern): one definition each -----------
+
+DEM_DATUM_HELP = (
+    "Vertical datum of the DEM heights: ellipsoid, egm96, egm2008 or a geoid grid file. "
+    "Required unless the format defines it (DTED/SRTM: egm96)."
+)
+
+
+def sensor_option(help="Sensor TOML file.", required=True):
+    """``--sensor PATH`` → ``sensor_path``."""
+    return click.option(
+        "--sensor",
+        "sensor_path",
+        required=required,
+        default=None,
+        type=click.Path(dir_okay=False),
+        help=help,
+    )
+
+
+def output_option(help="Output file; '-' writes stdout.", required=False):
+    """``-o/--output PATH`` → ``output_path`` (stdout by default unless *required*); written atomically."""
+    if required:
+        return click.option(
+            "-o",
+            "--output",
+            "output_path",
+            required=True,
+            type=click.Path(dir_okay=False),
+            help=help,
+        )
+    return click.option("-o", "--output", "output_path", default="-", show_default=True, help=help)
+
+
+def dem_options(help="A DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic."):
+    """``--dem PATH`` (repeatable) → ``dem_paths`` and ``--dem-datum`` → ``dem_datum``."""
+
+    def decorate(f):
+        f = click.option("--dem-datum", default=None, help=DEM_DATUM_HELP)(f)
+        return click.option(
+            "--dem", "dem_paths", multiple=True, type=click.Path(dir_okay=False), help=help
+        )(f)
+
+    return decorate
+
+
+def chunk_rows_option(f):
+    """``--chunk-rows N`` → ``chunk_rows`` (bounds memory)."""
+    from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS
+
+    return click.option(
+        "--chunk-rows",
+        type=click.IntRange(min=1),
+        default=DEFAULT_CHUNK_ROWS,
+        show_default=True,
+        help="Rows processed at a time (bounds memory).",
+    )(f)
 
 
 def refraction_options(f):

@@ -15,8 +15,10 @@ from boresight.calibrate.nonlinear import DEFAULT_F_SCALE
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     fail_on_input_errors,
+    output_option,
     read_inputs_with_observations,
     refraction_options,
+    sensor_option,
 )
 from boresight.io import write_sensor
 from boresight.parameters import BY_NAME, PARAMETERS
@@ -80,12 +82,8 @@ def _positive_finite(ctx, param, value):
 
 
 @click.command("calibrate")
-@click.option(
-    "--sensor",
-    "sensor_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="Sensor TOML file: start values, fixed parameters and the [noise] used for weighting.",
+@sensor_option(
+    help="Sensor TOML file: start values, fixed parameters and the [noise] used for weighting."
 )
 @click.option(
     "--gcps",
@@ -140,14 +138,7 @@ def _positive_finite(ctx, param, value):
     help="Also write a self-contained HTML map: the GCPs and where their images put them before and "
     "after calibration (on each GCP's height), with the calibration summary.",
 )
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="Calibrated sensor TOML to write (with a [calibration] table).",
-)
+@output_option(help="Calibrated sensor TOML to write (with a [calibration] table).", required=True)
 @click.pass_context
 def command(
     ctx,

@@ -12,9 +12,11 @@ from boresight.accuracy import along_across, order_statistic, position_errors, s
 from boresight.chain import projection_centre_ecef
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
+    dem_options,
     fail_on_input_errors,
     read_inputs_with_observations,
     refraction_options,
+    sensor_option,
 )
 from boresight.geolocate import locate, locate_dem
 from boresight.terrain import read_dem
@@ -24,21 +26,14 @@ MIN_CHECKPOINTS = 30
 
 
 @click.command("evaluate")
-@click.option("--sensor", "sensor_path", required=True, type=click.Path(dir_okay=False))
+@sensor_option()
 @click.option(
     "--checkpoints",
     "checks_path",
     required=True,
     help="Observations CSV (frame columns, u_px/v_px, and the truth in gcp_lat_deg, gcp_lon_deg, gcp_h_m).",
 )
-@click.option(
-    "--dem",
-    "dem_paths",
-    multiple=True,
-    type=click.Path(dir_okay=False),
-    help="Locate on this terrain (first hit); without it, on each point's known height.",
-)
-@click.option("--dem-datum", default=None)
+@dem_options(help="Locate on this terrain (first hit); without it, on each point's known height.")
 @refraction_options
 @click.option(
     "--plot",

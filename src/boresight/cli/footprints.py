@@ -4,28 +4,19 @@ from __future__ import annotations
 
 import click
 
-from boresight.cli._common import fail_on_input_errors, refraction_options
+from boresight.cli._common import (
+    dem_options,
+    fail_on_input_errors,
+    output_option,
+    refraction_options,
+    sensor_option,
+)
 
 
 @click.command("footprints")
 @click.argument("frames_path", type=click.Path(exists=True, dir_okay=False))
-@click.option(
-    "--sensor",
-    "sensor_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="Sensor TOML file.",
-)
-@click.option(
-    "--dem",
-    "dem_paths",
-    multiple=True,
-    type=click.Path(dir_okay=False),
-    help="Corner and centre rays meet this terrain (first hit); repeat for a mosaic.",
-)
-@click.option(
-    "--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`)."
-)
+@sensor_option()
+@dem_options(help="Corner and centre rays meet this terrain (first hit); repeat for a mosaic.")
 @click.option(
     "--height",
     "height_m",
@@ -42,13 +33,9 @@ from boresight.cli._common import fail_on_input_errors, refraction_options
     help="Located targets CSV (boresight locate output, with --uncertainty for CE90/LE90).",
 )
 @refraction_options
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    required=True,
-    type=click.Path(dir_okay=False),
+@output_option(
     help="layers.gpkg (four layers) or .geojson (one FeatureCollection, a `layer` property).",
+    required=True,
 )
 def command(
     frames_path,

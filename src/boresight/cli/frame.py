@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from boresight.cli._common import fail_on_input_errors
+from boresight.cli._common import fail_on_input_errors, output_option
 
 
 @click.command("frame")
@@ -21,14 +21,7 @@ from boresight.cli._common import fail_on_input_errors
     default=None,
     help="The frame with this index (0-based).",
 )
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="PNG file to write.",
-)
+@output_option(help="PNG file to write.", required=True)
 @click.option(
     "--frames-out",
     type=click.Path(dir_okay=False),

@@ -12,7 +12,13 @@ import click
 import numpy as np
 import pandas as pd
 
-from boresight.cli._common import EXIT_FAILURE, EXIT_ROW_ERRORS, fail_on_input_errors, output_stream
+from boresight.cli._common import (
+    EXIT_FAILURE,
+    EXIT_ROW_ERRORS,
+    fail_on_input_errors,
+    output_option,
+    output_stream,
+)
 from boresight.errors import InputError
 from boresight.io import write_sensor
 from boresight.io.klv import decode_stream
@@ -76,14 +82,7 @@ def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.Dat
 
 @click.command("klv")
 @click.argument("klv_path", type=click.Path(exists=True, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    default="-",
-    show_default=True,
-    help="Frames CSV; '-' writes stdout.",
-)
+@output_option(help="Frames CSV; '-' writes stdout.")
 @click.option(
     "--list",
     "list_streams_",

@@ -15,18 +15,21 @@ from boresight import status as st
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     atmosphere_from,
+    chunk_rows_option,
+    dem_options,
     fail_on_input_errors,
     input_source,
+    output_option,
     output_stream,
     refraction_options,
     report_row_errors,
+    sensor_option,
 )
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
 from boresight.geolocate import locate, locate_dem, locate_msl
 from boresight.io import read_sensor
 from boresight.io.frames_csv import (
-    DEFAULT_CHUNK_ROWS,
     Field,
     klv_rows,
     numeric_column,
@@ -40,9 +43,8 @@ from boresight.terrain import read_dem
 def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
     """cep_m … ellipse_azimuth_deg for the located rows (NaN elsewhere: written as empty cells); *sigma_h* the
     1σ height error of the surface per row (m)."""
-    from boresight.parameters import BY_NAME
     from boresight.terrain.dem import dem_slope
-    from boresight.uncertainty import predict_uncertainty
+    from boresight.uncertainty import calibration_covariance, predict_uncertainty
 
     n = located.status.shape[0]
     sigma_h = np.broadcast_to(sigma_h, (n,))
@@ -58,13 +60,7 @@ def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
     ok = np.flatnonzero(located.ok & np.isfinite(sigma_h))
     if ok.size == 0:
         return cols
-    cov, free = None, None
-    cal = sensor.calibration or {}
-    if cal.get("covariance") and cal.get("parameters"):
-        labels = cal["parameters"]
-        free = list(dict.fromkeys(lbl.split(".")[0] for lbl in labels))
-        scale = np.array([BY_NAME[lbl.split(".")[0]].to_internal for lbl in labels])
-        cov = np.asarray(cal["covariance"], dtype=float) * np.outer(scale, scale)
+    cov, free = calibration_covariance(sensor)
     slope = dem_slope(dem, located.lat[ok], located.lon[ok]) if dem is not None else None
     sub = frames.take(ok) if len(frames) > 1 else frames
     u = predict_uncertainty(
@@ -103,13 +99,7 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 
 
 @click.command("locate")
-@click.option(
-    "--sensor",
-    "sensor_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="Sensor TOML file.",
-)
+@sensor_option()
 @click.option(
     "--frames",
     "frames_path",
@@ -131,18 +121,8 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
     help="Take each row's intersection height from this column: ellipsoidal (…_h_m, e.g. target_h_m) "
     "or orthometric (…_h_msl_m, converted with EGM96).",
 )
-@click.option(
-    "--dem",
-    "dem_paths",
-    multiple=True,
-    type=click.Path(dir_okay=False),
-    help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic.",
-)
-@click.option(
-    "--dem-datum",
-    default=None,
-    help="Vertical datum of the DEM heights: ellipsoid, egm96, egm2008 or a geoid grid file. "
-    "Required unless the format defines it (DTED/SRTM: egm96).",
+@dem_options(
+    help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic."
 )
 @click.option(
     "--dem-method",
@@ -184,21 +164,8 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
     help="1σ error of the intersection height (--height, --height-from) or of the DEM (default: 8 m for "
     "DTED/SRTM), m, for --uncertainty; a target_h_sigma_m column gives it per row.",
 )
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    default="-",
-    show_default=True,
-    help="Output file; '-' writes stdout.",
-)
-@click.option(
-    "--chunk-rows",
-    type=click.IntRange(min=1),
-    default=DEFAULT_CHUNK_ROWS,
-    show_default=True,
-    help="Rows processed at a time (bounds memory).",
-)
+@output_option(help="Output file; '-' writes stdout.")
+@chunk_rows_option
 def command(
     sensor_path,
     frames_path,

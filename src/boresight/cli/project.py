@@ -11,17 +11,20 @@ import pandas as pd
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     atmosphere_from,
+    chunk_rows_option,
+    dem_options,
     fail_on_input_errors,
     input_source,
+    output_option,
     output_stream,
     refraction_options,
     report_row_errors,
+    sensor_option,
 )
 from boresight.errors import InputError
 from boresight.geolocate import project
 from boresight.io import read_sensor
 from boresight.io.frames_csv import (
-    DEFAULT_CHUNK_ROWS,
     Field,
     RowError,
     check_header,
@@ -31,7 +34,7 @@ from boresight.io.frames_csv import (
     read_frames_csv,
     text_errors,
 )
-from boresight.io.targets_csv import append_columns, write_table
+from boresight.io.targets_csv import append_columns, pair_points_with_frames, write_table
 from boresight.sensor import concat_frames
 from boresight.terrain import read_dem
 
@@ -61,13 +64,7 @@ def _read_frames(path, sensor, label):
 
 
 @click.command("project")
-@click.option(
-    "--sensor",
-    "sensor_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="Sensor TOML file.",
-)
+@sensor_option()
 @click.option(
     "--frames",
     "frames_path",
@@ -81,28 +78,12 @@ def _read_frames(path, sensor, label):
     show_default=True,
     help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.",
 )
-@click.option(
-    "--dem",
-    "dem_paths",
-    multiple=True,
-    type=click.Path(dir_okay=False),
-    help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic.",
-)
-@click.option(
-    "--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`)."
+@dem_options(
+    help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic."
 )
 @refraction_options
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    default="-",
-    show_default=True,
-    help="Output CSV; '-' writes stdout.",
-)
-@click.option(
-    "--chunk-rows", type=click.IntRange(min=1), default=DEFAULT_CHUNK_ROWS, show_default=True
-)
+@output_option(help="Output CSV; '-' writes stdout.")
+@chunk_rows_option
 def command(
     sensor_path,
     frames_path,
@@ -134,7 +115,6 @@ def command(
         for e in frame_errors:
             click.echo(f"ERROR: {frames_label}: {e}", err=True)
         n_errors += len(frame_errors)
-        index_of = {fid: i for i, fid in enumerate(ids)}
         label = "stdin" if points_path in (None, "-") else points_path
         with output_stream(output_path) as out:
             header = True
@@ -148,31 +128,12 @@ def command(
                 lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
                 h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
                 n = len(table)
-                if "frame_id" in table.columns:
-                    if id_column != "frame_id":
-                        raise InputError(
-                            f"{label}: points carry frame_id but {frames_label} has no frame_id column"
-                        )
-                    which = np.array(
-                        [index_of.get(fid, -1) for fid in table["frame_id"]], dtype=np.int64
+                try:
+                    rows, which, out_table = pair_points_with_frames(
+                        table, ids, id_column, first, frames_label, errors
                     )
-                    for i in np.flatnonzero(which < 0):
-                        errors.append(
-                            RowError(
-                                first + int(i),
-                                "frame_id",
-                                table["frame_id"].iat[i],
-                                f"a frame_id of {frames_label}",
-                            )
-                        )
-                    rows = np.arange(n)
-                    out_table = table
-                else:
-                    m = len(ids)
-                    rows = np.repeat(np.arange(n), m)
-                    which = np.tile(np.arange(m), n)
-                    out_table = table.iloc[rows].reset_index(drop=True)
-                    out_table.insert(len(out_table.columns), id_column, np.tile(ids, n))
+                except InputError as exc:
+                    raise InputError(f"{label}: {exc}") from None
                 bad_point = np.zeros(n, dtype=bool)
                 for e in errors:
                     bad_point[e.row - first] = True

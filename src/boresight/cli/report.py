@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import click
 
-from boresight.cli._common import fail_on_input_errors, refraction_options
+from boresight.cli._common import (
+    dem_options,
+    fail_on_input_errors,
+    output_option,
+    refraction_options,
+)
 
 
 @click.command("report")
@@ -29,16 +34,7 @@ from boresight.cli._common import fail_on_input_errors, refraction_options
     default=None,
     help="Sensor TOML (needed with --frames).",
 )
-@click.option(
-    "--dem",
-    "dem_paths",
-    multiple=True,
-    type=click.Path(dir_okay=False),
-    help="Footprints meet this terrain; its hillshade is drawn under the layers.",
-)
-@click.option(
-    "--dem-datum", default=None, help="Vertical datum of the DEM (see `boresight locate --help`)."
-)
+@dem_options(help="Footprints meet this terrain; its hillshade is drawn under the layers.")
 @click.option(
     "--tiles",
     default=None,
@@ -47,13 +43,8 @@ from boresight.cli._common import fail_on_input_errors, refraction_options
 )
 @click.option("--title", default="boresight report", show_default=True)
 @refraction_options
-@click.option(
-    "-o",
-    "--output",
-    "output_path",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="The HTML file to write (one file, Leaflet inside, opens offline).",
+@output_option(
+    help="The HTML file to write (one file, Leaflet inside, opens offline).", required=True
 )
 def command(
     located_path,

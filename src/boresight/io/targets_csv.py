@@ -113,3 +113,40 @@ def _csv_text(column: pd.Series) -> pa.Array:
             )
             text = pc.if_else(needs, quoted, text)
     return pc.fill_null(text, "")
+
+
+def pair_points_with_frames(
+    table, ids, id_column: str, first_row: int, frames_label: str, errors: list
+):
+    """Which frame each ground point is projected into: (point row per output row, frame index per output row
+    (−1: unknown frame_id, a row error appended), the output table).
+
+    A point with a ``frame_id`` goes into that frame only; a point without one into every frame (one output
+    row per point and frame, with the frame's *id_column* added).
+    """
+    import numpy as np
+
+    from boresight.errors import InputError
+    from boresight.io.frames_csv import RowError
+
+    n = len(table)
+    if "frame_id" in table.columns:
+        if id_column != "frame_id":
+            raise InputError(f"points carry frame_id but {frames_label} has no frame_id column")
+        index_of = {fid: i for i, fid in enumerate(ids)}
+        which = np.array([index_of.get(fid, -1) for fid in table["frame_id"]], dtype=np.int64)
+        for i in np.flatnonzero(which < 0):
+            errors.append(
+                RowError(
+                    first_row + int(i),
+                    "frame_id",
+                    table["frame_id"].iat[i],
+                    f"a frame_id of {frames_label}",
+                )
+            )
+        return np.arange(n), which, table
+    m = len(ids)
+    rows = np.repeat(np.arange(n), m)
+    out_table = table.iloc[rows].reset_index(drop=True)
+    out_table.insert(len(out_table.columns), id_column, np.tile(ids, n))
+    return rows, np.tile(np.arange(m), n), out_table
