@@ -226,7 +226,7 @@ def test_csv_chunks_read_like_pandas(text, chunk):
     """Whatever parses a block (Arrow or pandas), the chunks hold what pandas reads from the whole file."""
     import pandas as pd
 
-    from boresight.io.frames_csv import read_csv_chunks
+    from boresight.io.csv_blocks import read_csv_chunks
 
     ref = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False, skipinitialspace=True)
     ref.columns = [c.strip() for c in ref.columns]
@@ -239,7 +239,7 @@ def test_csv_chunks_read_like_pandas(text, chunk):
 
 
 def test_csv_malformed_row_names_its_line():
-    from boresight.io.frames_csv import read_csv_chunks
+    from boresight.io.csv_blocks import read_csv_chunks
 
     text = HEADER + ROW * 3 + "34,108,9000,0,0,0,10,0,100,200,7,8\n" + ROW
     for chunk in (1, 2, 100):
@@ -250,14 +250,14 @@ def test_csv_malformed_row_names_its_line():
 def test_csv_longer_first_row_is_an_error_not_an_index():
     """pandas alone reads a first row with an extra field as an index and shifts every value one column
     (silently); boresight reports the row."""
-    from boresight.io.frames_csv import read_csv_chunks
+    from boresight.io.csv_blocks import read_csv_chunks
 
     with pytest.raises(FileFormatError, match="line 2"):
         list(read_csv_chunks(io.StringIO(HEADER + "1," + ROW + ROW), 100, "t.csv"))
 
 
 def test_csv_utf8_bom_is_not_part_of_the_first_name():
-    from boresight.io.frames_csv import read_csv_chunks
+    from boresight.io.csv_blocks import read_csv_chunks
 
     [(table, first)] = list(
         read_csv_chunks(io.BytesIO(("\ufeff" + HEADER + ROW).encode("utf-8")), 100, "t.csv")
@@ -268,7 +268,7 @@ def test_csv_utf8_bom_is_not_part_of_the_first_name():
 def test_duplicate_column_is_refused_not_renamed():
     """Issue 10 item 12: pandas renames a second lat_deg to lat_deg.1 and the first silently wins; a header that
     names a column twice is an error naming it."""
-    from boresight.io.frames_csv import read_csv_chunks
+    from boresight.io.csv_blocks import read_csv_chunks
 
     with pytest.raises(
         FileFormatError, match=r"column 'lat_deg' appears twice in the header \(columns 1 and 3\)"

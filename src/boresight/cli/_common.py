@@ -172,7 +172,7 @@ def atmosphere_from(refraction: str, pressure_hpa: float, temperature_k: float):
 def read_inputs_with_observations(sensor_path, obs_path, refraction, pressure_hpa, temperature_k):
     """Sensor, atmosphere, observations and the number of rows reported bad (calibrate, evaluate)."""
     from boresight.io import read_sensor
-    from boresight.io.frames_csv import read_observations_csv
+    from boresight.io.observations_csv import read_observations_csv
 
     sensor = read_sensor(sensor_path)
     atm = atmosphere_from(refraction, pressure_hpa, temperature_k)

@@ -55,7 +55,7 @@ def _parse_mapping(text: str | None) -> dict[str, str]:
 
 def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.DataFrame:
     """A target track CSV → columns frame_index / pts_s / time, u_px, v_px, track_id (renamed by *mapping*)."""
-    from boresight.io.frames_csv import read_csv_chunks
+    from boresight.io.csv_blocks import read_csv_chunks
 
     tables = [t for t, _ in read_csv_chunks(path, name=str(path))]
     table = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()

@@ -1,11 +1,8 @@
 """Readers and writers: the only layer that knows file formats (MODEL.md §13)."""
 
-from boresight.io.frames_csv import (
-    RowError,
-    frames_from_table,
-    read_frames_csv,
-    read_observations_csv,
-)
+from boresight.io.csv_blocks import RowError
+from boresight.io.frames_csv import frames_from_table, read_frames_csv
+from boresight.io.observations_csv import read_observations_csv
 from boresight.io.sensor_toml import read_sensor, sensor_from_dict, sensor_to_dict, write_sensor
 
 __all__ = [

@@ -1,0 +1,77 @@
+"""GCP observations CSV (MODEL.md §13): the frames columns plus the GCP's known position, read whole."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from boresight.errors import FileFormatError, InputError
+from boresight.io.csv_blocks import DEFAULT_CHUNK_ROWS, read_csv_chunks
+from boresight.io.frames_csv import (
+    Field,
+    check_header,
+    frame_fields,
+    frames_from_table,
+    height_column,
+    numeric_column,
+)
+from boresight.sensor import SensorModel
+
+__all__ = ["read_observations_csv", "GCP_LAT", "GCP_LON", "GCP_H", "GCP_H_MSL"]
+
+
+GCP_LAT = Field("gcp_lat_deg", -90, 90)
+GCP_LON = Field("gcp_lon_deg", -180, 360)
+GCP_H = Field("gcp_h_m", -12_000, 10_000_000)
+GCP_H_MSL = Field("gcp_h_msl_m", -12_000, 10_000_000)
+
+
+def read_observations_csv(source, sensor: SensorModel, name: str | None = None, geoid=None):
+    """Read a GCP observations CSV whole (frames columns + ``gcp_lat_deg, gcp_lon_deg, gcp_h_m``).
+
+    Returns
+    -------
+    observations : boresight.calibrate.Observations
+        The rows without errors.
+    errors : list of RowError
+        One per bad value; those rows are left out of *observations*.
+    table : pandas.DataFrame
+        The text table (all rows).
+    """
+    from boresight.calibrate.observations import Observations
+
+    label = name or str(getattr(source, "name", source))
+    required, _ = frame_fields(sensor, True)
+    tables = []
+
+    def header_ok(names):
+        check_header(names, required, label)
+        check_header(names, [GCP_LAT, GCP_LON], label, (GCP_H, GCP_H_MSL))
+
+    for table, first in read_csv_chunks(source, DEFAULT_CHUNK_ROWS, label, on_header=header_ok):
+        tables.append(table)
+    if not sum(len(t) for t in tables):
+        raise FileFormatError(f"{label}: no observations")
+    invalid_utf8 = any(t.attrs.get("invalid_utf8") for t in tables)
+    table = pd.concat(tables, ignore_index=True)
+    table.attrs["invalid_utf8"] = invalid_utf8
+    frames, errors = frames_from_table(table, sensor, 1, geoid=geoid)
+    gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON)]
+    gcp.append(height_column(table, GCP_H, GCP_H_MSL, gcp[0], gcp[1], 1, errors, geoid))
+    errors.sort(key=lambda e: e.row)
+    bad = np.zeros(len(table), dtype=bool)
+    for e in errors:
+        bad[e.row - 1] = True
+    keep = np.flatnonzero(~bad)
+    ids = table["gcp_id"].to_numpy(dtype=object)[keep] if "gcp_id" in table.columns else None
+    if keep.size == 0:
+        raise InputError(f"{label}: no usable observation (every row has an error)")
+    obs = Observations(
+        frames.take(keep),
+        np.radians(gcp[0][keep]),
+        np.radians(gcp[1][keep]),
+        gcp[2][keep],
+        keep + 1,
+        ids,
+    )
+    return obs, errors, table
