@@ -25,6 +25,7 @@ from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
 from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height, ray_ellipsoid_roots
+from boresight.terrain.height_surface import Hit
 
 __all__ = ["Located", "Projected", "locate", "locate_msl", "locate_dem", "project"]
 
@@ -135,7 +136,7 @@ def locate_dem(
             method,
             refraction,
             surface,
-            tuple(getattr(out, f)[rows] for f in ("lat", "lon", "h", "slant_range", "status")),
+            Hit(*(getattr(out, f)[rows] for f in ("lat", "lon", "h", "slant_range", "status"))),
         )
     return out
 
@@ -148,9 +149,9 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     if refraction is None:
         intersect_dem(centre, los, dem, method=method, in_status=status, surface=surface, out=out)
         return
-    for a in out[:4]:
+    for a in (out.lat, out.lon, out.h, out.t):
         a[:] = 0.0
-    out[4][:] = status
+    out.status[:] = status
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
     frame = vertical_frame(centre, los)  # the same for every pass
@@ -161,10 +162,10 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
         sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
         sub = intersect_dem(centre[todo], chord, dem, method=method, in_status=sub_status)
         idx = np.flatnonzero(todo)
-        for k in range(5):
-            out[k][idx] = sub[k]
-        moved = (sub[4] == st.OK) & (np.abs(sub[2] - h_guess[idx]) > 0.05)
-        h_guess[idx] = np.where(sub[4] == st.OK, sub[2], h_guess[idx])
+        for dst, src in zip(out, sub):
+            dst[idx] = src
+        moved = (sub.status == st.OK) & (np.abs(sub.h - h_guess[idx]) > 0.05)
+        h_guess[idx] = np.where(sub.status == st.OK, sub.h, h_guess[idx])
         todo = np.zeros_like(todo)
         todo[idx[moved]] = True
         if not todo.any():
@@ -174,12 +175,16 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
 def locate(
     sensor: SensorModel,
     frames: Frames,
-    height,
+    height=None,
     method: str = "exact",
     engine: str = "numba",
     refraction=None,
+    *,
+    dem=None,
+    dem_method: str = "first-hit",
 ) -> Located:
-    """Locate each row's pixel on the surface of constant ellipsoidal height.
+    """Locate each row's pixel on the ground: the surface of constant ellipsoidal *height*, or the first hit
+    on a *dem* (mirroring :func:`project`'s ``dem=``).
 
     Parameters
     ----------
@@ -187,9 +192,11 @@ def locate(
     frames : Frames
         N rows, each a pose + gimbal + pixel.
     height : float or array_like, shape (N,)
-        Intersection height above WGS-84 per row, m.
+        Intersection height above WGS-84 per row, m.  Give *height* or *dem*.
     method : {"exact", "paper"}
         See :func:`boresight.terrain.intersect_height`.
+    dem : boresight.terrain.DEM, optional
+        Terrain: the first crossing of the line of sight (:func:`locate_dem`, with *dem_method*).
     engine : {"numba", "numpy"}
         The fused compiled kernel (default, ≈ 20× faster) or the pure-numpy
         reference it is tested against; ``paper`` always runs in numpy.
@@ -218,23 +225,33 @@ def locate(
     (34.0, 5000.0)
     """
     select(engine)  # checks the name
+    if (height is None) == (dem is None):
+        raise InputError(
+            "locate: give `height` (the surface of constant ellipsoidal height) or `dem`"
+        )
+    if dem is not None:
+        return locate_dem(sensor, frames, dem, method=dem_method, refraction=refraction)
     n = len(frames)
     h_t = np.asarray(height, dtype=float)
     if h_t.ndim > 1 or (h_t.ndim == 1 and h_t.shape[0] not in (1, n)):
         raise InputError(f"expected `height` of shape () or ({n},), got {h_t.shape}")
-    if refraction is not None:
-        return _locate_refracted(sensor, frames, h_t, refraction, method, engine)
-    if method == "exact" and engine == "numba":
+    if refraction is None and method == "exact" and engine == "numba":
         return _locate_kernel(sensor, frames, h_t)
     centre, los, status = pixel2ray(sensor, frames, engine=engine)
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
     status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
-    lat, lon, h, t, hit_status = intersect_height(
-        centre, los, np.where(bad_h, 0.0, h_t), method=method, engine=engine
-    )
-    status = np.where(status == st.OK, hit_status, status).astype(np.int8)
+    h_safe = np.where(bad_h, 0.0, h_t)
+    if refraction is not None:
+        # the apparent line of sight → the chord to where the refracted path reaches the height
+        from boresight.refraction import refract_los
+
+        los, reaches = refract_los(refraction, centre, los, h_safe)
+        status = np.where((status == st.OK) & ~reaches, st.NO_INTERSECTION, status)
+    hit = intersect_height(centre, los, h_safe, method=method, engine=engine)
+    status = np.where(status == st.OK, hit.status, status).astype(np.int8)
     bad = status != st.OK
+    lat, lon, h, t = hit.lat, hit.lon, hit.h, hit.t
     for arr in (lat, lon, h, t):
         arr[bad] = 0.0
     return Located(lat, lon, h, t, status)
@@ -309,24 +326,6 @@ def locate_msl(
     bad = status != st.OK
     lat, lon, h, t = (np.where(bad, 0.0, a) for a in (out.lat, out.lon, out.h, out.slant_range))
     return Located(lat, lon, h, t, status.astype(np.int8))
-
-
-def _locate_refracted(sensor, frames, h_t, atm, method, engine) -> Located:
-    from boresight.refraction import refract_los
-
-    centre, los, status = pixel2ray(sensor, frames, engine=engine)
-    h_t = np.broadcast_to(h_t, status.shape)
-    bad_h = ~np.isfinite(h_t)
-    status = np.where((status == st.OK) & bad_h, st.INVALID_INPUT, status)
-    h_safe = np.where(bad_h, 0.0, h_t)
-    chord, reaches = refract_los(atm, centre, los, h_safe)
-    status = np.where((status == st.OK) & ~reaches, st.NO_INTERSECTION, status)
-    lat, lon, h, t, hit = intersect_height(centre, chord, h_safe, method=method, engine=engine)
-    status = np.where(status == st.OK, hit, status).astype(np.int8)
-    bad = status != st.OK
-    for arr in (lat, lon, h, t):
-        arr[bad] = 0.0
-    return Located(lat, lon, h, t, status)
 
 
 def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Located:
@@ -443,7 +442,8 @@ def project(
         if np.any(look):
             dist = np.linalg.norm(target[look] - centre[look], axis=-1)
             chord = (target[look] - centre[look]) / dist[:, None]
-            _, _, _, t_hit, s_hit = intersect_dem(centre[look], chord, dem)
+            hit = intersect_dem(centre[look], chord, dem)
+            t_hit, s_hit = hit.t, hit.status
             hidden_t = (s_hit == st.OK) & (t_hit < dist - np.maximum(1.0, 1e-5 * dist))
             idx = np.flatnonzero(look)
             status[idx[hidden_t]] = st.OCCLUDED

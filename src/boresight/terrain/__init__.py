@@ -2,11 +2,12 @@
 
 from boresight.terrain.dem import DEM, dem_from_array, read_dem
 from boresight.terrain.first_hit import DEM_METHODS, first_hit_bruteforce, intersect_dem
-from boresight.terrain.height_surface import METHODS, intersect_height, ray_ellipsoid_roots
+from boresight.terrain.height_surface import METHODS, Hit, intersect_height, ray_ellipsoid_roots
 
 __all__ = [
     "DEM",
     "DEM_METHODS",
+    "Hit",
     "METHODS",
     "dem_from_array",
     "first_hit_bruteforce",

@@ -15,7 +15,7 @@ from boresight import status as st
 from boresight.errors import InputError
 from boresight.geodesy import ecef2geodetic
 from boresight.terrain.dem import DEM
-from boresight.terrain.height_surface import check_rays, intersect_height
+from boresight.terrain.height_surface import Hit, check_rays, intersect_height
 
 __all__ = ["DEM_METHODS", "intersect_dem", "first_hit_bruteforce"]
 
@@ -85,7 +85,7 @@ def intersect_dem(
             return result
         for a, b in zip(out, result):
             a[:] = b
-        return out
+        return Hit(*out)
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
     from boresight.terrain._first_hit_kernel import first_hit_kernel, grid_constants
@@ -114,7 +114,7 @@ def intersect_dem(
             t,
             status,
         )
-    return out
+    return Hit(*out)
 
 
 def _iterate(origin, los, dem: DEM, status_in, surface: str = "exact"):
@@ -140,7 +140,7 @@ def _iterate(origin, los, dem: DEM, status_in, surface: str = "exact"):
     bad = status != st.OK
     for a in (lat, lon, h, t):
         a[bad] = 0.0
-    return lat, lon, h, t, status
+    return Hit(lat, lon, h, t, status)
 
 
 def first_hit_bruteforce(origin, los, dem: DEM, step_m: float = 1.0, t_max_m: float = 3e5):
@@ -207,4 +207,4 @@ def first_hit_bruteforce(origin, los, dem: DEM, step_m: float = 1.0, t_max_m: fl
             t0 = ts_[-1]
         if status[i] == st.NO_INTERSECTION and outside:
             status[i] = st.OUTSIDE_DEM
-    return (*out, status)
+    return Hit(*out, status)

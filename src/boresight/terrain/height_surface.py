@@ -13,6 +13,8 @@ iterations (eqs. 3–4).  For comparison only.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from boresight import status as st
@@ -29,6 +31,20 @@ METHODS = ("exact", "paper")
 #: get there (a grazing ray whose tangent point moved) is ``not_converged``.
 HEIGHT_TOL_M = 1e-4
 _NEWTON_STEPS = 3
+
+
+class Hit(NamedTuple):
+    """Where rays meet a surface, per ray (shape (N,) each): what every intersection routine returns.
+
+    ``lat``, ``lon`` (rad), ``h`` (m, ellipsoidal), ``t`` (m along the ray) — 0 where ``status`` is not ok —
+    and ``status`` (int8 codes of :mod:`boresight.status`).  A tuple: ``lat, lon, h, t, status = hit`` works.
+    """
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    t: np.ndarray
+    status: np.ndarray
 
 
 def check_rays(origin_ecef, los_ecef):
@@ -140,7 +156,7 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", eng
         lat, lon, h, t = (np.empty(n) for _ in range(4))
         status = np.empty(n, dtype=np.int8)
         intersect_height_kernel(origin, los, h_arr, lat, lon, h, t, status)
-        return lat, lon, h, t, status
+        return Hit(lat, lon, h, t, status)
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), origin.shape[:-1])
     polar = B + h_t if method == "exact" else (A + h_t) * SQRT_ONE_MINUS_E2
     t_near, t_far = ray_ellipsoid_roots(origin, los, A + h_t, polar)
@@ -163,4 +179,4 @@ def intersect_height(origin_ecef, los_ecef, h_target, method: str = "exact", eng
     bad = status != st.OK
     for arr in (lat, lon, h, t):
         arr[bad] = 0.0
-    return lat, lon, h, t, status
+    return Hit(lat, lon, h, t, status)
