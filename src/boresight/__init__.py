@@ -17,15 +17,29 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from boresight import status
+from boresight.calibrate import estimate_linear, estimate_nonlinear
 from boresight.camera import Camera
 from boresight.errors import BoresightError, FileFormatError, InputError
-from boresight.geolocate import Located, Projected, locate, project
+from boresight.geolocate import Located, Projected, locate, locate_dem, locate_msl, project
 from boresight.io import read_frames_csv, read_sensor, write_sensor
 from boresight.parameters import PARAMETERS
+from boresight.refraction import STANDARD, Atmosphere
 from boresight.sensor import Frames, Noise, SensorModel
+from boresight.terrain import DEM, dem_from_array, read_dem
+from boresight.uncertainty import predict_uncertainty
 
 __all__ = [
     "__version__",
+    "Atmosphere",
+    "DEM",
+    "STANDARD",
+    "dem_from_array",
+    "estimate_linear",
+    "estimate_nonlinear",
+    "locate_dem",
+    "locate_msl",
+    "predict_uncertainty",
+    "read_dem",
     "BoresightError",
     "Camera",
     "FileFormatError",

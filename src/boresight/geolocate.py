@@ -123,6 +123,19 @@ def locate_dem(
     -------
     Located
         Statuses add ``outside_dem`` and ``nodata`` to those of :func:`locate`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from boresight.camera import Camera
+    >>> from boresight.sensor import Frames, SensorModel
+    >>> from boresight.terrain import dem_from_array
+    >>> dem = dem_from_array(np.full((50, 50), 500.0), 33.9, 107.9, 0.004, 0.004)   # flat, 500 m
+    >>> sensor = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
+    >>> frames = Frames.from_degrees(34.0, 108.0, 5000.0, 0, 0, 0, [0, 0], 499.5, 499.5)
+    >>> out = locate(sensor, frames, dem=dem)                # the same as locate_dem(sensor, frames, dem)
+    >>> round(float(out.h[0]), 3), round(float(out.slant_range[0]), 3)
+    (500.0, 4500.0)
     """
     n = len(frames)
     out = Located(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))

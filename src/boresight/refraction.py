@@ -82,6 +82,16 @@ class Atmosphere:
         Temperature at mean sea level, K (US-76: 288.15); the lapse rates are US-76's.  Heights in the
         atmosphere are orthometric (above mean sea level): :func:`refract_los` and :func:`apparent_los` take
         ellipsoidal ones and subtract N; the functions on the osculating sphere take orthometric ones.
+
+    Examples
+    --------
+    >>> atm = Atmosphere()                                  # US-76, the CLI's default (STANDARD)
+    >>> round(float(atm.refractivity(0.0)) * 1e6, 1)       # n − 1 at mean sea level, ppm
+    272.9
+    >>> Atmosphere(surface_pressure_hpa=1500.0)
+    Traceback (most recent call last):
+    ...
+    boresight.errors.InputError: surface_pressure_hpa=1500.0: expected 300…1200 hPa
     """
 
     surface_pressure_hpa: float = 1013.25

@@ -136,6 +136,18 @@ def predict_uncertainty(
     param_cov, param_free : optional
         Covariance (internal units) of a calibration's free parameters, in the order of
         ``Calibration.names``, and the free list — propagated as a common error.
+
+    Examples
+    --------
+    >>> from boresight.camera import Camera
+    >>> from boresight.geolocate import locate
+    >>> from boresight.sensor import Frames, SensorModel
+    >>> sensor = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
+    >>> frames = Frames.from_degrees(34.0, 108.0, 5000.0, 0, 0, 0, [0, 0], 499.5, 499.5)
+    >>> out = locate(sensor, frames, height=0.0)
+    >>> u = predict_uncertainty(sensor, frames, out.lat, out.lon, out.h, sigma_h=5.0)
+    >>> round(float(u.le90[0]), 3)                         # 1.6449 σ_h on a flat surface seen at nadir
+    8.224
     """
     n = max(len(frames), np.size(lat))
     sigma_h = np.broadcast_to(np.asarray(sigma_h, dtype=float), (n,))

@@ -84,6 +84,16 @@ def estimate_linear(
     iterations : int
         Re-linearisations (1 = the paper's single solve; 3, the default, removes the second-order
         terms the paper drops).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from boresight.simulate.paper_sec4 import TRUE_RESIDUALS_DEG, paper_sec4
+    >>> sim = paper_sec4(400, seed=2)
+    >>> cal = estimate_linear(sim.sensor_nominal, sim.observations)
+    >>> est, sigma, _ = cal.file_units()
+    >>> bool(np.all(np.abs(est - np.concatenate(list(TRUE_RESIDUALS_DEG.values()))) < 4 * sigma))    # the paper's §4
+    True
     """
     check_free(sensor, list(LINEAR_FREE), obs.n)
     if refraction is not None:

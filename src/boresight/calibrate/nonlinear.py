@@ -109,6 +109,16 @@ def estimate_nonlinear(
     InputError
         Unknown parameter names, a combination that is not estimable (δα with α₀ on a roll-pitch
         gimbal), fewer equations than unknowns, observations whose GCP is behind the camera.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from boresight.simulate.paper_sec4 import TRUE_RESIDUALS_DEG, paper_sec4
+    >>> sim = paper_sec4(400, seed=2)
+    >>> cal = estimate_nonlinear(sim.sensor_nominal, sim.observations, loss="huber")
+    >>> est, sigma, _ = cal.file_units()
+    >>> bool(np.all(np.abs(est - np.concatenate(list(TRUE_RESIDUALS_DEG.values()))) < 4 * sigma))
+    True
     """
     free = check_free(sensor, free, obs.n)
     if refraction is not None:

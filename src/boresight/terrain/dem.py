@@ -313,6 +313,19 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
     converted to metres (with a :class:`~boresight.errors.BoresightWarning`); any other unit is refused.
     Posts outside :data:`PLAUSIBLE_HEIGHT_M` become voids (with a warning).
 
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import numpy as np, rasterio
+    >>> from rasterio.transform import from_origin
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "dem.tif"
+    >>> with rasterio.open(path, "w", driver="GTiff", width=3, height=3, count=1, dtype="float32",
+    ...                    crs="EPSG:4326", transform=from_origin(10.0, 50.0, 0.01, 0.01)) as f:
+    ...     f.write(np.full((1, 3, 3), 250.0, dtype="float32"))
+    >>> dem = read_dem(path, datum="ellipsoid")           # the vertical datum is never guessed
+    >>> dem.h.shape, float(dem.h[0, 0])
+    ((3, 3), 250.0)
+
     Raises
     ------
     FileFormatError
