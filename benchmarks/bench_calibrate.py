@@ -59,7 +59,7 @@ def main():
     # peer: scipy's finite-difference Jacobian on the same residuals
     from scipy.optimize import least_squares
 
-    from boresight.calibrate.nonlinear import _whiten, noise_whitening
+    from boresight.calibrate.nonlinear import noise_whitening, whiten
     from boresight.geolocate import project
     from boresight.jacobian import projection_jacobian
 
@@ -73,7 +73,7 @@ def main():
     def fun(x):
         s = sim.sensor_nominal.with_values(attitude_bias=x[:3], gimbal_misalignment=x[3:])
         p = project(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h)
-        return _whiten(uv - np.stack([p.u, p.v], axis=1), *w).ravel()
+        return whiten(uv - np.stack([p.u, p.v], axis=1), *w).ravel()
 
     t, res = timed(
         lambda: least_squares(

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from boresight.calibrate import Observations, estimate_linear, estimate_nonlinear
-from boresight.calibrate.nonlinear import _whiten, noise_whitening
+from boresight.calibrate.nonlinear import noise_whitening, whiten
 from boresight.calibrate.result import summarize_fit
 from boresight.errors import InputError
 from boresight.jacobian import projection_jacobian
@@ -39,7 +39,7 @@ def _crb(sensor_true, obs, free):
         sensor_true, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, free, engine="numpy"
     )
     w = noise_whitening(sensor_true, jac.d_meas)
-    j = -_whiten(jac.d_params, *w).reshape(-1, jac.d_params.shape[2])
+    j = -whiten(jac.d_params, *w).reshape(-1, jac.d_params.shape[2])
     return summarize_fit(j, np.zeros((obs.n, 2)), np.zeros((obs.n, 2)), j.shape[1]).covariance
 
 

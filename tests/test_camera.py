@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from boresight.camera import _distort_jacobian, distort, undistort
+from boresight.camera import distort, distort_jacobian, undistort
 
 DIST = (-0.12, 0.03, -0.004, 3e-4, -2e-4)
 F_PX = 3000.0
@@ -29,7 +29,7 @@ def test_no_distortion_is_identity(rng):
 
 def test_distortion_jacobian_matches_finite_differences(rng):
     x, y = rng.uniform(-0.6, 0.6, (2, 1000))
-    jxx, jxy, jyx, jyy = _distort_jacobian(x, y, DIST)
+    jxx, jxy, jyx, jyy = distort_jacobian(x, y, DIST)
     eps = 1e-7
     fx1, fy1 = distort(x + eps, y, DIST)
     fx0, fy0 = distort(x - eps, y, DIST)

@@ -24,7 +24,7 @@ import numpy as np
 
 from boresight.errors import InputError
 
-__all__ = ["Camera", "MIRRORS", "distort", "undistort", "UNDISTORT_TOL_PX"]
+__all__ = ["Camera", "MIRRORS", "distort", "distort_jacobian", "undistort", "UNDISTORT_TOL_PX"]
 
 #: Detector mount mirrors (MODEL.md §3).
 MIRRORS = ("none", "x", "y")
@@ -57,7 +57,7 @@ def distort(x, y, dist):
     return xd, yd
 
 
-def _distort_jacobian(x, y, dist):
+def distort_jacobian(x, y, dist):
     k1, k2, k3, p1, p2 = dist
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -101,7 +101,7 @@ def undistort(xd, yd, dist, f_px):
         rx_, ry_ = fx - xd, fy - yd
         if np.all(np.hypot(rx_, ry_) < tol * 1e-3):
             break
-        jxx, jxy, jyx, jyy = _distort_jacobian(x, y, dist)
+        jxx, jxy, jyx, jyy = distort_jacobian(x, y, dist)
         det = jxx * jyy - jxy * jyx
         with np.errstate(divide="ignore", invalid="ignore"):
             x = x - (jyy * rx_ - jxy * ry_) / det

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight._numba import select
-from boresight.camera import _distort_jacobian, distort
+from boresight.camera import distort, distort_jacobian
 from boresight.chain import gimbal_from_det, intrinsics
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.geodesy.ellipsoid import E2, A
@@ -339,7 +339,7 @@ def projection_jacobian(
     y = g[:, 1] / z
     dist = sensor.camera.distortion
     xd, yd = distort(x, y, dist)
-    jxx, jxy, jyx, jyy = _distort_jacobian(x, y, dist)
+    jxx, jxy, jyx, jyy = distort_jacobian(x, y, dist)
     u = c_u + f_u * xd
     v = c_v + f_v * yd
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from boresight.calibrate.nonlinear import _whiten, noise_whitening
+from boresight.calibrate.nonlinear import noise_whitening, whiten
 from boresight.calibrate.observations import Observations
 from boresight.calibrate.result import (
     Calibration,
@@ -120,8 +120,8 @@ def estimate_linear(
     )
     resid_px = np.stack([obs.frames.u - jac.u, obs.frames.v - jac.v], axis=1)
     whitening = noise_whitening(current, jac.d_meas)
-    resid_w = _whiten(resid_px, *whitening)
-    fit_w = summarize_fit(-_whiten(jac.d_params, *whitening).reshape(-1, 5), resid_w, resid_px, 5)
+    resid_w = whiten(resid_px, *whitening)
+    fit_w = summarize_fit(-whiten(jac.d_params, *whitening).reshape(-1, 5), resid_w, resid_px, 5)
     u, s, vt = np.linalg.svd(x, full_matrices=False)
     cov = (vt.T / s**2) @ vt * s2
     sigma = np.sqrt(np.diag(cov))

@@ -20,7 +20,7 @@ from boresight.jacobian import projection_jacobian
 from boresight.parameters import BY_NAME, PARAMETERS
 from boresight.sensor import SensorModel
 
-__all__ = ["LOSSES", "DEFAULT_F_SCALE", "noise_whitening", "estimate_nonlinear"]
+__all__ = ["LOSSES", "DEFAULT_F_SCALE", "noise_whitening", "whiten", "estimate_nonlinear"]
 
 LOSSES = ("linear", "huber", "soft_l1")
 #: Robust losses start down-weighting at this many σ of the whitened residual.
@@ -58,7 +58,7 @@ def noise_whitening(sensor: SensorModel, d_meas: np.ndarray):
     return l11, l21, l22
 
 
-def _whiten(r, l11, l21, l22):
+def whiten(r, l11, l21, l22):
     """L⁻¹ r for stacks of 2-vectors r (N, 2) or of 2 × P matrices (N, 2, P)."""
     a = 1.0 / l11
     c = 1.0 / l22
@@ -161,11 +161,11 @@ def estimate_nonlinear(
 
     def fun(x):
         j = evaluate(x)
-        return _whiten(u_obs - np.stack([j.u, j.v], axis=1), *whitening).ravel()
+        return whiten(u_obs - np.stack([j.u, j.v], axis=1), *whitening).ravel()
 
     def jac(x):
         j = evaluate(x)
-        return -_whiten(j.d_params, *whitening).reshape(-1, len(names))
+        return -whiten(j.d_params, *whitening).reshape(-1, len(names))
 
     res = least_squares(
         fun,

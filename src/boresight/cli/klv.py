@@ -498,6 +498,6 @@ def _targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path)
     for c in ("frame_index", "track_id"):
         if c in track.columns:
             interp[c] = track[c].to_numpy()
-    from boresight.io.klv_frames import _ordered
+    from boresight.io.klv_frames import ordered_columns
 
-    return _ordered(interp)
+    return ordered_columns(interp)

@@ -20,7 +20,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import math
 
-__all__ = ["UNIVERSAL_KEY", "TAGS", "Packet", "Problem", "decode_stream", "bcc16"]
+__all__ = [
+    "UNIVERSAL_KEY",
+    "TAGS",
+    "Packet",
+    "Problem",
+    "decode_stream",
+    "bcc16",
+    "ber_length",
+    "ber_oid",
+]
 
 UNIVERSAL_KEY = bytes.fromhex("060E2B34020B01010E01030101000000")
 _KEY_TAIL = UNIVERSAL_KEY[5:]  # what survives when the first bytes were cut off
@@ -114,7 +123,7 @@ def bcc16(data: bytes) -> int:
     return ((hi << 8) + lo) & 0xFFFF
 
 
-def _ber_length(buf: bytes, pos: int):
+def ber_length(buf: bytes, pos: int):
     """(length, next position); raises ValueError on a malformed or truncated length."""
     if pos >= len(buf):
         raise ValueError("truncated length")
@@ -127,7 +136,7 @@ def _ber_length(buf: bytes, pos: int):
     return int.from_bytes(buf[pos + 1 : pos + 1 + n], "big"), pos + 1 + n
 
 
-def _ber_oid(buf: bytes, pos: int, end: int):
+def ber_oid(buf: bytes, pos: int, end: int):
     tag = 0
     for _ in range(5):
         if pos >= end:
@@ -196,7 +205,7 @@ def decode_stream(data: bytes):
             break
         key_start, len_pos, rekeyed = found
         try:
-            length, vpos = _ber_length(data, len_pos)
+            length, vpos = ber_length(data, len_pos)
         except ValueError as exc:
             problems.append(Problem(key_start, str(exc)))
             pos = len_pos
@@ -217,8 +226,8 @@ def decode_stream(data: bytes):
         checksum_seen = False
         try:
             while p < end:
-                tag, p = _ber_oid(data, p, end)
-                n, p = _ber_length(data, p)
+                tag, p = ber_oid(data, p, end)
+                n, p = ber_length(data, p)
                 if p + n > end:
                     raise ValueError(f"item tag {tag} runs past the packet end")
                 raw = data[p : p + n]

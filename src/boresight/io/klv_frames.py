@@ -43,6 +43,7 @@ __all__ = [
     "align_pts",
     "vmti_rows",
     "standalone_vmti_rows",
+    "ordered_columns",
     "sensor_for_klv",
     "CORNER_NAMES",
     "POSE_FIELDS",
@@ -241,10 +242,10 @@ def expand_points(
         .sort_values("_order", kind="stable")
         .drop(columns="_order")
     )
-    return _ordered(table.reset_index(drop=True))
+    return ordered_columns(table.reset_index(drop=True))
 
 
-def _ordered(table: pd.DataFrame) -> pd.DataFrame:
+def ordered_columns(table: pd.DataFrame) -> pd.DataFrame:
     lead = [c for c in ("frame_index", "pts_s", "pts_source") if c in table.columns]
     cols = _COLUMNS[:3] + lead + _COLUMNS[3:]
     return table[
@@ -299,7 +300,7 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:  # n
             )
     if not rows:
         return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
-    return _ordered(pd.DataFrame(rows))
+    return ordered_columns(pd.DataFrame(rows))
 
 
 def standalone_vmti_rows(
@@ -355,7 +356,7 @@ def standalone_vmti_rows(
             if col not in interp.columns:
                 interp[col] = pd.Series([None] * len(interp), dtype=object)
             interp.at[k, col] = val
-    return _ordered(interp)
+    return ordered_columns(interp)
 
 
 # --- time: PTS ⇄ precision time stamp --------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from boresight.io.klv import _ber_length, _ber_oid, bcc16
+from boresight.io.klv import bcc16, ber_length, ber_oid
 
 __all__ = ["VMTI_KEY", "Detection", "VmtiSet", "decode_vmti", "decode_vmti_stream", "encode_vmti"]
 
@@ -71,8 +71,8 @@ def _pixel(number: int | None, width: int | None):
 
 def _items(buf: bytes, pos: int, end: int):
     while pos < end:
-        tag, pos = _ber_oid(buf, pos, end)
-        n, pos = _ber_length(buf, pos)
+        tag, pos = ber_oid(buf, pos, end)
+        n, pos = ber_length(buf, pos)
         if pos + n > end:
             raise ValueError(f"item tag {tag} runs past the set's end")
         yield tag, buf[pos : pos + n]
@@ -110,7 +110,7 @@ _VMTI = {
 
 
 def _vtarget(raw: bytes, width: int | None) -> Detection:
-    tid, pos = _ber_oid(raw, 0, len(raw))
+    tid, pos = ber_oid(raw, 0, len(raw))
     d = Detection(tid)
     items = {
         _VTARGET[tag]: _uint(val) for tag, val in _items(raw, pos, len(raw)) if tag in _VTARGET
@@ -153,7 +153,7 @@ def decode_vmti(value: bytes, frame_width_px: int | None = None) -> VmtiSet:
         pos = 0
         while pos < len(series):
             try:
-                n, pos = _ber_length(series, pos)
+                n, pos = ber_length(series, pos)
                 if pos + n > len(series):
                     raise ValueError("VTarget pack runs past the series' end")
                 out.detections.append(_vtarget(series[pos : pos + n], width))
@@ -173,7 +173,7 @@ def decode_vmti_stream(data: bytes):
         if i < 0:
             break
         try:
-            n, vpos = _ber_length(data, i + 16)
+            n, vpos = ber_length(data, i + 16)
         except ValueError as exc:
             problems.append(f"byte {i}: {exc}")
             pos = i + 16
