@@ -2,7 +2,7 @@
 
 :func:`boresight.chain.ecef_from_det` and :func:`~boresight.chain.projection_centre_ecef`
 build their matrices with numpy, which for 10⁶ distinct poses materialises a
-dozen (N, 3, 3) temporaries (≈ 1.5 s, memory-bound).  This kernel computes
+dozen (N, 3, 3) temporaries (memory-bound: docs/performance.md).  This kernel computes
 both per row in registers from the angles — the same formulas, in the same
 order — and is tested against the numpy path (tests/test_kernels.py).
 """

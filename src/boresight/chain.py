@@ -278,7 +278,7 @@ def pixel2ray(sensor: SensorModel, frames: Frames, engine: str = "numba"):
     frames : Frames
         N rows (each with its own pixel).
     engine : {"numba", "numpy"}
-        The compiled kernel (default; ≈ 10× faster for 16.8 M pixels of one frame: 0.2 s vs 2 s) or the
+        The compiled kernel (default; speed in docs/performance.md) or the
         pure-numpy reference it is tested against (tests/test_kernels.py: LOS within 1e-12 rad — the two
         distortion inverses stop ≈ 1e-13 apart — centres within 1e-6 m).
 

@@ -211,7 +211,7 @@ def locate(
     dem : boresight.terrain.DEM, optional
         Terrain: the first crossing of the line of sight (:func:`locate_dem`, with *dem_method*).
     engine : {"numba", "numpy"}
-        The fused compiled kernel (default, ≈ 20× faster) or the pure-numpy
+        The fused compiled kernel (default; docs/performance.md) or the pure-numpy
         reference it is tested against; ``paper`` always runs in numpy.
     refraction : boresight.refraction.Atmosphere or None
         Treat the line of sight as the *apparent* direction and follow the refracted path

@@ -228,7 +228,7 @@ def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str 
         Apparent nadir angle of the line of sight at the camera, rad (0 = straight down).
 
     engine : {"numba", "numpy"}
-        The compiled kernel (default, ≈ 20× faster) or the numpy reference it is tested against.
+        The compiled kernel (default; docs/performance.md) or the numpy reference it is tested against.
 
     Returns
     -------

@@ -42,7 +42,7 @@ def compose(*mats):
     """Matrix product of stacks of 3 × 3 rotations, ``mats[0] @ mats[1] @ …``, broadcasting.
 
     Each argument is (3, 3), (1, 3, 3) or (N, 3, 3).  Equal to ``functools.reduce(np.matmul, mats)``
-    (to rounding); large stacks go through a compiled loop, ≈ 10× faster than numpy's stacked matmul.
+    (to rounding); large stacks go through a compiled loop (docs/performance.md).
     """
     out = np.asarray(mats[0], dtype=float)
     for m in mats[1:]:

@@ -1,7 +1,7 @@
 """Streaming a CSV file or stream in blocks of rows, every cell as text (MODEL.md §13).
 
 The reader under the frames, observations and points readers: blocks cut at line ends outside quotes,
-plain blocks parsed by Apache Arrow (≈ 5× faster), the others by pandas, the result pandas' either way; a
+plain blocks parsed by Apache Arrow (faster: docs/performance.md), the others by pandas, the result pandas' either way; a
 header checked before any row; bytes that are not UTF-8 kept visible (U+FFFD) and their rows reported as
 :class:`RowError` s by :func:`text_errors`.  Rows are numbered from 1 for the first data row (the header is
 row 0).
@@ -52,7 +52,7 @@ def read_csv_chunks(
     Every cell is kept as text, with pandas' reading rules (``skipinitialspace``, blank lines skipped, a
     short row's missing cells empty).  The file is cut into blocks of rows at line ends outside quotes;
     a plain block (no quote character, no space after a comma, the header's field count on every row)
-    is parsed by Apache Arrow's CSV parser — ≈ 5× faster — and any other block by pandas, so the result
+    is parsed by Apache Arrow's CSV parser — faster — and any other block by pandas, so the result
     is pandas' either way (tests/test_io.py).
 
     Raises

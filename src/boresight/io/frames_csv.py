@@ -178,7 +178,7 @@ def numeric_column(
 
 def _parse_floats(text: pd.Series) -> np.ndarray:
     """Text cells → float64, NaN where a cell is not a number.  Arrow's correctly rounded parser when every
-    cell parses (≈ 50× faster than ``pd.to_numeric``), else ``pd.to_numeric(errors="coerce")``."""
+    cell parses (far faster than ``pd.to_numeric``: docs/performance.md), else ``pd.to_numeric(errors="coerce")``."""
     try:
         return pc.cast(pa.array(text, type=pa.string(), from_pandas=True), pa.float64()).to_numpy(
             zero_copy_only=False

@@ -62,8 +62,8 @@ def write_table(table: pd.DataFrame, out: IO[str] | None, header: bool) -> None:
 
     Minimal quoting (a field with a comma, a double quote or a line break is quoted, its quotes doubled),
     empty cells for NaN and None, floats in their shortest round-trip form without a trailing ".0".  Built
-    column-wise with Apache Arrow compute kernels: 1 M rows × 18 columns in ≈ 0.6 s, where
-    ``DataFrame.to_csv`` took 8 s (docs/performance.md).
+    column-wise with Apache Arrow compute kernels: several times faster than ``DataFrame.to_csv``
+    (docs/performance.md).
     """
     stream = out if out is not None else sys.stdout
     if header:

@@ -183,7 +183,7 @@ def _observe(rng, dem, true, nominal, noise, n, range_km, tilt_deg):
 def flight_test(
     seed: int = 7, n_checks: int = 200, n_gcps: int = 60, noise: Noise | None = None
 ) -> FlightTest:
-    """Build the replica (deterministic for a seed; ≈ 5 s)."""
+    """Build the replica (deterministic for a seed)."""
     rng = np.random.default_rng(seed)
     noise = noise or Noise()
     dem, dem_no_geoid = _terrain(seed)

@@ -21,7 +21,7 @@ Per ray:
    is missed, however thin (a ridge clipped by a grazing ray, a sub-millimetre crease).
 
 Measured on the benchmark frame (benchmarks/bench_dem.py; docs/terrain.md): per ray ≈ 2.7 partial
-advances, 2.1 whole-block skips, 2.2 failed block tests and 1.5 cell walks; 3 M rays/s on 2 cores.  Tested against the brute-force march + bisection of
+advances, 2.1 whole-block skips, 2.2 failed block tests and 1.5 cell walks (speed: docs/performance.md).  Tested against the brute-force march + bisection of
 :func:`boresight.terrain.first_hit.first_hit_bruteforce` (tests/test_dem.py::
 test_first_hit_agrees_with_bruteforce_on_rugged_terrain and ::test_grazing_rays_on_dted_agree_with_bruteforce: ≤ 1 mm).
 """
