@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from _factories import random_frames
 from boresight import status as st
 from boresight.camera import Camera
 from boresight.geodesy import ecef2geodetic, geodetic2ecef
@@ -17,28 +18,6 @@ from conftest import full_error_sensor
 ROUNDTRIP_PX = 1e-6  # MODEL.md §7
 ROUNDTRIP_M = 1e-3  # issue 2: ground → pixel → ground
 HEIGHT_TOL_M = 1e-4
-
-
-def random_frames(rng, n, sensor, max_att_deg=30.0, max_gimbal_deg=85.0):
-    cam = sensor.camera
-    lat = rng.uniform(-70, 70, n)
-    lon = rng.uniform(-180, 180, n)
-    h = rng.uniform(3000, 15000, n)
-    yaw = rng.uniform(-180, 180, n)
-    pitch = rng.uniform(-max_att_deg, max_att_deg, n)
-    roll = rng.uniform(-max_att_deg, max_att_deg, n)
-    if sensor.gimbal_type == "roll-pitch":
-        g = np.c_[
-            rng.uniform(-max_gimbal_deg, max_gimbal_deg, n),
-            rng.uniform(-max_gimbal_deg, max_gimbal_deg, n) / 3,
-        ]
-    else:
-        g = np.c_[
-            rng.uniform(-180, 180, n), rng.uniform(-max_gimbal_deg, -5, n), rng.uniform(-10, 10, n)
-        ]
-    u = rng.uniform(-0.5, cam.width_px - 0.5, n)
-    v = rng.uniform(-0.5, cam.height_px - 0.5, n)
-    return Frames.from_degrees(lat, lon, h, yaw, pitch, roll, g, u, v)
 
 
 @pytest.mark.parametrize("gimbal_type", ["roll-pitch", "az-el"])

@@ -294,3 +294,13 @@ def test_ellipsoidal_and_msl_heights_must_agree(plain_sensor):
     assert "by 50.00 m" in errors[0].expected
     assert np.isfinite(frames.lat[0]) and np.isnan(frames.lat[1])  # row 2 is invalid as a whole
     assert frames.h[0] == pytest.approx(9000 + n + 0.3)
+
+
+def test_sensor_file_writes_short_arrays_on_one_line(tmp_path):
+    """As a person writes it (issue 12): ``lever_arm_m = [0.4, 0.2, -1.5]``; long arrays keep one item a line."""
+    sensor = read_sensor(DATA / "sensor_rp.toml")
+    write_sensor(sensor, tmp_path / "s.toml")
+    text = (tmp_path / "s.toml").read_text()
+    assert "lever_arm_m = [0.4, 0.2, -1.5]\n" in text
+    assert "principal_point_offset_px = [12.0, -8.0]\n" in text
+    assert read_sensor(tmp_path / "s.toml").value("lever_arm").tolist() == [0.4, 0.2, -1.5]

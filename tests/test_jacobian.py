@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _factories import random_frames
 from boresight.geolocate import locate, project
 from boresight.jacobian import MEASUREMENTS, projection_jacobian
 from boresight.parameters import PARAMETERS
 from boresight.sensor import Frames
 from conftest import full_error_sensor
-from test_geolocate import random_frames
 
 ALL = [p.name for p in PARAMETERS]
 # central differences with these steps are good to ~1e-6 relative; a wrong term is off by O(1)

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from _factories import random_frames
 from boresight import status as st
 from boresight.geodesy import geodetic2ecef
 from boresight.geolocate import locate
 from boresight.sensor import Frames
 from boresight.terrain import intersect_height
 from conftest import full_error_sensor
-from test_geolocate import random_frames
 
 AGREE_M = 2e-6  # both exact to < 0.1 mm; the kernel latitude (one Bowring update) is good to 2e-13 rad ≈ 1.3 µm
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _factories import random_frames
 from boresight.geodesy import geodetic2ecef
 from boresight.geolocate import locate, project
 from boresight.refraction import STANDARD, Atmosphere, apparent_to_true, true_to_apparent
 from conftest import full_error_sensor
-from test_geolocate import random_frames
 
 R = 6_371_000.0
 

@@ -357,9 +357,29 @@ def sensor_to_dict(sensor: SensorModel) -> dict:
     return doc
 
 
+def _inline_short_arrays(text: str, width: int = 100) -> str:
+    """``key = [\n    1.0,\n    2.0,\n]`` → ``key = [1.0, 2.0]`` where the items are plain values and the line
+    fits in *width* columns: how a person writes ``lever_arm_m = [0.4, 0.2, -1.5]``.  Arrays of arrays (the
+    calibration covariance) keep one inner array per line."""
+    import re
+
+    item = r"[^\[\]\n]+"
+    pattern = re.compile(
+        rf"^(?P<indent>[ ]*)(?P<head>(?:\S.*= )?)\[\n(?P<items>(?:[ ]+{item},\n)+)(?P=indent)\](?P<tail>,?)$",
+        re.M,
+    )
+
+    def join(m):
+        values = [x.strip().rstrip(",") for x in m.group("items").splitlines()]
+        line = f"{m.group('indent')}{m.group('head')}[{', '.join(values)}]{m.group('tail')}"
+        return line if len(line) <= width else m.group(0)
+
+    return pattern.sub(join, text)
+
+
 def write_sensor(sensor: SensorModel, path) -> None:
     """Write a sensor TOML file that :func:`read_sensor` reads back to the same model."""
     header = "# boresight sensor file (MODEL.md §13). Angles in degrees, lengths in metres, pixels in px.\n"
     from boresight.io.atomic import write_text_atomic
 
-    write_text_atomic(path, header + tomli_w.dumps(sensor_to_dict(sensor)))
+    write_text_atomic(path, header + _inline_short_arrays(tomli_w.dumps(sensor_to_dict(sensor))))
