@@ -16,6 +16,7 @@ import numba as nb
 import numpy as np
 
 from boresight._chain_kernel import _elem, _mul
+from boresight._formulas_nb import brown_conrady, brown_conrady_jacobian
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -153,14 +154,8 @@ def jacobian_kernel(
         out_depth[i] = gz
         x = gx / gz
         y = gy / gz
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        jxx = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
-        jxy = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        jyy = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        xd, yd, r2, radial = brown_conrady(x, y, k1, k2, k3, p1, p2)
+        jxx, jxy, jyy = brown_conrady_jacobian(x, y, r2, radial, k1, k2, k3, p1, p2)
         fu = f_u[0] if one_f else f_u[i]
         fv = f_v[0] if one_f else f_v[i]
         out_u[i] = c_u + fu * xd

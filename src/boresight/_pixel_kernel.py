@@ -10,38 +10,35 @@ import math
 import numba as nb
 
 from boresight import status as st
+from boresight._formulas import UNDISTORT_MAX_ITER, UNDISTORT_TOL_PX
+from boresight._formulas_nb import brown_conrady, brown_conrady_jacobian
 from boresight._numba import inline, parallel_kernel
 
 _OK = st.OK
 _NOT_CONVERGED = st.NOT_CONVERGED
 _INVALID_INPUT = st.INVALID_INPUT
-_UNDISTORT_TOL_PX = 1e-6
-_UNDISTORT_MAX_ITER = 30
+_UNDISTORT_TOL_PX = UNDISTORT_TOL_PX
+_UNDISTORT_MAX_ITER = UNDISTORT_MAX_ITER
 
 
 @inline
 def _undistort_one(xd, yd, k1, k2, k3, p1, p2, tol):
     x, y = xd, yd
     for _ in range(_UNDISTORT_MAX_ITER):
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
-        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+        xm, ym, r2, radial = brown_conrady(x, y, k1, k2, k3, p1, p2)
+        fx = xm - xd
+        fy = ym - yd
         if math.sqrt(fx * fx + fy * fy) < tol * 1e-3:
             return x, y, True
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        jxx = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
-        jxy = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        jyy = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        jxx, jxy, jyy = brown_conrady_jacobian(x, y, r2, radial, k1, k2, k3, p1, p2)
         det = jxx * jyy - jxy * jxy
         if det == 0.0:
             break
         x -= (jyy * fx - jxy * fy) / det
         y -= (-jxy * fx + jxx * fy) / det
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
-    fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+    xm, ym, _, _ = brown_conrady(x, y, k1, k2, k3, p1, p2)
+    fx = xm - xd
+    fy = ym - yd
     return x, y, math.sqrt(fx * fx + fy * fy) < tol
 
 

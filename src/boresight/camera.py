@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from boresight._formulas import UNDISTORT_MAX_ITER as _UNDISTORT_MAX_ITER
+from boresight._formulas import UNDISTORT_TOL_PX, brown_conrady, brown_conrady_jacobian
 from boresight.errors import InputError
 
 __all__ = ["Camera", "MIRRORS", "distort", "distort_jacobian", "undistort", "UNDISTORT_TOL_PX"]
@@ -31,8 +33,6 @@ MIRRORS = ("none", "x", "y")
 
 
 #: Back-projection stops when the re-distorted point is this close to the input, px.
-UNDISTORT_TOL_PX = 1e-6
-_UNDISTORT_MAX_ITER = 30
 
 
 def distort(x, y, dist):
@@ -49,24 +49,14 @@ def distort(x, y, dist):
     -------
     x_d, y_d : ndarray
     """
-    k1, k2, k3, p1, p2 = dist
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    xd, yd, _, _ = brown_conrady(x, y, *dist)
     return xd, yd
 
 
 def distort_jacobian(x, y, dist):
-    k1, k2, k3, p1, p2 = dist
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    dradial_dr2 = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    jxx = radial + 2.0 * x * x * dradial_dr2 + 2.0 * p1 * y + 6.0 * p2 * x
-    jxy = 2.0 * x * y * dradial_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
-    jyx = 2.0 * x * y * dradial_dr2 + 2.0 * p1 * x + 2.0 * p2 * y
-    jyy = radial + 2.0 * y * y * dradial_dr2 + 6.0 * p1 * y + 2.0 * p2 * x
-    return jxx, jxy, jyx, jyy
+    _, _, r2, radial = brown_conrady(x, y, *dist)
+    jxx, jxy, jyy = brown_conrady_jacobian(x, y, r2, radial, *dist)
+    return jxx, jxy, jxy, jyy
 
 
 def undistort(xd, yd, dist, f_px):

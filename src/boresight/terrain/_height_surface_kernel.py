@@ -16,6 +16,7 @@ import math
 import numba as nb
 
 from boresight import status as st
+from boresight._formulas import HEIGHT_TOL_M
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, EP2, A, B
 
@@ -23,7 +24,7 @@ _OK = st.OK
 _NO_INTERSECTION = st.NO_INTERSECTION
 _BEHIND_CAMERA = st.BEHIND_CAMERA
 _NOT_CONVERGED = st.NOT_CONVERGED
-_HEIGHT_TOL_M = 1e-4
+_HEIGHT_TOL_M = HEIGHT_TOL_M
 
 
 @inline

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from boresight import status as st
+from boresight._formulas import HEIGHT_TOL_M
 from boresight._numba import select
 from boresight.errors import InputError, shape_error
 from boresight.geodesy import ecef2geodetic, ecef2geodetic_paper, up_ecef
@@ -29,7 +30,7 @@ METHODS = ("exact", "paper")
 
 #: Newton refinement stops at this height residual, m; a ray that does not
 #: get there (a grazing ray whose tangent point moved) is ``not_converged``.
-HEIGHT_TOL_M = 1e-4
+
 _NEWTON_STEPS = 3
 
 

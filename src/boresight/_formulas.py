@@ -1,0 +1,47 @@
+"""Each formula once (STYLE.md §12): arithmetic-only functions shared by the numpy code and the kernels.
+
+Plain arithmetic on their arguments, so the same function runs elementwise on numpy arrays (the reference
+path calls it directly) and on scalars inside compiled kernels (``boresight._formulas_nb`` wraps each with
+``numba.njit(inline="always")``).  The tolerances both engines stop at live here too.  GeographicLib's
+``geomath.py`` plays the same part in that library.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "UNDISTORT_TOL_PX",
+    "UNDISTORT_MAX_ITER",
+    "HEIGHT_TOL_M",
+    "brown_conrady",
+    "brown_conrady_jacobian",
+]
+
+#: distortion inverted (Newton) until the pixel residual is below this (MODEL.md §3 asks for 1e-4 px)
+UNDISTORT_TOL_PX = 1e-6
+UNDISTORT_MAX_ITER = 30
+#: a point on the constant-height surface is within this of the height (MODEL.md §6: 0.1 mm)
+HEIGHT_TOL_M = 1e-4
+
+
+def brown_conrady(x, y, k1, k2, k3, p1, p2):
+    """Brown–Conrady (OpenCV) distortion of normalised coordinates (MODEL.md §3).
+
+    Returns (x_d, y_d, r², radial factor) — the last two for :func:`brown_conrady_jacobian`.
+
+    >>> brown_conrady(0.1, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0)[:2]
+    (0.0999, 0.0)
+    """
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return xd, yd, r2, radial
+
+
+def brown_conrady_jacobian(x, y, r2, radial, k1, k2, k3, p1, p2):
+    """∂(x_d, y_d)/∂(x, y) of :func:`brown_conrady`: (j_xx, j_xy, j_yy); j_yx = j_xy."""
+    dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    jxx = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    jxy = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    jyy = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    return jxx, jxy, jyy

@@ -1,0 +1,11 @@
+"""The formulas of :mod:`boresight._formulas`, compiled for use inside kernels (inlined where called)."""
+
+from __future__ import annotations
+
+from boresight import _formulas as f
+from boresight._numba import inline
+
+__all__ = ["brown_conrady", "brown_conrady_jacobian"]
+
+brown_conrady = inline(f.brown_conrady)
+brown_conrady_jacobian = inline(f.brown_conrady_jacobian)
