@@ -14,6 +14,7 @@ import math
 import numba as nb
 import numpy as np
 
+from boresight._formulas_nb import ecef_from_ned_entries, ecef_xyz, ypr_entries
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -37,15 +38,9 @@ def _ypr(y, p, r, m):
         math.cos(r),
         math.sin(r),
     )
-    m[0, 0] = cy * cp
-    m[0, 1] = cy * sp * sr - sy * cr
-    m[0, 2] = cy * sp * cr + sy * sr
-    m[1, 0] = sy * cp
-    m[1, 1] = sy * sp * sr + cy * cr
-    m[1, 2] = sy * sp * cr - cy * sr
-    m[2, 0] = -sp
-    m[2, 1] = cp * sr
-    m[2, 2] = cp * cr
+    (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2]) = ypr_entries(
+        cy, sy, cp, sp, cr, sr
+    )
 
 
 @inline
@@ -105,9 +100,17 @@ def chain_kernel(
         e_n = np.empty((3, 3))
         sl, cl = math.sin(lat[k]), math.cos(lat[k])
         so, co = math.sin(lon[k]), math.cos(lon[k])
-        e_n[0, 0], e_n[0, 1], e_n[0, 2] = -sl * co, -so, -cl * co
-        e_n[1, 0], e_n[1, 1], e_n[1, 2] = -sl * so, co, -cl * so
-        e_n[2, 0], e_n[2, 1], e_n[2, 2] = cl, 0.0, -sl
+        (
+            e_n[0, 0],
+            e_n[0, 1],
+            e_n[0, 2],
+            e_n[1, 0],
+            e_n[1, 1],
+            e_n[1, 2],
+            e_n[2, 0],
+            e_n[2, 1],
+            e_n[2, 2],
+        ) = ecef_from_ned_entries(sl, cl, so, co)
         att = np.empty((3, 3))
         _ypr(yaw[k], pitch[k], roll[k], att)
         n_b = np.empty((3, 3))
@@ -138,16 +141,7 @@ def chain_kernel(
             for j in range(3):
                 out_rot[k, i, j] = t2[i, j]
         nn = A / math.sqrt(1.0 - E2 * sl * sl)
-        rxy = (nn + h[k]) * cl
-        out_centre[k, 0] = (
-            rxy * co + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
-        )
-        out_centre[k, 1] = (
-            rxy * so + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]
-        )
-        out_centre[k, 2] = (
-            (nn * (1.0 - E2) + h[k]) * sl
-            + e_b[2, 0] * lever[0]
-            + e_b[2, 1] * lever[1]
-            + e_b[2, 2] * lever[2]
-        )
+        x0, y0, z0 = ecef_xyz(nn, sl, cl, so, co, h[k])
+        out_centre[k, 0] = x0 + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
+        out_centre[k, 1] = y0 + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]
+        out_centre[k, 2] = z0 + e_b[2, 0] * lever[0] + e_b[2, 1] * lever[1] + e_b[2, 2] * lever[2]

@@ -8,12 +8,17 @@ path calls it directly) and on scalars inside compiled kernels (``boresight._for
 
 from __future__ import annotations
 
+from boresight.geodesy.ellipsoid import ONE_MINUS_E2
+
 __all__ = [
     "UNDISTORT_TOL_PX",
     "UNDISTORT_MAX_ITER",
     "HEIGHT_TOL_M",
     "brown_conrady",
     "brown_conrady_jacobian",
+    "ypr_entries",
+    "ecef_from_ned_entries",
+    "ecef_xyz",
 ]
 
 #: distortion inverted (Newton) until the pixel residual is below this (MODEL.md §3 asks for 1e-4 px)
@@ -45,3 +50,30 @@ def brown_conrady_jacobian(x, y, r2, radial, k1, k2, k3, p1, p2):
     jxy = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
     jyy = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
     return jxx, jxy, jyy
+
+
+def ypr_entries(cy, sy, cp, sp, cr, sr):
+    """The nine entries (row by row) of ``rz(yaw) @ ry(pitch) @ rx(roll)`` from the angles' cosines and sines."""
+    return (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )
+
+
+def ecef_from_ned_entries(sl, cl, so, co):
+    """The nine entries (row by row) of ``ecef_from_ned`` at latitude (sin, cos) *sl, cl* and longitude
+    *so, co* (MODEL.md §1): columns north, east, down in ECEF."""
+    return (-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl)
+
+
+def ecef_xyz(nn, sl, cl, so, co, h):
+    """Geodetic → ECEF given the prime-vertical radius *nn* = a / sqrt(1 − e² sin²φ) (MODEL.md §1)."""
+    rxy = (nn + h) * cl
+    return rxy * co, rxy * so, (nn * ONE_MINUS_E2 + h) * sl

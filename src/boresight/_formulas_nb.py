@@ -5,7 +5,16 @@ from __future__ import annotations
 from boresight import _formulas as f
 from boresight._numba import inline
 
-__all__ = ["brown_conrady", "brown_conrady_jacobian"]
+__all__ = [
+    "brown_conrady",
+    "brown_conrady_jacobian",
+    "ypr_entries",
+    "ecef_from_ned_entries",
+    "ecef_xyz",
+]
 
 brown_conrady = inline(f.brown_conrady)
 brown_conrady_jacobian = inline(f.brown_conrady_jacobian)
+ypr_entries = inline(f.ypr_entries)
+ecef_from_ned_entries = inline(f.ecef_from_ned_entries)
+ecef_xyz = inline(f.ecef_xyz)

@@ -16,7 +16,12 @@ import numba as nb
 import numpy as np
 
 from boresight._chain_kernel import _elem, _mul
-from boresight._formulas_nb import brown_conrady, brown_conrady_jacobian
+from boresight._formulas_nb import (
+    brown_conrady,
+    brown_conrady_jacobian,
+    ecef_from_ned_entries,
+    ecef_xyz,
+)
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -106,9 +111,9 @@ def jacobian_kernel(
         sl, cl = math.sin(lat[i]), math.cos(lat[i])
         so, co = math.sin(lon[i]), math.cos(lon[i])
         e = fac[0]
-        e[0, 0], e[0, 1], e[0, 2] = -sl * co, -so, -cl * co
-        e[1, 0], e[1, 1], e[1, 2] = -sl * so, co, -cl * so
-        e[2, 0], e[2, 1], e[2, 2] = cl, 0.0, -sl
+        (e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2], e[2, 0], e[2, 1], e[2, 2]) = (
+            ecef_from_ned_entries(sl, cl, so, co)
+        )
         for q in range(3):
             fac[1 + q] = const_mats[q]
         _elem(2, yaw[i], fac[4])
@@ -144,10 +149,10 @@ def jacobian_kernel(
         ly = eb[1, 0] * lever[0] + eb[1, 1] * lever[1] + eb[1, 2] * lever[2]
         lz = eb[2, 0] * lever[0] + eb[2, 1] * lever[1] + eb[2, 2] * lever[2]
         nn = A / math.sqrt(1.0 - E2 * sl * sl)
-        rxy = (nn + h[i]) * cl
-        rx_ = target[i, 0] - (rxy * co + lx)
-        ry_ = target[i, 1] - (rxy * so + ly)
-        rz_ = target[i, 2] - ((nn * (1.0 - E2) + h[i]) * sl + lz)
+        x0, y0, z0 = ecef_xyz(nn, sl, cl, so, co, h[i])
+        rx_ = target[i, 0] - (x0 + lx)
+        ry_ = target[i, 1] - (y0 + ly)
+        rz_ = target[i, 2] - (z0 + lz)
         gx = m[0, 0] * rx_ + m[1, 0] * ry_ + m[2, 0] * rz_
         gy = m[0, 1] * rx_ + m[1, 1] * ry_ + m[2, 1] * rz_
         gz = m[0, 2] * rx_ + m[1, 2] * ry_ + m[2, 2] * rz_

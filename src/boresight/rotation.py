@@ -15,6 +15,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from boresight._formulas import ypr_entries
 from boresight._numba import MATMUL_MIN_ROWS, parallel_kernel, select
 
 __all__ = ["rx", "ry", "rz", "ypr", "ypr_from_matrix", "skew", "mount_matrix", "compose"]
@@ -117,15 +118,8 @@ def ypr(yaw, pitch, roll):
         np.cos(y), np.sin(y), np.cos(p), np.sin(p), np.cos(r), np.sin(r)
     )
     m = np.empty(cy.shape + (3, 3))
-    m[..., 0, 0] = cy * cp
-    m[..., 0, 1] = cy * sp * sr - sy * cr
-    m[..., 0, 2] = cy * sp * cr + sy * sr
-    m[..., 1, 0] = sy * cp
-    m[..., 1, 1] = sy * sp * sr + cy * cr
-    m[..., 1, 2] = sy * sp * cr - cy * sr
-    m[..., 2, 0] = -sp
-    m[..., 2, 1] = cp * sr
-    m[..., 2, 2] = cp * cr
+    for k, value in enumerate(ypr_entries(cy, sy, cp, sp, cr, sr)):
+        m[..., k // 3, k % 3] = value
     return m
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from boresight import _formulas  # a module import: _formulas itself imports geodesy.ellipsoid
 from boresight.geodesy.ellipsoid import E2, EP2, ONE_MINUS_E2, A, B
 
 __all__ = [
@@ -60,9 +61,8 @@ def geodetic2ecef(lat, lon, h):
     h = np.asarray(h, dtype=float)
     slat, clat = np.sin(lat), np.cos(lat)
     n = A / np.sqrt(1.0 - E2 * slat * slat)
-    rxy = (n + h) * clat
     return np.stack(
-        np.broadcast_arrays(rxy * np.cos(lon), rxy * np.sin(lon), (n * ONE_MINUS_E2 + h) * slat),
+        np.broadcast_arrays(*_formulas.ecef_xyz(n, slat, clat, np.sin(lon), np.cos(lon), h)),
         axis=-1,
     )
 
@@ -154,11 +154,9 @@ def ecef_from_ned(lat, lon):
     sp, cp = np.sin(lat), np.cos(lat)
     sl, cl = np.sin(lon), np.cos(lon)
     sp, cp, sl, cl = np.broadcast_arrays(sp, cp, sl, cl)
-    zero = np.zeros_like(sp)
     m = np.empty(sp.shape + (3, 3))
-    m[..., 0, 0], m[..., 0, 1], m[..., 0, 2] = -sp * cl, -sl, -cp * cl
-    m[..., 1, 0], m[..., 1, 1], m[..., 1, 2] = -sp * sl, cl, -cp * sl
-    m[..., 2, 0], m[..., 2, 1], m[..., 2, 2] = cp, zero, -sp
+    for k, value in enumerate(_formulas.ecef_from_ned_entries(sp, cp, sl, cl)):
+        m[..., k // 3, k % 3] = value
     return m
 
 
