@@ -25,10 +25,29 @@ from boresight._formulas_nb import (
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
-__all__ = ["jacobian_kernel", "N_FACTORS"]
+__all__ = [
+    "jacobian_kernel",
+    "N_FACTORS",
+    "F_E",
+    "F_BIAS",
+    "F_ATT",
+    "F_BORE",
+    "F_MIS",
+    "F_GIMBAL",
+    "F_DET",
+    "N_LEVER_FACTORS",
+    "MEAS_FACTORS",
+]
 
-#: factors: E, bias z/y/x, attitude z/y/x, boresight z/y/x, misalignment x/y, gimbal 1/2/3, gimbal_from_det
+#: The chain's factors, in order (MODEL.md §5): ecef_from_ned; attitude bias z, y, x; attitude z, y, x;
+#: boresight z, y, x; gimbal misalignment x, y; gimbal axes 1, 2, 3; gimbal_from_det.  Each name is the
+#: index of its first factor.
+F_E, F_BIAS, F_ATT, F_BORE, F_MIS, F_GIMBAL, F_DET = 0, 1, 4, 7, 10, 12, 15
 N_FACTORS = 16
+#: the factors before the boresight turn the lever arm with them (it is fixed in the body frame)
+N_LEVER_FACTORS = F_BORE
+#: the factors of the measured angles: yaw, pitch, roll, gimbal 1, gimbal 2
+MEAS_FACTORS = (F_ATT, F_ATT + 1, F_ATT + 2, F_GIMBAL, F_GIMBAL + 1)
 
 
 @inline
@@ -36,7 +55,7 @@ def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
     """(T − S [+ L for the factors that turn the lever arm]) × a_k, with a_k = pre[k]·e_axis (ECEF)."""
     px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
     wx, wy, wz = rx_, ry_, rz_
-    if k < 7:
+    if k < N_LEVER_FACTORS:
         wx += lx
         wy += ly
         wz += lz
@@ -110,32 +129,32 @@ def jacobian_kernel(
         fac = np.empty((N_FACTORS, 3, 3))
         sl, cl = math.sin(lat[i]), math.cos(lat[i])
         so, co = math.sin(lon[i]), math.cos(lon[i])
-        e = fac[0]
+        e = fac[F_E]
         (e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2], e[2, 0], e[2, 1], e[2, 2]) = (
             ecef_from_ned_entries(sl, cl, so, co)
         )
         for q in range(3):
-            fac[1 + q] = const_mats[q]
-        _elem(2, yaw[i], fac[4])
-        _elem(1, pitch[i], fac[5])
-        _elem(0, roll[i], fac[6])
+            fac[F_BIAS + q] = const_mats[q]
+        _elem(2, yaw[i], fac[F_ATT])
+        _elem(1, pitch[i], fac[F_ATT + 1])
+        _elem(0, roll[i], fac[F_ATT + 2])
         for q in range(3):
-            fac[7 + q] = const_mats[3 + q]
-        fac[10] = const_mats[6]
-        fac[11] = const_mats[7]
+            fac[F_BORE + q] = const_mats[3 + q]
+        fac[F_MIS] = const_mats[6]
+        fac[F_MIS + 1] = const_mats[7]
         g0 = scale0 * gimbal[i, 0] + offset0
         g1 = scale1 * gimbal[i, 1] + offset1
         if azel:
-            _elem(2, g0, fac[12])
-            _elem(1, g1, fac[13])
-            _elem(0, gimbal[i, 2], fac[14])
+            _elem(2, g0, fac[F_GIMBAL])
+            _elem(1, g1, fac[F_GIMBAL + 1])
+            _elem(0, gimbal[i, 2], fac[F_GIMBAL + 2])
         else:
-            _elem(0, g0, fac[12])
-            _elem(1, g1, fac[13])
+            _elem(0, g0, fac[F_GIMBAL])
+            _elem(1, g1, fac[F_GIMBAL + 1])
             for r in range(3):
                 for c in range(3):
-                    fac[14, r, c] = 1.0 if r == c else 0.0
-        fac[15] = gimbal_from_det
+                    fac[F_GIMBAL + 2, r, c] = 1.0 if r == c else 0.0
+        fac[F_DET] = gimbal_from_det
         # prefix products: pre[k] = fac[0] ... fac[k-1]
         pre = np.empty((N_FACTORS + 1, 3, 3))
         for r in range(3):
@@ -144,7 +163,7 @@ def jacobian_kernel(
         for k in range(N_FACTORS):
             _mul(pre[k], fac[k], pre[k + 1])
         m = pre[N_FACTORS]
-        eb = pre[7]
+        eb = pre[N_LEVER_FACTORS]  # ecef_from_body′
         lx = eb[0, 0] * lever[0] + eb[0, 1] * lever[1] + eb[0, 2] * lever[2]
         ly = eb[1, 0] * lever[0] + eb[1, 1] * lever[1] + eb[1, 2] * lever[2]
         lz = eb[2, 0] * lever[0] + eb[2, 1] * lever[1] + eb[2, 2] * lever[2]
@@ -189,7 +208,7 @@ def jacobian_kernel(
         if meas:
             for q in range(8):
                 if q < 5:
-                    k = (4, 5, 6, 12, 13)[q]
+                    k = MEAS_FACTORS[q]
                     vx, vy, vz = _axis_cross(pre, k, axes[k], rx_, ry_, rz_, lx, ly, lz)
                     cf = 1.0 if q < 3 else meas_coef[q - 3]
                     du, dv = _pixel_rate(

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from boresight._jacobian_kernel import N_LEVER_FACTORS
 from boresight._numba import select
 from boresight.camera import distort, distort_jacobian
 from boresight.chain import gimbal_from_det, intrinsics
@@ -138,7 +139,7 @@ def _position_derivatives(sensor, frames, factors, prefix, m_t, rel, lever, n):
         per_metre = ((de_dlat, 1.0 / m_radius), (de_dlon, 1.0 / (n_radius * clat)))
     e_inv = np.swapaxes(np.broadcast_to(factors[0][0], (n, 3, 3)), -1, -2)
     rest = compose(e_inv, np.broadcast_to(prefix[-1], (n, 3, 3)))  # ned_from_det
-    rest_att = compose(e_inv, np.broadcast_to(prefix[7], (n, 3, 3)))  # ned_from_body′
+    rest_att = compose(e_inv, np.broadcast_to(prefix[N_LEVER_FACTORS], (n, 3, 3)))  # ned_from_body′
     for j, (de, rate) in enumerate(per_metre):
         de = de * np.asarray(rate)[..., None, None]
         dm = np.broadcast_to(compose(de, rest), (n, 3, 3))
@@ -297,7 +298,7 @@ def projection_jacobian(
 
     lever = sensor.value("lever_arm")
     antenna = geodetic2ecef(frames.lat, frames.lon, frames.h)
-    e_b = prefix[7]  # ecef_from_body′ (E · R(δ) · R(ψ, θ, φ))
+    e_b = prefix[N_LEVER_FACTORS]  # ecef_from_body′ (E · R(δ) · R(ψ, θ, φ))
     lever_ecef = np.broadcast_to(e_b @ lever, (n, 3))
     centre = np.broadcast_to(antenna, (n, 3)) + lever_ecef
     target = np.broadcast_to(geodetic2ecef(lat, lon, h), (n, 3))
@@ -317,7 +318,7 @@ def projection_jacobian(
         if not wanted:
             continue
         a_k = np.broadcast_to(prefix[k][..., :, axis], (n, 3))
-        vec = np.cross(arm if k < 7 else rel, a_k)
+        vec = np.cross(arm if k < N_LEVER_FACTORS else rel, a_k)
         for (kind, i), coef in wanted:
             if kind == "meas":
                 dv_m[:, :, i] += coef * vec
