@@ -21,6 +21,24 @@ from boresight.geodesy.ellipsoid import E2, A
 __all__ = ["chain_kernel"]
 
 
+# --- the packed sensor array: every constant of the chain, at named indices, for both compiled chains -----
+#: (boresight.chain.pack_sensor builds it; chain_kernel and jacobian_kernel read it)
+P_SCALE0, P_SCALE1, P_OFFSET0, P_OFFSET1, P_AZEL = 0, 1, 2, 3, 4  # encoder map; az-el/absolute flag
+P_LEVER = 5  # lever arm (3), body frame, m
+P_GIMBAL_FROM_DET = 8  # gimbal_from_det (9, row-major)
+P_BIAS = 17  # R(attitude bias) (9)
+P_BORESIGHT = 26  # body_from_housing = R(boresight) (9)
+P_MISALIGNMENT = 35  # Rx(δα)·Ry(δβ) (9)
+P_FACTORS = 44  # the same one axis at a time: bias z/y/x, boresight z/y/x, misalignment x/y (8 × 9)
+P_SIZE = 116
+
+
+@inline
+def mat(packed, start):
+    """The 3 × 3 matrix stored row-major at *start* of the packed sensor array (a view)."""
+    return packed[start : start + 9].reshape((3, 3))
+
+
 @inline
 def _mul(a, b, out):
     for i in range(3):
@@ -78,16 +96,7 @@ def chain_kernel(
     pitch,
     roll,
     gimbal,
-    azel,
-    bias,
-    body_from_housing,
-    misalignment,
-    gimbal_from_det,
-    scale0,
-    scale1,
-    offset0,
-    offset1,
-    lever,
+    packed,
     out_rot,
     out_centre,
 ):
@@ -95,6 +104,12 @@ def chain_kernel(
 
     ``azel`` selects housing_from_gimbal = Rz·Ry·Rx (az-el, absolute) instead of Rx·Ry (roll-pitch).
     """
+    azel = packed[P_AZEL] != 0.0
+    bias, body_from_housing = mat(packed, P_BIAS), mat(packed, P_BORESIGHT)
+    misalignment, gimbal_from_det = mat(packed, P_MISALIGNMENT), mat(packed, P_GIMBAL_FROM_DET)
+    scale0, scale1 = packed[P_SCALE0], packed[P_SCALE1]
+    offset0, offset1 = packed[P_OFFSET0], packed[P_OFFSET1]
+    lever = packed[P_LEVER : P_LEVER + 3]
     n = lat.shape[0]
     for k in nb.prange(n):
         e_n = np.empty((3, 3))

@@ -15,7 +15,19 @@ import math
 import numba as nb
 import numpy as np
 
-from boresight._chain_kernel import _elem, _mul
+from boresight._chain_kernel import (
+    P_AZEL,
+    P_FACTORS,
+    P_GIMBAL_FROM_DET,
+    P_LEVER,
+    P_OFFSET0,
+    P_OFFSET1,
+    P_SCALE0,
+    P_SCALE1,
+    _elem,
+    _mul,
+    mat,
+)
 from boresight._formulas_nb import (
     brown_conrady,
     brown_conrady_jacobian,
@@ -83,15 +95,8 @@ def jacobian_kernel(
     roll,
     gimbal,
     target,
-    const_mats,
+    packed,
     axes,
-    azel,
-    scale0,
-    scale1,
-    offset0,
-    offset1,
-    gimbal_from_det,
-    lever,
     f_u,
     f_v,
     c_u,
@@ -114,13 +119,20 @@ def jacobian_kernel(
 ):
     """Per observation: predicted (u, v), ∂(u, v)/∂θ into ``out_jac`` (N, 2, P), depth.
 
-    ``const_mats`` (8, 3, 3): bias z/y/x, boresight z/y/x, misalignment x/y.  ``axes`` (16,): the
+    ``packed``: :func:`boresight.chain.pack_sensor` (named indices ``P_*`` of :mod:`boresight._chain_kernel`).
+    ``axes`` (16,): the
     rotation axis of each factor (−1: constant).  ``factor_col`` / ``factor_coef`` (16,): output column
     of each factor's angle (−1: not free) and d(angle)/d(parameter).  ``col_lever`` (3,) columns of the
     lever-arm components (−1: not free).  ``f_u, f_v`` length 1 or N.  With ``meas`` the derivatives
     with respect to the measurements (yaw, pitch, roll, gimbal 1–2, antenna north/east/down) go to
     ``out_meas`` (N, 2, 8); ``meas_coef`` (2,) are the encoder scales of the gimbal angles.
     """
+    const_mats = packed[P_FACTORS : P_FACTORS + 72].reshape((8, 3, 3))
+    azel = packed[P_AZEL] != 0.0
+    scale0, scale1 = packed[P_SCALE0], packed[P_SCALE1]
+    offset0, offset1 = packed[P_OFFSET0], packed[P_OFFSET1]
+    gimbal_from_det = mat(packed, P_GIMBAL_FROM_DET)
+    lever = packed[P_LEVER : P_LEVER + 3]
     n = lat.shape[0]
     n_p = out_jac.shape[2]
     one_f = f_u.shape[0] == 1

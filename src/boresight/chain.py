@@ -115,8 +115,6 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames):
         return np.ascontiguousarray(np.broadcast_to(a, (k,)), dtype=float)
 
     gim = np.ascontiguousarray(np.broadcast_to(frames.gimbal, (k, 3)), dtype=float)
-    offset = sensor.value("gimbal_offset")
-    d_alpha, d_beta = sensor.value("gimbal_misalignment")
     rot = np.empty((k, 3, 3))
     centre = np.empty((k, 3))
     chain_kernel(
@@ -127,20 +125,48 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames):
         rows(frames.pitch),
         rows(frames.roll),
         gim,
-        sensor.gimbal_type != "roll-pitch",
-        ypr(*sensor.value("attitude_bias")),
-        ypr(*sensor.value("boresight")),
-        rx(d_alpha) @ ry(d_beta),
-        gimbal_from_det(sensor),
-        float(sensor.encoder_scale[0]),
-        float(sensor.encoder_scale[1]),
-        float(offset[0]),
-        float(offset[1]),
-        np.asarray(sensor.value("lever_arm"), dtype=float),
+        pack_sensor(sensor),
         rot,
         centre,
     )
     return rot, centre
+
+
+def pack_sensor(sensor: SensorModel) -> np.ndarray:
+    """Every constant of the rotation chain in one float64 array at the named indices ``P_*`` of
+    :mod:`boresight._chain_kernel` — the one input the compiled chain and Jacobian kernels share."""
+    from boresight._chain_kernel import (
+        P_AZEL,
+        P_BIAS,
+        P_BORESIGHT,
+        P_FACTORS,
+        P_GIMBAL_FROM_DET,
+        P_LEVER,
+        P_MISALIGNMENT,
+        P_OFFSET0,
+        P_OFFSET1,
+        P_SCALE0,
+        P_SCALE1,
+        P_SIZE,
+    )
+
+    out = np.zeros(P_SIZE)
+    offset = sensor.value("gimbal_offset")
+    out[P_SCALE0], out[P_SCALE1] = sensor.encoder_scale
+    out[P_OFFSET0], out[P_OFFSET1] = offset[0], offset[1]
+    out[P_AZEL] = float(sensor.gimbal_type != "roll-pitch")
+    out[P_LEVER : P_LEVER + 3] = sensor.value("lever_arm")
+    out[P_GIMBAL_FROM_DET : P_GIMBAL_FROM_DET + 9] = gimbal_from_det(sensor).ravel()
+    bias, bore, (d_alpha, d_beta) = (
+        sensor.value(k) for k in ("attitude_bias", "boresight", "gimbal_misalignment")
+    )
+    out[P_BIAS : P_BIAS + 9] = ypr(*bias).ravel()
+    out[P_BORESIGHT : P_BORESIGHT + 9] = ypr(*bore).ravel()
+    out[P_MISALIGNMENT : P_MISALIGNMENT + 9] = (rx(d_alpha) @ ry(d_beta)).ravel()
+    factors = [rz(bias[0]), ry(bias[1]), rx(bias[2]), rz(bore[0]), ry(bore[1]), rx(bore[2])]
+    factors += [rx(d_alpha), ry(d_beta)]
+    out[P_FACTORS : P_FACTORS + 72] = np.stack(factors).ravel()
+    return out
 
 
 def projection_centre_ecef(sensor: SensorModel, frames: Frames) -> np.ndarray:

@@ -32,7 +32,7 @@ import numpy as np
 from boresight._jacobian_kernel import N_LEVER_FACTORS
 from boresight._numba import select
 from boresight.camera import distort, distort_jacobian
-from boresight.chain import gimbal_from_det, intrinsics
+from boresight.chain import gimbal_from_det, intrinsics, pack_sensor
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.geodesy.ellipsoid import E2, A
 from boresight.parameters import PARAMETERS
@@ -158,21 +158,6 @@ def _projection_jacobian_kernel(
 
     n = max(len(frames), np.size(lat))
     col = {key: j for j, key in enumerate(names)}
-    bias, bore, mis = (
-        sensor.value(k) for k in ("attitude_bias", "boresight", "gimbal_misalignment")
-    )
-    const = np.stack(
-        [
-            rz(bias[0]),
-            ry(bias[1]),
-            rx(bias[2]),
-            rz(bore[0]),
-            ry(bore[1]),
-            rx(bore[2]),
-            rx(mis[0]),
-            ry(mis[1]),
-        ]
-    )
     azel = sensor.gimbal_type != "roll-pitch"
     axes = np.array(
         [-1, 2, 1, 0, 2, 1, 0, 2, 1, 0, 0, 1] + ([2, 1, 0] if azel else [0, 1, -1]) + [-1],
@@ -211,7 +196,6 @@ def _projection_jacobian_kernel(
     out_u, out_v, depth = np.empty(n), np.empty(n), np.empty(n)
     out_jac = np.empty((n, 2, len(names)))
     out_meas = np.empty((n, 2, len(MEASUREMENTS) if measurements else 0))
-    offset = sensor.value("gimbal_offset")
     jacobian_kernel(
         rows(frames.lat),
         rows(frames.lon),
@@ -221,15 +205,8 @@ def _projection_jacobian_kernel(
         rows(frames.roll),
         rows(frames.gimbal, (n, 3)),
         rows(geodetic2ecef(lat, lon, h), (n, 3)),
-        const,
+        pack_sensor(sensor),
         axes,
-        azel,
-        float(sensor.encoder_scale[0]),
-        float(sensor.encoder_scale[1]),
-        float(offset[0]),
-        float(offset[1]),
-        np.ascontiguousarray(gimbal_from_det(sensor)),
-        np.asarray(sensor.value("lever_arm"), dtype=float),
         f_u,
         f_v,
         float(c_u),
