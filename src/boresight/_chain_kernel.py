@@ -14,9 +14,13 @@ import math
 import numba as nb
 import numpy as np
 
-from boresight._formulas_nb import ecef_from_ned_entries, ecef_xyz, ypr_entries
+from boresight._formulas_nb import (
+    ecef_from_ned_entries,
+    ecef_xyz,
+    prime_vertical_radius,
+    ypr_entries,
+)
 from boresight._numba import inline, parallel_kernel
-from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = ["chain_kernel"]
 
@@ -155,7 +159,7 @@ def chain_kernel(
         for i in range(3):
             for j in range(3):
                 out_rot[k, i, j] = t2[i, j]
-        nn = A / math.sqrt(1.0 - E2 * sl * sl)
+        nn = prime_vertical_radius(sl)
         x0, y0, z0 = ecef_xyz(nn, sl, cl, so, co, h[k])
         out_centre[k, 0] = x0 + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
         out_centre[k, 1] = y0 + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]

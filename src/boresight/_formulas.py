@@ -8,7 +8,9 @@ path calls it directly) and on scalars inside compiled kernels (``boresight._for
 
 from __future__ import annotations
 
-from boresight.geodesy.ellipsoid import ONE_MINUS_E2
+import numpy as np
+
+from boresight.geodesy.ellipsoid import E2, ONE_MINUS_E2, A
 
 __all__ = [
     "UNDISTORT_TOL_PX",
@@ -19,6 +21,7 @@ __all__ = [
     "ypr_entries",
     "ecef_from_ned_entries",
     "ecef_xyz",
+    "prime_vertical_radius",
 ]
 
 #: distortion inverted (Newton) until the pixel residual is below this (MODEL.md §3 asks for 1e-4 px)
@@ -77,3 +80,9 @@ def ecef_xyz(nn, sl, cl, so, co, h):
     """Geodetic → ECEF given the prime-vertical radius *nn* = a / sqrt(1 − e² sin²φ) (MODEL.md §1)."""
     rxy = (nn + h) * cl
     return rxy * co, rxy * so, (nn * ONE_MINUS_E2 + h) * sl
+
+
+def prime_vertical_radius(sl):
+    """N(φ) = a / sqrt(1 − e² sin²φ) from sin φ (MODEL.md §1).  ``np.sqrt`` is IEEE-exact on arrays and, in
+    numba, the same instruction as ``math.sqrt``: the engines agree bit for bit."""
+    return A / np.sqrt(1.0 - E2 * sl * sl)

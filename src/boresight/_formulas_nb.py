@@ -11,6 +11,7 @@ __all__ = [
     "ypr_entries",
     "ecef_from_ned_entries",
     "ecef_xyz",
+    "prime_vertical_radius",
 ]
 
 brown_conrady = inline(f.brown_conrady)
@@ -18,3 +19,4 @@ brown_conrady_jacobian = inline(f.brown_conrady_jacobian)
 ypr_entries = inline(f.ypr_entries)
 ecef_from_ned_entries = inline(f.ecef_from_ned_entries)
 ecef_xyz = inline(f.ecef_xyz)
+prime_vertical_radius = inline(f.prime_vertical_radius)

@@ -33,6 +33,7 @@ from boresight._formulas_nb import (
     brown_conrady_jacobian,
     ecef_from_ned_entries,
     ecef_xyz,
+    prime_vertical_radius,
 )
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
@@ -179,7 +180,7 @@ def jacobian_kernel(
         lx = eb[0, 0] * lever[0] + eb[0, 1] * lever[1] + eb[0, 2] * lever[2]
         ly = eb[1, 0] * lever[0] + eb[1, 1] * lever[1] + eb[1, 2] * lever[2]
         lz = eb[2, 0] * lever[0] + eb[2, 1] * lever[1] + eb[2, 2] * lever[2]
-        nn = A / math.sqrt(1.0 - E2 * sl * sl)
+        nn = prime_vertical_radius(sl)
         x0, y0, z0 = ecef_xyz(nn, sl, cl, so, co, h[i])
         rx_ = target[i, 0] - (x0 + lx)
         ry_ = target[i, 1] - (y0 + ly)

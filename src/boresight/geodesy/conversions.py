@@ -60,7 +60,7 @@ def geodetic2ecef(lat, lon, h):
     lon = np.asarray(lon, dtype=float)
     h = np.asarray(h, dtype=float)
     slat, clat = np.sin(lat), np.cos(lat)
-    n = A / np.sqrt(1.0 - E2 * slat * slat)
+    n = _formulas.prime_vertical_radius(slat)
     return np.stack(
         np.broadcast_arrays(*_formulas.ecef_xyz(n, slat, clat, np.sin(lon), np.cos(lon), h)),
         axis=-1,
