@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from boresight.geodesy.ellipsoid import E2, ONE_MINUS_E2, A
+from boresight.geodesy.ellipsoid import E2, EP2, ONE_MINUS_E2, A, B
 
 __all__ = [
     "UNDISTORT_TOL_PX",
@@ -22,6 +22,9 @@ __all__ = [
     "ecef_from_ned_entries",
     "ecef_xyz",
     "prime_vertical_radius",
+    "bowring_step",
+    "geodetic_height",
+    "quadratic_roots",
 ]
 
 #: distortion inverted (Newton) until the pixel residual is below this (MODEL.md §3 asks for 1e-4 px)
@@ -86,3 +89,22 @@ def prime_vertical_radius(sl):
     """N(φ) = a / sqrt(1 − e² sin²φ) from sin φ (MODEL.md §1).  ``np.sqrt`` is IEEE-exact on arrays and, in
     numba, the same instruction as ``math.sqrt``: the engines agree bit for bit."""
     return A / np.sqrt(1.0 - E2 * sl * sl)
+
+
+def bowring_step(z, p, sb, cb):
+    """One Bowring update of the geodetic latitude from the parametric one (sin β, cos β) of a point at
+    distance *p* from the axis and height *z*: (numerator, denominator) of tan φ (MODEL.md §1)."""
+    return z + EP2 * B * sb * sb * sb, p - E2 * A * cb * cb * cb
+
+
+def geodetic_height(p, z, sphi, cphi):
+    """Height above the ellipsoid of a point (p, z) at geodetic latitude (sin φ, cos φ)."""
+    return p * cphi + z * sphi - A * np.sqrt(1.0 - E2 * sphi * sphi)
+
+
+def quadratic_roots(qa, qb, qc):
+    """(discriminant, t1, t2) of qa·t² + 2·qb·t + qc = 0 in the cancellation-free form (the ray ∩ scaled
+    ellipsoid of MODEL.md §6.1); the roots are meaningless where the discriminant is negative."""
+    disc = qb * qb - qa * qc
+    q = -(qb + np.copysign(np.sqrt(disc), qb))
+    return disc, q / qa, qc / q

@@ -12,6 +12,9 @@ __all__ = [
     "ecef_from_ned_entries",
     "ecef_xyz",
     "prime_vertical_radius",
+    "bowring_step",
+    "geodetic_height",
+    "quadratic_roots",
 ]
 
 brown_conrady = inline(f.brown_conrady)
@@ -20,3 +23,6 @@ ypr_entries = inline(f.ypr_entries)
 ecef_from_ned_entries = inline(f.ecef_from_ned_entries)
 ecef_xyz = inline(f.ecef_xyz)
 prime_vertical_radius = inline(f.prime_vertical_radius)
+bowring_step = inline(f.bowring_step)
+geodetic_height = inline(f.geodetic_height)
+quadratic_roots = inline(f.quadratic_roots)

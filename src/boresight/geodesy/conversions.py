@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from boresight import _formulas  # a module import: _formulas itself imports geodesy.ellipsoid
-from boresight.geodesy.ellipsoid import E2, EP2, ONE_MINUS_E2, A, B
+from boresight.geodesy.ellipsoid import E2, ONE_MINUS_E2, A, B
 
 __all__ = [
     "geodetic2ecef",
@@ -102,10 +102,9 @@ def ecef2geodetic(xyz):
     beta = np.arctan2(z * A, p * B)
     for _ in range(_BOWRING_ITERATIONS):
         sb, cb = np.sin(beta), np.cos(beta)
-        lat = np.arctan2(z + EP2 * B * sb * sb * sb, p - E2 * A * cb * cb * cb)
+        lat = np.arctan2(*_formulas.bowring_step(z, p, sb, cb))
         beta = np.arctan2(B * np.sin(lat), A * np.cos(lat))
-    slat, clat = np.sin(lat), np.cos(lat)
-    h = p * clat + z * slat - A * np.sqrt(1.0 - E2 * slat * slat)
+    h = _formulas.geodetic_height(p, z, np.sin(lat), np.cos(lat))
     return lat, lon, h
 
 

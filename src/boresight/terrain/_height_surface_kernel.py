@@ -17,8 +17,9 @@ import numba as nb
 
 from boresight import status as st
 from boresight._formulas import HEIGHT_TOL_M
+from boresight._formulas_nb import bowring_step, geodetic_height, quadratic_roots
 from boresight._numba import inline, parallel_kernel
-from boresight.geodesy.ellipsoid import E2, EP2, A, B
+from boresight.geodesy.ellipsoid import A, B
 
 _OK = st.OK
 _NO_INTERSECTION = st.NO_INTERSECTION
@@ -45,8 +46,7 @@ def _geodetic_sc(x, y, z, updates):
     sphi = 0.0
     cphi = 1.0
     for _ in range(updates):
-        num = z + EP2 * B * sb * sb * sb
-        den = p - E2 * A * cb * cb * cb
+        num, den = bowring_step(z, p, sb, cb)
         rr = math.sqrt(num * num + den * den)
         sphi = num / rr
         cphi = den / rr
@@ -55,7 +55,7 @@ def _geodetic_sc(x, y, z, updates):
         r = math.sqrt(cb * cb + sb * sb)
         cb /= r
         sb /= r
-    h = p * cphi + z * sphi - A * math.sqrt(1.0 - E2 * sphi * sphi)
+    h = geodetic_height(p, z, sphi, cphi)
     return sphi, cphi, h, p
 
 
@@ -82,9 +82,9 @@ def _scaled_root(ox, oy, oz, dx, dy, dz, h_t):
     disc = qb * qb - qa * qc
     if not disc >= 0.0:
         return 0.0, _NO_INTERSECTION
-    q = -(qb + math.copysign(math.sqrt(disc), qb))
-    t1 = q / qa
-    t2 = qc / q if q != 0.0 else t1
+    _, t1, t2 = quadratic_roots(qa, qb, qc)
+    if qb + math.copysign(math.sqrt(disc), qb) == 0.0:  # q = 0: one root only
+        t2 = t1
     t_near = min(t1, t2)
     t_far = max(t1, t2)
     t = t_near if t_near > 0.0 else t_far

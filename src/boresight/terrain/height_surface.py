@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from boresight import status as st
-from boresight._formulas import HEIGHT_TOL_M
+from boresight._formulas import HEIGHT_TOL_M, quadratic_roots
 from boresight._numba import select
 from boresight.errors import InputError, shape_error
 from boresight.geodesy import ecef2geodetic, ecef2geodetic_paper, up_ecef
@@ -87,11 +87,8 @@ def ray_ellipsoid_roots(origin, direction, semi_a, semi_b):
     qa = np.einsum("...i,...i->...", d, d)
     qb = np.einsum("...i,...i->...", o, d)
     qc = np.einsum("...i,...i->...", o, o) - 1.0
-    disc = qb * qb - qa * qc
     with np.errstate(invalid="ignore", divide="ignore"):
-        q = -(qb + np.copysign(np.sqrt(disc), qb))
-        t1 = q / qa
-        t2 = qc / q
+        disc, t1, t2 = quadratic_roots(qa, qb, qc)
     t_near = np.minimum(t1, t2)
     t_far = np.maximum(t1, t2)
     miss = ~(disc >= 0)
