@@ -23,37 +23,29 @@ def run(*args, input=None):
     return CliRunner().invoke(main, list(args), input=input, catch_exceptions=False)
 
 
+def locate_1200(frames, *extra):
+    """``boresight locate`` of *frames* with the test sensor on h = 1200 m, no refraction."""
+    return run(
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        str(frames),
+        "--height",
+        "1200",
+        "--refraction",
+        "none",
+        *extra,
+    )
+
+
 # --- item 6: a given height is not exact ------------------------------------------------------------------------
 
 
 def test_uncertainty_with_a_given_height_warns_once_and_takes_a_sigma(tmp_path):
-    exact = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        FRAMES,
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-        "--uncertainty",
-    )
+    exact = locate_1200(FRAMES, "--uncertainty")
     assert exact.stderr.count("taken as exact (σ_h = 0)") == 1
-    sig = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        FRAMES,
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-        "--uncertainty",
-        "--height-sigma-m",
-        "10",
-    )
+    sig = locate_1200(FRAMES, "--uncertainty", "--height-sigma-m", "10")
     assert "taken as exact" not in sig.stderr
     a, b = (pd.read_csv(io.StringIO(r.stdout)) for r in (exact, sig))
     ok = (a.status == "ok").to_numpy()
@@ -67,20 +59,7 @@ def test_uncertainty_with_a_given_height_warns_once_and_takes_a_sigma(tmp_path):
     frames["target_h_sigma_m"] = ["5", "", "5", "5", "5", "-1"]
     path = tmp_path / "f.csv"
     frames.to_csv(path, index=False)
-    c = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        str(path),
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-        "--uncertainty",
-        "--height-sigma-m",
-        "10",
-    )
+    c = locate_1200(str(path), "--uncertainty", "--height-sigma-m", "10")
     assert c.exit_code == 1 and "row 6: target_h_sigma_m='-1'" in c.stderr
     out = pd.read_csv(io.StringIO(c.stdout))
     assert out.le90_m[0] == pytest.approx(1.6448536269514722 * 5.0, rel=1e-5)
@@ -186,17 +165,7 @@ def test_non_utf8_row_is_reported_and_the_others_written(tmp_path):
     )  # Latin-1 bytes in row 1
     path = tmp_path / "latin.csv"
     path.write_bytes(raw)
-    r = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        str(path),
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-    )
+    r = locate_1200(str(path))
     assert r.exit_code == 1
     assert "ERROR: row 1: note='nad\ufffdr \ufffd': UTF-8 text" in r.stderr
     out = pd.read_csv(io.StringIO(r.stdout))
@@ -279,17 +248,7 @@ def test_absurd_pixel_is_invalid_input_not_behind_camera(tmp_path):
     frames.loc[1, "u_px"] = "-20000"  # extrapolated, 5 image widths out: still a ray
     path = tmp_path / "f.csv"
     frames.to_csv(path, index=False)
-    r = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        str(path),
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-    )
+    r = locate_1200(str(path))
     assert "ERROR: row 1: u_px='1e300': expected a number in [-40960, 45056]" in r.stderr
     out = pd.read_csv(io.StringIO(r.stdout))
     assert out.status[0] == "invalid_input" and out.status[1] != "invalid_input"
