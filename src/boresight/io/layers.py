@@ -37,13 +37,14 @@ def _read_frames(path, sensor):
     return table, concat_frames(frames_list), np.concatenate(gaps)
 
 
-def footprint_rays(sensor, frames, dem=None, height=None, refraction=None):
+def footprint_rays(sensor, frames, dem=None, height=None, refraction=None, h_msl=None):
     """(centre, [4 corners]) :class:`~boresight.geolocate.Located` of each frame's image centre and corner
     pixels (outer pixel edges, ST 0601's order: upper-left, upper-right, lower-right, lower-left), on the DEM
-    (first hit), else on the ellipsoidal *height* (scalar or per frame), else on h = 0."""
+    (first hit), else on the ellipsoidal *height* (scalar or per frame), else on the MSL height *h_msl*
+    (N taken where each ray lands), else on h = 0."""
     from dataclasses import replace
 
-    from boresight.geolocate import locate, locate_dem
+    from boresight.geolocate import locate, locate_dem, locate_msl
 
     n = len(frames)
     w, h = sensor.camera.width_px, sensor.camera.height_px
@@ -57,11 +58,12 @@ def footprint_rays(sensor, frames, dem=None, height=None, refraction=None):
     out = []
     for u, v in pixels:
         f = replace(frames, u=np.full(n, u), v=np.full(n, v))
-        out.append(
-            locate_dem(sensor, f, dem, refraction=refraction)
-            if dem is not None
-            else locate(sensor, f, 0.0 if height is None else height, refraction=refraction)
-        )
+        if dem is not None:
+            out.append(locate_dem(sensor, f, dem, refraction=refraction))
+        elif height is None and h_msl is not None:
+            out.append(locate_msl(sensor, f, h_msl, refraction=refraction))
+        else:
+            out.append(locate(sensor, f, 0.0 if height is None else height, refraction=refraction))
     return out[0], out[1:]
 
 
@@ -89,8 +91,6 @@ def frame_layers(
     """
     import shapely
 
-    from boresight.geolocate import locate_msl
-
     table, frames, gap = _read_frames(frames_path, sensor)
     if "frame_id" in table.columns:
         _, first = np.unique(table["frame_id"].to_numpy(dtype=object), return_index=True)
@@ -106,30 +106,13 @@ def frame_layers(
     sub = frames.take(keep)
     rows = table.iloc[keep].reset_index(drop=True)
     n = keep.size
+    h_msl = None
     if dem is None and height_m is None and "klv_frame_center_h_msl_m" in rows.columns:
         # MSL frame-centre elevation: H + N at each corner's own ground point
-        from dataclasses import replace
-
         h_msl = np.nan_to_num(
-            pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(dtype=float)
+            pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce").to_numpy(float)
         )
-        w, h = sensor.camera.width_px, sensor.camera.height_px
-        pixels = [
-            ((w - 1) / 2.0, (h - 1) / 2.0),
-            (-0.5, -0.5),
-            (w - 0.5, -0.5),
-            (w - 0.5, h - 0.5),
-            (-0.5, h - 0.5),
-        ]
-        located = [
-            locate_msl(
-                sensor, replace(sub, u=np.full(n, u), v=np.full(n, v)), h_msl, refraction=refraction
-            )
-            for u, v in pixels
-        ]
-        centre, corners = located[0], located[1:]
-    else:
-        centre, corners = footprint_rays(sensor, sub, dem, height_m, refraction)
+    centre, corners = footprint_rays(sensor, sub, dem, height_m, refraction, h_msl=h_msl)
 
     def text(col):
         return (
