@@ -85,7 +85,7 @@ def test_geographic_dem_on_another_datum_is_transformed(tmp_path, epsg, lon0, la
     assert (s == st.OK).all()
     # the plane rises 1 m per ≈ 10 m, so height agreement is position agreement / 10: GDAL (through rasterio)
     # and pyproj use the same PROJ transformation for the area (measured ≤ 2.1e-5 m; shifts 119 m, 461 m)
-    assert np.abs(h - expected).max() < 1e-4
+    assert np.abs(h - expected).max() < 3e-5
 
 
 def test_wgs84_geographic_is_not_resampled(tmp_path):

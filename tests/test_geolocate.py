@@ -305,4 +305,4 @@ def test_msl_heights_take_the_geoid_at_the_target_not_at_the_aircraft():
     e, _ = position_errors(out.lat, out.lon, out.h, old.lat, old.lon, old.h)
     # the shortcut's error on the ground, 52–98 km out, where N differs from the aircraft's by up to 17.8 m:
     # measured 1.0–187 m (median 79 m)
-    assert np.median(e) > 50.0 and e.max() > 150.0
+    assert 75.0 < np.median(e) < 83.0 and 1.0 < e.min() and 180.0 < e.max() < 195.0

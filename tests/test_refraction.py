@@ -195,4 +195,4 @@ def test_atmosphere_is_referenced_to_mean_sea_level():
         deviations.append(np.arccos(np.clip(np.sum(chord * los, axis=1), -1, 1)))
         assert -110.0 < n < -100.0 if lon == 78.0 else 60.0 < n < 65.0
     rel = np.abs(deviations[0] / deviations[1] - 1.0)
-    assert rel.max() < 5e-6  # measured 2e-7 … 2.7e-6 (the spheres' radii differ by 168 m)
+    assert rel.max() < 3e-6  # measured 2e-7 … 2.7e-6 (the spheres' radii differ by 168 m)

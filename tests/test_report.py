@@ -104,7 +104,9 @@ def test_demo_report_is_well_formed_small_and_self_contained(demo):
     parser.feed(page)
     assert parser.errors == [] and parser.stack == []
     size = (demo / "report.html").stat().st_size
-    assert size < 2_000_000  # measured 1.19 MB (Leaflet: 0.16 MB of it)
+    assert (
+        1_100_000 < size < 1_300_000
+    )  # measured 1.19 MB (Leaflet: 0.16 MB of it); the bound 2 MB
     assert "http://" not in page.replace("http://www.w3.org", "").split("<script>")[0]
     assert (
         "BSD 2-Clause" in page or "BSD-2-Clause" in page or "Redistribution and use" in page

@@ -494,10 +494,24 @@ def test_damaged_streams_report_and_read_on(tmp_path):
         data[k * 188 + 4 : k * 188 + 188] = bytes(184)
     (tmp_path / "c.ts").write_bytes(bytes(data))
     c = run("klv", tmp_path / "c.ts")
-    assert c.exit_code in (0, 1) and len(_csv(c)) >= 36
+    # those four TS packets held video: the checksum failure is still the only problem, 39 rows (measured)
+    assert c.exit_code == 1 and len(_csv(c)) == 39 and c.stderr.count("ERROR") == 1
     (tmp_path / "t.ts").write_bytes(ts.read_bytes()[: len(data) * 6 // 10])
     t = run("klv", tmp_path / "t.ts")
-    assert t.exit_code in (0, 1) and 15 <= len(_csv(t)) < 40
+    assert t.exit_code == 1 and len(_csv(t)) == 24  # measured: 24 packets before the cut
+    # three TS packets of the KLV stream (PID 0x101) wiped: FFmpeg drops those PES packets silently, the time
+    # stamps say so
+    data = bytearray(ts.read_bytes())
+    klv_packets = [
+        k for k in range(0, len(data), 188) if ((data[k + 1] & 0x1F) << 8 | data[k + 2]) == 0x101
+    ]
+    for k in klv_packets[10:13]:
+        data[k + 4 : k + 188] = bytes(184)
+    (tmp_path / "k.ts").write_bytes(bytes(data))
+    k = run("klv", tmp_path / "k.ts")
+    assert len(_csv(k)) == 36  # 40 − the checksum failure − 3 lost
+    assert "1 gap(s) in the metadata: the time stamps jump by up to 0.800 s" in k.stderr
+    assert "≈ 3 packet(s) missing from the file" in k.stderr
 
 
 def test_fuzz_mutated_ts_files(tmp_path):
@@ -516,7 +530,8 @@ def test_fuzz_mutated_ts_files(tmp_path):
             t = _csv(r)
             ok = t.klv_status == "ok"
             assert (t.lat_deg[ok] != "").all()
-    assert codes.count(2) < 200  # most mutations still read
+    # measured (PyAV 18.1 / FFmpeg 8.1): 216 exit 0, 72 exit 1, 12 exit 2 — most mutations still read
+    assert codes.count(0) >= 190 and codes.count(2) <= 25
 
 
 def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):

@@ -26,6 +26,7 @@ from boresight.io.klv_frames import (
     align_pts,
     expand_points,
     interpolate_poses,
+    metadata_gaps,
     packet_poses,
     sensor_for_klv,
     standalone_vmti_rows,
@@ -298,6 +299,11 @@ def command(
                 [None if not np.isfinite(x) else int(x) for x in times_us],
             )
         pts_s = pts_s - klv_latency_ms / 1000.0
+        gap_note = metadata_gaps(
+            np.asarray(times, dtype=float)
+        )  # every decoded packet, kept or not
+        if gap_note:
+            click.echo(f"warning: {klv_path}: {gap_note}", err=True)
         if kind == "klv":
             chunks = iter([[p for p, k in zip(packets, keep) if k]])
         else:
@@ -339,7 +345,7 @@ def command(
                         else expand_points(poses, width_px, height_px, points)
                     )
                     if len(table):
-                        header = _write(table, out, header, final=False)
+                        header = _write(table, out, header)
                     empty = table
                     n_rows += len(table)
                     n_flagged += int(
@@ -347,7 +353,7 @@ def command(
                     )
                 first += len(chunk)
             if not whole and header:  # nothing to write: the header alone
-                _write(empty if first else pd.DataFrame(), out, True, final=True)
+                _write(empty if first else pd.DataFrame(), out, True)
             if whole:
                 poses = pd.concat(pose_parts, ignore_index=True)
                 if targets_path:
@@ -369,7 +375,7 @@ def command(
                     interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
                     interp.insert(1, "frame_index", np.arange(len(interp)))
                     table = expand_points(interp, width_px, height_px, points)
-                _write(table, out, True, final=True)
+                _write(table, out, True)
                 n_rows, n_flagged = len(table), int((table["klv_status"] != "ok").sum())
         if sensor_out:
             write_sensor(sensor_for_klv(width_px, height_px, hfov), sensor_out)
@@ -451,7 +457,8 @@ def _chunks(packets, keep, size):
         yield chunk
 
 
-def _write(table: pd.DataFrame, out, header: bool, final: bool) -> bool:
+def _write(table: pd.DataFrame, out, header: bool) -> bool:
+    """Append *table* as CSV (with the header when *header*); returns False: the header is written."""
     table.to_csv(out, index=False, header=header, lineterminator="\n", float_format="%.12g")
     return False
 

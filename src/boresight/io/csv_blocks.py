@@ -134,7 +134,8 @@ def _parse_block(
     header: bytes, block: bytes, names: list, label: str, lines_before: int
 ) -> pd.DataFrame:
     try:
-        block.decode("utf-8")
+        if not block.isascii():  # the common case costs one C-level scan, not a decode
+            block.decode("utf-8")
         invalid = False
     except UnicodeDecodeError:
         # one bad row must not stop the others: bad bytes become U+FFFD, and text_errors() names those rows

@@ -41,6 +41,7 @@ __all__ = [
     "expand_points",
     "interpolate_poses",
     "align_pts",
+    "metadata_gaps",
     "vmti_rows",
     "standalone_vmti_rows",
     "ordered_columns",
@@ -268,7 +269,7 @@ def frames_from_packets(
     return expand_points(poses, width_px, height_px, points)
 
 
-def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:  # noqa: D401
+def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
     """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid."""
     from boresight.io.vmti import decode_vmti
 
@@ -357,6 +358,30 @@ def standalone_vmti_rows(
                 interp[col] = pd.Series([None] * len(interp), dtype=object)
             interp.at[k, col] = val
     return ordered_columns(interp)
+
+
+def metadata_gaps(time_us, factor: float = 1.5) -> str:
+    """A sentence about the gaps in a stream's precision time stamps — packets lost in the file (a damaged TS
+    drops whole PES packets without a word from the demuxer) — or "" when there is none: a step longer than
+    *factor* × the stream's median step."""
+    t = (
+        np.sort(np.asarray([x for x in time_us if x is not None and np.isfinite(x)], dtype=float))
+        / 1e6
+    )
+    if t.size < 3:
+        return ""
+    dt = np.diff(t)
+    cadence = float(np.median(dt))
+    if not cadence > 0:
+        return ""
+    big = dt > factor * cadence
+    if not big.any():
+        return ""
+    missing = int(np.sum(np.round(dt[big] / cadence) - 1))
+    return (
+        f"{int(big.sum())} gap(s) in the metadata: the time stamps jump by up to {dt[big].max():.3f} s "
+        f"where the stream's cadence is {cadence:.3f} s (≈ {missing} packet(s) missing from the file)"
+    )
 
 
 # --- time: PTS ⇄ precision time stamp --------------------------------------------------------------------------
