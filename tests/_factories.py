@@ -2,9 +2,54 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from click.testing import CliRunner
 import numpy as np
 
+from boresight.cli import main
 from boresight.sensor import Frames
+
+DATA = Path(__file__).parent / "data"
+SENSOR = str(DATA / "sensor_rp.toml")
+FRAMES = str(DATA / "frames_rp.csv")
+
+
+def run(*args, input=None):
+    """The CLI in-process (click's CliRunner); exceptions propagate."""
+    return CliRunner().invoke(main, [str(a) for a in args], input=input, catch_exceptions=False)
+
+
+def locate_1200(frames, *extra):
+    """``boresight locate`` of *frames* with the test sensor on h = 1200 m, no refraction."""
+    return run(
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        frames,
+        "--height",
+        "1200",
+        "--refraction",
+        "none",
+        *extra,
+    )
+
+
+def project_points(points, *extra):
+    """``boresight project`` of a points file into the test frames, no refraction."""
+    return run(
+        "project",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        FRAMES,
+        "--points",
+        points,
+        "--refraction",
+        "none",
+        *extra,
+    )
 
 
 def random_frames(rng, n, sensor, max_att_deg=30.0, max_gimbal_deg=85.0):

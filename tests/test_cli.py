@@ -10,15 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from _factories import DATA, FRAMES, SENSOR, locate_1200, project_points, run
 from boresight.cli import main
-
-DATA = Path(__file__).parent / "data"
-SENSOR = str(DATA / "sensor_rp.toml")
-FRAMES = str(DATA / "frames_rp.csv")
-
-
-def run(*args, input=None):
-    return CliRunner().invoke(main, list(args), input=input, catch_exceptions=False)
 
 
 def test_locate_golden():
@@ -131,17 +124,7 @@ def test_project_inverts_locate(tmp_path):
     ok = located[located.status == "ok"]
     pts = ok[["frame_id", "target_lat_deg", "target_lon_deg", "target_h_m"]]
     pts.to_csv(tmp_path / "p.csv", index=False)
-    r = run(
-        "project",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        FRAMES,
-        "--points",
-        str(tmp_path / "p.csv"),
-        "--refraction",
-        "none",
-    )
+    r = project_points(str(tmp_path / "p.csv"))
     assert r.exit_code == 1  # the frames file's bad row is still reported
     assert "frames_rp.csv: row 4" in r.stderr
     out = pd.read_csv(io.StringIO(r.stdout))
@@ -171,17 +154,7 @@ def test_project_unknown_frame_id(tmp_path):
     (tmp_path / "p.csv").write_text(
         "frame_id,target_lat_deg,target_lon_deg,target_h_m\nF1,34,107.5,0\nF99,34,107.5,0\n"
     )
-    r = run(
-        "project",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        FRAMES,
-        "--points",
-        str(tmp_path / "p.csv"),
-        "--refraction",
-        "none",
-    )
+    r = project_points(str(tmp_path / "p.csv"))
     assert "ERROR: row 2: frame_id='F99'" in r.stderr
     out = pd.read_csv(io.StringIO(r.stdout))
     assert out.status.tolist()[1] == "invalid_input"
@@ -275,21 +248,7 @@ def test_locate_on_dted(tmp_path, shared_data):
 
 
 def test_refraction_default_and_recorded(tmp_path):
-    plain = pd.read_csv(
-        io.StringIO(
-            run(
-                "locate",
-                "--sensor",
-                SENSOR,
-                "--frames",
-                FRAMES,
-                "--height",
-                "1200",
-                "--refraction",
-                "none",
-            ).stdout
-        )
-    )
+    plain = pd.read_csv(io.StringIO(locate_1200(FRAMES).stdout))
     refr = pd.read_csv(
         io.StringIO(
             run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200").stdout
@@ -322,18 +281,7 @@ def test_refraction_default_and_recorded(tmp_path):
 
 
 def test_locate_uncertainty_columns():
-    r = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        FRAMES,
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-        "--uncertainty",
-    )
+    r = locate_1200(FRAMES, "--uncertainty")
     out = pd.read_csv(io.StringIO(r.stdout))
     ok = out.status == "ok"
     for col in (

@@ -12,32 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from _factories import DATA, FRAMES, SENSOR, locate_1200, run
 from boresight.cli import main
-
-DATA = Path(__file__).parent / "data"
-SENSOR = str(DATA / "sensor_rp.toml")
-FRAMES = str(DATA / "frames_rp.csv")
-
-
-def run(*args, input=None):
-    return CliRunner().invoke(main, list(args), input=input, catch_exceptions=False)
-
-
-def locate_1200(frames, *extra):
-    """``boresight locate`` of *frames* with the test sensor on h = 1200 m, no refraction."""
-    return run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        str(frames),
-        "--height",
-        "1200",
-        "--refraction",
-        "none",
-        *extra,
-    )
-
 
 # --- item 6: a given height is not exact ------------------------------------------------------------------------
 

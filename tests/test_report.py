@@ -33,6 +33,21 @@ needs_browser = pytest.mark.skipif(
 )
 
 
+def locate_test_frames(*args):
+    """``boresight locate`` of the committed test frames with the test sensor, plus *args*."""
+    return CliRunner().invoke(
+        main,
+        [
+            "locate",
+            "--sensor",
+            str(DATA / "sensor_rp.toml"),
+            "--frames",
+            str(DATA / "frames_rp.csv"),
+            *map(str, args),
+        ],
+    )
+
+
 def browse(path: Path, *extra) -> subprocess.CompletedProcess:
     with tempfile.TemporaryDirectory() as profile:
         return subprocess.run(
@@ -140,43 +155,22 @@ def test_demo_report_in_a_real_browser(demo, tmp_path):
 
 @needs_browser
 def test_locate_html_and_report_command(tmp_path):
-    r = CliRunner().invoke(
-        main,
-        [
-            "locate",
-            "--sensor",
-            str(DATA / "sensor_rp.toml"),
-            "--frames",
-            str(DATA / "frames_rp.csv"),
-            "--height",
-            "1200",
-            "--uncertainty",
-            "--height-sigma-m",
-            "5",
-            "--format",
-            "html",
-            "-o",
-            str(tmp_path / "loc.html"),
-        ],
+    r = locate_test_frames(
+        "--height",
+        "1200",
+        "--uncertainty",
+        "--height-sigma-m",
+        "5",
+        "--format",
+        "html",
+        "-o",
+        str(tmp_path / "loc.html"),
     )
     assert r.exit_code == 1 and "wrote" in r.stderr  # exit 1: the frames file has one bad row
     body = rendered(tmp_path / "loc.html")
     assert body["data-errors"] == "0" and body["data-requests"] == "0"
     assert body["data-features"] == "4"  # the 4 ok rows of 6
-    csv = CliRunner().invoke(
-        main,
-        [
-            "locate",
-            "--sensor",
-            str(DATA / "sensor_rp.toml"),
-            "--frames",
-            str(DATA / "frames_rp.csv"),
-            "--height",
-            "1200",
-            "-o",
-            str(tmp_path / "l.csv"),
-        ],
-    )
+    csv = locate_test_frames("--height", "1200", "-o", str(tmp_path / "l.csv"))
     assert csv.exit_code == 1
     rep = CliRunner().invoke(
         main, ["report", "--located", str(tmp_path / "l.csv"), "-o", str(tmp_path / "r.html")]
