@@ -22,6 +22,7 @@ from boresight.camera import Camera
 from boresight.errors import BoresightError, FileFormatError, InputError
 from boresight.geolocate import Located, Projected, locate, locate_dem, locate_msl, project
 from boresight.io import read_frames_csv, read_sensor, write_sensor
+from boresight.orthorectify import Ortho, OrthoGrid, ortho
 from boresight.parameters import PARAMETERS
 from boresight.refraction import STANDARD, Atmosphere
 from boresight.sensor import Frames, Noise, SensorModel
@@ -47,6 +48,9 @@ __all__ = [
     "InputError",
     "Located",
     "Noise",
+    "Ortho",
+    "OrthoGrid",
+    "ortho",
     "PARAMETERS",
     "Projected",
     "SensorModel",

@@ -90,8 +90,10 @@ class DEM:
         lat_mid = self.lat0 + 0.5 * (self.h.shape[0] - 1) * self.dlat
         return float(min(self.dlat * 6.36e6, self.dlon * 6.39e6 * np.cos(lat_mid)))
 
-    def height(self, lat, lon):
+    def height(self, lat, lon, engine: str = "auto"):
         """Bilinear terrain height at (lat, lon) in rad → (h in m, status code) per point.
+
+        *engine*: ``numpy``, ``numba`` (compiled, identical results) or ``auto`` (compiled for ≥ 4096 points).
 
         Status: ``ok``, ``outside_dem`` (not between the outer posts), ``nodata`` (a void among the
         four posts).  Heights are 0 where the status is not ok.
@@ -100,6 +102,15 @@ class DEM:
 
         lat = np.asarray(lat, dtype=float)
         lon = np.asarray(lon, dtype=float)
+        if engine == "numba" or (engine == "auto" and lat.ndim == 1 and lat.size >= 4096):
+            from boresight.terrain._dem_kernel import dem_height_kernel
+
+            lat, lon = (np.ascontiguousarray(a).ravel() for a in np.broadcast_arrays(lat, lon))
+            h = np.empty(lat.shape[0])
+            status = np.empty(lat.shape[0], dtype=np.int8)
+            g = np.ascontiguousarray(self.h, dtype=np.float64)
+            dem_height_kernel(lat, lon, g, self.lat0, self.lon0, self.dlat, self.dlon, h, status)
+            return h, status
         fi = (lat - self.lat0) / self.dlat
         fj = np.mod(lon - self.lon0 + np.pi, 2 * np.pi) - np.pi
         fj = fj / self.dlon

@@ -1,0 +1,281 @@
+"""Compiled kernels of :mod:`boresight.ortho`: output pixel → ground → image position, and resampling.
+
+- :func:`lattice_kernel`: geodetic latitude/longitude of every output pixel centre, bilinear between the
+  nodes of a lattice that PROJ transformed exactly (every ``step`` pixels; the error is measured in
+  tests/test_ortho.py).
+- :func:`project_kernel`: ground point → chord from the projection centre → apparent line of sight
+  (refraction from a per-frame table of the deviation) → detector → distorted pixel, with the statuses of
+  :mod:`boresight.ortho` (``ORTHO_*``); the occlusion test is the first-hit march of
+  :mod:`boresight.terrain._first_hit_kernel`, run afterwards on the pixels still visible.
+- :func:`resample_kernel`: nearest, bilinear (linear extrapolation over the outer half pixel, so a linear
+  field is reproduced exactly up to the image edge) or cubic convolution (Keys, a = −0.5, edge pixels
+  repeated).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from boresight._formulas_nb import brown_conrady, ecef_xyz, prime_vertical_radius, quadratic_roots
+from boresight._numba import inline, parallel_kernel
+from boresight.geodesy.ellipsoid import A, B
+
+#: status codes of the ortho status band (docs/ortho.md)
+ORTHO_NONE = 0
+ORTHO_VISIBLE = 1
+ORTHO_OCCLUDED = 2
+ORTHO_OUTSIDE_IMAGE = 3
+ORTHO_BEYOND_RANGE = 4
+ORTHO_NO_TERRAIN = 5
+#: internal: the point's (azimuth, height, nadir) lies outside the refraction table (rebuilt, never output)
+TABLE_MISS = 255
+_MISS = -999.0
+
+_A = A
+_B = B
+
+
+@parallel_kernel
+def lattice_kernel(lat_nodes, lon_nodes, step, row0, col0, rows, cols, out_lat, out_lon):
+    """Bilinear interpolation of the lattice (nodes every *step* pixels from pixel (row0, col0)) at the
+    pixel centres of a rows × cols block; lon_nodes already unwrapped."""
+    for r in nb.prange(rows):
+        fr = (r + row0) / step
+        i = min(int(fr), lat_nodes.shape[0] - 2)
+        ti = fr - i
+        for c in range(cols):
+            fc = (c + col0) / step
+            j = min(int(fc), lat_nodes.shape[1] - 2)
+            tj = fc - j
+            w00 = (1.0 - ti) * (1.0 - tj)
+            w01 = (1.0 - ti) * tj
+            w10 = ti * (1.0 - tj)
+            w11 = ti * tj
+            k = r * cols + c
+            out_lat[k] = (
+                w00 * lat_nodes[i, j]
+                + w01 * lat_nodes[i, j + 1]
+                + w10 * lat_nodes[i + 1, j]
+                + w11 * lat_nodes[i + 1, j + 1]
+            )
+            out_lon[k] = (
+                w00 * lon_nodes[i, j]
+                + w01 * lon_nodes[i, j + 1]
+                + w10 * lon_nodes[i + 1, j]
+                + w11 * lon_nodes[i + 1, j + 1]
+            )
+
+
+@inline
+def _table_dev(table, grid, az, h, nadir):
+    """Trilinear interpolation of the deviation table at (azimuth, height, nadir angle); −999 outside it."""
+    fa = (az - grid[0]) / grid[1]
+    fh = (h - grid[2]) / grid[3]
+    fn = (nadir - grid[4]) / grid[5]
+    na, nh, nn = table.shape
+    if not (fa >= -1e-9 and fa <= na - 1 + 1e-9):
+        return _MISS
+    if not (fh >= -1e-9 and fh <= nh - 1 + 1e-9):
+        return _MISS
+    if not (fn >= -1e-9 and fn <= nn - 1 + 1e-9):
+        return _MISS
+    ia = min(max(int(fa), 0), max(na - 2, 0))
+    ih = min(max(int(fh), 0), max(nh - 2, 0))
+    jn = min(max(int(fn), 0), nn - 2)
+    ta = fa - ia if na > 1 else 0.0
+    th = fh - ih if nh > 1 else 0.0
+    tn = fn - jn
+    ia1 = ia + 1 if na > 1 else ia
+    ih1 = ih + 1 if nh > 1 else ih
+    out = 0.0
+    for a_i, wa in ((ia, 1.0 - ta), (ia1, ta)):
+        for h_i, wh in ((ih, 1.0 - th), (ih1, th)):
+            w = wa * wh
+            if w != 0.0:
+                out += w * ((1.0 - tn) * table[a_i, h_i, jn] + tn * table[a_i, h_i, jn + 1])
+    return out
+
+
+@parallel_kernel
+def project_kernel(
+    lat,
+    lon,
+    h,
+    ground_ok,
+    centre,
+    rt,
+    frame_axes,
+    intr,
+    dist,
+    width,
+    height,
+    max_range,
+    table,
+    table_grid,
+    refract,
+    out_u,
+    out_v,
+    out_chord,
+    out_range,
+    out_status,
+):
+    """Ground points (rad, rad, m ellipsoidal) → (u, v), unit chord, range and ortho status per point.
+
+    *rt*: detector ← ECEF rotation (3 × 3); *frame_axes*: rows down, north, east at the projection centre;
+    *intr*: (f_u, f_v, c_u, c_v, camera height h0); *table*, *table_grid*: the refraction deviation
+    (apparent − true nadir angle, rad) on a regular (azimuth, height, nadir) grid given by
+    (az0, daz, h0, dh, n0, dn); *refract*: False → no deviation.
+    """
+    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    fu, fv, cu, cv, h_cam = intr[0], intr[1], intr[2], intr[3], intr[4]
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    for i in nb.prange(lat.shape[0]):
+        out_u[i] = math.nan
+        out_v[i] = math.nan
+        out_range[i] = math.nan
+        out_chord[i, 0] = 0.0
+        out_chord[i, 1] = 0.0
+        out_chord[i, 2] = 1.0
+        if not ground_ok[i]:
+            out_status[i] = ORTHO_NO_TERRAIN
+            continue
+        sl = math.sin(lat[i])
+        cl = math.cos(lat[i])
+        so = math.sin(lon[i])
+        co = math.cos(lon[i])
+        x, y, z = ecef_xyz(prime_vertical_radius(sl), sl, cl, so, co, h[i])
+        rx = x - cx
+        ry = y - cy
+        rz = z - cz
+        rng = math.sqrt(rx * rx + ry * ry + rz * rz)
+        out_range[i] = rng
+        dx = rx / rng
+        dy = ry / rng
+        dz = rz / rng
+        out_chord[i, 0] = dx
+        out_chord[i, 1] = dy
+        out_chord[i, 2] = dz
+        if rng > max_range:
+            out_status[i] = ORTHO_BEYOND_RANGE
+            continue
+        # the chord must not dip below the surface of the point's height before reaching it
+        ia = 1.0 / (_A + h[i])
+        ib = 1.0 / (_B + h[i])
+        ox, oy, oz = cx * ia, cy * ia, cz * ib
+        sx, sy, sz = rx * ia, ry * ia, rz * ib
+        disc, t1, t2 = quadratic_roots(
+            sx * sx + sy * sy + sz * sz, ox * sx + oy * sy + oz * sz, ox * ox + oy * oy + oz * oz - 1.0
+        )
+        margin = 1.0 / max(rng, 1.0)
+        if disc >= 0.0:
+            t_near = min(t1, t2)
+            t_far = max(t1, t2)
+            if t_near > 0.0 and t_near < 1.0 - margin and t_far > 1.0 - margin:
+                out_status[i] = ORTHO_BEYOND_RANGE
+                continue
+        ax, ay, az_ = dx, dy, dz
+        if refract:
+            d_comp = dx * frame_axes[0, 0] + dy * frame_axes[0, 1] + dz * frame_axes[0, 2]
+            if d_comp > 0.0 and h_cam > h[i]:
+                nadir = math.acos(min(d_comp, 1.0))
+                north = dx * frame_axes[1, 0] + dy * frame_axes[1, 1] + dz * frame_axes[1, 2]
+                east = dx * frame_axes[2, 0] + dy * frame_axes[2, 1] + dz * frame_axes[2, 2]
+                azimuth = math.atan2(east, north)
+                dev = _table_dev(table, table_grid, azimuth, h[i], nadir)
+                if dev == _MISS:
+                    out_status[i] = TABLE_MISS
+                    continue
+                if not math.isfinite(dev):
+                    out_status[i] = ORTHO_BEYOND_RANGE
+                    continue
+                px = frame_axes[0, 0] - d_comp * dx
+                py = frame_axes[0, 1] - d_comp * dy
+                pz = frame_axes[0, 2] - d_comp * dz
+                pn = math.sqrt(px * px + py * py + pz * pz)
+                if pn > 1e-12:
+                    cd = math.cos(dev)
+                    sd = math.sin(dev)
+                    ax = cd * dx - sd * px / pn
+                    ay = cd * dy - sd * py / pn
+                    az_ = cd * dz - sd * pz / pn
+        zd = rt[2, 0] * ax + rt[2, 1] * ay + rt[2, 2] * az_
+        if not zd > 0.0:
+            out_status[i] = ORTHO_OUTSIDE_IMAGE
+            continue
+        xd = (rt[0, 0] * ax + rt[0, 1] * ay + rt[0, 2] * az_) / zd
+        yd = (rt[1, 0] * ax + rt[1, 1] * ay + rt[1, 2] * az_) / zd
+        xm, ym, _, _ = brown_conrady(xd, yd, k1, k2, k3, p1, p2)
+        u = cu + fu * xm
+        v = cv + fv * ym
+        out_u[i] = u
+        out_v[i] = v
+        if u < -0.5 or u > width - 0.5 or v < -0.5 or v > height - 0.5:
+            out_status[i] = ORTHO_OUTSIDE_IMAGE
+        else:
+            out_status[i] = ORTHO_VISIBLE
+
+
+@inline
+def _keys(t):
+    """Keys' cubic convolution weight (a = −0.5) at distance t."""
+    t = abs(t)
+    if t <= 1.0:
+        return (1.5 * t - 2.5) * t * t + 1.0
+    if t < 2.0:
+        return ((-0.5 * t + 2.5) * t - 4.0) * t + 2.0
+    return 0.0
+
+
+@parallel_kernel
+def resample_kernel(image, u, v, valid, method, lo, hi, out):
+    """Sample *image* (bands, rows, cols) at (u, v) where *valid*; method 0 nearest, 1 bilinear, 2 cubic.
+    Results are clipped to [lo, hi] (the output type's range) before being stored in *out* (bands, N)."""
+    nb_, nr, nc = image.shape
+    for i in nb.prange(u.shape[0]):
+        if not valid[i]:
+            continue
+        x = u[i]
+        y = v[i]
+        if method == 0:
+            c = min(max(int(math.floor(x + 0.5)), 0), nc - 1)
+            r = min(max(int(math.floor(y + 0.5)), 0), nr - 1)
+            for b in range(nb_):
+                out[b, i] = image[b, r, c]
+            continue
+        if method == 1:
+            c0 = min(max(int(math.floor(x)), 0), max(nc - 2, 0))
+            r0 = min(max(int(math.floor(y)), 0), max(nr - 2, 0))
+            c1 = min(c0 + 1, nc - 1)
+            r1 = min(r0 + 1, nr - 1)
+            tx = x - c0 if nc > 1 else 0.0
+            ty = y - r0 if nr > 1 else 0.0
+            for b in range(nb_):
+                val = (1.0 - ty) * ((1.0 - tx) * image[b, r0, c0] + tx * image[b, r0, c1]) + ty * (
+                    (1.0 - tx) * image[b, r1, c0] + tx * image[b, r1, c1]
+                )
+                out[b, i] = min(max(val, lo), hi)
+            continue
+        cf = math.floor(x)
+        rf = math.floor(y)
+        ci = int(cf)
+        ri = int(rf)
+        wx0, wx1, wx2, wx3 = _keys(x - cf + 1.0), _keys(x - cf), _keys(x - cf - 1.0), _keys(x - cf - 2.0)
+        wy0, wy1, wy2, wy3 = _keys(y - rf + 1.0), _keys(y - rf), _keys(y - rf - 1.0), _keys(y - rf - 2.0)
+        c_0, c_1 = min(max(ci - 1, 0), nc - 1), min(max(ci, 0), nc - 1)
+        c_2, c_3 = min(max(ci + 1, 0), nc - 1), min(max(ci + 2, 0), nc - 1)
+        r_0, r_1 = min(max(ri - 1, 0), nr - 1), min(max(ri, 0), nr - 1)
+        r_2, r_3 = min(max(ri + 1, 0), nr - 1), min(max(ri + 2, 0), nr - 1)
+        for b in range(nb_):
+            val = 0.0
+            for r, wy in ((r_0, wy0), (r_1, wy1), (r_2, wy2), (r_3, wy3)):
+                row = (
+                    wx0 * image[b, r, c_0]
+                    + wx1 * image[b, r, c_1]
+                    + wx2 * image[b, r, c_2]
+                    + wx3 * image[b, r, c_3]
+                )
+                val += wy * row
+            out[b, i] = min(max(val, lo), hi)

@@ -1,0 +1,673 @@
+"""Occlusion-aware true orthorectification of (long-range, oblique) frames (docs/ortho.md).
+
+For every pixel of the output grid: its ground point (the pixel centre in the grid's CRS, at the DEM's
+height or a constant ellipsoidal height) → the exact ground → pixel inverse of :func:`boresight.project`
+(refraction included) → the image resampled there.  Ground the image does not cover and ground the
+terrain hides from the camera (first-hit march of the chord, :func:`boresight.terrain.intersect_dem`)
+get no value; a status band says which.
+
+- :func:`ortho`: one frame → arrays (data, status, ground sample distance) on a grid.
+- :func:`default_grid`: the footprint's grid (UTM zone, ground sample distance at the image centre).
+- :func:`ortho_blocks`: the same, block by block (memory bounded by the block, not by the output).
+- :func:`write_cog`: blocks → a Cloud-Optimized GeoTIFF, written atomically.
+- :func:`mosaic_blocks`: many frames onto one grid, per pixel the frame seeing the ground best.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import warnings
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from boresight import status as st
+from boresight._ortho_kernel import (
+    ORTHO_BEYOND_RANGE,
+    ORTHO_NO_TERRAIN,
+    ORTHO_NONE,
+    ORTHO_OCCLUDED,
+    ORTHO_OUTSIDE_IMAGE,
+    ORTHO_VISIBLE,
+    TABLE_MISS,
+    lattice_kernel,
+    project_kernel,
+    resample_kernel,
+)
+from boresight.chain import ecef_from_det, intrinsics, projection_centre_ecef
+from boresight.errors import InputError
+from boresight.sensor import Frames, SensorModel
+
+__all__ = [
+    "OrthoGrid",
+    "Ortho",
+    "OrthoBlock",
+    "ortho",
+    "ortho_blocks",
+    "default_grid",
+    "mosaic_blocks",
+    "write_cog",
+    "read_image",
+    "STATUS_NAMES",
+    "RESAMPLING",
+]
+
+#: the status band's codes
+STATUS_NAMES = {
+    ORTHO_NONE: "none",
+    ORTHO_VISIBLE: "visible",
+    ORTHO_OCCLUDED: "occluded",
+    ORTHO_OUTSIDE_IMAGE: "outside_image",
+    ORTHO_BEYOND_RANGE: "beyond_range",
+    ORTHO_NO_TERRAIN: "no_terrain",
+}
+RESAMPLING = {"nearest": 0, "bilinear": 1, "cubic": 2}
+#: lattice spacing of the exact PROJ transform, output pixels (bilinear between: ≤ 3e-7 m, tests/test_ortho.py)
+LATTICE_STEP = 16
+#: default processing block, output pixels a side
+BLOCK = 1024
+# refraction table: nodes in nadir angle, in height (at most this spacing, m), in azimuth
+_TABLE_NADIR_NODES = 257
+_TABLE_H_STEP_M = 100.0
+_TABLE_AZ_NODES = 5
+
+
+@dataclass(frozen=True)
+class OrthoGrid:
+    """An output raster grid: CRS, affine transform (pixel corner → CRS x, y), size.
+
+    Attributes
+    ----------
+    crs : str
+        Any CRS PROJ knows (``EPSG:32633``, WKT); projected, in metres, for the default grid.
+    transform : affine.Affine
+        rasterio's convention: (col, row) of a pixel's upper-left corner → (x, y).
+    width, height : int
+    """
+
+    crs: str
+    transform: object
+    width: int
+    height: int
+
+    def __post_init__(self):
+        if not (0 < self.width <= 1 << 20 and 0 < self.height <= 1 << 20):
+            raise InputError(f"ortho grid {self.width} × {self.height}: expected 1…1048576 a side")
+
+    @property
+    def resolution(self) -> tuple[float, float]:
+        return abs(self.transform.a), abs(self.transform.e)
+
+    def windows(self, block: int = BLOCK) -> Iterator[tuple[int, int, int, int]]:
+        """(row0, col0, rows, cols) blocks covering the grid, row by row."""
+        for r in range(0, self.height, block):
+            for c in range(0, self.width, block):
+                yield r, c, min(block, self.height - r), min(block, self.width - c)
+
+
+@dataclass
+class OrthoBlock:
+    """One block of an ortho: ``data`` (bands, rows, cols), ``status`` (rows, cols, uint8),
+    ``gsd_m`` (rows, cols: ground sample distance of the image there, m; inf where not visible), and the
+    image position ``u, v`` of each ground point (NaN where behind the camera or without terrain)."""
+
+    row0: int
+    col0: int
+    data: np.ndarray
+    status: np.ndarray
+    gsd_m: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+
+@dataclass
+class Ortho:
+    """An orthorectified frame (:func:`ortho`).
+
+    Attributes
+    ----------
+    data : ndarray, shape (bands, rows, cols)
+        The image resampled on the grid, the input's dtype; ``nodata`` where not visible.
+    status : ndarray of uint8, shape (rows, cols)
+        :data:`STATUS_NAMES` codes: 1 visible, 2 occluded by terrain, 3 outside the image, 4 beyond
+        ``max_range_m`` or the horizon, 5 no terrain (DEM void or outside the DEM).
+    gsd_m : ndarray of float32
+        Ground sample distance of the image at each visible output pixel, m.
+    u, v : ndarray
+        Image position of every output pixel's ground point.
+    grid : OrthoGrid
+    nodata : float
+    """
+
+    data: np.ndarray
+    status: np.ndarray
+    gsd_m: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    grid: OrthoGrid
+    nodata: float
+
+    @property
+    def transform(self):
+        return self.grid.transform
+
+    @property
+    def crs(self) -> str:
+        return self.grid.crs
+
+    @property
+    def mask(self) -> np.ndarray:
+        """True where the output holds image data (status visible)."""
+        return self.status == ORTHO_VISIBLE
+
+
+@dataclass
+class _Geometry:
+    """Everything the kernels need of one frame, computed once."""
+
+    centre: np.ndarray
+    rt: np.ndarray
+    axes: np.ndarray
+    intr: np.ndarray
+    dist: np.ndarray
+    width: int
+    height: int
+    lat: float
+    h_cam: float
+    n_geoid: float
+    atm: object
+    table_cache: dict = field(default_factory=dict)
+
+
+def _single_frame(frame: Frames) -> Frames:
+    if len(frame) != 1:
+        raise InputError(f"ortho: one frame (pose) at a time, got {len(frame)} rows")
+    return frame
+
+
+def _geometry(sensor: SensorModel, frame: Frames, refraction) -> _Geometry:
+    from boresight.chain import row_status
+    from boresight.geodesy import ecef2geodetic
+    from boresight.geodesy.geoid import egm96
+
+    frame = _single_frame(frame)
+    if row_status(frame, check_pixels=False)[0] != st.OK:
+        raise InputError("ortho: the frame's pose or gimbal angles are invalid (NaN or out of range)")
+    centre = projection_centre_ecef(sensor, frame)[0]
+    rt = np.ascontiguousarray(ecef_from_det(sensor, frame)[0].T)
+    lat, lon, h_cam = (float(a[0]) for a in ecef2geodetic(centre[None]))
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    axes = np.array([[-cl * co, -cl * so, -sl], [-sl * co, -sl * so, cl], [-so, co, 0.0]])
+    f_u, f_v, c_u, c_v = intrinsics(sensor, frame)
+    intr = np.array([float(np.ravel(f_u)[0]), float(np.ravel(f_v)[0]), c_u, c_v, h_cam])
+    n_geoid = float(np.nan_to_num(egm96().undulation(np.array([lat]), np.array([lon]))[0]))
+    cam = sensor.camera
+    return _Geometry(
+        centre=centre,
+        rt=rt,
+        axes=axes,
+        intr=intr,
+        dist=np.asarray(cam.distortion, dtype=float),
+        width=cam.width_px,
+        height=cam.height_px,
+        lat=lat,
+        h_cam=h_cam,
+        n_geoid=n_geoid,
+        atm=refraction,
+    )
+
+
+def _refraction_table(g: _Geometry, az_rng, h_rng, nadir_rng):
+    """Deviation (apparent − true nadir angle) on a regular (azimuth, height, nadir) grid spanning the ranges."""
+    from boresight.refraction import _msl_sphere, true_to_apparent
+
+    def nodes(lo, hi, n):
+        if hi - lo < 1e-12:
+            return np.array([lo]), lo, 1.0
+        x = np.linspace(lo, hi, n)
+        return x, lo, (hi - lo) / (n - 1)
+
+    az, az0, daz = nodes(*az_rng, _TABLE_AZ_NODES)
+    n_h = int(min(64, max(2, math.ceil((h_rng[1] - h_rng[0]) / _TABLE_H_STEP_M) + 1)))
+    hh, h0, dh = nodes(*h_rng, n_h)
+    nad, n0, dn = nodes(*nadir_rng, _TABLE_NADIR_NODES)
+    if nad.size < 2:
+        nad, n0, dn = np.array([nadir_rng[0], nadir_rng[0] + 1e-9]), nadir_rng[0], 1e-9
+    A_, H_, N_ = np.meshgrid(az, hh, nad, indexing="ij")
+    radius, h0_msl, ht_msl = _msl_sphere(
+        np.full(A_.shape, g.lat), A_, np.full(A_.shape, g.h_cam), H_, g.n_geoid
+    )
+    app = true_to_apparent(g.atm, radius, h0_msl, N_, ht_msl)
+    table = np.ascontiguousarray(app - N_)
+    return table, np.array([az0, daz, h0, dh, n0, dn])
+
+
+def _lattice(grid: OrthoGrid, transformer, row0, col0, rows, cols, step=LATTICE_STEP):
+    """lat/lon (rad) of the lattice nodes every *step* pixels covering the block (PROJ, exact)."""
+    nr = -(-(rows - 1) // step) + 1 if rows > 1 else 2
+    nc = -(-(cols - 1) // step) + 1 if cols > 1 else 2
+    rr = row0 + 0.5 + step * np.arange(nr, dtype=float)
+    cc = col0 + 0.5 + step * np.arange(nc, dtype=float)
+    C, R = np.meshgrid(cc, rr)
+    t = grid.transform
+    x = t.c + t.a * C + t.b * R
+    y = t.f + t.d * C + t.e * R
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        lon, lat = transformer.transform(x, y)
+    lon = np.asarray(lon, dtype=float)
+    lat = np.asarray(lat, dtype=float)
+    if not (np.all(np.isfinite(lon)) and np.all(np.isfinite(lat))):
+        raise InputError(f"ortho grid: CRS {grid.crs} cannot express some of the block's pixels")
+    ref = lon[0, 0]
+    lon = ref + np.mod(lon - ref + 180.0, 360.0) - 180.0
+    return np.radians(lat), np.radians(lon)
+
+
+def _transformer(crs):
+    import pyproj
+
+    try:
+        return pyproj.Transformer.from_crs(pyproj.CRS.from_user_input(crs), "EPSG:4326", always_xy=True)
+    except pyproj.exceptions.CRSError as exc:
+        raise InputError(f"--crs {crs!r}: {exc}") from None
+
+
+def _ground(grid, transformer, dem, height, row0, col0, rows, cols):
+    """(lat, lon, h, ok) of the block's pixel centres, flat arrays, and the lattice (lat, lon nodes)."""
+    lat_n, lon_n = _lattice(grid, transformer, row0, col0, rows, cols)
+    n = rows * cols
+    lat = np.empty(n)
+    lon = np.empty(n)
+    lattice_kernel(lat_n, lon_n, float(LATTICE_STEP), 0, 0, rows, cols, lat, lon)
+    if dem is not None:
+        h, s = dem.height(lat, lon)
+        ok = s == st.OK
+    else:
+        h = np.full(n, float(height))
+        ok = np.ones(n, dtype=bool)
+    return lat, lon, h, ok, (lat_n, lon_n)
+
+
+def _view_angles(g: _Geometry, chord):
+    """(nadir angle, azimuth) of unit chords at the projection centre, rad."""
+    d_comp = np.clip(chord @ g.axes[0], -1.0, 1.0)
+    return np.arccos(d_comp), np.arctan2(chord @ g.axes[2], chord @ g.axes[1])
+
+
+def _chords(g: _Geometry, lat, lon, h):
+    from boresight.geodesy import geodetic2ecef
+
+    rel = geodetic2ecef(lat, lon, h) - g.centre
+    return rel / np.linalg.norm(rel, axis=-1, keepdims=True)
+
+
+def _pad(lo, hi, frac=1e-3, eps=1e-7):
+    span = hi - lo
+    return lo - frac * span - eps, hi + frac * span + eps
+
+
+def _block_table(g: _Geometry, lat_n, lon_n, h_rng):
+    """The refraction table of a block: its (azimuth, nadir) span from the lattice nodes at the block's lowest
+    and highest ground, padded; points that still fall outside make :func:`_project_block` widen it."""
+    lat = np.concatenate([lat_n.ravel()] * 2)
+    lon = np.concatenate([lon_n.ravel()] * 2)
+    h = np.repeat(np.asarray(h_rng, dtype=float), lat_n.size)
+    nadir, az = _view_angles(g, _chords(g, lat, lon, h))
+    return (float(az.min()), float(az.max())), (float(nadir.min()), float(nadir.max()))
+
+
+def _project_block(g: _Geometry, lat, lon, h, ok, max_range_m, dem, lattice):
+    """(u, v, status) of the block's ground points; occlusion tested against *dem*."""
+    n = lat.shape[0]
+    u = np.empty(n)
+    v = np.empty(n)
+    chord = np.empty((n, 3))
+    rng = np.empty(n)
+    status = np.empty(n, dtype=np.uint8)
+    max_r = np.inf if max_range_m is None else float(max_range_m)
+    args = (lat, lon, h, ok, g.centre, g.rt, g.axes, g.intr, g.dist, g.width, g.height, max_r)
+    outs = (u, v, chord, rng, status)
+    if g.atm is None:
+        table = (np.zeros((1, 1, 2)), np.array([0.0, 1.0, 0.0, 1.0, 0.0, 1.0]))
+        project_kernel(*args, *table, False, *outs)
+    else:
+        hv = h[ok]
+        h_rng = (float(hv.min()), float(hv.max())) if hv.size else (0.0, 0.0)
+        az_rng, nadir_rng = _block_table(g, *lattice, h_rng)
+        for _ in range(3):
+            table = _refraction_table(g, _pad(*az_rng), _pad(*h_rng, eps=1e-3), _pad(*nadir_rng))
+            project_kernel(*args, *table, True, *outs)
+            miss = status == TABLE_MISS
+            if not np.any(miss):
+                break
+            nadir, az = _view_angles(g, chord[miss])
+            az_rng = (min(az_rng[0], float(az.min())), max(az_rng[1], float(az.max())))
+            nadir_rng = (min(nadir_rng[0], float(nadir.min())), max(nadir_rng[1], float(nadir.max())))
+        else:
+            raise RuntimeError("ortho: the refraction table does not cover the block")
+    if dem is not None:
+        from boresight.terrain import intersect_dem
+
+        look = np.flatnonzero(status == ORTHO_VISIBLE)
+        if look.size:
+            centre = np.broadcast_to(g.centre, (look.size, 3))
+            hit = intersect_dem(np.ascontiguousarray(centre), chord[look], dem)
+            d = rng[look]
+            hidden = (hit.status == st.OK) & (hit.t < d - np.maximum(1.0, 1e-5 * d))
+            status[look[hidden]] = ORTHO_OCCLUDED
+    return u, v, status
+
+
+def _gsd(u, v, status, res_x, res_y):
+    """Ground sample distance (m) per output pixel from the image-position gradient over the grid."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        du_dr, du_dc = np.gradient(u) if min(u.shape) > 1 else (np.full_like(u, np.nan),) * 2
+        dv_dr, dv_dc = np.gradient(v) if min(v.shape) > 1 else (np.full_like(v, np.nan),) * 2
+        det = np.abs(du_dc * dv_dr - du_dr * dv_dc) / (res_x * res_y)
+        gsd = 1.0 / np.sqrt(det)
+    gsd = np.where(np.isfinite(gsd), gsd, 1e30)
+    return np.where(status == ORTHO_VISIBLE, gsd, np.inf).astype(np.float32)
+
+
+def _dtype_range(dtype):
+    dtype = np.dtype(dtype)
+    if np.issubdtype(dtype, np.integer):
+        info = np.iinfo(dtype)
+        return float(info.min), float(info.max)
+    return -np.inf, np.inf
+
+
+def default_nodata(dtype) -> float:
+    """NaN for floating-point images, 0 for integer ones."""
+    return math.nan if np.issubdtype(np.dtype(dtype), np.floating) else 0.0
+
+
+def ortho_blocks(
+    sensor: SensorModel,
+    frame: Frames,
+    image: np.ndarray,
+    grid: OrthoGrid,
+    dem=None,
+    height: float | None = None,
+    resampling: str = "bilinear",
+    refraction=None,
+    max_range_m: float | None = None,
+    nodata: float | None = None,
+    block: int = BLOCK,
+) -> Iterator[OrthoBlock]:
+    """:func:`ortho` block by block (see there); yields :class:`OrthoBlock` in row-major order."""
+    image = _check_image(sensor, image)
+    _check_surface(dem, height)
+    if resampling not in RESAMPLING:
+        raise InputError(f"resampling {resampling!r}: expected one of {', '.join(RESAMPLING)}")
+    if max_range_m is not None and not (math.isfinite(max_range_m) and max_range_m > 0):
+        raise InputError(f"max_range_m={max_range_m!r}: expected a positive number of metres")
+    g = _geometry(sensor, frame, refraction)
+    transformer = _transformer(grid.crs)
+    nodata = default_nodata(image.dtype) if nodata is None else float(nodata)
+    lo, hi = _dtype_range(image.dtype)
+    res_x, res_y = grid.resolution
+    for row0, col0, rows, cols in grid.windows(block):
+        lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
+        u, v, status = _project_block(g, lat, lon, h, ok, max_range_m, dem, lattice)
+        n = rows * cols
+        out = np.empty((image.shape[0], n), dtype=np.float64)
+        out[:] = nodata
+        resample_kernel(image, u, v, status == ORTHO_VISIBLE, RESAMPLING[resampling], lo, hi, out)
+        if np.issubdtype(image.dtype, np.integer):
+            out = np.rint(out)
+        data = out.astype(image.dtype).reshape(image.shape[0], rows, cols)
+        status = status.reshape(rows, cols)
+        u = u.reshape(rows, cols)
+        v = v.reshape(rows, cols)
+        yield OrthoBlock(row0, col0, data, status, _gsd(u, v, status, res_x, res_y), u, v)
+
+
+def ortho(
+    sensor: SensorModel,
+    frame: Frames,
+    image,
+    dem=None,
+    height: float | None = None,
+    grid: OrthoGrid | None = None,
+    resampling: str = "bilinear",
+    refraction=None,
+    max_range_m: float | None = None,
+    resolution_m: float | None = None,
+    crs: str = "utm",
+    nodata: float | None = None,
+) -> Ortho:
+    """Orthorectify one frame.
+
+    Parameters
+    ----------
+    sensor : SensorModel
+    frame : Frames
+        One row: the pose and gimbal angles (u, v ignored).
+    image : ndarray, shape (bands, rows, cols) or (rows, cols)
+        Any dtype; rows × cols must be the sensor's height_px × width_px.
+    dem : boresight.terrain.DEM, optional
+        The terrain: heights and the occlusion test.  Or *height*: a constant ellipsoidal height, m.
+    grid : OrthoGrid, optional
+        Default :func:`default_grid` (with *resolution_m*, *crs*, *max_range_m*).
+    resampling : {"nearest", "bilinear", "cubic"}
+    refraction : boresight.refraction.Atmosphere or None
+        The same atmosphere as ``locate``/``project`` (the CLI's default is US-76).
+    max_range_m : float, optional
+        Ground farther from the camera gets status beyond_range.
+    nodata : float, optional
+        Value of pixels without data (default NaN for float images, 0 for integers).
+
+    Returns
+    -------
+    Ortho
+        The whole grid in memory; for large outputs use :func:`ortho_blocks` / :func:`write_cog`.
+
+    Examples
+    --------
+    >>> import numpy as np, boresight as bs
+    >>> sensor = bs.SensorModel(bs.Camera.from_focal_mm(64, 48, 50.0, 10.0), "roll-pitch")
+    >>> frame = bs.Frames.from_degrees(34.0, 108.0, 3000.0, 0.0, 0.0, 0.0, [-60.0, 0.0], 0.0, 0.0)
+    >>> img = np.arange(64 * 48, dtype=np.float32).reshape(1, 48, 64)
+    >>> o = bs.ortho(sensor, frame, img, height=0.0)
+    >>> o.grid.crs, o.data.shape[0], bool(o.mask.any())
+    ('EPSG:32649', 1, True)
+    """
+    image = _check_image(sensor, image)
+    if grid is None:
+        grid = default_grid(
+            sensor,
+            frame,
+            dem=dem,
+            height=height,
+            resolution_m=resolution_m,
+            crs=crs,
+            max_range_m=max_range_m,
+            refraction=refraction,
+        )
+    nodata = default_nodata(image.dtype) if nodata is None else float(nodata)
+    data = np.empty((image.shape[0], grid.height, grid.width), dtype=image.dtype)
+    status = np.empty((grid.height, grid.width), dtype=np.uint8)
+    gsd = np.empty((grid.height, grid.width), dtype=np.float32)
+    u = np.empty((grid.height, grid.width))
+    v = np.empty((grid.height, grid.width))
+    for b in ortho_blocks(
+        sensor, frame, image, grid, dem, height, resampling, refraction, max_range_m, nodata
+    ):
+        r = slice(b.row0, b.row0 + b.status.shape[0])
+        c = slice(b.col0, b.col0 + b.status.shape[1])
+        data[:, r, c] = b.data
+        status[r, c] = b.status
+        gsd[r, c] = b.gsd_m
+        u[r, c] = b.u
+        v[r, c] = b.v
+    return Ortho(data, status, gsd, u, v, grid, nodata)
+
+
+def _check_image(sensor: SensorModel, image) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = image[None]
+    if image.ndim != 3:
+        raise InputError(f"image: expected (bands, rows, cols), got shape {image.shape}")
+    cam = sensor.camera
+    if image.shape[1:] != (cam.height_px, cam.width_px):
+        raise InputError(
+            f"image: {image.shape[2]} × {image.shape[1]} px, but the sensor's camera is "
+            f"{cam.width_px} × {cam.height_px} px (width_px × height_px)"
+        )
+    if image.dtype.kind not in "uif" or image.dtype.itemsize > 8:
+        raise InputError(f"image: data type {image.dtype} is not supported (integers or floats)")
+    return np.ascontiguousarray(image)
+
+
+def _check_surface(dem, height):
+    if (dem is None) == (height is None):
+        raise InputError("ortho: give exactly one of a DEM or a constant height")
+    if height is not None and not (math.isfinite(height) and -12_000 <= height <= 10_000):
+        raise InputError(f"height={height!r}: expected an ellipsoidal height in [-12000, 10000] m")
+
+
+def utm_crs(lat_deg: float, lon_deg: float) -> str:
+    """The WGS 84 UTM zone (EPSG:326zz north, 327zz south) of a point (standard 6° zones)."""
+    zone = int(math.floor((((lon_deg + 180.0) % 360.0)) / 6.0)) + 1
+    zone = min(max(zone, 1), 60)
+    return f"EPSG:{32600 + zone if lat_deg >= 0 else 32700 + zone}"
+
+
+def _surface_points(sensor, frame, u, v, dem, height, refraction):
+    from boresight.geolocate import locate
+
+    f = _replace_pixels(frame, u, v)
+    if dem is not None:
+        return locate(sensor, f, dem=dem, refraction=refraction)
+    return locate(sensor, f, height=np.full(u.size, float(height)), refraction=refraction)
+
+
+def _replace_pixels(frame: Frames, u, v) -> Frames:
+    from dataclasses import replace
+
+    return replace(frame, u=np.asarray(u, dtype=float), v=np.asarray(v, dtype=float))
+
+
+def pixel_gsd(sensor, frame, u, v, dem=None, height=None, refraction=None) -> float:
+    """Ground sample distance at image pixel (u, v), m: the square root of the ground area the pixel covers
+    (from its four located corners); NaN where a corner does not reach the surface."""
+    du = np.array([-0.5, 0.5, 0.5, -0.5])
+    dv = np.array([-0.5, -0.5, 0.5, 0.5])
+    loc = _surface_points(sensor, frame, u + du, v + dv, dem, height, refraction)
+    if not np.all(loc.status == st.OK):
+        return math.nan
+    from boresight.geodesy import geodetic2ecef
+
+    p = geodetic2ecef(loc.lat, loc.lon, loc.h)
+    return float(math.sqrt(0.5 * np.linalg.norm(np.cross(p[2] - p[0], p[3] - p[1]))))
+
+
+def footprint(sensor, frame, dem=None, height=None, refraction=None, max_range_m=None, n=65):
+    """An n × n lattice of image pixels located on the surface: (u, v, lat, lon) of those with status ok
+    and within *max_range_m* (rad)."""
+    cam = sensor.camera
+    uu, vv = np.meshgrid(
+        np.linspace(-0.5, cam.width_px - 0.5, n), np.linspace(-0.5, cam.height_px - 0.5, n)
+    )
+    u, v = uu.ravel(), vv.ravel()
+    loc = _surface_points(sensor, frame, u, v, dem, height, refraction)
+    ok = loc.status == st.OK
+    if max_range_m is not None:
+        from boresight.geodesy import geodetic2ecef
+
+        centre = projection_centre_ecef(sensor, frame)[0]
+        rng = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - centre, axis=-1)
+        ok &= rng <= max_range_m
+    return u[ok], v[ok], loc.lat[ok], loc.lon[ok]
+
+
+def _default_resolution(sensor, frame, u, v, dem, height, refraction) -> float:
+    """The ground sample distance at the image centre, or, where the centre does not reach the ground, at the
+    footprint pixel nearest to it (3 significant digits)."""
+    cu, cv = sensor.camera.centre_px
+    order = np.argsort(np.hypot(u - cu, v - cv))
+    for uc, vc in [(cu, cv)] + [(u[k], v[k]) for k in order[:8]]:
+        g = pixel_gsd(sensor, frame, uc, vc, dem, height, refraction)
+        if math.isfinite(g) and g > 0:
+            return float(f"{g:.3g}")
+    raise InputError("ortho: cannot measure the ground sample distance; give --resolution-m")
+
+
+def default_grid(
+    sensor: SensorModel,
+    frame: Frames,
+    dem=None,
+    height: float | None = None,
+    resolution_m: float | None = None,
+    crs: str = "utm",
+    max_range_m: float | None = None,
+    refraction=None,
+) -> OrthoGrid:
+    """The grid of a frame's footprint: its bounding box in *crs* (``utm``: the zone of the footprint's
+    centre), clipped at *max_range_m* and at the DEM's edge, with *resolution_m* (default: the ground sample
+    distance at the image centre, 3 significant digits).
+
+    The footprint is a 65 × 65 lattice of image pixels located on the surface; pixels whose line of sight
+    misses it (above the horizon, off the DEM) or lies beyond *max_range_m* do not count.
+    """
+    _check_surface(dem, height)
+    frame = _single_frame(frame)
+    u, v, lat, lon = footprint(sensor, frame, dem, height, refraction, max_range_m)
+    if lat.size == 0:
+        raise InputError(
+            "ortho: no part of the image reaches the ground"
+            + (" within --max-range-m" if max_range_m is not None else "")
+        )
+    lat_d, lon_d = np.degrees(lat), np.degrees(lon)
+    ref = lon_d[0]
+    lon_d = ref + np.mod(lon_d - ref + 180.0, 360.0) - 180.0
+    if crs in (None, "utm"):
+        crs = utm_crs(float(np.median(lat_d)), float(np.median(lon_d)))
+    if resolution_m is None:
+        resolution_m = _default_resolution(sensor, frame, u, v, dem, height, refraction)
+    return grid_for(lat_d, lon_d, crs, resolution_m, dem)
+
+
+def grid_for(lat_deg, lon_deg, crs, resolution_m, dem=None) -> OrthoGrid:
+    """The grid of *resolution_m* covering points (degrees) in *crs*, clipped to the DEM's bounds."""
+    import pyproj
+    from affine import Affine
+
+    if not (math.isfinite(resolution_m) and resolution_m > 0):
+        raise InputError(f"--resolution-m {resolution_m!r}: expected a positive number of metres")
+    try:
+        fwd = pyproj.Transformer.from_crs("EPSG:4326", pyproj.CRS.from_user_input(crs), always_xy=True)
+    except pyproj.exceptions.CRSError as exc:
+        raise InputError(f"--crs {crs!r}: {exc}") from None
+    x, y = fwd.transform(np.asarray(lon_deg), np.asarray(lat_deg))
+    x, y = np.asarray(x), np.asarray(y)
+    ok = np.isfinite(x) & np.isfinite(y)
+    if not np.any(ok):
+        raise InputError(f"--crs {crs}: the footprint cannot be expressed in it")
+    x0, x1, y0, y1 = x[ok].min(), x[ok].max(), y[ok].min(), y[ok].max()
+    if dem is not None:
+        la0, la1, lo0, lo1 = (math.degrees(b) for b in dem.bounds)
+        bl = np.linspace(0, 1, 33)
+        edge_lat = np.concatenate([la0 + (la1 - la0) * bl, np.full(33, la1), la1 - (la1 - la0) * bl, np.full(33, la0)])
+        edge_lon = np.concatenate([np.full(33, lo0), lo0 + (lo1 - lo0) * bl, np.full(33, lo1), lo1 - (lo1 - lo0) * bl])
+        ex, ey = fwd.transform(edge_lon, edge_lat)
+        x0, x1 = max(x0, np.nanmin(ex)), min(x1, np.nanmax(ex))
+        y0, y1 = max(y0, np.nanmin(ey)), min(y1, np.nanmax(ey))
+        if not (x1 > x0 and y1 > y0):
+            raise InputError("ortho: the footprint does not overlap the DEM")
+    r = float(resolution_m)
+    x0 = math.floor(x0 / r) * r
+    y1 = math.ceil(y1 / r) * r
+    width = max(1, math.ceil((x1 - x0) / r))
+    height = max(1, math.ceil((y1 - y0) / r))
+    if width * height > 1 << 34:
+        raise InputError(
+            f"ortho grid {width} × {height} at {r} m: too large; give a coarser --resolution-m or --max-range-m"
+        )
+    return OrthoGrid(str(crs), Affine(r, 0.0, x0, 0.0, -r, y1), width, height)

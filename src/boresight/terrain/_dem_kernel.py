@@ -1,0 +1,48 @@
+"""Compiled :meth:`boresight.terrain.DEM.height` (bilinear between posts), the numpy method being its
+reference (tests/test_ortho.py: identical to the last bit)."""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+from boresight import status as st
+from boresight._numba import parallel_kernel
+
+_OK = st.OK
+_NODATA = st.NODATA
+_OUTSIDE_DEM = st.OUTSIDE_DEM
+
+
+@parallel_kernel
+def dem_height_kernel(lat, lon, g, lat0, lon0, dlat, dlon, out_h, out_status):
+    """Bilinear height of grid *g* (row 0 south) at (lat, lon) rad: status ok, nodata (a void among the
+    four posts) or outside_dem; height 0 where not ok."""
+    n, m = g.shape
+    two_pi = 2.0 * math.pi
+    for k in nb.prange(lat.shape[0]):
+        fi = (lat[k] - lat0) / dlat
+        x = lon[k] - lon0 + math.pi
+        fj = (x - two_pi * math.floor(x / two_pi)) - math.pi
+        fj = fj / dlon
+        if not (fi >= 0.0 and fi <= n - 1 and fj >= 0.0 and fj <= m - 1):
+            out_h[k] = 0.0
+            out_status[k] = _OUTSIDE_DEM
+            continue
+        i0 = min(int(math.floor(fi)), n - 2)
+        j0 = min(int(math.floor(fj)), m - 2)
+        ti = fi - i0
+        tj = fj - j0
+        val = (
+            (1 - ti) * (1 - tj) * g[i0, j0]
+            + (1 - ti) * tj * g[i0, j0 + 1]
+            + ti * (1 - tj) * g[i0 + 1, j0]
+            + ti * tj * g[i0 + 1, j0 + 1]
+        )
+        if math.isfinite(val):
+            out_h[k] = val
+            out_status[k] = _OK
+        else:
+            out_h[k] = 0.0
+            out_status[k] = _NODATA
