@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 from boresight._formulas_nb import brown_conrady, ecef_xyz, prime_vertical_radius, quadratic_roots
 from boresight._numba import inline, parallel_kernel
@@ -167,7 +166,9 @@ def project_kernel(
         ox, oy, oz = cx * ia, cy * ia, cz * ib
         sx, sy, sz = rx * ia, ry * ia, rz * ib
         disc, t1, t2 = quadratic_roots(
-            sx * sx + sy * sy + sz * sz, ox * sx + oy * sy + oz * sz, ox * ox + oy * oy + oz * oz - 1.0
+            sx * sx + sy * sy + sz * sz,
+            ox * sx + oy * sy + oz * sz,
+            ox * ox + oy * oy + oz * oz - 1.0,
         )
         margin = 1.0 / max(rng, 1.0)
         if disc >= 0.0:
@@ -262,8 +263,18 @@ def resample_kernel(image, u, v, valid, method, lo, hi, out):
         rf = math.floor(y)
         ci = int(cf)
         ri = int(rf)
-        wx0, wx1, wx2, wx3 = _keys(x - cf + 1.0), _keys(x - cf), _keys(x - cf - 1.0), _keys(x - cf - 2.0)
-        wy0, wy1, wy2, wy3 = _keys(y - rf + 1.0), _keys(y - rf), _keys(y - rf - 1.0), _keys(y - rf - 2.0)
+        wx0, wx1, wx2, wx3 = (
+            _keys(x - cf + 1.0),
+            _keys(x - cf),
+            _keys(x - cf - 1.0),
+            _keys(x - cf - 2.0),
+        )
+        wy0, wy1, wy2, wy3 = (
+            _keys(y - rf + 1.0),
+            _keys(y - rf),
+            _keys(y - rf - 1.0),
+            _keys(y - rf - 2.0),
+        )
         c_0, c_1 = min(max(ci - 1, 0), nc - 1), min(max(ci, 0), nc - 1)
         c_2, c_3 = min(max(ci + 1, 0), nc - 1), min(max(ci + 2, 0), nc - 1)
         r_0, r_1 = min(max(ri - 1, 0), nr - 1), min(max(ri, 0), nr - 1)

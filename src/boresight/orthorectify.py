@@ -15,12 +15,13 @@ get no value; a status band says which.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+import contextlib
+from dataclasses import dataclass, field
 import math
 import os
 import tempfile
 import warnings
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,7 +51,6 @@ __all__ = [
     "default_grid",
     "mosaic_blocks",
     "write_cog",
-    "read_image",
     "STATUS_NAMES",
     "RESAMPLING",
 ]
@@ -195,7 +195,9 @@ def _geometry(sensor: SensorModel, frame: Frames, refraction) -> _Geometry:
 
     frame = _single_frame(frame)
     if row_status(frame, check_pixels=False)[0] != st.OK:
-        raise InputError("ortho: the frame's pose or gimbal angles are invalid (NaN or out of range)")
+        raise InputError(
+            "ortho: the frame's pose or gimbal angles are invalid (NaN or out of range)"
+        )
     centre = projection_centre_ecef(sensor, frame)[0]
     rt = np.ascontiguousarray(ecef_from_det(sensor, frame)[0].T)
     lat, lon, h_cam = (float(a[0]) for a in ecef2geodetic(centre[None]))
@@ -271,7 +273,9 @@ def _transformer(crs):
     import pyproj
 
     try:
-        return pyproj.Transformer.from_crs(pyproj.CRS.from_user_input(crs), "EPSG:4326", always_xy=True)
+        return pyproj.Transformer.from_crs(
+            pyproj.CRS.from_user_input(crs), "EPSG:4326", always_xy=True
+        )
     except pyproj.exceptions.CRSError as exc:
         raise InputError(f"--crs {crs!r}: {exc}") from None
 
@@ -346,7 +350,10 @@ def _project_block(g: _Geometry, lat, lon, h, ok, max_range_m, dem, lattice):
                 break
             nadir, az = _view_angles(g, chord[miss])
             az_rng = (min(az_rng[0], float(az.min())), max(az_rng[1], float(az.max())))
-            nadir_rng = (min(nadir_rng[0], float(nadir.min())), max(nadir_rng[1], float(nadir.max())))
+            nadir_rng = (
+                min(nadir_rng[0], float(nadir.min())),
+                max(nadir_rng[1], float(nadir.max())),
+            )
         else:
             raise RuntimeError("ortho: the refraction table does not cover the block")
     if dem is not None:
@@ -386,6 +393,28 @@ def default_nodata(dtype) -> float:
     return math.nan if np.issubdtype(np.dtype(dtype), np.floating) else 0.0
 
 
+def _frame_block(
+    g, image, lat, lon, h, ok, lattice, dem, rows, cols, method, lo, hi, nodata, max_range_m
+):
+    """One frame on one block: (data (bands, rows, cols), status, u, v)."""
+    u, v, status = _project_block(g, lat, lon, h, ok, max_range_m, dem, lattice)
+    out = np.empty((image.shape[0], rows * cols), dtype=np.float64)
+    out[:] = nodata
+    resample_kernel(image, u, v, status == ORTHO_VISIBLE, method, lo, hi, out)
+    if np.issubdtype(image.dtype, np.integer):
+        out = np.rint(out)
+    data = out.astype(image.dtype).reshape(image.shape[0], rows, cols)
+    return data, status.reshape(rows, cols), u.reshape(rows, cols), v.reshape(rows, cols)
+
+
+def _check_options(dem, height, resampling, max_range_m):
+    _check_surface(dem, height)
+    if resampling not in RESAMPLING:
+        raise InputError(f"resampling {resampling!r}: expected one of {', '.join(RESAMPLING)}")
+    if max_range_m is not None and not (math.isfinite(max_range_m) and max_range_m > 0):
+        raise InputError(f"max_range_m={max_range_m!r}: expected a positive number of metres")
+
+
 def ortho_blocks(
     sensor: SensorModel,
     frame: Frames,
@@ -398,14 +427,12 @@ def ortho_blocks(
     max_range_m: float | None = None,
     nodata: float | None = None,
     block: int = BLOCK,
+    with_gsd: bool = True,
 ) -> Iterator[OrthoBlock]:
-    """:func:`ortho` block by block (see there); yields :class:`OrthoBlock` in row-major order."""
+    """:func:`ortho` block by block (see there); yields :class:`OrthoBlock` in row-major order.
+    ``with_gsd=False`` skips the ground sample distance (``gsd_m`` is then all inf)."""
     image = _check_image(sensor, image)
-    _check_surface(dem, height)
-    if resampling not in RESAMPLING:
-        raise InputError(f"resampling {resampling!r}: expected one of {', '.join(RESAMPLING)}")
-    if max_range_m is not None and not (math.isfinite(max_range_m) and max_range_m > 0):
-        raise InputError(f"max_range_m={max_range_m!r}: expected a positive number of metres")
+    _check_options(dem, height, resampling, max_range_m)
     g = _geometry(sensor, frame, refraction)
     transformer = _transformer(grid.crs)
     nodata = default_nodata(image.dtype) if nodata is None else float(nodata)
@@ -413,18 +440,262 @@ def ortho_blocks(
     res_x, res_y = grid.resolution
     for row0, col0, rows, cols in grid.windows(block):
         lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
-        u, v, status = _project_block(g, lat, lon, h, ok, max_range_m, dem, lattice)
-        n = rows * cols
-        out = np.empty((image.shape[0], n), dtype=np.float64)
-        out[:] = nodata
-        resample_kernel(image, u, v, status == ORTHO_VISIBLE, RESAMPLING[resampling], lo, hi, out)
-        if np.issubdtype(image.dtype, np.integer):
-            out = np.rint(out)
-        data = out.astype(image.dtype).reshape(image.shape[0], rows, cols)
-        status = status.reshape(rows, cols)
-        u = u.reshape(rows, cols)
-        v = v.reshape(rows, cols)
-        yield OrthoBlock(row0, col0, data, status, _gsd(u, v, status, res_x, res_y), u, v)
+        data, status, u, v = _frame_block(
+            g,
+            image,
+            lat,
+            lon,
+            h,
+            ok,
+            lattice,
+            dem,
+            rows,
+            cols,
+            RESAMPLING[resampling],
+            lo,
+            hi,
+            nodata,
+            max_range_m,
+        )
+        gsd = (
+            _gsd(u, v, status, res_x, res_y)
+            if with_gsd
+            else np.full(status.shape, np.inf, np.float32)
+        )
+        yield OrthoBlock(row0, col0, data, status, gsd, u, v)
+
+
+@dataclass
+class MosaicBlock:
+    """One block of a mosaic: ``data`` (bands, rows, cols), ``status`` (the best any frame gives: visible,
+    else occluded, no_terrain, beyond_range, outside_image), ``source`` (1-based index of the frame whose
+    pixel was taken, 0 where none), ``gsd_m``."""
+
+    row0: int
+    col0: int
+    data: np.ndarray
+    status: np.ndarray
+    source: np.ndarray
+    gsd_m: np.ndarray
+
+
+# preference among the reasons for no data: a pixel any frame saw occluded is occluded
+_REASON_RANK = {
+    ORTHO_OCCLUDED: 4,
+    ORTHO_NO_TERRAIN: 3,
+    ORTHO_BEYOND_RANGE: 2,
+    ORTHO_OUTSIDE_IMAGE: 1,
+}
+
+
+def _grid_bbox(grid: OrthoGrid, lat, lon, pad: float = 0.1):
+    """(row0, row1, col0, col1) of points (rad) in grid pixels, padded by *pad* of the box."""
+    import pyproj
+
+    fwd = pyproj.Transformer.from_crs(
+        "EPSG:4326", pyproj.CRS.from_user_input(grid.crs), always_xy=True
+    )
+    x, y = fwd.transform(np.degrees(lon), np.degrees(lat))
+    inv = ~grid.transform
+    c, r = inv * (np.asarray(x), np.asarray(y))
+    r0, r1, c0, c1 = np.nanmin(r), np.nanmax(r), np.nanmin(c), np.nanmax(c)
+    dr, dc = pad * (r1 - r0) + 2, pad * (c1 - c0) + 2
+    return r0 - dr, r1 + dr, c0 - dc, c1 + dc
+
+
+def mosaic_blocks(
+    sensor: SensorModel,
+    frames: Iterable[tuple[Frames, object]],
+    grid: OrthoGrid,
+    dem=None,
+    height: float | None = None,
+    resampling: str = "bilinear",
+    refraction=None,
+    max_range_m: float | None = None,
+    nodata: float | None = None,
+    block: int = BLOCK,
+) -> Iterator[MosaicBlock]:
+    """Many frames onto one grid: per output pixel, of the frames that see the ground there (status
+    visible), the one with the smallest ground sample distance wins.
+
+    *frames*: (frame, image) pairs; an image may be a callable returning the array (it is then loaded when a
+    block first needs it, and kept).  All images must have the same number of bands and dtype.
+    """
+    _check_options(dem, height, resampling, max_range_m)
+    items = list(frames)
+    if not items:
+        raise InputError("mosaic: no frames")
+    geoms, boxes = [], []
+    for frame, _ in items:
+        geoms.append(_geometry(sensor, frame, refraction))
+        u, v, lat, lon = footprint(sensor, frame, dem, height, refraction, max_range_m)
+        complete = lat.size == 65 * 65 or max_range_m is not None
+        boxes.append(_grid_bbox(grid, lat, lon) if complete and lat.size else None)
+    images: dict[int, np.ndarray] = {}
+
+    def image_of(k):
+        if k not in images:
+            img = items[k][1]
+            img = img() if callable(img) else img
+            images[k] = _check_image(sensor, img)
+        return images[k]
+
+    first = image_of(0)
+    bands, dtype = first.shape[0], first.dtype
+    nodata = default_nodata(dtype) if nodata is None else float(nodata)
+    lo, hi = _dtype_range(dtype)
+    method = RESAMPLING[resampling]
+    transformer = _transformer(grid.crs)
+    res_x, res_y = grid.resolution
+    for row0, col0, rows, cols in grid.windows(block):
+        lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
+        data = np.full((bands, rows, cols), nodata, dtype=dtype)
+        status = np.full((rows, cols), ORTHO_OUTSIDE_IMAGE, dtype=np.uint8)
+        source = np.zeros((rows, cols), dtype=np.int64)
+        best = np.full((rows, cols), np.inf, dtype=np.float32)
+        for k, g in enumerate(geoms):
+            box = boxes[k]
+            if box is not None and (
+                box[1] < row0 or box[0] > row0 + rows or box[3] < col0 or box[2] > col0 + cols
+            ):
+                continue
+            img = image_of(k)
+            if img.shape[0] != bands or img.dtype != dtype:
+                raise InputError(
+                    f"mosaic: frame {k + 1}'s image has {img.shape[0]} band(s) of {img.dtype}, the first "
+                    f"{bands} of {dtype}: a mosaic needs them alike"
+                )
+            d, s_, u, v = _frame_block(
+                g,
+                img,
+                lat,
+                lon,
+                h,
+                ok,
+                lattice,
+                dem,
+                rows,
+                cols,
+                method,
+                lo,
+                hi,
+                nodata,
+                max_range_m,
+            )
+            gsd = _gsd(u, v, s_, res_x, res_y)
+            win = (s_ == ORTHO_VISIBLE) & (gsd < best)
+            data[:, win] = d[:, win]
+            best[win] = gsd[win]
+            source[win] = k + 1
+            keep = (status != ORTHO_VISIBLE) & (_rank(s_) > _rank(status))
+            status[keep] = s_[keep]
+            status[win] = ORTHO_VISIBLE
+        yield MosaicBlock(row0, col0, data, status, source, best)
+
+
+def _rank(status):
+    table = np.zeros(256, dtype=np.int8)
+    for code, r in _REASON_RANK.items():
+        table[code] = r
+    table[ORTHO_VISIBLE] = 9
+    return table[status]
+
+
+def write_cog(
+    path,
+    blocks: Iterable,
+    grid: OrthoGrid,
+    bands: int,
+    dtype,
+    nodata: float,
+    tags=None,
+    band_names=(),
+    extra=("status",),
+):
+    """Write blocks (:class:`OrthoBlock` or :class:`MosaicBlock`) as a Cloud-Optimized GeoTIFF at *path*.
+
+    Bands: the image's, then one per name in *extra* (``status``; ``source`` for a mosaic), all in *dtype*
+    (the caller widens it where the extra bands would not fit).  The blocks go to a tiled GeoTIFF beside *path*, which GDAL's
+    COG driver then copies (DEFLATE, 512-pixel tiles, overviews by nearest neighbour so that the status
+    codes stay codes); the result replaces *path* atomically.  Memory: one block plus GDAL's cache (256 MB).
+    """
+    import rasterio
+    import rasterio.shutil
+    from rasterio.enums import ColorInterp
+    from rasterio.windows import Window
+
+    from boresight.io.atomic import atomic_path
+
+    out_dtype = np.dtype(dtype)
+    target = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(target))
+    fd, stage = tempfile.mkstemp(
+        prefix=f".{os.path.basename(target)}.stage-", suffix=".tif", dir=directory
+    )
+    os.close(fd)
+    count = bands + len(extra)
+    names = list(band_names)[:bands]
+    names += [f"band_{i + 1}" for i in range(len(names), bands)] + list(extra)
+    interp = _colorinterp(names[:bands]) + [ColorInterp.undefined] * len(extra)
+    rgb = {"PHOTOMETRIC": "RGB", "ALPHA": "UNSPECIFIED"} if ColorInterp.red in interp else {}
+    try:
+        with rasterio.Env(GDAL_CACHEMAX=256):
+            profile = dict(
+                driver="GTiff",
+                width=grid.width,
+                height=grid.height,
+                count=count,
+                dtype=out_dtype.name,
+                crs=grid.crs,
+                transform=grid.transform,
+                nodata=nodata,
+                tiled=True,
+                blockxsize=512,
+                blockysize=512,
+                BIGTIFF="IF_SAFER",
+                **rgb,
+            )
+            with rasterio.open(stage, "w", **profile) as dst:
+                for b in blocks:
+                    rows, cols = b.status.shape
+                    win = Window(b.col0, b.row0, cols, rows)
+                    dst.write(
+                        b.data.astype(out_dtype, copy=False),
+                        indexes=list(range(1, bands + 1)),
+                        window=win,
+                    )
+                    for k, name in enumerate(extra):
+                        dst.write(getattr(b, name).astype(out_dtype), bands + 1 + k, window=win)
+                for k, name in enumerate(names):
+                    dst.set_band_description(k + 1, name)
+                dst.colorinterp = interp
+                dst.update_tags(**(tags or {}))
+                for k, name in enumerate(extra):
+                    dst.update_tags(bands + 1 + k, ROLE=name)
+            with atomic_path(target) as tmp:
+                rasterio.shutil.copy(
+                    stage,
+                    tmp,
+                    driver="COG",
+                    COMPRESS="DEFLATE",
+                    BLOCKSIZE=512,
+                    OVERVIEW_RESAMPLING="NEAREST",
+                    BIGTIFF="IF_SAFER",
+                    NUM_THREADS="ALL_CPUS",
+                )
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(stage)
+
+
+def _colorinterp(names):
+    """Colour interpretation of the image bands: RGB(A) where the names say so, else gray / undefined."""
+    from rasterio.enums import ColorInterp
+
+    known = {c.name: c for c in ColorInterp}
+    if len(set(names)) == len(names) and all(n in known for n in names):
+        return [known[n] for n in names]
+    return [ColorInterp.gray] + [ColorInterp.undefined] * (len(names) - 1)
 
 
 def ortho(
@@ -534,7 +805,7 @@ def _check_surface(dem, height):
 
 def utm_crs(lat_deg: float, lon_deg: float) -> str:
     """The WGS 84 UTM zone (EPSG:326zz north, 327zz south) of a point (standard 6° zones)."""
-    zone = int(math.floor((((lon_deg + 180.0) % 360.0)) / 6.0)) + 1
+    zone = int(math.floor(((lon_deg + 180.0) % 360.0) / 6.0)) + 1
     zone = min(max(zone, 1), 60)
     return f"EPSG:{32600 + zone if lat_deg >= 0 else 32700 + zone}"
 
@@ -636,13 +907,15 @@ def default_grid(
 
 def grid_for(lat_deg, lon_deg, crs, resolution_m, dem=None) -> OrthoGrid:
     """The grid of *resolution_m* covering points (degrees) in *crs*, clipped to the DEM's bounds."""
-    import pyproj
     from affine import Affine
+    import pyproj
 
     if not (math.isfinite(resolution_m) and resolution_m > 0):
         raise InputError(f"--resolution-m {resolution_m!r}: expected a positive number of metres")
     try:
-        fwd = pyproj.Transformer.from_crs("EPSG:4326", pyproj.CRS.from_user_input(crs), always_xy=True)
+        fwd = pyproj.Transformer.from_crs(
+            "EPSG:4326", pyproj.CRS.from_user_input(crs), always_xy=True
+        )
     except pyproj.exceptions.CRSError as exc:
         raise InputError(f"--crs {crs!r}: {exc}") from None
     x, y = fwd.transform(np.asarray(lon_deg), np.asarray(lat_deg))
@@ -654,8 +927,12 @@ def grid_for(lat_deg, lon_deg, crs, resolution_m, dem=None) -> OrthoGrid:
     if dem is not None:
         la0, la1, lo0, lo1 = (math.degrees(b) for b in dem.bounds)
         bl = np.linspace(0, 1, 33)
-        edge_lat = np.concatenate([la0 + (la1 - la0) * bl, np.full(33, la1), la1 - (la1 - la0) * bl, np.full(33, la0)])
-        edge_lon = np.concatenate([np.full(33, lo0), lo0 + (lo1 - lo0) * bl, np.full(33, lo1), lo1 - (lo1 - lo0) * bl])
+        edge_lat = np.concatenate(
+            [la0 + (la1 - la0) * bl, np.full(33, la1), la1 - (la1 - la0) * bl, np.full(33, la0)]
+        )
+        edge_lon = np.concatenate(
+            [np.full(33, lo0), lo0 + (lo1 - lo0) * bl, np.full(33, lo1), lo1 - (lo1 - lo0) * bl]
+        )
         ex, ey = fwd.transform(edge_lon, edge_lat)
         x0, x1 = max(x0, np.nanmin(ex)), min(x1, np.nanmax(ex))
         y0, y1 = max(y0, np.nanmin(ey)), min(y1, np.nanmax(ey))

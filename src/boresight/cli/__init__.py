@@ -29,6 +29,7 @@ COMMANDS = {
     "frame": "frame",
     "footprints": "footprints",
     "report": "report",
+    "ortho": "ortho",
 }
 
 
