@@ -65,8 +65,17 @@ STATUS_NAMES = {
     ORTHO_NO_TERRAIN: "no_terrain",
 }
 RESAMPLING = {"nearest": 0, "bilinear": 1, "cubic": 2}
-#: lattice spacing of the exact PROJ transform, output pixels (bilinear between: ≤ 3e-7 m, tests/test_ortho.py)
+#: lattice of the exact PROJ transform: nodes every LATTICE_STEP output pixels, or closer so that they are at
+#: most LATTICE_M apart on the ground (bilinear between them: ≤ 0.1 mm from PROJ, tests/test_ortho.py)
 LATTICE_STEP = 16
+LATTICE_M = 50.0
+
+
+def lattice_step(resolution_m: float) -> int:
+    """Output pixels between lattice nodes for a grid of this resolution."""
+    return int(min(LATTICE_STEP, max(1, math.floor(LATTICE_M / resolution_m))))
+
+
 #: default processing block, output pixels a side
 BLOCK = 1024
 # refraction table: nodes in nadir angle, in height (at most this spacing, m), in azimuth
@@ -133,7 +142,8 @@ class Ortho:
         The image resampled on the grid, the input's dtype; ``nodata`` where not visible.
     status : ndarray of uint8, shape (rows, cols)
         :data:`STATUS_NAMES` codes: 1 visible, 2 occluded by terrain, 3 outside the image, 4 beyond
-        ``max_range_m`` or the horizon, 5 no terrain (DEM void or outside the DEM).
+        ``max_range_m`` or the horizon, 5 no terrain (DEM void or outside the DEM at the point, or a void on
+        its line of sight: visibility unknown).
     gsd_m : ndarray of float32
         Ground sample distance of the image at each visible output pixel, m.
     u, v : ndarray
@@ -247,7 +257,7 @@ def _refraction_table(g: _Geometry, az_rng, h_rng, nadir_rng):
     return table, np.array([az0, daz, h0, dh, n0, dn])
 
 
-def _lattice(grid: OrthoGrid, transformer, row0, col0, rows, cols, step=LATTICE_STEP):
+def _lattice(grid: OrthoGrid, transformer, row0, col0, rows, cols, step):
     """lat/lon (rad) of the lattice nodes every *step* pixels covering the block (PROJ, exact)."""
     nr = -(-(rows - 1) // step) + 1 if rows > 1 else 2
     nc = -(-(cols - 1) // step) + 1 if cols > 1 else 2
@@ -282,11 +292,12 @@ def _transformer(crs):
 
 def _ground(grid, transformer, dem, height, row0, col0, rows, cols):
     """(lat, lon, h, ok) of the block's pixel centres, flat arrays, and the lattice (lat, lon nodes)."""
-    lat_n, lon_n = _lattice(grid, transformer, row0, col0, rows, cols)
+    step = lattice_step(max(grid.resolution))
+    lat_n, lon_n = _lattice(grid, transformer, row0, col0, rows, cols, step)
     n = rows * cols
     lat = np.empty(n)
     lon = np.empty(n)
-    lattice_kernel(lat_n, lon_n, float(LATTICE_STEP), 0, 0, rows, cols, lat, lon)
+    lattice_kernel(lat_n, lon_n, float(step), 0, 0, rows, cols, lat, lon)
     if dem is not None:
         h, s = dem.height(lat, lon)
         ok = s == st.OK
@@ -364,8 +375,10 @@ def _project_block(g: _Geometry, lat, lon, h, ok, max_range_m, dem, lattice):
             centre = np.broadcast_to(g.centre, (look.size, 3))
             hit = intersect_dem(np.ascontiguousarray(centre), chord[look], dem)
             d = rng[look]
-            hidden = (hit.status == st.OK) & (hit.t < d - np.maximum(1.0, 1e-5 * d))
-            status[look[hidden]] = ORTHO_OCCLUDED
+            before = hit.t < d - np.maximum(1.0, 1e-5 * d)
+            status[look[(hit.status == st.OK) & before]] = ORTHO_OCCLUDED
+            # a void on the line of sight before the point: its visibility is unknown
+            status[look[hit.status == st.NODATA]] = ORTHO_NO_TERRAIN
     return u, v, status
 
 
@@ -496,8 +509,11 @@ def _grid_bbox(grid: OrthoGrid, lat, lon, pad: float = 0.1):
         "EPSG:4326", pyproj.CRS.from_user_input(grid.crs), always_xy=True
     )
     x, y = fwd.transform(np.degrees(lon), np.degrees(lat))
-    inv = ~grid.transform
-    c, r = inv * (np.asarray(x), np.asarray(y))
+    t = grid.transform
+    det = t.a * t.e - t.b * t.d
+    dx, dy = np.asarray(x) - t.c, np.asarray(y) - t.f
+    c = (t.e * dx - t.b * dy) / det
+    r = (-t.d * dx + t.a * dy) / det
     r0, r1, c0, c1 = np.nanmin(r), np.nanmax(r), np.nanmin(c), np.nanmax(c)
     dr, dc = pad * (r1 - r0) + 2, pad * (c1 - c0) + 2
     return r0 - dr, r1 + dr, c0 - dc, c1 + dc
@@ -620,8 +636,8 @@ def write_cog(
     codes stay codes); the result replaces *path* atomically.  Memory: one block plus GDAL's cache (256 MB).
     """
     import rasterio
-    import rasterio.shutil
     from rasterio.enums import ColorInterp
+    import rasterio.shutil
     from rasterio.windows import Window
 
     from boresight.io.atomic import atomic_path

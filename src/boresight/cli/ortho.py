@@ -252,6 +252,27 @@ def command(
                 return read_video_frame(video_path, src)
             return read_image(src)
 
+        def probe(k):
+            """Check a row's image without reading its pixels (the mosaic loads them when needed)."""
+            from boresight.io.images import probe_image
+            from boresight.io.video import video_frame_times
+
+            kind, src = sources[k]
+            if kind == "bad":
+                raise InputError(src)
+            if kind == "video":
+                n = video_frame_times(video_path).size
+                if not 0 <= src < n:
+                    raise InputError(f"frame_index={src}: the video has frames 0…{n - 1}")
+                return
+            bands, rows_, cols, _ = probe_image(src)
+            cam = sensor.camera
+            if (rows_, cols) != (cam.height_px, cam.width_px):
+                raise InputError(
+                    f"image {src}: {cols} × {rows_} px, but the sensor's camera is "
+                    f"{cam.width_px} × {cam.height_px} px (width_px × height_px)"
+                )
+
         tags_common = dict(
             sensor_path=sensor_path,
             dem=dem,
@@ -266,6 +287,7 @@ def command(
                 frames,
                 rows,
                 load,
+                probe,
                 mosaic_path,
                 resolution_m,
                 crs,
@@ -383,6 +405,7 @@ def _mosaic(
     frames,
     rows,
     load,
+    probe,
     mosaic_path,
     resolution_m,
     crs,
@@ -410,6 +433,7 @@ def _mosaic(
     for k in rows:
         frame = frames.take(np.array([k]))
         try:
+            probe(k)
             u, v, lat, lon = footprint(sensor, frame, max_range_m=max_range_m, **kwargs)
             if lat.size == 0:
                 raise InputError("no part of the image reaches the ground")

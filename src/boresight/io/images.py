@@ -8,7 +8,7 @@ import numpy as np
 
 from boresight.errors import InputError
 
-__all__ = ["read_image", "read_video_frame"]
+__all__ = ["read_image", "read_video_frame", "probe_image"]
 
 
 def read_image(path) -> tuple[np.ndarray, list[str]]:
@@ -40,3 +40,17 @@ def read_video_frame(path, frame_index: int) -> tuple[np.ndarray, list[str]]:
 
     rgb, _, _ = decode_frame(path, frame_index=frame_index)
     return np.ascontiguousarray(np.moveaxis(rgb, -1, 0)), ["red", "green", "blue"]
+
+
+def probe_image(path) -> tuple[int, int, int, str]:
+    """(bands, rows, cols, dtype) of an image file from its header (no pixels read)."""
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with rasterio.open(path) as src:
+                return src.count, src.height, src.width, src.dtypes[0]
+    except RasterioIOError as exc:
+        raise InputError(f"--image {path}: not an image rasterio can read ({exc})") from None

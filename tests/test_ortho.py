@@ -1,0 +1,572 @@
+"""Orthorectification (issue 13): geometry against the inverse model, occlusion against a brute-force march,
+a painted-ground round trip, the COG product and the CLI.  Figures asserted here are the ones docs/ortho.md
+states."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pyproj
+import pytest
+import rasterio
+from tests._factories import run
+
+import boresight as bs
+from boresight import status as st
+from boresight.geodesy import geodetic2ecef
+from boresight.geodesy.conversions import ecef_from_ned
+from boresight.orthorectify import (
+    LATTICE_STEP,
+    OrthoGrid,
+    _ground,
+    _transformer,
+    default_grid,
+    ortho,
+    ortho_blocks,
+)
+from boresight.terrain import dem_from_array, first_hit_bruteforce, read_dem
+
+W, H = 400, 300
+SENSOR = bs.SensorModel(bs.Camera.from_focal_mm(W, H, 300.0, 7.5), "roll-pitch")
+VISIBLE, OCCLUDED, OUTSIDE = 1, 2, 3
+
+
+def aim(lat, lon, h, tlat, tlon, th):
+    """A frame at (lat, lon, h) (deg, m) whose image centre looks at the target (roll-pitch gimbal:
+    yaw = azimuth − 90°, α = −off-nadir)."""
+    c = geodetic2ecef(np.radians([lat]), np.radians([lon]), np.array([h]))[0]
+    t = geodetic2ecef(np.radians([tlat]), np.radians([tlon]), np.array([th]))[0]
+    ned = ecef_from_ned(np.radians(lat), np.radians(lon)).T @ (t - c)
+    az = math.degrees(math.atan2(ned[1], ned[0]))
+    off = math.degrees(math.atan2(math.hypot(ned[0], ned[1]), ned[2]))
+    return bs.Frames.from_degrees(lat, lon, h, az - 90.0, 0.0, 0.0, [-off, 0.0], 0.0, 0.0)
+
+
+def hill_dem(lat_c=34.2, lon_c=108.45, peak_m=600.0, sigma_km=1.0):
+    """Smooth synthetic terrain: a Gaussian hill on a gentle slope, 0.001° posts (ellipsoidal heights)."""
+    lat = 34.0 + 0.001 * np.arange(501)
+    lon = 108.0 + 0.001 * np.arange(801)
+    dy = (lat[:, None] - lat_c) * 111.0
+    dx = (lon[None, :] - lon_c) * 92.0
+    h = 200.0 + 5.0 * dx + peak_m * np.exp(-(dx**2 + dy**2) / (2 * sigma_km**2))
+    return dem_from_array(h, 34.0, 108.0, 0.001, 0.001, datum="ellipsoid", name="hill")
+
+
+def uv_image():
+    uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    return np.stack([uu, vv])
+
+
+def ground_points(o):
+    """The output pixel centres' ground points, transformed by PROJ at full resolution (independent of the
+    lattice)."""
+    t = o.grid.transform
+    r, c = np.mgrid[0 : o.grid.height, 0 : o.grid.width]
+    x = t.c + t.a * (c + 0.5)
+    y = t.f + t.e * (r + 0.5)
+    tr = pyproj.Transformer.from_crs(o.grid.crs, "EPSG:4326", always_xy=True)
+    lon, lat = tr.transform(x.ravel(), y.ravel())
+    return np.radians(lat), np.radians(lon)
+
+
+def check_geometry(frame, dem, tol_px):
+    o = ortho(SENSOR, frame, uv_image(), dem=dem, refraction=bs.STANDARD)
+    lat, lon = ground_points(o)
+    h, hs = dem.height(lat, lon, engine="numpy")
+    p = bs.project(SENSOR, frame, lat, lon, h, refraction=bs.STANDARD, dem=dem)
+    vis = o.mask.ravel()
+    # no_terrain: a void at the point or on its line of sight (project calls the latter ok)
+    ok = (p.status == st.OK) & (hs == st.OK) & (o.status.ravel() != 5)
+    both = vis & ok
+    err = max(
+        np.max(np.abs(o.data[0].ravel()[both] - p.u[both])),
+        np.max(np.abs(o.data[1].ravel()[both] - p.v[both])),
+    )
+    assert err <= tol_px, err
+    # the status agrees with project --dem's pixel for pixel but for grazing rays at the 1 m tolerance
+    occluded = o.status.ravel() == OCCLUDED
+    assert np.sum(vis != ok) <= 1e-5 * vis.size
+    assert np.all((p.status[occluded] == st.OCCLUDED) | (p.status[occluded] == st.OK))
+    return o, err
+
+
+@pytest.mark.parametrize("tilt_h", [(75, 10_000.0), (85, 4_000.0)])
+def test_uv_bands_hold_the_inverse_model_image_position_over_a_hill(tilt_h):
+    off, h_cam = tilt_h
+    dem = hill_dem()
+    # the image centre on the summit: the upper half of the image sees the ground behind it
+    rng_km = h_cam / 1000.0 * math.tan(math.radians(off))
+    frame = aim(34.2, 108.45 - rng_km / 92.0, h_cam, 34.2, 108.45, 800.0)
+    o, err = check_geometry(frame, dem, tol_px=1e-3)
+    counts = np.bincount(o.status.ravel(), minlength=6)
+    assert counts[VISIBLE] > 1000 and counts[OCCLUDED] > 1000  # the hill hides ground behind it
+
+
+def test_uv_bands_hold_the_inverse_model_image_position_over_the_dted_tile(shared_data):
+    dem = read_dem([shared_data / "dem" / "n00_e006_3arc_v2.dt1"])
+    # São Tomé's eastern ridges from 7.4 km up over the sea, 80° off nadir
+    frame = aim(0.18, 7.0, 7_400.0, 0.18, 6.62, 900.0)
+    o, err = check_geometry(frame, dem, tol_px=1e-3)
+    counts = np.bincount(o.status.ravel(), minlength=6)
+    assert counts[VISIBLE] > 1000 and counts[OCCLUDED] > 100
+
+
+def test_lattice_ground_points_agree_with_proj_everywhere():
+    """Bilinear between PROJ-exact lattice nodes ≤ 50 m apart: ≤ 0.1 mm from PROJ at full resolution on 2, 20
+    and 100 m grids 260 km from the zone's central meridian (measured 0.03 mm)."""
+    from affine import Affine
+
+    for res in (2.0, 20.0, 100.0):
+        grid = OrthoGrid("EPSG:32649", Affine(res, 0, 240_000.0, 0, -res, 3_800_000.0), 300, 200)
+        lat, lon, _, _, _ = _ground(grid, _transformer(grid.crs), None, 0.0, 0, 0, 200, 300)
+        o = type("O", (), {"grid": grid})
+        lat_p, lon_p = ground_points(o)
+        p = geodetic2ecef(lat, lon, np.zeros_like(lat))
+        q = geodetic2ecef(lat_p, lon_p, np.zeros_like(lat))
+        err = np.max(np.linalg.norm(p - q, axis=-1))
+        assert err < 1e-4, (res, err)
+    assert LATTICE_STEP == 16
+
+
+def test_occlusion_matches_a_brute_force_march_away_from_boundaries(rng):
+    """Against the pure-numpy 1 m march of the chord: no pixel farther than one output pixel from a visibility
+    boundary is misclassified (checked on 150 pixels, a third of them next to a boundary)."""
+    from scipy import ndimage
+
+    dem = hill_dem()
+    frame = aim(
+        34.2, 108.45 - 10 * math.tan(math.radians(78)) / 92.0, 10_000.0, 34.2, 108.45, 800.0
+    )
+    o = ortho(SENSOR, frame, uv_image()[:1], dem=dem, refraction=None)
+    known = (o.status == VISIBLE) | (o.status == OCCLUDED)
+    occ = o.status == OCCLUDED
+    # Chebyshev distance (output pixels) of every pixel to the nearest pixel of the other class
+    d_occ = ndimage.distance_transform_cdt(~occ, metric="chessboard")
+    d_vis = ndimage.distance_transform_cdt(occ, metric="chessboard")
+    dist = np.where(occ, d_vis, d_occ)
+    near = np.argwhere(known & (dist <= 2))
+    far = np.argwhere(known & (dist > 2))
+    pick = np.concatenate(
+        [
+            near[rng.choice(len(near), 50, replace=False)],
+            far[rng.choice(len(far), 100, replace=False)],
+        ]
+    )
+    lat, lon = ground_points(o)
+    flat = pick[:, 0] * o.grid.width + pick[:, 1]
+    h, _ = dem.height(lat[flat], lon[flat])
+    centre = bs.chain.projection_centre_ecef(SENSOR, frame)[0]
+    target = geodetic2ecef(lat[flat], lon[flat], h)
+    rel = target - centre
+    d = np.linalg.norm(rel, axis=-1)
+    out = first_hit_bruteforce(
+        np.broadcast_to(centre, rel.shape), rel / d[:, None], dem, step_m=2.0
+    )
+    t_hit, s_hit = out[3], out[4]
+    brute_occ = (s_hit == st.OK) & (t_hit < d - np.maximum(1.0, 1e-5 * d))
+    wrong = brute_occ != occ[pick[:, 0], pick[:, 1]]
+    assert np.all(dist[pick[wrong, 0], pick[wrong, 1]] <= 1)
+    assert wrong.sum() <= 2
+
+
+def test_painted_ground_round_trip():
+    """A smooth pattern (wavelength 120 output pixels) painted on the ground, rendered into the oblique image
+    with the forward model (locate on the DEM), orthorectified back.  Away from occluding edges the RMS
+    difference where visible is 0.34 % of the amplitude (asserted ≤ 0.5 %), the worst pixel 15 %.  Ortho
+    pixels that fall within one image pixel of an occluding edge in the image (7.9 % of the visible ones here:
+    ground just behind a ridge, which the image squeezes against the ridge line) mix the ridge and the ground
+    behind it, as any resampling of the image must: RMS 4.2 % over all visible pixels (docs/ortho.md)."""
+    from scipy import ndimage
+
+    dem = hill_dem()
+    frame = aim(
+        34.2, 108.45 - 10 * math.tan(math.radians(75)) / 92.0, 10_000.0, 34.2, 108.45, 800.0
+    )
+    grid = default_grid(SENSOR, frame, dem=dem, refraction=bs.STANDARD)
+    wavelength = 120 * grid.resolution[0]
+    to_xy = pyproj.Transformer.from_crs("EPSG:4326", grid.crs, always_xy=True)
+
+    def pattern(lat, lon):
+        x, y = to_xy.transform(np.degrees(lon), np.degrees(lat))
+        k = 2 * np.pi / wavelength
+        return np.sin(k * np.asarray(x)) * np.cos(k * np.asarray(y))
+
+    uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    f = bs.Frames(
+        frame.lat,
+        frame.lon,
+        frame.h,
+        frame.yaw,
+        frame.pitch,
+        frame.roll,
+        frame.gimbal,
+        uu.ravel(),
+        vv.ravel(),
+    )
+    loc = bs.locate(SENSOR, f, dem=dem, refraction=bs.STANDARD)
+    hit = (loc.status == st.OK).reshape(H, W)
+    image = np.where(loc.status == st.OK, pattern(loc.lat, loc.lon), 0.0).reshape(1, H, W)
+    o = ortho(SENSOR, frame, image, dem=dem, grid=grid, refraction=bs.STANDARD)
+    lat, lon = ground_points(o)
+    truth = pattern(lat, lon).reshape(o.grid.height, o.grid.width)
+    # occluding edges in the image: neighbouring pixels whose ground lies > 50 m apart in range
+    centre = bs.chain.projection_centre_ecef(SENSOR, frame)[0]
+    rng_img = np.linalg.norm(geodetic2ecef(loc.lat, loc.lon, loc.h) - centre, axis=-1).reshape(H, W)
+    rng_img[~hit] = np.nan
+    jump = np.zeros((H, W), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        dv = ~(np.abs(np.diff(rng_img, axis=0)) <= 50)
+        du = ~(np.abs(np.diff(rng_img, axis=1)) <= 50)
+    jump[:-1] |= dv
+    jump[1:] |= dv
+    jump[:, :-1] |= du
+    jump[:, 1:] |= du
+    jump = ndimage.binary_dilation(jump)
+    m = o.mask
+    ui = np.clip(np.rint(np.nan_to_num(o.u)), 0, W - 1).astype(int)
+    vi = np.clip(np.rint(np.nan_to_num(o.v)), 0, H - 1).astype(int)
+    edge = m & jump[vi, ui]
+    diff_all = o.data[0][m] - truth[m]
+    diff = o.data[0][m & ~edge] - truth[m & ~edge]
+    rms = float(np.sqrt(np.mean(diff**2)))
+    assert m.sum() > 100_000
+    assert edge.sum() / m.sum() <= 0.09
+    assert rms <= 0.005, rms
+    assert np.max(np.abs(diff)) <= 0.2
+    assert float(np.sqrt(np.mean(diff_all**2))) <= 0.05
+
+
+def test_blocks_give_the_whole_grid_result_and_bounded_pieces():
+    dem = hill_dem()
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    grid = default_grid(SENSOR, frame, dem=dem, resolution_m=8.0)
+    whole = ortho(SENSOR, frame, uv_image(), dem=dem, grid=grid)
+    pieces = list(ortho_blocks(SENSOR, frame, uv_image(), grid, dem=dem, block=64))
+    assert all(b.status.shape[0] <= 64 and b.status.shape[1] <= 64 for b in pieces)
+    assert len(pieces) == -(-grid.width // 64) * -(-grid.height // 64)
+    status = np.zeros_like(whole.status)
+    data = np.full_like(whole.data, np.nan)
+    for b in pieces:
+        r, c = b.status.shape
+        status[b.row0 : b.row0 + r, b.col0 : b.col0 + c] = b.status
+        data[:, b.row0 : b.row0 + r, b.col0 : b.col0 + c] = b.data
+    assert np.array_equal(status, whole.status)
+    m = whole.mask
+    # the lattice nodes and the refraction table follow the blocks: 4e-5 px apart (both ≤ 1e-3 px from exact)
+    assert np.max(np.abs(data[:, m] - whole.data[:, m])) < 1e-4
+
+
+def test_compiled_dem_height_equals_numpy(rng):
+    dem = hill_dem()
+    h = dem.h.copy()
+    h[100:110, 200:205] = np.nan
+    dem = dem_from_array(h, 34.0, 108.0, 0.001, 0.001, datum="ellipsoid")
+    lat = np.radians(rng.uniform(33.9, 34.6, 50_000))
+    lon = np.radians(rng.uniform(107.9, 108.9, 50_000))
+    lat[:5] = np.nan
+    a, sa = dem.height(lat, lon, engine="numpy")
+    b, sb = dem.height(lat, lon, engine="numba")
+    assert np.array_equal(sa, sb)
+    assert np.max(np.abs(a - b)) <= 1e-9
+    assert {st.OK, st.NODATA, st.OUTSIDE_DEM} <= set(np.unique(sb).tolist())
+
+
+def test_resampling_methods_reproduce_what_they_should():
+    """Bilinear reproduces a linear field exactly (to the image edge, by extrapolating the outer half pixel);
+    cubic reproduces it away from the edge; nearest returns image values."""
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    img = uv_image()
+    for method, tol in (("bilinear", 1e-9), ("cubic", 1e-9), ("nearest", 0.5 + 1e-9)):
+        o = ortho(SENSOR, frame, img, height=200.0, resampling=method)
+        m = o.mask
+        if method == "cubic":
+            m &= (o.u > 1) & (o.u < W - 2) & (o.v > 1) & (o.v < H - 2)
+        assert np.max(np.abs(o.data[0][m] - o.u[m])) <= tol
+        if method == "nearest":
+            assert np.all(o.data[0][m] == np.round(o.data[0][m]))
+
+
+def test_integer_images_keep_their_type_and_range():
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    img = np.full((2, H, W), 250, dtype=np.uint8)
+    img[1] = 7
+    o = ortho(SENSOR, frame, img, height=200.0, resampling="cubic")
+    assert o.data.dtype == np.uint8
+    assert set(np.unique(o.data[0][o.mask]).tolist()) == {250}
+    assert np.all(o.data[:, ~o.mask] == 0)
+
+
+def test_bad_inputs_are_clear_errors():
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    with pytest.raises(bs.InputError, match="640 × 480 px, but the sensor's camera is 400 × 300"):
+        ortho(SENSOR, frame, np.zeros((480, 640)), height=0.0)
+    with pytest.raises(bs.InputError, match="exactly one of a DEM or a constant height"):
+        ortho(SENSOR, frame, uv_image())
+    with pytest.raises(bs.InputError, match="resampling 'lanczos'"):
+        ortho(SENSOR, frame, uv_image(), height=0.0, resampling="lanczos")
+    up = bs.Frames.from_degrees(34.2, 108.2, 10_000.0, 0.0, 0.0, 0.0, [-120.0, 0.0], 0.0, 0.0)
+    with pytest.raises(bs.InputError, match="no part of the image reaches the ground"):
+        ortho(SENSOR, up, uv_image(), height=0.0)
+
+
+def test_max_range_clips_the_grid_and_the_pixels():
+    frame = aim(34.2, 108.2, 4_000.0, 34.2, 108.2 + 45.0 / 92.0, 0.0)
+    o = ortho(SENSOR, frame, uv_image(), height=0.0, max_range_m=45_000.0, resolution_m=20.0)
+    centre = bs.chain.projection_centre_ecef(SENSOR, frame)[0]
+    lat, lon = ground_points(o)
+    rng_m = np.linalg.norm(geodetic2ecef(lat, lon, np.zeros_like(lat)) - centre, axis=-1)
+    s = o.status.ravel()
+    assert np.all(rng_m[s == VISIBLE] <= 45_000.0)
+    assert np.all(s[rng_m > 45_000.0 + 1] != VISIBLE)
+    full = default_grid(SENSOR, frame, height=0.0, resolution_m=20.0)
+    assert o.grid.width * o.grid.height < 0.8 * full.width * full.height
+    ring = ortho(SENSOR, frame, uv_image(), height=0.0, max_range_m=45_000.0, grid=full)
+    assert np.any(ring.status == 4) and not np.any(ring.mask & (ring.status == 4))
+
+
+# --- the command line -------------------------------------------------------------------------------
+
+
+def _sensor_toml(tmp_path):
+    p = tmp_path / "sensor.toml"
+    p.write_text(
+        f"[camera]\nwidth_px = {W}\nheight_px = {H}\npixel_pitch_um = 7.5\nfocal_length_mm = 300.0\n"
+        '[gimbal]\ntype = "roll-pitch"\n'
+    )
+    return p
+
+
+def _frames_csv(tmp_path, frames, extra=None, name="frames.csv"):
+    d = np.degrees
+    lines = [
+        "lat_deg,lon_deg,h_m,yaw_deg,pitch_deg,roll_deg,alpha_deg,beta_deg"
+        + (",image" if extra else "")
+    ]
+    for k, f in enumerate(frames):
+        row = (
+            f"{d(f.lat[0]):.9f},{d(f.lon[0]):.9f},{f.h[0]},{d(f.yaw[0]):.9f},0,0,"
+            f"{d(f.gimbal[0, 0]):.9f},{d(f.gimbal[0, 1]):.9f}"
+        )
+        lines.append(row + (f",{extra[k]}" if extra else ""))
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _png(path, value=0):
+    rgb = np.zeros((3, H, W), dtype=np.uint8)
+    rgb[0] = (np.arange(W) % 256)[None, :]
+    rgb[1] = (np.arange(H) % 256)[:, None]
+    rgb[2] = value
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+        with rasterio.open(path, "w", driver="PNG", width=W, height=H, count=3, dtype="uint8") as d:
+            d.write(rgb)
+    return path
+
+
+def test_cli_writes_a_cloud_optimized_geotiff(tmp_path):
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    sensor = _sensor_toml(tmp_path)
+    frames = _frames_csv(tmp_path, [frame])
+    img = _png(tmp_path / "frame.png", 77)
+    out = tmp_path / "ortho.tif"
+    r = run(
+        "ortho",
+        "--sensor",
+        sensor,
+        "--frames",
+        frames,
+        "--image",
+        img,
+        "--height",
+        "200",
+        "-o",
+        out,
+    )
+    assert r.exit_code == 0, r.output
+    with rasterio.open(out) as src:
+        assert src.tags(ns="IMAGE_STRUCTURE")["LAYOUT"] == "COG"
+        assert src.tags(ns="IMAGE_STRUCTURE")["COMPRESSION"] == "DEFLATE"
+        assert src.count == 4 and src.dtypes[0] == "uint8" and src.nodata == 0
+        assert src.descriptions == ("red", "green", "blue", "status")
+        assert src.block_shapes[0] == (512, 512) or max(src.width, src.height) <= 512
+        assert src.crs.to_epsg() == 32649
+        tags = src.tags()
+        assert "lat_deg=34.200000000" in tags["POSE"] and tags["SENSOR"].endswith("sensor.toml")
+        assert "constant ellipsoidal height 200.0 m" in tags["SURFACE"]
+        assert "1=visible, 2=occluded" in tags["STATUS_CODES"]
+        data = src.read()
+    status = data[3]
+    assert set(np.unique(status).tolist()) <= {1, 3}
+    assert np.all(data[2][status == 1] == 77) and np.all(data[:3][:, status != 1] == 0)
+    # the same as the API
+    from boresight.io.images import read_image
+
+    api = ortho(SENSOR, frame, read_image(img)[0], height=200.0, refraction=bs.STANDARD)
+    assert np.array_equal(api.status, status)
+    assert np.array_equal(api.data, data[:3])
+
+
+def test_cli_overviews_appear_on_large_outputs(tmp_path):
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    sensor = _sensor_toml(tmp_path)
+    frames = _frames_csv(tmp_path, [frame])
+    img = _png(tmp_path / "frame.png")
+    out = tmp_path / "o.tif"
+    r = run(
+        "ortho",
+        "--sensor",
+        sensor,
+        "--frames",
+        frames,
+        "--image",
+        img,
+        "--height",
+        "200",
+        "--resolution-m",
+        "0.5",
+        "--block-px",
+        "256",
+        "-o",
+        out,
+    )
+    assert r.exit_code == 0, r.output
+    with rasterio.open(out) as src:
+        assert src.width > 1024 and src.overviews(1)
+
+
+def test_cli_wrong_image_size_and_missing_surface_exit_2(tmp_path):
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    sensor = _sensor_toml(tmp_path)
+    frames = _frames_csv(tmp_path, [frame])
+    small = tmp_path / "small.png"
+    with rasterio.open(small, "w", driver="PNG", width=64, height=48, count=1, dtype="uint8") as d:
+        d.write(np.zeros((1, 48, 64), np.uint8))
+    r = run(
+        "ortho",
+        "--sensor",
+        sensor,
+        "--frames",
+        frames,
+        "--image",
+        small,
+        "--height",
+        "0",
+        "-o",
+        tmp_path / "x.tif",
+    )
+    assert r.exit_code == 2
+    assert "64 × 48 px, but the sensor's camera is 400 × 300 px" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "x.tif").exists()
+    r = run(
+        "ortho", "--sensor", sensor, "--frames", frames, "--image", small, "-o", tmp_path / "x.tif"
+    )
+    assert r.exit_code == 2 and "exactly one of --dem DEM or --height" in r.output
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    r = run(
+        "ortho",
+        "--sensor",
+        sensor,
+        "--frames",
+        frames,
+        "--image",
+        tmp_path / "junk.png",
+        "--height",
+        "0",
+        "-o",
+        tmp_path / "x.tif",
+    )
+    assert r.exit_code == 2 and "not an image rasterio can read" in r.output
+
+
+def test_cli_many_frames_one_bad_row_and_a_mosaic(tmp_path):
+    from affine import Affine
+
+    dem = hill_dem()
+    f1 = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    f2 = aim(34.21, 108.22, 9_000.0, 34.2, 108.491, 200.0)
+    sensor = _sensor_toml(tmp_path)
+    _png(tmp_path / "a.png", 10)
+    _png(tmp_path / "b.png", 20)
+    frames = _frames_csv(tmp_path, [f1, f2, f1], extra=["a.png", "b.png", "missing.png"])
+    dem_path = tmp_path / "dem.tif"
+    with rasterio.open(
+        dem_path,
+        "w",
+        driver="GTiff",
+        width=dem.h.shape[1],
+        height=dem.h.shape[0],
+        count=1,
+        dtype="float64",
+        crs="EPSG:4979",
+        transform=Affine(0.001, 0, 107.9995, 0, -0.001, 34.5005),
+    ) as d:
+        d.write(dem.h[::-1][None])
+    outdir = tmp_path / "out"
+    r = run(
+        "ortho",
+        "--sensor",
+        sensor,
+        "--frames",
+        frames,
+        "--dem",
+        dem_path,
+        "--dem-datum",
+        "ellipsoid",
+        "--resolution-m",
+        "10",
+        "-o",
+        outdir,
+        "--mosaic",
+        tmp_path / "mosaic.tif",
+    )
+    assert r.exit_code == 1, r.output
+    assert "row 3" in r.output and "missing.png" in r.output
+    assert sorted(p.name for p in outdir.iterdir()) == ["a.tif", "b.tif"]
+    with rasterio.open(tmp_path / "mosaic.tif") as src:
+        assert src.descriptions[-2:] == ("status", "source")
+        m = src.read()
+    status, source = m[3], m[4]
+    assert set(np.unique(source[status == 1]).tolist()) == {1, 2}
+    assert np.all(m[2][source == 1] == 10) and np.all(m[2][source == 2] == 20)
+    assert np.all(source[status != 1] == 0)
+    # where both frames see the ground, the one with the smaller ground sample distance won
+    grid = OrthoGrid(str(src.crs), src.transform, src.width, src.height)
+    g1 = ortho(SENSOR, f1, np.zeros((1, H, W)), dem=dem, grid=grid, refraction=bs.STANDARD)
+    g2 = ortho(SENSOR, f2, np.zeros((1, H, W)), dem=dem, grid=grid, refraction=bs.STANDARD)
+    both = g1.mask & g2.mask
+    assert both.sum() > 100
+    assert np.array_equal(source[both], np.where(g1.gsd_m[both] < g2.gsd_m[both], 1, 2))
+
+
+def test_cli_video_frame_input(tmp_path):
+    from tests._media import frame_image, make_ts
+
+    video = make_ts(tmp_path / "v.ts", [], width=W, height=H, duration_s=0.5)
+    frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    sensor = _sensor_toml(tmp_path)
+    frames = _frames_csv(tmp_path, [frame])
+    out = tmp_path / "v.tif"
+    r = run(
+        "ortho",
+        "--sensor",
+        sensor,
+        "--frames",
+        frames,
+        "--video",
+        video,
+        "--frame-index",
+        "3",
+        "--height",
+        "200",
+        "-o",
+        out,
+    )
+    assert r.exit_code == 0, r.output
+    with rasterio.open(out) as src:
+        assert src.count == 4 and src.descriptions[:3] == ("red", "green", "blue")
+        assert np.any(src.read(4) == 1)
+    assert frame_image(3, W, H).shape[:2] == (H, W)
