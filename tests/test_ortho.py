@@ -171,6 +171,29 @@ def test_occlusion_matches_a_brute_force_march_away_from_boundaries(rng):
     assert wrong.sum() <= 2
 
 
+def test_sampled_occlusion_differs_from_exact_only_next_to_boundaries():
+    """The default ``sampled`` occlusion against marching every pixel (``exact``), over the whole grid at 75°,
+    80° and 85°: every pixel it classifies differently is next to (Chebyshev distance 1) a pixel the exact march
+    puts in the other class."""
+    from scipy import ndimage
+
+    dem = hill_dem()
+    for off, h_cam in ((75, 10_000.0), (80, 6_000.0), (85, 4_000.0)):
+        rng_km = h_cam / 1000.0 * math.tan(math.radians(off))
+        frame = aim(34.2, 108.45 - rng_km / 92.0, h_cam, 34.2, 108.45, 800.0)
+        exact = ortho(SENSOR, frame, uv_image()[:1], dem=dem, occlusion="exact")
+        fast = ortho(SENSOR, frame, uv_image()[:1], dem=dem, grid=exact.grid)
+        occ = exact.status == OCCLUDED
+        known = (exact.status == VISIBLE) | occ
+        assert occ.sum() > 1000
+        wrong = known & (fast.status != exact.status)
+        box = np.ones((3, 3), dtype=bool)
+        near_occ = ndimage.binary_dilation(occ, structure=box)
+        near_vis = ndimage.binary_dilation(exact.status == VISIBLE, structure=box)
+        assert np.all(np.where(occ, near_vis, near_occ)[wrong])
+        assert np.array_equal(fast.status[~known], exact.status[~known])
+
+
 def test_painted_ground_round_trip():
     """A smooth pattern (wavelength 120 output pixels) painted on the ground, rendered into the oblique image
     with the forward model (locate on the DEM), orthorectified back.  Away from occluding edges the RMS

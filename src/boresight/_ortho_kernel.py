@@ -69,12 +69,17 @@ def lattice_kernel(lat_nodes, lon_nodes, step, row0, col0, rows, cols, out_lat, 
 
 
 @inline
-def _table_dev(table, grid, az, h, nadir):
-    """Trilinear interpolation of the deviation table at (azimuth, height, nadir angle); −999 outside it."""
-    fa = (az - grid[0]) / grid[1]
-    fh = (h - grid[2]) / grid[3]
-    fn = (nadir - grid[4]) / grid[5]
+def _lerp(table, ia, ih, jn, tn):
+    return (1.0 - tn) * table[ia, ih, jn] + tn * table[ia, ih, jn + 1]
+
+
+@inline
+def _table_dev(table, grid, c2, h, cn):
+    """Trilinear interpolation of the deviation table at (cos 2·azimuth, height, cos nadir); −999 outside."""
     na, nh, nn = table.shape
+    fa = (c2 - grid[0]) / grid[1] if na > 1 else 0.0
+    fh = (h - grid[2]) / grid[3] if nh > 1 else 0.0
+    fn = (cn - grid[4]) / grid[5]
     if not (fa >= -1e-9 and fa <= na - 1 + 1e-9):
         return _MISS
     if not (fh >= -1e-9 and fh <= nh - 1 + 1e-9):
@@ -84,18 +89,16 @@ def _table_dev(table, grid, az, h, nadir):
     ia = min(max(int(fa), 0), max(na - 2, 0))
     ih = min(max(int(fh), 0), max(nh - 2, 0))
     jn = min(max(int(fn), 0), nn - 2)
-    ta = fa - ia if na > 1 else 0.0
-    th = fh - ih if nh > 1 else 0.0
+    ta = fa - ia
+    th = fh - ih
     tn = fn - jn
     ia1 = ia + 1 if na > 1 else ia
     ih1 = ih + 1 if nh > 1 else ih
-    out = 0.0
-    for a_i, wa in ((ia, 1.0 - ta), (ia1, ta)):
-        for h_i, wh in ((ih, 1.0 - th), (ih1, th)):
-            w = wa * wh
-            if w != 0.0:
-                out += w * ((1.0 - tn) * table[a_i, h_i, jn] + tn * table[a_i, h_i, jn + 1])
-    return out
+    low = (1.0 - th) * _lerp(table, ia, ih, jn, tn) + th * _lerp(table, ia, ih1, jn, tn)
+    if ta == 0.0:
+        return low
+    high = (1.0 - th) * _lerp(table, ia1, ih, jn, tn) + th * _lerp(table, ia1, ih1, jn, tn)
+    return (1.0 - ta) * low + ta * high
 
 
 @parallel_kernel
@@ -125,8 +128,9 @@ def project_kernel(
 
     *rt*: detector ← ECEF rotation (3 × 3); *frame_axes*: rows down, north, east at the projection centre;
     *intr*: (f_u, f_v, c_u, c_v, camera height h0); *table*, *table_grid*: the refraction deviation
-    (apparent − true nadir angle, rad) on a regular (azimuth, height, nadir) grid given by
-    (az0, daz, h0, dh, n0, dn); *refract*: False → no deviation.
+    (apparent − true nadir angle, rad) on a regular grid of (cos 2·azimuth — the normal section's radius of
+    curvature depends on the azimuth only through it —, height, cos nadir angle) given by
+    (c0, dc, h0, dh, k0, dk); *refract*: False → no deviation.
     """
     k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
     fu, fv, cu, cv, h_cam = intr[0], intr[1], intr[2], intr[3], intr[4]
@@ -181,11 +185,11 @@ def project_kernel(
         if refract:
             d_comp = dx * frame_axes[0, 0] + dy * frame_axes[0, 1] + dz * frame_axes[0, 2]
             if d_comp > 0.0 and h_cam > h[i]:
-                nadir = math.acos(min(d_comp, 1.0))
                 north = dx * frame_axes[1, 0] + dy * frame_axes[1, 1] + dz * frame_axes[1, 2]
                 east = dx * frame_axes[2, 0] + dy * frame_axes[2, 1] + dz * frame_axes[2, 2]
-                azimuth = math.atan2(east, north)
-                dev = _table_dev(table, table_grid, azimuth, h[i], nadir)
+                hz = north * north + east * east
+                c2 = (north * north - east * east) / hz if hz > 0.0 else 1.0
+                dev = _table_dev(table, table_grid, c2, h[i], d_comp)
                 if dev == _MISS:
                     out_status[i] = TABLE_MISS
                     continue
@@ -290,3 +294,36 @@ def resample_kernel(image, u, v, valid, method, lo, hi, out):
                 )
                 val += wy * row
             out[b, i] = min(max(val, lo), hi)
+
+
+@parallel_kernel
+def fill_from_samples_kernel(status, rows, cols, visible, occluded, out_march):
+    """The ``sampled`` occlusion's fill (:func:`boresight.orthorectify._occlusion`): for each visible pixel that
+    is not a sample (every other row and column, and the last), take the class of its cell's samples where they
+    all agree and are visible or occluded, else flag it in *out_march* to be marched."""
+    last_r = rows - 1
+    last_c = cols - 1
+    for r in nb.prange(rows):
+        ro = 0 if r == last_r else r & 1
+        r0 = r - ro
+        r1 = r + ro
+        for c in range(cols):
+            k = r * cols + c
+            out_march[k] = False
+            if status[k] != visible:
+                continue
+            co = 0 if c == last_c else c & 1
+            if ro == 0 and co == 0:
+                continue
+            c0 = c - co
+            c1 = c + co
+            a = status[r0 * cols + c0]
+            if (
+                (a == visible or a == occluded)
+                and status[r0 * cols + c1] == a
+                and status[r1 * cols + c0] == a
+                and status[r1 * cols + c1] == a
+            ):
+                status[k] = a
+            else:
+                out_march[k] = True

@@ -34,6 +34,7 @@ from boresight._ortho_kernel import (
     ORTHO_OUTSIDE_IMAGE,
     ORTHO_VISIBLE,
     TABLE_MISS,
+    fill_from_samples_kernel,
     lattice_kernel,
     project_kernel,
     resample_kernel,
@@ -232,29 +233,31 @@ def _geometry(sensor: SensorModel, frame: Frames, refraction) -> _Geometry:
     )
 
 
-def _refraction_table(g: _Geometry, az_rng, h_rng, nadir_rng):
-    """Deviation (apparent − true nadir angle) on a regular (azimuth, height, nadir) grid spanning the ranges."""
+def _refraction_table(g: _Geometry, c2_rng, h_rng, cn_rng):
+    """Deviation (apparent − true nadir angle) on a regular grid of (cos 2·azimuth, height, cos nadir angle)
+    spanning the ranges, for :func:`boresight._ortho_kernel.project_kernel`."""
     from boresight.refraction import _msl_sphere, true_to_apparent
 
     def nodes(lo, hi, n):
         if hi - lo < 1e-12:
             return np.array([lo]), lo, 1.0
-        x = np.linspace(lo, hi, n)
-        return x, lo, (hi - lo) / (n - 1)
+        return np.linspace(lo, hi, n), lo, (hi - lo) / (n - 1)
 
-    az, az0, daz = nodes(*az_rng, _TABLE_AZ_NODES)
+    c2, c0, dc = nodes(max(c2_rng[0], -1.0), min(c2_rng[1], 1.0), _TABLE_AZ_NODES)
     n_h = int(min(64, max(2, math.ceil((h_rng[1] - h_rng[0]) / _TABLE_H_STEP_M) + 1)))
     hh, h0, dh = nodes(*h_rng, n_h)
-    nad, n0, dn = nodes(*nadir_rng, _TABLE_NADIR_NODES)
-    if nad.size < 2:
-        nad, n0, dn = np.array([nadir_rng[0], nadir_rng[0] + 1e-9]), nadir_rng[0], 1e-9
-    A_, H_, N_ = np.meshgrid(az, hh, nad, indexing="ij")
+    lo, hi = max(cn_rng[0], 0.0), min(cn_rng[1], 1.0)
+    if hi - lo < 1e-12:
+        lo, hi = lo - 1e-9, hi + 1e-9
+    cn, k0, dk = nodes(lo, hi, _TABLE_NADIR_NODES)
+    C2, H_, K_ = np.meshgrid(c2, hh, cn, indexing="ij")
+    azimuth = 0.5 * np.arccos(np.clip(C2, -1.0, 1.0))
+    nadir = np.arccos(np.clip(K_, -1.0, 1.0))
     radius, h0_msl, ht_msl = _msl_sphere(
-        np.full(A_.shape, g.lat), A_, np.full(A_.shape, g.h_cam), H_, g.n_geoid
+        np.full(C2.shape, g.lat), azimuth, np.full(C2.shape, g.h_cam), H_, g.n_geoid
     )
-    app = true_to_apparent(g.atm, radius, h0_msl, N_, ht_msl)
-    table = np.ascontiguousarray(app - N_)
-    return table, np.array([az0, daz, h0, dh, n0, dn])
+    app = true_to_apparent(g.atm, radius, h0_msl, nadir, ht_msl)
+    return np.ascontiguousarray(app - nadir), np.array([c0, dc, h0, dh, k0, dk])
 
 
 def _lattice(grid: OrthoGrid, transformer, row0, col0, rows, cols, step):
@@ -308,9 +311,13 @@ def _ground(grid, transformer, dem, height, row0, col0, rows, cols):
 
 
 def _view_angles(g: _Geometry, chord):
-    """(nadir angle, azimuth) of unit chords at the projection centre, rad."""
-    d_comp = np.clip(chord @ g.axes[0], -1.0, 1.0)
-    return np.arccos(d_comp), np.arctan2(chord @ g.axes[2], chord @ g.axes[1])
+    """(cos nadir angle, cos 2·azimuth) of unit chords at the projection centre."""
+    cn = chord @ g.axes[0]
+    north, east = chord @ g.axes[1], chord @ g.axes[2]
+    hz = north * north + east * east
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c2 = np.where(hz > 0, (north * north - east * east) / hz, 1.0)
+    return cn, c2
 
 
 def _chords(g: _Geometry, lat, lon, h):
@@ -326,17 +333,18 @@ def _pad(lo, hi, frac=1e-3, eps=1e-7):
 
 
 def _block_table(g: _Geometry, lat_n, lon_n, h_rng):
-    """The refraction table of a block: its (azimuth, nadir) span from the lattice nodes at the block's lowest
-    and highest ground, padded; points that still fall outside make :func:`_project_block` widen it."""
+    """The refraction table of a block: its (cos 2·azimuth, cos nadir) span from the lattice nodes at the
+    block's lowest and highest ground, padded; points that still fall outside make :func:`_project_block`
+    widen it."""
     lat = np.concatenate([lat_n.ravel()] * 2)
     lon = np.concatenate([lon_n.ravel()] * 2)
     h = np.repeat(np.asarray(h_rng, dtype=float), lat_n.size)
-    nadir, az = _view_angles(g, _chords(g, lat, lon, h))
-    return (float(az.min()), float(az.max())), (float(nadir.min()), float(nadir.max()))
+    cn, c2 = _view_angles(g, _chords(g, lat, lon, h))
+    return (float(c2.min()), float(c2.max())), (float(cn.min()), float(cn.max()))
 
 
-def _project_block(g: _Geometry, lat, lon, h, ok, max_range_m, dem, lattice):
-    """(u, v, status) of the block's ground points; occlusion tested against *dem*."""
+def _project_block(g: _Geometry, lat, lon, h, ok, max_range_m, dem, lattice, shape, occlusion):
+    """(u, v, status) of the block's ground points (*shape*: rows, cols); occlusion tested against *dem*."""
     n = lat.shape[0]
     u = np.empty(n)
     v = np.empty(n)
@@ -352,34 +360,69 @@ def _project_block(g: _Geometry, lat, lon, h, ok, max_range_m, dem, lattice):
     else:
         hv = h[ok]
         h_rng = (float(hv.min()), float(hv.max())) if hv.size else (0.0, 0.0)
-        az_rng, nadir_rng = _block_table(g, *lattice, h_rng)
+        c2_rng, cn_rng = _block_table(g, *lattice, h_rng)
         for _ in range(3):
-            table = _refraction_table(g, _pad(*az_rng), _pad(*h_rng, eps=1e-3), _pad(*nadir_rng))
+            table = _refraction_table(g, _pad(*c2_rng), _pad(*h_rng, eps=1e-3), _pad(*cn_rng))
             project_kernel(*args, *table, True, *outs)
             miss = status == TABLE_MISS
             if not np.any(miss):
                 break
-            nadir, az = _view_angles(g, chord[miss])
-            az_rng = (min(az_rng[0], float(az.min())), max(az_rng[1], float(az.max())))
-            nadir_rng = (
-                min(nadir_rng[0], float(nadir.min())),
-                max(nadir_rng[1], float(nadir.max())),
-            )
+            cn, c2 = _view_angles(g, chord[miss])
+            c2_rng = (min(c2_rng[0], float(c2.min())), max(c2_rng[1], float(c2.max())))
+            cn_rng = (min(cn_rng[0], float(cn.min())), max(cn_rng[1], float(cn.max())))
         else:
             raise RuntimeError("ortho: the refraction table does not cover the block")
     if dem is not None:
-        from boresight.terrain import intersect_dem
-
-        look = np.flatnonzero(status == ORTHO_VISIBLE)
-        if look.size:
-            centre = np.broadcast_to(g.centre, (look.size, 3))
-            hit = intersect_dem(np.ascontiguousarray(centre), chord[look], dem)
-            d = rng[look]
-            before = hit.t < d - np.maximum(1.0, 1e-5 * d)
-            status[look[(hit.status == st.OK) & before]] = ORTHO_OCCLUDED
-            # a void on the line of sight before the point: its visibility is unknown
-            status[look[hit.status == st.NODATA]] = ORTHO_NO_TERRAIN
+        _occlusion(g, chord, rng, dem, status, shape, occlusion)
     return u, v, status
+
+
+def _march(g: _Geometry, chord, rng, dem, idx, status):
+    """First-hit march of the chords *idx*: occluded where the terrain is met more than 1 m (or 1e-5 of the
+    range) before the point; no_terrain where a void lies on the line of sight (visibility unknown)."""
+    from boresight.terrain import intersect_dem
+
+    if idx.size == 0:
+        return
+    centre = np.ascontiguousarray(np.broadcast_to(g.centre, (idx.size, 3)))
+    hit = intersect_dem(centre, chord[idx], dem)
+    d = rng[idx]
+    before = hit.t < d - np.maximum(1.0, 1e-5 * d)
+    status[idx[(hit.status == st.OK) & before]] = ORTHO_OCCLUDED
+    status[idx[hit.status == st.NODATA]] = ORTHO_NO_TERRAIN
+
+
+#: occlusion tests: every visible pixel marched, or the 2-pixel lattice marched and the rest filled where
+#: their cell's samples agree (docs/ortho.md)
+OCCLUSION = ("sampled", "exact")
+
+
+def _occlusion(g: _Geometry, chord, rng, dem, status, shape, mode: str):
+    """Occlusion of the block's visible pixels (*status* updated in place).
+
+    ``exact``: every pixel's chord is marched.  ``sampled``: the pixels of every other row and column (and the
+    last ones) are marched; a pixel between them takes their class where the (up to four) samples of its cell
+    all agree and are visible or occluded, and is marched otherwise.  A pixel given the wrong class is then
+    always next to a pixel of the other class (the sample it was given the class of): it is within one output
+    pixel of a visibility boundary, the tolerance tests/test_ortho.py checks against a brute-force march.
+    """
+    vis = status == ORTHO_VISIBLE
+    rows, cols = shape
+    if mode == "exact" or rows < 3 or cols < 3:
+        _march(g, chord, rng, dem, np.flatnonzero(vis), status)
+        return
+    r_s = np.zeros(rows, dtype=bool)
+    r_s[::2] = True
+    r_s[-1] = True
+    c_s = np.zeros(cols, dtype=bool)
+    c_s[::2] = True
+    c_s[-1] = True
+    sample = vis.reshape(rows, cols) & r_s[:, None] & c_s[None, :]
+    _march(g, chord, rng, dem, np.flatnonzero(sample), status)
+    # in place on the samples' results (the kernel reads only sample pixels, which it does not change)
+    march = np.empty(status.shape[0], dtype=bool)
+    fill_from_samples_kernel(status, rows, cols, ORTHO_VISIBLE, ORTHO_OCCLUDED, march)
+    _march(g, chord, rng, dem, np.flatnonzero(march), status)
 
 
 def _gsd(u, v, status, res_x, res_y):
@@ -407,10 +450,27 @@ def default_nodata(dtype) -> float:
 
 
 def _frame_block(
-    g, image, lat, lon, h, ok, lattice, dem, rows, cols, method, lo, hi, nodata, max_range_m
+    g,
+    image,
+    lat,
+    lon,
+    h,
+    ok,
+    lattice,
+    dem,
+    rows,
+    cols,
+    method,
+    lo,
+    hi,
+    nodata,
+    max_range_m,
+    occlusion,
 ):
     """One frame on one block: (data (bands, rows, cols), status, u, v)."""
-    u, v, status = _project_block(g, lat, lon, h, ok, max_range_m, dem, lattice)
+    u, v, status = _project_block(
+        g, lat, lon, h, ok, max_range_m, dem, lattice, (rows, cols), occlusion
+    )
     out = np.empty((image.shape[0], rows * cols), dtype=np.float64)
     out[:] = nodata
     resample_kernel(image, u, v, status == ORTHO_VISIBLE, method, lo, hi, out)
@@ -420,8 +480,10 @@ def _frame_block(
     return data, status.reshape(rows, cols), u.reshape(rows, cols), v.reshape(rows, cols)
 
 
-def _check_options(dem, height, resampling, max_range_m):
+def _check_options(dem, height, resampling, max_range_m, occlusion="sampled"):
     _check_surface(dem, height)
+    if occlusion not in OCCLUSION:
+        raise InputError(f"occlusion {occlusion!r}: expected one of {', '.join(OCCLUSION)}")
     if resampling not in RESAMPLING:
         raise InputError(f"resampling {resampling!r}: expected one of {', '.join(RESAMPLING)}")
     if max_range_m is not None and not (math.isfinite(max_range_m) and max_range_m > 0):
@@ -441,11 +503,12 @@ def ortho_blocks(
     nodata: float | None = None,
     block: int = BLOCK,
     with_gsd: bool = True,
+    occlusion: str = "sampled",
 ) -> Iterator[OrthoBlock]:
     """:func:`ortho` block by block (see there); yields :class:`OrthoBlock` in row-major order.
     ``with_gsd=False`` skips the ground sample distance (``gsd_m`` is then all inf)."""
     image = _check_image(sensor, image)
-    _check_options(dem, height, resampling, max_range_m)
+    _check_options(dem, height, resampling, max_range_m, occlusion)
     g = _geometry(sensor, frame, refraction)
     transformer = _transformer(grid.crs)
     nodata = default_nodata(image.dtype) if nodata is None else float(nodata)
@@ -469,6 +532,7 @@ def ortho_blocks(
             hi,
             nodata,
             max_range_m,
+            occlusion,
         )
         gsd = (
             _gsd(u, v, status, res_x, res_y)
@@ -530,6 +594,7 @@ def mosaic_blocks(
     max_range_m: float | None = None,
     nodata: float | None = None,
     block: int = BLOCK,
+    occlusion: str = "sampled",
 ) -> Iterator[MosaicBlock]:
     """Many frames onto one grid: per output pixel, of the frames that see the ground there (status
     visible), the one with the smallest ground sample distance wins.
@@ -537,7 +602,7 @@ def mosaic_blocks(
     *frames*: (frame, image) pairs; an image may be a callable returning the array (it is then loaded when a
     block first needs it, and kept).  All images must have the same number of bands and dtype.
     """
-    _check_options(dem, height, resampling, max_range_m)
+    _check_options(dem, height, resampling, max_range_m, occlusion)
     items = list(frames)
     if not items:
         raise InputError("mosaic: no frames")
@@ -597,6 +662,7 @@ def mosaic_blocks(
                 hi,
                 nodata,
                 max_range_m,
+                occlusion,
             )
             gsd = _gsd(u, v, s_, res_x, res_y)
             win = (s_ == ORTHO_VISIBLE) & (gsd < best)
@@ -727,6 +793,7 @@ def ortho(
     resolution_m: float | None = None,
     crs: str = "utm",
     nodata: float | None = None,
+    occlusion: str = "sampled",
 ) -> Ortho:
     """Orthorectify one frame.
 
@@ -748,6 +815,11 @@ def ortho(
         Ground farther from the camera gets status beyond_range.
     nodata : float, optional
         Value of pixels without data (default NaN for float images, 0 for integers).
+    occlusion : {"sampled", "exact"}
+        ``exact`` marches every visible pixel's line of sight through the DEM; ``sampled`` (default, 2.4× faster
+        on the benchmark frame) marches every other row and column and fills a pixel between them from its
+        cell's samples where they agree: a pixel can then be misclassified only next to a visibility boundary
+        (within one output pixel, docs/ortho.md).
 
     Returns
     -------
@@ -783,7 +855,17 @@ def ortho(
     u = np.empty((grid.height, grid.width))
     v = np.empty((grid.height, grid.width))
     for b in ortho_blocks(
-        sensor, frame, image, grid, dem, height, resampling, refraction, max_range_m, nodata
+        sensor,
+        frame,
+        image,
+        grid,
+        dem,
+        height,
+        resampling,
+        refraction,
+        max_range_m,
+        nodata,
+        occlusion=occlusion,
     ):
         r = slice(b.row0, b.row0 + b.status.shape[0])
         c = slice(b.col0, b.col0 + b.status.shape[1])
