@@ -114,8 +114,8 @@ def test_uv_bands_hold_the_inverse_model_image_position_over_the_dted_tile(share
 
 
 def test_lattice_ground_points_agree_with_proj_everywhere():
-    """Bilinear between PROJ-exact lattice nodes ≤ 50 m apart: ≤ 0.1 mm from PROJ at full resolution on 2, 20
-    and 100 m grids 260 km from the zone's central meridian (measured 0.03 mm)."""
+    """Bilinear between PROJ-exact lattice nodes ≤ 50 m apart: ≤ 0.05 mm from PROJ at full resolution on 2, 20
+    and 100 m grids 260 km from the zone's central meridian (measured 0.022 mm)."""
     from affine import Affine
 
     for res in (2.0, 20.0, 100.0):
@@ -126,7 +126,7 @@ def test_lattice_ground_points_agree_with_proj_everywhere():
         p = geodetic2ecef(lat, lon, np.zeros_like(lat))
         q = geodetic2ecef(lat_p, lon_p, np.zeros_like(lat))
         err = np.max(np.linalg.norm(p - q, axis=-1))
-        assert err < 1e-4, (res, err)
+        assert err < 5e-5, (res, err)
     assert LATTICE_STEP == 16
 
 
