@@ -545,6 +545,8 @@ def test_cli_many_frames_one_bad_row_and_a_mosaic(tmp_path):
         outdir,
         "--mosaic",
         tmp_path / "mosaic.tif",
+        "--occlusion",
+        "exact",
     )
     assert r.exit_code == 1, r.output
     assert "row 3" in r.output and "missing.png" in r.output

@@ -134,6 +134,14 @@ def _resolve(path, base: Path) -> Path:
     "--nodata", type=float, default=None, help="Default: NaN (float images), 0 (integers)."
 )
 @click.option(
+    "--occlusion",
+    type=click.Choice(["sampled", "exact"]),
+    default="sampled",
+    show_default=True,
+    help="exact: march every pixel's line of sight; sampled: every other row and column, the rest filled "
+    "where their cell agrees (errors only next to a visibility boundary; ≈ 2× faster).",
+)
+@click.option(
     "--block-px",
     type=click.IntRange(min=64, max=8192),
     default=1024,
@@ -168,6 +176,7 @@ def command(
     resampling,
     max_range_m,
     nodata,
+    occlusion,
     block_px,
     refraction,
     surface_pressure_hpa,
@@ -294,7 +303,7 @@ def command(
                 max_range_m,
                 resampling,
                 nodata,
-                block_px,
+                (block_px, occlusion),
                 kwargs,
                 tags_common,
                 frames_path,
@@ -319,7 +328,7 @@ def command(
                         max_range_m,
                         resampling,
                         nodata,
-                        block_px,
+                        (block_px, occlusion),
                         kwargs,
                         tags_common,
                         str(sources[k][1]),
@@ -362,7 +371,7 @@ def _one(
     max_range_m,
     resampling,
     nodata,
-    block_px,
+    blocking,
     kwargs,
     tags_common,
     source,
@@ -388,7 +397,8 @@ def _one(
         resampling=resampling,
         max_range_m=max_range_m,
         nodata=nd,
-        block=block_px,
+        block=blocking[0],
+        occlusion=blocking[1],
         with_gsd=False,
         **kwargs,
     )
@@ -412,7 +422,7 @@ def _mosaic(
     max_range_m,
     resampling,
     nodata,
-    block_px,
+    blocking,
     kwargs,
     tags_common,
     frames_path,
@@ -475,7 +485,8 @@ def _mosaic(
             resampling=resampling,
             max_range_m=max_range_m,
             nodata=nd,
-            block=block_px,
+            block=blocking[0],
+            occlusion=blocking[1],
             **kwargs,
         ):
             b.source = row_of[b.source]
