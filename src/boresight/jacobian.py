@@ -239,6 +239,7 @@ def projection_jacobian(
     free: list[str],
     measurements: bool = True,
     engine: str = "numba",
+    rates=None,
 ) -> ProjectionJacobian:
     """Pixels of ground points (lat, lon in rad, h in m) and their analytic derivatives.
 
@@ -251,6 +252,11 @@ def projection_jacobian(
     engine : {"numpy", "numba"}
         ``numba``: the fused compiled kernel of :mod:`boresight._jacobian_kernel`, tested against
         this numpy reference.
+    rates : (euler_rates (N, 3), vel_ned (N, 3)) or None
+        The POS trajectory's d(yaw, pitch, roll)/dt and antenna d(north, east, down)/dt at each row
+        (:class:`boresight.trajectory.TrajectoryPose`): the column of ``time_offset`` is
+        ∂(u, v)/∂(ψ, θ, φ)·(ψ̇, θ̇, φ̇) + ∂(u, v)/∂(n, e, d)·v.  Without them it is zero (the pose does not
+        depend on the offset when there is no trajectory to evaluate).
 
     Notes
     -----
@@ -260,6 +266,24 @@ def projection_jacobian(
     turns the lever arm (the first seven factors) the moving centre adds ``Mᵀ (L × a_k)`` with
     ``L = ecef_from_body · lever_arm``.  So one prefix product and a cross product per angle suffice.
     """
+    if "time_offset" in free:
+        inner = [f for f in free if f != "time_offset"]
+        j = projection_jacobian(sensor, frames, lat, lon, h, inner, True, engine)
+        if rates is None:
+            col = np.zeros((j.u.shape[0], 2, 1))
+        else:
+            euler, vel = (np.asarray(a, dtype=float) for a in rates)
+            col = (j.d_meas[:, :, :3] @ euler[..., None]) + (j.d_meas[:, :, 5:8] @ vel[..., None])
+        d_meas = j.d_meas if measurements else np.zeros((j.u.shape[0], 2, 0))
+        # time_offset is the registry's last parameter: its column comes last
+        return ProjectionJacobian(
+            j.u,
+            j.v,
+            np.concatenate([j.d_params, col], axis=2),
+            j.names + [("time_offset", 0)],
+            d_meas,
+            j.depth,
+        )
     n = max(len(frames), np.size(lat))
     names = [(p.name, i) for p in PARAMETERS if p.name in free for i in range(p.size)]
     col = {key: j for j, key in enumerate(names)}

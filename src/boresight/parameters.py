@@ -118,6 +118,16 @@ PARAMETERS: tuple[Parameter, ...] = (
         "§2 angle = scale·raw + offset (first two gimbal axes)",
         360.0,
     ),
+    Parameter(
+        "time_offset",
+        ("dt",),
+        "pos",
+        "time_offset_s",
+        "s",
+        1.0,
+        "POS pose at the image's time + Δt (with a trajectory; docs/calibration.md)",
+        3600.0,
+    ),
 )
 
 BY_NAME: dict[str, Parameter] = {p.name: p for p in PARAMETERS}

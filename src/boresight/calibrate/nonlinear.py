@@ -10,6 +10,8 @@ Jacobian is analytic (:mod:`boresight.jacobian`).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -121,6 +123,15 @@ def estimate_nonlinear(
     True
     """
     free = check_free(sensor, free, obs.n)
+    timed = obs.trajectory is not None and obs.times is not None
+    if "time_offset" in free and not timed:
+        raise InputError(
+            "free: time_offset needs the images' times and the POS trajectory their poses come from "
+            "(a 'time' column and --trajectory POS.csv)"
+        )
+    if timed:
+        frames0, _ = obs.at_time_offset(float(sensor.value("time_offset")[0]))
+        obs = replace(obs, frames=frames0)
     if refraction is not None:
         obs = obs.apparent(sensor, refraction)
     if loss not in LOSSES:
@@ -142,20 +153,27 @@ def estimate_nonlinear(
     whitening = noise_whitening(sensor, jac0.d_meas)
     cache = {}
 
+    moving = "time_offset" in free
+
     def evaluate(x):
         key = x.tobytes()
         if key not in cache:
             cache.clear()
             s = _with_vector(sensor, names, x)
+            frames, rates = obs.frames, None
+            if moving:
+                frames, pose = obs.at_time_offset(float(s.value("time_offset")[0]))
+                rates = (pose.euler_rates, pose.vel_ned)
             cache[key] = projection_jacobian(
                 s,
-                obs.frames,
+                frames,
                 obs.gcp_lat,
                 obs.gcp_lon,
                 obs.gcp_h,
                 free,
                 measurements=False,
                 engine="numba",
+                rates=rates,
             )
         return cache[key]
 
@@ -167,6 +185,8 @@ def estimate_nonlinear(
         j = evaluate(x)
         return -whiten(j.d_params, *whitening).reshape(-1, len(names))
 
+    if moving:
+        x0 = _scan_time_offset(fun, x0, names, obs)
     res = least_squares(
         fun,
         x0,
@@ -202,6 +222,34 @@ def estimate_nonlinear(
         iterations=int(res.nfev),
         rows=obs.rows,
     )
+
+
+#: the start value of ``time_offset`` is the best of a scan this far either side of the sensor file's value, s
+TIME_OFFSET_SCAN_S = 1.0
+
+
+def _scan_time_offset(fun, x0, names, obs):
+    """The start value for ``time_offset``: the whitened residual's minimum over a scan of ±1 s (in steps of
+    half the trajectory's median sample spacing, at most 5 ms) with the other parameters at their start
+    values.  The residual is piecewise smooth in the offset, with a kink at every trajectory sample, so a
+    local solver started far away can stop at one of those kinks; the scan puts it in the right segment."""
+    k = names.index(("time_offset", 0))
+    step = min(0.5 * float(np.median(np.diff(obs.trajectory.t))), 0.005)
+    lo, hi = obs.trajectory.span
+    t = np.asarray(obs.times, dtype=float)
+    dt_lo = max(x0[k] - TIME_OFFSET_SCAN_S, lo - float(np.min(t)))
+    dt_hi = min(x0[k] + TIME_OFFSET_SCAN_S, hi - float(np.max(t)))
+    best, best_cost = x0, np.inf
+    for dt in np.arange(dt_lo, dt_hi + 0.5 * step, step):
+        x = x0.copy()
+        x[k] = dt
+        try:
+            cost = float(np.sum(fun(x) ** 2))
+        except InputError:  # a row across a gap of the trajectory at this offset
+            continue
+        if cost < best_cost:
+            best, best_cost = x, cost
+    return best
 
 
 def parameter_units(names) -> list[str]:

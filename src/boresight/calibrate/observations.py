@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -27,6 +27,13 @@ class Observations:
     rows : ndarray of int, shape (K,)
         Row numbers in the source file (for messages); 1…K when built in memory.
     gcp_id : ndarray of object or None
+    times : ndarray, shape (K,), or None
+        Image times, s since the Unix epoch (with a trajectory).
+    trajectory : boresight.trajectory.Trajectory or None
+        The POS trajectory the frames' poses come from (at ``times`` + the sensor's time offset): needed to
+        estimate ``time_offset``.
+    max_gap_s : float
+        Largest trajectory sample spacing a pose is interpolated across.
     """
 
     frames: Frames
@@ -35,6 +42,9 @@ class Observations:
     gcp_h: np.ndarray
     rows: np.ndarray | None = None
     gcp_id: np.ndarray | None = None
+    times: np.ndarray | None = None
+    trajectory: object | None = None
+    max_gap_s: float = 1.0
 
     def __post_init__(self):
         k = len(self.frames)
@@ -80,7 +90,7 @@ class Observations:
         dist = np.linalg.norm(rel, axis=-1, keepdims=True)
         moved = centre + apparent_los(atmosphere, centre, rel, self.gcp_h) * dist
         lat, lon, h = ecef2geodetic(moved)
-        return Observations(self.frames, lat, lon, h, self.rows, self.gcp_id)
+        return replace(self, gcp_lat=lat, gcp_lon=lon, gcp_h=h)
 
     def take(self, index) -> Observations:
         return Observations(
@@ -90,4 +100,23 @@ class Observations:
             self.gcp_h[index],
             np.asarray(self.rows)[index],
             None if self.gcp_id is None else self.gcp_id[index],
+            None if self.times is None else np.asarray(self.times)[index],
+            self.trajectory,
+            self.max_gap_s,
         )
+
+    def at_time_offset(self, time_offset_s: float):
+        """(frames with the poses of the trajectory at times + *time_offset_s*, the trajectory pose with its
+        rates).  Raises InputError where a row falls outside the trajectory or across a gap."""
+        from boresight.trajectory import frames_from_trajectory
+
+        frames, pose = frames_from_trajectory(
+            self.frames, self.times, self.trajectory, time_offset_s, self.max_gap_s
+        )
+        if not np.all(pose.ok):
+            rows = ", ".join(str(r) for r in np.asarray(self.rows)[~pose.ok][:5])
+            raise InputError(
+                f"with time_offset = {time_offset_s:+.6g} s, observation rows {rows} fall outside the "
+                "trajectory or across a gap: use a trajectory that covers the images with some margin"
+            )
+        return frames, pose

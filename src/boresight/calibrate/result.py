@@ -168,6 +168,10 @@ def summarize_fit(
 _YAW_PAIR = {("attitude_bias", 0), ("boresight", 0)}
 
 
+#: below this spread of the attitude rates (°/s) over the images, the time offset is not separable
+TIME_OFFSET_RATE_SPREAD_DEG_S = 0.05
+
+
 def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
     """Warnings in words a user can act on (MODEL.md §9)."""
     warnings = []
@@ -203,6 +207,17 @@ def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
             f"all observations share one heading (within ±{math.degrees(spread):.0f}°): "
             "NED-frame attitude bias and body-frame errors are poorly separated — add views at other headings"
         )
+    if ("time_offset", 0) in names and getattr(obs, "trajectory", None) is not None:
+        _, pose = obs.at_time_offset(float(sensor.value("time_offset")[0]))
+        rates = np.degrees(pose.euler_rates)
+        spread = float(np.max(np.ptp(rates, axis=0))) if obs.n > 1 else 0.0
+        if spread < TIME_OFFSET_RATE_SPREAD_DEG_S:
+            warnings.append(
+                f"the trajectory's attitude rates vary by only {spread:.3g}°/s over the images (straight, "
+                "level flight): a time offset then acts like a constant attitude bias and an along-track "
+                "position shift, and cannot be separated from them — use images from turns or from an "
+                "airframe that rolls or pitches"
+            )
     n_par = len(names)
     if obs.n * 2 < 3 * n_par:
         warnings.append(

@@ -271,14 +271,20 @@ def klv_rows(table: pd.DataFrame, first_row: int):
 
 
 def frames_from_table(
-    table: pd.DataFrame, sensor: SensorModel, first_row: int, need_pixel: bool = True, geoid=None
+    table: pd.DataFrame,
+    sensor: SensorModel,
+    first_row: int,
+    need_pixel: bool = True,
+    geoid=None,
+    extra_errors=(),
 ) -> tuple[Frames, list[RowError]]:
     """Text table → :class:`Frames` (internal units) and the row errors found.
 
     The header must already have passed :func:`check_header`.  ``h_msl_m`` heights are converted to
-    ellipsoidal ones with *geoid* (default EGM96).
+    ellipsoidal ones with *geoid* (default EGM96).  *extra_errors* (found before, e.g. a row time outside
+    the trajectory) make their rows invalid too.
     """
-    errors: list[RowError] = text_errors(table, first_row)
+    errors: list[RowError] = text_errors(table, first_row) + list(extra_errors)
     gap, klv_errors = klv_rows(table, first_row)
     required, optional = frame_fields(sensor, need_pixel)
     val = {f.name: numeric_column(table, f, first_row, errors) for f in required}
@@ -342,10 +348,14 @@ def read_frames_csv(
     need_pixel: bool = True,
     name: str | None = None,
     geoid=None,
+    poses=None,
 ) -> Iterator[tuple[pd.DataFrame, Frames, list[RowError], int]]:
     """Stream a frames CSV: yields (text table, Frames, row errors, first row number) per chunk.
 
-    Memory is bounded by *chunk_rows* (≈ 3 KB a row, measured), whatever the file size.
+    Memory is bounded by *chunk_rows* (≈ 3 KB a row, measured), whatever the file size.  *poses*
+    (:class:`boresight.io.trajectory_csv.TrajectoryPoses`): each row's pose is the trajectory at its ``time``
+    + time offset (the pose columns are then not needed, and ignored); the chunk's ``attrs["time_s"]`` holds
+    the rows' times (s since the epoch).
 
     Raises
     ------
@@ -355,9 +365,27 @@ def read_frames_csv(
         Empty or malformed CSV.
     """
     label = name or str(getattr(source, "name", source))
-    required, _ = frame_fields(sensor, need_pixel)
-    for table, first in read_csv_chunks(
-        source, chunk_rows, label, on_header=lambda names: check_header(names, required, label)
-    ):
-        frames, errors = frames_from_table(table, sensor, first, need_pixel, geoid)
+    required, heights = pose_header(sensor, need_pixel, poses)
+
+    def on_header(names):
+        check_header(names, required, label, heights)
+        if poses is not None:
+            poses.check_header(names, label)
+
+    for table, first in read_csv_chunks(source, chunk_rows, label, on_header=on_header):
+        pre: list[RowError] = []
+        if poses is not None:
+            attrs = dict(table.attrs)
+            table, pre, times = poses.fill(table, first, sensor, label)
+            table.attrs.update(attrs, time_s=times)
+        frames, errors = frames_from_table(table, sensor, first, need_pixel, geoid, pre)
         yield table, frames, errors, first
+
+
+def pose_header(sensor: SensorModel, need_pixel: bool, poses=None):
+    """(required fields, height alternatives) of a frames header; with a trajectory the pose comes from it."""
+    required, _ = frame_fields(sensor, need_pixel)
+    if poses is None:
+        return required, (H, H_MSL)
+    drop = {f.name for f in poses.pose_fields(sensor)}
+    return [f for f in required if f.name not in drop], ()

@@ -10,10 +10,10 @@ from boresight.io.csv_blocks import DEFAULT_CHUNK_ROWS, read_csv_chunks
 from boresight.io.frames_csv import (
     Field,
     check_header,
-    frame_fields,
     frames_from_table,
     height_column,
     numeric_column,
+    pose_header,
 )
 from boresight.sensor import SensorModel
 
@@ -26,8 +26,14 @@ GCP_H = Field("gcp_h_m", -12_000, 10_000_000)
 GCP_H_MSL = Field("gcp_h_msl_m", -12_000, 10_000_000)
 
 
-def read_observations_csv(source, sensor: SensorModel, name: str | None = None, geoid=None):
+def read_observations_csv(
+    source, sensor: SensorModel, name: str | None = None, geoid=None, poses=None
+):
     """Read a GCP observations CSV whole (frames columns + ``gcp_lat_deg, gcp_lon_deg, gcp_h_m``).
+
+    With *poses* (:class:`boresight.io.trajectory_csv.TrajectoryPoses`) each row's pose is the POS
+    trajectory at its ``time`` + time offset, and the observations carry the times and the trajectory (for
+    ``--free time_offset``).
 
     Returns
     -------
@@ -41,12 +47,14 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None, 
     from boresight.calibrate.observations import Observations
 
     label = name or str(getattr(source, "name", source))
-    required, _ = frame_fields(sensor, True)
+    required, heights = pose_header(sensor, True, poses)
     tables = []
 
     def header_ok(names):
-        check_header(names, required, label)
+        check_header(names, required, label, heights)
         check_header(names, [GCP_LAT, GCP_LON], label, (GCP_H, GCP_H_MSL))
+        if poses is not None:
+            poses.check_header(names, label)
 
     for table, first in read_csv_chunks(source, DEFAULT_CHUNK_ROWS, label, on_header=header_ok):
         tables.append(table)
@@ -55,7 +63,12 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None, 
     invalid_utf8 = any(t.attrs.get("invalid_utf8") for t in tables)
     table = pd.concat(tables, ignore_index=True)
     table.attrs["invalid_utf8"] = invalid_utf8
-    frames, errors = frames_from_table(table, sensor, 1, geoid=geoid)
+    pre: list = []
+    times = None
+    if poses is not None:
+        table, pre, times = poses.fill(table, 1, sensor, label)
+        table.attrs["invalid_utf8"] = invalid_utf8
+    frames, errors = frames_from_table(table, sensor, 1, geoid=geoid, extra_errors=pre)
     gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON)]
     gcp.append(height_column(table, GCP_H, GCP_H_MSL, gcp[0], gcp[1], 1, errors, geoid))
     errors.sort(key=lambda e: e.row)
@@ -73,5 +86,8 @@ def read_observations_csv(source, sensor: SensorModel, name: str | None = None, 
         gcp[2][keep],
         keep + 1,
         ids,
+        None if times is None else times[keep],
+        None if poses is None else poses.trajectory,
+        1.0 if poses is None else poses.max_gap_s,
     )
     return obs, errors, table

@@ -344,6 +344,12 @@ def sensor_to_dict(sensor: SensorModel) -> dict:
     if sensor.encoder_scale != (1.0, 1.0):
         doc["gimbal"]["encoder_scale"] = list(sensor.encoder_scale)
     for p in PARAMETERS:
+        if p.name == "time_offset":
+            if (
+                sensor.value(p.name)[0] != 0.0
+            ):  # written only where set: files without it stay as they were
+                doc[p.table][p.key] = _clean(float(sensor.value(p.name)[0]))
+            continue
         doc[p.table][p.key] = [_clean(x / p.to_internal) for x in sensor.value(p.name)]
     n = sensor.noise
     doc["noise"] = {
