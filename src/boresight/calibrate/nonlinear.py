@@ -185,11 +185,10 @@ def estimate_nonlinear(
         j = evaluate(x)
         return -whiten(j.d_params, *whitening).reshape(-1, len(names))
 
-    if moving:
-        x0 = _scan_time_offset(fun, x0, names, obs)
+    x_start = _scan_time_offset(fun, x0, names, obs) if moving else x0
     res = least_squares(
         fun,
-        x0,
+        x_start,
         jac=jac,
         loss=loss,
         f_scale=f_scale,

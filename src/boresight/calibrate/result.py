@@ -168,8 +168,8 @@ def summarize_fit(
 _YAW_PAIR = {("attitude_bias", 0), ("boresight", 0)}
 
 
-#: below this spread of the attitude rates (°/s) over the images, the time offset is not separable
-TIME_OFFSET_RATE_SPREAD_DEG_S = 0.05
+#: below this change of the attitude over the images (°), the time offset is seen only through the motion
+TIME_OFFSET_ATTITUDE_CHANGE_DEG = 0.1
 
 
 def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
@@ -209,14 +209,14 @@ def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
         )
     if ("time_offset", 0) in names and getattr(obs, "trajectory", None) is not None:
         _, pose = obs.at_time_offset(float(sensor.value("time_offset")[0]))
-        rates = np.degrees(pose.euler_rates)
-        spread = float(np.max(np.ptp(rates, axis=0))) if obs.n > 1 else 0.0
-        if spread < TIME_OFFSET_RATE_SPREAD_DEG_S:
+        att = np.stack([np.unwrap(pose.yaw), pose.pitch, pose.roll], axis=1)
+        change = float(np.degrees(np.max(np.ptp(att, axis=0)))) if obs.n > 1 else 0.0
+        if change < TIME_OFFSET_ATTITUDE_CHANGE_DEG:
             warnings.append(
-                f"the trajectory's attitude rates vary by only {spread:.3g}°/s over the images (straight, "
-                "level flight): a time offset then acts like a constant attitude bias and an along-track "
-                "position shift, and cannot be separated from them — use images from turns or from an "
-                "airframe that rolls or pitches"
+                f"the attitude changes by only {change:.3g}° over the images (straight, level flight): the "
+                "time offset is then seen only through the platform's motion along track, which an attitude "
+                "(yaw) bias mimics for targets at one range; the estimate rests on the GCPs' spread in range "
+                "— use images from turns, or while the airframe rolls or pitches"
             )
     n_par = len(names)
     if obs.n * 2 < 3 * n_par:

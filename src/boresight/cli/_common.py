@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 import contextlib
+import math
 import os
 import sys
 
@@ -169,14 +170,74 @@ def atmosphere_from(refraction: str, pressure_hpa: float, temperature_k: float):
     return Atmosphere(pressure_hpa, temperature_k)
 
 
-def read_inputs_with_observations(sensor_path, obs_path, refraction, pressure_hpa, temperature_k):
-    """Sensor, atmosphere, observations and the number of rows reported bad (calibrate, evaluate)."""
+def trajectory_options(f):
+    """``--trajectory POS.csv`` → ``trajectory_path`` and ``--max-gap-s`` → ``max_gap_s``."""
+    f = click.option(
+        "--max-gap-s",
+        type=float,
+        default=1.0,
+        show_default=True,
+        help="With --trajectory: a row whose time + time_offset_s falls between trajectory samples more "
+        "than this far apart (or outside the trajectory) is a row error, never extrapolated.",
+    )(f)
+    return click.option(
+        "--trajectory",
+        "trajectory_path",
+        default=None,
+        type=click.Path(dir_okay=False),
+        help="POS trajectory CSV (time, lat_deg, lon_deg, h_m|h_msl_m, yaw_deg, pitch_deg, roll_deg; any "
+        "rate): each row's pose is the trajectory at its 'time' + the sensor's [pos].time_offset_s; "
+        "the rows' own pose columns are ignored.",
+    )(f)
+
+
+def trajectory_poses(sensor, trajectory_path, max_gap_s):
+    """(TrajectoryPoses or None, number of bad trajectory rows reported).  Without a trajectory, a non-zero
+    time offset in the sensor file cannot act: that is said, not ignored silently."""
+    import warnings
+
+    from boresight.errors import BoresightWarning
+
+    dt = float(sensor.value("time_offset")[0])
+    if trajectory_path is None:
+        if dt != 0.0:
+            warnings.warn(
+                f"the sensor's time_offset_s = {dt:+g} s has no effect without --trajectory: the rows' "
+                "poses are used as given",
+                BoresightWarning,
+                stacklevel=2,
+            )
+        return None, 0
+    if not (math.isfinite(max_gap_s) and max_gap_s > 0):
+        raise click.BadParameter(
+            f"{max_gap_s!r}: expected a positive number of seconds", param_hint="--max-gap-s"
+        )
+    from boresight.io.trajectory_csv import TrajectoryPoses, read_trajectory_csv
+
+    traj, errors = read_trajectory_csv(trajectory_path)
+    for e in errors:
+        click.echo(f"ERROR: {trajectory_path}: {e}", err=True)
+    return TrajectoryPoses(traj, dt, max_gap_s), len(errors)
+
+
+def read_inputs_with_observations(
+    sensor_path,
+    obs_path,
+    refraction,
+    pressure_hpa,
+    temperature_k,
+    trajectory_path=None,
+    max_gap_s=1.0,
+):
+    """Sensor, atmosphere, observations, their row errors, and the number of bad trajectory rows
+    (calibrate, evaluate)."""
     from boresight.io import read_sensor
     from boresight.io.observations_csv import read_observations_csv
 
     sensor = read_sensor(sensor_path)
     atm = atmosphere_from(refraction, pressure_hpa, temperature_k)
+    poses, n_traj = trajectory_poses(sensor, trajectory_path, max_gap_s)
     label = "stdin" if obs_path in (None, "-") else obs_path
-    obs, errors, _ = read_observations_csv(input_source(obs_path), sensor, name=label)
+    obs, errors, _ = read_observations_csv(input_source(obs_path), sensor, name=label, poses=poses)
     report_row_errors(errors)
-    return sensor, atm, obs, errors
+    return sensor, atm, obs, errors, n_traj

@@ -19,6 +19,7 @@ from boresight.cli._common import (
     read_inputs_with_observations,
     refraction_options,
     sensor_option,
+    trajectory_options,
 )
 from boresight.io import write_sensor
 from boresight.parameters import BY_NAME, PARAMETERS
@@ -138,6 +139,7 @@ def _positive_finite(ctx, param, value):
     help="Also write a self-contained HTML map: the GCPs and where their images put them before and "
     "after calibration (on each GCP's height), with the calibration summary.",
 )
+@trajectory_options
 @output_option(help="Calibrated sensor TOML to write (with a [calibration] table).", required=True)
 @click.pass_context
 def command(
@@ -154,6 +156,8 @@ def command(
     surface_temperature_k,
     as_json,
     html_path,
+    trajectory_path,
+    max_gap_s,
     output_path,
 ):
     """Estimate installation errors from images of ground control points.
@@ -180,10 +184,16 @@ def command(
             "convergence)"
         )
     with fail_on_input_errors():
-        sensor, atm, obs, errors = read_inputs_with_observations(
-            sensor_path, gcps_path, refraction, surface_pressure_hpa, surface_temperature_k
+        sensor, atm, obs, errors, n_traj = read_inputs_with_observations(
+            sensor_path,
+            gcps_path,
+            refraction,
+            surface_pressure_hpa,
+            surface_temperature_k,
+            trajectory_path,
+            max_gap_s,
         )
-        n_errors = len(errors)
+        n_errors = len(errors) + n_traj
         excluded = len({e.row for e in errors})
         if method == "linear":
             if free != _PAPER_SET:

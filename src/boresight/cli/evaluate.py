@@ -17,6 +17,7 @@ from boresight.cli._common import (
     read_inputs_with_observations,
     refraction_options,
     sensor_option,
+    trajectory_options,
 )
 from boresight.geolocate import locate, locate_dem
 from boresight.terrain import read_dem
@@ -50,6 +51,7 @@ MIN_CHECKPOINTS = 30
     help="Write a self-contained HTML map: check points coloured by error, error vectors, the table.",
 )
 @click.option("--json", "as_json", is_flag=True)
+@trajectory_options
 def command(
     sensor_path,
     checks_path,
@@ -61,6 +63,8 @@ def command(
     plot_path,
     html_path,
     as_json,
+    trajectory_path,
+    max_gap_s,
 ):
     """Locate every check point's pixel and compare with its known coordinates.
 
@@ -68,10 +72,16 @@ def command(
     along-/across-range split; warns below 30 check points (ASPRS 2023).
     """
     with fail_on_input_errors():
-        sensor, atm, obs, errors = read_inputs_with_observations(
-            sensor_path, checks_path, refraction, surface_pressure_hpa, surface_temperature_k
+        sensor, atm, obs, errors, n_traj = read_inputs_with_observations(
+            sensor_path,
+            checks_path,
+            refraction,
+            surface_pressure_hpa,
+            surface_temperature_k,
+            trajectory_path,
+            max_gap_s,
         )
-        n_errors = len(errors)
+        n_errors = len(errors) + n_traj
         if dem_paths:
             dem = read_dem(list(dem_paths), datum=dem_datum)
             loc = locate_dem(sensor, obs.frames, dem, refraction=atm)

@@ -24,6 +24,8 @@ from boresight.cli._common import (
     refraction_options,
     report_row_errors,
     sensor_option,
+    trajectory_options,
+    trajectory_poses,
 )
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
@@ -166,6 +168,7 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 )
 @output_option(help="Output file; '-' writes stdout.")
 @chunk_rows_option
+@trajectory_options
 def command(
     sensor_path,
     frames_path,
@@ -184,6 +187,8 @@ def command(
     height_sigma_m,
     output_path,
     chunk_rows,
+    trajectory_path,
+    max_gap_s,
 ):
     """Locate each row's pixel on the ground.
 
@@ -219,6 +224,7 @@ def command(
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
+        poses, n_errors = trajectory_poses(sensor, trajectory_path, max_gap_s)
         dem = (
             read_dem(list(dem_paths), datum=dem_datum, sigma_h=height_sigma_m)
             if dem_paths
@@ -239,7 +245,7 @@ def command(
         with sink as out:
             header = True
             for table, frames, errors, first in read_frames_csv(
-                input_source(frames_path), sensor, chunk_rows, name=label
+                input_source(frames_path), sensor, chunk_rows, name=label, poses=poses
             ):
                 if dem is not None:
                     located = locate_dem(sensor, frames, dem, method=dem_method, refraction=atm)

@@ -20,6 +20,8 @@ from boresight.cli._common import (
     refraction_options,
     report_row_errors,
     sensor_option,
+    trajectory_options,
+    trajectory_poses,
 )
 from boresight.errors import InputError
 from boresight.geolocate import project
@@ -42,11 +44,11 @@ POINT_FIELDS = [Field("target_lat_deg", -90, 90), Field("target_lon_deg", -180, 
 POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12_000, 10_000_000))
 
 
-def _read_frames(path, sensor, label):
+def _read_frames(path, sensor, label, poses=None):
     """All frames (one per frame_id, or one per row) → (ids, id column name, Frames, row errors)."""
     tables, frames_list, errors = [], [], []
     for table, frames, errs, first in read_frames_csv(
-        input_source(path), sensor, need_pixel=False, name=label
+        input_source(path), sensor, need_pixel=False, name=label, poses=poses
     ):
         tables.append(table)
         frames_list.append(frames)
@@ -84,6 +86,7 @@ def _read_frames(path, sensor, label):
 @refraction_options
 @output_option(help="Output CSV; '-' writes stdout.")
 @chunk_rows_option
+@trajectory_options
 def command(
     sensor_path,
     frames_path,
@@ -95,6 +98,8 @@ def command(
     surface_temperature_k,
     output_path,
     chunk_rows,
+    trajectory_path,
+    max_gap_s,
 ):
     """Project ground points into the frames' images.
 
@@ -111,7 +116,10 @@ def command(
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
         frames_label = frames_path
-        ids, id_column, frames, frame_errors = _read_frames(frames_path, sensor, frames_label)
+        poses, n_errors = trajectory_poses(sensor, trajectory_path, max_gap_s)
+        ids, id_column, frames, frame_errors = _read_frames(
+            frames_path, sensor, frames_label, poses
+        )
         for e in frame_errors:
             click.echo(f"ERROR: {frames_label}: {e}", err=True)
         n_errors += len(frame_errors)

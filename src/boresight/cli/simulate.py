@@ -373,3 +373,126 @@ def run_flight_test(
 def flight_test_command(seed, n_checks, n_gcps, as_json, output_dir):
     """A replica of the paper's flight test (Fig. 6), extended with this project's corrections."""
     run_flight_test(seed, output_dir, as_json, n_checks, n_gcps)
+
+
+def _iso_times(t_s) -> list[str]:
+    ns = np.round(np.asarray(t_s, dtype=float) * 1e9).astype("int64")
+    return [pd.Timestamp(x, unit="ns", tz="UTC").isoformat(timespec="microseconds") for x in ns]
+
+
+@command.command("latency")
+@click.option("--n", "n_images", type=click.IntRange(min=10), default=300, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True)
+@click.option(
+    "--offset-ms",
+    type=float,
+    default=80.0,
+    show_default=True,
+    help="How late the POS stamps its samples, ms.",
+)
+@click.option("--json", "as_json", is_flag=True)
+@click.option(
+    "-o",
+    "--output-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Also write sensor_nominal.toml, sensor_true.toml, observations.csv (with image times, no pose) "
+    "and pos.csv (the trajectory), for `boresight calibrate --trajectory pos.csv --free time_offset`.",
+)
+def latency_command(n_images, seed, offset_ms, as_json, output_dir):
+    """A POS stamped late: an orbit 40 km from 8 GCPs, the airframe rolling ±1° at 0.25 Hz, the gimbal
+    holding the GCPs; recover the time offset and compare the located errors before and after."""
+    from boresight.accuracy import position_errors
+    from boresight.geolocate import locate
+    from boresight.simulate.latency import latency_scenario
+
+    t0 = time.perf_counter()
+    sc = latency_scenario(n_images, seed=seed, offset_s=offset_ms / 1000.0)
+    cal = estimate_nonlinear(
+        sc.sensor_nominal, sc.observations, free=["time_offset"], refraction=sc.refraction
+    )
+    est, sig, _ = cal.file_units()
+    obs = sc.observations
+    rows = {}
+    for label, dt in (("before (offset 0)", 0.0), ("after (estimated offset)", float(est[0]))):
+        frames, _ = obs.at_time_offset(dt)
+        loc = locate(sc.sensor_nominal, frames, obs.gcp_h, refraction=sc.refraction)
+        horiz, _ = position_errors(obs.gcp_lat, obs.gcp_lon, obs.gcp_h, loc.lat, loc.lon, loc.h)
+        rows[label] = (
+            float(np.mean(horiz)),
+            float(np.sqrt(np.mean(horiz**2))),
+            float(np.max(horiz)),
+        )
+    z = (est[0] - sc.true_offset_s) / sig[0]
+    if as_json:
+        out = {
+            "scenario": "latency",
+            "n": n_images,
+            "seed": seed,
+            "true_offset_s": sc.true_offset_s,
+            "estimate_s": float(est[0]),
+            "sigma_s": float(sig[0]),
+            "error_over_sigma": float(z),
+            "chi2_reduced": cal.fit.chi2_reduced,
+            "located_error_m": {k: dict(zip(("mean", "rms", "max"), v)) for k, v in rows.items()},
+            "warnings": cal.warnings,
+        }
+        click.echo(json.dumps(out, indent=1))
+    else:
+        click.echo(
+            f"latency — {n_images} images over {n_images * 2 / 60:.0f} min of an orbit 40 km from 8 GCPs at "
+            f"6 km; roll ±1° at 0.25 Hz; POS at 50 Hz stamped {offset_ms:g} ms late (seed {seed})"
+        )
+        click.echo(
+            f"time_offset: estimate {est[0] * 1000:.3f} ms ± {sig[0] * 1000:.3f} ms (1σ); truth "
+            f"{sc.true_offset_s * 1000:g} ms; error {z:+.2f} σ; reduced χ² {cal.fit.chi2_reduced:.3f}"
+        )
+        click.echo(f"{'located GCP pixels (horizontal)':34s} {'mean':>8s} {'RMS':>8s} {'max':>8s}")
+        for k, (mean, rms, mx) in rows.items():
+            click.echo(f"{k:34s} {mean:7.2f}m {rms:7.2f}m {mx:7.2f}m")
+        for w in cal.warnings:
+            click.echo(f"warning: {w}")
+        click.echo(f"(total {time.perf_counter() - t0:.1f} s)")
+    if output_dir:
+        out_dir = Path(output_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_sensor(sc.sensor_nominal, out_dir / "sensor_nominal.toml")
+        write_sensor(sc.sensor_true, out_dir / "sensor_true.toml")
+        f = obs.frames
+        d = np.degrees
+        table = pd.DataFrame(
+            {
+                "time": _iso_times(sc.image_times),
+                "alpha_deg": np.round(d(f.gimbal[:, 0]), 10),
+                "beta_deg": np.round(d(f.gimbal[:, 1]), 10),
+                "u_px": np.round(f.u, 5),
+                "v_px": np.round(f.v, 5),
+                "gcp_id": obs.gcp_id,
+                "gcp_lat_deg": np.round(d(obs.gcp_lat), 10),
+                "gcp_lon_deg": np.round(d(obs.gcp_lon), 10),
+                "gcp_h_m": np.round(obs.gcp_h, 4),
+            }
+        )
+        write_text_atomic(
+            out_dir / "observations.csv", table.to_csv(index=False, lineterminator="\n")
+        )
+        tr = sc.trajectory
+        from boresight.geodesy import ecef2geodetic
+
+        lat, lon, h = ecef2geodetic(tr.ecef)
+        pos = pd.DataFrame(
+            {
+                "time": _iso_times(tr.t),
+                "lat_deg": np.round(d(lat), 11),
+                "lon_deg": np.round(d(lon), 11),
+                "h_m": np.round(h, 4),
+                "yaw_deg": np.round(np.mod(d(tr.ypr[:, 0]), 360.0), 9),
+                "pitch_deg": np.round(d(tr.ypr[:, 1]), 9),
+                "roll_deg": np.round(d(tr.ypr[:, 2]), 9),
+            }
+        )
+        write_text_atomic(out_dir / "pos.csv", pos.to_csv(index=False, lineterminator="\n"))
+        if not as_json:
+            click.echo(
+                f"wrote {out_dir}/sensor_nominal.toml, sensor_true.toml, observations.csv, pos.csv"
+            )

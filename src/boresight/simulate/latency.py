@@ -17,6 +17,7 @@ import numpy as np
 from boresight.calibrate.observations import Observations
 from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
 from boresight.geolocate import project
+from boresight.refraction import STANDARD
 from boresight.sensor import Frames, Noise, SensorModel
 from boresight.simulate.oblique import demo_camera, point_gimbal
 from boresight.trajectory import Trajectory
@@ -36,23 +37,35 @@ class LatencyScenario:
     trajectory: Trajectory  # as the POS recorded it: stamped late, with its noise
     image_times: np.ndarray  # s since the epoch
     true_offset_s: float
+    refraction: object = None
 
 
-def _pose(tau, radius_m, speed_m_s, altitude_m, t0):
-    """True antenna position and attitude at times tau (s since the epoch) on a clockwise orbit."""
+def _pose(
+    tau, radius_m, speed_m_s, altitude_m, t0, path="orbit", roll_amplitude_deg=ROLL_AMPLITUDE_DEG
+):
+    """True antenna position and attitude at times tau (s since the epoch): a clockwise orbit around the GCP
+    field, or a straight eastbound leg *radius_m* north of it (wings level but for the roll oscillation)."""
     lat_c, lon_c, _ = (math.radians(CENTRE[0]), math.radians(CENTRE[1]), CENTRE[2])
-    theta = speed_m_s / radius_m * (tau - t0)
-    north, east = radius_m * np.cos(theta), radius_m * np.sin(theta)
+    if path == "straight":
+        theta = np.full(np.shape(tau), math.pi / 2)
+        north = np.full(np.shape(tau), radius_m)
+        east = speed_m_s * (tau - t0) - 20_000.0
+    else:
+        theta = speed_m_s / radius_m * (tau - t0)
+        north, east = radius_m * np.cos(theta), radius_m * np.sin(theta)
     c = geodetic2ecef(np.array([lat_c]), np.array([lon_c]), np.array([altitude_m]))[0]
     e = ecef_from_ned(lat_c, lon_c)
     p = c + (e @ np.stack([north, east, np.zeros_like(north)]))[..., :].T
     lat, lon, _ = ecef2geodetic(p)
     h = np.full_like(lat, altitude_m)
-    heading = np.mod(np.arctan2(np.cos(theta), -np.sin(theta)), 2 * np.pi)
-    bank = math.atan(speed_m_s**2 / (9.81 * radius_m))
-    roll = bank + math.radians(ROLL_AMPLITUDE_DEG) * np.sin(
-        2 * np.pi * ROLL_FREQUENCY_HZ * (tau - t0)
-    )
+    if path == "straight":
+        heading = np.full_like(lat, math.pi / 2)
+        bank = 0.0
+    else:
+        heading = np.mod(np.arctan2(np.cos(theta), -np.sin(theta)), 2 * np.pi)
+        bank = math.atan(speed_m_s**2 / (9.81 * radius_m))
+    phase = 2 * np.pi * ROLL_FREQUENCY_HZ * (tau - t0)
+    roll = bank + math.radians(roll_amplitude_deg) * np.sin(phase)
     pitch = np.full_like(lat, math.radians(2.0))
     return lat, lon, h, heading, pitch, roll
 
@@ -65,8 +78,12 @@ def latency_scenario(
     pos_rate_hz: float = 50.0,
     image_interval_s: float = 2.0,
     n_gcps: int = 8,
+    refraction=STANDARD,
+    path: str = "orbit",
+    roll_amplitude_deg: float = ROLL_AMPLITUDE_DEG,
 ) -> LatencyScenario:
-    """Simulate the scenario: images every *image_interval_s* of one of *n_gcps* GCPs near the orbit's centre."""
+    """Simulate the scenario: images every *image_interval_s* of one of *n_gcps* GCPs near the orbit's centre;
+    the pixels are where the GCPs appear through *refraction* (US-76 by default, as the CLI assumes)."""
     rng = np.random.default_rng(seed)
     # a navigation-grade INS: 0.0005° of short-term attitude noise per sample (the 0.005°-class figures of
     # lesser units are mostly slowly varying error, which acts as an attitude bias)
@@ -84,7 +101,8 @@ def latency_scenario(
     # trajectory on both sides
     t_img = t0 + 5.0 + image_interval_s * (np.arange(n_images) + rng.uniform(0, 1, n_images))
     tau = t0 + np.arange(0.0, 10.0 + image_interval_s * n_images, 1 / pos_rate_hz)
-    lat, lon, h, yaw, pitch, roll = _pose(tau, range_km * 1000.0, speed, altitude, t0)
+    shape = dict(path=path, roll_amplitude_deg=roll_amplitude_deg)
+    lat, lon, h, yaw, pitch, roll = _pose(tau, range_km * 1000.0, speed, altitude, t0, **shape)
     # what the POS recorded: its noise on every sample, stamped offset_s late
     sd = np.array(noise.attitude_rad)
     att = np.stack([yaw, pitch, roll], axis=1) + rng.normal(0, 1, (tau.size, 3)) * sd
@@ -107,10 +125,12 @@ def latency_scenario(
     g_h = h_c + rng.uniform(-200, 400, n_gcps)
     gcp_ecef = geodetic2ecef(g_lat, g_lon, g_h)
     which = rng.integers(0, n_gcps, n_images)
-    p_lat, p_lon, p_h, p_yaw, p_pitch, p_roll = _pose(t_img, range_km * 1000.0, speed, altitude, t0)
+    p_lat, p_lon, p_h, p_yaw, p_pitch, p_roll = _pose(
+        t_img, range_km * 1000.0, speed, altitude, t0, **shape
+    )
     gimbal_true = point_gimbal(true, p_lat, p_lon, p_h, p_yaw, p_pitch, p_roll, gcp_ecef[which])
     f_true = Frames(p_lat, p_lon, p_h, p_yaw, p_pitch, p_roll, gimbal_true, 0.0, 0.0)
-    px = project(true, f_true, g_lat[which], g_lon[which], g_h[which])
+    px = project(true, f_true, g_lat[which], g_lon[which], g_h[which], refraction=refraction)
     # the encoders read the true angles with their noise
     gimbal = gimbal_true.copy()
     gimbal[:, :2] += rng.normal(0, 1, (n_images, 2)) * np.array(noise.gimbal_rad)
@@ -130,4 +150,4 @@ def latency_scenario(
         max_gap_s=1.0,
         gcp_id=np.array([f"G{k + 1}" for k in which], dtype=object),
     )
-    return LatencyScenario(true, nominal, obs, traj, t_img, offset_s)
+    return LatencyScenario(true, nominal, obs, traj, t_img, offset_s, refraction)
