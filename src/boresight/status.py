@@ -20,6 +20,8 @@ OUTSIDE_DEM = 7
 NODATA = 8
 OCCLUDED = 9
 KLV_GAP = 10  # a video frame with no KLV packet close enough on both sides: no pose is invented
+FEW_LOOKS = 11  # triangulation: fewer than two usable looks at the target
+WEAK_GEOMETRY = 12  # triangulation: the looks' intersection angle is too small to fix the depth
 
 NAMES: dict[int, str] = {
     OK: "ok",
@@ -33,6 +35,8 @@ NAMES: dict[int, str] = {
     NODATA: "nodata",
     OCCLUDED: "occluded",
     KLV_GAP: "klv_gap",
+    FEW_LOOKS: "few_looks",
+    WEAK_GEOMETRY: "weak_geometry",
 }
 
 _NAME_ARRAY = np.array([NAMES[k] for k in sorted(NAMES)], dtype=object)

@@ -32,6 +32,7 @@ __all__ = [
     "predict_uncertainty",
     "calibration_covariance",
     "ellipse_radius",
+    "summarize_covariance",
     "LE90_K",
 ]
 
@@ -193,11 +194,18 @@ def predict_uncertainty(
         cov_px = cov_px + (sigma_h**2)[:, None, None] * (ju @ np.swapaxes(ju, -1, -2))
     inv = np.linalg.inv(j_en)
     cov = inv @ cov_px @ np.swapaxes(inv, -1, -2)
+    var_v = np.einsum("ni,nij,nj->n", slope, cov, slope) + sigma_h**2
+    return summarize_covariance(cov, var_v)
+
+
+def summarize_covariance(cov_en, var_up) -> Uncertainty:
+    """The error ellipse (1σ axes, azimuth of the major one), CEP, CE90 and LE90 of east/north covariances
+    (N, 2, 2) and vertical variances (N,)."""
+    cov = np.asarray(cov_en, dtype=float)
     w, v = np.linalg.eigh(cov)
     major = np.sqrt(np.maximum(w[:, 1], 0.0))
     minor = np.sqrt(np.maximum(w[:, 0], 0.0))
     az = np.degrees(np.arctan2(v[:, 0, 1], v[:, 1, 1])) % 180.0
-    var_v = np.einsum("ni,nij,nj->n", slope, cov, slope) + sigma_h**2
     return Uncertainty(
         cov,
         major,
@@ -205,5 +213,5 @@ def predict_uncertainty(
         az,
         ellipse_radius(major, minor, 0.5),
         ellipse_radius(major, minor, 0.9),
-        LE90_K * np.sqrt(var_v),
+        LE90_K * np.sqrt(np.maximum(np.asarray(var_up, dtype=float), 0.0)),
     )

@@ -1,0 +1,328 @@
+"""Multi-look triangulation: one target seen in several frames, intersected in space (issue 15).
+
+For each target, the position X (ECEF) minimising ``Σ_k ρ(|L_k⁻¹ (p_k − π_k(X))|²)`` over its looks k: p_k the
+measured pixel, π_k the exact ground → pixel model of :func:`boresight.project` (refraction included: the line
+of sight is the apparent direction, as in ``locate``), L_k L_kᵀ the look's 2 × 2 pixel covariance — pixel noise
+plus the attitude, gimbal and position noise of the sensor's ``[noise]`` table mapped through the analytic
+Jacobian, as the calibration weights its observations.  ρ is linear, huber or soft_l1 (iteratively reweighted);
+a look whose whitened residual exceeds 3.72σ (χ²₂ at 99.9 %) is flagged.  An optional height prior (a DEM or a
+constant height, with its σ) enters as one more observation.  Gauss–Newton from the closest point of the rays,
+vectorised over all targets (3 × 3 normal equations each); the covariance is the inverse normal matrix, turned
+into east/north/up and CEP, CE90, LE90 and the error ellipse as for ``locate --uncertainty``.
+
+A target with fewer than two usable looks gets ``few_looks``; one whose looks meet at less than
+*min_angle_deg* and has no prior gets ``weak_geometry`` (no number: the depth is not fixed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from boresight import status as st
+from boresight.errors import InputError
+from boresight.geodesy import ecef2geodetic, ecef_from_enu, geodetic2ecef
+from boresight.sensor import Frames, SensorModel
+
+__all__ = ["Triangulated", "triangulate", "LOSSES", "FLAG_SIGMA"]
+
+LOSSES = ("linear", "huber", "soft_l1")
+#: whitened residual above which a look is flagged (√χ²₂(0.999))
+FLAG_SIGMA = math.sqrt(-2.0 * math.log(1e-3))
+_MAX_ITER = 30
+_TOL_M = 1e-4
+
+
+@dataclass
+class Triangulated:
+    """Triangulated targets, one per group.
+
+    Attributes
+    ----------
+    lat, lon, h : ndarray (T,)
+        Geodetic position (rad, rad, m ellipsoidal); NaN where the status is not ok.
+    n_looks : ndarray of int (T,)
+        Usable looks (in front of the camera, valid pose and pixel).
+    n_flagged : ndarray of int (T,)
+        Looks whose whitened residual exceeds :data:`FLAG_SIGMA` at the solution.
+    intersection_angle : ndarray (T,)
+        Largest angle between two looks' lines of sight at the target, rad.
+    residual_rms_px : ndarray (T,)
+        RMS pixel residual of the unflagged looks.
+    status : ndarray of int8 (T,)
+        ok, few_looks, weak_geometry, not_converged.
+    cov_enu : ndarray (T, 3, 3)
+        Covariance of the position in east/north/up at the target, m².
+    flagged : ndarray of bool (N,)
+        Per look.
+    """
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    n_looks: np.ndarray
+    n_flagged: np.ndarray
+    intersection_angle: np.ndarray
+    residual_rms_px: np.ndarray
+    status: np.ndarray
+    cov_enu: np.ndarray
+    flagged: np.ndarray
+
+    def uncertainty(self):
+        """:class:`boresight.uncertainty.Uncertainty` of the targets (CEP, CE90, LE90, ellipse)."""
+        from boresight.uncertainty import summarize_covariance
+
+        return summarize_covariance(self.cov_enu[:, :2, :2], self.cov_enu[:, 2, 2])
+
+
+def _weights(r_norm, loss, f_scale):
+    if loss == "linear":
+        return np.ones_like(r_norm)
+    z = r_norm / f_scale
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.maximum(z, 1e-300))
+    return 1.0 / np.sqrt(1.0 + z * z)
+
+
+def _closest_point(centre, los, group, n_targets):
+    """Per target, the point nearest (least squares) to all its rays: Σ(I − d dᵀ) X = Σ(I − d dᵀ) C."""
+    p = np.eye(3)[None] - los[:, :, None] * los[:, None, :]
+    a = np.zeros((n_targets, 3, 3))
+    b = np.zeros((n_targets, 3))
+    np.add.at(a, group, p)
+    np.add.at(b, group, (p @ centre[:, :, None])[:, :, 0])
+    with np.errstate(all="ignore"):
+        det = np.linalg.det(a)
+    ok = np.abs(det) > 1e-30 * np.maximum(np.abs(a).max(axis=(1, 2)) ** 3, 1e-300)
+    x = np.full((n_targets, 3), np.nan)
+    if np.any(ok):
+        x[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
+    return x
+
+
+def _project(sensor, frames, x, refraction):
+    from boresight.geolocate import project
+
+    lat, lon, h = ecef2geodetic(x)
+    p = project(sensor, frames, lat, lon, h, refraction=refraction)
+    return np.stack([p.u, p.v], axis=1), p.status
+
+
+def triangulate(
+    sensor: SensorModel,
+    frames: Frames,
+    target,
+    refraction=None,
+    dem=None,
+    height=None,
+    height_sigma_m: float | None = None,
+    loss: str = "linear",
+    f_scale: float = 2.0,
+    min_angle_deg: float = 1.0,
+) -> tuple[np.ndarray, Triangulated]:
+    """Intersect the looks of each target.
+
+    Parameters
+    ----------
+    sensor : SensorModel
+    frames : Frames
+        N looks: pose, gimbal angles and the target's pixel (u, v) in each.
+    target : array_like (N,)
+        Target identifier of each look (any hashable values); looks sharing one are one target.
+    refraction : boresight.refraction.Atmosphere or None
+    dem : boresight.terrain.DEM, optional
+        A height prior: the target lies on the DEM within its ``sigma_h`` (or *height_sigma_m*).
+    height : float or array_like (T,), optional
+        Or a constant (per-target) ellipsoidal height prior with *height_sigma_m*.
+    loss : {"linear", "huber", "soft_l1"}
+        Robust losses down-weight looks beyond *f_scale* σ (whitened).
+    min_angle_deg : float
+        Without a prior, looks meeting at a smaller angle give ``weak_geometry``.
+
+    Returns
+    -------
+    ids : ndarray (T,)
+        The target identifiers, in order of first appearance.
+    Triangulated
+    """
+    from boresight.calibrate.nonlinear import noise_whitening, whiten
+    from boresight.chain import pixel2ray
+    from boresight.jacobian import projection_jacobian
+
+    if loss not in LOSSES:
+        raise InputError(f"loss={loss!r}: expected one of {', '.join(LOSSES)}")
+    if not (math.isfinite(f_scale) and f_scale > 0):
+        raise InputError(f"f_scale={f_scale!r}: expected a positive number")
+    if dem is not None and height is not None:
+        raise InputError("triangulate: give a DEM or a height prior, not both")
+    target = np.asarray(target, dtype=object)
+    n = len(frames)
+    if target.shape != (n,):
+        raise InputError(
+            f"target: expected one identifier per look ({n}), got shape {target.shape}"
+        )
+    ids, first, group = np.unique(target.astype(str), return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # targets in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    group = rank[group]
+    ids = target[first[order]]
+    t = ids.size
+    prior_sigma = None
+    if dem is not None or height is not None:
+        prior_sigma = (
+            height_sigma_m
+            if height_sigma_m is not None
+            else (dem.sigma_h if dem is not None else None)
+        )
+        if prior_sigma is None or not (math.isfinite(prior_sigma) and prior_sigma > 0):
+            raise InputError(
+                "triangulate: a height prior needs its 1σ (height_sigma_m, or the DEM's sigma_h) > 0"
+            )
+    if height is not None:
+        height = np.broadcast_to(np.asarray(height, dtype=float), (t,))
+
+    centre, los, ray_status = pixel2ray(sensor, frames)
+    usable = ray_status == st.OK
+    n_looks = np.bincount(group[usable], minlength=t)
+    x = _closest_point(centre[usable], los[usable], group[usable], t)
+    # a target the rays cannot fix alone (parallel rays) starts on the prior from its first look
+    need = ~np.all(np.isfinite(x), axis=1) & (n_looks >= 1)
+    if np.any(need) and (dem is not None or height is not None):
+        from boresight.geolocate import locate
+
+        k = first[order][need]
+        sub = frames.take(k)
+        loc = (
+            locate(sensor, sub, dem=dem, refraction=refraction)
+            if dem is not None
+            else locate(sensor, sub, height=height[need], refraction=refraction)
+        )
+        x[need] = np.where(
+            (loc.status == st.OK)[:, None], geodetic2ecef(loc.lat, loc.lon, loc.h), np.nan
+        )
+
+    u_obs = np.stack([np.broadcast_to(frames.u, (n,)), np.broadcast_to(frames.v, (n,))], axis=1)
+    active = np.all(np.isfinite(x), axis=1) & (n_looks >= 2)
+    weights = np.ones(n)
+    converged = np.zeros(t, dtype=bool)
+    normal = np.zeros((t, 3, 3))
+    step = 0.5  # m, central differences of the projection (a linear map at this scale)
+    for _ in range(_MAX_ITER):
+        xl = x[group]
+        safe = np.where(np.isfinite(xl), xl, centre + los * 1e4)
+        pred, ps = _project(sensor, frames, safe, refraction)
+        jac = projection_jacobian(sensor, frames, *ecef2geodetic(safe), [], engine="numba")
+        l11, l21, l22 = noise_whitening(sensor, jac.d_meas)
+        j = np.empty((n, 2, 3))
+        for a in range(3):
+            d = np.zeros(3)
+            d[a] = step
+            up, _ = _project(sensor, frames, safe + d, refraction)
+            dn, _ = _project(sensor, frames, safe - d, refraction)
+            j[:, :, a] = (up - dn) / (2 * step)
+        look_ok = usable & (ps != st.BEHIND_CAMERA) & np.isfinite(pred).all(axis=1) & active[group]
+        r = whiten(u_obs - pred, l11, l21, l22)
+        jw = whiten(j, l11, l21, l22)
+        r_norm = np.linalg.norm(r, axis=1)
+        weights = np.where(look_ok, _weights(np.nan_to_num(r_norm), loss, f_scale), 0.0)
+        wj = jw * weights[:, None, None]
+        normal = np.zeros((t, 3, 3))
+        grad = np.zeros((t, 3))
+        np.add.at(normal, group, np.einsum("nki,nkj->nij", wj, jw))
+        np.add.at(grad, group, np.einsum("nki,nk->ni", wj, np.nan_to_num(r)))
+        if prior_sigma is not None:
+            pr, pj = _prior(x, dem, height, prior_sigma)
+            normal += pj[:, :, None] * pj[:, None, :]
+            grad += pj * pr[:, None]
+        solvable = active & ~converged
+        dx = np.zeros((t, 3))
+        with np.errstate(all="ignore"):
+            ok_n = solvable & (np.abs(np.linalg.det(normal)) > 0)
+            if np.any(ok_n):
+                dx[ok_n] = np.linalg.solve(normal[ok_n], grad[ok_n][:, :, None])[:, :, 0]
+        x = np.where(solvable[:, None], x + dx, x)
+        converged |= active & (np.linalg.norm(dx, axis=1) < _TOL_M)
+        if np.all(converged | ~active):
+            break
+
+    lat, lon, h = ecef2geodetic(np.where(np.isfinite(x), x, 0.0))
+    cov_ecef = np.full((t, 3, 3), np.nan)
+    with np.errstate(all="ignore"):
+        inv_ok = np.all(np.isfinite(normal), axis=(1, 2)) & (np.abs(np.linalg.det(normal)) > 0)
+    if np.any(inv_ok):
+        cov_ecef[inv_ok] = np.linalg.inv(normal[inv_ok])
+    e = ecef_from_enu(lat, lon)
+    cov_enu = np.swapaxes(e, -1, -2) @ cov_ecef @ e
+    # final residuals: flags and RMS
+    xl = x[group]
+    safe = np.where(np.isfinite(xl), xl, centre + los * 1e4)
+    pred, _ = _project(sensor, frames, safe, refraction)
+    jac = projection_jacobian(sensor, frames, *ecef2geodetic(safe), [], engine="numba")
+    r = whiten(u_obs - pred, *noise_whitening(sensor, jac.d_meas))
+    r_norm = np.linalg.norm(r, axis=1)
+    flagged = usable & active[group] & (r_norm > FLAG_SIGMA)
+    n_flagged = np.bincount(group[flagged], minlength=t)
+    keep = usable & active[group] & ~flagged
+    sq = np.bincount(group[keep], weights=np.sum((u_obs - pred)[keep] ** 2, axis=1), minlength=t)
+    cnt = np.bincount(group[keep], minlength=t)
+    with np.errstate(all="ignore"):
+        rms = np.sqrt(sq / cnt)
+    angle = _intersection_angles(centre, x, group, usable, t)
+
+    status = np.full(t, st.OK, dtype=np.int8)
+    status[active & ~converged] = st.NOT_CONVERGED
+    if prior_sigma is None:
+        status[angle < math.radians(min_angle_deg)] = st.WEAK_GEOMETRY
+    status[n_looks < 2] = st.FEW_LOOKS
+    status[~np.all(np.isfinite(x), axis=1) & (n_looks >= 2)] = st.WEAK_GEOMETRY
+    bad = status != st.OK
+    for a in (lat, lon, h, rms):
+        a[bad] = np.nan
+    cov_enu[bad] = np.nan
+    return ids, Triangulated(lat, lon, h, n_looks, n_flagged, angle, rms, status, cov_enu, flagged)
+
+
+def _prior(x, dem, height, sigma):
+    """Whitened residual (h_prior − h(X))/σ and its gradient in ECEF, per target."""
+    good = np.all(np.isfinite(x), axis=1)
+    xs = np.where(good[:, None], x, 0.0)
+    lat, lon, h = ecef2geodetic(xs)
+    e = ecef_from_enu(lat, lon)
+    up = e[..., :, 2]
+    if dem is not None:
+        from boresight.terrain.dem import dem_slope
+
+        hp, s = dem.height(lat, lon)
+        slope = np.nan_to_num(dem_slope(dem, lat, lon))
+        grad = up - slope[:, 0:1] * e[..., :, 0] - slope[:, 1:2] * e[..., :, 1]
+        use = good & (s == st.OK)
+    else:
+        hp = height
+        grad = up
+        use = good
+    r = np.where(use, (hp - h) / sigma, 0.0)
+    return r, np.where(use[:, None], grad / sigma, 0.0)
+
+
+def _intersection_angles(centre, x, group, usable, t):
+    """Largest angle between two looks' lines of sight to each target, rad."""
+    angle = np.zeros(t)
+    xl = x[group]
+    d = xl - centre
+    with np.errstate(all="ignore"):
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    idx = np.flatnonzero(usable & np.all(np.isfinite(d), axis=1))
+    if idx.size == 0:
+        return angle
+    order = idx[np.argsort(group[idx], kind="stable")]
+    bounds = np.flatnonzero(np.diff(group[order])) + 1
+    for seg in np.split(order, bounds):
+        if seg.size < 2:
+            continue
+        dd = d[seg]
+        c = np.clip(dd @ dd.T, -1.0, 1.0)
+        angle[group[seg[0]]] = float(np.arccos(c.min()))
+    return angle
