@@ -5,7 +5,8 @@ measured pixel, π_k the exact ground → pixel model of :func:`boresight.projec
 of sight is the apparent direction, as in ``locate``), L_k L_kᵀ the look's 2 × 2 pixel covariance — pixel noise
 plus the attitude, gimbal and position noise of the sensor's ``[noise]`` table mapped through the analytic
 Jacobian, as the calibration weights its observations.  ρ is linear, huber or soft_l1 (iteratively reweighted);
-a look whose whitened residual exceeds 3.72σ (χ²₂ at 99.9 %) is flagged.  An optional height prior (a DEM or a
+a look whose whitened residual exceeds 3.72σ (χ²₂ at 99.9 %) is flagged and, with a robust loss, left out of
+a second solve (a robust loss alone only bounds its pull).  An optional height prior (a DEM or a
 constant height, with its σ) enters as one more observation.  Gauss–Newton from the closest point of the rays,
 vectorised over all targets (3 × 3 normal equations each); the covariance is the inverse normal matrix, turned
 into east/north/up and CEP, CE90, LE90 and the error ellipse as for ``locate --uncertainty``.
@@ -31,8 +32,11 @@ __all__ = ["Triangulated", "triangulate", "LOSSES", "FLAG_SIGMA"]
 LOSSES = ("linear", "huber", "soft_l1")
 #: whitened residual above which a look is flagged (√χ²₂(0.999))
 FLAG_SIGMA = math.sqrt(-2.0 * math.log(1e-3))
-_MAX_ITER = 30
+_MAX_ITER = 50
 _TOL_M = 1e-4
+#: central-difference step of the projection's derivative with respect to the target, m (a linear map there)
+_STEP_M = 0.5
+_MAX_STEP_M = 2000.0
 
 
 @dataclass
@@ -93,9 +97,9 @@ def _closest_point(centre, los, group, n_targets):
     b = np.zeros((n_targets, 3))
     np.add.at(a, group, p)
     np.add.at(b, group, (p @ centre[:, :, None])[:, :, 0])
-    with np.errstate(all="ignore"):
-        det = np.linalg.det(a)
-    ok = np.abs(det) > 1e-30 * np.maximum(np.abs(a).max(axis=(1, 2)) ** 3, 1e-300)
+    # rays closer to parallel than ≈ 0.002° (smallest/largest eigenvalue of Σ(I − d dᵀ) < 1e-9) fix no point
+    w = np.linalg.eigvalsh(a)
+    ok = w[:, 0] > 1e-9 * np.maximum(w[:, 2], 1e-300)
     x = np.full((n_targets, 3), np.nan)
     if np.any(ok):
         x[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
@@ -206,47 +210,68 @@ def triangulate(
 
     u_obs = np.stack([np.broadcast_to(frames.u, (n,)), np.broadcast_to(frames.v, (n,))], axis=1)
     active = np.all(np.isfinite(x), axis=1) & (n_looks >= 2)
-    weights = np.ones(n)
-    converged = np.zeros(t, dtype=bool)
-    normal = np.zeros((t, 3, 3))
-    step = 0.5  # m, central differences of the projection (a linear map at this scale)
-    for _ in range(_MAX_ITER):
+
+    def residuals(x):
+        """Whitened residuals (N, 2), their norms, the look-usable mask and the predicted pixels at x."""
         xl = x[group]
         safe = np.where(np.isfinite(xl), xl, centre + los * 1e4)
         pred, ps = _project(sensor, frames, safe, refraction)
         jac = projection_jacobian(sensor, frames, *ecef2geodetic(safe), [], engine="numba")
-        l11, l21, l22 = noise_whitening(sensor, jac.d_meas)
-        j = np.empty((n, 2, 3))
-        for a in range(3):
-            d = np.zeros(3)
-            d[a] = step
-            up, _ = _project(sensor, frames, safe + d, refraction)
-            dn, _ = _project(sensor, frames, safe - d, refraction)
-            j[:, :, a] = (up - dn) / (2 * step)
+        white = noise_whitening(sensor, jac.d_meas)
+        r = whiten(u_obs - pred, *white)
         look_ok = usable & (ps != st.BEHIND_CAMERA) & np.isfinite(pred).all(axis=1) & active[group]
-        r = whiten(u_obs - pred, l11, l21, l22)
-        jw = whiten(j, l11, l21, l22)
-        r_norm = np.linalg.norm(r, axis=1)
-        weights = np.where(look_ok, _weights(np.nan_to_num(r_norm), loss, f_scale), 0.0)
-        wj = jw * weights[:, None, None]
+        return r, np.linalg.norm(r, axis=1), look_ok, pred, safe, white
+
+    def solve(x, excluded):
+        converged = np.zeros(t, dtype=bool)
         normal = np.zeros((t, 3, 3))
-        grad = np.zeros((t, 3))
-        np.add.at(normal, group, np.einsum("nki,nkj->nij", wj, jw))
-        np.add.at(grad, group, np.einsum("nki,nk->ni", wj, np.nan_to_num(r)))
-        if prior_sigma is not None:
-            pr, pj = _prior(x, dem, height, prior_sigma)
-            normal += pj[:, :, None] * pj[:, None, :]
-            grad += pj * pr[:, None]
-        solvable = active & ~converged
-        dx = np.zeros((t, 3))
-        with np.errstate(all="ignore"):
-            ok_n = solvable & (np.abs(np.linalg.det(normal)) > 0)
-            if np.any(ok_n):
-                dx[ok_n] = np.linalg.solve(normal[ok_n], grad[ok_n][:, :, None])[:, :, 0]
-        x = np.where(solvable[:, None], x + dx, x)
-        converged |= active & (np.linalg.norm(dx, axis=1) < _TOL_M)
-        if np.all(converged | ~active):
-            break
+        for _ in range(_MAX_ITER):
+            r, r_norm, look_ok, pred, safe, white = residuals(x)
+            j = np.empty((n, 2, 3))
+            for a in range(3):
+                d = np.zeros(3)
+                d[a] = _STEP_M
+                up, _ = _project(sensor, frames, safe + d, refraction)
+                dn, _ = _project(sensor, frames, safe - d, refraction)
+                j[:, :, a] = (up - dn) / (2 * _STEP_M)
+            jw = whiten(j, *white)
+            use = look_ok & ~excluded
+            weights = np.where(use, _weights(np.nan_to_num(r_norm), loss, f_scale), 0.0)
+            wj = jw * weights[:, None, None]
+            normal = np.zeros((t, 3, 3))
+            grad = np.zeros((t, 3))
+            np.add.at(normal, group, np.einsum("nki,nkj->nij", wj, jw))
+            np.add.at(grad, group, np.einsum("nki,nk->ni", wj, np.nan_to_num(r)))
+            if prior_sigma is not None:
+                pr, pj = _prior(x, dem, height, prior_sigma)
+                normal += pj[:, :, None] * pj[:, None, :]
+                grad += pj * pr[:, None]
+            solvable = active & ~converged
+            dx = np.zeros((t, 3))
+            with np.errstate(all="ignore"):
+                ok_n = solvable & (np.abs(np.linalg.det(normal)) > 0)
+                if np.any(ok_n):
+                    dx[ok_n] = np.linalg.solve(normal[ok_n], grad[ok_n][:, :, None])[:, :, 0]
+            # a step never longer than _MAX_STEP_M: a weak depth (a prior far down the ray) converges, not jumps
+            size = np.linalg.norm(dx, axis=1, keepdims=True)
+            dx = np.where(size > _MAX_STEP_M, dx * (_MAX_STEP_M / np.maximum(size, 1e-300)), dx)
+            x = np.where(solvable[:, None], x + dx, x)
+            converged |= active & (np.linalg.norm(dx, axis=1) < _TOL_M)
+            if np.all(converged | ~active):
+                break
+        return x, normal, converged
+
+    none = np.zeros(n, dtype=bool)
+    x, normal, converged = solve(x, none)
+    _, r_norm, look_ok, _, _, _ = residuals(x)
+    flagged = look_ok & (r_norm > FLAG_SIGMA)
+    if loss != "linear" and np.any(flagged):
+        # a robust loss only bounds a wrong look's pull: leave the flagged looks out and solve again
+        left = np.bincount(group[look_ok & ~flagged], minlength=t)
+        excluded = flagged & (left[group] >= 2)
+        x, normal, converged = solve(x, excluded)
+        _, r_norm, look_ok, _, _, _ = residuals(x)
+        flagged = excluded | (look_ok & ~excluded & (r_norm > FLAG_SIGMA))
 
     lat, lon, h = ecef2geodetic(np.where(np.isfinite(x), x, 0.0))
     cov_ecef = np.full((t, 3, 3), np.nan)
@@ -256,14 +281,8 @@ def triangulate(
         cov_ecef[inv_ok] = np.linalg.inv(normal[inv_ok])
     e = ecef_from_enu(lat, lon)
     cov_enu = np.swapaxes(e, -1, -2) @ cov_ecef @ e
-    # final residuals: flags and RMS
-    xl = x[group]
-    safe = np.where(np.isfinite(xl), xl, centre + los * 1e4)
-    pred, _ = _project(sensor, frames, safe, refraction)
-    jac = projection_jacobian(sensor, frames, *ecef2geodetic(safe), [], engine="numba")
-    r = whiten(u_obs - pred, *noise_whitening(sensor, jac.d_meas))
-    r_norm = np.linalg.norm(r, axis=1)
-    flagged = usable & active[group] & (r_norm > FLAG_SIGMA)
+    # final residuals: RMS of the looks kept
+    _, _, _, pred, _, _ = residuals(x)
     n_flagged = np.bincount(group[flagged], minlength=t)
     keep = usable & active[group] & ~flagged
     sq = np.bincount(group[keep], weights=np.sum((u_obs - pred)[keep] ** 2, axis=1), minlength=t)

@@ -30,6 +30,7 @@ COMMANDS = {
     "footprints": "footprints",
     "report": "report",
     "ortho": "ortho",
+    "triangulate": "triangulate",
 }
 
 

@@ -496,3 +496,117 @@ def latency_command(n_images, seed, offset_ms, as_json, output_dir):
             click.echo(
                 f"wrote {out_dir}/sensor_nominal.toml, sensor_true.toml, observations.csv, pos.csv"
             )
+
+
+@command.command("multilook")
+@click.option("--targets", "n_targets", type=click.IntRange(min=1), default=200, show_default=True)
+@click.option("--looks", type=click.IntRange(min=2), default=12, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@click.option(
+    "-o",
+    "--output-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Also write sensor.toml, looks.csv (one row per look, with target_id), truth.csv and the survey "
+    "DEM (survey_dem.tif, ellipsoidal heights with 8 m of error) for `boresight triangulate` / `locate`.",
+)
+def multilook_command(n_targets, looks, seed, as_json, output_dir):
+    """Targets seen 12 times along a 70 km transit at 50 km stand-off (0.5 px, 0.005° noise): triangulated
+    in space vs located single-look on a DEM with 8 m (1σ) of error."""
+    from boresight.simulate.multilook import compare, multilook_scenario
+
+    t0 = time.perf_counter()
+    sc = multilook_scenario(n_targets, looks=looks, seed=seed)
+    res = compare(sc)
+    if as_json:
+        click.echo(json.dumps({"scenario": "multilook", "seed": seed, **res}, indent=1))
+    else:
+        click.echo(
+            f"multilook — {n_targets} targets, each seen {looks}× along a 70 km transit at 50 km stand-off "
+            f"from 8 km; pixel 0.5 px, attitude 0.005° (1σ); seed {seed}"
+        )
+        click.echo(f"{'':34s} {'n':>6s} {'mean':>8s} {'CEP':>8s} {'CE90':>8s} {'LE90':>8s}")
+        for label, key in (
+            ("triangulated (no DEM)", "triangulated"),
+            ("single look on the 8 m DEM", "single_look_dem"),
+        ):
+            r = res[key]
+            click.echo(
+                f"{label:34s} {r['n']:6d} {r['mean_m']:7.1f}m {r['cep_m']:7.1f}m {r['ce90_m']:7.1f}m "
+                f"{r['le90_m']:7.1f}m"
+            )
+        c = res["coverage"]
+        click.echo(
+            f"triangulation: median intersection angle {res['median_intersection_angle_deg']:.1f}°; predicted "
+            f"CEP/CE90/LE90 hold {c['cep']:.1%} / {c['ce90']:.1%} / {c['le90']:.1%} of the targets"
+        )
+        click.echo(f"(total {time.perf_counter() - t0:.1f} s)")
+    if output_dir:
+        _write_multilook(sc, Path(output_dir))
+        if not as_json:
+            click.echo(f"wrote {output_dir}/sensor.toml, looks.csv, truth.csv, survey_dem.tif")
+
+
+def _write_multilook(sc, out_dir: Path) -> None:
+    from affine import Affine
+    import rasterio
+
+    from boresight.io.atomic import atomic_path
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_sensor(sc.sensor, out_dir / "sensor.toml")
+    f = sc.frames
+    d = np.degrees
+    looks = pd.DataFrame(
+        {
+            "target_id": sc.target_id,
+            "lat_deg": np.round(d(f.lat), 10),
+            "lon_deg": np.round(d(f.lon), 10),
+            "h_m": np.round(f.h, 4),
+            "yaw_deg": np.round(np.mod(d(f.yaw), 360.0), 9),
+            "pitch_deg": np.round(d(f.pitch), 9),
+            "roll_deg": np.round(d(f.roll), 9),
+            "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
+            "beta_deg": np.round(d(f.gimbal[:, 1]), 9),
+            "u_px": np.round(f.u, 4),
+            "v_px": np.round(f.v, 4),
+        }
+    )
+    write_text_atomic(out_dir / "looks.csv", looks.to_csv(index=False, lineterminator="\n"))
+    ids = pd.unique(sc.target_id)
+    truth = pd.DataFrame(
+        {
+            "target_id": ids,
+            "true_lat_deg": np.round(d(sc.truth_lat), 10),
+            "true_lon_deg": np.round(d(sc.truth_lon), 10),
+            "true_h_m": np.round(sc.truth_h, 3),
+        }
+    )
+    write_text_atomic(out_dir / "truth.csv", truth.to_csv(index=False, lineterminator="\n"))
+    dem = sc.dem_survey
+    rows, cols = dem.h.shape
+    t = Affine(
+        d(dem.dlon),
+        0,
+        d(dem.lon0) - d(dem.dlon) / 2,
+        0,
+        -d(dem.dlat),
+        d(dem.lat0) + (rows - 0.5) * d(dem.dlat),
+    )
+    with atomic_path(out_dir / "survey_dem.tif") as tmp:
+        with rasterio.open(
+            tmp,
+            "w",
+            driver="GTiff",
+            width=cols,
+            height=rows,
+            count=1,
+            dtype="float32",
+            crs="EPSG:4979",
+            transform=t,
+            nodata=-32768,
+            tiled=True,
+            compress="deflate",
+        ) as dst:
+            dst.write(dem.h[::-1].astype(np.float32)[None])

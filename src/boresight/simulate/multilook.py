@@ -145,3 +145,46 @@ def multilook_scenario(
     return MultilookScenario(
         sensor, frames, ids, t_lat, t_lon, t_h, dem_true, dem_survey, refraction
     )
+
+
+def compare(sc: MultilookScenario, loss: str = "huber") -> dict:
+    """Triangulated vs single-look on the survey DEM: horizontal/vertical error statistics of both (m), and
+    the triangulation's predicted-uncertainty coverage."""
+    from boresight.accuracy import position_errors
+    from boresight.geolocate import locate
+    from boresight.triangulate import triangulate
+
+    ids, tri = triangulate(sc.sensor, sc.frames, sc.target_id, refraction=sc.refraction, loss=loss)
+    hz, vt = position_errors(sc.truth_lat, sc.truth_lon, sc.truth_h, tri.lat, tri.lon, tri.h)
+    u = tri.uncertainty()
+    loc = locate(sc.sensor, sc.frames, dem=sc.dem_survey, refraction=sc.refraction)
+    k = np.unique(sc.target_id.astype(str), return_inverse=True)[1]
+    hz1, vt1 = position_errors(
+        sc.truth_lat[k], sc.truth_lon[k], sc.truth_h[k], loc.lat, loc.lon, loc.h
+    )
+    ok1 = loc.status == 0
+
+    def stats(h, v):
+        h, v = h[np.isfinite(h)], v[np.isfinite(v)]
+        return {
+            "n": int(h.size),
+            "mean_m": float(np.mean(h)),
+            "rms_m": float(np.sqrt(np.mean(h**2))),
+            "cep_m": float(np.median(h)),
+            "ce90_m": float(np.percentile(h, 90)),
+            "le90_m": float(np.percentile(np.abs(v), 90)),
+        }
+
+    good = tri.status == 0
+    return {
+        "triangulated": stats(hz[good], vt[good]),
+        "single_look_dem": stats(hz1[ok1], vt1[ok1]),
+        "coverage": {
+            "cep": float(np.mean(hz[good] <= u.cep[good])),
+            "ce90": float(np.mean(hz[good] <= u.ce90[good])),
+            "le90": float(np.mean(np.abs(vt[good]) <= u.le90[good])),
+        },
+        "median_intersection_angle_deg": float(np.degrees(np.median(tri.intersection_angle[good]))),
+        "statuses_ok": int(good.sum()),
+        "targets": int(tri.status.size),
+    }
