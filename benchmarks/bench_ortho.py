@@ -58,17 +58,7 @@ def centre_grid(sensor, frame, dem, n: int, scale: float = 1.0) -> OrthoGrid:
     import pyproj
 
     cu, cv = sensor.camera.centre_px
-    f = bs.Frames(
-        frame.lat,
-        frame.lon,
-        frame.h,
-        frame.yaw,
-        frame.pitch,
-        frame.roll,
-        frame.gimbal,
-        np.array([cu]),
-        np.array([cv]),
-    )
+    f = frame.with_pixels(np.array([cu]), np.array([cv]))
     loc = bs.locate(sensor, f, dem=dem, refraction=bs.STANDARD)
     res = float(f"{pixel_gsd(sensor, frame, cu, cv, dem=dem, refraction=bs.STANDARD) * scale:.3g}")
     fwd = pyproj.Transformer.from_crs("EPSG:4326", "EPSG:32649", always_xy=True)
@@ -251,17 +241,7 @@ def gcps_for(sensor, frame, dem, n=33):
 
     cam = sensor.camera
     uu, vv = np.meshgrid(np.linspace(0, cam.width_px - 1, n), np.linspace(0, cam.height_px - 1, n))
-    f = bs.Frames(
-        frame.lat,
-        frame.lon,
-        frame.h,
-        frame.yaw,
-        frame.pitch,
-        frame.roll,
-        frame.gimbal,
-        uu.ravel(),
-        vv.ravel(),
-    )
+    f = frame.with_pixels(uu.ravel(), vv.ravel())
     loc = bs.locate(sensor, f, dem=dem, refraction=bs.STANDARD)
     ok = loc.status == st.OK
     d = np.degrees

@@ -56,17 +56,7 @@ def main():
     lon0 = 108.0 + 5.0 / (111.32 * np.cos(np.radians(34.0)))
     frame = bs.Frames.from_degrees(lat0, lon0, 7_000.0, 0.0, 0.0, 0.0, [-80.0, 0.0], 0.0, 0.0)
     uu, vv = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
-    f = bs.Frames(
-        frame.lat,
-        frame.lon,
-        frame.h,
-        frame.yaw,
-        frame.pitch,
-        frame.roll,
-        frame.gimbal,
-        uu.ravel(),
-        vv.ravel(),
-    )
+    f = frame.with_pixels(uu.ravel(), vv.ravel())
     loc = bs.locate(sensor, f, dem=dem, refraction=bs.STANDARD)
     fwd = pyproj.Transformer.from_crs("EPSG:4326", "EPSG:32649", always_xy=True)
     hit = loc.status == st.OK

@@ -217,17 +217,7 @@ def test_painted_ground_round_trip():
         return np.sin(k * np.asarray(x)) * np.cos(k * np.asarray(y))
 
     uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    f = bs.Frames(
-        frame.lat,
-        frame.lon,
-        frame.h,
-        frame.yaw,
-        frame.pitch,
-        frame.roll,
-        frame.gimbal,
-        uu.ravel(),
-        vv.ravel(),
-    )
+    f = frame.with_pixels(uu.ravel(), vv.ravel())
     loc = bs.locate(SENSOR, f, dem=dem, refraction=bs.STANDARD)
     hit = (loc.status == st.OK).reshape(H, W)
     image = np.where(loc.status == st.OK, pattern(loc.lat, loc.lon), 0.0).reshape(1, H, W)

@@ -911,16 +911,10 @@ def utm_crs(lat_deg: float, lon_deg: float) -> str:
 def _surface_points(sensor, frame, u, v, dem, height, refraction):
     from boresight.geolocate import locate
 
-    f = _replace_pixels(frame, u, v)
+    f = frame.with_pixels(u, v)
     if dem is not None:
         return locate(sensor, f, dem=dem, refraction=refraction)
     return locate(sensor, f, height=np.full(u.size, float(height)), refraction=refraction)
-
-
-def _replace_pixels(frame: Frames, u, v) -> Frames:
-    from dataclasses import replace
-
-    return replace(frame, u=np.asarray(u, dtype=float), v=np.asarray(v, dtype=float))
 
 
 def pixel_gsd(sensor, frame, u, v, dem=None, height=None, refraction=None) -> float:

@@ -208,6 +208,10 @@ class Frames:
             f_v_px,
         )
 
+    def with_pixels(self, u, v) -> Frames:
+        """The same pose(s) with other pixels (one pose broadcasts against many pixels)."""
+        return replace(self, u=np.asarray(u, dtype=float), v=np.asarray(v, dtype=float))
+
     def take(self, index) -> Frames:
         """Rows by index (boolean mask or integer array), broadcast rows kept as they are."""
         n = len(self)

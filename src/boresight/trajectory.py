@@ -35,7 +35,7 @@ DEFAULT_MAX_GAP_S = 1.0
 
 
 def bracket(t_samples: np.ndarray, t_query: np.ndarray, max_gap_s: float):
-    """Bracketing samples of each query time: (j0, j1, weight in [0, 1], usable).
+    """Bracketing samples of each query time: (j0, j1, weight, usable); the weight is in [0, 1] where usable.
 
     *t_samples* sorted ascending, unique.  Not usable: outside [first, last] sample, NaN, or between samples
     more than *max_gap_s* apart.  A query equal to a sample uses that sample alone."""
@@ -53,7 +53,7 @@ def bracket(t_samples: np.ndarray, t_query: np.ndarray, max_gap_s: float):
     usable = inside & (span <= max_gap_s)
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.where(span > 0, (tq - t_samples[j0]) / np.where(span > 0, span, 1.0), 0.0)
-    return j0, j1, np.where(usable, w, 0.0), usable
+    return j0, j1, np.nan_to_num(w), usable
 
 
 def parse_times(values, name: str = "time"):

@@ -176,20 +176,9 @@ def paper_sec4_command(n_obs, seed, blunders, loss, as_json, refraction, output_
         out_dir.mkdir(parents=True, exist_ok=True)
         write_sensor(sim.sensor_nominal, out_dir / "sensor_nominal.toml")
         write_sensor(sim.sensor_true, out_dir / "sensor_true.toml")
-        f = sim.observations.frames
-        d = np.degrees
         pd.DataFrame(
             {
-                "lat_deg": np.round(d(f.lat), 10),
-                "lon_deg": np.round(d(f.lon), 10),
-                "h_m": np.round(f.h, 4),
-                "yaw_deg": np.round(d(f.yaw), 9),
-                "pitch_deg": np.round(d(f.pitch), 9),
-                "roll_deg": np.round(d(f.roll), 9),
-                "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
-                "beta_deg": np.round(d(f.gimbal[:, 1]), 9),
-                "u_px": np.round(f.u, 5),
-                "v_px": np.round(f.v, 5),
+                **_frame_columns(sim.observations.frames),
                 "gcp_lat_deg": GCP_DEG[0],
                 "gcp_lon_deg": GCP_DEG[1],
                 "gcp_h_m": GCP_DEG[2],
@@ -232,6 +221,10 @@ def run_flight_test(
         "paper_fig6_mean_m": [401.25, 230.8, 160.0, 97.5],
         "seconds": elapsed,
     }
+    from boresight.simulate.multilook import compare, multilook_scenario
+
+    multi = compare(multilook_scenario(200, seed=seed))
+    result["multilook"] = multi
     if as_json:
         click.echo(json.dumps(result, indent=1))
     else:
@@ -262,7 +255,13 @@ def run_flight_test(
             "note: the truth comes from this project's own model, so 'ours = noise floor' holds by "
             "construction; the table measures what each omission costs (docs/accuracy.md)"
         )
-        click.echo(f"computed in {elapsed:.1f} s")
+        tri, one = multi["triangulated"], multi["single_look_dem"]
+        click.echo(
+            f"\nbeyond the single look (simulate multilook): 200 targets seen 12× along a 70 km transit at 50 km "
+            f"— triangulated {tri['mean_m']:.1f} m mean / {tri['ce90_m']:.1f} m CE90 with no DEM; one look on a "
+            f"DEM with 8 m error {one['mean_m']:.1f} m / {one['ce90_m']:.1f} m"
+        )
+        click.echo(f"computed in {time.perf_counter() - t0:.1f} s")
     if output_dir:
         from boresight.report import scatter_panels
 
@@ -308,6 +307,30 @@ def run_flight_test(
             "",
             "![scatter](fig6_scatter.png)",
             "",
+            "## Beyond the single look: multi-look triangulation (boresight simulate multilook)",
+            "",
+            "200 targets, each seen 12 times along a 70 km transit at 50 km stand-off from 8 km (pixel noise 0.5 px, "
+            "attitude 0.005° per look): intersected in space with no DEM (`boresight triangulate`), against each "
+            "look located on its own on a DEM with 8 m (1σ) of error (`boresight locate --dem`).",
+            "",
+            "| method | n | mean | CEP | CE90 | LE90 |",
+            "|---|---|---|---|---|---|",
+        ]
+        for label, key in (
+            ("triangulated, no DEM", "triangulated"),
+            ("single look, 8 m DEM", "single_look_dem"),
+        ):
+            r = multi[key]
+            lines.append(
+                f"| {label} | {r['n']} | {r['mean_m']:.1f} | {r['cep_m']:.1f} | {r['ce90_m']:.1f} | {r['le90_m']:.1f} |"
+            )
+        c = multi["coverage"]
+        lines += [
+            "",
+            f"Median intersection angle {multi['median_intersection_angle_deg']:.0f}°; the triangulation's "
+            f"predicted CEP/CE90/LE90 hold {c['cep']:.0%}/{c['ce90']:.0%}/{c['le90']:.0%} of these targets "
+            "(over 2 000 targets in tests/test_triangulate.py: 49.8 %/90.2 %/90.0 %).",
+            "",
         ]
         write_text_atomic(out / "report.md", "\n".join(lines))
         from boresight.cli.calibrate import format_report
@@ -334,6 +357,27 @@ def run_flight_test(
             out / "report.html",
             table,
             calibration_text=format_report(cals["ours"], 0),
+            extra_tables=[
+                (
+                    "Beyond the single look: 200 targets × 12 looks at 50 km, horizontal/vertical error (m)",
+                    pd.DataFrame(
+                        [
+                            {
+                                "method": label,
+                                "n": multi[key]["n"],
+                                "mean": round(multi[key]["mean_m"], 1),
+                                "CEP": round(multi[key]["cep_m"], 1),
+                                "CE90": round(multi[key]["ce90_m"], 1),
+                                "LE90": round(multi[key]["le90_m"], 1),
+                            }
+                            for label, key in (
+                                ("triangulated, no DEM", "triangulated"),
+                                ("single look, 8 m DEM", "single_look_dem"),
+                            )
+                        ]
+                    ),
+                )
+            ],
         )
         result["report_html_bytes"] = html_info["bytes"]
         if not as_json:
@@ -373,6 +417,30 @@ def run_flight_test(
 def flight_test_command(seed, n_checks, n_gcps, as_json, output_dir):
     """A replica of the paper's flight test (Fig. 6), extended with this project's corrections."""
     run_flight_test(seed, output_dir, as_json, n_checks, n_gcps)
+
+
+def _frame_columns(f, pose: bool = True) -> dict:
+    """The frames CSV columns of simulated roll-pitch frames: pose (unless *pose* is False), gimbal, pixel."""
+    d = np.degrees
+    cols = {}
+    if pose:
+        cols = {
+            "lat_deg": np.round(d(f.lat), 10),
+            "lon_deg": np.round(d(f.lon), 10),
+            "h_m": np.round(f.h, 4),
+            "yaw_deg": np.round(np.mod(d(f.yaw), 360.0), 9),
+            "pitch_deg": np.round(d(f.pitch), 9),
+            "roll_deg": np.round(d(f.roll), 9),
+        }
+    cols.update(
+        {
+            "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
+            "beta_deg": np.round(d(f.gimbal[:, 1]), 9),
+            "u_px": np.round(f.u, 5),
+            "v_px": np.round(f.v, 5),
+        }
+    )
+    return cols
 
 
 def _iso_times(t_s) -> list[str]:
@@ -458,15 +526,11 @@ def latency_command(n_images, seed, offset_ms, as_json, output_dir):
         out_dir.mkdir(parents=True, exist_ok=True)
         write_sensor(sc.sensor_nominal, out_dir / "sensor_nominal.toml")
         write_sensor(sc.sensor_true, out_dir / "sensor_true.toml")
-        f = obs.frames
         d = np.degrees
         table = pd.DataFrame(
             {
                 "time": _iso_times(sc.image_times),
-                "alpha_deg": np.round(d(f.gimbal[:, 0]), 10),
-                "beta_deg": np.round(d(f.gimbal[:, 1]), 10),
-                "u_px": np.round(f.u, 5),
-                "v_px": np.round(f.v, 5),
+                **_frame_columns(obs.frames, pose=False),
                 "gcp_id": obs.gcp_id,
                 "gcp_lat_deg": np.round(d(obs.gcp_lat), 10),
                 "gcp_lon_deg": np.round(d(obs.gcp_lon), 10),
@@ -556,23 +620,8 @@ def _write_multilook(sc, out_dir: Path) -> None:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_sensor(sc.sensor, out_dir / "sensor.toml")
-    f = sc.frames
     d = np.degrees
-    looks = pd.DataFrame(
-        {
-            "target_id": sc.target_id,
-            "lat_deg": np.round(d(f.lat), 10),
-            "lon_deg": np.round(d(f.lon), 10),
-            "h_m": np.round(f.h, 4),
-            "yaw_deg": np.round(np.mod(d(f.yaw), 360.0), 9),
-            "pitch_deg": np.round(d(f.pitch), 9),
-            "roll_deg": np.round(d(f.roll), 9),
-            "alpha_deg": np.round(d(f.gimbal[:, 0]), 9),
-            "beta_deg": np.round(d(f.gimbal[:, 1]), 9),
-            "u_px": np.round(f.u, 4),
-            "v_px": np.round(f.v, 4),
-        }
-    )
+    looks = pd.DataFrame({"target_id": sc.target_id, **_frame_columns(sc.frames)})
     write_text_atomic(out_dir / "looks.csv", looks.to_csv(index=False, lineterminator="\n"))
     ids = pd.unique(sc.target_id)
     truth = pd.DataFrame(

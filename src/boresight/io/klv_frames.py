@@ -449,6 +449,7 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
     Packets that are not ``ok`` are not used.  Other ``klv_*`` columns come from the nearer packet.
     """
     from boresight.geodesy import ecef2geodetic, geodetic2ecef
+    from boresight.trajectory import bracket
 
     tq = np.asarray(t_query, dtype=float)
     use = poses[
@@ -456,20 +457,9 @@ def interpolate_poses(poses: pd.DataFrame, t_query, max_gap_s: float = 1.0) -> p
     ]
     use = use.sort_values("pts_s", kind="stable").drop_duplicates("pts_s", keep="first")
     tp = use["pts_s"].to_numpy(float)
-    m = tq.size
     out = pd.DataFrame({"pts_s": tq})
-    if tp.size == 0:
-        j0 = j1 = np.zeros(m, dtype=int)
-        gap = np.ones(m, dtype=bool)
-        w = np.zeros(m)
-    else:
-        j1 = np.clip(np.searchsorted(tp, tq, side="left"), 0, tp.size - 1)
-        exact = tp[j1] == tq
-        j0 = np.where(exact, j1, np.clip(j1 - 1, 0, tp.size - 1))
-        inside = (tq >= tp[0]) & (tq <= tp[-1])
-        gap = ~inside | (tp[j1] - tp[j0] > max_gap_s)
-        span = tp[j1] - tp[j0]
-        w = np.where(span > 0, (tq - tp[j0]) / np.where(span > 0, span, 1.0), 0.0)
+    j0, j1, w, usable = bracket(tp, tq, max_gap_s)
+    gap = ~usable
     if tp.size:
         a, b = use.iloc[j0], use.iloc[j1]
         r = np.radians

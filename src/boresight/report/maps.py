@@ -143,7 +143,7 @@ def located_report(
 
 
 def flight_test_report(
-    ft, rows, cals, path, table: pd.DataFrame, calibration_text: str = ""
+    ft, rows, cals, path, table: pd.DataFrame, calibration_text: str = "", extra_tables=()
 ) -> dict:
     """The demo's map: check images' platform positions and footprints on the true DEM, check points coloured
     by this project's error, the located check points with their predicted 90 % error ellipses, GCPs with
@@ -284,7 +284,7 @@ def flight_test_report(
         path,
         "boresight demo: the flight-test replica",
         layers,
-        tables=[("Horizontal error of the check points (m)", table)],
+        tables=[("Horizontal error of the check points (m)", table), *extra_tables],
         notes=notes,
         dem=ft.dem,
         target_layer="located targets",
