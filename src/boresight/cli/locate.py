@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import contextlib
-from dataclasses import replace
+from dataclasses import dataclass, replace
 import io
 import sys
 
@@ -18,7 +18,6 @@ from boresight.cli._common import (
     chunk_rows_option,
     dem_options,
     fail_on_input_errors,
-    input_source,
     output_option,
     output_stream,
     refraction_options,
@@ -27,18 +26,22 @@ from boresight.cli._common import (
     trajectory_options,
     trajectory_poses,
 )
+from boresight.cli._parallel import open_client, ordered_map, progress, scheduler_options
 from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96, geoid_for_datum
 from boresight.geolocate import locate, locate_dem, locate_msl
 from boresight.io import read_sensor
 from boresight.io.frames_csv import (
     Field,
+    check_header,
+    frames_from_table,
     klv_rows,
     numeric_column,
-    read_frames_csv,
+    pose_header,
 )
 from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
-from boresight.io.targets_csv import append_columns, write_table
+from boresight.io.tables import count_rows, open_sink, read_chunks, sink_format
+from boresight.io.targets_csv import append_columns
 from boresight.terrain import read_dem
 
 
@@ -82,6 +85,71 @@ def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
 
 
 SIGMA_H = Field("target_h_sigma_m", 0.0, 100_000.0)
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What every chunk of a locate run needs (sent to Dask workers once per job)."""
+
+    sensor: object
+    atm: object
+    dem: object
+    msl_geoid: object
+    dem_method: str
+    method: str
+    height_m: float | None
+    height_column: str | None
+    with_uncertainty: bool
+    height_sigma_m: float | None
+    label: str
+    with_mgrs: bool
+
+
+def _locate_chunk(job: _Job, table, first, pre):
+    """One chunk: (result table, row errors, whether some σ_h is 0 with --uncertainty, replaced columns).
+    A pure function of its inputs, so that it may run anywhere, any number of times."""
+    sensor, atm, dem = job.sensor, job.atm, job.dem
+    frames, errors = frames_from_table(table, sensor, first, True, None, pre)
+    if dem is not None:
+        located = locate_dem(sensor, frames, dem, method=job.dem_method, refraction=atm)
+    elif job.height_column is not None:
+        if job.height_column not in table.columns:
+            raise InputError(
+                f"{job.label}: --height-from column {job.height_column!r} not found; columns: "
+                f"{', '.join(map(str, table.columns))}"
+            )
+        height = numeric_column(table, Field(job.height_column, -12_000, 10_000_000), first, errors)
+        errors.sort(key=lambda e: e.row)
+        if job.height_column.endswith("_msl_m"):
+            # H + N at the target, not under the aircraft (MODEL §6.2; docs/model-notes.md)
+            located = locate_msl(sensor, frames, height, method=job.method, refraction=atm)
+        else:
+            located = locate(sensor, frames, height, method=job.method, refraction=atm)
+    else:
+        located = locate(sensor, frames, job.height_m, method=job.method, refraction=atm)
+    gap = klv_rows(table, first)[0]
+    if gap.any():  # video frames without a KLV pose: said, not invented
+        located = replace(located, status=np.where(gap, st.KLV_GAP, located.status).astype(np.int8))
+        errors[:] = [e for e in errors if not gap[e.row - first]]
+    exact_zero = False
+    if job.with_uncertainty:
+        sigma_h = _height_sigma(table, first, errors, dem, job.height_sigma_m)
+        exact_zero = bool(np.any(sigma_h[located.ok] == 0))
+    columns = {
+        "target_lat_deg": located.lat_deg,
+        "target_lon_deg": located.lon_deg,
+        "target_h_m": located.h,
+    }
+    if job.msl_geoid is not None:
+        columns["target_h_msl_m"] = job.msl_geoid.orthometric(located.lat, located.lon, located.h)
+    columns["slant_range_m"] = located.slant_range
+    if job.with_uncertainty:
+        columns.update(_uncertainty_columns(sensor, frames, located, dem, sigma_h))
+    result, replaced = append_columns(table, columns, located.status)
+    result["refraction"] = atm.label if atm is not None else "none"
+    if job.with_mgrs:
+        result = add_mgrs(result)
+    return result, errors, exact_zero, replaced
 
 
 def _height_sigma(table, first, errors, dem, height_sigma_m):
@@ -144,10 +212,11 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(["csv", "geojson", "kml", "cot", "html"]),
+    type=click.Choice(["csv", "parquet", "geoparquet", "geojson", "kml", "cot", "html"]),
     default="csv",
     show_default=True,
-    help="csv streams; geojson (RFC 7946), kml, cot (Cursor-on-Target) and html (a self-contained map "
+    help="csv, parquet and geoparquet (GeoParquet 1.1) stream — an -o name ending in .parquet or .geoparquet "
+    "picks them too; geojson (RFC 7946), kml, cot (Cursor-on-Target) and html (a self-contained map "
     "report, needs -o FILE) collect every row first. Rows with a `point` column of image corners "
     "(boresight klv --points all) also give footprints.",
 )
@@ -169,6 +238,7 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 @output_option(help="Output file; '-' writes stdout.")
 @chunk_rows_option
 @trajectory_options
+@scheduler_options
 def command(
     sensor_path,
     frames_path,
@@ -189,6 +259,10 @@ def command(
     chunk_rows,
     trajectory_path,
     max_gap_s,
+    scheduler,
+    scheduler_file,
+    workers,
+    quiet,
 ):
     """Locate each row's pixel on the ground.
 
@@ -239,76 +313,76 @@ def command(
         collected = []
         if fmt == "html" and output_path in (None, "-"):
             raise InputError("--format html writes a file: give -o REPORT.html")
-        sink = (
-            contextlib.nullcontext(io.StringIO()) if fmt == "html" else output_stream(output_path)
+        out_fmt = sink_format(output_path, fmt) if fmt in ("csv", "parquet", "geoparquet") else fmt
+        if out_fmt in ("parquet", "geoparquet") and output_path in (None, "-"):
+            raise InputError(f"--format {out_fmt} writes a file: give -o FILE.parquet")
+        job = _Job(
+            sensor,
+            atm,
+            dem,
+            msl_geoid,
+            dem_method,
+            method,
+            height_m,
+            height_column,
+            with_uncertainty,
+            height_sigma_m,
+            label,
+            with_mgrs,
         )
-        with sink as out:
-            header = True
-            for table, frames, errors, first in read_frames_csv(
-                input_source(frames_path), sensor, chunk_rows, name=label, poses=poses
+        required, heights = pose_header(sensor, True, poses)
+
+        def on_header(names):
+            check_header(names, required, label, heights)
+            if poses is not None:
+                poses.check_header(names, label)
+
+        def chunks():
+            for table, first in read_chunks(frames_path, chunk_rows, label, on_header):
+                pre = []
+                if poses is not None:
+                    attrs = dict(table.attrs)
+                    table, pre, _ = poses.fill(table, first, sensor, label)
+                    table.attrs.update(attrs)
+                yield table, first, pre
+
+        streaming = out_fmt in ("csv", "parquet", "geoparquet")
+        sink = open_sink(output_path, out_fmt) if streaming else contextlib.nullcontext()
+        with (
+            open_client(scheduler, scheduler_file, workers) as client,
+            progress(quiet, count_rows(frames_path)) as tick,
+            sink as out,
+        ):
+            first_chunk = True
+            for result, errors, exact_zero, replaced in ordered_map(
+                client, _locate_chunk, job, chunks()
             ):
-                if dem is not None:
-                    located = locate_dem(sensor, frames, dem, method=dem_method, refraction=atm)
-                elif height_column is not None:
-                    if height_column not in table.columns:
-                        raise InputError(
-                            f"{label}: --height-from column {height_column!r} not found; columns: {', '.join(table.columns)}"
-                        )
-                    height = numeric_column(
-                        table, Field(height_column, -12_000, 10_000_000), first, errors
-                    )
-                    errors.sort(key=lambda e: e.row)
-                    if height_column.endswith("_msl_m"):
-                        # H + N at the target, not under the aircraft (MODEL §6.2; docs/model-notes.md)
-                        located = locate_msl(sensor, frames, height, method=method, refraction=atm)
-                    else:
-                        located = locate(sensor, frames, height, method=method, refraction=atm)
-                else:
-                    located = locate(sensor, frames, height_m, method=method, refraction=atm)
-                gap = klv_rows(table, first)[0]
-                if gap.any():  # video frames without a KLV pose: said, not invented
-                    located = replace(
-                        located, status=np.where(gap, st.KLV_GAP, located.status).astype(np.int8)
-                    )
-                    errors[:] = [e for e in errors if not gap[e.row - first]]
-                if with_uncertainty:
-                    sigma_h = _height_sigma(table, first, errors, dem, height_sigma_m)
                 n_errors += report_row_errors(errors)
-                columns = {
-                    "target_lat_deg": located.lat_deg,
-                    "target_lon_deg": located.lon_deg,
-                    "target_h_m": located.h,
-                }
-                if msl_geoid is not None:
-                    columns["target_h_msl_m"] = msl_geoid.orthometric(
-                        located.lat, located.lon, located.h
+                if exact_zero and not warned_exact:  # once per run
+                    click.echo(
+                        "warning: --uncertainty: the intersection height is taken as exact (σ_h = 0) for "
+                        "some rows: LE90 holds no height error and CE90 lacks the height term; give "
+                        "--height-sigma-m or a target_h_sigma_m column",
+                        err=True,
                     )
-                columns["slant_range_m"] = located.slant_range
-                if with_uncertainty:
-                    if not warned_exact and np.any(sigma_h[located.ok] == 0):  # once per run
-                        click.echo(
-                            "warning: --uncertainty: the intersection height is taken as exact (σ_h = 0) for "
-                            "some rows: LE90 holds no height error and CE90 lacks the height term; give "
-                            "--height-sigma-m or a target_h_sigma_m column",
-                            err=True,
-                        )
-                        warned_exact = True
-                    columns.update(_uncertainty_columns(sensor, frames, located, dem, sigma_h))
-                result, replaced = append_columns(table, columns, located.status)
-                result["refraction"] = atm.label if atm is not None else "none"
-                if header and replaced:
+                    warned_exact = True
+                if first_chunk and replaced:
                     click.echo(
                         f"warning: input column(s) {', '.join(replaced)} replaced by the located values",
                         err=True,
                     )
-                if with_mgrs:
-                    result = add_mgrs(result)
-                if fmt == "csv":
-                    write_table(result, out, header)
+                first_chunk = False
+                if streaming:
+                    out.write(result)
                 else:
                     collected.append(result)
-                header = False
-            if fmt != "csv":
+                tick(len(result))
+        if not streaming:
+            with (
+                contextlib.nullcontext(io.StringIO())
+                if fmt == "html"
+                else output_stream(output_path)
+            ) as out:
                 table = pd.concat(collected, ignore_index=True) if collected else pd.DataFrame()
                 if fmt == "cot":
                     out.write(to_cot(table, errors=cot_errors))

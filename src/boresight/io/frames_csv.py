@@ -153,7 +153,10 @@ def numeric_column(
     if f.name not in table.columns:
         return np.full(n, np.nan)
     text = table[f.name]
-    values = _parse_floats(text)
+    numeric = pd.api.types.is_numeric_dtype(text.dtype) and not pd.api.types.is_bool_dtype(
+        text.dtype
+    )
+    values = text.to_numpy(dtype=float, na_value=np.nan) if numeric else _parse_floats(text)
     with np.errstate(invalid="ignore"):
         if f.positive:
             bad = ~(values > 0)
@@ -162,7 +165,11 @@ def numeric_column(
     if np.any(bad):
         idx = np.flatnonzero(bad)
         raw = text.iloc[idx]
-        empty = (raw.str.strip() == "").to_numpy()  # only the few bad cells are looked at again
+        if numeric:  # a typed (Parquet) column: a missing value is a null
+            empty = raw.isna().to_numpy()
+            raw = raw.astype(str)
+        else:
+            empty = (raw.str.strip() == "").to_numpy()  # only the few bad cells are looked at again
         if not required:
             idx, raw, empty = idx[~empty], raw[~empty], empty[~empty]
         for i, cell, is_empty in zip(idx, raw, empty):

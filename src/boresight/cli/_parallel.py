@@ -1,0 +1,145 @@
+"""``--scheduler``: the same commands serially (default), on local threads or processes, or on a Dask cluster
+(docs/scaling.md).
+
+Chunks of rows are read by the command, sent to the workers as tasks, and their results written by the command
+in input order, so the output is byte-identical to the serial one whatever the scheduler.  The state every
+task needs (sensor, atmosphere, DEM, geoid) goes to the workers once per job (``Client.scatter(broadcast=True)``),
+not once per task.  At most ``2 × workers`` chunks are in flight: memory stays bounded by the chunk size.  A
+worker that dies mid-job has its tasks re-run elsewhere by Dask; a task is a pure function of its chunk, so no
+row is lost or written twice.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+import contextlib
+import os
+import sys
+
+import click
+
+__all__ = ["scheduler_options", "open_client", "ordered_map", "progress"]
+
+EXTRA_HINT = 'pip install "boresight[dask]"'
+
+
+def scheduler_options(f):
+    """``--scheduler``, ``--scheduler-file``, ``--workers``, ``--quiet``."""
+    f = click.option(
+        "--quiet",
+        "-q",
+        is_flag=True,
+        help="No progress bar (none is shown when stderr is not a terminal).",
+    )(f)
+    f = click.option(
+        "--workers",
+        type=click.IntRange(min=1),
+        default=None,
+        help="Workers of --scheduler threads|processes (default: the CPU count).",
+    )(f)
+    f = click.option(
+        "--scheduler-file",
+        type=click.Path(dir_okay=False),
+        default=None,
+        help="Connect to the Dask cluster this scheduler file describes (dask-mpi, dask-jobqueue, HPC).",
+    )(f)
+    return click.option(
+        "--scheduler",
+        default="serial",
+        show_default=True,
+        help="serial | threads | processes | tcp://HOST:PORT (an existing Dask scheduler).  All but serial "
+        f"need the [dask] extra ({EXTRA_HINT}).",
+    )(f)
+
+
+@contextlib.contextmanager
+def open_client(scheduler: str, scheduler_file: str | None, workers: int | None):
+    """A ``distributed.Client`` for the options, or None for serial; the local cluster is shut down after."""
+    if scheduler_file is not None and scheduler != "serial":
+        raise click.UsageError("give --scheduler or --scheduler-file, not both")
+    if scheduler == "serial" and scheduler_file is None:
+        if workers is not None:
+            raise click.UsageError("--workers belongs to --scheduler threads|processes")
+        yield None
+        return
+    if (
+        scheduler not in ("threads", "processes")
+        and not scheduler.startswith(("tcp://", "tls://"))
+        and scheduler_file is None
+    ):
+        raise click.BadParameter(
+            f"{scheduler!r}: expected serial, threads, processes or tcp://HOST:PORT",
+            param_hint="--scheduler",
+        )
+    try:
+        import distributed
+    except ImportError:
+        raise click.UsageError(
+            f"--scheduler {scheduler} needs the [dask] extra: {EXTRA_HINT}"
+        ) from None
+    n = workers or os.cpu_count() or 1
+    cluster = None
+    try:
+        if scheduler_file is not None:
+            client = distributed.Client(scheduler_file=scheduler_file, timeout="30s")
+        elif scheduler.startswith(("tcp://", "tls://")):
+            client = distributed.Client(scheduler, timeout="30s")
+        else:
+            processes = scheduler == "processes"
+            kwargs = dict(
+                processes=processes,
+                n_workers=n if processes else 1,
+                threads_per_worker=1 if processes else n,
+                dashboard_address=None,
+                silence_logs=40,
+            )
+            if processes:
+                # one core per worker: the compiled kernels would otherwise each start a thread per core
+                kwargs["env"] = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+            cluster = distributed.LocalCluster(**kwargs)
+            client = distributed.Client(cluster)
+    except OSError as exc:
+        raise click.UsageError(f"cannot reach the Dask scheduler ({exc})") from None
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def ordered_map(
+    client, fn: Callable, shared, items: Iterable[tuple], in_flight: int | None = None
+) -> Iterator:
+    """``fn(shared, *item)`` for every item, results in item order.  Serial without a client; with one, *shared*
+    is sent to every worker once and at most *in_flight* tasks (default 2 × workers) run at a time."""
+    if client is None:
+        for item in items:
+            yield fn(shared, *item)
+        return
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+    limit = in_flight or 2 * n_workers
+    shared_f = client.scatter(shared, broadcast=True, hash=False)
+    queue: deque = deque()
+    for item in items:
+        queue.append(client.submit(fn, shared_f, *item, pure=False, retries=3))
+        if len(queue) >= limit:
+            yield queue.popleft().result()
+    while queue:
+        yield queue.popleft().result()
+
+
+@contextlib.contextmanager
+def progress(quiet: bool, total: int | None, unit: str = "rows"):
+    """A tqdm bar on stderr when it is a terminal (rows done, rate, ETA when the total is known); else a no-op."""
+    if quiet or not sys.stderr.isatty():
+        yield lambda k: None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit=unit, unit_scale=True, file=sys.stderr, mininterval=0.5, delay=2.0)
+    try:
+        yield bar.update
+    finally:
+        bar.close()

@@ -1,0 +1,262 @@
+"""Row tables in and out by extension: CSV (streamed text), Parquet (a file, a directory of parts or a glob) and
+GeoParquet 1.1 (a WKB ``Point Z`` geometry column, ``geo`` metadata with the bbox and a per-row ``bbox`` covering
+column), written atomically (issue 14, docs/scaling.md).
+
+CSV cells stay text end to end (the input columns are passed through untouched); Parquet columns keep their
+Arrow types, so numbers are not re-parsed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+import glob
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from boresight.errors import InputError
+
+__all__ = [
+    "is_parquet",
+    "read_chunks",
+    "count_rows",
+    "TableSink",
+    "open_sink",
+    "PARQUET_EXTENSIONS",
+]
+
+PARQUET_EXTENSIONS = (".parquet", ".pq", ".geoparquet")
+
+
+def is_parquet(path) -> bool:
+    """A Parquet source: a .parquet file, a glob of them, or a directory holding them."""
+    if path in (None, "-"):
+        return False
+    p = str(path)
+    if p.lower().endswith(PARQUET_EXTENSIONS):
+        return True
+    if any(c in p for c in "*?[") and glob.glob(p):
+        return all(x.lower().endswith(PARQUET_EXTENSIONS) for x in glob.glob(p))
+    return Path(p).is_dir() and any(f.lower().endswith(PARQUET_EXTENSIONS) for f in os.listdir(p))
+
+
+def _parquet_files(path) -> list[str]:
+    p = str(path)
+    if any(c in p for c in "*?["):
+        files = sorted(glob.glob(p))
+    elif Path(p).is_dir():
+        files = sorted(
+            str(Path(p) / f) for f in os.listdir(p) if f.lower().endswith(PARQUET_EXTENSIONS)
+        )
+    else:
+        files = [p]
+    if not files:
+        raise InputError(f"{path}: no Parquet files")
+    return files
+
+
+def count_rows(path) -> int | None:
+    """Rows of a Parquet source from its metadata (None for CSV)."""
+    if not is_parquet(path):
+        return None
+    import pyarrow.parquet as pq
+
+    return int(sum(pq.ParquetFile(f).metadata.num_rows for f in _parquet_files(path)))
+
+
+def read_chunks(
+    path, chunk_rows: int, label: str, on_header=None
+) -> Iterator[tuple[pd.DataFrame, int]]:
+    """(table, number of its first row) chunks of ≤ *chunk_rows* rows from a CSV or Parquet source; rows
+    are numbered from 1 across all parts, in file order (parts sorted by name)."""
+    if not is_parquet(path):
+        import sys
+
+        from boresight.io.csv_blocks import read_csv_chunks
+
+        source = sys.stdin if path in (None, "-") else path
+        yield from read_csv_chunks(source, chunk_rows, label, on_header=on_header)
+        return
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    first = 1
+    checked = False
+    for f in _parquet_files(path):
+        try:
+            pf = pq.ParquetFile(f)
+        except (OSError, pa.ArrowInvalid) as exc:
+            raise InputError(f"{f}: not a Parquet file ({exc})") from None
+        names = [n for n in pf.schema_arrow.names if n not in ("geometry", "bbox")]
+        if not checked and on_header is not None:
+            on_header(names)
+            checked = True
+        for batch in pf.iter_batches(batch_size=chunk_rows, columns=names):
+            table = batch.to_pandas()
+            yield table, first
+            first += len(table)
+
+
+def _wkb_points(lon, lat, h):
+    import shapely
+
+    ok = np.isfinite(lon) & np.isfinite(lat) & np.isfinite(h)
+    out = np.full(lon.shape[0], None, dtype=object)
+    if np.any(ok):
+        out[ok] = shapely.to_wkb(shapely.points(lon[ok], lat[ok], h[ok]), include_srid=False)
+    return out
+
+
+def _crs_projjson():
+    from pyproj import CRS
+
+    return json.loads(CRS.from_epsg(4979).to_json())
+
+
+class TableSink:
+    """Writes result tables to CSV (a text stream), Parquet or GeoParquet, one chunk at a time; the file
+    appears under its name only when :meth:`close` completes (temporary file + rename)."""
+
+    def __init__(self, path, fmt: str, geometry=("target_lon_deg", "target_lat_deg", "target_h_m")):
+        self.path = path
+        self.fmt = fmt
+        self.geometry = geometry
+        self._writer = None
+        self._tmp = None
+        self._stream = None
+        self._ctx = None
+        self._header = True
+        self._bbox = [np.inf, np.inf, -np.inf, -np.inf]
+        self._schema = None
+
+    def __enter__(self):
+        if self.fmt == "csv":
+            import contextlib
+            import sys
+
+            from boresight.io.atomic import atomic_open
+
+            self._ctx = (
+                contextlib.nullcontext(sys.stdout)
+                if self.path in (None, "-")
+                else atomic_open(self.path, "w", encoding="utf-8", newline="")
+            )
+            self._stream = self._ctx.__enter__()
+        else:
+            import tempfile
+
+            target = Path(self.path)
+            fd, tmp = tempfile.mkstemp(
+                prefix=f".{target.name}.partial-", dir=target.parent if str(target.parent) else "."
+            )
+            os.close(fd)
+            self._tmp = tmp
+        return self
+
+    def write(self, table: pd.DataFrame) -> None:
+        if self.fmt == "csv":
+            from boresight.io.targets_csv import write_table
+
+            write_table(table, self._stream, self._header)
+            self._header = False
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        at = pa.Table.from_pandas(table, preserve_index=False)
+        if self.fmt == "geoparquet":
+            lon, lat, h = (table[c].to_numpy(dtype=float) for c in self.geometry)
+            wkb = _wkb_points(lon, lat, h)
+            ok = np.isfinite(lon) & np.isfinite(lat)
+            if np.any(ok):
+                self._bbox = [
+                    min(self._bbox[0], float(lon[ok].min())),
+                    min(self._bbox[1], float(lat[ok].min())),
+                    max(self._bbox[2], float(lon[ok].max())),
+                    max(self._bbox[3], float(lat[ok].max())),
+                ]
+            at = at.append_column("geometry", pa.array(wkb, type=pa.binary()))
+            bbox = pa.StructArray.from_arrays(
+                [pa.array(np.where(ok, v, np.nan), mask=~ok) for v in (lon, lat, lon, lat)],
+                names=["xmin", "ymin", "xmax", "ymax"],
+            )
+            at = at.append_column("bbox", bbox)
+        if self._writer is None:
+            self._schema = at.schema.remove_metadata()
+            # GeoParquet: no serialized Arrow schema, so that readers take the footer's key-value metadata,
+            # where the "geo" entry (with the bbox known only at the end) is added on close
+            self._writer = pq.ParquetWriter(
+                self._tmp,
+                at.schema.remove_metadata(),
+                compression="zstd",
+                store_schema=self.fmt != "geoparquet",
+            )
+        else:
+            at = at.cast(self._schema)
+        self._writer.write_table(at.replace_schema_metadata(None))
+
+    def _geo_metadata(self) -> dict:
+        bbox = self._bbox if np.isfinite(self._bbox[0]) else []
+        return {
+            "version": "1.1.0",
+            "primary_column": "geometry",
+            "columns": {
+                "geometry": {
+                    "encoding": "WKB",
+                    "geometry_types": ["Point Z"],
+                    "crs": _crs_projjson(),
+                    "bbox": bbox,
+                    "covering": {
+                        "bbox": {
+                            "xmin": ["bbox", "xmin"],
+                            "ymin": ["bbox", "ymin"],
+                            "xmax": ["bbox", "xmax"],
+                            "ymax": ["bbox", "ymax"],
+                        }
+                    },
+                }
+            },
+        }
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.fmt == "csv":
+            return self._ctx.__exit__(exc_type, exc, tb)
+        try:
+            if exc_type is None:
+                if self._writer is None:  # no rows: an empty file with no columns
+                    import pyarrow as pa
+                    import pyarrow.parquet as pq
+
+                    self._writer = pq.ParquetWriter(self._tmp, pa.schema([]))
+                if self.fmt == "geoparquet":
+                    self._writer.add_key_value_metadata({"geo": json.dumps(self._geo_metadata())})
+                self._writer.close()
+                os.replace(self._tmp, self.path)
+                self._tmp = None
+            elif self._writer is not None:
+                self._writer.close()
+        finally:
+            if self._tmp is not None and os.path.exists(self._tmp):
+                os.unlink(self._tmp)
+        return False
+
+
+def sink_format(path, fmt: str) -> str:
+    """The output format: csv unless the path says Parquet (.parquet/.pq: Parquet; .geoparquet, or
+    ``--format geoparquet``: GeoParquet)."""
+    if fmt in ("parquet", "geoparquet"):
+        return fmt
+    if path not in (None, "-"):
+        p = str(path).lower()
+        if p.endswith(".geoparquet"):
+            return "geoparquet"
+        if p.endswith((".parquet", ".pq")):
+            return "parquet"
+    return "csv"
+
+
+def open_sink(path, fmt: str = "csv", **kwargs) -> TableSink:
+    return TableSink(path, sink_format(path, fmt), **kwargs)

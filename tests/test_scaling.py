@@ -1,0 +1,277 @@
+"""Beyond one machine (issue 14): Parquet and GeoParquet in and out, the same results on local processes and on a
+Dask cluster (byte for byte), a worker killed mid-job, no work at import."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from tests._factories import FRAMES, SENSOR, run
+
+
+def _frames_csv(tmp_path, n=3000, bad_row=None):
+    """A frames CSV of n rows (the test frames repeated with other pixels)."""
+    base = pd.read_csv(FRAMES, dtype=str, keep_default_na=False)
+    base = base[base.yaw_deg != "abc"]  # the test file's deliberately bad row
+    rng = np.random.default_rng(5)
+    t = base.sample(n, replace=True, random_state=1).reset_index(drop=True)
+    t["u_px"] = [f"{x:.3f}" for x in rng.uniform(0, 4095, n)]
+    t["v_px"] = [f"{x:.3f}" for x in rng.uniform(0, 4095, n)]
+    t["frame_id"] = [f"F{k}" for k in range(n)]
+    if bad_row is not None:
+        t.loc[bad_row - 1, "yaw_deg"] = "abc"
+    p = tmp_path / "frames.csv"
+    t.to_csv(p, index=False)
+    return p
+
+
+def _to_parquet(csv_path, out, parts=1):
+    t = pd.read_csv(csv_path, dtype={"frame_id": str, "note": str})
+    if parts == 1:
+        pq.write_table(pa.Table.from_pandas(t, preserve_index=False), out)
+        return out
+    out.mkdir()
+    for k, chunk in enumerate(np.array_split(np.arange(len(t)), parts)):
+        pq.write_table(
+            pa.Table.from_pandas(t.iloc[chunk], preserve_index=False), out / f"part-{k:03d}.parquet"
+        )
+    return out
+
+
+def test_parquet_in_and_out_hold_the_csv_values(tmp_path):
+    csv = _frames_csv(tmp_path)
+    pqin = _to_parquet(csv, tmp_path / "frames.parquet")
+    r = run(
+        "locate", "--sensor", SENSOR, "--frames", csv, "--height", "1200", "-o", tmp_path / "a.csv"
+    )
+    assert r.exit_code == 0, r.output
+    r = run(
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        pqin,
+        "--height",
+        "1200",
+        "-o",
+        tmp_path / "b.parquet",
+    )
+    assert r.exit_code == 0, r.output
+    a = pd.read_csv(tmp_path / "a.csv")
+    b = pq.read_table(tmp_path / "b.parquet").to_pandas()
+    assert len(a) == len(b) == 3000
+    for c in ("target_lat_deg", "target_lon_deg", "target_h_m", "slant_range_m"):
+        assert np.allclose(a[c], b[c], rtol=0, atol=0, equal_nan=True), c
+    assert (a.status == b.status).all()
+    assert b["u_px"].dtype.kind == "f"  # typed columns stay typed
+
+
+def test_geoparquet_output_is_valid_and_geopandas_reads_it(tmp_path):
+    import shapely
+
+    csv = _frames_csv(tmp_path, 500)
+    out = tmp_path / "t.geoparquet"
+    r = run("locate", "--sensor", SENSOR, "--frames", csv, "--height", "1200", "-o", out)
+    assert r.exit_code == 0, r.output
+    t = pq.read_table(out)
+    geo = json.loads(t.schema.metadata[b"geo"])
+    assert geo["version"] == "1.1.0" and geo["primary_column"] == "geometry"
+    col = geo["columns"]["geometry"]
+    assert col["encoding"] == "WKB" and col["geometry_types"] == ["Point Z"]
+    assert col["crs"]["id"] == {"authority": "EPSG", "code": 4979}
+    df = t.to_pandas()
+    ok = df.status == "ok"
+    pts = shapely.from_wkb(df.geometry[ok])
+    assert np.allclose(shapely.get_x(pts), df.target_lon_deg[ok])
+    assert np.allclose(shapely.get_z(pts), df.target_h_m[ok])
+    assert df.geometry[~ok].isna().all()
+    minx, miny, maxx, maxy = col["bbox"]
+    assert minx == pytest.approx(df.target_lon_deg[ok].min()) and maxy == pytest.approx(
+        df.target_lat_deg[ok].max()
+    )
+    assert df.bbox[ok].iloc[0]["xmin"] == pytest.approx(df.target_lon_deg[ok].iloc[0])
+    gpd = pytest.importorskip("geopandas")
+    g = gpd.read_parquet(out)
+    assert g.crs.to_epsg() == 4979 and len(g) == 500
+    assert g.geometry[ok.to_numpy()].has_z.all()
+
+
+def test_parquet_parts_and_globs_number_rows_globally(tmp_path):
+    csv = _frames_csv(tmp_path, 900, bad_row=650)
+    parts = _to_parquet(csv, tmp_path / "parts", parts=3)
+    for src in (parts, str(parts / "part-*.parquet")):
+        r = run(
+            "locate",
+            "--sensor",
+            SENSOR,
+            "--frames",
+            src,
+            "--height",
+            "0",
+            "-o",
+            tmp_path / "o.parquet",
+        )
+        assert r.exit_code == 1
+        assert "ERROR: row 650: yaw_deg=" in r.output
+        t = pq.read_table(tmp_path / "o.parquet").to_pandas()
+        assert len(t) == 900 and t.status.tolist().count("invalid_input") == 1
+
+
+def _serial_and(tmp_path, *sched, n=4000, chunk="500"):
+    csv = _frames_csv(tmp_path, n, bad_row=123)
+    ref = tmp_path / "serial.csv"
+    r0 = run(
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        csv,
+        "--height",
+        "1200",
+        "--chunk-rows",
+        chunk,
+        "-o",
+        ref,
+    )
+    out = tmp_path / "dask.csv"
+    r1 = run(
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        csv,
+        "--height",
+        "1200",
+        "--chunk-rows",
+        chunk,
+        "-o",
+        out,
+        *sched,
+    )
+    return r0, r1, ref, out
+
+
+def test_local_processes_give_the_serial_bytes(tmp_path):
+    pytest.importorskip("distributed")
+    r0, r1, ref, out = _serial_and(tmp_path, "--scheduler", "processes", "--workers", "2")
+    assert r0.exit_code == r1.exit_code == 1, r1.output
+    assert ref.read_bytes() == out.read_bytes()
+    err = lambda r: [x for x in r.output.splitlines() if x.startswith("ERROR")]  # noqa: E731
+    assert err(r0) == err(r1) == ["ERROR: row 123: yaw_deg='abc': expected a number in [-360, 360]"]
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """A `dask scheduler` and two `dask worker` processes on 127.0.0.1, stopped after the test."""
+    pytest.importorskip("distributed")
+    port = _free_port()
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    procs = [
+        subprocess.Popen(
+            dask + ["--host", "127.0.0.1", "--port", str(port), "--dashboard-address", ":0"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+    ]
+    addr = f"tcp://127.0.0.1:{port}"
+    workers = []
+    for _ in range(2):
+        w = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "distributed.cli.dask_worker",
+                addr,
+                "--nthreads",
+                "1",
+                "--no-nanny",
+                "--no-dashboard",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+        workers.append(w)
+    procs += workers
+    from distributed import Client
+
+    deadline = time.time() + 60
+    while True:
+        try:
+            with Client(addr, timeout="5s") as c:
+                if len(c.scheduler_info()["workers"]) == 2:
+                    break
+        except OSError:
+            pass
+        if time.time() > deadline:
+            for p in procs:
+                p.kill()
+            pytest.fail("the test cluster did not start within 60 s")
+        time.sleep(0.5)
+    yield addr, workers
+    for p in procs:
+        p.kill()
+    for p in procs:
+        p.wait(timeout=30)
+
+
+def test_a_dask_cluster_gives_the_serial_bytes(tmp_path, cluster):
+    addr, _ = cluster
+    r0, r1, ref, out = _serial_and(tmp_path, "--scheduler", addr)
+    assert r0.exit_code == r1.exit_code == 1, r1.output
+    assert ref.read_bytes() == out.read_bytes()
+
+
+def test_a_worker_killed_mid_job_loses_no_row(tmp_path, cluster):
+    addr, workers = cluster
+    killer = threading.Timer(4.0, lambda: workers[0].send_signal(signal.SIGKILL))
+    killer.start()
+    try:
+        r0, r1, ref, out = _serial_and(tmp_path, "--scheduler", addr, n=60_000, chunk="2000")
+    finally:
+        killer.cancel()
+    assert workers[0].poll() is not None, (
+        "the worker was not killed during the job (the job was too quick)"
+    )
+    assert r0.exit_code == r1.exit_code == 1, r1.output
+    assert ref.read_bytes() == out.read_bytes()
+
+
+def test_without_the_extra_the_scheduler_says_what_to_install(tmp_path, monkeypatch):
+    csv = _frames_csv(tmp_path, 10)
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    r = run(
+        "locate", "--sensor", SENSOR, "--frames", csv, "--height", "0", "--scheduler", "processes"
+    )
+    assert r.exit_code == 2 and 'pip install "boresight[dask]"' in r.output
+    r = run("locate", "--sensor", SENSOR, "--frames", csv, "--height", "0", "--scheduler", "gpu")
+    assert r.exit_code == 2 and "expected serial, threads, processes or tcp://HOST:PORT" in r.output
+
+
+def test_no_dask_and_no_work_at_import():
+    code = "import sys, boresight, boresight.cli; print(sorted(m for m in ('dask', 'distributed', 'tqdm') if m in sys.modules))"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip() == "[]"
+    assert Path(sys.modules["boresight"].__file__).exists()
