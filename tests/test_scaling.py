@@ -275,3 +275,70 @@ def test_no_dask_and_no_work_at_import():
     ).stdout
     assert out.strip() == "[]"
     assert Path(sys.modules["boresight"].__file__).exists()
+
+
+def test_parts_directory_resume_and_processes(tmp_path):
+    import pyarrow.dataset as ds
+
+    csv = _frames_csv(tmp_path, 3000, bad_row=10)
+    pqin = tmp_path / "in.parquet"
+    t = pd.read_csv(csv, dtype={"frame_id": str, "note": str})
+    pq.write_table(pa.Table.from_pandas(t, preserve_index=False), pqin, row_group_size=700)
+    single = tmp_path / "one.parquet"
+    assert (
+        run("locate", "--sensor", SENSOR, "--frames", pqin, "--height", "0", "-o", single).exit_code
+        == 1
+    )
+    parts = tmp_path / "parts"
+    r = run("locate", "--sensor", SENSOR, "--frames", pqin, "--height", "0", "-o", str(parts) + "/")
+    assert r.exit_code == 1 and "ERROR: row 10: yaw_deg='abc'" in r.output
+    names = sorted(p.name for p in parts.iterdir())
+    assert names == [f"part-{k:05d}.parquet" for k in range(5)]  # one per row group: 700 × 4 + 200
+    whole = pq.read_table(single)
+    assert ds.dataset(parts).to_table().equals(whole)
+    (parts / "part-00002.parquet").unlink()
+    r = run(
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        pqin,
+        "--height",
+        "0",
+        "-o",
+        str(parts) + "/",
+        "--resume",
+    )
+    assert r.exit_code == 0 and "4 part(s) already complete, skipped" in r.output
+    assert ds.dataset(parts).to_table().equals(whole)
+    if pytest.importorskip("distributed"):
+        par = tmp_path / "par"
+        r = run(
+            "locate",
+            "--sensor",
+            SENSOR,
+            "--frames",
+            pqin,
+            "--height",
+            "0",
+            "-o",
+            str(par) + "/",
+            "--scheduler",
+            "processes",
+            "--workers",
+            "2",
+        )
+        assert r.exit_code == 1 and r.output.count("ERROR: row 10:") == 1
+        assert ds.dataset(par).to_table().equals(whole)
+
+
+def test_progress_bar_only_on_a_terminal(monkeypatch, capsys):
+    from boresight.cli._parallel import progress
+
+    with progress(False, 100) as tick:
+        tick(50)
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    with progress(True, 100) as tick:  # --quiet
+        tick(50)
+    assert capsys.readouterr().err == ""

@@ -320,6 +320,21 @@ def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: i
     return x1.reshape(shape)
 
 
+def _per_camera(centre, fn):
+    """*fn* of the camera positions, evaluated once per run of identical consecutive positions (rows of one
+    frame) and repeated: the same values, bit for bit, as evaluating it on every row."""
+    if centre.ndim != 2 or centre.shape[0] < 2:
+        return fn(centre)
+    change = np.empty(centre.shape[0], dtype=bool)
+    change[0] = True
+    np.any(centre[1:] != centre[:-1], axis=1, out=change[1:])
+    starts = np.flatnonzero(change)
+    if starts.size > centre.shape[0] // 4:
+        return fn(centre)
+    run = np.cumsum(change) - 1
+    return tuple(v[run] for v in fn(centre[starts]))
+
+
 def vertical_frame(centre_ecef, direction):
     """The vertical plane of each ray: (camera latitude, camera height, nadir angle, azimuth, the in-plane
     unit vector perpendicular to the ray towards the nadir, the geoid undulation N under the camera).
@@ -327,8 +342,11 @@ def vertical_frame(centre_ecef, direction):
     from boresight.geodesy import ecef2geodetic
     from boresight.geodesy.geoid import egm96
 
-    lat, lon, h0 = ecef2geodetic(centre_ecef)
-    n_geoid = np.nan_to_num(egm96().undulation(lat, lon))
+    def camera(c):
+        lat, lon, h0 = ecef2geodetic(c)
+        return lat, lon, h0, np.nan_to_num(egm96().undulation(lat, lon))
+
+    lat, lon, h0, n_geoid = _per_camera(np.asarray(centre_ecef, dtype=float), camera)
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
     dx, dy, dz = direction[..., 0], direction[..., 1], direction[..., 2]
     north = -sl * co * dx - sl * so * dy + cl * dz

@@ -105,6 +105,94 @@ class _Job:
     with_mgrs: bool
 
 
+def _parts_dir(output_path) -> bool:
+    """-o names a directory (existing, or ending with a separator): write one part per partition."""
+    import os
+    from pathlib import Path
+
+    return output_path not in (None, "-") and (
+        Path(output_path).is_dir() or str(output_path).endswith(("/", os.sep))
+    )
+
+
+def _locate_part(job: _Job, source, first, part_path, part_fmt, poses):
+    """One partition → its own part file (written atomically); returns what the command reports."""
+    if source[0] == "parquet":
+        from boresight.io.tables import read_part
+
+        table = read_part(source[1], source[2], source[3])
+    else:
+        table = source[1]
+    pre = []
+    if poses is not None and source[0] == "parquet":
+        table, pre, _ = poses.fill(table, first, job.sensor, job.label)
+    elif source[0] == "table":
+        pre = source[2]
+    result, errors, exact_zero, replaced = _locate_chunk(job, table, first, pre)
+    with open_sink(part_path, part_fmt) as out:
+        out.write(result)
+    return errors, exact_zero, replaced, len(result)
+
+
+def _locate_parts(
+    job,
+    frames_path,
+    output_path,
+    fmt,
+    chunks,
+    poses,
+    resume,
+    scheduler,
+    scheduler_file,
+    workers,
+    quiet,
+    on_header,
+) -> int:
+    """``-o DIR/``: part-NNNNN.parquet per row group of a Parquet input (each worker reads and writes its own),
+    or per chunk of a CSV input; deterministic names, so that ``--resume`` can skip finished parts."""
+    from pathlib import Path
+
+    from boresight.io.tables import is_parquet, parquet_columns, parquet_parts
+
+    out_dir = Path(output_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    part_fmt = "geoparquet" if fmt == "geoparquet" else "parquet"
+    if fmt not in ("csv", "parquet", "geoparquet"):
+        raise click.UsageError(f"--format {fmt} does not write parts: give -o FILE")
+    ext = ".geoparquet" if part_fmt == "geoparquet" else ".parquet"
+
+    def items():
+        if is_parquet(frames_path):
+            names = parquet_columns(frames_path)
+            on_header(names)
+            for k, (f, rg, first) in enumerate(parquet_parts(frames_path)):
+                yield ("parquet", f, rg, names), first, k
+        else:
+            for k, (table, first, pre) in enumerate(chunks()):
+                yield ("table", table, pre), first, k
+
+    def tasks():
+        for source, first, k in items():
+            part = out_dir / f"part-{k:05d}{ext}"
+            if resume and part.exists():
+                skipped.append(k)
+                continue
+            yield source, first, str(part), part_fmt, poses
+
+    skipped: list[int] = []
+    n_errors = 0
+    with (
+        open_client(scheduler, scheduler_file, workers) as client,
+        progress(quiet, count_rows(frames_path)) as tick,
+    ):
+        for errors, exact_zero, replaced, n in ordered_map(client, _locate_part, job, tasks()):
+            n_errors += report_row_errors(errors)
+            tick(n)
+    if skipped:
+        click.echo(f"--resume: {len(skipped)} part(s) already complete, skipped", err=True)
+    return n_errors
+
+
 def _locate_chunk(job: _Job, table, first, pre):
     """One chunk: (result table, row errors, whether some σ_h is 0 with --uncertainty, replaced columns).
     A pure function of its inputs, so that it may run anywhere, any number of times."""
@@ -239,6 +327,11 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 @chunk_rows_option
 @trajectory_options
 @scheduler_options
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="With -o DIR/ (a directory of parts): skip the parts already written (each is complete or absent).",
+)
 def command(
     sensor_path,
     frames_path,
@@ -263,6 +356,7 @@ def command(
     scheduler_file,
     workers,
     quiet,
+    resume,
 ):
     """Locate each row's pixel on the ground.
 
@@ -346,6 +440,26 @@ def command(
                     table.attrs.update(attrs)
                 yield table, first, pre
 
+        if _parts_dir(output_path):
+            n_errors += _locate_parts(
+                job,
+                frames_path,
+                output_path,
+                fmt,
+                chunks,
+                poses,
+                resume,
+                scheduler,
+                scheduler_file,
+                workers,
+                quiet,
+                on_header,
+            )
+            if n_errors:
+                sys.exit(EXIT_ROW_ERRORS)
+            return
+        if resume:
+            raise click.UsageError("--resume works with a directory of parts (-o DIR/)")
         streaming = out_fmt in ("csv", "parquet", "geoparquet")
         sink = open_sink(output_path, out_fmt) if streaming else contextlib.nullcontext()
         with (

@@ -26,6 +26,9 @@ __all__ = [
     "TableSink",
     "open_sink",
     "PARQUET_EXTENSIONS",
+    "parquet_parts",
+    "parquet_columns",
+    "read_part",
 ]
 
 PARQUET_EXTENSIONS = (".parquet", ".pq", ".geoparquet")
@@ -98,6 +101,33 @@ def read_chunks(
             table = batch.to_pandas()
             yield table, first
             first += len(table)
+
+
+def parquet_parts(path) -> list[tuple[str, int, int]]:
+    """(file, row group, number of its first row) of every row group of a Parquet source, in order: the
+    natural partitions of a job (a worker reads its own with :func:`read_part`)."""
+    import pyarrow.parquet as pq
+
+    out, first = [], 1
+    for f in _parquet_files(path):
+        md = pq.ParquetFile(f).metadata
+        for rg in range(md.num_row_groups):
+            out.append((f, rg, first))
+            first += md.row_group(rg).num_rows
+    return out
+
+
+def parquet_columns(path) -> list[str]:
+    import pyarrow.parquet as pq
+
+    names = pq.ParquetFile(_parquet_files(path)[0]).schema_arrow.names
+    return [n for n in names if n not in ("geometry", "bbox")]
+
+
+def read_part(file: str, row_group: int, columns=None) -> pd.DataFrame:
+    import pyarrow.parquet as pq
+
+    return pq.ParquetFile(file).read_row_group(row_group, columns=columns).to_pandas()
 
 
 def _wkb_points(lon, lat, h):
@@ -188,10 +218,16 @@ class TableSink:
             self._schema = at.schema.remove_metadata()
             # GeoParquet: no serialized Arrow schema, so that readers take the footer's key-value metadata,
             # where the "geo" entry (with the bbox known only at the end) is added on close
+            strings = [
+                f.name
+                for f in at.schema
+                if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
+            ]
             self._writer = pq.ParquetWriter(
                 self._tmp,
                 at.schema.remove_metadata(),
-                compression="zstd",
+                compression="snappy",
+                use_dictionary=strings,  # repeated labels (status, refraction, ids) encode fast; floats do not
                 store_schema=self.fmt != "geoparquet",
             )
         else:

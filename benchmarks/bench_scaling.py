@@ -1,0 +1,203 @@
+"""Benchmark (issue 14): `boresight locate --height` end to end, CSV vs Parquet, serial vs
+`--scheduler processes --workers 2`, on this machine; wall time, rows/s, the ratio, and the peak memory of the
+command and of each worker process (sampled every 0.1 s with psutil).
+
+Run:  python benchmarks/bench_scaling.py [--rows 10000000] [--chunk-rows 250000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SENSOR = Path(__file__).resolve().parents[1] / "tests" / "data" / "sensor_rp.toml"
+
+
+def make_inputs(n: int, out: Path, frame_rows: int = 1000):
+    rng = np.random.default_rng(0)
+    k = np.arange(n) // frame_rows
+    nf = int(k.max()) + 1
+    frames = {
+        "frame_id": np.array([f"F{j}" for j in range(nf)])[k],
+        "lat_deg": (34.0 + rng.uniform(-0.5, 0.5, nf))[k],
+        "lon_deg": (108.0 + rng.uniform(-0.5, 0.5, nf))[k],
+        "h_m": rng.uniform(8000, 10000, nf)[k],
+        "yaw_deg": rng.uniform(0, 360, nf)[k],
+        "pitch_deg": rng.uniform(-2, 2, nf)[k],
+        "roll_deg": rng.uniform(-2, 2, nf)[k],
+        "alpha_deg": rng.uniform(-80, 80, nf)[k],
+        "beta_deg": rng.uniform(-10, 10, nf)[k],
+        "u_px": rng.uniform(0, 4095, n),
+        "v_px": rng.uniform(0, 4095, n),
+    }
+    table = pa.table(frames)
+    pq.write_table(table, out / "frames.parquet", row_group_size=250_000)
+    csv = out / "frames.csv"
+    with open(csv, "w") as f:
+        step = 1_000_000
+        for s in range(0, n, step):
+            pd.DataFrame({c: v[s : s + step] for c, v in frames.items()}).to_csv(
+                f, index=False, header=s == 0, float_format="%.9g"
+            )
+    return out / "frames.parquet", csv
+
+
+def run(args, label):
+    import psutil
+
+    t0 = time.perf_counter()
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = psutil.Process(p.pid)
+    peaks: dict[int, tuple[str, int]] = {}
+    done = threading.Event()
+
+    def sample():
+        while not done.is_set():
+            try:
+                for q in [proc] + proc.children(recursive=True):
+                    try:
+                        rss = q.memory_info().rss
+                        name = " ".join(q.cmdline()[1:3])[:60]
+                    except (psutil.NoSuchProcess, psutil.AccessDenied):
+                        continue
+                    if rss > peaks.get(q.pid, ("", 0))[1]:
+                        peaks[q.pid] = (name, rss)
+            except psutil.NoSuchProcess:
+                pass
+            time.sleep(0.1)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    _, err = p.communicate()
+    done.set()
+    th.join()
+    dt = time.perf_counter() - t0
+    if p.returncode not in (0, 1):
+        raise SystemExit(f"{label} failed ({p.returncode}): {err[-2000:]}")
+    main = peaks.get(p.pid, ("", 0))[1] / 2**20
+    workers = sorted(
+        (rss / 2**20 for pid, (name, rss) in peaks.items() if pid != p.pid), reverse=True
+    )
+    return dt, main, workers
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rows", type=int, default=10_000_000)
+    ap.add_argument("--chunk-rows", type=int, default=250_000)
+    args = ap.parse_args()
+    n = args.rows
+    tmp = Path(tempfile.mkdtemp(prefix="bench_scaling-"))
+    t0 = time.perf_counter()
+    pqin, csvin = make_inputs(n, tmp)
+    print(
+        f"{n:,} rows (1000 a frame): CSV {os.path.getsize(csvin) / 1e9:.2f} GB, Parquet "
+        f"{os.path.getsize(pqin) / 1e9:.2f} GB (made in {time.perf_counter() - t0:.0f} s)"
+    )
+    base = [
+        sys.executable,
+        "-m",
+        "boresight.cli",
+        "locate",
+        "--sensor",
+        str(SENSOR),
+        "--height",
+        "1000",
+        "--chunk-rows",
+        str(args.chunk_rows),
+        "--quiet",
+    ]
+    # warm the kernel cache once
+    subprocess.run(
+        base[:-1] + ["--frames", str(pqin), "-o", str(tmp / "warm.parquet")],
+        check=False,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        timeout=3600,
+    ) if n <= 10**5 else None
+    results = {}
+    for label, extra in (
+        ("CSV → CSV, serial", ["--frames", str(csvin), "-o", str(tmp / "s.csv")]),
+        ("Parquet → Parquet, serial", ["--frames", str(pqin), "-o", str(tmp / "s.parquet")]),
+        (
+            "Parquet → Parquet, processes ×2",
+            [
+                "--frames",
+                str(pqin),
+                "-o",
+                str(tmp / "p.parquet"),
+                "--scheduler",
+                "processes",
+                "--workers",
+                "2",
+            ],
+        ),
+        (
+            "CSV → CSV, processes ×2",
+            [
+                "--frames",
+                str(csvin),
+                "-o",
+                str(tmp / "p.csv"),
+                "--scheduler",
+                "processes",
+                "--workers",
+                "2",
+            ],
+        ),
+        ("Parquet → parts, serial", ["--frames", str(pqin), "-o", str(tmp / "parts_s") + "/"]),
+        (
+            "Parquet → parts, processes ×2",
+            [
+                "--frames",
+                str(pqin),
+                "-o",
+                str(tmp / "parts_p") + "/",
+                "--scheduler",
+                "processes",
+                "--workers",
+                "2",
+            ],
+        ),
+    ):
+        dt, main_mb, workers = run(base + extra, label)
+        results[label] = dt
+        wk = ", ".join(f"{w:.0f}" for w in workers[:4])
+        print(
+            f"{label:34s} {dt:7.1f} s  {n / dt / 1e6:5.2f} M rows/s  peak RSS: command {main_mb:.0f} MiB"
+            + (f", workers/children {wk} MiB" if workers else "")
+        )
+    same_csv = (tmp / "s.csv").read_bytes() == (tmp / "p.csv").read_bytes()
+    a = pq.read_table(tmp / "s.parquet")
+    b = pq.read_table(tmp / "p.parquet")
+    print(
+        f"\nprocesses ×2 / serial: CSV {results['CSV → CSV, serial'] / results['CSV → CSV, processes ×2']:.2f}×, "
+        f"Parquet {results['Parquet → Parquet, serial'] / results['Parquet → Parquet, processes ×2']:.2f}×; "
+        f"Parquet / CSV serial {results['CSV → CSV, serial'] / results['Parquet → Parquet, serial']:.1f}×"
+    )
+    import pyarrow.dataset as ds
+
+    parts_equal = (
+        ds.dataset(tmp / "parts_s").to_table().equals(ds.dataset(tmp / "parts_p").to_table())
+    )
+    print(
+        f"parts: processes ×2 / serial {results['Parquet → parts, serial'] / results['Parquet → parts, processes ×2']:.2f}×"
+    )
+    print(
+        f"CSV outputs byte-identical: {same_csv}; Parquet tables equal: {a.equals(b)}; parts equal: {parts_equal}"
+    )
+
+
+if __name__ == "__main__":
+    main()
