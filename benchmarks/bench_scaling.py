@@ -92,11 +92,69 @@ def run(args, label):
     return dt, main, workers
 
 
+def ortho_frames(n_frames: int, tmp: Path):
+    """`boresight ortho` of *n_frames* 640 × 480 frames (a frames CSV with an image column), serial vs
+    `--scheduler processes --workers 2`."""
+    import rasterio
+
+    sensor = tmp / "ortho_sensor.toml"
+    sensor.write_text(
+        "[camera]\nwidth_px = 640\nheight_px = 480\npixel_pitch_um = 7.5\nfocal_length_mm = 100.0\n"
+        '[gimbal]\ntype = "roll-pitch"\n'
+    )
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 255, (3, 480, 640), dtype=np.uint8)
+    with rasterio.open(
+        tmp / "frame.tif", "w", driver="GTiff", width=640, height=480, count=3, dtype="uint8"
+    ) as d:
+        d.write(img)
+    rows = ["lat_deg,lon_deg,h_m,yaw_deg,pitch_deg,roll_deg,alpha_deg,beta_deg,image"]
+    for k in range(n_frames):
+        rows.append(f"{34.0 + 0.001 * k},108.0,8000,0,0,0,-70,{rng.uniform(-3, 3):.4f},frame.tif")
+    (tmp / "ortho_frames.csv").write_text("\n".join(rows) + "\n")
+    base = [
+        sys.executable,
+        "-m",
+        "boresight.cli",
+        "ortho",
+        "--sensor",
+        str(sensor),
+        "--frames",
+        str(tmp / "ortho_frames.csv"),
+        "--height",
+        "500",
+        "--resolution-m",
+        "8",
+        "--quiet",
+    ]
+    times = {}
+    for label, extra in (
+        ("serial", ["-o", str(tmp / "ortho_s")]),
+        (
+            "processes ×2",
+            ["-o", str(tmp / "ortho_p"), "--scheduler", "processes", "--workers", "2"],
+        ),
+    ):
+        dt, main_mb, workers = run(base + extra, label)
+        times[label] = dt
+        wk = ", ".join(f"{w:.0f}" for w in workers[:3])
+        print(
+            f"ortho {n_frames} frames, {label:14s} {dt:6.1f} s  {n_frames / dt:5.1f} frames/s  peak RSS: "
+            f"command {main_mb:.0f} MiB" + (f", workers {wk} MiB" if workers else "")
+        )
+    print(f"ortho: processes ×2 / serial {times['serial'] / times['processes ×2']:.2f}×")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rows", type=int, default=10_000_000)
     ap.add_argument("--chunk-rows", type=int, default=250_000)
+    ap.add_argument("--ortho-frames", type=int, default=200)
+    ap.add_argument("--ortho-only", action="store_true")
     args = ap.parse_args()
+    if args.ortho_only:
+        ortho_frames(args.ortho_frames, Path(tempfile.mkdtemp(prefix="bench_scaling-")))
+        return
     n = args.rows
     tmp = Path(tempfile.mkdtemp(prefix="bench_scaling-"))
     t0 = time.perf_counter()

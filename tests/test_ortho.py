@@ -585,3 +585,36 @@ def test_cli_video_frame_input(tmp_path):
         assert src.count == 4 and src.descriptions[:3] == ("red", "green", "blue")
         assert np.any(src.read(4) == 1)
     assert frame_image(3, W, H).shape[:2] == (H, W)
+
+
+def test_cli_many_frames_on_local_processes_equal_serial(tmp_path):
+    pytest.importorskip("distributed")
+    f1 = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
+    f2 = aim(34.21, 108.22, 9_000.0, 34.2, 108.491, 200.0)
+    sensor = _sensor_toml(tmp_path)
+    _png(tmp_path / "a.png", 10)
+    _png(tmp_path / "b.png", 20)
+    frames = _frames_csv(tmp_path, [f1, f2, f1], extra=["a.png", "b.png", "missing.png"])
+    outs = {}
+    for label, extra in (("serial", ()), ("par", ("--scheduler", "processes", "--workers", "2"))):
+        d = tmp_path / label
+        r = run(
+            "ortho",
+            "--sensor",
+            sensor,
+            "--frames",
+            frames,
+            "--height",
+            "200",
+            "--resolution-m",
+            "10",
+            "-o",
+            d,
+            *extra,
+        )
+        assert r.exit_code == 1 and "row 3" in r.output, r.output
+        outs[label] = d
+    for name in ("a.tif", "b.tif"):
+        with rasterio.open(outs["serial"] / name) as s1, rasterio.open(outs["par"] / name) as s2:
+            assert np.array_equal(s1.read(), s2.read()) and s1.transform == s2.transform
+            assert s1.tags() == s2.tags()

@@ -342,3 +342,53 @@ def test_progress_bar_only_on_a_terminal(monkeypatch, capsys):
     with progress(True, 100) as tick:  # --quiet
         tick(50)
     assert capsys.readouterr().err == ""
+
+
+def test_project_parquet_points_and_processes_equal_serial(tmp_path):
+    from tests._factories import DATA
+
+    points = DATA / "points.csv"
+    frames = FRAMES
+    ref = tmp_path / "p.csv"
+    r0 = run("project", "--sensor", SENSOR, "--frames", frames, "--points", points, "-o", ref)
+    t = pd.read_csv(points)
+    pqp = tmp_path / "points.parquet"
+    pq.write_table(pa.Table.from_pandas(t, preserve_index=False), pqp)
+    r1 = run(
+        "project",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        frames,
+        "--points",
+        pqp,
+        "-o",
+        tmp_path / "p.geoparquet",
+    )
+    assert r1.exit_code == r0.exit_code, r1.output
+    a = pd.read_csv(ref)
+    b = pq.read_table(tmp_path / "p.geoparquet").to_pandas()
+    assert np.allclose(a.u_px, b.u_px, equal_nan=True) and (a.status == b.status).all()
+    assert (
+        json.loads(pq.read_schema(tmp_path / "p.geoparquet").metadata[b"geo"])["version"] == "1.1.0"
+    )
+    if pytest.importorskip("distributed"):
+        out = tmp_path / "par.csv"
+        r2 = run(
+            "project",
+            "--sensor",
+            SENSOR,
+            "--frames",
+            frames,
+            "--points",
+            points,
+            "-o",
+            out,
+            "--scheduler",
+            "processes",
+            "--workers",
+            "2",
+            "--chunk-rows",
+            "2",
+        )
+        assert r2.exit_code == r0.exit_code and ref.read_bytes() == out.read_bytes()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
@@ -18,6 +19,7 @@ from boresight.cli._common import (
     refraction_options,
     sensor_option,
 )
+from boresight.cli._parallel import open_client, ordered_map, progress, scheduler_options
 from boresight.errors import InputError
 
 
@@ -156,6 +158,7 @@ def _resolve(path, base: Path) -> Path:
     default=None,
     help="Output COG (one frame), or directory (one COG per row of a frames file with images).",
 )
+@scheduler_options
 @click.option(
     "--mosaic",
     "mosaic_path",
@@ -182,6 +185,10 @@ def command(
     surface_pressure_hpa,
     surface_temperature_k,
     output_path,
+    scheduler,
+    scheduler_file,
+    workers,
+    quiet,
     mosaic_path,
 ):
     """Orthorectify frames: every output pixel's ground point → the exact inverse model → the image.
@@ -252,14 +259,7 @@ def command(
         kwargs = dict(dem=dem, height=height_m, refraction=atm)
 
         def load(k):
-            kind, src = sources[k]
-            from boresight.io.images import read_image, read_video_frame
-
-            if kind == "bad":
-                raise InputError(src)
-            if kind == "video":
-                return read_video_frame(video_path, src)
-            return read_image(src)
+            return _load_source(sources[k], video_path)
 
         def probe(k):
             """Check a row's image without reading its pixels (the mosaic loads them when needed)."""
@@ -312,32 +312,43 @@ def command(
             many = not single and (len(table) > 1 or Path(output_path).is_dir())
             if many:
                 Path(output_path).mkdir(parents=True, exist_ok=True)
+            elif scheduler != "serial" or scheduler_file is not None:
+                raise click.UsageError("--scheduler orthorectifies many frames: give -o DIRECTORY")
             names = _output_names(table, sources) if many else None
-            for k in rows:
-                target = Path(output_path) / names[k] if many else Path(output_path)
-                try:
-                    image, band_names = load(k)
-                    _one(
-                        sensor,
-                        frames.take(np.array([k])),
-                        image,
-                        band_names,
-                        target,
-                        resolution_m,
-                        crs,
-                        max_range_m,
-                        resampling,
-                        nodata,
-                        (block_px, occlusion),
-                        kwargs,
-                        tags_common,
-                        str(sources[k][1]),
-                    )
-                except InputError as exc:
-                    if not many:
-                        raise
-                    click.echo(f"ERROR: {frames_path}: row {k + 1}: {exc}", err=True)
-                    n_errors += 1
+            job = _OrthoJob(
+                sensor,
+                resolution_m,
+                crs,
+                max_range_m,
+                resampling,
+                nodata,
+                (block_px, occlusion),
+                kwargs,
+                tags_common,
+                video_path,
+            )
+            items = [
+                (
+                    frames.take(np.array([k])),
+                    sources[k],
+                    str(Path(output_path) / names[k] if many else Path(output_path)),
+                    k,
+                )
+                for k in rows
+            ]
+            with (
+                open_client(scheduler, scheduler_file, workers) as client,
+                progress(quiet, len(items), unit="frames") as tick,
+            ):
+                for k, error, summary in ordered_map(client, _ortho_task, job, items):
+                    tick(1)
+                    if error is None:
+                        click.echo(summary, err=True)
+                    elif not many:
+                        raise InputError(error)
+                    else:
+                        click.echo(f"ERROR: {frames_path}: row {k + 1}: {error}", err=True)
+                        n_errors += 1
     if n_errors:
         raise SystemExit(EXIT_ROW_ERRORS)
 
@@ -358,6 +369,59 @@ def _output_names(table, sources) -> list[str]:
         seen[s] = k
         names.append(f"{s}.tif")
     return names
+
+
+def _load_source(source, video_path):
+    """(image, band names) of a row's image source: ("image", path), ("video", frame index) or ("bad", why)."""
+    from boresight.io.images import read_image, read_video_frame
+
+    kind, src = source
+    if kind == "bad":
+        raise InputError(src)
+    if kind == "video":
+        return read_video_frame(video_path, src)
+    return read_image(src)
+
+
+@dataclass(frozen=True)
+class _OrthoJob:
+    """What every frame of a run needs (sent to Dask workers once per job)."""
+
+    sensor: object
+    resolution_m: float | None
+    crs: str
+    max_range_m: float | None
+    resampling: str
+    nodata: float | None
+    blocking: tuple
+    kwargs: dict
+    tags_common: dict
+    video_path: str | None
+
+
+def _ortho_task(job: _OrthoJob, frame, source, target, k):
+    """One frame → its COG: (row index, error message or None, summary line)."""
+    try:
+        image, band_names = _load_source(source, job.video_path)
+        summary = _one(
+            job.sensor,
+            frame,
+            image,
+            band_names,
+            Path(target),
+            job.resolution_m,
+            job.crs,
+            job.max_range_m,
+            job.resampling,
+            job.nodata,
+            job.blocking,
+            job.kwargs,
+            job.tags_common,
+            str(source[1]),
+        )
+        return k, None, summary
+    except InputError as exc:
+        return k, str(exc), None
 
 
 def _one(

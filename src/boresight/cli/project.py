@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import sys
 
 import click
@@ -16,13 +17,13 @@ from boresight.cli._common import (
     fail_on_input_errors,
     input_source,
     output_option,
-    output_stream,
     refraction_options,
     report_row_errors,
     sensor_option,
     trajectory_options,
     trajectory_poses,
 )
+from boresight.cli._parallel import open_client, ordered_map, progress, scheduler_options
 from boresight.errors import InputError
 from boresight.geolocate import project
 from boresight.io import read_sensor
@@ -32,16 +33,64 @@ from boresight.io.frames_csv import (
     check_header,
     height_column,
     numeric_column,
-    read_csv_chunks,
     read_frames_csv,
     text_errors,
 )
-from boresight.io.targets_csv import append_columns, pair_points_with_frames, write_table
+from boresight.io.tables import count_rows, open_sink, read_chunks, sink_format
+from boresight.io.targets_csv import append_columns, pair_points_with_frames
 from boresight.sensor import concat_frames
 from boresight.terrain import read_dem
 
 POINT_FIELDS = [Field("target_lat_deg", -90, 90), Field("target_lon_deg", -180, 360)]
 POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12_000, 10_000_000))
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What every chunk of points needs (sent to Dask workers once per job)."""
+
+    sensor: object
+    atm: object
+    dem: object
+    ids: np.ndarray
+    id_column: str
+    frames: object
+    frames_label: str
+    label: str
+
+
+def _project_chunk(job: _Job, table, first):
+    """One chunk of points → (result table, row errors); a pure function of its inputs."""
+    errors: list[RowError] = text_errors(table, first)
+    lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
+    h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
+    n = len(table)
+    try:
+        rows, which, out_table = pair_points_with_frames(
+            table, job.ids, job.id_column, first, job.frames_label, errors
+        )
+    except InputError as exc:
+        raise InputError(f"{job.label}: {exc}") from None
+    bad_point = np.zeros(n, dtype=bool)
+    for e in errors:
+        bad_point[e.row - first] = True
+    errors.sort(key=lambda e: e.row)
+    valid = ~bad_point[rows] & (which >= 0)
+    r = np.radians
+    lat_r = np.where(valid, r(lat[rows]), np.nan)
+    frames = job.frames
+    sub = frames.take(np.where(which >= 0, which, 0)) if len(frames) > 1 else frames
+    projected = project(
+        job.sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=job.atm, dem=job.dem
+    )
+    result, _ = append_columns(
+        out_table,
+        {"u_px": projected.u, "v_px": projected.v, "slant_range_m": projected.slant_range},
+        projected.status,
+        keep_when_not_ok=("u_px", "v_px", "slant_range_m"),
+    )
+    result["refraction"] = job.atm.label if job.atm is not None else "none"
+    return result, errors
 
 
 def _read_frames(path, sensor, label, poses=None):
@@ -78,15 +127,25 @@ def _read_frames(path, sensor, label, poses=None):
     "points_path",
     default="-",
     show_default=True,
-    help="Ground points CSV: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' reads stdin.",
+    help="Ground points CSV or Parquet: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' "
+    "reads stdin.",
 )
 @dem_options(
     help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic."
 )
 @refraction_options
-@output_option(help="Output CSV; '-' writes stdout.")
+@output_option(help="Output CSV ('-' writes stdout), .parquet or .geoparquet.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["csv", "parquet", "geoparquet"]),
+    default="csv",
+    show_default=True,
+    help="Also picked by the -o name (.parquet, .geoparquet); geometry: the ground point.",
+)
 @chunk_rows_option
 @trajectory_options
+@scheduler_options
 def command(
     sensor_path,
     frames_path,
@@ -100,6 +159,11 @@ def command(
     chunk_rows,
     trajectory_path,
     max_gap_s,
+    fmt,
+    scheduler,
+    scheduler_file,
+    workers,
+    quiet,
 ):
     """Project ground points into the frames' images.
 
@@ -124,48 +188,21 @@ def command(
             click.echo(f"ERROR: {frames_label}: {e}", err=True)
         n_errors += len(frame_errors)
         label = "stdin" if points_path in (None, "-") else points_path
-        with output_stream(output_path) as out:
-            header = True
-            for table, first in read_csv_chunks(
-                input_source(points_path),
-                chunk_rows,
-                label,
-                on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H),
-            ):
-                errors: list[RowError] = text_errors(table, first)
-                lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
-                h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
-                n = len(table)
-                try:
-                    rows, which, out_table = pair_points_with_frames(
-                        table, ids, id_column, first, frames_label, errors
-                    )
-                except InputError as exc:
-                    raise InputError(f"{label}: {exc}") from None
-                bad_point = np.zeros(n, dtype=bool)
-                for e in errors:
-                    bad_point[e.row - first] = True
-                errors.sort(key=lambda e: e.row)
+        job = _Job(sensor, atm, dem, ids, id_column, frames, frames_label, label)
+        chunks = read_chunks(
+            points_path,
+            chunk_rows,
+            label,
+            on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H),
+        )
+        with (
+            open_client(scheduler, scheduler_file, workers) as client,
+            progress(quiet, count_rows(points_path)) as tick,
+            open_sink(output_path, sink_format(output_path, fmt)) as out,
+        ):
+            for result, errors in ordered_map(client, _project_chunk, job, chunks):
                 n_errors += report_row_errors(errors)
-                valid = ~bad_point[rows] & (which >= 0)
-                r = np.radians
-                lat_r = np.where(valid, r(lat[rows]), np.nan)
-                sub = frames.take(np.where(which >= 0, which, 0)) if len(frames) > 1 else frames
-                projected = project(
-                    sensor, sub, lat_r, r(lon[rows]), h[rows], refraction=atm, dem=dem
-                )
-                result, _ = append_columns(
-                    out_table,
-                    {
-                        "u_px": projected.u,
-                        "v_px": projected.v,
-                        "slant_range_m": projected.slant_range,
-                    },
-                    projected.status,
-                    keep_when_not_ok=("u_px", "v_px", "slant_range_m"),
-                )
-                result["refraction"] = atm.label if atm is not None else "none"
-                write_table(result, out, header)
-                header = False
+                out.write(result)
+                tick(len(result))
     if n_errors:
         sys.exit(EXIT_ROW_ERRORS)

@@ -130,20 +130,26 @@ def read_part(file: str, row_group: int, columns=None) -> pd.DataFrame:
     return pq.ParquetFile(file).read_row_group(row_group, columns=columns).to_pandas()
 
 
-def _wkb_points(lon, lat, h):
+def _wkb_points(lon, lat, h=None):
+    """WKB points (Point Z where *h* is given), None where a coordinate is missing."""
     import shapely
 
-    ok = np.isfinite(lon) & np.isfinite(lat) & np.isfinite(h)
+    ok = np.isfinite(lon) & np.isfinite(lat) & (np.isfinite(h) if h is not None else True)
     out = np.full(lon.shape[0], None, dtype=object)
     if np.any(ok):
-        out[ok] = shapely.to_wkb(shapely.points(lon[ok], lat[ok], h[ok]), include_srid=False)
+        pts = (
+            shapely.points(lon[ok], lat[ok], h[ok])
+            if h is not None
+            else shapely.points(lon[ok], lat[ok])
+        )
+        out[ok] = shapely.to_wkb(pts, include_srid=False)
     return out
 
 
-def _crs_projjson():
+def _crs_projjson(epsg: int = 4979):
     from pyproj import CRS
 
-    return json.loads(CRS.from_epsg(4979).to_json())
+    return json.loads(CRS.from_epsg(epsg).to_json())
 
 
 class TableSink:
@@ -161,6 +167,7 @@ class TableSink:
         self._header = True
         self._bbox = [np.inf, np.inf, -np.inf, -np.inf]
         self._schema = None
+        self._has_z = True
 
     def __enter__(self):
         if self.fmt == "csv":
@@ -198,7 +205,18 @@ class TableSink:
 
         at = pa.Table.from_pandas(table, preserve_index=False)
         if self.fmt == "geoparquet":
-            lon, lat, h = (table[c].to_numpy(dtype=float) for c in self.geometry)
+            missing = [c for c in self.geometry[:2] if c not in table.columns]
+            if missing:
+                raise InputError(
+                    f"GeoParquet: no {', '.join(missing)} column to make the geometry from"
+                )
+
+            def col(c):
+                return pd.to_numeric(table[c], errors="coerce").to_numpy(dtype=float)
+
+            lon, lat = col(self.geometry[0]), col(self.geometry[1])
+            self._has_z = self.geometry[2] in table.columns
+            h = col(self.geometry[2]) if self._has_z else None
             wkb = _wkb_points(lon, lat, h)
             ok = np.isfinite(lon) & np.isfinite(lat)
             if np.any(ok):
@@ -242,8 +260,8 @@ class TableSink:
             "columns": {
                 "geometry": {
                     "encoding": "WKB",
-                    "geometry_types": ["Point Z"],
-                    "crs": _crs_projjson(),
+                    "geometry_types": ["Point Z" if self._has_z else "Point"],
+                    "crs": _crs_projjson() if self._has_z else _crs_projjson(4326),
                     "bbox": bbox,
                     "covering": {
                         "bbox": {
