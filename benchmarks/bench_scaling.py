@@ -92,9 +92,9 @@ def run(args, label):
     return dt, main, workers
 
 
-def ortho_frames(n_frames: int, tmp: Path):
-    """`boresight ortho` of *n_frames* 640 × 480 frames (a frames CSV with an image column), serial vs
-    `--scheduler processes --workers 2`."""
+def ortho_frames(n_frames: int, tmp: Path, size: int = 1024):
+    """`boresight ortho` of *n_frames* size × size frames at 75° off nadir (a frames CSV with an image column),
+    serial vs `--scheduler processes --workers 2`."""
     import rasterio
 
     sensor = tmp / "ortho_sensor.toml"
@@ -110,7 +110,7 @@ def ortho_frames(n_frames: int, tmp: Path):
         d.write(img)
     rows = ["lat_deg,lon_deg,h_m,yaw_deg,pitch_deg,roll_deg,alpha_deg,beta_deg,image"]
     for k in range(n_frames):
-        rows.append(f"{34.0 + 0.001 * k},108.0,8000,0,0,0,-70,{rng.uniform(-3, 3):.4f},frame.tif")
+        rows.append(f"{34.0 + 0.001 * k},108.0,10000,0,0,0,-75,{rng.uniform(-3, 3):.4f},frame.tif")
     (tmp / "ortho_frames.csv").write_text("\n".join(rows) + "\n")
     base = [
         sys.executable,
@@ -139,7 +139,7 @@ def ortho_frames(n_frames: int, tmp: Path):
         times[label] = dt
         wk = ", ".join(f"{w:.0f}" for w in workers[:3])
         print(
-            f"ortho {n_frames} frames, {label:14s} {dt:6.1f} s  {n_frames / dt:5.1f} frames/s  peak RSS: "
+            f"ortho {n_frames} frames of {size}², {label:14s} {dt:6.1f} s  {n_frames / dt:5.1f} frames/s  peak RSS: "
             f"command {main_mb:.0f} MiB" + (f", workers {wk} MiB" if workers else "")
         )
     print(f"ortho: processes ×2 / serial {times['serial'] / times['processes ×2']:.2f}×")
@@ -151,9 +151,12 @@ def main():
     ap.add_argument("--chunk-rows", type=int, default=250_000)
     ap.add_argument("--ortho-frames", type=int, default=200)
     ap.add_argument("--ortho-only", action="store_true")
+    ap.add_argument("--ortho-size", type=int, default=1024)
     args = ap.parse_args()
     if args.ortho_only:
-        ortho_frames(args.ortho_frames, Path(tempfile.mkdtemp(prefix="bench_scaling-")))
+        ortho_frames(
+            args.ortho_frames, Path(tempfile.mkdtemp(prefix="bench_scaling-")), args.ortho_size
+        )
         return
     n = args.rows
     tmp = Path(tempfile.mkdtemp(prefix="bench_scaling-"))
