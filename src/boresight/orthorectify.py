@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import math
 import os
 import tempfile
+from typing import NamedTuple
 import warnings
 
 import numpy as np
@@ -449,31 +450,38 @@ def default_nodata(dtype) -> float:
     return math.nan if np.issubdtype(np.dtype(dtype), np.floating) else 0.0
 
 
-def _frame_block(
-    g,
-    image,
-    lat,
-    lon,
-    h,
-    ok,
-    lattice,
-    dem,
-    rows,
-    cols,
-    method,
-    lo,
-    hi,
-    nodata,
-    max_range_m,
-    occlusion,
-):
+class _Block(NamedTuple):
+    """One output block's ground: pixel centres' (lat, lon, h, terrain ok) and the PROJ lattice, its shape."""
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    ok: np.ndarray
+    lattice: tuple
+    rows: int
+    cols: int
+
+
+class _Spec(NamedTuple):
+    """How a frame is resampled onto a block."""
+
+    method: int
+    lo: float
+    hi: float
+    nodata: float
+    max_range_m: float | None
+    occlusion: str
+
+
+def _frame_block(g, image, b: _Block, dem, spec: _Spec):
     """One frame on one block: (data (bands, rows, cols), status, u, v)."""
+    rows, cols = b.rows, b.cols
     u, v, status = _project_block(
-        g, lat, lon, h, ok, max_range_m, dem, lattice, (rows, cols), occlusion
+        g, b.lat, b.lon, b.h, b.ok, spec.max_range_m, dem, b.lattice, (rows, cols), spec.occlusion
     )
     out = np.empty((image.shape[0], rows * cols), dtype=np.float64)
-    out[:] = nodata
-    resample_kernel(image, u, v, status == ORTHO_VISIBLE, method, lo, hi, out)
+    out[:] = spec.nodata
+    resample_kernel(image, u, v, status == ORTHO_VISIBLE, spec.method, spec.lo, spec.hi, out)
     if np.issubdtype(image.dtype, np.integer):
         out = np.rint(out)
     data = out.astype(image.dtype).reshape(image.shape[0], rows, cols)
@@ -513,27 +521,12 @@ def ortho_blocks(
     transformer = _transformer(grid.crs)
     nodata = default_nodata(image.dtype) if nodata is None else float(nodata)
     lo, hi = _dtype_range(image.dtype)
+    spec = _Spec(RESAMPLING[resampling], lo, hi, nodata, max_range_m, occlusion)
     res_x, res_y = grid.resolution
     for row0, col0, rows, cols in grid.windows(block):
         lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
-        data, status, u, v = _frame_block(
-            g,
-            image,
-            lat,
-            lon,
-            h,
-            ok,
-            lattice,
-            dem,
-            rows,
-            cols,
-            RESAMPLING[resampling],
-            lo,
-            hi,
-            nodata,
-            max_range_m,
-            occlusion,
-        )
+        block_ = _Block(lat, lon, h, ok, lattice, rows, cols)
+        data, status, u, v = _frame_block(g, image, block_, dem, spec)
         gsd = (
             _gsd(u, v, status, res_x, res_y)
             if with_gsd
@@ -625,11 +618,12 @@ def mosaic_blocks(
     bands, dtype = first.shape[0], first.dtype
     nodata = default_nodata(dtype) if nodata is None else float(nodata)
     lo, hi = _dtype_range(dtype)
-    method = RESAMPLING[resampling]
+    spec = _Spec(RESAMPLING[resampling], lo, hi, nodata, max_range_m, occlusion)
     transformer = _transformer(grid.crs)
     res_x, res_y = grid.resolution
     for row0, col0, rows, cols in grid.windows(block):
         lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
+        block_ = _Block(lat, lon, h, ok, lattice, rows, cols)
         data = np.full((bands, rows, cols), nodata, dtype=dtype)
         status = np.full((rows, cols), ORTHO_OUTSIDE_IMAGE, dtype=np.uint8)
         source = np.zeros((rows, cols), dtype=np.int64)
@@ -646,24 +640,7 @@ def mosaic_blocks(
                     f"mosaic: frame {k + 1}'s image has {img.shape[0]} band(s) of {img.dtype}, the first "
                     f"{bands} of {dtype}: a mosaic needs them alike"
                 )
-            d, s_, u, v = _frame_block(
-                g,
-                img,
-                lat,
-                lon,
-                h,
-                ok,
-                lattice,
-                dem,
-                rows,
-                cols,
-                method,
-                lo,
-                hi,
-                nodata,
-                max_range_m,
-                occlusion,
-            )
+            d, s_, u, v = _frame_block(g, img, block_, dem, spec)
             gsd = _gsd(u, v, s_, res_x, res_y)
             win = (s_ == ORTHO_VISIBLE) & (gsd < best)
             data[:, win] = d[:, win]
