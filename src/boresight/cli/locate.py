@@ -185,8 +185,26 @@ def _locate_parts(
         open_client(scheduler, scheduler_file, workers) as client,
         progress(quiet, count_rows(frames_path)) as tick,
     ):
+        said = set()
         for errors, exact_zero, replaced, n in ordered_map(client, _locate_part, job, tasks()):
             n_errors += report_row_errors(errors)
+            for key, flag, text in (
+                (
+                    "exact",
+                    exact_zero,
+                    "warning: --uncertainty: the intersection height is taken as exact "
+                    "(σ_h = 0) for some rows: give --height-sigma-m or a target_h_sigma_m column",
+                ),
+                (
+                    "replaced",
+                    bool(replaced),
+                    "warning: input column(s) "
+                    f"{', '.join(replaced)} replaced by the located values",
+                ),
+            ):
+                if flag and key not in said:
+                    said.add(key)
+                    click.echo(text, err=True)
             tick(n)
     if skipped:
         click.echo(f"--resume: {len(skipped)} part(s) already complete, skipped", err=True)
