@@ -392,3 +392,42 @@ def test_project_parquet_points_and_processes_equal_serial(tmp_path):
             "2",
         )
         assert r2.exit_code == r0.exit_code and ref.read_bytes() == out.read_bytes()
+
+
+def test_klv_many_files_serial_and_on_processes(tmp_path):
+    from tests._media import make_ts, synthetic_flight
+
+    d = tmp_path / "flights"
+    d.mkdir()
+    for k in range(3):
+        pk, _ = synthetic_flight(20, rate_hz=5.0, heading0=10.0 * k)
+        make_ts(d / f"f{k}.ts", [pk], fps=10.0)
+    (d / "junk.ts").write_bytes(b"not a video at all" * 100)
+    outs = {}
+    for label, extra in (("serial", ()), ("par", ("--scheduler", "processes", "--workers", "2"))):
+        out = tmp_path / label
+        r = run(
+            "klv",
+            d,
+            "--at",
+            "frames",
+            "-o",
+            out,
+            "--sensor-out",
+            tmp_path / f"{label}_sensors",
+            *extra,
+        )
+        assert r.exit_code == 2, r.output  # the junk file could not be read
+        assert f"{d / 'junk.ts'}: ERROR:" in r.output
+        assert sorted(p.name for p in out.iterdir()) == ["f0.csv", "f1.csv", "f2.csv"]
+        assert len(list((tmp_path / f"{label}_sensors").iterdir())) == 3
+        outs[label] = out
+    for k in range(3):
+        assert (outs["serial"] / f"f{k}.csv").read_bytes() == (
+            outs["par"] / f"f{k}.csv"
+        ).read_bytes()
+    single = tmp_path / "one.csv"
+    assert run("klv", d / "f1.ts", "--at", "frames", "-o", single).exit_code == 0
+    assert single.read_bytes() == (outs["serial"] / "f1.csv").read_bytes()
+    r = run("klv", str(d / "f*.ts"), "--at", "frames", "-o", tmp_path / "glob")
+    assert r.exit_code == 0 and len(list((tmp_path / "glob").iterdir())) == 3

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from array import array
+import os
 from pathlib import Path
 import struct
 import sys
@@ -19,6 +20,7 @@ from boresight.cli._common import (
     output_option,
     output_stream,
 )
+from boresight.cli._parallel import scheduler_options
 from boresight.errors import InputError
 from boresight.io import write_sensor
 from boresight.io.klv import decode_stream
@@ -82,7 +84,7 @@ def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.Dat
 
 
 @click.command("klv")
-@click.argument("klv_path", type=click.Path(exists=True, dir_okay=False))
+@click.argument("klv_path", type=click.Path(exists=False))
 @output_option(help="Frames CSV; '-' writes stdout.")
 @click.option(
     "--list",
@@ -177,6 +179,7 @@ def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.Dat
     is_flag=True,
     help="Keep packets whose BCC-16 checksum does not verify.",
 )
+@scheduler_options
 def command(
     klv_path,
     output_path,
@@ -194,8 +197,16 @@ def command(
     target_columns,
     frame_index_base,
     accept_bad_checksum,
+    scheduler,
+    scheduler_file,
+    workers,
+    quiet,
 ):
     """Decode MISB ST 0601 KLV into frames: a raw KLV stream, or the KLV data stream of a video.
+
+    KLV_PATH may also be a directory or a glob ('flights/*.ts'): each file is converted into
+    -o DIRECTORY/<file stem>.csv (and --sensor-out DIRECTORY/<file stem>.toml), on the --scheduler's workers;
+    each file's messages are printed prefixed with its name, the exit code is the worst.
 
     KLV_PATH is a raw KLV byte stream or any container FFmpeg demuxes (MPEG-TS .ts/.mpg/.m2ts, .mp4,
     .mkv), told apart by content.  Only demuxing is done to read metadata.  Each problem packet
@@ -205,6 +216,36 @@ def command(
     missing, repeated or out of order), and klv_status (ok, klv_gap, invalid_input with klv_problem naming
     the tag).  See docs/video.md.
     """
+    files = _many_files(klv_path)
+    if files is not None:
+        params = dict(
+            list_streams_=list_streams_,
+            stream_index=stream_index,
+            at=at,
+            max_gap_s=max_gap_s,
+            klv_latency_ms=klv_latency_ms,
+            width_px=width_px,
+            height_px=height_px,
+            points=points,
+            hfov_deg=hfov_deg,
+            targets_path=targets_path,
+            target_columns=target_columns,
+            frame_index_base=frame_index_base,
+            accept_bad_checksum=accept_bad_checksum,
+            scheduler="serial",
+            scheduler_file=None,
+            workers=None,
+            quiet=True,
+        )
+        sys.exit(
+            _many(files, params, output_path, sensor_out, scheduler, scheduler_file, workers, quiet)
+        )
+    if not os.path.isfile(klv_path):
+        raise click.BadParameter(f"{klv_path!r}: no such file", param_hint="KLV_PATH")
+    if scheduler != "serial" or scheduler_file is not None:
+        raise click.UsageError(
+            "--scheduler converts many files: give a directory or a glob as KLV_PATH"
+        )
     mapping = _parse_mapping(target_columns)
     problems: list[str] = []
     with fail_on_input_errors():
@@ -508,3 +549,87 @@ def _targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path)
     from boresight.io.klv_frames import ordered_columns
 
     return ordered_columns(interp)
+
+
+def _many_files(path) -> list[str] | None:
+    """The files a directory or a glob names (sorted), or None for one file."""
+    import glob
+
+    p = str(path)
+    if os.path.isdir(p):
+        files = sorted(
+            os.path.join(p, f) for f in os.listdir(p) if os.path.isfile(os.path.join(p, f))
+        )
+    elif any(c in p for c in "*?[") and not os.path.exists(p):
+        files = sorted(f for f in glob.glob(p) if os.path.isfile(f))
+    else:
+        return None
+    if not files:
+        raise click.BadParameter(f"{path!r}: no files", param_hint="KLV_PATH")
+    return files
+
+
+def _klv_file(params, path, output_path, sensor_out):
+    """One file through this command, its messages captured: (path, exit code, stderr text)."""
+    import contextlib
+    import io
+    import warnings
+
+    from boresight.errors import BoresightWarning
+
+    buf = io.StringIO()
+    code = 0
+    with contextlib.redirect_stderr(buf), warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.filterwarnings("ignore", category=RuntimeWarning)
+        warnings.filterwarnings("always", category=BoresightWarning)
+        warnings.showwarning = lambda m, *a, **k: click.echo(f"warning: {m}", err=True)
+        try:
+            command.callback(
+                klv_path=path, output_path=output_path, sensor_out=sensor_out, **params
+            )
+        except SystemExit as exc:
+            code = int(exc.code or 0)
+        except click.ClickException as exc:
+            exc.show(file=buf)
+            code = exc.exit_code
+    return path, code, buf.getvalue()
+
+
+def _many(files, params, output_path, sensor_out, scheduler, scheduler_file, workers, quiet) -> int:
+    from pathlib import Path
+
+    from boresight.cli._parallel import open_client, ordered_map, progress
+
+    if output_path in (None, "-"):
+        raise click.UsageError("many KLV files: give -o DIRECTORY (one CSV per file)")
+    if params["list_streams_"]:
+        raise click.UsageError("--list reads one file")
+    out_dir = Path(output_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sensor_dir = None
+    if sensor_out is not None:
+        sensor_dir = Path(sensor_out)
+        sensor_dir.mkdir(parents=True, exist_ok=True)
+    stems = [Path(f).stem for f in files]
+    dup = {s for s in stems if stems.count(s) > 1}
+    items = []
+    for k, f in enumerate(files):
+        stem = stems[k] if stems[k] not in dup else f"{stems[k]}_{k + 1}"
+        items.append(
+            (
+                f,
+                str(out_dir / f"{stem}.csv"),
+                None if sensor_dir is None else str(sensor_dir / f"{stem}.toml"),
+            )
+        )
+    worst = 0
+    with (
+        open_client(scheduler, scheduler_file, workers) as client,
+        progress(quiet, len(items), unit="files") as tick,
+    ):
+        for path, code, text in ordered_map(client, _klv_file, params, items):
+            for line in text.splitlines():
+                click.echo(f"{path}: {line}", err=True)
+            worst = max(worst, code)
+            tick(1)
+    return worst
