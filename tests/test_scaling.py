@@ -431,3 +431,53 @@ def test_klv_many_files_serial_and_on_processes(tmp_path):
     assert single.read_bytes() == (outs["serial"] / "f1.csv").read_bytes()
     r = run("klv", str(d / "f*.ts"), "--at", "frames", "-o", tmp_path / "glob")
     assert r.exit_code == 0 and len(list((tmp_path / "glob").iterdir())) == 3
+
+
+def test_calibrate_and_triangulate_read_parquet_as_csv(tmp_path):
+    lat = tmp_path / "lat"
+    assert run("simulate", "latency", "--n", "40", "-o", lat).exit_code == 0
+    obs = pd.read_csv(lat / "observations.csv", dtype={"gcp_id": str, "time": str})
+    pq.write_table(pa.Table.from_pandas(obs, preserve_index=False), lat / "obs.parquet")
+    outs = []
+    for src in (lat / "observations.csv", lat / "obs.parquet"):
+        out = tmp_path / f"cal_{src.suffix[1:]}.toml"
+        r = run(
+            "calibrate",
+            "--sensor",
+            lat / "sensor_nominal.toml",
+            "--gcps",
+            src,
+            "--trajectory",
+            lat / "pos.csv",
+            "--free",
+            "time_offset",
+            "-o",
+            out,
+        )
+        assert r.exit_code == 0, r.output
+        outs.append(bs_value(out))
+    assert outs[0] == outs[1]
+    ml = tmp_path / "ml"
+    assert run("simulate", "multilook", "--targets", "10", "-o", ml).exit_code == 0
+    looks = pd.read_csv(ml / "looks.csv", dtype={"target_id": str})
+    pq.write_table(pa.Table.from_pandas(looks, preserve_index=False), ml / "looks.parquet")
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert (
+        run(
+            "triangulate", "--sensor", ml / "sensor.toml", "--frames", ml / "looks.csv", "-o", a
+        ).exit_code
+        == 0
+    )
+    assert (
+        run(
+            "triangulate", "--sensor", ml / "sensor.toml", "--frames", ml / "looks.parquet", "-o", b
+        ).exit_code
+        == 0
+    )
+    assert a.read_bytes() == b.read_bytes()
+
+
+def bs_value(path):
+    import boresight as bs
+
+    return float(bs.read_sensor(path).value("time_offset")[0])

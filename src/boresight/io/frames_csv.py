@@ -379,7 +379,7 @@ def read_frames_csv(
         if poses is not None:
             poses.check_header(names, label)
 
-    for table, first in read_csv_chunks(source, chunk_rows, label, on_header=on_header):
+    for table, first in table_chunks(source, chunk_rows, label, on_header):
         pre: list[RowError] = []
         if poses is not None:
             attrs = dict(table.attrs)
@@ -387,6 +387,17 @@ def read_frames_csv(
             table.attrs.update(attrs, time_s=times)
         frames, errors = frames_from_table(table, sensor, first, need_pixel, geoid, pre)
         yield table, frames, errors, first
+
+
+def table_chunks(source, chunk_rows, label, on_header):
+    """Text chunks of a CSV source (path or stream), or typed chunks of a Parquet path (boresight.io.tables)."""
+    from pathlib import Path
+
+    from boresight.io.tables import is_parquet, read_chunks
+
+    if isinstance(source, (str, Path)) and is_parquet(source):
+        return read_chunks(source, chunk_rows, label, on_header)
+    return read_csv_chunks(source, chunk_rows, label, on_header=on_header)
 
 
 def pose_header(sensor: SensorModel, need_pixel: bool, poses=None):

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from boresight.errors import FileFormatError, InputError
-from boresight.io.csv_blocks import DEFAULT_CHUNK_ROWS, read_csv_chunks
+from boresight.io.csv_blocks import DEFAULT_CHUNK_ROWS
 from boresight.io.frames_csv import (
     Field,
     check_header,
@@ -14,6 +14,7 @@ from boresight.io.frames_csv import (
     height_column,
     numeric_column,
     pose_header,
+    table_chunks,
 )
 from boresight.sensor import SensorModel
 
@@ -56,7 +57,7 @@ def read_observations_csv(
         if poses is not None:
             poses.check_header(names, label)
 
-    for table, first in read_csv_chunks(source, DEFAULT_CHUNK_ROWS, label, on_header=header_ok):
+    for table, first in table_chunks(source, DEFAULT_CHUNK_ROWS, label, header_ok):
         tables.append(table)
     if not sum(len(t) for t in tables):
         raise FileFormatError(f"{label}: no observations")
