@@ -118,16 +118,34 @@ def ordered_map(
         for item in items:
             yield fn(shared, *item)
         return
+    from distributed import CancelledError
+
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
     limit = in_flight or 2 * n_workers
-    shared_f = client.scatter(shared, broadcast=True, hash=False)
+    state = {"shared": client.scatter(shared, broadcast=True, hash=False)}
+
+    def submit(item):
+        return client.submit(fn, state["shared"], *item, pure=False, retries=3)
+
+    def result(item, future):
+        # a task whose data went down with a worker can come back cancelled ("already forgotten"): the chunk
+        # is a pure function of its inputs, so send the state again and run it again (the order is kept)
+        for attempt in range(4):
+            try:
+                return future.result()
+            except CancelledError:
+                if attempt == 3:
+                    raise
+                state["shared"] = client.scatter(shared, broadcast=True, hash=False)
+                future = submit(item)
+
     queue: deque = deque()
     for item in items:
-        queue.append(client.submit(fn, shared_f, *item, pure=False, retries=3))
+        queue.append((item, submit(item)))
         if len(queue) >= limit:
-            yield queue.popleft().result()
+            yield result(*queue.popleft())
     while queue:
-        yield queue.popleft().result()
+        yield result(*queue.popleft())
 
 
 @contextlib.contextmanager
