@@ -558,7 +558,7 @@ def test_cli_many_frames_one_bad_row_and_a_mosaic(tmp_path):
 
 
 def test_cli_video_frame_input(tmp_path):
-    from tests._media import frame_image, make_ts
+    from tests._media import frame_number, make_ts
 
     video = make_ts(tmp_path / "v.ts", [], width=W, height=H, duration_s=0.5)
     frame = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)
@@ -584,7 +584,15 @@ def test_cli_video_frame_input(tmp_path):
     with rasterio.open(out) as src:
         assert src.count == 4 and src.descriptions[:3] == ("red", "green", "blue")
         assert np.any(src.read(4) == 1)
-    assert frame_image(3, W, H).shape[:2] == (H, W)
+    # the COG holds frame 3 as PyAV decodes it, orthorectified as the API does it
+    from boresight.io.images import read_video_frame
+
+    image, _ = read_video_frame(video, 3)
+    api = ortho(SENSOR, frame, image, height=200.0, refraction=bs.STANDARD)
+    with rasterio.open(out) as src:
+        assert np.array_equal(src.read(4), api.status)
+        assert np.array_equal(src.read([1, 2, 3]), api.data)
+    assert frame_number(np.moveaxis(image, 0, -1)) == 3  # and it is frame 3
 
 
 def test_cli_many_frames_on_local_processes_equal_serial(tmp_path):
@@ -613,6 +621,9 @@ def test_cli_many_frames_on_local_processes_equal_serial(tmp_path):
             *extra,
         )
         assert r.exit_code == 1 and "row 3" in r.output, r.output
+        assert (
+            f"{d / 'a.tif'}: " in r.output and "None" not in r.output
+        )  # each COG's line, from any worker
         outs[label] = d
     for name in ("a.tif", "b.tif"):
         with rasterio.open(outs["serial"] / name) as s1, rasterio.open(outs["par"] / name) as s2:

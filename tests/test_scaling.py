@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 import signal
 import socket
 import subprocess
@@ -274,7 +273,6 @@ def test_no_dask_and_no_work_at_import():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout
     assert out.strip() == "[]"
-    assert Path(sys.modules["boresight"].__file__).exists()
 
 
 def test_parts_directory_resume_and_processes(tmp_path):

@@ -32,10 +32,9 @@ def test_yaw_is_interpolated_across_360_on_the_rotation_group():
     pose = traj.at(1.7e9 + np.array([0.5, 0.25, 1.5]))
     assert pose.ok.all()
     yaw = np.degrees(pose.yaw)
-    assert yaw[0] == pytest.approx(0.0, abs=2e-3) or yaw[0] == pytest.approx(360.0, abs=2e-3)
-    assert yaw[1] == pytest.approx(359.0, abs=2e-3)
-    assert yaw[2] == pytest.approx(4.0, abs=2e-3)
-    assert np.degrees(pose.euler_rates[:, 0]) == pytest.approx([4.0, 4.0, 4.0], abs=2e-3)
+    wrapped = (yaw - np.array([0.0, 359.0, 4.0]) + 180.0) % 360.0 - 180.0  # 0° may come out as 360°
+    assert np.max(np.abs(wrapped)) < 1e-9  # degrees: slerp about the vertical is exact here
+    assert np.degrees(pose.euler_rates[:, 0]) == pytest.approx([4.0, 4.0, 4.0], abs=1e-9)
 
 
 def test_euler_rates_and_velocity_are_the_interpolants_derivatives(rng):

@@ -290,24 +290,20 @@ def command(
             resampling=resampling,
             atm=atm,
         )
+        job = _OrthoJob(
+            sensor,
+            resolution_m,
+            crs,
+            max_range_m,
+            resampling,
+            nodata,
+            (block_px, occlusion),
+            kwargs,
+            tags_common,
+            video_path,
+        )
         if mosaic_path is not None:
-            n_errors += _mosaic(
-                sensor,
-                frames,
-                rows,
-                load,
-                probe,
-                mosaic_path,
-                resolution_m,
-                crs,
-                max_range_m,
-                resampling,
-                nodata,
-                (block_px, occlusion),
-                kwargs,
-                tags_common,
-                frames_path,
-            )
+            n_errors += _mosaic(job, frames, rows, load, probe, mosaic_path, frames_path)
         if output_path is not None:
             many = not single and (len(table) > 1 or Path(output_path).is_dir())
             if many:
@@ -315,18 +311,6 @@ def command(
             elif scheduler != "serial" or scheduler_file is not None:
                 raise click.UsageError("--scheduler orthorectifies many frames: give -o DIRECTORY")
             names = _output_names(table, sources) if many else None
-            job = _OrthoJob(
-                sensor,
-                resolution_m,
-                crs,
-                max_range_m,
-                resampling,
-                nodata,
-                (block_px, occlusion),
-                kwargs,
-                tags_common,
-                video_path,
-            )
             items = [
                 (
                     frames.take(np.array([k])),
@@ -403,43 +387,14 @@ def _ortho_task(job: _OrthoJob, frame, source, target, k):
     """One frame → its COG: (row index, error message or None, summary line)."""
     try:
         image, band_names = _load_source(source, job.video_path)
-        summary = _one(
-            job.sensor,
-            frame,
-            image,
-            band_names,
-            Path(target),
-            job.resolution_m,
-            job.crs,
-            job.max_range_m,
-            job.resampling,
-            job.nodata,
-            job.blocking,
-            job.kwargs,
-            job.tags_common,
-            str(source[1]),
-        )
+        summary = _one(job, frame, image, band_names, Path(target), str(source[1]))
         return k, None, summary
     except InputError as exc:
         return k, str(exc), None
 
 
-def _one(
-    sensor,
-    frame,
-    image,
-    band_names,
-    target,
-    resolution_m,
-    crs,
-    max_range_m,
-    resampling,
-    nodata,
-    blocking,
-    kwargs,
-    tags_common,
-    source,
-):
+def _one(job, frame, image, band_names, target, source) -> str:
+    """One frame → its COG at *target*; returns the line to print."""
     from boresight.orthorectify import (
         _check_image,
         default_grid,
@@ -448,49 +403,36 @@ def _one(
         write_cog,
     )
 
-    image = _check_image(sensor, image)
+    image = _check_image(job.sensor, image)
     grid = default_grid(
-        sensor, frame, resolution_m=resolution_m, crs=crs, max_range_m=max_range_m, **kwargs
+        job.sensor,
+        frame,
+        resolution_m=job.resolution_m,
+        crs=job.crs,
+        max_range_m=job.max_range_m,
+        **job.kwargs,
     )
-    nd = default_nodata(image.dtype) if nodata is None else nodata
+    nd = default_nodata(image.dtype) if job.nodata is None else job.nodata
     blocks = ortho_blocks(
-        sensor,
+        job.sensor,
         frame,
         image,
         grid,
-        resampling=resampling,
-        max_range_m=max_range_m,
+        resampling=job.resampling,
+        max_range_m=job.max_range_m,
         nodata=nd,
-        block=blocking[0],
-        occlusion=blocking[1],
+        block=job.blocking[0],
+        occlusion=job.blocking[1],
         with_gsd=False,
-        **kwargs,
+        **job.kwargs,
     )
-    tags = _tags(**tags_common, extra={"POSE": _pose_tag(frame), "IMAGE": source})
+    tags = _tags(**job.tags_common, extra={"POSE": _pose_tag(frame), "IMAGE": source})
     write_cog(target, blocks, grid, image.shape[0], image.dtype, nd, tags, band_names)
-    click.echo(
-        f"{target}: {grid.width} × {grid.height} px at {grid.resolution[0]:g} m, {grid.crs}",
-        err=True,
-    )
+    return f"{target}: {grid.width} × {grid.height} px at {grid.resolution[0]:g} m, {grid.crs}"
 
 
-def _mosaic(
-    sensor,
-    frames,
-    rows,
-    load,
-    probe,
-    mosaic_path,
-    resolution_m,
-    crs,
-    max_range_m,
-    resampling,
-    nodata,
-    blocking,
-    kwargs,
-    tags_common,
-    frames_path,
-):
+def _mosaic(job, frames, rows, load, probe, mosaic_path, frames_path) -> int:
+    """All rows' frames into one COG; returns the number of rows reported bad."""
     from boresight.orthorectify import (
         _default_resolution,
         default_nodata,
@@ -508,11 +450,11 @@ def _mosaic(
         frame = frames.take(np.array([k]))
         try:
             probe(k)
-            u, v, lat, lon = footprint(sensor, frame, max_range_m=max_range_m, **kwargs)
+            u, v, lat, lon = footprint(job.sensor, frame, max_range_m=job.max_range_m, **job.kwargs)
             if lat.size == 0:
                 raise InputError("no part of the image reaches the ground")
-            if resolution_m is None:
-                resolutions.append(_default_resolution(sensor, frame, u, v, **kwargs))
+            if job.resolution_m is None:
+                resolutions.append(_default_resolution(job.sensor, frame, u, v, **job.kwargs))
         except InputError as exc:
             click.echo(f"ERROR: {frames_path}: row {k + 1}: {exc}", err=True)
             n_errors += 1
@@ -532,32 +474,33 @@ def _mosaic(
         raise InputError("mosaic: no frame reaches the ground")
     lat_d, lon_d = np.concatenate(lats), np.concatenate(lons)
     lon_d = lon_d[0] + np.mod(lon_d - lon_d[0] + 180.0, 360.0) - 180.0
+    crs = job.crs
     if crs in (None, "utm"):
         crs = utm_crs(float(np.median(lat_d)), float(np.median(lon_d)))
-    grid = grid_for(lat_d, lon_d, crs, resolution_m or min(resolutions), kwargs["dem"])
+    grid = grid_for(lat_d, lon_d, crs, job.resolution_m or min(resolutions), job.kwargs["dem"])
     first = items[0][1]()
     items[0] = (items[0][0], first)
-    nd = default_nodata(first.dtype) if nodata is None else nodata
+    nd = default_nodata(first.dtype) if job.nodata is None else job.nodata
     row_of = np.array([0] + item_rows)
     dtype = np.promote_types(first.dtype, np.min_scalar_type(int(row_of.max())))
 
     def blocks():
         for b in mosaic_blocks(
-            sensor,
+            job.sensor,
             items,
             grid,
-            resampling=resampling,
-            max_range_m=max_range_m,
+            resampling=job.resampling,
+            max_range_m=job.max_range_m,
             nodata=nd,
-            block=blocking[0],
-            occlusion=blocking[1],
-            **kwargs,
+            block=job.blocking[0],
+            occlusion=job.blocking[1],
+            **job.kwargs,
         ):
             b.source = row_of[b.source]
             yield b
 
     tags = _tags(
-        **tags_common,
+        **job.tags_common,
         extra={"FRAMES": str(frames_path), "MOSAIC": "smallest ground sample distance wins"},
     )
     write_cog(
