@@ -137,6 +137,10 @@ def locate_dem(
     >>> round(float(out.h[0]), 3), round(float(out.slant_range[0]), 3)
     (500.0, 4500.0)
     """
+    from boresight.terrain.dem_file import DEMFile
+
+    if isinstance(dem, DEMFile):
+        return _locate_dem_windowed(sensor, frames, dem, method, refraction, surface)
     n = len(frames)
     out = Located(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))
     # in chunks: ≈ 100 bytes a row of temporaries per chunk, results written in place
@@ -154,11 +158,94 @@ def locate_dem(
     return out
 
 
-def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
+def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
+    """:func:`locate_dem` on a :class:`~boresight.terrain.DEMFile`: the rays of each chunk as for a DEM held
+    whole, then each group of them on the window of posts it can reach (its line of sight or, with
+    refraction, the chords to the DEM's lowest and highest heights, between which every chord of the passes
+    lies); a ray that reaches past its window is run again on one twice as large.  Every ray goes through
+    the same arithmetic as with the whole DEM, so the hits are its hits, bit for bit."""
     from boresight.refraction import refract_los, vertical_frame
-    from boresight.terrain import intersect_dem
+    from boresight.terrain._first_hit_kernel import WINDOW_MISS
+    from boresight.terrain.dem import WindowMiss
+
+    if method != "first-hit":
+        raise InputError(
+            f"--dem-method {method}: a DEM read in windows is marched first-hit only; give a larger "
+            "--dem-memory-mb to hold it whole"
+        )
+    n = len(frames)
+    out = Located(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.empty(n, dtype=np.int8))
+    for k in range(0, max(n, 1), DEM_CHUNK_ROWS):
+        chunk = slice(k, min(k + DEM_CHUNK_ROWS, n))
+        centre, los, status = pixel2ray(
+            sensor, frames if n <= DEM_CHUNK_ROWS else frames.take(chunk)
+        )
+        frame = vertical_frame(centre, los) if refraction is not None else None
+        if refraction is None:
+            box = source.reach(centre, los)
+        else:  # the chords of the passes lie between those to the lowest and the highest post
+            a, b = (
+                source.reach(centre, refract_los(refraction, centre, los, h, frame=frame)[0])
+                for h in source.envelope
+            )
+            box = np.concatenate(
+                [np.fmin(a[:, 0::2], b[:, 0::2]), np.fmax(a[:, 1::2], b[:, 1::2])], axis=1
+            )[:, [0, 2, 1, 3]]
+        box[status != st.OK] = np.nan
+        todo = list(source.groups(box))
+        # rays that reach no post of the grid: marched on the smallest window, which they never touch
+        rest = np.flatnonzero((status == st.OK) & ~np.isfinite(box[:, 0]))
+        if rest.size:
+            todo.append((rest, (0.0, 0.0, 0.0, 0.0)))
+        dst = [getattr(out, f)[chunk] for f in ("lat", "lon", "h", "slant_range", "status")]
+        dst[4][:] = status
+        while todo:
+            rows, (i0, i1, j0, j1) = todo.pop()
+            window = source.cells_window(i0, i1, j0, j1)
+            got = Hit(*(np.empty(rows.size) for _ in range(4)), np.empty(rows.size, np.int8))
+            try:
+                _dem_rays(
+                    centre[rows],
+                    los[rows],
+                    status[rows],
+                    None if frame is None else tuple(f[rows] for f in frame),
+                    window,
+                    method,
+                    refraction,
+                    surface,
+                    got,
+                )
+                miss = got.status == WINDOW_MISS
+            except WindowMiss:
+                miss = np.ones(rows.size, dtype=bool)
+            for a, b in zip(dst, got):
+                a[rows[~miss]] = b[~miss]
+            if miss.any():
+                if window.h.shape == (
+                    source.rows,
+                    source.cols,
+                ):  # cannot happen: it holds every cell
+                    raise RuntimeError("first-hit march left the whole DEM grid")
+                di, dj = max(i1 - i0, 64), max(j1 - j0, 64)
+                todo.append((rows[miss], (i0 - di, i1 + di, j0 - dj, j1 + dj)))
+    return out
+
+
+def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
+    from boresight.refraction import vertical_frame
 
     centre, los, status = pixel2ray(sensor, frames)
+    frame = (
+        vertical_frame(centre, los) if refraction is not None else None
+    )  # the same for every pass
+    _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
+
+
+def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out):
+    """Rays (and their :func:`~boresight.refraction.vertical_frame` with refraction) → first hits in *out*."""
+    from boresight.refraction import refract_los
+    from boresight.terrain import intersect_dem
+
     if refraction is None:
         intersect_dem(centre, los, dem, method=method, in_status=status, surface=surface, out=out)
         return
@@ -167,7 +254,6 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     out.status[:] = status
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
-    frame = vertical_frame(centre, los)  # the same for every pass
     for _ in range(6):
         chord, reaches = refract_los(
             refraction, centre[todo], los[todo], h_guess[todo], frame=tuple(a[todo] for a in frame)

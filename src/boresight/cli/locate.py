@@ -42,7 +42,8 @@ from boresight.io.frames_csv import (
 from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
 from boresight.io.tables import count_rows, open_sink, read_chunks, sink_format
 from boresight.io.targets_csv import append_columns
-from boresight.terrain import read_dem
+from boresight.terrain import DEMFile, open_dem
+from boresight.terrain.dem_file import DEFAULT_DEM_MEMORY_MB
 
 
 def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
@@ -258,6 +259,19 @@ def _locate_chunk(job: _Job, table, first, pre):
     return result, errors, exact_zero, replaced
 
 
+def _report_dem(dem, table):
+    """The DEM for the report's hillshade: a DEM read in windows gives the window around the located points."""
+    if not isinstance(dem, DEMFile):
+        return dem
+    if "target_lat_deg" not in table or "target_lon_deg" not in table:
+        return None
+    lat, lon = (
+        np.radians(pd.to_numeric(table[c], errors="coerce").to_numpy(float))
+        for c in ("target_lat_deg", "target_lon_deg")
+    )
+    return dem.around(lat, lon)
+
+
 def _height_sigma(table, first, errors, dem, height_sigma_m):
     """Per-row 1σ of the surface height: the target_h_sigma_m column where given, else --height-sigma-m, else the
     DEM's own (DTED/SRTM 8 m), else 0."""
@@ -299,6 +313,15 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 )
 @dem_options(
     help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic."
+)
+@click.option(
+    "--dem-memory-mb",
+    type=click.FloatRange(min=0.0),
+    default=DEFAULT_DEM_MEMORY_MB,
+    show_default=True,
+    help="The largest DEM held whole (24 bytes a post); a larger one (one raster or VRT, WGS-84 "
+    "geographic) is read by each chunk in the window its rays can reach, with the same results "
+    "(docs/scaling.md).",
 )
 @click.option(
     "--dem-method",
@@ -357,6 +380,7 @@ def command(
     height_column,
     dem_paths,
     dem_datum,
+    dem_memory_mb,
     dem_method,
     method,
     refraction,
@@ -412,7 +436,9 @@ def command(
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         poses, n_errors = trajectory_poses(sensor, trajectory_path, max_gap_s)
         dem = (
-            read_dem(list(dem_paths), datum=dem_datum, sigma_h=height_sigma_m)
+            open_dem(
+                list(dem_paths), datum=dem_datum, sigma_h=height_sigma_m, memory_mb=dem_memory_mb
+            )
             if dem_paths
             else None
         )
@@ -522,7 +548,10 @@ def command(
                     from boresight.report.maps import located_report
 
                     info = located_report(
-                        table, output_path, title=f"boresight locate: {label}", dem=dem
+                        table,
+                        output_path,
+                        title=f"boresight locate: {label}",
+                        dem=_report_dem(dem, table),
                     )
                     click.echo(
                         f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB, "

@@ -16,10 +16,11 @@ _OUTSIDE_DEM = st.OUTSIDE_DEM
 
 
 @parallel_kernel
-def dem_height_kernel(lat, lon, g, lat0, lon0, dlat, dlon, out_h, out_status):
-    """Bilinear height of grid *g* (row 0 south) at (lat, lon) rad: status ok, nodata (a void among the
-    four posts) or outside_dem; height 0 where not ok."""
-    n, m = g.shape
+def dem_height_kernel(lat, lon, g, lat0, lon0, dlat, dlon, n, m, row0, col0, out_h, out_status):
+    """Bilinear height at (lat, lon) rad of a grid of n × m posts (row 0 south, post (0, 0) at lat0, lon0) of
+    which *g* holds those from (row0, col0) on: status ok, nodata (a void among the four posts) or
+    outside_dem, −1 where the cell is not held; height 0 where not ok."""
+    nw, mw = g.shape
     two_pi = 2.0 * math.pi
     for k in nb.prange(lat.shape[0]):
         fi = (lat[k] - lat0) / dlat
@@ -34,6 +35,12 @@ def dem_height_kernel(lat, lon, g, lat0, lon0, dlat, dlon, out_h, out_status):
         j0 = min(int(math.floor(fj)), m - 2)
         ti = fi - i0
         tj = fj - j0
+        i0 -= row0
+        j0 -= col0
+        if i0 < 0 or j0 < 0 or i0 > nw - 2 or j0 > mw - 2:
+            out_h[k] = 0.0
+            out_status[k] = -1
+            continue
         val = (
             (1 - ti) * (1 - tj) * g[i0, j0]
             + (1 - ti) * tj * g[i0, j0 + 1]

@@ -38,7 +38,7 @@ from boresight._numba import inline, kernel, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A, B
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _scaled_root
 
-__all__ = ["BLOCKS", "build_pyramid", "grid_constants", "first_hit_kernel"]
+__all__ = ["BLOCKS", "WINDOW_MISS", "build_pyramid", "grid_constants", "first_hit_kernel"]
 
 # Only the one-line helpers are inlined by numba (inline="always"); the others are left to LLVM: inlining
 # them all as well took the first-run compile from 9.8 s to 21.7 s for a gain within the machine's noise (≤ 5 %).
@@ -48,6 +48,9 @@ _NO_INTERSECTION = st.NO_INTERSECTION
 _OUTSIDE_DEM = st.OUTSIDE_DEM
 _NODATA = st.NODATA
 _NOT_CONVERGED = st.NOT_CONVERGED
+#: A ray that reached a cell of the whole grid outside the posts held (a DEM read in part): the caller reads a
+#: larger window and runs that ray again (never returned to a user).
+WINDOW_MISS = -1
 
 BLOCKS = (128, 32, 8)  # powers of two (block indices are taken by multiplying by 1/size)
 _ENTRY_M = 0.05  # enter the envelope this far above its highest post (± 1.41e-6·h_max)
@@ -100,10 +103,13 @@ def _up32(x: np.ndarray) -> np.ndarray:
 
 def grid_constants(dem) -> np.ndarray:
     """The constants of :func:`_node` for a DEM: sin and cos of its centre's latitude and longitude, the
-    centre's (row, column), 1/Δφ, 1/Δλ, and the centre's latitude and longitude."""
-    n, m = dem.h.shape
-    lat_c = dem.lat0 + 0.5 * (n - 1) * dem.dlat
-    lon_c = dem.lon0 + 0.5 * (m - 1) * dem.dlon
+    centre's (row, column), 1/Δφ, 1/Δλ, the centre's latitude and longitude, and where the posts held sit in
+    the whole grid (first row and column, the whole grid's rows and columns).  All of the *whole* grid: a
+    window of a DEM (:class:`boresight.terrain.DEMFile`) marches every ray in the same coordinates, so that
+    its hits are those of the whole DEM to the last bit."""
+    lat0, lon0, n, m, row0, col0 = dem.whole_grid
+    lat_c = lat0 + 0.5 * (n - 1) * dem.dlat
+    lon_c = lon0 + 0.5 * (m - 1) * dem.dlon
     return np.array(
         [
             math.sin(lat_c),
@@ -116,6 +122,10 @@ def grid_constants(dem) -> np.ndarray:
             1.0 / dem.dlon,
             lat_c,
             lon_c,
+            row0,
+            col0,
+            n,
+            m,
         ]
     )
 
@@ -315,16 +325,17 @@ def _dda_axis(cell, f0, df):
 
 
 @kernel
-def _cells(g, cmax, ci, cj, ch, x0, x1):
+def _cells(g, cmax, ci, cj, ch, x0, x1, row0, col0, n, m):
     """Walk the cells crossed by the ray between x0 and x1 (a 2-D DDA on the chord of the piece).
 
     A cell is passed when the chord is above its highest post by a margin that covers the ray's
     departure from the chord (≤ 1 mm over a piece); otherwise the ray itself (the cubics) is
     sampled at the cell's entry, middle and exit, and the first root of the quadratic through
     h − bilinear surface is the crossing.  Returns (x, flag): x the crossing (−1 none, −2 a void
-    reached); flag 1 when part of the piece lies outside the grid.
+    reached, −3 a cell of the whole grid (n × m posts) outside the posts held, which start at row0, col0);
+    flag 1 when part of the piece lies outside the grid.
     """
-    n, m = g.shape
+    nw, mw = g.shape
     fi0, fj0, h0 = _ev(ci, x0), _ev(cj, x0), _ev(ch, x0)
     dfi = _ev(ci, x1) - fi0
     dfj = _ev(cj, x1) - fj0
@@ -339,10 +350,14 @@ def _cells(g, cmax, ci, cj, ch, x0, x1):
     while True:
         ub = min(ui, uj, 1.0)
         if ub > ua:
+            li = ii - row0
+            lj = jj - col0
             if ii < 0 or jj < 0 or ii >= n - 1 or jj >= m - 1:
                 outside = 1
-            elif min(h0 + ua * dh, h0 + ub * dh) - _CELL_MARGIN_M <= cmax[ii, jj]:
-                g00, g01, g10, g11 = g[ii, jj], g[ii, jj + 1], g[ii + 1, jj], g[ii + 1, jj + 1]
+            elif li < 0 or lj < 0 or li >= nw - 1 or lj >= mw - 1:
+                return -3.0, outside
+            elif min(h0 + ua * dh, h0 + ub * dh) - _CELL_MARGIN_M <= cmax[li, lj]:
+                g00, g01, g10, g11 = g[li, lj], g[li, lj + 1], g[li + 1, lj], g[li + 1, lj + 1]
                 if math.isnan(g00) or math.isnan(g01) or math.isnan(g10) or math.isnan(g11):
                     return -2.0, outside
                 xa = x0 + ua * dx
@@ -395,7 +410,7 @@ def first_hit_kernel(
     :func:`grid_constants`.
     """
     n_rays = origin.shape[0]
-    n, m = g.shape
+    row0, col0, n, m = int(geo[10]), int(geo[11]), int(geo[12]), int(geo[13])
     n_lev = blks.shape[0]
     inv_blk = 1.0 / blks
     h_top = h_max + max(_ENTRY_M, 2e-6 * abs(h_max))
@@ -458,8 +473,15 @@ def first_hit_kernel(
                 blk = blks[level]
                 bi = int(math.floor(fi * inv_blk[level]))
                 bj = int(math.floor(fj * inv_blk[level]))
-                if 0 <= bi < rows[level] and 0 <= bj < cols[level]:
-                    bmax = pyr[offs[level] + bi * cols[level] + bj]
+                if 0 <= bi * blk < n - 1 and 0 <= bj * blk < m - 1:  # a block of the whole grid
+                    # the posts held start on a block boundary of every level (row0, col0: multiples of
+                    # the coarsest block), so that their pyramid's blocks are the whole grid's
+                    li = bi - row0 // blk
+                    lj = bj - col0 // blk
+                    if not (0 <= li < rows[level] and 0 <= lj < cols[level]):
+                        status = WINDOW_MISS
+                        break
+                    bmax = pyr[offs[level] + li * cols[level] + lj]
                 else:
                     bmax = -math.inf
                 clear = h - _MARGIN_M - bmax
@@ -497,6 +519,8 @@ def first_hit_kernel(
                 fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
                 if advanced:
                     break
+            if status == WINDOW_MISS:
+                break
             if advanced:
                 continue
             # near the terrain: walk the cells of the finest block, from just behind the last edge crossed to
@@ -513,9 +537,12 @@ def first_hit_kernel(
                 x = (t - ta) / seg
                 fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
             x2 = x + max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg), 1e-12)
-            xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2)
+            xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2, row0, col0, n, m)
             if flag:
                 outside_seen = True
+            if xh == -3.0:
+                status = WINDOW_MISS
+                break
             if xh == -2.0:
                 status = _NODATA
                 break

@@ -29,7 +29,71 @@ import numpy as np
 from boresight.errors import FileFormatError, InputError
 from boresight.geodesy.geoid import VERTICAL_DATUMS, Geoid, geoid_for_datum
 
-__all__ = ["DEM", "read_dem", "dem_from_array", "dem_slope", "HEIGHT_UNITS", "PLAUSIBLE_HEIGHT_M"]
+__all__ = [
+    "DEM",
+    "DEMWindow",
+    "read_dem",
+    "dem_from_array",
+    "dem_slope",
+    "HEIGHT_UNITS",
+    "PLAUSIBLE_HEIGHT_M",
+]
+
+
+class WindowMiss(Exception):
+    """A point or ray of a DEM window reached posts outside the window (internal: the caller reads more)."""
+
+
+@dataclass(frozen=True)
+class DEMWindow:
+    """Where the posts of a DEM read in part sit in the whole DEM (:class:`boresight.terrain.DEMFile`).
+
+    Attributes
+    ----------
+    row0, col0 : int
+        Whole-grid index of the window's post (0, 0).
+    rows, cols : int
+        The whole grid's shape.
+    lat0, lon0 : float
+        Latitude and longitude of the whole grid's post (0, 0), rad.
+    h_min, h_max, h_mean : float
+        The whole DEM's envelope and mean height (:attr:`DEM.envelope`, :attr:`DEM.h_mean`), m.
+    """
+
+    row0: int
+    col0: int
+    rows: int
+    cols: int
+    lat0: float
+    lon0: float
+    h_min: float
+    h_max: float
+    h_mean: float
+
+
+#: Rows per block of :func:`blocked_mean` (the same blocks whether the DEM is read whole or streamed).
+MEAN_BLOCK_ROWS = 512
+
+
+def blocked_sums(h: np.ndarray, row0: int = 0) -> list[tuple[float, int]]:
+    """(nansum, count of finite posts) of each block of :data:`MEAN_BLOCK_ROWS` rows of *h*, whose row 0 is
+    whole-grid row *row0* (a multiple of the block): the parts of :attr:`DEM.h_mean`, summed in the same
+    order whether the DEM is held whole or read in strips."""
+    out = []
+    for k in range(0, h.shape[0], MEAN_BLOCK_ROWS):
+        b = np.ascontiguousarray(h[k : k + MEAN_BLOCK_ROWS])
+        out.append((float(np.nansum(b)), int(np.count_nonzero(np.isfinite(b)))))
+    return out
+
+
+def mean_of_sums(sums) -> float:
+    total = 0.0
+    count = 0
+    for s, c in sums:
+        total += s
+        count += c
+    return total / count if count else float("nan")
+
 
 _FORMAT_DATUM = {"DTED": "egm96", "SRTMHGT": "egm96"}
 
@@ -62,33 +126,73 @@ class DEM:
     datum: str
     name: str
     sigma_h: float = 0.0
+    window: DEMWindow | None = None
 
     @cached_property
     def envelope(self) -> tuple[float, float]:
-        """(h_min, h_max) of the posts, m (ellipsoidal)."""
+        """(h_min, h_max) of the posts, m (ellipsoidal); of the whole DEM for a window."""
+        if self.window is not None:
+            return self.window.h_min, self.window.h_max
         return float(np.nanmin(self.h)), float(np.nanmax(self.h))
 
     @cached_property
     def h_mean(self) -> float:
-        """Mean height of the posts, m (ellipsoidal)."""
-        return float(np.nanmean(self.h))
+        """Mean height of the posts, m (ellipsoidal; summed in blocks of rows, :func:`blocked_sums`); of the
+        whole DEM for a window."""
+        if self.window is not None:
+            return self.window.h_mean
+        return mean_of_sums(blocked_sums(self.h))
+
+    @property
+    def whole_grid(self) -> tuple[float, float, int, int, int, int]:
+        """(lat0, lon0, rows, cols, row0, col0): the whole grid's post (0, 0) and shape, and where this DEM's
+        post (0, 0) sits in it (0, 0 unless this is a window)."""
+        w = self.window
+        if w is None:
+            return self.lat0, self.lon0, self.h.shape[0], self.h.shape[1], 0, 0
+        return w.lat0, w.lon0, w.rows, w.cols, w.row0, w.col0
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
-        """(lat_min, lat_max, lon_min, lon_max) of the post grid, rad."""
-        n, m = self.h.shape
+        """(lat_min, lat_max, lon_min, lon_max) of the whole post grid, rad."""
+        lat0, lon0, n, m, _, _ = self.whole_grid
         return (
-            self.lat0,
-            self.lat0 + (n - 1) * self.dlat,
-            self.lon0,
-            self.lon0 + (m - 1) * self.dlon,
+            lat0,
+            lat0 + (n - 1) * self.dlat,
+            lon0,
+            lon0 + (m - 1) * self.dlon,
         )
 
     @property
     def cell_m(self) -> float:
-        """The smaller post spacing in metres (at the grid's mid-latitude)."""
-        lat_mid = self.lat0 + 0.5 * (self.h.shape[0] - 1) * self.dlat
+        """The smaller post spacing in metres (at the whole grid's mid-latitude)."""
+        lat0, _, n, _, _, _ = self.whole_grid
+        lat_mid = lat0 + 0.5 * (n - 1) * self.dlat
         return float(min(self.dlat * 6.36e6, self.dlon * 6.39e6 * np.cos(lat_mid)))
+
+    def _cells_of(self, lat, lon):
+        """(inside, local i0, local j0, ti, tj): the cell of each point in whole-grid coordinates, indexed into
+        the posts held.  Raises :class:`WindowMiss` where a point inside the whole grid is outside a window."""
+        lat0, lon0, n, m, row0, col0 = self.whole_grid
+        fi = (lat - lat0) / self.dlat
+        fj = np.mod(lon - lon0 + np.pi, 2 * np.pi) - np.pi
+        fj = fj / self.dlon
+        with np.errstate(invalid="ignore"):
+            inside = (fi >= 0) & (fi <= n - 1) & (fj >= 0) & (fj <= m - 1)
+        fi = np.clip(np.nan_to_num(fi), 0, n - 1)
+        fj = np.clip(np.nan_to_num(fj), 0, m - 1)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), n - 2)
+        j0 = np.minimum(np.floor(fj).astype(np.int64), m - 2)
+        ti, tj = fi - i0, fj - j0
+        if self.window is not None:
+            i0, j0 = i0 - row0, j0 - col0
+            nw, mw = self.h.shape
+            held = (i0 >= 0) & (i0 <= nw - 2) & (j0 >= 0) & (j0 <= mw - 2)
+            if np.any(inside & ~held):
+                raise WindowMiss
+            i0 = np.clip(i0, 0, nw - 2)
+            j0 = np.clip(j0, 0, mw - 2)
+        return inside, i0, j0, ti, tj
 
     def height(self, lat, lon, engine: str = "auto"):
         """Bilinear terrain height at (lat, lon) in rad → (h in m, status code) per point.
@@ -109,19 +213,14 @@ class DEM:
             h = np.empty(lat.shape[0])
             status = np.empty(lat.shape[0], dtype=np.int8)
             g = np.ascontiguousarray(self.h, dtype=np.float64)
-            dem_height_kernel(lat, lon, g, self.lat0, self.lon0, self.dlat, self.dlon, h, status)
+            lat0, lon0, n, m, row0, col0 = self.whole_grid
+            dem_height_kernel(
+                lat, lon, g, lat0, lon0, self.dlat, self.dlon, n, m, row0, col0, h, status
+            )
+            if np.any(status < 0):
+                raise WindowMiss
             return h, status
-        fi = (lat - self.lat0) / self.dlat
-        fj = np.mod(lon - self.lon0 + np.pi, 2 * np.pi) - np.pi
-        fj = fj / self.dlon
-        n, m = self.h.shape
-        with np.errstate(invalid="ignore"):
-            inside = (fi >= 0) & (fi <= n - 1) & (fj >= 0) & (fj <= m - 1)
-        fi = np.clip(np.nan_to_num(fi), 0, n - 1)
-        fj = np.clip(np.nan_to_num(fj), 0, m - 1)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), n - 2)
-        j0 = np.minimum(np.floor(fj).astype(np.int64), m - 2)
-        ti, tj = fi - i0, fj - j0
+        inside, i0, j0, ti, tj = self._cells_of(lat, lon)
         g = self.h
         val = (
             (1 - ti) * (1 - tj) * g[i0, j0]
@@ -149,6 +248,8 @@ def dem_slope(dem: DEM, lat, lon):
 
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
+    if not isinstance(dem, DEM):  # a DEMFile: the posts around the points (the same slopes)
+        dem = dem.around(lat, lon)
     sl2 = np.sin(lat) ** 2
     w = np.sqrt(1.0 - E2 * sl2)
     m_radius = A * (1.0 - E2) / w**3  # meridian
@@ -178,14 +279,7 @@ def dem_slope(dem: DEM, lat, lon):
 
 def _cell_gradient(dem: DEM, lat, lon):
     """(∂h/∂lat, ∂h/∂lon) per radian of the bilinear interpolant in the cell holding each point."""
-    n, m = dem.h.shape
-    fi = np.clip(np.nan_to_num((lat - dem.lat0) / dem.dlat), 0, n - 1)
-    fj = np.clip(
-        np.nan_to_num((np.mod(lon - dem.lon0 + np.pi, 2 * np.pi) - np.pi) / dem.dlon), 0, m - 1
-    )
-    i0 = np.minimum(np.floor(fi).astype(np.int64), n - 2)
-    j0 = np.minimum(np.floor(fj).astype(np.int64), m - 2)
-    ti, tj = fi - i0, fj - j0
+    _, i0, j0, ti, tj = dem._cells_of(lat, lon)
     g = dem.h
     d_i = (1 - tj) * (g[i0 + 1, j0] - g[i0, j0]) + tj * (g[i0 + 1, j0 + 1] - g[i0, j0 + 1])
     d_j = (1 - ti) * (g[i0, j0 + 1] - g[i0, j0]) + ti * (g[i0 + 1, j0 + 1] - g[i0 + 1, j0])
@@ -396,26 +490,15 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
             mosaic, transform = merge(sources, nodata=fill)
             data = mosaic[0].astype(float)
             data[data == fill] = np.nan
-        data = data * scale + offset
+        data, implausible = _to_metres(data, scale, offset)
         if HEIGHT_UNITS.get(unit.lower(), 1.0) != 1.0:
             warnings.warn(
                 f"{name}: heights in {unit!r} converted to metres (× {HEIGHT_UNITS[unit.lower()]:.7g})",
                 BoresightWarning,
                 stacklevel=2,
             )
-        with np.errstate(invalid="ignore"):
-            implausible = np.isfinite(data) & ~(
-                (data >= PLAUSIBLE_HEIGHT_M[0]) & (data <= PLAUSIBLE_HEIGHT_M[1])
-            )
-        if implausible.any():
-            example = float(data[implausible].flat[0])
-            data[implausible] = np.nan
-            warnings.warn(
-                f"{name}: {int(implausible.sum())} posts outside {PLAUSIBLE_HEIGHT_M[0]:g}…"
-                f"{PLAUSIBLE_HEIGHT_M[1]:g} m (e.g. {example:g}) taken as voids (undeclared no-data?)",
-                BoresightWarning,
-                stacklevel=2,
-            )
+        if implausible[0]:
+            warn_implausible(name, *implausible)
         if not np.isfinite(data).any():
             raise InputError(f"{name}: no valid height in the DEM (every post is void or no-data)")
         crs = first.crs
@@ -451,15 +534,46 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
         raise InputError(
             f"{name}: a DEM needs at least 2 × 2 posts, got {data.shape[0]} × {data.shape[1]}"
         )
-    # pixel centres; flip north-up rasters so that row 0 is the south edge
+    lat0, lon0, dlat, dlon, flip = grid_of(transform, data.shape[0])
+    if flip:
+        data = data[::-1]
+    return dem_from_array(data, lat0, lon0, dlat, dlon, the_datum, name, sigma_h, geoid)
+
+
+def grid_of(transform, rows: int) -> tuple[float, float, float, float, bool]:
+    """(lat0, lon0, dlat, dlon in degrees, flip) of a geographic raster's posts: pixel centres, post (0, 0)
+    the south-west one; *flip*: the raster is north-up, so its rows are reversed to put row 0 south."""
     dlon = transform.a
     dlat = -transform.e
     lon0 = transform.c + dlon / 2
     lat_top = transform.f + transform.e / 2
     if dlat > 0:
-        data = data[::-1]
-        lat0 = lat_top - dlat * (data.shape[0] - 1)
-    else:
-        dlat = -dlat
-        lat0 = lat_top
-    return dem_from_array(data, lat0, lon0, dlat, dlon, the_datum, name, sigma_h, geoid)
+        return lat_top - dlat * (rows - 1), lon0, dlat, dlon, True
+    return lat_top, lon0, -dlat, dlon, False
+
+
+def _to_metres(data, scale, offset):
+    """Stored values → metres; posts outside :data:`PLAUSIBLE_HEIGHT_M` become voids.  Returns (heights,
+    (count of those posts, one of their values))."""
+    data = data * scale + offset
+    with np.errstate(invalid="ignore"):
+        implausible = np.isfinite(data) & ~(
+            (data >= PLAUSIBLE_HEIGHT_M[0]) & (data <= PLAUSIBLE_HEIGHT_M[1])
+        )
+    count = int(implausible.sum())
+    example = float(data[implausible].flat[0]) if count else 0.0
+    data[implausible] = np.nan
+    return data, (count, example)
+
+
+def warn_implausible(name, count, example, stacklevel=3):
+    import warnings
+
+    from boresight.errors import BoresightWarning
+
+    warnings.warn(
+        f"{name}: {count} posts outside {PLAUSIBLE_HEIGHT_M[0]:g}…"
+        f"{PLAUSIBLE_HEIGHT_M[1]:g} m (e.g. {example:g}) taken as voids (undeclared no-data?)",
+        BoresightWarning,
+        stacklevel=stacklevel,
+    )
