@@ -309,9 +309,11 @@ class DEMFile:
         box = np.stack(
             [np.floor(lo_i - m), np.ceil(hi_i + m), np.floor(lo_j - m), np.ceil(hi_j + m)], axis=1
         )
-        # the part of the box on the grid (rays that never cross it need none)
+        # the part of the box on the grid (rays that never cross it need none); the grid's last pyramid
+        # blocks reach past its last cells, and the march reads them there
         n_cells, m_cells = self.rows - 1, self.cols - 1
-        on = (box[:, 1] >= 0) & (box[:, 0] < n_cells) & (box[:, 3] >= 0) & (box[:, 2] < m_cells)
+        n_pad, m_pad = (-(-c // _ALIGN) * _ALIGN for c in (n_cells, m_cells))
+        on = (box[:, 1] >= 0) & (box[:, 0] < n_pad) & (box[:, 3] >= 0) & (box[:, 2] < m_pad)
         box[:, 0:2] = np.clip(box[:, 0:2], 0, n_cells - 1)
         box[:, 2:4] = np.clip(box[:, 2:4], 0, m_cells - 1)
         box[~(enters & on)] = np.nan

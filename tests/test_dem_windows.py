@@ -1,0 +1,244 @@
+"""A DEM larger than --dem-memory-mb, read per chunk in the window its rays can reach (issue 14, item 5): the
+hits, slopes and uncertainty equal those on the whole DEM to the last bit — in one window, in many, after a
+ray went past its window, serially and on worker processes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from tests._factories import SENSOR, run
+
+from boresight import status as st
+from boresight.camera import Camera
+from boresight.geodesy import ecef_from_ned, geodetic2ecef
+from boresight.geolocate import locate_dem
+from boresight.refraction import STANDARD
+from boresight.sensor import Frames, SensorModel
+from boresight.terrain import DEMFile, intersect_dem, open_dem, read_dem
+import boresight.terrain.dem_file as dem_file
+
+rasterio = pytest.importorskip("rasterio")
+from rasterio.transform import from_origin  # noqa: E402
+
+ROWS, COLS = 900, 1100
+
+
+@pytest.fixture(scope="module")
+def dem_tif(tmp_path_factory):
+    """Ridges (±600 m over 1200 posts of 3″), a block of voids and one implausible post (1e30, undeclared)."""
+    path = tmp_path_factory.mktemp("dem") / "ridges.tif"
+    rng = np.random.default_rng(3)
+    y, x = np.mgrid[0:ROWS, 0:COLS]
+    h = 800 + 600 * np.sin(x / 37.0) * np.cos(y / 53.0) + rng.normal(0, 5, (ROWS, COLS))
+    h[300:500, 400:700] = -32768
+    h[10, 20] = 1e30
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=COLS,
+        height=ROWS,
+        count=1,
+        dtype="float32",
+        crs="EPSG:4326",
+        transform=from_origin(108.0, 34.2, 1 / 1200, 1 / 1200),
+        nodata=-32768,
+    ) as f:
+        f.write(h[None].astype("float32"))
+    return path
+
+
+def _frames(n=40_000, seed=0):
+    """Oblique looks (60–85° off nadir) from 30 poses over and around the DEM."""
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, 30, n)
+    return Frames.from_degrees(
+        (33.85 + rng.uniform(-0.05, 0.3, 30))[k],
+        (108.45 + rng.uniform(-0.4, 0.4, 30))[k],
+        rng.uniform(4000, 8000, 30)[k],
+        rng.uniform(0, 360, 30)[k],
+        0.0,
+        0.0,
+        np.stack([(-70.0 + rng.uniform(-8, 8, 30))[k], np.zeros(n)], axis=1),
+        rng.uniform(0, 999, n),
+        rng.uniform(0, 999, n),
+    )
+
+
+SENSOR_1K = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
+
+
+def _equal(a, b):
+    return all(
+        np.array_equal(getattr(a, f), getattr(b, f))
+        for f in ("lat", "lon", "h", "slant_range", "status")
+    )
+
+
+@pytest.mark.parametrize("atm", [None, STANDARD], ids=["straight", "refracted"])
+def test_dem_windows_equal_whole_dem(dem_tif, atm, monkeypatch):
+    with pytest.warns(UserWarning, match="1 posts outside"):
+        whole = read_dem(dem_tif, datum="egm96")
+    with pytest.warns(UserWarning, match="1 posts outside"):
+        source = DEMFile(dem_tif, datum="egm96", memory_mb=1.0)
+    # the whole DEM's statistics, from a scan in strips
+    assert source.envelope == whole.envelope and source.h_mean == whole.h_mean
+    assert source.bounds == whole.bounds and (source.rows, source.cols) == whole.h.shape
+    frames = _frames()
+    ref = locate_dem(SENSOR_1K, frames, whole, refraction=atm)
+    counts = np.bincount(ref.status, minlength=9)
+    assert counts[st.OK] > 30_000 and counts[st.OUTSIDE_DEM] > 100 and counts[st.NODATA] > 0
+    read = []
+    cells_window = DEMFile.cells_window
+
+    def spy(self, *box):
+        w = cells_window(self, *box)
+        read.append(w.h.size)
+        return w
+
+    monkeypatch.setattr(DEMFile, "cells_window", spy)
+    # 1 MB and tiles of 128 cells: groups of rays, each on its own window
+    monkeypatch.setattr(dem_file, "_GROUP_CELLS", 128)
+    got = locate_dem(SENSOR_1K, frames, source, refraction=atm)
+    assert _equal(ref, got)
+    assert len(read) >= 20 and max(read) < 0.2 * whole.h.size  # measured: 32 windows, ≤ 15 % of the DEM
+    # one window for the chunk when it fits
+    read.clear()
+    big = DEMFile(dem_tif, datum="egm96", memory_mb=1e4)
+    assert _equal(ref, locate_dem(SENSOR_1K, frames, big, refraction=atm))
+    assert len(read) == 1
+    # windows far too small: rays go past them, are found out and run again on larger ones
+    read.clear()
+    monkeypatch.setattr(dem_file, "_MARGIN_CELLS", -60)
+    assert _equal(ref, locate_dem(SENSOR_1K, frames, big, refraction=atm))
+    assert len(read) > 1
+
+
+def test_slopes_and_heights_on_a_window_equal_the_whole(dem_tif):
+    from boresight.terrain.dem import WindowMiss, dem_slope
+
+    with pytest.warns(UserWarning):
+        whole = read_dem(dem_tif, datum="egm96")
+        source = DEMFile(dem_tif, datum="egm96", memory_mb=1.0)
+    rng = np.random.default_rng(2)
+    lat0, lat1, lon0, lon1 = whole.bounds
+    lat = rng.uniform(lat0 + 0.3 * (lat1 - lat0), lat0 + 0.4 * (lat1 - lat0), 5000)
+    lon = rng.uniform(lon0 + 0.5 * (lon1 - lon0), lon0 + 0.6 * (lon1 - lon0), 5000)
+    window = source.around(lat, lon)
+    assert window.h.size < 0.1 * whole.h.size
+    for engine in ("numpy", "numba"):
+        a, b = whole.height(lat, lon, engine=engine), window.height(lat, lon, engine=engine)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert np.array_equal(dem_slope(whole, lat, lon), dem_slope(source, lat, lon), equal_nan=True)
+    # a point of the whole grid outside the window is never read as a void or a height
+    with pytest.raises(WindowMiss):
+        window.height(np.array([lat0 + 0.01]), np.array([lon0 + 0.01]))
+
+
+def test_dted_tile_windows_equal_whole_with_grazing_rays(shared_data):
+    path = shared_data / "dem" / "n00_e006_3arc_v2.dt1"
+    whole = read_dem(path)
+    source = DEMFile(path, memory_mb=0.5)
+    assert source.datum == "egm96" and source.sigma_h == 8.0
+    rng = np.random.default_rng(5)
+    n = 20_000
+    lat, lon = np.radians(0.2), np.radians(6.3)
+    o = np.broadcast_to(geodetic2ecef(lat, lon, 3000.0), (n, 3)).copy()
+    tilt = np.radians(rng.uniform(70.0, 89.0, n))
+    az = np.radians(rng.uniform(0.0, 360.0, n))
+    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    d = (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+    ref = intersect_dem(o, d, whole)
+    assert (ref.status == st.OK).sum() > 5000
+    box = source.reach(o, d)
+    for rows, cells in source.groups(box):
+        window = source.cells_window(*cells)
+        got = intersect_dem(o[rows], d[rows], window)
+        hit = got.status != -1  # the reach boxes hold the march: no ray had to run again
+        assert hit.all()
+        for a, b in zip(ref, got):
+            assert np.array_equal(a[rows], b)
+
+
+def _frames_csv(tmp_path, n=6000):
+    rng = np.random.default_rng(1)
+    k = rng.integers(0, 20, n)
+    t = pd.DataFrame(
+        {
+            "lat_deg": (33.85 + rng.uniform(-0.05, 0.3, 20))[k],
+            "lon_deg": (108.45 + rng.uniform(-0.4, 0.4, 20))[k],
+            "h_m": rng.uniform(6000, 10000, 20)[k],
+            "yaw_deg": rng.uniform(0, 360, 20)[k],
+            "pitch_deg": 0.0,
+            "roll_deg": 0.0,
+            "alpha_deg": (-70 + rng.uniform(-10, 10, 20))[k],
+            "beta_deg": 0.0,
+            "u_px": rng.uniform(0, 4095, n),
+            "v_px": rng.uniform(0, 4095, n),
+        }
+    ).astype({"h_m": object})
+    t.loc[41, "h_m"] = "bad"
+    path = tmp_path / "frames.csv"
+    t.to_csv(path, index=False)
+    return path
+
+
+def test_locate_reads_a_large_dem_in_windows_with_the_same_bytes(tmp_path, dem_tif):
+    frames = _frames_csv(tmp_path)
+    base = [
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        frames,
+        "--dem",
+        dem_tif,
+        "--dem-datum",
+        "egm96",
+    ]
+    base += ["--uncertainty", "--chunk-rows", "1500"]
+    outs = {}
+    for label, extra in (
+        ("whole", []),
+        ("windows", ["--dem-memory-mb", "2"]),
+        (
+            "windows on processes",
+            ["--dem-memory-mb", "2", "--scheduler", "processes", "--workers", "2"],
+        ),
+    ):
+        if "processes" in label:
+            pytest.importorskip("distributed")
+        out = tmp_path / f"{label}.csv"
+        r = run(*base, *extra, "-o", out)
+        assert r.exit_code == 1, r.output  # the bad row
+        assert "ERROR: row 42: h_m='bad'" in r.output
+        outs[label] = out.read_bytes()
+    assert outs["whole"] == outs["windows"] == outs["windows on processes"]
+    t = pd.read_csv(tmp_path / "whole.csv")
+    assert (t.status == "ok").sum() > 3700 and t.ce90_m.notna().sum() > 3700  # measured: 3793
+
+
+def test_what_windows_cannot_read_is_said(tmp_path, dem_tif):
+    # several tiles over the budget: one VRT is asked for
+    r = run(
+        "locate", "--sensor", SENSOR, "--frames", _frames_csv(tmp_path, 10), "--dem", dem_tif,
+        "--dem", dem_tif, "--dem-datum", "egm96", "--dem-memory-mb", "1",
+    )  # fmt: skip
+    assert r.exit_code == 2 and "gdalbuildvrt" in r.output, r.output
+    # a projected DEM over the budget: warp it once
+    utm = tmp_path / "utm.tif"
+    with rasterio.open(
+        utm, "w", driver="GTiff", width=300, height=300, count=1, dtype="float32",
+        crs="EPSG:32649", transform=from_origin(500000, 3760000, 30, 30),
+    ) as f:  # fmt: skip
+        f.write(np.full((1, 300, 300), 500.0, np.float32))
+    with pytest.raises(Exception, match="gdalwarp -t_srs EPSG:4326"):
+        open_dem(utm, datum="egm96", memory_mb=0.1)
+    # the comparison scheme needs the DEM whole
+    with pytest.warns(UserWarning):
+        source = DEMFile(dem_tif, datum="egm96", memory_mb=1.0)
+    with pytest.raises(Exception, match="first-hit only"):
+        locate_dem(SENSOR_1K, _frames(10), source, method="iterate")
+    # under the budget it is read whole, as before
+    assert type(open_dem(dem_tif, datum="egm96")).__name__ == "DEM"
