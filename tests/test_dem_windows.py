@@ -102,7 +102,9 @@ def test_dem_windows_equal_whole_dem(dem_tif, atm, monkeypatch):
     monkeypatch.setattr(dem_file, "_GROUP_CELLS", 128)
     got = locate_dem(SENSOR_1K, frames, source, refraction=atm)
     assert _equal(ref, got)
-    assert len(read) >= 20 and max(read) < 0.2 * whole.h.size  # measured: 32 windows, ≤ 15 % of the DEM
+    assert (
+        len(read) >= 20 and max(read) < 0.2 * whole.h.size
+    )  # measured: 32 windows, ≤ 15 % of the DEM
     # one window for the chunk when it fits
     read.clear()
     big = DEMFile(dem_tif, datum="egm96", memory_mb=1e4)

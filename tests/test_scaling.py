@@ -473,6 +473,39 @@ def test_calibrate_and_triangulate_read_parquet_as_csv(tmp_path):
         == 0
     )
     assert a.read_bytes() == b.read_bytes()
+    # and writes Parquet and GeoParquet holding the CSV's values
+    c, g = tmp_path / "c.parquet", tmp_path / "g.geoparquet"
+    for out in (c, g):
+        r = run(
+            "triangulate",
+            "--sensor",
+            ml / "sensor.toml",
+            "--frames",
+            ml / "looks.parquet",
+            "-o",
+            out,
+        )
+        assert r.exit_code == 0, r.output
+    want = pd.read_csv(a, dtype={"target_id": str})
+    got = pq.read_table(c).to_pandas()
+    assert list(got.columns) == list(want.columns) and len(got) == 10
+    for col in want.columns:
+        if want[col].dtype.kind == "f":
+            assert np.array_equal(want[col], got[col], equal_nan=True), col
+        else:
+            assert (want[col].astype(str) == got[col].astype(str)).all(), col
+    meta = json.loads(pq.read_schema(g).metadata[b"geo"])
+    assert meta["primary_column"] == "geometry" and meta["columns"]["geometry"]["bbox"][0] < 180
+    r = run(
+        "triangulate",
+        "--sensor",
+        ml / "sensor.toml",
+        "--frames",
+        ml / "looks.csv",
+        "--format",
+        "parquet",
+    )
+    assert r.exit_code == 2 and "give -o FILE.parquet" in r.output
 
 
 def bs_value(path):

@@ -121,6 +121,18 @@ def dem_options(help="A DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic
     return decorate
 
 
+def table_format_option(what: str):
+    """``--format csv|parquet|geoparquet`` → ``fmt`` (also picked by the -o name, :func:`~boresight.io.tables.sink_format`)."""
+    return click.option(
+        "--format",
+        "fmt",
+        type=click.Choice(["csv", "parquet", "geoparquet"]),
+        default="csv",
+        show_default=True,
+        help=f"Also picked by the -o name (.parquet, .geoparquet); geometry: {what}.",
+    )
+
+
 def chunk_rows_option(f):
     """``--chunk-rows N`` → ``chunk_rows`` (bounds memory)."""
     from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS

@@ -20,6 +20,7 @@ from boresight.cli._common import (
     refraction_options,
     report_row_errors,
     sensor_option,
+    table_format_option,
     trajectory_options,
     trajectory_poses,
 )
@@ -135,14 +136,7 @@ def _read_frames(path, sensor, label, poses=None):
 )
 @refraction_options
 @output_option(help="Output CSV ('-' writes stdout), .parquet or .geoparquet.")
-@click.option(
-    "--format",
-    "fmt",
-    type=click.Choice(["csv", "parquet", "geoparquet"]),
-    default="csv",
-    show_default=True,
-    help="Also picked by the -o name (.parquet, .geoparquet); geometry: the ground point.",
-)
+@table_format_option("the ground point")
 @chunk_rows_option
 @trajectory_options
 @scheduler_options

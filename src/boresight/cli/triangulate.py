@@ -16,10 +16,10 @@ from boresight.cli._common import (
     fail_on_input_errors,
     input_source,
     output_option,
-    output_stream,
     refraction_options,
     report_row_errors,
     sensor_option,
+    table_format_option,
     trajectory_options,
     trajectory_poses,
 )
@@ -82,7 +82,8 @@ from boresight.errors import InputError
     help="Add cep_m, ce90_m, le90_m and the error ellipse (from the [noise] table and the prior).",
 )
 @trajectory_options
-@output_option(help="Targets CSV; '-' writes stdout.")
+@output_option(help="Targets CSV ('-' writes stdout), .parquet or .geoparquet.")
+@table_format_option("the triangulated target")
 def command(
     sensor_path,
     frames_path,
@@ -101,6 +102,7 @@ def command(
     trajectory_path,
     max_gap_s,
     output_path,
+    fmt,
 ):
     """Intersect the looks of each target in space: no DEM needed.
 
@@ -112,6 +114,7 @@ def command(
     """
     from boresight.io import read_sensor
     from boresight.io.frames_csv import read_frames_csv
+    from boresight.io.tables import open_sink, sink_format
     from boresight.sensor import concat_frames
     from boresight.terrain import read_dem
     from boresight.triangulate import triangulate
@@ -177,10 +180,11 @@ def command(
         )
         out = _table(ids, tri, with_uncertainty, target_column)
         out["refraction"] = atm.label if atm is not None else "none"
-        from boresight.io.targets_csv import write_table
-
-        with output_stream(output_path) as f:
-            write_table(out, f, True)
+        out_fmt = sink_format(output_path, fmt)
+        if out_fmt != "csv" and output_path in (None, "-"):
+            raise InputError(f"--format {out_fmt} writes a file: give -o FILE.parquet")
+        with open_sink(output_path, out_fmt) as sink:
+            sink.write(out)
         counts = pd.Series(out["status"]).value_counts()
         click.echo(
             f"{len(ids)} targets from {target.size} looks: "
