@@ -196,3 +196,28 @@ def test_atmosphere_is_referenced_to_mean_sea_level():
         assert -110.0 < n < -100.0 if lon == 78.0 else 60.0 < n < 65.0
     rel = np.abs(deviations[0] / deviations[1] - 1.0)
     assert rel.max() < 3e-6  # measured 2e-7 … 2.7e-6 (the spheres' radii differ by 168 m)
+
+
+def test_compiled_refraction_equals_numpy():
+    """The compiled vertical frame and refraction pass against the numpy path, on 200 000 random rays (nadir
+    to 5° above the horizon, cameras 100 m–20 km, targets −100 m–5 km, some above the camera)."""
+    from boresight.geodesy import ecef_from_ned, geodetic2ecef
+    from boresight.refraction import STANDARD, refract_los, vertical_frame
+
+    rng = np.random.default_rng(0)
+    n = 200_000
+    lat = np.radians(rng.uniform(-80, 80, n))
+    lon = np.radians(rng.uniform(-180, 180, n))
+    c = geodetic2ecef(lat, lon, rng.uniform(100, 20000, n))
+    tilt, az = np.radians(rng.uniform(0, 95, n)), np.radians(rng.uniform(0, 360, n))
+    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], 1)
+    d = (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+    h_t = rng.uniform(-100, 5000, n)
+    for a, b in zip(vertical_frame(c, d, engine="numpy"), vertical_frame(c, d)):
+        assert np.max(np.abs(a - b)) <= 4.5e-16  # measured 4.4e-16 (azimuth), others identical
+    a, reach_a = refract_los(STANDARD, c, d, h_t, engine="numpy")
+    b, reach_b = refract_los(STANDARD, c, d, h_t)
+    assert np.array_equal(reach_a, reach_b) and 190_000 < reach_a.sum() < n
+    # measured: 2.4e-14 rad at most (grazing rays), 87 % of the chords identical to the bit
+    assert np.max(np.linalg.norm(a - b, axis=1)) < 3e-14
+    assert np.mean(np.all(a == b, axis=1)) > 0.8

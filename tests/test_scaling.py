@@ -243,14 +243,31 @@ def test_a_dask_cluster_gives_the_serial_bytes(tmp_path, cluster):
 
 def test_a_worker_killed_mid_job_loses_no_row(tmp_path, cluster):
     addr, workers = cluster
-    killer = threading.Timer(4.0, lambda: workers[0].send_signal(signal.SIGKILL))
+    csv = _frames_csv(tmp_path, 150_000, bad_row=123)
+    args = [
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        csv,
+        "--height",
+        "1200",
+        "--chunk-rows",
+        "2000",
+    ]
+    ref, out = tmp_path / "serial.csv", tmp_path / "dask.csv"
+    r0 = run(*args, "-o", ref)
+    # killed 1.5 s into the cluster's run, while tasks of its 75 are in flight
+    started = time.monotonic()
+    killer = threading.Timer(1.5, lambda: workers[0].send_signal(signal.SIGKILL))
     killer.start()
     try:
-        r0, r1, ref, out = _serial_and(tmp_path, "--scheduler", addr, n=60_000, chunk="2000")
+        r1 = run(*args, "-o", out, "--scheduler", addr)
     finally:
         killer.cancel()
-    assert workers[0].poll() is not None, (
-        "the worker was not killed during the job (the job was too quick)"
+    took = time.monotonic() - started
+    assert workers[0].poll() is not None and took > 1.5, (
+        f"the worker was not killed during the job (it took {took:.1f} s)"
     )
     assert r0.exit_code == r1.exit_code == 1, r1.output
     assert ref.read_bytes() == out.read_bytes()

@@ -16,29 +16,71 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from boresight import status
-from boresight.calibrate import estimate_linear, estimate_nonlinear
-from boresight.camera import Camera
-from boresight.errors import BoresightError, FileFormatError, InputError
-from boresight.geolocate import Located, Projected, locate, locate_dem, locate_msl, project
-from boresight.io import read_frames_csv, read_sensor, write_sensor
-from boresight.orthorectify import Ortho, OrthoGrid, ortho
-from boresight.parameters import PARAMETERS
-from boresight.refraction import STANDARD, Atmosphere
-from boresight.sensor import Frames, Noise, SensorModel
-from boresight.terrain import DEM, dem_from_array, read_dem
-from boresight.uncertainty import predict_uncertainty
+#: public name → the module that defines it, imported on first use (PEP 562): ``import boresight`` and the
+#: command line load only what they use (the estimator's scipy is 0.8 s of a start-up otherwise)
+_LAZY = {
+    "estimate_linear": "boresight.calibrate",
+    "estimate_nonlinear": "boresight.calibrate",
+    "Camera": "boresight.camera",
+    "BoresightError": "boresight.errors",
+    "FileFormatError": "boresight.errors",
+    "InputError": "boresight.errors",
+    "Located": "boresight.geolocate",
+    "Projected": "boresight.geolocate",
+    "locate": "boresight.geolocate",
+    "locate_dem": "boresight.geolocate",
+    "locate_msl": "boresight.geolocate",
+    "project": "boresight.geolocate",
+    "read_frames_csv": "boresight.io",
+    "read_sensor": "boresight.io",
+    "write_sensor": "boresight.io",
+    "Ortho": "boresight.orthorectify",
+    "OrthoGrid": "boresight.orthorectify",
+    "ortho": "boresight.orthorectify",
+    "PARAMETERS": "boresight.parameters",
+    "STANDARD": "boresight.refraction",
+    "Atmosphere": "boresight.refraction",
+    "Frames": "boresight.sensor",
+    "Noise": "boresight.sensor",
+    "SensorModel": "boresight.sensor",
+    "DEM": "boresight.terrain",
+    "DEMFile": "boresight.terrain",
+    "dem_from_array": "boresight.terrain",
+    "open_dem": "boresight.terrain",
+    "read_dem": "boresight.terrain",
+    "predict_uncertainty": "boresight.uncertainty",
+    "status": "boresight.status",
+}
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'boresight' has no attribute {name!r}")
+    import importlib
+
+    mod = importlib.import_module(module)
+    value = mod if module == f"boresight.{name}" else getattr(mod, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "__version__",
     "Atmosphere",
     "DEM",
+    "DEMFile",
     "STANDARD",
     "dem_from_array",
     "estimate_linear",
     "estimate_nonlinear",
     "locate_dem",
     "locate_msl",
+    "open_dem",
     "predict_uncertainty",
     "read_dem",
     "BoresightError",

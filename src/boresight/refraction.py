@@ -33,7 +33,7 @@ import math
 import numba as nb
 import numpy as np
 
-from boresight._numba import inline, parallel_kernel, select
+from boresight._numba import inline, kernel, parallel_kernel, select
 from boresight.errors import InputError
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -194,25 +194,85 @@ def _refractivity_at(h, table):
     return table[k] + f * (table[k + 1] - table[k])
 
 
+@kernel
+def _central_angle(radius, h0, nadir_app, h_t, table, x, w):
+    """One ray of :func:`path_central_angle` (NaN where the path turns back up before h_t)."""
+    r0 = radius + h0
+    rt = radius + h_t
+    c = (1.0 + _refractivity_at(h0, table)) * r0 * math.sin(nadir_app)
+    span = r0 - rt
+    theta = 0.0
+    if not (1.0 + _refractivity_at(h_t, table)) * rt > c:
+        return math.nan
+    for k in range(x.shape[0]):
+        r = rt + span * x[k] * x[k]
+        nr = (1.0 + _refractivity_at(r - radius, table)) * r
+        w2 = nr * nr - c * c
+        if not w2 > 0.0:
+            return math.nan
+        theta += w[k] * c * 2.0 * span * x[k] / (r * math.sqrt(w2))
+    return theta
+
+
 @parallel_kernel
 def _central_angle_kernel(radius, h0, nadir_app, h_t, table, x, w, out):
     """Compiled :func:`path_central_angle` on flat arrays (the numpy version is its reference)."""
     for i in nb.prange(radius.shape[0]):
-        r0 = radius[i] + h0[i]
-        rt = radius[i] + h_t[i]
-        c = (1.0 + _refractivity_at(h0[i], table)) * r0 * math.sin(nadir_app[i])
-        span = r0 - rt
-        theta = 0.0
-        ok = (1.0 + _refractivity_at(h_t[i], table)) * rt > c
-        for k in range(x.shape[0]):
-            r = rt + span * x[k] * x[k]
-            nr = (1.0 + _refractivity_at(r - radius[i], table)) * r
-            w2 = nr * nr - c * c
-            if not w2 > 0.0:
-                ok = False
-                break
-            theta += w[k] * c * 2.0 * span * x[k] / (r * math.sqrt(w2))
-        out[i] = theta if ok else math.nan
+        out[i] = _central_angle(radius[i], h0[i], nadir_app[i], h_t[i], table, x, w)
+
+
+@parallel_kernel
+def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
+    """Compiled per-ray part of :func:`vertical_frame`, from each ray's camera latitude and longitude."""
+    for i in nb.prange(los.shape[0]):
+        sl, cl = math.sin(lat[i]), math.cos(lat[i])
+        so, co = math.sin(lon[i]), math.cos(lon[i])
+        dx, dy, dz = los[i, 0], los[i, 1], los[i, 2]
+        north = -sl * co * dx - sl * so * dy + cl * dz
+        east = -so * dx + co * dy
+        d_comp = -cl * co * dx - cl * so * dy - sl * dz
+        nadir[i] = math.acos(min(max(d_comp, -1.0), 1.0))
+        azimuth[i] = math.atan2(east, north)
+        px = -cl * co - d_comp * dx
+        py = -cl * so - d_comp * dy
+        pz = -sl - d_comp * dz
+        norm = math.sqrt(px * px + py * py + pz * pz)
+        if norm > 1e-12:
+            perp[i, 0], perp[i, 1], perp[i, 2] = px / norm, py / norm, pz / norm
+        else:
+            perp[i, 0], perp[i, 1], perp[i, 2] = 0.0, 0.0, 0.0
+
+
+@parallel_kernel
+def _refract_kernel(lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, table, x, w, out, reaches):
+    """Compiled :func:`refract_los` on a :func:`vertical_frame`: the osculating sphere raised to mean sea
+    level, the central angle, the true nadir angle, the apparent ray turned towards the nadir by the
+    deviation (the numpy path is its reference)."""
+    for i in nb.prange(los.shape[0]):
+        dev = 0.0
+        reaches[i] = True
+        if nadir[i] < 0.5 * math.pi and h0[i] > h_t[i]:
+            s2 = math.sin(lat[i]) ** 2
+            wr = math.sqrt(1.0 - E2 * s2)
+            m_r = A * (1.0 - E2) / wr**3
+            n_r = A / wr
+            ca, sa = math.cos(azimuth[i]), math.sin(azimuth[i])
+            radius = 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid[i]
+            h0m = h0[i] - n_geoid[i]
+            htm = h_t[i] - n_geoid[i]
+            theta = _central_angle(radius, h0m, nadir[i], htm, table, x, w)
+            if math.isnan(theta):
+                reaches[i] = False
+            else:
+                r0 = radius + h0m
+                rt = radius + htm
+                dev = nadir[i] - math.atan2(rt * math.sin(theta), r0 - rt * math.cos(theta))
+        c, sd = math.cos(dev), math.sin(dev)
+        ox = c * los[i, 0] + sd * perp[i, 0]
+        oy = c * los[i, 1] + sd * perp[i, 1]
+        oz = c * los[i, 2] + sd * perp[i, 2]
+        norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+        out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
 
 
 def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str = "numba"):
@@ -335,10 +395,12 @@ def _per_camera(centre, fn):
     return tuple(v[run] for v in fn(centre[starts]))
 
 
-def vertical_frame(centre_ecef, direction):
+def vertical_frame(centre_ecef, direction, engine: str = "numba"):
     """The vertical plane of each ray: (camera latitude, camera height, nadir angle, azimuth, the in-plane
     unit vector perpendicular to the ray towards the nadir, the geoid undulation N under the camera).
-    Computed once per ray and reusable while the target height changes (:func:`refract_los`'s *frame*)."""
+    Computed once per ray and reusable while the target height changes (:func:`refract_los`'s *frame*).
+    *engine*: the compiled per-ray part (default) or the numpy reference (equal to ≤ 4e-16 rad,
+    tests/test_refraction.py::test_compiled_refraction_equals_numpy)."""
     from boresight.geodesy import ecef2geodetic
     from boresight.geodesy.geoid import egm96
 
@@ -347,6 +409,14 @@ def vertical_frame(centre_ecef, direction):
         return lat, lon, h0, np.nan_to_num(egm96().undulation(lat, lon))
 
     lat, lon, h0, n_geoid = _per_camera(np.asarray(centre_ecef, dtype=float), camera)
+    if select(engine) == "numba" and lat.ndim == 1 and np.ndim(direction) == 2:
+        los = np.ascontiguousarray(direction, dtype=float)
+        n = los.shape[0]
+        nadir, azimuth, perp = np.empty(n), np.empty(n), np.empty((n, 3))
+        _frame_kernel(
+            np.ascontiguousarray(lat), np.ascontiguousarray(lon), los, nadir, azimuth, perp
+        )
+        return lat, h0, nadir, azimuth, perp, n_geoid
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
     dx, dy, dz = direction[..., 0], direction[..., 1], direction[..., 2]
     north = -sl * co * dx - sl * so * dy + cl * dz
@@ -377,18 +447,40 @@ def _rotate_towards_nadir(direction, perp, angle):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def refract_los(atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None):
+def refract_los(
+    atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None, engine: str = "numba"
+):
     """Apparent lines of sight → the true (chord) directions to where the refracted paths reach h_target.
 
     Rays that point up, or start below h_target, are returned unchanged (refraction of upward rays is
     not modelled).  *frame*: :func:`vertical_frame` of the rays, if already computed.  Returns (chord
     directions (N, 3), reaches (N,) bool: False where the refracted path turns back up before reaching
-    h_target).
+    h_target).  *engine*: one compiled pass per ray (default) or the numpy reference (chords equal to
+    ≤ 4e-16 rad, tests/test_refraction.py::test_compiled_refraction_equals_numpy).
     """
     centre = np.asarray(centre_ecef, dtype=float)
     los = np.asarray(los_ecef, dtype=float)
-    lat, h0, nadir, azimuth, perp, n_geoid = vertical_frame(centre, los) if frame is None else frame
+    if frame is None:
+        frame = vertical_frame(centre, los, engine=engine)
+    lat, h0, nadir, azimuth, perp, n_geoid = frame
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir.shape)
+    if select(engine) == "numba" and nadir.ndim == 1:
+        n = nadir.shape[0]
+        out, reaches = np.empty((n, 3)), np.empty(n, dtype=np.bool_)
+        flat = (np.ascontiguousarray(a, dtype=float) for a in (lat, h0, nadir, azimuth))
+        _refract_kernel(
+            *flat,
+            np.ascontiguousarray(perp, dtype=float),
+            np.ascontiguousarray(n_geoid, dtype=float),
+            np.ascontiguousarray(los),
+            np.ascontiguousarray(h_t),
+            atm.refractivity_table,
+            _X,
+            _W,
+            out,
+            reaches,
+        )
+        return out, reaches
     down = (nadir < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_true, _ = apparent_to_true(
