@@ -505,7 +505,11 @@ def command(
         if resume:
             raise click.UsageError("--resume works with a directory of parts (-o DIR/)")
         streaming = out_fmt in ("csv", "parquet", "geoparquet")
-        sink = open_sink(output_path, out_fmt) if streaming else contextlib.nullcontext()
+        sink = (
+            open_sink(output_path, out_fmt, background=True)
+            if streaming
+            else contextlib.nullcontext()
+        )
         with (
             open_client(scheduler, scheduler_file, workers) as client,
             progress(quiet, count_rows(frames_path)) as tick,

@@ -192,7 +192,7 @@ def command(
         with (
             open_client(scheduler, scheduler_file, workers) as client,
             progress(quiet, count_rows(points_path)) as tick,
-            open_sink(output_path, sink_format(output_path, fmt)) as out,
+            open_sink(output_path, sink_format(output_path, fmt), background=True) as out,
         ):
             for result, errors in ordered_map(client, _project_chunk, job, chunks):
                 n_errors += report_row_errors(errors)

@@ -154,12 +154,29 @@ def _crs_projjson(epsg: int = 4979):
 
 class TableSink:
     """Writes result tables to CSV (a text stream), Parquet or GeoParquet, one chunk at a time; the file
-    appears under its name only when :meth:`close` completes (temporary file + rename)."""
+    appears under its name only when the ``with`` block completes (temporary file + rename).
 
-    def __init__(self, path, fmt: str, geometry=("target_lon_deg", "target_lat_deg", "target_h_m")):
+    *background*: each chunk is encoded and written by one thread of its own, in order, while the caller
+    computes the next (Arrow's encoders release the GIL); at most two chunks wait.  An error in a write is
+    raised by the next :meth:`write` or at the end of the block, and the file is not left behind.
+    """
+
+    def __init__(
+        self,
+        path,
+        fmt: str,
+        geometry=("target_lon_deg", "target_lat_deg", "target_h_m"),
+        background: bool = False,
+    ):
         self.path = path
         self.fmt = fmt
         self.geometry = geometry
+        self._pool = None
+        self._pending: list = []
+        if background:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="boresight-sink")
         self._writer = None
         self._tmp = None
         self._stream = None
@@ -194,6 +211,28 @@ class TableSink:
         return self
 
     def write(self, table: pd.DataFrame) -> None:
+        if self._pool is None:
+            self._write(table)
+            return
+        while len(self._pending) >= 2:
+            self._pending.pop(0).result()
+        self._pending.append(self._pool.submit(self._write, table))
+
+    def _drain(self):
+        """Wait for every queued write; the first error is raised once all have finished."""
+        error = None
+        for f in self._pending:
+            try:
+                f.result()
+            except BaseException as exc:  # noqa: BLE001 - re-raised below
+                error = error or exc
+        self._pending.clear()
+        if self._pool is not None:
+            self._pool.shutdown()
+        if error is not None:
+            raise error
+
+    def _write(self, table: pd.DataFrame) -> None:
         if self.fmt == "csv":
             from boresight.io.targets_csv import write_table
 
@@ -276,6 +315,15 @@ class TableSink:
         }
 
     def __exit__(self, exc_type, exc, tb):
+        try:
+            self._drain()
+        except BaseException as error:
+            if exc_type is None:
+                self._finish(type(error), error, error.__traceback__)
+                raise
+        return self._finish(exc_type, exc, tb)
+
+    def _finish(self, exc_type, exc, tb):
         if self.fmt == "csv":
             return self._ctx.__exit__(exc_type, exc, tb)
         try:
@@ -313,4 +361,6 @@ def sink_format(path, fmt: str) -> str:
 
 
 def open_sink(path, fmt: str = "csv", **kwargs) -> TableSink:
+    """A :class:`TableSink` for *path* in the format :func:`sink_format` picks (keywords: ``geometry``,
+    ``background``)."""
     return TableSink(path, sink_format(path, fmt), **kwargs)
