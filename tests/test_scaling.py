@@ -128,6 +128,41 @@ def test_parquet_parts_and_globs_number_rows_globally(tmp_path):
         assert len(t) == 900 and t.status.tolist().count("invalid_input") == 1
 
 
+def test_parquet_ranges_are_the_serial_chunks(tmp_path):
+    """A worker reads its chunk of a Parquet source itself (ParquetRange): the very tables the serial reader
+    makes, for row groups and chunk sizes that do not line up, across several files."""
+    from boresight.io.tables import parquet_ranges, read_chunks
+
+    rng = np.random.default_rng(4)
+    d = tmp_path / "parts"
+    d.mkdir()
+    for k, n in enumerate((1000, 1, 2345)):
+        t = pa.table({"x": rng.normal(size=n), "s": [f"r{i}" for i in range(n)]})
+        pq.write_table(t, d / f"part-{k}.parquet", row_group_size=int(rng.integers(1, 700)))
+    for chunk in (1, 7, 300, 1000, 5000):
+        serial = list(read_chunks(d, chunk, "x"))
+        ranges = list(parquet_ranges(d, chunk))
+        assert [f for _, f in serial] == [f for _, f in ranges]
+        for (a, _), (r, _) in zip(serial, ranges):
+            assert a.equals(r.read())
+
+
+def test_parquet_input_on_processes_gives_the_serial_bytes(tmp_path):
+    pytest.importorskip("distributed")
+    csv = _frames_csv(tmp_path, 5000, bad_row=2222)
+    t = pd.read_csv(csv, dtype={"frame_id": str, "note": str})
+    src = tmp_path / "frames.parquet"
+    pq.write_table(pa.Table.from_pandas(t, preserve_index=False), src, row_group_size=1300)
+    outs = []
+    for extra in ([], ["--scheduler", "processes", "--workers", "2"]):
+        out = tmp_path / f"o{len(extra)}.csv"
+        r = run("locate", "--sensor", SENSOR, "--frames", src, "--height", "900", "--chunk-rows", "700",
+                "-o", out, *extra)  # fmt: skip
+        assert r.exit_code == 1 and "ERROR: row 2222: yaw_deg='abc'" in r.output, r.output
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+
+
 def _serial_and(tmp_path, *sched, n=4000, chunk="500"):
     csv = _frames_csv(tmp_path, n, bad_row=123)
     ref = tmp_path / "serial.csv"

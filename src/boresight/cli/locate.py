@@ -40,7 +40,14 @@ from boresight.io.frames_csv import (
     pose_header,
 )
 from boresight.io.products import add_mgrs, to_cot, to_geojson, to_kml
-from boresight.io.tables import count_rows, open_sink, read_chunks, sink_format
+from boresight.io.tables import (
+    count_rows,
+    is_parquet,
+    open_sink,
+    parquet_ranges,
+    read_chunks,
+    sink_format,
+)
 from boresight.io.targets_csv import append_columns
 from boresight.terrain import DEMFile, open_dem
 from boresight.terrain.dem_file import DEFAULT_DEM_MEMORY_MB
@@ -210,6 +217,14 @@ def _locate_parts(
     if skipped:
         click.echo(f"--resume: {len(skipped)} part(s) already complete, skipped", err=True)
     return n_errors
+
+
+def _locate_range(job: _Job, rng, first, poses):
+    """:func:`_locate_chunk` of a :class:`~boresight.io.tables.ParquetRange`, read here (on a worker)."""
+    table, pre = rng.read(), []
+    if poses is not None:
+        table, pre, _ = poses.fill(table, first, job.sensor, job.label)
+    return _locate_chunk(job, table, first, pre)
 
 
 def _locate_chunk(job: _Job, table, first, pre):
@@ -516,9 +531,18 @@ def command(
             sink as out,
         ):
             first_chunk = True
-            for result, errors, exact_zero, replaced in ordered_map(
-                client, _locate_chunk, job, chunks()
-            ):
+            if client is not None and is_parquet(frames_path):
+                # the workers read their own chunks of a Parquet source: only results travel
+                fn, tasks = (
+                    _locate_range,
+                    (
+                        (rng, first, poses)
+                        for rng, first in parquet_ranges(frames_path, chunk_rows, on_header)
+                    ),
+                )
+            else:
+                fn, tasks = _locate_chunk, chunks()
+            for result, errors, exact_zero, replaced in ordered_map(client, fn, job, tasks):
                 n_errors += report_row_errors(errors)
                 if exact_zero and not warned_exact:  # once per run
                     click.echo(

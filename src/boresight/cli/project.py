@@ -37,7 +37,15 @@ from boresight.io.frames_csv import (
     read_frames_csv,
     text_errors,
 )
-from boresight.io.tables import count_rows, open_sink, read_chunks, sink_format
+from boresight.io.tables import (
+    as_table,
+    count_rows,
+    is_parquet,
+    open_sink,
+    parquet_ranges,
+    read_chunks,
+    sink_format,
+)
 from boresight.io.targets_csv import append_columns, pair_points_with_frames
 from boresight.sensor import concat_frames
 from boresight.terrain import read_dem
@@ -61,7 +69,9 @@ class _Job:
 
 
 def _project_chunk(job: _Job, table, first):
-    """One chunk of points → (result table, row errors); a pure function of its inputs."""
+    """One chunk of points (a table, or a :class:`~boresight.io.tables.ParquetRange` read here) → (result
+    table, row errors); a pure function of its inputs."""
+    table = as_table(table)
     errors: list[RowError] = text_errors(table, first)
     lat, lon = (numeric_column(table, f, first, errors) for f in POINT_FIELDS)
     h = height_column(table, POINT_H[0], POINT_H[1], lat, lon, first, errors)
@@ -183,17 +193,21 @@ def command(
         n_errors += len(frame_errors)
         label = "stdin" if points_path in (None, "-") else points_path
         job = _Job(sensor, atm, dem, ids, id_column, frames, frames_label, label)
-        chunks = read_chunks(
-            points_path,
-            chunk_rows,
-            label,
-            on_header=lambda names: check_header(names, POINT_FIELDS, label, POINT_H),
-        )
+
+        def on_header(names):
+            check_header(names, POINT_FIELDS, label, POINT_H)
+
         with (
             open_client(scheduler, scheduler_file, workers) as client,
             progress(quiet, count_rows(points_path)) as tick,
             open_sink(output_path, sink_format(output_path, fmt), background=True) as out,
         ):
+            # on a cluster the workers read their own chunks of a Parquet source: only results travel
+            chunks = (
+                parquet_ranges(points_path, chunk_rows, on_header)
+                if client is not None and is_parquet(points_path)
+                else read_chunks(points_path, chunk_rows, label, on_header=on_header)
+            )
             for result, errors in ordered_map(client, _project_chunk, job, chunks):
                 n_errors += report_row_errors(errors)
                 out.write(result)

@@ -9,6 +9,7 @@ Arrow types, so numbers are not re-parsed.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 import glob
 import json
 import os
@@ -101,6 +102,65 @@ def read_chunks(
             table = batch.to_pandas()
             yield table, first
             first += len(table)
+
+
+@dataclass(frozen=True)
+class ParquetRange:
+    """One chunk of a Parquet source as :func:`read_chunks` cuts it (≤ chunk_rows consecutive rows of one
+    file, across its row groups), named by where its rows lie: a worker reads it itself (:meth:`read`)
+    instead of receiving it, and gets the very table the serial reader makes."""
+
+    pieces: tuple  # ((file, row group, first row in it, rows), ...)
+    columns: tuple
+
+    def read(self) -> pd.DataFrame:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        parts = []
+        for f, rg, offset, n in self.pieces:
+            t = pq.ParquetFile(f).read_row_group(rg, columns=list(self.columns))
+            parts.append(t.slice(offset, n))
+        return pa.concat_tables(parts).to_pandas()
+
+
+def parquet_ranges(path, chunk_rows: int, on_header=None) -> Iterator[tuple[ParquetRange, int]]:
+    """(:class:`ParquetRange`, number of its first row) for every chunk :func:`read_chunks` would read."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    first = 1
+    checked = False
+    for f in _parquet_files(path):
+        try:
+            pf = pq.ParquetFile(f)
+        except (OSError, pa.ArrowInvalid) as exc:
+            raise InputError(f"{f}: not a Parquet file ({exc})") from None
+        names = tuple(n for n in pf.schema_arrow.names if n not in ("geometry", "bbox"))
+        if not checked and on_header is not None:
+            on_header(list(names))
+            checked = True
+        md = pf.metadata
+        pieces, have = [], 0
+        for rg in range(md.num_row_groups):
+            rows, offset = md.row_group(rg).num_rows, 0
+            while offset < rows:
+                take = min(rows - offset, chunk_rows - have)
+                pieces.append((f, rg, offset, take))
+                have += take
+                offset += take
+                if have == chunk_rows:
+                    yield ParquetRange(tuple(pieces), names), first
+                    first += have
+                    pieces, have = [], 0
+        if have:
+            yield ParquetRange(tuple(pieces), names), first
+            first += have
+
+
+def as_table(chunk) -> pd.DataFrame:
+    """A chunk as a table: read where it is a :class:`ParquetRange`."""
+    return chunk.read() if isinstance(chunk, ParquetRange) else chunk
 
 
 def parquet_parts(path) -> list[tuple[str, int, int]]:
