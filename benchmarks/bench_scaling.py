@@ -2,7 +2,12 @@
 `--scheduler processes --workers 2`, on this machine; wall time, rows/s, the ratio, and the peak memory of the
 command and of each worker process (sampled every 0.1 s with psutil).
 
-Run:  python benchmarks/bench_scaling.py [--rows 10000000] [--chunk-rows 250000]
+Also: serial with ``--refraction none``; serial pinned to one core (``taskset -c 0``, with
+NUMBA_NUM_THREADS=1), the baseline a worker's share of the machine is measured against; and ``--dem-only``:
+``locate --dem`` on a synthetic DEM held whole vs read in windows (``--dem-memory-mb``), time, peak memory
+and whether the CSVs are the same bytes.
+
+Run:  python benchmarks/bench_scaling.py [--rows 10000000] [--chunk-rows 250000] [--dem-only]
 """
 
 from __future__ import annotations
@@ -53,11 +58,17 @@ def make_inputs(n: int, out: Path, frame_rows: int = 1000):
     return out / "frames.parquet", csv
 
 
-def run(args, label):
+def run(args, label, env=None):
     import psutil
 
     t0 = time.perf_counter()
-    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        args,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=None if env is None else {**os.environ, **env},
+    )
     proc = psutil.Process(p.pid)
     peaks: dict[int, tuple[str, int]] = {}
     done = threading.Event()
@@ -145,6 +156,65 @@ def ortho_frames(n_frames: int, tmp: Path, size: int = 1024):
     print(f"ortho: processes ×2 / serial {times['serial'] / times['processes ×2']:.2f}×")
 
 
+def dem_windows(tmp: Path, size: int = 8000, rows: int = 2_000_000):
+    """`locate --dem` of *rows* oblique rows over a size × size DEM (1″ posts, ridges), held whole vs read in
+    windows of at most 256 MB."""
+    import rasterio
+    from rasterio.transform import from_origin
+
+    dem = tmp / "big_dem.tif"
+    y = np.arange(size)[:, None]
+    with rasterio.open(
+        dem,
+        "w",
+        driver="GTiff",
+        width=size,
+        height=size,
+        count=1,
+        dtype="float32",
+        crs="EPSG:4326",
+        transform=from_origin(108.0, 36.0, 1 / 3600, 1 / 3600),
+        tiled=True,
+        compress="deflate",
+    ) as f:
+        for r0 in range(0, size, 1000):
+            x = np.arange(size)[None, :]
+            block = 800 + 600 * np.sin(x / 37.0) * np.cos((y[r0 : r0 + 1000]) / 53.0)
+            f.write(block.astype("float32")[None], window=((r0, r0 + 1000), (0, size)))
+    rng = np.random.default_rng(2)
+    nf = rows // 1000
+    k = np.arange(rows) // 1000
+    deg = size / 3600
+    pd.DataFrame(
+        {
+            "lat_deg": (36.0 - deg * rng.uniform(0.1, 0.9, nf))[k],
+            "lon_deg": (108.0 + deg * rng.uniform(0.1, 0.9, nf))[k],
+            "h_m": rng.uniform(6000, 9000, nf)[k],
+            "yaw_deg": rng.uniform(0, 360, nf)[k],
+            "pitch_deg": 0.0,
+            "roll_deg": 0.0,
+            "alpha_deg": rng.uniform(-78, -62, nf)[k],
+            "beta_deg": 0.0,
+            "u_px": rng.uniform(0, 4095, rows),
+            "v_px": rng.uniform(0, 4095, rows),
+        }
+    ).to_csv(tmp / "dem_frames.csv", index=False)
+    base = [
+        sys.executable, "-m", "boresight.cli", "locate", "--sensor", str(SENSOR), "--frames",
+        str(tmp / "dem_frames.csv"), "--dem", str(dem), "--dem-datum", "egm96", "--quiet",
+    ]  # fmt: skip
+    out = {}
+    for label, extra in (("whole", []), ("windows ≤ 256 MB", ["--dem-memory-mb", "256"])):
+        path = tmp / f"dem_{len(extra)}.csv"
+        dt, main_mb, _ = run(base + extra + ["-o", str(path)], label)
+        out[label] = path.read_bytes()
+        print(
+            f"locate --dem {size}² posts ({size * size * 24 / 1e9:.1f} GB held whole), {rows:,} rows, "
+            f"{label:17s} {dt:6.1f} s  peak RSS {main_mb:.0f} MiB"
+        )
+    print(f"same bytes: {out['whole'] == out['windows ≤ 256 MB']}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rows", type=int, default=10_000_000)
@@ -152,7 +222,12 @@ def main():
     ap.add_argument("--ortho-frames", type=int, default=200)
     ap.add_argument("--ortho-only", action="store_true")
     ap.add_argument("--ortho-size", type=int, default=1024)
+    ap.add_argument("--dem-only", action="store_true")
+    ap.add_argument("--dem-size", type=int, default=8000)
     args = ap.parse_args()
+    if args.dem_only:
+        dem_windows(Path(tempfile.mkdtemp(prefix="bench_scaling-")), args.dem_size)
+        return
     if args.ortho_only:
         ortho_frames(
             args.ortho_frames, Path(tempfile.mkdtemp(prefix="bench_scaling-")), args.ortho_size
@@ -191,6 +266,14 @@ def main():
     for label, extra in (
         ("CSV → CSV, serial", ["--frames", str(csvin), "-o", str(tmp / "s.csv")]),
         ("Parquet → Parquet, serial", ["--frames", str(pqin), "-o", str(tmp / "s.parquet")]),
+        (
+            "Parquet → Parquet, no refraction",
+            ["--frames", str(pqin), "-o", str(tmp / "n.parquet"), "--refraction", "none"],
+        ),
+        (
+            "Parquet → parts, serial, 1 core",
+            ["--frames", str(pqin), "-o", str(tmp / "parts_1") + "/"],
+        ),
         (
             "Parquet → Parquet, processes ×2",
             [
@@ -232,7 +315,12 @@ def main():
             ],
         ),
     ):
-        dt, main_mb, workers = run(base + extra, label)
+        one_core = "1 core" in label
+        dt, main_mb, workers = run(
+            (["taskset", "-c", "0"] if one_core else []) + base + extra,
+            label,
+            env={"NUMBA_NUM_THREADS": "1"} if one_core else None,
+        )
         results[label] = dt
         wk = ", ".join(f"{w:.0f}" for w in workers[:4])
         print(
@@ -253,7 +341,8 @@ def main():
         ds.dataset(tmp / "parts_s").to_table().equals(ds.dataset(tmp / "parts_p").to_table())
     )
     print(
-        f"parts: processes ×2 / serial {results['Parquet → parts, serial'] / results['Parquet → parts, processes ×2']:.2f}×"
+        f"parts: processes ×2 / serial {results['Parquet → parts, serial'] / results['Parquet → parts, processes ×2']:.2f}×, "
+        f"processes ×2 / serial on 1 core {results['Parquet → parts, serial, 1 core'] / results['Parquet → parts, processes ×2']:.2f}×"
     )
     print(
         f"CSV outputs byte-identical: {same_csv}; Parquet tables equal: {a.equals(b)}; parts equal: {parts_equal}"

@@ -334,7 +334,7 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
     type=click.FloatRange(min=0.0),
     default=DEFAULT_DEM_MEMORY_MB,
     show_default=True,
-    help="The largest DEM held whole (24 bytes a post); a larger one (one raster or VRT, WGS-84 "
+    help="The largest DEM held whole (48 bytes a post at its peak); a larger one (one raster or VRT, WGS-84 "
     "geographic) is read by each chunk in the window its rays can reach, with the same results "
     "(docs/scaling.md).",
 )

@@ -38,14 +38,16 @@ from boresight.terrain.dem import (
 
 __all__ = ["DEMFile", "open_dem", "BYTES_PER_POST", "DEFAULT_DEM_MEMORY_MB"]
 
-#: Memory a DEM held whole costs per post: float64 heights, the float32 cell maxima and the pyramid, and the
-#: geoid undulations computed while reading.
-BYTES_PER_POST = 24
+#: Memory a DEM held whole costs per post at its peak, while read: float64 heights, the float32 cell maxima and
+#: the pyramid, and the temporaries of the datum conversion (measured: 3.6 GB for 64 M posts,
+#: benchmarks/bench_scaling.py --dem-only).
+BYTES_PER_POST = 48
 #: The DEM a command holds whole, MB (``--dem-memory-mb``); a larger one is read in windows.
 DEFAULT_DEM_MEMORY_MB = 2048.0
 _ALIGN = 128  # the coarsest first-hit pyramid block (boresight.terrain._first_hit_kernel.BLOCKS[0])
 _MARGIN_CELLS = 3
 _GROUP_CELLS = 1024  # rays are grouped by the tile of this many cells their reach is centred in
+_TILE = 512  # posts a side of the tiles windows are assembled from (and cached)
 
 
 def open_dem(paths, datum=None, sigma_h=None, memory_mb: float | None = DEFAULT_DEM_MEMORY_MB):
@@ -221,10 +223,52 @@ class DEMFile:
         self.envelope = (lo, hi)
         self.h_mean = mean_of_sums(sums)
 
+    def _tile(self, ti: int, tj: int) -> np.ndarray:
+        """Heights of tile (ti, tj) of :data:`_TILE` × :data:`_TILE` posts, from the cache of recently used
+        tiles (least recently used dropped beyond half of :attr:`memory_mb`) or read."""
+        import threading
+
+        key = (ti, tj)
+        if self.__dict__.get("_tiles") is None:
+            from collections import OrderedDict
+
+            self._tiles, self._tiles_lock, self._tile_bytes = OrderedDict(), threading.Lock(), 0
+        with self._tiles_lock:
+            h = self._tiles.get(key)
+            if h is not None:
+                self._tiles.move_to_end(key)
+                return h
+        r0, c0 = ti * _TILE, tj * _TILE
+        h, _ = self._read(r0, min(r0 + _TILE, self.rows), c0, min(c0 + _TILE, self.cols))
+        with self._tiles_lock:
+            if key not in self._tiles:
+                self._tiles[key] = h
+                self._tile_bytes += h.nbytes
+            while self._tile_bytes > 0.5 * self.memory_mb * 1e6 and len(self._tiles) > 1:
+                _, old = self._tiles.popitem(last=False)
+                self._tile_bytes -= old.nbytes
+        return h
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        for k in ("_tiles", "_tiles_lock", "_tile_bytes"):  # the cache stays where it was filled
+            state.pop(k, None)
+        return state
+
     def window(self, r0: int, r1: int, c0: int, c1: int) -> DEM:
-        """The DEM of whole-grid posts [r0, r1) × [c0, c1) (≥ 2 × 2), in the whole grid's coordinates."""
+        """The DEM of whole-grid posts [r0, r1) × [c0, c1) (≥ 2 × 2), in the whole grid's coordinates:
+        assembled from the cached tiles it overlaps (each post's value is the one :func:`read_dem` gives it,
+        however it was read)."""
         g = self._grid
-        h, _ = self._read(r0, r1, c0, c1)
+        h = np.empty((r1 - r0, c1 - c0))
+        for ti in range(r0 // _TILE, (r1 - 1) // _TILE + 1):
+            for tj in range(c0 // _TILE, (c1 - 1) // _TILE + 1):
+                t = self._tile(ti, tj)
+                a0, a1 = max(r0, ti * _TILE), min(r1, ti * _TILE + t.shape[0])
+                b0, b1 = max(c0, tj * _TILE), min(c1, tj * _TILE + t.shape[1])
+                h[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0] = t[
+                    a0 - ti * _TILE : a1 - ti * _TILE, b0 - tj * _TILE : b1 - tj * _TILE
+                ]
         lat = np.radians(g.lat0_deg + g.dlat_deg * np.arange(g.rows))[r0]
         lon = np.radians(g.lon0_deg + g.dlon_deg * np.arange(g.cols))[c0]
         return DEM(
