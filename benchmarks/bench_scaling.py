@@ -156,9 +156,10 @@ def ortho_frames(n_frames: int, tmp: Path, size: int = 1024):
     print(f"ortho: processes ×2 / serial {times['serial'] / times['processes ×2']:.2f}×")
 
 
-def dem_windows(tmp: Path, size: int = 8000, rows: int = 2_000_000):
+def dem_windows(tmp: Path, size: int = 8000, rows: int = 1_000_000):
     """`locate --dem` of *rows* oblique rows over a size × size DEM (1″ posts, ridges), held whole vs read in
-    windows of at most 256 MB."""
+    windows of at most 256 MB; the frames in random order over the DEM (every chunk reaches all of it) and
+    sorted along a track (consecutive chunks reach neighbouring windows)."""
     import rasterio
     from rasterio.transform import from_origin
 
@@ -185,7 +186,7 @@ def dem_windows(tmp: Path, size: int = 8000, rows: int = 2_000_000):
     nf = rows // 1000
     k = np.arange(rows) // 1000
     deg = size / 3600
-    pd.DataFrame(
+    table = pd.DataFrame(
         {
             "lat_deg": (36.0 - deg * rng.uniform(0.1, 0.9, nf))[k],
             "lon_deg": (108.0 + deg * rng.uniform(0.1, 0.9, nf))[k],
@@ -198,21 +199,31 @@ def dem_windows(tmp: Path, size: int = 8000, rows: int = 2_000_000):
             "u_px": rng.uniform(0, 4095, rows),
             "v_px": rng.uniform(0, 4095, rows),
         }
-    ).to_csv(tmp / "dem_frames.csv", index=False)
-    base = [
-        sys.executable, "-m", "boresight.cli", "locate", "--sensor", str(SENSOR), "--frames",
-        str(tmp / "dem_frames.csv"), "--dem", str(dem), "--dem-datum", "egm96", "--quiet",
-    ]  # fmt: skip
+    )
+    table.to_csv(tmp / "dem_random.csv", index=False)
+    table.sort_values(["lat_deg", "lon_deg"], kind="stable").to_csv(
+        tmp / "dem_track.csv", index=False
+    )
     out = {}
-    for label, extra in (("whole", []), ("windows ≤ 256 MB", ["--dem-memory-mb", "256"])):
-        path = tmp / f"dem_{len(extra)}.csv"
-        dt, main_mb, _ = run(base + extra + ["-o", str(path)], label)
-        out[label] = path.read_bytes()
-        print(
-            f"locate --dem {size}² posts ({size * size * 24 / 1e9:.1f} GB held whole), {rows:,} rows, "
-            f"{label:17s} {dt:6.1f} s  peak RSS {main_mb:.0f} MiB"
-        )
-    print(f"same bytes: {out['whole'] == out['windows ≤ 256 MB']}")
+    for order in ("random", "track"):
+        base = [
+            sys.executable, "-m", "boresight.cli", "locate", "--sensor", str(SENSOR), "--frames",
+            str(tmp / f"dem_{order}.csv"), "--dem", str(dem), "--dem-datum", "egm96", "--quiet",
+        ]  # fmt: skip
+        for label, extra in (
+            ("whole", ["--dem-memory-mb", "100000"]),
+            ("windows ≤ 256 MB", ["--dem-memory-mb", "256"]),
+            ("windows ≤ 1 GB", ["--dem-memory-mb", "1024"]),
+        ):
+            path = tmp / f"dem_{order}_{extra[-1]}.csv"
+            dt, main_mb, _ = run(base + extra + ["-o", str(path)], label)
+            out[order, label] = path.read_bytes()
+            print(
+                f"locate --dem {size}² posts, {rows:,} rows in {order} order, {label:17s} {dt:6.1f} s  "
+                f"peak RSS {main_mb:.0f} MiB"
+            )
+        same = out[order, "whole"] == out[order, "windows ≤ 256 MB"] == out[order, "windows ≤ 1 GB"]
+        print(f"  same bytes: {same}")
 
 
 def main():

@@ -365,7 +365,8 @@ class DEMFile:
 
     def groups(self, box: np.ndarray):
         """Rays → groups with one window each: one group when the union of the boxes fits in
-        :attr:`memory_mb`, else by the 1024-cell tile each box is centred in.  Yields (ray indices,
+        :attr:`memory_mb` and is at most 2048 cells square, else by the 1024-cell tile each box is centred in
+        (smaller windows: less to assemble and to build a pyramid over, for rays that need none of the rest).  Yields (ray indices,
         (i_lo, i_hi, j_lo, j_hi))."""
         memory_mb = self.memory_mb
         rays = np.flatnonzero(np.isfinite(box[:, 0]))
@@ -373,9 +374,8 @@ class DEMFile:
             return
         b = box[rays]
         union = (b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max())
-        if (union[1] - union[0] + 2) * (
-            union[3] - union[2] + 2
-        ) * BYTES_PER_POST <= memory_mb * 1e6:
+        posts = (union[1] - union[0] + 2) * (union[3] - union[2] + 2)
+        if posts * BYTES_PER_POST <= memory_mb * 1e6 and posts <= (2 * _GROUP_CELLS) ** 2:
             yield rays, union
             return
         key = np.floor(0.5 * (b[:, 0] + b[:, 1]) / _GROUP_CELLS) * 1e6 + np.floor(
