@@ -105,7 +105,8 @@ def test_dem_windows_equal_whole_dem(dem_tif, atm, monkeypatch):
     assert (
         len(read) >= 20 and max(read) < 0.2 * whole.h.size
     )  # measured: 32 windows, ≤ 15 % of the DEM
-    # one window for the chunk when it fits
+    # one window for the chunk when it fits (and is at most 2048 cells square)
+    monkeypatch.setattr(dem_file, "_GROUP_CELLS", 1024)
     read.clear()
     big = DEMFile(dem_tif, datum="egm96", memory_mb=1e4)
     assert _equal(ref, locate_dem(SENSOR_1K, frames, big, refraction=atm))
