@@ -245,3 +245,50 @@ def test_what_windows_cannot_read_is_said(tmp_path, dem_tif):
         locate_dem(SENSOR_1K, _frames(10), source, method="iterate")
     # under the budget it is read whole, as before
     assert type(open_dem(dem_tif, datum="egm96")).__name__ == "DEM"
+
+
+def test_project_occlusion_on_windows_equals_the_whole_dem(dem_tif, tmp_path):
+    from boresight.geolocate import project
+
+    with pytest.warns(UserWarning):
+        whole = read_dem(dem_tif, datum="egm96")
+        source = DEMFile(dem_tif, datum="egm96", memory_mb=1.0)
+    rng = np.random.default_rng(8)
+    n = 20_000
+    frames = _frames(n, seed=3)
+    lat0, lat1, lon0, lon1 = whole.bounds
+    lat = rng.uniform(lat0, lat1, n)
+    lon = rng.uniform(lon0, lon1, n)
+    h, ok = whole.height(lat, lon)
+    h = np.where(
+        ok == st.OK, h + 2.0, 1000.0
+    )  # 2 m above the terrain: hidden behind ridges from afar
+    a = project(SENSOR_1K, frames, lat, lon, h, refraction=STANDARD, dem=whole)
+    b = project(SENSOR_1K, frames, lat, lon, h, refraction=STANDARD, dem=source)
+    for f in ("u", "v", "slant_range", "status"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    counts = np.bincount(a.status, minlength=10)
+    visible = counts[st.OK] + counts[st.OUTSIDE_IMAGE]  # seen (in the image or not)
+    assert counts[st.OCCLUDED] > 1000 and visible > 1000  # the test means something
+    # the command: the same bytes
+    pts = tmp_path / "points.csv"
+    pd.DataFrame(
+        {
+            "target_lat_deg": np.degrees(lat[:300]),
+            "target_lon_deg": np.degrees(lon[:300]),
+            "target_h_m": h[:300],
+        }
+    ).to_csv(pts, index=False)
+    fr = tmp_path / "frames.csv"
+    pd.DataFrame(
+        {"lat_deg": [34.0], "lon_deg": [108.5], "h_m": [7000.0], "yaw_deg": [300.0], "pitch_deg": [0.0],
+         "roll_deg": [0.0], "alpha_deg": [-72.0], "beta_deg": [0.0]}
+    ).to_csv(fr, index=False)  # fmt: skip
+    outs = []
+    for extra in ([], ["--dem-memory-mb", "1"]):
+        out = tmp_path / f"p{len(extra)}.csv"
+        r = run("project", "--sensor", SENSOR, "--frames", fr, "--points", pts, "--dem", dem_tif,
+                "--dem-datum", "egm96", "-o", out, *extra)  # fmt: skip
+        assert r.exit_code == 0, r.output
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1] and b"occluded" in outs[0]

@@ -165,8 +165,6 @@ def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
     lies); a ray that reaches past its window is run again on one twice as large.  Every ray goes through
     the same arithmetic as with the whole DEM, so the hits are its hits, bit for bit."""
     from boresight.refraction import refract_los, vertical_frame
-    from boresight.terrain._first_hit_kernel import WINDOW_MISS
-    from boresight.terrain.dem import WindowMiss
 
     if method != "first-hit":
         raise InputError(
@@ -192,42 +190,26 @@ def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
                 [np.fmin(a[:, 0::2], b[:, 0::2]), np.fmax(a[:, 1::2], b[:, 1::2])], axis=1
             )[:, [0, 2, 1, 3]]
         box[status != st.OK] = np.nan
-        todo = list(source.groups(box))
-        # rays that reach no post of the grid: marched on the smallest window, which they never touch
-        rest = np.flatnonzero((status == st.OK) & ~np.isfinite(box[:, 0]))
-        if rest.size:
-            todo.append((rest, (0.0, 0.0, 0.0, 0.0)))
-        dst = [getattr(out, f)[chunk] for f in ("lat", "lon", "h", "slant_range", "status")]
-        dst[4][:] = status
-        while todo:
-            rows, (i0, i1, j0, j1) = todo.pop()
-            window = source.cells_window(i0, i1, j0, j1)
+        dst = Hit(*(getattr(out, f)[chunk] for f in ("lat", "lon", "h", "slant_range", "status")))
+        dst.status[:] = status
+
+        def run(rows, window):
             got = Hit(*(np.empty(rows.size) for _ in range(4)), np.empty(rows.size, np.int8))
-            try:
-                _dem_rays(
-                    centre[rows],
-                    los[rows],
-                    status[rows],
-                    None if frame is None else tuple(f[rows] for f in frame),
-                    window,
-                    method,
-                    refraction,
-                    surface,
-                    got,
-                )
-                miss = got.status == WINDOW_MISS
-            except WindowMiss:
-                miss = np.ones(rows.size, dtype=bool)
-            for a, b in zip(dst, got):
-                a[rows[~miss]] = b[~miss]
-            if miss.any():
-                if window.h.shape == (
-                    source.rows,
-                    source.cols,
-                ):  # cannot happen: it holds every cell
-                    raise RuntimeError("first-hit march left the whole DEM grid")
-                di, dj = max(i1 - i0, 64), max(j1 - j0, 64)
-                todo.append((rows[miss], (i0 - di, i1 + di, j0 - dj, j1 + dj)))
+            sub_frame = None if frame is None else tuple(f[rows] for f in frame)
+            _dem_rays(
+                centre[rows],
+                los[rows],
+                status[rows],
+                sub_frame,
+                window,
+                method,
+                refraction,
+                surface,
+                got,
+            )
+            return got
+
+        source.march((box, status == st.OK), dst, run)
     return out
 
 

@@ -133,6 +133,21 @@ def table_format_option(what: str):
     )
 
 
+def dem_memory_option(f):
+    """``--dem-memory-mb MB`` → ``dem_memory_mb``: the largest DEM held whole (:func:`boresight.terrain.open_dem`)."""
+    from boresight.terrain.dem_file import DEFAULT_DEM_MEMORY_MB
+
+    return click.option(
+        "--dem-memory-mb",
+        type=click.FloatRange(min=0.0),
+        default=DEFAULT_DEM_MEMORY_MB,
+        show_default=True,
+        help="The largest DEM held whole (48 bytes a post at its peak); a larger one (one raster or VRT, "
+        "WGS-84 geographic) is read by each chunk in the windows its rays can reach, with the same results "
+        "(docs/scaling.md).",
+    )(f)
+
+
 def chunk_rows_option(f):
     """``--chunk-rows N`` → ``chunk_rows`` (bounds memory)."""
     from boresight.io.frames_csv import DEFAULT_CHUNK_ROWS

@@ -16,6 +16,7 @@ from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     atmosphere_from,
     chunk_rows_option,
+    dem_memory_option,
     dem_options,
     fail_on_input_errors,
     output_option,
@@ -50,7 +51,6 @@ from boresight.io.tables import (
 )
 from boresight.io.targets_csv import append_columns
 from boresight.terrain import DEMFile, open_dem
-from boresight.terrain.dem_file import DEFAULT_DEM_MEMORY_MB
 
 
 def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
@@ -329,15 +329,7 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 @dem_options(
     help="Intersect with terrain: a DEM file (GeoTIFF, DTED, SRTM .hgt); repeat for a mosaic."
 )
-@click.option(
-    "--dem-memory-mb",
-    type=click.FloatRange(min=0.0),
-    default=DEFAULT_DEM_MEMORY_MB,
-    show_default=True,
-    help="The largest DEM held whole (48 bytes a post at its peak); a larger one (one raster or VRT, WGS-84 "
-    "geographic) is read by each chunk in the window its rays can reach, with the same results "
-    "(docs/scaling.md).",
-)
+@dem_memory_option
 @click.option(
     "--dem-method",
     type=click.Choice(["first-hit", "iterate"]),

@@ -13,6 +13,7 @@ from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     atmosphere_from,
     chunk_rows_option,
+    dem_memory_option,
     dem_options,
     fail_on_input_errors,
     input_source,
@@ -48,7 +49,7 @@ from boresight.io.tables import (
 )
 from boresight.io.targets_csv import append_columns, pair_points_with_frames
 from boresight.sensor import concat_frames
-from boresight.terrain import read_dem
+from boresight.terrain import open_dem
 
 POINT_FIELDS = [Field("target_lat_deg", -90, 90), Field("target_lon_deg", -180, 360)]
 POINT_H = (Field("target_h_m", -12_000, 10_000_000), Field("target_h_msl_m", -12_000, 10_000_000))
@@ -144,6 +145,7 @@ def _read_frames(path, sensor, label, poses=None):
 @dem_options(
     help="Also test each line of sight against this terrain (status occluded); repeat for a mosaic."
 )
+@dem_memory_option
 @refraction_options
 @output_option(help="Output CSV ('-' writes stdout), .parquet or .geoparquet.")
 @table_format_option("the ground point")
@@ -156,6 +158,7 @@ def command(
     points_path,
     dem_paths,
     dem_datum,
+    dem_memory_mb,
     refraction,
     surface_pressure_hpa,
     surface_temperature_k,
@@ -182,7 +185,11 @@ def command(
     with fail_on_input_errors():
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
-        dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
+        dem = (
+            open_dem(list(dem_paths), datum=dem_datum, memory_mb=dem_memory_mb)
+            if dem_paths
+            else None
+        )
         frames_label = frames_path
         poses, n_errors = trajectory_poses(sensor, trajectory_path, max_gap_s)
         ids, id_column, frames, frame_errors = _read_frames(

@@ -363,6 +363,36 @@ class DEMFile:
         box[~(enters & on)] = np.nan
         return box
 
+    def march(self, box: np.ndarray, out, run) -> None:
+        """Run each group of rays on its window: ``run(rows, window)`` → the :class:`Hit` of those rows, with
+        status ``WINDOW_MISS`` (or :class:`~boresight.terrain.dem.WindowMiss` raised) for a ray that went past
+        its window — that ray is run again on a window twice as large.  *box*: :meth:`reach` (NaN rows are not
+        run, except that rays with a box that reaches no post of the grid — finite rows of *todo* — are run on
+        the smallest window, which they never touch); *out*: the Hit of all rays, written in place."""
+        from boresight.terrain._first_hit_kernel import WINDOW_MISS
+        from boresight.terrain.dem import WindowMiss
+
+        todo = list(self.groups(box[0]))
+        rest = np.flatnonzero(box[1] & ~np.isfinite(box[0][:, 0]))
+        if rest.size:
+            todo.append((rest, (0.0, 0.0, 0.0, 0.0)))
+        while todo:
+            rows, (i0, i1, j0, j1) = todo.pop()
+            window = self.cells_window(i0, i1, j0, j1)
+            try:
+                got = run(rows, window)
+                miss = got.status == WINDOW_MISS
+            except WindowMiss:
+                got, miss = None, np.ones(rows.size, dtype=bool)
+            if got is not None:
+                for a, b in zip(out, got):
+                    a[rows[~miss]] = b[~miss]
+            if miss.any():
+                if window.h.shape == (self.rows, self.cols):  # cannot happen: it holds every cell
+                    raise RuntimeError("first-hit march left the whole DEM grid")
+                di, dj = max(i1 - i0, 64), max(j1 - j0, 64)
+                todo.append((rows[miss], (i0 - di, i1 + di, j0 - dj, j1 + dj)))
+
     def groups(self, box: np.ndarray):
         """Rays → groups with one window each: one group when the union of the boxes fits in
         :attr:`memory_mb` and is at most 2048 cells square, else by the 1024-cell tile each box is centred in

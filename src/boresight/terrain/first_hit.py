@@ -50,7 +50,8 @@ def intersect_dem(
     ----------
     origin_ecef, los_ecef : ndarray, shape (N, 3)
         Ray origins (m) and unit directions, ECEF.
-    dem : DEM
+    dem : DEM or DEMFile
+        A :class:`~boresight.terrain.DEMFile` is marched in the windows the rays reach (the same hits).
     method : {"first-hit", "iterate"}
     in_status : ndarray of int8, optional
         Rays already not ``ok`` are passed through.
@@ -79,6 +80,25 @@ def intersect_dem(
         if in_status is None
         else np.ascontiguousarray(in_status, dtype=np.int8)
     )
+    from boresight.terrain.dem_file import DEMFile
+
+    if isinstance(dem, DEMFile):  # each group of rays on the window of posts it can reach
+        if method != "first-hit":
+            raise InputError(f"method={method!r}: a DEM read in windows is marched first-hit only")
+        if out is None:
+            out = (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.empty(n, dtype=np.int8))
+        for a in out[:4]:
+            a[:] = 0.0
+        out[4][:] = status_in
+        ok = status_in == st.OK
+        box = dem.reach(origin, los)
+        box[~ok] = np.nan
+        dem.march(
+            (box, ok),
+            out,
+            lambda rows, window: intersect_dem(origin[rows], los[rows], window),
+        )
+        return Hit(*out)
     if method == "iterate":
         result = _iterate(origin, los, dem, status_in, surface)
         if out is None:
