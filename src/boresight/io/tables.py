@@ -84,21 +84,9 @@ def read_chunks(
         source = sys.stdin if path in (None, "-") else path
         yield from read_csv_chunks(source, chunk_rows, label, on_header=on_header)
         return
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     first = 1
-    checked = False
-    for f in _parquet_files(path):
-        try:
-            pf = pq.ParquetFile(f)
-        except (OSError, pa.ArrowInvalid) as exc:
-            raise InputError(f"{f}: not a Parquet file ({exc})") from None
-        names = [n for n in pf.schema_arrow.names if n not in ("geometry", "bbox")]
-        if not checked and on_header is not None:
-            on_header(names)
-            checked = True
-        for batch in pf.iter_batches(batch_size=chunk_rows, columns=names):
+    for f, pf, names in _parquet_sources(path, on_header):
+        for batch in pf.iter_batches(batch_size=chunk_rows, columns=list(names)):
             table = batch.to_pandas()
             yield table, first
             first += len(table)
@@ -124,12 +112,12 @@ class ParquetRange:
         return pa.concat_tables(parts).to_pandas()
 
 
-def parquet_ranges(path, chunk_rows: int, on_header=None) -> Iterator[tuple[ParquetRange, int]]:
-    """(:class:`ParquetRange`, number of its first row) for every chunk :func:`read_chunks` would read."""
+def _parquet_sources(path, on_header=None):
+    """(file, ParquetFile, its columns but a GeoParquet geometry and bbox) of every file of a Parquet source, in
+    order; *on_header* is called with the first file's columns before anything is read."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    first = 1
     checked = False
     for f in _parquet_files(path):
         try:
@@ -140,6 +128,13 @@ def parquet_ranges(path, chunk_rows: int, on_header=None) -> Iterator[tuple[Parq
         if not checked and on_header is not None:
             on_header(list(names))
             checked = True
+        yield f, pf, names
+
+
+def parquet_ranges(path, chunk_rows: int, on_header=None) -> Iterator[tuple[ParquetRange, int]]:
+    """(:class:`ParquetRange`, number of its first row) for every chunk :func:`read_chunks` would read."""
+    first = 1
+    for f, pf, names in _parquet_sources(path, on_header):
         md = pf.metadata
         pieces, have = [], 0
         for rg in range(md.num_row_groups):
