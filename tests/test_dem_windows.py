@@ -292,3 +292,40 @@ def test_project_occlusion_on_windows_equals_the_whole_dem(dem_tif, tmp_path):
         assert r.exit_code == 0, r.output
         outs.append(out.read_bytes())
     assert outs[0] == outs[1] and b"occluded" in outs[0]
+
+
+@pytest.mark.parametrize("occlusion", ["sampled", "exact"])
+def test_ortho_on_windows_equals_the_whole_dem(dem_tif, occlusion):
+    """ortho over a DEM read in windows (ground heights around each block, the occlusion march in its rays'
+    windows): the same pixels, statuses and grid as over the DEM held whole."""
+    from boresight.orthorectify import ortho
+
+    with pytest.warns(UserWarning):
+        whole = read_dem(dem_tif, datum="egm96")
+        source = DEMFile(dem_tif, datum="egm96", memory_mb=1.0)
+    frame = Frames.from_degrees(33.95, 108.45, 5000.0, 20.0, 0, 0, [-78.0, 0.0], 0.0, 0.0)
+    image = np.random.default_rng(1).integers(0, 255, (1000, 1000), dtype=np.uint8)
+    a = ortho(
+        SENSOR_1K,
+        frame,
+        image,
+        dem=whole,
+        refraction=STANDARD,
+        resolution_m=40.0,
+        occlusion=occlusion,
+    )
+    b = ortho(
+        SENSOR_1K,
+        frame,
+        image,
+        dem=source,
+        refraction=STANDARD,
+        resolution_m=40.0,
+        occlusion=occlusion,
+    )
+    assert a.grid == b.grid
+    assert np.array_equal(a.data, b.data) and np.array_equal(a.status, b.status)
+    counts = np.bincount(a.status.ravel(), minlength=6)
+    assert (
+        counts[1] > 10_000 and counts[2] > 1_000
+    )  # visible and occluded pixels: the test means something

@@ -13,6 +13,7 @@ import numpy as np
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     atmosphere_from,
+    dem_memory_option,
     dem_options,
     fail_on_input_errors,
     input_source,
@@ -105,6 +106,7 @@ def _resolve(path, base: Path) -> Path:
     help="With --video: the frame (0-based).",
 )
 @dem_options(help="Terrain (heights and occlusion); repeat for a mosaic of tiles.")
+@dem_memory_option
 @click.option(
     "--height", "height_m", type=float, default=None, help="Or: a constant ellipsoidal height, m."
 )
@@ -173,6 +175,7 @@ def command(
     frame_index,
     dem_paths,
     dem_datum,
+    dem_memory_mb,
     height_m,
     resolution_m,
     crs,
@@ -199,7 +202,7 @@ def command(
     hold --nodata.  A mosaic adds a band 'source': the 1-based frames row whose pixel was taken.
     """
     from boresight.io import read_sensor
-    from boresight.terrain import read_dem
+    from boresight.terrain import open_dem
 
     n_errors = 0
     with fail_on_input_errors():
@@ -225,7 +228,11 @@ def command(
             )
         sensor = read_sensor(sensor_path)
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
-        dem = read_dem(list(dem_paths), datum=dem_datum) if dem_paths else None
+        dem = (
+            open_dem(list(dem_paths), datum=dem_datum, memory_mb=dem_memory_mb)
+            if dem_paths
+            else None
+        )
         table, frames, errors = _frame_rows(frames_path, sensor)
         bad_rows = set()
         for e in errors:

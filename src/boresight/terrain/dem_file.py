@@ -302,6 +302,11 @@ class DEMFile:
         fj = (np.mod(lon - self.lon0 + np.pi, 2 * np.pi) - np.pi) / self.dlon
         return fi, fj
 
+    def height(self, lat, lon, engine: str = "auto"):
+        """:meth:`DEM.height` at (lat, lon) rad, on the window around the points (the whole DEM's values)."""
+        lat, lon = np.broadcast_arrays(np.asarray(lat, dtype=float), np.asarray(lon, dtype=float))
+        return self.around(lat, lon).height(lat, lon, engine=engine)
+
     def around(self, lat, lon) -> DEM:
         """The window holding points (rad) and their neighbours one post away (for slopes)."""
         ok = np.isfinite(lat) & np.isfinite(lon)
