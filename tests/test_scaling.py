@@ -12,6 +12,8 @@ import sys
 import threading
 import time
 
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as hs
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -145,6 +147,32 @@ def test_parquet_ranges_are_the_serial_chunks(tmp_path):
         assert [f for _, f in serial] == [f for _, f in ranges]
         for (a, _), (r, _) in zip(serial, ranges):
             assert a.equals(r.read())
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    files=hs.lists(
+        hs.tuples(hs.integers(0, 400), hs.integers(1, 150)), min_size=1, max_size=3
+    ),  # (rows, row-group size) of each file
+    chunk=hs.integers(1, 500),
+)
+def test_parquet_ranges_hypothesis(tmp_path_factory, files, chunk):
+    """Any layout of files and row groups, any chunk size: the workers' chunks are the serial reader's."""
+    from boresight.io.tables import parquet_ranges, read_chunks
+
+    d = tmp_path_factory.mktemp("pq")
+    for k, (n, rg) in enumerate(files):
+        pq.write_table(
+            pa.table({"x": np.arange(n, dtype=float) + 1000 * k}),
+            d / f"p{k}.parquet",
+            row_group_size=rg,
+        )
+    serial = list(read_chunks(d, chunk, "x"))
+    ranges = list(parquet_ranges(d, chunk))
+    assert [f for _, f in serial] == [f for _, f in ranges]
+    assert all(a.equals(r.read()) for (a, _), (r, _) in zip(serial, ranges))
 
 
 def test_parquet_input_on_processes_gives_the_serial_bytes(tmp_path):
