@@ -2,10 +2,11 @@
 
 :func:`open_dem` reads a DEM whole (:func:`boresight.terrain.read_dem`) when it fits in the memory given it,
 else returns a :class:`DEMFile`: the file's grid, datum and statistics, scanned once in strips of rows, and a
-reader of windows.  :func:`boresight.geolocate.locate_dem` given a DEMFile marches each group of rays on the
-posts of the window those rays can reach, in the whole grid's coordinates (:attr:`DEM.whole_grid`), so that
-every hit is the whole DEM's to the last bit (tests/test_scaling.py::test_dem_windows_equal_whole_dem).  A ray
-that reaches past its window (never seen with the margins below) is run again on a window twice as large.
+reader of windows.  :func:`boresight.terrain.intersect_dem` and :func:`boresight.geolocate.locate_dem` given a
+DEMFile march each group of rays on the posts of the window those rays can reach, in the whole grid's
+coordinates (:attr:`DEM.whole_grid`), so that every hit is the whole DEM's to the last bit
+(tests/test_dem_windows.py).  A ray that reaches past its window (none did over the shared DTED tile's grazing
+rays) is run again on a window twice as large.
 
 Windows start and end on the 128-cell blocks of the first-hit pyramid (or at the grid's edge), so that their
 pyramid's block maxima are the whole DEM's.  A DEMFile is a few numbers and a path: it is what goes to the
@@ -95,8 +96,9 @@ class DEMFile:
 
     Attributes: ``name``, ``datum``, ``sigma_h``, ``envelope``, ``h_mean``, ``rows``, ``cols``, ``dlat``,
     ``dlon`` (rad), ``bounds`` (rad), ``memory_mb`` (the largest window read for one group of rays, unless
-    one ray's reach alone is larger).  :meth:`window` reads posts; :meth:`window_for_rays` the window a set
-    of rays can reach; :meth:`around` the posts around points.
+    one ray's reach alone is larger; half of it caches tiles).  :meth:`reach` bounds what rays can reach,
+    :meth:`groups` and :meth:`march` run them on windows, :meth:`cells_window` and :meth:`window` read posts,
+    :meth:`around` and :meth:`height` the posts around points.
     """
 
     def __init__(self, path, datum=None, sigma_h=None, memory_mb: float = DEFAULT_DEM_MEMORY_MB):
