@@ -72,3 +72,17 @@ def random_frames(rng, n, sensor, max_att_deg=30.0, max_gimbal_deg=85.0):
     u = rng.uniform(-0.5, cam.width_px - 0.5, n)
     v = rng.uniform(-0.5, cam.height_px - 0.5, n)
     return Frames.from_degrees(lat, lon, h, yaw, pitch, roll, g, u, v)
+
+
+def fan_of_rays(lat_deg, lon_deg, h_m, n, tilt_deg, az_deg, seed):
+    """*n* rays from one point (ECEF origins, unit directions) at random tilts from the nadir and azimuths
+    (uniform in the given (low, high) degree ranges)."""
+    from boresight.geodesy import ecef_from_ned, geodetic2ecef
+
+    rng = np.random.default_rng(seed)
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    o = np.broadcast_to(geodetic2ecef(lat, lon, h_m), (n, 3)).copy()
+    tilt = np.radians(rng.uniform(*tilt_deg, n))
+    az = np.radians(rng.uniform(*az_deg, n))
+    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    return o, (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]

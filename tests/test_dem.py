@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _factories import fan_of_rays
 from boresight import status as st
 from boresight.errors import FileFormatError, InputError
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
@@ -152,15 +153,8 @@ def test_dted_tile_decodes(shared_data):
 
 def test_grazing_rays_on_dted_agree_with_bruteforce(shared_data):
     dem = read_dem(shared_data / "dem" / "n00_e006_3arc_v2.dt1")
-    rng = np.random.default_rng(5)
-    n = 60
-    lat, lon = np.radians(0.2), np.radians(6.3)
-    o = np.broadcast_to(geodetic2ecef(lat, lon, 3000.0), (n, 3)).copy()
     # looking east-north-east at the peak, 80–88° off nadir
-    tilt = np.radians(rng.uniform(80.0, 88.0, n))
-    az = np.radians(rng.uniform(55.0, 80.0, n))
-    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
-    d = (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+    o, d = fan_of_rays(0.2, 6.3, 3000.0, 60, (80.0, 88.0), (55.0, 80.0), seed=5)
     a = intersect_dem(o, d, dem)
     b = first_hit_bruteforce(o, d, dem, step_m=1.0)
     assert np.array_equal(a[4], b[4])

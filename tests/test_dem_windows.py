@@ -7,11 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from tests._factories import SENSOR, run
+from tests._factories import SENSOR, fan_of_rays, run
 
 from boresight import status as st
 from boresight.camera import Camera
-from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.geolocate import locate_dem
 from boresight.refraction import STANDARD
 from boresight.sensor import Frames, SensorModel
@@ -144,14 +143,7 @@ def test_dted_tile_windows_equal_whole_with_grazing_rays(shared_data):
     whole = read_dem(path)
     source = DEMFile(path, memory_mb=0.5)
     assert source.datum == "egm96" and source.sigma_h == 8.0
-    rng = np.random.default_rng(5)
-    n = 20_000
-    lat, lon = np.radians(0.2), np.radians(6.3)
-    o = np.broadcast_to(geodetic2ecef(lat, lon, 3000.0), (n, 3)).copy()
-    tilt = np.radians(rng.uniform(70.0, 89.0, n))
-    az = np.radians(rng.uniform(0.0, 360.0, n))
-    d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
-    d = (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+    o, d = fan_of_rays(0.2, 6.3, 3000.0, 20_000, (70.0, 89.0), (0.0, 360.0), seed=5)
     ref = intersect_dem(o, d, whole)
     assert (ref.status == st.OK).sum() > 5000
     box = source.reach(o, d)
