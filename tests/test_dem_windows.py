@@ -321,3 +321,35 @@ def test_ortho_on_windows_equals_the_whole_dem(dem_tif, occlusion):
     assert (
         counts[1] > 10_000 and counts[2] > 1_000
     )  # visible and occluded pixels: the test means something
+
+
+def test_triangulate_and_evaluate_on_windows_equal_the_whole_dem(tmp_path):
+    """The DEM height prior of `triangulate` and the first hits of `evaluate` on a DEM read in windows: the
+    same bytes as on the DEM held whole (the simulator's survey DEM, 1668² posts, forced into windows)."""
+    ml = tmp_path / "ml"
+    assert run("simulate", "multilook", "--targets", "20", "-o", ml).exit_code == 0
+    dem = ml / "survey_dem.tif"
+    outs = []
+    for extra in ([], ["--dem-memory-mb", "5"]):
+        out = tmp_path / f"tri{len(extra)}.csv"
+        r = run("triangulate", "--sensor", ml / "sensor.toml", "--frames", ml / "looks.csv", "--dem", dem,
+                "--dem-datum", "ellipsoid", "--height-prior-sigma-m", "8", "--uncertainty", "-o", out,
+                *extra)  # fmt: skip
+        assert r.exit_code == 0, r.output
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1] and outs[0].count(b",ok,") == 20
+    # evaluate: the looks as check points (their targets' true positions), located on the DEM
+    looks = pd.read_csv(ml / "looks.csv", dtype={"target_id": str})
+    truth = pd.read_csv(ml / "truth.csv", dtype={"target_id": str})
+    checks = looks.merge(truth, on="target_id").rename(
+        columns={"target_id": "gcp_id", "true_lat_deg": "gcp_lat_deg", "true_lon_deg": "gcp_lon_deg",
+                 "true_h_m": "gcp_h_m"}
+    )  # fmt: skip
+    checks.to_csv(tmp_path / "checks.csv", index=False)
+    reports = []
+    for extra in ([], ["--dem-memory-mb", "5"]):
+        r = run("evaluate", "--sensor", ml / "sensor.toml", "--checkpoints", tmp_path / "checks.csv",
+                "--dem", dem, "--dem-datum", "ellipsoid", "--json", *extra)  # fmt: skip
+        assert r.exit_code == 0, r.output
+        reports.append(r.stdout)
+    assert reports[0] == reports[1] and '"n"' in reports[0]

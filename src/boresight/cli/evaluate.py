@@ -12,6 +12,7 @@ from boresight.accuracy import along_across, order_statistic, position_errors, s
 from boresight.chain import projection_centre_ecef
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
+    dem_memory_option,
     dem_options,
     fail_on_input_errors,
     read_inputs_with_observations,
@@ -20,10 +21,15 @@ from boresight.cli._common import (
     trajectory_options,
 )
 from boresight.geolocate import locate, locate_dem
-from boresight.terrain import read_dem
+from boresight.terrain import DEMFile, open_dem
 
 #: ASPRS Positional Accuracy Standards (2023): at least 30 check points for a statistically meaningful figure.
 MIN_CHECKPOINTS = 30
+
+
+def _report_dem(dem, loc):
+    """The report's hillshade DEM: for a DEM read in windows, the posts around the located points."""
+    return dem.around(loc.lat[loc.ok], loc.lon[loc.ok]) if isinstance(dem, DEMFile) else dem
 
 
 @click.command("evaluate")
@@ -35,6 +41,7 @@ MIN_CHECKPOINTS = 30
     help="Observations CSV (frame columns, u_px/v_px, and the truth in gcp_lat_deg, gcp_lon_deg, gcp_h_m).",
 )
 @dem_options(help="Locate on this terrain (first hit); without it, on each point's known height.")
+@dem_memory_option
 @refraction_options
 @click.option(
     "--plot",
@@ -57,6 +64,7 @@ def command(
     checks_path,
     dem_paths,
     dem_datum,
+    dem_memory_mb,
     refraction,
     surface_pressure_hpa,
     surface_temperature_k,
@@ -83,7 +91,7 @@ def command(
         )
         n_errors = len(errors) + n_traj
         if dem_paths:
-            dem = read_dem(list(dem_paths), datum=dem_datum)
+            dem = open_dem(list(dem_paths), datum=dem_datum, memory_mb=dem_memory_mb)
             loc = locate_dem(sensor, obs.frames, dem, refraction=atm)
         else:
             loc = locate(sensor, obs.frames, obs.gcp_h, refraction=atm)
@@ -148,7 +156,7 @@ def command(
                 {"located": loc},
                 tables=[("Accuracy", pd.DataFrame(rows))],
                 notes=warnings,
-                dem=dem if dem_paths else None,
+                dem=_report_dem(dem, loc) if dem_paths else None,
             )
         if plot_path:
             from boresight.geodesy import ecef_from_enu, geodetic2ecef

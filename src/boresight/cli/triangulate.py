@@ -12,6 +12,7 @@ import pandas as pd
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
     atmosphere_from,
+    dem_memory_option,
     dem_options,
     fail_on_input_errors,
     input_source,
@@ -45,6 +46,7 @@ from boresight.errors import InputError
 @dem_options(
     help="A height prior: the target lies on this terrain within the DEM's σ (--height-prior-sigma-m)."
 )
+@dem_memory_option
 @click.option(
     "--height-prior",
     type=float,
@@ -90,6 +92,7 @@ def command(
     target_column,
     dem_paths,
     dem_datum,
+    dem_memory_mb,
     height_prior,
     height_prior_sigma_m,
     refraction,
@@ -116,7 +119,7 @@ def command(
     from boresight.io.frames_csv import read_frames_csv
     from boresight.io.tables import open_sink, sink_format
     from boresight.sensor import concat_frames
-    from boresight.terrain import read_dem
+    from boresight.terrain import open_dem
     from boresight.triangulate import triangulate
 
     if dem_paths and height_prior is not None:
@@ -135,7 +138,12 @@ def command(
         atm = atmosphere_from(refraction, surface_pressure_hpa, surface_temperature_k)
         poses, n_errors = trajectory_poses(sensor, trajectory_path, max_gap_s)
         dem = (
-            read_dem(list(dem_paths), datum=dem_datum, sigma_h=height_prior_sigma_m)
+            open_dem(
+                list(dem_paths),
+                datum=dem_datum,
+                sigma_h=height_prior_sigma_m,
+                memory_mb=dem_memory_mb,
+            )
             if dem_paths
             else None
         )
