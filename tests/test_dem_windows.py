@@ -353,3 +353,36 @@ def test_triangulate_and_evaluate_on_windows_equal_the_whole_dem(tmp_path):
         assert r.exit_code == 0, r.output
         reports.append(r.stdout)
     assert reports[0] == reports[1] and '"n"' in reports[0]
+
+
+def test_any_grid_in_windows_equals_the_whole_dem(tmp_path):
+    """Seeded grids of 2–400 posts a side at 1″, 3″ and 30″, north-up and south-up, one across the
+    antimeridian, always read in windows (--dem-memory-mb 0): 3000 rays 30–89° off nadir each, the same hits."""
+    from rasterio.transform import Affine
+
+    rng = np.random.default_rng(0)
+    for case in range(12):
+        rows, cols = int(rng.integers(2, 400)), int(rng.integers(2, 400))
+        res = float(rng.choice([1 / 3600, 1 / 1200, 1 / 120]))
+        south_up = bool(rng.integers(0, 2)) and case % 3 == 0
+        top, west = 34.0 + res * rows / 2, (180.0 if case == 5 else 108.0) - res * cols / 2
+        transform = (
+            Affine(res, 0, west, 0, res, top - res * rows)
+            if south_up
+            else Affine(res, 0, west, 0, -res, top)
+        )
+        path = tmp_path / f"g{case}.tif"
+        with rasterio.open(
+            path, "w", driver="GTiff", width=cols, height=rows, count=1, dtype="float32",
+            crs="EPSG:4326", transform=transform,
+        ) as f:  # fmt: skip
+            f.write((500 + 400 * rng.random((1, rows, cols))).astype("float32"))
+        whole = read_dem(path, datum="egm96")
+        lat0, lat1, lon0, lon1 = np.degrees(whole.bounds)
+        o, d = fan_of_rays(
+            0.5 * (lat0 + lat1), 0.5 * (lon0 + lon1), 3000.0, 3000, (30.0, 89.0), (0.0, 360.0), case
+        )
+        a = intersect_dem(o, d, whole)
+        b = intersect_dem(o, d, DEMFile(path, datum="egm96", memory_mb=0.0))
+        assert all(np.array_equal(x, y) for x, y in zip(a, b)), case
+        assert (a.status == st.OK).sum() > 400, case  # measured: 489–2958 hits a grid
