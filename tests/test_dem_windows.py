@@ -11,6 +11,7 @@ from tests._factories import SENSOR, fan_of_rays, run
 
 from boresight import status as st
 from boresight.camera import Camera
+from boresight.errors import InputError
 from boresight.geolocate import locate_dem
 from boresight.refraction import STANDARD
 from boresight.sensor import Frames, SensorModel
@@ -87,7 +88,9 @@ def test_dem_windows_equal_whole_dem(dem_tif, atm, monkeypatch):
     frames = _frames()
     ref = locate_dem(SENSOR_1K, frames, whole, refraction=atm)
     counts = np.bincount(ref.status, minlength=9)
-    assert counts[st.OK] > 30_000 and counts[st.OUTSIDE_DEM] > 100 and counts[st.NODATA] > 0
+    # measured (seeded): 32 312 / 32 306 ok, 2 524 / 2 522 outside_dem, 5 164 / 5 172 nodata (straight / refracted)
+    assert 32_000 < counts[st.OK] < 32_600 and 2_400 < counts[st.OUTSIDE_DEM] < 2_650
+    assert 5_000 < counts[st.NODATA] < 5_350
     read = []
     cells_window = DEMFile.cells_window
 
@@ -102,7 +105,7 @@ def test_dem_windows_equal_whole_dem(dem_tif, atm, monkeypatch):
     got = locate_dem(SENSOR_1K, frames, source, refraction=atm)
     assert _equal(ref, got)
     assert (
-        len(read) >= 20 and max(read) < 0.2 * whole.h.size
+        25 <= len(read) <= 40 and max(read) < 0.2 * whole.h.size
     )  # measured: 32 windows, ≤ 15 % of the DEM
     # one window for the chunk when it fits (and is at most 2048 cells square)
     monkeypatch.setattr(dem_file, "_GROUP_CELLS", 1024)
@@ -145,7 +148,9 @@ def test_dted_tile_windows_equal_whole_with_grazing_rays(shared_data):
     assert source.datum == "egm96" and source.sigma_h == 8.0
     o, d = fan_of_rays(0.2, 6.3, 3000.0, 20_000, (70.0, 89.0), (0.0, 360.0), seed=5)
     ref = intersect_dem(o, d, whole)
-    assert (ref.status == st.OK).sum() > 5000
+    assert 15_500 < (ref.status == st.OK).sum() < 16_100  # measured: 15 790
+    # the mean height, summed in 512-row blocks: docs/model-notes.md states 2.2e-16 relative from nanmean
+    assert abs(whole.h_mean / np.nanmean(whole.h) - 1) <= 4.5e-16 and source.h_mean == whole.h_mean
     box = source.reach(o, d)
     for rows, cells in source.groups(box):
         window = source.cells_window(*cells)
@@ -211,7 +216,9 @@ def test_locate_reads_a_large_dem_in_windows_with_the_same_bytes(tmp_path, dem_t
         outs[label] = out.read_bytes()
     assert outs["whole"] == outs["windows"] == outs["windows on processes"]
     t = pd.read_csv(tmp_path / "whole.csv")
-    assert (t.status == "ok").sum() > 3700 and t.ce90_m.notna().sum() > 3700  # measured: 3793
+    assert (
+        3750 < (t.status == "ok").sum() < 3850 and t.ce90_m.notna().sum() > 3750
+    )  # measured: 3793
 
 
 def test_what_windows_cannot_read_is_said(tmp_path, dem_tif):
@@ -228,12 +235,12 @@ def test_what_windows_cannot_read_is_said(tmp_path, dem_tif):
         crs="EPSG:32649", transform=from_origin(500000, 3760000, 30, 30),
     ) as f:  # fmt: skip
         f.write(np.full((1, 300, 300), 500.0, np.float32))
-    with pytest.raises(Exception, match="gdalwarp -t_srs EPSG:4326"):
+    with pytest.raises(InputError, match="gdalwarp -t_srs EPSG:4326"):
         open_dem(utm, datum="egm96", memory_mb=0.1)
     # the comparison scheme needs the DEM whole
     with pytest.warns(UserWarning):
         source = DEMFile(dem_tif, datum="egm96", memory_mb=1.0)
-    with pytest.raises(Exception, match="first-hit only"):
+    with pytest.raises(InputError, match="first-hit only"):
         locate_dem(SENSOR_1K, _frames(10), source, method="iterate")
     # under the budget it is read whole, as before
     assert type(open_dem(dem_tif, datum="egm96")).__name__ == "DEM"
@@ -261,7 +268,9 @@ def test_project_occlusion_on_windows_equals_the_whole_dem(dem_tif, tmp_path):
         assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
     counts = np.bincount(a.status, minlength=10)
     visible = counts[st.OK] + counts[st.OUTSIDE_IMAGE]  # seen (in the image or not)
-    assert counts[st.OCCLUDED] > 1000 and visible > 1000  # the test means something
+    assert (
+        1_640 < counts[st.OCCLUDED] < 1_720 and visible > 7_700
+    )  # measured: 1 682 occluded, 7 918 seen
     # the command: the same bytes
     pts = tmp_path / "points.csv"
     pd.DataFrame(
@@ -303,7 +312,7 @@ def test_ortho_on_windows_equals_the_whole_dem(dem_tif, occlusion):
         image,
         dem=whole,
         refraction=STANDARD,
-        resolution_m=40.0,
+        resolution_m=20.0,
         occlusion=occlusion,
     )
     b = ortho(
@@ -312,15 +321,15 @@ def test_ortho_on_windows_equals_the_whole_dem(dem_tif, occlusion):
         image,
         dem=source,
         refraction=STANDARD,
-        resolution_m=40.0,
+        resolution_m=20.0,
         occlusion=occlusion,
     )
     assert a.grid == b.grid
     assert np.array_equal(a.data, b.data) and np.array_equal(a.status, b.status)
     counts = np.bincount(a.status.ravel(), minlength=6)
-    assert (
-        counts[1] > 10_000 and counts[2] > 1_000
-    )  # visible and occluded pixels: the test means something
+    # measured: 61 804 / 61 677 visible, 7 220 / 7 347 occluded (sampled / exact occlusion)
+    assert a.status.shape == (322, 657)
+    assert 60_500 < counts[1] < 63_000 and 7_000 < counts[2] < 7_450
 
 
 def test_triangulate_and_evaluate_on_windows_equal_the_whole_dem(tmp_path):
@@ -385,4 +394,4 @@ def test_any_grid_in_windows_equals_the_whole_dem(tmp_path):
         a = intersect_dem(o, d, whole)
         b = intersect_dem(o, d, DEMFile(path, datum="egm96", memory_mb=0.0))
         assert all(np.array_equal(x, y) for x, y in zip(a, b)), case
-        assert (a.status == st.OK).sum() > 400, case  # measured: 489–2958 hits a grid
+        assert (a.status == st.OK).sum() >= 450, case  # measured: 489–2958 hits a grid

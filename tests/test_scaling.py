@@ -130,10 +130,20 @@ def test_parquet_parts_and_globs_number_rows_globally(tmp_path):
         assert len(t) == 900 and t.status.tolist().count("invalid_input") == 1
 
 
+def _assert_ranges_are_chunks(source, chunk):
+    from boresight.io.tables import parquet_ranges, read_chunks
+
+    serial = list(read_chunks(source, chunk, "x"))
+    ranges = list(parquet_ranges(source, chunk))
+    assert [f for _, f in serial] == [f for _, f in ranges]
+    assert len(serial) == len(ranges)
+    for (a, _), (r, _) in zip(serial, ranges):
+        assert a.equals(r.read())
+
+
 def test_parquet_ranges_are_the_serial_chunks(tmp_path):
     """A worker reads its chunk of a Parquet source itself (ParquetRange): the very tables the serial reader
     makes, for row groups and chunk sizes that do not line up, across several files."""
-    from boresight.io.tables import parquet_ranges, read_chunks
 
     rng = np.random.default_rng(4)
     d = tmp_path / "parts"
@@ -142,11 +152,7 @@ def test_parquet_ranges_are_the_serial_chunks(tmp_path):
         t = pa.table({"x": rng.normal(size=n), "s": [f"r{i}" for i in range(n)]})
         pq.write_table(t, d / f"part-{k}.parquet", row_group_size=int(rng.integers(1, 700)))
     for chunk in (1, 7, 300, 1000, 5000):
-        serial = list(read_chunks(d, chunk, "x"))
-        ranges = list(parquet_ranges(d, chunk))
-        assert [f for _, f in serial] == [f for _, f in ranges]
-        for (a, _), (r, _) in zip(serial, ranges):
-            assert a.equals(r.read())
+        _assert_ranges_are_chunks(d, chunk)
 
 
 @settings(
@@ -160,7 +166,6 @@ def test_parquet_ranges_are_the_serial_chunks(tmp_path):
 )
 def test_parquet_ranges_hypothesis(tmp_path_factory, files, chunk):
     """Any layout of files and row groups, any chunk size: the workers' chunks are the serial reader's."""
-    from boresight.io.tables import parquet_ranges, read_chunks
 
     d = tmp_path_factory.mktemp("pq")
     for k, (n, rg) in enumerate(files):
@@ -169,10 +174,7 @@ def test_parquet_ranges_hypothesis(tmp_path_factory, files, chunk):
             d / f"p{k}.parquet",
             row_group_size=rg,
         )
-    serial = list(read_chunks(d, chunk, "x"))
-    ranges = list(parquet_ranges(d, chunk))
-    assert [f for _, f in serial] == [f for _, f in ranges]
-    assert all(a.equals(r.read()) for (a, _), (r, _) in zip(serial, ranges))
+    _assert_ranges_are_chunks(d, chunk)
 
 
 def test_parquet_input_on_processes_gives_the_serial_bytes(tmp_path):
@@ -191,37 +193,25 @@ def test_parquet_input_on_processes_gives_the_serial_bytes(tmp_path):
     assert outs[0] == outs[1]
 
 
+def _locate_args(csv, chunk):
+    return [
+        "locate",
+        "--sensor",
+        SENSOR,
+        "--frames",
+        csv,
+        "--height",
+        "1200",
+        "--chunk-rows",
+        chunk,
+    ]
+
+
 def _serial_and(tmp_path, *sched, n=4000, chunk="500"):
     csv = _frames_csv(tmp_path, n, bad_row=123)
-    ref = tmp_path / "serial.csv"
-    r0 = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        csv,
-        "--height",
-        "1200",
-        "--chunk-rows",
-        chunk,
-        "-o",
-        ref,
-    )
-    out = tmp_path / "dask.csv"
-    r1 = run(
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        csv,
-        "--height",
-        "1200",
-        "--chunk-rows",
-        chunk,
-        "-o",
-        out,
-        *sched,
-    )
+    ref, out = tmp_path / "serial.csv", tmp_path / "dask.csv"
+    r0 = run(*_locate_args(csv, chunk), "-o", ref)
+    r1 = run(*_locate_args(csv, chunk), "-o", out, *sched)
     return r0, r1, ref, out
 
 
@@ -307,17 +297,7 @@ def test_a_dask_cluster_gives_the_serial_bytes(tmp_path, cluster):
 def test_a_worker_killed_mid_job_loses_no_row(tmp_path, cluster):
     addr, workers = cluster
     csv = _frames_csv(tmp_path, 150_000, bad_row=123)
-    args = [
-        "locate",
-        "--sensor",
-        SENSOR,
-        "--frames",
-        csv,
-        "--height",
-        "1200",
-        "--chunk-rows",
-        "2000",
-    ]
+    args = _locate_args(csv, "2000")
     ref, out = tmp_path / "serial.csv", tmp_path / "dask.csv"
     r0 = run(*args, "-o", ref)
     # killed 1.5 s into the cluster's run, while tasks of its 75 are in flight

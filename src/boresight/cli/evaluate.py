@@ -21,15 +21,11 @@ from boresight.cli._common import (
     trajectory_options,
 )
 from boresight.geolocate import locate, locate_dem
-from boresight.terrain import DEMFile, open_dem
+from boresight.terrain import open_dem
+from boresight.terrain.dem import posts_around
 
 #: ASPRS Positional Accuracy Standards (2023): at least 30 check points for a statistically meaningful figure.
 MIN_CHECKPOINTS = 30
-
-
-def _report_dem(dem, loc):
-    """The report's hillshade DEM: for a DEM read in windows, the posts around the located points."""
-    return dem.around(loc.lat[loc.ok], loc.lon[loc.ok]) if isinstance(dem, DEMFile) else dem
 
 
 @click.command("evaluate")
@@ -156,7 +152,7 @@ def command(
                 {"located": loc},
                 tables=[("Accuracy", pd.DataFrame(rows))],
                 notes=warnings,
-                dem=_report_dem(dem, loc) if dem_paths else None,
+                dem=posts_around(dem, loc.lat[loc.ok], loc.lon[loc.ok]) if dem_paths else None,
             )
         if plot_path:
             from boresight.geodesy import ecef_from_enu, geodetic2ecef

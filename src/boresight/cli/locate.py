@@ -50,7 +50,8 @@ from boresight.io.tables import (
     sink_format,
 )
 from boresight.io.targets_csv import append_columns
-from boresight.terrain import DEMFile, open_dem
+from boresight.terrain import open_dem
+from boresight.terrain.dem import posts_around
 
 
 def _uncertainty_columns(sensor, frames, located, dem, sigma_h):
@@ -275,16 +276,14 @@ def _locate_chunk(job: _Job, table, first, pre):
 
 
 def _report_dem(dem, table):
-    """The DEM for the report's hillshade: a DEM read in windows gives the window around the located points."""
-    if not isinstance(dem, DEMFile):
-        return dem
+    """The DEM for the report's hillshade: the posts around the located points (:func:`posts_around`)."""
     if "target_lat_deg" not in table or "target_lon_deg" not in table:
         return None
     lat, lon = (
         np.radians(pd.to_numeric(table[c], errors="coerce").to_numpy(float))
         for c in ("target_lat_deg", "target_lon_deg")
     )
-    return dem.around(lat, lon)
+    return posts_around(dem, lat, lon)
 
 
 def _height_sigma(table, first, errors, dem, height_sigma_m):

@@ -234,6 +234,12 @@ class DEM:
         return np.where(status == st.OK, val, 0.0), status
 
 
+def posts_around(dem, lat, lon) -> DEM:
+    """A :class:`DEM` holding the posts around points (rad): a DEM (or None) itself; for a
+    :class:`~boresight.terrain.DEMFile` (a DEM read in windows), its window around them."""
+    return dem if dem is None or isinstance(dem, DEM) else dem.around(lat, lon)
+
+
 def dem_slope(dem: DEM, lat, lon):
     """Terrain slope (∂h/∂east, ∂h/∂north), dimensionless, at points where the DEM has a height.
 
@@ -248,8 +254,7 @@ def dem_slope(dem: DEM, lat, lon):
 
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
-    if not isinstance(dem, DEM):  # a DEMFile: the posts around the points (the same slopes)
-        dem = dem.around(lat, lon)
+    dem = posts_around(dem, lat, lon)  # a DEMFile: its window around the points (the same slopes)
     sl2 = np.sin(lat) ** 2
     w = np.sqrt(1.0 - E2 * sl2)
     m_radius = A * (1.0 - E2) / w**3  # meridian
