@@ -215,6 +215,10 @@ def test_locate_reads_a_large_dem_in_windows_with_the_same_bytes(tmp_path, dem_t
         assert "ERROR: row 42: h_m='bad'" in r.output
         outs[label] = out.read_bytes()
     assert outs["whole"] == outs["windows"] == outs["windows on processes"]
+    # the map report's hillshade comes from the window around the located points
+    r = run(*base, "--dem-memory-mb", "2", "--format", "html", "-o", tmp_path / "r.html")
+    assert r.exit_code == 1 and "located targets" in r.output, r.output
+    assert (tmp_path / "r.html").stat().st_size > 100_000
     t = pd.read_csv(tmp_path / "whole.csv")
     assert (
         3750 < (t.status == "ok").sum() < 3850 and t.ce90_m.notna().sum() > 3750
