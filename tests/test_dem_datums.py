@@ -14,7 +14,7 @@ from rasterio.transform import from_origin
 from boresight import status as st
 from boresight.errors import BoresightWarning, InputError
 from boresight.terrain import dem_from_array, read_dem
-from boresight.terrain.dem import _datum_of, dem_slope
+from boresight.terrain.dem import datum_of, dem_slope
 
 
 def write_tif(
@@ -171,13 +171,13 @@ class _FakeDted:
 
 
 def test_dted_vertical_datum_tags():
-    assert _datum_of(_FakeDted("E96"), None, "t.dt1") == "egm96"
-    assert _datum_of(_FakeDted("MSL"), None, "t.dt1") == "egm96"
-    assert _datum_of(_FakeDted(None), None, "t.dt1") == "egm96"  # the format's default
+    assert datum_of(_FakeDted("E96"), None, "t.dt1") == "egm96"
+    assert datum_of(_FakeDted("MSL"), None, "t.dt1") == "egm96"
+    assert datum_of(_FakeDted(None), None, "t.dt1") == "egm96"  # the format's default
     with pytest.raises(InputError, match="DTED vertical datum tag 'WGE'"):
-        _datum_of(_FakeDted("WGE"), None, "t.dt1")
+        datum_of(_FakeDted("WGE"), None, "t.dt1")
     assert (
-        _datum_of(_FakeDted("WGE"), "ellipsoid", "t.dt1") == "ellipsoid"
+        datum_of(_FakeDted("WGE"), "ellipsoid", "t.dt1") == "ellipsoid"
     )  # the user says what it is
 
 

@@ -237,7 +237,7 @@ def _geometry(sensor: SensorModel, frame: Frames, refraction) -> _Geometry:
 def _refraction_table(g: _Geometry, c2_rng, h_rng, cn_rng):
     """Deviation (apparent − true nadir angle) on a regular grid of (cos 2·azimuth, height, cos nadir angle)
     spanning the ranges, for :func:`boresight._ortho_kernel.project_kernel`."""
-    from boresight.refraction import _msl_sphere, true_to_apparent
+    from boresight.refraction import msl_sphere, true_to_apparent
 
     def nodes(lo, hi, n):
         if hi - lo < 1e-12:
@@ -254,7 +254,7 @@ def _refraction_table(g: _Geometry, c2_rng, h_rng, cn_rng):
     C2, H_, K_ = np.meshgrid(c2, hh, cn, indexing="ij")
     azimuth = 0.5 * np.arccos(np.clip(C2, -1.0, 1.0))
     nadir = np.arccos(np.clip(K_, -1.0, 1.0))
-    radius, h0_msl, ht_msl = _msl_sphere(
+    radius, h0_msl, ht_msl = msl_sphere(
         np.full(C2.shape, g.lat), azimuth, np.full(C2.shape, g.h_cam), H_, g.n_geoid
     )
     app = true_to_apparent(g.atm, radius, h0_msl, nadir, ht_msl)
@@ -515,7 +515,7 @@ def ortho_blocks(
 ) -> Iterator[OrthoBlock]:
     """:func:`ortho` block by block (see there); yields :class:`OrthoBlock` in row-major order.
     ``with_gsd=False`` skips the ground sample distance (``gsd_m`` is then all inf)."""
-    image = _check_image(sensor, image)
+    image = check_image(sensor, image)
     _check_options(dem, height, resampling, max_range_m, occlusion)
     g = _geometry(sensor, frame, refraction)
     transformer = _transformer(grid.crs)
@@ -611,7 +611,7 @@ def mosaic_blocks(
         if k not in images:
             img = items[k][1]
             img = img() if callable(img) else img
-            images[k] = _check_image(sensor, img)
+            images[k] = check_image(sensor, img)
         return images[k]
 
     first = image_of(0)
@@ -813,7 +813,7 @@ def ortho(
     >>> o.grid.crs, o.data.shape[0], bool(o.mask.any())
     ('EPSG:32649', 1, True)
     """
-    image = _check_image(sensor, image)
+    image = check_image(sensor, image)
     if grid is None:
         grid = default_grid(
             sensor,
@@ -854,7 +854,7 @@ def ortho(
     return Ortho(data, status, gsd, u, v, grid, nodata)
 
 
-def _check_image(sensor: SensorModel, image) -> np.ndarray:
+def check_image(sensor: SensorModel, image) -> np.ndarray:
     image = np.asarray(image)
     if image.ndim == 2:
         image = image[None]
@@ -927,7 +927,7 @@ def footprint(sensor, frame, dem=None, height=None, refraction=None, max_range_m
     return u[ok], v[ok], loc.lat[ok], loc.lon[ok]
 
 
-def _default_resolution(sensor, frame, u, v, dem, height, refraction) -> float:
+def default_resolution(sensor, frame, u, v, dem, height, refraction) -> float:
     """The ground sample distance at the image centre, or, where the centre does not reach the ground, at the
     footprint pixel nearest to it (3 significant digits)."""
     cu, cv = sensor.camera.centre_px
@@ -970,7 +970,7 @@ def default_grid(
     if crs in (None, "utm"):
         crs = utm_crs(float(np.median(lat_d)), float(np.median(lon_d)))
     if resolution_m is None:
-        resolution_m = _default_resolution(sensor, frame, u, v, dem, height, refraction)
+        resolution_m = default_resolution(sensor, frame, u, v, dem, height, refraction)
     return grid_for(lat_d, lon_d, crs, resolution_m, dem)
 
 

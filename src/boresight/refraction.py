@@ -431,7 +431,7 @@ def vertical_frame(centre_ecef, direction, engine: str = "numba"):
     return lat, h0, nadir, azimuth, perp, n_geoid
 
 
-def _msl_sphere(lat, azimuth, h0, h_t, n_geoid):
+def msl_sphere(lat, azimuth, h0, h_t, n_geoid):
     """(radius, camera height, target height) of the osculating sphere raised to mean sea level.
 
     The atmosphere is stratified above mean sea level (US-76 is in geopotential height), not above the
@@ -482,7 +482,7 @@ def refract_los(
         )
         return out, reaches
     down = (nadir < np.pi / 2) & (h0 > h_t)
-    radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
+    radius, h0, h_t = msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_true, _ = apparent_to_true(
         atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0)
     )
@@ -499,7 +499,7 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target):
     lat, h0, nadir_true, azimuth, perp, n_geoid = vertical_frame(centre, chord)
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
     down = (nadir_true < np.pi / 2) & (h0 > h_t)
-    radius, h0, h_t = _msl_sphere(lat, azimuth, h0, h_t, n_geoid)
+    radius, h0, h_t = msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_app = true_to_apparent(
         atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0)
     )

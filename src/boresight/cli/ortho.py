@@ -403,14 +403,14 @@ def _ortho_task(job: _OrthoJob, frame, source, target, k):
 def _one(job, frame, image, band_names, target, source) -> str:
     """One frame → its COG at *target*; returns the line to print."""
     from boresight.orthorectify import (
-        _check_image,
+        check_image,
         default_grid,
         default_nodata,
         ortho_blocks,
         write_cog,
     )
 
-    image = _check_image(job.sensor, image)
+    image = check_image(job.sensor, image)
     grid = default_grid(
         job.sensor,
         frame,
@@ -441,8 +441,8 @@ def _one(job, frame, image, band_names, target, source) -> str:
 def _mosaic(job, frames, rows, load, probe, mosaic_path, frames_path) -> int:
     """All rows' frames into one COG; returns the number of rows reported bad."""
     from boresight.orthorectify import (
-        _default_resolution,
         default_nodata,
+        default_resolution,
         footprint,
         grid_for,
         mosaic_blocks,
@@ -461,7 +461,7 @@ def _mosaic(job, frames, rows, load, probe, mosaic_path, frames_path) -> int:
             if lat.size == 0:
                 raise InputError("no part of the image reaches the ground")
             if job.resolution_m is None:
-                resolutions.append(_default_resolution(job.sensor, frame, u, v, **job.kwargs))
+                resolutions.append(default_resolution(job.sensor, frame, u, v, **job.kwargs))
         except InputError as exc:
             click.echo(f"ERROR: {frames_path}: row {k + 1}: {exc}", err=True)
             n_errors += 1

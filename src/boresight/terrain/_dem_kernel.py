@@ -8,11 +8,21 @@ import math
 import numba as nb
 
 from boresight import status as st
-from boresight._numba import parallel_kernel
+from boresight._numba import inline, parallel_kernel
+from boresight.terrain.dem import EDGE_CELLS
 
 _OK = st.OK
 _NODATA = st.NODATA
 _OUTSIDE_DEM = st.OUTSIDE_DEM
+
+
+@inline
+def _snap(f, n):
+    if f < 0.0 and f >= -EDGE_CELLS:
+        return 0.0
+    if f > n - 1 and f <= n - 1 + EDGE_CELLS:
+        return float(n - 1)
+    return f
 
 
 @parallel_kernel
@@ -22,11 +32,16 @@ def dem_height_kernel(lat, lon, g, lat0, lon0, dlat, dlon, n, m, row0, col0, out
     outside_dem, −1 where the cell is not held; height 0 where not ok."""
     nw, mw = g.shape
     two_pi = 2.0 * math.pi
+    span = (m - 1) * dlon
     for k in nb.prange(lat.shape[0]):
         fi = (lat[k] - lat0) / dlat
         x = lon[k] - lon0 + math.pi
-        fj = (x - two_pi * math.floor(x / two_pi)) - math.pi
-        fj = fj / dlon
+        x = (x - two_pi * math.floor(x / two_pi)) - math.pi
+        if span > math.pi and x < 0.0 and x + two_pi <= span * (1 + 1e-12):
+            x += two_pi
+        fj = x / dlon
+        fi = _snap(fi, n)
+        fj = _snap(fj, m)
         if not (fi >= 0.0 and fi <= n - 1 and fj >= 0.0 and fj <= m - 1):
             out_h[k] = 0.0
             out_status[k] = _OUTSIDE_DEM

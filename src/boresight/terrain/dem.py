@@ -40,6 +40,29 @@ __all__ = [
 ]
 
 
+#: a point this many cells (or fewer) outside the outer posts is on them (rounding of lat0 + (n − 1)·Δ)
+EDGE_CELLS = 1e-9
+
+
+def grid_lon(lon, lon0, span):
+    """Longitude *lon* (rad) east of a grid's first column *lon0*, in the grid's own span: wrapped into
+    [−π, π) as before and, for a grid wider than 180° (*span* = (m − 1)·Δλ), a point further east than π
+    from *lon0* taken on its eastern side, so that every longitude the grid covers maps into [0, span]."""
+    x = np.mod(lon - lon0 + np.pi, 2 * np.pi) - np.pi
+    if span > np.pi:
+        with np.errstate(invalid="ignore"):
+            x = np.where((x < 0) & (x + 2 * np.pi <= span * (1 + 1e-12)), x + 2 * np.pi, x)
+    return x
+
+
+def snap_to_edges(f, n):
+    """Fractional post indices within :data:`EDGE_CELLS` of 0 or n − 1 put on those posts (the edge posts
+    are inside the grid, whatever the rounding of their coordinates)."""
+    with np.errstate(invalid="ignore"):
+        f = np.where((f < 0) & (f >= -EDGE_CELLS), 0.0, f)
+        return np.where((f > n - 1) & (f <= n - 1 + EDGE_CELLS), float(n - 1), f)
+
+
 class WindowMiss(Exception):
     """A point or ray of a DEM window reached posts outside the window (internal: the caller reads more)."""
 
@@ -175,8 +198,8 @@ class DEM:
         the posts held.  Raises :class:`WindowMiss` where a point inside the whole grid is outside a window."""
         lat0, lon0, n, m, row0, col0 = self.whole_grid
         fi = (lat - lat0) / self.dlat
-        fj = np.mod(lon - lon0 + np.pi, 2 * np.pi) - np.pi
-        fj = fj / self.dlon
+        fj = grid_lon(lon, lon0, (m - 1) * self.dlon) / self.dlon
+        fi, fj = snap_to_edges(fi, n), snap_to_edges(fj, m)
         with np.errstate(invalid="ignore"):
             inside = (fi >= 0) & (fi <= n - 1) & (fj >= 0) & (fj <= m - 1)
         fi = np.clip(np.nan_to_num(fi), 0, n - 1)
@@ -324,7 +347,7 @@ def dem_from_array(
     )
 
 
-def _datum_of(src, given: str | None, path: str) -> str:
+def datum_of(src, given: str | None, path: str) -> str:
     from_format = _FORMAT_DATUM.get(src.driver)
     if src.driver == "DTED" and given is None:
         vd = (src.tags().get("DTED_VerticalDatum") or "E96").strip()
@@ -368,7 +391,7 @@ HEIGHT_UNITS = {
 PLAUSIBLE_HEIGHT_M = (-12_000.0, 10_000.0)
 
 
-def _is_wgs84_geographic(crs) -> bool:
+def is_wgs84_geographic(crs) -> bool:
     """True for a geographic CRS on the WGS-84 datum (any realisation), Greenwich, in degrees."""
     from pyproj import CRS
 
@@ -384,7 +407,7 @@ def _is_wgs84_geographic(crs) -> bool:
     )
 
 
-def _height_scale(src, path) -> tuple[float, float, str]:
+def height_scale(src, path) -> tuple[float, float, str]:
     """(scale, offset, unit) that turn the band's stored values into metres."""
     scale = float(src.scales[0]) if src.scales and src.scales[0] is not None else 1.0
     offset = float(src.offsets[0]) if src.offsets and src.offsets[0] is not None else 0.0
@@ -475,13 +498,13 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
                 raise InputError(
                     f"{p}: CRS {s.crs} differs from {paths[0]}'s {first.crs}: mosaic tiles must share one"
                 )
-        scales = [_height_scale(s, p) for s, p in zip(sources, paths)]
+        scales = [height_scale(s, p) for s, p in zip(sources, paths)]
         if len(set(scales)) > 1:
             raise InputError(
                 f"DEM tiles have different height scales, offsets or units: {sorted(set(scales))}"
             )
         scale, offset, unit = scales[0]
-        used = {_datum_of(s, datum, str(p)) for s, p in zip(sources, paths)}
+        used = {datum_of(s, datum, str(p)) for s, p in zip(sources, paths)}
         if len(used) > 1:
             raise InputError(f"DEM tiles have different vertical datums {sorted(used)}")
         the_datum = used.pop()
@@ -495,7 +518,7 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
             mosaic, transform = merge(sources, nodata=fill)
             data = mosaic[0].astype(float)
             data[data == fill] = np.nan
-        data, implausible = _to_metres(data, scale, offset)
+        data, implausible = to_metres(data, scale, offset)
         if HEIGHT_UNITS.get(unit.lower(), 1.0) != 1.0:
             warnings.warn(
                 f"{name}: heights in {unit!r} converted to metres (× {HEIGHT_UNITS[unit.lower()]:.7g})",
@@ -507,7 +530,7 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
         if not np.isfinite(data).any():
             raise InputError(f"{name}: no valid height in the DEM (every post is void or no-data)")
         crs = first.crs
-        if not _is_wgs84_geographic(crs):
+        if not is_wgs84_geographic(crs):
             dst_transform, width, height = calculate_default_transform(
                 crs,
                 "EPSG:4326",
@@ -557,7 +580,7 @@ def grid_of(transform, rows: int) -> tuple[float, float, float, float, bool]:
     return lat_top, lon0, -dlat, dlon, False
 
 
-def _to_metres(data, scale, offset):
+def to_metres(data, scale, offset):
     """Stored values → metres; posts outside :data:`PLAUSIBLE_HEIGHT_M` become voids.  Returns (heights,
     (count of those posts, one of their values))."""
     data = data * scale + offset

@@ -26,14 +26,15 @@ from boresight.terrain.dem import (
     HEIGHT_UNITS,
     MEAN_BLOCK_ROWS,
     DEMWindow,
-    _datum_of,
-    _height_scale,
-    _is_wgs84_geographic,
-    _to_metres,
     blocked_sums,
+    datum_of,
+    grid_lon,
     grid_of,
+    height_scale,
+    is_wgs84_geographic,
     mean_of_sums,
     read_dem,
+    to_metres,
     warn_implausible,
 )
 
@@ -115,15 +116,15 @@ class DEMFile:
         self.name = str(path)
         self.memory_mb = float(memory_mb)
         with rasterio.open(path) as src:
-            if src.crs is None or not _is_wgs84_geographic(src.crs):
+            if src.crs is None or not is_wgs84_geographic(src.crs):
                 raise InputError(
                     f"{path}: a DEM read in windows must be on a WGS-84 geographic grid, not {src.crs}: "
                     f"warp it once (gdalwarp -t_srs EPSG:4326 -r bilinear) or give a larger --dem-memory-mb"
                 )
             if src.transform.b != 0 or src.transform.d != 0:
                 raise InputError(f"{path}: rotated rasters are not supported")
-            self._scale, self._offset, unit = _height_scale(src, path)
-            self.datum = _datum_of(src, datum, str(path))
+            self._scale, self._offset, unit = height_scale(src, path)
+            self.datum = datum_of(src, datum, str(path))
             self.sigma_h = float(
                 sigma_h
                 if sigma_h is not None
@@ -192,7 +193,7 @@ class DEMFile:
         file_r0 = g.rows - r1 if g.flip else r0
         with rasterio.open(self.path) as src:
             raw = src.read(1, window=Window(c0, file_r0, c1 - c0, r1 - r0), masked=True)
-        data, implausible = _to_metres(raw.astype(float).filled(np.nan), self._scale, self._offset)
+        data, implausible = to_metres(raw.astype(float).filled(np.nan), self._scale, self._offset)
         if g.flip:
             data = data[::-1]
         h = np.array(data, dtype=float)
@@ -301,7 +302,7 @@ class DEMFile:
 
     def _fractional(self, lat, lon):
         fi = (lat - self.lat0) / self.dlat
-        fj = (np.mod(lon - self.lon0 + np.pi, 2 * np.pi) - np.pi) / self.dlon
+        fj = grid_lon(lon, self.lon0, (self.cols - 1) * self.dlon) / self.dlon
         return fi, fj
 
     def height(self, lat, lon, engine: str = "auto"):

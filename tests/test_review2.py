@@ -1,0 +1,184 @@
+"""Correctness, round 2 (issue 21): each defect the second review found, pinned by a test that failed before its
+fix.  The items' numbers are the issue's."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as hs
+import numpy as np
+import pytest
+
+from boresight import status as st
+from boresight.terrain import DEMFile, read_dem
+from boresight.terrain.dem import dem_from_array
+
+rasterio = pytest.importorskip("rasterio")
+from rasterio.transform import Affine  # noqa: E402
+
+SRC = Path(__file__).parent.parent / "src" / "boresight"
+
+
+def _write_dem(path, h_north_up, west, north, dlon, dlat, south_up=False):
+    """A GeoTIFF of posts *h_north_up* (row 0 north), pixel-is-area cells of dlon × dlat degrees."""
+    h = h_north_up[::-1] if south_up else h_north_up
+    rows, cols = h.shape
+    if south_up:
+        transform = Affine(dlon, 0.0, west, 0.0, dlat, north - rows * dlat)
+    else:
+        transform = Affine(dlon, 0.0, west, 0.0, -dlat, north)
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=cols,
+        height=rows,
+        count=1,
+        dtype="float32",
+        crs="EPSG:4326",
+        transform=transform,
+    ) as f:
+        f.write(h[None].astype("float32"))
+    return path
+
+
+# --- item 2: DEMs wider than 180° of longitude -----------------------------------------------------------
+
+
+def test_global_dem_has_heights_east_of_lon0_plus_180():
+    # a whole-earth grid of 2° posts, post (0, 0) at 89° S, 179° W: 100° E is 279° east of its first column
+    lat0, lon0, d = -89.0, -179.0, 2.0
+    h = 1000.0 + np.arange(90 * 180, dtype=float).reshape(90, 180) % 7
+    dem = dem_from_array(h, lat0, lon0, d, d)
+    lat = np.radians([34.0, -20.0, 0.0, 60.0, 10.0])
+    lon = np.radians([100.0, 178.5, -179.0, 170.0, -100.0])
+    for engine in ("numpy", "numba"):
+        hh, status = dem.height(lat, lon, engine=engine)
+        assert list(status) == [st.OK] * 5, engine
+    # the post at (35° N, 101° E): row 62, column 140
+    hh, status = dem.height(np.radians([35.0]), np.radians([101.0]))
+    assert status[0] == st.OK and hh[0] == h[62, 140]
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    west=hs.floats(-180.0, 180.0),
+    span_lon=hs.sampled_from([0.01, 1.0, 90.0, 179.0, 181.0, 270.0, 359.0, 360.0]),
+    south=hs.floats(-80.0, 70.0),
+    rows=hs.integers(2, 40),
+    cols=hs.integers(2, 60),
+    south_up=hs.booleans(),
+    seed=hs.integers(0, 2**31),
+)
+def test_every_point_inside_any_grid_gets_a_height(
+    tmp_path_factory, west, span_lon, south, rows, cols, south_up, seed
+):
+    """Any grid (360° wide, south-up, across the antimeridian, a post a side to a few dozen): every point
+    between its outer posts has a height, held whole (numpy and compiled) and read in windows."""
+    dlon = span_lon / cols
+    dlat = min(10.0, (89.0 - south)) / rows
+    north = south + rows * dlat
+    rng = np.random.default_rng(seed)
+    h = rng.uniform(0, 3000, (rows, cols))
+    path = _write_dem(
+        tmp_path_factory.mktemp("grid") / "g.tif", h, west, north, dlon, dlat, south_up
+    )
+    whole = read_dem(path, datum="ellipsoid")
+    windows = DEMFile(path, datum="ellipsoid", memory_mb=1e-3)
+    lat_min, lat_max, lon_min, _ = whole.bounds
+    n = 500
+    fi = rng.uniform(0, rows - 1, n)
+    fj = rng.uniform(0, cols - 1, n)
+    # the outer posts themselves, exactly (item 10)
+    fi[:4], fj[:4] = [0, rows - 1, 0, rows - 1], [0, 0, cols - 1, cols - 1]
+    lat = lat_min + fi * whole.dlat
+    lon = np.radians(np.mod(np.degrees(lon_min + fj * whole.dlon) + 180.0, 360.0) - 180.0)
+    for dem, engine in ((whole, "numpy"), (whole, "numba"), (windows, "numpy")):
+        hh, status = dem.height(lat, lon, engine=engine)
+        assert np.all(status == st.OK), (engine, np.flatnonzero(status != st.OK)[:5])
+
+
+def _vrt(path, tiles, width, height, west, north, d):
+    """A GDAL VRT mosaic of (file, x_offset_px, y_offset_px, w, h) tiles: the XML GDAL's gdalbuildvrt writes."""
+    sources = "".join(
+        f"""<SimpleSource><SourceFilename relativeToVRT="1">{Path(f).name}</SourceFilename>
+<SourceBand>1</SourceBand><SrcRect xOff="0" yOff="0" xSize="{w}" ySize="{h}"/>
+<DstRect xOff="{x}" yOff="{y}" xSize="{w}" ySize="{h}"/></SimpleSource>"""
+        for f, x, y, w, h in tiles
+    )
+    path.write_text(
+        f"""<VRTDataset rasterXSize="{width}" rasterYSize="{height}">
+<SRS>EPSG:4326</SRS><GeoTransform>{west}, {d}, 0, {north}, 0, {-d}</GeoTransform>
+<VRTRasterBand dataType="Float32" band="1">{sources}</VRTRasterBand></VRTDataset>"""
+    )
+    return path
+
+
+def test_global_vrt_read_in_windows(tmp_path):
+    """A whole-earth VRT of two hemispheres held whole and read in windows (--dem-memory-mb): heights, first
+    hits and the triangulation's DEM prior east of lon0 + 180° (100° E) as west of it."""
+    from boresight.terrain import open_dem
+
+    d = 0.5
+    h = 500.0 + np.arange(360 * 720, dtype=float).reshape(360, 720) % 11
+    _write_dem(tmp_path / "w.tif", h[:, :360], -180.0, 90.0, d, d)
+    _write_dem(tmp_path / "e.tif", h[:, 360:], 0.0, 90.0, d, d)
+    vrt = _vrt(
+        tmp_path / "earth.vrt",
+        [("w.tif", 0, 0, 360, 360), ("e.tif", 360, 0, 360, 360)],
+        720,
+        360,
+        -180.0,
+        90.0,
+        d,
+    )
+    whole = open_dem(vrt, datum="ellipsoid")
+    windows = open_dem(vrt, datum="ellipsoid", memory_mb=0.5)
+    assert isinstance(windows, DEMFile) and not isinstance(whole, DEMFile)
+    lat = np.radians([34.25, -45.3, 12.0, 60.1])
+    lon = np.radians([100.25, 179.7, -100.0, 150.0])
+    for dem in (whole, windows):
+        hh, status = dem.height(lat, lon)
+        assert list(status) == [st.OK] * 4
+        assert hh[0] == pytest.approx(h[111, 560], abs=1e-9)  # the post at 34.25° N, 100.25° E
+
+
+# --- item 10: edge posts are inside ------------------------------------------------------------------------
+
+
+def test_north_and_east_edge_posts_are_inside():
+    # spacings whose multiples do not round back: lat0 + (n − 1)·Δ lands a hair past the last post
+    dem = dem_from_array(np.ones((4, 5)), 33.1, 107.3, 0.1, 0.1)
+    lat_n = dem.lat0 + 3 * dem.dlat
+    lon_e = dem.lon0 + 4 * dem.dlon
+    lat = np.array([lat_n, lat_n, dem.lat0, np.nextafter(lat_n, 9.0)])
+    lon = np.array([lon_e, dem.lon0, lon_e, lon_e])
+    for engine in ("numpy", "numba"):
+        _, status = dem.height(lat, lon, engine=engine)
+        assert list(status[:3]) == [st.OK] * 3, engine
+
+
+# --- item 14: no private names across modules ----------------------------------------------------------
+
+
+def test_no_private_names_imported_across_modules():
+    """A name starting with one underscore is private to its module; kernels (``_*_kernel`` modules, private
+    themselves) share their inlined helpers with each other."""
+    found = []
+    for path in SRC.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("boresight"):
+                if node.module.rsplit(".", 1)[-1].startswith("_"):
+                    continue
+                found += [
+                    f"{path.relative_to(SRC)}: {node.module}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_")
+                    and not a.name.startswith("__")
+                    and not (node.module == "boresight" and a.name in {"_formulas"})
+                ]
+    assert found == []
