@@ -403,7 +403,12 @@ def test_cli_writes_a_cloud_optimized_geotiff(tmp_path):
     with rasterio.open(out) as src:
         assert src.tags(ns="IMAGE_STRUCTURE")["LAYOUT"] == "COG"
         assert src.tags(ns="IMAGE_STRUCTURE")["COMPRESSION"] == "DEFLATE"
-        assert src.count == 4 and src.dtypes[0] == "uint8" and src.nodata == 0
+        # black is data: no value is declared no-data; the dataset's mask is the status band's "visible"
+        assert src.count == 4 and src.dtypes[0] == "uint8" and src.nodata is None
+        assert all(f == [rasterio.enums.MaskFlags.per_dataset] for f in src.mask_flag_enums)
+        mask = src.dataset_mask()
+        gx, gy = (float(t) for t in src.tags()["GROUND_PIXEL_SIZE_M"].split())
+        assert src.tags()["PIXEL_SIZE_CRS_UNITS"].endswith(" metre")
         assert src.descriptions == ("red", "green", "blue", "status")
         assert src.block_shapes[0] == (512, 512) or max(src.width, src.height) <= 512
         assert src.crs.to_epsg() == 32649
@@ -415,6 +420,7 @@ def test_cli_writes_a_cloud_optimized_geotiff(tmp_path):
     status = data[3]
     assert set(np.unique(status).tolist()) <= {1, 3}
     assert np.all(data[2][status == 1] == 77) and np.all(data[:3][:, status != 1] == 0)
+    assert np.array_equal(mask == 255, status == 1) and 0.999 < gx / src.res[0] < 1.001
     # the same as the API
     from boresight.io.images import read_image
 

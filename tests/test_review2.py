@@ -182,3 +182,84 @@ def test_no_private_names_imported_across_modules():
                     and not (node.module == "boresight" and a.name in {"_formulas"})
                 ]
     assert found == []
+
+
+# --- item 1: ortho resolution is metres on the ground, whatever the CRS ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "crs",
+    ["utm", "EPSG:4326", "EPSG:3857", "+proj=utm +zone=49 +datum=WGS84 +units=us-ft +no_defs"],
+    ids=["utm", "degrees", "web-mercator", "utm-us-feet"],
+)
+def test_ortho_pixels_are_resolution_m_on_the_ground(crs, tmp_path):
+    """15 m asked → the pixel spacing at the grid's centre measured along geodesics by pyproj (independent
+    of the grid code) is 15 m ± 2 % in x and y; the COG's tags say it in metres and in CRS units."""
+    import pyproj
+    from tests.test_ortho import SENSOR, aim
+
+    import boresight as bs
+    from boresight.orthorectify import ortho_blocks, write_cog
+
+    frame = aim(34.2, 108.2, 8000.0, 34.2, 108.35, 200.0)
+    o = bs.ortho(
+        SENSOR, frame, np.ones((1, 300, 400), np.uint8), height=200.0, crs=crs, resolution_m=15.0
+    )
+    t, g = o.grid.transform, o.grid
+    inv = pyproj.Transformer.from_crs(
+        pyproj.CRS.from_user_input(g.crs), "EPSG:4326", always_xy=True
+    )
+    geod = pyproj.Geod(ellps="WGS84")
+    c, r = g.width // 2, g.height // 2
+    x = t.c + t.a * (np.array([c, c + 1, c, c]) + 0.5)
+    y = t.f + t.e * (np.array([r, r, r, r + 1]) + 0.5)
+    lon, lat = inv.transform(x, y)
+    dx = geod.inv(lon[0], lat[0], lon[1], lat[1])[2]
+    dy = geod.inv(lon[2], lat[2], lon[3], lat[3])[2]
+    assert abs(dx / 15.0 - 1) < 0.02 and abs(dy / 15.0 - 1) < 0.02, (dx, dy)
+    assert 150 < g.width * g.height < 400  # 18 × 12 in UTM; not 1 × 1 pixel of 13.8°
+    out = tmp_path / "o.tif"
+    write_cog(
+        out,
+        ortho_blocks(SENSOR, frame, np.ones((1, 300, 400), np.uint8), g, height=200.0),
+        g,
+        1,
+        np.uint8,
+        None,
+    )
+    with rasterio.open(out) as src:
+        gx, gy = (float(v) for v in src.tags()["GROUND_PIXEL_SIZE_M"].split())
+        assert abs(gx - dx) < 0.05 and abs(gy - dy) < 0.05
+        unit = src.tags()["PIXEL_SIZE_CRS_UNITS"].split(" ", 2)[2]
+    assert unit == {"EPSG:4326": "degree", "utm": "metre", "EPSG:3857": "metre"}.get(
+        crs, "US survey foot"
+    )
+
+
+# --- item 4: black is data in 8- and 16-bit orthos -----------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_black_pixels_are_data_not_nodata(dtype, tmp_path):
+    """A frame with a black quarter: every visible pixel is valid in GDAL's mask (25 % were nodata)."""
+    from tests.test_ortho import SENSOR, aim
+
+    import boresight as bs
+    from boresight.orthorectify import declared_nodata, ortho_blocks, write_cog
+
+    frame = aim(34.2, 108.2, 8000.0, 34.2, 108.35, 200.0)
+    img = np.full((1, 300, 400), 200, dtype)
+    img[:, :150, :200] = 0
+    o = bs.ortho(SENSOR, frame, img, height=200.0)
+    out = tmp_path / "o.tif"
+    blocks = ortho_blocks(SENSOR, frame, img, o.grid, height=200.0)
+    write_cog(out, blocks, o.grid, 1, dtype, declared_nodata(dtype))
+    with rasterio.open(out) as src:
+        band = src.read(1, masked=True)
+        status = src.read(2)
+    visible = status == 1
+    black = visible & (band.data == 0)
+    assert black.sum() > 0.15 * visible.sum()  # the black quarter is there …
+    assert (
+        not band.mask[visible].any() and band.mask[~visible].all()
+    )  # … and valid; the rest masked

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 import contextlib
 from dataclasses import dataclass, field
+from functools import cached_property
 import math
 import os
 import tempfile
@@ -55,6 +56,7 @@ __all__ = [
     "write_cog",
     "STATUS_NAMES",
     "RESAMPLING",
+    "declared_nodata",
 ]
 
 #: the status band's codes
@@ -110,7 +112,25 @@ class OrthoGrid:
 
     @property
     def resolution(self) -> tuple[float, float]:
+        """Pixel size (x, y) in the CRS's units (metres, US feet, degrees …)."""
         return abs(self.transform.a), abs(self.transform.e)
+
+    @cached_property
+    def ground_resolution(self) -> tuple[float, float]:
+        """Pixel size (x, y) on the ground at the grid's centre, m (the CRS's units × its scale there)."""
+        x = self.transform.c + self.transform.a * self.width / 2
+        y = self.transform.f + self.transform.e * self.height / 2
+        mx, my = metres_per_unit(self.crs, x, y, self.resolution)
+        return mx * self.resolution[0], my * self.resolution[1]
+
+    def tags(self) -> dict:
+        """What the pixel size is, for a product's tags: on the ground at the centre and in CRS units."""
+        gx, gy = self.ground_resolution
+        rx, ry = self.resolution
+        return {
+            "GROUND_PIXEL_SIZE_M": f"{gx:.6g} {gy:.6g}",
+            "PIXEL_SIZE_CRS_UNITS": f"{rx:.12g} {ry:.12g} {crs_unit(self.crs)}",
+        }
 
     def windows(self, block: int = BLOCK) -> Iterator[tuple[int, int, int, int]]:
         """(row0, col0, rows, cols) blocks covering the grid, row by row."""
@@ -296,7 +316,7 @@ def _transformer(crs):
 
 def _ground(grid, transformer, dem, height, row0, col0, rows, cols):
     """(lat, lon, h, ok) of the block's pixel centres, flat arrays, and the lattice (lat, lon nodes)."""
-    step = lattice_step(max(grid.resolution))
+    step = lattice_step(max(grid.ground_resolution))
     lat_n, lon_n = _lattice(grid, transformer, row0, col0, rows, cols, step)
     n = rows * cols
     lat = np.empty(n)
@@ -446,8 +466,17 @@ def _dtype_range(dtype):
 
 
 def default_nodata(dtype) -> float:
-    """NaN for floating-point images, 0 for integer ones."""
+    """The fill of pixels without data: NaN for floating-point images, 0 for integer ones."""
     return math.nan if np.issubdtype(np.dtype(dtype), np.floating) else 0.0
+
+
+def declared_nodata(dtype, nodata: float | None = None) -> float | None:
+    """The no-data value a COG declares: *nodata* where the user gave one, NaN for floating-point images and
+    None for integer ones — black is data, so their empty pixels are told by the dataset's mask (the status
+    band's ``visible``), not by a value."""
+    if nodata is not None:
+        return float(nodata)
+    return math.nan if np.issubdtype(np.dtype(dtype), np.floating) else None
 
 
 class _Block(NamedTuple):
@@ -522,7 +551,7 @@ def ortho_blocks(
     nodata = default_nodata(image.dtype) if nodata is None else float(nodata)
     lo, hi = _dtype_range(image.dtype)
     spec = _Spec(RESAMPLING[resampling], lo, hi, nodata, max_range_m, occlusion)
-    res_x, res_y = grid.resolution
+    res_x, res_y = grid.ground_resolution
     for row0, col0, rows, cols in grid.windows(block):
         lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
         block_ = _Block(lat, lon, h, ok, lattice, rows, cols)
@@ -620,7 +649,7 @@ def mosaic_blocks(
     lo, hi = _dtype_range(dtype)
     spec = _Spec(RESAMPLING[resampling], lo, hi, nodata, max_range_m, occlusion)
     transformer = _transformer(grid.crs)
-    res_x, res_y = grid.resolution
+    res_x, res_y = grid.ground_resolution
     for row0, col0, rows, cols in grid.windows(block):
         lat, lon, h, ok, lattice = _ground(grid, transformer, dem, height, row0, col0, rows, cols)
         block_ = _Block(lat, lon, h, ok, lattice, rows, cols)
@@ -673,6 +702,10 @@ def write_cog(
 ):
     """Write blocks (:class:`OrthoBlock` or :class:`MosaicBlock`) as a Cloud-Optimized GeoTIFF at *path*.
 
+    *nodata* is declared on every band; None (integer images by default, :func:`declared_nodata`) declares
+    none and writes a per-dataset mask instead, valid where the status is ``visible``.  The grid's pixel size
+    (on the ground and in CRS units, :meth:`OrthoGrid.tags`) goes into the tags.
+
     Bands: the image's, then one per name in *extra* (``status``; ``source`` for a mosaic), all in *dtype*
     (the caller widens it where the extra bands would not fit).  The blocks go to a tiled GeoTIFF beside *path*, which GDAL's
     COG driver then copies (DEFLATE, 512-pixel tiles, overviews by nearest neighbour so that the status
@@ -698,7 +731,7 @@ def write_cog(
     interp = _colorinterp(names[:bands]) + [ColorInterp.undefined] * len(extra)
     rgb = {"PHOTOMETRIC": "RGB", "ALPHA": "UNSPECIFIED"} if ColorInterp.red in interp else {}
     try:
-        with rasterio.Env(GDAL_CACHEMAX=256):
+        with rasterio.Env(GDAL_CACHEMAX=256, GDAL_TIFF_INTERNAL_MASK=True):
             profile = dict(
                 driver="GTiff",
                 width=grid.width,
@@ -707,13 +740,14 @@ def write_cog(
                 dtype=out_dtype.name,
                 crs=grid.crs,
                 transform=grid.transform,
-                nodata=nodata,
                 tiled=True,
                 blockxsize=512,
                 blockysize=512,
                 BIGTIFF="IF_SAFER",
                 **rgb,
             )
+            if nodata is not None:
+                profile["nodata"] = nodata
             with rasterio.open(stage, "w", **profile) as dst:
                 for b in blocks:
                     rows, cols = b.status.shape
@@ -725,10 +759,14 @@ def write_cog(
                     )
                     for k, name in enumerate(extra):
                         dst.write(getattr(b, name).astype(out_dtype), bands + 1 + k, window=win)
+                    if nodata is None:
+                        dst.write_mask(
+                            np.where(b.status == ORTHO_VISIBLE, 255, 0).astype(np.uint8), window=win
+                        )
                 for k, name in enumerate(names):
                     dst.set_band_description(k + 1, name)
                 dst.colorinterp = interp
-                dst.update_tags(**(tags or {}))
+                dst.update_tags(**{**grid.tags(), **(tags or {})})
                 for k, name in enumerate(extra):
                     dst.update_tags(bands + 1 + k, ROLE=name)
             with atomic_path(target) as tmp:
@@ -974,8 +1012,54 @@ def default_grid(
     return grid_for(lat_d, lon_d, crs, resolution_m, dem)
 
 
+def crs_unit(crs) -> str:
+    """The name of a CRS's first axis unit (``metre``, ``US survey foot``, ``degree`` …)."""
+    import pyproj
+
+    return pyproj.CRS.from_user_input(crs).axis_info[0].unit_name
+
+
+def metres_per_unit(crs, x, y, step=(1.0, 1.0)) -> tuple[float, float]:
+    """Metres on the ground per CRS unit along x and y at (x, y) in *crs*: geodesic lengths on WGS 84 of a
+    *step* (CRS units) centred there — the unit (feet, degrees) and the projection's scale (Mercator's 1/cos φ)
+    together."""
+    import pyproj
+
+    inv = pyproj.Transformer.from_crs(pyproj.CRS.from_user_input(crs), "EPSG:4326", always_xy=True)
+    geod = pyproj.Geod(ellps="WGS84")
+    sx, sy = step
+    lon, lat = inv.transform(
+        np.array([x - sx / 2, x + sx / 2, x, x]), np.array([y, y, y - sy / 2, y + sy / 2])
+    )
+    _, _, dx = geod.inv(lon[0], lat[0], lon[1], lat[1])
+    _, _, dy = geod.inv(lon[2], lat[2], lon[3], lat[3])
+    if not (np.isfinite(dx) and np.isfinite(dy) and dx > 0 and dy > 0):
+        raise InputError(f"--crs {crs}: no scale at the grid's centre ({x:g}, {y:g})")
+    return float(dx / sx), float(dy / sy)
+
+
+#: a projected CRS whose scale at the grid's centre is within this of 1 (UTM, national grids) keeps pixels of
+#: whole CRS metres (15 m → 15 CRS metres, as GIS grids are laid); beyond it (Web Mercator, …) the scale counts
+SCALE_KEPT = 0.01
+
+
+def pixel_size_for(crs, x, y, resolution_m) -> tuple[float, float]:
+    """Pixel size (x, y) in *crs* units for pixels of *resolution_m* on the ground at (x, y)."""
+    import pyproj
+
+    c = pyproj.CRS.from_user_input(crs)
+    mx, my = metres_per_unit(c, x, y, (1.0, 1.0) if c.is_projected else (1e-5, 1e-5))
+    if c.is_projected:
+        unit = c.axis_info[0].unit_conversion_factor
+        if abs(mx / unit - 1) <= SCALE_KEPT and abs(my / unit - 1) <= SCALE_KEPT:
+            mx = my = unit
+    return resolution_m / mx, resolution_m / my
+
+
 def grid_for(lat_deg, lon_deg, crs, resolution_m, dem=None) -> OrthoGrid:
-    """The grid of *resolution_m* covering points (degrees) in *crs*, clipped to the DEM's bounds."""
+    """The grid covering points (degrees) in *crs*, clipped to the DEM's bounds, of pixels *resolution_m*
+    on the ground at its centre whatever the CRS's units and scale (degrees, feet, Mercator); a projected CRS
+    whose scale there is within :data:`SCALE_KEPT` of 1 (UTM) keeps pixels of *resolution_m* CRS metres."""
     from affine import Affine
     import pyproj
 
@@ -1007,13 +1091,14 @@ def grid_for(lat_deg, lon_deg, crs, resolution_m, dem=None) -> OrthoGrid:
         y0, y1 = max(y0, np.nanmin(ey)), min(y1, np.nanmax(ey))
         if not (x1 > x0 and y1 > y0):
             raise InputError("ortho: the footprint does not overlap the DEM")
-    r = float(resolution_m)
-    x0 = math.floor(x0 / r) * r
-    y1 = math.ceil(y1 / r) * r
-    width = max(1, math.ceil((x1 - x0) / r))
-    height = max(1, math.ceil((y1 - y0) / r))
+    rx, ry = pixel_size_for(crs, 0.5 * (x0 + x1), 0.5 * (y0 + y1), float(resolution_m))
+    x0 = math.floor(x0 / rx) * rx
+    y1 = math.ceil(y1 / ry) * ry
+    width = max(1, math.ceil((x1 - x0) / rx))
+    height = max(1, math.ceil((y1 - y0) / ry))
     if width * height > 1 << 34:
         raise InputError(
-            f"ortho grid {width} × {height} at {r} m: too large; give a coarser --resolution-m or --max-range-m"
+            f"ortho grid {width} × {height} at {resolution_m} m: too large; give a coarser --resolution-m or "
+            "--max-range-m"
         )
-    return OrthoGrid(str(crs), Affine(r, 0.0, x0, 0.0, -r, y1), width, height)
+    return OrthoGrid(str(crs), Affine(rx, 0.0, x0, 0.0, -ry, y1), width, height)

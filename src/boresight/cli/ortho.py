@@ -135,7 +135,11 @@ def _resolve(path, base: Path) -> Path:
     help="Ground farther from the camera is left out (status beyond_range); clips the default grid.",
 )
 @click.option(
-    "--nodata", type=float, default=None, help="Default: NaN (float images), 0 (integers)."
+    "--nodata",
+    type=float,
+    default=None,
+    help="A value declared no-data. Default: NaN for float images; integer images declare none (black is "
+    "data): empty pixels are 0 and masked by the COG's mask, the status band's 'visible'.",
 )
 @click.option(
     "--occlusion",
@@ -404,6 +408,7 @@ def _one(job, frame, image, band_names, target, source) -> str:
     """One frame → its COG at *target*; returns the line to print."""
     from boresight.orthorectify import (
         check_image,
+        declared_nodata,
         default_grid,
         default_nodata,
         ortho_blocks,
@@ -434,13 +439,27 @@ def _one(job, frame, image, band_names, target, source) -> str:
         **job.kwargs,
     )
     tags = _tags(**job.tags_common, extra={"POSE": _pose_tag(frame), "IMAGE": source})
-    write_cog(target, blocks, grid, image.shape[0], image.dtype, nd, tags, band_names)
-    return f"{target}: {grid.width} × {grid.height} px at {grid.resolution[0]:g} m, {grid.crs}"
+    write_cog(
+        target,
+        blocks,
+        grid,
+        image.shape[0],
+        image.dtype,
+        declared_nodata(image.dtype, job.nodata),
+        tags,
+        band_names,
+    )
+    return f"{target}: {grid.width} × {grid.height} px at {_ground_px(grid)}, {grid.crs}"
+
+
+def _ground_px(grid) -> str:
+    return f"{grid.ground_resolution[0]:.3g} m"
 
 
 def _mosaic(job, frames, rows, load, probe, mosaic_path, frames_path) -> int:
     """All rows' frames into one COG; returns the number of rows reported bad."""
     from boresight.orthorectify import (
+        declared_nodata,
         default_nodata,
         default_resolution,
         footprint,
@@ -516,14 +535,14 @@ def _mosaic(job, frames, rows, load, probe, mosaic_path, frames_path) -> int:
         grid,
         first.shape[0],
         dtype,
-        nd,
+        declared_nodata(dtype, job.nodata),
         tags,
         first_names or (),
         extra=("status", "source"),
     )
     click.echo(
         f"{mosaic_path}: {len(items)} frames, {grid.width} × {grid.height} px at "
-        f"{grid.resolution[0]:g} m, {grid.crs}",
+        f"{_ground_px(grid)}, {grid.crs}",
         err=True,
     )
     return n_errors
