@@ -423,4 +423,7 @@ def test_locate_dem_in_chunks_equals_one_pass(rugged, monkeypatch):
             50 if kw.get("method") else 250
         )
         for f in ("lat", "lon", "h", "slant_range", "status"):
-            assert np.array_equal(getattr(whole, f), getattr(parts, f)), (kw, f)
+            assert np.array_equal(getattr(whole, f), getattr(parts, f), equal_nan=f != "status"), (
+                kw,
+                f,
+            )

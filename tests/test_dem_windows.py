@@ -71,7 +71,7 @@ SENSOR_1K = SensorModel(Camera.from_focal_mm(1000, 1000, 100.0, 10.0))
 
 def _equal(a, b):
     return all(
-        np.array_equal(getattr(a, f), getattr(b, f))
+        np.array_equal(getattr(a, f), getattr(b, f), equal_nan=f != "status")
         for f in ("lat", "lon", "h", "slant_range", "status")
     )
 

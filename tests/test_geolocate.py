@@ -225,7 +225,10 @@ def test_locate_statuses(plain_sensor):
         "invalid_input",
         "invalid_input",
     ]
-    assert np.all(np.isfinite(loc.lat)) and np.all(np.isfinite(loc.slant_range))
+    # a failed ray is no place: NaN coordinates and range with its status (issue 21 item 11: was 0, 0)
+    bad = ~loc.ok
+    for a in (loc.lat, loc.lon, loc.h, loc.slant_range):
+        assert np.all(np.isnan(a[bad])) and np.all(np.isfinite(a[~bad]))
     # the good row is the same as when located alone
     alone = locate(plain_sensor, frames.take(np.array([0])), 0.0)
     assert alone.lat[0] == loc.lat[0] and alone.lon[0] == loc.lon[0]

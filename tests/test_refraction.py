@@ -127,7 +127,7 @@ def test_inverse_and_roundtrip_with_refraction(rng):
         geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h),
         axis=-1,
     )
-    assert np.median(shift[ok]) > 0.1  # it does something
+    assert np.median(shift[ok & plain.ok]) > 0.1  # it does something
 
 
 def test_compiled_path_integral_matches_numpy_reference():

@@ -263,3 +263,103 @@ def test_black_pixels_are_data_not_nodata(dtype, tmp_path):
     assert (
         not band.mask[visible].any() and band.mask[~visible].all()
     )  # … and valid; the rest masked
+
+
+# --- item 13: a sample made by the tool raises no false alarm ----------------------------------------------
+
+
+def test_paper_sec4_sample_raises_no_outlier_alarm(tmp_path):
+    from tests._factories import run
+
+    r = run("simulate", "paper-sec4", "-o", tmp_path / "ps4")
+    assert r.exit_code == 0, r.output
+    assert "outliers 0" in r.output and "flagged as outliers" not in r.output, r.output
+
+
+def test_outlier_rule_false_alarm_rate_over_a_whole_set():
+    """Seeded: 2 000 clean sets of 5 000 whitened 2-D residuals; a set with any flag ≤ 1 % of the time
+    (the old 3.72 σ rule flagged 5 a set on average)."""
+    from boresight.calibrate.result import outlier_threshold
+
+    rng = np.random.default_rng(21)
+    t = outlier_threshold(5000)
+    norms = np.sqrt(rng.chisquare(2, size=(2000, 5000)))
+    alarms = np.mean((norms > t).any(axis=1))
+    assert 0.005 < alarms < 0.015  # measured 0.0100 (expected 1 − (1 − 0.01/5000)^5000 = 0.00995)
+    assert np.mean((norms > 3.7169).sum(axis=1)) == pytest.approx(5.0, rel=0.05)
+
+
+# --- item 12: a wrong or unreachable scheduler is exit 2 naming the address -------------------------------
+
+
+@pytest.mark.parametrize("server", ["garbage", "silent", "closed"])
+def test_wrong_or_unreachable_scheduler_is_exit_2(server, monkeypatch):
+    """Only on loopback: a plain TCP server the test starts on 127.0.0.1 that answers garbage or nothing,
+    and a closed port."""
+    pytest.importorskip("distributed")
+    import socket
+    import threading
+    import time
+
+    from tests._factories import FRAMES, SENSOR, run
+
+    import boresight.cli._parallel as par
+
+    monkeypatch.setattr(par, "CONNECT_TIMEOUT_S", 3.0)
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+    held = []
+    if server == "closed":
+        srv.close()
+    else:
+        srv.listen(4)
+        srv.settimeout(10)
+
+        def serve():
+            for _ in range(4):
+                try:
+                    c, _ = srv.accept()
+                except OSError:
+                    return
+                held.append(c)
+                if server == "garbage":
+                    c.sendall(b"\xff" * 64 + b"HTTP/1.1 200 OK\r\n\r\n")
+
+        threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{port}"
+    t0 = time.monotonic()
+    r = run(
+        "locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "0", "--scheduler", address
+    )
+    took = time.monotonic() - t0
+    for c in held:
+        c.close()
+    if server != "closed":
+        srv.close()
+    assert r.exit_code == 2 and address in r.output and "Traceback" not in r.output, r.output
+    assert took < 3.0 + 5.0, took
+
+
+# --- item 11: a failed ray is no place ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("surface", ["height", "refracted", "dem", "msl"])
+def test_failed_rays_are_nan_not_null_island(surface):
+    import boresight as bs
+    from boresight.uncertainty import predict_uncertainty
+
+    s = bs.SensorModel(bs.Camera.from_focal_mm(1000, 1000, 100.0, 10.0), "roll-pitch")
+    f = bs.Frames.from_degrees([95.0, 34.0], 108.0, 5000.0, 0, 0, 0, [[0, 0], [0, 0]], 499.5, 499.5)
+    dem = dem_from_array(np.full((50, 50), 0.0), 33.9, 107.9, 0.004, 0.004)
+    r = {
+        "height": lambda: bs.locate(s, f, height=0.0),
+        "refracted": lambda: bs.locate(s, f, height=0.0, refraction=bs.STANDARD),
+        "dem": lambda: bs.locate(s, f, dem=dem),
+        "msl": lambda: bs.locate_msl(s, f, 0.0),
+    }[surface]()
+    assert list(r.status) == [st.INVALID_INPUT, st.OK]
+    for a in (r.lat, r.lon, r.h, r.slant_range):
+        assert np.isnan(a[0]) and np.isfinite(a[1])
+    u = predict_uncertainty(s, f, r.lat, r.lon, r.h, sigma_h=5.0)
+    assert np.isnan(u.ce90[0]) and np.isnan(u.le90[0]) and np.isfinite(u.ce90[1])

@@ -94,6 +94,8 @@ def test_geoparquet_output_is_valid_and_geopandas_reads_it(tmp_path):
     assert col["crs"]["id"] == {"authority": "EPSG", "code": 4979}
     df = t.to_pandas()
     ok = df.status == "ok"
+    # ISO WKB, as GeoParquet 1.1 requires: little-endian, type 1001 (Point Z), not EWKB's 0x80000001
+    assert all(b[:5] == b"\x01\xe9\x03\x00\x00" and len(b) == 29 for b in df.geometry[ok])
     pts = shapely.from_wkb(df.geometry[ok])
     assert np.allclose(shapely.get_x(pts), df.target_lon_deg[ok])
     assert np.allclose(shapely.get_z(pts), df.target_h_m[ok])

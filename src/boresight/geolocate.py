@@ -37,11 +37,11 @@ class Located:
     Attributes
     ----------
     lat, lon : ndarray
-        Geodetic latitude and longitude, rad (0 where status is not ok).
+        Geodetic latitude and longitude, rad; NaN where the status is not ok (a failed ray is no place).
     h : ndarray
-        Ellipsoidal height, m.
+        Ellipsoidal height, m (NaN where not ok).
     slant_range : ndarray
-        Distance from the projection centre, m.
+        Distance from the projection centre, m (NaN where not ok).
     status : ndarray of int8
         :mod:`boresight.status` codes; ``status.names(status)`` for strings.
     """
@@ -55,6 +55,14 @@ class Located:
     @property
     def ok(self) -> np.ndarray:
         return self.status == st.OK
+
+    def failed_as_nan(self) -> Located:
+        """This result with every non-ok row's coordinates and range NaN (in place)."""
+        bad = self.status != st.OK
+        if np.any(bad):
+            for a in (self.lat, self.lon, self.h, self.slant_range):
+                a[bad] = np.nan
+        return self
 
     @property
     def lat_deg(self) -> np.ndarray:
@@ -155,7 +163,7 @@ def locate_dem(
             surface,
             Hit(*(getattr(out, f)[rows] for f in ("lat", "lon", "h", "slant_range", "status"))),
         )
-    return out
+    return out.failed_as_nan()
 
 
 def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
@@ -210,7 +218,7 @@ def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
             return got
 
         source.march((box, status == st.OK), dst, run)
-    return out
+    return out.failed_as_nan()
 
 
 def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
@@ -334,7 +342,7 @@ def locate(
     bad = status != st.OK
     lat, lon, h, t = hit.lat, hit.lon, hit.h, hit.t
     for arr in (lat, lon, h, t):
-        arr[bad] = 0.0
+        arr[bad] = np.nan
     return Located(lat, lon, h, t, status)
 
 
@@ -405,7 +413,7 @@ def locate_msl(
     status[out.ok & ~np.isfinite(n_hit)] = st.NODATA
     status[(status == st.OK) & ~settled] = st.NOT_CONVERGED
     bad = status != st.OK
-    lat, lon, h, t = (np.where(bad, 0.0, a) for a in (out.lat, out.lon, out.h, out.slant_range))
+    lat, lon, h, t = (np.where(bad, np.nan, a) for a in (out.lat, out.lon, out.h, out.slant_range))
     return Located(lat, lon, h, t, status.astype(np.int8))
 
 
@@ -435,7 +443,7 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
         t,
         out_status,
     )
-    return Located(lat, lon, h, t, out_status)
+    return Located(lat, lon, h, t, out_status).failed_as_nan()
 
 
 def _beyond_horizon(centre, target, h_t):

@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from scipy.stats import chi2
 
 from boresight.errors import InputError
 from boresight.parameters import BY_NAME, PARAMETERS, parameter
@@ -19,11 +18,30 @@ __all__ = [
     "summarize_fit",
     "diagnose",
     "OUTLIER_PROBABILITY",
+    "FAMILY_FALSE_ALARM",
+    "outlier_threshold",
     "CORRELATION_WARN",
 ]
 
-#: An observation is flagged when its whitened residual norm exceeds the χ²(2) quantile of this probability.
+#: An observation is flagged when its whitened residual norm exceeds the χ²(2) quantile of this probability,
+#: or of 1 − FAMILY_FALSE_ALARM / K over K observations where that is higher (:func:`outlier_threshold`).
 OUTLIER_PROBABILITY = 0.999
+#: the chance that a set of observations with no blunder in it has any flagged (Šidák/Bonferroni over K)
+FAMILY_FALSE_ALARM = 0.01
+
+
+def outlier_threshold(k: int) -> float:
+    """Whitened residual norm (σ) above which one of *k* observations is flagged: the χ²(2) quantile of
+    max(:data:`OUTLIER_PROBABILITY`, 1 − :data:`FAMILY_FALSE_ALARM` / k) — 3.72 σ up to 10 observations,
+    5.12 σ for 5 000, so that a clean set raises a false alarm with probability ≤ 1 % whatever its size.
+
+    >>> round(outlier_threshold(1), 2), round(outlier_threshold(5000), 2)
+    (3.72, 5.12)
+    """
+    p = max(OUTLIER_PROBABILITY, 1.0 - FAMILY_FALSE_ALARM / max(int(k), 1))
+    return math.sqrt(-2.0 * math.log1p(-p))  # χ²(2) is exponential: its p quantile is −2 ln(1 − p)
+
+
 #: |correlation| above this gets a warning (MODEL.md §9).
 CORRELATION_WARN = 0.95
 
@@ -151,7 +169,7 @@ def summarize_fit(
     cond = float(sn.max() / sn.min()) if sn.min() > 0 else math.inf
     norm = np.sqrt(np.sum(resid_w**2, axis=1))
     dof = max(resid_w.size - n_par, 1)
-    threshold = math.sqrt(chi2.ppf(OUTLIER_PROBABILITY, 2))
+    threshold = outlier_threshold(norm.size)
     return FitStatistics(
         cov,
         sigma,
@@ -232,6 +250,8 @@ def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
     if fit.outlier.any():
         warnings.append(
             f"{int(fit.outlier.sum())} observation(s) flagged as outliers (whitened residual > "
-            f"{math.sqrt(chi2.ppf(OUTLIER_PROBABILITY, 2)):.2f} σ): check those GCP identifications"
+            f"{outlier_threshold(fit.outlier.size):.2f} σ, which a set of {fit.outlier.size} "
+            f"observations without blunders exceeds anywhere with probability ≤ {FAMILY_FALSE_ALARM:.0%}): check "
+            "those GCP identifications"
         )
     return warnings

@@ -53,6 +53,85 @@ def scheduler_options(f):
     )(f)
 
 
+#: how long a remote scheduler has to answer before the command gives up (exit 2)
+CONNECT_TIMEOUT_S = 15.0
+
+
+def _remote_client(distributed, where: str, address=None, scheduler_file=None):
+    """A Client of a running scheduler; whatever goes wrong — nothing listening, not a Dask scheduler on that
+    port (garbage where a message length should be), no answer within :data:`CONNECT_TIMEOUT_S` — is a usage
+    error naming *where*, never a traceback."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if address is not None:
+        url = urlsplit(address)
+        try:
+            host, port = url.hostname, url.port
+        except ValueError:
+            host = port = None
+        if not host or not port:
+            raise click.BadParameter(
+                f"{address!r}: expected tcp://HOST:PORT", param_hint="--scheduler"
+            )
+        try:
+            with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S) as sock:
+                if url.scheme == "tcp":
+                    _dask_greeting(sock, address)
+        except OSError as exc:
+            raise click.UsageError(
+                f"cannot reach the Dask scheduler at {address}: {exc.strerror or exc}"
+            ) from None
+    import threading
+
+    got = {}
+
+    def connect():
+        try:
+            got["client"] = distributed.Client(
+                address, scheduler_file=scheduler_file, timeout=f"{CONNECT_TIMEOUT_S:g}s"
+            )
+        except (
+            Exception,
+            MemoryError,
+        ) as exc:  # MemoryError: a huge 'length' from a non-Dask server
+            got["error"] = exc
+
+    thread = threading.Thread(target=connect, daemon=True)
+    thread.start()
+    thread.join(CONNECT_TIMEOUT_S + 5.0)
+    if "client" not in got:
+        exc = got.get("error", TimeoutError("no answer"))
+        raise click.UsageError(
+            f"no Dask scheduler answers at {where} ({type(exc).__name__}: {str(exc)[:200]}; waited at "
+            f"most {CONNECT_TIMEOUT_S:g} s): is that the scheduler's address?"
+        )
+    return got["client"]
+
+
+def _dask_greeting(sock, address: str) -> None:
+    """A Dask scheduler speaks first: its handshake, a message of a few dozen bytes behind an 8-byte
+    little-endian length.  Silence or another length is not one (said before distributed tries to read it)."""
+    head = b""
+    try:
+        while len(head) < 8:
+            part = sock.recv(8 - len(head))
+            if not part:
+                break
+            head += part
+    except TimeoutError:
+        raise click.UsageError(
+            f"no Dask scheduler at {address}: something accepts connections there but said nothing in "
+            f"{CONNECT_TIMEOUT_S:g} s"
+        ) from None
+    n = int.from_bytes(head, "little") if len(head) == 8 else 0
+    if not 0 < n < 1 << 20:
+        raise click.UsageError(
+            f"no Dask scheduler at {address}: what answers there does not speak Dask's protocol "
+            f"(first bytes {head.hex() or 'none'}); is that the scheduler's address?"
+        )
+
+
 @contextlib.contextmanager
 def open_client(scheduler: str, scheduler_file: str | None, workers: int | None):
     """A ``distributed.Client`` for the options, or None for serial; the local cluster is shut down after."""
@@ -82,9 +161,9 @@ def open_client(scheduler: str, scheduler_file: str | None, workers: int | None)
     cluster = None
     try:
         if scheduler_file is not None:
-            client = distributed.Client(scheduler_file=scheduler_file, timeout="30s")
+            client = _remote_client(distributed, scheduler_file, scheduler_file=scheduler_file)
         elif scheduler.startswith(("tcp://", "tls://")):
-            client = distributed.Client(scheduler, timeout="30s")
+            client = _remote_client(distributed, scheduler, address=scheduler)
         else:
             processes = scheduler == "processes"
             kwargs = dict(

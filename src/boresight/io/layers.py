@@ -232,7 +232,7 @@ def write_layers(layers: dict, path) -> None:
                 for name in LAYERS:
                     layer = layers[name]
                     geom = (
-                        shapely.to_wkb(layer["geometry"], output_dimension=3)
+                        shapely.to_wkb(layer["geometry"], output_dimension=3, flavor="iso")
                         if len(layer["geometry"])
                         else np.array([], dtype=object)
                     )
@@ -264,7 +264,9 @@ def write_layers(layers: dict, path) -> None:
                         "frame_id", np.full(len(layer["geometry"]), "", dtype=object)
                     )
                     fids.extend(list(fid))
-                wkb = shapely.to_wkb(np.array(geoms, dtype=object), output_dimension=3)
+                wkb = shapely.to_wkb(
+                    np.array(geoms, dtype=object), output_dimension=3, flavor="iso"
+                )
                 write(
                     str(target),
                     wkb,

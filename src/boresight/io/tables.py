@@ -197,7 +197,7 @@ def _wkb_points(lon, lat, h=None):
             if h is not None
             else shapely.points(lon[ok], lat[ok])
         )
-        out[ok] = shapely.to_wkb(pts, include_srid=False)
+        out[ok] = shapely.to_wkb(pts, include_srid=False, flavor="iso")
     return out
 
 
