@@ -363,3 +363,47 @@ def test_failed_rays_are_nan_not_null_island(surface):
         assert np.isnan(a[0]) and np.isfinite(a[1])
     u = predict_uncertainty(s, f, r.lat, r.lon, r.h, sigma_h=5.0)
     assert np.isnan(u.ce90[0]) and np.isnan(u.le90[0]) and np.isfinite(u.ce90[1])
+
+
+# --- item 9: triangulation with a DEM prior converges --------------------------------------------------
+
+
+def test_dem_prior_triangulation_converges_and_is_the_minimum():
+    """Two looks 7° apart, 2 px pixel noise, the DEM prior (σ 8 m): plain Gauss–Newton left 51 of 400
+    targets not_converged (limit cycles of 25/36 m steps over the bilinear DEM's kinks); now all converge,
+    and Nelder–Mead on the same cost (whitened image residuals + prior) finds nothing lower."""
+    from scipy.optimize import minimize
+
+    import boresight as bs
+    from boresight.calibrate.nonlinear import noise_whitening, whiten
+    from boresight.geodesy import ecef2geodetic, geodetic2ecef
+    from boresight.jacobian import projection_jacobian
+    from boresight.simulate.multilook import multilook_scenario
+    from boresight.triangulate import triangulate
+
+    sc = multilook_scenario(400, looks=2, transit_km=6.1, seed=3, pixel_px=2.0)
+    dem, sigma = sc.dem_survey, 8.0
+    ids, tri = triangulate(
+        sc.sensor, sc.frames, sc.target_id, refraction=sc.refraction, dem=dem, height_sigma_m=sigma
+    )
+    assert np.all(tri.status == st.OK), np.bincount(tri.status)
+    for t in range(0, 400, 50):
+        f = sc.frames.take(np.flatnonzero(sc.target_id == ids[t]))
+        x0 = geodetic2ecef(tri.lat[t : t + 1], tri.lon[t : t + 1], tri.h[t : t + 1])[0]
+
+        def cost(dx):
+            lat, lon, h = ecef2geodetic((x0 + dx)[None])
+            p = bs.project(sc.sensor, f, lat, lon, h, refraction=sc.refraction)
+            jac = projection_jacobian(sc.sensor, f, lat, lon, h, [], engine="numba")
+            r = whiten(np.stack([f.u - p.u, f.v - p.v], 1), *noise_whitening(sc.sensor, jac.d_meas))
+            hp, _ = dem.height(lat, lon)
+            return float(np.sum(r**2) + ((hp[0] - h[0]) / sigma) ** 2)
+
+        res = minimize(
+            cost,
+            np.array([20.0, -15.0, 10.0]),
+            method="Nelder-Mead",
+            options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 4000},
+        )
+        assert cost(np.zeros(3)) <= res.fun + 1e-6, t
+        assert np.linalg.norm(res.x) < 0.05, (t, res.x)  # the same point (≤ 5 cm)

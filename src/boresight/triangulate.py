@@ -32,7 +32,9 @@ __all__ = ["Triangulated", "triangulate", "LOSSES", "FLAG_SIGMA"]
 LOSSES = ("linear", "huber", "soft_l1")
 #: whitened residual above which a look is flagged (√χ²₂(0.999))
 FLAG_SIGMA = math.sqrt(-2.0 * math.log(1e-3))
-_MAX_ITER = 50
+_MAX_ITER = 100
+#: the first damping of a refused Levenberg–Marquardt step (relative to the normal matrix's diagonal)
+_LAMBDA0 = 1e-3
 _TOL_M = 1e-4
 #: central-difference step of the projection's derivative with respect to the target, m (a linear map there)
 _STEP_M = 0.5
@@ -222,41 +224,70 @@ def triangulate(
         look_ok = usable & (ps != st.BEHIND_CAMERA) & np.isfinite(pred).all(axis=1) & active[group]
         return r, np.linalg.norm(r, axis=1), look_ok, pred, safe, white
 
+    def normal_equations(x, excluded):
+        """Gauss–Newton normal matrix, gradient and robust cost per target at x (IRLS weights at x)."""
+        r, r_norm, look_ok, pred, safe, white = residuals(x)
+        j = np.empty((n, 2, 3))
+        for a in range(3):
+            d = np.zeros(3)
+            d[a] = _STEP_M
+            up, _ = _project(sensor, frames, safe + d, refraction)
+            dn, _ = _project(sensor, frames, safe - d, refraction)
+            j[:, :, a] = (up - dn) / (2 * _STEP_M)
+        jw = whiten(j, *white)
+        use = look_ok & ~excluded
+        weights = np.where(use, _weights(np.nan_to_num(r_norm), loss, f_scale), 0.0)
+        wj = jw * weights[:, None, None]
+        normal = np.zeros((t, 3, 3))
+        grad = np.zeros((t, 3))
+        np.add.at(normal, group, np.einsum("nki,nkj->nij", wj, jw))
+        np.add.at(grad, group, np.einsum("nki,nk->ni", wj, np.nan_to_num(r)))
+        cost = _cost(r_norm, use, group, t, loss, f_scale)
+        if prior_sigma is not None:
+            pr, pj = _prior(x, dem, height, prior_sigma)
+            normal += pj[:, :, None] * pj[:, None, :]
+            grad += pj * pr[:, None]
+            cost += pr * pr
+        return normal, grad, cost
+
+    def cost_at(x, excluded):
+        _, r_norm, look_ok, _, _, _ = residuals(x)
+        cost = _cost(r_norm, look_ok & ~excluded, group, t, loss, f_scale)
+        if prior_sigma is not None:
+            cost += _prior(x, dem, height, prior_sigma)[0] ** 2
+        return cost
+
     def solve(x, excluded):
+        """Levenberg–Marquardt per target: a Gauss–Newton step (λ = 0) while it lowers the cost; a step that
+        does not is refused and retried with the normal matrix's diagonal damped by λ (×10 each refusal, ÷10
+        after a success).  A DEM prior's bilinear kinks made plain Gauss–Newton cycle between two points."""
         converged = np.zeros(t, dtype=bool)
+        lam = np.zeros(t)
         normal = np.zeros((t, 3, 3))
         for _ in range(_MAX_ITER):
-            r, r_norm, look_ok, pred, safe, white = residuals(x)
-            j = np.empty((n, 2, 3))
-            for a in range(3):
-                d = np.zeros(3)
-                d[a] = _STEP_M
-                up, _ = _project(sensor, frames, safe + d, refraction)
-                dn, _ = _project(sensor, frames, safe - d, refraction)
-                j[:, :, a] = (up - dn) / (2 * _STEP_M)
-            jw = whiten(j, *white)
-            use = look_ok & ~excluded
-            weights = np.where(use, _weights(np.nan_to_num(r_norm), loss, f_scale), 0.0)
-            wj = jw * weights[:, None, None]
-            normal = np.zeros((t, 3, 3))
-            grad = np.zeros((t, 3))
-            np.add.at(normal, group, np.einsum("nki,nkj->nij", wj, jw))
-            np.add.at(grad, group, np.einsum("nki,nk->ni", wj, np.nan_to_num(r)))
-            if prior_sigma is not None:
-                pr, pj = _prior(x, dem, height, prior_sigma)
-                normal += pj[:, :, None] * pj[:, None, :]
-                grad += pj * pr[:, None]
+            normal, grad, cost = normal_equations(x, excluded)
             solvable = active & ~converged
+            damped = normal + lam[:, None, None] * (normal * np.eye(3))
             dx = np.zeros((t, 3))
             with np.errstate(all="ignore"):
-                ok_n = solvable & (np.abs(np.linalg.det(normal)) > 0)
+                ok_n = solvable & (np.abs(np.linalg.det(damped)) > 0)
                 if np.any(ok_n):
-                    dx[ok_n] = np.linalg.solve(normal[ok_n], grad[ok_n][:, :, None])[:, :, 0]
+                    dx[ok_n] = np.linalg.solve(damped[ok_n], grad[ok_n][:, :, None])[:, :, 0]
             # a step never longer than _MAX_STEP_M: a weak depth (a prior far down the ray) converges, not jumps
             size = np.linalg.norm(dx, axis=1, keepdims=True)
             dx = np.where(size > _MAX_STEP_M, dx * (_MAX_STEP_M / np.maximum(size, 1e-300)), dx)
-            x = np.where(solvable[:, None], x + dx, x)
-            converged |= active & (np.linalg.norm(dx, axis=1) < _TOL_M)
+            small = np.linalg.norm(dx, axis=1) < _TOL_M
+            trial = solvable & ~small
+            better = np.ones(t, dtype=bool)
+            if np.any(trial):
+                x_try = np.where(trial[:, None], x + dx, x)
+                with np.errstate(invalid="ignore"):
+                    better = ~trial | (cost_at(x_try, excluded) < cost) | ~np.isfinite(cost)
+            take = solvable & better
+            x = np.where(take[:, None], x + dx, x)
+            lam = np.where(take, lam / 10.0, np.maximum(lam * 10.0, _LAMBDA0))
+            lam = np.where(lam < _LAMBDA0, 0.0, lam)
+            converged |= active & small
             if np.all(converged | ~active):
                 break
         return x, normal, converged
@@ -304,6 +335,19 @@ def triangulate(
     return ids, Triangulated(lat, lon, h, n_looks, n_flagged, angle, rms, status, cov_enu, flagged)
 
 
+def _cost(r_norm, use, group, t, loss, f_scale):
+    """Σ ρ(‖r‖) over each target's used looks, ρ the loss whose IRLS weights :func:`_weights` gives
+    (linear r², huber r² then 2f·r − f², soft_l1 2f²(√(1 + (r/f)²) − 1))."""
+    r = np.where(use, np.nan_to_num(r_norm), 0.0)
+    if loss == "linear":
+        rho = r * r
+    elif loss == "huber":
+        rho = np.where(r <= f_scale, r * r, 2.0 * f_scale * r - f_scale * f_scale)
+    else:
+        rho = 2.0 * f_scale * f_scale * (np.sqrt(1.0 + (r / f_scale) ** 2) - 1.0)
+    return np.bincount(group, weights=np.where(use, rho, 0.0), minlength=t)
+
+
 def _prior(x, dem, height, sigma):
     """Whitened residual (h_prior − h(X))/σ and its gradient in ECEF, per target."""
     good = np.all(np.isfinite(x), axis=1)
@@ -312,10 +356,10 @@ def _prior(x, dem, height, sigma):
     e = ecef_from_enu(lat, lon)
     up = e[..., :, 2]
     if dem is not None:
-        from boresight.terrain.dem import dem_slope
+        from boresight.terrain.dem import cell_slope
 
         hp, s = dem.height(lat, lon)
-        slope = np.nan_to_num(dem_slope(dem, lat, lon))
+        slope = np.nan_to_num(cell_slope(dem, lat, lon))  # the interpolant's own derivative
         grad = up - slope[:, 0:1] * e[..., :, 0] - slope[:, 1:2] * e[..., :, 1]
         use = good & (s == st.OK)
     else:

@@ -305,6 +305,25 @@ def dem_slope(dem: DEM, lat, lon):
     return out
 
 
+def cell_slope(dem, lat, lon):
+    """Slope (∂h/∂east, ∂h/∂north) of the bilinear interpolant :meth:`DEM.height` itself, in the cell holding
+    each point: the exact derivative of the heights a fit is given (a Gauss–Newton step on a DEM height
+    converges on it), where :func:`dem_slope` smooths over two post spacings.  NaN where there is no height."""
+    from boresight import status as st
+    from boresight.geodesy.ellipsoid import E2, A
+
+    lat = np.asarray(lat, dtype=float)
+    lon = np.asarray(lon, dtype=float)
+    dem = posts_around(dem, lat, lon)
+    _, s0 = dem.height(lat, lon)
+    d_lat, d_lon = _cell_gradient(dem, lat, lon)
+    w = np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack([d_lon / (A / w * np.cos(lat)), d_lat / (A * (1.0 - E2) / w**3)], axis=-1)
+    out[s0 != st.OK] = np.nan
+    return out
+
+
 def _cell_gradient(dem: DEM, lat, lon):
     """(∂h/∂lat, ∂h/∂lon) per radian of the bilinear interpolant in the cell holding each point."""
     _, i0, j0, ti, tj = dem._cells_of(lat, lon)
