@@ -107,6 +107,8 @@ def make_ts(
 
 _LENGTHS = {
     2: 8,
+    136: 4,
+    137: 8,
     5: 2,
     6: 2,
     7: 2,
@@ -140,6 +142,8 @@ def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = 
         n = _LENGTHS[tag]
         if kind == "raw":
             raw = int(value).to_bytes(n, "big")
+        elif kind == "int":
+            raw = int(value).to_bytes(n, "big", signed=True)
         elif kind == "u":
             lo, hi = par
             raw = int(round((value - lo) / (hi - lo) * (2 ** (8 * n) - 1))).to_bytes(n, "big")

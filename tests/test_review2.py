@@ -407,3 +407,54 @@ def test_dem_prior_triangulation_converges_and_is_the_minimum():
         )
         assert cost(np.zeros(3)) <= res.fun + 1e-6, t
         assert np.linalg.norm(res.x) < 0.05, (t, res.x)  # the same point (≤ 5 cm)
+
+
+# --- item 7: ST 0601 time is MISP time (ST 0603), with tags 136 and 137 ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "case, tag2, extra, option, expect, warned",
+    [
+        # 2020-09-13T12:26:40Z is POSIX 1 600 000 000 s; TAI − UTC = 37 s then, so MISP time 1 600 000 037 s
+        ("misp, no tag 136: the table", 1_600_000_037_000_000, {}, None, "12:26:40.000000", True),
+        ("misp told, no warning", 1_600_000_037_000_000, {}, "misp", "12:26:40.000000", False),
+        (
+            "tag 136 and 137 as ST 0601 writes them",
+            1_600_000_037_000_000,
+            {"leap_seconds": -37, "correction_offset_us": 250},
+            None,
+            "12:26:40.000250",
+            False,
+        ),
+        ("an encoder writing POSIX", 1_600_000_000_000_000, {}, "posix", "12:26:40.000000", False),
+    ],
+)
+def test_klv_time_is_utc_from_misp_time(tmp_path, case, tag2, extra, option, expect, warned):
+    import pandas as pd
+    from tests._factories import run
+    from tests._media import synthetic_flight
+
+    packets, _ = synthetic_flight(4, t0_us=tag2, **extra)
+    path = tmp_path / "f.klv"
+    path.write_bytes(b"".join(p for p, _ in packets))
+    out = tmp_path / "f.csv"
+    args = ["klv", path, "-o", out] + (["--klv-time", option] if option else [])
+    r = run(*args)
+    assert r.exit_code == 0, r.output
+    t = pd.read_csv(out)
+    assert t["time"][0] == f"2020-09-13T{expect}+00:00", case
+    assert t["klv_precision_time_us"][0] == tag2
+    assert t["klv_time_scale"][0] == (
+        "posix" if option == "posix" else "misp+tag136" if extra else "misp+table"
+    )
+    assert ("no packet carries tag 136" in r.output) == warned, r.output
+
+
+def test_tai_minus_utc_table_and_the_leap_second_boundary():
+    from boresight.io.misp_time import packet_utc_us, tai_minus_utc
+
+    assert tai_minus_utc(1483228799) == 36 and tai_minus_utc(1483228800) == 37
+    assert tai_minus_utc(1341100800) == 35 and tai_minus_utc(63072000) == 10
+    # the MISP time of 2017-01-01T00:00:00Z and of the second before it (36 s then)
+    assert packet_utc_us(1_483_228_837_000_000) == 1_483_228_800_000_000
+    assert packet_utc_us(1_483_228_835_000_000) == 1_483_228_799_000_000

@@ -179,6 +179,15 @@ def read_targets(path, mapping: dict[str, str], frame_index_base: int) -> pd.Dat
     is_flag=True,
     help="Keep packets whose BCC-16 checksum does not verify.",
 )
+@click.option(
+    "--klv-time",
+    "klv_time",
+    type=click.Choice(["misp", "posix"]),
+    default=None,
+    help="What tag 2 holds: misp (ST 0603, the standard: UTC = tag 2 + tag 137 + tag 136, else − TAI−UTC "
+    "from the leap-second table) or posix (an encoder that writes UTC microseconds).  Default misp, with a "
+    "warning when no packet carries tag 136 (docs/klv.md, Time).",
+)
 @scheduler_options
 def command(
     klv_path,
@@ -197,6 +206,7 @@ def command(
     target_columns,
     frame_index_base,
     accept_bad_checksum,
+    klv_time,
     scheduler,
     scheduler_file,
     workers,
@@ -232,6 +242,7 @@ def command(
             target_columns=target_columns,
             frame_index_base=frame_index_base,
             accept_bad_checksum=accept_bad_checksum,
+            klv_time=klv_time,
             scheduler="serial",
             scheduler_file=None,
             workers=None,
@@ -289,9 +300,11 @@ def command(
             videos = [s for s in streams if s.kind == "video"]
             # pass 1, streamed: what time alignment needs (checksum, time stamp, PTS) — a few bytes a packet
             ok_flags, times, pts = array("b"), array("d"), array("d")
+            has_leap = False
             spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)  # the KLV bytes, for pass 2
             for p, unit_pts in _container_packets(klv_path, info.index, problems, spool):
                 ok_flags.append(p.checksum_ok)
+                has_leap = has_leap or p.values.get("leap_seconds") is not None
                 t_us = p.values.get("precision_time_us")
                 times.append(np.nan if t_us is None else float(t_us))
                 pts.append(np.nan if unit_pts is None else unit_pts)
@@ -309,6 +322,7 @@ def command(
         for p in problems:
             click.echo(f"ERROR: {klv_path}: {p}", err=True)
         if kind == "klv":
+            has_leap = any(p.values.get("leap_seconds") is not None for p in packets)
             ok_flags = np.array([p.checksum_ok for p in packets], dtype=bool)
             times = np.array(
                 [
@@ -340,6 +354,7 @@ def command(
                 [None if not np.isfinite(x) else int(x) for x in times_us],
             )
         pts_s = pts_s - klv_latency_ms / 1000.0
+        time_scale = _time_scale(klv_path, klv_time, has_leap, times_us)
         gap_note = metadata_gaps(
             np.asarray(times, dtype=float)
         )  # every decoded packet, kept or not
@@ -362,6 +377,7 @@ def command(
                     pts_s=pts_s[first : first + len(chunk)],
                     pts_source=source[first : first + len(chunk)],
                     first_index=first,
+                    time_scale=time_scale,
                 )
                 hfov = (
                     hfov
@@ -430,6 +446,24 @@ def command(
 
 #: packets decoded into rows at a time when streaming a video's KLV to CSV (bounds memory)
 CHUNK_PACKETS = 5000
+
+
+def _time_scale(klv_path, klv_time, has_leap, times_us) -> str:
+    """--klv-time, or misp with one warning where no packet says (tag 136) how its tag 2 relates to UTC."""
+    if klv_time is not None:
+        return klv_time
+    finite = times_us[np.isfinite(times_us)]
+    if finite.size and not has_leap:
+        from boresight.io.misp_time import packet_utc_us, tai_minus_utc
+
+        leap = tai_minus_utc(packet_utc_us(int(finite[0])) / 1e6)
+        click.echo(
+            f"warning: {klv_path}: no packet carries tag 136 (Leap Seconds): tag 2 read as MISP time "
+            f"(ST 0603), UTC = tag 2 − {leap} s; if this encoder writes POSIX time give --klv-time posix "
+            "(--klv-time misp silences this)",
+            err=True,
+        )
+    return "misp"
 
 
 def _container_packets(path, index, problems, spool=None):

@@ -34,8 +34,8 @@ __all__ = [
 UNIVERSAL_KEY = bytes.fromhex("060E2B34020B01010E01030101000000")
 _KEY_TAIL = UNIVERSAL_KEY[5:]  # what survives when the first bytes were cut off
 
-# tag → (name, kind, parameter): kinds "str"; "raw" (unsigned integer as is); "u" (unsigned, mapped to
-# [lo, hi]); "s" (signed, mapped to ±range, error value = most negative)
+# tag → (name, kind, parameter): kinds "str"; "raw" (unsigned integer as is); "int" (signed integer as is);
+# "u" (unsigned, mapped to [lo, hi]); "s" (signed, mapped to ±range, error value = most negative)
 TAGS: dict[int, tuple[str, str, object]] = {
     2: ("precision_time_us", "raw", None),
     3: ("mission_id", "str", None),
@@ -90,6 +90,8 @@ TAGS: dict[int, tuple[str, str, object]] = {
     89: ("corner4_lon_deg", "s", 180.0),
     90: ("platform_pitch_full_deg", "s", 90.0),
     91: ("platform_roll_full_deg", "s", 90.0),
+    136: ("leap_seconds", "int", None),
+    137: ("correction_offset_us", "int", None),
 }
 
 
@@ -157,6 +159,8 @@ def _value(kind: str, param, raw: bytes):
     n = len(raw)
     if kind == "raw":
         return int.from_bytes(raw, "big")
+    if kind == "int":
+        return int.from_bytes(raw, "big", signed=True)
     if kind == "u":
         lo, hi = param
         return lo + int.from_bytes(raw, "big") * (hi - lo) / (2 ** (8 * n) - 1)

@@ -25,14 +25,14 @@ target error estimates (45/46) and time (2) pass through with a ``klv_`` prefix.
 
 from __future__ import annotations
 
-import datetime as dt
-
 import numpy as np
 import pandas as pd
 
 from boresight.camera import Camera
+from boresight.errors import InputError
 from boresight.geodesy.geoid import egm96
 from boresight.io import frames_csv as fc
+from boresight.io.misp_time import TIME_SCALES, iso_utc, packet_utc_us, tai_minus_utc
 from boresight.sensor import SensorModel
 
 __all__ = [
@@ -113,9 +113,51 @@ def _get(values: dict, *names):
 
 
 def _iso(time_us) -> str:
-    if time_us is None:
-        return ""
-    return dt.datetime.fromtimestamp(time_us / 1e6, dt.UTC).isoformat(timespec="microseconds")
+    """A raw POSIX-microsecond time (already UTC) as ISO 8601."""
+    return iso_utc(time_us)
+
+
+def stream_time_scale(packets, time_scale: str | None) -> str:
+    """The scale a stream's tag 2 is read on: *time_scale* where the caller chose one; else ``misp`` (ST 0603),
+    with one warning when no packet carries tag 136 — nothing in the stream then says whether its encoder
+    wrote MISP or POSIX time (docs/klv.md, "Time")."""
+    if time_scale is not None:
+        if time_scale not in TIME_SCALES:
+            raise InputError(f"--klv-time {time_scale!r}: expected one of {', '.join(TIME_SCALES)}")
+        return time_scale
+    timed = [p for p in packets if p.values.get("precision_time_us") is not None]
+    if timed and not any(p.values.get("leap_seconds") is not None for p in timed):
+        import warnings
+
+        from boresight.errors import BoresightWarning
+
+        t = packet_utc_us(timed[0].values["precision_time_us"])
+        warnings.warn(
+            "KLV time: no packet carries tag 136 (Leap Seconds), so tag 2 is read as MISP time (ST 0603) "
+            f"and UTC = tag 2 − {tai_minus_utc(t / 1e6)} s (TAI − UTC then); an encoder that writes POSIX "
+            "time needs --klv-time posix (time_scale='posix'), --klv-time misp silences this",
+            BoresightWarning,
+            stacklevel=3,
+        )
+    return "misp"
+
+
+def vmti_utc_us(vs, poses: pd.DataFrame):
+    """UTC (POSIX µs) of an ST 0903 set's time stamp (MISP time too, without a tag 136 of its own): on the
+    scale its stream's ST 0601 packets were read on."""
+    scales = poses["klv_time_scale"] if "klv_time_scale" in poses else ()
+    scale = "posix" if any(str(x) == "posix" for x in scales) else "misp"
+    return packet_utc_us(vs.precision_time_us, scale=scale)
+
+
+def packet_time(values: dict, scale: str):
+    """(UTC POSIX µs or None, how it was derived) of one packet's values."""
+    t = values.get("precision_time_us")
+    if t is None:
+        return None, ""
+    leap = values.get("leap_seconds")
+    how = "posix" if scale == "posix" else ("misp+tag136" if leap is not None else "misp+table")
+    return packet_utc_us(t, leap, values.get("correction_offset_us"), scale), how
 
 
 def packet_poses(
@@ -125,14 +167,18 @@ def packet_poses(
     pts_s=None,
     pts_source=None,
     first_index: int = 0,
+    time_scale: str | None = None,
 ) -> pd.DataFrame:
-    """One row per packet: ``frame_id`` (``P`` + the packet's number, from *first_index*), ``time``, the pose
-    columns, ``klv_status``/``klv_problem`` and the ``klv_*`` pass-through columns; ``pts_s``/``pts_source``
-    when given (video)."""
+    """One row per packet: ``frame_id`` (``P`` + the packet's number, from *first_index*), ``time`` (UTC, from
+    tag 2 on *time_scale*: :func:`stream_time_scale`), the pose columns, ``klv_status``/``klv_problem`` and
+    the ``klv_*`` pass-through columns (``klv_precision_time_us`` the raw tag 2, ``klv_time_scale`` how
+    ``time`` was derived); ``pts_s``/``pts_source`` when given (video)."""
     geoid = geoid or egm96()
+    scale = stream_time_scale(packets, time_scale)
     rows = []
     for k, p in enumerate(packets):
         v = p.values
+        utc_us, time_how = packet_time(v, scale)
         lat, lon = _get(v, "sensor_lat_deg"), _get(v, "sensor_lon_deg")
         if v.get("sensor_ellipsoid_height_m") is not None:
             h, h_msl, h_source = v["sensor_ellipsoid_height_m"], np.nan, "tag75_hae"
@@ -145,7 +191,7 @@ def packet_poses(
             hfov, hfov_source = float(hfov_deg), "--hfov-deg"
         row = {
             "frame_id": f"P{first_index + k:05d}",
-            "time": _iso(v.get("precision_time_us")),
+            "time": iso_utc(utc_us),
             "lat_deg": lat,
             "lon_deg": lon,
             "h_m": h,
@@ -169,6 +215,8 @@ def packet_poses(
             "klv_frame_center_h_m": _get(v, "frame_center_hae_m"),
             "klv_target_ce90_m": _get(v, "target_ce90_m"),
             "klv_target_le90_m": _get(v, "target_le90_m"),
+            "klv_precision_time_us": v.get("precision_time_us"),
+            "klv_time_scale": time_how,
         }
         for c in range(1, 5):
             full_lat, full_lon = v.get(f"corner{c}_lat_deg"), v.get(f"corner{c}_lon_deg")
@@ -181,6 +229,10 @@ def packet_poses(
     table = pd.DataFrame(rows)
     if table.empty:
         return table
+    table["klv_precision_time_us"] = pd.array(
+        [None if x is None or x != x else int(x) for x in table["klv_precision_time_us"]],
+        dtype="Int64",
+    )
     # MSL heights (tag 15) → ellipsoidal with N under the sensor, all packets at once
     msl = table["_h_msl"].to_numpy(dtype=float)
     use = np.isfinite(msl)
@@ -261,9 +313,11 @@ def frames_from_packets(
     points: str = "centre",
     geoid=None,
     hfov_deg: float | None = None,
+    time_scale: str | None = None,
 ) -> pd.DataFrame:
-    """A frames table (text-ready DataFrame) from decoded packets (see the module docstring)."""
-    poses = packet_poses(packets, geoid, hfov_deg)
+    """A frames table (text-ready DataFrame) from decoded packets (see the module docstring); *time_scale*:
+    :func:`stream_time_scale`."""
+    poses = packet_poses(packets, geoid, hfov_deg, time_scale=time_scale)
     if points == "vmti":
         return vmti_rows(packets, poses, width_px)
     return expand_points(poses, width_px, height_px, points)
@@ -295,7 +349,7 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
                     "vmti_box_v1_px": d.box_v1_px,
                     "vmti_confidence_pct": d.confidence_pct,
                     "vmti_frame_number": vs.frame_number,
-                    "vmti_time": _iso(vs.precision_time_us),
+                    "vmti_time": _iso(vmti_utc_us(vs, poses)),
                     "vmti_system": vs.system_name or "",
                 }
             )
@@ -326,7 +380,7 @@ def standalone_vmti_rows(
     dets, times = [], []
     for unit_pts, vs in sets:
         if vs.precision_time_us is not None and np.isfinite(offset):
-            t = vs.precision_time_us / 1e6 + offset
+            t = vmti_utc_us(vs, poses) / 1e6 + offset
         else:
             t = np.nan if unit_pts is None else unit_pts
         for d in vs.detections:
@@ -351,7 +405,7 @@ def standalone_vmti_rows(
             ("vmti_box_v1_px", d.box_v1_px),
             ("vmti_confidence_pct", d.confidence_pct),
             ("vmti_frame_number", vs.frame_number),
-            ("vmti_time", _iso(vs.precision_time_us)),
+            ("vmti_time", _iso(vmti_utc_us(vs, poses))),
             ("vmti_system", vs.system_name or ""),
         ):
             if col not in interp.columns:
