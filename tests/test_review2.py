@@ -6,7 +6,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as hs
 import numpy as np
 import pytest
@@ -74,6 +74,7 @@ def test_global_dem_has_heights_east_of_lon0_plus_180():
     south_up=hs.booleans(),
     seed=hs.integers(0, 2**31),
 )
+@example(west=0.0, span_lon=360.0, south=0.0, rows=2, cols=2, south_up=False, seed=0)  # a 180° cell
 def test_every_point_inside_any_grid_gets_a_height(
     tmp_path_factory, west, span_lon, south, rows, cols, south_up, seed
 ):

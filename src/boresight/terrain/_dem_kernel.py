@@ -37,7 +37,7 @@ def dem_height_kernel(lat, lon, g, lat0, lon0, dlat, dlon, n, m, row0, col0, out
         fi = (lat[k] - lat0) / dlat
         x = lon[k] - lon0 + math.pi
         x = (x - two_pi * math.floor(x / two_pi)) - math.pi
-        if span > math.pi and x < 0.0 and x + two_pi <= span * (1 + 1e-12):
+        if span >= math.pi * (1 - 1e-12) and x < 0.0 and x + two_pi <= span * (1 + 1e-12):
             x += two_pi
         fj = x / dlon
         fi = _snap(fi, n)

@@ -49,7 +49,7 @@ def grid_lon(lon, lon0, span):
     [−π, π) as before and, for a grid wider than 180° (*span* = (m − 1)·Δλ), a point further east than π
     from *lon0* taken on its eastern side, so that every longitude the grid covers maps into [0, span]."""
     x = np.mod(lon - lon0 + np.pi, 2 * np.pi) - np.pi
-    if span > np.pi:
+    if span >= np.pi * (1 - 1e-12):
         with np.errstate(invalid="ignore"):
             x = np.where((x < 0) & (x + 2 * np.pi <= span * (1 + 1e-12)), x + 2 * np.pi, x)
     return x
