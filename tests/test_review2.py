@@ -459,3 +459,34 @@ def test_tai_minus_utc_table_and_the_leap_second_boundary():
     # the MISP time of 2017-01-01T00:00:00Z and of the second before it (36 s then)
     assert packet_utc_us(1_483_228_837_000_000) == 1_483_228_800_000_000
     assert packet_utc_us(1_483_228_835_000_000) == 1_483_228_799_000_000
+
+
+# --- item 8: CoT ce/le are 1-sigma, as the CoT schema defines them --------------------------------------
+
+
+def test_cot_ce_le_are_one_sigma_and_unknown_stays_9999999():
+    import xml.etree.ElementTree as ET
+
+    import pandas as pd
+
+    from boresight.io.products import to_cot
+
+    t = pd.DataFrame(
+        {
+            "frame_id": ["a", "b"],
+            "point": ["c", "c"],
+            "time": ["2026-12-16T10:00:00Z"] * 2,
+            "target_lat_deg": [34.0, 34.1],
+            "target_lon_deg": [108.0, 108.1],
+            "target_h_m": [500.0, 510.0],
+            "status": ["ok", "ok"],
+            "ce90_m": [21.46, None],
+            "le90_m": [16.45, None],
+        }
+    )
+    events = [ET.fromstring(line) for line in to_cot(t).splitlines()]
+    p = [e.find("point") for e in events]
+    # CE90 = 2.1460 σ (circular normal), LE90 = 1.6449 σ: 21.46 m → 10.0 m, 16.45 m → 10.0 m
+    assert p[0].get("ce") == "10.0" and p[0].get("le") == "10.0"
+    assert p[1].get("ce") == "9999999.0" and p[1].get("le") == "9999999.0"
+    assert "CE90 21.5 m, LE90 16.4 m" in events[0].find("detail/remarks").text

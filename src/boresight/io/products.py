@@ -156,6 +156,13 @@ def _cot_time(value, now: dt.datetime):
     return when.astimezone(dt.UTC), None
 
 
+#: CoT's "unknown" error
+COT_UNKNOWN = 9999999.0
+#: CE90 / σ of a circular bivariate normal (√(−2 ln 0.1)) and LE90 / σ of a normal (z at 95 %)
+CE90_PER_SIGMA = 2.1459660262893472
+LE90_PER_SIGMA = 1.6448536269514722
+
+
 def to_cot(
     table: pd.DataFrame,
     cot_type: str = "a-u-G",
@@ -163,8 +170,13 @@ def to_cot(
     now: dt.datetime | None = None,
     errors: list | None = None,
 ) -> str:
-    """Cursor-on-Target 2.0 events, one per located row and per line; ``ce``/``le`` from the uncertainty
-    columns (CE90/LE90) where present, else 9999999 (CoT's "unknown").
+    """Cursor-on-Target 2.0 events, one per located row and per line.
+
+    ``ce``/``le`` are what the CoT event schema defines them as — *1-sigma* circular and linear errors, m —
+    from the uncertainty columns: ``ce = CE90 / 2.1460`` (the σ of the circular normal whose 90 % circle is
+    CE90: :data:`CE90_PER_SIGMA`) and ``le = LE90 / 1.6449`` (:data:`LE90_PER_SIGMA`), the conversion MISB ST
+    0805 (KLV → CoT) applies to ST 0601's CE90/LE90 target error estimates; 9999999 (CoT's "unknown") where
+    the columns are absent or empty.  The 90 % figures stay in the remarks.
 
     Event times are UTC (CoT's ``Z``): a ``time`` with a UTC offset is converted (22:50:26+02:00 →
     20:50:26Z); one without an offset is taken as UTC, with one :class:`~boresight.errors.BoresightWarning`;
@@ -196,15 +208,19 @@ def to_cot(
                 )
             continue
         naive += problem == "naive"
-        ce, le = _num(rec.get("ce90_m")), _num(rec.get("le90_m"))
-        ce = 9999999.0 if ce is None else ce  # absent or empty: CoT's "unknown"; 0 stays 0
-        le = 9999999.0 if le is None else le
+        ce90, le90 = _num(rec.get("ce90_m")), _num(rec.get("le90_m"))
+        # absent or empty: CoT's "unknown"; 0 stays 0
+        ce = COT_UNKNOWN if ce90 is None else ce90 / CE90_PER_SIGMA
+        le = COT_UNKNOWN if le90 is None else le90 / LE90_PER_SIGMA
+        extra = "" if ce90 is None else f", CE90 {ce90:.1f} m"
+        extra += "" if le90 is None else f", LE90 {le90:.1f} m"
         uid = f"boresight-{rec.get('frame_id', i)}-{rec.get('point', i)}"
         lines.append(
             f'<event version="2.0" uid={quoteattr(str(uid))} type={quoteattr(cot_type)} how="m-g" '
             f'time="{fmt(when)}" start="{fmt(when)}" stale="{fmt(when + dt.timedelta(seconds=stale_s))}">'
             f'<point lat="{lat:.10f}" lon="{lon:.10f}" hae="{(h or 0.0):.3f}" ce="{ce:.1f}" le="{le:.1f}"/>'
-            f"<detail><remarks>{escape('slant range ' + str(rec.get('slant_range_m', '')) + ' m')}</remarks></detail></event>"
+            f"<detail><remarks>{escape('slant range ' + str(rec.get('slant_range_m', '')) + ' m' + extra)}"
+            "</remarks></detail></event>"
         )
     if naive:
         warnings.warn(
