@@ -490,3 +490,121 @@ def test_cot_ce_le_are_one_sigma_and_unknown_stays_9999999():
     assert p[0].get("ce") == "10.0" and p[0].get("le") == "10.0"
     assert p[1].get("ce") == "9999999.0" and p[1].get("le") == "9999999.0"
     assert "CE90 21.5 m, LE90 16.4 m" in events[0].find("detail/remarks").text
+
+
+# --- item 3: footprints and tracks across the antimeridian ----------------------------------------------
+
+
+def _dateline_frames(tmp_path):
+    """Five nadir frames flying east over 180° (179.995° E → 179.995° W) at 9 km."""
+    import pandas as pd
+
+    lon = np.array([179.985, 179.992, 179.999, -179.994, -179.987])
+    t = pd.DataFrame(
+        {
+            "frame_id": [f"F{k}" for k in range(5)],
+            "lat_deg": 10.0,
+            "lon_deg": lon,
+            "h_m": 9000.0,
+            "yaw_deg": 90.0,
+            "pitch_deg": 0.0,
+            "roll_deg": 0.0,
+            "alpha_deg": 0.0,
+            "beta_deg": 0.0,
+            "u_px": 2047.5,
+            "v_px": 2047.5,
+        }
+    )
+    path = tmp_path / "frames.csv"
+    t.to_csv(path, index=False)
+    return path
+
+
+def test_footprints_and_tracks_across_the_antimeridian_are_split(tmp_path):
+    """A footprint straddling 180° was one polygon 359.98° wide (4.95 deg²); now a MultiPolygon whose parts
+    lie on either side, of the area of the footprint itself; tracks MultiLineStrings; the GeoJSON (RFC 7946
+    §3.1.9) and GeoPackage hold them so."""
+    import json
+
+    import pyogrio
+    import shapely
+    from tests._factories import SENSOR, run
+
+    frames = _dateline_frames(tmp_path)
+    for out in (tmp_path / "l.gpkg", tmp_path / "l.geojson"):
+        r = run("footprints", frames, "--sensor", SENSOR, "--height", "0", "-o", out)
+        assert r.exit_code == 0, r.output
+    fp = pyogrio.read_dataframe(tmp_path / "l.gpkg", layer="footprints")
+    areas = shapely.area(fp.geometry.values)
+    # 4096 px of 7.5 µrad at 9 km: 276 m square, 6.30e-6 deg² at 10° N, each the same (the split one too)
+    assert len(fp) == 5 and np.allclose(areas, 6.3027e-6, rtol=1e-3), areas
+    kinds = shapely.get_type_id(fp.geometry.values)
+    assert set(kinds) == {6}  # the layer is MultiPolygon (some split, the others promoted)
+    # the frame at 179.999° E straddles 180°: two parts; the others one
+    assert list(shapely.get_num_geometries(fp.geometry.values)) == [1, 1, 2, 1, 1]
+    for layer in ("platform_track", "frame_center_track"):
+        tr = pyogrio.read_dataframe(tmp_path / "l.gpkg", layer=layer).geometry.values[0]
+        assert shapely.get_type_id(tr) == 5 and shapely.length(tr) < 0.05
+    gj = json.loads((tmp_path / "l.geojson").read_text())
+    for f in gj["features"]:
+        xs = np.asarray(shapely.get_coordinates(shapely.from_geojson(json.dumps(f["geometry"]))))
+        assert xs.size == 0 or (np.all(xs[:, 0] >= -180) and np.all(xs[:, 0] <= 180))
+    assert any(f["geometry"]["type"] == "MultiPolygon" for f in gj["features"])
+
+
+def test_report_map_draws_dateline_footprints_side_by_side(tmp_path):
+    import json
+    import re
+
+    import pandas as pd
+    from tests._factories import SENSOR
+
+    from boresight.io.layers import frame_layers
+    from boresight.report.maps import located_report
+
+    layers = frame_layers(
+        _dateline_frames(tmp_path), __import__("boresight").read_sensor(SENSOR), height_m=0.0
+    )
+    table = pd.DataFrame({"target_lat_deg": [10.0], "target_lon_deg": [-179.99], "status": ["ok"]})
+    out = tmp_path / "r.html"
+    located_report(table, out, title="t", frame_layers=layers)
+    page = out.read_text()
+    spec = json.loads(
+        re.search(r'<script type="application/json" id="report-data">(.*?)</script>', page, re.S)
+        .group(1)
+        .replace("<\\/", "</")
+    )
+    (s, w), (n, e) = spec["bounds"]
+    assert e - w < 0.1, (w, e)  # the map spans the flight, not the whole world
+
+
+# --- item 5: the DEM hillshade on the HTML map is registered ----------------------------------------------
+
+
+@pytest.mark.parametrize("lat_south", [34.0, 60.0])
+def test_hillshade_overlay_registers_a_known_post(lat_south):
+    """A 1° tile of 0.001° posts with one void post mid-tile: where Leaflet's L.imageOverlay puts that
+    (transparent) pixel — linear in Web Mercator between the overlay's bounds — is the post, to within half a
+    post (56 m); before, bounds at post centres and rows linear in latitude put it 167 m (34° N) / 429 m
+    (60° N) off."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    from boresight.report.html import _hillshade
+
+    h = np.full((1001, 1001), 500.0)
+    i, j = 600, 400  # row 0 south: the post at lat_south + 0.6°, 108.4° E
+    h[i, j] = np.nan
+    dem = dem_from_array(h, lat_south, 108.0, 0.001, 0.001)
+    url, ((s, w), (n, e)) = _hillshade(dem)
+    img = np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))))
+    rows, cols = np.nonzero(img[..., 3] == 0)
+    merc = lambda la: np.log(np.tan(np.pi / 4 + np.radians(la) / 2))  # noqa: E731
+    y = merc(n) - (rows.mean() + 0.5) * (merc(n) - merc(s)) / img.shape[0]
+    lat = np.degrees(2 * np.arctan(np.exp(y)) - np.pi / 2)
+    lon = w + (cols.mean() + 0.5) * (e - w) / img.shape[1]
+    err_n = (lat - (lat_south + 0.6)) * 111_000
+    err_e = (lon - 108.4) * 111_000 * np.cos(np.radians(lat))
+    assert abs(err_n) < 56 and abs(err_e) < 56, (err_n, err_e)

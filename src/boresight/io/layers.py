@@ -15,6 +15,7 @@ import pandas as pd
 
 from boresight import status as st
 from boresight.errors import InputError
+from boresight.io.antimeridian import continuous, split
 
 __all__ = ["frame_layers", "write_layers", "footprint_rays", "corner_rings", "LAYERS"]
 
@@ -72,6 +73,8 @@ def corner_rings(corners):
     all_ok = np.all([c.ok for c in corners], axis=0)
     ring = np.stack([np.column_stack([c.lon_deg, c.lat_deg, c.h]) for c in corners], axis=1)[all_ok]
     if ring.size:
+        # continuous longitudes: a ring across ±180° is a few hundred metres wide, not 359.98°
+        ring[..., 0] = continuous(ring[..., 0], axis=1)
         # RFC 7946 / OGC: exterior rings counter-clockwise (positive shoelace area in lon/lat)
         x, y = ring[..., 0], ring[..., 1]
         area = np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
@@ -84,6 +87,9 @@ def frame_layers(
     frames_path, sensor, dem=None, height_m=None, refraction=None, targets_path=None
 ) -> dict:
     """{layer name: {"geometry": shapely array, "fields": {name: array}}} for the frames file's frames.
+
+    Geometries across the antimeridian are split there (MultiPolygon / MultiLineString, RFC 7946 §3.1.9);
+    ``"plane"`` holds the same geometries unsplit, in continuous longitudes (to draw on a map).
 
     One frame per ``frame_id`` (its first row; rows without a frame_id are frames each).  Corner rays go
     through the image's outer pixel edges (−0.5 … W − 0.5), in ST 0601's order (upper-left, upper-right,
@@ -132,25 +138,30 @@ def frame_layers(
     )
     h_s = np.broadcast_to(sub.h, (n,))
     layers: dict = {}
-    track = np.column_stack([lon_s, lat_s, h_s])
+    track = np.column_stack([continuous(lon_s), lat_s, h_s])
+    plane_track = [shapely.linestrings(track)] if n >= 2 else []
     layers["platform_track"] = {
-        "geometry": np.array([shapely.linestrings(track)] if n >= 2 else [], dtype=object),
+        "geometry": np.array([split(g) for g in plane_track], dtype=object),
+        "plane": plane_track,
         "fields": {"frames": np.array([n] if n >= 2 else [], dtype=np.int64)},
     }
     ok_c = centre.ok
-    ctrack = np.column_stack([centre.lon_deg[ok_c], centre.lat_deg[ok_c], centre.h[ok_c]])
+    ctrack = np.column_stack(
+        [continuous(centre.lon_deg[ok_c]), centre.lat_deg[ok_c], centre.h[ok_c]]
+    )
+    plane_ctrack = [shapely.linestrings(ctrack)] if ok_c.sum() >= 2 else []
     layers["frame_center_track"] = {
-        "geometry": np.array(
-            [shapely.linestrings(ctrack)] if ok_c.sum() >= 2 else [], dtype=object
-        ),
+        "geometry": np.array([split(g) for g in plane_ctrack], dtype=object),
+        "plane": plane_ctrack,
         "fields": {
             "frames": np.array([int(ok_c.sum())] if ok_c.sum() >= 2 else [], dtype=np.int64)
         },
     }
     ring, all_ok = corner_rings(corners)
-    polys = shapely.polygons(ring) if ring.size else np.array([], dtype=object)
+    plane_polys = list(shapely.polygons(ring)) if ring.size else []
     layers["footprints"] = {
-        "geometry": np.asarray(polys, dtype=object),
+        "geometry": np.array([split(g) for g in plane_polys], dtype=object),
+        "plane": plane_polys,
         "fields": {
             "frame_id": fid[all_ok],
             "time": text("time")[all_ok],
@@ -212,6 +223,17 @@ def _targets_layer(path) -> dict:
     return {"geometry": np.asarray(pts, dtype=object), "fields": fields}
 
 
+def _as_multi(g):
+    import shapely
+
+    kind = shapely.get_type_id(g)
+    if kind == 1:
+        return shapely.multilinestrings([g])
+    if kind == 3:
+        return shapely.multipolygons([g])
+    return g
+
+
 def write_layers(layers: dict, path) -> None:
     """Write the layers: a GeoPackage (one layer each, EPSG:4979) or one GeoJSON FeatureCollection (a
     ``layer`` property per feature), atomically."""
@@ -243,6 +265,14 @@ def write_layers(layers: dict, path) -> None:
                         "footprints": "Polygon Z",
                         "targets": "Point Z",
                     }[name]
+                    if any(shapely.get_type_id(g) in (5, 6) for g in layer["geometry"]):
+                        # a geometry split at the antimeridian: the layer's are all Multi
+                        gtype = "Multi" + gtype
+                        geom = shapely.to_wkb(
+                            [_as_multi(g) for g in layer["geometry"]],
+                            output_dimension=3,
+                            flavor="iso",
+                        )
                     write(
                         str(target),
                         geom,

@@ -22,6 +22,8 @@ import json
 
 import numpy as np
 
+from boresight.io.antimeridian import near
+
 __all__ = [
     "Layer",
     "write_html_report",
@@ -150,7 +152,11 @@ def _ramp(f: float) -> str:
 
 
 def _hillshade(dem):
-    """(PNG data URL, [[south, west], [north, east]]) of a hillshade of the DEM (sun from the north-west)."""
+    """(PNG data URL, [[south, west], [north, east]]) of a hillshade of the DEM (sun from the north-west),
+    registered for Leaflet: its bounds are the outer cells' *edges*, and its rows are resampled to rows
+    evenly spaced in Web Mercator y — ``L.imageOverlay`` stretches an image linearly between its bounds in
+    the map's projection, so rows evenly spaced in latitude would sit up to ≈ 170 m off mid-tile at 34° N
+    (≈ 430 m at 60° N) on a 1° tile (tests/test_review2.py measures a known post)."""
     from PIL import Image
 
     h = np.asarray(dem.h, dtype=float)
@@ -167,13 +173,27 @@ def _hillshade(dem):
     shade = np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect)
     img = np.clip(255 * shade, 0, 255).astype(np.uint8)[::-1]  # north up
     alpha = np.where(np.isfinite(h[::-1]), 170, 0).astype(np.uint8)
+    # the posts held (row 0 south), their cells' edges, and rows evenly spaced in Mercator y
+    lat0, lon0 = (
+        dem.whole_grid[0] + dem.whole_grid[4] * dem.dlat,
+        dem.whole_grid[1] + dem.whole_grid[5] * dem.dlon,
+    )
+    d_lat, d_lon = dem.dlat * step, dem.dlon * step
+    south, north = lat0 - d_lat / 2, lat0 + (h.shape[0] - 1) * d_lat + d_lat / 2
+    west, east = lon0 - d_lon / 2, lon0 + (h.shape[1] - 1) * d_lon + d_lon / 2
+    merc = lambda la: np.log(np.tan(np.pi / 4 + la / 2))  # noqa: E731
+    n_out = h.shape[0]
+    y = merc(north) - (np.arange(n_out) + 0.5) * (merc(north) - merc(south)) / n_out
+    lat_rows = 2 * np.arctan(np.exp(y)) - np.pi / 2
+    src = np.clip(np.floor((north - lat_rows) / d_lat).astype(int), 0, h.shape[0] - 1)
+    img, alpha = img[src], alpha[src]
     buf = io.BytesIO()
     Image.fromarray(np.dstack([img, img, img, alpha]), "RGBA").save(
         buf, format="PNG", optimize=True
     )
-    lat_min, lat_max, lon_min, lon_max = np.degrees(dem.bounds)
     url = "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
-    return url, [[lat_min, lon_min], [lat_max, lon_max]]
+    d = np.degrees
+    return url, [[float(d(south)), float(d(west))], [float(d(north)), float(d(east))]]
 
 
 def _graticule(bounds) -> Layer:
@@ -201,6 +221,28 @@ def _graticule(bounds) -> Layer:
         legend=f"graticule, {step:g}°",
         options={"weight": 0.6, "dashArray": "2 4", "interactive": False},
     )
+
+
+def _continuous_longitudes(layers):
+    """Every feature's longitudes moved by whole turns to within 180° of the first one's (in place): a map
+    across the antimeridian draws its footprints, tracks and points side by side, not 360° apart.  Returns
+    the reference longitude (None without features)."""
+    ref = None
+
+    def walk(c):
+        nonlocal ref
+        if isinstance(c[0], (int, float)):
+            if ref is None:
+                ref = float(c[0])
+            c[0] = round(float(near(c[0], ref)), 8)
+        else:
+            for q in c:
+                walk(q)
+
+    for layer in layers:
+        for f in layer.features:
+            walk(f["geometry"]["coordinates"])
+    return ref
 
 
 def _bounds(layers):
@@ -244,10 +286,17 @@ def write_html_report(
     """
     from boresight.io.atomic import write_text_atomic
 
+    ref = _continuous_longitudes(layers)
     bounds = _bounds([x for x in layers if x.features])
     overlay = None
     if dem is not None:
         url, dem_bounds = _hillshade(dem)
+        if ref is not None:  # the hillshade on the same side of ±180° as the features
+            shift = float(near(dem_bounds[0][1], ref) - dem_bounds[0][1])
+            dem_bounds = [
+                [dem_bounds[0][0], dem_bounds[0][1] + shift],
+                [dem_bounds[1][0], dem_bounds[1][1] + shift],
+            ]
         overlay = {"url": url, "bounds": dem_bounds}
     if tiles is None:
         layers = [_graticule(bounds)] + list(layers)

@@ -104,7 +104,8 @@ def located_report(
             ("platform_track", "#1f77b4"),
             ("frame_center_track", "#ff7f0e"),
         ):
-            geoms = frame_layers.get(name, {}).get("geometry", [])
+            layer = frame_layers.get(name, {})
+            geoms = layer.get("plane", layer.get("geometry", []))
             if not len(geoms):
                 continue
             coords = [np.asarray(shapely.get_coordinates(g))[:, :2] for g in geoms]
