@@ -60,6 +60,11 @@ def test_global_dem_has_heights_east_of_lon0_plus_180():
     # the post at (35° N, 101° E): row 62, column 140
     hh, status = dem.height(np.radians([35.0]), np.radians([101.0]))
     assert status[0] == st.OK and hh[0] == h[62, 140]
+    # slopes (the uncertainty's terrain term, `locate --uncertainty --dem`) and the triangulation's prior
+    from boresight.terrain.dem import cell_slope, dem_slope
+
+    for f in (dem_slope, cell_slope):
+        assert np.all(np.isfinite(f(dem, np.radians([34.0, 10.0]), np.radians([100.0, -100.0]))))
 
 
 @settings(
