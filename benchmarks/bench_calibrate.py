@@ -32,25 +32,31 @@ def main():
     truth = np.array(
         TRUE_RESIDUALS_DEG["attitude_bias"] + TRUE_RESIDUALS_DEG["gimbal_misalignment"]
     )
-    sim = paper_sec4(5000, seed=1)
-    estimate_nonlinear(sim.sensor_nominal, sim.observations.take(np.arange(100)))  # compile
+    sim = paper_sec4(5000, seed=1, refraction=None)
+    estimate_nonlinear(
+        sim.sensor_nominal, sim.observations.take(np.arange(100)), refraction=None
+    )  # compile
     rows = []
     for name, fn in (
         (
             "nonlinear (analytic Jacobian)",
-            lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations),
+            lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, refraction=None),
         ),
         (
             "nonlinear, huber",
-            lambda: estimate_nonlinear(sim.sensor_nominal, sim.observations, loss="huber"),
+            lambda: estimate_nonlinear(
+                sim.sensor_nominal, sim.observations, loss="huber", refraction=None
+            ),
         ),
         (
             "linear (paper, 3 iterations)",
-            lambda: estimate_linear(sim.sensor_nominal, sim.observations),
+            lambda: estimate_linear(sim.sensor_nominal, sim.observations, refraction=None),
         ),
         (
             "linear (paper, 1 solve)",
-            lambda: estimate_linear(sim.sensor_nominal, sim.observations, iterations=1),
+            lambda: estimate_linear(
+                sim.sensor_nominal, sim.observations, iterations=1, refraction=None
+            ),
         ),
     ):
         t, cal = timed(fn)
@@ -72,7 +78,7 @@ def main():
 
     def fun(x):
         s = sim.sensor_nominal.with_values(attitude_bias=x[:3], gimbal_misalignment=x[3:])
-        p = project(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h)
+        p = project(s, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, refraction=None)
         return whiten(uv - np.stack([p.u, p.v], axis=1), *w).ravel()
 
     t, res = timed(
@@ -83,8 +89,10 @@ def main():
     err = np.abs(np.degrees(res.x) - truth) / np.abs(truth)
     rows.append(("scipy least_squares, finite-difference Jacobian", 5000, t, err.mean()))
 
-    big = paper_sec4(args.big, seed=2)
-    t, cal = timed(lambda: estimate_nonlinear(big.sensor_nominal, big.observations), repeat=1)
+    big = paper_sec4(args.big, seed=2, refraction=None)
+    t, cal = timed(
+        lambda: estimate_nonlinear(big.sensor_nominal, big.observations, refraction=None), repeat=1
+    )
     rows.append(
         (
             "nonlinear (analytic Jacobian)",
@@ -93,7 +101,9 @@ def main():
             (np.abs(cal.file_units()[0] - truth) / np.abs(truth)).mean(),
         )
     )
-    t, cal = timed(lambda: estimate_linear(big.sensor_nominal, big.observations), repeat=1)
+    t, cal = timed(
+        lambda: estimate_linear(big.sensor_nominal, big.observations, refraction=None), repeat=1
+    )
     rows.append(
         (
             "linear (paper, 3 iterations)",

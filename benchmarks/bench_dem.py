@@ -55,7 +55,7 @@ def main():
 
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t1 = time.perf_counter()
-    loc = locate_dem(sensor, frame(slice(None)), dem)
+    loc = locate_dem(sensor, frame(slice(None)), dem, refraction=None)
     t_api = time.perf_counter() - t1
     rss_api = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(

@@ -72,14 +72,20 @@ def main():
         u,
         v,
     )
-    bs.locate(sensor, one_frame.take(np.arange(10)), 0.0)  # compile outside the timing
+    bs.locate(
+        sensor, one_frame.take(np.arange(10)), 0.0, refraction=None
+    )  # compile outside the timing
 
     rows = []
-    t, med, loc = best_of(lambda: bs.locate(sensor, one_frame, 0.0), args.repeat)
+    t, med, loc = best_of(lambda: bs.locate(sensor, one_frame, 0.0, refraction=None), args.repeat)
     rows.append(("boresight locate, one frame × 10⁶ pixels (numba)", t, med))
-    t_ref, med_ref, loc_ref = best_of(lambda: bs.locate(sensor, one_frame, 0.0, engine="numpy"), 2)
+    t_ref, med_ref, loc_ref = best_of(
+        lambda: bs.locate(sensor, one_frame, 0.0, engine="numpy", refraction=None), 2
+    )
     rows.append(("boresight locate, numpy reference (naive vectorised)", t_ref, med_ref))
-    t_many, med_many, loc_many = best_of(lambda: bs.locate(sensor, many, 0.0), args.repeat)
+    t_many, med_many, loc_many = best_of(
+        lambda: bs.locate(sensor, many, 0.0, refraction=None), args.repeat
+    )
     rows.append(("boresight locate, 10⁶ distinct frames (numba)", t_many, med_many))
 
     # peers get the rays boresight built (their input form), h_T = 0

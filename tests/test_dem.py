@@ -253,7 +253,7 @@ def test_dem_with_refraction_and_occlusion_in_project(rugged):
     # ≤ 1e-4 px but for rays grazing a ridge, where the hit height (and so the refraction) flips between passes
     # measured: 399 of 400 within 6.6e-5 px; one ray grazing a ridge at 0.040 px
     assert np.sum(err >= 1e-4) <= 1 and err.max() < 0.05
-    plain = locate_dem(sensor, frames, rugged)
+    plain = locate_dem(sensor, frames, rugged, refraction=None)
     both = loc.ok & plain.ok
     shift = np.linalg.norm(
         geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h),

@@ -113,7 +113,7 @@ def test_locate_agrees_with_independent_implementation(rng):
     sensor = full_error_sensor("roll-pitch", distortion=(0.0,) * 5, mount=(0, "none"))
     frames = random_frames(rng, 300, sensor, max_gimbal_deg=75.0)
     h_t = rng.uniform(0, 3000, len(frames))
-    loc = locate(sensor, frames, h_t)
+    loc = locate(sensor, frames, h_t, refraction=None)
     ours = geodetic2ecef(loc.lat, loc.lon, loc.h)
     checked = 0
     d = np.degrees

@@ -21,7 +21,7 @@ STEP_ANGLE = 1e-7
 def _setup(rng, gimbal_type, n=300):
     sensor = full_error_sensor(gimbal_type)
     frames = random_frames(rng, 4 * n, sensor, max_gimbal_deg=70.0)
-    loc = locate(sensor, frames, rng.uniform(0, 2000, len(frames)))
+    loc = locate(sensor, frames, rng.uniform(0, 2000, len(frames)), refraction=None)
     keep = np.flatnonzero(loc.ok & (loc.slant_range > 3000))[:n]
     return sensor, frames.take(keep), loc.lat[keep], loc.lon[keep], loc.h[keep]
 
@@ -30,7 +30,7 @@ def _setup(rng, gimbal_type, n=300):
 def test_parameter_jacobian_matches_finite_differences(rng, gimbal_type):
     sensor, frames, lat, lon, h = _setup(rng, gimbal_type)
     jac = projection_jacobian(sensor, frames, lat, lon, h, ALL, engine="numpy")
-    base = project(sensor, frames, lat, lon, h)
+    base = project(sensor, frames, lat, lon, h, refraction=None)
     assert np.abs(jac.u - base.u).max() < 1e-9 and np.abs(jac.v - base.v).max() < 1e-9
     for j, (name, i) in enumerate(jac.names):
         step = STEP.get(name, STEP_ANGLE)
@@ -38,7 +38,7 @@ def test_parameter_jacobian_matches_finite_differences(rng, gimbal_type):
         for sign in (+1, -1):
             value = np.array(sensor.value(name), dtype=float)
             value[i] += sign * step
-            p = project(sensor.with_values(**{name: value}), frames, lat, lon, h)
+            p = project(sensor.with_values(**{name: value}), frames, lat, lon, h, refraction=None)
             vals[sign] = np.stack([p.u, p.v], axis=1)
         fd = (vals[1] - vals[-1]) / (2 * step)
         scale = np.abs(fd).max() + 1e-3
@@ -69,7 +69,7 @@ def test_measurement_jacobian_matches_finite_differences(rng, gimbal_type):
                 x = geodetic2ecef(f.lat, f.lon, f.h) + ecef_from_ned(f.lat, f.lon) @ d_ned
                 la, lo, hh = ecef2geodetic(x)
                 f = Frames(la, lo, hh, f.yaw, f.pitch, f.roll, f.gimbal, f.u, f.v)
-            p = project(sensor, f, lat, lon, h)
+            p = project(sensor, f, lat, lon, h, refraction=None)
             vals[sign] = np.stack([p.u, p.v], axis=1)
         step = STEP_ANGLE if j < 5 else 1e-3
         fd = (vals[1] - vals[-1]) / (2 * step)

@@ -122,7 +122,7 @@ def test_inverse_and_roundtrip_with_refraction(rng):
     assert np.abs(loc.h[ok] - h[ok]).max() < 1e-4
     back = project(sensor, frames, loc.lat, loc.lon, loc.h, refraction=STANDARD)
     assert np.hypot(back.u - frames.u, back.v - frames.v)[ok].max() < 1e-3  # issue #3
-    plain = locate(sensor, frames, h)
+    plain = locate(sensor, frames, h, refraction=None)
     shift = np.linalg.norm(
         geodetic2ecef(loc.lat, loc.lon, loc.h) - geodetic2ecef(plain.lat, plain.lon, plain.h),
         axis=-1,

@@ -7,9 +7,11 @@ The public API, numpy arrays in and out (radians and metres inside; the
 >>> sensor = bs.SensorModel(bs.Camera.from_focal_mm(4096, 4096, 1000.0, 7.5))
 >>> frames = bs.Frames.from_degrees(34.0, 108.0, 9000.0, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0,
 ...                                 gimbal_deg=[75.0, 0.0], u_px=2047.5, v_px=2047.5)
->>> out = bs.locate(sensor, frames, height=1500.0)
+>>> out = bs.locate(sensor, frames, height=1500.0)         # refraction on (US-76), as on the command line
 >>> bs.status.names(out.status).tolist(), round(float(out.slant_range[0]))
-(['ok'], 29219)
+(['ok'], 29194)
+>>> round(float(bs.locate(sensor, frames, height=1500.0, refraction=None).slant_range[0]))   # straight
+29219
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ from boresight.chain import (
     projection_centre_ecef,
     row_status,
 )
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import InputError
 from boresight.geodesy import geodetic2ecef
 from boresight.geodesy.ellipsoid import A, B
@@ -109,7 +110,7 @@ def locate_dem(
     frames: Frames,
     dem,
     method: str = "first-hit",
-    refraction=None,
+    refraction=REFRACTION,
     surface: str = "exact",
 ) -> Located:
     """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
@@ -145,6 +146,7 @@ def locate_dem(
     >>> round(float(out.h[0]), 3), round(float(out.slant_range[0]), 3)
     (500.0, 4500.0)
     """
+    refraction = atmosphere(refraction)
     from boresight.terrain.dem_file import DEMFile
 
     if isinstance(dem, DEMFile):
@@ -267,7 +269,7 @@ def locate(
     height=None,
     method: str = "exact",
     engine: str = "numba",
-    refraction=None,
+    refraction=REFRACTION,
     *,
     dem=None,
     dem_method: str = "first-hit",
@@ -313,6 +315,7 @@ def locate(
     >>> round(float(out.lat_deg[0]), 9), round(float(out.slant_range[0]), 6)
     (34.0, 5000.0)
     """
+    refraction = atmosphere(refraction)
     select(engine)  # checks the name
     if (height is None) == (dem is None):
         raise InputError(
@@ -353,7 +356,7 @@ def locate_msl(
     geoid=None,
     method: str = "exact",
     engine: str = "numba",
-    refraction=None,
+    refraction=REFRACTION,
     tol_m: float = 1e-4,
     max_iter: int = 8,
 ) -> Located:
@@ -389,6 +392,7 @@ def locate_msl(
     >>> bool(abs(out.h[0] - (500.0 + n_target[0])) < 1e-4)
     True
     """
+    refraction = atmosphere(refraction)
     from boresight.geodesy.geoid import egm96
 
     geoid = geoid if geoid is not None else egm96()
@@ -459,7 +463,7 @@ def _beyond_horizon(centre, target, h_t):
 
 
 def project(
-    sensor: SensorModel, frames: Frames, lat, lon, h, refraction=None, dem=None
+    sensor: SensorModel, frames: Frames, lat, lon, h, refraction=REFRACTION, dem=None
 ) -> Projected:
     """Where ground points fall in the frames' images (MODEL.md §7).
 
@@ -487,6 +491,7 @@ def project(
     Exact inverse of :func:`locate`: a pixel → ground → pixel round trip
     closes to 1e-6 px (tests/test_geolocate.py measures ≤ 1e-7 px).
     """
+    refraction = atmosphere(refraction)
     lat = np.atleast_1d(np.asarray(lat, dtype=float))
     lon = np.atleast_1d(np.asarray(lon, dtype=float))
     h = np.atleast_1d(np.asarray(h, dtype=float))

@@ -42,6 +42,7 @@ from boresight._ortho_kernel import (
     resample_kernel,
 )
 from boresight.chain import ecef_from_det, intrinsics, projection_centre_ecef
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import InputError
 from boresight.sensor import Frames, SensorModel
 
@@ -535,7 +536,7 @@ def ortho_blocks(
     dem=None,
     height: float | None = None,
     resampling: str = "bilinear",
-    refraction=None,
+    refraction=REFRACTION,
     max_range_m: float | None = None,
     nodata: float | None = None,
     block: int = BLOCK,
@@ -544,6 +545,7 @@ def ortho_blocks(
 ) -> Iterator[OrthoBlock]:
     """:func:`ortho` block by block (see there); yields :class:`OrthoBlock` in row-major order.
     ``with_gsd=False`` skips the ground sample distance (``gsd_m`` is then all inf)."""
+    refraction = atmosphere(refraction)
     image = check_image(sensor, image)
     _check_options(dem, height, resampling, max_range_m, occlusion)
     g = _geometry(sensor, frame, refraction)
@@ -612,7 +614,7 @@ def mosaic_blocks(
     dem=None,
     height: float | None = None,
     resampling: str = "bilinear",
-    refraction=None,
+    refraction=REFRACTION,
     max_range_m: float | None = None,
     nodata: float | None = None,
     block: int = BLOCK,
@@ -624,6 +626,7 @@ def mosaic_blocks(
     *frames*: (frame, image) pairs; an image may be a callable returning the array (it is then loaded when a
     block first needs it, and kept).  All images must have the same number of bands and dtype.
     """
+    refraction = atmosphere(refraction)
     _check_options(dem, height, resampling, max_range_m, occlusion)
     items = list(frames)
     if not items:
@@ -803,7 +806,7 @@ def ortho(
     height: float | None = None,
     grid: OrthoGrid | None = None,
     resampling: str = "bilinear",
-    refraction=None,
+    refraction=REFRACTION,
     max_range_m: float | None = None,
     resolution_m: float | None = None,
     crs: str = "utm",
@@ -851,6 +854,7 @@ def ortho(
     >>> o.grid.crs, o.data.shape[0], bool(o.mask.any())
     ('EPSG:32649', 1, True)
     """
+    refraction = atmosphere(refraction)
     image = check_image(sensor, image)
     if grid is None:
         grid = default_grid(
@@ -932,9 +936,10 @@ def _surface_points(sensor, frame, u, v, dem, height, refraction):
     return locate(sensor, f, height=np.full(u.size, float(height)), refraction=refraction)
 
 
-def pixel_gsd(sensor, frame, u, v, dem=None, height=None, refraction=None) -> float:
+def pixel_gsd(sensor, frame, u, v, dem=None, height=None, refraction=REFRACTION) -> float:
     """Ground sample distance at image pixel (u, v), m: the square root of the ground area the pixel covers
     (from its four located corners); NaN where a corner does not reach the surface."""
+    refraction = atmosphere(refraction)
     du = np.array([-0.5, 0.5, 0.5, -0.5])
     dv = np.array([-0.5, -0.5, 0.5, 0.5])
     loc = _surface_points(sensor, frame, u + du, v + dv, dem, height, refraction)
@@ -946,9 +951,10 @@ def pixel_gsd(sensor, frame, u, v, dem=None, height=None, refraction=None) -> fl
     return float(math.sqrt(0.5 * np.linalg.norm(np.cross(p[2] - p[0], p[3] - p[1]))))
 
 
-def footprint(sensor, frame, dem=None, height=None, refraction=None, max_range_m=None, n=65):
+def footprint(sensor, frame, dem=None, height=None, refraction=REFRACTION, max_range_m=None, n=65):
     """An n × n lattice of image pixels located on the surface: (u, v, lat, lon) of those with status ok
     and within *max_range_m* (rad)."""
+    refraction = atmosphere(refraction)
     cam = sensor.camera
     uu, vv = np.meshgrid(
         np.linspace(-0.5, cam.width_px - 0.5, n), np.linspace(-0.5, cam.height_px - 0.5, n)
@@ -977,6 +983,21 @@ def default_resolution(sensor, frame, u, v, dem, height, refraction) -> float:
     raise InputError("ortho: cannot measure the ground sample distance; give --resolution-m")
 
 
+def dem_and_footprint(sensor, frame, dem, refraction=None) -> str:
+    """': the DEM covers …; the frame looks at …' — where a DEM and a frame's footprint (its 65 × 65 lattice
+    on the DEM's mean height) lie, for a message when they do not meet."""
+    d = math.degrees
+    la0, la1, lo0, lo1 = dem.bounds
+    text = f": the DEM covers {d(la0):.4f}…{d(la1):.4f}° N, {d(lo0):.4f}…{d(lo1):.4f}° E"
+    _, _, lat, lon = footprint(sensor, frame, height=float(dem.h_mean), refraction=refraction)
+    if lat.size:
+        return text + (
+            f"; the frame looks at {d(lat.min()):.4f}…{d(lat.max()):.4f}° N, "
+            f"{d(lon.min()):.4f}…{d(lon.max()):.4f}° E (on the DEM's mean height, {dem.h_mean:.0f} m)"
+        )
+    return text + "; the frame's line of sight does not reach the ground at the DEM's mean height"
+
+
 def default_grid(
     sensor: SensorModel,
     frame: Frames,
@@ -985,7 +1006,7 @@ def default_grid(
     resolution_m: float | None = None,
     crs: str = "utm",
     max_range_m: float | None = None,
-    refraction=None,
+    refraction=REFRACTION,
 ) -> OrthoGrid:
     """The grid of a frame's footprint: its bounding box in *crs* (``utm``: the zone of the footprint's
     centre), clipped at *max_range_m* and at the DEM's edge, with *resolution_m* (default: the ground sample
@@ -994,6 +1015,7 @@ def default_grid(
     The footprint is a 65 × 65 lattice of image pixels located on the surface; pixels whose line of sight
     misses it (above the horizon, off the DEM) or lies beyond *max_range_m* do not count.
     """
+    refraction = atmosphere(refraction)
     _check_surface(dem, height)
     frame = _single_frame(frame)
     u, v, lat, lon = footprint(sensor, frame, dem, height, refraction, max_range_m)
@@ -1001,6 +1023,7 @@ def default_grid(
         raise InputError(
             "ortho: no part of the image reaches the ground"
             + (" within --max-range-m" if max_range_m is not None else "")
+            + (dem_and_footprint(sensor, frame, dem, refraction) if dem is not None else "")
         )
     lat_d, lon_d = np.degrees(lat), np.degrees(lon)
     ref = lon_d[0]

@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from boresight import status as st
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import InputError
 from boresight.geodesy import ecef2geodetic, ecef_from_enu, geodetic2ecef
 from boresight.sensor import Frames, SensorModel
@@ -120,7 +121,7 @@ def triangulate(
     sensor: SensorModel,
     frames: Frames,
     target,
-    refraction=None,
+    refraction=REFRACTION,
     dem=None,
     height=None,
     height_sigma_m: float | None = None,
@@ -153,6 +154,7 @@ def triangulate(
         The target identifiers, in order of first appearance.
     Triangulated
     """
+    refraction = atmosphere(refraction)
     from boresight.calibrate.nonlinear import noise_whitening, whiten
     from boresight.chain import pixel2ray
     from boresight.jacobian import projection_jacobian

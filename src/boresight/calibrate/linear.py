@@ -34,6 +34,7 @@ from boresight.chain import (
     pixel2det,
     projection_centre_ecef,
 )
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.jacobian import projection_jacobian
 from boresight.rotation import compose, skew, ypr
@@ -75,7 +76,7 @@ def linear_system(sensor: SensorModel, obs: Observations):
 
 
 def estimate_linear(
-    sensor: SensorModel, obs: Observations, iterations: int = 3, refraction=None
+    sensor: SensorModel, obs: Observations, iterations: int = 3, refraction=REFRACTION
 ) -> Calibration:
     """The paper's estimator: corrections to attitude bias and gimbal misalignment by linear least squares.
 
@@ -95,6 +96,7 @@ def estimate_linear(
     >>> bool(np.all(np.abs(est - np.concatenate(list(TRUE_RESIDUALS_DEG.values()))) < 4 * sigma))    # the paper's §4
     True
     """
+    refraction = atmosphere(refraction)
     check_free(sensor, list(LINEAR_FREE), obs.n)
     if refraction is not None:
         obs = obs.apparent(sensor, refraction)

@@ -17,6 +17,7 @@ from scipy.optimize import least_squares
 
 from boresight.calibrate.observations import Observations
 from boresight.calibrate.result import Calibration, check_free, diagnose, summarize_fit
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import InputError
 from boresight.jacobian import projection_jacobian
 from boresight.parameters import BY_NAME, PARAMETERS
@@ -81,7 +82,7 @@ def estimate_nonlinear(
     loss: str = "linear",
     f_scale: float = DEFAULT_F_SCALE,
     max_nfev: int = 100,
-    refraction=None,
+    refraction=REFRACTION,
 ) -> Calibration:
     """Estimate the *free* parameter groups; everything else stays at the sensor file's values.
 
@@ -122,6 +123,7 @@ def estimate_nonlinear(
     >>> bool(np.all(np.abs(est - np.concatenate(list(TRUE_RESIDUALS_DEG.values()))) < 4 * sigma))
     True
     """
+    refraction = atmosphere(refraction)
     free = check_free(sensor, free, obs.n)
     timed = obs.trajectory is not None and obs.times is not None
     if "time_offset" in free and not timed:

@@ -55,9 +55,30 @@ def report_row_errors(errors: Iterable) -> int:
     return count
 
 
+def existing_input(ctx, param, value):
+    """A click callback for an input path option: ``-`` (stdin), a glob, a URL or a directory of parts pass;
+    a plain path that does not exist is a usage error naming the option (``--frames f.csv: no such file``)."""
+    if value is None or value == "-" or any(c in str(value) for c in "*?[") or "://" in str(value):
+        return value
+    import os
+
+    if not os.path.exists(value):
+        raise click.BadParameter(f"{value}: no such file or directory", ctx=ctx, param=param)
+    return value
+
+
 def input_source(path: str | None):
-    """A path, or stdin for ``-`` / None."""
-    return sys.stdin if path in (None, "-") else path
+    """A path, or stdin for ``-`` / None.  Stdin on a terminal (nothing piped in, no file given) is said
+    once on stderr, so that a newcomer does not wait on a silent prompt."""
+    if path in (None, "-"):
+        if sys.stdin is not None and sys.stdin.isatty():
+            click.echo(
+                "reading the table from standard input (the terminal): paste CSV and end with Ctrl-D, or "
+                "give a file (e.g. --frames frames.csv); Ctrl-C stops",
+                err=True,
+            )
+        return sys.stdin
+    return path
 
 
 @contextlib.contextmanager
@@ -90,7 +111,7 @@ def sensor_option(help="Sensor TOML file.", required=True):
         "sensor_path",
         required=required,
         default=None,
-        type=click.Path(dir_okay=False),
+        type=click.Path(dir_okay=False, exists=True),
         help=help,
     )
 
@@ -210,6 +231,7 @@ def trajectory_options(f):
     return click.option(
         "--trajectory",
         "trajectory_path",
+        callback=existing_input,
         default=None,
         type=click.Path(dir_okay=False),
         help="POS trajectory CSV (time, lat_deg, lon_deg, h_m|h_msl_m, yaw_deg, pitch_deg, roll_deg; any "

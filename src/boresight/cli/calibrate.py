@@ -14,6 +14,7 @@ from boresight.calibrate import LOSSES, estimate_linear, estimate_nonlinear
 from boresight.calibrate.nonlinear import DEFAULT_F_SCALE
 from boresight.cli._common import (
     EXIT_ROW_ERRORS,
+    existing_input,
     fail_on_input_errors,
     output_option,
     read_inputs_with_observations,
@@ -89,6 +90,7 @@ def _positive_finite(ctx, param, value):
 @click.option(
     "--gcps",
     "gcps_path",
+    callback=existing_input,
     required=True,
     help="Observations CSV: frame columns, u_px/v_px of the GCP, gcp_lat_deg, gcp_lon_deg, gcp_h_m; '-' is stdin.",
 )

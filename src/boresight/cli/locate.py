@@ -18,6 +18,7 @@ from boresight.cli._common import (
     chunk_rows_option,
     dem_memory_option,
     dem_options,
+    existing_input,
     fail_on_input_errors,
     output_option,
     output_stream,
@@ -307,6 +308,7 @@ def _height_sigma(table, first, errors, dem, height_sigma_m):
 @click.option(
     "--frames",
     "frames_path",
+    callback=existing_input,
     default="-",
     show_default=True,
     help="Frames CSV (one row per pixel to locate); '-' reads stdin.",
@@ -516,6 +518,7 @@ def command(
             if streaming
             else contextlib.nullcontext()
         )
+        seen = _Seen()
         with (
             open_client(scheduler, scheduler_file, workers) as client,
             progress(quiet, count_rows(frames_path)) as tick,
@@ -535,6 +538,7 @@ def command(
                 fn, tasks = _locate_chunk, chunks()
             for result, errors, exact_zero, replaced in ordered_map(client, fn, job, tasks):
                 n_errors += report_row_errors(errors)
+                seen.add(result)
                 if exact_zero and not warned_exact:  # once per run
                     click.echo(
                         "warning: --uncertainty: the intersection height is taken as exact (σ_h = 0) for "
@@ -554,6 +558,8 @@ def command(
                 else:
                     collected.append(result)
                 tick(len(result))
+        if dem is not None:
+            seen.tell_dem_missed(dem)
         if not streaming:
             with (
                 contextlib.nullcontext(io.StringIO())
@@ -582,3 +588,43 @@ def command(
         n_errors += report_row_errors(cot_errors)
     if n_errors:
         sys.exit(EXIT_ROW_ERRORS)
+
+
+class _Seen:
+    """What the located rows' statuses and platform positions add up to (for a closing word)."""
+
+    def __init__(self):
+        self.ok = self.outside = 0
+        self.lat = [np.inf, -np.inf]
+        self.lon = [np.inf, -np.inf]
+
+    def add(self, result):
+        if "status" not in result:
+            return
+        status = result["status"].astype(str)
+        self.ok += int((status == "ok").sum())
+        self.outside += int((status == "outside_dem").sum())
+        for col, box in (("lat_deg", self.lat), ("lon_deg", self.lon)):
+            if col in result:
+                v = pd.to_numeric(result[col], errors="coerce").to_numpy(float)
+                v = v[np.isfinite(v)]
+                if v.size:
+                    box[0], box[1] = min(box[0], v.min()), max(box[1], v.max())
+
+    def tell_dem_missed(self, dem):
+        """No row reached the DEM and some left it: say where the DEM and the frames are."""
+        if self.ok or not self.outside:
+            return
+        d = np.degrees
+        la0, la1, lo0, lo1 = dem.bounds
+        where = (
+            f"; the frames' platform positions lie at {self.lat[0]:.4f}…{self.lat[1]:.4f}° N, "
+            f"{self.lon[0]:.4f}…{self.lon[1]:.4f}° E"
+            if np.isfinite(self.lat[0])
+            else ""
+        )
+        click.echo(
+            f"warning: no ray reached the DEM ({self.outside} outside_dem): the DEM covers "
+            f"{d(la0):.4f}…{d(la1):.4f}° N, {d(lo0):.4f}…{d(lo1):.4f}° E{where}",
+            err=True,
+        )

@@ -15,6 +15,7 @@ from boresight.cli._common import (
     atmosphere_from,
     dem_memory_option,
     dem_options,
+    existing_input,
     fail_on_input_errors,
     input_source,
     refraction_options,
@@ -91,6 +92,7 @@ def _resolve(path, base: Path) -> Path:
 @click.option(
     "--frames",
     "frames_path",
+    callback=existing_input,
     required=True,
     help="Frames CSV: pose and gimbal columns (no u_px/v_px); one row per frame. An 'image' column "
     "(paths relative to the CSV) orthorectifies every row; with --video, a 'frame_index' column does.",

@@ -15,6 +15,7 @@ from boresight.cli._common import (
     chunk_rows_option,
     dem_memory_option,
     dem_options,
+    existing_input,
     fail_on_input_errors,
     input_source,
     output_option,
@@ -131,12 +132,14 @@ def _read_frames(path, sensor, label, poses=None):
 @click.option(
     "--frames",
     "frames_path",
+    callback=existing_input,
     required=True,
     help="Frames CSV (poses; u_px/v_px not needed). Rows sharing a frame_id are one frame.",
 )
 @click.option(
     "--points",
     "points_path",
+    callback=existing_input,
     default="-",
     show_default=True,
     help="Ground points CSV or Parquet: target_lat_deg, target_lon_deg, target_h_m [, frame_id]; '-' "

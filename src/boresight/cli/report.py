@@ -6,6 +6,7 @@ import click
 
 from boresight.cli._common import (
     dem_options,
+    existing_input,
     fail_on_input_errors,
     output_option,
     refraction_options,
@@ -23,6 +24,7 @@ from boresight.cli._common import (
 @click.option(
     "--frames",
     "frames_path",
+    callback=existing_input,
     type=click.Path(exists=True, dir_okay=False),
     default=None,
     help="Frames CSV (e.g. boresight klv --at frames): platform track, frame-centre track, footprints.",

@@ -14,6 +14,7 @@ from boresight.cli._common import (
     atmosphere_from,
     dem_memory_option,
     dem_options,
+    existing_input,
     fail_on_input_errors,
     input_source,
     output_option,
@@ -32,6 +33,7 @@ from boresight.errors import InputError
 @click.option(
     "--frames",
     "frames_path",
+    callback=existing_input,
     default="-",
     show_default=True,
     help="Frames CSV, one row per look: pose, gimbal, the target's pixel u_px/v_px and target_id; "

@@ -113,6 +113,51 @@ def frame_fields(sensor: SensorModel, need_pixel: bool = True) -> tuple[list[Fie
     return required, optional + [HFOV, VFOV, F_U, F_V]
 
 
+#: what people call these columns (lower case), for the "misspelt?" hint
+_SYNONYMS = {
+    "lat_deg": ("latitude", "lat", "latitude_deg", "sensor_lat_deg"),
+    "lon_deg": ("longitude", "lon", "lng", "long", "longitude_deg", "sensor_lon_deg"),
+    "h_m": ("height", "alt", "altitude", "elevation", "h", "hae", "alt_m", "height_m"),
+    "yaw_deg": ("yaw", "heading", "heading_deg"),
+    "pitch_deg": ("pitch",),
+    "roll_deg": ("roll",),
+    "u_px": ("u", "x", "col", "column", "x_px"),
+    "v_px": ("v", "y", "row", "y_px"),
+}
+
+
+def _edits(a: str, b: str) -> int:
+    """Levenshtein distance (insertions, deletions, substitutions)."""
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        cur = [i]
+        for j, cb in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
+        prev = cur
+    return prev[-1]
+
+
+def closest_column(name: str, columns) -> str | None:
+    """The column a user probably meant by *name*: the same name in another case (``Yaw_Deg``), a usual
+    synonym (``latitude`` → ``lat_deg``), or one within two edits or a close match, compared in lower case.
+
+    >>> closest_column("yaw_deg", ["Yaw_Deg", "x"]), closest_column("lat_deg", ["latitude"])
+    ('Yaw_Deg', 'latitude')
+    """
+    cols = [str(c) for c in columns]
+    low = {c.lower(): c for c in cols}
+    if name.lower() in low:
+        return low[name.lower()]
+    for syn in _SYNONYMS.get(name, ()):
+        if syn in low:
+            return low[syn]
+    near = [c for c in cols if _edits(name.lower(), c.lower()) <= 2]
+    if near:
+        return min(near, key=lambda c: _edits(name.lower(), c.lower()))
+    close = difflib.get_close_matches(name.lower(), list(low), n=1, cutoff=0.75)
+    return low[close[0]] if close else None
+
+
 def check_header(
     columns, required: list[Field], source: str, height_alternatives=(H, H_MSL)
 ) -> None:
@@ -135,8 +180,8 @@ def check_header(
                 raise InputError(
                     f"{source}: column {col!r}: unit {unit!r} is not known here; expected column {f.name!r}"
                 )
-        close = difflib.get_close_matches(f.name, cols, n=1, cutoff=0.75)
-        hint = f" (found {close[0]!r}: misspelt?)" if close else ""
+        close = closest_column(f.name, cols)
+        hint = f" (found {close!r}: misspelt?)" if close else ""
         raise InputError(
             f"{source}: missing required column {f.name!r}{hint}; columns found: {', '.join(cols) or '(none)'}"
         )
@@ -299,6 +344,7 @@ def frames_from_table(
         table, H, H_MSL, val["lat_deg"], val["lon_deg"], first_row, errors, geoid
     )
     opt = {f.name: numeric_column(table, f, first_row, errors, required=False) for f in optional}
+    warn_if_radians(val)
     n = len(table)
     r = np.radians
     if sensor.gimbal_type == "absolute":
@@ -346,6 +392,27 @@ def frames_from_table(
     )
     errors.sort(key=lambda e: e.row)
     return frames, errors
+
+
+def warn_if_radians(columns: dict) -> None:
+    """One warning when every ``*_deg`` column (position, attitude, gimbal) holds values within ±2π only (a
+    heading in radians runs to 2π) — radians where degrees are expected (a pose at 0.59° N, 1.88° E looking
+    1.2° off nadir is possible, but not likely)."""
+    deg = [np.asarray(v, dtype=float) for k, v in columns.items() if k.endswith("_deg")]
+    vals = np.concatenate([d[np.isfinite(d)] for d in deg]) if deg else np.array([])
+    if vals.size and np.all(np.abs(vals) <= 2 * np.pi) and np.any(np.abs(vals) > 1e-6):
+        import warnings
+
+        from boresight.errors import BoresightWarning
+
+        warnings.warn(
+            "every *_deg column ("
+            + ", ".join(k for k in columns if k.endswith("_deg"))
+            + ") lies within "
+            "±2π: are these radians? The columns are read as degrees",
+            BoresightWarning,
+            stacklevel=3,
+        )
 
 
 def read_frames_csv(

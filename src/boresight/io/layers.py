@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from boresight import status as st
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import InputError
 from boresight.io.antimeridian import continuous, split
 
@@ -38,11 +39,12 @@ def _read_frames(path, sensor):
     return table, concat_frames(frames_list), np.concatenate(gaps)
 
 
-def footprint_rays(sensor, frames, dem=None, height=None, refraction=None, h_msl=None):
+def footprint_rays(sensor, frames, dem=None, height=None, refraction=REFRACTION, h_msl=None):
     """(centre, [4 corners]) :class:`~boresight.geolocate.Located` of each frame's image centre and corner
     pixels (outer pixel edges, ST 0601's order: upper-left, upper-right, lower-right, lower-left), on the DEM
     (first hit), else on the ellipsoidal *height* (scalar or per frame), else on the MSL height *h_msl*
     (N taken where each ray lands), else on h = 0."""
+    refraction = atmosphere(refraction)
     from dataclasses import replace
 
     from boresight.geolocate import locate, locate_dem, locate_msl
@@ -84,7 +86,7 @@ def corner_rings(corners):
 
 
 def frame_layers(
-    frames_path, sensor, dem=None, height_m=None, refraction=None, targets_path=None
+    frames_path, sensor, dem=None, height_m=None, refraction=REFRACTION, targets_path=None
 ) -> dict:
     """{layer name: {"geometry": shapely array, "fields": {name: array}}} for the frames file's frames.
 
@@ -95,6 +97,7 @@ def frame_layers(
     through the image's outer pixel edges (−0.5 … W − 0.5), in ST 0601's order (upper-left, upper-right,
     lower-right, lower-left); a footprint is written only where all four corners are located.
     """
+    refraction = atmosphere(refraction)
     import shapely
 
     table, frames, gap = _read_frames(frames_path, sensor)

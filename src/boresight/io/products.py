@@ -70,10 +70,43 @@ def footprints(table: pd.DataFrame) -> list[dict]:
     return out
 
 
+def typed_columns(table: pd.DataFrame) -> pd.DataFrame:
+    """The table with its text columns as the values they hold: a column whose every non-empty value is a
+    number becomes numbers (integers where all are; a value with a leading zero, "007", keeps its column
+    text), True/False columns booleans, empty cells None — so that a GeoJSON reader (GeoPandas, QGIS) gets
+    numbers as numbers."""
+    import re
+
+    out = table.copy()
+    lead_zero = re.compile(r"^[+-]?0\d")
+    for col in out.columns:
+        values = out[col]
+        if not (values.dtype == object or pd.api.types.is_string_dtype(values)):
+            continue
+        text = values.where(values.notna(), "").astype(str).str.strip()
+        filled = text != ""
+        if not filled.any():
+            out[col] = [None] * len(out)
+            continue
+        if set(text[filled]) <= {"True", "False", "true", "false"}:
+            out[col] = [None if not f else t.lower() == "true" for t, f in zip(text, filled)]
+            continue
+        num = pd.to_numeric(text[filled], errors="coerce")
+        if num.notna().all() and not text[filled].str.match(lead_zero).any():
+            is_int = text[filled].str.fullmatch(r"[+-]?\d+").all()
+            conv = [int(t) if is_int else float(t) for t in text[filled]]
+            col_values = [None] * len(out)
+            for k, v in zip(np.flatnonzero(filled.to_numpy()), conv):
+                col_values[k] = v
+            out[col] = pd.Series(col_values, index=out.index, dtype=object)
+    return out
+
+
 def to_geojson(table: pd.DataFrame) -> str:
-    """An RFC 7946 FeatureCollection: a Point per row (null geometry where not located) and footprint Polygons."""
+    """An RFC 7946 FeatureCollection: a Point per row (null geometry where not located) and footprint Polygons;
+    properties keep their types (:func:`typed_columns`)."""
     features = []
-    for rec in table.to_dict("records"):
+    for rec in typed_columns(table).to_dict("records"):
         lat, lon, h = (
             _num(rec.get("target_lat_deg")),
             _num(rec.get("target_lon_deg")),

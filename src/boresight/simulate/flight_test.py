@@ -248,7 +248,7 @@ def fig6_table(ft: FlightTest):
     rows.append((ROW_LABELS[1], *run(s_det, paper)))
     s_pos = s_det.with_values(lever_arm=known["lever_arm"], boresight=known["boresight"])
     rows.append((ROW_LABELS[2], *run(s_pos, paper)))
-    cal_paper = estimate_linear(s_pos, ft.gcps, iterations=1)
+    cal_paper = estimate_linear(s_pos, ft.gcps, iterations=1, refraction=None)
     rows.append((ROW_LABELS[3], *run(cal_paper.sensor, paper)))
     cal_ours = estimate_nonlinear(
         s_pos, ft.gcps, free=["attitude_bias", "gimbal_misalignment"], refraction=STANDARD

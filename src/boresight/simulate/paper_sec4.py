@@ -21,6 +21,7 @@ import numpy as np
 from boresight import status as st
 from boresight.calibrate.observations import Observations
 from boresight.camera import Camera
+from boresight.defaults import REFRACTION, atmosphere
 from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
 from boresight.geolocate import project
 from boresight.sensor import Frames, Noise, SensorModel
@@ -75,7 +76,7 @@ def paper_sec4(
     blunder_px: float = 50.0,
     headings: str = "all",
     camera: Camera | None = None,
-    refraction=None,
+    refraction=REFRACTION,
 ) -> PaperSec4:
     """Simulate *n* observations of the paper's GCP.
 
@@ -91,6 +92,7 @@ def paper_sec4(
         Make the pixels through this atmosphere (the paper's simulation has none; the CLI uses US-76,
         as do its locate and calibrate defaults).
     """
+    refraction = atmosphere(refraction)
     rng = np.random.default_rng(seed)
     nominal = SensorModel(camera or paper_sec4_camera(), "roll-pitch", noise=noise)
     true = nominal.with_values_deg(**TRUE_RESIDUALS_DEG)

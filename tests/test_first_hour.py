@@ -1,0 +1,151 @@
+"""A newcomer's first hour (issue 23): one default in Python and on the command line, messages that name
+what to do, GeoJSON properties that keep their types."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from tests._factories import run
+
+import boresight as bs
+from boresight.io.frames_csv import read_frames_csv
+
+
+def test_python_and_cli_locate_agree_to_the_last_printed_digit(tmp_path):
+    """Refraction is on by default in both (it was off in Python: up to 100 m apart on this sample)."""
+    r = run("simulate", "paper-sec4", "-o", tmp_path / "ps4")
+    assert r.exit_code == 0, r.output
+    sensor_path, obs = tmp_path / "ps4" / "sensor_true.toml", tmp_path / "ps4" / "observations.csv"
+    out = tmp_path / "located.csv"
+    r = run(
+        "locate", "--sensor", sensor_path, "--frames", obs, "--height-from", "gcp_h_m", "-o", out
+    )
+    assert r.exit_code == 0, r.output
+    cli = pd.read_csv(out, dtype=str)
+    sensor = bs.read_sensor(sensor_path)
+    ((_, frames, errors, _),) = list(read_frames_csv(obs, sensor))
+    assert not errors
+    h = pd.read_csv(obs)["gcp_h_m"].to_numpy(float)
+    py = bs.locate(sensor, frames, height=h)
+    for col, values in (
+        ("target_lat_deg", py.lat_deg),
+        ("target_lon_deg", py.lon_deg),
+        ("target_h_m", py.h),
+    ):
+        decimals = max(len(x.split(".")[1]) for x in cli[col].dropna() if "." in x)
+        assert np.array_equal(np.round(values, decimals), cli[col].astype(float).to_numpy()), col
+    straight = bs.locate(sensor, frames, height=h, refraction=None)
+    shift = np.hypot(py.lat - straight.lat, (py.lon - straight.lon) * np.cos(py.lat)) * 6.371e6
+    assert (
+        5.0 < np.median(shift) < 60.0 and shift.max() < 150.0
+    )  # what the old mismatch was (27 m median)
+
+
+def test_geojson_properties_keep_their_types(tmp_path):
+    r = run("simulate", "paper-sec4", "--n", "20", "-o", tmp_path / "ps4")
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "o.geojson"
+    r = run(
+        "locate",
+        "--sensor",
+        tmp_path / "ps4" / "sensor_true.toml",
+        "--frames",
+        tmp_path / "ps4" / "observations.csv",
+        "--height-from",
+        "gcp_h_m",
+        "--uncertainty",
+        "-o",
+        out,
+        "--format",
+        "geojson",
+    )
+    assert r.exit_code == 0, r.output
+    props = json.loads(out.read_text())["features"][0]["properties"]
+    for key in ("target_lat_deg", "target_h_m", "slant_range_m", "ce90_m", "lat_deg", "u_px"):
+        assert isinstance(props[key], float), (key, props[key])
+    assert isinstance(props["status"], str)
+    gpd = pytest.importorskip("geopandas")
+    g = gpd.read_file(out)
+    assert g["target_lat_deg"].dtype.kind == "f" and g["ce90_m"].dtype.kind == "f"
+
+
+@pytest.mark.parametrize(
+    "given, expected", [("Yaw_Deg", "yaw_deg"), ("latitude", "lat_deg"), ("latdeg", "lat_deg")]
+)
+def test_misspelt_column_hint_is_case_insensitive_and_by_edit_distance(tmp_path, given, expected):
+    from tests._factories import FRAMES, SENSOR
+
+    t = pd.read_csv(FRAMES).rename(columns={expected: given})
+    path = tmp_path / "f.csv"
+    t.to_csv(path, index=False)
+    r = run("locate", "--sensor", SENSOR, "--frames", path, "--height", "0")
+    assert (
+        r.exit_code == 2
+        and f"missing required column {expected!r} (found {given!r}: misspelt?)" in r.output
+    )
+
+
+def test_radians_in_degree_columns_get_one_warning(tmp_path):
+    from tests._factories import FRAMES, SENSOR
+
+    t = pd.read_csv(FRAMES)
+    for c in [c for c in t.columns if c.endswith("_deg")]:
+        t[c] = np.radians(pd.to_numeric(t[c], errors="coerce"))
+    path = tmp_path / "f.csv"
+    t.to_csv(path, index=False)
+    r = run("locate", "--sensor", SENSOR, "--frames", path, "--height", "0")
+    assert r.output.count("are these radians?") == 1, r.output
+
+
+def test_missing_file_names_its_option(tmp_path):
+    from tests._factories import FRAMES, SENSOR
+
+    r = run(
+        "locate", "--sensor", tmp_path / "ps4" / "sensor.toml", "--frames", FRAMES, "--height", "0"
+    )
+    assert r.exit_code == 2 and "'--sensor'" in r.output and "does not exist" in r.output, r.output
+    r = run("locate", "--sensor", SENSOR, "--frames", tmp_path / "nope.csv", "--height", "0")
+    assert r.exit_code == 2 and "'--frames'" in r.output and "nope.csv: no such file" in r.output, (
+        r.output
+    )
+
+
+def test_a_dem_that_misses_the_frames_says_where_both_are(tmp_path):
+    import rasterio
+    from rasterio.transform import from_origin
+    from tests._factories import FRAMES, SENSOR
+
+    dem = tmp_path / "far.tif"
+    with rasterio.open(
+        dem,
+        "w",
+        driver="GTiff",
+        width=10,
+        height=10,
+        count=1,
+        dtype="float32",
+        crs="EPSG:4326",
+        transform=from_origin(10.0, 50.0, 0.01, 0.01),
+    ) as f:
+        f.write(np.full((1, 10, 10), 300.0, np.float32))
+    r = run("locate", "--sensor", SENSOR, "--frames", FRAMES, "--dem", dem, "--dem-datum", "egm96")
+    assert "no ray reached the DEM" in r.output and "49.9050…49.9950° N" in r.output, r.output
+    assert "platform positions lie at 33.9" in r.output, r.output
+
+
+def test_reading_stdin_from_a_terminal_says_so(monkeypatch, capsys):
+    import io
+    import sys
+
+    from boresight.cli._common import input_source
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(sys, "stdin", Tty(""))
+    assert input_source("-") is sys.stdin
+    assert "reading the table from standard input (the terminal)" in capsys.readouterr().err
