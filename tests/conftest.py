@@ -68,3 +68,15 @@ def full_error_sensor(
         gimbal_misalignment=[0.01, -0.02],
         gimbal_offset=[0.05, -0.03],
     )
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """One line on how to get the external reference data, where it was absent and tests skipped for it."""
+    if SHARED_DATA is None:
+        skipped = len(terminalreporter.stats.get("skipped", []))
+        terminalreporter.write_line(
+            f"note: {skipped} test(s) skipped; those comparing against external reference data "
+            "(GeographicLib/SPICE/pymap3d vectors, real MISB ST 0601 flights, a DTED tile, EGM96 points) need "
+            "it: put the data set in a folder 'shared/data' beside this clone, or set "
+            "BORESIGHT_SHARED_DATA=/path/to/data"
+        )

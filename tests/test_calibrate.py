@@ -1,4 +1,4 @@
-"""Calibration from GCPs (MODEL.md §9, issue #4): accuracy, efficiency, robustness, diagnostics, bad input."""
+"""Calibration from GCPs (docs/model.md §9, issue #4): accuracy, efficiency, robustness, diagnostics, bad input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Brown–Conrady distortion: inverse to 1e-4 px (MODEL.md §3), Jacobian vs finite differences."""
+"""Brown–Conrady distortion: inverse to 1e-4 px (docs/model.md §3), Jacobian vs finite differences."""
 
 from __future__ import annotations
 

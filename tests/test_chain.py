@@ -1,4 +1,4 @@
-"""Convention pins for the rotation chain (MODEL.md §1–5): one unit vector through each link."""
+"""Convention pins for the rotation chain (docs/model.md §1–5): one unit vector through each link."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""DEM reading and first-hit intersection (MODEL.md §6.2, issue #3)."""
+"""DEM reading and first-hit intersection (docs/model.md §6.2, issue #3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Geodesy against GeographicLib, pyproj and pymap3d (MODEL.md §1, §6)."""
+"""Geodesy against GeographicLib, pyproj and pymap3d (docs/model.md §1, §6)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from boresight.geodesy.ellipsoid import WGS84
 
 ATOL_M = 1e-6  # 1 µm: the reference files print 9 decimals
 ATOL_DEG = 1e-10  # ≈ 0.01 mm on the ground
-CONTRACT_H_M = 1e-4  # MODEL.md §6: 0.1 mm in height
+CONTRACT_H_M = 1e-4  # docs/model.md §6: 0.1 mm in height
 CONTRACT_LAT_RAD = 1e-11
 
 

@@ -1,4 +1,4 @@
-"""locate / project: round trips, an independent cross-check, SPICE vectors, statuses (MODEL.md §5–7)."""
+"""locate / project: round trips, an independent cross-check, SPICE vectors, statuses (docs/model.md §5–7)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height
 from conftest import full_error_sensor
 
-ROUNDTRIP_PX = 1e-6  # MODEL.md §7
+ROUNDTRIP_PX = 1e-6  # docs/model.md §7
 ROUNDTRIP_M = 1e-3  # issue 2: ground → pixel → ground
 HEIGHT_TOL_M = 1e-4
 
@@ -52,7 +52,7 @@ def test_roundtrips_every_parameter_nonzero(rng, gimbal_type):
 
 
 def _independent_locate(sensor, frame_deg, h_target):
-    """MODEL.md §5–6.1 written again with scipy Rotation, pyproj geodesy and a bracketing root finder."""
+    """docs/model.md §5–6.1 written again with scipy Rotation, pyproj geodesy and a bracketing root finder."""
     pyproj = pytest.importorskip("pyproj")
     from scipy.optimize import brentq
     from scipy.spatial.transform import Rotation

@@ -1,4 +1,4 @@
-"""Sensor TOML and frames CSV readers: round trips and every kind of bad input (MODEL.md §13)."""
+"""Sensor TOML and frames CSV readers: round trips and every kind of bad input (docs/model.md §13)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Atmospheric refraction (MODEL.md §6.3): against an independent fine ray trace, magnitudes, round trips."""
+"""Atmospheric refraction (docs/model.md §6.3): against an independent fine ray trace, magnitudes, round trips."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def test_quadrature_agrees_with_fine_ray_trace(h_t):
 
 
 def test_magnitudes_from_10_km():
-    """≈ 11 m at 25 km and ≈ 100 m at 50 km slant range (MODEL.md §6.3), within 20 %."""
+    """≈ 11 m at 25 km and ≈ 100 m at 50 km slant range (docs/model.md §6.3), within 20 %."""
     from scipy.optimize import brentq
 
     h0 = 10_000.0

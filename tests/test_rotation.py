@@ -1,4 +1,4 @@
-"""Rotation conventions (MODEL.md §1): active, right-handed, ypr = Rz·Ry·Rx."""
+"""Rotation conventions (docs/model.md §1): active, right-handed, ypr = Rz·Ry·Rx."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Per-target uncertainty (MODEL.md §10): calibrated against Monte-Carlo, CEP/CE90 from the ellipse itself."""
+"""Per-target uncertainty (docs/model.md §10): calibrated against Monte-Carlo, CEP/CE90 from the ellipse itself."""
 
 from __future__ import annotations
 

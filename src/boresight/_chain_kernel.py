@@ -1,4 +1,4 @@
-"""Compiled per-row rotation chain (MODEL.md §5) for large stacks of distinct poses.
+"""Compiled per-row rotation chain (docs/model.md §5) for large stacks of distinct poses.
 
 :func:`boresight.chain.ecef_from_det` and :func:`~boresight.chain.projection_centre_ecef`
 build their matrices with numpy, which for 10⁶ distinct poses materialises a

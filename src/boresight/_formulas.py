@@ -1,4 +1,4 @@
-"""Each formula once (STYLE.md §12): arithmetic-only functions shared by the numpy code and the kernels.
+"""Each formula once: arithmetic-only functions shared by the numpy code and the kernels.
 
 Plain arithmetic on their arguments, so the same function runs elementwise on numpy arrays (the reference
 path calls it directly) and on scalars inside compiled kernels (``boresight._formulas_nb`` wraps each with
@@ -27,15 +27,15 @@ __all__ = [
     "quadratic_roots",
 ]
 
-#: distortion inverted (Newton) until the pixel residual is below this (MODEL.md §3 asks for 1e-4 px)
+#: distortion inverted (Newton) until the pixel residual is below this (docs/model.md §3 asks for 1e-4 px)
 UNDISTORT_TOL_PX = 1e-6
 UNDISTORT_MAX_ITER = 30
-#: a point on the constant-height surface is within this of the height (MODEL.md §6: 0.1 mm)
+#: a point on the constant-height surface is within this of the height (docs/model.md §6: 0.1 mm)
 HEIGHT_TOL_M = 1e-4
 
 
 def brown_conrady(x, y, k1, k2, k3, p1, p2):
-    """Brown–Conrady (OpenCV) distortion of normalised coordinates (MODEL.md §3).
+    """Brown–Conrady (OpenCV) distortion of normalised coordinates (docs/model.md §3).
 
     Returns (x_d, y_d, r², radial factor) — the last two for :func:`brown_conrady_jacobian`.
 
@@ -75,25 +75,25 @@ def ypr_entries(cy, sy, cp, sp, cr, sr):
 
 def ecef_from_ned_entries(sl, cl, so, co):
     """The nine entries (row by row) of ``ecef_from_ned`` at latitude (sin, cos) *sl, cl* and longitude
-    *so, co* (MODEL.md §1): columns north, east, down in ECEF."""
+    *so, co* (docs/model.md §1): columns north, east, down in ECEF."""
     return (-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl)
 
 
 def ecef_xyz(nn, sl, cl, so, co, h):
-    """Geodetic → ECEF given the prime-vertical radius *nn* = a / sqrt(1 − e² sin²φ) (MODEL.md §1)."""
+    """Geodetic → ECEF given the prime-vertical radius *nn* = a / sqrt(1 − e² sin²φ) (docs/model.md §1)."""
     rxy = (nn + h) * cl
     return rxy * co, rxy * so, (nn * ONE_MINUS_E2 + h) * sl
 
 
 def prime_vertical_radius(sl):
-    """N(φ) = a / sqrt(1 − e² sin²φ) from sin φ (MODEL.md §1).  ``np.sqrt`` is IEEE-exact on arrays and, in
+    """N(φ) = a / sqrt(1 − e² sin²φ) from sin φ (docs/model.md §1).  ``np.sqrt`` is IEEE-exact on arrays and, in
     numba, the same instruction as ``math.sqrt``: the engines agree bit for bit."""
     return A / np.sqrt(1.0 - E2 * sl * sl)
 
 
 def bowring_step(z, p, sb, cb):
     """One Bowring update of the geodetic latitude from the parametric one (sin β, cos β) of a point at
-    distance *p* from the axis and height *z*: (numerator, denominator) of tan φ (MODEL.md §1)."""
+    distance *p* from the axis and height *z*: (numerator, denominator) of tan φ (docs/model.md §1)."""
     return z + EP2 * B * sb * sb * sb, p - E2 * A * cb * cb * cb
 
 
@@ -104,7 +104,7 @@ def geodetic_height(p, z, sphi, cphi):
 
 def quadratic_roots(qa, qb, qc):
     """(discriminant, t1, t2) of qa·t² + 2·qb·t + qc = 0 in the cancellation-free form (the ray ∩ scaled
-    ellipsoid of MODEL.md §6.1); the roots are meaningless where the discriminant is negative."""
+    ellipsoid of docs/model.md §6.1); the roots are meaningless where the discriminant is negative."""
     disc = qb * qb - qa * qc
     q = -(qb + np.copysign(np.sqrt(disc), qb))
     return disc, q / qa, qc / q

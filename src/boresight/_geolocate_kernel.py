@@ -1,5 +1,5 @@
 """The fused compiled kernel of :func:`boresight.geolocate.locate` on the ellipsoid: pixel → ray →
-constant-height point in one pass (MODEL.md §3, §5, §6.1), tested against the numpy path
+constant-height point in one pass (docs/model.md §3, §5, §6.1), tested against the numpy path
 (tests/test_kernels.py).  Fused and trig-free, it avoids the numpy reference's ~40 passes over memory per
 ray (speed: docs/performance.md)."""
 

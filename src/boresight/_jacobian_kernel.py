@@ -52,7 +52,7 @@ __all__ = [
     "MEAS_FACTORS",
 ]
 
-#: The chain's factors, in order (MODEL.md §5): ecef_from_ned; attitude bias z, y, x; attitude z, y, x;
+#: The chain's factors, in order (docs/model.md §5): ecef_from_ned; attitude bias z, y, x; attitude z, y, x;
 #: boresight z, y, x; gimbal misalignment x, y; gimbal axes 1, 2, 3; gimbal_from_det.  Each name is the
 #: index of its first factor.
 F_E, F_BIAS, F_ATT, F_BORE, F_MIS, F_GIMBAL, F_DET = 0, 1, 4, 7, 10, 12, 15

@@ -1,4 +1,4 @@
-"""Compiled (numba) pixel → ray of :mod:`boresight.chain` (MODEL.md §3, §5): the per-row rotation chain is
+"""Compiled (numba) pixel → ray of :mod:`boresight.chain` (docs/model.md §3, §5): the per-row rotation chain is
 ``chain_kernel`` in :mod:`boresight._chain_kernel`; this module turns pixels into ECEF lines of sight
 through it (distortion inverted by Newton's method to 1e-6 px), tested against the numpy path
 (tests/test_kernels.py)."""

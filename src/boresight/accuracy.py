@@ -1,4 +1,4 @@
-"""Accuracy figures of a set of located points (MODEL.md §10)."""
+"""Accuracy figures of a set of located points (docs/model.md §10)."""
 
 from __future__ import annotations
 

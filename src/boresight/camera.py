@@ -1,4 +1,4 @@
-"""Intrinsics and lens distortion: pixel ⇄ ray in the detector frame (MODEL.md §3).
+"""Intrinsics and lens distortion: pixel ⇄ ray in the detector frame (docs/model.md §3).
 
 Nothing here knows about the aircraft.  Pixel convention: u = column,
 v = row, 0-based, pixel centres at integers, (0, 0) the centre of the
@@ -28,7 +28,7 @@ from boresight.errors import InputError
 
 __all__ = ["Camera", "MIRRORS", "distort", "distort_jacobian", "undistort", "UNDISTORT_TOL_PX"]
 
-#: Detector mount mirrors (MODEL.md §3).
+#: Detector mount mirrors (docs/model.md §3).
 MIRRORS = ("none", "x", "y")
 
 
@@ -103,7 +103,7 @@ def undistort(xd, yd, dist, f_px):
 
 @dataclass(frozen=True)
 class Camera:
-    """Pinhole intrinsics of the detector (MODEL.md §3).
+    """Pinhole intrinsics of the detector (docs/model.md §3).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""The rotation chain of MODEL.md §5 — its one implementation.
+"""The rotation chain of docs/model.md §5 — its one implementation.
 
 For one row (POS antenna at geodetic (φ_A, λ_A, h_A), attitude (ψ, θ, φ),
 gimbal angles) and one pixel (u, v)::
@@ -42,13 +42,13 @@ __all__ = [
     "kernel_inputs",
 ]
 
-#: gimbal_from_cam for az-el and absolute (MODEL.md §2): image right → Y_G,
+#: gimbal_from_cam for az-el and absolute (docs/model.md §2): image right → Y_G,
 #: image down → Z_G, LOS → X_G.
 GIMBAL_FROM_CAM_AZEL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def _gimbal_angles(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
-    """Raw encoder angles → LOS rotation angles: angle = scale·raw + offset (MODEL.md §2)."""
+    """Raw encoder angles → LOS rotation angles: angle = scale·raw + offset (docs/model.md §2)."""
     offset = sensor.value("gimbal_offset")
     g = np.array(gimbal, dtype=float, copy=True)
     g[:, 0] = sensor.encoder_scale[0] * g[:, 0] + offset[0]
@@ -183,7 +183,7 @@ def projection_centre_ecef(sensor: SensorModel, frames: Frames) -> np.ndarray:
 
 
 def intrinsics(sensor: SensorModel, frames: Frames):
-    """Per-row (f_u, f_v, c_u, c_v) in pixels, zoom and focal scale applied (MODEL.md §3–4)."""
+    """Per-row (f_u, f_v, c_u, c_v) in pixels, zoom and focal scale applied (docs/model.md §3–4)."""
     cam = sensor.camera
     scale = 1.0 + sensor.value("focal_scale")[0]
     f_u = (
@@ -221,7 +221,7 @@ def pixel2det(sensor: SensorModel, frames: Frames, u=None, v=None):
 
 
 def det2pixel(sensor: SensorModel, frames: Frames, d_det):
-    """Ray in the detector frame → pixel (u, v); distortion applied (MODEL.md §7).
+    """Ray in the detector frame → pixel (u, v); distortion applied (docs/model.md §7).
 
     Returns
     -------

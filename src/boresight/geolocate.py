@@ -1,6 +1,6 @@
 """Pixel → ground (:func:`locate`) and ground → pixel (:func:`project`), with per-row status.
 
-Both go through :mod:`boresight.chain` (MODEL.md §5) and
+Both go through :mod:`boresight.chain` (docs/model.md §5) and
 :mod:`boresight.terrain` (§6); the inverse follows §7.
 """
 
@@ -113,7 +113,7 @@ def locate_dem(
     refraction=REFRACTION,
     surface: str = "exact",
 ) -> Located:
-    """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (MODEL.md §6.2).
+    """Locate each row's pixel on a DEM: the first crossing of the line of sight with the terrain (docs/model.md §6.2).
 
     Parameters
     ----------
@@ -122,7 +122,7 @@ def locate_dem(
     method : {"first-hit", "iterate"}
         ``iterate`` is the common fixed-point scheme, kept for comparison only.
     refraction : boresight.refraction.Atmosphere or None
-        Correct the apparent line of sight for atmospheric refraction (MODEL.md §6.3).  The deviation
+        Correct the apparent line of sight for atmospheric refraction (docs/model.md §6.3).  The deviation
         depends on the height reached, so the first hit is found along the chord for the DEM's mean
         height, then again for the height hit, until the hit height settles (≤ 0.05 m; at most 6 passes).
         Occlusion is tested along the chord: it lies within a few metres of the curved path
@@ -293,7 +293,7 @@ def locate(
         reference it is tested against; ``paper`` always runs in numpy.
     refraction : boresight.refraction.Atmosphere or None
         Treat the line of sight as the *apparent* direction and follow the refracted path
-        (MODEL.md §6.3; ``boresight.refraction.STANDARD`` is US-76).  None: straight rays.
+        (docs/model.md §6.3; ``boresight.refraction.STANDARD`` is US-76).  None: straight rays.
 
     Returns
     -------
@@ -465,7 +465,7 @@ def _beyond_horizon(centre, target, h_t):
 def project(
     sensor: SensorModel, frames: Frames, lat, lon, h, refraction=REFRACTION, dem=None
 ) -> Projected:
-    """Where ground points fall in the frames' images (MODEL.md §7).
+    """Where ground points fall in the frames' images (docs/model.md §7).
 
     Parameters
     ----------

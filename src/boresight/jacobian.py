@@ -1,4 +1,4 @@
-"""Analytic Jacobian of the projection ground → pixel (MODEL.md §7) through the whole chain.
+"""Analytic Jacobian of the projection ground → pixel (docs/model.md §7) through the whole chain.
 
 The chain ``ecef_from_det`` of :mod:`boresight.chain` is a product of
 constant matrices and elementary rotations::

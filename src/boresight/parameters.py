@@ -1,4 +1,4 @@
-"""THE registry of the sensor model's error parameters (MODEL.md §4).
+"""THE registry of the sensor model's error parameters (docs/model.md §4).
 
 Each parameter is written down once, here: its name, size, the TOML table
 and key it lives under, its unit in files, the factor to internal SI/radian
@@ -34,7 +34,7 @@ class Parameter:
     to_internal : float
         Multiply a file value by this to get the internal value (rad, m, px, 1).
     where : str
-        Where it acts in the chain (MODEL.md section), for docs and reports.
+        Where it acts in the chain (docs/model.md section), for docs and reports.
     limit : float
         Largest magnitude a file may give a component (file unit): beyond it the value is a unit mix-up or
         garbage (a lever arm of 1e30 m, a boresight of 1e300°), refused by the sensor reader.

@@ -1,4 +1,4 @@
-"""Atmospheric refraction in a spherically stratified atmosphere (MODEL.md §6.3).
+"""Atmospheric refraction in a spherically stratified atmosphere (docs/model.md §6.3).
 
 The camera measures the *apparent* line of sight: the tangent, at the
 camera, of a light path that bends towards denser air.  The path lies in the

@@ -1,6 +1,6 @@
 """Elementary rotations and the yaw-pitch-roll convention — the only place Euler angles live.
 
-All rotations are *active* and right-handed (MODEL.md §1):
+All rotations are *active* and right-handed (docs/model.md §1):
 
 - ``rx(a) = [[1, 0, 0], [0, c, −s], [0, s, c]]``
 - ``ry(a) = [[c, 0, s], [0, 1, 0], [−s, 0, c]]``
@@ -155,7 +155,7 @@ def skew(v):
 
 
 def mount_matrix(rotation_deg: int, mirror: str):
-    """Detector mount ``cam_from_det`` (MODEL.md §2): a quarter-turn about Z_S, then an optional mirror.
+    """Detector mount ``cam_from_det`` (docs/model.md §2): a quarter-turn about Z_S, then an optional mirror.
 
     Parameters
     ----------

@@ -19,7 +19,7 @@ from boresight.parameters import BY_NAME, PARAMETERS, parameter
 
 __all__ = ["GIMBAL_TYPES", "Camera", "Noise", "SensorModel", "Frames"]
 
-#: Gimbal conventions (MODEL.md §2).  ``absolute``: the frames carry the
+#: Gimbal conventions (docs/model.md §2).  ``absolute``: the frames carry the
 #: camera's own yaw/pitch/roll in NED (drone metadata); it is the az-el chain
 #: with the gimbal at zero, so the camera's X axis is its line of sight.
 GIMBAL_TYPES = ("roll-pitch", "az-el", "absolute")
@@ -27,7 +27,7 @@ GIMBAL_TYPES = ("roll-pitch", "az-el", "absolute")
 
 @dataclass(frozen=True)
 class Noise:
-    """1σ measurement noise (MODEL.md §8), internal units (m, rad, px)."""
+    """1σ measurement noise (docs/model.md §8), internal units (m, rad, px)."""
 
     position_m: tuple[float, float, float] = (0.1, 0.1, 0.2)
     attitude_rad: tuple[float, float, float] = tuple(math.radians(x) for x in (0.008, 0.005, 0.005))
@@ -47,7 +47,7 @@ class SensorModel:
     ----------
     camera : Camera
     gimbal_type : str
-        ``roll-pitch``, ``az-el`` or ``absolute`` (MODEL.md §2).
+        ``roll-pitch``, ``az-el`` or ``absolute`` (docs/model.md §2).
     encoder_scale : tuple of 2 floats
         Per-axis encoder scale in ``angle = scale·raw + offset`` (2 for a scan mirror).
     values : mapping of str to ndarray
@@ -117,7 +117,7 @@ def _as_1d(name: str, value, n: int | None) -> np.ndarray:
 class Frames:
     """Per-row measurements: POS position and attitude, gimbal angles, pixel, optional zoom.
 
-    One row is one pixel to locate (MODEL.md §13); rows of the same image
+    One row is one pixel to locate (docs/model.md §13); rows of the same image
     repeat the pose.  Arrays of shape (N,) (or (1,), broadcast against the
     others); internal units.  Values are not range-checked here: a bad row
     gets status ``invalid_input`` from the chain, it does not raise.

@@ -1,7 +1,7 @@
 """Per-element status codes.
 
 Every batch routine returns, next to its numbers, one status per element; a
-bad element never raises and never hides as a silent NaN (MODEL.md §6).  The
+bad element never raises and never hides as a silent NaN (docs/model.md §6).  The
 codes are small integers in arrays and strings in files.
 """
 

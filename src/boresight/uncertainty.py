@@ -1,4 +1,4 @@
-"""Per-target predicted uncertainty (MODEL.md §10): first-order propagation to a horizontal error ellipse.
+"""Per-target predicted uncertainty (docs/model.md §10): first-order propagation to a horizontal error ellipse.
 
 For a located point G on its surface, the projection ground → pixel is
 linearised (:mod:`boresight.jacobian`): a horizontal displacement (dE, dN) of

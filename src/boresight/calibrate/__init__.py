@@ -1,4 +1,4 @@
-"""Estimating the installation errors from GCP observations (MODEL.md §9).
+"""Estimating the installation errors from GCP observations (docs/model.md §9).
 
 - :func:`estimate_nonlinear` — any subset of the registry's parameters, robust losses, analytic
   Jacobian, weighted by each observation's total noise (the default);

@@ -1,4 +1,4 @@
-"""The paper's linear estimator of (δy, δp, δr, δα, δβ) — §3.4, as corrected in MODEL.md §9.
+"""The paper's linear estimator of (δy, δp, δr, δα, δβ) — §3.4, as corrected in docs/model.md §9.
 
 Per observation, with everything else at its current value::
 
@@ -54,7 +54,7 @@ _NAMES = [
 
 
 def linear_system(sensor: SensorModel, obs: Observations):
-    """X (3K × 5) and y (3K) of MODEL.md §9 at the sensor's current values."""
+    """X (3K × 5) and y (3K) of docs/model.md §9 at the sensor's current values."""
     f = obs.frames
     d_det, _ = pixel2det(sensor, f)
     housing_m = compose(housing_from_gimbal(sensor, f.gimbal), gimbal_from_det(sensor))

@@ -1,4 +1,4 @@
-"""Nonlinear estimation of any subset of the error parameters from GCP observations (MODEL.md §9).
+"""Nonlinear estimation of any subset of the error parameters from GCP observations (docs/model.md §9).
 
 Minimises ``Σ ρ(|L_k⁻¹ r_k|²)`` where r_k is the reprojection residual of
 observation k (pixels) and ``L_k L_kᵀ = Σ_k`` its total noise covariance:
@@ -46,7 +46,7 @@ def noise_whitening(sensor: SensorModel, d_meas: np.ndarray):
     """Cholesky factors (l11, l21, l22) of each observation's 2 × 2 pixel covariance.
 
     Σ_k = σ_px²·I + J_m diag(σ_meas²) J_mᵀ with σ_meas = (attitude yaw/pitch/roll, gimbal ×2,
-    position N/E/D) from the sensor's ``[noise]`` table (MODEL.md §8).
+    position N/E/D) from the sensor's ``[noise]`` table (docs/model.md §8).
     """
     nz = sensor.noise
     sig = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)

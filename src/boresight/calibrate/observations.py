@@ -14,7 +14,7 @@ __all__ = ["Observations"]
 
 @dataclass(frozen=True)
 class Observations:
-    """K GCP observations (MODEL.md §9, §13).
+    """K GCP observations (docs/model.md §9, §13).
 
     Attributes
     ----------
@@ -77,7 +77,7 @@ class Observations:
 
         Refraction bends the path from the GCP to the camera; the camera measures the apparent direction.
         Moving each GCP to ``S + |T − S|·apparent_direction`` (S the measured projection centre) makes the
-        straight-ray estimators consistent with refracted data (MODEL.md §6.3: no constant bias can absorb
+        straight-ray estimators consistent with refracted data (docs/model.md §6.3: no constant bias can absorb
         refraction).
         """
         from boresight.chain import projection_centre_ecef

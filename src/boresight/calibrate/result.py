@@ -42,7 +42,7 @@ def outlier_threshold(k: int) -> float:
     return math.sqrt(-2.0 * math.log1p(-p))  # χ²(2) is exponential: its p quantile is −2 ln(1 − p)
 
 
-#: |correlation| above this gets a warning (MODEL.md §9).
+#: |correlation| above this gets a warning (docs/model.md §9).
 CORRELATION_WARN = 0.95
 
 
@@ -191,7 +191,7 @@ TIME_OFFSET_ATTITUDE_CHANGE_DEG = 0.1
 
 
 def diagnose(sensor: SensorModel, obs, names, fit: FitStatistics) -> list[str]:
-    """Warnings in words a user can act on (MODEL.md §9)."""
+    """Warnings in words a user can act on (docs/model.md §9)."""
     warnings = []
     labels = [f"{n}.{BY_NAME[n].components[i]}" for n, i in names]
     if fit.rank < len(names):

@@ -31,6 +31,7 @@ COMMANDS = {
     "report": "report",
     "ortho": "ortho",
     "triangulate": "triangulate",
+    "sample": "sample",
 }
 
 

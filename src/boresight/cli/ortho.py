@@ -68,7 +68,7 @@ def _tags(sensor_path, dem, dem_paths, height_m, resampling, atm, extra=None):
         "SENSOR": str(sensor_path),
         "SURFACE": surface,
         "METHOD": (
-            "true ortho: output pixel centre → ground (PROJ) → exact ground→pixel inverse (MODEL.md §7) → "
+            "true ortho: output pixel centre → ground (PROJ) → exact ground→pixel inverse (docs/model.md §7) → "
             f"{resampling} resampling; occlusion by the first-hit march of the chord through the DEM"
             if dem is not None
             else f"ortho on a constant height: exact ground→pixel inverse, {resampling} resampling"

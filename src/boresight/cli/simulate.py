@@ -1,4 +1,4 @@
-"""``boresight simulate``: reference scenarios (MODEL.md §11)."""
+"""``boresight simulate``: reference scenarios (docs/model.md §11)."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ _LABELS = [
 
 @click.group("simulate")
 def command() -> None:
-    """Run a reference scenario of MODEL.md §11."""
+    """Run a reference scenario of docs/model.md §11."""
 
 
 @command.command("paper-sec4")

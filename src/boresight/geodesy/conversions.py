@@ -10,7 +10,7 @@ Accuracy
 error is below 1e-7 m in height and 1e-13 rad in latitude (tested against
 GeographicLib's vectors and pyproj: tests/test_geodesy.py::test_ecef2geodetic_matches_geographiclib,
 ::test_ecef2geodetic_matches_pyproj_million_points; the full domain by round trip,
-::test_roundtrip_million_points_full_domain — a regression test of our own inverse; MODEL.md §6 asks for
+::test_roundtrip_million_points_full_domain — a regression test of our own inverse; docs/model.md §6 asks for
 0.1 mm and 1e-11 rad).
 """
 
@@ -135,7 +135,7 @@ def ecef2geodetic_paper(xyz, iterations: int = 4):
 
 
 def ecef_from_ned(lat, lon):
-    """Rotation matrix ``C_E_N``: NED vectors at (lat, lon) → ECEF (MODEL.md §1).
+    """Rotation matrix ``C_E_N``: NED vectors at (lat, lon) → ECEF (docs/model.md §1).
 
     Columns are north, east, down expressed in ECEF.
 

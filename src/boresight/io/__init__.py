@@ -1,4 +1,4 @@
-"""Readers and writers: the only layer that knows file formats (MODEL.md §13)."""
+"""Readers and writers: the only layer that knows file formats (docs/model.md §13)."""
 
 from boresight.io.csv_blocks import RowError
 from boresight.io.frames_csv import frames_from_table, read_frames_csv

@@ -1,4 +1,4 @@
-"""Streaming a CSV file or stream in blocks of rows, every cell as text (MODEL.md §13).
+"""Streaming a CSV file or stream in blocks of rows, every cell as text (docs/model.md §13).
 
 The reader under the frames, observations and points readers: blocks cut at line ends outside quotes,
 plain blocks parsed by Apache Arrow (faster: docs/performance.md), the others by pandas, the result pandas' either way; a

@@ -1,4 +1,4 @@
-"""Frames / observations CSV (MODEL.md §13): streamed in chunks, validated per row.
+"""Frames / observations CSV (docs/model.md §13): streamed in chunks, validated per row.
 
 Every column is read as text, so the columns a user added pass through to
 the output byte for byte.  The required columns are checked once, at the

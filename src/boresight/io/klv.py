@@ -8,7 +8,7 @@ byte.  Values are mapped to engineering units with the standard's linear
 mappings; the "reserved/error" value of the signed mappings (0x8000…) is a
 missing value, never a number.
 
-Defects tolerated (seen in real files, ../shared/data/misb0601_*/README.md):
+Defects tolerated (seen in real files, the real flights' decoding notes, docs/klv.md):
 keys that lost their first bytes (the packet is re-keyed before the checksum
 is checked), and non-canonical value lengths (the integer is read with the
 length it has and mapped over that length's range).  A truncated or corrupt
@@ -26,6 +26,7 @@ __all__ = [
     "Packet",
     "Problem",
     "decode_stream",
+    "encode_packet",
     "bcc16",
     "ber_length",
     "ber_oid",
@@ -268,3 +269,39 @@ def decode_stream(data: bytes):
 
 def is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+#: value lengths (bytes) the encoder writes, ST 0601's own for each tag it writes
+ENCODE_LENGTHS = {
+    2: 8, 5: 2, 6: 2, 7: 2, 13: 4, 14: 4, 15: 2, 16: 2, 17: 2, 18: 4, 19: 4, 20: 4, 21: 4, 23: 4, 24: 4,
+    25: 2, 65: 1, 75: 2, 78: 2, 90: 4, 91: 4, 136: 4, 137: 8,
+}  # fmt: skip
+
+
+def encode_packet(values: dict, vmti: bytes | None = None) -> bytes:
+    """An ST 0601 packet (universal key, BER length, BCC-16 checksum) from {tag name: value} in the names and
+    engineering units of :data:`TAGS` — the inverse of the decoder's mappings, for synthetic streams (the
+    sample kit, tests); *vmti*: the value of tag 74 (:func:`boresight.io.vmti.encode_vmti`)."""
+    from boresight.io.vmti import encode_item, encode_length
+
+    by_name = {name: (tag, kind, par) for tag, (name, kind, par) in TAGS.items()}
+    body = b""
+    for name, value in values.items():
+        tag, kind, par = by_name[name]
+        n = ENCODE_LENGTHS[tag]
+        if kind in ("raw", "int"):
+            raw = int(value).to_bytes(n, "big", signed=kind == "int")
+        elif kind == "u":
+            lo, hi = par
+            raw = int(round((value - lo) / (hi - lo) * (2 ** (8 * n) - 1))).to_bytes(n, "big")
+        elif kind == "s":
+            raw = int(round(value / (2.0 * par) * (2 ** (8 * n) - 2))).to_bytes(
+                n, "big", signed=True
+            )
+        else:
+            raw = str(value).encode("utf-8")
+        body += encode_item(tag, raw)
+    if vmti is not None:
+        body += encode_item(74, vmti)
+    partial = UNIVERSAL_KEY + encode_length(len(body) + 4) + body + b"\x01\x02"
+    return partial + bcc16(partial).to_bytes(2, "big")

@@ -1,4 +1,4 @@
-"""MISB ST 0601 packets → frames (MODEL.md §13, az-el gimbal) and a sensor file that ``locate`` accepts.
+"""MISB ST 0601 packets → frames (docs/model.md §13, az-el gimbal) and a sensor file that ``locate`` accepts.
 
 Mapping (ST 0601 → boresight):
 
@@ -6,7 +6,7 @@ Mapping (ST 0601 → boresight):
   the sensor — the point the height belongs to);
 - platform attitude: heading 5, pitch 90 (full range) or 6, roll 91 or 7 → ``yaw_deg, pitch_deg, roll_deg``;
 - sensor relative azimuth 18, elevation 19, roll 20 → ``az_deg, el_deg, sroll_deg``
-  (housing_from_gimbal = Rz(az)·Ry(el)·Rx(ρ), LOS = +X: MODEL.md §2);
+  (housing_from_gimbal = Rz(az)·Ry(el)·Rx(ρ), LOS = +X: docs/model.md §2);
 - HFOV 16, VFOV 17 → per-row ``hfov_deg, vfov_deg`` (zoom);
 - ``u_px, v_px`` = the image centre, so that ``locate`` gives the frame centre; with ``points="all"`` four
   more rows per packet at the image corners (upper-left, upper-right, lower-right, lower-left, the order of

@@ -1,4 +1,4 @@
-"""GCP observations CSV (MODEL.md §13): the frames columns plus the GCP's known position, read whole."""
+"""GCP observations CSV (docs/model.md §13): the frames columns plus the GCP's known position, read whole."""
 
 from __future__ import annotations
 

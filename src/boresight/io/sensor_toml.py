@@ -1,4 +1,4 @@
-"""Sensor file (TOML) reader and writer (MODEL.md §13).
+"""Sensor file (TOML) reader and writer (docs/model.md §13).
 
 Units are in the key names; the error parameters' keys come from the
 registry (:mod:`boresight.parameters`).  Unknown tables or keys are errors
@@ -385,7 +385,7 @@ def _inline_short_arrays(text: str, width: int = 100) -> str:
 
 def write_sensor(sensor: SensorModel, path) -> None:
     """Write a sensor TOML file that :func:`read_sensor` reads back to the same model."""
-    header = "# boresight sensor file (MODEL.md §13). Angles in degrees, lengths in metres, pixels in px.\n"
+    header = "# boresight sensor file (docs/model.md §13). Angles in degrees, lengths in metres, pixels in px.\n"
     from boresight.io.atomic import write_text_atomic
 
     write_text_atomic(path, header + _inline_short_arrays(tomli_w.dumps(sensor_to_dict(sensor))))

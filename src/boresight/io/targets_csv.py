@@ -1,4 +1,4 @@
-"""Located-targets and projected-points CSV writers (MODEL.md §13).
+"""Located-targets and projected-points CSV writers (docs/model.md §13).
 
 The input columns come first, as text, untouched; the computed columns
 follow.  Numbers are rounded to what they mean physically — latitude and

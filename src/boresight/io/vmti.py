@@ -191,18 +191,20 @@ def decode_vmti_stream(data: bytes):
     return sets, problems
 
 
-def _ber(n: int) -> bytes:
+def encode_length(n: int) -> bytes:
+    """A BER length."""
     if n < 128:
         return bytes([n])
     b = n.to_bytes((n.bit_length() + 7) // 8, "big")
     return bytes([0x80 | len(b)]) + b
 
 
-def _item(tag: int, value: bytes) -> bytes:
+def encode_item(tag: int, value: bytes) -> bytes:
+    """A local-set item: BER-OID tag, BER length, value."""
     return (
-        bytes([tag]) + _ber(len(value)) + value
+        bytes([tag]) + encode_length(len(value)) + value
         if tag < 128
-        else bytes([0x80 | (tag >> 7), tag & 0x7F]) + _ber(len(value)) + value
+        else bytes([0x80 | (tag >> 7), tag & 0x7F]) + encode_length(len(value)) + value
     )
 
 
@@ -217,20 +219,20 @@ def encode_vmti(
     with 1-based columns/rows — for tests and synthetic streams (what a VMTI system would send)."""
     body = b""
     if precision_time_us is not None:
-        body += _item(2, precision_time_us.to_bytes(8, "big"))
-    body += _item(5, bytes([len(detections)])) + _item(6, bytes([len(detections)]))
+        body += encode_item(2, precision_time_us.to_bytes(8, "big"))
+    body += encode_item(5, bytes([len(detections)])) + encode_item(6, bytes([len(detections)]))
     if frame_number is not None:
-        body += _item(7, frame_number.to_bytes(4, "big"))
-    body += _item(8, frame_width_px.to_bytes(2, "big")) + _item(
+        body += encode_item(7, frame_number.to_bytes(4, "big"))
+    body += encode_item(8, frame_width_px.to_bytes(2, "big")) + encode_item(
         9, frame_height_px.to_bytes(2, "big")
     )
     series = b""
     for tid, col, row, box, conf in detections:
         num = lambda c, r: (c + (r - 1) * frame_width_px).to_bytes(4, "big")
-        pack = bytes([tid]) + _item(1, num(col, row))
+        pack = bytes([tid]) + encode_item(1, num(col, row))
         if box is not None:
-            pack += _item(2, num(box[0], box[1])) + _item(3, num(box[2], box[3]))
+            pack += encode_item(2, num(box[0], box[1])) + encode_item(3, num(box[2], box[3]))
         if conf is not None:
-            pack += _item(5, bytes([conf]))
-        series += _ber(len(pack)) + pack
-    return body + _item(101, series)
+            pack += encode_item(5, bytes([conf]))
+        series += encode_length(len(pack)) + pack
+    return body + encode_item(101, series)

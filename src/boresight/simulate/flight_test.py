@@ -1,9 +1,9 @@
-"""A synthetic replica of the paper's flight test (§5, Fig. 6; MODEL.md §11 ``flight-test``).
+"""A synthetic replica of the paper's flight test (§5, Fig. 6; docs/model.md §11 ``flight-test``).
 
 Deterministic mountainous terrain (fractal, 2.5 km relief, 90 m posts, heights above EGM96 mean sea
 level), an aircraft at 8–10 km flying legs at several headings, a roll-pitch camera looking sideways at
 targets more than 25 km away and more than 70° off nadir, with a stated budget of installation errors
-(:data:`FLIGHT_TEST_ERRORS`) and realistic measurement noise (the sensor file defaults of MODEL.md §13).
+(:data:`FLIGHT_TEST_ERRORS`) and realistic measurement noise (the sensor file defaults of docs/model.md §13).
 
 **The truth comes from the full model**: each target is where the *true* line of sight (true sensor,
 exact pose, US-76 refraction) first meets the terrain (EGM96 applied), so the pixel is what the

@@ -1,4 +1,4 @@
-"""The paper's §4 simulation (MODEL.md §11 ``paper-sec4``): one GCP imaged K times, five residuals to recover.
+"""The paper's §4 simulation (docs/model.md §11 ``paper-sec4``): one GCP imaged K times, five residuals to recover.
 
 GCP 33.980849° N, 107.523239° E, 3132.10 m; true residuals (δy, δp, δr, δα, δβ) =
 (0.030°, −0.015°, 0.012°, 0.010°, −0.020°).  Camera positions are spread all

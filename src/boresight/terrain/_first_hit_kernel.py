@@ -1,4 +1,4 @@
-"""Compiled first-hit ray ∩ DEM (MODEL.md §6.2): max-height pyramid, exact block exits, a cell DDA.
+"""Compiled first-hit ray ∩ DEM (docs/model.md §6.2): max-height pyramid, exact block exits, a cell DDA.
 
 Per ray:
 

@@ -2,7 +2,7 @@
 
 A :class:`DEM` holds terrain **ellipsoidal** heights on a regular geographic
 (lat/lon) grid of posts: h = H_DEM + N, with N from the DEM's vertical datum
-(MODEL.md §6.2).  The datum is a required property: DTED and SRTM define it
+(docs/model.md §6.2).  The datum is a required property: DTED and SRTM define it
 (EGM96 mean sea level) and GDAL reports it for DTED; for any other file it must
 be given (``ellipsoid``, ``egm96``, ``egm2008`` or a geoid grid file), and a
 missing one is an error, never a guess.

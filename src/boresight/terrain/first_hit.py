@@ -1,4 +1,4 @@
-"""Ray ∩ DEM: the first crossing along the line of sight (MODEL.md §6.2), and the common scheme for comparison.
+"""Ray ∩ DEM: the first crossing along the line of sight (docs/model.md §6.2), and the common scheme for comparison.
 
 - :func:`intersect_dem` (``method="first-hit"``, default): the compiled march of
   :mod:`boresight.terrain._first_hit_kernel` — the first crossing, never a hidden valley behind a ridge.

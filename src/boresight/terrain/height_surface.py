@@ -1,4 +1,4 @@
-"""Where a ray meets the surface of constant geodetic height h_T (MODEL.md §6.1).
+"""Where a ray meets the surface of constant geodetic height h_T (docs/model.md §6.1).
 
 ``intersect_height`` solves ``height(S + t·d) = h_T`` for the smallest
 t > 0, exact to 1 mm: the closed-form intersection with the ellipsoid of

@@ -1,0 +1,280 @@
+"""The sample kit (``boresight sample DIR``): every file the README's Quick start uses, consistent with each
+other and made here, offline — so that each command there runs as written on a fresh clone.
+
+One scene: a 20 km fractal DEM (30 m posts, MSL heights on EGM96) north of a 10 s eastbound flight at
+5 000 m MSL; an az-el turret camera looks north at the terrain 15–25 km away (≈ 75° off nadir).  From it:
+
+| file | what |
+|---|---|
+| ``dem.tif`` | the DEM, GeoTIFF, heights MSL (``--dem-datum egm96``), void-free |
+| ``flight.klv`` | the flight's MISB ST 0601 packets (5 Hz; tags 2, 136 — MISP time —, pose, az/el, FOV, frame centre; a VMTI detection in tag 74) |
+| ``flight.ts`` | the same packets in an MPEG-TS beside a 320 × 180 video at 25 fps |
+| ``sensor.toml`` | the camera (az-el, the video's size, the KLV's field of view) |
+| ``frames.csv``, ``frames.parquet`` | the packets as frames: image centre and corners (``boresight klv --points all``) |
+| ``points.csv`` | the frame centres on the DEM, to ``project`` back into the frames |
+| ``pos.csv`` | the platform trajectory at 10 Hz (a POS file for ``--trajectory``) |
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["write_sample", "SAMPLE_FILES"]
+
+SAMPLE_FILES = (
+    "dem.tif",
+    "flight.klv",
+    "flight.ts",
+    "sensor.toml",
+    "frames.csv",
+    "frames.parquet",
+    "points.csv",
+    "pos.csv",
+)
+WIDTH, HEIGHT, HFOV_DEG = 320, 180, 3.0
+RATE_HZ, DURATION_S, FPS = 5.0, 10.0, 25
+T0 = dt.datetime(2026, 6, 1, 10, 0, 0, tzinfo=dt.UTC)
+TAI_MINUS_UTC = 37  # at T0
+
+
+def _dem(directory: Path, seed: int):
+    """The DEM GeoTIFF (MSL heights, north-up) and the boresight DEM read back from it."""
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from boresight.simulate.terrain import fractal_heights
+    from boresight.terrain import read_dem
+
+    post_m, size_km, lat0, lon0 = 30.0, 20.0, 34.0, 108.0
+    n = int(round(size_km * 1000.0 / post_m)) + 1
+    dlat = post_m / 111_320.0
+    dlon = post_m / (111_320.0 * math.cos(math.radians(lat0)))
+    h = (600.0 + fractal_heights(n, n, 900.0, seed)).astype(np.float32)  # row 0 south
+    path = directory / "dem.tif"
+    north = lat0 + (n - 1) * dlat
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=n,
+        height=n,
+        count=1,
+        dtype="float32",
+        crs="EPSG:4326",
+        transform=from_origin(lon0 - dlon / 2, north + dlat / 2, dlon, dlat),
+        compress="deflate",
+        predictor=3,
+        tiled=True,
+    ) as f:
+        f.write(h[::-1][None])
+        f.update_tags(AREA_OR_POINT="Area", VERTICAL_DATUM="EGM96 (MSL)")
+    return path, read_dem(path, datum="egm96")
+
+
+def _poses(t):
+    """Platform (lat, lon, h_msl) deg/m along the flight, and the ground point the turret tracks."""
+    lat = np.full_like(t, 33.95)
+    lon = 108.05 + 0.00065 * t  # ≈ 60 m/s east
+    h_msl = np.full_like(t, 5000.0)
+    aim_lat = np.full_like(t, 34.085)
+    aim_lon = 108.08 + 0.0025 * t  # the turret sweeps slowly east over the ridges
+    return lat, lon, h_msl, aim_lat, aim_lon
+
+
+def _turret(lat, lon, h, tlat, tlon, th, heading_deg):
+    """Sensor-relative azimuth and elevation (deg) pointing from (lat, lon, h) at the target (ellipsoidal)."""
+    from boresight.geodesy import geodetic2ecef
+    from boresight.geodesy.conversions import ecef_from_ned
+
+    r = np.radians
+    c = geodetic2ecef(r(lat), r(lon), h)
+    p = geodetic2ecef(r(tlat), r(tlon), th)
+    ned = np.einsum("nji,nj->ni", ecef_from_ned(r(lat), r(lon)), p - c)
+    az = np.degrees(np.arctan2(ned[:, 1], ned[:, 0]))
+    el = np.degrees(np.arctan2(-ned[:, 2], np.hypot(ned[:, 0], ned[:, 1])))
+    return np.mod(az - heading_deg, 360.0), el
+
+
+def _packets(dem, geoid, with_centre=None, targets=None):
+    """The ST 0601 packets' values (and their VMTI sets) at 5 Hz."""
+    t = np.arange(0.0, DURATION_S, 1.0 / RATE_HZ)
+    lat, lon, h_msl, alat, alon = _poses(t)
+    r = np.radians
+    h = geoid.ellipsoidal(r(lat), r(lon), h_msl)
+    ah, _ = dem.height(r(alat), r(alon))
+    az, el = _turret(lat, lon, h, alat, alon, ah, 90.0)
+    out = []
+    for k in range(t.size):
+        utc = T0 + dt.timedelta(seconds=float(t[k]))
+        misp_us = int(round(utc.timestamp() * 1e6)) + TAI_MINUS_UTC * 1_000_000
+        v = {
+            "precision_time_us": misp_us,
+            "leap_seconds": -TAI_MINUS_UTC,
+            "platform_heading_deg": 90.0,
+            "platform_pitch_deg": 0.0,
+            "platform_roll_deg": 0.0,
+            "sensor_lat_deg": float(lat[k]),
+            "sensor_lon_deg": float(lon[k]),
+            "sensor_true_alt_m_msl": float(h_msl[k]),
+            "sensor_hfov_deg": HFOV_DEG,
+            "sensor_vfov_deg": 2
+            * math.degrees(math.atan(math.tan(math.radians(HFOV_DEG / 2)) * HEIGHT / WIDTH)),
+            "sensor_rel_az_deg": float(az[k]),
+            "sensor_rel_el_deg": float(el[k]),
+            "sensor_rel_roll_deg": 0.0,
+            "uas_ls_version": 17,
+        }
+        if with_centre is not None:
+            v.update(with_centre[k])
+        out.append((t[k], v, None if targets is None else targets[k]))
+    return out
+
+
+def write_sample(directory, seed: int = 1) -> dict:
+    """Write the sample kit into *directory* (created); returns {file name: path}.  Deterministic for a seed."""
+    from boresight.defaults import atmosphere
+    from boresight.geodesy.geoid import egm96
+    from boresight.geolocate import locate, project
+    from boresight.io.atomic import atomic_path
+    from boresight.io.klv import decode_stream, encode_packet
+    from boresight.io.klv_frames import frames_from_packets, packet_poses, sensor_for_klv
+    from boresight.io.sensor_toml import write_sensor
+    from boresight.io.vmti import encode_vmti
+    from boresight.sensor import Frames
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    geoid = egm96()
+    dem_path, dem = _dem(d, seed)
+    atm = atmosphere("standard")
+    # 1. the packets without their frame centre, decoded as boresight reads them …
+    first = b"".join(encode_packet(v) for _, v, _ in _packets(dem, geoid))
+    packets, problems = decode_stream(first)
+    assert not problems and packets
+    sensor = sensor_for_klv(WIDTH, HEIGHT, packets[0].values["sensor_hfov_deg"])
+    poses = packet_poses(packets, geoid, time_scale="misp")
+    frames = Frames.from_degrees(
+        poses["lat_deg"].to_numpy(float),
+        poses["lon_deg"].to_numpy(float),
+        poses["h_m"].to_numpy(float),
+        poses["yaw_deg"].to_numpy(float),
+        poses["pitch_deg"].to_numpy(float),
+        poses["roll_deg"].to_numpy(float),
+        np.stack([poses[c].to_numpy(float) for c in ("az_deg", "el_deg", "sroll_deg")], axis=1),
+        (WIDTH - 1) / 2.0,
+        (HEIGHT - 1) / 2.0,
+    )
+    # 2. … their image centres on the DEM (the frame centre tags 21/23–25), and a vehicle on the road east
+    centre = locate(sensor, frames, dem=dem, refraction=atm)
+    assert np.all(centre.ok), "the sample's frame centres must all reach the DEM"
+    h_msl_c = geoid.orthometric(centre.lat, centre.lon, centre.h)
+    t = np.arange(len(packets)) / RATE_HZ
+    car_lat, car_lon = (
+        centre.lat + np.radians(0.0012),
+        centre.lon + np.radians(0.0008 + 0.00002 * t),
+    )
+    car_h, _ = dem.height(car_lat, car_lon)
+    px = project(sensor, frames, car_lat, car_lon, car_h, refraction=atm, dem=dem)
+    centres, targets = [], []
+    for k in range(len(packets)):
+        centres.append(
+            {
+                "slant_range_m": float(centre.slant_range[k]),
+                "frame_center_lat_deg": float(np.degrees(centre.lat[k])),
+                "frame_center_lon_deg": float(np.degrees(centre.lon[k])),
+                "frame_center_elev_m_msl": float(h_msl_c[k]),
+            }
+        )
+        seen = px.status[k] == 0
+        col, row = int(round(px.u[k])) + 1, int(round(px.v[k])) + 1
+        targets.append(
+            encode_vmti(
+                [(1, col, row, (col - 3, row - 2, col + 3, row + 2), 90)] if seen else [],
+                WIDTH,
+                HEIGHT,
+                precision_time_us=packets[k].values["precision_time_us"],
+                frame_number=int(round(t[k] * FPS)),
+            )
+        )
+    stream = [
+        (tk, encode_packet(v, vmti))
+        for tk, v, vmti in _packets(dem, geoid, with_centre=centres, targets=targets)
+    ]
+    with atomic_path(d / "flight.klv") as tmp:
+        tmp.write_bytes(b"".join(p for _, p in stream))
+    _write_ts(d / "flight.ts", stream)
+    write_sensor(sensor, d / "sensor.toml")
+    # 3. the tables: frames (centre + corners, as `klv --points all`), points, trajectory
+    final, _ = decode_stream((d / "flight.klv").read_bytes())
+    table = frames_from_packets(final, WIDTH, HEIGHT, points="all", geoid=geoid, time_scale="misp")
+    table.to_csv(d / "frames.csv", index=False)
+    table.to_parquet(d / "frames.parquet", index=False)
+    pts = pd.DataFrame(
+        {
+            "frame_id": poses["frame_id"],
+            "target_lat_deg": np.round(np.degrees(centre.lat), 9),
+            "target_lon_deg": np.round(np.degrees(centre.lon), 9),
+            "target_h_m": np.round(centre.h, 3),
+        }
+    )
+    pts.to_csv(d / "points.csv", index=False)
+    tt = np.arange(0.0, DURATION_S + 1e-9, 0.1)
+    lat, lon, h_msl, _, _ = _poses(tt)
+    pos = pd.DataFrame(
+        {
+            "time": [
+                (T0 + dt.timedelta(seconds=float(x))).isoformat(timespec="milliseconds") for x in tt
+            ],
+            "lat_deg": lat,
+            "lon_deg": lon,
+            "h_msl_m": h_msl,
+            "yaw_deg": 90.0,
+            "pitch_deg": 0.0,
+            "roll_deg": 0.0,
+        }
+    )
+    pos.to_csv(d / "pos.csv", index=False)
+    return {name: d / name for name in SAMPLE_FILES}
+
+
+def _write_ts(path: Path, stream) -> None:
+    """An MPEG-TS: a 320 × 180 MPEG-2 video at 25 fps (a grey ramp, the frame number in a white bar) and the
+    KLV packets as an asynchronous KLV data stream at their times (PyAV's muxer, FFmpeg's libraries)."""
+    from fractions import Fraction
+
+    import av
+
+    from boresight.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        container = av.open(str(tmp), "w", format="mpegts")
+        vs = container.add_stream("mpeg2video", rate=Fraction(FPS, 1))
+        vs.width, vs.height, vs.pix_fmt = WIDTH, HEIGHT, "yuv420p"
+        ds = container.add_data_stream(codec_name="klv")
+        tb = Fraction(1, 90000)
+        ramp = (np.arange(WIDTH)[None, :, None] * 200 // (WIDTH - 1)).astype(np.uint8)
+        last = len(stream) - 1  # the video ends with the last packet: every frame has metadata around it
+        events = [(k / FPS, 0, k) for k in range(int(round(float(stream[last][0]) * FPS)) + 1)]
+        events += [(float(tk), 1, i) for i, (tk, _) in enumerate(stream)]
+        events.sort(key=lambda e: (e[0], e[1]))
+        for when, kind, i in events:
+            if kind == 0:
+                img = np.repeat(np.repeat(ramp, HEIGHT, axis=0), 3, axis=2)
+                img[:12, : int((i + 1) * WIDTH / (DURATION_S * FPS))] = 255
+                frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+                frame.pts, frame.time_base = int(round(when * 90000)), tb
+                for pkt in vs.encode(frame):
+                    container.mux(pkt)
+            else:
+                pkt = av.Packet(stream[i][1])
+                pkt.stream, pkt.time_base = ds, tb
+                pkt.pts = pkt.dts = int(round(when * 90000))
+                container.mux(pkt)
+        for pkt in vs.encode():
+            container.mux(pkt)
+        container.close()
