@@ -133,7 +133,8 @@ _LENGTHS = {
 def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = False) -> bytes:
     """An ST 0601 packet from {tag name: value} (boresight.io.klv.TAGS names), tag 74 = *vmti*, BCC-16."""
     from boresight.io.klv import TAGS, UNIVERSAL_KEY, bcc16
-    from boresight.io.vmti import encode_item as _item, encode_length as _ber
+    from boresight.io.vmti import encode_item as _item
+    from boresight.io.vmti import encode_length as _ber
 
     by_name = {name: (tag, kind, par) for tag, (name, kind, par) in TAGS.items()}
     body = b""

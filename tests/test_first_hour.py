@@ -149,3 +149,18 @@ def test_reading_stdin_from_a_terminal_says_so(monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdin", Tty(""))
     assert input_source("-") is sys.stdin
     assert "reading the table from standard input (the terminal)" in capsys.readouterr().err
+
+
+def test_ortho_over_a_dem_that_misses_the_frame_says_where_both_are():
+    from tests.test_ortho import SENSOR, aim
+
+    from boresight.errors import InputError
+    from boresight.terrain.dem import dem_from_array
+
+    frame = aim(34.2, 108.2, 8000.0, 34.2, 108.35, 200.0)
+    far = dem_from_array(np.full((20, 20), 300.0), 50.0, 10.0, 0.01, 0.01)
+    with pytest.raises(InputError) as e:
+        bs.ortho(SENSOR, frame, np.ones((1, 300, 400), np.uint8), dem=far)
+    msg = str(e.value)
+    assert "the DEM covers 50.0000…50.1900° N, 10.0000…10.1900° E" in msg, msg
+    assert "the frame looks at 34.1" in msg and "108.3" in msg, msg

@@ -101,6 +101,10 @@ def test_readme_quick_start_runs_as_written(tmp_path, monkeypatch):
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+    # the Python quick start, where the CLI one ran
+    python = README.read_text(encoding="utf-8").split("## Quick start (Python)", 1)[1]
+    code = re.search(r"```python\n(.*?)```", python, re.S).group(1)
+    exec(compile(code, "README.md (Quick start, Python)", "exec"), {"__name__": "readme"})
     serial = tmp_path / "serial"
     _boresight(
         [

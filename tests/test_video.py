@@ -538,7 +538,8 @@ def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):
     """A separate KLV stream of standalone ST 0903 sets (key 06 0E 2B 34 02 0B 01 01 0E 01 03 03 06): each
     detection gets the pose interpolated to its own time stamp."""
     from boresight.io.klv import bcc16
-    from boresight.io.vmti import VMTI_KEY, encode_length as _ber, encode_vmti
+    from boresight.io.vmti import VMTI_KEY, encode_vmti
+    from boresight.io.vmti import encode_length as _ber
 
     pk, vals = synthetic_flight(10)
     sets = []

@@ -613,10 +613,7 @@ def multilook_command(n_targets, looks, seed, as_json, output_dir):
 
 
 def _write_multilook(sc, out_dir: Path) -> None:
-    from affine import Affine
-    import rasterio
-
-    from boresight.io.atomic import atomic_path
+    from boresight.terrain.dem import write_dem_geotiff
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_sensor(sc.sensor, out_dir / "sensor.toml")
@@ -634,28 +631,13 @@ def _write_multilook(sc, out_dir: Path) -> None:
     )
     write_text_atomic(out_dir / "truth.csv", truth.to_csv(index=False, lineterminator="\n"))
     dem = sc.dem_survey
-    rows, cols = dem.h.shape
-    t = Affine(
+    write_dem_geotiff(
+        out_dir / "survey_dem.tif",
+        dem.h,
+        d(dem.lat0),
+        d(dem.lon0),
+        d(dem.dlat),
         d(dem.dlon),
-        0,
-        d(dem.lon0) - d(dem.dlon) / 2,
-        0,
-        -d(dem.dlat),
-        d(dem.lat0) + (rows - 0.5) * d(dem.dlat),
+        crs="EPSG:4979",
+        nodata=-32768,
     )
-    with atomic_path(out_dir / "survey_dem.tif") as tmp:
-        with rasterio.open(
-            tmp,
-            "w",
-            driver="GTiff",
-            width=cols,
-            height=rows,
-            count=1,
-            dtype="float32",
-            crs="EPSG:4979",
-            transform=t,
-            nodata=-32768,
-            tiled=True,
-            compress="deflate",
-        ) as dst:
-            dst.write(dem.h[::-1].astype(np.float32)[None])

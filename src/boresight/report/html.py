@@ -223,44 +223,37 @@ def _graticule(bounds) -> Layer:
     )
 
 
+def _positions(layers):
+    """Every [lon, lat, …] position of the layers' features (the lists themselves: changes stay)."""
+
+    def walk(c):
+        if isinstance(c[0], (int, float)):
+            yield c
+        else:
+            for q in c:
+                yield from walk(q)
+
+    for layer in layers:
+        for f in layer.features:
+            yield from walk(f["geometry"]["coordinates"])
+
+
 def _continuous_longitudes(layers):
     """Every feature's longitudes moved by whole turns to within 180° of the first one's (in place): a map
     across the antimeridian draws its footprints, tracks and points side by side, not 360° apart.  Returns
     the reference longitude (None without features)."""
     ref = None
-
-    def walk(c):
-        nonlocal ref
-        if isinstance(c[0], (int, float)):
-            if ref is None:
-                ref = float(c[0])
-            c[0] = round(float(near(c[0], ref)), 8)
-        else:
-            for q in c:
-                walk(q)
-
-    for layer in layers:
-        for f in layer.features:
-            walk(f["geometry"]["coordinates"])
+    for c in _positions(layers):
+        ref = float(c[0]) if ref is None else ref
+        c[0] = round(float(near(c[0], ref)), 8)
     return ref
 
 
 def _bounds(layers):
-    xs, ys = [], []
-
-    def walk(c):
-        if isinstance(c[0], (int, float)):
-            xs.append(c[0])
-            ys.append(c[1])
-        else:
-            for q in c:
-                walk(q)
-
-    for layer in layers:
-        for f in layer.features:
-            walk(f["geometry"]["coordinates"])
-    if not xs:
+    pos = list(_positions(layers))
+    if not pos:
         return [[-1.0, -1.0], [1.0, 1.0]]
+    xs, ys = [c[0] for c in pos], [c[1] for c in pos]
     return [[min(ys), min(xs)], [max(ys), max(xs)]]
 
 

@@ -44,35 +44,18 @@ TAI_MINUS_UTC = 37  # at T0
 
 def _dem(directory: Path, seed: int):
     """The DEM GeoTIFF (MSL heights, north-up) and the boresight DEM read back from it."""
-    import rasterio
-    from rasterio.transform import from_origin
-
     from boresight.simulate.terrain import fractal_heights
     from boresight.terrain import read_dem
+    from boresight.terrain.dem import write_dem_geotiff
 
     post_m, size_km, lat0, lon0 = 30.0, 20.0, 34.0, 108.0
     n = int(round(size_km * 1000.0 / post_m)) + 1
     dlat = post_m / 111_320.0
     dlon = post_m / (111_320.0 * math.cos(math.radians(lat0)))
     h = (600.0 + fractal_heights(n, n, 900.0, seed)).astype(np.float32)  # row 0 south
-    path = directory / "dem.tif"
-    north = lat0 + (n - 1) * dlat
-    with rasterio.open(
-        path,
-        "w",
-        driver="GTiff",
-        width=n,
-        height=n,
-        count=1,
-        dtype="float32",
-        crs="EPSG:4326",
-        transform=from_origin(lon0 - dlon / 2, north + dlat / 2, dlon, dlat),
-        compress="deflate",
-        predictor=3,
-        tiled=True,
-    ) as f:
-        f.write(h[::-1][None])
-        f.update_tags(AREA_OR_POINT="Area", VERTICAL_DATUM="EGM96 (MSL)")
+    path = write_dem_geotiff(
+        directory / "dem.tif", h, lat0, lon0, dlat, dlon, tags={"VERTICAL_DATUM": "EGM96 (MSL)"}
+    )
     return path, read_dem(path, datum="egm96")
 
 
@@ -258,7 +241,9 @@ def _write_ts(path: Path, stream) -> None:
         ds = container.add_data_stream(codec_name="klv")
         tb = Fraction(1, 90000)
         ramp = (np.arange(WIDTH)[None, :, None] * 200 // (WIDTH - 1)).astype(np.uint8)
-        last = len(stream) - 1  # the video ends with the last packet: every frame has metadata around it
+        last = (
+            len(stream) - 1
+        )  # the video ends with the last packet: every frame has metadata around it
         events = [(k / FPS, 0, k) for k in range(int(round(float(stream[last][0]) * FPS)) + 1)]
         events += [(float(tk), 1, i) for i, (tk, _) in enumerate(stream)]
         events.sort(key=lambda e: (e[0], e[1]))

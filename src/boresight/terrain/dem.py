@@ -257,6 +257,40 @@ class DEM:
         return np.where(status == st.OK, val, 0.0), status
 
 
+def write_dem_geotiff(
+    path, h, lat0_deg, lon0_deg, dlat_deg, dlon_deg, crs="EPSG:4326", nodata=None, tags=None
+):
+    """Posts *h* (row 0 south, post (0, 0) at lat0, lon0; degrees) as a tiled, DEFLATE GeoTIFF at *path*, north
+    up, cells centred on the posts (pixel-is-area), written atomically; *tags* (e.g. the vertical datum) added."""
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from boresight.io.atomic import atomic_path
+
+    h = np.asarray(h)
+    rows, cols = h.shape
+    top = lat0_deg + (rows - 0.5) * dlat_deg  # the northern cells' edge
+    with atomic_path(path) as tmp:
+        with rasterio.open(
+            tmp,
+            "w",
+            driver="GTiff",
+            width=cols,
+            height=rows,
+            count=1,
+            dtype="float32",
+            crs=crs,
+            transform=from_origin(lon0_deg - dlon_deg / 2, top, dlon_deg, dlat_deg),
+            nodata=nodata,
+            tiled=True,
+            compress="deflate",
+        ) as dst:
+            dst.write(h[::-1].astype(np.float32)[None])
+            if tags:
+                dst.update_tags(**tags)
+    return path
+
+
 def posts_around(dem, lat, lon) -> DEM:
     """A :class:`DEM` holding the posts around points (rad): a DEM (or None) itself; for a
     :class:`~boresight.terrain.DEMFile` (a DEM read in windows), its window around them."""
