@@ -23,6 +23,7 @@ def sec4():
     return paper_sec4(5000, seed=1)  # the run docs/calibration.md reports
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("estimator", [estimate_nonlinear, estimate_linear])
 def test_paper_sec4_default_noise(sec4, estimator):
     cal = estimator(sec4.sensor_nominal, sec4.observations)
@@ -168,6 +169,7 @@ def test_rank_deficiency_is_reported(sec4):
     assert any("correlate" in w or "rank deficient" in w for w in cal.warnings)
 
 
+@pytest.mark.slow
 def test_calibrate_write_locate_at_noise_floor(tmp_path, sec4):
     from boresight.accuracy import position_errors
     from boresight.geolocate import locate

@@ -163,6 +163,7 @@ def test_lever_arm(rp):
     assert np.abs(ned - [0, 2.0, 0]).max() < 1e-9
 
 
+@pytest.mark.slow
 def test_bad_rows_get_status_not_exception(rp):
     frames = Frames.from_degrees(
         [34, 95, 34, 34],

@@ -14,6 +14,7 @@ from _factories import DATA, FRAMES, SENSOR, locate_1200, project_points, run
 from boresight.cli import main
 
 
+@pytest.mark.slow
 def test_locate_golden():
     r = run(
         "locate", "--sensor", SENSOR, "--frames", FRAMES, "--height", "1200", "--refraction", "none"
@@ -160,6 +161,7 @@ def test_project_unknown_frame_id(tmp_path):
     assert out.status.tolist()[1] == "invalid_input"
 
 
+@pytest.mark.slow
 def test_demo_is_the_flight_test_replica(tmp_path):
     import json
 

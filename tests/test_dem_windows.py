@@ -76,6 +76,7 @@ def _equal(a, b):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("atm", [None, STANDARD], ids=["straight", "refracted"])
 def test_dem_windows_equal_whole_dem(dem_tif, atm, monkeypatch):
     with pytest.warns(UserWarning, match="1 posts outside"):
@@ -184,6 +185,7 @@ def _frames_csv(tmp_path, n=6000):
     return path
 
 
+@pytest.mark.slow
 def test_locate_reads_a_large_dem_in_windows_with_the_same_bytes(tmp_path, dem_tif):
     frames = _frames_csv(tmp_path)
     base = [
@@ -336,6 +338,7 @@ def test_ortho_on_windows_equals_the_whole_dem(dem_tif, occlusion):
     assert 60_500 < counts[1] < 63_000 and 7_000 < counts[2] < 7_450
 
 
+@pytest.mark.slow
 def test_triangulate_and_evaluate_on_windows_equal_the_whole_dem(tmp_path):
     """The DEM height prior of `triangulate` and the first hits of `evaluate` on a DEM read in windows: the
     same bytes as on the DEM held whole (the simulator's survey DEM, 1668² posts, forced into windows)."""

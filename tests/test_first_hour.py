@@ -14,6 +14,7 @@ import boresight as bs
 from boresight.io.frames_csv import read_frames_csv
 
 
+@pytest.mark.slow
 def test_python_and_cli_locate_agree_to_the_last_printed_digit(tmp_path):
     """Refraction is on by default in both (it was off in Python: up to 100 m apart on this sample)."""
     r = run("simulate", "paper-sec4", "-o", tmp_path / "ps4")

@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as hs
 import numpy as np
 import pandas as pd
+import pytest
 
 from boresight import status as st
 from boresight.cli import main
@@ -105,6 +106,7 @@ def frames_files(draw):
     return data
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(data=frames_files(), mode=hs.sampled_from(["height", "msl", "uncertainty"]))
 def test_fuzz_frames_csv(data, mode):
@@ -255,6 +257,7 @@ def geotiffs(draw):
     return crs, data.astype(dtype), nodata, scale, offset, unit
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(spec=geotiffs(), datum=hs.sampled_from(["ellipsoid", "egm96"] * 4 + [None, "nonsense"]))
 def test_fuzz_dem_reader(tmp_path, spec, datum):

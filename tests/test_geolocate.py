@@ -204,6 +204,7 @@ def test_paper_eq2_surface_is_metres_low():
     assert 6.0 < d < 12.0
 
 
+@pytest.mark.slow
 def test_locate_statuses(plain_sensor):
     # row 0 nadir; row 1 looks up (surface behind); row 2 above the horizon; row 3 NaN yaw; row 4 lat 95
     frames = Frames.from_degrees(
@@ -275,6 +276,7 @@ def test_single_pose_many_pixels_broadcasts(plain_sensor, rng):
     assert a.lat.shape == (n,) and np.abs(a.lat - b.lat).max() == 0.0
 
 
+@pytest.mark.slow
 def test_msl_heights_take_the_geoid_at_the_target_not_at_the_aircraft():
     """Issue 10 item 1: on the surface H = 3000 m MSL, 60 km from the aircraft in the Himalaya, the ground
     point

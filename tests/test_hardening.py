@@ -272,6 +272,7 @@ def test_no_runtime_warnings_on_stderr(tmp_path):
 # --- item 13: atomic outputs ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_interrupted_output_never_looks_whole(tmp_path):
     """A locate of a large file killed mid-run leaves no file under the output name (only a .partial one)."""
     import signal

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from _factories import random_frames
 from boresight import status as st
@@ -37,6 +38,7 @@ def test_locate_kernel_matches_numpy_reference(rng):
         assert np.abs(a.h - h_t)[ok].max() < 1e-4
 
 
+@pytest.mark.slow
 def test_locate_kernel_one_pose_many_pixels_with_zoom_and_bad_pixels(rng):
     sensor = full_error_sensor("az-el")
     n = 5000

@@ -107,6 +107,7 @@ def test_bcc16_pin():
     assert bcc16(b"") == 0
 
 
+@pytest.mark.slow
 def test_fuzz_mutated_packets(shared_data):
     """3000 mutated streams here (a documented run of 10⁵ is in docs/klv.md): no exception, no hang, every
     rejected packet reported with a byte offset inside the stream."""

@@ -92,6 +92,7 @@ def check_geometry(frame, dem, tol_px):
     return o, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tilt_h", [(75, 10_000.0), (85, 4_000.0)])
 def test_uv_bands_hold_the_inverse_model_image_position_over_a_hill(tilt_h):
     off, h_cam = tilt_h
@@ -601,6 +602,7 @@ def test_cli_video_frame_input(tmp_path):
     assert frame_number(np.moveaxis(image, 0, -1)) == 3  # and it is frame 3
 
 
+@pytest.mark.slow
 def test_cli_many_frames_on_local_processes_equal_serial(tmp_path):
     pytest.importorskip("distributed")
     f1 = aim(34.2, 108.2, 10_000.0, 34.2, 108.49, 200.0)

@@ -55,6 +55,7 @@ def ray_trace(atm, h0, nadir, h_t, ds=10.0):
     return theta
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("h_t", [0.0, 1500.0])
 def test_quadrature_agrees_with_fine_ray_trace(h_t):
     h0 = 10_000.0

@@ -113,6 +113,7 @@ def demo(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_demo_report_is_well_formed_small_and_self_contained(demo):
     page = (demo / "report.html").read_text()
     parser = _Body()
@@ -128,6 +129,7 @@ def test_demo_report_is_well_formed_small_and_self_contained(demo):
     )  # Leaflet licence
 
 
+@pytest.mark.slow
 @needs_browser
 def test_demo_report_in_a_real_browser(demo, tmp_path):
     body = rendered(demo / "report.html")

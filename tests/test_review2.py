@@ -298,6 +298,7 @@ def test_outlier_rule_false_alarm_rate_over_a_whole_set():
 # --- item 12: a wrong or unreachable scheduler is exit 2 naming the address -------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("server", ["garbage", "silent", "closed"])
 def test_wrong_or_unreachable_scheduler_is_exit_2(server, monkeypatch):
     """Only on loopback: a plain TCP server the test starts on 127.0.0.1 that answers garbage or nothing,
@@ -350,6 +351,7 @@ def test_wrong_or_unreachable_scheduler_is_exit_2(server, monkeypatch):
 # --- item 11: a failed ray is no place ------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("surface", ["height", "refracted", "dem", "msl"])
 def test_failed_rays_are_nan_not_null_island(surface):
     import boresight as bs
@@ -374,6 +376,7 @@ def test_failed_rays_are_nan_not_null_island(surface):
 # --- item 9: triangulation with a DEM prior converges --------------------------------------------------
 
 
+@pytest.mark.slow
 def test_dem_prior_triangulation_converges_and_is_the_minimum():
     """Two looks 7° apart, 2 px pixel noise, the DEM prior (σ 8 m): plain Gauss–Newton left 51 of 400
     targets not_converged (limit cycles of 25/36 m steps over the bilinear DEM's kinks); now all converge,

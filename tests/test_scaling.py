@@ -143,6 +143,7 @@ def _assert_ranges_are_chunks(source, chunk):
         assert a.equals(r.read())
 
 
+@pytest.mark.slow
 def test_parquet_ranges_are_the_serial_chunks(tmp_path):
     """A worker reads its chunk of a Parquet source itself (ParquetRange): the very tables the serial reader
     makes, for row groups and chunk sizes that do not line up, across several files."""
@@ -157,6 +158,7 @@ def test_parquet_ranges_are_the_serial_chunks(tmp_path):
         _assert_ranges_are_chunks(d, chunk)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
@@ -179,6 +181,7 @@ def test_parquet_ranges_hypothesis(tmp_path_factory, files, chunk):
     _assert_ranges_are_chunks(d, chunk)
 
 
+@pytest.mark.slow
 def test_parquet_input_on_processes_gives_the_serial_bytes(tmp_path):
     pytest.importorskip("distributed")
     csv = _frames_csv(tmp_path, 5000, bad_row=2222)
@@ -217,6 +220,7 @@ def _serial_and(tmp_path, *sched, n=4000, chunk="500"):
     return r0, r1, ref, out
 
 
+@pytest.mark.slow
 def test_local_processes_give_the_serial_bytes(tmp_path):
     pytest.importorskip("distributed")
     r0, r1, ref, out = _serial_and(tmp_path, "--scheduler", "processes", "--workers", "2")
@@ -289,6 +293,7 @@ def cluster(tmp_path):
         p.wait(timeout=30)
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_gives_the_serial_bytes(tmp_path, cluster):
     addr, _ = cluster
     r0, r1, ref, out = _serial_and(tmp_path, "--scheduler", addr)
@@ -296,6 +301,7 @@ def test_a_dask_cluster_gives_the_serial_bytes(tmp_path, cluster):
     assert ref.read_bytes() == out.read_bytes()
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_job_loses_no_row(tmp_path, cluster):
     addr, workers = cluster
     csv = _frames_csv(tmp_path, 150_000, bad_row=123)
@@ -337,6 +343,7 @@ def test_no_dask_and_no_work_at_import():
     assert out.strip() == "[]"
 
 
+@pytest.mark.slow
 def test_parts_directory_resume_and_processes(tmp_path):
     import pyarrow.dataset as ds
 
@@ -404,6 +411,7 @@ def test_progress_bar_only_on_a_terminal(monkeypatch, capsys):
     assert capsys.readouterr().err == ""
 
 
+@pytest.mark.slow
 def test_project_parquet_points_and_processes_equal_serial(tmp_path):
     from tests._factories import DATA
 
@@ -454,6 +462,7 @@ def test_project_parquet_points_and_processes_equal_serial(tmp_path):
         assert r2.exit_code == r0.exit_code and ref.read_bytes() == out.read_bytes()
 
 
+@pytest.mark.slow
 def test_klv_many_files_serial_and_on_processes(tmp_path):
     from tests._media import make_ts, synthetic_flight
 
@@ -493,6 +502,7 @@ def test_klv_many_files_serial_and_on_processes(tmp_path):
     assert r.exit_code == 0 and len(list((tmp_path / "glob").iterdir())) == 3
 
 
+@pytest.mark.slow
 def test_calibrate_and_triangulate_read_parquet_as_csv(tmp_path):
     lat = tmp_path / "lat"
     assert run("simulate", "latency", "--n", "40", "-o", lat).exit_code == 0

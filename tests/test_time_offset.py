@@ -117,6 +117,7 @@ def test_time_offset_jacobian_against_finite_differences(errors):
     assert np.max(np.abs(an[ok] - fd[ok])) <= 2e-3 * np.max(np.abs(fd[ok]))
 
 
+@pytest.mark.slow
 def test_recovery_over_seeds_is_at_the_cramer_rao_bound():
     """25 seeds × 100 images: the RMS error of the estimated offset (0.173 ms) is 0.93× its reported 1σ
     (0.186 ms; asserted ≤ 1.2×, docs/calibration.md), the worst 2.6σ."""

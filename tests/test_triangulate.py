@@ -4,6 +4,7 @@ minimiser, robustness to a wrong look, degenerate geometry, priors, the CLI."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from tests._factories import run
 
 import boresight as bs
@@ -13,6 +14,7 @@ from boresight.simulate.multilook import compare, multilook_scenario
 from boresight.triangulate import triangulate
 
 
+@pytest.mark.slow
 def test_monte_carlo_coverage_of_cep_ce90_le90():
     """2 000 targets (4 seeds × 500), 12 looks each: the predicted CEP / CE90 / LE90 hold 49.8 % / 90.2 % /
     90.0 % of the true errors (asserted 50 ± 3 % / 90 ± 3 %)."""
@@ -32,6 +34,7 @@ def test_monte_carlo_coverage_of_cep_ce90_le90():
     assert abs(frac["le90"] - 0.9) <= 0.03, frac
 
 
+@pytest.mark.slow
 def test_agrees_with_a_brute_force_minimiser():
     from scipy.optimize import minimize
 
@@ -131,6 +134,7 @@ def test_degenerate_geometry_gets_a_status_not_a_number():
     assert err[0][0] < 30.0
 
 
+@pytest.mark.slow
 def test_multilook_beats_single_look_on_an_8_m_dem():
     """The issue's scenario: measured, seed 1, 200 targets: triangulated mean 3.4 m, CE90 6.0 m; single look
     on the DEM with 8 m error mean 60 m, CE90 135 m (docs/accuracy.md)."""

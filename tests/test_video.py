@@ -398,6 +398,7 @@ def test_vmti_detections_to_rows(tmp_path):
     assert loc.exit_code == 0 and (_csv(loc).status == "ok").all()
 
 
+@pytest.mark.slow
 def test_footprint_layers(truck, tmp_path):
     import pyogrio
     import shapely
@@ -514,6 +515,7 @@ def test_damaged_streams_report_and_read_on(tmp_path):
     assert "≈ 3 packet(s) missing from the file" in k.stderr
 
 
+@pytest.mark.slow
 def test_fuzz_mutated_ts_files(tmp_path):
     """300 mutated TS files: no exception escapes, the exit code is 0, 1 or 2, located-ready rows only."""
     rng = np.random.default_rng(11)
