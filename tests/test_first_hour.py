@@ -165,3 +165,46 @@ def test_ortho_over_a_dem_that_misses_the_frame_says_where_both_are():
     msg = str(e.value)
     assert "the DEM covers 50.0000…50.1900° N, 10.0000…10.1900° E" in msg, msg
     assert "the frame looks at 34.1" in msg and "108.3" in msg, msg
+
+
+def test_sample_kit_is_consistent(tmp_path):
+    """The kit's pieces agree: its frames' UTC times fall in its trajectory (MISP time read right: 37 s off and
+    every row would be outside), every frame centre reaches its DEM, the KLV frame centre is where boresight
+    locates it, the points project back onto the image centre, and calibrating on its GCPs recovers the
+    boresight error they carry (measured: 0.0207, −0.0139, 0.0101° for 0.02, −0.015, 0.01; 1σ 0.0017,
+    0.0031, 0.0007°)."""
+    import tomllib
+
+    from boresight.simulate.sample import TRUE_BORESIGHT_DEG, write_sample
+
+    files = write_sample(tmp_path / "s")
+    assert all(p.exists() for p in files.values())
+    s = tmp_path / "s"
+    r = run("locate", "--sensor", s / "sensor.toml", "--frames", s / "frames.csv", "--trajectory",
+            s / "pos.csv", "--height", "1500", "-o", tmp_path / "t.csv")  # fmt: skip
+    assert r.exit_code == 0 and (pd.read_csv(tmp_path / "t.csv").status == "ok").all(), r.output
+    r = run("locate", "--sensor", s / "sensor.toml", "--frames", s / "frames.csv", "--dem", s / "dem.tif",
+            "--dem-datum", "egm96", "-o", tmp_path / "l.csv")  # fmt: skip
+    loc = pd.read_csv(tmp_path / "l.csv")
+    assert r.exit_code == 0 and (loc.status == "ok").all(), r.output
+    c = loc[loc.point == "centre"]
+    d_m = (
+        np.hypot(
+            c.target_lat_deg - c.klv_frame_center_lat_deg,
+            (c.target_lon_deg - c.klv_frame_center_lon_deg) * np.cos(np.radians(34.1)),
+        )
+        * 111_320
+    )
+    assert d_m.max() < 0.5, (
+        d_m.max()
+    )  # the KLV's centre (quantised by ST 0601's 4-byte angles) is ours
+    r = run("project", "--sensor", s / "sensor.toml", "--frames", s / "frames.csv", "--points",
+            s / "points.csv", "-o", tmp_path / "p.csv")  # fmt: skip
+    p = pd.read_csv(tmp_path / "p.csv")
+    assert r.exit_code == 0 and (p.status == "ok").all(), r.output
+    assert np.abs(p.u_px - 159.5).max() < 0.05 and np.abs(p.v_px - 89.5).max() < 0.05
+    r = run("calibrate", "--sensor", s / "sensor.toml", "--gcps", s / "gcps.csv", "--free", "boresight",
+            "-o", tmp_path / "c.toml")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    got = tomllib.loads((tmp_path / "c.toml").read_text())["pos"]["boresight_deg"]
+    assert np.allclose(got, TRUE_BORESIGHT_DEG, atol=0.003), got

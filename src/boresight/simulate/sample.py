@@ -13,6 +13,7 @@ One scene: a 20 km fractal DEM (30 m posts, MSL heights on EGM96) north of a 10 
 | ``frames.csv``, ``frames.parquet`` | the packets as frames: image centre and corners (``boresight klv --points all``) |
 | ``points.csv`` | the frame centres on the DEM, to ``project`` back into the frames |
 | ``pos.csv`` | the platform trajectory at 10 Hz (a POS file for ``--trajectory``) |
+| ``gcps.csv`` | GCP observations: 6 surveyed points on the terrain imaged from 36 stills on two orbits (15 and 5 km) by the *true* camera, whose boresight is off by (0.02°, −0.015°, 0.01°) from ``sensor.toml`` (0.3 px noise) — ``calibrate --free boresight`` recovers it |
 """
 
 from __future__ import annotations
@@ -35,7 +36,11 @@ SAMPLE_FILES = (
     "frames.parquet",
     "points.csv",
     "pos.csv",
+    "gcps.csv",
 )
+#: the installation error the GCP observations carry (what `calibrate` recovers) and their pixel noise
+TRUE_BORESIGHT_DEG = (0.02, -0.015, 0.01)
+GCP_NOISE_PX = 0.3
 WIDTH, HEIGHT, HFOV_DEG = 320, 180, 3.0
 RATE_HZ, DURATION_S, FPS = 5.0, 10.0, 25
 T0 = dt.datetime(2026, 6, 1, 10, 0, 0, tzinfo=dt.UTC)
@@ -222,7 +227,66 @@ def write_sample(directory, seed: int = 1) -> dict:
         }
     )
     pos.to_csv(d / "pos.csv", index=False)
+    _gcps(d, sensor, poses, frames, centre, dem, atm, seed)
     return {name: d / name for name in SAMPLE_FILES}
+
+
+def _gcps(d: Path, sensor, poses, frames, centre, dem, atm, seed):
+    """GCP observations: 6 surveyed points within 300 m of a spot on the terrain, imaged by the *true*
+    camera from 36 stills on two orbits around it (15 km at 5 000 m MSL and 5 km at 7 000 m, every 10° of
+    heading: a straight leg at one tilt would not separate the boresight's axes)."""
+    from boresight.geodesy.geoid import egm96
+    from boresight.geolocate import project
+    from boresight.sensor import Frames
+
+    rng = np.random.default_rng(seed)
+    true = sensor.with_values_deg(boresight=list(TRUE_BORESIGHT_DEG))
+    k = len(poses) // 2
+    spot_lat, spot_lon = float(centre.lat[k]), float(centre.lon[k])
+    m = np.radians(1 / 111_320.0)
+    off = np.array([(0, 0), (150, -200), (-120, 250), (240, 160), (-200, -130), (60, 300)], float)
+    g_lat = spot_lat + off[:, 0] * m
+    g_lon = spot_lon + off[:, 1] * m / math.cos(spot_lat)
+    g_h, _ = dem.height(g_lat, g_lon)
+    bearing = np.radians(np.arange(0.0, 360.0, 10.0))
+    radius = np.where(np.arange(bearing.size) % 2, 5_000.0, 15_000.0)  # two orbits: two tilts
+    p_lat = spot_lat + radius * np.cos(bearing) * m
+    p_lon = spot_lon + radius * np.sin(bearing) * m / math.cos(spot_lat)
+    p_h = egm96().ellipsoidal(p_lat, p_lon, np.where(radius > 10_000, 5000.0, 7000.0))
+    heading = np.degrees(np.mod(bearing + np.pi / 2, 2 * np.pi))  # flying the orbit clockwise
+    spot_h, _ = dem.height(np.array([spot_lat]), np.array([spot_lon]))
+    az, el = _turret(np.degrees(p_lat), np.degrees(p_lon), p_h, np.full(bearing.size, np.degrees(spot_lat)),
+                     np.full(bearing.size, np.degrees(spot_lon)), np.full(bearing.size, spot_h[0]), heading)  # fmt: skip
+    rows = []
+    for j in range(bearing.size):
+        f = Frames.from_degrees(
+            np.degrees(p_lat[j]), np.degrees(p_lon[j]), p_h[j], heading[j], 0.0, 0.0,
+            [az[j], el[j], 0.0], 0.0, 0.0,
+        )  # fmt: skip
+        f = f.take(np.zeros(g_lat.size, dtype=int))
+        p = project(true, f, g_lat, g_lon, g_h, refraction=atm, dem=dem)
+        for i in np.flatnonzero(p.status == 0):
+            rows.append(
+                {
+                    "frame_id": f"S{j:02d}",
+                    "lat_deg": round(float(np.degrees(p_lat[j])), 9),
+                    "lon_deg": round(float(np.degrees(p_lon[j])), 9),
+                    "h_m": round(float(p_h[j]), 3),
+                    "yaw_deg": round(float(heading[j]), 6),
+                    "pitch_deg": 0.0,
+                    "roll_deg": 0.0,
+                    "az_deg": round(float(az[j]), 6),
+                    "el_deg": round(float(el[j]), 6),
+                    "sroll_deg": 0.0,
+                    "u_px": round(float(p.u[i] + rng.normal(0, GCP_NOISE_PX)), 3),
+                    "v_px": round(float(p.v[i] + rng.normal(0, GCP_NOISE_PX)), 3),
+                    "gcp_id": f"G{i + 1}",
+                    "gcp_lat_deg": round(float(np.degrees(g_lat[i])), 9),
+                    "gcp_lon_deg": round(float(np.degrees(g_lon[i])), 9),
+                    "gcp_h_m": round(float(g_h[i]), 3),
+                }
+            )
+    pd.DataFrame(rows).to_csv(d / "gcps.csv", index=False)
 
 
 def _write_ts(path: Path, stream) -> None:
