@@ -34,6 +34,25 @@ COMMANDS = {
     "sample": "sample",
 }
 
+#: each subcommand's first help paragraph, for the listing of `boresight --help` without importing the
+#: subcommands (tests/test_cli.py keeps it equal to theirs)
+SUMMARIES = {
+    "locate": "Locate each row's pixel on the ground.",
+    "project": "Project ground points into the frames' images.",
+    "demo": "Simulate a long-range oblique flight over mountains, calibrate from GCPs, locate, print the accuracy table.",
+    "calibrate": "Estimate installation errors from images of ground control points.",
+    "simulate": "Run a reference scenario of docs/model.md §11.",
+    "geoid": "Print the geoid undulation N in metres at LAT_DEG LON_DEG (h = H + N).",
+    "klv": "Decode MISB ST 0601 KLV into frames: a raw KLV stream, or the KLV data stream of a video.",
+    "evaluate": "Locate every check point's pixel and compare with its known coordinates.",
+    "frame": "Write one decoded frame of VIDEO_PATH as PNG.",
+    "footprints": "Platform track, frame-centre track, frame footprints and located targets of FRAMES_PATH.",
+    "report": "Write one self-contained HTML map: switchable layers with a legend, every feature's row on click.",
+    "ortho": "Orthorectify frames: every output pixel's ground point → the exact inverse model → the image.",
+    "triangulate": "Intersect the looks of each target in space: no DEM needed.",
+    "sample": "Write the sample data the README's Quick start uses into DIRECTORY (default ./sample), offline.",
+}
+
 
 class _LazyGroup(click.Group):
     """A click group whose subcommands live in ``boresight.cli.<module>`` and load on first use."""
@@ -47,6 +66,16 @@ class _LazyGroup(click.Group):
         import importlib
 
         return importlib.import_module(f"boresight.cli.{COMMANDS[name]}").command
+
+    def format_commands(self, ctx, formatter):
+        """The command list from :data:`SUMMARIES`, truncated as click truncates a command's own help."""
+        from click.utils import make_default_short_help
+
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(len(n) for n in names)
+        rows = [(n, make_default_short_help(SUMMARIES[n], limit)) for n in names]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
 
 @click.group(

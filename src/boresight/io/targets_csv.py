@@ -127,7 +127,7 @@ def pair_points_with_frames(
     import numpy as np
 
     from boresight.errors import InputError
-    from boresight.io.frames_csv import RowError
+    from boresight.io.csv_blocks import RowError
 
     n = len(table)
     if "frame_id" in table.columns:
