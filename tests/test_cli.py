@@ -379,12 +379,16 @@ def test_help_lists_the_commands_without_importing_them():
     assert set(SUMMARIES) == set(COMMANDS)
     for name, module in COMMANDS.items():
         cmd = importlib.import_module(f"boresight.cli.{module}").command
-        first = (cmd.short_help or inspect.cleandoc(cmd.help or "")).split("\n\n")[0].replace("\n", " ")
+        first = (
+            (cmd.short_help or inspect.cleandoc(cmd.help or "")).split("\n\n")[0].replace("\n", " ")
+        )
         assert SUMMARIES[name] == first, name
     code = (
         "import sys\nfrom click.testing import CliRunner\nfrom boresight.cli import main\n"
         "r = CliRunner().invoke(main, ['--help'])\nassert r.exit_code == 0 and 'triangulate' in r.output\n"
         "print(sorted(m for m in ('scipy', 'pandas', 'boresight.cli.simulate', 'numba') if m in sys.modules))"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
     assert out.strip() == "[]", out
