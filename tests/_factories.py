@@ -86,3 +86,27 @@ def fan_of_rays(lat_deg, lon_deg, h_m, n, tilt_deg, az_deg, seed):
     az = np.radians(rng.uniform(*az_deg, n))
     d_ned = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
     return o, (ecef_from_ned(lat, lon) @ d_ned[..., None])[..., 0]
+
+
+def look_cost(sensor, frames, x0, refraction, dem=None, sigma_h=None):
+    """The triangulation's cost at x0 + dx (ECEF, m), written again for brute-force checks: the looks' whitened
+    image residuals squared, plus ((h_DEM − h)/σ)² with a DEM prior."""
+    import boresight as bs
+    from boresight.calibrate.nonlinear import noise_whitening, whiten
+    from boresight.geodesy import ecef2geodetic
+    from boresight.jacobian import projection_jacobian
+
+    def cost(dx):
+        lat, lon, h = ecef2geodetic((x0 + dx)[None])
+        p = bs.project(sensor, frames, lat, lon, h, refraction=refraction)
+        jac = projection_jacobian(sensor, frames, lat, lon, h, [], engine="numba")
+        r = whiten(
+            np.stack([frames.u - p.u, frames.v - p.v], 1), *noise_whitening(sensor, jac.d_meas)
+        )
+        prior = 0.0
+        if dem is not None:
+            hp, _ = dem.height(lat, lon)
+            prior = ((hp[0] - h[0]) / sigma_h) ** 2
+        return float(np.sum(r**2) + prior)
+
+    return cost

@@ -382,11 +382,9 @@ def test_dem_prior_triangulation_converges_and_is_the_minimum():
     targets not_converged (limit cycles of 25/36 m steps over the bilinear DEM's kinks); now all converge,
     and Nelder–Mead on the same cost (whitened image residuals + prior) finds nothing lower."""
     from scipy.optimize import minimize
+    from tests._factories import look_cost
 
-    import boresight as bs
-    from boresight.calibrate.nonlinear import noise_whitening, whiten
-    from boresight.geodesy import ecef2geodetic, geodetic2ecef
-    from boresight.jacobian import projection_jacobian
+    from boresight.geodesy import geodetic2ecef
     from boresight.simulate.multilook import multilook_scenario
     from boresight.triangulate import triangulate
 
@@ -400,13 +398,7 @@ def test_dem_prior_triangulation_converges_and_is_the_minimum():
         f = sc.frames.take(np.flatnonzero(sc.target_id == ids[t]))
         x0 = geodetic2ecef(tri.lat[t : t + 1], tri.lon[t : t + 1], tri.h[t : t + 1])[0]
 
-        def cost(dx):
-            lat, lon, h = ecef2geodetic((x0 + dx)[None])
-            p = bs.project(sc.sensor, f, lat, lon, h, refraction=sc.refraction)
-            jac = projection_jacobian(sc.sensor, f, lat, lon, h, [], engine="numba")
-            r = whiten(np.stack([f.u - p.u, f.v - p.v], 1), *noise_whitening(sc.sensor, jac.d_meas))
-            hp, _ = dem.height(lat, lon)
-            return float(np.sum(r**2) + ((hp[0] - h[0]) / sigma) ** 2)
+        cost = look_cost(sc.sensor, f, x0, sc.refraction, dem=dem, sigma_h=sigma)
 
         res = minimize(
             cost,

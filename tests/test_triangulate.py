@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests._factories import run
+from tests._factories import look_cost, run
 
-import boresight as bs
 from boresight import status as st
 from boresight.accuracy import position_errors
 from boresight.simulate.multilook import compare, multilook_scenario
@@ -38,9 +37,7 @@ def test_monte_carlo_coverage_of_cep_ce90_le90():
 def test_agrees_with_a_brute_force_minimiser():
     from scipy.optimize import minimize
 
-    from boresight.calibrate.nonlinear import noise_whitening, whiten
-    from boresight.geodesy import ecef2geodetic, geodetic2ecef
-    from boresight.jacobian import projection_jacobian
+    from boresight.geodesy import geodetic2ecef
 
     sc = multilook_scenario(5, seed=7)
     ids, tri = triangulate(
@@ -51,12 +48,7 @@ def test_agrees_with_a_brute_force_minimiser():
         f = sc.frames.take(rows)
         x0 = geodetic2ecef(tri.lat[t : t + 1], tri.lon[t : t + 1], tri.h[t : t + 1])[0]
 
-        def cost(dx):
-            lat, lon, h = ecef2geodetic((x0 + dx)[None])
-            p = bs.project(sc.sensor, f, lat, lon, h, refraction=sc.refraction)
-            jac = projection_jacobian(sc.sensor, f, lat, lon, h, [], engine="numba")
-            r = whiten(np.stack([f.u - p.u, f.v - p.v], 1), *noise_whitening(sc.sensor, jac.d_meas))
-            return float(np.sum(r**2))
+        cost = look_cost(sc.sensor, f, x0, sc.refraction)
 
         start = np.array([30.0, -20.0, 15.0])  # 40 m away
         res = minimize(
