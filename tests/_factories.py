@@ -110,3 +110,24 @@ def look_cost(sensor, frames, x0, refraction, dem=None, sigma_h=None):
         return float(np.sum(r**2) + prior)
 
     return cost
+
+
+def wait_for_scheduler(proc, port: int, seconds: float = 60.0) -> None:
+    """Block until the `dask scheduler` *proc* listens on 127.0.0.1:*port* — before any worker is started: a
+    worker started earlier may bind that free port first (the scheduler then dies and the test hangs on a
+    worker that answers in its place)."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the test's dask scheduler exited ({proc.returncode})")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(
+        f"the test's dask scheduler did not listen on 127.0.0.1:{port} in {seconds:g} s"
+    )

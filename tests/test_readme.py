@@ -13,7 +13,7 @@ import sys
 import time
 
 import pytest
-from tests._factories import run
+from tests._factories import run, wait_for_scheduler
 
 README = Path(__file__).parent.parent / "README.md"
 OUTPUT_OPTIONS = ("-o", "--sensor-out", "--frames-out", "--plot")
@@ -85,7 +85,10 @@ def test_readme_quick_start_runs_as_written(tmp_path, monkeypatch):
                     [exe] + args[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
                 )
             )
-            time.sleep(1.0)
+            if (
+                args[1] == "scheduler"
+            ):  # listening before any worker starts (a worker could take its port)
+                wait_for_scheduler(procs[-1], port)
         import distributed
 
         deadline = time.monotonic() + 60

@@ -19,7 +19,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from tests._factories import FRAMES, SENSOR, run
+from tests._factories import FRAMES, SENSOR, run, wait_for_scheduler
 
 
 def _frames_csv(tmp_path, n=3000, bad_row=None):
@@ -252,6 +252,11 @@ def cluster(tmp_path):
         )
     ]
     addr = f"tcp://127.0.0.1:{port}"
+    try:
+        wait_for_scheduler(procs[0], port)
+    except RuntimeError as exc:
+        procs[0].kill()
+        pytest.fail(str(exc))
     workers = []
     for _ in range(2):
         w = subprocess.Popen(
