@@ -20,12 +20,11 @@ from boresight.geodesy.conversions import ecef_from_ned
 from boresight.orthorectify import (
     LATTICE_STEP,
     OrthoGrid,
-    _ground,
-    _transformer,
     default_grid,
     ortho,
     ortho_blocks,
 )
+from boresight.orthorectify.geometry import block_ground, to_wgs84
 from boresight.terrain import dem_from_array, first_hit_bruteforce, read_dem
 
 W, H = 400, 300
@@ -121,7 +120,7 @@ def test_lattice_ground_points_agree_with_proj_everywhere():
 
     for res in (2.0, 20.0, 100.0):
         grid = OrthoGrid("EPSG:32649", Affine(res, 0, 240_000.0, 0, -res, 3_800_000.0), 300, 200)
-        lat, lon, _, _, _ = _ground(grid, _transformer(grid.crs), None, 0.0, 0, 0, 200, 300)
+        lat, lon, _, _, _ = block_ground(grid, to_wgs84(grid.crs), None, 0.0, 0, 0, 200, 300)
         o = type("O", (), {"grid": grid})
         lat_p, lon_p = ground_points(o)
         p = geodetic2ecef(lat, lon, np.zeros_like(lat))

@@ -298,7 +298,7 @@ def resample_kernel(image, u, v, valid, method, lo, hi, out):
 
 @parallel_kernel
 def fill_from_samples_kernel(status, rows, cols, visible, occluded, out_march):
-    """The ``sampled`` occlusion's fill (:func:`boresight.orthorectify._occlusion`): for each visible pixel that
+    """The ``sampled`` occlusion's fill (:func:`boresight.orthorectify.occlusion.occlusion_test`): for each visible pixel that
     is not a sample (every other row and column, and the last), take the class of its cell's samples where they
     all agree and are visible or occluded, else flag it in *out_march* to be marched."""
     last_r = rows - 1
