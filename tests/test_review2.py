@@ -68,7 +68,10 @@ def test_global_dem_has_heights_east_of_lon0_plus_180():
 
 
 @settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(
     west=hs.floats(-180.0, 180.0),
