@@ -40,9 +40,8 @@ def test_python_and_cli_locate_agree_to_the_last_printed_digit(tmp_path):
         assert np.array_equal(np.round(values, decimals), cli[col].astype(float).to_numpy()), col
     straight = bs.locate(sensor, frames, height=h, refraction=None)
     shift = np.hypot(py.lat - straight.lat, (py.lon - straight.lon) * np.cos(py.lat)) * 6.371e6
-    assert (
-        5.0 < np.median(shift) < 60.0 and shift.max() < 150.0
-    )  # what the old mismatch was (27 m median)
+    # what the old mismatch was on this seeded sample (measured): median 46.0 m, max 105.4 m, min 17.9 m
+    assert 45.0 < np.median(shift) < 47.0 and 104.0 < shift.max() < 107.0
 
 
 def test_geojson_properties_keep_their_types(tmp_path):
@@ -207,4 +206,21 @@ def test_sample_kit_is_consistent(tmp_path):
             "-o", tmp_path / "c.toml")  # fmt: skip
     assert r.exit_code == 0, r.output
     got = tomllib.loads((tmp_path / "c.toml").read_text())["pos"]["boresight_deg"]
-    assert np.allclose(got, TRUE_BORESIGHT_DEG, atol=0.003), got
+    # measured (seeded): 0.0207, −0.0139, 0.0101° — within 1σ (0.0017, 0.0031, 0.0007°) of the truth
+    assert np.allclose(got, [0.0207, -0.0139, 0.0101], atol=2e-4), got
+    assert np.allclose(got, TRUE_BORESIGHT_DEG, atol=0.002), got
+
+
+def test_dem_miss_message_keeps_a_dateline_flight_narrow(capsys):
+    """Platform positions either side of 180° are reported as one narrow range, not −180…180."""
+    from boresight.cli.locate import _Seen
+    from boresight.terrain.dem import dem_from_array
+
+    seen = _Seen()
+    for lon in ([179.99, 179.995], [-179.998, -179.99]):
+        seen.add(
+            pd.DataFrame({"status": ["outside_dem"] * 2, "lat_deg": [10.0, 10.01], "lon_deg": lon})
+        )
+    seen.tell_dem_missed(dem_from_array(np.zeros((3, 3)), 50.0, 10.0, 0.01, 0.01))
+    err = capsys.readouterr().err
+    assert "179.9900…180.0100° E" in err, err

@@ -287,14 +287,15 @@ def test_paper_sec4_sample_raises_no_outlier_alarm(tmp_path):
 
 def test_outlier_rule_false_alarm_rate_over_a_whole_set():
     """Seeded: 2 000 clean sets of 5 000 whitened 2-D residuals; a set with any flag ≤ 1 % of the time
-    (the old 3.72 σ rule flagged 5 a set on average)."""
+    (the old 3.72 σ rule flagged 4.97 a set on average, measured)."""
     from boresight.calibrate.result import outlier_threshold
 
     rng = np.random.default_rng(21)
     t = outlier_threshold(5000)
     norms = np.sqrt(rng.chisquare(2, size=(2000, 5000)))
     alarms = np.mean((norms > t).any(axis=1))
-    assert 0.005 < alarms < 0.015  # measured 0.0100 (expected 1 − (1 − 0.01/5000)^5000 = 0.00995)
+    # measured 0.012 (seeded); expected 1 − (1 − 0.01/5000)^5000 = 0.00995, binomial σ over 2 000 sets 0.0022
+    assert 0.0075 < alarms < 0.0145
     assert np.mean((norms > 3.7169).sum(axis=1)) == pytest.approx(5.0, rel=0.05)
 
 
@@ -610,4 +611,8 @@ def test_hillshade_overlay_registers_a_known_post(lat_south):
     lon = w + (cols.mean() + 0.5) * (e - w) / img.shape[1]
     err_n = (lat - (lat_south + 0.6)) * 111_000
     err_e = (lon - 108.4) * 111_000 * np.cos(np.radians(lat))
-    assert abs(err_n) < 56 and abs(err_e) < 56, (err_n, err_e)
+    # < half a post (56 m) by construction; measured 49.3 m (34° N) / −31.1 m (60° N) north, 0 east
+    assert abs(err_n - {34.0: 49.32, 60.0: -31.14}[lat_south]) < 0.5 and abs(err_e) < 0.5, (
+        err_n,
+        err_e,
+    )

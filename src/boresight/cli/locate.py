@@ -597,6 +597,9 @@ class _Seen:
         self.ok = self.outside = 0
         self.lat = [np.inf, -np.inf]
         self.lon = [np.inf, -np.inf]
+        self.lon_ref = (
+            None  # longitudes kept within 180° of the first: a range across ±180° stays narrow
+        )
 
     def add(self, result):
         if "status" not in result:
@@ -608,6 +611,11 @@ class _Seen:
             if col in result:
                 v = pd.to_numeric(result[col], errors="coerce").to_numpy(float)
                 v = v[np.isfinite(v)]
+                if v.size and col == "lon_deg":
+                    from boresight.io.antimeridian import near
+
+                    self.lon_ref = float(v[0]) if self.lon_ref is None else self.lon_ref
+                    v = near(v, self.lon_ref)
                 if v.size:
                     box[0], box[1] = min(box[0], v.min()), max(box[1], v.max())
 

@@ -154,9 +154,12 @@ def dem_and_footprint(sensor, frame, dem, refraction=None) -> str:
     text = f": the DEM covers {d(la0):.4f}…{d(la1):.4f}° N, {d(lo0):.4f}…{d(lo1):.4f}° E"
     _, _, lat, lon = footprint(sensor, frame, height=float(dem.h_mean), refraction=refraction)
     if lat.size:
+        from boresight.io.antimeridian import near
+
+        lon_d = near(np.degrees(lon), float(np.degrees(lon[0])))  # continuous across ±180°
         return text + (
             f"; the frame looks at {d(lat.min()):.4f}…{d(lat.max()):.4f}° N, "
-            f"{d(lon.min()):.4f}…{d(lon.max()):.4f}° E (on the DEM's mean height, {dem.h_mean:.0f} m)"
+            f"{lon_d.min():.4f}…{lon_d.max():.4f}° E (on the DEM's mean height, {dem.h_mean:.0f} m)"
         )
     return text + "; the frame's line of sight does not reach the ground at the DEM's mean height"
 
