@@ -237,3 +237,44 @@ def test_independent_decoder_klvdata_agrees_tag_for_tag(shared_data, name, packe
                 bad.append((tag, tv, ov))
     assert compared == values
     assert [b for b in bad if b[0] != 22] == [] and len(bad) == tag22
+
+
+def test_packet_rows_equal_expand_points_then_vmti_rows():
+    """What a live packet gives (``packet_rows``: one take, one frame) is ``expand_points(…, "all")`` followed by
+    ``vmti_rows`` as ``pd.concat`` gives them: the same columns, order, dtypes, values and Python types of each
+    cell — with and without PTS, packets without a VMTI set, detections with and without boxes."""
+    from boresight.io.klv import encode_packet
+    from boresight.io.klv_frames import expand_points, packet_poses, packet_rows, vmti_rows
+    from boresight.io.vmti import encode_vmti
+
+    base = {
+        "precision_time_us": 1_800_000_000_000_000, "leap_seconds": 37, "sensor_lat_deg": 34.0,
+        "sensor_lon_deg": 108.0, "sensor_true_alt_m_msl": 5000.0, "platform_heading_deg": 90.0,
+        "platform_pitch_deg": 1.0, "platform_roll_deg": -2.0, "sensor_rel_az_deg": 270.0,
+        "sensor_rel_el_deg": -20.0, "sensor_rel_roll_deg": 0.0, "sensor_hfov_deg": 5.0,
+        "sensor_vfov_deg": 2.8, "frame_center_lat_deg": 34.01, "frame_center_lon_deg": 107.9,
+    }  # fmt: skip
+    raw = b""
+    for k in range(5):
+        dets = [(j + 1, 100 + 7 * j, 50 + 3 * j, (90 + j, 40, 110 + j, 60) if j % 2 else None, 80)
+                for j in range(k + 1)] if k != 1 else None  # fmt: skip
+        t = base["precision_time_us"] + 33_333 * k
+        vm = encode_vmti(dets, 640, 360, precision_time_us=t) if dets else None
+        raw += encode_packet({**base, "precision_time_us": t}, vmti=vm)
+    packets = decode_stream(raw)[0]
+    assert len(packets) == 5
+    for group in (packets[:1], packets[1:2], packets):
+        for pts in (None, np.arange(len(group)) * 0.033):
+            kw = (
+                {}
+                if pts is None
+                else {"pts_s": pts, "pts_source": np.array(["pts"] * len(group), object)}
+            )
+            poses = packet_poses(group, **kw)
+            parts = [expand_points(poses, 640, 360, "all"), vmti_rows(group, poses, 640)]
+            want = pd.concat([p for p in parts if len(p)], ignore_index=True)
+            got = packet_rows(group, poses, 640, 360)
+            pd.testing.assert_frame_equal(got, want, check_exact=True)
+            assert list(got.dtypes.astype(str)) == list(want.dtypes.astype(str))
+            for c in got.columns:
+                assert [type(x) for x in got[c]] == [type(x) for x in want[c]], c

@@ -202,3 +202,39 @@ def test_predicted_uncertainty_with_calibration_covariance_is_calibrated():
     assert abs(np.mean(err <= pred.cep[0]) - 0.5) <= 0.025, np.mean(err <= pred.cep[0])
     assert abs(np.mean(err <= pred.ce90[0]) - 0.9) <= 0.02, np.mean(err <= pred.ce90[0])
     assert np.mean(err <= plain.ce90[0]) < 0.8
+
+
+def test_ellipse_radius_newton_equals_bisection_and_is_row_independent(rng):
+    """The safeguarded Newton root equals sixty bisection halvings of the same quadrature to ≤ 2e-15 relative
+    (measured 1.3e-15 over these 20 000 rows: a few ulp), near-segment ellipses (1e-9:1, Gauss–Hermite)
+    included; and a row's radius is the same whatever other rows share the call (so a live packet and the
+    batch chunk give the same digits)."""
+    from boresight.uncertainty import _Inside
+
+    s1 = rng.uniform(0.1, 100.0, 20_000)
+    s2 = s1 * rng.uniform(0.001, 1.0, 20_000)
+    s2[:50] = s1[:50] * 1e-9
+    inside = _Inside(s1, s2)
+    for p in (0.5, 0.9):
+        got = ellipse_radius(s1, s2, p)
+        lo, hi = np.zeros_like(s1), 4.0 * s1 + 1e-12
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            below = inside(mid)[0] < p
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        assert np.max(np.abs(got / (0.5 * (lo + hi)) - 1.0)) <= 2e-15
+        alone = [ellipse_radius(s1[i : i + 1], s2[i : i + 1], p)[0] for i in range(0, 20_000, 97)]
+        assert np.array_equal(alone, got[::97])
+
+
+def test_inside_derivative_against_finite_differences():
+    """dP/dR of both branches (polar below an 8:1 axis ratio, Gauss–Hermite beyond) against central
+    differences (measured ≤ 5e-10 relative; asserted 1e-8)."""
+    from boresight.uncertainty import _Inside
+
+    s1, s2 = np.array([1.0, 6.0, 20.0, 50.0]), np.array([1.0, 1.0, 1.0, 0.5])
+    inside = _Inside(s1, s2)
+    for r in (0.5 * s1, 1.2 * s1, 2.0 * s1):
+        h = 1e-6 * r
+        fd = (inside(r + h)[0] - inside(r - h)[0]) / (2 * h)
+        assert np.allclose(inside(r)[1], fd, rtol=1e-8, atol=0)

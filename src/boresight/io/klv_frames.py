@@ -43,6 +43,7 @@ __all__ = [
     "align_pts",
     "metadata_gaps",
     "vmti_rows",
+    "packet_rows",
     "standalone_vmti_rows",
     "ordered_columns",
     "sensor_for_klv",
@@ -204,11 +205,14 @@ def packet_poses(
     that every chunk has the same columns)."""
     geoid = geoid or egm96()
     scale = stream_time_scale(packets, time_scale)
-    rows = []
+    if not packets:
+        return pd.DataFrame()
+    # column by column (one list each, one frame at the end): a frame built row by row, or column by column
+    # in place, costs milliseconds a call — what a live stream pays per packet
+    cols = {name: [] for name in _ROW_ORDER}
     for k, p in enumerate(packets):
         v = p.values
         utc_us, time_how = packet_time(v, scale)
-        lat, lon = _get(v, "sensor_lat_deg"), _get(v, "sensor_lon_deg")
         if v.get("sensor_ellipsoid_height_m") is not None:
             h, h_msl, h_source = v["sensor_ellipsoid_height_m"], np.nan, "tag75_hae"
         else:
@@ -218,83 +222,114 @@ def packet_poses(
         hfov_source = "tag16"
         if not np.isfinite(hfov) and hfov_deg is not None:
             hfov, hfov_source = float(hfov_deg), "--hfov-deg"
-        row = {
-            "frame_id": f"P{first_index + k:05d}",
-            "time": iso_utc(utc_us),
-            "lat_deg": lat,
-            "lon_deg": lon,
-            "h_m": h,
-            "_h_msl": h_msl,
-            "yaw_deg": _get(v, "platform_heading_deg"),
-            "pitch_deg": _get(v, "platform_pitch_full_deg", "platform_pitch_deg"),
-            "roll_deg": _get(v, "platform_roll_full_deg", "platform_roll_deg"),
-            "az_deg": _get(v, "sensor_rel_az_deg"),
-            "el_deg": _get(v, "sensor_rel_el_deg"),
-            "sroll_deg": _get(v, "sensor_rel_roll_deg"),
-            "hfov_deg": hfov,
-            "vfov_deg": _get(v, "sensor_vfov_deg"),
-            "klv_offset": p.offset,
-            "klv_checksum_ok": p.checksum_ok,
-            "klv_h_source": h_source,
-            "klv_hfov_source": hfov_source if np.isfinite(hfov) else "",
-            "klv_slant_range_m": _get(v, "slant_range_m"),
-            "klv_frame_center_lat_deg": fc_lat,
-            "klv_frame_center_lon_deg": fc_lon,
-            "klv_frame_center_h_msl_m": _get(v, "frame_center_elev_m_msl"),
-            "klv_frame_center_h_m": _get(v, "frame_center_hae_m"),
-            "klv_target_ce90_m": _get(v, "target_ce90_m"),
-            "klv_target_le90_m": _get(v, "target_le90_m"),
-            "klv_precision_time_us": v.get("precision_time_us"),
-            "klv_time_scale": time_how,
-        }
+        t = v.get("precision_time_us")
+        row = (
+            f"P{first_index + k:05d}",
+            iso_utc(utc_us),
+            _get(v, "sensor_lat_deg"),
+            _get(v, "sensor_lon_deg"),
+            h,
+            h_msl,
+            _get(v, "platform_heading_deg"),
+            _get(v, "platform_pitch_full_deg", "platform_pitch_deg"),
+            _get(v, "platform_roll_full_deg", "platform_roll_deg"),
+            _get(v, "sensor_rel_az_deg"),
+            _get(v, "sensor_rel_el_deg"),
+            _get(v, "sensor_rel_roll_deg"),
+            hfov,
+            _get(v, "sensor_vfov_deg"),
+            p.offset,
+            p.checksum_ok,
+            h_source,
+            hfov_source if np.isfinite(hfov) else "",
+            _get(v, "slant_range_m"),
+            fc_lat,
+            fc_lon,
+            _get(v, "frame_center_elev_m_msl"),
+            _get(v, "frame_center_hae_m"),
+            _get(v, "target_ce90_m"),
+            _get(v, "target_le90_m"),
+            None if t is None or t != t else int(t),
+            time_how,
+        )
+        for name, x in zip(_ROW_ORDER, row):
+            cols[name].append(x)
         for c in range(1, 5):
             full_lat, full_lon = v.get(f"corner{c}_lat_deg"), v.get(f"corner{c}_lon_deg")
-            if full_lat is not None and full_lon is not None:
-                row[f"klv_corner{c}_lat_deg"], row[f"klv_corner{c}_lon_deg"] = full_lat, full_lon
-            else:
-                row[f"klv_corner{c}_lat_deg"] = fc_lat + _get(v, f"corner{c}_dlat_deg")
-                row[f"klv_corner{c}_lon_deg"] = fc_lon + _get(v, f"corner{c}_dlon_deg")
-        rows.append(row)
-    table = pd.DataFrame(rows)
-    if table.empty:
-        return table
-    table["klv_precision_time_us"] = pd.array(
-        [None if x is None or x != x else int(x) for x in table["klv_precision_time_us"]],
-        dtype="Int64",
-    )
+            if full_lat is None or full_lon is None:
+                full_lat = fc_lat + _get(v, f"corner{c}_dlat_deg")
+                full_lon = fc_lon + _get(v, f"corner{c}_dlon_deg")
+            cols[f"klv_corner{c}_lat_deg"].append(full_lat)
+            cols[f"klv_corner{c}_lon_deg"].append(full_lon)
+    arrays: dict = dict(cols)
+    arrays["klv_precision_time_us"] = pd.array(cols["klv_precision_time_us"], dtype="Int64")
     # MSL heights (tag 15) → ellipsoidal with N under the sensor, all packets at once
-    msl = table["_h_msl"].to_numpy(dtype=float)
+    msl = np.asarray(arrays.pop("_h_msl"), dtype=float)
     use = np.isfinite(msl)
     if use.any():
         with np.errstate(invalid="ignore"):
             h = geoid.ellipsoidal(
-                np.radians(table["lat_deg"].to_numpy(float)),
-                np.radians(table["lon_deg"].to_numpy(float)),
+                np.radians(np.asarray(arrays["lat_deg"], dtype=float)),
+                np.radians(np.asarray(arrays["lon_deg"], dtype=float)),
                 msl,
             )
-        table.loc[use, "h_m"] = h[use]
-    table = table.drop(columns="_h_msl")
+        arrays["h_m"] = np.where(use, h, np.asarray(arrays["h_m"], dtype=float))
     for family in sorted(set(passthrough) | packet_families(packets)):
         for col in passthrough_columns(
             family
         ):  # EG 0104's own elements, ST 0102 security: passed through
-            table[col] = [p.values.get(col[4:]) for p in packets]
+            arrays[col] = [p.values.get(col[4:]) for p in packets]
     if pts_s is not None:
-        table.insert(2, "pts_s", np.asarray(pts_s, dtype=float))
-        table.insert(3, "pts_source", list(pts_source))
-    status, problem = check_poses(table)
-    table["klv_status"] = status
-    table["klv_problem"] = problem
-    return table
+        lead = list(arrays.items())
+        arrays = dict(lead[:2])
+        arrays["pts_s"] = np.asarray(pts_s, dtype=float)
+        arrays["pts_source"] = list(pts_source)
+        arrays.update(lead[2:])
+    arrays["klv_status"], arrays["klv_problem"] = check_poses(arrays)
+    return pd.DataFrame(arrays)
+
+
+#: packet_poses's columns before the corners, in order (the tuple each packet gives), then the corners
+_ROW_ORDER = (
+    "frame_id",
+    "time",
+    "lat_deg",
+    "lon_deg",
+    "h_m",
+    "_h_msl",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+    "az_deg",
+    "el_deg",
+    "sroll_deg",
+    "hfov_deg",
+    "vfov_deg",
+    "klv_offset",
+    "klv_checksum_ok",
+    "klv_h_source",
+    "klv_hfov_source",
+    "klv_slant_range_m",
+    "klv_frame_center_lat_deg",
+    "klv_frame_center_lon_deg",
+    "klv_frame_center_h_msl_m",
+    "klv_frame_center_h_m",
+    "klv_target_ce90_m",
+    "klv_target_le90_m",
+    "klv_precision_time_us",
+    "klv_time_scale",
+    *(f"klv_corner{c}_{x}_deg" for c in range(1, 5) for x in ("lat", "lon")),
+)
 
 
 def check_poses(table: pd.DataFrame):
-    """(klv_status, klv_problem) per row: the pose values against the frames reader's ranges."""
-    n = len(table)
+    """(klv_status, klv_problem) per row: the pose values against the frames reader's ranges (*table*: a frame,
+    or a mapping of its columns)."""
+    n = len(table["lat_deg"])
     status = np.full(n, KLV_STATUS_OK, dtype=object)
     problem = np.full(n, "", dtype=object)
     for col, (f, tag) in POSE_FIELDS.items():
-        x = table[col].to_numpy(dtype=float)
+        x = np.asarray(table[col], dtype=float)
         with np.errstate(invalid="ignore"):
             bad_value = np.isfinite(x) & ~((x >= f.lo) & (x <= f.hi))
         missing = ~np.isfinite(x) & (col in _REQUIRED)
@@ -308,20 +343,25 @@ def check_poses(table: pd.DataFrame):
     return status, problem
 
 
+def _point_pixels(width_px: int, height_px: int, points: str):
+    """(names, u, v) of the pixels :func:`expand_points` gives each pose."""
+    pixels = [("centre", (width_px - 1) / 2.0, (height_px - 1) / 2.0)]
+    if points == "all":
+        e_u, e_v = width_px - 0.5, height_px - 0.5
+        pixels += list(zip(CORNER_NAMES, (-0.5, e_u, e_u, -0.5), (-0.5, -0.5, e_v, e_v)))
+    return tuple(zip(*pixels))
+
+
 def expand_points(
     poses: pd.DataFrame, width_px: int, height_px: int, points: str = "centre"
 ) -> pd.DataFrame:
     """Rows for ``locate``: per pose the image centre (and, ``all``, the four corners, ST 0601's order)."""
     if poses.empty:
         return pd.DataFrame(columns=_COLUMNS)
-    pixels = [("centre", (width_px - 1) / 2.0, (height_px - 1) / 2.0)]
-    if points == "all":
-        e_u, e_v = width_px - 0.5, height_px - 0.5
-        pixels += list(zip(CORNER_NAMES, (-0.5, e_u, e_u, -0.5), (-0.5, -0.5, e_v, e_v)))
+    names, us, vs = _point_pixels(width_px, height_px, points)
     # each pose repeated once per pixel, pose-major (centre, then the corners): one take, three columns
-    n, k = len(poses), len(pixels)
+    n, k = len(poses), len(names)
     table = poses.take(np.repeat(np.arange(n), k)).reset_index(drop=True)
-    names, us, vs = zip(*pixels)
     table["point"] = np.tile(np.array(names, dtype=object), n)
     table["u_px"] = np.tile(np.array(us, dtype=float), n)
     table["v_px"] = np.tile(np.array(vs, dtype=float), n)
@@ -329,11 +369,13 @@ def expand_points(
 
 
 def ordered_columns(table: pd.DataFrame) -> pd.DataFrame:
-    lead = [c for c in ("frame_index", "pts_s", "pts_source") if c in table.columns]
+    return table[_column_order(table.columns)]
+
+
+def _column_order(columns) -> list:
+    lead = [c for c in ("frame_index", "pts_s", "pts_source") if c in columns]
     cols = _COLUMNS[:3] + lead + _COLUMNS[3:]
-    return table[
-        [c for c in cols if c in table.columns] + [c for c in table.columns if c not in cols]
-    ]
+    return [c for c in cols if c in columns] + [c for c in columns if c not in cols]
 
 
 def frames_from_packets(
@@ -353,8 +395,8 @@ def frames_from_packets(
     return expand_points(poses, width_px, height_px, points)
 
 
-def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
-    """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid."""
+def _detections(packets, poses: pd.DataFrame, width_px: int):
+    """(the packet of each ST 0903 detection nested in tag 74, a frame of their own columns)."""
     from boresight.io.vmti import decode_vmti
 
     at, rows = [], []
@@ -383,20 +425,61 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
                     vs.system_name or "",
                 )
             )
-    if not rows:
-        return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
-    # each detection's packet pose (one take), then its own columns (one frame): no per-row dictionaries
-    base = poses.take(np.asarray(at)).reset_index(drop=True)
-    for (
-        c,
-        dtype,
-    ) in base.dtypes.items():  # as the per-row dictionaries gave them: Int64 → Python ints
+    names = ("point", "u_px", "v_px", *(f"vmti_{c}" for c in _VMTI_FIELDS))
+    return np.asarray(at, dtype=np.intp), pd.DataFrame(rows, columns=list(names)) if rows else None
+
+
+def _objects_for_int64(base: pd.DataFrame) -> pd.DataFrame:
+    """Int64 columns as Python ints (what per-row dictionaries gave them, and a concatenation with them)."""
+    for c, dtype in base.dtypes.items():
         if isinstance(dtype, pd.Int64Dtype):
             base[c] = base[c].astype(object)
-    names = ("point", "u_px", "v_px", *(f"vmti_{c}" for c in _VMTI_FIELDS))
-    det = pd.DataFrame(rows, columns=list(names))
-    clash = [c for c in names if c in base.columns]
+    return base
+
+
+def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
+    """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid."""
+    at, det = _detections(packets, poses, width_px)
+    if det is None:
+        return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
+    # each detection's packet pose (one take), then its own columns (one frame): no per-row dictionaries
+    base = _objects_for_int64(poses.take(at).reset_index(drop=True))
+    clash = [c for c in det.columns if c in base.columns]
     return ordered_columns(pd.concat([base.drop(columns=clash) if clash else base, det], axis=1))
+
+
+def packet_rows(packets, poses: pd.DataFrame, width_px: int, height_px: int) -> pd.DataFrame:
+    """The rows of ``expand_points(poses, …, "all")`` followed by those of ``vmti_rows(packets, poses, …)``,
+    as ``pd.concat`` of the two gives them (the same columns, order, types and values: tested) — built with
+    one take and one frame, a few milliseconds less a call: what a live stream pays per packet."""
+    at, det = _detections(packets, poses, width_px)
+    if det is None or poses.empty:
+        return expand_points(poses, width_px, height_px, "all")
+    names, us, vs = _point_pixels(width_px, height_px, "all")
+    n, k = len(poses), len(names)
+    m = n * k  # the frame's own points come first, then the detections
+    idx = np.concatenate([np.repeat(np.arange(n), k), at])
+    cols = {}
+    for c, x in poses.items():  # column by column: the frame's take costs more than these few rows
+        int64 = isinstance(
+            x.dtype, pd.Int64Dtype
+        )  # as Python ints (pd.NA missing), as _objects_for_int64
+        cols[c] = (x.to_numpy(object) if int64 else x.to_numpy())[idx]
+    cols["point"] = np.concatenate(
+        [np.tile(np.array(names, dtype=object), n), det["point"].to_numpy(object)]
+    )
+    cols["u_px"] = np.concatenate(
+        [np.tile(np.array(us, dtype=float), n), det["u_px"].to_numpy(float)]
+    )
+    cols["v_px"] = np.concatenate(
+        [np.tile(np.array(vs, dtype=float), n), det["v_px"].to_numpy(float)]
+    )
+    for c in det.columns[3:]:  # the detections' own columns: missing (NaN) on the frame's points
+        x = det[c]
+        kind = float if pd.api.types.is_numeric_dtype(x.dtype) and x.dtype != bool else object
+        cols[c] = np.concatenate([np.full(m, np.nan, dtype=kind), x.to_numpy(kind)])
+    order = _column_order(list(poses.columns) + ["point", "u_px", "v_px"])
+    return pd.DataFrame({c: cols[c] for c in order + list(det.columns[3:])})
 
 
 _VMTI_FIELDS = (

@@ -56,10 +56,11 @@ def _f(x) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _event(uid, type_, when, stale_s, lat, lon, hae, ce, le, detail, how="m-g") -> str:
+def _event(uid, type_, when, stale, lat, lon, hae, ce, le, detail, how="m-g") -> str:
+    """One event; *when* and *stale* its time stamps as written (:func:`_t`)."""
     return (
         f'<event version="2.0" uid={quoteattr(uid)} type={quoteattr(type_)} how="{how}" '
-        f'time="{_t(when)}" start="{_t(when)}" stale="{_t(when + dt.timedelta(seconds=stale_s))}">'
+        f'time="{when}" start="{when}" stale="{stale}">'
         f'<point lat="{lat:.9f}" lon="{lon:.9f}" hae="{hae:.3f}" ce="{ce:.1f}" le="{le:.1f}"/>'
         f"<detail>{detail}</detail></event>"
     )
@@ -87,6 +88,7 @@ def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float =
     except ValueError:
         return []
     when = when.replace(tzinfo=dt.UTC) if when.tzinfo is None else when.astimezone(dt.UTC)
+    when, stale = _t(when), _t(when + dt.timedelta(seconds=stale_s))  # the same for every event
     ok = [r for r in rows if r.get("status") == "ok"]
     by_point = {r.get("point"): r for r in rows}
     events = []
@@ -106,7 +108,7 @@ def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float =
                 platform,
                 "a-f-A-M-F-Q",
                 when,
-                stale_s,
+                stale,
                 lat,
                 lon,
                 h or 0.0,
@@ -124,7 +126,7 @@ def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float =
                 f"{name}-spi",
                 "b-m-p-s-p-i",
                 when,
-                stale_s,
+                stale,
                 spi["target_lat_deg"],
                 spi["target_lon_deg"],
                 spi["target_h_m"],
@@ -151,7 +153,7 @@ def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float =
                 f"{name}-footprint",
                 "u-d-f",
                 when,
-                stale_s,
+                stale,
                 mid_lat,
                 mid_lon,
                 mid_h,
@@ -173,7 +175,7 @@ def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float =
                 f"{name}-vmti-{tid}",
                 "a-u-G",
                 when,
-                stale_s,
+                stale,
                 r["target_lat_deg"],
                 r["target_lon_deg"],
                 r["target_h_m"],

@@ -8,6 +8,7 @@ fails its checksum or is malformed gives no rows (it is counted and said), never
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 import math
 import warnings
@@ -17,13 +18,7 @@ import pandas as pd
 
 from boresight.errors import BoresightWarning, InputError
 from boresight.io.klv import decode_stream
-from boresight.io.klv_frames import (
-    expand_points,
-    packet_families,
-    packet_poses,
-    sensor_for_klv,
-    vmti_rows,
-)
+from boresight.io.klv_frames import packet_families, packet_poses, packet_rows, sensor_for_klv
 from boresight.io.vmti import VMTI_KEY
 from boresight.pipeline.locate import LocateJob, locate_chunk
 
@@ -66,6 +61,10 @@ class Consistency:
     history: list = field(default_factory=list)
 
 
+#: how many of the latest poses a standalone VMTI set is placed between
+RECENT_POSES = 20
+
+
 class PacketLocator:
     """Locate the packets of one stream.  *surface* and *refraction* as for :class:`LocateJob`; *sensor* the
     sensor file's model, or None to derive an az-el sensor from the first packet's field of view and the
@@ -96,7 +95,8 @@ class PacketLocator:
         self.max_gap_s = 1.0
         #: standalone ST 0903 sets waiting for the ST 0601 packet after them (to interpolate the pose)
         self.pending_vmti: list = []
-        self.recent_poses: pd.DataFrame | None = None
+        #: the latest chunks of poses (of their last :data:`RECENT_POSES` rows), to place standalone VMTI sets
+        self._recent: deque = deque(maxlen=RECENT_POSES)
         self.vmti_count = 0
         self._geod = None
         self.families: set[str] = set()
@@ -187,11 +187,8 @@ class PacketLocator:
             passthrough=self.families,
         )
         self.count += n
-        parts = [expand_points(poses, self.width_px, self.height_px, "all")]
-        vm = vmti_rows(good, poses, self.width_px)
-        if len(vm):
-            parts.append(vm)
-        table = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+        # the frame centre and corners, then the VMTI detections: expand_points + vmti_rows, concatenated
+        table = packet_rows(good, poses, self.width_px, self.height_px)
         chunk = locate_chunk(job, table)
         self.problems += [f"KLV packet {self.count}: {e}" for e in chunk.errors]
         ids = chunk.table["frame_id"].to_numpy(dtype=object)
@@ -202,12 +199,18 @@ class PacketLocator:
             packet = LocatedPacket(rows, arrived[k])
             self._monitor(packet)
             out.append(packet)
-        keep = 20  # the latest poses, to place standalone VMTI sets between them
-        window = poses if self.recent_poses is None else pd.concat([self.recent_poses, poses])
-        self.recent_poses = window.tail(keep).reset_index(drop=True)
+        self._recent.append(poses)  # concatenated only when a standalone VMTI set needs them
         if waiting:
             out += self._locate_standalone(job, waiting)
         return out
+
+    @property
+    def recent_poses(self) -> pd.DataFrame | None:
+        """The latest :data:`RECENT_POSES` poses (None before the first)."""
+        if not self._recent:
+            return None
+        window = pd.concat(list(self._recent)) if len(self._recent) > 1 else self._recent[0]
+        return window.tail(RECENT_POSES).reset_index(drop=True)
 
     def _standalone(self, data: bytes, pts_s, when) -> None:
         from boresight.io.vmti import decode_vmti_stream
@@ -222,10 +225,9 @@ class PacketLocator:
         from boresight.io.klv_frames import standalone_vmti_rows
 
         out = []
+        recent = self.recent_poses
         for pts_s, vs, when, _ in waiting:
-            table = standalone_vmti_rows(
-                [(pts_s, vs)], self.recent_poses, self.width_px, self.max_gap_s
-            )
+            table = standalone_vmti_rows([(pts_s, vs)], recent, self.width_px, self.max_gap_s)
             if not len(table):
                 continue
             table["frame_id"] = [f"V{self.vmti_count + k:06d}" for k in range(len(table))]
@@ -242,10 +244,12 @@ class PacketLocator:
         at = np.flatnonzero((point == "centre") & (status == "ok"))
         if at.size == 0:
             return
-        r = t.iloc[int(at[-1])]
-        lat, lon = r.get("klv_frame_center_lat_deg"), r.get("klv_frame_center_lon_deg")
+        i = int(at[-1])
+        if "klv_frame_center_lat_deg" not in t or "klv_frame_center_lon_deg" not in t:
+            return
         try:
-            lat, lon = float(lat), float(lon)
+            lat = float(t["klv_frame_center_lat_deg"].to_numpy()[i])
+            lon = float(t["klv_frame_center_lon_deg"].to_numpy()[i])
         except (TypeError, ValueError):
             return
         if not (math.isfinite(lat) and math.isfinite(lon)):
@@ -254,8 +258,11 @@ class PacketLocator:
             from pyproj import Geod
 
             self._geod = Geod(ellps="WGS84")
-        _, _, d = self._geod.inv(float(r["target_lon_deg"]), float(r["target_lat_deg"]), lon, lat)
-        pct = 100.0 * d / float(r["slant_range_m"])
+        ours = [
+            float(t[c].to_numpy()[i]) for c in ("target_lon_deg", "target_lat_deg", "slant_range_m")
+        ]
+        _, _, d = self._geod.inv(ours[0], ours[1], lon, lat)
+        pct = 100.0 * d / ours[2]
         c = self.consistency
         packet.consistency_m, packet.consistency_pct = d, pct
         c.last_m, c.last_pct, c.worst_pct = d, pct, max(c.worst_pct, pct)
