@@ -242,9 +242,16 @@ def test_independent_decoder_klvdata_agrees_tag_for_tag(shared_data, name, packe
 def test_packet_rows_equal_expand_points_then_vmti_rows():
     """What a live packet gives (``packet_rows``: one take, one frame) is ``expand_points(…, "all")`` followed by
     ``vmti_rows`` as ``pd.concat`` gives them: the same columns, order, dtypes, values and Python types of each
-    cell — with and without PTS, packets without a VMTI set, detections with and without boxes."""
+    cell — from the poses' frame or from their columns (``pose_columns``, what ``live`` gives it), with and
+    without PTS, packets without a VMTI set, detections with and without boxes, ST 0102 pass-through."""
     from boresight.io.klv import encode_packet
-    from boresight.io.klv_frames import expand_points, packet_poses, packet_rows, vmti_rows
+    from boresight.io.klv_frames import (
+        expand_points,
+        packet_poses,
+        packet_rows,
+        pose_columns,
+        vmti_rows,
+    )
     from boresight.io.vmti import encode_vmti
 
     base = {
@@ -263,7 +270,12 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
         raw += encode_packet({**base, "precision_time_us": t}, vmti=vm)
     packets = decode_stream(raw)[0]
     assert len(packets) == 5
-    for group in (packets[:1], packets[1:2], packets):
+    from boresight.io.st0102 import encode_security
+
+    secure = decode_stream(encode_packet(base, vmti=packets[0].vmti, security=encode_security(
+        {"classification": "UNCLASSIFIED", "version": 12})))[0]  # fmt: skip
+    assert any(k.startswith("security_") for k in secure[0].values)
+    for group in (packets[:1], packets[1:2], packets, secure):
         for pts in (None, np.arange(len(group)) * 0.033):
             kw = (
                 {}
@@ -273,8 +285,11 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
             poses = packet_poses(group, **kw)
             parts = [expand_points(poses, 640, 360, "all"), vmti_rows(group, poses, 640)]
             want = pd.concat([p for p in parts if len(p)], ignore_index=True)
-            got = packet_rows(group, poses, 640, 360)
-            pd.testing.assert_frame_equal(got, want, check_exact=True)
-            assert list(got.dtypes.astype(str)) == list(want.dtypes.astype(str))
-            for c in got.columns:
-                assert [type(x) for x in got[c]] == [type(x) for x in want[c]], c
+            for got in (
+                packet_rows(group, poses, 640, 360),
+                packet_rows(group, pose_columns(group, **kw), 640, 360),
+            ):
+                pd.testing.assert_frame_equal(got, want, check_exact=True)
+                assert list(got.dtypes.astype(str)) == list(want.dtypes.astype(str))
+                for c in got.columns:
+                    assert [type(x) for x in got[c]] == [type(x) for x in want[c]], c

@@ -136,12 +136,13 @@ def ellipse_radius(s1, s2, probability: float):
     return _radius(_Inside(s1, s2), s1, s2, probability)
 
 
-def _radius(inside_of: _Inside, s1, s2, probability: float):
-    """:func:`ellipse_radius` with the axes (s1 ≥ s2 > 0) and their :class:`_Inside` given."""
+def _radius(inside_of: _Inside, s1, s2, probability):
+    """:func:`ellipse_radius` with the axes (s1 ≥ s2 > 0) and their :class:`_Inside` given; *probability* a
+    number or one per row."""
     lo = np.zeros_like(s1)
     hi = 4.0 * s1 + 1e-12
     # the circular formula at the RMS axis: within 10 % of the root for any axis ratio
-    radius = np.sqrt(0.5 * (s1 * s1 + s2 * s2) * -2.0 * np.log1p(-probability))
+    radius = np.sqrt(0.5 * (s1 * s1 + s2 * s2) * -2.0 * np.log1p(-np.asarray(probability)))
     active = np.ones(s1.shape, dtype=bool)
     for _ in range(100):
         p, dp = inside_of(radius)
@@ -224,17 +225,21 @@ def predict_uncertainty(
     # ∂(u, v)/∂T in ECEF: through the detector frame, d = Mᵀ(T − S) — by finite difference of the projection
     # of small east/north/up moves (exact enough: 1 mm steps on a linear map)
     e_enu = ecef_from_enu(lat, lon)
-    j_t = []
     from boresight.geodesy import ecef2geodetic, geodetic2ecef
 
     base = geodetic2ecef(lat, lon, h)
     step = 0.01
-    for k in range(3):
-        moved = base + step * np.broadcast_to(e_enu[..., :, k], (n, 3))
-        la, lo, hh = ecef2geodetic(moved)
-        pj = projection_jacobian(sensor, frames, la, lo, hh, [], measurements=False, engine="numba")
-        j_t.append(np.stack([(pj.u - jac.u) / step, (pj.v - jac.v) / step], axis=1))
-    j_e, j_n, j_u = j_t  # (N, 2) each: pixels per metre east/north/up
+    # the three moves (east, north, up) of every point projected in one call (rows are independent)
+    moved = np.concatenate(
+        [base + step * np.broadcast_to(e_enu[..., :, k], (n, 3)) for k in range(3)]
+    )
+    la, lo, hh = ecef2geodetic(moved)
+    thrice = frames.take(np.tile(np.arange(n), 3)) if len(frames) > 1 else frames
+    pj = projection_jacobian(sensor, thrice, la, lo, hh, [], measurements=False, engine="numba")
+    pu, pv = pj.u.reshape(3, n), pj.v.reshape(3, n)
+    j_e, j_n, j_u = (
+        np.stack([(pu[k] - jac.u) / step, (pv[k] - jac.v) / step], axis=1) for k in range(3)
+    )  # (N, 2) each: pixels per metre east/north/up
     slope = (
         np.zeros((n, 2))
         if slope is None
@@ -267,17 +272,16 @@ def summarize_covariance(cov_en, var_up) -> Uncertainty:
     major = np.sqrt(np.maximum(w[:, 1], 0.0))
     minor = np.sqrt(np.maximum(w[:, 0], 0.0))
     az = np.degrees(np.arctan2(v[:, 0, 1], v[:, 1, 1])) % 180.0
-    s1, s2 = (
-        np.maximum(major, 1e-12),
-        np.maximum(minor, 1e-12),
-    )  # ellipse_radius's floor; major ≥ minor
-    inside_of = _Inside(s1, s2)  # the R-free parts, once for both radii
+    # both radii in one root-finding pass (rows are independent): ellipse_radius's floor, major ≥ minor
+    n = major.shape[0]
+    s1, s2 = (np.tile(np.maximum(x, 1e-12), 2) for x in (major, minor))
+    radii = _radius(_Inside(s1, s2), s1, s2, np.repeat([0.5, 0.9], n))
     return Uncertainty(
         cov,
         major,
         minor,
         az,
-        _radius(inside_of, s1, s2, 0.5),
-        _radius(inside_of, s1, s2, 0.9),
+        radii[:n],
+        radii[n:],
         LE90_K * np.sqrt(np.maximum(np.asarray(var_up, dtype=float), 0.0)),
     )

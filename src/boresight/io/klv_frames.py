@@ -38,6 +38,7 @@ from boresight.sensor import SensorModel
 __all__ = [
     "frames_from_packets",
     "packet_poses",
+    "pose_columns",
     "expand_points",
     "interpolate_poses",
     "align_pts",
@@ -203,10 +204,29 @@ def packet_poses(
     (:func:`passthrough_columns`) appear, all of them in a fixed order, when a packet carries one of its values
     or the family is in *passthrough* (a caller streaming chunks gives the families of the whole stream, so
     that every chunk has the same columns)."""
+    if not packets:
+        stream_time_scale(packets, time_scale)  # a bad time_scale is refused all the same
+        return pd.DataFrame()
+    columns = pose_columns(
+        packets, geoid, hfov_deg, pts_s, pts_source, first_index, time_scale, passthrough
+    )
+    return pd.DataFrame(columns)
+
+
+def pose_columns(
+    packets,
+    geoid=None,
+    hfov_deg: float | None = None,
+    pts_s=None,
+    pts_source=None,
+    first_index: int = 0,
+    time_scale: str | None = None,
+    passthrough=(),
+) -> dict:
+    """:func:`packet_poses`'s columns before they become a frame (name → list or array, in order; at least one
+    packet): what a live stream works from (a frame costs about a millisecond to build, and again to read)."""
     geoid = geoid or egm96()
     scale = stream_time_scale(packets, time_scale)
-    if not packets:
-        return pd.DataFrame()
     # column by column (one list each, one frame at the end): a frame built row by row, or column by column
     # in place, costs milliseconds a call — what a live stream pays per packet
     cols = {name: [] for name in _ROW_ORDER}
@@ -286,7 +306,30 @@ def packet_poses(
         arrays["pts_source"] = list(pts_source)
         arrays.update(lead[2:])
     arrays["klv_status"], arrays["klv_problem"] = check_poses(arrays)
-    return pd.DataFrame(arrays)
+    return arrays
+
+
+def _as_array(values) -> np.ndarray:
+    """A column (a list as :func:`pose_columns` gives it, or a frame's column) as the numpy array a frame of
+    it holds: numbers and bools as numpy infers them (what pandas infers from such a list), Int64 as Python
+    ints (pd.NA missing), text and anything else through pandas' own inference."""
+    if isinstance(values, pd.Series):
+        x = values
+    else:
+        if isinstance(values, list):
+            kinds = {type(v) for v in values}
+            if kinds in ({float}, {int}, {bool}, {float, int}, {np.float64}, {float, np.float64}):
+                a = np.asarray(values)
+                if a.dtype.kind in "fib":
+                    return a
+            if kinds == {str}:  # all text: the object array a frame's text column gives
+                return np.asarray(values, dtype=object)
+        elif isinstance(values, np.ndarray) and values.dtype != object:
+            return values
+        elif isinstance(values, np.ndarray) and all(type(v) is str for v in values):
+            return values
+        x = pd.Series(values)
+    return x.to_numpy(object) if isinstance(x.dtype, pd.Int64Dtype) else x.to_numpy()
 
 
 #: packet_poses's columns before the corners, in order (the tuple each packet gives), then the corners
@@ -448,23 +491,24 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
     return ordered_columns(pd.concat([base.drop(columns=clash) if clash else base, det], axis=1))
 
 
-def packet_rows(packets, poses: pd.DataFrame, width_px: int, height_px: int) -> pd.DataFrame:
+def packet_rows(packets, poses, width_px: int, height_px: int) -> pd.DataFrame:
     """The rows of ``expand_points(poses, …, "all")`` followed by those of ``vmti_rows(packets, poses, …)``,
     as ``pd.concat`` of the two gives them (the same columns, order, types and values: tested) — built with
-    one take and one frame, a few milliseconds less a call: what a live stream pays per packet."""
+    one frame instead of four, milliseconds less a call: what a live stream pays per packet.  *poses*: the
+    packets' :func:`packet_poses`, or their :func:`pose_columns` (no frame built at all)."""
+    if not packets:
+        return expand_points(pd.DataFrame(), width_px, height_px, "all")
     at, det = _detections(packets, poses, width_px)
-    if det is None or poses.empty:
-        return expand_points(poses, width_px, height_px, "all")
+    if det is None:
+        frame = poses if isinstance(poses, pd.DataFrame) else pd.DataFrame(poses)
+        return expand_points(frame, width_px, height_px, "all")
     names, us, vs = _point_pixels(width_px, height_px, "all")
-    n, k = len(poses), len(names)
+    n, k = len(packets), len(names)
     m = n * k  # the frame's own points come first, then the detections
     idx = np.concatenate([np.repeat(np.arange(n), k), at])
-    cols = {}
-    for c, x in poses.items():  # column by column: the frame's take costs more than these few rows
-        int64 = isinstance(
-            x.dtype, pd.Int64Dtype
-        )  # as Python ints (pd.NA missing), as _objects_for_int64
-        cols[c] = (x.to_numpy(object) if int64 else x.to_numpy())[idx]
+    # column by column (the frame's take costs more than these few rows); Int64 as Python ints, as the
+    # concatenation with vmti_rows's (_objects_for_int64) gives them
+    cols = {c: _as_array(x)[idx] for c, x in poses.items()}
     cols["point"] = np.concatenate(
         [np.tile(np.array(names, dtype=object), n), det["point"].to_numpy(object)]
     )
@@ -478,7 +522,7 @@ def packet_rows(packets, poses: pd.DataFrame, width_px: int, height_px: int) -> 
         x = det[c]
         kind = float if pd.api.types.is_numeric_dtype(x.dtype) and x.dtype != bool else object
         cols[c] = np.concatenate([np.full(m, np.nan, dtype=kind), x.to_numpy(kind)])
-    order = _column_order(list(poses.columns) + ["point", "u_px", "v_px"])
+    order = _column_order(list(poses) + ["point", "u_px", "v_px"])
     return pd.DataFrame({c: cols[c] for c in order + list(det.columns[3:])})
 
 

@@ -18,7 +18,7 @@ import pandas as pd
 
 from boresight.errors import BoresightWarning, InputError
 from boresight.io.klv import decode_stream
-from boresight.io.klv_frames import packet_families, packet_poses, packet_rows, sensor_for_klv
+from boresight.io.klv_frames import packet_families, packet_rows, pose_columns, sensor_for_klv
 from boresight.io.vmti import VMTI_KEY
 from boresight.pipeline.locate import LocateJob, locate_chunk
 
@@ -95,7 +95,7 @@ class PacketLocator:
         self.max_gap_s = 1.0
         #: standalone ST 0903 sets waiting for the ST 0601 packet after them (to interpolate the pose)
         self.pending_vmti: list = []
-        #: the latest chunks of poses (of their last :data:`RECENT_POSES` rows), to place standalone VMTI sets
+        #: the latest chunks of poses (:func:`~boresight.io.klv_frames.pose_columns`), to place standalone VMTI sets
         self._recent: deque = deque(maxlen=RECENT_POSES)
         self.vmti_count = 0
         self._geod = None
@@ -177,14 +177,16 @@ class PacketLocator:
             return []
         n = len(good)
         pts = np.asarray(pts, dtype=float)
-        poses = packet_poses(
-            good,
-            hfov_deg=self.hfov_deg,
-            pts_s=pts,
-            pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
-            first_index=self.count,
-            time_scale=scale,
-            passthrough=self.families,
+        poses = (
+            pose_columns(  # packet_poses's columns, no frame: the rows below are built from them
+                good,
+                hfov_deg=self.hfov_deg,
+                pts_s=pts,
+                pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
+                first_index=self.count,
+                time_scale=scale,
+                passthrough=self.families,
+            )
         )
         self.count += n
         # the frame centre and corners, then the VMTI detections: expand_points + vmti_rows, concatenated
@@ -209,7 +211,7 @@ class PacketLocator:
         """The latest :data:`RECENT_POSES` poses (None before the first)."""
         if not self._recent:
             return None
-        window = pd.concat(list(self._recent)) if len(self._recent) > 1 else self._recent[0]
+        window = pd.concat([pd.DataFrame(c) for c in self._recent])
         return window.tail(RECENT_POSES).reset_index(drop=True)
 
     def _standalone(self, data: bytes, pts_s, when) -> None:
