@@ -207,6 +207,23 @@ def test_live_file_log_equals_batch(kit, batch, tmp_path):
     assert "50 packets" in r.output and "loss ≈ 0.0%" in r.output
 
 
+def test_the_command_freezes_the_gc_after_its_first_packet(kit, tmp_path):
+    """`boresight live` sets aside what its first packet loaded (gc.freeze: a full collection of the libraries
+    took 74 ms, two frames of latency); the library's LiveService leaves the embedding program's GC alone."""
+    import gc
+
+    from boresight.live.service import LiveService
+
+    gc.unfreeze()
+    try:
+        r = CliRunner().invoke(main, ["live", str(kit / "flight.ts"), "--height", "800"])
+        assert r.exit_code == 0, r.output
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
+    assert LiveService(None, None).freeze_gc is False
+
+
 def test_live_udp_to_cot_and_sigint(kit, batch, tmp_path):
     """The contract: `boresight live udp://127.0.0.1:P --height-from klv_frame_center_h_msl_m --cot
     udp://127.0.0.1:Q --log live.csv`; SIGINT → exit 0 with the log complete."""

@@ -109,7 +109,8 @@ def command(**o):
         status = (lambda line: click.echo("\r" + line, err=True, nl=False)) if tty else say
         service = LiveService(source, locator, destinations=[d.start() for d in dests], log=log,
                               name=o["name"], stale_s=o["stale_s"], status=status,
-                              status_every_s=1.0 if tty else o["status_every_s"], say=say)  # fmt: skip
+                              status_every_s=1.0 if tty else o["status_every_s"], say=say,
+                              freeze_gc=True)  # fmt: skip
         with _stopping(service):
             service.run()
         say(("\n" if tty else "") + service.status_line())

@@ -308,7 +308,12 @@ def klv_rows(table: pd.DataFrame, first_row: int):
     n = len(table)
     if "klv_status" not in table.columns:
         return np.zeros(n, dtype=bool), []
-    status = table["klv_status"].astype(str).str.strip().to_numpy(dtype=object)
+    column = table["klv_status"]
+    if pd.api.types.is_string_dtype(column.dtype) and bool(
+        (column.to_numpy(dtype=object) == "ok").all()
+    ):
+        return np.zeros(n, dtype=bool), []  # every pose usable (a live packet): nothing to say
+    status = column.astype(str).str.strip().to_numpy(dtype=object)
     gap = status == "klv_gap"
     problem = (
         table["klv_problem"].astype(str).to_numpy(dtype=object)

@@ -39,12 +39,14 @@ def append_columns(
     columns: dict[str, np.ndarray],
     status_codes: np.ndarray,
     keep_when_not_ok: tuple[str, ...] = (),
+    after: dict | None = None,
 ) -> tuple[pd.DataFrame, list[str]]:
     """Return *table* with computed columns added (or replacing same-named ones), and the names replaced.
 
     Values of rows whose status is not ``ok`` become empty cells, except for
     the columns named in *keep_when_not_ok* (e.g. pixel positions of points
-    outside the image), which keep any finite value.
+    outside the image), which keep any finite value.  *after*: columns set as they are (a value for every row,
+    or one per row) after ``status``, in the same concatenation.
     """
     replaced = [name for name in columns if name in table.columns]
     ok = status_codes == st.OK
@@ -54,6 +56,7 @@ def append_columns(
         mask = np.isfinite(values) if name in keep_when_not_ok else ok & np.isfinite(values)
         new[name] = np.where(mask, _rounded(name, values), np.nan)
     new["status"] = st.names(status_codes)
+    new.update(after or {})
     # same-named columns replaced where they stand; the others appended in one concat (not one by one)
     in_place = [name for name in new if name in table.columns]
     out = table.copy() if in_place else table

@@ -74,8 +74,12 @@ class LiveService:
         status: Callable[[str], None] | None = None,
         status_every_s: float = 10.0,
         say: Callable[[str], None] | None = None,
+        freeze_gc: bool = False,
     ):
         self.source, self.locator = source, locator
+        #: after the first located packet, gc.freeze() what the process holds (the command does; a program that
+        #: embeds the service decides for its own process)
+        self.freeze_gc = freeze_gc
         self.destinations, self.log = list(destinations), log
         self.name, self.stale_s = name, stale_s
         self.queue: deque = deque(maxlen=queue_size)
@@ -115,6 +119,7 @@ class LiveService:
 
     def run(self) -> LiveStats:
         """Until the source ends (a file) or :meth:`stop`; returns the figures."""
+        import gc
         import sys
 
         from boresight.live.cot import packet_events
@@ -124,6 +129,7 @@ class LiveService:
         # lets the senders in between (measured: dropped events 86 → 0, latency p50 100 → see docs/live.md)
         switch = sys.getswitchinterval()
         sys.setswitchinterval(0.0002)
+        frozen = not self.freeze_gc
         reader = threading.Thread(target=self._read, name="live reader", daemon=True)
         reader.start()
         last_flush = last_status = time.monotonic()
@@ -137,6 +143,13 @@ class LiveService:
                 else:  # what has queued up is located as one chunk: the service never falls behind
                     units = [self.queue.popleft() for _ in range(min(len(self.queue), BATCH))]
                     self._many(units, packet_events)
+                    if not frozen and self.stats.located:
+                        # everything the first packet loaded (modules, kernels, tables) set aside for good: a
+                        # full collection then walks only what the stream makes, not the libraries (one took
+                        # 74 ms here, a frame and more of latency)
+                        gc.collect()
+                        gc.freeze()
+                        frozen = True
                 now = time.monotonic()
                 if self.log is not None and now - last_flush >= 0.5:
                     self.log.flush()

@@ -151,8 +151,8 @@ def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) ->
     columns["slant_range_m"] = located.slant_range
     if job.with_uncertainty:
         columns.update(uncertainty_columns(sensor, frames, located, dem, sigma_h))
-    result, replaced = append_columns(table, columns, located.status)
-    result["refraction"] = atm.label if atm is not None else "none"
+    refraction = {"refraction": atm.label if atm is not None else "none"}
+    result, replaced = append_columns(table, columns, located.status, after=refraction)
     if job.with_mgrs:
         from boresight.io.products import add_mgrs
 
