@@ -40,7 +40,8 @@ def parse_destination(url: str) -> tuple[str, str, int]:
 
 
 class Destination:
-    """One CoT destination.  :meth:`put` never blocks: the queue holds *queue_size* events and drops the
+    """One CoT destination.  :meth:`put` never blocks: the queue holds *queue_size* events (4096: ≈ 5 s of a
+    30 Hz stream with 20 VMTI targets, so the backlog of the first packet's kernel loading fits) and drops the
     oldest (:attr:`dropped`).  TCP/TLS connect (and reconnect after an error) with backoff 0.5 s → 8 s ±25 %;
     events queued meanwhile are sent once connected.  *tls*: a dict of ``cert``, ``key``, ``ca`` (PEM), or
     ``p12`` and ``password`` (PKCS#12, through ``cryptography``)."""
@@ -49,7 +50,7 @@ class Destination:
         self,
         url: str,
         *,
-        queue_size: int = 512,
+        queue_size: int = 4096,
         ttl: int = 1,
         interface: str | None = None,
         tls: dict | None = None,

@@ -129,6 +129,14 @@ class LiveService:
         # lets the senders in between (measured: dropped events 86 → 0, latency p50 100 → see docs/live.md)
         switch = sys.getswitchinterval()
         sys.setswitchinterval(0.0002)
+        # a packet's few dozen rays on this thread's own core: a parallel kernel region waits for every worker
+        # thread, and with the reader and the senders (or another process) on the other core that wait was
+        # milliseconds a kernel — a packet took 64 ms instead of 11 (measured beside a busy process; the same
+        # numbers: rays are independent).  Thread-local, restored at the end.
+        import numba
+
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)
         frozen = not self.freeze_gc
         reader = threading.Thread(target=self._read, name="live reader", daemon=True)
         reader.start()
@@ -165,6 +173,7 @@ class LiveService:
             for d in self.destinations:
                 d.close()
             sys.setswitchinterval(switch)
+            numba.set_num_threads(threads)
         return self.stats
 
     def _many(self, units, packet_events) -> None:
