@@ -159,6 +159,8 @@ def main() -> None:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     received: dict[str, float] = {}
+    last: dict[str, float] = {}
+    count: dict[str, int] = {}
     stop = False
 
     # the kernel's arrival time of each datagram (SO_TIMESTAMPNS, CLOCK_REALTIME): no GIL or scheduling delay
@@ -178,8 +180,11 @@ def main() -> None:
                     sec, ns = struct.unpack("qq", raw[:16])
                     t = sec + ns * 1e-9
             text = data.decode()
+            stamp = re.search(r'time="([^"]+)"', text).group(1)
             if 'type="b-m-p-s-p-i"' in text:
-                received.setdefault(re.search(r'time="([^"]+)"', text).group(1), t)
+                received.setdefault(stamp, t)
+            last[stamp] = t  # every event of a packet carries its time stamp: the packet's last one
+            count[stamp] = count.get(stamp, 0) + 1
 
     threading.Thread(target=receive, daemon=True).start()
     live = subprocess.Popen(
@@ -221,6 +226,11 @@ def main() -> None:
     print(f"SPI events received: {lat.size}/{len(stamps)}")
     print(f"latency last datagram → CoT received (after the first 2 s): p50 {p[0]:.1f} ms, p95 {p[1]:.1f} ms, "
           f"p99 {p[2]:.1f} ms (goal p95 ≤ 20, p99 ≤ 33)")  # fmt: skip
+    every = np.array([last[n] - sent_at[end_datagram[k]] for k, n in enumerate(names) if n in last])
+    q = np.percentile(every[int(RATE_HZ * 2) :] * 1e3, [50, 95, 99])
+    complete = sum(1 for n in names if count.get(n, 0) == 3 + N_TARGETS)
+    print(f"latency to a packet's last event (platform, SPI, footprint, {N_TARGETS} VMTI targets; "
+          f"{complete}/{len(names)} packets complete): p50 {q[0]:.1f} ms, p95 {q[1]:.1f} ms, p99 {q[2]:.1f} ms")  # fmt: skip
     print(f"first 2 s: max {lat[: int(RATE_HZ * 2)].max() * 1e3:.0f} ms")
     print("".join(lines[-1:]).strip())
 

@@ -880,3 +880,31 @@ def test_the_status_line_reads_latencies_a_destination_thread_appends():
         stop.set()
         t.join()
         sys.setswitchinterval(saved)
+
+
+def test_packets_located_as_one_chunk_equal_one_at_a_time(kit):
+    """A service that has fallen behind locates what queued up as one chunk: each packet's rows (frame points
+    and VMTI detections, in its own order) are those one-at-a-time locating gives, value for value."""
+    from boresight.io.klv import decode_stream
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline import surface_from
+
+    raw = (kit / "flight.klv").read_bytes()
+    starts = [p.offset for p in decode_stream(raw)[0]][:13]
+    units = [raw[a:b] for a, b in zip(starts, starts[1:])]
+    assert any(decode_stream(u)[0][0].vmti for u in units)
+    surface = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
+    alone = PacketLocator(surface, width_px=640, height_px=360)
+    want = [alone.locate(u, 0.1 * k, 0.0).table for k, u in enumerate(units)]
+    chunked = PacketLocator(surface, width_px=640, height_px=360)
+    got = chunked.locate_many([(u, 0.1 * k, 0.0) for k, u in enumerate(units[:5])])
+    got += chunked.locate_many([(u, 0.1 * (k + 5), 0.0) for k, u in enumerate(units[5:])])
+    assert len(got) == len(want) == 12
+    for a, b in zip(want, got):
+        # a chunk with a VMTI packet in it gives every packet the VMTI columns (empty where it has none), and
+        # the KLV time as Python ints beside them: the log's header carries those columns anyway
+        extra = [c for c in b.table.columns if c not in a.columns]
+        assert all(c.startswith("vmti_") for c in extra) and b.table[extra].isna().all().all()
+        pd.testing.assert_frame_equal(
+            b.table[list(a.columns)], a, check_exact=True, check_dtype=False
+        )

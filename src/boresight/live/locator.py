@@ -193,11 +193,20 @@ class PacketLocator:
         table = packet_rows(good, poses, self.width_px, self.height_px)
         chunk = locate_chunk(job, table)
         self.problems += [f"KLV packet {self.count}: {e}" for e in chunk.errors]
-        ids = chunk.table["frame_id"].to_numpy(dtype=object)
         out = []
-        for k, frame_id in enumerate(poses["frame_id"]):
+        if n > 1:  # the rows packet by packet (each in its own order): one take, then a slice each
+            at = {frame_id: k for k, frame_id in enumerate(poses["frame_id"])}
+            of = np.array([at[x] for x in chunk.table["frame_id"].to_numpy(dtype=object)])
+            order = np.argsort(of, kind="stable")
+            grouped = chunk.table.take(order)
+            bounds = np.searchsorted(of[order], np.arange(n + 1))
+        for k in range(n):
             # one packet (the usual case): its rows are the whole table
-            rows = chunk.table if n == 1 else chunk.table[ids == frame_id].reset_index(drop=True)
+            rows = (
+                chunk.table
+                if n == 1
+                else grouped.iloc[bounds[k] : bounds[k + 1]].reset_index(drop=True)
+            )
             packet = LocatedPacket(rows, arrived[k])
             self._monitor(packet)
             out.append(packet)
