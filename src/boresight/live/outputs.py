@@ -89,9 +89,13 @@ class Destination:
 
     def put(self, payload: bytes, arrived: float | None = None) -> None:
         """Queue one event; *arrived* (``time.perf_counter()``) is when its packet left the demuxer."""
-        if len(self.queue) == self.queue.maxlen:
-            self.dropped += 1
-        self.queue.append((payload, arrived))
+        self.put_many([payload], arrived)
+
+    def put_many(self, payloads, arrived: float | None = None) -> None:
+        """Queue a packet's events, in order, and wake the sender once (not once an event: each wake made the
+        sender ask for the GIL while the packet was still being turned into events)."""
+        self.dropped += max(0, len(self.queue) + len(payloads) - self.queue.maxlen)  # the oldest go
+        self.queue.extend((p, arrived) for p in payloads)
         self._wake.set()
 
     def close(self, timeout_s: float = 1.0) -> None:

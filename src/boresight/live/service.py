@@ -201,10 +201,9 @@ class LiveService:
                 pass
         if self.log is not None:
             self.log.append(t)
-        events = packet_events(t, self.name, self.stale_s)
+        events = [e.encode("utf-8") for e in packet_events(t, self.name, self.stale_s)]
         for d in self.destinations:
-            for e in events:
-                d.put(e.encode("utf-8"), packet.arrived)
+            d.put_many(events, packet.arrived)
         s.events += len(events)
         s.latency_ms.append((time.perf_counter() - packet.arrived) * 1e3)
 
