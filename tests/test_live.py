@@ -207,20 +207,20 @@ def test_live_file_log_equals_batch(kit, batch, tmp_path):
     assert "50 packets" in r.output and "loss ≈ 0.0%" in r.output
 
 
-def test_the_command_freezes_the_gc_after_its_first_packet(kit, tmp_path):
+def test_the_command_freezes_the_gc_after_its_first_packet(kit, monkeypatch):
     """`boresight live` sets aside what its first packet loaded (gc.freeze: a full collection of the libraries
-    took 74 ms, two frames of latency); the library's LiveService leaves the embedding program's GC alone."""
+    took 74 ms, two frames of latency) and unfreezes before it returns (a frozen heap at exit crashed the
+    interpreter's teardown 1 time in 10); the library's LiveService leaves the embedding program's GC alone."""
     import gc
 
     from boresight.live.service import LiveService
 
-    gc.unfreeze()
-    try:
-        r = CliRunner().invoke(main, ["live", str(kit / "flight.ts"), "--height", "800"])
-        assert r.exit_code == 0, r.output
-        assert gc.get_freeze_count() > 0
-    finally:
-        gc.unfreeze()
+    calls = []
+    monkeypatch.setattr(gc, "freeze", lambda: calls.append("freeze"))
+    monkeypatch.setattr(gc, "unfreeze", lambda: calls.append("unfreeze"))
+    r = CliRunner().invoke(main, ["live", str(kit / "flight.ts"), "--height", "800"])
+    assert r.exit_code == 0, r.output
+    assert calls == ["freeze", "unfreeze"]
     assert LiveService(None, None).freeze_gc is False
 
 

@@ -174,6 +174,8 @@ class LiveService:
                 d.close()
             sys.setswitchinterval(switch)
             numba.set_num_threads(threads)
+            if self.freeze_gc:
+                gc.unfreeze()  # a frozen heap at exit crashed the interpreter's teardown 1 time in 10
         return self.stats
 
     def _many(self, units, packet_events) -> None:
