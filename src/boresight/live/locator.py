@@ -177,16 +177,15 @@ class PacketLocator:
             return []
         n = len(good)
         pts = np.asarray(pts, dtype=float)
-        poses = (
-            pose_columns(  # packet_poses's columns, no frame: the rows below are built from them
-                good,
-                hfov_deg=self.hfov_deg,
-                pts_s=pts,
-                pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
-                first_index=self.count,
-                time_scale=scale,
-                passthrough=self.families,
-            )
+        # packet_poses's columns, no frame: the rows below are built from them
+        poses = pose_columns(
+            good,
+            hfov_deg=self.hfov_deg,
+            pts_s=pts,
+            pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
+            first_index=self.count,
+            time_scale=scale,
+            passthrough=self.families,
         )
         self.count += n
         # the frame centre and corners, then the VMTI detections: expand_points + vmti_rows, concatenated
