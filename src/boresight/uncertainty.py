@@ -74,44 +74,45 @@ class _Inside:
     def __init__(self, s1, s2):
         self.s1, self.s2 = s1, s2
         self.use_polar = s1 / s2 < 8.0
-        self.q = self.x2 = None
-        if self.use_polar.any():
-            c, s = np.cos(_THETA), np.sin(_THETA)
-            self.q = (c * c)[None, :] / (s1 * s1)[:, None] + (s * s)[None, :] / (s2 * s2)[:, None]
-            self.norm = np.pi * s1 * s2
-        if not self.use_polar.all():
-            self.x2 = s2[:, None] * _HERMITE_Z[None, :]
-            self.scale = np.sqrt(2.0) * s1[:, None]
+        # each row's position among the rows of its branch (−1: the other branch)
+        polar, segment = np.flatnonzero(self.use_polar), np.flatnonzero(~self.use_polar)
+        self._polar_at = np.full(s1.shape, -1)
+        self._polar_at[polar] = np.arange(polar.size)
+        self._segment_at = np.full(s1.shape, -1)
+        self._segment_at[segment] = np.arange(segment.size)
+        c, s = np.cos(_THETA), np.sin(_THETA)
+        a, b = s1[polar], s2[polar]
+        self.q = (c * c)[None, :] / (a * a)[:, None] + (s * s)[None, :] / (b * b)[:, None]
+        self.norm = np.pi * a * b
+        self.x2 = s2[segment][:, None] * _HERMITE_Z[None, :]
+        self.scale = np.sqrt(2.0) * s1[segment]
 
-    def __call__(self, radius):
-        """(P(|x| ≤ radius), dP/dradius) per row."""
+    def __call__(self, radius, rows=None):
+        """(P(|x| ≤ radius), dP/dradius) for *rows* (indices; all when None), *radius* one value each."""
         from scipy.special import erf
 
-        polar = hermite = None
-        r2 = (radius * radius)[:, None]
-        if self.q is not None:
-            e = np.exp(-0.5 * r2 * self.q)
-            polar = (
-                ((1.0 - e) / self.q * _WEIGHTS).sum(axis=1) / self.norm,
-                radius * (e * _WEIGHTS).sum(axis=1) / self.norm,
-            )
-        if self.x2 is not None:
-            rest = np.sqrt(np.maximum(r2 - self.x2 * self.x2, 0.0))
-            t = rest / self.scale
+        rows = np.arange(self.s1.shape[0]) if rows is None else rows
+        p, dp = np.empty(radius.shape), np.empty(radius.shape)
+        at = self._polar_at[rows]
+        sel = at >= 0
+        if sel.any():
+            i, r = at[sel], radius[sel]
+            q = self.q[i]
+            e = np.exp(-0.5 * (r * r)[:, None] * q)
+            p[sel] = ((1.0 - e) / q * _WEIGHTS).sum(axis=1) / self.norm[i]
+            dp[sel] = r * (e * _WEIGHTS).sum(axis=1) / self.norm[i]
+        sel = ~sel
+        if sel.any():
+            j, r = self._segment_at[rows[sel]], radius[sel]
+            r2 = (r * r)[:, None]
+            rest = np.sqrt(np.maximum(r2 - self.x2[j] * self.x2[j], 0.0))
+            scale = self.scale[j]
+            t = rest / scale[:, None]
             with np.errstate(divide="ignore", invalid="ignore"):
                 slope = np.where(rest > 0, np.exp(-t * t) * r2 / rest, 0.0)
-            hermite = (
-                (erf(t) * _HERMITE_W).sum(axis=1),
-                (slope * _HERMITE_W).sum(axis=1)
-                * (2.0 / np.sqrt(np.pi))
-                / self.scale[:, 0]
-                / radius,
-            )
-        if hermite is None:
-            return polar
-        if polar is None:
-            return hermite
-        return tuple(np.where(self.use_polar, a, b) for a, b in zip(polar, hermite))
+            p[sel] = (erf(t) * _HERMITE_W).sum(axis=1)
+            dp[sel] = (slope * _HERMITE_W).sum(axis=1) * (2.0 / np.sqrt(np.pi)) / scale / r
+        return p, dp
 
 
 #: a row's root is found when a step moves it by less than this (relative): P itself is known to ≈ 1e-16, so the
@@ -141,22 +142,24 @@ def _radius(inside_of: _Inside, s1, s2, probability):
     number or one per row."""
     lo = np.zeros_like(s1)
     hi = 4.0 * s1 + 1e-12
+    probability = np.broadcast_to(np.asarray(probability, dtype=float), s1.shape)
     # the circular formula at the RMS axis: within 10 % of the root for any axis ratio
-    radius = np.sqrt(0.5 * (s1 * s1 + s2 * s2) * -2.0 * np.log1p(-np.asarray(probability)))
-    active = np.ones(s1.shape, dtype=bool)
+    radius = np.sqrt(0.5 * (s1 * s1 + s2 * s2) * -2.0 * np.log1p(-probability))
+    active = np.arange(s1.shape[0])  # the rows still iterating: only they are evaluated
     for _ in range(100):
-        p, dp = inside_of(radius)
-        below = p < probability
-        lo = np.where(active & below, radius, lo)
-        hi = np.where(active & ~below, radius, hi)
+        r, target = radius[active], probability[active]
+        p, dp = inside_of(r, active)
+        below = p < target
+        lo_a = np.where(below, r, lo[active])
+        hi_a = np.where(below, hi[active], r)
         with np.errstate(divide="ignore", invalid="ignore"):
-            step = (probability - p) / dp
-        new = radius + step
-        new = np.where((new >= lo) & (new <= hi), new, 0.5 * (lo + hi))
-        done = np.abs(new - radius) <= _TOL * radius
-        radius = np.where(active, new, radius)
-        active &= ~(done | (hi - lo <= _TOL * hi))
-        if not active.any():
+            step = (target - p) / dp
+        new = r + step
+        new = np.where((new >= lo_a) & (new <= hi_a), new, 0.5 * (lo_a + hi_a))
+        done = np.abs(new - r) <= _TOL * r
+        lo[active], hi[active], radius[active] = lo_a, hi_a, new
+        active = active[~(done | (hi_a - lo_a <= _TOL * hi_a))]
+        if active.size == 0:
             break
     return radius
 
