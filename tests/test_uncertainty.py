@@ -229,7 +229,7 @@ def test_ellipse_radius_newton_equals_bisection_and_is_row_independent(rng):
 
 def test_inside_derivative_against_finite_differences():
     """dP/dR of both branches (polar below an 8:1 axis ratio, Gauss–Hermite beyond) against central
-    differences (measured ≤ 5e-10 relative; asserted 1e-8)."""
+    differences (measured ≤ 5.0e-10 relative; asserted 1e-9)."""
     from boresight.uncertainty import _Inside
 
     s1, s2 = np.array([1.0, 6.0, 20.0, 50.0]), np.array([1.0, 1.0, 1.0, 0.5])
@@ -237,4 +237,4 @@ def test_inside_derivative_against_finite_differences():
     for r in (0.5 * s1, 1.2 * s1, 2.0 * s1):
         h = 1e-6 * r
         fd = (inside(r + h)[0] - inside(r - h)[0]) / (2 * h)
-        assert np.allclose(inside(r)[1], fd, rtol=1e-8, atol=0)
+        assert np.allclose(inside(r)[1], fd, rtol=1e-9, atol=0)
