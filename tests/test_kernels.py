@@ -7,9 +7,10 @@ import pytest
 
 from _factories import random_frames
 from boresight import status as st
+from boresight.camera import Camera
 from boresight.geodesy import geodetic2ecef
 from boresight.geolocate import locate
-from boresight.sensor import Frames
+from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height
 from conftest import full_error_sensor
 
@@ -136,3 +137,155 @@ def test_pixel2ray_kernel_matches_numpy_reference(rng):
     assert np.array_equal(a[2], b[2]) and a[2][7] == a[2][9] == st.INVALID_INPUT
     assert np.abs(a[0] - b[0]).max() < 1e-6 and np.abs(a[1] - b[1]).max() < 1e-12
     assert np.array_equal(a[1][7], [0.0, 0.0, 1.0])  # placeholders for bad rows, like numpy
+
+
+def _scalar_kernel_locate(sensor, frames, h_t):
+    """locate_ellipsoid_kernel on every row: the one-ray-at-a-time loop the vectorised pass must equal."""
+    from boresight._geolocate_kernel import locate_ellipsoid_kernel
+    from boresight.chain import kernel_inputs
+    from boresight.geolocate import Located
+
+    rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
+    n = len(u)
+    out = [np.empty(n) for _ in range(4)]
+    s = np.empty(n, dtype=np.int8)
+    h = np.ascontiguousarray(np.atleast_1d(np.asarray(h_t, dtype=float)))
+    locate_ellipsoid_kernel(rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h, status, *out, s)
+    return Located(*out, s).failed_as_nan()
+
+
+def _same(a, b):
+    return all(
+        np.array_equal(x, y, equal_nan=True)
+        for x, y in zip(
+            (a.lat, a.lon, a.h, a.slant_range, a.status),
+            (b.lat, b.lon, b.h, b.slant_range, b.status),
+        )
+    )
+
+
+def test_vectorised_first_pass_equals_the_scalar_kernel_bit_for_bit(rng):
+    """Without distortion `locate` runs the vectorised pass and re-locates only the rows it flags: every output
+    bit equals the one-ray-at-a-time kernel's, over poses per row and one pose, heights per row on both sides of
+    the 12 km switch, grazing and missing rays, poles and bad rows."""
+    sensor = full_error_sensor("az-el", distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
+    n = 40_000
+    frames = random_frames(rng, n, sensor, max_gimbal_deg=89.9)
+    frames = Frames.from_degrees(
+        np.r_[np.degrees(frames.lat[:-2]), 90.0, -90.0],  # two at the poles
+        np.degrees(frames.lon),
+        frames.h,
+        np.degrees(frames.yaw),
+        np.degrees(frames.pitch),
+        np.degrees(frames.roll),
+        np.degrees(frames.gimbal),
+        np.r_[frames.u[:-3], np.nan, frames.u[-2:]],  # a NaN pixel
+        frames.v,
+    )
+    h_t = rng.uniform(-400, 14_000, n)
+    h_t[5] = np.nan
+    for h in (h_t, 250.0):
+        a = locate(sensor, frames, h, refraction=None)
+        b = _scalar_kernel_locate(sensor, frames, h)
+        assert _same(a, b)
+        assert {st.OK, st.NO_INTERSECTION, st.INVALID_INPUT} <= set(np.unique(a.status).tolist())
+    one = Frames.from_degrees(
+        34.0, 108.0, 9000.0, 30.0, 1.0, -2.0, [[40.0, -84.0, 3.0]], frames.u, frames.v
+    )  # one pose, 84° off nadir: rays past the horizon too
+    for h in (h_t, 800.0, 13_000.0):
+        a = locate(sensor, one, h, refraction=None)
+        b = _scalar_kernel_locate(sensor, one, h)
+        assert _same(a, b)
+        assert a.ok.sum() > n // 4
+
+
+def test_vectorised_pass_finishes_nearly_every_ray(rng):
+    """The pass is worth having only if it finishes the rays itself: on the benchmark's frame (72° off nadir,
+    h = 0) it leaves 0.66 % to the scalar loop (measured 6 639 of 10⁶)."""
+    from boresight._geolocate_kernel import locate_ellipsoid_first_pass
+    from boresight.chain import kernel_inputs
+
+    sensor = SensorModel(Camera.from_focal_mm(4096, 4096, 1000.0, 7.5))
+    n = 200_000
+    frames = Frames.from_degrees(
+        34.0,
+        108.0,
+        9000.0,
+        20.0,
+        1.0,
+        -0.5,
+        [72.0, 3.0],
+        rng.uniform(0, 4095, n),
+        rng.uniform(0, 4095, n),
+    )
+    rot, centre, u, v, f_u, f_v, c_u, c_v, _, status = kernel_inputs(sensor, frames)
+    out = [np.empty(n) for _ in range(4)]
+    s, redo = np.empty(n, dtype=np.int8), np.empty(n, dtype=np.bool_)
+    locate_ellipsoid_first_pass(
+        rot.reshape(9, 1),
+        centre.reshape(3, 1),
+        u,
+        v,
+        f_u,
+        f_v,
+        c_u,
+        c_v,
+        np.zeros(n),
+        status,
+        *out,
+        s,
+        redo,
+    )
+    assert 0.0 < redo.mean() < 0.01
+
+
+def test_compiled_atan2_within_two_ulp_of_the_true_angle(rng):
+    """The kernels' inlined atan2 (boresight._formulas_nb.atan2) against 40-digit mpmath on 25 000 random pairs
+    (five scales, all quadrants, 1e-300…1e300, near-axis): ≤ 2 units in the last place (measured 1.79; the C
+    library's is 0.51) and equal to the C library's result for 93 % of them; exact on the axes and signed
+    zeros; NaN for non-finite input."""
+    import math
+
+    import mpmath
+    import numba
+
+    from boresight._formulas_nb import atan2
+
+    @numba.njit
+    def many(y, x, out):
+        for i in range(y.shape[0]):
+            out[i] = atan2(y[i], x[i])
+
+    n = 5000
+    pairs = np.concatenate(
+        [
+            rng.normal(size=(n, 2)),
+            rng.uniform(-1, 1, (n, 2)),
+            np.c_[rng.normal(size=n) * 1e-6, rng.normal(size=n)],
+            np.c_[rng.normal(size=n), rng.normal(size=n) * 1e-9],
+            10 ** rng.uniform(-300, 300, (n, 2)) * np.sign(rng.normal(size=(n, 2))),
+        ]
+    )
+    y, x = pairs[:, 0].copy(), pairs[:, 1].copy()
+    out = np.empty(len(y))
+    many(y, x, out)
+    with mpmath.workdps(40):
+        worst = 0.0
+        for yi, xi, oi in zip(y, x, out):
+            true = mpmath.atan2(mpmath.mpf(yi), mpmath.mpf(xi))
+            worst = max(worst, float(abs(mpmath.mpf(oi) - true)) / math.ulp(float(true)))
+    assert worst <= 2.0
+    libm = np.array([math.atan2(a, b) for a, b in zip(y, x)])
+    assert np.mean(out == libm) > 0.9
+    special = [0.0, -0.0, 1.0, -1.0, 1e-300, -1e-300, 5e-324]
+    ys, xs = np.array([(a, b) for a in special for b in special]).T.copy()
+    out = np.empty(len(ys))
+    many(ys, xs, out)
+    for a, b, o in zip(ys, xs, out):
+        assert o == math.atan2(a, b) and math.copysign(1, o) == math.copysign(1, math.atan2(a, b))
+    bad = np.array([np.inf, -np.inf, np.nan])
+    out = np.empty(3)
+    many(bad, np.ones(3), out)
+    assert np.isnan(out).all()
+    many(np.ones(3), bad, out)
+    assert np.isnan(out).all()

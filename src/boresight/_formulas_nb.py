@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 from boresight import _formulas as f
 from boresight._numba import inline
 
 __all__ = [
+    "atan2",
     "brown_conrady",
     "brown_conrady_jacobian",
     "ypr_entries",
@@ -26,3 +29,70 @@ prime_vertical_radius = inline(f.prime_vertical_radius)
 bowring_step = inline(f.bowring_step)
 geodetic_height = inline(f.geodetic_height)
 quadratic_roots = inline(f.quadratic_roots)
+
+
+# atan(t) = t + t·t²·P(t²) on |t| ≤ tan(π/8): P's 12 coefficients (highest first) fitted in 50-digit arithmetic
+# (mpmath.chebyfit, 2026-12-17), truncation 2e-19 relative — far below the double rounding (1.1e-16)
+_ATAN_P = (
+    0.016285756855221028,
+    -0.034570561981427744,
+    0.04551593220626549,
+    -0.05230454270650244,
+    0.05878928997834775,
+    -0.06666424885738255,
+    0.07692296375032143,
+    -0.09090908753500877,
+    0.11111111105155447,
+    -0.14285714285659828,
+    0.19999999999999804,
+    -0.3333333333333333,
+)
+_TAN_PI_8 = 0.41421356237309503
+# π/4 as a double plus the double nearest to what it misses
+_PIO4, _PIO4_LO = 0.7853981633974483, 3.061616997868383e-17
+
+
+@inline
+def atan2(y, x):
+    """math.atan2 without the library call: within 2 units in the last place of the true angle for finite
+    (y, x), signed zeros and the axes included (tests/test_kernels.py), with no call and no branch the
+    compiler cannot turn into a select — so it inlines, overlaps with the arithmetic around it and
+    vectorises.  The library's atan2 is a call that spills every register: in the ellipsoid kernel its two
+    calls were 45 % of a ray's time (docs/performance.md).  Non-finite input gives NaN."""
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    hi = ay if swap else ax
+    lo = ax if swap else ay
+    big = lo > _TAN_PI_8 * hi
+    # atan(lo/hi) = π/4 + atan((lo − hi)/(lo + hi)) brings (tan π/8, 1] to (−tan π/8, 0]: one division,
+    # from the inputs themselves (lo − hi is exact where lo ≥ hi/2)
+    num = lo - hi if big else lo
+    den = lo + hi if big else hi
+    t = num / den if den > 0.0 else 0.0  # atan2(±0, ±0): the angle of the axis
+    z = t * t
+    # Estrin's scheme: four dependent multiply-adds instead of Horner's eleven (a scalar loop waits on them)
+    z2 = z * z
+    z4 = z2 * z2
+    q0 = _ATAN_P[11] + _ATAN_P[10] * z
+    q1 = _ATAN_P[9] + _ATAN_P[8] * z
+    q2 = _ATAN_P[7] + _ATAN_P[6] * z
+    q3 = _ATAN_P[5] + _ATAN_P[4] * z
+    q4 = _ATAN_P[3] + _ATAN_P[2] * z
+    q5 = _ATAN_P[1] + _ATAN_P[0] * z
+    p = (q0 + q1 * z2) + (q2 + q3 * z2) * z4 + (q4 + q5 * z2) * (z4 * z4)
+    a = t + t * z * p  # atan(t), |a| ≤ π/8
+    # the angle is k·π/4 ± a: (big, swap, x < 0) give k ∈ {0…4} and the sign; k·fl(π/4) is exact for these k,
+    # and the part of k·π/4 a double misses is added to a first, so only the last addition rounds
+    k = 1.0 if big else 0.0
+    sign = 1.0
+    if swap:
+        k = 2.0 - k
+        sign = -sign
+    if math.copysign(1.0, x) < 0.0:
+        k = 4.0 - k
+        sign = -sign
+    r = k * _PIO4 + (k * _PIO4_LO + sign * a)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        r = math.nan
+    return math.copysign(r, y)

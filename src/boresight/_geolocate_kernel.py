@@ -10,9 +10,10 @@ import math
 import numba as nb
 
 from boresight import status as st
-from boresight._numba import parallel_kernel
+from boresight._formulas_nb import atan2
+from boresight._numba import inline, parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
-from boresight.terrain._height_surface_kernel import _intersect_one
+from boresight.terrain._height_surface_kernel import _geodetic_sc, _intersect_one, _scaled_root
 
 _OK = st.OK
 _INVALID_INPUT = st.INVALID_INPUT
@@ -72,3 +73,114 @@ def locate_ellipsoid_kernel(
         out_h[i] = h
         out_t[i] = t
         out_status[i] = s
+
+
+# --- the vectorised pass ------------------------------------------------------------------------------------
+# The loop above runs one ray at a time: each ray's pixel → ray → root → Newton → geodetic chain is a few hundred
+# dependent operations, so the core waits on latencies.  The loops below make the same first pass without a
+# branch the compiler cannot turn into a select, so LLVM runs them four rays to an AVX2 register: the rays whose
+# Newton step lands at once (99 %+: all but grazing, polar or above-12-km ones) are finished there, bit for bit
+# as the loop above finishes them; the rest are flagged and located again by it (tests/test_kernels.py).
+
+
+@inline
+def _first_pass(r, k, ox, oy, oz, x, y, ht, s):
+    """(lat, lon, h, t, status, redo) of one ray through pose column *k* of the rows-first matrix *r* (9, K): the
+    operations of locate_ellipsoid_kernel in the same order, one Newton step; *redo* where it would take
+    another (or its conditions for one Bowring update, a non-zero slope or a point off the axis fail)."""
+    dx = r[0, k] * x + r[1, k] * y + r[2, k]
+    dy = r[3, k] * x + r[4, k] * y + r[5, k]
+    dz = r[6, k] * x + r[7, k] * y + r[8, k]
+    norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx, dy, dz = dx / norm, dy / norm, dz / norm
+    t, sr = _scaled_root(ox, oy, oz, dx, dy, dz, ht)
+    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+    nx, ny = cphi * px / p, cphi * py / p
+    slope = nx * dx + ny * dy + sphi * dz
+    t -= (h - ht) / slope
+    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+    sphi, cphi, h, p2 = _geodetic_sc(px, py, pz, 1)
+    good = s == _OK
+    done = (
+        (sr == _OK)
+        & (p > 0.0)
+        & (slope != 0.0)
+        & (abs(h - ht) < 2e-9)
+        & (t > 0.0)
+        & (abs(ht) < 12_000.0)
+    )
+    if not good:
+        return 0.0, 0.0, 0.0, 0.0, s, False
+    return atan2(sphi, cphi), atan2(py, px), h, t, s, not done
+
+
+@inline
+def _pixel_xy(u, v, fu, fv, c_u, c_v, ht, s):
+    """Normalised image coordinates of a pixel without distortion, and its status (*s*: the pose's)."""
+    if s == _OK and not (math.isfinite(ht) and math.isfinite(u) and math.isfinite(v)):
+        s = _INVALID_INPUT
+    return (u - c_u) / fu, (v - c_v) / fv, s
+
+
+@parallel_kernel
+def locate_ellipsoid_first_pass(
+    r,
+    c,
+    u,
+    v,
+    f_u,
+    f_v,
+    c_u,
+    c_v,
+    h_t,
+    pose_status,
+    out_lat,
+    out_lon,
+    out_h,
+    out_t,
+    out_status,
+    redo,
+):
+    """The vectorised first pass of :func:`locate_ellipsoid_kernel` for a camera without distortion.
+
+    ``r`` (9, K) holds ecef_from_det row-major down its rows and ``c`` (3, K) the projection centre, K = 1 (one
+    pose, one focal length: ``f_u, f_v`` length 1) or N (every argument per row); ``h_t`` has length N.  Rows
+    with ``redo`` set must be located again by :func:`locate_ellipsoid_kernel`; the others are final."""
+    n = u.shape[0]
+    if r.shape[1] == 1:
+        # one pose: every pose quantity a register for the whole loop
+        ox, oy, oz, fu, fv, s0 = c[0, 0], c[1, 0], c[2, 0], f_u[0], f_v[0], pose_status[0]
+        for i in nb.prange(n):
+            x, y, s = _pixel_xy(u[i], v[i], fu, fv, c_u, c_v, h_t[i], s0)
+            lat, lon, h, t, s, again = _first_pass(r, 0, ox, oy, oz, x, y, h_t[i], s)
+            out_lat[i], out_lon[i], out_h[i], out_t[i], out_status[i], redo[i] = (
+                lat,
+                lon,
+                h,
+                t,
+                s,
+                again,
+            )
+    else:
+        for i in nb.prange(n):
+            x, y, s = _pixel_xy(u[i], v[i], f_u[i], f_v[i], c_u, c_v, h_t[i], pose_status[i])
+            lat, lon, h, t, s, again = _first_pass(r, i, c[0, i], c[1, i], c[2, i], x, y, h_t[i], s)
+            out_lat[i], out_lon[i], out_h[i], out_t[i], out_status[i], redo[i] = (
+                lat,
+                lon,
+                h,
+                t,
+                s,
+                again,
+            )
+
+
+@parallel_kernel
+def rows_first(rot, centre, out_r, out_c):
+    """(K, 3, 3) and (K, 3) → (9, K) and (3, K): the layout whose rows the vectorised pass reads unit-stride."""
+    for k in nb.prange(rot.shape[0]):
+        for a in range(3):
+            for b in range(3):
+                out_r[3 * a + b, k] = rot[k, a, b]
+            out_c[a, k] = centre[k, a]

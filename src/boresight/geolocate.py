@@ -422,31 +422,58 @@ def locate_msl(
 
 
 def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Located:
-    """The fused numba path of :func:`locate` (same contract as the numpy path)."""
+    """The fused numba path of :func:`locate` (same contract as the numpy path): without distortion the
+    vectorised first pass, then the one-ray-at-a-time kernel on the rows it leaves (bit-identical to running
+    that kernel on every row); with distortion that kernel on every row."""
     from boresight._geolocate_kernel import locate_ellipsoid_kernel
 
     rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
     n = u.shape[0]
+    h_t = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
     lat, lon, h, t = (np.empty(n) for _ in range(4))
     out_status = np.empty(n, dtype=np.int8)
-    locate_ellipsoid_kernel(
-        rot,
-        centre,
-        u,
-        v,
-        f_u,
-        f_v,
-        c_u,
-        c_v,
-        dist,
-        np.ascontiguousarray(np.atleast_1d(h_t), dtype=float),
-        status,
-        lat,
-        lon,
-        h,
-        t,
-        out_status,
+    if np.any(dist != 0.0):
+        locate_ellipsoid_kernel(
+            rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, status, lat, lon, h, t, out_status
+        )
+        return Located(lat, lon, h, t, out_status).failed_as_nan()
+    from boresight._geolocate_kernel import locate_ellipsoid_first_pass, rows_first
+
+    k = rot.shape[0]
+    if k == 1 and f_u.shape[0] == 1:
+        r, c = rot.reshape(9, 1), centre.reshape(3, 1)
+    else:  # every quantity per row
+        r, c = np.empty((9, n)), np.empty((3, n))
+        rows_first(np.broadcast_to(rot, (n, 3, 3)), np.broadcast_to(centre, (n, 3)), r, c)
+        f_u, f_v = (np.ascontiguousarray(np.broadcast_to(f, (n,))) for f in (f_u, f_v))
+        status = np.ascontiguousarray(np.broadcast_to(status, (n,)))
+    h_rows = np.ascontiguousarray(np.broadcast_to(h_t, (n,)))
+    redo = np.empty(n, dtype=np.bool_)
+    locate_ellipsoid_first_pass(
+        r, c, u, v, f_u, f_v, c_u, c_v, h_rows, status, lat, lon, h, t, out_status, redo
     )
+    again = np.flatnonzero(redo)
+    if again.size:
+        j = again if k > 1 else np.zeros(1, dtype=np.intp)
+        out = [np.empty(again.size) for _ in range(4)]
+        out_s = np.empty(again.size, dtype=np.int8)
+        locate_ellipsoid_kernel(
+            rot[j],
+            centre[j],
+            u[again],
+            v[again],
+            f_u[again] if f_u.shape[0] > 1 else f_u,
+            f_v[again] if f_v.shape[0] > 1 else f_v,
+            c_u,
+            c_v,
+            dist,
+            h_rows[again],
+            status[j] if status.shape[0] > 1 else status,
+            *out,
+            out_s,
+        )
+        for dst, src in zip((lat, lon, h, t, out_status), (*out, out_s)):
+            dst[again] = src
     return Located(lat, lon, h, t, out_status).failed_as_nan()
 
 

@@ -17,7 +17,7 @@ import numba as nb
 
 from boresight import status as st
 from boresight._formulas import HEIGHT_TOL_M
-from boresight._formulas_nb import bowring_step, geodetic_height, quadratic_roots
+from boresight._formulas_nb import atan2, bowring_step, geodetic_height, quadratic_roots
 from boresight._numba import inline, parallel_kernel
 from boresight.geodesy.ellipsoid import A, B
 
@@ -65,7 +65,7 @@ def _intersect_one(ox, oy, oz, dx, dy, dz, h_t):
     sphi, cphi, h, t, px, py, s = _intersect_t(ox, oy, oz, dx, dy, dz, h_t)
     if s != _OK:
         return 0.0, 0.0, 0.0, 0.0, s
-    return math.atan2(sphi, cphi), math.atan2(py, px), h, t, _OK
+    return atan2(sphi, cphi), atan2(py, px), h, t, _OK
 
 
 @inline
