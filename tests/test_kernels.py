@@ -9,7 +9,7 @@ from _factories import random_frames
 from boresight import status as st
 from boresight.camera import Camera
 from boresight.geodesy import geodetic2ecef
-from boresight.geolocate import locate
+from boresight.geolocate import locate, project
 from boresight.sensor import Frames, SensorModel
 from boresight.terrain import intersect_height
 from conftest import full_error_sensor
@@ -289,3 +289,47 @@ def test_compiled_atan2_within_two_ulp_of_the_true_angle(rng):
     assert np.isnan(out).all()
     many(np.ones(3), bad, out)
     assert np.isnan(out).all()
+
+
+def test_serial_and_parallel_builds_agree_bit_for_bit(rng, monkeypatch):
+    """Jobs below PARALLEL_MIN_ROWS run each kernel's serial build (no threads; compiled only when used): the same
+    public calls on PARALLEL_MIN_ROWS + 1000 rows give the same bits through either build — the ellipsoid with and without
+    distortion, the first hit on a DEM with refraction, ground → pixel and the uncertainty (Jacobian kernel)."""
+    from boresight import _numba
+    from boresight.simulate.terrain import fractal_dem
+    from boresight.uncertainty import predict_uncertainty
+
+    dem = fractal_dem(
+        lat0_deg=34.0, lon0_deg=108.0, size_km=40.0, post_m=30.0, relief_m=1500.0, seed=2
+    )
+    n = 6000
+    plain = full_error_sensor("az-el", distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
+    frames = Frames.from_degrees(
+        34.0,
+        108.0,
+        9000.0,
+        30.0,
+        1.0,
+        -2.0,
+        [[40.0, -70.0, 3.0]],
+        rng.uniform(0, 4095, n),
+        rng.uniform(0, 3071, n),
+    )
+    many = random_frames(rng, n, full_error_sensor("roll-pitch"))
+
+    def run():
+        out = []
+        for sensor, fr in ((plain, frames), (full_error_sensor("roll-pitch"), many)):
+            a = locate(sensor, fr, 300.0, refraction=None)
+            out += [a.lat, a.lon, a.h, a.slant_range, a.status]
+        d = locate(plain, frames, dem=dem)
+        p = project(plain, frames, d.lat, d.lon, d.h, dem=dem)
+        unc = predict_uncertainty(plain, frames, d.lat, d.lon, d.h, sigma_h=5.0)
+        return out + [d.lat, d.lon, d.h, d.status, p.u, p.v, p.status, unc.ce90, unc.le90]
+
+    assert n >= _numba.PARALLEL_MIN_ROWS
+    threaded = run()
+    monkeypatch.setattr(_numba, "PARALLEL_MIN_ROWS", 10**9)
+    serial = run()
+    for a, b in zip(threaded, serial):
+        assert np.array_equal(a, b, equal_nan=True)

@@ -19,7 +19,7 @@ _OK = st.OK
 _INVALID_INPUT = st.INVALID_INPUT
 
 
-@parallel_kernel
+@parallel_kernel(rows="u")
 def locate_ellipsoid_kernel(
     rot,
     centre,
@@ -123,7 +123,7 @@ def _pixel_xy(u, v, fu, fv, c_u, c_v, ht, s):
     return (u - c_u) / fu, (v - c_v) / fv, s
 
 
-@parallel_kernel
+@parallel_kernel(rows="u")
 def locate_ellipsoid_first_pass(
     r,
     c,

@@ -12,6 +12,8 @@ import numba as nb
 __all__ = [
     "kernel",
     "parallel_kernel",
+    "Kernel",
+    "PARALLEL_MIN_ROWS",
     "inline",
     "OPTIONS",
     "ENGINES",
@@ -29,9 +31,49 @@ def kernel(fn):
     return nb.njit(**OPTIONS)(fn)
 
 
-def parallel_kernel(fn):
-    """A compiled function whose ``numba.prange`` loops run on all cores."""
-    return nb.njit(parallel=True, **OPTIONS)(fn)
+#: below this many rows a :func:`parallel_kernel` runs its serial build: no thread start-up per call, and a job that
+#: never reaches it never compiles the threaded build, which takes 3–4× as long to compile (first hit: 17.6 s
+#: against 5.1 s; docs/performance.md).  At this size the costliest kernel per row (the first hit, ≈ 0.65 µs a ray)
+#: takes ≈ 20 ms on one core, so the threads would save ≈ 10 ms where they cost seconds to compile
+PARALLEL_MIN_ROWS = 32768
+
+
+class Kernel:
+    """A compiled function with two builds of the same code: ``parallel`` (its ``numba.prange`` loops on all
+    cores) and ``serial`` (``prange`` as ``range``).  A call runs ``parallel`` when the argument named *rows*
+    (default: the first) has at least :data:`PARALLEL_MIN_ROWS` rows, else ``serial``.  The builds give the same
+    bits: no kernel reduces across rows, and neither build reassociates floating point
+    (tests/test_kernels.py::test_serial_and_parallel_builds_agree_bit_for_bit).  Each build compiles on its first
+    call and is cached apart (the serial one under the name ``<function>_serial``)."""
+
+    def __init__(self, fn, rows: str | None = None):
+        import functools
+        import inspect
+        import types
+
+        params = list(inspect.signature(fn).parameters)
+        self._rows = params.index(rows) if rows else 0
+        twin = types.FunctionType(
+            fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__
+        )
+        twin.__qualname__ = fn.__qualname__ + "_serial"  # its own cache file
+        twin.__module__ = fn.__module__
+        self.parallel = nb.njit(parallel=True, **OPTIONS)(fn)
+        self.serial = nb.njit(**OPTIONS)(twin)
+        self.py_func = fn
+        functools.update_wrapper(self, fn)
+
+    def __call__(self, *args):
+        n = args[self._rows].shape[0]
+        return (self.parallel if n >= PARALLEL_MIN_ROWS else self.serial)(*args)
+
+
+def parallel_kernel(fn=None, *, rows: str | None = None):
+    """A compiled function whose ``numba.prange`` loops run on all cores for large jobs (:class:`Kernel`);
+    *rows*: the argument whose length is the job's (default: the first)."""
+    if fn is None:
+        return lambda f: Kernel(f, rows)
+    return Kernel(fn, rows)
 
 
 def inline(fn):

@@ -37,7 +37,7 @@ _A = A
 _B = B
 
 
-@parallel_kernel
+@parallel_kernel(rows="out_lat")
 def lattice_kernel(lat_nodes, lon_nodes, step, row0, col0, rows, cols, out_lat, out_lon):
     """Bilinear interpolation of the lattice (nodes every *step* pixels from pixel (row0, col0)) at the
     pixel centres of a rows × cols block; lon_nodes already unwrapped."""
@@ -234,7 +234,7 @@ def _keys(t):
     return 0.0
 
 
-@parallel_kernel
+@parallel_kernel(rows="u")
 def resample_kernel(image, u, v, valid, method, lo, hi, out):
     """Sample *image* (bands, rows, cols) at (u, v) where *valid*; method 0 nearest, 1 bilinear, 2 cubic.
     Results are clipped to [lo, hi] (the output type's range) before being stored in *out* (bands, N)."""
@@ -296,7 +296,7 @@ def resample_kernel(image, u, v, valid, method, lo, hi, out):
             out[b, i] = min(max(val, lo), hi)
 
 
-@parallel_kernel
+@parallel_kernel(rows="status")
 def fill_from_samples_kernel(status, rows, cols, visible, occluded, out_march):
     """The ``sampled`` occlusion's fill (:func:`boresight.orthorectify.occlusion.occlusion_test`): for each visible pixel that
     is not a sample (every other row and column, and the last), take the class of its cell's samples where they

@@ -69,7 +69,7 @@ def _pixel_ray(rot, j, u, v, fu, fv, c_u, c_v, k1, k2, k3, p1, p2, has_dist, s):
     return dx / norm, dy / norm, dz / norm, s
 
 
-@parallel_kernel
+@parallel_kernel(rows="u")
 def pixel2ray_kernel(
     rot, centre, u, v, f_u, f_v, c_u, c_v, dist, pose_status, out_centre, out_los, out_status
 ):

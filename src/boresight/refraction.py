@@ -221,7 +221,7 @@ def _central_angle_kernel(radius, h0, nadir_app, h_t, table, x, w, out):
         out[i] = _central_angle(radius[i], h0[i], nadir_app[i], h_t[i], table, x, w)
 
 
-@parallel_kernel
+@parallel_kernel(rows="los")
 def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
     """Compiled per-ray part of :func:`vertical_frame`, from each ray's camera latitude and longitude."""
     for i in nb.prange(los.shape[0]):
@@ -243,7 +243,7 @@ def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
             perp[i, 0], perp[i, 1], perp[i, 2] = 0.0, 0.0, 0.0
 
 
-@parallel_kernel
+@parallel_kernel(rows="los")
 def _refract_kernel(lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, table, x, w, out, reaches):
     """Compiled :func:`refract_los` on a :func:`vertical_frame`: the osculating sphere raised to mean sea
     level, the central angle, the true nadir angle, the apparent ray turned towards the nadir by the

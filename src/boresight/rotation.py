@@ -21,7 +21,7 @@ from boresight._numba import MATMUL_MIN_ROWS, parallel_kernel, select
 __all__ = ["rx", "ry", "rz", "ypr", "ypr_from_matrix", "skew", "mount_matrix", "compose"]
 
 
-@parallel_kernel
+@parallel_kernel(rows="out")
 def _matmul33(a, b, out):
     # a: (Na, 3, 3), b: (Nb, 3, 3), Na and Nb each 1 or N
     n = out.shape[0]
