@@ -1,14 +1,18 @@
 """Benchmark: how long the command line takes before it does any work — `boresight --help`, every subcommand's
-`--help` (goal ≤ 0.3 s each, issue 22), and a warm one-row `locate` (issue 26 goal ≤ 0.6 s).
+`--help` (goal ≤ 0.3 s each, issue 22), and a warm one-row `locate` (issue 26 goal ≤ 0.6 s).  With ``--first``
+also the first runs (issue 26 goals: `boresight demo` ≤ 15 s, a one-row `locate` ≤ 5 s): each in a fresh process
+with an empty kernel cache of its own (``NUMBA_CACHE_DIR`` a new directory), so every kernel it uses compiles —
+what a fresh install does, less compiling the package's Python bytecode (≈ 1 s; README command 1 measures that).
 
 Each figure is the median of --repeat fresh processes (`python -m boresight …`), wall clock.
 
-Run:  python benchmarks/bench_startup.py [--repeat 5]
+Run:  python benchmarks/bench_startup.py [--repeat 5] [--first]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 import statistics
 import subprocess
@@ -23,7 +27,7 @@ ROW = (
 )
 
 
-def timed(args: list[str], repeat: int, stdin: str | None = None) -> float:
+def timed(args: list[str], repeat: int, stdin: str | None = None, env=None, cwd=None) -> float:
     times = []
     for _ in range(repeat):
         t = time.perf_counter()
@@ -33,6 +37,8 @@ def timed(args: list[str], repeat: int, stdin: str | None = None) -> float:
             capture_output=True,
             text=True,
             check=True,
+            env=env,
+            cwd=cwd,
         )
         times.append(time.perf_counter() - t)
     return statistics.median(times)
@@ -41,6 +47,9 @@ def timed(args: list[str], repeat: int, stdin: str | None = None) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument(
+        "--first", action="store_true", help="also the first runs, each with an empty kernel cache"
+    )
     a = ap.parse_args()
     from boresight.cli import COMMANDS
 
@@ -53,6 +62,14 @@ def main() -> None:
         args = ["locate", "--sensor", str(SENSOR), "--frames", str(frames), "--height", "1500"]
         timed(args, 1)  # compile/cache the kernels first: the figure is the warm one
         rows.append(("boresight locate (1 row, warm)", timed(args, a.repeat)))
+        if a.first:
+            for label, cmd in (
+                ("boresight locate (1 row, first run)", args),
+                ("boresight demo (first run)", ["demo", "-o", str(Path(tmp) / "demo")]),
+            ):
+                cache = tempfile.mkdtemp(dir=tmp)
+                env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+                rows.append((label, timed(cmd, 1, env=env, cwd=tmp)))
     width = max(len(r[0]) for r in rows)
     print(f"{'command':{width}s}  median s ({a.repeat} runs)")
     for label, s in rows:
