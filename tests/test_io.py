@@ -135,6 +135,15 @@ def test_frames_header_errors(header, match):
         _read(header + ROW)
 
 
+def test_frames_header_with_an_unclosed_quote_is_an_error():
+    """A header whose quoted name runs past its line (found by tests/test_fuzz_readers.py): pandas would read the
+    quoted field on into the rows and the names would not match the columns (a traceback before)."""
+    with pytest.raises(
+        FileFormatError, match="a quoted column name is not closed on the header line"
+    ):
+        _read(HEADER.rstrip("\n") + ',"rame_id,frame_id\n' + ROW.rstrip("\n") + ',",0"\n')
+
+
 def test_frames_empty_file():
     with pytest.raises(FileFormatError, match="empty"):
         _read("")

@@ -302,7 +302,7 @@ def test_serial_and_parallel_builds_agree_bit_for_bit(rng, monkeypatch):
     dem = fractal_dem(
         lat0_deg=34.0, lon0_deg=108.0, size_km=40.0, post_m=30.0, relief_m=1500.0, seed=2
     )
-    n = 6000
+    n = _numba.PARALLEL_MIN_ROWS + 1000
     plain = full_error_sensor("az-el", distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
     frames = Frames.from_degrees(
         34.0,
@@ -331,5 +331,5 @@ def test_serial_and_parallel_builds_agree_bit_for_bit(rng, monkeypatch):
     threaded = run()
     monkeypatch.setattr(_numba, "PARALLEL_MIN_ROWS", 10**9)
     serial = run()
-    for a, b in zip(threaded, serial):
-        assert np.array_equal(a, b, equal_nan=True)
+    for i, (a, b) in enumerate(zip(threaded, serial)):
+        assert np.array_equal(a, b, equal_nan=True), (i, np.sum(a != b))

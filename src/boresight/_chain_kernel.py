@@ -12,17 +12,18 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 from boresight._formulas_nb import (
+    SINCOS_MAX,
     ecef_from_ned_entries,
     ecef_xyz,
     prime_vertical_radius,
+    sincos,
     ypr_entries,
 )
 from boresight._numba import inline, parallel_kernel
 
-__all__ = ["chain_kernel"]
+__all__ = ["chain_kernel", "rows_first_to_stacks"]
 
 
 # --- the packed sensor array: every constant of the chain, at named indices, for both compiled chains -----
@@ -91,6 +92,44 @@ def _elem(axis, a, m):
         m[1, 1] = c
 
 
+@inline
+def _sc(x):
+    """(sin x, cos x) of an angle below SINCOS_MAX rad."""
+    return sincos(x)
+
+
+@inline
+def _mul9(a, b):
+    """The 3 × 3 product of two row-major 9-tuples, each entry summed in the order of :func:`_mul`."""
+    return (
+        a[0] * b[0] + a[1] * b[3] + a[2] * b[6],
+        a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+        a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+        a[3] * b[0] + a[4] * b[3] + a[5] * b[6],
+        a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+        a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+        a[6] * b[0] + a[7] * b[3] + a[8] * b[6],
+        a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+        a[6] * b[2] + a[7] * b[5] + a[8] * b[8],
+    )
+
+
+@inline
+def _elem9(axis, a):
+    """:func:`_elem` as a row-major 9-tuple."""
+    s, c = _sc(a)
+    if axis == 0:
+        return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+    if axis == 1:
+        return (c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+    return (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+
+
+@inline
+def _tuple9(m):
+    return (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+
+
 @parallel_kernel
 def chain_kernel(
     lat,
@@ -99,68 +138,65 @@ def chain_kernel(
     yaw,
     pitch,
     roll,
-    gimbal,
+    gimbal0,
+    gimbal1,
+    gimbal2,
     packed,
-    out_rot,
-    out_centre,
+    out_r,
+    out_c,
+    out_far,
 ):
-    """Per row: ``out_rot = ecef_from_det``, ``out_centre`` = projection centre (ECEF, m).
+    """Per row k: ecef_from_det row-major down ``out_r[:, k]`` (9, K) and the projection centre (ECEF, m) down
+    ``out_c[:, k]`` (3, K) — rows first, so that every load and store is unit-stride and the loop vectorises.
 
-    ``azel`` selects housing_from_gimbal = Rz·Ry·Rx (az-el, absolute) instead of Rx·Ry (roll-pitch).
+    ``azel`` selects housing_from_gimbal = Rz·Ry·Rx (az-el, absolute) instead of Rx·Ry (roll-pitch).  Every
+    matrix is a tuple of nine registers (no temporary arrays) and the sines and cosines are
+    :func:`boresight._formulas_nb.sincos` (no library call).  ``out_far[k]`` is set where a finite angle of
+    the row reaches ``SINCOS_MAX`` rad, beyond that sine's range: the caller computes those rows again in numpy.
     """
     azel = packed[P_AZEL] != 0.0
-    bias, body_from_housing = mat(packed, P_BIAS), mat(packed, P_BORESIGHT)
-    misalignment, gimbal_from_det = mat(packed, P_MISALIGNMENT), mat(packed, P_GIMBAL_FROM_DET)
+    bias = _tuple9(mat(packed, P_BIAS))
+    body_from_housing = _tuple9(mat(packed, P_BORESIGHT))
+    misalignment = _tuple9(mat(packed, P_MISALIGNMENT))
+    gimbal_from_det = _tuple9(mat(packed, P_GIMBAL_FROM_DET))
     scale0, scale1 = packed[P_SCALE0], packed[P_SCALE1]
     offset0, offset1 = packed[P_OFFSET0], packed[P_OFFSET1]
-    lever = packed[P_LEVER : P_LEVER + 3]
+    lever0, lever1, lever2 = packed[P_LEVER], packed[P_LEVER + 1], packed[P_LEVER + 2]
     n = lat.shape[0]
     for k in nb.prange(n):
-        e_n = np.empty((3, 3))
-        sl, cl = math.sin(lat[k]), math.cos(lat[k])
-        so, co = math.sin(lon[k]), math.cos(lon[k])
-        (
-            e_n[0, 0],
-            e_n[0, 1],
-            e_n[0, 2],
-            e_n[1, 0],
-            e_n[1, 1],
-            e_n[1, 2],
-            e_n[2, 0],
-            e_n[2, 1],
-            e_n[2, 2],
-        ) = ecef_from_ned_entries(sl, cl, so, co)
-        att = np.empty((3, 3))
-        _ypr(yaw[k], pitch[k], roll[k], att)
-        n_b = np.empty((3, 3))
-        _mul(bias, att, n_b)
-        e_b = np.empty((3, 3))
-        _mul(e_n, n_b, e_b)
-        g0 = scale0 * gimbal[k, 0] + offset0
-        g1 = scale1 * gimbal[k, 1] + offset1
-        r1 = np.empty((3, 3))
-        r2 = np.empty((3, 3))
-        t1 = np.empty((3, 3))
-        t2 = np.empty((3, 3))
+        sl, cl = _sc(lat[k])
+        so, co = _sc(lon[k])
+        e_n = ecef_from_ned_entries(sl, cl, so, co)
+        sy, cy = _sc(yaw[k])
+        sp, cp = _sc(pitch[k])
+        sr, cr = _sc(roll[k])
+        e_b = _mul9(e_n, _mul9(bias, ypr_entries(cy, sy, cp, sp, cr, sr)))
+        g0 = scale0 * gimbal0[k] + offset0
+        g1 = scale1 * gimbal1[k] + offset1
         if azel:
-            _elem(2, g0, r1)
-            _elem(1, g1, r2)
-            _mul(r1, r2, t1)
-            _elem(0, gimbal[k, 2], r1)
-            _mul(t1, r1, t2)
+            t2 = _mul9(_mul9(_elem9(2, g0), _elem9(1, g1)), _elem9(0, gimbal2[k]))
         else:
-            _elem(0, g0, r1)
-            _elem(1, g1, r2)
-            _mul(r1, r2, t2)
-        _mul(misalignment, t2, t1)  # housing_from_gimbal′
-        _mul(t1, gimbal_from_det, t2)  # housing_from_det
-        _mul(body_from_housing, t2, t1)  # body_from_det
-        _mul(e_b, t1, t2)
-        for i in range(3):
-            for j in range(3):
-                out_rot[k, i, j] = t2[i, j]
+            t2 = _mul9(_elem9(0, g0), _elem9(1, g1))
+        # housing_from_gimbal′, housing_from_det, body_from_det, ecef_from_det
+        r = _mul9(e_b, _mul9(body_from_housing, _mul9(_mul9(misalignment, t2), gimbal_from_det)))
+        out_r[0, k], out_r[1, k], out_r[2, k] = r[0], r[1], r[2]
+        out_r[3, k], out_r[4, k], out_r[5, k] = r[3], r[4], r[5]
+        out_r[6, k], out_r[7, k], out_r[8, k] = r[6], r[7], r[8]
         nn = prime_vertical_radius(sl)
         x0, y0, z0 = ecef_xyz(nn, sl, cl, so, co, h[k])
-        out_centre[k, 0] = x0 + e_b[0, 0] * lever[0] + e_b[0, 1] * lever[1] + e_b[0, 2] * lever[2]
-        out_centre[k, 1] = y0 + e_b[1, 0] * lever[0] + e_b[1, 1] * lever[1] + e_b[1, 2] * lever[2]
-        out_centre[k, 2] = z0 + e_b[2, 0] * lever[0] + e_b[2, 1] * lever[1] + e_b[2, 2] * lever[2]
+        out_c[0, k] = x0 + e_b[0] * lever0 + e_b[1] * lever1 + e_b[2] * lever2
+        out_c[1, k] = y0 + e_b[3] * lever0 + e_b[4] * lever1 + e_b[5] * lever2
+        out_c[2, k] = z0 + e_b[6] * lever0 + e_b[7] * lever1 + e_b[8] * lever2
+        far = max(abs(lat[k]), abs(lon[k]), abs(yaw[k]), abs(pitch[k]), abs(roll[k]))
+        far = max(far, abs(g0), abs(g1), abs(gimbal2[k]))
+        out_far[k] = far >= SINCOS_MAX and far < math.inf
+
+
+@parallel_kernel
+def rows_first_to_stacks(r, c, out_rot, out_centre):
+    """(9, K) and (3, K) → (K, 3, 3) and (K, 3): the layout the other kernels and numpy take."""
+    for k in nb.prange(r.shape[1]):
+        for a in range(3):
+            for b in range(3):
+                out_rot[k, a, b] = r[3 * a + b, k]
+            out_centre[k, a] = c[a, k]

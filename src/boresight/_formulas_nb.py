@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from boresight import _formulas as f
 from boresight._numba import inline
 
 __all__ = [
     "atan2",
+    "sincos",
+    "SINCOS_MAX",
     "brown_conrady",
     "brown_conrady_jacobian",
     "ypr_entries",
@@ -96,3 +100,58 @@ def atan2(y, x):
     if not (math.isfinite(x) and math.isfinite(y)):
         r = math.nan
     return math.copysign(r, y)
+
+
+# sin r = r + r·r²·S(r²), cos r = 1 − r²/2 + r⁴·C(r²) on |r| ≤ π/4: 7 coefficients each (highest first) fitted in
+# 50-digit arithmetic (mpmath.chebyfit, 2026-12-17), truncation ≤ 7e-21 relative
+_SIN_S = (
+    -7.586697117706918e-13,
+    1.6058531618986147e-10,
+    -2.5052106232447578e-08,
+    2.7557319219339167e-06,
+    -0.00019841269841265065,
+    0.008333333333333331,
+    -0.16666666666666666,
+)
+_COS_C = (
+    4.7458719020432915e-14,
+    -1.1470460887609959e-11,
+    2.087675579108042e-09,
+    -2.7557319221402824e-07,
+    2.4801587301584645e-05,
+    -0.0013888888888888887,
+    0.041666666666666664,
+)
+_TWO_OVER_PI = 0.6366197723675814
+# π/2 in three parts (Cody–Waite): the first two of 33 significant bits, so that k·part is exact for |k| < 2²⁰
+_PIO2_1 = 1.5707963267341256
+_PIO2_2 = 6.077100506303966e-11
+_PIO2_3 = 2.0222662487959506e-21
+#: |x| below which :func:`sincos`'s reduction is exact (2¹⁹·π/2): larger angles must go to the C library
+SINCOS_MAX = 823550.0
+
+
+@inline
+def _poly7(c, z):
+    """c[0]·z⁶ + … + c[6] by Estrin's scheme (three dependent multiply-adds)."""
+    z2 = z * z
+    return (c[6] + c[5] * z) + (c[4] + c[3] * z) * z2 + ((c[2] + c[1] * z) + c[0] * z2) * (z2 * z2)
+
+
+@inline
+def sincos(x):
+    """(sin x, cos x) without the library calls, for |x| < :data:`SINCOS_MAX` (callers check the bound): within
+    1 unit in the last place of the true values (tests/test_kernels.py), no call and no branch the compiler cannot
+    turn into a select, so a loop calling it vectorises.  Reduction by k = round(2x/π) with π/2 in three parts,
+    then the polynomials on |r| ≤ π/4 and the quadrant k mod 4."""
+    k = np.floor(x * _TWO_OVER_PI + 0.5)  # a float: AVX2 has no packed double → int64 conversion
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    s = r + r * z * _poly7(_SIN_S, z)
+    hz = 0.5 * z
+    w = 1.0 - hz
+    c = w + (((1.0 - w) - hz) + z * z * _poly7(_COS_C, z))  # 1 − z/2 with its rounding put back
+    q = k - 4.0 * np.floor(0.25 * k)  # k mod 4, exact
+    sin_x = c if q == 1.0 else (-s if q == 2.0 else (-c if q == 3.0 else s))
+    cos_x = -s if q == 1.0 else (-c if q == 2.0 else (s if q == 3.0 else c))
+    return sin_x, cos_x

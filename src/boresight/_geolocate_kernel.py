@@ -174,13 +174,3 @@ def locate_ellipsoid_first_pass(
                 s,
                 again,
             )
-
-
-@parallel_kernel
-def rows_first(rot, centre, out_r, out_c):
-    """(K, 3, 3) and (K, 3) → (9, K) and (3, K): the layout whose rows the vectorised pass reads unit-stride."""
-    for k in nb.prange(rot.shape[0]):
-        for a in range(3):
-            for b in range(3):
-                out_r[3 * a + b, k] = rot[k, a, b]
-            out_c[a, k] = centre[k, a]

@@ -99,24 +99,32 @@ def pose_size(frames: Frames) -> int:
     return max(sizes + [frames.gimbal.shape[0]])
 
 
-def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames):
-    """(``ecef_from_det`` (K, 3, 3), projection centre (K, 3)), K = :func:`pose_size`.
+def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames, rows_first: bool = False):
+    """(``ecef_from_det`` (K, 3, 3), projection centre (K, 3)), K = :func:`pose_size`; with *rows_first* the
+    same as (9, K) (row-major entries down the rows) and (3, K), the layout the vectorised kernels read.
 
     Large stacks go through the compiled per-row chain
-    (:mod:`boresight._chain_kernel`); small ones through numpy.  Both are the
-    same formulas, tested equal to 1e-15.
+    (:mod:`boresight._chain_kernel`); small ones (and rows with an angle beyond the compiled sine's range)
+    through numpy.  Both are the same formulas, tested equal to 1e-15.
     """
     k = pose_size(frames)
     if select("numba", k, min_rows=CHAIN_MIN_ROWS) == "numpy":
-        return ecef_from_det(sensor, frames), projection_centre_ecef(sensor, frames)
-    from boresight._chain_kernel import chain_kernel
+        rot, centre = ecef_from_det(sensor, frames), projection_centre_ecef(sensor, frames)
+        if not rows_first:
+            return rot, centre
+        rot = np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)).reshape(k, 9)
+        return np.ascontiguousarray(rot.T), np.ascontiguousarray(
+            np.broadcast_to(centre.reshape(-1, 3), (k, 3)).T
+        )
+    from boresight._chain_kernel import chain_kernel, rows_first_to_stacks
 
     def rows(a):
         return np.ascontiguousarray(np.broadcast_to(a, (k,)), dtype=float)
 
-    gim = np.ascontiguousarray(np.broadcast_to(frames.gimbal, (k, 3)), dtype=float)
-    rot = np.empty((k, 3, 3))
-    centre = np.empty((k, 3))
+    gim = np.broadcast_to(frames.gimbal, (k, 3))
+    r = np.empty((9, k))
+    c = np.empty((3, k))
+    far = np.empty(k, dtype=np.bool_)
     chain_kernel(
         rows(frames.lat),
         rows(frames.lon),
@@ -124,11 +132,24 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames):
         rows(frames.yaw),
         rows(frames.pitch),
         rows(frames.roll),
-        gim,
+        rows(gim[:, 0]),
+        rows(gim[:, 1]),
+        rows(gim[:, 2]),
         pack_sensor(sensor),
-        rot,
-        centre,
+        r,
+        c,
+        far,
     )
+    far = np.flatnonzero(far)
+    if far.size:  # angles beyond the compiled sine's range (≥ 8e5 rad): numpy's
+        sub = frames.take(far)
+        r[:, far] = ecef_from_det(sensor, sub).reshape(-1, 9).T
+        c[:, far] = projection_centre_ecef(sensor, sub).reshape(-1, 3).T
+    if rows_first:
+        return r, c
+    rot = np.empty((k, 3, 3))
+    centre = np.empty((k, 3))
+    rows_first_to_stacks(r, c, rot, centre)
     return rot, centre
 
 
@@ -273,16 +294,22 @@ def row_status(frames: Frames, check_pixels: bool = True) -> np.ndarray:
     return np.where(bad, st.INVALID_INPUT, st.OK).astype(np.int8)
 
 
-def kernel_inputs(sensor: SensorModel, frames: Frames):
+def kernel_inputs(sensor: SensorModel, frames: Frames, rows_first: bool = False):
     """The arguments of the compiled pixel kernels (:mod:`boresight._pixel_kernel`, :mod:`boresight._geolocate_kernel`):
     (ecef_from_det (K, 3, 3), centre (K, 3), u (N,), v (N,), f_u, f_v (1 or N), c_u, c_v, distortion (5,),
-    pose status (K,)), K = 1 when one pose serves every pixel, else N."""
+    pose status (K,)), K = 1 when one pose serves every pixel, else N; with *rows_first* the poses as (9, K) and
+    (3, K) (:func:`ecef_from_det_and_centre`)."""
     n = len(frames)
     status = row_status(frames, check_pixels=False)  # pose-sized; the kernels check u, v
-    rot, centre = ecef_from_det_and_centre(sensor, frames)
-    k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])  # per-row zoom with one pose: K = N
-    rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
-    centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
+    rot, centre = ecef_from_det_and_centre(sensor, frames, rows_first)
+    if rows_first:
+        k = max(rot.shape[1], status.shape[0])  # per-row zoom with one pose: K = N
+        rot = np.ascontiguousarray(np.broadcast_to(rot, (9, k)))
+        centre = np.ascontiguousarray(np.broadcast_to(centre, (3, k)))
+    else:
+        k = max(rot.reshape(-1, 3, 3).shape[0], status.shape[0])
+        rot = np.ascontiguousarray(np.broadcast_to(rot.reshape(-1, 3, 3), (k, 3, 3)))
+        centre = np.ascontiguousarray(np.broadcast_to(centre.reshape(-1, 3), (k, 3)))
     status = np.ascontiguousarray(np.broadcast_to(status, (k,)), dtype=np.int8)
     f_u, f_v, c_u, c_v = intrinsics(sensor, frames)
     f_u, f_v = (

@@ -427,39 +427,41 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
     that kernel on every row); with distortion that kernel on every row."""
     from boresight._geolocate_kernel import locate_ellipsoid_kernel
 
-    rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
-    n = u.shape[0]
-    h_t = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
-    lat, lon, h, t = (np.empty(n) for _ in range(4))
-    out_status = np.empty(n, dtype=np.int8)
-    if np.any(dist != 0.0):
+    if np.any(np.asarray(sensor.camera.distortion) != 0.0):
+        rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
+        n = u.shape[0]
+        h_t = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
+        lat, lon, h, t = (np.empty(n) for _ in range(4))
+        out_status = np.empty(n, dtype=np.int8)
         locate_ellipsoid_kernel(
             rot, centre, u, v, f_u, f_v, c_u, c_v, dist, h_t, status, lat, lon, h, t, out_status
         )
         return Located(lat, lon, h, t, out_status).failed_as_nan()
-    from boresight._geolocate_kernel import locate_ellipsoid_first_pass, rows_first
+    from boresight._geolocate_kernel import locate_ellipsoid_first_pass
 
-    k = rot.shape[0]
-    if k == 1 and f_u.shape[0] == 1:
-        r, c = rot.reshape(9, 1), centre.reshape(3, 1)
-    else:  # every quantity per row
-        r, c = np.empty((9, n)), np.empty((3, n))
-        rows_first(np.broadcast_to(rot, (n, 3, 3)), np.broadcast_to(centre, (n, 3)), r, c)
+    r, c, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames, rows_first=True)
+    n = u.shape[0]
+    k = r.shape[1]
+    lat, lon, h, t = (np.empty(n) for _ in range(4))
+    out_status = np.empty(n, dtype=np.int8)
+    if k > 1 or f_u.shape[0] > 1:  # every quantity per row
+        r = np.ascontiguousarray(np.broadcast_to(r, (9, n)))
+        c = np.ascontiguousarray(np.broadcast_to(c, (3, n)))
         f_u, f_v = (np.ascontiguousarray(np.broadcast_to(f, (n,))) for f in (f_u, f_v))
         status = np.ascontiguousarray(np.broadcast_to(status, (n,)))
-    h_rows = np.ascontiguousarray(np.broadcast_to(h_t, (n,)))
+    h_rows = np.ascontiguousarray(np.broadcast_to(np.asarray(h_t, dtype=float), (n,)))
     redo = np.empty(n, dtype=np.bool_)
     locate_ellipsoid_first_pass(
         r, c, u, v, f_u, f_v, c_u, c_v, h_rows, status, lat, lon, h, t, out_status, redo
     )
     again = np.flatnonzero(redo)
     if again.size:
-        j = again if k > 1 else np.zeros(1, dtype=np.intp)
+        j = again if r.shape[1] > 1 else np.zeros(1, dtype=np.intp)
         out = [np.empty(again.size) for _ in range(4)]
         out_s = np.empty(again.size, dtype=np.int8)
         locate_ellipsoid_kernel(
-            rot[j],
-            centre[j],
+            np.ascontiguousarray(r[:, j].T).reshape(-1, 3, 3),
+            np.ascontiguousarray(c[:, j].T),
             u[again],
             v[again],
             f_u[again] if f_u.shape[0] > 1 else f_u,

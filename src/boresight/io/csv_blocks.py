@@ -214,6 +214,13 @@ def _header_names(header: bytes, label: str) -> list:
         raw = next(csv.reader([text.rstrip("\r\n")], skipinitialspace=True))
     except (csv.Error, StopIteration) as exc:
         raise FileFormatError(f"{label}: malformed CSV header: {exc}") from None
+    try:  # a quote opened in the header and not closed on its line: pandas would read on into the rows
+        next(csv.reader([text.rstrip("\r\n")], skipinitialspace=True, strict=True))
+    except csv.Error as exc:
+        if "end of data" in str(exc):
+            raise FileFormatError(
+                f"{label}: malformed CSV header: a quoted column name is not closed on the header line"
+            ) from None
     cols = [c.strip() for c in raw]
     seen: dict[str, int] = {}
     for k, c in enumerate(cols, start=1):
