@@ -333,3 +333,43 @@ def test_serial_and_parallel_builds_agree_bit_for_bit(rng, monkeypatch):
     serial = run()
     for i, (a, b) in enumerate(zip(threaded, serial)):
         assert np.array_equal(a, b, equal_nan=True), (i, np.sum(a != b))
+
+
+def test_pose_status_kernel_equals_the_numpy_checks(rng, monkeypatch):
+    """row_status on ≥ CHAIN_MIN_ROWS rows runs one compiled pass: the same statuses as the numpy tests, on
+    rows with NaN and infinite angles, latitudes and pitches past ±90°, heights out of range, bad focal
+    lengths and NaN pixels, with broadcast (length-1) columns among them."""
+    from boresight import _numba, chain
+
+    n = _numba.PARALLEL_MIN_ROWS + 1000  # the threaded build (the serial one is the same code)
+    sensor = full_error_sensor("az-el")
+    fr = random_frames(rng, n, sensor)
+
+    def spoil(a, values):
+        a = np.array(a, dtype=float)
+        idx = rng.choice(a.shape[0], len(values) * 40)
+        a[idx] = np.repeat(values, 40)
+        return a
+
+    gim = np.array(fr.gimbal)
+    gim[rng.choice(n, 50), rng.integers(0, 3, 50)] = np.nan
+    frames = Frames(
+        spoil(fr.lat, [np.nan, np.inf, 1.6, -1.6]),
+        spoil(fr.lon, [np.nan, -np.inf]),
+        spoil(fr.h, [np.nan, -2e4, 2e7]),
+        spoil(fr.yaw, [np.nan]),
+        spoil(fr.pitch, [1.58, -np.inf]),
+        np.array([0.01]),  # broadcast
+        gim,
+        spoil(fr.u, [np.nan]),
+        fr.v,
+        spoil(rng.uniform(8000, 16000, n), [np.nan, 0.0, -5.0, np.inf]),
+        None,
+    )
+    for pixels in (True, False):
+        compiled = chain.row_status(frames, check_pixels=pixels)
+        monkeypatch.setattr(chain, "CHAIN_MIN_ROWS", 10**9)
+        reference = chain.row_status(frames, check_pixels=pixels)
+        monkeypatch.undo()
+        assert np.array_equal(compiled, reference)
+        assert 0.01 < np.mean(compiled == st.INVALID_INPUT) < 0.5

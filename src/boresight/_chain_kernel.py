@@ -13,6 +13,7 @@ import math
 
 import numba as nb
 
+from boresight import status as st
 from boresight._formulas_nb import (
     SINCOS_MAX,
     ecef_from_ned_entries,
@@ -23,7 +24,10 @@ from boresight._formulas_nb import (
 )
 from boresight._numba import inline, parallel_kernel
 
-__all__ = ["chain_kernel", "rows_first_to_stacks"]
+__all__ = ["chain_kernel", "rows_first_to_stacks", "pose_status_kernel"]
+
+_OK = st.OK
+_INVALID_INPUT = st.INVALID_INPUT
 
 
 # --- the packed sensor array: every constant of the chain, at named indices, for both compiled chains -----
@@ -200,3 +204,41 @@ def rows_first_to_stacks(r, c, out_rot, out_centre):
             for b in range(3):
                 out_rot[k, a, b] = r[3 * a + b, k]
             out_centre[k, a] = c[a, k]
+
+
+@parallel_kernel(rows="out")
+def pose_status_kernel(lat, lon, h, yaw, pitch, roll, gimbal, u, v, f_u, f_v, h_lo, h_hi, out):
+    """:func:`boresight.chain.row_status` in one pass: ``out`` (N,) ``ok`` or ``invalid_input``.  Each input
+    has length 1 (broadcast) or N; ``u, v`` and ``f_u, f_v`` may have length 0 (not checked)."""
+    n = out.shape[0]
+    # an index, not a ternary: numba would unify 0 (int64) with the prange index (uint64) as float64
+    g_stride = 0 if gimbal.shape[0] == 1 else 1
+    for i in nb.prange(n):
+        la = lat[0] if lat.shape[0] == 1 else lat[i]
+        lo = lon[0] if lon.shape[0] == 1 else lon[i]
+        hh = h[0] if h.shape[0] == 1 else h[i]
+        ya = yaw[0] if yaw.shape[0] == 1 else yaw[i]
+        pi = pitch[0] if pitch.shape[0] == 1 else pitch[i]
+        ro = roll[0] if roll.shape[0] == 1 else roll[i]
+        g = i * g_stride
+        bad = not (
+            math.isfinite(la)
+            and math.isfinite(lo)
+            and math.isfinite(hh)
+            and math.isfinite(ya)
+            and math.isfinite(pi)
+            and math.isfinite(ro)
+            and math.isfinite(gimbal[g, 0])
+            and math.isfinite(gimbal[g, 1])
+            and math.isfinite(gimbal[g, 2])
+        )
+        bad = bad or abs(la) > 0.5 * math.pi or abs(pi) > 0.5 * math.pi or hh < h_lo or hh > h_hi
+        if u.shape[0] > 0:
+            uu = u[0] if u.shape[0] == 1 else u[i]
+            vv = v[0] if v.shape[0] == 1 else v[i]
+            bad = bad or not (math.isfinite(uu) and math.isfinite(vv))
+        for f in (f_u, f_v):
+            if f.shape[0] > 0:
+                fi = f[0] if f.shape[0] == 1 else f[i]
+                bad = bad or not (math.isnan(fi) or fi > 0.0)
+        out[i] = _INVALID_INPUT if bad else _OK

@@ -279,6 +279,29 @@ def row_status(frames: Frames, check_pixels: bool = True) -> np.ndarray:
         if getattr(frames, k) is not None:
             sizes.append(np.size(getattr(frames, k)))
     n = max(sizes)
+    if (
+        n >= CHAIN_MIN_ROWS
+    ):  # the same tests in one compiled pass (equal by construction: comparisons only)
+        from boresight._chain_kernel import pose_status_kernel
+
+        def flat(a):
+            return np.ascontiguousarray(np.ravel(a), dtype=float)
+
+        none = np.zeros(0)
+        out = np.empty(n, dtype=np.int8)
+        pose_status_kernel(
+            *(flat(getattr(frames, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll")),
+            np.ascontiguousarray(np.reshape(frames.gimbal, (-1, 3)), dtype=float),
+            *((flat(frames.u), flat(frames.v)) if check_pixels else (none, none)),
+            *(
+                none if getattr(frames, k) is None else flat(getattr(frames, k))
+                for k in ("f_u", "f_v")
+            ),
+            _H_RANGE_M[0],
+            _H_RANGE_M[1],
+            out,
+        )
+        return out
     bad = np.zeros(n, dtype=bool)
     for name in names:
         bad |= ~np.isfinite(getattr(frames, name))
