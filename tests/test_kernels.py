@@ -373,3 +373,65 @@ def test_pose_status_kernel_equals_the_numpy_checks(rng, monkeypatch):
         monkeypatch.undo()
         assert np.array_equal(compiled, reference)
         assert 0.01 < np.mean(compiled == st.INVALID_INPUT) < 0.5
+
+
+def test_compiled_sincos_within_two_ulp(rng):
+    """The kernels' sincos (boresight._formulas_nb.sincos) against 40-digit mpmath on 33 000 angles (±4 rad,
+    ±1e5, up to its 8.2e5 rad bound, tiny, multiples of π/2, signed zero): ≤ 2 units in the last place (measured
+    1.95) and equal to the C library's sine and cosine together for 74 % of them (> 0.6 asserted)."""
+    import math
+
+    import mpmath
+    import numba
+
+    from boresight._formulas_nb import SINCOS_MAX, sincos
+
+    @numba.njit
+    def many(x, s, c):
+        for i in range(x.shape[0]):
+            s[i], c[i] = sincos(x[i])
+
+    xs = np.concatenate(
+        [
+            rng.uniform(-4, 4, 20000),
+            rng.uniform(-1e5, 1e5, 5000),
+            rng.uniform(-SINCOS_MAX, SINCOS_MAX, 5000),
+            rng.normal(size=3000) * 1e-8,
+            np.arange(-200, 200) * (np.pi / 2),
+            [0.0, -0.0, 5e-324, 1e-300],
+        ]
+    )
+    s, c = np.empty_like(xs), np.empty_like(xs)
+    many(xs, s, c)
+    worst = 0.0
+    with mpmath.workdps(40):
+        for x, a, b in zip(xs, s, c):
+            for got, true in ((a, mpmath.sin(mpmath.mpf(x))), (b, mpmath.cos(mpmath.mpf(x)))):
+                if true != 0:
+                    worst = max(worst, float(abs(mpmath.mpf(got) - true)) / math.ulp(float(true)))
+    assert worst <= 2.0
+    same = np.mean([(a == math.sin(x)) and (b == math.cos(x)) for x, a, b in zip(xs, s, c)])
+    assert same > 0.6
+    assert math.copysign(1.0, s[-3]) == -1.0 and c[-3] == 1.0  # sin(−0) = −0
+
+
+def test_chain_kernel_far_angles_and_rows_first_layout(rng):
+    """Rows with an angle beyond the compiled sine's range (≥ 8.2e5 rad) are computed by numpy, the others by
+    the kernel; rows_first=True is the same numbers as (9, K) and (3, K)."""
+    from boresight._numba import CHAIN_MIN_ROWS
+    from boresight.chain import ecef_from_det, ecef_from_det_and_centre, projection_centre_ecef
+
+    sensor = full_error_sensor("az-el")
+    fr = random_frames(rng, CHAIN_MIN_ROWS + 10, sensor)
+    yaw = np.array(fr.yaw)
+    yaw[[3, 99]] = [
+        1e6,
+        -3e7,
+    ]  # the second beyond the three-part reduction's exact range (≈ 1.6e6 rad)
+    frames = Frames(fr.lat, fr.lon, fr.h, yaw, fr.pitch, fr.roll, fr.gimbal, fr.u, fr.v, None, None)
+    rot, centre = ecef_from_det_and_centre(sensor, frames)
+    ref_rot, ref_centre = ecef_from_det(sensor, frames), projection_centre_ecef(sensor, frames)
+    assert np.abs(rot - ref_rot).max() < 2e-15
+    assert np.abs(centre - ref_centre).max() < 1e-8
+    r, c = ecef_from_det_and_centre(sensor, frames, rows_first=True)
+    assert np.array_equal(r, rot.reshape(-1, 9).T) and np.array_equal(c, centre.T)

@@ -148,6 +148,9 @@ def sincos(x):
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     z = r * r
     s = r + r * z * _poly7(_SIN_S, z)
+    s = (
+        r if abs(r) < 7.450580596923828e-09 else s
+    )  # below 2⁻²⁷ sin r rounds to r (and keeps sin(−0) = −0)
     hz = 0.5 * z
     w = 1.0 - hz
     c = w + (((1.0 - w) - hz) + z * z * _poly7(_COS_C, z))  # 1 − z/2 with its rounding put back
