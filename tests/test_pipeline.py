@@ -108,3 +108,67 @@ def test_calibration_saves_the_file_the_cli_writes(kit, tmp_path):
     strip = lambda p: [x for x in p.read_text().splitlines() if not x.startswith("date = ")]  # noqa: E731
     assert strip(tmp_path / "job.toml") == strip(tmp_path / "cli.toml")
     assert tomllib.loads((tmp_path / "job.toml").read_text())["calibration"]["refraction"]
+
+
+#: the column names a Recording frame was asked for
+_SEEN: set = set()
+
+
+class _Recording(pd.DataFrame):
+    """A frame that notes every column read by name (a regression guard for ``columns_read``)."""
+
+    @property
+    def _constructor(self):
+        return _Recording
+
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            _SEEN.add(key)
+        elif isinstance(key, list):
+            _SEEN.update(k for k in key if isinstance(k, str))
+        return super().__getitem__(key)
+
+
+def test_locate_reads_only_columns_read(kit):
+    """locate_chunk reads no column outside ``columns_read(job)`` (the rest pass through): a table cut to those
+    columns gives the same located values, for the kit's frames (α-β gimbal, text cells) and for live KLV rows
+    (az-el), on a DEM with uncertainty, one height and a --height-from column."""
+    from boresight.io.klv import decode_stream
+    from boresight.io.klv_frames import packet_rows, pose_columns, sensor_for_klv
+    from boresight.pipeline.locate import OUTPUT_COLUMNS, columns_read
+
+    frames = pd.read_csv(kit / "frames.csv", dtype=str, keep_default_na=False)
+    frames["note"] = "x"
+    frames["target_h_sigma_m"] = "12.5"
+    packets = decode_stream((kit / "flight.klv").read_bytes())[0][:6]
+    assert any(p.vmti for p in packets)
+    poses = pose_columns(packets, pts_s=np.arange(6.0), pts_source=["pts"] * 6, time_scale="misp")
+    klv = packet_rows(packets, poses, 640, 360)
+    hfov = next(p.values["sensor_hfov_deg"] for p in packets if p.values.get("sensor_hfov_deg"))
+    dem = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
+    cases = [
+        (read_sensor(kit / "sensor.toml"), frames, dem),
+        (read_sensor(kit / "sensor.toml"), frames, surface_from(height_m=1500.0)),
+        (sensor_for_klv(640, 360, hfov), klv, dem),
+        (
+            sensor_for_klv(640, 360, hfov),
+            klv,
+            surface_from(height_column="klv_frame_center_h_msl_m"),
+        ),
+    ]
+    for sensor, table, surface in cases:
+        job = LocateJob(sensor, surface, with_uncertainty=True, with_mgrs=True)
+        read = columns_read(job)
+        _SEEN.clear()
+        whole = locate_chunk(job, _Recording(table))
+        assert {"lat_deg", "u_px", "h_m"} <= _SEEN and _SEEN - set(OUTPUT_COLUMNS) <= read, (
+            _SEEN - read
+        )
+        cut = locate_chunk(job, table[[c for c in table.columns if c in read]])
+        assert whole.errors == cut.errors and len(whole.table) == len(table) > 0
+        located = [c for c in whole.table.columns if c not in table.columns]
+        assert "ce90_m" in located and "mgrs" in located
+        assert (whole.table["status"] == "ok").mean() > 0.5
+        pd.testing.assert_frame_equal(
+            pd.DataFrame(whole.table[located]), cut.table[located], check_exact=True
+        )

@@ -20,9 +20,10 @@ from boresight.errors import BoresightWarning, InputError
 from boresight.io.klv import decode_stream
 from boresight.io.klv_frames import packet_families, packet_rows, pose_columns, sensor_for_klv
 from boresight.io.vmti import VMTI_KEY
-from boresight.pipeline.locate import LocateJob, locate_chunk
+from boresight.live.cot import COLUMNS as COT_COLUMNS
+from boresight.pipeline.locate import OUTPUT_COLUMNS, LocateJob, columns_read, locate_chunk
 
-__all__ = ["LocatedPacket", "PacketLocator", "Consistency", "VMTI_COLUMNS"]
+__all__ = ["LocatedPacket", "PacketLocator", "Consistency", "VMTI_COLUMNS", "packet_tables"]
 
 #: the columns a VMTI detection's row adds (:func:`boresight.io.klv_frames.vmti_rows`)
 VMTI_COLUMNS = (
@@ -38,15 +39,140 @@ VMTI_COLUMNS = (
 )
 
 
-@dataclass
-class LocatedPacket:
-    """One packet located: the rows (klv columns + located columns, as the batch commands write them), the
-    consistency figures of its frame centre, and when it arrived."""
+@dataclass(frozen=True)
+class _Origin:
+    """What a packet's full rows are built from when they are asked for (the log, a caller): the decoded
+    ST 0601 packet and the settings its rows were located with."""
 
-    table: pd.DataFrame
+    packet: object
+    index: int
+    pts_s: float
+    families: frozenset
+    time_scale: str
+    width_px: int
+    height_px: int
+    hfov_deg: float | None
+    located: tuple  # the located columns' names, in the order locate_chunk appends them
+    replaced: tuple  # those of them that replaced an input column where it stands
+
+
+@dataclass(eq=False)
+class LocatedPacket:
+    """One packet located.  :attr:`rows`: what was located and what the events and the consistency monitor
+    read — the pose, pixel and KLV status columns, the point, the VMTI columns and every located column;
+    :attr:`table`: the full rows as the batch commands write them (every klv column + the located ones), built
+    from the packet when first asked for (the log builds many packets' at once: :func:`packet_tables`).  Also
+    the consistency figures of its frame centre, and when it arrived."""
+
+    rows: pd.DataFrame
     arrived: float
     consistency_m: float = math.nan
     consistency_pct: float = math.nan
+    origin: _Origin | None = field(default=None, repr=False)
+    _table: pd.DataFrame | None = field(default=None, repr=False)
+
+    @property
+    def table(self) -> pd.DataFrame:
+        """The full rows (``boresight klv --points all`` + ``locate --uncertainty``'s columns)."""
+        if self._table is None:
+            self._table = self.rows if self.origin is None else packet_tables([self])
+        return self._table
+
+
+def _same_run(a: _Origin, b: _Origin) -> bool:
+    """Whether *b* follows *a* in one :func:`pose_columns` call (consecutive frame ids, the same settings)."""
+    return b.index == a.index + 1 and (
+        a.families,
+        a.time_scale,
+        a.width_px,
+        a.height_px,
+        a.hfov_deg,
+        a.located,
+        a.replaced,
+    ) == (b.families, b.time_scale, b.width_px, b.height_px, b.hfov_deg, b.located, b.replaced)
+
+
+def packet_tables(packets) -> pd.DataFrame:
+    """The full rows of located packets (:attr:`LocatedPacket.table`; a frame among them taken as it is), in
+    order, as one frame: the values
+    ``pd.concat`` of their tables gives, each run of consecutive packets built with one frame (where a run
+    holds VMTI detections, each of its rows carries the VMTI columns, empty where there are none — as a chunk
+    located together gives them)."""
+    parts, run = [], []
+
+    def close():
+        if run:
+            parts.append(_run_table(run))
+            run.clear()
+
+    for p in packets:
+        if isinstance(p, pd.DataFrame):  # rows given as they are
+            close()
+            parts.append(p)
+            continue
+        o = p.origin
+        if o is None or p._table is not None:
+            close()
+            parts.append(p.rows if o is None else p._table)
+            continue
+        if run and not _same_run(run[-1].origin, o):
+            close()
+        run.append(p)
+    close()
+    if not parts:
+        return pd.DataFrame()
+    return pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+
+
+def _run_table(run) -> pd.DataFrame:
+    """One run of consecutive packets: their klv rows (:func:`packet_rows`, as locate_many built them before
+    locating only what it reads) with each packet's located columns."""
+    o = run[0].origin
+    packets = [p.origin.packet for p in run]
+    pts = np.array([p.origin.pts_s for p in run], dtype=float)
+    poses = pose_columns(
+        packets,
+        hfov_deg=o.hfov_deg,
+        pts_s=pts,
+        pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
+        first_index=o.index,
+        time_scale=o.time_scale,
+        passthrough=o.families,
+    )
+    table = packet_rows(packets, poses, o.width_px, o.height_px)
+    if len(run) > 1:  # packet by packet, each in its own order (frame points, then its detections)
+        table = table.take(_by_packet(poses["frame_id"], table["frame_id"])[0]).reset_index(
+            drop=True
+        )
+    located = pd.concat([p.rows[list(o.located)] for p in run], ignore_index=True)
+    # as locate_chunk's append_columns: a replaced column where it stands, the others appended in order
+    if o.replaced:
+        table = table.copy()
+        for name in o.replaced:
+            table[name] = located[name].to_numpy()
+    rest = [c for c in o.located if c not in o.replaced]
+    return pd.concat([table, located[rest]], axis=1)
+
+
+def _by_packet(frame_ids, row_frame_ids):
+    """(the order that groups rows by their packet, stably, and each packet's bounds in it)."""
+    at = {frame_id: k for k, frame_id in enumerate(frame_ids)}
+    of = np.array([at[x] for x in np.asarray(row_frame_ids, dtype=object)])
+    order = np.argsort(of, kind="stable")
+    return order, np.searchsorted(of[order], np.arange(len(at) + 1))
+
+
+#: what the events, the consistency monitor and the status line read of a packet's rows, beside the columns
+#: the locating reads (:func:`boresight.pipeline.locate.columns_read`)
+_READ_LIVE = frozenset(
+    (
+        *COT_COLUMNS,
+        "frame_id",
+        "klv_precision_time_us",
+        "klv_frame_center_lat_deg",
+        "klv_frame_center_lon_deg",
+    )
+)
 
 
 @dataclass
@@ -100,6 +226,7 @@ class PacketLocator:
         self.vmti_count = 0
         self._geod = None
         self.families: set[str] = set()
+        self._read: frozenset | None = None
 
     def _job(self, packets) -> LocateJob:
         if self.job is None:
@@ -187,18 +314,33 @@ class PacketLocator:
             time_scale=scale,
             passthrough=self.families,
         )
+        # the frame centre and corners, then the VMTI detections (packet_rows) — of the pose columns, only those
+        # the locating, the events and the monitor read: the others (half of the columns, most of them text)
+        # are joined when the full rows are asked for (the log, in one frame a flush)
+        if self._read is None:
+            self._read = columns_read(job) | _READ_LIVE | set(OUTPUT_COLUMNS)
+        table = packet_rows(
+            good, {c: x for c, x in poses.items() if c in self._read}, self.width_px, self.height_px
+        )
         self.count += n
-        # the frame centre and corners, then the VMTI detections: expand_points + vmti_rows, concatenated
-        table = packet_rows(good, poses, self.width_px, self.height_px)
         chunk = locate_chunk(job, table)
         self.problems += [f"KLV packet {self.count}: {e}" for e in chunk.errors]
+        located = tuple(
+            c for c in chunk.table.columns if c not in table.columns or c in chunk.replaced
+        )
+        settings = (
+            frozenset(self.families),
+            scale,
+            self.width_px,
+            self.height_px,
+            self.hfov_deg,
+            located,
+            tuple(chunk.replaced),
+        )
         out = []
         if n > 1:  # the rows packet by packet (each in its own order): one take, then a slice each
-            at = {frame_id: k for k, frame_id in enumerate(poses["frame_id"])}
-            of = np.array([at[x] for x in chunk.table["frame_id"].to_numpy(dtype=object)])
-            order = np.argsort(of, kind="stable")
+            order, bounds = _by_packet(poses["frame_id"], chunk.table["frame_id"])
             grouped = chunk.table.take(order)
-            bounds = np.searchsorted(of[order], np.arange(n + 1))
         for k in range(n):
             # one packet (the usual case): its rows are the whole table
             rows = (
@@ -206,7 +348,8 @@ class PacketLocator:
                 if n == 1
                 else grouped.iloc[bounds[k] : bounds[k + 1]].reset_index(drop=True)
             )
-            packet = LocatedPacket(rows, arrived[k])
+            origin = _Origin(good[k], self.count - n + k, pts[k], *settings)
+            packet = LocatedPacket(rows, arrived[k], origin=origin)
             self._monitor(packet)
             out.append(packet)
         self._recent.append(poses)  # concatenated only when a standalone VMTI set needs them
@@ -249,7 +392,7 @@ class PacketLocator:
 
     def _monitor(self, packet: LocatedPacket) -> None:
         """Our frame centre against the KLV's (tags 23–25), in metres and % of the slant range."""
-        t = packet.table
+        t = packet.rows
         point, status = t["point"].to_numpy(dtype=object), t["status"].to_numpy(dtype=object)
         at = np.flatnonzero((point == "centre") & (status == "ok"))
         if at.size == 0:

@@ -239,9 +239,11 @@ class LiveLog:
         self._fd = None
         self._lock = threading.Lock()
 
-    def append(self, table: pd.DataFrame) -> None:
+    def append(self, rows) -> None:
+        """Rows to log at the next flush: a frame, or a :class:`~boresight.live.locator.LocatedPacket` (its full
+        rows built then, with the other packets', in one frame)."""
         with self._lock:
-            self.pending.append(table)
+            self.pending.append(rows)
 
     def _header(self, table: pd.DataFrame) -> list[str]:
         """The first rows' columns, with the VMTI and ST 0102 security columns whether or not they came yet
@@ -259,7 +261,9 @@ class LiveLog:
             pending, self.pending = self.pending, []
         if not pending:
             return
-        table = pd.concat(pending, ignore_index=True)
+        from boresight.live.locator import packet_tables
+
+        table = packet_tables(pending)  # runs of located packets built one frame each
         if self.columns is None:
             self.columns = self._header(table)
             # a column's type is fixed by the first rows that carry it: numbers where they are numbers

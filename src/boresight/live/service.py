@@ -193,21 +193,23 @@ class LiveService:
             self._send(packet, packet_events)
 
     def _send(self, packet, packet_events) -> None:
-        s, t = self.stats, packet.table
+        s, t = self.stats, packet.rows
         s.located += 1
+        events = [e.encode("utf-8") for e in packet_events(t, self.name, self.stale_s)]
+        for d in self.destinations:
+            d.put_many(events, packet.arrived)
+        s.events += len(events)
+        s.latency_ms.append((time.perf_counter() - packet.arrived) * 1e3)
+        # after the events are away: the log takes the packet (its full rows are built at the flush, many
+        # packets in one frame)
+        if self.log is not None:
+            self.log.append(packet)
         times = t.get("klv_precision_time_us")
         if times is not None and len(times):
             try:
                 s.klv_times_us.append(float(times.iloc[0]))
             except (TypeError, ValueError):
                 pass
-        if self.log is not None:
-            self.log.append(t)
-        events = [e.encode("utf-8") for e in packet_events(t, self.name, self.stale_s)]
-        for d in self.destinations:
-            d.put_many(events, packet.arrived)
-        s.events += len(events)
-        s.latency_ms.append((time.perf_counter() - packet.arrived) * 1e3)
 
     def status_line(self) -> str:
         s = self.stats

@@ -47,6 +47,8 @@ __all__ = [
     "part_tasks",
     "is_parts_dir",
     "uncertainty_columns",
+    "columns_read",
+    "OUTPUT_COLUMNS",
     "DemCoverage",
     "report_dem",
     "EXACT_HEIGHT_WARNING",
@@ -61,6 +63,19 @@ UNCERTAINTY_COLUMNS = (
     "ellipse_major_m",
     "ellipse_minor_m",
     "ellipse_azimuth_deg",
+)
+
+#: every column :func:`locate_chunk` may add (an input column of one of these names is replaced where it stands)
+OUTPUT_COLUMNS = (
+    "target_lat_deg",
+    "target_lon_deg",
+    "target_h_m",
+    "target_h_msl_m",
+    "slant_range_m",
+    *UNCERTAINTY_COLUMNS,
+    "status",
+    "refraction",
+    "mgrs",
 )
 
 #: said once per run when --uncertainty meets a height taken as exact
@@ -123,6 +138,22 @@ class PartWritten(NamedTuple):
     exact_zero: bool
     replaced: list
     rows: int
+
+
+def columns_read(job: LocateJob) -> frozenset:
+    """The input columns :func:`locate_chunk` reads for *job*: the pose, pixel and optional camera fields of
+    its sensor, the heights (``h_m``, ``h_msl_m``, the ``--height-from`` column, ``target_h_sigma_m``) and the
+    KLV status; every other column passes through untouched (a table of only these columns gives the same
+    located values: tested) — what a live stream locates from, its other columns joined later."""
+    from boresight.io.frames_csv import H_MSL, H, frame_fields
+    from boresight.pipeline.surface import SIGMA_H
+
+    required, optional = frame_fields(job.sensor, True)
+    names = {f.name for f in (*required, *optional, H, H_MSL, SIGMA_H)}
+    names |= {"klv_status", "klv_problem"}
+    if job.surface.height_column is not None:
+        names.add(job.surface.height_column)
+    return frozenset(names)
 
 
 def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) -> LocatedChunk:
