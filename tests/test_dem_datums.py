@@ -206,3 +206,42 @@ def test_slope_uses_only_valid_posts_on_the_ellipsoid():
     assert np.allclose(s[:, 0], east, rtol=1e-9) and np.allclose(s[:, 1], north, rtol=1e-9)
     outside = dem_slope(dem, [np.radians(70.0)], [np.radians(7.0)])
     assert np.isnan(outside).all()
+
+
+def _slope_five_calls(dem, lat, lon):
+    """dem_slope as it was: the point and each neighbour a height call of its own (the reference)."""
+    from boresight import status as st
+    from boresight.geodesy.ellipsoid import E2, A
+    from boresight.terrain.dem import _cell_gradient
+
+    w = np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
+    h0, s0 = dem.height(lat, lon)
+    cell = _cell_gradient(dem, lat, lon)
+    grads = []
+    for k, (d, shift) in enumerate(((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))):
+        hp, sp = dem.height(lat + shift[0] * d, lon + shift[1] * d)
+        hm, sm = dem.height(lat - shift[0] * d, lon - shift[1] * d)
+        okp, okm = sp == st.OK, sm == st.OK
+        one_sided = np.where(okp, (hp - h0) / d, np.where(okm, (h0 - hm) / d, cell[k]))
+        grads.append(np.where(okp & okm, (hp - hm) / (2 * d), one_sided))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack(
+            [grads[1] / (A / w * np.cos(lat)), grads[0] / (A * (1.0 - E2) / w**3)], axis=-1
+        )
+    out[s0 != st.OK] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("n", [25, 5000])
+def test_slope_in_one_height_call_equals_five(n):
+    """The point and its four neighbours looked up in one call give the five calls' slopes bit for bit — beside
+    voids, on the edges and outside, with the numpy heights (few points) and the compiled ones (≥ 4096)."""
+    rng = np.random.default_rng(3)
+    posts = 900.0 + 300.0 * rng.random((40, 50))
+    posts[rng.random(posts.shape) < 0.05] = np.nan
+    dem = dem_from_array(posts, 45.0, 7.0, 0.001, 0.001)
+    lat = np.radians(45.0 + rng.uniform(-0.002, 0.041, n))
+    lon = np.radians(7.0 + rng.uniform(-0.002, 0.051, n))
+    got = dem_slope(dem, lat, lon)
+    assert np.isfinite(got).mean() > 0.5 and np.isnan(got).any()
+    assert np.array_equal(got, _slope_five_calls(dem, lat, lon), equal_nan=True)

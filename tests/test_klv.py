@@ -275,7 +275,19 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
     secure = decode_stream(encode_packet(base, vmti=packets[0].vmti, security=encode_security(
         {"classification": "UNCLASSIFIED", "version": 12})))[0]  # fmt: skip
     assert any(k.startswith("security_") for k in secure[0].values)
-    for group in (packets[:1], packets[1:2], packets, secure):
+    # the detections' columns taken straight from their values (no frame of them built): every detection
+    # boxed, or some (a box column of numbers and missing values), none (packets: of missing values only)
+    boxed_dets = [(j + 1, 100 + 7 * j, 50 + 3 * j, (90 + j, 40, 110 + j, 60), 80) for j in range(3)]
+    boxed = decode_stream(encode_packet(base, vmti=encode_vmti(boxed_dets, 640, 360,
+                                                               precision_time_us=t)))[0]  # fmt: skip
+    from boresight.io.klv_frames import _detection_rows, _plain_columns
+
+    assert _plain_columns(_detection_rows(boxed, packet_poses(boxed), 640)[1]) is not None
+    assert _plain_columns(_detection_rows(packets, packet_poses(packets), 640)[1]) is not None
+    # text with a missing value (a str column whose missing cell reads back as NaN): the frame is built
+    row = ("vmti_1", 1.0, 2.0, 1, None, None, None, None, 90, None, "2026-06-01T10:00:00+00:00", "")
+    assert _plain_columns([row, row[:10] + (None, "")]) is None
+    for group in (packets[:1], packets[1:2], packets, secure, boxed, boxed + packets[1:2]):
         for pts in (None, np.arange(len(group)) * 0.033):
             kw = (
                 {}

@@ -438,8 +438,51 @@ def frames_from_packets(
     return expand_points(poses, width_px, height_px, points)
 
 
+_VMTI_FIELDS = (
+    "target_id",
+    "box_u0_px",
+    "box_v0_px",
+    "box_u1_px",
+    "box_v1_px",
+    "confidence_pct",
+    "frame_number",
+    "time",
+    "system",
+)
+
+#: the columns of a detection's own (:func:`_detections`)
+_DET_NAMES = ("point", "u_px", "v_px", *(f"vmti_{c}" for c in _VMTI_FIELDS))
+
+
 def _detections(packets, poses: pd.DataFrame, width_px: int):
     """(the packet of each ST 0903 detection nested in tag 74, a frame of their own columns)."""
+    at, rows = _detection_rows(packets, poses, width_px)
+    return at, pd.DataFrame(rows, columns=list(_DET_NAMES)) if rows else None
+
+
+def _plain_columns(rows) -> dict | None:
+    """The detections' columns as the frame of *rows* holds them, read back as packet_rows reads them —
+    (numeric, float or object array) a column — where every column is plain: numbers (not flags) with or
+    without missing values (a float column, NaN where missing), only missing values (an object column of
+    None), or text without missing values — the frame's inference is then known (tested); None otherwise."""
+    out = {}
+    for name, values in zip(_DET_NAMES, zip(*rows)):
+        kinds = {type(v) for v in values}
+        if kinds <= {int, float}:
+            out[name] = (True, np.asarray(values, dtype=float))
+        elif kinds == {type(None)}:
+            out[name] = (False, np.asarray(values, dtype=object))
+        elif kinds <= {int, float, type(None)}:
+            out[name] = (True, np.array([np.nan if v is None else v for v in values], dtype=float))
+        elif kinds == {str}:
+            out[name] = (False, np.asarray(values, dtype=object))
+        else:
+            return None
+    return out
+
+
+def _detection_rows(packets, poses, width_px: int):
+    """(the packet of each detection, one tuple of :data:`_DET_NAMES` a detection)."""
     from boresight.io.vmti import decode_vmti
 
     at, rows = [], []
@@ -468,8 +511,7 @@ def _detections(packets, poses: pd.DataFrame, width_px: int):
                     vs.system_name or "",
                 )
             )
-    names = ("point", "u_px", "v_px", *(f"vmti_{c}" for c in _VMTI_FIELDS))
-    return np.asarray(at, dtype=np.intp), pd.DataFrame(rows, columns=list(names)) if rows else None
+    return np.asarray(at, dtype=np.intp), rows
 
 
 def _objects_for_int64(base: pd.DataFrame) -> pd.DataFrame:
@@ -498,10 +540,19 @@ def packet_rows(packets, poses, width_px: int, height_px: int) -> pd.DataFrame:
     packets' :func:`packet_poses`, or their :func:`pose_columns` (no frame built at all)."""
     if not packets:
         return expand_points(pd.DataFrame(), width_px, height_px, "all")
-    at, det = _detections(packets, poses, width_px)
-    if det is None:
+    at, rows = _detection_rows(packets, poses, width_px)
+    if not rows:
         frame = poses if isinstance(poses, pd.DataFrame) else pd.DataFrame(poses)
         return expand_points(frame, width_px, height_px, "all")
+    # the detections' columns: straight from their values where the frame's types are known, else the frame's
+    det = _plain_columns(rows)
+    if det is None:
+        frame = pd.DataFrame(rows, columns=list(_DET_NAMES))
+        det = {}
+        for c in _DET_NAMES:
+            x = frame[c]
+            numeric = pd.api.types.is_numeric_dtype(x.dtype) and x.dtype != bool
+            det[c] = (numeric, x.to_numpy(float if numeric else object))
     names, us, vs = _point_pixels(width_px, height_px, "all")
     n, k = len(packets), len(names)
     m = n * k  # the frame's own points come first, then the detections
@@ -510,33 +561,21 @@ def packet_rows(packets, poses, width_px: int, height_px: int) -> pd.DataFrame:
     # concatenation with vmti_rows's (_objects_for_int64) gives them
     cols = {c: _as_array(x)[idx] for c, x in poses.items()}
     cols["point"] = np.concatenate(
-        [np.tile(np.array(names, dtype=object), n), det["point"].to_numpy(object)]
+        [np.tile(np.array(names, dtype=object), n), det["point"][1].astype(object)]
     )
     cols["u_px"] = np.concatenate(
-        [np.tile(np.array(us, dtype=float), n), det["u_px"].to_numpy(float)]
+        [np.tile(np.array(us, dtype=float), n), det["u_px"][1].astype(float)]
     )
     cols["v_px"] = np.concatenate(
-        [np.tile(np.array(vs, dtype=float), n), det["v_px"].to_numpy(float)]
+        [np.tile(np.array(vs, dtype=float), n), det["v_px"][1].astype(float)]
     )
-    for c in det.columns[3:]:  # the detections' own columns: missing (NaN) on the frame's points
-        x = det[c]
-        kind = float if pd.api.types.is_numeric_dtype(x.dtype) and x.dtype != bool else object
-        cols[c] = np.concatenate([np.full(m, np.nan, dtype=kind), x.to_numpy(kind)])
+    own = _DET_NAMES[3:]
+    for c in own:  # the detections' own columns: missing (NaN) on the frame's points
+        numeric, x = det[c]
+        kind = float if numeric else object
+        cols[c] = np.concatenate([np.full(m, np.nan, dtype=kind), x.astype(kind)])
     order = _column_order(list(poses) + ["point", "u_px", "v_px"])
-    return pd.DataFrame({c: cols[c] for c in order + list(det.columns[3:])})
-
-
-_VMTI_FIELDS = (
-    "target_id",
-    "box_u0_px",
-    "box_v0_px",
-    "box_u1_px",
-    "box_v1_px",
-    "confidence_pct",
-    "frame_number",
-    "time",
-    "system",
-)
+    return pd.DataFrame({c: cols[c] for c in order + list(own)})
 
 
 def standalone_vmti_rows(

@@ -316,14 +316,27 @@ def dem_slope(dem: DEM, lat, lon):
     w = np.sqrt(1.0 - E2 * sl2)
     m_radius = A * (1.0 - E2) / w**3  # meridian
     n_radius = A / w  # prime vertical
-    h0, s0 = dem.height(lat, lon)
+    lat, lon = np.broadcast_arrays(lat, lon)
+    # the point and its four neighbours in one call (the heights are point by point: the same numbers as five
+    # calls, with the engine those would choose, and a fifth of the per-call cost — a live packet pays it)
+    steps = ((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))
+    at_lat, at_lon = [lat], [lon]
+    for d, (a, b) in steps:
+        at_lat += [lat + a * d, lat - a * d]
+        at_lon += [lon + b * d, lon - b * d]
+    engine = "numba" if lat.ndim == 1 and lat.size >= 4096 else "numpy"
+    if engine == "numba":
+        hs, ss = dem.height(np.concatenate(at_lat), np.concatenate(at_lon), engine)
+        hs, ss = hs.reshape(5, -1), ss.reshape(5, -1)
+    else:
+        hs, ss = dem.height(np.stack(at_lat), np.stack(at_lon), engine)
+    h0, s0 = hs[0], ss[0]
     cell = _cell_gradient(
         dem, lat, lon
     )  # (∂h/∂lat, ∂h/∂lon) per radian, always defined where s0 ok
     grads = []
-    for k, (d, axis_shift) in enumerate(((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))):
-        hp, sp = dem.height(lat + axis_shift[0] * d, lon + axis_shift[1] * d)
-        hm, sm = dem.height(lat - axis_shift[0] * d, lon - axis_shift[1] * d)
+    for k, (d, _) in enumerate(steps):
+        hp, sp, hm, sm = hs[1 + 2 * k], ss[1 + 2 * k], hs[2 + 2 * k], ss[2 + 2 * k]
         okp, okm = sp == st.OK, sm == st.OK
         g = np.where(
             okp & okm,
