@@ -153,9 +153,28 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames, rows_first: bo
     return rot, centre
 
 
+#: the latest sensors' packed constants: id → (weak reference to the sensor, array)
+_PACKED: dict = {}
+
+
 def pack_sensor(sensor: SensorModel) -> np.ndarray:
     """Every constant of the rotation chain in one float64 array at the named indices ``P_*`` of
-    :mod:`boresight._chain_kernel` — the one input the compiled chain and Jacobian kernels share."""
+    :mod:`boresight._chain_kernel` — the one input the compiled chain and Jacobian kernels share.  A sensor
+    model is immutable: its array is computed once and kept while the sensor lives (the kernels only read it;
+    a live packet or a clicked pixel locates with the same sensor many times)."""
+    import weakref
+
+    hit = _PACKED.get(id(sensor))
+    if hit is not None and hit[0]() is sensor:
+        return hit[1]
+    out = _pack_sensor(sensor)
+    if len(_PACKED) >= 64:  # a calibration makes a sensor an iteration: keep the latest only
+        _PACKED.clear()
+    _PACKED[id(sensor)] = (weakref.ref(sensor), out)
+    return out
+
+
+def _pack_sensor(sensor: SensorModel) -> np.ndarray:
     from boresight._chain_kernel import (
         P_AZEL,
         P_BIAS,
