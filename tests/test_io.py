@@ -313,3 +313,37 @@ def test_sensor_file_writes_short_arrays_on_one_line(tmp_path):
     assert "lever_arm_m = [0.4, 0.2, -1.5]\n" in text
     assert "principal_point_offset_px = [12.0, -8.0]\n" in text
     assert read_sensor(tmp_path / "s.toml").value("lever_arm").tolist() == [0.4, 0.2, -1.5]
+
+
+def test_column_arrays_read_as_to_numpy_gives_them():
+    """column_numpy(table, name, dtype) is table[name].to_numpy(dtype) (float: missing as NaN) for every kind of
+    column a frame holds — numbers with NaN, Int64 with NA, text with a missing cell, objects, flags — and a
+    name that is not unique falls back to the frame's own indexing."""
+    import pandas as pd
+
+    from boresight.io.columns import column_numpy
+
+    t = pd.DataFrame(
+        {
+            "f": [1.5, np.nan, -0.0],
+            "i": pd.array([1, None, 3], dtype="Int64"),
+            "s": ["a", None, "c"],
+            "o": np.array([None, 2, "x"], dtype=object),
+            "b": [True, False, True],
+            "n": np.array([None, None, None], dtype=object),
+        }
+    )
+    for c in t.columns:
+        for dtype in (None, object, float):
+            if dtype is float and c in ("s", "o", "n"):
+                continue
+            want = (
+                t[c].to_numpy(dtype=dtype, na_value=np.nan)
+                if dtype is float
+                else t[c].to_numpy(dtype=dtype)
+            )
+            got = column_numpy(t, c, dtype)
+            assert got.dtype == want.dtype, (c, dtype)
+            assert [repr(x) for x in got] == [repr(x) for x in want], (c, dtype)
+    dup = pd.DataFrame([[1.0, 2.0]], columns=["a", "a"])
+    np.testing.assert_array_equal(column_numpy(dup, "a"), dup["a"].to_numpy())

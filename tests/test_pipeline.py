@@ -115,7 +115,8 @@ _SEEN: set = set()
 
 
 class _Recording(pd.DataFrame):
-    """A frame that notes every column read by name (a regression guard for ``columns_read``)."""
+    """A frame that notes every column read by name or through its array (a regression guard for
+    ``columns_read``)."""
 
     @property
     def _constructor(self):
@@ -127,6 +128,10 @@ class _Recording(pd.DataFrame):
         elif isinstance(key, list):
             _SEEN.update(k for k in key if isinstance(k, str))
         return super().__getitem__(key)
+
+    def _get_column_array(self, i):  # what boresight.io.columns reads a column by
+        _SEEN.add(self.columns[i])
+        return super()._get_column_array(i)
 
 
 def test_locate_reads_only_columns_read(kit):

@@ -24,6 +24,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from boresight.errors import InputError
+from boresight.io.columns import column_array, column_numpy
 from boresight.io.csv_blocks import DEFAULT_CHUNK_ROWS, RowError, read_csv_chunks, text_errors
 from boresight.sensor import Frames, SensorModel
 
@@ -197,11 +198,16 @@ def numeric_column(
     n = len(table)
     if f.name not in table.columns:
         return np.full(n, np.nan)
-    text = table[f.name]
-    numeric = pd.api.types.is_numeric_dtype(text.dtype) and not pd.api.types.is_bool_dtype(
-        text.dtype
+    cells = column_array(
+        table, f.name
+    )  # the frame's own array (no Series: a live packet reads ~20)
+    numeric = pd.api.types.is_numeric_dtype(cells.dtype) and not pd.api.types.is_bool_dtype(
+        cells.dtype
     )
-    values = text.to_numpy(dtype=float, na_value=np.nan) if numeric else _parse_floats(text)
+    # a copy, as to_numpy(na_value=…) gives: the frame's array is never handed on
+    values = (
+        np.array(column_numpy(table, f.name, float)) if numeric else _parse_floats(table[f.name])
+    )
     with np.errstate(invalid="ignore"):
         if f.positive:
             bad = ~(values > 0)
@@ -209,7 +215,7 @@ def numeric_column(
             bad = ~((values >= f.lo) & (values <= f.hi))
     if np.any(bad):
         idx = np.flatnonzero(bad)
-        raw = text.iloc[idx]
+        raw = table[f.name].iloc[idx]
         if numeric:  # a typed (Parquet) column: a missing value is a null
             empty = raw.isna().to_numpy()
             raw = raw.astype(str)
@@ -308,12 +314,12 @@ def klv_rows(table: pd.DataFrame, first_row: int):
     n = len(table)
     if "klv_status" not in table.columns:
         return np.zeros(n, dtype=bool), []
-    column = table["klv_status"]
-    if pd.api.types.is_string_dtype(column.dtype) and bool(
-        (column.to_numpy(dtype=object) == "ok").all()
+    cells = column_array(table, "klv_status")
+    if pd.api.types.is_string_dtype(cells.dtype) and bool(
+        (column_numpy(table, "klv_status", object) == "ok").all()
     ):
         return np.zeros(n, dtype=bool), []  # every pose usable (a live packet): nothing to say
-    status = column.astype(str).str.strip().to_numpy(dtype=object)
+    status = table["klv_status"].astype(str).str.strip().to_numpy(dtype=object)
     gap = status == "klv_gap"
     problem = (
         table["klv_problem"].astype(str).to_numpy(dtype=object)

@@ -15,6 +15,7 @@ from xml.sax.saxutils import quoteattr
 
 import pandas as pd
 
+from boresight.io.columns import column_numpy
 from boresight.io.products import CE90_PER_SIGMA, COT_UNKNOWN, LE90_PER_SIGMA
 
 __all__ = ["packet_events", "CORNERS"]
@@ -77,7 +78,7 @@ def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float =
     """The CoT events of one packet's located rows (rows whose ``klv_status`` or ``status`` is not ok give
     none; no time stamp, no events)."""
     # only what the events read, as plain arrays (to_dict of the whole table costs ~5 ms a packet)
-    arrays = {c: table[c].to_numpy(dtype=object) for c in COLUMNS if c in table.columns}
+    arrays = {c: column_numpy(table, c, object) for c in COLUMNS if c in table.columns}
     n = len(table)
     records = [{c: a[i] for c, a in arrays.items()} for i in range(n)]
     rows = [r for r in records if r.get("klv_status") == "ok"]

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from boresight.errors import BoresightWarning, InputError
+from boresight.io.columns import column_numpy
 from boresight.io.klv import decode_stream
 from boresight.io.klv_frames import packet_families, packet_rows, pose_columns, sensor_for_klv
 from boresight.io.vmti import VMTI_KEY
@@ -393,7 +394,7 @@ class PacketLocator:
     def _monitor(self, packet: LocatedPacket) -> None:
         """Our frame centre against the KLV's (tags 23–25), in metres and % of the slant range."""
         t = packet.rows
-        point, status = t["point"].to_numpy(dtype=object), t["status"].to_numpy(dtype=object)
+        point, status = column_numpy(t, "point", object), column_numpy(t, "status", object)
         at = np.flatnonzero((point == "centre") & (status == "ok"))
         if at.size == 0:
             return
@@ -401,8 +402,8 @@ class PacketLocator:
         if "klv_frame_center_lat_deg" not in t or "klv_frame_center_lon_deg" not in t:
             return
         try:
-            lat = float(t["klv_frame_center_lat_deg"].to_numpy()[i])
-            lon = float(t["klv_frame_center_lon_deg"].to_numpy()[i])
+            lat = float(column_numpy(t, "klv_frame_center_lat_deg")[i])
+            lon = float(column_numpy(t, "klv_frame_center_lon_deg")[i])
         except (TypeError, ValueError):
             return
         if not (math.isfinite(lat) and math.isfinite(lon)):
@@ -412,7 +413,8 @@ class PacketLocator:
 
             self._geod = Geod(ellps="WGS84")
         ours = [
-            float(t[c].to_numpy()[i]) for c in ("target_lon_deg", "target_lat_deg", "slant_range_m")
+            float(column_numpy(t, c)[i])
+            for c in ("target_lon_deg", "target_lat_deg", "slant_range_m")
         ]
         _, _, d = self._geod.inv(ours[0], ours[1], lon, lat)
         pct = 100.0 * d / ours[2]

@@ -204,10 +204,11 @@ class LiveService:
         # packets in one frame)
         if self.log is not None:
             self.log.append(packet)
-        times = t.get("klv_precision_time_us")
-        if times is not None and len(times):
+        if "klv_precision_time_us" in t.columns and len(t):
+            from boresight.io.columns import column_numpy
+
             try:
-                s.klv_times_us.append(float(times.iloc[0]))
+                s.klv_times_us.append(float(column_numpy(t, "klv_precision_time_us", object)[0]))
             except (TypeError, ValueError):
                 pass
 
