@@ -946,3 +946,55 @@ def test_live_rows_then_full_tables_equal_the_whole_table_located(kit):
     # the same columns (a run's VMTI columns stand before the located ones: the log orders them so anyway)
     assert sorted(one.columns) == sorted(each.columns)
     pd.testing.assert_frame_equal(one, each[list(one.columns)], check_exact=True, check_dtype=False)
+
+
+def test_live_several_sources_in_one_process(kit, batch, tmp_path):
+    """Two streams in one `boresight live`: each read and located on its own under its own --name (the events'
+    uids), the rows of both in one log with a first column `stream`, each stream's rows those of the batch
+    commands; names are checked (one a SOURCE or one for all, never the same twice)."""
+    log = tmp_path / "two.csv"
+    r = CliRunner().invoke(main, ["live", str(kit / "flight.ts"), str(kit / "flight.ts"), "--height-from",
+                                  "klv_frame_center_h_msl_m", "--log", str(log), "--name", "uav"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    got = pd.read_csv(log)
+    assert list(got.columns[:2]) == ["stream", "frame_id"]
+    assert got["stream"].value_counts().to_dict() == {"uav-1": 284, "uav-2": 284}
+    for name in ("uav-1", "uav-2"):
+        m = compare_log(got[got["stream"] == name].drop(columns="stream"), batch)
+        assert len(m) == len(batch)
+    assert "2 streams, 100 packets" in r.output
+    for names, why in (
+        (["a", "b", "c"], "3 names for 2 sources"),
+        (["a", "a"], "one name a stream"),
+    ):
+        args = ["live", str(kit / "flight.ts"), str(kit / "flight.ts"), "--height", "800"]
+        r = CliRunner().invoke(main, args + [x for n in names for x in ("--name", n)])
+        assert r.exit_code == 2 and why in r.output, r.output
+
+
+def test_live_two_udp_streams_at_once(kit, batch, tmp_path):
+    """Two senders on two loopback ports at the same time, one process: both streams' SPI events arrive under
+    their own names, each equal to the batch centre of its time."""
+    rx = Receiver()
+    ports = [free_port(), free_port()]
+    live = Live(*(f"udp://{LOOPBACK}:{p}" for p in ports), "--height-from", "klv_frame_center_h_msl_m",
+                "--cot", f"udp://{LOOPBACK}:{rx.port}", "--name", "east", "--name", "west")  # fmt: skip
+    try:
+        live.wait_for("listening")
+        time.sleep(0.5)
+        chunks = datagrams((kit / "flight.ts").read_bytes())
+        senders = [threading.Thread(target=send, args=(chunks, p, 4.0)) for p in ports]
+        for t in senders:
+            t.start()
+        for t in senders:
+            t.join()
+        time.sleep(1.5)
+        assert live.stop() == 0, live.stderr
+    finally:
+        rx.close()
+        live.proc.kill()
+    for name in ("east", "west"):
+        mine = [e for e in rx.events if f'uid="{name}-' in e]
+        spi = assert_spi_matches(mine, batch)
+        assert len(spi) >= 49, live.stderr
+    assert "2 streams" in live.stderr and "Traceback" not in live.stderr

@@ -17,7 +17,7 @@ from boresight.cli._common import (
 
 
 @click.command("live")
-@click.argument("source")
+@click.argument("sources", metavar="SOURCE...", nargs=-1, required=True)
 @click.option("--sensor", "sensor_path", default=None, type=click.Path(exists=True, dir_okay=False),
               help="Sensor TOML; default: an az-el sensor from the stream's field of view and the video's size.")  # fmt: skip
 @surface_cli_options("packet")
@@ -45,9 +45,9 @@ from boresight.cli._common import (
     default=None,
     help="Append every located row to this .csv, .gpkg or .parquet (a dataset directory).",
 )
-@click.option(
-    "--name", default="boresight", show_default=True, help="Callsign and uid prefix of the events."
-)
+@click.option("--name", "names", multiple=True,
+              help="Callsign and uid prefix of the events [default: boresight]; with several SOURCEs one "
+              "--name each, or one NAME for NAME-1, NAME-2, …")  # fmt: skip
 @click.option("--stale-s", type=click.FloatRange(min=0.1), default=5.0, show_default=True,
               help="Events go stale this long after their packet's time.")  # fmt: skip
 @click.option("--realtime", is_flag=True, help="Replay a file at the pace of its PTS.")
@@ -87,14 +87,18 @@ def command(**o):
     SOURCE is udp://HOST:PORT, udp://@GROUP:PORT (multicast), tcp://HOST:PORT, rtp://…, a file (--realtime
     replays it at its own pace) or - (stdin).  Each KLV packet's frame centre, four corners and VMTI
     detections are located with CE90/LE90 as `klv` + `locate` would; CoT events (platform, SPI, footprint,
-    targets) go to every --cot destination, the rows to --log.  SIGINT/SIGTERM: flush and exit 0.
+    targets) go to every --cot destination, the rows to --log.  Several SOURCEs: each read and located on
+    its own (its own sensor from its own stream unless --sensor), under its own --name, the rows of all in one
+    log with a first column `stream`.  SIGINT/SIGTERM: flush and exit 0.
     """
     from boresight.live.outputs import Destination, LiveLog
-    from boresight.live.service import LiveService
+    from boresight.live.service import LiveService, Stream
     from boresight.live.source import Source
 
     with fail_on_input_errors():
-        locator = _locator(o)
+        names = _names(o["names"], o["sources"])
+        if o["sources"].count("-") > 1:
+            raise click.UsageError("standard input (-) can be one SOURCE only")
         tls = {k: o[f"tls_{k}"] for k in ("cert", "key", "ca", "p12")} | {
             "password": o["p12_password"]
         }
@@ -103,12 +107,20 @@ def command(**o):
         dests = [Destination(u, ttl=o["cot_ttl"], interface=o["cot_interface"], tls=tls,
                              protocol=o["cot_protocol"], on_event=on_event) for u in o["cot_urls"]]  # fmt: skip
         log = LiveLog(o["log_path"]) if o["log_path"] else None
-        source = Source(o["source"], interface=o["interface"], timeout_s=o["timeout_s"],
-                        realtime=o["realtime"], on_event=on_event)  # fmt: skip
+        streams, surface = [], surface_options(o)  # one surface (one DEM held) for every stream
+        for url, name in zip(o["sources"], names):
+            said = (
+                (lambda kind, text, n=name: say(f"live: {n}: {kind}: {text}"))
+                if len(names) > 1
+                else on_event
+            )
+            source = Source(url, interface=o["interface"], timeout_s=o["timeout_s"],
+                            realtime=o["realtime"], on_event=said)  # fmt: skip
+            streams.append(Stream(source, _locator(o, surface), name))
         tty = sys.stderr.isatty()
         status = (lambda line: click.echo("\r" + line, err=True, nl=False)) if tty else say
-        service = LiveService(source, locator, destinations=[d.start() for d in dests], log=log,
-                              name=o["name"], stale_s=o["stale_s"], status=status,
+        service = LiveService(streams=streams, destinations=[d.start() for d in dests], log=log,
+                              stale_s=o["stale_s"], status=status,
                               status_every_s=1.0 if tty else o["status_every_s"], say=say,
                               freeze_gc=True)  # fmt: skip
         with _stopping(service):
@@ -116,12 +128,28 @@ def command(**o):
         say(("\n" if tty else "") + service.status_line())
 
 
-def _locator(o):
+def _names(given, sources) -> list[str]:
+    """One event name a source: the given ones, one each; one NAME for NAME-1, NAME-2, …; else boresight."""
+    if len(set(given)) < len(given):
+        raise click.BadParameter(f"{', '.join(given)}: one name a stream (they are the events' uids)",
+                                 param_hint="--name")  # fmt: skip
+    if len(given) == len(sources):
+        return list(given)
+    if len(given) > 1:
+        raise click.BadParameter(
+            f"{len(given)} names for {len(sources)} sources: give one --name a SOURCE, or one for all",
+            param_hint="--name",
+        )
+    base = given[0] if given else "boresight"
+    return [base] if len(sources) == 1 else [f"{base}-{k + 1}" for k in range(len(sources))]
+
+
+def _locator(o, surface):
     from boresight.io import read_sensor
     from boresight.live.locator import PacketLocator
 
     return PacketLocator(
-        surface_options(o),
+        surface,
         sensor=read_sensor(o["sensor_path"]) if o["sensor_path"] else None,
         refraction=atmosphere_from(
             o["refraction"], o["surface_pressure_hpa"], o["surface_temperature_k"]

@@ -239,11 +239,12 @@ class LiveLog:
         self._fd = None
         self._lock = threading.Lock()
 
-    def append(self, rows) -> None:
+    def append(self, rows, stream: str | None = None) -> None:
         """Rows to log at the next flush: a frame, or a :class:`~boresight.live.locator.LocatedPacket` (its full
-        rows built then, with the other packets', in one frame)."""
+        rows built then, with the other packets', in one frame); *stream*: the name of the stream they came
+        from, written in a first column ``stream`` (a service reading several streams gives it)."""
         with self._lock:
-            self.pending.append(rows)
+            self.pending.append((rows, stream))
 
     def _header(self, table: pd.DataFrame) -> list[str]:
         """The first rows' columns, with the VMTI and ST 0102 security columns whether or not they came yet
@@ -263,7 +264,19 @@ class LiveLog:
             return
         from boresight.live.locator import packet_tables
 
-        table = packet_tables(pending)  # runs of located packets built one frame each
+        # each stream's runs of located packets built one frame each, its name in a first column
+        parts, at = [], 0
+        while at < len(pending):
+            stream, end = pending[at][1], at
+            while end < len(pending) and pending[end][1] == stream:
+                end += 1
+            part = packet_tables([rows for rows, _ in pending[at:end]])
+            if stream is not None:  # a copy: the packets' own frames stay as they are
+                part = part.copy(deep=False)
+                part.insert(0, "stream", stream)
+            parts.append(part)
+            at = end
+        table = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
         if self.columns is None:
             self.columns = self._header(table)
             # a column's type is fixed by the first rows that carry it: numbers where they are numbers

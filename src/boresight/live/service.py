@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-__all__ = ["LiveService", "LiveStats", "BATCH"]
+__all__ = ["LiveService", "LiveStats", "Stream", "BATCH"]
 
 #: the most queued packets located as one chunk
 BATCH = 32
@@ -32,18 +32,31 @@ class LiveStats:
     started: float = field(default_factory=time.monotonic)
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=2000))
     klv_times_us: deque = field(default_factory=lambda: deque(maxlen=20000))
+    #: the other streams' time stamps (stream index → deque), when a service reads several
+    stream_times_us: dict = field(default_factory=dict)
+
+    def times_of(self, k: int) -> deque:
+        """Stream *k*'s latest KLV time stamps (µs)."""
+        if k == 0:
+            return self.klv_times_us
+        return self.stream_times_us.setdefault(k, deque(maxlen=20000))
 
     def loss(self) -> float:
         """Estimated fraction of KLV packets lost: the packets the time stamps' median period says were sent
-        between the first and the last received, against those received (NaN before 3 packets)."""
-        t = np.array(sorted(set(self.klv_times_us)), dtype=float)
-        if t.size < 3:
+        between the first and the last received, against those received (NaN before 3 packets), over every
+        stream."""
+        received = expected = 0.0
+        for times in (self.klv_times_us, *self.stream_times_us.values()):
+            t = np.array(sorted(set(times)), dtype=float)
+            if t.size < 3:
+                continue
+            period = np.median(np.diff(t))
+            if period > 0:
+                received += t.size
+                expected += (t[-1] - t[0]) / period + 1
+        if not expected:
             return math.nan
-        period = np.median(np.diff(t))
-        if not period > 0:
-            return math.nan
-        expected = (t[-1] - t[0]) / period + 1
-        return float(max(0.0, 1.0 - t.size / expected))
+        return float(max(0.0, 1.0 - received / expected))
 
     def latency(self, destinations=()) -> tuple[float, float, float]:
         """p50/p95/p99 ms from a packet's arrival to its events on the wire (to the log without
@@ -57,15 +70,29 @@ class LiveStats:
         return float(p[0]), float(p[1]), float(p[2])
 
 
+@dataclass
+class Stream:
+    """One source of a service: a :class:`~boresight.live.source.Source`, the
+    :class:`~boresight.live.locator.PacketLocator` of its packets, and the name (callsign, uid prefix) its
+    events carry."""
+
+    source: object
+    locator: object
+    name: str = "boresight"
+
+
 class LiveService:
     """Run *source* (a :class:`~boresight.live.source.Source`) through *locator* (a
-    :class:`~boresight.live.locator.PacketLocator`) to *destinations* and *log*."""
+    :class:`~boresight.live.locator.PacketLocator`) to *destinations* and *log* — or several *streams*
+    (:class:`Stream`), each read by a thread of its own and located by its own locator, the events of all of
+    them to the same destinations and the rows to the same log (with a ``stream`` column, the stream's name)."""
 
     def __init__(
         self,
-        source,
-        locator,
+        source=None,
+        locator=None,
         *,
+        streams=None,
         destinations=(),
         log=None,
         name: str = "boresight",
@@ -76,45 +103,53 @@ class LiveService:
         say: Callable[[str], None] | None = None,
         freeze_gc: bool = False,
     ):
-        self.source, self.locator = source, locator
+        self.streams = list(streams) if streams else [Stream(source, locator, name)]
+        self.source, self.locator = self.streams[0].source, self.streams[0].locator
         #: after the first located packet, gc.freeze() what the process holds (the command does; a program that
         #: embeds the service decides for its own process)
         self.freeze_gc = freeze_gc
         self.destinations, self.log = list(destinations), log
         self.name, self.stale_s = name, stale_s
-        self.queue: deque = deque(maxlen=queue_size)
+        self.queue: deque = deque(maxlen=queue_size * len(self.streams))
         self.stats = LiveStats()
         self.status, self.status_every_s = status, status_every_s
         self.say = say or (lambda text: None)
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._reader_done = threading.Event()
+        self._readers_left = len(self.streams)
+        self._reader_lock = threading.Lock()
         self._reader_error: BaseException | None = None
         self._said_problems = 0
 
     def stop(self) -> None:
         self._stop.set()
-        self.source.stop()
+        for stream in self.streams:
+            stream.source.stop()
         self._wake.set()
 
-    def _read(self) -> None:
+    def _read(self, k: int) -> None:
         # a file read as fast as it can be waits for the locating (no packet of it is lost); a stream as it
         # arrives, or a file replayed in real time, never waits: the oldest queued packet is dropped, counted
-        wait = not self.source.network and not self.source.realtime
+        source = self.streams[k].source
+        wait = not source.network and not source.realtime
         try:
-            for unit in self.source.units():
+            for unit in source.units():
                 while wait and len(self.queue) == self.queue.maxlen and not self._stop.is_set():
                     time.sleep(0.002)
                 if len(self.queue) == self.queue.maxlen:
                     self.stats.queue_dropped += 1
-                self.queue.append(unit)
+                self.queue.append((k, unit))
                 self._wake.set()
                 if self._stop.is_set():
                     break
         except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
             self._reader_error = exc
         finally:
-            self._reader_done.set()
+            with self._reader_lock:
+                self._readers_left -= 1
+                if self._readers_left == 0:
+                    self._reader_done.set()
             self._wake.set()
 
     def run(self) -> LiveStats:
@@ -138,8 +173,9 @@ class LiveService:
         threads = numba.get_num_threads()
         numba.set_num_threads(1)
         frozen = not self.freeze_gc
-        reader = threading.Thread(target=self._read, name="live reader", daemon=True)
-        reader.start()
+        for k in range(len(self.streams)):
+            name = "live reader" + (f" {k + 1}" if len(self.streams) > 1 else "")
+            threading.Thread(target=self._read, args=(k,), name=name, daemon=True).start()
         last_flush = last_status = time.monotonic()
         try:
             while True:
@@ -178,24 +214,32 @@ class LiveService:
                 gc.unfreeze()  # a frozen heap at exit crashed the interpreter's teardown 1 time in 10
         return self.stats
 
-    def _many(self, units, packet_events) -> None:
+    def _many(self, items, packet_events) -> None:
+        """Queued ``(stream, unit)`` items: each stream's units located as one chunk, in order."""
         s = self.stats
-        s.packets += len(units)
-        loc = self.locator
-        if loc.job is None and not loc.size_given and self.source.video_size:
-            loc.width_px, loc.height_px = self.source.video_size
-        located = loc.locate_many([(u.data, u.pts_s, u.arrived) for u in units])
-        new = loc.problems[self._said_problems :]
-        for text in new[:5] if self._said_problems < 20 else []:
-            self.say(f"ERROR: {text}")
-        self._said_problems = s.problems = len(loc.problems)
-        for packet in located:
-            self._send(packet, packet_events)
+        s.packets += len(items)
+        for k in dict.fromkeys(k for k, _ in items):
+            stream = self.streams[k]
+            loc, source = stream.locator, stream.source
+            if loc.job is None and not loc.size_given and source.video_size:
+                loc.width_px, loc.height_px = source.video_size
+            units = [u for j, u in items if j == k]
+            before = len(loc.problems)
+            located = loc.locate_many([(u.data, u.pts_s, u.arrived) for u in units])
+            new = loc.problems[before:]
+            label = f"{stream.name}: " if len(self.streams) > 1 else ""
+            for text in new[: max(0, min(5, 20 - self._said_problems))]:
+                self.say(f"ERROR: {label}{text}")
+            self._said_problems += len(new)
+            s.problems = sum(len(x.locator.problems) for x in self.streams)
+            for packet in located:
+                self._send(packet, packet_events, k)
 
-    def _send(self, packet, packet_events) -> None:
+    def _send(self, packet, packet_events, k: int) -> None:
+        stream = self.streams[k]
         s, t = self.stats, packet.rows
         s.located += 1
-        events = [e.encode("utf-8") for e in packet_events(t, self.name, self.stale_s)]
+        events = [e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s)]
         for d in self.destinations:
             d.put_many(events, packet.arrived)
         s.events += len(events)
@@ -203,12 +247,12 @@ class LiveService:
         # after the events are away: the log takes the packet (its full rows are built at the flush, many
         # packets in one frame)
         if self.log is not None:
-            self.log.append(packet)
+            self.log.append(packet, stream.name if len(self.streams) > 1 else None)
         if "klv_precision_time_us" in t.columns and len(t):
             from boresight.io.columns import column_numpy
 
             try:
-                s.klv_times_us.append(float(column_numpy(t, "klv_precision_time_us", object)[0]))
+                s.times_of(k).append(float(column_numpy(t, "klv_precision_time_us", object)[0]))
             except (TypeError, ValueError):
                 pass
 
@@ -217,10 +261,16 @@ class LiveService:
         elapsed = max(1e-9, time.monotonic() - s.started)
         p50, p95, _ = s.latency(self.destinations)
         dropped = s.queue_dropped + sum(d.dropped for d in self.destinations)
-        c = self.locator.consistency
-        consistency = (
-            f"{c.last_pct:.2f} % ({c.last_m:.0f} m)" if math.isfinite(c.last_pct) else "n/a"
-        )
+        several = len(self.streams) > 1
+        figures = []
+        for x in self.streams:  # each stream's latest (the worst first when there are several)
+            c = x.locator.consistency
+            if math.isfinite(c.last_pct):
+                label = f"{x.name} " if several else ""
+                figures.append((c.last_pct, f"{label}{c.last_pct:.2f} % ({c.last_m:.0f} m)"))
+        consistency = ", ".join(t for _, t in sorted(figures, reverse=True)) or "n/a"
+        corrupt = sum(x.source.corrupt_packets for x in self.streams)
+        count = f"{len(self.streams)} streams, " if several else ""
         down = [
             f"{d.url} ({len(d.queue)} events undelivered)"
             for d in self.destinations
@@ -228,8 +278,8 @@ class LiveService:
         ]
         loss = s.loss()
         return (
-            f"live: {s.packets} packets ({s.packets / elapsed:.1f}/s), loss ≈ "
+            f"live: {count}{s.packets} packets ({s.packets / elapsed:.1f}/s), loss ≈ "
             f"{'n/a' if math.isnan(loss) else f'{loss:.1%}'}, latency p50 {p50:.1f} ms p95 {p95:.1f} ms, "
-            f"dropped {dropped}, problems {s.problems}, corrupt video {self.source.corrupt_packets}, "
+            f"dropped {dropped}, problems {s.problems}, corrupt video {corrupt}, "
             f"consistency {consistency}" + (f", down: {', '.join(down)}" if down else "")
         )
