@@ -6,10 +6,13 @@ to 30 packets/s, each with a nested ST 0903 set of 20 detections, muxed with a 3
 sent over loopback UDP (7 × 188-byte datagrams, paced uniformly over the stream's duration).  Everything goes
 to 127.0.0.1 only.  Goal (issue 24): p95 ≤ 20 ms, p99 ≤ 33 ms (one frame).
 
+With --streams N, N such streams at once (N senders, each a frame's N-th later than the one before, to N
+ports), one `boresight live` reading them all: how many streams one process holds (goal ≥ 8).
+
 With --rss-minutes M, also: M minutes of that stream replayed as fast as it is located (a file, not paced), the
 process's RSS sampled every second — is it flat?
 
-Run:  python benchmarks/bench_live.py [--seconds 20] [--rss-minutes 5] [--keep DIR]
+Run:  python benchmarks/bench_live.py [--seconds 20] [--streams N] [--rss-minutes 5] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -139,6 +142,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--keep", type=Path, default=None)
     ap.add_argument("--rss-minutes", type=float, default=0.0)
+    ap.add_argument("--streams", type=int, default=1,
+                    help="this many senders at once, to as many ports, one `boresight live` reading them all")  # fmt: skip
     a = ap.parse_args()
     if a.rss_minutes:
         rss(a.rss_minutes, a.keep)
@@ -155,12 +160,16 @@ def main() -> None:
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.2)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    received: dict[str, float] = {}
-    last: dict[str, float] = {}
-    count: dict[str, int] = {}
+    ports = []
+    for _ in range(a.streams):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            ports.append(probe.getsockname()[1])
+    names = ["bench"] if a.streams == 1 else [f"bench-{k + 1}" for k in range(a.streams)]
+    # (stream name, packet time stamp) → arrival of its SPI / of its last event, events counted
+    received: dict[tuple, float] = {}
+    last: dict[tuple, float] = {}
+    count: dict[tuple, int] = {}
     stop = False
 
     # the kernel's arrival time of each datagram (SO_TIMESTAMPNS, CLOCK_REALTIME): no GIL or scheduling delay
@@ -181,16 +190,21 @@ def main() -> None:
                     t = sec + ns * 1e-9
             text = data.decode()
             stamp = re.search(r'time="([^"]+)"', text).group(1)
+            uid = re.search(r'uid="([^"]+)"', text).group(1)
+            key = (
+                next(n for n in names if uid.startswith(n + "-")) if a.streams > 1 else "bench",
+                stamp,
+            )
             if 'type="b-m-p-s-p-i"' in text:
-                received.setdefault(stamp, t)
-            last[stamp] = t  # every event of a packet carries its time stamp: the packet's last one
-            count[stamp] = count.get(stamp, 0) + 1
+                received.setdefault(key, t)
+            last[key] = t  # every event of a packet carries its time stamp: the packet's last one
+            count[key] = count.get(key, 0) + 1
 
     threading.Thread(target=receive, daemon=True).start()
     live = subprocess.Popen(
-        [sys.executable, "-m", "boresight", "live", f"udp://127.0.0.1:{port}", "--dem", str(d / "dem.tif"),
-         "--dem-datum", "egm96", "--cot", f"udp://127.0.0.1:{rx.getsockname()[1]}", "--name", "bench",
-         "--status-every-s", "5"],
+        [sys.executable, "-m", "boresight", "live", *(f"udp://127.0.0.1:{p}" for p in ports), "--dem",
+         str(d / "dem.tif"), "--dem-datum", "egm96", "--cot", f"udp://127.0.0.1:{rx.getsockname()[1]}",
+         "--name", "bench", "--status-every-s", "5"],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     lines: list[str] = []
@@ -198,40 +212,61 @@ def main() -> None:
     while not any("listening" in x for x in lines):
         time.sleep(0.05)
     time.sleep(0.5)
-    sent_at = np.zeros(len(chunks))
+    sent_at = np.zeros((a.streams, len(chunks)))
     duration = len(stamps) / RATE_HZ
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-        t0 = time.perf_counter()
-        for k, c in enumerate(chunks):
-            ahead = t0 + k * duration / len(chunks) - time.perf_counter()
-            if ahead > 0:
-                time.sleep(
-                    ahead
-                )  # paced by sleeping: a busy loop would take a core from the service
-            tx.sendto(c, ("127.0.0.1", port))
-            sent_at[k] = time.time()
+
+    def sender(j):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            t0 = (
+                time.perf_counter() + j / RATE_HZ / a.streams
+            )  # the streams' packets spread over a frame
+            for k, c in enumerate(chunks):
+                ahead = t0 + k * duration / len(chunks) - time.perf_counter()
+                if ahead > 0:
+                    time.sleep(
+                        ahead
+                    )  # paced by sleeping: a busy loop would take a core from the service
+                tx.sendto(c, ("127.0.0.1", ports[j]))
+                sent_at[j, k] = time.time()
+
+    senders = [threading.Thread(target=sender, args=(j,)) for j in range(a.streams)]
+    for t in senders:
+        t.start()
+    for t in senders:
+        t.join()
     time.sleep(2.0)
     live.send_signal(2)
     live.wait(30)
     stop = True
 
-    names = stamps
-    lat = np.array(
-        [received[n] - sent_at[end_datagram[k]] for k, n in enumerate(names) if n in received]
-    )
-    warm = lat[int(RATE_HZ * 2) :]  # the first 2 s: the demuxer's probe and the kernels' first call
-    p = np.percentile(warm * 1e3, [50, 95, 99])
-    print(f"stream: {a.seconds:g} s at {RATE_HZ:g} Hz, {N_TARGETS} VMTI targets a packet, DEM first hit, "
-          f"refraction, CE90/LE90; {len(chunks)} datagrams")  # fmt: skip
-    print(f"SPI events received: {lat.size}/{len(stamps)}")
+    warmup = int(RATE_HZ * 2)  # the first 2 s: the demuxer's probe and the kernels' first call
+    spi, every, first = [], [], []
+    for j, name in enumerate(names):
+        keys = [(name, s) for s in stamps]
+        lat = [
+            (k, received[x] - sent_at[j, end_datagram[k]])
+            for k, x in enumerate(keys)
+            if x in received
+        ]
+        spi += [x for k, x in lat if k >= warmup]
+        first += [x for k, x in lat if k < warmup]
+        every += [
+            last[x] - sent_at[j, end_datagram[k]]
+            for k, x in enumerate(keys)
+            if x in last and k >= warmup
+        ]
+    total = a.streams * len(stamps)
+    p = np.percentile(np.array(spi) * 1e3, [50, 95, 99])
+    print(f"{a.streams} stream(s): {a.seconds:g} s at {RATE_HZ:g} Hz each, {N_TARGETS} VMTI targets a packet, "
+          f"DEM first hit, refraction, CE90/LE90; {len(chunks)} datagrams a stream")  # fmt: skip
+    print(f"SPI events received: {sum(1 for x in received)}/{total}")
     print(f"latency last datagram → CoT received (after the first 2 s): p50 {p[0]:.1f} ms, p95 {p[1]:.1f} ms, "
           f"p99 {p[2]:.1f} ms (goal p95 ≤ 20, p99 ≤ 33)")  # fmt: skip
-    every = np.array([last[n] - sent_at[end_datagram[k]] for k, n in enumerate(names) if n in last])
-    q = np.percentile(every[int(RATE_HZ * 2) :] * 1e3, [50, 95, 99])
-    complete = sum(1 for n in names if count.get(n, 0) == 3 + N_TARGETS)
+    q = np.percentile(np.array(every) * 1e3, [50, 95, 99])
+    complete = sum(1 for x in count.values() if x == 3 + N_TARGETS)
     print(f"latency to a packet's last event (platform, SPI, footprint, {N_TARGETS} VMTI targets; "
-          f"{complete}/{len(names)} packets complete): p50 {q[0]:.1f} ms, p95 {q[1]:.1f} ms, p99 {q[2]:.1f} ms")  # fmt: skip
-    print(f"first 2 s: max {lat[: int(RATE_HZ * 2)].max() * 1e3:.0f} ms")
+          f"{complete}/{total} packets complete): p50 {q[0]:.1f} ms, p95 {q[1]:.1f} ms, p99 {q[2]:.1f} ms")  # fmt: skip
+    print(f"first 2 s: max {max(first) * 1e3:.0f} ms")
     print("".join(lines[-1:]).strip())
 
 

@@ -911,11 +911,13 @@ def test_packets_located_as_one_chunk_equal_one_at_a_time(kit):
 
 
 def test_live_rows_then_full_tables_equal_the_whole_table_located(kit):
-    """A packet is located from the columns the locating, the events and the monitor read (``rows``); its
-    full rows (``table``, built when asked for) equal the whole klv table located as one, value and type; the
-    log's one frame for a run of packets (``packet_tables``) equals their tables concatenated."""
+    """A packet is located from the columns the locating, the events and the monitor read, and keeps them
+    with the located ones as arrays (``columns``, no frame); its full rows (``table``, built when asked for)
+    equal the whole klv table located as one, value and type; the events of the arrays are those of the
+    frame; the log's one frame for a run of packets (``packet_tables``) equals their tables concatenated."""
     from boresight.io.klv import decode_stream
     from boresight.io.klv_frames import packet_rows, pose_columns
+    from boresight.live.cot import packet_events
     from boresight.live.locator import PacketLocator, packet_tables
     from boresight.pipeline import locate_chunk, surface_from
 
@@ -926,18 +928,26 @@ def test_live_rows_then_full_tables_equal_the_whole_table_located(kit):
     loc = PacketLocator(surface, width_px=640, height_px=360)
     got = [loc.locate(u, 0.1 * k, 0.0) for k, u in enumerate(units[:4])]
     got += loc.locate_many([(u, 0.1 * (k + 4), 0.0) for k, u in enumerate(units[4:])])
-    assert len(got) == 12 and len(got[0].rows.columns) < len(got[0].table.columns) - 15
+    assert len(got) == 12 and len(got[0].columns) < len(got[0].table.columns) - 25
     for k, (u, p) in enumerate(zip(units, got)):
         packets = decode_stream(u)[0]
         poses = pose_columns(packets, pts_s=np.array([0.1 * k]), pts_source=np.array(["pts"], object),
                              first_index=k, time_scale="misp")  # fmt: skip
         want = locate_chunk(loc.job, packet_rows(packets, poses, 640, 360)).table
         pd.testing.assert_frame_equal(p.table, want, check_exact=True)
-        # a chunk with a VMTI packet in it gives every packet's rows the VMTI columns (empty where none)
-        common = [c for c in p.rows.columns if c in want.columns]
-        assert p.rows.drop(columns=common).isna().all().all()
-        pd.testing.assert_frame_equal(
-            p.rows[common], want[common], check_exact=True, check_dtype=k < 4
+        # a chunk with a VMTI packet in it gives every packet the VMTI columns (empty where none)
+        for c, values in p.columns.items():
+            if c not in want.columns:
+                assert c.startswith("vmti_") and pd.isna(values).all(), c
+                continue
+            cells = want[c].to_numpy(object)
+            if np.ndim(values) == 0:  # the refraction label: one for every row
+                assert set(cells) == {values}
+                continue
+            assert [repr(x) for x in np.asarray(values, object)] == [repr(x) for x in cells], c
+        assert (
+            packet_events(p.columns, "t") == packet_events(want, "t")
+            and len(packet_events(want, "t")) >= 3
         )
     fresh = PacketLocator(surface, width_px=640, height_px=360)
     again = fresh.locate_many([(u, 0.1 * k, 0.0) for k, u in enumerate(units)])

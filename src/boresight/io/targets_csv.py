@@ -19,7 +19,14 @@ import pyarrow.compute as pc
 
 from boresight import status as st
 
-__all__ = ["LOCATED_COLUMNS", "PROJECTED_COLUMNS", "append_columns", "write_table"]
+__all__ = [
+    "LOCATED_COLUMNS",
+    "PROJECTED_COLUMNS",
+    "append_columns",
+    "computed_columns",
+    "with_columns",
+    "write_table",
+]
 
 LOCATED_COLUMNS = ("target_lat_deg", "target_lon_deg", "target_h_m", "slant_range_m", "status")
 PROJECTED_COLUMNS = ("u_px", "v_px", "slant_range_m", "status")
@@ -49,6 +56,18 @@ def append_columns(
     or one per row) after ``status``, in the same concatenation.
     """
     replaced = [name for name in columns if name in table.columns]
+    return with_columns(
+        table, computed_columns(columns, status_codes, keep_when_not_ok, after)
+    ), replaced
+
+
+def computed_columns(
+    columns: dict[str, np.ndarray],
+    status_codes: np.ndarray,
+    keep_when_not_ok: tuple[str, ...] = (),
+    after: dict | None = None,
+) -> dict:
+    """The columns :func:`append_columns` adds, as arrays (``status`` as names; *after*'s as given)."""
     ok = status_codes == st.OK
     new = {}
     for name, values in columns.items():
@@ -57,13 +76,18 @@ def append_columns(
         new[name] = np.where(mask, _rounded(name, values), np.nan)
     new["status"] = st.names(status_codes)
     new.update(after or {})
-    # same-named columns replaced where they stand; the others appended in one concat (not one by one)
+    return new
+
+
+def with_columns(table: pd.DataFrame, new: dict) -> pd.DataFrame:
+    """*table* with the columns *new* (:func:`computed_columns`): same-named ones replaced where they stand,
+    the others appended in order, in one concatenation (not one by one)."""
+    new = dict(new)
     in_place = [name for name in new if name in table.columns]
     out = table.copy() if in_place else table
     for name in in_place:
         out[name] = new.pop(name)
-    out = pd.concat([out, pd.DataFrame(new, index=table.index)], axis=1)
-    return out, replaced
+    return pd.concat([out, pd.DataFrame(new, index=table.index)], axis=1)
 
 
 def write_table(table: pd.DataFrame, out: IO[str] | None, header: bool) -> None:

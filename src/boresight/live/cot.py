@@ -13,6 +13,7 @@ import datetime as dt
 import math
 from xml.sax.saxutils import quoteattr
 
+import numpy as np
 import pandas as pd
 
 from boresight.io.columns import column_numpy
@@ -74,12 +75,17 @@ def _errors(rec) -> tuple[float, float]:
     return ce, le
 
 
-def packet_events(table: pd.DataFrame, name: str = "boresight", stale_s: float = 5.0) -> list[str]:
-    """The CoT events of one packet's located rows (rows whose ``klv_status`` or ``status`` is not ok give
-    none; no time stamp, no events)."""
+def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[str]:
+    """The CoT events of one packet's located rows — a frame, or its columns as arrays (name → one value a
+    row: :attr:`~boresight.live.locator.LocatedPacket.columns`) — rows whose ``klv_status`` or ``status`` is
+    not ok give none; no time stamp, no events."""
     # only what the events read, as plain arrays (to_dict of the whole table costs ~5 ms a packet)
-    arrays = {c: column_numpy(table, c, object) for c in COLUMNS if c in table.columns}
-    n = len(table)
+    if isinstance(table, pd.DataFrame):
+        arrays = {c: column_numpy(table, c, object) for c in COLUMNS if c in table.columns}
+        n = len(table)
+    else:
+        arrays = {c: np.asarray(table[c], dtype=object) for c in COLUMNS if c in table}
+        n = len(next(iter(arrays.values()))) if arrays else 0
     records = [{c: a[i] for c, a in arrays.items()} for i in range(n)]
     rows = [r for r in records if r.get("klv_status") == "ok"]
     if not rows:

@@ -20,9 +20,16 @@ from boresight.errors import BoresightWarning, InputError
 from boresight.io.columns import column_numpy
 from boresight.io.klv import decode_stream
 from boresight.io.klv_frames import packet_families, packet_rows, pose_columns, sensor_for_klv
+from boresight.io.targets_csv import with_columns
 from boresight.io.vmti import VMTI_KEY
 from boresight.live.cot import COLUMNS as COT_COLUMNS
-from boresight.pipeline.locate import OUTPUT_COLUMNS, LocateJob, columns_read, locate_chunk
+from boresight.pipeline.locate import (
+    OUTPUT_COLUMNS,
+    LocateJob,
+    columns_read,
+    locate_chunk,
+    locate_columns,
+)
 
 __all__ = ["LocatedPacket", "PacketLocator", "Consistency", "VMTI_COLUMNS", "packet_tables"]
 
@@ -59,13 +66,14 @@ class _Origin:
 
 @dataclass(eq=False)
 class LocatedPacket:
-    """One packet located.  :attr:`rows`: what was located and what the events and the consistency monitor
-    read — the pose, pixel and KLV status columns, the point, the VMTI columns and every located column;
-    :attr:`table`: the full rows as the batch commands write them (every klv column + the located ones), built
-    from the packet when first asked for (the log builds many packets' at once: :func:`packet_tables`).  Also
-    the consistency figures of its frame centre, and when it arrived."""
+    """One packet located.  :attr:`columns`: what the events and the consistency monitor read, as arrays
+    (name → one value a row) — the pose, point and KLV status columns, the VMTI target id and every located
+    column (``refraction`` one label); :attr:`table`: the full rows as the batch commands write them (every
+    klv column + the located ones), built from the packet when first asked for (the log builds many packets'
+    at once: :func:`packet_tables`).  Also the consistency figures of its frame centre, and when it
+    arrived."""
 
-    rows: pd.DataFrame
+    columns: dict
     arrived: float
     consistency_m: float = math.nan
     consistency_pct: float = math.nan
@@ -76,8 +84,16 @@ class LocatedPacket:
     def table(self) -> pd.DataFrame:
         """The full rows (``boresight klv --points all`` + ``locate --uncertainty``'s columns)."""
         if self._table is None:
-            self._table = self.rows if self.origin is None else packet_tables([self])
+            self._table = packet_tables([self])
         return self._table
+
+    @classmethod
+    def of_table(cls, table: pd.DataFrame, arrived: float) -> LocatedPacket:
+        """A packet whose full rows are at hand (a standalone VMTI set's)."""
+        columns = {
+            c: column_numpy(table, c) for c in _READ_LIVE | set(OUTPUT_COLUMNS) if c in table
+        }
+        return cls(columns, arrived, _table=table)
 
 
 def _same_run(a: _Origin, b: _Origin) -> bool:
@@ -107,15 +123,11 @@ def packet_tables(packets) -> pd.DataFrame:
             run.clear()
 
     for p in packets:
-        if isinstance(p, pd.DataFrame):  # rows given as they are
+        if isinstance(p, pd.DataFrame) or p._table is not None:  # rows at hand: taken as they are
             close()
-            parts.append(p)
+            parts.append(p if isinstance(p, pd.DataFrame) else p._table)
             continue
         o = p.origin
-        if o is None or p._table is not None:
-            close()
-            parts.append(p.rows if o is None else p._table)
-            continue
         if run and not _same_run(run[-1].origin, o):
             close()
         run.append(p)
@@ -145,14 +157,12 @@ def _run_table(run) -> pd.DataFrame:
         table = table.take(_by_packet(poses["frame_id"], table["frame_id"])[0]).reset_index(
             drop=True
         )
-    located = pd.concat([p.rows[list(o.located)] for p in run], ignore_index=True)
-    # as locate_chunk's append_columns: a replaced column where it stands, the others appended in order
-    if o.replaced:
-        table = table.copy()
-        for name in o.replaced:
-            table[name] = located[name].to_numpy()
-    rest = [c for c in o.located if c not in o.replaced]
-    return pd.concat([table, located[rest]], axis=1)
+    # each packet's located columns, run after run: as locate_chunk's frame holds them (with_columns)
+    located = {}
+    for name in o.located:
+        values = [p.columns[name] for p in run]
+        located[name] = values[0] if np.ndim(values[0]) == 0 else np.concatenate(values)
+    return with_columns(table, located)
 
 
 def _by_packet(frame_ids, row_frame_ids):
@@ -163,8 +173,8 @@ def _by_packet(frame_ids, row_frame_ids):
     return order, np.searchsorted(of[order], np.arange(len(at) + 1))
 
 
-#: what the events, the consistency monitor and the status line read of a packet's rows, beside the columns
-#: the locating reads (:func:`boresight.pipeline.locate.columns_read`)
+#: what the events, the consistency monitor and the status line read of a packet's rows (with the located
+#: columns), beside the columns the locating reads (:func:`boresight.pipeline.locate.columns_read`)
 _READ_LIVE = frozenset(
     (
         *COT_COLUMNS,
@@ -324,33 +334,36 @@ class PacketLocator:
             good, {c: x for c, x in poses.items() if c in self._read}, self.width_px, self.height_px
         )
         self.count += n
-        chunk = locate_chunk(job, table)
-        self.problems += [f"KLV packet {self.count}: {e}" for e in chunk.errors]
-        located = tuple(
-            c for c in chunk.table.columns if c not in table.columns or c in chunk.replaced
-        )
+        got = locate_columns(job, table)
+        self.problems += [f"KLV packet {self.count}: {e}" for e in got.errors]
+        # what the events and the monitor read: the input columns they need, then the located ones
+        columns = {c: column_numpy(table, c) for c in _READ_LIVE if c in table.columns}
+        columns.update(got.columns)
         settings = (
             frozenset(self.families),
             scale,
             self.width_px,
             self.height_px,
             self.hfov_deg,
-            located,
-            tuple(chunk.replaced),
+            tuple(got.columns),
+            tuple(got.replaced),
         )
         out = []
         if n > 1:  # the rows packet by packet (each in its own order): one take, then a slice each
-            order, bounds = _by_packet(poses["frame_id"], chunk.table["frame_id"])
-            grouped = chunk.table.take(order)
+            order, bounds = _by_packet(poses["frame_id"], columns["frame_id"])
+            grouped = {c: x if np.ndim(x) == 0 else x[order] for c, x in columns.items()}
         for k in range(n):
-            # one packet (the usual case): its rows are the whole table
-            rows = (
-                chunk.table
+            # one packet (the usual case): its rows are the whole chunk
+            mine = (
+                columns
                 if n == 1
-                else grouped.iloc[bounds[k] : bounds[k + 1]].reset_index(drop=True)
+                else {
+                    c: x if np.ndim(x) == 0 else x[bounds[k] : bounds[k + 1]]
+                    for c, x in grouped.items()
+                }
             )
             origin = _Origin(good[k], self.count - n + k, pts[k], *settings)
-            packet = LocatedPacket(rows, arrived[k], origin=origin)
+            packet = LocatedPacket(mine, arrived[k], origin=origin)
             self._monitor(packet)
             out.append(packet)
         self._recent.append(poses)  # concatenated only when a standalone VMTI set needs them
@@ -388,13 +401,15 @@ class PacketLocator:
             self.vmti_count += len(table)
             chunk = locate_chunk(job, table)
             self.problems += [f"standalone VMTI: {e}" for e in chunk.errors]
-            out.append(LocatedPacket(chunk.table, when))
+            out.append(LocatedPacket.of_table(chunk.table, when))
         return out
 
     def _monitor(self, packet: LocatedPacket) -> None:
         """Our frame centre against the KLV's (tags 23–25), in metres and % of the slant range."""
-        t = packet.rows
-        point, status = column_numpy(t, "point", object), column_numpy(t, "status", object)
+        t = packet.columns
+        if "point" not in t or "status" not in t:
+            return
+        point, status = np.asarray(t["point"], object), np.asarray(t["status"], object)
         at = np.flatnonzero((point == "centre") & (status == "ok"))
         if at.size == 0:
             return
@@ -402,8 +417,8 @@ class PacketLocator:
         if "klv_frame_center_lat_deg" not in t or "klv_frame_center_lon_deg" not in t:
             return
         try:
-            lat = float(column_numpy(t, "klv_frame_center_lat_deg")[i])
-            lon = float(column_numpy(t, "klv_frame_center_lon_deg")[i])
+            lat = float(t["klv_frame_center_lat_deg"][i])
+            lon = float(t["klv_frame_center_lon_deg"][i])
         except (TypeError, ValueError):
             return
         if not (math.isfinite(lat) and math.isfinite(lon)):
@@ -412,10 +427,7 @@ class PacketLocator:
             from pyproj import Geod
 
             self._geod = Geod(ellps="WGS84")
-        ours = [
-            float(column_numpy(t, c)[i])
-            for c in ("target_lon_deg", "target_lat_deg", "slant_range_m")
-        ]
+        ours = [float(t[c][i]) for c in ("target_lon_deg", "target_lat_deg", "slant_range_m")]
         _, _, d = self._geod.inv(ours[0], ours[1], lon, lat)
         pct = 100.0 * d / ours[2]
         c = self.consistency

@@ -237,7 +237,7 @@ class LiveService:
 
     def _send(self, packet, packet_events, k: int) -> None:
         stream = self.streams[k]
-        s, t = self.stats, packet.rows
+        s, t = self.stats, packet.columns
         s.located += 1
         events = [e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s)]
         for d in self.destinations:
@@ -248,11 +248,10 @@ class LiveService:
         # packets in one frame)
         if self.log is not None:
             self.log.append(packet, stream.name if len(self.streams) > 1 else None)
-        if "klv_precision_time_us" in t.columns and len(t):
-            from boresight.io.columns import column_numpy
-
+        times = t.get("klv_precision_time_us")
+        if times is not None and len(times):
             try:
-                s.times_of(k).append(float(column_numpy(t, "klv_precision_time_us", object)[0]))
+                s.times_of(k).append(float(times[0]))
             except (TypeError, ValueError):
                 pass
 

@@ -33,7 +33,7 @@ from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import OptionError
 from boresight.io.frames_csv import check_header, frames_from_table, klv_rows, pose_header
 from boresight.io.tables import is_parquet, open_sink, parquet_ranges, read_chunks
-from boresight.io.targets_csv import append_columns
+from boresight.io.targets_csv import computed_columns, with_columns
 from boresight.pipeline.surface import Surface, surface_from
 
 __all__ = [
@@ -41,6 +41,8 @@ __all__ = [
     "LocatedChunk",
     "PartWritten",
     "locate_chunk",
+    "locate_columns",
+    "LocatedColumns",
     "locate_range",
     "locate_part",
     "located_chunks",
@@ -156,9 +158,21 @@ def columns_read(job: LocateJob) -> frozenset:
     return frozenset(names)
 
 
-def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) -> LocatedChunk:
-    """One chunk of rows (rows *first*… of the source; *pre*: row errors found before, e.g. by a trajectory)
-    → :class:`LocatedChunk`.  A pure function of its inputs, so that it may run anywhere, any number of times."""
+class LocatedColumns(NamedTuple):
+    """One chunk located, before its frame is built: the columns :func:`locate_chunk` adds (arrays in their
+    order, ``status`` as names, ``refraction`` one label), its row errors, whether some height was taken as
+    exact with uncertainty asked, and the input columns the located ones replace."""
+
+    columns: dict
+    errors: list
+    exact_zero: bool
+    replaced: list
+
+
+def locate_columns(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) -> LocatedColumns:
+    """:func:`locate_chunk`'s located columns as arrays, no frame built (what a live packet needs: its
+    events read the arrays; its full rows are built later, many packets at once); ``mgrs`` is
+    :func:`locate_chunk`'s alone."""
     sensor, atm, dem = job.sensor, job.atmosphere, job.surface.dem
     frames, errors = frames_from_table(table, sensor, first, True, None, list(pre))
     located = job.surface.locate(sensor, frames, table, first, errors, atm, job.label)
@@ -183,12 +197,21 @@ def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) ->
     if job.with_uncertainty:
         columns.update(uncertainty_columns(sensor, frames, located, dem, sigma_h))
     refraction = {"refraction": atm.label if atm is not None else "none"}
-    result, replaced = append_columns(table, columns, located.status, after=refraction)
+    replaced = [name for name in columns if name in table.columns]
+    new = computed_columns(columns, located.status, after=refraction)
+    return LocatedColumns(new, errors, exact_zero, replaced)
+
+
+def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) -> LocatedChunk:
+    """One chunk of rows (rows *first*… of the source; *pre*: row errors found before, e.g. by a trajectory)
+    → :class:`LocatedChunk`.  A pure function of its inputs, so that it may run anywhere, any number of times."""
+    got = locate_columns(job, table, first, pre)
+    result = with_columns(table, got.columns)
     if job.with_mgrs:
         from boresight.io.products import add_mgrs
 
         result = add_mgrs(result)
-    return LocatedChunk(result, errors, exact_zero, replaced)
+    return LocatedChunk(result, got.errors, got.exact_zero, got.replaced)
 
 
 def uncertainty_columns(sensor, frames, located, dem, sigma_h) -> dict:
