@@ -183,10 +183,11 @@ def assert_spi_matches(events, batch, tol_deg=1e-9, tol_h=1e-3):
 
 def compare_log(log: pd.DataFrame, batch: pd.DataFrame):
     m = batch.merge(log, on=["time", "point"], suffixes=("_b", "_l"))
-    # measured on the sample: ≤ 1.0e-9° (the batch CSV's 12 significant digits), CE90 ≤ 1e-4 m, heights and
-    # slant ranges equal (both rounded to the mm)
+    # measured on the sample: ≤ 5.0e-10° (the log's numbers in their shortest round-trip form, as batch writes
+    # them; what remains is batch's sensor, read back from the file klv --sensor-out wrote), CE90 ≤ 1e-4 m,
+    # heights and slant ranges within 1 mm
     for c in ("target_lat_deg", "target_lon_deg"):
-        assert np.nanmax(np.abs(m[c + "_b"] - m[c + "_l"])) <= 2e-9, c
+        assert np.nanmax(np.abs(m[c + "_b"] - m[c + "_l"])) <= 1e-9, c
     for c in ("ce90_m", "le90_m"):
         assert np.nanmax(np.abs(m[c + "_b"] - m[c + "_l"])) <= 2e-4, c
     for c in ("target_h_m", "slant_range_m"):

@@ -138,7 +138,13 @@ def _csv_text(column: pd.Series) -> pa.Array:
     elif values is not None:
         text = pc.cast(pa.array(values), pa.string())
     else:
-        text = pa.array(column, type=pa.string(), from_pandas=True)
+        try:
+            text = pa.array(column, type=pa.string(), from_pandas=True)
+        except (
+            pa.ArrowTypeError,
+            pa.ArrowInvalid,
+        ):  # objects that are not text (numbers, flags): as str()
+            text = pa.array([None if _missing(x) else str(x) for x in column], type=pa.string())
         needs = pc.match_substring_regex(text, _NEEDS_QUOTES)
         if pc.any(needs).as_py():
             quoted = pc.binary_join_element_wise(
@@ -146,6 +152,11 @@ def _csv_text(column: pd.Series) -> pa.Array:
             )
             text = pc.if_else(needs, quoted, text)
     return pc.fill_null(text, "")
+
+
+def _missing(x) -> bool:
+    """None, NaN, pandas' NA or NaT: an empty cell."""
+    return x is None or x is pd.NA or x is pd.NaT or (isinstance(x, float) and x != x)
 
 
 def pair_points_with_frames(

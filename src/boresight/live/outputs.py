@@ -357,8 +357,15 @@ class LiveLog:
             header = os.fstat(self._fd).st_size == 0
         else:
             header = False
-        text = table.to_csv(index=False, header=header, lineterminator="\n", float_format="%.12g")
-        os.write(self._fd, text.encode("utf-8"))
+        # the batch commands' own CSV writer (Arrow kernels; numbers in their shortest round-trip form, as
+        # `klv` and `locate` write them): pandas' to_csv took longer than the locating (6.6 of 16.5 s)
+        import io
+
+        from boresight.io.targets_csv import write_table
+
+        text = io.StringIO()
+        write_table(table, text, header)
+        os.write(self._fd, text.getvalue().encode("utf-8"))
         os.fsync(self._fd)
 
     def _gpkg(self, table: pd.DataFrame) -> None:
