@@ -142,6 +142,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--keep", type=Path, default=None)
     ap.add_argument("--rss-minutes", type=float, default=0.0)
+    ap.add_argument(
+        "--log", action="store_true", help="with --log live.csv (the contract command's log)"
+    )
     ap.add_argument("--streams", type=int, default=1,
                     help="this many senders at once, to as many ports, one `boresight live` reading them all")  # fmt: skip
     a = ap.parse_args()
@@ -204,7 +207,7 @@ def main() -> None:
     live = subprocess.Popen(
         [sys.executable, "-m", "boresight", "live", *(f"udp://127.0.0.1:{p}" for p in ports), "--dem",
          str(d / "dem.tif"), "--dem-datum", "egm96", "--cot", f"udp://127.0.0.1:{rx.getsockname()[1]}",
-         "--name", "bench", "--status-every-s", "5"],
+         "--name", "bench", "--status-every-s", "5", *(["--log", str(d / "live.csv")] if a.log else [])],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     lines: list[str] = []

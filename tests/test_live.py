@@ -1009,3 +1009,25 @@ def test_live_two_udp_streams_at_once(kit, batch, tmp_path):
         spi = assert_spi_matches(mine, batch)
         assert len(spi) >= 49, live.stderr
     assert "2 streams" in live.stderr and "Traceback" not in live.stderr
+
+
+def test_a_log_that_cannot_be_written_stops_the_service(kit, tmp_path, monkeypatch):
+    """The log is flushed on a thread of its own (a packet never waits on it); a flush that fails (a disk
+    full) stops the service and its error is the command's, as when the flush ran on the locating thread."""
+    from boresight.live.locator import PacketLocator
+    from boresight.live.outputs import LiveLog
+    from boresight.live.service import LiveService
+    from boresight.live.source import Source
+    from boresight.pipeline import surface_from
+
+    def full(self, table):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(LiveLog, "_csv", full)
+    loc = PacketLocator(surface_from(height_m=800.0), width_px=640, height_px=360)
+    service = LiveService(
+        Source(str(kit / "flight.ts"), realtime=True), loc, log=LiveLog(tmp_path / "x.csv")
+    )
+    with pytest.raises(OSError, match="No space left"):
+        service.run()
+    assert service.stats.located < 50  # stopped before the file's end (10 s in real time)

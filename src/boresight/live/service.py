@@ -120,6 +120,7 @@ class LiveService:
         self._readers_left = len(self.streams)
         self._reader_lock = threading.Lock()
         self._reader_error: BaseException | None = None
+        self._log_error: BaseException | None = None
         self._said_problems = 0
 
     def stop(self) -> None:
@@ -176,7 +177,15 @@ class LiveService:
         for k in range(len(self.streams)):
             name = "live reader" + (f" {k + 1}" if len(self.streams) > 1 else "")
             threading.Thread(target=self._read, args=(k,), name=name, daemon=True).start()
-        last_flush = last_status = time.monotonic()
+        last_status = time.monotonic()
+        # the log written every 0.5 s on a thread of its own: a packet never waits on its rows being built,
+        # written and fsync'ed (a flush of 15 packets' rows is milliseconds; an fsync can be more)
+        flushing = threading.Event()
+        writer = None
+        if self.log is not None:
+            writer = threading.Thread(target=self._flush_every, args=(0.5, flushing),
+                                      name="live log", daemon=True)  # fmt: skip
+            writer.start()
         try:
             while True:
                 if not self.queue:
@@ -195,17 +204,19 @@ class LiveService:
                         gc.freeze()
                         frozen = True
                 now = time.monotonic()
-                if self.log is not None and now - last_flush >= 0.5:
-                    self.log.flush()
-                    last_flush = now
                 if self.status is not None and now - last_status >= self.status_every_s:
                     self.status(self.status_line())
                     last_status = now
             if self._reader_error is not None and not self._stop.is_set():
                 raise self._reader_error
+            if self._log_error is not None:
+                raise self._log_error
         finally:
+            if writer is not None:
+                flushing.set()
+                writer.join()
             if self.log is not None:
-                self.log.close()
+                self.log.close()  # what is left, flushed on this thread
             for d in self.destinations:
                 d.close()
             sys.setswitchinterval(switch)
@@ -213,6 +224,15 @@ class LiveService:
             if self.freeze_gc:
                 gc.unfreeze()  # a frozen heap at exit crashed the interpreter's teardown 1 time in 10
         return self.stats
+
+    def _flush_every(self, period_s: float, done: threading.Event) -> None:
+        while not done.wait(period_s):
+            try:
+                self.log.flush()
+            except BaseException as exc:  # noqa: BLE001 - a log that cannot be written stops the service
+                self._log_error = exc
+                self.stop()
+                return
 
     def _many(self, items, packet_events) -> None:
         """Queued ``(stream, unit)`` items: each stream's units located as one chunk, in order."""
