@@ -85,7 +85,7 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
         n = len(table)
     else:
         arrays = {c: np.asarray(table[c], dtype=object) for c in COLUMNS if c in table}
-        n = len(next(iter(arrays.values()))) if arrays else 0
+        n = next((len(a) for a in arrays.values() if a.ndim), 0)
     records = [{c: a[i] for c, a in arrays.items()} for i in range(n)]
     rows = [r for r in records if r.get("klv_status") == "ok"]
     if not rows:

@@ -111,10 +111,10 @@ def _same_run(a: _Origin, b: _Origin) -> bool:
 
 def packet_tables(packets) -> pd.DataFrame:
     """The full rows of located packets (:attr:`LocatedPacket.table`; a frame among them taken as it is), in
-    order, as one frame: the values
-    ``pd.concat`` of their tables gives, each run of consecutive packets built with one frame (where a run
-    holds VMTI detections, each of its rows carries the VMTI columns, empty where there are none — as a chunk
-    located together gives them)."""
+    order, as one frame: the values ``pd.concat`` of their tables gives, each run of consecutive packets
+    built with one frame (where a run holds VMTI detections, each of its rows carries the VMTI columns, empty
+    where there are none — as a chunk located together gives them).  A packet made of columns alone (no
+    origin) gives a frame of its columns."""
     parts, run = [], []
 
     def close():
@@ -128,6 +128,10 @@ def packet_tables(packets) -> pd.DataFrame:
             parts.append(p if isinstance(p, pd.DataFrame) else p._table)
             continue
         o = p.origin
+        if o is None:
+            close()
+            parts.append(pd.DataFrame(p.columns, index=range(_rows_of(p.columns))))
+            continue
         if run and not _same_run(run[-1].origin, o):
             close()
         run.append(p)
@@ -137,21 +141,31 @@ def packet_tables(packets) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
 
 
+def _poses(packets, pts, first: int, hfov_deg, scale: str, families) -> dict:
+    """The packets' pose columns (:func:`pose_columns`) — when located, and again when their full rows are
+    built: the same call."""
+    return pose_columns(
+        packets,
+        hfov_deg=hfov_deg,
+        pts_s=pts,
+        pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
+        first_index=first,
+        time_scale=scale,
+        passthrough=families,
+    )
+
+
+def _rows_of(columns: dict) -> int:
+    return next((len(x) for x in columns.values() if np.ndim(x)), 0)
+
+
 def _run_table(run) -> pd.DataFrame:
     """One run of consecutive packets: their klv rows (:func:`packet_rows`, as locate_many built them before
     locating only what it reads) with each packet's located columns."""
     o = run[0].origin
     packets = [p.origin.packet for p in run]
     pts = np.array([p.origin.pts_s for p in run], dtype=float)
-    poses = pose_columns(
-        packets,
-        hfov_deg=o.hfov_deg,
-        pts_s=pts,
-        pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
-        first_index=o.index,
-        time_scale=o.time_scale,
-        passthrough=o.families,
-    )
+    poses = _poses(packets, pts, o.index, o.hfov_deg, o.time_scale, o.families)
     table = packet_rows(packets, poses, o.width_px, o.height_px)
     if len(run) > 1:  # packet by packet, each in its own order (frame points, then its detections)
         table = table.take(_by_packet(poses["frame_id"], table["frame_id"])[0]).reset_index(
@@ -316,15 +330,7 @@ class PacketLocator:
         n = len(good)
         pts = np.asarray(pts, dtype=float)
         # packet_poses's columns, no frame: the rows below are built from them
-        poses = pose_columns(
-            good,
-            hfov_deg=self.hfov_deg,
-            pts_s=pts,
-            pts_source=np.where(np.isfinite(pts), "pts", "none").astype(object),
-            first_index=self.count,
-            time_scale=scale,
-            passthrough=self.families,
-        )
+        poses = _poses(good, pts, self.count, self.hfov_deg, scale, self.families)
         # the frame centre and corners, then the VMTI detections (packet_rows) — of the pose columns, only those
         # the locating, the events and the monitor read: the others (half of the columns, most of them text)
         # are joined when the full rows are asked for (the log, in one frame a flush)
