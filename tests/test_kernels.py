@@ -21,6 +21,13 @@ def _xyz(loc):
     return geodetic2ecef(loc.lat, loc.lon, loc.h)
 
 
+def _one_pose(beta_deg, u, v, **kw) -> Frames:
+    """One oblique pose (34° N 108° E, 9 km, yaw 30°, gimbal 40°/β/3°) over many pixels."""
+    return Frames.from_degrees(
+        34.0, 108.0, 9000.0, 30.0, 1.0, -2.0, [[40.0, beta_deg, 3.0]], u, v, **kw
+    )
+
+
 def test_locate_kernel_matches_numpy_reference(rng):
     for gimbal_type in ("roll-pitch", "az-el", "absolute"):
         sensor = full_error_sensor(gimbal_type)
@@ -120,18 +127,7 @@ def test_pixel2ray_kernel_matches_numpy_reference(rng):
     u[7] = np.nan
     f_u = np.where(rng.random(5000) < 0.5, np.nan, rng.uniform(8000, 16000, 5000))
     f_u[9] = -1.0
-    frames = Frames.from_degrees(
-        34.0,
-        108.0,
-        9000.0,
-        30.0,
-        1.0,
-        -2.0,
-        [[40.0, -20.0, 3.0]],
-        u,
-        rng.uniform(0, 3071, 5000),
-        f_u_px=f_u,
-    )
+    frames = _one_pose(-20.0, u, rng.uniform(0, 3071, 5000), f_u_px=f_u)
     a = pixel2ray(sensor, frames)
     b = pixel2ray(sensor, frames, engine="numpy")
     assert np.array_equal(a[2], b[2]) and a[2][7] == a[2][9] == st.INVALID_INPUT
@@ -304,17 +300,7 @@ def test_serial_and_parallel_builds_agree_bit_for_bit(rng, monkeypatch):
     )
     n = _numba.PARALLEL_MIN_ROWS + 1000
     plain = full_error_sensor("az-el", distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
-    frames = Frames.from_degrees(
-        34.0,
-        108.0,
-        9000.0,
-        30.0,
-        1.0,
-        -2.0,
-        [[40.0, -70.0, 3.0]],
-        rng.uniform(0, 4095, n),
-        rng.uniform(0, 3071, n),
-    )
+    frames = _one_pose(-70.0, rng.uniform(0, 4095, n), rng.uniform(0, 3071, n))
     many = random_frames(rng, n, full_error_sensor("roll-pitch"))
 
     def run():
