@@ -245,3 +245,16 @@ def test_slope_in_one_height_call_equals_five(n):
     got = dem_slope(dem, lat, lon)
     assert np.isfinite(got).mean() > 0.5 and np.isnan(got).any()
     assert np.array_equal(got, _slope_five_calls(dem, lat, lon), equal_nan=True)
+
+
+@pytest.mark.parametrize("lon0, dlon, cols", [(179.98, 0.001, 50), (-179.0, 1.0, 300)])
+def test_slope_in_one_call_across_the_antimeridian(lon0, dlon, cols):
+    """The same across ±180° and on a grid 299° wide: every slope defined, bit for bit the five calls'."""
+    rng = np.random.default_rng(5)
+    dem = dem_from_array(900.0 + 300.0 * rng.random((40, cols)), 45.0, lon0, 0.001, dlon)
+    lat = np.radians(45.0 + rng.uniform(0, 0.039, 4000))
+    lon = np.radians((lon0 + rng.uniform(0, dlon * (cols - 1), 4000) + 180.0) % 360.0 - 180.0)
+    assert (np.degrees(lon) < 0).any() and (np.degrees(lon) > 0).any()
+    got = dem_slope(dem, lat, lon)
+    assert np.isfinite(got).all()
+    assert np.array_equal(got, _slope_five_calls(dem, lat, lon))
