@@ -208,17 +208,19 @@ def test_absolute_lever_arm_is_in_the_camera_attitude_frame():
 def test_packed_sensor_constants_are_kept_per_sensor():
     """pack_sensor computes a sensor's constants once while it lives; another sensor (or one made in the
     place of a dead one, whose id may be reused) gets its own."""
-    import gc
-
     from boresight.chain import _pack_sensor, pack_sensor
     from boresight.simulate.oblique import demo_camera
 
     a = SensorModel(camera=demo_camera(), gimbal_type="az-el")
     assert pack_sensor(a) is pack_sensor(a)
     np.testing.assert_array_equal(pack_sensor(a), _pack_sensor(a))
+    ids = set()
     for k in range(200):  # dead sensors' ids reused, the cache cleared past 64 entries
         b = a.with_values(boresight=np.array([1e-3 * k, 0.0, 0.0]))
         np.testing.assert_array_equal(pack_sensor(b), _pack_sensor(b))
-        del b
-        gc.collect()
+        ids.add(id(b))
+        del (
+            b
+        )  # freed here, by its count (a gc.collect() a turn took 0.2 s in the whole suite's heap)
+    assert len(ids) < 200  # some id was reused
     assert pack_sensor(a) is not None and np.array_equal(pack_sensor(a), _pack_sensor(a))

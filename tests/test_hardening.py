@@ -280,9 +280,11 @@ def test_interrupted_output_never_looks_whole(tmp_path):
     import sys
     import time
 
-    frames = pd.read_csv(FRAMES, dtype=str, keep_default_na=False).iloc[[1]]
-    big = tmp_path / "big.csv"
-    pd.concat([frames] * 400_000, ignore_index=True).to_csv(big, index=False)
+    header, _, row = Path(FRAMES).read_text().splitlines()[:3]
+    big = (
+        tmp_path / "big.csv"
+    )  # one frame's row 400 000 times (written as text: pd.concat took 44 s)
+    big.write_text(header + "\n" + (row + "\n") * 400_000)
     out = tmp_path / "located.csv"
     proc = subprocess.Popen(
         [

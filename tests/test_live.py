@@ -1031,3 +1031,58 @@ def test_a_log_that_cannot_be_written_stops_the_service(kit, tmp_path, monkeypat
     with pytest.raises(OSError, match="No space left"):
         service.run()
     assert service.stats.located < 50  # stopped before the file's end (10 s in real time)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet", ".gpkg"])
+def test_the_log_process_writes_the_bytes_the_log_writes(kit, tmp_path, suffix):
+    """``--log`` is written by a process of its own (LogProcess): for the same packets and flushes the same
+    file as LiveLog written in the service's process (the same rows for a GeoPackage, whose file holds
+    time stamps); a column that comes late is warned of in the caller's process; a log that cannot be
+    written raises its error from flush()."""
+    import warnings
+
+    from boresight.errors import BoresightWarning
+    from boresight.io.klv import decode_stream
+    from boresight.live.locator import PacketLocator
+    from boresight.live.outputs import LiveLog, LogProcess
+    from boresight.pipeline import surface_from
+
+    raw = (kit / "flight.klv").read_bytes()
+    starts = [p.offset for p in decode_stream(raw)[0]][:11]
+    units = [raw[a:b] for a, b in zip(starts, starts[1:])]
+    loc = PacketLocator(surface_from([str(kit / "dem.tif")], dem_datum="egm96"), width_px=640,
+                        height_px=360)  # fmt: skip
+    packets = [loc.locate(u, 0.1 * k, 0.0) for k, u in enumerate(units)]
+    logs = {}
+    for kind, make in (("thread", LiveLog), ("process", LogProcess)):
+        log = logs[kind] = make(tmp_path / f"{kind}{suffix}")
+        for k, p in enumerate(packets):
+            log.append(p, "east" if k % 3 else "west")
+            if k in (2, 6):
+                log.flush()
+        late = packets[0].table.assign(late_column=1.0)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            log.append(late)
+            log.close()
+        assert any("late_column" in str(w.message) and w.category is BoresightWarning for w in said)
+    want = sum(len(p.table) for p in packets) + len(packets[0].table)
+    assert logs["process"].rows == logs["thread"].rows == want
+    a, b = tmp_path / f"thread{suffix}", tmp_path / f"process{suffix}"
+    if suffix == ".csv":
+        assert a.read_bytes() == b.read_bytes()
+    elif suffix == ".parquet":
+        assert sorted(x.name for x in a.iterdir()) == sorted(x.name for x in b.iterdir())
+        pd.testing.assert_frame_equal(pd.read_parquet(a), pd.read_parquet(b))
+    else:
+        import pyogrio
+
+        pd.testing.assert_frame_equal(pyogrio.read_dataframe(a), pyogrio.read_dataframe(b))
+    blocked = LogProcess(tmp_path / "not-a-dir" / f"x{suffix}")
+    (tmp_path / "not-a-dir").write_text("a file where the log's directory would be")
+    blocked.append(packets[0])
+    with pytest.raises(
+        Exception, match="not-a-dir"
+    ):  # the writer's own error (pyogrio's for a GeoPackage)
+        blocked.flush()
+    blocked.close()

@@ -14,48 +14,63 @@ from conftest import full_error_sensor
 R = 6_371_000.0
 
 
-def ray_trace(atm, h0, nadir, h_t, ds=10.0):
+def ray_trace(atm, h0, nadir, h_t, ds=100.0):
     """Independent reference: RK4 on the ray equation d(n·t̂)/ds = ∇n in the vertical plane (2-D, a sphere of
-    radius R), from the camera until the path reaches h_t.  Returns the central angle of the hit."""
+    radius R), from the camera until the path reaches h_t; the last step's length found by the secant method
+    on partial RK4 steps.  Returns the central angle of the hit.
+
+    100 m steps agree with 5 m steps to 0.8 µm on the ground; the crossing is found on the integrated path,
+    not on the chord of the last step: a chord's height error of micrometres is tens of micrometres on the
+    ground at grazing incidence (the 10 m steps and chord this replaced were themselves 17 µm off)."""
     nadir = np.atleast_1d(np.asarray(nadir, dtype=float))
     pos = np.stack([np.zeros_like(nadir), np.full_like(nadir, R + h0)], axis=1)
     n0 = 1.0 + atm.refractivity(np.array(h0))
     u = n0 * np.stack([np.sin(nadir), -np.cos(nadir)], axis=1)
 
-    def n_and_grad(p):
+    def deriv(p, v):
         r = np.linalg.norm(p, axis=1)
         n = 1.0 + atm.refractivity(r - R)
         dn = atm.refractivity(r - R + 0.5) - atm.refractivity(r - R - 0.5)
-        return n, (dn / r)[:, None] * p
+        return v / n[:, None], (dn / r)[:, None] * p
 
-    def deriv(p, v):
-        n, g = n_and_grad(p)
-        return v / n[:, None], g
+    def rk4(p, v, step):
+        s = step[:, None]
+        k1p, k1u = deriv(p, v)
+        k2p, k2u = deriv(p + 0.5 * s * k1p, v + 0.5 * s * k1u)
+        k3p, k3u = deriv(p + 0.5 * s * k2p, v + 0.5 * s * k2u)
+        k4p, k4u = deriv(p + s * k3p, v + s * k3u)
+        return p + s / 6 * (k1p + 2 * k2p + 2 * k3p + k4p), v + s / 6 * (
+            k1u + 2 * k2u + 2 * k3u + k4u
+        )
+
+    def height(p):
+        return np.linalg.norm(p, axis=1) - R
 
     done = np.zeros(len(nadir), dtype=bool)
     theta = np.full(len(nadir), np.nan)
+    h_old, full = height(pos), np.full(len(nadir), ds)
     for _ in range(200_000):
-        k1p, k1u = deriv(pos, u)
-        k2p, k2u = deriv(pos + 0.5 * ds * k1p, u + 0.5 * ds * k1u)
-        k3p, k3u = deriv(pos + 0.5 * ds * k2p, u + 0.5 * ds * k2u)
-        k4p, k4u = deriv(pos + ds * k3p, u + ds * k3u)
-        new = pos + ds / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
-        u = u + ds / 6 * (k1u + 2 * k2u + 2 * k3u + k4u)
-        h_old = np.linalg.norm(pos, axis=1) - R
-        h_new = np.linalg.norm(new, axis=1) - R
+        new, u_new = rk4(pos, u, full)
+        h_new = height(new)
         cross = ~done & (h_new <= h_t)
         if np.any(cross):
-            f = (h_old[cross] - h_t) / (h_old[cross] - h_new[cross])
-            p = pos[cross] + f[:, None] * (new[cross] - pos[cross])
+            p0, v0 = pos[cross], u[cross]
+            a, fa = np.zeros(p0.shape[0]), h_old[cross] - h_t
+            b, fb = full[cross], h_new[cross] - h_t
+            for _ in range(8):
+                c = b - fb * (b - a) / (fb - fa)
+                a, fa, b, fb = b, fb, c, height(rk4(p0, v0, c)[0]) - h_t
+                if np.all(np.abs(fb) < 1e-9):
+                    break
+            p = rk4(p0, v0, b)[0]
             theta[cross] = np.arctan2(p[:, 0], p[:, 1])
             done |= cross
-        pos = new
+        pos, u, h_old = new, u_new, h_new
         if done.all():
             break
     return theta
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("h_t", [0.0, 1500.0])
 def test_quadrature_agrees_with_fine_ray_trace(h_t):
     h0 = 10_000.0
@@ -65,8 +80,8 @@ def test_quadrature_agrees_with_fine_ray_trace(h_t):
     theta_ours = np.arctan2(chord * np.sin(ours_true), R + h0 - chord * np.cos(ours_true))
     ground = np.abs(theta_ours - reference) * (R + h_t)
     assert np.all(chord < 105e3)
-    # docs/terrain.md: ≤ 0.02 mm on the ground up to 100 km (measured 0.016 mm at 84°, h_t = 0)
-    assert ground.max() < 2e-5, ground
+    # docs/terrain.md: ≤ 0.5 µm on the ground up to 100 km (measured 0.18 µm)
+    assert ground.max() < 5e-7, ground
 
 
 def test_magnitudes_from_10_km():

@@ -20,8 +20,8 @@ Atmosphere: the US Standard Atmosphere 1976 (temperature lapse rates and
 hydrostatic pressure), optionally with another surface pressure and
 temperature; refractivity ``n − 1 = 77.6e-6 · P[hPa] / T[K]`` (dry air).
 Tested against an independent fine numerical ray trace (RK4) of the same
-atmosphere (tests/test_refraction.py::test_quadrature_agrees_with_fine_ray_trace: ≤ 0.02 mm on the
-ground to 100 km).
+atmosphere (tests/test_refraction.py::test_quadrature_agrees_with_fine_ray_trace: ≤ 0.5 µm on the
+ground to 100 km, measured 0.18 µm).
 """
 
 from __future__ import annotations

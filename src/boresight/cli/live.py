@@ -91,7 +91,7 @@ def command(**o):
     its own (its own sensor from its own stream unless --sensor), under its own --name, the rows of all in one
     log with a first column `stream`.  SIGINT/SIGTERM: flush and exit 0.
     """
-    from boresight.live.outputs import Destination, LiveLog
+    from boresight.live.outputs import Destination, LogProcess
     from boresight.live.service import LiveService, Stream
     from boresight.live.source import Source
 
@@ -106,7 +106,8 @@ def command(**o):
         on_event = lambda kind, text: say(f"live: {kind}: {text}")  # noqa: E731
         dests = [Destination(u, ttl=o["cot_ttl"], interface=o["cot_interface"], tls=tls,
                              protocol=o["cot_protocol"], on_event=on_event) for u in o["cot_urls"]]  # fmt: skip
-        log = LiveLog(o["log_path"]) if o["log_path"] else None
+        # the log built and written by a process of its own, off the interpreter that locates (docs/live.md)
+        log = LogProcess(o["log_path"]) if o["log_path"] else None
         streams, surface = [], surface_options(o)  # one surface (one DEM held) for every stream
         for url, name in zip(o["sources"], names):
             said = (

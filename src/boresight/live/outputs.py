@@ -21,7 +21,7 @@ import pandas as pd
 
 from boresight.errors import OptionError
 
-__all__ = ["Destination", "parse_destination", "LiveLog", "LOG_FORMATS"]
+__all__ = ["Destination", "parse_destination", "LiveLog", "LogProcess", "LOG_FORMATS"]
 
 LOG_FORMATS = (".csv", ".gpkg", ".parquet")
 
@@ -402,3 +402,127 @@ class LiveLog:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+class LogProcess:
+    """A :class:`LiveLog` written by a process of its own: the same file, rows and durability (every ≤ 0.5 s
+    flush waits until the child has written and fsync'ed them), but building the rows (pandas) and writing them
+    run on the other core, off the interpreter that locates the packets — a flush of 15 packets' rows held
+    that interpreter 27–41 ms, which is what ``--log`` added to the latency's tail (docs/live.md, "Speed").
+
+    The child ignores SIGINT and SIGTERM (the service's own stop flushes and closes it: a terminal's Ctrl-C
+    reaches the whole process group) and ends when its parent does (after a SIGKILL of the parent it holds
+    what the last flush wrote).  A child that cannot write (a disk full) makes :meth:`flush` raise its error;
+    its warnings are the parent's."""
+
+    def __init__(self, path):
+        import multiprocessing
+
+        LiveLog(path)  # the path checked here, where the command can say so
+        self.path = Path(path)
+        self.rows = 0
+        self.pending: list = []
+        self._lock = threading.Lock()
+        # spawn: a fork of a process with threads (numba's, the readers) is not safe
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_log_child, args=(str(path), child), name="boresight live log",
+                                 daemon=True)  # fmt: skip
+        self._proc.start()
+        child.close()
+        self._closed = False
+        # a program that ends without close(): the pipe closed first (the child, which ignores SIGTERM, then
+        # ends on its own) — before multiprocessing's own exit handler, which would wait for it
+        import atexit
+
+        self._at_exit = lambda: self._end(5.0)
+        atexit.register(self._at_exit)
+
+    def append(self, rows, stream: str | None = None) -> None:
+        """As :meth:`LiveLog.append`: rows to log at the next flush."""
+        if not isinstance(rows, pd.DataFrame) and rows.origin is not None:
+            rows = _portable(rows)
+        with self._lock:
+            self.pending.append((rows, stream))
+
+    def flush(self) -> None:
+        """Send what was appended; return when the child has written it (durable), raising its error."""
+        with self._lock:
+            pending, self.pending = self.pending, []
+        self._ask(("flush", pending))
+
+    def _ask(self, message) -> None:
+        import warnings
+
+        from boresight.errors import BoresightWarning
+
+        try:
+            self._conn.send(message)
+            kind, value, said = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            raise OSError(
+                f"--log {self.path}: the log's process ended ({exc or 'no reply'})"
+            ) from None
+        for text in said:
+            warnings.warn(text, BoresightWarning, stacklevel=3)
+        if kind == "error":
+            raise value
+        self.rows = value
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            with self._lock:
+                pending, self.pending = self.pending, []
+            self._ask(("close", pending))
+        finally:
+            import atexit
+
+            atexit.unregister(self._at_exit)
+            self._end(10.0)
+
+    def _end(self, wait_s: float) -> None:
+        self._conn.close()
+        self._proc.join(wait_s)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(1.0)
+
+
+def _portable(packet):
+    """A located packet as its full rows are built from (what pickles cheaply: its columns and origin)."""
+    from boresight.live.locator import LocatedPacket
+
+    return LocatedPacket(packet.columns, packet.arrived, origin=packet.origin)
+
+
+def _log_child(path: str, conn) -> None:
+    """The log's process: append, flush and answer until told to close or the parent ends."""
+    import signal
+    import warnings
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    log = LiveLog(path)
+    while True:
+        try:
+            kind, pending = conn.recv()
+        except (EOFError, OSError):  # the parent ended: what was flushed is on disk
+            return
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            try:
+                for rows, stream in pending:
+                    log.append(rows, stream)
+                log.close() if kind == "close" else log.flush()
+                reply = ("ok", log.rows)
+            except BaseException as exc:  # noqa: BLE001 - the parent raises it
+                reply = ("error", exc)
+        try:
+            conn.send((*reply, [str(w.message) for w in said]))
+        except Exception:  # noqa: BLE001 - an error that does not pickle: said as text
+            conn.send(("error", OSError(str(reply[1])), [str(w.message) for w in said]))
+        if kind == "close":
+            return
