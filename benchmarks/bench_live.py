@@ -284,12 +284,14 @@ def rss(minutes: float, keep: Path | None) -> None:
          "egm96", "--log", str(d / "rss.csv")],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    samples = []
+    samples, child_mib = [], []
     while proc.poll() is None:
-        try:
-            with open(f"/proc/{proc.pid}/status") as f:
-                kb = next(int(x.split()[1]) for x in f if x.startswith("VmRSS"))
-            samples.append((time.perf_counter() - t0, kb / 1024))
+        try:  # the command's RSS and its children's (the log's process)
+            kids = [int(x) for t in Path(f"/proc/{proc.pid}/task").iterdir()
+                    for x in (t / "children").read_text().split()]  # fmt: skip
+            own, *theirs = [_rss_mib(pid) for pid in (proc.pid, *kids)]
+            samples.append((time.perf_counter() - t0, own + sum(theirs)))
+            child_mib.append(sum(theirs))
         except (OSError, StopIteration):
             pass
         time.sleep(1.0)
@@ -299,9 +301,15 @@ def rss(minutes: float, keep: Path | None) -> None:
     k = max(1, len(mib) // 10)
     print(f"{len(stamps)} packets ({minutes:g} min at 30 Hz, 20 VMTI targets each) located in {took:.0f} s "
           f"({len(stamps) / took:.0f} packets/s)")  # fmt: skip
-    print(f"RSS: after the first 10 % {np.median(mib[k : 2 * k]):.0f} MiB, last 10 % {np.median(mib[-k:]):.0f} "
-          f"MiB, peak {mib.max():.0f} MiB over {len(mib)} samples")  # fmt: skip
+    print(f"RSS (the command and its log's process): after the first 10 % {np.median(mib[k : 2 * k]):.0f} MiB, "
+          f"last 10 % {np.median(mib[-k:]):.0f} MiB, peak {mib.max():.0f} MiB over {len(mib)} samples "
+          f"(of which the log's process: last 10 % {np.median(child_mib[-k:]):.0f} MiB)")  # fmt: skip
     print(err.strip().splitlines()[-1])
+
+
+def _rss_mib(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(x.split()[1]) for x in f if x.startswith("VmRSS")) / 1024
 
 
 if __name__ == "__main__":

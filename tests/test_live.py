@@ -1086,3 +1086,44 @@ def test_the_log_process_writes_the_bytes_the_log_writes(kit, tmp_path, suffix):
     ):  # the writer's own error (pyogrio's for a GeoPackage)
         blocked.flush()
     blocked.close()
+
+
+def test_udp_events_leave_from_the_callers_thread_and_the_rest_from_the_destinations():
+    """A UDP destination sends a packet's events from the caller's thread while nothing is queued (a
+    non-blocking sendto: sent before put_many returns); those a full socket buffer refuses are queued for the
+    destination's thread, which sends them after, in order."""
+    from boresight.live.outputs import Destination
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind((LOOPBACK, 0))
+    rx.settimeout(2.0)
+    dest = Destination(f"udp://{LOOPBACK}:{rx.getsockname()[1]}").start()
+    try:
+        dest.put_many([f"<event n='{k}'/>".encode() for k in range(23)], time.perf_counter())
+        assert dest.sent == 23 and not dest.queue and len(dest.latency_ms) == 23
+        assert [rx.recv(100) for _ in range(23)] == [
+            f"<event n='{k}'/>".encode() for k in range(23)
+        ]
+
+        class Full:  # the socket buffer full after 5 datagrams
+            def __init__(self, sock):
+                self.sock, self.left = sock, 5
+
+            def sendto(self, data, address):
+                if self.left == 0:
+                    raise BlockingIOError(11, "Resource temporarily unavailable")
+                self.left -= 1
+                return self.sock.sendto(data, address)
+
+            def close(self):
+                self.sock.close()
+
+        dest._direct = Full(dest._direct)
+        dest.put_many([f"<event n='{k}'/>".encode() for k in range(23, 40)])
+        assert [rx.recv(100) for _ in range(17)] == [
+            f"<event n='{k}'/>".encode() for k in range(23, 40)
+        ]
+        assert dest.sent == 40 and dest.dropped == 0
+    finally:
+        dest.close()
+        rx.close()

@@ -43,8 +43,10 @@ class Destination:
     """One CoT destination.  :meth:`put` never blocks: the queue holds *queue_size* events (4096: ≈ 5 s of a
     30 Hz stream with 20 VMTI targets, so the backlog of the first packet's kernel loading fits) and drops the
     oldest (:attr:`dropped`).  TCP/TLS connect (and reconnect after an error) with backoff 0.5 s → 8 s ±25 %;
-    events queued meanwhile are sent once connected.  *tls*: a dict of ``cert``, ``key``, ``ca`` (PEM), or
-    ``p12`` and ``password`` (PKCS#12, through ``cryptography``)."""
+    events queued meanwhile are sent once connected.  UDP (CoT XML) events go out from the caller's thread while
+    nothing is queued, by a non-blocking ``sendto`` (what a full socket buffer refuses is queued for the
+    thread).  *tls*: a dict of ``cert``, ``key``, ``ca`` (PEM), or ``p12`` and ``password`` (PKCS#12, through
+    ``cryptography``)."""
 
     def __init__(
         self,
@@ -78,12 +80,18 @@ class Destination:
         self.latency_ms: deque = deque(maxlen=2000)
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._sock = None
+        self._sock = self._direct = None
         self._context = self._tls_context() if self.scheme == "tls" else None
         self._rng = random.Random()
         self.thread = threading.Thread(target=self._run, name=f"cot {url}", daemon=True)
 
     def start(self) -> Destination:
+        if self.scheme == "udp" and self.protocol == "xml":
+            # UDP CoT sent from the caller's thread while nothing is queued: a non-blocking sendto never
+            # waits (a full socket buffer queues the rest for this destination's thread), and the packet's
+            # events leave without a thread taking the GIL 23 times from the locating
+            self._direct = self._connect()
+            self._direct.setblocking(False)
         self.thread.start()
         return self
 
@@ -94,9 +102,29 @@ class Destination:
     def put_many(self, payloads, arrived: float | None = None) -> None:
         """Queue a packet's events, in order, and wake the sender once (not once an event: each wake made the
         sender ask for the GIL while the packet was still being turned into events)."""
+        if self._direct is not None and not self.queue:
+            payloads = payloads[self._send_now(payloads, arrived) :]
+            if not payloads:
+                return
         self.dropped += max(0, len(self.queue) + len(payloads) - self.queue.maxlen)  # the oldest go
         self.queue.extend((p, arrived) for p in payloads)
         self._wake.set()
+
+    def _send_now(self, payloads, arrived) -> int:
+        """How many of *payloads* went out on the direct socket (the first that would block, or fails, and
+        those after it are left to the thread: its retries and reports)."""
+        n = 0
+        for payload in payloads:
+            try:
+                self._direct.sendto(payload, self._address)
+            except OSError:
+                break
+            n += 1
+        if n:
+            self.sent += n
+            if arrived is not None:
+                self.latency_ms.extend([(time.perf_counter() - arrived) * 1e3] * n)
+        return n
 
     def close(self, timeout_s: float = 1.0) -> None:
         """Send what is queued (within *timeout_s*), then stop."""
@@ -106,8 +134,9 @@ class Destination:
         self._stop.set()
         self._wake.set()
         self.thread.join(timeout=max(0.1, end - time.monotonic()))
-        if self._sock is not None:
-            self._sock.close()
+        for sock in (self._sock, self._direct):
+            if sock is not None:
+                sock.close()
 
     def _tak(self, xml: bytes) -> bytes:
         """TAK Protocol version 1: the mesh framing on UDP, the streaming framing on TCP/TLS (takproto)."""
@@ -168,8 +197,10 @@ class Destination:
                     self._sock.sendall(payload)
                 if arrived is not None:
                     self.latency_ms.append((time.perf_counter() - arrived) * 1e3)
+                self.sent += (
+                    1  # before the event leaves the queue: the caller's direct sends start after
+                )
                 self.queue.popleft()
-                self.sent += 1
                 backoff = 0.5
             except (OSError, ssl.SSLError) as exc:
                 self.failures += 1
