@@ -304,6 +304,10 @@ def rss(minutes: float, keep: Path | None) -> None:
     print(f"RSS (the command and its log's process): after the first 10 % {np.median(mib[k : 2 * k]):.0f} MiB, "
           f"last 10 % {np.median(mib[-k:]):.0f} MiB, peak {mib.max():.0f} MiB over {len(mib)} samples "
           f"(of which the log's process: last 10 % {np.median(child_mib[-k:]):.0f} MiB)")  # fmt: skip
+    tenths = [np.median(x[j * k : (j + 1) * k]) for j in range(10) for x in (mib,)]
+    kids = [np.median(np.array(child_mib)[j * k : (j + 1) * k]) for j in range(10)]
+    print("RSS by tenth of the run (MiB): " + ", ".join(f"{a:.0f}" for a in tenths)
+          + "; the log's process: " + ", ".join(f"{b:.0f}" for b in kids))  # fmt: skip
     print(err.strip().splitlines()[-1])
 
 

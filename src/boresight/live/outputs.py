@@ -197,9 +197,8 @@ class Destination:
                     self._sock.sendall(payload)
                 if arrived is not None:
                     self.latency_ms.append((time.perf_counter() - arrived) * 1e3)
-                self.sent += (
-                    1  # before the event leaves the queue: the caller's direct sends start after
-                )
+                # counted before the event leaves the queue: the caller's direct sends start after it
+                self.sent += 1
                 self.queue.popleft()
                 backoff = 0.5
             except (OSError, ssl.SSLError) as exc:
@@ -480,22 +479,26 @@ class LogProcess:
         """Send what was appended; return when the child has written it (durable), raising its error."""
         with self._lock:
             pending, self.pending = self.pending, []
-        self._ask(("flush", pending))
+        self._ask("flush", pending)
 
-    def _ask(self, message) -> None:
+    def _ask(self, what: str, pending: list) -> None:
         import warnings
 
         from boresight.errors import BoresightWarning
 
         try:
-            self._conn.send(message)
+            # a few packets a message: small pickles (a flush's packets in one, megabytes when a file is
+            # replayed fast, grew both processes' heaps by steps)
+            for at in range(0, len(pending), _PER_MESSAGE):
+                self._conn.send(("add", pending[at : at + _PER_MESSAGE]))
+            self._conn.send((what, []))
             kind, value, said = self._conn.recv()
         except (EOFError, OSError) as exc:
             raise OSError(
                 f"--log {self.path}: the log's process ended ({exc or 'no reply'})"
             ) from None
-        for text in said:
-            warnings.warn(text, BoresightWarning, stacklevel=3)
+        for ours, text in said:
+            warnings.warn(text, BoresightWarning if ours else UserWarning, stacklevel=3)
         if kind == "error":
             raise value
         self.rows = value
@@ -507,7 +510,7 @@ class LogProcess:
         try:
             with self._lock:
                 pending, self.pending = self.pending, []
-            self._ask(("close", pending))
+            self._ask("close", pending)
         finally:
             import atexit
 
@@ -522,6 +525,10 @@ class LogProcess:
             self._proc.join(1.0)
 
 
+#: the most packets a message to the log's process carries
+_PER_MESSAGE = 8
+
+
 def _portable(packet):
     """A located packet as its full rows are built from (what pickles cheaply: its columns and origin)."""
     from boresight.live.locator import LocatedPacket
@@ -534,6 +541,8 @@ def _log_child(path: str, conn) -> None:
     import signal
     import warnings
 
+    from boresight.errors import BoresightWarning
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     log = LiveLog(path)
@@ -542,18 +551,21 @@ def _log_child(path: str, conn) -> None:
             kind, pending = conn.recv()
         except (EOFError, OSError):  # the parent ended: what was flushed is on disk
             return
+        for rows, stream in pending:
+            log.append(rows, stream)
+        if kind == "add":
+            continue
         with warnings.catch_warnings(record=True) as said:
             warnings.simplefilter("always")
             try:
-                for rows, stream in pending:
-                    log.append(rows, stream)
                 log.close() if kind == "close" else log.flush()
                 reply = ("ok", log.rows)
             except BaseException as exc:  # noqa: BLE001 - the parent raises it
                 reply = ("error", exc)
+        said = [(issubclass(w.category, BoresightWarning), str(w.message)) for w in said]
         try:
-            conn.send((*reply, [str(w.message) for w in said]))
+            conn.send((*reply, said))
         except Exception:  # noqa: BLE001 - an error that does not pickle: said as text
-            conn.send(("error", OSError(str(reply[1])), [str(w.message) for w in said]))
+            conn.send(("error", OSError(str(reply[1])), said))
         if kind == "close":
             return
