@@ -16,7 +16,8 @@ import numpy as np
 
 __all__ = ["LiveService", "LiveStats", "Stream", "BATCH"]
 
-#: the most queued packets located as one chunk
+#: the most queued packets of a stream located as one chunk (a service reading N streams takes up to N × BATCH
+#: queued packets a turn, each stream's located as one chunk)
 BATCH = 32
 
 
@@ -194,7 +195,8 @@ class LiveService:
                     self._wake.wait(0.1)
                     self._wake.clear()
                 else:  # what has queued up is located as one chunk: the service never falls behind
-                    units = [self.queue.popleft() for _ in range(min(len(self.queue), BATCH))]
+                    take = min(len(self.queue), BATCH * len(self.streams))
+                    units = [self.queue.popleft() for _ in range(take)]
                     self._many(units, packet_events)
                     if not frozen and self.stats.located:
                         # everything the first packet loaded (modules, kernels, tables) set aside for good: a
