@@ -1,6 +1,8 @@
-"""The live service: a reader thread demuxing the source, the caller's thread locating each packet, writing the
-log and handing CoT events to the destinations' own threads — so the reader never waits on a destination and a
-destination never waits on another.  :meth:`LiveService.stop` (SIGINT, SIGTERM) drains what was read, flushes the
+"""The live service: a reader thread demuxing each source, the caller's thread locating each packet and handing
+its CoT events to the destinations (a UDP one sends them at once, non-blocking; the others, and what a full
+socket buffer refuses, on their own threads), a thread flushing the log every 0.5 s (``boresight live``'s log
+is written by a process of its own: :class:`~boresight.live.outputs.LogProcess`) — so the reader never waits on
+a destination and a destination never waits on another.  :meth:`LiveService.stop` (SIGINT, SIGTERM) drains what was read, flushes the
 log and returns."""
 
 from __future__ import annotations
