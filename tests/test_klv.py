@@ -244,6 +244,7 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
     ``vmti_rows`` as ``pd.concat`` gives them: the same columns, order, dtypes, values and Python types of each
     cell — from the poses' frame or from their columns (``pose_columns``, what ``live`` gives it), with and
     without PTS, packets without a VMTI set, detections with and without boxes, ST 0102 pass-through."""
+    from boresight.io.columns import column_numpy
     from boresight.io.klv import encode_packet
     from boresight.io.klv_frames import (
         expand_points,
@@ -280,7 +281,7 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
     boxed_dets = [(j + 1, 100 + 7 * j, 50 + 3 * j, (90 + j, 40, 110 + j, 60), 80) for j in range(3)]
     boxed = decode_stream(encode_packet(base, vmti=encode_vmti(boxed_dets, 640, 360,
                                                                precision_time_us=t)))[0]  # fmt: skip
-    from boresight.io.klv_frames import _detection_rows, _plain_columns
+    from boresight.io.klv_frames import _detection_rows, _objects_for_int64, _plain_columns
 
     assert _plain_columns(_detection_rows(boxed, packet_poses(boxed), 640)[1]) is not None
     assert _plain_columns(_detection_rows(packets, packet_poses(packets), 640)[1]) is not None
@@ -305,3 +306,13 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
                 assert list(got.dtypes.astype(str)) == list(want.dtypes.astype(str))
                 for c in got.columns:
                     assert [type(x) for x in got[c]] == [type(x) for x in want[c]], c
+            # the same rows as arrays, no frame (what live locates): the arrays that frame holds
+            # (Int64 columns as Python ints, as rows with detections hold them, also where there are none)
+            light = packet_rows(group, pose_columns(group, **kw), 640, 360, frame=False)
+            want = _objects_for_int64(want.copy())
+            assert light.columns == tuple(want.columns) and len(light) == len(want)
+            pd.testing.assert_frame_equal(light.frame(), want, check_exact=True)
+            for c in want.columns:
+                held = column_numpy(want, c)
+                assert light.array(c).dtype == held.dtype, c
+                assert [type(x) for x in light.array(c)] == [type(x) for x in held], c

@@ -134,6 +134,46 @@ class _Recording(pd.DataFrame):
         return super()._get_column_array(i)
 
 
+def test_located_columns_of_arrays_equal_those_of_their_frame(kit):
+    """locate_columns of a live packet's rows held as arrays (``ColumnTable``: no frame built) gives what it gives
+    for the frame of those arrays — every located column bit for bit and the same row errors — on a DEM, one
+    height and a --height-from column, with bad cells (a latitude out of range, a missing yaw, a height that is
+    not a number)."""
+    from boresight.io.columns import ColumnTable
+    from boresight.io.klv import decode_stream
+    from boresight.io.klv_frames import packet_rows, pose_columns, sensor_for_klv
+    from boresight.pipeline.locate import locate_columns
+
+    packets = decode_stream((kit / "flight.klv").read_bytes())[0][:6]
+    poses = pose_columns(packets, pts_s=np.arange(6.0), pts_source=["pts"] * 6, time_scale="misp")
+    rows = packet_rows(packets, poses, 640, 360, frame=False)
+    arrays = {c: rows.array(c) for c in rows.columns}
+    n = len(rows)
+    bad = dict(arrays)
+    bad["lat_deg"] = np.where(np.arange(n) == 2, 95.0, arrays["lat_deg"])
+    bad["yaw_deg"] = np.where(np.arange(n) == 7, np.nan, arrays["yaw_deg"])
+    height = arrays["klv_frame_center_h_msl_m"].astype(object)
+    height[4] = "high"
+    bad["klv_frame_center_h_msl_m"] = height
+    hfov = next(p.values["sensor_hfov_deg"] for p in packets if p.values.get("sensor_hfov_deg"))
+    sensor = sensor_for_klv(640, 360, hfov)
+    surfaces = (
+        surface_from([str(kit / "dem.tif")], dem_datum="egm96"),
+        surface_from(height_m=1500.0),
+        surface_from(height_column="klv_frame_center_h_msl_m"),
+    )
+    for surface in surfaces:
+        job = LocateJob(sensor, surface, with_uncertainty=True)
+        for columns in (arrays, bad):
+            light = locate_columns(job, ColumnTable(columns, n))
+            framed = locate_columns(job, ColumnTable(columns, n).frame())
+            assert light.errors == framed.errors and light.replaced == framed.replaced
+            assert (len(light.errors) > 0) == (columns is bad)
+            assert list(light.columns) == list(framed.columns)
+            for c, x in light.columns.items():
+                np.testing.assert_array_equal(x, framed.columns[c], err_msg=c)
+
+
 def test_locate_reads_only_columns_read(kit):
     """locate_chunk reads no column outside ``columns_read(job)`` (the rest pass through): a table cut to those
     columns gives the same located values, for the kit's frames (α-β gimbal, text cells) and for live KLV rows

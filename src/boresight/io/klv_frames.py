@@ -533,26 +533,20 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
     return ordered_columns(pd.concat([base.drop(columns=clash) if clash else base, det], axis=1))
 
 
-def packet_rows(packets, poses, width_px: int, height_px: int) -> pd.DataFrame:
+def packet_rows(packets, poses, width_px: int, height_px: int, frame: bool = True):
     """The rows of ``expand_points(poses, …, "all")`` followed by those of ``vmti_rows(packets, poses, …)``,
     as ``pd.concat`` of the two gives them (the same columns, order, types and values: tested) — built with
     one frame instead of four, milliseconds less a call: what a live stream pays per packet.  *poses*: the
-    packets' :func:`packet_poses`, or their :func:`pose_columns` (no frame built at all)."""
+    packets' :func:`packet_poses`, or their :func:`pose_columns` (no frame built at all).  With *frame* False
+    the same rows as a :class:`~boresight.io.columns.ColumnTable` (the arrays that frame would hold: a live
+    packet's, located without building a frame; Int64 columns as Python ints, as rows with detections hold
+    them, also where there are none)."""
     if not packets:
         return expand_points(pd.DataFrame(), width_px, height_px, "all")
     at, rows = _detection_rows(packets, poses, width_px)
-    if not rows:
-        frame = poses if isinstance(poses, pd.DataFrame) else pd.DataFrame(poses)
-        return expand_points(frame, width_px, height_px, "all")
-    # the detections' columns: straight from their values where the frame's types are known, else the frame's
-    det = _plain_columns(rows)
-    if det is None:
-        frame = pd.DataFrame(rows, columns=list(_DET_NAMES))
-        det = {}
-        for c in _DET_NAMES:
-            x = frame[c]
-            numeric = pd.api.types.is_numeric_dtype(x.dtype) and x.dtype != bool
-            det[c] = (numeric, x.to_numpy(float if numeric else object))
+    if not rows and frame:
+        table = poses if isinstance(poses, pd.DataFrame) else pd.DataFrame(poses)
+        return expand_points(table, width_px, height_px, "all")
     names, us, vs = _point_pixels(width_px, height_px, "all")
     n, k = len(packets), len(names)
     m = n * k  # the frame's own points come first, then the detections
@@ -560,6 +554,24 @@ def packet_rows(packets, poses, width_px: int, height_px: int) -> pd.DataFrame:
     # column by column (the frame's take costs more than these few rows); Int64 as Python ints, as the
     # concatenation with vmti_rows's (_objects_for_int64) gives them
     cols = {c: _as_array(x)[idx] for c, x in poses.items()}
+    own: tuple = ()
+    if rows:
+        # the detections' columns: straight from their values where the frame's types are known, else the
+        # frame's
+        det = _plain_columns(rows)
+        if det is None:
+            table = pd.DataFrame(rows, columns=list(_DET_NAMES))
+            det = {}
+            for c in _DET_NAMES:
+                x = table[c]
+                numeric = pd.api.types.is_numeric_dtype(x.dtype) and x.dtype != bool
+                det[c] = (numeric, x.to_numpy(float if numeric else object))
+        own = _DET_NAMES[3:]
+    else:  # the frame's points only (expand_points's rows)
+        det = {
+            c: (c != "point", np.empty(0, dtype=object if c == "point" else float))
+            for c in _DET_NAMES[:3]
+        }
     cols["point"] = np.concatenate(
         [np.tile(np.array(names, dtype=object), n), det["point"][1].astype(object)]
     )
@@ -569,13 +581,17 @@ def packet_rows(packets, poses, width_px: int, height_px: int) -> pd.DataFrame:
     cols["v_px"] = np.concatenate(
         [np.tile(np.array(vs, dtype=float), n), det["v_px"][1].astype(float)]
     )
-    own = _DET_NAMES[3:]
     for c in own:  # the detections' own columns: missing (NaN) on the frame's points
         numeric, x = det[c]
         kind = float if numeric else object
         cols[c] = np.concatenate([np.full(m, np.nan, dtype=kind), x.astype(kind)])
     order = _column_order(list(poses) + ["point", "u_px", "v_px"])
-    return pd.DataFrame({c: cols[c] for c in order + list(own)})
+    arrays = {c: cols[c] for c in order + list(own)}
+    if frame:
+        return pd.DataFrame(arrays)
+    from boresight.io.columns import ColumnTable
+
+    return ColumnTable(arrays, len(idx))
 
 
 def standalone_vmti_rows(

@@ -337,7 +337,11 @@ class PacketLocator:
         if self._read is None:
             self._read = columns_read(job) | _READ_LIVE | set(OUTPUT_COLUMNS)
         table = packet_rows(
-            good, {c: x for c, x in poses.items() if c in self._read}, self.width_px, self.height_px
+            good,
+            {c: x for c, x in poses.items() if c in self._read},
+            self.width_px,
+            self.height_px,
+            frame=False,
         )
         self.count += n
         got = locate_columns(job, table)
