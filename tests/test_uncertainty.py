@@ -238,3 +238,23 @@ def test_inside_derivative_against_finite_differences():
         h = 1e-6 * r
         fd = (inside(r + h)[0] - inside(r - h)[0]) / (2 * h)
         assert np.allclose(inside(r)[1], fd, rtol=1e-9, atol=0)
+
+
+def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng):
+    """Calls of up to ``COMPILED_MAX_ROWS`` rows find the polar rows' radii with the compiled root finder: the
+    same bits as the numpy quadrature and Newton iteration (the sums in numpy's pairwise order) over 200 random
+    calls — axes over twenty decades, ratios 1 to 20 (both branches in one call), circles, probabilities
+    0.01–0.999."""
+    from boresight.uncertainty import COMPILED_MAX_ROWS, _Inside, _radii, _radius
+
+    rows = 0
+    for trial in range(200):
+        n = int(rng.integers(1, 300))
+        a = np.exp(rng.uniform(-8.0, 12.0, n))
+        b = a if trial % 5 == 0 else a / np.exp(rng.uniform(0.0, np.log(20.0), n))
+        p = rng.choice([0.5, 0.9, 0.95, 0.99, rng.uniform(0.01, 0.999)], n)
+        s1, s2 = np.maximum(a, b), np.minimum(a, b)
+        assert n <= COMPILED_MAX_ROWS
+        np.testing.assert_array_equal(_radii(s1, s2, p), _radius(_Inside(s1, s2), s1, s2, p))
+        rows += n
+    assert rows > 25_000

@@ -134,7 +134,37 @@ def ellipse_radius(s1, s2, probability: float):
     a = np.maximum(np.atleast_1d(np.asarray(s1, dtype=float)), 1e-12)
     b = np.maximum(np.atleast_1d(np.asarray(s2, dtype=float)), 1e-12)
     s1, s2 = np.maximum(a, b), np.minimum(a, b)
-    return _radius(_Inside(s1, s2), s1, s2, probability)
+    return _radii(s1, s2, probability)
+
+
+#: up to this many rows the polar rows' radii are found by the compiled root finder (the same bits: its docstring);
+#: a live packet's 50 took 0.8 ms through numpy's few hundred small calls.  Above, numpy's per-call cost is
+#: nothing beside the work, and a batch job need not compile it
+COMPILED_MAX_ROWS = 4096
+
+
+def _radii(s1, s2, probability):
+    """:func:`ellipse_radius` of axes s1 ≥ s2 > 0 (arrays), *probability* a number or one per row."""
+    probability = np.broadcast_to(np.asarray(probability, dtype=float), s1.shape)
+    if s1.shape[0] > COMPILED_MAX_ROWS:
+        return _radius(_Inside(s1, s2), s1, s2, probability)
+    from boresight._uncertainty_kernel import polar_radius_kernel
+
+    radius = np.empty(s1.shape)
+    polar = s1 / s2 < 8.0  # _Inside's branch
+    at = np.flatnonzero(polar)
+    c, s = np.cos(_THETA), np.sin(_THETA)
+    out = np.empty(at.size)
+    polar_radius_kernel(
+        np.ascontiguousarray(s1[at]), np.ascontiguousarray(s2[at]),
+        np.ascontiguousarray(probability[at]), c * c, s * s, _WEIGHTS, _TOL, out,
+    )  # fmt: skip
+    radius[at] = out
+    rest = np.flatnonzero(~polar)
+    if rest.size:
+        a, b = s1[rest], s2[rest]
+        radius[rest] = _radius(_Inside(a, b), a, b, probability[rest])
+    return radius
 
 
 def _radius(inside_of: _Inside, s1, s2, probability):
@@ -278,7 +308,7 @@ def summarize_covariance(cov_en, var_up) -> Uncertainty:
     # both radii in one root-finding pass (rows are independent): ellipse_radius's floor, major ≥ minor
     n = major.shape[0]
     s1, s2 = (np.tile(np.maximum(x, 1e-12), 2) for x in (major, minor))
-    radii = _radius(_Inside(s1, s2), s1, s2, np.repeat([0.5, 0.9], n))
+    radii = _radii(s1, s2, np.repeat([0.5, 0.9], n))
     return Uncertainty(
         cov,
         major,
