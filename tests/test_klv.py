@@ -316,3 +316,45 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
                 held = column_numpy(want, c)
                 assert light.array(c).dtype == held.dtype, c
                 assert [type(x) for x in light.array(c)] == [type(x) for x in held], c
+
+
+def test_check_poses_names_each_rows_first_bad_tag(rng):
+    """check_poses (every column in one comparison) gives what a column-by-column check gives: a row's status
+    and problem are those of its first bad column in POSE_FIELDS's order — out of range (the value shown) or,
+    for a required tag, missing (NaN or None) — over 2000 random rows with ~5 % of the cells bad."""
+    from boresight.io.klv_frames import (
+        _REQUIRED,
+        KLV_INVALID,
+        KLV_STATUS_OK,
+        POSE_FIELDS,
+        check_poses,
+    )
+
+    n = 2000
+    table = {}
+    for col, (f, _) in POSE_FIELDS.items():
+        lo, hi = max(f.lo, -1e3), min(f.hi, 1e4)
+        x = rng.uniform(lo, hi, n).astype(object)
+        pick = rng.random(n)
+        x[pick < 0.02] = np.nan
+        x[(pick >= 0.02) & (pick < 0.03)] = None
+        x[(pick >= 0.03) & (pick < 0.05)] = hi + 1.0 if np.isfinite(f.hi) else -1e9
+        table[col] = list(x)
+    status, problem = check_poses(table)
+    want_status = np.full(n, KLV_STATUS_OK, dtype=object)
+    want_problem = np.full(n, "", dtype=object)
+    for col, (f, tag) in POSE_FIELDS.items():
+        x = np.asarray(table[col], dtype=float)
+        with np.errstate(invalid="ignore"):
+            bad = np.isfinite(x) & ~((x >= f.lo) & (x <= f.hi))
+        missing = ~np.isfinite(x) & (col in _REQUIRED)
+        for i in np.flatnonzero((bad | missing) & (want_problem == "")):
+            want_status[i] = KLV_INVALID
+            want_problem[i] = (
+                f"tag {tag} ({col}) missing"
+                if missing[i]
+                else f"tag {tag} ({col}) = {x[i]:g}: {f.expected()}"
+            )
+    assert list(status) == list(want_status) and list(problem) == list(want_problem)
+    assert 0.3 < np.mean(status == KLV_INVALID) < 0.6
+    assert any("missing" in p for p in problem) and any("expected" in p for p in problem)

@@ -365,24 +365,35 @@ _ROW_ORDER = (
 )
 
 
+#: the checked pose columns, their ranges and whether each is required, as arrays: every column in one comparison
+_POSE_NAMES = tuple(POSE_FIELDS)
+_POSE_LO = np.array([f.lo for f, _ in POSE_FIELDS.values()])[:, None]
+_POSE_HI = np.array([f.hi for f, _ in POSE_FIELDS.values()])[:, None]
+_POSE_REQUIRED = np.array([c in _REQUIRED for c in _POSE_NAMES])[:, None]
+
+
 def check_poses(table: pd.DataFrame):
     """(klv_status, klv_problem) per row: the pose values against the frames reader's ranges (*table*: a frame,
-    or a mapping of its columns)."""
+    or a mapping of its columns); a row's problem is its first bad column's, in :data:`POSE_FIELDS`'s order."""
     n = len(table["lat_deg"])
     status = np.full(n, KLV_STATUS_OK, dtype=object)
     problem = np.full(n, "", dtype=object)
-    for col, (f, tag) in POSE_FIELDS.items():
-        x = np.asarray(table[col], dtype=float)
-        with np.errstate(invalid="ignore"):
-            bad_value = np.isfinite(x) & ~((x >= f.lo) & (x <= f.hi))
-        missing = ~np.isfinite(x) & (col in _REQUIRED)
-        for i in np.flatnonzero((bad_value | missing) & (problem == "")):
-            status[i] = KLV_INVALID
-            problem[i] = (
-                f"tag {tag} ({col}) missing"
-                if missing[i]
-                else f"tag {tag} ({col}) = {x[i]:g}: {f.expected()}"
-            )
+    x = np.empty((len(_POSE_NAMES), n))
+    for k, col in enumerate(_POSE_NAMES):
+        x[k] = np.asarray(table[col], dtype=float)
+    finite = np.isfinite(x)
+    with np.errstate(invalid="ignore"):
+        bad_value = finite & ~((x >= _POSE_LO) & (x <= _POSE_HI))
+    flagged = bad_value | (~finite & _POSE_REQUIRED)
+    for i in np.flatnonzero(flagged.any(axis=0)):
+        k = int(np.argmax(flagged[:, i]))
+        col, (f, tag) = _POSE_NAMES[k], POSE_FIELDS[_POSE_NAMES[k]]
+        status[i] = KLV_INVALID
+        problem[i] = (
+            f"tag {tag} ({col}) = {x[k, i]:g}: {f.expected()}"
+            if bad_value[k, i]
+            else f"tag {tag} ({col}) missing"
+        )
     return status, problem
 
 
