@@ -221,8 +221,10 @@ class LiveService:
                 writer.join()
             if self.log is not None:
                 self.log.close()  # what is left, flushed on this thread
+            # what the destinations hold: 1 s to send it when stopped, 5 s when the source ended (a file)
+            drain_s = 1.0 if self._stop.is_set() else 5.0
             for d in self.destinations:
-                d.close()
+                d.close(drain_s)
             sys.setswitchinterval(switch)
             numba.set_num_threads(threads)
             if self.freeze_gc:
