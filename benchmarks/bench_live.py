@@ -3,8 +3,9 @@ received — at 30 Hz with 20 VMTI targets a packet, located on a DEM (first hit
 
 The stream is synthetic: the sample kit's flight (its DEM and ST 0601 geometry, `boresight sample`) resampled
 to 30 packets/s, each with a nested ST 0903 set of 20 detections, muxed with a 30 fps video into MPEG-TS and
-sent over loopback UDP (7 × 188-byte datagrams, paced uniformly over the stream's duration).  Everything goes
-to 127.0.0.1 only.  Goal (issue 24): p95 ≤ 20 ms, p99 ≤ 33 ms (one frame).
+sent over loopback UDP (7 × 188-byte datagrams, paced uniformly over the stream's duration); the video 2 Mbit/s of
+noise by default (--video-kbps; 0: a flat grey frame, whose few bytes let one packet in five share a datagram
+with the one before).  Everything goes to 127.0.0.1 only.  Goal (issue 24): p95 ≤ 20 ms, p99 ≤ 33 ms (one frame).
 
 With --streams N, N such streams at once (N senders, each a frame's N-th later than the one before, to N
 ports), one `boresight live` reading them all: how many streams one process holds (goal ≥ 8).
@@ -12,7 +13,7 @@ ports), one `boresight live` reading them all: how many streams one process hold
 With --rss-minutes M, also: M minutes of that stream replayed as fast as it is located (a file, not paced), the
 process's RSS sampled every second — is it flat?
 
-Run:  python benchmarks/bench_live.py [--seconds 20] [--streams N] [--rss-minutes 5] [--keep DIR]
+Run:  python benchmarks/bench_live.py [--seconds 20] [--video-kbps 2000] [--streams N] [--rss-minutes 5] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -38,8 +39,9 @@ N_TARGETS = 20
 WIDTH, HEIGHT = 640, 360
 
 
-def make_stream(d: Path, seconds: float) -> tuple[Path, list[str]]:
-    """(TS path, every KLV packet's UTC as the CoT ``time`` attribute writes it, in order)."""
+def make_stream(d: Path, seconds: float, video_kbps: float = 0.0) -> tuple[Path, list[str]]:
+    """(TS path, every KLV packet's UTC as the CoT ``time`` attribute writes it, in order); *video_kbps* 0: a
+    flat grey video (a few hundred bytes a frame), else noise at about that rate."""
     import av
 
     from boresight.io.klv import decode_stream, encode_packet
@@ -78,13 +80,23 @@ def make_stream(d: Path, seconds: float) -> tuple[Path, list[str]]:
     with av.open(str(path), "w", format="mpegts") as out:
         vs = out.add_stream("mpeg2video", rate=int(RATE_HZ))
         vs.width, vs.height, vs.pix_fmt = WIDTH, HEIGHT, "yuv420p"
+        if (
+            video_kbps
+        ):  # a video of that rate: each frame noise, so the encoder spends its whole budget
+            vs.bit_rate = int(video_kbps * 1000)
+            vs.codec_context.options = {"maxrate": f"{video_kbps}k", "bufsize": f"{video_kbps}k"}
         ds = out.add_data_stream(codec_name="klv")
         frame = av.VideoFrame(WIDTH, HEIGHT, "yuv420p")
         for plane in frame.planes:
             plane.update(bytes(plane.buffer_size))
+        noise = [rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8) for _ in range(8)]
         from fractions import Fraction
 
         for k, data in enumerate(packets):
+            if video_kbps:
+                frame = av.VideoFrame.from_ndarray(noise[k % len(noise)], format="rgb24").reformat(
+                    format="yuv420p"
+                )
             frame.pts = k
             frame.time_base = Fraction(1, int(RATE_HZ))
             for pkt in vs.encode(frame):
@@ -145,6 +157,10 @@ def main() -> None:
     ap.add_argument(
         "--log", action="store_true", help="with --log live.csv (the contract command's log)"
     )
+    ap.add_argument("--video-kbps", type=float, default=2000.0,
+                    help="the video's rate (noise frames; 0: a flat grey frame, the runs before 2026-12-17's last "
+                    "session: a few hundred bytes a frame, so the KLV packets were most of the bytes and one "
+                    "in five arrived in the same datagram as the one before)")  # fmt: skip
     ap.add_argument("--streams", type=int, default=1,
                     help="this many senders at once, to as many ports, one `boresight live` reading them all")  # fmt: skip
     a = ap.parse_args()
@@ -153,7 +169,7 @@ def main() -> None:
         return
     d = a.keep or Path(tempfile.mkdtemp(prefix="bench_live_"))
     d.mkdir(parents=True, exist_ok=True)
-    ts_path, stamps = make_stream(d, a.seconds)
+    ts_path, stamps = make_stream(d, a.seconds, a.video_kbps)
     ts = ts_path.read_bytes()
     ends = klv_pes_ends(ts)
     assert len(ends) == len(stamps), (len(ends), len(stamps))
@@ -261,7 +277,9 @@ def main() -> None:
     total = a.streams * len(stamps)
     p = np.percentile(np.array(spi) * 1e3, [50, 95, 99])
     print(f"{a.streams} stream(s): {a.seconds:g} s at {RATE_HZ:g} Hz each, {N_TARGETS} VMTI targets a packet, "
-          f"DEM first hit, refraction, CE90/LE90; {len(chunks)} datagrams a stream")  # fmt: skip
+          f"DEM first hit, refraction, CE90/LE90; {len(chunks)} datagrams a stream "
+          f"(video {a.video_kbps:g} kbit/s; {np.mean(np.diff(end_datagram) == 0):.0%} of the KLV packets end in "
+          "the datagram that ends the one before)")  # fmt: skip
     print(f"SPI events received: {sum(1 for x in received)}/{total}")
     print(f"latency last datagram → CoT received (after the first 2 s): p50 {p[0]:.1f} ms, p95 {p[1]:.1f} ms, "
           f"p99 {p[2]:.1f} ms (goal p95 ≤ 20, p99 ≤ 33)")  # fmt: skip
