@@ -1127,3 +1127,61 @@ def test_udp_events_leave_from_the_callers_thread_and_the_rest_from_the_destinat
     finally:
         dest.close()
         rx.close()
+
+
+def test_streams_located_together_equal_each_alone(kit):
+    """Several streams' queued units located by ``locate_together`` — the rows of streams with one job (one
+    camera, one surface) in one call — give each stream exactly what its own ``locate_many`` gives: every
+    column (repr of each cell), the row errors said with each stream's own row numbers (in one stream: a
+    packet without tag 18), a stream's damaged packet said in that stream alone; streams with other columns (no
+    VMTI set) or another camera (another image size: another job) located apart in the same turn."""
+    from boresight.io.klv import decode_stream, encode_packet
+    from boresight.live.locator import PacketLocator, locate_together
+    from boresight.pipeline import surface_from
+
+    raw = (kit / "flight.klv").read_bytes()
+    packets = decode_stream(raw)[0]
+    starts = [p.offset for p in packets][:13]
+    units = [raw[a:b] for a, b in zip(starts, starts[1:])]
+    # without tag 18 (the sensor's azimuth): its rows are row errors
+    bad = encode_packet({k: v for k, v in packets[5].values.items()
+                         if isinstance(v, float | int) and k != "sensor_rel_az_deg"})  # fmt: skip
+    corrupt = bytearray(units[1])
+    corrupt[30] ^= 0xFF  # its checksum no longer verifies: said, skipped
+    corrupt = bytes(corrupt)
+    plain = [encode_packet({k: v for k, v in p.values.items() if isinstance(v, float | int)})
+             for p in packets[:12]]  # fmt: skip
+    feeds = [
+        [(u, 0.1 * k, 0.0) for k, u in enumerate(units)],
+        [(u, 0.1 * k + 0.05, 0.0) for k, u in enumerate(units[3:] + [bad])],
+        [(corrupt, None, 0.0)] + [(u, 0.2 * k, 0.0) for k, u in enumerate(units[:5])],
+        [(u, 0.1 * k, 0.0) for k, u in enumerate(plain)],  # no VMTI: other columns
+        [(u, 0.1 * k, 0.0) for k, u in enumerate(units[:6])],  # 1280 × 720: another job
+    ]
+    surface = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
+    jobs: dict = {}
+
+    def locators():
+        return [PacketLocator(surface, width_px=1280 if k == 4 else 640,
+                              height_px=720 if k == 4 else 360, jobs=jobs) for k in range(5)]  # fmt: skip
+
+    together, alone = locators(), locators()
+    got = [[] for _ in feeds]
+    for turn in range(0, 13, 3):  # three units of each stream a turn
+        for k, packets_k in enumerate(
+            locate_together([(loc, f[turn : turn + 3]) for loc, f in zip(together, feeds)])
+        ):
+            got[k] += packets_k
+    assert len({id(loc.job) for loc in together}) == 2  # the 1280 × 720 stream: its own job
+    for k, (loc, feed) in enumerate(zip(alone, feeds)):
+        want = [p for turn in range(0, 13, 3) for p in loc.locate_many(feed[turn : turn + 3])]
+        assert len(got[k]) == len(want) > 0, k
+        assert together[k].problems == loc.problems, k
+        for a, b in zip(got[k], want):
+            assert sorted(a.columns) == sorted(b.columns), (k, set(a.columns) ^ set(b.columns))
+            for c in b.columns:
+                x, y = np.asarray(a.columns[c], object), np.asarray(b.columns[c], object)
+                assert [repr(v) for v in x.ravel()] == [repr(v) for v in y.ravel()], (k, c)
+            pd.testing.assert_frame_equal(a.table, b.table, check_exact=True)
+    assert any("tag 18" in p for p in together[1].problems)
+    assert together[2].problems and not together[0].problems

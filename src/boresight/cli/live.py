@@ -109,6 +109,9 @@ def command(**o):
         # the log built and written by a process of its own, off the interpreter that locates (docs/live.md)
         log = LogProcess(o["log_path"]) if o["log_path"] else None
         streams, surface = [], surface_options(o)  # one surface (one DEM held) for every stream
+        # one sensor, one atmosphere and one pool of jobs for every stream: streams of one camera share a job,
+        # and their packets are located together (docs/live.md, "Several streams")
+        shared = _shared(o)
         for url, name in zip(o["sources"], names):
             said = (
                 (lambda kind, text, n=name: say(f"live: {n}: {kind}: {text}"))
@@ -117,7 +120,7 @@ def command(**o):
             )
             source = Source(url, interface=o["interface"], timeout_s=o["timeout_s"],
                             realtime=o["realtime"], on_event=said)  # fmt: skip
-            streams.append(Stream(source, _locator(o, surface), name))
+            streams.append(Stream(source, _locator(o, surface, shared), name))
         tty = sys.stderr.isatty()
         status = (lambda line: click.echo("\r" + line, err=True, nl=False)) if tty else say
         service = LiveService(streams=streams, destinations=[d.start() for d in dests], log=log,
@@ -145,22 +148,33 @@ def _names(given, sources) -> list[str]:
     return [base] if len(sources) == 1 else [f"{base}-{k + 1}" for k in range(len(sources))]
 
 
-def _locator(o, surface):
+def _shared(o) -> dict:
+    """What every stream's locator shares: the sensor file's model, the atmosphere, the jobs made of them."""
     from boresight.io import read_sensor
+
+    return {
+        "sensor": read_sensor(o["sensor_path"]) if o["sensor_path"] else None,
+        "refraction": atmosphere_from(
+            o["refraction"], o["surface_pressure_hpa"], o["surface_temperature_k"]
+        ),
+        "jobs": {},
+    }
+
+
+def _locator(o, surface, shared: dict):
     from boresight.live.locator import PacketLocator
 
     return PacketLocator(
         surface,
-        sensor=read_sensor(o["sensor_path"]) if o["sensor_path"] else None,
-        refraction=atmosphere_from(
-            o["refraction"], o["surface_pressure_hpa"], o["surface_temperature_k"]
-        ),
+        sensor=shared["sensor"],
+        refraction=shared["refraction"],
         width_px=o["width_px"],
         height_px=o["height_px"],
         hfov_deg=o["hfov_deg"],
         klv_time=o["klv_time"],
         accept_bad_checksum=o["accept_bad_checksum"],
         warn_pct=o["consistency_warn_pct"],
+        jobs=shared["jobs"],
     )
 
 

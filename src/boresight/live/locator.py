@@ -9,15 +9,16 @@ fails its checksum or is malformed gives no rows (it is counted and said), never
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
+from typing import NamedTuple
 import warnings
 
 import numpy as np
 import pandas as pd
 
 from boresight.errors import BoresightWarning, InputError
-from boresight.io.columns import column_numpy
+from boresight.io.columns import ColumnTable, column_numpy
 from boresight.io.klv import decode_stream
 from boresight.io.klv_frames import packet_families, packet_rows, pose_columns, sensor_for_klv
 from boresight.io.targets_csv import with_columns
@@ -25,13 +26,21 @@ from boresight.io.vmti import VMTI_KEY
 from boresight.live.cot import COLUMNS as COT_COLUMNS
 from boresight.pipeline.locate import (
     OUTPUT_COLUMNS,
+    LocatedColumns,
     LocateJob,
     columns_read,
     locate_chunk,
     locate_columns,
 )
 
-__all__ = ["LocatedPacket", "PacketLocator", "Consistency", "VMTI_COLUMNS", "packet_tables"]
+__all__ = [
+    "LocatedPacket",
+    "PacketLocator",
+    "Consistency",
+    "VMTI_COLUMNS",
+    "packet_tables",
+    "locate_together",
+]
 
 #: the columns a VMTI detection's row adds (:func:`boresight.io.klv_frames.vmti_rows`)
 VMTI_COLUMNS = (
@@ -212,6 +221,57 @@ class Consistency:
     history: list = field(default_factory=list)
 
 
+class Prepared(NamedTuple):
+    """One stream's units decoded and their rows built, to be located (:meth:`PacketLocator.prepare`)."""
+
+    job: LocateJob
+    table: ColumnTable
+    good: list
+    pts: np.ndarray
+    arrived: list
+    scale: str
+    poses: dict
+    waiting: list
+
+
+def locate_together(items) -> list[list[LocatedPacket]]:
+    """``[(locator, units), …]`` (several streams' queued units) → each one's :meth:`PacketLocator.locate_many`,
+    in order — the rows of streams with the same job (one sensor, surface and refraction: the same
+    :class:`~boresight.pipeline.locate.LocateJob`) and the same columns located in one call: rows are
+    independent, so each stream's numbers are those it gets alone (tested), and the per-call cost (most of a
+    packet's, on a few dozen rows) is paid once a turn, not once a stream."""
+    prepared = [loc.prepare(units) for loc, units in items]
+    groups: dict = {}
+    for k, p in enumerate(prepared):
+        if p is not None:
+            t = p.table
+            key = (id(p.job), tuple((c, t.array(c).dtype) for c in t.columns))
+            groups.setdefault(key, []).append(k)
+    got: dict = {}
+    for members in groups.values():
+        tables = [prepared[k].table for k in members]
+        if len(members) == 1:
+            got[members[0]] = locate_columns(prepared[members[0]].job, tables[0])
+            continue
+        whole = ColumnTable(
+            {c: np.concatenate([t.array(c) for t in tables]) for c in tables[0].columns},
+            sum(len(t) for t in tables),
+        )
+        located = locate_columns(prepared[members[0]].job, whole)
+        lo = 0
+        for k, t in zip(members, tables):
+            hi = lo + len(t)
+            got[k] = located._replace(
+                columns={c: x if np.ndim(x) == 0 else x[lo:hi] for c, x in located.columns.items()},
+                errors=[replace(e, row=e.row - lo) for e in located.errors if lo <= e.row < hi],
+            )
+            lo = hi
+    return [
+        [] if p is None else loc.finish(p, got[k])
+        for k, ((loc, _), p) in enumerate(zip(items, prepared))
+    ]
+
+
 #: how many of the latest poses a standalone VMTI set is placed between
 RECENT_POSES = 20
 
@@ -233,8 +293,12 @@ class PacketLocator:
         klv_time: str | None = None,
         accept_bad_checksum: bool = False,
         warn_pct: float = 2.0,
+        jobs: dict | None = None,
     ):
         self.surface, self.sensor, self.refraction = surface, sensor, refraction
+        #: jobs shared with the other streams' locators (given: one dict for all): streams of one sensor on one
+        #: surface then hold the same job, and :func:`locate_together` locates their rows in one call
+        self.jobs = {} if jobs is None else jobs
         # the image size: given, else the video's (set by the service once the stream is open), else 1080p
         self.size_given = width_px is not None or height_px is not None
         self.width_px, self.height_px, self.hfov_deg = width_px or 1920, height_px or 1080, hfov_deg
@@ -265,10 +329,17 @@ class PacketLocator:
                     ),
                     None,
                 )
-                sensor = sensor_for_klv(self.width_px, self.height_px, hfov)
-            self.job = LocateJob(
-                sensor, self.surface, self.refraction, with_uncertainty=True, label="live"
-            )
+                key = ("klv", self.width_px, self.height_px, hfov)
+            else:
+                key = ("sensor", id(sensor))
+            key += (id(self.surface), id(self.refraction))
+            if key not in self.jobs:
+                if sensor is None:
+                    sensor = sensor_for_klv(self.width_px, self.height_px, hfov)
+                self.jobs[key] = LocateJob(
+                    sensor, self.surface, self.refraction, with_uncertainty=True, label="live"
+                )
+            self.job = self.jobs[key]
         return self.job
 
     def _time_scale(self, packets) -> str:
@@ -296,6 +367,14 @@ class PacketLocator:
         """Several KLV units ``(bytes, pts_s, arrived)`` located as one chunk (what a service that has fallen
         behind does: the per-call cost is paid once), one :class:`LocatedPacket` per usable ST 0601 packet,
         in order — the same rows as one at a time."""
+        prepared = self.prepare(units)
+        if prepared is None:
+            return []
+        return self.finish(prepared, locate_columns(prepared.job, prepared.table))
+
+    def prepare(self, units) -> Prepared | None:
+        """:meth:`locate_many` up to the locating: the units decoded and their rows built (None when they hold
+        no usable ST 0601 packet).  :func:`locate_together` locates several streams' in one call."""
         good, pts, arrived = [], [], []
         for data, pts_s, when in units:
             if VMTI_KEY in data:
@@ -317,7 +396,7 @@ class PacketLocator:
                         f"KLV packet {self.count + 1}: checksum does not verify: skipped"
                     )
         if not good:
-            return []
+            return None
         waiting = [x for x in self.pending_vmti if x[3]]
         self.pending_vmti = [x for x in self.pending_vmti if not x[3]]
         scale = self._time_scale(good)
@@ -326,8 +405,7 @@ class PacketLocator:
             job = self._job(good)
         except InputError as exc:
             self.problems.append(f"KLV packet {self.count + 1}: {exc}")
-            return []
-        n = len(good)
+            return None
         pts = np.asarray(pts, dtype=float)
         # packet_poses's columns, no frame: the rows below are built from them
         poses = _poses(good, pts, self.count, self.hfov_deg, scale, self.families)
@@ -343,8 +421,14 @@ class PacketLocator:
             self.height_px,
             frame=False,
         )
-        self.count += n
-        got = locate_columns(job, table)
+        self.count += len(good)
+        return Prepared(job, table, good, pts, arrived, scale, poses, waiting)
+
+    def finish(self, prepared: Prepared, got: LocatedColumns) -> list[LocatedPacket]:
+        """The :class:`LocatedPacket` of :meth:`prepare`'s rows located (*got*: their
+        :func:`~boresight.pipeline.locate.locate_columns`)."""
+        job, table, good, pts, arrived, scale, poses, waiting = prepared
+        n = len(good)
         self.problems += [f"KLV packet {self.count}: {e}" for e in got.errors]
         # what the events and the monitor read: the input columns they need, then the located ones
         columns = {c: column_numpy(table, c) for c in _READ_LIVE if c in table.columns}

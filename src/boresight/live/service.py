@@ -241,24 +241,38 @@ class LiveService:
                 return
 
     def _many(self, items, packet_events) -> None:
-        """Queued ``(stream, unit)`` items: each stream's units located as one chunk, in order."""
+        """Queued ``(stream, unit)`` items: each stream's units located as one chunk, in order — the streams
+        that share a job in one call (:func:`~boresight.live.locator.locate_together`)."""
+        from boresight.live.locator import locate_together
+
         s = self.stats
         s.packets += len(items)
-        for k in dict.fromkeys(k for k, _ in items):
+        order = list(dict.fromkeys(k for k, _ in items))
+        for k in order:
             stream = self.streams[k]
             loc, source = stream.locator, stream.source
             if loc.job is None and not loc.size_given and source.video_size:
                 loc.width_px, loc.height_px = source.video_size
-            units = [u for j, u in items if j == k]
-            before = len(loc.problems)
-            located = loc.locate_many([(u.data, u.pts_s, u.arrived) for u in units])
-            new = loc.problems[before:]
+        before = [len(self.streams[k].locator.problems) for k in order]
+        located = locate_together(
+            [
+                (
+                    self.streams[k].locator,
+                    [(u.data, u.pts_s, u.arrived) for j, u in items if j == k],
+                )
+                for k in order
+            ]
+        )
+        for k, was, packets in zip(order, before, located):
+            stream = self.streams[k]
+            new = stream.locator.problems[was:]
             label = f"{stream.name}: " if len(self.streams) > 1 else ""
             for text in new[: max(0, min(5, 20 - self._said_problems))]:
                 self.say(f"ERROR: {label}{text}")
             self._said_problems += len(new)
-            s.problems = sum(len(x.locator.problems) for x in self.streams)
-            for packet in located:
+        s.problems = sum(len(x.locator.problems) for x in self.streams)
+        for k, packets in zip(order, located):
+            for packet in packets:
                 self._send(packet, packet_events, k)
 
     def _send(self, packet, packet_events, k: int) -> None:
