@@ -241,8 +241,8 @@ def test_inside_derivative_against_finite_differences():
 
 
 def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng):
-    """Calls of up to ``COMPILED_MAX_ROWS`` rows find the polar rows' radii with the compiled root finder: the
-    same bits as the numpy quadrature and Newton iteration (the sums in numpy's pairwise order) over 200 random
+    """Calls of up to ``COMPILED_MAX_ROWS`` rows (and bigger ones once it is compiled) find the polar rows' radii
+    with the compiled root finder: the same bits as the numpy quadrature and Newton iteration (the sums in numpy's pairwise order) over 200 random
     calls — axes over twenty decades, ratios 1 to 20 (both branches in one call), circles, probabilities
     0.01–0.999."""
     from boresight.uncertainty import COMPILED_MAX_ROWS, _Inside, _radii, _radius
@@ -258,3 +258,8 @@ def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng):
         np.testing.assert_array_equal(_radii(s1, s2, p), _radius(_Inside(s1, s2), s1, s2, p))
         rows += n
     assert rows > 25_000
+    # a call above COMPILED_MAX_ROWS, once the kernel is compiled in the process, runs it too: the same bits
+    n = COMPILED_MAX_ROWS + 1000
+    s1 = np.exp(rng.uniform(-3.0, 6.0, n))
+    s2 = s1 / np.exp(rng.uniform(0.0, np.log(20.0), n))
+    np.testing.assert_array_equal(_radii(s1, s2, 0.9), _radius(_Inside(s1, s2), s1, s2, 0.9))

@@ -138,15 +138,21 @@ def ellipse_radius(s1, s2, probability: float):
 
 
 #: up to this many rows the polar rows' radii are found by the compiled root finder (the same bits: its docstring);
-#: a live packet's 50 took 0.8 ms through numpy's few hundred small calls.  Above, numpy's per-call cost is
-#: nothing beside the work, and a batch job need not compile it
+#: a live packet's 50 took 0.8 ms through numpy's few hundred small calls.  Bigger calls use it too once it is
+#: compiled in the process (3.7× numpy on 100 000 rows), but a batch job of big calls alone never compiles it
+#: (≈ 1.5 s the first time)
 COMPILED_MAX_ROWS = 4096
 
 
 def _radii(s1, s2, probability):
     """:func:`ellipse_radius` of axes s1 ≥ s2 > 0 (arrays), *probability* a number or one per row."""
+    import sys
+
     probability = np.broadcast_to(np.asarray(probability, dtype=float), s1.shape)
-    if s1.shape[0] > COMPILED_MAX_ROWS:
+    compiled = sys.modules.get("boresight._uncertainty_kernel")
+    if s1.shape[0] > COMPILED_MAX_ROWS and not (
+        compiled is not None and compiled.polar_radius_kernel.signatures
+    ):
         return _radius(_Inside(s1, s2), s1, s2, probability)
     from boresight._uncertainty_kernel import polar_radius_kernel
 

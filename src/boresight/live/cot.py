@@ -10,6 +10,7 @@ lat/lon with 9 decimals (≈ 0.1 mm; PyTAK's 4 decimals are up to 11 m), ``hae``
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import math
 from xml.sax.saxutils import quoteattr
 
@@ -46,6 +47,12 @@ COLUMNS = (
 )
 
 
+@functools.lru_cache(maxsize=4096)
+def _attr(text: str) -> str:
+    """``quoteattr`` of the few texts a stream's events repeat (uids, types, callsigns), each escaped once."""
+    return quoteattr(text)
+
+
 def _t(when: dt.datetime) -> str:
     return when.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
 
@@ -61,7 +68,7 @@ def _f(x) -> float | None:
 def _event(uid, type_, when, stale, lat, lon, hae, ce, le, detail, how="m-g") -> str:
     """One event; *when* and *stale* its time stamps as written (:func:`_t`)."""
     return (
-        f'<event version="2.0" uid={quoteattr(uid)} type={quoteattr(type_)} how="{how}" '
+        f'<event version="2.0" uid={_attr(uid)} type={_attr(type_)} how="{how}" '
         f'time="{when}" start="{when}" stale="{stale}">'
         f'<point lat="{lat:.9f}" lon="{lon:.9f}" hae="{hae:.3f}" ce="{ce:.1f}" le="{le:.1f}"/>'
         f"<detail>{detail}</detail></event>"
@@ -121,13 +128,13 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
                 h or 0.0,
                 10.0,
                 10.0,
-                f"<contact callsign={quoteattr(name)}/>{sensor}{track}",
+                f"<contact callsign={_attr(name)}/>{sensor}{track}",
             )  # fmt: skip
         )
     spi = by_point.get("centre")
     if spi is not None and spi.get("status") == "ok":
         ce, le = _errors(spi)
-        link = f'<link uid={quoteattr(platform)} type="a-f-A-M-F-Q" relation="p-p"/>'
+        link = f'<link uid={_attr(platform)} type="a-f-A-M-F-Q" relation="p-p"/>'
         events.append(
             _event(
                 f"{name}-spi",
@@ -139,7 +146,7 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
                 spi["target_h_m"],
                 ce,
                 le,
-                f"<contact callsign={quoteattr(name + ' SPI')}/>{link}",
+                f"<contact callsign={_attr(name + ' SPI')}/>{link}",
             )  # fmt: skip
         )
     corners = [by_point.get(c) for c in CORNERS]
@@ -166,7 +173,7 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
                 mid_h,
                 COT_UNKNOWN,
                 COT_UNKNOWN,
-                f"<contact callsign={quoteattr(name + ' footprint')}/>{links}"
+                f"<contact callsign={_attr(name + ' footprint')}/>{links}"
                 '<strokeColor value="-256"/><strokeWeight value="2.0"/><fillColor value="0"/>',
                 how="h-e",
             )  # fmt: skip
@@ -188,7 +195,7 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
                 r["target_h_m"],
                 ce,
                 le,
-                f"<contact callsign={quoteattr(name + ' target ' + tid)}/>",
+                f"<contact callsign={_attr(name + ' target ' + tid)}/>",
             )  # fmt: skip
         )
     return events

@@ -125,6 +125,8 @@ class Source:
             try:
                 container = self._open()
             except (av.error.FFmpegError, OSError) as exc:
+                if self._stop:
+                    return
                 if not self.network:
                     from boresight.errors import InputError
 
@@ -147,7 +149,8 @@ class Source:
                     if self._stop:
                         break
             except (av.error.FFmpegError, OSError) as exc:
-                self.on_event("timeout" if "exit" in str(exc).lower() else "error", f"{exc}")
+                if not self._stop:  # a read the stop itself interrupted is not news
+                    self.on_event("timeout" if "exit" in str(exc).lower() else "error", f"{exc}")
             finally:
                 container.close()
             if not self.network or self._stop:
