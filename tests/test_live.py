@@ -1185,3 +1185,26 @@ def test_streams_located_together_equal_each_alone(kit):
             pd.testing.assert_frame_equal(a.table, b.table, check_exact=True)
     assert any("tag 18" in p for p in together[1].problems)
     assert together[2].problems and not together[0].problems
+
+
+def test_warm_up_loads_the_kernels_before_the_first_packet(kit):
+    """``warm_up`` (what ``boresight live`` runs before its sources open) leaves every kernel a packet runs loaded
+    in the process — the first hit, the Jacobian, the radii — on a DEM and on a constant height, in a fresh
+    interpreter; the locator it was given is untouched (no packet counted, no job, no problem)."""
+    code = (
+        "import sys\n"
+        "from boresight.pipeline import surface_from\n"
+        "from boresight.live.locator import PacketLocator, warm_up\n"
+        f"dem = surface_from([{str(kit / 'dem.tif')!r}], dem_datum='egm96')\n"
+        "for surface in (dem, surface_from(height_m=400.0)):\n"
+        "    loc = PacketLocator(surface, width_px=640, height_px=360)\n"
+        "    warm_up(loc)\n"
+        "    assert loc.count == 0 and loc.job is None and not loc.problems\n"
+        "import boresight._uncertainty_kernel as u, boresight._jacobian_kernel as j\n"
+        "import boresight.terrain._first_hit_kernel as f\n"
+        "print(len(u.polar_radius_kernel.signatures), len(j.jacobian_kernel.serial.signatures),\n"
+        "      len(f.first_hit_kernel.serial.signatures))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert all(int(x) >= 1 for x in r.stdout.split()), r.stdout

@@ -127,6 +127,10 @@ def command(**o):
                               stale_s=o["stale_s"], status=status,
                               status_every_s=1.0 if tty else o["status_every_s"], say=say,
                               freeze_gc=True)  # fmt: skip
+        from boresight.live.locator import warm_up
+
+        # the kernels loaded before the sources open: the first packets do not wait for them
+        warm_up(streams[0].locator)
         with _stopping(service):
             service.run()
         say(("\n" if tty else "") + service.status_line())

@@ -40,6 +40,7 @@ __all__ = [
     "VMTI_COLUMNS",
     "packet_tables",
     "locate_together",
+    "warm_up",
 ]
 
 #: the columns a VMTI detection's row adds (:func:`boresight.io.klv_frames.vmti_rows`)
@@ -270,6 +271,52 @@ def locate_together(items) -> list[list[LocatedPacket]]:
         [] if p is None else loc.finish(p, got[k])
         for k, ((loc, _), p) in enumerate(zip(items, prepared))
     ]
+
+
+def warm_up(locator: PacketLocator) -> float:
+    """Load (or compile, the first time) every kernel a packet runs, on a throwaway packet seen from 3 km above
+    the middle of *locator*'s surface with one VMTI detection, by a throwaway locator of its settings — so that
+    a service that does this before it listens does not make its first packets wait for them (≈ 1.1–1.5 s with
+    every kernel cached, docs/live.md).  Returns the seconds it took; never raises (a warm-up that fails only
+    leaves the first packet to load the kernels)."""
+    import time
+
+    from boresight.io.klv import encode_packet
+    from boresight.io.vmti import encode_vmti
+    from boresight.live.cot import packet_events
+
+    t0 = time.perf_counter()
+    try:
+        dem = locator.surface.dem
+        lat, lon, ground = 0.0, 0.0, 0.0
+        if dem is not None:
+            lat0, lat1, lon0, lon1 = dem.bounds
+            lat, lon, ground = (
+                math.degrees(lat0 + lat1) / 2,
+                math.degrees(lon0 + lon1) / 2,
+                dem.h_mean,
+            )
+        w, h = locator.width_px, locator.height_px
+        stamp = 1_800_000_000_000_000
+        values = {
+            "precision_time_us": stamp, "leap_seconds": 37, "sensor_lat_deg": lat, "sensor_lon_deg": lon,
+            "sensor_true_alt_m_msl": ground + 3000.0, "platform_heading_deg": 0.0, "platform_pitch_deg": 0.0,
+            "platform_roll_deg": 0.0, "sensor_rel_az_deg": 0.0, "sensor_rel_el_deg": -89.0,
+            "sensor_rel_roll_deg": 0.0, "sensor_hfov_deg": locator.hfov_deg or 10.0, "sensor_vfov_deg": 6.0,
+            "frame_center_lat_deg": lat, "frame_center_lon_deg": lon, "frame_center_elev_m_msl": ground,
+        }  # fmt: skip
+        vmti = encode_vmti([(1, w // 2, h // 2, None, 90)], w, h, precision_time_us=stamp)
+        throwaway = PacketLocator(
+            locator.surface, sensor=locator.sensor, refraction=locator.refraction, width_px=w,
+            height_px=h, hfov_deg=locator.hfov_deg, klv_time="misp", jobs={},
+        )  # fmt: skip
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for packet in throwaway.locate_many([(encode_packet(values, vmti=vmti), 0.0, 0.0)]):
+                packet_events(packet.columns, "warm-up")
+    except Exception:  # noqa: BLE001 - a warm-up is an optimisation: the first packet does it instead
+        pass
+    return time.perf_counter() - t0
 
 
 #: how many of the latest poses a standalone VMTI set is placed between

@@ -19,8 +19,12 @@ import numpy as np
 __all__ = ["LiveService", "LiveStats", "Stream", "BATCH"]
 
 #: the most queued packets of a stream located as one chunk (a service reading N streams takes up to N × BATCH
-#: queued packets a turn, each stream's located as one chunk)
+#: queued packets a turn, each stream's located as one chunk) …
 BATCH = 32
+#: … and at most this many a turn over all streams: ~1600 rows, below the 2048 where the kernels switch to their
+#: builds for big jobs (the same bits, but a first use compiles or loads one: a stall of up to 1.5 s, after which a
+#: service behind on 8 streams took ever bigger turns and fell further behind)
+TURN_MAX = 64
 
 
 @dataclass
@@ -197,7 +201,7 @@ class LiveService:
                     self._wake.wait(0.1)
                     self._wake.clear()
                 else:  # what has queued up is located as one chunk: the service never falls behind
-                    take = min(len(self.queue), BATCH * len(self.streams))
+                    take = min(len(self.queue), BATCH * len(self.streams), TURN_MAX)
                     units = [self.queue.popleft() for _ in range(take)]
                     self._many(units, packet_events)
                     if not frozen and self.stats.located:
