@@ -240,13 +240,15 @@ def test_inside_derivative_against_finite_differences():
         assert np.allclose(inside(r)[1], fd, rtol=1e-9, atol=0)
 
 
-def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng):
-    """Calls of up to ``COMPILED_MAX_ROWS`` rows (and bigger ones once it is compiled) find the polar rows' radii
-    with the compiled root finder: the same bits as the numpy quadrature and Newton iteration (the sums in numpy's pairwise order) over 200 random
-    calls — axes over twenty decades, ratios 1 to 20 (both branches in one call), circles, probabilities
-    0.01–0.999."""
-    from boresight.uncertainty import COMPILED_MAX_ROWS, _Inside, _radii, _radius
+def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng, monkeypatch):
+    """The compiled root finder (what the live locator turns on) gives the polar rows' radii the same bits as
+    the numpy quadrature and Newton iteration (the sums in numpy's pairwise order) over 200 random calls — axes
+    over twenty decades, ratios 1 to 20 (both branches in one call), circles, probabilities 0.01–0.999 — and a
+    call of 5 000 rows."""
+    from boresight import uncertainty
+    from boresight.uncertainty import _Inside, _radii, _radius
 
+    monkeypatch.setattr(uncertainty, "compiled_radii", True)
     rows = 0
     for trial in range(200):
         n = int(rng.integers(1, 300))
@@ -254,12 +256,9 @@ def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng):
         b = a if trial % 5 == 0 else a / np.exp(rng.uniform(0.0, np.log(20.0), n))
         p = rng.choice([0.5, 0.9, 0.95, 0.99, rng.uniform(0.01, 0.999)], n)
         s1, s2 = np.maximum(a, b), np.minimum(a, b)
-        assert n <= COMPILED_MAX_ROWS
         np.testing.assert_array_equal(_radii(s1, s2, p), _radius(_Inside(s1, s2), s1, s2, p))
         rows += n
     assert rows > 25_000
-    # a call above COMPILED_MAX_ROWS, once the kernel is compiled in the process, runs it too: the same bits
-    n = COMPILED_MAX_ROWS + 1000
-    s1 = np.exp(rng.uniform(-3.0, 6.0, n))
-    s2 = s1 / np.exp(rng.uniform(0.0, np.log(20.0), n))
+    s1 = np.exp(rng.uniform(-3.0, 6.0, 5000))
+    s2 = s1 / np.exp(rng.uniform(0.0, np.log(20.0), 5000))
     np.testing.assert_array_equal(_radii(s1, s2, 0.9), _radius(_Inside(s1, s2), s1, s2, 0.9))

@@ -137,11 +137,12 @@ def ellipse_radius(s1, s2, probability: float):
     return _radii(s1, s2, probability)
 
 
-#: up to this many rows the polar rows' radii are found by the compiled root finder (the same bits: its docstring);
-#: a live packet's 50 took 0.8 ms through numpy's few hundred small calls.  Bigger calls use it too once it is
-#: compiled in the process (3.7× numpy on 100 000 rows), but a batch job of big calls alone never compiles it
-#: (≈ 1.5 s the first time)
-COMPILED_MAX_ROWS = 4096
+#: whether the polar rows' radii are found by the compiled root finder (the same bits: its docstring) — turned on by
+#: the live locator (:class:`~boresight.live.locator.PacketLocator`), whose packets are small calls: a packet's 50
+#: radii took 0.8 ms through numpy's few hundred small calls, 0.1 ms compiled (and 100 000 rows 2.0 → 0.54 s).  Off
+#: for batch work unless already compiled in the process: compiling it costs a first run 1.5 s and more (the first
+#: `boresight demo` measured 4–8 s longer with it)
+compiled_radii = False
 
 
 def _radii(s1, s2, probability):
@@ -150,9 +151,7 @@ def _radii(s1, s2, probability):
 
     probability = np.broadcast_to(np.asarray(probability, dtype=float), s1.shape)
     compiled = sys.modules.get("boresight._uncertainty_kernel")
-    if s1.shape[0] > COMPILED_MAX_ROWS and not (
-        compiled is not None and compiled.polar_radius_kernel.signatures
-    ):
+    if not (compiled_radii or (compiled is not None and compiled.polar_radius_kernel.signatures)):
         return _radius(_Inside(s1, s2), s1, s2, probability)
     from boresight._uncertainty_kernel import polar_radius_kernel
 
