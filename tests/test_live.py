@@ -1208,3 +1208,46 @@ def test_warm_up_loads_the_kernels_before_the_first_packet(kit):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert all(int(x) >= 1 for x in r.stdout.split()), r.stdout
+
+
+def test_a_tcp_destination_sends_what_is_queued_in_order_and_counts_what_it_dropped():
+    """A TCP destination sends the queued events together (one ``sendall`` for up to 256): every event it counts
+    sent arrives whole and in order, and the events a full queue pushed out are counted dropped — sent + dropped
+    = what was put, over 3 000 events put in bursts into a 64-event queue."""
+    from boresight.live.outputs import Destination
+
+    server = socket.create_server((LOOPBACK, 0))
+    got = bytearray()
+
+    def serve():
+        conn, _ = server.accept()
+        with conn:
+            conn.settimeout(3.0)
+            while True:
+                try:
+                    chunk = conn.recv(65536)
+                except TimeoutError:
+                    return
+                if not chunk:
+                    return
+                got.extend(chunk)
+
+    reader = threading.Thread(target=serve, daemon=True)
+    reader.start()
+    dest = Destination(f"tcp://{LOOPBACK}:{server.getsockname()[1]}", queue_size=64).start()
+    try:
+        for burst in range(30):
+            dest.put_many([f"<event n='{100 * burst + k}'/>".encode() for k in range(100)])
+            time.sleep(0.002)
+        deadline = time.monotonic() + 5
+        while dest.queue and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        dest.close()
+        reader.join(5)
+        server.close()
+    events = re.findall(rb"<event n='(\d+)'/>", bytes(got))
+    assert b"".join(b"<event n='%s'/>" % n for n in events) == bytes(got)  # each whole, nothing else
+    numbers = [int(n) for n in events]
+    assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)
+    assert len(numbers) == dest.sent and dest.sent + dest.dropped == 3000 and dest.dropped > 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 import ipaddress
+import itertools
 import os
 from pathlib import Path
 import random
@@ -138,6 +139,10 @@ class Destination:
             if sock is not None:
                 sock.close()
 
+    def _wire(self, payload: bytes) -> bytes:
+        """An event as this destination sends it (TAK Protocol converted here, on its thread)."""
+        return self._tak(payload) if self.protocol == "tak" else payload
+
     def _tak(self, xml: bytes) -> bytes:
         """TAK Protocol version 1: the mesh framing on UDP, the streaming framing on TCP/TLS (takproto)."""
         from takproto import xml2proto
@@ -188,18 +193,23 @@ class Destination:
                     self._sock = self._connect()
                     if self.scheme != "udp" or self.failures:
                         self.on_event("connected", self.url)
-                payload, arrived = self.queue[0]
-                if self.protocol == "tak":  # converted here, on this destination's thread
-                    payload = self._tak(payload)
-                if self.scheme == "udp":
-                    self._sock.sendto(payload, self._address)
-                else:
-                    self._sock.sendall(payload)
-                if arrived is not None:
-                    self.latency_ms.append((time.perf_counter() - arrived) * 1e3)
-                # counted before the event leaves the queue: the caller's direct sends start after it
-                self.sent += 1
-                self.queue.popleft()
+                if self.scheme == "udp":  # one datagram an event
+                    batch = [self.queue[0]]
+                    self._sock.sendto(self._wire(batch[0][0]), self._address)
+                else:  # a stream: what is queued (up to 256 events) in one sendall — one GIL hand-off, not one
+                    # an event, while the locating thread holds it
+                    batch = list(itertools.islice(self.queue, 256))
+                    self._sock.sendall(b"".join(self._wire(payload) for payload, _ in batch))
+                now = time.perf_counter()
+                for item in batch:
+                    if item[1] is not None:
+                        self.latency_ms.append((now - item[1]) * 1e3)
+                    # counted before the event leaves the queue: the caller's direct sends start after it
+                    self.sent += 1
+                    # (an event a full queue pushed out while it was being sent has left already: counted
+                    # dropped too)
+                    if self.queue and self.queue[0] is item:
+                        self.queue.popleft()
                 backoff = 0.5
             except (OSError, ssl.SSLError) as exc:
                 self.failures += 1

@@ -167,11 +167,13 @@ class LiveService:
 
         from boresight.live.cot import packet_events
 
-        # the locating holds the GIL for milliseconds at a time; each datagram a destination sends releases and
-        # re-takes it, which under the default 5 ms switch interval let ~200 events/s out — a short interval
-        # lets the senders in between (measured: dropped events 86 → 0, latency p50 100 → see docs/live.md)
+        # the locating holds the GIL for milliseconds at a time; each send of a destination's thread releases and
+        # re-takes it, which under the default 5 ms switch interval let ~200 sends/s out.  UDP events now leave
+        # from this thread and a stream destination sends what is queued in one call, so 2 ms is short enough
+        # for them — and 8 streams' readers (4 500 datagrams/s) no longer take the GIL every 0.2 ms: p95 with 8
+        # streams 223–496 → 103–118 ms (docs/live.md, "Speed")
         switch = sys.getswitchinterval()
-        sys.setswitchinterval(0.0002)
+        sys.setswitchinterval(0.002)
         # a packet's few dozen rays on this thread's own core: a parallel kernel region waits for every worker
         # thread, and with the reader and the senders (or another process) on the other core that wait was
         # milliseconds a kernel — a packet took 64 ms instead of 11 (measured beside a busy process; the same
