@@ -1247,7 +1247,9 @@ def test_a_tcp_destination_sends_what_is_queued_in_order_and_counts_what_it_drop
         reader.join(5)
         server.close()
     events = re.findall(rb"<event n='(\d+)'/>", bytes(got))
-    assert b"".join(b"<event n='%s'/>" % n for n in events) == bytes(got)  # each whole, nothing else
+    assert b"".join(b"<event n='%s'/>" % n for n in events) == bytes(
+        got
+    )  # each whole, nothing else
     numbers = [int(n) for n in events]
     assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)
     assert len(numbers) == dest.sent and dest.sent + dest.dropped == 3000 and dest.dropped > 0

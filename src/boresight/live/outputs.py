@@ -76,7 +76,10 @@ class Destination:
         self.ttl, self.interface, self.tls = ttl, interface, tls or {}
         self.on_event = on_event or (lambda kind, text: None)
         self.queue: deque = deque(maxlen=queue_size)
-        self.dropped = self.sent = self.failures = 0
+        self.sent = self.failures = 0
+        # pushed out of a full queue (the caller's thread counts), and of those, sent all the same (this
+        # destination's thread: it was sending them) — each counter written by one thread
+        self._pushed_out = self._sent_anyway = 0
         #: ms from a packet's arrival at the demuxer to its event on the wire, the latest ones
         self.latency_ms: deque = deque(maxlen=2000)
         self._wake = threading.Event()
@@ -107,7 +110,9 @@ class Destination:
             payloads = payloads[self._send_now(payloads, arrived) :]
             if not payloads:
                 return
-        self.dropped += max(0, len(self.queue) + len(payloads) - self.queue.maxlen)  # the oldest go
+        self._pushed_out += max(
+            0, len(self.queue) + len(payloads) - self.queue.maxlen
+        )  # the oldest go
         self.queue.extend((p, arrived) for p in payloads)
         self._wake.set()
 
@@ -138,6 +143,11 @@ class Destination:
         for sock in (self._sock, self._direct):
             if sock is not None:
                 sock.close()
+
+    @property
+    def dropped(self) -> int:
+        """Events a full queue pushed out before they were sent."""
+        return self._pushed_out - self._sent_anyway
 
     def _wire(self, payload: bytes) -> bytes:
         """An event as this destination sends it (TAK Protocol converted here, on its thread)."""
@@ -206,10 +216,10 @@ class Destination:
                         self.latency_ms.append((now - item[1]) * 1e3)
                     # counted before the event leaves the queue: the caller's direct sends start after it
                     self.sent += 1
-                    # (an event a full queue pushed out while it was being sent has left already: counted
-                    # dropped too)
                     if self.queue and self.queue[0] is item:
                         self.queue.popleft()
+                    else:  # a full queue pushed it out while it was being sent: delivered, not dropped
+                        self._sent_anyway += 1
                 backoff = 0.5
             except (OSError, ssl.SSLError) as exc:
                 self.failures += 1
