@@ -1198,7 +1198,7 @@ def test_warm_up_loads_the_kernels_before_the_first_packet(kit):
         f"dem = surface_from([{str(kit / 'dem.tif')!r}], dem_datum='egm96')\n"
         "for surface in (dem, surface_from(height_m=400.0)):\n"
         "    loc = PacketLocator(surface, width_px=640, height_px=360)\n"
-        "    warm_up(loc)\n"
+        "    assert warm_up(loc) == 6\n"
         "    assert loc.count == 0 and loc.job is None and not loc.problems\n"
         "import boresight._uncertainty_kernel as u, boresight._jacobian_kernel as j\n"
         "import boresight.terrain._first_hit_kernel as f\n"
@@ -1208,6 +1208,22 @@ def test_warm_up_loads_the_kernels_before_the_first_packet(kit):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert all(int(x) >= 1 for x in r.stdout.split()), r.stdout
+
+
+def test_warm_up_over_a_dem_across_the_antimeridian():
+    """A DEM straddling ±180° (its posts' longitudes run past 180°): the warm-up's packet is aimed at its middle,
+    wrapped to ±180° (unwrapped, tag 14 could not hold it and the warm-up would be skipped), and all six of its
+    rows — the frame centre, four corners, one detection — are located on it."""
+    from boresight.live.locator import PacketLocator, warm_up
+    from boresight.pipeline.surface import Surface
+    from boresight.terrain.dem import dem_from_array
+
+    h = 200.0 + 50.0 * np.random.default_rng(3).random((300, 300))
+    dem = dem_from_array(
+        h, -16.0, 179.9, 1e-3, 1e-3
+    )  # posts 179.9° … 180.199°: the middle past 180°
+    assert np.degrees(sum(dem.bounds[2:])) / 2 > 180.0
+    assert warm_up(PacketLocator(Surface(dem=dem), width_px=640, height_px=360)) == 6
 
 
 def test_a_tcp_destination_sends_what_is_queued_in_order_and_counts_what_it_dropped():

@@ -273,27 +273,28 @@ def locate_together(items) -> list[list[LocatedPacket]]:
     ]
 
 
-def warm_up(locator: PacketLocator) -> float:
+def warm_up(locator: PacketLocator) -> int:
     """Load (or compile, the first time) every kernel a packet runs, on a throwaway packet seen from 3 km above
     the middle of *locator*'s surface with one VMTI detection, by a throwaway locator of its settings — so that
     a service that does this before it listens does not make its first packets wait for them (≈ 1.1–1.5 s with
-    every kernel cached, docs/live.md).  Returns the seconds it took; never raises (a warm-up that fails only
-    leaves the first packet to load the kernels)."""
-    import time
-
+    every kernel cached, docs/live.md).  Returns how many of the packet's rows were located (6 when all were);
+    never raises (a warm-up that fails only leaves the first packet to load the kernels).  Its pose is only an
+    aim: the DEM's mean height + 3 km written as tag 15 puts the sensor ~3 km above the terrain."""
     from boresight.io.klv import encode_packet
     from boresight.io.vmti import encode_vmti
     from boresight.live.cot import packet_events
 
-    t0 = time.perf_counter()
+    located = 0
     try:
         dem = locator.surface.dem
         lat, lon, ground = 0.0, 0.0, 0.0
         if dem is not None:
             lat0, lat1, lon0, lon1 = dem.bounds
+            # the middle of the posts, wrapped to ±180° (a DEM across the antimeridian runs past 180°)
+            mid = math.degrees(lon0 + lon1) / 2
             lat, lon, ground = (
                 math.degrees(lat0 + lat1) / 2,
-                math.degrees(lon0 + lon1) / 2,
+                (mid + 180.0) % 360.0 - 180.0,
                 dem.h_mean,
             )
         w, h = locator.width_px, locator.height_px
@@ -314,9 +315,10 @@ def warm_up(locator: PacketLocator) -> float:
             warnings.simplefilter("ignore")
             for packet in throwaway.locate_many([(encode_packet(values, vmti=vmti), 0.0, 0.0)]):
                 packet_events(packet.columns, "warm-up")
+                located += int(np.sum(np.asarray(packet.columns["status"], object) == "ok"))
     except Exception:  # noqa: BLE001 - a warm-up is an optimisation: the first packet does it instead
         pass
-    return time.perf_counter() - t0
+    return located
 
 
 #: how many of the latest poses a standalone VMTI set is placed between
