@@ -8,6 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# a first run's helper process (boresight._compile_ahead) is for the command line; the tests that exercise it
+# turn it on themselves
+os.environ.setdefault("BORESIGHT_COMPILE_AHEAD", "0")
+
 from boresight.camera import Camera
 from boresight.sensor import SensorModel
 

@@ -64,6 +64,15 @@ MEAS_FACTORS = (F_ATT, F_ATT + 1, F_ATT + 2, F_GIMBAL, F_GIMBAL + 1)
 
 
 @inline
+def _copy33(src, dst):
+    """dst[:] = src for 3 × 3 arrays, element by element (a slice assignment compiles numba's shape-mismatch
+    message formatting: ≈ 6 s of a first run)."""
+    for r in range(3):
+        for c in range(3):
+            dst[r, c] = src[r, c]
+
+
+@inline
 def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
     """(T − S [+ L for the factors that turn the lever arm]) × a_k, with a_k = pre[k]·e_axis (ECEF)."""
     px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
@@ -147,14 +156,14 @@ def jacobian_kernel(
             ecef_from_ned_entries(sl, cl, so, co)
         )
         for q in range(3):
-            fac[F_BIAS + q] = const_mats[q]
+            _copy33(const_mats[q], fac[F_BIAS + q])
         _elem(2, yaw[i], fac[F_ATT])
         _elem(1, pitch[i], fac[F_ATT + 1])
         _elem(0, roll[i], fac[F_ATT + 2])
         for q in range(3):
-            fac[F_BORE + q] = const_mats[3 + q]
-        fac[F_MIS] = const_mats[6]
-        fac[F_MIS + 1] = const_mats[7]
+            _copy33(const_mats[3 + q], fac[F_BORE + q])
+        _copy33(const_mats[6], fac[F_MIS])
+        _copy33(const_mats[7], fac[F_MIS + 1])
         g0 = scale0 * gimbal[i, 0] + offset0
         g1 = scale1 * gimbal[i, 1] + offset1
         if azel:
@@ -167,7 +176,7 @@ def jacobian_kernel(
             for r in range(3):
                 for c in range(3):
                     fac[F_GIMBAL + 2, r, c] = 1.0 if r == c else 0.0
-        fac[F_DET] = gimbal_from_det
+        _copy33(gimbal_from_det, fac[F_DET])
         # prefix products: pre[k] = fac[0] ... fac[k-1]
         pre = np.empty((N_FACTORS + 1, 3, 3))
         for r in range(3):

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numba as nb
 
+from boresight import _compile_ahead
+
 __all__ = [
     "kernel",
     "parallel_kernel",
@@ -28,7 +30,13 @@ OPTIONS = {"cache": True, "error_model": "numpy"}
 
 def kernel(fn):
     """A compiled function (called from Python or from other kernels)."""
-    return nb.njit(**OPTIONS)(fn)
+    return _watched(nb.njit(**OPTIONS)(fn), fn)
+
+
+def _watched(disp, fn, build: str | None = None):
+    """*disp*, known to :mod:`boresight._compile_ahead` (a first run's compiling on a second core)."""
+    _compile_ahead.watch(disp, fn.__module__, fn.__name__, build)
+    return disp
 
 
 #: below this many rows a :func:`parallel_kernel` runs its serial build: no thread start-up per call, and a job that
@@ -58,8 +66,8 @@ class Kernel:
         )
         twin.__qualname__ = fn.__qualname__ + "_serial"  # its own cache file
         twin.__module__ = fn.__module__
-        self.parallel = nb.njit(parallel=True, **OPTIONS)(fn)
-        self.serial = nb.njit(**OPTIONS)(twin)
+        self.parallel = _watched(nb.njit(parallel=True, **OPTIONS)(fn), fn, "parallel")
+        self.serial = _watched(nb.njit(**OPTIONS)(twin), fn, "serial")
         self.py_func = fn
         functools.update_wrapper(self, fn)
 
@@ -78,7 +86,7 @@ def parallel_kernel(fn=None, *, rows: str | None = None):
 
 def inline(fn):
     """A compiled helper inlined into the kernels that call it (one-line formulas)."""
-    return nb.njit(inline="always", **OPTIONS)(fn)
+    return _watched(nb.njit(inline="always", **OPTIONS)(fn), fn)
 
 
 #: the two ways every batch routine can run: the compiled kernel, or the pure-numpy reference it is tested

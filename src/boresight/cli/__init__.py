@@ -71,6 +71,16 @@ class _LazyGroup(click.Group):
 
         return importlib.import_module(f"boresight.cli.{COMMANDS[name]}").command
 
+    def resolve_command(self, ctx, args):
+        """The subcommand, and — on a first run — the helper that compiles its kernels on a second core
+        (:mod:`boresight._compile_ahead`)."""
+        name, cmd, rest = super().resolve_command(ctx, args)
+        if cmd is not None and name is not None and not ctx.resilient_parsing:
+            from boresight import _compile_ahead
+
+            _compile_ahead.start(name, rest)
+        return name, cmd, rest
+
     def format_commands(self, ctx, formatter):
         """The command list from :data:`SUMMARIES`, truncated as click truncates a command's own help."""
         from click.utils import make_default_short_help

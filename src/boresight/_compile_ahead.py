@@ -1,0 +1,454 @@
+"""A first run's compiling on a second core.
+
+numba compiles a kernel the first time a process calls it — one kernel at a time, under a lock the whole process
+shares — and keeps the machine code in its disk cache (``cache=True``), so a fresh install's first command compiles
+on one core while the others wait (docs/performance.md, "The first run").  For the commands a newcomer runs first,
+``data/first_run_kernels.json`` lists every kernel the command compiles — function, build, argument types — in the
+order it finishes compiling them (recorded by ``python -m boresight._compile_ahead record``).  When such a command
+starts and its kernels have not been compiled yet, a helper process compiles that list **from its end** — what the
+command needs last, first — into the same cache, while the command compiles from the start; each process loads
+from disk what the other has already written (numba looks in its cache before it compiles).
+
+One function is compiled by one process at a time (a lock file per function): the helper skips a function the
+command is compiling, and the command waits for one the helper is compiling and then loads it — so the two never
+write the same cache entry at once, and no kernel is compiled twice.  Nothing here changes a result: the helper
+writes the machine code numba would have written itself, from the same source and types.
+
+The helper runs at low priority, writes nothing but the cache (and, once its list is done, a marker that the
+command's kernels are compiled, so later runs start no helper), and stops when the command ends.  Off with
+``BORESIGHT_COMPILE_AHEAD=0``; never on one core, without ``fcntl`` (Windows), or where the list was recorded with
+another numba.  A library user's process never starts one: only the command line does.
+
+This module is imported by every command (light: no numba, no numpy) and by :mod:`boresight._numba`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+from pathlib import Path
+import sys
+import tempfile
+
+__all__ = ["start", "watch", "key_of", "MANIFEST"]
+
+#: the recorded lists: {"numba": version, "python": "3.11", "commands": {key: [entry, ...]}}
+MANIFEST = Path(__file__).with_name("data") / "first_run_kernels.json"
+#: the options that change which kernels a command compiles (the rest only change data)
+KEY_FLAGS = ("--dem", "--uncertainty", "--trajectory")
+#: the commands recorded, on the data ``boresight sample`` writes into {sample} (a directory of its own)
+_LOCATE = ("locate", "--sensor", "{sample}/sensor.toml", "--frames", "{sample}/frames.csv")
+_DEM = ("--dem", "{sample}/dem.tif", "--dem-datum", "egm96")
+SCENARIOS = (
+    ("sample", "{tmp}/s"),
+    ("demo", "-o", "{tmp}/demo"),
+    (*_LOCATE, "--height", "1500"),
+    (*_LOCATE, *_DEM),
+    (*_LOCATE, *_DEM, "--uncertainty"),
+    (*_LOCATE, "--trajectory", "{sample}/pos.csv", "--height", "1500"),
+    (
+        "project",
+        "--sensor",
+        "{sample}/sensor.toml",
+        "--frames",
+        "{sample}/frames.csv",
+        "--points",
+        "{sample}/points.csv",
+    ),
+    (
+        "calibrate",
+        "--sensor",
+        "{sample}/sensor.toml",
+        "--gcps",
+        "{sample}/gcps.csv",
+        "--free",
+        "boresight",
+        "-o",
+        "{tmp}/c.toml",
+    ),
+)
+
+_ENV = "BORESIGHT_COMPILE_AHEAD"
+_LOG_ENV = "BORESIGHT_COMPILE_AHEAD_LOG"
+_RECORD_ENV = "BORESIGHT_COMPILE_AHEAD_RECORD"
+
+#: this process: the helper it started (a Popen), or True in the helper itself; None when not compiling ahead
+_state: dict = {"helper": None, "in_helper": False, "key": None, "lock_dir": None}
+#: every dispatcher boresight made, with (module, name, build) — for :func:`_wrap_all`
+_dispatchers: list = []
+
+
+def key_of(command: str, args) -> str:
+    """The manifest's key of a command line: the command and the options of :data:`KEY_FLAGS` it has.
+
+    >>> key_of("locate", ["--sensor", "s.toml", "--dem", "d.tif", "--uncertainty"])
+    'locate --dem --uncertainty'
+    """
+    present = {a.split("=", 1)[0] for a in args}
+    return " ".join([command, *(f for f in KEY_FLAGS if f in present)])
+
+
+def _enabled() -> bool:
+    if os.environ.get(_ENV, "1") == "0" or (os.cpu_count() or 1) < 2:
+        return False
+    try:
+        import fcntl  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _manifest() -> dict | None:
+    try:
+        return json.loads(MANIFEST.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _marker(key: str) -> Path | None:
+    """Where a finished helper says that *key*'s kernels are in the cache this process uses."""
+    from boresight import __version__
+
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if root:
+        base = Path(root)
+    else:
+        base = Path(__file__).with_name("__pycache__")
+        if not os.access(base if base.exists() else base.parent, os.W_OK):
+            base = Path.home() / ".cache" / "boresight"
+    name = f"{__version__} py{sys.version_info[0]}.{sys.version_info[1]} {key}"
+    return base / f"boresight-first-run-{hashlib.sha1(name.encode()).hexdigest()[:16]}.done"
+
+
+def _lock_dir() -> Path:
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    cache = os.environ.get("NUMBA_CACHE_DIR", str(Path(__file__).parent))
+    d = (
+        Path(tempfile.gettempdir())
+        / f"boresight-compile-{uid}-{hashlib.sha1(cache.encode()).hexdigest()[:12]}"
+    )
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def start(command: str, args) -> None:
+    """Start the helper for this command line if its kernels may not be compiled yet (the command line's
+    entry point calls it before the command runs; cheap when there is nothing to do)."""
+    if _state["helper"] is not None or _state["in_helper"] or not _enabled():
+        return
+    args = list(args)
+    if "--help" in args or "-h" in args:
+        return
+    key = key_of(command, args)
+    marker = _marker(key)
+    if marker is None or marker.exists():
+        return
+    manifest = _manifest()
+    if not manifest or key not in manifest.get("commands", {}):
+        return
+    if manifest.get("python") != f"{sys.version_info[0]}.{sys.version_info[1]}":
+        return
+    import subprocess
+
+    env = dict(os.environ, **{_ENV: "0"})
+    try:
+        helper = subprocess.Popen(
+            [sys.executable, "-m", "boresight._compile_ahead", "run", key, str(os.getpid())],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,  # a Ctrl-C at the terminal is for the command; it stops the helper itself
+        )
+    except OSError:
+        return
+    _state.update(helper=helper, key=key, lock_dir=_lock_dir())
+    import atexit
+
+    atexit.register(_stop_helper)
+    _wrap_all()
+
+
+def _stop_helper() -> None:
+    helper = _state["helper"]
+    if helper is not None and helper.poll() is None:
+        with contextlib.suppress(OSError):
+            helper.terminate()  # the helper finishes a cache file it is writing, then exits
+
+
+def _helper_alive() -> bool:
+    helper = _state["helper"]
+    if _state["in_helper"]:
+        return True
+    return helper is not None and helper.poll() is None
+
+
+def _lock_path(disp) -> Path:
+    try:
+        name = disp._cache._cache_file._index_path
+    except AttributeError:
+        name = f"{disp.py_func.__module__}.{disp.py_func.__qualname__}"
+    return _state["lock_dir"] / f"{hashlib.sha1(str(name).encode()).hexdigest()[:20]}.lock"
+
+
+@contextlib.contextmanager
+def _function_lock(disp, blocking: bool = True):
+    """The lock of *disp*'s function shared by the command and its helper; yields False when *blocking* is
+    False and the other process holds it."""
+    import fcntl
+
+    with open(_lock_path(disp), "a+b") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def watch(disp, module: str, name: str, build: str | None) -> None:
+    """Called by :mod:`boresight._numba` for each dispatcher it makes: remembered, and its compiles taken under the
+    function's lock while a helper runs (at once if one already does)."""
+    _dispatchers.append((disp, module, name, build))
+    if _state["lock_dir"] is not None:
+        _wrap(disp, f"{module}.{name}", build)
+    if os.environ.get(_RECORD_ENV):
+        _record_start()
+
+
+def _wrap_all() -> None:
+    for disp, module, name, build in _dispatchers:
+        _wrap(disp, f"{module}.{name}", build)
+
+
+def _wrap(disp, function: str, build: str | None) -> None:
+    if "compile" in vars(disp):
+        return
+    compile_ = disp.compile
+    who = "helper" if _state["in_helper"] else "command"
+
+    def compile(sig):
+        misses = sum(disp._cache_misses.values())
+        if _helper_alive():
+            with _function_lock(disp):
+                entry = compile_(sig)
+        else:
+            entry = compile_(sig)
+        if sum(disp._cache_misses.values()) > misses:
+            _log(f"{who} compiled {function} ({build})")
+        return entry
+
+    disp.compile = compile
+    disp._boresight_compile = (
+        compile_  # the unlocked one (the helper's own entries hold the lock already)
+    )
+
+
+# --- recording --------------------------------------------------------------------------------------------------
+
+_recorder: dict = {}
+
+
+def _record_start() -> None:
+    """In a process run with $BORESIGHT_COMPILE_AHEAD_RECORD: append each boresight kernel it compiles to that file
+    (one JSON line each, in the order the compiles finish)."""
+    if _recorder:
+        return
+    from numba.core import event
+
+    path = os.environ[_RECORD_ENV]
+
+    class _Recorder(event.Listener):
+        def on_start(self, ev):
+            pass
+
+        def on_end(self, ev):
+            disp = ev.data["dispatcher"]
+            for d, module, name, build in _dispatchers:
+                if d is disp:
+                    break
+            else:
+                return
+            import base64
+            import pickle
+
+            args = tuple(ev.data["args"])
+            line = {
+                "function": f"{module}.{name}",
+                "build": build,
+                "types": ", ".join(str(a) for a in args),
+                "args": base64.b64encode(pickle.dumps(args)).decode(),
+            }
+            with open(path, "a") as f:
+                f.write(json.dumps(line) + "\n")
+
+    _recorder["listener"] = _Recorder()
+    event.register("numba:compile", _recorder["listener"])
+
+
+def record(out: Path = MANIFEST) -> dict:
+    """Run each of :data:`SCENARIOS` in a process of its own with an empty kernel cache, and write what each
+    compiled into *out* (the package's manifest by default)."""
+    import subprocess
+
+    import numba
+
+    commands: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        sample = f"{tmp}/s"
+        for scenario in SCENARIOS:
+            args = [a.format(tmp=tmp, sample=sample) for a in scenario]
+            rec = Path(tmp) / "record.jsonl"
+            rec.unlink(missing_ok=True)
+            cache = tempfile.mkdtemp(dir=tmp)
+            env = dict(os.environ, **{_ENV: "0", _RECORD_ENV: str(rec), "NUMBA_CACHE_DIR": cache})
+            subprocess.run(
+                [sys.executable, "-m", "boresight", *args],
+                check=True,
+                env=env,
+                cwd=tmp,
+                stdout=subprocess.DEVNULL,
+            )
+            entries = [json.loads(x) for x in rec.read_text().splitlines()] if rec.exists() else []
+            key = key_of(args[0], args[1:])
+            commands[key] = entries
+            print(f"{key}: {len(entries)} kernels", file=sys.stderr)
+    manifest = {
+        "about": "kernels each command compiles on its first run, in order: boresight/_compile_ahead.py",
+        "numba": numba.__version__,
+        "python": f"{sys.version_info[0]}.{sys.version_info[1]}",
+        "commands": commands,
+    }
+    out.write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
+# --- the helper -------------------------------------------------------------------------------------------------
+
+
+def _log(msg: str) -> None:
+    path = os.environ.get(_LOG_ENV)
+    if path:
+        import time
+
+        with open(path, "a") as f:
+            f.write(f"{msg} at {time.time():.3f}\n")
+
+
+def _resolve(function: str, build: str | None):
+    import importlib
+
+    module, name = function.rsplit(".", 1)
+    obj = getattr(importlib.import_module(module), name)
+    return getattr(obj, build) if build else obj
+
+
+def _save_whole() -> None:
+    """Let a cache file being written be finished before SIGTERM ends the helper (numba writes to a temporary
+    name, then renames)."""
+    import signal
+
+    from numba.core import caching
+
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    save = getattr(cls, "save", None)
+    if save is None:
+        return
+
+    def whole(self, key, data):
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        try:
+            return save(self, key, data)
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+
+    cls.save = whole
+
+
+def _compile_entry(entry, disp, args) -> int:
+    """Compile (or load) one entry under its lock; 1 when it is in the cache after."""
+    hits = sum(disp._cache_hits.values())
+    try:
+        disp._boresight_compile(args)
+    except Exception as exc:
+        _log(f"failed {entry['function']}: {exc}")
+        return 0
+    how = "loaded" if sum(disp._cache_hits.values()) > hits else "compiled"
+    _log(f"helper {how} {entry['function']} ({entry['build']})")
+    return 1
+
+
+def run_helper(key: str, parent: int) -> int:
+    """The helper: compile *key*'s list from its end; write the marker when every entry is in the cache."""
+    import base64
+    import pickle
+
+    with contextlib.suppress(OSError):
+        os.nice(10)
+    manifest = _manifest()
+    import numba
+
+    if not manifest or manifest.get("numba") != numba.__version__:
+        _log("manifest recorded with another numba: nothing done")
+        return 0
+    entries = manifest["commands"].get(key, [])
+    _state.update(in_helper=True, key=key, lock_dir=_lock_dir())
+    _wrap_all()
+    _save_whole()
+    done = 0
+    busy = []
+    for entry in reversed(entries):
+        if os.getppid() != parent:
+            _log("the command ended: stopped")
+            return 0
+        try:
+            disp = _resolve(entry["function"], entry["build"])
+            args = pickle.loads(base64.b64decode(entry["args"]))
+        except (
+            Exception
+        ) as exc:  # a renamed kernel: the list is stale, the command compiles it itself
+            _log(f"skipped {entry['function']}: {exc}")
+            continue
+        _wrap(disp, entry["function"], entry["build"])
+        with _function_lock(disp, blocking=False) as mine:
+            if not mine:
+                _log(f"busy {entry['function']} ({entry['build']})")
+                busy.append((entry, disp, args))
+                continue
+            done += _compile_entry(entry, disp, args)
+    for entry, disp, args in busy:  # the command compiled these: wait for it, then they load
+        with _function_lock(disp):
+            done += _compile_entry(entry, disp, args)
+    if done == len(entries):
+        marker = _marker(key)
+        with contextlib.suppress(OSError):
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text(json.dumps({"key": key, "kernels": done}) + "\n")
+    _log(f"done {done}/{len(entries)}")
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["run"] and len(argv) == 3:
+        try:
+            return run_helper(argv[1], int(argv[2]))
+        except (
+            Exception
+        ) as exc:  # never a traceback from the helper: the command compiles what is missing
+            _log(f"helper failed: {exc!r}")
+            return 0
+    if argv[:1] == ["record"]:
+        record(Path(argv[1]) if len(argv) > 1 else MANIFEST)
+        return 0
+    print("usage: python -m boresight._compile_ahead record [FILE]", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
