@@ -16,8 +16,8 @@ writes the machine code numba would have written itself, from the same source an
 
 The helper runs at low priority, writes nothing but the cache (and, once its list is done, a marker that the
 command's kernels are compiled, so later runs start no helper), and stops when the command ends.  Off with
-``BORESIGHT_COMPILE_AHEAD=0``; never on one core, without ``fcntl`` (Windows), or where the list was recorded with
-another numba.  A library user's process never starts one: only the command line does.
+``BORESIGHT_COMPILE_AHEAD=0``; never on one core or without ``fcntl`` (Windows); with another numba than the list
+was recorded with, the helper does nothing (and later runs start none).  A library user's process never starts one: only the command line does.
 
 This module is imported by every command (light: no numba, no numpy) and by :mod:`boresight._numba`.
 """
@@ -39,10 +39,39 @@ MANIFEST = Path(__file__).with_name("data") / "first_run_kernels.json"
 #: the options that change which kernels a command compiles (the rest only change data)
 KEY_FLAGS = ("--dem", "--uncertainty", "--trajectory")
 #: the commands recorded, on the data ``boresight sample`` writes into {sample} (a directory of its own)
+#: commands whose first argument picks what they do (part of the key)
+_BY_FIRST_ARGUMENT = ("simulate",)
 _LOCATE = ("locate", "--sensor", "{sample}/sensor.toml", "--frames", "{sample}/frames.csv")
 _DEM = ("--dem", "{sample}/dem.tif", "--dem-datum", "egm96")
+#: run first, with a cache of their own, not recorded: the inputs of the scenarios (the README's Quick start)
+PREPARE = (
+    ("sample", "{sample}"),
+    (
+        "klv",
+        "{sample}/flight.ts",
+        "--at",
+        "frames",
+        "-o",
+        "{tmp}/vf.csv",
+        "--sensor-out",
+        "{tmp}/vs.toml",
+    ),
+    (
+        "frame",
+        "{sample}/flight.ts",
+        "--pts-s",
+        "2.0",
+        "-o",
+        "{tmp}/still.png",
+        "--frames-out",
+        "{tmp}/still.csv",
+    ),
+    ("simulate", "paper-sec4", "-o", "{tmp}/ps4"),
+    ("simulate", "multilook", "-o", "{tmp}/ml"),
+)
+#: the commands recorded, each with an empty kernel cache (the README's Quick start)
 SCENARIOS = (
-    ("sample", "{tmp}/s"),
+    ("sample", "{tmp}/s2"),
     ("demo", "-o", "{tmp}/demo"),
     (*_LOCATE, "--height", "1500"),
     (*_LOCATE, *_DEM),
@@ -68,6 +97,48 @@ SCENARIOS = (
         "-o",
         "{tmp}/c.toml",
     ),
+    ("simulate", "paper-sec4", "-o", "{tmp}/ps4b"),
+    ("simulate", "multilook", "-o", "{tmp}/mlb"),
+    (
+        "evaluate",
+        "--sensor",
+        "{tmp}/ps4/sensor_true.toml",
+        "--checkpoints",
+        "{tmp}/ps4/observations.csv",
+    ),
+    (
+        "triangulate",
+        "--sensor",
+        "{tmp}/ml/sensor.toml",
+        "--frames",
+        "{tmp}/ml/looks.csv",
+        "--uncertainty",
+        "-o",
+        "{tmp}/t.csv",
+    ),
+    ("footprints", "{tmp}/vf.csv", "--sensor", "{tmp}/vs.toml", "-o", "{tmp}/layers.gpkg"),
+    (
+        "ortho",
+        "--sensor",
+        "{tmp}/vs.toml",
+        "--frames",
+        "{tmp}/still.csv",
+        "--image",
+        "{tmp}/still.png",
+        *_DEM,
+        "-o",
+        "{tmp}/o.tif",
+    ),
+    (
+        "live",
+        "{sample}/flight.ts",
+        "--height-from",
+        "klv_frame_center_h_msl_m",
+        "--cot",
+        "udp://127.0.0.1:9",
+        "--log",
+        "{tmp}/live.csv",
+    ),
 )
 
 _ENV = "BORESIGHT_COMPILE_AHEAD"
@@ -85,9 +156,13 @@ def key_of(command: str, args) -> str:
 
     >>> key_of("locate", ["--sensor", "s.toml", "--dem", "d.tif", "--uncertainty"])
     'locate --dem --uncertainty'
+    >>> key_of("simulate", ["multilook", "-o", "ml"])
+    'simulate multilook'
     """
+    args = list(args)
     present = {a.split("=", 1)[0] for a in args}
-    return " ".join([command, *(f for f in KEY_FLAGS if f in present)])
+    first = [args[0]] if command in _BY_FIRST_ARGUMENT and args else []
+    return " ".join([command, *first, *(f for f in KEY_FLAGS if f in present)])
 
 
 def _enabled() -> bool:
@@ -146,14 +221,13 @@ def start(command: str, args) -> None:
     if marker is None or marker.exists():
         return
     manifest = _manifest()
-    if not manifest or key not in manifest.get("commands", {}):
-        return
-    if manifest.get("python") != f"{sys.version_info[0]}.{sys.version_info[1]}":
+    if not manifest or not manifest.get("commands", {}).get(key):
         return
     import subprocess
 
     env = dict(os.environ, **{_ENV: "0"})
     try:
+        lock_dir = _lock_dir()
         helper = subprocess.Popen(
             [sys.executable, "-m", "boresight._compile_ahead", "run", key, str(os.getpid())],
             stdin=subprocess.DEVNULL,
@@ -164,7 +238,7 @@ def start(command: str, args) -> None:
         )
     except OSError:
         return
-    _state.update(helper=helper, key=key, lock_dir=_lock_dir())
+    _state.update(helper=helper, key=key, lock_dir=lock_dir)
     import atexit
 
     atexit.register(_stop_helper)
@@ -196,10 +270,16 @@ def _lock_path(disp) -> Path:
 @contextlib.contextmanager
 def _function_lock(disp, blocking: bool = True):
     """The lock of *disp*'s function shared by the command and its helper; yields False when *blocking* is
-    False and the other process holds it."""
+    False and the other process holds it (or the lock file cannot be opened: the helper then leaves that
+    function to the command, and the command compiles it as it would without a helper)."""
     import fcntl
 
-    with open(_lock_path(disp), "a+b") as f:
+    try:
+        f = open(_lock_path(disp), "a+b")  # noqa: SIM115 - closed below, after the unlock
+    except OSError:
+        yield blocking
+        return
+    with f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
         except BlockingIOError:
@@ -301,19 +381,28 @@ def record(out: Path = MANIFEST) -> dict:
     commands: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         sample = f"{tmp}/s"
-        for scenario in SCENARIOS:
+
+        def run(scenario, record_to=None):
             args = [a.format(tmp=tmp, sample=sample) for a in scenario]
-            rec = Path(tmp) / "record.jsonl"
-            rec.unlink(missing_ok=True)
-            cache = tempfile.mkdtemp(dir=tmp)
-            env = dict(os.environ, **{_ENV: "0", _RECORD_ENV: str(rec), "NUMBA_CACHE_DIR": cache})
+            env = dict(os.environ, **{_ENV: "0", "NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=tmp)})
+            if record_to:
+                env[_RECORD_ENV] = str(record_to)
             subprocess.run(
                 [sys.executable, "-m", "boresight", *args],
                 check=True,
                 env=env,
                 cwd=tmp,
                 stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
             )
+            return args
+
+        for scenario in PREPARE:
+            run(scenario)
+        for scenario in SCENARIOS:
+            rec = Path(tmp) / "record.jsonl"
+            rec.unlink(missing_ok=True)
+            args = run(scenario, rec)
             entries = [json.loads(x) for x in rec.read_text().splitlines()] if rec.exists() else []
             key = key_of(args[0], args[1:])
             commands[key] = entries
@@ -370,6 +459,13 @@ def _save_whole() -> None:
     cls.save = whole
 
 
+def _write_marker(key: str, kernels: int) -> None:
+    marker = _marker(key)
+    with contextlib.suppress(OSError):
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(json.dumps({"key": key, "kernels": kernels}) + "\n")
+
+
 def _compile_entry(entry, disp, args) -> int:
     """Compile (or load) one entry under its lock; 1 when it is in the cache after."""
     hits = sum(disp._cache_hits.values())
@@ -384,7 +480,8 @@ def _compile_entry(entry, disp, args) -> int:
 
 
 def run_helper(key: str, parent: int) -> int:
-    """The helper: compile *key*'s list from its end; write the marker when every entry is in the cache."""
+    """The helper: compile *key*'s list from its end; then write the marker (every entry is in the cache, or being
+    compiled by the command)."""
     import base64
     import pickle
 
@@ -394,7 +491,8 @@ def run_helper(key: str, parent: int) -> int:
     import numba
 
     if not manifest or manifest.get("numba") != numba.__version__:
-        _log("manifest recorded with another numba: nothing done")
+        _log("the list was recorded with another numba: nothing done, and no helper in later runs")
+        _write_marker(key, 0)
         return 0
     entries = manifest["commands"].get(key, [])
     _state.update(in_helper=True, key=key, lock_dir=_lock_dir())
@@ -409,27 +507,24 @@ def run_helper(key: str, parent: int) -> int:
         try:
             disp = _resolve(entry["function"], entry["build"])
             args = pickle.loads(base64.b64decode(entry["args"]))
-        except (
-            Exception
-        ) as exc:  # a renamed kernel: the list is stale, the command compiles it itself
+        except Exception as exc:  # a renamed kernel: the list is stale; the command compiles it
             _log(f"skipped {entry['function']}: {exc}")
             continue
         _wrap(disp, entry["function"], entry["build"])
         with _function_lock(disp, blocking=False) as mine:
             if not mine:
                 _log(f"busy {entry['function']} ({entry['build']})")
-                busy.append((entry, disp, args))
+                busy.append(entry)
                 continue
             done += _compile_entry(entry, disp, args)
-    for entry, disp, args in busy:  # the command compiled these: wait for it, then they load
-        with _function_lock(disp):
-            done += _compile_entry(entry, disp, args)
-    if done == len(entries):
+    if done + len(busy) == len(
+        entries
+    ):  # the command is compiling the rest: later runs need no helper
         marker = _marker(key)
         with contextlib.suppress(OSError):
             marker.parent.mkdir(parents=True, exist_ok=True)
-            marker.write_text(json.dumps({"key": key, "kernels": done}) + "\n")
-    _log(f"done {done}/{len(entries)}")
+            marker.write_text(json.dumps({"key": key, "kernels": len(entries)}) + "\n")
+    _log(f"done {done}/{len(entries)}, {len(busy)} by the command")
     return 0
 
 
