@@ -3,10 +3,11 @@
 also the first runs (issue 26 goals: `boresight demo` ≤ 15 s, a one-row `locate` ≤ 5 s): each in a fresh process
 with an empty kernel cache of its own (``NUMBA_CACHE_DIR`` a new directory), so every kernel it uses compiles —
 what a fresh install does, less compiling the package's Python bytecode (≈ 1 s; README command 1 measures that).
+A first run compiles on two cores (the helper of ``boresight._compile_ahead``); ``--no-helper`` measures it on one.
 
 Each figure is the median of --repeat fresh processes (`python -m boresight …`), wall clock.
 
-Run:  python benchmarks/bench_startup.py [--repeat 5] [--first]
+Run:  python benchmarks/bench_startup.py [--repeat 5] [--first [--no-helper]]
 """
 
 from __future__ import annotations
@@ -50,6 +51,11 @@ def main() -> None:
     ap.add_argument(
         "--first", action="store_true", help="also the first runs, each with an empty kernel cache"
     )
+    ap.add_argument(
+        "--no-helper",
+        action="store_true",
+        help="first runs without the helper process that compiles on a second core",
+    )
     a = ap.parse_args()
     from boresight.cli import COMMANDS
 
@@ -69,6 +75,8 @@ def main() -> None:
             ):
                 cache = tempfile.mkdtemp(dir=tmp)
                 env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+                if a.no_helper:
+                    env["BORESIGHT_COMPILE_AHEAD"] = "0"
                 rows.append((label, timed(cmd, 1, env=env, cwd=tmp)))
     width = max(len(r[0]) for r in rows)
     print(f"{'command':{width}s}  median s ({a.repeat} runs)")

@@ -2,7 +2,7 @@
 
 numba compiles a kernel the first time a process calls it — one kernel at a time, under a lock the whole process
 shares — and keeps the machine code in its disk cache (``cache=True``), so a fresh install's first command compiles
-on one core while the others wait (docs/performance.md, "The first run").  For the commands a newcomer runs first,
+on one core while the others wait (docs/performance.md, "a first run's compiling on two cores").  For the commands a newcomer runs first,
 ``data/first_run_kernels.json`` lists every kernel the command compiles — function, build, argument types — in the
 order it finishes compiling them (recorded by ``python -m boresight._compile_ahead record``).  When such a command
 starts and its kernels have not been compiled yet, a helper process compiles that list **from its end** — what the
@@ -14,10 +14,11 @@ command is compiling, and the command waits for one the helper is compiling and 
 write the same cache entry at once, and no kernel is compiled twice.  Nothing here changes a result: the helper
 writes the machine code numba would have written itself, from the same source and types.
 
-The helper runs at low priority, writes nothing but the cache (and, once its list is done, a marker that the
-command's kernels are compiled, so later runs start no helper), and stops when the command ends.  Off with
-``BORESIGHT_COMPILE_AHEAD=0``; never on one core or without ``fcntl`` (Windows); with another numba than the list
-was recorded with, the helper does nothing (and later runs start none).  A library user's process never starts one: only the command line does.
+The helper runs at low priority and writes nothing but the cache, its lock files (in the temporary directory) and,
+once its list is done, a marker beside the cache that the command's kernels are compiled, so that later runs start
+no helper; it stops when the command ends.  Off with ``BORESIGHT_COMPILE_AHEAD=0``; never on one core or without
+``fcntl`` (Windows); with another numba than the list was recorded with, the helper does nothing (and later runs
+start none).  A library user's process never starts one: only the command line does.
 
 This module is imported by every command (light: no numba, no numpy) and by :mod:`boresight._numba`.
 """
