@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from boresight import _compile_ahead
+from boresight._compile_ahead import watch
 
 __all__ = [
     "kernel",
@@ -35,7 +35,7 @@ def kernel(fn):
 
 def _watched(disp, fn, build: str | None = None):
     """*disp*, known to :mod:`boresight._compile_ahead` (a first run's compiling on a second core)."""
-    _compile_ahead.watch(disp, fn.__module__, fn.__name__, build)
+    watch(disp, fn.__module__, fn.__name__, build)
     return disp
 
 

@@ -76,9 +76,9 @@ class _LazyGroup(click.Group):
         (:mod:`boresight._compile_ahead`)."""
         name, cmd, rest = super().resolve_command(ctx, args)
         if cmd is not None and name is not None and not ctx.resilient_parsing:
-            from boresight import _compile_ahead
+            from boresight._compile_ahead import start
 
-            _compile_ahead.start(name, rest)
+            start(name, rest)
         return name, cmd, rest
 
     def format_commands(self, ctx, formatter):
