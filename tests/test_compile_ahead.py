@@ -24,7 +24,7 @@ ROW = (
 
 
 def _manifest():
-    return json.loads(ca.MANIFEST.read_text())
+    return json.loads(Path(ca.MANIFEST).read_text())
 
 
 def test_every_listed_kernel_is_a_boresight_kernel_with_its_recorded_types():

@@ -26,17 +26,14 @@ This module is imported by every command (light: no numba, no numpy) and by :mod
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import json
 import os
-from pathlib import Path
 import sys
-import tempfile
 
 __all__ = ["start", "watch", "key_of", "MANIFEST"]
 
-#: the recorded lists: {"numba": version, "python": "3.11", "commands": {key: [entry, ...]}}
-MANIFEST = Path(__file__).with_name("data") / "first_run_kernels.json"
+#: the recorded lists: {"numba": version, "python": "3.11", "commands": {key: [entry, ...]}} (a path: this
+#: module is imported by every command, so it imports nothing heavier than os until a helper is wanted)
+MANIFEST = os.path.join(os.path.dirname(__file__), "data", "first_run_kernels.json")
 #: the options that change which kernels a command compiles (the rest only change data)
 KEY_FLAGS = ("--dem", "--uncertainty", "--trajectory")
 #: the commands recorded, on the data ``boresight sample`` writes into {sample} (a directory of its own)
@@ -177,14 +174,20 @@ def _enabled() -> bool:
 
 
 def _manifest() -> dict | None:
+    import json
+
     try:
-        return json.loads(MANIFEST.read_text())
+        with open(MANIFEST, encoding="utf-8") as f:
+            return json.load(f)
     except (OSError, ValueError):
         return None
 
 
-def _marker(key: str) -> Path | None:
-    """Where a finished helper says that *key*'s kernels are in the cache this process uses."""
+def _marker(key: str):
+    """Where a finished helper says that *key*'s kernels are in the cache this process uses (a Path)."""
+    import hashlib
+    from pathlib import Path
+
     from boresight import __version__
 
     root = os.environ.get("NUMBA_CACHE_DIR")
@@ -198,7 +201,11 @@ def _marker(key: str) -> Path | None:
     return base / f"boresight-first-run-{hashlib.sha1(name.encode()).hexdigest()[:16]}.done"
 
 
-def _lock_dir() -> Path:
+def _lock_dir():
+    import hashlib
+    from pathlib import Path
+    import tempfile
+
     uid = os.getuid() if hasattr(os, "getuid") else 0
     cache = os.environ.get("NUMBA_CACHE_DIR", str(Path(__file__).parent))
     d = (
@@ -218,8 +225,7 @@ def start(command: str, args) -> None:
     if "--help" in args or "-h" in args:
         return
     key = key_of(command, args)
-    marker = _marker(key)
-    if marker is None or marker.exists():
+    if _marker(key).exists():
         return
     manifest = _manifest()
     if not manifest or not manifest.get("commands", {}).get(key):
@@ -260,7 +266,9 @@ def _helper_alive() -> bool:
     return helper is not None and helper.poll() is None
 
 
-def _lock_path(disp) -> Path:
+def _lock_path(disp):
+    import hashlib
+
     try:
         name = disp._cache._cache_file._index_path
     except AttributeError:
@@ -356,6 +364,7 @@ def _record_start() -> None:
             else:
                 return
             import base64
+            import json
             import pickle
 
             args = tuple(ev.data["args"])
@@ -372,10 +381,13 @@ def _record_start() -> None:
     event.register("numba:compile", _recorder["listener"])
 
 
-def record(out: Path = MANIFEST) -> dict:
+def record(out=MANIFEST) -> dict:
     """Run each of :data:`SCENARIOS` in a process of its own with an empty kernel cache, and write what each
     compiled into *out* (the package's manifest by default)."""
+    import json
+    from pathlib import Path
     import subprocess
+    import tempfile
 
     import numba
 
@@ -414,7 +426,7 @@ def record(out: Path = MANIFEST) -> dict:
         "python": f"{sys.version_info[0]}.{sys.version_info[1]}",
         "commands": commands,
     }
-    out.write_text(json.dumps(manifest, indent=1) + "\n")
+    Path(out).write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest
 
 
@@ -461,6 +473,8 @@ def _save_whole() -> None:
 
 
 def _write_marker(key: str, kernels: int) -> None:
+    import json
+
     marker = _marker(key)
     with contextlib.suppress(OSError):
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -518,13 +532,9 @@ def run_helper(key: str, parent: int) -> int:
                 busy.append(entry)
                 continue
             done += _compile_entry(entry, disp, args)
-    if done + len(busy) == len(
-        entries
-    ):  # the command is compiling the rest: later runs need no helper
-        marker = _marker(key)
-        with contextlib.suppress(OSError):
-            marker.parent.mkdir(parents=True, exist_ok=True)
-            marker.write_text(json.dumps({"key": key, "kernels": len(entries)}) + "\n")
+    # the command is compiling the rest: later runs need no helper
+    if done + len(busy) == len(entries):
+        _write_marker(key, len(entries))
     _log(f"done {done}/{len(entries)}, {len(busy)} by the command")
     return 0
 
@@ -540,7 +550,7 @@ def main(argv=None) -> int:
             _log(f"helper failed: {exc!r}")
             return 0
     if argv[:1] == ["record"]:
-        record(Path(argv[1]) if len(argv) > 1 else MANIFEST)
+        record(argv[1] if len(argv) > 1 else MANIFEST)
         return 0
     print("usage: python -m boresight._compile_ahead record [FILE]", file=sys.stderr)
     return 2

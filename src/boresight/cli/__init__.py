@@ -75,7 +75,8 @@ class _LazyGroup(click.Group):
         """The subcommand, and — on a first run — the helper that compiles its kernels on a second core
         (:mod:`boresight._compile_ahead`)."""
         name, cmd, rest = super().resolve_command(ctx, args)
-        if cmd is not None and name is not None and not ctx.resilient_parsing:
+        help_asked = "--help" in rest or "-h" in rest
+        if cmd is not None and name is not None and not ctx.resilient_parsing and not help_asked:
             from boresight._compile_ahead import start
 
             start(name, rest)
