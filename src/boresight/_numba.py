@@ -22,6 +22,7 @@ __all__ = [
     "select",
     "CHAIN_MIN_ROWS",
     "MATMUL_MIN_ROWS",
+    "read_only",
 ]
 
 #: the options every compiled function shares
@@ -96,6 +97,17 @@ ENGINES = ("numba", "numpy")
 #: ``engine="numba"`` numpy runs: the per-row chain (a stack of poses) and the stacked 3 × 3 matmul
 CHAIN_MIN_ROWS = 4096
 MATMUL_MIN_ROWS = 2048
+
+
+def read_only(a):
+    """*a* (an ndarray) read-only, as a kernel's input: a view where it is writable (no copy).  numba compiles a
+    kernel once for each mix of read-only and writable inputs it is given, and a broadcast view is read-only
+    where a copy is not — so the shape of a job would pick the signature (`boresight sample`, then
+    `boresight demo`, compiled pixel → ray twice)."""
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
 
 
 def select(engine: str, n: int | None = None, min_rows: int = 0) -> str:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from boresight import status as st
-from boresight._numba import CHAIN_MIN_ROWS, select
+from boresight._numba import CHAIN_MIN_ROWS, read_only, select
 from boresight.camera import distort, undistort
 from boresight.geodesy import ecef_from_ned, geodetic2ecef
 from boresight.rotation import compose, mount_matrix, rx, ry, rz, ypr
@@ -361,6 +361,8 @@ def kernel_inputs(sensor: SensorModel, frames: Frames, rows_first: bool = False)
     u = np.ascontiguousarray(np.broadcast_to(frames.u, (n,)), dtype=float)
     v = np.ascontiguousarray(np.broadcast_to(frames.v, (n,)), dtype=float)
     dist = np.asarray(sensor.camera.distortion, dtype=float)
+    # read-only, every one: one compiled signature whatever the job's shape (_numba.read_only)
+    rot, centre, u, v, f_u, f_v, status = map(read_only, (rot, centre, u, v, f_u, f_v, status))
     return rot, centre, u, v, f_u, f_v, float(c_u), float(c_v), dist, status
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
-from boresight._numba import select
+from boresight._numba import read_only, select
 from boresight.chain import (
     det2pixel,
     ecef_from_det,
@@ -430,7 +430,7 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
     if np.any(np.asarray(sensor.camera.distortion) != 0.0):
         rot, centre, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames)
         n = u.shape[0]
-        h_t = np.ascontiguousarray(np.atleast_1d(h_t), dtype=float)
+        h_t = read_only(np.ascontiguousarray(np.atleast_1d(h_t), dtype=float))
         lat, lon, h, t = (np.empty(n) for _ in range(4))
         out_status = np.empty(n, dtype=np.int8)
         locate_ellipsoid_kernel(
@@ -450,6 +450,8 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
         f_u, f_v = (np.ascontiguousarray(np.broadcast_to(f, (n,))) for f in (f_u, f_v))
         status = np.ascontiguousarray(np.broadcast_to(status, (n,)))
     h_rows = np.ascontiguousarray(np.broadcast_to(np.asarray(h_t, dtype=float), (n,)))
+    # the inputs read-only whatever the job's shape made them (one compiled signature: _numba.read_only)
+    r, c, f_u, f_v, status, h_rows = map(read_only, (r, c, f_u, f_v, status, h_rows))
     redo = np.empty(n, dtype=np.bool_)
     locate_ellipsoid_first_pass(
         r, c, u, v, f_u, f_v, c_u, c_v, h_rows, status, lat, lon, h, t, out_status, redo
@@ -459,18 +461,19 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
         j = again if r.shape[1] > 1 else np.zeros(1, dtype=np.intp)
         out = [np.empty(again.size) for _ in range(4)]
         out_s = np.empty(again.size, dtype=np.int8)
+        ro = read_only
         locate_ellipsoid_kernel(
-            np.ascontiguousarray(r[:, j].T).reshape(-1, 3, 3),
-            np.ascontiguousarray(c[:, j].T),
-            u[again],
-            v[again],
-            f_u[again] if f_u.shape[0] > 1 else f_u,
-            f_v[again] if f_v.shape[0] > 1 else f_v,
+            ro(np.ascontiguousarray(r[:, j].T).reshape(-1, 3, 3)),
+            ro(np.ascontiguousarray(c[:, j].T)),
+            ro(u[again]),
+            ro(v[again]),
+            ro(f_u[again]) if f_u.shape[0] > 1 else f_u,
+            ro(f_v[again]) if f_v.shape[0] > 1 else f_v,
             c_u,
             c_v,
             dist,
-            h_rows[again],
-            status[j] if status.shape[0] > 1 else status,
+            ro(h_rows[again]),
+            ro(status[j]) if status.shape[0] > 1 else status,
             *out,
             out_s,
         )
