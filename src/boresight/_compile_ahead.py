@@ -218,7 +218,15 @@ def _lock_dir():
 
 def start(command: str, args) -> None:
     """Start the helper for this command line if its kernels may not be compiled yet (the command line's
-    entry point calls it before the command runs; cheap when there is nothing to do)."""
+    entry point calls it before the command runs; cheap when there is nothing to do).  Never raises: without a
+    helper the command compiles what it needs itself, as it always did."""
+    try:
+        _start(command, args)
+    except Exception:  # noqa: BLE001 - a helper is an optimisation, never a reason for a command to fail
+        return
+
+
+def _start(command: str, args) -> None:
     if _state["helper"] is not None or _state["in_helper"] or not _enabled():
         return
     args = list(args)
@@ -233,8 +241,11 @@ def start(command: str, args) -> None:
     import subprocess
 
     env = dict(os.environ, **{_ENV: "0"})
+    # the command's compiles taken under the functions' locks first (they pass straight through until a helper
+    # runs): a helper never runs beside a command that does not take them
+    _state.update(key=key, lock_dir=_lock_dir())
+    _wrap_all()
     try:
-        lock_dir = _lock_dir()
         helper = subprocess.Popen(
             [sys.executable, "-m", "boresight._compile_ahead", "run", key, str(os.getpid())],
             stdin=subprocess.DEVNULL,
@@ -243,13 +254,12 @@ def start(command: str, args) -> None:
             env=env,
             start_new_session=True,  # a Ctrl-C at the terminal is for the command; it stops the helper itself
         )
-    except OSError:
+    except (OSError, ValueError):
         return
-    _state.update(helper=helper, key=key, lock_dir=lock_dir)
+    _state["helper"] = helper
     import atexit
 
     atexit.register(_stop_helper)
-    _wrap_all()
 
 
 def _stop_helper() -> None:
