@@ -35,7 +35,7 @@ from boresight._formulas_nb import (
     ecef_xyz,
     prime_vertical_radius,
 )
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import kernel, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = [
@@ -63,16 +63,17 @@ N_LEVER_FACTORS = F_BORE
 MEAS_FACTORS = (F_ATT, F_ATT + 1, F_ATT + 2, F_GIMBAL, F_GIMBAL + 1)
 
 
-@inline
+@kernel
 def _copy33(src, dst):
     """dst[:] = src for 3 × 3 arrays, element by element (a slice assignment compiles numba's shape-mismatch
-    message formatting: ≈ 6 s of a first run)."""
+    message formatting: ≈ 6 s of a first run).  This and the two below are left to LLVM to inline (numba's
+    inlining copied them into each call site: 0.5–1.4 s more to compile, the same machine code speed)."""
     for r in range(3):
         for c in range(3):
             dst[r, c] = src[r, c]
 
 
-@inline
+@kernel
 def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
     """(T − S [+ L for the factors that turn the lever arm]) × a_k, with a_k = pre[k]·e_axis (ECEF)."""
     px, py, pz = pre[k, 0, ax], pre[k, 1, ax], pre[k, 2, ax]
@@ -84,7 +85,7 @@ def _axis_cross(pre, k, ax, rx_, ry_, rz_, lx, ly, lz):
     return wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
 
 
-@inline
+@kernel
 def _pixel_rate(m, vx, vy, vz, x, y, gz, fu, fv, jxx, jxy, jyy):
     """(∂u, ∂v) for a change v (ECEF) of T − S: through d = Mᵀ(T − S), the pinhole and the distortion."""
     dgx = m[0, 0] * vx + m[1, 0] * vy + m[2, 0] * vz
