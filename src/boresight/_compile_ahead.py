@@ -143,8 +143,9 @@ _ENV = "BORESIGHT_COMPILE_AHEAD"
 _LOG_ENV = "BORESIGHT_COMPILE_AHEAD_LOG"
 _RECORD_ENV = "BORESIGHT_COMPILE_AHEAD_RECORD"
 
-#: this process: the helper it started (a Popen), or True in the helper itself; None when not compiling ahead
-_state: dict = {"helper": None, "in_helper": False, "key": None, "lock_dir": None}
+#: this process: the helper it started (a Popen, None when none), whether it is a helper itself, and the lock
+#: files' directory (set once the command's compiles are taken under the locks)
+_state: dict = {"helper": None, "in_helper": False, "lock_dir": None}
 #: every dispatcher boresight made, with (module, name, build) — for :func:`_wrap_all`
 _dispatchers: list = []
 
@@ -243,7 +244,7 @@ def _start(command: str, args) -> None:
     env = dict(os.environ, **{_ENV: "0"})
     # the command's compiles taken under the functions' locks first (they pass straight through until a helper
     # runs): a helper never runs beside a command that does not take them
-    _state.update(key=key, lock_dir=_lock_dir())
+    _state["lock_dir"] = _lock_dir()
     _wrap_all()
     try:
         helper = subprocess.Popen(
@@ -520,7 +521,7 @@ def run_helper(key: str, parent: int) -> int:
         _write_marker(key, 0)
         return 0
     entries = manifest["commands"].get(key, [])
-    _state.update(in_helper=True, key=key, lock_dir=_lock_dir())
+    _state.update(in_helper=True, lock_dir=_lock_dir())
     _wrap_all()
     _save_whole()
     done = 0
