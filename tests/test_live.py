@@ -7,6 +7,7 @@ live rows are held to come from the batch commands (`klv --points all` / `--poin
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 import random
 import re
@@ -849,6 +850,59 @@ def test_footprint_event_across_the_antimeridian():
     assert 'point="10.010000000,-179.990000000' in footprint
 
 
+def test_vmti_events_read_each_row_as_a_row_by_row_reading_does():
+    """The events are built from the columns by row index (no per-row records): over 500 seeded random
+    packets — rows not ok on either status, CE90/LE90 missing, NaN, infinite, text or pd.NA, target ids as
+    floats, ints, numpy ints, text, None or NaN, a frame or its arrays — the VMTI events are those a
+    row-by-row reading gives: one per row whose statuses are ok and whose id is set, in row order, its ce/le
+    the 1σ of its CE90/LE90 or 9999999.0 (a regression test of the reading it replaced)."""
+    from boresight.io.products import CE90_PER_SIGMA, COT_UNKNOWN, LE90_PER_SIGMA
+    from boresight.live.cot import packet_events
+
+    def sigma(x, per):
+        try:
+            v = float(x)
+        except (TypeError, ValueError):
+            return COT_UNKNOWN
+        return v / per if math.isfinite(v) else COT_UNKNOWN
+
+    rng = np.random.default_rng(24)
+    pick = lambda values: [values[i] for i in rng.integers(0, len(values), n)]  # noqa: E731
+    cells = [1.5, np.nan, None, "abc", "2.5", pd.NA, np.inf, 3]
+    ids = [1.0, 2, "7", None, np.nan, np.float64(3.0), np.int64(4)]
+    checked = 0
+    for _ in range(500):
+        n = int(rng.integers(1, 12))
+        rows = pd.DataFrame({
+            "klv_status": pick(["ok", "ok", "invalid"]), "status": pick(["ok", "ok", "no_hit"]),
+            "time": "2026-06-01T10:00:00+00:00", "point": pick(["centre", "vmti_1", "upper_left"]),
+            "lat_deg": 10.0, "lon_deg": 20.0, "h_m": 5000.0, "target_lat_deg": rng.uniform(-80, 80, n),
+            "target_lon_deg": rng.uniform(-180, 180, n), "target_h_m": rng.uniform(-100, 3000, n),
+            "ce90_m": pd.Series(pick(cells), dtype=object), "le90_m": pd.Series(pick(cells), dtype=object),
+            "vmti_target_id": pd.Series(pick(ids), dtype=object),
+        })  # fmt: skip
+        want = []
+        for r in rows.to_dict("records"):
+            t = r["vmti_target_id"]
+            if r["klv_status"] != "ok" or r["status"] != "ok" or t is None:
+                continue
+            if isinstance(t, float) and math.isnan(t):
+                continue
+            tid = str(int(t)) if isinstance(t, float) else str(t)
+            want.append(
+                f'uid="t-vmti-{tid}" type="a-u-G" how="m-g" time="2026-06-01T10:00:00.000Z" '
+                'start="2026-06-01T10:00:00.000Z" stale="2026-06-01T10:00:05.000Z">'
+                f'<point lat="{r["target_lat_deg"]:.9f}" lon="{r["target_lon_deg"]:.9f}" '
+                f'hae="{r["target_h_m"]:.3f}" ce="{sigma(r["ce90_m"], CE90_PER_SIGMA):.1f}" '
+                f'le="{sigma(r["le90_m"], LE90_PER_SIGMA):.1f}"/><detail><contact callsign="t target {tid}"/>'
+            )
+        for table in (rows, {c: rows[c].to_numpy(object) for c in rows.columns}):
+            got = [e for e in packet_events(table, "t") if 'type="a-u-G"' in e]
+            assert [e[len('<event version="2.0" ') : e.index("</detail>")] for e in got] == want
+        checked += len(want)
+    assert checked > 300
+
+
 def test_the_status_line_reads_latencies_a_destination_thread_appends():
     """A regression seen once in CI: the status line iterated a destination's latency deque while its thread
     appended to it ("deque mutated during iteration" killed the service).  Provoked here: a thread appends in
@@ -1123,6 +1177,10 @@ def test_udp_events_leave_from_the_callers_thread_and_the_rest_from_the_destinat
         assert [rx.recv(100) for _ in range(17)] == [
             f"<event n='{k}'/>".encode() for k in range(23, 40)
         ]
+        # the thread counts a datagram after its sendto returns: the receiver may have it first (seen once)
+        end = time.monotonic() + 2.0
+        while dest.sent < 40 and time.monotonic() < end:
+            time.sleep(0.005)
         assert dest.sent == 40 and dest.dropped == 0
     finally:
         dest.close()

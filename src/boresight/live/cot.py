@@ -75,48 +75,80 @@ def _event(uid, type_, when, stale, lat, lon, hae, ce, le, detail, how="m-g") ->
     )
 
 
-def _errors(rec) -> tuple[float, float]:
-    ce90, le90 = _f(rec.get("ce90_m")), _f(rec.get("le90_m"))
-    ce = COT_UNKNOWN if ce90 is None else ce90 / CE90_PER_SIGMA
-    le = COT_UNKNOWN if le90 is None else le90 / LE90_PER_SIGMA
-    return ce, le
+def _sigmas(arrays: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(ce, le) a row: the 1σ errors of its CE90/LE90 (:data:`COT_UNKNOWN` where a value is missing, not a
+    number or not finite)."""
+    out = []
+    for name, per_sigma in (("ce90_m", CE90_PER_SIGMA), ("le90_m", LE90_PER_SIGMA)):
+        values = arrays.get(name)
+        if values is None:
+            out.append(np.full(n, COT_UNKNOWN))
+            continue
+        try:
+            x = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):  # a cell float() refuses (pd.NA, text): that one unknown
+            x = np.array([np.nan if (v := _f(c)) is None else v for c in values])
+        with np.errstate(invalid="ignore"):
+            out.append(np.where(np.isfinite(x), x / per_sigma, COT_UNKNOWN))
+    return out[0], out[1]
+
+
+@functools.lru_cache(maxsize=4096)
+def _target_text(name: str, tid: str) -> tuple[str, str]:
+    """(the head of a VMTI target's event before its time stamps, its tail after the point): what every
+    event of that target repeats, built once."""
+    head = f'<event version="2.0" uid={_attr(f"{name}-vmti-{tid}")} type="a-u-G" how="m-g" '
+    tail = f"<detail><contact callsign={_attr(name + ' target ' + tid)}/></detail></event>"
+    return head, tail
 
 
 def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[str]:
     """The CoT events of one packet's located rows — a frame, or its columns as arrays (name → one value a
     row: :attr:`~boresight.live.locator.LocatedPacket.columns`) — rows whose ``klv_status`` or ``status`` is
     not ok give none; no time stamp, no events."""
-    # only what the events read, as plain arrays (to_dict of the whole table costs ~5 ms a packet)
+    # only what the events read, as plain arrays (to_dict of the whole table costs ~5 ms a packet); read by
+    # row index, no per-row records (a packet's 25 dictionaries cost more than its events' text)
     if isinstance(table, pd.DataFrame):
         arrays = {c: column_numpy(table, c, object) for c in COLUMNS if c in table.columns}
         n = len(table)
     else:
         arrays = {c: np.asarray(table[c], dtype=object) for c in COLUMNS if c in table}
         n = next((len(a) for a in arrays.values() if a.ndim), 0)
-    records = [{c: a[i] for c, a in arrays.items()} for i in range(n)]
-    rows = [r for r in records if r.get("klv_status") == "ok"]
+    klv_status = arrays.get("klv_status")
+    rows = [] if klv_status is None else [i for i in range(n) if klv_status[i] == "ok"]
     if not rows:
         return []
+
+    def get(column: str, i: int):
+        values = arrays.get(column)
+        return None if values is None else values[i]
+
+    first = rows[0]
     try:  # the packet's UTC (iso_utc writes the offset; one without is UTC too)
-        when = dt.datetime.fromisoformat(str(rows[0].get("time")))
+        when = dt.datetime.fromisoformat(str(get("time", first)))
     except ValueError:
         return []
     when = when.replace(tzinfo=dt.UTC) if when.tzinfo is None else when.astimezone(dt.UTC)
     when, stale = _t(when), _t(when + dt.timedelta(seconds=stale_s))  # the same for every event
-    ok = [r for r in rows if r.get("status") == "ok"]
-    by_point = {r.get("point"): r for r in rows}
+    status = arrays.get("status")
+    ok = [] if status is None else [i for i in rows if status[i] == "ok"]
+    by_point = {
+        get("point", i): i for i in rows
+    }  # the last row of a name, as a mapping of them gives
+    ce, le = _sigmas(arrays, n)
     events = []
-    first = rows[0]
-    lat, lon, h = (_f(first.get(c)) for c in ("lat_deg", "lon_deg", "h_m"))
+    lat, lon, h = (_f(get(c, first)) for c in ("lat_deg", "lon_deg", "h_m"))
     platform = f"{name}-platform"
     if lat is not None and lon is not None:
-        centre = by_point.get("centre", {})
+        centre = by_point.get("centre")
+        slant = None if centre is None else get("slant_range_m", centre)
         sensor = (
-            f'<sensor azimuth="{(_f(first.get("az_deg")) or 0.0) % 360:.3f}" '
-            f'fov="{_f(first.get("hfov_deg")) or 0.0:.4f}" vfov="{_f(first.get("vfov_deg")) or 0.0:.4f}" '
-            f'range="{_f(centre.get("slant_range_m")) or 0.0:.1f}" model="boresight"/>'
+            f'<sensor azimuth="{(_f(get("az_deg", first)) or 0.0) % 360:.3f}" '
+            f'fov="{_f(get("hfov_deg", first)) or 0.0:.4f}" '
+            f'vfov="{_f(get("vfov_deg", first)) or 0.0:.4f}" '
+            f'range="{_f(slant) or 0.0:.1f}" model="boresight"/>'
         )
-        track = f'<track course="{(_f(first.get("yaw_deg")) or 0.0) % 360:.3f}" speed="0"/>'
+        track = f'<track course="{(_f(get("yaw_deg", first)) or 0.0) % 360:.3f}" speed="0"/>'
         events.append(
             _event(
                 platform,
@@ -132,8 +164,7 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
             )  # fmt: skip
         )
     spi = by_point.get("centre")
-    if spi is not None and spi.get("status") == "ok":
-        ce, le = _errors(spi)
+    if spi is not None and get("status", spi) == "ok":
         link = f'<link uid={_attr(platform)} type="a-f-A-M-F-Q" relation="p-p"/>'
         events.append(
             _event(
@@ -141,27 +172,28 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
                 "b-m-p-s-p-i",
                 when,
                 stale,
-                spi["target_lat_deg"],
-                spi["target_lon_deg"],
-                spi["target_h_m"],
-                ce,
-                le,
+                arrays["target_lat_deg"][spi],
+                arrays["target_lon_deg"][spi],
+                arrays["target_h_m"][spi],
+                ce[spi],
+                le[spi],
                 f"<contact callsign={_attr(name + ' SPI')}/>{link}",
             )  # fmt: skip
         )
     corners = [by_point.get(c) for c in CORNERS]
-    if all(c is not None and c.get("status") == "ok" for c in corners):
+    if all(c is not None and get("status", c) == "ok" for c in corners):
+        t_lat, t_lon, t_h = (arrays[c] for c in ("target_lat_deg", "target_lon_deg", "target_h_m"))
         links = "".join(
-            f'<link point="{c["target_lat_deg"]:.9f},{c["target_lon_deg"]:.9f},{c["target_h_m"]:.3f}"/>'
+            f'<link point="{t_lat[c]:.9f},{t_lon[c]:.9f},{t_h[c]:.3f}"/>'
             for c in corners + [corners[0]]
         )
         from boresight.io.antimeridian import near
 
-        mid_lat = sum(c["target_lat_deg"] for c in corners) / 4
+        mid_lat = sum(t_lat[c] for c in corners) / 4
         # the corners' mean longitude taken within 180° of the first: a footprint on ±180° stays there
-        lons = near([c["target_lon_deg"] for c in corners], corners[0]["target_lon_deg"])
+        lons = near([t_lon[c] for c in corners], t_lon[corners[0]])
         mid_lon = float((lons.mean() + 180.0) % 360.0 - 180.0)
-        mid_h = sum(c["target_h_m"] for c in corners) / 4
+        mid_h = sum(t_h[c] for c in corners) / 4
         events.append(
             _event(
                 f"{name}-footprint",
@@ -178,24 +210,20 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
                 how="h-e",
             )  # fmt: skip
         )
-    for r in ok:
-        target = r.get("vmti_target_id")
+    targets = arrays.get("vmti_target_id")
+    found = []  # (row, target id as its uid writes it)
+    for i in ok if targets is not None else ():
+        target = targets[i]
         if target is None or (isinstance(target, float) and math.isnan(target)):
             continue
-        ce, le = _errors(r)
-        tid = str(int(target)) if isinstance(target, float) else str(target)
-        events.append(
-            _event(
-                f"{name}-vmti-{tid}",
-                "a-u-G",
-                when,
-                stale,
-                r["target_lat_deg"],
-                r["target_lon_deg"],
-                r["target_h_m"],
-                ce,
-                le,
-                f"<contact callsign={_attr(name + ' target ' + tid)}/>",
-            )  # fmt: skip
-        )
+        found.append((i, str(int(target)) if isinstance(target, float) else str(target)))
+    if found:
+        t_lat, t_lon, t_h = (arrays[c] for c in ("target_lat_deg", "target_lon_deg", "target_h_m"))
+        stamps = f'time="{when}" start="{when}" stale="{stale}">'
+        for i, tid in found:
+            head, tail = _target_text(name, tid)
+            events.append(
+                f'{head}{stamps}<point lat="{t_lat[i]:.9f}" lon="{t_lon[i]:.9f}" hae="{t_h[i]:.3f}" '
+                f'ce="{ce[i]:.1f}" le="{le[i]:.1f}"/>{tail}'
+            )
     return events
