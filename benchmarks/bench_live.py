@@ -163,6 +163,8 @@ def main() -> None:
                     "in five arrived in the same datagram as the one before)")  # fmt: skip
     ap.add_argument("--streams", type=int, default=1,
                     help="this many senders at once, to as many ports, one `boresight live` reading them all")  # fmt: skip
+    ap.add_argument("--locate-process", choices=["auto", "on", "off"], default="auto",
+                    help="`boresight live --locate-process` (auto: on with several streams)")  # fmt: skip
     a = ap.parse_args()
     if a.rss_minutes:
         rss(a.rss_minutes, a.keep)
@@ -223,7 +225,8 @@ def main() -> None:
     live = subprocess.Popen(
         [sys.executable, "-m", "boresight", "live", *(f"udp://127.0.0.1:{p}" for p in ports), "--dem",
          str(d / "dem.tif"), "--dem-datum", "egm96", "--cot", f"udp://127.0.0.1:{rx.getsockname()[1]}",
-         "--name", "bench", "--status-every-s", "5", *(["--log", str(d / "live.csv")] if a.log else [])],
+         "--name", "bench", "--status-every-s", "5", "--locate-process", a.locate_process,
+         *(["--log", str(d / "live.csv")] if a.log else [])],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     lines: list[str] = []

@@ -1013,13 +1013,16 @@ def test_live_rows_then_full_tables_equal_the_whole_table_located(kit):
     pd.testing.assert_frame_equal(one, each[list(one.columns)], check_exact=True, check_dtype=False)
 
 
-def test_live_several_sources_in_one_process(kit, batch, tmp_path):
+@pytest.mark.parametrize("process", ["on", "off"])
+def test_live_several_sources_in_one_process(kit, batch, tmp_path, process):
     """Two streams in one `boresight live`: each read and located on its own under its own --name (the events'
     uids), the rows of both in one log with a first column `stream`, each stream's rows those of the batch
-    commands; names are checked (one a SOURCE or one for all, never the same twice)."""
+    commands, located by a process of their own or not (``--locate-process``); names are checked (one a
+    SOURCE or one for all, never the same twice)."""
     log = tmp_path / "two.csv"
     r = CliRunner().invoke(main, ["live", str(kit / "flight.ts"), str(kit / "flight.ts"), "--height-from",
-                                  "klv_frame_center_h_msl_m", "--log", str(log), "--name", "uav"])  # fmt: skip
+                                  "klv_frame_center_h_msl_m", "--log", str(log), "--name", "uav",
+                                  "--locate-process", process])  # fmt: skip
     assert r.exit_code == 0, r.output
     got = pd.read_csv(log)
     assert list(got.columns[:2]) == ["stream", "frame_id"]
@@ -1187,14 +1190,12 @@ def test_udp_events_leave_from_the_callers_thread_and_the_rest_from_the_destinat
         rx.close()
 
 
-def test_streams_located_together_equal_each_alone(kit):
-    """Several streams' queued units located by ``locate_together`` — the rows of streams with one job (one
-    camera, one surface) in one call — give each stream exactly what its own ``locate_many`` gives: every
-    column (repr of each cell), the row errors said with each stream's own row numbers (in one stream: a
-    packet without tag 18), a stream's damaged packet said in that stream alone; streams with other columns (no
-    VMTI set) or another camera (another image size: another job) located apart in the same turn."""
+def five_streams(kit):
+    """(five streams' units, a function giving five locators for them sharing one pool of jobs): a stream
+    whose last packet has no tag 18 (its rows are row errors), one whose first packet is damaged (said,
+    skipped), one without VMTI sets (other columns), one of another image size (another job)."""
     from boresight.io.klv import decode_stream, encode_packet
-    from boresight.live.locator import PacketLocator, locate_together
+    from boresight.live.locator import PacketLocator
     from boresight.pipeline import surface_from
 
     raw = (kit / "flight.klv").read_bytes()
@@ -1223,6 +1224,29 @@ def test_streams_located_together_equal_each_alone(kit):
         return [PacketLocator(surface, width_px=1280 if k == 4 else 640,
                               height_px=720 if k == 4 else 360, jobs=jobs) for k in range(5)]  # fmt: skip
 
+    return feeds, locators
+
+
+def assert_same_packets(got, want, k=None):
+    """Located packets equal: every column (repr of each cell) and the full rows."""
+    assert len(got) == len(want) > 0, k
+    for a, b in zip(got, want):
+        assert sorted(a.columns) == sorted(b.columns), (k, set(a.columns) ^ set(b.columns))
+        for c in b.columns:
+            x, y = np.asarray(a.columns[c], object), np.asarray(b.columns[c], object)
+            assert [repr(v) for v in x.ravel()] == [repr(v) for v in y.ravel()], (k, c)
+        pd.testing.assert_frame_equal(a.table, b.table, check_exact=True)
+
+
+def test_streams_located_together_equal_each_alone(kit):
+    """Several streams' queued units located by ``locate_together`` — the rows of streams with one job (one
+    camera, one surface) in one call — give each stream exactly what its own ``locate_many`` gives: every
+    column (repr of each cell), the row errors said with each stream's own row numbers (in one stream: a
+    packet without tag 18), a stream's damaged packet said in that stream alone; streams with other columns (no
+    VMTI set) or another camera (another image size: another job) located apart in the same turn."""
+    from boresight.live.locator import locate_together
+
+    feeds, locators = five_streams(kit)
     together, alone = locators(), locators()
     got = [[] for _ in feeds]
     for turn in range(0, 13, 3):  # three units of each stream a turn
@@ -1233,16 +1257,123 @@ def test_streams_located_together_equal_each_alone(kit):
     assert len({id(loc.job) for loc in together}) == 2  # the 1280 × 720 stream: its own job
     for k, (loc, feed) in enumerate(zip(alone, feeds)):
         want = [p for turn in range(0, 13, 3) for p in loc.locate_many(feed[turn : turn + 3])]
-        assert len(got[k]) == len(want) > 0, k
         assert together[k].problems == loc.problems, k
-        for a, b in zip(got[k], want):
-            assert sorted(a.columns) == sorted(b.columns), (k, set(a.columns) ^ set(b.columns))
-            for c in b.columns:
-                x, y = np.asarray(a.columns[c], object), np.asarray(b.columns[c], object)
-                assert [repr(v) for v in x.ravel()] == [repr(v) for v in y.ravel()], (k, c)
-            pd.testing.assert_frame_equal(a.table, b.table, check_exact=True)
+        assert_same_packets(got[k], want, k)
     assert any("tag 18" in p for p in together[1].problems)
     assert together[2].problems and not together[0].problems
+
+
+def test_the_locating_process_gives_what_this_thread_gives(kit):
+    """The locating in a process of its own (``--locate-process``): the five streams of the test above,
+    three units of each a turn, the next turn prepared while the process locates the last (as the service
+    does) — every stream's packets (every cell, the full rows) and problems are those of locating in this
+    thread; its warm-up loads the kernels before the first table."""
+    from boresight.live.locator import finish_together, locate_together, prepare_together
+    from boresight.live.worker import LocateProcess
+
+    feeds, locators = five_streams(kit)
+    here, there = locators(), locators()
+    worker = LocateProcess()
+    try:
+        worker.warm_up(there[0])
+        assert worker.wait_warm()
+        got = [[] for _ in feeds]
+        inflight = []
+
+        def collect():
+            together = inflight.pop(0)
+            located = [worker.result(t.columns) for _, _, t in together.groups]
+            for k, packets in enumerate(finish_together(together, located)):
+                got[k] += packets
+
+        for turn in range(0, 13, 3):
+            together = prepare_together([(loc, f[turn : turn + 3]) for loc, f in zip(there, feeds)])
+            for _, job, table in together.groups:
+                worker.submit(job, table)
+            inflight.append(together)
+            if len(inflight) == 2:
+                collect()
+        while inflight:
+            collect()
+        assert worker.pending == 0
+    finally:
+        worker.close()
+    want = [[] for _ in feeds]
+    for turn in range(0, 13, 3):
+        for k, packets in enumerate(
+            locate_together([(loc, f[turn : turn + 3]) for loc, f in zip(here, feeds)])
+        ):
+            want[k] += packets
+    for k in range(len(feeds)):
+        assert there[k].problems == here[k].problems, k
+        assert_same_packets(got[k], want[k], k)
+    assert any("tag 18" in p for p in there[1].problems)
+
+
+def test_a_locating_process_that_ends_is_said_and_nothing_is_lost(kit):
+    """The locating process killed while the service runs: said once, the turns it held and every later one
+    located on the service's own thread — every packet of both streams located, each once, in order, their
+    columns and rows those of a service without the process."""
+    from boresight.live.locator import PacketLocator
+    from boresight.live.service import LiveService, Stream
+    from boresight.live.source import Source
+    from boresight.live.worker import LocateProcess
+    from boresight.pipeline import surface_from
+
+    surface = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
+
+    def run(worker):
+        said, jobs = [], {}
+        streams = [Stream(Source(str(kit / "flight.ts")), PacketLocator(surface, jobs=jobs), f"s{k}")
+                   for k in range(2)]  # fmt: skip
+        service = LiveService(streams=streams, say=said.append, locate_process=worker)
+        located = []
+        send = service._send
+
+        def keep(packet, packet_events, k):  # every packet the service sends, in order
+            located.append((k, packet))
+            send(packet, packet_events, k)
+
+        service._send = keep
+        if worker is not None:
+            worker.warm_up(streams[0].locator)
+            worker.wait_warm()
+            seen = worker.on_result
+
+            def kill_after_two():
+                seen()
+                if len(worker._results) + service.stats.located >= 2 and worker._proc.is_alive():
+                    worker._proc.kill()
+
+            worker.on_result = kill_after_two
+        service.run()
+        return located, said
+
+    want, said = run(None)
+    got, said_then = run(LocateProcess())
+    assert not said
+    ended = [x for x in said_then if "locating process ended" in x]
+    assert ended == said_then and len(ended) == 1, said_then
+    assert len(want) >= 2 * 50
+    for k in range(
+        2
+    ):  # each stream's packets in its order (the streams' turns interleave as they come)
+        mine, theirs = [p for j, p in got if j == k], [p for j, p in want if j == k]
+        assert len(mine) == len(theirs)
+        for a, b in zip(mine, theirs):
+            # a packet located in a chunk with a VMTI set carries the VMTI columns, empty (the chunks
+            # differ with the timing of the turns)
+            extra = set(a.columns) ^ set(b.columns)
+            assert all(c.startswith("vmti_") for c in extra), extra
+            for x in (a, b):
+                assert all(pd.isna(x.columns[c]).all() for c in extra if c in x.columns)
+            for c in (c for c in b.columns if c in a.columns):
+                x, y = np.asarray(a.columns[c], object), np.asarray(b.columns[c], object)
+                assert [repr(v) for v in x.ravel()] == [repr(v) for v in y.ravel()], (k, c)
+            shared = [c for c in b.table.columns if c in a.table.columns]
+            pd.testing.assert_frame_equal(
+                a.table[shared], b.table[shared], check_exact=True, check_dtype=False
+            )
 
 
 def test_warm_up_loads_the_kernels_before_the_first_packet(kit):

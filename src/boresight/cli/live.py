@@ -81,6 +81,10 @@ from boresight.cli._common import (
               help="Warn when our frame centre is farther than this % of the slant range from the KLV's.")  # fmt: skip
 @click.option("--status-every-s", type=float, default=10.0, show_default=True,
               help="Status line period on stderr when it is not a terminal.")  # fmt: skip
+@click.option("--locate-process", type=click.Choice(["auto", "on", "off"]), default="auto",
+              show_default=True,
+              help="Locate in a process of its own (the other core); auto: with several SOURCEs on a "
+              "machine of 2 cores or more.")  # fmt: skip
 def command(**o):
     """Locate a live STANAG 4609 stream as it arrives and send the points to TAK.
 
@@ -123,17 +127,37 @@ def command(**o):
             streams.append(Stream(source, _locator(o, surface, shared), name))
         tty = sys.stderr.isatty()
         status = (lambda line: click.echo("\r" + line, err=True, nl=False)) if tty else say
+        worker = None
+        if _locate_process(o["locate_process"], len(streams)):
+            from boresight.live.worker import LocateProcess
+
+            worker = LocateProcess()
+            worker.warm_up(streams[0].locator)  # in the child, while this process warms up its own
         service = LiveService(streams=streams, destinations=[d.start() for d in dests], log=log,
                               stale_s=o["stale_s"], status=status,
                               status_every_s=1.0 if tty else o["status_every_s"], say=say,
-                              freeze_gc=True)  # fmt: skip
+                              freeze_gc=True, locate_process=worker)  # fmt: skip
         from boresight.live.locator import warm_up
 
         # the kernels loaded before the sources open: the first packets do not wait for them
         warm_up(streams[0].locator)
+        if worker is not None:
+            worker.wait_warm()
         with _stopping(service):
             service.run()
         say(("\n" if tty else "") + service.status_line())
+
+
+def _locate_process(choice: str, streams: int) -> bool:
+    """Whether the packets are located by a process of their own (``--locate-process``)."""
+    import os
+
+    if choice != "auto":
+        return choice == "on"
+    cores = (
+        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    )
+    return streams > 1 and cores >= 2
 
 
 def _names(given, sources) -> list[str]:

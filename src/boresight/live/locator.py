@@ -40,6 +40,10 @@ __all__ = [
     "VMTI_COLUMNS",
     "packet_tables",
     "locate_together",
+    "prepare_together",
+    "finish_together",
+    "split_located",
+    "Together",
     "warm_up",
 ]
 
@@ -223,7 +227,9 @@ class Consistency:
 
 
 class Prepared(NamedTuple):
-    """One stream's units decoded and their rows built, to be located (:meth:`PacketLocator.prepare`)."""
+    """One stream's units decoded and their rows built, to be located (:meth:`PacketLocator.prepare`); *first*
+    the number of its first packet in the stream and *families* the stream's pass-through families then (a
+    service may prepare the next units before these are finished)."""
 
     job: LocateJob
     table: ColumnTable
@@ -233,6 +239,18 @@ class Prepared(NamedTuple):
     scale: str
     poses: dict
     waiting: list
+    first: int
+    families: frozenset
+
+
+class Together(NamedTuple):
+    """Several streams' units prepared (:func:`prepare_together`): each stream's :class:`Prepared` (None when
+    its units hold no usable packet) and the groups to locate — ``(members, job, table)``, the rows of the
+    streams *members* (indices into *prepared*) with one job, as one table."""
+
+    items: list
+    prepared: list
+    groups: list
 
 
 def locate_together(items) -> list[list[LocatedPacket]]:
@@ -240,37 +258,65 @@ def locate_together(items) -> list[list[LocatedPacket]]:
     in order — the rows of streams with the same job (one sensor, surface and refraction: the same
     :class:`~boresight.pipeline.locate.LocateJob`) and the same columns located in one call: rows are
     independent, so each stream's numbers are those it gets alone (tested), and the per-call cost (most of a
-    packet's, on a few dozen rows) is paid once a turn, not once a stream."""
+    packet's, on a few dozen rows) is paid once a turn, not once a stream.  :func:`prepare_together`, the
+    groups located, then :func:`finish_together` (a service whose locating runs in a process of its own does
+    the three apart)."""
+    together = prepare_together(items)
+    return finish_together(together, [locate_columns(job, t) for _, job, t in together.groups])
+
+
+def prepare_together(items) -> Together:
+    """:func:`locate_together` up to the locating: each stream's units prepared, the groups' tables built."""
+    items = list(items)
     prepared = [loc.prepare(units) for loc, units in items]
-    groups: dict = {}
+    by_key: dict = {}
     for k, p in enumerate(prepared):
         if p is not None:
             t = p.table
             key = (id(p.job), tuple((c, t.array(c).dtype) for c in t.columns))
-            groups.setdefault(key, []).append(k)
-    got: dict = {}
-    for members in groups.values():
+            by_key.setdefault(key, []).append(k)
+    groups = []
+    for members in by_key.values():
         tables = [prepared[k].table for k in members]
-        if len(members) == 1:
-            got[members[0]] = locate_columns(prepared[members[0]].job, tables[0])
-            continue
-        whole = ColumnTable(
-            {c: np.concatenate([t.array(c) for t in tables]) for c in tables[0].columns},
-            sum(len(t) for t in tables),
-        )
-        located = locate_columns(prepared[members[0]].job, whole)
-        lo = 0
-        for k, t in zip(members, tables):
-            hi = lo + len(t)
-            got[k] = located._replace(
-                columns={c: x if np.ndim(x) == 0 else x[lo:hi] for c, x in located.columns.items()},
-                errors=[replace(e, row=e.row - lo) for e in located.errors if lo <= e.row < hi],
+        whole = tables[0]
+        if len(members) > 1:
+            whole = ColumnTable(
+                {c: np.concatenate([t.array(c) for t in tables]) for c in tables[0].columns},
+                sum(len(t) for t in tables),
             )
-            lo = hi
+        groups.append((members, prepared[members[0]].job, whole))
+    return Together(items, prepared, groups)
+
+
+def finish_together(together: Together, located: list) -> list[list[LocatedPacket]]:
+    """:func:`locate_together` from the located columns of each of *together*'s groups (in order)."""
+    items, prepared, groups = together
+    got: dict = {}
+    for (members, _, _), columns in zip(groups, located):
+        parts = split_located(columns, [len(prepared[k].table) for k in members])
+        got.update(zip(members, parts))
     return [
         [] if p is None else loc.finish(p, got[k])
         for k, ((loc, _), p) in enumerate(zip(items, prepared))
     ]
+
+
+def split_located(located, sizes) -> list:
+    """The located columns of consecutive tables of *sizes* rows, from those of their concatenation: each
+    one's rows and its row errors (numbered in it)."""
+    if len(sizes) == 1:
+        return [located]
+    out, lo = [], 0
+    for size in sizes:
+        hi = lo + size
+        out.append(
+            located._replace(
+                columns={c: x if np.ndim(x) == 0 else x[lo:hi] for c, x in located.columns.items()},
+                errors=[replace(e, row=e.row - lo) for e in located.errors if lo <= e.row < hi],
+            )
+        )
+        lo = hi
+    return out
 
 
 def warm_up(locator: PacketLocator) -> int:
@@ -475,20 +521,23 @@ class PacketLocator:
             self.height_px,
             frame=False,
         )
+        first = self.count
         self.count += len(good)
-        return Prepared(job, table, good, pts, arrived, scale, poses, waiting)
+        return Prepared(
+            job, table, good, pts, arrived, scale, poses, waiting, first, frozenset(self.families)
+        )
 
     def finish(self, prepared: Prepared, got: LocatedColumns) -> list[LocatedPacket]:
         """The :class:`LocatedPacket` of :meth:`prepare`'s rows located (*got*: their
         :func:`~boresight.pipeline.locate.locate_columns`)."""
-        job, table, good, pts, arrived, scale, poses, waiting = prepared
+        job, table, good, pts, arrived, scale, poses, waiting, first, families = prepared
         n = len(good)
-        self.problems += [f"KLV packet {self.count}: {e}" for e in got.errors]
+        self.problems += [f"KLV packet {first + n}: {e}" for e in got.errors]
         # what the events and the monitor read: the input columns they need, then the located ones
         columns = {c: column_numpy(table, c) for c in _READ_LIVE if c in table.columns}
         columns.update(got.columns)
         settings = (
-            frozenset(self.families),
+            families,
             scale,
             self.width_px,
             self.height_px,
@@ -510,7 +559,7 @@ class PacketLocator:
                     for c, x in grouped.items()
                 }
             )
-            origin = _Origin(good[k], self.count - n + k, pts[k], *settings)
+            origin = _Origin(good[k], first + k, pts[k], *settings)
             packet = LocatedPacket(mine, arrived[k], origin=origin)
             self._monitor(packet)
             out.append(packet)

@@ -109,6 +109,7 @@ class LiveService:
         status_every_s: float = 10.0,
         say: Callable[[str], None] | None = None,
         freeze_gc: bool = False,
+        locate_process=None,
     ):
         self.streams = list(streams) if streams else [Stream(source, locator, name)]
         self.source, self.locator = self.streams[0].source, self.streams[0].locator
@@ -129,6 +130,13 @@ class LiveService:
         self._reader_error: BaseException | None = None
         self._log_error: BaseException | None = None
         self._said_problems = 0
+        #: a :class:`~boresight.live.worker.LocateProcess` the groups' rows are located by (the other core), or
+        #: None: located on the service's thread.  The service closes it when it ends.
+        self.locate_process = locate_process
+        if locate_process is not None:
+            locate_process.on_result = self._wake.set
+        self._inflight: deque = deque()  # turns submitted to it, oldest first
+        self._said_upto = [0] * len(self.streams)  # each locator's problems said so far
 
     def stop(self) -> None:
         self._stop.set()
@@ -197,22 +205,30 @@ class LiveService:
             writer.start()
         try:
             while True:
-                if not self.queue:
+                if not self.queue and not self._inflight:
                     if self._reader_done.is_set() or self._stop.is_set():
                         break
                     self._wake.wait(0.1)
                     self._wake.clear()
-                else:  # what has queued up is located as one chunk: the service never falls behind
+                elif self._inflight and (
+                    self.locate_process.ready() or len(self._inflight) >= 2
+                ):  # the oldest turn the locating process holds: its events out first
+                    self._collect(packet_events)
+                elif self.queue:
+                    # what has queued up is located as one chunk: the service never falls behind
                     take = min(len(self.queue), BATCH * len(self.streams), TURN_MAX)
                     units = [self.queue.popleft() for _ in range(take)]
                     self._many(units, packet_events)
-                    if not frozen and self.stats.located:
+                    if not frozen and (self.stats.located or self._inflight):
                         # everything the first packet loaded (modules, kernels, tables) set aside for good: a
                         # full collection then walks only what the stream makes, not the libraries (one took
                         # 74 ms here, a frame and more of latency)
                         gc.collect()
                         gc.freeze()
                         frozen = True
+                else:  # a turn with the locating process, nothing queued: wait for either
+                    self._wake.wait(0.1)
+                    self._wake.clear()
                 now = time.monotonic()
                 if self.status is not None and now - last_status >= self.status_every_s:
                     self.status(self.status_line())
@@ -231,6 +247,8 @@ class LiveService:
             drain_s = 1.0 if self._stop.is_set() else 5.0
             for d in self.destinations:
                 d.close(drain_s)
+            if self.locate_process is not None:
+                self.locate_process.close()
             sys.setswitchinterval(switch)
             numba.set_num_threads(threads)
             if self.freeze_gc:
@@ -248,8 +266,9 @@ class LiveService:
 
     def _many(self, items, packet_events) -> None:
         """Queued ``(stream, unit)`` items: each stream's units located as one chunk, in order — the streams
-        that share a job in one call (:func:`~boresight.live.locator.locate_together`)."""
-        from boresight.live.locator import locate_together
+        that share a job in one call (:func:`~boresight.live.locator.locate_together`); by the locating process
+        when there is one (their events then sent when it gives them back: :meth:`_collect`)."""
+        from boresight.live.locator import prepare_together
 
         s = self.stats
         s.packets += len(items)
@@ -259,8 +278,7 @@ class LiveService:
             loc, source = stream.locator, stream.source
             if loc.job is None and not loc.size_given and source.video_size:
                 loc.width_px, loc.height_px = source.video_size
-        before = [len(self.streams[k].locator.problems) for k in order]
-        located = locate_together(
+        together = prepare_together(
             [
                 (
                     self.streams[k].locator,
@@ -269,15 +287,90 @@ class LiveService:
                 for k in order
             ]
         )
-        for k, was, packets in zip(order, before, located):
+        worker = self.locate_process
+        if worker is not None and worker.gone is None and together.groups:
+            try:
+                for _, job, table in together.groups:
+                    worker.submit(job, table)
+                self._inflight.append((order, together, len(together.groups)))
+                return
+            except Exception as exc:  # noqa: BLE001 - the worker gone: said, located here from now on
+                worker.give_up(exc)
+                self._worker_gone(exc)
+        if worker is not None and worker.gone is not None:
+            # what a gone worker held goes first: each stream's packets in order
+            self._drain_inflight(packet_events)
+        self._finish(order, together, self._locate_here(together), packet_events)
+
+    def _locate_here(self, together, done=()) -> list:
+        """The located columns of *together*'s groups, on this thread (after the first len(*done*), given)."""
+        from boresight.pipeline.locate import locate_columns
+
+        got = list(done)
+        got += [locate_columns(job, t) for _, job, t in together.groups[len(got) :]]
+        return got
+
+    def _collect(self, packet_events) -> None:
+        """The oldest turn the locating process holds: its located columns taken (waited for), its events
+        sent; a worker that is gone is said once and the turns it held located here."""
+        order, together, groups = self._inflight.popleft()
+        worker, got = self.locate_process, []
+        try:
+            for _, _, table in together.groups[:groups]:
+                got.append(worker.result(table.columns))
+        except Exception as exc:  # noqa: BLE001 - its error said, the rest located here
+            from boresight.live.worker import WorkerGone
+
+            if isinstance(exc, WorkerGone):
+                self._worker_gone(exc)
+            else:
+                raise
+        self._say_worker_warnings()
+        self._finish(order, together, self._locate_here(together, got), packet_events)
+        if worker.gone is not None:
+            self._drain_inflight(packet_events)
+
+    def _drain_inflight(self, packet_events) -> None:
+        """The turns a gone locating process held, located here, in order."""
+        while self._inflight:
+            order, together, _ = self._inflight.popleft()
+            self._finish(order, together, self._locate_here(together), packet_events)
+
+    def _worker_gone(self, exc) -> None:
+        if not getattr(self, "_said_worker", False):
+            self._said_worker = True
+            self.say(
+                f"ERROR: the locating process ended ({exc}): packets are located on the service's own "
+                "thread from now on (slower with many streams); nothing was lost"
+            )
+
+    def _say_worker_warnings(self) -> None:
+        import warnings
+
+        from boresight.errors import BoresightWarning
+
+        worker = self.locate_process
+        said, worker.said = worker.said, []
+        for ours, text in said:
+            warnings.warn(text, BoresightWarning if ours else UserWarning, stacklevel=3)
+
+    def _finish(self, order, together, located, packet_events) -> None:
+        """A turn's packets from their located columns: problems said, events sent, rows logged."""
+        from boresight.live.locator import finish_together
+
+        out = finish_together(together, located)
+        s = self.stats
+        for k in order:
             stream = self.streams[k]
-            new = stream.locator.problems[was:]
+            problems = stream.locator.problems
+            new = problems[self._said_upto[k] :]
+            self._said_upto[k] = len(problems)
             label = f"{stream.name}: " if len(self.streams) > 1 else ""
             for text in new[: max(0, min(5, 20 - self._said_problems))]:
                 self.say(f"ERROR: {label}{text}")
             self._said_problems += len(new)
         s.problems = sum(len(x.locator.problems) for x in self.streams)
-        for k, packets in zip(order, located):
+        for k, packets in zip(order, out):
             for packet in packets:
                 self._send(packet, packet_events, k)
 
