@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-import re
 import socket
 import struct
 import subprocess
@@ -198,6 +197,13 @@ def main() -> None:
     rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
 
+    prefixes = {n.encode() + b"-": n for n in names}
+
+    def stream_of(uid: bytes) -> str:
+        """The stream an event's uid belongs to (``bench-K-…``)."""
+        head = uid[: uid.index(b"-", uid.index(b"-") + 1) + 1]
+        return prefixes[head]
+
     def receive():
         while not stop:
             try:
@@ -209,14 +215,14 @@ def main() -> None:
                 if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
                     sec, ns = struct.unpack("qq", raw[:16])
                     t = sec + ns * 1e-9
-            text = data.decode()
-            stamp = re.search(r'time="([^"]+)"', text).group(1)
-            uid = re.search(r'uid="([^"]+)"', text).group(1)
-            key = (
-                next(n for n in names if uid.startswith(n + "-")) if a.streams > 1 else "bench",
-                stamp,
-            )
-            if 'type="b-m-p-s-p-i"' in text:
+            # the uid's stream and the time stamp by slicing (no regex, no decode: this process shares the
+            # two cores with the service, and 8 streams send it 5 500 events/s)
+            u = data.index(b'uid="') + 5
+            uid = data[u : data.index(b'"', u)]
+            t0 = data.index(b'time="') + 6
+            stamp = data[t0 : data.index(b'"', t0)].decode()
+            key = (stream_of(uid) if a.streams > 1 else "bench", stamp)
+            if b'type="b-m-p-s-p-i"' in data:
                 received.setdefault(key, t)
             last[key] = t  # every event of a packet carries its time stamp: the packet's last one
             count[key] = count.get(key, 0) + 1

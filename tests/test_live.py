@@ -1310,16 +1310,21 @@ def test_the_locating_process_gives_what_this_thread_gives(kit):
     assert any("tag 18" in p for p in there[1].problems)
 
 
-def test_a_locating_process_that_ends_is_said_and_nothing_is_lost(kit):
-    """The locating process killed while the service runs: said once, the turns it held and every later one
-    located on the service's own thread — every packet of both streams located, each once, in order, their
-    columns and rows those of a service without the process."""
+def test_a_locating_process_that_ends_is_said_and_nothing_is_lost(kit, monkeypatch):
+    """The locating process killed while it holds two turns (stopped first, so that it cannot answer them; 4
+    packets a turn, so that they fit in its pipe): said once, the turns it held and every later one located on
+    the service's own thread — every packet of both streams located, each once, in order, their columns and
+    rows those of a service without the process."""
+    import os
+
     from boresight.live.locator import PacketLocator
+    import boresight.live.service
     from boresight.live.service import LiveService, Stream
     from boresight.live.source import Source
     from boresight.live.worker import LocateProcess
     from boresight.pipeline import surface_from
 
+    monkeypatch.setattr(boresight.live.service, "TURN_MAX", 4)
     surface = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
 
     def run(worker):
@@ -1337,16 +1342,21 @@ def test_a_locating_process_that_ends_is_said_and_nothing_is_lost(kit):
         service._send = keep
         if worker is not None:
             worker.warm_up(streams[0].locator)
-            worker.wait_warm()
-            seen = worker.on_result
+            assert worker.wait_warm()
+            pid = worker._proc.pid
+            os.kill(pid, signal.SIGSTOP)  # it holds what it is sent, answers nothing
+            submit, sent = worker.submit, []
 
-            def kill_after_two():
-                seen()
-                if len(worker._results) + service.stats.located >= 2 and worker._proc.is_alive():
-                    worker._proc.kill()
+            def submit_then_kill(job, table):
+                submit(job, table)
+                sent.append(len(table))
+                if len(sent) == 2:  # two turns held: killed
+                    os.kill(pid, signal.SIGKILL)
 
-            worker.on_result = kill_after_two
+            worker.submit = submit_then_kill
         service.run()
+        if worker is not None:
+            assert len(sent) == 2 and worker.gone is not None
         return located, said
 
     want, said = run(None)
