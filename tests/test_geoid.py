@@ -102,3 +102,41 @@ def test_regional_grid_accepts_0_360_longitudes(tmp_path):
     assert g2.undulation(r(51.0), r(-169.0)) == pytest.approx(4.0, abs=1e-6)
     assert g2.undulation(r(51.0), r(191.0)) == pytest.approx(4.0, abs=1e-6)
     assert np.isnan(g.undulation(r(51.0), r(-160.0)))  # east of the grid
+
+
+def test_a_few_points_are_interpolated_as_arrays_are(tmp_path):
+    """Up to FEW_POINTS points are interpolated one by one on Python floats (a live packet's sensor: 64 → 10
+    µs a point here): the same bits as the vectorised path over 100 000 random points of each — longitudes
+    in any turn, the poles, ±180°, a regional grid's edges and outside it, NaN and infinities — and the
+    same shapes (a scalar, broadcast arguments)."""
+    from boresight.geodesy.geoid import FEW_POINTS, Geoid
+
+    rng = np.random.default_rng(96)
+    n = 100_000
+    regional = Geoid(
+        "regional", 50.0, -170.0, 0.5, 0.5, rng.normal(0, 10, (7, 9)).astype(np.float32), False
+    )
+    for g, (lat0, lat1, lon0, lon1) in (
+        (egm96(), (-90, 90, -720, 720)),
+        (regional, (49, 54, -171, -165)),
+    ):
+        lat = np.radians(
+            np.concatenate([rng.uniform(lat0, lat1, n), [90, -90, 0, 50, 53, 53, 51.0]])
+        )
+        lon = np.radians(
+            np.concatenate([rng.uniform(lon0, lon1, n), [180, -180, 360, -170, -166, 194, 191]])
+        )
+        lat, lon = (
+            np.append(lat, [np.nan, np.inf, -np.inf, 0.9]),
+            np.append(lon, [0.1, 0.2, 0.3, np.nan]),
+        )
+        want = g._many(lat, lon)
+        got = np.array([g._one(a, b) for a, b in zip(lat.tolist(), lon.tolist())])
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
+        assert 0 < np.isnan(want).sum() < len(want)
+        few = g.undulation(lat[:FEW_POINTS], lon[:FEW_POINTS])
+        assert few.shape == (FEW_POINTS,) and np.array_equal(few, want[:FEW_POINTS], equal_nan=True)
+        one = g.undulation(lat[0], lon[0])
+        assert one.shape == () and np.array_equal(one, want[0], equal_nan=True)
+        both = g.undulation(lat[:3], lon[0])  # broadcast
+        assert np.array_equal(both, g._many(lat[:3], np.full(3, lon[0])), equal_nan=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
+import math
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,9 @@ import numpy as np
 from boresight.errors import FileFormatError, InputError
 
 __all__ = ["Geoid", "egm96", "load_geoid", "VERTICAL_DATUMS", "geoid_for_datum"]
+
+#: up to this many points :meth:`Geoid.undulation` interpolates one by one (the same bits as its arrays)
+FEW_POINTS = 8
 
 #: Vertical datums a height can be given in.  ``ellipsoid`` = WGS-84 ellipsoidal (h).
 VERTICAL_DATUMS = ("ellipsoid", "egm96", "egm2008")
@@ -58,8 +62,19 @@ class Geoid:
         >>> round(float(egm96().undulation(np.radians(38.628155), np.radians(269.779155))), 1)
         -31.6
         """
-        lat_d = np.degrees(np.asarray(lat, dtype=float))
-        lon_d = np.degrees(np.asarray(lon, dtype=float))
+        lat, lon = np.asarray(lat, dtype=float), np.asarray(lon, dtype=float)
+        if lat.size <= FEW_POINTS and lon.size <= FEW_POINTS:
+            # a few points (a live packet's sensor): the same arithmetic on Python floats, the same bits
+            # (tests/test_geoid.py) — some twenty numpy calls cost ten times the sums on one point
+            lat, lon = np.broadcast_arrays(lat, lon)
+            values = [self._one(a, b) for a, b in zip(lat.ravel().tolist(), lon.ravel().tolist())]
+            return np.array(values, dtype=float).reshape(lat.shape)
+        return self._many(lat, lon)
+
+    def _many(self, lat, lon) -> np.ndarray:
+        """:meth:`undulation` of arrays, vectorised."""
+        lat_d = np.degrees(lat)
+        lon_d = np.degrees(lon)
         fi = (lat_d - self.lat0) / self.dlat
         nrows, ncols = self.grid.shape
         # longitudes in any convention (−180…180, 0…360): measured eastwards from the grid's west edge
@@ -86,6 +101,34 @@ class Geoid:
             + ti * tj * g[i0 + 1, j1]
         )
         return np.where(inside & np.isfinite(lat_d) & np.isfinite(lon_d), n, np.nan)
+
+    def _one(self, lat: float, lon: float) -> float:
+        """:meth:`_many` of one point (radians), step for step on Python floats."""
+        lat_d, lon_d = math.degrees(lat), math.degrees(lon)
+        if not (math.isfinite(lat_d) and math.isfinite(lon_d)):
+            return math.nan
+        nrows, ncols = self.grid.shape
+        fi = (lat_d - self.lat0) / self.dlat
+        fj = ((lon_d - self.lon0) % 360.0) / self.dlon
+        if not (0 <= fi <= nrows - 1 and (self.wraps or 0 <= fj <= ncols - 1)):
+            return math.nan
+        i0 = min(math.floor(fi), nrows - 2)
+        ti = fi - i0
+        if self.wraps:
+            j0 = math.floor(fj) % ncols
+            tj = fj - math.floor(fj)
+            j1 = (j0 + 1) % ncols
+        else:
+            j0 = min(math.floor(fj), ncols - 2)
+            tj = fj - j0
+            j1 = j0 + 1
+        g = self.grid
+        return (
+            (1 - ti) * (1 - tj) * float(g[i0, j0])
+            + (1 - ti) * tj * float(g[i0, j1])
+            + ti * (1 - tj) * float(g[i0 + 1, j0])
+            + ti * tj * float(g[i0 + 1, j1])
+        )
 
     def ellipsoidal(self, lat, lon, h_msl):
         """h = H + N (MSL → ellipsoid), m."""
