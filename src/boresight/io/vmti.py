@@ -61,10 +61,16 @@ def _uint(raw: bytes) -> int | None:
     return int.from_bytes(raw, "big") if raw else None
 
 
+#: above this a pixel number, row or column is no image's (and no float holds it exactly)
+_MAX_PIXEL = 2**53
+
+
 def _pixel(number: int | None, width: int | None):
-    """ST 0903 pixel number → (u, v) 0-based, or (None, None)."""
+    """ST 0903 pixel number → (u, v) 0-based, or (None, None); ValueError past any image (a damaged pack)."""
     if number is None or not width or number < 1:
         return None, None
+    if number > _MAX_PIXEL:
+        raise ValueError(f"a pixel number of {number.bit_length()} bits is past any image")
     k = number - 1
     return float(k % width), float(k // width)
 
@@ -110,17 +116,47 @@ _VMTI = {
 
 
 def _vtarget(raw: bytes, width: int | None) -> Detection:
-    tid, pos = ber_oid(raw, 0, len(raw))
-    d = Detection(tid)
-    items = {
-        _VTARGET[tag]: _uint(val) for tag, val in _items(raw, pos, len(raw)) if tag in _VTARGET
-    }
-    for name in ("priority", "confidence_pct", "history", "target_pixels_pct"):
-        setattr(d, name, items.get(name))
+    """One VTarget pack (its target id, then its items).  The items read inline — one-byte tags and lengths
+    without a call, the others through :func:`ber_oid`/:func:`ber_length` — what :func:`_items` reads, with
+    its errors (tests/test_vmti.py): a live packet's 20 targets cost ~0.3 ms through the generator."""
+    end = len(raw)
+    tid, pos = ber_oid(raw, 0, end)
+    items: dict = {}
+    while pos < end:
+        tag = raw[pos]
+        if tag < 0x80:
+            pos += 1
+        else:
+            tag, pos = ber_oid(raw, pos, end)
+        n = raw[pos] if pos < end else 0x80  # 0x80: ber_length says what is wrong
+        if n < 0x80:
+            pos += 1
+        else:
+            n, pos = ber_length(raw, pos)
+        if pos + n > end:
+            raise ValueError(f"item tag {tag} runs past the set's end")
+        name = _VTARGET.get(tag)
+        if name is not None:
+            items[name] = int.from_bytes(raw[pos : pos + n], "big") if n else None
+        pos += n
+    return _detection(tid, items, width)
+
+
+def _detection(tid: int, items: dict, width: int | None) -> Detection:
+    """A VTarget pack's detection from its items (name → value)."""
+    d = Detection(
+        tid,
+        priority=items.get("priority"),
+        confidence_pct=items.get("confidence_pct"),
+        history=items.get("history"),
+        target_pixels_pct=items.get("target_pixels_pct"),
+    )
     centroid, tl, br = items.get("centroid"), items.get("top_left"), items.get("bottom_right")
     row, col = items.get("row"), items.get("column")
     d.u_px, d.v_px = _pixel(centroid, width)
     if d.u_px is None and row is not None and col is not None and row >= 1 and col >= 1:
+        if max(row, col) > _MAX_PIXEL:
+            raise ValueError(f"a row/column of {max(row, col).bit_length()} bits is past any image")
         d.u_px, d.v_px = float(col - 1), float(row - 1)
     d.box_u0_px, d.box_v0_px = _pixel(tl, width)
     d.box_u1_px, d.box_v1_px = _pixel(br, width)
