@@ -83,3 +83,60 @@ def test_a_pixel_number_past_any_image_is_a_damaged_pack_not_an_overflow():
         vs = decode_vmti(encode_item(8, (640).to_bytes(2, "big")) + encode_item(101, series))
         assert [d.target_id for d in vs.detections] == [1] and vs.detections[0].u_px == 4.0
         assert vs.problems and "past any image" in vs.problems[0], vs.problems
+
+
+def _damaged_vmti_packets():
+    """Three ST 0601 packets with a nested VMTI set of two detections; the second packet's second pack holds a
+    pixel number past any image (the first pack stays)."""
+    from boresight.io.klv import encode_packet
+
+    def vmti(huge: bool) -> bytes:
+        packs = []
+        for tid, number in ((1, 1000), (2, 2000)):
+            value = b"\x01" + bytes(129) if huge and tid == 2 else number.to_bytes(4, "big")
+            pack = bytes([tid]) + encode_item(1, value)
+            packs.append(
+                (bytes([len(pack)]) if len(pack) < 128 else bytes([0x81, len(pack)])) + pack
+            )
+        return encode_item(8, (640).to_bytes(2, "big")) + encode_item(101, b"".join(packs))
+
+    values = {
+        "leap_seconds": 37, "sensor_lat_deg": 34.0, "sensor_lon_deg": 108.0, "sensor_true_alt_m_msl": 4000.0,
+        "platform_heading_deg": 10.0, "platform_pitch_deg": 0.0, "platform_roll_deg": 0.0,
+        "sensor_rel_az_deg": 0.0, "sensor_rel_el_deg": -60.0, "sensor_rel_roll_deg": 0.0,
+        "sensor_hfov_deg": 5.0, "sensor_vfov_deg": 3.0,
+    }  # fmt: skip
+    return b"".join(
+        encode_packet(
+            values | {"precision_time_us": 1_800_000_000_000_000 + k * 33_333}, vmti=vmti(k == 1)
+        )
+        for k in range(3)
+    )
+
+
+def test_a_damaged_nested_vmti_set_is_said_by_klv_and_live(tmp_path):
+    """What a damaged nested set loses (its packs from the bad one on) was dropped silently, in batch and live:
+    now `klv` says it (an ERROR line naming the packet, exit 1, the other detections written) and a live
+    locator counts it in its problems, locating the rest."""
+    from click.testing import CliRunner
+    import pandas as pd
+
+    from boresight.cli import main
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline import surface_from
+
+    raw = tmp_path / "damaged.klv"
+    raw.write_bytes(_damaged_vmti_packets())
+    out = tmp_path / "vmti.csv"
+    r = CliRunner().invoke(main, ["klv", str(raw), "--points", "vmti", "--width-px", "640", "--height-px",
+                                  "360", "-o", str(out)])  # fmt: skip
+    assert r.exit_code == 1, r.output
+    said = [x for x in r.output.splitlines() if "nested VMTI set (tag 74)" in x]
+    assert len(said) == 1 and "P00001" in said[0] and "past any image" in said[0], r.output
+    rows = pd.read_csv(out)
+    assert rows["frame_id"].tolist() == ["P00000", "P00000", "P00001", "P00002", "P00002"]
+    loc = PacketLocator(surface_from([], height_m=400.0), width_px=640, height_px=360)
+    packets = loc.locate_many([(raw.read_bytes(), None, 0.0)])
+    assert len(packets) == 3
+    assert [x for x in loc.problems if "nested VMTI set" in x] == [said[0].split(": ", 2)[2]]
+    assert sum(1 for p in packets for x in p.columns["point"] if str(x).startswith("vmti_")) == 5

@@ -172,9 +172,14 @@ def command(**o):
         )
         for p in conv.problems:
             click.echo(f"ERROR: {path}: {p}", err=True)
+        said = len(conv.problems)
         with output_stream(o["output_path"]) as out:
             for k, table in enumerate(conv.tables()):
                 write_rows(table, out, k == 0)
+        for p in conv.problems[
+            said:
+        ]:  # found while the rows were built (a damaged nested VMTI set)
+            click.echo(f"ERROR: {path}: {p}", err=True)
         if o["sensor_out"]:
             write_sensor(conv.sensor(), o["sensor_out"])
         click.echo(

@@ -465,9 +465,9 @@ _VMTI_FIELDS = (
 _DET_NAMES = ("point", "u_px", "v_px", *(f"vmti_{c}" for c in _VMTI_FIELDS))
 
 
-def _detections(packets, poses: pd.DataFrame, width_px: int):
+def _detections(packets, poses: pd.DataFrame, width_px: int, problems: list | None = None):
     """(the packet of each ST 0903 detection nested in tag 74, a frame of their own columns)."""
-    at, rows = _detection_rows(packets, poses, width_px)
+    at, rows = _detection_rows(packets, poses, width_px, problems)
     return at, pd.DataFrame(rows, columns=list(_DET_NAMES)) if rows else None
 
 
@@ -492,8 +492,9 @@ def _plain_columns(rows) -> dict | None:
     return out
 
 
-def _detection_rows(packets, poses, width_px: int):
-    """(the packet of each detection, one tuple of :data:`_DET_NAMES` a detection)."""
+def _detection_rows(packets, poses, width_px: int, problems: list | None = None):
+    """(the packet of each detection, one tuple of :data:`_DET_NAMES` a detection); what a damaged nested set
+    lost (the packs from a malformed one on) appended to *problems*, by the packet's frame id."""
     from boresight.io.vmti import decode_vmti
 
     at, rows = [], []
@@ -501,6 +502,9 @@ def _detection_rows(packets, poses, width_px: int):
         if p.vmti is None:
             continue
         vs = decode_vmti(p.vmti, width_px)
+        if vs.problems and problems is not None:
+            frame_id = list(poses["frame_id"])[k]
+            problems += [f"{frame_id}: nested VMTI set (tag 74): {x}" for x in vs.problems]
         when = _iso(vmti_utc_us(vs, poses))
         for d in vs.detections:
             if d.u_px is None:
@@ -533,9 +537,12 @@ def _objects_for_int64(base: pd.DataFrame) -> pd.DataFrame:
     return base
 
 
-def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
-    """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid."""
-    at, det = _detections(packets, poses, width_px)
+def vmti_rows(
+    packets, poses: pd.DataFrame, width_px: int, problems: list | None = None
+) -> pd.DataFrame:
+    """One row per ST 0903 detection (nested in tag 74), at its packet's pose, ``u_px, v_px`` = centroid;
+    what damaged sets lost appended to *problems* (:func:`_detection_rows`)."""
+    at, det = _detections(packets, poses, width_px, problems)
     if det is None:
         return pd.DataFrame(columns=_COLUMNS + ["vmti_target_id"])
     # each detection's packet pose (one take), then its own columns (one frame): no per-row dictionaries
@@ -544,7 +551,9 @@ def vmti_rows(packets, poses: pd.DataFrame, width_px: int) -> pd.DataFrame:
     return ordered_columns(pd.concat([base.drop(columns=clash) if clash else base, det], axis=1))
 
 
-def packet_rows(packets, poses, width_px: int, height_px: int, frame: bool = True):
+def packet_rows(
+    packets, poses, width_px: int, height_px: int, frame: bool = True, problems: list | None = None
+):
     """The rows of ``expand_points(poses, …, "all")`` followed by those of ``vmti_rows(packets, poses, …)``,
     as ``pd.concat`` of the two gives them (the same columns, order, types and values: tested) — built with
     one frame instead of four, milliseconds less a call: what a live stream pays per packet.  *poses*: the
@@ -554,7 +563,7 @@ def packet_rows(packets, poses, width_px: int, height_px: int, frame: bool = Tru
     them, also where there are none)."""
     if not packets:
         return expand_points(pd.DataFrame(), width_px, height_px, "all")
-    at, rows = _detection_rows(packets, poses, width_px)
+    at, rows = _detection_rows(packets, poses, width_px, problems)
     if not rows and frame:
         table = poses if isinstance(poses, pd.DataFrame) else pd.DataFrame(poses)
         return expand_points(table, width_px, height_px, "all")

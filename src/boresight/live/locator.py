@@ -520,6 +520,7 @@ class PacketLocator:
             self.width_px,
             self.height_px,
             frame=False,
+            problems=self.problems,  # what a damaged nested VMTI set lost, by frame id
         )
         first = self.count
         self.count += len(good)

@@ -298,10 +298,10 @@ class KlvConversion:
             if whole:
                 pose_parts.append(poses)
                 if o.points == "vmti":
-                    vmti_parts.append(vmti_rows(chunk, poses, self.width_px))
+                    vmti_parts.append(vmti_rows(chunk, poses, self.width_px, self.problems))
                 continue
             table = (
-                vmti_rows(chunk, poses, self.width_px)
+                vmti_rows(chunk, poses, self.width_px, self.problems)
                 if o.points == "vmti"
                 else expand_points(poses, self.width_px, self.height_px, o.points)
             )
