@@ -231,7 +231,8 @@ def main() -> None:
     live = subprocess.Popen(
         [sys.executable, "-m", "boresight", "live", *(f"udp://127.0.0.1:{p}" for p in ports), "--dem",
          str(d / "dem.tif"), "--dem-datum", "egm96", "--cot", f"udp://127.0.0.1:{rx.getsockname()[1]}",
-         "--name", "bench", "--status-every-s", "5", "--locate-process", a.locate_process,
+         "--name", "bench", "--status-every-s", "5",
+         *(["--locate-process", a.locate_process] if a.locate_process != "auto" else []),
          *(["--log", str(d / "live.csv")] if a.log else [])],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
