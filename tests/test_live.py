@@ -1386,6 +1386,35 @@ def test_a_locating_process_that_ends_is_said_and_nothing_is_lost(kit, monkeypat
             )
 
 
+def test_a_locating_process_that_stops_answering_is_given_up(kit):
+    """A child alive but silent (stopped): after ``answer_s`` the service takes it as gone, says so once, ends it,
+    and locates every packet on its own thread — the reader side never waits on it for ever."""
+    import os
+
+    from boresight.live.locator import PacketLocator
+    from boresight.live.service import LiveService, Stream
+    from boresight.live.source import Source
+    from boresight.live.worker import LocateProcess
+    from boresight.pipeline import surface_from
+
+    surface = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
+    jobs, said = {}, []
+    streams = [Stream(Source(str(kit / "flight.ts")), PacketLocator(surface, jobs=jobs), f"s{k}")
+               for k in range(2)]  # fmt: skip
+    worker = LocateProcess()
+    worker.warm_up(streams[0].locator)
+    assert worker.wait_warm()
+    worker.answer_s = 1.0
+    os.kill(worker._proc.pid, signal.SIGSTOP)
+    service = LiveService(streams=streams, say=said.append, locate_process=worker)
+    t0 = time.monotonic()
+    stats = service.run()
+    assert time.monotonic() - t0 < 30
+    assert len(said) == 1 and "no answer in 1 s" in said[0], said
+    assert stats.located == stats.packets == 2 * 50
+    assert not worker._proc.is_alive()
+
+
 def test_warm_up_loads_the_kernels_before_the_first_packet(kit):
     """``warm_up`` (what ``boresight live`` runs before its sources open) leaves every kernel a packet runs loaded
     in the process — the first hit, the Jacobian, the radii — on a DEM and on a constant height, in a fresh

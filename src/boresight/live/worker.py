@@ -24,7 +24,10 @@ from boresight._numba import MATMUL_MIN_ROWS, PARALLEL_MIN_ROWS
 from boresight.io.columns import ColumnTable
 from boresight.pipeline.locate import LocatedColumns, columns_read, locate_columns
 
-__all__ = ["LocateProcess", "WorkerGone"]
+__all__ = ["LocateProcess", "WorkerGone", "ANSWER_S"]
+
+#: the default :attr:`LocateProcess.answer_s`
+ANSWER_S = 30.0
 
 
 class WorkerGone(RuntimeError):
@@ -46,17 +49,20 @@ class LocateProcess:
                                  daemon=True)  # fmt: skip
         self._proc.start()
         child.close()
-        # id(job) → job, id(surface) → surface (kept alive: an id stays its object's)
+        # id(job) → (job, the columns it reads), id(surface) → surface (kept alive: an id stays its object's)
         self._sent_jobs: dict = {}
         self._sent_surfaces: dict = {}
         self._results: deque = deque()
-        self._ready = threading.Condition()
+        self._ready = threading.Condition(threading.RLock())
         self.on_result = on_result
         self._pending = 0
         self.gone: BaseException | None = None
         self.said: list = []  # (ours, text) of the child's warnings, for the caller to say
         self._send_lock = threading.Lock()
         self._warmed = threading.Event()
+        #: how long :meth:`result` waits for the child's answer before taking it as gone (its kernels are loaded
+        #: by the warm-up: a turn takes milliseconds; a child that says nothing this long is stuck)
+        self.answer_s = ANSWER_S
         self._receiver = threading.Thread(
             target=self._receive, name="live locate results", daemon=True
         )
@@ -106,8 +112,8 @@ class LocateProcess:
                 with_mgrs=job.with_mgrs, label=job.label,
             )  # fmt: skip
             self._send(("job", key, self._surface(job.surface), fields))
-            self._sent_jobs[key] = job
-        read = columns_read(job)
+            self._sent_jobs[key] = (job, columns_read(job))
+        read = self._sent_jobs[key][1]
         arrays = {c: table.array(c) for c in table.columns if c in read}
         with self._ready:
             self._pending += 1
@@ -134,9 +140,16 @@ class LocateProcess:
         """The oldest submitted table's located columns (waits for them); *table_columns* the columns of the
         whole table it was cut from (what the located columns replace).  Raises :class:`WorkerGone` when the
         child ended before giving them."""
+        end = time.monotonic() + self.answer_s
         with self._ready:
-            while not self._results and self.gone is None:
+            while not self._results and self.gone is None and time.monotonic() < end:
                 self._ready.wait(0.5)
+            if (
+                not self._results and self.gone is None
+            ):  # alive but silent: given up (and ended), so that
+                # the service locates on its own thread rather than wait for ever (the lock is re-entrant)
+                self.give_up(TimeoutError(f"no answer in {self.answer_s:g} s"))
+                self._proc.kill()
             if not self._results:
                 raise WorkerGone(str(self.gone))
             kind, value = self._results.popleft()
