@@ -216,7 +216,7 @@ def _slope_five_calls(dem, lat, lon):
 
     w = np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
     h0, s0 = dem.height(lat, lon)
-    cell = _cell_gradient(dem, lat, lon)
+    cell = _cell_gradient(dem, dem._cells_of(lat, lon))
     grads = []
     for k, (d, shift) in enumerate(((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))):
         hp, sp = dem.height(lat + shift[0] * d, lon + shift[1] * d)

@@ -59,16 +59,24 @@ def _gimbal_angles(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
 def housing_from_gimbal(sensor: SensorModel, gimbal: np.ndarray) -> np.ndarray:
     """``housing_from_gimbal′`` including gimbal misalignment and encoder map, shape (N, 3, 3)."""
     g = _gimbal_angles(sensor, gimbal)
-    d_alpha, d_beta = sensor.value("gimbal_misalignment")
-    misalignment = rx(d_alpha) @ ry(d_beta)
+    misalignment = sensor_constant(sensor, "misalignment", _misalignment)
     if sensor.gimbal_type == "roll-pitch":
         return compose(misalignment, rx(g[:, 0]), ry(g[:, 1]))
     # az-el, and absolute (whose gimbal angles are zero)
     return compose(misalignment, rz(g[:, 0]), ry(g[:, 1]), rx(g[:, 2]))
 
 
+def _misalignment(sensor: SensorModel) -> np.ndarray:
+    d_alpha, d_beta = sensor.value("gimbal_misalignment")
+    return rx(d_alpha) @ ry(d_beta)
+
+
 def gimbal_from_det(sensor: SensorModel) -> np.ndarray:
     """``gimbal_from_cam · cam_from_det``: constant per sensor, shape (3, 3)."""
+    return sensor_constant(sensor, "gimbal_from_det", _gimbal_from_det)
+
+
+def _gimbal_from_det(sensor: SensorModel) -> np.ndarray:
     cam_from_det = mount_matrix(sensor.camera.mount_rotation_deg, sensor.camera.mount_mirror)
     if sensor.gimbal_type == "roll-pitch":
         return cam_from_det
@@ -77,13 +85,13 @@ def gimbal_from_det(sensor: SensorModel) -> np.ndarray:
 
 def ned_from_body(sensor: SensorModel, yaw, pitch, roll) -> np.ndarray:
     """``ned_from_body′ = R(δ) · R(ψ, θ, φ)``, shape (N, 3, 3)."""
-    bias = sensor.value("attitude_bias")
-    return compose(ypr(*bias), ypr(yaw, pitch, roll))
+    bias = sensor_constant(sensor, "bias", lambda s: ypr(*s.value("attitude_bias")))
+    return compose(bias, ypr(yaw, pitch, roll))
 
 
 def ecef_from_det(sensor: SensorModel, frames: Frames) -> np.ndarray:
     """``ecef_from_det`` (the detector mount included), shape (N, 3, 3)."""
-    body_from_housing = ypr(*sensor.value("boresight"))
+    body_from_housing = sensor_constant(sensor, "boresight", lambda s: ypr(*s.value("boresight")))
     return compose(
         ecef_from_ned(frames.lat, frames.lon),
         ned_from_body(sensor, frames.yaw, frames.pitch, frames.roll),
@@ -154,24 +162,32 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames, rows_first: bo
 
 
 #: the latest sensors' packed constants: id → (weak reference to the sensor, array)
-_PACKED: dict = {}
+_KEPT: dict = {}
+
+
+def sensor_constant(sensor: SensorModel, key: str, make):
+    """``make(sensor)``, computed once per sensor model and kept while it lives: a sensor model is immutable
+    (its values are read-only arrays), and a live packet or a clicked pixel locates with the same sensor many
+    times.  *key* names the constant; what is kept is shared: read it, never write to it (it stays writable, so
+    that a compiled kernel given it sees the types it always saw)."""
+    import weakref
+
+    hit = _KEPT.get(id(sensor))
+    if hit is None or hit[0]() is not sensor:
+        if len(_KEPT) >= 64:  # a calibration makes a sensor an iteration: keep the latest only
+            _KEPT.clear()
+        hit = _KEPT[id(sensor)] = (weakref.ref(sensor), {})
+    kept = hit[1]
+    if key not in kept:
+        kept[key] = make(sensor)
+    return kept[key]
 
 
 def pack_sensor(sensor: SensorModel) -> np.ndarray:
     """Every constant of the rotation chain in one float64 array at the named indices ``P_*`` of
-    :mod:`boresight._chain_kernel` — the one input the compiled chain and Jacobian kernels share.  A sensor
-    model is immutable: its array is computed once and kept while the sensor lives (the kernels only read it;
-    a live packet or a clicked pixel locates with the same sensor many times)."""
-    import weakref
-
-    hit = _PACKED.get(id(sensor))
-    if hit is not None and hit[0]() is sensor:
-        return hit[1]
-    out = _pack_sensor(sensor)
-    if len(_PACKED) >= 64:  # a calibration makes a sensor an iteration: keep the latest only
-        _PACKED.clear()
-    _PACKED[id(sensor)] = (weakref.ref(sensor), out)
-    return out
+    :mod:`boresight._chain_kernel` — the one input the compiled chain and Jacobian kernels share, computed once
+    per sensor (:func:`sensor_constant`; the kernels only read it)."""
+    return sensor_constant(sensor, "packed", _pack_sensor)
 
 
 def _pack_sensor(sensor: SensorModel) -> np.ndarray:

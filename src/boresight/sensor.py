@@ -113,6 +113,19 @@ def _as_1d(name: str, value, n: int | None) -> np.ndarray:
     return arr
 
 
+_FRAME_FIELDS = ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")
+
+
+def _rows(frames) -> int:
+    """The number of rows of a :class:`Frames`' arrays (the longest; the others have one row)."""
+    sizes = [
+        np.size(getattr(frames, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v")
+    ]
+    g = np.asarray(frames.gimbal)
+    sizes.append(g.shape[0] if g.ndim == 2 else 1)
+    return max(sizes)
+
+
 @dataclass(frozen=True)
 class Frames:
     """Per-row measurements: POS position and attitude, gimbal angles, pixel, optional zoom.
@@ -150,7 +163,7 @@ class Frames:
     f_v: np.ndarray | None = None
 
     def __post_init__(self):
-        n = len(self)
+        n = _rows(self)
         for name in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v"):
             object.__setattr__(self, name, _as_1d(name, getattr(self, name), n))
         g = np.asarray(self.gimbal, dtype=float)
@@ -164,14 +177,11 @@ class Frames:
         for name in ("f_u", "f_v"):
             value = getattr(self, name)
             object.__setattr__(self, name, None if value is None else _as_1d(name, value, n))
+        # the row count, once: every array is 1-D (N,) or (1,) now, and a shape never changes in place
+        object.__setattr__(self, "_rows", _rows(self))
 
     def __len__(self) -> int:
-        sizes = [
-            np.size(getattr(self, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v")
-        ]
-        g = np.asarray(self.gimbal)
-        sizes.append(g.shape[0] if g.ndim == 2 else 1)
-        return max(sizes)
+        return self._rows
 
     @classmethod
     def from_degrees(
@@ -222,27 +232,23 @@ class Frames:
             a = np.asarray(a)
             return a[index] if a.shape[0] == n and n != 1 else a
 
-        return Frames(
-            *(
-                pick(getattr(self, k))
-                for k in (
-                    "lat",
-                    "lon",
-                    "h",
-                    "yaw",
-                    "pitch",
-                    "roll",
-                    "gimbal",
-                    "u",
-                    "v",
-                    "f_u",
-                    "f_v",
-                )
-            )
-        )
+        values = [pick(getattr(self, k)) for k in _FRAME_FIELDS]
+        index = np.asarray(index)
+        rows = int(index.sum()) if index.dtype == bool else index.size
+        if n > 1 and index.ndim == 1 and rows > 0:
+            # rows of valid arrays are valid arrays: (rows,) or the (1,) kept, gimbal (rows, 3) or (1, 3)
+            return Frames._checked_already(values, rows)
+        return Frames(*values)
 
-
-_FRAME_FIELDS = ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")
+    @classmethod
+    def _checked_already(cls, values, rows: int) -> Frames:
+        """A Frames of arrays already in the shapes :meth:`__post_init__` gives (float, (rows,) or (1,),
+        gimbal (rows, 3) or (1, 3)), without checking them again (a live packet takes rows a few times)."""
+        out = object.__new__(cls)
+        for k, a in zip(_FRAME_FIELDS, values):
+            object.__setattr__(out, k, a)
+        object.__setattr__(out, "_rows", rows)
+        return out
 
 
 def concat_frames(parts) -> Frames:

@@ -259,7 +259,6 @@ def predict_uncertainty(
             f"sigma_h: expected non-negative finite height errors (m), got {sigma_h[~(sigma_h >= 0)][:3]}"
         )
     free = list(param_free or [])
-    jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine="numba")
     # ∂(u, v)/∂T in ECEF: through the detector frame, d = Mᵀ(T − S) — by finite difference of the projection
     # of small east/north/up moves (exact enough: 1 mm steps on a linear map)
     e_enu = ecef_from_enu(lat, lon)
@@ -267,16 +266,20 @@ def predict_uncertainty(
 
     base = geodetic2ecef(lat, lon, h)
     step = 0.01
-    # the three moves (east, north, up) of every point projected in one call (rows are independent)
+    # the points and their three moves (east, north, up) projected in one call: rows are independent, so each
+    # row's numbers are those of a call of its own (the moves' derivatives are computed and not read)
     moved = np.concatenate(
         [base + step * np.broadcast_to(e_enu[..., :, k], (n, 3)) for k in range(3)]
     )
     la, lo, hh = ecef2geodetic(moved)
-    thrice = frames.take(np.tile(np.arange(n), 3)) if len(frames) > 1 else frames
-    pj = projection_jacobian(sensor, thrice, la, lo, hh, [], measurements=False, engine="numba")
-    pu, pv = pj.u.reshape(3, n), pj.v.reshape(3, n)
+    four = frames.take(np.tile(np.arange(n), 4)) if len(frames) > 1 else frames
+    points = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (lat, lon, h))
+    lat4, lon4, h4 = (np.concatenate([x, m]) for x, m in zip(points, (la, lo, hh)))
+    both = projection_jacobian(sensor, four, lat4, lon4, h4, free, engine="numba")
+    ju, jv = both.u[:n], both.v[:n]
+    pu, pv = both.u[n:].reshape(3, n), both.v[n:].reshape(3, n)
     j_e, j_n, j_u = (
-        np.stack([(pu[k] - jac.u) / step, (pv[k] - jac.v) / step], axis=1) for k in range(3)
+        np.stack([(pu[k] - ju) / step, (pv[k] - jv) / step], axis=1) for k in range(3)
     )  # (N, 2) each: pixels per metre east/north/up
     slope = (
         np.zeros((n, 2))
@@ -286,12 +289,12 @@ def predict_uncertainty(
     j_en = np.stack([j_e + j_u * slope[:, 0:1], j_n + j_u * slope[:, 1:2]], axis=2)  # (N, 2, 2)
     nz = sensor.noise
     sig_m = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
-    jm = jac.d_meas * sig_m[None, None, :]
+    jm = both.d_meas[:n] * sig_m[None, None, :]
     cov_px = jm @ np.swapaxes(jm, -1, -2)
     cov_px[:, 0, 0] += nz.pixel_px**2
     cov_px[:, 1, 1] += nz.pixel_px**2
     if param_cov is not None and free:
-        jp = jac.d_params
+        jp = both.d_params[:n]
         cov_px = cov_px + jp @ np.asarray(param_cov)[None] @ np.swapaxes(jp, -1, -2)
     if np.any(sigma_h > 0):
         ju = j_u[..., None]

@@ -201,19 +201,22 @@ def numeric_column(
     cells = column_array(
         table, f.name
     )  # the frame's own array (no Series: a live packet reads ~20)
-    numeric = pd.api.types.is_numeric_dtype(cells.dtype) and not pd.api.types.is_bool_dtype(
-        cells.dtype
+    numeric = (
+        cells.dtype.kind in "fiuc"  # a numpy array's kinds, answered without pandas' dtype checks
+        if isinstance(cells, np.ndarray)
+        else pd.api.types.is_numeric_dtype(cells.dtype)
+        and not pd.api.types.is_bool_dtype(cells.dtype)
     )
     # a copy, as to_numpy(na_value=…) gives: the frame's array is never handed on
     values = (
         np.array(column_numpy(table, f.name, float)) if numeric else _parse_floats(table[f.name])
     )
-    with np.errstate(invalid="ignore"):
-        if f.positive:
-            bad = ~(values > 0)
-        else:
-            bad = ~((values >= f.lo) & (values <= f.hi))
-    if np.any(bad):
+    # (an ordered comparison with NaN is False without a floating-point warning in numpy)
+    if f.positive:
+        bad = ~(values > 0)
+    else:
+        bad = ~((values >= f.lo) & (values <= f.hi))
+    if bad.any():
         idx = np.flatnonzero(bad)
         raw = table[f.name].iloc[idx]
         if numeric:  # a typed (Parquet) column: a missing value is a null

@@ -34,13 +34,6 @@ PROJECTED_COLUMNS = ("u_px", "v_px", "slant_range_m", "status")
 _DECIMALS = {"_deg": 10, "_m": 4, "_px": 6}
 
 
-def _rounded(name: str, values: np.ndarray) -> np.ndarray:
-    for suffix, decimals in _DECIMALS.items():
-        if name.endswith(suffix):
-            return np.round(values, decimals) + 0.0  # + 0.0: no "-0.0" in files
-    return values
-
-
 def append_columns(
     table: pd.DataFrame,
     columns: dict[str, np.ndarray],
@@ -69,11 +62,23 @@ def computed_columns(
 ) -> dict:
     """The columns :func:`append_columns` adds, as arrays (``status`` as names; *after*'s as given)."""
     ok = status_codes == st.OK
-    new = {}
+    new = dict.fromkeys(columns)
+    # the columns of one rounding (and one length) stacked and rounded in one pass: the same numbers, element by
+    # element, as column by column, for a few numpy calls in all (a live packet has a dozen columns of 25 rows)
+    groups: dict = {}
     for name, values in columns.items():
         values = np.asarray(values, dtype=float)
-        mask = np.isfinite(values) if name in keep_when_not_ok else ok & np.isfinite(values)
-        new[name] = np.where(mask, _rounded(name, values), np.nan)
+        decimals = next((d for suffix, d in _DECIMALS.items() if name.endswith(suffix)), None)
+        groups.setdefault((decimals, values.shape), []).append((name, values))
+    for (decimals, _), members in groups.items():
+        names = [name for name, _ in members]
+        values = np.stack([v for _, v in members]) if len(members) > 1 else members[0][1][None]
+        keep = np.array([name in keep_when_not_ok for name in names])
+        mask = np.isfinite(values) & (keep[:, None] | ok)
+        if decimals is not None:
+            values = np.round(values, decimals) + 0.0  # + 0.0: no "-0.0" in files
+        for name, row in zip(names, np.where(mask, values, np.nan)):
+            new[name] = row
     new["status"] = st.names(status_codes)
     new.update(after or {})
     return new

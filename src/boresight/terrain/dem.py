@@ -225,7 +225,6 @@ class DEM:
         Status: ``ok``, ``outside_dem`` (not between the outer posts), ``nodata`` (a void among the
         four posts).  Heights are 0 where the status is not ok.
         """
-        from boresight import status as st
 
         lat = np.asarray(lat, dtype=float)
         lon = np.asarray(lon, dtype=float)
@@ -243,7 +242,13 @@ class DEM:
             if np.any(status < 0):
                 raise WindowMiss
             return h, status
-        inside, i0, j0, ti, tj = self._cells_of(lat, lon)
+        return self._height_in(self._cells_of(lat, lon))
+
+    def _height_in(self, cells):
+        """:meth:`height`'s numpy engine from the points' :meth:`_cells_of`."""
+        from boresight import status as st
+
+        inside, i0, j0, ti, tj = cells
         g = self.h
         val = (
             (1 - ti) * (1 - tj) * g[i0, j0]
@@ -328,12 +333,14 @@ def dem_slope(dem: DEM, lat, lon):
     if engine == "numba":
         hs, ss = dem.height(np.concatenate(at_lat), np.concatenate(at_lon), engine)
         hs, ss = hs.reshape(5, -1), ss.reshape(5, -1)
+        cell = _cell_gradient(dem, dem._cells_of(lat, lon))
     else:
-        hs, ss = dem.height(np.stack(at_lat), np.stack(at_lon), engine)
+        # the cells of the five points found once: the point's own (row 0) give the cell's gradient too
+        cells = dem._cells_of(np.stack(at_lat), np.stack(at_lon))
+        hs, ss = dem._height_in(cells)
+        cell = _cell_gradient(dem, tuple(c[0] for c in cells))
+    # cell: (∂h/∂lat, ∂h/∂lon) per radian, always defined where the point has a height
     h0, s0 = hs[0], ss[0]
-    cell = _cell_gradient(
-        dem, lat, lon
-    )  # (∂h/∂lat, ∂h/∂lon) per radian, always defined where s0 ok
     grads = []
     for k, (d, _) in enumerate(steps):
         hp, sp, hm, sm = hs[1 + 2 * k], ss[1 + 2 * k], hs[2 + 2 * k], ss[2 + 2 * k]
@@ -363,7 +370,7 @@ def cell_slope(dem, lat, lon):
     lon = np.asarray(lon, dtype=float)
     dem = posts_around(dem, lat, lon)
     _, s0 = dem.height(lat, lon)
-    d_lat, d_lon = _cell_gradient(dem, lat, lon)
+    d_lat, d_lon = _cell_gradient(dem, dem._cells_of(lat, lon))
     w = np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.stack([d_lon / (A / w * np.cos(lat)), d_lat / (A * (1.0 - E2) / w**3)], axis=-1)
@@ -371,9 +378,10 @@ def cell_slope(dem, lat, lon):
     return out
 
 
-def _cell_gradient(dem: DEM, lat, lon):
-    """(∂h/∂lat, ∂h/∂lon) per radian of the bilinear interpolant in the cell holding each point."""
-    _, i0, j0, ti, tj = dem._cells_of(lat, lon)
+def _cell_gradient(dem: DEM, cells):
+    """(∂h/∂lat, ∂h/∂lon) per radian of the bilinear interpolant in the cell holding each point (its
+    :meth:`DEM._cells_of`)."""
+    _, i0, j0, ti, tj = cells
     g = dem.h
     d_i = (1 - tj) * (g[i0 + 1, j0] - g[i0, j0]) + tj * (g[i0 + 1, j0 + 1] - g[i0, j0 + 1])
     d_j = (1 - ti) * (g[i0, j0 + 1] - g[i0, j0]) + ti * (g[i0 + 1, j0 + 1] - g[i0 + 1, j0])

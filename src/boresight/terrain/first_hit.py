@@ -35,6 +35,17 @@ def _pyramid(dem: DEM):
     return cache
 
 
+def _grid_constants(dem: DEM) -> np.ndarray:
+    """:func:`boresight.terrain._first_hit_kernel.grid_constants` of the DEM, computed once per DEM."""
+    from boresight.terrain._first_hit_kernel import grid_constants
+
+    cache = dem.__dict__.get("_grid_constants")
+    if cache is None:
+        cache = grid_constants(dem)
+        object.__setattr__(dem, "_grid_constants", cache)
+    return cache
+
+
 def intersect_dem(
     origin_ecef,
     los_ecef,
@@ -108,32 +119,23 @@ def intersect_dem(
         return Hit(*out)
     if method != "first-hit":
         raise InputError(f"method={method!r}: expected one of {', '.join(DEM_METHODS)}")
-    from boresight.terrain._first_hit_kernel import first_hit_kernel, grid_constants
+    from boresight._numba import PARALLEL_MIN_ROWS
+    from boresight.terrain._first_hit_kernel import first_hit_kernel
 
     h_min, h_max = dem.envelope
     if out is None:
         out = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))
     lat, lon, h, t, status = out
+    args = (origin, los, np.ascontiguousarray(dem.h), *_pyramid(dem), _grid_constants(dem), h_min,
+            h_max, dem.cell_m, status_in, lat, lon, h, t, status)  # fmt: skip
+    if n < PARALLEL_MIN_ROWS:  # the serial build: no threads to balance
+        first_hit_kernel(*args)
+        return Hit(*out)
     import numba
 
     # rays differ in cost (near/far range, grazing): chunks of 1024 balance the threads
     with numba.parallel_chunksize(1024):
-        first_hit_kernel(
-            origin,
-            los,
-            np.ascontiguousarray(dem.h),
-            *_pyramid(dem),
-            grid_constants(dem),
-            h_min,
-            h_max,
-            dem.cell_m,
-            status_in,
-            lat,
-            lon,
-            h,
-            t,
-            status,
-        )
+        first_hit_kernel(*args)
     return Hit(*out)
 
 
