@@ -224,3 +224,55 @@ def test_packed_sensor_constants_are_kept_per_sensor():
         )  # freed here, by its count (a gc.collect() a turn took 0.2 s in the whole suite's heap)
     assert len(ids) < 200  # some id was reused
     assert pack_sensor(a) is not None and np.array_equal(pack_sensor(a), _pack_sensor(a))
+
+
+def test_frames_take_gives_what_checked_frames_of_the_rows_give():
+    """``Frames.take`` builds its rows without checking them again: the same arrays, shapes and length as the
+    checked constructor, for masks and index arrays, with broadcast (1,) rows, a zoom and an empty take."""
+    from _factories import random_frames
+    from boresight.sensor import _FRAME_FIELDS
+
+    rng = np.random.default_rng(16)
+    sensor = SensorModel(Camera(1000, 800, 1200.0, 1200.0), "az-el")
+    full = random_frames(rng, 40, sensor)
+    mixed = Frames(full.lat[:1], full.lon, full.h[:1], full.yaw, full.pitch[:1], full.roll,
+                   full.gimbal[:1], full.u, full.v, np.full(40, 1500.0), None)  # fmt: skip
+    for frames in (full, mixed):
+        for index in (rng.random(40) < 0.5, rng.integers(0, 40, 75), np.array([7]), np.arange(40)):
+            got = frames.take(index)
+            picked = [
+                None if a is None else (a[index] if a.shape[0] == 40 else a)
+                for a in (getattr(frames, k) for k in _FRAME_FIELDS)
+            ]
+            want = Frames(*picked)
+            assert len(got) == len(want)
+            for k in _FRAME_FIELDS:
+                a, b = getattr(got, k), getattr(want, k)
+                assert (a is None and b is None) or (a.shape == b.shape and np.array_equal(a, b))
+        with pytest.raises(Exception):
+            mixed.take(np.array([], dtype=np.int64))  # no rows of mixed shapes: refused, as before
+
+
+def test_sensor_constants_belong_to_their_sensor():
+    """The rotation chain's per-sensor constants (kept while a sensor lives) are each sensor's own: sensors made
+    one after another — an id may be reused once the first is gone — give the chain computed afresh."""
+    from boresight.chain import ecef_from_det, sensor_constant
+    from boresight.rotation import ypr
+    from conftest import full_error_sensor
+
+    rng = np.random.default_rng(5)
+    frames = Frames.from_degrees(34.0, 108.0, 9000.0, 10, 2, -3, [20.0, -30.0], 100.0, 200.0)
+    for k in range(20):
+        sensor = full_error_sensor().with_values_deg(boresight=list(rng.uniform(-1, 1, 3)))
+        got = ecef_from_det(sensor, frames)
+        kept = sensor_constant(sensor, "boresight", lambda s: None)
+        assert np.array_equal(kept, ypr(*sensor.value("boresight")))
+        assert np.array_equal(
+            ecef_from_det(sensor, frames), got
+        )  # a second call reads what was kept
+        del sensor
+    a = full_error_sensor()
+    assert sensor_constant(a, "boresight", lambda s: "a's") == "a's"
+    b = a.with_values_deg(boresight=[1.0, 2.0, 3.0])  # a copy: its own constants, never a's
+    assert sensor_constant(b, "boresight", lambda s: "b's") == "b's"
+    assert sensor_constant(a, "boresight", lambda s: "again") == "a's"

@@ -347,3 +347,33 @@ def test_column_arrays_read_as_to_numpy_gives_them():
             assert [repr(x) for x in got] == [repr(x) for x in want], (c, dtype)
     dup = pd.DataFrame([[1.0, 2.0]], columns=["a", "a"])
     np.testing.assert_array_equal(column_numpy(dup, "a"), dup["a"].to_numpy())
+
+
+def test_computed_columns_round_as_column_by_column():
+    """The located columns are rounded in groups of one rounding: the same values and empty cells, bit for bit,
+    as rounding each column apart — ±0, NaN, ±inf, rows not ok, a column kept where not ok, a scalar column."""
+    from boresight import status as st
+    from boresight.io.targets_csv import _DECIMALS, computed_columns
+
+    rng = np.random.default_rng(12)
+    n = 200
+    status = np.where(rng.random(n) < 0.8, st.OK, st.NO_INTERSECTION).astype(np.int8)
+    columns = {}
+    for name in ("target_lat_deg", "target_lon_deg", "target_h_m", "slant_range_m", "u_px", "v_px",
+                 "count", "ce90_m"):  # fmt: skip
+        x = rng.normal(0, 10 ** rng.uniform(-8, 3), n)
+        x[rng.random(n) < 0.1] = rng.choice([np.nan, np.inf, -np.inf, 0.0, -0.0, -4e-11])
+        columns[name] = x
+    columns["h_given_m"] = np.float64(-1e-9)
+    got = computed_columns(columns, status, keep_when_not_ok=("u_px", "v_px"))
+    ok = status == st.OK
+    for name, values in columns.items():
+        values = np.asarray(values, dtype=float)
+        mask = np.isfinite(values) if name in ("u_px", "v_px") else ok & np.isfinite(values)
+        decimals = next((d for s, d in _DECIMALS.items() if name.endswith(s)), None)
+        rounded = values if decimals is None else np.round(values, decimals) + 0.0
+        want = np.where(mask, rounded, np.nan)
+        assert got[name].shape == want.shape and np.array_equal(
+            got[name].view(np.int64), want.view(np.int64)
+        ), name
+    assert list(got) == [*columns, "status"]

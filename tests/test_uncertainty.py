@@ -262,3 +262,28 @@ def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng, monkeypatch):
     s1 = np.exp(rng.uniform(-3.0, 6.0, 5000))
     s2 = s1 / np.exp(rng.uniform(0.0, np.log(20.0), 5000))
     np.testing.assert_array_equal(_radii(s1, s2, 0.9), _radius(_Inside(s1, s2), s1, s2, 0.9))
+
+
+def test_a_projection_jacobian_row_is_the_same_whatever_else_is_in_the_call(rng):
+    """``predict_uncertainty`` projects the points and their three moves in one call: each row's pixel and
+    derivatives must be those of a call of its own rows — bit for bit, with free parameters and without."""
+    from _factories import random_frames
+    from boresight.jacobian import projection_jacobian
+    from conftest import full_error_sensor
+
+    sensor = full_error_sensor("az-el")
+    frames = random_frames(rng, 30, sensor, max_gimbal_deg=60.0)
+    out = locate(sensor, frames, height=0.0)
+    ok = out.ok
+    frames, lat, lon, h = frames.take(ok), out.lat[ok], out.lon[ok], out.h[ok]
+    n = len(frames)
+    assert n > 10
+    moved = (lat + 1e-7, lon - 1e-7, h + 0.01)
+    for free in ([], ["boresight", "focal_scale"]):
+        alone = projection_jacobian(sensor, frames, lat, lon, h, free)
+        both = projection_jacobian(
+            sensor, frames.take(np.tile(np.arange(n), 2)),
+            *(np.concatenate([a, b]) for a, b in zip((lat, lon, h), moved)), free,
+        )  # fmt: skip
+        for field in ("u", "v", "d_params", "d_meas", "depth"):
+            assert np.array_equal(getattr(both, field)[:n], getattr(alone, field)), field

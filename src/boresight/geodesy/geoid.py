@@ -23,8 +23,10 @@ from boresight.errors import FileFormatError, InputError
 
 __all__ = ["Geoid", "egm96", "load_geoid", "VERTICAL_DATUMS", "geoid_for_datum"]
 
-#: up to this many points :meth:`Geoid.undulation` interpolates one by one (the same bits as its arrays)
-FEW_POINTS = 8
+#: up to this many points :meth:`Geoid.undulation` interpolates one by one (the same bits as its arrays): faster
+#: than the twenty-odd numpy calls of the arrays below ≈ 35 points here (25 points, a live packet's targets:
+#: 48 against 66 µs)
+FEW_POINTS = 32
 
 #: Vertical datums a height can be given in.  ``ellipsoid`` = WGS-84 ellipsoidal (h).
 VERTICAL_DATUMS = ("ellipsoid", "egm96", "egm2008")
