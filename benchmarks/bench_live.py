@@ -10,10 +10,15 @@ with the one before).  Everything goes to 127.0.0.1 only.  Goal (issue 24): p95 
 With --streams N, N such streams at once (N senders, each a frame's N-th later than the one before, to N
 ports), one `boresight live` reading them all: how many streams one process holds (goal ≥ 8).
 
+With --per-call, instead: one packet's locating call (`locate_columns` on its 25 rows — centre, corners, 20
+targets — in the process, as the locating process runs it), ms a call, best and median of 10 rounds of 50
+packets, and its Python function calls (cProfile): the per-call cost that a packet pays.
+
 With --rss-minutes M, also: M minutes of that stream replayed as fast as it is located (a file, not paced), the
 process's RSS sampled every second — is it flat?
 
 Run:  python benchmarks/bench_live.py [--seconds 20] [--video-kbps 2000] [--streams N] [--rss-minutes 5] [--keep DIR]
+      python benchmarks/bench_live.py --per-call
 """
 
 from __future__ import annotations
@@ -164,7 +169,12 @@ def main() -> None:
                     help="this many senders at once, to as many ports, one `boresight live` reading them all")  # fmt: skip
     ap.add_argument("--locate-process", choices=["auto", "on", "off"], default="auto",
                     help="`boresight live --locate-process` (auto: on with several streams)")  # fmt: skip
+    ap.add_argument("--per-call", action="store_true",
+                    help="time one packet's locating call in the process instead (no network)")  # fmt: skip
     a = ap.parse_args()
+    if a.per_call:
+        per_call(a.keep)
+        return
     if a.rss_minutes:
         rss(a.rss_minutes, a.keep)
         return
@@ -337,6 +347,60 @@ def rss(minutes: float, keep: Path | None) -> None:
     print("RSS by tenth of the run (MiB): " + ", ".join(f"{a:.0f}" for a in tenths)
           + "; the log's process: " + ", ".join(f"{b:.0f}" for b in kids))  # fmt: skip
     print(err.strip().splitlines()[-1])
+
+
+def per_call(keep: Path | None) -> None:
+    """ms a call of ``locate_columns`` on one packet's rows, as the locating process runs it."""
+    import cProfile
+    import pstats
+    import warnings
+
+    from boresight.io.klv import decode_stream, encode_packet
+    from boresight.io.vmti import encode_vmti
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline.locate import locate_columns
+    from boresight.pipeline.surface import surface_from
+    from boresight.refraction import Atmosphere
+    from boresight.simulate.sample import write_sample
+
+    d = keep or Path(tempfile.mkdtemp(prefix="bench_live_call_"))
+    d.mkdir(parents=True, exist_ok=True)
+    write_sample(d)
+    base, _ = decode_stream((d / "flight.klv").read_bytes())
+    rng = np.random.default_rng(1)
+    packets = []
+    for k in range(50):
+        values = dict(base[k % len(base)].values)
+        dets = [(j + 1, int(rng.integers(40, WIDTH - 40)), int(rng.integers(30, HEIGHT - 30)), None, 90)
+                for j in range(N_TARGETS)]  # fmt: skip
+        vmti = encode_vmti(dets, WIDTH, HEIGHT, precision_time_us=values["precision_time_us"])
+        packets.append(encode_packet(values, vmti=vmti))
+    surface = surface_from([str(d / "dem.tif")], height_m=None, height_column=None, dem_datum="egm96",
+                           dem_memory_mb=2048, height_sigma_m=None)  # fmt: skip
+    locator = PacketLocator(surface, refraction=Atmosphere(1013.25, 288.15), width_px=WIDTH,
+                            height_px=HEIGHT, hfov_deg=None, klv_time="misp", jobs={})  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prepared = [locator.prepare([(p, None, 0.0)]) for p in packets]
+        job = prepared[0].job
+
+        def one_round():
+            for p in prepared:
+                locate_columns(job, p.table)
+
+        one_round()  # the kernels loaded (or compiled) outside the timing
+        took = []
+        for _ in range(10):
+            t0 = time.perf_counter()
+            one_round()
+            took.append((time.perf_counter() - t0) / len(prepared) * 1e3)
+        prof = cProfile.Profile()
+        prof.enable()
+        one_round()
+        prof.disable()
+    calls = pstats.Stats(prof).total_calls // len(prepared)
+    print(f"one packet's locating call ({len(prepared[0].table)} rows; DEM, refraction, CE90/LE90): "
+          f"best {min(took):.2f} ms, median {np.median(took):.2f} ms; {calls} Python calls a call")  # fmt: skip
 
 
 def _rss_mib(pid: int) -> float:
