@@ -287,3 +287,22 @@ def test_a_projection_jacobian_row_is_the_same_whatever_else_is_in_the_call(rng)
         )  # fmt: skip
         for field in ("u", "v", "d_params", "d_meas", "depth"):
             assert np.array_equal(getattr(both, field)[:n], getattr(alone, field)), field
+
+
+def test_predicted_uncertainty_is_the_same_in_one_projection_call_or_two(rng, monkeypatch):
+    """A small job projects its points and their moves in one call, a large one in two: the same bits."""
+    from _factories import random_frames
+    import boresight.uncertainty
+    from conftest import full_error_sensor
+
+    sensor = full_error_sensor("az-el")
+    frames = random_frames(rng, 200, sensor, max_gimbal_deg=60.0)
+    out = locate(sensor, frames, height=0.0)
+    args = (sensor, frames.take(out.ok), out.lat[out.ok], out.lon[out.ok], out.h[out.ok])
+    one = predict_uncertainty(*args, sigma_h=5.0)
+    monkeypatch.setattr(boresight.uncertainty, "_ONE_CALL_ROWS", 0)
+    two = predict_uncertainty(*args, sigma_h=5.0)
+    import dataclasses
+
+    for f in dataclasses.fields(one):
+        assert np.array_equal(getattr(one, f.name), getattr(two, f.name)), f.name

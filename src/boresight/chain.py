@@ -161,7 +161,7 @@ def ecef_from_det_and_centre(sensor: SensorModel, frames: Frames, rows_first: bo
     return rot, centre
 
 
-#: the latest sensors' packed constants: id → (weak reference to the sensor, array)
+#: the latest sensors' constants: id → (weak reference to the sensor, {key: constant})
 _KEPT: dict = {}
 
 

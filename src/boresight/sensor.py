@@ -116,7 +116,7 @@ def _as_1d(name: str, value, n: int | None) -> np.ndarray:
 _FRAME_FIELDS = ("lat", "lon", "h", "yaw", "pitch", "roll", "gimbal", "u", "v", "f_u", "f_v")
 
 
-def _rows(frames) -> int:
+def _row_count(frames) -> int:
     """The number of rows of a :class:`Frames`' arrays (the longest; the others have one row)."""
     sizes = [
         np.size(getattr(frames, k)) for k in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v")
@@ -163,7 +163,7 @@ class Frames:
     f_v: np.ndarray | None = None
 
     def __post_init__(self):
-        n = _rows(self)
+        n = _row_count(self)
         for name in ("lat", "lon", "h", "yaw", "pitch", "roll", "u", "v"):
             object.__setattr__(self, name, _as_1d(name, getattr(self, name), n))
         g = np.asarray(self.gimbal, dtype=float)
@@ -178,7 +178,7 @@ class Frames:
             value = getattr(self, name)
             object.__setattr__(self, name, None if value is None else _as_1d(name, value, n))
         # the row count, once: every array is 1-D (N,) or (1,) now, and a shape never changes in place
-        object.__setattr__(self, "_rows", _rows(self))
+        object.__setattr__(self, "_rows", _row_count(self))
 
     def __len__(self) -> int:
         return self._rows

@@ -19,7 +19,7 @@ which overstates CE90 by up to 30 % for the 6:1 ellipses of 80° tilt.  LE90 =
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -213,6 +213,10 @@ def calibration_covariance(sensor: SensorModel):
     return np.asarray(cal["covariance"], dtype=float) * np.outer(scale, scale), free
 
 
+#: up to this many points :func:`predict_uncertainty` projects the points and their moves in one call
+_ONE_CALL_ROWS = 4096
+
+
 def predict_uncertainty(
     sensor: SensorModel,
     frames: Frames,
@@ -266,20 +270,29 @@ def predict_uncertainty(
 
     base = geodetic2ecef(lat, lon, h)
     step = 0.01
-    # the points and their three moves (east, north, up) projected in one call: rows are independent, so each
-    # row's numbers are those of a call of its own (the moves' derivatives are computed and not read)
+    # the three moves (east, north, up) of every point projected in one call (rows are independent)
     moved = np.concatenate(
         [base + step * np.broadcast_to(e_enu[..., :, k], (n, 3)) for k in range(3)]
     )
     la, lo, hh = ecef2geodetic(moved)
-    four = frames.take(np.tile(np.arange(n), 4)) if len(frames) > 1 else frames
-    points = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (lat, lon, h))
-    lat4, lon4, h4 = (np.concatenate([x, m]) for x, m in zip(points, (la, lo, hh)))
-    both = projection_jacobian(sensor, four, lat4, lon4, h4, free, engine="numba")
-    ju, jv = both.u[:n], both.v[:n]
-    pu, pv = both.u[n:].reshape(3, n), both.v[n:].reshape(3, n)
+    if n <= _ONE_CALL_ROWS:
+        # the points and their moves in one call: each row's numbers are those of a call of its own (the moves'
+        # derivatives are computed and not read; a small job saves a call's overhead, a large one their memory)
+        four = frames.take(np.tile(np.arange(n), 4)) if len(frames) > 1 else frames
+        points = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (lat, lon, h))
+        lat4, lon4, h4 = (np.concatenate([x, m]) for x, m in zip(points, (la, lo, hh)))
+        both = projection_jacobian(sensor, four, lat4, lon4, h4, free, engine="numba")
+        jac = replace(
+            both, **{k: getattr(both, k)[:n] for k in ("u", "v", "d_params", "d_meas", "depth")}
+        )
+        pu, pv = both.u[n:].reshape(3, n), both.v[n:].reshape(3, n)
+    else:
+        jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine="numba")
+        thrice = frames.take(np.tile(np.arange(n), 3)) if len(frames) > 1 else frames
+        pj = projection_jacobian(sensor, thrice, la, lo, hh, [], measurements=False, engine="numba")
+        pu, pv = pj.u.reshape(3, n), pj.v.reshape(3, n)
     j_e, j_n, j_u = (
-        np.stack([(pu[k] - ju) / step, (pv[k] - jv) / step], axis=1) for k in range(3)
+        np.stack([(pu[k] - jac.u) / step, (pv[k] - jac.v) / step], axis=1) for k in range(3)
     )  # (N, 2) each: pixels per metre east/north/up
     slope = (
         np.zeros((n, 2))
@@ -289,12 +302,12 @@ def predict_uncertainty(
     j_en = np.stack([j_e + j_u * slope[:, 0:1], j_n + j_u * slope[:, 1:2]], axis=2)  # (N, 2, 2)
     nz = sensor.noise
     sig_m = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
-    jm = both.d_meas[:n] * sig_m[None, None, :]
+    jm = jac.d_meas * sig_m[None, None, :]
     cov_px = jm @ np.swapaxes(jm, -1, -2)
     cov_px[:, 0, 0] += nz.pixel_px**2
     cov_px[:, 1, 1] += nz.pixel_px**2
     if param_cov is not None and free:
-        jp = both.d_params[:n]
+        jp = jac.d_params
         cov_px = cov_px + jp @ np.asarray(param_cov)[None] @ np.swapaxes(jp, -1, -2)
     if np.any(sigma_h > 0):
         ju = j_u[..., None]

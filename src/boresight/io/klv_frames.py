@@ -329,9 +329,8 @@ def _as_array(values) -> np.ndarray:
         elif isinstance(values, np.ndarray) and all(type(v) is str for v in values):
             return values
         elif isinstance(values, pd.arrays.IntegerArray) and isinstance(values.dtype, pd.Int64Dtype):
-            return values.to_numpy(
-                object
-            )  # what its Series gives (Python ints, pd.NA), without the Series
+            # what its Series gives (Python ints, pd.NA), without building the Series
+            return values.to_numpy(object)
         x = pd.Series(values)
     return x.to_numpy(object) if isinstance(x.dtype, pd.Int64Dtype) else x.to_numpy()
 

@@ -225,7 +225,6 @@ class DEM:
         Status: ``ok``, ``outside_dem`` (not between the outer posts), ``nodata`` (a void among the
         four posts).  Heights are 0 where the status is not ok.
         """
-
         lat = np.asarray(lat, dtype=float)
         lon = np.asarray(lon, dtype=float)
         if engine == "numba" or (engine == "auto" and lat.ndim == 1 and lat.size >= 4096):
