@@ -427,3 +427,30 @@ def test_locate_dem_in_chunks_equals_one_pass(rugged, monkeypatch):
                 kw,
                 f,
             )
+
+
+@pytest.mark.parametrize("n", [300, 40_000])
+def test_a_march_without_positions_gives_the_same_distances_and_statuses(rugged, n):
+    """``positions=False`` (an occlusion test's march) skips the hits' geodetic coordinates only: the distances and
+    statuses bit for bit those of the full march — hits, misses, rays leaving the DEM, rays not ok on entry — with
+    the serial build (few rays) and the threaded one."""
+    import boresight as bs
+    from boresight.chain import pixel2ray
+
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(1024, 1024, 300.0, 7.5), "roll-pitch")
+    lat_min, lat_max, lon_min, _ = rugged.bounds
+    rng = np.random.default_rng(16)
+    u, v = rng.uniform(-200, 1223, n), rng.uniform(-400, 1023, n)
+    frames = bs.Frames.from_degrees(np.degrees(0.5 * (lat_min + lat_max)), np.degrees(lon_min) + 0.02,
+                                    10_000.0, 0.0, 0.0, 0.0, [-74.0, 0.0], u, v)  # fmt: skip
+    centre, los, status = pixel2ray(sensor, frames)
+    status[::97] = st.INVALID_INPUT
+    los[1::7] *= -1.0  # upwards: no terrain met
+    los[3::11, 2] += 0.3  # towards the pole, grazing: some leave the DEM first
+    los /= np.linalg.norm(los, axis=1, keepdims=True)
+    full = intersect_dem(centre, los, rugged, in_status=status)
+    bare = intersect_dem(centre, los, rugged, in_status=status, positions=False)
+    assert {st.OK, st.INVALID_INPUT} <= set(np.unique(full.status))
+    assert len(set(np.unique(full.status))) >= 3
+    assert np.array_equal(bare.t, full.t) and np.array_equal(bare.status, full.status)
+    assert bare.lat.size == bare.lon.size == bare.h.size == 0

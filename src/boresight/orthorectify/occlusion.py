@@ -26,7 +26,7 @@ def march_chords(g: FrameGeometry, chord, rng, dem, idx, status):
     if idx.size == 0:
         return
     centre = np.ascontiguousarray(np.broadcast_to(g.centre, (idx.size, 3)))
-    hit = intersect_dem(centre, chord[idx], dem)
+    hit = intersect_dem(centre, chord[idx], dem, positions=False)  # the distance is all it reads
     d = rng[idx]
     before = hit.t < d - np.maximum(1.0, 1e-5 * d)
     status[idx[(hit.status == st.OK) & before]] = ORTHO_OCCLUDED

@@ -407,9 +407,11 @@ def first_hit_kernel(
     """First crossing of each ray with the bilinear DEM surface ``g`` (ellipsoidal heights, row 0 south).
 
     ``cmax``, ``pyr``, ``offs``, ``rows``, ``cols``, ``blks``: :func:`build_pyramid`; ``geo``:
-    :func:`grid_constants`.
+    :func:`grid_constants`.  ``out_lat``, ``out_lon`` and ``out_h`` of length 0: the hits' distances and
+    statuses only (the same), their geodetic coordinates not computed (an occlusion test's march).
     """
     n_rays = origin.shape[0]
+    positions = out_lat.shape[0] > 0
     row0, col0, n, m = int(geo[10]), int(geo[11]), int(geo[12]), int(geo[13])
     n_lev = blks.shape[0]
     inv_blk = 1.0 / blks
@@ -417,9 +419,10 @@ def first_hit_kernel(
     ia2 = 1.0 / (A + h_top) ** 2
     ib2 = 1.0 / (B + h_top) ** 2
     for r in nb.prange(n_rays):
-        out_lat[r] = 0.0
-        out_lon[r] = 0.0
-        out_h[r] = 0.0
+        if positions:
+            out_lat[r] = 0.0
+            out_lon[r] = 0.0
+            out_h[r] = 0.0
         out_t[r] = 0.0
         if in_status[r] != _OK:
             out_status[r] = in_status[r]
@@ -548,19 +551,20 @@ def first_hit_kernel(
                 break
             if xh >= 0.0:
                 th = ta + xh * seg
-                px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
-                sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
-                lat = geo[8] + _atan2_near(
-                    sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0]
-                )
-                lon = geo[9] + _atan2_near(py * geo[3] - px * geo[2], px * geo[3] + py * geo[2])
-                out_lat[r] = lat
-                out_lon[r] = (
-                    lon - 2.0 * math.pi
-                    if lon > math.pi
-                    else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
-                )
-                out_h[r] = hh
+                if positions:
+                    px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
+                    sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
+                    lat = geo[8] + _atan2_near(
+                        sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0]
+                    )
+                    lon = geo[9] + _atan2_near(py * geo[3] - px * geo[2], px * geo[3] + py * geo[2])
+                    out_lat[r] = lat
+                    out_lon[r] = (
+                        lon - 2.0 * math.pi
+                        if lon > math.pi
+                        else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
+                    )
+                    out_h[r] = hh
                 out_t[r] = th
                 status = _OK
                 break

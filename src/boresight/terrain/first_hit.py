@@ -54,6 +54,7 @@ def intersect_dem(
     in_status=None,
     surface: str = "exact",
     out=None,
+    positions: bool = True,
 ):
     """Where each ray first meets the DEM surface.
 
@@ -71,6 +72,9 @@ def intersect_dem(
         pipeline in the flight-test replica).
     out : tuple of 5 ndarrays, optional
         Arrays (float64 × 4, int8) of length N to write the results into (and return).
+    positions : bool
+        False: the distances and statuses only (the same numbers), ``lat``, ``lon`` and ``h`` empty — what an
+        occlusion test needs of a first-hit march on a DEM held in memory (elsewhere they are computed anyway).
 
     Returns
     -------
@@ -123,6 +127,9 @@ def intersect_dem(
     from boresight.terrain._first_hit_kernel import first_hit_kernel
 
     h_min, h_max = dem.envelope
+    if out is None and not positions:
+        none = np.empty(0)
+        out = (none, none, none, np.empty(n), np.empty(n, dtype=np.int8))
     if out is None:
         out = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))
     lat, lon, h, t, status = out
