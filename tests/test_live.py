@@ -1356,7 +1356,8 @@ def test_a_locating_process_that_ends_is_said_and_nothing_is_lost(kit, monkeypat
             worker.submit = submit_then_kill
         service.run()
         if worker is not None:
-            assert len(sent) == 2 and worker.gone is not None
+            # killed holding two tables; a turn's other group may still be handed to it before its end is seen
+            assert len(sent) >= 2 and worker.gone is not None
         return located, said
 
     want, said = run(None)
