@@ -133,7 +133,16 @@ class Live:
 
     def stop(self, sig=signal.SIGINT, timeout=30.0) -> int:
         self.proc.send_signal(sig)
-        rc = self.proc.wait(timeout)
+        try:
+            rc = self.proc.wait(timeout)
+        except (
+            subprocess.TimeoutExpired
+        ):  # what it was doing, said (a stop waits for the packets queued)
+            self.proc.kill()
+            self.thread.join(5)
+            raise AssertionError(
+                f"no exit {timeout:g} s after {sig!r}: {''.join(self.lines)}"
+            ) from None
         self.thread.join(5)
         return rc
 
@@ -756,7 +765,7 @@ def test_live_from_stdin_and_from_a_tcp_server(kit, batch, tmp_path):
         wait_rows(
             tmp_path / "tcp.csv", 49 * 5
         )  # a busy machine locates more slowly than the server sends
-        assert live.stop() == 0, live.stderr
+        assert live.stop(timeout=90.0) == 0, live.stderr  # what queued is located before the exit
     finally:
         live.proc.kill()
         server.close()
