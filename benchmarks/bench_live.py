@@ -169,6 +169,9 @@ def main() -> None:
                     help="this many senders at once, to as many ports, one `boresight live` reading them all")  # fmt: skip
     ap.add_argument("--locate-process", choices=["auto", "on", "off"], default="auto",
                     help="`boresight live --locate-process` (auto: on with several streams)")  # fmt: skip
+    ap.add_argument("--one-sender", action=argparse.BooleanOptionalAction, default=True,
+                    help="all streams' datagrams from one paced thread (the default since 2026-12-18); "
+                    "--no-one-sender: a thread a stream, as the runs before")  # fmt: skip
     ap.add_argument("--per-call", action="store_true",
                     help="time one packet's locating call in the process instead (no network)")  # fmt: skip
     a = ap.parse_args()
@@ -254,7 +257,7 @@ def main() -> None:
     sent_at = np.zeros((a.streams, len(chunks)))
     duration = len(stamps) / RATE_HZ
 
-    def sender(j):
+    def sender_each(j):
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             t0 = (
                 time.perf_counter() + j / RATE_HZ / a.streams
@@ -268,7 +271,31 @@ def main() -> None:
                 tx.sendto(c, ("127.0.0.1", ports[j]))
                 sent_at[j, k] = time.time()
 
-    senders = [threading.Thread(target=sender, args=(j,)) for j in range(a.streams)]
+    def sender():
+        """Every stream's datagrams from one thread, in time order: stream j's k-th at t0 + j/(30·N) s + k·dt,
+        paced by sleeping (a busy loop would take a core from the service).  One thread, not one a stream: eight
+        threads each waking 850 times a second took ≈ 30 % of the two cores from the service they measure
+        (the time each datagram was sent is taken just before its ``sendto``: a latency is never shortened by
+        this process waiting for its own lock after the send)."""
+        dt = duration / len(chunks)
+        when = np.array([[j / RATE_HZ / a.streams + k * dt for k in range(len(chunks))]
+                         for j in range(a.streams)]).ravel()  # fmt: skip
+        order = np.argsort(when, kind="stable")
+        streams, ks = np.divmod(order, len(chunks))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            t0 = time.perf_counter()
+            clock = time.time
+            for at, j, k in zip(when[order].tolist(), streams.tolist(), ks.tolist()):
+                ahead = t0 + at - time.perf_counter()
+                if ahead > 0:
+                    time.sleep(ahead)
+                sent_at[j, k] = clock()
+                tx.sendto(chunks[k], ("127.0.0.1", ports[j]))
+
+    if a.one_sender:
+        senders = [threading.Thread(target=sender)]
+    else:
+        senders = [threading.Thread(target=sender_each, args=(j,)) for j in range(a.streams)]
     for t in senders:
         t.start()
     for t in senders:

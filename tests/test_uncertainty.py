@@ -227,6 +227,87 @@ def test_ellipse_radius_newton_equals_bisection_and_is_row_independent(rng):
         assert np.array_equal(alone, got[::97])
 
 
+def test_the_half_rules_give_the_full_rules_probability():
+    """P(R) and dP/dR from the 48 Gauss–Legendre nodes below π/2 at twice their weights, and from the 32 positive
+    Gauss–Hermite nodes, against the 96-node rule over [0, π] and the 64-node rule written out here: the
+    integrands read the angle through cos² and sin² and z through z², and the nodes are symmetric, so only the
+    rounding differs (measured on these 20 000 rows: ≤ 6.9e-16 and 2.0e-15 relative for the polar branch's P and
+    dP/dR, ≤ 3.9e-16 and 6.5e-16 for the segment's)."""
+    from scipy.special import erf
+
+    from boresight.uncertainty import _Inside
+
+    rng = np.random.default_rng(3)
+    n = 20_000
+    s1 = np.exp(rng.uniform(-3.0, 6.0, n))
+    s2 = s1 / np.exp(rng.uniform(0.0, np.log(1e4), n))
+    r = s1 * rng.uniform(0.05, 3.0, n)
+    p, dp = _Inside(s1, s2)(r)
+    x, w = np.polynomial.legendre.leggauss(96)
+    theta, w = 0.5 * np.pi * (x + 1.0), 0.5 * np.pi * w
+    polar = s1 / s2 < 8.0
+    a, b, rr = s1[polar], s2[polar], r[polar]
+    q = np.cos(theta)[None] ** 2 / (a * a)[:, None] + np.sin(theta)[None] ** 2 / (b * b)[:, None]
+    e = np.exp(-0.5 * (rr * rr)[:, None] * q)
+    full_p = ((1.0 - e) / q * w).sum(axis=1) / (np.pi * a * b)
+    full_dp = rr * (e * w).sum(axis=1) / (np.pi * a * b)
+    assert np.max(np.abs(p[polar] / full_p - 1.0)) <= 1.5e-15
+    assert np.max(np.abs(dp[polar] / full_dp - 1.0)) <= 4e-15
+    z, wz = np.polynomial.hermite_e.hermegauss(64)
+    wz = wz / np.sqrt(2.0 * np.pi)
+    seg = ~polar
+    a, b, rr = s1[seg], s2[seg], r[seg]
+    x2 = b[:, None] * z[None]
+    r2 = (rr * rr)[:, None]
+    rest = np.sqrt(np.maximum(r2 - x2 * x2, 0.0))
+    scale = np.sqrt(2.0) * a
+    t = rest / scale[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.where(rest > 0, np.exp(-t * t) * r2 / rest, 0.0)
+    full_p = (erf(t) * wz).sum(axis=1)
+    full_dp = (slope * wz).sum(axis=1) * (2.0 / np.sqrt(np.pi)) / scale / rr
+    assert seg.sum() > 10_000
+    assert np.max(np.abs(p[seg] / full_p - 1.0)) <= 1e-15
+    assert np.max(np.abs(dp[seg] / full_dp - 1.0)) <= 1.5e-15
+
+
+def test_the_root_finders_start_is_what_fit_start_makes_and_ends_in_two_evaluations():
+    """The stored start of CEP and CE90 (``data/radius_start.json``) is what ``_fit_start`` makes now, lies within
+    1.2e-8 of the root over 200 000 random axis ratios from 1e-12 to 1 (measured 1.15e-8 for 0.5, 5.3e-11 for
+    0.9), and Newton's method then takes 1.9 evaluations of P a row where the circular start took 4.7 (measured
+    1.88 and 1.83 against 4.74 and 4.77) — the root the same to 2e-15 (both stop within 16 ulp of it)."""
+    from boresight import uncertainty
+    from boresight.uncertainty import _Inside, _plain_start, _radius, _start_radius
+
+    np.testing.assert_allclose(
+        uncertainty._fit_start(), uncertainty._start_coef(), rtol=0, atol=1e-15
+    )
+    rng = np.random.default_rng(11)
+    n = 100_000
+    rho = np.maximum(
+        np.concatenate([rng.uniform(0, 1, n), np.exp(rng.uniform(np.log(1e-12), 0, n))]), 1e-12
+    )
+    s1 = np.exp(rng.uniform(-5.0, 8.0, rho.size))
+    s2 = s1 * rho
+    inside = _Inside(s1, s2)
+    for p, start_err in ((0.5, 1.2e-8), (0.9, 1e-10)):
+        prob = np.full(rho.size, p)
+        evaluations = []
+
+        def counting(r, rows=None):
+            evaluations[-1] += r.size
+            return inside(r, rows)
+
+        roots = []
+        for start in (None, _plain_start(s1, s2, prob)):
+            evaluations.append(0)
+            roots.append(_radius(counting, s1, s2, prob, start))
+        assert np.max(np.abs(_start_radius(s1, s2, prob) / roots[0] - 1.0)) <= start_err
+        assert np.max(np.abs(roots[0] / roots[1] - 1.0)) <= 2e-15
+        ours, circular = (e / rho.size for e in evaluations)
+        assert ours <= 1.95 and circular >= 4.6, (ours, circular)
+
+
 def test_inside_derivative_against_finite_differences():
     """dP/dR of both branches (polar below an 8:1 axis ratio, Gauss–Hermite beyond) against central
     differences (measured ≤ 5.0e-10 relative; asserted 1e-9)."""

@@ -20,6 +20,7 @@ which overstates CE90 by up to 30 % for the 6:1 ellipses of 80° tilt.  LE90 =
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+import functools
 
 import numpy as np
 
@@ -40,6 +41,9 @@ LE90_K = 1.6448536269514722  # two-sided 90 % of a normal: P(|x| < kσ) = 0.9
 _THETA, _WEIGHTS = np.polynomial.legendre.leggauss(96)
 _THETA = 0.5 * np.pi * (_THETA + 1.0)  # [0, π]: the integrand has period π
 _WEIGHTS = 0.5 * np.pi * _WEIGHTS
+# … and depends on the angle only through cos² and sin², the same at θ and π − θ: the nodes are symmetric about
+# π/2 (exactly, as leggauss gives them), so the 96-node rule is its 48 nodes below π/2 at twice their weights
+_THETA, _WEIGHTS = _THETA[:48], 2.0 * _WEIGHTS[:48]
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,8 @@ class Uncertainty:
 
 _HERMITE_Z, _HERMITE_W = np.polynomial.hermite_e.hermegauss(64)
 _HERMITE_W = _HERMITE_W / np.sqrt(2.0 * np.pi)
+# the integrand is even in z (it reads z²) and the nodes symmetric: the 32 positive ones at twice their weights
+_HERMITE_Z, _HERMITE_W = _HERMITE_Z[32:], 2.0 * _HERMITE_W[32:]
 
 
 class _Inside:
@@ -123,10 +129,12 @@ _TOL = 16.0 * np.finfo(float).eps
 def ellipse_radius(s1, s2, probability: float):
     """The radius of the circle (centred on the mean) holding *probability* of a 2-D Gaussian (s1, s2 > 0).
 
-    Exact to quadrature (96-point Gauss–Legendre over the angle): the root of P(R) = *probability* by Newton's
-    method kept inside a shrinking bracket (bisection where a step would leave it), to a step below 16 ulp (3.6e-15 relative) —
-    typically six evaluations of P a row, where bisection to the same precision takes sixty.  Each row stops on
-    its own, so its radius does not depend on the other rows of the call.
+    Exact to quadrature (96-point Gauss–Legendre over the angle, evaluated on its 48 nodes below π/2): the root of
+    P(R) = *probability* by Newton's method kept inside a shrinking bracket (bisection where a step would leave
+    it), to a step below 16 ulp (3.6e-15 relative) — for 0.5 and 0.9 from a start within 1.2e-8 of the root
+    (1.9 evaluations of P a row), else from the circular formula (five or six), where bisection to the same
+    precision takes sixty.  Each row stops on its own, so its radius does not depend on the other rows of the
+    call.
 
     >>> round(float(ellipse_radius(np.array([1.0]), np.array([1.0]), 0.5)[0]), 6)   # circular: σ·sqrt(2 ln 2)
     1.17741
@@ -162,7 +170,8 @@ def _radii(s1, s2, probability):
     out = np.empty(at.size)
     polar_radius_kernel(
         np.ascontiguousarray(s1[at]), np.ascontiguousarray(s2[at]),
-        np.ascontiguousarray(probability[at]), c * c, s * s, _WEIGHTS, _TOL, out,
+        np.ascontiguousarray(probability[at]), c * c, s * s, _WEIGHTS, _TOL,
+        np.array(_START_P), _START_LO, _START_SCALE, _start_coef(), out,
     )  # fmt: skip
     radius[at] = out
     rest = np.flatnonzero(~polar)
@@ -172,14 +181,82 @@ def _radii(s1, s2, probability):
     return radius
 
 
-def _radius(inside_of: _Inside, s1, s2, probability):
+#: the root finder's start for CEP and CE90 (probabilities 0.5 and 0.9, what :func:`summarize_covariance` asks):
+#: the root's radius / s1 as a Chebyshev series (degree 16) in the axis ratio ρ = s2/s1 on each of four
+#: intervals of ρ, [0, 1/32), [1/32, 1/8), [1/8, 1/2), [1/2, 1] — within 1.2e-8 of the root (relative; measured
+#: on 200 000 random ratios: 1.15e-8 for 0.5 just above ρ = 1/8, 5.3e-11 for 0.9), so that Newton's method ends in
+#: 1.9 evaluations of P a row where the circular start took 4.7 (:func:`_fit_start` makes them,
+#: tests/test_uncertainty.py checks them).  Other probabilities start from the circular formula.
+_START_P = (0.5, 0.9)
+_START_LO = np.array([0.0, 1.0 / 32.0, 1.0 / 8.0, 1.0 / 2.0])
+_START_SCALE = 2.0 / (np.array([1.0 / 32.0, 1.0 / 8.0, 1.0 / 2.0, 1.0]) - _START_LO)
+_START_DEGREE = 16
+
+
+@functools.cache
+def _start_coef() -> np.ndarray:
+    """The (2, 4, 17) coefficients of the start (``boresight/data/radius_start.json``)."""
+    from importlib.resources import files
+    import json
+
+    doc = json.loads(files("boresight").joinpath("data/radius_start.json").read_text())
+    assert tuple(doc["probabilities"]) == _START_P
+    return np.ascontiguousarray(doc["coefficients"], dtype=float)
+
+
+def _plain_start(s1, s2, probability):
+    """The circular formula at the RMS axis: within 10 % of the root for any axis ratio."""
+    return np.sqrt(0.5 * (s1 * s1 + s2 * s2) * -2.0 * np.log1p(-probability))
+
+
+def _start_radius(s1, s2, probability):
+    """Where the root finder starts, row by row (s1 ≥ s2 > 0; *probability* one per row): the series of
+    :func:`_start_coef` for 0.5 and 0.9 (Clenshaw's recurrence, in the order the compiled root finder repeats),
+    else the circular formula."""
+    start = _plain_start(s1, s2, probability)
+    for j, p in enumerate(_START_P):
+        rows = np.flatnonzero(probability == p)
+        if rows.size == 0:
+            continue
+        coef = _start_coef()
+        a = s1[rows]
+        rho = s2[rows] / a
+        k = (rho >= _START_LO[1]).astype(np.intp) + (rho >= _START_LO[2]) + (rho >= _START_LO[3])
+        x = (rho - _START_LO[k]) * _START_SCALE[k] - 1.0
+        c = coef[j, k]
+        x2 = 2.0 * x
+        c0, c1 = c[:, -2], c[:, -1]
+        for i in range(3, c.shape[1] + 1):
+            c0, c1 = c[:, -i] - c1, c0 + c1 * x2
+        start[rows] = a * (c0 + c1 * x)
+    return start
+
+
+def _fit_start() -> np.ndarray:
+    """:func:`_start_coef` anew: each interval's Chebyshev interpolant (at the 17 Chebyshev points of the first
+    kind) of the root finder's radius for s1 = 1, found from the circular start."""
+    from numpy.polynomial import chebyshev
+
+    out = np.empty((len(_START_P), _START_LO.size, _START_DEGREE + 1))
+    for j, p in enumerate(_START_P):
+        for k, (lo, scale) in enumerate(zip(_START_LO, _START_SCALE)):
+
+            def radius(x, lo=lo, scale=scale, p=p):
+                rho = np.maximum(lo + (x + 1.0) / scale, 1e-12)
+                one, prob = np.ones_like(rho), np.full(rho.shape, p)
+                return _radius(_Inside(one, rho), one, rho, prob, _plain_start(one, rho, prob))
+
+            out[j, k] = chebyshev.chebinterpolate(radius, _START_DEGREE)
+    return out
+
+
+def _radius(inside_of: _Inside, s1, s2, probability, start=None):
     """:func:`ellipse_radius` with the axes (s1 ≥ s2 > 0) and their :class:`_Inside` given; *probability* a
-    number or one per row."""
+    number or one per row; *start* where the iteration starts (default :func:`_start_radius`)."""
     lo = np.zeros_like(s1)
     hi = 4.0 * s1 + 1e-12
     probability = np.broadcast_to(np.asarray(probability, dtype=float), s1.shape)
-    # the circular formula at the RMS axis: within 10 % of the root for any axis ratio
-    radius = np.sqrt(0.5 * (s1 * s1 + s2 * s2) * -2.0 * np.log1p(-probability))
+    radius = _start_radius(s1, s2, probability) if start is None else start
     active = np.arange(s1.shape[0])  # the rows still iterating: only they are evaluated
     for _ in range(100):
         r, target = radius[active], probability[active]
