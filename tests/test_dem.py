@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -454,3 +456,53 @@ def test_a_march_without_positions_gives_the_same_distances_and_statuses(rugged,
     assert len(set(np.unique(full.status))) >= 3
     assert np.array_equal(bare.t, full.t) and np.array_equal(bare.status, full.status)
     assert bare.lat.size == bare.lon.size == bare.h.size == 0
+
+
+def test_compiled_slopes_are_the_numpy_slopes_bit_for_bit(rugged, monkeypatch):
+    """The compiled ``dem_slope`` (what the live locator turns on, for calls under 4 096 points) gives numpy's
+    slopes to the last bit: points inside, on posts, on the edges and outside, next to voids (one-sided and
+    cell-gradient differences), on a grid wider than 180° across the antimeridian, and on a window of a DEM file
+    (a neighbour's cell not held: the numpy code's WindowMiss)."""
+    from boresight.terrain import dem as dem_module
+    from boresight.terrain.dem import DEMWindow, WindowMiss, dem_from_array, dem_slope
+
+    rng = np.random.default_rng(7)
+    holed = rugged.h.copy()
+    holed[rng.integers(0, holed.shape[0], 300), rng.integers(0, holed.shape[1], 300)] = np.nan
+    wide = dem_from_array(
+        rng.normal(0, 300, (40, 200)), 10.0, 60.0, 0.05, 1.5
+    )  # 298.5° of longitude
+    for dem in (rugged, replace(rugged, h=holed), wide):
+        lat0, lon0, n, m, _, _ = dem.whole_grid
+        for trial in range(20):
+            k = int(rng.integers(1, 600))
+            lat = lat0 + rng.uniform(-2.0, n + 1.0, k) * dem.dlat
+            lon = lon0 + rng.uniform(-2.0, m + 1.0, k) * dem.dlon
+            on_posts = rng.random(k) < 0.2
+            lat[on_posts] = lat0 + rng.integers(0, n, on_posts.sum()) * dem.dlat
+            if trial % 4 == 0:
+                lon = (lon + np.pi) % (2 * np.pi) - np.pi  # the same points written across ±180°
+            monkeypatch.setattr(dem_module, "_slope_compiled", lambda: False)
+            ref = dem_slope(dem, lat, lon)
+            monkeypatch.setattr(dem_module, "_slope_compiled", lambda: True)
+            np.testing.assert_array_equal(dem_slope(dem, lat, lon), ref)
+    # a window whose posts stop short of a neighbour: both raise WindowMiss (the caller reads more)
+    lat0, lon0, n, m, _, _ = rugged.whole_grid
+    h_lo, h_hi = rugged.envelope
+    window = replace(
+        rugged, h=np.ascontiguousarray(rugged.h[10:30, 10:30]), lat0=lat0 + 10 * rugged.dlat,
+        lon0=lon0 + 10 * rugged.dlon, window=DEMWindow(10, 10, n, m, lat0, lon0, h_lo, h_hi, rugged.h_mean),
+    )  # fmt: skip
+    inside = (
+        lat0 + rng.uniform(12, 27, 50) * rugged.dlat,
+        lon0 + rng.uniform(12, 27, 50) * rugged.dlon,
+    )
+    edge = (np.array([lat0 + 28.5 * rugged.dlat]), np.array([lon0 + 20.0 * rugged.dlon]))
+    got = []
+    for flag in (False, True):
+        monkeypatch.setattr(dem_module, "_slope_compiled", lambda flag=flag: flag)
+        got.append(dem_slope(window, *inside))
+        with pytest.raises(WindowMiss):
+            dem_slope(window, *edge)
+    np.testing.assert_array_equal(got[0], got[1])
+    np.testing.assert_array_equal(got[0], dem_slope(rugged, *inside))

@@ -358,3 +358,23 @@ def test_check_poses_names_each_rows_first_bad_tag(rng):
     assert list(status) == list(want_status) and list(problem) == list(want_problem)
     assert 0.3 < np.mean(status == KLV_INVALID) < 0.6
     assert any("missing" in p for p in problem) and any("expected" in p for p in problem)
+
+
+def test_int64_column_is_what_pandas_builds():
+    """The packets' raw time stamps as an Int64 array built from values and mask: the same array (values, mask,
+    dtype) as ``pd.array(…, dtype="Int64")`` for random lists with missing values, and the same refusal of a
+    value past int64."""
+    from boresight.io.klv_frames import _int64_array
+
+    rng = np.random.default_rng(4)
+    for n in (0, 1, 2, 25, 300):
+        values = [
+            None if rng.random() < 0.2 else int(rng.integers(-(2**62), 2**62)) for _ in range(n)
+        ]
+        got, ref = _int64_array(values), pd.array(values, dtype="Int64")
+        assert type(got) is type(ref) and got.dtype == ref.dtype
+        assert got.equals(ref) and list(got.isna()) == list(ref.isna())
+    with pytest.raises(TypeError):
+        pd.array([2**63], dtype="Int64")
+    with pytest.raises(TypeError):
+        _int64_array([2**63])

@@ -282,7 +282,7 @@ def pose_columns(
             cols[f"klv_corner{c}_lat_deg"].append(full_lat)
             cols[f"klv_corner{c}_lon_deg"].append(full_lon)
     arrays: dict = dict(cols)
-    arrays["klv_precision_time_us"] = pd.array(cols["klv_precision_time_us"], dtype="Int64")
+    arrays["klv_precision_time_us"] = _int64_array(cols["klv_precision_time_us"])
     # MSL heights (tag 15) → ellipsoidal with N under the sensor, all packets at once
     msl = np.asarray(arrays.pop("_h_msl"), dtype=float)
     use = np.isfinite(msl)
@@ -307,6 +307,19 @@ def pose_columns(
         arrays.update(lead[2:])
     arrays["klv_status"], arrays["klv_problem"] = check_poses(arrays)
     return arrays
+
+
+def _int64_array(values: list) -> pd.api.extensions.ExtensionArray:
+    """``pd.array(values, dtype="Int64")`` of Python ints and None, built from its values and mask (a live
+    packet pays pandas' inference on one value ~35 µs; this ~5 µs); what does not fit int64 goes to pandas,
+    which refuses it as before."""
+    n = len(values)
+    mask = np.fromiter((v is None for v in values), dtype=bool, count=n)
+    try:
+        data = np.fromiter((0 if v is None else v for v in values), dtype=np.int64, count=n)
+    except OverflowError:
+        return pd.array(values, dtype="Int64")
+    return pd.arrays.IntegerArray(data, mask)
 
 
 def _as_array(values) -> np.ndarray:

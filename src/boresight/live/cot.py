@@ -111,9 +111,11 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
     if isinstance(table, pd.DataFrame):
         arrays = {c: column_numpy(table, c, object) for c in COLUMNS if c in table.columns}
         n = len(table)
+        numbers = arrays
     else:
         arrays = {c: np.asarray(table[c], dtype=object) for c in COLUMNS if c in table}
         n = next((len(a) for a in arrays.values() if a.ndim), 0)
+        numbers = table  # the located columns as they came (floats: no round trip through objects)
     klv_status = arrays.get("klv_status")
     rows = [] if klv_status is None else [i for i in range(n) if klv_status[i] == "ok"]
     if not rows:
@@ -135,7 +137,7 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
     by_point = {
         get("point", i): i for i in rows
     }  # the last row of a name, as a mapping of them gives
-    ce, le = _sigmas(arrays, n)
+    ce, le = _sigmas(numbers, n)
     events = []
     lat, lon, h = (_f(get(c, first)) for c in ("lat_deg", "lon_deg", "h_m"))
     platform = f"{name}-platform"
@@ -218,12 +220,16 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
             continue
         found.append((i, str(int(target)) if isinstance(target, float) else str(target)))
     if found:
-        t_lat, t_lon, t_h = (arrays[c] for c in ("target_lat_deg", "target_lon_deg", "target_h_m"))
+        # Python lists: an element of a list formats faster than one taken out of an array (the same text)
+        t_lat, t_lon, t_h = (
+            arrays[c].tolist() for c in ("target_lat_deg", "target_lon_deg", "target_h_m")
+        )
+        ce_l, le_l = ce.tolist(), le.tolist()
         stamps = f'time="{when}" start="{when}" stale="{stale}">'
         for i, tid in found:
             head, tail = _target_text(name, tid)
             events.append(
                 f'{head}{stamps}<point lat="{t_lat[i]:.9f}" lon="{t_lon[i]:.9f}" hae="{t_h[i]:.3f}" '
-                f'ce="{ce[i]:.1f}" le="{le[i]:.1f}"/>{tail}'
+                f'ce="{ce_l[i]:.1f}" le="{le_l[i]:.1f}"/>{tail}'
             )
     return events

@@ -391,11 +391,13 @@ class PacketLocator:
         jobs: dict | None = None,
     ):
         self.surface, self.sensor, self.refraction = surface, sensor, refraction
+        import boresight.terrain.dem
         import boresight.uncertainty
 
         # a packet's CEP/CE90 by the compiled root finder (the same bits as numpy's, a tenth of the time on its
         # few dozen rows; a batch run need not compile it)
         boresight.uncertainty.compiled_radii = True
+        boresight.terrain.dem.compiled_slope = True  # its slopes too (the same bits)
         #: jobs shared with the other streams' locators (given: one dict for all): streams of one sensor on one
         #: surface then hold the same job, and :func:`locate_together` locates their rows in one call
         self.jobs = {} if jobs is None else jobs

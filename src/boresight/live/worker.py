@@ -221,6 +221,9 @@ def _locate_child(conn) -> None:
     import boresight.uncertainty
 
     boresight.uncertainty.compiled_radii = True  # as the live locator has it
+    import boresight.terrain.dem
+
+    boresight.terrain.dem.compiled_slope = True
     from boresight.pipeline.locate import LocateJob
 
     jobs: dict = {}

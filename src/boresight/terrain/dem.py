@@ -301,6 +301,22 @@ def posts_around(dem, lat, lon) -> DEM:
     return dem if dem is None or isinstance(dem, DEM) else dem.around(lat, lon)
 
 
+#: whether :func:`dem_slope` of fewer than 4096 points runs compiled (the same bits:
+#: tests/test_dem.py) — turned on by the live locator, whose packets are small calls (a packet's 25 slopes 0.3 ms
+#: through numpy's few dozen calls); off for batch work unless already compiled in the process, so that a first
+#: run does not compile it
+compiled_slope = False
+
+
+def _slope_compiled() -> bool:
+    import sys
+
+    if compiled_slope:
+        return True
+    compiled = sys.modules.get("boresight.terrain._dem_kernel")
+    return compiled is not None and bool(compiled.dem_slope_kernel.signatures)
+
+
 def dem_slope(dem: DEM, lat, lon):
     """Terrain slope (∂h/∂east, ∂h/∂north), dimensionless, at points where the DEM has a height.
 
@@ -321,6 +337,24 @@ def dem_slope(dem: DEM, lat, lon):
     m_radius = A * (1.0 - E2) / w**3  # meridian
     n_radius = A / w  # prime vertical
     lat, lon = np.broadcast_arrays(lat, lon)
+    g = dem.h
+    if (
+        lat.ndim == 1
+        and 0 < lat.size < 4096
+        and g.dtype == np.float64
+        and g.flags.c_contiguous
+        and _slope_compiled()
+    ):
+        from boresight.terrain._dem_kernel import dem_slope_kernel
+
+        out = np.empty((lat.size, 2))
+        lat0, lon0, n, m, row0, col0 = dem.whole_grid
+        n_cos = n_radius * np.cos(lat)
+        la, lo = np.ascontiguousarray(lat), np.ascontiguousarray(lon)
+        args = (la, lo, g, lat0, lon0, dem.dlat, dem.dlon, n, m, row0, col0, m_radius, n_cos, out)
+        if dem_slope_kernel(*args):
+            return out
+        # a cell not held (a window): the numpy code below says so (WindowMiss)
     # the point and its four neighbours in one call (the heights are point by point: the same numbers as five
     # calls, with the engine those would choose, and a fifth of the per-call cost — a live packet pays it)
     steps = ((dem.dlat, (1.0, 0.0)), (dem.dlon, (0.0, 1.0)))
