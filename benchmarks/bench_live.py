@@ -273,10 +273,11 @@ def main() -> None:
 
     def sender():
         """Every stream's datagrams from one thread, in time order: stream j's k-th at t0 + j/(30·N) s + k·dt,
-        paced by sleeping (a busy loop would take a core from the service).  One thread, not one a stream: eight
-        threads each waking 850 times a second took ≈ 30 % of the two cores from the service they measure
-        (the time each datagram was sent is taken just before its ``sendto``: a latency is never shortened by
-        this process waiting for its own lock after the send)."""
+        paced by sleeping (a busy loop would take a core from the service).  One thread, not one a stream: with
+        eight threads each waking ~850 times a second this process took 34–35 % of a core from the service it
+        measures, with one 23–27 % (2026-12-18, 8 streams; its receiver included).  The time each datagram was
+        sent is taken just before its ``sendto``: a latency is never shortened by this process waiting for its
+        own lock after the send."""
         dt = duration / len(chunks)
         when = np.array([[j / RATE_HZ / a.streams + k * dt for k in range(len(chunks))]
                          for j in range(a.streams)]).ravel()  # fmt: skip
