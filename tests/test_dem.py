@@ -486,6 +486,13 @@ def test_compiled_slopes_are_the_numpy_slopes_bit_for_bit(rugged, monkeypatch):
             ref = dem_slope(dem, lat, lon)
             monkeypatch.setattr(dem_module, "_slope_compiled", lambda: True)
             np.testing.assert_array_equal(dem_slope(dem, lat, lon), ref)
+    # one latitude for many longitudes (broadcast): the same
+    lat0, lon0, n, m, _, _ = rugged.whole_grid
+    lat, lon = lat0 + 50.5 * rugged.dlat, lon0 + np.arange(10, 40) * 1.3 * rugged.dlon
+    monkeypatch.setattr(dem_module, "_slope_compiled", lambda: False)
+    ref = dem_slope(rugged, lat, lon)
+    monkeypatch.setattr(dem_module, "_slope_compiled", lambda: True)
+    np.testing.assert_array_equal(dem_slope(rugged, lat, lon), ref)
     # a window whose posts stop short of a neighbour: both raise WindowMiss (the caller reads more)
     lat0, lon0, n, m, _, _ = rugged.whole_grid
     h_lo, h_hi = rugged.envelope

@@ -349,9 +349,10 @@ def dem_slope(dem: DEM, lat, lon):
 
         out = np.empty((lat.size, 2))
         lat0, lon0, n, m, row0, col0 = dem.whole_grid
-        n_cos = n_radius * np.cos(lat)
+        n_cos = np.ascontiguousarray(np.broadcast_to(n_radius, lat.shape) * np.cos(lat))
+        m_rad = np.ascontiguousarray(np.broadcast_to(m_radius, lat.shape))
         la, lo = np.ascontiguousarray(lat), np.ascontiguousarray(lon)
-        args = (la, lo, g, lat0, lon0, dem.dlat, dem.dlon, n, m, row0, col0, m_radius, n_cos, out)
+        args = (la, lo, g, lat0, lon0, dem.dlat, dem.dlon, n, m, row0, col0, m_rad, n_cos, out)
         if dem_slope_kernel(*args):
             return out
         # a cell not held (a window): the numpy code below says so (WindowMiss)
