@@ -171,7 +171,7 @@ def _radii(s1, s2, probability):
     polar_radius_kernel(
         np.ascontiguousarray(s1[at]), np.ascontiguousarray(s2[at]),
         np.ascontiguousarray(probability[at]), c * c, s * s, _WEIGHTS, _TOL,
-        np.array(_START_P), _START_LO, _START_SCALE, _start_coef(), out,
+        _START_P_ARRAY, _START_LO, _START_SCALE, _start_coef(), out,
     )  # fmt: skip
     radius[at] = out
     rest = np.flatnonzero(~polar)
@@ -188,6 +188,7 @@ def _radii(s1, s2, probability):
 #: 1.9 evaluations of P a row where the circular start took 4.7 (:func:`_fit_start` makes them,
 #: tests/test_uncertainty.py checks them).  Other probabilities start from the circular formula.
 _START_P = (0.5, 0.9)
+_START_P_ARRAY = np.array(_START_P)  # as the compiled root finder takes them (built once)
 _START_LO = np.array([0.0, 1.0 / 32.0, 1.0 / 8.0, 1.0 / 2.0])
 _START_SCALE = 2.0 / (np.array([1.0 / 32.0, 1.0 / 8.0, 1.0 / 2.0, 1.0]) - _START_LO)
 _START_DEGREE = 16
