@@ -1507,3 +1507,46 @@ def test_a_tcp_destination_sends_what_is_queued_in_order_and_counts_what_it_drop
     numbers = [int(n) for n in events]
     assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)
     assert len(numbers) == dest.sent and dest.sent + dest.dropped == 3000 and dest.dropped > 0
+
+
+def test_a_flush_of_interleaved_streams_is_what_a_flush_a_packet_writes(kit, tmp_path):
+    """Several streams' packets arrive interleaved; a flush builds each stream's packets together (a frame a
+    packet made a flush of 8 streams 0.5 s of a core) and writes the rows in the order they were appended:
+    the same bytes as a log flushed after every packet, a frame among them taken as it is."""
+    from boresight.io.klv import decode_stream
+    from boresight.io.klv_frames import passthrough_columns
+    from boresight.live.locator import VMTI_COLUMNS, PacketLocator
+    from boresight.live.outputs import LiveLog
+    from boresight.pipeline import surface_from
+
+    raw = (kit / "flight.klv").read_bytes()
+    starts = [p.offset for p in decode_stream(raw)[0]][:13]
+    units = [raw[a:b] for a, b in zip(starts, starts[1:])]
+    surface = surface_from([str(kit / "dem.tif")], dem_datum="egm96")
+    streams = {name: PacketLocator(surface, width_px=640, height_px=360) for name in "abc"}
+    items = []
+    for k, u in enumerate(units):
+        for j, (name, loc) in enumerate(streams.items()):
+            if (k + j) % 4:  # the streams' packets not in lock step
+                items.append((loc.locate(u, 0.1 * k, 0.0), name))
+    items.insert(7, (items[3][0].table, None))  # a frame, without a stream
+    assert {name for _, name in items} == {"a", "b", "c", None}
+    for kind in ("together", "alone"):
+        log = LiveLog(tmp_path / f"{kind}.csv")
+        for k, (rows, name) in enumerate(items):
+            log.append(rows, name)
+            if kind == "alone" or k == 19:
+                log.flush()
+        log.close()
+    together, alone = (tmp_path / f"{kind}.csv" for kind in ("together", "alone"))
+    assert together.read_bytes() == alone.read_bytes()
+    got = pd.read_csv(together, keep_default_na=False)
+    sizes = [len(r if isinstance(r, pd.DataFrame) else r.table) for r, _ in items]
+    assert got["stream"].tolist() == [
+        name or "" for (_, name), n in zip(items, sizes) for _ in range(n)
+    ]
+    # the header in one order whichever packets came first: VMTI, then security, then the located columns
+    cols = list(got.columns)
+    at = cols.index("vmti_target_id")
+    assert cols[at : at + 9] == list(VMTI_COLUMNS) and cols[at + 9].startswith("klv_security_")
+    assert cols.index("target_lat_deg") == at + 9 + len(passthrough_columns("security"))

@@ -173,6 +173,13 @@ def _rows_of(columns: dict) -> int:
     return next((len(x) for x in columns.values() if np.ndim(x)), 0)
 
 
+def row_count(rows) -> int:
+    """How many full rows a located packet (:attr:`LocatedPacket.table`), or a frame, is."""
+    if isinstance(rows, pd.DataFrame):
+        return len(rows)
+    return len(rows._table) if rows._table is not None else _rows_of(rows.columns)
+
+
 def _run_table(run) -> pd.DataFrame:
     """One run of consecutive packets: their klv rows (:func:`packet_rows`, as locate_many built them before
     locating only what it reads) with each packet's located columns."""

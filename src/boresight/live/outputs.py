@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+import contextlib
 import ipaddress
 import itertools
 import os
@@ -18,6 +19,7 @@ import threading
 import time
 from urllib.parse import urlsplit
 
+import numpy as np
 import pandas as pd
 
 from boresight.errors import OptionError
@@ -302,31 +304,19 @@ class LiveLog:
         from boresight.io.klv_frames import passthrough_columns
         from boresight.live.locator import VMTI_COLUMNS
 
-        cols = list(table.columns)
+        # always in one order, whichever packets came first: the VMTI then the security columns just before
+        # the located ones (a run of packets built together holds its VMTI columns last)
+        extra = (*VMTI_COLUMNS, *passthrough_columns("security"))
+        cols = [c for c in table.columns if c not in extra]
         at = cols.index("target_lat_deg") if "target_lat_deg" in cols else len(cols)
-        extra = [c for c in (*VMTI_COLUMNS, *passthrough_columns("security")) if c not in cols]
-        return cols[:at] + extra + cols[at:]
+        return cols[:at] + list(extra) + cols[at:]
 
     def flush(self) -> None:
         with self._lock:
             pending, self.pending = self.pending, []
         if not pending:
             return
-        from boresight.live.locator import packet_tables
-
-        # each stream's runs of located packets built one frame each, its name in a first column
-        parts, at = [], 0
-        while at < len(pending):
-            stream, end = pending[at][1], at
-            while end < len(pending) and pending[end][1] == stream:
-                end += 1
-            part = packet_tables([rows for rows, _ in pending[at:end]])
-            if stream is not None:  # a copy: the packets' own frames stay as they are
-                part = part.copy(deep=False)
-                part.insert(0, "stream", stream)
-            parts.append(part)
-            at = end
-        table = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+        table = _flush_table(pending)
         if self.columns is None:
             self.columns = self._header(table)
             # a column's type is fixed by the first rows that carry it: numbers where they are numbers
@@ -454,6 +444,38 @@ class LiveLog:
             self._fd = None
 
 
+def _flush_table(pending) -> pd.DataFrame:
+    """A flush's rows in the order they were appended, each stream's packets built together: its runs of
+    consecutive packets one frame each (:func:`~boresight.live.locator.packet_tables`), its name in a first
+    column ``stream``; the streams' rows then put back in the appended order.  (Several streams' packets
+    arrive interleaved: built run by run as they stand, every packet was a frame of its own — a flush of 8
+    streams' 120 packets took 0.5 s of a core.)"""
+    from boresight.live.locator import packet_tables, row_count
+
+    by_stream: dict = {}
+    for k, (_, stream) in enumerate(pending):
+        by_stream.setdefault(stream, []).append(k)
+    parts, start, at, whole = [], np.empty(len(pending), dtype=np.int64), 0, True
+    for stream, items in by_stream.items():
+        part = packet_tables([pending[k][0] for k in items])
+        if stream is not None:  # a copy: the packets' own frames stay as they are
+            part = part.copy(deep=False)
+            part.insert(0, "stream", stream)
+        sizes = np.array([row_count(pending[k][0]) for k in items], dtype=np.int64)
+        whole &= int(sizes.sum()) == len(part)
+        start[items] = at + np.cumsum(sizes) - sizes
+        at += len(part)
+        parts.append(part)
+    table = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+    if (
+        len(parts) == 1 or not whole
+    ):  # one stream: already in order (a packet's rows uncounted: by stream)
+        return table
+    sizes = np.array([row_count(rows) for rows, _ in pending], dtype=np.int64)
+    order = np.repeat(start - (np.cumsum(sizes) - sizes), sizes) + np.arange(int(sizes.sum()))
+    return table.take(order).reset_index(drop=True)
+
+
 class LogProcess:
     """A :class:`LiveLog` written by a process of its own: the same file, rows and durability (every ≤ 0.5 s
     flush waits until the child has written and fsync'ed them), but building the rows (pandas) and writing them
@@ -549,11 +571,17 @@ class LogProcess:
 _PER_MESSAGE = 8
 
 
+#: how much nicer than the service the log's process runs
+LOG_NICENESS = 10
+
+
 def _portable(packet):
-    """A located packet as its full rows are built from (what pickles cheaply: its columns and origin)."""
+    """A located packet as its full rows are built from (what pickles cheaply): its origin and its located
+    columns — the pose and KLV columns the events read are built again from the origin with the rest."""
     from boresight.live.locator import LocatedPacket
 
-    return LocatedPacket(packet.columns, packet.arrived, origin=packet.origin)
+    columns = {name: packet.columns[name] for name in packet.origin.located}
+    return LocatedPacket(columns, packet.arrived, origin=packet.origin)
 
 
 def _log_child(path: str, conn) -> None:
@@ -565,6 +593,10 @@ def _log_child(path: str, conn) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # below the service and its locating process: a flush's rows are due within a second, a packet's events
+    # within a frame (a flush's burst of building and writing, on a core they share, was the latency's tail)
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(LOG_NICENESS)
     log = LiveLog(path)
     while True:
         try:
