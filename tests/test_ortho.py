@@ -636,3 +636,42 @@ def test_cli_many_frames_on_local_processes_equal_serial(tmp_path):
         with rasterio.open(outs["serial"] / name) as s1, rasterio.open(outs["par"] / name) as s2:
             assert np.array_equal(s1.read(), s2.read()) and s1.transform == s2.transform
             assert s1.tags() == s2.tags()
+
+
+def test_sines_and_cosines_from_a_nearby_angle_are_the_c_librarys_to_an_ulp():
+    """project_kernel's sines and cosines of a block's latitudes, longitudes and refraction deviations come from
+    a nearby angle's by their series and the angle sum: within 2.3e-16 (an ulp of 1) of the C library's over 10⁶
+    random angles each within 1e-6, 1e-4 and 2e-3 rad of their reference, a deviation's sine within an ulp of
+    its own; beyond 2e-3 rad the C library's own."""
+    import math
+
+    import numba as nb
+
+    from boresight._ortho_kernel import _NEAR, _sin_cos_near
+
+    @nb.njit
+    def both(x, ref):
+        s, c = np.empty(x.size), np.empty(x.size)
+        for i in range(x.size):
+            s[i], c[i] = _sin_cos_near(x[i], ref[i], math.sin(ref[i]), math.cos(ref[i]))
+        return s, c
+
+    @nb.njit
+    def libm(x):  # the C library's, as the kernels call it (numpy's own may differ by an ulp)
+        s, c = np.empty(x.size), np.empty(x.size)
+        for i in range(x.size):
+            s[i], c[i] = math.sin(x[i]), math.cos(x[i])
+        return s, c
+
+    rng = np.random.default_rng(26)
+    ref = rng.uniform(-np.pi, np.pi, 10**6)
+    for span in (1e-6, 1e-4, _NEAR):
+        x = ref + rng.uniform(-span, span, ref.size)
+        (s, c), (s0, c0) = both(x, ref), libm(x)
+        assert np.max(np.abs(s - s0)) <= 2.3e-16 and np.max(np.abs(c - c0)) <= 2.3e-16
+    dev = rng.uniform(-_NEAR, _NEAR, 10**6)
+    (s, c), (s0, c0) = both(dev, np.zeros_like(dev)), libm(dev)
+    assert np.all(np.abs(s - s0) <= np.spacing(np.abs(s0))) and np.max(np.abs(c - c0)) <= 2.3e-16
+    far = ref + rng.choice([-1.0, 1.0], ref.size) * rng.uniform(1.01 * _NEAR, 0.1, ref.size)
+    (s, c), (s0, c0) = both(far, ref), libm(far)
+    assert np.array_equal(s, s0) and np.array_equal(c, c0)

@@ -68,6 +68,24 @@ def lattice_kernel(lat_nodes, lon_nodes, step, row0, col0, rows, cols, out_lat, 
             )
 
 
+#: |x − ref| (rad) up to which :func:`_sin_cos_near` sums its series; beyond it, the C library's sin and cos
+_NEAR = 2e-3
+
+
+@inline
+def _sin_cos_near(x, ref, sin_ref, cos_ref):
+    """(sin x, cos x) from those of a nearby *ref*: sin and cos of d = x − ref by their series (to d⁵ and d⁶:
+    the first term left out is below 1e-22 where |d| ≤ 2e-3), then the angle sum — within 2 ulp of the C
+    library's (tests/test_ortho.py), a third of its time.  The C library's beyond |d| = 2e-3."""
+    d = x - ref
+    if abs(d) > _NEAR:
+        return math.sin(x), math.cos(x)
+    d2 = d * d
+    sd = d - d * d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0))
+    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
+    return sin_ref * cd + cos_ref * sd, cos_ref * cd - sin_ref * sd
+
+
 @inline
 def _lerp(table, ia, ih, jn, tn):
     return (1.0 - tn) * table[ia, ih, jn] + tn * table[ia, ih, jn + 1]
@@ -135,6 +153,11 @@ def project_kernel(
     k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
     fu, fv, cu, cv, h_cam = intr[0], intr[1], intr[2], intr[3], intr[4]
     cx, cy, cz = centre[0], centre[1], centre[2]
+    # a block's points are near one another: their sines and cosines from those of its first point
+    lat0 = lat[0] if lat.shape[0] else 0.0
+    lon0 = lon[0] if lat.shape[0] else 0.0
+    sin_lat0, cos_lat0 = math.sin(lat0), math.cos(lat0)
+    sin_lon0, cos_lon0 = math.sin(lon0), math.cos(lon0)
     for i in nb.prange(lat.shape[0]):
         out_u[i] = math.nan
         out_v[i] = math.nan
@@ -145,10 +168,8 @@ def project_kernel(
         if not ground_ok[i]:
             out_status[i] = ORTHO_NO_TERRAIN
             continue
-        sl = math.sin(lat[i])
-        cl = math.cos(lat[i])
-        so = math.sin(lon[i])
-        co = math.cos(lon[i])
+        sl, cl = _sin_cos_near(lat[i], lat0, sin_lat0, cos_lat0)
+        so, co = _sin_cos_near(lon[i], lon0, sin_lon0, cos_lon0)
         x, y, z = ecef_xyz(prime_vertical_radius(sl), sl, cl, so, co, h[i])
         rx = x - cx
         ry = y - cy
@@ -201,8 +222,7 @@ def project_kernel(
                 pz = frame_axes[0, 2] - d_comp * dz
                 pn = math.sqrt(px * px + py * py + pz * pz)
                 if pn > 1e-12:
-                    cd = math.cos(dev)
-                    sd = math.sin(dev)
+                    sd, cd = _sin_cos_near(dev, 0.0, 0.0, 1.0)
                     ax = cd * dx - sd * px / pn
                     ay = cd * dy - sd * py / pn
                     az_ = cd * dz - sd * pz / pn
