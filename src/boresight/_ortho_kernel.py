@@ -75,8 +75,8 @@ _NEAR = 2e-3
 @inline
 def _sin_cos_near(x, ref, sin_ref, cos_ref):
     """(sin x, cos x) from those of a nearby *ref*: sin and cos of d = x − ref by their series (to d⁵ and d⁶:
-    the first term left out is below 1e-22 where |d| ≤ 2e-3), then the angle sum — within 2 ulp of the C
-    library's (tests/test_ortho.py), a third of its time.  The C library's beyond |d| = 2e-3."""
+    the first term left out is below 1e-22 where |d| ≤ 2e-3), then the angle sum — within an ulp of 1 of the C
+    library's (tests/test_ortho.py), in a fraction of its time.  The C library's beyond |d| = 2e-3."""
     d = x - ref
     if abs(d) > _NEAR:
         return math.sin(x), math.cos(x)

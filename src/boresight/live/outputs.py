@@ -467,9 +467,8 @@ def _flush_table(pending) -> pd.DataFrame:
         at += len(part)
         parts.append(part)
     table = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
-    if (
-        len(parts) == 1 or not whole
-    ):  # one stream: already in order (a packet's rows uncounted: by stream)
+    # one stream: already in the appended order (and were a packet's rows miscounted: left stream by stream)
+    if len(parts) == 1 or not whole:
         return table
     sizes = np.array([row_count(rows) for rows, _ in pending], dtype=np.int64)
     order = np.repeat(start - (np.cumsum(sizes) - sizes), sizes) + np.arange(int(sizes.sum()))
