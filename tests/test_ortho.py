@@ -675,3 +675,7 @@ def test_sines_and_cosines_from_a_nearby_angle_are_the_c_librarys_to_an_ulp():
     far = ref + rng.choice([-1.0, 1.0], ref.size) * rng.uniform(1.01 * _NEAR, 0.1, ref.size)
     (s, c), (s0, c0) = both(far, ref), libm(far)
     assert np.array_equal(s, s0) and np.array_equal(c, c0)
+    # a longitude wrapped across the antimeridian from its block's first (±360° away): the C library's
+    wrapped = ref + rng.choice([-2.0, 2.0], ref.size) * np.pi + rng.uniform(-_NEAR, _NEAR, ref.size)
+    (s, c), (s0, c0) = both(wrapped, ref), libm(wrapped)
+    assert np.array_equal(s, s0) and np.array_equal(c, c0)

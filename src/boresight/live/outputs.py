@@ -452,6 +452,7 @@ def _flush_table(pending) -> pd.DataFrame:
     streams' 120 packets took 0.5 s of a core.)"""
     from boresight.live.locator import packet_tables, row_count
 
+    sizes = np.array([row_count(rows) for rows, _ in pending], dtype=np.int64)
     by_stream: dict = {}
     for k, (_, stream) in enumerate(pending):
         by_stream.setdefault(stream, []).append(k)
@@ -461,16 +462,14 @@ def _flush_table(pending) -> pd.DataFrame:
         if stream is not None:  # a copy: the packets' own frames stay as they are
             part = part.copy(deep=False)
             part.insert(0, "stream", stream)
-        sizes = np.array([row_count(pending[k][0]) for k in items], dtype=np.int64)
-        whole &= int(sizes.sum()) == len(part)
-        start[items] = at + np.cumsum(sizes) - sizes
+        whole &= int(sizes[items].sum()) == len(part)
+        start[items] = at + np.cumsum(sizes[items]) - sizes[items]
         at += len(part)
         parts.append(part)
     table = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
     # one stream: already in the appended order (and were a packet's rows miscounted: left stream by stream)
     if len(parts) == 1 or not whole:
         return table
-    sizes = np.array([row_count(rows) for rows, _ in pending], dtype=np.int64)
     order = np.repeat(start - (np.cumsum(sizes) - sizes), sizes) + np.arange(int(sizes.sum()))
     return table.take(order).reset_index(drop=True)
 
