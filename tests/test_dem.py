@@ -513,3 +513,96 @@ def test_compiled_slopes_are_the_numpy_slopes_bit_for_bit(rugged, monkeypatch):
             dem_slope(window, *edge)
     np.testing.assert_array_equal(got[0], got[1])
     np.testing.assert_array_equal(got[0], dem_slope(rugged, *inside))
+
+
+def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged):
+    """The first-hit kernel enters its rays, and converts their hits to latitude, longitude and height, a batch at a
+    time in loops without branches (vectorised); a ray whose entry or conversion takes another path (its origin
+    inside the height envelope, a hit too far from the DEM's centre for the arctangent series) is done by the
+    one-ray code.  Checked: the batch's values are the one-ray code's bit for bit, both paths are taken, and a
+    ray's results do not depend on the rays it shares a batch with (the rays shuffled)."""
+    from boresight.terrain._first_hit_kernel import (
+        _BATCH,
+        _SEG_M,
+        _atan2_near,
+        _enter_batch,
+        _fit_from,
+        _geodetic_sc,
+        _node,
+        _positions_batch,
+        _scaled_root,
+        _wrap_pi,
+        grid_constants,
+    )
+    from boresight.terrain.dem import dem_from_array
+    from boresight.terrain.first_hit import _grid_constants
+
+    rng = np.random.default_rng(21)
+    o, d = rays_towards(rng, rugged, 3 * _BATCH, tilt_deg=(0.0, 88.0), alt=(100.0, 12_000.0))
+    h_max = rugged.envelope[1]
+    h_top = h_max + max(0.05, 2e-6 * abs(h_max))
+    ia2, ib2 = 1.0 / (6378137.0 + h_top) ** 2, 1.0 / (6356752.314245179 + h_top) ** 2
+    geo = grid_constants(rugged)
+    ray, ent = np.empty(6 * _BATCH), np.empty(14 * _BATCH)
+    batched = 0
+    for r0 in range(0, o.shape[0], _BATCH):
+        _enter_batch(o, d, r0, _BATCH, h_top, ia2, ib2, geo, ray, ent)
+        for k in range(_BATCH):
+            if ent[13 * _BATCH + k] == 0.0:
+                continue
+            batched += 1
+            r = r0 + k
+            t_top, s_top = _scaled_root(*o[r], *d[r], h_top)
+            p = o[r] + t_top * d[r]
+            n0 = _node(*p, *_geodetic_sc(*p, 1), *d[r], geo)
+            cubics = np.ravel(_fit_from(*o[r], *d[r], t_top, _SEG_M, geo, n0))
+            assert s_top == st.OK and ent[k] == t_top
+            assert np.array_equal(ent[_BATCH + k : 13 * _BATCH : _BATCH], cubics)
+    assert (
+        0.5 * o.shape[0] < batched < o.shape[0]
+    )  # both paths: origins above and inside the envelope
+
+    # the conversion of hits: on the DEM, and over a grid 60° wide, where the series is out of range off its centre
+    wide = dem_from_array(rng.normal(0.0, 300.0, (121, 241)), -30.0, 0.0, 0.5, 0.25)
+    for dem in (rugged, wide):
+        gc = _grid_constants(dem)
+        lat_c, lon_c = gc[8], gc[9]
+        lat = lat_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(30.0 if dem is wide else 0.2)
+        lon = lon_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(60.0 if dem is wide else 0.2)
+        target = geodetic2ecef(lat, lon, rng.uniform(0.0, 2000.0, _BATCH))
+        orig = target + rng.normal(0.0, 20_000.0, (_BATCH, 3))
+        th = np.linalg.norm(target - orig, axis=1)
+        los = (target - orig) / th[:, None]
+        hit = np.where(np.arange(_BATCH) % 9 == 0, -1.0, th)  # some rays without a hit
+        for k in range(_BATCH):
+            ray[k::_BATCH] = np.concatenate([orig[k], los[k]])
+        out = np.full((3, _BATCH), np.nan)
+        _positions_batch(ray, hit, 0, _BATCH, gc, ent, out[0], out[1], out[2])
+        fallback = 0
+        for k in range(_BATCH):
+            if hit[k] < 0.0:
+                assert np.all(out[:, k] == 0.0)
+                continue
+            p = orig[k] + hit[k] * los[k]
+            sphi, cphi, hh, _ = _geodetic_sc(*p, 2)
+            y_lat, x_lat = sphi * gc[1] - cphi * gc[0], cphi * gc[1] + sphi * gc[0]
+            y_lon, x_lon = p[1] * gc[3] - p[0] * gc[2], p[0] * gc[3] + p[1] * gc[2]
+            fallback += ent[3 * _BATCH + k] == 0.0
+            one = (
+                lat_c + _atan2_near(y_lat, x_lat),
+                _wrap_pi(lon_c + _atan2_near(y_lon, x_lon)),
+                hh,
+            )
+            assert tuple(out[:, k]) == one, (k, tuple(out[:, k]), one)
+        assert (fallback > 5) if dem is wide else fallback == 0, fallback
+
+    # a ray's results whatever batch it is in: the frame's rays and their shuffle
+    sensor_rays = rays_towards(rng, rugged, 2000, tilt_deg=(60.0, 88.0), alt=(1500.0, 10_000.0))
+    in_status = np.zeros(2000, np.int8)
+    in_status[::37] = st.INVALID_INPUT
+    perm = rng.permutation(2000)
+    a = intersect_dem(*sensor_rays, rugged, in_status=in_status)
+    b = intersect_dem(sensor_rays[0][perm], sensor_rays[1][perm], rugged, in_status=in_status[perm])
+    assert len(set(np.unique(a.status))) >= 3
+    for x, y in zip(a, b):
+        assert np.array_equal(x[perm], y)

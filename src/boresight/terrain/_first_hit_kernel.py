@@ -62,6 +62,7 @@ _SEG_M = 6000.0  # cubic segment length
 _EPS_CELL = 1e-4  # a block step ends this far past the edge (cells), so that the next block is the one entered
 _T_MAX_M = 2.0e6  # give up this far past the envelope entry
 _MAX_STEPS = 1_000_000  # a safety net, never reached in practice: the ray is then not_converged
+_BATCH = 64  # rays entered together (the first loop of a batch, vectorised)
 
 
 def build_pyramid(h: np.ndarray, blocks=BLOCKS):
@@ -130,38 +131,56 @@ def grid_constants(dem) -> np.ndarray:
     )
 
 
-@kernel
-def _atan2_near(y, x):
-    """atan2(y, x): a 15th-degree series where |y| ≤ 0.1·x (truncation < 1e-17 rad), else math.atan2."""
-    if x > 0.0 and abs(y) <= 0.1 * x:
-        u = y / x
-        u2 = u * u
-        return u * (
-            1.0
+@inline
+def _atan_series(u):
+    """arctan(u) by its 15th-degree series (truncation < 1e-17 rad for |u| ≤ 0.1)."""
+    u2 = u * u
+    return u * (
+        1.0
+        + u2
+        * (
+            -1.0 / 3.0
             + u2
             * (
-                -1.0 / 3.0
+                1.0 / 5.0
                 + u2
                 * (
-                    1.0 / 5.0
-                    + u2
-                    * (
-                        -1.0 / 7.0
-                        + u2 * (1.0 / 9.0 + u2 * (-1.0 / 11.0 + u2 * (1.0 / 13.0 - u2 / 15.0)))
-                    )
+                    -1.0 / 7.0
+                    + u2 * (1.0 / 9.0 + u2 * (-1.0 / 11.0 + u2 * (1.0 / 13.0 - u2 / 15.0)))
                 )
             )
         )
-    return math.atan2(y, x)
+    )
+
+
+@inline
+def _series_range(y, x):
+    """Whether atan2(y, x) is within :func:`_atan_series`' range: |y| ≤ 0.1·x."""
+    return (x > 0.0) & (abs(y) <= 0.1 * x)
 
 
 @kernel
-def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
-    """(row, column, height) of a ray point from its geodetic (sin φ, cos φ, h, p), and their rates per metre
-    along the ray: the exact Jacobian of geodetic coordinates, dφ = north·dX/(M + h), dλ = east·dX/p,
-    dh = up·dX."""
-    d_lat = _atan2_near(sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0])
-    d_lon = _atan2_near(y * geo[3] - x * geo[2], x * geo[3] + y * geo[2])
+def _atan2_near(y, x):
+    """atan2(y, x): a 15th-degree series where |y| ≤ 0.1·x (truncation < 1e-17 rad), else math.atan2."""
+    if _series_range(y, x):
+        return _atan_series(y / x)
+    return math.atan2(y, x)
+
+
+@inline
+def _node_angles(x, y, sphi, cphi, geo):
+    """(y, x) of the arctangents of :func:`_node`: the latitude's and the longitude's from the DEM's centre."""
+    return (
+        sphi * geo[1] - cphi * geo[0],
+        cphi * geo[1] + sphi * geo[0],
+        y * geo[3] - x * geo[2],
+        x * geo[3] + y * geo[2],
+    )
+
+
+@inline
+def _node_from(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo, d_lat, d_lon):
+    """:func:`_node` given its two angles from the DEM's centre."""
     w2 = 1.0 - E2 * sphi * sphi
     m_rad = A * (1.0 - E2) / (w2 * math.sqrt(w2))
     ip = 1.0 / p
@@ -179,10 +198,31 @@ def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
     )
 
 
+@kernel
+def _node(x, y, z, sphi, cphi, h, p, dx, dy, dz, geo):
+    """(row, column, height) of a ray point from its geodetic (sin φ, cos φ, h, p), and their rates per metre
+    along the ray: the exact Jacobian of geodetic coordinates, dφ = north·dX/(M + h), dλ = east·dX/p,
+    dh = up·dX."""
+    ny, nx, ey, ex = _node_angles(x, y, sphi, cphi, geo)
+    return _node_from(
+        x, y, z, sphi, cphi, h, p, dx, dy, dz, geo, _atan2_near(ny, nx), _atan2_near(ey, ex)
+    )
+
+
 @inline
 def _hermite(f0, g0, f1, g1):
     """Power-basis coefficients of the cubic with values f0, f1 and slopes g0, g1 at x = 0, 1."""
     return (f0, g0, 3.0 * (f1 - f0) - 2.0 * g0 - g1, 2.0 * (f0 - f1) + g0 + g1)
+
+
+@inline
+def _cubics(n0, n1, seg):
+    """The cubics of (row, column, height) over a segment of *seg* metres from its end nodes."""
+    return (
+        _hermite(n0[0], n0[3] * seg, n1[0], n1[3] * seg),
+        _hermite(n0[1], n0[4] * seg, n1[1], n1[4] * seg),
+        _hermite(n0[2], n0[5] * seg, n1[2], n1[5] * seg),
+    )
 
 
 @kernel
@@ -191,12 +231,7 @@ def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
     tb = ta + seg
     px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
     sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
-    n1 = _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo)
-    return (
-        _hermite(n0[0], n0[3] * seg, n1[0], n1[3] * seg),
-        _hermite(n0[1], n0[4] * seg, n1[1], n1[4] * seg),
-        _hermite(n0[2], n0[5] * seg, n1[2], n1[5] * seg),
-    )
+    return _cubics(n0, _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo), seg)
 
 
 @kernel
@@ -382,6 +417,122 @@ def _cells(g, cmax, ci, cj, ch, x0, x1, row0, col0, n, m):
             uj += duj
 
 
+@kernel
+def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
+    """Where rays r0 … r0 + nr − 1 (nr ≤ _BATCH) enter the envelope from above, and their first cubics: the
+    operations of :func:`first_hit_kernel`'s own entry in the same order, without a branch, so that LLVM runs
+    them four rays to an AVX2 register.  ``ent`` (14·_BATCH) holds, row after row of _BATCH: t_top, the cubics
+    of row, column and height (4 coefficients each), and 1 where that entry takes this path (the origin above
+    the envelope, a root ahead, both nodes' angles in the series' range), so that these are its bits; 0
+    elsewhere (the ray is entered by the march itself).  ``ray`` (6·_BATCH): scratch.  Flat arrays with rows
+    a constant apart and a constant trip count: with a 2-D array, or results returned in nested tuples, LLVM
+    does not vectorise the loop (it cannot rule out that the rows overlap)."""
+    for k in range(_BATCH):
+        i = r0 + min(k, nr - 1)
+        for q in range(3):
+            ray[q * _BATCH + k] = origin[i, q]
+            ray[(3 + q) * _BATCH + k] = los[i, q]
+    for k in range(_BATCH):
+        ox, oy, oz = ray[k], ray[_BATCH + k], ray[2 * _BATCH + k]
+        dx, dy, dz = ray[3 * _BATCH + k], ray[4 * _BATCH + k], ray[5 * _BATCH + k]
+        above = (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0
+        t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
+        px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
+        sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
+        ok = above & (s_top == _OK) & _series_range(ny, nx) & _series_range(ey, ex)
+        n0 = _node_from(
+            px,
+            py,
+            pz,
+            sphi,
+            cphi,
+            h,
+            p,
+            dx,
+            dy,
+            dz,
+            geo,
+            _atan_series(ny / nx),
+            _atan_series(ey / ex),
+        )
+        # _fit_from's
+        tb = t_top + _SEG_M
+        px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
+        sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
+        ok = ok & _series_range(ny, nx) & _series_range(ey, ex)
+        n1 = _node_from(
+            px,
+            py,
+            pz,
+            sphi,
+            cphi,
+            h,
+            p,
+            dx,
+            dy,
+            dz,
+            geo,
+            _atan_series(ny / nx),
+            _atan_series(ey / ex),
+        )
+        ci, cj, ch = _cubics(n0, n1, _SEG_M)
+        ent[k] = t_top
+        ent[_BATCH + k], ent[2 * _BATCH + k], ent[3 * _BATCH + k], ent[4 * _BATCH + k] = ci
+        ent[5 * _BATCH + k], ent[6 * _BATCH + k], ent[7 * _BATCH + k], ent[8 * _BATCH + k] = cj
+        ent[9 * _BATCH + k], ent[10 * _BATCH + k], ent[11 * _BATCH + k], ent[12 * _BATCH + k] = ch
+        ent[13 * _BATCH + k] = 1.0 if ok else 0.0
+
+
+@inline
+def _wrap_pi(lon):
+    """A longitude in (−π, π]."""
+    return (
+        lon - 2.0 * math.pi if lon > math.pi else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
+    )
+
+
+@kernel
+def _positions_batch(ray, hit, r0, nr, geo, pos, out_lat, out_lon, out_h):
+    """Geodetic latitude, longitude and height of the hits at distances ``hit`` (−1: none; 0 written) along the
+    batch's rays ``ray`` (:func:`_enter_batch`'s scratch), into the outputs' rows r0 … r0 + nr − 1.  A first
+    loop over the whole batch without a branch (vectorised; ``pos``: scratch of 4·_BATCH) takes both angles by
+    the series; a hit where either is outside its range is converted again by the C library's atan2."""
+    for k in range(_BATCH):
+        th = hit[k]
+        ox, oy, oz = ray[k], ray[_BATCH + k], ray[2 * _BATCH + k]
+        px = ox + th * ray[3 * _BATCH + k]
+        py = oy + th * ray[4 * _BATCH + k]
+        pz = oz + th * ray[5 * _BATCH + k]
+        sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
+        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
+        pos[k] = geo[8] + _atan_series(ny / nx)
+        pos[_BATCH + k] = _wrap_pi(geo[9] + _atan_series(ey / ex))
+        pos[2 * _BATCH + k] = hh
+        pos[3 * _BATCH + k] = 1.0 if _series_range(ny, nx) & _series_range(ey, ex) else 0.0
+    for k in range(nr):
+        r = r0 + k
+        th = hit[k]
+        if th < 0.0:
+            out_lat[r] = 0.0
+            out_lon[r] = 0.0
+            out_h[r] = 0.0
+        elif pos[3 * _BATCH + k] != 0.0:
+            out_lat[r] = pos[k]
+            out_lon[r] = pos[_BATCH + k]
+            out_h[r] = pos[2 * _BATCH + k]
+        else:
+            px = ray[k] + th * ray[3 * _BATCH + k]
+            py = ray[_BATCH + k] + th * ray[4 * _BATCH + k]
+            pz = ray[2 * _BATCH + k] + th * ray[5 * _BATCH + k]
+            sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
+            ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
+            out_lat[r] = geo[8] + _atan2_near(ny, nx)
+            out_lon[r] = _wrap_pi(geo[9] + _atan2_near(ey, ex))
+            out_h[r] = hh
+
+
 @parallel_kernel
 def first_hit_kernel(
     origin,
@@ -418,160 +569,189 @@ def first_hit_kernel(
     h_top = h_max + max(_ENTRY_M, 2e-6 * abs(h_max))
     ia2 = 1.0 / (A + h_top) ** 2
     ib2 = 1.0 / (B + h_top) ** 2
-    for r in nb.prange(n_rays):
-        if positions:
-            out_lat[r] = 0.0
-            out_lon[r] = 0.0
-            out_h[r] = 0.0
-        out_t[r] = 0.0
-        if in_status[r] != _OK:
-            out_status[r] = in_status[r]
-            continue
-        ox, oy, oz = origin[r, 0], origin[r, 1], origin[r, 2]
-        dx, dy, dz = los[r, 0], los[r, 1], los[r, 2]
-        # above the envelope: outside the scaled ellipsoid (a + h_top, b + h_top), which is within 1.41e-6·h of
-        # height h_top — < 5 cm for any terrain below 35 km
-        if (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0:
-            t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
-            if s_top != _OK:
-                out_status[r] = s_top
+    for b in nb.prange((n_rays + _BATCH - 1) // _BATCH):
+        r0 = b * _BATCH
+        nr = min(_BATCH, n_rays - r0)
+        # the entries and first cubics of a batch of rays, four to an AVX2 register (the loop has no branch the
+        # compiler cannot turn into a select); a ray whose entry takes another path is entered below instead
+        ent = np.empty(14 * _BATCH)
+        ray = np.empty(6 * _BATCH)
+        _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent)
+        hit = np.full(_BATCH, -1.0)  # the hits' distances (≥ 0)
+        for k in range(nr):
+            r = r0 + k
+            out_t[r] = 0.0
+            if in_status[r] != _OK:
+                out_status[r] = in_status[r]
                 continue
-            px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
-            sphi, cphi, h_e, p = _geodetic_sc(px, py, pz, 1)
-            n0 = _node(px, py, pz, sphi, cphi, h_e, p, dx, dy, dz, geo)
-        else:
-            t_top = 0.0
-            sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
-            n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
-        # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
-        # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
-        ta = t_top
-        seg = _SEG_M
-        ci, cj, ch = _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0)
-        t = t_top
-        x = 0.0
-        fi, fj, h = ci[0], cj[0], ch[0]
-        back = 0.0
-        status = _NO_INTERSECTION
-        outside_seen = False
-        level = 0
-        steps = 0
-        while True:
-            if not (
-                math.isfinite(h) and math.isfinite(t) and math.isfinite(fi) and math.isfinite(fj)
-            ):
-                status = _NOT_CONVERGED  # a numerical failure (never seen): said, not guessed
-                break
-            if h < h_min - 1.0 or t - t_top > _T_MAX_M or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
-                break
-            steps += 1
-            if steps > _MAX_STEPS:
-                status = _NOT_CONVERGED
-                break
-            if not (0.0 <= fi <= n - 1 and 0.0 <= fj <= m - 1):
-                outside_seen = True
-            advanced = False
-            # empty-space skipping: try one level coarser than the last success, refine on failure
-            while level < n_lev:
+            ox, oy, oz = origin[r, 0], origin[r, 1], origin[r, 2]
+            dx, dy, dz = los[r, 0], los[r, 1], los[r, 2]
+            # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
+            # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
+            seg = _SEG_M
+            if ent[13 * _BATCH + k] != 0.0:  # entered by _enter_batch
+                t_top = ent[k]
+                ci = (
+                    ent[_BATCH + k],
+                    ent[2 * _BATCH + k],
+                    ent[3 * _BATCH + k],
+                    ent[4 * _BATCH + k],
+                )
+                cj = (
+                    ent[5 * _BATCH + k],
+                    ent[6 * _BATCH + k],
+                    ent[7 * _BATCH + k],
+                    ent[8 * _BATCH + k],
+                )
+                ch = (
+                    ent[9 * _BATCH + k],
+                    ent[10 * _BATCH + k],
+                    ent[11 * _BATCH + k],
+                    ent[12 * _BATCH + k],
+                )
+            else:
+                # above the envelope: outside the scaled ellipsoid (a + h_top, b + h_top), which is within
+                # 1.41e-6·h of height h_top — < 5 cm for any terrain below 35 km
+                if (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0:
+                    t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
+                    if s_top != _OK:
+                        out_status[r] = s_top
+                        continue
+                    px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
+                    sphi, cphi, h_e, p = _geodetic_sc(px, py, pz, 1)
+                    n0 = _node(px, py, pz, sphi, cphi, h_e, p, dx, dy, dz, geo)
+                else:
+                    t_top = 0.0
+                    sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
+                    n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
+                ci, cj, ch = _fit_from(ox, oy, oz, dx, dy, dz, t_top, seg, geo, n0)
+            ta = t_top
+            t = t_top
+            x = 0.0
+            fi, fj, h = ci[0], cj[0], ch[0]
+            back = 0.0
+            status = _NO_INTERSECTION
+            outside_seen = False
+            level = 0
+            steps = 0
+            while True:
+                if not (
+                    math.isfinite(h)
+                    and math.isfinite(t)
+                    and math.isfinite(fi)
+                    and math.isfinite(fj)
+                ):
+                    status = _NOT_CONVERGED  # a numerical failure (never seen): said, not guessed
+                    break
+                if (
+                    h < h_min - 1.0
+                    or t - t_top > _T_MAX_M
+                    or (h > h_top + 1.0 and _slope(ch, x) > 0.0)
+                ):
+                    break
+                steps += 1
+                if steps > _MAX_STEPS:
+                    status = _NOT_CONVERGED
+                    break
+                if not (0.0 <= fi <= n - 1 and 0.0 <= fj <= m - 1):
+                    outside_seen = True
+                advanced = False
+                # empty-space skipping: try one level coarser than the last success, refine on failure
+                while level < n_lev:
+                    blk = blks[level]
+                    bi = int(math.floor(fi * inv_blk[level]))
+                    bj = int(math.floor(fj * inv_blk[level]))
+                    if 0 <= bi * blk < n - 1 and 0 <= bj * blk < m - 1:  # a block of the whole grid
+                        # the posts held start on a block boundary of every level (row0, col0: multiples of
+                        # the coarsest block), so that their pyramid's blocks are the whole grid's
+                        li = bi - row0 // blk
+                        lj = bj - col0 // blk
+                        if not (0 <= li < rows[level] and 0 <= lj < cols[level]):
+                            status = WINDOW_MISS
+                            break
+                        bmax = pyr[offs[level] + li * cols[level] + lj]
+                    else:
+                        bmax = -math.inf
+                    clear = h - _MARGIN_M - bmax
+                    if clear <= 0.0:
+                        level += 1
+                        continue
+                    # above this block's top here, hence over the sliver just behind too; convexity keeps the ray
+                    # above its tangent, so above the top for dxa more
+                    back = 0.0
+                    rh = _slope(ch, x)
+                    dxa = clear / -rh if rh < 0.0 else math.inf
+                    cap = 2.0 * blk * cell_m  # for steep rays, which cross blocks slowly
+                    if t + cap > ta + seg and t + 0.25 * seg > ta + seg:
+                        ta = t
+                        ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
+                        x = 0.0
+                        fi, fj, h = ci[0], cj[0], ch[0]
+                    dxe = max(
+                        min(
+                            _block_step(ci, cj, x, fi, fj, bi, bj, blk),
+                            min(cap, ta + seg - t) / seg,
+                        ),
+                        1e-12,
+                    )
+                    if dxe <= dxa:
+                        # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
+                        back = min(
+                            dxe * seg,
+                            3.0
+                            * _EPS_CELL
+                            * seg
+                            / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300),
+                        )
+                        x += dxe
+                        level = max(level - 1, 0)
+                        advanced = True
+                    else:
+                        x += dxa
+                        level += 1
+                    t = ta + x * seg
+                    fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+                    if advanced:
+                        break
+                if status == WINDOW_MISS:
+                    break
+                if advanced:
+                    continue
+                # near the terrain: walk the cells of the finest block, from just behind the last edge crossed to
+                # just past the block's exit
+                level = n_lev - 1
                 blk = blks[level]
                 bi = int(math.floor(fi * inv_blk[level]))
                 bj = int(math.floor(fj * inv_blk[level]))
-                if 0 <= bi * blk < n - 1 and 0 <= bj * blk < m - 1:  # a block of the whole grid
-                    # the posts held start on a block boundary of every level (row0, col0: multiples of
-                    # the coarsest block), so that their pyramid's blocks are the whole grid's
-                    li = bi - row0 // blk
-                    lj = bj - col0 // blk
-                    if not (0 <= li < rows[level] and 0 <= lj < cols[level]):
-                        status = WINDOW_MISS
-                        break
-                    bmax = pyr[offs[level] + li * cols[level] + lj]
-                else:
-                    bmax = -math.inf
-                clear = h - _MARGIN_M - bmax
-                if clear <= 0.0:
-                    level += 1
-                    continue
-                # above this block's top here, hence over the sliver just behind too; convexity keeps the ray
-                # above its tangent, so above the top for dxa more
-                back = 0.0
-                rh = _slope(ch, x)
-                dxa = clear / -rh if rh < 0.0 else math.inf
-                cap = 2.0 * blk * cell_m  # for steep rays, which cross blocks slowly
-                if t + cap > ta + seg and t + 0.25 * seg > ta + seg:
-                    ta = t
+                cap = 2.0 * blk * cell_m
+                t0 = max(t_top, t - back)
+                if t0 < ta or t + cap > ta + seg:
+                    ta = t0
                     ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
-                    x = 0.0
-                    fi, fj, h = ci[0], cj[0], ch[0]
-                dxe = max(
-                    min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), min(cap, ta + seg - t) / seg),
-                    1e-12,
-                )
-                if dxe <= dxa:
-                    # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
-                    back = min(
-                        dxe * seg,
-                        3.0 * _EPS_CELL * seg / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300),
-                    )
-                    x += dxe
-                    level = max(level - 1, 0)
-                    advanced = True
-                else:
-                    x += dxa
-                    level += 1
+                    x = (t - ta) / seg
+                    fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+                x2 = x + max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg), 1e-12)
+                xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2, row0, col0, n, m)
+                if flag:
+                    outside_seen = True
+                if xh == -3.0:
+                    status = WINDOW_MISS
+                    break
+                if xh == -2.0:
+                    status = _NODATA
+                    break
+                if xh >= 0.0:
+                    th = ta + xh * seg
+                    hit[k] = th
+                    out_t[r] = th
+                    status = _OK
+                    break
+                x = x2
                 t = ta + x * seg
                 fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-                if advanced:
-                    break
-            if status == WINDOW_MISS:
-                break
-            if advanced:
-                continue
-            # near the terrain: walk the cells of the finest block, from just behind the last edge crossed to
-            # just past the block's exit
-            level = n_lev - 1
-            blk = blks[level]
-            bi = int(math.floor(fi * inv_blk[level]))
-            bj = int(math.floor(fj * inv_blk[level]))
-            cap = 2.0 * blk * cell_m
-            t0 = max(t_top, t - back)
-            if t0 < ta or t + cap > ta + seg:
-                ta = t0
-                ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
-                x = (t - ta) / seg
-                fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-            x2 = x + max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg), 1e-12)
-            xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2, row0, col0, n, m)
-            if flag:
-                outside_seen = True
-            if xh == -3.0:
-                status = WINDOW_MISS
-                break
-            if xh == -2.0:
-                status = _NODATA
-                break
-            if xh >= 0.0:
-                th = ta + xh * seg
-                if positions:
-                    px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
-                    sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
-                    lat = geo[8] + _atan2_near(
-                        sphi * geo[1] - cphi * geo[0], cphi * geo[1] + sphi * geo[0]
-                    )
-                    lon = geo[9] + _atan2_near(py * geo[3] - px * geo[2], px * geo[3] + py * geo[2])
-                    out_lat[r] = lat
-                    out_lon[r] = (
-                        lon - 2.0 * math.pi
-                        if lon > math.pi
-                        else (lon + 2.0 * math.pi if lon <= -math.pi else lon)
-                    )
-                    out_h[r] = hh
-                out_t[r] = th
-                status = _OK
-                break
-            x = x2
-            t = ta + x * seg
-            fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-            back = 0.0
-        if status == _NO_INTERSECTION and outside_seen:
-            status = _OUTSIDE_DEM
-        out_status[r] = status
+                back = 0.0
+            if status == _NO_INTERSECTION and outside_seen:
+                status = _OUTSIDE_DEM
+            out_status[r] = status
+        if positions:
+            _positions_batch(ray, hit, r0, nr, geo, ent, out_lat, out_lon, out_h)
