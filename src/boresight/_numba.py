@@ -53,18 +53,18 @@ class Kernel:
     (default: the first) has at least :data:`PARALLEL_MIN_ROWS` rows, else ``serial``.  The builds give the same
     bits: no kernel reduces across rows, and neither build reassociates floating point
     (tests/test_kernels.py::test_serial_and_parallel_builds_agree_bit_for_bit).  Each build compiles on its first
-    call and is cached apart (the serial one under the name ``<function>_serial``)."""
+    call and is cached apart (the serial one under the name ``<function>_serial``).  *serial_globals* gives the
+    serial build other values of module constants (a branch only the threaded build takes: numba prunes it)."""
 
-    def __init__(self, fn, rows: str | None = None):
+    def __init__(self, fn, rows: str | None = None, serial_globals: dict | None = None):
         import functools
         import inspect
         import types
 
         params = list(inspect.signature(fn).parameters)
         self._rows = params.index(rows) if rows else 0
-        twin = types.FunctionType(
-            fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__
-        )
+        glob = fn.__globals__ if serial_globals is None else {**fn.__globals__, **serial_globals}
+        twin = types.FunctionType(fn.__code__, glob, fn.__name__, fn.__defaults__, fn.__closure__)
         twin.__qualname__ = fn.__qualname__ + "_serial"  # its own cache file
         twin.__module__ = fn.__module__
         self.parallel = _watched(nb.njit(parallel=True, **OPTIONS)(fn), fn, "parallel")
@@ -77,12 +77,13 @@ class Kernel:
         return (self.parallel if n >= PARALLEL_MIN_ROWS else self.serial)(*args)
 
 
-def parallel_kernel(fn=None, *, rows: str | None = None):
+def parallel_kernel(fn=None, *, rows: str | None = None, serial_globals: dict | None = None):
     """A compiled function whose ``numba.prange`` loops run on all cores for large jobs (:class:`Kernel`);
-    *rows*: the argument whose length is the job's (default: the first)."""
+    *rows*: the argument whose length is the job's (default: the first); *serial_globals*: module constants the
+    serial build sees otherwise (numba prunes the branches they turn off)."""
     if fn is None:
-        return lambda f: Kernel(f, rows)
-    return Kernel(fn, rows)
+        return lambda f: Kernel(f, rows, serial_globals)
+    return Kernel(fn, rows, serial_globals)
 
 
 def inline(fn):

@@ -533,7 +533,13 @@ def _positions_batch(ray, hit, r0, nr, geo, pos, out_lat, out_lon, out_h):
             out_h[r] = hh
 
 
-@parallel_kernel
+#: the threaded build enters its rays and converts their hits a batch at a time (:func:`_enter_batch`,
+#: :func:`_positions_batch`); the serial build, whose first compile that would take ≈ 2.4 s longer, one ray at a
+#: time (its ``_BATCHED`` is False: numba prunes those branches) — the same bits
+_BATCHED = True
+
+
+@parallel_kernel(serial_globals={"_BATCHED": False})
 def first_hit_kernel(
     origin,
     los,
@@ -574,12 +580,19 @@ def first_hit_kernel(
         nr = min(_BATCH, n_rays - r0)
         # the entries and first cubics of a batch of rays, four to an AVX2 register (the loop has no branch the
         # compiler cannot turn into a select); a ray whose entry takes another path is entered below instead
-        ent = np.empty(14 * _BATCH)
-        ray = np.empty(6 * _BATCH)
-        _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent)
-        hit = np.full(_BATCH, -1.0)  # the hits' distances (≥ 0)
+        if _BATCHED:
+            ent = np.empty(14 * _BATCH)
+            ray = np.empty(6 * _BATCH)
+            _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent)
+            hit = np.full(_BATCH, -1.0)  # the hits' distances (≥ 0)
         for k in range(nr):
             r = r0 + k
+            if _BATCHED:
+                pass  # _positions_batch writes the positions
+            elif positions:
+                out_lat[r] = 0.0
+                out_lon[r] = 0.0
+                out_h[r] = 0.0
             out_t[r] = 0.0
             if in_status[r] != _OK:
                 out_status[r] = in_status[r]
@@ -589,7 +602,10 @@ def first_hit_kernel(
             # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
             # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
             seg = _SEG_M
-            if ent[13 * _BATCH + k] != 0.0:  # entered by _enter_batch
+            entered = False
+            if _BATCHED:
+                entered = ent[13 * _BATCH + k] != 0.0
+            if entered:  # by _enter_batch
                 t_top = ent[k]
                 ci = (
                     ent[_BATCH + k],
@@ -742,7 +758,15 @@ def first_hit_kernel(
                     break
                 if xh >= 0.0:
                     th = ta + xh * seg
-                    hit[k] = th
+                    if _BATCHED:
+                        hit[k] = th
+                    elif positions:
+                        px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
+                        sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
+                        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
+                        out_lat[r] = geo[8] + _atan2_near(ny, nx)
+                        out_lon[r] = _wrap_pi(geo[9] + _atan2_near(ey, ex))
+                        out_h[r] = hh
                     out_t[r] = th
                     status = _OK
                     break
@@ -753,5 +777,6 @@ def first_hit_kernel(
             if status == _NO_INTERSECTION and outside_seen:
                 status = _OUTSIDE_DEM
             out_status[r] = status
-        if positions:
-            _positions_batch(ray, hit, r0, nr, geo, ent, out_lat, out_lon, out_h)
+        if _BATCHED:
+            if positions:
+                _positions_batch(ray, hit, r0, nr, geo, ent, out_lat, out_lon, out_h)
