@@ -515,12 +515,13 @@ def test_compiled_slopes_are_the_numpy_slopes_bit_for_bit(rugged, monkeypatch):
     np.testing.assert_array_equal(got[0], dem_slope(rugged, *inside))
 
 
-def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged):
+def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypatch):
     """The first-hit kernel enters its rays, and converts their hits to latitude, longitude and height, a batch at a
     time in loops without branches (vectorised); a ray whose entry or conversion takes another path (its origin
     inside the height envelope, a hit too far from the DEM's centre for the arctangent series) is done by the
     one-ray code.  Checked: the batch's values are the one-ray code's bit for bit, both paths are taken, and a
-    ray's results do not depend on the rays it shares a batch with (the rays shuffled)."""
+    ray's results do not depend on the rays it shares a batch with (the rays shuffled) and are the serial build's
+    (which marches one ray at a time)."""
     from boresight.terrain._first_hit_kernel import (
         _BATCH,
         _SEG_M,
@@ -596,13 +597,18 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged):
             assert tuple(out[:, k]) == one, (k, tuple(out[:, k]), one)
         assert (fallback > 5) if dem is wide else fallback == 0, fallback
 
-    # a ray's results whatever batch it is in: the frame's rays and their shuffle
-    sensor_rays = rays_towards(rng, rugged, 2000, tilt_deg=(60.0, 88.0), alt=(1500.0, 10_000.0))
-    in_status = np.zeros(2000, np.int8)
+    # a ray's results whatever batch it is in (the rays shuffled), and those of the serial build, one ray at a time
+    from boresight import _numba
+
+    n = _numba.PARALLEL_MIN_ROWS + 500
+    o, d = rays_towards(rng, rugged, n, tilt_deg=(60.0, 88.0), alt=(1500.0, 10_000.0))
+    in_status = np.zeros(n, np.int8)
     in_status[::37] = st.INVALID_INPUT
-    perm = rng.permutation(2000)
-    a = intersect_dem(*sensor_rays, rugged, in_status=in_status)
-    b = intersect_dem(sensor_rays[0][perm], sensor_rays[1][perm], rugged, in_status=in_status[perm])
+    perm = rng.permutation(n)
+    a = intersect_dem(o, d, rugged, in_status=in_status)
+    b = intersect_dem(o[perm], d[perm], rugged, in_status=in_status[perm])
+    monkeypatch.setattr(_numba, "PARALLEL_MIN_ROWS", 10**9)
+    c = intersect_dem(o, d, rugged, in_status=in_status)
     assert len(set(np.unique(a.status))) >= 3
-    for x, y in zip(a, b):
-        assert np.array_equal(x[perm], y)
+    for x, y, z in zip(a, b, c):
+        assert np.array_equal(x[perm], y) and np.array_equal(x, z)
