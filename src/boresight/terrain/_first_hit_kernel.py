@@ -20,6 +20,10 @@ Per ray:
    h − surface is the crossing (exact to the ray's curvature over one cell, < 1e-4 mm).  No crossing
    is missed, however thin (a ridge clipped by a grazing ray, a sub-millimetre crease).
 
+The threaded build takes its rays 64 at a time: steps 1–2 for the whole batch, and the hits' geodetic coordinates,
+in loops without a branch that LLVM vectorises (:func:`_enter_batch`, :func:`_positions_batch`; the one-ray code
+for a ray whose path differs), the same bits as the serial build, which marches one ray at a time.
+
 Measured on the benchmark frame (benchmarks/bench_dem.py; docs/terrain.md): per ray ≈ 2.7 partial
 advances, 2.1 whole-block skips, 2.2 failed block tests and 1.5 cell walks (speed: docs/performance.md).  Tested against the brute-force march + bisection of
 :func:`boresight.terrain.first_hit.first_hit_bruteforce` (tests/test_dem.py::
