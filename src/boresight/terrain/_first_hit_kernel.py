@@ -421,6 +421,20 @@ def _cells(g, cmax, ci, cj, ch, x0, x1, row0, col0, n, m):
             uj += duj
 
 
+@inline
+def _node_series(ox, oy, oz, dx, dy, dz, t, geo):
+    """:func:`_node` of the ray point at distance *t* without a branch, both angles by the series, and whether
+    they are both in its range (where :func:`_node` takes them so too: the same bits); a flat tuple (LLVM does
+    not vectorise a loop that unpacks nested ones)."""
+    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+    ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
+    n = _node_from(
+        px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo, _atan_series(ny / nx), _atan_series(ey / ex)
+    )
+    return n[0], n[1], n[2], n[3], n[4], n[5], _series_range(ny, nx) & _series_range(ey, ex)
+
+
 @kernel
 def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
     """Where rays r0 … r0 + nr − 1 (nr ≤ _BATCH) enter the envelope from above, and their first cubics: the
@@ -441,46 +455,13 @@ def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
         dx, dy, dz = ray[3 * _BATCH + k], ray[4 * _BATCH + k], ray[5 * _BATCH + k]
         above = (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0
         t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
-        px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
-        sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
-        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
-        ok = above & (s_top == _OK) & _series_range(ny, nx) & _series_range(ey, ex)
-        n0 = _node_from(
-            px,
-            py,
-            pz,
-            sphi,
-            cphi,
-            h,
-            p,
-            dx,
-            dy,
-            dz,
-            geo,
-            _atan_series(ny / nx),
-            _atan_series(ey / ex),
+        r0_, c0_, h0_, dr0, dc0, dh0, ok0 = _node_series(ox, oy, oz, dx, dy, dz, t_top, geo)
+        r1_, c1_, h1_, dr1, dc1, dh1, ok1 = _node_series(
+            ox, oy, oz, dx, dy, dz, t_top + _SEG_M, geo
         )
-        # _fit_from's
-        tb = t_top + _SEG_M
-        px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
-        sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
-        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
-        ok = ok & _series_range(ny, nx) & _series_range(ey, ex)
-        n1 = _node_from(
-            px,
-            py,
-            pz,
-            sphi,
-            cphi,
-            h,
-            p,
-            dx,
-            dy,
-            dz,
-            geo,
-            _atan_series(ny / nx),
-            _atan_series(ey / ex),
-        )
+        ok = above & (s_top == _OK) & ok0 & ok1
+        n0 = (r0_, c0_, h0_, dr0, dc0, dh0)
+        n1 = (r1_, c1_, h1_, dr1, dc1, dh1)
         ci, cj, ch = _cubics(n0, n1, _SEG_M)
         ent[k] = t_top
         ent[_BATCH + k], ent[2 * _BATCH + k], ent[3 * _BATCH + k], ent[4 * _BATCH + k] = ci
