@@ -679,3 +679,45 @@ def test_sines_and_cosines_from_a_nearby_angle_are_the_c_librarys_to_an_ulp():
     wrapped = ref + rng.choice([-2.0, 2.0], ref.size) * np.pi + rng.uniform(-_NEAR, _NEAR, ref.size)
     (s, c), (s0, c0) = both(wrapped, ref), libm(wrapped)
     assert np.array_equal(s, s0) and np.array_equal(c, c0)
+
+
+def test_the_threaded_projection_in_batches_is_the_serial_one_bit_for_bit(monkeypatch):
+    """The threaded ``project_kernel`` projects its points 64 at a time in loops without a branch (vectorised) and
+    hands a point whose path differs to the one-point code: the orthos' image positions, statuses and data are the
+    serial build's (one point at a time) to the bit, on a 1024² grid with every status — visible, occluded,
+    outside the image, beyond the range, no terrain (voids) — and ground points far enough from their block's
+    first that their sines take the C library's path."""
+    from boresight import _numba
+
+    dem = hill_dem(peak_m=900.0)
+    h = dem.h.copy()
+    h[100:140, 300:360] = np.nan
+    dem = dem_from_array(h, 34.0, 108.0, 0.001, 0.001, datum="ellipsoid", name="holed hill")
+    frame = aim(34.15, 108.1, 10_000.0, 34.2, 108.47, 300.0)  # over the hill's crest
+    from affine import Affine
+
+    def around(res_m):  # a 1024² grid centred on the footprint's
+        g = default_grid(SENSOR, frame, dem=dem, resolution_m=res_m)
+        t = g.transform
+        x, y = t.c + t.a * g.width / 2, t.f + t.e * g.height / 2
+        return OrthoGrid(g.crs, Affine(t.a, 0, x - 512 * t.a, 0, t.e, y - 512 * t.e), 1024, 1024)
+
+    fine, wide = around(1.0), around(30.0)
+    lat, lon, *_ = block_ground(wide, to_wgs84(wide.crs), dem, None, 0, 0, 1024, 1024)
+    assert np.max(np.abs(lat - lat[0])) > 2e-3 and np.max(np.abs(lon - lon[0])) > 2e-3
+
+    def run():
+        out = []
+        for grid in (fine, wide):
+            for b in ortho_blocks(SENSOR, frame, uv_image(), grid, dem=dem, refraction=bs.STANDARD,
+                                  max_range_m=37_000.0):  # fmt: skip
+                out += [b.status, b.u, b.v, b.data]
+        return out
+
+    threaded = run()
+    statuses = set(np.unique(np.concatenate([s.ravel() for s in threaded[::4]])))
+    assert {1, 2, 3, 4, 5} <= statuses, statuses
+    monkeypatch.setattr(_numba, "PARALLEL_MIN_ROWS", 10**9)
+    serial = run()
+    for a, b in zip(threaded, serial):
+        assert np.array_equal(a, b, equal_nan=True)

@@ -17,9 +17,10 @@ from __future__ import annotations
 import math
 
 import numba as nb
+import numpy as np
 
 from boresight._formulas_nb import brown_conrady, ecef_xyz, prime_vertical_radius, quadratic_roots
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import inline, kernel, parallel_kernel
 from boresight.geodesy.ellipsoid import A, B
 
 #: status codes of the ortho status band (docs/ortho.md)
@@ -77,13 +78,21 @@ def _sin_cos_near(x, ref, sin_ref, cos_ref):
     """(sin x, cos x) from those of a nearby *ref*: sin and cos of d = x − ref by their series (to d⁵ and d⁶:
     the first term left out is below 1e-22 where |d| ≤ 2e-3), then the angle sum — within an ulp of 1 of the C
     library's (tests/test_ortho.py), in a fraction of its time.  The C library's beyond |d| = 2e-3."""
-    d = x - ref
-    if abs(d) > _NEAR:
+    if abs(x - ref) > _NEAR:
         return math.sin(x), math.cos(x)
+    sn, cs, _ = _sin_cos_series(x, ref, sin_ref, cos_ref)
+    return sn, cs
+
+
+@inline
+def _sin_cos_series(x, ref, sin_ref, cos_ref):
+    """:func:`_sin_cos_near`'s series without a branch: (sin x, cos x, whether |x − ref| ≤ 2e-3, where they are
+    its values)."""
+    d = x - ref
     d2 = d * d
     sd = d - d * d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0))
     cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-    return sin_ref * cd + cos_ref * sd, cos_ref * cd - sin_ref * sd
+    return sin_ref * cd + cos_ref * sd, cos_ref * cd - sin_ref * sd, abs(d) <= _NEAR
 
 
 @inline
@@ -119,7 +128,128 @@ def _table_dev(table, grid, c2, h, cn):
     return (1.0 - ta) * low + ta * high
 
 
-@parallel_kernel
+#: points projected together by the threaded build (_project_batch), and its scratch rows
+_PB = 64
+_PS = 20
+
+
+@kernel
+def _project_batch(lat, lon, h, ground_ok, r0, nr, centre, rt, fa, intr, dist, width, height, max_range, table,
+                   table_grid, refract, ref, scr):  # fmt: skip
+    """:func:`project_kernel`'s points r0 … r0 + nr − 1 (nr ≤ _PB) in loops without a branch (vectorised; the
+    table's lookups, a gather, in a loop of their own): its operations in its order, so that its bits.  ``scr``
+    (_PS·_PB) rows: 0–2 the chord, 3 the range, 4 u, 5 v, 6 the status, 7 1 where these are final — 0 where the
+    point takes a path this does not follow (the sines of a point far from the block's first, a table miss or a
+    deviation not finite or not small, a chord without a tilt) and :func:`project_kernel` projects it itself."""
+    P = _PB
+    k1, k2, k3, p1, p2 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    fu, fv, cu, cv, h_cam = intr[0], intr[1], intr[2], intr[3], intr[4]
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    lat0, lon0, sin_lat0, cos_lat0, sin_lon0, cos_lon0 = (
+        ref[0],
+        ref[1],
+        ref[2],
+        ref[3],
+        ref[4],
+        ref[5],
+    )
+    for k in range(P):
+        i = r0 + min(k, nr - 1)
+        hi = h[i]
+        sl, cl, near_lat = _sin_cos_series(lat[i], lat0, sin_lat0, cos_lat0)
+        so, co, near_lon = _sin_cos_series(lon[i], lon0, sin_lon0, cos_lon0)
+        x, y, z = ecef_xyz(prime_vertical_radius(sl), sl, cl, so, co, hi)
+        rx = x - cx
+        ry = y - cy
+        rz = z - cz
+        rng = math.sqrt(rx * rx + ry * ry + rz * rz)
+        dx = rx / rng
+        dy = ry / rng
+        dz = rz / rng
+        ia = 1.0 / (_A + hi)
+        ib = 1.0 / (_B + hi)
+        ox, oy, oz = cx * ia, cy * ia, cz * ib
+        sx, sy, sz = rx * ia, ry * ia, rz * ib
+        disc, t1, t2 = quadratic_roots(
+            sx * sx + sy * sy + sz * sz,
+            ox * sx + oy * sy + oz * sz,
+            ox * ox + oy * oy + oz * oz - 1.0,
+        )
+        margin = 1.0 / max(rng, 1.0)
+        t_near = min(t1, t2)
+        t_far = max(t1, t2)
+        dips = (disc >= 0.0) & (t_near > 0.0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
+        d_comp = dx * fa[0, 0] + dy * fa[0, 1] + dz * fa[0, 2]
+        north = dx * fa[1, 0] + dy * fa[1, 1] + dz * fa[1, 2]
+        east = dx * fa[2, 0] + dy * fa[2, 1] + dz * fa[2, 2]
+        hz = north * north + east * east
+        c2 = (north * north - east * east) / hz if hz > 0.0 else 1.0
+        scr[k] = dx
+        scr[P + k] = dy
+        scr[2 * P + k] = dz
+        scr[3 * P + k] = rng
+        scr[8 * P + k] = c2
+        scr[9 * P + k] = d_comp
+        scr[10 * P + k] = hi
+        scr[11 * P + k] = 1.0 if ground_ok[i] else 0.0
+        scr[12 * P + k] = 1.0 if near_lat & near_lon else 0.0
+        scr[13 * P + k] = 1.0 if rng > max_range else 0.0
+        scr[14 * P + k] = 1.0 if dips else 0.0
+        scr[15 * P + k] = 1.0 if refract & (d_comp > 0.0) & (h_cam > hi) else 0.0
+    for k in range(P):  # the table's lookups
+        scr[16 * P + k] = (
+            _table_dev(table, table_grid, scr[8 * P + k], scr[10 * P + k], scr[9 * P + k])
+            if scr[15 * P + k] != 0.0
+            else 0.0
+        )
+    for k in range(P):
+        dx, dy, dz = scr[k], scr[P + k], scr[2 * P + k]
+        d_comp = scr[9 * P + k]
+        tilt = scr[15 * P + k] != 0.0
+        dev = scr[16 * P + k]
+        px = fa[0, 0] - d_comp * dx
+        py = fa[0, 1] - d_comp * dy
+        pz = fa[0, 2] - d_comp * dz
+        pn = math.sqrt(px * px + py * py + pz * pz)
+        sd, cd, small = _sin_cos_series(dev, 0.0, 0.0, 1.0)
+        turn = tilt & (pn > 1e-12)
+        ax = cd * dx - sd * px / pn if turn else dx
+        ay = cd * dy - sd * py / pn if turn else dy
+        az_ = cd * dz - sd * pz / pn if turn else dz
+        zd = rt[2, 0] * ax + rt[2, 1] * ay + rt[2, 2] * az_
+        xd = (rt[0, 0] * ax + rt[0, 1] * ay + rt[0, 2] * az_) / zd
+        yd = (rt[1, 0] * ax + rt[1, 1] * ay + rt[1, 2] * az_) / zd
+        xm, ym, _, _ = brown_conrady(xd, yd, k1, k2, k3, p1, p2)
+        u = cu + fu * xm
+        v = cv + fv * ym
+        ground = scr[11 * P + k] != 0.0
+        beyond = (scr[13 * P + k] != 0.0) | (scr[14 * P + k] != 0.0)
+        behind = not zd > 0.0
+        off = (u < -0.5) | (u > width - 0.5) | (v < -0.5) | (v > height - 0.5)
+        if not ground:
+            status = ORTHO_NO_TERRAIN
+        elif beyond:
+            status = ORTHO_BEYOND_RANGE
+        elif behind | off:
+            status = ORTHO_OUTSIDE_IMAGE
+        else:
+            status = ORTHO_VISIBLE
+        projected = ground & (not beyond)
+        # final unless the point's path differs: its sines far from the block's first; where it is projected, a
+        # table miss, a deviation not finite or not small, or no tilt to turn about
+        plain = (not tilt) | ((dev != _MISS) & (abs(dev) < math.inf) & small & (pn > 1e-12))
+        final = (not ground) | ((scr[12 * P + k] != 0.0) & ((not projected) | plain))
+        scr[4 * P + k] = u if projected & (not behind) else math.nan
+        scr[5 * P + k] = v if projected & (not behind) else math.nan
+        scr[6 * P + k] = status
+        scr[7 * P + k] = 1.0 if final else 0.0
+
+
+#: the threaded build projects its points a batch at a time (_project_batch); the serial build one at a time
+_BATCHED = True
+
+
+@parallel_kernel(serial_globals={"_BATCHED": False})
 def project_kernel(
     lat,
     lon,
@@ -158,89 +288,116 @@ def project_kernel(
     lon0 = lon[0] if lat.shape[0] else 0.0
     sin_lat0, cos_lat0 = math.sin(lat0), math.cos(lat0)
     sin_lon0, cos_lon0 = math.sin(lon0), math.cos(lon0)
-    for i in nb.prange(lat.shape[0]):
-        out_u[i] = math.nan
-        out_v[i] = math.nan
-        out_range[i] = math.nan
-        out_chord[i, 0] = 0.0
-        out_chord[i, 1] = 0.0
-        out_chord[i, 2] = 1.0
-        if not ground_ok[i]:
-            out_status[i] = ORTHO_NO_TERRAIN
-            continue
-        sl, cl = _sin_cos_near(lat[i], lat0, sin_lat0, cos_lat0)
-        so, co = _sin_cos_near(lon[i], lon0, sin_lon0, cos_lon0)
-        x, y, z = ecef_xyz(prime_vertical_radius(sl), sl, cl, so, co, h[i])
-        rx = x - cx
-        ry = y - cy
-        rz = z - cz
-        rng = math.sqrt(rx * rx + ry * ry + rz * rz)
-        out_range[i] = rng
-        dx = rx / rng
-        dy = ry / rng
-        dz = rz / rng
-        out_chord[i, 0] = dx
-        out_chord[i, 1] = dy
-        out_chord[i, 2] = dz
-        if rng > max_range:
-            out_status[i] = ORTHO_BEYOND_RANGE
-            continue
-        # the chord must not dip below the surface of the point's height before reaching it
-        ia = 1.0 / (_A + h[i])
-        ib = 1.0 / (_B + h[i])
-        ox, oy, oz = cx * ia, cy * ia, cz * ib
-        sx, sy, sz = rx * ia, ry * ia, rz * ib
-        disc, t1, t2 = quadratic_roots(
-            sx * sx + sy * sy + sz * sz,
-            ox * sx + oy * sy + oz * sz,
-            ox * ox + oy * oy + oz * oz - 1.0,
-        )
-        margin = 1.0 / max(rng, 1.0)
-        if disc >= 0.0:
-            t_near = min(t1, t2)
-            t_far = max(t1, t2)
-            if t_near > 0.0 and t_near < 1.0 - margin and t_far > 1.0 - margin:
+    ref = np.array([lat0, lon0, sin_lat0, cos_lat0, sin_lon0, cos_lon0])
+    n_pts = lat.shape[0]
+    for b in nb.prange((n_pts + _PB - 1) // _PB):
+        r0 = b * _PB
+        nr = min(_PB, n_pts - r0)
+        if _BATCHED:
+            scr = np.empty(_PS * _PB)
+            _project_batch(lat, lon, h, ground_ok, r0, nr, centre, rt, frame_axes, intr, dist, width, height,
+                       max_range, table, table_grid, refract, ref, scr)  # fmt: skip
+        for k in range(nr):
+            i = r0 + k
+            if _BATCHED:
+                if scr[7 * _PB + k] != 0.0:
+                    st = int(scr[6 * _PB + k])
+                    out_status[i] = st
+                    out_u[i] = scr[4 * _PB + k]
+                    out_v[i] = scr[5 * _PB + k]
+                    if st == ORTHO_NO_TERRAIN:
+                        out_range[i] = math.nan
+                        out_chord[i, 0] = 0.0
+                        out_chord[i, 1] = 0.0
+                        out_chord[i, 2] = 1.0
+                    else:
+                        out_range[i] = scr[3 * _PB + k]
+                        out_chord[i, 0] = scr[k]
+                        out_chord[i, 1] = scr[_PB + k]
+                        out_chord[i, 2] = scr[2 * _PB + k]
+                    continue
+            out_u[i] = math.nan
+            out_v[i] = math.nan
+            out_range[i] = math.nan
+            out_chord[i, 0] = 0.0
+            out_chord[i, 1] = 0.0
+            out_chord[i, 2] = 1.0
+            if not ground_ok[i]:
+                out_status[i] = ORTHO_NO_TERRAIN
+                continue
+            sl, cl = _sin_cos_near(lat[i], lat0, sin_lat0, cos_lat0)
+            so, co = _sin_cos_near(lon[i], lon0, sin_lon0, cos_lon0)
+            x, y, z = ecef_xyz(prime_vertical_radius(sl), sl, cl, so, co, h[i])
+            rx = x - cx
+            ry = y - cy
+            rz = z - cz
+            rng = math.sqrt(rx * rx + ry * ry + rz * rz)
+            out_range[i] = rng
+            dx = rx / rng
+            dy = ry / rng
+            dz = rz / rng
+            out_chord[i, 0] = dx
+            out_chord[i, 1] = dy
+            out_chord[i, 2] = dz
+            if rng > max_range:
                 out_status[i] = ORTHO_BEYOND_RANGE
                 continue
-        ax, ay, az_ = dx, dy, dz
-        if refract:
-            d_comp = dx * frame_axes[0, 0] + dy * frame_axes[0, 1] + dz * frame_axes[0, 2]
-            if d_comp > 0.0 and h_cam > h[i]:
-                north = dx * frame_axes[1, 0] + dy * frame_axes[1, 1] + dz * frame_axes[1, 2]
-                east = dx * frame_axes[2, 0] + dy * frame_axes[2, 1] + dz * frame_axes[2, 2]
-                hz = north * north + east * east
-                c2 = (north * north - east * east) / hz if hz > 0.0 else 1.0
-                dev = _table_dev(table, table_grid, c2, h[i], d_comp)
-                if dev == _MISS:
-                    out_status[i] = TABLE_MISS
-                    continue
-                if not math.isfinite(dev):
+            # the chord must not dip below the surface of the point's height before reaching it
+            ia = 1.0 / (_A + h[i])
+            ib = 1.0 / (_B + h[i])
+            ox, oy, oz = cx * ia, cy * ia, cz * ib
+            sx, sy, sz = rx * ia, ry * ia, rz * ib
+            disc, t1, t2 = quadratic_roots(
+                sx * sx + sy * sy + sz * sz,
+                ox * sx + oy * sy + oz * sz,
+                ox * ox + oy * oy + oz * oz - 1.0,
+            )
+            margin = 1.0 / max(rng, 1.0)
+            if disc >= 0.0:
+                t_near = min(t1, t2)
+                t_far = max(t1, t2)
+                if t_near > 0.0 and t_near < 1.0 - margin and t_far > 1.0 - margin:
                     out_status[i] = ORTHO_BEYOND_RANGE
                     continue
-                px = frame_axes[0, 0] - d_comp * dx
-                py = frame_axes[0, 1] - d_comp * dy
-                pz = frame_axes[0, 2] - d_comp * dz
-                pn = math.sqrt(px * px + py * py + pz * pz)
-                if pn > 1e-12:
-                    sd, cd = _sin_cos_near(dev, 0.0, 0.0, 1.0)
-                    ax = cd * dx - sd * px / pn
-                    ay = cd * dy - sd * py / pn
-                    az_ = cd * dz - sd * pz / pn
-        zd = rt[2, 0] * ax + rt[2, 1] * ay + rt[2, 2] * az_
-        if not zd > 0.0:
-            out_status[i] = ORTHO_OUTSIDE_IMAGE
-            continue
-        xd = (rt[0, 0] * ax + rt[0, 1] * ay + rt[0, 2] * az_) / zd
-        yd = (rt[1, 0] * ax + rt[1, 1] * ay + rt[1, 2] * az_) / zd
-        xm, ym, _, _ = brown_conrady(xd, yd, k1, k2, k3, p1, p2)
-        u = cu + fu * xm
-        v = cv + fv * ym
-        out_u[i] = u
-        out_v[i] = v
-        if u < -0.5 or u > width - 0.5 or v < -0.5 or v > height - 0.5:
-            out_status[i] = ORTHO_OUTSIDE_IMAGE
-        else:
-            out_status[i] = ORTHO_VISIBLE
+            ax, ay, az_ = dx, dy, dz
+            if refract:
+                d_comp = dx * frame_axes[0, 0] + dy * frame_axes[0, 1] + dz * frame_axes[0, 2]
+                if d_comp > 0.0 and h_cam > h[i]:
+                    north = dx * frame_axes[1, 0] + dy * frame_axes[1, 1] + dz * frame_axes[1, 2]
+                    east = dx * frame_axes[2, 0] + dy * frame_axes[2, 1] + dz * frame_axes[2, 2]
+                    hz = north * north + east * east
+                    c2 = (north * north - east * east) / hz if hz > 0.0 else 1.0
+                    dev = _table_dev(table, table_grid, c2, h[i], d_comp)
+                    if dev == _MISS:
+                        out_status[i] = TABLE_MISS
+                        continue
+                    if not math.isfinite(dev):
+                        out_status[i] = ORTHO_BEYOND_RANGE
+                        continue
+                    px = frame_axes[0, 0] - d_comp * dx
+                    py = frame_axes[0, 1] - d_comp * dy
+                    pz = frame_axes[0, 2] - d_comp * dz
+                    pn = math.sqrt(px * px + py * py + pz * pz)
+                    if pn > 1e-12:
+                        sd, cd = _sin_cos_near(dev, 0.0, 0.0, 1.0)
+                        ax = cd * dx - sd * px / pn
+                        ay = cd * dy - sd * py / pn
+                        az_ = cd * dz - sd * pz / pn
+            zd = rt[2, 0] * ax + rt[2, 1] * ay + rt[2, 2] * az_
+            if not zd > 0.0:
+                out_status[i] = ORTHO_OUTSIDE_IMAGE
+                continue
+            xd = (rt[0, 0] * ax + rt[0, 1] * ay + rt[0, 2] * az_) / zd
+            yd = (rt[1, 0] * ax + rt[1, 1] * ay + rt[1, 2] * az_) / zd
+            xm, ym, _, _ = brown_conrady(xd, yd, k1, k2, k3, p1, p2)
+            u = cu + fu * xm
+            v = cv + fv * ym
+            out_u[i] = u
+            out_v[i] = v
+            if u < -0.5 or u > width - 0.5 or v < -0.5 or v > height - 0.5:
+                out_status[i] = ORTHO_OUTSIDE_IMAGE
+            else:
+                out_status[i] = ORTHO_VISIBLE
 
 
 @inline
