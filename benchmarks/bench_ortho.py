@@ -362,9 +362,19 @@ def main():
         write_dem_on_grid(dem_path, grid, grid_dem)
         write_image(image, img_path)
         try:
-            t_o = run_orthority(
-                sensor, frame, img_path, grid_dem, grid.resolution[0], os.path.join(tmp, "o.tif")
-            )
+            # best of 3, as boresight's figure is: a single run of it varied 1.0–1.8 s on this machine
+            t_os = [
+                run_orthority(
+                    sensor,
+                    frame,
+                    img_path,
+                    grid_dem,
+                    grid.resolution[0],
+                    os.path.join(tmp, "o.tif"),
+                )
+                for _ in range(3)
+            ]
+            t_o = min(t_os)
             t_op = run_orthority(
                 sensor,
                 frame,
@@ -380,7 +390,7 @@ def main():
                 n_o = src.width * src.height
                 print(
                     f"Orthority 0.7 (no occlusion, no refraction, flat Earth in UTM), the DEM cut to the grid: "
-                    f"{t_o:.2f} s for {src.width}×{src.height} px at {src.res[0]:.3g} m, {n_o / t_o / 1e6:.2f} M px/s"
+                    f"best {t_o:.2f} s of 3 ({', '.join(f'{x:.2f}' for x in t_os)}) for {src.width}×{src.height} px at {src.res[0]:.3g} m, {n_o / t_o / 1e6:.2f} M px/s"
                 )
             print(
                 f"  Orthority writing a COG with overviews (driver='cog'): {t_op:.2f} s, {n_o / t_op / 1e6:.2f} M px/s"
