@@ -128,6 +128,25 @@ def _table_dev(table, grid, c2, h, cn):
     return (1.0 - ta) * low + ta * high
 
 
+@inline
+def _dips(cx, cy, cz, rx, ry, rz, rng, h):
+    """Whether the chord from the centre c to the point c + r (*rng* long, at height *h*) dips below the surface of
+    the point's height before reaching it (the scaled ellipsoid's roots; without a branch)."""
+    ia = 1.0 / (_A + h)
+    ib = 1.0 / (_B + h)
+    ox, oy, oz = cx * ia, cy * ia, cz * ib
+    sx, sy, sz = rx * ia, ry * ia, rz * ib
+    disc, t1, t2 = quadratic_roots(
+        sx * sx + sy * sy + sz * sz,
+        ox * sx + oy * sy + oz * sz,
+        ox * ox + oy * oy + oz * oz - 1.0,
+    )
+    margin = 1.0 / max(rng, 1.0)
+    t_near = min(t1, t2)
+    t_far = max(t1, t2)
+    return (disc >= 0.0) & (t_near > 0.0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
+
+
 #: points projected together by the threaded build (_project_batch), and its scratch rows
 _PB = 64
 _PS = 20
@@ -166,19 +185,7 @@ def _project_batch(lat, lon, h, ground_ok, r0, nr, centre, rt, fa, intr, dist, w
         dx = rx / rng
         dy = ry / rng
         dz = rz / rng
-        ia = 1.0 / (_A + hi)
-        ib = 1.0 / (_B + hi)
-        ox, oy, oz = cx * ia, cy * ia, cz * ib
-        sx, sy, sz = rx * ia, ry * ia, rz * ib
-        disc, t1, t2 = quadratic_roots(
-            sx * sx + sy * sy + sz * sz,
-            ox * sx + oy * sy + oz * sz,
-            ox * ox + oy * oy + oz * oz - 1.0,
-        )
-        margin = 1.0 / max(rng, 1.0)
-        t_near = min(t1, t2)
-        t_far = max(t1, t2)
-        dips = (disc >= 0.0) & (t_near > 0.0) & (t_near < 1.0 - margin) & (t_far > 1.0 - margin)
+        dips = _dips(cx, cy, cz, rx, ry, rz, rng, hi)
         d_comp = dx * fa[0, 0] + dy * fa[0, 1] + dz * fa[0, 2]
         north = dx * fa[1, 0] + dy * fa[1, 1] + dz * fa[1, 2]
         east = dx * fa[2, 0] + dy * fa[2, 1] + dz * fa[2, 2]
@@ -342,23 +349,9 @@ def project_kernel(
             if rng > max_range:
                 out_status[i] = ORTHO_BEYOND_RANGE
                 continue
-            # the chord must not dip below the surface of the point's height before reaching it
-            ia = 1.0 / (_A + h[i])
-            ib = 1.0 / (_B + h[i])
-            ox, oy, oz = cx * ia, cy * ia, cz * ib
-            sx, sy, sz = rx * ia, ry * ia, rz * ib
-            disc, t1, t2 = quadratic_roots(
-                sx * sx + sy * sy + sz * sz,
-                ox * sx + oy * sy + oz * sz,
-                ox * ox + oy * oy + oz * oz - 1.0,
-            )
-            margin = 1.0 / max(rng, 1.0)
-            if disc >= 0.0:
-                t_near = min(t1, t2)
-                t_far = max(t1, t2)
-                if t_near > 0.0 and t_near < 1.0 - margin and t_far > 1.0 - margin:
-                    out_status[i] = ORTHO_BEYOND_RANGE
-                    continue
+            if _dips(cx, cy, cz, rx, ry, rz, rng, h[i]):
+                out_status[i] = ORTHO_BEYOND_RANGE
+                continue
             ax, ay, az_ = dx, dy, dz
             if refract:
                 d_comp = dx * frame_axes[0, 0] + dy * frame_axes[0, 1] + dz * frame_axes[0, 2]
