@@ -550,7 +550,9 @@ def first_hit_kernel(
 
     ``cmax``, ``pyr``, ``offs``, ``rows``, ``cols``, ``blks``: :func:`build_pyramid`; ``geo``:
     :func:`grid_constants`.  ``out_lat``, ``out_lon`` and ``out_h`` of length 0: the hits' distances and
-    statuses only (the same), their geodetic coordinates not computed (an occlusion test's march).
+    statuses only (the same), their geodetic coordinates not computed (an occlusion test's march).  The threaded
+    build enters its rays and converts their hits a batch at a time (:func:`_enter_batch`,
+    :func:`_positions_batch`); the serial build (``_BATCHED`` False) one ray at a time: the same bits.
     """
     n_rays = origin.shape[0]
     positions = out_lat.shape[0] > 0
