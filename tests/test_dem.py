@@ -521,7 +521,7 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
     inside the height envelope, a hit too far from the DEM's centre for the arctangent series) is done by the
     one-ray code.  Checked: the batch's values are the one-ray code's bit for bit, both paths are taken, and a
     ray's results do not depend on the rays it shares a batch with (the rays shuffled) and are the serial build's
-    (which marches one ray at a time)."""
+    (which marches one ray at a time) — also across the antimeridian, and on a grid 298° wide."""
     from boresight.terrain._first_hit_kernel import (
         _BATCH,
         _SEG_M,
@@ -563,13 +563,18 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
         0.5 * o.shape[0] < batched < o.shape[0]
     )  # both paths: origins above and inside the envelope
 
-    # the conversion of hits: on the DEM, and over a grid 60° wide, where the series is out of range off its centre
+    # the conversion of hits: on the DEM, across the antimeridian, and over grids 60° and 298° wide (across it
+    # too), where the series is out of range off their centres: (DEM, its span in latitude and longitude, °)
     wide = dem_from_array(rng.normal(0.0, 300.0, (121, 241)), -30.0, 0.0, 0.5, 0.25)
-    for dem in (rugged, wide):
+    across = dem_from_array(rng.normal(0.0, 300.0, (41, 41)), -16.0, 179.9, 0.005, 0.005)
+    widest = dem_from_array(rng.normal(0.0, 300.0, (40, 200)), 10.0, 60.0, 0.05, 1.5)
+    cases = ((rugged, 0.2, 0.2, False), (across, 0.2, 0.2, False), (wide, 30.0, 60.0, True),
+             (widest, 1.9, 298.0, True))  # fmt: skip
+    for dem, span_lat, span_lon, far in cases:
         gc = _grid_constants(dem)
         lat_c, lon_c = gc[8], gc[9]
-        lat = lat_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(30.0 if dem is wide else 0.2)
-        lon = lon_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(60.0 if dem is wide else 0.2)
+        lat = lat_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(span_lat)
+        lon = lon_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(span_lon)
         target = geodetic2ecef(lat, lon, rng.uniform(0.0, 2000.0, _BATCH))
         orig = target + rng.normal(0.0, 20_000.0, (_BATCH, 3))
         th = np.linalg.norm(target - orig, axis=1)
@@ -595,7 +600,11 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
                 hh,
             )
             assert tuple(out[:, k]) == one, (k, tuple(out[:, k]), one)
-        assert (fallback > 5) if dem is wide else fallback == 0, fallback
+            assert -np.pi < out[1, k] <= np.pi
+        assert (fallback > 5) if far else fallback == 0, fallback
+        if dem is across:  # both sides of ±180° among the hits
+            lons = out[1][hit >= 0.0]
+            assert np.any(lons > 3.1) and np.any(lons < -3.1)
 
     # a ray's results whatever batch it is in (the rays shuffled), and those of the serial build, one ray at a time
     from boresight import _numba
@@ -607,8 +616,21 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
     perm = rng.permutation(n)
     a = intersect_dem(o, d, rugged, in_status=in_status)
     b = intersect_dem(o[perm], d[perm], rugged, in_status=in_status[perm])
+    h = fractal_dem(
+        lat0_deg=-16.0, lon0_deg=179.8, size_km=40.0, post_m=90.0, relief_m=800.0, seed=2
+    ).h
+    am = dem_from_array(
+        h, -16.0, 179.8, 90.0 / 111_320.0, 90.0 / (111_320.0 * np.cos(np.radians(16.0)))
+    )
+    oa, da = rays_towards(rng, am, n, tilt_deg=(40.0, 80.0), alt=(4000.0, 6000.0))
+    a_am = intersect_dem(oa, da, am)
     monkeypatch.setattr(_numba, "PARALLEL_MIN_ROWS", 10**9)
     c = intersect_dem(o, d, rugged, in_status=in_status)
+    c_am = intersect_dem(oa, da, am)
     assert len(set(np.unique(a.status))) >= 3
     for x, y, z in zip(a, b, c):
         assert np.array_equal(x[perm], y) and np.array_equal(x, z)
+    east = a_am.lon[a_am.status == st.OK]
+    assert np.any(east > 3.1) and np.any(east < -3.1)  # hits on both sides of ±180°
+    for x, z in zip(a_am, c_am):
+        assert np.array_equal(x, z)
