@@ -517,9 +517,9 @@ def test_compiled_slopes_are_the_numpy_slopes_bit_for_bit(rugged, monkeypatch):
 
 def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypatch):
     """The first-hit kernel enters its rays, and converts their hits to latitude, longitude and height, a batch at a
-    time in loops without branches (vectorised); a ray whose entry or conversion takes another path (its origin
-    inside the height envelope, a hit too far from the DEM's centre for the arctangent series) is done by the
-    one-ray code.  Checked: the batch's values are the one-ray code's bit for bit, both paths are taken, and a
+    time in loops without branches (vectorised), whether the ray's origin is above the height envelope or inside
+    it; a ray whose entry or conversion takes another path (no root ahead, a hit too far from the DEM's centre
+    for the arctangent series) is done by the one-ray code.  Checked: the batch's values are the one-ray code's bit for bit, both paths are taken, and a
     ray's results do not depend on the rays it shares a batch with (the rays shuffled) and are the serial build's
     (which marches one ray at a time) — also across the antimeridian, and on a grid 298° wide."""
     from boresight.terrain._first_hit_kernel import (
@@ -540,28 +540,38 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
 
     rng = np.random.default_rng(21)
     o, d = rays_towards(rng, rugged, 3 * _BATCH, tilt_deg=(0.0, 88.0), alt=(100.0, 12_000.0))
+    d[
+        ::7
+    ] *= -1.0  # away from the terrain: above the envelope, no root ahead (the march's own entry)
     h_max = rugged.envelope[1]
     h_top = h_max + max(0.05, 2e-6 * abs(h_max))
     ia2, ib2 = 1.0 / (6378137.0 + h_top) ** 2, 1.0 / (6356752.314245179 + h_top) ** 2
     geo = grid_constants(rugged)
     ray, ent = np.empty(6 * _BATCH), np.empty(14 * _BATCH)
-    batched = 0
+    paths = {"above": 0, "inside": 0, "march": 0}
     for r0 in range(0, o.shape[0], _BATCH):
         _enter_batch(o, d, r0, _BATCH, h_top, ia2, ib2, geo, ray, ent)
         for k in range(_BATCH):
-            if ent[13 * _BATCH + k] == 0.0:
-                continue
-            batched += 1
             r = r0 + k
+            above = np.sum(o[r, :2] ** 2) * ia2 + o[r, 2] ** 2 * ib2 > 1.0
             t_top, s_top = _scaled_root(*o[r], *d[r], h_top)
-            p = o[r] + t_top * d[r]
+            if ent[13 * _BATCH + k] == 0.0:
+                assert above and s_top != st.OK  # the series is in range on this DEM
+                paths["march"] += 1
+                continue
+            paths["above" if above else "inside"] += 1
+            if above:  # the one-ray code's two entries
+                assert s_top == st.OK
+                p = o[r] + t_top * d[r]
+            else:
+                t_top, p = 0.0, o[r]
             n0 = _node(*p, *_geodetic_sc(*p, 1), *d[r], geo)
             cubics = np.ravel(_fit_from(*o[r], *d[r], t_top, _SEG_M, geo, n0))
-            assert s_top == st.OK and ent[k] == t_top
+            assert ent[k] == t_top
             assert np.array_equal(ent[_BATCH + k : 13 * _BATCH : _BATCH], cubics)
-    assert (
-        0.5 * o.shape[0] < batched < o.shape[0]
-    )  # both paths: origins above and inside the envelope
+    assert min(paths.values()) > 0.1 * o.shape[0], (
+        paths
+    )  # origins above and inside the envelope, no root
 
     # the conversion of hits: on the DEM, across the antimeridian, and over grids 60° and 298° wide (across it
     # too), where the series is out of range off their centres: (DEM, its span in latitude and longitude, °)

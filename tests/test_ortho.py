@@ -721,3 +721,102 @@ def test_the_threaded_projection_in_batches_is_the_serial_one_bit_for_bit(monkey
     serial = run()
     for a, b in zip(threaded, serial):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+def _beam_scenes():
+    """(DEM, frame, grid resolution m): rugged terrain seen at 75° and 82° off nadir, across the antimeridian
+    with the camera off the DEM's west edge, and a holed hill (voids on lines of sight)."""
+    from boresight.simulate.terrain import fractal_dem
+
+    rugged = fractal_dem(lat0_deg=34.0, lon0_deg=108.0, size_km=16.0, relief_m=1500.0, seed=5)
+    across = fractal_dem(lat0_deg=-17.0, lon0_deg=179.95, size_km=12.0, relief_m=900.0, seed=9)
+    holed = hill_dem(peak_m=900.0)
+    h = holed.h.copy()
+    h[119:121, 461:464] = np.nan  # ≈ 0.6–0.9 km before the target
+    holed = dem_from_array(h, 34.0, 108.0, 0.001, 0.001, datum="ellipsoid", name="holed hill")
+    at = 34.0 + 8.0 / 111.32, 108.0 + 8.0 / 92.3
+    return (
+        (rugged, aim(at[0] - 0.02, at[1] - 27.0 / 92.3, 7_000.0, *at, 1200.0), 1.0),
+        (rugged, aim(at[0] + 0.05, at[1] + 40.0 / 92.3, 6_000.0, *at, 1200.0), 1.5),
+        (across, aim(-16.95, 179.85, 5_000.0, -16.95, 180.02, 700.0), 1.0),
+        (holed, aim(34.12, 108.2, 8_000.0, 34.12, 108.47, 300.0), 1.0),
+    )
+
+
+def test_beams_give_every_chord_the_status_of_its_march_from_the_centre(monkeypatch):
+    """The occlusion test marches a tile's chords from where their central ray meets the beam's DEM (the
+    highest post within 2 posts, raised by the tiles' spread): every pixel's status is the one the march from
+    the projection centre gives — sampled and exact, on rugged terrain at 75° and 82°, across the antimeridian
+    from off the DEM, and with voids on lines of sight — while most chords start kilometres from the centre."""
+    from affine import Affine
+
+    from boresight.orthorectify import occlusion
+
+    starts = []
+    real = occlusion.beam_starts
+
+    def spy(*args):
+        rays = real(*args)
+        if rays is not None:
+            starts.append(rays[2])
+        return rays
+
+    for dem, frame, res in _beam_scenes():
+        g = default_grid(SENSOR, frame, dem=dem, resolution_m=res)
+        t = g.transform
+        x, y = t.c + t.a * g.width / 2, t.f + t.e * g.height / 2
+        grid = OrthoGrid(g.crs, Affine(t.a, 0, x - 256 * t.a, 0, t.e, y - 256 * t.e), 512, 512)
+        for mode in ("sampled", "exact"):
+            monkeypatch.setattr(occlusion, "beam_starts", spy)
+            starts.clear()
+            beams = ortho(SENSOR, frame, uv_image()[:1], grid=grid, dem=dem, occlusion=mode)
+            s0 = np.concatenate(starts)
+            monkeypatch.setattr(occlusion, "beam_starts", lambda *args: None)
+            centre = ortho(SENSOR, frame, uv_image()[:1], grid=grid, dem=dem, occlusion=mode)
+            assert np.array_equal(beams.status, centre.status), (dem.name, mode)
+            counts = np.bincount(centre.status.ravel(), minlength=6)
+            assert counts[VISIBLE] > 5_000, counts
+            if (
+                "holed" in dem.name
+            ):  # voids on lines of sight: their beams end there, and they march whole
+                assert counts[5] > 100_000 and np.all(s0 == 0.0), counts
+            else:
+                assert counts[OCCLUDED] > 4_000 and np.median(s0) > 15_000.0, (
+                    counts,
+                    np.median(s0),
+                )
+
+
+def test_the_beams_dem_is_above_the_terrain_within_its_budget(rng):
+    """The beam's DEM at a point is at least 1 m above the terrain at any point within the budget of it
+    (horizontally; the budget is also its rise): 200 000 random pairs on rugged terrain, and where a void is
+    within 2 posts the beam's DEM is a void."""
+    from boresight.orthorectify.occlusion import BEAM_POSTS, beam_budget, beam_window
+    from boresight.simulate.terrain import fractal_dem
+
+    dem = fractal_dem(lat0_deg=50.0, lon0_deg=10.0, size_km=8.0, relief_m=1500.0, seed=3)
+    h = dem.h.copy()
+    h[100:103, 50:60] = np.nan
+    dem = dem_from_array(h, np.degrees(dem.lat0), np.degrees(dem.lon0), np.degrees(dem.dlat),
+                         np.degrees(dem.dlon), datum="ellipsoid")  # fmt: skip
+    n, m = dem.h.shape
+    k = BEAM_POSTS
+    window = beam_window(dem, (0, n + 2 * k - 1, 0, m + 2 * k - 1))
+    budget = beam_budget(dem)
+    assert 29.0 < budget < 30.0
+    count = 200_000
+    lat_q = dem.lat0 + rng.uniform(-k, n - 1 + k, count) * dem.dlat
+    lon_q = dem.lon0 + rng.uniform(-k, m - 1 + k, count) * dem.dlon
+    az = rng.uniform(0.0, 2 * np.pi, count)
+    dist = budget * np.sqrt(rng.uniform(0.0, 1.0, count))
+    lat_p = lat_q + dist * np.cos(az) / 6_335_439.0
+    lon_p = lon_q + dist * np.sin(az) / (6_378_137.0 * np.cos(lat_q))
+    top, s_top = window.height(lat_q, lon_q)
+    ground, s_ground = dem.height(lat_p, lon_p)
+    on = s_ground == st.OK
+    assert on.sum() > 0.9 * count
+    assert np.all(s_top[on] != st.OUTSIDE_DEM)
+    assert np.all(s_top[s_ground == st.NODATA] == st.NODATA)
+    both = on & (s_top == st.OK)
+    assert np.all(top[both] >= ground[both] + budget + 1.0 - 1e-9)
+    assert np.min(top[both] - ground[both] - budget - 1.0) < 0.5  # the bound is tight somewhere

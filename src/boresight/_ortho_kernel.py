@@ -497,3 +497,59 @@ def fill_from_samples_kernel(status, rows, cols, visible, occluded, out_march):
                 status[k] = a
             else:
                 out_march[k] = True
+
+
+@kernel
+def beam_tiles_kernel(chord, rng, idx, cols, tile, tc, d0, spread, r_max):
+    """The occlusion's beams (:func:`boresight.orthorectify.occlusion.beam_starts`): per tile × tile square of
+    pixels (number (r // tile)·tc + c // tile of a block *cols* wide), the unit mean *d0* of the chords of
+    pixels *idx*, the largest distance *spread* of one of them from it and their largest range *r_max* (zero
+    for a tile without any)."""
+    nt = spread.shape[0]
+    for t in range(nt):
+        d0[t, 0] = 0.0
+        d0[t, 1] = 0.0
+        d0[t, 2] = 0.0
+        spread[t] = 0.0
+        r_max[t] = 0.0
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        r = i // cols
+        t = (r // tile) * tc + (i - r * cols) // tile
+        d0[t, 0] += chord[i, 0]
+        d0[t, 1] += chord[i, 1]
+        d0[t, 2] += chord[i, 2]
+        r_max[t] = max(r_max[t], rng[i])
+    for t in range(nt):
+        norm = math.sqrt(d0[t, 0] * d0[t, 0] + d0[t, 1] * d0[t, 1] + d0[t, 2] * d0[t, 2])
+        if norm > 0.0:
+            d0[t, 0] /= norm
+            d0[t, 1] /= norm
+            d0[t, 2] /= norm
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        r = i // cols
+        t = (r // tile) * tc + (i - r * cols) // tile
+        ox = chord[i, 0] - d0[t, 0]
+        oy = chord[i, 1] - d0[t, 1]
+        oz = chord[i, 2] - d0[t, 2]
+        spread[t] = max(spread[t], ox * ox + oy * oy + oz * oz)
+    for t in range(nt):
+        spread[t] = math.sqrt(spread[t])
+
+
+@kernel
+def beam_origins_kernel(chord, rng, idx, cols, tile, tc, s0, centre, origin, los, t0):
+    """Each chord *idx*'s march: its direction *los*, its start *t0* (m along it: its tile's *s0*, but never
+    within 2 tolerances + 1 m of its own point, ≥ 0) and the point *origin* there (the projection centre
+    where *t0* is 0)."""
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        r = i // cols
+        t = (r // tile) * tc + (i - r * cols) // tile
+        ri = rng[i]
+        s = max(min(s0[t], ri - 2.0 * max(1.0, 1e-5 * ri) - 1.0), 0.0)
+        t0[k] = s
+        for q in range(3):
+            los[k, q] = chord[i, q]
+            origin[k, q] = centre[q] + s * chord[i, q]

@@ -437,12 +437,13 @@ def _node_series(ox, oy, oz, dx, dy, dz, t, geo):
 
 @kernel
 def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
-    """Where rays r0 … r0 + nr − 1 (nr ≤ _BATCH) enter the envelope from above, and their first cubics: the
-    operations of :func:`first_hit_kernel`'s own entry in the same order, without a branch, so that LLVM runs
-    them four rays to an AVX2 register.  ``ent`` (14·_BATCH) holds, row after row of _BATCH: t_top, the cubics
-    of row, column and height (4 coefficients each), and 1 where that entry takes this path (the origin above
-    the envelope, a root ahead, both nodes' angles in the series' range), so that these are its bits; 0
-    elsewhere (the ray is entered by the march itself).  ``ray`` (6·_BATCH): scratch.  Flat arrays with rows
+    """Where rays r0 … r0 + nr − 1 (nr ≤ _BATCH) enter the envelope from above (or 0 for an origin inside it:
+    an occlusion test's chord started near the terrain), and their first cubics: the operations of
+    :func:`first_hit_kernel`'s own entry in the same order, without a branch, so that LLVM runs them four rays
+    to an AVX2 register.  ``ent`` (14·_BATCH) holds, row after row of _BATCH: t_top, the cubics of row, column
+    and height (4 coefficients each), and 1 where that entry takes this path (the origin inside the envelope or
+    a root ahead, both nodes' angles in the series' range), so that these are its bits; 0 elsewhere (the ray is
+    entered by the march itself).  ``ray`` (6·_BATCH): scratch.  Flat arrays with rows
     a constant apart and a constant trip count: with a 2-D array, or results returned in nested tuples, LLVM
     does not vectorise the loop (it cannot rule out that the rows overlap)."""
     for k in range(_BATCH):
@@ -454,12 +455,13 @@ def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
         ox, oy, oz = ray[k], ray[_BATCH + k], ray[2 * _BATCH + k]
         dx, dy, dz = ray[3 * _BATCH + k], ray[4 * _BATCH + k], ray[5 * _BATCH + k]
         above = (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0
-        t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
+        t_root, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
+        t_top = t_root if above else 0.0  # an origin inside the envelope: the march starts there
         r0_, c0_, h0_, dr0, dc0, dh0, ok0 = _node_series(ox, oy, oz, dx, dy, dz, t_top, geo)
         r1_, c1_, h1_, dr1, dc1, dh1, ok1 = _node_series(
             ox, oy, oz, dx, dy, dz, t_top + _SEG_M, geo
         )
-        ok = above & (s_top == _OK) & ok0 & ok1
+        ok = ((s_top == _OK) | (not above)) & ok0 & ok1
         n0 = (r0_, c0_, h0_, dr0, dc0, dh0)
         n1 = (r1_, c1_, h1_, dr1, dc1, dh1)
         ci, cj, ch = _cubics(n0, n1, _SEG_M)
