@@ -499,12 +499,21 @@ def fill_from_samples_kernel(status, rows, cols, visible, occluded, out_march):
                 out_march[k] = True
 
 
+@inline
+def _tile_of(i, row, cols, shift, tc):
+    """(tile number, row) of pixel *i* of a block *cols* wide, given the row of a pixel before it (the pixels
+    ascend): no integer division (tiles are 2**shift pixels on a side)."""
+    while i >= (row + 1) * cols:
+        row += 1
+    return (row >> shift) * tc + ((i - row * cols) >> shift), row
+
+
 @kernel
-def beam_tiles_kernel(chord, rng, idx, cols, tile, tc, d0, spread, r_max):
-    """The occlusion's beams (:func:`boresight.orthorectify.occlusion.beam_starts`): per tile × tile square of
-    pixels (number (r // tile)·tc + c // tile of a block *cols* wide), the unit mean *d0* of the chords of
-    pixels *idx*, the largest distance *spread* of one of them from it and their largest range *r_max* (zero
-    for a tile without any)."""
+def beam_tiles_kernel(chord, rng, idx, cols, shift, tc, d0, spread, r_max):
+    """The occlusion's beams (:func:`boresight.orthorectify.occlusion.beam_starts`): per square tile of pixels
+    2**shift on a side (number (r >> shift)·tc + (c >> shift) in a block *cols* wide), the unit mean *d0* of
+    the chords of pixels *idx* (ascending), the largest distance *spread* of one of them from it and their
+    largest range *r_max* (zero for a tile without any)."""
     nt = spread.shape[0]
     for t in range(nt):
         d0[t, 0] = 0.0
@@ -512,10 +521,10 @@ def beam_tiles_kernel(chord, rng, idx, cols, tile, tc, d0, spread, r_max):
         d0[t, 2] = 0.0
         spread[t] = 0.0
         r_max[t] = 0.0
+    row = 0
     for k in range(idx.shape[0]):
         i = idx[k]
-        r = i // cols
-        t = (r // tile) * tc + (i - r * cols) // tile
+        t, row = _tile_of(i, row, cols, shift, tc)
         d0[t, 0] += chord[i, 0]
         d0[t, 1] += chord[i, 1]
         d0[t, 2] += chord[i, 2]
@@ -526,10 +535,10 @@ def beam_tiles_kernel(chord, rng, idx, cols, tile, tc, d0, spread, r_max):
             d0[t, 0] /= norm
             d0[t, 1] /= norm
             d0[t, 2] /= norm
+    row = 0
     for k in range(idx.shape[0]):
         i = idx[k]
-        r = i // cols
-        t = (r // tile) * tc + (i - r * cols) // tile
+        t, row = _tile_of(i, row, cols, shift, tc)
         ox = chord[i, 0] - d0[t, 0]
         oy = chord[i, 1] - d0[t, 1]
         oz = chord[i, 2] - d0[t, 2]
@@ -539,14 +548,14 @@ def beam_tiles_kernel(chord, rng, idx, cols, tile, tc, d0, spread, r_max):
 
 
 @kernel
-def beam_origins_kernel(chord, rng, idx, cols, tile, tc, s0, centre, origin, los, t0):
+def beam_origins_kernel(chord, rng, idx, cols, shift, tc, s0, centre, origin, los, t0):
     """Each chord *idx*'s march: its direction *los*, its start *t0* (m along it: its tile's *s0*, but never
     within 2 tolerances + 1 m of its own point, ≥ 0) and the point *origin* there (the projection centre
     where *t0* is 0)."""
+    row = 0
     for k in range(idx.shape[0]):
         i = idx[k]
-        r = i // cols
-        t = (r // tile) * tc + (i - r * cols) // tile
+        t, row = _tile_of(i, row, cols, shift, tc)
         ri = rng[i]
         s = max(min(s0[t], ri - 2.0 * max(1.0, 1e-5 * ri) - 1.0), 0.0)
         t0[k] = s

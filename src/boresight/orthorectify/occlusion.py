@@ -164,7 +164,8 @@ def beam_starts(g: FrameGeometry, chord, rng, dem, idx, shape):
         return None
     tr, tc = -(-rows // tile), -(-cols // tile)
     d0, spread, r_max = np.empty((tr * tc, 3)), np.empty(tr * tc), np.empty(tr * tc)
-    beam_tiles_kernel(chord, rng, idx, cols, tile, tc, d0, spread, r_max)
+    shift = tile.bit_length() - 1
+    beam_tiles_kernel(chord, rng, idx, cols, shift, tc, d0, spread, r_max)
     used = r_max > 0.0
     near = used & (
         r_max * spread * 1.01 + 1e-3 <= budget
@@ -196,7 +197,7 @@ def beam_starts(g: FrameGeometry, chord, rng, dem, idx, shape):
             met = hit.status == st.OK
             s0[beams[met]] = np.maximum(hit.t[met] - 1.0, 0.0)
     origin, los, t0 = np.empty((idx.size, 3)), np.empty((idx.size, 3)), np.empty(idx.size)
-    beam_origins_kernel(chord, rng, idx, cols, tile, tc, s0, g.centre, origin, los, t0)
+    beam_origins_kernel(chord, rng, idx, cols, shift, tc, s0, g.centre, origin, los, t0)
     return origin, los, t0
 
 
