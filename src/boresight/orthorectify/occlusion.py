@@ -4,7 +4,7 @@ A chord's march from the projection centre spends most of its time in its last f
 grazes the terrain it ends on; the far part is where neighbouring chords run side by side.  So the chords of a
 tile of pixels are first marched as one *beam*: its central ray through the DEM raised by what the tile's
 spread can hide (:func:`beam_window`), and each chord is then marched from where that ray first met it — the
-same first hits, from a nearer origin (docs/ortho.md, "Occlusion").
+same first hits, from a nearer origin (docs/ortho.md, "Beams").
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def beam_window(dem: DEM, box) -> DEM:
     k = BEAM_POSTS
     lat0, lon0, n, m, _, _ = dem.whole_grid
     if dem.window is not None:
-        raise ValueError("beam_window: a DEM held whole")
+        raise ValueError("beam_window: the DEM must be held whole, not a window of one")
     pn, pm = n + 2 * k, m + 2 * k  # the padded grid
     i_lo, i_hi, j_lo, j_hi = (int(b) for b in box)
     i_lo = min(max(i_lo, 0), pn - 2) // _ALIGN * _ALIGN
@@ -107,11 +107,11 @@ def beam_window(dem: DEM, box) -> DEM:
     top = ndimage.maximum_filter(
         np.where(void, -np.inf, frame), size=size, mode="constant", cval=-np.inf
     )
-    h = top[k:-k, k:-k] + (beam_budget(dem) + 1.0)
+    rise = beam_budget(dem) + 1.0
+    h = top[k:-k, k:-k] + rise
     if void.any():
         h[ndimage.maximum_filter(void, size=size, mode="constant", cval=False)[k:-k, k:-k]] = np.nan
     h_min, h_max = dem.envelope
-    rise = beam_budget(dem) + 1.0
     return DEM(
         h,
         lat0 + (i_lo - k) * dem.dlat,
@@ -131,7 +131,7 @@ def beam_window(dem: DEM, box) -> DEM:
             h_min + rise,
             h_max + rise,
             dem.h_mean + rise,
-        ),  # fmt: skip
+        ),
     )
 
 
@@ -167,19 +167,17 @@ def beam_starts(g: FrameGeometry, chord, rng, dem, idx, shape):
     shift = tile.bit_length() - 1
     beam_tiles_kernel(chord, rng, idx, cols, shift, tc, d0, spread, r_max)
     used = r_max > 0.0
-    near = used & (
-        r_max * spread * 1.01 + 1e-3 <= budget
-    )  # every chord within the budget of d0 up to r_max
+    # every chord of the tile within the budget of the beam's ray up to r_max
+    near = used & (r_max * spread * 1.01 + 1e-3 <= budget)
     s0 = np.zeros(tr * tc)
     if near.any():
         beams = np.flatnonzero(near)
         centre = np.ascontiguousarray(np.broadcast_to(g.centre, (beams.size, 3)))
         los = np.ascontiguousarray(d0[beams])
         # the window: where the beams run below the raised grid's top, from its entry to their ends
-        top = dem.envelope[1] + beam_budget(dem) + 3.0
-        inside = (g.centre[0] ** 2 + g.centre[1] ** 2) / (A + top) ** 2 + g.centre[2] ** 2 / (
-            B + top
-        ) ** 2 <= 1
+        top = dem.envelope[1] + budget + 3.0
+        x, y, z = g.centre
+        inside = (x * x + y * y) / (A + top) ** 2 + z * z / (B + top) ** 2 <= 1.0
         t_in = 0.0 if inside else ray_ellipsoid_roots(centre, los, A + top, B + top)[0]
         t_in = np.where(np.isfinite(t_in), np.maximum(t_in, 0.0), 0.0)
         t = t_in[:, None] + (r_max[beams] - t_in)[:, None] * np.linspace(0.0, 1.0, 5)[None, :]
