@@ -737,7 +737,7 @@ def _beam_scenes():
     at = 34.0 + 8.0 / 111.32, 108.0 + 8.0 / 92.3
     return (
         (rugged, aim(at[0] - 0.02, at[1] - 27.0 / 92.3, 7_000.0, *at, 1200.0), 1.0),
-        (rugged, aim(at[0] + 0.05, at[1] + 40.0 / 92.3, 6_000.0, *at, 1200.0), 1.5),
+        (rugged, aim(at[0] + 0.05, at[1] + 40.0 / 92.3, 6_000.0, *at, 1200.0), 1.0),
         (across, aim(-16.95, 179.85, 5_000.0, -16.95, 180.02, 700.0), 1.0),
         (holed, aim(34.12, 108.2, 8_000.0, 34.12, 108.47, 300.0), 1.0),
     )
@@ -770,6 +770,7 @@ def test_beams_give_every_chord_the_status_of_its_march_from_the_centre(monkeypa
             monkeypatch.setattr(occlusion, "beam_starts", spy)
             starts.clear()
             beams = ortho(SENSOR, frame, uv_image()[:1], grid=grid, dem=dem, occlusion=mode)
+            assert starts, (dem.name, mode)  # beams applied (tiles of 16 or more)
             s0 = np.concatenate(starts)
             monkeypatch.setattr(occlusion, "beam_starts", lambda *args: None)
             centre = ortho(SENSOR, frame, uv_image()[:1], grid=grid, dem=dem, occlusion=mode)

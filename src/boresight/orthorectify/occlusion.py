@@ -31,8 +31,10 @@ if TYPE_CHECKING:
 #: the beam's DEM: each post the highest within this many posts of it (k), raised by what (k − 1) posts of
 #: spread can hide
 BEAM_POSTS = 2
-#: the largest tile of pixels marched as one beam (a power of two), and the smallest worth one
-BEAM_TILE_MAX, BEAM_TILE_MIN = 32, 4
+#: the largest tile of pixels marched as one beam (a power of two), and the smallest worth one: on the benchmark
+#: frame's grid at 2× and 3× its pixel size (tiles of 8 and 4) the beams made the occlusion test 3 % and 73 %
+#: slower, at its own (tiles of 16) 16 % faster (docs/performance.md)
+BEAM_TILE_MAX, BEAM_TILE_MIN = 32, 16
 #: the pyramid's coarsest block, cells: a window of posts starts and ends on its edges
 _ALIGN = 128
 #: lower bounds of the ellipsoid's meridian and prime-vertical radii less 1 km (terrain below the ellipsoid)
