@@ -821,3 +821,16 @@ def test_the_beams_dem_is_above_the_terrain_within_its_budget(rng):
     both = on & (s_top == st.OK)
     assert np.all(top[both] >= ground[both] + budget + 1.0 - 1e-9)
     assert np.min(top[both] - ground[both] - budget - 1.0) < 0.5  # the bound is tight somewhere
+
+
+def test_no_beams_on_grids_wider_than_180_degrees_or_reaching_a_pole():
+    """Beams (their DEM padded by 2 posts, a budget in metres of longitude) are not used on a grid that would
+    wrap past 180° once padded, nor on one whose padded rows reach a pole: those chords march from the centre."""
+    from boresight.orthorectify.occlusion import beam_budget, beam_starts
+
+    wide = dem_from_array(np.zeros((11, 61)), -10.0, -150.0, 1.0, 3.0)  # 180° of longitude
+    polar = dem_from_array(np.zeros((11, 11)), 89.9, 0.0, 0.01, 0.01)
+    ok = dem_from_array(np.zeros((11, 11)), 89.0, 0.0, 0.01, 0.01)
+    assert beam_budget(polar) == 0.0 and beam_budget(ok) > 0.0
+    for dem in (wide, polar):
+        assert beam_starts(None, None, None, dem, np.arange(4), (2, 2)) is None

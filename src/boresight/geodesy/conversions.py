@@ -108,6 +108,16 @@ def ecef2geodetic(xyz):
     return lat, lon, h
 
 
+def lat_lon_near(x, y, z, h):
+    """Geodetic latitude and longitude (rad) of ECEF points (x, y, z), taken as if at height *h* (one step from
+    the geocentric latitude): within ≈ 1e-7 rad of their own for points within a few km of *h* — for the bounds
+    of a window of DEM posts, which have a margin, not for a position."""
+    q = np.hypot(x, y)
+    lat = np.arctan2(z, q * (1.0 - E2))
+    n_r = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
+    return np.arctan2(z, q * (1.0 - E2 * n_r / (n_r + h))), np.arctan2(y, x)
+
+
 def ecef2geodetic_paper(xyz, iterations: int = 4):
     """ECEF → geodetic by the paper's fixed-point scheme (eqs. 3–4), for comparison only.
 

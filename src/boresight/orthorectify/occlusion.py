@@ -143,6 +143,7 @@ def beam_starts(g: FrameGeometry, chord, rng, dem, idx, shape):
     meets the terrain before (less 1 m, and never within 2 tolerances + 1 m of its own point).  0 for a tile
     too wide or whose ray ends otherwise (a void, past the window).  None where no beam applies: a DEM read
     in windows, a grid wider than 180° or reaching a pole, pixels too far apart."""
+    from boresight.geodesy.conversions import lat_lon_near
     from boresight.geodesy.ellipsoid import A, B
     from boresight.terrain import intersect_dem
     from boresight.terrain.dem import DEM, grid_lon
@@ -183,8 +184,9 @@ def beam_starts(g: FrameGeometry, chord, rng, dem, idx, shape):
         t_in = 0.0 if inside else ray_ellipsoid_roots(centre, los, A + top, B + top)[0]
         t_in = np.where(np.isfinite(t_in), np.maximum(t_in, 0.0), 0.0)
         t = t_in[:, None] + (r_max[beams] - t_in)[:, None] * np.linspace(0.0, 1.0, 5)[None, :]
-        lat, lon = _lat_lon_near(
-            g.centre + t[..., None] * los[:, None, :], 0.5 * (dem.envelope[0] + top)
+        pts = g.centre + t[..., None] * los[:, None, :]
+        lat, lon = lat_lon_near(
+            pts[..., 0], pts[..., 1], pts[..., 2], 0.5 * (dem.envelope[0] + top)
         )
         k = BEAM_POSTS
         fi = (lat - lat0) / dem.dlat + k
@@ -227,18 +229,6 @@ def _window_for(dem, box) -> DEM:
     last = beam_window(dem, box)
     object.__setattr__(dem, "_beam_window", last)
     return last
-
-
-def _lat_lon_near(p, h):
-    """Geodetic latitude and longitude (rad) of ECEF points *p* (…, 3), taken as if at height *h* (within
-    ≈ 1e-7 rad of their own for points within a few km of it: a window's bounds, which have a margin)."""
-    from boresight.geodesy.ellipsoid import E2, A
-
-    x, y, z = p[..., 0], p[..., 1], p[..., 2]
-    q = np.hypot(x, y)
-    lat = np.arctan2(z, q * (1.0 - E2))
-    n_r = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
-    return np.arctan2(z, q * (1.0 - E2 * n_r / (n_r + h))), np.arctan2(y, x)
 
 
 def _pixel_step(chord, rng, rows, cols) -> float:

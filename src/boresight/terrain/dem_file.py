@@ -377,7 +377,7 @@ class DEMFile:
         Latitudes are taken at the envelope's middle height (≤ 2.5e-6 rad off for 9 km of relief, within
         the 3-cell margin of a 1″ grid); a ray that goes past its box is run again on a larger one.
         """
-        from boresight.geodesy.ellipsoid import E2, A
+        from boresight.geodesy.conversions import lat_lon_near
 
         h_min, h_max = self.envelope
         origin = np.asarray(origin, dtype=float)
@@ -396,11 +396,7 @@ class DEMFile:
         x = origin[:, 0:1] + t * los[:, 0:1]
         y = origin[:, 1:2] + t * los[:, 1:2]
         z = origin[:, 2:3] + t * los[:, 2:3]
-        p = np.hypot(x, y)
-        lat = np.arctan2(z, p * (1.0 - E2))
-        n_r = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
-        lat = np.arctan2(z, p * (1.0 - E2 * n_r / (n_r + 0.5 * (h_min + h_max))))
-        fi, fj = self._fractional(lat, np.arctan2(y, x))
+        fi, fj = self._fractional(*lat_lon_near(x, y, z, 0.5 * (h_min + h_max)))
         lo_i, hi_i, lo_j, hi_j = fi.min(axis=1), fi.max(axis=1), fj.min(axis=1), fj.max(axis=1)
         m = _MARGIN_CELLS + 2e-3 * (hi_i - lo_i + hi_j - lo_j)
         box = np.stack(
