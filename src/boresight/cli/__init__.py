@@ -34,6 +34,7 @@ COMMANDS = {
     "sample": "sample",
     "live": "live",
     "view": "view",
+    "remux": "remux",
 }
 
 #: each subcommand's first help paragraph, for the listing of `boresight --help` without importing the
@@ -55,6 +56,7 @@ SUMMARIES = {
     "sample": "Write the sample data the README's Quick start uses into DIRECTORY (default ./sample), offline.",
     "live": "Locate a live STANAG 4609 stream as it arrives and send the points to TAK.",
     "view": "Open the analyst's workbench: scrub the video, click a pixel, see the point and its error on the map.",
+    "remux": "Write VIDEO_PATH again with its ST 0601 geolocation recomputed by this sensor on this surface.",
 }
 
 

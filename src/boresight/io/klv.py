@@ -106,6 +106,10 @@ class Packet:
     rekeyed: bool = False
     unknown_tags: list = field(default_factory=list)
     vmti: bytes | None = None  # the value of tag 74 (a nested ST 0903 VMTI local set), undecoded
+    #: where its local set's items lie in the stream decoded: ``data[value_start:end]`` (0, 0 for sets
+    #: decoded by other readers: EG 0104's) — what :mod:`boresight.io.klv_edit` rewrites
+    value_start: int = 0
+    end: int = 0
 
 
 @dataclass(frozen=True)
@@ -226,7 +230,7 @@ def decode_stream(data: bytes):
             )
             pos = len_pos
             continue
-        pkt = Packet(key_start, rekeyed=rekeyed)
+        pkt = Packet(key_start, rekeyed=rekeyed, value_start=vpos, end=end)
         p = vpos
         ok = True
         checksum_seen = False
