@@ -506,3 +506,55 @@ def test_the_real_truck_flight_muxed_into_a_video(tmp_path, shared_data):
         keep_a = [it for t, it in _items(a.data, pa.value_start, pa.end) if t not in rewritten]
         keep_b = [it for t, it in _items(b.data, pb.value_start, pb.end) if t not in rewritten]
         assert keep_a == keep_b
+
+
+def test_live_restream_sends_the_remuxed_stream_over_udp(sample_remux):
+    """`boresight live SOURCE --restream udp://127.0.0.1:PORT` sends on every packet as it arrives, the KLV
+    rewritten: the datagrams received on the loopback hold the same video packets and the same KLV bytes as
+    `boresight remux` writes with the same sensor and surface."""
+    import socket
+    import threading
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    port = sock.getsockname()[1]
+    got, done = [], threading.Event()
+
+    def receive():
+        while not done.is_set():
+            try:
+                got.append(sock.recv(65536))
+            except TimeoutError:
+                continue
+
+    t = threading.Thread(target=receive, daemon=True)
+    t.start()
+    try:
+        r = run("live", sample_remux["video"], "--sensor", sample_remux["cal"], *sample_remux["surface"],
+                "--restream", f"udp://127.0.0.1:{port}")  # fmt: skip
+        assert r.exit_code == 0, r.output
+        assert "50 KLV rewritten, 0 passed on untouched, 0 not rewritten (behind)" in r.output
+        import time
+
+        time.sleep(0.5)
+    finally:
+        done.set()
+        t.join()
+        sock.close()
+    assert all(len(d) % 188 == 0 for d in got)
+    received = sample_remux["dir"] / "received.ts"
+    received.write_bytes(b"".join(got))
+    assert [u.data for u in _packets(received)] == [u.data for u in _packets(sample_remux["out"])]
+    video = [p for p in _all_packets(received) if p[0] == "video"]
+    assert video == [p for p in _all_packets(sample_remux["out"]) if p[0] == "video"]
+
+
+def test_restream_refuses_what_it_cannot_send_to():
+    from boresight.errors import OptionError
+    from boresight.live.restream import restream_target
+
+    assert restream_target("udp://127.0.0.1:5000")[0] == "udp://127.0.0.1:5000?pkt_size=1316"
+    with pytest.raises(OptionError, match="expected udp:"):
+        restream_target("rtsp://127.0.0.1/x")

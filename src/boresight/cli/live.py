@@ -81,6 +81,9 @@ from boresight.cli._common import (
               help="Warn when our frame centre is farther than this % of the slant range from the KLV's.")  # fmt: skip
 @click.option("--status-every-s", type=float, default=10.0, show_default=True,
               help="Status line period on stderr when it is not a terminal.")  # fmt: skip
+@click.option("--restream", "restream_urls", multiple=True,
+              help="Send the stream on with its ST 0601 geolocation corrected (as `boresight remux` writes "
+              "it): udp://HOST:PORT or a file; with several SOURCEs one each.")  # fmt: skip
 @click.option("--locate-process", type=click.Choice(["auto", "on", "off"]), default="auto",
               show_default=True,
               help="Locate in a process of its own (the other core); auto: with several SOURCEs on a "
@@ -116,7 +119,9 @@ def command(**o):
         # one sensor, one atmosphere and one pool of jobs for every stream: streams of one camera share a job,
         # and their packets are located together (docs/live.md, "Several streams")
         shared = _shared(o)
-        for url, name in zip(o["sources"], names):
+        restreams = _restream_urls(o["restream_urls"], o["sources"])
+        tees = []
+        for url, name, out_url in zip(o["sources"], names, restreams):
             said = (
                 (lambda kind, text, n=name: say(f"live: {n}: {kind}: {text}"))
                 if len(names) > 1
@@ -124,6 +129,10 @@ def command(**o):
             )
             source = Source(url, interface=o["interface"], timeout_s=o["timeout_s"],
                             realtime=o["realtime"], on_event=said)  # fmt: skip
+            if out_url is not None:
+                wait = not source.network and not source.realtime
+                source.tee = _restream(o, out_url, surface, shared, said, wait)
+                tees.append(source.tee)
             streams.append(Stream(source, _locator(o, surface, shared), name))
         tty = sys.stderr.isatty()
         status = (lambda line: click.echo("\r" + line, err=True, nl=False)) if tty else say
@@ -143,9 +152,59 @@ def command(**o):
         warm_up(streams[0].locator)
         if worker is not None:
             worker.wait_warm()
-        with _stopping(service):
-            service.run()
+        try:
+            with _stopping(service):
+                service.run()
+        finally:
+            for tee in tees:
+                tee.close()
         say(("\n" if tty else "") + service.status_line())
+        for tee in tees:
+            say(f"live: {tee.summary()}")
+
+
+def _restream_urls(given, sources) -> list:
+    """One ``--restream`` destination (or None) a source."""
+    if not given:
+        return [None] * len(sources)
+    if len(given) != len(sources):
+        raise click.BadParameter(
+            f"{len(given)} destinations for {len(sources)} sources: give one --restream a SOURCE",
+            param_hint="--restream",
+        )
+    from boresight.live.restream import restream_target
+
+    for url in given:
+        restream_target(url)  # a scheme it cannot send to refused before anything opens
+    return list(given)
+
+
+def _restream(o, url, surface, shared, on_event, wait: bool):
+    """The :class:`~boresight.live.restream.Restream` of one source: the live command's sensor (or the az-el
+    sensor of the stream's field of view), surface and atmosphere."""
+    from boresight.live.restream import Restream
+    from boresight.pipeline.remux import PacketRewriter
+
+    def make(width, height, units):
+        sensor = shared["sensor"]
+        if sensor is None:
+            from boresight.io.klv import decode_stream
+            from boresight.io.klv_frames import sensor_for_klv
+
+            hfov = o["hfov_deg"] or next(
+                (p.values["sensor_hfov_deg"] for u in units for p in decode_stream(u)[0]
+                 if p.values.get("sensor_hfov_deg")),
+                None,
+            )  # fmt: skip
+            if hfov is None:
+                return None
+            sensor = sensor_for_klv(width, height, hfov)
+        atm = shared["refraction"]
+        return PacketRewriter(sensor, surface, atm if atm is not None else "none", width_px=width,
+                              height_px=height, hfov_deg=o["hfov_deg"], klv_time=o["klv_time"])  # fmt: skip
+
+    size = (o["width_px"], o["height_px"]) if o["width_px"] and o["height_px"] else None
+    return Restream(url, make, size=size, on_event=on_event, wait_when_full=wait)
 
 
 def _locate_process(choice: str, streams: int) -> bool:

@@ -92,6 +92,8 @@ class Source:
         self.video_size: tuple[int, int] | None = None
         self.video_packets = self.corrupt_packets = 0
         self._said_no_klv: set[int] = set()
+        #: a :class:`~boresight.live.restream.Restream` every demuxed packet is handed to (``--restream``), or None
+        self.tee = None
 
     def stop(self) -> None:
         self._stop = True
@@ -152,6 +154,8 @@ class Source:
                 if not self._stop:  # a read the stop itself interrupted is not news
                     self.on_event("timeout" if "exit" in str(exc).lower() else "error", f"{exc}")
             finally:
+                if self.tee is not None:
+                    self.tee.end()  # what this opening queued sent, its output closed
                 container.close()
             if not self.network or self._stop:
                 return
@@ -185,9 +189,16 @@ class Source:
         last_pts: dict[int, float] = {}
         wraps: dict[int, int] = {}
         t0_wall = t0_pts = None
-        for pkt in container.demux(klv + videos):
+        tee = self.tee
+        if tee is not None:
+            tee.begin(container)
+        for pkt in container.demux(list(container.streams) if tee is not None else klv + videos):
             if not pkt.size:
                 continue
+            if tee is not None:
+                tee.put(pkt)
+                if pkt.stream.type not in ("video", "data"):
+                    continue
             if pkt.stream.type == "video":
                 self.video_packets += 1
                 if getattr(pkt, "is_corrupt", False):
