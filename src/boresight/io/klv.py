@@ -254,7 +254,16 @@ def decode_stream(data: bytes):
                 elif tag == 48:  # ST 0102 security local set: passed through (boresight.io.st0102)
                     from boresight.io.st0102 import decode_security
 
-                    pkt.values.update(decode_security(raw))
+                    try:
+                        pkt.values.update(decode_security(raw))
+                    except ValueError as exc:  # a damaged pass-through field costs that field only
+                        problems.append(
+                            Problem(
+                                key_start,
+                                f"tag 48 (ST 0102 security set) damaged ({exc}): left out, the "
+                                "packet kept",
+                            )
+                        )
                 elif tag in TAGS:
                     name, kind, param = TAGS[tag]
                     pkt.values[name] = _value(kind, param, raw)
@@ -263,6 +272,10 @@ def decode_stream(data: bytes):
                 p += n
         except ValueError as exc:
             problems.append(Problem(key_start, f"malformed packet: {exc}"))
+            ok = False
+        if ok and (why := time_problem(pkt.values)) is not None:
+            # a verified packet whose time cannot be a date: refused like a damaged one, the stream goes on
+            problems.append(Problem(key_start, why))
             ok = False
         if ok:
             if not checksum_seen:
@@ -279,6 +292,9 @@ def decode_stream(data: bytes):
         from boresight.io.eg0104 import decode_eg0104_stream
 
         legacy, legacy_problems = decode_eg0104_stream(data)
+        for pk in [pk for pk in legacy if time_problem(pk.values) is not None]:
+            legacy.remove(pk)
+            legacy_problems.append(Problem(pk.offset, time_problem(pk.values)))
         packets = sorted(packets + legacy, key=lambda pk: pk.offset)
         problems = sorted(problems + legacy_problems, key=lambda pr: pr.offset)
     return packets, problems
@@ -286,6 +302,37 @@ def decode_stream(data: bytes):
 
 #: the EG 0104 universal set key (boresight.io.eg0104.EG0104_KEY), looked for in every stream
 _EG0104_TAIL = bytes.fromhex("060E2B34020101010E01010201010000")
+
+
+#: the instants a time stamp may give (0001-01-01 to 9999-12-31T23:59:59.999999Z, POSIX µs): what a date holds
+MIN_TIME_US = -62_135_596_800_000_000
+MAX_TIME_US = 253_402_300_799_999_999
+#: the most a leap-second count (tag 136, s) or a correction offset (tag 137, µs) may be in magnitude: ST 0601
+#: defines them for TAI − UTC (tens of seconds) and an encoder's clock correction — a day is generous
+MAX_LEAP_S = 86_400
+MAX_CORRECTION_US = 86_400 * 1_000_000
+
+
+def time_problem(values: dict) -> str | None:
+    """Why a packet's time stamp (tag 2) with its leap seconds (136) and correction (137) cannot be a UTC
+    instant between the years 1 and 9999 — or None.  Such a packet is refused by the decoder (a problem, as a bad
+    checksum is), never let through to fail a formatter downstream."""
+    t = values.get("precision_time_us")
+    leap, corr = values.get("leap_seconds"), values.get("correction_offset_us")
+    if leap is not None and abs(leap) > MAX_LEAP_S:
+        return f"tag 136 (leap seconds) = {leap}: expected |value| ≤ {MAX_LEAP_S} s"
+    if corr is not None and abs(corr) > MAX_CORRECTION_US:
+        return f"tag 137 (correction offset) = {corr} µs: expected |value| ≤ {MAX_CORRECTION_US} µs (a day)"
+    if t is None:
+        return None
+    lo = t + (corr or 0) + min(0, (leap or 0)) * 1_000_000 - 40_000_000
+    hi = t + (corr or 0) + max(0, (leap or 0)) * 1_000_000
+    if lo < MIN_TIME_US or hi > MAX_TIME_US:
+        return (
+            f"tag 2 (precision time stamp) = {t} µs: not an instant between the years 1 and 9999 "
+            f"(with tags 136/137)"
+        )
+    return None
 
 
 def is_number(x) -> bool:

@@ -63,7 +63,9 @@ KLV_INVALID = "invalid_input"
 POSE_FIELDS = {
     "lat_deg": (fc.LAT, "13"),
     "lon_deg": (fc.LON, "14"),
-    "h_m": (fc.H, "75 or 15"),
+    # ST 0601's sensor altitude range (tags 15/75: −900…19 000 m) widened by the geoid's ±107 m: a height the
+    # standard's encoding allows; EG 0104's float32 Device Altitude can carry any number (10⁶ m is no aircraft)
+    "h_m": (fc.Field("h_m", -1_100.0, 19_200.0), "75 or 15"),
     "yaw_deg": (fc.YAW, "5"),
     "pitch_deg": (fc.PITCH, "90 or 6"),
     "roll_deg": (fc.ROLL, "91 or 7"),

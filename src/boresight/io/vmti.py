@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from boresight.io.klv import bcc16, ber_length, ber_oid
+from boresight.io.klv import MAX_TIME_US, MIN_TIME_US, bcc16, ber_length, ber_oid
 
 __all__ = ["VMTI_KEY", "Detection", "VmtiSet", "decode_vmti", "decode_vmti_stream", "encode_vmti"]
 
@@ -180,6 +180,13 @@ def decode_vmti(value: bytes, frame_width_px: int | None = None) -> VmtiSet:
                 series = val
     except ValueError as exc:
         out.problems.append(f"malformed VMTI set: {exc}")
+    t = out.precision_time_us
+    if t is not None and not MIN_TIME_US + 40_000_000 <= t <= MAX_TIME_US:
+        out.problems.append(
+            f"VMTI tag 2 (precision time stamp) = {t} µs: not an instant between the years 1 and 9999: "
+            "the set's time left empty"
+        )
+        out.precision_time_us = None
     if series is not None:
         width = out.frame_width_px or frame_width_px
         if not width:

@@ -1,0 +1,178 @@
+"""Issue 42, the third correctness review: one bad packet costs one packet, nothing is lost, nothing leaks.
+Each test reproduces what the review found (it failed before the fix)."""
+
+from __future__ import annotations
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+import pytest
+
+from _factories import run
+from _media import encode_0601, synthetic_flight
+from boresight.io.klv import TAGS, UNIVERSAL_KEY, bcc16, decode_stream
+from boresight.io.klv_edit import ST0601_LENGTHS
+from boresight.io.vmti import encode_item, encode_length
+
+
+def _packet(items) -> bytes:
+    """An ST 0601 packet of raw (tag, value bytes) items, its checksum right."""
+    body = b"".join(encode_item(t, r) for t, r in items)
+    partial = UNIVERSAL_KEY + encode_length(len(body) + 4) + body + b"\x01\x02"
+    return partial + bcc16(partial).to_bytes(2, "big")
+
+
+def _extremes():
+    """(label, raw item) for every tag the decoder maps: all zeros, all ones, the error value (0x80…)."""
+    out = []
+    for tag, (name, kind, _) in TAGS.items():
+        n = ST0601_LENGTHS.get(tag, 8 if kind == "str" else 4)
+        for label, raw in (
+            ("zeros", b"\x00" * n),
+            ("ones", b"\xff" * n),
+            ("error", b"\x80" + b"\x00" * (n - 1)),
+        ):
+            out.append((f"tag {tag} {label}", (tag, raw)))
+    return out
+
+
+def _items_of(packet: bytes):
+    from boresight.io.klv_edit import _items
+
+    p = decode_stream(packet)[0][0]
+    return [(t, it) for t, it in _items(packet, p.value_start, p.end) if t != 1]
+
+
+def _with_item(values: dict, tag: int, raw: bytes) -> bytes:
+    """The packet of *values* with *tag*'s item replaced (or added) by *raw*, its checksum right."""
+    from boresight.io.klv import ber_length, ber_oid
+
+    items = []
+    for t, it in _items_of(encode_0601(values)):
+        if t != tag:
+            _, p = ber_oid(it, 0, len(it))
+            _, p = ber_length(it, p)
+            items.append((t, it[p:]))
+    return _packet(items + [(tag, raw)])
+
+
+def _stream_of(cases) -> tuple[bytes, list[bytes], int]:
+    """A good packet, then the case's packet, for each case: (bytes, the units, how many decode)."""
+    flight = synthetic_flight(2 * len(cases))
+    units, decoded = [], 0
+    for k, (_, (tag, raw)) in enumerate(cases):
+        units.append(flight[0][2 * k][0])
+        units.append(_with_item(flight[1][2 * k + 1], tag, raw))
+        decoded += 1 + len(decode_stream(units[-1])[0])
+    return b"".join(units), units, decoded
+
+
+def test_every_tags_extremes_cost_at_most_their_own_packet(tmp_path):
+    """Every tag at all zeros, all ones and its error value, each in a packet of its own between good ones,
+    through `klv`, the live locator and the workbench: nothing raises, every good packet gives its row, and a
+    packet whose time stamp cannot be a date (tag 2 all ones or 0x80…, tag 136 or 137 at −2³¹/−2⁶³) is refused and said like a
+    bad checksum (before: `ValueError: year 586524 is out of range` stopped all three)."""
+    import pandas as pd
+
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline.surface import surface_from
+    from boresight.view.workbench import Workbench
+
+    cases = _extremes()
+    data, units, decoded = _stream_of(cases)
+    refused = [label for label, (tag, raw) in cases if not decode_stream(_packet([(tag, raw)]))[0]]
+    assert refused == ["tag 2 ones", "tag 2 error", "tag 136 error", "tag 137 error"]
+    assert decoded == 2 * len(cases) - len(refused)
+    path = tmp_path / "extremes.klv"
+    path.write_bytes(data)
+    r = run("klv", path, "--klv-time", "misp", "-o", tmp_path / "rows.csv")
+    assert r.exit_code == 1, r.output  # the refused packets said, every other row written
+    assert "tag 2 (precision time stamp) = 18446744073709551615 µs" in r.output
+    rows = pd.read_csv(tmp_path / "rows.csv")
+    assert len(rows) == decoded
+    good = rows.klv_offset.isin([data.find(u) for u in units[0::2]])
+    assert good.sum() == len(cases) and (rows.klv_status[good] == "ok").all()
+    locator = PacketLocator(
+        surface_from(height_m=0.0), width_px=640, height_px=480, klv_time="misp"
+    )
+    located = locator.locate_many([(u, None, 0.0) for u in units])
+    assert len(located) == decoded
+    assert sum(str(lp.columns["status"][0]) == "ok" for lp in located) >= len(cases)
+    bench = Workbench(path, surface_from(height_m=0.0))
+    assert bench.meta()["n_frames"] == decoded
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(
+        st.tuples(st.sampled_from(sorted(TAGS) + [48, 74]), st.binary(min_size=0, max_size=12)),
+        min_size=1,
+        max_size=4,
+    )
+)
+def test_random_items_never_stop_the_decoder_the_rows_or_the_locator(items):
+    """Random values for random tags in a verified packet (hypothesis): the decoder, the rows and the live
+    locator never raise; the good packets around it give their rows."""
+    from boresight.io.klv_frames import packet_poses
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline.surface import surface_from
+
+    flight = synthetic_flight(3)
+    values = flight[1][1]
+    bad = _packet(
+        [(t, it) for t, it in _raw_items(encode_0601(values)) if t not in {x for x, _ in items}]
+        + list(items)
+    )
+    units = [flight[0][0][0], bad, flight[0][2][0]]
+    packets, _ = decode_stream(b"".join(units))
+    assert len(packets) >= 2
+    packet_poses(packets, time_scale="misp")
+    locator = PacketLocator(
+        surface_from(height_m=0.0), width_px=640, height_px=480, klv_time="misp"
+    )
+    assert len(locator.locate_many([(u, None, 0.0) for u in units])) == len(packets)
+
+
+def _raw_items(packet: bytes):
+    from boresight.io.klv import ber_length, ber_oid
+
+    out = []
+    for t, it in _items_of(packet):
+        _, p = ber_oid(it, 0, len(it))
+        _, p = ber_length(it, p)
+        out.append((t, it[p:]))
+    return out
+
+
+def test_a_height_no_aircraft_flies_is_a_row_status_naming_the_field(tmp_path):
+    """Item 2: an EG 0104 Device Altitude of 10⁶ m (float32: any number) was located `ok` 999 km away; now
+    the row is `invalid_input` naming h_m and ST 0601's range, as a tag out of range is; its neighbours ok."""
+    from boresight.io.eg0104 import encode_eg0104
+    from test_eg0104 import geometry
+
+    sets = [geometry(k) for k in range(3)]
+    sets[1]["sensor_true_alt_m_msl"] = 1.0e6
+    path = tmp_path / "legacy.klv"
+    path.write_bytes(b"".join(encode_eg0104(v) for v in sets))
+    r = run("klv", path, "--klv-time", "posix", "-o", tmp_path / "f.csv")
+    assert r.exit_code == 0, r.output
+    import pandas as pd
+
+    f = pd.read_csv(tmp_path / "f.csv")
+    assert list(f.klv_status) == ["ok", "invalid_input", "ok"]
+    # the height above the ellipsoid (N under the aircraft taken off the MSL value), ST 0601's range widened by N
+    assert f.klv_problem[1] == "tag 75 or 15 (h_m) = 999965: expected a number in [-1100, 19200]"
+
+
+def test_a_damaged_security_set_costs_that_field_not_the_packet():
+    """Item 3: a malformed ST 0102 set in tag 48 dropped the whole ST 0601 packet; now the packet is kept (its
+    geolocation), the set left out with a problem said."""
+    from boresight.io.klv import encode_packet
+
+    v = synthetic_flight(1)[1][0]
+    good = encode_packet(v)
+    broken = _with_item(v, 48, b"\x01\x7f\x55")  # item 1 announces 127 bytes, 1 follows
+    packets, problems = decode_stream(good + broken)
+    assert len(packets) == 2 and packets[1].checksum_ok
+    assert packets[1].values["sensor_lat_deg"] == pytest.approx(v["sensor_lat_deg"], abs=1e-7)
+    assert not any(k.startswith("security_") for k in packets[1].values)
+    assert len(problems) == 1 and "tag 48 (ST 0102 security set) damaged" in problems[0].reason
