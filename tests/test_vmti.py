@@ -1,4 +1,4 @@
-"""ST 0903 VTarget packs: the inline item reader of ``_vtarget`` against the generic one (``_items``)."""
+"""ST 0903 VTarget packs: the inline item reader of ``decode_vtarget`` against the generic one (``_items``)."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ from boresight.io.vmti import (
     _detection,
     _items,
     _uint,
-    _vtarget,
     decode_vmti,
+    decode_vtarget,
     encode_item,
 )
 
 
 def _reference(raw: bytes, width):
-    """A VTarget pack read through the generic item reader (the reading ``_vtarget`` had before)."""
+    """A VTarget pack read through the generic item reader (the reading ``decode_vtarget`` had before)."""
     tid, pos = ber_oid(raw, 0, len(raw))
     items = {_VTARGET[t]: _uint(v) for t, v in _items(raw, pos, len(raw)) if t in _VTARGET}
     return _detection(tid, items, width)
@@ -62,14 +62,14 @@ def test_vtarget_reads_what_the_generic_item_reader_reads(tid, items, cut, flips
         if at < len(raw):
             raw[at] = value
     raw = bytes(raw[: max(1, len(raw) - cut)])
-    assert _outcome(_vtarget, raw, width) == _outcome(_reference, raw, width)
+    assert _outcome(decode_vtarget, raw, width) == _outcome(_reference, raw, width)
 
 
 @settings(max_examples=800, deadline=None)
 @given(raw=hs.binary(min_size=1, max_size=60), width=hs.sampled_from([None, 640]))
 def test_vtarget_on_garbage_is_the_generic_reading(raw, width):
     """Any bytes at all: the same detection or the same error."""
-    assert _outcome(_vtarget, raw, width) == _outcome(_reference, raw, width)
+    assert _outcome(decode_vtarget, raw, width) == _outcome(_reference, raw, width)
 
 
 def test_a_pixel_number_past_any_image_is_a_damaged_pack_not_an_overflow():

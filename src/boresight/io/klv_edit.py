@@ -153,7 +153,7 @@ def rewrite_vmti(value: bytes, width_px: int | None, locations) -> bytes:
     pixel (:func:`~boresight.io.vmti.decode_vmti` with *width_px*, the video's width, where the set has no
     frame width), the Location pack bytes or None (no location: the item left out).  Raises ValueError on a
     set or pack that does not parse (the caller then passes the set on untouched)."""
-    from boresight.io.vmti import _vtarget, decode_vmti
+    from boresight.io.vmti import decode_vmti, decode_vtarget
 
     decoded = decode_vmti(value, width_px)
     if decoded.problems:
@@ -175,7 +175,7 @@ def rewrite_vmti(value: bytes, width_px: int | None, locations) -> bytes:
                 raise ValueError("VTarget pack runs past the series' end")
             pack = series[pos : pos + m]
             pos += m
-            if _vtarget(pack, width).u_px is not None:
+            if decode_vtarget(pack, width).u_px is not None:
                 pack = _with_location(pack, next(locations))
             packs.append(encode_length(len(pack)) + pack)
         out.append(encode_item(101, b"".join(packs)))

@@ -18,7 +18,15 @@ from dataclasses import dataclass, field
 
 from boresight.io.klv import MAX_TIME_US, MIN_TIME_US, bcc16, ber_length, ber_oid
 
-__all__ = ["VMTI_KEY", "Detection", "VmtiSet", "decode_vmti", "decode_vmti_stream", "encode_vmti"]
+__all__ = [
+    "VMTI_KEY",
+    "Detection",
+    "VmtiSet",
+    "decode_vmti",
+    "decode_vtarget",
+    "decode_vmti_stream",
+    "encode_vmti",
+]
 
 VMTI_KEY = bytes.fromhex("060E2B34020B01010E01030306000000")
 
@@ -115,8 +123,8 @@ _VMTI = {
 }
 
 
-def _vtarget(raw: bytes, width: int | None) -> Detection:
-    """One VTarget pack (its target id, then its items).  The items read inline — one-byte tags and lengths
+def decode_vtarget(raw: bytes, width: int | None) -> Detection:
+    """One VTarget pack (its target id, then its items) as a detection.  The items read inline — one-byte tags and lengths
     without a call, the others through :func:`ber_oid`/:func:`ber_length` — what :func:`_items` reads, with
     its errors (tests/test_vmti.py): a live packet's 20 targets cost ~0.3 ms through the generator."""
     end = len(raw)
@@ -199,7 +207,7 @@ def decode_vmti(value: bytes, frame_width_px: int | None = None) -> VmtiSet:
                 n, pos = ber_length(series, pos)
                 if pos + n > len(series):
                     raise ValueError("VTarget pack runs past the series' end")
-                out.detections.append(_vtarget(series[pos : pos + n], width))
+                out.detections.append(decode_vtarget(series[pos : pos + n], width))
             except ValueError as exc:
                 out.problems.append(f"malformed VTarget pack: {exc}")
                 break

@@ -81,14 +81,14 @@ class Restream:
     def begin(self, container) -> None:
         """A new opening of the source: a new output with its streams (the previous one finished)."""
         from boresight.io.video import pyav
-        from boresight.pipeline.remux import _output_stream
+        from boresight.pipeline.remux import output_stream
 
         self.end()
         av = pyav()
         with self._lock:
             try:
                 self._out = av.open(self.target, "w", format="mpegts", options=self.options)
-                self._map = {s.index: _output_stream(self._out, s) for s in container.streams}
+                self._map = {s.index: output_stream(self._out, s) for s in container.streams}
             except (av.error.FFmpegError, OSError, ValueError) as exc:
                 self._out = None
                 self.errors += 1

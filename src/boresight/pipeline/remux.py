@@ -34,7 +34,7 @@ import pandas as pd
 
 from boresight.errors import InputError, OptionError
 
-__all__ = ["PacketRewriter", "RemuxReport", "remux", "REWRITTEN_TAGS"]
+__all__ = ["PacketRewriter", "RemuxReport", "remux", "output_stream", "REWRITTEN_TAGS"]
 
 #: the ST 0601 tags every rewritten packet carries (or lacks, where its value is unknown and the tag has no
 #: error value); 40–42 and 45/46 only where the input packet has them
@@ -444,7 +444,7 @@ def remux(
             try:
                 mapping = {}
                 for s in source.streams:
-                    mapping[s.index] = _output_stream(out, s)
+                    mapping[s.index] = output_stream(out, s)
                 number = 0
                 for pkt in source.demux():
                     if not pkt.size or pkt.stream.index not in mapping:
@@ -469,7 +469,7 @@ def remux(
     return rep
 
 
-def _output_stream(out, stream):
+def output_stream(out, stream):
     """The output stream copying *stream* (its codec parameters; its MPEG-TS PID kept)."""
     try:
         made = out.add_stream_from_template(stream)
