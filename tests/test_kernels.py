@@ -21,6 +21,28 @@ def _xyz(loc):
     return geodetic2ecef(loc.lat, loc.lon, loc.h)
 
 
+#: what floating point leaves of a ray's height, m: its origin and direction come out of a few dozen operations
+#: each rounded to ε relative on coordinates of ≈ 6.4e6 m (16 ε · 6.4e6 m ≈ 2.3e-8 m); how those last bits fall
+#: depends on the CPU — FMA contraction, vector widths (issue 42 item 15) — in the kernel, not in numpy
+FP_HEIGHT_M = 16 * np.finfo(float).eps * 6.4e6
+
+
+def _agree_m(frames, loc) -> np.ndarray:
+    """Per ray, how far the kernel's point may lie from numpy's: AGREE_M (the kernel's one Bowring update) plus
+    FP_HEIGHT_M over the sine of the grazing angle — a height error δh moves the point where the ray meets the
+    surface by δh / sin γ along the ray (at 0.004° of grazing, 2e-5 m: measured on a generic x86-64 target)."""
+    n = len(loc.lat)
+    hit = np.asarray(_xyz(loc), float)
+    origin = geodetic2ecef(*(np.broadcast_to(x, (n,)) for x in (frames.lat, frames.lon, frames.h)))
+    ray = hit - origin
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    up = np.stack(
+        [np.cos(loc.lat) * np.cos(loc.lon), np.cos(loc.lat) * np.sin(loc.lon), np.sin(loc.lat)], -1
+    )
+    sin_g = np.maximum(np.abs(np.sum(ray * up, axis=-1)), 1e-6)
+    return AGREE_M + FP_HEIGHT_M / sin_g
+
+
 def _one_pose(beta_deg, u, v, **kw) -> Frames:
     """One oblique pose (34° N 108° E, 9 km, yaw 30°, gimbal 40°/β/3°) over many pixels."""
     return Frames.from_degrees(
@@ -38,11 +60,11 @@ def test_locate_kernel_matches_numpy_reference(rng):
         assert np.array_equal(a.status, b.status)
         ok = a.ok
         assert ok.sum() > 5000
-        assert np.linalg.norm(_xyz(a) - _xyz(b), axis=-1)[ok].max() < AGREE_M
-        assert (
-            np.abs(a.lat - b.lat)[ok].max() < 5e-13
-        )  # one Bowring update below 12 km: ≤ 3e-13 rad measured
-        assert np.abs(a.slant_range - b.slant_range)[ok].max() < AGREE_M
+        bound = _agree_m(frames, a)[ok]
+        assert np.all(np.linalg.norm(_xyz(a) - _xyz(b), axis=-1)[ok] <= bound)
+        # one Bowring update below 12 km: ≤ 3e-13 rad measured, plus the grazing rays' floating point
+        assert np.all(np.abs(a.lat - b.lat)[ok] <= 5e-13 + bound / 6.3e6)
+        assert np.all(np.abs(a.slant_range - b.slant_range)[ok] <= bound)
         assert np.abs(a.h - h_t)[ok].max() < 1e-4
 
 

@@ -321,11 +321,23 @@ def test_inside_derivative_against_finite_differences():
         assert np.allclose(inside(r)[1], fd, rtol=1e-9, atol=0)
 
 
-def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng, monkeypatch):
-    """The compiled root finder (what the live locator turns on) gives the polar rows' radii the same bits as
-    the numpy quadrature and Newton iteration (the sums in numpy's pairwise order) over 200 random calls — axes
-    over twenty decades, ratios 1 to 20 (both branches in one call), circles, probabilities 0.01–0.999 — and a
-    call of 5 000 rows."""
+def _radius_agree(x, y, p):
+    """The compiled and the numpy radius of the same rows within what floating point allows: the radius r
+    solves F(r) = p, F summed by a quadrature whose last bits depend on the CPU (FMA contraction, vector
+    width: issue 42 item 15) — an error δF of a few ε moves the root by δF / F'(r), i.e. relatively
+    δF / (r F'(r)), and r F'(r) = −2 (1 − p) ln(1 − p) for a circle (the ellipse's is of the same order):
+    8 ε over that. Measured on a generic x86-64 target: 1.74 ε over it; bit for bit on the CPU they were
+    written on."""
+    eps = np.finfo(float).eps
+    g = -2.0 * (1.0 - p) * np.log1p(-p)
+    assert np.all(np.abs(x - y) <= 8.0 * eps * np.abs(y) / g)
+
+
+def test_compiled_radius_is_the_numpy_radius(rng, monkeypatch):
+    """The compiled root finder (what the live locator turns on) gives the polar rows' radii of the numpy
+    quadrature and Newton iteration (the sums in numpy's pairwise order), within floating point's conditioning
+    of the root (:func:`_radius_agree`), over 200 random calls — axes over twenty decades, ratios 1 to 20 (both
+    branches in one call), circles, probabilities 0.01–0.999 — and a call of 5 000 rows."""
     from boresight import uncertainty
     from boresight.uncertainty import _Inside, _radii, _radius
 
@@ -337,12 +349,12 @@ def test_compiled_radius_is_the_numpy_radius_bit_for_bit(rng, monkeypatch):
         b = a if trial % 5 == 0 else a / np.exp(rng.uniform(0.0, np.log(20.0), n))
         p = rng.choice([0.5, 0.9, 0.95, 0.99, rng.uniform(0.01, 0.999)], n)
         s1, s2 = np.maximum(a, b), np.minimum(a, b)
-        np.testing.assert_array_equal(_radii(s1, s2, p), _radius(_Inside(s1, s2), s1, s2, p))
+        _radius_agree(_radii(s1, s2, p), _radius(_Inside(s1, s2), s1, s2, p), p)
         rows += n
     assert rows > 25_000
     s1 = np.exp(rng.uniform(-3.0, 6.0, 5000))
     s2 = s1 / np.exp(rng.uniform(0.0, np.log(20.0), 5000))
-    np.testing.assert_array_equal(_radii(s1, s2, 0.9), _radius(_Inside(s1, s2), s1, s2, 0.9))
+    _radius_agree(_radii(s1, s2, 0.9), _radius(_Inside(s1, s2), s1, s2, 0.9), np.full(5000, 0.9))
 
 
 def test_a_projection_jacobian_row_is_the_same_whatever_else_is_in_the_call(rng):
