@@ -176,3 +176,62 @@ def test_a_damaged_security_set_costs_that_field_not_the_packet():
     assert packets[1].values["sensor_lat_deg"] == pytest.approx(v["sensor_lat_deg"], abs=1e-7)
     assert not any(k.startswith("security_") for k in packets[1].values)
     assert len(problems) == 1 and "tag 48 (ST 0102 security set) damaged" in problems[0].reason
+
+
+@pytest.fixture(scope="module")
+def kit(tmp_path_factory):
+    from boresight.simulate.sample import write_sample
+
+    d = tmp_path_factory.mktemp("kit")
+    write_sample(d)
+    return d
+
+
+def _live(kit, *sources, log):
+    return run("live", *[kit / s for s in sources], "--height-from", "klv_frame_center_h_msl_m",
+               "--log", log, "--locate-process", "off")  # fmt: skip
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet", ".gpkg"])
+def test_a_log_of_another_layout_is_refused_never_corrupted(kit, tmp_path, suffix):
+    """Item 8: a second run with two SOURCEs (a first column `stream`) appended to a one-source log made the
+    CSV unreadable (82 vs 83 fields), killed the GeoPackage run, and silently dropped the column from Parquet.
+    Now it is refused, saying what to do, and the log is untouched."""
+    import hashlib
+
+    log = tmp_path / f"log{suffix}"
+    r = _live(kit, "flight.ts", log=log)
+    assert r.exit_code == 0, r.output
+
+    def digest():
+        files = sorted(log.rglob("*")) if log.is_dir() else [log]
+        return hashlib.sha1(b"".join(f.read_bytes() for f in files if f.is_file())).hexdigest()
+
+    before = digest()
+    r = _live(kit, "flight.ts", "flight.ts", log=log)
+    assert r.exit_code == 2
+    assert "holds a log of another column layout" in r.output and "this run adds stream" in r.output
+    assert "give a new --log" in r.output
+    assert digest() == before
+    r = _live(kit, "flight.ts", log=log)  # the same layout appends
+    assert r.exit_code == 0, r.output
+
+
+def test_parquet_log_parts_never_collide(kit, tmp_path):
+    """Item 9: parts were numbered by counting them: with one removed, the next run overwrote the last one
+    (11 rows lost). Now a run starts after the highest part there is."""
+    import pandas as pd
+
+    log = tmp_path / "log.parquet"
+    assert _live(kit, "flight.ts", log=log).exit_code == 0
+    assert _live(kit, "flight.ts", log=log).exit_code == 0
+    parts = sorted(log.glob("part-*.parquet"))
+    assert [p.name for p in parts] == ["part-000000.parquet", "part-000001.parquet"]
+    one = len(pd.read_parquet(parts[1]))
+    parts[0].unlink()
+    assert _live(kit, "flight.ts", log=log).exit_code == 0
+    assert sorted(p.name for p in log.glob("part-*.parquet")) == [
+        "part-000001.parquet",
+        "part-000002.parquet",
+    ]
+    assert len(pd.read_parquet(log)) == 2 * one

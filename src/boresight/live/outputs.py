@@ -13,6 +13,7 @@ import itertools
 import os
 from pathlib import Path
 import random
+import re
 import socket
 import ssl
 import threading
@@ -318,7 +319,13 @@ class LiveLog:
             return
         table = _flush_table(pending)
         if self.columns is None:
-            self.columns = self._header(table)
+            columns = self._header(table)
+            try:
+                self._check_existing(columns)  # refused: nothing written, now or at any later flush
+            except OptionError:
+                self.pending = []
+                raise
+            self.columns = columns
             # a column's type is fixed by the first rows that carry it: numbers where they are numbers
             text = ("klv_security_", "vmti_system", "vmti_time")
             self._numeric = {
@@ -352,6 +359,56 @@ class LiveLog:
             self._gpkg(table)
         self.rows += len(table)
 
+    def existing_columns(self) -> list[str] | None:
+        """The column layout of the log already at :attr:`path` (None where there is none yet)."""
+        p = self.path
+        if self.suffix == ".csv":
+            if not p.is_file() or p.stat().st_size == 0:
+                return None
+            import csv
+
+            with open(p, newline="", encoding="utf-8") as f:
+                return next(csv.reader(f), None)
+        if self.suffix == ".parquet":
+            parts = sorted(p.glob("part-*.parquet")) if p.is_dir() else []
+            if not parts:
+                return None
+            import pyarrow.parquet as pq
+
+            return list(pq.read_schema(parts[-1]).names)
+        if not p.exists():
+            return None
+        import pyogrio
+
+        try:
+            return list(pyogrio.read_info(str(p), layer="located")["fields"])
+        except Exception:  # noqa: BLE001 - a GeoPackage without our layer: we add it
+            return None
+
+    def _check_existing(self, columns: list[str]) -> None:
+        """A log is appended to only in its own layout: another one (a second run with two SOURCEs adds a
+        first column ``stream``; another stream carries other pass-through columns) is refused, saying what to
+        do — never a file with rows of two layouts (a CSV no reader can read, a layer whose append fails, a
+        dataset whose parts drop a column)."""
+        have = self.existing_columns()
+        if have is None or have == list(columns):
+            return
+        gone, extra = [c for c in have if c not in columns], [c for c in columns if c not in have]
+        what = "; ".join(
+            x
+            for x in (
+                f"this run adds {', '.join(extra[:5])}" if extra else "",
+                f"lacks {', '.join(gone[:5])}" if gone else "",
+                "the same columns in another order" if not extra and not gone else "",
+            )
+            if x
+        )
+        raise OptionError(
+            f"{self.path} holds a log of another column layout ({len(have)} columns; {what}): it was not "
+            "touched — give a new --log (or move this one aside) to log this run",
+            "--log",
+        )
+
     def _parquet(self, table: pd.DataFrame) -> None:
         """One part: part-NNNNNN.parquet (temporary file, fsync, rename), the schema fixed by the first flush."""
         import pyarrow as pa
@@ -363,7 +420,11 @@ class LiveLog:
                     f"{self.path}: exists and is not a Parquet log directory", "--log"
                 )
             self.path.mkdir(parents=True, exist_ok=True)
-            self._part = len(list(self.path.glob("part-*.parquet")))
+            # after the highest part there is, never a count of them: a part removed by hand must not make the
+            # next run overwrite the last one
+            numbers = [int(m.group(1)) for f in self.path.glob("part-*.parquet")
+                       if (m := re.fullmatch(r"part-(\d+)\.parquet", f.name))]  # fmt: skip
+            self._part = max(numbers, default=-1) + 1
             fields = []
             for c in self.columns:
                 if self._numeric[c] and c in table and pd.api.types.is_bool_dtype(table[c]):
@@ -383,6 +444,9 @@ class LiveLog:
                 data[f.name] = [None if _missing(x) else cast(x) for x in col.tolist()]
         at = pa.Table.from_pydict(data, schema=self._schema)
         final = self.path / f"part-{self._part:06d}.parquet"
+        while final.exists():  # another writer's part: never overwritten
+            self._part += 1
+            final = self.path / f"part-{self._part:06d}.parquet"
         tmp = self.path / f".{final.name}.partial"
         pq.write_table(at, tmp)
         fd = os.open(tmp, os.O_RDONLY)
