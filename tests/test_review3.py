@@ -235,3 +235,62 @@ def test_parquet_log_parts_never_collide(kit, tmp_path):
         "part-000002.parquet",
     ]
     assert len(pd.read_parquet(log)) == 2 * one
+
+
+def test_an_unknown_height_error_is_said_everywhere_and_cot_says_unknown(kit, tmp_path):
+    """Item 7: with σ_h unknown (`--height`/`--height-from` without `--height-sigma-m`; a GeoTIFF DEM) every SPI
+    event said le="0.0" and live and view never warned. Now live warns as `locate --uncertainty` does, the view
+    returns the warning for the page, and CoT (live, `locate --format cot`, the view's export) says ce/le
+    9999999 — unknown; with the σ given, numbers again."""
+    import warnings
+    import xml.etree.ElementTree as ET
+
+    from boresight.errors import BoresightWarning
+    from boresight.live.cot import packet_events
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline.surface import surface_from
+    from boresight.view.workbench import Workbench
+
+    units = [(u.data, u.pts_s, 0.0) for u in klv_units_of(kit / "flight.ts")][:5]
+    for sigma, unknown in ((None, True), (4.0, False)):
+        surface = surface_from(height_m=1500.0, height_sigma_m=sigma)
+        loc = PacketLocator(surface, width_px=320, height_px=180, klv_time="misp")
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            located = loc.locate_many(units)
+        ours = [
+            w
+            for w in said
+            if issubclass(w.category, BoresightWarning) and "σ_h = 0" in str(w.message)
+        ]
+        assert len(ours) == (1 if unknown else 0)
+        assert located[0].height_error_unknown is unknown
+        events = packet_events(
+            located[0].columns, height_error_unknown=located[0].height_error_unknown
+        )
+        spi = [ET.fromstring(e) for e in events if "-spi" in e]
+        point = spi[0].find("point")
+        if unknown:
+            assert (point.get("ce"), point.get("le")) == ("9999999.0", "9999999.0")
+        else:
+            assert 0 < float(point.get("le")) < 9999999 and 0 < float(point.get("ce")) < 9999999
+    frames = tmp_path / "f.csv"
+    assert run("klv", kit / "flight.klv", "-o", frames).exit_code == 0
+    for extra, unknown in (((), True), (("--height-sigma-m", "4"), False)):
+        r = run("locate", "--sensor", kit / "sensor.toml", "--frames", frames, "--height", "1500",
+                "--uncertainty", *extra, "--format", "cot", "-o", tmp_path / "o.cot")  # fmt: skip
+        assert r.exit_code == 0, r.output
+        first = ET.fromstring((tmp_path / "o.cot").read_text().splitlines()[0]).find("point")
+        assert (first.get("le") == "9999999.0") is unknown
+    bench = Workbench(kit / "flight.ts", surface_from(height_m=1500.0))
+    got = bench.locate(0, 160.0, 90.0)
+    assert "σ_h = 0" in got["warning"]
+    bench = Workbench(kit / "flight.ts", surface_from(height_m=1500.0, height_sigma_m=4.0))
+    assert "warning" not in bench.locate(0, 160.0, 90.0)
+
+
+def klv_units_of(path):
+    from boresight.io.video import klv_units, list_streams
+
+    index = next(s.index for s in list_streams(path) if s.klv)
+    return list(klv_units(path, index))

@@ -237,5 +237,9 @@ def _write_collected(job, table, out_path, fmt) -> int:
     errors: list[str] = []
     with output_stream(out_path) as out:
         writer = {"geojson": to_geojson, "kml": to_kml}.get(fmt)
-        out.write(to_cot(table, errors=errors) if fmt == "cot" else writer(table))
+        if fmt == "cot":
+            unknown = not job.surface.height_sigma_known and "target_h_sigma_m" not in table
+            out.write(to_cot(table, errors=errors, height_error_unknown=unknown))
+        else:
+            out.write(writer(table))
     return report_row_errors(errors)

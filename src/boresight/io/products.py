@@ -202,6 +202,7 @@ def to_cot(
     stale_s: float = 300.0,
     now: dt.datetime | None = None,
     errors: list | None = None,
+    height_error_unknown: bool = False,
 ) -> str:
     """Cursor-on-Target 2.0 events, one per located row and per line.
 
@@ -209,7 +210,9 @@ def to_cot(
     from the uncertainty columns: ``ce = CE90 / 2.1460`` (the σ of the circular normal whose 90 % circle is
     CE90: :data:`CE90_PER_SIGMA`) and ``le = LE90 / 1.6449`` (:data:`LE90_PER_SIGMA`), the conversion MISB ST
     0805 (KLV → CoT) applies to ST 0601's CE90/LE90 target error estimates; 9999999 (CoT's "unknown") where
-    the columns are absent or empty.  The 90 % figures stay in the remarks.
+    the columns are absent or empty, and for every row with *height_error_unknown* (the rows were located
+    with σ_h unknown, taken as 0: their LE90 holds no height error, their CE90 lacks its height term — the
+    numbers would claim a perfect height).  The 90 % figures stay in the remarks.
 
     Event times are UTC (CoT's ``Z``): a ``time`` with a UTC offset is converted (22:50:26+02:00 →
     20:50:26Z); one without an offset is taken as UTC, with one :class:`~boresight.errors.BoresightWarning`;
@@ -243,8 +246,8 @@ def to_cot(
         naive += problem == "naive"
         ce90, le90 = _num(rec.get("ce90_m")), _num(rec.get("le90_m"))
         # absent or empty: CoT's "unknown"; 0 stays 0
-        ce = COT_UNKNOWN if ce90 is None else ce90 / CE90_PER_SIGMA
-        le = COT_UNKNOWN if le90 is None else le90 / LE90_PER_SIGMA
+        ce = COT_UNKNOWN if ce90 is None or height_error_unknown else ce90 / CE90_PER_SIGMA
+        le = COT_UNKNOWN if le90 is None or height_error_unknown else le90 / LE90_PER_SIGMA
         extra = "" if ce90 is None else f", CE90 {ce90:.1f} m"
         extra += "" if le90 is None else f", LE90 {le90:.1f} m"
         uid = f"boresight-{rec.get('frame_id', i)}-{rec.get('point', i)}"

@@ -102,10 +102,13 @@ def _target_text(name: str, tid: str) -> tuple[str, str]:
     return head, tail
 
 
-def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[str]:
+def packet_events(
+    table, name: str = "boresight", stale_s: float = 5.0, height_error_unknown: bool = False
+) -> list[str]:
     """The CoT events of one packet's located rows — a frame, or its columns as arrays (name → one value a
     row: :attr:`~boresight.live.locator.LocatedPacket.columns`) — rows whose ``klv_status`` or ``status`` is
-    not ok give none; no time stamp, no events."""
+    not ok give none; no time stamp, no events.  *height_error_unknown*: the rows were located with σ_h
+    unknown (taken as 0), so every ``ce``/``le`` is CoT's "unknown" (9999999), as the file writer gives it."""
     # only what the events read, as plain arrays (to_dict of the whole table costs ~5 ms a packet); read by
     # row index, no per-row records (a packet's 25 dictionaries cost more than its events' text)
     if isinstance(table, pd.DataFrame):
@@ -138,6 +141,8 @@ def packet_events(table, name: str = "boresight", stale_s: float = 5.0) -> list[
         get("point", i): i for i in rows
     }  # the last row of a name, as a mapping of them gives
     ce, le = _sigmas(numbers, n)
+    if height_error_unknown:  # σ_h not known (taken as 0): CoT's "unknown", never a perfect height
+        ce, le = np.full(n, COT_UNKNOWN), np.full(n, COT_UNKNOWN)
     events = []
     lat, lon, h = (_f(get(c, first)) for c in ("lat_deg", "lon_deg", "h_m"))
     platform = f"{name}-platform"

@@ -92,6 +92,8 @@ class LocatedPacket:
     consistency_m: float = math.nan
     consistency_pct: float = math.nan
     origin: _Origin | None = field(default=None, repr=False)
+    #: located with σ_h unknown (taken as 0): its CoT events say ce/le "unknown" (9999999)
+    height_error_unknown: bool = False
     _table: pd.DataFrame | None = field(default=None, repr=False)
 
     @property
@@ -425,6 +427,7 @@ class PacketLocator:
         self._geod = None
         self.families: set[str] = set()
         self._read: frozenset | None = None
+        self._said_exact = False
 
     def _job(self, packets) -> LocateJob:
         if self.job is None:
@@ -546,6 +549,14 @@ class PacketLocator:
         # what the events and the monitor read: the input columns they need, then the located ones
         columns = {c: column_numpy(table, c) for c in _READ_LIVE if c in table.columns}
         columns.update(got.columns)
+        # σ_h unknown (taken as 0): the events say "unknown", not a number that claims a perfect height
+        unknown = bool(got.exact_zero and not self.surface.height_sigma_known)
+        if unknown:
+            if not self._said_exact:
+                from boresight.pipeline.locate import EXACT_HEIGHT_COT
+
+                self._said_exact = True
+                warnings.warn(EXACT_HEIGHT_COT, BoresightWarning, stacklevel=2)
         settings = (
             families,
             scale,
@@ -570,7 +581,7 @@ class PacketLocator:
                 }
             )
             origin = _Origin(good[k], first + k, pts[k], *settings)
-            packet = LocatedPacket(mine, arrived[k], origin=origin)
+            packet = LocatedPacket(mine, arrived[k], origin=origin, height_error_unknown=unknown)
             self._monitor(packet)
             out.append(packet)
         self._recent.append(poses)  # concatenated only when a standalone VMTI set needs them

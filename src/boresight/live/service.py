@@ -378,7 +378,8 @@ class LiveService:
         stream = self.streams[k]
         s, t = self.stats, packet.columns
         s.located += 1
-        events = [e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s)]
+        unknown = getattr(packet, "height_error_unknown", False)
+        events = [e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s, unknown)]
         for d in self.destinations:
             d.put_many(events, packet.arrived)
         s.events += len(events)

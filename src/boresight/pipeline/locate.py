@@ -81,10 +81,13 @@ OUTPUT_COLUMNS = (
 )
 
 #: said once per run when --uncertainty meets a height taken as exact
-EXACT_HEIGHT_WARNING = (
-    "--uncertainty: the intersection height is taken as exact (σ_h = 0) for some rows: LE90 holds no "
-    "height error and CE90 lacks the height term; give --height-sigma-m or a target_h_sigma_m column"
+EXACT_HEIGHT = (
+    "the intersection height is taken as exact (σ_h = 0) for some rows: LE90 holds no height error and "
+    "CE90 lacks the height term; give --height-sigma-m or a target_h_sigma_m column"
 )
+EXACT_HEIGHT_WARNING = "--uncertainty: " + EXACT_HEIGHT
+#: what live and the workbench say of the same (CoT's ce/le then "unknown", 9999999)
+EXACT_HEIGHT_COT = EXACT_HEIGHT + " (CoT events carry ce/le 9999999, unknown)"
 
 
 def replaced_warning(replaced) -> str:

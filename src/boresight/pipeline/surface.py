@@ -58,6 +58,16 @@ class Surface:
             return "dem"
         return "column" if self.height_column is not None else "height"
 
+    @property
+    def height_sigma_known(self) -> bool:
+        """Whether the surface's height error is known: ``--height-sigma-m`` given, or a DEM that states one
+        (DTED/SRTM: 8 m). Otherwise σ_h is taken as 0 — LE90 then holds no height error and CE90 lacks the
+        height term — and every front-end says so; CoT gives ``ce``/``le`` as unknown (docs/model-notes.md,
+        issue 42). A ``target_h_sigma_m`` column states it row by row."""
+        if self.height_sigma_m is not None:
+            return True
+        return self.dem is not None and float(getattr(self.dem, "sigma_h", 0.0) or 0.0) > 0.0
+
     def locate(self, sensor, frames, table, first: int, errors: list, refraction, label: str):
         """The :class:`~boresight.geolocate.Located` rays of *frames* (rows *first*… of *table*) on this
         surface; bad height cells are appended to *errors* (kept sorted by row)."""

@@ -429,6 +429,12 @@ class Workbench:
         )
         got["map_lon_deg"] = self.map_lon(got.get("target_lon_deg"))
         got["exact_height"] = bool(out.exact_zero)
+        if out.exact_zero and not self.surface.height_sigma_known:
+            from boresight.pipeline.locate import EXACT_HEIGHT_COT
+
+            got["warning"] = (
+                EXACT_HEIGHT_COT  # the page shows it, as `locate --uncertainty` says it
+            )
         return got
 
     def ground_height(self, lat: float, lon: float, frame: int | None = None) -> float:
@@ -667,7 +673,8 @@ class Workbench:
         if fmt == "kml":
             return to_kml(table).encode(), "application/vnd.google-earth.kml+xml"
         if fmt == "cot":
-            return to_cot(table).encode(), "application/xml"
+            unknown = not self.surface.height_sigma_known
+            return to_cot(table, height_error_unknown=unknown).encode(), "application/xml"
         from boresight.live.outputs import LiveLog
 
         with tempfile.TemporaryDirectory(prefix="boresight-view-") as d:

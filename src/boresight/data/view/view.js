@@ -171,7 +171,8 @@
     cell("r-hmsl", r.target_h_msl_m, 3, " m");
     cell("r-mgrs", r.mgrs);
     cell("r-range", r.slant_range_m, 1, " m");
-    const ce = r.ce90_m === undefined || r.ce90_m === null ? null : `${fmt(r.ce90_m, 2)} / ${fmt(r.le90_m, 2)} m`;
+    const ce = r.ce90_m === undefined || r.ce90_m === null ? null
+      : `${fmt(r.ce90_m, 2)} / ${fmt(r.le90_m, 2)} m` + (r.warning ? " (σ_h = 0: no height error)" : "");
     cell("r-ce", ce);
     cell("r-status", r.status || "");
   }
@@ -188,7 +189,8 @@
     showReadout(res);
     drawOverlay();
     renderPicks();
-    say(res.status === "ok" ? `point #${id} located` : `point #${id}: ${res.status}`, res.status !== "ok");
+    const note = res.warning ? ` — warning: ${res.warning}` : "";
+    say(res.status === "ok" ? `point #${id} located${note}` : `point #${id}: ${res.status}`, res.status !== "ok");
   }
 
   function renderPicks() {
