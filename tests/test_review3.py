@@ -294,3 +294,88 @@ def klv_units_of(path):
 
     index = next(s.index for s in list_streams(path) if s.klv)
     return list(klv_units(path, index))
+
+
+@pytest.fixture(scope="module")
+def view_server(kit):
+    pytest.importorskip("starlette", reason="boresight view needs the [view] extra")
+    pytest.importorskip("uvicorn", reason="boresight view needs the [view] extra")
+    from test_view import Server
+
+    s = Server([kit / "flight.ts", "--height", "1500"])
+    yield s
+    err = s.close()
+    assert "Traceback" not in err, err
+
+
+NASTY = [5, "5", None, True, [], {}, [1, 2], 10**400, -(10**400), 1e308, float("nan"), float("inf"),
+         "__class__", "²", "١", {"frame": 1}, [{"frame": "1", "u": 1, "v": 1}]]  # fmt: skip
+GOOD = {
+    "/api/locate": {"frame": 1, "u": 100.0, "v": 50.0},
+    "/api/project": {"frame": 1, "lat": 34.0, "lon": 108.0, "h": 1500.0},
+    "/api/distance": {"points": [{"frame": 1, "u": 1, "v": 1}, {"frame": 2, "u": 2, "v": 2}]},
+    "/api/triangulate": {"looks": [{"frame": 1, "u": 1, "v": 1}, {"frame": 40, "u": 2, "v": 2}]},
+    "/api/export/csv": {"points": [{"frame": 1, "u": 1, "v": 1}]},
+    "/api/calibrate": {"gcps": [{"frame": 1, "u": 1, "v": 1, "lat": 34.0, "lon": 108.0}], "free": "boresight"},
+    "/api/observations.csv": {"gcps": [{"frame": 1, "u": 1, "v": 1, "lat": 34.0, "lon": 108.0}]},
+}  # fmt: skip
+
+
+def test_every_route_answers_malformed_parameters_with_a_4xx(view_server):
+    """Item 13: non-ASCII digits in frame numbers (`²` → 500, `١` served as frame 1), a 400-digit integer,
+    wrong JSON types (`{"points": 5}`), `{"free": "__class__"}` answered 500. Now every route's every parameter
+    (and every nested pick's), each of 17 malformed values, gets a 4xx with a message; the server lives on."""
+    import json
+    from urllib.parse import quote
+
+    s = view_server
+    for n in ("²", "١", "１", "1" * 400, "-1", "0x1", "1.5", "%00", "%C2%B2", "+1"):
+        for tail in (".jpg", "/info", "/ortho.png"):
+            r, payload = s.request("GET", f"/api/frame/{quote(n, safe='%+')}{tail}")
+            assert 400 <= r.status < 500, (n, tail, r.status, payload)
+    bodies = 0
+    for path, good in GOOD.items():
+        cases = [dict(good, **{key: bad}) for key in good for bad in NASTY]
+        for key, value in good.items():  # inside the first pick or GCP
+            if isinstance(value, list):
+                for inner in value[0]:
+                    for bad in NASTY:
+                        first = dict(value[0], **{inner: bad})
+                        cases.append(dict(good, **{key: [first, *value[1:]]}))
+        for body in cases:
+            r, payload = s.request("POST", path, json.dumps(body).encode())
+            assert r.status < 500, (path, body, r.status, payload)
+            if r.status >= 400:
+                assert json.loads(payload)["error"], (path, body)
+            bodies += 1
+    assert bodies > 500
+    r, _ = s.request("GET", "/api/frame/1/info")
+    assert r.status == 200 and s.proc.poll() is None
+
+
+def test_a_post_needs_the_token_header_and_this_servers_origin(view_server):
+    """Item 12: the token cookie is sent to every server on 127.0.0.1 (cookies ignore ports) and POSTs carried
+    no Origin check. Now the cookie is named for its port, a POST needs the X-Boresight-Token header (the
+    cookie alone is refused) and, from a browser, this server's own Origin."""
+    import json
+
+    s = view_server
+    r, _ = s.request("GET", f"/?token={s.token}", token=False)
+    cookie = r.getheader("set-cookie").split(";")[0]
+    assert cookie.startswith(f"boresight_view_{s.port}=")
+    body = json.dumps(GOOD["/api/locate"]).encode()
+    assert s.request("GET", "/api/meta", token=False, headers={"Cookie": cookie})[0].status == 200
+    r, payload = s.request("POST", "/api/locate", body, token=False, headers={"Cookie": cookie})
+    assert r.status == 403 and b"X-Boresight-Token" in payload
+    own = f"http://127.0.0.1:{s.port}"
+    for origin, site, want in (
+        ("http://evil.example", None, 403),
+        (f"http://127.0.0.1:{s.port + 1}", None, 403),
+        ("null", None, 403),
+        (own, "cross-site", 403),
+        (own, "same-origin", 200),
+        (None, None, 200),  # not a browser (curl, a script): the token header is enough
+    ):
+        headers = {k: v for k, v in (("Origin", origin), ("Sec-Fetch-Site", site)) if v}
+        r, payload = s.request("POST", "/api/locate", body, headers=headers)
+        assert r.status == want, (origin, site, r.status, payload)

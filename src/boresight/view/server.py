@@ -3,8 +3,10 @@
 Security, because it is a server (docs/view.md):
 
 - it binds 127.0.0.1 unless told otherwise (the CLI warns and insists on the token when it is not);
-- every request carries the token: ``?token=`` on the first page (then an HttpOnly, SameSite=Strict cookie),
-  the cookie, or an ``X-Boresight-Token`` header; without it, 403;
+- every request carries the token: ``?token=`` on the first page (then an HttpOnly, SameSite=Strict cookie
+  named for this server's port), the cookie, or an ``X-Boresight-Token`` header; a POST only the header, and
+  from a browser only with this server's own Origin (cookies ignore ports: another server on 127.0.0.1 gets
+  the cookie, never a way to act); without it, 403;
 - the Host header must name this machine (``127.0.0.1``, ``localhost``, ``[::1]`` or the host given) — a DNS
   rebinding page cannot reach it;
 - it serves the page's five fixed files and what the workbench computes from the files named on the command
@@ -19,6 +21,7 @@ from __future__ import annotations
 import hmac
 from importlib import resources
 import json
+import math
 import secrets
 import traceback
 from urllib.parse import urlsplit
@@ -48,6 +51,13 @@ def new_token() -> str:
 
 def _asset(folder: str, name: str) -> bytes:
     return (resources.files("boresight") / "data" / folder / name).read_bytes()
+
+
+def cookie_name(host_header: str) -> str:
+    """The token cookie's name for the server the Host header names: one name a port (cookies ignore ports:
+    two workbenches on one machine must not overwrite each other's)."""
+    port = urlsplit("//" + host_header).port if host_header else None
+    return f"{COOKIE}_{port or 80}"
 
 
 def _host_ok(header: str, extra: tuple) -> bool:
@@ -103,15 +113,39 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
                     return await _error(
                         421, "this server answers to localhost only (Host header refused)"
                     )(scope, receive, send)
-                given = (
-                    req.query_params.get("token")
-                    or req.cookies.get(COOKIE)
-                    or req.headers.get("x-boresight-token")
-                    or ""
-                )
+                host = req.headers.get("host", "")
+                header = req.headers.get("x-boresight-token") or ""
+                if req.method not in ("GET", "HEAD"):
+                    # a request that changes something: the token in its header (as Jupyter Server's XSRF
+                    # token: a cookie, sent to every server on this host whatever its port, is not enough)
+                    # and, from a browser, this server's own origin
+                    origin = req.headers.get("origin")
+                    site = req.headers.get("sec-fetch-site")
+                    if (origin is not None and origin != f"http://{host}") or site not in (
+                        None,
+                        "same-origin",
+                        "none",
+                    ):
+                        return await _error(
+                            403, f"a request from another origin ({origin or site}) is refused"
+                        )(scope, receive, send)
+                    given = header
+                else:
+                    given = (
+                        req.query_params.get("token")
+                        or req.cookies.get(cookie_name(host))
+                        or header
+                        or ""
+                    )
                 if not hmac.compare_digest(given.encode(), token.encode()):
                     return await _error(
-                        403, "a token is needed: open the URL boresight view printed"
+                        403,
+                        "a token is needed: open the URL boresight view printed"
+                        + (
+                            ""
+                            if req.method in ("GET", "HEAD")
+                            else " (POST: X-Boresight-Token header)"
+                        ),
                     )(scope, receive, send)
                 length = req.headers.get("content-length")
                 if length is not None and (not length.isdigit() or int(length) > MAX_BODY):
@@ -150,26 +184,35 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
             raise InputError("the body must be a JSON object")
         return doc
 
+    def shown(v) -> str:
+        text = repr(v)
+        return text if len(text) <= 40 else text[:37] + "…"
+
     def number(doc, key, required=True):
         v = doc.get(key)
         if v is None and not required:
             return None
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InputError(f"{key}={v!r}: expected a number")
-        return v
+            raise InputError(f"{key}={shown(v)}: expected a number")
+        # a finite number of a sensible size (a 400-digit integer is no pixel, no coordinate)
+        if isinstance(v, int) and abs(v) > 10**15 or not math.isfinite(float(v)):
+            raise InputError(f"{key}={shown(v)}: expected a finite number")
+        return float(v) if isinstance(v, int) else v
 
     def integer(doc, key):
         v = doc.get(key)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise InputError(f"{key}={v!r}: expected an integer")
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 2**31:
+            raise InputError(f"{key}={shown(v)}: expected an integer")
         return v
 
-    def picks(doc, key, most=2000):
+    def picks(doc, key, most=2000, least=0):
         v = doc.get(key)
         if not isinstance(v, list) or not all(isinstance(p, dict) for p in v):
             raise InputError(f"{key}: expected a list of objects")
         if len(v) > most:
             raise InputError(f"{key}: at most {most} entries")
+        if len(v) < least:
+            raise InputError(f"{key}: at least {least} entries")
         for p in v:
             integer(p, "frame")
             number(p, "u")
@@ -197,7 +240,13 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
     async def index(request, run):
         r = Response(page, media_type="text/html; charset=utf-8")
         if request.query_params.get("token"):
-            r.set_cookie(COOKIE, token, httponly=True, samesite="strict", path="/")
+            r.set_cookie(
+                cookie_name(request.headers.get("host", "")),
+                token,
+                httponly=True,
+                samesite="strict",
+                path="/",
+            )
         return r
 
     async def static(request, run):
@@ -214,7 +263,9 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
 
     def frame_number(request) -> int:
         text = request.path_params["n"]
-        if not text.isdigit() or len(text) > 9:
+        if (
+            not (text.isascii() and text.isdigit()) or len(text) > 9
+        ):  # "²", "١": digits, not ASCII ones
             raise InputError(f"frame {text!r}: expected a frame number")
         return int(text)
 
@@ -254,16 +305,17 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
 
     async def distance(request, run):
         d = await body(request)
-        a, b = picks(d, "points")[:2] if len(d.get("points") or []) == 2 else (None, None)
-        if a is None:
+        points = picks(d, "points")
+        if len(points) != 2:
             raise InputError("points: give exactly two picks")
+        a, b = points
         pa = await run(wb.locate, a["frame"], a["u"], a["v"])
         pb = await run(wb.locate, b["frame"], b["u"], b["v"])
         return JSONResponse(await run(wb.distance, pa, pb))
 
     async def triangulate(request, run):
         d = await body(request)
-        return JSONResponse(await run(wb.triangulate, picks(d, "looks")))
+        return JSONResponse(await run(wb.triangulate, picks(d, "looks", least=2)))
 
     async def export(request, run):
         fmt = request.path_params["fmt"]
@@ -277,7 +329,7 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
         )
 
     def gcp_list(d):
-        gcps = picks(d, "gcps", most=500)
+        gcps = picks(d, "gcps", most=500, least=1)
         for g in gcps:
             number(g, "lat")
             number(g, "lon")
@@ -288,8 +340,14 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
     async def calibrate(request, run):
         d = await body(request)
         free = d.get("free")
-        if not isinstance(free, str) or not free:
-            raise InputError(f"free={free!r}: expected parameter names, comma-separated")
+        from boresight.parameters import BY_NAME
+
+        names = [x.strip() for x in free.split(",")] if isinstance(free, str) else []
+        if not names or not all(n in BY_NAME for n in names):
+            raise InputError(
+                f"free={shown(free)}: expected parameter names, comma-separated, of "
+                f"{', '.join(BY_NAME)}"
+            )
         method, loss = d.get("method", "nonlinear"), d.get("loss", "linear")
         if method not in ("nonlinear", "linear") or loss not in (
             "linear",

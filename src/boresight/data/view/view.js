@@ -16,9 +16,15 @@
     m.className = bad ? "bad" : "";
   }
 
+  // the token for requests that change something: in a header, never only the cookie (which every server on
+  // this host receives); kept for this tab when the URL that carried it is gone
+  const token = new URLSearchParams(location.search).get("token") || sessionStorage.getItem("boresight-token") || "";
+  if (token) sessionStorage.setItem("boresight-token", token);
+
   async function api(path, body) {
     const opts = body === undefined ? {} : {
-      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+      method: "POST", headers: { "Content-Type": "application/json", "X-Boresight-Token": token },
+      body: JSON.stringify(body),
     };
     const r = await fetch(path, Object.assign({ credentials: "same-origin" }, opts));
     if (!r.ok) {
