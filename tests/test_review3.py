@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+import numpy as np
 import pytest
 
 from _factories import run
@@ -379,3 +380,38 @@ def test_a_post_needs_the_token_header_and_this_servers_origin(view_server):
         headers = {k: v for k, v in (("Origin", origin), ("Sec-Fetch-Site", site)) if v}
         r, payload = s.request("POST", "/api/locate", body, headers=headers)
         assert r.status == want, (origin, site, r.status, payload)
+
+
+def test_the_frame_cache_is_bounded_in_bytes(tmp_path):
+    """Item 14: the workbench's decoded pictures were bounded in frames (4 GOPs): a video with one key frame in
+    400 took it from 251 to 820 MB. Now they are bounded in bytes too (`--cache-mb`): a 640 × 360 video with one
+    key frame in 300, stepped through and sought at random, never holds more than its 20 MB, and every frame
+    shown is the right one."""
+    from fractions import Fraction
+
+    import av
+
+    from _media import frame_image, frame_number
+    from boresight.view.frames import VideoFrames
+
+    path = tmp_path / "long_gop.ts"
+    with av.open(str(path), "w", format="mpegts") as c:
+        vs = c.add_stream("mpeg2video", rate=Fraction(25, 1))
+        vs.width, vs.height, vs.pix_fmt = 640, 360, "yuv420p"
+        vs.codec_context.gop_size = 300
+        for k in range(300):
+            f = av.VideoFrame.from_ndarray(frame_image(k, 640, 360), format="rgb24")
+            f.pts, f.time_base = k * 3600, Fraction(1, 90000)
+            for pkt in vs.encode(f):
+                c.mux(pkt)
+        for pkt in vs.encode():
+            c.mux(pkt)
+    frames = VideoFrames(path, cache_mb=20)
+    assert len(frames) == 300 and frames.gop_starts.tolist() == [0]
+    most = 0
+    rng = np.random.default_rng(3)
+    for k in [*range(0, 300, 3), *rng.integers(0, 300, 12)]:
+        assert frame_number(frames.rgb(int(k))) == k
+        most = max(most, frames._pictures.bytes)
+    assert most <= 20e6 and most > 15e6  # the budget used, not exceeded
+    frames.close()

@@ -33,6 +33,9 @@ from boresight.cli._common import (
               help="The access token (default: a random one; or BORESIGHT_VIEW_TOKEN).")  # fmt: skip
 @click.option("--tiles", default=None,
               help="An XYZ tile URL for the map's background, e.g. https://tile.example/{z}/{x}/{y}.png.")  # fmt: skip
+@click.option("--cache-mb", type=click.FloatRange(min=1.0), default=256.0, show_default=True,
+              help="Memory for decoded frames (stepping inside a group of pictures decodes nothing while "
+              "it holds them).")  # fmt: skip
 @click.option("--no-browser", is_flag=True, help="Do not open a browser.")
 def command(**o):
     """Open the analyst's workbench: scrub the video, click a pixel, see the point and its error on the map.
@@ -69,6 +72,7 @@ def command(**o):
             ),
             stills=o["stills"],
             trajectory=o["trajectory_path"],
+            cache_mb=o["cache_mb"],
         )
         host = o["host"]
         app = make_app(wb, token, hosts=_names_of(host), tiles=o["tiles"])

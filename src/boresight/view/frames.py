@@ -53,6 +53,34 @@ class _Lru:
             self.items.popitem(last=False)
 
 
+class _ByteLru(_Lru):
+    """An LRU bounded in items and in bytes (*size* gives an item's); the newest item is kept whatever its
+    size."""
+
+    def __init__(self, limit: int, limit_bytes: int, size):
+        super().__init__(limit)
+        self.limit_bytes, self.size, self.bytes = int(limit_bytes), size, 0
+
+    def put(self, key, value):
+        old = self.items.pop(key, None)
+        if old is not None:
+            self.bytes -= self.size(old)
+        self.items[key] = value
+        self.bytes += self.size(value)
+        while (self.bytes > self.limit_bytes or len(self.items) > self.limit) and len(self.items) > 1:
+            _, gone = self.items.popitem(last=False)
+            self.bytes -= self.size(gone)
+
+
+def picture_bytes(frame) -> int:
+    """What a decoded picture holds in memory (its planes' buffers)."""
+    return int(sum(p.buffer_size for p in frame.planes))
+
+
+#: the decoded pictures a video's frames keep, by default (``boresight view --cache-mb``)
+CACHE_MB = 256
+
+
 class _Pictures:
     """What both sources share: JPEG bytes of a frame, encoded once and cached."""
 
@@ -76,7 +104,7 @@ class _Pictures:
 class VideoFrames(_Pictures):
     """The frames of a video's first video stream, decoded on demand (see the module docstring)."""
 
-    def __init__(self, path, gop_cache: int = 4, jpeg_cache: int = 256):
+    def __init__(self, path, gop_cache: int = 4, jpeg_cache: int = 256, cache_mb: float = CACHE_MB):
         from boresight.io.video import container_start_s, open_media
 
         self.path = str(path)
@@ -99,9 +127,11 @@ class VideoFrames(_Pictures):
             self._stream.codec_context.width,
             self._stream.codec_context.height,
         )
-        self._pictures = _Lru(
-            gop_cache * max(1, int(np.max(np.diff(np.r_[self.gop_starts, times.size]))))
-        )
+        # up to *gop_cache* GOPs of decoded pictures, and never more than *cache_mb*: a video with one key
+        # frame in 400 took a frame-count bound from 251 to 820 MB (an intra-refresh stream, unbounded)
+        self.cache_bytes = int(cache_mb * 1e6)
+        frames = gop_cache * max(1, int(np.max(np.diff(np.r_[self.gop_starts, times.size]))))
+        self._pictures = _ByteLru(frames, self.cache_bytes, picture_bytes)
         self._jpegs = _Lru(jpeg_cache)
         self._cache_lock = threading.Lock()
         self._decoder = None  # (iterator, index of the next frame it gives)

@@ -104,6 +104,7 @@ class Workbench:
         stills=None,
         trajectory=None,
         label=None,
+        cache_mb: float | None = None,
     ):
         from boresight.pipeline.locate import LocateJob
 
@@ -113,6 +114,7 @@ class Workbench:
         self.pictures = None
         self.vmti = pd.DataFrame()
         kind = self._kind()
+        self.cache_mb = cache_mb
         if kind == "table":
             self._from_table(sensor, stills)
         else:
@@ -194,7 +196,9 @@ class Workbench:
         if kind == "video":
             from boresight.view.frames import VideoFrames
 
-            self.pictures = VideoFrames(self.source)
+            from boresight.view.frames import CACHE_MB
+
+            self.pictures = VideoFrames(self.source, cache_mb=self.cache_mb or CACHE_MB)
         elif stills is not None:
             self.pictures = _stills(stills, len(self.frames))
 
