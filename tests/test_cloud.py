@@ -206,7 +206,12 @@ def test_parts_in_a_bucket_and_resume(kit, s3):
     assert _keys(client, "parts/") == parts
     assert {k: _get(client, k) for k in parts} == whole
     puts = [
-        x for x in s3[2].requests[seen:] if x[0] == "PUT" and x[1].startswith("/flights/parts/")
+        x
+        for x in s3[2].requests[seen:]
+        if x[0] == "PUT"
+        and x[1].startswith("/flights/parts/")
+        and ".boresight-write-check-"
+        not in x[1]  # the write check before the work (issue 42 item 10)
     ]
     assert [p[1] for p in puts] == [f"/flights/{parts[1]}"]  # only the missing part written again
 
@@ -480,3 +485,127 @@ def test_stated_statistics_bound_the_scanned_envelope(kit):
     assert not dem._from_statistics(dict(tags, STATISTICS_MINIMUM="-32767"))
     assert not dem._from_statistics(dict(tags, STATISTICS_APPROXIMATE="YES"))
     assert np.isfinite(dem.h_mean)
+
+
+def test_presigned_urls_are_read_and_never_shown_or_stored(kit, s3, tmp_path):
+    """Issue 42 item 11: a presigned URL's query string (key id, signature) went into the COG's IMAGE tag and
+    every error line, and a `?` in a table URL was taken for a Parquet glob, so a presigned table could not be
+    read at all. Now the query is a query: the table is read, the ortho's image too, and neither the tags nor
+    the errors hold the signature or a password of a URL."""
+    import rasterio
+
+    from boresight.io.remote import redact, redact_text
+
+    _, client, _ = s3
+    sign = lambda key: client.generate_presigned_url(  # noqa: E731
+        "get_object", Params={"Bucket": "flights", "Key": key}, ExpiresIn=600
+    )
+    url = sign("in/frames.parquet")
+    assert "?" in url and "Signature" in url
+    r1 = run("locate", "--sensor", kit / "sample" / "sensor.toml", "--frames", url, "--height", "1500",
+             "-o", tmp_path / "a.csv")  # fmt: skip
+    r2 = run("locate", "--sensor", kit / "sample" / "sensor.toml", "--frames",
+             kit / "sample" / "frames.parquet", "--height", "1500", "-o", tmp_path / "b.csv")  # fmt: skip
+    assert r1.exit_code == r2.exit_code == 0, r1.output
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    # the ortho of a still by its presigned URL: the tags name it without its query
+    assert run("klv", kit / "sample" / "flight.ts", "--at", "frames", "-o", tmp_path / "vf.csv",
+               "--sensor-out", tmp_path / "vs.toml").exit_code == 0  # fmt: skip
+    assert run("frame", kit / "sample" / "flight.ts", "--pts-s", "2.0", "-o", tmp_path / "s.png",
+               "--frames-out", tmp_path / "s.csv").exit_code == 0  # fmt: skip
+    client.upload_file(str(tmp_path / "s.png"), "flights", "in/presigned-still.png")
+    image = sign("in/presigned-still.png")
+    r = run("ortho", "--sensor", tmp_path / "vs.toml", "--frames", tmp_path / "s.csv", "--height", "1000",
+            "--image", image, "-o", tmp_path / "o.tif")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    with rasterio.open(tmp_path / "o.tif") as ds:
+        tags = ds.tags()
+    assert tags["IMAGE"].endswith("/flights/in/presigned-still.png?[query hidden]"), tags["IMAGE"]
+    assert not any("Signature" in v or "AWSAccessKeyId" in v or "X-Amz" in v for v in tags.values())
+    # an error about a presigned URL, and a URL with a password: neither on the terminal
+    missing = sign("in/no-such.parquet")
+    r = run(
+        "locate",
+        "--sensor",
+        kit / "sample" / "sensor.toml",
+        "--frames",
+        missing,
+        "--height",
+        "1500",
+    )
+    assert r.exit_code == 2 and "no-such.parquet" in r.output, r.output
+    assert (
+        "Signature" not in r.output and "AWSAccessKeyId" not in r.output and "X-Amz" not in r.output
+    )
+    assert redact("https://user:secret@host.example/a/b.tif?sig=1&se=2") == (
+        "https://host.example/a/b.tif?[query hidden]"
+    )
+    assert "secret" not in redact_text("failed: 'https://user:secret@h.example/x?sv=1' (403)")
+
+
+def test_an_upload_that_fails_keeps_the_output_and_a_refused_one_fails_first(
+    kit, s3, tmp_path, monkeypatch
+):
+    """Issue 42 item 10: a failed upload (permission denied at the end) deleted the finished local output. Now
+    it is kept and the error says where; write access is checked before the work starts (wrong credentials:
+    refused at once, nothing computed)."""
+    import boresight.io.remote as remote
+
+    sensor = kit / "sample" / "sensor.toml"
+    args = [
+        "locate",
+        "--sensor",
+        sensor,
+        "--frames",
+        kit / "sample" / "frames.csv",
+        "--height",
+        "1500",
+    ]
+    assert run(*args, "-o", tmp_path / "local.csv").exit_code == 0
+
+    def denied(local, url):
+        raise PermissionError("Access Denied")
+
+    monkeypatch.setattr(remote, "upload", denied)
+    r = run(*args, "-o", "s3://flights/denied/located.csv")
+    assert r.exit_code == 2 and "the upload failed" in r.output, r.output
+    from pathlib import Path
+
+    kept = Path(r.output.split("the finished output is kept at ", 1)[1].split()[0])
+    assert kept.read_bytes() == (tmp_path / "local.csv").read_bytes()
+    monkeypatch.undo()
+    # refused before the work: these keys are unknown to the server once it checks signatures
+    from moto import settings
+
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", "wrong-secret")
+    monkeypatch.setenv("AWS_ACCESS_KEY_ID", "AKIAWRONGWRONGWRONG0")
+    monkeypatch.setattr(settings, "INITIAL_NO_AUTH_ACTION_COUNT", 0)
+    t0 = time.monotonic()
+    r = run(*args, "--uncertainty", "-o", "s3://flights/refused/located.csv")
+    assert r.exit_code == 2 and "checking that it can be written" in r.output, r.output
+    assert "wrong-secret" not in r.output and time.monotonic() - t0 < 10
+
+
+def test_sigterm_removes_the_staged_output_and_leaves_no_object(kit, s3, tmp_path):
+    """Issue 42 item 10: SIGTERM during a job writing to a bucket — the staged file removed (the default action
+    killed the process on the spot, leaving it), no object under the name, exit 143."""
+    _, client, _ = s3
+    big = tmp_path / "big.csv"
+    t = pd.read_csv(kit / "sample" / "frames.csv")
+    pd.concat([t] * 400, ignore_index=True).to_csv(big, index=False)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    p = subprocess.Popen(
+        [sys.executable, "-m", "boresight", "locate", "--sensor", str(kit / "sample" / "sensor.toml"), "--frames",
+         str(big), "--height", "1500", "--uncertainty", "-o", "s3://flights/terminated/located.parquet"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=dict(os.environ, TMPDIR=str(tmp)),
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not list(tmp.glob("boresight-upload-*")) and time.monotonic() < deadline:
+        time.sleep(0.1)  # the job is writing its staged output
+    assert list(tmp.glob("boresight-upload-*"))
+    p.send_signal(signal.SIGTERM)
+    p.wait(timeout=60)
+    assert p.returncode == 143, p.stderr.read()
+    assert list(tmp.glob("boresight-upload-*")) == []
+    assert _keys(client, "terminated/") == []

@@ -109,11 +109,34 @@ def main(ctx: click.Context) -> None:
     Angles in degrees, lengths in metres, heights above the WGS-84 ellipsoid.
     """
     _quiet_numerics(ctx)
+    _terminate_cleanly(ctx)
+
+
+def _terminate_cleanly(ctx: click.Context) -> None:
+    """SIGTERM ends a command as Ctrl-C does — through its ``finally`` blocks: a partial output removed, a staged
+    upload removed and its multipart upload aborted (the default action kills the process on the spot, leaving
+    them).  Restored when the command ends; ``live`` and ``view`` install their own (a clean stop)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, stop)
+    ctx.call_on_close(lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    """A library warning is one ``warning: …`` line on stderr, without the source line."""
-    click.echo(f"warning: {message}", err=True)
+    """A library warning is one ``warning: …`` line on stderr, without the source line (URLs without their
+    credentials: :func:`~boresight.io.remote.redact_text`)."""
+    from boresight.io.remote import redact_text
+
+    click.echo(f"warning: {redact_text(message)}", err=True)
 
 
 def _quiet_numerics(ctx: click.Context) -> None:

@@ -36,16 +36,21 @@ def fail_on_input_errors():
     try:
         yield
     except OptionError as exc:  # an option the job refused: a usage error naming it, as click's own
+        from boresight.io.remote import redact_text
+
         if exc.option is None:
-            raise click.UsageError(str(exc)) from None
-        raise click.BadParameter(str(exc), param_hint=exc.option) from None
+            raise click.UsageError(redact_text(exc)) from None
+        raise click.BadParameter(redact_text(exc), param_hint=exc.option) from None
     except BrokenPipeError:
         # the reader of our stdout went away (`| head`): stop quietly, as Unix filters do
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         sys.exit(0)
     except (BoresightError, OSError) as exc:
-        click.echo(f"ERROR: {exc}", err=True)
+        from boresight.io.remote import redact_text
+
+        # a presigned URL's signature, a password in a URL: never on the terminal or in a log
+        click.echo(f"ERROR: {redact_text(exc)}", err=True)
         sys.exit(EXIT_FAILURE)
 
 

@@ -23,6 +23,9 @@ from urllib.parse import urlsplit
 from boresight.errors import InputError
 
 __all__ = [
+    "redact",
+    "redact_text",
+    "url_path",
     "is_url",
     "filesystem",
     "open_input",
@@ -32,6 +35,7 @@ __all__ = [
     "gdal_path",
     "gdal_env",
     "staged_output",
+    "check_writable",
     "raster_name",
     "open_binary",
     "read_bytes",
@@ -51,6 +55,44 @@ SCHEMES = {
     "https": "aiohttp",
 }
 CLOUD_EXTRA = "pip install 'boresight[cloud]'"
+
+
+def redact(url) -> str:
+    """*url* as it may be shown or stored: without its userinfo (``user:password@``) and its query string (a
+    presigned URL's key id and signature, an Azure SAS token) — ``https://host/key.parquet?[query hidden]``.
+    Anything that is not a URL comes back as it is."""
+    text = str(url)
+    if "://" not in text:
+        return text
+    parts = urlsplit(text)
+    netloc = parts.netloc.rsplit("@", 1)[-1]
+    hidden = "?[query hidden]" if parts.query else ""
+    return f"{parts.scheme}://{netloc}{parts.path}{hidden}"
+
+
+_URL_IN_TEXT = None
+
+
+def redact_text(text) -> str:
+    """Every URL inside *text* (an error message, a tag) passed through :func:`redact`."""
+    global _URL_IN_TEXT
+    import re
+
+    if _URL_IN_TEXT is None:
+        _URL_IN_TEXT = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*://[^\s'\"<>),;]+")
+    text = str(text)
+    if "://" not in text:
+        return text
+    return _URL_IN_TEXT.sub(lambda m: redact(m.group(0)), text)
+
+
+def url_path(path) -> str:
+    """The part of *path* that names the object: an http(s) URL without its query string (``?`` there starts
+    the query — a presigned URL's —, never a glob); any other path as it is."""
+    p = str(path)
+    if p.split("://", 1)[0].lower() in ("http", "https"):
+        return p.split("?", 1)[0]
+    return p
 
 
 def is_url(path) -> bool:
@@ -89,22 +131,23 @@ def filesystem(url: str):
 @contextlib.contextmanager
 def _said(url: str, doing: str):
     """Storage errors as one clear line naming the URL (never the credentials)."""
+    shown = redact(url)
     try:
         yield
     except FileNotFoundError:
-        raise InputError(f"{url}: no such object or bucket ({doing})") from None
+        raise InputError(f"{shown}: no such object or bucket ({doing})") from None
     except PermissionError as exc:
         raise InputError(
-            f"{url}: access denied ({doing}): check the credentials (environment, profile, role) and the "
+            f"{shown}: access denied ({doing}): check the credentials (environment, profile, role) and the "
             f"bucket's policy ({_reason(exc)})"
         ) from None
     except OSError as exc:
-        raise InputError(f"{url}: {doing} failed ({_reason(exc)})") from None
+        raise InputError(f"{shown}: {doing} failed ({_reason(exc)})") from None
 
 
 def _reason(exc) -> str:
     text = str(exc) or type(exc).__name__
-    return text.splitlines()[0][:200]
+    return redact_text(text.splitlines()[0][:200])
 
 
 def open_input(url: str, mode: str = "rb"):
@@ -125,7 +168,7 @@ def listing(url: str, suffixes=()) -> list[str]:
     fs, path = filesystem(url)
     scheme = url.split("://", 1)[0]
     with _said(url, "listing it"):
-        if any(c in path for c in "*?["):
+        if any(c in url_path(path) for c in "*?[") and scheme.lower() not in ("http", "https"):
             names = fs.glob(path)
         elif fs.isdir(path):
             names = [x for x in fs.ls(path, detail=False) if not fs.isdir(x)]
@@ -142,23 +185,77 @@ def upload(local, url: str) -> None:
         fs.put_file(str(local), path)
 
 
+def check_writable(url: str) -> None:
+    """Refuse before the work starts where *url* cannot be written: a zero-byte probe object beside it is
+    written and removed (never under *url* itself, where only a whole output may appear)."""
+    import secrets
+
+    fs, path = filesystem(url)
+    parent = path.rsplit("/", 1)[0]
+    if parent in _WRITABLE:  # once a run a prefix: a job writing many parts probes once
+        return
+    probe = f"{path}.boresight-write-check-{secrets.token_hex(4)}"
+    with _said(url, "checking that it can be written"):
+        try:
+            fs.pipe_file(probe, b"")
+        except NotImplementedError:
+            raise InputError(f"{redact(url)}: this kind of URL cannot be written to") from None
+    with contextlib.suppress(Exception):
+        fs.rm_file(probe)
+    _WRITABLE.add(parent)
+
+
+#: the prefixes this process has found writable (:func:`check_writable`)
+_WRITABLE: set = set()
+
+
+def _abort_uploads(url: str) -> None:
+    """Abort the incomplete multipart uploads of *url*'s key (S3), which an interrupted upload leaves billed."""
+    fs, path = filesystem(url)
+    call = getattr(fs, "call_s3", None)
+    if call is None:
+        return
+    bucket, _, key = path.partition("/")
+    with contextlib.suppress(Exception):
+        got = call("list_multipart_uploads", Bucket=bucket, Prefix=key)
+        for u in got.get("Uploads", []):
+            if u.get("Key") == key:
+                call("abort_multipart_upload", Bucket=bucket, Key=key, UploadId=u["UploadId"])
+
+
 @contextlib.contextmanager
 def staged_output(url: str, suffix: str = ""):
-    """A local temporary path to write; uploaded to *url* when the block completes, removed either way."""
-    filesystem(url)  # the extra and the URL checked before any work
+    """A local temporary path to write; uploaded to *url* when the block completes.  Where *url* cannot be
+    written the block never starts (:func:`check_writable`); where the work fails or is interrupted (Ctrl-C,
+    SIGTERM) the staged file is removed; where the upload itself fails the finished output is kept, and the
+    error says where, an interrupted multipart upload aborted."""
+    check_writable(url)  # the extra, the URL and the permission checked before any work
     d = tempfile.mkdtemp(prefix="boresight-upload-")
     # named like atomic_path's temporary files (NAME.partial): a writer that stages its own file under the real
     # suffix (the layers writer) then replaces this one, as it does locally
     local = Path(d) / ("out" + (suffix or Path(urlsplit(url).path).suffix) + ".partial")
     local.touch()  # as a temporary file made by mkstemp: there, empty
+    kept = None
     try:
         yield local
-        upload(local, url)
+        try:
+            upload(local, url)
+        except BaseException as exc:
+            _abort_uploads(url)
+            kept = Path(d) / (Path(urlsplit(url).path).name or "output")
+            os.replace(local, kept)
+            if isinstance(exc, Exception):
+                raise InputError(
+                    f"{redact(url)}: the upload failed ({_reason(exc)}); the finished output is kept "
+                    f"at {kept}"
+                ) from None
+            raise
     finally:
-        with contextlib.suppress(OSError):
-            local.unlink()
-        with contextlib.suppress(OSError):
-            os.rmdir(d)
+        if kept is None:
+            with contextlib.suppress(OSError):
+                local.unlink()
+            with contextlib.suppress(OSError):
+                os.rmdir(d)
 
 
 def gdal_env() -> None:

@@ -40,11 +40,14 @@ def is_parquet(path) -> bool:
     """A Parquet source: a .parquet file, a glob of them, or a directory holding them (local or a URL)."""
     if path in (None, "-"):
         return False
-    p = str(path)
+    from boresight.io.remote import url_path
+
+    p = url_path(path)  # a presigned https URL's query is not part of its name, nor a glob
     if p.lower().endswith(PARQUET_EXTENSIONS):
         return True
     if is_url(p):
-        return p.endswith("/") or any(c in p.split("://", 1)[1] for c in "*?[")
+        web = p.split("://", 1)[0].lower() in ("http", "https")
+        return p.endswith("/") or (not web and any(c in p.split("://", 1)[1] for c in "*?["))
     if any(c in p for c in "*?[") and glob.glob(p):
         return all(x.lower().endswith(PARQUET_EXTENSIONS) for x in glob.glob(p))
     return Path(p).is_dir() and any(f.lower().endswith(PARQUET_EXTENSIONS) for f in os.listdir(p))
@@ -65,10 +68,12 @@ def parquet_file(f):
 def _parquet_files(path) -> list[str]:
     p = str(path)
     if is_url(p):
-        from boresight.io.remote import listing
+        from boresight.io.remote import listing, url_path
 
         files = (
-            listing(p, PARQUET_EXTENSIONS) if not p.lower().endswith(PARQUET_EXTENSIONS) else [p]
+            listing(p, PARQUET_EXTENSIONS)
+            if not url_path(p).lower().endswith(PARQUET_EXTENSIONS)
+            else [p]
         )
         if not files:
             raise InputError(f"{path}: no Parquet files")

@@ -56,18 +56,25 @@ def _pose_tag(frame) -> str:
     )
 
 
+def _redact(source) -> str:
+    from boresight.io.remote import redact
+
+    return redact(source)
+
+
 def cog_tags(sensor_path, dem, dem_paths, height_m, resampling, atm, extra=None):
     from boresight import __version__
+    from boresight.io.remote import redact
     from boresight.orthorectify import STATUS_NAMES
 
     surface = (
-        f"DEM {', '.join(map(str, dem_paths))} (heights {dem.datum} → ellipsoidal)"
+        f"DEM {', '.join(map(redact, dem_paths))} (heights {dem.datum} → ellipsoidal)"
         if dem is not None
         else f"constant ellipsoidal height {height_m} m"
     )
     tags = {
         "BORESIGHT_VERSION": __version__,
-        "SENSOR": str(sensor_path),
+        "SENSOR": redact(sensor_path),
         "SURFACE": surface,
         "METHOD": (
             "true ortho: output pixel centre → ground (PROJ) → exact ground→pixel inverse (docs/model.md §7) → "
@@ -288,7 +295,7 @@ def ortho_frame(job, frame, image, band_names, target, source) -> str:
     )
     nd = default_nodata(image.dtype) if job.nodata is None else job.nodata
     blocks = ortho_blocks(job.sensor, frame, image, grid, with_gsd=False, **job.block_options(nd))
-    tags = cog_tags(**job.tags_common, extra={"POSE": _pose_tag(frame), "IMAGE": source})
+    tags = cog_tags(**job.tags_common, extra={"POSE": _pose_tag(frame), "IMAGE": _redact(source)})
     write_cog(
         target,
         blocks,
@@ -368,7 +375,7 @@ def ortho_mosaic(job, frames, rows, sources, mosaic_path, frames_path) -> tuple[
 
     tags = cog_tags(
         **job.tags_common,
-        extra={"FRAMES": str(frames_path), "MOSAIC": "smallest ground sample distance wins"},
+        extra={"FRAMES": _redact(frames_path), "MOSAIC": "smallest ground sample distance wins"},
     )
     write_cog(
         mosaic_path,

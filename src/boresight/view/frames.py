@@ -67,7 +67,9 @@ class _ByteLru(_Lru):
             self.bytes -= self.size(old)
         self.items[key] = value
         self.bytes += self.size(value)
-        while (self.bytes > self.limit_bytes or len(self.items) > self.limit) and len(self.items) > 1:
+        while (self.bytes > self.limit_bytes or len(self.items) > self.limit) and len(
+            self.items
+        ) > 1:
             _, gone = self.items.popitem(last=False)
             self.bytes -= self.size(gone)
 

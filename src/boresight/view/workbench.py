@@ -194,9 +194,7 @@ class Workbench:
         except (InputError, OptionError):
             self.vmti = pd.DataFrame()
         if kind == "video":
-            from boresight.view.frames import VideoFrames
-
-            from boresight.view.frames import CACHE_MB
+            from boresight.view.frames import CACHE_MB, VideoFrames
 
             self.pictures = VideoFrames(self.source, cache_mb=self.cache_mb or CACHE_MB)
         elif stills is not None:
@@ -222,6 +220,8 @@ class Workbench:
 
     def meta(self) -> dict:
         """The source, the sensor's image size, the frame count, the platform track and the DEM's extent."""
+        from boresight.io.remote import url_path
+
         if self._track is None:
             lat = pd.to_numeric(self.frames.get("lat_deg"), errors="coerce")
             lon = pd.to_numeric(self.frames.get("lon_deg"), errors="coerce")
@@ -237,7 +237,7 @@ class Workbench:
                 self._ref_lon = self._track[0][1]
         dem = self.surface.dem
         return {
-            "source": os.path.basename(self.source),
+            "source": os.path.basename(url_path(self.source)),
             "width": self.width,
             "height": self.height,
             "n_frames": int(self.n_frames),
