@@ -415,3 +415,30 @@ def test_the_frame_cache_is_bounded_in_bytes(tmp_path):
         most = max(most, frames._pictures.bytes)
     assert most <= 20e6 and most > 15e6  # the budget used, not exceeded
     frames.close()
+
+
+def test_live_problems_name_the_packet_itself_and_garbage_is_counted():
+    """Item 6: a chunk's problems were named after its first (or last) packet, and a KLV unit of garbage was
+    not counted at all. Now each names its own unit's number, as batch `klv` does."""
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline.surface import surface_from
+
+    flight = synthetic_flight(6)
+    units = [flight[0][k][0] for k in range(6)]
+    units[2] = encode_0601(flight[1][2], break_checksum=True)
+    units[4] = b"\x00garbage, no key in it\xff" * 3
+    loc = PacketLocator(surface_from(height_m=0.0), width_px=640, height_px=480, klv_time="misp")
+    got = loc.locate_many([(u, None, 0.0) for u in units])
+    assert len(got) == 4
+    assert loc.problems == [
+        "KLV packet 2: checksum (BCC-16) does not verify",
+        "KLV packet 4: no ST 0601 local set in it (69 bytes)",
+    ]
+    # one at a time, the same names
+    loc = PacketLocator(surface_from(height_m=0.0), width_px=640, height_px=480, klv_time="misp")
+    for u in units:
+        loc.locate(u, None, 0.0)
+    assert loc.problems == [
+        "KLV packet 2: checksum (BCC-16) does not verify",
+        "KLV packet 4: no ST 0601 local set in it (69 bytes)",
+    ]

@@ -250,6 +250,9 @@ class Prepared(NamedTuple):
     waiting: list
     first: int
     families: frozenset
+    #: the number of the KLV unit (0-based, in the order the stream gave them) each good packet came in: what
+    #: a problem names, as batch `klv` names a packet
+    units: tuple = ()
 
 
 class Together(NamedTuple):
@@ -428,6 +431,8 @@ class PacketLocator:
         self.families: set[str] = set()
         self._read: frozenset | None = None
         self._said_exact = False
+        #: KLV units received so far (each problem names its unit's number)
+        self.units_seen = 0
 
     def _job(self, packets) -> LocateJob:
         if self.job is None:
@@ -487,9 +492,12 @@ class PacketLocator:
     def prepare(self, units) -> Prepared | None:
         """:meth:`locate_many` up to the locating: the units decoded and their rows built (None when they hold
         no usable ST 0601 packet).  :func:`locate_together` locates several streams' in one call."""
-        good, pts, arrived = [], [], []
+        good, pts, arrived, numbers = [], [], [], []
         for data, pts_s, when in units:
-            if VMTI_KEY in data:
+            number = self.units_seen  # each unit named by its own number, as batch `klv` names it
+            self.units_seen += 1
+            standalone = VMTI_KEY in data
+            if standalone:
                 self._standalone(data, pts_s, when)
             packets, bad = decode_stream(data)
             if (
@@ -497,16 +505,18 @@ class PacketLocator:
             ):  # the sets queued so far have an ST 0601 packet after them: they can be placed
                 for item in self.pending_vmti:
                     item[3] = True
-            self.problems += [f"KLV packet {self.count + 1}: {b.reason}" for b in bad]
+            where = f"KLV packet {number}"
+            self.problems += [f"{where}: {b.reason}" for b in bad]
+            if not packets and not bad and not standalone:  # garbage: no key at all — counted, said
+                self.problems.append(f"{where}: no ST 0601 local set in it ({len(data)} bytes)")
             for p in packets:
                 if p.checksum_ok or self.accept_bad_checksum:
                     good.append(p)
                     pts.append(np.nan if pts_s is None else pts_s)
                     arrived.append(when)
-                else:
-                    self.problems.append(
-                        f"KLV packet {self.count + 1}: checksum does not verify: skipped"
-                    )
+                    numbers.append(number)
+                elif not any(b.offset == p.offset for b in bad):
+                    self.problems.append(f"{where}: checksum does not verify: skipped")
         if not good:
             return None
         waiting = [x for x in self.pending_vmti if x[3]]
@@ -537,15 +547,34 @@ class PacketLocator:
         first = self.count
         self.count += len(good)
         return Prepared(
-            job, table, good, pts, arrived, scale, poses, waiting, first, frozenset(self.families)
+            job,
+            table,
+            good,
+            pts,
+            arrived,
+            scale,
+            poses,
+            waiting,
+            first,
+            frozenset(self.families),
+            tuple(numbers),
         )
 
     def finish(self, prepared: Prepared, got: LocatedColumns) -> list[LocatedPacket]:
         """The :class:`LocatedPacket` of :meth:`prepare`'s rows located (*got*: their
         :func:`~boresight.pipeline.locate.locate_columns`)."""
-        job, table, good, pts, arrived, scale, poses, waiting, first, families = prepared
+        job, table, good, pts, arrived, scale, poses, waiting, first, families, numbers = prepared
         n = len(good)
-        self.problems += [f"KLV packet {first + n}: {e}" for e in got.errors]
+        if got.errors:  # each row error named by its own packet (its unit's number) and point
+            ids, points = column_numpy(table, "frame_id"), column_numpy(table, "point")
+            for e in got.errors:
+                i = e.row - 1
+                k = int(str(ids[i])[1:]) - first if 0 <= i < len(ids) else -1
+                unit = numbers[k] if 0 <= k < len(numbers) else "?"
+                self.problems.append(
+                    f"KLV packet {unit} ({points[i] if 0 <= i < len(points) else '?'}): "
+                    f"{e.field}={e.value!r}: {e.expected}"
+                )
         # what the events and the monitor read: the input columns they need, then the located ones
         columns = {c: column_numpy(table, c) for c in _READ_LIVE if c in table.columns}
         columns.update(got.columns)
