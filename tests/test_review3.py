@@ -3,6 +3,9 @@ Each test reproduces what the review found (it failed before the fix)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+import time
+
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 import numpy as np
@@ -442,3 +445,69 @@ def test_live_problems_name_the_packet_itself_and_garbage_is_counted():
         "KLV packet 2: checksum (BCC-16) does not verify",
         "KLV packet 4: no ST 0601 local set in it (69 bytes)",
     ]
+
+
+def _h264_ts(path: Path, seconds: float = 10.0, gop: int = 50) -> Path:
+    """An H.264 MPEG-TS (320 × 180, 25 fps, a key frame every *gop* frames) with 5 Hz ST 0601 KLV."""
+    from fractions import Fraction
+
+    import av
+
+    from _media import frame_image
+
+    packets, _ = synthetic_flight(int(seconds * 5), rate_hz=5.0)
+    tb = Fraction(1, 90000)
+    with av.open(str(path), "w", format="mpegts") as c:
+        vs = c.add_stream("libx264", rate=Fraction(25, 1))
+        vs.width, vs.height, vs.pix_fmt = 320, 180, "yuv420p"
+        vs.codec_context.gop_size = gop
+        vs.codec_context.options = {"preset": "ultrafast", "tune": "zerolatency"}
+        ds = c.add_data_stream(codec_name="klv")
+        events = [(k / 25, 0, k) for k in range(int(seconds * 25))]
+        events += [(t, 1, i) for i, (_, t) in enumerate(packets)]
+        for t, kind, i in sorted(events, key=lambda e: (e[0], e[1])):
+            if kind == 0:
+                f = av.VideoFrame.from_ndarray(frame_image(i, 320, 180), format="rgb24")
+                f.pts, f.time_base = i * 3600, tb
+                for p in vs.encode(f):
+                    c.mux(p)
+            else:
+                p = av.Packet(packets[i][0])
+                p.stream, p.time_base = ds, tb
+                p.pts = p.dts = int(round(t * 90000))
+                c.mux(p)
+        for p in vs.encode():
+            c.mux(p)
+    return path
+
+
+def test_joining_an_h264_stream_between_key_frames_waits_for_the_size(tmp_path):
+    """Item 4: joined between key frames, the probed size was 0 × 0 and every packet was refused for the whole
+    session (43/43, no log). Now the source says it waits, learns the size from the first picture its own
+    decoder gives, and the packets held until then are located — none lost."""
+    import pandas as pd
+
+    from test_live import Live, datagrams, free_port, send
+
+    full = _h264_ts(tmp_path / "full.ts").read_bytes()
+    cut = full[
+        (len(full) * 3 // 10) // 188 * 188 :
+    ]  # 3 s in: between key frames, no sequence header yet
+    port = free_port()
+    log = tmp_path / "joined.csv"
+    live = Live(f"udp://127.0.0.1:{port}", "--height", "0", "--log", log, "--locate-process", "off")
+    try:
+        live.wait_for("listening")
+        time.sleep(0.5)
+        send(datagrams(cut), port, 5.0)
+        live.wait_for("the video is 320 × 180")
+        time.sleep(1.5)
+    finally:
+        assert live.stop() == 0, live.stderr
+    assert "the video's size is not known yet" in live.stderr
+    rows = pd.read_csv(log)
+    (tmp_path / "cut.ts").write_bytes(cut)
+    sent = len(klv_units_of(tmp_path / "cut.ts"))  # ≈ 7 s of 5 Hz packets
+    # every packet sent located (centre and corners), none lost while the size was not known
+    assert sent > 30 and rows.frame_id.nunique() == sent and (rows.status == "ok").all()
+    assert "problems 0" in live.stderr

@@ -25,6 +25,8 @@ BATCH = 32
 #: builds for big jobs (the same bits, but a first use compiles or loads one: a stall of up to 1.5 s, after which a
 #: service behind on 8 streams took ever bigger turns and fell further behind)
 TURN_MAX = 64
+#: the most packets of a stream held while its video's size is not known (≈ a minute of 30 Hz KLV)
+HELD_MAX = 2048
 
 
 @dataclass
@@ -137,6 +139,8 @@ class LiveService:
             locate_process.on_result = self._wake.set
         self._inflight: deque = deque()  # turns submitted to it, oldest first
         self._said_upto = [0] * len(self.streams)  # each locator's problems said so far
+        #: each stream's packets waiting for its video's size (:meth:`_hold_for_size`)
+        self._held: dict = {}
 
     def stop(self) -> None:
         self._stop.set()
@@ -206,7 +210,18 @@ class LiveService:
         try:
             while True:
                 if not self.queue and not self._inflight:
+                    if self._held and any(
+                        not getattr(self.streams[k].source, "size_pending", False)
+                        for k in self._held
+                    ):  # a size came: what waited for it is located now
+                        self._many([], packet_events)
+                        continue
                     if self._reader_done.is_set() or self._stop.is_set():
+                        for k, held in self._held.items():
+                            self.say(
+                                f"ERROR: {self.streams[k].name}: {len(held)} KLV packets not located: the "
+                                "video's size never became known (give --width-px/--height-px)"
+                            )
                         break
                     self._wake.wait(0.1)
                     self._wake.clear()
@@ -272,6 +287,9 @@ class LiveService:
 
         s = self.stats
         s.packets += len(items)
+        items = self._hold_for_size(items)
+        if not items:
+            return
         order = list(dict.fromkeys(k for k, _ in items))
         for k in order:
             stream = self.streams[k]
@@ -301,6 +319,26 @@ class LiveService:
             # what a gone worker held goes first: each stream's packets in order
             self._drain_inflight(packet_events)
         self._finish(order, together, self._locate_here(together), packet_events)
+
+    def _hold_for_size(self, items) -> list:
+        """The items that can be located now: a stream whose video's size is not known yet (joined between key
+        frames) and not given keeps its packets until it is (at most :data:`HELD_MAX`; beyond, the oldest are
+        counted as dropped), then they go first, in order."""
+        ready = []
+        for k, u in items:
+            loc, source = self.streams[k].locator, self.streams[k].source
+            if loc.job is None and not loc.size_given and getattr(source, "size_pending", False):
+                held = self._held.setdefault(k, deque())
+                if len(held) >= HELD_MAX:
+                    held.popleft()
+                    self.stats.queue_dropped += 1
+                held.append(u)
+            else:
+                ready.append((k, u))
+        for k in list(self._held):
+            if not getattr(self.streams[k].source, "size_pending", False):
+                ready = [(k, u) for u in self._held.pop(k)] + ready
+        return ready
 
     def _locate_here(self, together, done=()) -> list:
         """The located columns of *together*'s groups, on this thread (after the first len(*done*), given)."""
@@ -420,5 +458,11 @@ class LiveService:
             f"live: {count}{s.packets} packets ({s.packets / elapsed:.1f}/s), loss ≈ "
             f"{'n/a' if math.isnan(loss) else f'{loss:.1%}'}, latency p50 {p50:.1f} ms p95 {p95:.1f} ms, "
             f"dropped {dropped}, problems {s.problems}, corrupt video {corrupt}, "
-            f"consistency {consistency}" + (f", down: {', '.join(down)}" if down else "")
+            f"consistency {consistency}"
+            + (f", down: {', '.join(down)}" if down else "")
+            + (
+                f", waiting for the video's size ({sum(map(len, self._held.values()))} packets held)"
+                if self._held
+                else ""
+            )
         )

@@ -90,6 +90,9 @@ class Source:
         self._stop = False
         self._rng = random.Random(seed)
         self.video_size: tuple[int, int] | None = None
+        #: the stream has a video whose size is not known yet (:attr:`video_size` None until it is)
+        self.size_pending = False
+        self._sizer = None
         self.video_packets = self.corrupt_packets = 0
         self._said_no_klv: set[int] = set()
         #: a :class:`~boresight.live.restream.Restream` every demuxed packet is handed to (``--restream``), or None
@@ -163,6 +166,22 @@ class Source:
                 self._sleep(backoff)
                 backoff = min(2 * backoff, self.max_backoff_s)
 
+    def _size_from(self, pkt) -> None:
+        """Decode *pkt* with the size-finding decoder: its first picture gives the video's size."""
+        try:
+            frames = self._sizer.decode(pkt)
+        except Exception:  # noqa: BLE001 - a picture without its references: the next key frame will do
+            return
+        for frame in frames:
+            if frame.width and frame.height:
+                self.video_size, self.size_pending, self._sizer = (
+                    (frame.width, frame.height),
+                    False,
+                    None,
+                )
+                self.on_event("size", f"{self.source}: the video is {frame.width} × {frame.height}")
+                return
+
     def _sleep(self, seconds: float) -> None:
         end = time.monotonic() + seconds * self._rng.uniform(0.75, 1.25)
         while not self._stop and time.monotonic() < end:
@@ -181,8 +200,21 @@ class Source:
             if session not in self._said_no_klv:  # said once per opening, the stream is still read
                 self._said_no_klv.add(session)
                 self.on_event("warning", why + " (waiting for one; is the encoder's KLV on?)")
-        if videos and videos[0].codec_context is not None:
-            self.video_size = (videos[0].codec_context.width, videos[0].codec_context.height)
+        self._sizer = None
+        if videos:
+            cc = videos[0].codec_context
+            if cc is not None and cc.width and cc.height:
+                self.video_size, self.size_pending = (cc.width, cc.height), False
+            elif self.video_size is None:
+                # joined between key frames: the probe saw no sequence header (0 × 0). The size comes with the
+                # first picture a decoder of our own gives (the next key frame); until then the packets wait
+                self.size_pending = True
+                self._sizer = _sizer(videos[0])
+                self.on_event(
+                    "waiting",
+                    f"{self.source}: the video's size is not known yet (joined between key frames?): "
+                    "waiting for its first picture (--width-px/--height-px give it)",
+                )
         from boresight.io.video import container_start_s
 
         start = container_start_s(container)  # PTS counted from it, as the batch readers count them
@@ -201,6 +233,8 @@ class Source:
                     continue
             if pkt.stream.type == "video":
                 self.video_packets += 1
+                if self._sizer is not None:
+                    self._size_from(pkt)
                 if getattr(pkt, "is_corrupt", False):
                     self.corrupt_packets += 1
                 continue
@@ -233,3 +267,17 @@ class Source:
                     time.sleep(min(delay, 0.05))
                     delay = (pts - t0_pts) - (time.monotonic() - t0_wall)
             yield LiveUnit(bytes(pkt), pts, time.perf_counter(), session, pkt.stream.index)
+
+
+def _sizer(stream):
+    """A decoder of *stream*'s codec (its extradata, if any), to learn the picture size from the first picture."""
+    import av
+
+    try:
+        cc = stream.codec_context
+        dec = av.CodecContext.create(cc.name, "r")
+        if cc.extradata:
+            dec.extradata = cc.extradata
+        return dec
+    except Exception:  # noqa: BLE001 - no decoder for it: the size stays unknown, said by the status line
+        return None
