@@ -511,3 +511,55 @@ def test_joining_an_h264_stream_between_key_frames_waits_for_the_size(tmp_path):
     # every packet sent located (centre and corners), none lost while the size was not known
     assert sent > 30 and rows.frame_id.nunique() == sent and (rows.status == "ok").all()
     assert "problems 0" in live.stderr
+
+
+def _noise_video(path: Path, seconds: float) -> bytes:
+    """An MPEG-TS of *seconds* of noise (no KLV stream in its PMT): what a sender sends before its KLV starts."""
+    from fractions import Fraction
+
+    import av
+
+    rng = np.random.default_rng(1)
+    with av.open(str(path), "w", format="mpegts") as c:
+        vs = c.add_stream("mpeg2video", rate=Fraction(25, 1))
+        vs.width, vs.height, vs.pix_fmt = 320, 180, "yuv420p"
+        for k in range(int(seconds * 25)):
+            img = rng.integers(0, 255, (180, 320, 3), dtype=np.uint8)
+            f = av.VideoFrame.from_ndarray(img, format="rgb24")
+            f.pts, f.time_base = k * 3600, Fraction(1, 90000)
+            for p in vs.encode(f):
+                c.mux(p)
+        for p in vs.encode():
+            c.mux(p)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("before", ["video without KLV", "junk datagrams"])
+def test_a_klv_stream_that_comes_later_is_found(tmp_path, before):
+    """Item 5: a KLV stream that appears after the video, or junk datagrams before the real stream: 0 packets
+    read while data kept flowing (the streams are listed once an opening). Now a network stream listed without
+    KLV is probed again every 0.25 s while data comes: every packet of the KLV that follows is located."""
+    import pandas as pd
+
+    from _media import make_ts
+    from test_live import Live, datagrams, free_port, send
+
+    packets, _ = synthetic_flight(25, rate_hz=5.0)
+    real = make_ts(tmp_path / "real.ts", [packets], width=320, height=180).read_bytes()
+    port = free_port()
+    log = tmp_path / "later.csv"
+    live = Live(f"udp://127.0.0.1:{port}", "--height", "0", "--log", log, "--locate-process", "off")
+    try:
+        live.wait_for("listening")
+        time.sleep(0.5)
+        if before == "junk datagrams":
+            rng = np.random.default_rng(5)
+            send([rng.bytes(1316) for _ in range(200)], port, 2.0)
+        else:
+            send(datagrams(_noise_video(tmp_path / "noise.ts", 2.0)), port, 2.0)
+        send(datagrams(real), port, 5.0)
+        time.sleep(1.5)
+    finally:
+        assert live.stop() == 0, live.stderr
+    rows = pd.read_csv(log)
+    assert rows.frame_id.nunique() == 25, live.stderr  # every packet of the 5 s of KLV

@@ -20,6 +20,9 @@ __all__ = ["LiveUnit", "Source", "parse_source", "NETWORK_SCHEMES"]
 
 NETWORK_SCHEMES = ("udp", "tcp", "rtp", "srt")
 
+#: a network stream whose listing has no KLV stream is probed again after this long of packets (s)
+REPROBE_S = 0.25
+
 #: the 33-bit MPEG-TS PTS wraps every 2³³ / 90 kHz s (≈ 26.5 h)
 PTS_WRAP_S = 2**33 / 90_000.0
 
@@ -95,6 +98,8 @@ class Source:
         self._sizer = None
         self.video_packets = self.corrupt_packets = 0
         self._said_no_klv: set[int] = set()
+        self._reprobe = False
+        self.reprobes = 0
         #: a :class:`~boresight.live.restream.Restream` every demuxed packet is handed to (``--restream``), or None
         self.tee = None
 
@@ -107,9 +112,12 @@ class Source:
         av = pyav()
         timeout = (self.timeout_s + 3.0, self.timeout_s) if self.network else None
         try:
-            return av.open(
-                self.url, mode="r", options=self.options, timeout=timeout, metadata_errors="ignore"
-            )
+            # STANAG 4609 over UDP, TCP and SRT is MPEG-TS: said, not guessed — a guess made on junk datagrams
+            # that came first never opened (the demuxer itself resyncs on the 0x47 sync bytes)
+            scheme = urlsplit(self.source).scheme.lower()
+            fmt = "mpegts" if scheme in ("udp", "tcp", "srt") else None
+            return av.open(self.url, mode="r", format=fmt, options=self.options, timeout=timeout,
+                           metadata_errors="ignore")  # fmt: skip
         except av.error.ProtocolNotFoundError:
             scheme = urlsplit(self.source).scheme
             raise OptionError(
@@ -126,7 +134,8 @@ class Source:
         session, backoff = 0, 0.5
         while not self._stop:
             if self.network:
-                self.on_event("listening" if session == 0 else "waiting", self.source)
+                if not self._reprobe:  # a probe again is said once, by its own event
+                    self.on_event("listening" if session == 0 else "waiting", self.source)
             try:
                 container = self._open()
             except (av.error.FFmpegError, OSError) as exc:
@@ -144,7 +153,9 @@ class Source:
                 backoff = min(2 * backoff, self.max_backoff_s)
                 continue
             session += 1
-            self.on_event("open" if session == 1 else "reopen", f"{self.source}: opened")
+            if not self._reprobe:
+                self.on_event("open" if session == 1 else "reopen", f"{self.source}: opened")
+            self._reprobe = False
             got = 0
             try:
                 for unit in self._demux(container, session):
@@ -155,13 +166,17 @@ class Source:
                         break
             except (av.error.FFmpegError, OSError) as exc:
                 if not self._stop:  # a read the stop itself interrupted is not news
-                    self.on_event("timeout" if "exit" in str(exc).lower() else "error", f"{exc}")
+                    # the source as it was given: never FFmpeg's URL options (timeout=…&fifo_size=…)
+                    text = str(exc).replace(self.url, self.source)
+                    self.on_event("timeout" if "exit" in text.lower() else "error", text)
             finally:
                 if self.tee is not None:
                     self.tee.end()  # what this opening queued sent, its output closed
                 container.close()
             if not self.network or self._stop:
                 return
+            if self._reprobe:  # bytes flowing, no KLV stream in them: probed again at once
+                continue
             if not got:
                 self._sleep(backoff)
                 backoff = min(2 * backoff, self.max_backoff_s)
@@ -197,9 +212,15 @@ class Source:
                 from boresight.errors import InputError
 
                 raise InputError(why)
-            if session not in self._said_no_klv:  # said once per opening, the stream is still read
+            if not self._said_no_klv:  # said once until one comes (it is probed again meanwhile)
                 self._said_no_klv.add(session)
-                self.on_event("warning", why + " (waiting for one; is the encoder's KLV on?)")
+                self.on_event(
+                    "warning",
+                    why
+                    + " (waiting for one, probing again while data comes; is the encoder's KLV on?)",
+                )
+        else:
+            self._said_no_klv.clear()
         self._sizer = None
         if videos:
             cc = videos[0].codec_context
@@ -224,13 +245,44 @@ class Source:
         tee = self.tee
         if tee is not None:
             tee.begin(container)
-        for pkt in container.demux(list(container.streams) if tee is not None else klv + videos):
+        # a network stream opened without a KLV stream in its listing (its KLV starts later, junk came first):
+        # the listing is made once an opening, so it is probed again while packets keep coming
+        probe_again_at = time.monotonic() + REPROBE_S if (self.network and not klv) else None
+        # without a KLV stream every stream is demuxed: PyAV raises IndexError at the first packet of a stream
+        # that appears (a PMT listing the KLV now), which is probed again at once — one packet lost, not seconds
+        every = tee is not None or (self.network and not klv)
+        packets = container.demux(list(container.streams) if every else klv + videos)
+        while True:
+            try:
+                pkt = next(packets)
+            except StopIteration:
+                return
+            except (
+                IndexError
+            ):  # PyAV, when a stream appears mid-stream (a PMT that lists the KLV now)
+                if not self.network:
+                    raise
+                self._reprobe = True
+                self.on_event(
+                    "reprobe", f"{self.source}: a new stream appeared: probing the stream again"
+                )
+                return
             if not pkt.size:
                 continue
+            if probe_again_at is not None and time.monotonic() > probe_again_at:
+                self._reprobe = True
+                self.reprobes += 1
+                if self.reprobes == 1:  # said once: it goes on every REPROBE_S while there is none
+                    self.on_event(
+                        "reprobe",
+                        f"{self.source}: no KLV stream yet: probing the stream again every "
+                        f"{REPROBE_S:g} s while data comes",
+                    )
+                return
             if tee is not None:
                 tee.put(pkt)
-                if pkt.stream.type not in ("video", "data"):
-                    continue
+            if pkt.stream.type not in ("video", "data"):
+                continue
             if pkt.stream.type == "video":
                 self.video_packets += 1
                 if self._sizer is not None:
