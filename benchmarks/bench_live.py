@@ -48,8 +48,8 @@ def make_stream(d: Path, seconds: float, video_kbps: float = 0.0) -> tuple[Path,
     flat grey video (a few hundred bytes a frame), else noise at about that rate."""
     import av
 
-    from boresight.io.klv import decode_stream, encode_packet
-    from boresight.io.vmti import encode_vmti
+    from boresight.klv.st0601 import decode_stream, encode_packet
+    from boresight.klv.st0903 import encode_vmti
     from boresight.simulate.sample import write_sample
 
     write_sample(d)
@@ -73,7 +73,7 @@ def make_stream(d: Path, seconds: float, video_kbps: float = 0.0) -> tuple[Path,
         packets.append(
             encode_packet(values, vmti=encode_vmti(dets, WIDTH, HEIGHT, precision_time_us=stamp))
         )
-    from boresight.io.klv_frames import packet_poses
+    from boresight.klv.frames import packet_poses
 
     decoded = [decode_stream(p)[0][0] for p in packets]
     utc = pd.to_datetime(
@@ -383,8 +383,8 @@ def per_call(keep: Path | None) -> None:
     import pstats
     import warnings
 
-    from boresight.io.klv import decode_stream, encode_packet
-    from boresight.io.vmti import encode_vmti
+    from boresight.klv.st0601 import decode_stream, encode_packet
+    from boresight.klv.st0903 import encode_vmti
     from boresight.live.locator import PacketLocator
     from boresight.pipeline.locate import locate_columns
     from boresight.pipeline.surface import surface_from

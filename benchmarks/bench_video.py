@@ -110,9 +110,9 @@ def run_cli(path: Path) -> tuple[float, float]:
 def fuzz(n: int, workdir: Path) -> None:
     from _media import make_ts, mutate, synthetic_flight
     from boresight.errors import BoresightError
-    from boresight.io.klv import decode_stream
-    from boresight.io.klv_frames import align_pts
     from boresight.io.video import detect, klv_units, select_klv_stream
+    from boresight.klv.frames import align_pts
+    from boresight.klv.st0601 import decode_stream
 
     pk, _ = synthetic_flight(15)
     base = make_ts(workdir / "fuzz_base.ts", [pk], fps=5.0, width=64, height=48).read_bytes()
@@ -183,7 +183,7 @@ def main():
         f"  library demux alone (KLV units): {t_demux:.2f} s = {args.minutes * 60 / t_demux:.0f}× real time"
     )
     (work / "extracted.klv").write_bytes(raw)
-    from boresight.io.klv import decode_stream
+    from boresight.klv.st0601 import decode_stream
 
     t = time.perf_counter()
     ours, _ = decode_stream(raw)

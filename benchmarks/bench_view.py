@@ -31,7 +31,7 @@ WIDTH, HEIGHT = 1920, 1080
 def make_video(d: Path, seconds: float) -> Path:
     import av
 
-    from boresight.io.klv import decode_stream, encode_packet
+    from boresight.klv.st0601 import decode_stream, encode_packet
     from boresight.simulate.sample import write_sample
 
     write_sample(d)

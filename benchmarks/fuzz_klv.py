@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from boresight.io.klv import decode_stream
+from boresight.klv.st0601 import decode_stream
 
 
 def main():

@@ -12,7 +12,7 @@ TB = Fraction(1, 90000)
 
 def split_klv(data: bytes):
     """The ST 0601 packets of a raw KLV stream as separate byte strings, with their precision time (s)."""
-    from boresight.io.klv import decode_stream
+    from boresight.klv.st0601 import decode_stream
 
     packets, _ = decode_stream(data)
     out = []
@@ -103,7 +103,7 @@ def make_ts(
     return path
 
 
-# --- a minimal ST 0601 encoder (the inverse of boresight.io.klv's mappings), for synthetic streams ------------
+# --- a minimal ST 0601 encoder (the inverse of boresight.klv.st0601's mappings), for synthetic streams ------------
 
 _LENGTHS = {
     2: 8,
@@ -131,10 +131,10 @@ _LENGTHS = {
 
 
 def encode_0601(values: dict, vmti: bytes | None = None, break_checksum: bool = False) -> bytes:
-    """An ST 0601 packet from {tag name: value} (boresight.io.klv.TAGS names), tag 74 = *vmti*, BCC-16."""
-    from boresight.io.klv import TAGS, UNIVERSAL_KEY, bcc16
-    from boresight.io.vmti import encode_item as _item
-    from boresight.io.vmti import encode_length as _ber
+    """An ST 0601 packet from {tag name: value} (boresight.klv.st0601.TAGS names), tag 74 = *vmti*, BCC-16."""
+    from boresight.klv.st0601 import TAGS, UNIVERSAL_KEY, bcc16
+    from boresight.klv.st0903 import encode_item as _item
+    from boresight.klv.st0903 import encode_length as _ber
 
     by_name = {name: (tag, kind, par) for tag, (name, kind, par) in TAGS.items()}
     body = b""

@@ -1,6 +1,6 @@
 """EG 0104 (the Predator UAV Basic Universal Metadata Set, 16-byte keys): decoded into ST 0601's values, read by
 `klv` and `live` into the same frame columns.  The encoder is ours, written from the standard's key list
-(boresight.io.eg0104.ELEMENTS): a round trip, not a validation against a real archive (none is at hand)."""
+(boresight.klv.eg0104.ELEMENTS): a round trip, not a validation against a real archive (none is at hand)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 
 from boresight.cli import main
-from boresight.io.eg0104 import EG0104_KEY, decode_eg0104_stream, encode_eg0104
-from boresight.io.klv import decode_stream
+from boresight.klv.eg0104 import EG0104_KEY, decode_eg0104_stream, encode_eg0104
+from boresight.klv.st0601 import decode_stream
 
 AZ, EL = 97.5, -12.0  # relative to the nose, below the horizon
 
@@ -21,7 +21,7 @@ AZ, EL = 97.5, -12.0  # relative to the nose, below the horizon
 def geometry(k: int):
     """A pose and the straight-line frame centre of the az/el line of sight on h = 800 m (refraction off)."""
     from boresight.geolocate import locate
-    from boresight.io.klv_frames import sensor_for_klv
+    from boresight.klv.frames import sensor_for_klv
     from boresight.sensor import Frames
 
     sensor = sensor_for_klv(1280, 720, 4.0)

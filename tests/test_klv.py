@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from boresight.io.klv import TAGS, bcc16, decode_stream
+from boresight.klv.st0601 import TAGS, bcc16, decode_stream
 
 FILES = [
     ("misb0601_sitrec/Truck.klv", "misb0601_sitrec/truck_0601_decoded.csv", 711),
@@ -96,7 +96,7 @@ def test_defects_are_tolerated_and_reported(shared_data):
     packets, problems = decode_stream(bytes(bad))
     assert any(p.offset == 259 and "checksum" in p.reason for p in problems)
     # the error value of a signed mapping (0x8000…) is missing, not a number
-    from boresight.io.klv import _value
+    from boresight.klv.st0601 import _value
 
     assert _value("s", 20.0, bytes.fromhex("8000")) is None
     assert _value("s", 90.0, bytes.fromhex("80000000")) is None
@@ -144,7 +144,7 @@ def test_truck_frame_centre_and_corners(shared_data):
     from boresight.accuracy import position_errors
     from boresight.geolocate import locate_msl
     from boresight.io import frames_from_table
-    from boresight.io.klv_frames import frames_from_packets, sensor_for_klv
+    from boresight.klv.frames import frames_from_packets, sensor_for_klv
 
     packets, _ = decode_stream((shared_data / "misb0601_sitrec/Truck.klv").read_bytes())
     table = frames_from_packets(packets, 1920, 1080, points="all")
@@ -180,7 +180,7 @@ def test_truck_frame_centre_and_corners(shared_data):
 
 def _rekeyed(data: bytes) -> bytes:
     """The stream with every packet's lost key bytes put back (klvdata cannot resync on a cut key)."""
-    from boresight.io.klv import UNIVERSAL_KEY
+    from boresight.klv.st0601 import UNIVERSAL_KEY
 
     packets, _ = decode_stream(data)
     out = b""
@@ -245,15 +245,15 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
     cell — from the poses' frame or from their columns (``pose_columns``, what ``live`` gives it), with and
     without PTS, packets without a VMTI set, detections with and without boxes, ST 0102 pass-through."""
     from boresight.io.columns import column_numpy
-    from boresight.io.klv import encode_packet
-    from boresight.io.klv_frames import (
+    from boresight.klv.frames import (
         expand_points,
         packet_poses,
         packet_rows,
         pose_columns,
         vmti_rows,
     )
-    from boresight.io.vmti import encode_vmti
+    from boresight.klv.st0601 import encode_packet
+    from boresight.klv.st0903 import encode_vmti
 
     base = {
         "precision_time_us": 1_800_000_000_000_000, "leap_seconds": 37, "sensor_lat_deg": 34.0,
@@ -271,7 +271,7 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
         raw += encode_packet({**base, "precision_time_us": t}, vmti=vm)
     packets = decode_stream(raw)[0]
     assert len(packets) == 5
-    from boresight.io.st0102 import encode_security
+    from boresight.klv.st0102 import encode_security
 
     secure = decode_stream(encode_packet(base, vmti=packets[0].vmti, security=encode_security(
         {"classification": "UNCLASSIFIED", "version": 12})))[0]  # fmt: skip
@@ -281,7 +281,7 @@ def test_packet_rows_equal_expand_points_then_vmti_rows():
     boxed_dets = [(j + 1, 100 + 7 * j, 50 + 3 * j, (90 + j, 40, 110 + j, 60), 80) for j in range(3)]
     boxed = decode_stream(encode_packet(base, vmti=encode_vmti(boxed_dets, 640, 360,
                                                                precision_time_us=t)))[0]  # fmt: skip
-    from boresight.io.klv_frames import _detection_rows, _objects_for_int64, _plain_columns
+    from boresight.klv.frames import _detection_rows, _objects_for_int64, _plain_columns
 
     assert _plain_columns(_detection_rows(boxed, packet_poses(boxed), 640)[1]) is not None
     assert _plain_columns(_detection_rows(packets, packet_poses(packets), 640)[1]) is not None
@@ -322,7 +322,7 @@ def test_check_poses_names_each_rows_first_bad_tag(rng):
     """check_poses (every column in one comparison) gives what a column-by-column check gives: a row's status
     and problem are those of its first bad column in POSE_FIELDS's order — out of range (the value shown) or,
     for a required tag, missing (NaN or None) — over 2000 random rows with ~5 % of the cells bad."""
-    from boresight.io.klv_frames import (
+    from boresight.klv.frames import (
         _REQUIRED,
         KLV_INVALID,
         KLV_STATUS_OK,
@@ -364,7 +364,7 @@ def test_int64_column_is_what_pandas_builds():
     """The packets' raw time stamps as an Int64 array built from values and mask: the same array (values, mask,
     dtype) as ``pd.array(…, dtype="Int64")`` for random lists with missing values, and the same refusal of a
     value past int64."""
-    from boresight.io.klv_frames import _int64_array
+    from boresight.klv.frames import _int64_array
 
     rng = np.random.default_rng(4)
     for n in (0, 1, 2, 25, 300):

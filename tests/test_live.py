@@ -523,9 +523,9 @@ def test_live_standalone_vmti_placed_by_time(tmp_path):
     time (held until the ST 0601 packet after it arrives), the rows `klv --points vmti` gives."""
     sys.path.insert(0, str(Path(__file__).parent))
     from _media import make_ts, synthetic_flight
-    from boresight.io.klv import bcc16
-    from boresight.io.vmti import VMTI_KEY, encode_vmti
-    from boresight.io.vmti import encode_length as ber
+    from boresight.klv.st0601 import bcc16
+    from boresight.klv.st0903 import VMTI_KEY, encode_vmti
+    from boresight.klv.st0903 import encode_length as ber
 
     pk, vals = synthetic_flight(10)
     sets = []
@@ -949,7 +949,7 @@ def test_the_status_line_reads_latencies_a_destination_thread_appends():
 def test_packets_located_as_one_chunk_equal_one_at_a_time(kit):
     """A service that has fallen behind locates what queued up as one chunk: each packet's rows (frame points
     and VMTI detections, in its own order) are those one-at-a-time locating gives, value for value."""
-    from boresight.io.klv import decode_stream
+    from boresight.klv.st0601 import decode_stream
     from boresight.live.locator import PacketLocator
     from boresight.pipeline import surface_from
 
@@ -979,8 +979,8 @@ def test_live_rows_then_full_tables_equal_the_whole_table_located(kit):
     with the located ones as arrays (``columns``, no frame); its full rows (``table``, built when asked for)
     equal the whole klv table located as one, value and type; the events of the arrays are those of the
     frame; the log's one frame for a run of packets (``packet_tables``) equals their tables concatenated."""
-    from boresight.io.klv import decode_stream
-    from boresight.io.klv_frames import packet_rows, pose_columns
+    from boresight.klv.frames import packet_rows, pose_columns
+    from boresight.klv.st0601 import decode_stream
     from boresight.live.cot import packet_events
     from boresight.live.locator import PacketLocator, packet_tables
     from boresight.pipeline import locate_chunk, surface_from
@@ -1108,7 +1108,7 @@ def test_the_log_process_writes_the_bytes_the_log_writes(kit, tmp_path, suffix):
     import warnings
 
     from boresight.errors import BoresightWarning
-    from boresight.io.klv import decode_stream
+    from boresight.klv.st0601 import decode_stream
     from boresight.live.locator import PacketLocator
     from boresight.live.outputs import LiveLog, LogProcess
     from boresight.pipeline import surface_from
@@ -1203,7 +1203,7 @@ def five_streams(kit):
     """(five streams' units, a function giving five locators for them sharing one pool of jobs): a stream
     whose last packet has no tag 18 (its rows are row errors), one whose first packet is damaged (said,
     skipped), one without VMTI sets (other columns), one of another image size (another job)."""
-    from boresight.io.klv import decode_stream, encode_packet
+    from boresight.klv.st0601 import decode_stream, encode_packet
     from boresight.live.locator import PacketLocator
     from boresight.pipeline import surface_from
 
@@ -1513,8 +1513,8 @@ def test_a_flush_of_interleaved_streams_is_what_a_flush_a_packet_writes(kit, tmp
     """Several streams' packets arrive interleaved; a flush builds each stream's packets together (a frame a
     packet made a flush of 8 streams 0.5 s of a core) and writes the rows in the order they were appended:
     the same bytes as a log flushed after every packet, a frame among them taken as it is."""
-    from boresight.io.klv import decode_stream
-    from boresight.io.klv_frames import passthrough_columns
+    from boresight.klv.frames import passthrough_columns
+    from boresight.klv.st0601 import decode_stream
     from boresight.live.locator import VMTI_COLUMNS, PacketLocator
     from boresight.live.outputs import LiveLog
     from boresight.pipeline import surface_from

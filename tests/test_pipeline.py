@@ -140,8 +140,8 @@ def test_located_columns_of_arrays_equal_those_of_their_frame(kit):
     height and a --height-from column, with bad cells (a latitude out of range, a missing yaw, a height that is
     not a number)."""
     from boresight.io.columns import ColumnTable
-    from boresight.io.klv import decode_stream
-    from boresight.io.klv_frames import packet_rows, pose_columns, sensor_for_klv
+    from boresight.klv.frames import packet_rows, pose_columns, sensor_for_klv
+    from boresight.klv.st0601 import decode_stream
     from boresight.pipeline.locate import locate_columns
 
     packets = decode_stream((kit / "flight.klv").read_bytes())[0][:6]
@@ -178,8 +178,8 @@ def test_locate_reads_only_columns_read(kit):
     """locate_chunk reads no column outside ``columns_read(job)`` (the rest pass through): a table cut to those
     columns gives the same located values, for the kit's frames (α-β gimbal, text cells) and for live KLV rows
     (az-el), on a DEM with uncertainty, one height and a --height-from column."""
-    from boresight.io.klv import decode_stream
-    from boresight.io.klv_frames import packet_rows, pose_columns, sensor_for_klv
+    from boresight.klv.frames import packet_rows, pose_columns, sensor_for_klv
+    from boresight.klv.st0601 import decode_stream
     from boresight.pipeline.locate import OUTPUT_COLUMNS, columns_read
 
     frames = pd.read_csv(kit / "frames.csv", dtype=str, keep_default_na=False)

@@ -15,8 +15,8 @@ import pytest
 
 from _factories import run
 from _media import encode_0601, make_ts, split_klv, synthetic_flight, write_sync_klv_ts
-from boresight.io.klv import TAGS, decode_stream
-from boresight.io.klv_edit import (
+from boresight.io.video import klv_units, list_streams
+from boresight.klv.edit import (
     _items,
     encode_value,
     imapb,
@@ -24,7 +24,7 @@ from boresight.io.klv_edit import (
     location_pack,
     rewrite_packet,
 )
-from boresight.io.video import klv_units, list_streams
+from boresight.klv.st0601 import TAGS, decode_stream
 from boresight.pipeline.remux import REWRITTEN_TAGS
 
 #: one least significant bit of ST 0601's 4-byte latitude (±90° over 2³² − 2) and 2-byte corner offsets
@@ -213,8 +213,8 @@ def test_klv_then_locate_on_the_output_is_consistent(sample_remux):
 def test_vmti_detections_get_their_located_target_location(sample_remux):
     """Each nested VMTI detection's VTarget Location (tag 17) = `klv --points vmti` + `locate` of it, within
     the IMAPB bit (2⁻²³° in latitude and longitude ≈ 1.3 cm, 1 m in height; IMAPB truncates)."""
-    from boresight.io.klv import ber_length, ber_oid
-    from boresight.io.klv_edit import VTARGET_LOCATION
+    from boresight.klv.edit import VTARGET_LOCATION
+    from boresight.klv.st0601 import ber_length, ber_oid
 
     d = sample_remux["dir"]
     assert (
@@ -275,8 +275,8 @@ def test_imapb_is_st1201s_mapping():
 def test_encode_value_is_the_decoders_inverse_within_half_a_bit():
     """Every mapped tag the rewriter writes, 500 random values each through a packet and the decoder: within
     half a bit; out of range → the error value (decoded as missing) where the tag has one, else no item."""
-    from boresight.io.klv import UNIVERSAL_KEY, bcc16
-    from boresight.io.vmti import encode_item, encode_length
+    from boresight.klv.st0601 import UNIVERSAL_KEY, bcc16
+    from boresight.klv.st0903 import encode_item, encode_length
 
     rng = np.random.default_rng(11)
     for tag in REWRITTEN_TAGS + (40, 41, 42, 45, 46):
@@ -307,8 +307,8 @@ def test_rewrite_packet_replaces_removes_adds_and_keeps_the_rest():
     v = synthetic_flight(1)[1][0]
     data = encode_0601(v)
     data = data[:-4]  # drop the checksum to append an unknown tag (tag 120) and close it again
-    from boresight.io.klv import UNIVERSAL_KEY, bcc16, ber_length
-    from boresight.io.vmti import encode_item, encode_length
+    from boresight.klv.st0601 import UNIVERSAL_KEY, bcc16, ber_length
+    from boresight.klv.st0903 import encode_item, encode_length
 
     _, vpos = ber_length(data, 16)
     body = data[vpos:] + encode_item(120, b"\x01\x02\x03") + encode_item(25, b"\x00\x10")
@@ -334,8 +334,8 @@ def test_rewrite_packet_replaces_removes_adds_and_keeps_the_rest():
 
 
 def _target_packet(v, lat, lon, elev):
-    from boresight.io.klv import UNIVERSAL_KEY, bcc16, ber_length
-    from boresight.io.vmti import encode_item, encode_length
+    from boresight.klv.st0601 import UNIVERSAL_KEY, bcc16, ber_length
+    from boresight.klv.st0903 import encode_item, encode_length
 
     data = encode_0601(v)[:-4]
     _, vpos = ber_length(data, 16)
@@ -354,7 +354,7 @@ def test_target_misses_and_damaged_packets(tmp_path):
     checksum fails: passed on untouched, counted."""
     import boresight as bs
     from boresight.io.frames_csv import frames_from_table
-    from boresight.io.klv_frames import packet_poses, sensor_for_klv
+    from boresight.klv.frames import packet_poses, sensor_for_klv
 
     W, H = 640, 480
     packets, vals = synthetic_flight(12)

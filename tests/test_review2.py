@@ -456,7 +456,7 @@ def test_klv_time_is_utc_from_misp_time(tmp_path, case, tag2, extra, option, exp
 
 
 def test_tai_minus_utc_table_and_the_leap_second_boundary():
-    from boresight.io.misp_time import packet_utc_us, tai_minus_utc
+    from boresight.klv.misp_time import packet_utc_us, tai_minus_utc
 
     assert tai_minus_utc(1483228799) == 36 and tai_minus_utc(1483228800) == 37
     assert tai_minus_utc(1341100800) == 35 and tai_minus_utc(63072000) == 10

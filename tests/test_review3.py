@@ -13,9 +13,9 @@ import pytest
 
 from _factories import run
 from _media import encode_0601, synthetic_flight
-from boresight.io.klv import TAGS, UNIVERSAL_KEY, bcc16, decode_stream
-from boresight.io.klv_edit import ST0601_LENGTHS
-from boresight.io.vmti import encode_item, encode_length
+from boresight.klv.edit import ST0601_LENGTHS
+from boresight.klv.st0601 import TAGS, UNIVERSAL_KEY, bcc16, decode_stream
+from boresight.klv.st0903 import encode_item, encode_length
 
 
 def _packet(items) -> bytes:
@@ -40,7 +40,7 @@ def _extremes():
 
 
 def _items_of(packet: bytes):
-    from boresight.io.klv_edit import _items
+    from boresight.klv.edit import _items
 
     p = decode_stream(packet)[0][0]
     return [(t, it) for t, it in _items(packet, p.value_start, p.end) if t != 1]
@@ -48,7 +48,7 @@ def _items_of(packet: bytes):
 
 def _with_item(values: dict, tag: int, raw: bytes) -> bytes:
     """The packet of *values* with *tag*'s item replaced (or added) by *raw*, its checksum right."""
-    from boresight.io.klv import ber_length, ber_oid
+    from boresight.klv.st0601 import ber_length, ber_oid
 
     items = []
     for t, it in _items_of(encode_0601(values)):
@@ -116,7 +116,7 @@ def test_every_tags_extremes_cost_at_most_their_own_packet(tmp_path):
 def test_random_items_never_stop_the_decoder_the_rows_or_the_locator(items):
     """Random values for random tags in a verified packet (hypothesis): the decoder, the rows and the live
     locator never raise; the good packets around it give their rows."""
-    from boresight.io.klv_frames import packet_poses
+    from boresight.klv.frames import packet_poses
     from boresight.live.locator import PacketLocator
     from boresight.pipeline.surface import surface_from
 
@@ -137,7 +137,7 @@ def test_random_items_never_stop_the_decoder_the_rows_or_the_locator(items):
 
 
 def _raw_items(packet: bytes):
-    from boresight.io.klv import ber_length, ber_oid
+    from boresight.klv.st0601 import ber_length, ber_oid
 
     out = []
     for t, it in _items_of(packet):
@@ -150,7 +150,7 @@ def _raw_items(packet: bytes):
 def test_a_height_no_aircraft_flies_is_a_row_status_naming_the_field(tmp_path):
     """Item 2: an EG 0104 Device Altitude of 10⁶ m (float32: any number) was located `ok` 999 km away; now
     the row is `invalid_input` naming h_m and ST 0601's range, as a tag out of range is; its neighbours ok."""
-    from boresight.io.eg0104 import encode_eg0104
+    from boresight.klv.eg0104 import encode_eg0104
     from test_eg0104 import geometry
 
     sets = [geometry(k) for k in range(3)]
@@ -170,7 +170,7 @@ def test_a_height_no_aircraft_flies_is_a_row_status_naming_the_field(tmp_path):
 def test_a_damaged_security_set_costs_that_field_not_the_packet():
     """Item 3: a malformed ST 0102 set in tag 48 dropped the whole ST 0601 packet; now the packet is kept (its
     geolocation), the set left out with a problem said."""
-    from boresight.io.klv import encode_packet
+    from boresight.klv.st0601 import encode_packet
 
     v = synthetic_flight(1)[1][0]
     good = encode_packet(v)
@@ -563,3 +563,107 @@ def test_a_klv_stream_that_comes_later_is_found(tmp_path, before):
         assert live.stop() == 0, live.stderr
     rows = pd.read_csv(log)
     assert rows.frame_id.nunique() == 25, live.stderr  # every packet of the 5 s of KLV
+
+
+SRC = Path(__file__).parent.parent / "src"
+
+
+def _module_of(path: Path) -> str:
+    parts = path.relative_to(SRC).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_no_import_circle_anywhere():
+    """Item 16: klv ↔ eg0104 ↔ st0102 ↔ vmti, orthorectify geometry ↔ occlusion and terrain dem ↔ _dem_kernel
+    imported each other. Now the imports of every module — at the top, inside functions and under
+    TYPE_CHECKING alike — form no circle (the old `boresight.io` names are aliases: they stand for the module
+    they are)."""
+    import ast
+
+    modules = {_module_of(p): p for p in SRC.rglob("*.py")}
+    alias = {}  # an old name that *is* another module (sys.modules[__name__] = …)
+    for name, p in modules.items():
+        text = p.read_text()
+        if "sys.modules[__name__] =" in text:
+            tree = ast.parse(text)
+            for node in ast.walk(tree):
+                if isinstance(node, ast.ImportFrom) and node.module == "boresight.klv":
+                    alias[name] = f"boresight.klv.{node.names[0].name}"
+    edges: dict[str, set] = {m: set() for m in modules}
+    for name, p in modules.items():
+        if name in alias:
+            continue
+        for node in ast.walk(ast.parse(p.read_text())):
+            targets = []
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.module
+                and node.module.startswith("boresight")
+            ):
+                for a in node.names:
+                    sub = f"{node.module}.{a.name}"
+                    targets.append(sub if sub in modules else node.module)
+            elif isinstance(node, ast.Import):
+                targets += [a.name for a in node.names if a.name.startswith("boresight")]
+            for t in targets:
+                t = alias.get(t, t)
+                if t in modules and t != name:
+                    edges[name].add(t)
+    # circles: strongly connected components of more than one module (Tarjan)
+    index, low, stack, on, circles, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                circles.append(sorted(comp))
+
+    import sys
+
+    sys.setrecursionlimit(10_000)
+    for v in edges:
+        if v not in index:
+            visit(v)
+    # a package's __init__ re-exporting its modules, which import each other through it, is not a circle of
+    # modules: only circles among modules (not packages' own __init__) count
+    circles = [c for c in circles if len([m for m in c if modules[m].name != "__init__.py"]) > 1]
+    assert circles == []
+
+
+def test_the_old_klv_import_paths_keep_working():
+    """Item 16: the KLV standards moved to `boresight.klv`; the old `boresight.io` names are the same modules
+    (their private helpers and what a test patches included) for a release."""
+    import importlib
+
+    pairs = {"klv": "st0601", "vmti": "st0903", "st0102": "st0102", "eg0104": "eg0104",
+             "misp_time": "misp_time", "klv_frames": "frames", "klv_edit": "edit"}  # fmt: skip
+    for old, new in pairs.items():
+        assert importlib.import_module(f"boresight.io.{old}") is importlib.import_module(
+            f"boresight.klv.{new}"
+        )
+    from boresight.io.klv import Packet, _find_key, decode_stream  # noqa: F401
+    from boresight.io.klv_frames import packet_poses  # noqa: F401
+    from boresight.io.vmti import decode_vmti, encode_item  # noqa: F401
+    import boresight.klv as klv
+
+    assert klv.decode_stream is decode_stream and klv.Packet is Packet
+    # io/ holds file formats only: no KLV standard is defined there any more
+    io = SRC / "boresight" / "io"
+    for old in pairs:
+        assert "def " not in (io / f"{old}.py").read_text()

@@ -7,8 +7,8 @@ from click.testing import CliRunner
 import pandas as pd
 
 from boresight.cli import main
-from boresight.io.klv import decode_stream, encode_packet
-from boresight.io.st0102 import decode_security, encode_security
+from boresight.klv.st0102 import decode_security, encode_security
+from boresight.klv.st0601 import decode_stream, encode_packet
 
 SECURITY = {
     "classification": "UNCLASSIFIED",

@@ -220,8 +220,8 @@ def test_sroll_357_flows_and_missing_hfov_is_flagged_not_invented(tmp_path):
 def test_klv_writer_and_frames_reader_share_one_range_table():
     """Every value ST 0601 can carry for a pose tag lies in the frames reader's range for that column (HFOV/VFOV:
     all but the degenerate 0° and 180°)."""
-    from boresight.io.klv import TAGS
-    from boresight.io.klv_frames import POSE_FIELDS
+    from boresight.klv.frames import POSE_FIELDS
+    from boresight.klv.st0601 import TAGS
 
     by_name = {name: (kind, par) for _, (name, kind, par) in TAGS.items()}
     source = {
@@ -365,7 +365,7 @@ def test_truck_track_to_the_ground(truck):
 
 
 def test_vmti_detections_to_rows(tmp_path):
-    from boresight.io.vmti import decode_vmti, encode_vmti
+    from boresight.klv.st0903 import decode_vmti, encode_vmti
 
     pk, vals = synthetic_flight(5)
     packets = []
@@ -539,9 +539,9 @@ def test_fuzz_mutated_ts_files(tmp_path):
 def test_standalone_vmti_stream_is_placed_by_its_time(tmp_path):
     """A separate KLV stream of standalone ST 0903 sets (key 06 0E 2B 34 02 0B 01 01 0E 01 03 03 06): each
     detection gets the pose interpolated to its own time stamp."""
-    from boresight.io.klv import bcc16
-    from boresight.io.vmti import VMTI_KEY, encode_vmti
-    from boresight.io.vmti import encode_length as _ber
+    from boresight.klv.st0601 import bcc16
+    from boresight.klv.st0903 import VMTI_KEY, encode_vmti
+    from boresight.klv.st0903 import encode_length as _ber
 
     pk, vals = synthetic_flight(10)
     sets = []

@@ -7,8 +7,8 @@ from dataclasses import asdict
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from boresight.io.klv import ber_oid
-from boresight.io.vmti import (
+from boresight.klv.st0601 import ber_oid
+from boresight.klv.st0903 import (
     _VTARGET,
     _detection,
     _items,
@@ -88,7 +88,7 @@ def test_a_pixel_number_past_any_image_is_a_damaged_pack_not_an_overflow():
 def _damaged_vmti_packets():
     """Three ST 0601 packets with a nested VMTI set of two detections; the second packet's second pack holds a
     pixel number past any image (the first pack stays)."""
-    from boresight.io.klv import encode_packet
+    from boresight.klv.st0601 import encode_packet
 
     def vmti(huge: bool) -> bytes:
         packs = []

@@ -188,8 +188,8 @@ def _restream(o, url, surface, shared, on_event, wait: bool):
     def make(width, height, units):
         sensor = shared["sensor"]
         if sensor is None:
-            from boresight.io.klv import decode_stream
-            from boresight.io.klv_frames import sensor_for_klv
+            from boresight.klv.frames import sensor_for_klv
+            from boresight.klv.st0601 import decode_stream
 
             hfov = o["hfov_deg"] or next(
                 (p.values["sensor_hfov_deg"] for u in units for p in decode_stream(u)[0]

@@ -36,7 +36,7 @@ __all__ = [
 
 _KLV_PREFIX = bytes.fromhex("060E2B34")
 _UL_0601 = bytes.fromhex("060E2B34020B01010E01030101000000")
-#: the legacy EG 0104 set's key: a stream of those reads as ST 0601 (boresight.io.eg0104)
+#: the legacy EG 0104 set's key: a stream of those reads as ST 0601 (boresight.klv.eg0104)
 _UL_0104 = bytes.fromhex("060E2B34020101010E01010201010000")
 _SAMPLE_PACKETS = 64
 

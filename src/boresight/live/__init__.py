@@ -2,8 +2,8 @@
 
 - :mod:`~boresight.live.source` — the stream (UDP unicast/multicast, TCP, RTP, a file replayed at its own
   pace, stdin) demuxed by PyAV, reopened with backoff and jitter after a timeout or a sender restart;
-- :mod:`~boresight.live.locator` — each KLV packet through the batch pipeline (``boresight.io.klv`` →
-  ``boresight.io.klv_frames`` → :func:`boresight.pipeline.locate_chunk`): frame centre, corners, VMTI
+- :mod:`~boresight.live.locator` — each KLV packet through the batch pipeline (``boresight.klv.st0601`` →
+  ``boresight.klv.frames`` → :func:`boresight.pipeline.locate_chunk`): frame centre, corners, VMTI
   detections with CE90/LE90, and the consistency monitor against the KLV's own frame centre;
 - :mod:`~boresight.live.cot` — Cursor-on-Target events (platform, SPI, footprint, VMTI targets);
 - :mod:`~boresight.live.outputs` — destinations (``udp://``, ``tcp://``), each on its own thread behind a

@@ -19,10 +19,10 @@ import pandas as pd
 
 from boresight.errors import BoresightWarning, InputError
 from boresight.io.columns import ColumnTable, column_numpy
-from boresight.io.klv import decode_stream
-from boresight.io.klv_frames import packet_families, packet_rows, pose_columns, sensor_for_klv
 from boresight.io.targets_csv import with_columns
-from boresight.io.vmti import VMTI_KEY
+from boresight.klv.frames import packet_families, packet_rows, pose_columns, sensor_for_klv
+from boresight.klv.st0601 import decode_stream
+from boresight.klv.st0903 import VMTI_KEY
 from boresight.live.cot import COLUMNS as COT_COLUMNS
 from boresight.pipeline.locate import (
     OUTPUT_COLUMNS,
@@ -47,7 +47,7 @@ __all__ = [
     "warm_up",
 ]
 
-#: the columns a VMTI detection's row adds (:func:`boresight.io.klv_frames.vmti_rows`)
+#: the columns a VMTI detection's row adds (:func:`boresight.klv.frames.vmti_rows`)
 VMTI_COLUMNS = (
     "vmti_target_id",
     "vmti_box_u0_px",
@@ -338,8 +338,8 @@ def warm_up(locator: PacketLocator) -> int:
     every kernel cached, docs/live.md).  Returns how many of the packet's rows were located (6 when all were);
     never raises (a warm-up that fails only leaves the first packet to load the kernels).  Its pose is only an
     aim: the DEM's mean height + 3 km written as tag 15 puts the sensor ~3 km above the terrain."""
-    from boresight.io.klv import encode_packet
-    from boresight.io.vmti import encode_vmti
+    from boresight.klv.st0601 import encode_packet
+    from boresight.klv.st0903 import encode_vmti
     from boresight.live.cot import packet_events
 
     located = 0
@@ -424,7 +424,7 @@ class PacketLocator:
         self.max_gap_s = 1.0
         #: standalone ST 0903 sets waiting for the ST 0601 packet after them (to interpolate the pose)
         self.pending_vmti: list = []
-        #: the latest chunks of poses (:func:`~boresight.io.klv_frames.pose_columns`), to place standalone VMTI sets
+        #: the latest chunks of poses (:func:`~boresight.klv.frames.pose_columns`), to place standalone VMTI sets
         self._recent: deque = deque(maxlen=RECENT_POSES)
         self.vmti_count = 0
         self._geod = None
@@ -627,7 +627,7 @@ class PacketLocator:
         return window.tail(RECENT_POSES).reset_index(drop=True)
 
     def _standalone(self, data: bytes, pts_s, when) -> None:
-        from boresight.io.vmti import decode_vmti_stream
+        from boresight.klv.st0903 import decode_vmti_stream
 
         found, bad = decode_vmti_stream(data)
         self.problems += [f"standalone VMTI: {b}" for b in bad]
@@ -636,7 +636,7 @@ class PacketLocator:
     def _locate_standalone(self, job, waiting) -> list[LocatedPacket]:
         """Standalone ST 0903 sets at the pose interpolated to their time (as ``klv --points vmti`` does),
         one :class:`LocatedPacket` per set."""
-        from boresight.io.klv_frames import standalone_vmti_rows
+        from boresight.klv.frames import standalone_vmti_rows
 
         out = []
         recent = self.recent_poses

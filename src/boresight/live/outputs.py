@@ -302,7 +302,7 @@ class LiveLog:
     def _header(self, table: pd.DataFrame) -> list[str]:
         """The first rows' columns, with the VMTI and ST 0102 security columns whether or not they came yet
         (a later packet's are then not lost); other pass-through columns a stream starts without are said."""
-        from boresight.io.klv_frames import passthrough_columns
+        from boresight.klv.frames import passthrough_columns
         from boresight.live.locator import VMTI_COLUMNS
 
         # always in one order, whichever packets came first: the VMTI then the security columns just before

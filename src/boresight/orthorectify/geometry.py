@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 import math
 import warnings
 
@@ -16,6 +15,7 @@ from boresight._ortho_kernel import (
 )
 from boresight.chain import ecef_from_det, intrinsics, projection_centre_ecef
 from boresight.errors import InputError
+from boresight.orthorectify.frame import FrameGeometry
 from boresight.orthorectify.grid import OrthoGrid, single_frame
 from boresight.orthorectify.occlusion import occlusion_test
 from boresight.sensor import Frames, SensorModel
@@ -41,24 +41,6 @@ _TABLE_H_STEP_M = 100.0
 
 
 _TABLE_AZ_NODES = 5
-
-
-@dataclass
-class FrameGeometry:
-    """Everything the kernels need of one frame, computed once."""
-
-    centre: np.ndarray
-    rt: np.ndarray
-    axes: np.ndarray
-    intr: np.ndarray
-    dist: np.ndarray
-    width: int
-    height: int
-    lat: float
-    h_cam: float
-    n_geoid: float
-    atm: object
-    table_cache: dict = field(default_factory=dict)
 
 
 def frame_geometry(sensor: SensorModel, frame: Frames, refraction) -> FrameGeometry:

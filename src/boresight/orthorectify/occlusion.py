@@ -25,7 +25,7 @@ from boresight._ortho_kernel import (
 )
 
 if TYPE_CHECKING:
-    from boresight.orthorectify.geometry import FrameGeometry
+    from boresight.orthorectify.frame import FrameGeometry
     from boresight.terrain.dem import DEM
 
 #: the beam's DEM: each post the highest within this many posts of it (k), raised by what (k − 1) posts of

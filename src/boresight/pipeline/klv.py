@@ -22,8 +22,7 @@ import numpy as np
 import pandas as pd
 
 from boresight.errors import BoresightWarning, InputError, OptionError
-from boresight.io.klv import decode_stream
-from boresight.io.klv_frames import (
+from boresight.klv.frames import (
     align_pts,
     expand_points,
     interpolate_poses,
@@ -34,6 +33,7 @@ from boresight.io.klv_frames import (
     standalone_vmti_rows,
     vmti_rows,
 )
+from boresight.klv.st0601 import decode_stream
 
 __all__ = [
     "KlvOptions",
@@ -179,7 +179,7 @@ class KlvConversion:
         packets, raw_problems = decode_stream(data)
         self.problems += [f"{p}" for p in raw_problems]
         if o.points == "vmti":
-            from boresight.io.vmti import decode_vmti_stream
+            from boresight.klv.st0903 import decode_vmti_stream
 
             found, vmti_problems = decode_vmti_stream(data)
             self.vmti_sets = [(None, vs) for _, vs, _ in found]
@@ -353,7 +353,7 @@ def time_scale(klv_path, klv_time, has_leap, times_us) -> str:
         return klv_time
     finite = times_us[np.isfinite(times_us)]
     if finite.size and not has_leap:
-        from boresight.io.misp_time import packet_utc_us, tai_minus_utc
+        from boresight.klv.misp_time import packet_utc_us, tai_minus_utc
 
         leap = tai_minus_utc(packet_utc_us(int(finite[0])) / 1e6)
         warnings.warn(
@@ -390,7 +390,7 @@ def standalone_vmti(path, streams, problems) -> list:
     """[(unit pts_s, VmtiSet)] of every standalone ST 0903 set in the file's KLV streams (a separate VMTI
     stream, or sets interleaved with ST 0601 in one stream)."""
     from boresight.io.video import klv_units
-    from boresight.io.vmti import VMTI_KEY, decode_vmti_stream
+    from boresight.klv.st0903 import VMTI_KEY, decode_vmti_stream
 
     out = []
     for s in streams:
@@ -434,7 +434,7 @@ def _chunks(packets, keep, size):
 
 def targets_table(path, mapping, base, poses, frame_times, max_gap_s, klv_path) -> pd.DataFrame:
     """Target rows joined to the poses at their times (interpolated), u_px/v_px from the track."""
-    from boresight.io.klv_frames import ordered_columns
+    from boresight.klv.frames import ordered_columns
 
     track = read_targets(path, mapping, base)
     n = len(track)

@@ -2,9 +2,9 @@
 --restream``.
 
 Every stream of the input is copied packet for packet (the same bytes, PTS and DTS; nothing re-encoded); each
-ST 0601 packet of the KLV stream is rewritten (:mod:`boresight.io.klv_edit`) with what this project computes
+ST 0601 packet of the KLV stream is rewritten (:mod:`boresight.klv.edit`) with what this project computes
 with the given sensor and surface, by the same functions as ``boresight klv --points all`` + ``boresight
-locate`` (:func:`~boresight.io.klv_frames.pose_columns`, :func:`~boresight.io.klv_frames.packet_rows`,
+locate`` (:func:`~boresight.klv.frames.pose_columns`, :func:`~boresight.klv.frames.packet_rows`,
 :func:`~boresight.pipeline.locate.locate_columns`):
 
 - frame centre (tags 23, 24; 25 its MSL height by EGM96 at the point; 78 its height above the ellipsoid),
@@ -133,7 +133,7 @@ class PacketRewriter:
     # -- the located rows of a chunk of packets --
 
     def _table(self, packets) -> pd.DataFrame:
-        from boresight.io.klv_frames import packet_rows, pose_columns
+        from boresight.klv.frames import packet_rows, pose_columns
 
         poses = pd.DataFrame(
             pose_columns(packets, self.geoid, self.hfov_deg, first_index=self.count,
@@ -158,7 +158,7 @@ class PacketRewriter:
         """Rows at the pixel where each packet's own target (tags 40–42) falls in the encoder's geometry."""
         from boresight.geolocate import project
         from boresight.io.frames_csv import frames_from_table
-        from boresight.io.klv_frames import sensor_for_klv
+        from boresight.klv.frames import sensor_for_klv
 
         have = [
             k
@@ -206,7 +206,7 @@ class PacketRewriter:
 
     def rewrite(self, units: list[bytes]) -> list[bytes]:
         """The units rewritten (a unit without a verified ST 0601 packet as it was), in order."""
-        from boresight.io.klv import decode_stream
+        from boresight.klv.st0601 import decode_stream
         from boresight.pipeline.locate import locate_columns
 
         rep = self.report
@@ -256,7 +256,7 @@ class PacketRewriter:
         return out
 
     def _vmti(self, value: bytes, locations: list) -> bytes | None:
-        from boresight.io.klv_edit import rewrite_vmti
+        from boresight.klv.edit import rewrite_vmti
 
         rep = self.report
         try:
@@ -271,7 +271,7 @@ class PacketRewriter:
 
     def _values(self, packet, rows, point, status, cols, table) -> tuple[dict, list]:
         """({tag: encoded value or None} for one packet, [VMTI Location pack or None] in order)."""
-        from boresight.io.klv_edit import encode_value, location_pack
+        from boresight.klv.edit import encode_value, location_pack
 
         lat, lon = cols["target_lat_deg"], cols["target_lon_deg"]
         h, rng = cols["target_h_m"], cols["slant_range_m"]
@@ -295,7 +295,7 @@ class PacketRewriter:
         tags[57] = encode_value(57, self._distance(packet_sensor(packet), (c_lat, c_lon)))
         left, right = place("left_edge"), place("right_edge")
         tags[22] = encode_value(22, self._distance(left[:2], right[:2]))
-        from boresight.io.klv_frames import CORNER_NAMES
+        from boresight.klv.frames import CORNER_NAMES
 
         for c, name in enumerate(CORNER_NAMES, start=1):
             k_lat, k_lon = place(name)[:2]
@@ -357,14 +357,14 @@ def packet_tags(packet) -> set[int]:
     """The ST 0601 tags a decoded packet carries values of (by the decoder's names)."""
     global _NAME_TAG
     if _NAME_TAG is None:
-        from boresight.io.klv import TAGS
+        from boresight.klv.st0601 import TAGS
 
         _NAME_TAG = {name: tag for tag, (name, _, _) in TAGS.items()}
     return {_NAME_TAG[n] for n in packet.values if n in _NAME_TAG}
 
 
 def _rewrite(data: bytes, packet, tags: dict) -> bytes:
-    from boresight.io.klv_edit import rewrite_packet
+    from boresight.klv.edit import rewrite_packet
 
     return rewrite_packet(data, packet, tags)
 

@@ -129,10 +129,10 @@ def write_sample(directory, seed: int = 1) -> dict:
     from boresight.geodesy.geoid import egm96
     from boresight.geolocate import locate, project
     from boresight.io.atomic import atomic_path
-    from boresight.io.klv import decode_stream, encode_packet
-    from boresight.io.klv_frames import frames_from_packets, packet_poses, sensor_for_klv
     from boresight.io.sensor_toml import write_sensor
-    from boresight.io.vmti import encode_vmti
+    from boresight.klv.frames import frames_from_packets, packet_poses, sensor_for_klv
+    from boresight.klv.st0601 import decode_stream, encode_packet
+    from boresight.klv.st0903 import encode_vmti
     from boresight.sensor import Frames
 
     d = Path(directory)

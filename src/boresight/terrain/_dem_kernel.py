@@ -10,7 +10,7 @@ import numpy as np
 
 from boresight import status as st
 from boresight._numba import inline, kernel, parallel_kernel
-from boresight.terrain.dem import EDGE_CELLS
+from boresight.terrain._edge import EDGE_CELLS
 
 _OK = st.OK
 _NODATA = st.NODATA

@@ -40,8 +40,7 @@ __all__ = [
 ]
 
 
-#: a point this many cells (or fewer) outside the outer posts is on them (rounding of lat0 + (n − 1)·Δ)
-EDGE_CELLS = 1e-9
+from boresight.terrain._edge import EDGE_CELLS  # noqa: E402
 
 
 def grid_lon(lon, lon0, span):
