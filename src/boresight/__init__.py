@@ -52,6 +52,7 @@ _LAZY = {
     "read_dem": "boresight.terrain",
     "predict_uncertainty": "boresight.uncertainty",
     "status": "boresight.status",
+    "video_frames": "boresight.pipeline.klv",
 }
 
 
@@ -73,6 +74,7 @@ def __dir__():
 
 __all__ = [
     "__version__",
+    "video_frames",
     "Atmosphere",
     "DEM",
     "DEMFile",

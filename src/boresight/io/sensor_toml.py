@@ -387,6 +387,10 @@ def _inline_short_arrays(text: str, width: int = 100) -> str:
 
 def write_sensor(sensor: SensorModel, path) -> None:
     """Write a sensor TOML file that :func:`read_sensor` reads back to the same model."""
+    if not isinstance(sensor, SensorModel):
+        if isinstance(path, SensorModel):
+            raise TypeError("write_sensor(sensor, path): the sensor comes first, then the path")
+        raise TypeError(f"write_sensor: sensor={sensor!r} is not a SensorModel")
     header = "# boresight sensor file (docs/model.md §13). Angles in degrees, lengths in metres, pixels in px.\n"
     from boresight.io.atomic import write_text_atomic
 

@@ -9,7 +9,11 @@ The numbers are the same whichever front-end calls them, by construction.
   :class:`Surface`;
 - :mod:`~boresight.pipeline.locate` — :class:`LocateJob`, :func:`locate_chunk`, :func:`located_chunks`, parts;
 - :mod:`~boresight.pipeline.inputs` — :func:`trajectory_poses`, :func:`read_observations`;
-- :mod:`~boresight.pipeline.execution` — :func:`ordered_map`, :func:`prefetch` (serial or Dask).
+- :mod:`~boresight.pipeline.execution` — :func:`ordered_map`, :func:`prefetch` (serial or Dask);
+- :mod:`~boresight.pipeline.klv` — :class:`KlvConversion`, :class:`KlvOptions` (``boresight klv``) and
+  :func:`video_frames` (a video's KLV → its frames table, one call);
+- :mod:`~boresight.pipeline.project` — :class:`ProjectJob`, :func:`project_chunk`;
+- :mod:`~boresight.pipeline.remux` — :class:`PacketRewriter`, :func:`remux` (``boresight remux``).
 """
 
 #: public name → the module that holds it (imported on first use: ``boresight.pipeline.execution`` stays light)
@@ -25,9 +29,20 @@ _WHERE = {
     "located_chunks": "locate",
     "Surface": "surface",
     "surface_from": "surface",
+    "KlvConversion": "klv",
+    "KlvOptions": "klv",
+    "video_frames": "klv",
+    "ProjectJob": "project",
+    "project_chunk": "project",
+    "PacketRewriter": "remux",
+    "remux": "remux",
 }
 
 __all__ = list(_WHERE)
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))
 
 
 def __getattr__(name):

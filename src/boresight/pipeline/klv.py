@@ -38,6 +38,7 @@ from boresight.klv.st0601 import decode_stream
 __all__ = [
     "KlvOptions",
     "KlvConversion",
+    "video_frames",
     "write_rows",
     "parse_mapping",
     "read_targets",
@@ -345,6 +346,21 @@ class KlvConversion:
         interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
         interp.insert(1, "frame_index", np.arange(len(interp)))
         return expand_points(interp, self.width_px, self.height_px, o.points)
+
+
+def video_frames(path, *, points: str = "centre", at: str = "frames", **options) -> pd.DataFrame:
+    """A video's (or a raw KLV file's) frames table in one call — what ``boresight klv PATH --at frames`` writes,
+    as a frame: a row per video frame (``at="packets"``: per KLV packet), the pose interpolated to it, the
+    image centre (``points="all"``: and its corners; ``"vmti"``: the VMTI detections) ready for
+    :func:`boresight.locate`-style jobs (:class:`~boresight.pipeline.locate.LocateJob`).  *options*: the
+    other :class:`KlvOptions` (``stream_index``, ``max_gap_s``, ``width_px``, ``klv_time`` …).
+
+    >>> from boresight.pipeline import video_frames  # doctest: +SKIP
+    >>> frames = video_frames("sample/flight.ts")     # doctest: +SKIP
+    """
+    conv = KlvConversion(path, KlvOptions(at=at, points=points, **options))
+    tables = list(conv.tables())
+    return pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
 
 
 def time_scale(klv_path, klv_time, has_leap, times_us) -> str:
