@@ -4,7 +4,12 @@ encoders do and failed before the fix."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
+
+from _factories import run
 
 
 @pytest.fixture(scope="module")
@@ -37,3 +42,115 @@ def test_a_newcomers_api(kit, tmp_path):
         bs.write_sensor(tmp_path / "s.toml", sensor)
     bs.write_sensor(sensor, tmp_path / "s.toml")
     assert bs.read_sensor(tmp_path / "s.toml").camera.width_px == sensor.camera.width_px
+
+
+POSIX_2008_US = 1_212_321_600_000_000  # 2008-06-01T12:00:00Z
+
+
+def _legacy(tmp_path, drop=(), k0=0, n=4):
+    """An EG 0104 archive as real ones are: the test's geometry (tests/test_eg0104.py), its time stamp a 2008
+    POSIX one, the elements in *drop* left out."""
+    from boresight.klv.eg0104 import encode_eg0104
+    from test_eg0104 import geometry
+
+    sets = []
+    for k in range(k0, k0 + n):
+        v = geometry(k)
+        v["precision_time_us"] = POSIX_2008_US + 200_000 * k
+        sets.append(encode_eg0104({x: y for x, y in v.items() if x not in drop}))
+    path = tmp_path / f"legacy-{'-'.join(drop) or 'whole'}.klv"
+    path.write_bytes(b"".join(sets))
+    return path
+
+
+def test_eg0104_time_is_utc_by_its_own_definition(tmp_path):
+    """Item 1: EG 0104's User Defined Time Stamp is UTC (POSIX µs), not MISP time: read on the MISP scale a
+    2008 flight was 33 s off, and the warning talked of ST 0601 tag 136. Now the time is the stamp's, and no
+    such warning."""
+    import pandas as pd
+
+    path = _legacy(tmp_path)
+    r = run("klv", path, "-o", tmp_path / "f.csv")
+    assert r.exit_code == 0, r.output
+    assert "tag 136" not in r.output
+    f = pd.read_csv(tmp_path / "f.csv")
+    assert f.time[0] == "2008-06-01T12:00:00.000000+00:00"
+    assert f.klv_time_scale[0] == "eg0104_utc"
+    # --klv-time does not apply to it
+    assert run("klv", path, "--klv-time", "misp", "-o", tmp_path / "g.csv").exit_code == 0
+    assert pd.read_csv(tmp_path / "g.csv").time[0] == f.time[0]
+
+
+def test_eg0104_without_the_frame_centre_elevation_is_located(tmp_path):
+    """Item 2: real archives often carry no Frame Center Elevation: every row was `invalid_input` with "tag 18
+    (az_deg) missing" — a tag EG 0104 does not have — and nothing could be located. Now the ray to the
+    frame centre takes its height from the Slant Range (the same line of sight to 1e-4°); with neither, the
+    problem is said in EG 0104's terms, and `klv --list` says EG 0104."""
+    import pandas as pd
+
+    from test_eg0104 import AZ, EL
+
+    path = _legacy(tmp_path, drop=("frame_center_elev_m_msl",))
+    r = run(
+        "klv",
+        path,
+        "--hfov-deg",
+        "4",
+        "-o",
+        tmp_path / "f.csv",
+        "--sensor-out",
+        tmp_path / "s.toml",
+    )
+    assert r.exit_code == 0, r.output
+    f = pd.read_csv(tmp_path / "f.csv")
+    assert (f.klv_status == "ok").all()
+    assert np.abs(f.az_deg - AZ).max() < 1e-4 and np.abs(f.el_deg - EL).max() < 1e-4
+    r = run("locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "f.csv", "--height", "800",
+            "--refraction", "none", "-o", tmp_path / "l.csv")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    located = pd.read_csv(tmp_path / "l.csv")
+    assert (located.status == "ok").all()
+    d = np.hypot(located.target_lat_deg - f.klv_frame_center_lat_deg,
+                 (located.target_lon_deg - f.klv_frame_center_lon_deg) * np.cos(np.radians(34.0)))  # fmt: skip
+    assert d.max() * 111e3 < 0.5  # the encoder's own frame centre again, at its own height (800 m)
+    none = _legacy(tmp_path, drop=("frame_center_elev_m_msl", "slant_range_m"))
+    r = run("klv", none, "-o", tmp_path / "n.csv")
+    n = pd.read_csv(tmp_path / "n.csv")
+    assert (n.klv_status == "invalid_input").all()
+    assert n.klv_problem[0] == (
+        "EG 0104: no line of sight: neither Frame Center Elevation nor Slant Range in the set (the ray to "
+        "the frame centre needs one of them for the centre's height)"
+    )
+    assert "az_deg" not in r.output and "tag 18" not in r.output
+    from _media import make_ts
+
+    video = make_ts(tmp_path / "legacy.ts", [[(s, 0.2 * k) for k, s in enumerate(_sets(none))]])
+    assert "(asynchronous metadata, EG 0104)" in run("klv", video, "--list").output
+
+
+def _sets(path: Path) -> list[bytes]:
+    from boresight.klv.eg0104 import EG0104_KEY
+
+    data = path.read_bytes()
+    starts = [i for i in range(len(data)) if data.startswith(EG0104_KEY, i)]
+    return [data[a:b] for a, b in zip(starts, starts[1:] + [len(data)])]
+
+
+def test_live_sends_the_platform_where_the_pointing_is_unknown(tmp_path):
+    """Item 3: an EG 0104 stream without a line of sight gave 0 CoT events, not even the platform's. Now the
+    platform event goes whenever its position is known (no sensor cone claimed), and no SPI."""
+    import xml.etree.ElementTree as ET
+
+    from boresight.live.cot import packet_events
+    from boresight.live.locator import PacketLocator
+    from boresight.pipeline.surface import surface_from
+
+    none = _legacy(tmp_path, drop=("frame_center_elev_m_msl", "slant_range_m"))
+    loc = PacketLocator(surface_from(height_m=800.0), width_px=1280, height_px=720, hfov_deg=4.0)
+    got = loc.locate_many([(s, None, 0.0) for s in _sets(none)])
+    assert len(got) == 4
+    events = [ET.fromstring(e) for e in packet_events(got[0].columns, "legacy")]
+    assert [e.get("type") for e in events] == ["a-f-A-M-F-Q"]
+    point = events[0].find("point")
+    assert abs(float(point.get("lat")) - 34.0) < 1e-9 and events[0].find("detail/sensor") is None
+    assert events[0].get("time").startswith("2008-06-01T12:00:00")

@@ -38,6 +38,8 @@ _KLV_PREFIX = bytes.fromhex("060E2B34")
 _UL_0601 = bytes.fromhex("060E2B34020B01010E01030101000000")
 #: the legacy EG 0104 set's key: a stream of those reads as ST 0601 (boresight.klv.eg0104)
 _UL_0104 = bytes.fromhex("060E2B34020101010E01010201010000")
+#: a standalone ST 0903 VMTI set's key
+_UL_0903 = bytes.fromhex("060E2B34020B01010E01030306000000")
 _SAMPLE_PACKETS = 64
 
 
@@ -54,12 +56,14 @@ class StreamInfo:
     detail: str = ""
     width_px: int | None = None  # video streams: the picture size
     height_px: int | None = None
+    #: the metadata standard its first packets hold: "ST 0601", "EG 0104" (the legacy set), "ST 0903" or ""
+    standard: str = ""
 
     def __str__(self) -> str:
         kind = f"{self.kind} {self.codec}".strip()
         if self.klv:
             mode = {True: "synchronous", False: "asynchronous", None: "KLV"}[self.sync]
-            kind += f" ({mode} metadata{', ST 0601' if self.holds_0601 else ''})"
+            kind += f" ({mode} metadata{', ' + self.standard if self.standard else ''})"
         return f"stream {self.index}: {kind}{'  ' + self.detail if self.detail else ''}"
 
 
@@ -240,6 +244,17 @@ def list_streams(path) -> list[StreamInfo]:
                 codec in ("klv", "smpte_klv") or sample.startswith(_KLV_PREFIX)
             )
             holds = klv and (_UL_0601 in sample or _UL_0601[5:] in sample or _UL_0104 in sample)
+            standard = ""
+            if klv:
+                standard = (
+                    "ST 0601"
+                    if (_UL_0601 in sample or _UL_0601[5:] in sample)
+                    else "EG 0104"
+                    if _UL_0104 in sample
+                    else "ST 0903"
+                    if _UL_0903 in sample
+                    else ""
+                )
             detail, width, height = "", None, None
             if s.type == "video":
                 try:
@@ -251,7 +266,11 @@ def list_streams(path) -> list[StreamInfo]:
             sync = _sync(s) if klv else None
             if klv and ts_types.get(s.id) in (0x15, 0x06):
                 sync = ts_types[s.id] == 0x15
-            out.append(StreamInfo(s.index, s.type, codec, klv, sync, holds, detail, width, height))
+            out.append(
+                StreamInfo(
+                    s.index, s.type, codec, klv, sync, holds, detail, width, height, standard
+                )
+            )
         return out
     finally:
         container.close()

@@ -9,7 +9,12 @@ version byte (byte 8), as SMPTE keys are.  There is no checksum.
 EG 0104 gives no sensor angles relative to the platform (its "angle to north" and "obliquity" describe the image,
 not the turret): the line of sight is the straight line from the sensor to the encoder's frame centre (tags of
 the same meaning as ST 0601 tags 23–25), expressed in the platform's body frame as ST 0601's relative azimuth and
-elevation, with the sensor roll element as the relative roll (docs/klv.md, "EG 0104").  Angle to north,
+elevation, with the sensor roll element as the relative roll (docs/klv.md, "EG 0104").  Where the set has no
+Frame Center Elevation (real archives often have none), the centre's height is the one at which the ray is as
+long as the recorded Slant Range; with neither, the packet has no line of sight, said in EG 0104's terms.
+
+Its "User Defined Time Stamp" is UTC — POSIX microseconds since 1970 —, not MISP time: such a packet's time is
+read on that scale whatever the ST 0601 streams around it are read on (``--klv-time`` does not apply).  Angle to north,
 obliquity, target width, episode, device designation, image source device and the coordinate system are passed
 through as ``eg0104_*`` values.
 """
@@ -148,12 +153,17 @@ def _pointing(v: dict, geoid=None) -> None:
         "sensor_true_alt_m_msl",
         "frame_center_lat_deg",
         "frame_center_lon_deg",
-        "frame_center_elev_m_msl",
         "platform_heading_deg",
         "platform_pitch_deg",
         "platform_roll_deg",
     )
-    if not all(isinstance(v.get(k), (int, float)) and math.isfinite(v[k]) for k in need):
+    have = lambda k: isinstance(v.get(k), (int, float)) and math.isfinite(v[k])  # noqa: E731
+    missing = [ELEMENT_NAMES[k] for k in need if not have(k)]
+    if missing:
+        v["pointing_problem"] = (
+            f"EG 0104: no line of sight: {', '.join(missing)} missing (the line of sight is the ray to the "
+            "frame centre)"
+        )
         return
     from boresight.geodesy import ecef_from_ned, geodetic2ecef
     from boresight.geodesy.geoid import egm96
@@ -164,8 +174,28 @@ def _pointing(v: dict, geoid=None) -> None:
     lat, lon = r(v["sensor_lat_deg"]), r(v["sensor_lon_deg"])
     flat, flon = r(v["frame_center_lat_deg"]), r(v["frame_center_lon_deg"])
     h = float(geoid.ellipsoidal(lat, lon, v["sensor_true_alt_m_msl"]))
-    fh = float(geoid.ellipsoidal(flat, flon, v["frame_center_elev_m_msl"]))
-    los = np.asarray(geodetic2ecef(flat, flon, fh)) - np.asarray(geodetic2ecef(lat, lon, h))
+    sensor = np.asarray(geodetic2ecef(lat, lon, h))
+    if have("frame_center_elev_m_msl"):
+        fh = float(geoid.ellipsoidal(flat, flon, v["frame_center_elev_m_msl"]))
+        v["eg0104_pointing_from"] = "frame_centre"
+    elif have("slant_range_m") and v["slant_range_m"] > 0:
+        # archives often carry no frame-centre elevation: the centre's height is where the ray from the
+        # sensor to its latitude/longitude is as long as the recorded slant range (docs/model-notes.md)
+        fh = _height_at_range(sensor, flat, flon, float(v["slant_range_m"]), h)
+        if fh is None:
+            v["pointing_problem"] = (
+                f"EG 0104: no line of sight: no height of the frame centre is {v['slant_range_m']:.0f} m "
+                "(Slant Range) from the sensor"
+            )
+            return
+        v["eg0104_pointing_from"] = "frame_centre+slant_range"
+    else:
+        v["pointing_problem"] = (
+            "EG 0104: no line of sight: neither Frame Center Elevation nor Slant Range in the set (the "
+            "ray to the frame centre needs one of them for the centre's height)"
+        )
+        return
+    los = np.asarray(geodetic2ecef(flat, flon, fh)) - sensor
     ned = ecef_from_ned(lat, lon).T @ los
     body = (
         ypr(r(v["platform_heading_deg"]), r(v["platform_pitch_deg"]), r(v["platform_roll_deg"])).T
@@ -175,6 +205,40 @@ def _pointing(v: dict, geoid=None) -> None:
     v["sensor_rel_az_deg"] = float(np.degrees(np.arctan2(y, x)) % 360.0)
     v["sensor_rel_el_deg"] = float(np.degrees(np.arctan2(-z, math.hypot(x, y))))
     v.setdefault("sensor_rel_roll_deg", 0.0)
+
+
+def _height_at_range(sensor, flat, flon, slant_m: float, h_sensor: float) -> float | None:
+    """The ellipsoidal height of (flat, flon) whose distance to *sensor* (ECEF) is *slant_m*: the root below
+    the sensor (the distance shrinks as the point rises towards it), or None where there is none."""
+    from scipy.optimize import brentq
+
+    from boresight.geodesy import geodetic2ecef
+
+    f = lambda fh: (
+        float(np.linalg.norm(np.asarray(geodetic2ecef(flat, flon, fh)) - sensor)) - slant_m
+    )  # noqa: E731
+    lo, hi = -1_000.0, min(h_sensor, 19_000.0)
+    if not f(lo) >= 0.0 >= f(hi):
+        return None
+    return float(brentq(f, lo, hi, xtol=1e-4))
+
+
+#: the EG 0104 element of each value name, as the standard names it (what a problem says)
+ELEMENT_NAMES = {
+    "sensor_lat_deg": "Sensor Latitude",
+    "sensor_lon_deg": "Sensor Longitude",
+    "sensor_true_alt_m_msl": "Device Altitude",
+    "frame_center_lat_deg": "Frame Center Latitude",
+    "frame_center_lon_deg": "Frame Center Longitude",
+    "frame_center_elev_m_msl": "Frame Center Elevation",
+    "platform_heading_deg": "Platform Heading Angle",
+    "platform_pitch_deg": "Platform Pitch Angle",
+    "platform_roll_deg": "Platform Roll Angle",
+    "sensor_hfov_deg": "Field of View (Horizontal)",
+    "sensor_vfov_deg": "Field of View (Vertical)",
+    "slant_range_m": "Slant Range",
+    "precision_time_us": "User Defined Time Stamp",
+}
 
 
 def encode_eg0104(values: dict) -> bytes:

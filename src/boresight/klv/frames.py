@@ -129,7 +129,12 @@ def stream_time_scale(packets, time_scale: str | None) -> str:
         if time_scale not in TIME_SCALES:
             raise InputError(f"--klv-time {time_scale!r}: expected one of {', '.join(TIME_SCALES)}")
         return time_scale
-    timed = [p for p in packets if p.values.get("precision_time_us") is not None]
+    # EG 0104 sets' time is UTC by definition: only ST 0601 packets leave the scale open
+    timed = [
+        p
+        for p in packets
+        if p.values.get("precision_time_us") is not None and not p.values.get("eg0104")
+    ]
     if timed and not any(p.values.get("leap_seconds") is not None for p in timed):
         import warnings
 
@@ -159,6 +164,10 @@ def packet_time(values: dict, scale: str):
     t = values.get("precision_time_us")
     if t is None:
         return None, ""
+    if values.get(
+        "eg0104"
+    ):  # EG 0104's User Defined Time Stamp: UTC, POSIX µs, by its own definition
+        return packet_utc_us(t, None, None, "posix"), "eg0104_utc"
     leap = values.get("leap_seconds")
     how = "posix" if scale == "posix" else ("misp+tag136" if leap is not None else "misp+table")
     return packet_utc_us(t, leap, values.get("correction_offset_us"), scale), how
@@ -308,7 +317,29 @@ def pose_columns(
         arrays["pts_source"] = list(pts_source)
         arrays.update(lead[2:])
     arrays["klv_status"], arrays["klv_problem"] = check_poses(arrays)
+    for k, p in enumerate(packets):
+        # a legacy set's problems in its own standard's terms (never an ST 0601 tag it does not have)
+        if p.values.get("eg0104") and arrays["klv_status"][k] != KLV_STATUS_OK:
+            arrays["klv_problem"][k] = p.values.get("pointing_problem") or _eg0104_terms(
+                arrays["klv_problem"][k]
+            )
     return arrays
+
+
+def _eg0104_terms(problem: str) -> str:
+    """An ST 0601-worded pose problem said in EG 0104's element names."""
+    from boresight.klv.eg0104 import ELEMENT_NAMES
+
+    for col, (_, tag) in POSE_FIELDS.items():
+        name = {"lat_deg": "sensor_lat_deg", "lon_deg": "sensor_lon_deg", "h_m": "sensor_true_alt_m_msl",
+                "yaw_deg": "platform_heading_deg", "pitch_deg": "platform_pitch_deg",
+                "roll_deg": "platform_roll_deg", "hfov_deg": "sensor_hfov_deg",
+                "vfov_deg": "sensor_vfov_deg"}.get(col)  # fmt: skip
+        prefix = f"tag {tag} ({col})"
+        if problem.startswith(prefix):
+            label = f"EG 0104 {ELEMENT_NAMES[name]}" if name else "EG 0104 line of sight"
+            return f"{label} ({col}){problem[len(prefix) :]}"
+    return "EG 0104: " + problem
 
 
 def _int64_array(values: list) -> pd.api.extensions.ExtensionArray:

@@ -121,14 +121,23 @@ def packet_events(
         numbers = table  # the located columns as they came (floats: no round trip through objects)
     klv_status = arrays.get("klv_status")
     rows = [] if klv_status is None else [i for i in range(n) if klv_status[i] == "ok"]
-    if not rows:
-        return []
+    platform_only = not rows
+    if platform_only:
+        # no pointing (an EG 0104 set without its frame centre, a turret angle missing): where the platform is,
+        # when its position is known, is still news
+        rows = [0] if n else []
+        if not rows:
+            return []
 
     def get(column: str, i: int):
         values = arrays.get(column)
         return None if values is None else values[i]
 
     first = rows[0]
+    if platform_only:
+        lat0, lon0 = _f(get("lat_deg", first)), _f(get("lon_deg", first))
+        if lat0 is None or lon0 is None or not (-90 <= lat0 <= 90 and -180 <= lon0 <= 360):
+            return []
     try:  # the packet's UTC (iso_utc writes the offset; one without is UTC too)
         when = dt.datetime.fromisoformat(str(get("time", first)))
     except ValueError:
@@ -150,7 +159,9 @@ def packet_events(
         centre = by_point.get("centre")
         slant = None if centre is None else get("slant_range_m", centre)
         sensor = (
-            f'<sensor azimuth="{(_f(get("az_deg", first)) or 0.0) % 360:.3f}" '
+            ""  # no pointing known: no sensor cone claimed
+            if platform_only
+            else f'<sensor azimuth="{(_f(get("az_deg", first)) or 0.0) % 360:.3f}" '
             f'fov="{_f(get("hfov_deg", first)) or 0.0:.4f}" '
             f'vfov="{_f(get("vfov_deg", first)) or 0.0:.4f}" '
             f'range="{_f(slant) or 0.0:.1f}" model="boresight"/>'
@@ -170,6 +181,8 @@ def packet_events(
                 f"<contact callsign={_attr(name)}/>{sensor}{track}",
             )  # fmt: skip
         )
+    if platform_only:
+        return events
     spi = by_point.get("centre")
     if spi is not None and get("status", spi) == "ok":
         link = f'<link uid={_attr(platform)} type="a-f-A-M-F-Q" relation="p-p"/>'

@@ -461,7 +461,11 @@ class PacketLocator:
 
     def _time_scale(self, packets) -> str:
         if self.klv_time is None:
-            timed = [p for p in packets if p.values.get("precision_time_us") is not None]
+            timed = [
+                p
+                for p in packets
+                if p.values.get("precision_time_us") is not None and not p.values.get("eg0104")
+            ]
             if timed:
                 self.klv_time = "misp"
                 if not any(p.values.get("leap_seconds") is not None for p in timed):

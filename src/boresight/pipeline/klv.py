@@ -187,7 +187,10 @@ class KlvConversion:
             self.problems += vmti_problems
         self.packets, self.pts = packets, [None] * len(packets)
         self.width_px, self.height_px = o.width_px or 1920, o.height_px or 1080
-        self.has_leap = any(p.values.get("leap_seconds") is not None for p in packets)
+        # EG 0104 sets define their time (UTC): only ST 0601 ones leave the scale to the leap seconds
+        self.has_leap = any(
+            p.values.get("leap_seconds") is not None or p.values.get("eg0104") for p in packets
+        )
         self.families = packet_families(packets)
         self.ok_flags = np.array([p.checksum_ok for p in packets], dtype=bool)
         self.times = np.array(
@@ -212,7 +215,9 @@ class KlvConversion:
         self.spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)  # the KLV bytes, for pass 2
         for p, unit_pts in container_packets(self.path, info.index, problems, self.spool):
             ok_flags.append(p.checksum_ok)
-            has_leap = has_leap or p.values.get("leap_seconds") is not None
+            has_leap = (
+                has_leap or p.values.get("leap_seconds") is not None or p.values.get("eg0104")
+            )
             families |= packet_families([p])
             t_us = p.values.get("precision_time_us")
             times.append(np.nan if t_us is None else float(t_us))
