@@ -154,3 +154,49 @@ def test_live_sends_the_platform_where_the_pointing_is_unknown(tmp_path):
     point = events[0].find("point")
     assert abs(float(point.get("lat")) - 34.0) < 1e-9 and events[0].find("detail/sensor") is None
     assert events[0].get("time").startswith("2008-06-01T12:00:00")
+
+
+def test_several_klv_streams_are_picked_the_same_way_everywhere(tmp_path):
+    """Item 6: with several KLV streams `klv` read the ST 0601 one and `live` mixed all three (581 problems).
+    Now `live` picks as `klv` does — the first stream that holds ST 0601, standalone ST 0903 sets from any —
+    and `--stream` chooses another in both."""
+    import pandas as pd
+
+    from _media import make_ts, synthetic_flight
+    from boresight.klv.ber import bcc16, encode_length
+    from boresight.klv.st0903 import VMTI_KEY, encode_vmti
+
+    a, vals = synthetic_flight(10)
+    b, _ = synthetic_flight(
+        10, heading0=10.0, t0_us=1_600_000_000_500_000
+    )  # another ST 0601 stream
+    sets = []
+    for k in range(9):
+        value = encode_vmti([(5, 320, 240, None, 80)], 640, 480,
+                            precision_time_us=vals[k]["precision_time_us"] + 100_000)  # fmt: skip
+        body = VMTI_KEY + encode_length(len(value) + 4) + value + b"\x01\x02"
+        sets.append((body + bcc16(body).to_bytes(2, "big"), k / 5.0 + 0.1))
+    ts = make_ts(tmp_path / "three.ts", [a, b, sets], fps=10.0, width=640, height=480)
+    assert (
+        run("klv", ts, "-o", tmp_path / "k.csv", "--sensor-out", tmp_path / "s.toml").exit_code == 0
+    )
+    batch = pd.read_csv(tmp_path / "k.csv")
+    r = run("live", ts, "--sensor", tmp_path / "s.toml", "--height", "0", "--log", tmp_path / "l.csv",
+            "--locate-process", "off")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "problems 0" in r.output and "reading KLV stream 1 of 3" in r.output
+    log = pd.read_csv(tmp_path / "l.csv")
+    centre = log[log.point == "centre"].reset_index(drop=True)
+    assert len(centre) == len(batch) == 10
+    np.testing.assert_allclose(
+        centre.yaw_deg, batch.yaw_deg, atol=1e-9
+    )  # stream 1's, not stream 2's
+    assert (log.point == "vmti_5").sum() == 9  # the standalone sets still placed
+    # --stream picks the other in both
+    assert run("klv", ts, "--stream", "2", "-o", tmp_path / "k2.csv").exit_code == 0
+    r = run("live", ts, "--stream", "2", "--sensor", tmp_path / "s.toml", "--height", "0",
+            "--log", tmp_path / "l2.csv", "--locate-process", "off")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    c2 = pd.read_csv(tmp_path / "l2.csv")
+    c2 = c2[c2.point == "centre"].reset_index(drop=True)
+    np.testing.assert_allclose(c2.yaw_deg, pd.read_csv(tmp_path / "k2.csv").yaw_deg, atol=1e-9)

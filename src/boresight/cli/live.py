@@ -81,6 +81,8 @@ from boresight.cli._common import (
               help="Warn when our frame centre is farther than this % of the slant range from the KLV's.")  # fmt: skip
 @click.option("--status-every-s", type=float, default=10.0, show_default=True,
               help="Status line period on stderr when it is not a terminal.")  # fmt: skip
+@click.option("--stream", "stream_index", type=int, default=None,
+              help="The KLV stream to read (default: the first that holds ST 0601, as `klv` picks it).")  # fmt: skip
 @click.option("--restream", "restream_urls", multiple=True,
               help="Send the stream on with its ST 0601 geolocation corrected (as `boresight remux` writes "
               "it): udp://HOST:PORT or a file; with several SOURCEs one each.")  # fmt: skip
@@ -128,7 +130,7 @@ def command(**o):
                 else on_event
             )
             source = Source(url, interface=o["interface"], timeout_s=o["timeout_s"],
-                            realtime=o["realtime"], on_event=said)  # fmt: skip
+                            realtime=o["realtime"], on_event=said, stream_index=o["stream_index"])  # fmt: skip
             if out_url is not None:
                 wait = not source.network and not source.realtime
                 source.tee = _restream(o, out_url, surface, shared, said, wait)

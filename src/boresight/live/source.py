@@ -20,6 +20,23 @@ __all__ = ["LiveUnit", "Source", "parse_source", "NETWORK_SCHEMES"]
 
 NETWORK_SCHEMES = ("udp", "tcp", "rtp", "srt")
 
+#: how long the first KLV units wait for every KLV stream to show what it holds (s), and how many at most
+PICK_S = 1.0
+PICK_MAX = 256
+
+_ST0601_KEY = bytes.fromhex("060E2B34020B01010E01030101000000")
+_EG0104_KEY = bytes.fromhex("060E2B34020101010E01010201010000")
+_VMTI_KEY = bytes.fromhex("060E2B34020B01010E01030306000000")
+
+
+def _holds_0601(data: bytes) -> bool:
+    return _ST0601_KEY[5:] in data or _EG0104_KEY in data
+
+
+def _is_vmti(data: bytes) -> bool:
+    return _VMTI_KEY in data
+
+
 #: a network stream whose listing has no KLV stream is probed again after this long of packets (s)
 REPROBE_S = 0.25
 
@@ -85,8 +102,14 @@ class Source:
         max_backoff_s: float = 8.0,
         on_event: Callable[[str, str], None] | None = None,
         seed: int | None = None,
+        stream_index: int | None = None,
     ):
         self.url, self.options, self.network = parse_source(source, interface, timeout_s)
+        #: the KLV stream to read (``--stream``), else the first one that holds ST 0601 (or EG 0104), as
+        #: ``boresight klv`` picks it; standalone ST 0903 sets are taken from every KLV stream
+        self.stream_index = stream_index
+        self.klv_stream: int | None = None
+        self.other_klv = 0
         self.source, self.timeout_s, self.realtime = source, timeout_s, realtime
         self.max_backoff_s = max_backoff_s
         self.on_event = on_event or (lambda kind, text: None)
@@ -98,6 +121,10 @@ class Source:
         self._sizer = None
         self.video_packets = self.corrupt_packets = 0
         self._said_no_klv: set[int] = set()
+        self._held_units: list = []
+        self._holders: set = set()
+        self._seen_streams: set = set()
+        self._pick_until: float | None = None
         self._reprobe = False
         self.reprobes = 0
         #: a :class:`~boresight.live.restream.Restream` every demuxed packet is handed to (``--restream``), or None
@@ -180,6 +207,56 @@ class Source:
             if not got:
                 self._sleep(backoff)
                 backoff = min(2 * backoff, self.max_backoff_s)
+
+    def _picked(self, unit: LiveUnit, klv) -> Iterator[LiveUnit]:
+        """The units of the KLV stream read, as ``boresight klv`` picks it: ``--stream``, else the lowest-index
+        KLV stream whose packets hold ST 0601 (EG 0104) — decided once every KLV stream has given a packet or
+        after :data:`PICK_S`, the units before then held, not lost; standalone ST 0903 sets from any stream.
+        Another stream's ST 0601 packets are not mixed in (counted, said once)."""
+        if self.stream_index is not None:
+            self.klv_stream = self.stream_index
+        if self.klv_stream is None:
+            self._held_units.append(unit)
+            holds = _holds_0601(unit.data)
+            if holds:
+                self._holders.add(unit.stream_index)
+            self._seen_streams.add(unit.stream_index)
+            if self._pick_until is None:
+                self._pick_until = time.monotonic() + PICK_S
+            indices = {s.index for s in klv}
+            if self._holders and (
+                self._seen_streams >= indices or time.monotonic() > self._pick_until
+            ):
+                self.klv_stream = min(self._holders)
+                if len(indices) > 1:
+                    self.on_event(
+                        "stream",
+                        f"{self.source}: reading KLV stream {self.klv_stream} of {len(indices)} (the first "
+                        "that holds ST 0601; --stream picks another)",
+                    )
+                held, self._held_units = self._held_units, []
+                for u in held:
+                    yield from self._picked(u, klv)
+            elif (
+                len(self._held_units) > PICK_MAX
+            ):  # no ST 0601 anywhere yet: the standalone sets go on
+                for u in self._held_units:
+                    if _is_vmti(u.data):
+                        yield u
+                self._held_units = []
+            return
+        if unit.stream_index == self.klv_stream or (
+            _is_vmti(unit.data) and not _holds_0601(unit.data)
+        ):
+            yield unit
+            return
+        self.other_klv += 1
+        if self.other_klv == 1:
+            self.on_event(
+                "warning",
+                f"{self.source}: KLV stream {unit.stream_index} is not the one read "
+                f"({self.klv_stream}): its packets are left out (--stream picks another)",
+            )
 
     def _size_from(self, pkt) -> None:
         """Decode *pkt* with the size-finding decoder: its first picture gives the video's size."""
@@ -318,7 +395,8 @@ class Source:
                 while delay > 0 and not self._stop:
                     time.sleep(min(delay, 0.05))
                     delay = (pts - t0_pts) - (time.monotonic() - t0_wall)
-            yield LiveUnit(bytes(pkt), pts, time.perf_counter(), session, pkt.stream.index)
+            unit = LiveUnit(bytes(pkt), pts, time.perf_counter(), session, pkt.stream.index)
+            yield from self._picked(unit, klv)
 
 
 def _sizer(stream):
