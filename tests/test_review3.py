@@ -227,18 +227,20 @@ def test_parquet_log_parts_never_collide(kit, tmp_path):
     import pandas as pd
 
     log = tmp_path / "log.parquet"
+    number = lambda p: int(p.stem.split("-")[1])  # noqa: E731
     assert _live(kit, "flight.ts", log=log).exit_code == 0
+    one_run = len(pd.read_parquet(log))
     assert _live(kit, "flight.ts", log=log).exit_code == 0
-    parts = sorted(log.glob("part-*.parquet"))
-    assert [p.name for p in parts] == ["part-000000.parquet", "part-000001.parquet"]
-    one = len(pd.read_parquet(parts[1]))
+    parts = sorted(log.glob("part-*.parquet"))  # a part each flush (0.5 s): one or more a run
+    assert len(parts) >= 2 and len(pd.read_parquet(log)) == 2 * one_run
+    lost = len(pd.read_parquet(parts[0]))
+    highest = max(map(number, parts))
     parts[0].unlink()
+    kept = {p.name for p in parts[1:]}
     assert _live(kit, "flight.ts", log=log).exit_code == 0
-    assert sorted(p.name for p in log.glob("part-*.parquet")) == [
-        "part-000001.parquet",
-        "part-000002.parquet",
-    ]
-    assert len(pd.read_parquet(log)) == 2 * one
+    new = [p for p in log.glob("part-*.parquet") if p.name not in kept]
+    assert new and min(map(number, new)) > highest  # after the highest, none overwritten
+    assert len(pd.read_parquet(log)) == 3 * one_run - lost
 
 
 def test_an_unknown_height_error_is_said_everywhere_and_cot_says_unknown(kit, tmp_path):
