@@ -200,3 +200,44 @@ def test_several_klv_streams_are_picked_the_same_way_everywhere(tmp_path):
     c2 = pd.read_csv(tmp_path / "l2.csv")
     c2 = c2[c2.point == "centre"].reset_index(drop=True)
     np.testing.assert_allclose(c2.yaw_deg, pd.read_csv(tmp_path / "k2.csv").yaw_deg, atol=1e-9)
+
+
+def test_a_raw_klv_file_replayed_live_by_its_time_stamps(tmp_path):
+    """Item 7: a raw `.klv` file (as `klv` reads) could not be a `live` source, and CoT always carried the
+    packet's time (2008, 2012 for old flights). Now it is replayed by its time stamps with `--realtime`, its
+    rows are batch's, and `--event-time now` stamps the events with the moment they are sent."""
+    import datetime as dt
+    import time
+    import xml.etree.ElementTree as ET
+
+    import pandas as pd
+
+    from _media import synthetic_flight
+    from test_live import Receiver
+
+    packets, _ = synthetic_flight(10, rate_hz=5.0)  # 1.8 s from the first to the last
+    raw = tmp_path / "flight.klv"
+    raw.write_bytes(b"".join(p for p, _ in packets))
+    assert run("klv", raw, "--klv-time", "misp", "-o", tmp_path / "b.csv").exit_code == 0
+    rx = Receiver()
+    try:
+        t0 = time.monotonic()
+        r = run("live", raw, "--height", "0", "--realtime", "--klv-time", "misp", "--event-time", "now",
+                "--width-px", "1920", "--height-px", "1080", "--cot", f"udp://127.0.0.1:{rx.port}",
+                "--log", tmp_path / "l.csv", "--locate-process", "off")  # fmt: skip
+        took = time.monotonic() - t0
+        time.sleep(0.3)
+    finally:
+        rx.close()
+    assert r.exit_code == 0, r.output
+    assert took >= 1.7  # paced by the time stamps
+    log = pd.read_csv(tmp_path / "l.csv")
+    batch = pd.read_csv(tmp_path / "b.csv")
+    centre = log[log.point == "centre"].reset_index(drop=True)
+    assert len(centre) == 10 and list(centre.time) == list(batch.time)
+    stamps = [ET.fromstring(e).get("time") for e in rx.events]
+    assert stamps
+    now = dt.datetime.now(dt.UTC)
+    for s in stamps:  # sent now, not in 2020 (the packets' time)
+        when = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
+        assert abs((now - when).total_seconds()) < 60

@@ -50,7 +50,10 @@ from boresight.cli._common import (
               "--name each, or one NAME for NAME-1, NAME-2, …")  # fmt: skip
 @click.option("--stale-s", type=click.FloatRange(min=0.1), default=5.0, show_default=True,
               help="Events go stale this long after their packet's time.")  # fmt: skip
-@click.option("--realtime", is_flag=True, help="Replay a file at the pace of its PTS.")
+@click.option("--realtime", is_flag=True,
+              help="Replay a file at the pace of its PTS (a raw .klv file: of its time stamps).")  # fmt: skip
+@click.option("--event-time", type=click.Choice(["packet", "now"]), default="packet", show_default=True,
+              help="Stamp CoT events with the packet's time, or now (rehearsals, replays of old flights).")  # fmt: skip
 @click.option(
     "--interface", default=None, help="udp://@GROUP:PORT: join on this interface address."
 )
@@ -93,8 +96,8 @@ from boresight.cli._common import (
 def command(**o):
     """Locate a live STANAG 4609 stream as it arrives and send the points to TAK.
 
-    SOURCE is udp://HOST:PORT, udp://@GROUP:PORT (multicast), tcp://HOST:PORT, rtp://…, a file (--realtime
-    replays it at its own pace) or - (stdin).  Each KLV packet's frame centre, four corners and VMTI
+    SOURCE is udp://HOST:PORT, udp://@GROUP:PORT (multicast), tcp://HOST:PORT, rtp://…, a file — a video, or
+    a raw .klv file as `klv` reads (--realtime replays it at its own pace) — or - (stdin).  Each KLV packet's frame centre, four corners and VMTI
     detections are located with CE90/LE90 as `klv` + `locate` would; CoT events (platform, SPI, footprint,
     targets) go to every --cot destination, the rows to --log.  Several SOURCEs: each read and located on
     its own (its own sensor from its own stream unless --sensor), under its own --name, the rows of all in one
@@ -145,7 +148,7 @@ def command(**o):
             worker = LocateProcess()
             worker.warm_up(streams[0].locator)  # in the child, while this process warms up its own
         service = LiveService(streams=streams, destinations=[d.start() for d in dests], log=log,
-                              stale_s=o["stale_s"], status=status,
+                              stale_s=o["stale_s"], event_time=o["event_time"], status=status,
                               status_every_s=1.0 if tty else o["status_every_s"], say=say,
                               freeze_gc=True, locate_process=worker)  # fmt: skip
         from boresight.live.locator import warm_up

@@ -103,12 +103,18 @@ def _target_text(name: str, tid: str) -> tuple[str, str]:
 
 
 def packet_events(
-    table, name: str = "boresight", stale_s: float = 5.0, height_error_unknown: bool = False
+    table,
+    name: str = "boresight",
+    stale_s: float = 5.0,
+    height_error_unknown: bool = False,
+    now: dt.datetime | None = None,
 ) -> list[str]:
     """The CoT events of one packet's located rows — a frame, or its columns as arrays (name → one value a
     row: :attr:`~boresight.live.locator.LocatedPacket.columns`) — rows whose ``klv_status`` or ``status`` is
     not ok give none; no time stamp, no events.  *height_error_unknown*: the rows were located with σ_h
-    unknown (taken as 0), so every ``ce``/``le`` is CoT's "unknown" (9999999), as the file writer gives it."""
+    unknown (taken as 0), so every ``ce``/``le`` is CoT's "unknown" (9999999), as the file writer gives it.
+    *now*: stamp the events with this instant instead of the packet's time (``--event-time now``: a rehearsal or
+    a replay of an old flight, whose events TAK would otherwise show as long stale)."""
     # only what the events read, as plain arrays (to_dict of the whole table costs ~5 ms a packet); read by
     # row index, no per-row records (a packet's 25 dictionaries cost more than its events' text)
     if isinstance(table, pd.DataFrame):
@@ -139,7 +145,7 @@ def packet_events(
         if lat0 is None or lon0 is None or not (-90 <= lat0 <= 90 and -180 <= lon0 <= 360):
             return []
     try:  # the packet's UTC (iso_utc writes the offset; one without is UTC too)
-        when = dt.datetime.fromisoformat(str(get("time", first)))
+        when = now if now is not None else dt.datetime.fromisoformat(str(get("time", first)))
     except ValueError:
         return []
     when = when.replace(tzinfo=dt.UTC) if when.tzinfo is None else when.astimezone(dt.UTC)

@@ -106,6 +106,7 @@ class LiveService:
         log=None,
         name: str = "boresight",
         stale_s: float = 5.0,
+        event_time: str = "packet",
         queue_size: int = 256,
         status: Callable[[str], None] | None = None,
         status_every_s: float = 10.0,
@@ -120,6 +121,10 @@ class LiveService:
         self.freeze_gc = freeze_gc
         self.destinations, self.log = list(destinations), log
         self.name, self.stale_s = name, stale_s
+        if event_time not in ("packet", "now"):
+            raise ValueError(f"event_time={event_time!r}: expected 'packet' or 'now'")
+        #: "packet": events stamped with the packet's time; "now": with the moment they are sent
+        self.event_time = event_time
         self.queue: deque = deque(maxlen=queue_size * len(self.streams))
         self.stats = LiveStats()
         self.status, self.status_every_s = status, status_every_s
@@ -417,7 +422,14 @@ class LiveService:
         s, t = self.stats, packet.columns
         s.located += 1
         unknown = getattr(packet, "height_error_unknown", False)
-        events = [e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s, unknown)]
+        now = None
+        if self.event_time == "now":
+            import datetime as dt
+
+            now = dt.datetime.now(dt.UTC)
+        events = [
+            e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s, unknown, now)
+        ]
         for d in self.destinations:
             d.put_many(events, packet.arrived)
         s.events += len(events)

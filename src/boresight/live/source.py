@@ -154,9 +154,50 @@ class Source:
                 "SOURCE",
             ) from None
 
+    def _raw_klv(self) -> bool:
+        """Whether the source is a raw KLV file (as `boresight klv` reads), not a container."""
+        if self.network or self.source == "-":
+            return False
+        from boresight.errors import FileFormatError
+        from boresight.io.video import detect
+
+        try:
+            return detect(self.source) == "klv"
+        except (FileFormatError, OSError):
+            return False
+
+    def _raw_units(self) -> Iterator[LiveUnit]:
+        """A raw KLV file's packets as units, in order; their PTS the time stamps (tag 2, s from the first), so
+        that ``--realtime`` replays the file at the pace it was recorded."""
+        from boresight.klv.st0601 import decode_stream
+
+        data = open(self.source, "rb").read()  # noqa: SIM115 - a file read whole, as `boresight klv` reads it
+        packets, problems = decode_stream(data)
+        starts = sorted({p.offset for p in packets} | {q.offset for q in problems})
+        stamps = {p.offset: p.values.get("precision_time_us") for p in packets}
+        self.on_event("open", f"{self.source}: opened (raw KLV, {len(starts)} packets)")
+        t0 = next((t for t in stamps.values() if t is not None), None)
+        wall0 = None
+        for a, b in zip(starts, starts[1:] + [len(data)]):
+            if self._stop:
+                return
+            t = stamps.get(a)
+            pts = None if t is None or t0 is None else (t - t0) / 1e6
+            if self.realtime and pts is not None:
+                if wall0 is None:
+                    wall0 = time.monotonic() - pts
+                while not self._stop and time.monotonic() < wall0 + pts:
+                    time.sleep(min(0.05, max(0.0, wall0 + pts - time.monotonic())))
+            yield LiveUnit(data[a:b], pts, time.perf_counter(), 1, 0)
+
     def units(self) -> Iterator[LiveUnit]:
         from boresight.io.video import pyav
 
+        if (
+            self._raw_klv()
+        ):  # a raw .klv file: its packets, paced by their time stamps with --realtime
+            yield from self._raw_units()
+            return
         av = pyav()
         session, backoff = 0, 0.5
         while not self._stop:
