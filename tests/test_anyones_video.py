@@ -241,3 +241,37 @@ def test_a_raw_klv_file_replayed_live_by_its_time_stamps(tmp_path):
     for s in stamps:  # sent now, not in 2020 (the packets' time)
         when = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
         assert abs((now - when).total_seconds()) < 60
+
+
+def test_a_rank_deficient_calibration_reads_undetermined(kit, tmp_path):
+    """Item 12: `--free boresight,attitude_bias` on level-flight GCPs (condition number 8.5e15) printed a 1σ of
+    0.0008° for the two yaws the geometry cannot separate, and exited 0. Now their σ is infinite —
+    "undetermined" in the table —, the other parameters keep theirs, and the command writes no sensor file
+    (exit 2); the library's result says which (`Calibration.undetermined`)."""
+    from boresight.calibrate import estimate_nonlinear
+    from boresight.pipeline.inputs import read_observations
+
+    out = tmp_path / "cal.toml"
+    r = run("calibrate", "--sensor", kit / "sensor.toml", "--gcps", kit / "gcps.csv",
+            "--free", "boresight,attitude_bias", "-o", out)  # fmt: skip
+    assert r.exit_code == 2 and not out.exists()
+    assert "boresight.yaw, attitude_bias.yaw: not determined by these observations" in r.output
+    table = {
+        line.split()[0]: line.split()[3]
+        for line in r.output.splitlines()
+        if line.startswith(("boresight.", "attitude_bias."))
+    }
+    assert table["boresight.yaw"] == table["attitude_bias.yaw"] == "undetermined"
+    assert float(table["boresight.roll"]) > 0 and float(table["attitude_bias.pitch"]) > 0
+    import boresight as bs
+
+    sensor = bs.read_sensor(kit / "sensor.toml")
+    with open(kit / "gcps.csv") as f:
+        obs, _ = read_observations(sensor, f, "gcps")
+    cal = estimate_nonlinear(sensor, obs, free=["boresight", "attitude_bias"])
+    assert cal.undetermined() == ["boresight.yaw", "attitude_bias.yaw"]
+    assert np.isfinite(cal.fit.sigma).sum() == 4
+    # one of them fixed: determined again, written
+    r = run("calibrate", "--sensor", kit / "sensor.toml", "--gcps", kit / "gcps.csv", "--free", "boresight",
+            "-o", out)  # fmt: skip
+    assert r.exit_code == 0 and out.exists() and "undetermined" not in r.output

@@ -94,6 +94,11 @@ class Calibration:
     def labels(self) -> list[str]:
         return [f"{name}.{BY_NAME[name].components[i]}" for name, i in self.names]
 
+    def undetermined(self) -> list[str]:
+        """The parameters the observations do not determine (their σ is infinite: in a direction of the
+        parameter space the observations do not see), by label."""
+        return [lab for lab, sg in zip(self.labels(), self.fit.sigma) if not np.isfinite(sg)]
+
     def record(self, date: str) -> dict:
         """The ``[calibration]`` table written into the calibrated sensor file (file units)."""
         est, sig, cov = self.file_units()
@@ -114,6 +119,7 @@ class Calibration:
             "outliers": int(self.fit.outlier.sum()),
             "residual_rms_px": float(f"{self.fit.rms_px:.6g}"),
             "warnings": list(self.warnings),
+            "undetermined": self.undetermined(),
         }
 
 
@@ -165,8 +171,20 @@ def summarize_fit(
         corr = cov / np.outer(sigma, sigma)
     corr = np.nan_to_num(corr)
     norms = np.linalg.norm(jac_w, axis=0)
-    sn = np.linalg.svd(jac_w / np.where(norms > 0, norms, 1.0), compute_uv=False)
+    _, sn, vtn = np.linalg.svd(jac_w / np.where(norms > 0, norms, 1.0), full_matrices=False)
     cond = float(sn.max() / sn.min()) if sn.min() > 0 else math.inf
+    # directions the observations do not determine (column-normalised: whatever the parameters' units): the
+    # pseudo-inverse leaves them out of the covariance, which would make the σ of the parameters in them look
+    # small — those σ are undetermined (inf), never a number (issue 43: 1σ 0.0008° at condition 8.5e15)
+    tol_n = sn.max() * max(jac_w.shape) * np.finfo(float).eps if sn.size else 0.0
+    null = vtn[sn <= tol_n] if sn.size else np.zeros((0, jac_w.shape[1]))
+    undetermined = (null**2).sum(axis=0) > 1e-6 if null.size else np.zeros(jac_w.shape[1], bool)
+    rank = min(rank, int(np.sum(sn > tol_n)))
+    if undetermined.any():
+        sigma = np.where(undetermined, np.inf, sigma)
+        cov = cov.copy()
+        cov[undetermined, :] = np.inf
+        cov[:, undetermined] = np.inf
     norm = np.sqrt(np.sum(resid_w**2, axis=1))
     dof = max(resid_w.size - n_par, 1)
     threshold = outlier_threshold(norm.size)

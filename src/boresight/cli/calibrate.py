@@ -101,6 +101,7 @@ def command(ctx, **o):
     correlations, reduced χ², outliers and warnings about parameters the
     geometry cannot separate; writes the calibrated sensor file.
     """
+    from boresight.errors import InputError
     from boresight.io import write_sensor
     from boresight.pipeline.calibration import calibrate_observations, calibration_json
 
@@ -138,6 +139,16 @@ def command(ctx, **o):
             refraction=atm,
             excluded=excluded,
         )
+        undetermined = done.result.undetermined()
+        if undetermined:
+            # a confident wrong calibration is the one outcome not allowed: the table and its warnings said,
+            # nothing written
+            click.echo(done.report())
+            raise InputError(
+                f"{', '.join(undetermined)}: not determined by these observations (their 1σ is infinite: "
+                "see the warnings); free fewer parameters, or add views at other headings and tilts — "
+                f"{o['output_path']} not written"
+            )
         write_sensor(done.sensor, o["output_path"])
         if o["html_path"]:
             _html(o, sensor, done, obs, atm)

@@ -102,7 +102,8 @@ def format_report(cal, excluded: int) -> str:
         f"{'parameter':30s} {'start':>12s} {'estimate':>12s} {'1σ':>11s}  unit",
     ]
     for label, name_i, s0, e, s in zip(cal.labels(), cal.names, start, est, sig):
-        lines.append(f"{label:30s} {s0:12.6f} {e:12.6f} {s:11.6f}  {BY_NAME[name_i[0]].file_unit}")
+        shown = f"{s:11.6f}" if np.isfinite(s) else f"{'undetermined':>11s}"
+        lines.append(f"{label:30s} {s0:12.6f} {e:12.6f} {shown}  {BY_NAME[name_i[0]].file_unit}")
     f = cal.fit
     lines += [
         "",

@@ -636,6 +636,11 @@ class Workbench:
             self.sensor, obs, free=free, method=method, loss=loss, refraction=self.job.atmosphere
         )
         res = cal.result
+        if res.undetermined():  # as `boresight calibrate`: said, never a sensor file with them
+            raise InputError(
+                f"{', '.join(res.undetermined())}: not determined by these GCPs (their 1σ is infinite); free "
+                "fewer parameters, or pick GCPs in frames at other headings and tilts"
+            )
         with tempfile.TemporaryDirectory(prefix="boresight-view-") as d:
             path = Path(d) / "calibrated.toml"
             write_sensor(cal.sensor, path)
