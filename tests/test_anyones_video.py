@@ -275,3 +275,33 @@ def test_a_rank_deficient_calibration_reads_undetermined(kit, tmp_path):
     r = run("calibrate", "--sensor", kit / "sensor.toml", "--gcps", kit / "gcps.csv", "--free", "boresight",
             "-o", out)  # fmt: skip
     assert r.exit_code == 0 and out.exists() and "undetermined" not in r.output
+
+
+def test_looks_that_do_not_meet_are_refused_with_their_miss(tmp_path):
+    """Item 11: two looks at different points triangulated to a point 5 km up with status `ok` (CLI and
+    workbench alike). Now every target reports the solution's RMS distance from its looks' rays (`miss_m`) and
+    their χ² with its degrees of freedom, and looks that fit no one point get `looks_disagree` and no number."""
+    import pandas as pd
+
+    assert run("simulate", "multilook", "-o", tmp_path / "ml").exit_code == 0
+    looks = pd.read_csv(tmp_path / "ml" / "looks.csv")
+    first = looks.groupby("target_id").head(1)
+    wrong = first.iloc[[0, 7]].assign(
+        target_id="MIXED"
+    )  # two targets' looks under one id (two frames)
+    pd.concat([looks[looks.target_id.isin(first.target_id.iloc[:20])], wrong]).to_csv(
+        tmp_path / "looks.csv", index=False
+    )
+    r = run("triangulate", "--sensor", tmp_path / "ml" / "sensor.toml", "--frames", tmp_path / "looks.csv",
+            "--uncertainty", "-o", tmp_path / "t.csv")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    t = pd.read_csv(tmp_path / "t.csv").set_index("target_id")
+    assert t.status["MIXED"] == "looks_disagree" and np.isnan(t.target_h_m["MIXED"])
+    # near the aircraft, where the two rays pass close (the whitening's position noise lets any pixel residual
+    # through there): the pixel residual against the angular noise says they do not meet
+    assert t.residual_rms_px["MIXED"] > 100 and t.chi2_dof["MIXED"] == 1
+    good = t.drop("MIXED")
+    assert (good.status == "ok").all() and (good.chi2_dof == 21).all()
+    assert (
+        good.miss_m.max() < 20
+    )  # the rays of one target meet within their noise (12 looks at 50 km)

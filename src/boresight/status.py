@@ -22,6 +22,9 @@ OCCLUDED = 9
 KLV_GAP = 10  # a video frame with no KLV packet close enough on both sides: no pose is invented
 FEW_LOOKS = 11  # triangulation: fewer than two usable looks at the target
 WEAK_GEOMETRY = 12  # triangulation: the looks' intersection angle is too small to fix the depth
+LOOKS_DISAGREE = (
+    13  # triangulation: the looks fit no one point (their χ² far above its degrees of freedom)
+)
 
 NAMES: dict[int, str] = {
     OK: "ok",
@@ -37,6 +40,7 @@ NAMES: dict[int, str] = {
     KLV_GAP: "klv_gap",
     FEW_LOOKS: "few_looks",
     WEAK_GEOMETRY: "weak_geometry",
+    LOOKS_DISAGREE: "looks_disagree",
 }
 
 _NAME_ARRAY = np.array([NAMES[k] for k in sorted(NAMES)], dtype=object)

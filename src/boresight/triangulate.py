@@ -12,7 +12,10 @@ vectorised over all targets (3 × 3 normal equations each); the covariance is th
 into east/north/up and CEP, CE90, LE90 and the error ellipse as for ``locate --uncertainty``.
 
 A target with fewer than two usable looks gets ``few_looks``; one whose looks meet at less than
-*min_angle_deg* and has no prior gets ``weak_geometry`` (no number: the depth is not fixed).
+*min_angle_deg* and has no prior gets ``weak_geometry`` (no number: the depth is not fixed); one whose looks
+do not meet — their whitened residuals' χ² above the 99.9 % quantile of χ²(2·looks − 3) — gets
+``looks_disagree`` (no number: they see different things).  Every target reports how far its solution lies from
+the looks' rays (``miss_m``) and that χ².
 """
 
 from __future__ import annotations
@@ -31,6 +34,9 @@ from boresight.sensor import Frames, SensorModel
 __all__ = ["Triangulated", "triangulate", "LOSSES", "FLAG_SIGMA"]
 
 LOSSES = ("linear", "huber", "soft_l1")
+#: a target whose looks' χ² exceeds this quantile of χ²(dof) gets ``looks_disagree``: they see different things
+CHI2_QUANTILE = 1.0 - 1e-6  # a false refusal once in a million targets
+
 #: whitened residual above which a look is flagged (√χ²₂(0.999))
 FLAG_SIGMA = math.sqrt(-2.0 * math.log(1e-3))
 _MAX_ITER = 100
@@ -59,7 +65,9 @@ class Triangulated:
     residual_rms_px : ndarray (T,)
         RMS pixel residual of the unflagged looks.
     status : ndarray of int8 (T,)
-        ok, few_looks, weak_geometry, not_converged.
+        ok, few_looks, weak_geometry, not_converged, looks_disagree (the looks fit no one point: their χ²
+        above :data:`CHI2_QUANTILE` of χ²(dof), or their RMS pixel residual above :data:`FLAG_SIGMA` times the
+        angular noise — two looks of two things under one id).
     cov_enu : ndarray (T, 3, 3)
         Covariance of the position in east/north/up at the target, m².
     flagged : ndarray of bool (N,)
@@ -76,6 +84,11 @@ class Triangulated:
     status: np.ndarray
     cov_enu: np.ndarray
     flagged: np.ndarray
+    #: RMS of the kept looks' reprojection residuals as offsets at the solution's range, m
+    miss_m: np.ndarray | None = None
+    #: χ² of the kept looks' whitened residuals, and its degrees of freedom (2·looks − 3, + 1 with a prior)
+    chi2: np.ndarray | None = None
+    dof: np.ndarray | None = None
 
     def uncertainty(self):
         """:class:`boresight.uncertainty.Uncertainty` of the targets (CEP, CE90, LE90, ellipse)."""
@@ -315,7 +328,7 @@ def triangulate(
     e = ecef_from_enu(lat, lon)
     cov_enu = np.swapaxes(e, -1, -2) @ cov_ecef @ e
     # final residuals: RMS of the looks kept
-    _, _, _, pred, _, _ = residuals(x)
+    _, r_final, _, pred, _, _ = residuals(x)
     n_flagged = np.bincount(group[flagged], minlength=t)
     keep = usable & active[group] & ~flagged
     sq = np.bincount(group[keep], weights=np.sum((u_obs - pred)[keep] ** 2, axis=1), minlength=t)
@@ -323,18 +336,53 @@ def triangulate(
     with np.errstate(all="ignore"):
         rms = np.sqrt(sq / cnt)
     angle = _intersection_angles(centre, x, group, usable, t)
+    # do the looks meet? the distance of the solution from each kept look's ray (RMS a target), and the
+    # whitened residuals' χ² against χ²(2·looks − 3 [+ 1 with a prior]) at 99.9 %: looks at different things
+    # (two looks of two targets under one id) fit no point, however the solver places it
+    with np.errstate(all="ignore"):
+        # each look's reprojection residual as the offset it is at the solution's range (the refracted ray's:
+        # not the straight line's distance, which the bending of 50 km of air would dominate)
+        rng_k = np.linalg.norm(np.where(np.isfinite(x[group]), x[group], 0.0) - centre, axis=1)
+        off2 = np.sum((u_obs - pred) ** 2, axis=1) * (rng_k / float(sensor.camera.f_u_px)) ** 2
+        miss = np.sqrt(np.bincount(group[keep], weights=off2[keep], minlength=t) / cnt)
+        chi2 = np.bincount(group[keep], weights=r_final[keep] ** 2, minlength=t)
+    dof = 2 * cnt - 3 + (0 if prior_sigma is None else 1)
+    from scipy.stats import chi2 as chi2_dist
+
+    limit = np.where(dof >= 1, chi2_dist.ppf(CHI2_QUANTILE, np.maximum(dof, 1)), np.inf)
+    # the whitening holds the position noise, which near the cameras maps to pixel errors of any size: two
+    # looks of two things can then "meet" in a point just off the aircraft (5 km up, status ok). The pixel
+    # residual against the angular noise alone (pixel, attitude, gimbal: what does not shrink with range)
+    # says so wherever the point lies
+    nz = sensor.noise
+    f = float(sensor.camera.f_u_px)
+    angular = math.sqrt(
+        nz.pixel_px**2
+        + f**2 * (sum(a * a for a in nz.attitude_rad) + sum(g * g for g in nz.gimbal_rad))
+    )
+    # the χ² speaks where no single look was flagged (one flagged is said by n_flagged, and a robust loss
+    # leaves it out): looks that all fit a little badly together, as two of two different things do
+    disagree = (
+        active & (cnt >= 2) & (((chi2 > limit) & (n_flagged == 0)) | (rms > FLAG_SIGMA * angular))
+    )
 
     status = np.full(t, st.OK, dtype=np.int8)
+    status[disagree] = st.LOOKS_DISAGREE
     status[active & ~converged] = st.NOT_CONVERGED
     if prior_sigma is None:
         status[angle < math.radians(min_angle_deg)] = st.WEAK_GEOMETRY
     status[n_looks < 2] = st.FEW_LOOKS
     status[~np.all(np.isfinite(x), axis=1) & (n_looks >= 2)] = st.WEAK_GEOMETRY
     bad = status != st.OK
-    for a in (lat, lon, h, rms):
+    for a in (lat, lon, h):
         a[bad] = np.nan
+    # the residuals stay where they are the evidence (looks_disagree); elsewhere there is no solution to have them
+    for a in (rms, miss, chi2):
+        a[bad & (status != st.LOOKS_DISAGREE)] = np.nan
     cov_enu[bad] = np.nan
-    return ids, Triangulated(lat, lon, h, n_looks, n_flagged, angle, rms, status, cov_enu, flagged)
+    return ids, Triangulated(
+        lat, lon, h, n_looks, n_flagged, angle, rms, status, cov_enu, flagged, miss, chi2, dof
+    )
 
 
 def _cost(r_norm, use, group, t, loss, f_scale):

@@ -90,7 +90,9 @@ def command(**o):
 
     Rows sharing a target_id are looks at one target (from along the flight path).  Writes one row per
     target: target_id, target_lat_deg, target_lon_deg, target_h_m, target_h_msl_m, n_looks, n_flagged,
-    intersection_angle_deg, residual_rms_px, status (ok, few_looks, weak_geometry, not_converged) and, with
+    intersection_angle_deg, residual_rms_px, miss_m (the solution's RMS distance from the looks' rays), chi2 and
+    chi2_dof (the looks' whitened residuals), status (ok, few_looks, weak_geometry, not_converged,
+    looks_disagree: they fit no one point) and, with
     --uncertainty, cep_m, ce90_m, le90_m and the error ellipse.  Bad rows are reported and left out of
     their target.
     """

@@ -288,6 +288,10 @@ def triangulation_table(
         "n_flagged": tri.n_flagged,
         "intersection_angle_deg": np.round(d(tri.intersection_angle), 4),
         "residual_rms_px": np.round(tri.residual_rms_px, 3),
+        # how well the looks meet: the solution's RMS distance from their rays, and their χ² (with its dof)
+        "miss_m": np.round(tri.miss_m, 3),
+        "chi2": np.round(tri.chi2, 3),
+        "chi2_dof": tri.dof,
         "status": st.names(tri.status),
     }
     out = pd.DataFrame(cols)
