@@ -305,3 +305,115 @@ def test_looks_that_do_not_meet_are_refused_with_their_miss(tmp_path):
     assert (
         good.miss_m.max() < 20
     )  # the rays of one target meet within their noise (12 looks at 50 km)
+
+
+def _outside_videos(tmp_path) -> dict:
+    """Videos written as other encoders write them, none of which gives a pose: no KLV stream at all; KLV
+    without a turret azimuth (tag 18); KLV packets without PTS; EG 0104 without a line of sight."""
+    from _media import make_ts, synthetic_flight
+
+    packets, vals = synthetic_flight(10, rate_hz=5.0)
+    from _media import encode_0601
+
+    no_az = [(encode_0601({k: v for k, v in x.items() if k != "sensor_rel_az_deg"}), t)
+             for x, (_, t) in zip(vals, packets)]  # fmt: skip
+    legacy = _legacy(tmp_path, drop=("frame_center_elev_m_msl", "slant_range_m"))
+    return {
+        "no KLV": make_ts(tmp_path / "no_klv.ts", [], duration_s=2.0, width=320, height=180),
+        "no azimuth": make_ts(tmp_path / "no_az.ts", [no_az], width=320, height=180),
+        "no PTS": make_ts(
+            tmp_path / "no_pts.ts", [[(d, None, t) for d, t in packets]], width=320, height=180
+        ),  # fmt: skip
+        "EG 0104": make_ts(
+            tmp_path / "eg0104.ts",
+            [[(s, 0.2 * k) for k, s in enumerate(_sets(legacy))]],
+            width=320,
+            height=180,
+        ),  # fmt: skip
+    }
+
+
+WHY = {
+    "no KLV": "no KLV data stream",
+    "no azimuth": "tag 18 (az_deg) missing",
+    "no PTS": "klv_gap",
+    "EG 0104": "EG 0104: no line of sight",
+}
+
+
+def test_the_workbench_opens_videos_that_give_no_pose(tmp_path):
+    """Item 8: `boresight view` crashed (AttributeError) when no frame had a pose — the case of all four outside
+    videos. Now it opens each, shows the frames, and says why nothing can be located (in its notices, and as
+    the answer to a click); the σ_h warning is among the notices too."""
+    from boresight.errors import InputError
+    from boresight.pipeline.surface import surface_from
+    from boresight.view.workbench import Workbench
+
+    for name, video in _outside_videos(tmp_path).items():
+        bench = Workbench(video, surface_from(height_m=0.0))
+        meta = bench.meta()
+        assert meta["n_frames"] > 10 and meta["has_pictures"], name
+        assert (
+            meta["notices"][0].startswith("nothing can be located")
+            and WHY[name] in meta["notices"][0]
+        ), (
+            name,
+            meta["notices"],
+        )
+        assert any("σ_h = 0" in n for n in meta["notices"])
+        assert len(bench.pictures.jpeg(3)) > 1000  # the frames are shown
+        try:
+            got = bench.locate(3, 100.0, 50.0)
+        except InputError as exc:
+            assert WHY[name] in str(exc) or "nothing can be located" in str(exc), (name, exc)
+        else:
+            assert got["status"] != "ok" and WHY[name] in got.get("reason", ""), (name, got)
+
+
+@pytest.mark.slow
+def test_the_workbench_page_says_why_in_the_browser(tmp_path):
+    """Item 8, in the browser: each outside video opens, the banner says why nothing can be located, and a
+    click on the frame answers with the reason."""
+    import shutil
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("Chromium not installed (Debian package `chromium`; .ci/run installs it)")
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="Playwright for Python (the test extra)"
+    )
+    pytest.importorskip("starlette", reason="boresight view needs the [view] extra")
+    from test_view import FLAGS, Server
+
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=FLAGS)
+        try:
+            for name, video in _outside_videos(tmp_path).items():
+                server = Server([video, "--height", "0"])
+                try:
+                    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+                    page.goto(server.url)
+                    page.wait_for_selector("body[data-ready='1']")
+                    banner = page.get_by_test_id("banner")
+                    assert banner.is_visible(), name
+                    assert (
+                        WHY[name] in banner.text_content()
+                        or "nothing can be located" in banner.text_content()
+                    )
+                    page.wait_for_selector("img[data-frame='0']")
+                    box = page.get_by_test_id("frame").bounding_box()
+                    page.get_by_test_id("frame").click(
+                        position={"x": box["width"] / 2, "y": box["height"] / 2}
+                    )
+                    page.wait_for_selector("[data-testid=message]:not(:empty)")
+                    message = page.get_by_test_id("message").text_content()
+                    assert WHY[name] in message or "nothing can be located" in message, (
+                        name,
+                        message,
+                    )
+                    page.close()
+                finally:
+                    err = server.close()
+                assert "Traceback" not in err, (name, err)
+        finally:
+            browser.close()

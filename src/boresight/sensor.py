@@ -33,6 +33,10 @@ class Noise:
     attitude_rad: tuple[float, float, float] = tuple(math.radians(x) for x in (0.008, 0.005, 0.005))
     gimbal_rad: tuple[float, float] = (math.radians(0.002), math.radians(0.002))
     pixel_px: float = 0.5
+    #: where the figures come from: "stated" (a sensor file's own [noise], a caller's) or "defaults"
+    #: (boresight's figures, nobody's measurement: a sensor derived from KLV, a file without [noise]) — every
+    #: CE90/LE90 then rests on numbers nobody chose, and the front-ends say so
+    source: str = "stated"
 
 
 def _zeros_for_all() -> dict[str, np.ndarray]:

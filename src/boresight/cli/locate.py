@@ -135,6 +135,10 @@ def command(**o):
         poses, n_errors = trajectory_poses(sensor, o["trajectory_path"], o["max_gap_s"])
         label = "stdin" if o["frames_path"] in (None, "-") else o["frames_path"]
         job = LocateJob(sensor, surface, atm, o["with_uncertainty"], o["with_mgrs"], label)
+        if o["with_uncertainty"] and sensor.noise.source == "defaults":
+            from boresight.pipeline.locate import DEFAULT_NOISE
+
+            click.echo(f"warning: --uncertainty: {DEFAULT_NOISE}", err=True)
         if fmt == "html" and out_path in (None, "-"):
             raise InputError("--format html writes a file: give -o REPORT.html")
         out_fmt = sink_format(out_path, fmt) if fmt in STREAMED else fmt

@@ -39,7 +39,7 @@ _KEYS: dict[str, set[str]] = {
     },
     "gimbal": {"type", "encoder_scale"},
     "pos": set(),
-    "noise": {"position_m", "attitude_deg", "gimbal_deg", "pixel_px"},
+    "noise": {"position_m", "attitude_deg", "gimbal_deg", "pixel_px", "source"},
     "calibration": None,  # free-form record written by the estimator
 }
 for _table, _key in _PARAM_KEYS:
@@ -267,8 +267,15 @@ def sensor_from_dict(doc: dict, source: str = "sensor") -> SensorModel:
     ):
         if np.any(arr < 0):
             raise where.error(key, arr.tolist(), "expected non-negative 1σ values")
+    source = nz.get("source", "stated") if nz else "defaults"
+    if source not in ("stated", "defaults"):
+        raise where.error("noise.source", source, 'expected "stated" or "defaults"')
     noise = Noise(
-        tuple(pos_noise), tuple(att_noise * _DEG), tuple(gim_noise * _DEG), float(pix_noise[0])
+        tuple(pos_noise),
+        tuple(att_noise * _DEG),
+        tuple(gim_noise * _DEG),
+        float(pix_noise[0]),
+        source,
     )
     return SensorModel(
         camera,
@@ -360,6 +367,8 @@ def sensor_to_dict(sensor: SensorModel) -> dict:
         "gimbal_deg": [_clean(math.degrees(x)) for x in n.gimbal_rad],
         "pixel_px": _clean(n.pixel_px),
     }
+    if n.source == "defaults":  # files of stated figures stay as they were
+        doc["noise"]["source"] = "defaults"
     if sensor.calibration:
         doc["calibration"] = dict(sensor.calibration)
     return doc
@@ -392,6 +401,12 @@ def write_sensor(sensor: SensorModel, path) -> None:
             raise TypeError("write_sensor(sensor, path): the sensor comes first, then the path")
         raise TypeError(f"write_sensor: sensor={sensor!r} is not a SensorModel")
     header = "# boresight sensor file (docs/model.md §13). Angles in degrees, lengths in metres, pixels in px.\n"
+    if sensor.noise.source == "defaults":
+        header += (
+            '# [noise] holds boresight\'s default figures, not measured for this camera (source = "defaults"):\n'
+            "# every CE90/LE90 located with this file rests on them. Put your system's 1σ figures there and\n"
+            "# remove the source line.\n"
+        )
     from boresight.io.atomic import write_text_atomic
 
     write_text_atomic(path, header + _inline_short_arrays(tomli_w.dumps(sensor_to_dict(sensor))))

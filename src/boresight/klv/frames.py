@@ -893,5 +893,12 @@ def sensor_for_klv(width_px: int, height_px: int, hfov_deg: float | None) -> Sen
             f"no usable horizontal field of view (ST 0601 tag 16) in the stream (got {hfov_deg!r}): "
             f"give --hfov-deg"
         )
+    from boresight.sensor import Noise
+
     f = (width_px / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-    return SensorModel(Camera(int(width_px), int(height_px), float(f), float(f)), "az-el")
+    # the noise is boresight's defaults, nobody's measurement: said in the file and on every front-end
+    return SensorModel(
+        Camera(int(width_px), int(height_px), float(f), float(f)),
+        "az-el",
+        noise=Noise(source="defaults"),
+    )

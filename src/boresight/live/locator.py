@@ -456,6 +456,10 @@ class PacketLocator:
                 self.jobs[key] = LocateJob(
                     sensor, self.surface, self.refraction, with_uncertainty=True, label="live"
                 )
+                if sensor.noise.source == "defaults":
+                    from boresight.pipeline.locate import DEFAULT_NOISE
+
+                    warnings.warn(DEFAULT_NOISE, BoresightWarning, stacklevel=3)
             self.job = self.jobs[key]
         return self.job
 

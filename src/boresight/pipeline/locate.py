@@ -86,6 +86,12 @@ EXACT_HEIGHT = (
     "CE90 lacks the height term; give --height-sigma-m or a target_h_sigma_m column"
 )
 EXACT_HEIGHT_WARNING = "--uncertainty: " + EXACT_HEIGHT
+#: said wherever CE90/LE90 come from a sensor whose [noise] is boresight's defaults (a KLV-derived sensor)
+DEFAULT_NOISE = (
+    "the sensor's [noise] figures are boresight's defaults (attitude 0.008°/0.005°/0.005°, gimbal 0.002°, pixel "
+    "0.5 px, position 0.1–0.2 m), not measured for this camera: CE90/LE90 rest on them — put your system's 1σ "
+    "figures in the sensor file's [noise]"
+)
 #: what live and the workbench say of the same (CoT's ce/le then "unknown", 9999999)
 EXACT_HEIGHT_COT = EXACT_HEIGHT + " (CoT events carry ce/le 9999999, unknown)"
 

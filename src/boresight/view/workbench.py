@@ -182,12 +182,36 @@ class Workbench:
         from boresight.pipeline.klv import KlvConversion, KlvOptions
 
         at = "frames" if kind == "video" else "packets"
-        conv = KlvConversion(self.source, KlvOptions(at=at))
-        self.problems = list(conv.problems)
-        self.frames = _text_table(conv.tables())
-        if self.frames.empty:
+        self.no_klv = None
+        conv = None
+        try:
+            conv = KlvConversion(self.source, KlvOptions(at=at))
+            self.problems = list(conv.problems)
+            self.frames = _text_table(conv.tables())
+        except (
+            InputError
+        ) as exc:  # no KLV stream, no usable packet: the frames are shown all the same
+            if kind != "video":
+                raise
+            self.problems, self.frames, self.no_klv = [str(exc)], pd.DataFrame(), str(exc)
+        if self.frames.empty and kind != "video":
             raise InputError(f"{self.source}: no KLV packet gave a frame")
-        self.sensor = sensor if sensor is not None else conv.sensor()
+        self.sensor = sensor
+        if self.sensor is None and conv is not None:
+            try:
+                self.sensor = conv.sensor()
+            except (
+                InputError
+            ) as exc:  # no field of view anywhere: a picture's size is all that is known
+                self.no_klv = self.no_klv or str(exc)
+        if self.sensor is None and kind == "video":
+            from boresight.klv.frames import sensor_for_klv
+            from boresight.view.frames import VideoFrames
+
+            # only the picture's size is used while no frame has a pose (nothing is located)
+            probe = VideoFrames(self.source)
+            self.sensor = sensor_for_klv(probe.width, probe.height, 1.0)
+            probe.close()
         try:
             vm = KlvConversion(self.source, KlvOptions(at=at, points="vmti"))
             self.vmti = _text_table(vm.tables())
@@ -204,6 +228,10 @@ class Workbench:
 
     def row(self, frame: int) -> tuple[pd.DataFrame, int]:
         """(the frames-table row of *frame* as a one-row text table, its 1-based row number in the table)."""
+        if (
+            not self.rows_by_frame or not self._any_pose()
+        ):  # nothing to locate: why, not a row of gaps
+            raise InputError(self.no_pose_reason())
         i = self.rows_by_frame.get(int(frame))
         if i is None:
             raise InputError(f"frame {frame}: no frames-table row (frames 0…{self.n_frames - 1})")
@@ -223,8 +251,9 @@ class Workbench:
         from boresight.io.remote import url_path
 
         if self._track is None:
-            lat = pd.to_numeric(self.frames.get("lat_deg"), errors="coerce")
-            lon = pd.to_numeric(self.frames.get("lon_deg"), errors="coerce")
+            empty = pd.Series([], dtype=float)
+            lat = pd.to_numeric(self.frames.get("lat_deg", empty), errors="coerce")
+            lon = pd.to_numeric(self.frames.get("lon_deg", empty), errors="coerce")
             ok = np.isfinite(lat) & np.isfinite(lon)
             step = max(1, int(ok.sum()) // 2000)
             from boresight.io.antimeridian import continuous
@@ -251,7 +280,64 @@ class Workbench:
             "default_free": "boresight",
             "has_trajectory": self.trajectory is not None,
             "looks_at": self._looks_at(),
+            # what the page says up front: CE90/LE90 on default noise figures, σ_h taken as 0, nothing to locate
+            "notices": self.notices(),
         }
+
+    def _any_pose(self) -> bool:
+        status = self.frames.get("klv_status")
+        return status is None or bool((status.astype(str) == "ok").any())
+
+    def no_pose_reason(self) -> str:
+        """Why no frame can be located, in one line (no KLV, every packet invalid and which field, no PTS)."""
+        if getattr(self, "no_klv", None):
+            return f"nothing can be located: {self.no_klv}"
+        if self.frames.empty:
+            return "nothing can be located: no frame has a pose"
+        status = self.frames.get("klv_status", pd.Series([], dtype=object)).astype(str)
+        problem = self.frames.get("klv_problem", pd.Series([""] * len(status))).astype(str)
+        if (status == "klv_gap").all():
+            return self._gap_reason(problem.iloc[0] if len(problem) else "")
+        common = problem[status != "ok"].replace("", pd.NA).dropna()
+        why = common.mode().iloc[0] if len(common) else "every frame's pose is invalid"
+        return f"nothing can be located: every frame's KLV is unusable ({why})"
+
+    def _gap_reason(self, gap: str) -> str:
+        """Why every frame is klv_gap: the packets themselves (every one unusable, and for which field; none
+        with a PTS), read again packet by packet."""
+        from boresight.pipeline.klv import KlvConversion, KlvOptions
+
+        try:
+            packets = _text_table(KlvConversion(self.source, KlvOptions(at="packets")).tables())
+        except InputError as exc:
+            return f"nothing can be located: {exc}"
+        status = packets.get("klv_status", pd.Series([], dtype=object)).astype(str)
+        problems = packets.get("klv_problem", pd.Series([""] * len(status))).astype(str)
+        if len(status) and not (status == "ok").any():
+            common = problems.replace("", pd.NA).dropna()
+            why = common.mode().iloc[0] if len(common) else "no pose"
+            return f"nothing can be located: every KLV packet is unusable ({why}) — klv_gap on every frame"
+        pts = pd.to_numeric(packets.get("pts_s", pd.Series([], dtype=float)), errors="coerce")
+        if len(pts) and not pts.notna().any():
+            return (
+                "nothing can be located: the KLV packets carry no PTS, so they cannot be placed on the video's "
+                "clock (klv_gap on every frame)"
+            )
+        return f"nothing can be located: no frame has a KLV packet close enough (klv_gap) — {gap}"
+
+    def notices(self) -> list[str]:
+        """What the page shows in its banner before any click: why nothing can be located (no frame has a pose),
+        and what the numbers rest on (default noise figures, σ_h unknown) — as the command line says it."""
+        from boresight.pipeline.locate import DEFAULT_NOISE, EXACT_HEIGHT
+
+        out = []
+        if not self.rows_by_frame or not self._any_pose():
+            out.append(self.no_pose_reason())
+        if self.sensor.noise.source == "defaults":
+            out.append(DEFAULT_NOISE)
+        if not self.surface.height_sigma_known:
+            out.append(EXACT_HEIGHT.replace("for some rows", "here"))
+        return out
 
     def _looks_at(self):
         """[[south, west], [north, east]] of the KLV's frame centres (what the map first shows besides the
@@ -416,6 +502,11 @@ class Workbench:
             if c in out.table.columns:
                 got[c] = str(x[c])
         got["status"] = str(x["status"])
+        if (
+            got["status"] != "ok"
+        ):  # why, in the stream's own words (klv_problem), where the pose says it
+            reason = str(x.get("klv_problem", "") or "")
+            got["reason"] = "" if reason in ("nan", "None") else reason
         ring = None
         if got["status"] == "ok" and got.get("ellipse_major_m") is not None:
             ring = [

@@ -196,7 +196,8 @@
     drawOverlay();
     renderPicks();
     const note = res.warning ? ` — warning: ${res.warning}` : "";
-    say(res.status === "ok" ? `point #${id} located${note}` : `point #${id}: ${res.status}`, res.status !== "ok");
+    const why = res.reason ? ` — ${res.reason}` : "";
+    say(res.status === "ok" ? `point #${id} located${note}` : `point #${id}: ${res.status}${why}`, res.status !== "ok");
   }
 
   function renderPicks() {
@@ -275,7 +276,8 @@
     gcpSeq++;
     gcps.push(g);
     L.circleMarker([lat, lon], { radius: 5, color: "#00a0c0" }).bindTooltip(g.gcp_id).addTo(layers.gcps);
-    pendingGcp = null; $("gcp-pixel").textContent = "—"; $("gcp-id").value = "";
+    pendingGcp = null; $("gcp-pixel").textContent = "—";
+    for (const id of ["gcp-id", "gcp-lat", "gcp-lon", "gcp-h"]) $(id).value = "";  // the form ready for the next
     renderGcps(); drawOverlay();
     say(`GCP ${g.gcp_id} added (${gcps.length})`);
   });
@@ -341,6 +343,9 @@
     frame = n;
     $("scrub").value = n; $("frameno").value = n;
     projectedMark = null; layers.projected.clearLayers();
+    // the read-out follows the frame on screen: the last pick of this frame, or nothing
+    const here = picks.filter((p) => p.frame === n);
+    if (here.length) showReadout(here[here.length - 1].result); else showReadout({});
     const token = {};
     loading = token;
     img.onload = () => {
@@ -403,6 +408,10 @@
       meta = await json("/api/meta");
     } catch (err) { say(err.message, true); return; }
     $("source").textContent = `${meta.source} — ${meta.width}×${meta.height}, ${meta.n_frames} frames, ${meta.surface}, refraction ${meta.refraction}`;
+    // what the numbers rest on, and why nothing can be located, before any click (as the command line says it)
+    const banner = $("banner");
+    banner.replaceChildren(...(meta.notices || []).map((t) => { const p = document.createElement("p"); p.textContent = t; return p; }));
+    banner.hidden = !(meta.notices || []).length;
     $("nframes").textContent = meta.n_frames - 1;
     $("scrub").max = meta.n_frames - 1; $("frameno").max = meta.n_frames - 1;
     for (const name of meta.parameters) {
