@@ -309,3 +309,45 @@ def mutate(base: bytes, rng: np.random.Generator, i: int) -> bytes:
         k = rng.integers(0, len(data) - 200)
         data[k : k + 188] = rng.integers(0, 256, 188, dtype=np.uint8).tobytes()
     return bytes(data)
+
+
+def strip_pes_pts(ts: bytes, pid: int) -> bytes:
+    """The MPEG-TS *ts* with every PES of *pid* stripped of its PTS/DTS (what encoders that write asynchronous
+    KLV without time stamps send): the header's flags and length fixed, each TS packet padded back to 188 bytes
+    with adaptation-field stuffing."""
+    out = bytearray()
+    for off in range(0, len(ts) - 187, 188):
+        pkt = bytearray(ts[off : off + 188])
+        p = ((pkt[1] & 0x1F) << 8) | pkt[2]
+        if p != pid or not pkt[1] & 0x40:
+            out += pkt
+            continue
+        afc = (pkt[3] >> 4) & 3
+        af_len = pkt[4] if afc == 3 else -1
+        pos = 4 + (1 + af_len if afc == 3 else 0)
+        pes = pkt[pos:]
+        if pes[:3] != b"\x00\x00\x01" or len(pes) < 9 or not pes[7] & 0xC0:
+            out += pkt
+            continue
+        removed = 10 if pes[7] & 0x40 else 5
+        pes_len = (pes[4] << 8) | pes[5]
+        new = bytearray(pes[:9]) + pes[9 + removed :]
+        new[7] &= 0x3F
+        new[8] -= removed
+        if pes_len:
+            new[4:6] = (pes_len - removed).to_bytes(2, "big")
+        if afc == 3:  # more stuffing in the adaptation field there is
+            af = bytearray(pkt[4 : 5 + af_len])
+            af[0] += removed
+            af += b"\xff" * removed if af_len > 0 else b"\x00" + b"\xff" * (removed - 1)
+            head = bytearray(pkt[:4])
+        else:  # an adaptation field of stuffing only
+            head = bytearray(pkt[:4])
+            head[3] = (head[3] & 0xCF) | 0x30
+            af = bytearray([removed - 1]) + (
+                b"\x00" + b"\xff" * (removed - 2) if removed > 1 else b""
+            )
+        pkt = head + af + new
+        assert len(pkt) == 188, len(pkt)
+        out += pkt
+    return bytes(out)

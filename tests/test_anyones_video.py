@@ -307,6 +307,32 @@ def test_looks_that_do_not_meet_are_refused_with_their_miss(tmp_path):
     )  # the rays of one target meet within their noise (12 looks at 50 km)
 
 
+def _without_pts(video: Path) -> Path:
+    """*video* with its KLV PES written without PTS, as some encoders send asynchronous KLV."""
+    from _media import strip_pes_pts
+    from boresight.io.video import _ts_stream_types
+
+    pid = next(p for p, kind in _ts_stream_types(video).items() if kind == 0x06)
+    out = video.with_name(video.stem.replace("with_", "no_") + ".ts")
+    out.write_bytes(strip_pes_pts(video.read_bytes(), pid))
+    return out
+
+
+def test_klv_without_pts_is_said_and_frames_are_refused_with_the_reason(tmp_path):
+    """Item 5: KLV packets without PTS gave every row an empty pts_s silently, then `klv_gap: no KLV packets ≤ 1
+    s apart` although they are 200 ms apart. Now it is said up front; a row a packet keeps its time from tag 2;
+    frame alignment is refused with the real reason (nothing places them on the video's clock)."""
+    from _media import make_ts, synthetic_flight
+
+    packets, _ = synthetic_flight(10, rate_hz=5.0)
+    video = _without_pts(make_ts(tmp_path / "with_pts.ts", [packets], width=320, height=180))
+    r = run("klv", video, "--klv-time", "misp", "-o", tmp_path / "p.csv")
+    assert r.exit_code == 0 and "none of the 10 KLV packets carries a PTS" in r.output, r.output
+    r = run("klv", video, "--at", "frames", "--klv-time", "misp", "-o", tmp_path / "f.csv")
+    assert r.exit_code == 2 and "frames cannot be aligned with them" in r.output
+    assert "≤ 1 s apart" not in r.output and not (tmp_path / "f.csv").exists()
+
+
 def _outside_videos(tmp_path) -> dict:
     """Videos written as other encoders write them, none of which gives a pose: no KLV stream at all; KLV
     without a turret azimuth (tag 18); KLV packets without PTS; EG 0104 without a line of sight."""
@@ -321,9 +347,7 @@ def _outside_videos(tmp_path) -> dict:
     return {
         "no KLV": make_ts(tmp_path / "no_klv.ts", [], duration_s=2.0, width=320, height=180),
         "no azimuth": make_ts(tmp_path / "no_az.ts", [no_az], width=320, height=180),
-        "no PTS": make_ts(
-            tmp_path / "no_pts.ts", [[(d, None, t) for d, t in packets]], width=320, height=180
-        ),  # fmt: skip
+        "no PTS": _without_pts(make_ts(tmp_path / "with_pts.ts", [packets], width=320, height=180)),
         "EG 0104": make_ts(
             tmp_path / "eg0104.ts",
             [[(s, 0.2 * k) for k, s in enumerate(_sets(legacy))]],
@@ -336,7 +360,7 @@ def _outside_videos(tmp_path) -> dict:
 WHY = {
     "no KLV": "no KLV data stream",
     "no azimuth": "tag 18 (az_deg) missing",
-    "no PTS": "klv_gap",
+    "no PTS": "none of the 10 KLV packets carries a PTS",
     "EG 0104": "EG 0104: no line of sight",
 }
 

@@ -261,16 +261,48 @@ class KlvConversion:
             pts_s = (times_us - t0) / 1e6
             source = np.where(np.isfinite(pts_s), "time", "none").astype(object)
         else:
+            raw_pts = np.asarray(self.pts, dtype=float)[keep]
             pts_s, source = align_pts(
-                [None if not np.isfinite(x) else x for x in np.asarray(self.pts)[keep]],
+                [None if not np.isfinite(x) else x for x in raw_pts],
                 [None if not np.isfinite(x) else int(x) for x in times_us],
             )
+            self._say_missing_pts(raw_pts, source)
         pts_s = pts_s - o.klv_latency_ms / 1000.0
         scale = time_scale(self.path, o.klv_time, self.has_leap, times_us)
         gap_note = metadata_gaps(np.asarray(self.times, dtype=float))  # every packet, kept or not
         if gap_note:
             warnings.warn(f"{self.path}: {gap_note}", BoresightWarning, stacklevel=3)
         return pts_s, source, scale
+
+    def _say_missing_pts(self, raw_pts, source) -> None:
+        """Packets without PTS said up front: placed on the video's clock by their time stamps against the
+        packets that have one; where none has one, frame alignment is refused with that reason (never every
+        frame ``klv_gap`` "no KLV packets ≤ 1 s apart" with nothing said)."""
+        missing = int((~np.isfinite(raw_pts)).sum())
+        if not missing:
+            return
+        n = raw_pts.size
+        if missing == n:
+            why = (
+                f"{self.path}: none of the {n} KLV packets carries a PTS (asynchronous KLV written without "
+                "time stamps): nothing places them on the video's clock"
+            )
+            o = self.options
+            if o.at == "frames" or (o.targets_path and "frame_index" in o.target_columns):
+                raise InputError(
+                    why + ": frames cannot be aligned with them — `--at packets` gives a row per packet, "
+                    "its time from tag 2"
+                )
+            warnings.warn(why + ": their rows have no pts_s", BoresightWarning, stacklevel=4)
+            return
+        placed = int(((source == "time") & ~np.isfinite(raw_pts)).sum())
+        warnings.warn(
+            f"{self.path}: {missing} of {n} KLV packets carry no PTS: {placed} placed on the video's clock by "
+            "their time stamps against the packets that have one (pts_source time), "
+            f"{missing - placed} without a time stamp left unplaced",
+            BoresightWarning,
+            stacklevel=4,
+        )
 
     def _chunks(self):
         if self.kind == "klv":
