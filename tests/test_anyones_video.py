@@ -441,3 +441,48 @@ def test_the_workbench_page_says_why_in_the_browser(tmp_path):
                 assert "Traceback" not in err, (name, err)
         finally:
             browser.close()
+
+
+def test_batch_commands_compare_with_the_encoders_frame_centre(tmp_path):
+    """Item 9: frame centres 8 km to 11 566 km from the encoder's were `ok` with no word in `klv`, `locate` and
+    `footprints` (only `live` warned). Now `klv` says when the packets' own poses do not point at their own
+    frame centre, and `locate` and `footprints` compare our centre with it: columns (klv_consistency_m, _pct)
+    and a warning with the figures."""
+    import pandas as pd
+    import pyogrio
+
+    from _media import encode_0601, synthetic_flight
+
+    packets, vals = synthetic_flight(10, rate_hz=5.0)
+    far = [
+        encode_0601(
+            dict(
+                v,
+                frame_center_lat_deg=v["sensor_lat_deg"] + 0.1,
+                frame_center_lon_deg=v["sensor_lon_deg"],
+                frame_center_elev_m_msl=0.0,
+            )
+        )
+        for v in vals
+    ]  # fmt: skip  (11 km from where the pose points)
+    raw = tmp_path / "far.klv"
+    raw.write_bytes(b"".join(far))
+    r = run("klv", raw, "--klv-time", "misp", "--width-px", "640", "--height-px", "480", "-o",
+            tmp_path / "f.csv", "--sensor-out", tmp_path / "s.toml")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "consistency: 10 of 10 packets' own poses" in r.output
+    r = run("locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "f.csv", "--height-from",
+            "klv_frame_center_h_msl_m", "-o", tmp_path / "l.csv")  # fmt: skip
+    assert r.exit_code == 0 and "consistency: 10 of 10 frame centres" in r.output, r.output
+    located = pd.read_csv(tmp_path / "l.csv")
+    assert located.klv_consistency_m.min() > 5_000 and (located.klv_consistency_pct > 2).all()
+    r = run("footprints", tmp_path / "f.csv", "--sensor", tmp_path / "s.toml", "--height", "0",
+            "-o", tmp_path / "fp.gpkg")  # fmt: skip
+    assert r.exit_code == 0 and "consistency: 10 of 10 frame centres" in r.output, r.output
+    fp = pyogrio.read_dataframe(tmp_path / "fp.gpkg", layer="footprints")
+    assert (fp.klv_consistency_m > 5_000).all()
+    # the encoder's own centre, where it is where its pose points: no word
+    good = tmp_path / "good.klv"
+    good.write_bytes(b"".join(p for p, _ in packets))
+    r = run("klv", good, "--klv-time", "misp", "-o", tmp_path / "g.csv")
+    assert r.exit_code == 0 and "consistency" not in r.output

@@ -143,6 +143,7 @@ def command(**o):
     """
     from boresight.io import write_sensor
     from boresight.pipeline.klv import (
+        EncoderConsistency,
         KlvConversion,
         KlvOptions,
         many_files,
@@ -173,9 +174,13 @@ def command(**o):
         for p in conv.problems:
             click.echo(f"ERROR: {path}: {p}", err=True)
         said = len(conv.problems)
+        check = EncoderConsistency(conv)
         with output_stream(o["output_path"]) as out:
             for k, table in enumerate(conv.tables()):
                 write_rows(table, out, k == 0)
+                check.add(table)
+        if text := check.warning(path):
+            click.echo(f"warning: {text}", err=True)
         for p in conv.problems[
             said:
         ]:  # found while the rows were built (a damaged nested VMTI set)

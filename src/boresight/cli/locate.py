@@ -154,13 +154,20 @@ def command(**o):
 
 def _chunks_reported(results, said: set, tick):
     """Each chunk's row errors printed and its warnings said once per run; yields the chunks."""
-    from boresight.pipeline.locate import EXACT_HEIGHT_WARNING, replaced_warning
+    from boresight.pipeline.locate import (
+        EXACT_HEIGHT_WARNING,
+        consistency_warning,
+        replaced_warning,
+    )
 
     for chunk in results:
         report_row_errors(chunk.errors)
         if chunk.exact_zero and "exact" not in said:  # once per run
             click.echo(f"warning: {EXACT_HEIGHT_WARNING}", err=True)
             said.add("exact")
+        if "consistency" not in said and (text := consistency_warning(chunk.table, "these rows")):
+            click.echo(f"warning: {text}", err=True)  # once per run, with the first chunk's figures
+            said.add("consistency")
         if (
             chunk.replaced and "chunk" not in said
         ):  # the same columns in every chunk: said for the first

@@ -160,6 +160,18 @@ def frame_layers(
             "frames": np.array([int(ok_c.sum())] if ok_c.sum() >= 2 else [], dtype=np.int64)
         },
     }
+    # our frame centre against the encoder's (tags 23/24), as locate and live compare them: fields and a word
+    from boresight.pipeline.locate import consistency_columns, consistency_warning
+
+    cons = consistency_columns(rows.assign(point="centre"), centre)
+    if cons:
+        text_ = consistency_warning(pd.DataFrame(cons), str(frames_path))
+        if text_:
+            import warnings
+
+            from boresight.errors import BoresightWarning
+
+            warnings.warn(text_, BoresightWarning, stacklevel=2)
     ring, all_ok = corner_rings(corners)
     plane_polys = list(shapely.polygons(ring)) if ring.size else []
     layers["footprints"] = {
@@ -174,6 +186,7 @@ def frame_layers(
             "centre_lat_deg": np.where(ok_c, centre.lat_deg, np.nan)[all_ok],
             "centre_lon_deg": np.where(ok_c, centre.lon_deg, np.nan)[all_ok],
             "slant_range_m": np.where(ok_c, centre.slant_range, np.nan)[all_ok],
+            **{k: v[all_ok] for k, v in cons.items()},
         },
     }
     layers["targets"] = (

@@ -290,7 +290,8 @@ class KlvConversion:
             o = self.options
             if o.at == "frames" or (o.targets_path and "frame_index" in o.target_columns):
                 raise InputError(
-                    why + ": frames cannot be aligned with them — `--at packets` gives a row per packet, "
+                    why
+                    + ": frames cannot be aligned with them — `--at packets` gives a row per packet, "
                     "its time from tag 2"
                 )
             warnings.warn(why + ": their rows have no pts_s", BoresightWarning, stacklevel=4)
@@ -383,6 +384,65 @@ class KlvConversion:
         interp.insert(0, "frame_id", [f"F{k:06d}" for k in range(len(interp))])
         interp.insert(1, "frame_index", np.arange(len(interp)))
         return expand_points(interp, self.width_px, self.height_px, o.points)
+
+
+class EncoderConsistency:
+    """The encoder's metadata against itself, as ``boresight klv`` writes it: each packet's image centre located
+    along its own pose and angles (the KLV's sensor, straight rays — what encoders compute) on the encoder's
+    own frame-centre height, compared with the encoder's frame centre (tags 23/24). A pose that does not point
+    at its own frame centre — angles in another convention, a field of view or a height wrong — is said with the
+    figures; ``locate`` then gives the comparison of our centre as columns (``klv_consistency_m``/``_pct``)."""
+
+    def __init__(self, conv: KlvConversion):
+        self.conv, self.sensor, self.m, self.pct = conv, None, [], []
+
+    def add(self, table: pd.DataFrame) -> None:
+        need = ("point", "klv_status", "klv_frame_center_lat_deg", "klv_frame_center_h_msl_m")
+        if not all(c in table.columns for c in need) or table.empty:
+            return
+        rows = table[(table["point"] == "centre") & (table["klv_status"] == "ok")]
+        h_msl = pd.to_numeric(rows["klv_frame_center_h_msl_m"], errors="coerce")
+        rows = rows[h_msl.notna().to_numpy()].reset_index(drop=True)
+        if rows.empty:
+            return
+        if self.sensor is None:
+            try:
+                self.sensor = self.conv.sensor()
+            except InputError:
+                return
+        from boresight.geolocate import locate_msl
+        from boresight.io.frames_csv import frames_from_table
+        from boresight.pipeline.locate import consistency_columns
+
+        frames, errors = frames_from_table(rows, self.sensor, 0)
+        got = locate_msl(self.sensor, frames, rows["klv_frame_center_h_msl_m"].to_numpy(float),
+                         engine="numpy", refraction=None)  # fmt: skip
+        cols = consistency_columns(rows, got)
+        ok = np.isfinite(cols.get("klv_consistency_m", np.array([])))
+        self.m += list(cols["klv_consistency_m"][ok]) if ok.size else []
+        self.pct += list(cols["klv_consistency_pct"][ok]) if ok.size else []
+
+    def warning(self, label: str) -> str | None:
+        from boresight.pipeline.locate import consistency_warning
+
+        if not self.m:
+            return None
+        table = pd.DataFrame({"klv_consistency_m": self.m, "klv_consistency_pct": self.pct})
+        text = consistency_warning(table, label)
+        if text is None:
+            return None
+        return (
+            text.replace(
+                "frame centres in",
+                "packets' own poses (straight rays, their frame-centre height) in",
+            )
+            .replace(
+                " — a sensor file that does not match this camera, a calibration gone stale, or another surface "
+                "than the encoder's",
+                " — the encoder's angles, field of view or heights do not point at its own frame centre",
+            )
+            .replace(" (columns klv_consistency_m, klv_consistency_pct)", "")
+        )
 
 
 def video_frames(path, *, points: str = "centre", at: str = "frames", **options) -> pd.DataFrame:

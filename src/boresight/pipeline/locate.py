@@ -75,6 +75,8 @@ OUTPUT_COLUMNS = (
     "target_h_msl_m",
     "slant_range_m",
     *UNCERTAINTY_COLUMNS,
+    "klv_consistency_m",
+    "klv_consistency_pct",
     "status",
     "refraction",
     "mgrs",
@@ -162,6 +164,8 @@ def columns_read(job: LocateJob) -> frozenset:
     required, optional = frame_fields(job.sensor, True)
     names = {f.name for f in (*required, *optional, H, H_MSL, SIGMA_H)}
     names |= {"klv_status", "klv_problem"}
+    # the consistency with the encoder's frame centre (consistency_columns)
+    names |= {"klv_frame_center_lat_deg", "klv_frame_center_lon_deg", "point"}
     if job.surface.height_column is not None:
         names.add(job.surface.height_column)
     return frozenset(names)
@@ -205,10 +209,62 @@ def locate_columns(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) 
     columns["slant_range_m"] = located.slant_range
     if job.with_uncertainty:
         columns.update(uncertainty_columns(sensor, frames, located, dem, sigma_h))
+    columns.update(consistency_columns(table, located))
     refraction = {"refraction": atm.label if atm is not None else "none"}
     replaced = [name for name in columns if name in table.columns]
     new = computed_columns(columns, located.status, after=refraction)
     return LocatedColumns(new, errors, exact_zero, replaced)
+
+
+#: the consistency of our frame centre with the encoder's, % of the slant range, above which it is said
+CONSISTENCY_WARN_PCT = 2.0
+
+
+def consistency_columns(table, located) -> dict:
+    """``klv_consistency_m``/``klv_consistency_pct`` on the rows of KLV frames' image centre (``point`` =
+    ``centre``): the geodesic from our located centre to the encoder's (tags 23/24), and that over the slant
+    range — what ``live`` monitors, in every batch front-end too (a frame centre 11 566 km from the encoder's is
+    no longer `ok` without a word).  Empty elsewhere; no columns for tables without the KLV frame centre."""
+    names = ("klv_frame_center_lat_deg", "klv_frame_center_lon_deg", "point")
+    if not all(c in table.columns for c in names):
+        return {}
+    n = len(table)
+    d = np.full(n, np.nan)
+    centre = (table["point"].astype(str) == "centre").to_numpy() & (located.status == st.OK)
+    if centre.any():
+        from pyproj import Geod
+
+        k_lat = pd.to_numeric(table["klv_frame_center_lat_deg"], errors="coerce").to_numpy(float)
+        k_lon = pd.to_numeric(table["klv_frame_center_lon_deg"], errors="coerce").to_numpy(float)
+        use = centre & np.isfinite(k_lat) & np.isfinite(k_lon)
+        if use.any():
+            _, _, dist = Geod(ellps="WGS84").inv(
+                located.lon_deg[use], located.lat_deg[use], k_lon[use], k_lat[use]
+            )
+            d[use] = dist
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pct = 100.0 * d / located.slant_range
+    return {"klv_consistency_m": d, "klv_consistency_pct": pct}
+
+
+def consistency_warning(table, label: str) -> str | None:
+    """The figures said when frame centres are farther from the encoder's than CONSISTENCY_WARN_PCT (None
+    otherwise)."""
+    if "klv_consistency_pct" not in table.columns:
+        return None
+    pct = pd.to_numeric(table["klv_consistency_pct"], errors="coerce").to_numpy(float)
+    m = pd.to_numeric(table["klv_consistency_m"], errors="coerce").to_numpy(float)
+    ok = np.isfinite(pct)
+    far = ok & (pct > CONSISTENCY_WARN_PCT)
+    if not far.any():
+        return None
+    return (
+        f"consistency: {int(far.sum())} of {int(ok.sum())} frame centres in {label} are more than "
+        f"{CONSISTENCY_WARN_PCT:g} % of the slant range from the encoder's own (tags 23/24): median "
+        f"{np.median(m[ok]):.0f} m ({np.median(pct[ok]):.1f} %), at most {np.max(m[ok]):.0f} m "
+        f"({np.max(pct[ok]):.1f} %) — a sensor file that does not match this camera, a calibration gone stale, "
+        "or another surface than the encoder's (columns klv_consistency_m, klv_consistency_pct)"
+    )
 
 
 def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) -> LocatedChunk:
