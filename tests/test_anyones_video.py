@@ -486,3 +486,34 @@ def test_batch_commands_compare_with_the_encoders_frame_centre(tmp_path):
     good.write_bytes(b"".join(p for p, _ in packets))
     r = run("klv", good, "--klv-time", "misp", "-o", tmp_path / "g.csv")
     assert r.exit_code == 0 and "consistency" not in r.output
+
+
+def test_default_noise_figures_are_never_presented_as_measured(kit, tmp_path):
+    """Item 10: a sensor file written by `klv --sensor-out` carried noise values nobody chose (attitude 0.008°,
+    gimbal 0.002°, pixel 0.5), and the workbench then showed a CE90 of 1.08 m with no word. Now the file says
+    so (`source = "defaults"` and a comment), `locate --uncertainty` and the workbench say so, and a file
+    whose [noise] is stated stays as it was."""
+    import boresight as bs
+    from boresight.pipeline.surface import surface_from
+    from boresight.view.workbench import Workbench
+
+    out = tmp_path / "vs.toml"
+    assert (
+        run("klv", kit / "flight.ts", "-o", tmp_path / "f.csv", "--sensor-out", out).exit_code == 0
+    )
+    text = out.read_text()
+    assert 'source = "defaults"' in text and "not measured for this camera" in text
+    assert bs.read_sensor(out).noise.source == "defaults"
+    r = run("locate", "--sensor", out, "--frames", tmp_path / "f.csv", "--height", "1500", "--uncertainty",
+            "-o", tmp_path / "l.csv")  # fmt: skip
+    assert r.exit_code == 0 and "[noise] figures are boresight's defaults" in r.output
+    bench = Workbench(kit / "flight.ts", surface_from(height_m=1500.0, height_sigma_m=5.0))
+    assert any("boresight's defaults" in n for n in bench.meta()["notices"])
+    # stated figures: no word, and the file as it was written before
+    stated = kit / "sensor.toml"
+    assert bs.read_sensor(stated).noise.source == "stated" and "source" not in stated.read_text()
+    r = run("locate", "--sensor", stated, "--frames", kit / "frames.csv", "--height", "1500",
+            "--uncertainty", "-o", tmp_path / "m.csv")  # fmt: skip
+    assert r.exit_code == 0 and "defaults" not in r.output
+    bs.write_sensor(bs.read_sensor(stated), tmp_path / "again.toml")
+    assert (tmp_path / "again.toml").read_text() == stated.read_text()

@@ -145,6 +145,10 @@ def write_sample(directory, seed: int = 1) -> dict:
     packets, problems = decode_stream(first)
     assert not problems and packets
     sensor = sensor_for_klv(WIDTH, HEIGHT, packets[0].values["sensor_hfov_deg"])
+    # the sample's camera: its [noise] is the simulated world's own (stated), not a KLV-derived default
+    from dataclasses import replace as _with
+
+    sensor = _with(sensor, noise=_with(sensor.noise, source="stated"))
     poses = packet_poses(packets, geoid, time_scale="misp")
     frames = Frames.from_degrees(
         poses["lat_deg"].to_numpy(float),
