@@ -181,6 +181,20 @@ def check_header(
                 raise InputError(
                     f"{source}: column {col!r}: unit {unit!r} is not known here; expected column {f.name!r}"
                 )
+        # another gimbal's angles, not a misspelling: said as such
+        gimbals = {
+            "alpha_deg": ("roll-pitch", ("az_deg", "el_deg"), "az-el"),
+            "beta_deg": ("roll-pitch", ("az_deg", "el_deg"), "az-el"),
+            "az_deg": ("az-el", ("alpha_deg", "beta_deg"), "roll-pitch"),
+            "el_deg": ("az-el", ("alpha_deg", "beta_deg"), "roll-pitch"),
+        }
+        if f.name in gimbals and all(c in present for c in gimbals[f.name][1]):
+            mine, theirs, kind = gimbals[f.name]
+            raise InputError(
+                f"{source}: the sensor's gimbal is {mine} (columns {f.name!r} …) but these frames carry "
+                f"{kind} angles ({', '.join(theirs)}): give a sensor file of the frames' gimbal (`[gimbal] "
+                f'type = "{kind}"`; `boresight klv --sensor-out` writes one for KLV frames)'
+            )
         close = closest_column(f.name, cols)
         hint = f" (found {close!r}: misspelt?)" if close else ""
         raise InputError(
