@@ -164,7 +164,11 @@ def test_a_height_no_aircraft_flies_is_a_row_status_naming_the_field(tmp_path):
     f = pd.read_csv(tmp_path / "f.csv")
     assert list(f.klv_status) == ["ok", "invalid_input", "ok"]
     # the height above the ellipsoid (N under the aircraft taken off the MSL value), ST 0601's range widened by N
-    assert f.klv_problem[1] == "tag 75 or 15 (h_m) = 999965: expected a number in [-1100, 19200]"
+    # (in EG 0104's own terms: issue 43)
+    assert (
+        f.klv_problem[1]
+        == "EG 0104 Device Altitude (h_m) = 999965: expected a number in [-1100, 19200]"
+    )
 
 
 def test_a_damaged_security_set_costs_that_field_not_the_packet():

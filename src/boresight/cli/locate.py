@@ -165,7 +165,12 @@ def _chunks_reported(results, said: set, tick):
         if chunk.exact_zero and "exact" not in said:  # once per run
             click.echo(f"warning: {EXACT_HEIGHT_WARNING}", err=True)
             said.add("exact")
-        if "consistency" not in said and (text := consistency_warning(chunk.table, "these rows")):
+        table = getattr(chunk, "table", None)  # a part written to a directory holds no table here
+        if (
+            table is not None
+            and "consistency" not in said
+            and (text := consistency_warning(table, "these rows"))
+        ):
             click.echo(f"warning: {text}", err=True)  # once per run, with the first chunk's figures
             said.add("consistency")
         if (

@@ -244,7 +244,9 @@ def consistency_columns(table, located) -> dict:
             d[use] = dist
     with np.errstate(invalid="ignore", divide="ignore"):
         pct = 100.0 * d / located.slant_range
-    return {"klv_consistency_m": d, "klv_consistency_pct": pct}
+    # to the millimetre (and 1e-6 %): a comparison with an encoder's centre means nothing finer, and the last bits
+    # of a distance of millimetres would otherwise differ between runs that agree on every located digit
+    return {"klv_consistency_m": np.round(d, 3), "klv_consistency_pct": np.round(pct, 6)}
 
 
 def consistency_warning(table, label: str) -> str | None:
