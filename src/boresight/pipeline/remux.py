@@ -33,6 +33,8 @@ import numpy as np
 import pandas as pd
 
 from boresight.errors import InputError, OptionError
+from boresight.klv.edit import rewrite_packet
+from boresight.klv.st0601 import TAGS
 
 __all__ = ["PacketRewriter", "RemuxReport", "remux", "output_stream", "REWRITTEN_TAGS"]
 
@@ -248,7 +250,7 @@ class PacketRewriter:
                 at += 1
                 if p.vmti is not None:
                     tags[74] = self._vmti(p.vmti, vmti_locations)
-                pieces += [data[pos : p.offset], _rewrite(data, p, tags)]
+                pieces += [data[pos : p.offset], rewrite_packet(data, p, tags)]
                 pos = p.end
             pieces.append(data[pos:])
             out.append(b"".join(pieces))
@@ -350,23 +352,13 @@ def packet_sensor(packet) -> tuple[float, float]:
     return (math.nan if lat is None else lat, math.nan if lon is None else lon)
 
 
-_NAME_TAG = None
+#: decoder name → ST 0601 tag
+_NAME_TAG = {name: tag for tag, (name, _, _) in TAGS.items()}
 
 
 def packet_tags(packet) -> set[int]:
     """The ST 0601 tags a decoded packet carries values of (by the decoder's names)."""
-    global _NAME_TAG
-    if _NAME_TAG is None:
-        from boresight.klv.st0601 import TAGS
-
-        _NAME_TAG = {name: tag for tag, (name, _, _) in TAGS.items()}
     return {_NAME_TAG[n] for n in packet.values if n in _NAME_TAG}
-
-
-def _rewrite(data: bytes, packet, tags: dict) -> bytes:
-    from boresight.klv.edit import rewrite_packet
-
-    return rewrite_packet(data, packet, tags)
 
 
 def same_file(a, b) -> bool:
