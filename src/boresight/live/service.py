@@ -273,9 +273,8 @@ class LiveService:
             numba.set_num_threads(threads)
             if self.freeze_gc:
                 gc.unfreeze()  # a frozen heap at exit crashed the interpreter's teardown 1 time in 10
-        if (
-            self._log_error is not None
-        ):  # the log's thread failed while the loop was ending: said, not lost
+        # the log's thread failed while the loop was ending: said, not lost
+        if self._log_error is not None:
             raise self._log_error
         return self.stats
 
