@@ -174,8 +174,13 @@ def sensor_constant(sensor: SensorModel, key: str, make):
 
     hit = _KEPT.get(id(sensor))
     if hit is None or hit[0]() is not sensor:
-        if len(_KEPT) >= 64:  # a calibration makes a sensor an iteration: keep the latest only
-            _KEPT.clear()
+        # a calibration makes a sensor an iteration: the dead and the oldest go first
+        if len(_KEPT) >= 64:
+            for k in [k for k, (ref, _) in _KEPT.items() if ref() is None]:
+                del _KEPT[k]
+            while len(_KEPT) >= 64:
+                del _KEPT[next(iter(_KEPT))]
+        _KEPT.pop(id(sensor), None)
         hit = _KEPT[id(sensor)] = (weakref.ref(sensor), {})
     kept = hit[1]
     if key not in kept:
