@@ -450,10 +450,8 @@ def video_frames(path, *, points: str = "centre", at: str = "frames", **options)
     as a frame: a row per video frame (``at="packets"``: per KLV packet), the pose interpolated to it, the
     image centre (``points="all"``: and its corners; ``"vmti"``: the VMTI detections) ready for
     :func:`boresight.locate`-style jobs (:class:`~boresight.pipeline.locate.LocateJob`).  *options*: the
-    other :class:`KlvOptions` (``stream_index``, ``max_gap_s``, ``width_px``, ``klv_time`` …).
-
-    >>> from boresight.pipeline import video_frames  # doctest: +SKIP
-    >>> frames = video_frames("sample/flight.ts")     # doctest: +SKIP
+    other :class:`KlvOptions` (``stream_index``, ``max_gap_s``, ``width_px``, ``klv_time`` …) — e.g.
+    ``boresight.video_frames("sample/flight.ts")``, the sample kit's 246 frames.
     """
     conv = KlvConversion(path, KlvOptions(at=at, points=points, **options))
     tables = list(conv.tables())
