@@ -104,7 +104,8 @@ def test_eg0104_without_the_frame_centre_elevation_is_located(tmp_path):
     assert r.exit_code == 0, r.output
     f = pd.read_csv(tmp_path / "f.csv")
     assert (f.klv_status == "ok").all()
-    assert np.abs(f.az_deg - AZ).max() < 1e-4 and np.abs(f.el_deg - EL).max() < 1e-4
+    # measured 1e-6° and 2.2e-5° (the float32 slant range's 2 mm, and the CSV's digits)
+    assert np.abs(f.az_deg - AZ).max() < 1e-5 and np.abs(f.el_deg - EL).max() < 5e-5
     r = run("locate", "--sensor", tmp_path / "s.toml", "--frames", tmp_path / "f.csv", "--height", "800",
             "--refraction", "none", "-o", tmp_path / "l.csv")  # fmt: skip
     assert r.exit_code == 0, r.output
@@ -112,7 +113,9 @@ def test_eg0104_without_the_frame_centre_elevation_is_located(tmp_path):
     assert (located.status == "ok").all()
     d = np.hypot(located.target_lat_deg - f.klv_frame_center_lat_deg,
                  (located.target_lon_deg - f.klv_frame_center_lon_deg) * np.cos(np.radians(34.0)))  # fmt: skip
-    assert d.max() * 111e3 < 0.5  # the encoder's own frame centre again, at its own height (800 m)
+    assert (
+        d.max() * 111e3 < 0.2
+    )  # the encoder's own frame centre again, at its own height: 0.10 m measured
     none = _legacy(tmp_path, drop=("frame_center_elev_m_msl", "slant_range_m"))
     r = run("klv", none, "-o", tmp_path / "n.csv")
     n = pd.read_csv(tmp_path / "n.csv")
@@ -299,12 +302,13 @@ def test_looks_that_do_not_meet_are_refused_with_their_miss(tmp_path):
     assert t.status["MIXED"] == "looks_disagree" and np.isnan(t.target_h_m["MIXED"])
     # near the aircraft, where the two rays pass close (the whitening's position noise lets any pixel residual
     # through there): the pixel residual against the angular noise says they do not meet
-    assert t.residual_rms_px["MIXED"] > 100 and t.chi2_dof["MIXED"] == 1
+    assert t.residual_rms_px["MIXED"] > 1000 and t.chi2_dof["MIXED"] == 1  # measured 1839 px
     good = t.drop("MIXED")
     assert (good.status == "ok").all() and (good.chi2_dof == 21).all()
-    assert (
-        good.miss_m.max() < 20
-    )  # the rays of one target meet within their noise (12 looks at 50 km)
+    # one target's looks meet within their noise (12 looks at 50 km): measured miss_m ≤ 9.5 m, RMS ≤ 22.6 px —
+    # the angular noise is 20.4 px at this focal length (133 333 px); looks_disagree starts at 3.72 × that
+    assert good.miss_m.max() < 12.0 and good.residual_rms_px.max() < 30.0
+    assert (good.chi2 / good.chi2_dof).max() < 3.0  # measured 2.05
 
 
 def _without_pts(video: Path) -> Path:

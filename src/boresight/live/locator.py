@@ -427,7 +427,6 @@ class PacketLocator:
         #: the latest chunks of poses (:func:`~boresight.klv.frames.pose_columns`), to place standalone VMTI sets
         self._recent: deque = deque(maxlen=RECENT_POSES)
         self.vmti_count = 0
-        self._geod = None
         self.families: set[str] = set()
         self._read: frozenset | None = None
         self._said_exact = False
@@ -660,31 +659,21 @@ class PacketLocator:
         return out
 
     def _monitor(self, packet: LocatedPacket) -> None:
-        """Our frame centre against the KLV's (tags 23–25), in metres and % of the slant range."""
+        """Our frame centre against the KLV's (tags 23–25), in metres and % of the slant range: the
+        ``klv_consistency_*`` columns every locating gives (:func:`~boresight.pipeline.locate.consistency_columns`),
+        read here for the status line and the warning."""
         t = packet.columns
-        if "point" not in t or "status" not in t:
+        if "point" not in t or "status" not in t or "klv_consistency_m" not in t:
             return
         point, status = np.asarray(t["point"], object), np.asarray(t["status"], object)
         at = np.flatnonzero((point == "centre") & (status == "ok"))
         if at.size == 0:
             return
         i = int(at[-1])
-        if "klv_frame_center_lat_deg" not in t or "klv_frame_center_lon_deg" not in t:
+        d = float(t["klv_consistency_m"][i])
+        if not math.isfinite(d):
             return
-        try:
-            lat = float(t["klv_frame_center_lat_deg"][i])
-            lon = float(t["klv_frame_center_lon_deg"][i])
-        except (TypeError, ValueError):
-            return
-        if not (math.isfinite(lat) and math.isfinite(lon)):
-            return
-        if self._geod is None:
-            from pyproj import Geod
-
-            self._geod = Geod(ellps="WGS84")
-        ours = [float(t[c][i]) for c in ("target_lon_deg", "target_lat_deg", "slant_range_m")]
-        _, _, d = self._geod.inv(ours[0], ours[1], lon, lat)
-        pct = 100.0 * d / ours[2]
+        pct = float(t["klv_consistency_pct"][i])
         c = self.consistency
         packet.consistency_m, packet.consistency_pct = d, pct
         c.last_m, c.last_pct, c.worst_pct = d, pct, max(c.worst_pct, pct)

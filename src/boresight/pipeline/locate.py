@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
+import functools
 import os
 from pathlib import Path
 from typing import NamedTuple
@@ -220,6 +221,14 @@ def locate_columns(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) 
 CONSISTENCY_WARN_PCT = 2.0
 
 
+@functools.lru_cache(maxsize=1)
+def _geod():
+    """WGS-84 geodesics (made once: a live packet calls for one)."""
+    from pyproj import Geod
+
+    return Geod(ellps="WGS84")
+
+
 def consistency_columns(table, located) -> dict:
     """``klv_consistency_m``/``klv_consistency_pct`` on the rows of KLV frames' image centre (``point`` =
     ``centre``): the geodesic from our located centre to the encoder's (tags 23/24), and that over the slant
@@ -232,13 +241,11 @@ def consistency_columns(table, located) -> dict:
     d = np.full(n, np.nan)
     centre = (table["point"].astype(str) == "centre").to_numpy() & (located.status == st.OK)
     if centre.any():
-        from pyproj import Geod
-
         k_lat = pd.to_numeric(table["klv_frame_center_lat_deg"], errors="coerce").to_numpy(float)
         k_lon = pd.to_numeric(table["klv_frame_center_lon_deg"], errors="coerce").to_numpy(float)
         use = centre & np.isfinite(k_lat) & np.isfinite(k_lon)
         if use.any():
-            _, _, dist = Geod(ellps="WGS84").inv(
+            _, _, dist = _geod().inv(
                 located.lon_deg[use], located.lat_deg[use], k_lon[use], k_lat[use]
             )
             d[use] = dist
