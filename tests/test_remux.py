@@ -558,3 +558,30 @@ def test_restream_refuses_what_it_cannot_send_to():
     assert restream_target("udp://127.0.0.1:5000")[0] == "udp://127.0.0.1:5000?pkt_size=1316"
     with pytest.raises(OptionError, match="expected udp:"):
         restream_target("rtsp://127.0.0.1/x")
+
+
+def test_packets_across_the_antimeridian():
+    """A platform at 179.98° E looking east: the frame centre falls at about −179.97°. The full corners are
+    plain longitudes in ±180°, and each offset is taken across ±180° (the corner = the centre + its offset,
+    modulo 360°, within half a bit of each)."""
+    from boresight.klv.frames import sensor_for_klv
+    from boresight.pipeline.remux import PacketRewriter
+    from boresight.pipeline.surface import surface_from
+
+    packets, _ = synthetic_flight(5, heading0=90.0, turn_deg_s=0.0, sensor_lon_deg=179.98,
+                                  sensor_rel_az_deg=0.0)  # fmt: skip
+    rw = PacketRewriter(sensor_for_klv(640, 480, 5.0), surface_from(height_m=0.0), "none",
+                        width_px=640, height_px=480)  # fmt: skip
+    out = rw.rewrite([d for d, _ in packets])
+    assert rw.report.rewritten == 5
+    for d in out:
+        v = decode_stream(d)[0][0].values
+        assert -180.0 < v["frame_center_lon_deg"] < -179.9  # across the line
+        for c in range(1, 5):
+            full = v[f"corner{c}_lon_deg"]
+            assert -180.0 <= full <= 180.0
+            assert abs(v[f"corner{c}_dlon_deg"]) < 0.075
+            back = (
+                v["frame_center_lon_deg"] + v[f"corner{c}_dlon_deg"] - full + 180.0
+            ) % 360.0 - 180.0
+            assert abs(back) <= LAT_LSB + OFFSET_LSB

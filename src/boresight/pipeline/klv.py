@@ -395,8 +395,16 @@ class EncoderConsistency:
 
     def __init__(self, conv: KlvConversion):
         self.conv, self.sensor, self.m, self.pct = conv, None, [], []
+        self.failed: str | None = None
 
     def add(self, table: pd.DataFrame) -> None:
+        """Compare one table's image-centre rows; a check that cannot run on them is left out, never the rows."""
+        try:
+            self._add(table)
+        except (InputError, ValueError, ArithmeticError) as exc:
+            self.failed = str(exc)
+
+    def _add(self, table: pd.DataFrame) -> None:
         need = ("point", "klv_status", "klv_frame_center_lat_deg", "klv_frame_center_h_msl_m")
         if not all(c in table.columns for c in need) or table.empty:
             return
