@@ -43,18 +43,33 @@ def _with_vector(sensor: SensorModel, names, x):
     return sensor.with_values(**values)
 
 
-def noise_whitening(sensor: SensorModel, d_meas: np.ndarray):
+def noise_whitening(sensor: SensorModel, d_meas: np.ndarray, weights=None, d_ground=None):
     """Cholesky factors (l11, l21, l22) of each observation's 2 × 2 pixel covariance.
 
     Σ_k = σ_px²·I + J_m diag(σ_meas²) J_mᵀ with σ_meas = (attitude yaw/pitch/roll, gimbal ×2,
     position N/E/D) from the sensor's ``[noise]`` table (docs/model.md §8).
+
+    With per-row *weights* (:class:`~boresight.calibrate.observations.ObservationWeights`): a row's own
+    ``sigma_px`` replaces ``[noise].pixel_px``; its GCP's σ (east, north, up) adds ``J_g diag(σ²) J_gᵀ``
+    through *d_ground* (K, 2, 3), ∂(u, v)/∂(e, n, u) in px/m; and the pose noise of a row in a group of n
+    rows sharing one pose is counted n times (docs/register.md, "Weights").
     """
     nz = sensor.noise
     sig = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
     jm = d_meas * sig[None, None, :]
     cov = jm @ np.swapaxes(jm, -1, -2)
-    cov[:, 0, 0] += nz.pixel_px**2
-    cov[:, 1, 1] += nz.pixel_px**2
+    pixel = np.full(cov.shape[0], nz.pixel_px**2)
+    if weights is not None:
+        cov *= np.asarray(weights.group_size, dtype=float)[:, None, None]
+        own = np.isfinite(weights.sigma_px)
+        pixel[own] = weights.sigma_px[own] ** 2
+        if d_ground is not None:
+            s_h = np.nan_to_num(weights.gcp_sigma_horizontal_m)
+            s_v = np.nan_to_num(weights.gcp_sigma_vertical_m)
+            jg = d_ground * np.stack([s_h, s_h, s_v], axis=1)[:, None, :]
+            cov += jg @ np.swapaxes(jg, -1, -2)
+    cov[:, 0, 0] += pixel
+    cov[:, 1, 1] += pixel
     floor = 1e-12
     l11 = np.sqrt(np.maximum(cov[:, 0, 0], floor))
     l21 = cov[:, 1, 0] / l11
@@ -153,7 +168,9 @@ def estimate_nonlinear(
             f"observation rows {rows}: the GCP is behind the camera with the start values; "
             "check the GCP coordinates and the frame's angles"
         )
-    whitening = noise_whitening(sensor, jac0.d_meas)
+    whitening = noise_whitening(
+        sensor, jac0.d_meas, obs.weights, ground_jacobian(sensor, obs, free)
+    )
     cache = {}
 
     moving = "time_offset" in free
@@ -224,6 +241,39 @@ def estimate_nonlinear(
         iterations=int(res.nfev),
         rows=obs.rows,
     )
+
+
+def ground_jacobian(sensor: SensorModel, obs: Observations, free) -> np.ndarray | None:
+    """∂(u, v)/∂(east, north, up) of each GCP, px/m (K, 2, 3), by central differences over ±1 m; None where
+    no row states a ground σ."""
+    w = obs.weights
+    if w is None or not (
+        np.any(np.nan_to_num(w.gcp_sigma_horizontal_m) > 0)
+        or np.any(np.nan_to_num(w.gcp_sigma_vertical_m) > 0)
+    ):
+        return None
+    from boresight.geodesy.ellipsoid import E2, A
+
+    lat, lon, h = obs.gcp_lat, obs.gcp_lon, obs.gcp_h
+    w_ = np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
+    m_radius = A * (1.0 - E2) / w_**3 + h
+    n_cos = (A / w_ + h) * np.cos(lat)
+    steps = (
+        (0.0, 1.0 / n_cos, 0.0),
+        (1.0 / m_radius, 0.0, 0.0),
+        (0.0, 0.0, 1.0),
+    )  # 1 m east, north, up
+    out = np.empty((obs.n, 2, 3))
+    for j, (dlat, dlon, dh) in enumerate(steps):
+        uv = []
+        for sgn in (1.0, -1.0):
+            p = projection_jacobian(
+                sensor, obs.frames, lat + sgn * dlat, lon + sgn * dlon, h + sgn * dh, free,
+                measurements=False, engine="numba",
+            )  # fmt: skip
+            uv.append(np.stack([p.u, p.v], axis=1))
+        out[:, :, j] = 0.5 * (uv[0] - uv[1])
+    return out
 
 
 #: the start value of ``time_offset`` is the best of a scan this far either side of the sensor file's value, s

@@ -9,7 +9,34 @@ import numpy as np
 from boresight.errors import InputError
 from boresight.sensor import Frames
 
-__all__ = ["Observations"]
+__all__ = ["Observations", "ObservationWeights"]
+
+
+@dataclass(frozen=True)
+class ObservationWeights:
+    """Per-row σ of GCP observations (arrays of shape (K,); NaN = not given for that row).
+
+    Attributes
+    ----------
+    sigma_px : ndarray
+        The pixel measurement's own 1σ per axis (px), in place of the sensor's ``[noise].pixel_px``.
+    gcp_sigma_horizontal_m, gcp_sigma_vertical_m : ndarray
+        1σ of the GCP's position: per horizontal axis, and vertical (m); mapped into the image through
+        the projection's Jacobian and added to the row's covariance.
+    group_size : ndarray of int
+        How many rows share this row's pose (``pose_group``): their attitude, gimbal and position noise is one
+        draw, so each row's share of it is weighted as if it were n times larger (the group's mean then
+        carries that noise once, not 1/n of it).  1 for a row of its own.
+    """
+
+    sigma_px: np.ndarray
+    gcp_sigma_horizontal_m: np.ndarray
+    gcp_sigma_vertical_m: np.ndarray
+    group_size: np.ndarray
+
+    def take(self, index) -> ObservationWeights:
+        return ObservationWeights(*(np.asarray(a)[index] for a in (
+            self.sigma_px, self.gcp_sigma_horizontal_m, self.gcp_sigma_vertical_m, self.group_size)))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -34,6 +61,9 @@ class Observations:
         estimate ``time_offset``.
     max_gap_s : float
         Largest trajectory sample spacing a pose is interpolated across.
+    weights : ObservationWeights or None
+        Per-row σ (a match's pixel σ, the GCP's ground σ, rows sharing one pose): registration's
+        pseudo-GCPs carry them (docs/register.md); None: every row is weighted by the sensor's ``[noise]``.
     """
 
     frames: Frames
@@ -45,6 +75,7 @@ class Observations:
     times: np.ndarray | None = None
     trajectory: object | None = None
     max_gap_s: float = 1.0
+    weights: ObservationWeights | None = None
 
     def __post_init__(self):
         k = len(self.frames)
@@ -103,6 +134,7 @@ class Observations:
             None if self.times is None else np.asarray(self.times)[index],
             self.trajectory,
             self.max_gap_s,
+            None if self.weights is None else self.weights.take(index),
         )
 
     def at_time_offset(self, time_offset_s: float):

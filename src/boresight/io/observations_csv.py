@@ -25,6 +25,11 @@ GCP_LAT = Field("gcp_lat_deg", -90, 90)
 GCP_LON = Field("gcp_lon_deg", -180, 360)
 GCP_H = Field("gcp_h_m", -12_000, 10_000_000)
 GCP_H_MSL = Field("gcp_h_msl_m", -12_000, 10_000_000)
+#: registration's per-row σ (docs/register.md), optional
+SIGMA_PX = Field("sigma_px", 0, 1_000)
+GCP_SIGMA_H = Field("gcp_sigma_horizontal_m", 0, 100_000)
+GCP_SIGMA_V = Field("gcp_sigma_vertical_m", 0, 100_000)
+WEIGHT_COLUMNS = ("sigma_px", "gcp_sigma_horizontal_m", "gcp_sigma_vertical_m", "pose_group")
 
 
 def read_observations_csv(
@@ -72,6 +77,7 @@ def read_observations_csv(
     frames, errors = frames_from_table(table, sensor, 1, geoid=geoid, extra_errors=pre)
     gcp = [numeric_column(table, f, 1, errors) for f in (GCP_LAT, GCP_LON)]
     gcp.append(height_column(table, GCP_H, GCP_H_MSL, gcp[0], gcp[1], 1, errors, geoid))
+    weights = _weights(table, errors)
     errors.sort(key=lambda e: e.row)
     bad = np.zeros(len(table), dtype=bool)
     for e in errors:
@@ -90,5 +96,31 @@ def read_observations_csv(
         None if times is None else times[keep],
         None if poses is None else poses.trajectory,
         1.0 if poses is None else poses.max_gap_s,
+        None if weights is None else _group_sizes(weights, keep),
     )
     return obs, errors, table
+
+
+def _weights(table, errors):
+    """The per-row σ columns (any of :data:`WEIGHT_COLUMNS`), or None where the file has none."""
+    if not any(c in table.columns for c in WEIGHT_COLUMNS):
+        return None
+    cols = []
+    for f in (SIGMA_PX, GCP_SIGMA_H, GCP_SIGMA_V):
+        cols.append(numeric_column(table, f, 1, errors, required=False))
+    group = table["pose_group"].astype(str).to_numpy() if "pose_group" in table.columns else None
+    return cols, group
+
+
+def _group_sizes(weights, keep):
+    from boresight.calibrate.observations import ObservationWeights
+
+    (s_px, s_h, s_v), group = weights
+    if group is None:
+        size = np.ones(keep.size, dtype=int)
+    else:
+        g = group[keep]
+        named = ~np.isin(g, ("", "nan", "None"))
+        _, inverse, counts = np.unique(g, return_inverse=True, return_counts=True)
+        size = np.where(named, counts[inverse], 1)
+    return ObservationWeights(s_px[keep], s_h[keep], s_v[keep], size)
