@@ -35,6 +35,8 @@ COMMANDS = {
     "live": "live",
     "view": "view",
     "remux": "remux",
+    "render": "render",
+    "register": "register",
 }
 
 #: each subcommand's first help paragraph, for the listing of `boresight --help` without importing the
@@ -57,6 +59,8 @@ SUMMARIES = {
     "live": "Locate a live STANAG 4609 stream as it arrives and send the points to TAK.",
     "view": "Open the analyst's workbench: scrub the video, click a pixel, see the point and its error on the map.",
     "remux": "Write VIDEO_PATH again with its ST 0601 geolocation recomputed by this sensor on this surface.",
+    "render": "Render each frame's view of a reference orthoimage draped over a DEM, through the full sensor model.",
+    "register": "Register frames against a reference orthoimage and DEM: pseudo-GCPs for `calibrate`, without GCPs.",
 }
 
 

@@ -110,6 +110,7 @@ def register_frames(
     """
     import pandas as pd
 
+    options = options or MatchOptions()
     obs_parts, report, views, matches = [], [], [], []
     h_sigma = reference.ce90_m / CE90_PER_SIGMA
     v_sigma = float(getattr(dem, "sigma_h", 0.0))
@@ -134,6 +135,17 @@ def register_frames(
         if fm.refused is None:
             sig = match_sigma(fm)
             pu, pv = fm.pred_u_px, fm.pred_v_px
+            gcp = (view.lat[pv, pu], view.lon[pv, pu], view.h[pv, pu])
+            chi2 = frame_chi2(sensor, frame, fm, gcp, sig, h_sigma, v_sigma)
+            row["chi2_dof"] = round(chi2, 4)
+            if chi2 > options.max_chi2:
+                fm.refuse(
+                    "chi2_high",
+                    f"the matches scatter about one homography {chi2:.3g}× more than their σ predict "
+                    f"(reduced χ² > {options.max_chi2:g})",
+                )
+                row.update(status="chi2_high", reason=fm.reason, n_observations=0)
+        if fm.refused is None:
             part = (
                 {}
                 if table is None
@@ -166,6 +178,39 @@ def register_frames(
         else pd.DataFrame(columns=OBSERVATION_COLUMNS)
     )
     return Registration(obs, pd.DataFrame(report, columns=list(REPORT_COLUMNS)), views, matches)
+
+
+def frame_chi2(sensor, frame, fm: FrameMatch, gcp, sigma_px, h_sigma, v_sigma) -> float:
+    """The reduced χ² of one frame's tile matches about the least-squares homography of them, each whitened
+    by its pixel σ and its ground σ mapped into the image (the projection's Jacobian).  Near 1 where the σ
+    are honest; far above where the matches disagree with each other."""
+    import cv2
+
+    from boresight.calibrate.nonlinear import ground_jacobian
+    from boresight.calibrate.observations import Observations, ObservationWeights
+
+    n = fm.n
+    if n <= 4:
+        return float("inf")
+    pred = np.stack([fm.pred_u_px, fm.pred_v_px], axis=1).astype(np.float64)
+    meas = np.stack([fm.u_px, fm.v_px], axis=1)
+    h, _ = cv2.findHomography(pred, meas, 0)
+    if h is None:
+        return float("inf")
+    r = meas - cv2.perspectiveTransform(pred.reshape(-1, 1, 2), h).reshape(-1, 2)
+    f = frame.take(np.zeros(n, dtype=int)).with_pixels(meas[:, 0], meas[:, 1])
+    w = ObservationWeights(
+        sigma_px, np.full(n, h_sigma), np.full(n, v_sigma), np.ones(n, dtype=int)
+    )
+    obs = Observations(f, *gcp, weights=w)
+    jg = ground_jacobian(sensor, obs, ["boresight"])
+    cov = np.zeros((n, 2, 2))
+    cov[:, 0, 0] = cov[:, 1, 1] = sigma_px**2
+    if jg is not None:
+        s = jg * np.array([h_sigma, h_sigma, v_sigma])[None, None, :]
+        cov += s @ np.swapaxes(s, -1, -2)
+    white = np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov), r)
+    return float(np.sum(white) / (2 * n - 8))
 
 
 def match_sigma(fm: FrameMatch) -> np.ndarray:

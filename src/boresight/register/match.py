@@ -64,6 +64,9 @@ class MatchOptions:
     min_agree : float
         Fewer than this share of the matched tiles agree with the homography (within ``outlier_px``), or fewer
         than this share of the gated feature matches are inliers: refused (``matches_disagree``).
+    max_chi2 : float
+        A frame whose matches scatter about one homography more than this reduced χ² (whitened by their pixel
+        and ground σ) is refused (``chi2_high``).
     outlier_px : float
         A tile is an outlier where its offset from the homography (after the median) exceeds 5 robust σ of
         all tiles' offsets, and this (px) at least.
@@ -82,6 +85,7 @@ class MatchOptions:
     min_spread: float = 0.25
     min_agree: float = 0.5
     outlier_px: float = 2.0
+    max_chi2: float = 4.0
 
 
 @dataclass

@@ -22,6 +22,11 @@ __all__ = [
     "scene_camera",
     "frame_at",
     "shaded",
+    "LOOKS",
+    "frame_look",
+    "reference_of",
+    "flight",
+    "write_scene",
 ]
 
 #: where the Landsat crop's centre is put on the DTED tile n00_e006 (São Tomé: 82–1360 m of relief around)
@@ -213,3 +218,92 @@ def shaded(reference, dem, sun_az_deg: float, sun_el_deg: float, ambient: float 
         reference.data[0] * factor, reference.transform, reference.crs, reference.band_names,
         reference.ce90_m, f"{reference.name} under sun {sun_az_deg:g}°/{sun_el_deg:g}°",
     )  # fmt: skip
+
+
+#: the three looks of the registration tests: (azimuth from the target to the platform, the line of sight's
+#: azimuth relative to the platform's heading), deg — side-looking, forward and aft oblique
+LOOKS = ((0.0, 90.0), (120.0, 45.0), (240.0, 135.0))
+#: the reference orthoimage's sun (the frames are lit by the Landsat scene's own, 61.97°/49.76°)
+REFERENCE_SUN = (75.0, 52.0)
+FRAME_SUN = (62.0, 50.0)
+AMBIENT = 0.5
+
+
+def frame_look(seed: int):
+    """How the test frames look: the scene's sun, haze (60 km), blur (0.8 px), noise (1 DN), seeded."""
+    from boresight.register.render import Look
+
+    return Look(
+        FRAME_SUN[0], FRAME_SUN[1], AMBIENT, haze_km=60.0, blur_px=0.8, noise=1.0, seed=seed
+    )
+
+
+def reference_of(scene: RegistrationScene, band: int = 3):
+    """The reference orthoimage of *band*: the crop lit by :data:`REFERENCE_SUN` over the true DEM."""
+    return shaded(scene.albedo[band], scene.dem_true, *REFERENCE_SUN, ambient=AMBIENT)
+
+
+def flight(scene: RegistrationScene, sensor, times_s, offset_s: float = 0.0, speed_mps: float = 200.0,
+           slant_km: float = 45.0, height_m: float = 10_500.0, azimuth_deg: float = 300.0):  # fmt: skip
+    """A straight, level pass abeam of the scene's centre, side-looking: (frames as recorded — the pose of the
+    POS at each image time, the gimbal angles that point the nominal *sensor* at the centre — and the frames
+    as they were: the pose at each time + *offset_s*, the same gimbal angles), and the trajectory sampler
+    ``pose(t) → Frames``."""
+    from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
+    from boresight.sensor import Frames
+    from boresight.simulate.oblique import point_gimbal
+
+    f0, _ = frame_at(scene, sensor, azimuth_deg, slant_km, height_m)
+    lat0, lon0, h0, yaw0 = float(f0.lat[0]), float(f0.lon[0]), float(f0.h[0]), float(f0.yaw[0])
+    p0 = np.asarray(geodetic2ecef(lat0, lon0, h0)).reshape(3)
+    heading = ecef_from_ned(lat0, lon0) @ np.array([math.cos(yaw0), math.sin(yaw0), 0.0])
+
+    def pose(t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        p = p0[None, :] + speed_mps * t[:, None] * heading[None, :]
+        la, lo, hh = ecef2geodetic(p)
+        hh = np.full_like(hh, h0)  # level: the height held, not the tangent line's climb
+        return la, lo, hh, np.full(t.size, yaw0)
+
+    times_s = np.asarray(times_s, dtype=float)
+    la, lo, hh, yaw = pose(times_s)
+    zero = np.zeros(times_s.size)
+    target = np.asarray(geodetic2ecef(scene.target_lat, scene.target_lon, scene.target_h)).reshape(
+        1, 3
+    )
+    g = point_gimbal(sensor, la, lo, hh, yaw, zero, zero, np.repeat(target, times_s.size, axis=0))
+    cu, cv = sensor.camera.centre_px
+    recorded = Frames(
+        la, lo, hh, yaw, zero, zero, g, np.full(times_s.size, cu), np.full(times_s.size, cv)
+    )
+    la2, lo2, hh2, yaw2 = pose(times_s + offset_s)
+    actual = Frames(la2, lo2, hh2, yaw2, zero, zero, g, recorded.u, recorded.v)
+    return recorded, actual, pose
+
+
+def write_scene(scene: RegistrationScene, directory, bands=(3, 4)) -> dict:
+    """The scene's rasters as files a user would have: ``reference_b<N>.tif`` (the lit crop, UTM 32N),
+    ``albedo_b<N>.tif``, ``dem_true.tif`` and ``dem_reference.tif`` (ellipsoidal heights, geographic).
+    Returns {name: path}."""
+    import rasterio
+
+    from boresight.terrain.dem import write_dem_geotiff
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for b in bands:
+        for kind, ref in (("reference", reference_of(scene, b)), ("albedo", scene.albedo[b])):
+            path = d / f"{kind}_b{b}.tif"
+            with rasterio.open(path, "w", driver="GTiff", width=ref.data.shape[2], height=ref.data.shape[1],
+                               count=1, dtype="float32", crs=ref.crs, transform=ref.transform,
+                               nodata=float("nan")) as dst:  # fmt: skip
+                dst.write(ref.data[:1])
+                dst.set_band_description(1, ref.band_names[0])
+            out[f"{kind}_b{b}"] = path
+    for kind, dem in (("dem_true", scene.dem_true), ("dem_reference", scene.dem_reference)):
+        path = d / f"{kind}.tif"
+        write_dem_geotiff(path, dem.h, math.degrees(dem.lat0), math.degrees(dem.lon0), math.degrees(dem.dlat),
+                          math.degrees(dem.dlon), tags={"VERTICAL_DATUM": "ellipsoid"})  # fmt: skip
+        out[kind] = path
+    return out
