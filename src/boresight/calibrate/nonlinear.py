@@ -51,8 +51,8 @@ def noise_whitening(sensor: SensorModel, d_meas: np.ndarray, weights=None, d_gro
 
     With per-row *weights* (:class:`~boresight.calibrate.observations.ObservationWeights`): a row's own
     ``sigma_px`` replaces ``[noise].pixel_px``; its GCP's σ (east, north, up) adds ``J_g diag(σ²) J_gᵀ``
-    through *d_ground* (K, 2, 3), ∂(u, v)/∂(e, n, u) in px/m; and the pose noise of a row in a group of n
-    rows sharing one pose is counted n times (docs/register.md, "Weights").
+    through *d_ground* (K, 2, 3), ∂(u, v)/∂(e, n, u) in px/m.  Rows that share one pose are whitened each on
+    its own here; their shared pose noise enters the estimate's covariance (:func:`shared_pose_covariance`).
     """
     nz = sensor.noise
     sig = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
@@ -60,7 +60,6 @@ def noise_whitening(sensor: SensorModel, d_meas: np.ndarray, weights=None, d_gro
     cov = jm @ np.swapaxes(jm, -1, -2)
     pixel = np.full(cov.shape[0], nz.pixel_px**2)
     if weights is not None:
-        cov *= np.asarray(weights.group_size, dtype=float)[:, None, None]
         own = np.isfinite(weights.sigma_px)
         pixel[own] = weights.sigma_px[own] ** 2
         if d_ground is not None:
@@ -224,6 +223,7 @@ def estimate_nonlinear(
     final = evaluate(res.x)
     resid_px = u_obs - np.stack([final.u, final.v], axis=1)
     fit = summarize_fit(res.jac, resid_w, resid_px, len(names))
+    fit = shared_pose_covariance(fit, res.jac, sensor, obs, jac0.d_meas, whitening)
     warnings = diagnose(sensor, obs, names, fit)
     if not res.success:
         warnings.append(f"the solver stopped without converging: {res.message}")
@@ -241,6 +241,42 @@ def estimate_nonlinear(
         iterations=int(res.nfev),
         rows=obs.rows,
     )
+
+
+def shared_pose_covariance(fit, jac_w, sensor: SensorModel, obs: Observations, d_meas, whitening):
+    """*fit* with the covariance of the estimate when rows share one pose (``pose_group``).
+
+    The estimate whitens each row on its own (its pixel, ground and pose noise as if independent); rows of one
+    frame share one draw of the pose noise (attitude, gimbal, position: S = diag(σ_meas²)), so their errors
+    correlate: Σ_kl = J_m,k S J_m,lᵀ for k ≠ l in a group.  The covariance of that estimate is the sandwich
+    ``C (AᵀA + Σ_g M_g M_gᵀ − Σ_k N_k N_kᵀ) C`` with A the whitened Jacobian, C = (AᵀA)⁻¹,
+    N_k = A_kᵀ L_k⁻¹ J_m,k S^½ and M_g = Σ_{k∈g} N_k.  Unchanged without groups or pose noise."""
+    w = obs.weights
+    if w is None or not np.any(w.group_size > 1):
+        return fit
+    nz = sensor.noise
+    sig = np.array(list(nz.attitude_rad) + list(nz.gimbal_rad) + list(nz.position_m), dtype=float)
+    if not np.any(sig > 0) or not np.all(np.isfinite(fit.sigma)):
+        return fit
+    from dataclasses import replace as _replace
+
+    p = jac_w.shape[1]
+    a = jac_w.reshape(-1, 2, p)  # (K, 2, P): row k's whitened Jacobian
+    e = whiten(d_meas * sig[None, None, :], *whitening)  # (K, 2, 8): L_k⁻¹ J_m,k S^½
+    n = np.einsum("kip,kiq->kpq", a, e)  # (K, P, 8)
+    middle = np.einsum("kpq,krq->pr", n, n) * -1.0
+    groups = np.asarray(w.group)
+    for g in np.unique(groups[groups >= 0]):
+        m = n[groups == g].sum(axis=0)
+        middle += m @ m.T
+    own = groups < 0
+    middle += np.einsum("kpq,krq->pr", n[own], n[own])
+    c = fit.covariance
+    cov = c + c @ middle @ c
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = np.nan_to_num(cov / np.outer(sigma, sigma))
+    return _replace(fit, covariance=cov, sigma=sigma, correlation=corr)
 
 
 def ground_jacobian(sensor: SensorModel, obs: Observations, free) -> np.ndarray | None:

@@ -23,20 +23,27 @@ class ObservationWeights:
     gcp_sigma_horizontal_m, gcp_sigma_vertical_m : ndarray
         1σ of the GCP's position: per horizontal axis, and vertical (m); mapped into the image through
         the projection's Jacobian and added to the row's covariance.
-    group_size : ndarray of int
-        How many rows share this row's pose (``pose_group``): their attitude, gimbal and position noise is one
-        draw, so each row's share of it is weighted as if it were n times larger (the group's mean then
-        carries that noise once, not 1/n of it).  1 for a row of its own.
+    group : ndarray of int
+        Rows with the same group number ≥ 0 share one pose (``pose_group``: one frame's pseudo-GCPs): their
+        attitude, gimbal and position noise is one draw, which the estimate's covariance carries
+        (:func:`boresight.calibrate.nonlinear.shared_pose_covariance`); −1: a row of its own.
     """
 
     sigma_px: np.ndarray
     gcp_sigma_horizontal_m: np.ndarray
     gcp_sigma_vertical_m: np.ndarray
-    group_size: np.ndarray
+    group: np.ndarray
+
+    @property
+    def group_size(self) -> np.ndarray:
+        """How many rows share each row's pose (1 for a row of its own)."""
+        g = np.asarray(self.group)
+        _, inverse, counts = np.unique(g, return_inverse=True, return_counts=True)
+        return np.where(g >= 0, counts[inverse], 1)
 
     def take(self, index) -> ObservationWeights:
         return ObservationWeights(*(np.asarray(a)[index] for a in (
-            self.sigma_px, self.gcp_sigma_horizontal_m, self.gcp_sigma_vertical_m, self.group_size)))  # fmt: skip
+            self.sigma_px, self.gcp_sigma_horizontal_m, self.gcp_sigma_vertical_m, self.group)))  # fmt: skip
 
 
 @dataclass(frozen=True)

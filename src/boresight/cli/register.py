@@ -155,6 +155,7 @@ def _write_predicted(directory, names, reg, fs, image_band):
     import numpy as np
 
     from boresight.pipeline.register import gray
+    from boresight.register import bin_image
     from boresight.register.match import to_8bit
 
     out = Path(directory)
@@ -162,11 +163,14 @@ def _write_predicted(directory, names, reg, fs, image_band):
     for k, (view, fm) in enumerate(zip(reg.views, reg.matches)):
         p8 = to_8bit(view.image, view.ground)
         cv2.imwrite(str(out / f"{names[k]}_predicted.png"), p8)
-        a = gray(fs.image(k), image_band)
+        a = bin_image(gray(fs.image(k), image_band), view.step)  # the matching's resolution
         a8 = to_8bit(a, np.isfinite(a))
+        c = (view.step - 1) / 2.0
         pair = cv2.cvtColor(np.hstack([p8, a8]), cv2.COLOR_GRAY2BGR)
         w = p8.shape[1]
-        for pu, pv, u, v in zip(fm.pred_u_px, fm.pred_v_px, fm.u_px, fm.v_px):
+        for pu, pv, u, v in zip(
+            fm.pred_u_px, fm.pred_v_px, (fm.u_px - c) / view.step, (fm.v_px - c) / view.step
+        ):
             cv2.line(pair, (int(pu), int(pv)), (int(round(u)) + w, int(round(v))), (0, 200, 255), 1)
             cv2.circle(pair, (int(pu), int(pv)), 3, (0, 255, 0), 1)
             cv2.circle(pair, (int(round(u)) + w, int(round(v))), 3, (0, 255, 0), 1)

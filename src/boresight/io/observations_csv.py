@@ -113,14 +113,15 @@ def _weights(table, errors):
 
 
 def _group_sizes(weights, keep):
+    """The :class:`~boresight.calibrate.observations.ObservationWeights` of the rows kept (``pose_group``
+    labels → group numbers; an empty label: a row of its own)."""
     from boresight.calibrate.observations import ObservationWeights
 
-    (s_px, s_h, s_v), group = weights
-    if group is None:
-        size = np.ones(keep.size, dtype=int)
-    else:
-        g = group[keep]
+    (s_px, s_h, s_v), labels = weights
+    group = np.full(keep.size, -1, dtype=np.int64)
+    if labels is not None:
+        g = labels[keep]
         named = ~np.isin(g, ("", "nan", "None"))
-        _, inverse, counts = np.unique(g, return_inverse=True, return_counts=True)
-        size = np.where(named, counts[inverse], 1)
-    return ObservationWeights(s_px[keep], s_h[keep], s_v[keep], size)
+        _, inverse = np.unique(g, return_inverse=True)
+        group = np.where(named, inverse, -1)
+    return ObservationWeights(s_px[keep], s_h[keep], s_v[keep], group)

@@ -78,11 +78,31 @@ def register_frame(sensor, frame, image, reference, dem, band=0, refraction="sta
                    options: MatchOptions | None = None) -> tuple[View, FrameMatch]:  # fmt: skip
     """One frame: its predicted view through *sensor* and the frame's matches to it."""
     options = options or MatchOptions()
-    view = render(sensor, frame, reference, dem, band=band, refraction=refraction)
     image = np.asarray(image, dtype=np.float64)
     if image.ndim == 3:  # (bands, rows, cols): the mean of the bands
         image = image.mean(axis=0)
-    return view, match_frame(image, view, options)
+    step = working_step(sensor.camera.width_px, options.work_px)
+    view = render(sensor, frame, reference, dem, band=band, refraction=refraction, step=step)
+    fm = match_frame(bin_image(image, step), view, options)
+    if step > 1:  # back to the camera's pixels
+        fm.u_px, fm.v_px = view.full_px(fm.u_px, fm.v_px)
+        fm.sigma_px = fm.sigma_px * step
+        fm.residual_px = fm.residual_px * step
+        fm.shift_px = (fm.shift_px[0] * step, fm.shift_px[1] * step)
+    return view, fm
+
+
+def working_step(width_px: int, work_px: int) -> int:
+    """The binning factor that brings a frame's width to at most *work_px* (1 for frames that narrow)."""
+    return max(1, int(np.ceil(width_px / work_px)))
+
+
+def bin_image(image: np.ndarray, step: int) -> np.ndarray:
+    """The mean of each *step* × *step* block (the frame at the predicted view's binned resolution)."""
+    if step == 1:
+        return image
+    r, c = image.shape[0] // step, image.shape[1] // step
+    return image[: r * step, : c * step].reshape(r, step, c, step).mean(axis=(1, 3))
 
 
 def register_frames(
@@ -134,8 +154,9 @@ def register_frames(
         )  # fmt: skip
         if fm.refused is None:
             sig = match_sigma(fm)
-            pu, pv = fm.pred_u_px, fm.pred_v_px
+            pu, pv = fm.pred_u_px, fm.pred_v_px  # the binned view's pixels
             gcp = (view.lat[pv, pu], view.lon[pv, pu], view.h[pv, pu])
+            fu, fv = view.full_px(pu, pv)
             chi2 = frame_chi2(sensor, frame, fm, gcp, sig, h_sigma, v_sigma)
             row["chi2_dof"] = round(chi2, 4)
             if chi2 > options.max_chi2:
@@ -160,7 +181,7 @@ def register_frames(
                 gcp_h_m=np.round(view.h[pv, pu], 4),
                 gcp_id=[f"f{k}-t{j}" for j in range(fm.n)], pose_group=np.full(fm.n, k),
                 sigma_px=np.round(sig, 4), gcp_sigma_horizontal_m=np.full(fm.n, round(h_sigma, 4)),
-                gcp_sigma_vertical_m=np.full(fm.n, round(v_sigma, 4)), pred_u_px=pu, pred_v_px=pv,
+                gcp_sigma_vertical_m=np.full(fm.n, round(v_sigma, 4)), pred_u_px=fu, pred_v_px=fv,
                 match_score=np.round(fm.response, 4), slant_range_m=np.round(view.slant_range[pv, pu], 2),
             )  # fmt: skip
             if table is None:
@@ -181,7 +202,7 @@ def register_frames(
 
 
 def frame_chi2(sensor, frame, fm: FrameMatch, gcp, sigma_px, h_sigma, v_sigma) -> float:
-    """The reduced χ² of one frame's tile matches about the least-squares homography of them, each whitened
+    """The reduced χ² of one frame's tile matches (camera pixels) about the least-squares homography of them, each whitened
     by its pixel σ and its ground σ mapped into the image (the projection's Jacobian).  Near 1 where the σ
     are honest; far above where the matches disagree with each other."""
     import cv2
@@ -192,7 +213,9 @@ def frame_chi2(sensor, frame, fm: FrameMatch, gcp, sigma_px, h_sigma, v_sigma) -
     n = fm.n
     if n <= 4:
         return float("inf")
-    pred = np.stack([fm.pred_u_px, fm.pred_v_px], axis=1).astype(np.float64)
+    pred = np.stack([fm.pred_u_px, fm.pred_v_px], axis=1).astype(
+        np.float64
+    )  # (a homography either way)
     meas = np.stack([fm.u_px, fm.v_px], axis=1)
     h, _ = cv2.findHomography(pred, meas, 0)
     if h is None:

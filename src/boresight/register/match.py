@@ -62,8 +62,15 @@ class MatchOptions:
     min_spread : float
         The matched tiles' convex hull covers less than this share of the frame: refused (``poor_spread``).
     min_agree : float
-        Fewer than this share of the matched tiles agree with the homography (within ``outlier_px``), or fewer
-        than this share of the gated feature matches are inliers: refused (``matches_disagree``).
+        Fewer than this share of the matched tiles agree with the homography (``outlier_px``): refused
+        (``matches_disagree``).
+    min_inlier_share : float
+        Fewer than this share of the feature and coarse-tile matches are inliers of the homography: refused
+        (``matches_disagree``; a DEM's parallax alone leaves 40–70 % of them within ``ransac_px``).
+    work_px : int
+        Frames wider than this are matched binned by the smallest integer factor that brings them to it (the
+        predicted view rendered at the binned resolution): a reference's texture is coarse at these
+        ranges, and the render's cost goes with its pixels.
     max_chi2 : float
         A frame whose matches scatter about one homography more than this reduced χ² (whitened by their pixel
         and ground σ) is refused (``chi2_high``).
@@ -84,8 +91,10 @@ class MatchOptions:
     min_tiles: int = 15
     min_spread: float = 0.25
     min_agree: float = 0.5
+    min_inlier_share: float = 0.35
     outlier_px: float = 2.0
     max_chi2: float = 4.0
+    work_px: int = 800
 
 
 @dataclass
@@ -210,10 +219,11 @@ def match_frame(frame_image, view, options: MatchOptions = MatchOptions()) -> Fr
             "too_few_matches",
             f"{fm.n_inliers} matches agree on one homography (< {o.min_features})",
         )
-    if fm.n_inliers < o.min_agree * fm.n_gated:
+    if fm.n_inliers < o.min_inlier_share * fm.n_gated:
         return fm.refuse(
             "matches_disagree",
-            f"only {fm.n_inliers} of {fm.n_gated} matches agree on one homography (< {o.min_agree:.0%})",
+            f"only {fm.n_inliers} of {fm.n_gated} matches agree on one homography "
+            f"(< {o.min_inlier_share:.0%})",
         )
     return _tiles(frame_image, a8, view, h, fm, o)
 
@@ -424,3 +434,31 @@ def _spread(u, v, cols, rows) -> float:
         return 0.0
     hull = cv2.convexHull(np.stack([u, v], axis=1).astype(np.float32))
     return float(cv2.contourArea(hull)) / float(cols * rows)
+
+
+def match_direct(frame_image, ortho_image, options: MatchOptions = MatchOptions()):
+    """The frame matched straight to the (nadir) orthoimage, without a predicted view: SIFT, the ratio test,
+    a MAGSAC++ homography.  Returns (matches after the ratio test, homography inliers, homography or None).
+
+    What registration does *not* do, kept to show why: at 75–85° off nadir the view's tilt (1/cos θ = 3.9–11)
+    is beyond what SIFT's descriptors tolerate (≈ 2), so the matches are few and mostly wrong
+    (tests/test_register.py::test_direct_matching_against_the_ortho_fails)."""
+    cv2 = cv2_or_fail()
+    a = np.asarray(frame_image, dtype=np.float64)
+    r = np.asarray(ortho_image, dtype=np.float64)
+    a8, r8 = to_8bit(a, np.isfinite(a)), to_8bit(r, np.isfinite(r))
+    sift = cv2.SIFT_create(nfeatures=4000)
+    kp_r, des_r = sift.detectAndCompute(r8, np.isfinite(r).astype(np.uint8) * 255)
+    kp_a, des_a = sift.detectAndCompute(a8, None)
+    if des_r is None or des_a is None or len(kp_r) < 2 or len(kp_a) < 2:
+        return 0, 0, None
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(des_r, des_a, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < options.ratio * m[1].distance]
+    if len(good) < 4:
+        return len(good), 0, None
+    pr = np.float32([kp_r[m.queryIdx].pt for m in good])
+    pa = np.float32([kp_a[m.trainIdx].pt for m in good])
+    h, inl = cv2.findHomography(
+        pr, pa, cv2.USAC_MAGSAC, options.ransac_px, maxIters=10000, confidence=0.9999
+    )
+    return len(good), (0 if inl is None else int(inl.sum())), h

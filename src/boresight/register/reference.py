@@ -78,7 +78,7 @@ class Reference:
         """(col, row) of geodetic points (rad) in pixel-centre coordinates (0, 0 = the first pixel's centre)."""
         x, y = self._to_map.transform(np.degrees(lon), np.degrees(lat))
         inv = ~self.transform
-        col, row = inv * (np.asarray(x), np.asarray(y))
+        col, row = inv @ (np.asarray(x), np.asarray(y))
         return np.asarray(col) - 0.5, np.asarray(row) - 0.5
 
     def sample(self, lat, lon, band: int = 0) -> np.ndarray:
@@ -95,14 +95,12 @@ class Reference:
                 lat.ravel()[ok.ravel()], np.asarray(lon, dtype=float).ravel()[ok.ravel()]
             )
             r, c = self.data.shape[1:]
-            inside = (row >= 0) & (row <= r - 1) & (col >= 0) & (col <= c - 1)
+            eps = 1e-6  # a pixel centre of the outer row, through PROJ and back, may land a hair outside
+            inside = (row >= -eps) & (row <= r - 1 + eps) & (col >= -eps) & (col <= c - 1 + eps)
             vals = np.full(row.shape, np.nan, dtype=np.float32)
+            rc = [np.clip(row[inside], 0, r - 1), np.clip(col[inside], 0, c - 1)]
             vals[inside] = map_coordinates(
-                self.data[band],
-                [row[inside], col[inside]],
-                order=1,
-                mode="nearest",
-                prefilter=False,
+                self.data[band], rc, order=1, mode="nearest", prefilter=False
             )
             out[ok.ravel()] = vals
         return out.reshape(shape)

@@ -93,14 +93,30 @@ class View:
     slant_range: np.ndarray
     status: np.ndarray
     ground: np.ndarray
+    step: int = 1
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.image.shape
 
+    def full_px(self, u, v):
+        """The camera's own pixel coordinates of this view's pixels (a view rendered every *step* pixels:
+        its pixel (j, i) is the centre of the camera's step × step block)."""
+        c = (self.step - 1) / 2.0
+        return self.step * np.asarray(u, dtype=float) + c, self.step * np.asarray(
+            v, dtype=float
+        ) + c
+
 
 def render(
-    sensor, frame, reference, dem, band: int = 0, look: Look = Look(), refraction=REFRACTION
+    sensor,
+    frame,
+    reference,
+    dem,
+    band: int = 0,
+    look: Look = Look(),
+    refraction=REFRACTION,
+    step: int = 1,
 ) -> View:
     """The view of one frame: *reference* band *band* (0-based) draped over *dem*, seen through *sensor*.
 
@@ -115,6 +131,8 @@ def render(
     look : Look
         Shading, haze, blur, noise.
     refraction : "standard", Atmosphere or None
+    step : int
+        Render one pixel in *step* × *step*: at the centre of each block (a binned camera; ``View.full_px``).
 
     Returns
     -------
@@ -126,8 +144,11 @@ def render(
     if len(frame) != 1:
         raise InputError(f"render: one frame at a time, got {len(frame)} rows")
     cam = sensor.camera
-    rows, cols = cam.height_px, cam.width_px
+    if not (isinstance(step, int | np.integer) and step >= 1):
+        raise InputError(f"step {step!r}: expected an integer ≥ 1")
+    rows, cols = cam.height_px // step, cam.width_px // step
     v, u = np.mgrid[0:rows, 0:cols].astype(float)
+    u, v = step * u + (step - 1) / 2.0, step * v + (step - 1) / 2.0
     f = frame.take(np.zeros(u.size, dtype=int)).with_pixels(u.ravel(), v.ravel())
     loc = locate(sensor, f, dem=dem, refraction=refraction)
     lat, lon, h, rng = (a.reshape(rows, cols) for a in (loc.lat, loc.lon, loc.h, loc.slant_range))
@@ -150,7 +171,7 @@ def render(
         image = gaussian_filter(image, look.blur_px, mode="nearest")
     if look.noise > 0:
         image = image + np.random.default_rng(look.seed).normal(0.0, look.noise, image.shape)
-    return View(image.astype(np.float32), lat, lon, h, rng, status, ground)
+    return View(image.astype(np.float32), lat, lon, h, rng, status, ground, step)
 
 
 def _shade(dem, lat, lon, look: Look) -> np.ndarray:

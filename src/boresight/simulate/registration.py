@@ -121,7 +121,7 @@ def registration_scene(
             rows, cols = data.shape
             px = src.transform.a
         xc, yc = to_utm.transform(CENTRE_DEG[1], CENTRE_DEG[0])
-        transform = Affine.translation(xc - cols * px / 2, yc + rows * px / 2) * Affine.scale(
+        transform = Affine.translation(xc - cols * px / 2, yc + rows * px / 2) @ Affine.scale(
             px, -px
         )
         albedo[b] = reference_from_array(
@@ -130,7 +130,7 @@ def registration_scene(
     # the crop's footprint decides the reference DEM's stated σ_h: its RMS error where the frames look
     a = albedo[bands[0]]
     rr, cc = np.mgrid[0 : a.data.shape[1], 0 : a.data.shape[2]]
-    x, y = a.transform * (cc.ravel() + 0.5, rr.ravel() + 0.5)
+    x, y = a.transform @ (cc.ravel() + 0.5, rr.ravel() + 0.5)
     lon_d, lat_d = Transformer.from_crs("EPSG:32632", "EPSG:4326", always_xy=True).transform(x, y)
     probe_true, _ = true.height(np.radians(lat_d), np.radians(lon_d))
     ref0 = DEM(h_ref, lat0, lon0, tile.dlat, tile.dlon, "egm96", "reference", 0.0)
@@ -210,7 +210,7 @@ def shaded(reference, dem, sun_az_deg: float, sun_el_deg: float, ambient: float 
 
     rows, cols = reference.data.shape[1:]
     rr, cc = np.mgrid[0:rows, 0:cols]
-    x, y = reference.transform * (cc.ravel() + 0.5, rr.ravel() + 0.5)
+    x, y = reference.transform @ (cc.ravel() + 0.5, rr.ravel() + 0.5)
     lon, lat = Transformer.from_crs(reference.crs, "EPSG:4326", always_xy=True).transform(x, y)
     look = Look(sun_az_deg=sun_az_deg, sun_el_deg=sun_el_deg, ambient=ambient)
     factor = _shade(dem, np.radians(lat), np.radians(lon), look).reshape(rows, cols)
@@ -244,7 +244,7 @@ def reference_of(scene: RegistrationScene, band: int = 3):
 
 
 def flight(scene: RegistrationScene, sensor, times_s, offset_s: float = 0.0, speed_mps: float = 200.0,
-           slant_km: float = 45.0, height_m: float = 10_500.0, azimuth_deg: float = 300.0):  # fmt: skip
+           slant_km: float = 45.0, height_m: float = 10_500.0, azimuth_deg: float = 120.0):  # fmt: skip
     """A straight, level pass abeam of the scene's centre, side-looking: (frames as recorded — the pose of the
     POS at each image time, the gimbal angles that point the nominal *sensor* at the centre — and the frames
     as they were: the pose at each time + *offset_s*, the same gimbal angles), and the trajectory sampler
