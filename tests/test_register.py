@@ -492,3 +492,43 @@ def test_register_refuses_a_dem_without_a_stated_sigma(tmp_path):
     assert r.exit_code == 2, r.output
     assert "refused (too_few_matches)" in r.output and "no frame registered" in r.output
     assert not (tmp_path / "obs.csv").exists()
+
+
+def test_sample_kit_ground_video_registers_through_its_klv(tmp_path):
+    """`sample --ground` → `register --video ground.ts` (each frame posed by its own KLV) → `calibrate`: the
+    sample's true boresight error (0.02, −0.015, 0.01)° from the video alone.  Measured (all 50 frames): every
+    frame registered, errors (0.0021, −0.0008, −0.0006)° with σ (0.0057, 0.021, 0.0052)° — σ dominated by the
+    sensor file's 0.008° of attitude noise a frame, which one heading cannot average away; every other frame
+    here (25): asserted within 3σ.  `--frames-at` picks frames by their video index."""
+    import json
+
+    from click.testing import CliRunner
+
+    from boresight.cli import main
+    from boresight.simulate.sample import TRUE_BORESIGHT_DEG as SAMPLE_TRUE
+    from boresight.simulate.sample import write_sample
+
+    files = write_sample(tmp_path, ground=True)
+    assert files["ground.ts"].exists() and files["reference.tif"].exists()
+    d = str(tmp_path)
+    common = ["--sensor", f"{d}/sensor.toml", "--video", f"{d}/ground.ts", "--reference", f"{d}/reference.tif",
+              "--dem", f"{d}/dem.tif", "--dem-datum", "egm96", "--dem-sigma-m", "0", "--reference-ce90-m", "0",
+              "--tile-px", "32", "--step-px", "24"]  # fmt: skip
+    run = CliRunner().invoke
+    r = run(main, ["register", *common, "--frames-at", "0,25,49", "-o", f"{d}/three.csv"])
+    assert r.exit_code == 0, r.output
+    three = pd.read_csv(tmp_path / "three.csv")
+    assert sorted(three["frame_index"].unique()) == [0, 25, 49]
+    r = run(
+        main,
+        ["register", *common, "--every", "2", "--report", f"{d}/rep.csv", "-o", f"{d}/obs.csv"],
+    )
+    assert r.exit_code == 0, r.output
+    rep = pd.read_csv(tmp_path / "rep.csv")
+    assert len(rep) == 25 and (rep["status"] == "registered").all()
+    r = run(main, ["calibrate", "--sensor", f"{d}/sensor.toml", "--gcps", f"{d}/obs.csv", "--free", "boresight",
+                   "--json", "-o", f"{d}/cal.toml"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output[r.output.index("{") :])
+    err = np.array(out["estimate"]) - np.array(SAMPLE_TRUE)
+    assert np.all(np.abs(err) <= 3 * np.array(out["sigma"])), (err, out["sigma"])

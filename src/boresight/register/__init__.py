@@ -153,11 +153,12 @@ def register_frames(
             chi2_dof=np.nan,
         )  # fmt: skip
         if fm.refused is None:
-            sig = match_sigma(fm)
             pu, pv = fm.pred_u_px, fm.pred_v_px  # the binned view's pixels
             gcp = (view.lat[pv, pu], view.lon[pv, pu], view.h[pv, pu])
             fu, fv = view.full_px(pu, pv)
-            chi2 = frame_chi2(sensor, frame, fm, gcp, sig, h_sigma, v_sigma)
+            ground_cov = ground_cov_px(sensor, frame, fm, gcp, h_sigma, v_sigma)
+            sig = match_sigma(fm, ground_cov)
+            chi2 = frame_chi2(fm, sig, ground_cov)
             row["chi2_dof"] = round(chi2, 4)
             if chi2 > options.max_chi2:
                 fm.refuse(
@@ -201,54 +202,66 @@ def register_frames(
     return Registration(obs, pd.DataFrame(report, columns=list(REPORT_COLUMNS)), views, matches)
 
 
-def frame_chi2(sensor, frame, fm: FrameMatch, gcp, sigma_px, h_sigma, v_sigma) -> float:
-    """The reduced χ² of one frame's tile matches (camera pixels) about the least-squares homography of them, each whitened
-    by its pixel σ and its ground σ mapped into the image (the projection's Jacobian).  Near 1 where the σ
-    are honest; far above where the matches disagree with each other."""
-    import cv2
-
+def ground_cov_px(sensor, frame, fm: FrameMatch, gcp, h_sigma, v_sigma) -> np.ndarray:
+    """Each tile's ground σ (east, north: *h_sigma*; up: *v_sigma*) mapped into the frame: (n, 2, 2), px²."""
     from boresight.calibrate.nonlinear import ground_jacobian
     from boresight.calibrate.observations import Observations, ObservationWeights
 
     n = fm.n
+    cov = np.zeros((n, 2, 2))
+    f = frame.take(np.zeros(n, dtype=int)).with_pixels(fm.u_px, fm.v_px)
+    w = ObservationWeights(
+        np.full(n, np.nan), np.full(n, h_sigma), np.full(n, v_sigma), np.full(n, -1)
+    )
+    jg = ground_jacobian(sensor, Observations(f, *gcp, weights=w), ["boresight"])
+    if jg is not None:
+        s = jg * np.array([h_sigma, h_sigma, v_sigma])[None, None, :]
+        cov += s @ np.swapaxes(s, -1, -2)
+    return cov
+
+
+def frame_chi2(fm: FrameMatch, sigma_px, ground_cov) -> float:
+    """The reduced χ² of one frame's tile matches (camera pixels) about the least-squares homography of them,
+    each whitened by its pixel σ and its ground covariance in the image (:func:`ground_cov_px`).  Near 1 where
+    the σ are honest; far above where the matches disagree with each other."""
+    import cv2
+
+    n = fm.n
     if n <= 4:
         return float("inf")
-    pred = np.stack([fm.pred_u_px, fm.pred_v_px], axis=1).astype(
-        np.float64
-    )  # (a homography either way)
+    pred = np.stack([fm.pred_u_px, fm.pred_v_px], axis=1).astype(np.float64)
     meas = np.stack([fm.u_px, fm.v_px], axis=1)
     h, _ = cv2.findHomography(pred, meas, 0)
     if h is None:
         return float("inf")
     r = meas - cv2.perspectiveTransform(pred.reshape(-1, 1, 2), h).reshape(-1, 2)
-    f = frame.take(np.zeros(n, dtype=int)).with_pixels(meas[:, 0], meas[:, 1])
-    w = ObservationWeights(
-        sigma_px, np.full(n, h_sigma), np.full(n, v_sigma), np.ones(n, dtype=int)
-    )
-    obs = Observations(f, *gcp, weights=w)
-    jg = ground_jacobian(sensor, obs, ["boresight"])
-    cov = np.zeros((n, 2, 2))
-    cov[:, 0, 0] = cov[:, 1, 1] = sigma_px**2
-    if jg is not None:
-        s = jg * np.array([h_sigma, h_sigma, v_sigma])[None, None, :]
-        cov += s @ np.swapaxes(s, -1, -2)
+    cov = ground_cov.copy()
+    cov[:, 0, 0] += sigma_px**2
+    cov[:, 1, 1] += sigma_px**2
     white = np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov), r)
     return float(np.sum(white) / (2 * n - 8))
 
 
-def match_sigma(fm: FrameMatch) -> np.ndarray:
+def match_sigma(fm: FrameMatch, ground_cov) -> np.ndarray:
     """Each tile's pixel σ: its Cramér–Rao bound (noise) and the frame's match scatter, in quadrature.
 
-    The scatter is measured on the tiles' offsets from the homography, across the direction in which they
-    spread most: that direction is the DEM's parallax (the image of the local vertical), which the ground σ
-    already carries; what scatters across it is the matching's own error (texture that a wrong DEM warps
-    within a tile, the aperture problem of straight edges) — 1.4826 × its median absolute deviation."""
+    The scatter is measured on the tiles' offsets from the homography, along and across the direction in which
+    they spread most, as 1.4826 × their median absolute deviations.  The direction of most spread is the
+    DEM's parallax (the image of the local vertical), which the ground σ already carries: along it, what the
+    ground covariance predicts (its mean over the tiles) is taken off; across it, what scatters is the
+    matching's own error (texture that a wrong DEM warps within a tile, the aperture problem of straight
+    edges).  The larger of the two is the frame's match scatter, on both axes."""
     d = fm.residual_px - np.median(fm.residual_px, axis=0)
     if d.shape[0] < 3:
         return fm.sigma_px
-    w, vec = np.linalg.eigh(np.cov(d.T))
-    across = d @ vec[:, 0]  # the direction of least spread
-    scatter = 1.4826 * float(np.median(np.abs(across - np.median(across))))
+    _, vec = np.linalg.eigh(np.cov(d.T))
+    spread = []
+    for j in (0, 1):
+        x = d @ vec[:, j]
+        spread.append(1.4826 * float(np.median(np.abs(x - np.median(x)))))
+    along_dem = float(np.mean(np.einsum("i,nij,j->n", vec[:, 1], ground_cov, vec[:, 1])))
+    along = np.sqrt(max(spread[1] ** 2 - along_dem, 0.0))
+    scatter = max(spread[0], along)
     return np.sqrt(fm.sigma_px**2 + scatter**2)
 
 

@@ -14,6 +14,13 @@ One scene: a 20 km fractal DEM (30 m posts, MSL heights on EGM96) north of a 10 
 | ``points.csv`` | the frame centres on the DEM, to ``project`` back into the frames |
 | ``pos.csv`` | the platform trajectory at 10 Hz (a POS file for ``--trajectory``) |
 | ``gcps.csv`` | GCP observations: 6 surveyed points on the terrain imaged from 36 stills on two orbits (15 and 5 km) by the *true* camera, whose boresight is off by (0.02°, −0.015°, 0.01°) from ``sensor.toml`` (0.3 px noise) — ``calibrate --free boresight`` recovers it |
+
+With ``ground=True`` (``boresight sample DIR --ground``) also:
+
+| file | what |
+|---|---|
+| ``reference.tif`` | a reference orthoimage: the real Landsat 5 TM band 3 crop shipped in the package (public domain, USGS), georeferenced onto this terrain (UTM 49N, mirrored to cover it; not where it was taken) |
+| ``ground.ts`` | a video that looks like ground: one 320 × 180 frame per KLV packet (H.264, 5 fps, the same packets), each rendered from ``reference.tif`` over ``dem.tif`` through the *true* camera, lit by another sun (135°/40°), hazy (60 km), blurred and noisy — ``register --video ground.ts`` + ``calibrate`` recover the boresight from it |
 """
 
 from __future__ import annotations
@@ -123,8 +130,14 @@ def _packets(dem, geoid, with_centre=None, targets=None):
     return out
 
 
-def write_sample(directory, seed: int = 1) -> dict:
-    """Write the sample kit into *directory* (created); returns {file name: path}.  Deterministic for a seed."""
+#: the ground video's look: the frames' sun (the reference carries the Landsat scene's own), haze, blur, noise
+GROUND_SUN, GROUND_HAZE_KM, GROUND_BLUR_PX, GROUND_NOISE = (135.0, 40.0), 60.0, 0.7, 2.0
+
+
+def write_sample(directory, seed: int = 1, ground: bool = False) -> dict:
+    """Write the sample kit into *directory* (created); returns {file name: path}.  Deterministic for a seed.
+
+    *ground*: also the reference orthoimage and the rendered video (``reference.tif``, ``ground.ts``)."""
     from boresight.defaults import atmosphere
     from boresight.geodesy.geoid import egm96
     from boresight.geolocate import locate, project
@@ -232,7 +245,98 @@ def write_sample(directory, seed: int = 1) -> dict:
     )
     pos.to_csv(d / "pos.csv", index=False)
     _gcps(d, sensor, poses, frames, centre, dem, atm, seed)
-    return {name: d / name for name in SAMPLE_FILES}
+    out = {name: d / name for name in SAMPLE_FILES}
+    if ground:
+        out.update(_ground(d, sensor, frames, dem, atm, stream, seed))
+    return out
+
+
+def sample_reference(dem):
+    """The Landsat crop shipped in the package, georeferenced onto the sample's terrain: its centre at the
+    turret's mid-flight aim point, mirrored on every side to cover the whole DEM (UTM zone 49N, 30 m)."""
+    from importlib.resources import files
+
+    from affine import Affine
+    from pyproj import Transformer
+    import rasterio
+
+    from boresight.register.reference import reference_from_array
+
+    with rasterio.open(files("boresight") / "data" / "landsat5_tm_b3.tif") as src:
+        data = src.read(1).astype(np.float32)
+    # a linear stretch of the DN (mostly forest: 13–34 between the 1st and 99th percentiles) to 8 bits
+    lo, hi = np.percentile(data, [1, 99])
+    data = np.clip(20.0 + (data - lo) * (215.0 / (hi - lo)), 0, 255).round()
+    rows, cols = data.shape
+    big = np.pad(data, ((rows, rows), (cols, cols)), mode="symmetric")
+    _, _, _, aim_lat, aim_lon = _poses(np.array([DURATION_S / 2]))
+    xc, yc = Transformer.from_crs("EPSG:4326", "EPSG:32649", always_xy=True).transform(
+        aim_lon[0], aim_lat[0]
+    )
+    px = 30.0
+    transform = Affine.translation(
+        xc - big.shape[1] * px / 2, yc + big.shape[0] * px / 2
+    ) @ Affine.scale(px, -px)
+    return reference_from_array(big, transform, "EPSG:32649", ["B3"], 0.0, "Landsat 5 TM B3 (USGS)")
+
+
+def _ground(d: Path, sensor, frames, dem, atm, stream, seed) -> dict:
+    """reference.tif and ground.ts (see the module's docstring)."""
+    import rasterio
+
+    from boresight.io.atomic import atomic_path
+    from boresight.register.render import Look, render
+
+    ref = sample_reference(dem)
+    with atomic_path(d / "reference.tif") as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", width=ref.data.shape[2], height=ref.data.shape[1],
+                           count=1, dtype="uint8", crs=ref.crs, transform=ref.transform,
+                           compress="deflate") as dst:  # fmt: skip
+            dst.write(ref.data[:1].astype(np.uint8))
+            dst.set_band_description(1, "B3")
+    true = sensor.with_values_deg(boresight=list(TRUE_BORESIGHT_DEG))
+    images = []
+    for k in range(len(frames)):
+        look = Look(GROUND_SUN[0], GROUND_SUN[1], 0.5, GROUND_HAZE_KM, None, GROUND_BLUR_PX, GROUND_NOISE,
+                    seed * 1000 + k)  # fmt: skip
+        img = render(true, frames.take([k]), ref, dem, look=look, refraction=atm).image
+        images.append(
+            np.clip(np.rint(img * 2.0), 0, 255).astype(np.uint8)
+        )  # DN 11–92 → the 8-bit range
+    _write_ground_ts(d / "ground.ts", stream, images)
+    return {"reference.tif": d / "reference.tif", "ground.ts": d / "ground.ts"}
+
+
+def _write_ground_ts(path: Path, stream, images) -> None:
+    """An MPEG-TS: the rendered frames as H.264 at 5 fps, each at its KLV packet's time, and the packets."""
+    from fractions import Fraction
+
+    import av
+
+    from boresight.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        container = av.open(str(tmp), "w", format="mpegts")
+        vs = container.add_stream("libx264", rate=Fraction(int(RATE_HZ), 1))
+        vs.width, vs.height, vs.pix_fmt = WIDTH, HEIGHT, "yuv420p"
+        vs.options = {"crf": "12", "preset": "veryfast", "g": "10", "bf": "0"}
+        ds = container.add_data_stream(codec_name="klv")
+        tb = Fraction(1, 90000)
+        for (tk, packet), img in zip(stream, images):
+            pts = int(round(float(tk) * 90000))
+            frame = av.VideoFrame.from_ndarray(
+                np.repeat(img[:, :, None], 3, axis=2), format="rgb24"
+            )
+            frame.pts, frame.time_base = pts, tb
+            for pkt in vs.encode(frame):
+                container.mux(pkt)
+            pkt = av.Packet(packet)
+            pkt.stream, pkt.time_base = ds, tb
+            pkt.pts = pkt.dts = pts
+            container.mux(pkt)
+        for pkt in vs.encode():
+            container.mux(pkt)
+        container.close()
 
 
 def _gcps(d: Path, sensor, poses, frames, centre, dem, atm, seed):
