@@ -512,8 +512,7 @@ def test_sample_kit_ground_video_registers_through_its_klv(tmp_path):
     assert files["ground.ts"].exists() and files["reference.tif"].exists()
     d = str(tmp_path)
     common = ["--sensor", f"{d}/sensor.toml", "--video", f"{d}/ground.ts", "--reference", f"{d}/reference.tif",
-              "--dem", f"{d}/dem.tif", "--dem-datum", "egm96", "--dem-sigma-m", "0", "--reference-ce90-m", "0",
-              "--tile-px", "32", "--step-px", "24"]  # fmt: skip
+              "--dem", f"{d}/dem.tif", "--dem-datum", "egm96", "--dem-sigma-m", "0", "--reference-ce90-m", "0"]  # fmt: skip
     run = CliRunner().invoke
     r = run(main, ["register", *common, "--frames-at", "0,25,49", "-o", f"{d}/three.csv"])
     assert r.exit_code == 0, r.output

@@ -787,3 +787,60 @@ def test_a_frame_across_the_antimeridian(sample, tmp_path):
     assert (
         -180 <= csv["target_lon_deg"][0] <= 180 and csv["target_lon_deg"][0] == p["target_lon_deg"]
     )
+
+
+@pytest.mark.slow
+def test_register_this_frame_in_the_browser(browser, tmp_path):
+    """`view --reference` on the sample kit's ground video: "register this frame" gives the pseudo-GCPs that
+    `boresight register --frames-at` gives for that frame (the same numbers to the CSV's digits), shows the
+    predicted view and the residuals before/after, and feeds the GCP table, which then calibrates."""
+    from boresight.simulate.sample import write_sample
+
+    kit = tmp_path / "kit"
+    write_sample(kit, ground=True)
+    args = ["--sensor", kit / "sensor.toml", "--dem", kit / "dem.tif", "--dem-datum", "egm96"]
+    r = run("register", "--video", kit / "ground.ts", *args, "--reference", kit / "reference.tif",
+            "--dem-sigma-m", "0", "--reference-ce90-m", "0", "--frames-at", "20", "-o", tmp_path / "obs.csv")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    cli = pd.read_csv(tmp_path / "obs.csv")
+    s = Server([kit / "ground.ts", *args, "--height-sigma-m", "0", "--reference", kit / "reference.tif",
+                "--reference-ce90-m", "0"])  # fmt: skip
+    try:
+        r_meta, payload = s.request("GET", "/api/meta")
+        assert r_meta.status == 200 and json.loads(payload)["can_register"] is True
+        got = s.post("/api/register", {"frame": 20})
+        assert got["status"] == "registered" and len(got["gcps"]) == len(cli) >= 15
+        for q, (_, row) in zip(got["gcps"], cli.iterrows()):
+            assert abs(q["u"] - row["u_px"]) < 1e-4 and abs(q["v"] - row["v_px"]) < 1e-4
+            assert (
+                abs(q["lat"] - row["gcp_lat_deg"]) < 1e-9
+                and abs(q["lon"] - row["gcp_lon_deg"]) < 1e-9
+            )
+            assert q["sigma_px"] == pytest.approx(row["sigma_px"], abs=1e-4)
+        after = np.hypot(*np.array([q["after"] for q in got["gcps"]]).T)
+        before = np.hypot(*np.array([q["before"] for q in got["gcps"]]).T)
+        assert np.sqrt(np.mean(after**2)) < np.sqrt(np.mean(before**2))
+        pg = browser.new_page(viewport={"width": 1400, "height": 1000})
+        problems = []
+        pg.on("pageerror", lambda e: problems.append(str(e)))
+        pg.goto(s.url.replace("/?", "/?frame=20&"))
+        pg.wait_for_selector("body[data-ready='1']")
+        pg.wait_for_selector("img[data-frame='20']")
+        assert pg.get_by_test_id("register-panel").is_visible()
+        pg.get_by_test_id("register").click()
+        pg.wait_for_selector("[data-testid=register-summary]:not(:empty)")
+        summary = pg.get_by_test_id("register-summary").text_content()
+        assert f"{len(cli)} pseudo-GCPs" in summary and "px before" in summary, summary
+        assert (
+            pg.get_by_test_id("predicted").get_attribute("src").startswith("data:image/png;base64,")
+        )
+        pg.get_by_test_id("register-add").click()
+        assert pg.locator("#gcps tbody tr").count() == len(cli)
+        pg.get_by_test_id("calibrate").click()
+        pg.wait_for_selector("[data-testid=cal-report]:not(:empty)")
+        assert f"{len(cli)} observations" in pg.get_by_test_id("cal-report").text_content()
+        assert not problems, problems
+        pg.close()
+    finally:
+        err = s.close()
+    assert "Traceback" not in err, err

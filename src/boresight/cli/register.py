@@ -39,10 +39,11 @@ _D = MatchOptions()
               show_default=True, help="Refuse a frame whose matches scatter more than their σ say.")  # fmt: skip
 @click.option("--max-shift", type=click.FloatRange(0, 1, min_open=True), default=_D.max_shift_frac,
               show_default=True, help="The largest error looked for, as a share of the frame's width.")  # fmt: skip
-@click.option("--tile-px", type=click.IntRange(min=16), default=_D.tile_px, show_default=True,
-              help="Tile size of the local refinement (one pseudo-GCP per tile).")  # fmt: skip
-@click.option("--step-px", type=click.IntRange(min=8), default=_D.step_px, show_default=True,
-              help="Tile spacing.")  # fmt: skip
+@click.option("--tile-px", type=click.IntRange(min=16), default=None,
+              help="Tile size of the local refinement, one pseudo-GCP per tile (default 64 px; 32 for frames "
+              "narrower than 480 px).")  # fmt: skip
+@click.option("--step-px", type=click.IntRange(min=8), default=None,
+              help="Tile spacing (default ¾ of the tile).")  # fmt: skip
 @click.option("--report", "report_path", default=None,
               help="Per-frame report CSV: matches, inliers, tiles, spread, χ², status and reason.")  # fmt: skip
 @click.option("--predicted", "predicted_dir", default=None, type=click.Path(file_okay=False),

@@ -36,6 +36,17 @@ from boresight.cli._common import (
 @click.option("--cache-mb", type=click.FloatRange(min=1.0), default=256.0, show_default=True,
               help="Memory for decoded frames (stepping inside a group of pictures decodes nothing while "
               "it holds them).")  # fmt: skip
+@click.option("--reference", "reference_path", default=None, type=click.Path(dir_okay=False),
+              help="A reference orthoimage (any raster, any CRS): the GCP panel's 'register this frame' matches "
+              "the frame to it over --dem (docs/register.md).")  # fmt: skip
+@click.option(
+    "--reference-band",
+    default="1",
+    show_default=True,
+    help="The reference's band (number or name).",
+)
+@click.option("--reference-ce90-m", type=click.FloatRange(min=0), default=None,
+              help="With --reference: its stated horizontal accuracy (CE90, m); required with it.")  # fmt: skip
 @click.option("--no-browser", is_flag=True, help="Do not open a browser.")
 def command(**o):
     """Open the analyst's workbench: scrub the video, click a pixel, see the point and its error on the map.
@@ -63,6 +74,15 @@ def command(**o):
         if o["token"] is not None and len(o["token"]) < 16:
             raise click.BadParameter("at least 16 characters", param_hint="--token")
         token = o["token"] or new_token()
+        reference = None
+        if o["reference_path"] is not None:
+            from boresight.register import read_reference
+
+            if o["reference_ce90_m"] is None:
+                raise click.BadParameter("give the reference's CE90 (m) with --reference",
+                                         param_hint="--reference-ce90-m")  # fmt: skip
+            reference = read_reference(o["reference_path"], ce90_m=o["reference_ce90_m"])
+            reference = _one_band(reference, o["reference_band"])
         wb = Workbench(
             o["source"],
             surface_options(o),
@@ -73,6 +93,7 @@ def command(**o):
             stills=o["stills"],
             trajectory=o["trajectory_path"],
             cache_mb=o["cache_mb"],
+            reference=reference,
         )
         host = o["host"]
         app = make_app(wb, token, hosts=_names_of(host), tiles=o["tiles"])
@@ -102,6 +123,15 @@ def command(**o):
         webbrowser.open(url)
     _serve(app, sock)
     wb.close()
+
+
+def _one_band(reference, band):
+    """The reference with only *band* (the workbench registers against one)."""
+    from boresight.register import reference_from_array
+
+    k = reference.band_index(band)
+    return reference_from_array(reference.data[k], reference.transform, reference.crs,
+                                [reference.band_names[k]], reference.ce90_m, reference.name)  # fmt: skip
 
 
 def _names_of(host: str) -> tuple:

@@ -117,6 +117,7 @@ def register_frames(
     options: MatchOptions | None = None,
     keep_views: bool = False,
     say=None,
+    dem_sigma_m: float | None = None,
 ) -> Registration:
     """Register each frame (row of *frames*) with its image (*images*: a sequence, or a callable k → image).
 
@@ -126,14 +127,15 @@ def register_frames(
         The frames' own table (one row per frame): its columns are repeated on each observation (``time``,
         ``frame_id``…), its ``u_px``/``v_px``/``image`` columns replaced.
     dem : boresight.terrain.DEM
-        The reference DEM (ellipsoidal heights); its ``sigma_h`` is each pseudo-GCP's vertical σ.
+        The reference DEM (ellipsoidal heights); its ``sigma_h`` is each pseudo-GCP's vertical σ, unless
+        *dem_sigma_m* gives it.
     """
     import pandas as pd
 
     options = options or MatchOptions()
     obs_parts, report, views, matches = [], [], [], []
     h_sigma = reference.ce90_m / CE90_PER_SIGMA
-    v_sigma = float(getattr(dem, "sigma_h", 0.0))
+    v_sigma = float(getattr(dem, "sigma_h", 0.0) if dem_sigma_m is None else dem_sigma_m)
     for k in range(len(frames)):
         image = images(k) if callable(images) else images[k]
         frame = frames.take([k])

@@ -46,8 +46,9 @@ class MatchOptions:
         Lowe's ratio test.
     ransac_px : float
         MAGSAC's inlier threshold, px.
-    tile_px, step_px : int
-        Tile size and spacing of the local refinement.
+    tile_px, step_px : int or None
+        Tile size and spacing of the local refinement; None: 64 and 48 px for a (working) frame 480 px wide or
+        more, 32 and 24 px for a narrower one.
     min_response : float
         A tile's phase-correlation peak (0…1) below this is not a match.
     min_ecc : float
@@ -82,8 +83,8 @@ class MatchOptions:
     max_shift_frac: float = 0.1
     ratio: float = 0.8
     ransac_px: float = 3.0
-    tile_px: int = 64
-    step_px: int = 48
+    tile_px: int | None = None
+    step_px: int | None = None
     min_response: float = 0.08
     min_ecc: float = 0.6
     highpass_px: float = 0.0
@@ -95,6 +96,11 @@ class MatchOptions:
     outlier_px: float = 2.0
     max_chi2: float = 4.0
     work_px: int = 800
+
+
+def _tiles_for(o, cols: int) -> tuple[int, int]:
+    t = o.tile_px or (64 if cols >= 480 else 32)
+    return t, o.step_px or (3 * t) // 4
 
 
 @dataclass
@@ -258,7 +264,7 @@ def _coarse_tile_pairs(a8, p8, valid_a, ground, shift, o: MatchOptions):
     what the homography rests on where the texture is too smooth for SIFT (a 30 m reference seen at 3 m)."""
     cv2 = cv2_or_fail()
     rows, cols = p8.shape
-    t = 2 * o.tile_px
+    t = 2 * _tiles_for(o, p8.shape[1])[0]
     win = cv2.createHanningWindow((t, t), cv2.CV_64F)
     sx, sy = int(round(shift[0])), int(round(shift[1]))
     pp, pa = [], []
@@ -297,12 +303,13 @@ def _tiles(frame_image, a8, view, h, fm: FrameMatch, o: MatchOptions) -> FrameMa
         warped, pred = _highpass(warped, o.highpass_px), _highpass(pred, o.highpass_px)
     ground = view.ground
     occl = _range_breaks(view.slant_range)
-    t, half = o.tile_px, o.tile_px // 2
+    t, step = _tiles_for(o, cols)
+    half = t // 2
     win = cv2.createHanningWindow((t, t), cv2.CV_64F)
     us, vs, du, dv, resp, sig = [], [], [], [], [], []
     tried = 0
-    for v0 in range(0, rows - t + 1, o.step_px):
-        for u0 in range(0, cols - t + 1, o.step_px):
+    for v0 in range(0, rows - t + 1, step):
+        for u0 in range(0, cols - t + 1, step):
             sl = (slice(v0, v0 + t), slice(u0, u0 + t))
             if not (ground[sl].all() and inside[sl].all()) or occl[sl].any():
                 continue

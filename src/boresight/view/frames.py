@@ -36,6 +36,15 @@ def jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     return buf.getvalue()
 
 
+def png(image: np.ndarray) -> bytes:
+    """A grey or RGB uint8 array as PNG bytes."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    return buf.getvalue()
+
+
 class _Lru:
     def __init__(self, limit: int):
         self.limit, self.items = limit, OrderedDict()

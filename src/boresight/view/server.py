@@ -335,6 +335,11 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
             number(g, "lon")
             number(g, "h", False)
             number(g, "h_msl", False)
+            for key in ("sigma_px", "gcp_sigma_horizontal_m", "gcp_sigma_vertical_m"):
+                number(g, key, False)
+            pg = g.get("pose_group")
+            if pg is not None and not (isinstance(pg, str) and len(pg) <= 64):
+                raise InputError(f"pose_group={shown(pg)}: expected a short text")
         return gcps
 
     async def calibrate(request, run):
@@ -368,6 +373,10 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
             headers={"Content-Disposition": 'attachment; filename="gcps.csv"'},
         )  # fmt: skip
 
+    async def register(request, run):
+        d = await body(request)
+        return JSONResponse(await run(wb.register, integer(d, "frame")))
+
     async def favicon(request, run):
         return Response(b"", status_code=204)
 
@@ -388,6 +397,7 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
         Route("/api/export/{fmt}", route(export), methods=["POST"]),
         Route("/api/calibrate", route(calibrate), methods=["POST"]),
         Route("/api/observations.csv", route(observations), methods=["POST"]),
+        Route("/api/register", route(register), methods=["POST"]),
     ]
 
     async def not_found(request, exc):

@@ -105,6 +105,7 @@ class Workbench:
         trajectory=None,
         label=None,
         cache_mb: float | None = None,
+        reference=None,
     ):
         from boresight.pipeline.locate import LocateJob
 
@@ -146,6 +147,8 @@ class Workbench:
         self.rows_by_frame = {int(k): i for i, k in enumerate(idx) if np.isfinite(k)}
         self._track = None
         self._ref_lon = None
+        #: a :class:`~boresight.register.Reference` for "register this frame" (``view --reference``), or None
+        self.reference = reference
 
     # -- building -------------------------------------------------------------------------------------------
 
@@ -280,6 +283,9 @@ class Workbench:
             "default_free": "boresight",
             "has_trajectory": self.trajectory is not None,
             "looks_at": self._looks_at(),
+            "can_register": self.reference is not None
+            and dem is not None
+            and self.pictures is not None,
             # what the page says up front: CE90/LE90 on default noise figures, σ_h taken as 0, nothing to locate
             "notices": self.notices(),
         }
@@ -690,6 +696,11 @@ class Workbench:
                 "gcp_lat_deg": repr(float(p["lat"])),
                 "gcp_lon_deg": repr(float(p["lon"])),
             }
+            for key in ("sigma_px", "gcp_sigma_horizontal_m", "gcp_sigma_vertical_m"):
+                if _finite(p.get(key)) is not None:  # a pseudo-GCP's own σ (register this frame)
+                    cols[key] = repr(float(p[key]))
+            if p.get("pose_group") is not None:
+                cols["pose_group"] = str(p["pose_group"])
             if p.get("h_msl") is not None:
                 cols["gcp_h_msl_m"] = repr(float(p["h_msl"]))
             else:
@@ -752,6 +763,83 @@ class Workbench:
             "sensor_toml": toml,
             "observations_csv": text,
         }
+
+    def register(self, frame: int) -> dict:
+        """ "Register this frame" (docs/register.md): the frame matched to its predicted view of the reference
+        over the DEM through the sensor, exactly as ``boresight register`` does it; the predicted view (PNG),
+        each pseudo-GCP ready for the GCP table, and their residuals before and after a boresight fit on them."""
+        import base64
+
+        from boresight.io.frames_csv import frames_from_table
+        from boresight.register import register_frames
+        from boresight.register.match import to_8bit
+
+        if self.reference is None:
+            raise OptionError("start the workbench with --reference ORTHO (and a --dem) to register frames",
+                              "--reference")  # fmt: skip
+        dem = self.surface.dem
+        if dem is None:
+            raise OptionError("registering a frame needs the reference DEM: --dem DEM", "--dem")
+        if self.pictures is None:
+            raise InputError("this source has no pictures to register")
+        table, number = self.row(frame)
+        frames, errors = frames_from_table(table, self.sensor, number, need_pixel=False)
+        if errors:
+            raise InputError("; ".join(str(e) for e in errors))
+        rgb = self.pictures.rgb(int(frame))
+        image = np.asarray(rgb, dtype=np.float64).mean(axis=2)
+        sigma = self.surface.height_sigma_m
+        if sigma is None:
+            sigma = float(getattr(dem, "sigma_h", 0.0))
+            if sigma == 0:
+                raise OptionError("the DEM's height error is not known from its format: start the workbench "
+                                  "with its 1σ (it is each pseudo-GCP's vertical σ)", "--height-sigma-m")  # fmt: skip
+        reg = register_frames(self.sensor, frames, [image], self.reference, dem, table=None,
+                              refraction=self.job.atmosphere, keep_views=True, dem_sigma_m=sigma)  # fmt: skip
+        view, rep = reg.views[0], reg.report.iloc[0]
+        from boresight.view.frames import png
+
+        out = {
+            "frame": int(frame),
+            "status": str(rep["status"]),
+            "reason": str(rep["reason"]),
+            "n_inliers": int(rep["n_inliers"]),
+            "n_tiles_tried": int(rep["n_tiles_tried"]),
+            "chi2_dof": _finite(rep["chi2_dof"]),
+            "predicted_png": "data:image/png;base64,"
+            + base64.b64encode(png(to_8bit(view.image, view.ground))).decode("ascii"),
+            "gcps": [],
+        }
+        obs = reg.observations
+        if not len(obs):
+            return out
+        import io as _io
+
+        from boresight.calibrate import estimate_nonlinear
+        from boresight.io.observations_csv import read_observations_csv
+
+        o, _, _ = read_observations_csv(_io.StringIO(obs.to_csv(index=False)), self.sensor)
+        before = _residuals(self.sensor, o, self.job.atmosphere)
+        after, estimate = [[None, None]] * o.n, None
+        if o.n >= 3:
+            cal = estimate_nonlinear(self.sensor, o, ["boresight"], refraction=self.job.atmosphere)
+            after = [[_finite(a), _finite(b)] for a, b in np.asarray(cal.fit.residual_px)]
+            est, sig, _ = cal.file_units()
+            estimate = {
+                "boresight_deg": [float(x) for x in est],
+                "sigma_deg": [float(x) for x in sig],
+            }
+        out["boresight"] = estimate
+        for k, r in enumerate(obs.itertuples(index=False)):
+            out["gcps"].append({
+                "gcp_id": f"R{frame}-{k}", "frame": int(frame), "u": float(r.u_px), "v": float(r.v_px),
+                "lat": float(r.gcp_lat_deg), "lon": float(r.gcp_lon_deg), "h": float(r.gcp_h_m),
+                "sigma_px": float(r.sigma_px), "gcp_sigma_horizontal_m": float(r.gcp_sigma_horizontal_m),
+                "gcp_sigma_vertical_m": float(r.gcp_sigma_vertical_m), "pose_group": f"F{frame}",
+                "pred_u": float(r.pred_u_px), "pred_v": float(r.pred_v_px),
+                "before": before[k], "after": after[k],
+            })  # fmt: skip
+        return out
 
     def export(self, picks: list, fmt: str) -> tuple[bytes, str]:
         """The located picks as a file: (bytes, media type)."""

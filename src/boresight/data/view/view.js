@@ -6,6 +6,7 @@
   const stats = { click_ms: [], step_ms: [], seek_ms: [] };
   window.boresightStats = stats;
   let meta = null, frame = 0, mode = "locate", pendingGcp = null, lastCal = null;
+  let registered = null;  // the last "register this frame": {frame, gcps: [{u, v, pred_u, pred_v, before, after, …}]}
   const picks = [];    // {id, frame, u, v, result, layer}
   const gcps = [];     // {gcp_id, frame, u, v, lat, lon, h, h_msl, before, after}
   let pickSeq = 0, gcpSeq = 0;
@@ -127,6 +128,16 @@
     };
     for (const p of picks) if (p.frame === frame) cross(p.u, p.v, "#ffcc00", 7);
     for (const q of gcps) if (q.frame === frame) cross(q.u, q.v, "#00e0ff", 7);
+    if (registered && registered.frame === frame) {  // each pseudo-GCP, its residual before (red) ×10
+      for (const q of registered.gcps) {
+        const [x, y] = at(q.u, q.v);
+        g.strokeStyle = "#39ff7a"; g.lineWidth = 1; g.beginPath(); g.arc(x, y, 4, 0, 2 * Math.PI); g.stroke();
+        if (q.before && q.before[0] !== null) {
+          g.strokeStyle = "#ff3b3b"; g.beginPath(); g.moveTo(x, y);
+          g.lineTo(x - 10 * q.before[0] * sx, y - 10 * q.before[1] * sy); g.stroke();
+        }
+      }
+    }
     if (pendingGcp && pendingGcp.frame === frame) cross(pendingGcp.u, pendingGcp.v, "#00e0ff", 10);
     if (projectedMark) {
       cross(projectedMark.u, projectedMark.v, projectedMark.status === "ok" ? "#ff3b3b" : "#999", 9);
@@ -303,7 +314,43 @@
     const o = { frame: g.frame, u: g.u, v: g.v, lat: g.lat, lon: g.lon, gcp_id: g.gcp_id };
     if (g.h !== undefined) o.h = g.h;
     if (g.h_msl !== undefined) o.h_msl = g.h_msl;
+    // a pseudo-GCP's own σ and its frame (register this frame): calibrate weights with them
+    for (const k of ["sigma_px", "gcp_sigma_horizontal_m", "gcp_sigma_vertical_m", "pose_group"]) if (g[k] !== undefined) o[k] = g[k];
     return o;
+  });
+
+  $("register").addEventListener("click", async () => {
+    say(`registering frame ${frame}…`);
+    $("register-add").disabled = true;
+    try {
+      const r = await json("/api/register", { frame });
+      registered = r;
+      const p = $("predicted"); p.src = r.predicted_png; p.hidden = false;
+      if (r.status !== "registered") {
+        $("register-summary").textContent = `frame ${r.frame}: refused (${r.status}): ${r.reason}`;
+        say(`frame ${r.frame} refused: ${r.status}`, true);
+      } else {
+        const rms = (key) => Math.sqrt(r.gcps.reduce((s, q) => s + (q[key] && q[key][0] !== null ? q[key][0] ** 2 + q[key][1] ** 2 : 0), 0) / r.gcps.length);
+        const b = r.boresight ? ` — boresight of this frame alone (${r.boresight.boresight_deg.map((x) => x.toFixed(4)).join(", ")})° ± (${r.boresight.sigma_deg.map((x) => x.toFixed(4)).join(", ")})°` : "";
+        $("register-summary").textContent = `frame ${r.frame}: ${r.gcps.length} pseudo-GCPs (${r.n_inliers} matches on one homography, χ² ${r.chi2_dof.toFixed(2)}); residual RMS ${rms("before").toFixed(2)} px before, ${rms("after").toFixed(2)} px after${b}`;
+        $("register-add").disabled = false;
+        say(`frame ${r.frame}: ${r.gcps.length} pseudo-GCPs`);
+      }
+      drawOverlay();
+    } catch (err) { say(err.message, true); }
+  });
+  $("register-add").addEventListener("click", () => {
+    if (!registered || !registered.gcps.length) return;
+    for (const q of registered.gcps) {
+      const g = { gcp_id: q.gcp_id, frame: q.frame, u: q.u, v: q.v, lat: q.lat, lon: q.lon, h: q.h,
+        sigma_px: q.sigma_px, gcp_sigma_horizontal_m: q.gcp_sigma_horizontal_m,
+        gcp_sigma_vertical_m: q.gcp_sigma_vertical_m, pose_group: q.pose_group };
+      gcps.push(g); gcpSeq++;
+      L.circleMarker([q.lat, q.lon], { radius: 3, color: "#39ff7a" }).bindTooltip(g.gcp_id).addTo(layers.gcps);
+    }
+    renderGcps(); drawOverlay();
+    $("register-add").disabled = true;
+    say(`${registered.gcps.length} pseudo-GCPs added (${gcps.length} GCPs)`);
   });
 
   $("calibrate").addEventListener("click", async () => {
@@ -412,6 +459,7 @@
     const banner = $("banner");
     banner.replaceChildren(...(meta.notices || []).map((t) => { const p = document.createElement("p"); p.textContent = t; return p; }));
     banner.hidden = !(meta.notices || []).length;
+    $("register-panel").hidden = !meta.can_register;
     $("nframes").textContent = meta.n_frames - 1;
     $("scrub").max = meta.n_frames - 1; $("frameno").max = meta.n_frames - 1;
     for (const name of meta.parameters) {
