@@ -37,6 +37,7 @@ COMMANDS = {
     "remux": "remux",
     "render": "render",
     "register": "register",
+    "track": "track",
 }
 
 #: each subcommand's first help paragraph, for the listing of `boresight --help` without importing the
@@ -61,6 +62,7 @@ SUMMARIES = {
     "remux": "Write VIDEO_PATH again with its ST 0601 geolocation recomputed by this sensor on this surface.",
     "render": "Render each frame's view of a reference orthoimage draped over a DEM, through the full sensor model.",
     "register": "Register frames against a reference orthoimage and DEM: pseudo-GCPs for `calibrate`, without GCPs.",
+    "track": "Turn detections into tracks: where each vehicle is, how fast and where it is going, with one id.",
 }
 
 

@@ -1,0 +1,313 @@
+"""From detections to tracks (docs/track.md): located detections → a multi-target tracker (Stone Soup).
+
+Each detection is a located point with its **full** horizontal covariance from the per-target uncertainty
+(:func:`boresight.uncertainty.predict_uncertainty`), not a CE90 circle.  The tracker works in a local
+east/north tangent plane at the scene: constant velocity, measurements of position, association by global
+nearest neighbour within a Mahalanobis gate, M-of-N initiation, deletion after misses or when the position's
+covariance grows past a bound.
+
+The error a frame's detections share:
+
+* noise of the pose measurements (attitude, gimbal, position: the sensor's ``[noise]``) is one draw per frame,
+  independent from frame to frame — for one track it is measurement noise like the pixel's, and it is in each
+  detection's covariance;
+* what does not change from frame to frame — the calibration's own uncertainty (the sensor file's
+  ``[calibration]`` covariance) and the DEM's height error (a vehicle stays on the same few hundred metres of
+  terrain for many frames) — cannot be averaged away by fusing detections: it is left out of the filter and
+  added to each track's reported covariance (``bias_cov_en``), so that the fused figure stays honest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from boresight.errors import InputError
+
+__all__ = ["TrackOptions", "Detections", "run_tracker", "TRACK_COLUMNS", "stonesoup_or_fail"]
+
+#: TRACKS.csv, one row per track and scan it is alive in (docs/track.md lists what each means)
+TRACK_COLUMNS = (
+    "track_id", "time", "status", "lat_deg", "lon_deg", "h_m", "speed_mps", "course_deg", "vel_east_mps",
+    "vel_north_mps", "ce90_m", "cov_ee_m2", "cov_en_m2", "cov_nn_m2", "speed_sigma_mps", "n_detections",
+    "n_misses", "detection_row", "hint_id",
+)  # fmt: skip
+
+
+def stonesoup_or_fail():
+    try:
+        import stonesoup  # noqa: F401
+    except ImportError:  # pragma: no cover - the [track] extra is in the test extras
+        raise InputError(
+            "tracking needs Stone Soup: pip install 'boresight[track]' (stonesoup)"
+        ) from None
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """The tracker's parameters (docs/track.md, with their defaults).
+
+    Attributes
+    ----------
+    accel_mps2 : float
+        1σ of the white acceleration the constant-velocity model allows, m/s² (a road vehicle: ≈ 0.5–2).
+    gate_sigma : float
+        Association gate, Mahalanobis distance of a detection from a track's predicted position (σ).
+    confirm_m, confirm_n : int
+        M-of-N initiation: a tentative track is confirmed after M detections within N scans of its first.
+    max_misses : int
+        A confirmed track is deleted after this many scans in a row without a detection.
+    max_sigma_m : float
+        … or when its position's 1σ (the larger axis) grows past this, m.
+    init_speed_mps : float
+        1σ of a new track's velocity (the prior before a second detection), m/s.
+    """
+
+    accel_mps2: float = 1.0
+    gate_sigma: float = 4.0
+    confirm_m: int = 3
+    confirm_n: int = 5
+    max_misses: int = 5
+    max_sigma_m: float = 150.0
+    init_speed_mps: float = 15.0
+
+    def __post_init__(self):
+        for name in ("accel_mps2", "gate_sigma", "max_sigma_m", "init_speed_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name}={v!r}: expected a positive number")
+        if not (1 <= self.confirm_m <= self.confirm_n):
+            raise InputError(f"M-of-N {self.confirm_m}/{self.confirm_n}: expected 1 ≤ M ≤ N")
+        if self.max_misses < 1:
+            raise InputError(f"max_misses={self.max_misses!r}: expected ≥ 1")
+
+
+@dataclass
+class Detections:
+    """Located detections (arrays of shape (K,)), sorted by time.
+
+    Attributes
+    ----------
+    time_s : ndarray
+        Seconds since the Unix epoch of each detection's frame (detections of one frame share it).
+    lat, lon, h : ndarray
+        The located point (rad, rad, m ellipsoidal).
+    cov_en : ndarray, shape (K, 2, 2)
+        The frame-by-frame part of its east/north covariance, m² (the filter's measurement noise).
+    bias_cov_en : ndarray, shape (K, 2, 2)
+        The part that does not average away (calibration, DEM), m².
+    row : ndarray of int
+        The detection's row in its source (1-based), for the output.
+    hint : ndarray of object or None
+        A tracker's or VMTI's id, carried to the output, never used to associate.
+    """
+
+    time_s: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    cov_en: np.ndarray
+    bias_cov_en: np.ndarray
+    row: np.ndarray
+    hint: np.ndarray | None = None
+
+
+def _tangent_plane(lat0, lon0, h0):
+    """(to_en(lat, lon, h) → (e, n), from_en(e, n, h) → (lat, lon)) about (lat0, lon0, h0)."""
+    from boresight.geodesy import ecef2geodetic, ecef_from_enu, geodetic2ecef
+
+    o = np.asarray(geodetic2ecef(lat0, lon0, h0)).reshape(3)
+    r = np.asarray(ecef_from_enu(lat0, lon0)).reshape(3, 3)
+
+    def to_en(lat, lon, h):
+        d = np.asarray(geodetic2ecef(lat, lon, h)).reshape(-1, 3) - o
+        enu = d @ r
+        return enu[:, 0], enu[:, 1]
+
+    def from_en(e, n, h):
+        # the point on the surface of height h under the plane's (e, n): one correction of the plane's drop
+        e, n, h = (np.atleast_1d(np.asarray(x, dtype=float)) for x in (e, n, h))
+        up = np.zeros_like(e)
+        for _ in range(3):
+            p = o + np.stack([e, n, up], axis=1) @ r.T
+            la, lo, hh = ecef2geodetic(p)
+            up = up + (h - hh)
+        return la, lo
+
+    return to_en, from_en
+
+
+def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
+    """Run the tracker over the detections, scan by scan (a scan = the detections of one frame time).
+
+    Returns a pandas.DataFrame with :data:`TRACK_COLUMNS`: one row per confirmed track and scan (status
+    ``confirmed`` when a detection updated it, ``coasting`` when predicted only, ``deleted`` on its last),
+    and ``tentative`` rows for tracks not yet confirmed.
+    """
+    stonesoup_or_fail()
+    import datetime as dt
+
+    import pandas as pd
+    from stonesoup.dataassociator.neighbour import GNNWith2DAssignment
+    from stonesoup.hypothesiser.distance import DistanceHypothesiser
+    from stonesoup.measures import Mahalanobis
+    from stonesoup.models.measurement.linear import LinearGaussian
+    from stonesoup.models.transition.linear import (
+        CombinedLinearGaussianTransitionModel,
+        ConstantVelocity,
+    )
+    from stonesoup.predictor.kalman import KalmanPredictor
+    from stonesoup.types.detection import Detection
+    from stonesoup.types.state import GaussianState
+    from stonesoup.types.track import Track
+    from stonesoup.updater.kalman import KalmanUpdater
+
+    o = options
+    k = det.time_s.size
+    if k == 0:
+        return pd.DataFrame(columns=list(TRACK_COLUMNS))
+    lat0, lon0, h0 = float(np.mean(det.lat)), float(np.mean(det.lon)), float(np.mean(det.h))
+    to_en, from_en = _tangent_plane(lat0, lon0, h0)
+    e, n = to_en(det.lat, det.lon, det.h)
+    q = o.accel_mps2**2
+    transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(q), ConstantVelocity(q)])
+    base = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=np.eye(2))
+    predictor = KalmanPredictor(transition)
+    updater = KalmanUpdater(base)
+    hypothesiser = DistanceHypothesiser(
+        predictor, updater, Mahalanobis(), missed_distance=o.gate_sigma
+    )
+    associator = GNNWith2DAssignment(hypothesiser)
+    epoch = dt.datetime(1970, 1, 1)
+
+    def stamp(t):
+        return epoch + dt.timedelta(seconds=float(t))
+
+    times, first = np.unique(det.time_s, return_index=True)
+    bounds = list(first) + [k]
+    confirmed: list = []  # [track, id, n_detections, misses, last_row]
+    tentative: list = []  # [track, n_detections, scans_seen, last_row]
+    rows = []
+    next_id = 1
+    v0 = o.init_speed_mps**2
+
+    def detection(i, t):
+        model = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=det.cov_en[i])
+        d = Detection(np.array([[e[i]], [n[i]]]), timestamp=t, measurement_model=model)
+        d.row = i
+        return d
+
+    def emit(track_id, track, status, n_det, misses, i_last):
+        s = track.state
+        x = np.asarray(s.state_vector, dtype=float).ravel()
+        p = np.asarray(s.covar, dtype=float)
+        cov = p[np.ix_([0, 2], [0, 2])] + det.bias_cov_en[i_last]
+        rows.append((track_id, s.timestamp, status, x[0], x[2], det.h[i_last], x[1], x[3], cov, p, n_det,
+                     misses, i_last))  # fmt: skip
+
+    for j, t_s in enumerate(times):
+        t = stamp(t_s)
+        dets = {detection(i, t) for i in range(bounds[j], bounds[j + 1])}
+        # 1. confirmed tracks first: global nearest neighbour within the gate
+        tracks = {c[0] for c in confirmed}
+        used = set()
+        if tracks:
+            assoc = associator.associate(tracks, dets, t)
+            for c in confirmed:
+                hyp = assoc[c[0]]
+                if hyp:
+                    c[0].append(updater.update(hyp))
+                    used.add(hyp.measurement)
+                    c[2] += 1
+                    c[3] = 0
+                    c[4] = hyp.measurement.row
+                else:
+                    c[0].append(hyp.prediction)
+                    c[3] += 1
+        # 2. tentative tracks on what is left
+        rest = dets - used
+        if tentative and rest:
+            assoc = associator.associate({c[0] for c in tentative}, rest, t)
+            for c in tentative:
+                hyp = assoc[c[0]]
+                if hyp:
+                    c[0].append(updater.update(hyp))
+                    rest.discard(hyp.measurement)
+                    c[1] += 1
+                    c[3] = hyp.measurement.row
+                else:
+                    c[0].append(hyp.prediction)
+                c[2] += 1
+        elif tentative:
+            for c in tentative:
+                c[0].append(predictor.predict(c[0].state, timestamp=t))
+                c[2] += 1
+        # 3. tentative → confirmed (M of N), or dropped
+        keep = []
+        for c in tentative:
+            if c[1] >= o.confirm_m:
+                confirmed.append([c[0], f"T{next_id:04d}", c[1], 0, c[3]])
+                next_id += 1
+            elif c[2] < o.confirm_n:
+                keep.append(c)
+        tentative = keep
+        # 4. every detection no track took starts a tentative track
+        for d in rest:
+            i = d.row
+            prior = GaussianState(
+                np.array([[e[i]], [0.0], [n[i]], [0.0]]),
+                np.diag([det.cov_en[i][0, 0], v0, det.cov_en[i][1, 1], v0]),
+                timestamp=t,
+            )
+            prior.covar[0, 2] = prior.covar[2, 0] = det.cov_en[i][0, 1]
+            tentative.append([Track([prior]), 1, 1, i])
+        # 5. report and delete
+        alive = []
+        for c in confirmed:
+            p = np.asarray(c[0].state.covar, dtype=float)
+            big = math.sqrt(max(np.linalg.eigvalsh(p[np.ix_([0, 2], [0, 2])]))) > o.max_sigma_m
+            gone = c[3] >= o.max_misses or big
+            status = "deleted" if gone else ("confirmed" if c[3] == 0 else "coasting")
+            emit(c[1], c[0], status, c[2], c[3], c[4])
+            if not gone:
+                alive.append(c)
+        confirmed = alive
+        for c in tentative:
+            if c[0].state.timestamp == t:
+                emit("", c[0], "tentative", c[1], 0, c[3])
+    return _table(rows, det, from_en, epoch)
+
+
+def _table(rows, det, from_en, epoch):
+    import pandas as pd
+
+    from boresight.uncertainty import summarize_covariance
+
+    if not rows:
+        return pd.DataFrame(columns=list(TRACK_COLUMNS))
+    tid, ts, status, e, n, h, ve, vn, cov, p, n_det, misses, last = (list(x) for x in zip(*rows))
+    lat, lon = from_en(np.array(e), np.array(n), np.array(h))
+    cov = np.array(cov)
+    ce90 = summarize_covariance(cov, np.zeros(len(cov))).ce90
+    ve, vn = np.array(ve), np.array(vn)
+    p = np.array(p)
+    speed = np.hypot(ve, vn)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # the speed's 1σ: its gradient (ve, vn)/speed through the velocity's covariance
+        g = np.stack([ve, vn], axis=1) / np.where(speed > 0, speed, 1.0)[:, None]
+        pv = p[:, [1, 3]][:, :, [1, 3]]
+        s_speed = np.sqrt(np.einsum("ni,nij,nj->n", g, pv, g))
+    last = np.array(last)
+    times = [pd.Timestamp(t).tz_localize("UTC").isoformat(timespec="microseconds") for t in ts]
+    return pd.DataFrame({
+        "track_id": tid, "time": times, "status": status,
+        "lat_deg": np.round(np.degrees(lat), 9), "lon_deg": np.round(np.degrees(lon), 9), "h_m": np.round(h, 3),
+        "speed_mps": np.round(speed, 4), "course_deg": np.round(np.mod(np.degrees(np.arctan2(ve, vn)), 360.0), 3),
+        "vel_east_mps": np.round(ve, 4), "vel_north_mps": np.round(vn, 4), "ce90_m": np.round(ce90, 3),
+        "cov_ee_m2": np.round(cov[:, 0, 0], 4), "cov_en_m2": np.round(cov[:, 0, 1], 4),
+        "cov_nn_m2": np.round(cov[:, 1, 1], 4), "speed_sigma_mps": np.round(s_speed, 4),
+        "n_detections": n_det, "n_misses": misses, "detection_row": det.row[last],
+        "hint_id": det.hint[last] if det.hint is not None else "",
+    })  # fmt: skip
