@@ -380,7 +380,7 @@ def test_lambert_shading_and_haze_follow_their_formulas():
 
 def test_slope_facing_the_sun_is_brighter_by_its_cosine():
     """A plane tilted 20° towards the sun (az 90°, el 40°): factor ambient + (1 − ambient)·cos(30°)/sin(40°)."""
-    from boresight.register.render import Look, _shade
+    from boresight.register.render import Look, lambert
     from boresight.terrain import dem_from_array
 
     lon = 107.9 + 0.001 * np.arange(80)
@@ -389,7 +389,7 @@ def test_slope_facing_the_sun_is_brighter_by_its_cosine():
         1000.0 - math.tan(math.radians(20)) * east_m, (80, 1)
     )  # falls to the east: faces east
     dem = dem_from_array(h, 33.96, 107.9, 0.001, 0.001)
-    f = _shade(
+    f = lambert(
         dem,
         np.radians([34.0]),
         np.radians([107.94]),

@@ -50,6 +50,12 @@ def _m_of_n(ctx, param, value):
               help="Delete a track after this many scans in a row without a detection.")  # fmt: skip
 @click.option("--max-sigma-m", type=click.FloatRange(min=0, min_open=True), default=_D.max_sigma_m,
               show_default=True, help="… or when its position's 1σ grows past this, m.")  # fmt: skip
+@click.option("--extra-sigma-m", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="White noise added to each detection, 1σ per axis, m: what the sensor's [noise] misses "
+              "(KLV poses between packets, a tracker's jitter).")  # fmt: skip
+@click.option("--extra-sigma-m", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="White noise added to each detection, 1σ per axis, m: what the sensor's [noise] misses "
+              "(KLV poses between packets, a tracker's jitter).")  # fmt: skip
 @click.option("--tentative/--no-tentative", default=False, show_default=True,
               help="Also write the rows of tracks not yet confirmed.")  # fmt: skip
 @click.option("--gpkg", "gpkg_path", default=None,
@@ -86,9 +92,8 @@ def command(**o):
         )
         table, label = _detections(o)
         m, n = o["m_of_n"]
-        options = TrackOptions(
-            o["accel_mps2"], o["gate_sigma"], m, n, o["max_misses"], o["max_sigma_m"]
-        )
+        options = TrackOptions(o["accel_mps2"], o["gate_sigma"], m, n, o["max_misses"], o["max_sigma_m"],
+                               extra_sigma_m=o["extra_sigma_m"])  # fmt: skip
         tracks, located, errors = track_table(sensor, table, surface, atm, options, label)
         for e in errors:
             click.echo(f"ERROR: {label}: {e}", err=True)

@@ -17,7 +17,7 @@ import numpy as np
 from boresight.defaults import REFRACTION
 from boresight.errors import InputError
 
-__all__ = ["View", "Look", "render"]
+__all__ = ["View", "Look", "render", "lambert"]
 
 
 @dataclass(frozen=True)
@@ -160,7 +160,7 @@ def render(
         raise InputError(f"reference {reference.name}: band {band + 1} has no data")
     airlight = look.airlight if look.airlight is not None else float(np.percentile(finite, 98))
     if look.sun_el_deg is not None and np.any(ground):
-        value[ground] *= _shade(dem, lat[ground], lon[ground], look)
+        value[ground] *= lambert(dem, lat[ground], lon[ground], look)
     if look.haze_km is not None:
         tau = np.exp(-rng[ground] / (look.haze_km * 1000.0))
         value[ground] = value[ground] * tau + airlight * (1.0 - tau)
@@ -174,7 +174,7 @@ def render(
     return View(image.astype(np.float32), lat, lon, h, rng, status, ground, step)
 
 
-def _shade(dem, lat, lon, look: Look) -> np.ndarray:
+def lambert(dem, lat, lon, look: Look) -> np.ndarray:
     """Lambert factor of the terrain at the points under the look's sun (flat ground: 1)."""
     from boresight.terrain.dem import dem_slope
 

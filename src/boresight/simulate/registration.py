@@ -206,14 +206,14 @@ def shaded(reference, dem, sun_az_deg: float, sun_el_deg: float, ambient: float 
     from pyproj import Transformer
 
     from boresight.register.reference import reference_from_array
-    from boresight.register.render import Look, _shade
+    from boresight.register.render import Look, lambert
 
     rows, cols = reference.data.shape[1:]
     rr, cc = np.mgrid[0:rows, 0:cols]
     x, y = reference.transform @ (cc.ravel() + 0.5, rr.ravel() + 0.5)
     lon, lat = Transformer.from_crs(reference.crs, "EPSG:4326", always_xy=True).transform(x, y)
     look = Look(sun_az_deg=sun_az_deg, sun_el_deg=sun_el_deg, ambient=ambient)
-    factor = _shade(dem, np.radians(lat), np.radians(lon), look).reshape(rows, cols)
+    factor = lambert(dem, np.radians(lat), np.radians(lon), look).reshape(rows, cols)
     return reference_from_array(
         reference.data[0] * factor, reference.transform, reference.crs, reference.band_names,
         reference.ce90_m, f"{reference.name} under sun {sun_az_deg:g}°/{sun_el_deg:g}°",

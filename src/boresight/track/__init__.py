@@ -63,6 +63,9 @@ class TrackOptions:
         … or when its position's 1σ (the larger axis) grows past this, m.
     init_speed_mps : float
         1σ of a new track's velocity (the prior before a second detection), m/s.
+    extra_sigma_m : float
+        White noise added to every detection's covariance, 1σ per axis, m: what the sensor's ``[noise]`` does
+        not hold (a KLV pose interpolated between packets, a tracker's pixel jitter).
     """
 
     accel_mps2: float = 1.0
@@ -72,6 +75,7 @@ class TrackOptions:
     max_misses: int = 5
     max_sigma_m: float = 150.0
     init_speed_mps: float = 15.0
+    extra_sigma_m: float = 0.0
 
     def __post_init__(self):
         for name in ("accel_mps2", "gate_sigma", "max_sigma_m", "init_speed_mps"):
@@ -80,6 +84,8 @@ class TrackOptions:
                 raise InputError(f"{name}={v!r}: expected a positive number")
         if not (1 <= self.confirm_m <= self.confirm_n):
             raise InputError(f"M-of-N {self.confirm_m}/{self.confirm_n}: expected 1 ≤ M ≤ N")
+        if not (math.isfinite(self.extra_sigma_m) and self.extra_sigma_m >= 0):
+            raise InputError(f"extra_sigma_m={self.extra_sigma_m!r}: expected a number ≥ 0 (m)")
         if self.max_misses < 1:
             raise InputError(f"max_misses={self.max_misses!r}: expected ≥ 1")
 
@@ -193,8 +199,10 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
     next_id = 1
     v0 = o.init_speed_mps**2
 
+    extra = o.extra_sigma_m**2 * np.eye(2)
+
     def detection(i, t):
-        model = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=det.cov_en[i])
+        model = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=det.cov_en[i] + extra)
         d = Detection(np.array([[e[i]], [n[i]]]), timestamp=t, measurement_model=model)
         d.row = i
         return d
@@ -258,7 +266,7 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
             i = d.row
             prior = GaussianState(
                 np.array([[e[i]], [0.0], [n[i]], [0.0]]),
-                np.diag([det.cov_en[i][0, 0], v0, det.cov_en[i][1, 1], v0]),
+                np.diag([det.cov_en[i][0, 0] + extra[0, 0], v0, det.cov_en[i][1, 1] + extra[1, 1], v0]),
                 timestamp=t,
             )
             prior.covar[0, 2] = prior.covar[2, 0] = det.cov_en[i][0, 1]
