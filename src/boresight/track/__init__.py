@@ -262,11 +262,13 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
                 keep.append(c)
         tentative = keep
         # 4. every detection no track took starts a tentative track
-        for d in rest:
+        for d in sorted(rest, key=lambda d: d.row):  # in row order: the same ids every run
             i = d.row
             prior = GaussianState(
                 np.array([[e[i]], [0.0], [n[i]], [0.0]]),
-                np.diag([det.cov_en[i][0, 0] + extra[0, 0], v0, det.cov_en[i][1, 1] + extra[1, 1], v0]),
+                np.diag(
+                    [det.cov_en[i][0, 0] + extra[0, 0], v0, det.cov_en[i][1, 1] + extra[1, 1], v0]
+                ),
                 timestamp=t,
             )
             prior.covar[0, 2] = prior.covar[2, 0] = det.cov_en[i][0, 1]
