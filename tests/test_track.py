@@ -69,6 +69,30 @@ def test_the_track_covariance_is_honest(scene_run):
     assert 1.4 <= float(np.mean(nees)) <= 2.2
 
 
+def test_association_is_stone_soups():
+    """The vectorised gate + assignment gives the tracks Stone Soup's GNNWith2DAssignment over a
+    DistanceHypothesiser (Mahalanobis) gives, row for row, on 20 s of the scene (9.3× faster at 40 targets:
+    benchmarks/bench_track.py)."""
+    from boresight.pipeline.surface import surface_from
+    from boresight.pipeline.track import locate_detections
+    from boresight.simulate.tracks import track_scene
+    from boresight.track import run_tracker
+
+    sc = track_scene(seed=3, duration_s=20.0)
+    det, _, _ = locate_detections(
+        sc.sensor, sc.detections, surface_from(height_m=300.0, height_sigma_m=0.0)
+    )
+    ours = run_tracker(det)
+    theirs = run_tracker(det, association="stonesoup")
+    assert len(ours) == len(theirs) > 100
+    assert (ours["track_id"] == theirs["track_id"]).all() and (
+        ours["status"] == theirs["status"]
+    ).all()
+    assert np.allclose(
+        ours[["lat_deg", "lon_deg", "speed_mps"]], theirs[["lat_deg", "lon_deg", "speed_mps"]]
+    )
+
+
 def test_what_does_not_average_away_stays_in_the_covariance():
     """With a DEM-like height error of 10 m (the same under a vehicle for many frames), each track's reported
     covariance is its filter's plus that bias: never below the bias of its last detection, however many

@@ -3,7 +3,8 @@
 Each detection is a located point with its **full** horizontal covariance from the per-target uncertainty
 (:func:`boresight.uncertainty.predict_uncertainty`), not a CE90 circle.  The tracker works in a local
 east/north tangent plane at the scene: constant velocity, measurements of position, association by global
-nearest neighbour within a Mahalanobis gate, M-of-N initiation, deletion after misses or when the position's
+nearest neighbour within a Mahalanobis gate (Stone Soup's Kalman predictor and updater; the gate and the
+assignment vectorised here), M-of-N initiation, deletion after misses or when the position's
 covariance grows past a bound.
 
 The error a frame's detections share:
@@ -145,7 +146,9 @@ def _tangent_plane(lat0, lon0, h0):
     return to_en, from_en
 
 
-def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
+def run_tracker(
+    det: Detections, options: TrackOptions = TrackOptions(), association: str = "vectorised"
+):
     """Run the tracker over the detections, scan by scan (a scan = the detections of one frame time).
 
     Returns a pandas.DataFrame with :data:`TRACK_COLUMNS`: one row per confirmed track and scan (status
@@ -156,9 +159,6 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
     import datetime as dt
 
     import pandas as pd
-    from stonesoup.dataassociator.neighbour import GNNWith2DAssignment
-    from stonesoup.hypothesiser.distance import DistanceHypothesiser
-    from stonesoup.measures import Mahalanobis
     from stonesoup.models.measurement.linear import LinearGaussian
     from stonesoup.models.transition.linear import (
         CombinedLinearGaussianTransitionModel,
@@ -166,6 +166,7 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
     )
     from stonesoup.predictor.kalman import KalmanPredictor
     from stonesoup.types.detection import Detection
+    from stonesoup.types.hypothesis import SingleHypothesis
     from stonesoup.types.state import GaussianState
     from stonesoup.types.track import Track
     from stonesoup.updater.kalman import KalmanUpdater
@@ -182,10 +183,42 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
     base = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=np.eye(2))
     predictor = KalmanPredictor(transition)
     updater = KalmanUpdater(base)
-    hypothesiser = DistanceHypothesiser(
-        predictor, updater, Mahalanobis(), missed_distance=o.gate_sigma
-    )
-    associator = GNNWith2DAssignment(hypothesiser)
+
+    def associate(tracks: list, dets: list, t) -> list:
+        """Global nearest neighbour within the gate: per track (in order) its (prediction, detection or
+        None).  The Mahalanobis distance of every pair at once, then one assignment (scipy's
+        linear_sum_assignment) in which staying unassigned costs the gate — what Stone Soup's
+        GNNWith2DAssignment over a DistanceHypothesiser gives, without its per-pair objects (10× faster at 40
+        targets: docs/track.md)."""
+        from scipy.optimize import linear_sum_assignment
+
+        if association == "stonesoup":
+            return _stonesoup_gnn(predictor, updater, o.gate_sigma, tracks, dets, t)
+        preds = [predictor.predict(tr.state, timestamp=t) for tr in tracks]
+        if not dets:
+            return [(p, None) for p in preds]
+        x = np.array([np.asarray(p.state_vector, dtype=float).ravel()[[0, 2]] for p in preds])
+        hp = np.array([np.asarray(p.covar, dtype=float)[np.ix_([0, 2], [0, 2])] for p in preds])
+        z = np.array([np.asarray(d.state_vector, dtype=float).ravel() for d in dets])
+        r = np.array([np.asarray(d.measurement_model.noise_covar, dtype=float) for d in dets])
+        s_ = hp[:, None] + r[None, :]  # (T, D, 2, 2)
+        dz = z[None, :, :] - x[:, None, :]
+        det_s = s_[..., 0, 0] * s_[..., 1, 1] - s_[..., 0, 1] * s_[..., 1, 0]
+        m2 = (s_[..., 1, 1] * dz[..., 0] ** 2 - 2 * s_[..., 0, 1] * dz[..., 0] * dz[..., 1]
+              + s_[..., 0, 0] * dz[..., 1] ** 2) / det_s  # fmt: skip
+        dist = np.sqrt(np.maximum(m2, 0.0))
+        nt, nd = dist.shape
+        big = 1e9
+        cost = np.full((nt, nd + nt), big)
+        cost[:, :nd] = np.where(dist < o.gate_sigma, dist, big)
+        cost[np.arange(nt), nd + np.arange(nt)] = o.gate_sigma
+        rows_, cols_ = linear_sum_assignment(cost)
+        out = [(p, None) for p in preds]
+        for i, j in zip(rows_, cols_):
+            if j < nd and cost[i, j] < big:
+                out[i] = (preds[i], dets[j])
+        return out
+
     epoch = dt.datetime(1970, 1, 1)
 
     def stamp(t):
@@ -217,41 +250,34 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
 
     for j, t_s in enumerate(times):
         t = stamp(t_s)
-        dets = {detection(i, t) for i in range(bounds[j], bounds[j + 1])}
+        dets = [detection(i, t) for i in range(bounds[j], bounds[j + 1])]
         # 1. confirmed tracks first: global nearest neighbour within the gate
-        tracks = {c[0] for c in confirmed}
         used = set()
-        if tracks:
-            assoc = associator.associate(tracks, dets, t)
-            for c in confirmed:
-                hyp = assoc[c[0]]
-                if hyp:
-                    c[0].append(updater.update(hyp))
-                    used.add(hyp.measurement)
+        if confirmed:
+            for c, (pred, d) in zip(confirmed, associate([c[0] for c in confirmed], dets, t)):
+                if d is not None:
+                    c[0].append(updater.update(SingleHypothesis(pred, d)))
+                    used.add(d.row)
                     c[2] += 1
                     c[3] = 0
-                    c[4] = hyp.measurement.row
+                    c[4] = d.row
                 else:
-                    c[0].append(hyp.prediction)
+                    c[0].append(pred)
                     c[3] += 1
         # 2. tentative tracks on what is left
-        rest = dets - used
-        if tentative and rest:
-            assoc = associator.associate({c[0] for c in tentative}, rest, t)
-            for c in tentative:
-                hyp = assoc[c[0]]
-                if hyp:
-                    c[0].append(updater.update(hyp))
-                    rest.discard(hyp.measurement)
+        rest = [d for d in dets if d.row not in used]
+        if tentative:
+            taken = set()
+            for c, (pred, d) in zip(tentative, associate([c[0] for c in tentative], rest, t)):
+                if d is not None:
+                    c[0].append(updater.update(SingleHypothesis(pred, d)))
+                    taken.add(d.row)
                     c[1] += 1
-                    c[3] = hyp.measurement.row
+                    c[3] = d.row
                 else:
-                    c[0].append(hyp.prediction)
+                    c[0].append(pred)
                 c[2] += 1
-        elif tentative:
-            for c in tentative:
-                c[0].append(predictor.predict(c[0].state, timestamp=t))
-                c[2] += 1
+            rest = [d for d in rest if d.row not in taken]
         # 3. tentative → confirmed (M of N), or dropped
         keep = []
         for c in tentative:
@@ -262,7 +288,7 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
                 keep.append(c)
         tentative = keep
         # 4. every detection no track took starts a tentative track
-        for d in sorted(rest, key=lambda d: d.row):  # in row order: the same ids every run
+        for d in rest:  # in row order: the same ids every run
             i = d.row
             prior = GaussianState(
                 np.array([[e[i]], [0.0], [n[i]], [0.0]]),
@@ -288,6 +314,17 @@ def run_tracker(det: Detections, options: TrackOptions = TrackOptions()):
             if c[0].state.timestamp == t:
                 emit("", c[0], "tentative", c[1], 0, c[3])
     return _table(rows, det, from_en, epoch)
+
+
+def _stonesoup_gnn(predictor, updater, gate, tracks, dets, t):
+    """The reference association: Stone Soup's GNN over every track-detection pair."""
+    from stonesoup.dataassociator.neighbour import GNNWith2DAssignment
+    from stonesoup.hypothesiser.distance import DistanceHypothesiser
+    from stonesoup.measures import Mahalanobis
+
+    hyp = DistanceHypothesiser(predictor, updater, Mahalanobis(), missed_distance=gate)
+    assoc = GNNWith2DAssignment(hyp).associate(set(tracks), set(dets), t)
+    return [(assoc[tr].prediction, assoc[tr].measurement if assoc[tr] else None) for tr in tracks]
 
 
 def _table(rows, det, from_en, epoch):
