@@ -53,9 +53,6 @@ def _m_of_n(ctx, param, value):
 @click.option("--extra-sigma-m", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="White noise added to each detection, 1σ per axis, m: what the sensor's [noise] misses "
               "(KLV poses between packets, a tracker's jitter).")  # fmt: skip
-@click.option("--extra-sigma-m", type=click.FloatRange(min=0), default=0.0, show_default=True,
-              help="White noise added to each detection, 1σ per axis, m: what the sensor's [noise] misses "
-              "(KLV poses between packets, a tracker's jitter).")  # fmt: skip
 @click.option("--tentative/--no-tentative", default=False, show_default=True,
               help="Also write the rows of tracks not yet confirmed.")  # fmt: skip
 @click.option("--gpkg", "gpkg_path", default=None,
