@@ -27,7 +27,14 @@ import numpy as np
 
 from boresight.errors import InputError
 
-__all__ = ["TrackOptions", "Detections", "run_tracker", "TRACK_COLUMNS", "stonesoup_or_fail"]
+__all__ = [
+    "TrackOptions",
+    "Detections",
+    "Tracker",
+    "run_tracker",
+    "TRACK_COLUMNS",
+    "stonesoup_or_fail",
+]
 
 #: TRACKS.csv, one row per track and scan it is alive in (docs/track.md lists what each means)
 TRACK_COLUMNS = (
@@ -154,37 +161,155 @@ def run_tracker(
     Returns a pandas.DataFrame with :data:`TRACK_COLUMNS`: one row per confirmed track and scan (status
     ``confirmed`` when a detection updated it, ``coasting`` when predicted only, ``deleted`` on its last),
     and ``tentative`` rows for tracks not yet confirmed.
+
+    *association*: ``vectorised`` (default) or ``stonesoup`` — Stone Soup's GNNWith2DAssignment over a
+    DistanceHypothesiser (Mahalanobis), the reference the vectorised gate and assignment are tested against
+    (tests/test_track.py::test_association_is_stone_soups).
     """
-    stonesoup_or_fail()
-    import datetime as dt
+    if det.time_s.size == 0:
+        import pandas as pd
 
-    import pandas as pd
-    from stonesoup.models.measurement.linear import LinearGaussian
-    from stonesoup.models.transition.linear import (
-        CombinedLinearGaussianTransitionModel,
-        ConstantVelocity,
-    )
-    from stonesoup.predictor.kalman import KalmanPredictor
-    from stonesoup.types.detection import Detection
-    from stonesoup.types.hypothesis import SingleHypothesis
-    from stonesoup.types.state import GaussianState
-    from stonesoup.types.track import Track
-    from stonesoup.updater.kalman import KalmanUpdater
-
-    o = options
-    k = det.time_s.size
-    if k == 0:
         return pd.DataFrame(columns=list(TRACK_COLUMNS))
-    lat0, lon0, h0 = float(np.mean(det.lat)), float(np.mean(det.lon)), float(np.mean(det.h))
-    to_en, from_en = _tangent_plane(lat0, lon0, h0)
-    e, n = to_en(det.lat, det.lon, det.h)
-    q = o.accel_mps2**2
-    transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(q), ConstantVelocity(q)])
-    base = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=np.eye(2))
-    predictor = KalmanPredictor(transition)
-    updater = KalmanUpdater(base)
+    origin = (float(np.mean(det.lat)), float(np.mean(det.lon)), float(np.mean(det.h)))
+    return Tracker(options, association, origin).scan(det)
 
-    def associate(tracks: list, dets: list, t) -> list:
+
+class Tracker:
+    """The tracker, scan by scan (``live --track`` feeds it each packet's detections; :func:`run_tracker` a
+    whole file's).  *origin*: the tangent plane's (lat, lon, h), rad/m; default: the first scan's mean."""
+
+    def __init__(
+        self, options: TrackOptions = TrackOptions(), association: str = "vectorised", origin=None
+    ):
+        stonesoup_or_fail()
+        from stonesoup.models.measurement.linear import LinearGaussian
+        from stonesoup.models.transition.linear import (
+            CombinedLinearGaussianTransitionModel,
+            ConstantVelocity,
+        )
+        from stonesoup.predictor.kalman import KalmanPredictor
+        from stonesoup.updater.kalman import KalmanUpdater
+
+        if association not in ("vectorised", "stonesoup"):
+            raise InputError(f"association={association!r}: expected 'vectorised' or 'stonesoup'")
+        self.options, self.association, self.origin = options, association, origin
+        q = options.accel_mps2**2
+        transition = CombinedLinearGaussianTransitionModel(
+            [ConstantVelocity(q), ConstantVelocity(q)]
+        )
+        self.predictor = KalmanPredictor(transition)
+        self.updater = KalmanUpdater(
+            LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=np.eye(2))
+        )
+        self.confirmed: list = []  # [track, id, n_detections, misses, last detection]
+        self.tentative: list = []  # [track, n_detections, scans_seen, last detection]
+        self.next_id = 1
+        self._plane = None if origin is None else _tangent_plane(*origin)
+
+    def scan(self, det: Detections):
+        """Feed detections (of one or more scans, sorted by time); returns the rows of the scans (a
+        pandas.DataFrame of :data:`TRACK_COLUMNS`)."""
+        import datetime as dt
+
+        from stonesoup.models.measurement.linear import LinearGaussian
+        from stonesoup.types.detection import Detection
+
+        if det.time_s.size == 0:
+            return _table([], None)
+        if self._plane is None:
+            self.origin = (float(np.mean(det.lat)), float(np.mean(det.lon)), float(np.mean(det.h)))
+            self._plane = _tangent_plane(*self.origin)
+        to_en, from_en = self._plane
+        e, n = to_en(det.lat, det.lon, det.h)
+        extra = self.options.extra_sigma_m**2 * np.eye(2)
+        epoch = dt.datetime(1970, 1, 1)
+        times, first = np.unique(det.time_s, return_index=True)
+        bounds = list(first) + [det.time_s.size]
+        rows: list = []
+        for j, t_s in enumerate(times):
+            t = epoch + dt.timedelta(seconds=float(t_s))
+            dets = []
+            for i in range(bounds[j], bounds[j + 1]):
+                model = LinearGaussian(
+                    ndim_state=4, mapping=(0, 2), noise_covar=det.cov_en[i] + extra
+                )
+                d = Detection(np.array([[e[i]], [n[i]]]), timestamp=t, measurement_model=model)
+                d.row, d.h, d.bias = int(det.row[i]), float(det.h[i]), det.bias_cov_en[i]
+                d.hint = "" if det.hint is None else det.hint[i]
+                d.order = i
+                dets.append(d)
+            self._scan(dets, t, rows)
+        return _table(rows, from_en)
+
+    def _scan(self, dets, t, rows) -> None:
+        from stonesoup.types.hypothesis import SingleHypothesis
+        from stonesoup.types.state import GaussianState
+        from stonesoup.types.track import Track
+
+        o, updater = self.options, self.updater
+        # 1. confirmed tracks first: global nearest neighbour within the gate
+        used = set()
+        for c, (pred, d) in zip(
+            self.confirmed, self._associate([c[0] for c in self.confirmed], dets, t)
+        ):
+            if d is not None:
+                c[0].append(updater.update(SingleHypothesis(pred, d)))
+                used.add(d.order)
+                c[2] += 1
+                c[3] = 0
+                c[4] = d
+            else:
+                c[0].append(pred)
+                c[3] += 1
+        # 2. tentative tracks on what is left
+        rest = [d for d in dets if d.order not in used]
+        taken = set()
+        for c, (pred, d) in zip(
+            self.tentative, self._associate([c[0] for c in self.tentative], rest, t)
+        ):
+            if d is not None:
+                c[0].append(updater.update(SingleHypothesis(pred, d)))
+                taken.add(d.order)
+                c[1] += 1
+                c[3] = d
+            else:
+                c[0].append(pred)
+            c[2] += 1
+        rest = [d for d in rest if d.order not in taken]
+        # 3. tentative → confirmed (M of N), or dropped
+        keep = []
+        for c in self.tentative:
+            if c[1] >= o.confirm_m:
+                self.confirmed.append([c[0], f"T{self.next_id:04d}", c[1], 0, c[3]])
+                self.next_id += 1
+            elif c[2] < o.confirm_n:
+                keep.append(c)
+        self.tentative = keep
+        # 4. every detection no track took starts a tentative track (in input order: the same ids every run)
+        v0 = o.init_speed_mps**2
+        for d in rest:
+            r = np.asarray(d.measurement_model.noise_covar, dtype=float)
+            z = np.asarray(d.state_vector, dtype=float).ravel()
+            prior = GaussianState(np.array([[z[0]], [0.0], [z[1]], [0.0]]),
+                                  np.diag([r[0, 0], v0, r[1, 1], v0]), timestamp=t)  # fmt: skip
+            prior.covar[0, 2] = prior.covar[2, 0] = r[0, 1]
+            self.tentative.append([Track([prior]), 1, 1, d])
+        # 5. report and delete
+        alive = []
+        for c in self.confirmed:
+            p = np.asarray(c[0].state.covar, dtype=float)
+            big = math.sqrt(max(np.linalg.eigvalsh(p[np.ix_([0, 2], [0, 2])]))) > o.max_sigma_m
+            gone = c[3] >= o.max_misses or big
+            status = "deleted" if gone else ("confirmed" if c[3] == 0 else "coasting")
+            rows.append(_row(c[1], c[0], status, c[2], c[3], c[4]))
+            if not gone:
+                alive.append(c)
+        self.confirmed = alive
+        for c in self.tentative:
+            if c[0].state.timestamp == t:
+                rows.append(_row("", c[0], "tentative", c[1], 0, c[3]))
+
+    def _associate(self, tracks: list, dets: list, t) -> list:
         """Global nearest neighbour within the gate: per track (in order) its (prediction, detection or
         None).  The Mahalanobis distance of every pair at once, then one assignment (scipy's
         linear_sum_assignment) in which staying unassigned costs the gate — what Stone Soup's
@@ -192,9 +317,12 @@ def run_tracker(
         targets: docs/track.md)."""
         from scipy.optimize import linear_sum_assignment
 
-        if association == "stonesoup":
-            return _stonesoup_gnn(predictor, updater, o.gate_sigma, tracks, dets, t)
-        preds = [predictor.predict(tr.state, timestamp=t) for tr in tracks]
+        if not tracks:
+            return []
+        gate = self.options.gate_sigma
+        if self.association == "stonesoup":
+            return _stonesoup_gnn(self.predictor, self.updater, gate, tracks, dets, t)
+        preds = [self.predictor.predict(tr.state, timestamp=t) for tr in tracks]
         if not dets:
             return [(p, None) for p in preds]
         x = np.array([np.asarray(p.state_vector, dtype=float).ravel()[[0, 2]] for p in preds])
@@ -210,110 +338,22 @@ def run_tracker(
         nt, nd = dist.shape
         big = 1e9
         cost = np.full((nt, nd + nt), big)
-        cost[:, :nd] = np.where(dist < o.gate_sigma, dist, big)
-        cost[np.arange(nt), nd + np.arange(nt)] = o.gate_sigma
-        rows_, cols_ = linear_sum_assignment(cost)
+        cost[:, :nd] = np.where(dist < gate, dist, big)
+        cost[np.arange(nt), nd + np.arange(nt)] = gate
         out = [(p, None) for p in preds]
-        for i, j in zip(rows_, cols_):
+        for i, j in zip(*linear_sum_assignment(cost)):
             if j < nd and cost[i, j] < big:
                 out[i] = (preds[i], dets[j])
         return out
 
-    epoch = dt.datetime(1970, 1, 1)
 
-    def stamp(t):
-        return epoch + dt.timedelta(seconds=float(t))
-
-    times, first = np.unique(det.time_s, return_index=True)
-    bounds = list(first) + [k]
-    confirmed: list = []  # [track, id, n_detections, misses, last_row]
-    tentative: list = []  # [track, n_detections, scans_seen, last_row]
-    rows = []
-    next_id = 1
-    v0 = o.init_speed_mps**2
-
-    extra = o.extra_sigma_m**2 * np.eye(2)
-
-    def detection(i, t):
-        model = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=det.cov_en[i] + extra)
-        d = Detection(np.array([[e[i]], [n[i]]]), timestamp=t, measurement_model=model)
-        d.row = i
-        return d
-
-    def emit(track_id, track, status, n_det, misses, i_last):
-        s = track.state
-        x = np.asarray(s.state_vector, dtype=float).ravel()
-        p = np.asarray(s.covar, dtype=float)
-        cov = p[np.ix_([0, 2], [0, 2])] + det.bias_cov_en[i_last]
-        rows.append((track_id, s.timestamp, status, x[0], x[2], det.h[i_last], x[1], x[3], cov, p, n_det,
-                     misses, i_last))  # fmt: skip
-
-    for j, t_s in enumerate(times):
-        t = stamp(t_s)
-        dets = [detection(i, t) for i in range(bounds[j], bounds[j + 1])]
-        # 1. confirmed tracks first: global nearest neighbour within the gate
-        used = set()
-        if confirmed:
-            for c, (pred, d) in zip(confirmed, associate([c[0] for c in confirmed], dets, t)):
-                if d is not None:
-                    c[0].append(updater.update(SingleHypothesis(pred, d)))
-                    used.add(d.row)
-                    c[2] += 1
-                    c[3] = 0
-                    c[4] = d.row
-                else:
-                    c[0].append(pred)
-                    c[3] += 1
-        # 2. tentative tracks on what is left
-        rest = [d for d in dets if d.row not in used]
-        if tentative:
-            taken = set()
-            for c, (pred, d) in zip(tentative, associate([c[0] for c in tentative], rest, t)):
-                if d is not None:
-                    c[0].append(updater.update(SingleHypothesis(pred, d)))
-                    taken.add(d.row)
-                    c[1] += 1
-                    c[3] = d.row
-                else:
-                    c[0].append(pred)
-                c[2] += 1
-            rest = [d for d in rest if d.row not in taken]
-        # 3. tentative → confirmed (M of N), or dropped
-        keep = []
-        for c in tentative:
-            if c[1] >= o.confirm_m:
-                confirmed.append([c[0], f"T{next_id:04d}", c[1], 0, c[3]])
-                next_id += 1
-            elif c[2] < o.confirm_n:
-                keep.append(c)
-        tentative = keep
-        # 4. every detection no track took starts a tentative track
-        for d in rest:  # in row order: the same ids every run
-            i = d.row
-            prior = GaussianState(
-                np.array([[e[i]], [0.0], [n[i]], [0.0]]),
-                np.diag(
-                    [det.cov_en[i][0, 0] + extra[0, 0], v0, det.cov_en[i][1, 1] + extra[1, 1], v0]
-                ),
-                timestamp=t,
-            )
-            prior.covar[0, 2] = prior.covar[2, 0] = det.cov_en[i][0, 1]
-            tentative.append([Track([prior]), 1, 1, i])
-        # 5. report and delete
-        alive = []
-        for c in confirmed:
-            p = np.asarray(c[0].state.covar, dtype=float)
-            big = math.sqrt(max(np.linalg.eigvalsh(p[np.ix_([0, 2], [0, 2])]))) > o.max_sigma_m
-            gone = c[3] >= o.max_misses or big
-            status = "deleted" if gone else ("confirmed" if c[3] == 0 else "coasting")
-            emit(c[1], c[0], status, c[2], c[3], c[4])
-            if not gone:
-                alive.append(c)
-        confirmed = alive
-        for c in tentative:
-            if c[0].state.timestamp == t:
-                emit("", c[0], "tentative", c[1], 0, c[3])
-    return _table(rows, det, from_en, epoch)
+def _row(track_id, track, status, n_det, misses, last):
+    s = track.state
+    x = np.asarray(s.state_vector, dtype=float).ravel()
+    p = np.asarray(s.covar, dtype=float)
+    cov = p[np.ix_([0, 2], [0, 2])] + last.bias
+    return (track_id, s.timestamp, status, x[0], x[2], last.h, x[1], x[3], cov, p, n_det, misses, last.row,
+            last.hint)  # fmt: skip
 
 
 def _stonesoup_gnn(predictor, updater, gate, tracks, dets, t):
@@ -327,14 +367,16 @@ def _stonesoup_gnn(predictor, updater, gate, tracks, dets, t):
     return [(assoc[tr].prediction, assoc[tr].measurement if assoc[tr] else None) for tr in tracks]
 
 
-def _table(rows, det, from_en, epoch):
+def _table(rows, from_en):
     import pandas as pd
 
     from boresight.uncertainty import summarize_covariance
 
     if not rows:
         return pd.DataFrame(columns=list(TRACK_COLUMNS))
-    tid, ts, status, e, n, h, ve, vn, cov, p, n_det, misses, last = (list(x) for x in zip(*rows))
+    tid, ts, status, e, n, h, ve, vn, cov, p, n_det, misses, last_row, hint = (
+        list(x) for x in zip(*rows)
+    )
     lat, lon = from_en(np.array(e), np.array(n), np.array(h))
     cov = np.array(cov)
     ce90 = summarize_covariance(cov, np.zeros(len(cov))).ce90
@@ -346,7 +388,6 @@ def _table(rows, det, from_en, epoch):
         g = np.stack([ve, vn], axis=1) / np.where(speed > 0, speed, 1.0)[:, None]
         pv = p[:, [1, 3]][:, :, [1, 3]]
         s_speed = np.sqrt(np.einsum("ni,nij,nj->n", g, pv, g))
-    last = np.array(last)
     times = [pd.Timestamp(t).tz_localize("UTC").isoformat(timespec="microseconds") for t in ts]
     return pd.DataFrame({
         "track_id": tid, "time": times, "status": status,
@@ -355,6 +396,5 @@ def _table(rows, det, from_en, epoch):
         "vel_east_mps": np.round(ve, 4), "vel_north_mps": np.round(vn, 4), "ce90_m": np.round(ce90, 3),
         "cov_ee_m2": np.round(cov[:, 0, 0], 4), "cov_en_m2": np.round(cov[:, 0, 1], 4),
         "cov_nn_m2": np.round(cov[:, 1, 1], 4), "speed_sigma_mps": np.round(s_speed, 4),
-        "n_detections": n_det, "n_misses": misses, "detection_row": det.row[last],
-        "hint_id": det.hint[last] if det.hint is not None else "",
+        "n_detections": n_det, "n_misses": misses, "detection_row": last_row, "hint_id": hint,
     })  # fmt: skip
