@@ -1550,3 +1550,59 @@ def test_a_flush_of_interleaved_streams_is_what_a_flush_a_packet_writes(kit, tmp
     at = cols.index("vmti_target_id")
     assert cols[at : at + 9] == list(VMTI_COLUMNS) and cols[at + 9].startswith("klv_security_")
     assert cols.index("target_lat_deg") == at + 9 + len(passthrough_columns("security"))
+
+
+def test_live_track_events_reach_a_tak_server(taky_server, tmp_path):
+    """`live --track` on a replayed stream with VMTI (the tracking scene of tests/test_track.py as ST 0601 +
+    ST 0903: six vehicles, a pointing error per frame, misses, false detections): the track events reach a
+    second client of a real TAK server (taky), one uid per vehicle (<name>-track-T0001…), each with
+    <track course speed>; each track's speed is one vehicle's within 1 m/s (median of its updates)."""
+    from _media import make_ts
+    from boresight.simulate.tracks import track_scene, track_stream
+
+    sc = track_scene(seed=1, duration_s=30.0)
+    pk = track_stream(sc)
+    ts = make_ts(
+        tmp_path / "det.ts", [[(b, t - pk[0][0]) for t, b in pk]], fps=25, width=160, height=90
+    )
+    r = CliRunner().invoke(main, ["klv", str(ts), "-o", str(tmp_path / "f.csv"), "--width-px", "1280",
+                                  "--height-px", "720", "--sensor-out", str(tmp_path / "s.toml")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    sub = socket.create_connection((LOOPBACK, taky_server))
+    sub.sendall(b'<event version="2.0" uid="test-sub" type="a-f-G-U-C" how="m-g" time="2026-01-01T00:00:00Z" '
+                b'start="2026-01-01T00:00:00Z" stale="2030-01-01T00:00:00Z"><point lat="0" lon="0" hae="0" '
+                b'ce="9999999" le="9999999"/><detail><contact callsign="sub"/></detail></event>')  # fmt: skip
+    time.sleep(0.5)
+    r = subprocess.run([sys.executable, "-m", "boresight", "live", str(ts), "--sensor", str(tmp_path / "s.toml"),
+                        "--height", "300", "--height-sigma-m", "0", "--track", "--cot",
+                        f"tcp://{LOOPBACK}:{taky_server}"], capture_output=True, text=True, timeout=180)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    sub.settimeout(0.5)
+    data = b""
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            chunk = sub.recv(1 << 20)
+        except TimeoutError:
+            if b"-track-T" in data:
+                break
+            continue
+        if not chunk:
+            break
+        data += chunk
+    sub.close()
+    import xml.etree.ElementTree as ET
+
+    events = [
+        ET.fromstring(e + "</event>") for e in data.decode().split("</event>") if "-track-T" in e
+    ]
+    uids = {e.get("uid") for e in events}
+    assert len(uids) == 6 and all(u.startswith("boresight-track-T") for u in uids), uids
+    speeds = {}
+    for e in events:
+        trk = e.find("detail/track")
+        assert trk is not None and trk.get("course") is not None
+        speeds.setdefault(e.get("uid"), []).append(float(trk.get("speed")))
+    truth = sorted(np.hypot(*sc.velocity_en.T))
+    got = sorted(float(np.median(v)) for v in speeds.values())
+    assert np.allclose(got, truth, atol=1.0), (got, truth)

@@ -52,6 +52,12 @@ from boresight.cli._common import (
               help="Events go stale this long after their packet's time.")  # fmt: skip
 @click.option("--realtime", is_flag=True,
               help="Replay a file at the pace of its PTS (a raw .klv file: of its time stamps).")  # fmt: skip
+@click.option("--track", "track", is_flag=True,
+              help="Also run each stream's VMTI detections through a tracker (boresight track's defaults; "
+              "pip install 'boresight[track]') and send its tracks: uid <name>-track-T0001, <track course "
+              "speed> (docs/track.md).")  # fmt: skip
+@click.option("--track-extra-sigma-m", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="With --track: white noise added to each detection, 1σ per axis, m.")  # fmt: skip
 @click.option("--event-time", type=click.Choice(["packet", "now"]), default="packet", show_default=True,
               help="Stamp CoT events with the packet's time, or now (rehearsals, replays of old flights).")  # fmt: skip
 @click.option(
@@ -147,10 +153,16 @@ def command(**o):
 
             worker = LocateProcess()
             worker.warm_up(streams[0].locator)  # in the child, while this process warms up its own
+        track = None
+        if o["track"]:
+            from boresight.track import TrackOptions, stonesoup_or_fail
+
+            stonesoup_or_fail()
+            track = TrackOptions(extra_sigma_m=o["track_extra_sigma_m"])
         service = LiveService(streams=streams, destinations=[d.start() for d in dests], log=log,
                               stale_s=o["stale_s"], event_time=o["event_time"], status=status,
                               status_every_s=1.0 if tty else o["status_every_s"], say=say,
-                              freeze_gc=True, locate_process=worker)  # fmt: skip
+                              freeze_gc=True, locate_process=worker, track=track)  # fmt: skip
         from boresight.live.locator import warm_up
 
         # the kernels loaded before the sources open: the first packets do not wait for them

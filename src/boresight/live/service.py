@@ -38,6 +38,8 @@ class LiveStats:
     events: int = 0
     queue_dropped: int = 0
     problems: int = 0
+    #: track updates sent (``--track``: confirmed rows)
+    track_updates: int = 0
     started: float = field(default_factory=time.monotonic)
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=2000))
     klv_times_us: deque = field(default_factory=lambda: deque(maxlen=20000))
@@ -113,8 +115,19 @@ class LiveService:
         say: Callable[[str], None] | None = None,
         freeze_gc: bool = False,
         locate_process=None,
+        track=None,
     ):
         self.streams = list(streams) if streams else [Stream(source, locator, name)]
+        #: a :class:`~boresight.track.TrackOptions`: each stream's VMTI detections through a tracker of its
+        #: own, track events sent after each packet's (``live --track``, docs/track.md); None: no tracking
+        self.track = track
+        self._trackers: dict = {}
+        if (
+            track is not None
+        ):  # Stone Soup's modules loaded now (≈ 1.7 s), not on the first detection
+            from boresight.track import Tracker
+
+            Tracker(track)
         self.source, self.locator = self.streams[0].source, self.streams[0].locator
         #: after the first located packet, gc.freeze() what the process holds (the command does; a program that
         #: embeds the service decides for its own process)
@@ -420,6 +433,43 @@ class LiveService:
             for packet in packets:
                 self._send(packet, packet_events, k)
 
+    def _track_events(self, packet, k: int, now) -> list[str]:
+        """The packet's VMTI detections, located with their covariance, through stream *k*'s tracker: the CoT
+        events of its live tracks (uid ``<stream>-track-T0001``, ``<track course speed>``)."""
+        cols = packet.columns
+        points = cols.get("point")
+        if points is None or not any(str(p).startswith("vmti") for p in points):
+            return []
+        from boresight.pipeline.track import locate_detections
+        from boresight.track import Tracker
+        from boresight.track.products import tracks_cot
+
+        t = packet.table
+        rows = t[
+            t["point"].astype(str).str.startswith("vmti") & (t["klv_status"].astype(str) == "ok")
+        ]
+        if not len(rows):
+            return []
+        loc = self.streams[k].locator
+        sensor = loc.sensor
+        if sensor is None:
+            from boresight.klv.frames import sensor_for_klv
+
+            hfov = float(rows["hfov_deg"].astype(float).iloc[0])
+            sensor = sensor_for_klv(loc.width_px, loc.height_px, hfov)
+        det, _, _ = locate_detections(
+            sensor, rows.reset_index(drop=True), loc.surface, loc.refraction, "live"
+        )
+        tracker = self._trackers.get(k)
+        if tracker is None:
+            tracker = self._trackers[k] = Tracker(self.track)
+        out = tracker.scan(det)
+        self.stats.track_updates += int((out["status"] == "confirmed").sum()) if len(out) else 0
+        stale = max(self.stale_s, 5.0)
+        return tracks_cot(
+            out, stale, uid_prefix=f"{self.streams[k].name}-track", now=now
+        ).splitlines()
+
     def _send(self, packet, packet_events, k: int) -> None:
         stream = self.streams[k]
         s, t = self.stats, packet.columns
@@ -433,6 +483,8 @@ class LiveService:
         events = [
             e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s, unknown, now)
         ]
+        if self.track is not None:
+            events += [e.encode("utf-8") for e in self._track_events(packet, k, now)]
         for d in self.destinations:
             d.put_many(events, packet.arrived)
         s.events += len(events)

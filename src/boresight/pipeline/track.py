@@ -45,6 +45,13 @@ def locate_detections(
 
     for k in np.flatnonzero(bad_t):
         errors.append(RowError(int(k) + 1, "time", table["time"].iloc[k], "an ISO 8601 time"))
+    cam = sensor.camera
+    outside = ~((frames.u >= -0.5) & (frames.u <= cam.width_px - 0.5) & (frames.v >= -0.5)
+                & (frames.v <= cam.height_px - 0.5))  # fmt: skip
+    for k in np.flatnonzero(outside & np.isfinite(frames.u) & np.isfinite(frames.v)):
+        errors.append(RowError(int(k) + 1, "u_px", f"{frames.u[k]:g}, v_px {frames.v[k]:g}",
+                               f"a pixel of the sensor's {cam.width_px} × {cam.height_px} image (is the "
+                               "sensor file the size the detections are numbered in?)"))  # fmt: skip
     loc = surface.locate(sensor, frames, table, 1, errors, refraction, label)
     sigma_all = surface.height_sigma(table, 1, errors)
     bad = np.zeros(len(table), dtype=bool)

@@ -196,3 +196,79 @@ def score_tracks(
         tr = np.stack([scene.truth_en(t)[i] for t, i in zip(lt[real], idx)])
         out["single_rms_m"] = float(np.sqrt(np.mean(np.sum((den - tr) ** 2, axis=1))))
     return out
+
+
+def track_stream(
+    scene: TrackScene, seed: int = 1, hfov_deg: float = 4.0, width: int = 1280, height: int = 720
+):
+    """The scene as a STANAG 4609 stream would carry it: one MISB ST 0601 packet a frame (pose, an az-el turret
+    pointed at the centre, field of view, MISP time) with its vehicles as nested ST 0903 VMTI detections
+    (whole pixels, as VMTI numbers them; false detections among them), seen through the frame's own pointing
+    error.  Returns [(time s since the epoch, packet bytes)] for a test to mux beside a video."""
+    from boresight.geodesy import ecef2geodetic, ecef_from_enu, ecef_from_ned, geodetic2ecef
+    from boresight.geolocate import project
+    from boresight.klv.frames import sensor_for_klv
+    from boresight.klv.st0601 import encode_packet
+    from boresight.klv.st0903 import encode_vmti
+    from boresight.sensor import Frames
+
+    rng = np.random.default_rng(seed + 1000)
+    sensor = sensor_for_klv(width, height, hfov_deg)
+    lat_c, lon_c, h_c = scene.centre
+    o = np.asarray(geodetic2ecef(lat_c, lon_c, h_c)).reshape(3)
+    enu = np.asarray(ecef_from_enu(lat_c, lon_c)).reshape(3, 3)
+    times = scene.times
+    t_rel = times - times[0]
+    ground = math.sqrt(40_000.0**2 - 9_700.0**2)
+    start = o + enu @ np.array([-0.5 * 150.0 * (times[-1] - times[0] + 1.0 / 2.0), -ground, 0.0])
+    pos = start[None, :] + 150.0 * t_rel[:, None] * (enu @ np.array([1.0, 0.0, 0.0]))[None, :]
+    la, lo, _ = ecef2geodetic(pos)
+    hh = np.full(times.size, 10_000.0)
+    att = scene.sensor.noise.attitude_rad[0]
+    out = []
+    for k, t in enumerate(times):
+        c = np.asarray(geodetic2ecef(la[k], lo[k], hh[k])).reshape(3)
+        ned = np.asarray(ecef_from_ned(la[k], lo[k])).reshape(3, 3).T @ (o - c)
+        az = math.degrees(math.atan2(ned[1], ned[0])) - 90.0  # the platform heads east
+        el = math.degrees(math.atan2(-ned[2], math.hypot(ned[0], ned[1])))
+        err = rng.normal(0.0, att, 3)
+        true = Frames(la[[k]], lo[[k]], hh[[k]], np.array([math.pi / 2 + err[0]]), np.array([err[1]]),
+                      np.array([err[2]]), np.radians([[az, el, 0.0]]), np.zeros(1), np.zeros(1))  # fmt: skip
+        en = scene.truth_en(t)
+        p = o[None, :] + np.column_stack([en, np.zeros(len(en))]) @ enu.T
+        vl, vo, vh = ecef2geodetic(p)
+        px = project(sensor, true.take(np.zeros(len(en), dtype=int)), vl, vo, vh)
+        dets = []
+        for j in range(len(en)):
+            u = px.u[j] + rng.normal(0.0, scene.sensor.noise.pixel_px)
+            v = px.v[j] + rng.normal(0.0, scene.sensor.noise.pixel_px)
+            if (
+                px.status[j] == 0
+                and 0 <= u <= width - 1
+                and 0 <= v <= height - 1
+                and rng.uniform() < 0.9
+            ):
+                dets.append((j + 1, int(round(u)) + 1, int(round(v)) + 1, None, 90))
+        for q in range(rng.poisson(2.0)):
+            dets.append(
+                (
+                    100 + q,
+                    int(rng.integers(1, width + 1)),
+                    int(rng.integers(1, height + 1)),
+                    None,
+                    40,
+                )
+            )
+        stamp = int(round(t * 1e6)) + 37_000_000  # MISP time: UTC + 37 s (TAI − UTC since 2017)
+        values = {
+            "precision_time_us": stamp, "leap_seconds": -37, "platform_heading_deg": 90.0,
+            "platform_pitch_deg": 0.0, "platform_roll_deg": 0.0, "sensor_lat_deg": math.degrees(la[k]),
+            "sensor_lon_deg": math.degrees(lo[k]), "sensor_ellipsoid_height_m": 10_000.0,
+            "sensor_hfov_deg": hfov_deg,
+            "sensor_vfov_deg": 2 * math.degrees(math.atan(math.tan(math.radians(hfov_deg / 2)) * height / width)),
+            "sensor_rel_az_deg": az % 360.0, "sensor_rel_el_deg": el, "sensor_rel_roll_deg": 0.0,
+            "uas_ls_version": 17,
+        }  # fmt: skip
+        vmti = encode_vmti(dets, width, height, precision_time_us=stamp, frame_number=k)
+        out.append((float(t), encode_packet(values, vmti)))
+    return out

@@ -19,12 +19,14 @@ def tracks_cot(
     stale_s: float = 5.0,
     cot_type: str = "a-u-G",
     uid_prefix: str = "boresight-track",
+    now: dt.datetime | None = None,
 ) -> str:
     """One CoT 2.0 event per row of a live track (:data:`LIVE_STATUSES`), one per line: a stable uid per
     track (``<uid_prefix>-<track_id>``), ``how="m-f"`` (machine, fused), ``ce`` the position's 1σ circular
     error (CE90 / 2.1460, the bias part included), ``le`` unknown (9999999: the tracker does not estimate
     heights), and ``<track course="…" speed="…"/>`` (degrees from true north, m/s).  *stale_s* after the
-    row's time the event goes stale unless the next update replaces it."""
+    row's time the event goes stale unless the next update replaces it.  *now*: stamp the events with this
+    instant instead of the row's time (``live --event-time now``)."""
     from boresight.io.products import CE90_PER_SIGMA, COT_UNKNOWN
 
     fmt = lambda t: t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"  # noqa: E731
@@ -32,7 +34,9 @@ def tracks_cot(
     for rec in tracks.to_dict("records"):
         if rec["status"] not in LIVE_STATUSES:
             continue
-        when = dt.datetime.fromisoformat(str(rec["time"]).replace("Z", "+00:00")).astimezone(dt.UTC)
+        when = now or dt.datetime.fromisoformat(str(rec["time"]).replace("Z", "+00:00")).astimezone(
+            dt.UTC
+        )
         ce = float(rec["ce90_m"]) / CE90_PER_SIGMA
         uid = f"{uid_prefix}-{rec['track_id']}"
         remarks = (f"track {rec['track_id']} ({rec['status']}): {rec['n_detections']} detections, CE90 "
