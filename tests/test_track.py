@@ -195,3 +195,14 @@ def test_the_sitrec_truck_track_end_to_end(shared_data, tmp_path):
     confirmed = t[t["status"] == "confirmed"]
     assert 25.0 <= float(confirmed["speed_mps"].median()) <= 32.0
     json.dumps(t.head(1).to_dict("records"))  # a plain table
+
+
+def test_the_report_draws_tracks_with_their_ids(scene_run, tmp_path):
+    """`boresight report --tracks`: a line per track and its last position, labelled with its id."""
+    _, tracks, _ = scene_run
+    tracks[tracks["status"] != "tentative"].to_csv(tmp_path / "t.csv", index=False)
+    r = run("report", "--tracks", tmp_path / "t.csv", "-o", tmp_path / "r.html")
+    assert r.exit_code == 0, r.output
+    assert "tracks 6, track heads 6" in r.output
+    html = (tmp_path / "r.html").read_text()
+    assert all(f'"label": "T000{k}"' in html for k in range(1, 7))

@@ -23,6 +23,13 @@ from boresight.cli._common import (
     help="Located targets CSV (boresight locate output; with --uncertainty: 90 % error ellipses).",
 )
 @click.option(
+    "--tracks",
+    "tracks_path",
+    type=InputPath(),
+    default=None,
+    help="Tracks CSV (boresight track output): a line per track and its last position, with its id.",
+)
+@click.option(
     "--frames",
     "frames_path",
     callback=existing_input,
@@ -51,6 +58,7 @@ from boresight.cli._common import (
 )
 def command(
     located_path,
+    tracks_path,
     frames_path,
     sensor_path,
     dem_paths,
@@ -63,8 +71,8 @@ def command(
     output_path,
 ):
     """Write one self-contained HTML map: switchable layers with a legend, every feature's row on click."""
-    if not located_path and not frames_path:
-        raise click.UsageError("give --located and/or --frames")
+    if not located_path and not frames_path and not tracks_path:
+        raise click.UsageError("give --located, --frames and/or --tracks")
     if frames_path and not sensor_path:
         raise click.UsageError("--frames needs --sensor")
     with fail_on_input_errors():
@@ -92,8 +100,15 @@ def command(
             if located_path
             else pd.DataFrame({"status": [], "target_lat_deg": [], "target_lon_deg": []})
         )
+        tracks = pd.read_csv(tracks_path, dtype={"track_id": str}) if tracks_path else None
         info = located_report(
-            table, output_path, title=title, tiles=tiles, dem=dem, frame_layers=layers
+            table,
+            output_path,
+            title=title,
+            tiles=tiles,
+            dem=dem,
+            frame_layers=layers,
+            tracks=tracks,
         )
         click.echo(
             f"wrote {output_path} ({info['bytes'] / 1e6:.2f} MB; "

@@ -389,7 +389,8 @@ _APP = r"""
     var layer = L.geoJSON(ly.data, {
       style: style,
       pointToLayer: function (f, latlng) { var s = style(f); s.radius = ly.radius; return L.circleMarker(latlng, s); },
-      onEachFeature: function (f, l) { n += 1; if (ly.options.interactive !== false) { l.bindPopup(popup(f.properties)); } }
+      onEachFeature: function (f, l) { n += 1; if (ly.options.interactive !== false) { l.bindPopup(popup(f.properties)); }
+        if (f.properties.label) { l.bindTooltip(String(f.properties.label), { permanent: true, direction: "right", className: "label" }); } }
     });
     counts[ly.name] = n;
     if (spec.target === null ? ly.name !== "graticule" : ly.name === spec.target) { total += n; }

@@ -85,6 +85,37 @@ def target_layers(table: pd.DataFrame) -> list:
     return layers
 
 
+def track_layers(tracks: pd.DataFrame) -> list:
+    """A ``boresight track`` table as two layers: each track's line through its confirmed and coasting
+    positions (its id, times, detections and mean speed in the popup), and its last position, labelled with its
+    id, speed and course."""
+    live = tracks[tracks["status"].astype(str).isin(["confirmed", "coasting", "deleted"])]
+    lines, props, last_lon, last_lat, last_props = [], [], [], [], []
+    for tid, g in live.groupby("track_id", sort=True):
+        lat, lon = _num(g, "lat_deg"), _num(g, "lon_deg")
+        lines.append(list(zip(lon, lat)))
+        speed = _num(g, "speed_mps")
+        props.append({"track_id": tid, "first": g["time"].iloc[0], "last": g["time"].iloc[-1],
+                      "detections": g["n_detections"].iloc[-1], "mean_speed_mps": round(float(np.nanmean(speed)), 2)})  # fmt: skip
+        last_lon.append(lon[-1])
+        last_lat.append(lat[-1])
+        last_props.append({"track_id": tid, "time": g["time"].iloc[-1], "status": g["status"].iloc[-1],
+                           "speed_mps": speed[-1], "course_deg": _num(g, "course_deg")[-1],
+                           "ce90_m": _num(g, "ce90_m")[-1], "label": tid})  # fmt: skip
+    return [
+        lines_layer("tracks", lines, props, colour="#d62728", legend="tracks (boresight track)"),
+        points_layer(
+            "track heads",
+            last_lon,
+            last_lat,
+            last_props,
+            colour="#d62728",
+            radius=5,
+            legend="each track's last position, labelled with its id",
+        ),  # fmt: skip
+    ]
+
+
 def located_report(
     table: pd.DataFrame,
     path,
@@ -92,6 +123,7 @@ def located_report(
     tiles=None,
     dem=None,
     frame_layers: dict | None = None,
+    tracks: pd.DataFrame | None = None,
 ) -> dict:
     """A map of a located table (``boresight locate`` output), with the platform positions of its rows and,
     when given, the footprint layers of :func:`boresight.io.layers.frame_layers`."""
@@ -128,6 +160,8 @@ def located_report(
             )
         )
     layers += target_layers(table)
+    if tracks is not None and len(tracks):
+        layers += track_layers(tracks)
     counts = (
         pd.Series(table["status"]).value_counts().to_dict() if "status" in table.columns else {}
     )
