@@ -205,4 +205,4 @@ def test_the_report_draws_tracks_with_their_ids(scene_run, tmp_path):
     assert r.exit_code == 0, r.output
     assert "tracks 6, track heads 6" in r.output
     html = (tmp_path / "r.html").read_text()
-    assert all(f'"label": "T000{k}"' in html for k in range(1, 7))
+    assert all(f'"label":"T000{k}"' in html for k in range(1, 7))
