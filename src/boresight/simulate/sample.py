@@ -400,38 +400,14 @@ def _gcps(d: Path, sensor, poses, frames, centre, dem, atm, seed):
 def _write_ts(path: Path, stream) -> None:
     """An MPEG-TS: a 320 × 180 MPEG-2 video at 25 fps (a grey ramp, the frame number in a white bar) and the
     KLV packets as an asynchronous KLV data stream at their times (PyAV's muxer, FFmpeg's libraries)."""
-    from fractions import Fraction
+    from boresight.simulate.media import write_klv_ts
 
-    import av
+    ramp = (np.arange(WIDTH)[None, :, None] * 200 // (WIDTH - 1)).astype(np.uint8)
 
-    from boresight.io.atomic import atomic_path
+    def picture(i):
+        img = np.repeat(np.repeat(ramp, HEIGHT, axis=0), 3, axis=2)
+        img[:12, : int((i + 1) * WIDTH / (DURATION_S * FPS))] = 255
+        return img
 
-    with atomic_path(path) as tmp:
-        container = av.open(str(tmp), "w", format="mpegts")
-        vs = container.add_stream("mpeg2video", rate=Fraction(FPS, 1))
-        vs.width, vs.height, vs.pix_fmt = WIDTH, HEIGHT, "yuv420p"
-        ds = container.add_data_stream(codec_name="klv")
-        tb = Fraction(1, 90000)
-        ramp = (np.arange(WIDTH)[None, :, None] * 200 // (WIDTH - 1)).astype(np.uint8)
-        last = (
-            len(stream) - 1
-        )  # the video ends with the last packet: every frame has metadata around it
-        events = [(k / FPS, 0, k) for k in range(int(round(float(stream[last][0]) * FPS)) + 1)]
-        events += [(float(tk), 1, i) for i, (tk, _) in enumerate(stream)]
-        events.sort(key=lambda e: (e[0], e[1]))
-        for when, kind, i in events:
-            if kind == 0:
-                img = np.repeat(np.repeat(ramp, HEIGHT, axis=0), 3, axis=2)
-                img[:12, : int((i + 1) * WIDTH / (DURATION_S * FPS))] = 255
-                frame = av.VideoFrame.from_ndarray(img, format="rgb24")
-                frame.pts, frame.time_base = int(round(when * 90000)), tb
-                for pkt in vs.encode(frame):
-                    container.mux(pkt)
-            else:
-                pkt = av.Packet(stream[i][1])
-                pkt.stream, pkt.time_base = ds, tb
-                pkt.pts = pkt.dts = int(round(when * 90000))
-                container.mux(pkt)
-        for pkt in vs.encode():
-            container.mux(pkt)
-        container.close()
+    # the video ends with the last packet: every frame has metadata around it
+    write_klv_ts(path, [(float(tk), p) for tk, p in stream], WIDTH, HEIGHT, FPS, picture)

@@ -277,35 +277,7 @@ def track_stream(
 def write_stream_ts(path, packets, width: int = 160, height: int = 90, fps: int = 25) -> None:
     """An MPEG-TS of *packets* ([(time s, ST 0601 bytes)], e.g. :func:`track_stream`'s) as an asynchronous KLV
     stream at their times (relative to the first) beside a plain MPEG-2 video (PyAV), atomically."""
-    from fractions import Fraction
-
-    import av
-
-    from boresight.io.atomic import atomic_path
+    from boresight.simulate.media import write_klv_ts
 
     t0 = packets[0][0]
-    end = packets[-1][0] - t0
-    with atomic_path(path) as tmp:
-        container = av.open(str(tmp), "w", format="mpegts")
-        vs = container.add_stream("mpeg2video", rate=Fraction(fps, 1))
-        vs.width, vs.height, vs.pix_fmt = width, height, "yuv420p"
-        ds = container.add_data_stream(codec_name="klv")
-        tb = Fraction(1, 90000)
-        events = [(k / fps, 0, k) for k in range(int(end * fps) + 1)] + [
-            (t - t0, 1, i) for i, (t, _) in enumerate(packets)
-        ]
-        img = np.full((height, width, 3), 96, dtype=np.uint8)
-        for when, kind, i in sorted(events, key=lambda e: (e[0], e[1])):
-            if kind == 0:
-                frame = av.VideoFrame.from_ndarray(img, format="rgb24")
-                frame.pts, frame.time_base = int(round(when * 90000)), tb
-                for pkt in vs.encode(frame):
-                    container.mux(pkt)
-            else:
-                pkt = av.Packet(packets[i][1])
-                pkt.stream, pkt.time_base = ds, tb
-                pkt.pts = pkt.dts = int(round(when * 90000))
-                container.mux(pkt)
-        for pkt in vs.encode():
-            container.mux(pkt)
-        container.close()
+    write_klv_ts(path, [(t - t0, b) for t, b in packets], width, height, fps)
