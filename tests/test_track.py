@@ -71,7 +71,7 @@ def test_the_track_covariance_is_honest(scene_run):
 
 def test_association_is_stone_soups():
     """The vectorised gate + assignment gives the tracks Stone Soup's GNNWith2DAssignment over a
-    DistanceHypothesiser (Mahalanobis) gives, row for row, on 20 s of the scene (9.3× faster at 40 targets:
+    DistanceHypothesiser (Mahalanobis) gives, row for row, on 20 s of the scene (7–11× faster at 40 targets:
     benchmarks/bench_track.py)."""
     from boresight.pipeline.surface import surface_from
     from boresight.pipeline.track import locate_detections

@@ -313,7 +313,7 @@ class Tracker:
         """Global nearest neighbour within the gate: per track (in order) its (prediction, detection or
         None).  The Mahalanobis distance of every pair at once, then one assignment (scipy's
         linear_sum_assignment) in which staying unassigned costs the gate — what Stone Soup's
-        GNNWith2DAssignment over a DistanceHypothesiser gives, without its per-pair objects (10× faster at 40
+        GNNWith2DAssignment over a DistanceHypothesiser gives, without its per-pair objects (7–11× faster at 40
         targets: docs/track.md)."""
         from scipy.optimize import linear_sum_assignment
 
