@@ -844,3 +844,55 @@ def test_register_this_frame_in_the_browser(browser, tmp_path):
     finally:
         err = s.close()
     assert "Traceback" not in err, err
+
+
+@pytest.mark.slow
+def test_the_workbench_draws_tracks_with_their_ids(browser, tmp_path):
+    """A video whose VMTI carries six vehicles (the tracking scene of tests/test_track.py as ST 0601 + ST 0903):
+    the map draws `boresight track`'s tracks of it, each labelled with its id — the same ids and end points as
+    the command line gives."""
+    from _media import make_ts
+    from boresight.simulate.tracks import track_scene, track_stream
+
+    sc = track_scene(seed=1, duration_s=30.0)
+    pk = track_stream(sc)
+    ts = make_ts(
+        tmp_path / "det.ts", [[(b, t - pk[0][0]) for t, b in pk]], fps=25, width=160, height=90
+    )
+    r = run("klv", ts, "-o", tmp_path / "f.csv", "--width-px", "1280", "--height-px", "720", "--sensor-out",
+            tmp_path / "s.toml")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    r = run(
+        "track",
+        "--sensor",
+        tmp_path / "s.toml",
+        "--video",
+        ts,
+        "--height",
+        "300",
+        "-o",
+        tmp_path / "t.csv",
+    )
+    assert r.exit_code == 0, r.output
+    cli = pd.read_csv(tmp_path / "t.csv")
+    cli = cli[cli["status"].isin(["confirmed", "coasting"])]
+    s = Server([ts, "--sensor", tmp_path / "s.toml", "--height", "300"])
+    try:
+        r_api, payload = s.request("GET", "/api/tracks")
+        got = json.loads(payload)["tracks"]
+        assert [t["id"] for t in got] == sorted(cli["track_id"].unique())
+        for t in got:
+            last = cli[cli["track_id"] == t["id"]].iloc[-1]
+            assert t["points"][-1] == pytest.approx([last["lat_deg"], last["lon_deg"]], abs=1e-9)
+        pg = browser.new_page(viewport={"width": 1400, "height": 1000})
+        problems = []
+        pg.on("pageerror", lambda e: problems.append(str(e)))
+        pg.goto(s.url)
+        pg.wait_for_selector("body[data-tracks]")
+        labels = sorted(x.text_content() for x in pg.locator(".track-label").all())
+        assert labels == [t["id"] for t in got] and len(labels) == 6
+        assert not problems, problems
+        pg.close()
+    finally:
+        err = s.close()
+    assert "Traceback" not in err, err

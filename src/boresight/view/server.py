@@ -373,6 +373,9 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
             headers={"Content-Disposition": 'attachment; filename="gcps.csv"'},
         )  # fmt: skip
 
+    async def tracks(request, run):
+        return JSONResponse(await run(wb.tracks))
+
     async def register(request, run):
         d = await body(request)
         return JSONResponse(await run(wb.register, integer(d, "frame")))
@@ -398,6 +401,7 @@ def make_app(wb, token: str, *, hosts: tuple = (), tiles: str | None = None):
         Route("/api/calibrate", route(calibrate), methods=["POST"]),
         Route("/api/observations.csv", route(observations), methods=["POST"]),
         Route("/api/register", route(register), methods=["POST"]),
+        Route("/api/tracks", route(tracks)),
     ]
 
     async def not_found(request, exc):

@@ -283,6 +283,7 @@ class Workbench:
             "default_free": "boresight",
             "has_trajectory": self.trajectory is not None,
             "looks_at": self._looks_at(),
+            "can_track": not self.vmti.empty and _has_stonesoup(),
             "can_register": self.reference is not None
             and dem is not None
             and self.pictures is not None,
@@ -764,6 +765,30 @@ class Workbench:
             "observations_csv": text,
         }
 
+    def tracks(self) -> dict:
+        """The video's VMTI detections through ``boresight track`` (its defaults; computed once): each track's
+        positions, and its last row (id, time, speed, course, CE90) for the map."""
+        if getattr(self, "_tracks", None) is None:
+            from boresight.pipeline.track import track_table
+
+            if self.vmti.empty:
+                raise InputError("this source has no VMTI detections to track")
+            table, _, _ = track_table(self.sensor, self.vmti.reset_index(drop=True), self.surface,
+                                      self.job.atmosphere, label=self.label)  # fmt: skip
+            live = table[table["status"].isin(["confirmed", "coasting"])]
+            out = []
+            for tid, g in live.groupby("track_id", sort=True):
+                last = g.iloc[-1]
+                out.append({
+                    "id": str(tid),
+                    "points": [[float(a), self.map_lon(float(b))] for a, b in zip(g["lat_deg"], g["lon_deg"])],
+                    "time": str(last["time"]), "speed_mps": float(last["speed_mps"]),
+                    "course_deg": float(last["course_deg"]), "ce90_m": float(last["ce90_m"]),
+                    "n_detections": int(last["n_detections"]),
+                })  # fmt: skip
+            self._tracks = {"tracks": out}
+        return self._tracks
+
     def register(self, frame: int) -> dict:
         """ "Register this frame" (docs/register.md): the frame matched to its predicted view of the reference
         over the DEM through the sensor, exactly as ``boresight register`` does it; the predicted view (PNG),
@@ -966,6 +991,12 @@ def _residuals(sensor, obs, atm) -> list:
     p = project(sensor, obs.frames, obs.gcp_lat, obs.gcp_lon, obs.gcp_h, refraction=atm)
     du, dv = obs.frames.u - p.u, obs.frames.v - p.v
     return [[_finite(a), _finite(b)] for a, b in zip(du, dv)]
+
+
+def _has_stonesoup() -> bool:
+    from importlib.util import find_spec
+
+    return find_spec("stonesoup") is not None
 
 
 def _parameter_names():

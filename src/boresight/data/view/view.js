@@ -51,12 +51,13 @@
     vmti: L.layerGroup().addTo(map),
     picks: L.layerGroup().addTo(map),
     gcps: L.layerGroup().addTo(map),
+    tracks: L.layerGroup().addTo(map),
     projected: L.layerGroup().addTo(map),
     ortho: L.layerGroup(),
   };
   L.control.layers(null, {
     "platform track": layers.track, "footprint (ours)": layers.footprint,
-    "footprint (KLV)": layers.klvFootprint, "VMTI": layers.vmti, "points": layers.picks, "GCPs": layers.gcps,
+    "footprint (KLV)": layers.klvFootprint, "VMTI": layers.vmti, "points": layers.picks, "GCPs": layers.gcps, "tracks": layers.tracks,
     "frame on the map (ortho)": layers.ortho,
   }, { collapsed: false }).addTo(map);
   let orthoUrl = null, orthoFor = -1;
@@ -484,6 +485,17 @@
     if (b) map.fitBounds(b.pad(0.15));
     else if (meta.dem_bounds) map.fitBounds(L.latLngBounds(meta.dem_bounds));
     else map.setView([0, 0], 2);
+    if (meta.can_track) {  // the VMTI detections through `boresight track`: a line per track, its id at its end
+      json("/api/tracks").then((r) => {
+        for (const t of r.tracks) {
+          L.polyline(t.points, { color: "#d62728", weight: 2 }).bindPopup(
+            `track ${t.id}: ${t.n_detections} detections, ${t.speed_mps.toFixed(1)} m/s, course ${t.course_deg.toFixed(0)}°, CE90 ${t.ce90_m.toFixed(1)} m`).addTo(layers.tracks);
+          const end = t.points[t.points.length - 1];
+          L.circleMarker(end, { radius: 4, color: "#d62728" }).bindTooltip(t.id, { permanent: true, direction: "right", className: "track-label" }).addTo(layers.tracks);
+        }
+        document.body.dataset.tracks = String(r.tracks.length);
+      }).catch((err) => say(err.message, true));
+    }
     const asked = parseInt(new URL(window.location.href).searchParams.get("frame") || "0", 10);
     setFrame(isFinite(asked) ? asked : 0, "seek");
     document.body.dataset.ready = "1";
