@@ -531,3 +531,30 @@ def test_sample_kit_ground_video_registers_through_its_klv(tmp_path):
     out = json.loads(r.output[r.output.index("{") :])
     err = np.array(out["estimate"]) - np.array(SAMPLE_TRUE)
     assert np.all(np.abs(err) <= 3 * np.array(out["sigma"])), (err, out["sigma"])
+
+
+def test_a_frame_whose_image_is_missing_is_said_and_the_others_registered(tmp_path):
+    """One frame's image missing (or of another size): that frame `bad_input` with the reason, the rest go on
+    (here a blank frame, refused for what it is), nothing thrown."""
+    from boresight.register import register_frames
+
+    from boresight.sensor import concat_frames
+
+    dem, ref, sensor, frame = _flat_scene()
+    frames = concat_frames([frame, frame])
+
+    def images(k):
+        if k == 0:
+            raise InputError("--image f.tif: not an image rasterio can read")
+        return np.zeros((48, 64))
+
+    from boresight.errors import InputError
+
+    reg = register_frames(sensor, frames, images, ref, dem, keep_views=True)
+    assert reg.report["status"].tolist() == ["bad_input", "too_few_matches"]
+    assert "not an image" in reg.report["reason"].iloc[0] and reg.views[0] is None
+    wrong = register_frames(sensor, frames.take([0]), [np.zeros((10, 10))], ref, dem)
+    assert (
+        wrong.report["status"].tolist() == ["bad_input"]
+        and "≠ the camera's" in wrong.report["reason"].iloc[0]
+    )

@@ -162,6 +162,8 @@ def _write_predicted(directory, names, reg, fs, image_band):
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     for k, (view, fm) in enumerate(zip(reg.views, reg.matches)):
+        if view is None:  # a frame whose image could not be read
+            continue
         p8 = to_8bit(view.image, view.ground)
         cv2.imwrite(str(out / f"{names[k]}_predicted.png"), p8)
         a = bin_image(gray(fs.image(k), image_band), view.step)  # the matching's resolution

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from boresight.errors import InputError
 from boresight.register.match import FrameMatch, MatchOptions, match_frame
 from boresight.register.reference import Reference, read_reference, reference_from_array
 from boresight.register.render import Look, View, render
@@ -137,9 +138,25 @@ def register_frames(
     h_sigma = reference.ce90_m / CE90_PER_SIGMA
     v_sigma = float(getattr(dem, "sigma_h", 0.0) if dem_sigma_m is None else dem_sigma_m)
     for k in range(len(frames)):
-        image = images(k) if callable(images) else images[k]
         frame = frames.take([k])
-        view, fm = register_frame(sensor, frame, image, reference, dem, band, refraction, options)
+        try:
+            image = images(k) if callable(images) else images[k]
+            view, fm = register_frame(
+                sensor, frame, image, reference, dem, band, refraction, options
+            )
+        except (
+            InputError,
+            OSError,
+        ) as exc:  # one frame's image or size: that frame, said; the others go on
+            row = {c: np.nan for c in REPORT_COLUMNS}
+            row.update(frame=k, status="bad_input", reason=str(exc), n_observations=0)
+            report.append(row)
+            if keep_views:
+                views.append(None)
+                matches.append(None)
+            if say is not None:
+                say(row)
+            continue
         row = {
             "frame": k,
             "status": "registered" if fm.refused is None else fm.refused,
