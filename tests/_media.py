@@ -351,3 +351,134 @@ def strip_pes_pts(ts: bytes, pid: int) -> bytes:
         assert len(pkt) == 188, len(pkt)
         out += pkt
     return bytes(out)
+
+
+# --- a field-coded (PAFF) H.264 stream, written bit by bit: no encoder here writes field pictures -------------
+# x264 codes interlaced video as MBAFF (frame pictures); broadcast encoders send PAFF, each field a picture and a
+# packet of its own.  This writer codes every macroblock as I_PCM (the samples as they are), so the syntax is
+# only the parameter sets and slice headers (H.264 §7.3): SPS (Main profile, frame_mbs_only_flag = 0), PPS
+# (CAVLC), and per frame an IDR top field and a reference bottom field.
+
+
+class _Bits:
+    def __init__(self):
+        self.b = []
+
+    def u(self, n, v):
+        self.b.extend((v >> i) & 1 for i in range(n - 1, -1, -1))
+
+    def ue(self, v):
+        v += 1
+        self.u(v.bit_length() - 1, 0)
+        self.u(v.bit_length(), v)
+
+    def se(self, v):
+        self.ue(2 * v - 1 if v > 0 else -2 * v)
+
+    def align(self):
+        while len(self.b) % 8:
+            self.b.append(0)
+
+    def rbsp(self) -> bytes:
+        self.b.append(1)
+        self.align()
+        return bytes(int("".join(map(str, self.b[i : i + 8])), 2) for i in range(0, len(self.b), 8))
+
+
+def _nal(ref: int, typ: int, rbsp: bytes) -> bytes:
+    out, zeros = bytearray(), 0
+    for x in rbsp:  # emulation prevention
+        if zeros >= 2 and x <= 3:
+            out.append(3)
+            zeros = 0
+        out.append(x)
+        zeros = zeros + 1 if x == 0 else 0
+    return b"\x00\x00\x00\x01" + bytes([(ref << 5) | typ]) + bytes(out)
+
+
+def paff_h264(pictures) -> list:
+    """Annex B packets, one per field (top, bottom, top, …), of grey uint8 *pictures* (H × W, H a multiple of
+    32, W of 16); the first packet carries the SPS and PPS."""
+    h, w = pictures[0].shape
+    sps = _Bits()
+    (
+        sps.u(8, 77),
+        sps.u(8, 0),
+        sps.u(8, 30),
+        sps.ue(0),
+        sps.ue(0),
+        sps.ue(0),
+        sps.ue(2),
+        sps.ue(1),
+        sps.u(1, 0),
+    )
+    (
+        sps.ue(w // 16 - 1),
+        sps.ue(h // 32 - 1),
+        sps.u(1, 0),
+        sps.u(1, 0),
+        sps.u(1, 1),
+        sps.u(1, 0),
+        sps.u(1, 0),
+    )
+    pps = _Bits()
+    for v in (0, 0):
+        pps.ue(v)
+    pps.u(1, 0), pps.u(1, 0), pps.ue(0), pps.ue(0), pps.ue(0), pps.u(1, 0), pps.u(2, 0)
+    pps.se(0), pps.se(0), pps.se(0), pps.u(1, 1), pps.u(1, 0), pps.u(1, 0)
+    head = _nal(3, 7, sps.rbsp()) + _nal(3, 8, pps.rbsp())
+    out = []
+    for k, img in enumerate(pictures):
+        for bottom in (0, 1):
+            b = _Bits()
+            b.ue(0), b.ue(7), b.ue(0), b.u(4, 0), b.u(1, 1), b.u(1, bottom)  # frame_num 0, a field
+            if not bottom:
+                b.ue(k % 2)  # idr_pic_id
+            b.u(6, bottom)  # pic_order_cnt_lsb
+            b.u(1, 0)
+            if not bottom:
+                b.u(
+                    1, 0
+                )  # dec_ref_pic_marking of an IDR: no_output_of_prior_pics, long_term_reference
+            b.se(0), b.ue(1)  # slice_qp_delta, deblocking off
+            field = img[bottom::2]
+            for my in range(field.shape[0] // 16):
+                for mx in range(w // 16):
+                    b.ue(25)  # I_PCM
+                    b.align()
+                    for v in field[my * 16 : (my + 1) * 16, mx * 16 : (mx + 1) * 16].ravel():
+                        b.u(8, int(v))
+                    b.u(8 * 128, 0)
+                    b.b[-8 * 128 :] = [1, 0, 0, 0, 0, 0, 0, 0] * 128  # chroma 128
+            nal = _nal(3, 1 if bottom else 5, b.rbsp())
+            out.append((head if k == 0 and not bottom else b"") + nal)
+    return out
+
+
+def make_paff_ts(path: Path, pictures, klv_packets, fps: int = 25) -> Path:
+    """An MPEG-TS of a field-coded H.264 video (:func:`paff_h264`: each field a PES packet, a field period apart)
+    and a KLV data stream of (bytes, pts_s) packets."""
+    import av
+
+    raw = path.with_suffix(".h264")
+    raw.write_bytes(b"".join(paff_h264(pictures)))
+    src = av.open(str(raw))
+    container = av.open(str(path), "w", format="mpegts")
+    vs = container.add_stream_from_template(src.streams.video[0])
+    ds = container.add_data_stream(codec_name="klv")
+    field_ticks = 90000 // (2 * fps)
+    events = [
+        (k * field_ticks, 0, p)
+        for k, p in enumerate(p for p in src.demux(src.streams.video[0]) if p.size)
+    ]
+    events += [(int(round(t * 90000)), 1, b) for b, t in klv_packets]
+    events.sort(key=lambda e: (e[0], e[1]))
+    for ticks, kind, item in events:
+        pkt = item if kind == 0 else av.Packet(item)
+        pkt.stream = vs if kind == 0 else ds
+        pkt.time_base = TB
+        pkt.pts = pkt.dts = ticks
+        container.mux(pkt)
+    container.close()
+    src.close()
+    return path

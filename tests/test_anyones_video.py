@@ -521,3 +521,90 @@ def test_default_noise_figures_are_never_presented_as_measured(kit, tmp_path):
     assert r.exit_code == 0 and "defaults" not in r.output
     bs.write_sensor(bs.read_sensor(stated), tmp_path / "again.toml")
     assert (tmp_path / "again.toml").read_text() == stated.read_text()
+
+
+# --- item 4: field-coded (interlaced) H.264 counts pictures, not fields ---------------------------------------
+
+
+def test_field_coded_h264_counts_pictures_not_fields(tmp_path):
+    """A PAFF H.264 stream (each field a picture and a PES packet of its own, written bit by bit in
+    tests/_media.py: no encoder here writes field pictures) of 48 interlaced pictures at 25 fps — 96 fields.
+    Before: 96 frames, odd indices "no decodable frame".  Now: 48 frames at 0.04 s, every index decodes to its own
+    picture (the workbench's too), `klv --at frames` gives 48 rows, and a tracker's frame numbers land on the
+    times of their pictures."""
+    import av
+
+    from _media import make_paff_ts, synthetic_flight
+    from boresight.io.video import decode_frame, video_frame_times
+    from boresight.view.frames import VideoFrames
+
+    pictures = [np.full((64, 64), 30 + 4 * k, np.uint8) for k in range(48)]
+    packets, _ = synthetic_flight(10, rate_hz=5.0)
+    ts = make_paff_ts(tmp_path / "paff.ts", pictures, packets)
+    with av.open(str(ts)) as c:
+        assert (
+            sum(1 for p in c.demux(video=0) if p.size) == 96
+        )  # fields, as the stream carries them
+    times = video_frame_times(ts)
+    assert len(times) == 48 and np.allclose(np.diff(times), 0.04)
+    for k in (0, 1, 17, 46, 47):  # odd ones too
+        rgb, idx, pts = decode_frame(ts, frame_index=k)
+        assert idx == k and abs(pts - 0.04 * k) < 1e-6
+        assert (
+            abs(float(rgb[..., 0].mean()) - (30 + 4 * k - 16) * 255 / 219) < 1.5
+        )  # its own picture
+    vf = VideoFrames(ts)
+    assert (
+        len(vf) == 48
+        and abs(float(vf.rgb(33)[..., 0].mean()) - (30 + 4 * 33 - 16) * 255 / 219) < 1.5
+    )
+    r = run("klv", ts, "--at", "frames", "-o", tmp_path / "f.csv")
+    assert r.exit_code == 0, r.output
+    import pandas as pd
+
+    frames = pd.read_csv(tmp_path / "f.csv")
+    assert len(frames) == 48 and frames["frame_index"].tolist() == list(range(48))
+    assert np.allclose(frames["pts_s"], 0.04 * np.arange(48), atol=1e-6)
+    # a tracker's rows by frame number: frame 25 is 1.0 s into the video, not 0.5 s
+    (tmp_path / "t.csv").write_text("frame,u,v\n25,10,10\n47,20,20\n")
+    r = run("klv", ts, "--targets", tmp_path / "t.csv", "--target-columns", "frame_index=frame,u_px=u,v_px=v",
+            "-o", tmp_path / "targets.csv")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    t = pd.read_csv(tmp_path / "targets.csv")
+    assert np.allclose(t["pts_s"], [1.0, 1.88], atol=1e-6)
+
+
+def test_frame_coded_h264_is_counted_as_before(tmp_path):
+    """Progressive H.264 (libx264) and MBAFF-free frame pictures: every packet a frame, as before."""
+    from _media import make_ts, synthetic_flight
+    from boresight.io.video import video_frame_times
+
+    packets, _ = synthetic_flight(5, rate_hz=5.0)
+    ts = make_ts(tmp_path / "p.ts", [packets], fps=25, duration_s=1.2, codec="libx264")
+    assert len(video_frame_times(ts)) == 30
+
+
+def test_the_field_reader_never_raises_on_any_bytes():
+    """FieldPairs on arbitrary packets (start codes, SPS/PPS/slice types, truncated headers): a bool, never an
+    exception — a damaged packet counts as a picture."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from boresight.io.h264 import FieldPairs
+
+    nal = st.tuples(st.sampled_from([1, 5, 7, 8, 9, 6]), st.binary(max_size=40)).map(
+        lambda t: b"\x00\x00\x01" + bytes([0x60 | t[0]]) + t[1]
+    )
+
+    @settings(max_examples=300, deadline=None)
+    @given(
+        st.lists(
+            st.one_of(st.binary(max_size=60), st.lists(nal, max_size=4).map(b"".join)), max_size=12
+        )
+    )
+    def check(packets):
+        fp = FieldPairs()
+        for p in packets:
+            assert fp.second_field(p) in (True, False)
+
+    check()

@@ -537,7 +537,6 @@ def test_a_frame_whose_image_is_missing_is_said_and_the_others_registered(tmp_pa
     """One frame's image missing (or of another size): that frame `bad_input` with the reason, the rest go on
     (here a blank frame, refused for what it is), nothing thrown."""
     from boresight.register import register_frames
-
     from boresight.sensor import concat_frames
 
     dem, ref, sensor, frame = _flat_scene()

@@ -360,6 +360,16 @@ def klv_units(path, stream_index: int, problems: list | None = None) -> Iterator
         container.close()
 
 
+def field_pairs(stream):
+    """A :class:`~boresight.io.h264.FieldPairs` for an H.264 video stream (whose packets may each hold one field
+    of a field-coded picture), else None."""
+    if _codec_name(stream) != "h264":
+        return None
+    from boresight.io.h264 import FieldPairs
+
+    return FieldPairs()
+
+
 def video_frame_times(path, problems: list | None = None) -> np.ndarray:
     """Presentation times (s, the clock of :func:`klv_units`) of the first video stream's frames, in display
     order — read from packet timestamps, no frame decoded.  Frame *k* of the video is element *k*."""
@@ -371,9 +381,14 @@ def video_frame_times(path, problems: list | None = None) -> np.ndarray:
         stream = container.streams.video[0]
         start = _start_s(container)
         pts = []
+        # a field-coded (PAFF) H.264 stream carries each field in a packet of its own: a picture is a pair
+        # (issue 43 item 4); the second field's time stamp is not a frame
+        pairs = field_pairs(stream)
         try:
             for pkt in container.demux(stream):
                 if not pkt.size:
+                    continue
+                if pairs is not None and pairs.second_field(bytes(pkt)):
                     continue
                 t = pkt.pts if pkt.pts is not None else pkt.dts
                 if t is not None:

@@ -153,11 +153,16 @@ class VideoFrames(_Pictures):
     def _index(self):
         import av
 
+        from boresight.io.video import field_pairs
+
         c = self._container
         pts, keys = [], []
+        pairs = field_pairs(self._stream)  # a field-coded H.264 picture is two packets: one frame
         try:
             for pkt in c.demux(self._stream):
                 if not pkt.size:
+                    continue
+                if pairs is not None and pairs.second_field(bytes(pkt)):
                     continue
                 t = pkt.pts if pkt.pts is not None else pkt.dts
                 if t is None:
