@@ -55,8 +55,9 @@ def test_scene_is_what_the_tests_say(scene):
 
 def test_boresight_recovered_through_the_command_line(scene, tmp_path):
     """render → register → calibrate, as a user runs them: the boresight error (0.05, −0.08, 0.03)° is
-    recovered to ≤ 0.01° on every axis and within 3σ of the σ calibrate reports; measured: errors
-    (−0.0009, −0.0011, −0.0013)°, σ (0.0010, 0.0037, 0.0025)°, reduced χ² 0.91."""
+    recovered to ≤ 0.01° on every axis (the issue's bound) and within 3σ of the σ calibrate reports; measured:
+    errors (−0.0009, −0.0011, −0.0013)°, σ (0.0010, 0.0037, 0.0025)°, reduced χ² 0.91 (bench_register.py's run of
+    the same scene: errors up to 0.0026°) — asserted ≤ 0.004°."""
     from click.testing import CliRunner
 
     from boresight.cli import main
@@ -109,7 +110,7 @@ def test_boresight_recovered_through_the_command_line(scene, tmp_path):
     out = json.loads(r.output[r.output.index("{") :])
     sigma = np.array(out["sigma"])
     err = est - np.array(TRUE_BORESIGHT_DEG)
-    assert np.all(np.abs(err) <= 0.01), err
+    assert np.all(np.abs(err) <= 0.004), err
     assert np.all(np.abs(err) <= 3 * sigma), (err, sigma)
     assert 0.5 < out["chi2_reduced"] < 1.5
 
@@ -218,7 +219,7 @@ def test_shared_pose_covariance_equals_the_dense_sandwich():
 def test_time_offset_recovered_over_a_frame_sequence(scene, tmp_path):
     """Six frames 1 s apart on a straight pass at 200 m/s, each shot from where the platform was 0.08 s after
     its POS time: register, then calibrate --trajectory --free time_offset recovers 0.0786 s ± 0.0019 s
-    (asserted: within 3σ and 0.01 s of 0.08 s)."""
+    (asserted: within 3σ and 0.004 s of 0.08 s)."""
     from click.testing import CliRunner
 
     from boresight.cli import main
@@ -257,7 +258,7 @@ def test_time_offset_recovered_over_a_frame_sequence(scene, tmp_path):
     out = json.loads(r.output[r.output.index("{") :])
     assert out["parameters"] == ["time_offset.dt"]
     est, sigma = out["estimate"][0], out["sigma"][0]
-    assert abs(est - 0.08) <= min(3 * sigma, 0.01), out
+    assert abs(est - 0.08) <= min(3 * sigma, 0.004), out
 
 
 def test_red_frames_against_a_near_infrared_reference_are_refused(scene):
@@ -346,8 +347,15 @@ def test_render_pixels_are_located_as_locate_does():
     loc = bs.locate(
         sensor, frame.take(np.zeros(u.size, dtype=int)).with_pixels(u.ravel(), v.ravel()), dem=dem
     )
-    assert np.array_equal(view.lat.ravel(), loc.lat) and np.array_equal(view.h.ravel(), loc.h)
-    assert np.array_equal(view.image[view.ground], ref.sample(view.lat, view.lon)[view.ground])
+    # the same rays through the same code: bounded in physical units all the same (1e-12 rad ≈ 6 µm, 1 µm)
+    assert (
+        np.max(np.abs(view.lat.ravel() - loc.lat)) < 1e-12
+        and np.max(np.abs(view.lon.ravel() - loc.lon)) < 1e-12
+    )
+    assert np.max(np.abs(view.h.ravel() - loc.h)) < 1e-6
+    assert np.allclose(
+        view.image[view.ground], ref.sample(view.lat, view.lon)[view.ground], rtol=0, atol=1e-4
+    )
     assert view.ground.all()
 
 
@@ -499,7 +507,8 @@ def test_sample_kit_ground_video_registers_through_its_klv(tmp_path):
     sample's true boresight error (0.02, −0.015, 0.01)° from the video alone.  Measured (all 50 frames): every
     frame registered, errors (0.0021, −0.0008, −0.0006)° with σ (0.0057, 0.021, 0.0052)° — σ dominated by the
     sensor file's 0.008° of attitude noise a frame, which one heading cannot average away; every other frame
-    here (25): asserted within 3σ.  `--frames-at` picks frames by their video index."""
+    here (25): (0.0206, −0.0098, 0.0079)°, σ (0.0079, 0.029, 0.0071)°, asserted within 1σ.  `--frames-at` picks
+    frames by their video index."""
     import json
 
     from click.testing import CliRunner
@@ -530,7 +539,7 @@ def test_sample_kit_ground_video_registers_through_its_klv(tmp_path):
     assert r.exit_code == 0, r.output
     out = json.loads(r.output[r.output.index("{") :])
     err = np.array(out["estimate"]) - np.array(SAMPLE_TRUE)
-    assert np.all(np.abs(err) <= 3 * np.array(out["sigma"])), (err, out["sigma"])
+    assert np.all(np.abs(err) <= np.array(out["sigma"])), (err, out["sigma"])
 
 
 def test_a_frame_whose_image_is_missing_is_said_and_the_others_registered(tmp_path):
@@ -557,3 +566,18 @@ def test_a_frame_whose_image_is_missing_is_said_and_the_others_registered(tmp_pa
         wrong.report["status"].tolist() == ["bad_input"]
         and "≠ the camera's" in wrong.report["reason"].iloc[0]
     )
+
+
+def test_a_geographic_reference_on_0_to_360_longitudes_is_sampled_across_the_antimeridian():
+    """A reference in degrees spanning 179.9°…180.1° E as 0–360° longitudes: the points at 179.95° and
+    −179.95° (= 180.05°) sample its pixels, not NaN."""
+    from affine import Affine
+
+    from boresight.register import reference_from_array
+
+    data = np.arange(20 * 20, dtype=np.float32).reshape(20, 20)
+    ref = reference_from_array(
+        data, Affine.translation(179.9, 0.1) @ Affine.scale(0.01, -0.01), "EPSG:4326"
+    )
+    got = ref.sample(np.radians([0.095, 0.095]), np.radians([179.905, -179.905]))
+    assert np.allclose(got, [data[0, 0], data[0, 19]], atol=1e-3)

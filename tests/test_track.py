@@ -141,9 +141,7 @@ def test_track_command_writes_csv_geopackage_and_cot(scene_run, tmp_path):
     assert "905 of 905 detections located → 6 track(s)" in r.output
     out = pd.read_csv(tmp_path / "tracks.csv")
     assert tuple(out.columns) == TRACK_COLUMNS
-    assert set(out["status"]) == {"confirmed", "coasting", "deleted"} - (
-        {"deleted"} - set(out["status"])
-    )
+    assert {"confirmed", "coasting"} <= set(out["status"]) <= {"confirmed", "coasting", "deleted"}
     # the command line's rows are the library's (its tentative rows left out)
     lib = tracks[tracks["status"] != "tentative"].reset_index(drop=True)
     assert (
@@ -206,3 +204,35 @@ def test_the_report_draws_tracks_with_their_ids(scene_run, tmp_path):
     assert "tracks 6, track heads 6" in r.output
     html = (tmp_path / "r.html").read_text()
     assert all(f'"label":"T000{k}"' in html for k in range(1, 7))
+
+
+def test_a_track_across_the_antimeridian(tmp_path):
+    """A vehicle driving east at 10 m/s across 180°: one track (the tangent plane is ECEF's, longitudes never
+    subtracted), speed 10 m/s and course 90° within the noise, its GeoPackage line cut at ±180° into two parts
+    inside [−180°, 180°]."""
+    import math
+
+    from pyogrio import read_dataframe
+
+    from boresight.track import Detections, run_tracker
+    from boresight.track.products import write_track_layers
+
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 60.0, 1.0)
+    east_m = -300.0 + 10.0 * t + rng.normal(0.0, 2.0, t.size)
+    lon = np.radians(180.0) + east_m / 6_378_137.0
+    lon = np.where(lon > math.pi, lon - 2 * math.pi, lon)  # as a locator writes them: (−180°, 180°]
+    cov = np.repeat((4.0 * np.eye(2))[None], t.size, axis=0)
+    det = Detections(1.8e9 + t, np.full(t.size, 0.001), lon, np.zeros(t.size), cov, np.zeros_like(cov),
+                     np.arange(1, t.size + 1))  # fmt: skip
+    tracks = run_tracker(det)
+    live = tracks[tracks["status"] == "confirmed"]
+    assert live["track_id"].nunique() == 1
+    late = live.iloc[-20:]
+    assert abs(float(late["speed_mps"].median()) - 10.0) < 0.5
+    assert abs(float(late["course_deg"].median()) - 90.0) < 3.0
+    write_track_layers(tracks, tmp_path / "t.gpkg")
+    line = read_dataframe(tmp_path / "t.gpkg", layer="tracks").geometry.iloc[0]
+    assert line.geom_type == "MultiLineString" and len(line.geoms) == 2
+    x0, _, x1, _ = line.bounds
+    assert -180.0 <= x0 and x1 <= 180.0

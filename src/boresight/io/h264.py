@@ -8,34 +8,28 @@ the picture the packet before began.
 
 from __future__ import annotations
 
-__all__ = ["FieldPairs", "nal_units"]
+__all__ = ["FieldPairs", "nal_units", "HEAD_BYTES"]
+
+#: how much of a packet is read for its parameter sets and first slice header
+HEAD_BYTES = 65536
 
 #: profiles whose SPS carries chroma_format_idc … (H.264 §7.3.2.1.1)
 _HIGH = {100, 110, 122, 244, 44, 83, 86, 118, 128, 138, 139, 134, 135}
 
 
 def nal_units(data: bytes, most: int = 256):
-    """(nal_unit_type, RBSP bytes — emulation prevention removed) of each NAL unit of an Annex B packet: its
-    first *most* bytes (a header is at the start; a slice's data is not read)."""
+    """(nal_unit_type, RBSP bytes — emulation prevention removed) of each NAL unit of an Annex B packet, found
+    one after the other (a caller that stops at the first slice scans no further): its first *most* bytes (a
+    header is at the start; a slice's data is not read)."""
     n = len(data)
-    starts = []
-    i = 0
-    while True:
-        i = data.find(b"\x00\x00\x01", i)
-        if i < 0:
-            break
-        starts.append(i + 3)
-        i += 3
-    for k, s in enumerate(starts):
-        end = starts[k + 1] - 3 if k + 1 < len(starts) else n
-        while end > s and data[end - 1] == 0:  # the next start code's leading zero, trailing zeros
-            end -= 1
-        if end <= s:
-            continue
-        yield (
-            data[s] & 0x1F,
-            data[s + 1 : min(end, s + 1 + most)].replace(b"\x00\x00\x03", b"\x00\x00"),
-        )
+    i = data.find(b"\x00\x00\x01")
+    while 0 <= i:
+        s = i + 3
+        nxt = data.find(b"\x00\x00\x01", s, s + most + 4)
+        end = min(nxt if nxt >= 0 else n, s + 1 + most)
+        if s < n:
+            yield data[s] & 0x1F, data[s + 1 : end].replace(b"\x00\x00\x03", b"\x00\x00")
+        i = nxt if nxt >= 0 else data.find(b"\x00\x00\x01", s + most)
 
 
 class _Bits:
@@ -111,9 +105,11 @@ class FieldPairs:
         self.pps_sps: dict = {}
         self._open = None  # (frame_num, bottom) of a first field waiting for its pair
 
-    def second_field(self, data: bytes) -> bool:
+    def second_field(self, packet) -> bool:
+        """*packet*: its bytes, or anything with the buffer protocol (a PyAV packet): only its first
+        :data:`HEAD_BYTES` are read (parameter sets and the first slice header are at its start)."""
         try:
-            field = self._field_of(data)
+            field = self._field_of(bytes(memoryview(packet)[:HEAD_BYTES]))
         except (IndexError, ValueError):  # a truncated or damaged header: counted as a picture
             field = None
         if field is None:  # a frame picture, or a packet without a slice

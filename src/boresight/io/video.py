@@ -388,7 +388,7 @@ def video_frame_times(path, problems: list | None = None) -> np.ndarray:
             for pkt in container.demux(stream):
                 if not pkt.size:
                     continue
-                if pairs is not None and pairs.second_field(bytes(pkt)):
+                if pairs is not None and pairs.second_field(pkt):
                     continue
                 t = pkt.pts if pkt.pts is not None else pkt.dts
                 if t is not None:

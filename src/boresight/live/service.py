@@ -38,8 +38,9 @@ class LiveStats:
     events: int = 0
     queue_dropped: int = 0
     problems: int = 0
-    #: track updates sent (``--track``: confirmed rows)
+    #: track updates sent (``--track``: confirmed rows), and packets whose detections the tracker could not take
     track_updates: int = 0
+    track_failures: int = 0
     started: float = field(default_factory=time.monotonic)
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=2000))
     klv_times_us: deque = field(default_factory=lambda: deque(maxlen=20000))
@@ -484,7 +485,15 @@ class LiveService:
             e.encode("utf-8") for e in packet_events(t, stream.name, self.stale_s, unknown, now)
         ]
         if self.track is not None:
-            events += [e.encode("utf-8") for e in self._track_events(packet, k, now)]
+            try:
+                events += [e.encode("utf-8") for e in self._track_events(packet, k, now)]
+            except (
+                Exception
+            ) as exc:  # one packet's detections: that packet's track events, said; never the stream
+                self.stats.problems += 1
+                self.stats.track_failures += 1
+                if self.stats.track_failures <= 5:
+                    self.say(f"ERROR: --track: packet {s.located}: {type(exc).__name__}: {exc}")
         for d in self.destinations:
             d.put_many(events, packet.arrived)
         s.events += len(events)

@@ -137,6 +137,15 @@ def register_frames(
     obs_parts, report, views, matches = [], [], [], []
     h_sigma = reference.ce90_m / CE90_PER_SIGMA
     v_sigma = float(getattr(dem, "sigma_h", 0.0) if dem_sigma_m is None else dem_sigma_m)
+
+    def done(row, view, fm):
+        report.append(row)
+        if keep_views:
+            views.append(view)
+            matches.append(fm)
+        if say is not None:
+            say(row)
+
     for k in range(len(frames)):
         frame = frames.take([k])
         try:
@@ -150,12 +159,7 @@ def register_frames(
         ) as exc:  # one frame's image or size: that frame, said; the others go on
             row = {c: np.nan for c in REPORT_COLUMNS}
             row.update(frame=k, status="bad_input", reason=str(exc), n_observations=0)
-            report.append(row)
-            if keep_views:
-                views.append(None)
-                matches.append(None)
-            if say is not None:
-                say(row)
+            done(row, None, None)
             continue
         row = {
             "frame": k,
@@ -207,12 +211,7 @@ def register_frames(
             if table is None:
                 part = {**_frame_columns(sensor, frame, fm.n), **part}
             obs_parts.append(pd.DataFrame(part))
-        report.append(row)
-        if keep_views:
-            views.append(view)
-            matches.append(fm)
-        if say is not None:
-            say(row)
+        done(row, view, fm)
     obs = (
         pd.concat(obs_parts, ignore_index=True)
         if obs_parts

@@ -38,6 +38,7 @@ class Reference:
     ce90_m: float = 0.0
     name: str = "array"
     _to_map: object = field(default=None, repr=False, compare=False)
+    _geographic: bool = field(default=False, repr=False, compare=False)
 
     def __post_init__(self):
         data = np.asarray(self.data, dtype=np.float32)
@@ -56,6 +57,7 @@ class Reference:
         # geodetic (lon, lat) on WGS-84 → the raster's map coordinates
         t = Transformer.from_crs(CRS.from_epsg(4326), crs, always_xy=True)
         object.__setattr__(self, "_to_map", t)
+        object.__setattr__(self, "_geographic", bool(crs.is_geographic))
 
     @property
     def bands(self) -> int:
@@ -77,6 +79,11 @@ class Reference:
     def pixel_of(self, lat, lon):
         """(col, row) of geodetic points (rad) in pixel-centre coordinates (0, 0 = the first pixel's centre)."""
         x, y = self._to_map.transform(np.degrees(lon), np.degrees(lat))
+        if (
+            self._geographic
+        ):  # longitudes by whole turns into the raster's own span (0…360°, across ±180°)
+            west = self.transform.c + min(0.0, self.transform.a * self.data.shape[2])
+            x = west + np.mod(np.asarray(x) - west, 360.0)
         inv = ~self.transform
         col, row = inv @ (np.asarray(x), np.asarray(y))
         return np.asarray(col) - 0.5, np.asarray(row) - 0.5

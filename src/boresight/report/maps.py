@@ -92,7 +92,12 @@ def track_layers(tracks: pd.DataFrame) -> list:
     live = tracks[tracks["status"].astype(str).isin(["confirmed", "coasting", "deleted"])]
     lines, props, last_lon, last_lat, last_props = [], [], [], [], []
     for tid, g in live.groupby("track_id", sort=True):
-        lat, lon = _num(g, "lat_deg"), _num(g, "lon_deg")
+        from boresight.io.antimeridian import continuous
+
+        lat, lon = (
+            _num(g, "lat_deg"),
+            continuous(_num(g, "lon_deg")),
+        )  # drawn across ±180° without a jump
         lines.append(list(zip(lon, lat)))
         speed = _num(g, "speed_mps")
         props.append({"track_id": tid, "first": g["time"].iloc[0], "last": g["time"].iloc[-1],

@@ -128,6 +128,16 @@ class Detections:
     hint: np.ndarray | None = None
 
 
+def _centre(det: Detections) -> tuple[float, float, float]:
+    """The detections' centre (lat, lon, h): their ECEF mean, so that longitudes are never averaged (a scene
+    across ±180° would get a centre on the other side of the Earth)."""
+    from boresight.geodesy import ecef2geodetic, geodetic2ecef
+
+    m = np.mean(np.asarray(geodetic2ecef(det.lat, det.lon, det.h)).reshape(-1, 3), axis=0)
+    la, lo, _ = ecef2geodetic(m.reshape(1, 3))
+    return float(la[0]), float(lo[0]), float(np.mean(det.h))
+
+
 def _tangent_plane(lat0, lon0, h0):
     """(to_en(lat, lon, h) → (e, n), from_en(e, n, h) → (lat, lon)) about (lat0, lon0, h0)."""
     from boresight.geodesy import ecef2geodetic, ecef_from_enu, geodetic2ecef
@@ -170,8 +180,7 @@ def run_tracker(
         import pandas as pd
 
         return pd.DataFrame(columns=list(TRACK_COLUMNS))
-    origin = (float(np.mean(det.lat)), float(np.mean(det.lon)), float(np.mean(det.h)))
-    return Tracker(options, association, origin).scan(det)
+    return Tracker(options, association, _centre(det)).scan(det)
 
 
 class Tracker:
@@ -217,7 +226,7 @@ class Tracker:
         if det.time_s.size == 0:
             return _table([], None)
         if self._plane is None:
-            self.origin = (float(np.mean(det.lat)), float(np.mean(det.lon)), float(np.mean(det.h)))
+            self.origin = _centre(det)
             self._plane = _tangent_plane(*self.origin)
         to_en, from_en = self._plane
         e, n = to_en(det.lat, det.lon, det.h)

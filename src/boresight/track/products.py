@@ -53,8 +53,14 @@ def tracks_cot(
     return "\n".join(lines) + ("\n" if lines else "")
 
 
+def _as_multi(g):
+    import shapely
+
+    return g if shapely.get_type_id(g) == 5 else shapely.multilinestrings([g])
+
+
 def write_track_layers(tracks: pd.DataFrame, path) -> None:
-    """A GeoPackage (EPSG:4979) of two layers, atomically: ``tracks`` — one LineString Z per track through its
+    """A GeoPackage (EPSG:4979) of two layers, atomically: ``tracks`` — one MultiLineString Z per track (cut at ±180°) through its
     confirmed and coasting positions, with its id, first and last time, detections, mean speed — and
     ``track_points`` — one Point Z per such row with the row's columns."""
     from pathlib import Path
@@ -83,9 +89,16 @@ def write_track_layers(tracks: pd.DataFrame, path) -> None:
             "mean_speed_mps": [],
         },
     )
+    from boresight.io.antimeridian import continuous, split
+
     for tid, g in live.groupby("track_id", sort=True):
-        xyz = g[["lon_deg", "lat_deg", "h_m"]].to_numpy(float)
-        lines.append(shapely.linestrings(xyz if len(xyz) > 1 else np.vstack([xyz, xyz])))
+        xyz = g[["lon_deg", "lat_deg", "h_m"]].to_numpy(float).copy()
+        xyz[:, 0] = continuous(
+            xyz[:, 0]
+        )  # a track across ±180°: cut there, not drawn round the globe
+        lines.append(
+            _as_multi(split(shapely.linestrings(xyz if len(xyz) > 1 else np.vstack([xyz, xyz]))))
+        )
         fields["track_id"].append(str(tid))
         fields["first_time"].append(str(g["time"].iloc[0]))
         fields["last_time"].append(str(g["time"].iloc[-1]))
@@ -101,7 +114,7 @@ def write_track_layers(tracks: pd.DataFrame, path) -> None:
         )  # noqa: E731
         names = list(fields)
         write(str(target), wkb(np.array(lines, dtype=object)), [np.asarray(fields[f]) for f in names], names,
-              layer="tracks", driver="GPKG", geometry_type="LineString Z", crs="EPSG:4979")  # fmt: skip
+              layer="tracks", driver="GPKG", geometry_type="MultiLineString Z", crs="EPSG:4979")  # fmt: skip
         cols = [c for c in live.columns if c not in ("lat_deg", "lon_deg")]
         values = [
             live[c].astype(str).to_numpy() if live[c].dtype == object else live[c].to_numpy()

@@ -162,7 +162,7 @@ class VideoFrames(_Pictures):
             for pkt in c.demux(self._stream):
                 if not pkt.size:
                     continue
-                if pairs is not None and pairs.second_field(bytes(pkt)):
+                if pairs is not None and pairs.second_field(pkt):
                     continue
                 t = pkt.pts if pkt.pts is not None else pkt.dts
                 if t is None:
