@@ -1606,3 +1606,27 @@ def test_live_track_events_reach_a_tak_server(taky_server, tmp_path):
     truth = sorted(np.hypot(*sc.velocity_en.T))
     got = sorted(float(np.median(v)) for v in speeds.values())
     assert np.allclose(got, truth, atol=1.0), (got, truth)
+
+
+def test_a_signal_while_the_loop_holds_its_lock_still_stops(kit):
+    """SIGINT's handler asks for the stop without taking a lock: asked while the service's own thread holds
+    its Event's lock (as it does inside ``_wake.wait``), the request returns at once, and the service, run
+    then, stops within a fraction of a second of a 10 s real-time file — what was located kept."""
+    from boresight.live.locator import PacketLocator
+    from boresight.live.service import LiveService
+    from boresight.live.source import Source
+    from boresight.pipeline import surface_from
+
+    loc = PacketLocator(surface_from(height_m=800.0), width_px=640, height_px=360)
+    service = LiveService(Source(str(kit / "flight.ts"), realtime=True), loc)
+    with (
+        service._wake._cond,
+        service._stop._cond,
+    ):  # the locks stop() takes, held as the loop holds them
+        asked = threading.Thread(target=service.request_stop)
+        asked.start()
+        asked.join(2.0)
+        assert not asked.is_alive()
+    t0 = time.monotonic()
+    service.run()
+    assert time.monotonic() - t0 < 2.0 and service.stats.located < 50

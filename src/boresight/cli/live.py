@@ -283,7 +283,8 @@ def _locator(o, surface, shared: dict):
 
 
 class _stopping:
-    """SIGINT and SIGTERM stop the service cleanly (it drains, flushes and returns: exit 0)."""
+    """SIGINT and SIGTERM stop the service cleanly (it drains, flushes and returns: exit 0).  The handler only
+    asks (:meth:`LiveService.request_stop` takes no lock)."""
 
     def __init__(self, service):
         self.service = service
@@ -295,7 +296,7 @@ class _stopping:
         self.saved = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                self.saved[sig] = signal.signal(sig, lambda *_: self.service.stop())
+                self.saved[sig] = signal.signal(sig, lambda *_: self.service.request_stop())
         return self
 
     def __exit__(self, *exc):

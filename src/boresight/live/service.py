@@ -144,6 +144,7 @@ class LiveService:
         self.status, self.status_every_s = status, status_every_s
         self.say = say or (lambda text: None)
         self._stop = threading.Event()
+        self._stop_asked = False  # set by :meth:`request_stop` (a signal handler)
         self._wake = threading.Event()
         self._reader_done = threading.Event()
         self._readers_left = len(self.streams)
@@ -160,6 +161,13 @@ class LiveService:
         self._said_upto = [0] * len(self.streams)  # each locator's problems said so far
         #: each stream's packets waiting for its video's size (:meth:`_hold_for_size`)
         self._held: dict = {}
+
+    def request_stop(self) -> None:
+        """:meth:`stop`, from a signal handler: it sets a flag and takes no lock — a handler runs between two
+        bytecodes of the main thread, which may hold the very lock :meth:`stop` takes (an Event's, in
+        ``_wake.wait``/``clear``); a SIGINT there deadlocked the service (seen once, in CI).  :meth:`run` acts
+        on it within 0.1 s."""
+        self._stop_asked = True
 
     def stop(self) -> None:
         self._stop.set()
@@ -228,6 +236,10 @@ class LiveService:
             writer.start()
         try:
             while True:
+                if (
+                    self._stop_asked and not self._stop.is_set()
+                ):  # a signal's request, acted on here
+                    self.stop()
                 if not self.queue and not self._inflight:
                     if self._held and any(
                         not getattr(self.streams[k].source, "size_pending", False)
