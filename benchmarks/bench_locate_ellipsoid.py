@@ -76,9 +76,19 @@ def main():
         sensor, one_frame.take(np.arange(10)), 0.0, refraction=None
     )  # compile outside the timing
 
+    bs.locate(sensor, one_frame, 0.0)  # the refracted kernels compiled outside the timing
     rows = []
+    t_r, med_r, loc_r = best_of(lambda: bs.locate(sensor, one_frame, 0.0), args.repeat)
+    rows.append(("locate, one frame × 10⁶ px, refraction on (default)", t_r, med_r))
     t, med, loc = best_of(lambda: bs.locate(sensor, one_frame, 0.0, refraction=None), args.repeat)
     rows.append(("boresight locate, one frame × 10⁶ pixels (numba)", t, med))
+    from boresight import refraction
+
+    exact_rows = refraction.TABLE_MIN_RAYS
+    refraction.TABLE_MIN_RAYS = 10**12  # the integral ray by ray, as before the frame's table
+    t_e, med_e, loc_e = best_of(lambda: bs.locate(sensor, one_frame, 0.0), 2)
+    refraction.TABLE_MIN_RAYS = exact_rows
+    rows.append(("locate, refraction by the integral ray by ray", t_e, med_e))
     t_ref, med_ref, loc_ref = best_of(
         lambda: bs.locate(sensor, one_frame, 0.0, engine="numpy", refraction=None), 2
     )
@@ -87,6 +97,8 @@ def main():
         lambda: bs.locate(sensor, many, 0.0, refraction=None), args.repeat
     )
     rows.append(("boresight locate, 10⁶ distinct frames (numba)", t_many, med_many))
+    t_many_r, med_many_r, _ = best_of(lambda: bs.locate(sensor, many, 0.0), 2)
+    rows.append(("locate, 10⁶ distinct frames, refraction on (default)", t_many_r, med_many_r))
 
     # peers get the rays boresight built (their input form), h_T = 0
     centre, los, _ = pixel2ray(sensor, one_frame)
@@ -130,6 +142,18 @@ def main():
     for name, best, median in rows:
         print(f"{name:58s} {best:8.3f} {n / best / 1e6:9.2f}   ({n / median / 1e6:.2f})")
     print()
+    ok = loc_r.ok & loc_e.ok
+    gap = np.linalg.norm(
+        geodetic2ecef(loc_r.lat[ok], loc_r.lon[ok], loc_r.h[ok])
+        - geodetic2ecef(loc_e.lat[ok], loc_e.lon[ok], loc_e.h[ok]),
+        axis=-1,
+    )
+    print(
+        f"refraction on / straight rays, one frame: {t / t_r:5.2f}× the straight ray's speed "
+        f"(median {med / med_r:.2f}); the integral ray by ray was {t / t_e:.3f}×; frame table vs integral "
+        f"max {gap.max() * 1e3:.4f} mm over {ok.sum():,} rays"
+    )
+    print(f"refraction on / straight rays, 10⁶ distinct frames: {t_many / t_many_r:5.2f}×")
     print(f"ratio boresight full pipeline / numpy reference: {t_ref / t:6.1f}× faster")
     if t_pm:
         print(

@@ -72,7 +72,7 @@ def ray_trace(atm, h0, nadir, h_t, ds=100.0):
 
 
 @pytest.mark.parametrize("h_t", [0.0, 1500.0])
-def test_quadrature_agrees_with_fine_ray_trace(h_t):
+def test_path_integral_agrees_with_fine_ray_trace(h_t):
     h0 = 10_000.0
     nadirs = np.radians([40.0, 60.0, 70.0, 78.0, 82.0, 84.0])
     reference = ray_trace(STANDARD, h0, nadirs, h_t)
@@ -82,6 +82,60 @@ def test_quadrature_agrees_with_fine_ray_trace(h_t):
     assert np.all(chord < 105e3)
     # docs/terrain.md: ≤ 0.5 µm on the ground up to 100 km (measured 0.18 µm)
     assert ground.max() < 5e-7, ground
+
+
+def quadpack_central_angle(atm, radius, h0, nadir, h_t):
+    """Independent reference: the central angle as the integral over r, c/(r·sqrt(n²r² − c²)), by QUADPACK
+    (scipy.integrate.quad, adaptive) on each layer's piece, n from Atmosphere.refractivity; r = r_b + Δr·x²
+    on each piece takes the square root away at a grazing bottom."""
+    from scipy.integrate import quad
+
+    bounds = atm.layers[1:, 4]
+    n_of = lambda h: 1.0 + float(atm.refractivity(h))  # noqa: E731
+    c = n_of(h0) * (radius + h0) * np.sin(nadir)
+    cuts = [h_t, *(b for b in bounds if h_t < b < h0), h0]
+    total = 0.0
+    for a, b in zip(cuts[:-1], cuts[1:]):
+
+        def f(x, a=a, b=b):
+            r = radius + a + (b - a) * x * x
+            return c / (r * np.sqrt((n_of(r - radius) * r) ** 2 - c * c)) * 2.0 * (b - a) * x
+
+        total += quad(f, 0.0, 1.0, epsabs=1e-16, epsrel=1e-14, limit=500)[0]
+    return total
+
+
+def test_path_integral_agrees_with_quadpack_over_the_envelope():
+    """The path integral over the issue-45 envelope — cameras 300 m–20 km (across the 11 km layer boundary),
+    targets −500–9 000 m, rays to within 0.01° of grazing the target's height (slant ranges to 550 km) — against
+    QUADPACK on the integral over r: ≤ 1 µm on the ground to 89.9° of incidence at the target (measured
+    0.57 µm), ≤ 10 µm to 89.99° (measured 6.0 µm, where the reference's own near-singularity sets the
+    figure).  The former 48-node quadrature over r was 0.4 m off at 20 km and 89.4°."""
+    import warnings
+
+    from boresight.refraction import path_central_angle
+
+    worst = {89.9: 0.0, 89.99: 0.0}
+    cases = (
+        (300.0, -500.0),
+        (5000.0, 0.0),
+        (12000.0, 3000.0),
+        (20000.0, -500.0),
+        (20000.0, 9000.0),
+    )
+    for k, (h0, h_t) in enumerate(cases):
+        radius = (6.335e6, 6.40e6)[k % 2]
+        n0, n_t = 1.0 + STANDARD.refractivity(np.array([h0, h_t]))
+        w = np.radians([30.0, 70.0, 85.0, 89.0, 89.9, 89.99])
+        nadir = np.arcsin(n_t * (radius + h_t) * np.sin(w) / (n0 * (radius + h0)))
+        ours = path_central_angle(STANDARD, radius, h0, nadir, h_t)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # QUADPACK's roundoff notice at its 1e-14 tolerance
+            ref = np.array([quadpack_central_angle(STANDARD, radius, h0, z, h_t) for z in nadir])
+        ground = np.abs(ours - ref) * radius
+        worst[89.9] = max(worst[89.9], ground[:5].max())
+        worst[89.99] = max(worst[89.99], ground[5])
+    assert worst[89.9] < 1e-6 and worst[89.99] < 1e-5, worst
 
 
 def test_magnitudes_from_10_km():
@@ -234,6 +288,73 @@ def test_compiled_refraction_equals_numpy():
     a, reach_a = refract_los(STANDARD, c, d, h_t, engine="numpy")
     b, reach_b = refract_los(STANDARD, c, d, h_t)
     assert np.array_equal(reach_a, reach_b) and 190_000 < reach_a.sum() < n
-    # measured: 2.4e-14 rad at most (grazing rays), 87 % of the chords identical to the bit
-    assert np.max(np.linalg.norm(a - b, axis=1)) < 3e-14
-    assert np.mean(np.all(a == b, axis=1)) > 0.8
+    # measured: 5.6e-13 rad at most (grazing rays: 0.3 µm at 500 km), 99.9 % within 1e-14 rad
+    gap = np.linalg.norm(a - b, axis=1)
+    assert gap.max() < 1e-12 and np.quantile(gap, 0.999) < 1e-14
+
+
+def _frame_grid(lat, h0, tilt, n_side=128, distortion=None):
+    from boresight.camera import Camera
+    from boresight.sensor import Frames, SensorModel
+
+    cam = Camera.from_focal_mm(1000, 1000, 100.0, 10.0)  # 5.7° across
+    if distortion is not None:
+        cam = Camera.from_focal_mm(1000, 1000, 100.0, 10.0, distortion=distortion)
+    u, v = np.meshgrid(np.linspace(0, 999, n_side), np.linspace(0, 999, n_side))
+    frames = Frames.from_degrees(lat, 10.0, h0, 20.0, 0, 0, [tilt, 0.0], u.ravel(), v.ravel())
+    return SensorModel(cam), frames
+
+
+def test_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):
+    """A frame's pixels are refracted through a table of the frame's own — one polynomial in the incidence w and
+    the radius (the fused kernel) or, where it does not hold, a pieced table whose pieces that fail their check
+    are integrated ray by ray (refract_los).  Against the integral ray by ray, over cameras 50 m–20 km, targets
+    −500–9 000 m, latitudes 0–80° and views from 30° off nadir to past the horizon (slant ranges to 511 km): the
+    same statuses, ≤ 0.1 mm on the ground (measured 0.048 mm, a ray 500 km out; the requirement is 1 mm); the
+    fused kernel takes 177 of the 195 frames — the others reach the horizon, and the pieced table takes them."""
+    from boresight import geolocate, refraction
+
+    worst, fused, frames_seen = 0.0, 0, 0
+    for lat in (0.0, 45.0, 80.0):
+        for h0 in (50.0, 5000.0, 12000.0, 20000.0):
+            for h_t in (-500.0, 0.0, 3000.0, 9000.0):
+                if h_t >= h0 - 40.0:
+                    continue
+                for tilt in (30.0, 70.0, 80.0, 85.0, 88.0):
+                    sensor, frames = _frame_grid(lat, h0, tilt)
+                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
+                    table = locate(sensor, frames, h_t)
+                    fused += geolocate._locate_refracted(sensor, frames, h_t, STANDARD) is not None
+                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+                    exact = locate(sensor, frames, h_t)
+                    assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
+                    ok = table.ok
+                    if ok.any():
+                        a = geodetic2ecef(table.lat[ok], table.lon[ok], table.h[ok])
+                        b = geodetic2ecef(exact.lat[ok], exact.lon[ok], exact.h[ok])
+                        worst = max(worst, float(np.linalg.norm(a - b, axis=1).max()))
+                    frames_seen += 1
+    assert worst < 1e-4 and frames_seen == 195, (worst, frames_seen)
+    assert fused >= 170, fused
+
+
+def test_a_distorted_frames_pieced_table_agrees_with_the_integral(monkeypatch):
+    """With distortion the fused kernel does not apply: refract_los's pieced table per run, against the integral
+    ray by ray — the same statuses, ≤ 2 µm (measured 0.014 µm at 43 km, 0.87 µm to the horizon at 312 km),
+    45° N, 9 km, 75° and 86.5° off nadir."""
+    from boresight import refraction
+
+    for tilt in (75.0, 86.5):
+        sensor, frames = _frame_grid(45.0, 9000.0, tilt, distortion=(-0.05, 0.01, 0.0, 1e-4, -1e-4))
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
+        table = locate(sensor, frames, 0.0)
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+        exact = locate(sensor, frames, 0.0)
+        assert np.array_equal(table.status, exact.status) and table.ok.sum() > 1000
+        ok = table.ok
+        d = np.linalg.norm(
+            geodetic2ecef(table.lat[ok], table.lon[ok], table.h[ok])
+            - geodetic2ecef(exact.lat[ok], exact.lon[ok], exact.h[ok]),
+            axis=1,
+        )
+        assert d.max() < 2e-6, d.max()

@@ -11,12 +11,14 @@ import numba as nb
 
 from boresight import status as st
 from boresight._formulas_nb import atan2
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import inline, kernel, parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
+from boresight.refraction import frame_theta
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _intersect_one, _scaled_root
 
 _OK = st.OK
 _INVALID_INPUT = st.INVALID_INPUT
+_NO_INTERSECTION = st.NO_INTERSECTION
 
 
 @parallel_kernel(rows="u")
@@ -92,7 +94,12 @@ def _first_pass(r, k, ox, oy, oz, x, y, ht, s):
     dy = r[3, k] * x + r[4, k] * y + r[5, k]
     dz = r[6, k] * x + r[7, k] * y + r[8, k]
     norm = math.sqrt(dx * dx + dy * dy + dz * dz)
-    dx, dy, dz = dx / norm, dy / norm, dz / norm
+    return _hit_first_pass(ox, oy, oz, dx / norm, dy / norm, dz / norm, ht, s)
+
+
+@inline
+def _hit_first_pass(ox, oy, oz, dx, dy, dz, ht, s):
+    """The constant-height half of :func:`_first_pass`, for a unit direction (dx, dy, dz) from (ox, oy, oz)."""
     t, sr = _scaled_root(ox, oy, oz, dx, dy, dz, ht)
     px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
     sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
@@ -174,3 +181,111 @@ def locate_ellipsoid_first_pass(
                 s,
                 again,
             )
+
+
+@inline
+def _versin_sin(a):
+    """(1 − cos a, sin a) from their series, for 0 ≤ a ≤ 0.12 rad (a central angle to 760 km; the first term left
+    out is below 3e-20): no call, and 1 − cos a without the cancellation of 1 − cos(a)."""
+    a2 = a * a
+    return (
+        a2
+        * (
+            0.5
+            - a2 * (1.0 / 24.0 - a2 * (1.0 / 720.0 - a2 * (1.0 / 40320.0 - a2 * (1.0 / 3628800.0))))
+        ),
+        a
+        * (
+            1.0
+            - a2 * (1.0 / 6.0 - a2 * (1.0 / 120.0 - a2 * (1.0 / 5040.0 - a2 * (1.0 / 362880.0))))
+        ),
+    )
+
+
+@inline
+def _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef):
+    """(dx, dy, dz, status, fails) of one pixel's ray with refraction: the apparent ray through normalised image
+    point (x, y), turned to the chord to where its path reaches the height — θ from the frame's polynomial
+    (:func:`boresight.refraction.frame_theta`), the chord (r₀ − r_t cos θ) along the down and r_t sin θ along
+    the ray's horizontal.  *fails*: an incidence outside the polynomial's span or a central angle beyond the
+    series (the general path).  Arithmetic and selects only: no call, no branch the compiler keeps."""
+    sl, cl, so, co, m_r, n_r, n_geoid, h0m, htm, n0, n_t = cam
+    dx = rot[0] * x + rot[1] * y + rot[2]
+    dy = rot[3] * x + rot[4] * y + rot[5]
+    dz = rot[6] * x + rot[7] * y + rot[8]
+    norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx, dy, dz = dx / norm, dy / norm, dz / norm
+    d_comp = -cl * co * dx - cl * so * dy - sl * dz
+    refracted = (s == _OK) & (d_comp > 0.0)  # downwards (the camera is above the height)
+    north = -sl * co * dx - sl * so * dy + cl * dz
+    east = -so * dx + co * dy
+    hn = north * north + east * east
+    # cos² and sin² of the azimuth atan2(east, north) without it (straight down: azimuth 0)
+    c2 = north * north / hn if hn > 0.0 else 1.0
+    s2 = east * east / hn if hn > 0.0 else 0.0
+    rad = 1.0 / (c2 / m_r + s2 / n_r) + n_geoid
+    dc = min(max(d_comp, 0.0), 1.0)
+    sin_nadir = math.sqrt(1.0 - dc * dc)
+    sigma = n0 * (rad + h0m) * sin_nadir / (n_t * (rad + htm))  # sin w
+    reaches = sigma < 1.0  # else the path turns back above the height
+    sg = min(sigma, 1.0) if sigma == sigma else 0.0
+    wi = atan2(sg, math.sqrt((1.0 - sg) * (1.0 + sg)))
+    theta = frame_theta(wi, rad, tw, r_nodes, r_den, coef)
+    one_minus_cos, sin_t = _versin_sin(theta)
+    rt = rad + htm
+    along_down = (h0m - htm) + rt * one_minus_cos
+    along_h = rt * sin_t / sin_nadir if sin_nadir > 0.0 else 0.0
+    qx = along_down * (-cl * co) + along_h * (dx + dc * cl * co)
+    qy = along_down * (-cl * so) + along_h * (dy + dc * cl * so)
+    qz = along_down * (-sl) + along_h * (dz + dc * sl)
+    qn = math.sqrt(qx * qx + qy * qy + qz * qz)
+    use = refracted & reaches
+    fails = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12))
+    return (
+        qx / qn if use else dx,
+        qy / qn if use else dy,
+        qz / qn if use else dz,
+        _NO_INTERSECTION if refracted & ~reaches else s,
+        fails,
+    )
+
+
+@parallel_kernel(rows="u")
+def locate_refracted_first_pass(
+    u, v, fu, fv, c_u, c_v, ht, s0, origin, rot, cam, tw, r_nodes, r_den, coef, out_lat, out_lon, out_h, out_t,
+    out_status, redo,
+):  # fmt: skip
+    """The first pass with refraction for one pose, one height and a camera without distortion: pixel → apparent
+    ray → the chord (:func:`_refracted_ray`) → the constant-height point, what :func:`boresight.chain.pixel2ray`,
+    :func:`boresight.refraction.vertical_frame`, :func:`~boresight.refraction.refract_los` and
+    :func:`boresight.terrain.intersect_height` make in four passes.  Every quantity of the pose, the camera and
+    the polynomial is a scalar or a tuple (no array LLVM must check against the outputs): the loop runs several
+    rays to a register.  *origin*: the projection centre; *rot*: ecef_from_det row-major; *cam*: the camera's
+    sin/cos of latitude and longitude, the meridian and prime-vertical radii, N, its MSL height, the target's,
+    n there and at the target; *tw*, *r_nodes*, *r_den*, *coef*: :func:`boresight.refraction.frame_polynomial`.
+    ``redo``: 1 where the height needs more than one Newton step (:func:`locate_refracted_again`), 2 where
+    the polynomial does not hold the ray (the general path)."""
+    ox, oy, oz = origin
+    for i in nb.prange(u.shape[0]):
+        x, y, s = _pixel_xy(u[i], v[i], fu, fv, c_u, c_v, ht, s0)
+        dx, dy, dz, s, fails = _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef)
+        lat, lon, h, t, s, again = _hit_first_pass(ox, oy, oz, dx, dy, dz, ht, s)
+        out_lat[i], out_lon[i], out_h[i], out_t[i], out_status[i] = lat, lon, h, t, s
+        redo[i] = 2 if fails else (1 if again else 0)
+
+
+@kernel
+def locate_refracted_again(
+    rows, u, v, fu, fv, c_u, c_v, ht, s0, origin, rot, cam, tw, r_nodes, r_den, coef, out_lat, out_lon, out_h,
+    out_t, out_status,
+):  # fmt: skip
+    """The rows the first pass flagged 1: the same refracted ray, the constant-height point to convergence
+    (:func:`~boresight.terrain._height_surface_kernel._intersect_one`, as :func:`locate_ellipsoid_kernel`)."""
+    ox, oy, oz = origin
+    for i in rows:
+        x, y, s = _pixel_xy(u[i], v[i], fu, fv, c_u, c_v, ht, s0)
+        dx, dy, dz, s, _ = _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef)
+        lat = lon = h = t = 0.0
+        if s == _OK:
+            lat, lon, h, t, s = _intersect_one(ox, oy, oz, dx, dy, dz, ht)
+        out_lat[i], out_lon[i], out_h[i], out_t[i], out_status[i] = lat, lon, h, t, s

@@ -329,6 +329,15 @@ def locate(
         raise InputError(f"expected `height` of shape () or ({n},), got {h_t.shape}")
     if refraction is None and method == "exact" and engine == "numba":
         return _locate_kernel(sensor, frames, h_t)
+    if method == "exact" and engine == "numba":
+        fused = _locate_refracted(sensor, frames, h_t, refraction)
+        if fused is not None:
+            return fused
+    return _locate_general(sensor, frames, h_t, method, engine, refraction)
+
+
+def _locate_general(sensor, frames, h_t, method, engine, refraction) -> Located:
+    """:func:`locate` on the ellipsoid, step by step: pixel → ray, refraction, constant-height point."""
     centre, los, status = pixel2ray(sensor, frames, engine=engine)
     h_t = np.broadcast_to(h_t, status.shape)
     bad_h = ~np.isfinite(h_t)
@@ -480,6 +489,76 @@ def _locate_kernel(sensor: SensorModel, frames: Frames, h_t: np.ndarray) -> Loca
         for dst, src in zip((lat, lon, h, t, out_status), (*out, out_s)):
             dst[again] = src
     return Located(lat, lon, h, t, out_status).failed_as_nan()
+
+
+def _locate_refracted(sensor: SensorModel, frames: Frames, h_t, atm) -> Located | None:
+    """The fused refracted path of :func:`locate` (one kernel pass, the central angle from a table of the
+    frame's own): for a camera without distortion, one pose, one height below the camera and at least
+    :data:`boresight.refraction.TABLE_MIN_RAYS` rows — a frame's pixels.  None where it does not apply."""
+    from boresight import refraction as rf
+    from boresight._geolocate_kernel import locate_refracted_again, locate_refracted_first_pass
+    from boresight.geodesy import ecef2geodetic
+    from boresight.geodesy.geoid import egm96
+
+    n = len(frames)
+    if n < rf.TABLE_MIN_RAYS or np.any(np.asarray(sensor.camera.distortion) != 0.0):
+        return None
+    heights = np.unique(np.atleast_1d(h_t))
+    if heights.size != 1 or not np.isfinite(heights[0]):
+        return None
+    r, c, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames, rows_first=True)
+    if r.shape[1] != 1 or f_u.shape[0] != 1:
+        return None
+    lat, lon, h0 = (float(a) for a in ecef2geodetic(c[:, 0]))
+    if not h0 > heights[0]:
+        return None
+    n_geoid = float(np.nan_to_num(egm96().undulation(lat, lon)))
+    h0m, htm = h0 - n_geoid, float(heights[0]) - n_geoid
+    m_r, n_r = (float(rf.radius_in_azimuth(lat, a)) for a in (0.0, 0.5 * np.pi))
+    n0, n_t = (1.0 + float(atm.refractivity(np.array(x))) for x in (h0m, htm))
+    # the span of incidences from a sample of the rows — every k-th, and a row-major grid's corners; a ray
+    # outside it, widened by 2 %, is located by the general path
+    uu, vv = np.broadcast_to(frames.u, (n,)), np.broadcast_to(frames.v, (n,))
+    if not np.any(np.isfinite(uu) & np.isfinite(vv)):
+        return None
+    head = np.flatnonzero(vv[: min(n, 65536)] != vv[0])
+    width = (
+        int(head[0]) if head.size else 1
+    )  # a row-major grid's row length: its corners 0, W − 1, n − W, n − 1
+    corners = [0, width - 1, n - width, n - 1]
+    sample = np.unique(np.concatenate([np.arange(0, n, max(n // 4096, 1)), corners]))
+    centre_s, los_s, status_s = pixel2ray(sensor, frames.take(sample))
+    lat_s, _, nadir_s, az_s, _, _ = rf.vertical_frame(centre_s, los_s)
+    radius_s = rf.radius_in_azimuth(lat_s, az_s) + n_geoid
+    with np.errstate(invalid="ignore"):
+        sigma = n0 * (radius_s + h0m) * np.sin(nadir_s) / (n_t * (radius_s + htm))
+        w_s = np.arcsin(sigma[(status_s == st.OK) & (nadir_s < 0.5 * np.pi) & (sigma < 1.0)])
+    if w_s.size == 0:
+        return None
+    poly = rf.frame_polynomial(
+        atm, float(w_s.min()), float(w_s.max()), m_r + n_geoid, n_r + n_geoid, h0m, htm
+    )
+    if (
+        poly is None
+    ):  # a span the one polynomial cannot hold (rays that graze the height): the pieced table
+        return None
+    cam = (np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon), m_r, n_r, n_geoid, h0m, htm, n0, n_t)
+    lat_o, lon_o, h_o, t_o = (np.empty(n) for _ in range(4))
+    out_status, redo = np.empty(n, dtype=np.int8), np.empty(n, dtype=np.int8)
+    # the pose, the camera and the polynomial as scalars and tuples: values, not memory (see the kernel)
+    args = (u, v, float(f_u[0]), float(f_v[0]), c_u, c_v, float(heights[0]), np.int8(status[0]),
+            tuple(map(float, c[:, 0])), tuple(map(float, r[:, 0])), tuple(map(float, cam)), *poly)  # fmt: skip
+    outs = (lat_o, lon_o, h_o, t_o, out_status)
+    locate_refracted_first_pass(*args, *outs, redo)
+    again = np.flatnonzero(redo == 1)
+    if again.size:  # more than one Newton step to the height (grazing, polar, above 12 km)
+        locate_refracted_again(again, *args, *outs)
+    general = np.flatnonzero(redo == 2)
+    if general.size:  # rays the frame's polynomial does not hold: the general path
+        sub = _locate_general(sensor, frames.take(general), heights, "exact", "numba", atm)
+        for dst, src in zip(outs, (sub.lat, sub.lon, sub.h, sub.slant_range, sub.status)):
+            dst[general] = src
+    return Located(lat_o, lon_o, h_o, t_o, out_status).failed_as_nan()
 
 
 def _beyond_horizon(centre, target, h_t):

@@ -4,24 +4,30 @@ The camera measures the *apparent* line of sight: the tangent, at the
 camera, of a light path that bends towards denser air.  The path lies in the
 vertical plane of the line of sight; about the local osculating sphere
 (radius of curvature of the ellipsoid in the ray's azimuth) Snell's law for a
-stratified medium keeps ``n(r)·r·sin z`` constant, so the central angle the
-path sweeps between the camera (radius r₀) and a point at radius r is
+stratified medium keeps ``n(r)·r·sin z = c`` constant along it (z the local
+nadir angle of the path), and the central angle it sweeps from the camera down
+to the target's height is (Auer & Standish 2000, with the central angle for
+the refraction angle)
 
-    θ(r) = ∫_r^{r₀} c dr′ / (r′ sqrt(n(r′)² r′² − c²)),    c = n(r₀)·r₀·sin z₀,
+    θ = ∫_{z₀}^{z_t} n / (n + r·dn/dr) dz,      sin z_t = c / (n(r_t)·r_t),
 
-evaluated by 48-point Gauss–Legendre quadrature after the substitution
-r = r_t + (r₀ − r_t)·x², which removes the square-root singularity of
-grazing rays.  The chord from the camera to that point is the *true*
-direction; the deviation (apparent − true nadir angle) is what
-:func:`apparent_to_true` removes and :func:`true_to_apparent` adds back.
-The intersection itself is then made on the exact surface with the chord.
+an integrand that stays bounded to a ray grazing the target's height and is
+analytic within each layer of the atmosphere: the path is cut where it crosses a
+layer boundary and each piece takes 12-point Gauss–Legendre, r(z) found on it
+by Newton on n(r)·r = c / sin z.  (The integral over r it replaced diverges at
+grazing incidence, and its kinks at the layer boundaries cost 48 nodes 0.4 m on
+the ground from a camera above 11 km: docs/model-notes.md.)  The chord from
+the camera to that point is the *true* direction; the deviation (apparent −
+true nadir angle) is what :func:`apparent_to_true` removes and
+:func:`true_to_apparent` adds back.  The intersection itself is then made on
+the exact surface with the chord.
 
 Atmosphere: the US Standard Atmosphere 1976 (temperature lapse rates and
 hydrostatic pressure), optionally with another surface pressure and
 temperature; refractivity ``n − 1 = 77.6e-6 · P[hPa] / T[K]`` (dry air).
 Tested against an independent fine numerical ray trace (RK4) of the same
-atmosphere (tests/test_refraction.py::test_quadrature_agrees_with_fine_ray_trace: ≤ 0.5 µm on the
-ground to 100 km, measured 0.18 µm).
+atmosphere over sensor heights to 20 km, targets −500…9 000 m and rays to the
+horizon (tests/test_refraction.py::test_path_integral_agrees_with_fine_ray_trace).
 """
 
 from __future__ import annotations
@@ -65,9 +71,15 @@ _LAYERS = (
 )
 _G0_M_OVER_R = 9.80665 * 0.0289644 / 8.3144598  # K/m
 _R_EARTH_GEOPOTENTIAL = 6356766.0
-_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(48)
-_X = 0.5 * (_GAUSS_NODES + 1.0)
-_W = 0.5 * _GAUSS_WEIGHTS
+#: Gauss–Legendre on each layer's piece of the path: the integrand is analytic there, and 12 nodes agree with 64
+#: to 3e-9 m on the ground at worst (grazing rays from 20 km; docs/model-notes.md)
+_X, _W = np.polynomial.legendre.leggauss(8)
+#: the top of US-76 (geometric height, m): vacuum above
+_TOP_M = 86000.0
+#: the compiled integral's table of n − 1 (:attr:`Atmosphere.profile`): every 4 m of geopotential height from
+#: −5 km to 84 852 m (every US-76 layer boundary a node)
+_PROFILE_HG0_M, _PROFILE_STEP_M = -5000.0, 4.0
+_PROFILE_NODES = int((84852.0 - _PROFILE_HG0_M) / _PROFILE_STEP_M) + 1
 
 
 @dataclass(frozen=True)
@@ -131,10 +143,42 @@ class Atmosphere:
         return out
 
     @cached_property
-    def refractivity_table(self) -> np.ndarray:
-        """n − 1 every 1 m of geopotential height from −5 km to 84 852 m (the compiled path integral's table)."""
-        hg = _TABLE_HG0_M + np.arange(int(_TABLE_HG_TOP_M - _TABLE_HG0_M) + 1, dtype=float)
-        return self.refractivity(_R_EARTH_GEOPOTENTIAL * hg / (_R_EARTH_GEOPOTENTIAL - hg))
+    def layers(self) -> np.ndarray:
+        """(9, 5): each US-76 layer's base geopotential height (m), lapse rate (K/m), base temperature (K) and
+        pressure (hPa), and its base as a geometric height (m); row 8 the vacuum above 86 km (the compiled
+        path integral's atmosphere)."""
+        out = np.zeros((9, 5))
+        for k, (hb, lapse, t, p) in enumerate(self._bases()):
+            out[k, :4] = hb, lapse, t, p
+            out[k, 4] = _R_EARTH_GEOPOTENTIAL * hb / (_R_EARTH_GEOPOTENTIAL - hb)
+        out[0, 4] = -np.inf
+        out[8, 4] = _TOP_M
+        return out
+
+    @cached_property
+    def profile(self) -> np.ndarray:
+        """(3, M): n − 1 and its derivative in geopotential height (per m), from the layer below and from the layer
+        above, every :data:`_PROFILE_STEP_M` of geopotential height from −5 km to 84 852 m — the compiled path
+        integral's atmosphere, interpolated by cubic Hermite within a layer (its error ~1e-17 of n − 1; the
+        layer boundaries fall on nodes, where the two derivatives differ)."""
+        hg = _PROFILE_HG0_M + _PROFILE_STEP_M * np.arange(_PROFILE_NODES)
+        h = _R_EARTH_GEOPOTENTIAL * hg / (_R_EARTH_GEOPOTENTIAL - hg)
+        nn = self.refractivity(h)
+        t = self.temperature_pressure(h)[0]
+        bases = self._bases()
+        out = np.empty((3, hg.size))
+        out[0] = nn
+        for side, row in (
+            (0, 1),
+            (1, 2),
+        ):  # the derivative from below (the layer under the node), from above
+            k = (
+                np.searchsorted([b[0] for b in bases], hg, side="left" if side == 0 else "right")
+                - 1
+            )
+            lapse = np.array([b[1] for b in bases])[np.clip(k, 0, len(bases) - 1)]
+            out[row] = -nn * (_G0_M_OVER_R + lapse) / t
+        return out
 
     def temperature_pressure(self, h):
         """(T in K, P in hPa) at geometric height h (m); above 86 km the air is taken as vacuum (P = 0)."""
@@ -176,49 +220,107 @@ def radius_in_azimuth(lat, azimuth):
     return 1.0 / (np.cos(azimuth) ** 2 / m_r + np.sin(azimuth) ** 2 / n_r)
 
 
-# The compiled path integral reads n − 1 from a table every 1 m of geopotential height from −5 km to the
-# top of US-76 (84 852 m), linearly interpolated.  The layer boundaries fall on table nodes, so the only
-# error is the curvature's: ≤ (1 m)²/8 · max|d²(n − 1)/dh²| ≈ 6e-13, a relative 2e-9 of the refractivity
-# (tests/test_refraction.py: the kernel's central angles agree with the numpy reference to < 1e-10 rad).
-_TABLE_HG0_M = -5000.0
-_TABLE_HG_TOP_M = 84852.0
+@inline
+def _layer_of(h, layers):
+    """The layer (0–7; 8: the vacuum above 86 km) that holds geometric height *h* (m)."""
+    if h > _TOP_M:
+        return 8
+    k = 0
+    for j in range(1, 8):
+        if h >= layers[j, 4]:
+            k = j
+    return k
 
 
 @inline
-def _refractivity_at(h, table):
-    if h > 86000.0:
-        return 0.0
-    u = max(_R_EARTH_GEOPOTENTIAL * h / (_R_EARTH_GEOPOTENTIAL + h) - _TABLE_HG0_M, 0.0)
-    k = min(int(u), table.shape[0] - 2)
-    f = min(u - k, 1.0)
-    return table[k] + f * (table[k + 1] - table[k])
+def _n_dn(h, k, profile):
+    """(n − 1, dn/dh) at geometric height *h* (m) in layer *k* (8: vacuum), by cubic Hermite on
+    :attr:`Atmosphere.profile`; below −5 km and above 84 852 m geopotential n is held, as
+    :meth:`Atmosphere.refractivity` holds it."""
+    if k == 8:
+        return 0.0, 0.0
+    e = _R_EARTH_GEOPOTENTIAL / (_R_EARTH_GEOPOTENTIAL + h)
+    u = (h * e - _PROFILE_HG0_M) / _PROFILE_STEP_M
+    last = profile.shape[1] - 1
+    if u <= 0.0:
+        return profile[0, 0], 0.0
+    if u >= last:
+        return profile[0, last], 0.0
+    j = min(int(u), last - 1)
+    f = u - j
+    y0, y1 = profile[0, j], profile[0, j + 1]
+    m0, m1 = profile[2, j] * _PROFILE_STEP_M, profile[1, j + 1] * _PROFILE_STEP_M
+    f2 = f * f
+    f3 = f2 * f
+    value = (
+        (2 * f3 - 3 * f2 + 1) * y0
+        + (f3 - 2 * f2 + f) * m0
+        + (-2 * f3 + 3 * f2) * y1
+        + (f3 - f2) * m1
+    )
+    slope = (6 * f2 - 6 * f) * (y0 - y1) + (3 * f2 - 4 * f + 1) * m0 + (3 * f2 - 2 * f) * m1
+    return value, slope / _PROFILE_STEP_M * e * e
+
+
+@inline
+def _piece(c, radius, top, bottom, k, profile):
+    """(z at the top, z at the bottom − z at the top) of the path's piece between two heights in layer *k*, the
+    difference formed from the small quantities (the heights' and refractivities' differences), not from two
+    nadir angles: a short path's Δz is 1e-3 rad, and two arcsines carry 1e-16 rad each."""
+    nn_a = _n_dn(top, k, profile)[0]
+    nn_b = _n_dn(bottom, k, profile)[0]
+    ur_a = (1.0 + nn_a) * (radius + top)
+    ur_b = (1.0 + nn_b) * (radius + bottom)
+    s_a = min(c / ur_a, 1.0)
+    s_b = min(c / ur_b, 1.0)
+    ds = c * ((1.0 + nn_a) * (top - bottom) + (radius + bottom) * (nn_a - nn_b)) / (ur_a * ur_b)
+    c_a = math.sqrt(max(1.0 - s_a * s_a, 0.0))
+    c_b = math.sqrt(max(1.0 - s_b * s_b, 0.0))
+    # sin(z_b − z_a) = s_b c_a − s_a c_b = Δs (c_a + s_a (s_a + s_b) / (c_a + c_b))
+    sin_dz = ds * (c_a + s_a * (s_a + s_b) / (c_a + c_b)) if c_a + c_b > 0.0 else 0.0
+    return math.asin(s_a), math.asin(min(max(sin_dz, 0.0), 1.0))
 
 
 @kernel
-def _central_angle(radius, h0, nadir_app, h_t, table, x, w):
-    """One ray of :func:`path_central_angle` (NaN where the path turns back up before h_t)."""
-    r0 = radius + h0
-    rt = radius + h_t
-    c = (1.0 + _refractivity_at(h0, table)) * r0 * math.sin(nadir_app)
-    span = r0 - rt
+def _central_angle(radius, h0, nadir_app, h_t, layers, profile, x, w):
+    """One ray of :func:`path_central_angle` (NaN where the path turns back up before h_t): θ = ∫ n/(n + r n′) dz
+    over the path's pieces in each layer, Gauss–Legendre on each, r(z) by Newton."""
+    k = _layer_of(h0, layers)
+    c = (1.0 + _n_dn(h0, k, profile)[0]) * (radius + h0) * math.sin(nadir_app)
+    if not (1.0 + _n_dn(h_t, _layer_of(h_t, layers), profile)[0]) * (radius + h_t) > c:
+        return math.nan  # n·r grows with r: the path turns back above h_t
+    if c == 0.0:
+        return 0.0
     theta = 0.0
-    if not (1.0 + _refractivity_at(h_t, table)) * rt > c:
-        return math.nan
-    for k in range(x.shape[0]):
-        r = rt + span * x[k] * x[k]
-        nr = (1.0 + _refractivity_at(r - radius, table)) * r
-        w2 = nr * nr - c * c
-        if not w2 > 0.0:
-            return math.nan
-        theta += w[k] * c * 2.0 * span * x[k] / (r * math.sqrt(w2))
-    return theta
+    top = h0
+    r = radius + h0
+    while True:
+        bottom = max(h_t, layers[k, 4])
+        z_top, dz = _piece(c, radius, top, bottom, k, profile)
+        half = 0.5 * dz
+        total = 0.0
+        for j in range(x.shape[0]):
+            q = c / math.sin(z_top + half * (1.0 + x[j]))
+            for _ in range(12):  # n(r)·r = q: 3–4 steps reach 1e-9 m from the node before
+                nn, dn = _n_dn(r - radius, k, profile)
+                step = ((1.0 + nn) * r - q) / (1.0 + nn + r * dn)
+                r -= step
+                if abs(step) < 1e-9:
+                    break
+            nn, dn = _n_dn(r - radius, k, profile)
+            total += w[j] * (1.0 + nn) / (1.0 + nn + r * dn)
+        theta += half * total
+        if bottom <= h_t:
+            return theta
+        top = bottom
+        k -= 1
 
 
 @parallel_kernel
-def _central_angle_kernel(radius, h0, nadir_app, h_t, table, x, w, out):
+def _central_angle_kernel(radius, h0, nadir_app, h_t, layers, profile, x, w, out):
     """Compiled :func:`path_central_angle` on flat arrays (the numpy version is its reference)."""
     for i in nb.prange(radius.shape[0]):
-        out[i] = _central_angle(radius[i], h0[i], nadir_app[i], h_t[i], table, x, w)
+        out[i] = _central_angle(radius[i], h0[i], nadir_app[i], h_t[i], layers, profile, x, w)
 
 
 @parallel_kernel(rows="los")
@@ -244,7 +346,9 @@ def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
 
 
 @parallel_kernel(rows="los")
-def _refract_kernel(lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, table, x, w, out, reaches):
+def _refract_kernel(
+    lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, layers, profile, x, w, out, reaches
+):
     """Compiled :func:`refract_los` on a :func:`vertical_frame`: the osculating sphere raised to mean sea
     level, the central angle, the true nadir angle, the apparent ray turned towards the nadir by the
     deviation (the numpy path is its reference)."""
@@ -260,7 +364,7 @@ def _refract_kernel(lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, table, x, 
             radius = 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid[i]
             h0m = h0[i] - n_geoid[i]
             htm = h_t[i] - n_geoid[i]
-            theta = _central_angle(radius, h0m, nadir[i], htm, table, x, w)
+            theta = _central_angle(radius, h0m, nadir[i], htm, layers, profile, x, w)
             if math.isnan(theta):
                 reaches[i] = False
             else:
@@ -273,6 +377,287 @@ def _refract_kernel(lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, table, x, 
         oz = c * los[i, 2] + sd * perp[i, 2]
         norm = math.sqrt(ox * ox + oy * oy + oz * oz)
         out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
+
+
+# --- a run of rays from one camera to one height: the central angle from a table of its own ------------------
+#: a run of at least this many consecutive rays sharing a camera and a target height is refracted through a table
+#: of its own (:func:`_run_table`) — below it the table's ≈ 1 700 integrals cost more than they save
+TABLE_MIN_RAYS = 16384
+#: the table: pieces in w (the path's incidence at the target on the reduced sphere, sin w = c / (n_t·r_t)),
+#: the Chebyshev degree on each, and Chebyshev nodes in the osculating radius
+_TABLE_PIECES, _TABLE_DEGREE, _TABLE_R_NODES = 32, 9, 4
+#: a piece whose check points miss the integral by more than this (rad: 0.1 mm on the ground) is left to the
+#: integral, ray by ray — so the table can only be as wrong as its check allows
+_TABLE_TOLERANCE_RAD = 1.5e-11
+_CHEB_X = np.cos(np.pi * (np.arange(_TABLE_DEGREE + 1) + 0.5) / (_TABLE_DEGREE + 1))[::-1].copy()
+_CHEB_FIT = np.linalg.inv(np.polynomial.chebyshev.chebvander(_CHEB_X, _TABLE_DEGREE))
+#: where a piece is checked: between the fit's nodes (x in −1…1), and in R between its nodes
+_CHECK_X = np.array([-0.97, -0.55, 0.05, 0.62, 0.985])
+
+
+@parallel_kernel(rows="nadir")
+def _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, profile, layers, w_out, radius_out):
+    """Each ray's w (NaN: it turns back above h_t; −1: it is not refracted — up, or from below h_t) and its
+    osculating radius raised to mean sea level."""
+    for i in nb.prange(nadir.shape[0]):
+        s2 = math.sin(lat[i]) ** 2
+        wr = math.sqrt(1.0 - E2 * s2)
+        m_r = A * (1.0 - E2) / wr**3
+        n_r = A / wr
+        ca, sa = math.cos(azimuth[i]), math.sin(azimuth[i])
+        radius = 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid[i]
+        radius_out[i] = radius
+        w_out[i] = -1.0
+        if nadir[i] < 0.5 * math.pi and h0[i] > h_t[i]:
+            h0m, htm = h0[i] - n_geoid[i], h_t[i] - n_geoid[i]
+            c = (
+                (1.0 + _n_dn(h0m, _layer_of(h0m, layers), profile)[0])
+                * (radius + h0m)
+                * math.sin(nadir[i])
+            )
+            ut = (1.0 + _n_dn(htm, _layer_of(htm, layers), profile)[0]) * (radius + htm)
+            w_out[i] = math.asin(c / ut) if c < ut else math.nan
+
+
+@inline
+def _table_theta(wi, rad, nadir, h0m, htm, w_lo, w_step, r_mid, r_half, r_nodes, r_den, coef, exact, layers,
+                 profile, x, wq):  # fmt: skip
+    """θ of one ray of a run from the run's table (Clenshaw in w, Lagrange in R), or from the integral where the
+    ray's piece failed its check."""
+    k = min(max(int((wi - w_lo) / w_step), 0), coef.shape[1] - 1)
+    if exact[k]:
+        return _central_angle(rad, h0m, nadir, htm, layers, profile, x, wq)
+    return _table_piece(wi, k, rad, (w_lo, w_step, r_mid, r_half), r_nodes, r_den, coef)
+
+
+@inline
+def _table_piece(wi, k, rad, tw, r_nodes, r_den, coef):
+    """θ from piece *k* of a run's table at incidence *wi* and radius *rad*: the piece's Chebyshev coefficients
+    combined across the four R nodes by Lagrange (*tw*: w_lo, w_step, r_mid, r_half), then Clenshaw."""
+    t = 2.0 * (wi - tw[0] - k * tw[1]) / tw[1] - 1.0
+    xr = (rad - tw[2]) / tw[3]
+    e0, e1, e2, e3 = xr - r_nodes[0], xr - r_nodes[1], xr - r_nodes[2], xr - r_nodes[3]
+    l0 = r_den[0] * e1 * e2 * e3
+    l1 = r_den[1] * e0 * e2 * e3
+    l2 = r_den[2] * e0 * e1 * e3
+    l3 = r_den[3] * e0 * e1 * e2
+    # Clenshaw for degree 9, written out: a loop here would be the innermost one, and LLVM vectorises only
+    # those — unrolled, the loop over the rays is innermost and runs several rays to a register
+    a9 = l0 * coef[0, k, 9] + l1 * coef[1, k, 9] + l2 * coef[2, k, 9] + l3 * coef[3, k, 9]
+    a8 = l0 * coef[0, k, 8] + l1 * coef[1, k, 8] + l2 * coef[2, k, 8] + l3 * coef[3, k, 8]
+    a7 = l0 * coef[0, k, 7] + l1 * coef[1, k, 7] + l2 * coef[2, k, 7] + l3 * coef[3, k, 7]
+    a6 = l0 * coef[0, k, 6] + l1 * coef[1, k, 6] + l2 * coef[2, k, 6] + l3 * coef[3, k, 6]
+    a5 = l0 * coef[0, k, 5] + l1 * coef[1, k, 5] + l2 * coef[2, k, 5] + l3 * coef[3, k, 5]
+    a4 = l0 * coef[0, k, 4] + l1 * coef[1, k, 4] + l2 * coef[2, k, 4] + l3 * coef[3, k, 4]
+    a3 = l0 * coef[0, k, 3] + l1 * coef[1, k, 3] + l2 * coef[2, k, 3] + l3 * coef[3, k, 3]
+    a2 = l0 * coef[0, k, 2] + l1 * coef[1, k, 2] + l2 * coef[2, k, 2] + l3 * coef[3, k, 2]
+    a1 = l0 * coef[0, k, 1] + l1 * coef[1, k, 1] + l2 * coef[2, k, 1] + l3 * coef[3, k, 1]
+    a0 = l0 * coef[0, k, 0] + l1 * coef[1, k, 0] + l2 * coef[2, k, 0] + l3 * coef[3, k, 0]
+    t2 = 2.0 * t
+    b1 = a9
+    b2 = 0.0
+    b1, b2 = t2 * b1 - b2 + a8, b1
+    b1, b2 = t2 * b1 - b2 + a7, b1
+    b1, b2 = t2 * b1 - b2 + a6, b1
+    b1, b2 = t2 * b1 - b2 + a5, b1
+    b1, b2 = t2 * b1 - b2 + a4, b1
+    b1, b2 = t2 * b1 - b2 + a3, b1
+    b1, b2 = t2 * b1 - b2 + a2, b1
+    b1, b2 = t2 * b1 - b2 + a1, b1
+    return t * b1 - b2 + a0
+
+
+@parallel_kernel(rows="nadir")
+def _table_refract_kernel(
+    nadir, w, radius, perp, los, h0m, htm, w_lo, w_step, r_mid, r_half, r_nodes, r_den, coef, exact, layers,
+    profile, x, wq, out, reaches,
+):  # fmt: skip
+    """:func:`_refract_kernel` for a run of one camera and one height, θ from :func:`_table_theta`."""
+    for i in nb.prange(nadir.shape[0]):
+        dev = 0.0
+        reaches[i] = True
+        wi = w[i]
+        if math.isnan(wi):
+            reaches[i] = False
+        elif wi >= 0.0:
+            rad = radius[i]
+            theta = _table_theta(wi, rad, nadir[i], h0m, htm, w_lo, w_step, r_mid, r_half, r_nodes, r_den,
+                                 coef, exact, layers, profile, x, wq)  # fmt: skip
+            if math.isnan(theta):
+                reaches[i] = False
+            else:
+                r0 = rad + h0m
+                rt = rad + htm
+                dev = nadir[i] - math.atan2(rt * math.sin(theta), r0 - rt * math.cos(theta))
+        c, sd = math.cos(dev), math.sin(dev)
+        ox = c * los[i, 0] + sd * perp[i, 0]
+        oy = c * los[i, 1] + sd * perp[i, 1]
+        oz = c * los[i, 2] + sd * perp[i, 2]
+        norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+        out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
+
+
+def _theta_at(atm, radius, h0m, htm, n0, n_t, w):
+    """The integral's θ at incidences *w* and radii *radius* (arrays of one shape), one camera and height."""
+    sin_z = np.minimum(n_t * (radius + htm) * np.sin(w) / (n0 * (radius + h0m)), 1.0)
+    return path_central_angle(
+        atm, radius, np.full(w.shape, h0m), np.arcsin(sin_z), np.full(w.shape, htm)
+    )
+
+
+def _run_table(atm, w, radius, h0m, htm):
+    """The table of one run over the spans of *w* and *radius* (those ≥ 0 in *w*): (w_lo, w_step, r_mid, r_half,
+    R nodes, their Lagrange denominators' inverses, Chebyshev coefficients (R nodes, pieces, degree + 1), each piece's verdict from its check points —
+    True: the integral, ray by ray)."""
+    n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
+    n_t = 1.0 + float(atm.refractivity(np.array(htm)))
+    good = w >= 0.0
+    w_lo, w_hi = float(np.min(w[good])), float(np.max(w[good]))
+    r_lo, r_hi = float(np.min(radius[good])), float(np.max(radius[good]))
+    pieces = _TABLE_PIECES if w_hi - w_lo > 1e-9 else 1
+    w_step = max((w_hi - w_lo) / pieces, 1e-12)
+    # four nodes in R always (one radius: a span of 2 m about it, the four values nearly equal)
+    r_mid, r_half = 0.5 * (r_lo + r_hi), max(0.5 * (r_hi - r_lo), 1.0)
+    nr = _TABLE_R_NODES
+    r_nodes = np.cos(np.pi * (np.arange(nr) + 0.5) / nr)
+    centres = w_lo + w_step * (np.arange(pieces) + 0.5)
+    wn = centres[None, :, None] + 0.5 * w_step * _CHEB_X[None, None, :]
+    rn = (r_mid + r_half * r_nodes)[:, None, None]
+    values = _theta_at(atm, np.broadcast_to(rn, (nr, pieces, _CHEB_X.size)).copy(), h0m, htm, n0, n_t,
+                       np.broadcast_to(wn, (nr, pieces, _CHEB_X.size)).copy())  # fmt: skip
+    coef = np.ascontiguousarray(values @ _CHEB_FIT.T)
+    # the check: between the nodes in w, and at R between the nodes (and at the span's ends)
+    xr_check = np.array([-1.0, 0.0, 1.0])
+    wc = centres[None, :, None] + 0.5 * w_step * _CHECK_X[None, None, :]
+    rc = (r_mid + r_half * xr_check)[:, None, None]
+    shape = (xr_check.size, pieces, _CHECK_X.size)
+    wc, rc = np.broadcast_to(wc, shape).copy(), np.broadcast_to(rc, shape).copy()
+    truth = _theta_at(atm, rc, h0m, htm, n0, n_t, wc)
+    lagrange = np.ones((xr_check.size, nr))
+    for j in range(nr):
+        for m in range(nr):
+            if m != j:
+                lagrange[:, j] *= (xr_check - r_nodes[m]) / (r_nodes[j] - r_nodes[m])
+    cheb = np.polynomial.chebyshev.chebvander(_CHECK_X, _TABLE_DEGREE)  # (checks, degree + 1)
+    table = np.einsum("cj,jpd,xd->cpx", lagrange, coef, cheb)
+    miss = np.abs(table - truth)
+    exact = ~np.all(np.isfinite(values), axis=(0, 2)) | ~np.all(
+        miss <= _TABLE_TOLERANCE_RAD, axis=(0, 2)
+    )
+    r_den = np.array(
+        [1.0 / np.prod([r_nodes[j] - r_nodes[m] for m in range(nr) if m != j]) for j in range(nr)]
+    )
+    return w_lo, w_step, r_mid, r_half, r_nodes, r_den, coef, exact
+
+
+#: a frame's single polynomial in w (:func:`frame_polynomial`): its degree, and the w span's widening on each side
+FRAME_DEGREE = 24
+_FRAME_MARGIN = 0.02
+
+
+def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
+    """θ over one frame's span of incidences as one Chebyshev polynomial of degree :data:`FRAME_DEGREE` in w
+    at each of four Chebyshev nodes in R (the radii of every azimuth): no piece to pick, so the kernel that
+    reads it has no table lookup (a gather keeps LLVM from running rays four or eight to a register).  Returns
+    ((w_lo, w_hi, r_mid, r_half), R nodes, their Lagrange denominators' inverses, coefficients (4, degree + 1)
+    flattened), tuples of floats
+    — or None where the check points (between the nodes, in w and in R) miss the integral by more than
+    :data:`_TABLE_TOLERANCE_RAD` or a node does not reach: the caller takes the pieced table."""
+    n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
+    n_t = 1.0 + float(atm.refractivity(np.array(htm)))
+    span = max(w_hi - w_lo, 1e-9)
+    w_lo, w_hi = (
+        max(w_lo - _FRAME_MARGIN * span, 0.0),
+        min(w_hi + _FRAME_MARGIN * span, 0.5 * np.pi),
+    )
+    r_mid, r_half = 0.5 * (r_lo + r_hi), max(0.5 * (r_hi - r_lo), 1.0)
+    d = FRAME_DEGREE
+    xw = np.cos(np.pi * (np.arange(d + 1) + 0.5) / (d + 1))
+    r_nodes = np.cos(np.pi * (np.arange(4) + 0.5) / 4)
+    wn = 0.5 * (w_lo + w_hi) + 0.5 * (w_hi - w_lo) * xw
+    grid_r, grid_w = np.meshgrid(r_mid + r_half * r_nodes, wn, indexing="ij")
+    values = _theta_at(atm, grid_r.copy(), h0m, htm, n0, n_t, grid_w.copy())
+    if not np.all(np.isfinite(values)):
+        return None
+    coef = np.linalg.solve(np.polynomial.chebyshev.chebvander(xw, d), values.T).T
+    xc = np.linspace(-1.0, 1.0, 3 * d + 1)
+    xr = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+    grid_r, grid_w = np.meshgrid(
+        r_mid + r_half * xr, 0.5 * (w_lo + w_hi) + 0.5 * (w_hi - w_lo) * xc, indexing="ij"
+    )
+    truth = _theta_at(atm, grid_r.copy(), h0m, htm, n0, n_t, grid_w.copy())
+    r_den = np.array(
+        [1.0 / np.prod([r_nodes[j] - r_nodes[m] for m in range(4) if m != j]) for j in range(4)]
+    )
+    lagrange = np.array([[r_den[j] * np.prod([x - r_nodes[m] for m in range(4) if m != j]) for j in range(4)]
+                         for x in xr])  # fmt: skip
+    table = lagrange @ (coef @ np.polynomial.chebyshev.chebvander(xc, d).T)
+    if not np.all(np.abs(table - truth) <= _TABLE_TOLERANCE_RAD):
+        return None
+    return (
+        (w_lo, w_hi, r_mid, r_half),
+        tuple(map(float, r_nodes)),
+        tuple(map(float, r_den)),
+        tuple(map(float, coef.ravel())),
+    )
+
+
+@inline
+def frame_theta(wi, rad, tw, r_nodes, r_den, coef):
+    """θ from :func:`frame_polynomial`'s coefficients at incidence *wi* and radius *rad*: the four R nodes'
+    coefficients combined by Lagrange, then Clenshaw.  Every argument but the two is a tuple (values, not
+    memory: with arrays LLVM must check at run time that none overlaps the kernel's outputs, and beyond a few
+    such checks it does not vectorise) — *coef* the (4, 25) coefficients flattened."""
+    t = (2.0 * wi - tw[0] - tw[1]) / (tw[1] - tw[0])
+    xr = (rad - tw[2]) / tw[3]
+    e0, e1, e2, e3 = xr - r_nodes[0], xr - r_nodes[1], xr - r_nodes[2], xr - r_nodes[3]
+    l0 = r_den[0] * e1 * e2 * e3
+    l1 = r_den[1] * e0 * e2 * e3
+    l2 = r_den[2] * e0 * e1 * e3
+    l3 = r_den[3] * e0 * e1 * e2
+    # Clenshaw written out (degree 24): a loop here would be the innermost one, and LLVM vectorises only those —
+    # unrolled, the loop over the rays is innermost and runs several rays to a register
+    t2 = 2.0 * t
+    b1 = l0 * coef[24] + l1 * coef[49] + l2 * coef[74] + l3 * coef[99]
+    b2 = 0.0
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[23] + l1 * coef[48] + l2 * coef[73] + l3 * coef[98]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[22] + l1 * coef[47] + l2 * coef[72] + l3 * coef[97]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[21] + l1 * coef[46] + l2 * coef[71] + l3 * coef[96]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[20] + l1 * coef[45] + l2 * coef[70] + l3 * coef[95]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[19] + l1 * coef[44] + l2 * coef[69] + l3 * coef[94]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[18] + l1 * coef[43] + l2 * coef[68] + l3 * coef[93]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[17] + l1 * coef[42] + l2 * coef[67] + l3 * coef[92]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[16] + l1 * coef[41] + l2 * coef[66] + l3 * coef[91]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[15] + l1 * coef[40] + l2 * coef[65] + l3 * coef[90]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[14] + l1 * coef[39] + l2 * coef[64] + l3 * coef[89]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[13] + l1 * coef[38] + l2 * coef[63] + l3 * coef[88]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[12] + l1 * coef[37] + l2 * coef[62] + l3 * coef[87]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[11] + l1 * coef[36] + l2 * coef[61] + l3 * coef[86]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[10] + l1 * coef[35] + l2 * coef[60] + l3 * coef[85]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[9] + l1 * coef[34] + l2 * coef[59] + l3 * coef[84]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[8] + l1 * coef[33] + l2 * coef[58] + l3 * coef[83]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[7] + l1 * coef[32] + l2 * coef[57] + l3 * coef[82]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[6] + l1 * coef[31] + l2 * coef[56] + l3 * coef[81]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[5] + l1 * coef[30] + l2 * coef[55] + l3 * coef[80]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[4] + l1 * coef[29] + l2 * coef[54] + l3 * coef[79]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[3] + l1 * coef[28] + l2 * coef[53] + l3 * coef[78]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[2] + l1 * coef[27] + l2 * coef[52] + l3 * coef[77]), b1
+    b1, b2 = t2 * b1 - b2 + (l0 * coef[1] + l1 * coef[26] + l2 * coef[51] + l3 * coef[76]), b1
+    return t * b1 - b2 + (l0 * coef[0] + l1 * coef[25] + l2 * coef[50] + l3 * coef[75])
+
+
+def _runs(*columns):
+    """(start, stop) of the runs of consecutive rows equal in every column, at least :data:`TABLE_MIN_RAYS` long."""
+    n = columns[0].shape[0]
+    if n < TABLE_MIN_RAYS:
+        return []
+    change = np.zeros(n, dtype=bool)
+    change[0] = True
+    for col in columns:
+        change[1:] |= col[1:] != col[:-1]
+    starts = np.flatnonzero(change)
+    stops = np.append(starts[1:], n)
+    return [(a, b) for a, b in zip(starts, stops) if b - a >= TABLE_MIN_RAYS]
 
 
 def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str = "numba"):
@@ -301,25 +686,68 @@ def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str 
         )
         flat = [np.ascontiguousarray(a).ravel() for a in arrays]
         out = np.empty(flat[0].shape[0])
-        _central_angle_kernel(*flat, atm.refractivity_table, _X, _W, out)
+        _central_angle_kernel(*flat, atm.layers, atm.profile, _X, _W, out)
         return out.reshape(arrays[0].shape)
-    radius = np.asarray(radius, dtype=float)
-    r0 = radius + np.asarray(h0, dtype=float)
-    rt = radius + np.asarray(h_t, dtype=float)
-    n0 = 1.0 + atm.refractivity(np.asarray(h0, dtype=float))
-    c = n0 * r0 * np.sin(nadir_app)
-    # r = rt + (r0 − rt) x², dr = 2 (r0 − rt) x dx
-    span = (r0 - rt)[..., None]
-    x = _X
-    r = rt[..., None] + span * x * x
-    n = 1.0 + atm.refractivity(r - radius[..., None])
-    w2 = (n * r) ** 2 - c[..., None] ** 2
+    radius, h0, nadir_app, h_t = np.broadcast_arrays(
+        *(np.asarray(a, dtype=float) for a in (radius, h0, nadir_app, h_t))
+    )
+    layers = atm.layers
+
+    def n_dn(h, k):  # _n_dn on arrays: (n − 1, dn/dh)
+        if k == 8:
+            return np.zeros_like(h), np.zeros_like(h)
+        e = _R_EARTH_GEOPOTENTIAL / (_R_EARTH_GEOPOTENTIAL + h)
+        held = h * e < -5000.0
+        hg = np.where(held, -5000.0, h * e)
+        hb, lapse, tb, pb = layers[k, :4]
+        if lapse == 0.0:
+            t = np.full_like(hg, tb)
+            p = pb * np.exp(-_G0_M_OVER_R * (hg - hb) / tb)
+        else:
+            t = tb + lapse * (hg - hb)
+            p = pb * (tb / t) ** (_G0_M_OVER_R / lapse)
+        nn = 77.6e-6 * p / t
+        return nn, np.where(held, 0.0, -nn * (_G0_M_OVER_R + lapse) / t * e * e)
+
+    def layer_of(h):
+        k = np.zeros(h.shape, dtype=int)
+        for j in range(1, 8):
+            k = np.where(h >= layers[j, 4], j, k)
+        return np.where(h > _TOP_M, 8, k)
+
+    def n_at(h):
+        k, out = layer_of(h), np.ones_like(h)
+        for j in range(8):
+            out = np.where(k == j, 1.0 + n_dn(h, j)[0], out)
+        return out
+
+    c = n_at(h0) * (radius + h0) * np.sin(nadir_app)
+    ok = n_at(h_t) * (radius + h_t) > c
+    theta = np.zeros(radius.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
-        integrand = c[..., None] * 2.0 * span * x / (r * np.sqrt(w2))
-    theta = np.sum(integrand * _W, axis=-1)
-    # the path reaches h_t only if n·r > c all the way down (no turning point above h_t)
-    n_t = 1.0 + atm.refractivity(np.asarray(h_t, dtype=float))
-    ok = (n_t * rt > c) & np.all(w2 > 0, axis=-1)
+        for k in range(8, -1, -1):
+            ceiling = np.inf if k == 8 else layers[k + 1, 4]
+            top, bottom = np.minimum(h0, ceiling), np.maximum(h_t, layers[k, 4])
+            on = ok & (top > bottom) & (c > 0.0)
+            if not on.any():
+                continue
+            cc, rr, ta, bo = c[on], radius[on], top[on], bottom[on]
+            nn_a, nn_b = n_dn(ta, k)[0], n_dn(bo, k)[0]
+            ur_a, ur_b = (1.0 + nn_a) * (rr + ta), (1.0 + nn_b) * (rr + bo)
+            s_a, s_b = np.minimum(cc / ur_a, 1.0), np.minimum(cc / ur_b, 1.0)
+            ds = cc * ((1.0 + nn_a) * (ta - bo) + (rr + bo) * (nn_a - nn_b)) / (ur_a * ur_b)
+            c_a, c_b = (np.sqrt(np.maximum(1.0 - v * v, 0.0)) for v in (s_a, s_b))
+            sin_dz = np.where(c_a + c_b > 0.0, ds * (c_a + s_a * (s_a + s_b) / (c_a + c_b)), 0.0)
+            z_top, half = np.arcsin(s_a), 0.5 * np.arcsin(np.clip(sin_dz, 0.0, 1.0))
+            r, total = rr + ta, 0.0
+            for xj, wj in zip(_X, _W):
+                q = cc / np.sin(z_top + half * (1.0 + xj))
+                for _ in range(12):
+                    nn, dn = n_dn(r - rr, k)
+                    r = r - ((1.0 + nn) * r - q) / (1.0 + nn + r * dn)
+                nn, dn = n_dn(r - rr, k)
+                total = total + wj * (1.0 + nn) / (1.0 + nn + r * dn)
+            theta[on] += half * total
     return np.where(ok, theta, np.nan)
 
 
@@ -467,19 +895,33 @@ def refract_los(
     if select(engine) == "numba" and nadir.ndim == 1:
         n = nadir.shape[0]
         out, reaches = np.empty((n, 3)), np.empty(n, dtype=np.bool_)
-        flat = (np.ascontiguousarray(a, dtype=float) for a in (lat, h0, nadir, azimuth))
-        _refract_kernel(
-            *flat,
-            np.ascontiguousarray(perp, dtype=float),
-            np.ascontiguousarray(n_geoid, dtype=float),
-            np.ascontiguousarray(los),
-            np.ascontiguousarray(h_t),
-            atm.refractivity_table,
-            _X,
-            _W,
-            out,
-            reaches,
+        lat, h0, nadir, azimuth, n_geoid, h_t = (
+            np.ascontiguousarray(a, dtype=float) for a in (lat, h0, nadir, azimuth, n_geoid, h_t)
         )
+        perp, los = np.ascontiguousarray(perp, dtype=float), np.ascontiguousarray(los, dtype=float)
+        runs = _runs(lat, h0, n_geoid, h_t)
+        rest = np.ones(n, dtype=bool)
+        for a, b in runs:  # a frame's pixels to one height: its own table
+            cut = slice(a, b)
+            w, radius = np.empty(b - a), np.empty(b - a)
+            _incidence_kernel(lat[cut], azimuth[cut], nadir[cut], h0[cut], n_geoid[cut], h_t[cut],
+                              atm.profile, atm.layers, w, radius)  # fmt: skip
+            if not np.any(w >= 0.0):
+                continue
+            h0m, htm = h0[a] - n_geoid[a], h_t[a] - n_geoid[a]
+            table = _run_table(atm, w, radius, h0m, htm)
+            _table_refract_kernel(nadir[cut], w, radius, perp[cut], los[cut], h0m, htm, *table, atm.layers,
+                                  atm.profile, _X, _W, out[cut], reaches[cut])  # fmt: skip
+            rest[cut] = False
+        if rest.any():
+            idx = np.flatnonzero(rest) if not rest.all() else slice(None)
+            o, r = (
+                np.empty((n if rest.all() else idx.size, 3)),
+                np.empty(n if rest.all() else idx.size, dtype=np.bool_),
+            )
+            _refract_kernel(lat[idx], h0[idx], nadir[idx], azimuth[idx], perp[idx], n_geoid[idx], los[idx],
+                            h_t[idx], atm.layers, atm.profile, _X, _W, o, r)  # fmt: skip
+            out[idx], reaches[idx] = o, r
         return out, reaches
     down = (nadir < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = msl_sphere(lat, azimuth, h0, h_t, n_geoid)
