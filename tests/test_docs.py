@@ -40,7 +40,8 @@ def test_readme_figures_are_the_key_figures():
     readme = (REPO / "README.md").read_text(encoding="utf-8")
     value = lambda key: k[key].split()[0]  # noqa: E731
     expect = {
-        "ellipsoid": rf"{value('ellipsoid')} M rays/s on the ellipsoid",
+        "ellipsoid_refracted": rf"{value('ellipsoid_refracted')} M rays/s on the ellipsoid with refraction on",
+        "ellipsoid": rf"{value('ellipsoid')} M rays/s\s+on the ellipsoid with straight rays",
         "first_hit": rf"{value('first_hit')} M rays/s\s+first-hit",
         "csv_10m_s": rf"10 M rows located with refraction in {value('csv_10m_s')} s",
         "csv_10m_gb": rf"{value('csv_10m_gb')} GB\s+peak RSS",

@@ -293,21 +293,28 @@ def _central_angle(radius, h0, nadir_app, h_t, layers, profile, x, w):
         return 0.0
     theta = 0.0
     top = h0
-    r = radius + h0
     while True:
         bottom = max(h_t, layers[k, 4])
         z_top, dz = _piece(c, radius, top, bottom, k, profile)
         half = 0.5 * dz
         total = 0.0
+        r = radius + top
+        nn, dn = _n_dn(top, k, profile)
+        z_last = z_top
         for j in range(x.shape[0]):
-            q = c / math.sin(z_top + half * (1.0 + x[j]))
-            for _ in range(12):  # n(r)·r = q: 3–4 steps reach 1e-9 m from the node before
+            z = z_top + half * (1.0 + x[j])
+            sz = math.sin(z)
+            q = c / sz
+            # from the node before along dr/dz = −q·cot z / (n + r·n′), then Newton on n(r)·r = q: 1–2 steps
+            r -= q * math.cos(z) / sz / (1.0 + nn + r * dn) * (z - z_last)
+            z_last = z
+            for _ in range(12):
                 nn, dn = _n_dn(r - radius, k, profile)
                 step = ((1.0 + nn) * r - q) / (1.0 + nn + r * dn)
                 r -= step
-                if abs(step) < 1e-9:
+                nn -= dn * step  # n − 1 at the stepped r, to second order in a step under 1e-7 m
+                if abs(step) < 1e-7:
                     break
-            nn, dn = _n_dn(r - radius, k, profile)
             total += w[j] * (1.0 + nn) / (1.0 + nn + r * dn)
         theta += half * total
         if bottom <= h_t:
@@ -657,7 +664,8 @@ def _runs(*columns):
         change[1:] |= col[1:] != col[:-1]
     starts = np.flatnonzero(change)
     stops = np.append(starts[1:], n)
-    return [(a, b) for a, b in zip(starts, stops) if b - a >= TABLE_MIN_RAYS]
+    keep = stops - starts >= TABLE_MIN_RAYS
+    return list(zip(starts[keep].tolist(), stops[keep].tolist()))
 
 
 def path_central_angle(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str = "numba"):
