@@ -358,3 +358,37 @@ def test_a_distorted_frames_pieced_table_agrees_with_the_integral(monkeypatch):
             axis=1,
         )
         assert d.max() < 2e-6, d.max()
+
+
+def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
+    """On a DEM each ray's pass ends at its own height: the run's table gains a height axis (five Chebyshev nodes
+    over the pass's heights).  A frame 75° off nadir from 10 km over 2 km of fractal relief, located with the
+    table and with the integral ray by ray: the same statuses, ≤ 10 µm apart (measured 0.77 µm on 1024² rays
+    of the benchmark frame, here 0.25 µm)."""
+    import boresight as bs
+    from boresight import refraction
+    from boresight.geolocate import locate_dem
+    from boresight.simulate.terrain import fractal_dem
+
+    dem = fractal_dem(
+        lat0_deg=34.0, lon0_deg=108.0, size_km=80.0, post_m=30.0, relief_m=2000.0, seed=3
+    )
+    w = 256
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(w, w, 300.0 * w / 4096, 7.5), "roll-pitch")
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(w, dtype=float))
+    lat0, lon0 = 34.0 + 40.0 / 111.32, 108.0 + 5.0 / (111.32 * np.cos(np.radians(34.0)))
+    frames = bs.Frames.from_degrees(
+        lat0, lon0, 10_000.0, 0.0, 0.0, 0.0, [-75.0, 0.0], uu.ravel(), vv.ravel()
+    )
+    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
+    table = locate_dem(sensor, frames, dem)
+    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+    exact = locate_dem(sensor, frames, dem)
+    assert np.array_equal(table.status, exact.status) and table.ok.mean() > 0.99
+    ok = table.ok
+    d = np.linalg.norm(
+        geodetic2ecef(table.lat[ok], table.lon[ok], table.h[ok])
+        - geodetic2ecef(exact.lat[ok], exact.lon[ok], exact.h[ok]),
+        axis=1,
+    )
+    assert d.max() < 1e-5, d.max()

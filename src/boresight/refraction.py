@@ -391,8 +391,8 @@ def _refract_kernel(
 #: of its own (:func:`_run_table`) — below it the table's ≈ 1 700 integrals cost more than they save
 TABLE_MIN_RAYS = 16384
 #: the table: pieces in w (the path's incidence at the target on the reduced sphere, sin w = c / (n_t·r_t)),
-#: the Chebyshev degree on each, and Chebyshev nodes in the osculating radius
-_TABLE_PIECES, _TABLE_DEGREE, _TABLE_R_NODES = 32, 9, 4
+#: the Chebyshev degree on each, Chebyshev nodes in the osculating radius and in the target's height
+_TABLE_PIECES, _TABLE_DEGREE, _TABLE_R_NODES, _TABLE_H_NODES = 32, 9, 4, 5
 #: a piece whose check points miss the integral by more than this (rad: 0.1 mm on the ground) is left to the
 #: integral, ray by ray — so the table can only be as wrong as its check allows
 _TABLE_TOLERANCE_RAD = 1.5e-11
@@ -427,20 +427,14 @@ def _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, profile, layers, w_
 
 
 @inline
-def _table_theta(wi, rad, nadir, h0m, htm, w_lo, w_step, r_mid, r_half, r_nodes, r_den, coef, exact, layers,
-                 profile, x, wq):  # fmt: skip
-    """θ of one ray of a run from the run's table (Clenshaw in w, Lagrange in R), or from the integral where the
-    ray's piece failed its check."""
-    k = min(max(int((wi - w_lo) / w_step), 0), coef.shape[1] - 1)
+def _table_theta(wi, rad, nadir, h0m, htm, tw, r_nodes, r_den, h_nodes, h_den, coef, exact, layers, profile,
+                 x, wq):  # fmt: skip
+    """θ of one ray of a run from the run's table (Clenshaw in w, Lagrange in R and in the target's height), or
+    from the integral where the ray's piece failed its check.  *tw*: w_lo, w_step, r_mid, r_half, h_mid,
+    h_half."""
+    k = min(max(int((wi - tw[0]) / tw[1]), 0), coef.shape[2] - 1)
     if exact[k]:
         return _central_angle(rad, h0m, nadir, htm, layers, profile, x, wq)
-    return _table_piece(wi, k, rad, (w_lo, w_step, r_mid, r_half), r_nodes, r_den, coef)
-
-
-@inline
-def _table_piece(wi, k, rad, tw, r_nodes, r_den, coef):
-    """θ from piece *k* of a run's table at incidence *wi* and radius *rad*: the piece's Chebyshev coefficients
-    combined across the four R nodes by Lagrange (*tw*: w_lo, w_step, r_mid, r_half), then Clenshaw."""
     t = 2.0 * (wi - tw[0] - k * tw[1]) / tw[1] - 1.0
     xr = (rad - tw[2]) / tw[3]
     e0, e1, e2, e3 = xr - r_nodes[0], xr - r_nodes[1], xr - r_nodes[2], xr - r_nodes[3]
@@ -448,22 +442,87 @@ def _table_piece(wi, k, rad, tw, r_nodes, r_den, coef):
     l1 = r_den[1] * e0 * e2 * e3
     l2 = r_den[2] * e0 * e1 * e3
     l3 = r_den[3] * e0 * e1 * e2
-    # Clenshaw for degree 9, written out: a loop here would be the innermost one, and LLVM vectorises only
-    # those — unrolled, the loop over the rays is innermost and runs several rays to a register
-    a9 = l0 * coef[0, k, 9] + l1 * coef[1, k, 9] + l2 * coef[2, k, 9] + l3 * coef[3, k, 9]
-    a8 = l0 * coef[0, k, 8] + l1 * coef[1, k, 8] + l2 * coef[2, k, 8] + l3 * coef[3, k, 8]
-    a7 = l0 * coef[0, k, 7] + l1 * coef[1, k, 7] + l2 * coef[2, k, 7] + l3 * coef[3, k, 7]
-    a6 = l0 * coef[0, k, 6] + l1 * coef[1, k, 6] + l2 * coef[2, k, 6] + l3 * coef[3, k, 6]
-    a5 = l0 * coef[0, k, 5] + l1 * coef[1, k, 5] + l2 * coef[2, k, 5] + l3 * coef[3, k, 5]
-    a4 = l0 * coef[0, k, 4] + l1 * coef[1, k, 4] + l2 * coef[2, k, 4] + l3 * coef[3, k, 4]
-    a3 = l0 * coef[0, k, 3] + l1 * coef[1, k, 3] + l2 * coef[2, k, 3] + l3 * coef[3, k, 3]
-    a2 = l0 * coef[0, k, 2] + l1 * coef[1, k, 2] + l2 * coef[2, k, 2] + l3 * coef[3, k, 2]
-    a1 = l0 * coef[0, k, 1] + l1 * coef[1, k, 1] + l2 * coef[2, k, 1] + l3 * coef[3, k, 1]
-    a0 = l0 * coef[0, k, 0] + l1 * coef[1, k, 0] + l2 * coef[2, k, 0] + l3 * coef[3, k, 0]
+    nh = h_nodes.shape[0]
+    if nh == 1:
+        return _table_piece(0, k, t, l0, l1, l2, l3, coef)
+    xh = (htm - tw[4]) / tw[5]
+    theta = 0.0
+    for i in range(nh):
+        lh = h_den[i]
+        for m in range(nh):
+            if m != i:
+                lh *= xh - h_nodes[m]
+        theta += lh * _table_piece(i, k, t, l0, l1, l2, l3, coef)
+    return theta
+
+
+@inline
+def _table_piece(i, k, t, l0, l1, l2, l3, coef):
+    """θ at height node *i* from piece *k* of a run's table at the piece's coordinate *t*: the piece's Chebyshev
+    coefficients combined across the four R nodes by their Lagrange weights l0…l3, then Clenshaw (degree 9)."""
+    a9 = (
+        l0 * coef[i, 0, k, 9]
+        + l1 * coef[i, 1, k, 9]
+        + l2 * coef[i, 2, k, 9]
+        + l3 * coef[i, 3, k, 9]
+    )
+    a8 = (
+        l0 * coef[i, 0, k, 8]
+        + l1 * coef[i, 1, k, 8]
+        + l2 * coef[i, 2, k, 8]
+        + l3 * coef[i, 3, k, 8]
+    )
+    a7 = (
+        l0 * coef[i, 0, k, 7]
+        + l1 * coef[i, 1, k, 7]
+        + l2 * coef[i, 2, k, 7]
+        + l3 * coef[i, 3, k, 7]
+    )
+    a6 = (
+        l0 * coef[i, 0, k, 6]
+        + l1 * coef[i, 1, k, 6]
+        + l2 * coef[i, 2, k, 6]
+        + l3 * coef[i, 3, k, 6]
+    )
+    a5 = (
+        l0 * coef[i, 0, k, 5]
+        + l1 * coef[i, 1, k, 5]
+        + l2 * coef[i, 2, k, 5]
+        + l3 * coef[i, 3, k, 5]
+    )
+    a4 = (
+        l0 * coef[i, 0, k, 4]
+        + l1 * coef[i, 1, k, 4]
+        + l2 * coef[i, 2, k, 4]
+        + l3 * coef[i, 3, k, 4]
+    )
+    a3 = (
+        l0 * coef[i, 0, k, 3]
+        + l1 * coef[i, 1, k, 3]
+        + l2 * coef[i, 2, k, 3]
+        + l3 * coef[i, 3, k, 3]
+    )
+    a2 = (
+        l0 * coef[i, 0, k, 2]
+        + l1 * coef[i, 1, k, 2]
+        + l2 * coef[i, 2, k, 2]
+        + l3 * coef[i, 3, k, 2]
+    )
+    a1 = (
+        l0 * coef[i, 0, k, 1]
+        + l1 * coef[i, 1, k, 1]
+        + l2 * coef[i, 2, k, 1]
+        + l3 * coef[i, 3, k, 1]
+    )
+    a0 = (
+        l0 * coef[i, 0, k, 0]
+        + l1 * coef[i, 1, k, 0]
+        + l2 * coef[i, 2, k, 0]
+        + l3 * coef[i, 3, k, 0]
+    )
     t2 = 2.0 * t
     b1 = a9
-    b2 = 0.0
-    b1, b2 = t2 * b1 - b2 + a8, b1
+    b1, b2 = t2 * b1 + a8, b1
     b1, b2 = t2 * b1 - b2 + a7, b1
     b1, b2 = t2 * b1 - b2 + a6, b1
     b1, b2 = t2 * b1 - b2 + a5, b1
@@ -476,10 +535,11 @@ def _table_piece(wi, k, rad, tw, r_nodes, r_den, coef):
 
 @parallel_kernel(rows="nadir")
 def _table_refract_kernel(
-    nadir, w, radius, perp, los, h0m, htm, w_lo, w_step, r_mid, r_half, r_nodes, r_den, coef, exact, layers,
-    profile, x, wq, out, reaches,
+    nadir, w, radius, perp, los, h0m, htm, tw, r_nodes, r_den, h_nodes, h_den, coef, exact, layers, profile, x,
+    wq, out, reaches,
 ):  # fmt: skip
-    """:func:`_refract_kernel` for a run of one camera and one height, θ from :func:`_table_theta`."""
+    """:func:`_refract_kernel` for a run of one camera (*htm*: each ray's target MSL height), θ from
+    :func:`_table_theta`."""
     for i in nb.prange(nadir.shape[0]):
         dev = 0.0
         reaches[i] = True
@@ -488,13 +548,13 @@ def _table_refract_kernel(
             reaches[i] = False
         elif wi >= 0.0:
             rad = radius[i]
-            theta = _table_theta(wi, rad, nadir[i], h0m, htm, w_lo, w_step, r_mid, r_half, r_nodes, r_den,
-                                 coef, exact, layers, profile, x, wq)  # fmt: skip
+            theta = _table_theta(wi, rad, nadir[i], h0m, htm[i], tw, r_nodes, r_den, h_nodes, h_den, coef,
+                                 exact, layers, profile, x, wq)  # fmt: skip
             if math.isnan(theta):
                 reaches[i] = False
             else:
                 r0 = rad + h0m
-                rt = rad + htm
+                rt = rad + htm[i]
                 dev = nadir[i] - math.atan2(rt * math.sin(theta), r0 - rt * math.cos(theta))
         c, sd = math.cos(dev), math.sin(dev)
         ox = c * los[i, 0] + sd * perp[i, 0]
@@ -504,57 +564,75 @@ def _table_refract_kernel(
         out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
 
 
-def _theta_at(atm, radius, h0m, htm, n0, n_t, w):
-    """The integral's θ at incidences *w* and radii *radius* (arrays of one shape), one camera and height."""
+def _theta_at(atm, radius, h0m, htm, n0, w):
+    """The integral's θ at incidences *w*, radii *radius* and target MSL heights *htm* (arrays of one shape; one
+    camera at *h0m*, where n = *n0*)."""
+    htm = np.broadcast_to(np.asarray(htm, dtype=float), np.shape(w))
+    n_t = 1.0 + atm.refractivity(htm)
     sin_z = np.minimum(n_t * (radius + htm) * np.sin(w) / (n0 * (radius + h0m)), 1.0)
-    return path_central_angle(
-        atm, radius, np.full(w.shape, h0m), np.arcsin(sin_z), np.full(w.shape, htm)
-    )
+    return path_central_angle(atm, radius, np.full(np.shape(w), h0m), np.arcsin(sin_z), htm)
+
+
+def _lagrange(x, nodes):
+    """Lagrange weights (len(x), len(nodes)) of *nodes* at points *x*."""
+    out = np.ones((np.size(x), len(nodes)))
+    for j in range(len(nodes)):
+        for m in range(len(nodes)):
+            if m != j:
+                out[:, j] *= (np.asarray(x) - nodes[m]) / (nodes[j] - nodes[m])
+    return out
 
 
 def _run_table(atm, w, radius, h0m, htm):
-    """The table of one run over the spans of *w* and *radius* (those ≥ 0 in *w*): (w_lo, w_step, r_mid, r_half,
-    R nodes, their Lagrange denominators' inverses, Chebyshev coefficients (R nodes, pieces, degree + 1), each piece's verdict from its check points —
-    True: the integral, ray by ray)."""
+    """The table of one run (one camera) over the spans of *w*, *radius* and the target MSL heights *htm* of its
+    refracted rays (those with w ≥ 0): (w_lo, w_step, r_mid, r_half, h_mid, h_half, R nodes, their Lagrange
+    denominators' inverses, height nodes, theirs, Chebyshev coefficients (height nodes, R nodes, pieces,
+    degree + 1), each piece's verdict from its check points — True: the integral, ray by ray).  One height node
+    where the heights span less than a metre (the ellipsoid), five Chebyshev nodes otherwise (a DEM's passes)."""
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
-    n_t = 1.0 + float(atm.refractivity(np.array(htm)))
     good = w >= 0.0
     w_lo, w_hi = float(np.min(w[good])), float(np.max(w[good]))
     r_lo, r_hi = float(np.min(radius[good])), float(np.max(radius[good]))
+    h_t = np.broadcast_to(htm, w.shape)[good]
+    h_lo, h_hi = float(np.min(h_t)), float(np.max(h_t))
     pieces = _TABLE_PIECES if w_hi - w_lo > 1e-9 else 1
     w_step = max((w_hi - w_lo) / pieces, 1e-12)
     # four nodes in R always (one radius: a span of 2 m about it, the four values nearly equal)
     r_mid, r_half = 0.5 * (r_lo + r_hi), max(0.5 * (r_hi - r_lo), 1.0)
-    nr = _TABLE_R_NODES
-    r_nodes = np.cos(np.pi * (np.arange(nr) + 0.5) / nr)
+    r_nodes = np.cos(np.pi * (np.arange(_TABLE_R_NODES) + 0.5) / _TABLE_R_NODES)
+    nh = 1 if h_hi - h_lo < 1.0 else _TABLE_H_NODES
+    h_mid, h_half = 0.5 * (h_lo + h_hi), max(0.5 * (h_hi - h_lo), 0.5)
+    h_nodes = np.cos(np.pi * (np.arange(nh) + 0.5) / nh) if nh > 1 else np.zeros(1)
     centres = w_lo + w_step * (np.arange(pieces) + 0.5)
-    wn = centres[None, :, None] + 0.5 * w_step * _CHEB_X[None, None, :]
-    rn = (r_mid + r_half * r_nodes)[:, None, None]
-    values = _theta_at(atm, np.broadcast_to(rn, (nr, pieces, _CHEB_X.size)).copy(), h0m, htm, n0, n_t,
-                       np.broadcast_to(wn, (nr, pieces, _CHEB_X.size)).copy())  # fmt: skip
+
+    def theta(xh, xr, xw):  # θ on the grid (heights, radii, pieces, points in a piece)
+        shape = (len(xh), len(xr), pieces, len(xw))
+        hh = np.broadcast_to((h_mid + h_half * np.asarray(xh))[:, None, None, None], shape)
+        rr = np.broadcast_to((r_mid + r_half * np.asarray(xr))[None, :, None, None], shape)
+        ww = np.broadcast_to(centres[None, None, :, None] + 0.5 * w_step * np.asarray(xw), shape)
+        return _theta_at(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
+
+    values = theta(h_nodes, r_nodes, _CHEB_X)
     coef = np.ascontiguousarray(values @ _CHEB_FIT.T)
-    # the check: between the nodes in w, and at R between the nodes (and at the span's ends)
+    # the check: between the nodes in w, and in R and in height between the nodes (and at the spans' ends)
     xr_check = np.array([-1.0, 0.0, 1.0])
-    wc = centres[None, :, None] + 0.5 * w_step * _CHECK_X[None, None, :]
-    rc = (r_mid + r_half * xr_check)[:, None, None]
-    shape = (xr_check.size, pieces, _CHECK_X.size)
-    wc, rc = np.broadcast_to(wc, shape).copy(), np.broadcast_to(rc, shape).copy()
-    truth = _theta_at(atm, rc, h0m, htm, n0, n_t, wc)
-    lagrange = np.ones((xr_check.size, nr))
-    for j in range(nr):
-        for m in range(nr):
-            if m != j:
-                lagrange[:, j] *= (xr_check - r_nodes[m]) / (r_nodes[j] - r_nodes[m])
+    xh_check = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) if nh > 1 else np.zeros(1)
+    truth = theta(xh_check, xr_check, _CHECK_X)
     cheb = np.polynomial.chebyshev.chebvander(_CHECK_X, _TABLE_DEGREE)  # (checks, degree + 1)
-    table = np.einsum("cj,jpd,xd->cpx", lagrange, coef, cheb)
+    lh = _lagrange(xh_check, h_nodes) if nh > 1 else np.ones((1, 1))
+    table = np.einsum("ai,cj,ijpd,xd->acpx", lh, _lagrange(xr_check, r_nodes), coef, cheb)
     miss = np.abs(table - truth)
-    exact = ~np.all(np.isfinite(values), axis=(0, 2)) | ~np.all(
-        miss <= _TABLE_TOLERANCE_RAD, axis=(0, 2)
+    exact = ~np.all(np.isfinite(values), axis=(0, 1, 3)) | ~np.all(
+        miss <= _TABLE_TOLERANCE_RAD, axis=(0, 1, 3)
     )
-    r_den = np.array(
-        [1.0 / np.prod([r_nodes[j] - r_nodes[m] for m in range(nr) if m != j]) for j in range(nr)]
+    den = lambda nodes: np.array(  # noqa: E731
+        [
+            1.0 / np.prod([nodes[j] - nodes[m] for m in range(len(nodes)) if m != j])
+            for j in range(len(nodes))
+        ]
     )
-    return w_lo, w_step, r_mid, r_half, r_nodes, r_den, coef, exact
+    return (w_lo, w_step, r_mid, r_half, h_mid, h_half, r_nodes, den(r_nodes), h_nodes, den(h_nodes), coef,
+            exact)  # fmt: skip
 
 
 #: a frame's single polynomial in w (:func:`frame_polynomial`): its degree, and the w span's widening on each side
@@ -571,7 +649,6 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
     — or None where the check points (between the nodes, in w and in R) miss the integral by more than
     :data:`_TABLE_TOLERANCE_RAD` or a node does not reach: the caller takes the pieced table."""
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
-    n_t = 1.0 + float(atm.refractivity(np.array(htm)))
     span = max(w_hi - w_lo, 1e-9)
     w_lo, w_hi = (
         max(w_lo - _FRAME_MARGIN * span, 0.0),
@@ -583,7 +660,7 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
     r_nodes = np.cos(np.pi * (np.arange(4) + 0.5) / 4)
     wn = 0.5 * (w_lo + w_hi) + 0.5 * (w_hi - w_lo) * xw
     grid_r, grid_w = np.meshgrid(r_mid + r_half * r_nodes, wn, indexing="ij")
-    values = _theta_at(atm, grid_r.copy(), h0m, htm, n0, n_t, grid_w.copy())
+    values = _theta_at(atm, grid_r.copy(), h0m, htm, n0, grid_w.copy())
     if not np.all(np.isfinite(values)):
         return None
     coef = np.linalg.solve(np.polynomial.chebyshev.chebvander(xw, d), values.T).T
@@ -592,7 +669,7 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
     grid_r, grid_w = np.meshgrid(
         r_mid + r_half * xr, 0.5 * (w_lo + w_hi) + 0.5 * (w_hi - w_lo) * xc, indexing="ij"
     )
-    truth = _theta_at(atm, grid_r.copy(), h0m, htm, n0, n_t, grid_w.copy())
+    truth = _theta_at(atm, grid_r.copy(), h0m, htm, n0, grid_w.copy())
     r_den = np.array(
         [1.0 / np.prod([r_nodes[j] - r_nodes[m] for m in range(4) if m != j]) for j in range(4)]
     )
@@ -907,18 +984,22 @@ def refract_los(
             np.ascontiguousarray(a, dtype=float) for a in (lat, h0, nadir, azimuth, n_geoid, h_t)
         )
         perp, los = np.ascontiguousarray(perp, dtype=float), np.ascontiguousarray(los, dtype=float)
-        runs = _runs(lat, h0, n_geoid, h_t)
+        runs = _runs(lat, h0, n_geoid)
         rest = np.ones(n, dtype=bool)
-        for a, b in runs:  # a frame's pixels to one height: its own table
+        for a, b in runs:  # a frame's pixels (to one height, or to a DEM's): its own table
             cut = slice(a, b)
             w, radius = np.empty(b - a), np.empty(b - a)
             _incidence_kernel(lat[cut], azimuth[cut], nadir[cut], h0[cut], n_geoid[cut], h_t[cut],
                               atm.profile, atm.layers, w, radius)  # fmt: skip
             if not np.any(w >= 0.0):
                 continue
-            h0m, htm = h0[a] - n_geoid[a], h_t[a] - n_geoid[a]
-            table = _run_table(atm, w, radius, h0m, htm)
-            _table_refract_kernel(nadir[cut], w, radius, perp[cut], los[cut], h0m, htm, *table, atm.layers,
+            h0m = h0[a] - n_geoid[a]
+            htm = np.ascontiguousarray(h_t[cut] - n_geoid[a])
+            w_lo, w_step, r_mid, r_half, h_mid, h_half, *nodes = _run_table(
+                atm, w, radius, h0m, htm
+            )
+            tw = (w_lo, w_step, r_mid, r_half, h_mid, h_half)
+            _table_refract_kernel(nadir[cut], w, radius, perp[cut], los[cut], h0m, htm, tw, *nodes, atm.layers,
                                   atm.profile, _X, _W, out[cut], reaches[cut])  # fmt: skip
             rest[cut] = False
         if rest.any():
