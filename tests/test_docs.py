@@ -43,6 +43,8 @@ def test_readme_figures_are_the_key_figures():
         "ellipsoid_refracted": rf"{value('ellipsoid_refracted')} M rays/s on the ellipsoid with refraction on",
         "ellipsoid": rf"{value('ellipsoid')} M rays/s\s+on the ellipsoid with straight rays",
         "first_hit": rf"{value('first_hit')} M rays/s\s+first-hit",
+        "first_hit_refracted": rf"{value('first_hit_refracted')} M rays/s first-hit",
+        "first_hit_dted": rf"{value('first_hit_dted')} M rays/s first-hit with straight rays, 0.40× Embree",
         "csv_10m_s": rf"10 M rows located with refraction in {value('csv_10m_s')} s",
         "csv_10m_gb": rf"{value('csv_10m_gb')} GB\s+peak RSS",
         "parquet_rows": rf"\({value('parquet_rows')} M rows/s",
