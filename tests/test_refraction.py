@@ -293,6 +293,15 @@ def test_compiled_refraction_equals_numpy():
     assert gap.max() < 1e-12 and np.quantile(gap, 0.999) < 1e-14
 
 
+def _gap_m(a, b):
+    """Distance (m) between two Located results' points, on the rows *a* locates."""
+    ok = a.ok
+    return np.linalg.norm(
+        geodetic2ecef(a.lat[ok], a.lon[ok], a.h[ok]) - geodetic2ecef(b.lat[ok], b.lon[ok], b.h[ok]),
+        axis=1,
+    )
+
+
 def _frame_grid(lat, h0, tilt, n_side=128, distortion=None):
     from boresight.camera import Camera
     from boresight.sensor import Frames, SensorModel
@@ -328,11 +337,8 @@ def test_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):
                     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
                     exact = locate(sensor, frames, h_t)
                     assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
-                    ok = table.ok
-                    if ok.any():
-                        a = geodetic2ecef(table.lat[ok], table.lon[ok], table.h[ok])
-                        b = geodetic2ecef(exact.lat[ok], exact.lon[ok], exact.h[ok])
-                        worst = max(worst, float(np.linalg.norm(a - b, axis=1).max()))
+                    if table.ok.any():
+                        worst = max(worst, float(_gap_m(table, exact).max()))
                     frames_seen += 1
     assert worst < 1e-4 and frames_seen == 195, (worst, frames_seen)
     assert fused >= 170, fused
@@ -351,13 +357,7 @@ def test_a_distorted_frames_pieced_table_agrees_with_the_integral(monkeypatch):
         monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
         exact = locate(sensor, frames, 0.0)
         assert np.array_equal(table.status, exact.status) and table.ok.sum() > 1000
-        ok = table.ok
-        d = np.linalg.norm(
-            geodetic2ecef(table.lat[ok], table.lon[ok], table.h[ok])
-            - geodetic2ecef(exact.lat[ok], exact.lon[ok], exact.h[ok]),
-            axis=1,
-        )
-        assert d.max() < 2e-6, d.max()
+        assert _gap_m(table, exact).max() < 2e-6
 
 
 def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
@@ -385,10 +385,4 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
     exact = locate_dem(sensor, frames, dem)
     assert np.array_equal(table.status, exact.status) and table.ok.mean() > 0.99
-    ok = table.ok
-    d = np.linalg.norm(
-        geodetic2ecef(table.lat[ok], table.lon[ok], table.h[ok])
-        - geodetic2ecef(exact.lat[ok], exact.lon[ok], exact.h[ok]),
-        axis=1,
-    )
-    assert d.max() < 1e-5, d.max()
+    assert _gap_m(table, exact).max() < 1e-5

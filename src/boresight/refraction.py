@@ -352,6 +352,35 @@ def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
             perp[i, 0], perp[i, 1], perp[i, 2] = 0.0, 0.0, 0.0
 
 
+@inline
+def _radius_msl(lat, azimuth, n_geoid):
+    """:func:`radius_in_azimuth` raised to mean sea level by the undulation (:func:`msl_sphere`)."""
+    wr = math.sqrt(1.0 - E2 * math.sin(lat) ** 2)
+    m_r = A * (1.0 - E2) / wr**3
+    n_r = A / wr
+    ca, sa = math.cos(azimuth), math.sin(azimuth)
+    return 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid
+
+
+@inline
+def _deviation(nadir, radius, h0, h_t, theta):
+    """Apparent − true nadir angle of a ray whose path sweeps *theta* from radius + h0 down to radius + h_t."""
+    r0 = radius + h0
+    rt = radius + h_t
+    return nadir - math.atan2(rt * math.sin(theta), r0 - rt * math.cos(theta))
+
+
+@inline
+def _turn(i, dev, los, perp, out):
+    """Row *i* of *out*: ray *i* of *los* turned by *dev* towards the nadir (along *perp*), unit length."""
+    c, sd = math.cos(dev), math.sin(dev)
+    ox = c * los[i, 0] + sd * perp[i, 0]
+    oy = c * los[i, 1] + sd * perp[i, 1]
+    oz = c * los[i, 2] + sd * perp[i, 2]
+    norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+    out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
+
+
 @parallel_kernel(rows="los")
 def _refract_kernel(
     lat, h0, nadir, azimuth, perp, n_geoid, los, h_t, layers, profile, x, w, out, reaches
@@ -363,27 +392,15 @@ def _refract_kernel(
         dev = 0.0
         reaches[i] = True
         if nadir[i] < 0.5 * math.pi and h0[i] > h_t[i]:
-            s2 = math.sin(lat[i]) ** 2
-            wr = math.sqrt(1.0 - E2 * s2)
-            m_r = A * (1.0 - E2) / wr**3
-            n_r = A / wr
-            ca, sa = math.cos(azimuth[i]), math.sin(azimuth[i])
-            radius = 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid[i]
+            radius = _radius_msl(lat[i], azimuth[i], n_geoid[i])
             h0m = h0[i] - n_geoid[i]
             htm = h_t[i] - n_geoid[i]
             theta = _central_angle(radius, h0m, nadir[i], htm, layers, profile, x, w)
             if math.isnan(theta):
                 reaches[i] = False
             else:
-                r0 = radius + h0m
-                rt = radius + htm
-                dev = nadir[i] - math.atan2(rt * math.sin(theta), r0 - rt * math.cos(theta))
-        c, sd = math.cos(dev), math.sin(dev)
-        ox = c * los[i, 0] + sd * perp[i, 0]
-        oy = c * los[i, 1] + sd * perp[i, 1]
-        oz = c * los[i, 2] + sd * perp[i, 2]
-        norm = math.sqrt(ox * ox + oy * oy + oz * oz)
-        out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
+                dev = _deviation(nadir[i], radius, h0m, htm, theta)
+        _turn(i, dev, los, perp, out)
 
 
 # --- a run of rays from one camera to one height: the central angle from a table of its own ------------------
@@ -407,12 +424,7 @@ def _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, profile, layers, w_
     """Each ray's w (NaN: it turns back above h_t; −1: it is not refracted — up, or from below h_t) and its
     osculating radius raised to mean sea level."""
     for i in nb.prange(nadir.shape[0]):
-        s2 = math.sin(lat[i]) ** 2
-        wr = math.sqrt(1.0 - E2 * s2)
-        m_r = A * (1.0 - E2) / wr**3
-        n_r = A / wr
-        ca, sa = math.cos(azimuth[i]), math.sin(azimuth[i])
-        radius = 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid[i]
+        radius = _radius_msl(lat[i], azimuth[i], n_geoid[i])
         radius_out[i] = radius
         w_out[i] = -1.0
         if nadir[i] < 0.5 * math.pi and h0[i] > h_t[i]:
@@ -427,6 +439,18 @@ def _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, profile, layers, w_
 
 
 @inline
+def _r_weights(xr, r_nodes, r_den):
+    """The Lagrange weights of the four R nodes at *xr* (the radius in the table's −1…1)."""
+    e0, e1, e2, e3 = xr - r_nodes[0], xr - r_nodes[1], xr - r_nodes[2], xr - r_nodes[3]
+    return (
+        r_den[0] * e1 * e2 * e3,
+        r_den[1] * e0 * e2 * e3,
+        r_den[2] * e0 * e1 * e3,
+        r_den[3] * e0 * e1 * e2,
+    )
+
+
+@inline
 def _table_theta(wi, rad, nadir, h0m, htm, tw, r_nodes, r_den, h_nodes, h_den, coef, exact, layers, profile,
                  x, wq):  # fmt: skip
     """θ of one ray of a run from the run's table (Clenshaw in w, Lagrange in R and in the target's height), or
@@ -436,12 +460,7 @@ def _table_theta(wi, rad, nadir, h0m, htm, tw, r_nodes, r_den, h_nodes, h_den, c
     if exact[k]:
         return _central_angle(rad, h0m, nadir, htm, layers, profile, x, wq)
     t = 2.0 * (wi - tw[0] - k * tw[1]) / tw[1] - 1.0
-    xr = (rad - tw[2]) / tw[3]
-    e0, e1, e2, e3 = xr - r_nodes[0], xr - r_nodes[1], xr - r_nodes[2], xr - r_nodes[3]
-    l0 = r_den[0] * e1 * e2 * e3
-    l1 = r_den[1] * e0 * e2 * e3
-    l2 = r_den[2] * e0 * e1 * e3
-    l3 = r_den[3] * e0 * e1 * e2
+    l0, l1, l2, l3 = _r_weights((rad - tw[2]) / tw[3], r_nodes, r_den)
     nh = h_nodes.shape[0]
     if nh == 1:
         return _table_piece(0, k, t, l0, l1, l2, l3, coef)
@@ -553,15 +572,8 @@ def _table_refract_kernel(
             if math.isnan(theta):
                 reaches[i] = False
             else:
-                r0 = rad + h0m
-                rt = rad + htm[i]
-                dev = nadir[i] - math.atan2(rt * math.sin(theta), r0 - rt * math.cos(theta))
-        c, sd = math.cos(dev), math.sin(dev)
-        ox = c * los[i, 0] + sd * perp[i, 0]
-        oy = c * los[i, 1] + sd * perp[i, 1]
-        oz = c * los[i, 2] + sd * perp[i, 2]
-        norm = math.sqrt(ox * ox + oy * oy + oz * oz)
-        out[i, 0], out[i, 1], out[i, 2] = ox / norm, oy / norm, oz / norm
+                dev = _deviation(nadir[i], rad, h0m, htm[i], theta)
+        _turn(i, dev, los, perp, out)
 
 
 def _theta_at(atm, radius, h0m, htm, n0, w):
@@ -693,12 +705,7 @@ def frame_theta(wi, rad, tw, r_nodes, r_den, coef):
     memory: with arrays LLVM must check at run time that none overlaps the kernel's outputs, and beyond a few
     such checks it does not vectorise) — *coef* the (4, 25) coefficients flattened."""
     t = (2.0 * wi - tw[0] - tw[1]) / (tw[1] - tw[0])
-    xr = (rad - tw[2]) / tw[3]
-    e0, e1, e2, e3 = xr - r_nodes[0], xr - r_nodes[1], xr - r_nodes[2], xr - r_nodes[3]
-    l0 = r_den[0] * e1 * e2 * e3
-    l1 = r_den[1] * e0 * e2 * e3
-    l2 = r_den[2] * e0 * e1 * e3
-    l3 = r_den[3] * e0 * e1 * e2
+    l0, l1, l2, l3 = _r_weights((rad - tw[2]) / tw[3], r_nodes, r_den)
     # Clenshaw written out (degree 24): a loop here would be the innermost one, and LLVM vectorises only those —
     # unrolled, the loop over the rays is innermost and runs several rays to a register
     t2 = 2.0 * t
