@@ -11,7 +11,7 @@ import numba as nb
 
 from boresight import status as st
 from boresight._formulas_nb import atan2
-from boresight._numba import inline, kernel, parallel_kernel
+from boresight._numba import inline, parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
 from boresight.refraction import frame_theta
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _intersect_one, _scaled_root
@@ -203,12 +203,11 @@ def _versin_sin(a):
 
 
 @inline
-def _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef):
-    """(dx, dy, dz, status, fails) of one pixel's ray with refraction: the apparent ray through normalised image
-    point (x, y), turned to the chord to where its path reaches the height — θ from the frame's polynomial
-    (:func:`boresight.refraction.frame_theta`), the chord (r₀ − r_t cos θ) along the down and r_t sin θ along
-    the ray's horizontal.  *fails*: an incidence outside the polynomial's span or a central angle beyond the
-    series (the general path).  Arithmetic and selects only: no call, no branch the compiler keeps."""
+def _apparent_ray(x, y, s, rot, cam):
+    """The apparent ray through normalised image point (x, y) and what its refraction needs: (dx, dy, dz, the
+    cosine of its nadir angle (clamped to 0…1), its osculating radius at mean sea level, the sine of its nadir
+    angle, w (its incidence at the target on the reduced sphere), whether it is refracted (ok and downwards),
+    whether its path reaches the height).  Arithmetic and selects only: no call, no branch the compiler keeps."""
     sl, cl, so, co, m_r, n_r, n_geoid, h0m, htm, n0, n_t = cam
     dx = rot[0] * x + rot[1] * y + rot[2]
     dy = rot[3] * x + rot[4] * y + rot[5]
@@ -230,7 +229,14 @@ def _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef):
     reaches = sigma < 1.0  # else the path turns back above the height
     sg = min(sigma, 1.0) if sigma == sigma else 0.0
     wi = atan2(sg, math.sqrt((1.0 - sg) * (1.0 + sg)))
-    theta = frame_theta(wi, rad, tw, r_nodes, r_den, coef)
+    return dx, dy, dz, dc, rad, sin_nadir, wi, refracted, reaches
+
+
+@inline
+def _chord(dx, dy, dz, dc, rad, sin_nadir, theta, cam):
+    """The unit chord to the point at central angle *theta* on the sphere of radius r_t: (r₀ − r_t cos θ) along
+    the down and r_t sin θ along the apparent ray's horizontal — the ray turned to its true nadir angle."""
+    sl, cl, so, co, _, _, _, h0m, htm, _, _ = cam
     one_minus_cos, sin_t = _versin_sin(theta)
     rt = rad + htm
     along_down = (h0m - htm) + rt * one_minus_cos
@@ -239,15 +245,7 @@ def _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef):
     qy = along_down * (-cl * so) + along_h * (dy + dc * cl * so)
     qz = along_down * (-sl) + along_h * (dz + dc * sl)
     qn = math.sqrt(qx * qx + qy * qy + qz * qz)
-    use = refracted & reaches
-    fails = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12))
-    return (
-        qx / qn if use else dx,
-        qy / qn if use else dy,
-        qz / qn if use else dz,
-        _NO_INTERSECTION if refracted & ~reaches else s,
-        fails,
-    )
+    return qx / qn, qy / qn, qz / qn
 
 
 @parallel_kernel(rows="u")
@@ -263,29 +261,25 @@ def locate_refracted_first_pass(
     rays to a register.  *origin*: the projection centre; *rot*: ecef_from_det row-major; *cam*: the camera's
     sin/cos of latitude and longitude, the meridian and prime-vertical radii, N, its MSL height, the target's,
     n there and at the target; *tw*, *r_nodes*, *r_den*, *coef*: :func:`boresight.refraction.frame_polynomial`.
-    ``redo``: 1 where the height needs more than one Newton step (:func:`locate_refracted_again`), 2 where
-    the polynomial does not hold the ray (the general path)."""
+    ``redo``: 1 where the height needs more than one Newton step — (lat, lon, h) then hold the chord, for
+    :func:`boresight.terrain.intersect_height` — and 2 where the polynomial does not hold the ray (the general
+    path)."""
     ox, oy, oz = origin
     for i in nb.prange(u.shape[0]):
         x, y, s = _pixel_xy(u[i], v[i], fu, fv, c_u, c_v, ht, s0)
-        dx, dy, dz, s, fails = _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef)
+        dx, dy, dz, dc, rad, sin_nadir, wi, refracted, reaches = _apparent_ray(x, y, s, rot, cam)
+        theta = frame_theta(wi, rad, tw, r_nodes, r_den, coef)
+        qx, qy, qz = _chord(dx, dy, dz, dc, rad, sin_nadir, theta, cam)
+        use = refracted & reaches
+        dx, dy, dz = (qx if use else dx), (qy if use else dy), (qz if use else dz)
+        s = _NO_INTERSECTION if refracted & ~reaches else s
+        # an incidence outside the polynomial's span, or a central angle beyond the series: the general path
+        fails = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12))
         lat, lon, h, t, s, again = _hit_first_pass(ox, oy, oz, dx, dy, dz, ht, s)
-        out_lat[i], out_lon[i], out_h[i], out_t[i], out_status[i] = lat, lon, h, t, s
+        # a row whose height needs more Newton steps keeps its chord in (lat, lon, h): the caller finishes it on
+        # the constant-height kernel, with no kernel of its own to compile (one cost seconds of a first run)
+        out_lat[i] = dx if again else lat
+        out_lon[i] = dy if again else lon
+        out_h[i] = dz if again else h
+        out_t[i], out_status[i] = t, s
         redo[i] = 2 if fails else (1 if again else 0)
-
-
-@kernel
-def locate_refracted_again(
-    rows, u, v, fu, fv, c_u, c_v, ht, s0, origin, rot, cam, tw, r_nodes, r_den, coef, out_lat, out_lon, out_h,
-    out_t, out_status,
-):  # fmt: skip
-    """The rows the first pass flagged 1: the same refracted ray, the constant-height point to convergence
-    (:func:`~boresight.terrain._height_surface_kernel._intersect_one`, as :func:`locate_ellipsoid_kernel`)."""
-    ox, oy, oz = origin
-    for i in rows:
-        x, y, s = _pixel_xy(u[i], v[i], fu, fv, c_u, c_v, ht, s0)
-        dx, dy, dz, s, _ = _refracted_ray(x, y, s, rot, cam, tw, r_nodes, r_den, coef)
-        lat = lon = h = t = 0.0
-        if s == _OK:
-            lat, lon, h, t, s = _intersect_one(ox, oy, oz, dx, dy, dz, ht)
-        out_lat[i], out_lon[i], out_h[i], out_t[i], out_status[i] = lat, lon, h, t, s

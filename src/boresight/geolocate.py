@@ -496,7 +496,7 @@ def _locate_refracted(sensor: SensorModel, frames: Frames, h_t, atm) -> Located 
     frame's own): for a camera without distortion, one pose, one height below the camera and at least
     :data:`boresight.refraction.TABLE_MIN_RAYS` rows — a frame's pixels.  None where it does not apply."""
     from boresight import refraction as rf
-    from boresight._geolocate_kernel import locate_refracted_again, locate_refracted_first_pass
+    from boresight._geolocate_kernel import locate_refracted_first_pass
     from boresight.geodesy import ecef2geodetic
     from boresight.geodesy.geoid import egm96
 
@@ -551,10 +551,15 @@ def _locate_refracted(sensor: SensorModel, frames: Frames, h_t, atm) -> Located 
     outs = (lat_o, lon_o, h_o, t_o, out_status)
     locate_refracted_first_pass(*args, *outs, redo)
     again = np.flatnonzero(redo == 1)
-    if again.size:  # more than one Newton step to the height (grazing, polar, above 12 km)
-        locate_refracted_again(again, *args, *outs)
+    if (
+        again.size
+    ):  # more than one Newton step to the height (grazing, polar, above 12 km): their chords
+        chord = np.stack([lat_o[again], lon_o[again], h_o[again]], axis=1)
+        hit = intersect_height(np.broadcast_to(c[:, 0], chord.shape), chord, heights[0])
+        for dst, src in zip(outs, (hit.lat, hit.lon, hit.h, hit.t, hit.status)):
+            dst[again] = src
     general = np.flatnonzero(redo == 2)
-    if general.size:  # rays the frame's polynomial does not hold: the general path
+    if general.size:  # outside the polynomial's span: the general path
         sub = _locate_general(sensor, frames.take(general), heights, "exact", "numba", atm)
         for dst, src in zip(outs, (sub.lat, sub.lon, sub.h, sub.slant_range, sub.status)):
             dst[general] = src

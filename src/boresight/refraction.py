@@ -262,13 +262,27 @@ def _n_dn(h, k, profile):
     return value, slope / _PROFILE_STEP_M * e * e
 
 
+@kernel
+def _n_dn_called(h, k, profile):
+    """:func:`_n_dn`, called rather than inlined: where a ray needs it once or twice (the path's ends, each
+    piece's), so that the Hermite is inlined once, in the Newton loop — the first run's compile of the integral
+    2.3 → 1.3 s, its speed the same."""
+    return _n_dn(h, k, profile)
+
+
+@inline
+def _n_of(h, k, profile):
+    """n − 1 alone at geometric height *h* in layer *k* (:func:`_n_dn_called`)."""
+    return _n_dn_called(h, k, profile)[0]
+
+
 @inline
 def _piece(c, radius, top, bottom, k, profile):
     """(z at the top, z at the bottom − z at the top) of the path's piece between two heights in layer *k*, the
     difference formed from the small quantities (the heights' and refractivities' differences), not from two
     nadir angles: a short path's Δz is 1e-3 rad, and two arcsines carry 1e-16 rad each."""
-    nn_a = _n_dn(top, k, profile)[0]
-    nn_b = _n_dn(bottom, k, profile)[0]
+    nn_a = _n_of(top, k, profile)
+    nn_b = _n_of(bottom, k, profile)
     ur_a = (1.0 + nn_a) * (radius + top)
     ur_b = (1.0 + nn_b) * (radius + bottom)
     s_a = min(c / ur_a, 1.0)
@@ -282,12 +296,12 @@ def _piece(c, radius, top, bottom, k, profile):
 
 
 @kernel
-def _central_angle(radius, h0, nadir_app, h_t, layers, profile, x, w):
+def central_angle_one(radius, h0, nadir_app, h_t, layers, profile, x, w):
     """One ray of :func:`path_central_angle` (NaN where the path turns back up before h_t): θ = ∫ n/(n + r n′) dz
     over the path's pieces in each layer, Gauss–Legendre on each, r(z) by Newton."""
     k = _layer_of(h0, layers)
-    c = (1.0 + _n_dn(h0, k, profile)[0]) * (radius + h0) * math.sin(nadir_app)
-    if not (1.0 + _n_dn(h_t, _layer_of(h_t, layers), profile)[0]) * (radius + h_t) > c:
+    c = (1.0 + _n_of(h0, k, profile)) * (radius + h0) * math.sin(nadir_app)
+    if not (1.0 + _n_of(h_t, _layer_of(h_t, layers), profile)) * (radius + h_t) > c:
         return math.nan  # n·r grows with r: the path turns back above h_t
     if c == 0.0:
         return 0.0
@@ -299,7 +313,7 @@ def _central_angle(radius, h0, nadir_app, h_t, layers, profile, x, w):
         half = 0.5 * dz
         total = 0.0
         r = radius + top
-        nn, dn = _n_dn(top, k, profile)
+        nn, dn = _n_dn_called(top, k, profile)
         z_last = z_top
         for j in range(x.shape[0]):
             z = z_top + half * (1.0 + x[j])
@@ -327,7 +341,7 @@ def _central_angle(radius, h0, nadir_app, h_t, layers, profile, x, w):
 def _central_angle_kernel(radius, h0, nadir_app, h_t, layers, profile, x, w, out):
     """Compiled :func:`path_central_angle` on flat arrays (the numpy version is its reference)."""
     for i in nb.prange(radius.shape[0]):
-        out[i] = _central_angle(radius[i], h0[i], nadir_app[i], h_t[i], layers, profile, x, w)
+        out[i] = central_angle_one(radius[i], h0[i], nadir_app[i], h_t[i], layers, profile, x, w)
 
 
 @parallel_kernel(rows="los")
@@ -395,7 +409,7 @@ def _refract_kernel(
             radius = _radius_msl(lat[i], azimuth[i], n_geoid[i])
             h0m = h0[i] - n_geoid[i]
             htm = h_t[i] - n_geoid[i]
-            theta = _central_angle(radius, h0m, nadir[i], htm, layers, profile, x, w)
+            theta = central_angle_one(radius, h0m, nadir[i], htm, layers, profile, x, w)
             if math.isnan(theta):
                 reaches[i] = False
             else:
@@ -458,7 +472,7 @@ def _table_theta(wi, rad, nadir, h0m, htm, tw, r_nodes, r_den, h_nodes, h_den, c
     h_half."""
     k = min(max(int((wi - tw[0]) / tw[1]), 0), coef.shape[2] - 1)
     if exact[k]:
-        return _central_angle(rad, h0m, nadir, htm, layers, profile, x, wq)
+        return central_angle_one(rad, h0m, nadir, htm, layers, profile, x, wq)
     t = 2.0 * (wi - tw[0] - k * tw[1]) / tw[1] - 1.0
     l0, l1, l2, l3 = _r_weights((rad - tw[2]) / tw[3], r_nodes, r_den)
     nh = h_nodes.shape[0]
