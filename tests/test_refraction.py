@@ -80,7 +80,7 @@ def test_path_integral_agrees_with_fine_ray_trace(h_t):
     theta_ours = np.arctan2(chord * np.sin(ours_true), R + h0 - chord * np.cos(ours_true))
     ground = np.abs(theta_ours - reference) * (R + h_t)
     assert np.all(chord < 105e3)
-    # docs/terrain.md: ≤ 0.5 µm on the ground up to 100 km (measured 0.18 µm)
+    # docs/terrain.md: ≤ 0.5 µm on the ground up to 100 km (measured 0.25 µm; 0.18 µm with the integral over r)
     assert ground.max() < 5e-7, ground
 
 
@@ -201,9 +201,10 @@ def test_inverse_and_roundtrip_with_refraction(rng):
 
 
 def test_compiled_path_integral_matches_numpy_reference():
-    """The compiled central angle (n − 1 from a 1 m geopotential table) against the numpy evaluation of US-76
-    at every node: same turning rays; < 1.5e-10 rad (≤ 1 mm on the ground) at worst — near-tangent rays
-    amplify the table's 2e-9 relative error — and < 1e-11 rad for 99.9 % of rays."""
+    """The compiled central angle (n from cubic Hermite on a 4 m table, Newton stopped at 1e-7 m) against the
+    numpy evaluation of US-76's formulas at every node (12 Newton steps): same turning rays; < 1e-13 rad at worst
+    (0.6 µm on the ground; measured 2.0e-14 rad, 0.13 µm) and < 3e-14 rad for 99.9 % of rays (measured
+    1.2e-14)."""
     from boresight.refraction import path_central_angle
 
     rng = np.random.default_rng(0)
@@ -217,7 +218,7 @@ def test_compiled_path_integral_matches_numpy_reference():
         b = path_central_angle(atm, radius, h0, nadir, h_t, engine="numpy")
         assert np.array_equal(np.isnan(a), np.isnan(b)) and np.isnan(a).sum() > 100
         d = np.abs(a - b)[~np.isnan(a)]
-        assert d.max() < 1.5e-10 and np.quantile(d, 0.999) < 1e-11
+        assert d.max() < 1e-13 and np.quantile(d, 0.999) < 3e-14
     assert path_central_angle(STANDARD, 6.37e6, 10_000.0, 1.2, 0.0).shape == ()
 
 
@@ -363,8 +364,8 @@ def test_a_distorted_frames_pieced_table_agrees_with_the_integral(monkeypatch):
 def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     """On a DEM each ray's pass ends at its own height: the run's table gains a height axis (five Chebyshev nodes
     over the pass's heights).  A frame 75° off nadir from 10 km over 2 km of fractal relief, located with the
-    table and with the integral ray by ray: the same statuses, ≤ 10 µm apart (measured 0.77 µm on 1024² rays
-    of the benchmark frame, here 0.25 µm)."""
+    table and with the integral ray by ray: the same statuses, ≤ 1 µm apart (measured 0.25 µm here, 0.77 µm on
+    the benchmark frame's 1024² rays)."""
     import boresight as bs
     from boresight import refraction
     from boresight.geolocate import locate_dem
@@ -385,4 +386,4 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
     exact = locate_dem(sensor, frames, dem)
     assert np.array_equal(table.status, exact.status) and table.ok.mean() > 0.99
-    assert _gap_m(table, exact).max() < 1e-5
+    assert _gap_m(table, exact).max() < 1e-6

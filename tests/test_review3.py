@@ -455,35 +455,13 @@ def test_live_problems_name_the_packet_itself_and_garbage_is_counted():
 
 def _h264_ts(path: Path, seconds: float = 10.0, gop: int = 50) -> Path:
     """An H.264 MPEG-TS (320 × 180, 25 fps, a key frame every *gop* frames) with 5 Hz ST 0601 KLV."""
-    from fractions import Fraction
-
-    import av
-
     from _media import frame_image
+    from boresight.simulate.media import write_klv_ts
 
     packets, _ = synthetic_flight(int(seconds * 5), rate_hz=5.0)
-    tb = Fraction(1, 90000)
-    with av.open(str(path), "w", format="mpegts") as c:
-        vs = c.add_stream("libx264", rate=Fraction(25, 1))
-        vs.width, vs.height, vs.pix_fmt = 320, 180, "yuv420p"
-        vs.codec_context.gop_size = gop
-        vs.codec_context.options = {"preset": "ultrafast", "tune": "zerolatency"}
-        ds = c.add_data_stream(codec_name="klv")
-        events = [(k / 25, 0, k) for k in range(int(seconds * 25))]
-        events += [(t, 1, i) for i, (_, t) in enumerate(packets)]
-        for t, kind, i in sorted(events, key=lambda e: (e[0], e[1])):
-            if kind == 0:
-                f = av.VideoFrame.from_ndarray(frame_image(i, 320, 180), format="rgb24")
-                f.pts, f.time_base = i * 3600, tb
-                for p in vs.encode(f):
-                    c.mux(p)
-            else:
-                p = av.Packet(packets[i][0])
-                p.stream, p.time_base = ds, tb
-                p.pts = p.dts = int(round(t * 90000))
-                c.mux(p)
-        for p in vs.encode():
-            c.mux(p)
+    write_klv_ts(path, [(t, data) for data, t in packets], 320, 180, 25,
+                 picture=lambda k: frame_image(k, 320, 180), codec="libx264", gop=gop,
+                 options={"preset": "ultrafast", "tune": "zerolatency"})  # fmt: skip
     return path
 
 

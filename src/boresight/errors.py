@@ -24,6 +24,19 @@ class FileFormatError(InputError):
     """A file that is not in the format it claims to be (or is empty)."""
 
 
+def extra_or_fail(module: str, purpose: str, name: str, extra: str, package: str):
+    """*module*, imported, or an InputError saying which extra installs it: "*purpose* needs *name*: pip install
+    'boresight[*extra*]' (*package*)"."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:  # pragma: no cover - the extras are in the test extras
+        raise InputError(
+            f"{purpose} needs {name}: pip install 'boresight[{extra}]' ({package})"
+        ) from None
+
+
 def shape_error(name: str, expected: str, got: tuple[int, ...]) -> InputError:
     """Build the standard shape complaint: ``expected `los` of shape (..., 3), got (4, 2)``."""
     return InputError(f"expected `{name}` of shape {expected}, got {tuple(got)}")

@@ -503,8 +503,9 @@ def _locate_refracted(sensor: SensorModel, frames: Frames, h_t, atm) -> Located 
     n = len(frames)
     if n < rf.TABLE_MIN_RAYS or np.any(np.asarray(sensor.camera.distortion) != 0.0):
         return None
-    heights = np.unique(np.atleast_1d(h_t))
-    if heights.size != 1 or not np.isfinite(heights[0]):
+    rows_h = np.atleast_1d(h_t)
+    heights = rows_h[:1]  # one height for every row (a min and a max, not a sort of a million)
+    if not (np.isfinite(heights[0]) and rows_h.min() == rows_h.max()):
         return None
     r, c, u, v, f_u, f_v, c_u, c_v, dist, status = kernel_inputs(sensor, frames, rows_first=True)
     if r.shape[1] != 1 or f_u.shape[0] != 1:

@@ -22,15 +22,9 @@ __all__ = ["MatchOptions", "FrameMatch", "match_frame", "cv2_or_fail"]
 
 def cv2_or_fail():
     """OpenCV, or an InputError saying how to install it."""
-    try:
-        import cv2
-    except ImportError:  # pragma: no cover - the [register] extra is in the test extras
-        from boresight.errors import InputError
+    from boresight.errors import extra_or_fail
 
-        raise InputError(
-            "registration needs OpenCV: pip install 'boresight[register]' (opencv-python-headless)"
-        ) from None
-    return cv2
+    return extra_or_fail("cv2", "registration", "OpenCV", "register", "opencv-python-headless")
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,13 @@ __all__ = ["write_klv_ts"]
 
 
 def write_klv_ts(
-    path, packets, width: int, height: int, fps: int, picture=None, codec: str = "mpeg2video"
-) -> None:
+    path, packets, width: int, height: int, fps: int, picture=None, codec: str = "mpeg2video",
+    gop: int | None = None, options: dict | None = None,
+) -> None:  # fmt: skip
     """An MPEG-TS, atomically: *packets* ([(time s from the start, KLV bytes)]) as an asynchronous KLV data
     stream at their times, beside a video of *fps* frames a second until the last packet — frame *k* is
-    ``picture(k)`` (an RGB uint8 array of height × width), grey without one."""
+    ``picture(k)`` (an RGB uint8 array of height × width), grey without one.  *gop*: a key frame every so
+    many frames; *options*: the encoder's (``{"preset": "ultrafast"}`` for libx264)."""
     import av
 
     from boresight.io.atomic import atomic_path
@@ -25,6 +27,10 @@ def write_klv_ts(
         container = av.open(str(tmp), "w", format="mpegts")
         vs = container.add_stream(codec, rate=Fraction(fps, 1))
         vs.width, vs.height, vs.pix_fmt = width, height, "yuv420p"
+        if gop is not None:
+            vs.codec_context.gop_size = gop
+        if options:
+            vs.codec_context.options = dict(options)
         ds = container.add_data_stream(codec_name="klv")
         tb = Fraction(1, 90000)
         events = [(k / fps, 0, k) for k in range(int(round(end * fps)) + 1)]

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from boresight.errors import InputError
+from boresight.errors import InputError, extra_or_fail
 
 __all__ = [
     "TrackOptions",
@@ -45,12 +45,8 @@ TRACK_COLUMNS = (
 
 
 def stonesoup_or_fail():
-    try:
-        import stonesoup  # noqa: F401
-    except ImportError:  # pragma: no cover - the [track] extra is in the test extras
-        raise InputError(
-            "tracking needs Stone Soup: pip install 'boresight[track]' (stonesoup)"
-        ) from None
+    """Stone Soup, or an InputError saying how to install it."""
+    return extra_or_fail("stonesoup", "tracking", "Stone Soup", "track", "stonesoup")
 
 
 @dataclass(frozen=True)
