@@ -5,9 +5,14 @@ with an empty kernel cache of its own (``NUMBA_CACHE_DIR`` a new directory), so 
 what a fresh install does, less compiling the package's Python bytecode (≈ 1 s; README command 1 measures that).
 A first run compiles on two cores (the helper of ``boresight._compile_ahead``); ``--no-helper`` measures it on one.
 
+With ``--wheel`` (issue 45 goal 4): the release wheel built as a release is (``python -m boresight._kernel_cache
+wheel``: the kernels compiled for x86-64-v3 and generic inside it), installed in a fresh venv that sees this one's
+dependencies, and its first runs each with an empty kernel cache — a one-row `locate` (goal ≤ 3 s), the demo (goal
+≤ 10 s) — then, once the background compile for this CPU is done, the warm one-row `locate` (goal ≤ 0.6 s).
+
 Each figure is the median of --repeat fresh processes (`python -m boresight …`), wall clock.
 
-Run:  python benchmarks/bench_startup.py [--repeat 5] [--first [--no-helper]]
+Run:  python benchmarks/bench_startup.py [--repeat 5] [--first [--no-helper]] [--wheel [WHEEL]]
 """
 
 from __future__ import annotations
@@ -56,7 +61,15 @@ def main() -> None:
         action="store_true",
         help="first runs without the helper process that compiles on a second core",
     )
+    ap.add_argument(
+        "--wheel",
+        nargs="?",
+        const="build",
+        help="the first runs from a release wheel (built here when no path is given)",
+    )
     a = ap.parse_args()
+    if a.wheel:
+        return from_wheel(a.wheel, a.repeat)
     from boresight.cli import COMMANDS
 
     rows = [("boresight --help", timed(["--help"], a.repeat))]
@@ -84,6 +97,114 @@ def main() -> None:
         print(f"{label:{width}s}  {s:.3f}")
     worst = max(s for label, s in rows if label.endswith("--help"))
     print(f"slowest --help: {worst:.3f} s (goal ≤ 0.3 s)")
+
+
+def from_wheel(whl: str, repeat: int) -> None:
+    """The first runs of a release wheel in a fresh venv (see the module's doc)."""
+    import json
+    import site
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if whl == "build":
+            t = time.perf_counter()
+            out = subprocess.run(
+                [sys.executable, "-m", "boresight._kernel_cache", "wheel", "-w", f"{tmp}/dist"],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            whl = out.stdout.strip().splitlines()[-1]
+            print(
+                f"wheel built in {time.perf_counter() - t:.1f} s: {Path(whl).name}, {Path(whl).stat().st_size / 2**20:.1f} MiB"
+            )
+        venv = Path(tmp) / "venv"
+        subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+        py = venv / "bin" / "python"
+        purelib = subprocess.run(
+            [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        Path(purelib, "_deps.pth").write_text("\n".join(site.getsitepackages()) + "\n")
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "--python",
+                str(py),
+                "install",
+                "-q",
+                "--no-deps",
+                "--no-index",
+                whl,
+            ],
+            check=True,
+        )
+        frames = Path(tmp) / "one.csv"
+        frames.write_text(ROW)
+        locate = ["locate", "--sensor", str(SENSOR), "--frames", str(frames), "--height", "1500"]
+        base = {
+            k: v
+            for k, v in os.environ.items()
+            if k not in ("NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "PYTHONPATH")
+        }
+
+        def run(args, cache, **env):
+            t = time.perf_counter()
+            subprocess.run(
+                [str(venv / "bin" / "boresight"), *args],
+                capture_output=True,
+                check=True,
+                env=dict(base, NUMBA_CACHE_DIR=cache, **env),
+                cwd=tmp,
+            )
+            return time.perf_counter() - t
+
+        def status(cache):
+            out = subprocess.run(
+                [str(py), "-m", "boresight._kernel_cache", "status"],
+                capture_output=True,
+                text=True,
+                check=True,
+                env=dict(base, NUMBA_CACHE_DIR=cache),
+            )
+            return json.loads(out.stdout)
+
+        rows = []
+        for label, args in (
+            ("locate, 1 row, first run (goal ≤ 3 s)", locate),
+            ("demo, first run (goal ≤ 10 s)", ["demo", "-o", f"{tmp}/demo"]),
+        ):
+            times = []
+            for _ in range(repeat):
+                cache = tempfile.mkdtemp(dir=tmp)
+                times.append(
+                    run(args, cache, BORESIGHT_KERNELS="shipped")
+                )  # no background job beside the next
+            rows.append((label, times))
+        cache = tempfile.mkdtemp(dir=tmp)
+        target = status(cache)["target"]
+        run(locate, cache)  # starts the background compile for this CPU
+        t = time.perf_counter()
+        while not status(cache)["host_kernels_compiled"]:
+            time.sleep(1.0)
+        rows.append(
+            ("the background compile for this CPU, after the first run", [time.perf_counter() - t])
+        )
+        rows.append(
+            (
+                "locate, 1 row, warm, this CPU's kernels (goal ≤ 0.6 s)",
+                [run(locate, cache) for _ in range(repeat)],
+            )
+        )
+        width = max(len(r[0]) for r in rows)
+        print(f"first runs from the wheel, the shipped target on this CPU: {target}")
+        for label, times in rows:
+            print(
+                f"{label:{width}s}  median {statistics.median(times):.2f} s  ({', '.join(f'{x:.2f}' for x in times)})"
+            )
 
 
 if __name__ == "__main__":

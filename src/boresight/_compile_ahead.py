@@ -236,6 +236,10 @@ def _start(command: str, args) -> None:
     key = key_of(command, args)
     if _marker(key).exists():
         return
+    from boresight._kernel_cache import shipped_for_this_numba
+
+    if shipped_for_this_numba():
+        return  # a wheel's kernels, or this CPU's compiled by its background job: none to compile ahead
     manifest = _manifest()
     if not manifest or not manifest.get("commands", {}).get(key):
         return

@@ -7,9 +7,12 @@ the kernels turn such rays into statuses.
 
 from __future__ import annotations
 
-import numba as nb
-
 from boresight._compile_ahead import watch
+from boresight._kernel_cache import attach, import_numba
+
+nb = (
+    import_numba()
+)  # with the process's CPU target chosen: the wheel's kernels on a first run (_kernel_cache)
 
 __all__ = [
     "kernel",
@@ -36,6 +39,7 @@ def kernel(fn):
 
 def _watched(disp, fn, build: str | None = None):
     """*disp*, known to :mod:`boresight._compile_ahead` (a first run's compiling on a second core)."""
+    attach(disp)
     watch(disp, fn.__module__, fn.__name__, build)
     return disp
 

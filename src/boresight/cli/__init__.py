@@ -86,7 +86,9 @@ class _LazyGroup(click.Group):
         help_asked = "--help" in rest or "-h" in rest
         if cmd is not None and name is not None and not ctx.resilient_parsing and not help_asked:
             from boresight._compile_ahead import start
+            from boresight._kernel_cache import command_line
 
+            command_line()
             start(name, rest)
         return name, cmd, rest
 
