@@ -100,6 +100,19 @@ def main():
     t_many_r, med_many_r, _ = best_of(lambda: bs.locate(sensor, many, 0.0), 2)
     rows.append(("locate, 10⁶ distinct frames, refraction on (default)", t_many_r, med_many_r))
 
+    # ground → pixel: the frame's located points projected back (one pose, 10⁶ points)
+    pose = one_frame.take(np.arange(1))
+    pts = loc_r.lat[loc_r.ok], loc_r.lon[loc_r.ok], loc_r.h[loc_r.ok]
+    bs.project(sensor, pose, *pts)  # compiled outside the timing
+    t_p, med_p, _ = best_of(lambda: bs.project(sensor, pose, *pts, refraction=None), args.repeat)
+    rows.append(("project, one frame, straight rays", t_p, med_p))
+    t_pr, med_pr, proj_r = best_of(lambda: bs.project(sensor, pose, *pts), args.repeat)
+    rows.append(("project, one frame, refraction on (default)", t_pr, med_pr))
+    refraction.TABLE_MIN_RAYS = 10**12
+    t_pe, med_pe, proj_e = best_of(lambda: bs.project(sensor, pose, *pts), 2)
+    refraction.TABLE_MIN_RAYS = exact_rows
+    rows.append(("project, refraction by the integral point by point", t_pe, med_pe))
+
     # peers get the rays boresight built (their input form), h_T = 0
     centre, los, _ = pixel2ray(sensor, one_frame)
     t_int, med_int, _ = best_of(lambda: intersect_height(centre, los, 0.0), args.repeat)
@@ -154,6 +167,12 @@ def main():
         f"max {gap.max() * 1e3:.4f} mm over {ok.sum():,} rays"
     )
     print(f"refraction on / straight rays, 10⁶ distinct frames: {t_many / t_many_r:5.2f}×")
+    px = np.hypot(proj_r.u - proj_e.u, proj_r.v - proj_e.v)
+    print(
+        f"project, refraction on / straight rays: {t_p / t_pr:5.2f}× (median {med_p / med_pr:.2f}); the integral "
+        f"point by point was {t_p / t_pe:.3f}×; the frame's table vs the integral max {np.nanmax(px):.1e} px; "
+        f"round trip pixel → ground → pixel max {np.nanmax(np.hypot(proj_r.u - u[loc_r.ok], proj_r.v - v[loc_r.ok])):.1e} px"
+    )
     print(f"ratio boresight full pipeline / numpy reference: {t_ref / t:6.1f}× faster")
     if t_pm:
         print(

@@ -387,3 +387,60 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     exact = locate_dem(sensor, frames, dem)
     assert np.array_equal(table.status, exact.status) and table.ok.mean() > 0.99
     assert _gap_m(table, exact).max() < 1e-6
+
+
+def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):
+    """`project` with refraction: a frame's points (a run of one camera) are turned to their apparent directions
+    by a table of deviations of the run's own, checked piece by piece against the secant on the integral
+    (apparent_los).  Against the secant on the integral ray by ray, over cameras 50 m–20 km, targets −500–9 000 m
+    (heights spread by 300 m about them off the equator: the table's height axis), latitudes 0–80° and views
+    from 30° off nadir to the horizon: the same statuses, ≤ 1e-6 px and ≤ 20 µm on the ground (measured 1.9e-7 px
+    and 6.2 µm, 64² points a frame); the table does ≥ 97 % of the points (measured 97.8 %; the rest: the pieces
+    that fail their check, near grazing)."""
+    from boresight import refraction
+    from boresight.geolocate import project
+
+    rows = {"integral": 0, "all": 0, "fell": 0}
+    integral = refraction._apparent_integral
+
+    def counted(atm, chord, *frame):
+        rows["integral"] += len(chord)
+        return integral(atm, chord, *frame)
+
+    monkeypatch.setattr(refraction, "_apparent_integral", counted)
+    worst_px, worst_m, frames_seen = 0.0, 0.0, 0
+    for lat in (0.0, 45.0, 80.0):
+        for h0 in (50.0, 5000.0, 12000.0, 20000.0):
+            for h_t in (-500.0, 0.0, 3000.0, 9000.0):
+                if h_t >= h0 - 40.0:
+                    continue
+                for tilt in (30.0, 70.0, 80.0, 85.0, 88.0):
+                    sensor, frames = _frame_grid(lat, h0, tilt, n_side=64)
+                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+                    ground = locate(sensor, frames, h_t)
+                    ok = ground.ok
+                    if not ok.any():
+                        continue
+                    one = frames.take(np.flatnonzero(ok)[:1])
+                    spread = 0.0 if lat == 0.0 else 300.0
+                    h = ground.h[ok] + spread * np.random.default_rng(7).uniform(0.0, 1.0, ok.sum())
+                    exact = project(sensor, one, ground.lat[ok], ground.lon[ok], h)
+                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 1000)
+                    before = rows["integral"]
+                    table = project(sensor, one, ground.lat[ok], ground.lon[ok], h)
+                    if ok.sum() >= 1000:  # a run the table takes
+                        rows["all"] += int(ok.sum())
+                        rows["fell"] += rows["integral"] - before
+                    assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
+                    gap = np.hypot(table.u - exact.u, table.v - exact.v)
+                    seen = np.isfinite(gap)
+                    if seen.any():
+                        worst_px = max(worst_px, float(gap[seen].max()))
+                        ifov = 1e-4  # rad a pixel: 10 µm at 100 mm
+                        worst_m = max(
+                            worst_m, float((gap[seen] * ifov * exact.slant_range[seen]).max())
+                        )
+                    frames_seen += 1
+    assert frames_seen == 195, frames_seen
+    assert worst_px < 1e-6 and worst_m < 2e-5, (worst_px, worst_m)
+    assert rows["fell"] <= 0.03 * rows["all"], rows

@@ -627,7 +627,11 @@ def project(
         from boresight.refraction import apparent_los
 
         ok_rows = status == st.OK
-        if np.any(ok_rows):
+        if ok_rows.all():  # no row to leave out: no copies
+            rel = apparent_los(refraction, centre, rel, h) * np.linalg.norm(
+                rel, axis=-1, keepdims=True
+            )
+        elif np.any(ok_rows):
             rng_ = np.linalg.norm(rel[ok_rows], axis=-1, keepdims=True)
             rel = rel.copy()
             rel[ok_rows] = (

@@ -590,6 +590,75 @@ def _table_refract_kernel(
         _turn(i, dev, los, perp, out)
 
 
+@parallel_kernel(rows="w")
+def _table_apparent_kernel(
+    w, radius, perp, chord, h0m, htm, tw, top, r_nodes, r_den, h_nodes, h_den, coef, exact, layers, profile,
+    xq, wq, out, done,
+):  # fmt: skip
+    """:func:`apparent_los` for a run of one camera: each chord turned up by its deviation from the run's table of
+    deviations (:func:`_dev_at`), at the chord's incidence *w*; ``done`` False where the table cannot say (the
+    ray is left to the integral)."""
+    for i in nb.prange(w.shape[0]):
+        done[i] = True
+        dev = 0.0
+        wi = w[i]
+        if math.isnan(wi) or (wi >= 0.0 and (wi < tw[0] or wi > top)):
+            done[i] = False
+        elif wi >= 0.0:
+            k = min(max(int((wi - tw[0]) / tw[1]), 0), coef.shape[2] - 1)
+            if exact[k]:
+                done[i] = False
+            else:
+                dev = _table_theta(wi, radius[i], 0.0, h0m, htm[i], tw, r_nodes, r_den, h_nodes, h_den, coef,
+                                   exact, layers, profile, xq, wq)  # fmt: skip
+        _turn(i, -dev, chord, perp, out)
+
+
+def _dev_at(atm, radius, h0m, htm, n0, w):
+    """The deviation (apparent − true nadir angle, rad) of the ray from one camera at *h0m* whose chord to the
+    target at *htm* has incidence *w* (as :func:`_incidence_kernel` gives it for the chord's nadir angle), by
+    secant on the integral (:func:`true_to_apparent`); the values :func:`apparent_los`'s tables are made of."""
+    htm = np.broadcast_to(np.asarray(htm, dtype=float), np.shape(w))
+    n_t = 1.0 + atm.refractivity(htm)
+    sin_nt = np.minimum(n_t * (radius + htm) * np.sin(w) / (n0 * (radius + h0m)), 1.0)
+    nt = np.arcsin(sin_nt)
+    with np.errstate(
+        invalid="ignore"
+    ):  # NaN where the path cannot reach the target: that piece is integrated
+        return true_to_apparent(atm, radius, np.full(np.shape(w), h0m), nt, htm) - nt
+
+
+def _apparent_run(atm, lat, h0, nadir, azimuth, perp, n_geoid, chord, h_t, out):
+    """One camera's run of :func:`apparent_los` through a table of deviations of its own; returns the rows it
+    could not do (bool), which the caller gives to the integral."""
+    n = nadir.shape[0]
+    w, radius = np.empty(n), np.empty(n)
+    prof, lay = atm.profile, atm.layers
+    _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, prof, lay, w, radius)
+    good = w >= 0.0
+    if not good.any():
+        return np.ones(n, dtype=bool)
+    h0m = float(h0[0] - n_geoid[0])
+    htm = np.ascontiguousarray(h_t - n_geoid[0])
+    wg, rg, hg = w[good], radius[good], htm[good]
+    w_lo, w_step, r_mid, r_half, h_mid, h_half, *nodes = (
+        _run_table(  # over the spans: their ends suffice
+            atm,
+            np.array([float(wg.min()), float(wg.max())]),
+            np.array([float(rg.min()), float(rg.max())]),
+            h0m,
+            np.array([float(hg.min()), float(hg.max())]),
+            tabulate=_dev_at,
+        )
+    )
+    tw = (w_lo, w_step, r_mid, r_half, h_mid, h_half)
+    top = w_lo + w_step * nodes[4].shape[2]
+    done = np.empty(n, dtype=np.bool_)
+    _table_apparent_kernel(w, radius, perp, chord, h0m, htm, tw, top, *nodes, lay, prof, _X, _W, out,
+                           done)  # fmt: skip
+    return ~done
+
+
 def _theta_at(atm, radius, h0m, htm, n0, w):
     """The integral's θ at incidences *w*, radii *radius* and target MSL heights *htm* (arrays of one shape; one
     camera at *h0m*, where n = *n0*)."""
@@ -609,12 +678,14 @@ def _lagrange(x, nodes):
     return out
 
 
-def _run_table(atm, w, radius, h0m, htm):
+def _run_table(atm, w, radius, h0m, htm, tabulate=None):
     """The table of one run (one camera) over the spans of *w*, *radius* and the target MSL heights *htm* of its
     refracted rays (those with w ≥ 0): (w_lo, w_step, r_mid, r_half, h_mid, h_half, R nodes, their Lagrange
     denominators' inverses, height nodes, theirs, Chebyshev coefficients (height nodes, R nodes, pieces,
     degree + 1), each piece's verdict from its check points — True: the integral, ray by ray).  One height node
-    where the heights span less than a metre (the ellipsoid), five Chebyshev nodes otherwise (a DEM's passes)."""
+    where the heights span less than a metre (the ellipsoid), five Chebyshev nodes otherwise (a DEM's passes).
+    *tabulate*: what is tabulated, as a function of (atm, radius, h0m, htm, n0, w) — :func:`_theta_at` (the central
+    angle at the apparent incidence w) by default, :func:`_dev_at` for :func:`apparent_los`."""
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
     good = w >= 0.0
     w_lo, w_hi = float(np.min(w[good])), float(np.max(w[good]))
@@ -636,7 +707,7 @@ def _run_table(atm, w, radius, h0m, htm):
         hh = np.broadcast_to((h_mid + h_half * np.asarray(xh))[:, None, None, None], shape)
         rr = np.broadcast_to((r_mid + r_half * np.asarray(xr))[None, :, None, None], shape)
         ww = np.broadcast_to(centres[None, None, :, None] + 0.5 * w_step * np.asarray(xw), shape)
-        return _theta_at(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
+        return (tabulate or _theta_at)(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
 
     values = theta(h_nodes, r_nodes, _CHEB_X)
     coef = np.ascontiguousarray(values @ _CHEB_FIT.T)
@@ -1043,13 +1114,43 @@ def refract_los(
     return _rotate_towards_nadir(los, perp, dev), reaches
 
 
-def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target):
-    """Inverse of :func:`refract_los`: the apparent direction in which a point at h_target along the chord is seen."""
+def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target, engine: str = "numba"):
+    """Inverse of :func:`refract_los`: the apparent direction in which a point at h_target along the chord is seen.
+
+    A run of at least :data:`TABLE_MIN_RAYS` consecutive rows from one camera (a frame's points) is solved on a
+    table of its own, as :func:`refract_los` is (secant on the table; the table checked against the integral
+    piece by piece); other rows, and ``engine="numpy"``, by secant on the integral (:func:`true_to_apparent`)."""
     centre = np.asarray(centre_ecef, dtype=float)
     chord = np.asarray(chord_ecef, dtype=float)
     chord = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
-    lat, h0, nadir_true, azimuth, perp, n_geoid = vertical_frame(centre, chord)
+    frame = vertical_frame(centre, chord)
+    lat, h0, nadir_true, azimuth, perp, n_geoid = frame
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
+    if select(engine) == "numba" and nadir_true.ndim == 1:
+        cols = [
+            np.ascontiguousarray(a, dtype=float)
+            for a in (lat, h0, nadir_true, azimuth, n_geoid, h_t)
+        ]
+        runs = _runs(cols[0], cols[1], cols[4])
+        if runs:
+            out = np.empty(chord.shape)
+            rest = np.ones(nadir_true.shape[0], dtype=bool)
+            perp_c, chord_c = np.ascontiguousarray(perp), np.ascontiguousarray(chord)
+            for a, b in runs:
+                cut = slice(a, b)
+                la, hh, na, az, ng, ht = (c[cut] for c in cols)
+                rest[cut] = _apparent_run(
+                    atm, la, hh, na, az, perp_c[cut], ng, chord_c[cut], ht, out[cut]
+                )
+            if rest.any():
+                idx = np.flatnonzero(rest)
+                out[idx] = _apparent_integral(atm, chord[idx], *(f[idx] for f in frame), h_t[idx])
+            return out
+    return _apparent_integral(atm, chord, *frame, h_t)
+
+
+def _apparent_integral(atm, chord, lat, h0, nadir_true, azimuth, perp, n_geoid, h_t):
+    """:func:`apparent_los` by secant on the integral, on the rays' :func:`vertical_frame`."""
     down = (nadir_true < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_app = true_to_apparent(
