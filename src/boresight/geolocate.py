@@ -233,6 +233,10 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
 
 
+#: a raised chord's march starts this far before the hit of the chord below it (inf: at the camera)
+_RESTART_BEFORE_M = 1.0
+
+
 def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out):
     """Rays (and their :func:`~boresight.refraction.vertical_frame` with refraction) → first hits in *out*."""
     from boresight.refraction import refract_los
@@ -244,21 +248,38 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     for a in (out.lat, out.lon, out.h, out.t):
         a[:] = 0.0
     out.status[:] = status
+    # the first chords go to the lowest post's height: a path reaches a higher height nearer the camera, having
+    # bent less, so every later pass's chord is raised above the one before — and a chord raised about the
+    # camera in its vertical plane clears all the terrain the one below it cleared, so its march starts where
+    # the one below hit (a metre before), not at the camera
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
+    up = centre / np.linalg.norm(centre, axis=-1, keepdims=True)
+    last_up = np.full(
+        status.shape, np.nan
+    )  # the last pass's chord · up (NaN: no hit to start from)
     for _ in range(6):
+        idx = np.flatnonzero(todo)
+        idx = slice(None) if idx.size == todo.size else idx  # every row: views, no gathering
         chord, reaches = refract_los(
-            refraction, centre[todo], los[todo], h_guess[todo], frame=tuple(a[todo] for a in frame)
+            refraction, centre[idx], los[idx], h_guess[idx], frame=tuple(a[idx] for a in frame)
         )
         sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
-        sub = intersect_dem(centre[todo], chord, dem, method=method, in_status=sub_status)
-        idx = np.flatnonzero(todo)
+        rise = np.einsum("ij,ij->i", chord, up[idx])
+        # False where NaN (the march from the camera), and for "iterate", which starts at the camera by definition
+        raised = (rise >= last_up[idx]) & (method == "first-hit")
+        start = np.where(raised, np.maximum(out.t[idx] - _RESTART_BEFORE_M, 0.0), 0.0)
+        origin = centre[idx] + start[:, None] * chord if raised.any() else centre[idx]
+        sub = intersect_dem(origin, chord, dem, method=method, in_status=sub_status)
+        sub.t[:] = np.where(sub.status == st.OK, sub.t + start, sub.t)
         for dst, src in zip(out, sub):
             dst[idx] = src
-        moved = (sub.status == st.OK) & (np.abs(sub.h - h_guess[idx]) > 0.05)
-        h_guess[idx] = np.where(sub.status == st.OK, sub.h, h_guess[idx])
+        hit = sub.status == st.OK
+        moved = hit & (np.abs(sub.h - h_guess[idx]) > 0.05)
+        h_guess[idx] = np.where(hit, sub.h, h_guess[idx])
+        last_up[idx] = np.where(hit, rise, np.nan)
         todo = np.zeros_like(todo)
-        todo[idx[moved]] = True
+        todo[np.flatnonzero(moved) if isinstance(idx, slice) else idx[moved]] = True
         if not todo.any():
             break
 
