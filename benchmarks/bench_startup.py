@@ -102,7 +102,6 @@ def main() -> None:
 def from_wheel(whl: str, repeat: int) -> None:
     """The first runs of a release wheel in a fresh venv (see the module's doc)."""
     import json
-    import site
 
     with tempfile.TemporaryDirectory() as tmp:
         if whl == "build":
@@ -117,31 +116,10 @@ def from_wheel(whl: str, repeat: int) -> None:
             print(
                 f"wheel built in {time.perf_counter() - t:.1f} s: {Path(whl).name}, {Path(whl).stat().st_size / 2**20:.1f} MiB"
             )
+        from boresight._kernel_cache import fresh_venv
+
         venv = Path(tmp) / "venv"
-        subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
-        py = venv / "bin" / "python"
-        purelib = subprocess.run(
-            [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        Path(purelib, "_deps.pth").write_text("\n".join(site.getsitepackages()) + "\n")
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "pip",
-                "--python",
-                str(py),
-                "install",
-                "-q",
-                "--no-deps",
-                "--no-index",
-                whl,
-            ],
-            check=True,
-        )
+        py = fresh_venv(venv, whl)
         frames = Path(tmp) / "one.csv"
         frames.write_text(ROW)
         locate = ["locate", "--sensor", str(SENSOR), "--frames", str(frames), "--height", "1500"]

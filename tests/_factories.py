@@ -131,3 +131,21 @@ def wait_for_scheduler(proc, port: int, seconds: float = 60.0) -> None:
     raise RuntimeError(
         f"the test's dask scheduler did not listen on 127.0.0.1:{port} in {seconds:g} s"
     )
+
+
+def oblique_over_relief(w: int):
+    """The benchmark frame's scene at w² rays: 2 km of fractal relief (30 m posts, seed 3), a camera 10 km up
+    looking 75° off nadir across it; (dem, sensor, frames)."""
+    import boresight as bs
+    from boresight.simulate.terrain import fractal_dem
+
+    dem = fractal_dem(
+        lat0_deg=34.0, lon0_deg=108.0, size_km=80.0, post_m=30.0, relief_m=2000.0, seed=3
+    )
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(w, w, 300.0 * w / 4096, 7.5), "roll-pitch")
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(w, dtype=float))
+    lat0, lon0 = 34.0 + 40.0 / 111.32, 108.0 + 5.0 / (111.32 * np.cos(np.radians(34.0)))
+    frames = bs.Frames.from_degrees(
+        lat0, lon0, 10_000.0, 0.0, 0.0, 0.0, [-75.0, 0.0], uu.ravel(), vv.ravel()
+    )
+    return dem, sensor, frames

@@ -652,20 +652,10 @@ def test_a_raised_chords_march_from_the_hit_below_it_finds_the_march_from_the_ca
     what the one below it cleared.  On 2 km of fractal relief, 75° off nadir from 10 km (128² rays): the same
     statuses, and hits ≤ 0.1 mm from those of marching every pass from the camera (measured 0.042 mm: a march
     from elsewhere rounds otherwise, and a ray can then stop one pass sooner or later at the 5 cm test)."""
-    import boresight as bs
+    from _factories import oblique_over_relief
     from boresight import geolocate
-    from boresight.simulate.terrain import fractal_dem
 
-    dem = fractal_dem(
-        lat0_deg=34.0, lon0_deg=108.0, size_km=80.0, post_m=30.0, relief_m=2000.0, seed=3
-    )
-    w = 128
-    sensor = bs.SensorModel(bs.Camera.from_focal_mm(w, w, 300.0 * w / 4096, 7.5), "roll-pitch")
-    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(w, dtype=float))
-    lat0, lon0 = 34.0 + 40.0 / 111.32, 108.0 + 5.0 / (111.32 * np.cos(np.radians(34.0)))
-    frames = bs.Frames.from_degrees(
-        lat0, lon0, 10_000.0, 0.0, 0.0, 0.0, [-75.0, 0.0], uu.ravel(), vv.ravel()
-    )
+    dem, sensor, frames = oblique_over_relief(128)
     restarted = geolocate.locate_dem(sensor, frames, dem)
     monkeypatch.setattr(geolocate, "_RESTART_BEFORE_M", np.inf)
     from_camera = geolocate.locate_dem(sensor, frames, dem)

@@ -114,30 +114,7 @@ def test_a_wheel_with_its_kernels_runs_its_first_locate_without_compiling(tmp_pa
 
     # a fresh venv: the wheel installed alone, its dependencies seen from this one
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
-    py = venv / "bin" / "python"
-    site = _run(
-        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], None, tmp_path
-    )
-    import site as this_site
-
-    Path(site.stdout.strip(), "_deps.pth").write_text("\n".join(this_site.getsitepackages()) + "\n")
-    inst = _run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "--python",
-            str(py),
-            "install",
-            "--no-deps",
-            "--no-index",
-            str(whl),
-        ],
-        dict(os.environ),
-        tmp_path,
-    )
-    assert inst.returncode == 0, inst.stdout + inst.stderr
+    py = kc.fresh_venv(venv, whl)
 
     frames = tmp_path / "one.csv"
     frames.write_text(ROW)

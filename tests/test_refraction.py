@@ -303,6 +303,16 @@ def _gap_m(a, b):
     )
 
 
+def _envelope():
+    """(latitude, camera height, target height, degrees off nadir) of the frames the table tests cover: 195."""
+    for lat in (0.0, 45.0, 80.0):
+        for h0 in (50.0, 5000.0, 12000.0, 20000.0):
+            for h_t in (-500.0, 0.0, 3000.0, 9000.0):
+                if h_t < h0 - 40.0:
+                    for tilt in (30.0, 70.0, 80.0, 85.0, 88.0):
+                        yield lat, h0, h_t, tilt
+
+
 def _frame_grid(lat, h0, tilt, n_side=128, distortion=None):
     from boresight.camera import Camera
     from boresight.sensor import Frames, SensorModel
@@ -325,22 +335,17 @@ def test_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):
     from boresight import geolocate, refraction
 
     worst, fused, frames_seen = 0.0, 0, 0
-    for lat in (0.0, 45.0, 80.0):
-        for h0 in (50.0, 5000.0, 12000.0, 20000.0):
-            for h_t in (-500.0, 0.0, 3000.0, 9000.0):
-                if h_t >= h0 - 40.0:
-                    continue
-                for tilt in (30.0, 70.0, 80.0, 85.0, 88.0):
-                    sensor, frames = _frame_grid(lat, h0, tilt)
-                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
-                    table = locate(sensor, frames, h_t)
-                    fused += geolocate._locate_refracted(sensor, frames, h_t, STANDARD) is not None
-                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
-                    exact = locate(sensor, frames, h_t)
-                    assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
-                    if table.ok.any():
-                        worst = max(worst, float(_gap_m(table, exact).max()))
-                    frames_seen += 1
+    for lat, h0, h_t, tilt in _envelope():
+        sensor, frames = _frame_grid(lat, h0, tilt)
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
+        table = locate(sensor, frames, h_t)
+        fused += geolocate._locate_refracted(sensor, frames, h_t, STANDARD) is not None
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+        exact = locate(sensor, frames, h_t)
+        assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
+        if table.ok.any():
+            worst = max(worst, float(_gap_m(table, exact).max()))
+        frames_seen += 1
     assert worst < 1e-4 and frames_seen == 195, (worst, frames_seen)
     assert fused >= 170, fused
 
@@ -366,21 +371,11 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     over the pass's heights).  A frame 75° off nadir from 10 km over 2 km of fractal relief, located with the
     table and with the integral ray by ray: the same statuses, ≤ 1 µm apart (measured 0.25 µm here, 0.77 µm on
     the benchmark frame's 1024² rays)."""
-    import boresight as bs
+    from _factories import oblique_over_relief
     from boresight import refraction
     from boresight.geolocate import locate_dem
-    from boresight.simulate.terrain import fractal_dem
 
-    dem = fractal_dem(
-        lat0_deg=34.0, lon0_deg=108.0, size_km=80.0, post_m=30.0, relief_m=2000.0, seed=3
-    )
-    w = 256
-    sensor = bs.SensorModel(bs.Camera.from_focal_mm(w, w, 300.0 * w / 4096, 7.5), "roll-pitch")
-    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(w, dtype=float))
-    lat0, lon0 = 34.0 + 40.0 / 111.32, 108.0 + 5.0 / (111.32 * np.cos(np.radians(34.0)))
-    frames = bs.Frames.from_degrees(
-        lat0, lon0, 10_000.0, 0.0, 0.0, 0.0, [-75.0, 0.0], uu.ravel(), vv.ravel()
-    )
+    dem, sensor, frames = oblique_over_relief(256)
     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
     table = locate_dem(sensor, frames, dem)
     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
@@ -409,38 +404,31 @@ def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelo
 
     monkeypatch.setattr(refraction, "_apparent_integral", counted)
     worst_px, worst_m, frames_seen = 0.0, 0.0, 0
-    for lat in (0.0, 45.0, 80.0):
-        for h0 in (50.0, 5000.0, 12000.0, 20000.0):
-            for h_t in (-500.0, 0.0, 3000.0, 9000.0):
-                if h_t >= h0 - 40.0:
-                    continue
-                for tilt in (30.0, 70.0, 80.0, 85.0, 88.0):
-                    sensor, frames = _frame_grid(lat, h0, tilt, n_side=64)
-                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
-                    ground = locate(sensor, frames, h_t)
-                    ok = ground.ok
-                    if not ok.any():
-                        continue
-                    one = frames.take(np.flatnonzero(ok)[:1])
-                    spread = 0.0 if lat == 0.0 else 300.0
-                    h = ground.h[ok] + spread * np.random.default_rng(7).uniform(0.0, 1.0, ok.sum())
-                    exact = project(sensor, one, ground.lat[ok], ground.lon[ok], h)
-                    monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 1000)
-                    before = rows["integral"]
-                    table = project(sensor, one, ground.lat[ok], ground.lon[ok], h)
-                    if ok.sum() >= 1000:  # a run the table takes
-                        rows["all"] += int(ok.sum())
-                        rows["fell"] += rows["integral"] - before
-                    assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
-                    gap = np.hypot(table.u - exact.u, table.v - exact.v)
-                    seen = np.isfinite(gap)
-                    if seen.any():
-                        worst_px = max(worst_px, float(gap[seen].max()))
-                        ifov = 1e-4  # rad a pixel: 10 µm at 100 mm
-                        worst_m = max(
-                            worst_m, float((gap[seen] * ifov * exact.slant_range[seen]).max())
-                        )
-                    frames_seen += 1
+    for lat, h0, h_t, tilt in _envelope():
+        sensor, frames = _frame_grid(lat, h0, tilt, n_side=64)
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+        ground = locate(sensor, frames, h_t)
+        ok = ground.ok
+        if not ok.any():
+            continue
+        one = frames.take(np.flatnonzero(ok)[:1])
+        spread = 0.0 if lat == 0.0 else 300.0
+        h = ground.h[ok] + spread * np.random.default_rng(7).uniform(0.0, 1.0, ok.sum())
+        exact = project(sensor, one, ground.lat[ok], ground.lon[ok], h)
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 1000)
+        before = rows["integral"]
+        table = project(sensor, one, ground.lat[ok], ground.lon[ok], h)
+        if ok.sum() >= 1000:  # a run the table takes
+            rows["all"] += int(ok.sum())
+            rows["fell"] += rows["integral"] - before
+        assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
+        gap = np.hypot(table.u - exact.u, table.v - exact.v)
+        seen = np.isfinite(gap)
+        if seen.any():
+            worst_px = max(worst_px, float(gap[seen].max()))
+            ifov = 1e-4  # rad a pixel: 10 µm at 100 mm
+            worst_m = max(worst_m, float((gap[seen] * ifov * exact.slant_range[seen]).max()))
+        frames_seen += 1
     assert frames_seen == 195, frames_seen
     assert worst_px < 1e-6 and worst_m < 2e-5, (worst_px, worst_m)
     assert rows["fell"] <= 0.03 * rows["all"], rows

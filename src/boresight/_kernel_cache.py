@@ -472,6 +472,37 @@ def wheel(dist, targets=None, commands=None):
     return made[-1]
 
 
+def fresh_venv(dest, whl):
+    """A new venv at *dest* with the wheel *whl* installed alone, its dependencies seen from this environment's
+    site-packages (a ``.pth`` file: no download, and no editable install of this tree is seen); its python."""
+    from pathlib import Path
+    import site
+    import subprocess
+
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(dest)], check=True)
+    py = Path(dest) / "bin" / "python"
+    purelib = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    Path(purelib, "_deps.pth").write_text("\n".join(site.getsitepackages()) + "\n")
+    pip = [
+        sys.executable,
+        "-m",
+        "pip",
+        "--python",
+        str(py),
+        "install",
+        "-q",
+        "--no-deps",
+        "--no-index",
+    ]
+    subprocess.run([*pip, str(whl)], check=True, capture_output=True)
+    return py
+
+
 def _copy_tree(root, dest) -> None:
     """*root*'s files as a clean clone has them, with the new files not ignored (git), else all but caches."""
     import shutil
@@ -541,33 +572,27 @@ def main(argv=None) -> int:
         loaded, compiled = compile_entries(_entries(set(argv[1:]) or None))
         print(f"{compiled} compiled, {loaded} loaded", file=sys.stderr)
         return 0
-    if argv[:1] == ["build"]:
+    if argv[:1] in (["build"], ["wheel"]):
         import argparse
 
-        ap = argparse.ArgumentParser(prog="python -m boresight._kernel_cache build")
+        ap = argparse.ArgumentParser(prog=f"python -m boresight._kernel_cache {argv[0]}")
         ap.add_argument("--target", action="append", choices=[t for t, _ in TARGETS])
         ap.add_argument(
             "--command", action="append", help="a recorded command's key (default: all)"
         )
-        ap.add_argument("--out", default=SHIPPED)
+        if argv[0] == "build":
+            ap.add_argument("--out", default=SHIPPED)
+        else:
+            ap.add_argument("-w", "--wheel-dir", default="dist")
         a = ap.parse_args(argv[1:])
+        if argv[0] == "wheel":
+            print(wheel(a.wheel_dir, a.target, a.command))
+            return 0
         info = build(a.out, a.target, a.command)
         print(
             f"{info['kernels']} kernels for {', '.join(info['targets'])} in {a.out}",
             file=sys.stderr,
         )
-        return 0
-    if argv[:1] == ["wheel"]:
-        import argparse
-
-        ap = argparse.ArgumentParser(prog="python -m boresight._kernel_cache wheel")
-        ap.add_argument("--target", action="append", choices=[t for t, _ in TARGETS])
-        ap.add_argument(
-            "--command", action="append", help="a recorded command's key (default: all)"
-        )
-        ap.add_argument("-w", "--wheel-dir", default="dist")
-        a = ap.parse_args(argv[1:])
-        print(wheel(a.wheel_dir, a.target, a.command))
         return 0
     if argv[:1] == ["status"]:
         import json
