@@ -436,19 +436,23 @@ _CHECK_X = np.array([-0.97, -0.55, 0.05, 0.62, 0.985])
 @parallel_kernel(rows="nadir")
 def _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, profile, layers, w_out, radius_out):
     """Each ray's w (NaN: it turns back above h_t; −1: it is not refracted — up, or from below h_t) and its
-    osculating radius raised to mean sea level."""
+    osculating radius raised to mean sea level, for a run of one camera (*lat*, *h0*, *n_geoid*: its values,
+    scalars; its refractivity taken once)."""
+    h0m = h0 - n_geoid
+    n0 = 1.0 + _n_of(h0m, _layer_of(h0m, layers), profile)
+    sl2 = math.sin(lat) ** 2
     for i in nb.prange(nadir.shape[0]):
-        radius = _radius_msl(lat[i], azimuth[i], n_geoid[i])
+        wr = math.sqrt(1.0 - E2 * sl2)
+        m_r = A * (1.0 - E2) / wr**3
+        n_r = A / wr
+        ca, sa = math.cos(azimuth[i]), math.sin(azimuth[i])
+        radius = 1.0 / (ca * ca / m_r + sa * sa / n_r) + n_geoid
         radius_out[i] = radius
         w_out[i] = -1.0
-        if nadir[i] < 0.5 * math.pi and h0[i] > h_t[i]:
-            h0m, htm = h0[i] - n_geoid[i], h_t[i] - n_geoid[i]
-            c = (
-                (1.0 + _n_dn(h0m, _layer_of(h0m, layers), profile)[0])
-                * (radius + h0m)
-                * math.sin(nadir[i])
-            )
-            ut = (1.0 + _n_dn(htm, _layer_of(htm, layers), profile)[0]) * (radius + htm)
+        if nadir[i] < 0.5 * math.pi and h0 > h_t[i]:
+            htm = h_t[i] - n_geoid
+            c = n0 * (radius + h0m) * math.sin(nadir[i])
+            ut = (1.0 + _n_of(htm, _layer_of(htm, layers), profile)) * (radius + htm)
             w_out[i] = math.asin(c / ut) if c < ut else math.nan
 
 
@@ -634,7 +638,9 @@ def _apparent_run(atm, lat, h0, nadir, azimuth, perp, n_geoid, chord, h_t, out):
     n = nadir.shape[0]
     w, radius = np.empty(n), np.empty(n)
     prof, lay = atm.profile, atm.layers
-    _incidence_kernel(lat, azimuth, nadir, h0, n_geoid, h_t, prof, lay, w, radius)
+    _incidence_kernel(
+        float(lat[0]), azimuth, nadir, float(h0[0]), float(n_geoid[0]), h_t, prof, lay, w, radius
+    )
     good = w >= 0.0
     if not good.any():
         return np.ones(n, dtype=bool)
@@ -996,6 +1002,8 @@ def _per_camera(centre, fn):
     starts = np.flatnonzero(change)
     if starts.size > centre.shape[0] // 4:
         return fn(centre)
+    if starts.size == 1:  # one camera: its values repeated, no gather
+        return tuple(np.repeat(v, centre.shape[0], axis=0) for v in fn(centre[:1]))
     run = np.cumsum(change) - 1
     return tuple(v[run] for v in fn(centre[starts]))
 
@@ -1081,7 +1089,7 @@ def refract_los(
         for a, b in runs:  # a frame's pixels (to one height, or to a DEM's): its own table
             cut = slice(a, b)
             w, radius = np.empty(b - a), np.empty(b - a)
-            _incidence_kernel(lat[cut], azimuth[cut], nadir[cut], h0[cut], n_geoid[cut], h_t[cut],
+            _incidence_kernel(float(lat[a]), azimuth[cut], nadir[cut], float(h0[a]), float(n_geoid[a]), h_t[cut],
                               atm.profile, atm.layers, w, radius)  # fmt: skip
             if not np.any(w >= 0.0):
                 continue
