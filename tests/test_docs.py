@@ -51,6 +51,7 @@ def test_readme_figures_are_the_key_figures():
         "ortho_4096_s": rf"4096² ortho in {value('ortho_4096_s')} s",
         "demo_first_s": rf"the demo {value('demo_first_s')} s the first time",
         "multilook_mean_m": rf"fixed to {value('multilook_mean_m')} m mean",
+        "project_refracted": rf"refraction on at {value('project_refracted')} its straight-ray speed",
         "wheel_demo_first_s": rf"the demo's first run is {value('wheel_demo_first_s')} s",
         "wheel_locate_first_s": rf"\s+`locate`'s {value('wheel_locate_first_s')} s",
     }

@@ -119,14 +119,15 @@ def test_a_wheel_with_its_kernels_runs_its_first_locate_without_compiling(tmp_pa
     frames = tmp_path / "one.csv"
     frames.write_text(ROW)
     args = ["locate", "--sensor", str(SENSOR), "--frames", str(frames), "--height", "1500"]
-    reference = _run([sys.executable, "-m", "boresight", *args], dict(os.environ), tmp_path)
+    # this CPU's target on both sides (a NUMBA_CPU_NAME of the caller's would make the reference another's)
+    host = {
+        k: v for k, v in os.environ.items() if k not in ("NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES")
+    }
+    host["NUMBA_CACHE_DIR"] = str(tmp_path / "reference_cache")
+    reference = _run([sys.executable, "-m", "boresight", *args], host, tmp_path)
     assert reference.returncode == 0, reference.stderr
     cache = tmp_path / "cache"
-    fresh = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("PYTHONPATH", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES")
-    }
+    fresh = {k: v for k, v in host.items() if k != "PYTHONPATH"}
     fresh["NUMBA_CACHE_DIR"] = str(cache)
     where = _run([str(py), "-c", "import boresight; print(boresight.__file__)"], fresh, tmp_path)
     assert where.stdout.strip().startswith(str(venv)), where.stdout + where.stderr
