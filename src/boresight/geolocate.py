@@ -248,16 +248,15 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     for a in (out.lat, out.lon, out.h, out.t):
         a[:] = 0.0
     out.status[:] = status
-    # the first chords go to the lowest post's height: a path reaches a higher height nearer the camera, having
-    # bent less, so every later pass's chord is raised above the one before — and a chord raised about the
-    # camera in its vertical plane clears all the terrain the one below it cleared, so its march starts where
-    # the one below hit (a metre before), not at the camera
+    # the first chords go to the DEM's mean height.  A path reaches a higher height nearer the camera, having
+    # bent less, so a pass whose hit height rose has a chord raised above the last one's; a chord raised about
+    # the camera in its vertical plane clears all the terrain the one below it cleared, so its march starts a
+    # metre before the last hit, not at the camera (docs/model-notes.md, issue 45).  A lowered chord marches
+    # from the camera.
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
     up = centre / np.linalg.norm(centre, axis=-1, keepdims=True)
-    last_up = np.full(
-        status.shape, np.nan
-    )  # the last pass's chord · up (NaN: no hit to start from)
+    last_up = np.full(status.shape, np.nan)  # the last pass's chord · up (NaN: no hit to start from)
     for _ in range(6):
         idx = np.flatnonzero(todo)
         idx = slice(None) if idx.size == todo.size else idx  # every row: views, no gathering
