@@ -256,7 +256,9 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
     up = centre / np.linalg.norm(centre, axis=-1, keepdims=True)
-    last_up = np.full(status.shape, np.nan)  # the last pass's chord · up (NaN: no hit to start from)
+    last_up = np.full(
+        status.shape, np.nan
+    )  # the last pass's chord · up (NaN: no hit to start from)
     for _ in range(6):
         idx = np.flatnonzero(todo)
         idx = slice(None) if idx.size == todo.size else idx  # every row: views, no gathering
