@@ -11,6 +11,9 @@ import pytest
 # a first run's helper process (boresight._compile_ahead) is for the command line; the tests that exercise it
 # turn it on themselves
 os.environ.setdefault("BORESIGHT_COMPILE_AHEAD", "0")
+# every job runs the engine it is given, whatever ran before it in this process (a small job in a process without
+# numba yet runs numpy: boresight._numba.for_job); tests/test_numba_lazy.py runs the commands as a user's would
+os.environ.setdefault("BORESIGHT_SMALL_JOB_ROWS", "0")
 
 from boresight.camera import Camera
 from boresight.sensor import SensorModel

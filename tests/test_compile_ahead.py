@@ -79,14 +79,16 @@ def _run(args, env, cwd):
 
 
 def test_locate_first_run_compiles_each_kernel_once_on_two_processes_with_the_same_output(tmp_path):
-    """The one-row `locate --height` with an empty kernel cache: the command and its helper compile each of the
+    """`locate --height` with an empty kernel cache, its job taken as a large one (numba): the command and its helper compile each of the
     recorded kernels once between them (never the same one twice), the helper at least one, and the output is
     the warm run's to the byte; the next run compiles nothing and starts no helper.  The recorded list is the
     one a cold run compiles now (in order)."""
     frames = tmp_path / "one.csv"
     frames.write_text(ROW)
     args = ["locate", "--sensor", str(SENSOR), "--frames", str(frames), "--height", "1500"]
-    warm = _run(args, dict(os.environ, BORESIGHT_COMPILE_AHEAD="0"), tmp_path).stdout
+    # a job large enough for numba (a one-row job runs numpy and compiles nothing: tests/test_numba_lazy.py)
+    big = {ca.SMALL_JOB_ENV: "0"}
+    warm = _run(args, dict(os.environ, BORESIGHT_COMPILE_AHEAD="0", **big), tmp_path).stdout
     cache = tmp_path / "cache"
     log = tmp_path / "log.txt"
     record = tmp_path / "record.jsonl"
@@ -95,6 +97,7 @@ def test_locate_first_run_compiles_each_kernel_once_on_two_processes_with_the_sa
         NUMBA_CACHE_DIR=str(cache),
         BORESIGHT_COMPILE_AHEAD="1",
         BORESIGHT_COMPILE_AHEAD_LOG=str(log),
+        **big,
     )
     if (os.cpu_count() or 1) < 2:
         pytest.skip("one core: no helper is started")
@@ -120,6 +123,7 @@ def test_locate_first_run_compiles_each_kernel_once_on_two_processes_with_the_sa
             NUMBA_CACHE_DIR=str(cold),
             BORESIGHT_COMPILE_AHEAD="0",
             BORESIGHT_COMPILE_AHEAD_RECORD=str(record),
+            **big,
         ),
         tmp_path,
     )

@@ -124,6 +124,8 @@ def test_a_wheel_with_its_kernels_runs_its_first_locate_without_compiling(tmp_pa
         k: v for k, v in os.environ.items() if k not in ("NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES")
     }
     host["NUMBA_CACHE_DIR"] = str(tmp_path / "reference_cache")
+    # the job taken as a large one, which runs the kernels (a one-row job runs numpy: tests/test_numba_lazy.py)
+    host["BORESIGHT_SMALL_JOB_ROWS"] = "0"
     reference = _run([sys.executable, "-m", "boresight", *args], host, tmp_path)
     assert reference.returncode == 0, reference.stderr
     cache = tmp_path / "cache"

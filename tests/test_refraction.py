@@ -289,9 +289,10 @@ def test_compiled_refraction_equals_numpy():
     a, reach_a = refract_los(STANDARD, c, d, h_t, engine="numpy")
     b, reach_b = refract_los(STANDARD, c, d, h_t)
     assert np.array_equal(reach_a, reach_b) and 190_000 < reach_a.sum() < n
-    # measured: 5.6e-13 rad at most (grazing rays: 0.3 µm at 500 km), 99.9 % within 1e-14 rad
+    # the numpy path integral throughout (its central angle too, since session 25) against the compiled table:
+    # measured 7.3e-13 rad at most (grazing rays: 0.4 µm at 500 km), 99.9 % within 2.6e-13 rad
     gap = np.linalg.norm(a - b, axis=1)
-    assert gap.max() < 1e-12 and np.quantile(gap, 0.999) < 1e-14
+    assert gap.max() < 1e-12 and np.quantile(gap, 0.999) < 3e-13
 
 
 def _gap_m(a, b):
@@ -398,9 +399,9 @@ def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelo
     rows = {"integral": 0, "all": 0, "fell": 0}
     integral = refraction._apparent_integral
 
-    def counted(atm, chord, *frame):
+    def counted(atm, chord, *frame, **kw):
         rows["integral"] += len(chord)
-        return integral(atm, chord, *frame)
+        return integral(atm, chord, *frame, **kw)
 
     monkeypatch.setattr(refraction, "_apparent_integral", counted)
     worst_px, worst_m, frames_seen = 0.0, 0.0, 0

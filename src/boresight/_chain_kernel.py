@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
-
 from boresight import status as st
 from boresight._formulas_nb import (
     SINCOS_MAX,
@@ -22,7 +20,7 @@ from boresight._formulas_nb import (
     sincos,
     ypr_entries,
 )
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import inline, nb, parallel_kernel
 
 __all__ = ["chain_kernel", "rows_first_to_stacks", "pose_status_kernel"]
 

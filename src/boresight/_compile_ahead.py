@@ -29,11 +29,16 @@ import contextlib
 import os
 import sys
 
-__all__ = ["start", "watch", "key_of", "MANIFEST"]
+__all__ = ["start", "numba_loaded", "watch", "key_of", "MANIFEST"]
 
 #: the recorded lists: {"numba": version, "python": "3.11", "commands": {key: [entry, ...]}} (a path: this
 #: module is imported by every command, so it imports nothing heavier than os until a helper is wanted)
 MANIFEST = os.path.join(os.path.dirname(__file__), "data", "first_run_kernels.json")
+#: the sample's frames and points are small jobs, which run numpy (boresight._numba.for_job): the scenarios of the
+#: commands whose job is the user's rows (_SIZED) are recorded with this set to 0, as a large job runs (the kernels
+#: the helper compiles and the wheel ships); the other commands' jobs are their own, recorded as they run
+SMALL_JOB_ENV = "BORESIGHT_SMALL_JOB_ROWS"
+_SIZED = ("locate", "project")
 #: the options that change which kernels a command compiles (the rest only change data)
 KEY_FLAGS = ("--dem", "--uncertainty", "--trajectory")
 #: the commands recorded, on the data ``boresight sample`` writes into {sample} (a directory of its own)
@@ -145,7 +150,7 @@ _RECORD_ENV = "BORESIGHT_COMPILE_AHEAD_RECORD"
 
 #: this process: the helper it started (a Popen, None when none), whether it is a helper itself, and the lock
 #: files' directory (set once the command's compiles are taken under the locks)
-_state: dict = {"helper": None, "in_helper": False, "lock_dir": None}
+_state: dict = {"helper": None, "in_helper": False, "lock_dir": None, "command": None}
 #: every dispatcher boresight made, with (module, name, build) — for :func:`_wrap_all`
 _dispatchers: list = []
 
@@ -218,11 +223,23 @@ def _lock_dir():
 
 
 def start(command: str, args) -> None:
-    """Start the helper for this command line if its kernels may not be compiled yet (the command line's
-    entry point calls it before the command runs; cheap when there is nothing to do).  Never raises: without a
-    helper the command compiles what it needs itself, as it always did."""
+    """Remember this command line, so that the helper starts if its kernels may not be compiled yet — when the
+    command loads numba (:func:`boresight._numba.load`), or at once if it has (the command line's entry point
+    calls it before the command runs; cheap when there is nothing to do).  A command that never loads numba (a
+    small job runs numpy: :func:`boresight._numba.for_job`) starts none.  Never raises: without a helper the
+    command compiles what it needs itself, as it always did."""
+    _state["command"] = (command, list(args))
+    if "boresight._numba" in sys.modules and sys.modules["boresight._numba"].loaded():
+        numba_loaded()
+
+
+def numba_loaded() -> None:
+    """Called by :func:`boresight._numba.load` once its dispatchers are made: the remembered command's helper."""
+    pending, _state["command"] = _state["command"], None
+    if pending is None:
+        return
     try:
-        _start(command, args)
+        _start(*pending)
     except Exception:  # noqa: BLE001 - a helper is an optimisation, never a reason for a command to fail
         return
 
@@ -413,6 +430,8 @@ def record(out=MANIFEST) -> dict:
         def run(scenario, record_to=None):
             args = [a.format(tmp=tmp, sample=sample) for a in scenario]
             env = dict(os.environ, **{_ENV: "0", "NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=tmp)})
+            if args[0] in _SIZED:  # what they compile when a user's job is large enough for numba
+                env[SMALL_JOB_ENV] = "0"
             if record_to:
                 env[_RECORD_ENV] = str(record_to)
             subprocess.run(
@@ -462,7 +481,10 @@ def _resolve(function: str, build: str | None):
 
     module, name = function.rsplit(".", 1)
     obj = getattr(importlib.import_module(module), name)
-    return getattr(obj, build) if build else obj
+    obj = getattr(obj, build) if build else obj
+    return getattr(
+        obj, "boresight_dispatcher", obj
+    )  # a kernel made before numba was loaded: its dispatcher
 
 
 def _save_whole() -> None:

@@ -7,11 +7,9 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
-
 from boresight import status as st
 from boresight._formulas_nb import atan2
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import inline, nb, parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
 from boresight.refraction import frame_theta
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _intersect_one, _scaled_root

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
 from boresight._chain_kernel import (
@@ -35,7 +34,7 @@ from boresight._formulas_nb import (
     ecef_xyz,
     prime_vertical_radius,
 )
-from boresight._numba import kernel, parallel_kernel
+from boresight._numba import kernel, nb, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A
 
 __all__ = [

@@ -320,6 +320,9 @@ def compile_entries(entries) -> tuple[int, int]:
             module, name = e["function"].rsplit(".", 1)
             disp = getattr(importlib.import_module(module), name)
             disp = getattr(disp, e["build"]) if e["build"] else disp
+            disp = getattr(
+                disp, "boresight_dispatcher", disp
+            )  # made before numba was loaded: its dispatcher
             args = pickle.loads(base64.b64decode(e["args"]))
         except Exception:  # noqa: BLE001 - a renamed kernel: the list is stale; that kernel compiles on use
             continue

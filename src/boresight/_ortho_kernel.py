@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
 from boresight._formulas_nb import brown_conrady, ecef_xyz, prime_vertical_radius, quadratic_roots
-from boresight._numba import inline, kernel, parallel_kernel
+from boresight._numba import inline, kernel, nb, parallel_kernel
 from boresight.geodesy.ellipsoid import A, B
 
 #: status codes of the ortho status band (docs/ortho.md)

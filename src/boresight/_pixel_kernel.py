@@ -7,12 +7,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
-
 from boresight import status as st
 from boresight._formulas import UNDISTORT_MAX_ITER, UNDISTORT_TOL_PX
 from boresight._formulas_nb import brown_conrady, brown_conrady_jacobian
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import inline, nb, parallel_kernel
 
 _OK = st.OK
 _NOT_CONVERGED = st.NOT_CONVERGED

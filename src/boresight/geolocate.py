@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boresight import status as st
-from boresight._numba import read_only, select
+from boresight._numba import for_job, read_only
 from boresight.chain import (
     det2pixel,
     ecef_from_det,
@@ -338,7 +338,7 @@ def locate(
     (34.0, 5000.0)
     """
     refraction = atmosphere(refraction)
-    select(engine)  # checks the name
+    engine = for_job(engine, len(frames))  # numpy for a small job in a process without numba yet
     if (height is None) == (dem is None):
         raise InputError(
             "locate: give `height` (the surface of constant ellipsoidal height) or `dem`"
@@ -369,7 +369,7 @@ def _locate_general(sensor, frames, h_t, method, engine, refraction) -> Located:
         # the apparent line of sight → the chord to where the refracted path reaches the height
         from boresight.refraction import refract_los
 
-        los, reaches = refract_los(refraction, centre, los, h_safe)
+        los, reaches = refract_los(refraction, centre, los, h_safe, engine=engine)
         status = np.where((status == st.OK) & ~reaches, st.NO_INTERSECTION, status)
     hit = intersect_height(centre, los, h_safe, method=method, engine=engine)
     status = np.where(status == st.OK, hit.status, status).astype(np.int8)
@@ -635,6 +635,7 @@ def project(
     lon = np.atleast_1d(np.asarray(lon, dtype=float))
     h = np.atleast_1d(np.asarray(h, dtype=float))
     n = max(len(frames), lat.size, lon.size, h.size)
+    engine = for_job("numba", n)  # numpy for a small job in a process without numba yet
     lat, lon, h = (np.broadcast_to(a, (n,)) for a in (lat, lon, h))
     status = np.broadcast_to(row_status(frames), (n,)).copy()
     with np.errstate(invalid="ignore"):
@@ -650,14 +651,14 @@ def project(
 
         ok_rows = status == st.OK
         if ok_rows.all():  # no row to leave out: no copies
-            rel = apparent_los(refraction, centre, rel, h) * np.linalg.norm(
+            rel = apparent_los(refraction, centre, rel, h, engine) * np.linalg.norm(
                 rel, axis=-1, keepdims=True
             )
         elif np.any(ok_rows):
             rng_ = np.linalg.norm(rel[ok_rows], axis=-1, keepdims=True)
             rel = rel.copy()
             rel[ok_rows] = (
-                apparent_los(refraction, centre[ok_rows], rel[ok_rows], h[ok_rows]) * rng_
+                apparent_los(refraction, centre[ok_rows], rel[ok_rows], h[ok_rows], engine) * rng_
             )
     r = ecef_from_det(sensor, frames)
     d_det = np.swapaxes(r, -1, -2) @ rel[..., None]

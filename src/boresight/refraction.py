@@ -36,10 +36,9 @@ from dataclasses import dataclass
 from functools import cached_property
 import math
 
-import numba as nb
 import numpy as np
 
-from boresight._numba import inline, kernel, parallel_kernel, select
+from boresight._numba import inline, kernel, nb, parallel_kernel, select
 from boresight.errors import InputError
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -940,8 +939,9 @@ def _true_nadir(radius, h0, h_t, theta):
     return np.arctan2(rt * np.sin(theta), r0 - rt * np.cos(theta))
 
 
-def apparent_to_true(atm: Atmosphere, radius, h0, nadir_app, h_t):
-    """True (chord) nadir angle to where the apparent LOS reaches height h_t, and the chord length.
+def apparent_to_true(atm: Atmosphere, radius, h0, nadir_app, h_t, engine: str = "numba"):
+    """True (chord) nadir angle to where the apparent LOS reaches height h_t, and the chord length (*engine*: of
+    :func:`path_central_angle`).
 
     Returns
     -------
@@ -951,16 +951,18 @@ def apparent_to_true(atm: Atmosphere, radius, h0, nadir_app, h_t):
     radius = np.asarray(radius, dtype=float)
     h0 = np.asarray(h0, dtype=float)
     h_t = np.asarray(h_t, dtype=float)
-    theta = path_central_angle(atm, radius, h0, nadir_app, h_t)
+    theta = path_central_angle(atm, radius, h0, nadir_app, h_t, engine=engine)
     r0, rt = radius + h0, radius + h_t
     chord = np.sqrt(r0 * r0 + rt * rt - 2 * r0 * rt * np.cos(theta))
     return _true_nadir(radius, h0, h_t, theta), chord
 
 
-def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: int = 6):
+def true_to_apparent(
+    atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: int = 6, engine: str = "numba"
+):
     """Inverse of :func:`apparent_to_true`: the apparent nadir angle whose refracted path meets the point at
     height h_t seen along the chord of nadir angle *nadir_true*.  Secant iteration to < 1e-14 rad, each ray
-    only until it has converged (most need three evaluations)."""
+    only until it has converged (most need three evaluations); *engine*: of :func:`path_central_angle`."""
     arrays = np.broadcast_arrays(
         np.asarray(radius, float),
         np.asarray(h0, float),
@@ -970,12 +972,12 @@ def true_to_apparent(atm: Atmosphere, radius, h0, nadir_true, h_t, iterations: i
     shape = arrays[0].shape
     radius, h0, h_t, nadir_true = (a.ravel() for a in arrays)
     x0 = nadir_true.copy()
-    f0 = apparent_to_true(atm, radius, h0, x0, h_t)[0] - nadir_true
+    f0 = apparent_to_true(atm, radius, h0, x0, h_t, engine)[0] - nadir_true
     x1 = nadir_true - f0  # the deviation is nearly constant near the solution
     active = np.arange(x1.size)
     for _ in range(iterations):
         f1 = (
-            apparent_to_true(atm, radius[active], h0[active], x1[active], h_t[active])[0]
+            apparent_to_true(atm, radius[active], h0[active], x1[active], h_t[active], engine)[0]
             - nadir_true[active]
         )
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -1068,8 +1070,8 @@ def refract_los(
     Rays that point up, or start below h_target, are returned unchanged (refraction of upward rays is
     not modelled).  *frame*: :func:`vertical_frame` of the rays, if already computed.  Returns (chord
     directions (N, 3), reaches (N,) bool: False where the refracted path turns back up before reaching
-    h_target).  *engine*: one compiled pass per ray (default) or the numpy reference (chords equal to
-    ≤ 4e-16 rad, tests/test_refraction.py::test_compiled_refraction_equals_numpy).
+    h_target).  *engine*: one compiled pass per ray (default) or the numpy reference (chords within 1e-12 rad,
+    99.9 % within 3e-13: tests/test_refraction.py::test_compiled_refraction_equals_numpy).
     """
     centre = np.asarray(centre_ecef, dtype=float)
     los = np.asarray(los_ecef, dtype=float)
@@ -1115,7 +1117,7 @@ def refract_los(
     down = (nadir < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_true, _ = apparent_to_true(
-        atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0)
+        atm, radius, h0, np.where(down, nadir, 0.1), np.where(down, h_t, 0.0), engine
     )
     reaches = ~down | np.isfinite(nadir_true)
     dev = np.where(down & reaches, nadir - np.nan_to_num(nadir_true), 0.0)
@@ -1131,7 +1133,7 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target, engine: str
     centre = np.asarray(centre_ecef, dtype=float)
     chord = np.asarray(chord_ecef, dtype=float)
     chord = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
-    frame = vertical_frame(centre, chord)
+    frame = vertical_frame(centre, chord, engine=engine)
     lat, h0, nadir_true, azimuth, perp, n_geoid = frame
     h_t = np.broadcast_to(np.asarray(h_target, dtype=float), nadir_true.shape)
     if select(engine) == "numba" and nadir_true.ndim == 1:
@@ -1154,15 +1156,17 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target, engine: str
                 idx = np.flatnonzero(rest)
                 out[idx] = _apparent_integral(atm, chord[idx], *(f[idx] for f in frame), h_t[idx])
             return out
-    return _apparent_integral(atm, chord, *frame, h_t)
+    return _apparent_integral(atm, chord, *frame, h_t, engine=engine)
 
 
-def _apparent_integral(atm, chord, lat, h0, nadir_true, azimuth, perp, n_geoid, h_t):
+def _apparent_integral(
+    atm, chord, lat, h0, nadir_true, azimuth, perp, n_geoid, h_t, engine="numba"
+):
     """:func:`apparent_los` by secant on the integral, on the rays' :func:`vertical_frame`."""
     down = (nadir_true < np.pi / 2) & (h0 > h_t)
     radius, h0, h_t = msl_sphere(lat, azimuth, h0, h_t, n_geoid)
     nadir_app = true_to_apparent(
-        atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0)
+        atm, radius, h0, np.where(down, nadir_true, 0.1), np.where(down, h_t, 0.0), engine=engine
     )
     dev = np.where(down & np.isfinite(nadir_app), np.nan_to_num(nadir_app) - nadir_true, 0.0)
     return _rotate_towards_nadir(chord, perp, -dev)

@@ -12,11 +12,10 @@ Angles are radians; every function broadcasts and returns ``(..., 3, 3)``.
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
 from boresight._formulas import ypr_entries
-from boresight._numba import MATMUL_MIN_ROWS, parallel_kernel, select
+from boresight._numba import MATMUL_MIN_ROWS, nb, parallel_kernel, select
 
 __all__ = ["rx", "ry", "rz", "ypr", "ypr_from_matrix", "skew", "mount_matrix", "compose"]
 

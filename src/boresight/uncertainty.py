@@ -24,6 +24,7 @@ import functools
 
 import numpy as np
 
+from boresight._numba import for_job
 from boresight.geodesy import ecef_from_enu
 from boresight.jacobian import projection_jacobian
 from boresight.sensor import Frames, SensorModel
@@ -353,21 +354,22 @@ def predict_uncertainty(
         [base + step * np.broadcast_to(e_enu[..., :, k], (n, 3)) for k in range(3)]
     )
     la, lo, hh = ecef2geodetic(moved)
+    engine = for_job("numba", n)  # numpy for a small job in a process without numba yet
     if n <= _ONE_CALL_ROWS:
         # the points and their moves in one call: each row's numbers are those of a call of its own (the moves'
         # derivatives are computed and not read; a small job saves a call's overhead, a large one their memory)
         four = frames.take(np.tile(np.arange(n), 4)) if len(frames) > 1 else frames
         points = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (lat, lon, h))
         lat4, lon4, h4 = (np.concatenate([x, m]) for x, m in zip(points, (la, lo, hh)))
-        both = projection_jacobian(sensor, four, lat4, lon4, h4, free, engine="numba")
+        both = projection_jacobian(sensor, four, lat4, lon4, h4, free, engine=engine)
         jac = replace(
             both, **{k: getattr(both, k)[:n] for k in ("u", "v", "d_params", "d_meas", "depth")}
         )
         pu, pv = both.u[n:].reshape(3, n), both.v[n:].reshape(3, n)
     else:
-        jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine="numba")
+        jac = projection_jacobian(sensor, frames, lat, lon, h, free, engine=engine)
         thrice = frames.take(np.tile(np.arange(n), 3)) if len(frames) > 1 else frames
-        pj = projection_jacobian(sensor, thrice, la, lo, hh, [], measurements=False, engine="numba")
+        pj = projection_jacobian(sensor, thrice, la, lo, hh, [], measurements=False, engine=engine)
         pu, pv = pj.u.reshape(3, n), pj.v.reshape(3, n)
     j_e, j_n, j_u = (
         np.stack([(pu[k] - jac.u) / step, (pv[k] - jac.v) / step], axis=1) for k in range(3)

@@ -344,6 +344,9 @@ def warm_up(locator: PacketLocator) -> int:
 
     located = 0
     try:
+        from boresight._numba import load
+
+        load()  # the kernels, not numpy: a packet's few rows would otherwise be a small job (boresight._numba.for_job)
         dem = locator.surface.dem
         lat, lon, ground = 0.0, 0.0, 0.0
         if dem is not None:

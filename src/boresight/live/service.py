@@ -217,8 +217,11 @@ class LiveService:
         # thread, and with the reader and the senders (or another process) on the other core that wait was
         # milliseconds a kernel — a packet took 64 ms instead of 11 (measured beside a busy process; the same
         # numbers: rays are independent).  Thread-local, restored at the end.
-        import numba
+        from boresight._numba import load
 
+        numba = (
+            load()
+        )  # the kernels for every packet, however few its rows (boresight._numba.for_job)
         threads = numba.get_num_threads()
         numba.set_num_threads(1)
         frozen = not self.freeze_gc

@@ -214,9 +214,12 @@ def _locate_child(conn) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    import numba
+    from boresight._numba import load
 
-    # a few dozen rows a call: the serial builds, one thread (as the service's own thread runs them)
+    # the kernels, whatever a packet's size (a small job in a process without them runs numpy:
+    # boresight._numba.for_job); a few dozen rows a call: the serial builds, one thread (as the service's own
+    # thread runs them)
+    numba = load()
     numba.set_num_threads(1)
     import boresight.uncertainty
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
 from boresight import status as st
-from boresight._numba import inline, kernel, parallel_kernel
+from boresight._numba import inline, kernel, nb, parallel_kernel
 from boresight.terrain._edge import EDGE_CELLS
 
 _OK = st.OK

@@ -34,11 +34,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
 from boresight import status as st
-from boresight._numba import inline, kernel, parallel_kernel
+from boresight._numba import inline, kernel, nb, parallel_kernel
 from boresight.geodesy.ellipsoid import E2, A, B
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _scaled_root
 

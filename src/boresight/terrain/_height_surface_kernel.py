@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
-
 from boresight import status as st
 from boresight._formulas import HEIGHT_TOL_M
 from boresight._formulas_nb import atan2, bowring_step, geodetic_height, quadratic_roots
-from boresight._numba import inline, parallel_kernel
+from boresight._numba import inline, nb, parallel_kernel
 from boresight.geodesy.ellipsoid import A, B
 
 _OK = st.OK
