@@ -10,6 +10,10 @@ wheel``: the kernels compiled for x86-64-v3 and generic inside it), installed in
 dependencies, and its first runs each with an empty kernel cache — a one-row `locate` (goal ≤ 3 s), the demo (goal
 ≤ 10 s) — then, once the background compile for this CPU is done, the warm one-row `locate` (goal ≤ 0.6 s).
 
+A one-row job runs numpy and never loads numba (``boresight._numba.for_job``); each one-row `locate` is also timed
+as a large job (``BORESIGHT_SMALL_JOB_ROWS=0``), which runs the compiled kernels — the shipped ones on a first run
+from the wheel.
+
 Each figure is the median of --repeat fresh processes (`python -m boresight …`), wall clock.
 
 Run:  python benchmarks/bench_startup.py [--repeat 5] [--first [--no-helper]] [--wheel [WHEEL]]
@@ -79,8 +83,14 @@ def main() -> None:
         frames = Path(tmp) / "one.csv"
         frames.write_text(ROW)
         args = ["locate", "--sensor", str(SENSOR), "--frames", str(frames), "--height", "1500"]
-        timed(args, 1)  # compile/cache the kernels first: the figure is the warm one
+        big = dict(
+            os.environ, BORESIGHT_SMALL_JOB_ROWS="0"
+        )  # the job taken as a large one: the kernels
+        timed(args, 1, env=big)  # compile/cache the kernels first: the figure is the warm one
         rows.append(("boresight locate (1 row, warm)", timed(args, a.repeat)))
+        rows.append(
+            ("boresight locate (1 row as a large job, warm)", timed(args, a.repeat, env=big))
+        )
         if a.first:
             for label, cmd in (
                 ("boresight locate (1 row, first run)", args),
@@ -150,21 +160,25 @@ def from_wheel(whl: str, repeat: int) -> None:
             )
             return json.loads(out.stdout)
 
+        # a one-row job runs numpy and never loads numba (boresight._numba.for_job); taken as a large job
+        # (BORESIGHT_SMALL_JOB_ROWS=0) it runs the kernels: the shipped ones on a first run
+        big = {"BORESIGHT_SMALL_JOB_ROWS": "0"}
         rows = []
-        for label, args in (
-            ("locate, 1 row, first run (goal ≤ 3 s)", locate),
-            ("demo, first run (goal ≤ 10 s)", ["demo", "-o", f"{tmp}/demo"]),
+        for label, args, env in (
+            ("locate, 1 row, first run (goal ≤ 3 s)", locate, {}),
+            ("locate, 1 row as a large job (the kernels), first run", locate, big),
+            ("demo, first run (goal ≤ 10 s)", ["demo", "-o", f"{tmp}/demo"], {}),
         ):
             times = []
             for _ in range(repeat):
                 cache = tempfile.mkdtemp(dir=tmp)
                 times.append(
-                    run(args, cache, BORESIGHT_KERNELS="shipped")
+                    run(args, cache, BORESIGHT_KERNELS="shipped", **env)
                 )  # no background job beside the next
             rows.append((label, times))
         cache = tempfile.mkdtemp(dir=tmp)
         target = status(cache)["target"]
-        run(locate, cache)  # starts the background compile for this CPU
+        run(locate, cache, **big)  # loads numba: starts the background compile for this CPU
         t = time.perf_counter()
         while not status(cache)["host_kernels_compiled"]:
             time.sleep(1.0)
@@ -172,9 +186,12 @@ def from_wheel(whl: str, repeat: int) -> None:
             ("the background compile for this CPU, after the first run", [time.perf_counter() - t])
         )
         rows.append(
+            ("locate, 1 row, warm (goal ≤ 0.6 s)", [run(locate, cache) for _ in range(repeat)])
+        )
+        rows.append(
             (
-                "locate, 1 row, warm, this CPU's kernels (goal ≤ 0.6 s)",
-                [run(locate, cache) for _ in range(repeat)],
+                "locate, 1 row as a large job, warm, this CPU's kernels",
+                [run(locate, cache, **big) for _ in range(repeat)],
             )
         )
         width = max(len(r[0]) for r in rows)

@@ -38,7 +38,7 @@ MANIFEST = os.path.join(os.path.dirname(__file__), "data", "first_run_kernels.js
 #: commands whose job is the user's rows (_SIZED) are recorded with this set to 0, as a large job runs (the kernels
 #: the helper compiles and the wheel ships); the other commands' jobs are their own, recorded as they run
 SMALL_JOB_ENV = "BORESIGHT_SMALL_JOB_ROWS"
-_SIZED = ("locate", "project")
+_SIZED = ("locate", "project", "footprints")
 #: the options that change which kernels a command compiles (the rest only change data)
 KEY_FLAGS = ("--dem", "--uncertainty", "--trajectory")
 #: the commands recorded, on the data ``boresight sample`` writes into {sample} (a directory of its own)
