@@ -54,6 +54,7 @@ def test_readme_figures_are_the_key_figures():
         "project_refracted": rf"refraction on at {value('project_refracted')} its straight-ray speed",
         "wheel_demo_first_s": rf"the demo's first run is {value('wheel_demo_first_s')} s",
         "wheel_locate_first_s": rf"\s+`locate`'s {value('wheel_locate_first_s')} s",
+        "locate_warm_s": rf"a one-row `locate`\s+takes {value('locate_warm_s')} s warm or first",
     }
     assert set(expect) == set(k), "every key figure is checked"
     for key, pattern in expect.items():
