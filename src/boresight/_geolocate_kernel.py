@@ -281,3 +281,59 @@ def locate_refracted_first_pass(
         out_h[i] = dz if again else h
         out_t[i], out_status[i] = t, s
         redo[i] = 2 if fails else (1 if again else 0)
+
+
+# --- a pass of the refracted first hit on a DEM (boresight.geolocate._dem_rays), the bookkeeping in one loop each ---
+
+
+@parallel_kernel(rows="chord")
+def dem_pass_origin(chord, reaches, rows, todo, centre, up, out_t, last_up, restart, before_m, origin, start,
+                    rise, status):  # fmt: skip
+    """Before a pass's march, for each of its rays (*rows*: their rows of the whole job; those not *todo* are
+    given a status that is not ``ok``, so that the march passes them by): the chord's rise (· up), where its march
+    starts — *before_m* before the last hit where the chord is raised above the last pass's (and *restart*), else
+    at the camera — and its status (``ok`` where the path reaches its height)."""
+    for i in nb.prange(chord.shape[0]):
+        j = rows[i]
+        if not todo[j]:
+            status[i] = _INVALID_INPUT
+            start[i] = 0.0
+            rise[i] = math.nan
+            for k in range(3):
+                origin[i, k] = centre[j, k]
+            continue
+        r = chord[i, 0] * up[j, 0] + chord[i, 1] * up[j, 1] + chord[i, 2] * up[j, 2]
+        rise[i] = r
+        s = 0.0
+        if restart and r >= last_up[j]:  # False where NaN: no hit to start from
+            s = max(out_t[j] - before_m, 0.0)
+        start[i] = s
+        for k in range(3):
+            origin[i, k] = centre[j, k] + s * chord[i, k] if s != 0.0 else centre[j, k]
+        status[i] = _OK if reaches[i] else _NO_INTERSECTION
+
+
+@parallel_kernel(rows="sub_t")
+def dem_pass_update(sub_lat, sub_lon, sub_h, sub_t, sub_status, start, rise, rows, todo, moved_m, out_lat,
+                    out_lon, out_h, out_t, out_status, h_guess, last_up):  # fmt: skip
+    """After a pass's march: the hit of each of its rays that is *todo* written to its row of the job (*rows*), its
+    distance counted from the camera; the hit height becomes the next guess, and the row stays *todo* where it
+    moved more than *moved_m* from the guess."""
+    for i in nb.prange(sub_t.shape[0]):
+        j = rows[i]
+        if not todo[j]:
+            continue
+        s = sub_status[i]
+        hit = s == _OK
+        out_lat[j] = sub_lat[i]
+        out_lon[j] = sub_lon[i]
+        out_h[j] = sub_h[i]
+        out_t[j] = sub_t[i] + start[i] if hit else sub_t[i]
+        out_status[j] = s
+        moved = hit and abs(sub_h[i] - h_guess[j]) > moved_m
+        if hit:
+            h_guess[j] = sub_h[i]
+            last_up[j] = rise[i]
+        else:
+            last_up[j] = math.nan
+        todo[j] = moved

@@ -235,10 +235,13 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
 
 #: a raised chord's march starts this far before the hit of the chord below it (inf: at the camera)
 _RESTART_BEFORE_M = 1.0
+#: a pass with at least this share of the rows still to do runs on every row rather than gather them
+_WHOLE_PASS = 0.75
 
 
 def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out):
     """Rays (and their :func:`~boresight.refraction.vertical_frame` with refraction) → first hits in *out*."""
+    from boresight._geolocate_kernel import dem_pass_origin, dem_pass_update
     from boresight.refraction import refract_los
     from boresight.terrain import intersect_dem
 
@@ -259,28 +262,23 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     last_up = np.full(
         status.shape, np.nan
     )  # the last pass's chord · up (NaN: no hit to start from)
+    every = np.arange(status.shape[0])
     for _ in range(6):
-        idx = np.flatnonzero(todo)
-        idx = slice(None) if idx.size == todo.size else idx  # every row: views, no gathering
+        # most rows still to do: the pass on every row (views, no gathering), the others passed by
+        whole = np.count_nonzero(todo) >= _WHOLE_PASS * todo.size
+        rows = every if whole else np.flatnonzero(todo)
+        take = (lambda a: a) if whole else (lambda a: a[rows])  # noqa: E731
         chord, reaches = refract_los(
-            refraction, centre[idx], los[idx], h_guess[idx], frame=tuple(a[idx] for a in frame)
+            refraction, take(centre), take(los), take(h_guess), frame=tuple(take(a) for a in frame)
         )
-        sub_status = np.where(reaches, st.OK, st.NO_INTERSECTION).astype(np.int8)
-        rise = np.einsum("ij,ij->i", chord, up[idx])
-        # False where NaN (the march from the camera), and for "iterate", which starts at the camera by definition
-        raised = (rise >= last_up[idx]) & (method == "first-hit")
-        start = np.where(raised, np.maximum(out.t[idx] - _RESTART_BEFORE_M, 0.0), 0.0)
-        origin = centre[idx] + start[:, None] * chord if raised.any() else centre[idx]
+        m = chord.shape[0]
+        origin, start, rise = np.empty((m, 3)), np.empty(m), np.empty(m)
+        sub_status = np.empty(m, dtype=np.int8)
+        # "iterate" starts at the camera by definition; a raised chord a metre before the last hit (above)
+        dem_pass_origin(chord, reaches, rows, todo, centre, up, out.t, last_up, method == "first-hit",
+                        _RESTART_BEFORE_M, origin, start, rise, sub_status)  # fmt: skip
         sub = intersect_dem(origin, chord, dem, method=method, in_status=sub_status)
-        sub.t[:] = np.where(sub.status == st.OK, sub.t + start, sub.t)
-        for dst, src in zip(out, sub):
-            dst[idx] = src
-        hit = sub.status == st.OK
-        moved = hit & (np.abs(sub.h - h_guess[idx]) > 0.05)
-        h_guess[idx] = np.where(hit, sub.h, h_guess[idx])
-        last_up[idx] = np.where(hit, rise, np.nan)
-        todo = np.zeros_like(todo)
-        todo[np.flatnonzero(moved) if isinstance(idx, slice) else idx[moved]] = True
+        dem_pass_update(*sub, start, rise, rows, todo, 0.05, *out, h_guess, last_up)
         if not todo.any():
             break
 
