@@ -18,7 +18,7 @@ import pytest
 
 from boresight import status as st
 from boresight.cli import main
-from boresight.errors import BoresightError
+from boresight.errors import BoresightError, BoresightWarning, InputError
 
 DATA = Path(__file__).parent / "data"
 SENSOR = str(DATA / "sensor_rp.toml")
@@ -255,6 +255,29 @@ def geotiffs(draw):
     offset = draw(hs.sampled_from([None, 0.0, -100.0]))
     unit = draw(hs.sampled_from([None] * 6 + ["", "m", "metre", "ft", "US survey foot", "furlong"]))
     return crs, data.astype(dtype), nodata, scale, offset, unit
+
+
+def test_a_dem_whose_one_valid_post_reprojection_loses_is_refused(tmp_path):
+    """Found by test_fuzz_dem_reader (session 25): on the British grid, one valid post among voids and 1e30s —
+    bilinear resampling to WGS-84 left no valid post, and the DEM was read as all voids.  Now refused, saying
+    why."""
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from boresight.terrain import read_dem
+
+    x0, y0, d = ORIGINS["EPSG:27700"]
+    nan = np.nan
+    data = np.array([[nan, 1e30, nan], [1e30, 1e30, 1e2], [nan, nan, 1e30]], dtype=np.float32)
+    path = tmp_path / "d.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=3, height=3, count=1, dtype=data.dtype,
+                       crs="EPSG:27700", transform=from_origin(x0, y0, d, d)) as dst:  # fmt: skip
+        dst.write(data, 1)
+    with pytest.warns(BoresightWarning, match="4 posts outside"):
+        with pytest.raises(
+            InputError, match="no valid height left after reprojecting from EPSG:27700"
+        ):
+            read_dem(path, datum="ellipsoid")
 
 
 @pytest.mark.slow

@@ -1,7 +1,8 @@
 """The fused compiled kernel of :func:`boresight.geolocate.locate` on the ellipsoid: pixel → ray →
 constant-height point in one pass (docs/model.md §3, §5, §6.1), tested against the numpy path
 (tests/test_kernels.py).  Fused and trig-free, it avoids the numpy reference's ~40 passes over memory per
-ray (speed: docs/performance.md)."""
+ray (speed: docs/performance.md).  Also the bookkeeping of the refracted first hit's passes on a DEM
+(:func:`dem_pass_origin`, :func:`dem_pass_update`: one loop each instead of a dozen numpy passes)."""
 
 from __future__ import annotations
 

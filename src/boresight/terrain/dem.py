@@ -658,6 +658,11 @@ def read_dem(paths, datum: str | None = None, sigma_h: float | None = None) -> D
                 src_nodata=np.nan,
                 dst_nodata=np.nan,
             )
+            if not np.isfinite(out).any():  # bilinear resampling needs valid neighbours
+                raise InputError(
+                    f"{name}: no valid height left after reprojecting from {crs} to WGS-84: its "
+                    f"{int(np.isfinite(data).sum())} valid post(s) lie among voids"
+                )
             data, transform = out, dst_transform
         if sigma_h is None:
             sigma_h = 8.0 if first.driver in _FORMAT_DATUM else 0.0
