@@ -667,3 +667,26 @@ def test_a_raised_chords_march_from_the_hit_below_it_finds_the_march_from_the_ca
         axis=1,
     )
     assert gap.max() < 1e-4
+
+
+def test_a_pass_over_most_rows_on_every_row_finds_the_gathered_passes_hits(monkeypatch):
+    """A refracted DEM pass with at least 75 % of its rows still to do runs on every row, passing the done ones by,
+    rather than gathering the others (geolocate._WHOLE_PASS): its refraction table then spans every row's target
+    height, which moves the chords within the table's tolerance.  On 2 km of fractal relief, 75° off nadir from
+    10 km (128² rays, one table): the same statuses and hits ≤ 1 µm from those of gathering every pass (measured
+    0.16 µm here, 0.97 µm on the 1024² frame of benchmarks/bench_dem.py; docs/model-notes.md)."""
+    from _factories import oblique_over_relief
+    from boresight import geolocate
+
+    dem, sensor, frames = oblique_over_relief(128)
+    whole = geolocate.locate_dem(sensor, frames, dem)
+    monkeypatch.setattr(geolocate, "_WHOLE_PASS", np.inf)  # every pass gathers its rows
+    gathered = geolocate.locate_dem(sensor, frames, dem)
+    assert np.array_equal(whole.status, gathered.status) and whole.ok.mean() > 0.99
+    ok = whole.ok
+    gap = np.linalg.norm(
+        geodetic2ecef(whole.lat[ok], whole.lon[ok], whole.h[ok])
+        - geodetic2ecef(gathered.lat[ok], gathered.lon[ok], gathered.h[ok]),
+        axis=1,
+    )
+    assert gap.max() < 1e-6

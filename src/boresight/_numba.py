@@ -36,7 +36,6 @@ __all__ = [
     "for_job",
     "load",
     "loaded",
-    "dispatcher",
     "nb",
     "CHAIN_MIN_ROWS",
     "MATMUL_MIN_ROWS",
@@ -110,12 +109,6 @@ def load():
 
 def _ours(name: str, module) -> bool:
     return module is not None and (name == "boresight" or name.startswith("boresight."))
-
-
-def dispatcher(obj):
-    """The numba dispatcher behind *obj* (a kernel of this module, or a dispatcher already), numba loaded."""
-    load()
-    return getattr(obj, "boresight_dispatcher", obj)
 
 
 class _Lazy:
