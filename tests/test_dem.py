@@ -272,8 +272,8 @@ def test_dem_with_refraction_and_occlusion_in_project(rugged):
 
 def test_kernel_cubics_follow_the_exact_geodetic_coordinates(rugged):
     """The march's Hermite cubics of (row, column, height) along a ray, against numpy's converged geodetic
-    conversion: ≤ 1e-6 m in height and ≤ 3e-8 cells (1 µm; the kernel's one-update Bowring latitude is good
-    to 2 µm) over the 6 km segments, anywhere between the camera and the ground, 0–89° off nadir."""
+    conversion: ≤ 6e-6 m in height and ≤ 7e-7 cells (21 µm on these 30 m posts; measured 4.8e-6 m and 5.6e-7
+    cells) over the 20 km segments, anywhere between the camera and the ground, 0–89° off nadir."""
     from boresight.geodesy import ecef2geodetic
     from boresight.terrain import intersect_height
     from boresight.terrain._first_hit_kernel import _SEG_M, _ev, _fit, grid_constants
@@ -291,7 +291,47 @@ def test_kernel_cubics_follow_the_exact_geodetic_coordinates(rugged):
         exact = ((lat - rugged.lat0) / rugged.dlat, (lon - rugged.lon0) / rugged.dlon, h)
         for q, c in enumerate((ci, cj, ch)):
             worst[q] = max(worst[q], np.abs(np.array([_ev(c, xx) for xx in x]) - exact[q]).max())
-    assert worst[0] < 3e-8 and worst[1] < 3e-8 and worst[2] < 1e-6, worst
+    assert worst[0] < 7e-7 and worst[1] < 7e-7 and worst[2] < 6e-6, worst
+
+
+def test_block_steps_end_at_the_edge_on_the_cubic_itself(rugged):
+    """A block step's exit (:func:`_dim_step`) is solved on a coordinate's whole cubic, whose cubic term reaches
+    3.2e-3 cells over a 20 km segment of these 30 m posts (measured; ≤ 3.5e-3 asserted): over the step the
+    coordinate stays inside the block's edges to 3e-7 cells (measured 1.4e-7), and a step by the series ends on
+    the edge to 1e-6 cells (measured 7.0e-7: the series' next terms, 5e-9 of a 128-cell step), ≪ the 1e-4 cells
+    a step goes past an edge."""
+    from boresight.terrain._first_hit_kernel import _SEG_M, _dim_step, _ev, _fit, grid_constants
+
+    rng = np.random.default_rng(31)
+    o, d = rays_towards(rng, rugged, 150, tilt_deg=(0.0, 89.0))
+    geo = grid_constants(rugged)
+    s = np.linspace(0.0, 1.0, 2001)
+    worst_inside = worst_edge = c3_max = 0.0
+    series = 0
+    for k in range(o.shape[0]):
+        ci, cj, _ = _fit(*o[k], *d[k], rng.uniform(0.0, 20_000.0), _SEG_M, geo)
+        for c in (ci, cj):
+            c3_max = max(c3_max, abs(c[3]))
+            for blk in (8, 32, 128):
+                x = rng.uniform(0.0, 0.9)
+                f = _ev(c, x)
+                b = np.floor(f / blk)
+                lo, hi = b * blk - 1e-4, (b + 1) * blk + 1e-4
+                step = _dim_step(c, x, f, lo, hi)
+                assert step > 0.0
+                xs = x + min(step, 1.0 - x) * s
+                along = c[0] + xs * (c[1] + xs * (c[2] + xs * c[3]))
+                worst_inside = max(worst_inside, np.max(lo - along), np.max(along - hi))
+                rate = c[1] + 2 * c[2] * x + 3 * c[3] * x * x
+                k_curv = (c[2] + 3 * c[3] * x) * ((hi if rate > 0 else lo) - f) / rate**2
+                if abs(k_curv) < 1e-3 and x + step <= 1.0:  # the series: the step ends on the edge
+                    series += 1
+                    end = _ev(c, x + step)
+                    worst_edge = max(worst_edge, min(abs(end - lo), abs(end - hi)))
+    assert series > 500
+    assert c3_max < 3.5e-3, c3_max
+    assert worst_inside < 3e-7, worst_inside
+    assert worst_edge < 1e-6, worst_edge
 
 
 def test_kernel_arctangent_series():
@@ -530,6 +570,7 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
         _fit_from,
         _geodetic_sc,
         _node,
+        _node_at,
         _positions_batch,
         _scaled_root,
         _wrap_pi,
@@ -547,7 +588,7 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
     h_top = h_max + max(0.05, 2e-6 * abs(h_max))
     ia2, ib2 = 1.0 / (6378137.0 + h_top) ** 2, 1.0 / (6356752.314245179 + h_top) ** 2
     geo = grid_constants(rugged)
-    ray, ent = np.empty(6 * _BATCH), np.empty(14 * _BATCH)
+    ray, ent = np.empty(6 * _BATCH), np.empty(20 * _BATCH)
     paths = {"above": 0, "inside": 0, "march": 0}
     for r0 in range(0, o.shape[0], _BATCH):
         _enter_batch(o, d, r0, _BATCH, h_top, ia2, ib2, geo, ray, ent)
@@ -569,6 +610,9 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
             cubics = np.ravel(_fit_from(*o[r], *d[r], t_top, _SEG_M, geo, n0))
             assert ent[k] == t_top
             assert np.array_equal(ent[_BATCH + k : 13 * _BATCH : _BATCH], cubics)
+            # the node at the first segment's end, where the next segment starts
+            n1 = _node_at(*o[r], *d[r], t_top + _SEG_M, geo)
+            assert np.array_equal(ent[14 * _BATCH + k : 20 * _BATCH : _BATCH], n1)
     assert min(paths.values()) > 0.1 * o.shape[0], (
         paths
     )  # origins above and inside the envelope, no root
@@ -650,8 +694,9 @@ def test_a_raised_chords_march_from_the_hit_below_it_finds_the_march_from_the_ca
     """With refraction each pass after the first marches a chord raised above the last one (the path reaches a
     higher height nearer the camera) from a metre before the last hit, not from the camera: a raised chord clears
     what the one below it cleared.  On 2 km of fractal relief, 75° off nadir from 10 km (128² rays): the same
-    statuses, and hits ≤ 0.1 mm from those of marching every pass from the camera (measured 0.042 mm: a march
-    from elsewhere rounds otherwise, and a ray can then stop one pass sooner or later at the 5 cm test)."""
+    statuses, and hits ≤ 0.3 mm from those of marching every pass from the camera (measured 0.21 mm, median
+    1.1 µm: a march from elsewhere has other 20 km segments, whose cubics differ by µm, and a ray can then stop one
+    pass sooner or later at the 5 cm test; 0.042 mm with 6 km segments)."""
     from _factories import oblique_over_relief
     from boresight import geolocate
 
@@ -666,7 +711,7 @@ def test_a_raised_chords_march_from_the_hit_below_it_finds_the_march_from_the_ca
         - geodetic2ecef(from_camera.lat[ok], from_camera.lon[ok], from_camera.h[ok]),
         axis=1,
     )
-    assert gap.max() < 1e-4
+    assert gap.max() < 3e-4
 
 
 def test_a_pass_over_most_rows_on_every_row_finds_the_gathered_passes_hits(monkeypatch):

@@ -61,7 +61,9 @@ _MARGIN_M = (
     0.05  # block skip margin: ≫ the cubics' error, and the height change over a 1e-4-cell sliver
 )
 _CELL_MARGIN_M = 0.01  # cell skip margin: the chord of a ≤ 8-cell piece is within 1 mm of the ray
-_SEG_M = 6000.0  # cubic segment length
+_SEG_M = 20000.0  # cubic segment length
+_BACK_X = 1e-3  # a cell walk may start this far (in segments) before its segment, on the cubics extended
+_CUBIC_CELLS = 1e-6  # a step on the quadratic part of a coordinate's cubic leaves out at most this much
 _EPS_CELL = 1e-4  # a block step ends this far past the edge (cells), so that the next block is the one entered
 _T_MAX_M = 2.0e6  # give up this far past the envelope entry
 _MAX_STEPS = 1_000_000  # a safety net, never reached in practice: the ray is then not_converged
@@ -229,6 +231,21 @@ def _cubics(n0, n1, seg):
 
 
 @kernel
+def _node_at(ox, oy, oz, dx, dy, dz, t, geo):
+    """:func:`_node` of the ray point at distance *t*."""
+    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
+    return _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo)
+
+
+@kernel
+def _segment(n0, n1, seg):
+    """:func:`_cubics`, not inlined by numba (inlined into the parallel kernel, its tuples trip numba's array
+    analysis)."""
+    return _cubics(n0, n1, seg)
+
+
+@kernel
 def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
     """Cubics in x = (t − ta)/seg of (row, column, height) over [ta, ta + seg]; *n0*: the :func:`_node` at ta."""
     tb = ta + seg
@@ -279,7 +296,7 @@ def _edge_x(c0, c1, c2, x, edge):
 @kernel
 def _dim_exit(c, x, lo, hi):
     """Smallest x' > x where the coordinate c(x') leaves [lo, hi] (inf when it never does), on the quadratic
-    part of the cubic: the cubic term is < 1e-5 cells, ≪ the 1e-4 cells a step goes past an edge."""
+    part of the cubic (:func:`_turning_step` bounds the step by the cubic term)."""
     c0, c1, c2 = c[0], c[1], c[2]
     rate = c1 + 2.0 * c2 * x
     if rate > 0.0:
@@ -295,20 +312,35 @@ def _dim_exit(c, x, lo, hi):
     return xe
 
 
+@kernel
+def _turning_step(c, x, lo, hi):
+    """:func:`_dim_exit` − x, at most as far as the cubic term stays < 1e-6 cells (it is up to ≈ 3e-3 cells over
+    a segment: tests/test_dem.py): a shorter step is still a step inside the block."""
+    d = _dim_exit(c, x, lo, hi) - x
+    c3 = abs(c[3])
+    if c3 * d * d * d > _CUBIC_CELLS:
+        d = (_CUBIC_CELLS / c3) ** (1.0 / 3.0)
+    return d
+
+
 @inline
 def _dim_step(c, x, f, lo, hi):
-    """Distance in x from x (where the coordinate is f) to where it leaves [lo, hi]: a second-order series where
-    the coordinate's curvature over the step is small (relative error < 1e-8), else :func:`_dim_exit`."""
+    """Distance in x from x (where the coordinate is f) to where it leaves [lo, hi]: the series reversion of the
+    cubic to third order where the coordinate's curvature over the step is small (relative error < 1e-8), else
+    :func:`_turning_step`."""
     c2 = c[2] + 3.0 * c[3] * x
     r = _slope(c, x)
     if r == 0.0:
-        return _dim_exit(c, x, lo, hi) - x
+        return _turning_step(c, x, lo, hi)
     ir = 1.0 / r
-    d1 = ((hi if r > 0.0 else lo) - f) * ir
+    edge = hi if r > 0.0 else lo
+    d1 = (edge - f) * ir
     k = c2 * d1 * ir
     if abs(k) < 1e-3:
-        return d1 * (1.0 - k + 2.0 * k * k)
-    return _dim_exit(c, x, lo, hi) - x
+        # d + a·d² + b·d³ = d1 (a = c2/r, b = c3/r) reversed: d1·(1 − a·d1 + 2(a·d1)² − b·d1²); the next terms,
+        # 5(a·d1)³ and 5·a·b·d1³, are < 5e-9 of d1 (the cubic term, up to 3e-3 cells over a segment, is kept)
+        return d1 * (1.0 - k + 2.0 * k * k - c[3] * d1 * d1 * ir)
+    return _turning_step(c, x, lo, hi)
 
 
 @kernel
@@ -439,10 +471,10 @@ def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
     """Where rays r0 … r0 + nr − 1 (nr ≤ _BATCH) enter the envelope from above (or 0 for an origin inside it:
     an occlusion test's chord started near the terrain), and their first cubics: the operations of
     :func:`first_hit_kernel`'s own entry in the same order, without a branch, so that LLVM runs them four rays
-    to an AVX2 register.  ``ent`` (14·_BATCH) holds, row after row of _BATCH: t_top, the cubics of row, column
-    and height (4 coefficients each), and 1 where that entry takes this path (the origin inside the envelope or
-    a root ahead, both nodes' angles in the series' range), so that these are its bits; 0 elsewhere (the ray is
-    entered by the march itself).  ``ray`` (6·_BATCH): scratch.  Flat arrays with rows
+    to an AVX2 register.  ``ent`` (20·_BATCH) holds, row after row of _BATCH: t_top, the cubics of row, column
+    and height (4 coefficients each), 1 where that entry takes this path (the origin inside the envelope or
+    a root ahead, both nodes' angles in the series' range), so that these are its bits, 0 elsewhere (the ray is
+    entered by the march itself), and the :func:`_node` at the first segment's end (the next segment's start).  ``ray`` (6·_BATCH): scratch.  Flat arrays with rows
     a constant apart and a constant trip count: with a 2-D array, or results returned in nested tuples, LLVM
     does not vectorise the loop (it cannot rule out that the rows overlap)."""
     for k in range(_BATCH):
@@ -469,6 +501,8 @@ def _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent):
         ent[5 * _BATCH + k], ent[6 * _BATCH + k], ent[7 * _BATCH + k], ent[8 * _BATCH + k] = cj
         ent[9 * _BATCH + k], ent[10 * _BATCH + k], ent[11 * _BATCH + k], ent[12 * _BATCH + k] = ch
         ent[13 * _BATCH + k] = 1.0 if ok else 0.0
+        ent[14 * _BATCH + k], ent[15 * _BATCH + k], ent[16 * _BATCH + k] = r1_, c1_, h1_
+        ent[17 * _BATCH + k], ent[18 * _BATCH + k], ent[19 * _BATCH + k] = dr1, dc1, dh1
 
 
 @inline
@@ -569,7 +603,7 @@ def first_hit_kernel(
         # the entries and first cubics of a batch of rays, four to an AVX2 register (the loop has no branch the
         # compiler cannot turn into a select); a ray whose entry takes another path is entered below instead
         if _BATCHED:
-            ent = np.empty(14 * _BATCH)
+            ent = np.empty(20 * _BATCH)
             ray = np.empty(6 * _BATCH)
             _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent)
             hit = np.full(_BATCH, -1.0)  # the hits' distances (≥ 0)
@@ -613,6 +647,9 @@ def first_hit_kernel(
                     ent[11 * _BATCH + k],
                     ent[12 * _BATCH + k],
                 )
+                # the node at the segment's end
+                e_r, e_c, e_h = ent[14 * _BATCH + k], ent[15 * _BATCH + k], ent[16 * _BATCH + k]
+                e_dr, e_dc, e_dh = ent[17 * _BATCH + k], ent[18 * _BATCH + k], ent[19 * _BATCH + k]
             else:
                 # above the envelope: outside the scaled ellipsoid (a + h_top, b + h_top), which is within
                 # 1.41e-6·h of height h_top — < 5 cm for any terrain below 35 km
@@ -628,7 +665,8 @@ def first_hit_kernel(
                     t_top = 0.0
                     sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
                     n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
-                ci, cj, ch = _fit_from(ox, oy, oz, dx, dy, dz, t_top, seg, geo, n0)
+                e_r, e_c, e_h, e_dr, e_dc, e_dh = _node_at(ox, oy, oz, dx, dy, dz, t_top + seg, geo)
+                ci, cj, ch = _segment(n0, (e_r, e_c, e_h, e_dr, e_dc, e_dh), seg)
             ta = t_top
             t = t_top
             x = 0.0
@@ -647,11 +685,11 @@ def first_hit_kernel(
                 ):
                     status = _NOT_CONVERGED  # a numerical failure (never seen): said, not guessed
                     break
-                if (
-                    h < h_min - 1.0
-                    or t - t_top > _T_MAX_M
-                    or (h > h_top + 1.0 and _slope(ch, x) > 0.0)
-                ):
+                if h < h_min - 1.0:
+                    # below every post without a crossing: the ray passed that height outside the grid
+                    outside_seen = True
+                    break
+                if t - t_top > _T_MAX_M or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
                     break
                 steps += 1
                 if steps > _MAX_STEPS:
@@ -662,6 +700,16 @@ def first_hit_kernel(
                 advanced = False
                 # empty-space skipping: try one level coarser than the last success, refine on failure
                 while level < n_lev:
+                    if x >= 1.0 - 1e-12:  # the segment's end: the next one starts there, from the node there
+                        ta += seg
+                        q_r, q_c, q_h, q_dr, q_dc, q_dh = _node_at(ox, oy, oz, dx, dy, dz, ta + seg, geo)
+                        ci, cj, ch = _segment(
+                            (e_r, e_c, e_h, e_dr, e_dc, e_dh), (q_r, q_c, q_h, q_dr, q_dc, q_dh), seg
+                        )
+                        e_r, e_c, e_h, e_dr, e_dc, e_dh = q_r, q_c, q_h, q_dr, q_dc, q_dh
+                        x = max(x - 1.0, 0.0)
+                        t = ta + x * seg
+                        fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
                     blk = blks[level]
                     bi = int(math.floor(fi * inv_blk[level]))
                     bj = int(math.floor(fj * inv_blk[level]))
@@ -686,17 +734,8 @@ def first_hit_kernel(
                     rh = _slope(ch, x)
                     dxa = clear / -rh if rh < 0.0 else math.inf
                     cap = 2.0 * blk * cell_m  # for steep rays, which cross blocks slowly
-                    if t + cap > ta + seg and t + 0.25 * seg > ta + seg:
-                        ta = t
-                        ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
-                        x = 0.0
-                        fi, fj, h = ci[0], cj[0], ch[0]
                     dxe = max(
-                        min(
-                            _block_step(ci, cj, x, fi, fj, bi, bj, blk),
-                            min(cap, ta + seg - t) / seg,
-                        ),
-                        1e-12,
+                        min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg, 1.0 - x), 1e-12
                     )
                     if dxe <= dxa:
                         # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
@@ -729,12 +768,17 @@ def first_hit_kernel(
                 bj = int(math.floor(fj * inv_blk[level]))
                 cap = 2.0 * blk * cell_m
                 t0 = max(t_top, t - back)
-                if t0 < ta or t + cap > ta + seg:
+                if t0 < ta - _BACK_X * seg:  # far behind this segment's start: a segment from there
                     ta = t0
-                    ci, cj, ch = _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo)
+                    e_r, e_c, e_h, e_dr, e_dc, e_dh = _node_at(ox, oy, oz, dx, dy, dz, ta + seg, geo)
+                    ci, cj, ch = _segment(
+                        _node_at(ox, oy, oz, dx, dy, dz, ta, geo), (e_r, e_c, e_h, e_dr, e_dc, e_dh), seg
+                    )
                     x = (t - ta) / seg
                     fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-                x2 = x + max(min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg), 1e-12)
+                x2 = x + max(
+                    min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg, 1.0 - x), 1e-12
+                )
                 xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2, row0, col0, n, m)
                 if flag:
                     outside_seen = True
