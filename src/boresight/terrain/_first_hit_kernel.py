@@ -62,8 +62,12 @@ _MARGIN_M = (
 )
 _CELL_MARGIN_M = 0.01  # cell skip margin: the chord of a ≤ 8-cell piece is within 1 mm of the ray
 _SEG_M = 20000.0  # cubic segment length
-_BACK_X = 1e-3  # a cell walk may start this far (in segments) before its segment, on the cubics extended
-_CUBIC_CELLS = 1e-6  # a step on the quadratic part of a coordinate's cubic leaves out at most this much
+_BACK_X = (
+    1e-3  # a cell walk may start this far (in segments) before its segment, on the cubics extended
+)
+_CUBIC_CELLS = (
+    1e-6  # a step on the quadratic part of a coordinate's cubic leaves out at most this much
+)
 _EPS_CELL = 1e-4  # a block step ends this far past the edge (cells), so that the next block is the one entered
 _T_MAX_M = 2.0e6  # give up this far past the envelope entry
 _MAX_STEPS = 1_000_000  # a safety net, never reached in practice: the ray is then not_converged
@@ -324,31 +328,55 @@ def _turning_step(c, x, lo, hi):
 
 
 @inline
-def _dim_step(c, x, f, lo, hi):
-    """Distance in x from x (where the coordinate is f) to where it leaves [lo, hi]: the series reversion of the
-    cubic to third order where the coordinate's curvature over the step is small (relative error < 1e-8), else
-    :func:`_turning_step`."""
+def _series_step(c, x, f, lo, hi):
+    """(distance in x from x, where the coordinate is f, to where it leaves [lo, hi], True) by the series reversion
+    of the cubic to third order where the coordinate's curvature over the step is small (relative error < 1e-8);
+    (inf, False) where it is not (the coordinate turns, or stands still): :func:`_turning_step` then."""
     c2 = c[2] + 3.0 * c[3] * x
     r = _slope(c, x)
     if r == 0.0:
-        return _turning_step(c, x, lo, hi)
+        return math.inf, False
     ir = 1.0 / r
-    edge = hi if r > 0.0 else lo
-    d1 = (edge - f) * ir
+    d1 = ((hi if r > 0.0 else lo) - f) * ir
     k = c2 * d1 * ir
     if abs(k) < 1e-3:
         # d + a·d² + b·d³ = d1 (a = c2/r, b = c3/r) reversed: d1·(1 − a·d1 + 2(a·d1)² − b·d1²); the next terms,
         # 5(a·d1)³ and 5·a·b·d1³, are < 5e-9 of d1 (the cubic term, up to 3e-3 cells over a segment, is kept)
-        return d1 * (1.0 - k + 2.0 * k * k - c[3] * d1 * d1 * ir)
-    return _turning_step(c, x, lo, hi)
+        return d1 * (1.0 - k + 2.0 * k * k - c[3] * d1 * d1 * ir), True
+    return math.inf, False
+
+
+@inline
+def _stays_inside(c, x, f, lo, hi, d):
+    """Whether the coordinate surely stays inside (lo, hi) over [x, x + d]: |f(x + s) − f| ≤ |r|·s + |c2'|·s² +
+    |c3|·s³ on the cubic (its Taylor expansion about x is exact)."""
+    reach = d * (abs(_slope(c, x)) + d * (abs(c[2] + 3.0 * c[3] * x) + d * abs(c[3])))
+    return (f - reach > lo) & (f + reach < hi)
+
+
+@inline
+def _dim_step(c, x, f, lo, hi):
+    """Distance in x from x (where the coordinate is f) to where it leaves [lo, hi]: :func:`_series_step`, else
+    :func:`_turning_step`."""
+    d, ok = _series_step(c, x, f, lo, hi)
+    return d if ok else _turning_step(c, x, lo, hi)
 
 
 @kernel
-def _block_step(ci, cj, x, fi, fj, bi, bj, blk):
-    """Distance in x to just past the edge of block (bi, bj) of *blk* cells."""
-    dxi = _dim_step(ci, x, fi, bi * blk - _EPS_CELL, (bi + 1) * blk + _EPS_CELL)
-    dxj = _dim_step(cj, x, fj, bj * blk - _EPS_CELL, (bj + 1) * blk + _EPS_CELL)
-    return min(dxi, dxj)
+def _block_step(ci, cj, x, fi, fj, bi, bj, blk, dmax):
+    """Distance in x to just past the edge of block (bi, bj) of *blk* cells, or *dmax* if that is nearer.  A
+    coordinate that turns (or stands still) is solved only if it can leave the block before the other one does
+    (:func:`_stays_inside`): the ray runs along a row or column, and its exit is the other coordinate's."""
+    lo_i, hi_i = bi * blk - _EPS_CELL, (bi + 1) * blk + _EPS_CELL
+    lo_j, hi_j = bj * blk - _EPS_CELL, (bj + 1) * blk + _EPS_CELL
+    dxi, ok_i = _series_step(ci, x, fi, lo_i, hi_i)
+    dxj, ok_j = _series_step(cj, x, fj, lo_j, hi_j)
+    d = min(dxi, dxj, dmax)
+    if not ok_i and not _stays_inside(ci, x, fi, lo_i, hi_i, d):
+        d = min(d, _turning_step(ci, x, lo_i, hi_i))
+    if not ok_j and not _stays_inside(cj, x, fj, lo_j, hi_j, d):
+        d = min(d, _turning_step(cj, x, lo_j, hi_j))
+    return d
 
 
 @kernel
@@ -553,13 +581,245 @@ def _positions_batch(ray, hit, r0, nr, geo, pos, out_lat, out_lon, out_h):
             out_h[r] = hh
 
 
-#: the threaded build enters its rays and converts their hits a batch at a time (:func:`_enter_batch`,
-#: :func:`_positions_batch`); the serial build, whose first compile that would take ≈ 2.4 s longer, one ray at a
-#: time (its ``_BATCHED`` is False: numba prunes those branches) — the same bits
-_BATCHED = True
+@kernel
+def _march_batch(
+    b,
+    origin,
+    los,
+    g,
+    cmax,
+    pyr,
+    offs,
+    rows,
+    cols,
+    blks,
+    geo,
+    h_min,
+    cell_m,
+    in_status,
+    out_lat,
+    out_lon,
+    out_h,
+    out_t,
+    out_status,
+    inv_blk,
+    blk_row0,
+    blk_col0,
+    cap_x,
+    h_top,
+    ia2,
+    ib2,
+):
+    """:func:`first_hit_kernel` on its batch *b* of rays (rows b·_BATCH …): entered together (:func:`_enter_batch`),
+    marched one by one, their hits converted together (:func:`_positions_batch`).  A function of its own, not the
+    body of the threaded loop: LLVM optimises the march half as well again there (the threaded build's first
+    hit took 337 ns a ray on one thread, this 232 ns; benchmarks/bench_dem_real.py).  ``inv_blk``, ``blk_row0``,
+    ``blk_col0``, ``cap_x``: per pyramid level, 1 / its block size, the first block of the posts held, and the
+    longest step (in segments); ``h_top``: the envelope's top, ``ia2``, ``ib2``: 1/(a + h_top)², 1/(b + h_top)²."""
+    n_rays = origin.shape[0]
+    row0, col0, n, m = int(geo[10]), int(geo[11]), int(geo[12]), int(geo[13])
+    n_lev = blks.shape[0]
+    r0 = b * _BATCH
+    nr = min(_BATCH, n_rays - r0)
+    r0 = b * _BATCH
+    nr = min(_BATCH, n_rays - r0)
+    # the entries and first cubics of a batch of rays, four to an AVX2 register (the loop has no branch the
+    # compiler cannot turn into a select); a ray whose entry takes another path is entered below instead
+    ent = np.empty(20 * _BATCH)
+    ray = np.empty(6 * _BATCH)
+    _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent)
+    hit = np.full(_BATCH, -1.0)  # the hits' distances (≥ 0)
+    for k in range(nr):
+        r = r0 + k
+        out_t[r] = 0.0
+        if in_status[r] != _OK:
+            out_status[r] = in_status[r]
+            continue
+        ox, oy, oz = origin[r, 0], origin[r, 1], origin[r, 2]
+        dx, dy, dz = los[r, 0], los[r, 1], los[r, 2]
+        # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
+        # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
+        seg = _SEG_M
+        if ent[13 * _BATCH + k] != 0.0:  # entered by _enter_batch
+            t_top = ent[k]
+            ci = (
+                ent[_BATCH + k],
+                ent[2 * _BATCH + k],
+                ent[3 * _BATCH + k],
+                ent[4 * _BATCH + k],
+            )
+            cj = (
+                ent[5 * _BATCH + k],
+                ent[6 * _BATCH + k],
+                ent[7 * _BATCH + k],
+                ent[8 * _BATCH + k],
+            )
+            ch = (
+                ent[9 * _BATCH + k],
+                ent[10 * _BATCH + k],
+                ent[11 * _BATCH + k],
+                ent[12 * _BATCH + k],
+            )
+            # the node at the segment's end
+            e_r, e_c, e_h = ent[14 * _BATCH + k], ent[15 * _BATCH + k], ent[16 * _BATCH + k]
+            e_dr, e_dc, e_dh = ent[17 * _BATCH + k], ent[18 * _BATCH + k], ent[19 * _BATCH + k]
+        else:
+            # above the envelope: outside the scaled ellipsoid (a + h_top, b + h_top), which is within
+            # 1.41e-6·h of height h_top — < 5 cm for any terrain below 35 km
+            if (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0:
+                t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
+                if s_top != _OK:
+                    out_status[r] = s_top
+                    continue
+                px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
+                sphi, cphi, h_e, p = _geodetic_sc(px, py, pz, 1)
+                n0 = _node(px, py, pz, sphi, cphi, h_e, p, dx, dy, dz, geo)
+            else:
+                t_top = 0.0
+                sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
+                n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
+            e_r, e_c, e_h, e_dr, e_dc, e_dh = _node_at(ox, oy, oz, dx, dy, dz, t_top + seg, geo)
+            ci, cj, ch = _segment(n0, (e_r, e_c, e_h, e_dr, e_dc, e_dh), seg)
+        ta = t_top
+        t = t_top
+        x = 0.0
+        fi, fj, h = ci[0], cj[0], ch[0]
+        back = 0.0
+        status = _NO_INTERSECTION
+        outside_seen = False
+        level = 0
+        steps = 0
+        while True:
+            if not (
+                math.isfinite(h) and math.isfinite(t) and math.isfinite(fi) and math.isfinite(fj)
+            ):
+                status = _NOT_CONVERGED  # a numerical failure (never seen): said, not guessed
+                break
+            if h < h_min - 1.0:
+                # below every post without a crossing: the ray passed that height outside the grid
+                outside_seen = True
+                break
+            if t - t_top > _T_MAX_M or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
+                break
+            steps += 1
+            if steps > _MAX_STEPS:
+                status = _NOT_CONVERGED
+                break
+            if not (0.0 <= fi <= n - 1 and 0.0 <= fj <= m - 1):
+                outside_seen = True
+            advanced = False
+            # empty-space skipping: try one level coarser than the last success, refine on failure
+            while level < n_lev:
+                if (
+                    x >= 1.0 - 1e-12
+                ):  # the segment's end: the next one starts there, from the node there
+                    ta += seg
+                    q_r, q_c, q_h, q_dr, q_dc, q_dh = _node_at(
+                        ox, oy, oz, dx, dy, dz, ta + seg, geo
+                    )
+                    ci, cj, ch = _segment(
+                        (e_r, e_c, e_h, e_dr, e_dc, e_dh),
+                        (q_r, q_c, q_h, q_dr, q_dc, q_dh),
+                        seg,
+                    )
+                    e_r, e_c, e_h, e_dr, e_dc, e_dh = q_r, q_c, q_h, q_dr, q_dc, q_dh
+                    x = max(x - 1.0, 0.0)
+                    t = ta + x * seg
+                    fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+                blk = blks[level]
+                bi = int(math.floor(fi * inv_blk[level]))
+                bj = int(math.floor(fj * inv_blk[level]))
+                if 0 <= bi * blk < n - 1 and 0 <= bj * blk < m - 1:  # a block of the whole grid
+                    # the posts held start on a block boundary of every level (row0, col0: multiples of
+                    # the coarsest block), so that their pyramid's blocks are the whole grid's
+                    li = bi - blk_row0[level]
+                    lj = bj - blk_col0[level]
+                    if not (0 <= li < rows[level] and 0 <= lj < cols[level]):
+                        status = WINDOW_MISS
+                        break
+                    bmax = pyr[offs[level] + li * cols[level] + lj]
+                else:
+                    bmax = -math.inf
+                clear = h - _MARGIN_M - bmax
+                if clear <= 0.0:
+                    level += 1
+                    continue
+                # above this block's top here, hence over the sliver just behind too; convexity keeps the ray
+                # above its tangent, so above the top for dxa more
+                back = 0.0
+                rh = _slope(ch, x)
+                dxa = clear / -rh if rh < 0.0 else math.inf
+                dxe = max(
+                    _block_step(ci, cj, x, fi, fj, bi, bj, blk, min(cap_x[level], 1.0 - x)),
+                    1e-12,
+                )
+                if dxe <= dxa:
+                    # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
+                    back = min(
+                        dxe * seg,
+                        3.0 * _EPS_CELL * seg / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300),
+                    )
+                    x += dxe
+                    level = max(level - 1, 0)
+                    advanced = True
+                else:
+                    x += dxa
+                    level += 1
+                t = ta + x * seg
+                fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+                if advanced:
+                    break
+            if status == WINDOW_MISS:
+                break
+            if advanced:
+                continue
+            # near the terrain: walk the cells of the finest block, from just behind the last edge crossed to
+            # just past the block's exit
+            level = n_lev - 1
+            blk = blks[level]
+            bi = int(math.floor(fi * inv_blk[level]))
+            bj = int(math.floor(fj * inv_blk[level]))
+            t0 = max(t_top, t - back)
+            if t0 < ta - _BACK_X * seg:  # far behind this segment's start: a segment from there
+                ta = t0
+                e_r, e_c, e_h, e_dr, e_dc, e_dh = _node_at(ox, oy, oz, dx, dy, dz, ta + seg, geo)
+                ci, cj, ch = _segment(
+                    _node_at(ox, oy, oz, dx, dy, dz, ta, geo),
+                    (e_r, e_c, e_h, e_dr, e_dc, e_dh),
+                    seg,
+                )
+                x = (t - ta) / seg
+                fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+            x2 = x + max(
+                _block_step(ci, cj, x, fi, fj, bi, bj, blk, min(cap_x[level], 1.0 - x)), 1e-12
+            )
+            xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2, row0, col0, n, m)
+            if flag:
+                outside_seen = True
+            if xh == -3.0:
+                status = WINDOW_MISS
+                break
+            if xh == -2.0:
+                status = _NODATA
+                break
+            if xh >= 0.0:
+                th = ta + xh * seg
+                hit[k] = th
+                out_t[r] = th
+                status = _OK
+                break
+            x = x2
+            t = ta + x * seg
+            fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
+            back = 0.0
+        if status == _NO_INTERSECTION and outside_seen:
+            status = _OUTSIDE_DEM
+        out_status[r] = status
+    if out_lat.shape[0] > 0:
+        _positions_batch(ray, hit, r0, nr, geo, ent, out_lat, out_lon, out_h)
 
 
-@parallel_kernel(serial_globals={"_BATCHED": False})
+@parallel_kernel
 def first_hit_kernel(
     origin,
     los,
@@ -585,230 +845,21 @@ def first_hit_kernel(
 
     ``cmax``, ``pyr``, ``offs``, ``rows``, ``cols``, ``blks``: :func:`build_pyramid`; ``geo``:
     :func:`grid_constants`.  ``out_lat``, ``out_lon`` and ``out_h`` of length 0: the hits' distances and
-    statuses only (the same), their geodetic coordinates not computed (an occlusion test's march).  The threaded
-    build enters its rays and converts their hits a batch at a time (:func:`_enter_batch`,
-    :func:`_positions_batch`); the serial build (``_BATCHED`` False) one ray at a time: the same bits.
+    statuses only (the same), their geodetic coordinates not computed (an occlusion test's march).  The rays
+    go :data:`_BATCH` at a time to :func:`_march_batch`, in threads in the threaded build: the same bits.
     """
     n_rays = origin.shape[0]
-    positions = out_lat.shape[0] > 0
-    row0, col0, n, m = int(geo[10]), int(geo[11]), int(geo[12]), int(geo[13])
-    n_lev = blks.shape[0]
+    row0, col0 = int(geo[10]), int(geo[11])
     inv_blk = 1.0 / blks
+    # per level, computed once: the first block the posts held, the cap of a step (in segments) for steep rays,
+    # which cross blocks slowly
+    blk_row0 = row0 // blks
+    blk_col0 = col0 // blks
+    cap_x = 2.0 * blks * cell_m / _SEG_M
     h_top = h_max + max(_ENTRY_M, 2e-6 * abs(h_max))
     ia2 = 1.0 / (A + h_top) ** 2
     ib2 = 1.0 / (B + h_top) ** 2
     for b in nb.prange((n_rays + _BATCH - 1) // _BATCH):
-        r0 = b * _BATCH
-        nr = min(_BATCH, n_rays - r0)
-        # the entries and first cubics of a batch of rays, four to an AVX2 register (the loop has no branch the
-        # compiler cannot turn into a select); a ray whose entry takes another path is entered below instead
-        if _BATCHED:
-            ent = np.empty(20 * _BATCH)
-            ray = np.empty(6 * _BATCH)
-            _enter_batch(origin, los, r0, nr, h_top, ia2, ib2, geo, ray, ent)
-            hit = np.full(_BATCH, -1.0)  # the hits' distances (≥ 0)
-        for k in range(nr):
-            r = r0 + k
-            if _BATCHED:
-                pass  # _positions_batch writes the positions
-            elif positions:
-                out_lat[r] = 0.0
-                out_lon[r] = 0.0
-                out_h[r] = 0.0
-            out_t[r] = 0.0
-            if in_status[r] != _OK:
-                out_status[r] = in_status[r]
-                continue
-            ox, oy, oz = origin[r, 0], origin[r, 1], origin[r, 2]
-            dx, dy, dz = los[r, 0], los[r, 1], los[r, 2]
-            # the state: the ray is above the terrain up to t (x on the current segment [ta, ta + seg]), except
-            # for *back* metres behind t just past the last block edge crossed, which the next cell walk re-covers
-            seg = _SEG_M
-            entered = False
-            if _BATCHED:
-                entered = ent[13 * _BATCH + k] != 0.0
-            if entered:  # by _enter_batch
-                t_top = ent[k]
-                ci = (
-                    ent[_BATCH + k],
-                    ent[2 * _BATCH + k],
-                    ent[3 * _BATCH + k],
-                    ent[4 * _BATCH + k],
-                )
-                cj = (
-                    ent[5 * _BATCH + k],
-                    ent[6 * _BATCH + k],
-                    ent[7 * _BATCH + k],
-                    ent[8 * _BATCH + k],
-                )
-                ch = (
-                    ent[9 * _BATCH + k],
-                    ent[10 * _BATCH + k],
-                    ent[11 * _BATCH + k],
-                    ent[12 * _BATCH + k],
-                )
-                # the node at the segment's end
-                e_r, e_c, e_h = ent[14 * _BATCH + k], ent[15 * _BATCH + k], ent[16 * _BATCH + k]
-                e_dr, e_dc, e_dh = ent[17 * _BATCH + k], ent[18 * _BATCH + k], ent[19 * _BATCH + k]
-            else:
-                # above the envelope: outside the scaled ellipsoid (a + h_top, b + h_top), which is within
-                # 1.41e-6·h of height h_top — < 5 cm for any terrain below 35 km
-                if (ox * ox + oy * oy) * ia2 + oz * oz * ib2 > 1.0:
-                    t_top, s_top = _scaled_root(ox, oy, oz, dx, dy, dz, h_top)
-                    if s_top != _OK:
-                        out_status[r] = s_top
-                        continue
-                    px, py, pz = ox + t_top * dx, oy + t_top * dy, oz + t_top * dz
-                    sphi, cphi, h_e, p = _geodetic_sc(px, py, pz, 1)
-                    n0 = _node(px, py, pz, sphi, cphi, h_e, p, dx, dy, dz, geo)
-                else:
-                    t_top = 0.0
-                    sphi, cphi, h_o, p = _geodetic_sc(ox, oy, oz, 1)
-                    n0 = _node(ox, oy, oz, sphi, cphi, h_o, p, dx, dy, dz, geo)
-                e_r, e_c, e_h, e_dr, e_dc, e_dh = _node_at(ox, oy, oz, dx, dy, dz, t_top + seg, geo)
-                ci, cj, ch = _segment(n0, (e_r, e_c, e_h, e_dr, e_dc, e_dh), seg)
-            ta = t_top
-            t = t_top
-            x = 0.0
-            fi, fj, h = ci[0], cj[0], ch[0]
-            back = 0.0
-            status = _NO_INTERSECTION
-            outside_seen = False
-            level = 0
-            steps = 0
-            while True:
-                if not (
-                    math.isfinite(h)
-                    and math.isfinite(t)
-                    and math.isfinite(fi)
-                    and math.isfinite(fj)
-                ):
-                    status = _NOT_CONVERGED  # a numerical failure (never seen): said, not guessed
-                    break
-                if h < h_min - 1.0:
-                    # below every post without a crossing: the ray passed that height outside the grid
-                    outside_seen = True
-                    break
-                if t - t_top > _T_MAX_M or (h > h_top + 1.0 and _slope(ch, x) > 0.0):
-                    break
-                steps += 1
-                if steps > _MAX_STEPS:
-                    status = _NOT_CONVERGED
-                    break
-                if not (0.0 <= fi <= n - 1 and 0.0 <= fj <= m - 1):
-                    outside_seen = True
-                advanced = False
-                # empty-space skipping: try one level coarser than the last success, refine on failure
-                while level < n_lev:
-                    if x >= 1.0 - 1e-12:  # the segment's end: the next one starts there, from the node there
-                        ta += seg
-                        q_r, q_c, q_h, q_dr, q_dc, q_dh = _node_at(ox, oy, oz, dx, dy, dz, ta + seg, geo)
-                        ci, cj, ch = _segment(
-                            (e_r, e_c, e_h, e_dr, e_dc, e_dh), (q_r, q_c, q_h, q_dr, q_dc, q_dh), seg
-                        )
-                        e_r, e_c, e_h, e_dr, e_dc, e_dh = q_r, q_c, q_h, q_dr, q_dc, q_dh
-                        x = max(x - 1.0, 0.0)
-                        t = ta + x * seg
-                        fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-                    blk = blks[level]
-                    bi = int(math.floor(fi * inv_blk[level]))
-                    bj = int(math.floor(fj * inv_blk[level]))
-                    if 0 <= bi * blk < n - 1 and 0 <= bj * blk < m - 1:  # a block of the whole grid
-                        # the posts held start on a block boundary of every level (row0, col0: multiples of
-                        # the coarsest block), so that their pyramid's blocks are the whole grid's
-                        li = bi - row0 // blk
-                        lj = bj - col0 // blk
-                        if not (0 <= li < rows[level] and 0 <= lj < cols[level]):
-                            status = WINDOW_MISS
-                            break
-                        bmax = pyr[offs[level] + li * cols[level] + lj]
-                    else:
-                        bmax = -math.inf
-                    clear = h - _MARGIN_M - bmax
-                    if clear <= 0.0:
-                        level += 1
-                        continue
-                    # above this block's top here, hence over the sliver just behind too; convexity keeps the ray
-                    # above its tangent, so above the top for dxa more
-                    back = 0.0
-                    rh = _slope(ch, x)
-                    dxa = clear / -rh if rh < 0.0 else math.inf
-                    cap = 2.0 * blk * cell_m  # for steep rays, which cross blocks slowly
-                    dxe = max(
-                        min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg, 1.0 - x), 1e-12
-                    )
-                    if dxe <= dxa:
-                        # over the whole block: on to the next one, ending ≤ 1e-4 cells past the edge
-                        back = min(
-                            dxe * seg,
-                            3.0
-                            * _EPS_CELL
-                            * seg
-                            / max(abs(_slope(ci, x)), abs(_slope(cj, x)), 1e-300),
-                        )
-                        x += dxe
-                        level = max(level - 1, 0)
-                        advanced = True
-                    else:
-                        x += dxa
-                        level += 1
-                    t = ta + x * seg
-                    fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-                    if advanced:
-                        break
-                if status == WINDOW_MISS:
-                    break
-                if advanced:
-                    continue
-                # near the terrain: walk the cells of the finest block, from just behind the last edge crossed to
-                # just past the block's exit
-                level = n_lev - 1
-                blk = blks[level]
-                bi = int(math.floor(fi * inv_blk[level]))
-                bj = int(math.floor(fj * inv_blk[level]))
-                cap = 2.0 * blk * cell_m
-                t0 = max(t_top, t - back)
-                if t0 < ta - _BACK_X * seg:  # far behind this segment's start: a segment from there
-                    ta = t0
-                    e_r, e_c, e_h, e_dr, e_dc, e_dh = _node_at(ox, oy, oz, dx, dy, dz, ta + seg, geo)
-                    ci, cj, ch = _segment(
-                        _node_at(ox, oy, oz, dx, dy, dz, ta, geo), (e_r, e_c, e_h, e_dr, e_dc, e_dh), seg
-                    )
-                    x = (t - ta) / seg
-                    fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-                x2 = x + max(
-                    min(_block_step(ci, cj, x, fi, fj, bi, bj, blk), cap / seg, 1.0 - x), 1e-12
-                )
-                xh, flag = _cells(g, cmax, ci, cj, ch, (t0 - ta) / seg, x2, row0, col0, n, m)
-                if flag:
-                    outside_seen = True
-                if xh == -3.0:
-                    status = WINDOW_MISS
-                    break
-                if xh == -2.0:
-                    status = _NODATA
-                    break
-                if xh >= 0.0:
-                    th = ta + xh * seg
-                    if _BATCHED:
-                        hit[k] = th
-                    elif positions:
-                        px, py, pz = ox + th * dx, oy + th * dy, oz + th * dz
-                        sphi, cphi, hh, p = _geodetic_sc(px, py, pz, 2)
-                        ny, nx, ey, ex = _node_angles(px, py, sphi, cphi, geo)
-                        out_lat[r] = geo[8] + _atan2_near(ny, nx)
-                        out_lon[r] = _wrap_pi(geo[9] + _atan2_near(ey, ex))
-                        out_h[r] = hh
-                    out_t[r] = th
-                    status = _OK
-                    break
-                x = x2
-                t = ta + x * seg
-                fi, fj, h = _ev(ci, x), _ev(cj, x), _ev(ch, x)
-                back = 0.0
-            if status == _NO_INTERSECTION and outside_seen:
-                status = _OUTSIDE_DEM
-            out_status[r] = status
-        if _BATCHED:
-            if positions:
-                _positions_batch(ray, hit, r0, nr, geo, ent, out_lat, out_lon, out_h)
+        _march_batch(b, origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_min, cell_m, in_status,
+                     out_lat, out_lon, out_h, out_t, out_status, inv_blk, blk_row0, blk_col0, cap_x, h_top,
+                     ia2, ib2)  # fmt: skip
