@@ -4,14 +4,14 @@ Per ray:
 
 1. Enter the DEM's height envelope 5 cm above its highest post with the exact constant-height solver.
 2. Along the straight ray, (row, column, height) are smooth functions of the distance t: each is
-   replaced by a cubic over segments of 6 km, Hermite through the exact values and rates at the
-   segment's ends (one geodetic conversion per end: the rates are the exact Jacobian of geodetic
-   coordinates).  Good to < 1e-3 mm (tests/test_dem.py); the angles are taken relative to the
-   DEM's centre by a short arctangent series, so the march makes no trigonometric call.
+   replaced by a cubic over segments of 20 km chained end to end, Hermite through the exact values and
+   rates at the segment's ends (one geodetic conversion a segment, ≈ 80 ns: the rates are the exact Jacobian
+   of geodetic coordinates).  Good to 7e-7 cells and 6e-6 m (tests/test_dem.py); the angles are taken
+   relative to the DEM's centre by a short arctangent series, so the march makes no trigonometric call.
 3. Empty-space skipping through a max-height pyramid (blocks of 128, 32 and 8 cells).  A
    straight ray's geodetic height is convex in t (it is the distance to a convex body), so the ray
    stays above its tangent: where it is above a block's top by *clear*, it is above it for
-   clear / |dh/dt| more.  If that reaches the block's edge (solved on the cubic), the block is
+   clear / |dh/dt| more.  If that reaches the block's edge (solved on the whole cubic), the block is
    skipped whole and the next, coarser one is tried; otherwise the ray advances that far and the
    next finer level is tried.
 4. Where a block of 8 cells cannot be skipped, a DDA walks the cells the ray crosses in it: a cell
@@ -24,8 +24,9 @@ The threaded build takes its rays 64 at a time: steps 1–2 for the whole batch,
 in loops without a branch that LLVM vectorises (:func:`_enter_batch`, :func:`_positions_batch`; the one-ray code
 for a ray whose path differs), the same bits as the serial build, which marches one ray at a time.
 
-Measured on the benchmark frame (benchmarks/bench_dem.py; docs/terrain.md): per ray ≈ 2.7 partial
-advances, 2.1 whole-block skips, 2.2 failed block tests and 1.5 cell walks (speed: docs/performance.md).  Tested against the brute-force march + bisection of
+Measured on the real relief of benchmarks/bench_dem_real.py (SRTM DTED1, 79° off nadir; docs/terrain.md): per hit
+≈ 3.0 partial advances, 1.6 whole-block skips, 0.2 failed block tests and 1.0 cell walk testing 1.0 cell; per miss
+4.8 whole-block skips (speed: docs/performance.md).  Tested against the brute-force march + bisection of
 :func:`boresight.terrain.first_hit.first_hit_bruteforce` (tests/test_dem.py::
 test_first_hit_agrees_with_bruteforce_on_rugged_terrain and ::test_grazing_rays_on_dted_agree_with_bruteforce: ≤ 1 mm).
 """
