@@ -4,7 +4,10 @@ Side by side in one run: boresight's first-hit kernel (every ray), the common fi
 scheme and the pure-numpy brute-force march (both on a sample of the rays), with rays/s, agreement
 and peak memory.
 
-Run:  python benchmarks/bench_dem.py [--size 4096] [--sample 20000]
+Then the default path, refraction on, on a --refracted-size² frame (1024²) of the same scene, beside its
+straight rays.
+
+Run:  python benchmarks/bench_dem.py [--size 4096] [--sample 20000] [--refracted-size 1024]
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ def main():
     ap.add_argument("--size", type=int, default=4096)
     ap.add_argument("--sample", type=int, default=20000)
     ap.add_argument("--chunk", type=int, default=1 << 20)
+    ap.add_argument("--refracted-size", type=int, default=1024)
     args = ap.parse_args()
     t0 = time.perf_counter()
     dem = fractal_dem(
@@ -119,6 +123,29 @@ def main():
         f"  ratio first-hit / iterate speed {t_it / t_first:.1f}×, first-hit / brute force {t_brute / k / (t_first / args.sample):.0f}×"
     )
     print(f"\npeak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+    # the default path: refraction on (US-76), on a smaller frame of the same scene, beside its straight rays
+    m = args.refracted_size
+    sensor_m = bs.SensorModel(bs.Camera.from_focal_mm(m, m, 300.0 * m / 4096, 7.5), "roll-pitch")
+    um, vm = (a.ravel() for a in np.meshgrid(np.arange(m, dtype=float), np.arange(m, dtype=float)))
+    frames_m = bs.Frames.from_degrees(lat0, lon0, 10_000.0, 0.0, 0.0, 0.0, [-75.0, 0.0], um, vm)
+    locate_dem(sensor_m, frames_m.take(np.arange(20_000)), dem)  # compiled outside the timing
+    best = {}
+    for label, refraction in (
+        ("straight rays", None),
+        ("refraction on (the default)", bs.STANDARD),
+    ):
+        times = []
+        for _ in range(3):
+            t1 = time.perf_counter()
+            locate_dem(sensor_m, frames_m, dem, refraction=refraction)
+            times.append(time.perf_counter() - t1)
+        best[label] = min(times)
+        print(f"{m}² frame, locate_dem, {label:28s} {m * m / min(times) / 1e6:6.2f} M rays/s "
+              f"(median {m * m / np.median(times) / 1e6:.2f})")  # fmt: skip
+    print(
+        f"  ratio refraction on / straight: {best['straight rays'] / best['refraction on (the default)']:.2f}×"
+    )
 
 
 if __name__ == "__main__":
