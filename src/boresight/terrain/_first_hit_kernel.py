@@ -20,9 +20,9 @@ Per ray:
    h − surface is the crossing (exact to the ray's curvature over one cell, < 1e-4 mm).  No crossing
    is missed, however thin (a ridge clipped by a grazing ray, a sub-millimetre crease).
 
-The threaded build takes its rays 64 at a time: steps 1–2 for the whole batch, and the hits' geodetic coordinates,
-in loops without a branch that LLVM vectorises (:func:`_enter_batch`, :func:`_positions_batch`; the one-ray code
-for a ray whose path differs), the same bits as the serial build, which marches one ray at a time.
+Both builds take their rays 64 at a time (:func:`_march_batch`, in threads in the threaded build): steps 1–2 for the
+whole batch, and the hits' geodetic coordinates, in loops without a branch that LLVM vectorises (:func:`_enter_batch`,
+:func:`_positions_batch`; the one-ray code for a ray whose path differs), the same bits whatever rays share a batch.
 
 Measured on the real relief of benchmarks/bench_dem_real.py (SRTM DTED1, 79° off nadir; docs/terrain.md): per hit
 ≈ 3.0 partial advances, 1.6 whole-block skips, 0.2 failed block tests and 1.0 cell walk testing 1.0 cell; per miss
