@@ -271,6 +271,41 @@ def test_blocks_give_the_whole_grid_result_and_bounded_pieces():
     assert np.max(np.abs(data[:, m] - whole.data[:, m])) < 1e-4
 
 
+def test_the_refraction_tables_two_azimuth_nodes_are_as_good_as_nine(monkeypatch):
+    """The ortho's deviation table takes 2 nodes in c = cos 2·azimuth (1/R is linear in c): over c in [−1, 1], 1 500
+    random points from 10 km, 0–2 000 m targets, its error against the exact deviation (true_to_apparent) is that of
+    9 nodes to 5e-10 rad (measured 2.9e-10 rad, 4.5e-6 px at the benchmark frame's 15 560 px focal length), at most
+    6e-8 rad at 75–85° off nadir and 2e-9 rad at 25–60° (measured 4.39e-8 against 4.37e-8 with 9 nodes, and
+    1.38e-9 both: the height's 100 m nodes)."""
+    from boresight._ortho_kernel import _table_dev
+    from boresight.orthorectify import geometry as G
+    from boresight.refraction import msl_sphere, true_to_apparent
+
+    assert G._TABLE_AZ_NODES == 2
+    g = G.frame_geometry(SENSOR, aim(34.0, 108.0, 10_000.0, 34.3, 108.0, 0.0), bs.STANDARD)
+    rng = np.random.default_rng(12)
+    grazing = (math.cos(math.radians(85.0)), math.cos(math.radians(75.0)))
+    for cn_rng, bound in ((grazing, 6e-8), ((0.5, 0.9), 2e-9)):
+        c2_rng, h_rng, n = (-1.0, 1.0), (0.0, 2000.0), 1500
+        c2, hh, cn = rng.uniform(*c2_rng, n), rng.uniform(*h_rng, n), rng.uniform(*cn_rng, n)
+        nadir = np.arccos(cn)
+        radius, h0m, htm = msl_sphere(
+            np.full(n, g.lat), 0.5 * np.arccos(c2), np.full(n, g.h_cam), hh, g.n_geoid
+        )
+        exact = true_to_apparent(g.atm, radius, h0m, nadir, htm) - nadir
+        err = {}
+        for nodes in (2, 9):
+            monkeypatch.setattr(G, "_TABLE_AZ_NODES", nodes)
+            table, grid = G.refraction_table(
+                g, G.pad_range(*c2_rng), G.pad_range(*h_rng, eps=1e-3), G.pad_range(*cn_rng)
+            )
+            assert table.shape[0] == nodes
+            got = np.array([_table_dev(table, grid, c2[i], hh[i], cn[i]) for i in range(n)])
+            err[nodes] = np.abs(got - exact)
+        assert np.max(np.abs(err[2] - err[9])) < 5e-10
+        assert err[2].max() < bound, err[2].max()
+
+
 def test_compiled_dem_height_equals_numpy(rng):
     dem = hill_dem()
     h = dem.h.copy()

@@ -40,7 +40,11 @@ _TABLE_NADIR_NODES = 257
 _TABLE_H_STEP_M = 100.0
 
 
-_TABLE_AZ_NODES = 5
+#: two: the deviation depends on the azimuth only through the normal section's radius R, and 1/R =
+#: (1 + c)/(2M) + (1 − c)/(2N) is linear in c = cos 2·azimuth; over c in [−1, 1] the table's error against the exact
+#: deviation is the same to three digits with 2, 3, 5 or 9 nodes (1.2e-8 rad; tests/test_ortho.py), and 2 take the
+#: table's time from 0.12–0.17 s to 0.05–0.07 s a block of the benchmark frame (docs/performance.md)
+_TABLE_AZ_NODES = 2
 
 
 def frame_geometry(sensor: SensorModel, frame: Frames, refraction) -> FrameGeometry:
