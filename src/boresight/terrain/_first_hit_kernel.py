@@ -583,34 +583,8 @@ def _positions_batch(ray, hit, r0, nr, geo, pos, out_lat, out_lon, out_h):
 
 
 @kernel
-def _march_batch(
-    b,
-    origin,
-    los,
-    g,
-    cmax,
-    pyr,
-    offs,
-    rows,
-    cols,
-    blks,
-    geo,
-    h_min,
-    cell_m,
-    in_status,
-    out_lat,
-    out_lon,
-    out_h,
-    out_t,
-    out_status,
-    inv_blk,
-    blk_row0,
-    blk_col0,
-    cap_x,
-    h_top,
-    ia2,
-    ib2,
-):
+def _march_batch(b, origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_min, cell_m, in_status, out_lat,
+                 out_lon, out_h, out_t, out_status, inv_blk, blk_row0, blk_col0, cap_x, h_top, ia2, ib2):  # fmt: skip
     """:func:`first_hit_kernel` on its batch *b* of rays (rows b·_BATCH …): entered together (:func:`_enter_batch`),
     marched one by one, their hits converted together (:func:`_positions_batch`).  A function of its own, not the
     body of the threaded loop: LLVM optimises the march half as well again there (the threaded build's first
