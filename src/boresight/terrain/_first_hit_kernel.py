@@ -252,20 +252,16 @@ def _segment(n0, n1, seg):
 
 @kernel
 def _fit_from(ox, oy, oz, dx, dy, dz, ta, seg, geo, n0):
-    """Cubics in x = (t − ta)/seg of (row, column, height) over [ta, ta + seg]; *n0*: the :func:`_node` at ta."""
-    tb = ta + seg
-    px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
-    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
-    return _cubics(n0, _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo), seg)
+    """Cubics in x = (t − ta)/seg of (row, column, height) over [ta, ta + seg]; *n0*: the :func:`_node` at ta.  What
+    the march makes of its nodes (:func:`_node_at`, :func:`_segment`), for the tests."""
+    return _segment(n0, _node_at(ox, oy, oz, dx, dy, dz, ta + seg, geo), seg)
 
 
 @kernel
 def _fit(ox, oy, oz, dx, dy, dz, ta, seg, geo):
     """:func:`_fit_from`, the node at ta computed here."""
-    px, py, pz = ox + ta * dx, oy + ta * dy, oz + ta * dz
-    sphi, cphi, h, p = _geodetic_sc(px, py, pz, 1)
     return _fit_from(
-        ox, oy, oz, dx, dy, dz, ta, seg, geo, _node(px, py, pz, sphi, cphi, h, p, dx, dy, dz, geo)
+        ox, oy, oz, dx, dy, dz, ta, seg, geo, _node_at(ox, oy, oz, dx, dy, dz, ta, geo)
     )
 
 
