@@ -592,8 +592,6 @@ def _march_batch(b, origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_mi
     n_lev = blks.shape[0]
     r0 = b * _BATCH
     nr = min(_BATCH, n_rays - r0)
-    r0 = b * _BATCH
-    nr = min(_BATCH, n_rays - r0)
     # the entries and first cubics of a batch of rays, four to an AVX2 register (the loop has no branch the
     # compiler cannot turn into a select); a ray whose entry takes another path is entered below instead
     ent = np.empty(20 * _BATCH)
