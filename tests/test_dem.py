@@ -165,6 +165,54 @@ def test_grazing_rays_on_dted_agree_with_bruteforce(shared_data):
     assert _agree_or_brute_missed_a_clip(a, b, o, d, dem) == 0  # measured: every hit within 1 mm
 
 
+def test_a_ray_that_leaves_the_grid_and_goes_below_every_post_is_outside_dem():
+    """A ray that passes over a grid's edge above the terrain and goes below its lowest post just beyond it, never
+    crossing the surface, is ``outside_dem`` (it left the DEM before meeting the terrain), whatever points the march
+    stopped at: 60 rays at 30–60° off nadir over each edge of a 200² grid, crossing it 130–300 m above the terrain, as the
+    brute-force 1 m march says (docs/model-notes.md, issue 45 session 26)."""
+    rng = np.random.default_rng(41)
+    h = 100.0 + rng.uniform(0.0, 5.0, (200, 200))
+    dem = dem_from_array(h, 10.0, 20.0, 0.001, 0.001, datum="ellipsoid")
+    n = 60
+    edge = rng.integers(0, 4, n)
+    along = rng.uniform(20.0, 180.0, n)
+    tilt = np.radians(rng.uniform(30.0, 60.0, n))
+    # beyond the edge by as much as the ray drops 130–300 m in (so that it crosses the edge above every post)
+    beyond = rng.uniform(130.0, 300.0, n) * np.tan(tilt) / 111_000.0 / 0.001
+    # the aim point (row, column) beyond the edge, at height 0 (below every post)
+    row = np.select([edge == 0, edge == 1], [-beyond, 199.0 + beyond], along)
+    col = np.select([edge == 2, edge == 3], [-beyond, 199.0 + beyond], along)
+    target = geodetic2ecef(
+        np.radians(10.0 + 0.001 * row), np.radians(20.0 + 0.001 * col), np.zeros(n)
+    )
+    # the camera inward of the edge, so that the ray crosses it above the terrain on its way down
+    inward = np.stack([np.select([edge == 0, edge == 1], [1.0, -1.0], 0.0),
+                       np.select([edge == 2, edge == 3], [1.0, -1.0], 0.0)], 1)  # fmt: skip
+    lat_t, lon_t = np.radians(10.0 + 0.001 * row), np.radians(20.0 + 0.001 * col)
+    alt = 3000.0
+    horiz = alt * np.tan(tilt)
+    lat_c = lat_t + inward[:, 0] * horiz / 6_378_137.0
+    lon_c = lon_t + inward[:, 1] * horiz / (6_378_137.0 * np.cos(lat_t))
+    o = geodetic2ecef(lat_c, lon_c, np.full(n, alt))
+    d = (target - o) / np.linalg.norm(target - o, axis=1, keepdims=True)
+    got = intersect_dem(o, d, dem)
+    assert np.all(got[4] == st.OUTSIDE_DEM), np.unique(got[4], return_counts=True)
+    brute = first_hit_bruteforce(o, d, dem, step_m=1.0)
+    assert np.array_equal(brute[4], got[4])
+
+
+def test_the_dted_scenes_ray_that_steps_out_below_every_post_is_outside_dem(shared_data):
+    """The ray of benchmarks/bench_dem_real.py's scene (pixel 213, 130) that leaves the DTED tile through its west
+    edge 159 m above the lowest post and steps, in one 20 km segment's block skips, from inside the grid to below
+    every post outside it: ``outside_dem``, as the brute-force march says (it was ``no_intersection``: the march
+    had not stopped at a point outside the grid)."""
+    dem = read_dem(shared_data / "dem" / "n00_e006_3arc_v2.dt1")
+    o = np.array([[6343942.032734568, 740961.6843553666, 29805.131750199118]])
+    d = np.array([[-0.010234441854863795, -0.996981638695359, -0.07696017349406152]])
+    assert intersect_dem(o, d, dem)[4][0] == st.OUTSIDE_DEM
+    assert first_hit_bruteforce(o, d, dem, step_m=1.0)[4][0] == st.OUTSIDE_DEM
+
+
 def test_statuses_outside_nodata_and_bad_files(tmp_path, rugged):
     lat_min, lat_max, lon_min, lon_max = rugged.bounds
     # a camera 100 km west of the DEM looking west: never over it
@@ -690,6 +738,26 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
         assert np.array_equal(x, z)
 
 
+def _refracted_dem_gap_m(monkeypatch, name, value):
+    """`locate_dem` with refraction on 2 km of fractal relief, 75° off nadir from 10 km (128² rays), then again
+    with ``geolocate.<name>`` set to *value*: the same statuses (> 99 % ok) asserted, and the distance (m) between
+    the two runs' hits."""
+    from _factories import oblique_over_relief
+    from boresight import geolocate
+
+    dem, sensor, frames = oblique_over_relief(128)
+    first = geolocate.locate_dem(sensor, frames, dem)
+    monkeypatch.setattr(geolocate, name, value)
+    second = geolocate.locate_dem(sensor, frames, dem)
+    assert np.array_equal(first.status, second.status) and first.ok.mean() > 0.99
+    ok = first.ok
+    return np.linalg.norm(
+        geodetic2ecef(first.lat[ok], first.lon[ok], first.h[ok])
+        - geodetic2ecef(second.lat[ok], second.lon[ok], second.h[ok]),
+        axis=1,
+    )
+
+
 def test_a_raised_chords_march_from_the_hit_below_it_finds_the_march_from_the_camera(monkeypatch):
     """With refraction each pass after the first marches a chord raised above the last one (the path reaches a
     higher height nearer the camera) from a metre before the last hit, not from the camera: a raised chord clears
@@ -697,21 +765,7 @@ def test_a_raised_chords_march_from_the_hit_below_it_finds_the_march_from_the_ca
     statuses, and hits ≤ 0.3 mm from those of marching every pass from the camera (measured 0.21 mm, median
     1.1 µm: a march from elsewhere has other 20 km segments, whose cubics differ by µm, and a ray can then stop one
     pass sooner or later at the 5 cm test; 0.042 mm with 6 km segments)."""
-    from _factories import oblique_over_relief
-    from boresight import geolocate
-
-    dem, sensor, frames = oblique_over_relief(128)
-    restarted = geolocate.locate_dem(sensor, frames, dem)
-    monkeypatch.setattr(geolocate, "_RESTART_BEFORE_M", np.inf)
-    from_camera = geolocate.locate_dem(sensor, frames, dem)
-    assert np.array_equal(restarted.status, from_camera.status) and restarted.ok.mean() > 0.99
-    ok = restarted.ok
-    gap = np.linalg.norm(
-        geodetic2ecef(restarted.lat[ok], restarted.lon[ok], restarted.h[ok])
-        - geodetic2ecef(from_camera.lat[ok], from_camera.lon[ok], from_camera.h[ok]),
-        axis=1,
-    )
-    assert gap.max() < 3e-4
+    assert _refracted_dem_gap_m(monkeypatch, "_RESTART_BEFORE_M", np.inf).max() < 3e-4
 
 
 def test_a_pass_over_most_rows_on_every_row_finds_the_gathered_passes_hits(monkeypatch):
@@ -720,18 +774,5 @@ def test_a_pass_over_most_rows_on_every_row_finds_the_gathered_passes_hits(monke
     height, which moves the chords within the table's tolerance.  On 2 km of fractal relief, 75° off nadir from
     10 km (128² rays, one table): the same statuses and hits ≤ 1 µm from those of gathering every pass (measured
     0.16 µm here, 0.97 µm on the 1024² frame of benchmarks/bench_dem.py; docs/model-notes.md)."""
-    from _factories import oblique_over_relief
-    from boresight import geolocate
-
-    dem, sensor, frames = oblique_over_relief(128)
-    whole = geolocate.locate_dem(sensor, frames, dem)
-    monkeypatch.setattr(geolocate, "_WHOLE_PASS", np.inf)  # every pass gathers its rows
-    gathered = geolocate.locate_dem(sensor, frames, dem)
-    assert np.array_equal(whole.status, gathered.status) and whole.ok.mean() > 0.99
-    ok = whole.ok
-    gap = np.linalg.norm(
-        geodetic2ecef(whole.lat[ok], whole.lon[ok], whole.h[ok])
-        - geodetic2ecef(gathered.lat[ok], gathered.lon[ok], gathered.h[ok]),
-        axis=1,
-    )
-    assert gap.max() < 1e-6
+    # every pass gathers its rows
+    assert _refracted_dem_gap_m(monkeypatch, "_WHOLE_PASS", np.inf).max() < 1e-6
