@@ -351,6 +351,47 @@ def test_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):
     assert fused >= 170, fused
 
 
+def test_a_runs_height_polynomials_agree_with_the_integral_over_the_envelope(monkeypatch):
+    """A run of one camera whose rays end at heights of their own (a DEM's pass) is refracted through the run's
+    polynomials in w at five Chebyshev nodes in height (refract_los, height_polynomials) or, where they do not
+    hold, the pieced table.  Over the envelope of the frames' table test (cameras 50 m–20 km, targets −500–9 000 m,
+    latitudes 0–80°, 30° off nadir to past the horizon), each pixel's target height spread over 1 km above the
+    frame's (to 300 m below the camera), against the integral ray by ray: the same statuses; the polynomials take
+    111 of the 183 frames refracted through a table and agree to ≤ 5 µm on the ground (measured 4.2 µm, from 50 m
+    at 85° off nadir); the pieced table takes the others — rays that reach the horizon, spans across the
+    tropopause — to ≤ 0.12 mm (measured 0.098 mm, a ray 388 km out; the requirement is 1 mm)."""
+    from boresight import refraction
+
+    taken = []
+    polynomial_run = refraction._polynomial_run
+
+    def counted(*args):
+        redo = polynomial_run(*args)
+        taken.append(redo is not None)
+        return redo
+
+    monkeypatch.setattr(refraction, "_polynomial_run", counted)
+    worst = {True: 0.0, False: 0.0}
+    frames_seen = 0
+    rng = np.random.default_rng(11)
+    for lat, h0, h_t, tilt in _envelope():
+        sensor, frames = _frame_grid(lat, h0, tilt)
+        h = np.minimum(h_t + rng.uniform(0.0, 1000.0, len(frames)), h0 - 300.0)
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 16384)
+        calls = len(taken)
+        table = locate(sensor, frames, h)
+        monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
+        exact = locate(sensor, frames, h)
+        assert np.array_equal(table.status, exact.status), (lat, h0, h_t, tilt)
+        if len(taken) > calls and table.ok.any():
+            path = taken[-1]
+            worst[path] = max(worst[path], float(_gap_m(table, exact).max()))
+        frames_seen += 1
+    # the count may move by a frame or two where a check's miss is within a CPU's last bits of its tolerance
+    assert frames_seen == 195 and sum(taken) >= 108 and len(taken) == 183, (sum(taken), len(taken))
+    assert worst[True] < 5e-6 and worst[False] < 1.2e-4, worst
+
+
 def test_a_distorted_frames_pieced_table_agrees_with_the_integral(monkeypatch):
     """With distortion the fused kernel does not apply: refract_los's pieced table per run, against the integral
     ray by ray — the same statuses, ≤ 2 µm (measured 0.014 µm at 43 km, 0.87 µm to the horizon at 312 km),
@@ -368,10 +409,14 @@ def test_a_distorted_frames_pieced_table_agrees_with_the_integral(monkeypatch):
 
 
 def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
-    """On a DEM each ray's pass ends at its own height: the run's table gains a height axis (five Chebyshev nodes
-    over the pass's heights).  A frame 75° off nadir from 10 km over 2 km of fractal relief, located with the
-    table and with the integral ray by ray: the same statuses, ≤ 1 µm apart (measured 0.25 µm here, 0.77 µm on
-    the benchmark frame's 1024² rays)."""
+    """On a DEM each ray's pass ends at its own height: the run's table gains a height axis — the run's
+    polynomials in w at five Chebyshev nodes in height (height_polynomials; the pieced table where they do not
+    hold).  A frame 75° off nadir from 10 km over 2 km of fractal relief, located with the table and with the
+    integral ray by ray: the same statuses, ≤ 5 µm apart (measured 3.5 µm here, median 54 nm; 11.6 µm on the
+    benchmark frame's 1024² rays and 1.0 µm on the DTED scene of benchmarks/bench_dem_real.py).  The polynomials
+    miss the integral's central angle by 2e-14 rad; the chord's angle moves ≈ 50× as much (R / range), and a hit
+    on a slope seen at a grazing angle several times that again.  The pieced table it replaced was within
+    0.25 µm here, 0.77 µm on the 1024² rays: both are far inside the 1 mm the model asks."""
     from _factories import oblique_over_relief
     from boresight import refraction
     from boresight.geolocate import locate_dem
@@ -382,7 +427,7 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
     exact = locate_dem(sensor, frames, dem)
     assert np.array_equal(table.status, exact.status) and table.ok.mean() > 0.99
-    assert _gap_m(table, exact).max() < 1e-6
+    assert _gap_m(table, exact).max() < 5e-6
 
 
 def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):

@@ -158,3 +158,22 @@ def sincos(x):
     sin_x = c if q == 1.0 else (-s if q == 2.0 else (-c if q == 3.0 else s))
     cos_x = -s if q == 1.0 else (-c if q == 2.0 else (s if q == 3.0 else c))
     return sin_x, cos_x
+
+
+@inline
+def versin_sin(a):
+    """(1 − cos a, sin a) from their series, for 0 ≤ a ≤ 0.12 rad (a central angle to 760 km; the first term left
+    out is below 3e-20): no call, and 1 − cos a without the cancellation of 1 − cos(a)."""
+    a2 = a * a
+    return (
+        a2
+        * (
+            0.5
+            - a2 * (1.0 / 24.0 - a2 * (1.0 / 720.0 - a2 * (1.0 / 40320.0 - a2 * (1.0 / 3628800.0))))
+        ),
+        a
+        * (
+            1.0
+            - a2 * (1.0 / 6.0 - a2 * (1.0 / 120.0 - a2 * (1.0 / 5040.0 - a2 * (1.0 / 362880.0))))
+        ),
+    )

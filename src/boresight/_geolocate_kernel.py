@@ -12,7 +12,7 @@ from boresight import status as st
 from boresight._formulas_nb import atan2
 from boresight._numba import inline, nb, parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
-from boresight.refraction import frame_theta
+from boresight.refraction import chord_on_sphere, frame_theta
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _intersect_one, _scaled_root
 
 _OK = st.OK
@@ -183,25 +183,6 @@ def locate_ellipsoid_first_pass(
 
 
 @inline
-def _versin_sin(a):
-    """(1 − cos a, sin a) from their series, for 0 ≤ a ≤ 0.12 rad (a central angle to 760 km; the first term left
-    out is below 3e-20): no call, and 1 − cos a without the cancellation of 1 − cos(a)."""
-    a2 = a * a
-    return (
-        a2
-        * (
-            0.5
-            - a2 * (1.0 / 24.0 - a2 * (1.0 / 720.0 - a2 * (1.0 / 40320.0 - a2 * (1.0 / 3628800.0))))
-        ),
-        a
-        * (
-            1.0
-            - a2 * (1.0 / 6.0 - a2 * (1.0 / 120.0 - a2 * (1.0 / 5040.0 - a2 * (1.0 / 362880.0))))
-        ),
-    )
-
-
-@inline
 def _apparent_ray(x, y, s, rot, cam):
     """The apparent ray through normalised image point (x, y) and what its refraction needs: (dx, dy, dz, the
     cosine of its nadir angle (clamped to 0…1), its osculating radius at mean sea level, the sine of its nadir
@@ -233,18 +214,9 @@ def _apparent_ray(x, y, s, rot, cam):
 
 @inline
 def _chord(dx, dy, dz, dc, rad, sin_nadir, theta, cam):
-    """The unit chord to the point at central angle *theta* on the sphere of radius r_t: (r₀ − r_t cos θ) along
-    the down and r_t sin θ along the apparent ray's horizontal — the ray turned to its true nadir angle."""
+    """:func:`boresight.refraction.chord_on_sphere` for the pose's camera and height."""
     sl, cl, so, co, _, _, _, h0m, htm, _, _ = cam
-    one_minus_cos, sin_t = _versin_sin(theta)
-    rt = rad + htm
-    along_down = (h0m - htm) + rt * one_minus_cos
-    along_h = rt * sin_t / sin_nadir if sin_nadir > 0.0 else 0.0
-    qx = along_down * (-cl * co) + along_h * (dx + dc * cl * co)
-    qy = along_down * (-cl * so) + along_h * (dy + dc * cl * so)
-    qz = along_down * (-sl) + along_h * (dz + dc * sl)
-    qn = math.sqrt(qx * qx + qy * qy + qz * qz)
-    return qx / qn, qy / qn, qz / qn
+    return chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, htm, theta, sl, cl, so, co)
 
 
 @parallel_kernel(rows="u")

@@ -38,6 +38,7 @@ import math
 
 import numpy as np
 
+from boresight._formulas_nb import atan2, versin_sin
 from boresight._numba import inline, kernel, nb, parallel_kernel, select
 from boresight.errors import InputError
 from boresight.geodesy.ellipsoid import E2, A
@@ -788,6 +789,165 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
     )
 
 
+#: n − 1 over a run's target heights: the Chebyshev degree of its polynomial (:func:`height_polynomials`), and how
+#: far it may miss the atmosphere's refractivity (a layer boundary in the span misses by more: the pieced table)
+_N_DEGREE, _N_TOLERANCE = 12, 1e-17
+
+
+def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi):
+    """:func:`frame_polynomial` at five Chebyshev nodes in the target's MSL height over [*h_lo*, *h_hi*] (at least
+    a metre), for a run whose rays end at heights of their own (a DEM's pass): θ at a ray's height is their
+    Lagrange combination, checked against the integral between the nodes in w, in R and in height (and at the
+    spans' ends) to :data:`_TABLE_TOLERANCE_RAD`; and n − 1 over the same heights as a Chebyshev polynomial of
+    degree 12, checked against the atmosphere to 1e-17.  Returns the arguments of :func:`_run_refract_kernel`
+    after *cam* — (w_lo, w_hi, r_mid, r_half), R nodes, their Lagrange denominators' inverses, (h_mid, h_half),
+    the five height nodes, theirs, the five nodes' coefficients (tuples of 100) and n − 1's (13) — or None where a
+    node or a check fails (rays that graze a height, a span across a layer boundary): the caller takes the
+    pieced table."""
+    h_mid, h_half = 0.5 * (h_lo + h_hi), max(0.5 * (h_hi - h_lo), 0.5)
+    h_nodes = np.cos(np.pi * (np.arange(5) + 0.5) / 5)
+    polys = []
+    for x in h_nodes:
+        poly = frame_polynomial(atm, w_lo, w_hi, r_lo, r_hi, h0m, h_mid + h_half * x)
+        if poly is None:
+            return None
+        polys.append(poly)
+    tw, r_nodes, r_den = polys[0][:3]
+    coef = np.array([p[3] for p in polys]).reshape(5, 4, FRAME_DEGREE + 1)
+    h_den = np.array(
+        [1.0 / np.prod([h_nodes[j] - h_nodes[m] for m in range(5) if m != j]) for j in range(5)]
+    )
+    # between the height nodes (frame_polynomial checked each node in w and R)
+    n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
+    xw = np.linspace(-1.0, 1.0, 3 * FRAME_DEGREE + 1)
+    xr = np.array([-1.0, 0.0, 1.0])
+    xh = np.array([-1.0, -0.75, -0.3, 0.3, 0.75, 1.0])
+    w = 0.5 * (tw[0] + tw[1]) + 0.5 * (tw[1] - tw[0]) * xw
+    hh, rr, ww = np.meshgrid(h_mid + h_half * xh, tw[2] + tw[3] * xr, w, indexing="ij")
+    truth = _theta_at(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
+    cheb = np.polynomial.chebyshev.chebvander(xw, FRAME_DEGREE)
+    table = np.einsum("ai,cj,ijd,xd->acx", _lagrange(xh, h_nodes), _lagrange(xr, np.asarray(r_nodes)), coef,
+                      cheb)  # fmt: skip
+    if not np.all(np.abs(table - truth) <= _TABLE_TOLERANCE_RAD):
+        return None
+    xn = np.cos(np.pi * (np.arange(_N_DEGREE + 1) + 0.5) / (_N_DEGREE + 1))
+    n_coef = np.linalg.solve(
+        np.polynomial.chebyshev.chebvander(xn, _N_DEGREE), atm.refractivity(h_mid + h_half * xn)
+    )
+    x_check = np.linspace(-1.0, 1.0, 401)
+    n_miss = np.polynomial.chebyshev.chebval(x_check, n_coef) - atm.refractivity(
+        h_mid + h_half * x_check
+    )
+    if not np.all(np.abs(n_miss) <= _N_TOLERANCE):
+        return None
+    return (tw, r_nodes, r_den, (h_mid, h_half), tuple(map(float, h_nodes)), tuple(map(float, h_den)),
+            *(tuple(map(float, c.ravel())) for c in coef), tuple(map(float, n_coef)))  # fmt: skip
+
+
+@inline
+def _cheb12(c, x):
+    """The Chebyshev series of degree 12 with coefficients *c* (a tuple) at *x*, by Clenshaw, written out."""
+    x2 = 2.0 * x
+    b1 = c[12]
+    b1, b2 = x2 * b1 + c[11], b1
+    b1, b2 = x2 * b1 - b2 + c[10], b1
+    b1, b2 = x2 * b1 - b2 + c[9], b1
+    b1, b2 = x2 * b1 - b2 + c[8], b1
+    b1, b2 = x2 * b1 - b2 + c[7], b1
+    b1, b2 = x2 * b1 - b2 + c[6], b1
+    b1, b2 = x2 * b1 - b2 + c[5], b1
+    b1, b2 = x2 * b1 - b2 + c[4], b1
+    b1, b2 = x2 * b1 - b2 + c[3], b1
+    b1, b2 = x2 * b1 - b2 + c[2], b1
+    b1, b2 = x2 * b1 - b2 + c[1], b1
+    return x * b1 - b2 + c[0]
+
+
+@inline
+def chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, htm, theta, sl, cl, so, co):
+    """The unit chord from a camera at MSL height *h0m* (latitude and longitude by their sines and cosines) to the
+    point at central angle *theta* on the sphere of radius *rad* + *htm*, in the vertical plane of the apparent ray
+    (dx, dy, dz) of nadir cosine *dc* and sine *sin_nadir*: (r₀ − r_t cos θ) along the down and r_t sin θ along
+    the ray's horizontal — the ray turned to its true nadir angle, with no trigonometric call."""
+    one_minus_cos, sin_t = versin_sin(theta)
+    rt = rad + htm
+    along_down = (h0m - htm) + rt * one_minus_cos
+    along_h = rt * sin_t / sin_nadir if sin_nadir > 0.0 else 0.0
+    qx = along_down * (-cl * co) + along_h * (dx + dc * cl * co)
+    qy = along_down * (-cl * so) + along_h * (dy + dc * cl * so)
+    qz = along_down * (-sl) + along_h * (dz + dc * sl)
+    qn = math.sqrt(qx * qx + qy * qy + qz * qz)
+    return qx / qn, qy / qn, qz / qn
+
+
+#: rays a call of :func:`_run_refract_rows` takes (the threaded loop's unit)
+_RUN_BATCH = 2048
+
+
+@kernel
+def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef,
+                      out, reaches, redo):  # fmt: skip
+    """:func:`refract_los` for some rows of a run of one camera, θ from :func:`height_polynomials`:
+    each ray's nadir angle, osculating radius and incidence from its direction cosines, n at its target height
+    from the polynomial, and the chord to the point at θ on the sphere.  Arithmetic and selects on scalars,
+    tuples and flat arrays (*los* and *out* the (n, 3) rows raveled), in a function of its own, not the body of
+    the threaded loop: LLVM runs it several rays to a register (40 ns a ray on one thread; 280 ns as the threaded
+    loop's body, 250 ns with the arrays' rows and the profile's table).  *cam*: the sines and cosines of the
+    camera's latitude and longitude, the meridian and prime-vertical radii, N, its MSL height and n there; *htm*: each
+    ray's target MSL height.  ``redo`` True where the polynomials do not hold the ray (an incidence or a height
+    outside their spans, a central angle beyond the series): the caller refracts it by the integral."""
+    sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0 = cam
+    for i in range(htm.shape[0]):  # from 0: numba then knows i ≥ 0, and the loop vectorises
+        dx, dy, dz = los[3 * i], los[3 * i + 1], los[3 * i + 2]
+        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        h = htm[i]
+        dc = -cl * co * dx - cl * so * dy - sl * dz  # the cosine of the nadir angle
+        north = -sl * co * dx - sl * so * dy + cl * dz
+        east = -so * dx + co * dy
+        hn = north * north + east * east
+        cos2 = (
+            north * north / hn if hn > 0.0 else 1.0
+        )  # cos² and sin² of the azimuth (straight down: 0)
+        sin2 = east * east / hn if hn > 0.0 else 0.0
+        rad = 1.0 / (cos2 / m_r + sin2 / n_r) + n_geoid
+        refracted = (dc > 0.0) & (h0m > h)  # downwards, from above the target
+        dcc = min(max(dc, 0.0), 1.0)
+        sin_nadir = math.sqrt(1.0 - dcc * dcc)
+        xh = (h - hw[0]) / hw[1]
+        sigma = n0 * (rad + h0m) * sin_nadir / ((1.0 + _cheb12(n_coef, xh)) * (rad + h))  # sin w
+        reach = sigma < 1.0  # else the path turns back above the height
+        sg = min(sigma, 1.0) if sigma == sigma else 0.0
+        wi = atan2(sg, math.sqrt((1.0 - sg) * (1.0 + sg)))
+        e0, e1, e2, e3, e4 = (xh - h_nodes[0], xh - h_nodes[1], xh - h_nodes[2], xh - h_nodes[3],
+                              xh - h_nodes[4])  # fmt: skip
+        theta = (
+            h_den[0] * e1 * e2 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k0)
+            + h_den[1] * e0 * e2 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k1)
+            + h_den[2] * e0 * e1 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k2)
+            + h_den[3] * e0 * e1 * e2 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k3)
+            + h_den[4] * e0 * e1 * e2 * e3 * frame_theta(wi, rad, tw, r_nodes, r_den, k4)
+        )
+        qx, qy, qz = chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, h, theta, sl, cl, so, co)
+        use = refracted & reach
+        out[3 * i] = qx if use else dx
+        out[3 * i + 1] = qy if use else dy
+        out[3 * i + 2] = qz if use else dz
+        reaches[i] = reach | ~refracted
+        redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12) | ~(abs(xh) <= 1.0))
+
+
+@parallel_kernel(rows="htm")
+def _run_refract_kernel(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef, out,
+                        reaches, redo):  # fmt: skip
+    """:func:`_run_refract_rows` on every row, :data:`_RUN_BATCH` at a time (in threads in the threaded build)."""
+    n = htm.shape[0]
+    for b in nb.prange((n + _RUN_BATCH - 1) // _RUN_BATCH):
+        lo, hi = b * _RUN_BATCH, min((b + 1) * _RUN_BATCH, n)
+        _run_refract_rows(los[3 * lo : 3 * hi], htm[lo:hi], cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2,
+                          k3, k4, n_coef, out[3 * lo : 3 * hi], reaches[lo:hi], redo[lo:hi])  # fmt: skip
+
+
 @inline
 def frame_theta(wi, rad, tw, r_nodes, r_den, coef):
     """θ from :func:`frame_polynomial`'s coefficients at incidence *wi* and radius *rad*: the four R nodes'
@@ -1062,6 +1222,42 @@ def _rotate_towards_nadir(direction, perp, angle):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
+def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches):
+    """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_kernel`) into *out*
+    and *reaches*; returns the rows it could not do (bool: the caller gives them to the integral), or None where
+    the polynomials do not hold the run — rays that graze a height or do not reach it, no ray refracted — and
+    nothing is written: the caller takes the pieced table.  The spans of the incidences come from the corners of
+    the run's spans of nadir angle, radius and target height (the incidence is monotonic in each)."""
+    h0m = h0 - n_geoid
+    htm = np.ascontiguousarray(h_t - n_geoid)
+    down = (nadir < 0.5 * np.pi) & (h_t < h0)
+    if not down.any():
+        return None
+    z_lo, z_hi = (
+        float(np.min(nadir, where=down, initial=np.inf)),
+        float(np.max(nadir, where=down, initial=0.0)),
+    )
+    h_lo = float(np.min(htm, where=down, initial=np.inf))
+    h_hi = float(np.max(htm, where=down, initial=-np.inf))
+    m_r, n_r = (float(radius_in_azimuth(lat, az)) for az in (0.0, 0.5 * np.pi))
+    r_lo, r_hi = min(m_r, n_r) + n_geoid, max(m_r, n_r) + n_geoid
+    n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
+    zz, rr, hh = np.meshgrid([z_lo, z_hi], [r_lo, r_hi], [h_lo, h_hi], indexing="ij")
+    sigma = n0 * (rr + h0m) * np.sin(zz) / ((1.0 + atm.refractivity(hh)) * (rr + hh))
+    if not sigma.max() < 1.0:
+        return None
+    poly = height_polynomials(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
+                              h0m, h_lo, h_hi)  # fmt: skip
+    if poly is None:
+        return None
+    lon = math.atan2(float(centre[1]), float(centre[0]))
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    cam = (sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0)
+    redo = np.empty(htm.shape[0], dtype=np.bool_)
+    _run_refract_kernel(los.reshape(-1), htm, cam, *poly, out.reshape(-1), reaches, redo)
+    return redo
+
+
 def refract_los(
     atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None, engine: str = "numba"
 ):
@@ -1090,6 +1286,12 @@ def refract_los(
         rest = np.ones(n, dtype=bool)
         for a, b in runs:  # a frame's pixels (to one height, or to a DEM's): its own table
             cut = slice(a, b)
+            c = centre[a] if centre.ndim == 2 else centre
+            redo = _polynomial_run(atm, float(lat[a]), float(h0[a]), float(n_geoid[a]), c, nadir[cut], los[cut],
+                                   h_t[cut], out[cut], reaches[cut])  # fmt: skip
+            if redo is not None:  # the rays the polynomials do not hold: to the integral, below
+                rest[cut] = redo
+                continue
             w, radius = np.empty(b - a), np.empty(b - a)
             _incidence_kernel(float(lat[a]), azimuth[cut], nadir[cut], float(h0[a]), float(n_geoid[a]), h_t[cut],
                               atm.profile, atm.layers, w, radius)  # fmt: skip
