@@ -344,13 +344,12 @@ def _central_angle_kernel(radius, h0, nadir_app, h_t, layers, profile, x, w, out
         out[i] = central_angle_one(radius[i], h0[i], nadir_app[i], h_t[i], layers, profile, x, w)
 
 
-@parallel_kernel(rows="los")
-def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
-    """Compiled per-ray part of :func:`vertical_frame`, from each ray's camera latitude and longitude."""
-    for i in nb.prange(los.shape[0]):
-        sl, cl = math.sin(lat[i]), math.cos(lat[i])
-        so, co = math.sin(lon[i]), math.cos(lon[i])
-        dx, dy, dz = los[i, 0], los[i, 1], los[i, 2]
+@kernel
+def _frame_rows(sl, cl, so, co, los, nadir, azimuth, perp):
+    """:func:`_frame_kernel` for rows of one camera (its latitude's and longitude's sines and cosines), *los* and
+    *perp* the (n, 3) rows raveled, every row from 0 (so that numba knows an index is ≥ 0)."""
+    for i in range(nadir.shape[0]):
+        dx, dy, dz = los[3 * i], los[3 * i + 1], los[3 * i + 2]
         north = -sl * co * dx - sl * so * dy + cl * dz
         east = -so * dx + co * dy
         d_comp = -cl * co * dx - cl * so * dy - sl * dz
@@ -360,10 +359,35 @@ def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
         py = -cl * so - d_comp * dy
         pz = -sl - d_comp * dz
         norm = math.sqrt(px * px + py * py + pz * pz)
-        if norm > 1e-12:
-            perp[i, 0], perp[i, 1], perp[i, 2] = px / norm, py / norm, pz / norm
+        keep = norm > 1e-12
+        perp[3 * i] = px / norm if keep else 0.0
+        perp[3 * i + 1] = py / norm if keep else 0.0
+        perp[3 * i + 2] = pz / norm if keep else 0.0
+
+
+#: rows a call of :func:`_frame_rows` takes
+_FRAME_BATCH = 4096
+
+
+@parallel_kernel(rows="nadir")
+def _frame_kernel(lat, lon, los, nadir, azimuth, perp):
+    """Compiled per-ray part of :func:`vertical_frame`, from each ray's camera latitude and longitude (*los* and
+    *perp* raveled): :data:`_FRAME_BATCH` rows at a time, the sines and cosines once for a batch of one camera (a
+    frame's pixels), row by row otherwise — the same values either way."""
+    n = nadir.shape[0]
+    for b in nb.prange((n + _FRAME_BATCH - 1) // _FRAME_BATCH):
+        lo, hi = b * _FRAME_BATCH, min((b + 1) * _FRAME_BATCH, n)
+        one = True
+        for i in range(lo + 1, hi):
+            one &= (lat[i] == lat[lo]) & (lon[i] == lon[lo])
+        if one:
+            _frame_rows(math.sin(lat[lo]), math.cos(lat[lo]), math.sin(lon[lo]), math.cos(lon[lo]),
+                        los[3 * lo : 3 * hi], nadir[lo:hi], azimuth[lo:hi], perp[3 * lo : 3 * hi])  # fmt: skip
         else:
-            perp[i, 0], perp[i, 1], perp[i, 2] = 0.0, 0.0, 0.0
+            for i in range(lo, hi):
+                _frame_rows(math.sin(lat[i]), math.cos(lat[i]), math.sin(lon[i]), math.cos(lon[i]),
+                            los[3 * i : 3 * i + 3], nadir[i : i + 1], azimuth[i : i + 1],
+                            perp[3 * i : 3 * i + 3])  # fmt: skip
 
 
 @inline
@@ -1188,9 +1212,8 @@ def vertical_frame(centre_ecef, direction, engine: str = "numba"):
         los = np.ascontiguousarray(direction, dtype=float)
         n = los.shape[0]
         nadir, azimuth, perp = np.empty(n), np.empty(n), np.empty((n, 3))
-        _frame_kernel(
-            np.ascontiguousarray(lat), np.ascontiguousarray(lon), los, nadir, azimuth, perp
-        )
+        _frame_kernel(np.ascontiguousarray(lat), np.ascontiguousarray(lon), los.reshape(-1), nadir, azimuth,
+                      perp.reshape(-1))  # fmt: skip
         return lat, h0, nadir, azimuth, perp, n_geoid
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
     dx, dy, dz = direction[..., 0], direction[..., 1], direction[..., 2]
@@ -1222,6 +1245,18 @@ def _rotate_towards_nadir(direction, perp, angle):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
+@kernel
+def _down_spans(nadir, htm, h0m):
+    """(min, max) of the nadir angle and of the target height over the rays that are refracted (downwards, to a
+    target below the camera at *h0m*): (inf, −inf, inf, −inf) where none is."""
+    z_lo, z_hi, h_lo, h_hi = math.inf, -math.inf, math.inf, -math.inf
+    for i in range(nadir.shape[0]):
+        z, h = nadir[i], htm[i]
+        if (z < 0.5 * math.pi) & (h < h0m):
+            z_lo, z_hi, h_lo, h_hi = min(z_lo, z), max(z_hi, z), min(h_lo, h), max(h_hi, h)
+    return z_lo, z_hi, h_lo, h_hi
+
+
 def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches):
     """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_kernel`) into *out*
     and *reaches*; returns the rows it could not do (bool: the caller gives them to the integral), or None where
@@ -1230,15 +1265,9 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
     the run's spans of nadir angle, radius and target height (the incidence is monotonic in each)."""
     h0m = h0 - n_geoid
     htm = np.ascontiguousarray(h_t - n_geoid)
-    down = (nadir < 0.5 * np.pi) & (h_t < h0)
-    if not down.any():
+    z_lo, z_hi, h_lo, h_hi = _down_spans(nadir, htm, h0m)
+    if not z_lo <= z_hi:  # no ray refracted
         return None
-    z_lo, z_hi = (
-        float(np.min(nadir, where=down, initial=np.inf)),
-        float(np.max(nadir, where=down, initial=0.0)),
-    )
-    h_lo = float(np.min(htm, where=down, initial=np.inf))
-    h_hi = float(np.max(htm, where=down, initial=-np.inf))
     m_r, n_r = (float(radius_in_azimuth(lat, az)) for az in (0.0, 0.5 * np.pi))
     r_lo, r_hi = min(m_r, n_r) + n_geoid, max(m_r, n_r) + n_geoid
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
