@@ -432,8 +432,9 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
 
 def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):
     """`project` with refraction: a frame's points (a run of one camera) are turned to their apparent directions
-    by a table of deviations of the run's own, checked piece by piece against the secant on the integral
-    (apparent_los).  Against the secant on the integral ray by ray, over cameras 50 m–20 km, targets −500–9 000 m
+    by the run's polynomials of the deviation at five height nodes or, where they do not hold, a pieced table of
+    deviations, each checked against the secant on the integral (apparent_los); the polynomials take 116 of the
+    186 runs (measured).  Against the secant on the integral ray by ray, over cameras 50 m–20 km, targets −500–9 000 m
     (heights spread by 300 m about them off the equator: the table's height axis), latitudes 0–80° and views
     from 30° off nadir to the horizon: the same statuses, ≤ 1e-6 px and ≤ 20 µm on the ground (measured 1.9e-7 px
     and 6.2 µm, 64² points a frame); the table does ≥ 97 % of the points (measured 97.8 %; the rest: the pieces
@@ -449,6 +450,15 @@ def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelo
         return integral(atm, chord, *frame, **kw)
 
     monkeypatch.setattr(refraction, "_apparent_integral", counted)
+    taken = []
+    polynomial_run = refraction._polynomial_run
+
+    def polynomials(*args, **kw):
+        redo = polynomial_run(*args, **kw)
+        taken.append(redo is not None)
+        return redo
+
+    monkeypatch.setattr(refraction, "_polynomial_run", polynomials)
     worst_px, worst_m, frames_seen = 0.0, 0.0, 0
     for lat, h0, h_t, tilt in _envelope():
         sensor, frames = _frame_grid(lat, h0, tilt, n_side=64)
@@ -478,3 +488,4 @@ def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelo
     assert frames_seen == 195, frames_seen
     assert worst_px < 1e-6 and worst_m < 2e-5, (worst_px, worst_m)
     assert rows["fell"] <= 0.03 * rows["all"], rows
+    assert sum(taken) >= 110 and len(taken) == 186, (sum(taken), len(taken))

@@ -258,7 +258,10 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     # from the camera.
     h_guess = np.full(status.shape, dem.h_mean)
     todo = status == st.OK
-    up = centre / np.sqrt(np.einsum("ij,ij->i", centre, centre))[:, None]
+    with np.errstate(
+        invalid="ignore", divide="ignore"
+    ):  # an invalid row's centre (0): never marched
+        up = centre / np.sqrt(np.einsum("ij,ij->i", centre, centre))[:, None]
     last_up = np.full(
         status.shape, np.nan
     )  # the last pass's chord · up (NaN: no hit to start from)

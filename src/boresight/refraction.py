@@ -767,13 +767,14 @@ FRAME_DEGREE = 24
 _FRAME_MARGIN = 0.02
 
 
-def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
+def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm, tabulate=None):
     """θ over one frame's span of incidences as one Chebyshev polynomial of degree :data:`FRAME_DEGREE` in w
     at each of four Chebyshev nodes in R (the radii of every azimuth): no piece to pick, so the kernel that
     reads it has no table lookup (a gather keeps LLVM from running rays four or eight to a register).  Returns
     ((w_lo, w_hi, r_mid, r_half), R nodes, their Lagrange denominators' inverses, coefficients (4, degree + 1)
     flattened), tuples of floats
-    — or None where the check points (between the nodes, in w and in R) miss the integral by more than
+    *tabulate*: what is tabulated (:func:`_run_table`'s) —
+    or None where the check points (between the nodes, in w and in R) miss the integral by more than
     :data:`_TABLE_TOLERANCE_RAD` or a node does not reach: the caller takes the pieced table."""
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
     span = max(w_hi - w_lo, 1e-9)
@@ -787,7 +788,7 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
     r_nodes = np.cos(np.pi * (np.arange(4) + 0.5) / 4)
     wn = 0.5 * (w_lo + w_hi) + 0.5 * (w_hi - w_lo) * xw
     grid_r, grid_w = np.meshgrid(r_mid + r_half * r_nodes, wn, indexing="ij")
-    values = _theta_at(atm, grid_r.copy(), h0m, htm, n0, grid_w.copy())
+    values = (tabulate or _theta_at)(atm, grid_r.copy(), h0m, htm, n0, grid_w.copy())
     if not np.all(np.isfinite(values)):
         return None
     coef = np.linalg.solve(np.polynomial.chebyshev.chebvander(xw, d), values.T).T
@@ -796,7 +797,7 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
     grid_r, grid_w = np.meshgrid(
         r_mid + r_half * xr, 0.5 * (w_lo + w_hi) + 0.5 * (w_hi - w_lo) * xc, indexing="ij"
     )
-    truth = _theta_at(atm, grid_r.copy(), h0m, htm, n0, grid_w.copy())
+    truth = (tabulate or _theta_at)(atm, grid_r.copy(), h0m, htm, n0, grid_w.copy())
     r_den = np.array(
         [1.0 / np.prod([r_nodes[j] - r_nodes[m] for m in range(4) if m != j]) for j in range(4)]
     )
@@ -818,7 +819,7 @@ def frame_polynomial(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, htm):
 _N_DEGREE, _N_TOLERANCE = 12, 1e-17
 
 
-def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi):
+def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi, tabulate=None):
     """:func:`frame_polynomial` at five Chebyshev nodes in the target's MSL height over [*h_lo*, *h_hi*] (at least
     a metre), for a run whose rays end at heights of their own (a DEM's pass): θ at a ray's height is their
     Lagrange combination, checked against the integral between the nodes in w, in R and in height (and at the
@@ -827,12 +828,13 @@ def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi)
     after *cam* — (w_lo, w_hi, r_mid, r_half), R nodes, their Lagrange denominators' inverses, (h_mid, h_half),
     the five height nodes, theirs, the five nodes' coefficients (tuples of 100) and n − 1's (13) — or None where a
     node or a check fails (rays that graze a height, a span across a layer boundary): the caller takes the
-    pieced table."""
+    pieced table.  *tabulate*: θ (:func:`_theta_at`) by default, the deviation (:func:`_dev_at`) for
+    :func:`apparent_los`."""
     h_mid, h_half = 0.5 * (h_lo + h_hi), max(0.5 * (h_hi - h_lo), 0.5)
     h_nodes = np.cos(np.pi * (np.arange(5) + 0.5) / 5)
     polys = []
     for x in h_nodes:
-        poly = frame_polynomial(atm, w_lo, w_hi, r_lo, r_hi, h0m, h_mid + h_half * x)
+        poly = frame_polynomial(atm, w_lo, w_hi, r_lo, r_hi, h0m, h_mid + h_half * x, tabulate)
         if poly is None:
             return None
         polys.append(poly)
@@ -848,7 +850,7 @@ def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi)
     xh = np.array([-1.0, -0.75, -0.3, 0.3, 0.75, 1.0])
     w = 0.5 * (tw[0] + tw[1]) + 0.5 * (tw[1] - tw[0]) * xw
     hh, rr, ww = np.meshgrid(h_mid + h_half * xh, tw[2] + tw[3] * xr, w, indexing="ij")
-    truth = _theta_at(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
+    truth = (tabulate or _theta_at)(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
     cheb = np.polynomial.chebyshev.chebvander(xw, FRAME_DEGREE)
     table = np.einsum("ai,cj,ijd,xd->acx", _lagrange(xh, h_nodes), _lagrange(xr, np.asarray(r_nodes)), coef,
                       cheb)  # fmt: skip
@@ -908,50 +910,75 @@ def chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, htm, theta, sl, cl, so,
 _RUN_BATCH = 2048
 
 
+@inline
+def _run_incidence(dx, dy, dz, h, cam, hw, n_coef):
+    """For a unit direction (dx, dy, dz) from a run's camera *cam* to a target at MSL height *h*: its nadir cosine and
+    sine, its osculating radius at mean sea level, its incidence w at the target (``sin w = n₀ r₀ sin z / (n_t r_t)``,
+    n_t from the run's polynomial), the target's height in the polynomials' −1…1, whether it is refracted (downwards,
+    to a target below the camera) and whether the path reaches the height.  Arithmetic and selects only."""
+    sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0 = cam
+    dc = -cl * co * dx - cl * so * dy - sl * dz  # the cosine of the nadir angle
+    north = -sl * co * dx - sl * so * dy + cl * dz
+    east = -so * dx + co * dy
+    hn = north * north + east * east
+    cos2 = (
+        north * north / hn if hn > 0.0 else 1.0
+    )  # cos² and sin² of the azimuth (straight down: 0)
+    sin2 = east * east / hn if hn > 0.0 else 0.0
+    rad = 1.0 / (cos2 / m_r + sin2 / n_r) + n_geoid
+    refracted = (dc > 0.0) & (h0m > h)
+    dcc = min(max(dc, 0.0), 1.0)
+    sin_nadir = math.sqrt(1.0 - dcc * dcc)
+    xh = (h - hw[0]) / hw[1]
+    sigma = n0 * (rad + h0m) * sin_nadir / ((1.0 + _cheb12(n_coef, xh)) * (rad + h))  # sin w
+    reach = sigma < 1.0  # else the path turns back above the height
+    sg = min(sigma, 1.0) if sigma == sigma else 0.0
+    wi = atan2(sg, math.sqrt((1.0 - sg) * (1.0 + sg)))
+    return dc, sin_nadir, rad, wi, xh, refracted, reach
+
+
+@inline
+def _height_poly(wi, rad, xh, tw, r_nodes, r_den, h_nodes, h_den, k0, k1, k2, k3, k4):
+    """What :func:`height_polynomials` tabulates, at incidence *wi*, radius *rad* and height *xh* (in −1…1): the
+    five height nodes' polynomials combined by Lagrange."""
+    e0, e1, e2, e3, e4 = (
+        xh - h_nodes[0],
+        xh - h_nodes[1],
+        xh - h_nodes[2],
+        xh - h_nodes[3],
+        xh - h_nodes[4],
+    )
+    return (
+        h_den[0] * e1 * e2 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k0)
+        + h_den[1] * e0 * e2 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k1)
+        + h_den[2] * e0 * e1 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k2)
+        + h_den[3] * e0 * e1 * e2 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k3)
+        + h_den[4] * e0 * e1 * e2 * e3 * frame_theta(wi, rad, tw, r_nodes, r_den, k4)
+    )
+
+
 @kernel
 def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef,
                       out, reaches, redo):  # fmt: skip
-    """:func:`refract_los` for some rows of a run of one camera, θ from :func:`height_polynomials`:
-    each ray's nadir angle, osculating radius and incidence from its direction cosines, n at its target height
-    from the polynomial, and the chord to the point at θ on the sphere.  Arithmetic and selects on scalars,
-    tuples and flat arrays (*los* and *out* the (n, 3) rows raveled), in a function of its own, not the body of
-    the threaded loop: LLVM runs it several rays to a register (40 ns a ray on one thread; 280 ns as the threaded
-    loop's body, 250 ns with the arrays' rows and the profile's table).  *cam*: the sines and cosines of the
-    camera's latitude and longitude, the meridian and prime-vertical radii, N, its MSL height and n there; *htm*: each
-    ray's target MSL height.  ``redo`` True where the polynomials do not hold the ray (an incidence or a height
-    outside their spans, a central angle beyond the series): the caller refracts it by the integral."""
-    sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0 = cam
+    """:func:`refract_los` for some rows of a run of one camera, θ from :func:`height_polynomials`: each ray's
+    nadir angle, osculating radius and incidence from its direction cosines (:func:`_run_incidence`), θ, and the
+    chord to the point at θ on the sphere.  Arithmetic and selects on scalars, tuples and flat arrays (*los* and
+    *out* the (n, 3) rows raveled), in a function of its own, not the body of the threaded loop: LLVM runs it
+    several rays to a register (39 ns a ray on one thread; 280 ns as the threaded loop's body, 250 ns with the
+    arrays' rows and the profile's table).  *cam*: the sines and cosines of the camera's latitude and longitude,
+    the meridian and prime-vertical radii, N, its MSL height and n there; *htm*: each ray's target MSL height.
+    ``redo`` True where the polynomials do not hold the ray (an incidence or a height outside their spans, a
+    central angle beyond the series): the caller refracts it by the integral."""
+    sl, cl, so, co, _, _, _, h0m, _ = cam
     for i in range(htm.shape[0]):  # from 0: numba then knows i ≥ 0, and the loop vectorises
         dx, dy, dz = los[3 * i], los[3 * i + 1], los[3 * i + 2]
         norm = math.sqrt(dx * dx + dy * dy + dz * dz)
         dx, dy, dz = dx / norm, dy / norm, dz / norm
         h = htm[i]
-        dc = -cl * co * dx - cl * so * dy - sl * dz  # the cosine of the nadir angle
-        north = -sl * co * dx - sl * so * dy + cl * dz
-        east = -so * dx + co * dy
-        hn = north * north + east * east
-        cos2 = (
-            north * north / hn if hn > 0.0 else 1.0
-        )  # cos² and sin² of the azimuth (straight down: 0)
-        sin2 = east * east / hn if hn > 0.0 else 0.0
-        rad = 1.0 / (cos2 / m_r + sin2 / n_r) + n_geoid
-        refracted = (dc > 0.0) & (h0m > h)  # downwards, from above the target
-        dcc = min(max(dc, 0.0), 1.0)
-        sin_nadir = math.sqrt(1.0 - dcc * dcc)
-        xh = (h - hw[0]) / hw[1]
-        sigma = n0 * (rad + h0m) * sin_nadir / ((1.0 + _cheb12(n_coef, xh)) * (rad + h))  # sin w
-        reach = sigma < 1.0  # else the path turns back above the height
-        sg = min(sigma, 1.0) if sigma == sigma else 0.0
-        wi = atan2(sg, math.sqrt((1.0 - sg) * (1.0 + sg)))
-        e0, e1, e2, e3, e4 = (xh - h_nodes[0], xh - h_nodes[1], xh - h_nodes[2], xh - h_nodes[3],
-                              xh - h_nodes[4])  # fmt: skip
-        theta = (
-            h_den[0] * e1 * e2 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k0)
-            + h_den[1] * e0 * e2 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k1)
-            + h_den[2] * e0 * e1 * e3 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k2)
-            + h_den[3] * e0 * e1 * e2 * e4 * frame_theta(wi, rad, tw, r_nodes, r_den, k3)
-            + h_den[4] * e0 * e1 * e2 * e3 * frame_theta(wi, rad, tw, r_nodes, r_den, k4)
+        dc, sin_nadir, rad, wi, xh, refracted, reach = _run_incidence(
+            dx, dy, dz, h, cam, hw, n_coef
         )
+        theta = _height_poly(wi, rad, xh, tw, r_nodes, r_den, h_nodes, h_den, k0, k1, k2, k3, k4)
         qx, qy, qz = chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, h, theta, sl, cl, so, co)
         use = refracted & reach
         out[3 * i] = qx if use else dx
@@ -959,6 +986,39 @@ def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0,
         out[3 * i + 2] = qz if use else dz
         reaches[i] = reach | ~refracted
         redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12) | ~(abs(xh) <= 1.0))
+
+
+@kernel
+def _run_apparent_rows(chord, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef, out,
+                       redo):  # fmt: skip
+    """:func:`apparent_los` for some rows of a run of one camera, as :func:`_run_refract_rows` is for
+    :func:`refract_los`: each chord's incidence, its deviation from :func:`height_polynomials` (of
+    :func:`_dev_at`), and the chord turned up by it in its vertical plane (its sine and cosine from their series).
+    ``redo`` True where the polynomials do not hold the ray: the caller solves it on the integral."""
+    sl, cl, so, co = cam[0], cam[1], cam[2], cam[3]
+    for i in range(htm.shape[0]):  # from 0: numba then knows i ≥ 0, and the loop vectorises
+        dx, dy, dz = chord[3 * i], chord[3 * i + 1], chord[3 * i + 2]
+        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        dc, _, rad, wi, xh, refracted, _ = _run_incidence(dx, dy, dz, htm[i], cam, hw, n_coef)
+        dev = _height_poly(wi, rad, xh, tw, r_nodes, r_den, h_nodes, h_den, k0, k1, k2, k3, k4)
+        px = -cl * co - dc * dx  # towards the nadir in the chord's vertical plane
+        py = -cl * so - dc * dy
+        pz = -sl - dc * dz
+        pn = math.sqrt(px * px + py * py + pz * pz)
+        one_minus_cos, sd = versin_sin(dev)
+        cd = 1.0 - one_minus_cos
+        turn = refracted & (pn > 1e-12)
+        ax = cd * dx - sd * px / pn if turn else dx
+        ay = cd * dy - sd * py / pn if turn else dy
+        az = cd * dz - sd * pz / pn if turn else dz
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        out[3 * i] = ax / an
+        out[3 * i + 1] = ay / an
+        out[3 * i + 2] = az / an
+        redo[i] = refracted & (
+            (wi < tw[0]) | (wi > tw[1]) | ~(abs(dev) <= 0.12) | ~(abs(xh) <= 1.0)
+        )
 
 
 @parallel_kernel(rows="htm")
@@ -970,6 +1030,17 @@ def _run_refract_kernel(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k
         lo, hi = b * _RUN_BATCH, min((b + 1) * _RUN_BATCH, n)
         _run_refract_rows(los[3 * lo : 3 * hi], htm[lo:hi], cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2,
                           k3, k4, n_coef, out[3 * lo : 3 * hi], reaches[lo:hi], redo[lo:hi])  # fmt: skip
+
+
+@parallel_kernel(rows="htm")
+def _run_apparent_kernel(chord, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef, out,
+                         redo):  # fmt: skip
+    """:func:`_run_apparent_rows` on every row, :data:`_RUN_BATCH` at a time (in threads in the threaded build)."""
+    n = htm.shape[0]
+    for b in nb.prange((n + _RUN_BATCH - 1) // _RUN_BATCH):
+        lo, hi = b * _RUN_BATCH, min((b + 1) * _RUN_BATCH, n)
+        _run_apparent_rows(chord[3 * lo : 3 * hi], htm[lo:hi], cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1,
+                           k2, k3, k4, n_coef, out[3 * lo : 3 * hi], redo[lo:hi])  # fmt: skip
 
 
 @inline
@@ -1257,9 +1328,10 @@ def _down_spans(nadir, htm, h0m):
     return z_lo, z_hi, h_lo, h_hi
 
 
-def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches):
+def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches, apparent=False):
     """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_kernel`) into *out*
-    and *reaches*; returns the rows it could not do (bool: the caller gives them to the integral), or None where
+    and *reaches* — or, *apparent*, its chords (*los*) turned to their apparent directions into *out*
+    (:func:`_run_apparent_kernel`, the polynomials of :func:`_dev_at`); returns the rows it could not do (bool: the caller gives them to the integral), or None where
     the polynomials do not hold the run — rays that graze a height or do not reach it, no ray refracted — and
     nothing is written: the caller takes the pieced table.  The spans of the incidences come from the corners of
     the run's spans of nadir angle, radius and target height (the incidence is monotonic in each)."""
@@ -1276,14 +1348,17 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
     if not sigma.max() < 1.0:
         return None
     poly = height_polynomials(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
-                              h0m, h_lo, h_hi)  # fmt: skip
+                              h0m, h_lo, h_hi, _dev_at if apparent else None)  # fmt: skip
     if poly is None:
         return None
     lon = math.atan2(float(centre[1]), float(centre[0]))
     sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
     cam = (sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0)
     redo = np.empty(htm.shape[0], dtype=np.bool_)
-    _run_refract_kernel(los.reshape(-1), htm, cam, *poly, out.reshape(-1), reaches, redo)
+    if apparent:
+        _run_apparent_kernel(los.reshape(-1), htm, cam, *poly, out.reshape(-1), redo)
+    else:
+        _run_refract_kernel(los.reshape(-1), htm, cam, *poly, out.reshape(-1), reaches, redo)
     return redo
 
 
@@ -1380,6 +1455,12 @@ def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target, engine: str
             for a, b in runs:
                 cut = slice(a, b)
                 la, hh, na, az, ng, ht = (c[cut] for c in cols)
+                c = centre[a] if centre.ndim == 2 else centre
+                redo = _polynomial_run(atm, float(la[0]), float(hh[0]), float(ng[0]), c, na, chord_c[cut], ht,
+                                       out[cut], None, apparent=True)  # fmt: skip
+                if redo is not None:  # the rows the polynomials do not hold: to the integral, below
+                    rest[cut] = redo
+                    continue
                 rest[cut] = _apparent_run(
                     atm, la, hh, na, az, perp_c[cut], ng, chord_c[cut], ht, out[cut]
                 )
