@@ -162,7 +162,7 @@ def sincos(x):
 
 @inline
 def versin_sin(a):
-    """(1 − cos a, sin a) from their series, for 0 ≤ a ≤ 0.12 rad (a central angle to 760 km; the first term left
+    """(1 − cos a, sin a) from their series, for |a| ≤ 0.12 rad (a central angle to 760 km; the first term left
     out is below 3e-20): no call, and 1 − cos a without the cancellation of 1 − cos(a)."""
     a2 = a * a
     return (
