@@ -29,6 +29,8 @@ from boresight.cli._common import (
 from boresight.cli._parallel import open_client, ordered_map, progress, scheduler_options
 
 STREAMED = ("csv", "parquet", "geoparquet")
+#: set to 0: every file read the full way (pandas), never the plain way (the tests compare the two)
+PLAIN_ENV = "BORESIGHT_PLAIN_CSV"
 
 
 @click.command("locate")
@@ -146,10 +148,62 @@ def command(**o):
             raise InputError(f"--format {out_fmt} writes a file: give -o FILE.parquet")
         if not is_parts_dir(out_path) and o["resume"]:
             raise click.UsageError("--resume works with a directory of parts (-o DIR/)")
+        if _plain_done(job, o, poses, out_fmt):
+            return
         run = _parts if is_parts_dir(out_path) else _table
         n_errors += run(job, o, poses, out_fmt)
     if n_errors:
         sys.exit(EXIT_ROW_ERRORS)
+
+
+def _plain_done(job, o, poses, fmt) -> bool:
+    """A small plain CSV file located and written without pandas (boresight.io.plain_csv, issue 45 goal 4: a
+    one-row `locate` in ≤ 0.6 s), the same bytes as the full way; False when the full way must run (it then reads
+    the input from the start: stdin's bytes read here are handed on in ``o["frames_path"]``)."""
+    import os
+
+    from boresight.io.plain_csv import PLAIN_MAX_BYTES, read_head, read_plain
+    from boresight.io.remote import is_url
+    from boresight.pipeline.locate import locate_plain
+
+    path, out_path = o["frames_path"], o["output_path"]
+    if (
+        os.environ.get(PLAIN_ENV) == "0"
+        or fmt != "csv"
+        or poses is not None
+        or o["scheduler"] != "serial"
+        or o["scheduler_file"] is not None
+        or o["workers"] is not None
+        or (out_path not in (None, "-") and is_url(out_path))
+    ):
+        return False
+    if path in (None, "-"):
+        if sys.stdin is None or sys.stdin.isatty() or not hasattr(sys.stdin, "buffer"):
+            return False
+        data, o["frames_path"] = read_head(sys.stdin.buffer)
+    elif not is_url(path) and os.path.isfile(path) and os.path.getsize(path) <= PLAIN_MAX_BYTES:
+        if path.lower().endswith((".parquet", ".pq", ".geoparquet")):
+            return False
+        with open(path, "rb") as f:
+            data = f.read()
+    else:
+        return False
+    plain = read_plain(data) if data is not None else None
+    if (
+        plain is None or len(plain) > o["chunk_rows"]
+    ):  # more rows than a chunk: the full way's chunks
+        return False
+    got = locate_plain(job, plain)
+    if got is None:
+        return False
+    text, replaced = got
+    if replaced:
+        from boresight.pipeline.locate import replaced_warning
+
+        click.echo(f"warning: {replaced_warning(replaced)}", err=True)
+    with output_stream(out_path) as out:
+        out.write(text)
+    return True
 
 
 def _chunks_reported(results, said: set, tick):

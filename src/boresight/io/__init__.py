@@ -1,17 +1,28 @@
 """Readers and writers: the only layer that knows file formats (docs/model.md §13)."""
 
-from boresight.io.csv_blocks import RowError
-from boresight.io.frames_csv import frames_from_table, read_frames_csv
-from boresight.io.observations_csv import read_observations_csv
-from boresight.io.sensor_toml import read_sensor, sensor_from_dict, sensor_to_dict, write_sensor
+#: public name → the module that holds it (imported on first use: a module of this package imported on its own —
+#: boresight.io.remote, boresight.io.plain_csv — does not import pandas through this one)
+_WHERE = {
+    "RowError": "csv_blocks",
+    "frames_from_table": "frames_csv",
+    "read_frames_csv": "frames_csv",
+    "read_observations_csv": "observations_csv",
+    "read_sensor": "sensor_toml",
+    "sensor_from_dict": "sensor_toml",
+    "sensor_to_dict": "sensor_toml",
+    "write_sensor": "sensor_toml",
+}
 
-__all__ = [
-    "RowError",
-    "frames_from_table",
-    "read_frames_csv",
-    "read_observations_csv",
-    "read_sensor",
-    "sensor_from_dict",
-    "sensor_to_dict",
-    "write_sensor",
-]
+__all__ = list(_WHERE)
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))
+
+
+def __getattr__(name):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'boresight.io' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(f"boresight.io.{_WHERE[name]}"), name)

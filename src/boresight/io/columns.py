@@ -13,8 +13,12 @@ those 25 rows cost 1.3 ms of a packet's ten.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["ColumnTable", "column_array", "column_numpy"]
 
@@ -37,12 +41,16 @@ class ColumnTable:
         return self._rows
 
     def __getitem__(self, name) -> pd.Series:
+        import pandas as pd
+
         return pd.Series(self._arrays[name], name=name)
 
     def array(self, name) -> np.ndarray:
         return self._arrays[name]
 
     def frame(self) -> pd.DataFrame:
+        import pandas as pd
+
         return pd.DataFrame(self._arrays, index=range(self._rows))
 
 
@@ -55,6 +63,8 @@ def column_array(table: pd.DataFrame, name):
         at = table.columns.get_loc(name)
         if isinstance(at, (int, np.integer)):
             return get(int(at))
+    import pandas as pd
+
     x = table[name]
     return (
         x.array if isinstance(x, pd.Series) else x.to_numpy()

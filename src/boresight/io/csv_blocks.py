@@ -11,16 +11,20 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+import functools
 import io
 import re
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
 from boresight.defaults import CHUNK_ROWS
 from boresight.errors import FileFormatError
+
+# pandas and Arrow are imported where a block is parsed: RowError and the header's reading stay light (a
+# one-row `locate` never imports pandas: boresight.io.plain_csv)
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["RowError", "read_csv_chunks", "text_errors", "INVALID_TEXT", "DEFAULT_CHUNK_ROWS"]
 
@@ -170,6 +174,9 @@ def text_errors(table: pd.DataFrame, first_row: int) -> list[RowError]:
 def _parse_block_text(
     header: bytes, block: bytes, names: list, label: str, lines_before: int
 ) -> pd.DataFrame:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
     plain = (
         b'"' not in block
         and b", " not in block
@@ -193,7 +200,7 @@ def _parse_block_text(
             plain = False  # a short or long row: pandas' rules and messages
     if not plain:
         return _parse_block_pandas(header, block, names, label, lines_before)
-    out = table.to_pandas(types_mapper=_STRING_TYPES.get)
+    out = table.to_pandas(types_mapper=_string_types().get)
     out.columns = names
     return out
 
@@ -239,6 +246,8 @@ def _parse_block_pandas(
     """pandas' reading of a block of rows, the header line fixing the field count: a row with more fields
     is an error (read as a whole file, pandas would silently turn a longer *first* row's extra fields into
     an index), a row with fewer has empty cells."""
+    import pandas as pd
+
     try:
         table = pd.read_csv(
             io.BytesIO(header + block),
@@ -260,6 +269,8 @@ def _parse_block_pandas(
 
 
 def _string_dtype():
+    import pandas as pd
+
     try:
         return pd.StringDtype(
             "pyarrow", na_value=np.nan
@@ -268,4 +279,9 @@ def _string_dtype():
         return pd.StringDtype("pyarrow")
 
 
-_STRING_TYPES = {pa.string(): _string_dtype(), pa.large_string(): _string_dtype()}
+@functools.cache
+def _string_types() -> dict:
+    """Arrow's string types → pandas' dtype for them (made on first use: pandas is imported then)."""
+    import pyarrow as pa
+
+    return {pa.string(): _string_dtype(), pa.large_string(): _string_dtype()}

@@ -17,16 +17,19 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 import difflib
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import pyarrow as pa
-import pyarrow.compute as pc
 
 from boresight.errors import InputError
 from boresight.io.columns import column_array, column_numpy
 from boresight.io.csv_blocks import DEFAULT_CHUNK_ROWS, RowError, read_csv_chunks, text_errors
 from boresight.sensor import Frames, SensorModel
+
+# pandas and Arrow are imported where text cells are parsed (boresight.io.plain_csv: a small plain file is
+# read without them)
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "RowError",
@@ -218,8 +221,7 @@ def numeric_column(
     numeric = (
         cells.dtype.kind in "fiuc"  # a numpy array's kinds, answered without pandas' dtype checks
         if isinstance(cells, np.ndarray)
-        else pd.api.types.is_numeric_dtype(cells.dtype)
-        and not pd.api.types.is_bool_dtype(cells.dtype)
+        else _numeric_dtype(cells.dtype)
     )
     # a copy, as to_numpy(na_value=…) gives: the frame's array is never handed on
     values = (
@@ -251,9 +253,19 @@ def numeric_column(
     return values
 
 
+def _numeric_dtype(dtype) -> bool:
+    import pandas as pd
+
+    return pd.api.types.is_numeric_dtype(dtype) and not pd.api.types.is_bool_dtype(dtype)
+
+
 def _parse_floats(text: pd.Series) -> np.ndarray:
     """Text cells → float64, NaN where a cell is not a number.  Arrow's correctly rounded parser when every
     cell parses (far faster than ``pd.to_numeric``: docs/performance.md), else ``pd.to_numeric(errors="coerce")``."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     try:
         return pc.cast(pa.array(text, type=pa.string(), from_pandas=True), pa.float64()).to_numpy(
             zero_copy_only=False
@@ -331,6 +343,8 @@ def klv_rows(table: pd.DataFrame, first_row: int):
     n = len(table)
     if "klv_status" not in table.columns:
         return np.zeros(n, dtype=bool), []
+    import pandas as pd
+
     cells = column_array(table, "klv_status")
     if pd.api.types.is_string_dtype(cells.dtype) and bool(
         (column_numpy(table, "klv_status", object) == "ok").all()

@@ -14,12 +14,16 @@ import glob
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from boresight.errors import InputError
 from boresight.io.remote import is_url
+
+# pandas is imported where a frame is read or written (what a format is, is answered without it)
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "is_parquet",
@@ -337,6 +341,8 @@ class TableSink:
                 raise InputError(
                     f"GeoParquet: no {', '.join(missing)} column to make the geometry from"
                 )
+
+            import pandas as pd
 
             def col(c):
                 return pd.to_numeric(table[c], errors="coerce").to_numpy(dtype=float)

@@ -10,14 +10,16 @@ cell, never a number.
 from __future__ import annotations
 
 import sys
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import pyarrow as pa
-import pyarrow.compute as pc
 
 from boresight import status as st
+
+# imported where a table is built or written: computed_columns needs numpy only
+if TYPE_CHECKING:
+    import pandas as pd
+    import pyarrow as pa
 
 __all__ = [
     "LOCATED_COLUMNS",
@@ -87,6 +89,8 @@ def computed_columns(
 def with_columns(table: pd.DataFrame, new: dict) -> pd.DataFrame:
     """*table* with the columns *new* (:func:`computed_columns`): same-named ones replaced where they stand,
     the others appended in order, in one concatenation (not one by one)."""
+    import pandas as pd
+
     new = dict(new)
     in_place = [name for name in new if name in table.columns]
     out = table.copy() if in_place else table
@@ -103,6 +107,9 @@ def write_table(table: pd.DataFrame, out: IO[str] | None, header: bool) -> None:
     column-wise with Apache Arrow compute kernels: several times faster than ``DataFrame.to_csv``
     (docs/performance.md).
     """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     stream = out if out is not None else sys.stdout
     if header:
         stream.write(",".join(_quoted_name(str(c)) for c in table.columns) + "\n")
@@ -137,6 +144,9 @@ def _quoted_name(name: str) -> str:
 
 def _csv_text(column: pd.Series) -> pa.Array:
     """One column as CSV field text (an Arrow string array, no nulls)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     values = column.to_numpy() if column.dtype.kind in "fiub" else None
     if values is not None and values.dtype.kind == "f":
         text = pc.cast(pa.array(values, from_pandas=True), pa.string())  # NaN → null → empty cell
@@ -161,6 +171,8 @@ def _csv_text(column: pd.Series) -> pa.Array:
 
 def _missing(x) -> bool:
     """None, NaN, pandas' NA or NaT: an empty cell."""
+    import pandas as pd
+
     return x is None or x is pd.NA or x is pd.NaT or (isinstance(x, float) and x != x)
 
 

@@ -24,18 +24,20 @@ from dataclasses import dataclass, field, replace
 import functools
 import os
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import pandas as pd
 
 from boresight import status as st
 from boresight.defaults import REFRACTION, atmosphere
 from boresight.errors import OptionError
 from boresight.io.frames_csv import check_header, frames_from_table, klv_rows, pose_header
-from boresight.io.tables import is_parquet, open_sink, parquet_ranges, read_chunks
 from boresight.io.targets_csv import computed_columns, with_columns
 from boresight.pipeline.surface import Surface, surface_from
+
+# pandas is imported where a frame is read or built: a job is made without it (plain_csv)
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "LocateJob",
@@ -43,6 +45,7 @@ __all__ = [
     "PartWritten",
     "locate_chunk",
     "locate_columns",
+    "locate_plain",
     "LocatedColumns",
     "locate_range",
     "locate_part",
@@ -241,6 +244,8 @@ def consistency_columns(table, located) -> dict:
     d = np.full(n, np.nan)
     centre = (table["point"].astype(str) == "centre").to_numpy() & (located.status == st.OK)
     if centre.any():
+        import pandas as pd
+
         k_lat = pd.to_numeric(table["klv_frame_center_lat_deg"], errors="coerce").to_numpy(float)
         k_lon = pd.to_numeric(table["klv_frame_center_lon_deg"], errors="coerce").to_numpy(float)
         use = centre & np.isfinite(k_lat) & np.isfinite(k_lon)
@@ -261,6 +266,8 @@ def consistency_warning(table, label: str) -> str | None:
     otherwise)."""
     if "klv_consistency_pct" not in table.columns:
         return None
+    import pandas as pd
+
     pct = pd.to_numeric(table["klv_consistency_pct"], errors="coerce").to_numpy(float)
     m = pd.to_numeric(table["klv_consistency_m"], errors="coerce").to_numpy(float)
     ok = np.isfinite(pct)
@@ -286,6 +293,67 @@ def locate_chunk(job: LocateJob, table: pd.DataFrame, first: int = 0, pre=()) ->
 
         result = add_mgrs(result)
     return LocatedChunk(result, got.errors, got.exact_zero, got.replaced)
+
+
+#: input columns that send a plain file to the full reader: KLV frames' statuses and frame centres (read as text)
+_NOT_PLAIN = frozenset(
+    {"klv_status", "klv_problem", "point", "klv_frame_center_lat_deg", "klv_frame_center_lon_deg"}
+)
+
+
+def locate_plain(job: LocateJob, plain) -> tuple[str, list] | None:
+    """(the CSV text — header and rows — that :func:`locate_chunk` and the CSV writer give for a small plain file,
+    byte for byte; the input columns the located ones replaced) without pandas or Arrow (issue 45 goal 4), for a
+    :class:`~boresight.io.plain_csv.PlainTable` read as one chunk — or None, and the caller reads the file the full
+    way: a job on a DEM, with uncertainty or MGRS; KLV columns; a cell not of the strict number form; any row
+    error (its message is the full reader's, naming the cell's text).  Raises what the full reader raises for a
+    header without a required column."""
+    import warnings
+
+    from boresight.io.columns import ColumnTable
+    from boresight.io.plain_csv import csv_field, number_text
+
+    names = plain.names
+    if (
+        job.surface.dem is not None
+        or job.with_uncertainty
+        or job.with_mgrs
+        or not len(plain)
+        or _NOT_PLAIN.intersection(names)
+    ):
+        return None
+    job.header_check()(names)
+    numbers = plain.numbers(sorted(columns_read(job)))
+    if numbers is None:
+        return None
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        got = locate_columns(job, ColumnTable(numbers, len(plain)), 1)
+    if got.errors:
+        return None
+    for w in said:  # said once: a file read again the full way would say it again
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    n, texts = len(plain), {}
+    for name, values in got.columns.items():
+        if isinstance(values, str):
+            texts[name] = [csv_field(values)] * n
+        elif values.dtype.kind == "f":
+            texts[name] = [number_text(x) for x in values.tolist()]
+        else:
+            texts[name] = [csv_field(str(x)) for x in values.tolist()]
+    at = {name: k for k, name in enumerate(names)}
+    replaced = [name for name in got.columns if name in at]  # where they stand, as the full way's
+    added = [name for name in got.columns if name not in at]
+    lines = plain.lines
+    if replaced:
+        lines = []
+        for i, line in enumerate(plain.lines):
+            cells = line.split(",")
+            for name in replaced:
+                cells[at[name]] = texts[name][i]
+            lines.append(",".join(cells))
+    rows = (",".join(row) for row in zip(lines, *(texts[name] for name in added)))
+    return ",".join([*names, *added]) + "\n" + "\n".join(rows) + "\n", replaced
 
 
 def uncertainty_columns(sensor, frames, located, dem, sigma_h) -> dict:
@@ -346,6 +414,8 @@ def locate_part(job: LocateJob, source, first, part_path, part_fmt, poses=None) 
         table, pre = _with_poses(job, read_part(source[1], source[2], source[3]), first, poses)
     else:
         table, pre = source[1], source[2]
+    from boresight.io.tables import open_sink
+
     result, errors, exact_zero, replaced = locate_chunk(job, table, first, pre)
     with open_sink(part_path, part_fmt) as out:
         out.write(result)
@@ -354,6 +424,8 @@ def locate_part(job: LocateJob, source, first, part_path, part_fmt, poses=None) 
 
 def table_chunks(job: LocateJob, source, chunk_rows: int, poses=None) -> Iterator:
     """(table, first row, row errors) of a frames source (CSV/Parquet path, stream), poses filled in."""
+    from boresight.io.tables import read_chunks
+
     on_header = job.header_check(poses)
     for table, first in read_chunks(source, chunk_rows, job.label, on_header):
         table, pre = _with_poses(job, table, first, poses)
@@ -366,6 +438,7 @@ def located_chunks(
     """Every chunk of *source* located, in order.  *client*: a ``distributed.Client`` or None (serial);
     *run*: the ordered map to use (default :func:`~boresight.pipeline.execution.ordered_map`).  On a client a
     Parquet source is read by the workers themselves (only results travel)."""
+    from boresight.io.tables import is_parquet, parquet_ranges
     from boresight.pipeline.execution import ordered_map
 
     run = run or ordered_map
@@ -393,7 +466,7 @@ def part_tasks(
     met).  A Parquet source gives a part per row group (each worker reads and writes its own), a CSV source a
     part per chunk; names part-NNNNN.parquet are deterministic, so that *resume* can skip finished parts."""
     from boresight.io.remote import is_url, listing
-    from boresight.io.tables import parquet_columns, parquet_parts
+    from boresight.io.tables import is_parquet, parquet_columns, parquet_parts
 
     if fmt not in ("csv", "parquet", "geoparquet"):
         raise OptionError(f"--format {fmt} does not write parts: give -o FILE")
@@ -444,6 +517,8 @@ class DemCoverage:
     def add(self, result: pd.DataFrame) -> None:
         if "status" not in result:
             return
+        import pandas as pd
+
         status = result["status"].astype(str)
         self.ok += int((status == "ok").sum())
         self.outside += int((status == "outside_dem").sum())
@@ -484,6 +559,8 @@ def report_dem(dem, table: pd.DataFrame):
 
     if dem is None or "target_lat_deg" not in table or "target_lon_deg" not in table:
         return None
+    import pandas as pd
+
     lat, lon = (
         np.radians(pd.to_numeric(table[c], errors="coerce").to_numpy(float))
         for c in ("target_lat_deg", "target_lon_deg")
