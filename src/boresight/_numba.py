@@ -25,6 +25,8 @@ from boresight._compile_ahead import SMALL_JOB_ENV, numba_loaded, watch
 
 __all__ = [
     "kernel",
+    "nogil_kernel",
+    "in_threads",
     "parallel_kernel",
     "Kernel",
     "PARALLEL_MIN_ROWS",
@@ -158,6 +160,41 @@ def _compiled(fn, options: dict):
 def kernel(fn):
     """A compiled function (called from Python or from other kernels)."""
     return _compiled(fn, OPTIONS)
+
+
+def nogil_kernel(fn):
+    """A compiled function that releases the GIL while it runs, for :func:`in_threads` to call on parts of a job."""
+    return _compiled(fn, {**OPTIONS, "nogil": True})
+
+
+_pool: dict = {}
+
+
+def in_threads(n: int, call) -> None:
+    """``call(lo, hi)`` over rows 0…*n*: on numba's number of threads for a job of at least
+    :data:`PARALLEL_MIN_ROWS` rows, each thread a contiguous part (this one the first), else once.  *call* runs a
+    :func:`nogil_kernel` on its rows.
+
+    In place of a :func:`parallel_kernel` where a ``prange`` loop would pass large tuples to its body: numba's
+    parallel build of such a loop took 270–330 s to compile, against 1.5 s for the same loop serial
+    (docs/performance.md, session 28).  Each row is computed by the same code either way: the same bits."""
+    threads = _module.get_num_threads() if _module is not None else 1
+    if n < PARALLEL_MIN_ROWS or threads < 2:
+        call(0, n)
+        return
+    with _lock:
+        pool = _pool.get(threads)
+        if pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            pool = _pool[threads] = ThreadPoolExecutor(
+                threads - 1, thread_name_prefix="boresight-rows"
+            )
+    cuts = [n * k // threads for k in range(threads + 1)]
+    parts = [pool.submit(call, cuts[k], cuts[k + 1]) for k in range(1, threads)]
+    call(cuts[0], cuts[1])
+    for part in parts:
+        part.result()
 
 
 def _watched(disp, fn, build: str | None = None):

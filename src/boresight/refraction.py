@@ -39,7 +39,7 @@ import math
 import numpy as np
 
 from boresight._formulas_nb import atan2, versin_sin
-from boresight._numba import inline, kernel, nb, parallel_kernel, select
+from boresight._numba import in_threads, inline, kernel, nb, nogil_kernel, parallel_kernel, select
 from boresight.errors import InputError
 from boresight.geodesy.ellipsoid import E2, A
 
@@ -824,7 +824,7 @@ def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi,
     a metre), for a run whose rays end at heights of their own (a DEM's pass): θ at a ray's height is their
     Lagrange combination, checked against the integral between the nodes in w, in R and in height (and at the
     spans' ends) to :data:`_TABLE_TOLERANCE_RAD`; and n − 1 over the same heights as a Chebyshev polynomial of
-    degree 12, checked against the atmosphere to 1e-17.  Returns the arguments of :func:`_run_refract_kernel`
+    degree 12, checked against the atmosphere to 1e-17.  Returns the arguments of :func:`_run_refract_rows`
     after *cam* — (w_lo, w_hi, r_mid, r_half), R nodes, their Lagrange denominators' inverses, (h_mid, h_half),
     the five height nodes, theirs, the five nodes' coefficients (tuples of 100) and n − 1's (13) — or None where a
     node or a check fails (rays that graze a height, a span across a layer boundary): the caller takes the
@@ -906,10 +906,6 @@ def chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, htm, theta, sl, cl, so,
     return qx / qn, qy / qn, qz / qn
 
 
-#: rays a call of :func:`_run_refract_rows` takes (the threaded loop's unit)
-_RUN_BATCH = 2048
-
-
 @inline
 def _run_incidence(dx, dy, dz, h, cam, hw, n_coef):
     """For a unit direction (dx, dy, dz) from a run's camera *cam* to a target at MSL height *h*: its nadir cosine and
@@ -957,7 +953,7 @@ def _height_poly(wi, rad, xh, tw, r_nodes, r_den, h_nodes, h_den, k0, k1, k2, k3
     )
 
 
-@kernel
+@nogil_kernel
 def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef,
                       out, reaches, redo):  # fmt: skip
     """:func:`refract_los` for some rows of a run of one camera, θ from :func:`height_polynomials`: each ray's
@@ -988,7 +984,7 @@ def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0,
         redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12) | ~(abs(xh) <= 1.0))
 
 
-@kernel
+@nogil_kernel
 def _run_apparent_rows(chord, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef, out,
                        redo):  # fmt: skip
     """:func:`apparent_los` for some rows of a run of one camera, as :func:`_run_refract_rows` is for
@@ -1019,28 +1015,6 @@ def _run_apparent_rows(chord, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, 
         redo[i] = refracted & (
             (wi < tw[0]) | (wi > tw[1]) | ~(abs(dev) <= 0.12) | ~(abs(xh) <= 1.0)
         )
-
-
-@parallel_kernel(rows="htm")
-def _run_refract_kernel(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef, out,
-                        reaches, redo):  # fmt: skip
-    """:func:`_run_refract_rows` on every row, :data:`_RUN_BATCH` at a time (in threads in the threaded build)."""
-    n = htm.shape[0]
-    for b in nb.prange((n + _RUN_BATCH - 1) // _RUN_BATCH):
-        lo, hi = b * _RUN_BATCH, min((b + 1) * _RUN_BATCH, n)
-        _run_refract_rows(los[3 * lo : 3 * hi], htm[lo:hi], cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2,
-                          k3, k4, n_coef, out[3 * lo : 3 * hi], reaches[lo:hi], redo[lo:hi])  # fmt: skip
-
-
-@parallel_kernel(rows="htm")
-def _run_apparent_kernel(chord, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef, out,
-                         redo):  # fmt: skip
-    """:func:`_run_apparent_rows` on every row, :data:`_RUN_BATCH` at a time (in threads in the threaded build)."""
-    n = htm.shape[0]
-    for b in nb.prange((n + _RUN_BATCH - 1) // _RUN_BATCH):
-        lo, hi = b * _RUN_BATCH, min((b + 1) * _RUN_BATCH, n)
-        _run_apparent_rows(chord[3 * lo : 3 * hi], htm[lo:hi], cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1,
-                           k2, k3, k4, n_coef, out[3 * lo : 3 * hi], redo[lo:hi])  # fmt: skip
 
 
 @inline
@@ -1329,9 +1303,9 @@ def _down_spans(nadir, htm, h0m):
 
 
 def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches, apparent=False):
-    """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_kernel`) into *out*
+    """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_rows`, in threads) into *out*
     and *reaches* — or, *apparent*, its chords (*los*) turned to their apparent directions into *out*
-    (:func:`_run_apparent_kernel`, the polynomials of :func:`_dev_at`); returns the rows it could not do (bool: the caller gives them to the integral), or None where
+    (:func:`_run_apparent_rows`, the polynomials of :func:`_dev_at`); returns the rows it could not do (bool: the caller gives them to the integral), or None where
     the polynomials do not hold the run — rays that graze a height or do not reach it, no ray refracted — and
     nothing is written: the caller takes the pieced table.  The spans of the incidences come from the corners of
     the run's spans of nadir angle, radius and target height (the incidence is monotonic in each)."""
@@ -1355,10 +1329,17 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
     sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
     cam = (sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0)
     redo = np.empty(htm.shape[0], dtype=np.bool_)
-    if apparent:
-        _run_apparent_kernel(los.reshape(-1), htm, cam, *poly, out.reshape(-1), redo)
-    else:
-        _run_refract_kernel(los.reshape(-1), htm, cam, *poly, out.reshape(-1), reaches, redo)
+    flat, flat_out = los.reshape(-1), out.reshape(-1)
+
+    def rows(lo, hi):  # in threads for a large run (each part one call: its loop vectorised)
+        if apparent:
+            _run_apparent_rows(flat[3 * lo : 3 * hi], htm[lo:hi], cam, *poly, flat_out[3 * lo : 3 * hi],
+                               redo[lo:hi])  # fmt: skip
+        else:
+            _run_refract_rows(flat[3 * lo : 3 * hi], htm[lo:hi], cam, *poly, flat_out[3 * lo : 3 * hi],
+                              reaches[lo:hi], redo[lo:hi])  # fmt: skip
+
+    in_threads(htm.shape[0], rows)
     return redo
 
 
