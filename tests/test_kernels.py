@@ -443,3 +443,41 @@ def test_chain_kernel_far_angles_and_rows_first_layout(rng):
     assert np.abs(centre - ref_centre).max() < 1e-8
     r, c = ecef_from_det_and_centre(sensor, frames, rows_first=True)
     assert np.array_equal(r, rot.reshape(-1, 9).T) and np.array_equal(c, centre.T)
+
+
+def test_in_threads_covers_every_row_once_in_parts_and_after_a_fork(monkeypatch):
+    """boresight._numba.in_threads: a large job's rows in contiguous parts, one per thread, every row once; a small
+    job in one call; a forked child (a Dask or multiprocessing worker) gets threads of its own, not its parent's."""
+    import os
+    import threading
+
+    from boresight import _numba
+
+    _numba.load()
+    monkeypatch.setattr(_numba._module, "get_num_threads", lambda: 3)
+    n = _numba.PARALLEL_MIN_ROWS + 7
+    seen = np.zeros(n, dtype=int)
+    calls = []
+
+    def call(lo, hi):
+        seen[lo:hi] += 1
+        calls.append((lo, hi, threading.get_ident()))
+
+    _numba.in_threads(n, call)
+    assert np.all(seen == 1)
+    assert sorted(c[:2] for c in calls) == [(0, n // 3), (n // 3, 2 * n // 3), (2 * n // 3, n)]
+    here = threading.get_ident()  # the first part on this thread, the others on the pool's
+    assert [c[2] == here for c in sorted(calls)] == [True, False, False]
+    calls.clear()
+    _numba.in_threads(100, call)
+    assert [c[:2] for c in calls] == [(0, 100)]
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: the parent's pool's threads are not here
+        seen[:] = 0
+        _numba.in_threads(n, call)
+        os.write(write, b"1" if np.all(seen == 1) else b"0")
+        os._exit(0)
+    os.close(write)
+    assert os.read(read, 1) == b"1"
+    os.waitpid(pid, 0)

@@ -18,6 +18,7 @@ numba (tests/test_numba_lazy.py).
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import threading
 
@@ -167,7 +168,10 @@ def nogil_kernel(fn):
     return _compiled(fn, {**OPTIONS, "nogil": True})
 
 
+#: the threads of :func:`in_threads`, by count (a forked child starts without its parent's: their threads are not in it)
 _pool: dict = {}
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_pool.clear)
 
 
 def in_threads(n: int, call) -> None:
