@@ -265,6 +265,8 @@ CASES = {
         _HEADER + ",target_h_m,note\n" + ROW.splitlines()[1] + ",1234.5,x\n",
         ["--height-from", "target_h_m"],
     ),
+    # a --height-from column that is not there: the full way's message
+    "no height column": (ROW, ["--height-from", "target_h_m"]),
     # the plain way, saying a warning once: radians where degrees are expected
     "radians": (
         _HEADER + "\nF1,0.59,1.88,8000.0,1.5,0.0,0.0,1.2,0.0,960.0,540.0\n",
@@ -280,15 +282,18 @@ def test_what_is_written_and_said_is_the_full_ways(tmp_path, case):
     frames.write_text(text)
     args = ["locate", "--sensor", SENSOR, "--frames", frames, *options]
     ours, full = _run(args), _run(args, {"BORESIGHT_PLAIN_CSV": "0"})
-    assert ours.returncode == full.returncode == (1 if case == "row error" else 0)
+    assert (
+        ours.returncode == full.returncode == {"row error": 1, "no height column": 2}.get(case, 0)
+    )
     assert ours.stdout == full.stdout
     said, full_said = (r.stderr.decode().strip().splitlines() for r in (ours, full))
     assert said[:-1] == full_said[:-1]  # the last line: what was imported
-    assert ("pandas" in said[-1]) == (case in ("row error", "quoted"))
+    assert ("pandas" in said[-1]) == (case in ("row error", "quoted", "no height column"))
     expected = {
         "row error": "row 2: lat_deg='abc'",
         "replaced": "input column(s) target_h_m replaced by the located values",
         "radians": "are these radians?",
+        "no height column": "--height-from column 'target_h_m' not found; columns: frame_id, lat_deg,",
     }.get(case)
     if expected:
         assert sum(expected in line for line in said) == 1

@@ -320,7 +320,8 @@ def locate_plain(job: LocateJob, plain) -> tuple[str, list] | None:
         or job.with_mgrs
         or not len(plain)
         or _NOT_PLAIN.intersection(names)
-    ):
+        or (job.surface.height_column is not None and job.surface.height_column not in names)
+    ):  # (a --height-from column that is not there: the full way's message, naming every column)
         return None
     job.header_check()(names)
     numbers = plain.numbers(sorted(columns_read(job)))
