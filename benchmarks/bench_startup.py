@@ -92,9 +92,11 @@ def main() -> None:
             ("boresight locate (1 row as a large job, warm)", timed(args, a.repeat, env=big))
         )
         if a.first:
+            large = _large_jobs(Path(tmp))
             for label, cmd in (
                 ("boresight locate (1 row, first run)", args),
                 ("boresight demo (first run)", ["demo", "-o", str(Path(tmp) / "demo")]),
+                *large,
             ):
                 cache = tempfile.mkdtemp(dir=tmp)
                 env = dict(os.environ, NUMBA_CACHE_DIR=cache)
@@ -107,6 +109,54 @@ def main() -> None:
         print(f"{label:{width}s}  {s:.3f}")
     worst = max(s for label, s in rows if label.endswith("--help"))
     print(f"slowest --help: {worst:.3f} s (goal ≤ 0.3 s)")
+
+
+def _large_jobs(tmp: Path) -> list:
+    """First runs of jobs large enough (≥ 32 768 rays) for the kernels' threaded builds, refraction on: `locate --dem`
+    and `project` on the sample's frames repeated (a threaded build that took minutes to compile hid there, seen by
+    no warm figure: docs/performance.md, session 28)."""
+    sample = tmp / "sample"
+    subprocess.run(
+        [sys.executable, "-m", "boresight", "sample", str(sample)], capture_output=True, check=True
+    )
+    lines = (sample / "frames.csv").read_text().splitlines()
+    many = tmp / "frames_40k.csv"
+    many.write_text("\n".join([lines[0], *(lines[1:] * 160)]) + "\n")  # 40 000 rows
+    # 700 frames of their own ids (the sample's 50, 14 times; a frame's pose is its id's) × 50 points: 35 000
+    frames3 = tmp / "frames_700.csv"
+    frames3.write_text(
+        "\n".join(
+            [
+                lines[0],
+                *(
+                    f"{x.split(',', 1)[0]}-{k}," + x.split(",", 1)[1]
+                    for k in range(14)
+                    for x in lines[1:]
+                ),
+            ]
+        )
+        + "\n"
+    )
+    points = (
+        (sample / "points.csv").read_text().splitlines()
+    )  # without frame_id: every point into every frame
+    every = tmp / "points_every.csv"
+    every.write_text(
+        "\n".join(line.split(",", 1)[1] for line in points) + "\n"
+    )  # 50 × 750 = 37 500
+    sensor = str(sample / "sensor.toml")
+    return [
+        (
+            "boresight locate --dem, 40 000 rays (first run)",
+            ["locate", "--sensor", sensor, "--frames", str(many), "--dem", str(sample / "dem.tif"),
+             "--dem-datum", "egm96", "-o", str(tmp / "located.csv")],
+        ),
+        (
+            "boresight project, 35 000 points (first run)",
+            ["project", "--sensor", sensor, "--frames", str(frames3), "--points", str(every),
+             "-o", str(tmp / "projected.csv")],
+        ),
+    ]  # fmt: skip
 
 
 def from_wheel(whl: str, repeat: int) -> None:
