@@ -446,8 +446,9 @@ def test_chain_kernel_far_angles_and_rows_first_layout(rng):
 
 
 def test_in_threads_covers_every_row_once_in_parts_and_after_a_fork(monkeypatch):
-    """boresight._numba.in_threads: a large job's rows in contiguous parts, one per thread, every row once; a small
-    job in one call; a forked child (a Dask or multiprocessing worker) gets threads of its own, not its parent's."""
+    """boresight._numba.in_threads: a large job's rows in contiguous parts (four a thread), every row once, on the
+    pool's threads; a small job in one call, on this thread; a forked child (a Dask or multiprocessing worker) gets
+    threads of its own, not its parent's."""
     import os
     import threading
 
@@ -455,7 +456,7 @@ def test_in_threads_covers_every_row_once_in_parts_and_after_a_fork(monkeypatch)
 
     _numba.load()
     monkeypatch.setattr(_numba._module, "get_num_threads", lambda: 3)
-    n = _numba.PARALLEL_MIN_ROWS + 7
+    n = 4 * _numba.PARALLEL_MIN_ROWS + 7
     seen = np.zeros(n, dtype=int)
     calls = []
 
@@ -465,12 +466,12 @@ def test_in_threads_covers_every_row_once_in_parts_and_after_a_fork(monkeypatch)
 
     _numba.in_threads(n, call)
     assert np.all(seen == 1)
-    assert sorted(c[:2] for c in calls) == [(0, n // 3), (n // 3, 2 * n // 3), (2 * n // 3, n)]
-    here = threading.get_ident()  # the first part on this thread, the others on the pool's
-    assert [c[2] == here for c in sorted(calls)] == [True, False, False]
+    cuts = [n * i // 12 for i in range(13)]
+    assert sorted(c[:2] for c in calls) == list(zip(cuts[:-1], cuts[1:]))
+    assert threading.get_ident() not in {c[2] for c in calls}
     calls.clear()
     _numba.in_threads(100, call)
-    assert [c[:2] for c in calls] == [(0, 100)]
+    assert calls == [(0, 100, threading.get_ident())]
     read, write = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: the parent's pool's threads are not here

@@ -28,6 +28,7 @@ __all__ = [
     "kernel",
     "nogil_kernel",
     "in_threads",
+    "THREAD_PART_ROWS",
     "parallel_kernel",
     "Kernel",
     "PARALLEL_MIN_ROWS",
@@ -174,10 +175,14 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_pool.clear)
 
 
+#: rows of one part of :func:`in_threads` at least (a part costs a task's hand-over, ≈ 10–20 µs)
+THREAD_PART_ROWS = 8192
+
+
 def in_threads(n: int, call) -> None:
-    """``call(lo, hi)`` over rows 0…*n*: on numba's number of threads for a job of at least
-    :data:`PARALLEL_MIN_ROWS` rows, each thread a contiguous part (this one the first), else once.  *call* runs a
-    :func:`nogil_kernel` on its rows.
+    """``call(lo, hi)`` over rows 0…*n*: for a job of at least :data:`PARALLEL_MIN_ROWS` rows, in contiguous parts
+    (four a thread, of ≥ :data:`THREAD_PART_ROWS` rows) taken in turn by numba's number of threads — a thread that a
+    busy core slows takes fewer — else in one call.  *call* runs a :func:`nogil_kernel` on its rows.
 
     In place of a :func:`parallel_kernel` where a ``prange`` loop would pass large tuples to its body: numba's
     parallel build of such a loop took 270–330 s to compile, against 1.5 s for the same loop serial
@@ -191,13 +196,10 @@ def in_threads(n: int, call) -> None:
         if pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
-            pool = _pool[threads] = ThreadPoolExecutor(
-                threads - 1, thread_name_prefix="boresight-rows"
-            )
-    cuts = [n * k // threads for k in range(threads + 1)]
-    parts = [pool.submit(call, cuts[k], cuts[k + 1]) for k in range(1, threads)]
-    call(cuts[0], cuts[1])
-    for part in parts:
+            pool = _pool[threads] = ThreadPoolExecutor(threads, thread_name_prefix="boresight-rows")
+    k = max(min(4 * threads, n // THREAD_PART_ROWS), threads)
+    cuts = [n * i // k for i in range(k + 1)]
+    for part in [pool.submit(call, cuts[i], cuts[i + 1]) for i in range(k)]:
         part.result()
 
 
