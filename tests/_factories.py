@@ -149,3 +149,30 @@ def oblique_over_relief(w: int):
         lat0, lon0, 10_000.0, 0.0, 0.0, 0.0, [-75.0, 0.0], uu.ravel(), vv.ravel()
     )
     return dem, sensor, frames
+
+
+#: modules whose import a command-line run reports (:data:`CLI_REPORTING_IMPORTS`)
+HEAVY_MODULES = ("numba", "pandas", "pyarrow")
+
+#: runs the command line (argv after ``-c``), then says on stderr's last line which of HEAVY_MODULES it imported:
+#: ``imported: numba,pandas`` (nothing after the colon: none)
+CLI_REPORTING_IMPORTS = (
+    "import runpy, sys\n"
+    "sys.argv = ['boresight'] + sys.argv[1:]\n"
+    "try:\n"
+    "    runpy.run_module('boresight', run_name='__main__')\n"
+    "except SystemExit as e:\n"
+    "    code = e.code\n"
+    "else:\n"
+    "    code = 0\n"
+    f"heavy = sorted(m for m in {HEAVY_MODULES!r} if m in sys.modules)\n"
+    "print('imported:', ','.join(heavy), file=sys.stderr)\n"
+    "sys.exit(code)\n"
+)
+
+
+def imported(stderr: str) -> set:
+    """The HEAVY_MODULES a run of :data:`CLI_REPORTING_IMPORTS` imported, from its stderr."""
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("imported:"), stderr
+    return set(filter(None, last.split(":", 1)[1].strip().split(",")))

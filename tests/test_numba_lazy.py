@@ -15,26 +15,13 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
+from tests._factories import CLI_REPORTING_IMPORTS, imported
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "tests" / "data"
 SENSOR = DATA / "sensor_rp.toml"
 FRAMES = DATA / "frames_rp.csv"
 ENV = "BORESIGHT_SMALL_JOB_ROWS"
-
-#: runs the command line, then says on stderr's last line whether numba was imported
-_RUN = (
-    "import runpy, sys\n"
-    "sys.argv = ['boresight'] + sys.argv[1:]\n"
-    "try:\n"
-    "    runpy.run_module('boresight', run_name='__main__')\n"
-    "except SystemExit as e:\n"
-    "    code = e.code\n"
-    "else:\n"
-    "    code = 0\n"
-    "print('numba imported:', 'numba' in sys.modules, file=sys.stderr)\n"
-    "sys.exit(code)\n"
-)
 
 
 def _env(**kw) -> dict:
@@ -46,7 +33,7 @@ def _env(**kw) -> dict:
 
 def _command(args, env, cwd) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-c", _RUN, *map(str, args)],
+        [sys.executable, "-c", CLI_REPORTING_IMPORTS, *map(str, args)],
         capture_output=True,
         text=True,
         env=env,
@@ -56,9 +43,7 @@ def _command(args, env, cwd) -> subprocess.CompletedProcess:
 
 
 def _numba_imported(r) -> bool:
-    last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("numba imported:"), r.stderr
-    return last.endswith("True")
+    return "numba" in imported(r.stderr)
 
 
 def _same_table(a: str, b: str, tol: dict) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
+from tests._factories import CLI_REPORTING_IMPORTS, imported
 
 from boresight.io.csv_blocks import read_csv_chunks
 from boresight.io.plain_csv import PLAIN_MAX_BYTES, number_text, read_head, read_plain
@@ -202,21 +203,8 @@ def test_a_plain_file_gives_the_full_ways_bytes_over_random_files():
 def _run(args, env_extra=None, stdin=None):
     env = {k: v for k, v in os.environ.items() if k != "BORESIGHT_SMALL_JOB_ROWS"}
     env |= {"BORESIGHT_COMPILE_AHEAD": "0"} | (env_extra or {})
-    code = (
-        "import runpy, sys\n"
-        "sys.argv = ['boresight'] + sys.argv[1:]\n"
-        "try:\n"
-        "    runpy.run_module('boresight', run_name='__main__')\n"
-        "except SystemExit as e:\n"
-        "    code = e.code\n"
-        "else:\n"
-        "    code = 0\n"
-        "heavy = sorted(m for m in ('pandas', 'pyarrow', 'numba') if m in sys.modules)\n"
-        "print('imported:', ','.join(heavy), file=sys.stderr)\n"
-        "sys.exit(code)\n"
-    )
     return subprocess.run(
-        [sys.executable, "-c", code, *map(str, args)],
+        [sys.executable, "-c", CLI_REPORTING_IMPORTS, *map(str, args)],
         capture_output=True,
         input=stdin,
         env=env,
@@ -239,13 +227,13 @@ def test_a_one_row_locate_imports_neither_pandas_nor_arrow_nor_numba_and_writes_
     plain = _run(args)
     full = _run(args, {"BORESIGHT_PLAIN_CSV": "0"})
     assert plain.returncode == full.returncode == 0, plain.stderr
-    assert plain.stderr.decode().strip().splitlines()[-1] == "imported:"
-    assert "pandas" in full.stderr.decode()
+    assert imported(plain.stderr.decode()) == set()
+    assert "pandas" in imported(full.stderr.decode())
     assert plain.stdout == full.stdout
     assert plain.stdout.decode().splitlines()[1].endswith(',ok,"us76(P0=1013.25 hPa, T0=288.15 K)"')
     # stdin, and a file written with -o: the same bytes
     piped = _run(["locate", "--sensor", SENSOR, "--height", "1500"], stdin=ROW.encode())
-    assert piped.stdout == full.stdout and piped.stderr.decode().strip().endswith("imported:")
+    assert piped.stdout == full.stdout and imported(piped.stderr.decode()) == set()
     out = tmp_path / "out.csv"
     written = _run([*args, "-o", out])
     assert written.returncode == 0 and out.read_bytes() == full.stdout
@@ -288,7 +276,9 @@ def test_what_is_written_and_said_is_the_full_ways(tmp_path, case):
     assert ours.stdout == full.stdout
     said, full_said = (r.stderr.decode().strip().splitlines() for r in (ours, full))
     assert said[:-1] == full_said[:-1]  # the last line: what was imported
-    assert ("pandas" in said[-1]) == (case in ("row error", "quoted", "no height column"))
+    assert ("pandas" in imported(ours.stderr.decode())) == (
+        case in ("row error", "quoted", "no height column")
+    )
     expected = {
         "row error": "row 2: lat_deg='abc'",
         "replaced": "input column(s) target_h_m replaced by the located values",
