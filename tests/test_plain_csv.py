@@ -289,3 +289,15 @@ def test_what_is_written_and_said_is_the_full_ways(tmp_path, case):
         assert sum(expected in line for line in said) == 1
     piped = _run(["locate", "--sensor", SENSOR, *options], stdin=text.encode())
     assert piped.stdout == full.stdout
+
+
+def test_a_directory_of_parts_is_written_the_full_way(tmp_path):
+    """-o DIR/ (one part a chunk, Parquet): never the plain way's one CSV text."""
+    frames = tmp_path / "one.csv"
+    frames.write_text(ROW)
+    out = tmp_path / "parts"
+    r = _run(
+        ["locate", "--sensor", SENSOR, "--frames", frames, "--height", "1500", "-o", f"{out}/"]
+    )
+    assert r.returncode == 0, r.stderr
+    assert [p.name for p in out.iterdir()] == ["part-00000.parquet"]

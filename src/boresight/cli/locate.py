@@ -164,11 +164,12 @@ def _plain_done(job, o, poses, fmt) -> bool:
 
     from boresight.io.plain_csv import PLAIN_MAX_BYTES, read_head, read_plain
     from boresight.io.remote import is_url
-    from boresight.pipeline.locate import locate_plain
+    from boresight.pipeline.locate import is_parts_dir, locate_plain
 
     path, out_path = o["frames_path"], o["output_path"]
     if (
         os.environ.get(PLAIN_ENV) == "0"
+        or is_parts_dir(out_path)
         or fmt != "csv"
         or poses is not None
         or o["scheduler"] != "serial"
