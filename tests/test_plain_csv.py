@@ -196,7 +196,7 @@ def test_a_plain_file_gives_the_full_ways_bytes_over_random_files():
         assert got[0] == full, k
         assert got[1] == (["target_h_m"] if opts["height_from"] else []), k
         statuses |= {line.rsplit(",", 2)[-2] for line in full.splitlines()[1:]}
-    assert taken >= 50
+    assert taken == 60, taken  # measured: every file the plain way (none has a row error)
     assert {"ok", "no_intersection"} <= statuses
 
 

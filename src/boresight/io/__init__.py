@@ -1,5 +1,7 @@
 """Readers and writers: the only layer that knows file formats (docs/model.md §13)."""
 
+from boresight._lazy import lazy_names
+
 #: public name → the module that holds it (imported on first use: a module of this package imported on its own —
 #: boresight.io.remote, boresight.io.plain_csv — does not import pandas through this one)
 _WHERE = {
@@ -16,13 +18,4 @@ _WHERE = {
 __all__ = list(_WHERE)
 
 
-def __dir__():
-    return sorted(set(globals()) | set(_WHERE))
-
-
-def __getattr__(name):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'boresight.io' has no attribute {name!r}")
-    import importlib
-
-    return getattr(importlib.import_module(f"boresight.io.{_WHERE[name]}"), name)
+__getattr__, __dir__ = lazy_names("boresight.io", _WHERE, globals())

@@ -16,6 +16,8 @@ The numbers are the same whichever front-end calls them, by construction.
 - :mod:`~boresight.pipeline.remux` — :class:`PacketRewriter`, :func:`remux` (``boresight remux``).
 """
 
+from boresight._lazy import lazy_names
+
 #: public name → the module that holds it (imported on first use: ``boresight.pipeline.execution`` stays light)
 _WHERE = {
     "ordered_map": "execution",
@@ -41,13 +43,4 @@ _WHERE = {
 __all__ = list(_WHERE)
 
 
-def __dir__():
-    return sorted(set(globals()) | set(_WHERE))
-
-
-def __getattr__(name):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'boresight.pipeline' has no attribute {name!r}")
-    import importlib
-
-    return getattr(importlib.import_module(f"boresight.pipeline.{_WHERE[name]}"), name)
+__getattr__, __dir__ = lazy_names("boresight.pipeline", _WHERE, globals())
