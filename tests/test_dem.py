@@ -10,7 +10,7 @@ import pytest
 from _factories import fan_of_rays
 from boresight import status as st
 from boresight.errors import FileFormatError, InputError
-from boresight.geodesy import ecef_from_ned, geodetic2ecef
+from boresight.geodesy import ecef2geodetic, ecef_from_ned, geodetic2ecef
 from boresight.geodesy.geoid import egm96
 from boresight.simulate.terrain import fractal_dem
 from boresight.terrain import dem_from_array, first_hit_bruteforce, intersect_dem, read_dem
@@ -625,7 +625,7 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
         grid_constants,
     )
     from boresight.terrain.dem import dem_from_array
-    from boresight.terrain.first_hit import _grid_constants
+    from boresight.terrain.first_hit import dem_grid_constants
 
     rng = np.random.default_rng(21)
     o, d = rays_towards(rng, rugged, 3 * _BATCH, tilt_deg=(0.0, 88.0), alt=(100.0, 12_000.0))
@@ -673,7 +673,7 @@ def test_the_batched_entry_and_positions_are_each_rays_own_bits(rugged, monkeypa
     cases = ((rugged, 0.2, 0.2, False), (across, 0.2, 0.2, False), (wide, 30.0, 60.0, True),
              (widest, 1.9, 298.0, True))  # fmt: skip
     for dem, span_lat, span_lon, far in cases:
-        gc = _grid_constants(dem)
+        gc = dem_grid_constants(dem)
         lat_c, lon_c = gc[8], gc[9]
         lat = lat_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(span_lat)
         lon = lon_c + rng.uniform(-0.5, 0.5, _BATCH) * np.radians(span_lon)
@@ -777,3 +777,97 @@ def test_a_pass_over_most_rows_on_every_row_finds_the_gathered_passes_hits(monke
     table before the run's polynomials, 0.16 and 0.97 µm; docs/model-notes.md)."""
     # every pass gathers its rows
     assert _refracted_dem_gap_m(monkeypatch, "_WHOLE_PASS", np.inf).max() < 2e-6
+
+
+def test_a_pass_walked_from_its_base_hit_finds_the_march_from_there(monkeypatch):
+    """A refracted DEM pass after the first walks each chord from a metre before its base hit, on the geodetic
+    coordinates about that hit taken to second order (geolocate._WALK_M = 20 m), and marches it only where the walk
+    does not decide.  On 2 km of fractal relief, 75° off nadir from 10 km (128² rays; 97 % of the rows walked to
+    their hit): the same statuses, and hits ≤ 60 µm from those of marching every pass from there (measured 52 µm,
+    p99.9 11 µm; a grazing ray turns a µm of height into tens along it)."""
+    assert _refracted_dem_gap_m(monkeypatch, "_WALK_M", 0.0).max() < 6e-5
+
+
+def test_the_walks_geodetic_coordinates_are_the_exact_ones_to_a_third_of_a_micrometre():
+    """The walk's second-order geodetic coordinates about a hit (terrain._first_hit_kernel.local_setup) against the
+    exact conversion, over 2 000 random points within 0.08 rad of a DEM's centre at −500 … 9 000 m and rays in every
+    direction 20 m either side of them: ≤ 0.4 µm across (measured 0.29 µm) and ≤ 10 nm in height (measured 2 nm,
+    the reference conversion's own rounding)."""
+    from boresight import _numba
+    from boresight.terrain import _first_hit_kernel as fk
+    from boresight.terrain.first_hit import dem_grid_constants
+
+    _numba.load()
+    rng = np.random.default_rng(29)
+    dem = dem_from_array(np.zeros((101, 101)), 33.5, 107.5, 1e-2, 1e-2)
+    geo = dem_grid_constants(dem)
+    worst_xy = worst_h = 0.0
+    for _ in range(2000):
+        lat = geo[8] + rng.uniform(-0.08, 0.08)
+        lon = geo[9] + rng.uniform(-0.08, 0.08)
+        h = rng.uniform(-500.0, 9000.0)
+        q = geodetic2ecef(lat, lon, h)
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        o = q - 20.0 * d + rng.normal(size=3)  # the ray passes within a few metres of the point
+        c = fk.local_setup(*o, *d, lat, lon, h, geo)
+        assert c[15]
+        for s in (0.0, 13.0, 27.0, 40.0):
+            lat_s = lat + c[9] + s * (c[10] + s * c[11])
+            lon_s = lon + c[12] + s * (c[13] + s * c[14])
+            h_s = c[6] + s * (c[7] + s * c[8])
+            exact = np.array(ecef2geodetic(o + s * d)).ravel()
+            worst_xy = max(
+                worst_xy, 6.4e6 * max(abs(lat_s - exact[0]), abs(lon_s - exact[1]) * np.cos(lat))
+            )
+            worst_h = max(worst_h, abs(h_s - exact[2]))
+            # row and column follow the same quadratics
+            assert abs(c[0] + s * (c[1] + s * c[2]) - (geo[4] + (lat_s - geo[8]) * geo[6])) < 1e-9
+    assert worst_xy < 4e-7 and worst_h < 1e-8, (worst_xy, worst_h)
+
+
+def test_the_first_chord_to_the_lowest_height_finds_the_hits_of_the_first_chord_to_the_mean(
+    monkeypatch,
+):
+    """The first refracted pass's chords go to the DEM's lowest height, so that every later chord is raised above it
+    and starts from its hit (geolocate._FIRST_TO_LOWEST); a path that turns back above that height takes its chord
+    to the mean height, as every path did before.  Against the first chords to the mean height — the same fixed
+    point, found to the 5 cm of hit height at which a row stops, which a grazing ray turns into millimetres along
+    it: on 2 km of fractal relief, 75° off nadir from 10 km (128² rays), the same statuses and hits ≤ 2.5 mm apart
+    (measured 2.2 mm, p99 0.23 mm, median 1.5 µm); on a fan of near-horizon rays from 6 km (86–89.5° off nadir)
+    over 400 km of relief with a pit to −400 m, 417 of whose hits come from paths that never reach the lowest
+    height: the same statuses, and hits 1.7 mm apart at the median and ≤ 6 cm for 99 % (measured 5.7 cm: these rays
+    meet the terrain at a fraction of a degree) — but 8 of the 2 309 hits, on rays that graze a ridge, settle on
+    another crossing up to 2.2 km away with either first chord (docs/model-notes.md)."""
+    import boresight as bs
+    from boresight import geolocate
+    from boresight.chain import pixel2ray
+    from boresight.refraction import STANDARD, refract_los
+
+    assert _refracted_dem_gap_m(monkeypatch, "_FIRST_TO_LOWEST", False).max() < 2.5e-3
+    monkeypatch.setattr(geolocate, "_FIRST_TO_LOWEST", True)
+    relief = fractal_dem(
+        lat0_deg=34.0, lon0_deg=108.0, size_km=400.0, post_m=300.0, relief_m=2000.0, seed=3
+    )
+    h = relief.h.copy()
+    h[0, 0] = -400.0  # a pit far from the rays: the lowest height
+    dem = dem_from_array(h, *np.degrees([relief.lat0, relief.lon0, relief.dlat, relief.dlon]))
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(64, 64, 30.0, 7.5), "roll-pitch")
+    nadir = np.linspace(86.0, 89.5, 4096)
+    frames = bs.Frames.from_degrees(35.8, 110.15, 6000.0, 0.0, 0.0, 0.0, np.c_[-nadir, 0 * nadir], 31.5,
+                                    31.5)  # fmt: skip
+    centre, los, _ = pixel2ray(sensor, frames)
+    misses_lowest = ~refract_los(STANDARD, centre, los, dem.envelope[0])[1]
+    first = geolocate.locate_dem(sensor, frames, dem)
+    monkeypatch.setattr(geolocate, "_FIRST_TO_LOWEST", False)
+    second = geolocate.locate_dem(sensor, frames, dem)
+    assert np.array_equal(first.status, second.status)
+    ok = first.ok
+    assert np.count_nonzero(ok & misses_lowest) >= 400
+    gap = np.linalg.norm(
+        geodetic2ecef(first.lat[ok], first.lon[ok], first.h[ok])
+        - geodetic2ecef(second.lat[ok], second.lon[ok], second.h[ok]),
+        axis=1,
+    )
+    assert np.median(gap) < 2e-3 and np.quantile(gap, 0.99) < 6e-2, np.quantile(gap, [0.5, 0.99])
+    assert np.count_nonzero(gap > 1.0) <= 10, np.count_nonzero(gap > 1.0)

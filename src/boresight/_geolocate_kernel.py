@@ -8,16 +8,26 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from boresight import status as st
 from boresight._formulas_nb import atan2
-from boresight._numba import inline, nb, parallel_kernel
+from boresight._numba import inline, kernel, nb, parallel_kernel
 from boresight._pixel_kernel import _distortion, _pixel_ray
 from boresight.refraction import chord_on_sphere, frame_theta
+from boresight.terrain._first_hit_kernel import (
+    LOCAL_MARCH,
+    LOCAL_VOID,
+    _local_walk,
+    _wrap_pi,
+    local_setup,
+)
 from boresight.terrain._height_surface_kernel import _geodetic_sc, _intersect_one, _scaled_root
 
 _OK = st.OK
 _INVALID_INPUT = st.INVALID_INPUT
 _NO_INTERSECTION = st.NO_INTERSECTION
+_NODATA = st.NODATA
 
 
 @parallel_kernel(rows="u")
@@ -259,13 +269,24 @@ def locate_refracted_first_pass(
 # --- a pass of the refracted first hit on a DEM (boresight.geolocate._dem_rays), the bookkeeping in one loop each ---
 
 
+@inline
+def _rise(chord, i, centre, j):
+    """The chord's component along the camera's geocentric radius."""
+    cx, cy, cz = centre[j, 0], centre[j, 1], centre[j, 2]
+    return (chord[i, 0] * cx + chord[i, 1] * cy + chord[i, 2] * cz) / math.sqrt(
+        cx * cx + cy * cy + cz * cz
+    )
+
+
 @parallel_kernel(rows="chord")
-def dem_pass_origin(chord, reaches, rows, todo, centre, up, out_t, last_up, restart, before_m, origin, start,
-                    rise, status):  # fmt: skip
+def dem_pass_origin(
+    chord, reaches, rows, todo, centre, base, restart, before_m, origin, start, rise, status
+):
     """Before a pass's march, for each of its rays (*rows*: their rows of the whole job; those not *todo* are
-    given a status that is not ``ok``, so that the march passes them by): the chord's rise (· up), where its march
-    starts — *before_m* before the last hit where the chord is raised above the last pass's (and *restart*), else
-    at the camera — and its status (``ok`` where the path reaches its height)."""
+    given a status that is not ``ok``, so that the march passes them by): the chord's rise (:func:`_rise`), where its
+    march starts — *before_m* before the base hit (*base*: a row's lowest chord with a hit, as (lat, lon, h, t,
+    rise); NaN rise: none) where the chord is raised above the base chord (and *restart*), else at the camera — and
+    its status (``ok`` where the path reaches its height)."""
     for i in nb.prange(chord.shape[0]):
         j = rows[i]
         if not todo[j]:
@@ -275,23 +296,142 @@ def dem_pass_origin(chord, reaches, rows, todo, centre, up, out_t, last_up, rest
             for k in range(3):
                 origin[i, k] = centre[j, k]
             continue
-        r = chord[i, 0] * up[j, 0] + chord[i, 1] * up[j, 1] + chord[i, 2] * up[j, 2]
+        r = _rise(chord, i, centre, j)
         rise[i] = r
         s = 0.0
-        if restart and r >= last_up[j]:  # False where NaN: no hit to start from
-            s = max(out_t[j] - before_m, 0.0)
+        if restart and r >= base[j, 4]:  # False where NaN: no hit to start from
+            s = max(base[j, 3] - before_m, 0.0)
         start[i] = s
         for k in range(3):
             origin[i, k] = centre[j, k] + s * chord[i, k] if s != 0.0 else centre[j, k]
         status[i] = _OK if reaches[i] else _NO_INTERSECTION
 
 
+_WALK_BATCH = 64
+
+
+@kernel
+def _walk_setup(chord, rows, centre, base, before_m, r0, nr, out, geo):
+    """The rays r0 … r0 + nr − 1 (nr ≤ 64) of a pass after the first, started *before_m* before their base hit:
+    their origins and :func:`~boresight.terrain._first_hit_kernel.local_setup`, into *out* (rows of 64 apart: the
+    origin's three, the setup's fifteen, 1 where the point is in the series' range).  The rays' numbers are first
+    copied to rows of *out* (a flat array: LLVM cannot rule out that a 2-D array's rows overlap the outputs), then
+    a loop without a branch over a constant count does the arithmetic, which LLVM vectorises (four rays to an AVX2
+    register); the rows not started from a base hit are set up too, and passed by."""
+    w = _WALK_BATCH
+    for k in range(w):
+        i = r0 + min(k, nr - 1)
+        j = rows[i]
+        out[19 * w + k] = max(base[j, 3] - before_m, 0.0)
+        for c in range(3):
+            out[(20 + c) * w + k] = chord[i, c]
+            out[(23 + c) * w + k] = centre[j, c]
+            out[(26 + c) * w + k] = base[j, c]
+    for k in range(w):
+        s = out[19 * w + k]
+        dx, dy, dz = out[20 * w + k], out[21 * w + k], out[22 * w + k]
+        ox, oy, oz = out[23 * w + k] + s * dx, out[24 * w + k] + s * dy, out[25 * w + k] + s * dz
+        q = local_setup(
+            ox, oy, oz, dx, dy, dz, out[26 * w + k], out[27 * w + k], out[28 * w + k], geo
+        )
+        out[k], out[w + k], out[2 * w + k] = ox, oy, oz
+        out[3 * w + k] = q[0]
+        out[4 * w + k] = q[1]
+        out[5 * w + k] = q[2]
+        out[6 * w + k] = q[3]
+        out[7 * w + k] = q[4]
+        out[8 * w + k] = q[5]
+        out[9 * w + k] = q[6]
+        out[10 * w + k] = q[7]
+        out[11 * w + k] = q[8]
+        out[12 * w + k] = q[9]
+        out[13 * w + k] = q[10]
+        out[14 * w + k] = q[11]
+        out[15 * w + k] = q[12]
+        out[16 * w + k] = q[13]
+        out[17 * w + k] = q[14]
+        out[18 * w + k] = 1.0 if q[15] else 0.0
+
+
+@parallel_kernel(rows="chord")
+def dem_pass_walk(chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, origin, start, rise,
+                  sub_lat, sub_lon, sub_h, sub_t, sub_status, march):  # fmt: skip
+    """:func:`dem_pass_origin` for a pass after the first, and its rays that start from their base hit walked from
+    there, *walk_m* at most, on the geodetic coordinates about that hit
+    (:func:`~boresight.terrain._first_hit_kernel.local_setup`, ``_local_walk``): their hits (or a void) written as
+    the march writes them.  *march* True (and *origin* written) where the march must decide: a ray from the camera,
+    none within *walk_m*, a cell outside the posts held, a hit more than 0.1 rad from the DEM's centre.  A pass's
+    chord moves the hit by centimetres to metres from the base hit, so this is the pass for most rays, at a
+    fraction of a march's cost."""
+    row0, col0, n, m = int(geo[10]), int(geo[11]), int(geo[12]), int(geo[13])
+    for b in nb.prange((chord.shape[0] + _WALK_BATCH - 1) // _WALK_BATCH):
+        _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, origin, start,
+                    rise, sub_lat, sub_lon, sub_h, sub_t, sub_status, march, row0, col0, n, m)  # fmt: skip
+
+
+@kernel
+def _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, origin, start, rise,
+                sub_lat, sub_lon, sub_h, sub_t, sub_status, march, row0, col0, n, m):  # fmt: skip
+    """:func:`dem_pass_walk` on its batch *b* of rays."""
+    r0 = b * _WALK_BATCH
+    nr = min(_WALK_BATCH, chord.shape[0] - r0)
+    q = np.empty(29 * _WALK_BATCH)
+    _walk_setup(chord, rows, centre, base, before_m, r0, nr, q, geo)
+    for k in range(nr):
+        i = r0 + k
+        j = rows[i]
+        sub_lat[i] = 0.0
+        sub_lon[i] = 0.0
+        sub_h[i] = 0.0
+        sub_t[i] = 0.0
+        march[i] = False
+        start[i] = 0.0
+        if not todo[j]:
+            sub_status[i] = _INVALID_INPUT
+            rise[i] = math.nan
+            continue
+        r = _rise(chord, i, centre, j)
+        rise[i] = r
+        if not reaches[i]:
+            sub_status[i] = _NO_INTERSECTION
+            continue
+        sub_status[i] = _OK
+        from_base = r >= base[j, 4]
+        s = max(base[j, 3] - before_m, 0.0) if from_base else 0.0
+        start[i] = s
+        code = LOCAL_MARCH
+        if s != 0.0 and q[18 * _WALK_BATCH + k] != 0.0:
+            w = _WALK_BATCH
+            t, code = _local_walk(g, cmax, (q[3 * w + k], q[4 * w + k], q[5 * w + k]),
+                                  (q[6 * w + k], q[7 * w + k], q[8 * w + k]), (q[9 * w + k], q[10 * w + k], q[11 * w + k]),
+                                  walk_m, row0, col0, n, m)  # fmt: skip
+            if code == 0:
+                sub_lat[i] = base[j, 0] + q[12 * w + k] + t * (q[13 * w + k] + t * q[14 * w + k])
+                sub_lon[i] = _wrap_pi(
+                    base[j, 1] + q[15 * w + k] + t * (q[16 * w + k] + t * q[17 * w + k])
+                )
+                sub_h[i] = q[9 * w + k] + t * (q[10 * w + k] + t * q[11 * w + k])
+                sub_t[i] = t
+            elif code == LOCAL_VOID:
+                sub_status[i] = _NODATA
+        if code != 0 and code != LOCAL_VOID:
+            march[i] = True
+            if s != 0.0:
+                origin[i, 0], origin[i, 1], origin[i, 2] = (
+                    q[k],
+                    q[_WALK_BATCH + k],
+                    q[2 * _WALK_BATCH + k],
+                )
+            else:
+                origin[i, 0], origin[i, 1], origin[i, 2] = centre[j, 0], centre[j, 1], centre[j, 2]
+
+
 @parallel_kernel(rows="sub_t")
 def dem_pass_update(sub_lat, sub_lon, sub_h, sub_t, sub_status, start, rise, rows, todo, moved_m, out_lat,
-                    out_lon, out_h, out_t, out_status, h_guess, last_up):  # fmt: skip
+                    out_lon, out_h, out_t, out_status, h_guess, base):  # fmt: skip
     """After a pass's march: the hit of each of its rays that is *todo* written to its row of the job (*rows*), its
     distance counted from the camera; the hit height becomes the next guess, and the row stays *todo* where it
-    moved more than *moved_m* from the guess."""
+    moved more than *moved_m* from the guess.  A hit on a chord lower than the row's *base* becomes its base."""
     for i in nb.prange(sub_t.shape[0]):
         j = rows[i]
         if not todo[j]:
@@ -306,7 +446,7 @@ def dem_pass_update(sub_lat, sub_lon, sub_h, sub_t, sub_status, start, rise, row
         moved = hit and abs(sub_h[i] - h_guess[j]) > moved_m
         if hit:
             h_guess[j] = sub_h[i]
-            last_up[j] = rise[i]
-        else:
-            last_up[j] = math.nan
+            if not rise[i] >= base[j, 4]:  # lower than the base, or no base yet
+                base[j, 0], base[j, 1], base[j, 2] = sub_lat[i], sub_lon[i], sub_h[i]
+                base[j, 3], base[j, 4] = out_t[j], rise[i]
         todo[j] = moved

@@ -233,17 +233,22 @@ def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
     _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
 
 
-#: a raised chord's march starts this far before the hit of the chord below it (inf: at the camera)
+#: a raised chord's march starts this far before the base hit of the chord below it (inf: at the camera)
 _RESTART_BEFORE_M = 1.0
+#: the first pass's chords go to the DEM's lowest height (False: to its mean height, as before session 29)
+_FIRST_TO_LOWEST = True
+#: a pass's chord that starts from a base hit is walked this far from there before it is marched (0: marched)
+_WALK_M = 20.0
 #: a pass with at least this share of the rows still to do runs on every row rather than gather them
 _WHOLE_PASS = 0.75
 
 
 def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out):
     """Rays (and their :func:`~boresight.refraction.vertical_frame` with refraction) → first hits in *out*."""
-    from boresight._geolocate_kernel import dem_pass_origin, dem_pass_update
+    from boresight._geolocate_kernel import dem_pass_origin, dem_pass_update, dem_pass_walk
     from boresight.refraction import refract_los
     from boresight.terrain import intersect_dem
+    from boresight.terrain.first_hit import dem_grid_constants, dem_pyramid
 
     if refraction is None:
         intersect_dem(centre, los, dem, method=method, in_status=status, surface=surface, out=out)
@@ -251,37 +256,55 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     for a in (out.lat, out.lon, out.h, out.t):
         a[:] = 0.0
     out.status[:] = status
-    # the first chords go to the DEM's mean height.  A path reaches a higher height nearer the camera, having
-    # bent less, so a pass whose hit height rose has a chord raised above the last one's; a chord raised about
-    # the camera in its vertical plane clears all the terrain the one below it cleared, so its march starts a
-    # metre before the last hit, not at the camera (docs/model-notes.md, issue 45).  A lowered chord marches
-    # from the camera.
-    h_guess = np.full(status.shape, dem.h_mean)
+    # A path reaches a higher height nearer the camera, having bent less, so its chord is raised above the chord to
+    # a lower height; a chord raised about the camera in its vertical plane clears all the terrain the one below it
+    # cleared (docs/model-notes.md, issue 45).  So the first pass's chords go to the DEM's lowest height (where the
+    # path reaches it; else to its mean height), and every later pass's chord, raised above it, starts a metre
+    # before its hit (the row's base): walked from there on the geodetic coordinates about that hit, and marched
+    # only where that walk does not decide.  ``iterate`` starts at the mean height and at the camera by definition.
+    first_hit = method == "first-hit"
+    lowest = first_hit and _FIRST_TO_LOWEST
+    h_guess = np.full(status.shape, dem.envelope[0] if lowest else dem.h_mean)
     todo = status == st.OK
-    with np.errstate(
-        invalid="ignore", divide="ignore"
-    ):  # an invalid row's centre (0): never marched
-        up = centre / np.sqrt(np.einsum("ij,ij->i", centre, centre))[:, None]
-    last_up = np.full(
-        status.shape, np.nan
-    )  # the last pass's chord · up (NaN: no hit to start from)
+    base = np.full((status.shape[0], 5), np.nan)  # lat, lon, h, t, rise of each row's base hit
     every = np.arange(status.shape[0])
-    for _ in range(6):
+    for k in range(6):
         # most rows still to do: the pass on every row (views, no gathering), the others passed by
         whole = np.count_nonzero(todo) >= _WHOLE_PASS * todo.size
         rows = every if whole else np.flatnonzero(todo)
         take = (lambda a: a) if whole else (lambda a: a[rows])  # noqa: E731
+        sub_frame = tuple(take(a) for a in frame)
         chord, reaches = refract_los(
-            refraction, take(centre), take(los), take(h_guess), frame=tuple(take(a) for a in frame)
+            refraction, take(centre), take(los), take(h_guess), frame=sub_frame
         )
+        if (
+            k == 0 and first_hit
+        ):  # a path that turns back above the lowest height: its chord to the mean height
+            low = np.flatnonzero(~reaches & take(todo))
+            if low.size:
+                h_guess[rows[low]] = dem.h_mean
+                chord[low], reaches[low] = refract_los(
+                    refraction, take(centre)[low], take(los)[low], dem.h_mean,
+                    frame=tuple(a[low] for a in sub_frame),
+                )  # fmt: skip
         m = chord.shape[0]
         origin, start, rise = np.empty((m, 3)), np.empty(m), np.empty(m)
-        sub_status = np.empty(m, dtype=np.int8)
-        # "iterate" starts at the camera by definition; a raised chord a metre before the last hit (above)
-        dem_pass_origin(chord, reaches, rows, todo, centre, up, out.t, last_up, method == "first-hit",
-                        _RESTART_BEFORE_M, origin, start, rise, sub_status)  # fmt: skip
-        sub = intersect_dem(origin, chord, dem, method=method, in_status=sub_status)
-        dem_pass_update(*sub, start, rise, rows, todo, 0.05, *out, h_guess, last_up)
+        sub = Hit(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m, dtype=np.int8))
+        if k == 0 or not first_hit:  # from the camera ("iterate": always)
+            dem_pass_origin(chord, reaches, rows, todo, centre, base, first_hit, _RESTART_BEFORE_M, origin,
+                            start, rise, sub.status)  # fmt: skip
+            intersect_dem(origin, chord, dem, method=method, in_status=sub.status, out=sub)
+        else:  # from the base hit: walked, and marched where the walk does not decide
+            march = np.empty(m, dtype=np.bool_)
+            dem_pass_walk(chord, reaches, rows, todo, centre, base, _RESTART_BEFORE_M, np.ascontiguousarray(dem.h),
+                          dem_pyramid(dem)[0], dem_grid_constants(dem), _WALK_M, origin, start, rise, *sub,
+                          march)  # fmt: skip
+            idx = np.flatnonzero(march)
+            if idx.size:
+                got = intersect_dem(origin[idx], chord[idx], dem, in_status=sub.status[idx])
+                for a, b in zip(sub, got):
+                    a[idx] = b
+        dem_pass_update(*sub, start, rise, rows, todo, 0.05, *out, h_guess, base)
         if not todo.any():
             break
 

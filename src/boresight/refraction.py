@@ -853,7 +853,7 @@ def height_polynomials(atm: Atmosphere, w_lo, w_hi, r_lo, r_hi, h0m, h_lo, h_hi,
     truth = (tabulate or _theta_at)(atm, rr.copy(), h0m, hh.copy(), n0, ww.copy())
     cheb = np.polynomial.chebyshev.chebvander(xw, FRAME_DEGREE)
     table = np.einsum("ai,cj,ijd,xd->acx", _lagrange(xh, h_nodes), _lagrange(xr, np.asarray(r_nodes)), coef,
-                      cheb)  # fmt: skip
+                      cheb, optimize=True)  # fmt: skip
     if not np.all(np.abs(table - truth) <= _TABLE_TOLERANCE_RAD):
         return None
     xn = np.cos(np.pi * (np.arange(_N_DEGREE + 1) + 0.5) / (_N_DEGREE + 1))

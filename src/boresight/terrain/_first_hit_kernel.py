@@ -832,3 +832,121 @@ def first_hit_kernel(
         _march_batch(b, origin, los, g, cmax, pyr, offs, rows, cols, blks, geo, h_min, cell_m, in_status,
                      out_lat, out_lon, out_h, out_t, out_status, inv_blk, blk_row0, blk_col0, cap_x, h_top,
                      ia2, ib2)  # fmt: skip
+
+
+# --- the refracted passes' short walk (boresight.geolocate._dem_rays): a chord next to a hit already found ---
+
+#: the codes of :func:`_local_walk` besides a hit (0)
+LOCAL_NONE, LOCAL_VOID, LOCAL_MARCH = 1, 2, 3
+
+
+@kernel
+def _local_walk(g, cmax, r, c, hq, s_end, row0, col0, n, m):
+    """The first crossing with the bilinear surface of the path (row, column, height) = (*r*, *c*, *hq*) over
+    0 ≤ s ≤ *s_end*, each a quadratic in s (coefficients of 1, s, s²; the grid's rows and columns of posts; *g* and
+    *cmax* the posts held, from row0, col0 of the whole grid of n × m).  The cells are those the path's linear part
+    crosses (its quadratic part is < 1e-6 cells over 20 m); in each the crossing is the first root of the quadratic
+    through h − surface at the cell's entry, middle and exit, as the march takes it.  Returns (s, code): code 0 a hit
+    at s, :data:`LOCAL_NONE` none before *s_end*, :data:`LOCAL_VOID` a void reached, :data:`LOCAL_MARCH` a cell
+    outside the posts held or the grid (the march then decides)."""
+    nw, mw = g.shape
+    ii = int(math.floor(r[0]))
+    jj = int(math.floor(c[0]))
+    si, ui, dui = _dda_axis(ii, r[0], r[1])
+    sj, uj, duj = _dda_axis(jj, c[0], c[1])
+    sa = 0.0
+    while True:
+        sb = min(ui, uj, s_end)
+        if sb > sa:
+            li = ii - row0
+            lj = jj - col0
+            if ii < 0 or jj < 0 or ii >= n - 1 or jj >= m - 1:
+                return 0.0, LOCAL_MARCH
+            if li < 0 or lj < 0 or li >= nw - 1 or lj >= mw - 1:
+                return 0.0, LOCAL_MARCH
+            ha = hq[0] + sa * (hq[1] + sa * hq[2])
+            hb = hq[0] + sb * (hq[1] + sb * hq[2])
+            if min(ha, hb) - _CELL_MARGIN_M <= cmax[li, lj]:
+                g00, g01, g10, g11 = g[li, lj], g[li, lj + 1], g[li + 1, lj], g[li + 1, lj + 1]
+                if math.isnan(g00) or math.isnan(g01) or math.isnan(g10) or math.isnan(g11):
+                    return 0.0, LOCAL_VOID
+                sm = 0.5 * (sa + sb)
+                hm = hq[0] + sm * (hq[1] + sm * hq[2])
+                f0 = ha - _patch(g00, g01, g10, g11, r[0] + sa * (r[1] + sa * r[2]) - ii,
+                                 c[0] + sa * (c[1] + sa * c[2]) - jj)  # fmt: skip
+                if f0 <= 0.0:
+                    return sa, 0
+                fm = hm - _patch(g00, g01, g10, g11, r[0] + sm * (r[1] + sm * r[2]) - ii,
+                                 c[0] + sm * (c[1] + sm * c[2]) - jj)  # fmt: skip
+                f1 = hb - _patch(g00, g01, g10, g11, r[0] + sb * (r[1] + sb * r[2]) - ii,
+                                 c[0] + sb * (c[1] + sb * c[2]) - jj)  # fmt: skip
+                root = _first_root01(f0, fm, f1)
+                if root >= 0.0:
+                    return sa + root * (sb - sa), 0
+        if sb >= s_end:
+            return s_end, LOCAL_NONE
+        sa = sb
+        if ui <= uj:
+            ii += si
+            ui += dui
+        else:
+            jj += sj
+            uj += duj
+
+
+@inline
+def _sincos_series(c_sin, c_cos, d):
+    """sin and cos of an angle *d* (|d| ≤ 0.1) from one whose are (*c_sin*, *c_cos*): *d*'s by their series of degree
+    13 and 14 (truncation < 1e-24); arithmetic only."""
+    d2 = d * d
+    sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0 * (1.0 - d2 / 110.0 * (
+        1.0 - d2 / 156.0))))))  # fmt: skip
+    cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0 * (1.0 - d2 / 90.0 * (
+        1.0 - d2 / 132.0 * (1.0 - d2 / 182.0))))))  # fmt: skip
+    return sd * c_cos + cd * c_sin, cd * c_cos - sd * c_sin
+
+
+@inline
+def local_setup(ox, oy, oz, dx, dy, dz, lat, lon, h, geo):
+    """The path of the ray from (ox, oy, oz) along the unit (dx, dy, dz) near a point (*lat*, *lon*, *h*) found on
+    the terrain before, for :func:`_local_walk`: geodetic coordinates to second order in the offset (n, e, u) from
+    that point (north, east, up; ρ_M = M + h, ρ_N = N + h) — ``dφ = n/ρ_M − n·u/ρ_M² − e² tan φ/(2 ρ_M ρ_N)``,
+    ``dλ = (e/ρ_N − e·u/ρ_N² + e·n tan φ/(ρ_M ρ_N))/cos φ``, ``dh = u + (n²/ρ_M + e²/ρ_N)/2``, within 0.3 µm and
+    3 nm of the exact conversion over 20 m (tests/test_dem.py) — so that along the ray each is a quadratic in the
+    distance s.  Returns the (1, s, s²) coefficients of row, column and height, then of dφ and dλ (so that the
+    hit's latitude is lat + dφ), and whether the point is within 0.1 rad of the DEM's centre (its sines and cosines
+    then come from series about the centre's: arithmetic only, so that a loop of these vectorises)."""
+    d_lat, d_lon = lat - geo[8], _wrap_pi(lon - geo[9])
+    sp, cp = _sincos_series(geo[0], geo[1], d_lat)
+    sl, cl = _sincos_series(geo[2], geo[3], d_lon)
+    w2 = 1.0 - E2 * sp * sp
+    w = math.sqrt(w2)
+    n_rad = A / w
+    km = 1.0 / (n_rad * (1.0 - E2) / w2 + h)  # 1 / ρ_M
+    kn = 1.0 / (n_rad + h)  # 1 / ρ_N
+    ic = 1.0 / cp
+    kmn = sp * ic * km * kn
+    # the offset of the ray's origin from the point, and the ray's direction, in the point's north, east and up
+    ex = ox - (n_rad + h) * cp * cl
+    ey = oy - (n_rad + h) * cp * sl
+    ez = oz - (n_rad * (1.0 - E2) + h) * sp
+    n0 = -sp * cl * ex - sp * sl * ey + cp * ez
+    e0 = -sl * ex + cl * ey
+    u0 = cp * cl * ex + cp * sl * ey + sp * ez
+    vn = -sp * cl * dx - sp * sl * dy + cp * dz
+    ve = -sl * dx + cl * dy
+    vu = cp * cl * dx + cp * sl * dy + sp * dz
+    f0 = n0 * km - n0 * u0 * km * km - 0.5 * kmn * e0 * e0
+    f1 = vn * km - (n0 * vu + vn * u0) * km * km - kmn * e0 * ve
+    f2 = -vn * vu * km * km - 0.5 * kmn * ve * ve
+    l0 = (e0 * kn - e0 * u0 * kn * kn + kmn * e0 * n0) * ic
+    l1 = (ve * kn - (e0 * vu + ve * u0) * kn * kn + kmn * (e0 * vn + ve * n0)) * ic
+    l2 = (-ve * vu * kn * kn + kmn * ve * vn) * ic
+    return (
+        geo[4] + (d_lat + f0) * geo[6], f1 * geo[6], f2 * geo[6],
+        geo[5] + (d_lon + l0) * geo[7], l1 * geo[7], l2 * geo[7],
+        h + u0 + 0.5 * (n0 * n0 * km + e0 * e0 * kn), vu + n0 * vn * km + e0 * ve * kn,
+        0.5 * (vn * vn * km + ve * ve * kn),
+        f0, f1, f2, l0, l1, l2,
+        (abs(d_lat) <= 0.1) & (abs(d_lon) <= 0.1),
+    )  # fmt: skip

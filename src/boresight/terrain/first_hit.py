@@ -17,14 +17,20 @@ from boresight.geodesy import ecef2geodetic
 from boresight.terrain.dem import DEM
 from boresight.terrain.height_surface import Hit, check_rays, intersect_height
 
-__all__ = ["DEM_METHODS", "intersect_dem", "first_hit_bruteforce"]
+__all__ = [
+    "DEM_METHODS",
+    "intersect_dem",
+    "first_hit_bruteforce",
+    "dem_pyramid",
+    "dem_grid_constants",
+]
 
 DEM_METHODS = ("first-hit", "iterate")
 _ITERATE_MAX = 30
 _ITERATE_TOL_M = 0.01
 
 
-def _pyramid(dem: DEM):
+def dem_pyramid(dem: DEM):
     """The DEM's cell and block maxima (:func:`boresight.terrain._first_hit_kernel.build_pyramid`), built once per DEM."""
     from boresight.terrain._first_hit_kernel import build_pyramid
 
@@ -35,7 +41,7 @@ def _pyramid(dem: DEM):
     return cache
 
 
-def _grid_constants(dem: DEM) -> np.ndarray:
+def dem_grid_constants(dem: DEM) -> np.ndarray:
     """:func:`boresight.terrain._first_hit_kernel.grid_constants` of the DEM, computed once per DEM."""
     from boresight.terrain._first_hit_kernel import grid_constants
 
@@ -133,7 +139,7 @@ def intersect_dem(
     if out is None:
         out = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int8))
     lat, lon, h, t, status = out
-    args = (origin, los, np.ascontiguousarray(dem.h), *_pyramid(dem), _grid_constants(dem), h_min,
+    args = (origin, los, np.ascontiguousarray(dem.h), *dem_pyramid(dem), dem_grid_constants(dem), h_min,
             h_max, dem.cell_m, status_in, lat, lon, h, t, status)  # fmt: skip
     if n < PARALLEL_MIN_ROWS:  # the serial build: no threads to balance
         first_hit_kernel(*args)
