@@ -279,31 +279,17 @@ def _rise(chord, i, centre, j):
 
 
 @parallel_kernel(rows="chord")
-def dem_pass_origin(
-    chord, reaches, rows, todo, centre, base, restart, before_m, origin, start, rise, status
-):
-    """Before a pass's march, for each of its rays (*rows*: their rows of the whole job; those not *todo* are
-    given a status that is not ``ok``, so that the march passes them by): the chord's rise (:func:`_rise`), where its
-    march starts — *before_m* before the base hit (*base*: a row's lowest chord with a hit, as (lat, lon, h, t,
-    rise); NaN rise: none) where the chord is raised above the base chord (and *restart*), else at the camera — and
-    its status (``ok`` where the path reaches its height)."""
+def dem_pass_origin(chord, reaches, rows, todo, centre, rise, status):
+    """Before a pass's march from the camera, for each of its rays (*rows*: their rows of the whole job; those not
+    *todo* are given a status that is not ``ok``, so that the march passes them by): the chord's rise
+    (:func:`_rise`) and its status (``ok`` where the path reaches its height)."""
     for i in nb.prange(chord.shape[0]):
         j = rows[i]
         if not todo[j]:
             status[i] = _INVALID_INPUT
-            start[i] = 0.0
             rise[i] = math.nan
-            for k in range(3):
-                origin[i, k] = centre[j, k]
             continue
-        r = _rise(chord, i, centre, j)
-        rise[i] = r
-        s = 0.0
-        if restart and r >= base[j, 4]:  # False where NaN: no hit to start from
-            s = max(base[j, 3] - before_m, 0.0)
-        start[i] = s
-        for k in range(3):
-            origin[i, k] = centre[j, k] + s * chord[i, k] if s != 0.0 else centre[j, k]
+        rise[i] = _rise(chord, i, centre, j)
         status[i] = _OK if reaches[i] else _NO_INTERSECTION
 
 
@@ -354,76 +340,86 @@ def _walk_setup(chord, rows, centre, base, before_m, r0, nr, out, geo):
 
 
 @parallel_kernel(rows="chord")
-def dem_pass_walk(chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, origin, start, rise,
-                  sub_lat, sub_lon, sub_h, sub_t, sub_status, march):  # fmt: skip
-    """:func:`dem_pass_origin` for a pass after the first, and its rays that start from their base hit walked from
-    there, *walk_m* at most, on the geodetic coordinates about that hit
-    (:func:`~boresight.terrain._first_hit_kernel.local_setup`, ``_local_walk``): their hits (or a void) written as
-    the march writes them.  *march* True (and *origin* written) where the march must decide: a ray from the camera,
-    none within *walk_m*, a cell outside the posts held, a hit more than 0.1 rad from the DEM's centre.  A pass's
-    chord moves the hit by centimetres to metres from the base hit, so this is the pass for most rays, at a
-    fraction of a march's cost."""
+def dem_pass_walk(chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, moved_m, origin, start,
+                  rise, march, out_lat, out_lon, out_h, out_t, out_status, h_guess):  # fmt: skip
+    """A pass after the first: each ray raised above its base chord starts *before_m* before its base hit and is
+    walked from there, *walk_m* at most, on the geodetic coordinates about that hit
+    (:func:`~boresight.terrain._first_hit_kernel.local_setup`, ``_local_walk``); its hit (or a void), as the march
+    finds it, is written to the job as :func:`dem_pass_update` writes a march's.  *march* True, with the chord's
+    *origin*, *start* and *rise*, where the march must decide instead: a ray from the camera, none within *walk_m*,
+    a cell outside the posts held, a hit more than 0.1 rad from the DEM's centre.  A pass's chord moves the hit by
+    centimetres to metres from the base hit, so this is the pass for most rays, at a fraction of a march's cost."""
     row0, col0, n, m = int(geo[10]), int(geo[11]), int(geo[12]), int(geo[13])
     for b in nb.prange((chord.shape[0] + _WALK_BATCH - 1) // _WALK_BATCH):
-        _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, origin, start,
-                    rise, sub_lat, sub_lon, sub_h, sub_t, sub_status, march, row0, col0, n, m)  # fmt: skip
+        _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, moved_m, origin,
+                    start, rise, march, out_lat, out_lon, out_h, out_t, out_status, h_guess, row0, col0, n,
+                    m)  # fmt: skip
 
 
 @kernel
-def _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, origin, start, rise,
-                sub_lat, sub_lon, sub_h, sub_t, sub_status, march, row0, col0, n, m):  # fmt: skip
+def _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, geo, walk_m, moved_m, origin, start,
+                rise, march, out_lat, out_lon, out_h, out_t, out_status, h_guess, row0, col0, n, m):  # fmt: skip
     """:func:`dem_pass_walk` on its batch *b* of rays."""
     r0 = b * _WALK_BATCH
     nr = min(_WALK_BATCH, chord.shape[0] - r0)
     q = np.empty(29 * _WALK_BATCH)
     _walk_setup(chord, rows, centre, base, before_m, r0, nr, q, geo)
+    w = _WALK_BATCH
     for k in range(nr):
         i = r0 + k
         j = rows[i]
-        sub_lat[i] = 0.0
-        sub_lon[i] = 0.0
-        sub_h[i] = 0.0
-        sub_t[i] = 0.0
         march[i] = False
         start[i] = 0.0
         if not todo[j]:
-            sub_status[i] = _INVALID_INPUT
             rise[i] = math.nan
             continue
         r = _rise(chord, i, centre, j)
         rise[i] = r
         if not reaches[i]:
-            sub_status[i] = _NO_INTERSECTION
+            _update_one(j, 0.0, 0.0, 0.0, 0.0, _NO_INTERSECTION, 0.0, r, moved_m, out_lat, out_lon, out_h, out_t,
+                        out_status, h_guess, base, todo)  # fmt: skip
             continue
-        sub_status[i] = _OK
-        from_base = r >= base[j, 4]
-        s = max(base[j, 3] - before_m, 0.0) if from_base else 0.0
+        s = max(base[j, 3] - before_m, 0.0) if r >= base[j, 4] else 0.0
         start[i] = s
         code = LOCAL_MARCH
-        if s != 0.0 and q[18 * _WALK_BATCH + k] != 0.0:
-            w = _WALK_BATCH
+        if s != 0.0 and q[18 * w + k] != 0.0:
             t, code = _local_walk(g, cmax, (q[3 * w + k], q[4 * w + k], q[5 * w + k]),
                                   (q[6 * w + k], q[7 * w + k], q[8 * w + k]), (q[9 * w + k], q[10 * w + k], q[11 * w + k]),
                                   walk_m, row0, col0, n, m)  # fmt: skip
             if code == 0:
-                sub_lat[i] = base[j, 0] + q[12 * w + k] + t * (q[13 * w + k] + t * q[14 * w + k])
-                sub_lon[i] = _wrap_pi(
-                    base[j, 1] + q[15 * w + k] + t * (q[16 * w + k] + t * q[17 * w + k])
-                )
-                sub_h[i] = q[9 * w + k] + t * (q[10 * w + k] + t * q[11 * w + k])
-                sub_t[i] = t
+                _update_one(j, base[j, 0] + q[12 * w + k] + t * (q[13 * w + k] + t * q[14 * w + k]),
+                            _wrap_pi(base[j, 1] + q[15 * w + k] + t * (q[16 * w + k] + t * q[17 * w + k])),
+                            q[9 * w + k] + t * (q[10 * w + k] + t * q[11 * w + k]), t, _OK, s, r, moved_m, out_lat,
+                            out_lon, out_h, out_t, out_status, h_guess, base, todo)  # fmt: skip
             elif code == LOCAL_VOID:
-                sub_status[i] = _NODATA
+                _update_one(j, 0.0, 0.0, 0.0, 0.0, _NODATA, s, r, moved_m, out_lat, out_lon, out_h, out_t,
+                            out_status, h_guess, base, todo)  # fmt: skip
         if code != 0 and code != LOCAL_VOID:
             march[i] = True
             if s != 0.0:
-                origin[i, 0], origin[i, 1], origin[i, 2] = (
-                    q[k],
-                    q[_WALK_BATCH + k],
-                    q[2 * _WALK_BATCH + k],
-                )
+                origin[i, 0], origin[i, 1], origin[i, 2] = q[k], q[w + k], q[2 * w + k]
             else:
                 origin[i, 0], origin[i, 1], origin[i, 2] = centre[j, 0], centre[j, 1], centre[j, 2]
+
+
+@inline
+def _update_one(j, lat, lon, h, t, s, start, rise, moved_m, out_lat, out_lon, out_h, out_t, out_status, h_guess,
+                base, todo):  # fmt: skip
+    """:func:`dem_pass_update` of one ray, row *j* of the job: its pass's hit (lat, lon, h, t from the march's
+    origin, status s), the march's start and the chord's rise."""
+    hit = s == _OK
+    out_lat[j] = lat
+    out_lon[j] = lon
+    out_h[j] = h
+    out_t[j] = t + start if hit else t
+    out_status[j] = s
+    moved = hit and abs(h - h_guess[j]) > moved_m
+    if hit:
+        h_guess[j] = h
+        if not rise >= base[j, 4]:  # lower than the base, or no base yet
+            base[j, 0], base[j, 1], base[j, 2] = lat, lon, h
+            base[j, 3], base[j, 4] = out_t[j], rise
+    todo[j] = moved
 
 
 @parallel_kernel(rows="sub_t")
@@ -434,19 +430,6 @@ def dem_pass_update(sub_lat, sub_lon, sub_h, sub_t, sub_status, start, rise, row
     moved more than *moved_m* from the guess.  A hit on a chord lower than the row's *base* becomes its base."""
     for i in nb.prange(sub_t.shape[0]):
         j = rows[i]
-        if not todo[j]:
-            continue
-        s = sub_status[i]
-        hit = s == _OK
-        out_lat[j] = sub_lat[i]
-        out_lon[j] = sub_lon[i]
-        out_h[j] = sub_h[i]
-        out_t[j] = sub_t[i] + start[i] if hit else sub_t[i]
-        out_status[j] = s
-        moved = hit and abs(sub_h[i] - h_guess[j]) > moved_m
-        if hit:
-            h_guess[j] = sub_h[i]
-            if not rise[i] >= base[j, 4]:  # lower than the base, or no base yet
-                base[j, 0], base[j, 1], base[j, 2] = sub_lat[i], sub_lon[i], sub_h[i]
-                base[j, 3], base[j, 4] = out_t[j], rise[i]
-        todo[j] = moved
+        if todo[j]:
+            _update_one(j, sub_lat[i], sub_lon[i], sub_h[i], sub_t[i], sub_status[i], start[i], rise[i], moved_m,
+                        out_lat, out_lon, out_h, out_t, out_status, h_guess, base, todo)  # fmt: skip

@@ -123,8 +123,9 @@ def locate_dem(
         ``iterate`` is the common fixed-point scheme, kept for comparison only.
     refraction : boresight.refraction.Atmosphere or None
         Correct the apparent line of sight for atmospheric refraction (docs/model.md §6.3).  The deviation
-        depends on the height reached, so the first hit is found along the chord for the DEM's mean
-        height, then again for the height hit, until the hit height settles (≤ 0.05 m; at most 6 passes).
+        depends on the height reached, so the first hit is found along the chord for the DEM's lowest
+        height (its mean height for a path that turns back above that), then again for the height hit, until
+        the hit height settles (≤ 0.05 m; at most 6 passes); each later pass walks from the first pass's hit.
         Occlusion is tested along the chord: it lies within a few metres of the curved path
         (≈ 3 m of sag at 50 km slant range from 10 km).
 
@@ -224,13 +225,9 @@ def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
 
 
 def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
-    from boresight.refraction import vertical_frame
-
     centre, los, status = pixel2ray(sensor, frames)
-    frame = (
-        vertical_frame(centre, los) if refraction is not None else None
-    )  # the same for every pass
-    _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
+    # no vertical_frame: refract_los takes a frame's pixels (one camera) without it, and makes it where it needs it
+    _dem_rays(centre, los, status, None, dem, method, refraction, surface, out)
 
 
 #: a raised chord's march starts this far before the base hit of the chord below it (inf: at the camera)
@@ -244,7 +241,8 @@ _WHOLE_PASS = 0.75
 
 
 def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out):
-    """Rays (and their :func:`~boresight.refraction.vertical_frame` with refraction) → first hits in *out*."""
+    """Rays (and their :func:`~boresight.refraction.vertical_frame` with refraction, or None: made by
+    :func:`~boresight.refraction.refract_los` where it needs it) → first hits in *out*."""
     from boresight._geolocate_kernel import dem_pass_origin, dem_pass_update, dem_pass_walk
     from boresight.refraction import refract_los
     from boresight.terrain import intersect_dem
@@ -265,6 +263,9 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     first_hit = method == "first-hit"
     lowest = first_hit and _FIRST_TO_LOWEST
     h_guess = np.full(status.shape, dem.envelope[0] if lowest else dem.h_mean)
+    span = (
+        dem.envelope if lowest else None
+    )  # every pass's polynomials span the DEM's heights: made once
     todo = status == st.OK
     base = np.full((status.shape[0], 5), np.nan)  # lat, lon, h, t, rise of each row's base hit
     every = np.arange(status.shape[0])
@@ -273,9 +274,9 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
         whole = np.count_nonzero(todo) >= _WHOLE_PASS * todo.size
         rows = every if whole else np.flatnonzero(todo)
         take = (lambda a: a) if whole else (lambda a: a[rows])  # noqa: E731
-        sub_frame = tuple(take(a) for a in frame)
+        sub_frame = None if frame is None else tuple(take(a) for a in frame)
         chord, reaches = refract_los(
-            refraction, take(centre), take(los), take(h_guess), frame=sub_frame
+            refraction, take(centre), take(los), take(h_guess), frame=sub_frame, h_span=span
         )
         if (
             k == 0 and first_hit
@@ -285,26 +286,31 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
                 h_guess[rows[low]] = dem.h_mean
                 chord[low], reaches[low] = refract_los(
                     refraction, take(centre)[low], take(los)[low], dem.h_mean,
-                    frame=tuple(a[low] for a in sub_frame),
+                    frame=None if sub_frame is None else tuple(a[low] for a in sub_frame), h_span=span,
                 )  # fmt: skip
         m = chord.shape[0]
-        origin, start, rise = np.empty((m, 3)), np.empty(m), np.empty(m)
-        sub = Hit(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m, dtype=np.int8))
+        start, rise = np.empty(m), np.empty(m)
         if k == 0 or not first_hit:  # from the camera ("iterate": always)
-            dem_pass_origin(chord, reaches, rows, todo, centre, base, first_hit, _RESTART_BEFORE_M, origin,
-                            start, rise, sub.status)  # fmt: skip
-            intersect_dem(origin, chord, dem, method=method, in_status=sub.status, out=sub)
-        else:  # from the base hit: walked, and marched where the walk does not decide
-            march = np.empty(m, dtype=np.bool_)
+            start[:] = 0.0
+            sub = Hit(
+                np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m, dtype=np.int8)
+            )
+            dem_pass_origin(chord, reaches, rows, todo, centre, rise, sub.status)
+            intersect_dem(take(centre), chord, dem, method=method, in_status=sub.status, out=sub)
+            dem_pass_update(*sub, start, rise, rows, todo, 0.05, *out, h_guess, base)
+        else:  # from the base hit: walked (and the job's rows updated), marched where the walk does not decide
+            origin, march = np.empty((m, 3)), np.empty(m, dtype=np.bool_)
             dem_pass_walk(chord, reaches, rows, todo, centre, base, _RESTART_BEFORE_M, np.ascontiguousarray(dem.h),
-                          dem_pyramid(dem)[0], dem_grid_constants(dem), _WALK_M, origin, start, rise, *sub,
-                          march)  # fmt: skip
+                          dem_pyramid(dem)[0], dem_grid_constants(dem), _WALK_M, 0.05, origin, start, rise, march,
+                          *out, h_guess)  # fmt: skip
             idx = np.flatnonzero(march)
             if idx.size:
-                got = intersect_dem(origin[idx], chord[idx], dem, in_status=sub.status[idx])
-                for a, b in zip(sub, got):
-                    a[idx] = b
-        dem_pass_update(*sub, start, rise, rows, todo, 0.05, *out, h_guess, base)
+                got = intersect_dem(
+                    origin[idx], chord[idx], dem, in_status=np.zeros(idx.size, np.int8)
+                )
+                dem_pass_update(
+                    *got, start[idx], rise[idx], rows[idx], todo, 0.05, *out, h_guess, base
+                )
         if not todo.any():
             break
 

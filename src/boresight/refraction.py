@@ -1302,18 +1302,70 @@ def _down_spans(nadir, htm, h0m):
     return z_lo, z_hi, h_lo, h_hi
 
 
-def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches, apparent=False):
+@kernel
+def _down_spans_los(los, htm, h0m, sl, cl, so, co):
+    """:func:`_down_spans` from the rays' directions (*los* (n, 3)) of one camera, its latitude's and longitude's sines
+    and cosines given: each ray's nadir cosine as :func:`_frame_rows` computes it, the angle taken only for the
+    extremes (arccos is decreasing) and for a cosine within 1e-6 of 0 (whether the angle is below π/2), so that the
+    spans are those of the angles :func:`vertical_frame` gives."""
+    d_lo, d_hi, h_lo, h_hi = math.inf, -math.inf, math.inf, -math.inf
+    for i in range(htm.shape[0]):
+        dx, dy, dz = los[i, 0], los[i, 1], los[i, 2]
+        d = min(max(-cl * co * dx - cl * so * dy - sl * dz, -1.0), 1.0)
+        h = htm[i]
+        down = d > 1e-6 or (d > -1e-6 and math.acos(d) < 0.5 * math.pi)
+        if down & (h < h0m):
+            d_lo, d_hi, h_lo, h_hi = min(d_lo, d), max(d_hi, d), min(h_lo, h), max(h_hi, h)
+    if d_lo > d_hi:
+        return math.inf, -math.inf, math.inf, -math.inf
+    return math.acos(d_hi), math.acos(d_lo), h_lo, h_hi
+
+
+#: the last few runs' polynomials (:func:`height_polynomials` by its arguments, the atmosphere held so that its id is
+#: not reused): consecutive passes of a DEM's rays over the DEM's heights ask for the same ones
+_POLY_CACHE: dict = {}
+_POLY_CACHE_SIZE = 4
+
+
+def _height_polynomials_cached(atm, *args):
+    key = (id(atm), *args)
+    hit = _POLY_CACHE.get(key)
+    if hit is not None:
+        return hit[1]
+    poly = height_polynomials(atm, *args)
+    while len(_POLY_CACHE) >= _POLY_CACHE_SIZE:
+        _POLY_CACHE.pop(next(iter(_POLY_CACHE)), None)
+    _POLY_CACHE[key] = (atm, poly)
+    return poly
+
+
+def _polynomial_run(
+    atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches, apparent=False, h_span=None
+):
     """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_rows`, in threads) into *out*
     and *reaches* — or, *apparent*, its chords (*los*) turned to their apparent directions into *out*
     (:func:`_run_apparent_rows`, the polynomials of :func:`_dev_at`); returns the rows it could not do (bool: the caller gives them to the integral), or None where
     the polynomials do not hold the run — rays that graze a height or do not reach it, no ray refracted — and
     nothing is written: the caller takes the pieced table.  The spans of the incidences come from the corners of
-    the run's spans of nadir angle, radius and target height (the incidence is monotonic in each)."""
+    the run's spans of nadir angle, radius and target height (the incidence is monotonic in each); *h_span*: (lo, hi)
+    ellipsoidal heights the target heights' span is widened to (a DEM's envelope: the same polynomials for every
+    pass)."""
     h0m = h0 - n_geoid
     htm = np.ascontiguousarray(h_t - n_geoid)
-    z_lo, z_hi, h_lo, h_hi = _down_spans(nadir, htm, h0m)
+    lon = math.atan2(float(centre[1]), float(centre[0]))
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    if nadir is None:  # the spans from the rays' directions (no vertical_frame)
+        z_lo, z_hi, h_lo, h_hi = _down_spans_los(los, htm, h0m, sl, cl, so, co)
+    else:
+        z_lo, z_hi, h_lo, h_hi = _down_spans(nadir, htm, h0m)
     if not z_lo <= z_hi:  # no ray refracted
         return None
+    if h_span is not None:
+        # a metre beyond: a target at the span's end is then inside it, whatever the rounding of its place in it
+        h_lo, h_hi = (
+            min(h_lo, h_span[0] - n_geoid - 1.0),
+            max(h_hi, min(h_span[1] - n_geoid + 1.0, h0m)),
+        )
     m_r, n_r = (float(radius_in_azimuth(lat, az)) for az in (0.0, 0.5 * np.pi))
     r_lo, r_hi = min(m_r, n_r) + n_geoid, max(m_r, n_r) + n_geoid
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
@@ -1321,12 +1373,10 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
     sigma = n0 * (rr + h0m) * np.sin(zz) / ((1.0 + atm.refractivity(hh)) * (rr + hh))
     if not sigma.max() < 1.0:
         return None
-    poly = height_polynomials(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
-                              h0m, h_lo, h_hi, _dev_at if apparent else None)  # fmt: skip
+    poly = _height_polynomials_cached(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
+                                      h0m, float(h_lo), float(h_hi), _dev_at if apparent else None)  # fmt: skip
     if poly is None:
         return None
-    lon = math.atan2(float(centre[1]), float(centre[0]))
-    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
     cam = (sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0)
     redo = np.empty(htm.shape[0], dtype=np.bool_)
     flat, flat_out = los.reshape(-1), out.reshape(-1)
@@ -1344,7 +1394,13 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
 
 
 def refract_los(
-    atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None, engine: str = "numba"
+    atm: Atmosphere,
+    centre_ecef,
+    los_ecef,
+    h_target,
+    frame=None,
+    engine: str = "numba",
+    h_span=None,
 ):
     """Apparent lines of sight → the true (chord) directions to where the refracted paths reach h_target.
 
@@ -1352,10 +1408,20 @@ def refract_los(
     not modelled).  *frame*: :func:`vertical_frame` of the rays, if already computed.  Returns (chord
     directions (N, 3), reaches (N,) bool: False where the refracted path turns back up before reaching
     h_target).  *engine*: one compiled pass per ray (default) or the numpy reference (chords within 1e-12 rad,
-    99.9 % within 3e-13: tests/test_refraction.py::test_compiled_refraction_equals_numpy).
+    99.9 % within 3e-13: tests/test_refraction.py::test_compiled_refraction_equals_numpy).  *h_span*: (lo, hi), the
+    heights a frame's polynomials are made to span whatever the rays' targets (a DEM's envelope: the passes of its
+    rays then share them; the chords move within the polynomials' checked tolerance, 1.5e-11 rad).
     """
     centre = np.asarray(centre_ecef, dtype=float)
     los = np.asarray(los_ecef, dtype=float)
+    no_polynomials = (
+        False  # the run's polynomials do not hold (found without a frame): the pieced table
+    )
+    if frame is None and select(engine) == "numba":
+        done = _one_camera(atm, centre, los, h_target, h_span)
+        if done is not None and done is not _NO_POLYNOMIALS:
+            return done
+        no_polynomials = done is _NO_POLYNOMIALS
     if frame is None:
         frame = vertical_frame(centre, los, engine=engine)
     lat, h0, nadir, azimuth, perp, n_geoid = frame
@@ -1372,8 +1438,10 @@ def refract_los(
         for a, b in runs:  # a frame's pixels (to one height, or to a DEM's): its own table
             cut = slice(a, b)
             c = centre[a] if centre.ndim == 2 else centre
-            redo = _polynomial_run(atm, float(lat[a]), float(h0[a]), float(n_geoid[a]), c, nadir[cut], los[cut],
-                                   h_t[cut], out[cut], reaches[cut])  # fmt: skip
+            redo = None if no_polynomials else _polynomial_run(
+                atm, float(lat[a]), float(h0[a]), float(n_geoid[a]), c, nadir[cut], los[cut], h_t[cut], out[cut],
+                reaches[cut], h_span=h_span,
+            )  # fmt: skip
             if redo is not None:  # the rays the polynomials do not hold: to the integral, below
                 rest[cut] = redo
                 continue
@@ -1409,6 +1477,61 @@ def refract_los(
     reaches = ~down | np.isfinite(nadir_true)
     dev = np.where(down & reaches, nadir - np.nan_to_num(nadir_true), 0.0)
     return _rotate_towards_nadir(los, perp, dev), reaches
+
+
+@kernel
+def _same_rows(a):
+    """Whether every row of the (n, 3) array *a* equals its first."""
+    for i in range(1, a.shape[0]):
+        if (a[i, 0] != a[0, 0]) | (a[i, 1] != a[0, 1]) | (a[i, 2] != a[0, 2]):
+            return False
+    return True
+
+
+#: :func:`_one_camera`'s answer where the run's polynomials do not hold it
+_NO_POLYNOMIALS = object()
+
+
+def _one_camera(atm, centre, los, h_target, h_span=None):
+    """:func:`refract_los` of at least :data:`TABLE_MIN_RAYS` rays of one camera given no *frame*: the run's
+    polynomials take the spans of its nadir angles from the rays' directions (:func:`_down_spans_los`), so that the
+    vertical planes are computed only for the rays the polynomials do not hold (then by the integral, as with a
+    frame) — the same chords, bit for bit, as through :func:`vertical_frame`.  None where this is not such a job,
+    :data:`_NO_POLYNOMIALS` where the polynomials do not hold the run: the caller takes the frame (and then the
+    pieced table)."""
+    from boresight.geodesy import ecef2geodetic
+    from boresight.geodesy.geoid import egm96
+
+    if los.ndim != 2 or los.shape[0] < TABLE_MIN_RAYS:
+        return None
+    n = los.shape[0]
+    if centre.ndim == 2 and (centre.shape[0] != n or not _same_rows(np.ascontiguousarray(centre))):
+        return None
+    c1 = centre[:1] if centre.ndim == 2 else centre[None, :]
+    lat, lon, h0 = ecef2geodetic(
+        c1
+    )  # as vertical_frame takes them (_per_camera: one camera's values)
+    n_geoid = np.nan_to_num(egm96().undulation(lat, lon))
+    lat, h0, n_geoid = float(lat[0]), float(h0[0]), float(n_geoid[0])
+    los = np.ascontiguousarray(los)
+    h_t = np.ascontiguousarray(np.broadcast_to(np.asarray(h_target, dtype=float), (n,)))
+    out, reaches = np.empty((n, 3)), np.empty(n, dtype=np.bool_)
+    redo = _polynomial_run(
+        atm, lat, h0, n_geoid, c1[0], None, los, h_t, out, reaches, h_span=h_span
+    )
+    if redo is None:
+        return _NO_POLYNOMIALS
+    idx = np.flatnonzero(redo)
+    if idx.size:  # the rays the polynomials do not hold: by the integral, on their vertical planes
+        f_lat, f_h0, nadir, azimuth, perp, f_ng = (
+            np.ascontiguousarray(a, dtype=float)
+            for a in vertical_frame(c1[[0] * idx.size], los[idx])
+        )
+        o, r = np.empty((idx.size, 3)), np.empty(idx.size, dtype=np.bool_)
+        _refract_kernel(f_lat, f_h0, nadir, azimuth, perp, f_ng, los[idx], h_t[idx], atm.layers, atm.profile, _X,
+                        _W, o, r)  # fmt: skip
+        out[idx], reaches[idx] = o, r
+    return out, reaches
 
 
 def apparent_los(atm: Atmosphere, centre_ecef, chord_ecef, h_target, engine: str = "numba"):
