@@ -772,11 +772,11 @@ def test_a_pass_over_most_rows_on_every_row_finds_the_gathered_passes_hits(monke
     """A refracted DEM pass with at least 75 % of its rows still to do runs on every row, passing the done ones by,
     rather than gathering the others (geolocate._WHOLE_PASS): its refraction table then spans every row's target
     height, which moves the chords within the table's tolerance.  On 2 km of fractal relief, 75° off nadir from
-    10 km (128² rays, one table): the same statuses and hits ≤ 4 µm from those of gathering every pass (measured
-    3.6 µm since session 29, a gathered pass's polynomials spanning the nadir angles of its own rows; 1.2 µm before,
-    0.82 µm on the 1024² frame of benchmarks/bench_dem.py, 0.03 µm on the DTED scene; docs/model-notes.md)."""
+    10 km (128² rays, one table): the same statuses and hits ≤ 2 µm from those of gathering every pass (measured
+    1.2 µm here, 0.82 µm on the 1024² frame of benchmarks/bench_dem.py, 0.03 µm on the DTED scene; with the pieced
+    table before the run's polynomials, 0.16 and 0.97 µm; docs/model-notes.md)."""
     # every pass gathers its rows
-    assert _refracted_dem_gap_m(monkeypatch, "_WHOLE_PASS", np.inf).max() < 4e-6
+    assert _refracted_dem_gap_m(monkeypatch, "_WHOLE_PASS", np.inf).max() < 2e-6
 
 
 def test_a_pass_walked_from_its_base_hit_finds_the_march_from_there(monkeypatch):

@@ -412,9 +412,8 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     """On a DEM each ray's pass ends at its own height: the run's table gains a height axis — the run's
     polynomials in w at five Chebyshev nodes in height (height_polynomials; the pieced table where they do not
     hold).  A frame 75° off nadir from 10 km over 2 km of fractal relief, located with the table and with the
-    integral ray by ray: the same statuses, ≤ 7 µm apart (measured 6.4 µm here since session 29, whose passes' polynomials
-    span the DEM's whole envelope, 3.5 µm before; 11.6 µm on the benchmark frame's 1024² rays and 1.0 µm on the DTED
-    scene of benchmarks/bench_dem_real.py before).  The polynomials
+    integral ray by ray: the same statuses, ≤ 5 µm apart (measured 3.5 µm here, median 54 nm; 11.6 µm on the
+    benchmark frame's 1024² rays and 1.0 µm on the DTED scene of benchmarks/bench_dem_real.py).  The polynomials
     miss the integral's central angle by 2e-14 rad; the chord's angle moves ≈ 50× as much (R / range), and a hit
     on a slope seen at a grazing angle several times that again.  The pieced table it replaced was within
     0.25 µm here, 0.77 µm on the 1024² rays: both are far inside the 1 mm the model asks."""
@@ -428,7 +427,7 @@ def test_a_frames_table_on_a_dem_agrees_with_the_integral(monkeypatch):
     monkeypatch.setattr(refraction, "TABLE_MIN_RAYS", 10**12)
     exact = locate_dem(sensor, frames, dem)
     assert np.array_equal(table.status, exact.status) and table.ok.mean() > 0.99
-    assert _gap_m(table, exact).max() < 7e-6
+    assert _gap_m(table, exact).max() < 5e-6
 
 
 def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelope(monkeypatch):

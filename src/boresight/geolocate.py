@@ -263,9 +263,6 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
     first_hit = method == "first-hit"
     lowest = first_hit and _FIRST_TO_LOWEST
     h_guess = np.full(status.shape, dem.envelope[0] if lowest else dem.h_mean)
-    span = (
-        dem.envelope if lowest else None
-    )  # every pass's polynomials span the DEM's heights: made once
     todo = status == st.OK
     base = np.full((status.shape[0], 5), np.nan)  # lat, lon, h, t, rise of each row's base hit
     every = np.arange(status.shape[0])
@@ -276,17 +273,16 @@ def _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
         take = (lambda a: a) if whole else (lambda a: a[rows])  # noqa: E731
         sub_frame = None if frame is None else tuple(take(a) for a in frame)
         chord, reaches = refract_los(
-            refraction, take(centre), take(los), take(h_guess), frame=sub_frame, h_span=span
+            refraction, take(centre), take(los), take(h_guess), frame=sub_frame
         )
-        if (
-            k == 0 and first_hit
-        ):  # a path that turns back above the lowest height: its chord to the mean height
+        # a path that turns back above the lowest height: its chord to the mean height
+        if k == 0 and lowest:
             low = np.flatnonzero(~reaches & take(todo))
             if low.size:
                 h_guess[rows[low]] = dem.h_mean
                 chord[low], reaches[low] = refract_los(
                     refraction, take(centre)[low], take(los)[low], dem.h_mean,
-                    frame=None if sub_frame is None else tuple(a[low] for a in sub_frame), h_span=span,
+                    frame=None if sub_frame is None else tuple(a[low] for a in sub_frame),
                 )  # fmt: skip
         m = chord.shape[0]
         start, rise = np.empty(m), np.empty(m)

@@ -1321,35 +1321,13 @@ def _down_spans_los(los, htm, h0m, sl, cl, so, co):
     return math.acos(d_hi), math.acos(d_lo), h_lo, h_hi
 
 
-#: the last few runs' polynomials (:func:`height_polynomials` by its arguments, the atmosphere held so that its id is
-#: not reused): consecutive passes of a DEM's rays over the DEM's heights ask for the same ones
-_POLY_CACHE: dict = {}
-_POLY_CACHE_SIZE = 4
-
-
-def _height_polynomials_cached(atm, *args):
-    key = (id(atm), *args)
-    hit = _POLY_CACHE.get(key)
-    if hit is not None:
-        return hit[1]
-    poly = height_polynomials(atm, *args)
-    while len(_POLY_CACHE) >= _POLY_CACHE_SIZE:
-        _POLY_CACHE.pop(next(iter(_POLY_CACHE)), None)
-    _POLY_CACHE[key] = (atm, poly)
-    return poly
-
-
-def _polynomial_run(
-    atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches, apparent=False, h_span=None
-):
+def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches, apparent=False):
     """A run of one camera refracted through :func:`height_polynomials` (:func:`_run_refract_rows`, in threads) into *out*
     and *reaches* — or, *apparent*, its chords (*los*) turned to their apparent directions into *out*
     (:func:`_run_apparent_rows`, the polynomials of :func:`_dev_at`); returns the rows it could not do (bool: the caller gives them to the integral), or None where
     the polynomials do not hold the run — rays that graze a height or do not reach it, no ray refracted — and
     nothing is written: the caller takes the pieced table.  The spans of the incidences come from the corners of
-    the run's spans of nadir angle, radius and target height (the incidence is monotonic in each); *h_span*: (lo, hi)
-    ellipsoidal heights the target heights' span is widened to (a DEM's envelope: the same polynomials for every
-    pass)."""
+    the run's spans of nadir angle, radius and target height (the incidence is monotonic in each)."""
     h0m = h0 - n_geoid
     htm = np.ascontiguousarray(h_t - n_geoid)
     lon = math.atan2(float(centre[1]), float(centre[0]))
@@ -1360,12 +1338,6 @@ def _polynomial_run(
         z_lo, z_hi, h_lo, h_hi = _down_spans(nadir, htm, h0m)
     if not z_lo <= z_hi:  # no ray refracted
         return None
-    if h_span is not None:
-        # a metre beyond: a target at the span's end is then inside it, whatever the rounding of its place in it
-        h_lo, h_hi = (
-            min(h_lo, h_span[0] - n_geoid - 1.0),
-            max(h_hi, min(h_span[1] - n_geoid + 1.0, h0m)),
-        )
     m_r, n_r = (float(radius_in_azimuth(lat, az)) for az in (0.0, 0.5 * np.pi))
     r_lo, r_hi = min(m_r, n_r) + n_geoid, max(m_r, n_r) + n_geoid
     n0 = 1.0 + float(atm.refractivity(np.array(h0m)))
@@ -1373,8 +1345,8 @@ def _polynomial_run(
     sigma = n0 * (rr + h0m) * np.sin(zz) / ((1.0 + atm.refractivity(hh)) * (rr + hh))
     if not sigma.max() < 1.0:
         return None
-    poly = _height_polynomials_cached(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
-                                      h0m, float(h_lo), float(h_hi), _dev_at if apparent else None)  # fmt: skip
+    poly = height_polynomials(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
+                              h0m, h_lo, h_hi, _dev_at if apparent else None)  # fmt: skip
     if poly is None:
         return None
     cam = (sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0)
@@ -1394,13 +1366,7 @@ def _polynomial_run(
 
 
 def refract_los(
-    atm: Atmosphere,
-    centre_ecef,
-    los_ecef,
-    h_target,
-    frame=None,
-    engine: str = "numba",
-    h_span=None,
+    atm: Atmosphere, centre_ecef, los_ecef, h_target, frame=None, engine: str = "numba"
 ):
     """Apparent lines of sight → the true (chord) directions to where the refracted paths reach h_target.
 
@@ -1408,17 +1374,14 @@ def refract_los(
     not modelled).  *frame*: :func:`vertical_frame` of the rays, if already computed.  Returns (chord
     directions (N, 3), reaches (N,) bool: False where the refracted path turns back up before reaching
     h_target).  *engine*: one compiled pass per ray (default) or the numpy reference (chords within 1e-12 rad,
-    99.9 % within 3e-13: tests/test_refraction.py::test_compiled_refraction_equals_numpy).  *h_span*: (lo, hi), the
-    heights a frame's polynomials are made to span whatever the rays' targets (a DEM's envelope: the passes of its
-    rays then share them; the chords move within the polynomials' checked tolerance, 1.5e-11 rad).
+    99.9 % within 3e-13: tests/test_refraction.py::test_compiled_refraction_equals_numpy).
     """
     centre = np.asarray(centre_ecef, dtype=float)
     los = np.asarray(los_ecef, dtype=float)
-    no_polynomials = (
-        False  # the run's polynomials do not hold (found without a frame): the pieced table
-    )
+    # where the run's polynomials do not hold (found without a frame): the pieced table
+    no_polynomials = False
     if frame is None and select(engine) == "numba":
-        done = _one_camera(atm, centre, los, h_target, h_span)
+        done = _one_camera(atm, centre, los, h_target)
         if done is not None and done is not _NO_POLYNOMIALS:
             return done
         no_polynomials = done is _NO_POLYNOMIALS
@@ -1440,7 +1403,7 @@ def refract_los(
             c = centre[a] if centre.ndim == 2 else centre
             redo = None if no_polynomials else _polynomial_run(
                 atm, float(lat[a]), float(h0[a]), float(n_geoid[a]), c, nadir[cut], los[cut], h_t[cut], out[cut],
-                reaches[cut], h_span=h_span,
+                reaches[cut],
             )  # fmt: skip
             if redo is not None:  # the rays the polynomials do not hold: to the integral, below
                 rest[cut] = redo
@@ -1492,7 +1455,7 @@ def _same_rows(a):
 _NO_POLYNOMIALS = object()
 
 
-def _one_camera(atm, centre, los, h_target, h_span=None):
+def _one_camera(atm, centre, los, h_target):
     """:func:`refract_los` of at least :data:`TABLE_MIN_RAYS` rays of one camera given no *frame*: the run's
     polynomials take the spans of its nadir angles from the rays' directions (:func:`_down_spans_los`), so that the
     vertical planes are computed only for the rays the polynomials do not hold (then by the integral, as with a
@@ -1508,17 +1471,14 @@ def _one_camera(atm, centre, los, h_target, h_span=None):
     if centre.ndim == 2 and (centre.shape[0] != n or not _same_rows(np.ascontiguousarray(centre))):
         return None
     c1 = centre[:1] if centre.ndim == 2 else centre[None, :]
-    lat, lon, h0 = ecef2geodetic(
-        c1
-    )  # as vertical_frame takes them (_per_camera: one camera's values)
+    # the camera as vertical_frame takes it (_per_camera: one camera's values)
+    lat, lon, h0 = ecef2geodetic(c1)
     n_geoid = np.nan_to_num(egm96().undulation(lat, lon))
     lat, h0, n_geoid = float(lat[0]), float(h0[0]), float(n_geoid[0])
     los = np.ascontiguousarray(los)
     h_t = np.ascontiguousarray(np.broadcast_to(np.asarray(h_target, dtype=float), (n,)))
     out, reaches = np.empty((n, 3)), np.empty(n, dtype=np.bool_)
-    redo = _polynomial_run(
-        atm, lat, h0, n_geoid, c1[0], None, los, h_t, out, reaches, h_span=h_span
-    )
+    redo = _polynomial_run(atm, lat, h0, n_geoid, c1[0], None, los, h_t, out, reaches)
     if redo is None:
         return _NO_POLYNOMIALS
     idx = np.flatnonzero(redo)
