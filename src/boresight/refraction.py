@@ -907,11 +907,11 @@ def chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, htm, theta, sl, cl, so,
 
 
 @inline
-def _run_incidence(dx, dy, dz, h, cam, hw, n_coef):
-    """For a unit direction (dx, dy, dz) from a run's camera *cam* to a target at MSL height *h*: its nadir cosine and
-    sine, its osculating radius at mean sea level, its incidence w at the target (``sin w = n₀ r₀ sin z / (n_t r_t)``,
-    n_t from the run's polynomial), the target's height in the polynomials' −1…1, whether it is refracted (downwards,
-    to a target below the camera) and whether the path reaches the height.  Arithmetic and selects only."""
+def _incidence_n(dx, dy, dz, h, cam, n_t1):
+    """For a unit direction (dx, dy, dz) from a run's camera *cam* to a target at MSL height *h*, where n − 1 is *n_t1*:
+    its nadir cosine and sine, its osculating radius at mean sea level, its incidence w at the target
+    (``sin w = n₀ r₀ sin z / (n_t r_t)``), whether it is refracted (downwards, to a target below the camera) and
+    whether the path reaches the height.  Arithmetic and selects only."""
     sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0 = cam
     dc = -cl * co * dx - cl * so * dy - sl * dz  # the cosine of the nadir angle
     north = -sl * co * dx - sl * so * dy + cl * dz
@@ -925,11 +925,19 @@ def _run_incidence(dx, dy, dz, h, cam, hw, n_coef):
     refracted = (dc > 0.0) & (h0m > h)
     dcc = min(max(dc, 0.0), 1.0)
     sin_nadir = math.sqrt(1.0 - dcc * dcc)
-    xh = (h - hw[0]) / hw[1]
-    sigma = n0 * (rad + h0m) * sin_nadir / ((1.0 + _cheb12(n_coef, xh)) * (rad + h))  # sin w
+    sigma = n0 * (rad + h0m) * sin_nadir / ((1.0 + n_t1) * (rad + h))  # sin w
     reach = sigma < 1.0  # else the path turns back above the height
     sg = min(sigma, 1.0) if sigma == sigma else 0.0
     wi = atan2(sg, math.sqrt((1.0 - sg) * (1.0 + sg)))
+    return dc, sin_nadir, rad, wi, refracted, reach
+
+
+@inline
+def _run_incidence(dx, dy, dz, h, cam, hw, n_coef):
+    """:func:`_incidence_n`, n_t from the run's polynomial in height, and the target's height in the polynomials'
+    −1…1 (after the incidence, before whether it is refracted)."""
+    xh = (h - hw[0]) / hw[1]
+    dc, sin_nadir, rad, wi, refracted, reach = _incidence_n(dx, dy, dz, h, cam, _cheb12(n_coef, xh))
     return dc, sin_nadir, rad, wi, xh, refracted, reach
 
 
@@ -982,6 +990,27 @@ def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0,
         out[3 * i + 2] = qz if use else dz
         reaches[i] = reach | ~refracted
         redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12) | ~(abs(xh) <= 1.0))
+
+
+@nogil_kernel
+def _run_refract_rows_one(los, htm, cam, tw, r_nodes, r_den, coef, n_t1, out, reaches, redo):
+    """:func:`_run_refract_rows` for a run whose rays all end at one height (a DEM's first pass, to its lowest):
+    θ from that height's :func:`frame_polynomial` (*coef*; n − 1 there *n_t1*), a fifth of the five nodes' work."""
+    sl, cl, so, co, _, _, _, h0m, _ = cam
+    for i in range(htm.shape[0]):  # from 0: numba then knows i ≥ 0, and the loop vectorises
+        dx, dy, dz = los[3 * i], los[3 * i + 1], los[3 * i + 2]
+        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        h = htm[i]
+        dc, sin_nadir, rad, wi, refracted, reach = _incidence_n(dx, dy, dz, h, cam, n_t1)
+        theta = frame_theta(wi, rad, tw, r_nodes, r_den, coef)
+        qx, qy, qz = chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, h, theta, sl, cl, so, co)
+        use = refracted & reach
+        out[3 * i] = qx if use else dx
+        out[3 * i + 1] = qy if use else dy
+        out[3 * i + 2] = qz if use else dz
+        reaches[i] = reach | ~refracted
+        redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12))
 
 
 @nogil_kernel
@@ -1345,8 +1374,15 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
     sigma = n0 * (rr + h0m) * np.sin(zz) / ((1.0 + atm.refractivity(hh)) * (rr + hh))
     if not sigma.max() < 1.0:
         return None
-    poly = height_polynomials(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
-                              h0m, h_lo, h_hi, _dev_at if apparent else None)  # fmt: skip
+    one = not apparent and h_lo == h_hi  # every ray to one height: that height's polynomial alone
+    if one:
+        poly = frame_polynomial(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
+                                h0m, h_lo)  # fmt: skip
+        if poly is not None:
+            poly = (*poly, float(atm.refractivity(np.array(h_lo))))
+    else:
+        poly = height_polynomials(atm, float(np.arcsin(sigma.min())), float(np.arcsin(sigma.max())), r_lo, r_hi,
+                                  h0m, h_lo, h_hi, _dev_at if apparent else None)  # fmt: skip
     if poly is None:
         return None
     cam = (sl, cl, so, co, m_r, n_r, n_geoid, h0m, n0)
@@ -1357,6 +1393,9 @@ def _polynomial_run(atm, lat, h0, n_geoid, centre, nadir, los, h_t, out, reaches
         if apparent:
             _run_apparent_rows(flat[3 * lo : 3 * hi], htm[lo:hi], cam, *poly, flat_out[3 * lo : 3 * hi],
                                redo[lo:hi])  # fmt: skip
+        elif one:
+            _run_refract_rows_one(flat[3 * lo : 3 * hi], htm[lo:hi], cam, *poly, flat_out[3 * lo : 3 * hi],
+                                  reaches[lo:hi], redo[lo:hi])  # fmt: skip
         else:
             _run_refract_rows(flat[3 * lo : 3 * hi], htm[lo:hi], cam, *poly, flat_out[3 * lo : 3 * hi],
                               reaches[lo:hi], redo[lo:hi])  # fmt: skip
