@@ -17,6 +17,7 @@ from boresight._pixel_kernel import _distortion, _pixel_ray
 from boresight.refraction import chord_on_sphere, frame_theta
 from boresight.terrain._first_hit_kernel import (
     LOCAL_MARCH,
+    LOCAL_NONE,
     LOCAL_VOID,
     _local_walk,
     _wrap_pi,
@@ -375,31 +376,40 @@ def _walk_batch(b, chord, reaches, rows, todo, centre, base, before_m, g, cmax, 
             continue
         r = _rise(chord, i, centre, j)
         rise[i] = r
-        if not reaches[i]:
-            _update_one(j, 0.0, 0.0, 0.0, 0.0, _NO_INTERSECTION, 0.0, r, moved_m, out_lat, out_lon, out_h, out_t,
-                        out_status, h_guess, base, todo)  # fmt: skip
-            continue
-        s = max(base[j, 3] - before_m, 0.0) if r >= base[j, 4] else 0.0
-        start[i] = s
-        code = LOCAL_MARCH
-        if s != 0.0 and q[18 * w + k] != 0.0:
-            t, code = _local_walk(g, cmax, (q[3 * w + k], q[4 * w + k], q[5 * w + k]),
-                                  (q[6 * w + k], q[7 * w + k], q[8 * w + k]), (q[9 * w + k], q[10 * w + k], q[11 * w + k]),
-                                  walk_m, row0, col0, n, m)  # fmt: skip
+        # the row's result (written once, below, unless it is to be marched)
+        lat = lon = h = t = 0.0
+        status = _NO_INTERSECTION
+        s = 0.0
+        code = LOCAL_NONE
+        if reaches[i]:
+            s = max(base[j, 3] - before_m, 0.0) if r >= base[j, 4] else 0.0
+            start[i] = s
+            code = LOCAL_MARCH
+            if s != 0.0 and q[18 * w + k] != 0.0:
+                t, code = _local_walk(g, cmax, (q[3 * w + k], q[4 * w + k], q[5 * w + k]),
+                                      (q[6 * w + k], q[7 * w + k], q[8 * w + k]),
+                                      (q[9 * w + k], q[10 * w + k], q[11 * w + k]), walk_m, row0, col0, n, m)  # fmt: skip
             if code == 0:
-                _update_one(j, base[j, 0] + q[12 * w + k] + t * (q[13 * w + k] + t * q[14 * w + k]),
-                            _wrap_pi(base[j, 1] + q[15 * w + k] + t * (q[16 * w + k] + t * q[17 * w + k])),
-                            q[9 * w + k] + t * (q[10 * w + k] + t * q[11 * w + k]), t, _OK, s, r, moved_m, out_lat,
-                            out_lon, out_h, out_t, out_status, h_guess, base, todo)  # fmt: skip
+                lat = base[j, 0] + q[12 * w + k] + t * (q[13 * w + k] + t * q[14 * w + k])
+                lon = _wrap_pi(base[j, 1] + q[15 * w + k] + t * (q[16 * w + k] + t * q[17 * w + k]))
+                h = q[9 * w + k] + t * (q[10 * w + k] + t * q[11 * w + k])
+                status = _OK
             elif code == LOCAL_VOID:
-                _update_one(j, 0.0, 0.0, 0.0, 0.0, _NODATA, s, r, moved_m, out_lat, out_lon, out_h, out_t,
-                            out_status, h_guess, base, todo)  # fmt: skip
-        if code != 0 and code != LOCAL_VOID:
-            march[i] = True
-            if s != 0.0:
-                origin[i, 0], origin[i, 1], origin[i, 2] = q[k], q[w + k], q[2 * w + k]
-            else:
-                origin[i, 0], origin[i, 1], origin[i, 2] = centre[j, 0], centre[j, 1], centre[j, 2]
+                t = 0.0
+                status = _NODATA
+            else:  # the march decides
+                march[i] = True
+                if s != 0.0:
+                    origin[i, 0], origin[i, 1], origin[i, 2] = q[k], q[w + k], q[2 * w + k]
+                else:
+                    origin[i, 0], origin[i, 1], origin[i, 2] = (
+                        centre[j, 0],
+                        centre[j, 1],
+                        centre[j, 2],
+                    )
+                continue
+        _update_one(j, lat, lon, h, t, status, s, r, moved_m, out_lat, out_lon, out_h, out_t, out_status, h_guess,
+                    base, todo)  # fmt: skip
 
 
 @inline
