@@ -961,6 +961,23 @@ def _height_poly(wi, rad, xh, tw, r_nodes, r_den, h_nodes, h_den, k0, k1, k2, k3
     )
 
 
+@inline
+def _unit_row(flat, i):
+    """Row *i* of the raveled (n, 3) *flat*, made a unit vector."""
+    dx, dy, dz = flat[3 * i], flat[3 * i + 1], flat[3 * i + 2]
+    norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+    return dx / norm, dy / norm, dz / norm
+
+
+@inline
+def _put_chord(out, reaches, i, qx, qy, qz, dx, dy, dz, use, reach):
+    """Row *i* of the raveled chords *out*: (qx, qy, qz) where *use*, else the apparent (dx, dy, dz); and *reaches*."""
+    out[3 * i] = qx if use else dx
+    out[3 * i + 1] = qy if use else dy
+    out[3 * i + 2] = qz if use else dz
+    reaches[i] = reach
+
+
 @nogil_kernel
 def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0, k1, k2, k3, k4, n_coef,
                       out, reaches, redo):  # fmt: skip
@@ -975,9 +992,7 @@ def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0,
     central angle beyond the series): the caller refracts it by the integral."""
     sl, cl, so, co, _, _, _, h0m, _ = cam
     for i in range(htm.shape[0]):  # from 0: numba then knows i ≥ 0, and the loop vectorises
-        dx, dy, dz = los[3 * i], los[3 * i + 1], los[3 * i + 2]
-        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
-        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        dx, dy, dz = _unit_row(los, i)
         h = htm[i]
         dc, sin_nadir, rad, wi, xh, refracted, reach = _run_incidence(
             dx, dy, dz, h, cam, hw, n_coef
@@ -985,10 +1000,7 @@ def _run_refract_rows(los, htm, cam, tw, r_nodes, r_den, hw, h_nodes, h_den, k0,
         theta = _height_poly(wi, rad, xh, tw, r_nodes, r_den, h_nodes, h_den, k0, k1, k2, k3, k4)
         qx, qy, qz = chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, h, theta, sl, cl, so, co)
         use = refracted & reach
-        out[3 * i] = qx if use else dx
-        out[3 * i + 1] = qy if use else dy
-        out[3 * i + 2] = qz if use else dz
-        reaches[i] = reach | ~refracted
+        _put_chord(out, reaches, i, qx, qy, qz, dx, dy, dz, use, reach | ~refracted)
         redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12) | ~(abs(xh) <= 1.0))
 
 
@@ -998,18 +1010,13 @@ def _run_refract_rows_one(los, htm, cam, tw, r_nodes, r_den, coef, n_t1, out, re
     θ from that height's :func:`frame_polynomial` (*coef*; n − 1 there *n_t1*), a fifth of the five nodes' work."""
     sl, cl, so, co, _, _, _, h0m, _ = cam
     for i in range(htm.shape[0]):  # from 0: numba then knows i ≥ 0, and the loop vectorises
-        dx, dy, dz = los[3 * i], los[3 * i + 1], los[3 * i + 2]
-        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
-        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        dx, dy, dz = _unit_row(los, i)
         h = htm[i]
         dc, sin_nadir, rad, wi, refracted, reach = _incidence_n(dx, dy, dz, h, cam, n_t1)
         theta = frame_theta(wi, rad, tw, r_nodes, r_den, coef)
         qx, qy, qz = chord_on_sphere(dx, dy, dz, dc, sin_nadir, rad, h0m, h, theta, sl, cl, so, co)
         use = refracted & reach
-        out[3 * i] = qx if use else dx
-        out[3 * i + 1] = qy if use else dy
-        out[3 * i + 2] = qz if use else dz
-        reaches[i] = reach | ~refracted
+        _put_chord(out, reaches, i, qx, qy, qz, dx, dy, dz, use, reach | ~refracted)
         redo[i] = use & ((wi < tw[0]) | (wi > tw[1]) | ~(theta <= 0.12))
 
 

@@ -419,6 +419,14 @@ def _dda_axis(cell, f0, df):
     return 0, math.inf, math.inf
 
 
+@inline
+def _dda_next(ii, jj, ui, uj, si, sj, dui, duj):
+    """The DDA's next cell: across the nearer of the row and column post lines ahead (:func:`_dda_axis`)."""
+    if ui <= uj:
+        return ii + si, jj, ui + dui, uj
+    return ii, jj + sj, ui, uj + duj
+
+
 @kernel
 def _cells(g, cmax, ci, cj, ch, x0, x1, row0, col0, n, m):
     """Walk the cells crossed by the ray between x0 and x1 (a 2-D DDA on the chord of the piece).
@@ -469,12 +477,7 @@ def _cells(g, cmax, ci, cj, ch, x0, x1, row0, col0, n, m):
         if ub >= 1.0:
             return -1.0, outside
         ua = ub
-        if ui <= uj:
-            ii += si
-            ui += dui
-        else:
-            jj += sj
-            uj += duj
+        ii, jj, ui, uj = _dda_next(ii, jj, ui, uj, si, sj, dui, duj)
 
 
 @inline
@@ -886,12 +889,7 @@ def _local_walk(g, cmax, r, c, hq, s_end, row0, col0, n, m):
         if sb >= s_end:
             return s_end, LOCAL_NONE
         sa = sb
-        if ui <= uj:
-            ii += si
-            ui += dui
-        else:
-            jj += sj
-            uj += duj
+        ii, jj, ui, uj = _dda_next(ii, jj, ui, uj, si, sj, dui, duj)
 
 
 @inline
