@@ -489,3 +489,34 @@ def test_project_through_a_frames_table_agrees_with_the_integral_over_the_envelo
     assert worst_px < 1e-6 and worst_m < 2e-5, (worst_px, worst_m)
     assert rows["fell"] <= 0.03 * rows["all"], rows
     assert sum(taken) >= 110 and len(taken) == 186, (sum(taken), len(taken))
+
+
+def test_a_frame_refracted_without_its_vertical_planes_gives_the_same_chords():
+    """refract_los of one camera's ≥ 16 384 rays given no frame takes its polynomials' span of nadir angles from the
+    rays' cosines and makes the vertical planes only for the rays the polynomials do not hold (session 29): the
+    same chords and reaches, bit for bit, as through vertical_frame — to one height and to each ray's own, from
+    30° off nadir to past the horizon (paths that turn back above their height among them); and needs_frame says where a
+    caller must make the frame itself (several cameras, a small job)."""
+    from boresight.chain import pixel2ray
+    from boresight.refraction import needs_frame, refract_los, vertical_frame
+
+    rng = np.random.default_rng(29)
+    redone = 0
+    for lat, h0, tilt in (
+        (0.0, 9000.0, 30.0),
+        (45.0, 10_000.0, 75.0),
+        (60.0, 20_000.0, 88.0),
+        (10.0, 3000.0, 89.0),
+    ):
+        sensor, frames = _frame_grid(lat, h0, tilt)
+        centre, los, _ = pixel2ray(sensor, frames)
+        assert not needs_frame(centre, los)
+        frame = vertical_frame(centre, los)
+        for h in (np.full(len(los), 150.0), rng.uniform(-500.0, 2500.0, len(los))):
+            a = refract_los(STANDARD, centre, los, h)
+            b = refract_los(STANDARD, centre, los, h, frame=frame)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]), (lat, h0, tilt)
+            redone += int(np.count_nonzero(~a[1]))
+    assert redone > 0  # paths that turn back above their height among them
+    two = np.concatenate([centre[:10], centre[10:] + 1.0])
+    assert needs_frame(two, los) and needs_frame(centre[:100], los[:100])

@@ -225,9 +225,14 @@ def _locate_dem_windowed(sensor, frames, source, method, refraction, surface):
 
 
 def _locate_dem_rows(sensor, frames, dem, method, refraction, surface, out):
+    from boresight.refraction import needs_frame, vertical_frame
+
     centre, los, status = pixel2ray(sensor, frames)
-    # no vertical_frame: refract_los takes a frame's pixels (one camera) without it, and makes it where it needs it
-    _dem_rays(centre, los, status, None, dem, method, refraction, surface, out)
+    # the vertical planes once for every pass, unless refract_los takes the rays without them (a frame's pixels)
+    frame = (
+        vertical_frame(centre, los) if refraction is not None and needs_frame(centre, los) else None
+    )
+    _dem_rays(centre, los, status, frame, dem, method, refraction, surface, out)
 
 
 #: a raised chord's march starts this far before the base hit of the chord below it (inf: at the camera)

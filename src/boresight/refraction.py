@@ -54,6 +54,7 @@ __all__ = [
     "refract_los",
     "apparent_los",
     "vertical_frame",
+    "needs_frame",
 ]
 
 REFRACTION_MODES = ("standard", "none")
@@ -1495,6 +1496,19 @@ def _same_rows(a):
         if (a[i, 0] != a[0, 0]) | (a[i, 1] != a[0, 1]) | (a[i, 2] != a[0, 2]):
             return False
     return True
+
+
+def needs_frame(centre_ecef, los_ecef) -> bool:
+    """Whether :func:`refract_los` of these rays would make their :func:`vertical_frame` itself: False for at least
+    :data:`TABLE_MIN_RAYS` rays of one camera (a frame's pixels), which it refracts without one.  A caller that
+    refracts the same rays several times (a DEM's passes) makes the frame once where this is True."""
+    centre = np.asarray(centre_ecef, dtype=float)
+    los = np.asarray(los_ecef, dtype=float)
+    if los.ndim != 2 or los.shape[0] < TABLE_MIN_RAYS:
+        return True
+    return centre.ndim == 2 and (
+        centre.shape[0] != los.shape[0] or not _same_rows(np.ascontiguousarray(centre))
+    )
 
 
 #: :func:`_one_camera`'s answer where the run's polynomials do not hold it
