@@ -871,3 +871,36 @@ def test_the_first_chord_to_the_lowest_height_finds_the_hits_of_the_first_chord_
     )
     assert np.median(gap) < 2e-3 and np.quantile(gap, 0.99) < 6e-2, np.quantile(gap, [0.5, 0.99])
     assert np.count_nonzero(gap > 1.0) <= 10, np.count_nonzero(gap > 1.0)
+
+
+def test_a_walk_across_the_antimeridian_finds_the_march(monkeypatch):
+    """The walk's longitudes are taken about the DEM's centre and wrapped to (−π, π], as the march's are: a
+    refracted frame 70° off nadir from 6 km over 800 m of relief straddling ±180° (256² rays, hits on both sides):
+    the same statuses, and hits ≤ 60 µm from marching every pass (measured 36 µm)."""
+    import boresight as bs
+    from boresight import geolocate
+
+    h = fractal_dem(
+        lat0_deg=-16.0, lon0_deg=179.8, size_km=40.0, post_m=90.0, relief_m=800.0, seed=2
+    ).h
+    dem = dem_from_array(
+        h, -16.0, 179.8, 90.0 / 111_320.0, 90.0 / (111_320.0 * np.cos(np.radians(16.0)))
+    )
+    sensor = bs.SensorModel(bs.Camera.from_focal_mm(256, 256, 20.0, 7.5), "roll-pitch")
+    uu, vv = np.meshgrid(np.arange(256.0), np.arange(256.0))
+    frames = bs.Frames.from_degrees(
+        -15.82, -179.87, 6000.0, 0.0, 0.0, 0.0, [70.0, 0.0], uu.ravel(), vv.ravel()
+    )
+    walked = geolocate.locate_dem(sensor, frames, dem)
+    monkeypatch.setattr(geolocate, "_WALK_M", 0.0)
+    marched = geolocate.locate_dem(sensor, frames, dem)
+    assert np.array_equal(walked.status, marched.status) and walked.ok.all()
+    east = walked.lon[walked.ok]
+    assert np.any(east > np.radians(179.99)) and np.any(east < np.radians(-179.99))
+    assert np.all((-np.pi < east) & (east <= np.pi))
+    gap = np.linalg.norm(
+        geodetic2ecef(walked.lat, walked.lon, walked.h)
+        - geodetic2ecef(marched.lat, marched.lon, marched.h),
+        axis=1,
+    )
+    assert gap.max() < 6e-5, gap.max()
